@@ -1,0 +1,108 @@
+"""Polynomial control barrier functions: `C = {s : h_i(s) >= 0 for every i}` and their file format.
+
+A barrier is one or more polynomials in the state (their intersection is the safe set), the decay
+rate `gamma` of the discrete-time condition `h(s+) >= (1 - gamma) h(s)`, and a record of what it was
+certified for (model, uncertainty bound, torque bound, solver). `barrier.json` holds exactly this.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sosrl.polynomial import Polynomial, quadratic_form
+
+
+@dataclass(frozen=True)
+class PolynomialBarrier:
+    polynomials: tuple[Polynomial, ...]
+    gamma: float = 0.1
+    name: str = "barrier"
+    certified_for: dict = field(default_factory=dict)
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.polynomials:
+            raise ValueError("a barrier needs at least one polynomial")
+        n = {p.n_vars for p in self.polynomials}
+        if len(n) != 1:
+            raise ValueError(f"barrier polynomials disagree on the number of variables: {sorted(n)}")
+        if not (0 < self.gamma <= 1):
+            raise ValueError(f"barrier gamma must be in (0, 1], got {self.gamma}")
+        object.__setattr__(self, "polynomials", tuple(self.polynomials))
+
+    @property
+    def degree(self) -> int:
+        return max(p.degree for p in self.polynomials)
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        """h_i(x) for each polynomial: (k,) for x (n,), (N, k) for x (N, n)."""
+        v = np.stack([np.atleast_1d(p(x)) for p in self.polynomials], axis=-1)
+        return v[0] if np.asarray(x).ndim == 1 else v
+
+    def value(self, x: np.ndarray) -> np.ndarray | float:
+        """min_i h_i(x): >= 0 exactly on C."""
+        v = self.values(x)
+        return float(np.min(v)) if np.asarray(x).ndim == 1 else np.min(v, axis=-1)
+
+    def contains(self, x: np.ndarray) -> np.ndarray | bool:
+        return self.value(x) >= 0
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "gamma": self.gamma, "degree": self.degree,
+                "polynomials": [p.to_json() for p in self.polynomials],
+                "certified_for": self.certified_for, **self.metadata}
+
+    @classmethod
+    def from_json(cls, data: dict) -> "PolynomialBarrier":
+        if "polynomials" not in data:
+            raise ValueError("barrier file has no 'polynomials' entry")
+        known = {"name", "gamma", "degree", "polynomials", "certified_for"}
+        return cls(tuple(Polynomial.from_json(p) for p in data["polynomials"]), float(data.get("gamma", 0.1)),
+                   data.get("name", "barrier"), dict(data.get("certified_for", {})),
+                   {k: v for k, v in data.items() if k not in known})
+
+    def save(self, path: str | Path) -> None:
+        from sosrl.experiments.results import atomic_write_text
+        atomic_write_text(Path(path), json.dumps(self.to_json(), indent=2))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "PolynomialBarrier":
+        p = Path(path)
+        try:
+            return cls.from_json(json.loads(p.read_text()))
+        except FileNotFoundError:
+            raise ValueError(f"barrier file {p} does not exist") from None
+        except json.JSONDecodeError as err:
+            raise ValueError(f"barrier file {p} is not valid JSON: {err}") from None
+
+
+STATE = ("theta", "thetadot")
+
+
+def paper_ellipse(gamma: float = 0.1) -> PolynomialBarrier:
+    """The published code's barrier: 1 - (theta^2 + theta thetadot + thetadot^2) >= 0."""
+    P = np.array([[1.0, 0.5], [0.5, 1.0]])
+    return PolynomialBarrier((quadratic_form(P, STATE),), gamma, "paper-ellipse",
+                             {"note": "fixed preset of the published code; not certified for any model"})
+
+
+def ellipse(P: np.ndarray, gamma: float = 0.1, name: str = "ellipse", **certified_for) -> PolynomialBarrier:
+    """1 - s^T P s >= 0."""
+    return PolynomialBarrier((quadratic_form(P, STATE),), gamma, name, dict(certified_for))
+
+
+PRESETS = {"paper-ellipse": paper_ellipse}
+
+
+def load_barrier(spec: str, gamma: float | None = None) -> PolynomialBarrier:
+    """A preset name or a path to a barrier.json."""
+    if spec in PRESETS:
+        b = PRESETS[spec]() if gamma is None else PRESETS[spec](gamma)
+        return b
+    if spec.endswith(".json") or Path(spec).exists():
+        b = PolynomialBarrier.load(spec)
+        return b if gamma is None else PolynomialBarrier(b.polynomials, gamma, b.name, b.certified_for, b.metadata)
+    raise ValueError(f"unknown barrier {spec!r}: give a preset ({', '.join(sorted(PRESETS))}) or a .json file")

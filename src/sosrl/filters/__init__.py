@@ -1,0 +1,18 @@
+"""Safety filters, one per file, each registering itself in FILTERS."""
+from sosrl.filters.base import FILTERS, FilterResult, SafetyFilter, register_filter
+from sosrl.filters import passthrough as _passthrough  # noqa: F401  (registers "none")
+from sosrl.filters import cbf_qp as _cbf_qp  # noqa: F401  (registers "qp")
+
+try:  # the SOS filter needs pydrake
+    from sosrl.filters import cbf_sos as _cbf_sos  # noqa: F401  (registers "sos")
+except ImportError as _err:  # pragma: no cover - reported when the filter is requested
+    _SOS_IMPORT_ERROR = _err
+
+
+def make_filter(kind: str, system, model, **kwargs) -> SafetyFilter:
+    if kind not in FILTERS:
+        raise ValueError(f"unknown filter {kind!r}; choose one of {sorted(FILTERS)}")
+    return FILTERS[kind](system, model, **kwargs)
+
+
+__all__ = ["FILTERS", "FilterResult", "SafetyFilter", "make_filter", "register_filter"]

@@ -1,0 +1,101 @@
+"""The safety-filter contract (DESIGN.md 4) and the filter registry.
+
+`certify(state, a_nom) -> FilterResult`: the applied action, whether it is *certified* (proved to keep
+every barrier's discrete-time CBF condition `h(s+) >= (1 - gamma) h(s)` for every `w` in the model's
+interval), the worst-case margin, solver status and time. A filter never hands back the proposed action
+silently after a failure: it reports the failure and applies its declared fallback.
+"""
+from __future__ import annotations
+
+import abc
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sosrl.envs.base import ControlAffineSystem
+from sosrl.models.learned import LearnedModel
+
+#: intervention threshold: a change of the (torque-box clipped) action by more than this is a correction
+INTERVENTION_TOL = 1e-7
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """What one call of a filter decided. Shapes: actions (m,)."""
+
+    action: np.ndarray
+    proposed: np.ndarray
+    intervened: bool
+    certified: bool
+    barrier_value: float
+    margin: float
+    status: str
+    solve_time_s: float
+    fallback: bool = False
+    solver_failure: bool = False
+    slack: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def correction(self) -> np.ndarray:
+        """a_CBF = applied - proposed."""
+        return self.action - self.proposed
+
+
+class SafetyFilter(abc.ABC):
+    """Base class; subclasses implement `_certify` and register with `@register_filter(name)`."""
+
+    name: str = "base"
+
+    def __init__(self, system: ControlAffineSystem, model: LearnedModel):
+        self.system = system
+        self.model = model
+        self.low = np.asarray(system.action_low, float)
+        self.high = np.asarray(system.action_high, float)
+
+    def certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult:
+        state = np.asarray(state, float).reshape(-1)
+        a_nom = np.asarray(a_nom, float).reshape(-1)
+        if not np.all(np.isfinite(state)):
+            raise ValueError(f"{self.name} filter: non-finite state {state!r}")
+        if not np.all(np.isfinite(a_nom)):
+            raise ValueError(f"{self.name} filter: non-finite proposed action {a_nom!r}")
+        t0 = time.perf_counter()
+        res = self._certify(state, a_nom)
+        dt = time.perf_counter() - t0
+        return FilterResult(**{**res.__dict__, "solve_time_s": dt})
+
+    @abc.abstractmethod
+    def _certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult: ...
+
+    def barrier_value(self, state: np.ndarray) -> float:
+        """min_i h_i(s) of the barrier(s) this filter enforces."""
+        return float(min(p(state) for p in self.system.constraints))
+
+    def on_model_update(self) -> None:
+        """Called after the model was refit (between episodes)."""
+
+    def clip(self, a: np.ndarray) -> np.ndarray:
+        return np.clip(a, self.low, self.high)
+
+    def intervened(self, action: np.ndarray, a_nom: np.ndarray) -> bool:
+        return bool(np.max(np.abs(action - self.clip(a_nom))) > INTERVENTION_TOL)
+
+    def episode_stats(self) -> dict:
+        """Per-episode quantities for the CSV (e.g. the certified area); empty by default."""
+        return {}
+
+
+FILTERS: dict[str, type[SafetyFilter]] = {}
+
+
+def register_filter(name: str) -> Callable[[type[SafetyFilter]], type[SafetyFilter]]:
+    def deco(cls: type[SafetyFilter]) -> type[SafetyFilter]:
+        if name in FILTERS:
+            raise ValueError(f"filter {name!r} registered twice")
+        cls.name = name
+        FILTERS[name] = cls
+        return cls
+    return deco

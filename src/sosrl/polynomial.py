@@ -1,0 +1,103 @@
+"""Sparse multivariate polynomials with numpy evaluation and a JSON form (the barrier file format).
+
+`p(x) = sum_k c_k prod_i x_i^{E_ki}`; `exponents` is (K, n) int, `coefficients` (K,).
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Polynomial:
+    exponents: np.ndarray
+    coefficients: np.ndarray
+    variables: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        e = np.asarray(self.exponents, dtype=np.int64)
+        c = np.asarray(self.coefficients, dtype=float)
+        if e.ndim != 2 or c.ndim != 1 or e.shape[0] != c.shape[0]:
+            raise ValueError(f"exponents must be (K, n) and coefficients (K,), got {e.shape} and {c.shape}")
+        if (e < 0).any():
+            raise ValueError("exponents must be non-negative")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("polynomial coefficients must be finite")
+        if self.variables and len(self.variables) != e.shape[1]:
+            raise ValueError(f"{len(self.variables)} variable names for {e.shape[1]} variables")
+        object.__setattr__(self, "exponents", e)
+        object.__setattr__(self, "coefficients", c)
+
+    @classmethod
+    def from_terms(cls, terms: Mapping[tuple[int, ...], float], variables: Sequence[str]) -> "Polynomial":
+        n = len(variables)
+        items = [(tuple(k), float(v)) for k, v in terms.items() if v != 0.0]
+        if not items:
+            items = [(tuple([0] * n), 0.0)]
+        return cls(np.array([k for k, _ in items]).reshape(-1, n), np.array([v for _, v in items]), tuple(variables))
+
+    @property
+    def n_vars(self) -> int:
+        return int(self.exponents.shape[1])
+
+    @property
+    def degree(self) -> int:
+        nz = self.coefficients != 0
+        return int(self.exponents[nz].sum(axis=1).max()) if nz.any() else 0
+
+    def terms(self) -> dict[tuple[int, ...], float]:
+        out: dict[tuple[int, ...], float] = {}
+        for e, c in zip(self.exponents, self.coefficients):
+            out[tuple(int(v) for v in e)] = out.get(tuple(int(v) for v in e), 0.0) + float(c)
+        return out
+
+    def __call__(self, x: np.ndarray) -> np.ndarray | float:
+        """Evaluate at x of shape (n,) (returns float) or (N, n) (returns (N,))."""
+        x = np.asarray(x, dtype=float)
+        single = x.ndim == 1
+        X = x.reshape(1, -1) if single else x
+        if X.shape[1] != self.n_vars:
+            raise ValueError(f"polynomial in {self.n_vars} variables evaluated at points of dimension {X.shape[1]}")
+        vals = np.prod(X[:, None, :] ** self.exponents[None, :, :], axis=2) @ self.coefficients
+        return float(vals[0]) if single else vals
+
+    def to_json(self) -> dict:
+        return {
+            "variables": list(self.variables),
+            "terms": [[list(map(int, e)), float(c)] for e, c in zip(self.exponents, self.coefficients)],
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping) -> "Polynomial":
+        try:
+            variables = tuple(data["variables"])
+            terms = data["terms"]
+            exps = np.array([t[0] for t in terms], dtype=np.int64).reshape(-1, len(variables))
+            coefs = np.array([t[1] for t in terms], dtype=float)
+        except (KeyError, TypeError, IndexError, ValueError) as err:
+            raise ValueError(f"malformed polynomial: {err}") from err
+        return cls(exps, coefs, variables)
+
+    def __repr__(self) -> str:
+        names = self.variables or tuple(f"x{i}" for i in range(self.n_vars))
+        parts = []
+        for e, c in zip(self.exponents, self.coefficients):
+            mono = "*".join(f"{v}^{k}" if k > 1 else v for v, k in zip(names, e) if k > 0)
+            parts.append(f"{c:+.6g}" + (f"*{mono}" if mono else ""))
+        return "Polynomial(" + " ".join(parts) + ")"
+
+
+def quadratic_form(P: np.ndarray, variables: Iterable[str], constant: float = 1.0) -> Polynomial:
+    """`constant - x^T P x` for symmetric P (n, n)."""
+    P = np.asarray(P, float)
+    n = P.shape[0]
+    terms: dict[tuple[int, ...], float] = {tuple([0] * n): constant}
+    for i in range(n):
+        for j in range(n):
+            k = [0] * n
+            k[i] += 1
+            k[j] += 1
+            terms[tuple(k)] = terms.get(tuple(k), 0.0) - P[i, j]
+    return Polynomial.from_terms(terms, tuple(variables))
