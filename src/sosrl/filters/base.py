@@ -83,6 +83,13 @@ class SafetyFilter(abc.ABC):
     def intervened(self, action: np.ndarray, a_nom: np.ndarray) -> bool:
         return bool(np.max(np.abs(action - self.clip(a_nom))) > INTERVENTION_TOL)
 
+    def state_dict(self) -> dict:
+        """What a checkpoint must keep of this filter (beyond its constructor arguments)."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what `state_dict` returned."""
+
     def episode_stats(self) -> dict:
         """Per-episode quantities for the CSV (e.g. the certified area); empty by default."""
         return {}

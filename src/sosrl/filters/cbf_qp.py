@@ -88,6 +88,7 @@ class CbfQpFilter(SafetyFilter):
                                 status="nonfinite_data", solve_time_s=0.0, fallback=True, solver_failure=True)
         a, slack = solve_scalar_slack_qp(alpha, beta, float(a_nom[0]), float(self.low[0]), float(self.high[0]),
                                          self.penalty)
+        slack = slack if slack > SLACK_TOL else 0.0
         action = np.array([a])
         margin = float(np.min(beta - alpha * a))
         certified = slack <= SLACK_TOL

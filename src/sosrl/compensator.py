@@ -1,0 +1,63 @@
+"""The compensator `abar_phi(s)`: an MLP that learns the accumulated CBF corrections (Cheng et al. 2019).
+
+Targets at the states where they were applied: `abar_phi_old(s_t) + a_CBF(s_t)`, i.e. the total
+correction that the filter made on top of the RL action at that step. Fit between episodes with
+scikit-learn's `MLPRegressor` on a bounded, most-recent set; prediction is an exact numpy forward pass.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.neural_network import MLPRegressor
+
+
+class Compensator:
+    def __init__(self, state_dim: int, action_dim: int = 1, hidden_layers=(30, 20), max_points: int = 4000,
+                 max_iter: int = 200, learning_rate_init: float = 1e-3, max_output: float = 15.0, seed: int = 0,
+                 state_scale=None):
+        self.state_dim, self.action_dim = state_dim, action_dim
+        self.hidden_layers = tuple(hidden_layers)
+        self.max_points = int(max_points)
+        self.max_iter = int(max_iter)
+        self.lr = float(learning_rate_init)
+        self.max_output = float(max_output)
+        self.seed = int(seed)
+        self.scale = np.ones(state_dim) if state_scale is None else np.asarray(state_scale, float)
+        self.S = np.zeros((0, state_dim))
+        self.Y = np.zeros((0, action_dim))
+        self._weights: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self.n_fits = 0
+
+    @property
+    def is_fitted(self) -> bool:
+        return self._weights is not None
+
+    def add(self, states, targets) -> None:
+        self.S = np.vstack([self.S, np.atleast_2d(states)])[-self.max_points:]
+        self.Y = np.vstack([self.Y, np.asarray(targets, float).reshape(-1, self.action_dim)])[-self.max_points:]
+
+    def fit(self) -> bool:
+        """Refit on the stored (state, target) pairs; no-op (False) when every target is zero."""
+        if len(self.S) < 10 or not np.any(np.abs(self.Y) > 1e-9):
+            return False
+        net = MLPRegressor(hidden_layer_sizes=self.hidden_layers, activation="tanh", learning_rate_init=self.lr, max_iter=self.max_iter,
+                           random_state=self.seed + self.n_fits, early_stopping=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            net.fit(self.S / self.scale, self.Y if self.action_dim > 1 else self.Y[:, 0])
+        self._weights = [(W.copy(), b.copy()) for W, b in zip(net.coefs_, net.intercepts_)]
+        self.n_fits += 1
+        return True
+
+    def predict(self, state: np.ndarray) -> np.ndarray:
+        """abar_phi(s) (m,), clipped to +-max_output; zero before the first fit."""
+        if self._weights is None:
+            return np.zeros(self.action_dim)
+        x = np.asarray(state, float).reshape(1, -1) / self.scale
+        for W, b in self._weights[:-1]:
+            x = np.tanh(x @ W + b)
+        W, b = self._weights[-1]
+        y = (x @ W + b).reshape(-1)
+        return np.clip(y, -self.max_output, self.max_output)

@@ -1,0 +1,338 @@
+"""Run configuration: strict dataclasses, algorithm presets, YAML files and `key=value` overrides.
+
+Keys equal the constructor arguments they feed. An unknown key, a wrong type or an out-of-range value
+is a `ValueError` that names the key and what is allowed, raised before any work starts.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import inspect
+import json
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from sosrl.envs.pendulum import PendulumParams
+
+ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
+AGENTS = ("ddpg", "td3", "sac")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Stable-Baselines3 agent; defaults are the paper's DDPG (DESIGN.md 6)."""
+
+    kind: str = "ddpg"
+    actor_layers: tuple[int, ...] = (400, 300)
+    critic_layers: tuple[int, ...] = (400, 300)
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    tau: float = 0.001
+    gamma: float = 0.99
+    batch_size: int = 64
+    buffer_size: int = 1_000_000
+    learning_starts: int = 200
+    noise_sigma: float = 0.3   # OU noise, in the agent's normalised action units ([-1, 1] = the torque box)
+    noise_theta: float = 0.15
+    noise_dt: float = 0.01
+    replay_action: str = "agent"  # what the replay buffer stores: "agent" (its own action) or "applied"
+    torch_threads: int = 1
+
+    def validate(self) -> None:
+        _choice("agent.kind", self.kind, AGENTS)
+        _choice("agent.replay_action", self.replay_action, ("agent", "applied"))
+        for k in ("actor_lr", "critic_lr", "tau", "noise_dt"):
+            _positive(f"agent.{k}", getattr(self, k))
+        _nonneg("agent.noise_sigma", self.noise_sigma)
+        _nonneg("agent.noise_theta", self.noise_theta)
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"agent.gamma must be in (0, 1], got {self.gamma}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"agent.tau must be in (0, 1], got {self.tau}")
+        for k in ("batch_size", "buffer_size", "torch_threads"):
+            _positive(f"agent.{k}", getattr(self, k))
+        _nonneg("agent.learning_starts", self.learning_starts)
+        for k in ("actor_layers", "critic_layers"):
+            if not getattr(self, k) or any(n < 1 for n in getattr(self, k)):
+                raise ValueError(f"agent.{k} must be a non-empty list of positive layer sizes")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The learned model of the unknown term (DESIGN.md 3)."""
+
+    learn: bool = True
+    k_delta: float = 2.0
+    prior_bound: float = 1.0
+    mean_degree: int = 3
+    action_mean_degree: int = 0
+    max_points: int = 300
+    min_points: int = 20
+    min_halfwidth: float = 0.01
+    action_grid: int = 5
+
+    def validate(self) -> None:
+        _positive("model.k_delta", self.k_delta)
+        _nonneg("model.prior_bound", self.prior_bound)
+        _nonneg("model.mean_degree", self.mean_degree)
+        _nonneg("model.action_mean_degree", self.action_mean_degree)
+        _positive("model.max_points", self.max_points)
+        _positive("model.min_points", self.min_points)
+        _nonneg("model.min_halfwidth", self.min_halfwidth)
+        if self.action_grid < 2:
+            raise ValueError(f"model.action_grid must be >= 2, got {self.action_grid}")
+
+
+@dataclass(frozen=True)
+class CompensatorConfig:
+    """The MLP `abar_phi(s)` that learns the accumulated CBF corrections (Cheng et al.'s boosting term)."""
+
+    enabled: bool = True
+    hidden_layers: tuple[int, ...] = (30, 20)
+    max_points: int = 4000
+    max_iter: int = 200
+    learning_rate_init: float = 1e-3
+    max_output: float = 15.0
+
+    def validate(self) -> None:
+        if not self.hidden_layers or any(n < 1 for n in self.hidden_layers):
+            raise ValueError("compensator.hidden_layers must be a non-empty list of positive sizes")
+        _positive("compensator.max_points", self.max_points)
+        _positive("compensator.max_iter", self.max_iter)
+        _positive("compensator.learning_rate_init", self.learning_rate_init)
+        _nonneg("compensator.max_output", self.max_output)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    algo: str = "ddpg-qp"
+    seed: int = 0
+    episodes: int = 150
+    env_id: str = "sosrl/SafePendulum-v0"
+    env: PendulumParams = field(default_factory=PendulumParams)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    compensator: CompensatorConfig = field(default_factory=CompensatorConfig)
+    filter: dict = field(default_factory=dict)   # kind + the filter constructor's keyword arguments
+    barrier: dict = field(default_factory=dict)  # re-synthesis options for the SOS filter
+    save_steps: bool = True
+    checkpoint_every: int = 1
+
+    def validate(self) -> None:
+        _choice("algo", self.algo, ALGOS)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
+            raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
+        _positive("checkpoint_every", self.checkpoint_every)
+        from sosrl.envs import SYSTEMS
+        _choice("env_id", self.env_id, tuple(SYSTEMS))
+        self.agent.validate()
+        self.model.validate()
+        self.compensator.validate()
+        _validate_filter(self.filter)
+        _validate_barrier(self.barrier)
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+    @property
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+#: per-algorithm defaults: the filter, and whether the compensator is used
+PRESETS = {
+    "ddpg": {"filter": {"kind": "none"}, "compensator.enabled": False},
+    "ddpg-qp": {"filter": {"kind": "qp"}, "model.k_delta": 1.5},   # Cheng et al.: k_d = 1.5
+    "ddpg-sosp": {"filter": {"kind": "sos"}},
+}
+
+
+def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict | None = None,
+                base: dict | None = None) -> RunConfig:
+    """Resolve a run's configuration: defaults < algorithm preset < `base` (a file) < `overrides`."""
+    _choice("algo", algo, ALGOS)
+    data = {"algo": algo, "seed": seed, "episodes": episodes}
+    tree = _plain(dataclasses.asdict(RunConfig()))
+    tree.update(data)
+    for k, v in PRESETS[algo].items():
+        _set_dotted(tree, k, v)
+    for src in (base or {}), (overrides or {}):
+        flat = _flatten(src) if src is base else src
+        for k, v in flat.items():
+            _set_dotted(tree, k, v)
+    cfg = from_dict(tree)
+    cfg.validate()
+    return cfg
+
+
+def from_dict(tree: dict) -> RunConfig:
+    return _build(RunConfig, tree, "")
+
+
+def load_config_file(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"config file {p} does not exist")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ValueError(f"config file {p} is not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {p} must hold a mapping of keys")
+    return data
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """`key=value` strings -> {key: value}; values are YAML scalars or lists (never evaluated as code)."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        k = k.strip()
+        if not k:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        try:
+            out[k] = yaml.safe_load(v)
+        except yaml.YAMLError:
+            out[k] = v
+    return out
+
+
+# -- internals ------------------------------------------------------------------------------------
+def _choice(key, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{key} must be one of {', '.join(map(str, allowed))}; got {value!r}")
+
+
+def _positive(key, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v != v:
+        raise ValueError(f"{key} must be > 0, got {v!r}")
+
+
+def _nonneg(key, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+        raise ValueError(f"{key} must be >= 0, got {v!r}")
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and key not in ("filter", "barrier") and not prefix.startswith(("filter.", "barrier.")):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _set_dotted(tree: dict, key: str, value) -> None:
+    parts = key.split(".")
+    node = tree
+    for i, p in enumerate(parts[:-1]):
+        if p not in node or not isinstance(node[p], dict):
+            raise ValueError(f"unknown config key {key!r} (no section {'.'.join(parts[:i + 1])!r})")
+        node = node[p]
+    last = parts[-1]
+    free = parts[0] in ("filter", "barrier") and len(parts) >= 2
+    if last not in node and not free:
+        section = ".".join(parts[:-1]) or "top level"
+        raise ValueError(f"unknown config key {key!r}; known keys in {section}: {', '.join(sorted(node))}")
+    if isinstance(node.get(last), dict) and isinstance(value, dict):
+        node[last] = {**node[last], **value} if free else value
+    else:
+        node[last] = value
+
+
+def _build(cls, data: dict, prefix: str):
+    if not isinstance(data, dict):
+        raise ValueError(f"config section {prefix.rstrip('.') or 'top level'} must be a mapping")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"unknown config key {prefix}{sorted(unknown)[0]!r}; known: {', '.join(sorted(names))}")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        kwargs[f.name] = _coerce(hints[f.name], data[f.name], prefix + f.name)
+    try:
+        return cls(**kwargs)
+    except ValueError:
+        raise
+    except TypeError as err:
+        raise ValueError(f"bad config section {prefix.rstrip('.')}: {err}") from None
+
+
+def _coerce(tp, v, key):
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, v, key + ".")
+    origin = typing.get_origin(tp)
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ValueError(f"{key} must be true or false, got {v!r}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            if isinstance(v, float) and v.is_integer():
+                return int(v)
+            raise ValueError(f"{key} must be an integer, got {v!r}")
+        return v
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"{key} must be a number, got {v!r}")
+        return float(v)
+    if tp is str:
+        if not isinstance(v, str):
+            raise ValueError(f"{key} must be a string, got {v!r}")
+        return v
+    if origin is tuple:
+        if not isinstance(v, (list, tuple)):
+            raise ValueError(f"{key} must be a list, got {v!r}")
+        return tuple(_coerce(int, x, key) for x in v)
+    if tp is dict or origin is dict:
+        if not isinstance(v, dict):
+            raise ValueError(f"{key} must be a mapping, got {v!r}")
+        return dict(v)
+    return v
+
+
+def _validate_filter(opts: dict) -> None:
+    from sosrl.filters import FILTERS
+
+    kind = opts.get("kind")
+    if kind not in FILTERS:
+        raise ValueError(f"filter.kind must be one of {', '.join(sorted(FILTERS))}; got {kind!r}")
+    params = inspect.signature(FILTERS[kind].__init__).parameters
+    allowed = [p for p in params if p not in ("self", "system", "model")]
+    for k in opts:
+        if k != "kind" and k not in allowed:
+            raise ValueError(f"unknown config key 'filter.{k}' for filter {kind!r}; known: {', '.join(allowed)}")
+
+
+def _validate_barrier(opts: dict) -> None:
+    allowed = BARRIER_KEYS
+    for k in opts:
+        if k not in allowed:
+            raise ValueError(f"unknown config key 'barrier.{k}'; known: {', '.join(sorted(allowed))}")
+
+
+#: options of the barrier re-synthesis between episodes (SOS filter); filled by the synthesis manager
+BARRIER_KEYS: set[str] = {"resynthesize", "degree", "budget_s", "initial_budget_s", "cache_dir"}
