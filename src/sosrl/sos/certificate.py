@@ -1,0 +1,65 @@
+"""A-posteriori checks of SOS certificates: polynomial identity residual on the box, Gram matrices PSD.
+
+A certificate `sum_j y_j r_j(z) + sum_i m_i(z)^T Q_i m_i(z) g_i(z) = p(z)` returned by a solver holds
+only approximately. With the identity residual `rho = lhs - p` (its coefficients), on the box
+`|z_k| <= zmax_k` and on the set where every `g_i >= 0`:
+
+    p(z) >= sum_j y_j r_j(z) - error_bound,
+    error_bound = sum_k |rho_k| prod zmax^alpha_k + sum_i max(0, -lambda_min(Q_i)) |m_i|_max^2 |g_i|_max,
+
+a rigorous statement about the computed numbers (up to floating point). The check *passes* when the
+residual and the Gram eigenvalues are within the named tolerances below; callers subtract
+`error_bound` from the certified value so a passed check never overstates it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: largest allowed bound of the identity residual |lhs(z) - p(z)| on the box (data normalised to O(1))
+IDENTITY_TOL = 1e-6
+#: most negative allowed eigenvalue of a Gram matrix
+GRAM_PSD_TOL = 1e-7
+
+
+@dataclass(frozen=True)
+class CertificateCheck:
+    """Result of the a-posteriori check of one solved certificate (all identities of a program)."""
+
+    passed: bool
+    identity_residual: float  # bound of max |lhs - p| on the box
+    min_gram_eigenvalue: float  # over every Gram matrix (inf when there is none)
+    error_bound: float  # what the certified value must be reduced by (see module docstring)
+    reason: str = ""
+
+
+def monomial_bounds(exponents: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """max over the box of |z^alpha| for each row alpha of exponents (K, n); box (n, 2)."""
+    zmax = np.max(np.abs(np.asarray(box, float)), axis=1)
+    return np.prod(zmax[None, :] ** np.asarray(exponents), axis=1)
+
+
+def check_certificate(residual_coefs: np.ndarray, residual_bounds: np.ndarray, grams: list[np.ndarray],
+                      basis_bounds: list[float], multiplier_bounds: list[float],
+                      identity_tol: float = IDENTITY_TOL, gram_tol: float = GRAM_PSD_TOL) -> CertificateCheck:
+    """Check one certificate from its residual coefficients and solved Gram matrices.
+
+    residual_coefs (K,), residual_bounds (K,) = max |z^alpha| on the box; grams: Q_i; basis_bounds:
+    max ||m_i(z)||^2 on the box; multiplier_bounds: max |g_i(z)| on the box.
+    """
+    res = float(np.sum(np.abs(residual_coefs) * residual_bounds))
+    min_eig = np.inf
+    err = res
+    for Q, mb, gb in zip(grams, basis_bounds, multiplier_bounds):
+        lam = float(Q[0, 0]) if Q.shape == (1, 1) else float(np.linalg.eigvalsh(Q)[0])
+        min_eig = min(min_eig, lam)
+        err += max(0.0, -lam) * mb * gb
+    if not np.isfinite(res) or not np.isfinite(min_eig if grams else 0.0):
+        return CertificateCheck(False, res, min_eig, np.inf, "non-finite certificate")
+    reasons = []
+    if res > identity_tol:
+        reasons.append(f"identity residual {res:.3g} > {identity_tol:g}")
+    if min_eig < -gram_tol:
+        reasons.append(f"Gram eigenvalue {min_eig:.3g} < -{gram_tol:g}")
+    return CertificateCheck(not reasons, res, min_eig, err, "; ".join(reasons))

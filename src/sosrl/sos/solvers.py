@@ -1,0 +1,135 @@
+"""Solver choice, time limits and fault-tolerant solves of Drake `MathematicalProgram`s (DESIGN.md 4.2, 8).
+
+Clarabel is the default; CSDP and SCS are cross-checks; MOSEK only when Drake reports it available and
+enabled (licensed). `solve` never raises for a solver fault: a raising solver, a solve over its time
+limit, a non-success status or a non-finite solution come back as a `SolveOutcome` with `ok=False` and
+the fault named, so the caller can apply its declared fallback. A seeded `FaultInjector` produces each
+of these faults on purpose (and a failed a-posteriori check, kind `"check"`) for the fallback tests.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.solvers import (ClarabelSolver, CommonSolverOption, CsdpSolver, MathematicalProgram,
+                             MathematicalProgramResult, MosekSolver, ScsSolver, SolverOptions)
+
+log = logging.getLogger(__name__)
+
+SOLVERS = {"clarabel": ClarabelSolver, "csdp": CsdpSolver, "scs": ScsSolver, "mosek": MosekSolver}
+#: every kind of fault the injector can produce (and `solve` / the certificate check can detect)
+FAULT_KINDS = ("raise", "timeout", "nan", "status", "check")
+#: SCS's primal/dual accuracy target, tight enough for the certificate checks
+SCS_EPS = 1e-9
+
+
+def make_solver(name: str):
+    """A Drake solver instance by name; ValueError if unknown, not built in, or not licensed."""
+    key = str(name).lower()
+    if key not in SOLVERS:
+        raise ValueError(f"unknown SOS solver {name!r}; choose one of {sorted(SOLVERS)}")
+    solver = SOLVERS[key]()
+    if not solver.available():
+        raise ValueError(f"SOS solver {name!r} is not available in this Drake build")
+    if not solver.enabled():
+        raise ValueError(f"SOS solver {name!r} is not enabled (for MOSEK: set MOSEKLM_LICENSE_FILE)")
+    return solver
+
+
+def solver_options(name: str, time_limit_s: float | None = None, max_threads: int = 1) -> SolverOptions:
+    """Drake `SolverOptions` with the solver's own time-limit option where it has one.
+
+    CSDP has no time limit; for every solver `solve` also compares the measured wall time to the limit.
+    """
+    opts = SolverOptions()
+    opts.SetOption(CommonSolverOption.kMaxThreads, int(max_threads))
+    key = str(name).lower()
+    if key == "scs":  # first-order: its default accuracy (1e-4) fails the a-posteriori Gram check
+        opts.SetOption(ScsSolver.id(), "eps_abs", SCS_EPS)
+        opts.SetOption(ScsSolver.id(), "eps_rel", SCS_EPS)
+        opts.SetOption(ScsSolver.id(), "max_iters", 100_000)
+    if time_limit_s is not None:
+        if key == "clarabel":
+            opts.SetOption(ClarabelSolver.id(), "time_limit", float(time_limit_s))
+        elif key == "scs":
+            opts.SetOption(ScsSolver.id(), "time_limit_secs", float(time_limit_s))
+        elif key == "mosek":
+            opts.SetOption(MosekSolver.id(), "MSK_DPAR_OPTIMIZER_MAX_TIME", float(time_limit_s))
+    return opts
+
+
+class FaultInjector:
+    """Seeded fault injection: each solve draws a fault with probability `rate` from `kinds`.
+
+    Kinds: "raise" (the solver raises), "timeout" (the solve exceeds its time limit), "nan" (non-finite
+    solution), "status" (non-success status), "check" (the certificate fails its a-posteriori check).
+    """
+
+    def __init__(self, rate: float = 0.0, kinds=FAULT_KINDS, seed: int = 0):
+        if not (np.isfinite(rate) and 0.0 <= rate <= 1.0):
+            raise ValueError(f"filter.fault_rate must be in [0, 1], got {rate!r}")
+        kinds = tuple(kinds)
+        bad = [k for k in kinds if k not in FAULT_KINDS]
+        if bad or not kinds:
+            raise ValueError(f"filter.fault_kinds must be a non-empty subset of {FAULT_KINDS}, got {kinds!r}")
+        self.rate, self.kinds = float(rate), kinds
+        self._rng = np.random.default_rng(seed)
+        self.n_injected = 0
+
+    def draw(self) -> str | None:
+        if self.rate <= 0.0 or self._rng.random() >= self.rate:
+            return None
+        self.n_injected += 1
+        return self.kinds[int(self._rng.integers(len(self.kinds)))]
+
+
+@dataclass(frozen=True)
+class SolveOutcome:
+    """One solve: `ok` only for a success status with a finite solution inside the time limit."""
+
+    ok: bool
+    status: str
+    solver: str
+    solve_time_s: float
+    x: np.ndarray | None  # the decision variables' values (prog order), None on a fault
+    fault: str | None = None  # "raise" | "timeout" | "nan" | "status" | None
+    injected: str | None = None  # the injected fault kind, if any (including "check", detected later)
+    result: MathematicalProgramResult | None = None  # Drake's result when the solve succeeded
+
+
+def _status_string(result: MathematicalProgramResult) -> str:
+    det = result.get_solver_details()
+    for attr in ("status", "scs_status", "return_code"):
+        if hasattr(det, attr):
+            return f"{result.get_solution_result().name}:{getattr(det, attr)}"
+    return result.get_solution_result().name
+
+
+def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOptions | None = None,
+          time_limit_s: float | None = None, injector: FaultInjector | None = None) -> SolveOutcome:
+    """Solve `prog`; every solver fault is returned as `ok=False` with its kind, never raised."""
+    inject = injector.draw() if injector is not None else None
+    t0 = time.perf_counter()
+    try:
+        if inject == "raise":
+            raise RuntimeError("injected solver exception")
+        result = solver.Solve(prog, None, options)
+    except Exception as err:  # noqa: BLE001 - any solver exception is a declared fault
+        log.debug("SOS solver %s raised: %s", solver_name, err)
+        return SolveOutcome(False, f"exception:{type(err).__name__}", solver_name, time.perf_counter() - t0, None,
+                            "raise", inject)
+    dt = time.perf_counter() - t0
+    status = _status_string(result)
+    if inject == "timeout" or (time_limit_s is not None and dt > time_limit_s):
+        return SolveOutcome(False, "time_limit", solver_name, dt, None, "timeout", inject)
+    if inject == "status" or not result.is_success():
+        return SolveOutcome(False, status if inject != "status" else "injected_status", solver_name, dt, None,
+                            "status", inject)
+    x = np.asarray(result.GetSolution(prog.decision_variables()), float)
+    if inject == "nan":
+        x = np.full_like(x, np.nan)
+    if not np.all(np.isfinite(x)):
+        return SolveOutcome(False, "nonfinite_solution", solver_name, dt, None, "nan", inject)
+    return SolveOutcome(True, status, solver_name, dt, x, None, inject, result)

@@ -1,0 +1,273 @@
+"""SOS programs built once as templates whose data are updated per solve (DESIGN.md 4.2).
+
+A template is a family of polynomial identities in indeterminates `z` on a fixed box, each of the form
+
+    sum_j y_j r_j(z) + sum_i m_i(z)^T Q_i m_i(z) g_i(z) = p(z),    Q_i PSD,  y free scalars,
+
+with a linear objective in `y`. Coefficient matching turns each identity into linear equalities
+`A x = b` over `x = (y, Q_1, Q_2, ...)`; the target `p` enters `b`, a multiplier `g_i` given per solve
+(e.g. `-q(a, w)`) enters `A`. The Drake `MathematicalProgram` (PSD constraints, one
+`LinearEqualityConstraint` binding, cost) is built once; `solve` only recomputes `A`, `b` in numpy,
+calls `UpdateCoefficients` on the binding and solves. Every solution is checked a posteriori
+(`sosrl.sos.certificate`), and a failed check is a solver fault like any other.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.solvers import MathematicalProgram
+
+from sosrl.sos.certificate import CertificateCheck, check_certificate, monomial_bounds
+from sosrl.sos.solvers import FaultInjector, SolveOutcome, make_solver, solve, solver_options
+
+
+def monomials_upto(n_vars: int, degree: int) -> list[tuple[int, ...]]:
+    """Exponent tuples of total degree <= degree in graded order."""
+    return [e for d in range(degree + 1) for e in itertools.product(range(d + 1), repeat=n_vars) if sum(e) == d]
+
+
+@dataclass
+class _SosTerm:
+    name: str
+    basis: list[tuple[int, ...]]
+    multiplier: dict | None  # fixed multiplier {exponent: coef}; None when given per solve
+    support: list[tuple[int, ...]]  # support of the multiplier (fixed or per solve)
+
+
+@dataclass
+class _Identity:
+    name: str
+    target_support: list[tuple[int, ...]]
+    free_terms: list[tuple[str, dict]]
+    sos_terms: list[_SosTerm]
+
+
+@dataclass(frozen=True)
+class TemplateSolution:
+    """One template solve: solver outcome, the free scalars, the Gram matrices and the certificate check."""
+
+    outcome: SolveOutcome
+    values: dict  # free scalar name -> value (empty on a fault)
+    grams: dict  # (identity, term) -> Q
+    check: CertificateCheck | None
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome.ok and self.check is not None and self.check.passed
+
+    @property
+    def status(self) -> str:
+        if not self.outcome.ok:
+            return self.outcome.status
+        if self.check is None or not self.check.passed:
+            return "check_failed" + (f": {self.check.reason}" if self.check is not None else "")
+        return self.outcome.status
+
+    @property
+    def fault(self) -> str | None:
+        if not self.outcome.ok:
+            return self.outcome.fault
+        return None if self.ok else "check"
+
+
+class SosTemplate:
+    """Build once with `add_free` / `add_identity` / `maximize`, `build`, then `solve` with new data.
+
+    `box` (n, 2): the bounded box of the indeterminates on which the identity residual is checked.
+    """
+
+    def __init__(self, box):
+        self.box = np.asarray(box, float).reshape(-1, 2)
+        self.n_vars = len(self.box)
+        self._free: dict[str, tuple[float, float]] = {}
+        self._identities: dict[str, _Identity] = {}
+        self._objective: dict[str, float] = {}
+        self._built = False
+
+    # -- declaration -----------------------------------------------------------------------------
+    def add_free(self, name: str, lower: float = -np.inf, upper: float = np.inf) -> None:
+        self._free[name] = (float(lower), float(upper))
+
+    def add_identity(self, name: str, target_support) -> "_IdentityBuilder":
+        ident = _Identity(name, [tuple(e) for e in target_support], [], [])
+        self._identities[name] = ident
+        return _IdentityBuilder(self, ident)
+
+    def maximize(self, weights: dict[str, float]) -> None:
+        self._objective = dict(weights)
+
+    # -- build -----------------------------------------------------------------------------------
+    def build(self, solver: str = "clarabel", time_limit_s: float | None = None, max_threads: int = 1) -> None:
+        """Create the Drake program once (PSD constraints, one linear-equality binding, the cost)."""
+        self.solver_name = solver
+        self.solver = make_solver(solver)
+        self.options = solver_options(solver, time_limit_s, max_threads)
+        self.time_limit_s = time_limit_s
+        prog = MathematicalProgram()
+        free_names = list(self._free)
+        y = prog.NewContinuousVariables(len(free_names), "y") if free_names else np.zeros(0, object)
+        for k, name in enumerate(free_names):
+            lo, hi = self._free[name]
+            if np.isfinite(lo) or np.isfinite(hi):
+                prog.AddBoundingBoxConstraint(lo, hi, y[k])
+        self._free_index = {name: k for k, name in enumerate(free_names)}
+        # columns: y, then the upper triangle of every Gram matrix
+        cols = len(free_names)
+        self._gram_cols: dict[tuple[str, str], np.ndarray] = {}
+        all_vars = list(y)
+        for ident in self._identities.values():
+            for term in ident.sos_terms:
+                n = len(term.basis)
+                if n == 1:
+                    Q = prog.NewContinuousVariables(1, 1, f"{ident.name}_{term.name}")
+                    prog.AddBoundingBoxConstraint(0.0, np.inf, Q[0, 0])
+                else:
+                    Q = prog.NewSymmetricContinuousVariables(n, f"{ident.name}_{term.name}")
+                    prog.AddPositiveSemidefiniteConstraint(Q)
+                iu = np.triu_indices(n)
+                idx = np.full((n, n), -1)
+                for a, b in zip(*iu):
+                    idx[a, b] = idx[b, a] = cols
+                    all_vars.append(Q[a, b])
+                    cols += 1
+                self._gram_cols[(ident.name, term.name)] = idx
+        self.n_cols = cols
+        # rows: per identity, the union of every monomial that can appear
+        self._row_of: dict[str, dict[tuple[int, ...], int]] = {}
+        rows = 0
+        for ident in self._identities.values():
+            mons = set(ident.target_support)
+            for _, poly in ident.free_terms:
+                mons.update(poly)
+            for term in ident.sos_terms:
+                for a, b in itertools.combinations_with_replacement(term.basis, 2):
+                    for g in term.support:
+                        mons.add(tuple(np.add(np.add(a, b), g)))
+            order = sorted(mons, key=lambda e: (sum(e), e))
+            self._row_of[ident.name] = {m: rows + k for k, m in enumerate(order)}
+            rows += len(order)
+        self.n_rows = rows
+        self.row_exponents = np.zeros((rows, self.n_vars), int)
+        for ident in self._identities.values():
+            for m, r in self._row_of[ident.name].items():
+                self.row_exponents[r] = m
+        self._row_bounds = monomial_bounds(self.row_exponents, self.box)
+        # fixed part of A, and the scatter pattern of every per-solve multiplier
+        A0 = np.zeros((rows, cols))
+        self._param: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._target_rows: dict[str, np.ndarray] = {}
+        self._basis_bounds, self._mult_bound_fixed = {}, {}
+        for ident in self._identities.values():
+            row_of = self._row_of[ident.name]
+            self._target_rows[ident.name] = np.array([row_of[m] for m in ident.target_support], int)
+            for fname, poly in ident.free_terms:
+                for m, v in poly.items():
+                    A0[row_of[m], self._free_index[fname]] += v
+            for term in ident.sos_terms:
+                key = (ident.name, term.name)
+                idx = self._gram_cols[key]
+                flat, w, gi = [], [], []
+                n = len(term.basis)
+                for a in range(n):
+                    for b in range(a, n):
+                        weight = 1.0 if a == b else 2.0
+                        for k, g in enumerate(term.support):
+                            m = tuple(np.add(np.add(term.basis[a], term.basis[b]), g))
+                            flat.append(row_of[m] * cols + idx[a, b])
+                            w.append(weight)
+                            gi.append(k)
+                flat, w, gi = np.array(flat, int), np.array(w), np.array(gi, int)
+                self._basis_bounds[key] = float(np.sum(monomial_bounds(np.array(term.basis), self.box) ** 2))
+                if term.multiplier is None:
+                    self._param[key] = (flat, w, gi)
+                else:
+                    g = np.array([term.multiplier.get(m, 0.0) for m in term.support])
+                    A0.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=rows * cols)
+                    self._mult_bound_fixed[key] = float(np.sum(np.abs(g) * monomial_bounds(
+                        np.array(term.support), self.box)))
+        self._A0 = A0
+        self._support_bounds = {key: monomial_bounds(np.array(t.support), self.box)
+                                for ident in self._identities.values() for t in ident.sos_terms
+                                for key in [(ident.name, t.name)]}
+        prog_vars = np.array(all_vars, dtype=object)
+        self._eq = prog.AddLinearEqualityConstraint(A0, np.zeros(rows), prog_vars)
+        # map the binding's variable order to the program's decision-variable order
+        self._x_index = np.array([prog.FindDecisionVariableIndex(v) for v in prog_vars], int)
+        c = np.zeros(len(free_names))
+        for name, wgt in self._objective.items():
+            c[self._free_index[name]] = -wgt
+        if len(free_names):
+            prog.AddLinearCost(c, 0.0, y)
+        self.prog = prog
+        self._built = True
+
+    # -- solve -----------------------------------------------------------------------------------
+    def data(self, targets: dict[str, np.ndarray], multipliers: dict[tuple[str, str], np.ndarray] | None = None):
+        """(A, b) for the given target coefficients and per-solve multipliers (on their supports)."""
+        multipliers = multipliers or {}
+        A = self._A0.copy()
+        size = A.size
+        for key, (flat, w, gi) in self._param.items():
+            g = np.asarray(multipliers[key], float)
+            A.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=size)
+        b = np.zeros(self.n_rows)
+        for name, rows in self._target_rows.items():
+            b[rows] = np.asarray(targets[name], float)
+        return A, b
+
+    def solve(self, targets: dict[str, np.ndarray], multipliers: dict[tuple[str, str], np.ndarray] | None = None,
+              injector: FaultInjector | None = None) -> TemplateSolution:
+        """Update the data, solve, read the solution and check the certificate a posteriori."""
+        if not self._built:
+            raise RuntimeError("SosTemplate.build() must be called before solve()")
+        A, b = self.data(targets, multipliers)
+        self._eq.evaluator().UpdateCoefficients(A, b)
+        out = solve(self.prog, self.solver, self.solver_name, self.options, self.time_limit_s, injector)
+        if not out.ok:
+            return TemplateSolution(out, {}, {}, None)
+        x = out.x[self._x_index]
+        if out.injected == "check":
+            x = x.copy()
+            x[len(self._free_index):] += 1.0  # corrupt the Gram part: the identity no longer holds
+        values = {name: float(x[k]) for name, k in self._free_index.items()}
+        grams, mult_bounds, basis_bounds = {}, [], []
+        for key, idx in self._gram_cols.items():
+            grams[key] = x[idx]
+            basis_bounds.append(self._basis_bounds[key])
+            if key in self._param:
+                g = np.asarray((multipliers or {})[key], float)
+                mult_bounds.append(float(np.sum(np.abs(g) * self._support_bounds[key])))
+            else:
+                mult_bounds.append(self._mult_bound_fixed[key])
+        check = check_certificate(A @ x - b, self._row_bounds, list(grams.values()), basis_bounds, mult_bounds)
+        return TemplateSolution(out, values, grams, check)
+
+
+class _IdentityBuilder:
+    """Adds the terms of one identity (returned by `SosTemplate.add_identity`)."""
+
+    def __init__(self, template: SosTemplate, ident: _Identity):
+        self._t, self._ident = template, ident
+
+    def add_free_term(self, free: str, poly: dict) -> "_IdentityBuilder":
+        """`y_free * r(z)` with r fixed ({exponent: coefficient})."""
+        if free not in self._t._free:
+            raise ValueError(f"unknown free scalar {free!r}")
+        self._ident.free_terms.append((free, {tuple(k): float(v) for k, v in poly.items()}))
+        return self
+
+    def add_sos_term(self, name: str, half_degree: int, multiplier: dict | None = None,
+                     support=None) -> "_IdentityBuilder":
+        """`m(z)^T Q m(z) g(z)`: m all monomials of degree <= half_degree; g fixed, or per solve on `support`."""
+        basis = monomials_upto(self._t.n_vars, half_degree)
+        if multiplier is None and support is None:
+            multiplier = {tuple([0] * self._t.n_vars): 1.0}
+        if multiplier is not None:
+            multiplier = {tuple(k): float(v) for k, v in multiplier.items()}
+            sup = list(multiplier)
+        else:
+            sup = [tuple(e) for e in support]
+        self._ident.sos_terms.append(_SosTerm(name, basis, multiplier, sup))
+        return self

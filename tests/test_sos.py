@@ -1,0 +1,159 @@
+"""Known-answer tests of the SOS layer (textbook SOS polynomials, Motzkin, interval nonnegativity)."""
+import numpy as np
+import pydrake.symbolic as sym
+import pytest
+
+from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
+from sosrl.sos.program import SosProgram
+
+#: agreement of an SDP optimum with its closed form (interior-point accuracy ~1e-8)
+OPT_TOL = 1e-5
+SOLVERS = ["clarabel", "csdp", "scs"]
+
+
+def _grid_min(coefs, lo, hi, n=200001):
+    u = np.linspace(lo, hi, n)
+    return float(np.polyval(np.asarray(coefs)[::-1], u).min())
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "csdp"])
+def test_textbook_sos_polynomial(solver):
+    # Parrilo (2003), Example 3.5: 2x^4 + 2x^3 y - x^2 y^2 + 5y^4 is SOS
+    sp = SosProgram()
+    x = sp.new_indeterminates(2, "x")
+    sp.add_sos_constraint(2 * x[0] ** 4 + 2 * x[0] ** 3 * x[1] - x[0] ** 2 * x[1] ** 2 + 5 * x[1] ** 4)
+    sol = sp.solve(solver)
+    assert sol.certified, sol.status
+
+
+def test_six_hump_camel_lower_bound_is_tight():
+    # Parrilo & Sturmfels (2003): the SOS bound of the six-hump camel function is its minimum -1.031628453
+    sp = SosProgram()
+    x, y = sp.new_indeterminates(2, "x")
+    g = sp.new_scalar("g")
+    f = 4 * x**2 - 2.1 * x**4 + x**6 / 3 + x * y - 4 * y**2 + 4 * y**4
+    sp.add_sos_constraint(f - g)
+    sp.maximize(g)
+    sol = sp.solve("clarabel", box=[[-2.0, 2.0], [-1.5, 1.5]])
+    assert sol.certified, sol.status
+    assert sol.objective == pytest.approx(-1.0316284535, abs=1e-4)
+
+
+def test_univariate_global_minimum_is_exact():
+    # x^4 - 3x^2 + x + 1 - gamma SOS; univariate: SOS = nonnegative, so max gamma = global minimum
+    coefs = [1.0, 1.0, -3.0, 0.0, 1.0]
+    sp = SosProgram()
+    x = sp.new_indeterminates(1, "x")
+    g = sp.new_scalar("g")
+    p = sum(c * x[0] ** k for k, c in enumerate(coefs))
+    sp.add_sos_constraint(p - g)
+    sp.maximize(g)
+    sol = sp.solve("clarabel", box=[[-3.0, 3.0]])
+    assert sol.certified, sol.status
+    assert sol.objective == pytest.approx(_grid_min(coefs, -3, 3), abs=OPT_TOL)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_motzkin_is_not_sos(solver):
+    # Motzkin: nonnegative but not SOS, and M - gamma is not SOS for any gamma (Reznick)
+    sp = SosProgram()
+    x = sp.new_indeterminates(2, "x")
+    g = sp.new_scalar("g")
+    m = x[0] ** 4 * x[1] ** 2 + x[0] ** 2 * x[1] ** 4 - 3 * x[0] ** 2 * x[1] ** 2 + 1
+    sp.add_sos_constraint(m - g)
+    sp.maximize(g)
+    sol = sp.solve(solver)
+    assert not sol.certified, f"spurious SOS certificate of the Motzkin polynomial: {sol.status}"
+
+
+def test_motzkin_times_sum_of_squares_is_sos():
+    # (x^2 + y^2 + 1) M is SOS (a classical certificate of M's nonnegativity)
+    sp = SosProgram()
+    x = sp.new_indeterminates(2, "x")
+    m = x[0] ** 4 * x[1] ** 2 + x[0] ** 2 * x[1] ** 4 - 3 * x[0] ** 2 * x[1] ** 2 + 1
+    sp.add_sos_constraint((x[0] ** 2 + x[1] ** 2 + 1) * m)
+    sol = sp.solve("clarabel")
+    assert sol.certified, sol.status
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_nonnegative_on_interval_putinar(solver):
+    # p = 1 - 2u^2 + 0.5 u (negative near u = +-1) shifted: max eps with p - eps >= 0 on [-1, 1]
+    coefs = [1.0, 0.5, -2.0]
+    sp = SosProgram()
+    u = sp.new_indeterminates(1, "u")
+    eps = sp.new_scalar("eps")
+    p = sum(c * u[0] ** k for k, c in enumerate(coefs))
+    sp.add_nonnegative_on_box(p - eps, u, -1.0, 1.0, multiplier_degree=0)
+    sp.maximize(eps)
+    sol = sp.solve(solver)
+    assert sol.certified, sol.status
+    tol = 1e-3 if solver == "scs" else OPT_TOL  # SCS is first-order: lower accuracy
+    assert sol.objective == pytest.approx(_grid_min(coefs, -1, 1), abs=tol)
+
+
+def _interval_template(degree, solver="clarabel"):
+    T = SosTemplate([(-1.0, 1.0)])
+    T.add_free("eps")
+    ident = T.add_identity("q", [(k,) for k in range(degree + 1)])
+    k = (degree + 1) // 2
+    ident.add_free_term("eps", {(0,): 1.0}).add_sos_term("s0", k).add_sos_term("lam", k - 1, {(0,): 1.0, (2,): -1.0})
+    T.maximize({"eps": 1.0})
+    T.build(solver)
+    return T
+
+
+@pytest.mark.parametrize("degree", [2, 3, 4, 6])
+def test_template_interval_minimum_known_answer(degree):
+    # Lukacs: max eps s.t. p - eps = s0 + lam (1 - u^2) equals min_{[-1,1]} p exactly; data updated per solve
+    T = _interval_template(degree)
+    rng = np.random.default_rng(degree)
+    for _ in range(20):
+        c = rng.normal(size=degree + 1)
+        sol = T.solve({"q": c})
+        assert sol.ok, sol.status
+        assert sol.values["eps"] == pytest.approx(_grid_min(c, -1, 1), abs=OPT_TOL)
+        assert sol.check.error_bound < 1e-6
+
+
+def test_template_parametric_multiplier():
+    # v - tau = s0 + s1 g(v) + s2 v (1 - v), g = v - t* >= 0 the unsafe part of [0, 1]: tau* = t*
+    T = SosTemplate([(0.0, 1.0)])
+    T.add_free("tau", upper=1.0)
+    ident = T.add_identity("a", [(1,)])
+    ident.add_free_term("tau", {(0,): 1.0}).add_sos_term("s0", 1)
+    ident.add_sos_term("s1", 0, support=[(0,), (1,)]).add_sos_term("s2", 0, {(1,): 1.0, (2,): -1.0})
+    T.maximize({"tau": 1.0})
+    T.build("clarabel")
+    for t_star in (0.3, 0.7):
+        sol = T.solve({"a": [1.0]}, {("a", "s1"): [-t_star, 1.0]})
+        assert sol.ok, sol.status
+        assert sol.values["tau"] == pytest.approx(t_star, abs=OPT_TOL)
+
+
+def test_solver_choice_validated():
+    with pytest.raises(ValueError, match="unknown SOS solver"):
+        make_solver("gurobi-typo")
+    with pytest.raises(ValueError, match="fault_rate"):
+        FaultInjector(rate=2.0)
+    with pytest.raises(ValueError, match="fault_kinds"):
+        FaultInjector(rate=0.5, kinds=("explode",))
+
+
+@pytest.mark.parametrize("kind", FAULT_KINDS)
+def test_every_injected_fault_is_reported_not_raised(kind):
+    T = _interval_template(2)
+    inj = FaultInjector(rate=1.0, kinds=(kind,), seed=0)
+    sol = T.solve({"q": [1.0, 0.0, -0.5]}, injector=inj)
+    assert not sol.ok
+    assert sol.fault == kind
+    # the next solve without faults succeeds again (the template is not damaged)
+    assert T.solve({"q": [1.0, 0.0, -0.5]}).ok
+
+
+def test_program_fault_check_fails_certificate():
+    sp = SosProgram()
+    x = sp.new_indeterminates(1, "x")
+    sp.add_sos_constraint(x[0] ** 2 + 1)
+    assert sp.solve("clarabel").certified
+    assert not sp.solve("clarabel", injector=FaultInjector(1.0, ("check",))).certified
