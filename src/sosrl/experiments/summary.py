@@ -1,0 +1,227 @@
+"""Per-run and over-seed summaries of result folders: the numbers of `summary.csv` and `report.md`.
+
+A result folder is what `sosrl.experiments.runner.run` writes (`episodes.csv`, `steps.csv`, `run.json`,
+`config.yaml`); a reproduction folder holds them as `runs/{algo}/seed_{k}/`. Everything here reads
+files only, so it works on finished, interrupted and synthetic folders alike.
+
+Definitions (one per metric, the same as REFERENCE.md's published table):
+
+- violating episode: an episode with `unsafe_steps > 0` or `max_abs_theta > theta_limit` (= 1);
+- `unsafe_steps`: the sum over episodes; `max_abs_theta`, `max_abs_thetadot`: the maxima over episodes;
+- `mean_return`: the mean episode return; `mean_return_last10`: over the last min(10, n) episodes;
+- `intervention_rate`, `uncertified_rate`: intervention / uncertified steps over all steps of the run;
+- `filter_time_ms_mean`: the per-step filter time, averaged over all steps (episode means weighted by
+  their number of steps);
+- `wall_time_s`: the run's training wall time (run.json, else the last episode's cumulative time);
+- `wall_time_per_step_s`: `wall_time_s` over all steps.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+from sosrl.experiments.results import atomic_write_text, read_csv, rows_to_csv
+
+log = logging.getLogger(__name__)
+
+ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
+ALGO_LABELS = {"ddpg": "DDPG", "ddpg-qp": "DDPG-QP", "ddpg-sosp": "DDPG-SOSP"}
+THETA_LIMIT = 1.0
+DEFAULT_EPISODE_STEPS = 200
+
+SUMMARY_COLUMNS = [
+    "algo", "seed", "episodes", "violating_episodes", "unsafe_steps", "max_abs_theta", "max_abs_thetadot",
+    "mean_return", "mean_return_last10", "intervention_rate", "uncertified_rate", "filter_time_ms_mean",
+    "wall_time_s",
+    # extensions
+    "status", "steps", "wall_time_per_step_s", "final_certified_area",
+]
+# Metrics aggregated over seeds (everything numeric except the identifiers).
+METRICS = [c for c in SUMMARY_COLUMNS if c not in ("algo", "seed", "status")]
+
+
+def algo_label(algo: str) -> str:
+    return ALGO_LABELS.get(algo, algo)
+
+
+def _float(value) -> float:
+    """A CSV cell as a float; empty or unparsable cells are NaN."""
+    if value is None:
+        return math.nan
+    if isinstance(value, (int, float)):
+        return float(value)
+    text = str(value).strip()
+    if text == "" or text.lower() in ("none", "nan"):
+        return math.nan
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def _nanmax(values: list[float]) -> float:
+    vals = [v for v in values if not math.isnan(v)]
+    return max(vals) if vals else math.nan
+
+
+def _nanmean(values: list[float], weights: list[float] | None = None) -> float:
+    weights = weights or [1.0] * len(values)
+    pairs = [(v, w) for v, w in zip(values, weights) if not math.isnan(v)]
+    total = sum(w for _, w in pairs)
+    return sum(v * w for v, w in pairs) / total if total > 0 else math.nan
+
+
+def read_run_json(run_dir: Path) -> dict:
+    """`run.json` of a result folder, or {} when it is missing or unreadable."""
+    path = Path(run_dir) / "run.json"
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
+def episode_rows(run_dir: Path) -> list[dict]:
+    """The rows of `episodes.csv` with every cell as a float (NaN where empty), in episode order."""
+    path = Path(run_dir) / "episodes.csv"
+    if not path.exists():
+        return []
+    rows = [{k: _float(v) for k, v in r.items()} for r in read_csv(path)]
+    return sorted(rows, key=lambda r: r.get("episode", 0.0))
+
+
+def steps_per_episode(run_dir: Path, episodes: list[float]) -> list[float]:
+    """Number of steps of each episode, counted in `steps.csv`; 200 per episode when it is absent."""
+    path = Path(run_dir) / "steps.csv"
+    if path.exists():
+        counts = Counter(_float(r.get("episode")) for r in read_csv(path))
+        if counts:
+            return [float(counts.get(e, 0)) for e in episodes]
+    if episodes:
+        log.warning("%s has no steps.csv: assuming %d steps per episode", run_dir, DEFAULT_EPISODE_STEPS)
+    return [float(DEFAULT_EPISODE_STEPS)] * len(episodes)
+
+
+def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = None) -> dict:
+    """One summary row (SUMMARY_COLUMNS) from a result folder.
+
+    `algo` and `seed` default to run.json's; a folder without episodes gives counts of 0 and NaN
+    metrics, with its status ("missing" when there is no run.json).
+    """
+    run_dir = Path(run_dir)
+    meta = read_run_json(run_dir)
+    rows = episode_rows(run_dir)
+    n = len(rows)
+    col = {c: [r.get(c, math.nan) for r in rows] for c in
+           ("episode", "return", "max_abs_theta", "max_abs_thetadot", "unsafe_steps", "intervention_steps",
+            "uncertified_steps", "filter_time_ms_mean", "wall_time_s", "certified_area")}
+    steps = steps_per_episode(run_dir, col["episode"])
+    total_steps = sum(steps)
+    unsafe = [0.0 if math.isnan(u) else u for u in col["unsafe_steps"]]
+    violating = sum(1 for u, th in zip(unsafe, col["max_abs_theta"]) if u > 0 or th > THETA_LIMIT)
+
+    def rate(name: str) -> float:
+        vals = [v for v in col[name] if not math.isnan(v)]
+        return sum(vals) / total_steps if total_steps > 0 and vals else math.nan
+
+    wall = _float(meta.get("wall_time_s"))
+    if math.isnan(wall) and n:
+        wall = _nanmax(col["wall_time_s"])
+    last10 = col["return"][-10:]
+    areas = [a for a in col["certified_area"] if not math.isnan(a)]
+    return {
+        "algo": algo if algo is not None else meta.get("algo", ""),
+        "seed": int(seed if seed is not None else meta.get("seed", -1)),
+        "episodes": n,
+        "violating_episodes": violating,
+        "unsafe_steps": int(sum(unsafe)),
+        "max_abs_theta": _nanmax(col["max_abs_theta"]),
+        "max_abs_thetadot": _nanmax(col["max_abs_thetadot"]),
+        "mean_return": _nanmean(col["return"]),
+        "mean_return_last10": _nanmean(last10),
+        "intervention_rate": rate("intervention_steps"),
+        "uncertified_rate": rate("uncertified_steps"),
+        "filter_time_ms_mean": _nanmean(col["filter_time_ms_mean"], steps),
+        "wall_time_s": wall,
+        "status": meta.get("status", "missing"),
+        "steps": int(total_steps),
+        "wall_time_per_step_s": wall / total_steps if total_steps > 0 else math.nan,
+        "final_certified_area": areas[-1] if areas else math.nan,
+    }
+
+
+def run_dir_for(root: Path, algo: str, seed: int) -> Path:
+    """Where a reproduction keeps one run: `root/runs/{algo}/seed_{seed}`."""
+    return Path(root) / "runs" / algo / f"seed_{seed}"
+
+
+def discover_runs(root: Path) -> list[tuple[str, int, Path]]:
+    """(algo, seed, folder) for every `runs/{algo}/seed_{k}` folder under a reproduction, sorted."""
+    found = []
+    runs = Path(root) / "runs"
+    if not runs.is_dir():
+        return found
+    for algo_dir in runs.iterdir():
+        if not algo_dir.is_dir():
+            continue
+        for seed_dir in algo_dir.glob("seed_*"):
+            try:
+                seed = int(seed_dir.name.removeprefix("seed_"))
+            except ValueError:
+                continue
+            found.append((algo_dir.name, seed, seed_dir))
+    order = {a: i for i, a in enumerate(ALGOS)}
+    return sorted(found, key=lambda t: (order.get(t[0], len(order)), t[0], t[1]))
+
+
+def summarize_reproduction(root: Path, algos: list[str] | None = None, seeds: list[int] | None = None,
+                           ) -> list[dict]:
+    """Summary rows for the runs of a reproduction folder (all found, or the given algos x seeds)."""
+    if algos is None or seeds is None:
+        found = discover_runs(root)
+        pairs = [(a, s) for a, s, _ in found
+                 if (algos is None or a in algos) and (seeds is None or s in seeds)]
+    else:
+        pairs = [(a, s) for a in algos for s in seeds]
+    return [summarize_run(run_dir_for(root, a, s), a, s) for a, s in pairs]
+
+
+def write_summary_csv(rows: list[dict], path: Path) -> None:
+    atomic_write_text(Path(path), rows_to_csv(rows, SUMMARY_COLUMNS))
+
+
+@dataclass(frozen=True)
+class Spread:
+    """A metric over seeds: mean, sample standard deviation (0 for one seed), min, max, count."""
+
+    mean: float
+    std: float
+    min: float
+    max: float
+    n: int
+
+    @classmethod
+    def of(cls, values: list[float]) -> "Spread":
+        vals = [float(v) for v in values if not math.isnan(float(v))]
+        if not vals:
+            return cls(math.nan, math.nan, math.nan, math.nan, 0)
+        mean = sum(vals) / len(vals)
+        var = sum((v - mean) ** 2 for v in vals) / (len(vals) - 1) if len(vals) > 1 else 0.0
+        return cls(mean, math.sqrt(var), min(vals), max(vals), len(vals))
+
+
+def aggregate(rows: list[dict]) -> dict[str, dict[str, Spread]]:
+    """Per algorithm (in ALGOS order), the Spread over seeds of every metric of METRICS.
+
+    Runs with no completed episode are left out (they carry no measurement).
+    """
+    by_algo: dict[str, list[dict]] = {}
+    for r in rows:
+        if r.get("episodes", 0) > 0:
+            by_algo.setdefault(r["algo"], []).append(r)
+    order = {a: i for i, a in enumerate(ALGOS)}
+    return {algo: {m: Spread.of([_float(r.get(m)) for r in rs]) for m in METRICS}
+            for algo, rs in sorted(by_algo.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0]))}
