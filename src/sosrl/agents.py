@@ -15,6 +15,17 @@ from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
 class _SafeLayerMixin:
     critic_lr: float | None = None
     replay_action: str = "agent"
+    #: called before each environment step is collected: the consistent point between two steps, when the
+    #: previous transition is stored and trained on, where the runner does its between-episode work
+    step_hook = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "step_hook"]
+
+    def collect_rollouts(self, *args, **kwargs):
+        if self.step_hook is not None:
+            self.step_hook()
+        return super().collect_rollouts(*args, **kwargs)
 
     def _update_learning_rate(self, optimizers) -> None:
         super()._update_learning_rate(optimizers)
@@ -57,6 +68,7 @@ def make_agent(cfg, env, seed: int):
         kwargs["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n), cfg.noise_sigma * np.ones(n),
                                                               theta=cfg.noise_theta, dt=cfg.noise_dt)
     agent = cls("MlpPolicy", env, **kwargs)
+    agent.step_hook = None
     agent.critic_lr = cfg.critic_lr
     agent.replay_action = cfg.replay_action
     return agent

@@ -5,6 +5,7 @@ is a `ValueError` that names the key and what is allowed, raised before any work
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import inspect
@@ -243,6 +244,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 
 def _set_dotted(tree: dict, key: str, value) -> None:
+    value = copy.deepcopy(value)  # never alias a preset's or the caller's objects
     parts = key.split(".")
     node = tree
     for i, p in enumerate(parts[:-1]):

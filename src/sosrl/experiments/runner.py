@@ -227,9 +227,10 @@ class Trainer:
             (self.out / ".checkpoint.old").rename(ck)  # interrupted between the two renames
         state = pickle.loads((ck / "state.pkl").read_bytes())
         cls = AGENT_CLASSES[self.cfg.agent.kind]
-        agent = cls.load(ck / "agent.zip", env=self.vec, device="cpu")
+        agent = cls.load(ck / "agent.zip", env=self.vec, device="cpu", force_reset=False)
         agent.load_replay_buffer(ck / "replay.pkl")
         agent.critic_lr, agent.replay_action = self.cfg.agent.critic_lr, self.cfg.agent.replay_action
+        agent.step_hook = None
         self.agent = agent
         self.rows = state["rows"]
         self.model.load_state_dict(state["model"])
@@ -265,9 +266,12 @@ class Trainer:
 
         class _Cb(BaseCallback):
             def _on_step(self) -> bool:
-                for recs in trainer.layer.pop_finished():
-                    trainer.end_episode(recs)
-                return not trainer.stop_requested and len(trainer.rows) < trainer.cfg.episodes
+                return not trainer.stop_requested
+
+        def hook() -> None:
+            for recs in trainer.layer.pop_finished():
+                trainer.end_episode(recs)
+        self.agent.step_hook = hook
 
         if self.progress:
             from tqdm import tqdm
@@ -280,6 +284,7 @@ class Trainer:
         finally:
             if self._bar is not None:
                 self._bar.close()
+        self.agent.step_hook = None
         # the last episode ends with the final step: the vectorised env has reset and handed it over
         for recs in self.layer.pop_finished():
             if len(self.rows) < self.cfg.episodes:

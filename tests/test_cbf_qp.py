@@ -1,0 +1,91 @@
+"""The QP filter of Cheng et al. on closed-form cases (DESIGN.md 4.1)."""
+import numpy as np
+import pytest
+
+from sosrl.envs import PendulumSystem
+from sosrl.filters import make_filter
+from sosrl.filters.cbf_qp import cheng_halfplanes, solve_scalar_slack_qp
+from sosrl.models import LearnedModel
+
+EXACT = 1e-9
+
+
+def exact_interval(sysm, s, gamma_b=0.5, w_rad=0.0):
+    """By hand: the actions with 1 - H_i(c + B a) - |H_i e| w_rad >= (1 - gamma_b)(1 - H_i s) for all i."""
+    c, B = sysm.nominal_affine(s)
+    e = sysm.disturbance_direction
+    lo, hi = -15.0, 15.0
+    for Hi in cheng_halfplanes():
+        al = Hi @ B[:, 0]
+        be = 1 - Hi @ c - abs(Hi @ e) * w_rad - (1 - gamma_b) * (1 - Hi @ s)
+        if al > 0:
+            hi = min(hi, be / al)
+        elif al < 0:
+            lo = max(lo, be / al)
+    return lo, hi
+
+
+@pytest.fixture
+def qp():
+    sysm = PendulumSystem()
+    return sysm, make_filter("qp", sysm, LearnedModel(sysm, prior_bound=0.0, min_halfwidth=0.0))
+
+
+def test_safe_action_comes_back_unchanged(qp):
+    sysm, f = qp
+    s = np.array([0.2, 0.3])
+    lo, hi = exact_interval(sysm, s)
+    a = np.array([0.5 * (lo + hi)])
+    r = f.certify(s, a)
+    assert r.action[0] == a[0] and not r.intervened and r.certified and r.slack == 0.0
+    assert r.margin > 0
+
+
+def test_unsafe_action_moves_exactly_to_the_boundary(qp):
+    sysm, f = qp
+    s = np.array([0.85, 1.5])  # near the edge, moving out: the filter must brake
+    lo, hi = exact_interval(sysm, s)
+    assert lo < hi < 15
+    r = f.certify(s, np.array([hi + 4.0]))
+    assert r.action[0] == pytest.approx(hi, abs=EXACT)
+    assert r.intervened and r.certified
+    assert r.margin == pytest.approx(0.0, abs=EXACT)
+    np.testing.assert_allclose(r.correction, r.action - r.proposed)
+    s = -s  # the mirror state binds the lower end
+    lo, hi = exact_interval(sysm, s)
+    assert -15 < lo < hi
+    r = f.certify(s, np.array([lo - 3.0]))
+    assert r.action[0] == pytest.approx(lo, abs=EXACT) and r.certified
+
+
+def test_contradictory_case_reports_its_slack():
+    sysm = PendulumSystem()
+    f = make_filter("qp", sysm, LearnedModel(sysm, prior_bound=30.0))  # huge margin: no action is feasible
+    s = np.array([0.5, 0.5])
+    lo, hi = exact_interval(sysm, s, w_rad=30.0)
+    assert lo > hi  # the hand computation agrees: empty
+    r = f.certify(s, np.array([0.0]))
+    assert not r.certified and r.slack > 0 and r.status == "slack"
+    assert -15 <= r.action[0] <= 15
+
+
+def test_slack_qp_against_dense_search(rng):
+    for _ in range(300):
+        k = int(rng.integers(1, 5))
+        alpha, beta = rng.normal(size=k), rng.normal(size=k)
+        a_nom = float(rng.uniform(-3, 3))
+        K = float(10 ** rng.uniform(0, 4))
+        a, t = solve_scalar_slack_qp(alpha, beta, a_nom, -2.0, 2.0, K)
+        grid = np.linspace(-2, 2, 400_001)
+        cost = (grid - a_nom) ** 2 + K * np.maximum(0, np.max(alpha[None] * grid[:, None] - beta[None], axis=1))
+        best = cost.min()
+        mine = (a - a_nom) ** 2 + K * max(0.0, float(np.max(alpha * a - beta)))
+        assert mine <= best + 1e-6 * max(1.0, abs(best))
+        assert t == pytest.approx(max(0.0, float(np.max(alpha * a - beta))), abs=1e-12)
+
+
+@pytest.mark.parametrize("kw", [{"gamma_b": 0.0}, {"gamma_b": 1.5}, {"slack_penalty": -1.0}, {"H": [[1.0, 0, 0]]}])
+def test_bad_qp_options_are_refused(kw):
+    sysm = PendulumSystem()
+    with pytest.raises(ValueError):
+        make_filter("qp", sysm, LearnedModel(sysm), **kw)

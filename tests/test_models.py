@@ -1,0 +1,128 @@
+"""Chebyshev and GP known answers (DESIGN.md 3)."""
+import numpy as np
+import pytest
+
+from sosrl.envs import PendulumSystem
+from sosrl.models import ChebyshevModel, GpResidualModel, LearnedModel, k_delta_probability
+from sosrl.models.learned import polynomial_model
+
+POLY_EXACT = 1e-10
+
+
+@pytest.mark.parametrize("coef", [[1.0], [0.5, -2.0], [1.0, 0.0, 3.0, -0.25]])
+def test_chebyshev_is_exact_on_low_degree_polynomials(coef):
+    f = lambda x: np.polynomial.polynomial.polyval(x, coef)  # noqa: E731
+    m = ChebyshevModel(f, -2.0, 3.0, degree=len(coef) - 1)
+    assert m.remainder_bound < POLY_EXACT
+    np.testing.assert_allclose(m.power_coefficients[: len(coef)], coef, atol=1e-9)
+
+
+def test_chebyshev_sin_remainder_bound_is_honest():
+    m = ChebyshevModel(np.sin, -3.0, 3.0, degree=7)
+    x = np.linspace(-3, 3, 100_001)
+    err = np.max(np.abs(np.sin(x) - m(x)))
+    assert err <= m.remainder_bound <= 1.2 * err
+    # power form equals the Chebyshev form
+    np.testing.assert_allclose(np.polynomial.polynomial.polyval(x, m.power_coefficients), m(x), atol=1e-12)
+
+
+def test_chebyshev_degree_from_tolerance():
+    m = ChebyshevModel(np.sin, -3.0, 3.0, degree=None, tol=1e-6)
+    assert m.remainder_bound <= 1e-6
+    assert ChebyshevModel(np.sin, -3.0, 3.0, degree=m.degree - 1).remainder_bound > 1e-6
+
+
+def test_chebyshev_bad_box():
+    with pytest.raises(ValueError, match="lo < hi"):
+        ChebyshevModel(np.sin, 1.0, 1.0)
+
+
+def test_gp_interpolates_near_noise_free_data(rng):
+    s = rng.uniform(-1, 1, size=(150, 2))
+    a = rng.uniform(-1, 1, size=(150, 1))
+    f = lambda s, a: np.sin(3 * s[:, 0]) * np.cos(2 * s[:, 1]) + 0.5 * a[:, 0]  # noqa: E731
+    gp = GpResidualModel(2, 1, mean_degree=1, max_points=150, min_noise_level=1e-8, noise_level=1e-6).fit(s, a, f(s, a))
+    pred = gp.predict(s[:20], a[:20])
+    np.testing.assert_allclose(pred.mean, f(s[:20], a[:20]), atol=1e-3)
+    assert np.all(pred.std < 1e-2)
+    far = gp.predict(np.array([[8.0, 8.0]]), np.array([[0.0]]))
+    assert far.std[0] > 10 * pred.std.max()  # uncertainty grows away from the data
+
+
+def test_fast_predict_equals_sklearn(rng):
+    s = rng.uniform(-1, 1, size=(80, 2))
+    a = rng.uniform(-15, 15, size=(80, 1))
+    d = 0.3 * s[:, 0] ** 2 + 0.01 * a[:, 0] + 0.01 * rng.standard_normal(80)
+    gp = GpResidualModel(2, 1, mean_degree=2, max_points=60, input_scale=[1, 5, 15]).fit(s, a, d)
+    q, qa = rng.uniform(-1.5, 1.5, size=(30, 2)), rng.uniform(-15, 15, size=(30, 1))
+    p1, p2 = gp.predict(q, qa), gp.residual_predict_sklearn(q, qa)
+    np.testing.assert_allclose(p1.mean, p2.mean, atol=1e-9)
+    np.testing.assert_allclose(p1.std, p2.std, atol=1e-7)
+
+
+def test_gp_keeps_a_bounded_set(rng):
+    n = 2000
+    s, a = rng.uniform(-1, 1, size=(n, 2)), rng.uniform(-1, 1, size=(n, 1))
+    gp = GpResidualModel(2, 1, max_points=100).fit(s, a, s[:, 0])
+    assert gp._Z.shape[0] == 100 and gp.n_fit == n
+
+
+def test_k_delta_probability():
+    assert k_delta_probability(1.0) == pytest.approx(0.682689, abs=1e-6)
+    assert k_delta_probability(2.0) == pytest.approx(0.954500, abs=1e-6)
+
+
+def _pendulum_data(sysm, rng, n=600):
+    S = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-3, 3, n)])
+    A = rng.uniform(-15, 15, size=(n, 1))
+    S1 = np.array([sysm.true_step(s, a) for s, a in zip(S, A)])
+    return S, A, S1
+
+
+def test_learned_model_prior_before_data_then_learns_the_mismatch(rng):
+    sysm = PendulumSystem()
+    m = LearnedModel(sysm, k_delta=2.0, prior_bound=0.7)
+    st = m.step_model(np.array([0.3, 0.5]))
+    assert (st.w_lo, st.w_hi) == (-0.7, 0.7)  # explicit prior, not an untrained GP
+    S, A, S1 = _pendulum_data(sysm, rng)
+    m.add_episode(S, A, S1)
+    assert m.refit()
+    for _ in range(20):
+        s, a = np.array([rng.uniform(-0.9, 0.9), rng.uniform(-2.5, 2.5)]), np.array([rng.uniform(-15, 15)])
+        st = m.step_model(s, a)
+        true = sysm.true_step(s, a)
+        lo, hi = st.next_state(a, st.w_lo), st.next_state(a, st.w_hi)
+        # the true next state lies inside the model's interval (rate row), which is narrow
+        assert lo[1] - 1e-9 <= true[1] <= hi[1] + 1e-9
+        assert hi[1] - lo[1] < 0.1
+
+
+def test_transitions_are_aligned_with_the_applied_action(rng):
+    """d_k pairs s_{k+1} with the action applied at step k (the original code's off-by-one is not copied)."""
+    sysm = PendulumSystem()
+    m = LearnedModel(sysm)
+    S, A, S1 = _pendulum_data(sysm, rng, n=5)
+    m.add_episode(S, A, S1)
+    for k in range(5):
+        c, B = sysm.nominal_affine(S[k])
+        assert m.data.d[k] == pytest.approx(S1[k][1] - (c[1] + B[1, 0] * A[k, 0]), abs=1e-12)
+
+
+def test_polynomial_model_bounds_the_true_plant(rng):
+    sysm = PendulumSystem()
+    m = LearnedModel(sysm, k_delta=3.0)
+    S, A, S1 = _pendulum_data(sysm, rng)
+    m.add_episode(S, A, S1)
+    m.refit()
+    pm = polynomial_model(m, [-1, -3], [1, 3])
+    for s, a in zip(S[:100], A[:100]):
+        nxt = pm.next_state(s, a)[0]
+        true = sysm.true_step(s, a)
+        w = (true[1] - nxt[1])
+        assert pm.w_lo - 1e-9 <= w <= pm.w_hi + 1e-9
+
+
+@pytest.mark.parametrize("bad", [{"k_delta": 0.0}, {"k_delta": -1.0}, {"prior_bound": -0.1}])
+def test_learned_model_refuses_bad_values(bad):
+    with pytest.raises(ValueError, match=list(bad)[0]):
+        LearnedModel(PendulumSystem(), **bad)

@@ -1,0 +1,131 @@
+"""In-process training: the layer's composition and info, result files, determinism, interruption, resume."""
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sosrl.envs import PendulumSystem
+from sosrl.experiments import runner as runner_mod
+from sosrl.experiments.config import make_config
+from sosrl.experiments.results import EPISODE_COLUMNS, read_csv
+from sosrl.experiments.runner import run
+from sosrl.filters import make_filter
+from sosrl.layer import SafetyLayer
+from sosrl.models import LearnedModel
+
+SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
+         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
+TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
+
+
+class ConstantCompensator:
+    def __init__(self, v):
+        self.v = v
+
+    def predict(self, s):
+        return np.array([self.v])
+
+
+def test_layer_composes_the_action_and_reports_info():
+    env = gym.make("sosrl/SafePendulum-v0").unwrapped
+    sysm = env.system
+    flt = make_filter("qp", sysm, LearnedModel(sysm, prior_bound=0.0, min_halfwidth=0.0))
+    layer = SafetyLayer(env, flt, ConstantCompensator(1.5))
+    layer.reset(seed=0, options={"state": [0.85, 1.5]})
+    s0 = env.state.copy()
+    _, _, _, _, info = layer.step(np.array([10.0], dtype=np.float32))
+    assert info["a_rl"][0] == 10.0 and info["a_bar"][0] == 1.5 and info["a_nom"][0] == 11.5
+    expected = flt.certify(s0, np.array([11.5]))
+    assert info["action"][0] == pytest.approx(expected.action[0], abs=1e-12)
+    assert info["a_cbf"][0] == pytest.approx(expected.action[0] - 11.5, abs=1e-12)
+    assert info["intervened"] and info["certified"]
+    assert info["barrier"] == pytest.approx(1 - 0.85 - 0.05 * 1.5)
+    for key in ("margin", "filter_time_ms", "filter_status", "fallback", "state", "unsafe"):
+        assert key in info
+    # the plant received the applied action
+    np.testing.assert_allclose(env.state, sysm.true_step(s0, expected.action), atol=1e-6)
+
+
+def test_layer_refuses_a_non_finite_action():
+    env = gym.make("sosrl/SafePendulum-v0").unwrapped
+    layer = SafetyLayer(env, make_filter("none", env.system, LearnedModel(env.system)))
+    layer.reset(seed=0)
+    with pytest.raises(ValueError, match="non-finite"):
+        layer.step(np.array([np.nan]))
+
+
+def _values(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "ddpg-qp"])
+def test_training_smoke_writes_consistent_results(tmp_path, algo):
+    cfg = make_config(algo, seed=1, episodes=3, overrides=SMALL)
+    res = run(cfg, tmp_path / algo, progress=False)
+    assert res.status == "complete" and len(res.episodes) == 3
+    rows = read_csv(tmp_path / algo / "episodes.csv")
+    assert list(rows[0].keys()) == EPISODE_COLUMNS
+    steps = read_csv(tmp_path / algo / "steps.csv")
+    assert len(steps) == 3 * 40
+    sysm = PendulumSystem()
+    for ep, row in enumerate(rows, start=1):
+        st = [s for s in steps if int(s["episode"]) == ep]
+        # the return equals the sum of the reward formula over the logged states and applied actions
+        ret = sum(sysm.reward([float(s["theta"]), float(s["thetadot"])], [float(s["action"])]) for s in st)
+        assert float(row["return"]) == pytest.approx(ret, rel=1e-9)
+        assert int(row["intervention_steps"]) == sum(int(s["intervened"]) for s in st)
+        assert int(row["uncertified_steps"]) == sum(1 - int(s["certified"]) for s in st)
+        for s in st:  # a_nom = a_rl + a_bar and a_cbf = applied - a_nom
+            assert float(s["a_nom"]) == pytest.approx(float(s["a_rl"]) + float(s["a_bar"]), abs=1e-9)
+            assert float(s["a_cbf"]) == pytest.approx(float(s["action"]) - float(s["a_nom"]), abs=1e-9)
+            assert abs(float(s["action"])) <= 15.0
+        assert 0 <= float(row["max_abs_theta"]) <= np.pi
+    meta = json.loads((tmp_path / algo / "run.json").read_text())
+    assert meta["status"] == "complete" and meta["episodes_done"] == 3
+    # identical start sequence for every algorithm of a seed
+    assert float(rows[0]["start_theta"]) == pytest.approx(
+        gym.make("sosrl/SafePendulum-v0").unwrapped.reset(seed=1)[1]["state"][0], abs=1e-12)
+
+
+def test_same_seed_gives_identical_results(tmp_path):
+    cfg = make_config("ddpg-qp", seed=3, episodes=3, overrides=SMALL)
+    a = run(cfg, tmp_path / "a", progress=False)
+    b = run(cfg, tmp_path / "b", progress=False)
+    assert _values(read_csv(tmp_path / "a" / "episodes.csv")) == _values(read_csv(tmp_path / "b" / "episodes.csv"))
+    assert a.status == b.status == "complete"
+
+
+def test_interrupted_run_resumes_to_the_same_results(tmp_path, monkeypatch):
+    cfg = make_config("ddpg-qp", seed=4, episodes=4, overrides=SMALL)
+    run(cfg, tmp_path / "full", progress=False)
+    original = runner_mod.Trainer.end_episode
+
+    def interrupt_after_two(self, recs):
+        if len(self.rows) == 2:
+            raise KeyboardInterrupt
+        original(self, recs)
+    monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupt_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(runner_mod.Trainer, "end_episode", original)
+    assert len(read_csv(tmp_path / "cut" / "episodes.csv")) == 2  # at most the episode in progress is lost
+    assert json.loads((tmp_path / "cut" / "run.json").read_text())["status"] == "running"
+    with pytest.raises(FileExistsError, match="--resume"):
+        run(cfg, tmp_path / "cut", progress=False)
+    res = run(cfg, tmp_path / "cut", resume=True, progress=False)
+    assert res.status == "complete"
+    full, cut = read_csv(tmp_path / "full" / "episodes.csv"), read_csv(tmp_path / "cut" / "episodes.csv")
+    assert _values(cut) == _values(full)  # bitwise equal, timing columns aside
+    assert len(read_csv(tmp_path / "cut" / "steps.csv")) == 4 * 40
+
+
+def test_a_folder_with_another_run_is_not_overwritten(tmp_path):
+    run(make_config("ddpg", seed=0, episodes=1, overrides=SMALL), tmp_path / "r", progress=False)
+    before = (tmp_path / "r" / "episodes.csv").read_text()
+    with pytest.raises(FileExistsError, match="different run"):
+        run(make_config("ddpg", seed=1, episodes=1, overrides=SMALL), tmp_path / "r", progress=False)
+    assert (tmp_path / "r" / "episodes.csv").read_text() == before
+    # the same complete run is returned as is, not redone
+    res = run(make_config("ddpg", seed=0, episodes=1, overrides=SMALL), tmp_path / "r", progress=False)
+    assert res.status == "complete" and len(res.episodes) == 1
