@@ -129,3 +129,30 @@ def test_a_folder_with_another_run_is_not_overwritten(tmp_path):
     # the same complete run is returned as is, not redone
     res = run(make_config("ddpg", seed=0, episodes=1, overrides=SMALL), tmp_path / "r", progress=False)
     assert res.status == "complete" and len(res.episodes) == 1
+
+
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_other_agents_train_through_the_same_layer(tmp_path, kind):
+    cfg = make_config("ddpg-qp", seed=0, episodes=1, overrides={**SMALL, "agent.kind": kind})
+    res = run(cfg, tmp_path / kind, progress=False)
+    assert res.status == "complete" and int(res.episodes[0]["unsafe_steps"]) >= 0
+    assert len(read_csv(tmp_path / kind / "steps.csv")) == 40
+
+
+def test_replay_buffer_can_store_the_applied_action(tmp_path):
+    cfg = make_config("ddpg-qp", seed=0, episodes=1, overrides={**SMALL, "agent.replay_action": "applied"})
+    trainer = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
+    trainer.train()
+    steps = trainer.agent.replay_buffer
+    n = steps.pos
+    stored = trainer.agent.policy.unscale_action(steps.actions[:n, 0])
+    applied = np.array([float(s["action"]) for s in read_csv(tmp_path / "r" / "steps.csv")])[:n]
+    np.testing.assert_allclose(stored[:, 0], applied, atol=1e-4)
+
+
+def test_a_barrier_that_misses_the_start_box_is_refused(tmp_path):
+    cfg = make_config("ddpg-qp", seed=0, episodes=1,
+                      overrides={**SMALL, "filter.H": [[2.0, 0.05], [2.0, -0.05], [-2.0, 0.05], [-2.0, -0.05]]})
+    with pytest.raises(ValueError, match="start box"):
+        run(cfg, tmp_path / "r", progress=False)
+    assert not (tmp_path / "r").exists()  # nothing written

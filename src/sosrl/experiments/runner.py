@@ -69,9 +69,24 @@ def build(cfg: RunConfig):
         c = cfg.compensator
         comp = Compensator(system.state_dim, system.action_dim, c.hidden_layers, c.max_points, c.max_iter,
                            c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale)
+    check_start_box(system, flt)
     layer = SafetyLayer(env, flt, comp)
     vec = DummyVecEnv([lambda: layer])
     return env, system, model, flt, comp, layer, vec
+
+
+def check_start_box(system, flt, n: int = 11) -> None:
+    """Refuse a filter whose safe set does not contain the whole start box (grid incl. the corners)."""
+    lo, hi = system.start_box
+    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
+    for s in grid:
+        v = flt.barrier_value(s)
+        if not v >= 0:
+            raise ValueError(
+                f"the {flt.name!r} filter's safe set does not contain the start box {lo.tolist()}..{hi.tolist()}: "
+                f"barrier value {v:.4g} < 0 at state {np.round(s, 4).tolist()}; choose another barrier or a "
+                f"smaller start box (env.theta0_bound, env.thetadot0_bound)")
 
 
 def episode_row(episode: int, recs: list[StepRecord]) -> dict:
@@ -321,13 +336,13 @@ def run(cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: boo
         rows = read_csv(out / "episodes.csv")
         meta = json.loads((out / "run.json").read_text())
         return RunResult(out, "complete", rows, float(meta.get("wall_time_s", 0.0)))
+    trainer = Trainer(cfg, out, progress)  # builds and checks everything before a file is written
     out.mkdir(parents=True, exist_ok=True)
     if mode == "new":
         for stale in ("episodes.csv", "steps.csv"):
             if (out / stale).exists():
                 (out / stale).unlink()
     atomic_write_text(out / "config.yaml", cfg.to_yaml())
-    trainer = Trainer(cfg, out, progress)
     if mode == "resume":
         trainer.load_checkpoint()
         log.info("resuming %s seed %d at episode %d", cfg.algo, cfg.seed, len(trainer.rows) + 1)
