@@ -31,7 +31,8 @@ def write_run(out: Path, algo: str, seed: int, episodes: list[dict], steps_per_e
         (out / "steps.csv").write_text(rows_to_csv(steps, STEP_COLUMNS))
     wall = wall_time_s if wall_time_s is not None else (rows[-1]["wall_time_s"] if rows else 0.0)
     meta = {"status": status, "algo": algo, "seed": seed, "episodes": n_planned or len(rows),
-            "episodes_done": len(rows), "wall_time_s": wall, "config_hash": config_hash}
+            "episodes_done": len(rows), "wall_time_s": wall, "config_hash": config_hash,
+            "filter": {"ddpg": "none", "ddpg-qp": "qp", "ddpg-sosp": "sos"}[algo]}
     (out / "run.json").write_text(json.dumps(meta))
     return out
 
@@ -150,8 +151,10 @@ def test_report_renders_numbers_next_to_the_published_ones(tmp_path):
     assert "250 / 8" in unsafe and "22,104 / 30,000" in unsafe and "84 / 30,000" in unsafe
     assert "| max \\|theta\\| (rad) | 3.0000 | 3.1416 | 1.1000 | 1.3993 | 0.7000 | 0.7790 |" in lines
     assert "| mean return, last 10 episodes | -700.00 | -811.04 | -40.00 | -17.17 | -15.00 | -2.87 |" in lines
-    assert "| intervention rate (of steps) | 0.0% | – | 75.0% | – | 25.0% | – |" in lines
+    assert "| intervention rate (of steps) | no filter | – | 75.0% | – | 25.0% | – |" in lines
+    assert "| filter time per step (ms) | no filter | – | 0.250 | – | 2.000 | – |" in lines
     assert "8.00 (speed clip)" in text
+    assert "max |theta| 3.0000, max |thetadot| 12.00. This is the unconstrained baseline" in text
     # wall time per step: DDPG 2 s / 8 steps, SOSP 8 s / 8 steps: ratio 4
     assert "Wall-time ratio DDPG-SOSP / DDPG per step: ours 4.00x, paper 16.3x." in text
     assert "| certified set area, last episode (kernel 38.1) | – | – | – | – | 25.00 (66% of kernel) |" in text

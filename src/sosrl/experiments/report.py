@@ -112,7 +112,19 @@ def _cell_paper(algo: str, metric: str, kind: str) -> str:
 
 
 # -- the report ----------------------------------------------------------------------------------------
-def comparison_table(stats: dict[str, dict[str, Spread]]) -> list[str]:
+FILTER_METRICS = ("intervention_rate", "uncertified_rate", "filter_time_ms_mean")
+
+
+def unfiltered_algos(rows: list[dict]) -> set[str]:
+    """Algorithms whose every run used the pass-through filter (run.json "filter": "none")."""
+    kinds: dict[str, set] = {}
+    for r in rows:
+        kinds.setdefault(r["algo"], set()).add(r.get("filter", ""))
+    return {a for a, k in kinds.items() if k == {"none"}}
+
+
+def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] = frozenset()) -> list[str]:
+    """The markdown table: one row per metric, our column and the paper's column for each algorithm."""
     algos = [a for a in ALGOS if a in stats] + [a for a in stats if a not in ALGOS]
     head = ["metric"]
     for a in algos:
@@ -121,7 +133,8 @@ def comparison_table(stats: dict[str, dict[str, Spread]]) -> list[str]:
     for metric, label, kind in TABLE_ROWS:
         cells = [label]
         for a in algos:
-            cells += [_cell_ours(stats[a], metric, kind), _cell_paper(a, metric, kind)]
+            ours = "no filter" if a in unfiltered and metric in FILTER_METRICS else _cell_ours(stats[a], metric, kind)
+            cells += [ours, _cell_paper(a, metric, kind)]
         lines.append("| " + " | ".join(cells) + " |")
     if "ddpg-sosp" in stats and stats["ddpg-sosp"]["final_certified_area"].n:
         s = stats["ddpg-sosp"]["final_certified_area"]
@@ -177,7 +190,11 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int) -> list[str]:
             f"**DDPG (no filter).** {fmt_spread(s['violating_episodes'], 'count_of_episodes')} of "
             f"{fmt_value(s['episodes'].max, 'int')} episodes violate |theta| <= 1 ({_pct(frac)}), "
             f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps; max |theta| "
-            f"{fmt_spread(s['max_abs_theta'], 'float4')}. This is the unconstrained baseline on the "
+            f"{fmt_spread(s['max_abs_theta'], 'float4')}"
+            + (" (the pendulum swings over the top)" if s["max_abs_theta"].max > 3.0 else "")
+            + f", max |thetadot| {fmt_spread(s['max_abs_thetadot'], 'float2')}"
+            + (" (the speed limit 60: it spins)" if s["max_abs_thetadot"].max >= 59.99 else "")
+            + ". This is the unconstrained baseline on the "
             "same plant as the filtered runs, the reference the filters must improve on.")
 
     if "ddpg-qp" in stats:
@@ -328,7 +345,7 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
                           else "one seed") +
               "; counts are per run, out of the run's episodes or steps. Paper: REFERENCE.md, the first 150 "
               "episodes of each published run (one run each).", ""]
-    lines += comparison_table(stats) if stats else ["No run has finished an episode yet."]
+    lines += comparison_table(stats, unfiltered_algos(rows)) if stats else ["No run has finished an episode yet."]
     ours, paper = wall_time_ratio(stats)
     lines += ["", f"Wall-time ratio DDPG-SOSP / DDPG per step: ours {_ratio(ours)}, paper {paper:.1f}x.", ""]
 

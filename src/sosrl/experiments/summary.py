@@ -38,10 +38,10 @@ SUMMARY_COLUMNS = [
     "mean_return", "mean_return_last10", "intervention_rate", "uncertified_rate", "filter_time_ms_mean",
     "wall_time_s",
     # extensions
-    "status", "steps", "wall_time_per_step_s", "final_certified_area",
+    "status", "filter", "steps", "wall_time_per_step_s", "final_certified_area",
 ]
 # Metrics aggregated over seeds (everything numeric except the identifiers).
-METRICS = [c for c in SUMMARY_COLUMNS if c not in ("algo", "seed", "status")]
+METRICS = [c for c in SUMMARY_COLUMNS if c not in ("algo", "seed", "status", "filter")]
 
 
 def algo_label(algo: str) -> str:
@@ -147,6 +147,7 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
         "filter_time_ms_mean": _nanmean(col["filter_time_ms_mean"], steps),
         "wall_time_s": wall,
         "status": meta.get("status", "missing"),
+        "filter": meta.get("filter", ""),
         "steps": int(total_steps),
         "wall_time_per_step_s": wall / total_steps if total_steps > 0 else math.nan,
         "final_certified_area": areas[-1] if areas else math.nan,

@@ -98,6 +98,7 @@ def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path) -> Path:
         # Returns span -1000 (unfiltered) to -1 (filtered): a symmetric log axis keeps both readable.
         if values.size and values.min() < -100 and np.abs(values).max() / max(np.abs(values).min(), 1) > 50:
             ax.set_yscale("symlog", linthresh=10)
+            ylabel += " (symmetric log scale)"
     n_seeds = max((len(d) for d in runs.values()), default=0)
     ax.set_ylabel(ylabel)
     ax.set_title(title + (" (band: min-max over seeds)" if n_seeds > 1 else ""))
@@ -134,7 +135,8 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
         idx = len(episodes) - 1 if k == -1 else min(k - 1, len(episodes) - 1)
         if idx not in [c[0] for c in chosen]:
             chosen.append((idx, episodes[idx]))
-    fig, axes = plt.subplots(2, len(chosen), figsize=(5.5 * len(chosen), 6), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(2, len(chosen), figsize=(5.5 * len(chosen), 6), sharex=True, sharey="row",
+                             squeeze=False)
     for j, (idx, ep) in enumerate(chosen):
         rows = grouped[ep]
         t = np.array([r.get("step", i) for i, r in enumerate(rows)])
@@ -156,7 +158,8 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
         bottom.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[1, 0].legend(fontsize=8, loc="upper right")
-    fig.suptitle(f"Step traces, {algo_label(algo)} ({Path(run_dir).name})")
+    seed = Path(run_dir).name.removeprefix("seed_")
+    fig.suptitle(f"Step traces, {algo_label(algo)}" + (f", seed {seed}" if seed.isdigit() else ""))
     return _save(fig, path)
 
 
