@@ -40,6 +40,17 @@ def monomial_bounds(exponents: np.ndarray, box: np.ndarray) -> np.ndarray:
     return np.prod(zmax[None, :] ** np.asarray(exponents), axis=1)
 
 
+def _min_eigenvalue(Q: np.ndarray) -> float:
+    """Smallest eigenvalue of a symmetric matrix (closed form up to 2 x 2: the per-step hot path)."""
+    n = Q.shape[0]
+    if n == 1:
+        return float(Q[0, 0])
+    if n == 2:
+        a, b, c = float(Q[0, 0]), float(Q[0, 1]), float(Q[1, 1])
+        return 0.5 * (a + c) - float(np.hypot(0.5 * (a - c), b))
+    return float(np.linalg.eigvalsh(Q)[0])
+
+
 def check_certificate(residual_coefs: np.ndarray, residual_bounds: np.ndarray, grams: list[np.ndarray],
                       basis_bounds: list[float], multiplier_bounds: list[float],
                       identity_tol: float = IDENTITY_TOL, gram_tol: float = GRAM_PSD_TOL) -> CertificateCheck:
@@ -52,7 +63,7 @@ def check_certificate(residual_coefs: np.ndarray, residual_bounds: np.ndarray, g
     min_eig = np.inf
     err = res
     for Q, mb, gb in zip(grams, basis_bounds, multiplier_bounds):
-        lam = float(Q[0, 0]) if Q.shape == (1, 1) else float(np.linalg.eigvalsh(Q)[0])
+        lam = _min_eigenvalue(Q)
         min_eig = min(min_eig, lam)
         err += max(0.0, -lam) * mb * gb
     if not np.isfinite(res) or not np.isfinite(min_eig if grams else 0.0):

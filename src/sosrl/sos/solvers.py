@@ -127,7 +127,7 @@ def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOp
     if inject == "status" or not result.is_success():
         return SolveOutcome(False, status if inject != "status" else "injected_status", solver_name, dt, None,
                             "status", inject)
-    x = np.asarray(result.GetSolution(prog.decision_variables()), float)
+    x = np.asarray(result.get_x_val(), float)
     if inject == "nan":
         x = np.full_like(x, np.nan)
     if not np.all(np.isfinite(x)):

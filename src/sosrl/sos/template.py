@@ -188,6 +188,7 @@ class SosTemplate:
                     self._mult_bound_fixed[key] = float(np.sum(np.abs(g) * monomial_bounds(
                         np.array(term.support), self.box)))
         self._A0 = A0
+        self._basis_bounds_list = [self._basis_bounds[key] for key in self._gram_cols]
         self._support_bounds = {key: monomial_bounds(np.array(t.support), self.box)
                                 for ident in self._identities.values() for t in ident.sos_terms
                                 for key in [(ident.name, t.name)]}
@@ -207,7 +208,7 @@ class SosTemplate:
     def data(self, targets: dict[str, np.ndarray], multipliers: dict[tuple[str, str], np.ndarray] | None = None):
         """(A, b) for the given target coefficients and per-solve multipliers (on their supports)."""
         multipliers = multipliers or {}
-        A = self._A0.copy()
+        A = self._A0.copy() if self._param else self._A0
         size = A.size
         for key, (flat, w, gi) in self._param.items():
             g = np.asarray(multipliers[key], float)
@@ -223,7 +224,10 @@ class SosTemplate:
         if not self._built:
             raise RuntimeError("SosTemplate.build() must be called before solve()")
         A, b = self.data(targets, multipliers)
-        self._eq.evaluator().UpdateCoefficients(A, b)
+        if self._param:
+            self._eq.evaluator().UpdateCoefficients(A, b)
+        else:  # only the right-hand side changes
+            self._eq.evaluator().set_bounds(b, b)
         out = solve(self.prog, self.solver, self.solver_name, self.options, self.time_limit_s, injector)
         if not out.ok:
             return TemplateSolution(out, {}, {}, None)
@@ -232,16 +236,12 @@ class SosTemplate:
             x = x.copy()
             x[len(self._free_index):] += 1.0  # corrupt the Gram part: the identity no longer holds
         values = {name: float(x[k]) for name, k in self._free_index.items()}
-        grams, mult_bounds, basis_bounds = {}, [], []
-        for key, idx in self._gram_cols.items():
-            grams[key] = x[idx]
-            basis_bounds.append(self._basis_bounds[key])
-            if key in self._param:
-                g = np.asarray((multipliers or {})[key], float)
-                mult_bounds.append(float(np.sum(np.abs(g) * self._support_bounds[key])))
-            else:
-                mult_bounds.append(self._mult_bound_fixed[key])
-        check = check_certificate(A @ x - b, self._row_bounds, list(grams.values()), basis_bounds, mult_bounds)
+        grams = {key: x[idx] for key, idx in self._gram_cols.items()}
+        mult_bounds = [self._mult_bound_fixed[key] if key in self._mult_bound_fixed else
+                       float(np.sum(np.abs(np.asarray(multipliers[key], float)) * self._support_bounds[key]))
+                       for key in self._gram_cols]
+        check = check_certificate(A @ x - b, self._row_bounds, list(grams.values()), self._basis_bounds_list,
+                                  mult_bounds)
         return TemplateSolution(out, values, grams, check)
 
 
