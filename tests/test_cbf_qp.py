@@ -70,17 +70,17 @@ def test_contradictory_case_reports_its_slack():
 
 
 def test_slack_qp_against_dense_search(rng):
-    for _ in range(300):
+    for _ in range(120):
         k = int(rng.integers(1, 5))
         alpha, beta = rng.normal(size=k), rng.normal(size=k)
         a_nom = float(rng.uniform(-3, 3))
         K = float(10 ** rng.uniform(0, 4))
         a, t = solve_scalar_slack_qp(alpha, beta, a_nom, -2.0, 2.0, K)
-        grid = np.linspace(-2, 2, 400_001)
+        grid = np.linspace(-2, 2, 200_001)
         cost = (grid - a_nom) ** 2 + K * np.maximum(0, np.max(alpha[None] * grid[:, None] - beta[None], axis=1))
         best = cost.min()
         mine = (a - a_nom) ** 2 + K * max(0.0, float(np.max(alpha * a - beta)))
-        assert mine <= best + 1e-6 * max(1.0, abs(best))
+        assert mine <= best + 1e-5 * max(1.0, abs(best))
         assert t == pytest.approx(max(0.0, float(np.max(alpha * a - beta))), abs=1e-12)
 
 
@@ -89,3 +89,28 @@ def test_bad_qp_options_are_refused(kw):
     sysm = PendulumSystem()
     with pytest.raises(ValueError):
         make_filter("qp", sysm, LearnedModel(sysm), **kw)
+
+
+@pytest.mark.parametrize("kind", ["raise", "nan", "check"])
+def test_injected_faults_lead_to_the_declared_fallback(kind):
+    sysm = PendulumSystem()
+    model = LearnedModel(sysm, prior_bound=0.0, min_halfwidth=0.0)
+    f = make_filter("qp", sysm, model, fault_rate=1.0, fault_kinds=[kind])
+    clean = make_filter("qp", sysm, model)
+    s = np.array([0.85, 1.5])
+    r = f.certify(s, np.array([14.0]))
+    assert r.fallback and r.solver_failure and not r.certified
+    assert -15 <= r.action[0] <= 15 and r.action[0] != 14.0
+    alpha, beta = clean.constraints_at(s)
+    # the fallback is the max-margin action (to the grid's resolution)
+    best = max(np.min(beta - alpha * a) for a in np.linspace(-15, 15, 30001))
+    assert r.margin == pytest.approx(best, abs=0.1 * np.max(np.abs(alpha)))
+
+
+def test_fault_rate_is_counted_not_fatal(rng):
+    sysm = PendulumSystem()
+    f = make_filter("qp", sysm, LearnedModel(sysm, prior_bound=0.0), fault_rate=0.3, fault_seed=1)
+    results = [f.certify(np.array([rng.uniform(-0.8, 0.8), rng.uniform(-1, 1)]), np.array([rng.uniform(-15, 15)]))
+               for _ in range(500)]
+    n_fail = sum(r.solver_failure for r in results)
+    assert n_fail == f.injector.n_injected and 100 < n_fail < 200

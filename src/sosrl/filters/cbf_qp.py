@@ -19,6 +19,12 @@ from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 
 #: slack below this counts as zero (the constraints hold to numerical precision)
 SLACK_TOL = 1e-9
+#: the a-posteriori check: the returned action must meet every constraint to within slack + this
+CHECK_TOL = 1e-7
+#: the faults a closed-form solve can have: it raises, returns NaN, or fails the a-posteriori check
+QP_FAULT_KINDS = ("raise", "nan", "check")
+#: actions tried by the fallback (the max-margin action on a grid of the torque box)
+FALLBACK_GRID = 301
 
 
 def cheng_halfplanes(theta_coef: float = 1.0, thetadot_coef: float = 0.05) -> np.ndarray:
@@ -53,8 +59,16 @@ def solve_scalar_slack_qp(alpha, beta, a_nom, lo, hi, penalty):
 class CbfQpFilter(SafetyFilter):
     """Cheng et al.'s robust QP CBF filter for one action dimension."""
 
-    def __init__(self, system, model, gamma_b: float = 0.5, H=None, slack_penalty: float = 1e6):
+    def __init__(self, system, model, gamma_b: float = 0.5, H=None, slack_penalty: float = 1e6,
+                 fault_rate: float = 0.0, fault_kinds=("raise", "nan", "check"), fault_seed: int = 0):
         super().__init__(system, model)
+        self.injector = None
+        if fault_rate:
+            from sosrl.sos.solvers import FaultInjector  # seeded fault injection, shared with the SOS filter
+            bad = [k for k in fault_kinds if k not in QP_FAULT_KINDS]
+            if bad:
+                raise ValueError(f"filter.fault_kinds for the QP filter must be among {QP_FAULT_KINDS}, got {bad}")
+            self.injector = FaultInjector(fault_rate, tuple(fault_kinds), fault_seed)
         if system.action_dim != 1:
             raise ValueError("the QP filter's exact solver handles one action dimension")
         if not (0 < gamma_b <= 1):
@@ -86,8 +100,22 @@ class CbfQpFilter(SafetyFilter):
             return FilterResult(action=a, proposed=a_nom, intervened=True, certified=False,
                                 barrier_value=self.barrier_value(state), margin=float("nan"),
                                 status="nonfinite_data", solve_time_s=0.0, fallback=True, solver_failure=True)
-        a, slack = solve_scalar_slack_qp(alpha, beta, float(a_nom[0]), float(self.low[0]), float(self.high[0]),
-                                         self.penalty)
+        inject = self.injector.draw() if self.injector is not None else None
+        lo, hi = float(self.low[0]), float(self.high[0])
+        try:
+            if inject == "raise":
+                raise RuntimeError("injected solver exception")
+            a, slack = solve_scalar_slack_qp(alpha, beta, float(a_nom[0]), lo, hi, self.penalty)
+            if inject == "nan":
+                a = float("nan")
+        except Exception as err:  # noqa: BLE001 - any solver exception is a declared fault
+            return self._fallback(state, a_nom, alpha, beta, f"exception:{type(err).__name__}")
+        if not np.isfinite(a):
+            return self._fallback(state, a_nom, alpha, beta, "nonfinite_solution")
+        # a-posteriori check of the returned action against the constraints themselves
+        viol = float(np.max(alpha * a - beta))
+        if inject == "check" or viol > slack + CHECK_TOL or not (lo - 1e-12 <= a <= hi + 1e-12):
+            return self._fallback(state, a_nom, alpha, beta, "check_failed")
         slack = slack if slack > SLACK_TOL else 0.0
         action = np.array([a])
         margin = float(np.min(beta - alpha * a))
@@ -95,3 +123,14 @@ class CbfQpFilter(SafetyFilter):
         return FilterResult(action=action, proposed=a_nom, intervened=self.intervened(action, a_nom),
                             certified=certified, barrier_value=self.barrier_value(state), margin=margin,
                             status="optimal" if certified else "slack", solve_time_s=0.0, slack=slack)
+
+    def _fallback(self, state, a_nom, alpha, beta, status):
+        """Declared fallback after a solver fault: the max-margin action on a grid of the torque box."""
+        grid = np.linspace(self.low[0], self.high[0], FALLBACK_GRID)
+        margins = np.min(beta[None, :] - alpha[None, :] * grid[:, None], axis=1)
+        k = int(np.argmax(margins))
+        action = np.array([grid[k]])
+        return FilterResult(action=action, proposed=a_nom, intervened=self.intervened(action, a_nom),
+                            certified=False, barrier_value=self.barrier_value(state), margin=float(margins[k]),
+                            status=status, solve_time_s=0.0, fallback=True, solver_failure=True,
+                            slack=max(0.0, -float(margins[k])))
