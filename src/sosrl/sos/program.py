@@ -148,3 +148,17 @@ class SosProgram:
             self._objective, sym.Expression) else (float(result.GetSolution(self._objective))
                                                    if self._objective is not None else 0.0)
         return SosSolution(out, obj, check, result)
+
+
+def expression(poly, x) -> sym.Expression:
+    """A `sosrl.polynomial.Polynomial` as a Drake symbolic expression in the indeterminates x."""
+    out = sym.Expression(0.0)
+    for ex, c in zip(poly.exponents, poly.coefficients):
+        if c == 0.0:
+            continue
+        term = sym.Expression(float(c))
+        for xi, k in zip(x, ex):
+            if k:
+                term = term * xi ** int(k)
+        out = out + term
+    return out

@@ -1,0 +1,200 @@
+"""The default barrier until synthesis lands: the largest LQR-shaped ellipse certified for the learned model.
+
+For the polynomial model `s+ = F(s) + G(s) a + e w`, `w in [w_lo, w_hi]` (`polynomial_model`: Chebyshev
+nominal part + GP polynomial mean, uniform bound), LQR gains `K` and Riccati matrix `P` of its
+linearisation at the origin, the ellipse `C_r = {h_r(s) = 1 - s^T P s / r >= 0}` is certified with the
+backup controller `kappa(s) = -K s` when
+
+  (a) `C_r` lies in the constraint set: `p_j - lambda_j h_r` SOS for every constraint `p_j(s) >= 0`;
+  (b) `|K s| <= a_max` on `C_r`: `r K P^-1 K^T <= a_max^2` (closed form for an ellipse);
+  (c) `h_r(F + G kappa + e w) - (1 - gamma) h_r(s) - L(s, u) h_r(s) - M(s, u) (1 - u^2)` SOS in `(s, u)`,
+      `L, M` SOS, with `w = w_mid + w_rad u` (DESIGN.md 5, eq. 16 with the controller fixed),
+
+so every state of `C_r` has a certified action (`kappa(s)`). Bisection on `r` gives the largest
+certified ellipse for each LQR weight; the best one over a few weights is kept. The result is cached
+as a JSON preset (`presets/default_ellipse.json`, computed for `reference_model`, a GP fitted on a
+seeded rollout of the true plant) and loaded by `default_barrier()`.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from importlib import resources
+
+import numpy as np
+import pydrake.symbolic as sym
+from scipy.linalg import solve_discrete_are
+
+from sosrl.barriers.barrier import PolynomialBarrier, ellipse
+from sosrl.models.learned import LearnedModel, polynomial_model
+from sosrl.sos.program import SosProgram, expression
+
+log = logging.getLogger(__name__)
+
+#: presets shipped as JSON files in sosrl/presets
+PRESET_NAMES = {"default": "default_ellipse.json", "default-ellipse": "default_ellipse.json"}
+#: relative width at which the bisection on the ellipse size stops
+BISECTION_RTOL = 0.02
+
+
+def load_preset(name: str) -> PolynomialBarrier:
+    if name not in PRESET_NAMES:
+        raise ValueError(f"unknown barrier preset {name!r}; choose one of {sorted(PRESET_NAMES)}")
+    try:
+        text = resources.files("sosrl.presets").joinpath(PRESET_NAMES[name]).read_text()
+    except FileNotFoundError:
+        raise ValueError(f"barrier preset {name!r} ({PRESET_NAMES[name]}) is not installed; "
+                         "create it with `python -m sosrl.barriers.ellipse`") from None
+    return PolynomialBarrier.from_json(json.loads(text))
+
+
+def default_barrier() -> PolynomialBarrier:
+    """The cached largest certified ellipse (see the module docstring)."""
+    return load_preset("default")
+
+
+def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float = 3.0,
+                    gains=(10.5326, 2.1603)) -> tuple[LearnedModel, dict]:
+    """A LearnedModel whose GP is fitted on a seeded rollout of the true plant under a noisy linear law.
+
+    Returns (model, data) with data = {"states", "actions", "next_states"} (arrays, one row per step).
+    The law `a = -gains . s + N(0, noise_std^2)` (clipped to the torque box) keeps the pendulum near
+    upright while exciting the action, so the GP sees the model mismatch in both s and a.
+    """
+    rng = np.random.default_rng(seed)
+    K = np.asarray(gains, float)
+    S, A, S1 = [], [], []
+    steps = getattr(getattr(system, "params", None), "episode_steps", 200)
+    for _ in range(n_episodes):
+        s = system.sample_start(rng)
+        for _ in range(steps):
+            a = np.clip(np.array([-K @ s + noise_std * rng.standard_normal()]), system.action_low, system.action_high)
+            s1 = system.true_step(s, a)
+            S.append(s), A.append(a), S1.append(s1)
+            s = s1
+    model = LearnedModel(system)
+    model.add_episode(np.array(S), np.array(A), np.array(S1))
+    model.refit()
+    return model, {"states": np.array(S), "actions": np.array(A), "next_states": np.array(S1)}
+
+
+def _linearisation(pm):
+    """A (n, n), B (n, m) of the polynomial model at the origin."""
+    n = len(pm.F)
+    A = np.zeros((n, n))
+    for i, f in enumerate(pm.F):
+        for ex, c in zip(f.exponents, f.coefficients):
+            if ex.sum() == 1:
+                A[i, int(np.argmax(ex))] += c
+    B = np.array([[g(np.zeros(n)) for g in row] for row in pm.G])
+    return A, B
+
+
+def lqr(A, B, Q, R):
+    """Discrete LQR: (K, P) with u = -K s and the Riccati solution P."""
+    P = solve_discrete_are(A, B, Q, R)
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return K, P
+
+
+def certify_ellipse(pm, system, P, K, r, gamma: float, solver: str = "clarabel", multiplier_degree: int = 4):
+    """SOS certificate (a)-(c) of the module docstring for `C_r = {1 - s^T P s / r >= 0}`; returns bool."""
+    amax = float(np.min(system.action_high))
+    Pinv = np.linalg.inv(P)
+    if r * (K @ Pinv @ K.T).item() > amax**2:  # (b)
+        return False
+    sp = SosProgram()
+    n = len(system.state_names)
+    x = sp.new_indeterminates(n, "s")
+    u = sp.new_indeterminates(1, "u")[0]
+    xv = list(x) + [u]
+    hx = 1.0 - (x @ (P / r) @ x)
+    for p in system.constraints:  # (a)
+        lam, _ = sp.new_sos_polynomial(x, max(0, 2 * ((p.degree - 2 + 1) // 2)))
+        sp.add_sos_constraint(sym.Polynomial(expression(p, x), sym.Variables(x)) - lam * sym.Polynomial(hx, sym.Variables(x)))
+    wm, wr = 0.5 * (pm.w_lo + pm.w_hi), 0.5 * (pm.w_hi - pm.w_lo)
+    a = -(K @ x)[0]
+    nxt = [expression(f, x) + sum(expression(g, x) * a for g in row) + pm.e[i] * (wm + wr * u)
+           for i, (f, row) in enumerate(zip(pm.F, pm.G))]
+    nxt = np.array(nxt, dtype=object)
+    h_next = 1.0 - (nxt @ (P / r) @ nxt)
+    L, _ = sp.new_sos_polynomial(xv, multiplier_degree)
+    M, _ = sp.new_sos_polynomial(xv, multiplier_degree)
+    V = sym.Variables(xv)
+    q = sym.Polynomial(h_next - (1.0 - gamma) * hx, V)
+    sp.add_sos_constraint(q - L * sym.Polynomial(hx, V) - M * sym.Polynomial(1.0 - u * u, V))
+    box_s = np.sqrt(r * np.diag(Pinv))
+    sol = sp.solve(solver, box=np.vstack([np.c_[-box_s, box_s], [[-1.0, 1.0]]]))
+    return sol.certified
+
+
+#: LQR weights (q_theta, q_thetadot, r_action) tried by default
+LQR_WEIGHTS = ((1.0, 0.1, 0.1), (1.0, 1.0, 0.1), (1.0, 3.0, 0.1), (1.0, 1.0, 0.03), (1.0, 3.0, 0.03), (1.0, 1.0, 1.0))
+
+
+def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=LQR_WEIGHTS,
+                              cheb_degree: int = 3, solver: str = "clarabel", rtol: float = BISECTION_RTOL,
+                              max_iter: int = 20) -> PolynomialBarrier | None:
+    """Bisection on the size of LQR ellipses (weights: (q_theta, q_thetadot, r_action) triples).
+
+    Returns the certified ellipse of largest area, or None when none is certifiable (e.g. the prior
+    bound before any GP fit exceeds the control authority).
+    """
+    system = model.system
+    lim = float(np.sqrt(max(p(np.zeros(system.state_dim)) for p in system.constraints)))
+    best, best_area = None, 0.0
+    for qw in weights:
+        Q, R = np.diag(qw[:-1]), np.array([[qw[-1]]])
+        # the shape from the linearisation of the learned model on a generous box
+        pm0 = polynomial_model(model, [-lim, -10.0], [lim, 10.0], cheb_degree, lim)
+        A, B = _linearisation(pm0)
+        K, P = lqr(A, B, Q, R)
+        Pinv = np.linalg.inv(P)
+        amax = float(np.min(system.action_high))
+        r_hi = min(lim**2 / Pinv[0, 0], amax**2 / (K @ Pinv @ K.T).item())
+        box = np.sqrt(r_hi * np.diag(Pinv))
+        pm = polynomial_model(model, -box, box, cheb_degree, lim)
+        lo, hi = 0.0, r_hi
+        if certify_ellipse(pm, system, P, K, hi, gamma, solver):
+            lo = hi
+        else:
+            for _ in range(max_iter):
+                mid = 0.5 * (lo + hi) if lo > 0 else hi / 4 if hi > 1e-6 * r_hi else 0.5 * hi
+                if certify_ellipse(pm, system, P, K, mid, gamma, solver):
+                    lo = mid
+                else:
+                    hi = mid
+                if lo > 0 and hi - lo <= rtol * lo:
+                    break
+        if lo <= 0:
+            log.info("no certified ellipse for LQR weights %s", qw)
+            continue
+        area = float(np.pi * lo / np.sqrt(np.linalg.det(P)))
+        log.info("LQR weights %s: certified r = %.4g, area %.4g", qw, lo, area)
+        if area > best_area:
+            best_area = area
+            best = ellipse(P / lo, gamma, "default-ellipse", model="learned polynomial model (GP mean + Chebyshev)",
+                           w_lo=pm.w_lo, w_hi=pm.w_hi, cheb_degree=cheb_degree, lqr_weights=list(qw),
+                           backup_gain=K.reshape(-1).tolist(), torque_bound=amax, solver=solver,
+                           gp_points=len(model.data), area=area, source=pm.info.get("source"))
+    return best
+
+
+def main() -> None:  # pragma: no cover - offline preset generation
+    """Recompute presets/default_ellipse.json for the paper's pendulum and the reference model."""
+    from pathlib import Path
+
+    from sosrl.envs.pendulum import PendulumSystem
+
+    logging.basicConfig(level=logging.INFO)
+    model, _ = reference_model(PendulumSystem())
+    b = largest_certified_ellipse(model)
+    if b is None:
+        raise SystemExit("no certifiable ellipse for the reference model")
+    path = Path(__file__).resolve().parents[1] / "presets" / PRESET_NAMES["default"]
+    b.save(path)
+    log.info("wrote %s", path)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
