@@ -301,9 +301,16 @@ def execute(tasks: list[RunTask], jobs: int = 1, runner: Callable | None = None,
         return outcomes
     ctx = multiprocessing.get_context("spawn")
     bars = _ProgressBars(tasks, progress)
+    redirect = contextlib.nullcontext()
+    if bars.bars:  # log lines above the bars, not through them
+        from tqdm.contrib.logging import logging_redirect_tqdm
+
+        redirect = logging_redirect_tqdm()
     with _single_thread_env():
         pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init)
+    futures: dict = {}
     try:
+        redirect.__enter__()
         futures = {pool.submit(_worker_run, t, runner): t for t in tasks}
         pending = set(futures)
         while pending:
@@ -329,6 +336,7 @@ def execute(tasks: list[RunTask], jobs: int = 1, runner: Callable | None = None,
         raise
     finally:
         bars.close()
+        redirect.__exit__(None, None, None)
         pool.shutdown(wait=True, cancel_futures=True)
     return outcomes
 
