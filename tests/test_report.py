@@ -176,7 +176,7 @@ def test_report_spread_over_seeds_and_incomplete_runs(tmp_path):
     write_run(run_dir_for(root, "ddpg-sosp", 1), "ddpg-sosp", 1,
               [ep(-40.0, 1.3, 2.0, unsafe=4, uncert=4, ft=2.0, wall=4.0)], status="running", n_planned=2)
     text = render_report(summarize_reproduction(root), root=root)
-    assert "**Incomplete runs** (their finished episodes are included): DDPG-SOSP seed 1 (running, 1 episodes)." in text
+    assert "- DDPG-SOSP seed 1: running, 1 episodes" in text.splitlines()
     viol = next(line for line in text.splitlines() if line.startswith("| violating episodes"))
     assert "0.5 ± 0.7 / 2" in viol
     assert "| max \\|theta\\| (rad) | 3.0000 ± 0.0000 | 3.1416 |" in text

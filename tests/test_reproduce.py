@@ -104,7 +104,8 @@ def test_a_failed_run_does_not_stop_the_others(tmp_path):
     assert sorted((o.algo, o.status) for o in result.outcomes) == [
         ("ddpg", "failed"), ("ddpg", "failed"), ("ddpg-qp", "complete"), ("ddpg-qp", "complete")]
     assert "RuntimeError: solver exploded" in result.failed[0].error
-    assert "DDPG seed 0 failed: `RuntimeError: solver exploded`" in result.report_path.read_text()
+    assert "- DDPG seed 0: failed, 0 episodes: `RuntimeError: solver exploded`" in result.report_path.read_text()
+    assert [r["status"] for r in read_csv(result.root / "summary.csv")] == ["failed", "failed", "complete", "complete"]
 
 
 def test_a_folder_with_other_settings_is_refused(tmp_path):

@@ -324,17 +324,15 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
         if reproduction.overrides:
             settings.append("overrides " + ", ".join(f"`{k}={v}`" for k, v in reproduction.overrides.items()))
     lines += [f"Settings: {'; '.join(settings)}.", ""]
+    errors = {(o.algo, o.seed): o.error for o in outcomes or [] if o.error}
     incomplete = [r for r in rows if r.get("status") != "complete"]
     if incomplete:
-        lines += ["**Incomplete runs** (their finished episodes are included): " + ", ".join(
-            f"{algo_label(r['algo'])} seed {r['seed']} ({r.get('status')}, {r['episodes']} episodes)"
-            for r in incomplete) + ".", ""]
-    if outcomes:
-        failed = [o for o in outcomes if o.status == "failed"]
-        for o in failed:
-            lines.append(f"- {algo_label(o.algo)} seed {o.seed} failed: `{o.error}`")
-        if failed:
-            lines.append("")
+        lines += ["**Runs that did not finish** (their finished episodes, if any, are included):", ""]
+        for r in incomplete:
+            err = errors.get((r["algo"], r["seed"]))
+            lines.append(f"- {algo_label(r['algo'])} seed {r['seed']}: {r.get('status')}, {r['episodes']} episodes"
+                         + (f": `{err}`" if err else ""))
+        lines.append("")
     if episodes < PUBLISHED_EPISODES:
         lines += [f"> These runs have {episodes} episodes; the published numbers are over "
                   f"{PUBLISHED_EPISODES}. Read the comparison as a check of the pipeline, not of the results.",

@@ -374,6 +374,10 @@ def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner:
              len(done), len(todo), jobs, "" if jobs == 1 else "es")
     outcomes = done + execute(todo, jobs, runner, progress)
     rows = summarize_reproduction(root, list(repro.algos), list(repro.seeds))
+    ended = {(o.algo, o.seed): o.status for o in outcomes}
+    for row in rows:  # a run that failed before writing run.json is "failed", not "missing"
+        if row["status"] != "complete" and ended.get((row["algo"], row["seed"])) == "failed":
+            row["status"] = "failed"
     write_summary_csv(rows, root / "summary.csv")
     figures = make_figures(root, root / "figures")
     for note in figures.notes:
