@@ -57,8 +57,9 @@ def poly_min_on_interval(C: np.ndarray, lo: float, hi: float) -> tuple[np.ndarra
             for k in np.flatnonzero(~good):  # degenerate leading coefficient: per-row roots
                 r = np.polynomial.polynomial.polyroots(np.trim_zeros(dC[k], "b")) if np.any(dC[k]) else []
                 roots[k, :len(r)] = r
-            real = np.where(np.abs(roots.imag) <= 1e-9 * (1 + np.abs(roots.real)), roots.real, np.nan)
-            cands.extend(real.T)
+            # real parts of every root: points of the interval, so extra candidates never raise the
+            # minimum, and near-double roots (tiny imaginary parts) are never lost
+            cands.extend(roots.real.T)
     U = np.stack(cands, axis=1)
     U = np.where(np.isfinite(U), np.clip(U, lo, hi), lo)
     V = np.zeros_like(U)
@@ -134,6 +135,15 @@ def exact_safe_actions(barrier, state, step: AffineStep, a_low: float, a_high: f
     def m(x):
         return float(worst_case_margin_from(polys, [x], step.w_lo, step.w_hi)[0])
 
+    def root(x_safe, x_unsafe):
+        """The zero of m between a safe and an unsafe scan point."""
+        f_safe, f_unsafe = m(x_safe), m(x_unsafe)
+        if f_unsafe >= 0.0:  # an exact end-point root: m vanishes there up to rounding
+            return x_unsafe
+        if f_safe <= 0.0:
+            return x_safe
+        return brentq(m, x_safe, x_unsafe, xtol=ROOT_XTOL)
+
     grid = [np.linspace(a_low, a_high, N_SCAN)]
     for P in polys:  # exact roots of the end-point polynomials q_i(a, w_lo), q_i(a, w_hi)
         for w in (step.w_lo, step.w_hi):
@@ -154,8 +164,8 @@ def exact_safe_actions(barrier, state, step: AffineStep, a_low: float, a_high: f
         j = k
         while j + 1 < len(x) and safe[j + 1]:
             j += 1
-        lo = x[k] if k == 0 else brentq(m, x[k - 1], x[k], xtol=ROOT_XTOL) if v[k] > 0 else x[k]
-        hi = x[j] if j == len(x) - 1 else brentq(m, x[j], x[j + 1], xtol=ROOT_XTOL) if v[j] > 0 else x[j]
+        lo = x[k] if k == 0 else root(x[k], x[k - 1])
+        hi = x[j] if j == len(x) - 1 else root(x[j], x[j + 1])
         intervals.append((float(lo), float(hi)))
         k = j + 1
     return intervals
