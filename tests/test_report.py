@@ -208,3 +208,24 @@ def test_step_traces_need_a_trace(tmp_path):
     with pytest.raises(ValueError, match="no step trace"):
         figure_step_traces(d, tmp_path / "t.png", "ddpg-qp")
     assert make_figures(tmp_path / "empty").notes == ["no run has completed an episode: no figures"]
+
+
+def test_report_states_the_pendulum_the_runs_used(tmp_path):
+    import yaml
+
+    from sosrl.experiments.config import make_config
+
+    root = _three_algo_root(tmp_path / "repro")
+    for algo in ("ddpg", "ddpg-qp", "ddpg-sosp"):
+        cfg = make_config(algo, overrides={"env.theta0_bound": 0.5})
+        (run_dir_for(root, algo, 0) / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
+    text = render_report(summarize_reproduction(root), root=root)
+    assert ("torque limit 15, speed limit 60, nominal model m = 1.4, l = 1.4, and, for each seed, the same "
+            "sequence of initial states theta0 in [-0.5, 0.5], thetadot0 in [-1, 1]. This differs from the "
+            "paper's setting (theta0_bound = 0.8)") in text
+    cfg = make_config("ddpg")
+    (run_dir_for(root, "ddpg", 0) / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
+    assert "**Warning: the runs did not all use the same pendulum**" in render_report(
+        summarize_reproduction(root), root=root)
+    # without config files the paper's setting is assumed and said
+    assert "thetadot0 in [-1, 1], the paper's setting." in render_report(summarize_reproduction(root))

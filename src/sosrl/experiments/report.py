@@ -33,6 +33,9 @@ PUBLISHED = {
                   "max_abs_thetadot": 1.5141, "mean_return": -1.70, "mean_return_last10": -2.87,
                   "wall_time_per_step_s": 2.33, "wall_time_s": 19.4 * 3600},
 }
+#: the paper's pendulum for DDPG-QP and DDPG-SOSP (DESIGN.md 2), as `env.*` config keys
+PAPER_ENV = {"max_torque": 15.0, "max_speed": 60.0, "nominal_mass": 1.4, "nominal_length": 1.4,
+             "theta0_bound": 0.8, "thetadot0_bound": 1.0, "theta_limit": 1.0}
 PUBLISHED_NOTES = {"ddpg": {"max_abs_thetadot": "8.00 (speed clip)"}}
 
 # (metric, row label, kind): kind picks the formatting
@@ -161,17 +164,36 @@ def _fraction(stats: dict[str, Spread], metric: str, total: str) -> float:
     return num / den if den and not math.isnan(den) else math.nan
 
 
-def discussion(stats: dict[str, dict[str, Spread]], episodes: int) -> list[str]:
-    """Bullets comparing our numbers with the published ones, with the reasons REFERENCE.md gives."""
+def _task_bullet(envs: list[dict]) -> str:
+    """What pendulum and starts the runs used, against the paper's and its DDPG-ONLY run's."""
+    env = envs[0]
+    text = ("**Same task for every algorithm.** " if len(envs) == 1 else
+            "**Warning: the runs did not all use the same pendulum** (different `env.*` settings); the first: ")
+    text += (f"torque limit {env['max_torque']:g}, speed limit {env['max_speed']:g}, nominal model "
+             f"m = {env['nominal_mass']:g}, l = {env['nominal_length']:g}, and, for each seed, the same sequence "
+             f"of initial states theta0 in [-{env['theta0_bound']:g}, {env['theta0_bound']:g}], thetadot0 in "
+             f"[-{env['thetadot0_bound']:g}, {env['thetadot0_bound']:g}]")
+    changed = [k for k in PAPER_ENV if env.get(k) != PAPER_ENV[k]]
+    if changed:
+        text += (". This differs from the paper's setting (" + ", ".join(f"{k} = {PAPER_ENV[k]:g}" for k in changed)
+                 + "), so every comparison below is with a different task")
+    else:
+        text += ", the paper's setting"
+    return text + (". The published DDPG-ONLY run used the unmodified Pendulum-v1 instead (torque limit 2, "
+                   "speed limit 8, starts over the whole circle): with torque 2 nothing can hold |theta| > "
+                   "0.41, so its 150/150 violating episodes and its max |thetadot| of 8.00 (the speed clip) are "
+                   "not comparable with our DDPG column.")
+
+
+def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings: list[dict] | None = None,
+               ) -> list[str]:
+    """Bullets comparing our numbers with the published ones, with the reasons REFERENCE.md gives.
+
+    `env_settings`: the distinct `env` sections of the runs' config.yaml (default: the paper's).
+    """
     out = []
     n_seeds = max((s["episodes"].n for s in stats.values()), default=0)
-    out.append(
-        "**Same task for every algorithm.** All our runs use the paper's pendulum (torque limit 15, speed "
-        "limit 60, nominal model m = l = 1.4) and, for each seed, the same sequence of initial states "
-        "(theta0 in [-0.8, 0.8], thetadot0 in [-1, 1]). The published DDPG-ONLY run used the unmodified "
-        "Pendulum-v1 instead (torque limit 2, speed limit 8, starts over the whole circle): with torque 2 "
-        "nothing can hold |theta| > 0.41, so its 150/150 violating episodes and its max |thetadot| of 8.00 "
-        "(the speed clip) are not comparable with our DDPG column.")
+    out.append(_task_bullet(env_settings or [PAPER_ENV]))
     if episodes < PUBLISHED_EPISODES:
         out.append(
             f"**Short runs.** These runs have {episodes} episodes, the published numbers are over "
@@ -208,11 +230,21 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int) -> list[str]:
             text += ("Worse than the paper in " + ", ".join(worse) + ". ")
         else:
             text += "Not worse than the paper in any of violations, unsafe steps, max |theta| or returns. "
-        text += ("The QP's barrier is the diamond |theta| + 0.05 |thetadot| <= 1, about 28% of which lies "
-                 "outside the true viability kernel: from there no torque within 15 keeps the state safe, the "
-                 "QP needs its slack (an uncertified step) and violations follow. Unlike the published run, "
-                 "our model interval before any data comes from an explicit prior bound, not from an "
-                 "untrained GP (whose std 1.05 made every constraint contradictory in the paper's episode 1).")
+        diamond = ("Its barrier is the diamond |theta| + 0.05 |thetadot| <= 1, about 28% of which lies outside "
+                   "the true viability kernel: from there no torque within the limit keeps the state safe and the QP "
+                   "needs its slack (an uncertified step). ")
+        if s["unsafe_steps"].max > 0:
+            text += diamond + "That is where violations come from, in our runs as in the paper's. "
+        else:
+            text += (diamond + "In our runs the states never got deep enough into that region to leave the safe "
+                     "set; the uncertified steps mark where they entered it. ")
+            if pub["violating_episodes"] > 0:
+                text += ("Fewer violations than the paper's run, whose untrained GP (std 1.05) made every "
+                         "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
+                         "explicit prior bound on the unknown term. ")
+        if s["unsafe_steps"].max > 0:
+            text += ("Unlike the published run, our model interval before any data comes from an explicit prior "
+                     "bound, not from an untrained GP.")
         out.append(text)
 
     if "ddpg-sosp" in stats:
@@ -221,6 +253,9 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int) -> list[str]:
         unsafe = s["unsafe_steps"]
         if unsafe.n and unsafe.max == 0:
             safety = "No unsafe step in any run."
+            if s["uncertified_rate"].max > 0:
+                safety += (f" {fmt_spread(s['uncertified_rate'], 'percent')} of steps were uncertified (no "
+                           "certified action for the model interval: the max-margin fallback applied), yet stayed safe.")
         else:
             safety = (f"{fmt_spread(unsafe, 'count_of_steps')} unsafe steps and "
                       f"{fmt_spread(s['violating_episodes'], 'count_of_episodes')} violating episodes: the "
@@ -306,6 +341,24 @@ FIGURE_CAPTIONS = {
 }
 
 
+def run_env_settings(root: Path, rows: list[dict]) -> list[dict]:
+    """The distinct `env` sections of the runs' config.yaml (runs without one are skipped)."""
+    import yaml
+
+    from sosrl.experiments.summary import run_dir_for
+
+    seen: list[dict] = []
+    for r in rows:
+        path = run_dir_for(root, r["algo"], int(r["seed"])) / "config.yaml"
+        try:
+            env = (yaml.safe_load(path.read_text()) or {}).get("env")
+        except (OSError, yaml.YAMLError):
+            continue
+        if isinstance(env, dict) and env not in seen:
+            seen.append(env)
+    return seen
+
+
 def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=None, root: Path | None = None,
                   ) -> str:
     """The markdown text of report.md from summary rows, a FigureSet and the Reproduction's settings."""
@@ -313,11 +366,13 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
     episodes = reproduction.episodes if reproduction is not None else int(
         max((r.get("episodes", 0) for r in rows), default=0))
     seeds = sorted({int(r["seed"]) for r in rows})
+    envs = run_env_settings(root, rows) if root is not None else []
+    steps = envs[0].get("episode_steps", 200) if envs else 200
     lines = ["# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the paper's pendulum", ""]
     lines.append(f"Generated by `sosrl reproduce` on {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')}"
                  f"{_version_text()}.")
     settings = [f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))})",
-                f"{episodes} episodes of 200 steps per run"]
+                f"{episodes} episodes of {steps} steps per run"]
     if reproduction is not None:
         if reproduction.quick:
             settings.append("the `--quick` preset")
@@ -366,7 +421,7 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
         lines.append("")
 
     lines += ["## Discussion", ""]
-    lines += [f"- {b}" for b in discussion(stats, episodes)] if stats else ["- No data yet."]
+    lines += [f"- {b}" for b in discussion(stats, episodes, envs)] if stats else ["- No data yet."]
     lines += ["", "## Per run", ""] + per_run_table(rows)
     lines += ["", "## Definitions", "",
               "A violating episode has a step with |wrap(theta)| > 1 (post-step states); unsafe steps are "

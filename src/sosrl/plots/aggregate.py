@@ -99,6 +99,13 @@ def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path) -> Path:
         if values.size and values.min() < -100 and np.abs(values).max() / max(np.abs(values).min(), 1) > 50:
             ax.set_yscale("symlog", linthresh=10)
             ylabel += " (symmetric log scale)"
+    if name == "max_thetadot":
+        values = np.concatenate([episode_matrix(d, column).ravel() for d in runs.values()] or [np.zeros(1)])
+        values = values[np.isfinite(values) & (values > 0)]
+        # an unfiltered run spins at the speed limit (60) while filtered ones stay near 1
+        if values.size and values.max() / values.min() > 30:
+            ax.set_yscale("log")
+            ylabel += " (log scale)"
     n_seeds = max((len(d) for d in runs.values()), default=0)
     ax.set_ylabel(ylabel)
     ax.set_title(title + (" (band: min-max over seeds)" if n_seeds > 1 else ""))
@@ -156,11 +163,16 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
         bottom.set_ylabel("torque")
         bottom.set_xlabel("step")
         bottom.grid(True, alpha=0.3)
-    axes[0, 0].legend(fontsize=8, loc="upper right")
-    axes[1, 0].legend(fontsize=8, loc="upper right")
+    handles, labels = [], []
+    for ax in (axes[0, 0], axes[1, 0]):
+        h, lab = ax.get_legend_handles_labels()
+        handles += h
+        labels += lab
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
     seed = Path(run_dir).name.removeprefix("seed_")
     fig.suptitle(f"Step traces, {algo_label(algo)}" + (f", seed {seed}" if seed.isdigit() else ""))
-    return _save(fig, path)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return _save(fig, path, layout=False)
 
 
 @dataclass
@@ -233,10 +245,11 @@ def _to_float(value) -> float:
         return math.nan
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, layout: bool = True) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    if layout:
+        fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
