@@ -105,6 +105,8 @@ class SynthesisConfig:
     solver: str = "clarabel"
     grid_n: tuple[int, int] = (101, 161)
     thetadot_scale: float = 10.0
+    band: float = 0.3                   # h-step pushes h up at kernel states this close to C (scaled units)
+    mean_weight: float = 0.01
 
     def __post_init__(self) -> None:
         if not 2 <= self.degree <= 8 or self.degree % 2:
@@ -216,7 +218,7 @@ def model_hash(model, constraints: Sequence[Polynomial] = ()) -> str:
 
 def _solve(prog, solver: str):
     """Solve with the named solver; on failure (e.g. Clarabel's NumericalError) fall back to the others."""
-    from pydrake.solvers import ClarabelSolver, CsdpSolver, ScsSolver
+    from pydrake.solvers import ClarabelSolver, CsdpSolver, ScsSolver, SolutionResult
     makers = {"clarabel": ClarabelSolver, "csdp": CsdpSolver, "scs": ScsSolver}
     order = [solver] + [s for s in SOLVERS if s != solver]
     last = (None, "none")
@@ -227,8 +229,12 @@ def _solve(prog, solver: str):
         res = s.Solve(prog)
         if res.is_success():
             return res, name
-        log.debug("solver %s failed: %s", name, res.get_solution_result())
+        status = res.get_solution_result()
+        log.debug("solver %s failed: %s", name, status)
         last = (res, name)
+        if status in (SolutionResult.kInfeasibleConstraints, SolutionResult.kDualInfeasible,
+                      SolutionResult.kInfeasibleOrUnbounded):
+            break  # a proved infeasibility is an answer, not a numerical failure
     return last
 
 
@@ -356,28 +362,58 @@ class _Barriers:
         return list(prob.fixed) + [self.h]
 
 
+def _basis(vars_, max_total: int, max_x: int | None = None, max_t: int | None = None):
+    """Monomials in vars_ (x0, x1[, tau]) with total degree <= max_total, x-degree <= max_x, tau-degree <= max_t."""
+    import pydrake.symbolic as sym
+    nv = len(vars_)
+    out = []
+    for e in _exponents(nv, max(0, max_total)):
+        if max_x is not None and e[0] + e[1] > max_x:
+            continue
+        if nv == 3 and max_t is not None and e[2] > max_t:
+            continue
+        out.append(sym.Monomial({v: int(k) for v, k in zip(vars_, e) if k > 0}))
+    return np.array(out, dtype=object)
+
+
 def _conditions(prob: _Problem, H: list, Hc: list, z, degs: list[int]):
-    """The SOS conditions as (name, base, [(set poly, multiplier degree)], n_vars, total degree).
+    """The SOS conditions as (name, base, [(set poly, multiplier Gram basis)], n_vars).
 
     H: barrier polynomials in x (drake); Hc: their successor compositions; degs: their degrees (the free h
-    counted at the configured degree so that multipliers fit the h-step)."""
+    counted at the configured degree so that multipliers fit the h-step). The rho multiplier needs
+    tau-degree deg(h_j) - 2 to cancel the leading -tau^deg(h_j) of h_j(s+)."""
     cfg = prob.cfg
-    D, Du = prob.D, prob.Du
+    xt, x = prob.vars, prob.vars[:2]
+    Dl = cfg.degree + cfg.multiplier_degree
+    Du = prob.Du
     rho = prob.rho(z)
-    rdeg = 2 * cfg.controller_degree
     out = []
     for j in range(len(H)):
-        sets = [(H[i], _even_floor(D - degs[i])) for i in range(len(H))] + [(rho, _even_floor(D - rdeg))]
-        out.append((f"decrease{j}", Hc[j] - (1.0 - cfg.gamma) * H[j], sets, 3, D))
+        sets = [(H[i], _basis(xt, _even_floor(Dl - degs[i]) // 2)) for i in range(len(H))]
+        sets.append((rho, _basis(xt, cfg.multiplier_degree // 2 + max(0, degs[j] - 2) // 2,
+                                 cfg.multiplier_degree // 2, max(0, degs[j] - 2) // 2)))
+        out.append((f"decrease{j}", Hc[j] - (1.0 - cfg.gamma) * H[j], sets, 3))
+    xsets = [(H[i], _basis(x, _even_floor(Du - degs[i]) // 2)) for i in range(len(H))]
     for k, up in enumerate(prob.input_polys(z)):
-        out.append((f"input{k}", up, [(H[i], _even_floor(Du - degs[i])) for i in range(len(H))], 2, Du))
+        out.append((f"input{k}", up, xsets, 2))
     for k, bp in enumerate(prob.box):
         if k == 0 and prob.walls:
             continue  # theta lies inside the walls, and the walls inside the box
-        out.append((f"box{k}", bp, [(H[i], _even_floor(Du - degs[i])) for i in range(len(H))], 2, Du))
+        out.append((f"box{k}", bp, xsets, 2))
     for k, cp in enumerate(prob.contain):
-        out.append((f"contain{k}", cp, [(H[i], _even_floor(Du - degs[i])) for i in range(len(H))], 2, Du))
+        out.append((f"contain{k}", cp, xsets, 2))
     return out
+
+
+def _newton_basis(expr, vars_):
+    """Drake's Newton-polytope monomial basis of expr (from a throwaway program)."""
+    from pydrake.solvers import MathematicalProgram
+    tmp = MathematicalProgram()
+    tmp.AddIndeterminates(vars_)
+    tmp.AddDecisionVariables(np.array(list(expr.decision_variables()), dtype=object)) \
+        if len(expr.decision_variables()) else None
+    _, basis = tmp.AddSosConstraint(expr)
+    return basis
 
 
 def _even_floor(d: int) -> int:
@@ -403,29 +439,27 @@ def _certify(prob: _Problem, bar: _Barriers, stop_at_failure: bool = True) -> _C
     degs = [int(t[0][t[1] != 0].sum(axis=1).max()) if i < len(prob.fixed) else prob.cfg.degree
             for i, t in enumerate(Hterms)]
     mult, worst, solvers, failed = {}, np.inf, set(), ""
-    for name, base, sets, nv, Dtot in _conditions(prob, H, Hc, bar.z, degs):
+    for name, base, sets, nv in _conditions(prob, H, Hc, bar.z, degs):
         prog = MathematicalProgram()
         vars_ = prob.vars[:nv]
         prog.AddIndeterminates(vars_)
         vv = sym.Variables(vars_)
         expr = base
         grams = []
-        for sp, md in sets:
-            if md == 0:
+        for sp, m in sets:
+            if len(m) == 1:
                 c = prog.NewContinuousVariables(1)[0]
                 prog.AddBoundingBoxConstraint(0.0, np.inf, c)
                 expr = expr - c * sp
                 grams.append(("const", c, None))
             else:
-                m = sym.MonomialBasis(vv, md // 2)
                 lam, Q = prog.NewSosPolynomial(m)
                 expr = expr - lam * sp
                 grams.append(("sos", Q, m))
         eps = prog.NewContinuousVariables(1)[0]
         prog.AddBoundingBoxConstraint(-1.0, prob.cfg.eps_cap, eps)
-        basis = sym.MonomialBasis(vv, Dtot // 2)
-        mm = _gram_poly(np.eye(len(basis)), basis)
-        Qe = prog.AddSosConstraint(expr - eps * mm, basis)
+        # constant margin: expr - eps = m^T Q m with the constant monomial in m, so expr >= eps - |residual|
+        Qe, basis = prog.AddSosConstraint(expr - eps)
         prog.AddLinearCost(-eps)
         res, sname = _solve(prog, prob.cfg.solver)
         solvers.add(sname)
@@ -445,13 +479,14 @@ def _certify(prob: _Problem, bar: _Barriers, stop_at_failure: bool = True) -> _C
             ms.append(lm)
             val = val - lm * sp
         ev = float(res.GetSolution(eps))
-        Qv = _eigclip(res.GetSolution(Qe)) + ev * np.eye(len(basis)) if ev > 0 else _eigclip(res.GetSolution(Qe))
+        Qv = _eigclip(res.GetSolution(Qe))
         gram = _gram_poly(Qv, basis)
-        E, c = prob.terms(val - gram, nv)
+        E, c = prob.terms(val - gram, nv)  # = eps + residual
+        const = E.sum(axis=1) == 0
+        lead = float(c[const].sum())
         bound = prob.bound_xt if nv == 3 else prob.bound_x
-        lam_min = float(np.linalg.eigvalsh(Qv).min())
-        resid = float(np.sum(np.abs(c) * np.prod(bound[None, :] ** E, axis=1))) if len(c) else 0.0
-        margin = lam_min - resid
+        resid = float(np.sum(np.abs(c[~const]) * np.prod(bound[None, :] ** E[~const], axis=1)))
+        margin = lead - resid
         mult[name] = ms
         if margin < worst:
             worst = margin
@@ -493,12 +528,11 @@ def _h_step(prob: _Problem, bar: _Barriers, cert: _Certificate) -> tuple[np.ndar
     H = [prob.poly(*t) for t in prob.fixed] + [h]
     Hc = [prob.compose(*t) for t in prob.fixed] + [hc]
     degs = [int(t[0][t[1] != 0].sum(axis=1).max()) for t in prob.fixed] + [cfg.degree]
-    for name, base, sets, nv, Dtot in _conditions(prob, H, Hc, bar.z, degs):
+    for name, base, sets, nv in _conditions(prob, H, Hc, bar.z, degs):
         expr = base
         for (sp, _), lm in zip(sets, cert.multipliers[name]):
             expr = expr - lm * sp
-        vv = sym.Variables(prob.vars[:nv])
-        prog.AddSosConstraint(expr, sym.MonomialBasis(vv, Dtot // 2))
+        prog.AddSosConstraint(expr)
     # growth: h - s0 h_old - sum s_i wall_i SOS, so C_old is inside C_new
     old = prob.poly(*bar.h)
     dold = int(bar.h[0][bar.h[1] != 0].sum(axis=1).max())
@@ -516,11 +550,33 @@ def _h_step(prob: _Problem, bar: _Barriers, cert: _Certificate) -> tuple[np.ndar
         si, _ = prog.NewSosPolynomial(prob.xv, _even_floor(cfg.degree - dw))
         grow = grow - si * prob.poly(*t)
     prog.AddSosConstraint(grow, sym.MonomialBasis(prob.xv, cfg.degree // 2))
-    # normalisation and objective
+    # normalisation and objective: h(0) = 1; raise h towards 0 at kernel states just outside C (a hinge
+    # sum min(h(p), 0), the area proxy), plus a small reward for the mean over the kernel
     k0 = int(np.flatnonzero(prob.E.sum(axis=1) == 0)[0])
     prog.AddLinearEqualityConstraint(c[k0] == 1.0)
-    w = _mono_eval(prob.E, prob.area_points).mean(axis=0)
-    prog.AddLinearCost(-w @ c)
+    pts = prob.area_points
+    vals = _barrier_values(prob, bar, pts)
+    out = pts[vals < 0]
+    if len(out):
+        inside = pts[vals >= 0]
+        if len(inside):
+            from scipy.spatial import cKDTree
+            dist, _ = cKDTree(inside).query(out)
+            out = out[dist <= cfg.band]
+        if len(out) > 600:
+            out = out[np.random.default_rng(0).choice(len(out), 600, replace=False)]
+    if len(out) == 0:
+        log.debug("h-step: no kernel states left outside C")
+        return None
+    Phi = _mono_eval(prob.E, out)
+    u = prog.NewContinuousVariables(len(out), "u")
+    prog.AddBoundingBoxConstraint(-np.inf, 0.0, u)
+    # u_p <= h(p)
+    prog.AddLinearConstraint(np.hstack([Phi, -np.eye(len(out))]), np.zeros(len(out)),
+                             np.full(len(out), np.inf), np.concatenate([c, u]))
+    w = _mono_eval(prob.E, pts).mean(axis=0)
+    prog.AddLinearCost(-np.concatenate([cfg.mean_weight * w, np.full(len(out), 1.0 / len(out))]),
+                       np.concatenate([c, u]))
     res, sname = _solve(prog, cfg.solver)
     if res is None or not res.is_success():
         log.debug("h-step failed (%s)", res.get_solution_result() if res else "no solver")

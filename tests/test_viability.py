@@ -1,0 +1,91 @@
+"""Viability kernel by grid dynamic programming: known answers (double integrator, true pendulum)."""
+import numpy as np
+import pytest
+
+from sosrl.barriers.viability import GridSpec, model_kernel, true_plant_kernel, viability_kernel
+from sosrl.barriers.synthesis import pendulum_model
+from sosrl.envs.pendulum import PendulumParams
+
+AGREEMENT_TOL = 0.02     # fraction of grid states where DP and exact simulation may disagree (snapping)
+AREA_TOL = 1.5           # rad^2/s, coarse grid against the 401 x 801 reference area 38.4
+REFERENCE_AREA = 38.4
+
+
+def _double_integrator(dt=0.1, amax=1.0):
+    def step(S, a):
+        w1 = S[:, 1] + dt * a
+        return np.stack([S[:, 0] + dt * w1, w1], axis=1)
+    return step
+
+
+def _brakes_in_time(theta, w, dt=0.1, amax=1.0):
+    """Exact viability of the double integrator: full braking keeps |theta| <= 1 (no overshoot)."""
+    a = -amax * np.sign(w)
+    for _ in range(400):
+        w1 = w + dt * a
+        if np.sign(w1) != np.sign(w) or w1 == 0:
+            w1 = 0.0
+            # the last braking step may leave a residual; the state then stops inside
+        theta = theta + dt * w1
+        if abs(theta) > 1 + 1e-12:
+            return False
+        if w1 == 0.0:
+            return True
+        w = w1
+    return True
+
+
+def test_double_integrator_matches_exact_braking():
+    grid = GridSpec(-1, 1, -2, 2, 81, 81, 41)
+    kern = viability_kernel(_double_integrator(), grid, -1.0, 1.0, lambda S: np.abs(S[:, 0]) <= 1 + 1e-12)
+    pts = grid.points()
+    exact = np.array([_brakes_in_time(t, w) for t, w in pts]).reshape(grid.n_theta, grid.n_thetadot)
+    disagree = np.mean(exact != kern.mask)
+    assert disagree <= AGREEMENT_TOL
+    # the kernel is symmetric under s -> -s
+    assert np.array_equal(kern.mask, kern.mask[::-1, ::-1])
+
+
+def test_true_pendulum_area_coarse_grid(tmp_path):
+    grid = GridSpec(n_theta=201, n_thetadot=401, n_actions=31)
+    kern = true_plant_kernel(PendulumParams(), grid, cache=tmp_path)
+    assert abs(kern.area - REFERENCE_AREA) <= AREA_TOL
+    assert 9.0 <= kern.max_thetadot_at(0.0) <= 11.0  # REFERENCE.md: about 10 at theta = 0
+    # cached: the second call reads the same mask from disk
+    again = true_plant_kernel(PendulumParams(), grid, cache=tmp_path)
+    assert again.key == kern.key and np.array_equal(again.mask, kern.mask)
+
+
+def test_states_outside_the_kernel_are_not_saved_by_braking():
+    """No state outside the kernel (|theta| <= 1) is kept safe by full braking of the true plant."""
+    from sosrl.envs.pendulum import PendulumSystem
+    grid = GridSpec(n_theta=101, n_thetadot=201, n_actions=31)
+    kern = true_plant_kernel(PendulumParams(), grid, cache=False)
+    sysm = PendulumSystem()
+    rng = np.random.default_rng(0)
+    outside = grid.points()[~kern.mask.ravel()]
+    outside = outside[np.abs(outside[:, 0]) <= 1.0]
+    for s in outside[rng.choice(len(outside), 60, replace=False)]:
+        x, ok = s.copy(), True
+        for _ in range(100):
+            x = sysm.true_step(x, [-15.0 * np.sign(x[1]) if abs(x[1]) > 0.5 else -15.0 * np.sign(x[0])])
+            ok &= abs(x[0]) <= 1.0
+        assert not ok, s
+
+
+def test_robust_kernel_shrinks_with_the_bound():
+    grid = GridSpec(n_theta=101, n_thetadot=201, n_actions=21)
+    true = PendulumParams(nominal_mass=1, nominal_length=1)
+    small = model_kernel(pendulum_model(true, 0.0), 1.0, grid, cache=False)
+    big = model_kernel(pendulum_model(true, 0.5), 1.0, grid, cache=False)
+    assert big.area < small.area
+    assert not np.any(big.mask & ~small.mask)
+    # the polynomial true-plant model reproduces the true plant's kernel
+    ref = true_plant_kernel(PendulumParams(), grid, cache=False)
+    assert abs(small.area - ref.area) <= 0.03 * ref.area
+
+
+def test_bad_interval_raises():
+    with pytest.raises(ValueError):
+        viability_kernel(_double_integrator(), GridSpec(-1, 1, -1, 1, 5, 5, 3), -1, 1,
+                         lambda S: np.ones(len(S), bool), np.array([0.0, 1.0]), 1.0, 0.0)
