@@ -8,14 +8,16 @@ At the known state `s_t` the learned model gives `s+ = c + b a + e w`, `w in [w_
 1. Certify `a_nom` (clipped to the torque box): maximise `eps` s.t. `q_i(a_nom, u) - eps - lambda_i(u) rho(u)`
    SOS, `lambda_i` SOS, for all i (exact in one uncertainty dimension, Lukacs). If
    `eps* - err >= 0` (`err` the a-posteriori error bound) apply `a_nom` unchanged.
-2. Otherwise seed with the max-margin action `a_c` (exact worst-case margin on a two-level grid),
-   certify it as in 1, and for `a_nom > a_c` with `a = a_c + (a_max - a_c) v`, `v in [0, 1]`, maximise `tau`:
+2. Otherwise seed with the max-margin action `a_c` (exact worst-case margin on a two-level grid) and,
+   for `a_nom > a_c` with `a = a_c + (a_max - a_c) v`, `v in [0, 1]`, maximise `tau`:
 
        v - tau = sigma0 + sigma1 (-q_i) + sigma2 rho(u) + sigma3 v (1 - v)   for all i,  sigma SOS in (v, u)
 
    (the box multiplier `(a - a_c)(a_max - a)` of DESIGN.md 4.2, scaled; mirrored for `a_nom < a_c`).
-   Every unsafe `(v, u)` then has `v >= tau - err`, so `[a_c, t)` is certified, `t = a_c + (a_max - a_c)(tau - err)`,
-   and the applied action is `min(a_nom, t - action_margin)` (never beyond `a_c`).
+   Every unsafe `(v, u)` then has `v >= tau - err`, so `[a_c, t)` is certified (a_c included when
+   `tau - err > 0`), `t = a_c + (a_max - a_c)(tau - err)`, and the applied action is
+   `min(a_nom, t - action_margin)` (never beyond `a_c`). If `tau - err <= 0`, `a_c` alone is certified
+   by its own step-1 program (status "seed").
 3. If no grid action has a non-negative worst-case margin, or `a_c` cannot be certified, apply the
    max-margin action `a_c`, uncertified (status "infeasible").
 
@@ -157,6 +159,7 @@ class CbfSosFilter(SafetyFilter):
         d = self.degree
         self._cert = self._template_certify(d, self._k)
         self._near = self._template_nearest(d, self._k, self.multiplier_degree) if self.nearest else None
+        self._near_targets = {f"a{i}": [1.0] for i in range(self._k)}
         self._ix = self._interp_for(d, -1.0, 1.0)
         self._iv = self._interp_for(d, 0.0, 1.0)
         self._mask = (np.add.outer(np.arange(d + 1), np.arange(d + 1)) <= d)
@@ -289,6 +292,32 @@ class CbfSosFilter(SafetyFilter):
                                 extra)
         if m_c < 0.0:
             return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), "infeasible", True, False, extra)
+        # 3. nearest certified action between a_c and a_prop; tau - err > 0 also certifies a_c itself
+        up = a_prop > a_c
+        L = (hi - a_c) if up else (a_c - lo)
+        if self._near is None or L <= self.action_margin:
+            return self._seed_result(state, step, a_c, m_c, a_nom, hval, extra)
+        sign = 1.0 if up else -1.0
+        Cv = self._q_bivariate(step, a_c, sign * L, self._iv, hnow)
+        sup = self._qsup
+        mult = {(f"a{i}", "s1"): -P[sup[:, 0], sup[:, 1]] for i, P in enumerate(Cv)}
+        sol_n = self._near.solve(self._near_targets, mult, injector=self.injector)
+        if not sol_n.ok:
+            extra["fault"] = sol_n.fault
+            return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), f"fault:{sol_n.status}", True,
+                                True, extra)
+        tau = sol_n.values["tau"] - sol_n.check.error_bound
+        extra["tau"] = tau
+        if tau <= 0.0:
+            return self._seed_result(state, step, a_c, m_c, a_nom, hval, extra)
+        t = a_c + sign * L * tau
+        a = min(a_prop, t - self.action_margin) if up else max(a_prop, t + self.action_margin)
+        a = max(a, a_c) if up else min(a, a_c)
+        margin = float(self._margin_at(Cb, np.array([(a - a_mid) / a_rad]))[0])
+        return self._result(np.array([a]), a_nom, True, hval, margin, "nearest", False, False, extra)
+
+    def _seed_result(self, state, step, a_c, m_c, a_nom, hval, extra):
+        """Apply the max-margin action a_c, certified by its own step-1 program when possible."""
         ok_c, eps_c, sol_c = self.certify_action(state, a_c, step)
         if not sol_c.ok:
             extra["fault"] = sol_c.fault
@@ -297,29 +326,7 @@ class CbfSosFilter(SafetyFilter):
         extra["eps_seed"] = eps_c
         if not ok_c:
             return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), "infeasible", True, False, extra)
-        if self._near is None:
-            return self._result(np.array([a_c]), a_nom, True, hval, float(m_c), "seed", False, False, extra)
-        # 3. nearest certified action between a_c and a_prop
-        up = a_prop > a_c
-        L = (hi - a_c) if up else (a_c - lo)
-        if L <= self.action_margin:
-            return self._result(np.array([a_c]), a_nom, True, hval, float(m_c), "seed", False, False, extra)
-        sign = 1.0 if up else -1.0
-        Cv = self._q_bivariate(step, a_c, sign * L, self._iv, hnow)
-        sup = self._qsup
-        mult = {(f"a{i}", "s1"): -P[sup[:, 0], sup[:, 1]] for i, P in enumerate(Cv)}
-        sol_n = self._near.solve({f"a{i}": [1.0] for i in range(self._k)}, mult, injector=self.injector)
-        if not sol_n.ok:
-            extra["fault"] = sol_n.fault
-            return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), f"fault:{sol_n.status}", True,
-                                True, extra)
-        tau = sol_n.values["tau"] - sol_n.check.error_bound
-        extra["tau"] = tau
-        t = a_c + sign * L * max(tau, 0.0)
-        a = min(a_prop, t - self.action_margin) if up else max(a_prop, t + self.action_margin)
-        a = max(a, a_c) if up else min(a, a_c)
-        margin = float(self._margin_at(Cb, np.array([(a - a_mid) / a_rad]))[0])
-        return self._result(np.array([a]), a_nom, True, hval, margin, "nearest", False, False, extra)
+        return self._result(np.array([a_c]), a_nom, True, hval, float(m_c), "seed", False, False, extra)
 
     def _result(self, action, a_nom, certified, hval, margin, status, fallback, failure, extra):
         action = self.clip(np.asarray(action, float).reshape(-1))

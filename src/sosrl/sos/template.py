@@ -235,6 +235,12 @@ class SosTemplate:
         if out.injected == "check":
             x = x.copy()
             x[len(self._free_index):] += 1.0  # corrupt the Gram part: the identity no longer holds
+        values, grams, check = self.check_solution(x, A, b, multipliers)
+        return TemplateSolution(out, values, grams, check)
+
+
+    def check_solution(self, x: np.ndarray, A: np.ndarray, b: np.ndarray, multipliers=None):
+        """(free values, Gram matrices, CertificateCheck) of a solution x (binding order) of `A x = b`."""
         values = {name: float(x[k]) for name, k in self._free_index.items()}
         grams = {key: x[idx] for key, idx in self._gram_cols.items()}
         mult_bounds = [self._mult_bound_fixed[key] if key in self._mult_bound_fixed else
@@ -242,7 +248,24 @@ class SosTemplate:
                        for key in self._gram_cols]
         check = check_certificate(A @ x - b, self._row_bounds, list(grams.values()), self._basis_bounds_list,
                                   mult_bounds)
-        return TemplateSolution(out, values, grams, check)
+        return values, grams, check
+
+    @property
+    def gram_columns(self) -> dict:
+        """(identity, term) -> (n, n) array of column indices of x (symmetric)."""
+        return self._gram_cols
+
+    @property
+    def free_columns(self) -> dict:
+        return dict(self._free_index)
+
+    @property
+    def free_bounds(self) -> dict:
+        return dict(self._free)
+
+    @property
+    def objective(self) -> dict:
+        return dict(self._objective)
 
 
 class _IdentityBuilder:
