@@ -196,11 +196,11 @@ def test_figures_from_synthetic_folders(tmp_path):
     for path in figs.paths.values():
         assert path.parent == root / "figures"
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
-    assert any("barrier.json" in n for n in figs.notes)     # no SOSP barrier: phase portrait skipped
+    assert figs.notes == ["no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped"]
     report = write_report(root, summarize_reproduction(root), figs)
     text = report.read_text()
     assert "![Max |theta| per episode (the paper's Fig. 2); dashed: the safe boundary |theta| = 1.](figures/max_theta.png)" in text
-    assert "- Not drawn: no DDPG-SOSP run left a barrier.json: phase portrait skipped." in text
+    assert "- Not drawn: no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped." in text
 
 
 def test_step_traces_need_a_trace(tmp_path):
@@ -229,3 +229,24 @@ def test_report_states_the_pendulum_the_runs_used(tmp_path):
         summarize_reproduction(root), root=root)
     # without config files the paper's setting is assumed and said
     assert "thetadot0 in [-1, 1], the paper's setting." in render_report(summarize_reproduction(root))
+
+
+def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
+    import numpy as np
+
+    import sosrl.barriers.viability as viability
+    from sosrl.barriers.barrier import PolynomialBarrier
+    from sosrl.plots.aggregate import sosp_barriers
+    from sosrl.polynomial import quadratic_form
+
+    monkeypatch.setattr(viability, "true_plant_kernel", lambda *a, **k: None)  # no grid DP in the quick tier
+    root = _three_algo_root(tmp_path / "repro")
+    run = run_dir_for(root, "ddpg-sosp", 0)
+    for k, scale in ((1, 1.0), (2, 0.5)):
+        b = PolynomialBarrier((quadratic_form(np.diag([1.0, scale * 0.1]), ("theta", "thetadot")),), name=f"ep{k}")
+        b.save(run / "barriers" / f"episode_{k:04d}.json")
+    labelled = sosp_barriers(run)
+    assert [lab for lab, _ in labelled] == ["first certified set (episode_0001)", "last certified set (barriers/episode_0002)"]
+    assert labelled[1][1].contains(np.array([0.0, 4.0])) and not labelled[0][1].contains(np.array([0.0, 4.0]))
+    figs = make_figures(root)
+    assert figs.notes == [] and figs.paths["phase"].read_bytes()[:4] == b"\x89PNG"

@@ -188,8 +188,8 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
     """All figures of a reproduction folder into `fig_dir` (default `root/figures`).
 
     Figs. 2-4 over every algorithm and seed; Fig. 5 for the first seed of each of `trace_algos`; the
-    phase portrait with the certified set when a DDPG-SOSP run left a barrier.json and
-    `sosrl.plots.phase` is installed. What is skipped is named in `notes`.
+    phase portrait of the first DDPG-SOSP seed when `sosrl.plots.phase` is installed. What is skipped
+    is named in `notes`.
     """
     root = Path(root)
     fig_dir = Path(fig_dir) if fig_dir is not None else root / "figures"
@@ -215,27 +215,71 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
     return out
 
 
-def phase_figure(sosp_dirs: list[Path], path: Path) -> Path | str:
-    """The phase portrait of the first DDPG-SOSP run with a barrier.json, drawn by `sosrl.plots.phase`.
+def sosp_barriers(run_dir: Path) -> list[tuple[str, object]]:
+    """(label, PolynomialBarrier) of a DDPG-SOSP run: its first and last re-synthesised barriers
+    (`barriers/*.json`, `barrier.json`), else the fixed barrier its filter was configured with."""
+    from sosrl.barriers.barrier import PolynomialBarrier
 
-    Returns the path written, or a sentence saying why there is no phase portrait.
+    run_dir = Path(run_dir)
+    files = sorted((run_dir / "barriers").glob("*.json"))
+    if (run_dir / "barrier.json").exists():
+        files.append(run_dir / "barrier.json")
+    if files:
+        first, last = files[0], files[-1]
+        out = [] if first == last else [(f"first certified set ({first.stem})", PolynomialBarrier.load(first))]
+        return out + [(f"last certified set ({last.parent.name + '/' if last.parent != run_dir else ''}{last.stem})",
+                       PolynomialBarrier.load(last))]
+    import yaml
+
+    from sosrl.envs.pendulum import PendulumParams, PendulumSystem
+    from sosrl.filters.cbf_sos import resolve_barrier
+
+    cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
+    spec = (cfg.get("filter") or {}).get("barrier", "default")
+    barrier = resolve_barrier(spec, PendulumSystem(PendulumParams(**cfg.get("env", {}))))
+    return [(f"certified set used by the filter ({spec if isinstance(spec, str) else 'configured'}, fixed)", barrier)]
+
+
+def phase_figure(sosp_dirs: list[Path], path: Path) -> Path | str:
+    """The phase portrait of the first DDPG-SOSP run, drawn by `sosrl.plots.phase.plot_phase`.
+
+    The true plant's viability kernel, the run's certified set(s) (`sosp_barriers`), the QP diamond, the
+    published ellipse. Returns the path written, or a sentence saying why there is no phase portrait.
     """
-    with_barrier = [d for d in sosp_dirs if (d / "barrier.json").exists()]
-    if not with_barrier:
-        return "no DDPG-SOSP run left a barrier.json: phase portrait skipped"
+    dirs = [d for d in sosp_dirs
+            if (d / "config.yaml").exists() or (d / "barrier.json").exists() or any((d / "barriers").glob("*.json"))]
+    if not dirs:
+        return "no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped"
     try:
-        from sosrl.plots import phase
+        from sosrl.plots.phase import plot_phase
     except ImportError:
         return "sosrl.plots.phase is not available in this installation: phase portrait skipped"
-    draw = getattr(phase, "figure_phase_portrait", None)
-    if draw is None:
-        return "sosrl.plots.phase has no figure_phase_portrait(run_dir, path): phase portrait skipped"
     try:
-        written = draw(with_barrier[0], path)
+        import dataclasses
+
+        import yaml
+
+        from sosrl.barriers.viability import true_plant_kernel
+        from sosrl.envs.pendulum import PendulumParams, PendulumSystem
+
+        env = (yaml.safe_load((dirs[0] / "config.yaml").read_text()) or {}).get("env", {}) \
+            if (dirs[0] / "config.yaml").exists() else {}
+        params = PendulumParams(**env)
+        system = PendulumSystem(params)
+        # the kernel does not depend on the start box: the default one shares the cached kernel
+        kernel = true_plant_kernel(dataclasses.replace(params, theta0_bound=PendulumParams.theta0_bound,
+                                                       thetadot0_bound=PendulumParams.thetadot0_bound))
+        labelled = sosp_barriers(dirs[0])
+        labels, barriers = [lab for lab, _ in labelled], [b for _, b in labelled]
+        title = f"DDPG-SOSP {dirs[0].name.replace('_', ' ')}: certified set and viability kernel"
+        # rollouts "under the backup controller" only where the barrier stores one (else they would be free falls)
+        has_controller = bool(barriers[-1].metadata.get("backup_controller"))
+        written = plot_phase(path, kernel=kernel, barriers=barriers, labels=labels, system=system,
+                             trajectories=has_controller, title=title)
     except Exception as err:  # a figure must never lose the report
         log.warning("phase portrait failed: %s", err)
         return f"phase portrait failed ({type(err).__name__}: {err})"
-    return Path(written) if written else path
+    return Path(written) if written else Path(path)
 
 
 def _to_float(value) -> float:
