@@ -337,7 +337,8 @@ FIGURE_CAPTIONS = {
     "return": "Return per episode (Fig. 4).",
     "traces_ddpg-qp": "DDPG-QP, 2nd and last episode of the first seed: theta and the action's components (Fig. 5).",
     "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (Fig. 5).",
-    "phase": "Phase portrait of the first DDPG-SOSP seed: certified set(s) and trajectories.",
+    "phase": ("Phase portrait, first DDPG-SOSP seed: the true plant's viability kernel (filled), the certified "
+              "set(s) the filter enforced, the QP diamond and the published code's ellipse."),
 }
 
 
