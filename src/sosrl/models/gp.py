@@ -145,14 +145,19 @@ class GpResidualModel:
             a = np.repeat(a, len(s), axis=0)
         if len(s) == 1 and len(a) > 1:
             s = np.repeat(s, len(a), axis=0)
-        poly = self.features(s, a) @ self.weights
+        res = self.residual_predict(s, a)
+        return Prediction(self.features(s, a) @ self.weights + res.mean, res.std)
+
+    def residual_predict(self, s: np.ndarray, a: np.ndarray) -> Prediction:
+        """Posterior of the residual GP alone (d minus the polynomial mean); equal-length s (N, n), a (N, m)."""
+        if self._gp is None:
+            raise RuntimeError("GP model is not fitted")
         Z = self._inputs(s, a)
         Zs, Ts = Z / self._ls, self._Zs
         sq = (Zs * Zs).sum(1)[:, None] + self._Zsq[None, :] - 2.0 * Zs @ Ts.T
         Ks = self._amp * np.exp(-0.5 * np.maximum(sq, 0.0))
-        mean = poly + Ks @ self._alpha
         var = self._amp + self._noise - np.sum((Ks @ self._Kinv) * Ks, axis=1)
-        return Prediction(mean, np.sqrt(np.maximum(var, 0.0)))
+        return Prediction(Ks @ self._alpha, np.sqrt(np.maximum(var, 0.0)))
 
     def residual_predict_sklearn(self, s, a) -> Prediction:
         """scikit-learn's own predict of the residual GP (the reference for the fast path)."""

@@ -115,9 +115,9 @@ class LearnedModel:
         c = c + self.e * float(fs @ ws)
         B = B + np.outer(self.e, wa @ fa)
         grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])
-        pred = self.gp.predict(np.repeat(s, len(grid), axis=0), grid)
-        poly = self.gp.features(np.repeat(s, len(grid), axis=0), grid) @ self.gp.weights
-        r = pred.mean - poly
+        # the residual GP alone: the polynomial mean is already folded into c and B above
+        pred = self.gp.residual_predict(np.repeat(s, len(grid), axis=0), grid)
+        r = pred.mean
         lo = min(float(np.min(r - self.k_delta * pred.std)), -self.min_halfwidth)
         hi = max(float(np.max(r + self.k_delta * pred.std)), self.min_halfwidth)
         return AffineStep(c, B, self.e, lo, hi)
