@@ -240,7 +240,8 @@ class CbfSosFilter(SafetyFilter):
         """min_i min_u q_i(x, u) for x (N,) from bivariate coefficients (k, d+1, d+1)."""
         x = np.atleast_1d(x)
         xp = x[:, None] ** np.arange(Cb.shape[1])[None, :]
-        return np.min([poly_min_on_interval(xp @ P, -1.0, 1.0)[0] for P in Cb], axis=0)
+        Cu = np.einsum("nj,ijk->ink", xp, Cb).reshape(-1, Cb.shape[2])  # all polynomials in one batch
+        return poly_min_on_interval(Cu, -1.0, 1.0)[0].reshape(Cb.shape[0], -1).min(axis=0)
 
     # -- the filter ------------------------------------------------------------------------------
     def certify_action(self, state, a, step=None):
