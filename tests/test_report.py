@@ -9,8 +9,16 @@ import pytest
 
 from sosrl.experiments.report import PUBLISHED, render_report, write_report
 from sosrl.experiments.results import EPISODE_COLUMNS, STEP_COLUMNS, rows_to_csv
-from sosrl.experiments.summary import (SUMMARY_COLUMNS, Spread, aggregate, read_csv, run_dir_for,
-                                       summarize_reproduction, summarize_run, write_summary_csv)
+from sosrl.experiments.summary import (
+    SUMMARY_COLUMNS,
+    Spread,
+    aggregate,
+    read_csv,
+    run_dir_for,
+    summarize_reproduction,
+    summarize_run,
+    write_summary_csv,
+)
 from sosrl.plots.aggregate import figure_step_traces, make_figures
 
 TOL = 1e-12
@@ -220,7 +228,7 @@ def test_report_states_the_pendulum_the_runs_used(tmp_path):
         cfg = make_config(algo, overrides={"env.theta0_bound": 0.5})
         (run_dir_for(root, algo, 0) / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
     text = render_report(summarize_reproduction(root), root=root)
-    assert ("torque limit 15, speed limit 60, nominal model m = 1.4, l = 1.4, and, for each seed, the same "
+    assert ("All our runs use torque limit 15, speed limit 60, nominal model m = 1.4, l = 1.4, and, for each seed, the same "
             "sequence of initial states theta0 in [-0.5, 0.5], thetadot0 in [-1, 1]. This differs from the "
             "paper's setting (theta0_bound = 0.8)") in text
     cfg = make_config("ddpg")
@@ -234,7 +242,7 @@ def test_report_states_the_pendulum_the_runs_used(tmp_path):
 def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
     import numpy as np
 
-    import sosrl.barriers.viability as viability
+    from sosrl.barriers import viability
     from sosrl.barriers.barrier import PolynomialBarrier
     from sosrl.plots.aggregate import sosp_barriers
     from sosrl.polynomial import quadratic_form

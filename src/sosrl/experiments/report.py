@@ -169,7 +169,7 @@ def _task_bullet(envs: list[dict]) -> str:
     env = envs[0]
     text = ("**Same task for every algorithm.** " if len(envs) == 1 else
             "**Warning: the runs did not all use the same pendulum** (different `env.*` settings); the first: ")
-    text += (f"torque limit {env['max_torque']:g}, speed limit {env['max_speed']:g}, nominal model "
+    text += (f"All our runs use torque limit {env['max_torque']:g}, speed limit {env['max_speed']:g}, nominal model "
              f"m = {env['nominal_mass']:g}, l = {env['nominal_length']:g}, and, for each seed, the same sequence "
              f"of initial states theta0 in [-{env['theta0_bound']:g}, {env['theta0_bound']:g}], thetadot0 in "
              f"[-{env['thetadot0_bound']:g}, {env['thetadot0_bound']:g}]")
@@ -236,8 +236,10 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
         if s["unsafe_steps"].max > 0:
             text += diamond + "That is where violations come from, in our runs as in the paper's. "
         else:
-            text += (diamond + "In our runs the states never got deep enough into that region to leave the safe "
-                     "set; the uncertified steps mark where they entered it. ")
+            text += diamond + "In our runs no state left the safe set"
+            text += ((", although the QP needed its slack on "
+                      f"{fmt_spread(s['uncertified_rate'], 'percent')} of steps. ")
+                     if s["uncertified_rate"].max > 0 else " and the QP never needed its slack. ")
             if pub["violating_episodes"] > 0:
                 text += ("Fewer violations than the paper's run, whose untrained GP (std 1.05) made every "
                          "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
@@ -390,8 +392,8 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
                          + (f": `{err}`" if err else ""))
         lines.append("")
     if episodes < PUBLISHED_EPISODES:
-        lines += [f"> These runs have {episodes} episodes; the published numbers are over "
-                  f"{PUBLISHED_EPISODES}. Read the comparison as a check of the pipeline, not of the results.",
+        lines += [(f"> These runs have {episodes} episodes; the published numbers are over "
+                  f"{PUBLISHED_EPISODES}. Read the comparison as a check of the pipeline, not of the results."),
                   ""]
 
     lines += ["## Results next to the published numbers", "",
@@ -425,11 +427,11 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
     lines += [f"- {b}" for b in discussion(stats, episodes, envs)] if stats else ["- No data yet."]
     lines += ["", "## Per run", ""] + per_run_table(rows)
     lines += ["", "## Definitions", "",
-              "A violating episode has a step with |wrap(theta)| > 1 (post-step states); unsafe steps are "
+              ("A violating episode has a step with |wrap(theta)| > 1 (post-step states); unsafe steps are "
               "those steps. Rates are over all steps of a run. An uncertified step is one where the filter "
               "could not prove the applied action safe for the model's uncertainty interval (QP: slack > 0). "
               "Filter time is the safety filter's time per step; wall time includes training. Per-run "
-              "numbers: `summary.csv`; per-episode and per-step data: `runs/{algo}/seed_{k}/`.", ""]
+              "numbers: `summary.csv`; per-episode and per-step data: `runs/{algo}/seed_{k}/`."), ""]
     return "\n".join(lines)
 
 
@@ -444,7 +446,7 @@ def _version_text() -> str:
         __version__ = "?"
     text = f" (sosrl {__version__}"
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False,
                                 cwd=Path(__file__).parent, timeout=5).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = ""

@@ -20,13 +20,19 @@ import signal
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from sosrl.experiments.results import atomic_write_text
-from sosrl.experiments.summary import (ALGOS, algo_label, read_run_json, run_dir_for, summarize_reproduction,
-                                       write_summary_csv)
+from sosrl.experiments.summary import (
+    ALGOS,
+    algo_label,
+    read_run_json,
+    run_dir_for,
+    summarize_reproduction,
+    write_summary_csv,
+)
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +93,7 @@ class Reproduction:
         return {"algos": list(self.algos), "seeds": list(self.seeds), "episodes": self.episodes,
                 "overrides": self.overrides, "quick": self.quick}
 
-    def merged(self, other: "Reproduction") -> "Reproduction":
+    def merged(self, other: Reproduction) -> Reproduction:
         """This reproduction extended by `other`'s algorithms and seeds (same identity)."""
         algos = tuple(a for a in ALGOS if a in self.algos or a in other.algos)
         seeds = tuple(sorted(set(self.seeds) | set(other.seeds)))
@@ -204,8 +210,8 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
         meta = read_run_json(task.out_dir)
         return RunOutcome(task.algo, task.seed, task.out_dir, "interrupted", float(meta.get("wall_time_s", 0.0)),
                           int(meta.get("episodes_done", 0)))
-    except Exception as err:  # one broken run must not lose the others
-        log.error("%s seed %d failed:\n%s", task.algo, task.seed, traceback.format_exc())
+    except Exception as err:  # noqa: BLE001 - one broken run must not lose the others
+        log.debug("%s seed %d failed:\n%s", task.algo, task.seed, traceback.format_exc())
         meta = read_run_json(task.out_dir)
         return RunOutcome(task.algo, task.seed, task.out_dir, "failed", float(meta.get("wall_time_s", 0.0)),
                           int(meta.get("episodes_done", 0)), f"{type(err).__name__}: {err}")
@@ -320,7 +326,7 @@ def execute(tasks: list[RunTask], jobs: int = 1, runner: Callable | None = None,
                 task = futures[fut]
                 try:
                     outcome = fut.result()
-                except Exception as err:  # the worker process died
+                except Exception as err:  # noqa: BLE001 - the worker process died
                     outcome = RunOutcome(task.algo, task.seed, task.out_dir, "failed",
                                          error=f"{type(err).__name__}: {err}")
                 _log_outcome(outcome)

@@ -205,7 +205,7 @@ class Spread:
     n: int
 
     @classmethod
-    def of(cls, values: list[float]) -> "Spread":
+    def of(cls, values: list[float]) -> Spread:
         vals = [float(v) for v in values if not math.isnan(float(v))]
         if not vals:
             return cls(math.nan, math.nan, math.nan, math.nan, 0)

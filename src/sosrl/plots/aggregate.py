@@ -20,20 +20,20 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only; never a window
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from sosrl.experiments.results import read_csv  # noqa: E402
-from sosrl.experiments.summary import THETA_LIMIT, algo_label, discover_runs, episode_rows  # noqa: E402
+from sosrl.experiments.results import read_csv
+from sosrl.experiments.summary import THETA_LIMIT, algo_label, discover_runs, episode_rows
 
 log = logging.getLogger(__name__)
 
 COLORS = {"ddpg": "tab:red", "ddpg-qp": "tab:blue", "ddpg-sosp": "tab:green"}
 ACTION_COMPONENTS = [  # (column, label, style)
-    ("a_rl", "a_RL (actor)", dict(color="tab:gray", lw=1.0)),
-    ("a_bar", "abar_phi (compensator)", dict(color="tab:purple", lw=1.0)),
-    ("a_cbf", "a_CBF (filter correction)", dict(color="tab:orange", lw=1.0)),
-    ("action", "applied action", dict(color="black", lw=1.4)),
+    ("a_rl", "a_RL (actor)", {"color": "tab:gray", "lw": 1.0}),
+    ("a_bar", "abar_phi (compensator)", {"color": "tab:purple", "lw": 1.0}),
+    ("a_cbf", "a_CBF (filter correction)", {"color": "tab:orange", "lw": 1.0}),
+    ("action", "applied action", {"color": "black", "lw": 1.4}),
 ]
 EPISODE_FIGURES = {  # name -> (column, y label, title)
     "max_theta": ("max_abs_theta", "max |theta| per episode (rad)", "Maximum angle per episode"),
@@ -276,7 +276,7 @@ def phase_figure(sosp_dirs: list[Path], path: Path) -> Path | str:
         has_controller = bool(barriers[-1].metadata.get("backup_controller"))
         written = plot_phase(path, kernel=kernel, barriers=barriers, labels=labels, system=system,
                              trajectories=has_controller, title=title)
-    except Exception as err:  # a figure must never lose the report
+    except Exception as err:  # noqa: BLE001 - a figure must never lose the report
         log.warning("phase portrait failed: %s", err)
         return f"phase portrait failed ({type(err).__name__}: {err})"
     return Path(written) if written else Path(path)
