@@ -28,6 +28,7 @@ class Compensator:
         self.S = np.zeros((0, state_dim))
         self.Y = np.zeros((0, action_dim))
         self._weights: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self._net: MLPRegressor | None = None
         self.n_fits = 0
 
     @property
@@ -42,8 +43,13 @@ class Compensator:
         """Refit on the stored (state, target) pairs; no-op (False) when every target is zero."""
         if len(self.S) < 10 or not np.any(np.abs(self.Y) > 1e-9):
             return False
-        net = MLPRegressor(hidden_layer_sizes=self.hidden_layers, activation="tanh", learning_rate_init=self.lr, max_iter=self.max_iter,
-                           random_state=self.seed + self.n_fits, early_stopping=False)
+        if self._net is None:
+            net = MLPRegressor(hidden_layer_sizes=self.hidden_layers, activation="tanh", learning_rate_init=self.lr,
+                               max_iter=self.max_iter, random_state=self.seed, early_stopping=False, warm_start=True)
+        else:  # continue from the last weights: the targets change little between episodes
+            net = self._net
+            net.set_params(max_iter=max(1, self.max_iter // 4))
+        self._net = net
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             net.fit(self.S / self.scale, self.Y if self.action_dim > 1 else self.Y[:, 0])

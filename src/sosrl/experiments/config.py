@@ -74,6 +74,8 @@ class ModelConfig:
     min_points: int = 20
     min_halfwidth: float = 0.01
     action_grid: int = 5
+    optimize_every: int = 10
+
 
     def validate(self) -> None:
         _positive("model.k_delta", self.k_delta)
@@ -83,6 +85,7 @@ class ModelConfig:
         _positive("model.max_points", self.max_points)
         _positive("model.min_points", self.min_points)
         _nonneg("model.min_halfwidth", self.min_halfwidth)
+        _positive("model.optimize_every", self.optimize_every)
         if self.action_grid < 2:
             raise ValueError(f"model.action_grid must be >= 2, got {self.action_grid}")
 

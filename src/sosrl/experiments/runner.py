@@ -59,7 +59,7 @@ def build(cfg: RunConfig):
     scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
     gp = GpResidualModel(system.state_dim, system.action_dim, mean_degree=m.mean_degree,
                          action_mean_degree=m.action_mean_degree, max_points=m.max_points, input_scale=scale,
-                         seed=cfg.seed)
+                         seed=cfg.seed, optimize_every=m.optimize_every)
     model = LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
                          min_points=m.min_points, min_halfwidth=m.min_halfwidth, gp=gp, learn=m.learn)
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}

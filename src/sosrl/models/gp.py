@@ -46,7 +46,7 @@ class GpResidualModel:
     def __init__(self, state_dim: int, action_dim: int = 1, mean_degree: int = 3, action_mean_degree: int = 0,
                  max_points: int = 300, input_scale=None, length_scale: float = 1.0, noise_level: float = 1e-3,
                  max_length_scale: float = 5.0, min_noise_level: float = 1e-6, ridge: float = 1e-6, seed: int = 0,
-                 optimize: bool = True):
+                 optimize: bool = True, optimize_every: int = 10):
         if mean_degree < 0 or action_mean_degree < 0:
             raise ValueError("model.mean_degree and model.action_mean_degree must be >= 0")
         if max_points < 1:
@@ -67,6 +67,12 @@ class GpResidualModel:
         # bounded length scales and a noise floor keep sigma from collapsing far from the data
         self.max_length_scale, self.min_noise_level = max_length_scale, min_noise_level
         self.optimize = optimize
+        if optimize_every < 1:
+            raise ValueError(f"model.optimize_every must be >= 1, got {optimize_every}")
+        # hyperparameters are re-optimised on the first fits and then every `optimize_every` fits; in
+        # between, the GP is refit on the new data with the last optimised kernel (one Cholesky factor)
+        self.optimize_every = int(optimize_every)
+        self.n_fits = 0
         self._rng = np.random.default_rng(seed)
         self.weights: np.ndarray | None = None
         self._gp: GaussianProcessRegressor | None = None
@@ -110,10 +116,14 @@ class GpResidualModel:
             old = self._rng.choice(len(d) - n_new, size=self.max_points - n_new, replace=False)
             idx = np.concatenate([np.sort(old), np.arange(len(d) - n_new, len(d))])
         Z = self._inputs(s[idx], a[idx])
-        kernel = (ConstantKernel(max(float(np.var(resid)), 1e-6), (1e-8, 1e3))
-                  * RBF(np.full(Z.shape[1], self.length_scale), (1e-2, self.max_length_scale))
-                  + WhiteKernel(self.noise_level, (self.min_noise_level, 1e0)))
-        gp = GaussianProcessRegressor(kernel, normalize_y=False, optimizer="fmin_l_bfgs_b" if self.optimize else None,
+        reoptimize = self.optimize and (self._gp is None or self.n_fits < 3 or self.n_fits % self.optimize_every == 0)
+        if self._gp is None:
+            kernel = (ConstantKernel(max(float(np.var(resid)), 1e-6), (1e-8, 1e3))
+                      * RBF(np.full(Z.shape[1], self.length_scale), (1e-2, self.max_length_scale))
+                      + WhiteKernel(self.noise_level, (self.min_noise_level, 1e0)))
+        else:
+            kernel = self._gp.kernel_  # warm start from the last optimised hyperparameters
+        gp = GaussianProcessRegressor(kernel, normalize_y=False, optimizer="fmin_l_bfgs_b" if reoptimize else None,
                                       random_state=0)
         with warnings.catch_warnings():
             # hyperparameters at their bounds are expected (bounded on purpose); not an error
@@ -130,6 +140,7 @@ class GpResidualModel:
         self._Zs = Z / self._ls
         self._Zsq = (self._Zs * self._Zs).sum(1)
         self.n_fit = len(d)
+        self.n_fits += 1
         return self
 
     def _inputs(self, s, a):
