@@ -26,8 +26,8 @@ class BarrierManager:
 
     degree, controller_degree, gamma: of the synthesis. initial_budget_s: the first (from-scratch, cached)
     synthesis; update_budget_s: each warm-started re-synthesis. box_lo, box_hi: where the polynomial
-    model's bound is computed (must contain C). accept_smaller: whether a certified but smaller set may
-    replace the current one (True: the current one may no longer be certified for the refitted model).
+    model's bound is computed (must contain C). A certified result always replaces the current barrier,
+    even when smaller: the current one need not be certified for the refitted model.
     """
 
     degree: int = 4

@@ -851,7 +851,7 @@ def _warm(prob: _Problem, barrier: PolynomialBarrier, record):
     if h0 <= 0:
         return None, None
     c = c / h0
-    for shift in (0.0, 0.2, 0.4, 0.6, 0.8):
+    for shift in (0.0, 0.05, 0.15, 0.3, 0.5, 0.7):
         cs = c.copy()
         cs[E.sum(axis=1) == 0] -= shift  # h - shift (h(0) = 1): a smaller sublevel set
         cs = cs / (1.0 - shift)

@@ -1,0 +1,85 @@
+"""Timing of barrier synthesis: from scratch (true-plant model) and warm-started after a GP refit.
+
+    python benchmarks/bench_synthesis.py [--degrees 2 4] [--budget 180] [--points 400 800]
+
+Prints one JSON line per measurement (not run in CI). The learned model is the nominal (m = l = 1.4)
+pendulum plus a GP of the mismatch fitted on true-plant transitions from uniformly drawn states and
+actions; the warm start is the re-synthesis after refitting on more data (BarrierManager.update).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+
+import numpy as np
+
+from sosrl.barriers.check import dense_check
+from sosrl.barriers.manager import BarrierManager
+from sosrl.barriers.synthesis import pendulum_model, synthesize
+from sosrl.barriers.viability import true_plant_kernel
+from sosrl.envs.pendulum import PendulumParams, PendulumSystem
+from sosrl.models.learned import LearnedModel
+
+
+def transitions(system, n, rng):
+    s = rng.uniform([-1.0, -10.0], [1.0, 10.0], (n, 2))
+    a = rng.uniform(-15.0, 15.0, (n, 1))
+    s1 = np.array([system.true_step(x, u) for x, u in zip(s, a)])
+    return s, a, s1
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--degrees", type=int, nargs="+", default=[2, 4])
+    ap.add_argument("--controller-degree", type=int, default=1)
+    ap.add_argument("--budget", type=float, default=180.0)
+    ap.add_argument("--update-budget", type=float, default=10.0)
+    ap.add_argument("--points", type=int, nargs=2, default=[300, 600], help="GP data before / after the refit")
+    ap.add_argument("--skip-true", action="store_true")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    kernel = true_plant_kernel()
+    emit = lambda **kw: print(json.dumps(kw), flush=True)  # noqa: E731
+    true = PendulumParams(nominal_mass=1, nominal_length=1)
+    if not args.skip_true:
+        for d in args.degrees:
+            t = time.perf_counter()
+            r = synthesize(pendulum_model(true), degree=d, controller_degree=args.controller_degree,
+                           budget_s=args.budget, cache=False)
+            emit(case="true-plant from scratch", degree=d, time_s=round(time.perf_counter() - t, 1),
+                 rounds=r.rounds, area=round(r.area, 2), ratio=round(r.area / kernel.area, 3))
+    system = PendulumSystem(PendulumParams())
+    rng = np.random.default_rng(0)
+    for d in args.degrees:
+        model = LearnedModel(system, k_delta=2.0)
+        model.data.extend(*_targets(system, *transitions(system, args.points[0], rng)))
+        model.refit()
+        mgr = BarrierManager(degree=d, controller_degree=args.controller_degree, initial_budget_s=args.budget,
+                             update_budget_s=args.update_budget, cache=False)
+        t = time.perf_counter()
+        b0 = mgr.initial(model)
+        poly = mgr.polynomial_model(model)
+        emit(case="learned from scratch", degree=d, time_s=round(time.perf_counter() - t, 1),
+             w=[round(poly.w_lo, 4), round(poly.w_hi, 4)], area=round(mgr.certified_area, 2),
+             ratio=round(mgr.certified_area / kernel.area, 3), certified=b0 is not None)
+        model.data.extend(*_targets(system, *transitions(system, args.points[1] - args.points[0], rng)))
+        model.refit()
+        t = time.perf_counter()
+        b1 = mgr.update(model)
+        poly = mgr.polynomial_model(model)
+        chk = dense_check(mgr.barrier, poly, (21, 41)) if b1 is not None else None
+        emit(case="learned warm-started update", degree=d, time_s=round(time.perf_counter() - t, 1),
+             w=[round(poly.w_lo, 4), round(poly.w_hi, 4)], area=round(mgr.certified_area, 2),
+             ratio=round(mgr.certified_area / kernel.area, 3), certified=b1 is not None,
+             dense_check=None if chk is None else chk.fraction_feasible)
+
+
+def _targets(system, s, a, s1):
+    d = [system.disturbance_target(x, u, y) for x, u, y in zip(s, a, s1)]
+    return s, a, d
+
+
+if __name__ == "__main__":
+    main()
