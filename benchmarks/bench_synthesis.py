@@ -41,7 +41,7 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     kernel = true_plant_kernel()
-    emit = lambda **kw: print(json.dumps(kw), flush=True)  # noqa: E731
+    emit = lambda **kw: print(json.dumps(kw), flush=True)
     true = PendulumParams(nominal_mass=1, nominal_length=1)
     if not args.skip_true:
         for d in args.degrees:

@@ -1,4 +1,6 @@
 """SOS barrier synthesis: certified, inside the constraint set, passes the dense check, grows, warm-starts."""
+import itertools
+
 import numpy as np
 import pytest
 
@@ -33,7 +35,7 @@ def test_fast_case_is_certified_and_large_enough(fast):
     assert cf["w_lo"] <= -2.7e-4 and cf["w_hi"] >= 2.7e-4  # contains the Chebyshev remainder
     # every recorded accepted round has a positive margin, and the area never decreases
     areas = [r.area for r in fast.history if r.certified]
-    assert all(b >= a - 1e-9 for a, b in zip(areas, areas[1:]))
+    assert all(b >= a - 1e-9 for a, b in itertools.pairwise(areas))
 
 
 def test_certified_set_inside_constraints_and_dense_check(fast):

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from sosrl.barriers.viability import GridSpec, model_kernel, true_plant_kernel, viability_kernel
 from sosrl.barriers.synthesis import pendulum_model
+from sosrl.barriers.viability import GridSpec, model_kernel, true_plant_kernel, viability_kernel
 from sosrl.envs.pendulum import PendulumParams
 
 AGREEMENT_TOL = 0.02     # fraction of grid states where DP and exact simulation may disagree (snapping)

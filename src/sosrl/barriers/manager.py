@@ -95,4 +95,3 @@ class BarrierManager:
         self.last_reason = reason
         self.history.append({"kind": "failed", "reason": reason, "time_s": time.perf_counter() - t0})
         log.warning("barrier manager: %s; keeping the last certified barrier", reason)
-        return None

@@ -33,7 +33,7 @@ import json
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -339,12 +339,6 @@ class _Problem:
 
     # degrees --------------------------------------------------------------------------------------------
     @property
-    def D(self) -> int:
-        cfg = self.cfg
-        d = max(cfg.degree + cfg.multiplier_degree, 2 * cfg.controller_degree + 2, 4)
-        return d + d % 2
-
-    @property
     def Du(self) -> int:
         cfg = self.cfg
         d = max(cfg.degree + cfg.input_multiplier_degree, self.p.n.degree + 1, cfg.controller_degree + 1)
@@ -405,17 +399,6 @@ def _conditions(prob: _Problem, H: list, Hc: list, z, degs: list[int]):
     return out
 
 
-def _newton_basis(expr, vars_):
-    """Drake's Newton-polytope monomial basis of expr (from a throwaway program)."""
-    from pydrake.solvers import MathematicalProgram
-    tmp = MathematicalProgram()
-    tmp.AddIndeterminates(vars_)
-    tmp.AddDecisionVariables(np.array(list(expr.decision_variables()), dtype=object)) \
-        if len(expr.decision_variables()) else None
-    _, basis = tmp.AddSosConstraint(expr)
-    return basis
-
-
 def _even_floor(d: int) -> int:
     return max(0, d - d % 2)
 
@@ -443,7 +426,6 @@ def _certify(prob: _Problem, bar: _Barriers, stop_at_failure: bool = True) -> _C
         prog = MathematicalProgram()
         vars_ = prob.vars[:nv]
         prog.AddIndeterminates(vars_)
-        vv = sym.Variables(vars_)
         expr = base
         grams = []
         for sp, m in sets:
@@ -488,8 +470,7 @@ def _certify(prob: _Problem, bar: _Barriers, stop_at_failure: bool = True) -> _C
         resid = float(np.sum(np.abs(c[~const]) * np.prod(bound[None, :] ** E[~const], axis=1)))
         margin = lead - resid
         mult[name] = ms
-        if margin < worst:
-            worst = margin
+        worst = min(worst, margin)
         if margin <= 0 and not failed:
             failed = f"{name}: margin {margin:.3g} (eps {ev:.3g}, residual {resid:.3g})"
             if stop_at_failure:
@@ -577,7 +558,7 @@ def _h_step(prob: _Problem, bar: _Barriers, cert: _Certificate) -> tuple[np.ndar
     w = _mono_eval(prob.E, pts).mean(axis=0)
     prog.AddLinearCost(-np.concatenate([cfg.mean_weight * w, np.full(len(out), 1.0 / len(out))]),
                        np.concatenate([c, u]))
-    res, sname = _solve(prog, cfg.solver)
+    res, _ = _solve(prog, cfg.solver)
     if res is None or not res.is_success():
         log.debug("h-step failed (%s)", res.get_solution_result() if res else "no solver")
         return None
@@ -695,11 +676,6 @@ def _ellipse_terms(P: np.ndarray, level: float, S: np.ndarray):
     E = np.array([[0, 0], [2, 0], [1, 1], [0, 2]], dtype=np.int64)
     return E, np.array([1.0, -Px[0, 0], -2 * Px[0, 1], -Px[1, 1]])
 
-
-def _to_barrier_terms(prob: _Problem, h_terms) -> tuple[np.ndarray, np.ndarray]:
-    """Embed h on the full monomial list of the configured degree, normalised to h(0) = 1."""
-    E, c = _blend(h_terms, (prob.E, np.zeros(len(prob.E))), 0.0)
-    return E, c
 
 
 # ----------------------------------------------------------------------------------------------------------
