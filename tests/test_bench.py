@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from sosrl.bench import KINDS, RebuiltTemplate, benchmark, make_filters
 from sosrl.barriers.ellipse import reference_model
+from sosrl.bench import KINDS, RebuiltTemplate, benchmark, make_filters
 from sosrl.cli import main
 from sosrl.envs.pendulum import PendulumSystem
 
@@ -15,7 +15,7 @@ OPT_TOL = 1e-5
 
 def test_rebuilt_baseline_solves_the_same_programs():
     system = PendulumSystem()
-    model, data = reference_model(system, n_episodes=1, seed=2)
+    model, _data = reference_model(system, n_episodes=1, seed=2)
     filters = make_filters(system, model, "default", "clarabel")
     fast, slow = filters["sos"], filters["sos_rebuilt"]
     assert isinstance(slow._cert, RebuiltTemplate) and isinstance(slow._near, RebuiltTemplate)
@@ -41,7 +41,7 @@ def test_bench_command_writes_json(tmp_path, capsys):
     assert main(["bench", "filter", "--n", "40", "--json", str(out), "--rebuilt-every", "4"]) == 0
     data = json.loads(out.read_text())
     assert set(data) == {"passthrough", "qp", "sos", "sos_rebuilt"}
-    for k, v in data.items():
+    for v in data.values():
         assert set(v) == {"n", "p50_ms", "p90_ms", "p99_ms"}
         assert 0 < v["p50_ms"] <= v["p90_ms"] <= v["p99_ms"]
     assert data["sos"]["n"] == 40 and data["sos_rebuilt"]["n"] == 10

@@ -1,6 +1,5 @@
 """Known-answer tests of the SOS layer (textbook SOS polynomials, Motzkin, interval nonnegativity)."""
 import numpy as np
-import pydrake.symbolic as sym
 import pytest
 
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver

@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _percentiles(times_s) -> dict:
     t = np.asarray(times_s, float) * 1e3
-    return {"n": int(len(t)), "p50_ms": float(np.percentile(t, 50)), "p90_ms": float(np.percentile(t, 90)),
+    return {"n": len(t), "p50_ms": float(np.percentile(t, 50)), "p90_ms": float(np.percentile(t, 90)),
             "p99_ms": float(np.percentile(t, 99))}
 
 
@@ -109,7 +109,7 @@ class RebuiltTemplate:
         y = cp.Variable(len(free))
         cons, expr = [], A[:, list(free.values())] @ y if free else 0
         qs = []
-        for key, idx in self.t.gram_columns.items():
+        for idx in self.t.gram_columns.values():
             n = idx.shape[0]
             Q = cp.Variable((n, n), symmetric=True)
             qs.append(Q)

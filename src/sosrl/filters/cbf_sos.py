@@ -61,7 +61,7 @@ def resolve_barrier(spec, system=None, gamma: float | None = None) -> Polynomial
                                  f"a preset ({', '.join(sorted(set(PRESETS) | set(PRESET_NAMES)))}) or a .json path")
             b = load_preset(name)
     else:
-        raise ValueError(f"filter.barrier must be a PolynomialBarrier, a preset name or a path, got {type(spec)}")
+        raise ValueError(f"filter.barrier must be a PolynomialBarrier, a preset name or a path, got {type(spec)}")  # noqa: TRY004 (config error)
     if gamma is not None:
         b = PolynomialBarrier(b.polynomials, float(gamma), b.name, b.certified_for, b.metadata)
     if system is not None and b.polynomials[0].n_vars != system.state_dim:
@@ -112,7 +112,7 @@ class CbfSosFilter(SafetyFilter):
       barrier: PolynomialBarrier | "default" | preset name | path to barrier.json
       solver: "clarabel" (default) | "csdp" | "scs" | "mosek" (licensed only)
       gamma: override of the barrier's decay rate (None keeps the barrier's)
-      time_limit_s: a solve longer than this is a fault
+      time_limit_s: a solve longer than this is a fault (degree-6 step-2 programs take ~20-50 ms)
       multiplier_degree: half-degree of sigma1 in step 2 (0 = constant multiplier)
       action_margin: distance kept from the certified bound t (action units)
       nearest: False skips step 2 and applies the certified max-margin action when a_nom fails
@@ -120,7 +120,7 @@ class CbfSosFilter(SafetyFilter):
     """
 
     def __init__(self, system, model, barrier="default", solver: str = "clarabel", gamma: float | None = None,
-                 time_limit_s: float = 0.05, multiplier_degree: int = 1, action_margin: float = 1e-6,
+                 time_limit_s: float = 0.25, multiplier_degree: int = 1, action_margin: float = 1e-6,
                  nearest: bool = True, fault_rate: float = 0.0, fault_kinds=FAULT_KINDS, seed: int = 0):
         super().__init__(system, model)
         if system.action_dim != 1:
@@ -135,7 +135,7 @@ class CbfSosFilter(SafetyFilter):
         if gamma is not None and not (np.isfinite(gamma) and 0 < gamma <= 1):
             raise ValueError(f"filter.gamma must be in (0, 1], got {gamma!r}")
         if not isinstance(nearest, bool):
-            raise ValueError(f"filter.nearest must be true or false, got {nearest!r}")
+            raise ValueError(f"filter.nearest must be true or false, got {nearest!r}")  # noqa: TRY004 (config error)
         self.solver = str(solver).lower()
         self.gamma_override = gamma
         self.time_limit_s = float(time_limit_s)
@@ -156,9 +156,11 @@ class CbfSosFilter(SafetyFilter):
         self._polys = self.barrier.polynomials
         self._bank = _PolyBank(self._polys)
         self._k = len(self._polys)
+        # each polynomial keeps its own degree: a low-degree wall next to a sextic costs little
+        self._degs = tuple(max(1, p.degree) for p in self._polys)
         d = self.degree
-        self._cert = self._template_certify(d, self._k)
-        self._near = self._template_nearest(d, self._k, self.multiplier_degree) if self.nearest else None
+        self._cert = self._template_certify(self._degs)
+        self._near = self._template_nearest(self._degs, self.multiplier_degree) if self.nearest else None
         self._near_targets = {f"a{i}": [1.0] for i in range(self._k)}
         self._ix = self._interp_for(d, -1.0, 1.0)
         self._iv = self._interp_for(d, 0.0, 1.0)
@@ -173,13 +175,13 @@ class CbfSosFilter(SafetyFilter):
             self._interp[key] = _Interp(d, lo, hi)
         return self._interp[key]
 
-    def _template_certify(self, d: int, k: int) -> SosTemplate:
-        key = ("certify", d, k)
+    def _template_certify(self, degs: tuple[int, ...]) -> SosTemplate:
+        key = ("certify", degs)
         if key not in self._templates:
             T = SosTemplate([(-1.0, 1.0)])
             T.add_free("eps")
-            half = (d + 1) // 2
-            for i in range(k):
+            for i, d in enumerate(degs):
+                half = (d + 1) // 2
                 ident = T.add_identity(f"q{i}", [(j,) for j in range(d + 1)])
                 ident.add_free_term("eps", {(0,): 1.0}).add_sos_term("s0", half)
                 ident.add_sos_term("lam", half - 1, {(0,): 1.0, (2,): -1.0})
@@ -188,14 +190,14 @@ class CbfSosFilter(SafetyFilter):
             self._templates[key] = T
         return self._templates[key]
 
-    def _template_nearest(self, d: int, k: int, md: int) -> SosTemplate:
-        key = ("nearest", d, k, md)
+    def _template_nearest(self, degs: tuple[int, ...], md: int) -> SosTemplate:
+        key = ("nearest", degs, md)
         if key not in self._templates:
             T = SosTemplate([(0.0, 1.0), (-1.0, 1.0)])  # (v, u)
             T.add_free("tau", upper=1.0)
-            h0 = (2 * md + d + 1) // 2
-            qsup = monomials_upto(2, d)
-            for i in range(k):
+            for i, d in enumerate(degs):
+                h0 = (2 * md + d + 1) // 2
+                qsup = monomials_upto(2, d)
                 ident = T.add_identity(f"a{i}", [(1, 0)])
                 ident.add_free_term("tau", {(0, 0): 1.0}).add_sos_term("s0", h0)
                 ident.add_sos_term("s1", md, support=qsup)
@@ -204,10 +206,14 @@ class CbfSosFilter(SafetyFilter):
             T.maximize({"tau": 1.0})
             T.build(self.solver, self.time_limit_s)
             self._templates[key] = T
-            self._qsup = np.array(qsup)
+        self._qsup = [np.array(monomials_upto(2, d)) for d in degs]
         return self._templates[key]
 
     # -- polynomial data -------------------------------------------------------------------------
+    def _targets(self, Cu):
+        """Step-1 targets: q_i's coefficients up to its own degree."""
+        return {f"q{i}": Cu[i, :d + 1] for i, d in enumerate(self._degs)}
+
     def _h_now(self, state):
         return self._bank(state)[:, 0]
 
@@ -248,9 +254,8 @@ class CbfSosFilter(SafetyFilter):
         """Step 1 only: (certified, eps* - err, solution) for action a at the state (tests, dense checks)."""
         state = np.asarray(state, float).reshape(-1)
         step = step or self.model.step_model(state, np.atleast_1d(a))
-        sol = self._cert.solve({f"q{i}": c for i, c in enumerate(self._q_univariate(step, float(a),
-                                                                                     self._h_now(state)))},
-                               injector=self.injector)
+        Cu = self._q_univariate(step, float(a), self._h_now(state))
+        sol = self._cert.solve(self._targets(Cu), injector=self.injector)
         if not sol.ok:
             return False, float("nan"), sol
         val = sol.values["eps"] - sol.check.error_bound
@@ -268,7 +273,7 @@ class CbfSosFilter(SafetyFilter):
             return self._result(np.zeros(1), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
         # 1. certify the (clipped) nominal action
         Cu = self._q_univariate(step, a_prop, hnow)
-        sol = self._cert.solve({f"q{i}": c for i, c in enumerate(Cu)}, injector=self.injector)
+        sol = self._cert.solve(self._targets(Cu), injector=self.injector)
         if sol.ok:
             eps = sol.values["eps"] - sol.check.error_bound
             extra["eps"] = eps
@@ -300,8 +305,7 @@ class CbfSosFilter(SafetyFilter):
             return self._seed_result(state, step, a_c, m_c, a_nom, hval, extra)
         sign = 1.0 if up else -1.0
         Cv = self._q_bivariate(step, a_c, sign * L, self._iv, hnow)
-        sup = self._qsup
-        mult = {(f"a{i}", "s1"): -P[sup[:, 0], sup[:, 1]] for i, P in enumerate(Cv)}
+        mult = {(f"a{i}", "s1"): -P[sup[:, 0], sup[:, 1]] for i, (P, sup) in enumerate(zip(Cv, self._qsup))}
         sol_n = self._near.solve(self._near_targets, mult, injector=self.injector)
         if not sol_n.ok:
             extra["fault"] = sol_n.fault

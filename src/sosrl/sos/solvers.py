@@ -13,8 +13,16 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.solvers import (ClarabelSolver, CommonSolverOption, CsdpSolver, MathematicalProgram,
-                             MathematicalProgramResult, MosekSolver, ScsSolver, SolverOptions)
+from pydrake.solvers import (
+    ClarabelSolver,
+    CommonSolverOption,
+    CsdpSolver,
+    MathematicalProgram,
+    MathematicalProgramResult,
+    MosekSolver,
+    ScsSolver,
+    SolverOptions,
+)
 
 log = logging.getLogger(__name__)
 

@@ -90,7 +90,7 @@ class SosTemplate:
     def add_free(self, name: str, lower: float = -np.inf, upper: float = np.inf) -> None:
         self._free[name] = (float(lower), float(upper))
 
-    def add_identity(self, name: str, target_support) -> "_IdentityBuilder":
+    def add_identity(self, name: str, target_support) -> _IdentityBuilder:
         ident = _Identity(name, [tuple(e) for e in target_support], [], [])
         self._identities[name] = ident
         return _IdentityBuilder(self, ident)
@@ -274,7 +274,7 @@ class _IdentityBuilder:
     def __init__(self, template: SosTemplate, ident: _Identity):
         self._t, self._ident = template, ident
 
-    def add_free_term(self, free: str, poly: dict) -> "_IdentityBuilder":
+    def add_free_term(self, free: str, poly: dict) -> _IdentityBuilder:
         """`y_free * r(z)` with r fixed ({exponent: coefficient})."""
         if free not in self._t._free:
             raise ValueError(f"unknown free scalar {free!r}")
@@ -282,7 +282,7 @@ class _IdentityBuilder:
         return self
 
     def add_sos_term(self, name: str, half_degree: int, multiplier: dict | None = None,
-                     support=None) -> "_IdentityBuilder":
+                     support=None) -> _IdentityBuilder:
         """`m(z)^T Q m(z) g(z)`: m all monomials of degree <= half_degree; g fixed, or per solve on `support`."""
         basis = monomials_upto(self._t.n_vars, half_degree)
         if multiplier is None and support is None:
