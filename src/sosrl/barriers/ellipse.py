@@ -32,7 +32,10 @@ from sosrl.sos.program import SosProgram, expression
 log = logging.getLogger(__name__)
 
 #: presets shipped as JSON files in sosrl/presets
-PRESET_NAMES = {"default": "default_ellipse.json", "default-ellipse": "default_ellipse.json"}
+PRESET_NAMES = {"default": "default_ellipse.json", "default-ellipse": "default_ellipse.json",
+                # walls + quadratic h synthesized for the true-plant model (bound 0.03): the warm start of
+                # the first re-synthesis after data (benchmarks/make_warm_preset.py recomputes it)
+                "pendulum-warm": "pendulum_warm_deg2.json"}
 #: relative width at which the bisection on the ellipse size stops
 BISECTION_RTOL = 0.02
 

@@ -155,7 +155,10 @@ class RunConfig:
 PRESETS = {
     "ddpg": {"filter": {"kind": "none"}, "compensator.enabled": False},
     "ddpg-qp": {"filter": {"kind": "qp"}, "model.k_delta": 1.5},   # Cheng et al.: k_d = 1.5
-    "ddpg-sosp": {"filter": {"kind": "sos"}},
+    "ddpg-sosp": {"filter": {"kind": "sos"},
+                  "barrier": {"resynthesize": True, "degree": 2, "controller_degree": 1, "initial_budget_s": 30.0,
+                              "update_budget_s": 8.0, "resynthesize_at": [1, 3, 10, 30, 100],
+                              "warm_start": "pendulum-warm"}},
 }
 
 
@@ -337,7 +340,20 @@ def _validate_barrier(opts: dict) -> None:
     for k in opts:
         if k not in allowed:
             raise ValueError(f"unknown config key 'barrier.{k}'; known: {', '.join(sorted(allowed))}")
+    at = opts.get("resynthesize_at", [])
+    if not isinstance(at, (list, tuple)) or any(isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in at):
+        raise ValueError(f"barrier.resynthesize_at must be a list of episode numbers >= 1, got {at!r}")
+    if "degree" in opts and (not isinstance(opts["degree"], int) or not 2 <= opts["degree"] <= 8
+                             or opts["degree"] % 2):
+        raise ValueError(f"barrier.degree must be an even integer in 2..8, got {opts['degree']!r}")
+    for k in ("initial_budget_s", "update_budget_s"):
+        if k in opts:
+            _positive(f"barrier.{k}", opts[k])
 
 
-#: options of the barrier re-synthesis between episodes (SOS filter); filled by the synthesis manager
-BARRIER_KEYS: set[str] = {"resynthesize", "degree", "budget_s", "initial_budget_s", "cache_dir"}
+#: options of the barrier re-synthesis between episodes (SOS filter): the runner's schedule keys and the
+#: BarrierManager's constructor arguments
+BARRIER_RUNNER_KEYS = {"resynthesize", "resynthesize_at", "warm_start"}
+BARRIER_MANAGER_KEYS = {"degree", "controller_degree", "gamma", "initial_budget_s", "update_budget_s", "box_lo",
+                        "box_hi", "cheb_degree", "solver", "cache"}
+BARRIER_KEYS: set[str] = BARRIER_RUNNER_KEYS | BARRIER_MANAGER_KEYS

@@ -69,7 +69,8 @@ def build(cfg: RunConfig):
         c = cfg.compensator
         comp = Compensator(system.state_dim, system.action_dim, c.hidden_layers, c.max_points, c.max_iter,
                            c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale)
-    check_start_box(system, flt)
+    if not cfg.barrier.get("resynthesize", False):
+        check_start_box(system, flt)  # a given barrier must contain the starts (a synthesized one is checked later)
     layer = SafetyLayer(env, flt, comp)
     vec = DummyVecEnv([lambda: layer])
     return env, system, model, flt, comp, layer, vec
@@ -139,19 +140,50 @@ class Trainer:
         self.progress = progress
         self._bar = None
         self.manager = None
+        self.resynthesize_at: set[int] = set()
         self._init_barrier_manager()
 
     # -- barrier re-synthesis (SOS filter) -----------------------------------------------------------
     def _init_barrier_manager(self) -> None:
         opts = dict(self.cfg.barrier)
-        if not opts.get("resynthesize", False) or not hasattr(self.filter, "set_barrier"):
+        if not opts.pop("resynthesize", False) or not hasattr(self.filter, "set_barrier"):
             return
         from sosrl.barriers.manager import BarrierManager  # needs pydrake
-        opts.pop("resynthesize")
+        self.resynthesize_at = set(opts.pop("resynthesize_at", []))
+        warm = opts.pop("warm_start", None)
+        for k in ("box_lo", "box_hi"):
+            if k in opts:
+                opts[k] = tuple(opts[k])
         self.manager = BarrierManager(**opts)
-        b = self.manager.initial(self.model)
+        b = self.manager.initial(self.model)  # for the prior model: often nothing can be certified
         if b is not None:
             self.filter.set_barrier(b)
+        else:
+            log.warning("no barrier can be certified for the prior model (model.prior_bound=%g): episode 1 uses "
+                        "the configured barrier %r, and its steps are certified only where the filter proves them",
+                        self.model.prior_bound, self.filter.barrier.name)
+            if warm:
+                # the first re-synthesis after data starts from this barrier (fast warm start, not a certificate)
+                from sosrl.filters.cbf_sos import resolve_barrier
+                self.manager.barrier = resolve_barrier(warm, self.system)
+
+    def _maybe_resynthesize(self, ep: int) -> None:
+        """Re-synthesize on the schedule, and whenever the model's bound outgrew the barrier's certificate."""
+        cert = self.filter.barrier.certified_for if hasattr(self.filter, "barrier") else {}
+        grown = False
+        if self.manager.history and "w_lo" in cert:
+            pm = self.manager.polynomial_model(self.model)
+            grown = pm.w_lo < float(cert["w_lo"]) - 1e-12 or pm.w_hi > float(cert["w_hi"]) + 1e-12
+        if ep not in self.resynthesize_at and not grown:
+            return
+        b = self.manager.update(self.model)
+        if b is not None:
+            self.filter.set_barrier(b)
+            b.save(self.out / "barriers" / f"episode_{ep:04d}.json")
+            b.save(self.out / "barrier.json")
+        elif grown:
+            log.warning("episode %d: the model's bound outgrew the barrier's certificate and re-synthesis failed "
+                        "(%s); steps the filter cannot certify are counted", ep, self.manager.last_reason)
 
     # -- between episodes ----------------------------------------------------------------------------
     def end_episode(self, recs: list[StepRecord]) -> None:
@@ -162,14 +194,13 @@ class Trainer:
             self.model.refit()
             self.filter.on_model_update()
             if self.manager is not None:
-                b = self.manager.update(self.model)
-                if b is not None:
-                    self.filter.set_barrier(b)
-                    b.save(self.out / "barriers" / f"episode_{ep:04d}.json")
+                self._maybe_resynthesize(ep)
         if self.comp is not None:
             self.comp.add([r.state for r in recs], [r.a_bar + r.a_cbf for r in recs])
             self.comp.fit()
         row.update(self.filter.episode_stats())
+        if self.manager is not None:
+            row["certified_area"] = self.manager.certified_area
         row["gp_points"] = len(self.model.data)
         now = time.perf_counter()
         row["episode_time_s"] = now - self.t_episode
@@ -254,6 +285,8 @@ class Trainer:
         self.filter.load_state_dict(state["filter"])
         self.filter.on_model_update()
         self.manager = state["barrier_manager"]
+        if self.manager is not None and self.manager.barrier is not None and self.manager.history:
+            self.filter.set_barrier(self.manager.barrier)
         self.env.state = state["env_state"]
         self.env._steps = state["env_steps"]
         self.env.np_random.bit_generator.state = state["env_rng"]
