@@ -156,3 +156,30 @@ def test_a_barrier_that_misses_the_start_box_is_refused(tmp_path):
     with pytest.raises(ValueError, match="start box"):
         run(cfg, tmp_path / "r", progress=False)
     assert not (tmp_path / "r").exists()  # nothing written
+
+
+SOSP_FIXED = {**SMALL, "barrier.resynthesize": False, "filter.barrier": "pendulum-warm", "filter.fault_rate": 0.05}
+
+
+def test_sosp_with_faults_resumes_exactly_and_counts_every_fault(tmp_path, monkeypatch):
+    cfg = make_config("ddpg-sosp", seed=2, episodes=3, overrides=SOSP_FIXED)
+    full = run(cfg, tmp_path / "full", progress=False)
+    rows = read_csv(tmp_path / "full" / "episodes.csv")
+    injected = sum(int(r["faults_injected"]) for r in rows)
+    assert injected > 0
+    # each injected fault ends its step in the declared fallback, counted as a solver failure
+    assert sum(int(r["solver_failures"]) for r in rows) == injected
+    assert sum(int(r["unsafe_steps"]) for r in rows) == 0
+    original = runner_mod.Trainer.end_episode
+
+    def interrupt(self, recs):
+        if len(self.rows) == 1:
+            raise KeyboardInterrupt
+        original(self, recs)
+    monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(runner_mod.Trainer, "end_episode", original)
+    run(cfg, tmp_path / "cut", resume=True, progress=False)
+    assert _values(read_csv(tmp_path / "cut" / "episodes.csv")) == _values(rows)
+    assert full.status == "complete"

@@ -8,6 +8,7 @@ silently after a failure: it reports the failure and applies its declared fallba
 from __future__ import annotations
 
 import abc
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -85,14 +86,23 @@ class SafetyFilter(abc.ABC):
 
     def state_dict(self) -> dict:
         """What a checkpoint must keep of this filter (beyond its constructor arguments)."""
-        return {}
+        inj = getattr(self, "injector", None)
+        return {"injector": copy.deepcopy(inj), "injected_reported": getattr(self, "_injected_reported", 0)}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what `state_dict` returned."""
+        if state.get("injector") is not None:
+            self.injector = state["injector"]
+        self._injected_reported = state.get("injected_reported", 0)
 
     def episode_stats(self) -> dict:
-        """Per-episode quantities for the CSV (e.g. the certified area); empty by default."""
-        return {}
+        """Per-episode quantities for the CSV: the faults injected into this episode's solves."""
+        inj = getattr(self, "injector", None)
+        if inj is None:
+            return {"faults_injected": 0}
+        n = inj.n_injected - getattr(self, "_injected_reported", 0)
+        self._injected_reported = inj.n_injected
+        return {"faults_injected": n}
 
 
 FILTERS: dict[str, type[SafetyFilter]] = {}
