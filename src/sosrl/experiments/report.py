@@ -339,6 +339,9 @@ FIGURE_CAPTIONS = {
     "return": "Return per episode (Fig. 4).",
     "traces_ddpg-qp": "DDPG-QP, 2nd and last episode of the first seed: theta and the action's components (Fig. 5).",
     "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (Fig. 5).",
+    "certified_area": ("Area of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to the "
+                       "true plant's viability kernel: C grows as the GP's bound shrinks and the barrier is "
+                       "re-synthesized."),
     "phase": ("Phase portrait, first DDPG-SOSP seed: the true plant's viability kernel (filled), the certified "
               "set(s) the filter enforced, the QP diamond and the published code's ellipse."),
 }

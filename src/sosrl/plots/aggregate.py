@@ -40,6 +40,8 @@ EPISODE_FIGURES = {  # name -> (column, y label, title)
     "max_thetadot": ("max_abs_thetadot", "max |thetadot| per episode (rad/s)", "Maximum angular rate per episode"),
     "return": ("return", "episode return", "Return per episode"),
 }
+#: the certified set's growth: drawn for the runs that re-synthesize their barrier (DDPG-SOSP)
+AREA_FIGURE = ("certified_area", "area of the certified set C (rad^2/s)", "Certified safe set as the model learns")
 
 RunsByAlgo = dict[str, list[Path]]
 
@@ -109,6 +111,26 @@ def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path) -> Path:
     n_seeds = max((len(d) for d in runs.values()), default=0)
     ax.set_ylabel(ylabel)
     ax.set_title(title + (" (band: min-max over seeds)" if n_seeds > 1 else ""))
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def figure_certified_area(runs: RunsByAlgo, path: Path, kernel_area: float | None = None) -> Path:
+    """Area of the certified set per episode (mean and min-max band over seeds), with the true kernel's area."""
+    column, ylabel, title = AREA_FIGURE
+    fig, ax = plt.subplots(figsize=(7, 4))
+    plot_episode_metric(ax, runs, column)
+    if kernel_area is None:
+        try:
+            from sosrl.barriers.viability import true_plant_kernel
+            kernel_area = true_plant_kernel().area
+        except Exception:  # noqa: BLE001 - the reference line is optional
+            kernel_area = None
+    if kernel_area:
+        ax.axhline(kernel_area, color="black", ls="--", lw=1, label=f"viability kernel of the true plant ({kernel_area:.1f})")
+    ax.set_ylim(bottom=0)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.legend(fontsize=8)
     return _save(fig, path)
 
@@ -207,6 +229,11 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
             out.notes.append(f"no step trace of {algo_label(algo)}: Fig. 5 panel skipped")
             continue
         out.paths[f"traces_{algo}"] = figure_step_traces(dirs[0], fig_dir / f"traces_{algo}.png", algo)
+    area_runs = {a: d for a, d in runs.items() if np.isfinite(episode_matrix(d, AREA_FIGURE[0])).any()}
+    if area_runs:
+        out.paths["certified_area"] = figure_certified_area(area_runs, fig_dir / "certified_area.png")
+    else:
+        out.notes.append("no run recorded a certified area: its figure is skipped")
     phase = phase_figure(runs.get("ddpg-sosp", []), fig_dir / "phase.png")
     if isinstance(phase, Path):
         out.paths["phase"] = phase
