@@ -200,7 +200,8 @@ def test_published_numbers_are_reference_md():
 def test_figures_from_synthetic_folders(tmp_path):
     root = _three_algo_root(tmp_path / "repro", n_seeds=2)
     figs = make_figures(root)
-    assert set(figs.paths) == {"max_theta", "max_thetadot", "return", "traces_ddpg-qp", "traces_ddpg-sosp"}
+    assert set(figs.paths) == {"max_theta", "max_thetadot", "return", "traces_ddpg-qp", "traces_ddpg-sosp",
+                               "certified_area"}
     for path in figs.paths.values():
         assert path.parent == root / "figures"
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
