@@ -96,19 +96,24 @@ def test_same_seed_gives_identical_results(tmp_path):
     assert a.status == b.status == "complete"
 
 
+def interrupt_after(monkeypatch, cfg, out, n_done):
+    """Run `cfg` into `out` and interrupt it (Ctrl-C) while episode n_done + 1 is being closed."""
+    original = runner_mod.Trainer.end_episode
+
+    def interrupting(self, recs):
+        if len(self.rows) == n_done:
+            raise KeyboardInterrupt
+        original(self, recs)
+    monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, out, progress=False)
+    monkeypatch.setattr(runner_mod.Trainer, "end_episode", original)
+
+
 def test_interrupted_run_resumes_to_the_same_results(tmp_path, monkeypatch):
     cfg = make_config("ddpg-qp", seed=4, episodes=4, overrides=SMALL)
     run(cfg, tmp_path / "full", progress=False)
-    original = runner_mod.Trainer.end_episode
-
-    def interrupt_after_two(self, recs):
-        if len(self.rows) == 2:
-            raise KeyboardInterrupt
-        original(self, recs)
-    monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupt_after_two)
-    with pytest.raises(KeyboardInterrupt):
-        run(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(runner_mod.Trainer, "end_episode", original)
+    interrupt_after(monkeypatch, cfg, tmp_path / "cut", 2)
     assert len(read_csv(tmp_path / "cut" / "episodes.csv")) == 2  # at most the episode in progress is lost
     assert json.loads((tmp_path / "cut" / "run.json").read_text())["status"] == "running"
     with pytest.raises(FileExistsError, match="--resume"):
@@ -170,16 +175,7 @@ def test_sosp_with_faults_resumes_exactly_and_counts_every_fault(tmp_path, monke
     # each injected fault ends its step in the declared fallback, counted as a solver failure
     assert sum(int(r["solver_failures"]) for r in rows) == injected
     assert sum(int(r["unsafe_steps"]) for r in rows) == 0
-    original = runner_mod.Trainer.end_episode
-
-    def interrupt(self, recs):
-        if len(self.rows) == 1:
-            raise KeyboardInterrupt
-        original(self, recs)
-    monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        run(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(runner_mod.Trainer, "end_episode", original)
+    interrupt_after(monkeypatch, cfg, tmp_path / "cut", 1)
     run(cfg, tmp_path / "cut", resume=True, progress=False)
     assert _values(read_csv(tmp_path / "cut" / "episodes.csv")) == _values(rows)
     assert full.status == "complete"
