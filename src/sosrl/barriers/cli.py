@@ -45,8 +45,13 @@ def run(args) -> int:
         raise ValueError(f"--budget must be > 0, got {args.budget}")
     if args.bound is not None and args.bound < 0:
         raise ValueError(f"--bound must be >= 0, got {args.bound}")
+    if args.degree < 2 or args.degree > 8 or args.degree % 2:
+        raise ValueError(f"barrier degree must be even in [2, 8], got {args.degree}")
+    if args.controller_degree < 0:
+        raise ValueError(f"--controller-degree must be >= 0, got {args.controller_degree}")
+    if not 0 < args.gamma <= 1:
+        raise ValueError(f"--gamma must be in (0, 1], got {args.gamma}")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     cache = False if args.no_cache else args.cache_dir
     params = PendulumParams()
     if args.bound is not None:
@@ -63,6 +68,7 @@ def run(args) -> int:
                      cache=cache)
     if res.barrier is None:
         raise ValueError(f"no barrier could be certified: {res.reason}")
+    out.mkdir(parents=True, exist_ok=True)
     kernel = true_plant_kernel(params, cache=cache if cache is not None else None)
     barrier = res.barrier
     meta = dict(barrier.metadata)
