@@ -93,12 +93,13 @@ def test_an_interrupt_keeps_finished_runs_and_the_next_call_finishes(tmp_path):
     runner = FakeRunner(interrupt_on=("ddpg-qp", 0))
     with pytest.raises(KeyboardInterrupt):
         reproduce(root, SMALL, jobs=1, runner=runner, progress=False)
-    assert runner.calls == [("ddpg", 0, True), ("ddpg", 1, True), ("ddpg-qp", 0, True)]
-    assert json.loads((run_dir_for(root, "ddpg", 1) / "run.json").read_text())["status"] == "complete"
+    # seed-major order: a stopped reproduction holds whole seeds
+    assert runner.calls == [("ddpg", 0, True), ("ddpg-qp", 0, True)]
+    assert json.loads((run_dir_for(root, "ddpg", 0) / "run.json").read_text())["status"] == "complete"
     assert not (root / "report.md").exists()
     rest = FakeRunner()
     reproduce(root, SMALL, jobs=1, runner=rest, progress=False)
-    assert rest.calls == [("ddpg-qp", 0, True), ("ddpg-qp", 1, True)]
+    assert rest.calls == [("ddpg-qp", 0, True), ("ddpg", 1, True), ("ddpg-qp", 1, True)]
 
 
 def test_a_failed_run_does_not_stop_the_others(tmp_path):

@@ -177,8 +177,9 @@ def plan(root: Path, repro: Reproduction) -> tuple[list[RunTask], list[RunOutcom
     another config raises FileExistsError.
     """
     todo, done = [], []
-    for algo in repro.algos:
-        for seed in repro.seeds:
+    # seed-major: a reproduction stopped part-way holds whole seeds (every algorithm), not whole algorithms
+    for seed in repro.seeds:
+        for algo in repro.algos:
             cfg = repro.config(algo, seed)
             out = run_dir_for(root, algo, seed)
             meta = read_run_json(out)
