@@ -2,11 +2,7 @@
 from sosrl.filters.base import FILTERS, FilterResult, SafetyFilter, register_filter
 from sosrl.filters import passthrough as _passthrough  # noqa: F401  (registers "none")
 from sosrl.filters import cbf_qp as _cbf_qp  # noqa: F401  (registers "qp")
-
-try:  # the SOS filter needs pydrake
-    from sosrl.filters import cbf_sos as _cbf_sos  # noqa: F401  (registers "sos")
-except ImportError as _err:  # pragma: no cover - reported when the filter is requested
-    _SOS_IMPORT_ERROR = _err
+from sosrl.filters import cbf_sos as _cbf_sos  # noqa: F401  (registers "sos"; pydrake is a dependency)
 
 
 def make_filter(kind: str, system, model, **kwargs) -> SafetyFilter:
