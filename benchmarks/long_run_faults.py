@@ -35,7 +35,7 @@ def one(seed: int, episodes: int, out: str, fault_rate: float) -> dict:
     except Exception as err:  # noqa: BLE001 - a crash is what this check looks for
         status, error = "crashed", f"{type(err).__name__}: {err}"
     rows = read_csv(Path(out) / f"seed_{seed}" / "episodes.csv") if (Path(out) / f"seed_{seed}" / "episodes.csv").exists() else []
-    tot = lambda k: sum(int(r[k]) for r in rows)  # noqa: E731
+    tot = lambda k: sum(int(r[k]) for r in rows)
     return {"seed": seed, "status": status, "error": error, "episodes": len(rows), "steps": 200 * len(rows),
             "unsafe_steps": tot("unsafe_steps"), "faults_injected": tot("faults_injected"),
             "solver_failures": tot("solver_failures"), "fallback_steps": tot("fallback_steps"),

@@ -2,10 +2,10 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
-import sosrl  # noqa: E402,F401  (registers the environments)
+import sosrl  # noqa: F401  (registers the environments)
 
 
 @pytest.fixture

@@ -31,7 +31,7 @@ class Polynomial:
         object.__setattr__(self, "coefficients", c)
 
     @classmethod
-    def from_terms(cls, terms: Mapping[tuple[int, ...], float], variables: Sequence[str]) -> "Polynomial":
+    def from_terms(cls, terms: Mapping[tuple[int, ...], float], variables: Sequence[str]) -> Polynomial:
         n = len(variables)
         items = [(tuple(k), float(v)) for k, v in terms.items() if v != 0.0]
         if not items:
@@ -70,7 +70,7 @@ class Polynomial:
         }
 
     @classmethod
-    def from_json(cls, data: Mapping) -> "Polynomial":
+    def from_json(cls, data: Mapping) -> Polynomial:
         try:
             variables = tuple(data["variables"])
             terms = data["terms"]

@@ -56,7 +56,7 @@ class PolynomialBarrier:
                 "certified_for": self.certified_for, **self.metadata}
 
     @classmethod
-    def from_json(cls, data: dict) -> "PolynomialBarrier":
+    def from_json(cls, data: dict) -> PolynomialBarrier:
         if "polynomials" not in data:
             raise ValueError("barrier file has no 'polynomials' entry")
         known = {"name", "gamma", "degree", "polynomials", "certified_for"}
@@ -69,7 +69,7 @@ class PolynomialBarrier:
         atomic_write_text(Path(path), json.dumps(self.to_json(), indent=2))
 
     @classmethod
-    def load(cls, path: str | Path) -> "PolynomialBarrier":
+    def load(cls, path: str | Path) -> PolynomialBarrier:
         p = Path(path)
         try:
             return cls.from_json(json.loads(p.read_text()))

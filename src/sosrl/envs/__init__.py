@@ -16,5 +16,12 @@ def register_all() -> None:
             gym.register(id=env_id, entry_point=f"{cls.__module__}:{cls.__name__}")
 
 
-__all__ = ["AffineStep", "ControlAffineSystem", "PendulumParams", "PendulumSystem", "SafePendulumEnv",
-           "SYSTEMS", "register_all"]
+__all__ = [
+    "SYSTEMS",
+    "AffineStep",
+    "ControlAffineSystem",
+    "PendulumParams",
+    "PendulumSystem",
+    "SafePendulumEnv",
+    "register_all",
+]

@@ -1,8 +1,6 @@
 """The pass-through filter (plain DDPG): applies the torque-box clipped proposal, certifies nothing."""
 from __future__ import annotations
 
-import numpy as np
-
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 
 

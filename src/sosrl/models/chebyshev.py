@@ -39,7 +39,7 @@ class ChebyshevModel:
             raise ValueError(f"degree must be >= 0, got {self.degree}")
         if self.tol is not None and self.tol <= 0:
             raise ValueError(f"tol must be > 0, got {self.tol}")
-        degrees = [self.degree] if self.degree is not None else range(0, self.max_degree + 1)
+        degrees = [self.degree] if self.degree is not None else range(self.max_degree + 1)
         for k in degrees:
             coef = self._interpolate(k)
             xi = self._remainder(coef)

@@ -99,7 +99,7 @@ class GpResidualModel:
         return self.weights[:ks], self.weights[ks:].reshape(self.action_dim, -1)
 
     # -- fitting --------------------------------------------------------------------------------
-    def fit(self, s: np.ndarray, a: np.ndarray, d: np.ndarray) -> "GpResidualModel":
+    def fit(self, s: np.ndarray, a: np.ndarray, d: np.ndarray) -> GpResidualModel:
         s, a, d = np.atleast_2d(s), np.atleast_2d(a), np.asarray(d, float).reshape(-1)
         if not (len(s) == len(a) == len(d)) or len(d) == 0:
             raise ValueError(f"fit needs equal non-zero lengths, got {len(s)}, {len(a)}, {len(d)}")

@@ -37,6 +37,6 @@ class PolynomialModel:
                 out[:, i] += g(s) * a[:, j]
         return out + np.asarray(w).reshape(-1, 1) * self.e[None, :]
 
-    def with_bound(self, w_lo: float, w_hi: float, **info) -> "PolynomialModel":
+    def with_bound(self, w_lo: float, w_hi: float, **info) -> PolynomialModel:
         return PolynomialModel(self.F, self.G, self.e, float(w_lo), float(w_hi), self.box_lo, self.box_hi,
                                self.action_low, self.action_high, {**self.info, **info})

@@ -6,10 +6,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from sosrl.experiments.results import read_csv  # noqa: E402
+from sosrl.experiments.results import read_csv
 
 CURVES = [("max_abs_theta", "max |theta| per episode [rad]"), ("max_abs_thetadot", "max |thetadot| per episode [rad/s]"),
           ("return", "episode return")]
