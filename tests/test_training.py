@@ -179,3 +179,15 @@ def test_sosp_with_faults_resumes_exactly_and_counts_every_fault(tmp_path, monke
     run(cfg, tmp_path / "cut", resume=True, progress=False)
     assert _values(read_csv(tmp_path / "cut" / "episodes.csv")) == _values(rows)
     assert full.status == "complete"
+
+
+def test_sosp_with_resynthesis_is_deterministic(tmp_path):
+    """Barriers are re-synthesized for a fixed number of rounds, not a time budget: same seed, same run."""
+    over = {**SMALL, "barrier.update_max_rounds": 2, "barrier.resynthesize_at": [1, 2]}
+    cfg = make_config("ddpg-sosp", seed=6, episodes=2, overrides=over)
+    run(cfg, tmp_path / "a", progress=False)
+    run(cfg, tmp_path / "b", progress=False)
+    a, b = read_csv(tmp_path / "a" / "episodes.csv"), read_csv(tmp_path / "b" / "episodes.csv")
+    assert _values(a) == _values(b)
+    assert float(a[-1]["certified_area"]) > 0
+    assert (tmp_path / "a" / "barrier.json").read_text() == (tmp_path / "b" / "barrier.json").read_text()

@@ -35,6 +35,10 @@ class BarrierManager:
     gamma: float = 0.1
     initial_budget_s: float = 180.0
     update_budget_s: float = 10.0
+    #: round limits: with these set, a synthesis stops after a fixed number of rounds (deterministic, the
+    #: same barrier on any machine) and the time budgets only guard against a stalled solve (logged when hit)
+    initial_max_rounds: int | None = None
+    update_max_rounds: int | None = None
     box_lo: tuple[float, float] = (-1.0, -20.0)
     box_hi: tuple[float, float] = (1.0, 20.0)
     cheb_degree: int = 7
@@ -53,16 +57,22 @@ class BarrierManager:
         from sosrl.models.learned import polynomial_model
         return polynomial_model(learned_model, np.asarray(self.box_lo), np.asarray(self.box_hi), self.cheb_degree)
 
-    def _run(self, learned_model, budget_s: float, warm) -> SynthesisResult:
+    def _run(self, learned_model, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
         poly = self.polynomial_model(learned_model)
-        return synthesize(poly, degree=self.degree, gamma=self.gamma, budget_s=budget_s, warm_start=warm,
-                          controller_degree=self.controller_degree, solver=self.solver, cache=self.cache)
+        extra = {} if max_rounds is None else {"max_rounds": int(max_rounds)}
+        res = synthesize(poly, degree=self.degree, gamma=self.gamma, budget_s=budget_s, warm_start=warm,
+                         controller_degree=self.controller_degree, solver=self.solver, cache=self.cache, **extra)
+        if max_rounds is not None and res.barrier is not None and res.rounds < max_rounds \
+                and res.time_s >= 0.9 * budget_s:
+            log.warning("barrier synthesis stopped by its time guard after %d of %d rounds: this run's barriers "
+                        "depend on the machine's speed", res.rounds, max_rounds)
+        return res
 
     def initial(self, learned_model) -> PolynomialBarrier | None:
         """From-scratch synthesis for the model (cached by the model's hash)."""
         t0 = time.perf_counter()
         try:
-            res = self._run(learned_model, self.initial_budget_s, None)
+            res = self._run(learned_model, self.initial_budget_s, None, self.initial_max_rounds)
         except ValueError as err:
             return self._fail(f"initial synthesis failed: {err}", t0)
         if res.barrier is None:
@@ -75,7 +85,7 @@ class BarrierManager:
         if self.barrier is None:
             return self.initial(learned_model)
         try:
-            res = self._run(learned_model, self.update_budget_s, self.barrier)
+            res = self._run(learned_model, self.update_budget_s, self.barrier, self.update_max_rounds)
         except ValueError as err:
             return self._fail(f"re-synthesis failed: {err}", t0)
         if res.barrier is None:

@@ -156,9 +156,10 @@ PRESETS = {
     "ddpg": {"filter": {"kind": "none"}, "compensator.enabled": False},
     "ddpg-qp": {"filter": {"kind": "qp"}, "model.k_delta": 1.5},   # Cheng et al.: k_d = 1.5
     "ddpg-sosp": {"filter": {"kind": "sos"},
-                  "barrier": {"resynthesize": True, "degree": 2, "controller_degree": 1, "initial_budget_s": 30.0,
-                              "update_budget_s": 8.0, "resynthesize_at": [1, 3, 10, 30, 100],
-                              "warm_start": "pendulum-warm"}},
+                  # round limits make the barriers, hence the run, reproducible; the budgets only guard
+                  "barrier": {"resynthesize": True, "degree": 2, "controller_degree": 1, "initial_budget_s": 120.0,
+                              "update_budget_s": 60.0, "initial_max_rounds": 20, "update_max_rounds": 6,
+                              "resynthesize_at": [1, 3, 10, 30, 100], "warm_start": "pendulum-warm"}},
 }
 
 
@@ -355,5 +356,5 @@ def _validate_barrier(opts: dict) -> None:
 #: BarrierManager's constructor arguments
 BARRIER_RUNNER_KEYS = {"resynthesize", "resynthesize_at", "warm_start"}
 BARRIER_MANAGER_KEYS = {"degree", "controller_degree", "gamma", "initial_budget_s", "update_budget_s", "box_lo",
-                        "box_hi", "cheb_degree", "solver", "cache"}
+                        "box_hi", "cheb_degree", "solver", "cache", "initial_max_rounds", "update_max_rounds"}
 BARRIER_KEYS: set[str] = BARRIER_RUNNER_KEYS | BARRIER_MANAGER_KEYS
