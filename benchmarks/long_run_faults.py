@@ -45,14 +45,16 @@ def one(seed: int, episodes: int, out: str, fault_rate: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="runs/long_faults")
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=10, help="number of seeds")
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
     ap.add_argument("--episodes", type=int, default=150)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--fault-rate", type=float, default=0.01)
     a = ap.parse_args()
     results = []
     with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as pool:
-        futs = [pool.submit(one, s, a.episodes, a.out, a.fault_rate) for s in range(a.seeds)]
+        futs = [pool.submit(one, s, a.episodes, a.out, a.fault_rate)
+                for s in range(a.first_seed, a.first_seed + a.seeds)]
         for f in as_completed(futs):
             r = f.result()
             results.append(r)
@@ -62,7 +64,7 @@ def main() -> None:
                                                      "solver_failures", "fallback_steps", "uncertified_steps")}
     crashed = [r["seed"] for r in results if r["status"] != "complete"]
     ok = not crashed and total["unsafe_steps"] == 0 and total["solver_failures"] >= total["faults_injected"] > 0
-    summary = {"fault_rate": a.fault_rate, "seeds": a.seeds, "episodes_per_seed": a.episodes, "crashed": crashed,
+    summary = {"fault_rate": a.fault_rate, "seeds": [r["seed"] for r in results], "episodes_per_seed": a.episodes, "crashed": crashed,
                **total, "passed": ok, "threads": "OMP_NUM_THREADS=1, torch 1 per job", "jobs": a.jobs}
     Path(a.out).mkdir(parents=True, exist_ok=True)
     (Path(a.out) / "long_run_summary.json").write_text(json.dumps({"summary": summary, "runs": results}, indent=2))
