@@ -191,3 +191,15 @@ def test_sosp_with_resynthesis_is_deterministic(tmp_path):
     assert _values(a) == _values(b)
     assert float(a[-1]["certified_area"]) > 0
     assert (tmp_path / "a" / "barrier.json").read_text() == (tmp_path / "b" / "barrier.json").read_text()
+
+
+def test_plot_keeps_one_trace_figure_per_run(tmp_path):
+    from sosrl.cli import main
+    dirs = []
+    for algo in ("ddpg", "ddpg-qp"):
+        d = tmp_path / algo / "seed_0"  # same leaf name, as in a reproduction folder
+        run(make_config(algo, seed=0, episodes=2, overrides=SMALL), d, progress=False)
+        dirs.append(str(d))
+    assert main(["plot", *dirs, "--out", str(tmp_path / "figs")]) == 0
+    names = sorted(p.name for p in (tmp_path / "figs").glob("traces_*.png"))
+    assert names == ["traces_ddpg-qp_seed0.png", "traces_ddpg_seed0.png"]

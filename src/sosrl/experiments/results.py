@@ -12,7 +12,7 @@ EPISODE_COLUMNS = [
     "uncertified_steps", "filter_time_ms_mean", "wall_time_s",
     # extensions
     "filter_time_ms_p99", "fallback_steps", "solver_failures", "slack_steps", "faults_injected", "certified_area",
-    "gp_points", "model_w_halfwidth_mean", "start_theta", "start_thetadot", "episode_time_s",
+    "gp_points", "start_theta", "start_thetadot", "episode_time_s",
 ]
 STEP_COLUMNS = ["episode", "step", "theta", "thetadot", "a_rl", "a_bar", "a_nom", "a_cbf", "action", "barrier",
                 "margin", "intervened", "certified", "fallback", "unsafe", "filter_time_ms", "status"]

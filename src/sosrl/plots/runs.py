@@ -58,11 +58,7 @@ def plot_curves(run_dirs: list[Path], out_dir: Path, theta_limit: float = 1.0) -
         ax.set_ylabel(title)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        p = out_dir / f"{key}.png"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out_dir / f"{key}.png", dpi=120))
     return paths
 
 
@@ -93,9 +89,26 @@ def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path, theta_
             ax.set_ylabel("torque")
             ax.legend(fontsize=8)
             ax.grid(alpha=0.3)
-        fig.tight_layout()
-        p = out_dir / f"traces_{Path(d).name}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out_dir / _trace_name(d, paths), dpi=110))
     return paths
+
+
+def _trace_name(run_dir: Path, taken: list[Path]) -> str:
+    """traces_{algo}_seed{k}.png from run.json (else the folder name), unique among the figures so far."""
+    import json
+    meta = Path(run_dir) / "run.json"
+    stem = Path(run_dir).name
+    if meta.exists():
+        m = json.loads(meta.read_text())
+        stem = f"{m.get('algo', stem)}_seed{m.get('seed', '')}"
+    name, k = f"traces_{stem}.png", 2
+    while any(p.name == name for p in taken):
+        name, k = f"traces_{stem}_{k}.png", k + 1
+    return name
+
+
+def _save(fig, path: Path, dpi: int) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
