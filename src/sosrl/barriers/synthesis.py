@@ -107,6 +107,7 @@ class SynthesisConfig:
     thetadot_scale: float = 10.0
     band: float = 0.3                   # h-step pushes h up at kernel states this close to C (scaled units)
     mean_weight: float = 0.01
+    expand: tuple[float, ...] = ()      # level steps tried after each h-step: C -> {h >= -beta} (largest first)
 
     def __post_init__(self) -> None:
         if not 2 <= self.degree <= 8 or self.degree % 2:
@@ -226,7 +227,11 @@ def _solve(prog, solver: str):
         s = makers[name]()
         if not s.available():
             continue
-        res = s.Solve(prog)
+        try:
+            res = s.Solve(prog)
+        except RuntimeError as err:  # e.g. CSDP refusing a trivially infeasible constraint
+            log.debug("solver %s raised: %s", name, err)
+            continue
         if res.is_success():
             return res, name
         status = res.get_solution_result()
@@ -636,6 +641,14 @@ def _refit_increment(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int =
     return Ez, coef
 
 
+def _level_shift(h, beta: float):
+    """(h + beta) / (1 + beta): the superlevel set {h >= -beta}, normalised to h(0) = 1 again."""
+    E, c = h
+    c = c.copy()
+    c[E.sum(axis=1) == 0] += beta
+    return E, c / (1.0 + beta)
+
+
 def _blend(a, b, alpha: float):
     """(1 - alpha) a + alpha b for polynomial terms on possibly different exponent sets."""
     terms = {}
@@ -782,6 +795,13 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
                 record("h-step", bar, c2, False, c2.failed, t_start=tr)
         else:
             record("h-step", bar, cert, False, "h-step infeasible", t_start=tr)
+        for beta in cfg.expand:
+            hb = _Barriers(_level_shift(bar.h, beta), bar.z)
+            c2 = _certify(prob, hb)
+            if c2.ok:
+                bar, cert, accepted = hb, c2, True
+                record(f"expand (level {beta})", bar, cert, True, t_start=tr)
+                break
         round_times.append(time.perf_counter() - tr)
         area = grid.area(prob, bar)
         areas.append(area)
