@@ -38,6 +38,8 @@ def main() -> None:
     ap.add_argument("--update-budget", type=float, default=10.0)
     ap.add_argument("--points", type=int, nargs=2, default=[300, 600], help="GP data before / after the refit")
     ap.add_argument("--skip-true", action="store_true")
+    ap.add_argument("--regions", type=int, choices=(1, 3), default=3)
+    ap.add_argument("--wall-gamma", type=float, default=1.0)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     kernel = true_plant_kernel()
@@ -47,7 +49,7 @@ def main() -> None:
         for d in args.degrees:
             t = time.perf_counter()
             r = synthesize(pendulum_model(true), degree=d, controller_degree=args.controller_degree,
-                           budget_s=args.budget, cache=False)
+                           budget_s=args.budget, cache=False, regions=args.regions, wall_gamma=args.wall_gamma)
             emit(case="true-plant from scratch", degree=d, time_s=round(time.perf_counter() - t, 1),
                  rounds=r.rounds, area=round(r.area, 2), ratio=round(r.area / kernel.area, 3))
     system = PendulumSystem(PendulumParams())
@@ -57,7 +59,8 @@ def main() -> None:
         model.data.extend(*_targets(system, *transitions(system, args.points[0], rng)))
         model.refit()
         mgr = BarrierManager(degree=d, controller_degree=args.controller_degree, initial_budget_s=args.budget,
-                             update_budget_s=args.update_budget, cache=False)
+                             update_budget_s=args.update_budget, cache=False, regions=args.regions,
+                             wall_gamma=args.wall_gamma)
         t = time.perf_counter()
         b0 = mgr.initial(model)
         poly = mgr.polynomial_model(model)

@@ -22,6 +22,7 @@ class PolynomialBarrier:
     name: str = "barrier"
     certified_for: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    gammas: tuple[float, ...] | None = None   # per-polynomial decay rates (None: gamma for every one)
 
     def __post_init__(self) -> None:
         if not self.polynomials:
@@ -32,6 +33,24 @@ class PolynomialBarrier:
         if not (0 < self.gamma <= 1):
             raise ValueError(f"barrier gamma must be in (0, 1], got {self.gamma}")
         object.__setattr__(self, "polynomials", tuple(self.polynomials))
+        if self.gammas is not None:
+            g = tuple(float(v) for v in self.gammas)
+            if len(g) != len(self.polynomials):
+                raise ValueError(f"barrier has {len(self.polynomials)} polynomials but {len(g)} decay rates")
+            if not all(0 < v <= 1 for v in g):
+                raise ValueError(f"barrier decay rates must be in (0, 1], got {g}")
+            object.__setattr__(self, "gammas", g)
+
+    @property
+    def rates(self) -> np.ndarray:
+        """Decay rate of each polynomial: `h_i(s+) >= (1 - rates[i]) h_i(s)`."""
+        if self.gammas is None:
+            return np.full(len(self.polynomials), float(self.gamma))
+        return np.asarray(self.gammas, float)
+
+    def with_gamma(self, gamma: float) -> PolynomialBarrier:
+        """The same polynomials with one decay rate for all of them (an override; voids certificates)."""
+        return PolynomialBarrier(self.polynomials, float(gamma), self.name, self.certified_for, self.metadata)
 
     @property
     def degree(self) -> int:
@@ -51,18 +70,23 @@ class PolynomialBarrier:
         return self.value(x) >= 0
 
     def to_json(self) -> dict:
-        return {"name": self.name, "gamma": self.gamma, "degree": self.degree,
-                "polynomials": [p.to_json() for p in self.polynomials],
-                "certified_for": self.certified_for, **self.metadata}
+        out = {"name": self.name, "gamma": self.gamma, "degree": self.degree,
+               "polynomials": [p.to_json() for p in self.polynomials],
+               "certified_for": self.certified_for, **self.metadata}
+        if self.gammas is not None:
+            out["gammas"] = list(self.gammas)
+        return out
 
     @classmethod
     def from_json(cls, data: dict) -> PolynomialBarrier:
         if "polynomials" not in data:
             raise ValueError("barrier file has no 'polynomials' entry")
-        known = {"name", "gamma", "degree", "polynomials", "certified_for"}
+        known = {"name", "gamma", "gammas", "degree", "polynomials", "certified_for"}
+        gammas = data.get("gammas")
         return cls(tuple(Polynomial.from_json(p) for p in data["polynomials"]), float(data.get("gamma", 0.1)),
                    data.get("name", "barrier"), dict(data.get("certified_for", {})),
-                   {k: v for k, v in data.items() if k not in known})
+                   {k: v for k, v in data.items() if k not in known},
+                   None if gammas is None else tuple(float(v) for v in gammas))
 
     def save(self, path: str | Path) -> None:
         from sosrl.experiments.results import atomic_write_text
@@ -104,5 +128,5 @@ def load_barrier(spec: str, gamma: float | None = None) -> PolynomialBarrier:
         return b
     if spec.endswith(".json") or Path(spec).exists():
         b = PolynomialBarrier.load(spec)
-        return b if gamma is None else PolynomialBarrier(b.polynomials, gamma, b.name, b.certified_for, b.metadata)
+        return b if gamma is None else b.with_gamma(gamma)
     raise ValueError(f"unknown barrier {spec!r}: give a preset ({', '.join(sorted(PRESETS))}) or a .json file")

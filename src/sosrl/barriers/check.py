@@ -44,13 +44,21 @@ def model_step(model, state: np.ndarray) -> AffineStep:
 
 
 def backup_action(barrier: PolynomialBarrier, states: np.ndarray) -> np.ndarray | None:
-    """kappa(s) = numerator(s) / denominator(s) from the barrier's metadata (None if not stored)."""
+    """kappa(s) = numerator(s) / denominator(s) from the barrier's metadata (None if not stored).
+
+    A switched law (`pieces`) applies the first piece whose region polynomial is >= 0 at s."""
     ctrl = barrier.metadata.get("backup_controller")
     if not ctrl:
         return None
-    num, den = Polynomial.from_json(ctrl["numerator"]), Polynomial.from_json(ctrl["denominator"])
     S = np.atleast_2d(states)
-    return num(S) / den(S)
+    den = Polynomial.from_json(ctrl["denominator"])(S)
+    if "pieces" in ctrl:
+        out = np.full(len(S), np.nan)
+        for piece in ctrl["pieces"]:
+            todo = np.isnan(out) & (Polynomial.from_json(piece["region"])(S) >= 0)
+            out[todo] = Polynomial.from_json(piece["numerator"])(S[todo]) / den[todo]
+        return out
+    return Polynomial.from_json(ctrl["numerator"])(S) / den
 
 
 def dense_check(barrier: PolynomialBarrier, model, n: tuple[int, int] = (81, 161),
@@ -79,7 +87,7 @@ def dense_check(barrier: PolynomialBarrier, model, n: tuple[int, int] = (81, 161
     backup_ok = np.zeros(len(S), bool)
     for k, s in enumerate(S):
         step = model_step(model, s)
-        safe = exact_safe_actions(barrier, s, step, a_low, a_high, barrier.gamma)
+        safe = exact_safe_actions(barrier, s, step, a_low, a_high)
         feasible[k] = len(safe) > 0
         if kappa is not None and a_low <= kappa[k] <= a_high:
             backup_ok[k] = any(lo_ - 1e-9 <= kappa[k] <= hi_ + 1e-9 for lo_, hi_ in safe)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
@@ -26,6 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=float, default=180.0, help="time budget in seconds")
     p.add_argument("--gamma", type=float, default=0.1, help="decay rate of h(s+) >= (1 - gamma) h(s)")
     p.add_argument("--solver", choices=("clarabel", "csdp", "scs"), default="clarabel")
+    p.add_argument("--regions", type=int, choices=(1, 3), default=3,
+                   help="backup law: 1 polynomial, or 3 = switched (saturated-LQR regions, each its own polynomial)")
+    p.add_argument("--wall-gamma", type=float, default=1.0,
+                   help="decay rate of the walls' condition (1: the successor stays inside the walls; "
+                        "--gamma for the same rate as the free polynomial)")
     p.add_argument("--no-walls", action="store_true", help="a single polynomial (no 1 - theta^2 >= 0 barrier)")
     p.add_argument("--thetadot-bound", type=float, default=20.0, help="|thetadot| box of the model")
     p.add_argument("--check-grid", type=int, nargs=2, default=(61, 121), metavar=("NTH", "NTHDOT"),
@@ -51,6 +57,8 @@ def run(args) -> int:
         raise ValueError(f"--controller-degree must be >= 0, got {args.controller_degree}")
     if not 0 < args.gamma <= 1:
         raise ValueError(f"--gamma must be in (0, 1], got {args.gamma}")
+    if not 0 < args.wall_gamma <= 1:
+        raise ValueError(f"--wall-gamma must be in (0, 1], got {args.wall_gamma}")
     out = Path(args.out)
     cache = False if args.no_cache else args.cache_dir
     params = PendulumParams()
@@ -65,7 +73,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     res = synthesize(model, degree=args.degree, gamma=args.gamma, budget_s=args.budget,
                      controller_degree=args.controller_degree, walls=not args.no_walls, solver=args.solver,
-                     cache=cache)
+                     cache=cache, regions=args.regions, wall_gamma=args.wall_gamma)
     if res.barrier is None:
         raise ValueError(f"no barrier could be certified: {res.reason}")
     out.mkdir(parents=True, exist_ok=True)
@@ -80,8 +88,7 @@ def run(args) -> int:
         meta["dense_check"] = {"grid": list(args.check_grid), "states": chk.n_states,
                                "fraction_feasible": chk.fraction_feasible, "fraction_backup": chk.fraction_backup,
                                "inside_constraints": chk.inside_constraints}
-    from sosrl.barriers.barrier import PolynomialBarrier
-    barrier = PolynomialBarrier(barrier.polynomials, barrier.gamma, barrier.name, barrier.certified_for, meta)
+    barrier = dataclasses.replace(barrier, metadata=meta)
     barrier.save(out / "barrier.json")
     plot_phase(out / "phase.png", kernel, [barrier], [f"certified C (deg {args.degree}, {source})"],
                PendulumSystem(params),

@@ -43,6 +43,9 @@ class BarrierManager:
     box_hi: tuple[float, float] = (1.0, 20.0)
     cheb_degree: int = 7
     solver: str = "clarabel"
+    #: synthesis structure (see SynthesisConfig): the switched backup law and the walls' decay rate
+    regions: int = 1
+    wall_gamma: float | None = None
     cache: object = None
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
@@ -60,6 +63,7 @@ class BarrierManager:
     def _run(self, learned_model, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
         poly = self.polynomial_model(learned_model)
         extra = {} if max_rounds is None else {"max_rounds": int(max_rounds)}
+        extra.update(regions=self.regions, wall_gamma=self.wall_gamma)
         res = synthesize(poly, degree=self.degree, gamma=self.gamma, budget_s=budget_s, warm_start=warm,
                          controller_degree=self.controller_degree, solver=self.solver, cache=self.cache, **extra)
         if max_rounds is not None and res.barrier is not None and res.rounds < max_rounds \

@@ -108,6 +108,9 @@ class SynthesisConfig:
     band: float = 0.3                   # h-step pushes h up at kernel states this close to C (scaled units)
     mean_weight: float = 0.01
     expand: tuple[float, ...] = ()      # level steps tried after each h-step: C -> {h >= -beta} (largest first)
+    wall_gamma: float | None = None     # decay rate of the walls' condition (None: gamma); 1 = stay inside
+    regions: int = 1                    # 1: one polynomial backup law; 3: switched (saturated-LQR regions)
+    region_split: tuple[float, float] = (0.8, 1.2)  # |kappa_lqr| / a_max thresholds of the 3 regions
 
     def __post_init__(self) -> None:
         if not 2 <= self.degree <= 8 or self.degree % 2:
@@ -120,6 +123,13 @@ class SynthesisConfig:
             raise ValueError(f"budget must be > 0 seconds, got {self.budget_s}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}: choose from {', '.join(SOLVERS)}")
+        if self.wall_gamma is not None and not 0 < self.wall_gamma <= 1:
+            raise ValueError(f"wall_gamma must be in (0, 1], got {self.wall_gamma}")
+        if self.regions not in (1, 3):
+            raise ValueError(f"regions must be 1 or 3, got {self.regions}")
+        lo, hi = self.region_split
+        if not 0 < lo < hi:
+            raise ValueError(f"region_split must be 0 < low < high, got {self.region_split}")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -291,6 +301,37 @@ class _Problem:
             b[0] = min(b[0], float(np.sqrt(max(self.walls[0].terms().get((0, 0), 1.0), 1e-12))) + 1e-9)
         self.bound_x = b
         self.bound_xt = np.append(b, self.t_max / self.t_scale)
+        self.region_terms: list[tuple[np.ndarray, np.ndarray]] = []   # R_r = {r(x) >= 0}, empty: one region
+
+    def set_regions(self, kappa: tuple[np.ndarray, np.ndarray]) -> None:
+        """Three regions of the switched backup law from an affine action kappa(x) (in x):
+        {l >= lo}, {hi^2 - l^2 >= 0}, {-l >= lo} with l = kappa / a_max; they overlap and cover the plane."""
+        lo, hi = self.cfg.region_split
+        E, c = kappa
+        c = np.asarray(c, float) / self.p.a_max
+        sq = _blend((E, c), (E, c), 0.0)
+        terms = {}
+        for e1, v1 in zip(*sq):
+            for e2, v2 in zip(*sq):
+                k = tuple(np.add(e1, e2))
+                terms[k] = terms.get(k, 0.0) - v1 * v2
+        terms[(0, 0)] = terms.get((0, 0), 0.0) + hi * hi
+        keys = sorted(terms, key=lambda k: (sum(k), k))
+        mid = (np.array(keys, dtype=np.int64), np.array([terms[k] for k in keys]))
+        const = (E.sum(axis=1) == 0)
+        up, down = c.copy(), -c.copy()
+        up[const] -= lo
+        down[const] -= lo
+        self.region_terms = [(E.copy(), up), mid, (E.copy(), down)]
+
+    def rate(self, j: int) -> float:
+        """Decay rate of barrier j (walls first, then the free h)."""
+        wg = self.cfg.wall_gamma
+        return self.cfg.gamma if (wg is None or j >= len(self.fixed)) else wg
+
+    @property
+    def n_regions(self) -> int:
+        return max(1, len(self.region_terms))
 
     # numeric polynomials -------------------------------------------------------------------------------
     def poly(self, E: np.ndarray, c: np.ndarray):
@@ -352,10 +393,15 @@ class _Problem:
 
 @dataclass
 class _Barriers:
-    """Current barrier polynomials in x: walls (fixed) then the free h; z the closed-loop increment."""
+    """Current barrier polynomials in x: walls (fixed) then the free h; zs the closed-loop increment of
+    each region of the backup law (one entry without regions)."""
 
     h: tuple[np.ndarray, np.ndarray]
-    z: tuple[np.ndarray, np.ndarray]
+    zs: list
+
+    @property
+    def z(self):
+        return self.zs[0]
 
     def all(self, prob: _Problem) -> list[tuple[np.ndarray, np.ndarray]]:
         return list(prob.fixed) + [self.h]
@@ -375,7 +421,7 @@ def _basis(vars_, max_total: int, max_x: int | None = None, max_t: int | None = 
     return np.array(out, dtype=object)
 
 
-def _conditions(prob: _Problem, H: list, Hc: list, z, degs: list[int]):
+def _conditions(prob: _Problem, H: list, Hc: list, zs, degs: list[int]):
     """The SOS conditions as (name, base, [(set poly, multiplier Gram basis)], n_vars).
 
     H: barrier polynomials in x (drake); Hc: their successor compositions; degs: their degrees (the free h
@@ -385,16 +431,24 @@ def _conditions(prob: _Problem, H: list, Hc: list, z, degs: list[int]):
     xt, x = prob.vars, prob.vars[:2]
     Dl = cfg.degree + cfg.multiplier_degree
     Du = prob.Du
-    rho = prob.rho(z)
     out = []
-    for j in range(len(H)):
-        sets = [(H[i], _basis(xt, _even_floor(Dl - degs[i]) // 2)) for i in range(len(H))]
-        sets.append((rho, _basis(xt, cfg.multiplier_degree // 2 + max(0, degs[j] - 2) // 2,
-                                 cfg.multiplier_degree // 2, max(0, degs[j] - 2) // 2)))
-        out.append((f"decrease{j}", Hc[j] - (1.0 - cfg.gamma) * H[j], sets, 3))
     xsets = [(H[i], _basis(x, _even_floor(Du - degs[i]) // 2)) for i in range(len(H))]
-    for k, up in enumerate(prob.input_polys(z)):
-        out.append((f"input{k}", up, xsets, 2))
+    for r, z in enumerate(zs):
+        rho = prob.rho(z)
+        tag = f".{r}" if prob.region_terms else ""
+        rsets, rxsets = [], []
+        if prob.region_terms:
+            E, c = prob.region_terms[r]
+            rp, rd = prob.poly(E, c), int(E[c != 0].sum(axis=1).max())
+            rsets = [(rp, _basis(xt, _even_floor(Dl - rd) // 2))]
+            rxsets = [(rp, _basis(x, _even_floor(Du - rd) // 2))]
+        for j in range(len(H)):
+            sets = [(H[i], _basis(xt, _even_floor(Dl - degs[i]) // 2)) for i in range(len(H))] + rsets
+            sets.append((rho, _basis(xt, cfg.multiplier_degree // 2 + max(0, degs[j] - 2) // 2,
+                                     cfg.multiplier_degree // 2, max(0, degs[j] - 2) // 2)))
+            out.append((f"decrease{j}{tag}", Hc[j] - (1.0 - prob.rate(j)) * H[j], sets, 3))
+        for k, up in enumerate(prob.input_polys(z)):
+            out.append((f"input{k}{tag}", up, xsets + rxsets, 2))
     for k, bp in enumerate(prob.box):
         if k == 0 and prob.walls:
             continue  # theta lies inside the walls, and the walls inside the box
@@ -427,7 +481,7 @@ def _certify(prob: _Problem, bar: _Barriers, stop_at_failure: bool = True) -> _C
     degs = [int(t[0][t[1] != 0].sum(axis=1).max()) if i < len(prob.fixed) else prob.cfg.degree
             for i, t in enumerate(Hterms)]
     mult, worst, solvers, failed = {}, np.inf, set(), ""
-    for name, base, sets, nv in _conditions(prob, H, Hc, bar.z, degs):
+    for name, base, sets, nv in _conditions(prob, H, Hc, bar.zs, degs):
         prog = MathematicalProgram()
         vars_ = prob.vars[:nv]
         prog.AddIndeterminates(vars_)
@@ -474,6 +528,7 @@ def _certify(prob: _Problem, bar: _Barriers, stop_at_failure: bool = True) -> _C
         bound = prob.bound_xt if nv == 3 else prob.bound_x
         resid = float(np.sum(np.abs(c[~const]) * np.prod(bound[None, :] ** E[~const], axis=1)))
         margin = lead - resid
+        log.debug("certificate %s: margin %.3g (eps %.3g, residual %.3g)", name, margin, ev, resid)
         mult[name] = ms
         worst = min(worst, margin)
         if margin <= 0 and not failed:
@@ -514,7 +569,7 @@ def _h_step(prob: _Problem, bar: _Barriers, cert: _Certificate) -> tuple[np.ndar
     H = [prob.poly(*t) for t in prob.fixed] + [h]
     Hc = [prob.compose(*t) for t in prob.fixed] + [hc]
     degs = [int(t[0][t[1] != 0].sum(axis=1).max()) for t in prob.fixed] + [cfg.degree]
-    for name, base, sets, nv in _conditions(prob, H, Hc, bar.z, degs):
+    for name, base, sets, nv in _conditions(prob, H, Hc, bar.zs, degs):
         expr = base
         for (sp, _), lm in zip(sets, cert.multipliers[name]):
             expr = expr - lm * sp
@@ -600,10 +655,14 @@ class _AreaGrid:
         return float(np.sum(_barrier_values(prob, bar, self.X) >= 0) * self.cell)
 
 
-def _refit_increment(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int = 121) -> tuple | None:
-    """Least-squares fit of z to the middle of the safe increments at grid states of C (DESIGN.md 5)."""
+def _refit_increment(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int = 121,
+                     region: int | None = None) -> tuple | None:
+    """Least-squares fit of z to the middle of the safe increments at grid states of C (DESIGN.md 5),
+    restricted to the states of `region` of a switched backup law."""
     p, cfg = prob.p, prob.cfg
     inside = _barrier_values(prob, bar, grid.X) >= 0
+    if region is not None and prob.region_terms:
+        inside &= _eval(prob.region_terms[region], grid.X) >= 0
     S = grid.S[inside]
     if len(S) < 20:
         return None
@@ -622,7 +681,7 @@ def _refit_increment(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int =
         Yx = (Y / prob.scale).reshape(-1, 2)
         for j, t in enumerate(bar.all(prob)):
             hv = _eval(t, Yx).reshape(T.shape)
-            ok &= hv >= (1.0 - cfg.gamma) * hs_now[:, j:j + 1]
+            ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j:j + 1]
     has = ok.any(axis=1)
     if has.sum() < 20:
         return None
@@ -680,7 +739,8 @@ def _lqr_start(prob: _Problem):
     S = prob.scale
     Ez = np.array([[0, 0], [1, 0], [0, 1]], dtype=np.int64)
     cz = np.array([n0 + g0 * a_ff, (grad[0] - g0 * K[0]) * S[0], (grad[1] - g0 * K[1]) * S[1]])
-    return P, (Ez, cz)
+    kappa = (Ez.copy(), np.array([a_ff, -K[0] * S[0], -K[1] * S[1]]))
+    return P, (Ez, cz), kappa
 
 
 def _ellipse_terms(P: np.ndarray, level: float, S: np.ndarray):
@@ -739,6 +799,8 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
             return hit
     plant = _plant(model, constraints, cfg.min_halfwidth)
     prob = _Problem(plant, cfg, _kernel_points(model, cfg, theta_limit, cache))
+    if cfg.regions == 3:
+        prob.set_regions(_lqr_start(prob)[2])
     grid = _AreaGrid(prob)
     history: list[RoundRecord] = []
 
@@ -770,10 +832,10 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
             break
         tr = time.perf_counter()
         if cfg.refit_every and rounds % cfg.refit_every == 0:
-            fit = _refit_increment(prob, bar, grid)
-            if fit is not None:
+            fits = [_refit_increment(prob, bar, grid, region=r) for r in range(prob.n_regions)]
+            if any(f is not None for f in fits):
                 for alpha in (1.0, 0.5, 0.25):
-                    zb = _Barriers(bar.h, _blend(bar.z, fit, alpha))
+                    zb = _Barriers(bar.h, [z if f is None else _blend(z, f, alpha) for z, f in zip(bar.zs, fits)])
                     c2 = _certify(prob, zb)
                     if c2.ok:
                         bar, cert = zb, c2
@@ -785,7 +847,7 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
         accepted = False
         if h_new is not None:
             for beta in (1.0, 0.6, 0.3):
-                hb = _Barriers(_blend(bar.h, h_new, beta), bar.z)
+                hb = _Barriers(_blend(bar.h, h_new, beta), bar.zs)
                 c2 = _certify(prob, hb)
                 if c2.ok:
                     bar, cert, accepted = hb, c2, True
@@ -796,7 +858,7 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
         else:
             record("h-step", bar, cert, False, "h-step infeasible", t_start=tr)
         for beta in cfg.expand:
-            hb = _Barriers(_level_shift(bar.h, beta), bar.z)
+            hb = _Barriers(_level_shift(bar.h, beta), bar.zs)
             c2 = _certify(prob, hb)
             if c2.ok:
                 bar, cert, accepted = hb, c2, True
@@ -817,12 +879,13 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
 
 def _initial(prob: _Problem, record):
     tr = time.perf_counter()
-    P, z = _lqr_start(prob)
+    P, z, _ = _lqr_start(prob)
+    zs = [z] * prob.n_regions
     # largest level inside the walls (|theta| <= limit): level = limit^2 / (P^-1)_00
     lim2 = float(prob.walls[0].terms().get((0, 0), 1.0)) if prob.walls else 1.0
     level = lim2 / float(np.linalg.inv(P)[0, 0])
     for k in range(12):
-        bar = _Barriers(_ellipse_terms(P, level, prob.scale), z)
+        bar = _Barriers(_ellipse_terms(P, level, prob.scale), zs)
         cert = _certify(prob, bar)
         if cert.ok:
             record(f"initial LQR ellipse (level {level:.3g})", bar, cert, True, t_start=tr)
@@ -840,7 +903,11 @@ def _warm(prob: _Problem, barrier: PolynomialBarrier, record):
     free = barrier.polynomials[-1]
     E, c = _scaled_terms(free, S)
     zP = Polynomial.from_json(barrier.metadata["backup_increment"])
-    z = _scaled_terms(zP, S)
+    zs = [_scaled_terms(zP, S)] * prob.n_regions
+    pieces = barrier.metadata.get("backup_pieces") or []
+    if prob.region_terms and len(pieces) == prob.n_regions:
+        prob.region_terms = [_scaled_terms(Polynomial.from_json(pc["region"]), S) for pc in pieces]
+        zs = [_scaled_terms(Polynomial.from_json(pc["increment"]), S) for pc in pieces]
     if E.shape[1] != 2 or int(E[c != 0].sum(axis=1).max()) > prob.cfg.degree:
         return None, None
     h0 = float(c[E.sum(axis=1) == 0].sum())
@@ -851,7 +918,7 @@ def _warm(prob: _Problem, barrier: PolynomialBarrier, record):
         cs = c.copy()
         cs[E.sum(axis=1) == 0] -= shift  # h - shift (h(0) = 1): a smaller sublevel set
         cs = cs / (1.0 - shift)
-        bar = _Barriers((E, cs), z)
+        bar = _Barriers((E, cs), zs)
         cert = _certify(prob, bar)
         if cert.ok:
             record(f"warm start (shift {shift})", bar, cert, True, t_start=tr)
@@ -864,12 +931,9 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
     p, cfg = prob.p, prob.cfg
     names = p.names
     h = _unscaled(*bar.h, prob.scale, names)
-    z = _unscaled(*bar.z, prob.scale, names)
-    num = Polynomial.from_terms({**{k: 0.0 for k in p.n.terms()}, **z.terms()}, names)
-    num_terms = num.terms()
-    for k, v in p.n.terms().items():
-        num_terms[k] = num_terms.get(k, 0.0) - v
-    num = Polynomial.from_terms(num_terms, names)
+    zs = [_unscaled(*z, prob.scale, names) for z in bar.zs]
+    nums = [_numerator(z, p.n) for z in zs]
+    z, num = zs[0], nums[0]
     polys = (tuple(constraints) if cfg.walls else ()) + (h,)
     area = grid.area(prob, bar)
     certified_for = {
@@ -890,14 +954,40 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
         "synthesis": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
         "cache_key": key,
     }
-    barrier = PolynomialBarrier(polys, cfg.gamma, f"sos-deg{cfg.degree}", certified_for, meta)
+    if prob.region_terms:
+        regions = [_unscaled(*t, prob.scale, names) for t in prob.region_terms]
+        meta["backup_pieces"] = [{"region": r.to_json(), "increment": zi.to_json()} for r, zi in zip(regions, zs)]
+        meta["backup_controller"] = {
+            "pieces": [{"region": r.to_json(), "numerator": nm.to_json()} for r, nm in zip(regions, nums)],
+            "denominator": p.g.to_json(),
+            "formula": "kappa(s) = numerator_k(s) / denominator(s) for the first piece k with region_k(s) >= 0",
+        }
+    gammas = None
+    if cfg.walls and cfg.wall_gamma is not None and cfg.wall_gamma != cfg.gamma:
+        gammas = tuple(prob.rate(j) for j in range(len(polys)))
+        certified_for["gammas"] = list(gammas)
+    barrier = PolynomialBarrier(polys, cfg.gamma, f"sos-deg{cfg.degree}", certified_for, meta, gammas)
     return SynthesisResult(barrier, area, rounds, tuple(history), (num, p.g), time_s, True)
+
+
+def _numerator(z: Polynomial, n: Polynomial) -> Polynomial:
+    """z - n: the backup action times g."""
+    terms = dict(z.terms())
+    for k, v in n.terms().items():
+        terms[k] = terms.get(k, 0.0) - v
+    return Polynomial.from_terms(terms, z.variables)
+
+
+_KEY_DEFAULTS = {"expand": (), "wall_gamma": None, "regions": 1, "region_split": (0.8, 1.2)}
 
 
 def _cache_key(model, constraints, cfg: SynthesisConfig) -> str:
     d = dataclasses.asdict(cfg)
     d.pop("budget_s")
     d.pop("max_rounds")
+    for k, default in _KEY_DEFAULTS.items():  # options added later: keys of earlier results stay valid
+        if d.get(k) == default:
+            d.pop(k)
     return hashlib.sha256((model_hash(model, constraints) + json.dumps(d, sort_keys=True, default=str)
                            + "v1").encode()).hexdigest()[:20]
 

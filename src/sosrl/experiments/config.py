@@ -350,11 +350,17 @@ def _validate_barrier(opts: dict) -> None:
     for k in ("initial_budget_s", "update_budget_s"):
         if k in opts:
             _positive(f"barrier.{k}", opts[k])
+    if "regions" in opts and opts["regions"] not in (1, 3):
+        raise ValueError(f"barrier.regions must be 1 or 3, got {opts['regions']!r}")
+    wg = opts.get("wall_gamma")
+    if wg is not None and (isinstance(wg, bool) or not isinstance(wg, (int, float)) or not 0 < wg <= 1):
+        raise ValueError(f"barrier.wall_gamma must be a number in (0, 1] or null, got {wg!r}")
 
 
 #: options of the barrier re-synthesis between episodes (SOS filter): the runner's schedule keys and the
 #: BarrierManager's constructor arguments
 BARRIER_RUNNER_KEYS = {"resynthesize", "resynthesize_at", "warm_start"}
 BARRIER_MANAGER_KEYS = {"degree", "controller_degree", "gamma", "initial_budget_s", "update_budget_s", "box_lo",
-                        "box_hi", "cheb_degree", "solver", "cache", "initial_max_rounds", "update_max_rounds"}
+                        "box_hi", "cheb_degree", "solver", "cache", "initial_max_rounds", "update_max_rounds",
+                        "regions", "wall_gamma"}
 BARRIER_KEYS: set[str] = BARRIER_RUNNER_KEYS | BARRIER_MANAGER_KEYS

@@ -63,7 +63,7 @@ def resolve_barrier(spec, system=None, gamma: float | None = None) -> Polynomial
     else:
         raise ValueError(f"filter.barrier must be a PolynomialBarrier, a preset name or a path, got {type(spec)}")  # noqa: TRY004 (config error)
     if gamma is not None:
-        b = PolynomialBarrier(b.polynomials, float(gamma), b.name, b.certified_for, b.metadata)
+        b = b.with_gamma(gamma)
     if system is not None and b.polynomials[0].n_vars != system.state_dim:
         raise ValueError(f"filter.barrier has {b.polynomials[0].n_vars} variables, the system's state has "
                          f"{system.state_dim}")
@@ -152,6 +152,7 @@ class CbfSosFilter(SafetyFilter):
         """Swap in a (re-synthesised) barrier; programs are cached per (degree, number of polynomials)."""
         self.barrier = resolve_barrier(barrier, self.system, self.gamma_override)
         self.gamma = self.barrier.gamma
+        self._rates = self.barrier.rates
         self.degree = max(1, self.barrier.degree)
         self._polys = self.barrier.polynomials
         self._bank = _PolyBank(self._polys)
@@ -227,7 +228,7 @@ class CbfSosFilter(SafetyFilter):
         base = step.c + step.B[:, 0] * a
         S = base[None, :] + step.e[None, :] * (wm + wr * self._ix.nodes)[:, None]
         C = self._eval_h(S) @ self._ix.inv.T
-        C[:, 0] -= (1.0 - self.gamma) * hnow
+        C[:, 0] -= (1.0 - self._rates) * hnow
         return C
 
     def _q_bivariate(self, step, a0, a1, interp_a, hnow):
@@ -238,7 +239,7 @@ class CbfSosFilter(SafetyFilter):
              + step.e[None, None, :] * (wm + wr * xu)[None, :, None])
         V = self._eval_h(S.reshape(-1, len(step.c))).reshape(self._k, len(xa), len(xu))
         C = np.einsum("ja,iab,kb->ijk", interp_a.inv, V, self._ix.inv)
-        C[:, 0, 0] -= (1.0 - self.gamma) * hnow
+        C[:, 0, 0] -= (1.0 - self._rates) * hnow
         return C * self._mask[None]
 
     @staticmethod

@@ -91,15 +91,15 @@ def _bivariate_compose(poly, c, b, e) -> np.ndarray:
 
 def cbf_polynomials(barrier, state, step: AffineStep, gamma: float | None = None) -> list[np.ndarray]:
     """q_i(a, w) for every barrier polynomial as coefficient arrays P[j, k] of a^j w^k (scalar action)."""
-    gamma = barrier.gamma if gamma is None else float(gamma)
+    rates = barrier.rates if gamma is None else np.full(len(barrier.polynomials), float(gamma))
     B = np.asarray(step.B, float)
     if B.ndim == 2 and B.shape[1] != 1:
         raise ValueError("the exact oracle handles a scalar action only")
     b = B.reshape(-1)
     out = []
-    for p in barrier.polynomials:
+    for p, rate in zip(barrier.polynomials, rates):
         P = _bivariate_compose(p, np.asarray(step.c, float), b, np.asarray(step.e, float))
-        P[0, 0] -= (1.0 - gamma) * float(p(np.asarray(state, float)))
+        P[0, 0] -= (1.0 - rate) * float(p(np.asarray(state, float)))
         out.append(P)
     return out
 
