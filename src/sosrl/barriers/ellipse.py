@@ -35,7 +35,12 @@ log = logging.getLogger(__name__)
 PRESET_NAMES = {"default": "default_ellipse.json", "default-ellipse": "default_ellipse.json",
                 # walls + quadratic h synthesized for the true-plant model (bound 0.03): the warm start of
                 # the first re-synthesis after data (benchmarks/make_warm_preset.py recomputes it)
-                "pendulum-warm": "pendulum_warm_deg2.json"}
+                "pendulum-warm": "pendulum_warm_deg2.json",
+                # the same with the switched backup law and walls at rate 1 (the ddpg-sosp default)
+                "pendulum-warm-switched": "pendulum_warm_switched_deg2.json",
+                # walls + quartic h for the true plant, switched backup law: 92% of the viability kernel
+                # (`sosrl barrier --out DIR --degree 4`, history dropped)
+                "pendulum-true-deg4": "pendulum_true_deg4.json"}
 #: relative width at which the bisection on the ellipse size stops
 BISECTION_RTOL = 0.02
 

@@ -16,7 +16,23 @@ polynomials, the "walls", and one free polynomial `h`), the certificate is, for 
     (s_k - lo_k)(hi_k - s_k) - sum_i P_ki h_i                              SOS in s     (C in the model's box)
     c(s) - sum_i R_i h_i  (only without walls)                           SOS in s     (C in the constraint set)
 
-with `L, M, N, P, R` SOS. This implies, for every s in C, every w in the bound, `h_j(s+) >= (1 - gamma) h_j(s)`
+with `L, M, N, P, R` SOS. Two options change the conditions (DESIGN.md 5 left both open):
+
+- `wall_gamma`: the walls' own decay rate. With rate 1 their condition is `wall(s+) >= 0`, "the successor
+  stays inside the walls": still a valid certificate of forward invariance for the intersection (each
+  `h_i(s+) >= (1 - gamma_i) h_i(s) >= 0`), and it removes the walls' demand that the distance to a wall
+  shrink by at most `gamma` per step, which excludes every fast approach the plant could still brake
+  (the walls at rate 0.1 cap `C` near 60% of the viability kernel). The barrier records the rates
+  (`PolynomialBarrier.gammas`) and every filter enforces each polynomial at its own rate.
+- `regions=3`: a switched backup law. The plane is covered by three overlapping regions of the saturated
+  LQR law `l(s) = kappa_lqr(s) / a_max`: `{l >= lo}`, `{hi^2 - l^2 >= 0}`, `{-l >= lo}`; each region `r`
+  has its own increment `z_r`, and the decrease and input conditions are required on `C` intersected with
+  region `r` (one more multiplier on the region polynomial). A single polynomial law must stay within
+  `|kappa| <= a_max` on all of `C`, which keeps its gains low and its braking weak near the boundary; the
+  switched law can brake at full torque in the saturated regions. Each `z_r` is refit on the states of
+  its region.
+
+This implies, for every s in C, every w in the bound, `h_j(s+) >= (1 - gamma) h_j(s)`
 under an admissible action: the discrete-time robust CBF condition. The program is bilinear; it is solved
 by alternation started from a certified LQR ellipse: (1) `h`, `z` fixed, maximise the Gram margin over
 the multipliers (this is also the certificate of the round, checked a posteriori: Gram matrices clipped
@@ -630,8 +646,28 @@ def _h_step(prob: _Problem, bar: _Barriers, cert: _Certificate) -> tuple[np.ndar
 
 
 def _eval(terms, X: np.ndarray) -> np.ndarray:
+    """sum_k c_k x^E_k at points X (N, n), from the powers of each coordinate (no per-monomial pow)."""
     E, c = terms
-    return _mono_eval(E, X) @ c
+    X = np.asarray(X, float)
+    if len(E) == 0:
+        return np.zeros(len(X))
+    d = int(E.max())
+    powers = []
+    for i in range(X.shape[1]):
+        P = np.ones((d + 1, len(X)))
+        for k in range(1, d + 1):
+            P[k] = P[k - 1] * X[:, i]
+        powers.append(P)
+    out = np.zeros(len(X))
+    for e, v in zip(E, c):
+        if v == 0.0:
+            continue
+        term = np.full(len(X), float(v))
+        for i, k in enumerate(e):
+            if k:
+                term = term * powers[i][k]
+        out += term
+    return out
 
 
 def _barrier_values(prob: _Problem, bar: _Barriers, X: np.ndarray) -> np.ndarray:
@@ -655,49 +691,56 @@ class _AreaGrid:
         return float(np.sum(_barrier_values(prob, bar, self.X) >= 0) * self.cell)
 
 
-def _refit_increment(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int = 121,
-                     region: int | None = None) -> tuple | None:
-    """Least-squares fit of z to the middle of the safe increments at grid states of C (DESIGN.md 5),
-    restricted to the states of `region` of a switched backup law."""
+def _refit_increments(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int = 121,
+                      per_region: int = 2500) -> list:
+    """Least-squares fit of each region's z to the middle of the safe increments at grid states of C
+    (DESIGN.md 5): one entry per region of the backup law, None where too few states have a safe one."""
     p, cfg = prob.p, prob.cfg
     inside = _barrier_values(prob, bar, grid.X) >= 0
-    if region is not None and prob.region_terms:
-        inside &= _eval(prob.region_terms[region], grid.X) >= 0
-    S = grid.S[inside]
-    if len(S) < 20:
-        return None
-    if len(S) > 2500:
-        S = S[np.random.default_rng(0).choice(len(S), 2500, replace=False)]
+    masks = [_eval(t, grid.X) >= 0 for t in prob.region_terms] or [np.ones(len(grid.X), bool)]
+    rng = np.random.default_rng(0)
+    rows = []
+    for m in masks:
+        idx = np.flatnonzero(inside & m)
+        rows.append(idx if len(idx) <= per_region else rng.choice(idx, per_region, replace=False))
+    union = np.unique(np.concatenate(rows)) if rows else np.zeros(0, np.int64)
+    if len(union) < 20:
+        return [None] * len(masks)
+    S = grid.S[union]
     X = S / prob.scale
     n, g = p.n(S), p.g(S)
     frac = np.linspace(-1.0, 1.0, n_t)
     T = n[:, None] + p.a_max * g[:, None] * frac[None, :]                     # (N, n_t) admissible
     ws = np.linspace(p.w_lo, p.w_hi, 5)
-    hs_now = np.stack([_eval(t, X) for t in bar.all(prob)], axis=1)          # (N, k)
+    barriers = bar.all(prob)
+    hs_now = np.stack([_eval(t, X) for t in barriers], axis=1)               # (N, k)
     ok = np.ones(T.shape, bool)
     base = S @ p.A.T + p.b
     for w in ws:
         Y = base[:, None, :] + p.e[None, None, :] * (T + w)[:, :, None]      # (N, n_t, 2)
         Yx = (Y / prob.scale).reshape(-1, 2)
-        for j, t in enumerate(bar.all(prob)):
+        for j, t in enumerate(barriers):
             hv = _eval(t, Yx).reshape(T.shape)
             ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j:j + 1]
     has = ok.any(axis=1)
-    if has.sum() < 20:
-        return None
-    # middle of the feasible run that contains the best (most central) feasible sample
-    mid = np.zeros(len(S))
-    width = np.zeros(len(S))
-    for r in np.flatnonzero(has):
-        idx = np.flatnonzero(ok[r])
-        lo_i, hi_i = idx.min(), idx.max()
-        mid[r] = 0.5 * (T[r, lo_i] + T[r, hi_i])
-        width[r] = T[r, hi_i] - T[r, lo_i]
+    # middle of the feasible increments (first to last feasible sample)
+    first = np.argmax(ok, axis=1)
+    last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
+    r_ = np.arange(len(S))
+    mid = 0.5 * (T[r_, first] + T[r_, last])
+    width = T[r_, last] - T[r_, first]
     Ez = _exponents(2, cfg.controller_degree)
-    Phi = _mono_eval(Ez, X[has])
-    wts = 1.0 / (width[has] + 0.05 * p.a_max * float(np.max(g)))
-    coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[has] * wts, rcond=None)
-    return Ez, coef
+    fits = []
+    for idx in rows:
+        sel = np.isin(union, idx) & has
+        if sel.sum() < 20:
+            fits.append(None)
+            continue
+        Phi = _mono_eval(Ez, X[sel])
+        wts = 1.0 / (width[sel] + 0.05 * p.a_max * float(np.max(g)))
+        coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[sel] * wts, rcond=None)
+        fits.append((Ez, coef))
+    return fits
 
 
 def _level_shift(h, beta: float):
@@ -832,7 +875,7 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
             break
         tr = time.perf_counter()
         if cfg.refit_every and rounds % cfg.refit_every == 0:
-            fits = [_refit_increment(prob, bar, grid, region=r) for r in range(prob.n_regions)]
+            fits = _refit_increments(prob, bar, grid)
             if any(f is not None for f in fits):
                 for alpha in (1.0, 0.5, 0.25):
                     zb = _Barriers(bar.h, [z if f is None else _blend(z, f, alpha) for z, f in zip(bar.zs, fits)])
@@ -966,6 +1009,10 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
     if cfg.walls and cfg.wall_gamma is not None and cfg.wall_gamma != cfg.gamma:
         gammas = tuple(prob.rate(j) for j in range(len(polys)))
         certified_for["gammas"] = list(gammas)
+        certified_for["condition"] = ("h_i(s+) >= (1 - gammas[i]) h_i(s) for all w in [w_lo, w_hi], "
+                                      "some |a| <= torque_bound")
+    if prob.region_terms:
+        certified_for["backup_law"] = "switched: 3 regions (backup_pieces), each certified on its part of C"
     barrier = PolynomialBarrier(polys, cfg.gamma, f"sos-deg{cfg.degree}", certified_for, meta, gammas)
     return SynthesisResult(barrier, area, rounds, tuple(history), (num, p.g), time_s, True)
 
