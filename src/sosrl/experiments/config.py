@@ -159,7 +159,9 @@ PRESETS = {
                   # round limits make the barriers, hence the run, reproducible; the budgets only guard
                   "barrier": {"resynthesize": True, "degree": 2, "controller_degree": 1, "initial_budget_s": 120.0,
                               "update_budget_s": 60.0, "initial_max_rounds": 20, "update_max_rounds": 6,
-                              "resynthesize_at": [1, 3, 10, 30, 100], "warm_start": "pendulum-warm"}},
+                              "resynthesize_at": [1, 3, 10, 30, 100], "warm_start": "pendulum-warm-switched",
+                              # switched backup law, walls at rate 1: C about 87% of the kernel (60% without)
+                              "regions": 3, "wall_gamma": 1.0}},
 }
 
 
