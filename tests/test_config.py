@@ -32,6 +32,9 @@ def test_paper_hyperparameters_are_the_defaults():
     ({"env.max_torque": -1}, "max_torque"),
     ({"filter.no_such_option": 1}, "filter.no_such_option"),
     ({"barrier.colour": 1}, "barrier.colour"),
+    ({"barrier.regions": 2}, "barrier.regions"),
+    ({"barrier.wall_gamma": 0}, "barrier.wall_gamma"),
+    ({"barrier.wall_gamma": "one"}, "barrier.wall_gamma"),
     ({"compensator.enabled": "yes"}, "compensator.enabled"),
 ])
 def test_bad_values_are_named(overrides, message):
@@ -74,3 +77,8 @@ def test_config_file(tmp_path):
     p.write_text("model:\n  k_dleta: 2.5\n")
     with pytest.raises(ValueError, match="k_dleta"):
         make_config("ddpg-qp", base=load_config_file(p))
+
+
+def test_sosp_defaults_to_the_switched_barrier():
+    b = make_config("ddpg-sosp").barrier
+    assert (b["regions"], b["wall_gamma"], b["warm_start"]) == (3, 1.0, "pendulum-warm-switched")

@@ -826,7 +826,9 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     would not fit is not started). Every accepted round is certified a posteriori; the result is the last
     certified one. `cache` (folder, None = default, False = off) stores from-scratch results by the hash
     of the model and the configuration. Returns `certified=False` and `barrier=None` when nothing could
-    be certified (the reason is in `reason`).
+    be certified (the reason is in `reason`). Further `options` are SynthesisConfig fields, notably
+    `regions=3` (switched backup law) and `wall_gamma=1.0` (walls at rate 1): `sosrl barrier` and the
+    ddpg-sosp preset use both; the defaults here keep the single polynomial law and one rate.
     """
     t0 = time.perf_counter()
     cfg = SynthesisConfig(degree=degree, controller_degree=controller_degree, gamma=gamma, budget_s=budget_s,
