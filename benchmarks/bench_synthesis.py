@@ -1,6 +1,10 @@
 """Timing of barrier synthesis: from scratch (true-plant model) and warm-started after a GP refit.
 
-    python benchmarks/bench_synthesis.py [--degrees 2 4] [--budget 180] [--points 400 800]
+    python benchmarks/bench_synthesis.py [--degrees 2 4] [--budget 180] [--points 300 600]
+        [--regions 1|3] [--wall-gamma G] [--update-rounds 6]
+
+The defaults are the switched backup law with the walls at rate 1 (`sosrl barrier`, ddpg-sosp); run it
+a second time with `--regions 1 --wall-gamma 0.1` side by side for the single-law baseline.
 
 Prints one JSON line per measurement (not run in CI). The learned model is the nominal (m = l = 1.4)
 pendulum plus a GP of the mismatch fitted on true-plant transitions from uniformly drawn states and
@@ -35,7 +39,8 @@ def main() -> None:
     ap.add_argument("--degrees", type=int, nargs="+", default=[2, 4])
     ap.add_argument("--controller-degree", type=int, default=1)
     ap.add_argument("--budget", type=float, default=180.0)
-    ap.add_argument("--update-budget", type=float, default=10.0)
+    ap.add_argument("--update-budget", type=float, default=60.0, help="time guard of the update (ddpg-sosp: 60)")
+    ap.add_argument("--update-rounds", type=int, default=6, help="rounds of the update (ddpg-sosp: 6)")
     ap.add_argument("--points", type=int, nargs=2, default=[300, 600], help="GP data before / after the refit")
     ap.add_argument("--skip-true", action="store_true")
     ap.add_argument("--regions", type=int, choices=(1, 3), default=3)
@@ -59,7 +64,8 @@ def main() -> None:
         model.data.extend(*_targets(system, *transitions(system, args.points[0], rng)))
         model.refit()
         mgr = BarrierManager(degree=d, controller_degree=args.controller_degree, initial_budget_s=args.budget,
-                             update_budget_s=args.update_budget, cache=False, regions=args.regions,
+                             update_budget_s=args.update_budget, update_max_rounds=args.update_rounds,
+                             cache=False, regions=args.regions,
                              wall_gamma=args.wall_gamma)
         t = time.perf_counter()
         b0 = mgr.initial(model)
