@@ -123,7 +123,6 @@ class SynthesisConfig:
     thetadot_scale: float = 10.0
     band: float = 0.3                   # h-step pushes h up at kernel states this close to C (scaled units)
     mean_weight: float = 0.01
-    expand: tuple[float, ...] = ()      # level steps tried after each h-step: C -> {h >= -beta} (largest first)
     wall_gamma: float | None = None     # decay rate of the walls' condition (None: gamma); 1 = stay inside
     regions: int = 1                    # 1: one polynomial backup law; 3: switched (saturated-LQR regions)
     region_split: tuple[float, float] = (0.8, 1.2)  # |kappa_lqr| / a_max thresholds of the 3 regions
@@ -325,10 +324,9 @@ class _Problem:
         lo, hi = self.cfg.region_split
         E, c = kappa
         c = np.asarray(c, float) / self.p.a_max
-        sq = _blend((E, c), (E, c), 0.0)
         terms = {}
-        for e1, v1 in zip(*sq):
-            for e2, v2 in zip(*sq):
+        for e1, v1 in zip(E, c):
+            for e2, v2 in zip(E, c):
                 k = tuple(np.add(e1, e2))
                 terms[k] = terms.get(k, 0.0) - v1 * v2
         terms[(0, 0)] = terms.get((0, 0), 0.0) + hi * hi
@@ -743,14 +741,6 @@ def _refit_increments(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int 
     return fits
 
 
-def _level_shift(h, beta: float):
-    """(h + beta) / (1 + beta): the superlevel set {h >= -beta}, normalised to h(0) = 1 again."""
-    E, c = h
-    c = c.copy()
-    c[E.sum(axis=1) == 0] += beta
-    return E, c / (1.0 + beta)
-
-
 def _blend(a, b, alpha: float):
     """(1 - alpha) a + alpha b for polynomial terms on possibly different exponent sets."""
     terms = {}
@@ -902,13 +892,6 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
                 record("h-step", bar, c2, False, c2.failed, t_start=tr)
         else:
             record("h-step", bar, cert, False, "h-step infeasible", t_start=tr)
-        for beta in cfg.expand:
-            hb = _Barriers(_level_shift(bar.h, beta), bar.zs)
-            c2 = _certify(prob, hb)
-            if c2.ok:
-                bar, cert, accepted = hb, c2, True
-                record(f"expand (level {beta})", bar, cert, True, t_start=tr)
-                break
         round_times.append(time.perf_counter() - tr)
         area = grid.area(prob, bar)
         areas.append(area)
@@ -1027,7 +1010,7 @@ def _numerator(z: Polynomial, n: Polynomial) -> Polynomial:
     return Polynomial.from_terms(terms, z.variables)
 
 
-_KEY_DEFAULTS = {"expand": (), "wall_gamma": None, "regions": 1, "region_split": (0.8, 1.2)}
+_KEY_DEFAULTS = {"wall_gamma": None, "regions": 1, "region_split": (0.8, 1.2)}
 
 
 def _cache_key(model, constraints, cfg: SynthesisConfig) -> str:
