@@ -932,15 +932,16 @@ def _warm(prob: _Problem, barrier: PolynomialBarrier, record):
     E, c = _scaled_terms(free, S)
     zP = Polynomial.from_json(barrier.metadata["backup_increment"])
     zs = [_scaled_terms(zP, S)] * prob.n_regions
-    pieces = barrier.metadata.get("backup_pieces") or []
-    if prob.region_terms and len(pieces) == prob.n_regions:
-        prob.region_terms = [_scaled_terms(Polynomial.from_json(pc["region"]), S) for pc in pieces]
-        zs = [_scaled_terms(Polynomial.from_json(pc["increment"]), S) for pc in pieces]
     if E.shape[1] != 2 or int(E[c != 0].sum(axis=1).max()) > prob.cfg.degree:
         return None, None
     h0 = float(c[E.sum(axis=1) == 0].sum())
     if h0 <= 0:
         return None, None
+    pieces = barrier.metadata.get("backup_pieces") or []
+    if prob.region_terms and len(pieces) == prob.n_regions:
+        # the warm start's own switched law: its regions replace the LQR ones for this synthesis
+        prob.region_terms = [_scaled_terms(Polynomial.from_json(pc["region"]), S) for pc in pieces]
+        zs = [_scaled_terms(Polynomial.from_json(pc["increment"]), S) for pc in pieces]
     c = c / h0
     for shift in (0.0, 0.05, 0.15, 0.3, 0.5, 0.7):
         cs = c.copy()
