@@ -22,8 +22,8 @@ def one(seed: int, episodes: int, out: str, fault_rate: float) -> dict:
 
     torch.set_num_threads(1)
     from sosrl.experiments.config import make_config
-    from sosrl.experiments.results import read_csv
     from sosrl.experiments.runner import run
+    from sosrl.io import read_csv
 
     cfg = make_config("ddpg-sosp", seed=seed, episodes=episodes,
                       overrides={"filter.fault_rate": fault_rate, "filter.seed": 1000 + seed})

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sosrl.experiments.results import read_csv
+from sosrl.io import read_csv
 
 SMALL = ["--set", "agent.actor_layers=[16,16]", "--set", "agent.critic_layers=[16,16]",
          "--set", "agent.learning_starts=30", "--set", "env.episode_steps=40", "--set", "agent.buffer_size=5000"]

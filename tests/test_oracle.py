@@ -7,8 +7,9 @@ from sosrl.barriers.ellipse import default_barrier, reference_model
 from sosrl.envs.base import AffineStep
 from sosrl.envs.pendulum import PendulumSystem
 from sosrl.filters import make_filter
-from sosrl.filters.oracle import exact_safe_actions, poly_min_on_interval, total_length, worst_case_margin
+from sosrl.filters.oracle import exact_safe_actions, total_length, worst_case_margin
 from sosrl.polynomial import Polynomial
+from sosrl.univariate import poly_min_on_interval
 
 #: a certified action may lie outside the exact set by at most this much (root refinement, solver accuracy)
 ACTION_TOL = 1e-6

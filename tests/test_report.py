@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from sosrl.experiments.report import PUBLISHED, render_report, write_report
-from sosrl.experiments.results import EPISODE_COLUMNS, STEP_COLUMNS, rows_to_csv
+from sosrl.experiments.results import EPISODE_COLUMNS, STEP_COLUMNS
 from sosrl.experiments.summary import (
     SUMMARY_COLUMNS,
     Spread,
@@ -19,6 +19,7 @@ from sosrl.experiments.summary import (
     summarize_run,
     write_summary_csv,
 )
+from sosrl.io import rows_to_csv
 from sosrl.plots.aggregate import figure_step_traces, make_figures
 
 TOL = 1e-12

@@ -8,9 +8,10 @@ import pytest
 from sosrl.envs import PendulumSystem
 from sosrl.experiments import runner as runner_mod
 from sosrl.experiments.config import make_config
-from sosrl.experiments.results import EPISODE_COLUMNS, read_csv
+from sosrl.experiments.results import EPISODE_COLUMNS
 from sosrl.experiments.runner import run
 from sosrl.filters import make_filter
+from sosrl.io import read_csv
 from sosrl.layer import SafetyLayer
 from sosrl.models import LearnedModel
 

@@ -218,6 +218,6 @@ def run(args) -> int:
     speed = table["sos_rebuilt"]["p50_ms"] / table["sos"]["p50_ms"]
     print(f"sos speed-up over the rebuilt baseline (p50): {speed:.1f}x")
     if args.json is not None:
-        from sosrl.experiments.results import atomic_write_text
+        from sosrl.io import atomic_write_text
         atomic_write_text(args.json, json.dumps(table, indent=2))
     return 0

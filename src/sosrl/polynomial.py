@@ -4,10 +4,27 @@
 """
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+def monomial_exponents(n_vars: int, degree: int) -> np.ndarray:
+    """All exponent tuples of total degree <= degree in graded order (degree, then lexicographic), (K, n_vars).
+
+    >>> monomial_exponents(2, 2).tolist()
+    [[0, 0], [0, 1], [1, 0], [0, 2], [1, 1], [2, 0]]
+    """
+    exps = [e for d in range(degree + 1) for e in itertools.product(range(d + 1), repeat=n_vars) if sum(e) == d]
+    return np.array(exps, dtype=np.int64).reshape(-1, n_vars)
+
+
+def monomial_values(X: np.ndarray, exponents: np.ndarray) -> np.ndarray:
+    """The monomials `x^e` for each row e of exponents (K, n) at points X (N, n) -> (N, K)."""
+    X = np.atleast_2d(np.asarray(X, float))
+    return np.prod(X[:, None, :] ** np.asarray(exponents)[None, :, :], axis=2)
 
 
 @dataclass(frozen=True)
@@ -60,7 +77,7 @@ class Polynomial:
         X = x.reshape(1, -1) if single else x
         if X.shape[1] != self.n_vars:
             raise ValueError(f"polynomial in {self.n_vars} variables evaluated at points of dimension {X.shape[1]}")
-        vals = np.prod(X[:, None, :] ** self.exponents[None, :, :], axis=2) @ self.coefficients
+        vals = monomial_values(X, self.exponents) @ self.coefficients
         return float(vals[0]) if single else vals
 
     def to_json(self) -> dict:

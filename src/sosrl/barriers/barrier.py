@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sosrl.io import atomic_write_text
 from sosrl.polynomial import Polynomial, quadratic_form
 
 
@@ -89,7 +90,6 @@ class PolynomialBarrier:
                    None if gammas is None else tuple(float(v) for v in gammas))
 
     def save(self, path: str | Path) -> None:
-        from sosrl.experiments.results import atomic_write_text
         atomic_write_text(Path(path), json.dumps(self.to_json(), indent=2))
 
     @classmethod

@@ -23,9 +23,9 @@ from importlib import resources
 
 import numpy as np
 import pydrake.symbolic as sym
-from scipy.linalg import solve_discrete_are
 
 from sosrl.barriers.barrier import PolynomialBarrier, ellipse
+from sosrl.control import dlqr
 from sosrl.models.learned import LearnedModel, polynomial_model
 from sosrl.sos.program import SosProgram, expression
 
@@ -98,13 +98,6 @@ def _linearisation(pm):
     return A, B
 
 
-def lqr(A, B, Q, R):
-    """Discrete LQR: (K, P) with u = -K s and the Riccati solution P."""
-    P = solve_discrete_are(A, B, Q, R)
-    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    return K, P
-
-
 def certify_ellipse(pm, system, P, K, r, gamma: float, solver: str = "clarabel", multiplier_degree: int = 4):
     """SOS certificate (a)-(c) of the module docstring for `C_r = {1 - s^T P s / r >= 0}`; returns bool."""
     amax = float(np.min(system.action_high))
@@ -156,7 +149,7 @@ def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=L
         # the shape from the linearisation of the learned model on a generous box
         pm0 = polynomial_model(model, [-lim, -10.0], [lim, 10.0], cheb_degree, lim)
         A, B = _linearisation(pm0)
-        K, P = lqr(A, B, Q, R)
+        K, P = dlqr(A, B, Q, R)
         Pinv = np.linalg.inv(P)
         amax = float(np.min(system.action_high))
         r_hi = min(lim**2 / Pinv[0, 0], amax**2 / (K @ Pinv @ K.T).item())

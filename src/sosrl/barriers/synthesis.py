@@ -55,7 +55,9 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
-from sosrl.polynomial import Polynomial
+from sosrl.control import dlqr
+from sosrl.io import atomic_write_text, cache_dir
+from sosrl.polynomial import Polynomial, monomial_exponents, monomial_values
 
 log = logging.getLogger(__name__)
 
@@ -149,17 +151,6 @@ class SynthesisConfig:
 
 # ----------------------------------------------------------------------------------------------------------
 # small numeric polynomial helpers (exponent arrays in scaled coordinates)
-
-
-def _mono_eval(E: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Monomials x^E at points X (N, n) -> (N, K)."""
-    return np.prod(X[:, None, :] ** E[None, :, :], axis=2)
-
-
-def _exponents(n: int, degree: int) -> np.ndarray:
-    import itertools
-    return np.array([e for d in range(degree + 1) for e in itertools.product(range(d + 1), repeat=n)
-                     if sum(e) == d], dtype=np.int64).reshape(-1, n)
 
 
 def _scaled_terms(poly: Polynomial, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -300,7 +291,7 @@ class _Problem:
         self.area_points = np.asarray(area_points, float) / self.scale
         self.walls = tuple(plant.constraints) if cfg.walls else ()
         self.fixed = [_scaled_terms(c, self.scale) for c in self.walls]
-        self.E = _exponents(2, cfg.degree)                 # monomials of the free h
+        self.E = monomial_exponents(2, cfg.degree)                 # monomials of the free h
         self.mono = [self.poly(e[None], np.ones(1)) for e in self.E]
         self.succ = [self._successor(e) for e in self.E]  # x^e composed with the successor
         self.n_poly = self.poly(*_scaled_terms(plant.n, self.scale))
@@ -426,7 +417,7 @@ def _basis(vars_, max_total: int, max_x: int | None = None, max_t: int | None = 
     import pydrake.symbolic as sym
     nv = len(vars_)
     out = []
-    for e in _exponents(nv, max(0, max_total)):
+    for e in monomial_exponents(nv, max(0, max_total)):
         if max_x is not None and e[0] + e[1] > max_x:
             continue
         if nv == 3 and max_t is not None and e[2] > max_t:
@@ -623,13 +614,13 @@ def _h_step(prob: _Problem, bar: _Barriers, cert: _Certificate) -> tuple[np.ndar
     if len(out) == 0:
         log.debug("h-step: no kernel states left outside C")
         return None
-    Phi = _mono_eval(prob.E, out)
+    Phi = monomial_values(out, prob.E)
     u = prog.NewContinuousVariables(len(out), "u")
     prog.AddBoundingBoxConstraint(-np.inf, 0.0, u)
     # u_p <= h(p)
     prog.AddLinearConstraint(np.hstack([Phi, -np.eye(len(out))]), np.zeros(len(out)),
                              np.full(len(out), np.inf), np.concatenate([c, u]))
-    w = _mono_eval(prob.E, pts).mean(axis=0)
+    w = monomial_values(pts, prob.E).mean(axis=0)
     prog.AddLinearCost(-np.concatenate([cfg.mean_weight * w, np.full(len(out), 1.0 / len(out))]),
                        np.concatenate([c, u]))
     res, _ = _solve(prog, cfg.solver)
@@ -727,14 +718,14 @@ def _refit_increments(prob: _Problem, bar: _Barriers, grid: _AreaGrid, n_t: int 
     r_ = np.arange(len(S))
     mid = 0.5 * (T[r_, first] + T[r_, last])
     width = T[r_, last] - T[r_, first]
-    Ez = _exponents(2, cfg.controller_degree)
+    Ez = monomial_exponents(2, cfg.controller_degree)
     fits = []
     for idx in rows:
         sel = np.isin(union, idx) & has
         if sel.sum() < 20:
             fits.append(None)
             continue
-        Phi = _mono_eval(Ez, X[sel])
+        Phi = monomial_values(X[sel], Ez)
         wts = 1.0 / (width[sel] + 0.05 * p.a_max * float(np.max(g)))
         coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[sel] * wts, rcond=None)
         fits.append((Ez, coef))
@@ -753,7 +744,6 @@ def _blend(a, b, alpha: float):
 
 def _lqr_start(prob: _Problem):
     """LQR of the linearisation: the ellipse matrix P (in s) and the linear increment z(s) in x."""
-    from scipy.linalg import solve_discrete_are
     p = prob.p
     n0 = p.n(np.zeros((1, 2)))[0]
     h = 1e-5
@@ -764,8 +754,8 @@ def _lqr_start(prob: _Problem):
     B = (p.e * g0).reshape(2, 1)
     Q = np.diag([1.0, 0.05])
     R = np.array([[0.002]])
-    P = solve_discrete_are(A, B, Q, R)
-    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)[0]
+    K, P = dlqr(A, B, Q, R)
+    K = K[0]
     drift = p.b + p.e * n0
     a_ff = -float(p.e @ drift) / float(p.e @ p.e) / g0
     # z(s) = n0 + grad.s + g0 (a_ff - K s), written in x = s / scale
@@ -1028,7 +1018,6 @@ def _cache_key(model, constraints, cfg: SynthesisConfig) -> str:
 def _cache_path(key: str, cache) -> Path | None:
     if cache is False:
         return None
-    from sosrl.barriers.viability import cache_dir
     return cache_dir(None if cache is True else cache) / "barriers" / f"{key}.json"
 
 
@@ -1053,7 +1042,6 @@ def _cache_store(key: str, result: SynthesisResult, cache) -> None:
     path = _cache_path(key, cache)
     if path is None or result.barrier is None:
         return
-    from sosrl.experiments.results import atomic_write_text
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {"barrier": result.barrier.to_json(), "area": result.area, "rounds": result.rounds,
             "time_s": result.time_s, "history": [dataclasses.asdict(r) for r in result.history]}

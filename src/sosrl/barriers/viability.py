@@ -23,17 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sosrl.io import cache_dir
+
 log = logging.getLogger(__name__)
-
-#: environment variable that moves the cache (default ~/.cache/sosrl)
-CACHE_ENV = "SOSRL_CACHE_DIR"
-
-
-def cache_dir(path: str | Path | None = None) -> Path:
-    """The cache folder: `path`, else `$SOSRL_CACHE_DIR`, else `~/.cache/sosrl`."""
-    d = Path(path) if path is not None else Path(os.environ.get(CACHE_ENV, Path.home() / ".cache" / "sosrl"))
-    return d
-
 
 @dataclass(frozen=True)
 class GridSpec:

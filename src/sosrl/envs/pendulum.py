@@ -166,7 +166,7 @@ class PendulumSystem(ControlAffineSystem):
         Returns (F, G, remainder): polynomial F (2,), G (2, 1), and the bound on the error along `e`
         (rate row: dt * 3g/(2l) * xi; the angle row follows exactly through theta' = theta + dt w').
         """
-        from sosrl.models.chebyshev import ChebyshevModel
+        from sosrl.chebyshev import ChebyshevModel
 
         p = self.params
         cheb = ChebyshevModel(np.sin, -cheb_box, cheb_box, degree=cheb_degree)

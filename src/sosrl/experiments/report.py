@@ -13,8 +13,8 @@ import math
 import subprocess
 from pathlib import Path
 
-from sosrl.experiments.results import atomic_write_text
 from sosrl.experiments.summary import ALGOS, Spread, aggregate, algo_label
+from sosrl.io import atomic_write_text
 
 log = logging.getLogger(__name__)
 

@@ -24,7 +24,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sosrl.experiments.results import atomic_write_text
 from sosrl.experiments.summary import (
     ALGOS,
     algo_label,
@@ -33,6 +32,7 @@ from sosrl.experiments.summary import (
     summarize_reproduction,
     write_summary_csv,
 )
+from sosrl.io import atomic_write_text
 
 log = logging.getLogger(__name__)
 

@@ -29,15 +29,9 @@ from sosrl.agents import AGENT_CLASSES, make_agent
 from sosrl.compensator import Compensator
 from sosrl.envs.pendulum import wrap_angle
 from sosrl.experiments.config import RunConfig
-from sosrl.experiments.results import (
-    EPISODE_COLUMNS,
-    STEP_COLUMNS,
-    atomic_write_bytes,
-    atomic_write_text,
-    read_csv,
-    rows_to_csv,
-)
+from sosrl.experiments.results import EPISODE_COLUMNS, STEP_COLUMNS
 from sosrl.filters import make_filter
+from sosrl.io import atomic_write_bytes, atomic_write_text, read_csv, rows_to_csv
 from sosrl.layer import SafetyLayer, StepRecord
 from sosrl.models.gp import GpResidualModel
 from sosrl.models.learned import LearnedModel

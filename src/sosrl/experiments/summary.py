@@ -24,7 +24,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from sosrl.experiments.results import atomic_write_text, read_csv, rows_to_csv
+from sosrl.io import atomic_write_text, read_csv, rows_to_csv
 
 log = logging.getLogger(__name__)
 

@@ -34,8 +34,9 @@ import numpy as np
 
 from sosrl.barriers.barrier import PRESETS, PolynomialBarrier, load_barrier
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
-from sosrl.filters.oracle import poly_min_on_interval
-from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver, monomials_upto
+from sosrl.polynomial import monomial_exponents
+from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
+from sosrl.univariate import poly_min_on_interval
 
 log = logging.getLogger(__name__)
 
@@ -198,7 +199,7 @@ class CbfSosFilter(SafetyFilter):
             T.add_free("tau", upper=1.0)
             for i, d in enumerate(degs):
                 h0 = (2 * md + d + 1) // 2
-                qsup = monomials_upto(2, d)
+                qsup = [tuple(int(v) for v in e) for e in monomial_exponents(2, d)]
                 ident = T.add_identity(f"a{i}", [(1, 0)])
                 ident.add_free_term("tau", {(0, 0): 1.0}).add_sos_term("s0", h0)
                 ident.add_sos_term("s1", md, support=qsup)
@@ -207,7 +208,7 @@ class CbfSosFilter(SafetyFilter):
             T.maximize({"tau": 1.0})
             T.build(self.solver, self.time_limit_s)
             self._templates[key] = T
-        self._qsup = [np.array(monomials_upto(2, d)) for d in degs]
+        self._qsup = [monomial_exponents(2, d) for d in degs]
         return self._templates[key]
 
     # -- polynomial data -------------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """Models: Chebyshev interpolant of the smooth part, GP of the unknown term, the learned interval model."""
-from sosrl.models.chebyshev import ChebyshevModel
+from sosrl.chebyshev import ChebyshevModel
 from sosrl.models.gp import GpResidualModel, Prediction
 from sosrl.models.learned import LearnedModel, TransitionStore, k_delta_probability
 

@@ -9,7 +9,6 @@ cached at fit time, so one query costs microseconds (tested against scikit-learn
 """
 from __future__ import annotations
 
-import itertools
 import logging
 import warnings
 from dataclasses import dataclass
@@ -19,6 +18,8 @@ from scipy.linalg import cho_solve
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+from sosrl.polynomial import monomial_exponents, monomial_values
 
 log = logging.getLogger(__name__)
 
@@ -32,12 +33,6 @@ class Prediction:
 
     def interval(self, k_delta: float) -> tuple[np.ndarray, np.ndarray]:
         return self.mean - k_delta * self.std, self.mean + k_delta * self.std
-
-
-def monomial_exponents(n_vars: int, degree: int) -> np.ndarray:
-    """All exponent tuples of total degree <= degree, graded order, shape (K, n_vars)."""
-    exps = [e for d in range(degree + 1) for e in itertools.product(range(d + 1), repeat=n_vars) if sum(e) == d]
-    return np.array(exps, dtype=np.int64).reshape(-1, n_vars)
 
 
 class GpResidualModel:
@@ -87,8 +82,8 @@ class GpResidualModel:
         """phi(s, a) = [s^E_state, a_j * s^E_action for each action j], shape (N, K)."""
         s = np.atleast_2d(s)
         a = np.atleast_2d(a)
-        fs = np.prod(s[:, None, :] ** self.state_exponents[None], axis=2)
-        fa = np.prod(s[:, None, :] ** self.action_exponents[None], axis=2)
+        fs = monomial_values(s, self.state_exponents)
+        fa = monomial_values(s, self.action_exponents)
         return np.hstack([fs] + [a[:, j:j + 1] * fa for j in range(self.action_dim)])
 
     def mean_split(self) -> tuple[np.ndarray, np.ndarray]:

@@ -16,6 +16,7 @@ import numpy as np
 
 from sosrl.envs.base import AffineStep, ControlAffineSystem
 from sosrl.models.gp import GpResidualModel
+from sosrl.polynomial import monomial_values
 
 log = logging.getLogger(__name__)
 
@@ -110,8 +111,8 @@ class LearnedModel:
             return AffineStep(c, B, self.e, -self.prior_bound, self.prior_bound)
         s = np.asarray(state, float).reshape(1, -1)
         ws, wa = self.gp.mean_split()
-        fs = np.prod(s[:, None, :] ** self.gp.state_exponents[None], axis=2)[0]
-        fa = np.prod(s[:, None, :] ** self.gp.action_exponents[None], axis=2)[0]
+        fs = monomial_values(s, self.gp.state_exponents)[0]
+        fa = monomial_values(s, self.gp.action_exponents)[0]
         c = c + self.e * float(fs @ ws)
         B = B + np.outer(self.e, wa @ fa)
         grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])

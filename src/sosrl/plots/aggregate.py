@@ -23,8 +23,8 @@ matplotlib.use("Agg")  # files only; never a window
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sosrl.experiments.results import read_csv
 from sosrl.experiments.summary import THETA_LIMIT, algo_label, discover_runs, episode_rows
+from sosrl.io import read_csv
 
 log = logging.getLogger(__name__)
 

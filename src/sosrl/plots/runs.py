@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sosrl.experiments.results import read_csv
+from sosrl.io import read_csv
 
 CURVES = [("max_abs_theta", "max |theta| per episode [rad]"), ("max_abs_thetadot", "max |thetadot| per episode [rad/s]"),
           ("return", "episode return")]

@@ -9,8 +9,8 @@ from sosrl.sos.solvers import (
     solve,
     solver_options,
 )
-from sosrl.sos.template import SosTemplate, TemplateSolution, monomials_upto
+from sosrl.sos.template import SosTemplate, TemplateSolution
 
 __all__ = ["FAULT_KINDS", "GRAM_PSD_TOL", "IDENTITY_TOL", "SOLVERS", "CertificateCheck", "FaultInjector",
            "SolveOutcome", "SosTemplate", "TemplateSolution", "check_certificate", "make_solver",
-           "monomials_upto", "solve", "solver_options"]
+           "solve", "solver_options"]

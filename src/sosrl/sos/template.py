@@ -19,13 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
+from sosrl.polynomial import monomial_exponents
 from sosrl.sos.certificate import CertificateCheck, check_certificate, monomial_bounds
 from sosrl.sos.solvers import FaultInjector, SolveOutcome, make_solver, solve, solver_options
-
-
-def monomials_upto(n_vars: int, degree: int) -> list[tuple[int, ...]]:
-    """Exponent tuples of total degree <= degree in graded order."""
-    return [e for d in range(degree + 1) for e in itertools.product(range(d + 1), repeat=n_vars) if sum(e) == d]
 
 
 @dataclass
@@ -284,7 +280,7 @@ class _IdentityBuilder:
     def add_sos_term(self, name: str, half_degree: int, multiplier: dict | None = None,
                      support=None) -> _IdentityBuilder:
         """`m(z)^T Q m(z) g(z)`: m all monomials of degree <= half_degree; g fixed, or per solve on `support`."""
-        basis = monomials_upto(self._t.n_vars, half_degree)
+        basis = [tuple(int(v) for v in e) for e in monomial_exponents(self._t.n_vars, half_degree)]
         if multiplier is None and support is None:
             multiplier = {tuple([0] * self._t.n_vars): 1.0}
         if multiplier is not None:
