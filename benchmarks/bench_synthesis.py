@@ -21,10 +21,11 @@ import numpy as np
 
 from sosrl.barriers.check import dense_check
 from sosrl.barriers.manager import BarrierManager
-from sosrl.barriers.synthesis import pendulum_model, synthesize
-from sosrl.barriers.viability import true_plant_kernel
-from sosrl.envs.pendulum import PendulumParams, PendulumSystem
+from sosrl.barriers.synthesis import synthesize
+from sosrl.barriers.viability import true_kernel
 from sosrl.models.learned import LearnedModel
+from sosrl.models.polynomial_model import nominal_model
+from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 
 def transitions(system, n, rng):
@@ -47,13 +48,13 @@ def main() -> None:
     ap.add_argument("--wall-gamma", type=float, default=1.0)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    kernel = true_plant_kernel()
+    kernel = true_kernel(PendulumSystem())
     emit = lambda **kw: print(json.dumps(kw), flush=True)
     true = PendulumParams(nominal_mass=1, nominal_length=1)
     if not args.skip_true:
         for d in args.degrees:
             t = time.perf_counter()
-            r = synthesize(pendulum_model(true), degree=d, controller_degree=args.controller_degree,
+            r = synthesize(nominal_model(PendulumSystem(true)), degree=d, controller_degree=args.controller_degree,
                            budget_s=args.budget, cache=False, regions=args.regions, wall_gamma=args.wall_gamma)
             emit(case="true-plant from scratch", degree=d, time_s=round(time.perf_counter() - t, 1),
                  rounds=r.rounds, area=round(r.area, 2), ratio=round(r.area / kernel.area, 3))

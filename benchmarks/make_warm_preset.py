@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sosrl.barriers.synthesis import pendulum_model, synthesize
-from sosrl.envs.pendulum import PendulumParams
+from sosrl.barriers.synthesis import synthesize
+from sosrl.models.polynomial_model import nominal_model
+from sosrl.systems.pendulum import PendulumSystem
 
 PRESETS = Path(__file__).resolve().parents[1] / "src" / "sosrl" / "presets"
 
@@ -25,7 +26,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--single", action="store_true", help="one backup polynomial, walls at rate gamma")
     args = ap.parse_args()
-    model = pendulum_model(PendulumParams(nominal_mass=1.0, nominal_length=1.0), bound=0.03)
+    model = nominal_model(PendulumSystem().with_true_nominal(), bound=0.03)
     t0 = time.perf_counter()
     if args.single:
         res = synthesize(model, degree=2, controller_degree=1, budget_s=150, cache=False)

@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from sosrl.barriers.ellipse import reference_model
 from sosrl.bench import KINDS, RebuiltTemplate, benchmark, make_filters
 from sosrl.cli import main
-from sosrl.envs.pendulum import PendulumSystem
+from sosrl.models.learned import reference_model
+from sosrl.systems.pendulum import PendulumSystem
 
 #: the cvxpy-rebuilt program must reach the same optimum as the Drake template
 OPT_TOL = 1e-5

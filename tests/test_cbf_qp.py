@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from sosrl.envs import PendulumSystem
 from sosrl.filters import make_filter
-from sosrl.filters.cbf_qp import cheng_halfplanes, solve_scalar_slack_qp
+from sosrl.filters.cbf_qp import solve_scalar_slack_qp
 from sosrl.models import LearnedModel
+from sosrl.systems import PendulumSystem
 
 EXACT = 1e-9
 
@@ -15,7 +15,7 @@ def exact_interval(sysm, s, gamma_b=0.5, w_rad=0.0):
     c, B = sysm.nominal_affine(s)
     e = sysm.disturbance_direction
     lo, hi = -15.0, 15.0
-    for Hi in cheng_halfplanes():
+    for Hi in PendulumSystem().default_qp_halfplanes():
         al = Hi @ B[:, 0]
         be = 1 - Hi @ c - abs(Hi @ e) * w_rad - (1 - gamma_b) * (1 - Hi @ s)
         if al > 0:

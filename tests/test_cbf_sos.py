@@ -4,15 +4,15 @@ import json
 import numpy as np
 import pytest
 
-from sosrl.barriers import paper_ellipse
-from sosrl.barriers.ellipse import default_barrier, reference_model
-from sosrl.envs.pendulum import PendulumSystem
+from sosrl.barriers import load_preset
+from sosrl.barriers.ellipse import default_barrier
+from sosrl.barriers.oracle import exact_safe_actions, worst_case_margin
 from sosrl.filters import FILTERS, make_filter
 from sosrl.filters.cbf_sos import CbfSosFilter
-from sosrl.filters.oracle import exact_safe_actions, worst_case_margin
-from sosrl.models.learned import LearnedModel
+from sosrl.models.learned import LearnedModel, reference_model
 from sosrl.polynomial import Polynomial
 from sosrl.sos import FAULT_KINDS
+from sosrl.systems.pendulum import PendulumSystem
 
 #: actions agree to this (the filter's action_margin is 1e-6)
 ACTION_TOL = 1e-5
@@ -166,12 +166,12 @@ def test_config_is_validated(learned, kwargs, match):
 def test_barrier_specs_and_set_barrier(learned, tmp_path):
     system, model = learned
     path = tmp_path / "barrier.json"
-    path.write_text(json.dumps(paper_ellipse().to_json()))
+    path.write_text(json.dumps(load_preset("paper-ellipse", PendulumSystem()).to_json()))
     f = make_filter("sos", system, model, barrier=str(path))
     assert f.barrier.name == "paper-ellipse"
     f2 = make_filter("sos", system, model, barrier="paper-ellipse", gamma=0.3)
     assert f2.gamma == 0.3
-    f.set_barrier(default_barrier())
+    f.set_barrier(default_barrier(PendulumSystem()))
     n_templates = len(f._templates)
     r_default = f.certify(SAFE_STATE, [0.0])
     f.set_barrier("paper-ellipse")

@@ -3,6 +3,7 @@ import pytest
 
 from sosrl.cli import main
 from sosrl.experiments.config import make_config, parse_overrides
+from sosrl.systems import PendulumSystem
 
 
 def test_presets():
@@ -81,4 +82,6 @@ def test_config_file(tmp_path):
 
 def test_sosp_defaults_to_the_switched_barrier():
     b = make_config("ddpg-sosp").barrier
-    assert (b["regions"], b["wall_gamma"], b["warm_start"]) == (3, 1.0, "pendulum-warm-switched")
+    assert (b["regions"], b["wall_gamma"], b["warm_start"]) == (3, 1.0, None)
+    # None: the system's own warm start
+    assert PendulumSystem().warm_start_barrier == "pendulum-warm-switched"

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from sosrl.envs import PendulumSystem
 from sosrl.filters import FILTERS, FilterResult, make_filter
 from sosrl.models import LearnedModel
+from sosrl.systems import PendulumSystem
 
 
 @pytest.fixture(params=sorted(FILTERS))

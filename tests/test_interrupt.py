@@ -14,6 +14,8 @@ from sosrl.io import read_csv
 SMALL = ["--set", "agent.actor_layers=[16,16]", "--set", "agent.critic_layers=[16,16]",
          "--set", "agent.learning_starts=30", "--set", "env.episode_steps=40", "--set", "agent.buffer_size=5000"]
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
+#: episodes per run: enough that the signal, sent after episode 2, lands before the run ends
+EPISODES = 16
 
 
 def _cmd(out, episodes, *extra):
@@ -33,7 +35,7 @@ def _values(rows):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "run"
-    subprocess.run(_cmd(out, 6), check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    subprocess.run(_cmd(out, EPISODES), check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     return _rows(out)
 
 
@@ -41,7 +43,7 @@ def reference(tmp_path_factory):
 def test_signal_then_resume_equals_an_uninterrupted_run(tmp_path, reference, sig):
     out = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(_cmd(out, 6), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    proc = subprocess.Popen(_cmd(out, EPISODES), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     deadline = time.time() + 120
     while len(_rows(out)) < 2 and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)
@@ -49,10 +51,10 @@ def test_signal_then_resume_equals_an_uninterrupted_run(tmp_path, reference, sig
     proc.send_signal(sig)
     proc.wait(timeout=60)
     done = len(_rows(out))
-    assert 2 <= done < 6
+    assert 2 <= done < EPISODES
     meta = json.loads((out / "run.json").read_text())
     assert meta["status"] == "running"
-    resumed = subprocess.run(_cmd(out, 6, "--resume"), capture_output=True, text=True, env=env)
+    resumed = subprocess.run(_cmd(out, EPISODES, "--resume"), check=False, capture_output=True, text=True, env=env)
     assert resumed.returncode == 0, resumed.stderr
     assert _values(_rows(out)) == _values(reference)
-    assert len(read_csv(out / "steps.csv")) == 6 * 40  # no duplicated or partial episodes
+    assert len(read_csv(out / "steps.csv")) == EPISODES * 40  # no duplicated or partial episodes

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from sosrl.envs import PendulumSystem
 from sosrl.models import ChebyshevModel, GpResidualModel, LearnedModel, k_delta_probability
 from sosrl.models.learned import polynomial_model
+from sosrl.systems import PendulumSystem
 
 POLY_EXACT = 1e-10
 

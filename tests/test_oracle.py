@@ -2,13 +2,14 @@
 import numpy as np
 import pytest
 
-from sosrl.barriers import PolynomialBarrier, paper_ellipse
-from sosrl.barriers.ellipse import default_barrier, reference_model
-from sosrl.envs.base import AffineStep
-from sosrl.envs.pendulum import PendulumSystem
+from sosrl.barriers import PolynomialBarrier, load_preset
+from sosrl.barriers.ellipse import default_barrier
+from sosrl.barriers.oracle import exact_safe_actions, total_length, worst_case_margin
 from sosrl.filters import make_filter
-from sosrl.filters.oracle import exact_safe_actions, total_length, worst_case_margin
+from sosrl.models.learned import reference_model
 from sosrl.polynomial import Polynomial
+from sosrl.systems.base import AffineStep
+from sosrl.systems.pendulum import PendulumSystem
 from sosrl.univariate import poly_min_on_interval
 
 #: a certified action may lie outside the exact set by at most this much (root refinement, solver accuracy)
@@ -45,7 +46,7 @@ def test_integrator_closed_form():
 def test_oracle_matches_brute_force_on_the_pendulum():
     rng = np.random.default_rng(1)
     system = PendulumSystem()
-    b = paper_ellipse()
+    b = load_preset("paper-ellipse", PendulumSystem())
     A = np.linspace(-15, 15, 601)
     W = np.linspace(0, 1, 401)
     for _ in range(10):
@@ -78,8 +79,8 @@ def _barriers():
     lim = Polynomial.from_terms({(0, 0): 1.0, (2, 0): -1.0}, ("theta", "thetadot"))
     quartic = Polynomial.from_terms({(0, 0): 1.0, (4, 0): -1.0, (2, 0): -0.5, (0, 2): -0.05, (1, 1): -0.1},
                                     ("theta", "thetadot"))
-    d = default_barrier()
-    return {"default": d, "paper": paper_ellipse(),
+    d = default_barrier(PendulumSystem())
+    return {"default": d, "paper": load_preset("paper-ellipse", PendulumSystem()),
             "intersection": PolynomialBarrier((d.polynomials[0], lim), 0.1, "intersection"),
             "quartic": PolynomialBarrier((quartic,), 0.2, "quartic")}
 

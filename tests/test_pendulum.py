@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from sosrl.envs import SYSTEMS, PendulumParams, PendulumSystem
+from sosrl.systems import PendulumParams, PendulumSystem, env_ids
 
 EXACT = 1e-12
 
@@ -22,7 +22,7 @@ def reference_reward(th, thdot, u):
     return -(thn**2 + 0.1 * thdot**2 + 0.001 * min(max(u, -15), 15) ** 2)
 
 
-@pytest.mark.parametrize("env_id", sorted(SYSTEMS))
+@pytest.mark.parametrize("env_id", env_ids())
 def test_registered_envs_pass_the_checker(env_id):
     env = gym.make(env_id)
     check_env(env.unwrapped, skip_render_check=True)
@@ -89,7 +89,8 @@ def test_nominal_model_and_disturbance_target():
 
 def test_polynomial_nominal_matches_exact_nominal(rng):
     sysm = PendulumSystem()
-    F, G, xi = sysm.polynomial_nominal(cheb_degree=9)
+    nominal = sysm.polynomial_nominal(degree=9)
+    F, G, xi = nominal.F, nominal.G, float(nominal.remainder[0])
     for _ in range(50):
         s = np.array([rng.uniform(-1, 1), rng.uniform(-5, 5)])
         c, B = sysm.nominal_affine(s)

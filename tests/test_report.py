@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from sosrl.experiments.report import PUBLISHED, render_report, write_report
-from sosrl.experiments.results import EPISODE_COLUMNS, STEP_COLUMNS
+from sosrl.experiments.results import episode_columns, step_columns
 from sosrl.experiments.summary import (
     SUMMARY_COLUMNS,
     Spread,
@@ -21,6 +21,7 @@ from sosrl.experiments.summary import (
 )
 from sosrl.io import rows_to_csv
 from sosrl.plots.aggregate import figure_step_traces, make_figures
+from sosrl.systems import PendulumSystem
 
 TOL = 1e-12
 
@@ -32,12 +33,12 @@ def write_run(out: Path, algo: str, seed: int, episodes: list[dict], steps_per_e
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = [{"episode": i + 1, **e} for i, e in enumerate(episodes)]
-    (out / "episodes.csv").write_text(rows_to_csv(rows, EPISODE_COLUMNS))
+    (out / "episodes.csv").write_text(rows_to_csv(rows, episode_columns(PendulumSystem())))
     if steps_per_episode:
         steps = [{"episode": r["episode"], "step": k, "theta": 0.1 * k * (-1) ** r["episode"], "thetadot": 0.0,
                   "a_rl": 1.0, "a_bar": 0.5, "a_nom": 1.5, "a_cbf": -0.5, "action": 1.0, "certified": 1}
                  for r in rows for k in range(steps_per_episode)]
-        (out / "steps.csv").write_text(rows_to_csv(steps, STEP_COLUMNS))
+        (out / "steps.csv").write_text(rows_to_csv(steps, step_columns(PendulumSystem())))
     wall = wall_time_s if wall_time_s is not None else (rows[-1]["wall_time_s"] if rows else 0.0)
     meta = {"status": status, "algo": algo, "seed": seed, "episodes": n_planned or len(rows),
             "episodes_done": len(rows), "wall_time_s": wall, "config_hash": config_hash,
@@ -97,7 +98,7 @@ def test_summarize_run_uneven_steps_weight_filter_time(tmp_path):
                   steps_per_episode=None)
     # episode 1 with 1 step, episode 2 with 3 steps
     steps = [{"episode": 1, "step": 0}] + [{"episode": 2, "step": k} for k in range(3)]
-    (d / "steps.csv").write_text(rows_to_csv(steps, STEP_COLUMNS))
+    (d / "steps.csv").write_text(rows_to_csv(steps, step_columns(PendulumSystem())))
     assert summarize_run(d)["filter_time_ms_mean"] == pytest.approx((1.0 * 1 + 4.0 * 3) / 4, abs=TOL)
 
 
@@ -249,7 +250,7 @@ def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
     from sosrl.plots.aggregate import sosp_barriers
     from sosrl.polynomial import quadratic_form
 
-    monkeypatch.setattr(viability, "true_plant_kernel", lambda *a, **k: None)  # no grid DP in the quick tier
+    monkeypatch.setattr(viability, "true_kernel", lambda *a, **k: None)  # no grid DP in the quick tier
     root = _three_algo_root(tmp_path / "repro")
     run = run_dir_for(root, "ddpg-sosp", 0)
     for k, scale in ((1, 1.0), (2, 0.5)):

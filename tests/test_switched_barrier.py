@@ -7,15 +7,16 @@ the dense check (both independent of the synthesis that produced it).
 import numpy as np
 import pytest
 
+from sosrl.barriers import load_preset
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.check import backup_action, dense_check, model_step
-from sosrl.barriers.ellipse import load_preset
-from sosrl.barriers.synthesis import pendulum_model, synthesize
-from sosrl.barriers.viability import true_plant_kernel
-from sosrl.envs.pendulum import PendulumParams, PendulumSystem
+from sosrl.barriers.oracle import exact_safe_actions
+from sosrl.barriers.synthesis import synthesize
+from sosrl.barriers.viability import true_kernel
 from sosrl.filters import make_filter
-from sosrl.filters.oracle import exact_safe_actions
+from sosrl.models.polynomial_model import nominal_model
 from sosrl.polynomial import Polynomial
+from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 TRUE = PendulumParams(nominal_mass=1, nominal_length=1)
 NAMES = ("theta", "thetadot")
@@ -67,7 +68,7 @@ def test_rates_are_validated_and_saved(tmp_path):
 
 @pytest.fixture(scope="module")
 def true_deg4():
-    return load_preset("pendulum-true-deg4"), pendulum_model(TRUE)
+    return load_preset("pendulum-true-deg4", PendulumSystem()), nominal_model(PendulumSystem(TRUE))
 
 
 def test_oracle_uses_per_polynomial_rates(true_deg4):
@@ -130,7 +131,7 @@ def test_backup_action_picks_the_first_region_that_holds():
 
 def test_shipped_true_plant_barrier_covers_the_kernel_and_passes_the_dense_check(true_deg4):
     barrier, pm = true_deg4
-    kernel = true_plant_kernel()
+    kernel = true_kernel(PendulumSystem())
     th = np.linspace(-1, 1, 401)
     wd = np.linspace(-16, 16, 801)
     S = np.stack(np.meshgrid(th, wd, indexing="ij"), -1).reshape(-1, 2)
@@ -141,7 +142,7 @@ def test_shipped_true_plant_barrier_covers_the_kernel_and_passes_the_dense_check
 
 
 def test_switched_synthesis_is_certified_checked_and_warm_starts(tmp_path):
-    pm = pendulum_model(TRUE)
+    pm = nominal_model(PendulumSystem(TRUE))
     res = synthesize(pm, degree=2, controller_degree=1, budget_s=120.0, max_rounds=8, regions=3, wall_gamma=1.0,
                      cache=False)
     assert res.certified and res.area >= MIN_AREA_FAST

@@ -6,8 +6,9 @@ import pytest
 
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.check import dense_check
-from sosrl.barriers.synthesis import pendulum_model, synthesize
-from sosrl.envs.pendulum import PendulumParams
+from sosrl.barriers.synthesis import synthesize
+from sosrl.models.polynomial_model import nominal_model
+from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 KERNEL_AREA = 38.4        # true plant, 401 x 801 grid (tests/test_viability.py)
 MIN_RATIO_FAST = 0.25     # deg 2, linear controller, 20 s budget (measured 0.33-0.56)
@@ -24,7 +25,7 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fast(cache):
-    return synthesize(pendulum_model(TRUE), degree=2, controller_degree=1, budget_s=20.0, cache=cache)
+    return synthesize(nominal_model(PendulumSystem(TRUE)), degree=2, controller_degree=1, budget_s=20.0, cache=cache)
 
 
 def test_fast_case_is_certified_and_large_enough(fast):
@@ -45,7 +46,7 @@ def test_certified_set_inside_constraints_and_dense_check(fast):
     X = np.stack(np.meshgrid(th, wd, indexing="ij"), -1).reshape(-1, 2)
     inside = b.contains(X)
     assert inside.any() and np.all(np.abs(X[inside, 0]) <= 1.0)
-    chk = dense_check(b, pendulum_model(TRUE), (17, 33))
+    chk = dense_check(b, nominal_model(PendulumSystem(TRUE)), (17, 33))
     assert chk.n_states > 50
     assert chk.fraction_feasible == 1.0
     assert chk.fraction_backup == 1.0   # the stored backup controller itself is safe at every state
@@ -60,14 +61,14 @@ def test_barrier_json_roundtrip(fast, tmp_path):
 
 
 def test_cache_returns_the_same_barrier(fast, cache):
-    again = synthesize(pendulum_model(TRUE), degree=2, controller_degree=1, budget_s=20.0, cache=cache)
+    again = synthesize(nominal_model(PendulumSystem(TRUE)), degree=2, controller_degree=1, budget_s=20.0, cache=cache)
     assert again.reason == "cached"
     assert again.barrier.to_json()["polynomials"] == fast.barrier.to_json()["polynomials"]
 
 
 def test_warm_start_after_model_change_within_budget(fast):
     """A smaller bound (the GP has learned): warm start is certified, no smaller, within the budget."""
-    model = pendulum_model(TRUE, 0.02)
+    model = nominal_model(PendulumSystem(TRUE), 0.02)
     res = synthesize(model, degree=2, controller_degree=1, budget_s=WARM_BUDGET_S, warm_start=fast.barrier,
                      cache=False)
     assert res.certified
@@ -78,16 +79,16 @@ def test_warm_start_after_model_change_within_budget(fast):
 
 def test_bad_arguments_raise():
     with pytest.raises(ValueError):
-        synthesize(pendulum_model(TRUE), degree=3)
+        synthesize(nominal_model(PendulumSystem(TRUE)), degree=3)
     with pytest.raises(ValueError):
-        synthesize(pendulum_model(TRUE), gamma=0.0)
+        synthesize(nominal_model(PendulumSystem(TRUE)), gamma=0.0)
 
 
 @pytest.mark.slow
 def test_degree_four_true_plant_ratio(cache):
-    res = synthesize(pendulum_model(TRUE), degree=4, controller_degree=1, budget_s=180.0, cache=cache)
+    res = synthesize(nominal_model(PendulumSystem(TRUE)), degree=4, controller_degree=1, budget_s=180.0, cache=cache)
     assert res.certified and res.area / KERNEL_AREA >= MIN_RATIO_SLOW
-    assert dense_check(res.barrier, pendulum_model(TRUE), (31, 61)).fraction_feasible == 1.0
+    assert dense_check(res.barrier, nominal_model(PendulumSystem(TRUE)), (31, 61)).fraction_feasible == 1.0
 
 
 def test_solver_exception_falls_back_to_the_next_solver(monkeypatch):

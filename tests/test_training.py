@@ -5,15 +5,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from sosrl.envs import PendulumSystem
 from sosrl.experiments import runner as runner_mod
 from sosrl.experiments.config import make_config
-from sosrl.experiments.results import EPISODE_COLUMNS
+from sosrl.experiments.results import episode_columns
 from sosrl.experiments.runner import run
 from sosrl.filters import make_filter
 from sosrl.io import read_csv
 from sosrl.layer import SafetyLayer
 from sosrl.models import LearnedModel
+from sosrl.systems import PendulumSystem
 
 SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
          "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
@@ -66,7 +66,7 @@ def test_training_smoke_writes_consistent_results(tmp_path, algo):
     res = run(cfg, tmp_path / algo, progress=False)
     assert res.status == "complete" and len(res.episodes) == 3
     rows = read_csv(tmp_path / algo / "episodes.csv")
-    assert list(rows[0].keys()) == EPISODE_COLUMNS
+    assert list(rows[0].keys()) == episode_columns(PendulumSystem())
     steps = read_csv(tmp_path / algo / "steps.csv")
     assert len(steps) == 3 * 40
     sysm = PendulumSystem()

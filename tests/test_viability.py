@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from sosrl.barriers.synthesis import pendulum_model
-from sosrl.barriers.viability import GridSpec, model_kernel, true_plant_kernel, viability_kernel
-from sosrl.envs.pendulum import PendulumParams
+from sosrl.barriers.viability import GridSpec, model_kernel, true_kernel, viability_kernel
+from sosrl.models.polynomial_model import nominal_model
+from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 AGREEMENT_TOL = 0.02     # fraction of grid states where DP and exact simulation may disagree (snapping)
 AREA_TOL = 1.5           # rad^2/s, coarse grid against the 401 x 801 reference area 38.4
@@ -36,10 +36,10 @@ def _brakes_in_time(theta, w, dt=0.1, amax=1.0):
 
 
 def test_double_integrator_matches_exact_braking():
-    grid = GridSpec(-1, 1, -2, 2, 81, 81, 41)
+    grid = GridSpec((-1, -2), (1, 2), (81, 81), 41)
     kern = viability_kernel(_double_integrator(), grid, -1.0, 1.0, lambda S: np.abs(S[:, 0]) <= 1 + 1e-12)
     pts = grid.points()
-    exact = np.array([_brakes_in_time(t, w) for t, w in pts]).reshape(grid.n_theta, grid.n_thetadot)
+    exact = np.array([_brakes_in_time(t, w) for t, w in pts]).reshape(grid.shape)
     disagree = np.mean(exact != kern.mask)
     assert disagree <= AGREEMENT_TOL
     # the kernel is symmetric under s -> -s
@@ -47,20 +47,19 @@ def test_double_integrator_matches_exact_braking():
 
 
 def test_true_pendulum_area_coarse_grid(tmp_path):
-    grid = GridSpec(n_theta=201, n_thetadot=401, n_actions=31)
-    kern = true_plant_kernel(PendulumParams(), grid, cache=tmp_path)
+    grid = GridSpec((-1, -16), (1, 16), (201, 401), 31)
+    kern = true_kernel(PendulumSystem(), grid, cache=tmp_path)
     assert abs(kern.area - REFERENCE_AREA) <= AREA_TOL
-    assert 9.0 <= kern.max_thetadot_at(0.0) <= 11.0  # REFERENCE.md: about 10 at theta = 0
+    assert 9.0 <= kern.extent_at(0, 0.0, 1) <= 11.0  # REFERENCE.md: about 10 at theta = 0
     # cached: the second call reads the same mask from disk
-    again = true_plant_kernel(PendulumParams(), grid, cache=tmp_path)
+    again = true_kernel(PendulumSystem(), grid, cache=tmp_path)
     assert again.key == kern.key and np.array_equal(again.mask, kern.mask)
 
 
 def test_states_outside_the_kernel_are_not_saved_by_braking():
     """No state outside the kernel (|theta| <= 1) is kept safe by full braking of the true plant."""
-    from sosrl.envs.pendulum import PendulumSystem
-    grid = GridSpec(n_theta=101, n_thetadot=201, n_actions=31)
-    kern = true_plant_kernel(PendulumParams(), grid, cache=False)
+    grid = GridSpec((-1, -16), (1, 16), (101, 201), 31)
+    kern = true_kernel(PendulumSystem(), grid, cache=False)
     sysm = PendulumSystem()
     rng = np.random.default_rng(0)
     outside = grid.points()[~kern.mask.ravel()]
@@ -74,18 +73,19 @@ def test_states_outside_the_kernel_are_not_saved_by_braking():
 
 
 def test_robust_kernel_shrinks_with_the_bound():
-    grid = GridSpec(n_theta=101, n_thetadot=201, n_actions=21)
+    grid = GridSpec((-1, -16), (1, 16), (101, 201), 21)
     true = PendulumParams(nominal_mass=1, nominal_length=1)
-    small = model_kernel(pendulum_model(true, 0.0), 1.0, grid, cache=False)
-    big = model_kernel(pendulum_model(true, 0.5), 1.0, grid, cache=False)
+    small_model, big_model = nominal_model(PendulumSystem(true), 0.0), nominal_model(PendulumSystem(true), 0.5)
+    small = model_kernel(small_model, small_model.constraints, grid, cache=False)
+    big = model_kernel(big_model, big_model.constraints, grid, cache=False)
     assert big.area < small.area
     assert not np.any(big.mask & ~small.mask)
     # the polynomial true-plant model reproduces the true plant's kernel
-    ref = true_plant_kernel(PendulumParams(), grid, cache=False)
+    ref = true_kernel(PendulumSystem(), grid, cache=False)
     assert abs(small.area - ref.area) <= 0.03 * ref.area
 
 
 def test_bad_interval_raises():
     with pytest.raises(ValueError):
-        viability_kernel(_double_integrator(), GridSpec(-1, 1, -1, 1, 5, 5, 3), -1, 1,
+        viability_kernel(_double_integrator(), GridSpec((-1, -1), (1, 1), (5, 5), 3), -1, 1,
                          lambda S: np.ones(len(S), bool), np.array([0.0, 1.0]), 1.0, 0.0)

@@ -1,6 +1,8 @@
 """sosrl: barrier-certified safe reinforcement learning (DDPG with SOS and QP control-barrier filters)."""
-from sosrl.envs import register_all as _register_all
+from sosrl.envs import SafeControlEnv, register_all, register_system
 
-_register_all()
+register_all()
 
 __version__ = "0.1.0"
+
+__all__ = ["SafeControlEnv", "__version__", "register_system"]

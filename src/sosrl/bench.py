@@ -26,6 +26,7 @@ log = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("what", choices=["filter"], help="what to benchmark")
+    parser.add_argument("--system", default="pendulum", help="registered system (default pendulum)")
     parser.add_argument("--n", type=int, default=2000, help="number of states (default 2000)")
     parser.add_argument("--json", type=Path, default=None, help="write the percentiles to this JSON file")
     parser.add_argument("--run", type=Path, default=None, help="a run folder whose steps.csv gives the states")
@@ -76,11 +77,11 @@ def states_from_run(run: Path, system):
         raise FileNotFoundError(f"no steps.csv at {path}")
     with open(path) as f:
         rows = list(csv.DictReader(f))
-    need = {"episode", "theta", "thetadot", "a_nom", "action"}
+    need = {"episode", *system.state_names, "a_nom", "action"}
     if not rows or not need <= set(rows[0]):
         raise ValueError(f"{path} lacks the columns {sorted(need)}")
     ep = np.array([int(r["episode"]) for r in rows])
-    S = np.array([[float(r["theta"]), float(r["thetadot"])] for r in rows])
+    S = np.array([[float(r[name]) for name in system.state_names] for r in rows])
     a_nom = np.array([[float(r["a_nom"])] for r in rows])
     act = np.array([[float(r["action"])] for r in rows])
     same = ep[1:] == ep[:-1]  # transitions within one episode
@@ -188,16 +189,16 @@ def run(args) -> int:
     if args.threads < 1 or args.rebuilt_every < 1:
         raise ValueError("--threads and --rebuilt-every must be >= 1")
     settings = limit_threads(args.threads)
-    from sosrl.barriers.ellipse import reference_model
-    from sosrl.envs.pendulum import PendulumSystem
+    from sosrl.models.learned import reference_model
+    from sosrl.systems import make_system
 
-    system = PendulumSystem()
+    system = make_system(args.system)
     rng = np.random.default_rng(args.seed)
     if args.run is not None:
         S, A, model = states_from_run(args.run, system)
         source = f"steps.csv of {args.run}"
     else:
-        n_ep = int(np.ceil(args.n / system.params.episode_steps))
+        n_ep = int(np.ceil(args.n / system.episode_steps))
         model, data = reference_model(system, n_episodes=n_ep, seed=args.seed)
         S, A = data["states"], data["actions"]
         source = f"rollout of the true plant, {n_ep} episodes, noisy linear controller, GP on {len(model.data)} points"

@@ -15,7 +15,7 @@ COMMANDS = {
     "train": "sosrl.experiments.train_cmd",
     "reproduce": "sosrl.experiments.reproduce",
     "plot": "sosrl.plots.cli",
-    "barrier": "sosrl.barriers.cli",
+    "barrier": "sosrl.commands.barrier",
     "bench": "sosrl.bench",
 }
 

@@ -118,3 +118,24 @@ def quadratic_form(P: np.ndarray, variables: Iterable[str], constant: float = 1.
             k[j] += 1
             terms[tuple(k)] = terms.get(tuple(k), 0.0) - P[i, j]
     return Polynomial.from_terms(terms, tuple(variables))
+
+
+def coordinate_bounds(constraints, box_lo, box_hi) -> dict[int, float]:
+    """{k: b}: coordinates that a constraint `c - a x_k^2 >= 0` bounds to |x_k| <= b = sqrt(c / a) within the box.
+
+    >>> coordinate_bounds([Polynomial.from_terms({(0, 0): 4.0, (2, 0): -1.0}, ("x", "y"))], [-3, -3], [3, 3])
+    {0: 2.0}
+    """
+    out: dict[int, float] = {}
+    for w in constraints:
+        terms = {k: v for k, v in w.terms().items() if v != 0.0}
+        const = terms.pop(tuple([0] * w.n_vars), 0.0)
+        if len(terms) != 1 or const <= 0:
+            continue
+        (ex, coef), = terms.items()
+        k = int(np.argmax(ex))
+        if coef < 0 and ex[k] == 2 and sum(ex) == 2:
+            bound = float(np.sqrt(const / -coef))
+            if bound <= max(abs(float(box_lo[k])), abs(float(box_hi[k]))):
+                out[k] = min(out.get(k, np.inf), bound)
+    return out

@@ -103,30 +103,6 @@ class PolynomialBarrier:
             raise ValueError(f"barrier file {p} is not valid JSON: {err}") from None
 
 
-STATE = ("theta", "thetadot")
-
-
-def paper_ellipse(gamma: float = 0.1) -> PolynomialBarrier:
-    """The published code's barrier: 1 - (theta^2 + theta thetadot + thetadot^2) >= 0."""
-    P = np.array([[1.0, 0.5], [0.5, 1.0]])
-    return PolynomialBarrier((quadratic_form(P, STATE),), gamma, "paper-ellipse",
-                             {"note": "fixed preset of the published code; not certified for any model"})
-
-
-def ellipse(P: np.ndarray, gamma: float = 0.1, name: str = "ellipse", **certified_for) -> PolynomialBarrier:
-    """1 - s^T P s >= 0."""
-    return PolynomialBarrier((quadratic_form(P, STATE),), gamma, name, dict(certified_for))
-
-
-PRESETS = {"paper-ellipse": paper_ellipse}
-
-
-def load_barrier(spec: str, gamma: float | None = None) -> PolynomialBarrier:
-    """A preset name or a path to a barrier.json."""
-    if spec in PRESETS:
-        b = PRESETS[spec]() if gamma is None else PRESETS[spec](gamma)
-        return b
-    if spec.endswith(".json") or Path(spec).exists():
-        b = PolynomialBarrier.load(spec)
-        return b if gamma is None else b.with_gamma(gamma)
-    raise ValueError(f"unknown barrier {spec!r}: give a preset ({', '.join(sorted(PRESETS))}) or a .json file")
+def ellipse(P: np.ndarray, variables, gamma: float = 0.1, name: str = "ellipse", **certified_for) -> PolynomialBarrier:
+    """The barrier `1 - s^T P s >= 0` in the named state variables."""
+    return PolynomialBarrier((quadratic_form(P, tuple(variables)),), gamma, name, dict(certified_for))

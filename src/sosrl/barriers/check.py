@@ -2,7 +2,7 @@
 
 On a grid of `C = {h_i >= 0 for all i}`, at each state `s` the model's one-step form `s+ = c + B a + e w`
 (`c = F(s)`, `B = G(s)`, `w in [w_lo, w_hi]`) is handed to the exact scalar oracle
-:func:`sosrl.filters.oracle.exact_safe_actions`, which returns the actions in `[a_low, a_high]` with
+:func:`sosrl.barriers.oracle.exact_safe_actions`, which returns the actions in `[a_low, a_high]` with
 `h_i(s+) >= (1 - gamma) h_i(s)` for every `w` and every `i`. The fraction of grid states with a
 non-empty set must be 1. The backup controller stored with the barrier is checked the same way.
 """
@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
-from sosrl.envs.base import AffineStep
-from sosrl.polynomial import Polynomial
+from sosrl.polynomial import Polynomial, coordinate_bounds
+from sosrl.systems.base import AffineStep
 
 log = logging.getLogger(__name__)
 
@@ -27,7 +27,7 @@ class CheckResult:
     n_states: int
     fraction_feasible: float         # states with some action in [a_low, a_high] that is robustly safe
     fraction_backup: float           # states where the stored backup action is robustly safe
-    worst_states: np.ndarray         # up to 10 failing states (N, 2)
+    worst_states: np.ndarray         # up to 10 failing states (N, n)
     inside_constraints: bool         # every grid state of C satisfies the system's constraints
 
     @property
@@ -61,26 +61,27 @@ def backup_action(barrier: PolynomialBarrier, states: np.ndarray) -> np.ndarray 
     return Polynomial.from_json(ctrl["numerator"])(S) / den
 
 
-def dense_check(barrier: PolynomialBarrier, model, n: tuple[int, int] = (81, 161),
-                thetadot_range: tuple[float, float] | None = None, constraints=None,
+def dense_check(barrier: PolynomialBarrier, model, n: tuple[int, ...] = (81, 161), constraints=None,
                 a_low: float | None = None, a_high: float | None = None) -> CheckResult:
-    """Check the barrier on an `n[0] x n[1]` grid of the bounding box of C (states in C only).
+    """Check the barrier on a grid of `n[k]` nodes per state coordinate over the model's box (states in C only).
 
-    The box is `theta in [-1, 1]` (clipped to the model's box) and `thetadot_range` (default the model's
-    box). `constraints`: polynomials that must be >= 0 on C (default `1 - theta^2`).
+    The box is the model's, narrowed to where the constraints bound a coordinate (`c - a x_k^2 >= 0`).
+    `constraints`: polynomials that must be >= 0 on C (default the model's constraint polynomials).
     """
-    from sosrl.filters.oracle import exact_safe_actions
+    from sosrl.barriers.oracle import exact_safe_actions
 
-    lo, hi = np.asarray(model.box_lo, float), np.asarray(model.box_hi, float)
-    wr = thetadot_range or (lo[1], hi[1])
-    th = np.linspace(max(lo[0], -1.0), min(hi[0], 1.0), n[0])
-    wd = np.linspace(wr[0], wr[1], n[1])
-    S = np.stack(np.meshgrid(th, wd, indexing="ij"), -1).reshape(-1, 2)
+    if constraints is None:
+        constraints = list(model.constraints)
+    lo, hi = np.asarray(model.box_lo, float).copy(), np.asarray(model.box_hi, float).copy()
+    for k, b in coordinate_bounds(constraints, lo, hi).items():
+        lo[k], hi[k] = max(lo[k], -b), min(hi[k], b)
+    if len(n) != len(lo):
+        raise ValueError(f"dense check grid needs {len(lo)} node counts, got {tuple(n)}")
+    axes = [np.linspace(lo[k], hi[k], n[k]) for k in range(len(lo))]
+    S = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
     S = S[barrier.value(S) >= 0]
     a_low = float(model.action_low[0]) if a_low is None else a_low
     a_high = float(model.action_high[0]) if a_high is None else a_high
-    if constraints is None:
-        constraints = [Polynomial.from_terms({(0, 0): 1.0, (2, 0): -1.0}, ("theta", "thetadot"))]
     inside = bool(all(np.all(c(S) >= -1e-12) for c in constraints)) if len(S) else True
     kappa = backup_action(barrier, S) if len(S) else None
     feasible = np.zeros(len(S), bool)

@@ -12,78 +12,31 @@ backup controller `kappa(s) = -K s` when
 
 so every state of `C_r` has a certified action (`kappa(s)`). Bisection on `r` gives the largest
 certified ellipse for each LQR weight; the best one over a few weights is kept. The result is cached
-as a JSON preset (`presets/default_ellipse.json`, computed for `reference_model`, a GP fitted on a
-seeded rollout of the true plant) and loaded by `default_barrier()`.
+as a JSON preset (`presets/default_ellipse.json`, computed for `sosrl.models.learned.reference_model`, a GP
+fitted on a seeded rollout of the true plant under the published code's law) and loaded by `default_barrier()`.
 """
 from __future__ import annotations
 
-import json
 import logging
-from importlib import resources
 
 import numpy as np
 import pydrake.symbolic as sym
 
 from sosrl.barriers.barrier import PolynomialBarrier, ellipse
+from sosrl.barriers.presets import load_preset
 from sosrl.control import dlqr
-from sosrl.models.learned import LearnedModel, polynomial_model
+from sosrl.models.learned import LearnedModel, polynomial_model, reference_model
 from sosrl.sos.program import SosProgram, expression
 
 log = logging.getLogger(__name__)
 
-#: presets shipped as JSON files in sosrl/presets
-PRESET_NAMES = {"default": "default_ellipse.json", "default-ellipse": "default_ellipse.json",
-                # walls + quadratic h synthesized for the true-plant model (bound 0.03): the warm start of
-                # the first re-synthesis after data (benchmarks/make_warm_preset.py recomputes it)
-                "pendulum-warm": "pendulum_warm_deg2.json",
-                # the same with the switched backup law and walls at rate 1 (the ddpg-sosp default)
-                "pendulum-warm-switched": "pendulum_warm_switched_deg2.json",
-                # walls + quartic h for the true plant, switched backup law: 92% of the viability kernel
-                # (`sosrl barrier --out DIR --degree 4`, history dropped)
-                "pendulum-true-deg4": "pendulum_true_deg4.json"}
 #: relative width at which the bisection on the ellipse size stops
 BISECTION_RTOL = 0.02
 
 
-def load_preset(name: str) -> PolynomialBarrier:
-    if name not in PRESET_NAMES:
-        raise ValueError(f"unknown barrier preset {name!r}; choose one of {sorted(PRESET_NAMES)}")
-    try:
-        text = resources.files("sosrl.presets").joinpath(PRESET_NAMES[name]).read_text()
-    except FileNotFoundError:
-        raise ValueError(f"barrier preset {name!r} ({PRESET_NAMES[name]}) is not installed; "
-                         "create it with `python -m sosrl.barriers.ellipse`") from None
-    return PolynomialBarrier.from_json(json.loads(text))
-
-
-def default_barrier() -> PolynomialBarrier:
-    """The cached largest certified ellipse (see the module docstring)."""
-    return load_preset("default")
-
-
-def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float = 3.0,
-                    gains=(10.5326, 2.1603)) -> tuple[LearnedModel, dict]:
-    """A LearnedModel whose GP is fitted on a seeded rollout of the true plant under a noisy linear law.
-
-    Returns (model, data) with data = {"states", "actions", "next_states"} (arrays, one row per step).
-    The law `a = -gains . s + N(0, noise_std^2)` (clipped to the torque box) keeps the pendulum near
-    upright while exciting the action, so the GP sees the model mismatch in both s and a.
-    """
-    rng = np.random.default_rng(seed)
-    K = np.asarray(gains, float)
-    S, A, S1 = [], [], []
-    steps = getattr(getattr(system, "params", None), "episode_steps", 200)
-    for _ in range(n_episodes):
-        s = system.sample_start(rng)
-        for _ in range(steps):
-            a = np.clip(np.array([-K @ s + noise_std * rng.standard_normal()]), system.action_low, system.action_high)
-            s1 = system.true_step(s, a)
-            S.append(s), A.append(a), S1.append(s1)
-            s = s1
-    model = LearnedModel(system)
-    model.add_episode(np.array(S), np.array(A), np.array(S1))
-    model.refit()
-    return model, {"states": np.array(S), "actions": np.array(A), "next_states": np.array(S1)}
+def default_barrier(system) -> PolynomialBarrier:
+    """The system's default barrier preset (for the pendulum: the cached largest certified ellipse)."""
+    return load_preset("default", system)
 
 
 def _linearisation(pm):
@@ -147,14 +100,14 @@ def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=L
     for qw in weights:
         Q, R = np.diag(qw[:-1]), np.array([[qw[-1]]])
         # the shape from the linearisation of the learned model on a generous box
-        pm0 = polynomial_model(model, [-lim, -10.0], [lim, 10.0], cheb_degree, lim)
+        pm0 = polynomial_model(model, [-lim, -10.0], [lim, 10.0], cheb_degree)
         A, B = _linearisation(pm0)
         K, P = dlqr(A, B, Q, R)
         Pinv = np.linalg.inv(P)
         amax = float(np.min(system.action_high))
         r_hi = min(lim**2 / Pinv[0, 0], amax**2 / (K @ Pinv @ K.T).item())
         box = np.sqrt(r_hi * np.diag(Pinv))
-        pm = polynomial_model(model, -box, box, cheb_degree, lim)
+        pm = polynomial_model(model, -box, box, cheb_degree)
         lo, hi = 0.0, r_hi
         if certify_ellipse(pm, system, P, K, hi, gamma, solver):
             lo = hi
@@ -174,25 +127,29 @@ def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=L
         log.info("LQR weights %s: certified r = %.4g, area %.4g", qw, lo, area)
         if area > best_area:
             best_area = area
-            best = ellipse(P / lo, gamma, "default-ellipse", model="learned polynomial model (GP mean + Chebyshev)",
+            best = ellipse(P / lo, system.state_names, gamma, "default-ellipse", model="learned polynomial model (GP mean + Chebyshev)",
                            w_lo=pm.w_lo, w_hi=pm.w_hi, cheb_degree=cheb_degree, lqr_weights=list(qw),
                            backup_gain=K.reshape(-1).tolist(), torque_bound=amax, solver=solver,
                            gp_points=len(model.data), area=area, source=pm.info.get("source"))
     return best
 
 
-def main() -> None:  # pragma: no cover - offline preset generation
-    """Recompute presets/default_ellipse.json for the paper's pendulum and the reference model."""
+def main(argv=None) -> None:  # pragma: no cover - offline preset generation
+    """Recompute a system's default ellipse preset (`python -m sosrl.barriers.ellipse [SYSTEM]`) for its
+    reference model."""
+    import sys
     from pathlib import Path
 
-    from sosrl.envs.pendulum import PendulumSystem
+    from sosrl.systems import make_system
 
     logging.basicConfig(level=logging.INFO)
-    model, _ = reference_model(PendulumSystem())
+    args = sys.argv[1:] if argv is None else argv
+    system = make_system(args[0] if args else "pendulum")
+    model, _ = reference_model(system)
     b = largest_certified_ellipse(model)
     if b is None:
         raise SystemExit("no certifiable ellipse for the reference model")
-    path = Path(__file__).resolve().parents[1] / "presets" / PRESET_NAMES["default"]
+    path = Path(__file__).resolve().parents[1] / "presets" / system.barrier_presets()["default"]
     b.save(path)
     log.info("wrote %s", path)
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.synthesis import SynthesisResult, synthesize
+from sosrl.models.learned import polynomial_model
 
 log = logging.getLogger(__name__)
 
@@ -39,8 +40,8 @@ class BarrierManager:
     #: same barrier on any machine) and the time budgets only guard against a stalled solve (logged when hit)
     initial_max_rounds: int | None = None
     update_max_rounds: int | None = None
-    box_lo: tuple[float, float] = (-1.0, -20.0)
-    box_hi: tuple[float, float] = (1.0, 20.0)
+    box_lo: tuple[float, ...] | None = None   # None: the system's model box
+    box_hi: tuple[float, ...] | None = None
     cheb_degree: int = 7
     solver: str = "clarabel"
     #: synthesis structure (see SynthesisConfig): the switched backup law and the walls' decay rate
@@ -57,8 +58,11 @@ class BarrierManager:
         return float(self.barrier.metadata.get("area_certified", 0.0)) if self.barrier is not None else 0.0
 
     def polynomial_model(self, learned_model):
-        from sosrl.models.learned import polynomial_model
-        return polynomial_model(learned_model, np.asarray(self.box_lo), np.asarray(self.box_hi), self.cheb_degree)
+        """The learned model as a PolynomialModel on the manager's box (default: the system's model box)."""
+        lo, hi = learned_model.system.model_box
+        lo = lo if self.box_lo is None else np.asarray(self.box_lo, float)
+        hi = hi if self.box_hi is None else np.asarray(self.box_hi, float)
+        return polynomial_model(learned_model, lo, hi, self.cheb_degree)
 
     def _run(self, learned_model, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
         poly = self.polynomial_model(learned_model)

@@ -57,7 +57,7 @@ import numpy as np
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.control import dlqr
 from sosrl.io import atomic_write_text, cache_dir
-from sosrl.polynomial import Polynomial, monomial_exponents, monomial_values
+from sosrl.polynomial import Polynomial, coordinate_bounds, monomial_exponents, monomial_values
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +122,7 @@ class SynthesisConfig:
     tol_growth: float = 2e-3            # stop when the area grows less than this fraction over 3 rounds
     solver: str = "clarabel"
     grid_n: tuple[int, int] = (101, 161)
-    thetadot_scale: float = 10.0
+    coordinate_scale: tuple[float, ...] = (1.0, 10.0)  # the program works in x = s / coordinate_scale
     band: float = 0.3                   # h-step pushes h up at kernel states this close to C (scaled units)
     mean_weight: float = 0.01
     wall_gamma: float | None = None     # decay rate of the walls' condition (None: gamma); 1 = stay inside
@@ -187,7 +187,9 @@ class _Plant:
 
 def _plant(model, constraints: Sequence[Polynomial], min_halfwidth: float) -> _Plant:
     e = np.asarray(model.e, float)
-    names = model.F[0].variables or ("theta", "thetadot")
+    names = model.F[0].variables
+    if not names:
+        raise ValueError("the model's polynomials carry no variable names")
     if len(model.F) != 2 or len(model.G[0]) != 1:
         raise ValueError("barrier synthesis supports two states and one action")
     k = int(np.argmax(np.abs(e)))
@@ -272,7 +274,7 @@ class _Problem:
         import pydrake.symbolic as sym
         self.sym = sym
         self.p, self.cfg = plant, cfg
-        self.scale = np.array([1.0, cfg.thetadot_scale])
+        self.scale = np.asarray(cfg.coordinate_scale, float)
         self.x = [sym.Variable("x0"), sym.Variable("x1")]
         self.tau = sym.Variable("tau")
         self.vars = self.x + [self.tau]
@@ -303,8 +305,10 @@ class _Problem:
             self.box.append((xk - lo) * (hi - xk))
         self.contain = [] if cfg.walls else [self.poly(*_scaled_terms(c, self.scale)) for c in plant.constraints]
         b = np.maximum(np.abs(plant.box_lo), np.abs(plant.box_hi)) / self.scale
-        if self.walls:
-            b[0] = min(b[0], float(np.sqrt(max(self.walls[0].terms().get((0, 0), 1.0), 1e-12))) + 1e-9)
+        #: coordinates bounded by a wall |x_k| <= bound_k (no box condition needed for them)
+        self.wall_bounds = coordinate_bounds(self.walls, plant.box_lo, plant.box_hi)
+        for k, bk in self.wall_bounds.items():
+            b[k] = min(b[k], bk / self.scale[k] + 1e-9)
         self.bound_x = b
         self.bound_xt = np.append(b, self.t_max / self.t_scale)
         self.region_terms: list[tuple[np.ndarray, np.ndarray]] = []   # R_r = {r(x) >= 0}, empty: one region
@@ -455,8 +459,8 @@ def _conditions(prob: _Problem, H: list, Hc: list, zs, degs: list[int]):
         for k, up in enumerate(prob.input_polys(z)):
             out.append((f"input{k}{tag}", up, xsets + rxsets, 2))
     for k, bp in enumerate(prob.box):
-        if k == 0 and prob.walls:
-            continue  # theta lies inside the walls, and the walls inside the box
+        if k in prob.wall_bounds:
+            continue  # the walls bound this coordinate inside the box
         out.append((f"box{k}", bp, xsets, 2))
     for k, cp in enumerate(prob.contain):
         out.append((f"contain{k}", cp, xsets, 2))
@@ -667,9 +671,11 @@ def _barrier_values(prob: _Problem, bar: _Barriers, X: np.ndarray) -> np.ndarray
 class _AreaGrid:
     def __init__(self, prob: _Problem, n=(201, 401)):
         p = prob.p
-        th_lo, th_hi = (max(p.box_lo[0], -1.0), min(p.box_hi[0], 1.0)) if prob.walls else (p.box_lo[0], p.box_hi[0])
-        th = np.linspace(th_lo, th_hi, n[0])
-        wd = np.linspace(p.box_lo[1], p.box_hi[1], n[1])
+        lo, hi = p.box_lo.astype(float).copy(), p.box_hi.astype(float).copy()
+        for k, b in prob.wall_bounds.items():
+            lo[k], hi[k] = max(lo[k], -b), min(hi[k], b)
+        th = np.linspace(lo[0], hi[0], n[0])
+        wd = np.linspace(lo[1], hi[1], n[1])
         S = np.stack(np.meshgrid(th, wd, indexing="ij"), -1).reshape(-1, 2)
         self.S = S
         self.X = S / prob.scale
@@ -778,13 +784,14 @@ def _ellipse_terms(P: np.ndarray, level: float, S: np.ndarray):
 # driver
 
 
-def _kernel_points(model, cfg: SynthesisConfig, theta_limit: float, cache) -> np.ndarray:
+def _kernel_points(model, cfg: SynthesisConfig, constraints, cache) -> np.ndarray:
     """States of the model's robust viability kernel on a coarse grid (where the h-step pushes h up)."""
     from sosrl.barriers.viability import GridSpec, model_kernel
-    lo, hi = np.asarray(model.box_lo, float), np.asarray(model.box_hi, float)
-    grid = GridSpec(max(lo[0], -theta_limit), min(hi[0], theta_limit), lo[1], hi[1], cfg.grid_n[0],
-                    cfg.grid_n[1], 31)
-    kern = model_kernel(model, theta_limit, grid, cache=cache)
+    lo, hi = np.asarray(model.box_lo, float).copy(), np.asarray(model.box_hi, float).copy()
+    for k, b in coordinate_bounds(constraints, lo, hi).items():
+        lo[k], hi[k] = max(lo[k], -b), min(hi[k], b)
+    grid = GridSpec(tuple(lo), tuple(hi), tuple(cfg.grid_n), 31)
+    kern = model_kernel(model, constraints, grid, cache=cache)
     pts = grid.points()[kern.mask.ravel()]
     if len(pts) == 0:
         raise ValueError("the model's viability kernel is empty: no barrier can be certified")
@@ -798,7 +805,7 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     """Certified barrier `C = {walls >= 0, h >= 0}` and backup controller for a PolynomialModel.
 
     model: :class:`~sosrl.models.polynomial_model.PolynomialModel` (two states, one action along `e`).
-    constraints: the constraint polynomials `c(s) >= 0` (default `1 - theta^2`). With `walls` they are
+    constraints: the constraint polynomials `c(s) >= 0` (default: the model's own). With `walls` they are
     part of the barrier (C is their intersection with `{h >= 0}`), otherwise `{h >= 0}` is certified to
     lie inside them. warm_start: a previous barrier of the same kind (its `h` and backup increment) that
     the rounds start from; if it is not certifiable for this model it is shrunk, and failing that the
@@ -814,16 +821,16 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     cfg = SynthesisConfig(degree=degree, controller_degree=controller_degree, gamma=gamma, budget_s=budget_s,
                           walls=walls, solver=solver, **options)
     if constraints is None:
-        names = model.F[0].variables or ("theta", "thetadot")
-        constraints = (Polynomial.from_terms({(0, 0): 1.0, (2, 0): -1.0}, names),)
-    theta_limit = float(np.sqrt(constraints[0].terms().get((0, 0), 1.0)))
+        constraints = tuple(model.constraints)
+    if not constraints:
+        raise ValueError("barrier synthesis needs the constraint polynomials (the model carries none)")
     key = _cache_key(model, constraints, cfg)
     if warm_start is None:
         hit = _cache_load(key, cache)
         if hit is not None:
             return hit
     plant = _plant(model, constraints, cfg.min_halfwidth)
-    prob = _Problem(plant, cfg, _kernel_points(model, cfg, theta_limit, cache))
+    prob = _Problem(plant, cfg, _kernel_points(model, cfg, constraints, cache))
     if cfg.regions == 3:
         prob.set_regions(_lqr_start(prob)[2])
     grid = _AreaGrid(prob)
@@ -899,9 +906,10 @@ def _initial(prob: _Problem, record):
     tr = time.perf_counter()
     P, z, _ = _lqr_start(prob)
     zs = [z] * prob.n_regions
-    # largest level inside the walls (|theta| <= limit): level = limit^2 / (P^-1)_00
-    lim2 = float(prob.walls[0].terms().get((0, 0), 1.0)) if prob.walls else 1.0
-    level = lim2 / float(np.linalg.inv(P)[0, 0])
+    # largest level inside the walls |x_k| <= b_k: level = min_k b_k^2 / (P^-1)_kk
+    Pinv = np.linalg.inv(P)
+    bounds = prob.wall_bounds or {0: 1.0}
+    level = min(b * b / float(Pinv[k, k]) for k, b in bounds.items())
     for k in range(12):
         bar = _Barriers(_ellipse_terms(P, level, prob.scale), zs)
         cert = _certify(prob, bar)
@@ -1046,20 +1054,3 @@ def _cache_store(key: str, result: SynthesisResult, cache) -> None:
     data = {"barrier": result.barrier.to_json(), "area": result.area, "rounds": result.rounds,
             "time_s": result.time_s, "history": [dataclasses.asdict(r) for r in result.history]}
     atomic_write_text(path, json.dumps(data))
-
-
-def pendulum_model(params=None, bound: float | None = None, cheb_degree: int = 7, cheb_box: float = 3.0,
-                   thetadot_bound: float = 20.0):
-    """The pendulum's polynomial model with a uniform bound `|w| <= bound` (+ the Chebyshev remainder).
-
-    With `PendulumParams(nominal_mass=mass, nominal_length=length)` this is the true plant up to the
-    Chebyshev remainder (bound None or 0). Box: `|theta| <= cheb_box`, `|thetadot| <= thetadot_bound`.
-    """
-    from sosrl.envs.pendulum import PendulumParams, PendulumSystem
-    from sosrl.models.polynomial_model import PolynomialModel
-    system = PendulumSystem(params or PendulumParams())
-    F, G, xi = system.polynomial_nominal(cheb_degree, cheb_box)
-    w = float(bound or 0.0) + xi
-    return PolynomialModel(F, G, system.disturbance_direction, -w, w, np.array([-cheb_box, -thetadot_bound]),
-                           np.array([cheb_box, thetadot_bound]), system.action_low, system.action_high,
-                           {"source": "pendulum", "bound": float(bound or 0.0), "cheb_remainder_along_e": xi})

@@ -5,20 +5,22 @@ kernel of the constraint set `K_0` is the limit of
 
     K_{k+1} = {s in K_k : exists a with step(s, a) + e w in K_k for every w in [w_lo, w_hi]}
 
-computed on a regular grid (nearest-cell membership of the successor; a successor outside the grid
-is unsafe). The robust "for every w" is an erosion of `K_k` along `e` (the segment of successors,
-sampled at the grid resolution). This is the physical reference for the area of certified sets
-(DESIGN.md 5; REFERENCE.md: about 38 for the true pendulum on a 401 x 801 grid with 61 actions).
-Results are cached to disk, keyed by a hash of everything that defines them.
+computed on a regular grid of any dimension (nearest-node membership of the successor; a successor
+outside the grid is unsafe). The robust "for every w" is an erosion of `K_k` along `e` (the segment of
+successors, sampled at the grid resolution). This is the physical reference for the size of certified
+sets (DESIGN.md 5; REFERENCE.md: area about 38 for the true pendulum on a 401 x 801 grid with 61 actions).
+The default grid is the system's (`kernel_grid`); results are cached to disk, keyed by a hash of
+everything that defines them.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
 import os
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,46 +29,54 @@ from sosrl.io import cache_dir
 
 log = logging.getLogger(__name__)
 
+
 @dataclass(frozen=True)
 class GridSpec:
-    """A regular (theta, thetadot) grid: `n_theta` x `n_thetadot` nodes on the given ranges."""
+    """A regular grid over the box `[lo, hi]` with `shape[k]` nodes along coordinate k, and `n_actions` actions
+    per input on the action box (single input: a uniform grid of `n_actions` values)."""
 
-    theta_lo: float = -1.0
-    theta_hi: float = 1.0
-    thetadot_lo: float = -16.0
-    thetadot_hi: float = 16.0
-    n_theta: int = 401
-    n_thetadot: int = 801
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    shape: tuple[int, ...]
     n_actions: int = 61
 
     def __post_init__(self) -> None:
-        if self.n_theta < 3 or self.n_thetadot < 3 or self.n_actions < 2:
+        lo, hi, shape = tuple(map(float, self.lo)), tuple(map(float, self.hi)), tuple(map(int, self.shape))
+        if not (len(lo) == len(hi) == len(shape)) or not lo:
+            raise ValueError(f"grid lo, hi and shape must have the same length, got {self}")
+        if any(n < 3 for n in shape) or self.n_actions < 2:
             raise ValueError(f"grid needs >= 3 nodes per axis and >= 2 actions, got {self}")
-        if not (self.theta_lo < self.theta_hi and self.thetadot_lo < self.thetadot_hi):
+        if not all(a < b for a, b in zip(lo, hi)):
             raise ValueError(f"grid ranges must be increasing, got {self}")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "shape", shape)
 
     @property
-    def theta(self) -> np.ndarray:
-        return np.linspace(self.theta_lo, self.theta_hi, self.n_theta)
+    def dim(self) -> int:
+        return len(self.shape)
+
+    def axis(self, k: int) -> np.ndarray:
+        """The node coordinates along axis k."""
+        return np.linspace(self.lo[k], self.hi[k], self.shape[k])
 
     @property
-    def thetadot(self) -> np.ndarray:
-        return np.linspace(self.thetadot_lo, self.thetadot_hi, self.n_thetadot)
+    def spacing(self) -> np.ndarray:
+        return np.array([(b - a) / (n - 1) for a, b, n in zip(self.lo, self.hi, self.shape)])
 
     @property
-    def cell_area(self) -> float:
-        return ((self.theta_hi - self.theta_lo) / (self.n_theta - 1)) * (
-            (self.thetadot_hi - self.thetadot_lo) / (self.n_thetadot - 1))
+    def cell_volume(self) -> float:
+        return float(np.prod(self.spacing))
 
     def points(self) -> np.ndarray:
-        """All nodes, shape (n_theta * n_thetadot, 2), theta-major (index i * n_thetadot + j)."""
-        T, W = np.meshgrid(self.theta, self.thetadot, indexing="ij")
-        return np.stack([T.ravel(), W.ravel()], axis=1)
+        """All nodes, shape (prod(shape), dim), in C order (the last axis fastest)."""
+        mesh = np.meshgrid(*[self.axis(k) for k in range(self.dim)], indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=1)
 
 
 @dataclass(frozen=True)
 class ViabilityKernel:
-    """The kernel on a grid: `mask[i, j]` for state `(theta[i], thetadot[j])`; `area` in rad^2/s."""
+    """The kernel on a grid: `mask[i, j, ...]` for the node `(axis0[i], axis1[j], ...)`; `area` its volume."""
 
     grid: GridSpec
     mask: np.ndarray
@@ -74,34 +84,54 @@ class ViabilityKernel:
     iterations: int
     key: str = ""
 
-    @property
-    def theta(self) -> np.ndarray:
-        return self.grid.theta
-
-    @property
-    def thetadot(self) -> np.ndarray:
-        return self.grid.thetadot
+    def axis(self, k: int) -> np.ndarray:
+        return self.grid.axis(k)
 
     def contains(self, states: np.ndarray) -> np.ndarray:
-        """Nearest-node membership of states (N, 2) (False off the grid)."""
+        """Nearest-node membership of states (N, dim) (False off the grid)."""
         idx, inside = _nearest(self.grid, np.atleast_2d(states))
         flat = self.mask.ravel()
         return inside & flat[np.where(inside, idx, 0)]
 
-    def max_thetadot_at(self, theta: float) -> float:
-        i = int(np.argmin(np.abs(self.grid.theta - theta)))
-        col = self.mask[i]
-        return float(self.grid.thetadot[col].max()) if col.any() else float("nan")
+    def extent_at(self, k: int, value: float, j: int) -> float:
+        """The largest |coordinate j| in the kernel on the grid slice nearest to `coordinate k = value`
+        (2-D grids: e.g. the largest |thetadot| at theta = 0)."""
+        if self.grid.dim != 2:
+            raise ValueError("extent_at needs a 2-D kernel")
+        i = int(np.argmin(np.abs(self.grid.axis(k) - value)))
+        col = np.take(self.mask, i, axis=k)
+        vals = np.abs(self.grid.axis(j)[col])
+        return float(vals.max()) if col.any() else float("nan")
+
+    def save(self, path: str | Path) -> None:
+        """The kernel as .npz (mask, grid, area, iterations): what figures and reports read."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez_compressed(tmp, mask=self.mask, lo=np.array(self.grid.lo), hi=np.array(self.grid.hi),
+                            shape=np.array(self.grid.shape), n_actions=self.grid.n_actions, area=self.area,
+                            iterations=self.iterations, key=self.key)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> ViabilityKernel:
+        try:
+            z = np.load(path)
+            grid = GridSpec(tuple(z["lo"]), tuple(z["hi"]), tuple(int(v) for v in z["shape"]), int(z["n_actions"]))
+            return cls(grid, z["mask"].astype(bool), float(z["area"]), int(z["iterations"]), str(z["key"]))
+        except (OSError, KeyError, ValueError) as err:
+            raise ValueError(f"{path} is not a viability kernel file: {err}") from None
 
 
 def _nearest(grid: GridSpec, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    dth = (grid.theta_hi - grid.theta_lo) / (grid.n_theta - 1)
-    dw = (grid.thetadot_hi - grid.thetadot_lo) / (grid.n_thetadot - 1)
-    i = np.rint((X[:, 0] - grid.theta_lo) / dth)
-    j = np.rint((X[:, 1] - grid.thetadot_lo) / dw)
-    inside = (i >= 0) & (i < grid.n_theta) & (j >= 0) & (j < grid.n_thetadot)
-    idx = np.where(inside, i * grid.n_thetadot + j, -1).astype(np.int64)
-    return idx, inside
+    d = grid.spacing
+    idx = np.zeros(len(X))
+    inside = np.ones(len(X), bool)
+    for k in range(grid.dim):
+        i = np.rint((X[:, k] - grid.lo[k]) / d[k])
+        inside &= (i >= 0) & (i < grid.shape[k])
+        idx = idx * grid.shape[k] + i
+    return np.where(inside, idx, -1).astype(np.int64), inside
 
 
 def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid: GridSpec,
@@ -110,21 +140,20 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
                      max_iterations: int = 5000) -> ViabilityKernel:
     """Grid dynamic programming for the (robust) viability kernel.
 
-    step(S (N, 2), a (N,)) -> (N, 2): the nominal successor, vectorised. constraint(S) -> (N,) bool: the
+    step(S (N, dim), a (N,)) -> (N, dim): the nominal successor, vectorised. constraint(S) -> (N,) bool: the
     constraint set K_0. The successor set for one action is the segment `step(s, a) + e w`,
     `w in [w_lo, w_hi]`; every node the segment passes (sampled finer than the grid) must be in the set.
-    Returns the mask, its area (cell count x cell area) and the number of iterations to the fixed point.
+    Returns the mask, its volume (node count x cell volume) and the number of iterations to the fixed point.
     """
     if w_hi < w_lo:
         raise ValueError(f"uncertainty interval must satisfy w_lo <= w_hi, got [{w_lo}, {w_hi}]")
     S = grid.points()
     actions = np.linspace(action_low, action_high, grid.n_actions)
     n = len(S)
-    e = np.zeros(2) if e is None else np.asarray(e, float)
-    dth = (grid.theta_hi - grid.theta_lo) / (grid.n_theta - 1)
-    dw = (grid.thetadot_hi - grid.thetadot_lo) / (grid.n_thetadot - 1)
+    e = np.zeros(grid.dim) if e is None else np.asarray(e, float)
+    d = grid.spacing
     # w samples no further apart than half a cell along e
-    span = (w_hi - w_lo) * max(abs(e[0]) / dth, abs(e[1]) / dw)
+    span = (w_hi - w_lo) * max(abs(e[k]) / d[k] for k in range(grid.dim))
     ws = np.linspace(w_lo, w_hi, max(1, int(np.ceil(2 * span)) + 1)) if w_hi > w_lo else np.array([w_lo])
     # successor node of every (state, action, w): index n is a sentinel 'unsafe' cell
     succ = np.empty((len(actions), len(ws), n), dtype=np.int32)
@@ -149,23 +178,8 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
         mask[alive[~ok]] = False
     else:
         log.warning("viability kernel did not converge in %d iterations", max_iterations)
-    m2 = mask[:-1].reshape(grid.n_theta, grid.n_thetadot)
-    return ViabilityKernel(grid, m2, float(m2.sum() * grid.cell_area), it)
-
-
-def _pendulum_true_step(params):
-    k_sin, k_u, dt = params.true_gain_sin, params.true_gain_u, params.dt
-
-    def step(S, a):
-        u = np.clip(a, -params.max_torque, params.max_torque)
-        w1 = np.clip(S[:, 1] + (k_sin * np.sin(S[:, 0]) + k_u * u) * dt, -params.max_speed, params.max_speed)
-        return np.stack([S[:, 0] + w1 * dt, w1], axis=1)
-
-    return step
-
-
-def _theta_constraint(limit: float):
-    return lambda S: np.abs(S[:, 0]) <= limit + 1e-12
+    m2 = mask[:-1].reshape(grid.shape)
+    return ViabilityKernel(grid, m2, float(m2.sum() * grid.cell_volume), it)
 
 
 def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSpec,
@@ -176,8 +190,8 @@ def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSp
         try:
             z = np.load(path)
             mask = z["mask"].astype(bool)
-            if mask.shape == (grid.n_theta, grid.n_thetadot):
-                return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_area), int(z["iterations"]), key)
+            if mask.shape == grid.shape:
+                return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(z["iterations"]), key)
         except (OSError, KeyError, ValueError) as err:
             log.warning("ignoring unreadable kernel cache %s: %s", path, err)
     kern = compute()
@@ -190,38 +204,41 @@ def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSp
     return kern
 
 
-def true_plant_kernel(params=None, grid: GridSpec | None = None,
-                      cache: str | Path | None | bool = None) -> ViabilityKernel:
-    """Viability kernel of `|theta| <= theta_limit` for the true pendulum (exact sin, torque clip).
-
-    cache: a folder, None for the default folder, False to disable.
+def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | None | bool = None) -> ViabilityKernel:
+    """Viability kernel of the system's constraint set for its true plant, on `grid` (default: the system's
+    `kernel_grid` = GridSpec fields). cache: a folder, None for the default folder, False to disable.
     """
-    from sosrl.envs.pendulum import PendulumParams
+    grid = grid or GridSpec(**system.kernel_grid)
+    params = {k: v for k, v in dataclasses.asdict(system.params).items()}
+    data = {"kind": "true", "system": system.name, "params": params, "grid": dataclasses.asdict(grid), "v": 2}
+    lo, hi = system.action_low, system.action_high
+    if len(lo) != 1:
+        raise ValueError("the grid viability kernel handles one input")
 
-    params = params or PendulumParams()
-    grid = grid or GridSpec()
-    data = {"kind": "pendulum-true", "params": asdict(params), "grid": asdict(grid), "v": 1}
-    return _cached(data, lambda: viability_kernel(
-        _pendulum_true_step(params), grid, -params.max_torque, params.max_torque,
-        _theta_constraint(params.theta_limit)), grid, cache)
+    def step(S, a):
+        return system.true_step_batch(S, a.reshape(-1, 1))
+
+    return _cached(data, lambda: viability_kernel(step, grid, float(lo[0]), float(hi[0]), system.in_constraints),
+                   grid, cache)
 
 
-def model_kernel(model, theta_limit: float = 1.0, grid: GridSpec | None = None,
-                 cache: str | Path | None | bool = None) -> ViabilityKernel:
-    """Robust viability kernel of `|theta| <= theta_limit` for a PolynomialModel: for every w in its bound.
+def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | None | bool = None) -> ViabilityKernel:
+    """Robust viability kernel of `{p(s) >= 0 for p in constraints}` for a PolynomialModel: for every w in its bound.
 
     States outside the model's box are treated as unsafe (the bound is only known on the box).
     """
-    grid = grid or GridSpec()
-    data = {"kind": "polynomial-model", "model": model_fingerprint(model), "limit": theta_limit,
-            "grid": asdict(grid), "v": 1}
+    data = {"kind": "polynomial-model", "model": model_fingerprint(model),
+            "constraints": [p.to_json() for p in constraints], "grid": dataclasses.asdict(grid), "v": 2}
     lo, hi = np.asarray(model.box_lo, float), np.asarray(model.box_hi, float)
 
     def step(S, a):
         return model.next_state(S, a.reshape(-1, 1), 0.0)
 
     def constraint(S):
-        return (np.abs(S[:, 0]) <= theta_limit + 1e-12) & np.all((S >= lo) & (S <= hi), axis=1)
+        ok = np.all((S >= lo) & (S <= hi), axis=1)
+        for p in constraints:
+            ok &= p(S) >= -1e-12
+        return ok
 
     return _cached(data, lambda: viability_kernel(
         step, grid, float(model.action_low[0]), float(model.action_high[0]), constraint,

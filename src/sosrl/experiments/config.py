@@ -16,9 +16,11 @@ from pathlib import Path
 
 import yaml
 
-from sosrl.envs.pendulum import PendulumParams
+from sosrl.systems import env_ids, system_spec
 
 ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
+#: the system a run uses unless `env_id` (or `--system`) says otherwise
+DEFAULT_ENV_ID = "sosrl/SafePendulum-v0"
 AGENTS = ("ddpg", "td3", "sac")
 
 
@@ -115,8 +117,8 @@ class RunConfig:
     algo: str = "ddpg-qp"
     seed: int = 0
     episodes: int = 150
-    env_id: str = "sosrl/SafePendulum-v0"
-    env: PendulumParams = field(default_factory=PendulumParams)
+    env_id: str = DEFAULT_ENV_ID
+    env: object = field(default_factory=lambda: system_spec(DEFAULT_ENV_ID).cls.make_params())  # the system's params
     agent: AgentConfig = field(default_factory=AgentConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     compensator: CompensatorConfig = field(default_factory=CompensatorConfig)
@@ -132,8 +134,9 @@ class RunConfig:
         if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
         _positive("checkpoint_every", self.checkpoint_every)
-        from sosrl.envs import SYSTEMS
-        _choice("env_id", self.env_id, tuple(SYSTEMS))
+        _choice("env_id", self.env_id, env_ids())
+        if not isinstance(self.env, system_spec(self.env_id).cls.params_class):
+            raise ValueError(f"env must hold the parameters of {self.env_id}, got {type(self.env).__name__}")
         self.agent.validate()
         self.model.validate()
         self.compensator.validate()
@@ -159,7 +162,7 @@ PRESETS = {
                   # round limits make the barriers, hence the run, reproducible; the budgets only guard
                   "barrier": {"resynthesize": True, "degree": 2, "controller_degree": 1, "initial_budget_s": 120.0,
                               "update_budget_s": 60.0, "initial_max_rounds": 20, "update_max_rounds": 6,
-                              "resynthesize_at": [1, 3, 10, 30, 100], "warm_start": "pendulum-warm-switched",
+                              "resynthesize_at": [1, 3, 10, 30, 100], "warm_start": None,  # None: the system's
                               # switched backup law, walls at rate 1: C about 87% of the kernel (60% without)
                               "regions": 3, "wall_gamma": 1.0}},
 }
@@ -172,6 +175,12 @@ def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict |
     data = {"algo": algo, "seed": seed, "episodes": episodes}
     tree = _plain(dataclasses.asdict(RunConfig()))
     tree.update(data)
+    # the system first: its parameters are the `env` section the other layers refine
+    env_id = (overrides or {}).get("env_id", (base or {}).get("env_id", tree["env_id"]))
+    if env_id not in env_ids():
+        raise ValueError(f"env_id must be one of {', '.join(env_ids())}; got {env_id!r}")
+    tree["env_id"] = env_id
+    tree["env"] = _plain(dataclasses.asdict(system_spec(env_id).cls.make_params()))
     for k, v in PRESETS[algo].items():
         _set_dotted(tree, k, v)
     for src in (base or {}), (overrides or {}):
@@ -283,7 +292,12 @@ def _build(cls, data: dict, prefix: str):
     for f in dataclasses.fields(cls):
         if f.name not in data:
             continue
-        kwargs[f.name] = _coerce(hints[f.name], data[f.name], prefix + f.name)
+        tp = hints[f.name]
+        if cls is RunConfig and f.name == "env":  # the params dataclass of the run's system
+            env_id = data.get("env_id", DEFAULT_ENV_ID)
+            _choice("env_id", env_id, env_ids())
+            tp = system_spec(env_id).cls.params_class
+        kwargs[f.name] = _coerce(tp, data[f.name], prefix + f.name)
     try:
         return cls(**kwargs)
     except ValueError:

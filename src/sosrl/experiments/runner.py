@@ -26,10 +26,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sosrl.agents import AGENT_CLASSES, make_agent
+from sosrl.barriers.presets import resolve_barrier
 from sosrl.compensator import Compensator
-from sosrl.envs.pendulum import wrap_angle
 from sosrl.experiments.config import RunConfig
-from sosrl.experiments.results import EPISODE_COLUMNS, STEP_COLUMNS
+from sosrl.experiments.results import ACTION_PARTS, action_columns, episode_columns, step_columns
 from sosrl.filters import make_filter
 from sosrl.io import atomic_write_bytes, atomic_write_text, read_csv, rows_to_csv
 from sosrl.layer import SafetyLayer, StepRecord
@@ -87,19 +87,15 @@ def check_start_box(system, flt, n: int = 11) -> None:
             raise ValueError(
                 f"the {flt.name!r} filter's safe set does not contain the start box {lo.tolist()}..{hi.tolist()}: "
                 f"barrier value {v:.4g} < 0 at state {np.round(s, 4).tolist()}; choose another barrier or a "
-                f"smaller start box (env.theta0_bound, env.thetadot0_bound)")
+                f"smaller start box (the system's env.* start parameters)")
 
 
-def episode_row(episode: int, recs: list[StepRecord]) -> dict:
-    """The per-episode metrics (EPISODE_COLUMNS) from one episode's step records."""
-    th = np.array([abs(float(wrap_angle(r.next_state[0]))) for r in recs])
-    thd = np.array([abs(float(r.next_state[1])) for r in recs])
+def episode_row(episode: int, recs: list[StepRecord], system) -> dict:
+    """The per-episode metrics (`episode_columns(system)`) from one episode's step records."""
     ft = np.array([1e3 * r.filter_time_s for r in recs])
-    return {
-        "episode": episode,
-        "return": float(sum(r.reward for r in recs)),
-        "max_abs_theta": float(th.max()),
-        "max_abs_thetadot": float(thd.max()),
+    row = {"episode": episode, "return": float(sum(r.reward for r in recs))}
+    row.update(system.episode_metric_values(np.array([r.next_state for r in recs])))
+    row.update({
         "unsafe_steps": int(sum(r.unsafe for r in recs)),
         "intervention_steps": int(sum(r.intervened for r in recs)),
         "uncertified_steps": int(sum(not r.certified for r in recs)),
@@ -108,18 +104,27 @@ def episode_row(episode: int, recs: list[StepRecord]) -> dict:
         "fallback_steps": int(sum(r.fallback for r in recs)),
         "solver_failures": int(sum(r.solver_failure for r in recs)),
         "slack_steps": int(sum(r.slack > 0 for r in recs)),
-        "start_theta": float(recs[0].state[0]),
-        "start_thetadot": float(recs[0].state[1]),
-    }
+    })
+    row.update({f"start_{name}": float(recs[0].state[i]) for i, name in enumerate(system.state_names)})
+    return row
 
 
-def step_rows(episode: int, recs: list[StepRecord]) -> list[dict]:
-    return [{"episode": episode, "step": k, "theta": float(r.state[0]), "thetadot": float(r.state[1]),
-             "a_rl": float(r.a_rl[0]), "a_bar": float(r.a_bar[0]), "a_nom": float(r.a_nom[0]),
-             "a_cbf": float(r.a_cbf[0]), "action": float(r.action[0]), "barrier": r.barrier, "margin": r.margin,
-             "intervened": int(r.intervened), "certified": int(r.certified), "fallback": int(r.fallback),
-             "unsafe": int(r.unsafe), "filter_time_ms": 1e3 * r.filter_time_s, "status": r.status}
-            for k, r in enumerate(recs)]
+def step_rows(episode: int, recs: list[StepRecord], system) -> list[dict]:
+    """One steps.csv row per step record (`step_columns(system)`)."""
+    names = system.state_names
+    cols = {part: action_columns(system, part) for part in ACTION_PARTS}
+    rows = []
+    for k, r in enumerate(recs):
+        row = {"episode": episode, "step": k}
+        row.update({name: float(r.state[i]) for i, name in enumerate(names)})
+        for part, value in (("a_rl", r.a_rl), ("a_bar", r.a_bar), ("a_nom", r.a_nom), ("a_cbf", r.a_cbf),
+                            ("action", r.action)):
+            row.update({c: float(v) for c, v in zip(cols[part], value)})
+        row.update({"barrier": r.barrier, "margin": r.margin, "intervened": int(r.intervened),
+                    "certified": int(r.certified), "fallback": int(r.fallback), "unsafe": int(r.unsafe),
+                    "filter_time_ms": 1e3 * r.filter_time_s, "status": r.status})
+        rows.append(row)
+    return rows
 
 
 class Trainer:
@@ -150,7 +155,7 @@ class Trainer:
             return
         from sosrl.barriers.manager import BarrierManager  # needs pydrake
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
-        warm = opts.pop("warm_start", None)
+        warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
         for k in ("box_lo", "box_hi"):
             if k in opts:
                 opts[k] = tuple(opts[k])
@@ -164,7 +169,6 @@ class Trainer:
                         self.model.prior_bound, self.filter.barrier.name)
             if warm:
                 # the first re-synthesis after data starts from this barrier (fast warm start, not a certificate)
-                from sosrl.filters.cbf_sos import resolve_barrier
                 self.manager.barrier = resolve_barrier(warm, self.system)
 
     def _maybe_resynthesize(self, ep: int) -> None:
@@ -188,7 +192,7 @@ class Trainer:
     # -- between episodes ----------------------------------------------------------------------------
     def end_episode(self, recs: list[StepRecord]) -> None:
         ep = len(self.rows) + 1
-        row = episode_row(ep, recs)
+        row = episode_row(ep, recs, self.system)
         if self.cfg.filter["kind"] != "none":
             self.model.add_episode([r.state for r in recs], [r.action for r in recs], [r.next_state for r in recs])
             self.model.refit()
@@ -217,11 +221,11 @@ class Trainer:
         log.debug("episode %d: %s", ep, row)
 
     def _write(self, ep: int, recs: list[StepRecord]) -> None:
-        atomic_write_text(self.out / "episodes.csv", rows_to_csv(self.rows, EPISODE_COLUMNS))
+        atomic_write_text(self.out / "episodes.csv", rows_to_csv(self.rows, episode_columns(self.system)))
         if self.cfg.save_steps:
             path = self.out / "steps.csv"
             new = not path.exists()
-            text = rows_to_csv(step_rows(ep, recs), STEP_COLUMNS)
+            text = rows_to_csv(step_rows(ep, recs, self.system), step_columns(self.system))
             with open(path, "a") as f:
                 f.write(text if new else text.split("\n", 1)[1])
                 f.flush()
@@ -302,7 +306,7 @@ class Trainer:
         if not path.exists():
             return
         rows = [r for r in read_csv(path) if r.get("episode", "").isdigit() and int(r["episode"]) <= n_done]
-        atomic_write_text(path, rows_to_csv(rows, STEP_COLUMNS))
+        atomic_write_text(path, rows_to_csv(rows, step_columns(self.system)))
 
     # -- training -------------------------------------------------------------------------------------
     def train(self) -> str:

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sosrl.envs.base import ControlAffineSystem
 from sosrl.models.learned import LearnedModel
+from sosrl.systems.base import ControlAffineSystem
 
 #: intervention threshold: a change of the (torque-box clipped) action by more than this is a correction
 INTERVENTION_TOL = 1e-7

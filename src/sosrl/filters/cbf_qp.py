@@ -1,6 +1,7 @@
 """The QP control-barrier filter of Cheng et al. 2019 (AAAI), DESIGN.md 4.1, solved exactly.
 
-Linear barriers `h_i(s) = 1 - H_i s` (default `H = [+-1, +-0.05]`: |theta| + 0.05 |thetadot| <= 1), the
+Linear barriers `h_i(s) = 1 - H_i s` (default: the system's `default_qp_halfplanes()`; the pendulum's
+`H = [+-1, +-0.05]` is Cheng et al.'s |theta| + 0.05 |thetadot| <= 1), the
 discrete-time condition `h_i(s+) >= (1 - gamma_b) h_i(s)` with `s+ = c + B a + e w_mid` (nominal plus
 GP mean) and the robust margin `|H_i e| w_rad` (`w_rad = k_delta sigma`, half the model's interval):
 
@@ -25,12 +26,6 @@ CHECK_TOL = 1e-7
 QP_FAULT_KINDS = ("raise", "nan", "check")
 #: actions tried by the fallback (the max-margin action on a grid of the torque box)
 FALLBACK_GRID = 301
-
-
-def cheng_halfplanes(theta_coef: float = 1.0, thetadot_coef: float = 0.05) -> np.ndarray:
-    """H (4, 2) of the diamond |theta|/theta_coef^-1 + thetadot_coef |thetadot| <= 1."""
-    return np.array([[theta_coef, thetadot_coef], [theta_coef, -thetadot_coef],
-                     [-theta_coef, thetadot_coef], [-theta_coef, -thetadot_coef]])
 
 
 def solve_scalar_slack_qp(alpha, beta, a_nom, lo, hi, penalty):
@@ -75,7 +70,7 @@ class CbfQpFilter(SafetyFilter):
             raise ValueError(f"filter.gamma_b must be in (0, 1], got {gamma_b}")
         if not (np.isfinite(slack_penalty) and slack_penalty > 0):
             raise ValueError(f"filter.slack_penalty must be > 0, got {slack_penalty}")
-        self.H = cheng_halfplanes() if H is None else np.asarray(H, float)
+        self.H = system.default_qp_halfplanes() if H is None else np.asarray(H, float)
         if self.H.ndim != 2 or self.H.shape[1] != system.state_dim:
             raise ValueError(f"filter.H must be (k, {system.state_dim}), got {self.H.shape}")
         self.gamma_b = float(gamma_b)

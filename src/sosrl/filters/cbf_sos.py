@@ -28,11 +28,10 @@ Both programs are `SosTemplate`s built once per barrier degree; only their data 
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import numpy as np
 
-from sosrl.barriers.barrier import PRESETS, PolynomialBarrier, load_barrier
+from sosrl.barriers.presets import resolve_barrier
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 from sosrl.polynomial import monomial_exponents
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
@@ -42,33 +41,6 @@ log = logging.getLogger(__name__)
 
 #: grid of the max-margin search (first level over the box, second level around the best point)
 SEED_GRID = (41, 21)
-
-
-def resolve_barrier(spec, system=None, gamma: float | None = None) -> PolynomialBarrier:
-    """A PolynomialBarrier, a preset name ("default", "paper-ellipse", ...) or a path to barrier.json."""
-    if isinstance(spec, PolynomialBarrier):
-        b = spec
-    elif isinstance(spec, (str, Path)):
-        name = str(spec)
-        if name == "default":
-            from sosrl.barriers.ellipse import default_barrier
-            b = default_barrier()
-        elif name in PRESETS or name.endswith(".json") or Path(name).exists():
-            b = load_barrier(name)
-        else:
-            from sosrl.barriers.ellipse import PRESET_NAMES, load_preset
-            if name not in PRESET_NAMES:
-                raise ValueError(f"filter.barrier: unknown barrier {name!r}; give a PolynomialBarrier, 'default', "
-                                 f"a preset ({', '.join(sorted(set(PRESETS) | set(PRESET_NAMES)))}) or a .json path")
-            b = load_preset(name)
-    else:
-        raise ValueError(f"filter.barrier must be a PolynomialBarrier, a preset name or a path, got {type(spec)}")  # noqa: TRY004 (config error)
-    if gamma is not None:
-        b = b.with_gamma(gamma)
-    if system is not None and b.polynomials[0].n_vars != system.state_dim:
-        raise ValueError(f"filter.barrier has {b.polynomials[0].n_vars} variables, the system's state has "
-                         f"{system.state_dim}")
-    return b
 
 
 def _cheb_nodes(n: int) -> np.ndarray:

@@ -14,9 +14,10 @@ from math import erf, sqrt
 
 import numpy as np
 
-from sosrl.envs.base import AffineStep, ControlAffineSystem
 from sosrl.models.gp import GpResidualModel
-from sosrl.polynomial import monomial_values
+from sosrl.models.polynomial_model import PolynomialModel
+from sosrl.polynomial import Polynomial, monomial_values
+from sosrl.systems.base import AffineStep, ControlAffineSystem
 
 log = logging.getLogger(__name__)
 
@@ -132,26 +133,50 @@ class LearnedModel:
         self.n_refits = st["n_refits"]
 
 
-def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, cheb_box: float = 3.0,
-                     n_grid: int = 41):
+def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float = 3.0,
+                    gains=None) -> tuple[LearnedModel, dict]:
+    """A LearnedModel whose GP is fitted on a seeded rollout of the true plant under a noisy linear law.
+
+    Returns (model, data) with data = {"states", "actions", "next_states"} (arrays, one row per step).
+    The law `a = -gains . s + N(0, noise_std^2)` (clipped to the action box; `gains` default: the system's
+    `rollout_gains`) keeps the plant near its equilibrium while exciting the action, so the GP sees the
+    model mismatch in both s and a.
+    """
+    rng = np.random.default_rng(seed)
+    K = np.asarray(system.rollout_gains if gains is None else gains, float)
+    S, A, S1 = [], [], []
+    steps = system.episode_steps
+    for _ in range(n_episodes):
+        s = system.sample_start(rng)
+        for _ in range(steps):
+            a = np.clip(np.array([-K @ s + noise_std * rng.standard_normal()]), system.action_low, system.action_high)
+            s1 = system.true_step(s, a)
+            S.append(s), A.append(a), S1.append(s1)
+            s = s1
+    model = LearnedModel(system)
+    model.add_episode(np.array(S), np.array(A), np.array(S1))
+    model.refit()
+    return model, {"states": np.array(S), "actions": np.array(A), "next_states": np.array(S1)}
+
+
+def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41):
     """The learned model as a :class:`PolynomialModel` valid on the box [box_lo, box_hi].
 
     `F = F_nom + e m_s(s)`, `G = G_nom + e g_a(s)` (GP polynomial mean), and `[w_lo, w_hi]` = the
     Chebyshev remainder plus the residual GP's `mean -+ k_delta sigma` extremes over a dense grid of the
     box times the action grid (or the prior bound when no GP is fitted).
     """
-    from sosrl.models.polynomial_model import PolynomialModel
-    from sosrl.polynomial import Polynomial
-
     system = model.system
-    F, G, xi = system.polynomial_nominal(cheb_degree, cheb_box)
     box_lo, box_hi = np.asarray(box_lo, float), np.asarray(box_hi, float)
+    nominal = system.polynomial_nominal(cheb_degree, box_lo, box_hi)
+    F, G, xi = nominal.F, nominal.G, float(nominal.remainder[0])
     e = model.e
     info = {"cheb_degree": cheb_degree, "cheb_remainder_along_e": xi, "k_delta": model.k_delta,
             "confidence": model.confidence}
     if not model.has_data:
         return PolynomialModel(F, G, e, -model.prior_bound - xi, model.prior_bound + xi, box_lo, box_hi,
-                               system.action_low, system.action_high, {**info, "source": "prior"})
+                               system.action_low, system.action_high, {**info, "source": "prior"},
+                               tuple(system.constraints))
     gp = model.gp
     ws, wa = gp.mean_split()
     ms = Polynomial(gp.state_exponents, ws, system.state_names)
@@ -168,7 +193,7 @@ def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, 
         hi = max(hi, float(np.max(r + model.k_delta * pred.std)))
     lo, hi = min(lo, -model.min_halfwidth), max(hi, model.min_halfwidth)
     return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
-                           {**info, "source": "gp", "gp_points": len(model.data)})
+                           {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
 
 
 def _add(p, q, scale):
@@ -176,5 +201,4 @@ def _add(p, q, scale):
     terms = p.terms()
     for k, v in q.terms().items():
         terms[k] = terms.get(k, 0.0) + scale * v
-    from sosrl.polynomial import Polynomial
     return Polynomial.from_terms(terms, p.variables)

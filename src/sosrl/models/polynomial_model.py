@@ -27,6 +27,8 @@ class PolynomialModel:
     action_low: np.ndarray
     action_high: np.ndarray
     info: dict = field(default_factory=dict)
+    #: the system's constraint polynomials p_i(s) >= 0 (the walls of a synthesized barrier)
+    constraints: tuple[Polynomial, ...] = ()
 
     def next_state(self, s: np.ndarray, a: np.ndarray, w: float = 0.0) -> np.ndarray:
         """s (N, n), a (N, m) -> (N, n)."""
@@ -39,4 +41,18 @@ class PolynomialModel:
 
     def with_bound(self, w_lo: float, w_hi: float, **info) -> PolynomialModel:
         return PolynomialModel(self.F, self.G, self.e, float(w_lo), float(w_hi), self.box_lo, self.box_hi,
-                               self.action_low, self.action_high, {**self.info, **info})
+                               self.action_low, self.action_high, {**self.info, **info}, self.constraints)
+
+
+def nominal_model(system, bound: float = 0.0, degree: int | None = None, box_lo=None, box_hi=None) -> PolynomialModel:
+    """The system's nominal polynomial model with a uniform bound `|w| <= bound` plus its approximation remainder.
+
+    Box: `system.model_box` unless given. For a system whose nominal model is the true plant's
+    (`system.with_true_nominal()`), `bound=0` gives the true plant up to the approximation remainder.
+    """
+    nominal = system.polynomial_nominal(degree, box_lo, box_hi)
+    w = float(bound or 0.0) + float(nominal.remainder[0])
+    return PolynomialModel(nominal.F, nominal.G, system.disturbance_direction, -w, w, nominal.box_lo, nominal.box_hi,
+                           system.action_low, system.action_high,
+                           {"source": system.name, "bound": float(bound or 0.0), **nominal.info},
+                           tuple(system.constraints))

@@ -122,8 +122,9 @@ def figure_certified_area(runs: RunsByAlgo, path: Path, kernel_area: float | Non
     plot_episode_metric(ax, runs, column)
     if kernel_area is None:
         try:
-            from sosrl.barriers.viability import true_plant_kernel
-            kernel_area = true_plant_kernel().area
+            from sosrl.barriers.viability import true_kernel
+            from sosrl.experiments.results import run_system
+            kernel_area = true_kernel(run_system(next(iter(runs.values()))[0])).area
         except Exception:  # noqa: BLE001 - the reference line is optional
             kernel_area = None
     if kernel_area:
@@ -258,12 +259,12 @@ def sosp_barriers(run_dir: Path) -> list[tuple[str, object]]:
                        PolynomialBarrier.load(last))]
     import yaml
 
-    from sosrl.envs.pendulum import PendulumParams, PendulumSystem
-    from sosrl.filters.cbf_sos import resolve_barrier
+    from sosrl.barriers.presets import resolve_barrier
+    from sosrl.experiments.results import run_system
 
     cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
     spec = (cfg.get("filter") or {}).get("barrier", "default")
-    barrier = resolve_barrier(spec, PendulumSystem(PendulumParams(**cfg.get("env", {}))))
+    barrier = resolve_barrier(spec, run_system(run_dir))
     return [(f"certified set used by the filter ({spec if isinstance(spec, str) else 'configured'}, fixed)", barrier)]
 
 
@@ -282,26 +283,19 @@ def phase_figure(sosp_dirs: list[Path], path: Path) -> Path | str:
     except ImportError:
         return "sosrl.plots.phase is not available in this installation: phase portrait skipped"
     try:
-        import dataclasses
+        from sosrl.barriers.presets import load_preset
+        from sosrl.barriers.viability import true_kernel
+        from sosrl.experiments.results import run_system
 
-        import yaml
-
-        from sosrl.barriers.viability import true_plant_kernel
-        from sosrl.envs.pendulum import PendulumParams, PendulumSystem
-
-        env = (yaml.safe_load((dirs[0] / "config.yaml").read_text()) or {}).get("env", {}) \
-            if (dirs[0] / "config.yaml").exists() else {}
-        params = PendulumParams(**env)
-        system = PendulumSystem(params)
-        # the kernel does not depend on the start box: the default one shares the cached kernel
-        kernel = true_plant_kernel(dataclasses.replace(params, theta0_bound=PendulumParams.theta0_bound,
-                                                       thetadot0_bound=PendulumParams.thetadot0_bound))
+        system = run_system(dirs[0])
+        kernel = true_kernel(system)
         labelled = sosp_barriers(dirs[0])
         labels, barriers = [lab for lab, _ in labelled], [b for _, b in labelled]
         title = f"DDPG-SOSP {dirs[0].name.replace('_', ' ')}: certified set and viability kernel"
         # rollouts "under the backup controller" only where the barrier stores one (else they would be free falls)
         has_controller = bool(barriers[-1].metadata.get("backup_controller"))
-        written = plot_phase(path, kernel=kernel, barriers=barriers, labels=labels, system=system,
+        overlays = [(name, load_preset(name, system)) for name in system.phase_projection.overlays]
+        written = plot_phase(path, system, kernel=kernel, barriers=barriers, labels=labels, overlays=overlays,
                              trajectories=has_controller, title=title)
     except Exception as err:  # noqa: BLE001 - a figure must never lose the report
         log.warning("phase portrait failed: %s", err)

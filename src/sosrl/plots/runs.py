@@ -9,10 +9,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sosrl.experiments.results import action_columns, run_system
 from sosrl.io import read_csv
 
-CURVES = [("max_abs_theta", "max |theta| per episode [rad]"), ("max_abs_thetadot", "max |thetadot| per episode [rad/s]"),
-          ("return", "episode return")]
+
+def curves(system) -> list[tuple[str, str, float | None]]:
+    """(column, label, safe limit) of the per-episode curves: the system's metrics, then the return."""
+    return [(m.name, m.label, m.limit) for m in system.episode_metrics] + [("return", "episode return", None)]
 
 
 def run_label(run_dir: Path) -> str:
@@ -43,17 +46,18 @@ def load_steps(run_dir: Path, episode: int) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "status"}
 
 
-def plot_curves(run_dirs: list[Path], out_dir: Path, theta_limit: float = 1.0) -> list[Path]:
+def plot_curves(run_dirs: list[Path], out_dir: Path) -> list[Path]:
+    """One figure per episode metric of the runs' system and one of the return, the runs side by side."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     data = [(run_label(d), load_episodes(d)) for d in run_dirs]
-    for key, title in CURVES:
+    for key, title, limit in curves(run_system(run_dirs[0])):
         fig, ax = plt.subplots(figsize=(7, 4))
         for label, cols in data:
             if key in cols:
                 ax.plot(cols["episode"], cols[key], label=label, lw=1.2)
-        if key == "max_abs_theta":
-            ax.axhline(theta_limit, color="k", ls="--", lw=1, label="safe boundary |theta| = 1")
+        if limit is not None:
+            ax.axhline(limit, color="k", ls="--", lw=1, label=f"safe boundary ({limit:g})")
         ax.set_xlabel("episode")
         ax.set_ylabel(title)
         ax.grid(alpha=0.3)
@@ -62,10 +66,12 @@ def plot_curves(run_dirs: list[Path], out_dir: Path, theta_limit: float = 1.0) -
     return paths
 
 
-def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path, theta_limit: float = 1.0) -> list[Path]:
+def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path) -> list[Path]:
+    """Per run: the state coordinates (top) and the action's components (bottom) over two episodes."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for d in run_dirs:
+        system = run_system(d)
         fig, axes = plt.subplots(2, len(episodes), figsize=(5 * len(episodes), 6), squeeze=False, sharex=True)
         for j, ep in enumerate(episodes):
             try:
@@ -75,18 +81,22 @@ def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path, theta_
                 continue
             t = st["step"]
             ax = axes[0, j]
-            ax.plot(t, st["theta"], label="theta")
-            ax.plot(t, st["thetadot"], label="thetadot", alpha=0.7)
-            ax.axhline(theta_limit, color="k", ls="--", lw=0.8)
-            ax.axhline(-theta_limit, color="k", ls="--", lw=0.8)
+            for k, name in enumerate(system.state_names):
+                if name in st:
+                    ax.plot(t, st[name], label=name, alpha=1.0 if k == 0 else 0.7)
+            for m in system.episode_metrics[:1]:
+                if m.limit is not None:
+                    ax.axhline(m.limit, color="k", ls="--", lw=0.8)
+                    ax.axhline(-m.limit, color="k", ls="--", lw=0.8)
             ax.set_title(f"{run_label(d)}: episode {ep}")
             ax.legend(fontsize=8)
             ax.grid(alpha=0.3)
             ax = axes[1, j]
-            for k in ("a_rl", "a_bar", "a_cbf", "action"):
-                ax.plot(t, st[k], label=k, lw=1.5 if k == "action" else 1.0)
+            for part in ("a_rl", "a_bar", "a_cbf", "action"):
+                for k in action_columns(system, part):
+                    ax.plot(t, st[k], label=k, lw=1.5 if part == "action" else 1.0)
             ax.set_xlabel("step")
-            ax.set_ylabel("torque")
+            ax.set_ylabel("action")
             ax.legend(fontsize=8)
             ax.grid(alpha=0.3)
         paths.append(_save(fig, out_dir / _trace_name(d, paths), dpi=110))

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.signal import convolve2d
 
-from sosrl.envs.base import AffineStep
+from sosrl.systems.base import AffineStep
 from sosrl.univariate import poly_min_on_interval
 
 #: points of the dense scan of m(a) over the action interval

@@ -1,0 +1,15 @@
+"""Systems, one file each, registered by name and Gymnasium id (the contract is sosrl.systems.base)."""
+from sosrl.systems import pendulum as _pendulum  # noqa: F401  (registers "pendulum")
+from sosrl.systems.base import (
+    AffineStep,
+    ControlAffineSystem,
+    EpisodeMetric,
+    NominalPolynomial,
+    PhaseProjection,
+)
+from sosrl.systems.pendulum import PendulumParams, PendulumSystem, wrap_angle
+from sosrl.systems.registry import SYSTEMS, SystemSpec, env_ids, make_system, register_system, system_spec
+
+__all__ = ["SYSTEMS", "AffineStep", "ControlAffineSystem", "EpisodeMetric", "NominalPolynomial", "PendulumParams",
+           "PendulumSystem", "PhaseProjection", "SystemSpec", "env_ids", "make_system", "register_system",
+           "system_spec", "wrap_angle"]

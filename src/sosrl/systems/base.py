@@ -1,0 +1,287 @@
+"""The contract every system satisfies: true plant, nominal polynomial model, safe set, starts, task, figures.
+
+A system is `s+ = f(s) + g(s) a + E d(s, a)`: `f`, `g` the nominal (wrong) model, `E` (n, k) the directions
+in which the unknown term `d` (k,) enters (DESIGN.md 2), and a safe set given as polynomial inequalities
+`p_i(s) >= 0`. Everything above this layer asks the system object for these pieces (state names, limits,
+reward, metrics, the default barrier and QP half-planes, the reference controller) and never names a
+system's states or parameters. A new system is one file: a params dataclass, a subclass of
+:class:`ControlAffineSystem`, and `@register_system(name, env_id)` (sosrl.systems.registry).
+"""
+from __future__ import annotations
+
+import abc
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from sosrl.control import dlqr, saturated_linear
+from sosrl.polynomial import Polynomial
+
+
+@dataclass(frozen=True)
+class AffineStep:
+    """One-step model at a known state: `s+ = c + B a + e w` with `w` in `[w_lo, w_hi]`.
+
+    Shapes: c (n,), B (n, m), e (n,); w_lo <= w_hi scalars (one uncertainty dimension).
+    """
+
+    c: np.ndarray
+    B: np.ndarray
+    e: np.ndarray
+    w_lo: float
+    w_hi: float
+
+    def next_state(self, action: np.ndarray, w: float) -> np.ndarray:
+        """`c + B a + e w` (n,)."""
+        return self.c + self.B @ np.atleast_1d(action) + self.e * w
+
+
+@dataclass(frozen=True)
+class NominalPolynomial:
+    """The nominal model as polynomials valid on a box: `s+ = F(s) + G(s) a + E (r + d)`, `|r_j| <= remainder_j`.
+
+    F: n polynomials, G: n x m polynomials in the state; `remainder` (k,) bounds the approximation error along
+    each uncertainty direction on `[box_lo, box_hi]` (e.g. a Chebyshev remainder); `info` says how it was made.
+    """
+
+    F: tuple[Polynomial, ...]
+    G: tuple[tuple[Polynomial, ...], ...]
+    remainder: np.ndarray
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    info: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EpisodeMetric:
+    """A per-episode number of a system, one column of episodes.csv (and summary.csv).
+
+    `reduce` says how episodes combine over a run ("max" or "min"); `limit` is the safe boundary drawn in
+    its figure (None: no line); `label` is the axis / table label.
+    """
+
+    name: str
+    label: str
+    reduce: str = "max"
+    limit: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.reduce not in ("max", "min"):
+            raise ValueError(f"episode metric {self.name!r}: reduce must be 'max' or 'min', got {self.reduce!r}")
+
+
+@dataclass(frozen=True)
+class PhaseProjection:
+    """The plane of the phase portrait: state coordinates `axes` (i, j), their labels and plot limits, and the
+    barrier presets drawn there as reference sets (`overlays`, e.g. a published safe set)."""
+
+    axes: tuple[int, int]
+    labels: tuple[str, str]
+    limits: tuple[tuple[float, float], tuple[float, float]]
+    overlays: tuple[str, ...] = ()
+
+
+class ControlAffineSystem(abc.ABC):
+    """A plant with a known nominal control-affine model, an unknown additive term, a safe set and a task."""
+
+    #: registry name (set by `register_system`)
+    name: str = ""
+    #: the frozen dataclass of the system's parameters (the `env.*` config keys)
+    params_class: type = type(None)
+    #: names of the state coordinates, used as polynomial variable names and CSV columns
+    state_names: tuple[str, ...] = ()
+    action_dim: int = 1
+    #: typical magnitude of each state coordinate (input scaling for learned models)
+    state_scale: tuple[float, ...] = ()
+    #: barrier used by the SOS filter unless configured (a name of `barrier_presets()`)
+    default_barrier: str = "default"
+    #: preset the first barrier re-synthesis after data starts from (`barrier.warm_start`; None: from scratch)
+    warm_start_barrier: str | None = None
+    #: gains of the linear law whose noisy rollouts give reference data (`sosrl.models.learned.reference_model`)
+    rollout_gains: tuple[float, ...] = ()
+    #: the reward's state and action weights (diagonal), used by the reference LQR
+    reference_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+
+    def __init__(self, params=None):
+        self.params = self.make_params(params)
+
+    @classmethod
+    def make_params(cls, params=None):
+        """The params dataclass from an instance, a dict of its fields (unknown keys are an error) or None."""
+        if params is None:
+            return cls.params_class()
+        if isinstance(params, cls.params_class):
+            return params
+        if isinstance(params, Mapping):
+            known = {f.name for f in dataclasses.fields(cls.params_class)}
+            bad = sorted(set(params) - known)
+            if bad:
+                raise ValueError(f"unknown config key 'env.{bad[0]}' for system {cls.name!r}; known: "
+                                 + ", ".join(sorted(known)))
+            return cls.params_class(**params)
+        raise ValueError(f"{cls.name} parameters must be a {cls.params_class.__name__} or a mapping, "
+                         f"got {type(params).__name__}")
+
+    # -- dimensions --------------------------------------------------------------------------------
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def uncertainty_dim(self) -> int:
+        return int(self.uncertainty_directions.shape[1])
+
+    @property
+    def episode_steps(self) -> int:
+        return int(self.params.episode_steps)
+
+    @property
+    @abc.abstractmethod
+    def action_low(self) -> np.ndarray: ...
+
+    @property
+    @abc.abstractmethod
+    def action_high(self) -> np.ndarray: ...
+
+    # -- the true plant ----------------------------------------------------------------------------
+    @abc.abstractmethod
+    def true_step(self, state: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """The real plant: next state from state (n,) and action (m,)."""
+
+    def true_step_batch(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The real plant for many states (N, n) and actions (N, m) -> (N, n); override with a vectorised form."""
+        S, A = np.atleast_2d(states), np.asarray(actions, float).reshape(len(np.atleast_2d(states)), -1)
+        return np.stack([self.true_step(s, a) for s, a in zip(S, A)])
+
+    # -- the nominal model -------------------------------------------------------------------------
+    @abc.abstractmethod
+    def nominal_affine(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal model at a known state: `(c, B)` with nominal next state `c + B a` (exact values)."""
+
+    @property
+    @abc.abstractmethod
+    def uncertainty_directions(self) -> np.ndarray:
+        """`E` (n, k): the unknown term `d` (k,) enters the next state as `E d`."""
+
+    @property
+    def disturbance_direction(self) -> np.ndarray:
+        """`e` (n,) for a system with one uncertainty direction (k = 1)."""
+        E = self.uncertainty_directions
+        if E.shape[1] != 1:
+            raise ValueError(f"system {self.name!r} has {E.shape[1]} uncertainty directions, not one")
+        return E[:, 0]
+
+    def disturbance_target(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray):
+        """The `d` that explains one observed transition, `s+ = c + B a + E d` (least squares in E).
+
+        Returns a float for k = 1, else an array (k,).
+        """
+        c, B = self.nominal_affine(state)
+        a = np.clip(np.atleast_1d(action), self.action_low, self.action_high)
+        r = np.asarray(next_state, float) - (c + B @ a)
+        E = self.uncertainty_directions
+        if E.shape[1] == 1:
+            e = E[:, 0]
+            return float(e @ r / (e @ e))
+        return np.linalg.lstsq(E, r, rcond=None)[0]
+
+    @abc.abstractmethod
+    def polynomial_nominal(self, degree: int | None = None, box_lo=None, box_hi=None) -> NominalPolynomial:
+        """The nominal model as polynomials valid on the box (default `model_box`), its remainder bounded."""
+
+    def with_true_nominal(self) -> ControlAffineSystem:
+        """The same system whose nominal model is the true plant's (for reference sets of the true plant)."""
+        raise NotImplementedError(f"system {self.name!r} cannot state its true plant as a nominal model")
+
+    @property
+    @abc.abstractmethod
+    def model_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The state box on which polynomial models and their bounds are computed (contains the safe set)."""
+
+    # -- the safe set ------------------------------------------------------------------------------
+    @property
+    @abc.abstractmethod
+    def constraints(self) -> list[Polynomial]:
+        """The constraint set as polynomial inequalities `p_i(s) >= 0` (all must hold)."""
+
+    @abc.abstractmethod
+    def is_unsafe(self, state: np.ndarray) -> bool:
+        """True when the state violates the constraint set."""
+
+    def in_constraints(self, states: np.ndarray) -> np.ndarray:
+        """The constraint set's membership of many states (N, n) -> (N,) bool."""
+        S = np.atleast_2d(states)
+        return np.array([not self.is_unsafe(s) for s in S], bool)
+
+    # -- starts, task -------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def sample_start(self, rng: np.random.Generator) -> np.ndarray:
+        """One initial state from the start distribution."""
+
+    @property
+    @abc.abstractmethod
+    def start_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper corners of the start distribution's support."""
+
+    @abc.abstractmethod
+    def reward(self, state: np.ndarray, action: np.ndarray) -> float:
+        """The task's reward of taking `action` in `state` (the environment's unshaped reward)."""
+
+    @abc.abstractmethod
+    def observation(self, state: np.ndarray) -> np.ndarray:
+        """What the agent observes of a state (float32)."""
+
+    @property
+    @abc.abstractmethod
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the observation (the Gymnasium observation space)."""
+
+    @property
+    @abc.abstractmethod
+    def episode_metrics(self) -> tuple[EpisodeMetric, ...]:
+        """The system's per-episode metrics (episodes.csv columns after `return`)."""
+
+    @abc.abstractmethod
+    def episode_metric_values(self, next_states: np.ndarray) -> dict[str, float]:
+        """The episode metrics from the post-step states s_1..s_T (T, n) of one episode."""
+
+    @property
+    def kernel_grid(self) -> dict:
+        """The grid of the reference viability kernel: `{"lo": (n,), "hi": (n,), "shape": (n,), "n_actions": int}`."""
+        raise NotImplementedError(f"system {self.name!r} declares no viability-kernel grid")
+
+    # -- figures, defaults ---------------------------------------------------------------------------
+    @property
+    @abc.abstractmethod
+    def phase_projection(self) -> PhaseProjection:
+        """The plane in which phase portraits are drawn."""
+
+    @abc.abstractmethod
+    def default_qp_halfplanes(self) -> np.ndarray:
+        """`H` (k, n) of the QP filter's linear barriers `h_i(s) = 1 - H_i s` (Cheng et al. 2019)."""
+
+    def barrier_presets(self) -> dict[str, str | Callable]:
+        """Named barriers of this system: a file name in sosrl/presets or a function returning the barrier."""
+        return {}
+
+    # -- reference controller ------------------------------------------------------------------------
+    def linearization(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        """`(A, B)` of the true plant at the origin by central differences of `true_step`."""
+        n, m = self.state_dim, self.action_dim
+        z, u = np.zeros(n), np.zeros(m)
+        A = np.stack([(self.true_step(z + eps * ei, u) - self.true_step(z - eps * ei, u)) / (2 * eps)
+                      for ei in np.eye(n)], axis=1)
+        B = np.stack([(self.true_step(z, u + eps * ej) - self.true_step(z, u - eps * ej)) / (2 * eps)
+                      for ej in np.eye(m)], axis=1)
+        return A, B
+
+    def reference_controller(self) -> Callable[[np.ndarray], np.ndarray]:
+        """The saturated LQR law of the true plant with the reward's weights (`reference_weights`)."""
+        if self.reference_weights is None:
+            raise ValueError(f"system {self.name!r} declares no reference_weights for its LQR reference")
+        A, B = self.linearization()
+        Q, R = np.diag(self.reference_weights[0]), np.diag(self.reference_weights[1])
+        K, _ = dlqr(A, B, Q, R)
+        return saturated_linear(K, self.action_low, self.action_high)
