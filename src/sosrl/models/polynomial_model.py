@@ -19,8 +19,8 @@ from sosrl.polynomial import Polynomial
 class PolynomialModel:
     F: tuple[Polynomial, ...]            # n polynomials in the state
     G: tuple[tuple[Polynomial, ...], ...]  # n x m polynomials in the state
-    e: np.ndarray                        # (n,) direction of the uncertainty
-    w_lo: float
+    e: np.ndarray                        # (n,) direction of the uncertainty, or (n, k) directions
+    w_lo: float                          # scalar, or (k,) for k directions
     w_hi: float
     box_lo: np.ndarray                   # (n,) where the bounds hold
     box_hi: np.ndarray

@@ -22,20 +22,41 @@ from sosrl.polynomial import Polynomial
 
 @dataclass(frozen=True)
 class AffineStep:
-    """One-step model at a known state: `s+ = c + B a + e w` with `w` in `[w_lo, w_hi]`.
+    """One-step model at a known state: `s+ = c + B a + E w` with `w` in the box `[w_lo, w_hi]`.
 
-    Shapes: c (n,), B (n, m), e (n,); w_lo <= w_hi scalars (one uncertainty dimension).
+    Shapes: c (n,), B (n, m). One uncertainty direction: e (n,), w_lo <= w_hi scalars. k directions:
+    e (n, k), w_lo, w_hi (k,). `E`, `lo`, `hi` give the (n, k) / (k,) form in either case.
     """
 
     c: np.ndarray
     B: np.ndarray
     e: np.ndarray
-    w_lo: float
-    w_hi: float
+    w_lo: float | np.ndarray
+    w_hi: float | np.ndarray
 
-    def next_state(self, action: np.ndarray, w: float) -> np.ndarray:
-        """`c + B a + e w` (n,)."""
-        return self.c + self.B @ np.atleast_1d(action) + self.e * w
+    @property
+    def E(self) -> np.ndarray:
+        """The uncertainty directions (n, k)."""
+        e = np.asarray(self.e, float)
+        return e[:, None] if e.ndim == 1 else e
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.atleast_1d(np.asarray(self.w_lo, float))
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.atleast_1d(np.asarray(self.w_hi, float))
+
+    @property
+    def k(self) -> int:
+        return int(self.E.shape[1])
+
+    def next_state(self, action: np.ndarray, w) -> np.ndarray:
+        """`c + B a + E w` (n,)."""
+        if np.asarray(self.e).ndim == 1:
+            return self.c + self.B @ np.atleast_1d(action) + self.e * w
+        return self.c + self.B @ np.atleast_1d(action) + self.E @ np.atleast_1d(w)
 
 
 @dataclass(frozen=True)
