@@ -1,20 +1,26 @@
-"""The QP control-barrier filter of Cheng et al. 2019 (AAAI), DESIGN.md 4.1, solved exactly.
+"""The QP control-barrier filter of Cheng et al. 2019 (AAAI), DESIGN.md 4.1.
 
-Linear barriers `h_i(s) = 1 - H_i s` (default: the system's `default_qp_halfplanes()`; the pendulum's
-`H = [+-1, +-0.05]` is Cheng et al.'s |theta| + 0.05 |thetadot| <= 1), the
-discrete-time condition `h_i(s+) >= (1 - gamma_b) h_i(s)` with `s+ = c + B a + e w_mid` (nominal plus
-GP mean) and the robust margin `|H_i e| w_rad` (`w_rad = k_delta sigma`, half the model's interval):
+Linear barriers `h_i(s) = b_i - H_i s` (default: the system's `default_qp_halfplanes()` and
+`default_qp_offsets()`, `b = 1` unless the system says otherwise; the pendulum's `H = [+-1, +-0.05]`,
+`b = 1` is Cheng et al.'s |theta| + 0.05 |thetadot| <= 1), the discrete-time condition
+`h_i(s+) >= (1 - gamma_b) h_i(s)` with `s+ = c + B a + E w_mid` (nominal plus GP mean) and the robust
+margin `sum_j |H_i E_j| w_rad_j` (`w_rad = k_delta sigma`, half the model's interval along direction j):
 
     min_a,t  ||a - a_nom||^2 + K t   s.t.  alpha_i a <= beta_i + t,  t >= 0,  a in [a_min, a_max]
 
-with `alpha_i = H_i B`, `beta_i = 1 - H_i(c + e w_mid) - |H_i e| w_rad - (1 - gamma_b) h_i(s)`. For a scalar
-action the objective is a convex piecewise quadratic in `a`; its minimiser is one of the stationary
-points of the pieces or the breakpoints, so the QP is solved exactly by evaluating those candidates.
-`t > 0` is reported as slack and the step is uncertified.
+with `alpha_i = H_i B`, `beta_i = b_i - H_i(c + E w_mid) - sum_j |H_i E_j| w_rad_j - (1 - gamma_b) h_i(s)`.
+For a scalar action the objective is a convex piecewise quadratic in `a`; its minimiser is one of the
+stationary points of the pieces or the breakpoints, so the QP is solved exactly by evaluating those
+candidates. For several actions it is a real QP, built once as a Drake `MathematicalProgram` (Clarabel)
+whose coefficients are updated per step; its constraints are tightened by `QP_TIGHTEN` in the solve so the
+interior-point solution meets the untightened ones, and the returned action is checked against them a
+posteriori. `t > 0` is reported as slack and the step is uncertified.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from pydrake.solvers import ClarabelSolver, CommonSolverOption, MathematicalProgram, SolverOptions
 
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 
@@ -24,8 +30,52 @@ SLACK_TOL = 1e-9
 CHECK_TOL = 1e-7
 #: the faults a closed-form solve can have: it raises, returns NaN, or fails the a-posteriori check
 QP_FAULT_KINDS = ("raise", "nan", "check")
-#: actions tried by the fallback (the max-margin action on a grid of the torque box)
+#: actions tried by the fallback (the max-margin action on a grid of the action box: about this many points)
 FALLBACK_GRID = 301
+#: several actions: the QP's constraints are tightened by this in the solve (interior-point feasibility)
+QP_TIGHTEN = 1e-8
+
+
+def box_grid(low, high, n_points: int = FALLBACK_GRID) -> np.ndarray:
+    """About n_points actions (N, m) on a tensor grid of the box [low, high] (m = 1: exactly n_points)."""
+    low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
+    m = len(low)
+    g = n_points if m == 1 else max(3, int(round(n_points ** (1.0 / m))))
+    axes = [np.linspace(lo, hi, g) for lo, hi in zip(low, high)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
+
+
+class SlackQp:
+    """`min ||a - a_nom||^2 + K t  s.t.  alpha a - t <= beta, t >= 0, low <= a <= high` for m actions, built once.
+
+    Drake `MathematicalProgram` solved with Clarabel; `solve` updates the cost's linear term and the
+    constraint matrix and bounds. Returns `(a, t, ok, status)`; a solver exception propagates to the caller.
+    """
+
+    def __init__(self, n_constraints: int, low, high, penalty: float):
+        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        m = len(self.low)
+        self.m, self.penalty = m, float(penalty)
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(m + 1, "a_t")
+        self._Q = np.diag(np.r_[np.full(m, 2.0), 0.0])
+        self._cost = prog.AddQuadraticCost(self._Q, np.r_[np.zeros(m), self.penalty], x, is_convex=True)
+        self._A = np.zeros((n_constraints, m + 1))
+        self._A[:, m] = -1.0
+        self._lin = prog.AddLinearConstraint(self._A, np.full(n_constraints, -np.inf), np.zeros(n_constraints), x)
+        prog.AddBoundingBoxConstraint(np.r_[self.low, 0.0], np.r_[self.high, np.inf], x)
+        self.prog, self.x = prog, x
+        self.solver = ClarabelSolver()
+        self.options = SolverOptions()
+        self.options.SetOption(CommonSolverOption.kMaxThreads, 1)
+
+    def solve(self, alpha: np.ndarray, beta: np.ndarray, a_nom: np.ndarray):
+        self._cost.evaluator().UpdateCoefficients(self._Q, np.r_[-2.0 * a_nom, self.penalty])
+        self._A[:, :self.m] = alpha
+        self._lin.evaluator().UpdateCoefficients(self._A, np.full(len(beta), -np.inf), beta - QP_TIGHTEN)
+        res = self.solver.Solve(self.prog, None, self.options)
+        x = np.asarray(res.GetSolution(self.x), float)
+        return x[:self.m], float(x[self.m]), bool(res.is_success()), res.get_solution_result().name
 
 
 def solve_scalar_slack_qp(alpha, beta, a_nom, lo, hi, penalty):
@@ -52,10 +102,19 @@ def solve_scalar_slack_qp(alpha, beta, a_nom, lo, hi, penalty):
 
 @register_filter("qp")
 class CbfQpFilter(SafetyFilter):
-    """Cheng et al.'s robust QP CBF filter for one action dimension."""
+    """Cheng et al.'s robust QP CBF filter (module docstring for the math).
+
+    Constructor arguments are the `filter.*` config keys:
+      gamma_b: decay rate of the discrete-time condition
+      H: the half-planes (k, n) of `h_i(s) = b_i - H_i s` (None: the system's `default_qp_halfplanes()`)
+      offsets: `b` (k,) (None: the system's `default_qp_offsets()` when H is None, else ones)
+      slack_penalty: K, the weight of the one slack
+      fault_rate, fault_kinds, fault_seed: seeded fault injection into every solve (tests)
+    """
 
     def __init__(self, system, model, gamma_b: float = 0.5, H=None, slack_penalty: float = 1e6,
-                 fault_rate: float = 0.0, fault_kinds=("raise", "nan", "check"), fault_seed: int = 0):
+                 fault_rate: float = 0.0, fault_kinds=("raise", "nan", "check"), fault_seed: int = 0,
+                 offsets=None):
         super().__init__(system, model)
         self.injector = None
         if fault_rate:
@@ -64,8 +123,6 @@ class CbfQpFilter(SafetyFilter):
             if bad:
                 raise ValueError(f"filter.fault_kinds for the QP filter must be among {QP_FAULT_KINDS}, got {bad}")
             self.injector = FaultInjector(fault_rate, tuple(fault_kinds), fault_seed)
-        if system.action_dim != 1:
-            raise ValueError("the QP filter's exact solver handles one action dimension")
         if not (0 < gamma_b <= 1):
             raise ValueError(f"filter.gamma_b must be in (0, 1], got {gamma_b}")
         if not (np.isfinite(slack_penalty) and slack_penalty > 0):
@@ -73,19 +130,36 @@ class CbfQpFilter(SafetyFilter):
         self.H = system.default_qp_halfplanes() if H is None else np.asarray(H, float)
         if self.H.ndim != 2 or self.H.shape[1] != system.state_dim:
             raise ValueError(f"filter.H must be (k, {system.state_dim}), got {self.H.shape}")
+        if offsets is None:
+            offsets = system.default_qp_offsets() if H is None else np.ones(len(self.H))
+        self.b = np.asarray(offsets, float).reshape(-1)
+        if self.b.shape != (len(self.H),) or not np.all(np.isfinite(self.b)):
+            raise ValueError(f"filter.offsets must be {len(self.H)} finite numbers (one per row of filter.H), "
+                             f"got {offsets!r}")
         self.gamma_b = float(gamma_b)
         self.penalty = float(slack_penalty)
+        self.m = system.action_dim
+        self._qp = SlackQp(len(self.H), self.low, self.high, self.penalty) if self.m > 1 else None
 
     def barrier_value(self, state):
-        return float(np.min(1.0 - self.H @ state))
+        return float(np.min(self.b - self.H @ state))
 
     def constraints_at(self, state, a_nom=None):
-        """(alpha (k,), beta (k,)): the CBF conditions as alpha_i a <= beta_i at this state."""
+        """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i here."""
         st = self.model.step_model(state, a_nom)
-        w_mid, w_rad = 0.5 * (st.w_lo + st.w_hi), 0.5 * (st.w_hi - st.w_lo)
-        h_now = 1.0 - self.H @ state
-        alpha = (self.H @ st.B).reshape(-1)
-        beta = 1.0 - self.H @ (st.c + st.e * w_mid) - np.abs(self.H @ st.e) * w_rad - (1 - self.gamma_b) * h_now
+        h_now = self.b - self.H @ state
+        if np.ndim(st.e) == 1:  # one uncertainty direction
+            w_mid, w_rad = 0.5 * (st.w_lo + st.w_hi), 0.5 * (st.w_hi - st.w_lo)
+            robust = np.abs(self.H @ st.e) * w_rad
+            nxt = st.c + st.e * w_mid
+        else:  # k directions: sum_j |H_i E_j| w_rad_j
+            w_mid, w_rad = 0.5 * (st.lo + st.hi), 0.5 * (st.hi - st.lo)
+            robust = np.abs(self.H @ st.E) @ w_rad
+            nxt = st.c + st.E @ w_mid
+        alpha = self.H @ st.B
+        if self.m == 1:
+            alpha = alpha.reshape(-1)
+        beta = self.b - self.H @ nxt - robust - (1 - self.gamma_b) * h_now
         return alpha, beta
 
     def _certify(self, state, a_nom):
@@ -95,6 +169,8 @@ class CbfQpFilter(SafetyFilter):
             return FilterResult(action=a, proposed=a_nom, intervened=True, certified=False,
                                 barrier_value=self.barrier_value(state), margin=float("nan"),
                                 status="nonfinite_data", solve_time_s=0.0, fallback=True, solver_failure=True)
+        if self.m > 1:
+            return self._certify_qp(state, a_nom, alpha, beta)
         inject = self.injector.draw() if self.injector is not None else None
         lo, hi = float(self.low[0]), float(self.high[0])
         try:
@@ -119,12 +195,40 @@ class CbfQpFilter(SafetyFilter):
                             certified=certified, barrier_value=self.barrier_value(state), margin=margin,
                             status="optimal" if certified else "slack", solve_time_s=0.0, slack=slack)
 
+    def _certify_qp(self, state, a_nom, alpha, beta):
+        """Several actions: the slack QP solved by Clarabel, checked a posteriori."""
+        inject = self.injector.draw() if self.injector is not None else None
+        try:
+            if inject == "raise":
+                raise RuntimeError("injected solver exception")
+            a, t, ok, status = self._qp.solve(alpha, beta, np.asarray(a_nom, float))
+            if inject == "nan":
+                a = np.full(self.m, np.nan)
+        except Exception as err:  # noqa: BLE001 - any solver exception is a declared fault
+            return self._fallback(state, a_nom, alpha, beta, f"exception:{type(err).__name__}")
+        if not ok:
+            return self._fallback(state, a_nom, alpha, beta, f"status:{status}")
+        if not (np.all(np.isfinite(a)) and np.isfinite(t)):
+            return self._fallback(state, a_nom, alpha, beta, "nonfinite_solution")
+        inside = bool(np.all(a >= self.low - 1e-7) and np.all(a <= self.high + 1e-7))
+        a = self.clip(a)
+        viol = float(np.max(alpha @ a - beta))
+        # a-posteriori check: the action meets every constraint up to the slack the solver reported
+        if inject == "check" or not inside or viol > max(t, 0.0) + CHECK_TOL:
+            return self._fallback(state, a_nom, alpha, beta, "check_failed")
+        slack = viol if viol > SLACK_TOL else 0.0
+        certified = slack == 0.0
+        return FilterResult(action=a, proposed=a_nom, intervened=self.intervened(a, a_nom), certified=certified,
+                            barrier_value=self.barrier_value(state), margin=float(np.min(beta - alpha @ a)),
+                            status="optimal" if certified else "slack", solve_time_s=0.0, slack=slack)
+
     def _fallback(self, state, a_nom, alpha, beta, status):
-        """Declared fallback after a solver fault: the max-margin action on a grid of the torque box."""
-        grid = np.linspace(self.low[0], self.high[0], FALLBACK_GRID)
-        margins = np.min(beta[None, :] - alpha[None, :] * grid[:, None], axis=1)
+        """Declared fallback after a solver fault: the max-margin action on a grid of the action box."""
+        grid = box_grid(self.low, self.high)
+        A = np.asarray(alpha, float).reshape(len(beta), -1)
+        margins = np.min(beta[None, :] - grid @ A.T, axis=1)
         k = int(np.argmax(margins))
-        action = np.array([grid[k]])
+        action = grid[k].copy()
         return FilterResult(action=action, proposed=a_nom, intervened=self.intervened(action, a_nom),
                             certified=False, barrier_value=self.barrier_value(state), margin=float(margins[k]),
                             status=status, solve_time_s=0.0, fallback=True, solver_failure=True,
