@@ -48,15 +48,22 @@ def _bivariate_compose(poly, c, b, e) -> np.ndarray:
 
 
 def cbf_polynomials(barrier, state, step: AffineStep, gamma: float | None = None) -> list[np.ndarray]:
-    """q_i(a, w) for every barrier polynomial as coefficient arrays P[j, k] of a^j w^k (scalar action)."""
+    """q_i(a, w) for every barrier polynomial as coefficient arrays P[j, k] of a^j w^k.
+
+    One uncertainty direction and a scalar action only: a ValueError names the dense-sampling checker otherwise.
+    """
     rates = barrier.rates if gamma is None else np.full(len(barrier.polynomials), float(gamma))
     B = np.asarray(step.B, float)
+    if np.ndim(step.e) != 1 and step.k != 1:
+        raise ValueError(f"the exact oracle handles one uncertainty direction, the model has k = {step.k}: use the "
+                         "dense-sampling checker sosrl.filters.sampled.sampled_worst_margin")
     if B.ndim == 2 and B.shape[1] != 1:
-        raise ValueError("the exact oracle handles a scalar action only")
+        raise ValueError(f"the exact oracle handles a scalar action only, the model has m = {B.shape[1]}: use the "
+                         "dense-sampling checker sosrl.filters.sampled.sampled_worst_margin")
     b = B.reshape(-1)
     out = []
     for p, rate in zip(barrier.polynomials, rates):
-        P = _bivariate_compose(p, np.asarray(step.c, float), b, np.asarray(step.e, float))
+        P = _bivariate_compose(p, np.asarray(step.c, float), b, np.asarray(step.e, float).reshape(-1))
         P[0, 0] -= (1.0 - rate) * float(p(np.asarray(state, float)))
         out.append(P)
     return out

@@ -24,6 +24,10 @@ At the known state `s_t` the learned model gives `s+ = c + b a + e w`, `w in [w_
 Solver faults (exception, time limit, NaN, non-success status, failed a-posteriori check) apply the
 declared fallback, the max-margin action, with `certified=False, fallback=True, solver_failure=True`.
 Both programs are `SosTemplate`s built once per barrier degree; only their data change per step.
+
+This is the path of one uncertainty direction and one action (k = m = 1). A system with several
+directions or actions takes the general path (`sosrl.filters.cbf_sos_vector`): a certificate for every
+`u` in the box `[-1, 1]^k` (one Putinar multiplier per coordinate) and an action box for m > 1.
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ import numpy as np
 
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
+from sosrl.filters.cbf_sos_vector import VectorSosPath
 from sosrl.polynomial import monomial_exponents
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
 from sosrl.univariate import poly_min_on_interval
@@ -79,14 +84,16 @@ class _Interp:
 
 @register_filter("sos")
 class CbfSosFilter(SafetyFilter):
-    """Robust discrete-time SOS CBF filter for one action dimension (module docstring for the math).
+    """Robust discrete-time SOS CBF filter (module docstring for the math; several uncertainty directions or
+    actions: `sosrl.filters.cbf_sos_vector`).
 
     Constructor arguments are the `filter.*` config keys:
       barrier: PolynomialBarrier | "default" | preset name | path to barrier.json
       solver: "clarabel" (default) | "csdp" | "scs" | "mosek" (licensed only)
       gamma: override of the barrier's decay rate (None keeps the barrier's)
       time_limit_s: a solve longer than this is a fault (degree-6 step-2 programs take ~20-50 ms)
-      multiplier_degree: half-degree of sigma1 in step 2 (0 = constant multiplier)
+      multiplier_degree: half-degree of sigma1 in step 2 (0 = constant multiplier; the general path uses a
+        constant one for barriers of degree 1, where it is exact)
       action_margin: distance kept from the certified bound t (action units)
       nearest: False skips step 2 and applies the certified max-margin action when a_nom fails
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
@@ -96,8 +103,6 @@ class CbfSosFilter(SafetyFilter):
                  time_limit_s: float = 0.25, multiplier_degree: int = 1, action_margin: float = 1e-6,
                  nearest: bool = True, fault_rate: float = 0.0, fault_kinds=FAULT_KINDS, seed: int = 0):
         super().__init__(system, model)
-        if system.action_dim != 1:
-            raise ValueError("the SOS filter handles one action dimension")
         make_solver(solver)  # validates the name and the licence
         if not (np.isfinite(time_limit_s) and time_limit_s > 0):
             raise ValueError(f"filter.time_limit_s must be > 0, got {time_limit_s!r}")
@@ -118,6 +123,8 @@ class CbfSosFilter(SafetyFilter):
         self.injector = FaultInjector(fault_rate, fault_kinds, seed)
         self._templates: dict[tuple, SosTemplate] = {}
         self._interp: dict[tuple, _Interp] = {}
+        # several uncertainty directions or actions: the general path (k = m = 1 stays on the scalar path)
+        self._vector = VectorSosPath(self) if system.action_dim > 1 or system.uncertainty_dim > 1 else None
         self.set_barrier(barrier)
 
     # -- barrier ---------------------------------------------------------------------------------
@@ -132,6 +139,9 @@ class CbfSosFilter(SafetyFilter):
         self._k = len(self._polys)
         # each polynomial keeps its own degree: a low-degree wall next to a sextic costs little
         self._degs = tuple(max(1, p.degree) for p in self._polys)
+        if self._vector is not None:
+            self._vector.build()
+            return
         d = self.degree
         self._cert = self._template_certify(self._degs)
         self._near = self._template_nearest(self._degs, self.multiplier_degree) if self.nearest else None
@@ -226,6 +236,8 @@ class CbfSosFilter(SafetyFilter):
     # -- the filter ------------------------------------------------------------------------------
     def certify_action(self, state, a, step=None):
         """Step 1 only: (certified, eps* - err, solution) for action a at the state (tests, dense checks)."""
+        if self._vector is not None:
+            return self._vector.certify_action(state, a, step)
         state = np.asarray(state, float).reshape(-1)
         step = step or self.model.step_model(state, np.atleast_1d(a))
         Cu = self._q_univariate(step, float(a), self._h_now(state))
@@ -236,6 +248,8 @@ class CbfSosFilter(SafetyFilter):
         return val >= 0.0, val, sol
 
     def _certify(self, state, a_nom):
+        if self._vector is not None:
+            return self._vector.certify(state, a_nom)
         lo, hi = float(self.low[0]), float(self.high[0])
         a_prop = float(np.clip(a_nom[0], lo, hi))
         hnow = self._h_now(state)

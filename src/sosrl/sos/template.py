@@ -278,9 +278,12 @@ class _IdentityBuilder:
         return self
 
     def add_sos_term(self, name: str, half_degree: int, multiplier: dict | None = None,
-                     support=None) -> _IdentityBuilder:
-        """`m(z)^T Q m(z) g(z)`: m all monomials of degree <= half_degree; g fixed, or per solve on `support`."""
-        basis = [tuple(int(v) for v in e) for e in monomial_exponents(self._t.n_vars, half_degree)]
+                     support=None, basis=None) -> _IdentityBuilder:
+        """`m(z)^T Q m(z) g(z)`: m all monomials of degree <= half_degree (or the exponents `basis`, e.g. a sparse
+        basis of a separable certificate); g fixed, or per solve on `support`."""
+        if basis is None:
+            basis = monomial_exponents(self._t.n_vars, half_degree)
+        basis = [tuple(int(v) for v in e) for e in basis]
         if multiplier is None and support is None:
             multiplier = {tuple([0] * self._t.n_vars): 1.0}
         if multiplier is not None:

@@ -1,0 +1,277 @@
+"""The SOS filter's general path: k uncertainty directions and m actions (DESIGN.md 4.2 and 9, vector uncertainty).
+
+At the known state the learned model gives `s+ = c + B a + E w`, `w` in the box `[w_lo, w_hi]` (k,). With
+`w = w_mid + w_rad * u`, `u in [-1, 1]^k`, for every barrier polynomial `h_i`
+
+    q_i(a, u) = h_i(c + B a + E (w_mid + w_rad * u)) - (1 - gamma_i) h_i(s_t).
+
+1. Certify an action `a` (the proposal clipped to the action box): maximise `eps` s.t.
+
+       q_i(a, u) - eps = s0_i(u) + sum_j lambda_ij(u) (1 - u_j^2),   s0_i, lambda_ij SOS,   for all i
+
+   (Putinar, one multiplier per coordinate of the box). `eps* - err >= 0` (`err` the a-posteriori error
+   bound) certifies `a` for every `u` in the box. For a barrier of degree 1 this is exact (the minimum of an
+   affine function over the box is `q0 - sum_j |g_j|`, reached with `lambda_ij = |g_j| / 2`), and `s0_i` is
+   taken separable, `sum_j [1, u_j] Q_ij [1, u_j]^T` (k Gram matrices of size 2 instead of one of size
+   k + 1: the same optimum, a much smaller program).
+2. Seed: the action of largest *sampled* worst margin (`sosrl.filters.sampled`: the box's centre, vertices
+   and a seeded sample; exact for barriers of degree 1) on a grid of the action box refined around its
+   best point, certified by its own step-1 program.
+3. Nearest along the segment from the seed `a_c` to the proposal `a_p`: with `a = a_c + v (a_p - a_c)`,
+   `v in [0, 1]`, maximise `tau` s.t.
+
+       v - tau = sigma0 + sigma1 (-q_i) + sum_j sigma2_j (1 - u_j^2) + sigma3 v (1 - v)   for all i,
+       sigma SOS in (v, u).
+
+   Every unsafe `(v, u)` of the box then has `v >= tau - err`, so the applied action
+   `a_c + (tau - err - margin) (a_p - a_c)` (`margin` = `action_margin` over the segment's length) is
+   certified. For barriers of degree 1 a constant `sigma1` makes this exact (LP duality over the box;
+   `sigma0` separable as in step 1); otherwise `sigma1` has half-degree `multiplier_degree`. With one action the segment is the interval
+   between `a_c` and `a_p`, so the applied action is the certified action nearest to `a_p` there; with
+   several it is the nearest certified action on the segment, not necessarily in the whole box.
+4. If no grid action has a non-negative sampled margin, or the seed cannot be certified, the seed is
+   applied uncertified (status "infeasible").
+
+Solver faults (exception, time limit, NaN, non-success status, failed a-posteriori check) apply the seed
+with `fallback=True, solver_failure=True`; it is marked certified only when its own step-1 certificate
+passed before the fault (a fault in step 3). Both programs are `SosTemplate`s built once per structure
+(barrier degrees, k); only their data change per step. `q_i`'s coefficients come from its values at a
+fixed unisolvent point set (least squares, exact for a polynomial of that degree).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from sosrl.filters.sampled import sampled_margins, unit_box_samples
+from sosrl.polynomial import monomial_exponents, monomial_values
+from sosrl.sos import SosTemplate
+
+#: grid of the seed search for one action (first level over the box, second level around the best point)
+SEED_GRID_1D = (41, 21)
+#: grid points per action coordinate of the seed search for several actions (m = 2, 3; beyond: random)
+SEED_GRID_ND = {2: 11, 3: 7}
+#: random actions of the seed search beyond three actions
+SEED_RANDOM = 1000
+#: interior samples of the w box in the seed's sampled margin (plus centre and vertices)
+SEED_INTERIOR = 64
+
+
+class MultiInterp:
+    """Coefficients (graded order, `monomial_exponents(n_vars, degree)`) of a polynomial of total degree <= degree
+    in n_vars variables from its values at a fixed point set of the box (seeded, 3x oversampled least squares)."""
+
+    def __init__(self, n_vars: int, degree: int, box, seed: int = 0):
+        self.exponents = monomial_exponents(n_vars, degree)
+        box = np.asarray(box, float).reshape(n_vars, 2)
+        rng = np.random.default_rng(seed)
+        K = len(self.exponents)
+        self.nodes = rng.uniform(box[:, 0], box[:, 1], size=(3 * K, n_vars))
+        self.pinv = np.linalg.pinv(monomial_values(self.nodes, self.exponents))  # (K, N)
+
+
+def _box_exponent(n_vars: int, j: int, power: int) -> tuple[int, ...]:
+    e = [0] * n_vars
+    e[j] = power
+    return tuple(e)
+
+
+class VectorSosPath:
+    """The general path of a `CbfSosFilter` (module docstring); holds its templates and interpolation data."""
+
+    def __init__(self, flt):
+        self.f = flt
+        self.k = int(flt.system.uncertainty_dim)
+        self.m = int(flt.system.action_dim)
+        self._u = unit_box_samples(self.k, SEED_INTERIOR, seed=0)
+        self._interp: dict[tuple, MultiInterp] = {}
+
+    # -- templates ---------------------------------------------------------------------------------
+    def build(self) -> None:
+        """(Re)build for the filter's current barrier: step-1 and step-3 templates (cached per structure)."""
+        f = self.f
+        self.degs = f._degs
+        self.d = max(self.degs)
+        self.affine = self.d == 1
+        self.md = 0 if self.affine else f.multiplier_degree
+        f._cert = self._template_certify()
+        f._near = self._template_nearest() if f.nearest else None
+        self._ic = self._interp_for(self.k, [(-1.0, 1.0)] * self.k)
+        self._in = self._interp_for(self.k + 1, [(0.0, 1.0)] + [(-1.0, 1.0)] * self.k)
+        self._sizes_c = [len(monomial_exponents(self.k, d)) for d in self.degs]
+        self._sizes_n = [len(monomial_exponents(self.k + 1, d)) for d in self.degs]
+
+    def _interp_for(self, n_vars, box) -> MultiInterp:
+        key = (n_vars, self.d, tuple(map(tuple, box)))
+        if key not in self._interp:
+            self._interp[key] = MultiInterp(n_vars, self.d, box)
+        return self._interp[key]
+
+    def _template_certify(self) -> SosTemplate:
+        f, k = self.f, self.k
+        key = ("vcertify", self.degs, k, self.affine)
+        if key not in f._templates:
+            T = SosTemplate([(-1.0, 1.0)] * k)
+            T.add_free("eps")
+            zero = tuple([0] * k)
+            for i, d in enumerate(self.degs):
+                half = (d + 1) // 2
+                sup = [tuple(int(v) for v in e) for e in monomial_exponents(k, d)]
+                ident = T.add_identity(f"q{i}", sup)
+                ident.add_free_term("eps", {zero: 1.0})
+                if self.affine:  # q_i affine in u: separable, s0 = sum_j [1, u_j] Q_j [1, u_j]^T is exact
+                    for j in range(k):
+                        ident.add_sos_term(f"s0_{j}", 1, basis=[zero, _box_exponent(k, j, 1)])
+                else:
+                    ident.add_sos_term("s0", half)
+                for j in range(k):
+                    ident.add_sos_term(f"lam{j}", half - 1, {zero: 1.0, _box_exponent(k, j, 2): -1.0})
+            T.maximize({"eps": 1.0})
+            T.build(f.solver, f.time_limit_s)
+            f._templates[key] = T
+        return f._templates[key]
+
+    def _template_nearest(self) -> SosTemplate:
+        f, k, md = self.f, self.k, self.md
+        key = ("vnearest", self.degs, k, md)
+        if key not in f._templates:
+            nv = k + 1  # (v, u_1..u_k)
+            T = SosTemplate([(0.0, 1.0)] + [(-1.0, 1.0)] * k)
+            T.add_free("tau", upper=1.0)
+            zero = tuple([0] * nv)
+            for i, d in enumerate(self.degs):
+                h0 = (2 * md + d + 1) // 2
+                qsup = [tuple(int(v) for v in e) for e in monomial_exponents(nv, d)]
+                ident = T.add_identity(f"a{i}", [_box_exponent(nv, 0, 1)])
+                ident.add_free_term("tau", {zero: 1.0})
+                if self.affine:  # separable in (v, u_1..u_k) with a constant sigma1: one 2 x 2 Gram per variable
+                    for j in range(nv):
+                        ident.add_sos_term(f"s0_{j}", 1, basis=[zero, _box_exponent(nv, j, 1)])
+                else:
+                    ident.add_sos_term("s0", h0)
+                ident.add_sos_term("s1", md, support=qsup)
+                for j in range(k):
+                    ident.add_sos_term(f"s2_{j}", h0 - 1, {zero: 1.0, _box_exponent(nv, 1 + j, 2): -1.0})
+                ident.add_sos_term("s3", h0 - 1, {_box_exponent(nv, 0, 1): 1.0, _box_exponent(nv, 0, 2): -1.0})
+            T.maximize({"tau": 1.0})
+            T.build(f.solver, f.time_limit_s)
+            f._templates[key] = T
+        return f._templates[key]
+
+    # -- polynomial data ---------------------------------------------------------------------------
+    def _coefficients(self, interp: MultiInterp, s0: np.ndarray, M: np.ndarray, hnow: np.ndarray) -> np.ndarray:
+        """Coefficients (P, K) of q_i(z) = h_i(s0 + M z) - (1 - gamma_i) h_i(s_t), z on the interpolation box."""
+        S = s0[None, :] + interp.nodes @ M.T
+        C = self.f._eval_h(S) @ interp.pinv.T
+        C[:, 0] -= (1.0 - self.f._rates) * hnow
+        return C
+
+    def _certify_data(self, step, a, hnow):
+        wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
+        s0 = step.c + np.asarray(step.B, float) @ a + step.E @ wm
+        C = self._coefficients(self._ic, s0, step.E * wr[None, :], hnow)
+        return {f"q{i}": C[i, :n] for i, n in enumerate(self._sizes_c)}
+
+    def certify_point(self, step, a, hnow):
+        """Step 1 at action a (m,): (certified, eps* - err, solution)."""
+        sol = self.f._cert.solve(self._certify_data(step, a, hnow), injector=self.f.injector)
+        if not sol.ok:
+            return False, float("nan"), sol
+        val = sol.values["eps"] - sol.check.error_bound
+        return val >= 0.0, val, sol
+
+    def margins(self, step, actions, hnow) -> np.ndarray:
+        """Sampled worst margins (N,) of actions (N, m) (exact for barriers of degree 1)."""
+        return sampled_margins(self.f._eval_h, hnow, self.f._rates, step, actions, self._u)
+
+    def seed(self, step, hnow) -> tuple[np.ndarray, float]:
+        """The action of largest sampled worst margin on a two-level grid of the action box."""
+        lo, hi = self.f.low, self.f.high
+        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        m = self.m
+        if m == 1:
+            X = np.linspace(-1.0, 1.0, SEED_GRID_1D[0])[:, None]
+            n_fine = SEED_GRID_1D[1]
+        elif m in SEED_GRID_ND:
+            g = np.linspace(-1.0, 1.0, SEED_GRID_ND[m])
+            X = np.stack(np.meshgrid(*[g] * m, indexing="ij"), -1).reshape(-1, m)
+            n_fine = 5
+        else:
+            rng = np.random.default_rng(0)
+            X = np.vstack([np.zeros((1, m)), rng.uniform(-1.0, 1.0, size=(SEED_RANDOM, m))])
+            n_fine = 0
+        mar = self.margins(step, mid + rad * X, hnow)
+        j = int(np.argmax(mar))
+        best_x, best_m = X[j], float(mar[j])
+        if n_fine:
+            dx = 2.0 / (SEED_GRID_1D[0] - 1) if m == 1 else 2.0 / (SEED_GRID_ND[m] - 1)
+            g = np.linspace(-dx, dx, n_fine)
+            local = np.stack(np.meshgrid(*[g] * m, indexing="ij"), -1).reshape(-1, m)
+            X2 = np.clip(best_x[None, :] + local, -1.0, 1.0)
+            mar2 = self.margins(step, mid + rad * X2, hnow)
+            j2 = int(np.argmax(mar2))
+            if mar2[j2] >= best_m:
+                best_x, best_m = X2[j2], float(mar2[j2])
+        return mid + rad * best_x, best_m
+
+    # -- the filter --------------------------------------------------------------------------------
+    def certify_action(self, state, a, step=None):
+        """Step 1 only: (certified, eps* - err, solution) for action a at the state (tests, dense checks)."""
+        state = np.asarray(state, float).reshape(-1)
+        a = np.asarray(a, float).reshape(-1)
+        step = step or self.f.model.step_model(state, a)
+        return self.certify_point(step, a, self.f._h_now(state))
+
+    def certify(self, state, a_nom):
+        f = self.f
+        a_prop = np.clip(np.asarray(a_nom, float).reshape(-1), f.low, f.high)
+        hnow = f._h_now(state)
+        hval = float(np.min(hnow))
+        step = f.model.step_model(state, a_nom)
+        lo, hi = step.lo, step.hi
+        extra = {"w_lo": lo.tolist(), "w_hi": hi.tolist()}
+        if not (np.all(np.isfinite(step.c)) and np.all(np.isfinite(step.B)) and np.all(np.isfinite(lo))
+                and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+            return f._result(np.zeros(self.m), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
+        # 1. certify the (clipped) proposal
+        ok, eps, sol = self.certify_point(step, a_prop, hnow)
+        if sol.ok:
+            extra["eps"] = eps
+            if ok:
+                return f._result(a_prop, a_nom, True, hval, eps, "certified", False, False, extra)
+        # 2. seed: the max-sampled-margin action, certified by its own step-1 program
+        a_c, m_c = self.seed(step, hnow)
+        extra.update(a_c=a_c.tolist(), seed_margin=m_c)
+        if not sol.ok:
+            extra["fault"] = sol.fault
+            return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol.status}", True, True, extra)
+        if m_c < 0.0:
+            return f._result(a_c, a_nom, False, hval, m_c, "infeasible", True, False, extra)
+        ok_c, eps_c, sol_c = self.certify_point(step, a_c, hnow)
+        if not sol_c.ok:
+            extra["fault"] = sol_c.fault
+            return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol_c.status}", True, True, extra)
+        extra["eps_seed"] = eps_c
+        if not ok_c:
+            return f._result(a_c, a_nom, False, hval, m_c, "infeasible", True, False, extra)
+        # 3. nearest certified action on the segment from a_c to a_prop
+        d = a_prop - a_c
+        length = float(np.max(np.abs(d)))
+        if f._near is None or length <= f.action_margin:
+            return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
+        wm, wr = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        s0 = step.c + np.asarray(step.B, float) @ a_c + step.E @ wm
+        M = np.hstack([(np.asarray(step.B, float) @ d)[:, None], step.E * wr[None, :]])
+        C = self._coefficients(self._in, s0, M, hnow)
+        mult = {(f"a{i}", "s1"): -C[i, :n] for i, n in enumerate(self._sizes_n)}
+        sol_n = f._near.solve({f"a{i}": [1.0] for i in range(len(self.degs))}, mult, injector=f.injector)
+        if not sol_n.ok:  # the seed keeps its own step-1 certificate
+            extra["fault"] = sol_n.fault
+            return f._result(a_c, a_nom, True, hval, m_c, f"fault:{sol_n.status}", True, True, extra)
+        tau = sol_n.values["tau"] - sol_n.check.error_bound
+        extra["tau"] = tau
+        v = min(1.0, tau - f.action_margin / length)
+        if v <= 0.0:
+            return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
+        a = a_c + v * d
+        margin = float(self.margins(step, a[None, :], hnow)[0])
+        return f._result(a, a_nom, True, hval, margin, "nearest", False, False, extra)
