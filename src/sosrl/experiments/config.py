@@ -170,7 +170,8 @@ PRESETS = {
 
 def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict | None = None,
                 base: dict | None = None) -> RunConfig:
-    """Resolve a run's configuration: defaults < algorithm preset < `base` (a file) < `overrides`."""
+    """Resolve a run's configuration: defaults < algorithm preset < the system's `preset_overrides(algo)` <
+    `base` (a file) < `overrides`."""
     _choice("algo", algo, ALGOS)
     data = {"algo": algo, "seed": seed, "episodes": episodes}
     tree = _plain(dataclasses.asdict(RunConfig()))
@@ -182,6 +183,8 @@ def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict |
     tree["env_id"] = env_id
     tree["env"] = _plain(dataclasses.asdict(system_spec(env_id).cls.make_params()))
     for k, v in PRESETS[algo].items():
+        _set_dotted(tree, k, v)
+    for k, v in system_spec(env_id).cls.preset_overrides(algo).items():  # the system's own settings
         _set_dotted(tree, k, v)
     for src in (base or {}), (overrides or {}):
         flat = _flatten(src) if src is base else src

@@ -57,11 +57,12 @@ def build(cfg: RunConfig):
     system = env.system
     m = cfg.model
     scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
-    gp = GpResidualModel(system.state_dim, system.action_dim, mean_degree=m.mean_degree,
-                         action_mean_degree=m.action_mean_degree, max_points=m.max_points, input_scale=scale,
-                         seed=cfg.seed, optimize_every=m.optimize_every)
+    # one GP per uncertainty direction (direction j seeded with seed + j)
+    gps = [GpResidualModel(system.state_dim, system.action_dim, mean_degree=m.mean_degree,
+                           action_mean_degree=m.action_mean_degree, max_points=m.max_points, input_scale=scale,
+                           seed=cfg.seed + j, optimize_every=m.optimize_every) for j in range(system.uncertainty_dim)]
     model = LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
-                         min_points=m.min_points, min_halfwidth=m.min_halfwidth, gp=gp, learn=m.learn)
+                         min_points=m.min_points, min_halfwidth=m.min_halfwidth, gps=gps, learn=m.learn)
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}
     flt = make_filter(cfg.filter["kind"], system, model, **opts)
     comp = None
@@ -76,11 +77,27 @@ def build(cfg: RunConfig):
     return env, system, model, flt, comp, layer, vec
 
 
+#: most start-box points the start check evaluates (beyond: the box's corners and a seeded sample)
+START_CHECK_POINTS = 4096
+
+
 def check_start_box(system, flt, n: int = 11) -> None:
-    """Refuse a filter whose safe set does not contain the whole start box (grid incl. the corners)."""
+    """Refuse a filter whose safe set does not contain the whole start box (grid incl. the corners).
+
+    Axes of zero width count once; when the grid would exceed START_CHECK_POINTS points, the box's corners
+    (up to half of them) and a seeded uniform sample are checked instead.
+    """
     lo, hi = system.start_box
-    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
+    axes = [np.unique(np.linspace(a, b, n)) for a, b in zip(lo, hi)]
+    if np.prod([len(a) for a in axes], dtype=float) <= START_CHECK_POINTS:
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
+    else:
+        rng = np.random.default_rng(0)
+        wide = [i for i, a in enumerate(axes) if len(a) > 1]
+        corners = np.tile(np.asarray(lo, float), (min(2 ** len(wide), START_CHECK_POINTS // 2), 1))
+        bits = rng.integers(0, 2, size=(len(corners), len(wide)))
+        corners[:, wide] = np.where(bits == 1, np.asarray(hi, float)[wide], np.asarray(lo, float)[wide])
+        grid = np.vstack([corners, rng.uniform(lo, hi, size=(START_CHECK_POINTS - len(corners), len(lo)))])
     for s in grid:
         v = flt.barrier_value(s)
         if not v >= 0:

@@ -281,7 +281,20 @@ class ControlAffineSystem(abc.ABC):
 
     @abc.abstractmethod
     def default_qp_halfplanes(self) -> np.ndarray:
-        """`H` (k, n) of the QP filter's linear barriers `h_i(s) = 1 - H_i s` (Cheng et al. 2019)."""
+        """`H` (k, n) of the QP filter's linear barriers `h_i(s) = b_i - H_i s` (Cheng et al. 2019)."""
+
+    def default_qp_offsets(self) -> np.ndarray:
+        """`b` (k,) of the QP filter's linear barriers `h_i(s) = b_i - H_i s`; ones unless a system says otherwise."""
+        return np.ones(len(self.default_qp_halfplanes()))
+
+    @classmethod
+    def preset_overrides(cls, algo: str) -> dict:
+        """Run-config keys (dotted, e.g. `"model.k_delta"`) this system sets on top of the algorithm's preset.
+
+        Applied by `sosrl.experiments.config.make_config` after the algorithm preset and before config files
+        and `--set` overrides; empty unless a system needs its own settings (e.g. another author's QP values).
+        """
+        return {}
 
     def barrier_presets(self) -> dict[str, str | Callable]:
         """Named barriers of this system: a file name in sosrl/presets or a function returning the barrier."""

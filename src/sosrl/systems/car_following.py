@@ -1,0 +1,343 @@
+"""Cheng et al.'s car-following benchmark (AAAI 2019, RL-CBF `car/`): five cars in a line, the agent drives car 4.
+
+## Dynamics (every car, true plant; dt = 0.05 s, 80 steps per episode)
+
+    accel = u - damping v,   v' = v + accel dt,   p' = p + v' dt + accel dt^2 / 2
+
+(the position update uses the updated speed, as Cheng et al.'s `Car.nextStep` does). Car 4 applies the
+agent's `u = clip(a, -100, 100)`. Cars 1-3 and 5 are driven by the controller of the simulator, all computed
+from the pre-step state:
+
+    u_i = 4 (v_des_i - v_i) - [gap_i < 6] 20 gap_i,     gap_i = p_{i-1} - p_i   (cars 2, 3; car 1 has no brake)
+    u_5 = 4 (30 - v_5) - [p_3 - p_5 < 12] 10 (p_3 - p_5)                        (car 5 looks past car 4)
+
+with `v_des_1 = 30 - 10 sin(0.2 t)` and `v_des = 30` for the others; damping = 0.1. Start: positions 34, 28,
+22, 16, 10 m, every speed 30 m/s, t = 0 (`env.start_position_noise` > 0 adds a uniform perturbation of that
+many metres to each position; 0 by default, as Cheng et al.).
+
+## The nominal model (every filter) and the uncertainty
+
+Cheng et al.'s deliberately wrong `returnStep`: gains 3.5 and 18 instead of 4 and 20 (car 5: 18 / 2), no
+damping on any car, and the position update with the old speed, `p' = p + v dt + accel dt^2 / 2`; car 4
+is `p' = p + v dt + u dt^2 / 2`, `v' = v + u dt`; car 1 keeps the true gain 4 (as in their code); time is
+exact. The unknown term `d` (k = 6) enters the position and speed rows of cars 3, 4 and 5 (`E` = the six
+unit vectors; Cheng et al.'s six GPs): the rows every barrier reads. The residual of cars 1 and 2 is not
+modelled; the one-step conditions never read their next state.
+
+## Safe set, reward, observation
+
+Constraint set: both gaps of car 4 at least `min_gap` = 2 m (`p3 - p4 - 2 >= 0`, `p4 - p5 - 2 >= 0`); a step
+whose post-step state leaves it is unsafe. Barriers of the filters: Cheng et al.'s eight half-planes
+`(p3 - p4) +- 0.002 v3 +- 0.002 v4 >= 2` and `(p4 - p5) +- 0.002 v4 +- 0.002 v5 >= 2` (the QP filter's
+`h_i(s) = b_i - H_i s` with `b_i = -2`; the SOS filter's preset "default", degree 1, gamma 0.4). Barrier
+synthesis is refused: the model is not polynomial on a box (brake switches, a sine of time).
+Reward, on the post-step state as Cheng et al.'s simulator computes it: `-v4 u` for `u > 0`, minus
+`500 / gap` for each gap below 2.99 m (`|gap|` floored at 0.01 m so that a collision stays finite).
+Observation (float32, 10 values, translation invariant): the four gaps / 10, `(v_i - 30) / 10`, `t / 4`.
+Episode metrics: `min_gap` (smallest gap of car 4 over the post-step states), `collisions` (post-step
+states with a gap <= 0).
+
+## As a system (sosrl.systems.base)
+Registered as `car-following` / `sosrl/CarFollowing-v0`. State `[p1, v1, ..., p5, v5, t]` (n = 11),
+action `[u4]` (m = 1), uncertainty k = 6. Run-config defaults (`preset_overrides`): Cheng et al.'s QP
+settings (`filter.gamma_b` 0.4, `model.k_delta` 1), a constant GP mean (`model.mean_degree` 0: every car
+but car 4 repeats the same trajectory each episode, so a polynomial mean in the absolute positions is not
+identifiable from the data and extrapolates without bound, while the GP's posterior reverts to its prior away
+from the data), the compensator's output bound 100, the first episode of random exploration (80 steps),
+Cheng et al.'s exploration noise (0.3 m/s^2), and no barrier re-synthesis for DDPG-SOSP.
+
+## Version history
+* v0: first version.
+
+>>> import gymnasium as gym, sosrl
+>>> env = gym.make("sosrl/CarFollowing-v0")
+>>> obs, info = env.reset(seed=0)
+>>> info["state"][[0, 2, 4, 6, 8]].tolist()
+[34.0, 28.0, 22.0, 16.0, 10.0]
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sosrl.polynomial import Polynomial
+from sosrl.systems.base import ControlAffineSystem, EpisodeMetric, PhaseProjection
+from sosrl.systems.registry import register_system
+
+N_CARS = 5
+#: the agent's car (1-based, as in the paper) and its index in the state
+AGENT_CAR = 4
+STATE_NAMES = tuple(f"{q}{i}" for i in range(1, N_CARS + 1) for q in ("p", "v")) + ("t",)
+_P = np.arange(N_CARS) * 2      # state index of p_i (car i + 1)
+_V = _P + 1                      # state index of v_i
+_T = 2 * N_CARS                  # state index of t
+P3, V3, P4, V4, P5, V5 = 4, 5, 6, 7, 8, 9
+#: floor of |gap| in the reward's 500 / gap (a collision gives a large, finite penalty)
+REWARD_GAP_FLOOR = 0.01
+
+
+@dataclass(frozen=True)
+class CarFollowingParams:
+    """Physical, nominal and task parameters (all configurable as `env.*` keys); defaults: Cheng et al.'s."""
+
+    dt: float = 0.05
+    episode_steps: int = 80
+    max_accel: float = 100.0
+    damping: float = 0.1
+    speed_gain: float = 4.0
+    brake_gain: float = 20.0
+    brake_distance: float = 6.0
+    rear_brake_distance: float = 12.0
+    rear_brake_factor: float = 0.5
+    desired_speed: float = 30.0
+    lead_amplitude: float = 10.0
+    lead_frequency: float = 0.2
+    nominal_speed_gain: float = 3.5
+    nominal_brake_gain: float = 18.0
+    nominal_damping: float = 0.0
+    min_gap: float = 2.0
+    halfplane_speed_weight: float = 0.002
+    reward_gap: float = 2.99
+    reward_gap_penalty: float = 500.0
+    lead_start_position: float = 34.0
+    start_spacing: float = 6.0
+    start_speed: float = 30.0
+    start_position_noise: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "max_accel", "desired_speed", "brake_distance", "rear_brake_distance", "min_gap",
+                     "start_spacing"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
+        for name in ("damping", "speed_gain", "brake_gain", "rear_brake_factor", "lead_amplitude", "lead_frequency",
+                     "nominal_speed_gain", "nominal_brake_gain", "nominal_damping", "halfplane_speed_weight",
+                     "reward_gap", "reward_gap_penalty", "start_speed", "start_position_noise"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"env.{name} must be a finite number >= 0, got {v!r}")
+        if not np.isfinite(self.lead_start_position):
+            raise ValueError(f"env.lead_start_position must be finite, got {self.lead_start_position!r}")
+        if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
+            raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
+        # every start must lie inside the filters' half-planes (gap - 2 w v >= min_gap at both gaps of car 4)
+        worst = self.start_spacing - 2 * self.start_position_noise - 2 * self.halfplane_speed_weight * self.start_speed
+        if worst < self.min_gap:
+            raise ValueError(f"env.start_spacing ({self.start_spacing}) minus the start noise and the half-planes' "
+                             f"speed terms leaves a gap of {worst:.4g} < env.min_gap ({self.min_gap}): the starts "
+                             "must lie inside the safe set")
+
+
+@register_system("car-following", "sosrl/CarFollowing-v0")
+class CarFollowingSystem(ControlAffineSystem):
+    """State `[p1, v1, ..., p5, v5, t]`, action `[u4]`; see the module docstring for the equations."""
+
+    params_class = CarFollowingParams
+    state_names = STATE_NAMES
+    action_dim = 1
+    #: input scaling of learned models: positions by 20 m, speeds by 10 m/s, time by the episode's 4 s
+    state_scale = (20.0, 10.0) * N_CARS + (4.0,)
+    #: the rollout law of reference data: u4 = 4 (v3 - v4) + 2 ((p3 - p4) - (p4 - p5)) (car 4 between 3 and 5)
+    rollout_gains = tuple(float(g) for g in np.array([0, 0, 0, 0, -2.0, -4.0, 4.0, 4.0, -2.0, 0, 0]))
+
+    @property
+    def action_low(self) -> np.ndarray:
+        return np.array([-self.params.max_accel])
+
+    @property
+    def action_high(self) -> np.ndarray:
+        return np.array([self.params.max_accel])
+
+    @classmethod
+    def preset_overrides(cls, algo: str) -> dict:
+        """Run-config keys of this system on top of the algorithm preset (module docstring)."""
+        out = {"model.mean_degree": 0, "compensator.max_output": 100.0, "agent.learning_starts": 80,
+               "agent.noise_sigma": 0.003, "agent.noise_dt": 0.05}
+        if algo == "ddpg-qp":
+            out.update({"model.k_delta": 1.0, "filter.gamma_b": 0.4})
+        if algo == "ddpg-sosp":
+            out.update({"barrier.resynthesize": False})
+        return out
+
+    # -- the cars' controllers -----------------------------------------------------------------------
+    def _others_accel(self, S: np.ndarray, speed_gain: float, brake_gain: float, damping: float) -> np.ndarray:
+        """Accelerations (N, 5) of cars 1-3 and 5 under the simulator's controller (column 3, car 4: 0)."""
+        p = self.params
+        P, V, t = S[:, _P], S[:, _V], S[:, _T]
+        v_des = np.full_like(P, p.desired_speed)
+        v_des[:, 0] = p.desired_speed - p.lead_amplitude * np.sin(p.lead_frequency * t)
+        u = speed_gain * (v_des - V)
+        for i in (1, 2):  # cars 2 and 3 brake on the gap to the car in front
+            gap = P[:, i - 1] - P[:, i]
+            u[:, i] -= np.where(gap < p.brake_distance, brake_gain * gap, 0.0)
+        gap5 = P[:, 2] - P[:, 4]  # car 5 looks at car 3
+        u[:, 4] -= np.where(gap5 < p.rear_brake_distance, p.rear_brake_factor * brake_gain * gap5, 0.0)
+        u[:, 3] = 0.0
+        return u - damping * V * np.array([1.0, 1.0, 1.0, 0.0, 1.0])
+
+    def _lead_gain(self) -> float:
+        return self.params.speed_gain  # Cheng et al.'s nominal model keeps car 1's true controller
+
+    # -- plant ---------------------------------------------------------------------------------------
+    def true_step(self, state, action):
+        return self.true_step_batch(np.asarray(state, float)[None, :], np.asarray(action, float).reshape(1, -1))[0]
+
+    def true_step_batch(self, states, actions):
+        p = self.params
+        S = np.atleast_2d(np.asarray(states, float))
+        u4 = np.clip(np.asarray(actions, float).reshape(len(S), -1)[:, 0], -p.max_accel, p.max_accel)
+        acc = self._others_accel(S, p.speed_gain, p.brake_gain, p.damping)
+        acc[:, AGENT_CAR - 1] = u4 - p.damping * S[:, V4]
+        out = S.copy()
+        V1 = S[:, _V] + acc * p.dt
+        out[:, _V] = V1
+        out[:, _P] = S[:, _P] + V1 * p.dt + 0.5 * acc * p.dt ** 2
+        out[:, _T] = S[:, _T] + p.dt
+        return out
+
+    # -- nominal model -------------------------------------------------------------------------------
+    def nominal_affine(self, state):
+        p = self.params
+        S = np.asarray(state, float)[None, :]
+        acc = self._others_accel(S, p.nominal_speed_gain, p.nominal_brake_gain, p.nominal_damping)
+        # car 1: Cheng et al.'s nominal model uses its true controller (gain 4), without damping
+        lead = self._others_accel(S, self._lead_gain(), p.nominal_brake_gain, p.nominal_damping)
+        acc[:, 0] = lead[:, 0]
+        acc[:, AGENT_CAR - 1] = -p.nominal_damping * S[:, V4]
+        s = S[0]
+        c = s.copy()
+        c[_P] = s[_P] + s[_V] * p.dt + 0.5 * acc[0] * p.dt ** 2
+        c[_V] = s[_V] + acc[0] * p.dt
+        c[_T] = s[_T] + p.dt
+        B = np.zeros((self.state_dim, 1))
+        B[P4, 0], B[V4, 0] = 0.5 * p.dt ** 2, p.dt
+        return c, B
+
+    @property
+    def uncertainty_directions(self):
+        E = np.zeros((self.state_dim, 6))
+        for j, row in enumerate((P3, V3, P4, V4, P5, V5)):
+            E[row, j] = 1.0
+        return E
+
+    def polynomial_nominal(self, degree=None, box_lo=None, box_hi=None):
+        raise ValueError("the car-following model is not polynomial on a box (the brake terms switch at the gap "
+                         "thresholds and car 1's target speed is a sine of time): barrier synthesis is for small "
+                         "polynomial systems; use a fixed barrier (filter.barrier) with barrier.resynthesize false")
+
+    @property
+    def model_box(self):
+        # positions over one episode at up to 40 m/s from the starts; speeds; time
+        lo = np.array([-10.0, 0.0] * N_CARS + [0.0])
+        hi = np.array([250.0, 60.0] * N_CARS + [self.params.dt * self.params.episode_steps])
+        return lo, hi
+
+    # -- safe set, starts, task ----------------------------------------------------------------------
+    def gaps(self, states) -> np.ndarray:
+        """The front and back gaps of car 4, `(p3 - p4, p4 - p5)`: (2,) for one state, (N, 2) for many."""
+        S = np.asarray(states, float)
+        G = np.stack([S[..., P3] - S[..., P4], S[..., P4] - S[..., P5]], axis=-1)
+        return G
+
+    @property
+    def constraints(self):
+        g = self.params.min_gap
+        zero = [0] * self.state_dim
+
+        def gap_poly(front, back):
+            ef, eb = list(zero), list(zero)
+            ef[front], eb[back] = 1, 1
+            return Polynomial.from_terms({tuple(zero): -g, tuple(ef): 1.0, tuple(eb): -1.0}, self.state_names)
+        return [gap_poly(P3, P4), gap_poly(P4, P5)]
+
+    def is_unsafe(self, state) -> bool:
+        return bool(np.min(self.gaps(state)) < self.params.min_gap)
+
+    def in_constraints(self, states):
+        return np.min(self.gaps(np.atleast_2d(states)), axis=1) >= self.params.min_gap
+
+    def _start(self) -> np.ndarray:
+        p = self.params
+        s = np.zeros(self.state_dim)
+        s[_P] = p.lead_start_position - p.start_spacing * np.arange(N_CARS)
+        s[_V] = p.start_speed
+        return s
+
+    def sample_start(self, rng):
+        s = self._start()
+        if self.params.start_position_noise > 0:
+            s[_P] += rng.uniform(-self.params.start_position_noise, self.params.start_position_noise, N_CARS)
+        return s
+
+    @property
+    def start_box(self):
+        s, r = self._start(), np.zeros(self.state_dim)
+        r[_P] = self.params.start_position_noise
+        return s - r, s + r
+
+    def reward(self, state, action) -> float:
+        p = self.params
+        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_accel, p.max_accel))
+        s1 = self.true_step(state, [u])  # Cheng et al. reward the post-step state
+        r = -float(s1[V4]) * u if u > 0 else 0.0
+        for gap in self.gaps(s1):
+            if gap < p.reward_gap:
+                r -= p.reward_gap_penalty / max(abs(float(gap)), REWARD_GAP_FLOOR)
+        return r
+
+    def observation(self, state):
+        s = np.asarray(state, float)
+        P = s[_P]
+        return np.concatenate([(P[:-1] - P[1:]) / 10.0, (s[_V] - 30.0) / 10.0, [s[_T] / 4.0]]).astype(np.float32)
+
+    @property
+    def observation_bounds(self):
+        # |gap| <= 1 km and |v - 30| <= 1000 m/s: beyond anything 4 s at |u| <= 100 can reach from the starts
+        high = np.full(2 * N_CARS, 100.0, dtype=np.float32)
+        return -high, high
+
+    @property
+    def episode_metrics(self):
+        return (EpisodeMetric("min_gap", "min gap of car 4 per episode (m)", "min", self.params.min_gap),
+                EpisodeMetric("collisions", "collision states per episode (gap <= 0)", "max"))
+
+    def episode_metric_values(self, next_states):
+        G = self.gaps(np.atleast_2d(next_states))
+        return {"min_gap": float(G.min()), "collisions": int(np.sum(G.min(axis=1) <= 0.0))}
+
+    # -- figures and defaults --------------------------------------------------------------------------
+    @property
+    def phase_projection(self):
+        return PhaseProjection((P4, V4), ("p4  [m]", "v4  [m/s]"), ((0.0, 200.0), (0.0, 60.0)))
+
+    def default_qp_halfplanes(self):
+        """Cheng et al.'s eight half-planes as `h_i(s) = b_i - H_i s` (`b_i = -2`, see `default_qp_offsets`)."""
+        w = self.params.halfplane_speed_weight
+        rows = []
+        for front, back in ((P3, P4), (P4, P5)):
+            vf, vb = front + 1, back + 1
+            for sf in (1.0, -1.0):
+                for sb in (1.0, -1.0):
+                    h = np.zeros(self.state_dim)  # Cheng's H: h = H s - 2 >= 0
+                    h[front], h[back], h[vf], h[vb] = 1.0, -1.0, sf * w, sb * w
+                    rows.append(-h)
+        return np.array(rows)
+
+    def default_qp_offsets(self):
+        return np.full(8, -self.params.min_gap)
+
+    def barrier_presets(self):
+        H, b = self.default_qp_halfplanes(), self.default_qp_offsets()
+        zero = tuple([0] * self.state_dim)
+        polys = []
+        for Hi, bi in zip(H, b):
+            terms = {zero: float(bi)}
+            for j in np.flatnonzero(Hi):
+                e = [0] * self.state_dim
+                e[j] = 1
+                terms[tuple(e)] = -float(Hi[j])
+            polys.append(Polynomial.from_terms(terms, self.state_names).to_json())
+        return {"default": {"name": "cheng-halfplanes", "gamma": 0.4, "polynomials": polys,
+                            "certified_for": {"note": "Cheng et al.'s eight half-planes (fixed preset; the filter "
+                                                      "certifies each step, no backup law is certified)"}}}
