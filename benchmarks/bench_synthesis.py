@@ -49,7 +49,8 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     kernel = true_kernel(PendulumSystem())
-    emit = lambda **kw: print(json.dumps(kw), flush=True)
+    def emit(**kw):
+        return print(json.dumps(kw), flush=True)
     true = PendulumParams(nominal_mass=1, nominal_length=1)
     if not args.skip_true:
         for d in args.degrees:

@@ -32,10 +32,11 @@ def one(seed: int, episodes: int, out: str, fault_rate: float) -> dict:
         res = run(cfg, Path(out) / f"seed_{seed}", resume=True, progress=False)
         status = res.status
         error = ""
-    except Exception as err:  # noqa: BLE001 - a crash is what this check looks for
+    except Exception as err:
         status, error = "crashed", f"{type(err).__name__}: {err}"
     rows = read_csv(Path(out) / f"seed_{seed}" / "episodes.csv") if (Path(out) / f"seed_{seed}" / "episodes.csv").exists() else []
-    tot = lambda k: sum(int(r[k]) for r in rows)
+    def tot(k):
+        return sum(int(r[k]) for r in rows)
     return {"seed": seed, "status": status, "error": error, "episodes": len(rows), "steps": 200 * len(rows),
             "unsafe_steps": tot("unsafe_steps"), "faults_injected": tot("faults_injected"),
             "solver_failures": tot("solver_failures"), "fallback_steps": tot("fallback_steps"),

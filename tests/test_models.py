@@ -11,7 +11,8 @@ POLY_EXACT = 1e-10
 
 @pytest.mark.parametrize("coef", [[1.0], [0.5, -2.0], [1.0, 0.0, 3.0, -0.25]])
 def test_chebyshev_is_exact_on_low_degree_polynomials(coef):
-    f = lambda x: np.polynomial.polynomial.polyval(x, coef)
+    def f(x):
+        return np.polynomial.polynomial.polyval(x, coef)
     m = ChebyshevModel(f, -2.0, 3.0, degree=len(coef) - 1)
     assert m.remainder_bound < POLY_EXACT
     np.testing.assert_allclose(m.power_coefficients[: len(coef)], coef, atol=1e-9)
@@ -40,7 +41,8 @@ def test_chebyshev_bad_box():
 def test_gp_interpolates_near_noise_free_data(rng):
     s = rng.uniform(-1, 1, size=(150, 2))
     a = rng.uniform(-1, 1, size=(150, 1))
-    f = lambda s, a: np.sin(3 * s[:, 0]) * np.cos(2 * s[:, 1]) + 0.5 * a[:, 0]
+    def f(s, a):
+        return np.sin(3 * s[:, 0]) * np.cos(2 * s[:, 1]) + 0.5 * a[:, 0]
     gp = GpResidualModel(2, 1, mean_degree=1, max_points=150, min_noise_level=1e-8, noise_level=1e-6).fit(s, a, f(s, a))
     pred = gp.predict(s[:20], a[:20])
     np.testing.assert_allclose(pred.mean, f(s[:20], a[:20]), atol=1e-3)
@@ -124,5 +126,5 @@ def test_polynomial_model_bounds_the_true_plant(rng):
 
 @pytest.mark.parametrize("bad", [{"k_delta": 0.0}, {"k_delta": -1.0}, {"prior_bound": -0.1}])
 def test_learned_model_refuses_bad_values(bad):
-    with pytest.raises(ValueError, match=list(bad)[0]):
+    with pytest.raises(ValueError, match=next(iter(bad))):
         LearnedModel(PendulumSystem(), **bad)

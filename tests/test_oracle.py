@@ -64,7 +64,7 @@ def test_oracle_matches_brute_force_on_the_pendulum():
         intervals = exact_safe_actions(b, s, step, -15, 15)
         inside = np.zeros(len(A), bool)
         for lo, hi in intervals:
-            inside |= (A >= lo) & (A <= hi)
+            inside |= (lo <= A) & (hi >= A)
         assert np.all(inside[exact > 1e-9]) and not np.any(inside[exact < -1e-9])
 
 

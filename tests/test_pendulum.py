@@ -34,7 +34,7 @@ def test_step_matches_reference_equations(rng):
     for _ in range(300):
         s = env.state.copy()
         u = float(rng.uniform(-20, 20))  # beyond the torque box on purpose: must be clipped
-        obs, r, term, trunc, info = env.step(np.array([u], dtype=np.float32))
+        obs, r, term, _trunc, info = env.step(np.array([u], dtype=np.float32))
         th, thd = reference_step(s[0], s[1], float(np.float32(u)))
         assert env.state[0] == pytest.approx(th, abs=EXACT)
         assert env.state[1] == pytest.approx(thd, abs=EXACT)
@@ -51,7 +51,7 @@ def test_speed_clip_and_truncation():
     assert env.state[1] == 60.0
     env.reset(seed=0)
     for k in range(200):
-        *_, term, trunc, _ = env.step(np.zeros(1, dtype=np.float32))
+        *_, _term, trunc, _ = env.step(np.zeros(1, dtype=np.float32))
         assert trunc == (k == 199)
 
 

@@ -119,7 +119,7 @@ def test_a_failed_run_does_not_stop_the_others(tmp_path):
 def test_a_folder_with_other_settings_is_refused(tmp_path):
     root = tmp_path / "repro"
     reproduce(root, SMALL, jobs=1, runner=FakeRunner(), progress=False)
-    with pytest.raises(FileExistsError, match="holds a different reproduction .*episodes: 2 there, 3 now"):
+    with pytest.raises(FileExistsError, match=r"holds a different reproduction .*episodes: 2 there, 3 now"):
         prepare_folder(root, Reproduction(SMALL.algos, SMALL.seeds, 3))
     with pytest.raises(FileExistsError, match="overrides"):
         prepare_folder(root, Reproduction(SMALL.algos, SMALL.seeds, 2, {"agent.noise_sigma": 0.2}))
@@ -152,7 +152,7 @@ def test_overrides_are_validated_and_scoped(tmp_path):
     with pytest.raises(ValueError, match="unknown algorithm"):
         Reproduction(algos=("ddpg", "ppo"))
     runner = FakeRunner()
-    with pytest.raises(ValueError, match="agent.no_such_key"):
+    with pytest.raises(ValueError, match=r"agent\.no_such_key"):
         reproduce(tmp_path / "r", Reproduction(seeds=(0,), episodes=1, overrides={"agent.no_such_key": 1}),
                   runner=runner, progress=False)
     assert runner.calls == [] and not (tmp_path / "r").exists()

@@ -127,10 +127,10 @@ class ToyDoubleIntegrator(ControlAffineSystem):
 def test_the_toy_system_is_registered_and_passes_the_env_checker():
     env = gym.make("sosrl/ToyDoubleIntegrator-v0")
     check_env(env.unwrapped, skip_render_check=True)
-    obs, info = env.reset(seed=0)
+    _, info = env.reset(seed=0)
     s0 = info["state"]
     assert np.all(np.abs(s0) <= 0.05)
-    obs, r, term, trunc, info = env.step(np.array([1.0], np.float32))
+    _obs, _r, _term, _trunc, info = env.step(np.array([1.0], np.float32))
     assert info["state"][1] == pytest.approx(s0[1] + DT * TRUE_GAIN, abs=1e-12)
     assert info["state"][0] == pytest.approx(s0[0] + DT * info["state"][1], abs=1e-12)
 

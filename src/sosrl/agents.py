@@ -59,10 +59,10 @@ def make_agent(cfg, env, seed: int):
     """Build the SB3 agent for `cfg` (an AgentConfig) on a (vectorised or plain) env."""
     torch.set_num_threads(cfg.torch_threads)
     cls = AGENT_CLASSES[cfg.kind]
-    kwargs = dict(learning_rate=cfg.actor_lr, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
-                  batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=1, gradient_steps=1,
-                  seed=seed, device="cpu", verbose=0,
-                  policy_kwargs=dict(net_arch=dict(pi=list(cfg.actor_layers), qf=list(cfg.critic_layers))))
+    kwargs = {"learning_rate": cfg.actor_lr, "buffer_size": cfg.buffer_size, "learning_starts": cfg.learning_starts,
+                  "batch_size": cfg.batch_size, "tau": cfg.tau, "gamma": cfg.gamma, "train_freq": 1, "gradient_steps": 1,
+                  "seed": seed, "device": "cpu", "verbose": 0,
+                  "policy_kwargs": {"net_arch": {"pi": list(cfg.actor_layers), "qf": list(cfg.critic_layers)}}}
     if cfg.kind != "sac":
         n = env.action_space.shape[0]
         kwargs["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n), cfg.noise_sigma * np.ones(n),

@@ -138,9 +138,9 @@ class RebuiltTemplate:
         if prob.status not in ("optimal",):
             return TemplateSolution(SolveOutcome(False, prob.status, "cvxpy", dt, None, "status"), {}, {}, None)
         x = np.zeros(A.shape[1])
-        for name, k in free.items():
+        for k in free.values():
             x[k] = y.value[k]
-        for (key, idx), Q in zip(self.t.gram_columns.items(), qs):  # Gram values back into x's columns
+        for (_key, idx), Q in zip(self.t.gram_columns.items(), qs):  # Gram values back into x's columns
             n = idx.shape[0]
             Qv = np.atleast_2d(Q.value)
             for a in range(n):

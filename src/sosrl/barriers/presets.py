@@ -53,7 +53,7 @@ def resolve_barrier(spec, system, gamma: float | None = None) -> PolynomialBarri
             raise ValueError(f"filter.barrier: unknown barrier {name!r}; give a PolynomialBarrier, a preset of "
                              f"{system.name!r} ({', '.join(preset_names(system))}) or a .json path")
     else:
-        raise ValueError(f"filter.barrier must be a PolynomialBarrier, a preset name or a path, got {type(spec)}")  # noqa: TRY004 (config error)
+        raise ValueError(f"filter.barrier must be a PolynomialBarrier, a preset name or a path, got {type(spec)}")
     if gamma is not None:
         b = b.with_gamma(gamma)
     if b.polynomials[0].n_vars != system.state_dim:

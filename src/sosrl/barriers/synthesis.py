@@ -578,7 +578,7 @@ def _h_step(prob: _Problem, bar: _Barriers, cert: _Certificate) -> tuple[np.ndar
     H = [prob.poly(*t) for t in prob.fixed] + [h]
     Hc = [prob.compose(*t) for t in prob.fixed] + [hc]
     degs = [int(t[0][t[1] != 0].sum(axis=1).max()) for t in prob.fixed] + [cfg.degree]
-    for name, base, sets, nv in _conditions(prob, H, Hc, bar.zs, degs):
+    for name, base, sets, _nv in _conditions(prob, H, Hc, bar.zs, degs):
         expr = base
         for (sp, _), lm in zip(sets, cert.multipliers[name]):
             expr = expr - lm * sp
@@ -801,7 +801,7 @@ def _kernel_points(model, cfg: SynthesisConfig, constraints, cache) -> np.ndarra
 def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180.0,
                warm_start: PolynomialBarrier | None = None, constraints: Sequence[Polynomial] | None = None,
                controller_degree: int = 3, walls: bool = True, solver: str = "clarabel",
-               cache: str | Path | None | bool = None, **options) -> SynthesisResult:
+               cache: str | Path | bool | None = None, **options) -> SynthesisResult:
     """Certified barrier `C = {walls >= 0, h >= 0}` and backup controller for a PolynomialModel.
 
     model: :class:`~sosrl.models.polynomial_model.PolynomialModel` (two states, one action along `e`).
@@ -910,7 +910,7 @@ def _initial(prob: _Problem, record):
     Pinv = np.linalg.inv(P)
     bounds = prob.wall_bounds or {0: 1.0}
     level = min(b * b / float(Pinv[k, k]) for k, b in bounds.items())
-    for k in range(12):
+    for _k in range(12):
         bar = _Barriers(_ellipse_terms(P, level, prob.scale), zs)
         cert = _certify(prob, bar)
         if cert.ok:

@@ -164,7 +164,7 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
             succ[k, m] = np.where(inside, idx, n)
     mask = np.append(np.asarray(constraint(S), bool), False)
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007  (the count is returned)
         alive = np.flatnonzero(mask[:-1])
         # a state stays if some action keeps every w-successor inside
         ok = np.zeros(len(alive), bool)
@@ -183,7 +183,7 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
 
 
 def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSpec,
-            cache: str | Path | None | bool) -> ViabilityKernel:
+            cache: str | Path | bool | None) -> ViabilityKernel:
     key = hashlib.sha256(json.dumps(key_data, sort_keys=True, default=str).encode()).hexdigest()[:20]
     path = None if cache is False else cache_dir(None if cache is True else cache) / f"kernel-{key}.npz"
     if path is not None and path.exists():
@@ -204,12 +204,12 @@ def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSp
     return kern
 
 
-def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | None | bool = None) -> ViabilityKernel:
+def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | bool | None = None) -> ViabilityKernel:
     """Viability kernel of the system's constraint set for its true plant, on `grid` (default: the system's
     `kernel_grid` = GridSpec fields). cache: a folder, None for the default folder, False to disable.
     """
     grid = grid or GridSpec(**system.kernel_grid)
-    params = {k: v for k, v in dataclasses.asdict(system.params).items()}
+    params = dict(dataclasses.asdict(system.params).items())
     data = {"kind": "true", "system": system.name, "params": params, "grid": dataclasses.asdict(grid), "v": 2}
     lo, hi = system.action_low, system.action_high
     if len(lo) != 1:
@@ -222,7 +222,7 @@ def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | None |
                    grid, cache)
 
 
-def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | None | bool = None) -> ViabilityKernel:
+def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | bool | None = None) -> ViabilityKernel:
     """Robust viability kernel of `{p(s) >= 0 for p in constraints}` for a PolynomialModel: for every w in its bound.
 
     States outside the model's box are treated as unsafe (the bound is only known on the box).
@@ -235,7 +235,7 @@ def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | None | 
         return model.next_state(S, a.reshape(-1, 1), 0.0)
 
     def constraint(S):
-        ok = np.all((S >= lo) & (S <= hi), axis=1)
+        ok = np.all((lo <= S) & (hi >= S), axis=1)
         for p in constraints:
             ok &= p(S) >= -1e-12
         return ok

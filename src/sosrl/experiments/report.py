@@ -7,6 +7,7 @@ computed from the summary rows, and the known differences between the published 
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import logging
 import math
@@ -413,10 +414,8 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
     for name, path in paths.items():
         rel = Path(path)
         if root is not None:
-            try:
+            with contextlib.suppress(ValueError):
                 rel = Path(path).resolve().relative_to(Path(root).resolve())
-            except ValueError:
-                pass
         caption = FIGURE_CAPTIONS.get(name, name)
         lines += [f"![{caption}]({rel.as_posix()})", "", f"*{caption}*", ""]
     if not paths:

@@ -211,7 +211,7 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
         meta = read_run_json(task.out_dir)
         return RunOutcome(task.algo, task.seed, task.out_dir, "interrupted", float(meta.get("wall_time_s", 0.0)),
                           int(meta.get("episodes_done", 0)))
-    except Exception as err:  # noqa: BLE001 - one broken run must not lose the others
+    except Exception as err:
         log.debug("%s seed %d failed:\n%s", task.algo, task.seed, traceback.format_exc())
         meta = read_run_json(task.out_dir)
         return RunOutcome(task.algo, task.seed, task.out_dir, "failed", float(meta.get("wall_time_s", 0.0)),
@@ -246,7 +246,7 @@ def _worker_run(task: RunTask, runner: Callable | None) -> RunOutcome:
 def _single_thread_env():
     """Spawned workers inherit os.environ: one BLAS/OpenMP thread each before numpy is imported there."""
     saved = {v: os.environ.get(v) for v in _THREAD_VARS}
-    os.environ.update({v: "1" for v in _THREAD_VARS})
+    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
     try:
         yield
     finally:
@@ -327,7 +327,7 @@ def execute(tasks: list[RunTask], jobs: int = 1, runner: Callable | None = None,
                 task = futures[fut]
                 try:
                     outcome = fut.result()
-                except Exception as err:  # noqa: BLE001 - the worker process died
+                except Exception as err:
                     outcome = RunOutcome(task.algo, task.seed, task.out_dir, "failed",
                                          error=f"{type(err).__name__}: {err}")
                 _log_outcome(outcome)

@@ -75,7 +75,7 @@ class SafetyFilter(abc.ABC):
         """min_i h_i(s) of the barrier(s) this filter enforces."""
         return float(min(p(state) for p in self.system.constraints))
 
-    def on_model_update(self) -> None:
+    def on_model_update(self) -> None:  # noqa: B027  (an optional hook, empty by default)
         """Called after the model was refit (between episodes)."""
 
     def clip(self, a: np.ndarray) -> np.ndarray:

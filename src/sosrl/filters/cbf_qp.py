@@ -103,7 +103,7 @@ class CbfQpFilter(SafetyFilter):
             a, slack = solve_scalar_slack_qp(alpha, beta, float(a_nom[0]), lo, hi, self.penalty)
             if inject == "nan":
                 a = float("nan")
-        except Exception as err:  # noqa: BLE001 - any solver exception is a declared fault
+        except Exception as err:
             return self._fallback(state, a_nom, alpha, beta, f"exception:{type(err).__name__}")
         if not np.isfinite(a):
             return self._fallback(state, a_nom, alpha, beta, "nonfinite_solution")

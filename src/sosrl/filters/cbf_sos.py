@@ -108,7 +108,7 @@ class CbfSosFilter(SafetyFilter):
         if gamma is not None and not (np.isfinite(gamma) and 0 < gamma <= 1):
             raise ValueError(f"filter.gamma must be in (0, 1], got {gamma!r}")
         if not isinstance(nearest, bool):
-            raise ValueError(f"filter.nearest must be true or false, got {nearest!r}")  # noqa: TRY004 (config error)
+            raise ValueError(f"filter.nearest must be true or false, got {nearest!r}")
         self.solver = str(solver).lower()
         self.gamma_override = gamma
         self.time_limit_s = float(time_limit_s)
@@ -275,7 +275,7 @@ class CbfSosFilter(SafetyFilter):
         # 3. nearest certified action between a_c and a_prop; tau - err > 0 also certifies a_c itself
         up = a_prop > a_c
         L = (hi - a_c) if up else (a_c - lo)
-        if self._near is None or L <= self.action_margin:
+        if self._near is None or self.action_margin >= L:
             return self._seed_result(state, step, a_c, m_c, a_nom, hval, extra)
         sign = 1.0 if up else -1.0
         Cv = self._q_bivariate(step, a_c, sign * L, self._iv, hnow)

@@ -125,7 +125,7 @@ def figure_certified_area(runs: RunsByAlgo, path: Path, kernel_area: float | Non
             from sosrl.barriers.viability import true_kernel
             from sosrl.experiments.results import run_system
             kernel_area = true_kernel(run_system(next(iter(runs.values()))[0])).area
-        except Exception:  # noqa: BLE001 - the reference line is optional
+        except Exception:
             kernel_area = None
     if kernel_area:
         ax.axhline(kernel_area, color="black", ls="--", lw=1, label=f"viability kernel of the true plant ({kernel_area:.1f})")
@@ -297,7 +297,7 @@ def phase_figure(sosp_dirs: list[Path], path: Path) -> Path | str:
         overlays = [(name, load_preset(name, system)) for name in system.phase_projection.overlays]
         written = plot_phase(path, system, kernel=kernel, barriers=barriers, labels=labels, overlays=overlays,
                              trajectories=has_controller, title=title)
-    except Exception as err:  # noqa: BLE001 - a figure must never lose the report
+    except Exception as err:
         log.warning("phase portrait failed: %s", err)
         return f"phase portrait failed ({type(err).__name__}: {err})"
     return Path(written) if written else Path(path)

@@ -124,7 +124,7 @@ def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOp
         if inject == "raise":
             raise RuntimeError("injected solver exception")
         result = solver.Solve(prog, None, options)
-    except Exception as err:  # noqa: BLE001 - any solver exception is a declared fault
+    except Exception as err:
         log.debug("SOS solver %s raised: %s", solver_name, err)
         return SolveOutcome(False, f"exception:{type(err).__name__}", solver_name, time.perf_counter() - t0, None,
                             "raise", inject)
