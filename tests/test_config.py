@@ -85,3 +85,15 @@ def test_sosp_defaults_to_the_switched_barrier():
     assert (b["regions"], b["wall_gamma"], b["warm_start"]) == (3, 1.0, None)
     # None: the system's own warm start
     assert PendulumSystem().warm_start_barrier == "pendulum-warm-switched"
+
+
+def test_system_option_sets_the_env_id_and_refuses_a_contradiction():
+    from sosrl.experiments.config import with_system
+
+    assert with_system({"seed": 1}, None) == {"seed": 1}
+    assert with_system({}, "pendulum") == {}  # the default system: reproductions keep their identity
+    assert with_system({}, "sosrl/SafePendulum-v0") == {}
+    with pytest.raises(ValueError, match="unknown system 'nope'"):
+        with_system({}, "nope")
+    with pytest.raises(ValueError, match="name different systems"):
+        with_system({"env_id": "sosrl/Other-v0"}, "pendulum")

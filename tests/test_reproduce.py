@@ -8,15 +8,8 @@ import pytest
 from test_report import ep, write_run
 
 from sosrl.cli import main
-from sosrl.experiments.reproduce import (
-    MANIFEST,
-    Reproduction,
-    execute,
-    plan,
-    prepare_folder,
-    reproduce,
-    settings_from_args,
-)
+from sosrl.commands.reproduce import reproduce, settings_from_args
+from sosrl.experiments.reproduce import MANIFEST, Reproduction, execute, plan, prepare_folder
 from sosrl.experiments.summary import read_csv, run_dir_for
 
 

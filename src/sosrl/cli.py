@@ -12,9 +12,9 @@ import logging
 import sys
 
 COMMANDS = {
-    "train": "sosrl.experiments.train_cmd",
-    "reproduce": "sosrl.experiments.reproduce",
-    "plot": "sosrl.plots.cli",
+    "train": "sosrl.commands.train",
+    "reproduce": "sosrl.commands.reproduce",
+    "plot": "sosrl.commands.plot",
     "barrier": "sosrl.commands.barrier",
     "bench": "sosrl.bench",
 }

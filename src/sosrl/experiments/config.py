@@ -209,6 +209,21 @@ def load_config_file(path: str | Path) -> dict:
     return data
 
 
+def with_system(overrides: dict, system: str | None) -> dict:
+    """`overrides` with `env_id` set from a `--system` name or id (the default system adds nothing).
+
+    ValueError when `--set env_id=...` names another system.
+    """
+    if system is None:
+        return overrides
+    env_id = system_spec(system).env_id
+    if "env_id" in overrides and overrides["env_id"] != env_id:
+        raise ValueError(f"--system {system} and --set env_id={overrides['env_id']} name different systems")
+    if env_id == DEFAULT_ENV_ID and "env_id" not in overrides:
+        return overrides
+    return {**overrides, "env_id": env_id}
+
+
 def parse_overrides(items: list[str]) -> dict:
     """`key=value` strings -> {key: value}; values are YAML scalars or lists (never evaluated as code)."""
     out = {}

@@ -9,7 +9,6 @@ Then `DIR/summary.csv`, `DIR/figures/*.png` and `DIR/report.md` are written from
 """
 from __future__ import annotations
 
-import argparse
 import concurrent.futures as cf
 import contextlib
 import json
@@ -18,7 +17,6 @@ import multiprocessing
 import os
 import signal
 import sys
-import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,14 +27,10 @@ from sosrl.experiments.summary import (
     algo_label,
     read_run_json,
     run_dir_for,
-    summarize_reproduction,
-    write_summary_csv,
 )
-from sosrl.io import atomic_write_text
 
 log = logging.getLogger(__name__)
 
-HELP = "run DDPG, DDPG-QP and DDPG-SOSP over seeds; write summary.csv, figures and report.md"
 MANIFEST = "reproduction.json"
 #: `--quick`: one seed, a few episodes: the whole pipeline in a few minutes
 QUICK = {"seeds": 1, "episodes": 6}
@@ -359,88 +353,3 @@ def _interrupt_workers(pool: cf.ProcessPoolExecutor) -> None:
 def _log_outcome(o: RunOutcome) -> None:
     text = f"{algo_label(o.algo)} seed {o.seed}: {o.status}, {o.episodes_done} episodes, {o.wall_time_s:.1f} s"
     (log.error if o.status == "failed" else log.info)(text + (f" ({o.error})" if o.error else ""))
-
-
-def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner: Callable | None = None,
-              progress: bool | None = None) -> ReproductionResult:
-    """Run (or resume) a reproduction into `root`, then write summary.csv, figures/ and report.md.
-
-    Raises ValueError on a bad setting and FileExistsError on a folder holding something else, both
-    before any run starts; KeyboardInterrupt leaves every finished run and episode on disk.
-    """
-    from sosrl.experiments.report import write_report
-    from sosrl.plots.aggregate import make_figures
-
-    t0 = time.perf_counter()
-    root = Path(root)
-    repro = prepare_folder(root, wanted)
-    todo, done = plan(root, repro)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
-    log.info("%d runs in %s: %d complete already, %d to run on %d process%s", len(todo) + len(done), root,
-             len(done), len(todo), jobs, "" if jobs == 1 else "es")
-    outcomes = done + execute(todo, jobs, runner, progress)
-    rows = summarize_reproduction(root, list(repro.algos), list(repro.seeds))
-    ended = {(o.algo, o.seed): o.status for o in outcomes}
-    for row in rows:  # a run that failed before writing run.json is "failed", not "missing"
-        if row["status"] != "complete" and ended.get((row["algo"], row["seed"])) == "failed":
-            row["status"] = "failed"
-    write_summary_csv(rows, root / "summary.csv")
-    figures = make_figures(root, root / "figures")
-    for note in figures.notes:
-        log.info("figures: %s", note)
-    report = write_report(root, rows, figures, repro, outcomes)
-    return ReproductionResult(root, repro, outcomes, rows, figures.paths, figures.notes, report,
-                              time.perf_counter() - t0)
-
-
-# -- command -------------------------------------------------------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, type=Path, help="reproduction folder (created, or resumed)")
-    parser.add_argument("--seeds", type=int, default=None,
-                        help=f"number of seeds, 0..N-1 (default {DEFAULTS['seeds']}; --quick: {QUICK['seeds']})")
-    parser.add_argument("--episodes", type=int, default=None,
-                        help=f"episodes per run (default {DEFAULTS['episodes']}; --quick: {QUICK['episodes']})")
-    parser.add_argument("--jobs", type=int, default=None, help="parallel runs (default: the number of cores)")
-    parser.add_argument("--quick", action="store_true",
-                        help=f"{QUICK['seeds']} seed, {QUICK['episodes']} episodes: the whole pipeline in minutes")
-    parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated subset of {','.join(ALGOS)}")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="config override for every run (repeatable); ALGO:KEY=VALUE for one algorithm")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the reproduction in --out (the default whenever its settings match)")
-
-
-def settings_from_args(args: argparse.Namespace) -> Reproduction:
-    from sosrl.experiments.config import parse_overrides
-
-    preset = QUICK if args.quick else DEFAULTS
-    n_seeds = preset["seeds"] if args.seeds is None else args.seeds
-    episodes = preset["episodes"] if args.episodes is None else args.episodes
-    if n_seeds < 1:
-        raise ValueError(f"--seeds must be a positive integer, got {n_seeds}")
-    algos = tuple(dict.fromkeys(a.strip() for a in args.algos.split(",") if a.strip()))
-    if args.jobs is not None and args.jobs < 1:
-        raise ValueError(f"--jobs must be a positive integer, got {args.jobs}")
-    return Reproduction(algos, tuple(range(n_seeds)), episodes, parse_overrides(args.overrides), args.quick)
-
-
-def run(args: argparse.Namespace) -> int:
-    wanted = settings_from_args(args)
-    if args.resume and load_manifest(args.out) is None:
-        raise ValueError(f"--resume: {args.out} holds no reproduction ({MANIFEST})")
-    try:
-        result = reproduce(args.out, wanted, jobs=args.jobs)
-    except KeyboardInterrupt:
-        print(f"sosrl reproduce: interrupted; finished runs and episodes are saved in {args.out}: "
-              f"run the same command again to finish", file=sys.stderr)
-        return 130
-    print(f"report:  {result.report_path}")
-    print(f"summary: {result.root / 'summary.csv'}")
-    print(f"figures: {len(result.figures)} in {result.root / 'figures'}")
-    if result.failed:
-        for o in result.failed:
-            print(f"sosrl reproduce: {o.algo} seed {o.seed} {o.status}: {o.error or 'see the log'}",
-                  file=sys.stderr)
-        return 1
-    return 0

@@ -3,13 +3,15 @@ from __future__ import annotations
 
 import argparse
 
-from sosrl.experiments.config import ALGOS, load_config_file, make_config, parse_overrides
+from sosrl.experiments.config import ALGOS, load_config_file, make_config, parse_overrides, with_system
 
 HELP = "train one algorithm (ddpg, ddpg-qp, ddpg-sosp) for one seed and write its result folder"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", required=True, choices=ALGOS, help="algorithm")
+    p.add_argument("--system", default=None,
+                   help="registered system by name or Gymnasium id (default: pendulum, or the config's env_id)")
     p.add_argument("--seed", type=int, default=0, help="random seed (also fixes the initial-state sequence)")
     p.add_argument("--episodes", type=int, default=150, help="number of 200-step episodes")
     p.add_argument("--out", required=True, help="result folder (created; refused if it holds another run)")
@@ -22,8 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     base = load_config_file(args.config) if args.config else None
-    cfg = make_config(args.algo, seed=args.seed, episodes=args.episodes, overrides=parse_overrides(args.set),
-                      base=base)
+    overrides = with_system(parse_overrides(args.set), args.system)
+    cfg = make_config(args.algo, seed=args.seed, episodes=args.episodes, overrides=overrides, base=base)
     from sosrl.experiments.runner import run as run_training
     res = run_training(cfg, args.out, resume=args.resume, progress=False if args.no_progress else None)
     rows = res.episodes
