@@ -19,7 +19,6 @@ posteriori. `t > 0` is reported as slack and the step is uncertified.
 from __future__ import annotations
 
 import numpy as np
-
 from pydrake.solvers import ClarabelSolver, CommonSolverOption, MathematicalProgram, SolverOptions
 
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
@@ -40,7 +39,7 @@ def box_grid(low, high, n_points: int = FALLBACK_GRID) -> np.ndarray:
     """About n_points actions (N, m) on a tensor grid of the box [low, high] (m = 1: exactly n_points)."""
     low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
     m = len(low)
-    g = n_points if m == 1 else max(3, int(round(n_points ** (1.0 / m))))
+    g = n_points if m == 1 else max(3, round(n_points ** (1.0 / m)))
     axes = [np.linspace(lo, hi, g) for lo, hi in zip(low, high)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
 
@@ -204,7 +203,7 @@ class CbfQpFilter(SafetyFilter):
             a, t, ok, status = self._qp.solve(alpha, beta, np.asarray(a_nom, float))
             if inject == "nan":
                 a = np.full(self.m, np.nan)
-        except Exception as err:  # noqa: BLE001 - any solver exception is a declared fault
+        except Exception as err:  # any solver exception is a declared fault
             return self._fallback(state, a_nom, alpha, beta, f"exception:{type(err).__name__}")
         if not ok:
             return self._fallback(state, a_nom, alpha, beta, f"status:{status}")

@@ -14,4 +14,4 @@ from sosrl.systems.registry import SYSTEMS, SystemSpec, env_ids, make_system, re
 
 __all__ = ["SYSTEMS", "AffineStep", "CarFollowingParams", "CarFollowingSystem", "ControlAffineSystem",
            "EpisodeMetric", "NominalPolynomial", "PendulumParams", "PendulumSystem", "PhaseProjection", "SystemSpec",
-           "env_ids", "make_system", "register_system", "system_spec"]
+           "env_ids", "make_system", "register_system", "system_spec", "wrap_angle"]
