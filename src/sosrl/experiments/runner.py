@@ -170,6 +170,8 @@ class Trainer:
         opts = dict(self.cfg.barrier)
         if not opts.pop("resynthesize", False) or not hasattr(self.filter, "set_barrier"):
             return
+        # a system without a polynomial model on a box refuses re-synthesis here, before any work (ValueError)
+        self.system.polynomial_nominal()
         from sosrl.barriers.manager import BarrierManager  # needs pydrake
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
         warm = opts.pop("warm_start", None) or self.system.warm_start_barrier

@@ -197,6 +197,12 @@ class CbfQpFilter(SafetyFilter):
     def _certify_qp(self, state, a_nom, alpha, beta):
         """Several actions: the slack QP solved by Clarabel, checked a posteriori."""
         inject = self.injector.draw() if self.injector is not None else None
+        a_box = self.clip(np.asarray(a_nom, float))
+        if inject is None and np.max(alpha @ a_box - beta) <= 0.0:
+            # the (box-clipped) proposal meets every constraint: it is the QP's minimiser, returned exactly
+            return FilterResult(action=a_box, proposed=a_nom, intervened=self.intervened(a_box, a_nom),
+                                certified=True, barrier_value=self.barrier_value(state),
+                                margin=float(np.min(beta - alpha @ a_box)), status="optimal", solve_time_s=0.0)
         try:
             if inject == "raise":
                 raise RuntimeError("injected solver exception")

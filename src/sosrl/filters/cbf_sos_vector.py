@@ -5,38 +5,43 @@ At the known state the learned model gives `s+ = c + B a + E w`, `w` in the box 
 
     q_i(a, u) = h_i(c + B a + E (w_mid + w_rad * u)) - (1 - gamma_i) h_i(s_t).
 
-1. Certify an action `a` (the proposal clipped to the action box): maximise `eps` s.t.
+The worst margin `min_i min_u q_i(a, u)` of an action is computed exactly for barriers of degree 1
+(`q0 - sum_j |g_j|`) and otherwise *sampled* (`sosrl.filters.sampled`: the box's centre, vertices and a
+seeded sample: an upper bound). It only chooses which action to certify; certificates decide.
 
-       q_i(a, u) - eps = s0_i(u) + sum_j lambda_ij(u) (1 - u_j^2),   s0_i, lambda_ij SOS,   for all i
+1. Certify the proposal clipped to the action box, `a_p`: maximise `eps` s.t.
+
+       q_i(a_p, u) - eps = s0_i(u) + sum_j lambda_ij(u) (1 - u_j^2),   s0_i, lambda_ij SOS,   for all i
 
    (Putinar, one multiplier per coordinate of the box). `eps* - err >= 0` (`err` the a-posteriori error
-   bound) certifies `a` for every `u` in the box. For a barrier of degree 1 this is exact (the minimum of an
-   affine function over the box is `q0 - sum_j |g_j|`, reached with `lambda_ij = |g_j| / 2`), and `s0_i` is
-   taken separable, `sum_j [1, u_j] Q_ij [1, u_j]^T` (k Gram matrices of size 2 instead of one of size
-   k + 1: the same optimum, a much smaller program).
-2. Seed: the action of largest *sampled* worst margin (`sosrl.filters.sampled`: the box's centre, vertices
-   and a seeded sample; exact for barriers of degree 1) on a grid of the action box refined around its
-   best point, certified by its own step-1 program.
-3. Nearest along the segment from the seed `a_c` to the proposal `a_p`: with `a = a_c + v (a_p - a_c)`,
-   `v in [0, 1]`, maximise `tau` s.t.
+   bound) certifies `a_p` for every `u` in the box; it is applied unchanged. For a barrier of degree 1 this
+   is exact (the minimum of an affine function over the box is `q0 - sum_j |g_j|`, reached with
+   `lambda_ij = |g_j| / 2`), and `s0_i` is taken separable, `sum_j [1, u_j] Q_ij [1, u_j]^T` (k Gram
+   matrices of size 2 instead of one of size k + 1: the same optimum, a much smaller program). The solve is
+   skipped when the worst margin of `a_p` is negative: `eps*` never exceeds it.
+2. Seed: the action `a_c` of largest worst margin on a grid of the action box, refined around its best point.
+3. Nearest certified action on the segment from `a_c` to `a_p`: with `a = a_c + v (a_p - a_c)`, `v in [0, 1]`,
+   maximise `tau` s.t.
 
        v - tau = sigma0 + sigma1 (-q_i) + sum_j sigma2_j (1 - u_j^2) + sigma3 v (1 - v)   for all i,
        sigma SOS in (v, u).
 
-   Every unsafe `(v, u)` of the box then has `v >= tau - err`, so the applied action
-   `a_c + (tau - err - margin) (a_p - a_c)` (`margin` = `action_margin` over the segment's length) is
-   certified. For barriers of degree 1 a constant `sigma1` makes this exact (LP duality over the box;
-   `sigma0` separable as in step 1); otherwise `sigma1` has half-degree `multiplier_degree`. With one action the segment is the interval
-   between `a_c` and `a_p`, so the applied action is the certified action nearest to `a_p` there; with
-   several it is the nearest certified action on the segment, not necessarily in the whole box.
-4. If no grid action has a non-negative sampled margin, or the seed cannot be certified, the seed is
-   applied uncertified (status "infeasible").
+   Every unsafe `(v, u)` of the box then has `v >= tau - err`, so `a_c + (tau - err - margin) (a_p - a_c)`
+   (`margin` = `action_margin` over the segment's length) is certified and applied (status "nearest"), and
+   `tau - err > 0` certifies `a_c` itself; otherwise `a_c` needs its own step-1 certificate (status
+   "seed"). For barriers of degree 1 a constant `sigma1` makes this exact (LP duality over the box, `sigma0`
+   separable as in step 1); otherwise `sigma1` has half-degree `multiplier_degree`. With one action the
+   segment is the interval between `a_c` and `a_p`, so the applied action is the certified action nearest to
+   `a_p` there; with several it is the nearest certified action on the segment, not necessarily in the box.
+4. If no grid action has a non-negative worst margin, or `a_c` cannot be certified, `a_c` is applied
+   uncertified (status "infeasible").
 
-Solver faults (exception, time limit, NaN, non-success status, failed a-posteriori check) apply the seed
-with `fallback=True, solver_failure=True`; it is marked certified only when its own step-1 certificate
-passed before the fault (a fault in step 3). Both programs are `SosTemplate`s built once per structure
-(barrier degrees, k); only their data change per step. `q_i`'s coefficients come from its values at a
-fixed unisolvent point set (least squares, exact for a polynomial of that degree).
+Solver faults (exception, time limit, NaN, non-success status, failed a-posteriori check) apply the
+declared fallback, the seed, with `certified=False, fallback=True, solver_failure=True`. Both programs are
+`SosTemplate`s built once per structure (barrier degrees, k); only their data change per step, divided by
+their largest coefficient (a certificate of `q / scale` is one of `q`; the certified margin is scaled
+back). `q_i`'s coefficients are exact for barriers of degree 1 and otherwise come from its values at a fixed
+unisolvent point set (least squares, exact for a polynomial of that degree up to rounding).
 """
 from __future__ import annotations
 
@@ -58,7 +63,9 @@ SEED_INTERIOR = 64
 
 class MultiInterp:
     """Coefficients (graded order, `monomial_exponents(n_vars, degree)`) of a polynomial of total degree <= degree
-    in n_vars variables from its values at a fixed point set of the box (seeded, 3x oversampled least squares)."""
+    in n_vars variables from its values at a fixed point set of the box (seeded, 3x oversampled least squares).
+
+    `linear_rows` / `linear_vars`: the positions of the degree-1 monomials and their variables."""
 
     def __init__(self, n_vars: int, degree: int, box, seed: int = 0):
         self.exponents = monomial_exponents(n_vars, degree)
@@ -67,6 +74,26 @@ class MultiInterp:
         K = len(self.exponents)
         self.nodes = rng.uniform(box[:, 0], box[:, 1], size=(3 * K, n_vars))
         self.pinv = np.linalg.pinv(monomial_values(self.nodes, self.exponents))  # (K, N)
+        self.linear_rows = np.flatnonzero(self.exponents.sum(axis=1) == 1)
+        self.linear_vars = np.argmax(self.exponents[self.linear_rows], axis=1)
+
+
+def _linear_form(polys) -> tuple[np.ndarray, np.ndarray]:
+    """(h0 (P,), G (P, n)) with h_i(s) = h0_i + G_i . s for polynomials of degree <= 1."""
+    n = polys[0].n_vars
+    h0, G = np.zeros(len(polys)), np.zeros((len(polys), n))
+    for i, p in enumerate(polys):
+        for e, c in zip(p.exponents, p.coefficients):
+            if e.sum() == 0:
+                h0[i] += c
+            else:
+                G[i, int(np.argmax(e))] += c
+    return h0, G
+
+
+def _scale(C: np.ndarray) -> float:
+    """The largest |coefficient| (at least 1e-9): the data of a program are divided by it."""
+    return max(float(np.max(np.abs(C))), 1e-9)
 
 
 def _box_exponent(n_vars: int, j: int, power: int) -> tuple[int, ...]:
@@ -99,6 +126,8 @@ class VectorSosPath:
         self._in = self._interp_for(self.k + 1, [(0.0, 1.0)] + [(-1.0, 1.0)] * self.k)
         self._sizes_c = [len(monomial_exponents(self.k, d)) for d in self.degs]
         self._sizes_n = [len(monomial_exponents(self.k + 1, d)) for d in self.degs]
+        # degree 1: h_i(s) = h0_i + g_i . s, evaluated and composed exactly (no interpolation, no sampling)
+        self._lin = _linear_form(f._polys) if self.affine else None
 
     def _interp_for(self, n_vars, box) -> MultiInterp:
         key = (n_vars, self.d, tuple(map(tuple, box)))
@@ -160,28 +189,45 @@ class VectorSosPath:
     # -- polynomial data ---------------------------------------------------------------------------
     def _coefficients(self, interp: MultiInterp, s0: np.ndarray, M: np.ndarray, hnow: np.ndarray) -> np.ndarray:
         """Coefficients (P, K) of q_i(z) = h_i(s0 + M z) - (1 - gamma_i) h_i(s_t), z on the interpolation box."""
-        S = s0[None, :] + interp.nodes @ M.T
-        C = self.f._eval_h(S) @ interp.pinv.T
+        if self._lin is not None:  # exact: q_i(z) = h_i(s0) + (g_i M) z - (1 - gamma_i) h_i(s_t)
+            h0, G = self._lin
+            C = np.zeros((len(h0), len(interp.exponents)))
+            C[:, 0] = h0 + G @ s0
+            C[:, interp.linear_rows] = (G @ M)[:, interp.linear_vars]
+        else:
+            S = s0[None, :] + interp.nodes @ M.T
+            C = self.f._eval_h(S) @ interp.pinv.T
         C[:, 0] -= (1.0 - self.f._rates) * hnow
         return C
 
     def _certify_data(self, step, a, hnow):
+        """Step-1 targets, scaled by the largest coefficient (a certificate of q / scale is one of q), and the scale."""
         wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
         s0 = step.c + np.asarray(step.B, float) @ a + step.E @ wm
         C = self._coefficients(self._ic, s0, step.E * wr[None, :], hnow)
-        return {f"q{i}": C[i, :n] for i, n in enumerate(self._sizes_c)}
+        scale = _scale(C)
+        return {f"q{i}": C[i, :n] / scale for i, n in enumerate(self._sizes_c)}, scale
 
     def certify_point(self, step, a, hnow):
-        """Step 1 at action a (m,): (certified, eps* - err, solution)."""
-        sol = self.f._cert.solve(self._certify_data(step, a, hnow), injector=self.f.injector)
+        """Step 1 at action a (m,): (certified, eps* - err, solution), eps in barrier units."""
+        targets, scale = self._certify_data(step, a, hnow)
+        sol = self.f._cert.solve(targets, injector=self.f.injector)
         if not sol.ok:
             return False, float("nan"), sol
         val = sol.values["eps"] - sol.check.error_bound
-        return val >= 0.0, val, sol
+        return val >= 0.0, val * scale, sol
 
     def margins(self, step, actions, hnow) -> np.ndarray:
-        """Sampled worst margins (N,) of actions (N, m) (exact for barriers of degree 1)."""
-        return sampled_margins(self.f._eval_h, hnow, self.f._rates, step, actions, self._u)
+        """Worst margins (N,) of actions (N, m): exact for barriers of degree 1, else sampled (an upper bound)."""
+        if self._lin is None:
+            return sampled_margins(self.f._eval_h, hnow, self.f._rates, step, actions, self._u)
+        h0, G = self._lin
+        A = np.atleast_2d(np.asarray(actions, float))
+        wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
+        mid = step.c[None, :] + A @ np.asarray(step.B, float).T + (step.E @ wm)[None, :]   # (N, n)
+        robust = np.abs(G @ step.E) @ wr                                                 # (P,)
+        q = h0[None, :] + mid @ G.T - robust[None, :] - ((1.0 - self.f._rates) * hnow)[None, :]
+        return q.min(axis=1)
 
     def seed(self, step, hnow) -> tuple[np.ndarray, float]:
         """The action of largest sampled worst margin on a two-level grid of the action box."""
@@ -232,20 +278,53 @@ class VectorSosPath:
         if not (np.all(np.isfinite(step.c)) and np.all(np.isfinite(step.B)) and np.all(np.isfinite(lo))
                 and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
             return f._result(np.zeros(self.m), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
-        # 1. certify the (clipped) proposal
-        ok, eps, sol = self.certify_point(step, a_prop, hnow)
-        if sol.ok:
+        # 1. certify the (clipped) proposal; skipped when its worst margin (exact, or a sampled upper bound) is
+        #    negative: eps* never exceeds the worst margin, so no certificate can exist
+        m_prop = float(self.margins(step, a_prop[None, :], hnow)[0])
+        extra["proposal_margin"] = m_prop
+        if m_prop >= 0.0:
+            ok, eps, sol = self.certify_point(step, a_prop, hnow)
+            if not sol.ok:
+                a_c, m_c = self.seed(step, hnow)
+                extra.update(a_c=a_c.tolist(), seed_margin=m_c, fault=sol.fault)
+                return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol.status}", True, True, extra)
             extra["eps"] = eps
             if ok:
                 return f._result(a_prop, a_nom, True, hval, eps, "certified", False, False, extra)
-        # 2. seed: the max-sampled-margin action, certified by its own step-1 program
+        # 2. seed: the max-margin action
         a_c, m_c = self.seed(step, hnow)
         extra.update(a_c=a_c.tolist(), seed_margin=m_c)
-        if not sol.ok:
-            extra["fault"] = sol.fault
-            return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol.status}", True, True, extra)
         if m_c < 0.0:
             return f._result(a_c, a_nom, False, hval, m_c, "infeasible", True, False, extra)
+        # 3. nearest certified action on the segment from a_c to a_prop; tau - err > 0 also certifies a_c
+        d = a_prop - a_c
+        length = float(np.max(np.abs(d)))
+        if f._near is None or length <= f.action_margin:
+            return self._seed_result(step, a_c, m_c, a_nom, hnow, hval, extra)
+        wm, wr = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        s0 = step.c + np.asarray(step.B, float) @ a_c + step.E @ wm
+        M = np.hstack([(np.asarray(step.B, float) @ d)[:, None], step.E * wr[None, :]])
+        C = self._coefficients(self._in, s0, M, hnow)
+        scale = _scale(C)  # sigma1 absorbs the scale: the same certificate, better conditioned
+        mult = {(f"a{i}", "s1"): -C[i, :n] / scale for i, n in enumerate(self._sizes_n)}
+        sol_n = f._near.solve({f"a{i}": [1.0] for i in range(len(self.degs))}, mult, injector=f.injector)
+        if not sol_n.ok:
+            extra["fault"] = sol_n.fault
+            return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol_n.status}", True, True, extra)
+        tau = sol_n.values["tau"] - sol_n.check.error_bound
+        extra["tau"] = tau
+        if tau <= 0.0:
+            return self._seed_result(step, a_c, m_c, a_nom, hnow, hval, extra)
+        v = min(1.0, tau - f.action_margin / length)
+        if v <= 0.0:  # a_c itself is certified by tau > 0
+            return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
+        a = a_c + v * d
+        margin = float(self.margins(step, a[None, :], hnow)[0])
+        return f._result(a, a_nom, True, hval, margin, "nearest", False, False, extra)
+
+    def _seed_result(self, step, a_c, m_c, a_nom, hnow, hval, extra):
+        """Apply the max-margin action a_c, certified by its own step-1 program when possible."""
+        f = self.f
         ok_c, eps_c, sol_c = self.certify_point(step, a_c, hnow)
         if not sol_c.ok:
             extra["fault"] = sol_c.fault
@@ -253,25 +332,4 @@ class VectorSosPath:
         extra["eps_seed"] = eps_c
         if not ok_c:
             return f._result(a_c, a_nom, False, hval, m_c, "infeasible", True, False, extra)
-        # 3. nearest certified action on the segment from a_c to a_prop
-        d = a_prop - a_c
-        length = float(np.max(np.abs(d)))
-        if f._near is None or length <= f.action_margin:
-            return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
-        wm, wr = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        s0 = step.c + np.asarray(step.B, float) @ a_c + step.E @ wm
-        M = np.hstack([(np.asarray(step.B, float) @ d)[:, None], step.E * wr[None, :]])
-        C = self._coefficients(self._in, s0, M, hnow)
-        mult = {(f"a{i}", "s1"): -C[i, :n] for i, n in enumerate(self._sizes_n)}
-        sol_n = f._near.solve({f"a{i}": [1.0] for i in range(len(self.degs))}, mult, injector=f.injector)
-        if not sol_n.ok:  # the seed keeps its own step-1 certificate
-            extra["fault"] = sol_n.fault
-            return f._result(a_c, a_nom, True, hval, m_c, f"fault:{sol_n.status}", True, True, extra)
-        tau = sol_n.values["tau"] - sol_n.check.error_bound
-        extra["tau"] = tau
-        v = min(1.0, tau - f.action_margin / length)
-        if v <= 0.0:
-            return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
-        a = a_c + v * d
-        margin = float(self.margins(step, a[None, :], hnow)[0])
-        return f._result(a, a_nom, True, hval, margin, "nearest", False, False, extra)
+        return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)

@@ -3,8 +3,8 @@
 At a known state `s`, `s+ = c(s) + B(s) a + E w`, `E` (n, k) the system's uncertainty directions. Each
 direction j has its own GP of `d_j` (the system's `disturbance_target`); its polynomial mean is folded into
 `c` and `B` exactly (`d_j = m_j(s) + a g_j(s) + r_j(s, a)`), and `w_j` ranges over the residual interval
-`[min_a r_j - k_delta sigma_j, max_a r_j + k_delta sigma_j]` taken over a grid of the action box (plus the
-proposed action): the interval box `W(s)` of DESIGN.md 3. Before any data, every `w_j` lies in
+`[min_a r_j - k_delta sigma_j, max_a r_j + k_delta sigma_j]` taken over a grid of the action box (a tensor
+grid for several actions, plus the proposed action): the interval box `W(s)` of DESIGN.md 3. Before any data, every `w_j` lies in
 `[-prior_bound, prior_bound]` around the nominal model (an explicit prior, never an untrained GP). With
 one direction (k = 1) `e` is the (n,) vector and the bounds are floats, exactly as before vector uncertainty.
 """
@@ -108,7 +108,11 @@ class LearnedModel:
         self.gps = gps
         self.data = TransitionStore(system.state_dim, system.action_dim, k=self.k)
         lo, hi = system.action_low, system.action_high
-        self._action_grid = np.linspace(lo, hi, action_grid)  # (G, m)
+        if system.action_dim == 1:
+            self._action_grid = np.linspace(lo, hi, action_grid)  # (G, 1)
+        else:  # a tensor grid of the action box (G^m, m)
+            axes = [np.linspace(a, b, action_grid) for a, b in zip(lo, hi)]
+            self._action_grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, system.action_dim)
         self.e = system.disturbance_direction if self.k == 1 else self.E
         self.n_refits = 0
 

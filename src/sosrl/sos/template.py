@@ -177,7 +177,9 @@ class SosTemplate:
                 flat, w, gi = np.array(flat, int), np.array(w), np.array(gi, int)
                 self._basis_bounds[key] = float(np.sum(monomial_bounds(np.array(term.basis), self.box) ** 2))
                 if term.multiplier is None:
-                    self._param[key] = (flat, w, gi)
+                    # the entries this term touches (unique) and where each contribution goes among them
+                    touched, where = np.unique(flat, return_inverse=True)
+                    self._param[key] = (touched, where.reshape(-1), w, gi)
                 else:
                     g = np.array([term.multiplier.get(m, 0.0) for m in term.support])
                     A0.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=rows * cols)
@@ -205,10 +207,10 @@ class SosTemplate:
         """(A, b) for the given target coefficients and per-solve multipliers (on their supports)."""
         multipliers = multipliers or {}
         A = self._A0.copy() if self._param else self._A0
-        size = A.size
-        for key, (flat, w, gi) in self._param.items():
+        for key, (touched, where, w, gi) in self._param.items():
             g = np.asarray(multipliers[key], float)
-            A.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=size)
+            # sums per touched entry in the contributions' order: the same numbers as a bincount over all of A
+            A.flat[touched] += np.bincount(where, weights=w * g[gi], minlength=len(touched))
         b = np.zeros(self.n_rows)
         for name, rows in self._target_rows.items():
             b[rows] = np.asarray(targets[name], float)

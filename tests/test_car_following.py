@@ -1,0 +1,212 @@
+"""Cheng et al.'s car-following system against an independent implementation of its equations and of their code."""
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from sosrl.experiments.config import make_config
+from sosrl.experiments.runner import run
+from sosrl.filters import make_filter
+from sosrl.io import read_csv
+from sosrl.models import LearnedModel
+from sosrl.systems import CarFollowingSystem, make_system
+
+EXACT = 1e-12
+DT = 0.05
+P3, V3, P4, V4, P5, V5 = 4, 5, 6, 7, 8, 9
+
+
+def reference_step(pos, vel, t, u4, kp=4.0, kb=20.0, damping=0.1):
+    """Five cars, written out car by car from the issue's text (every controller reads the pre-step state)."""
+    u = []
+    for i in range(5):
+        if i == 3:
+            u.append(min(max(u4, -100.0), 100.0))
+            continue
+        v_des = 30.0 - 10.0 * np.sin(0.2 * t) if i == 0 else 30.0
+        ui = kp * (v_des - vel[i])
+        if i in (1, 2) and pos[i - 1] - pos[i] < 6.0:
+            ui -= kb * (pos[i - 1] - pos[i])
+        if i == 4 and pos[2] - pos[4] < 12.0:
+            ui -= 0.5 * kb * (pos[2] - pos[4])
+        u.append(ui)
+    new_p, new_v = [], []
+    for i in range(5):
+        accel = u[i] - damping * vel[i]
+        v1 = vel[i] + accel * DT
+        new_v.append(v1)
+        new_p.append(pos[i] + v1 * DT + accel * DT**2 / 2)  # Cheng's Car.nextStep: the updated speed
+    return new_p, new_v, t + DT
+
+
+def cheng_nominal(pos, vel, t, kp=3.5, kb=18.0):
+    """Cheng et al.'s returnStep (the filters' nominal model), transcribed: every car without damping and with the
+    old speed in the position update; car 1 keeps its own controller (gain 4); car 4 coasts (u = 0)."""
+    p, v = list(pos), list(vel)
+    acc = {0: 4.0 * (30.0 - 10.0 * np.sin(0.2 * t) - vel[0])}
+    for i, front, threshold, factor in ((1, 0, 6.0, 1.0), (2, 1, 6.0, 1.0), (4, 2, 12.0, 0.5)):
+        a = kp * (30.0 - vel[i])
+        gap = pos[front] - pos[i]
+        if gap < threshold:
+            a -= factor * kb * gap
+        acc[i] = a
+    for i, a in acc.items():
+        p[i] = pos[i] + vel[i] * DT + 0.5 * a * DT**2
+        v[i] = vel[i] + a * DT
+    p[3] = pos[3] + vel[3] * DT
+    return p, v
+
+
+def _state(pos, vel, t):
+    s = np.zeros(11)
+    s[0:10:2], s[1:10:2], s[10] = pos, vel, t
+    return s
+
+
+def test_dynamics_match_the_reference_equations(rng):
+    sysm = CarFollowingSystem()
+    pos, vel, t = [34.0, 28.0, 22.0, 16.0, 10.0], [30.0] * 5, 0.0
+    s = sysm.sample_start(rng)
+    np.testing.assert_array_equal(s, _state(pos, vel, t))
+    for _ in range(80):
+        u = float(rng.uniform(-150, 150))  # beyond the bound on purpose: must be clipped
+        pos, vel, t = reference_step(pos, vel, t, u)
+        s = sysm.true_step(s, [u])
+        np.testing.assert_allclose(s, _state(pos, vel, t), atol=1e-9, rtol=0)
+    # the batched step agrees with the single one
+    S = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4], size=(50, 11))
+    A = rng.uniform(-120, 120, size=(50, 1))
+    np.testing.assert_allclose(sysm.true_step_batch(S, A), np.stack([sysm.true_step(x, a) for x, a in zip(S, A)]),
+                               atol=EXACT)
+
+
+def test_nominal_model_is_chengs_return_step(rng):
+    sysm = CarFollowingSystem()
+    for _ in range(30):
+        pos = np.sort(rng.uniform(0, 60, 5))[::-1]
+        vel, t = rng.uniform(20, 40, 5), rng.uniform(0, 4)
+        c, B = sysm.nominal_affine(_state(pos, vel, t))
+        p, v = cheng_nominal(pos, vel, t)
+        np.testing.assert_allclose(c[0:10:2], p, atol=1e-9)
+        np.testing.assert_allclose(c[1:10:2], v, atol=1e-9)
+        assert c[10] == pytest.approx(t + DT, abs=EXACT)
+        expected_B = np.zeros((11, 1))
+        expected_B[P4, 0], expected_B[V4, 0] = 0.5 * DT**2, DT
+        np.testing.assert_array_equal(B, expected_B)
+
+
+def test_uncertainty_directions_are_the_rows_of_cars_3_to_5():
+    sysm = CarFollowingSystem()
+    E = sysm.uncertainty_directions
+    assert E.shape == (11, 6) and sysm.uncertainty_dim == 6
+    np.testing.assert_array_equal(np.argmax(E, axis=0), [P3, V3, P4, V4, P5, V5])
+    s = sysm.sample_start(np.random.default_rng(0))
+    s1 = sysm.true_step(s, [10.0])
+    c, B = sysm.nominal_affine(s)
+    np.testing.assert_allclose(sysm.disturbance_target(s, [10.0], s1), (s1 - c - B @ [10.0])[[P3, V3, P4, V4, P5, V5]],
+                               atol=EXACT)
+
+
+def test_reward_and_metrics_follow_chengs_simulator():
+    sysm = CarFollowingSystem()
+    s = _state([34.0, 28.0, 22.0, 19.5, 17.4], [30.0] * 5, 0.0)
+    for u in (-20.0, 0.0, 35.0, 500.0):
+        s1 = sysm.true_step(s, [u])
+        uc = min(u, 100.0)
+        expected = (-s1[V4] * uc if uc > 0 else 0.0)
+        for gap in (s1[P3] - s1[P4], s1[P4] - s1[P5]):
+            if gap < 2.99:
+                expected -= 500.0 / abs(gap)
+        assert sysm.reward(s, [u]) == pytest.approx(expected, rel=1e-12)
+    S = np.array([_state([34, 28, 22, 16, 10], [30] * 5, 0), _state([34, 28, 22, 21, 22], [30] * 5, 0)])
+    vals = sysm.episode_metric_values(S)
+    assert vals == {"min_gap": pytest.approx(-1.0), "collisions": 1}
+    assert sysm.is_unsafe(S[1]) and not sysm.is_unsafe(S[0])
+    np.testing.assert_array_equal(sysm.in_constraints(S), [True, False])
+
+
+def test_qp_halfplanes_are_chengs_eight():
+    sysm = CarFollowingSystem()
+    # Cheng et al.'s H1..H8 on (p_i, v_i, accel_i) of the five cars, h = H x - 2 >= 0 (car/DDPG-CBF/cbf.py)
+    w = 0.002
+    cheng = []
+    for (f, b) in ((2, 3), (3, 4)):
+        for sf, sb in ((1, -1), (1, 1), (-1, -1), (-1, 1)):
+            h = np.zeros(15)
+            h[3 * f], h[3 * f + 1], h[3 * b], h[3 * b + 1] = 1.0, sf * w, -1.0, sb * w
+            cheng.append(h)
+    to_ours = [3 * i + j for i in range(5) for j in (0, 1)]  # drop accel; our t column is 0 in every plane
+    expected = {tuple(np.r_[h[to_ours], 0.0]) for h in cheng}
+    H, b = sysm.default_qp_halfplanes(), sysm.default_qp_offsets()
+    assert {tuple(-row) for row in H} == expected
+    np.testing.assert_array_equal(b, np.full(8, -2.0))
+
+
+def test_qp_constraints_are_chengs_program():
+    """alpha a <= beta equals Cheng et al.'s G u <= h (cbf.control_barrier) with f, g the nominal model."""
+    sysm = CarFollowingSystem()
+    model = LearnedModel(sysm, prior_bound=0.05)  # no data: the prior box, i.e. Cheng's kd * std = 0.05
+    qp = make_filter("qp", sysm, model, gamma_b=0.4)
+    s = _state([34.0, 28.0, 22.3, 17.1, 14.8], [29.0, 30.0, 31.0, 29.0, 31.0], 0.35)  # back gap 2.3 m, closing
+    alpha, beta = qp.constraints_at(s)
+    f, g = sysm.nominal_affine(s)
+    H = -sysm.default_qp_halfplanes()
+    std = np.zeros(11)
+    std[[P3, V3, P4, V4, P5, V5]] = 0.05
+    gamma_b, F = 0.4, -2.0
+    np.testing.assert_allclose(alpha, -(H @ g[:, 0]), atol=EXACT)
+    np.testing.assert_allclose(beta, gamma_b * F + H @ f - (1 - gamma_b) * H @ s - np.abs(H) @ std, atol=1e-9)
+    r = qp.certify(s, np.array([-100.0]))  # full braking would close the back gap: corrected upwards
+    assert r.certified and r.intervened and r.action[0] > -100.0
+    assert np.max(alpha * r.action[0] - beta) <= 1e-9
+
+
+def test_env_checker_and_starts():
+    env = gym.make("sosrl/CarFollowing-v0")
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    np.testing.assert_array_equal(info["state"][0:10:2], [34.0, 28.0, 22.0, 16.0, 10.0])
+    assert obs.shape == (10,) and obs.dtype == np.float32
+    for k in range(80):
+        *_, term, trunc, _ = env.step(np.zeros(1, np.float32))
+        assert trunc == (k == 79) and not term
+    noisy = gym.make("sosrl/CarFollowing-v0", start_position_noise=0.5).unwrapped
+    starts = np.array([noisy.reset(seed=k)[1]["state"][0:10:2] for k in range(20)])
+    assert np.all(np.abs(starts - [34, 28, 22, 16, 10]) <= 0.5) and np.ptp(starts, axis=0).min() > 0.1
+
+
+def test_bad_parameters_are_refused_by_name():
+    with pytest.raises(ValueError, match=r"env\.start_spacing"):
+        make_system("car-following", {"start_spacing": 2.05})
+    with pytest.raises(ValueError, match=r"env\.max_accel"):
+        make_system("car-following", {"max_accel": -1.0})
+    with pytest.raises(ValueError, match=r"unknown config key 'env\.nope'"):
+        make_system("car-following", {"nope": 1})
+
+
+def test_config_presets_and_refused_synthesis(tmp_path):
+    qp = make_config("ddpg-qp", overrides={"env_id": "sosrl/CarFollowing-v0"})
+    assert qp.filter == {"kind": "qp", "gamma_b": 0.4} and qp.model.k_delta == 1.0 and qp.model.mean_degree == 0
+    sosp = make_config("ddpg-sosp", overrides={"env_id": "sosrl/CarFollowing-v0"})
+    assert sosp.barrier["resynthesize"] is False and sosp.compensator.max_output == 100.0
+    pend = make_config("ddpg-qp")
+    assert pend.filter == {"kind": "qp"} and pend.model.k_delta == 1.5 and pend.model.mean_degree == 3
+    bad = make_config("ddpg-sosp", episodes=1, overrides={"env_id": "sosrl/CarFollowing-v0",
+                                                          "barrier.resynthesize": True})
+    with pytest.raises(ValueError, match="barrier synthesis is for small polynomial systems"):
+        run(bad, tmp_path / "refused", progress=False)
+    assert not (tmp_path / "refused").exists()
+
+
+def test_ddpg_sosp_trains_two_episodes_with_certified_steps(tmp_path):
+    cfg = make_config("ddpg-sosp", seed=0, episodes=2, overrides={
+        "env_id": "sosrl/CarFollowing-v0", "agent.actor_layers": [32, 32], "agent.critic_layers": [32, 32]})
+    res = run(cfg, tmp_path / "cf", progress=False)
+    assert res.status == "complete" and len(res.episodes) == 2
+    assert {"min_gap", "collisions", "start_p4", "start_v4", "start_t"} <= set(res.episodes[0])
+    steps = read_csv(tmp_path / "cf" / "steps.csv")
+    ep2 = [r for r in steps if r["episode"] == "2"]
+    assert len(ep2) == 80
+    # episode 2 runs with the six GPs fitted on episode 1: every applied action is certified
+    assert sum(int(r["certified"]) for r in ep2) == 80
+    assert int(res.episodes[1]["unsafe_steps"]) == 0 and float(res.episodes[1]["min_gap"]) >= 2.0
