@@ -145,7 +145,7 @@ def fitted():
 
 # -- the model -------------------------------------------------------------------------------------------
 def test_disturbance_targets_are_the_unknown_term_per_direction(fitted):
-    sysm, model, data = fitted
+    _sysm, model, data = fitted
     assert model.k == 2 and len(model.gps) == 2 and model.data.d.shape == (len(data["states"]), 2)
     for s, a, d in zip(data["states"][:20], data["actions"][:20], model.data.d[:20]):
         np.testing.assert_allclose(d, _true_d(s, a), atol=1e-12)
@@ -183,7 +183,7 @@ def test_polynomial_model_has_one_interval_per_direction(fitted):
     rng = np.random.default_rng(2)
     S, A = rng.uniform(-0.5, 0.5, (100, 2)), rng.uniform(-1, 1, (100, 2))
     W = np.array([sysm.true_step(s, a) for s, a in zip(S, A)]) - pm.next_state(S, A)
-    assert np.all(W >= pm.lo - 1e-9) and np.all(W <= pm.hi + 1e-9)
+    assert np.all(pm.lo - 1e-9 <= W) and np.all(pm.hi + 1e-9 >= W)
     nm = nominal_model(sysm, bound=0.1)
     np.testing.assert_allclose(nm.hi, [0.1, 0.1])
     np.testing.assert_allclose(nm.next_state(S[:3], A[:3], [0.1, -0.1]),
@@ -241,7 +241,7 @@ def test_qp_faults_apply_the_grid_fallback(fitted):
     sysm, model, _ = fitted
     qp = make_filter("qp", sysm, model, fault_rate=1.0, fault_kinds=("raise", "nan", "check"), fault_seed=0)
     statuses = set()
-    for k in range(12):
+    for _k in range(12):
         r = qp.certify(np.array([0.5, 0.2]), np.array([1.0, 1.0]))
         assert r.fallback and r.solver_failure and not r.certified and r.action.shape == (2,)
         statuses.add(r.status.split(":")[0])
