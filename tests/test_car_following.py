@@ -9,6 +9,7 @@ from sosrl.experiments.runner import run
 from sosrl.filters import make_filter
 from sosrl.io import read_csv
 from sosrl.models import LearnedModel
+from sosrl.models.learned import reference_model
 from sosrl.systems import CarFollowingSystem, make_system
 
 EXACT = 1e-12
@@ -105,6 +106,21 @@ def test_uncertainty_directions_are_the_rows_of_cars_3_to_5():
     c, B = sysm.nominal_affine(s)
     np.testing.assert_allclose(sysm.disturbance_target(s, [10.0], s1), (s1 - c - B @ [10.0])[[P3, V3, P4, V4, P5, V5]],
                                atol=EXACT)
+
+
+def test_only_car_4s_rows_depend_on_the_action():
+    sysm = CarFollowingSystem()
+    model, data = reference_model(sysm, n_episodes=2, seed=0, mean_degree=0)
+    assert model.action_free == {0, 1, 4, 5}
+    s = data["states"][37]
+    step = model.step_model(s, np.array([40.0]))
+    B_nom = sysm.nominal_affine(s)[1]
+    # the GPs of cars 3 and 5 add nothing to B; car 4's GP learns the true position gain 1.5 dt^2 (nominal 0.5)
+    np.testing.assert_array_equal(step.B[[P3, V3, P5, V5]], B_nom[[P3, V3, P5, V5]])
+    assert step.B[P4, 0] == pytest.approx(1.5 * DT**2, rel=0.05)
+    # and their intervals are the same whatever the proposal
+    other = model.step_model(s, np.array([-95.0]))
+    np.testing.assert_array_equal(step.lo[[0, 1, 4, 5]], other.lo[[0, 1, 4, 5]])
 
 
 def test_reward_and_metrics_follow_chengs_simulator():

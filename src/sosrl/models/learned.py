@@ -114,7 +114,16 @@ class LearnedModel:
             axes = [np.linspace(a, b, action_grid) for a, b in zip(lo, hi)]
             self._action_grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, system.action_dim)
         self.e = system.disturbance_direction if self.k == 1 else self.E
+        # directions whose unknown term does not depend on the action: their GPs see a zero action
+        self.action_free = frozenset(int(j) for j in system.action_free_directions)
+        bad = sorted(j for j in self.action_free if not 0 <= j < self.k)
+        if bad:
+            raise ValueError(f"system {system.name!r}: action_free_directions {bad} outside 0..{self.k - 1}")
         self.n_refits = 0
+
+    def _actions_for(self, j: int, actions: np.ndarray) -> np.ndarray:
+        """The actions direction j's GP sees: zeros for an action-free direction."""
+        return np.zeros_like(actions) if j in self.action_free else actions
 
     @property
     def gp(self) -> GpResidualModel:
@@ -142,7 +151,7 @@ class LearnedModel:
         if not self.learn or len(self.data) < self.min_points:
             return False
         for j, gp in enumerate(self.gps):
-            gp.fit(self.data.s, self.data.a, self.data.direction(j))
+            gp.fit(self.data.s, self._actions_for(j, self.data.a), self.data.direction(j))
         self.n_refits += 1
         return True
 
@@ -164,7 +173,7 @@ class LearnedModel:
         B = B + np.outer(self.e, wa @ fa)
         grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])
         # the residual GP alone: the polynomial mean is already folded into c and B above
-        pred = self.gp.residual_predict(np.repeat(s, len(grid), axis=0), grid)
+        pred = self.gp.residual_predict(np.repeat(s, len(grid), axis=0), self._actions_for(0, grid))
         r = pred.mean
         lo = min(float(np.min(r - self.k_delta * pred.std)), -self.min_halfwidth)
         hi = max(float(np.max(r + self.k_delta * pred.std)), self.min_halfwidth)
@@ -183,7 +192,7 @@ class LearnedModel:
             ws, wa = gp.mean_split()
             c += self.E[:, j] * float(monomial_values(s, gp.state_exponents)[0] @ ws)
             B += np.outer(self.E[:, j], wa @ monomial_values(s, gp.action_exponents)[0])
-            pred = gp.residual_predict(S, grid)
+            pred = gp.residual_predict(S, self._actions_for(j, grid))
             lo[j] = min(float(np.min(pred.mean - self.k_delta * pred.std)), -self.min_halfwidth)
             hi[j] = max(float(np.max(pred.mean + self.k_delta * pred.std)), self.min_halfwidth)
         return AffineStep(c, B, self.E, lo, hi)
@@ -288,8 +297,9 @@ def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, 
     S = box_points(box_lo, box_hi, n_grid)
     lo, hi = np.inf, -np.inf
     for a in model._action_grid:
-        pred = gp.predict(S, np.repeat(a[None], len(S), axis=0))
-        r = pred.mean - gp.features(S, np.repeat(a[None], len(S), axis=0)) @ gp.weights
+        A = model._actions_for(0, np.repeat(a[None], len(S), axis=0))
+        pred = gp.predict(S, A)
+        r = pred.mean - gp.features(S, A) @ gp.weights
         lo = min(lo, float(np.min(r - model.k_delta * pred.std)))
         hi = max(hi, float(np.max(r + model.k_delta * pred.std)))
     lo, hi = min(lo, -model.min_halfwidth), max(hi, model.min_halfwidth)
@@ -317,7 +327,7 @@ def _polynomial_model_box(model: LearnedModel, nominal, box_lo, box_hi, cheb_deg
         G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[jj], system.state_names), E[i, j])
                         for jj, g in enumerate(row)) for i, row in enumerate(G))
         for a in model._action_grid:
-            A = np.repeat(a[None], len(S), axis=0)
+            A = model._actions_for(j, np.repeat(a[None], len(S), axis=0))
             pred = gp.predict(S, A)
             r = pred.mean - gp.features(S, A) @ gp.weights
             lo[j] = min(lo[j], float(np.min(r - model.k_delta * pred.std)))

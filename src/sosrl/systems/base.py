@@ -124,6 +124,8 @@ class ControlAffineSystem(abc.ABC):
     rollout_gains: tuple[float, ...] = ()
     #: the reward's state and action weights (diagonal), used by the reference LQR
     reference_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    #: uncertainty directions whose unknown term does not depend on the action (their models see the state alone)
+    action_free_directions: tuple[int, ...] = ()
 
     def __init__(self, params=None):
         self.params = self.make_params(params)

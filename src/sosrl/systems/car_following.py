@@ -22,7 +22,9 @@ damping on any car, and the position update with the old speed, `p' = p + v dt +
 is `p' = p + v dt + u dt^2 / 2`, `v' = v + u dt`; car 1 keeps the true gain 4 (as in their code); time is
 exact. The unknown term `d` (k = 6) enters the position and speed rows of cars 3, 4 and 5 (`E` = the six
 unit vectors; Cheng et al.'s six GPs): the rows every barrier reads. The residual of cars 1 and 2 is not
-modelled; the one-step conditions never read their next state.
+modelled; the one-step conditions never read their next state. Only car 4's rows depend on the action
+(`action_free_directions`: the GPs of cars 3 and 5 see the state alone, so they cannot learn a spurious
+effect of car 4's action on the other cars).
 
 ## Safe set, reward, observation
 
@@ -138,6 +140,8 @@ class CarFollowingSystem(ControlAffineSystem):
     action_dim = 1
     #: input scaling of learned models: positions by 20 m, speeds by 10 m/s, time by the episode's 4 s
     state_scale = (20.0, 10.0) * N_CARS + (4.0,)
+    #: the rows of cars 3 and 5 (directions 0, 1, 4, 5): their controllers never see car 4's action
+    action_free_directions = (0, 1, 4, 5)
     #: the rollout law of reference data: u4 = 4 (v3 - v4) + 2 ((p3 - p4) - (p4 - p5)) (car 4 between 3 and 5)
     rollout_gains = tuple(float(g) for g in np.array([0, 0, 0, 0, -2.0, -4.0, 4.0, 4.0, -2.0, 0, 0]))
 
