@@ -167,6 +167,18 @@ def test_per_direction_gp_intervals_contain_the_truth(fitted):
     assert np.max(widths) < 0.05
 
 
+def test_model_checkpoint_round_trip(fitted):
+    import pickle
+
+    sysm, model, _ = fitted
+    other = LearnedModel(sysm)
+    other.load_state_dict(pickle.loads(pickle.dumps(model.state_dict())))
+    s, a = np.array([0.2, -0.4]), np.array([0.5, 0.1])
+    a1, b1 = model.step_model(s, a), other.step_model(s, a)
+    for x, y in ((a1.c, b1.c), (a1.B, b1.B), (a1.lo, b1.lo), (a1.hi, b1.hi)):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_prior_box_before_data():
     sysm = ToyPlanar()
     step = LearnedModel(sysm, prior_bound=0.3).step_model(np.zeros(2))
