@@ -1,8 +1,9 @@
 """`sosrl` command line: a thin dispatcher over command modules.
 
 Each command is one module exposing `HELP` (one line), `add_arguments(parser)` and `run(args) -> int`.
-Errors in the user's input (`ValueError`, `FileNotFoundError`) are printed as one line without a
-traceback and exit with status 2, before any work starts.
+Errors in the user's input (`ValueError`, `FileNotFoundError`) and a missing optional package
+(`MissingExtraError`, with its pip command) are printed as one line without a traceback and exit with
+status 2, before any work starts.
 """
 from __future__ import annotations
 
@@ -11,9 +12,12 @@ import importlib
 import logging
 import sys
 
+from sosrl.experiments.extras import MissingExtraError
+
 COMMANDS = {
     "train": "sosrl.experiments.train_cmd",
     "reproduce": "sosrl.experiments.reproduce",
+    "sweep": "sosrl.experiments.sweep",
     "plot": "sosrl.plots.cli",
     "barrier": "sosrl.barriers.cli",
     "bench": "sosrl.bench",
@@ -48,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
+    except (ValueError, FileNotFoundError, FileExistsError, MissingExtraError) as err:
         print(f"sosrl {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

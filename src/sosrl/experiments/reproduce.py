@@ -2,7 +2,8 @@
 
 Every algorithm runs on the same pendulum and, for a given seed, the same sequence of initial states,
 into `DIR/runs/{algo}/seed_{k}/` (the result folders of `sosrl.experiments.runner.run`). Runs go in
-parallel over local cores (one process per run, one torch thread each). Running the same command again
+parallel over local cores (one process per run, one torch thread each), or as Ray tasks on a local
+instance or a cluster (`--backend ray`, see `sosrl.experiments.backends`). Running the same command again
 skips the finished runs and resumes the others; a reproduction is defined by its episodes and
 `--set` overrides (`DIR/reproduction.json`), and more seeds or algorithms may be added to it later.
 Then `DIR/summary.csv`, `DIR/figures/*.png` and `DIR/report.md` are written from the result folders.
@@ -10,24 +11,30 @@ Then `DIR/summary.csv`, `DIR/figures/*.png` and `DIR/report.md` are written from
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import contextlib
+import dataclasses
 import json
 import logging
-import multiprocessing
-import os
-import signal
 import sys
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sosrl.experiments.backends import (
+    Backend,
+    RunOutcome,
+    RunTask,
+    add_backend_arguments,
+    check_backend_arguments,
+    make_backend,
+    run_task,  # noqa: F401 - part of this module's interface
+    show_progress,  # noqa: F401 - part of this module's interface
+)
+from sosrl.experiments.episode_logger import require_tensorboard
 from sosrl.experiments.results import atomic_write_text
 from sosrl.experiments.summary import (
     ALGOS,
-    algo_label,
     read_run_json,
     run_dir_for,
     summarize_reproduction,
@@ -98,27 +105,6 @@ class Reproduction:
         algos = tuple(a for a in ALGOS if a in self.algos or a in other.algos)
         seeds = tuple(sorted(set(self.seeds) | set(other.seeds)))
         return Reproduction(algos, seeds, self.episodes, dict(self.overrides), self.quick and other.quick)
-
-
-@dataclass(frozen=True)
-class RunTask:
-    algo: str
-    seed: int
-    out_dir: Path
-    config: object  # RunConfig
-
-
-@dataclass(frozen=True)
-class RunOutcome:
-    """How one run of a reproduction ended: "complete", "skipped" (complete before), "interrupted", "failed"."""
-
-    algo: str
-    seed: int
-    out_dir: Path
-    status: str
-    wall_time_s: float = 0.0
-    episodes_done: int = 0
-    error: str = ""
 
 
 @dataclass(frozen=True)
@@ -196,177 +182,52 @@ def plan(root: Path, repro: Reproduction) -> tuple[list[RunTask], list[RunOutcom
 
 
 # -- running -------------------------------------------------------------------------------------------
-def _default_runner():
-    from sosrl.experiments.runner import run
-
-    return run
-
-
-def run_task(task: RunTask, runner: Callable | None = None, progress: bool = False) -> RunOutcome:
-    """One run with resume; failures become a "failed" outcome (the other runs go on)."""
-    runner = runner or _default_runner()
-    try:
-        result = runner(task.config, task.out_dir, resume=True, progress=progress)
-    except KeyboardInterrupt:
-        meta = read_run_json(task.out_dir)
-        return RunOutcome(task.algo, task.seed, task.out_dir, "interrupted", float(meta.get("wall_time_s", 0.0)),
-                          int(meta.get("episodes_done", 0)))
-    except Exception as err:  # noqa: BLE001 - one broken run must not lose the others
-        log.debug("%s seed %d failed:\n%s", task.algo, task.seed, traceback.format_exc())
-        meta = read_run_json(task.out_dir)
-        return RunOutcome(task.algo, task.seed, task.out_dir, "failed", float(meta.get("wall_time_s", 0.0)),
-                          int(meta.get("episodes_done", 0)), f"{type(err).__name__}: {err}")
-    return RunOutcome(task.algo, task.seed, task.out_dir, result.status, float(result.wall_time_s),
-                      len(result.episodes))
+def with_tensorboard(tasks: list[RunTask], tensorboard: Path | None) -> list[RunTask]:
+    """The tasks with their TensorBoard folders `tensorboard/{algo}/seed_{k}` (unchanged when None)."""
+    if tensorboard is None:
+        return tasks
+    return [dataclasses.replace(t, tensorboard_dir=Path(tensorboard) / t.algo / f"seed_{t.seed}") for t in tasks]
 
 
-def _worker_init() -> None:
-    """Each worker: one thread for BLAS and torch; Ctrl-C interrupts only a running run (see _worker_run)."""
-    for var in _THREAD_VARS:
-        os.environ[var] = "1"
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def _worker_run(task: RunTask, runner: Callable | None) -> RunOutcome:
-    def interrupt(signum, frame):
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # one interrupt is enough: let the run save
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, interrupt)
-    try:
-        return run_task(task, runner, progress=False)
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-@contextlib.contextmanager
-def _single_thread_env():
-    """Spawned workers inherit os.environ: one BLAS/OpenMP thread each before numpy is imported there."""
-    saved = {v: os.environ.get(v) for v in _THREAD_VARS}
-    os.environ.update({v: "1" for v in _THREAD_VARS})
-    try:
-        yield
-    finally:
-        for v, old in saved.items():
-            if old is None:
-                os.environ.pop(v, None)
-            else:
-                os.environ[v] = old
-
-
-def show_progress() -> bool:
-    """Progress bars on a terminal, never under CI."""
-    return sys.stderr.isatty() and not os.environ.get("CI")
-
-
-class _ProgressBars:
-    """One tqdm bar per run, fed from the runs' run.json (the workers draw nothing)."""
-
-    def __init__(self, tasks: list[RunTask], enabled: bool):
-        self.tasks = tasks
-        self.bars = []
-        if enabled:
-            from tqdm import tqdm
-
-            self.bars = [tqdm(total=t.config.episodes, desc=f"{t.algo} seed {t.seed}", unit="ep", position=i,
-                              leave=True, dynamic_ncols=True) for i, t in enumerate(tasks)]
-
-    def refresh(self) -> None:
-        for task, bar in zip(self.tasks, self.bars):
-            done = int(read_run_json(task.out_dir).get("episodes_done", 0))
-            if done > bar.n:
-                bar.update(done - bar.n)
-
-    def close(self) -> None:
-        self.refresh()
-        for bar in self.bars:
-            bar.close()
-
-
-def execute(tasks: list[RunTask], jobs: int = 1, runner: Callable | None = None,
-            progress: bool | None = None) -> list[RunOutcome]:
-    """Run the tasks: in this process when jobs == 1, else on a spawn-context process pool of `jobs`.
+def execute(tasks: list[RunTask], jobs: int = 1, runner: Callable | None = None, progress: bool | None = None,
+            backend: Backend | None = None) -> list[RunOutcome]:
+    """Run the tasks on `backend` (default: in this process when jobs == 1, else a local pool of `jobs`).
 
     `runner(config, out_dir, resume=True, progress=bool)` defaults to `sosrl.experiments.runner.run`;
-    with jobs > 1 it must be picklable (a module-level function). KeyboardInterrupt stops the running
+    on a pool or Ray it must be picklable (a module-level function). KeyboardInterrupt stops the running
     runs at their last finished episode (each saves its own folder) and is raised again.
     """
-    progress = show_progress() if progress is None else progress
-    outcomes: list[RunOutcome] = []
-    if not tasks:
-        return outcomes
-    if jobs <= 1:
-        for task in tasks:
-            outcome = run_task(task, runner, progress)
-            _log_outcome(outcome)
-            outcomes.append(outcome)
-            if outcome.status == "interrupted":
-                raise KeyboardInterrupt
-        return outcomes
-    ctx = multiprocessing.get_context("spawn")
-    bars = _ProgressBars(tasks, progress)
-    redirect = contextlib.nullcontext()
-    if bars.bars:  # log lines above the bars, not through them
-        from tqdm.contrib.logging import logging_redirect_tqdm
-
-        redirect = logging_redirect_tqdm()
-    with _single_thread_env():
-        pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init)
-    futures: dict = {}
-    try:
-        redirect.__enter__()
-        futures = {pool.submit(_worker_run, t, runner): t for t in tasks}
-        pending = set(futures)
-        while pending:
-            finished, pending = cf.wait(pending, timeout=1.0, return_when=cf.FIRST_COMPLETED)
-            bars.refresh()
-            for fut in finished:
-                task = futures[fut]
-                try:
-                    outcome = fut.result()
-                except Exception as err:  # noqa: BLE001 - the worker process died
-                    outcome = RunOutcome(task.algo, task.seed, task.out_dir, "failed",
-                                         error=f"{type(err).__name__}: {err}")
-                _log_outcome(outcome)
-                outcomes.append(outcome)
-        if any(o.status == "interrupted" for o in outcomes):
-            raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        log.warning("interrupted: stopping the running runs at their last finished episode")
-        for fut in futures:
-            fut.cancel()
-        _interrupt_workers(pool)
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    finally:
-        bars.close()
-        redirect.__exit__(None, None, None)
-        pool.shutdown(wait=True, cancel_futures=True)
-    return outcomes
+    backend = backend or make_backend("local", jobs, n_tasks=len(tasks))
+    return backend.run(tasks, runner, progress)
 
 
-def _interrupt_workers(pool: cf.ProcessPoolExecutor) -> None:
-    """SIGINT to the busy workers (idle ones ignore it) when only this process was interrupted."""
-    for proc in list(getattr(pool, "_processes", {}).values()):
-        if proc.is_alive():
-            with contextlib.suppress(ProcessLookupError, OSError):
-                os.kill(proc.pid, signal.SIGINT)
+def resolve_backend(backend: str | Backend, jobs: int | None, address: str | None, n_tasks: int) -> Backend:
+    """A Backend instance as given, or the one named ("local", "ray") for `n_tasks` runs."""
+    if isinstance(backend, Backend):
+        return backend
+    return make_backend(backend, jobs, address, n_tasks=n_tasks)
 
 
-def _log_outcome(o: RunOutcome) -> None:
-    text = f"{algo_label(o.algo)} seed {o.seed}: {o.status}, {o.episodes_done} episodes, {o.wall_time_s:.1f} s"
-    (log.error if o.status == "failed" else log.info)(text + (f" ({o.error})" if o.error else ""))
+def summary_rows(root: Path, repro: Reproduction, outcomes: list[RunOutcome]) -> list[dict]:
+    """summary.csv's rows for a reproduction folder; a run that failed before writing run.json is "failed"."""
+    rows = summarize_reproduction(root, list(repro.algos), list(repro.seeds))
+    ended = {(o.algo, o.seed): o.status for o in outcomes}
+    for row in rows:
+        if row["status"] != "complete" and ended.get((row["algo"], row["seed"])) == "failed":
+            row["status"] = "failed"
+    return rows
 
 
 def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner: Callable | None = None,
-              progress: bool | None = None) -> ReproductionResult:
+              progress: bool | None = None, backend: str | Backend = "local", address: str | None = None,
+              tensorboard: Path | None = None) -> ReproductionResult:
     """Run (or resume) a reproduction into `root`, then write summary.csv, figures/ and report.md.
 
-    Raises ValueError on a bad setting and FileExistsError on a folder holding something else, both
-    before any run starts; KeyboardInterrupt leaves every finished run and episode on disk.
+    `backend` is "local" (a process pool of `jobs`, the default), "ray" (Ray tasks; `address` names a
+    cluster, default a local instance) or a Backend. `tensorboard`: a folder for per-episode scalars,
+    one subfolder `{algo}/seed_{k}` per run. Raises ValueError on a bad setting, MissingExtraError when
+    an optional package is missing, and FileExistsError on a folder holding something else, all before
+    any run starts; KeyboardInterrupt leaves every finished run and episode on disk.
     """
     from sosrl.experiments.report import write_report
     from sosrl.plots.aggregate import make_figures
@@ -375,16 +236,16 @@ def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner:
     root = Path(root)
     repro = prepare_folder(root, wanted)
     todo, done = plan(root, repro)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
-    log.info("%d runs in %s: %d complete already, %d to run on %d process%s", len(todo) + len(done), root,
-             len(done), len(todo), jobs, "" if jobs == 1 else "es")
-    outcomes = done + execute(todo, jobs, runner, progress)
-    rows = summarize_reproduction(root, list(repro.algos), list(repro.seeds))
-    ended = {(o.algo, o.seed): o.status for o in outcomes}
-    for row in rows:  # a run that failed before writing run.json is "failed", not "missing"
-        if row["status"] != "complete" and ended.get((row["algo"], row["seed"])) == "failed":
-            row["status"] = "failed"
+    if tensorboard is not None:
+        require_tensorboard()
+        todo = with_tensorboard(todo, tensorboard)
+    engine = resolve_backend(backend, jobs, address, len(todo))
+    with engine.session() if todo else contextlib.nullcontext():
+        atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
+        log.info("%d runs in %s: %d complete already, %d to run on %s", len(todo) + len(done), root,
+                 len(done), len(todo), engine.describe())
+        outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
+    rows = summary_rows(root, repro, outcomes)
     write_summary_csv(rows, root / "summary.csv")
     figures = make_figures(root, root / "figures")
     for note in figures.notes:
@@ -401,7 +262,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"number of seeds, 0..N-1 (default {DEFAULTS['seeds']}; --quick: {QUICK['seeds']})")
     parser.add_argument("--episodes", type=int, default=None,
                         help=f"episodes per run (default {DEFAULTS['episodes']}; --quick: {QUICK['episodes']})")
-    parser.add_argument("--jobs", type=int, default=None, help="parallel runs (default: the number of cores)")
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK['seeds']} seed, {QUICK['episodes']} episodes: the whole pipeline in minutes")
     parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated subset of {','.join(ALGOS)}")
@@ -409,6 +269,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="config override for every run (repeatable); ALGO:KEY=VALUE for one algorithm")
     parser.add_argument("--resume", action="store_true",
                         help="continue the reproduction in --out (the default whenever its settings match)")
+    add_backend_arguments(parser)
+    add_tensorboard_argument(parser)
+
+
+def add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tensorboard", type=Path, default=None, metavar="DIR",
+                        help="log per-episode scalars to TensorBoard in DIR, one subfolder per run "
+                             "(pip install 'sosrl[tensorboard]'); off by default")
 
 
 def settings_from_args(args: argparse.Namespace) -> Reproduction:
@@ -420,8 +288,7 @@ def settings_from_args(args: argparse.Namespace) -> Reproduction:
     if n_seeds < 1:
         raise ValueError(f"--seeds must be a positive integer, got {n_seeds}")
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos.split(",") if a.strip()))
-    if args.jobs is not None and args.jobs < 1:
-        raise ValueError(f"--jobs must be a positive integer, got {args.jobs}")
+    check_backend_arguments(args)
     return Reproduction(algos, tuple(range(n_seeds)), episodes, parse_overrides(args.overrides), args.quick)
 
 
@@ -430,7 +297,8 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and load_manifest(args.out) is None:
         raise ValueError(f"--resume: {args.out} holds no reproduction ({MANIFEST})")
     try:
-        result = reproduce(args.out, wanted, jobs=args.jobs)
+        result = reproduce(args.out, wanted, jobs=args.jobs, backend=args.backend, address=args.address,
+                           tensorboard=args.tensorboard)
     except KeyboardInterrupt:
         print(f"sosrl reproduce: interrupted; finished runs and episodes are saved in {args.out}: "
               f"run the same command again to finish", file=sys.stderr)

@@ -131,8 +131,9 @@ def step_rows(episode: int, recs: list[StepRecord]) -> list[dict]:
 class Trainer:
     """Holds one run's components and writes its result folder."""
 
-    def __init__(self, cfg: RunConfig, out_dir: Path, progress: bool | None = None):
+    def __init__(self, cfg: RunConfig, out_dir: Path, progress: bool | None = None, episode_logger=None):
         self.cfg = cfg
+        self.episode_logger = episode_logger  # an EpisodeLogger (sosrl.experiments.episode_logger) or None
         self.out = Path(out_dir)
         self.env, self.system, self.model, self.filter, self.comp, self.layer, self.vec = build(cfg)
         self.agent = make_agent(cfg.agent, self.vec, cfg.seed)
@@ -216,6 +217,8 @@ class Trainer:
         self._write(ep, recs)
         if ep % self.cfg.checkpoint_every == 0 or ep == self.cfg.episodes:
             self.save_checkpoint()
+        if self.episode_logger is not None:  # after the row is on disk
+            self.episode_logger.log_episode(row, step=self.agent.num_timesteps)
         if self._bar is not None:
             self._bar.update(1)
             self._bar.set_postfix(ret=f"{row['return']:.1f}", unsafe=row["unsafe_steps"],
@@ -316,6 +319,8 @@ class Trainer:
         remaining = (self.cfg.episodes - len(self.rows)) * steps_per_ep
         if remaining <= 0:
             return "complete"
+        if self.episode_logger is not None:
+            self.episode_logger.attach(self.agent)
         trainer = self
 
         class _Cb(BaseCallback):
@@ -366,8 +371,13 @@ def _check_out_dir(cfg: RunConfig, out: Path, resume: bool) -> str:
     return "resume" if (out / "checkpoint").exists() or (out / ".checkpoint.old").exists() else "new"
 
 
-def run(cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: bool | None = None) -> RunResult:
-    """Train one run of `cfg` into `out_dir` (see the module docstring); returns its result."""
+def run(cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: bool | None = None,
+        episode_logger=None) -> RunResult:
+    """Train one run of `cfg` into `out_dir` (see the module docstring); returns its result.
+
+    `episode_logger` (an EpisodeLogger, e.g. TensorBoardLogger) receives every finished episode's row;
+    the caller closes it.
+    """
     cfg.validate()
     out = Path(out_dir)
     mode = _check_out_dir(cfg, out, resume)
@@ -375,7 +385,7 @@ def run(cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: boo
         rows = read_csv(out / "episodes.csv")
         meta = json.loads((out / "run.json").read_text())
         return RunResult(out, "complete", rows, float(meta.get("wall_time_s", 0.0)))
-    trainer = Trainer(cfg, out, progress)  # builds and checks everything before a file is written
+    trainer = Trainer(cfg, out, progress, episode_logger)  # builds and checks everything before a file is written
     out.mkdir(parents=True, exist_ok=True)
     if mode == "new":
         for stale in ("episodes.csv", "steps.csv"):

@@ -18,6 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override one config key, e.g. --set model.k_delta=2 (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--tensorboard", metavar="DIR", default=None,
+                   help="log per-episode scalars to TensorBoard event files in DIR "
+                        "(pip install 'sosrl[tensorboard]'); off by default")
 
 
 def run(args) -> int:
@@ -25,7 +28,16 @@ def run(args) -> int:
     cfg = make_config(args.algo, seed=args.seed, episodes=args.episodes, overrides=parse_overrides(args.set),
                       base=base)
     from sosrl.experiments.runner import run as run_training
-    res = run_training(cfg, args.out, resume=args.resume, progress=False if args.no_progress else None)
+    episode_logger = None
+    if args.tensorboard:
+        from sosrl.experiments.episode_logger import TensorBoardLogger
+        episode_logger = TensorBoardLogger(args.tensorboard)
+    try:
+        res = run_training(cfg, args.out, resume=args.resume, progress=False if args.no_progress else None,
+                           episode_logger=episode_logger)
+    finally:
+        if episode_logger is not None:
+            episode_logger.close()
     rows = res.episodes
     last = rows[-10:]
     unsafe = sum(int(r["unsafe_steps"]) for r in rows)
