@@ -346,7 +346,9 @@ def sweep_rows(cell: SweepCell, runs: list[dict], n_seeds: int) -> list[dict]:
         row = {"cell": cell.name, "algo": algo, "overrides": json.dumps(cell.overrides, sort_keys=True),
                "seeds": n_seeds, "runs_complete": sum(1 for r in runs if r["algo"] == algo
                                                       and r["status"] == "complete")}
-        row.update({k: _cell_value(v) for k, v in cell.axis_values.items()})
+        # a scoped axis (ALGO:key) is blank in the other algorithms' rows: it does not apply to them
+        row.update({k: _cell_value(v) if ":" not in k or k.split(":", 1)[0] == algo else ""
+                    for k, v in cell.axis_values.items()})
         for m in SWEEP_METRICS:
             spread = s.get(m, Spread.of([]))
             row[f"{m}_mean"], row[f"{m}_std"] = spread.mean, spread.std
