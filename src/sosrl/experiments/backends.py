@@ -6,8 +6,8 @@ returns one `RunOutcome` per task. Every backend
 - gives each run one BLAS/OpenMP thread and one torch thread (`THREAD_VARS`, `torch.set_num_threads(1)`);
 - starts the runs in the order given (the callers plan them seed-major, so a stopped reproduction holds
   whole seeds) with at most `jobs` running at once;
-- on KeyboardInterrupt stops the running runs at their last finished episode (each saves its own
-  folder), waits for them, and raises KeyboardInterrupt again.
+- on KeyboardInterrupt (Ctrl-C, or SIGTERM to this process) stops the running runs at their last
+  finished episode (each saves its own folder), waits for them, and raises KeyboardInterrupt again.
 
 Which runs are complete and which are resumed is decided before, from the result folders alone
 (`sosrl.experiments.reproduce.plan`), so every backend resumes the same way: a run is always called
@@ -180,6 +180,23 @@ class _ProgressBars:
                 bar.update(done - bar.n)
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (`kill`, a cluster scheduler's stop) stops the runs as Ctrl-C does; main thread only."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old, installed = signal.signal(signal.SIGTERM, handler), True
+    except ValueError:  # not the main thread: leave signals alone
+        old, installed = None, False
+    try:
+        yield
+    finally:
+        if installed:
+            signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
+
+
 # -- backends ------------------------------------------------------------------------------------------
 class Backend:
     """Runs RunTasks (see the module docstring); subclasses implement `_run`."""
@@ -196,7 +213,8 @@ class Backend:
         if not tasks:
             return []
         progress = show_progress() if progress is None else progress
-        return self._run(list(tasks), runner, progress)
+        with _sigterm_as_interrupt():
+            return self._run(list(tasks), runner, progress)
 
     @contextlib.contextmanager
     def session(self):
