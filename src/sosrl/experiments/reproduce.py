@@ -48,7 +48,6 @@ MANIFEST = "reproduction.json"
 #: `--quick`: one seed, a few episodes: the whole pipeline in a few minutes
 QUICK = {"seeds": 1, "episodes": 6}
 DEFAULTS = {"seeds": 3, "episodes": 150}
-_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 @dataclass(frozen=True)
