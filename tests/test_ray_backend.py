@@ -23,7 +23,7 @@ from sosrl.experiments.summary import read_run_json, run_dir_for
 SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
          "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
-EPISODES = 8
+EPISODES = 5
 REPRO = Reproduction(("ddpg", "ddpg-qp"), (0,), EPISODES, SMALL)
 
 
@@ -82,21 +82,27 @@ def test_a_run_left_running_is_continued_under_ray_and_complete_ones_skipped(tmp
         assert values(root, algo) == values(reference, algo)
 
 
+LONG = Reproduction(("ddpg", "ddpg-qp"), (0,), 12, SMALL)  # long enough to be stopped part-way
+
+
 def _cmd(out: Path) -> list[str]:
     sets = [a for k, v in SMALL.items() for a in ("--set", f"{k}={json.dumps(v)}")]
     return [sys.executable, "-m", "sosrl.cli", "reproduce", "--out", str(out), "--algos", "ddpg,ddpg-qp",
-            "--seeds", "1", "--episodes", str(EPISODES), "--backend", "ray", "--jobs", "2", *sets]
+            "--seeds", "1", "--episodes", str(LONG.episodes), "--backend", "ray", "--jobs", "2", *sets]
 
 
-@pytest.mark.slow  # two Ray starts and four worker start-ups: about 35 s on 2 busy cores
-def test_a_reproduction_stopped_part_way_resumes_under_ray(tmp_path, reference):
+@pytest.mark.slow  # a local-pool reference, two Ray starts, four worker start-ups: 1-2 min on 2 busy cores
+def test_a_reproduction_stopped_part_way_resumes_under_ray(tmp_path):
     """A real `sosrl reproduce --backend ray` process, stopped by SIGTERM mid-run, then run again."""
     pytest.importorskip("ray")
+    reference = tmp_path / "reference"
+    reproduce(reference, LONG, jobs=2, backend="local", progress=False)
     out = tmp_path / "repro"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "CI": "1"}
     proc = subprocess.Popen(_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
     deadline = time.time() + 180
+
     def done(algo):
         return int(read_run_json(run_dir_for(out, algo, 0)).get("episodes_done", 0))
 
@@ -107,14 +113,14 @@ def test_a_reproduction_stopped_part_way_resumes_under_ray(tmp_path, reference):
     _, err = proc.communicate(timeout=180)
     assert proc.returncode == 130, err
     assert "interrupted; finished runs and episodes are saved" in err
-    statuses = {a: read_run_json(run_dir_for(out, a, 0)) for a in REPRO.algos}
-    assert any(m["status"] == "running" and m["episodes_done"] < EPISODES for m in statuses.values()), statuses
+    statuses = {a: read_run_json(run_dir_for(out, a, 0)) for a in LONG.algos}
+    assert any(m["status"] == "running" and m["episodes_done"] < LONG.episodes for m in statuses.values()), statuses
     resumed = subprocess.run(_cmd(out), check=False, capture_output=True, text=True, env=env, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
-    for algo in REPRO.algos:
+    for algo in LONG.algos:
         assert values(out, algo) == values(reference, algo)  # nothing lost, nothing doubled
         with open(run_dir_for(out, algo, 0) / "steps.csv", newline="") as f:
-            assert len(list(csv.DictReader(f))) == EPISODES * 40
+            assert len(list(csv.DictReader(f))) == LONG.episodes * 40
 
 
 def failing_run(cfg, out_dir, resume=False, progress=True):

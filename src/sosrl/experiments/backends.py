@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Self
 
+from sosrl.experiments.episode_logger import TensorBoardLogger
 from sosrl.experiments.extras import require
 from sosrl.experiments.summary import algo_label, read_run_json
 
@@ -96,8 +97,6 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
     tb = None
     try:
         if task.tensorboard_dir is not None:
-            from sosrl.experiments.episode_logger import TensorBoardLogger
-
             tb = kwargs["episode_logger"] = TensorBoardLogger(task.tensorboard_dir)
         result = runner(task.config, task.out_dir, resume=True, progress=progress, **kwargs)
     except KeyboardInterrupt:
