@@ -127,6 +127,8 @@ def test_sweep_runs_every_cell_and_tabulates_mean_and_std_over_seeds(tmp_path):
     assert float(r["wall_time_s_mean"]) == 2.0 and float(r["wall_time_s_std"]) == 0.0
     md = (root / "sweep.md").read_text()
     assert f"| `{high}` | DDPG-QP | 2/2 | -3.50 ± 0.71 | 0.0 ± 0.0 | 0.0 ± 0.0 | 37.50% ± 0.00% |" in md
+    assert r["filter"] == "qp" and rows[2]["filter"] == "none"
+    assert f"| `{high}` | DDPG | 2/2 | -3.50 ± 0.71 | 0.0 ± 0.0 | 0.0 ± 0.0 | – | – | – | 2 ± 0 |" in md
     assert "2 cells x 2 algorithms x 2 seeds (0, 1), 2 episodes per run" in md
     assert result.failed == []
 

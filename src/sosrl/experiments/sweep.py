@@ -55,6 +55,7 @@ from sosrl.experiments.backends import (
     check_backend_arguments,
 )
 from sosrl.experiments.episode_logger import require_tensorboard
+from sosrl.experiments.report import FILTER_METRICS
 from sosrl.experiments.reproduce import (
     DEFAULTS,
     MANIFEST,
@@ -343,9 +344,10 @@ def sweep_rows(cell: SweepCell, runs: list[dict], n_seeds: int) -> list[dict]:
     out = []
     for algo in dict.fromkeys(r["algo"] for r in runs):
         s = spreads.get(algo, {})
+        mine = [r for r in runs if r["algo"] == algo]
         row = {"cell": cell.name, "algo": algo, "overrides": json.dumps(cell.overrides, sort_keys=True),
-               "seeds": n_seeds, "runs_complete": sum(1 for r in runs if r["algo"] == algo
-                                                      and r["status"] == "complete")}
+               "filter": ",".join(sorted({r.get("filter") or "" for r in mine} - {""})),
+               "seeds": n_seeds, "runs_complete": sum(1 for r in mine if r["status"] == "complete")}
         # a scoped axis (ALGO:key) is blank in the other algorithms' rows: it does not apply to them
         row.update({k: _cell_value(v) if ":" not in k or k.split(":", 1)[0] == algo else ""
                     for k, v in cell.axis_values.items()})
@@ -361,7 +363,7 @@ def _cell_value(v):
 
 
 def sweep_columns(grid: Grid) -> list[str]:
-    return (["cell", "algo", *grid.axes, "seeds", "runs_complete"]
+    return (["cell", "algo", *grid.axes, "filter", "seeds", "runs_complete"]
             + [f"{m}_{s}" for m in SWEEP_METRICS for s in ("mean", "std")] + ["overrides"])
 
 
@@ -395,7 +397,9 @@ def render_sweep_md(grid: Grid, rows: list[dict]) -> str:
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [f"`{r['cell']}`", algo_label(r["algo"]), f"{r['runs_complete']}/{r['seeds']}"]
-        cells += [_pm(r[f"{m}_mean"], r[f"{m}_std"], _MD_METRICS[m][1]) for m in SWEEP_METRICS]
+        # a pass-through filter neither intervenes nor certifies: its filter metrics are not shown
+        cells += ["–" if r["filter"] == "none" and m in FILTER_METRICS
+                  else _pm(r[f"{m}_mean"], r[f"{m}_std"], _MD_METRICS[m][1]) for m in SWEEP_METRICS]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", ("Metrics as in `summary.csv` (see `sosrl.experiments.summary`); runs: complete runs of the "
                    "cell's seeds (an incomplete run counts with its finished episodes)."), ""]
