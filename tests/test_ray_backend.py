@@ -155,3 +155,13 @@ def test_backend_settings_are_checked_before_any_work(tmp_path, capsys, monkeypa
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--backend", "ray", "--episodes", "1"]) == 2
     assert "pip install 'sosrl[ray]'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_an_unreachable_cluster_is_refused_before_anything_is_written(tmp_path, capsys):
+    pytest.importorskip("ray")
+    out = tmp_path / "x"
+    # port 1 on this machine: nothing listens there
+    assert main(["reproduce", "--out", str(out), "--algos", "ddpg", "--seeds", "1", "--episodes", "1",
+                 "--backend", "ray", "--address", "127.0.0.1:1"]) == 2
+    assert "cannot reach the Ray cluster at --address 127.0.0.1:1" in capsys.readouterr().err
+    assert not out.exists()

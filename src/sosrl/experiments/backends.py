@@ -28,6 +28,7 @@ import multiprocessing
 import os
 import pickle
 import signal
+import socket
 import sys
 import time
 import traceback
@@ -345,7 +346,7 @@ class RayBackend(Backend):
     With `address=None` a local Ray instance of `jobs` CPUs is started for the runs (dashboard off, Ray's
     own logging at WARNING, usage statistics off unless set otherwise) and shut down after them; Ray keeps
     its session files in its own temporary folder (`/tmp/ray` unless RAY_TMPDIR says otherwise), never in
-    the result folder. With an address (`auto`, `HOST:PORT`, `ray://HOST:10001`) the runs go to that
+    the result folder. With an address (`auto`, or the head node's `HOST:PORT`) the runs go to that
     cluster; `jobs=None` then means as many at once as the cluster has CPUs. An instance that is already
     initialised in this process is used as it is and left running. Result folders are passed as
     absolute paths: on a cluster they must be on storage that every node sees.
@@ -359,7 +360,7 @@ class RayBackend(Backend):
         if address is None and jobs is None:
             jobs = os.cpu_count() or 1
         if address is not None and not str(address).strip():
-            raise ValueError("--address must name a Ray cluster (auto, HOST:PORT or ray://HOST:PORT)")
+            raise ValueError("--address must name a Ray cluster (auto, or the head node's HOST:PORT)")
         self.ray = require("ray", "ray", "--backend ray")
         self.jobs = jobs
         self.address = address
@@ -377,6 +378,8 @@ class RayBackend(Backend):
             return False
         t0 = time.perf_counter()
         threads = {v: "1" for v in THREAD_VARS}
+        if self.address is not None:
+            _check_reachable(self.address)  # Ray itself keeps retrying an unreachable address for minutes
         try:
             if self.address is None:
                 # the raylet and its workers inherit this environment: one thread each before numpy loads
@@ -448,6 +451,18 @@ class RayBackend(Backend):
             return _outcome_from_folder(task, "failed", f"{type(err).__name__}: {err}")
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """For a `HOST:PORT` address, a TCP connection to the head node's port; ValueError when refused."""
+    host, sep, port = address.rpartition(":")
+    if not sep or "://" in address or not port.isdigit():
+        return  # "auto" and other forms: Ray resolves them (and fails fast when none is running)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise ValueError(f"cannot reach the Ray cluster at --address {address} ({err}); start it with "
+                         f"`ray start --head --port={port}` on the head node") from None
+
+
 def make_backend(name: str = "local", jobs: int | None = None, address: str | None = None,
                  n_tasks: int | None = None) -> Backend:
     """The backend called `name` ("local" or "ray") for `n_tasks` runs.
@@ -478,7 +493,7 @@ def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
                         help="local: a process pool on this machine (default); ray: each run a Ray task "
                              "(pip install 'sosrl[ray]')")
     parser.add_argument("--address", default=None,
-                        help="with --backend ray: the cluster to run on (auto, HOST:PORT or ray://HOST:10001); "
+                        help="with --backend ray: the cluster to run on (auto, or the head node's HOST:PORT); "
                              "default: start a local Ray instance. The output folder must be on storage "
                              "every node sees")
 
