@@ -87,6 +87,7 @@ def test_axes_make_the_cartesian_product_with_named_cells():
     ({"algos": "ddpg"}, "algos must be a non-empty list"),
     ({"set": ["agent.tau"]}, "set must be a mapping"),
     ([1, 2], "must hold a mapping"),
+    ({"axes": {"agent.actor_layers": [[400] * 60]}}, "longer than 200 bytes"),
 ])
 def test_grid_errors_name_the_fault(bad, message):
     with pytest.raises(ValueError, match=message):

@@ -80,6 +80,7 @@ CELL_KEYS = ("name", "set")
 #: per cell and algorithm, mean and std over seeds of these summary.csv metrics
 SWEEP_METRICS = ("mean_return_last10", "unsafe_steps", "violating_episodes", "intervention_rate",
                  "uncertified_rate", "filter_time_ms_mean", "wall_time_s")
+MAX_NAME_BYTES = 200  # file systems allow 255 bytes per folder name
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._=,@+-]*$")
 
 
@@ -229,6 +230,9 @@ def parse_grid(data, source: str = "grid") -> Grid:
     for cell in grid.cells():
         if cell.name in names:
             raise ValueError(f"{source}: two cells get the folder name {cell.name!r}; rename a named cell")
+        if len(cell.name.encode()) > MAX_NAME_BYTES:
+            raise ValueError(f"{source}: the cell folder name {cell.name[:60]!r}... is longer than "
+                             f"{MAX_NAME_BYTES} bytes; use fewer axes or named cells")
         names[cell.name] = cell
         try:
             repro = grid.reproduction(cell)
