@@ -17,7 +17,7 @@ from sosrl.cli import main
 from sosrl.experiments import runner as runner_mod
 from sosrl.experiments.backends import RayBackend, make_backend
 from sosrl.experiments.extras import MissingExtraError
-from sosrl.experiments.reproduce import Reproduction, reproduce
+from sosrl.experiments.reproduce import Reproduction, execute, plan, reproduce
 from sosrl.experiments.summary import read_run_json, run_dir_for
 
 SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
@@ -123,20 +123,37 @@ def test_a_reproduction_stopped_part_way_resumes_under_ray(tmp_path):
             assert len(list(csv.DictReader(f))) == LONG.episodes * 40
 
 
+def worker_threads() -> dict:
+    """The BLAS/OpenMP and torch threads of this process."""
+    import torch
+    from threadpoolctl import threadpool_info
+
+    return {"blas": sorted({i["num_threads"] for i in threadpool_info()}), "torch": torch.get_num_threads()}
+
+
 def failing_run(cfg, out_dir, resume=False, progress=True):
-    """A picklable runner that fails for DDPG and writes a small finished run otherwise."""
+    """A picklable runner that fails for DDPG, else writes a small finished run and its worker's threads."""
     if cfg.algo == "ddpg":
         raise RuntimeError("solver exploded")
-    return fake_run(cfg, out_dir, resume, progress)
+    result = fake_run(cfg, out_dir, resume, progress)
+    (Path(out_dir) / "threads.json").write_text(json.dumps(worker_threads()))
+    return result
 
 
-def test_a_failed_task_does_not_stop_the_others(tmp_path):
-    pytest.importorskip("ray")
-    repro = Reproduction(("ddpg", "ddpg-qp"), (0, 1), 2)
-    result = reproduce(tmp_path / "r", repro, jobs=1, backend="ray", runner=failing_run, progress=False)
-    assert sorted((o.algo, o.seed, o.status) for o in result.outcomes) == [
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_a_failed_task_does_not_stop_the_others_and_workers_have_one_thread(tmp_path, monkeypatch, backend):
+    if backend == "ray":
+        pytest.importorskip("ray")
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        monkeypatch.delenv(var, raising=False)  # the backend, not the caller, sets one thread per worker
+    todo, _ = plan(tmp_path / "r", Reproduction(("ddpg", "ddpg-qp"), (0, 1), 2))
+    outcomes = execute(todo, runner=failing_run, progress=False, backend=make_backend(backend, 2, n_tasks=4))
+    assert sorted((o.algo, o.seed, o.status) for o in outcomes) == [
         ("ddpg", 0, "failed"), ("ddpg", 1, "failed"), ("ddpg-qp", 0, "complete"), ("ddpg-qp", 1, "complete")]
-    assert all(o.error == "RuntimeError: solver exploded" for o in result.failed)
+    assert all(o.error == "RuntimeError: solver exploded" for o in outcomes if o.status == "failed")
+    for seed in (0, 1):
+        threads = json.loads((run_dir_for(tmp_path / "r", "ddpg-qp", seed) / "threads.json").read_text())
+        assert threads == {"blas": [1], "torch": 1}
 
 
 def test_backend_settings_are_checked_before_any_work(tmp_path, capsys, monkeypatch):

@@ -285,12 +285,14 @@ class LocalPool(Backend):
     def _run(self, tasks, runner, progress):
         outcomes: list[RunOutcome] = []
         ctx = multiprocessing.get_context("spawn")
-        with single_thread_env():  # spawned workers inherit os.environ before they import numpy
-            pool = cf.ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx, initializer=_pool_worker_init)
+        pool = cf.ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx, initializer=_pool_worker_init)
         futures: dict = {}
         with _ProgressBars(tasks, progress) as bars:
             try:
-                futures = {pool.submit(_pool_worker_run, t, runner): t for t in tasks}
+                # the workers are spawned by submit() and inherit os.environ: one BLAS/OpenMP thread each
+                # before they import numpy (sosrl's package import does, before the initializer runs)
+                with single_thread_env():
+                    futures = {pool.submit(_pool_worker_run, t, runner): t for t in tasks}
                 pending = set(futures)
                 while pending:
                     finished, pending = cf.wait(pending, timeout=1.0, return_when=cf.FIRST_COMPLETED)
