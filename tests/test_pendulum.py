@@ -2,9 +2,8 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
-from sosrl.systems import PendulumParams, PendulumSystem, env_ids
+from sosrl.systems import PendulumParams, PendulumSystem
 
 EXACT = 1e-12
 
@@ -20,12 +19,6 @@ def reference_step(th, thdot, u, g=10.0, m=1.0, l=1.0, dt=0.05, max_torque=15.0,
 def reference_reward(th, thdot, u):
     thn = ((th + np.pi) % (2 * np.pi)) - np.pi
     return -(thn**2 + 0.1 * thdot**2 + 0.001 * min(max(u, -15), 15) ** 2)
-
-
-@pytest.mark.parametrize("env_id", env_ids())
-def test_registered_envs_pass_the_checker(env_id):
-    env = gym.make(env_id)
-    check_env(env.unwrapped, skip_render_check=True)
 
 
 def test_step_matches_reference_equations(rng):

@@ -2,7 +2,8 @@
 
 `SafeControlEnv(system)` steps the system's true plant: observation `system.observation(s)`, reward
 `system.reward(s, a)` on the pre-step state, truncation after `system.episode_steps` steps (never
-termination), `info["state"]` the true state and `info["unsafe"]` whether it violates the constraint set.
+termination), `info["state"]` the true state, `info["unsafe"]` whether it violates the constraint set and
+`info["cost"]` the same as the per-step constraint cost of Safety-Gymnasium (1.0 on an unsafe step, else 0.0).
 `reset(options={"state": s})` starts from a given state instead of the start distribution;
 `env.unwrapped.state` is the true state (the safety layer reads it).
 
@@ -57,7 +58,8 @@ class SafeControlEnv(gym.Env):
         return self.system.observation(self.state)
 
     def _info(self):
-        return {"state": self.state.copy(), "unsafe": self.system.is_unsafe(self.state)}
+        unsafe = self.system.is_unsafe(self.state)
+        return {"state": self.state.copy(), "unsafe": unsafe, "cost": 1.0 if unsafe else 0.0}
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
