@@ -10,7 +10,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sosrl"
 
 #: bottom to top; a module may import its own layer and the layers below it
 LAYERS = [
-    {"polynomial", "io", "chebyshev", "univariate", "control"},   # shared utilities
+    {"polynomial", "io", "chebyshev", "univariate", "control", "extras"},   # shared utilities
     {"systems", "envs"},
     {"models"},
     {"sos"},

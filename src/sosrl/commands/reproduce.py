@@ -6,14 +6,17 @@ figures (sosrl.plots.aggregate) and report.md (sosrl.experiments.report).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
-import os
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from sosrl.experiments.backends import Backend, add_backend_arguments, check_backend_arguments
+from sosrl.experiments.config import parse_overrides, with_system
+from sosrl.experiments.episode_logger import require_tensorboard
 from sosrl.experiments.report import write_report
 from sosrl.experiments.reproduce import (
     DEFAULTS,
@@ -25,8 +28,11 @@ from sosrl.experiments.reproduce import (
     load_manifest,
     plan,
     prepare_folder,
+    resolve_backend,
+    summary_rows,
+    with_tensorboard,
 )
-from sosrl.experiments.summary import ALGOS, summarize_reproduction, write_summary_csv
+from sosrl.experiments.summary import ALGOS, write_summary_csv
 from sosrl.io import atomic_write_text
 from sosrl.plots.aggregate import make_figures
 
@@ -36,26 +42,30 @@ HELP = "run DDPG, DDPG-QP and DDPG-SOSP over seeds; write summary.csv, figures a
 
 
 def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner: Callable | None = None,
-              progress: bool | None = None) -> ReproductionResult:
+              progress: bool | None = None, backend: str | Backend = "local", address: str | None = None,
+              tensorboard: Path | None = None) -> ReproductionResult:
     """Run (or resume) a reproduction into `root`, then write summary.csv, figures/ and report.md.
 
-    Raises ValueError on a bad setting and FileExistsError on a folder holding something else, both
-    before any run starts; KeyboardInterrupt leaves every finished run and episode on disk.
+    `backend` is "local" (a process pool of `jobs`, the default), "ray" (Ray tasks; `address` names a
+    cluster, default a local instance) or a Backend. `tensorboard`: a folder for per-episode scalars,
+    one subfolder `{algo}/seed_{k}` per run. Raises ValueError on a bad setting, MissingExtraError when
+    an optional package is missing, and FileExistsError on a folder holding something else, all before
+    any run starts; KeyboardInterrupt leaves every finished run and episode on disk.
     """
     t0 = time.perf_counter()
     root = Path(root)
     repro = prepare_folder(root, wanted)
     todo, done = plan(root, repro)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
-    log.info("%d runs in %s: %d complete already, %d to run on %d process%s", len(todo) + len(done), root,
-             len(done), len(todo), jobs, "" if jobs == 1 else "es")
-    outcomes = done + execute(todo, jobs, runner, progress)
-    rows = summarize_reproduction(root, list(repro.algos), list(repro.seeds))
-    ended = {(o.algo, o.seed): o.status for o in outcomes}
-    for row in rows:  # a run that failed before writing run.json is "failed", not "missing"
-        if row["status"] != "complete" and ended.get((row["algo"], row["seed"])) == "failed":
-            row["status"] = "failed"
+    if tensorboard is not None:
+        require_tensorboard()
+        todo = with_tensorboard(todo, tensorboard)
+    engine = resolve_backend(backend, jobs, address, len(todo))
+    with engine.session() if todo else contextlib.nullcontext():
+        atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
+        log.info("%d runs in %s: %d complete already, %d to run on %s", len(todo) + len(done), root,
+                 len(done), len(todo), engine.describe())
+        outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
+    rows = summary_rows(root, repro, outcomes)
     write_summary_csv(rows, root / "summary.csv")
     figures = make_figures(root, root / "figures")
     for note in figures.notes:
@@ -73,7 +83,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"number of seeds, 0..N-1 (default {DEFAULTS['seeds']}; --quick: {QUICK['seeds']})")
     parser.add_argument("--episodes", type=int, default=None,
                         help=f"episodes per run (default {DEFAULTS['episodes']}; --quick: {QUICK['episodes']})")
-    parser.add_argument("--jobs", type=int, default=None, help="parallel runs (default: the number of cores)")
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK['seeds']} seed, {QUICK['episodes']} episodes: the whole pipeline in minutes")
     parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated subset of {','.join(ALGOS)}")
@@ -81,19 +90,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="config override for every run (repeatable); ALGO:KEY=VALUE for one algorithm")
     parser.add_argument("--resume", action="store_true",
                         help="continue the reproduction in --out (the default whenever its settings match)")
+    add_backend_arguments(parser)
+    add_tensorboard_argument(parser)
+
+
+def add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tensorboard", type=Path, default=None, metavar="DIR",
+                        help="log per-episode scalars to TensorBoard in DIR, one subfolder per run "
+                             "(pip install 'sosrl[tensorboard]'); off by default")
 
 
 def settings_from_args(args: argparse.Namespace) -> Reproduction:
-    from sosrl.experiments.config import parse_overrides, with_system
-
     preset = QUICK if args.quick else DEFAULTS
     n_seeds = preset["seeds"] if args.seeds is None else args.seeds
     episodes = preset["episodes"] if args.episodes is None else args.episodes
     if n_seeds < 1:
         raise ValueError(f"--seeds must be a positive integer, got {n_seeds}")
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos.split(",") if a.strip()))
-    if args.jobs is not None and args.jobs < 1:
-        raise ValueError(f"--jobs must be a positive integer, got {args.jobs}")
+    check_backend_arguments(args)
     overrides = with_system(parse_overrides(args.overrides), getattr(args, "system", None))
     return Reproduction(algos, tuple(range(n_seeds)), episodes, overrides, args.quick)
 
@@ -103,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and load_manifest(args.out) is None:
         raise ValueError(f"--resume: {args.out} holds no reproduction ({MANIFEST})")
     try:
-        result = reproduce(args.out, wanted, jobs=args.jobs)
+        result = reproduce(args.out, wanted, jobs=args.jobs, backend=args.backend, address=args.address,
+                           tensorboard=args.tensorboard)
     except KeyboardInterrupt:
         print(f"sosrl reproduce: interrupted; finished runs and episodes are saved in {args.out}: "
               f"run the same command again to finish", file=sys.stderr)

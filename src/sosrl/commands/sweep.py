@@ -1,0 +1,47 @@
+"""`sosrl sweep`: a grid of config overrides x algorithms x seeds (sosrl.experiments.sweep), sweep.csv and sweep.md."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from sosrl.commands.reproduce import add_tensorboard_argument
+from sosrl.experiments.backends import add_backend_arguments, check_backend_arguments
+from sosrl.experiments.sweep import load_grid, plan_sweep, run_sweep
+
+HELP = "run a grid of config overrides x algorithms x seeds; write sweep.csv and sweep.md"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=Path, help="sweep folder (created, or resumed)")
+    parser.add_argument("--grid", required=True, type=Path, help="grid file (YAML; see the README)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="validate the grid, list its cells and the runs to do, run nothing")
+    add_backend_arguments(parser)
+    add_tensorboard_argument(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    check_backend_arguments(args)
+    grid = load_grid(args.grid)
+    if args.dry_run:
+        cells, todo, done = plan_sweep(args.out, grid)
+        for cell, _ in cells:
+            print(f"{cell.name}: {json.dumps(cell.overrides, sort_keys=True)}")
+        print(f"{len(cells)} cells, {len(todo) + len(done)} runs: {len(done)} complete, {len(todo)} to run")
+        return 0
+    try:
+        result = run_sweep(args.out, grid, jobs=args.jobs, backend=args.backend, address=args.address,
+                           tensorboard=args.tensorboard)
+    except KeyboardInterrupt:
+        print(f"sosrl sweep: interrupted; finished runs and episodes are saved in {args.out}: "
+              f"run the same command again to finish", file=sys.stderr)
+        return 130
+    print(f"sweep:   {result.root / 'sweep.md'}")
+    print(f"table:   {result.root / 'sweep.csv'}")
+    if result.failed:
+        for o in result.failed:
+            print(f"sosrl sweep: {o.out_dir} {o.status}: {o.error or 'see the log'}", file=sys.stderr)
+        return 1
+    return 0
