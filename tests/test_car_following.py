@@ -158,6 +158,23 @@ def test_qp_halfplanes_are_chengs_eight():
     np.testing.assert_array_equal(b, np.full(8, -2.0))
 
 
+def test_sos_presets_are_the_half_planes_and_the_headway_planes(rng):
+    from sosrl.barriers import load_preset
+
+    sysm = CarFollowingSystem()
+    cheng, default = load_preset("cheng-halfplanes", sysm), load_preset("default", sysm)
+    assert len(cheng.polynomials) == 8 and len(default.polynomials) == 10 and default.degree == 1
+    tau = sysm.params.headway_s
+    for _ in range(20):
+        s = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4])
+        np.testing.assert_allclose(cheng.values(s), sysm.default_qp_offsets() - sysm.default_qp_halfplanes() @ s,
+                                   atol=1e-9)
+        front = s[P3] - s[P4] - 2 - tau * (s[V4] - s[V3])
+        back = s[P4] - s[P5] - 2 - tau * (s[V5] - s[V4])
+        np.testing.assert_allclose(default.values(s)[8:], [front, back], atol=1e-9)
+        np.testing.assert_allclose(default.values(s)[:8], cheng.values(s), atol=EXACT)
+
+
 def test_qp_constraints_are_chengs_program():
     """alpha a <= beta equals Cheng et al.'s G u <= h (cbf.control_barrier) with f, g the nominal model."""
     sysm = CarFollowingSystem()

@@ -29,10 +29,14 @@ effect of car 4's action on the other cars).
 ## Safe set, reward, observation
 
 Constraint set: both gaps of car 4 at least `min_gap` = 2 m (`p3 - p4 - 2 >= 0`, `p4 - p5 - 2 >= 0`); a step
-whose post-step state leaves it is unsafe. Barriers of the filters: Cheng et al.'s eight half-planes
-`(p3 - p4) +- 0.002 v3 +- 0.002 v4 >= 2` and `(p4 - p5) +- 0.002 v4 +- 0.002 v5 >= 2` (the QP filter's
-`h_i(s) = b_i - H_i s` with `b_i = -2`; the SOS filter's preset "default", degree 1, gamma 0.4). Barrier
-synthesis is refused: the model is not polynomial on a box (brake switches, a sine of time).
+whose post-step state leaves it is unsafe. The QP filter's barriers are Cheng et al.'s eight half-planes
+`(p3 - p4) +- 0.002 v3 +- 0.002 v4 >= 2` and `(p4 - p5) +- 0.002 v4 +- 0.002 v5 >= 2` (`h_i(s) = b_i - H_i s`
+with `b_i = -2`; the SOS preset "cheng-halfplanes", gamma 0.4). The SOS filter's preset "default"
+("halfplanes-headway", gamma 0.4) adds two headway half-planes, `gap - 2 - headway_s * closing speed >= 0`
+(`headway_s` = 0.3 s): Cheng et al.'s planes weigh the speeds by 0.002 s only, so a one-step condition on
+them sees a closing speed only when one step of braking (at most 0.125 m of position) can no longer help,
+and a learner that closes in fast ends in states where no action is certifiable. Barrier synthesis is
+refused: the model is not polynomial on a box (brake switches, a sine of time).
 Reward, on the post-step state as Cheng et al.'s simulator computes it: `-v4 u` for `u > 0`, minus
 `500 / gap` for each gap below 2.99 m (`|gap|` floored at 0.01 m so that a collision stays finite).
 Observation (float32, 10 values, translation invariant): the four gaps / 10, `(v_i - 30) / 10`, `t / 4`.
@@ -100,6 +104,7 @@ class CarFollowingParams:
     nominal_damping: float = 0.0
     min_gap: float = 2.0
     halfplane_speed_weight: float = 0.002
+    headway_s: float = 0.3
     reward_gap: float = 2.99
     reward_gap_penalty: float = 500.0
     lead_start_position: float = 34.0
@@ -114,7 +119,7 @@ class CarFollowingParams:
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
         for name in ("damping", "speed_gain", "brake_gain", "rear_brake_factor", "lead_amplitude", "lead_frequency",
-                     "nominal_speed_gain", "nominal_brake_gain", "nominal_damping", "halfplane_speed_weight",
+                     "nominal_speed_gain", "nominal_brake_gain", "nominal_damping", "halfplane_speed_weight", "headway_s",
                      "reward_gap", "reward_gap_penalty", "start_speed", "start_position_noise"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -331,8 +336,8 @@ class CarFollowingSystem(ControlAffineSystem):
     def default_qp_offsets(self):
         return np.full(8, -self.params.min_gap)
 
-    def barrier_presets(self):
-        H, b = self.default_qp_halfplanes(), self.default_qp_offsets()
+    def _affine_polys(self, H, b) -> list[dict]:
+        """The half-planes `b_i - H_i s >= 0` as polynomials (barrier-file JSON)."""
         zero = tuple([0] * self.state_dim)
         polys = []
         for Hi, bi in zip(H, b):
@@ -342,6 +347,27 @@ class CarFollowingSystem(ControlAffineSystem):
                 e[j] = 1
                 terms[tuple(e)] = -float(Hi[j])
             polys.append(Polynomial.from_terms(terms, self.state_names).to_json())
-        return {"default": {"name": "cheng-halfplanes", "gamma": 0.4, "polynomials": polys,
-                            "certified_for": {"note": "Cheng et al.'s eight half-planes (fixed preset; the filter "
-                                                      "certifies each step, no backup law is certified)"}}}
+        return polys
+
+    def headway_halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
+        """`(H, b)` of the two headway half-planes `gap - min_gap - headway_s * closing speed >= 0`:
+        `p3 - p4 - 2 - tau (v4 - v3)` and `p4 - p5 - 2 - tau (v5 - v4)`."""
+        p = self.params
+        H = np.zeros((2, self.state_dim))
+        for row, (front, back) in enumerate(((P3, P4), (P4, P5))):
+            # h = (p_f - p_b) - 2 - tau (v_b - v_f) = b - H s
+            H[row, front], H[row, back] = -1.0, 1.0
+            H[row, back + 1], H[row, front + 1] = p.headway_s, -p.headway_s
+        return H, np.full(2, -p.min_gap)
+
+    def barrier_presets(self):
+        note = "fixed preset: the filter certifies each step; no backup law is certified for it"
+        H, b = self.default_qp_halfplanes(), self.default_qp_offsets()
+        Hh, bh = self.headway_halfplanes()
+        cheng = {"name": "cheng-halfplanes", "gamma": 0.4, "polynomials": self._affine_polys(H, b),
+                 "certified_for": {"note": "Cheng et al.'s eight half-planes; " + note}}
+        headway = {"name": "halfplanes-headway", "gamma": 0.4,
+                   "polynomials": self._affine_polys(np.vstack([H, Hh]), np.r_[b, bh]),
+                   "certified_for": {"note": "Cheng et al.'s eight half-planes and two headway half-planes; "
+                                             + note}}
+        return {"default": headway, "halfplanes-headway": headway, "cheng-halfplanes": cheng}
