@@ -100,8 +100,8 @@ def test_every_fault_kind_applies_the_declared_fallback(learned, kind):
         r = f.certify(SAFE_STATE, [a_nom])
         assert not r.certified and r.fallback and r.solver_failure
         assert r.status.startswith("fault:") and r.extra["fault"] == kind
-        ref = clean.certify(SAFE_STATE, [-15.0])  # the fallback is the max-margin seed
-        assert r.action[0] == pytest.approx(ref.extra["a_c"])
+        a_c, m_c = clean.max_margin_action(SAFE_STATE, a_nom)  # the fallback is the max-margin seed
+        assert r.action[0] == pytest.approx(a_c) and r.margin == pytest.approx(m_c)
         assert r.action[0] != a_nom
 
 

@@ -110,13 +110,14 @@ def test_certified_actions_lie_in_the_exact_safe_set(learned, name, n):
     assert n_cert > n // 10 and n_nearest > 0
 
 
+@pytest.mark.parametrize("nearest", ["exact", "search"])
 @pytest.mark.parametrize("name,n,n_grid", [("default", 40, 121), ("paper", 25, 121),
                                            pytest.param("quartic", 150, 301, marks=pytest.mark.slow),
                                            pytest.param("default", 300, 301, marks=pytest.mark.slow)])
-def test_certified_set_covers_the_exact_safe_set(learned, name, n, n_grid):
+def test_certified_set_covers_the_exact_safe_set(learned, name, n, n_grid, nearest):
     system, model = learned
     barrier = _barriers()[name]
-    f = make_filter("sos", system, model, barrier=barrier)
+    f = make_filter("sos", system, model, barrier=barrier, nearest=nearest)
     rng = np.random.default_rng(11)
     exact_len = covered = 0.0
     near_exact = near_cert = 0.0
@@ -133,14 +134,16 @@ def test_certified_set_covers_the_exact_safe_set(learned, name, n, n_grid):
             inside |= (grid > lo + ACTION_TOL) & (grid < hi - ACTION_TOL)
         exact_len += inside.sum()
         covered += sum(f.certify_action(s, a, step)[0] for a in grid[inside])
-        # step 2 (nearest certified action): the certified interval from a_c towards a proposal beyond it
+        # step 2 (nearest certified action): how far towards a proposal beyond the exact set the applied
+        # action gets, from the search's seed a_c (or, for the exact proposal, the far end of its interval)
         for a_nom in (-15.0, 15.0):
             r = f._certify(s, np.array([a_nom]))
             if r.status == "nearest":
-                a_c = r.extra["a_c"]
+                a = float(r.action[0])
                 for lo, hi in exact:
-                    if lo - ACTION_TOL <= a_c <= hi + ACTION_TOL:
-                        near_exact += abs((hi if a_nom > a_c else lo) - a_c)
-                        near_cert += abs(float(r.action[0]) - a_c)
+                    if lo - ACTION_TOL <= a <= hi + ACTION_TOL:
+                        ref = r.extra.get("a_c", lo if a_nom > a else hi)
+                        near_exact += abs((hi if a_nom > ref else lo) - ref)
+                        near_cert += abs(a - ref)
     assert exact_len > 100 and covered / exact_len >= COVERAGE_MIN
     assert near_exact > 0 and near_cert / near_exact >= COVERAGE_MIN

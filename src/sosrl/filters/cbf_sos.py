@@ -8,7 +8,17 @@ At the known state `s_t` the learned model gives `s+ = c + b a + e w`, `w in [w_
 1. Certify `a_nom` (clipped to the torque box): maximise `eps` s.t. `q_i(a_nom, u) - eps - lambda_i(u) rho(u)`
    SOS, `lambda_i` SOS, for all i (exact in one uncertainty dimension, Lukacs). If
    `eps* - err >= 0` (`err` the a-posteriori error bound) apply `a_nom` unchanged.
-2. Otherwise seed with the max-margin action `a_c` (exact worst-case margin on a two-level grid) and,
+2. Otherwise find the nearest certified action, by one of two methods (`nearest`):
+
+   "exact" (default): the exact safe-action set `{a : min_i min_u q_i(a, u) >= mu}`, `mu = proposal_margin`,
+   by polynomial root finding (`oracle.exact_safe_set`: end-point polynomials and resultants in u), gives
+   the proposal `a_p`, its point nearest to `a_nom`; `a_p` is applied only when its own step-1 program
+   certifies it (`eps* - err >= 0`, status "nearest"); otherwise the filter falls back to the search.
+   Step 1 itself is skipped when the exact worst-case margin of `a_nom` is negative: no certificate can
+   then exist (`eps* <= min_u q_i(a_nom, u)`), so the solve could only fail.
+
+   "search" (the method before the exact proposal, and its fallback): seed with the max-margin action
+   `a_c` (exact worst-case margin on a two-level grid) and,
    for `a_nom > a_c` with `a = a_c + (a_max - a_c) v`, `v in [0, 1]`, maximise `tau`:
 
        v - tau = sigma0 + sigma1 (-q_i) + sigma2 rho(u) + sigma3 v (1 - v)   for all i,  sigma SOS in (v, u)
@@ -21,6 +31,9 @@ At the known state `s_t` the learned model gives `s+ = c + b a + e w`, `w in [w_
 3. If no grid action has a non-negative worst-case margin, or `a_c` cannot be certified, apply the
    max-margin action `a_c`, uncertified (status "infeasible").
 
+Every applied action marked certified carries its own checked SOS certificate; the exact set only
+chooses which action to certify. `extra["path"]` says which method produced a "nearest" action.
+
 Solver faults (exception, time limit, NaN, non-success status, failed a-posteriori check) apply the
 declared fallback, the max-margin action, with `certified=False, fallback=True, solver_failure=True`.
 Both programs are `SosTemplate`s built once per barrier degree; only their data change per step.
@@ -28,19 +41,22 @@ Both programs are `SosTemplate`s built once per barrier degree; only their data 
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
 
 from sosrl.barriers.barrier import PRESETS, PolynomialBarrier, load_barrier
-from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
-from sosrl.filters.oracle import poly_min_on_interval
+from sosrl.filters.base import INTERVENTION_TOL, FilterResult, SafetyFilter, register_filter
+from sosrl.filters.oracle import exact_safe_set, min_on_interval, nearest_point, poly_min_on_interval
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver, monomials_upto
 
 log = logging.getLogger(__name__)
 
 #: grid of the max-margin search (first level over the box, second level around the best point)
 SEED_GRID = (41, 21)
+#: methods of step 2 (`filter.nearest`; true means "exact", false skips step 2)
+NEAREST_METHODS = ("exact", "search")
 
 
 def resolve_barrier(spec, system=None, gamma: float | None = None) -> PolynomialBarrier:
@@ -96,6 +112,59 @@ class _PolyBank:
         return self.W @ M.T
 
 
+class _QuadraticBank:
+    """Barrier polynomials of degree <= 2, `h_i(s) = c_i + g_i . s + s^T A_i s`, with q_i's coefficients in closed form.
+
+    For `s = s0 + p x + r u`: `h_i(s) = h_i(s0) + (grad_i . p) x + (grad_i . r) u + p^T A_i p x^2
+    + 2 p^T A_i r x u + r^T A_i r u^2`, `grad_i = g_i + 2 A_i s0`: exact, no interpolation (the per-step path).
+    """
+
+    def __init__(self, polys):
+        n, k = polys[0].n_vars, len(polys)
+        self.A, self.g, self.c = np.zeros((k, n, n)), np.zeros((k, n)), np.zeros(k)
+        for i, poly in enumerate(polys):
+            for e, coef in zip(poly.exponents, poly.coefficients):
+                nz = np.flatnonzero(e)
+                if e.sum() == 0:
+                    self.c[i] += coef
+                elif e.sum() == 1:
+                    self.g[i, nz[0]] += coef
+                elif len(nz) == 1:
+                    self.A[i, nz[0], nz[0]] += coef
+                else:
+                    self.A[i, nz[0], nz[1]] += 0.5 * coef
+                    self.A[i, nz[1], nz[0]] += 0.5 * coef
+
+    def __call__(self, S):
+        """h_i(S) for states S (N, n) -> (k, N)."""
+        S = np.atleast_2d(S)
+        return self.c[:, None] + self.g @ S.T + np.sum((S @ self.A) * S, axis=-1)
+
+    def at(self, s):
+        """h_i(s) (k,) at one state."""
+        As = self.A @ s
+        return self.c + self.g @ s + As @ s
+
+    #: C (flattened, 3 x 3) from z = [c, g.s0, g.p, g.r, V A V^T (flattened)], V = (s0; p; r): C = z @ _MAP
+    _MAP = np.zeros((13, 9))
+    _MAP[[0, 1, 2, 3], [0, 0, 3, 1]] = 1.0
+    for (_a, _b), (_j, _l) in {(0, 0): (0, 0), (0, 1): (1, 0), (1, 0): (1, 0), (0, 2): (0, 1), (2, 0): (0, 1),
+                               (1, 1): (2, 0), (1, 2): (1, 1), (2, 1): (1, 1), (2, 2): (0, 2)}.items():
+        _MAP[4 + 3 * _a + _b, 3 * _j + _l] = 1.0
+
+    def bivariate(self, s0, p, r):
+        """Coefficients C (k, 3, 3) of h_i(s0 + p x + r u), C[i, j, l] of x^j u^l."""
+        V = np.array([s0, p, r])
+        k = len(self.c)
+        z = np.concatenate([self.c[:, None], self.g @ V.T, (V @ self.A @ V.T).reshape(k, 9)], axis=1)
+        return (z @ self._MAP).reshape(k, 3, 3)
+
+    def univariate(self, s0, r):
+        """Coefficients C (k, 3) of h_i(s0 + r u) in u."""
+        As0, Ar = self.A @ s0, self.A @ r
+        return np.stack([self.c + self.g @ s0 + As0 @ s0, (self.g + 2.0 * As0) @ r, Ar @ r], axis=1)
+
+
 class _Interp:
     """Coefficients of a degree-d polynomial from its values at Chebyshev nodes (Vandermonde inverse)."""
 
@@ -114,14 +183,18 @@ class CbfSosFilter(SafetyFilter):
       gamma: override of the barrier's decay rate (None keeps the barrier's)
       time_limit_s: a solve longer than this is a fault (degree-6 step-2 programs take ~20-50 ms)
       multiplier_degree: half-degree of sigma1 in step 2 (0 = constant multiplier)
-      action_margin: distance kept from the certified bound t (action units)
-      nearest: False skips step 2 and applies the certified max-margin action when a_nom fails
+      action_margin: distance kept from the certified bound t of the search (action units)
+      nearest: step 2's method, "exact" (default; true means the same) or "search" (module docstring);
+        false skips step 2 and applies the certified max-margin action when a_nom fails
+      proposal_margin: worst-case margin the exact proposal keeps, min_u q_i(a_p, u) >= proposal_margin
+        (barrier units; leaves room for the certificate's error bound)
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
     """
 
     def __init__(self, system, model, barrier="default", solver: str = "clarabel", gamma: float | None = None,
                  time_limit_s: float = 0.25, multiplier_degree: int = 1, action_margin: float = 1e-6,
-                 nearest: bool = True, fault_rate: float = 0.0, fault_kinds=FAULT_KINDS, seed: int = 0):
+                 nearest: bool | str = "exact", proposal_margin: float = 1e-6, fault_rate: float = 0.0,
+                 fault_kinds=FAULT_KINDS, seed: int = 0):
         super().__init__(system, model)
         if system.action_dim != 1:
             raise ValueError("the SOS filter handles one action dimension")
@@ -134,14 +207,21 @@ class CbfSosFilter(SafetyFilter):
             raise ValueError(f"filter.action_margin must be >= 0, got {action_margin!r}")
         if gamma is not None and not (np.isfinite(gamma) and 0 < gamma <= 1):
             raise ValueError(f"filter.gamma must be in (0, 1], got {gamma!r}")
-        if not isinstance(nearest, bool):
-            raise ValueError(f"filter.nearest must be true or false, got {nearest!r}")  # noqa: TRY004 (config error)
+        if nearest is True:
+            nearest = "exact"
+        if nearest is not False and nearest not in NEAREST_METHODS:
+            raise ValueError(f"filter.nearest must be one of {', '.join(map(repr, NEAREST_METHODS))} or false "
+                             f"(true means 'exact'), got {nearest!r}")
+        if isinstance(proposal_margin, bool) or not (isinstance(proposal_margin, (int, float))
+                                                     and np.isfinite(proposal_margin) and proposal_margin > 0):
+            raise ValueError(f"filter.proposal_margin must be a number > 0, got {proposal_margin!r}")
         self.solver = str(solver).lower()
         self.gamma_override = gamma
         self.time_limit_s = float(time_limit_s)
         self.multiplier_degree = int(multiplier_degree)
         self.action_margin = float(action_margin)
         self.nearest = nearest
+        self.proposal_margin = float(proposal_margin)
         self.injector = FaultInjector(fault_rate, fault_kinds, seed)
         self._templates: dict[tuple, SosTemplate] = {}
         self._interp: dict[tuple, _Interp] = {}
@@ -156,6 +236,9 @@ class CbfSosFilter(SafetyFilter):
         self.degree = max(1, self.barrier.degree)
         self._polys = self.barrier.polynomials
         self._bank = _PolyBank(self._polys)
+        self._quad = _QuadraticBank(self._polys) if self.barrier.degree == 2 else None
+        self._lo, self._hi = float(self.low[0]), float(self.high[0])
+        self._powers = np.arange(self.degree + 1)
         self._k = len(self._polys)
         # each polynomial keeps its own degree: a low-degree wall next to a sextic costs little
         self._degs = tuple(max(1, p.degree) for p in self._polys)
@@ -165,7 +248,8 @@ class CbfSosFilter(SafetyFilter):
         self._near_targets = {f"a{i}": [1.0] for i in range(self._k)}
         self._ix = self._interp_for(d, -1.0, 1.0)
         self._iv = self._interp_for(d, 0.0, 1.0)
-        self._mask = (np.add.outer(np.arange(d + 1), np.arange(d + 1)) <= d)
+        # q_i's monomials x^j u^l with j + l <= deg h_i (interpolation leaves rounding noise elsewhere)
+        self._pmask = np.add.outer(np.arange(d + 1), np.arange(d + 1))[None] <= np.array(self._degs)[:, None, None]
 
     def barrier_value(self, state):
         return float(self.barrier.value(np.asarray(state, float)))
@@ -216,6 +300,8 @@ class CbfSosFilter(SafetyFilter):
         return {f"q{i}": Cu[i, :d + 1] for i, d in enumerate(self._degs)}
 
     def _h_now(self, state):
+        if self._quad is not None:
+            return self._quad.at(state)
         return self._bank(state)[:, 0]
 
     def _eval_h(self, S):
@@ -226,21 +312,33 @@ class CbfSosFilter(SafetyFilter):
         """Coefficients (k, d+1) of q_i(a, u) in u in [-1, 1]."""
         wm, wr = 0.5 * (step.w_lo + step.w_hi), 0.5 * (step.w_hi - step.w_lo)
         base = step.c + step.B[:, 0] * a
-        S = base[None, :] + step.e[None, :] * (wm + wr * self._ix.nodes)[:, None]
-        C = self._eval_h(S) @ self._ix.inv.T
+        if self._quad is not None:
+            C = self._quad.univariate(base + step.e * wm, step.e * wr)
+        else:
+            S = base[None, :] + step.e[None, :] * (wm + wr * self._ix.nodes)[:, None]
+            C = self._eval_h(S) @ self._ix.inv.T
         C[:, 0] -= (1.0 - self._rates) * hnow
         return C
 
     def _q_bivariate(self, step, a0, a1, interp_a, hnow):
         """Coefficients (k, d+1, d+1) of q_i(x, u), a = a0 + a1 x with x on interp_a's interval."""
         wm, wr = 0.5 * (step.w_lo + step.w_hi), 0.5 * (step.w_hi - step.w_lo)
+        if self._quad is not None:  # exact closed form (the interpolation interval does not matter)
+            b = step.B[:, 0]
+            C = self._quad.bivariate(step.c + b * a0 + step.e * wm, b * a1, step.e * wr)
+            C[:, 0, 0] -= (1.0 - self._rates) * hnow
+            return C
         xa, xu = interp_a.nodes, self._ix.nodes
         S = (step.c[None, None, :] + step.B[:, 0][None, None, :] * (a0 + a1 * xa)[:, None, None]
              + step.e[None, None, :] * (wm + wr * xu)[None, :, None])
         V = self._eval_h(S.reshape(-1, len(step.c))).reshape(self._k, len(xa), len(xu))
-        C = np.einsum("ja,iab,kb->ijk", interp_a.inv, V, self._ix.inv)
+        C = interp_a.inv @ V @ self._ix.inv.T
         C[:, 0, 0] -= (1.0 - self._rates) * hnow
-        return C * self._mask[None]
+        return C * self._pmask  # each polynomial's own degree: exact zeros where interpolation leaves noise
+
+    def _univariate_at(self, Cb, x: float):
+        """Coefficients (k, d+1) in u of q_i(x, u) at one x, from the bivariate coefficients (k, d+1, d+1)."""
+        return (x ** self._powers) @ Cb
 
     @staticmethod
     def _margin_at(Cb, x):
@@ -262,27 +360,21 @@ class CbfSosFilter(SafetyFilter):
         val = sol.values["eps"] - sol.check.error_bound
         return val >= 0.0, val, sol
 
-    def _certify(self, state, a_nom):
+    def max_margin_action(self, state, a_nom=None) -> tuple[float, float]:
+        """(a_c, m(a_c)): the max-margin action on the two-level seed grid and its exact worst-case margin.
+
+        The seed of the search and the declared fallback after a solver fault (DESIGN.md 4.2, step 3).
+        """
+        state = np.asarray(state, float).reshape(-1)
+        step = self.model.step_model(state, None if a_nom is None else np.atleast_1d(a_nom))
         lo, hi = float(self.low[0]), float(self.high[0])
-        a_prop = float(np.clip(a_nom[0], lo, hi))
-        hnow = self._h_now(state)
-        hval = float(np.min(hnow))
-        step = self.model.step_model(state, a_nom)
-        extra = {"w_lo": float(step.w_lo), "w_hi": float(step.w_hi)}
-        if not (np.all(np.isfinite(step.c)) and np.all(np.isfinite(step.B)) and np.isfinite(step.w_lo)
-                and np.isfinite(step.w_hi) and step.w_lo <= step.w_hi):
-            return self._result(np.zeros(1), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
-        # 1. certify the (clipped) nominal action
-        Cu = self._q_univariate(step, a_prop, hnow)
-        sol = self._cert.solve(self._targets(Cu), injector=self.injector)
-        if sol.ok:
-            eps = sol.values["eps"] - sol.check.error_bound
-            extra["eps"] = eps
-            if eps >= 0.0:  # margin: the certified worst-case margin (exact in 1-D up to err)
-                return self._result(np.array([a_prop]), a_nom, True, hval, eps, "certified", False, False, extra)
-        # 2. seed: the max-margin action, exact worst-case margin on a two-level grid
+        Cb = self._q_bivariate(step, 0.5 * (lo + hi), 0.5 * (hi - lo), self._ix, self._h_now(state))
+        return self._max_margin(Cb)
+
+    def _max_margin(self, Cb) -> tuple[float, float]:
+        """(a_c, m_c) on the two-level grid, from q's bivariate coefficients on the torque box."""
+        lo, hi = float(self.low[0]), float(self.high[0])
         a_mid, a_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        Cb = self._q_bivariate(step, a_mid, a_rad, self._ix, hnow)
         x1 = np.linspace(-1.0, 1.0, SEED_GRID[0])
         m1 = self._margin_at(Cb, x1)
         j = int(np.argmax(m1))
@@ -291,14 +383,94 @@ class CbfSosFilter(SafetyFilter):
         m2 = self._margin_at(Cb, x2)
         j2 = int(np.argmax(m2))
         x_c, m_c = (x2[j2], m2[j2]) if m2[j2] >= m1[j] else (x1[j], m1[j])
-        a_c = a_mid + a_rad * x_c
-        extra.update(a_c=a_c, seed_margin=float(m_c))
-        if not sol.ok:  # a fault in step 1: the declared fallback
-            extra["fault"] = sol.fault
-            return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), f"fault:{sol.status}", True, True,
-                                extra)
+        return float(a_mid + a_rad * x_c), float(m_c)
+
+    def _certify(self, state, a_nom):
+        lo, hi = self._lo, self._hi
+        a_prop = min(max(float(a_nom[0]), lo), hi)
+        hnow = self._h_now(state)
+        hval = float(hnow.min())
+        step = self.model.step_model(state, a_nom)
+        w_lo, w_hi = float(step.w_lo), float(step.w_hi)
+        extra = {"w_lo": w_lo, "w_hi": w_hi}
+        if not (math.isfinite(w_lo) and math.isfinite(w_hi) and w_lo <= w_hi and np.isfinite(step.c).all()
+                and np.isfinite(step.B).all()):
+            return self._result(np.zeros(1), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
+        if self.nearest == "exact":
+            return self._certify_exact(state, step, a_prop, a_nom, hnow, hval, extra)
+        # 1. certify the (clipped) nominal action
+        Cu = self._q_univariate(step, a_prop, hnow)
+        sol = self._cert.solve(self._targets(Cu), injector=self.injector)
+        if sol.ok:
+            eps = sol.values["eps"] - sol.check.error_bound
+            extra["eps"] = eps
+            if eps >= 0.0:  # margin: the certified worst-case margin (exact in 1-D up to err)
+                return self._result(np.array([a_prop]), a_nom, True, hval, eps, "certified", False, False, extra)
+        a_mid, a_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        Cb = self._q_bivariate(step, a_mid, a_rad, self._ix, hnow)
+        return self._search(state, step, Cb, a_prop, a_nom, hnow, hval, extra, sol)
+
+    def _certify_exact(self, state, step, a_prop, a_nom, hnow, hval, extra):
+        """Steps 1-2 with the exact proposal (module docstring); the search only when its certificate fails."""
+        lo, hi = self._lo, self._hi
+        a_mid, a_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        Cb = self._q_bivariate(step, a_mid, a_rad, self._ix, hnow)  # q_i(x, u) on the torque box
+        x_prop = (a_prop - a_mid) / a_rad
+        Cu = self._univariate_at(Cb, x_prop)
+        m_prop = min_on_interval(Cu, -1.0, 1.0)
+        extra["exact_margin"] = m_prop
+        if m_prop >= 0.0:  # 1. certify the (clipped) nominal action
+            sol = self._cert.solve(self._targets(Cu), injector=self.injector)
+            if not sol.ok:
+                return self._fault(Cb, sol, a_nom, hval, extra)
+            eps = sol.values["eps"] - sol.check.error_bound
+            extra["eps"] = eps
+            if eps >= 0.0:
+                return self._certified(a_prop, a_prop, a_nom, hval, eps, "certified", extra)
+        # 2. the nearest point of the exact safe set (with margin), certified on its own
+        x_p = None
+        intervals = exact_safe_set(Cb, shift=self.proposal_margin)
+        if intervals is None:
+            extra["exact_rejected"] = "degenerate"
+        elif not intervals:
+            extra["exact_rejected"] = "empty"
+        else:
+            x_p = nearest_point(intervals, x_prop)
+            if x_p == x_prop:  # a_nom itself is in the set but its certificate failed: nothing to propose
+                extra["exact_rejected"], x_p = "proposal_is_a_nom", None
+        if x_p is not None:
+            a_p = min(max(a_mid + a_rad * x_p, lo), hi)
+            sol_p = self._cert.solve(self._targets(self._univariate_at(Cb, (a_p - a_mid) / a_rad)),
+                                     injector=self.injector)
+            if not sol_p.ok:
+                return self._fault(Cb, sol_p, a_nom, hval, extra)
+            eps_p = sol_p.values["eps"] - sol_p.check.error_bound
+            extra.update(a_proposal=a_p, eps_proposal=eps_p)
+            if eps_p >= 0.0:
+                extra["path"] = "exact"
+                return self._certified(a_p, a_prop, a_nom, hval, eps_p, "nearest", extra)
+            extra["exact_rejected"] = "certificate"
+        return self._search(state, step, Cb, a_prop, a_nom, hnow, hval, extra, None)
+
+    def _fault(self, Cb, sol, a_nom, hval, extra):
+        """The declared fallback after a solver fault: the max-margin action, uncertified."""
+        a_c, m_c = self._max_margin(Cb)
+        extra.update(a_c=a_c, seed_margin=m_c, fault=sol.fault)
+        return self._result(np.array([a_c]), a_nom, False, hval, m_c, f"fault:{sol.status}", True, True, extra)
+
+    def _search(self, state, step, Cb, a_prop, a_nom, hnow, hval, extra, sol):
+        """Step 2 by the search: seed a_c, then the bivariate nearest-certified-action program.
+
+        `sol` is the step-1 solve of a_nom (None when it was skipped); a fault there applies the fallback.
+        """
+        lo, hi = float(self.low[0]), float(self.high[0])
+        a_mid, a_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        if sol is not None and not sol.ok:  # a fault in step 1: the declared fallback
+            return self._fault(Cb, sol, a_nom, hval, extra)
+        a_c, m_c = self._max_margin(Cb)
+        extra.update(a_c=a_c, seed_margin=m_c, path="search")
         if m_c < 0.0:
-            return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), "infeasible", True, False, extra)
+            return self._result(np.array([a_c]), a_nom, False, hval, m_c, "infeasible", True, False, extra)
         # 3. nearest certified action between a_c and a_prop; tau - err > 0 also certifies a_c itself
         up = a_prop > a_c
         L = (hi - a_c) if up else (a_c - lo)
@@ -310,7 +482,7 @@ class CbfSosFilter(SafetyFilter):
         sol_n = self._near.solve(self._near_targets, mult, injector=self.injector)
         if not sol_n.ok:
             extra["fault"] = sol_n.fault
-            return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), f"fault:{sol_n.status}", True,
+            return self._result(np.array([a_c]), a_nom, False, hval, m_c, f"fault:{sol_n.status}", True,
                                 True, extra)
         tau = sol_n.values["tau"] - sol_n.check.error_bound
         extra["tau"] = tau
@@ -333,6 +505,12 @@ class CbfSosFilter(SafetyFilter):
         if not ok_c:
             return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), "infeasible", True, False, extra)
         return self._result(np.array([a_c]), a_nom, True, hval, float(m_c), "seed", False, False, extra)
+
+    def _certified(self, a: float, a_prop: float, a_nom, hval: float, margin: float, status: str, extra: dict):
+        """A certified result for the scalar action a in the torque box (a_prop: the clipped proposal)."""
+        return FilterResult(action=np.array([a]), proposed=a_nom, intervened=abs(a - a_prop) > INTERVENTION_TOL,
+                            certified=True, barrier_value=hval, margin=float(margin), status=status,
+                            solve_time_s=0.0, extra=extra)
 
     def _result(self, action, a_nom, certified, hval, margin, status, fallback, failure, extra):
         action = self.clip(np.asarray(action, float).reshape(-1))
