@@ -1,11 +1,26 @@
 """`sosrl bench filter`: per-step cost of the pass-through, QP and SOS filters, and of a rebuilt SOS program.
 
-Times `certify()` (the GP interval included) over a few thousand states from training: a run folder's
-`steps.csv` (`--run`), or a seeded rollout of the true plant under a noisy linear controller with the
-GP fitted on that rollout. The filters are interleaved state by state (the order shuffled per state),
-so machine load affects them alike. The naive baseline `sos_rebuilt` is the same SOS filter whose two
-programs are rebuilt from scratch with cvxpy (Clarabel) at every solve instead of updating a
-Drake template. BLAS, OpenMP and torch threads are limited to `--threads` and reported.
+Times `certify()` (the GP interval included) on two state sets, each with its filters interleaved state
+by state (the order shuffled per state), so machine load affects them alike:
+
+- the *default set*: a few thousand states from training, a run folder's `steps.csv` (`--run`) or a
+  seeded rollout of the true plant under a noisy linear controller with the GP fitted on that rollout,
+  proposals with extra noise; SOS filters with `--barrier` (default: the LQR ellipse). JSON keys
+  `passthrough`, `qp`, `sos` (the default step 2, `nearest="exact"`), `sos_search` (`nearest="search"`)
+  and `sos_rebuilt`: the `sos` filter whose programs are rebuilt from scratch with cvxpy (Clarabel) at
+  every solve instead of updating a Drake template (the naive baseline).
+- the *boundary set* (`--boundary-n`, 0 skips it): states just inside the boundary of the certified set
+  of `--boundary-barrier` (rays from the centre of the start box, bisected to the boundary, then moved
+  inwards by up to `BOUNDARY_DEPTH` of the ray), each with a proposal pushing outward (towards the end of
+  the torque box that lowers the barrier at the model's mean next state, by a uniform fraction in
+  `PUSH_RANGE` of the way). The default barrier `training` is the one ddpg-sosp trains with after its
+  first GP refit: `BarrierManager` with the ddpg-sosp preset's options, warm-started from its
+  `warm_start` preset and re-synthesized for the benchmark's learned model (cached by the model's hash).
+  JSON keys `passthrough_boundary`, `qp_boundary`, `sos_boundary`, `sos_search_boundary`.
+
+Each JSON entry holds `n`, `p50_ms`, `p90_ms`, `p99_ms`, `intervention_fraction`, `certified_fraction` and
+`statuses` (counts); `settings` records the thread limits (`--threads`, applied to BLAS, OpenMP and
+torch), the state sets and the barriers.
 """
 from __future__ import annotations
 
@@ -18,8 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
-HELP = "time the safety filters per step (sosrl bench filter [--json FILE] [--n N])"
-KINDS = ("passthrough", "qp", "sos", "sos_rebuilt")
+HELP = "time the safety filters per step (sosrl bench filter [--json FILE] [--n N] [--boundary-n N])"
+#: filters of the default set (JSON keys as they are)
+KINDS = ("passthrough", "qp", "sos", "sos_search", "sos_rebuilt")
+#: filters of the boundary set (JSON keys with the suffix "_boundary")
+BOUNDARY_KINDS = ("passthrough", "qp", "sos", "sos_search")
+#: boundary states lie up to this fraction of their ray inside the certified set's boundary
+BOUNDARY_DEPTH = 0.05
+#: an outward proposal goes this fraction (uniform in the range) from the middle of the torque box to its end
+PUSH_RANGE = (0.25, 1.0)
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +51,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", type=int, default=2000, help="number of states (default 2000)")
     parser.add_argument("--json", type=Path, default=None, help="write the percentiles to this JSON file")
     parser.add_argument("--run", type=Path, default=None, help="a run folder whose steps.csv gives the states")
-    parser.add_argument("--barrier", default="default", help="SOS barrier: preset name or barrier.json")
+    parser.add_argument("--barrier", default="default", help="SOS barrier of the default set: preset name or "
+                        "barrier.json (default: the LQR ellipse)")
+    parser.add_argument("--boundary-n", type=int, default=None,
+                        help="number of boundary states with outward proposals (default: --n; 0 skips the set)")
+    parser.add_argument("--boundary-barrier", default="training",
+                        help="barrier of the boundary set: 'training' (what ddpg-sosp synthesizes for this model, "
+                        "cached), a preset name or barrier.json")
     parser.add_argument("--solver", default="clarabel", help="SOS solver (clarabel, csdp, scs, mosek)")
     parser.add_argument("--threads", type=int, default=1, help="BLAS / OpenMP / torch threads (default 1)")
     parser.add_argument("--proposal-noise", type=float, default=3.0,
@@ -43,6 +71,15 @@ def _percentiles(times_s) -> dict:
     t = np.asarray(times_s, float) * 1e3
     return {"n": len(t), "p50_ms": float(np.percentile(t, 50)), "p90_ms": float(np.percentile(t, 90)),
             "p99_ms": float(np.percentile(t, 99))}
+
+
+def summarize(rec: dict) -> dict:
+    """One JSON entry from a `benchmark` record: percentiles, intervention and certified fractions, statuses."""
+    out = _percentiles(rec["times_s"])
+    n = max(out["n"], 1)
+    out.update(intervention_fraction=rec["intervened"] / n, certified_fraction=rec["certified"] / n,
+               statuses=dict(sorted(rec["statuses"].items())))
+    return out
 
 
 def limit_threads(n: int) -> dict:
@@ -149,16 +186,100 @@ class RebuiltTemplate:
         return TemplateSolution(SolveOutcome(True, prob.status, "cvxpy", dt, x), values, grams_out, check)
 
 
-def make_filters(system, model, barrier: str, solver: str) -> dict:
+def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> dict:
+    """The filters of one state set: pass-through, QP, SOS (exact proposal), SOS (search), SOS rebuilt."""
     from sosrl.filters import make_filter
 
     filters = {"passthrough": make_filter("none", system, model), "qp": make_filter("qp", system, model),
-               "sos": make_filter("sos", system, model, barrier=barrier, solver=solver)}
-    rebuilt = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0)
-    rebuilt._cert = RebuiltTemplate(rebuilt._cert)
-    rebuilt._near = RebuiltTemplate(rebuilt._near)
-    filters["sos_rebuilt"] = rebuilt
+               "sos": make_filter("sos", system, model, barrier=barrier, solver=solver),
+               "sos_search": make_filter("sos", system, model, barrier=barrier, solver=solver, nearest="search")}
+    if rebuilt:
+        slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0)
+        slow._cert = RebuiltTemplate(slow._cert)
+        slow._near = RebuiltTemplate(slow._near)
+        filters["sos_rebuilt"] = slow
     return filters
+
+
+def training_barrier(system, model, cache=None):
+    """The barrier ddpg-sosp trains with after its first GP refit, for this learned model: (barrier, note).
+
+    `BarrierManager` with the ddpg-sosp preset's `barrier` options, warm-started from the preset's
+    `warm_start` barrier and updated for `model` (what the runner does at the first re-synthesis).
+    Cached in `<cache dir>/bench/` by the hash of the polynomial model and the options. When the
+    synthesis certifies nothing, the warm-start barrier is returned and the note says so.
+    """
+    import hashlib
+
+    from sosrl.barriers.barrier import PolynomialBarrier
+    from sosrl.barriers.manager import BarrierManager
+    from sosrl.barriers.synthesis import model_hash
+    from sosrl.barriers.viability import cache_dir
+    from sosrl.experiments.config import BARRIER_RUNNER_KEYS, PRESETS
+    from sosrl.experiments.results import atomic_write_text
+    from sosrl.filters.cbf_sos import resolve_barrier
+
+    opts = dict(PRESETS["ddpg-sosp"]["barrier"])
+    warm = opts.get("warm_start")
+    opts = {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items() if k not in BARRIER_RUNNER_KEYS}
+    manager = BarrierManager(**opts)
+    warm_barrier = resolve_barrier(warm, system) if warm else None
+    key = hashlib.sha256((model_hash(manager.polynomial_model(model)) + json.dumps(opts, sort_keys=True, default=str)
+                          + json.dumps(warm_barrier.to_json() if warm_barrier else None, sort_keys=True)
+                          + "bench-v1").encode()).hexdigest()[:20]
+    path = cache_dir(cache) / "bench" / f"training_barrier_{key}.json"
+    if path.exists():
+        return PolynomialBarrier.load(path), f"ddpg-sosp training barrier (cached {path})"
+    manager.barrier = warm_barrier
+    barrier = manager.update(model)
+    if barrier is None:
+        log.warning("training barrier: synthesis failed (%s); using the warm start %r", manager.last_reason, warm)
+        return warm_barrier, f"warm start {warm!r} (synthesis failed: {manager.last_reason})"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(barrier.to_json()))
+    return barrier, f"ddpg-sosp training barrier (synthesized, area {manager.certified_area:.2f}, cached {path})"
+
+
+def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, depth: float = BOUNDARY_DEPTH,
+                    push=PUSH_RANGE):
+    """(states (n, dim), proposals (n, m)): just inside the boundary of C = {barrier >= 0}, pushing outward.
+
+    Rays from the centre of the system's start box in directions scaled by its `state_scale` are bisected to
+    C's boundary; each state sits a uniform fraction in [0, depth] of its ray inside it. The proposal goes
+    a uniform fraction in `push` from the middle of the torque box to the end that gives the lower barrier
+    value at the model's mean next state (`c + B a + e (w_lo + w_hi) / 2`).
+    """
+    lo_s, hi_s = (np.asarray(v, float) for v in system.start_box)
+    centre = 0.5 * (lo_s + hi_s)
+    if not barrier.value(centre) > 0:
+        raise ValueError(f"the boundary set needs the start box's centre {centre.tolist()} inside the barrier's set")
+    scale = np.asarray(system.state_scale, float) if len(system.state_scale) else np.ones(len(centre))
+    d = rng.standard_normal((n, len(centre))) * scale
+    d /= np.linalg.norm(d / scale, axis=1, keepdims=True)
+    r_lo, r_hi = np.zeros(n), np.ones(n)
+    for _ in range(60):  # grow until every ray has left C
+        out = barrier.value(centre + r_hi[:, None] * d) < 0
+        if out.all():
+            break
+        r_hi[~out] *= 2.0
+    else:
+        raise ValueError("the barrier's set looks unbounded along some direction: no boundary to sample")
+    for _ in range(60):  # bisection to the boundary
+        mid = 0.5 * (r_lo + r_hi)
+        inside = barrier.value(centre + mid[:, None] * d) >= 0
+        r_lo, r_hi = np.where(inside, mid, r_lo), np.where(inside, r_hi, mid)
+    S = centre + (r_lo * (1.0 - depth * rng.uniform(size=n)))[:, None] * d
+    a_lo, a_hi = np.asarray(system.action_low, float), np.asarray(system.action_high, float)
+    a_mid = 0.5 * (a_lo + a_hi)
+    A = np.zeros((n, len(a_lo)))
+    for k, s in enumerate(S):
+        st = model.step_model(s)
+        w = 0.5 * (st.w_lo + st.w_hi)
+        v_lo = barrier.value(st.c + st.B @ a_lo + st.e * w)
+        v_hi = barrier.value(st.c + st.B @ a_hi + st.e * w)
+        end = a_lo if v_lo < v_hi else a_hi
+        A[k] = a_mid + (end - a_mid) * rng.uniform(*push)
+    return S, A
 
 
 def benchmark(states, proposals, filters: dict, rebuilt_every: int = 1, seed: int = 0, warmup: int = 20) -> dict:
@@ -182,11 +303,29 @@ def benchmark(states, proposals, filters: dict, rebuilt_every: int = 1, seed: in
     return out
 
 
+def _print_table(title: str, table: dict) -> None:
+    print(title)
+    print(f"{'filter':<22} {'n':>6} {'p50 ms':>9} {'p90 ms':>9} {'p99 ms':>9} {'interv.':>8} {'certif.':>8}")
+    for k, t in table.items():
+        print(f"{k:<22} {t['n']:>6} {t['p50_ms']:>9.3f} {t['p90_ms']:>9.3f} {t['p99_ms']:>9.3f} "
+              f"{t['intervention_fraction']:>8.3f} {t['certified_fraction']:>8.3f}")
+    for k, t in table.items():
+        if k.startswith("sos"):
+            print(f"  {k} statuses: " + ", ".join(f"{s}={c}" for s, c in t["statuses"].items()))
+
+
 def run(args) -> int:
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.threads < 1 or args.rebuilt_every < 1:
         raise ValueError("--threads and --rebuilt-every must be >= 1")
+    n_boundary = args.n if args.boundary_n is None else args.boundary_n
+    if n_boundary < 0:
+        raise ValueError(f"--boundary-n must be >= 0, got {n_boundary}")
+    from sosrl.filters.cbf_sos import resolve_barrier
+    boundary_spec = None
+    if n_boundary and args.boundary_barrier != "training":
+        boundary_spec = resolve_barrier(args.boundary_barrier)  # a bad name fails before any work
     settings = limit_threads(args.threads)
     from sosrl.barriers.ellipse import reference_model
     from sosrl.envs.pendulum import PendulumSystem
@@ -204,20 +343,33 @@ def run(args) -> int:
     idx = rng.permutation(len(S))[:args.n] if len(S) > args.n else np.arange(len(S))
     S = S[idx]
     A = A[idx] + args.proposal_noise * rng.standard_normal(A[idx].shape)
-    filters = make_filters(system, model, args.barrier, args.solver)
+    filters = make_filters(system, model, resolve_barrier(args.barrier, system), args.solver)
     res = benchmark(S, A, filters, args.rebuilt_every, args.seed)
-    table = {k: _percentiles(res[k]["times_s"]) for k in KINDS}
-    print(f"states: {len(S)} from {source}")
+    table = {k: summarize(res[k]) for k in KINDS}
     print("threads: " + ", ".join(f"{k}={v}" for k, v in settings.items()))
-    print(f"{'filter':<12} {'n':>6} {'p50 ms':>9} {'p90 ms':>9} {'p99 ms':>9} {'interv.':>8} {'certif.':>8}")
-    for k in KINDS:
-        t, r = table[k], res[k]
-        print(f"{k:<12} {t['n']:>6} {t['p50_ms']:>9.3f} {t['p90_ms']:>9.3f} {t['p99_ms']:>9.3f} "
-              f"{r['intervened'] / t['n']:>8.3f} {r['certified'] / t['n']:>8.3f}")
-    print("sos statuses: " + ", ".join(f"{k}={v}" for k, v in sorted(res["sos"]["statuses"].items())))
-    speed = table["sos_rebuilt"]["p50_ms"] / table["sos"]["p50_ms"]
-    print(f"sos speed-up over the rebuilt baseline (p50): {speed:.1f}x")
+    default_note = f"{len(S)} states from {source}, proposal noise {args.proposal_noise}"
+    settings.update(default_set=default_note, barrier=filters["sos"].barrier.name)
+    _print_table(f"default set: {default_note}; SOS barrier {filters['sos'].barrier.name!r}", table)
+    print(f"sos speed-up over the rebuilt baseline (p50): {table['sos_rebuilt']['p50_ms'] / table['sos']['p50_ms']:.1f}x")
+    if n_boundary:
+        if boundary_spec is None:
+            barrier, note = training_barrier(system, model)
+        else:
+            barrier, note = resolve_barrier(boundary_spec, system), f"{args.boundary_barrier} (given)"
+        Sb, Ab = boundary_states(barrier, system, model, n_boundary, np.random.default_rng(args.seed + 1))
+        fb = make_filters(system, model, barrier, args.solver, rebuilt=False)
+        resb = benchmark(Sb, Ab, fb, seed=args.seed + 1)
+        tb = {f"{k}_boundary": summarize(resb[k]) for k in BOUNDARY_KINDS}
+        boundary_note = (f"{len(Sb)} states within {BOUNDARY_DEPTH:g} of the boundary of C, outward proposals "
+                         f"(push {PUSH_RANGE[0]:g}-{PUSH_RANGE[1]:g})")
+        settings.update(boundary_set=boundary_note, boundary_barrier=note)
+        _print_table(f"boundary set: {boundary_note}; barrier: {note}", tb)
+        table.update(tb)
+    for k, ref in (("sos", "qp"), ("sos_boundary", "qp_boundary")):
+        if k in table:
+            print(f"{k} / {ref}: p50 {table[k]['p50_ms'] / table[ref]['p50_ms']:.2f}x, "
+                  f"p99 {table[k]['p99_ms'] / table[ref]['p99_ms']:.2f}x")
     if args.json is not None:
         from sosrl.experiments.results import atomic_write_text
-        atomic_write_text(args.json, json.dumps(table, indent=2))
+        atomic_write_text(args.json, json.dumps({**table, "settings": settings}, indent=2))
     return 0
