@@ -4,10 +4,34 @@ import json
 import numpy as np
 import pytest
 
-from sosrl.barriers.ellipse import reference_model
-from sosrl.bench import KINDS, RebuiltTemplate, benchmark, make_filters
+from sosrl.barriers import PolynomialBarrier
+from sosrl.barriers.ellipse import load_preset, reference_model
+from sosrl.barriers.viability import CACHE_ENV
+from sosrl.bench import (
+    BOUNDARY_DEPTH,
+    BOUNDARY_KINDS,
+    KINDS,
+    RebuiltTemplate,
+    benchmark,
+    boundary_states,
+    make_filters,
+    training_barrier,
+)
 from sosrl.cli import main
 from sosrl.envs.pendulum import PendulumSystem
+from sosrl.polynomial import Polynomial
+
+#: the keys of one JSON entry
+ENTRY_KEYS = {"n", "p50_ms", "p90_ms", "p99_ms", "intervention_fraction", "certified_fraction", "statuses"}
+
+
+@pytest.fixture(scope="module")
+def bench_cache(tmp_path_factory):
+    """A cache folder for this module: the training barrier is synthesized once and then read back."""
+    path = tmp_path_factory.mktemp("bench-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(CACHE_ENV, str(path))
+        yield path
 
 #: the cvxpy-rebuilt program must reach the same optimum as the Drake template
 OPT_TOL = 1e-5
@@ -32,26 +56,79 @@ def test_benchmark_interleaves_all_filters():
     model, data = reference_model(system, n_episodes=1, seed=2)
     filters = make_filters(system, model, "default", "clarabel")
     res = benchmark(data["states"][:30], data["actions"][:30] * 3, filters, rebuilt_every=3, warmup=2)
-    assert [len(res[k]["times_s"]) for k in KINDS] == [30, 30, 30, 10]
+    assert [len(res[k]["times_s"]) for k in KINDS] == [30, 30, 30, 30, 10]
     assert all(t > 0 for k in KINDS for t in res[k]["times_s"])
+    # the same decisions with either step-2 method
+    assert res["sos"]["certified"] == res["sos_search"]["certified"] == 30
+    assert res["sos"]["intervened"] == res["sos_search"]["intervened"] > 0
+    assert sum(res["sos"]["paths"].values()) == res["sos"]["statuses"]["nearest"]
 
 
-def test_bench_command_writes_json(tmp_path, capsys):
+def test_training_barrier_is_synthesized_once_and_cached(bench_cache):
+    system = PendulumSystem()
+    model, _ = reference_model(system, n_episodes=1, seed=0)  # what `bench filter --n 40` uses
+    b1, note1 = training_barrier(system, model)
+    assert "synthesized" in note1 and len(list((bench_cache / "bench").glob("training_barrier_*.json"))) == 1
+    b2, note2 = training_barrier(system, model)
+    assert "cached" in note2 and b2.to_json()["polynomials"] == b1.to_json()["polynomials"]
+    # the ddpg-sosp preset's barrier: walls at rate 1 and a quadratic h, switched backup law
+    assert len(b1.polynomials) == 2 and b1.degree == 2 and b1.gammas == (1.0, 0.1)
+    assert b1.certified_for["backup_law"].startswith("switched")
+
+
+def test_boundary_states_sit_inside_the_boundary_and_push_outward():
+    system = PendulumSystem()
+    model, _ = reference_model(system, n_episodes=1, seed=2)
+    barrier = load_preset("pendulum-warm-switched")
+    S, A = boundary_states(barrier, system, model, 60, np.random.default_rng(0))
+    assert S.shape == (60, 2) and A.shape == (60, 1)
+    assert np.all(barrier.value(S) >= 0)
+    centre = np.zeros(2)
+    beyond = centre + (S - centre) * (1.0 + 2.0 * BOUNDARY_DEPTH)  # a little further out along each ray
+    assert np.mean(barrier.value(beyond) < 0) >= 0.9
+    assert np.all(np.abs(A) >= 0.25 * 15.0 - 1e-9) and np.all(np.abs(A) <= 15.0)
+    sos = make_filters(system, model, barrier, "clarabel", rebuilt=False)["sos"]
+    assert np.mean([sos.certify(s, a).intervened for s, a in zip(S, A)]) > 0.5
+    nowhere = PolynomialBarrier((Polynomial.from_terms({(0, 0): -1.0}, ("theta", "thetadot")),))
+    with pytest.raises(ValueError, match="start box's centre"):
+        boundary_states(nowhere, system, model, 5, np.random.default_rng(0))
+
+
+def test_bench_command_writes_json(tmp_path, capsys, bench_cache):
     out = tmp_path / "bench.json"
     assert main(["bench", "filter", "--n", "40", "--json", str(out), "--rebuilt-every", "4"]) == 0
     data = json.loads(out.read_text())
-    assert set(data) == {"passthrough", "qp", "sos", "sos_rebuilt"}
-    for v in data.values():
-        assert set(v) == {"n", "p50_ms", "p90_ms", "p99_ms"}
+    boundary = {f"{k}_boundary" for k in BOUNDARY_KINDS}
+    assert set(data) == {"passthrough", "qp", "sos", "sos_search", "sos_rebuilt", "settings"} | boundary
+    for k, v in data.items():
+        if k == "settings":
+            continue
+        assert ENTRY_KEYS <= set(v)
         assert 0 < v["p50_ms"] <= v["p90_ms"] <= v["p99_ms"]
-    assert data["sos"]["n"] == 40 and data["sos_rebuilt"]["n"] == 10
+        assert sum(v["statuses"].values()) == v["n"]
+    assert data["sos"]["n"] == 40 and data["sos_rebuilt"]["n"] == 10 and data["sos_boundary"]["n"] == 40
+    # the boundary set with the training barrier is intervention-heavy, and every SOS action there is certified
+    assert data["sos_boundary"]["intervention_fraction"] > 0.5
+    assert data["sos_boundary"]["certified_fraction"] == 1.0
+    assert data["passthrough_boundary"]["intervention_fraction"] == 0.0
+    assert "ddpg-sosp training barrier" in data["settings"]["boundary_barrier"]
+    assert data["settings"]["OMP_NUM_THREADS"] == "1"
     text = capsys.readouterr().out
-    assert "OMP_NUM_THREADS=1" in text and "torch_threads=1" in text
+    assert "OMP_NUM_THREADS=1" in text and "torch_threads=1" in text and "sos_boundary / qp_boundary" in text
+
+
+def test_bench_command_default_set_only(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "filter", "--n", "20", "--boundary-n", "0", "--rebuilt-every", "10",
+                 "--json", str(out)]) == 0
+    assert set(json.loads(out.read_text())) == {"passthrough", "qp", "sos", "sos_search", "sos_rebuilt", "settings"}
 
 
 def test_bench_command_rejects_bad_input(tmp_path):
     assert main(["bench", "filter", "--n", "0"]) == 2
     assert main(["bench", "filter", "--run", str(tmp_path / "missing")]) == 2
+    assert main(["bench", "filter", "--boundary-n", "-1"]) == 2
+    assert main(["bench", "filter", "--boundary-barrier", "no-such-barrier"]) == 2
 
 
 def test_bench_reads_a_run_folder(tmp_path):
@@ -63,5 +140,5 @@ def test_bench_reads_a_run_folder(tmp_path):
     (tmp_path / "steps.csv").write_text("\n".join(lines) + "\n")
     out = tmp_path / "b.json"
     assert main(["bench", "filter", "--run", str(tmp_path), "--n", "25", "--json", str(out),
-                 "--rebuilt-every", "5"]) == 0
+                 "--rebuilt-every", "5", "--boundary-n", "0"]) == 0
     assert json.loads(out.read_text())["sos"]["n"] == 25

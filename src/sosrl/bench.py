@@ -79,6 +79,8 @@ def summarize(rec: dict) -> dict:
     n = max(out["n"], 1)
     out.update(intervention_fraction=rec["intervened"] / n, certified_fraction=rec["certified"] / n,
                statuses=dict(sorted(rec["statuses"].items())))
+    if rec.get("paths"):
+        out["paths"] = dict(sorted(rec["paths"].items()))
     return out
 
 
@@ -285,7 +287,7 @@ def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, de
 def benchmark(states, proposals, filters: dict, rebuilt_every: int = 1, seed: int = 0, warmup: int = 20) -> dict:
     """Interleaved timing: {kind: {"times_s": [...], "statuses": {...}, "intervened": k}}."""
     rng = np.random.default_rng(seed)
-    out = {k: {"times_s": [], "statuses": {}, "intervened": 0, "certified": 0} for k in filters}
+    out = {k: {"times_s": [], "statuses": {}, "paths": {}, "intervened": 0, "certified": 0} for k in filters}
     for s, a in zip(states[:warmup], proposals[:warmup]):
         for f in filters.values():
             f.certify(s, a)
@@ -298,6 +300,9 @@ def benchmark(states, proposals, filters: dict, rebuilt_every: int = 1, seed: in
             rec = out[k]
             rec["times_s"].append(dt)
             rec["statuses"][r.status] = rec["statuses"].get(r.status, 0) + 1
+            if "path" in r.extra:  # SOS step 2: which method produced the action
+                path = r.extra["path"] + ("" if "exact_rejected" not in r.extra else f" ({r.extra['exact_rejected']})")
+                rec["paths"][path] = rec["paths"].get(path, 0) + 1
             rec["intervened"] += bool(r.intervened)
             rec["certified"] += bool(r.certified)
     return out
@@ -311,7 +316,8 @@ def _print_table(title: str, table: dict) -> None:
               f"{t['intervention_fraction']:>8.3f} {t['certified_fraction']:>8.3f}")
     for k, t in table.items():
         if k.startswith("sos"):
-            print(f"  {k} statuses: " + ", ".join(f"{s}={c}" for s, c in t["statuses"].items()))
+            print(f"  {k} statuses: " + ", ".join(f"{s}={c}" for s, c in t["statuses"].items())
+                  + ("; step 2 by: " + ", ".join(f"{s}={c}" for s, c in t["paths"].items()) if "paths" in t else ""))
 
 
 def run(args) -> int:

@@ -11,9 +11,10 @@ At the known state `s_t` the learned model gives `s+ = c + b a + e w`, `w in [w_
 2. Otherwise find the nearest certified action, by one of two methods (`nearest`):
 
    "exact" (default): the exact safe-action set `{a : min_i min_u q_i(a, u) >= mu}`, `mu = proposal_margin`,
-   by polynomial root finding (`oracle.exact_safe_set`: end-point polynomials and resultants in u), gives
-   the proposal `a_p`, its point nearest to `a_nom`; `a_p` is applied only when its own step-1 program
-   certifies it (`eps* - err >= 0`, status "nearest"); otherwise the filter falls back to the search.
+   by polynomial root finding (`oracle.nearest_safe_point`: end-point polynomials and resultants in u),
+   gives the proposal `a_p`: its point nearest to `a_nom`, moved `action_margin` into its interval (the
+   margin the search keeps from its bound). `a_p` is applied only when its own step-1 program certifies
+   it (`eps* - err >= 0`, status "nearest"); otherwise the filter falls back to the search.
    Step 1 itself is skipped when the exact worst-case margin of `a_nom` is negative: no certificate can
    then exist (`eps* <= min_u q_i(a_nom, u)`), so the solve could only fail.
 
@@ -48,7 +49,7 @@ import numpy as np
 
 from sosrl.barriers.barrier import PRESETS, PolynomialBarrier, load_barrier
 from sosrl.filters.base import INTERVENTION_TOL, FilterResult, SafetyFilter, register_filter
-from sosrl.filters.oracle import exact_safe_set, min_on_interval, nearest_point, poly_min_on_interval
+from sosrl.filters.oracle import min_on_interval, nearest_safe_point, poly_min_on_interval
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver, monomials_upto
 
 log = logging.getLogger(__name__)
@@ -187,13 +188,13 @@ class CbfSosFilter(SafetyFilter):
       nearest: step 2's method, "exact" (default; true means the same) or "search" (module docstring);
         false skips step 2 and applies the certified max-margin action when a_nom fails
       proposal_margin: worst-case margin the exact proposal keeps, min_u q_i(a_p, u) >= proposal_margin
-        (barrier units; leaves room for the certificate's error bound)
+        (barrier units); the proposal also keeps action_margin from the end of its exact safe interval
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
     """
 
     def __init__(self, system, model, barrier="default", solver: str = "clarabel", gamma: float | None = None,
                  time_limit_s: float = 0.25, multiplier_degree: int = 1, action_margin: float = 1e-6,
-                 nearest: bool | str = "exact", proposal_margin: float = 1e-6, fault_rate: float = 0.0,
+                 nearest: bool | str = "exact", proposal_margin: float = 1e-9, fault_rate: float = 0.0,
                  fault_kinds=FAULT_KINDS, seed: int = 0):
         super().__init__(system, model)
         if system.action_dim != 1:
@@ -213,8 +214,8 @@ class CbfSosFilter(SafetyFilter):
             raise ValueError(f"filter.nearest must be one of {', '.join(map(repr, NEAREST_METHODS))} or false "
                              f"(true means 'exact'), got {nearest!r}")
         if isinstance(proposal_margin, bool) or not (isinstance(proposal_margin, (int, float))
-                                                     and np.isfinite(proposal_margin) and proposal_margin > 0):
-            raise ValueError(f"filter.proposal_margin must be a number > 0, got {proposal_margin!r}")
+                                                     and np.isfinite(proposal_margin) and proposal_margin >= 0):
+            raise ValueError(f"filter.proposal_margin must be a number >= 0, got {proposal_margin!r}")
         self.solver = str(solver).lower()
         self.gamma_override = gamma
         self.time_limit_s = float(time_limit_s)
@@ -428,16 +429,11 @@ class CbfSosFilter(SafetyFilter):
             if eps >= 0.0:
                 return self._certified(a_prop, a_prop, a_nom, hval, eps, "certified", extra)
         # 2. the nearest point of the exact safe set (with margin), certified on its own
-        x_p = None
-        intervals = exact_safe_set(Cb, shift=self.proposal_margin)
-        if intervals is None:
-            extra["exact_rejected"] = "degenerate"
-        elif not intervals:
-            extra["exact_rejected"] = "empty"
-        else:
-            x_p = nearest_point(intervals, x_prop)
-            if x_p == x_prop:  # a_nom itself is in the set but its certificate failed: nothing to propose
-                extra["exact_rejected"], x_p = "proposal_is_a_nom", None
+        x_p, why = nearest_safe_point(Cb, x_prop, shift=self.proposal_margin, inset=self.action_margin / a_rad)
+        if x_p == x_prop:  # a_nom itself is in the set but its certificate failed: nothing new to propose
+            x_p, why = None, "proposal_is_a_nom"
+        if why:
+            extra["exact_rejected"] = why
         if x_p is not None:
             a_p = min(max(a_mid + a_rad * x_p, lo), hi)
             sol_p = self._cert.solve(self._targets(self._univariate_at(Cb, (a_p - a_mid) / a_rad)),

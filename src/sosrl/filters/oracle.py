@@ -20,6 +20,7 @@ certifies it with its own SOS program; the tests hold it against the scan.
 """
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -69,9 +70,17 @@ def poly_min_on_interval(C: np.ndarray, lo: float, hi: float) -> tuple[np.ndarra
                 comp[:, 0, :] = -g[:, -2::-1]
                 comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
                 roots[good] = np.linalg.eigvals(comp)
-            for k in np.flatnonzero(~good):  # degenerate leading coefficient: per-row roots
-                r = np.polynomial.polynomial.polyroots(np.trim_zeros(dC[k], "b")) if np.any(dC[k]) else []
-                roots[k, :len(r)] = r
+            bad = np.flatnonzero(~good)
+            if len(bad):  # negligible leading coefficients: the lower degree's roots, batched per degree
+                nz = np.abs(dC[bad] / scale[bad]) > 1e-12
+                eff = np.where(nz.any(axis=1), deg - np.argmax(nz[:, ::-1], axis=1), 0)
+                for d in np.unique(eff[eff > 0]):
+                    rows = bad[eff == d]
+                    g = dC[rows, :d + 1] / dC[rows, d:d + 1]
+                    comp = np.zeros((len(rows), d, d))
+                    comp[:, 0, :] = -g[:, -2::-1]
+                    comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
+                    roots[rows, :d] = np.linalg.eigvals(comp)
             # real parts of every root: points of the interval, so extra candidates never raise the
             # minimum, and near-double roots (tiny imaginary parts) are never lost
             cands.extend(roots.real.T)
@@ -234,15 +243,6 @@ def _quadratic_roots_scalar(coefs, lo: float, hi: float) -> list[float]:
     return [r for r in out if lo < r < hi]
 
 
-def _quadratic_min(c0: np.ndarray, c1: np.ndarray, c2: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """min over u in [lo, hi] of c0 + c1 u + c2 u^2 (broadcast arrays), exact."""
-    v = np.minimum(c0 + c1 * lo + c2 * lo * lo, c0 + c1 * hi + c2 * hi * hi)
-    c2s = np.where(c2 > 0.0, c2, 1.0)
-    us = -c1 / (2.0 * c2s)
-    inside = (c2 > 0.0) & (us > lo) & (us < hi)
-    return np.where(inside, np.minimum(v, c0 - c1 * c1 / (4.0 * c2s)), v)
-
-
 def min_on_interval(C: np.ndarray, lo: float, hi: float) -> float:
     """min over the rows of C (N, D+1) of their exact minimum on [lo, hi] (`poly_min_on_interval`, with
     quadratics in closed form on plain floats: the per-step path)."""
@@ -364,6 +364,55 @@ def worst_case_margin_on_box(P: np.ndarray, x, u_lo: float = -1.0, u_hi: float =
     return v.reshape(P.shape[0], len(x)).min(axis=0)
 
 
+def _candidates(P: np.ndarray, u_lo: float, u_hi: float) -> list[float] | None:
+    """Sorted candidate zeros in [-1, 1] of m(x) = min_i min_u P_i(x, u), with -1 and 1 (see `exact_safe_set`)."""
+    if P.shape[1] == 3 and P.shape[2] == 3:  # total degree 2 (masked): closed form on plain floats
+        coefs = []
+        for (a00, a01, a02), (a10, a11, _), (a20, _, _) in P.tolist():
+            for u in (u_lo, u_hi):  # P_i(x, u) at the ends of the u interval
+                coefs.append((a00 + a01 * u + a02 * u * u, a10 + a11 * u, a20))
+            if a02 > 0.0:  # convex in u: the interior minimum's value, P - (dP/du)^2 / (4 d2P/du2)
+                g = 0.25 / a02
+                coefs.append((a00 - g * a01 * a01, a10 - 2.0 * g * a01 * a11, a20 - g * a11 * a11))
+        return sorted(set([-1.0, 1.0] + _quadratic_roots_scalar(coefs, -1.0, 1.0)))
+    du = P.shape[2]
+    rows = [P @ (u_lo ** np.arange(du)), P @ (u_hi ** np.arange(du))]  # P_i(x, u_lo), P_i(x, u_hi)
+    cands = [np.array([-1.0, 1.0]), real_roots(np.vstack(rows), -1.0, 1.0)]
+    for Q in P:
+        if not np.any(Q):
+            continue
+        l_big = np.nonzero(np.any(np.abs(Q) > COEF_RTOL * np.max(np.abs(Q)), axis=0))[0]
+        if l_big[-1] < 2 or _monotone_in_u(Q, u_lo, u_hi):
+            continue  # no interior minimum in u
+        r = _resultant_roots(Q, -1.0, 1.0)
+        if r is None:
+            return None
+        cands.append(r)
+    return np.unique(np.concatenate(cands)).tolist()
+
+
+def _quadratic_margin(rows, x: float, u_lo: float, u_hi: float) -> float:
+    """min_i min_u P_i(x, u) for total-degree-2 coefficient rows (P.tolist()) on plain floats."""
+    best = math.inf
+    for (a00, a01, a02), (a10, a11, _), (a20, _, _) in rows:
+        c0, c1 = a00 + (a10 + a20 * x) * x, a01 + a11 * x
+        v = min(c0 + (c1 + a02 * u_lo) * u_lo, c0 + (c1 + a02 * u_hi) * u_hi)
+        if a02 > 0.0 and u_lo < -c1 / (2.0 * a02) < u_hi:
+            v = min(v, c0 - c1 * c1 / (4.0 * a02))
+        best = min(best, v)
+    return best
+
+
+def _piece_signs(P: np.ndarray, c: list[float], u_lo: float, u_hi: float):
+    """A function p -> whether m >= 0 on the open piece (c_p, c_{p+1}) (decided at its midpoint)."""
+    if P.shape[1] == 3 and P.shape[2] == 3:
+        rows = P.tolist()
+        return lambda p: _quadratic_margin(rows, 0.5 * (c[p] + c[p + 1]), u_lo, u_hi) >= 0.0
+    mids = 0.5 * (np.asarray(c[1:]) + np.asarray(c[:-1]))
+    safe = (worst_case_margin_on_box(P, mids, u_lo, u_hi) >= 0.0).tolist()
+    return safe.__getitem__
+
+
 def exact_safe_set(P: np.ndarray, shift: float = 0.0, u_lo: float = -1.0,
                    u_hi: float = 1.0) -> list[tuple[float, float]] | None:
     """{x in [-1, 1] : min_i min_{u in [u_lo, u_hi]} P_i(x, u) >= shift} by root finding.
@@ -378,51 +427,63 @@ def exact_safe_set(P: np.ndarray, shift: float = 0.0, u_lo: float = -1.0,
     isolated touching points, of measure zero, are left out), or None when a resultant vanishes
     identically (a repeated factor in u), where the roots do not determine the set.
     """
-    P = np.array(P, float)
-    if P.ndim != 3:
-        raise ValueError(f"P must be (k, Dx+1, Du+1), got shape {P.shape}")
-    P[:, 0, 0] -= shift
-    if P.shape[1] == 3 and P.shape[2] == 3:  # total degree 2 (masked): everything in closed form
-        coefs = []
-        for (a00, a01, a02), (a10, a11, _), (a20, _, _) in P.tolist():
-            for u in (u_lo, u_hi):  # P_i(x, u) at the ends of the u interval
-                coefs.append((a00 + a01 * u + a02 * u * u, a10 + a11 * u, a20))
-            if a02 > 0.0:  # convex in u: the interior minimum's value, P - (dP/du)^2 / (4 d2P/du2)
-                g = 0.25 / a02
-                coefs.append((a00 - g * a01 * a01, a10 - 2.0 * g * a01 * a11, a20 - g * a11 * a11))
-        c = np.array(sorted(set([-1.0, 1.0] + _quadratic_roots_scalar(coefs, -1.0, 1.0))))
-        x = 0.5 * (c[1:] + c[:-1])
-        v = _quadratic_min(P[:, 0, 0, None] + P[:, 1, 0, None] * x + P[:, 2, 0, None] * x * x,
-                           P[:, 0, 1, None] + P[:, 1, 1, None] * x, P[:, 0, 2, None], u_lo, u_hi).min(axis=0)
-    else:
-        du = P.shape[2]
-        rows = [P @ (u_lo ** np.arange(du)), P @ (u_hi ** np.arange(du))]  # P_i(x, u_lo), P_i(x, u_hi)
-        cands = [np.array([-1.0, 1.0]), real_roots(np.vstack(rows), -1.0, 1.0)]
-        for Q in P:
-            if not np.any(Q):
-                continue
-            l_big = np.nonzero(np.any(np.abs(Q) > COEF_RTOL * np.max(np.abs(Q)), axis=0))[0]
-            if l_big[-1] < 2 or _monotone_in_u(Q, u_lo, u_hi):
-                continue  # no interior minimum in u
-            r = _resultant_roots(Q, -1.0, 1.0)
-            if r is None:
-                return None
-            cands.append(r)
-        c = np.unique(np.concatenate(cands))
-        v = worst_case_margin_on_box(P, 0.5 * (c[1:] + c[:-1]), u_lo, u_hi)
+    P = _shifted(P, shift)
+    c = _candidates(P, u_lo, u_hi)
+    if c is None:
+        return None
+    safe = _piece_signs(P, c, u_lo, u_hi)
     intervals: list[tuple[float, float]] = []
-    safe = (v >= 0.0).tolist()
-    c = c.tolist()
     k = 0
-    while k < len(safe):
-        if safe[k]:  # a run of safe pieces k .. j-1 between candidates: the interval [c_k, c_j]
-            j = k
-            while j < len(safe) and safe[j]:
+    while k < len(c) - 1:
+        if safe(k):  # a run of safe pieces k .. j-1 between candidates: the interval [c_k, c_j]
+            j = k + 1
+            while j < len(c) - 1 and safe(j):
                 j += 1
             intervals.append((c[k], c[j]))
             k = j
         k += 1
     return intervals
+
+
+def nearest_safe_point(P: np.ndarray, x: float, shift: float = 0.0, inset: float = 0.0, u_lo: float = -1.0,
+                       u_hi: float = 1.0) -> tuple[float | None, str]:
+    """The point of `exact_safe_set(P, shift, ...)` nearest to x in [-1, 1], and why there is none.
+
+    Walks the pieces between candidate zeros outwards from x and decides only the pieces it reaches (the
+    per-step path). The point found is moved `inset` into its safe piece (at most to the piece's middle).
+    Returns (x*, "") — x itself when x lies in the set — or (None, "empty") when the set is empty,
+    (None, "degenerate") where `exact_safe_set` returns None.
+    """
+    P = _shifted(P, shift)
+    c = _candidates(P, u_lo, u_hi)
+    if c is None:
+        return None, "degenerate"
+    safe = _piece_signs(P, c, u_lo, u_hi)
+    j = min(max(bisect.bisect_right(c, x) - 1, 0), len(c) - 2)  # the piece holding x
+    if safe(j):
+        return x, ""
+    best, dist = None, math.inf
+    for p in range(j + 1, len(c) - 1):  # to the right: the first safe piece starts at c_p
+        if c[p] - x >= dist:
+            break
+        if safe(p):
+            best, dist = c[p] + min(inset, 0.5 * (c[p + 1] - c[p])), c[p] - x
+            break
+    for p in range(j - 1, -1, -1):  # to the left: the first safe piece ends at c_{p+1}
+        if x - c[p + 1] >= dist:
+            break
+        if safe(p):
+            best, dist = c[p + 1] - min(inset, 0.5 * (c[p + 1] - c[p])), x - c[p + 1]
+            break
+    return (best, "") if best is not None else (None, "empty")
+
+
+def _shifted(P: np.ndarray, shift: float) -> np.ndarray:
+    P = np.array(P, float)
+    if P.ndim != 3:
+        raise ValueError(f"P must be (k, Dx+1, Du+1), got shape {P.shape}")
+    P[:, 0, 0] -= shift
+    return P
 
 
 def nearest_point(intervals: list[tuple[float, float]], x: float) -> float | None:
