@@ -19,8 +19,9 @@ by state (the order shuffled per state), so machine load affects them alike:
   JSON keys `passthrough_boundary`, `qp_boundary`, `sos_boundary`, `sos_search_boundary`.
 
 Each JSON entry holds `n`, `p50_ms`, `p90_ms`, `p99_ms`, `intervention_fraction`, `certified_fraction` and
-`statuses` (counts); `settings` records the thread limits (`--threads`, applied to BLAS, OpenMP and
-torch), the state sets and the barriers.
+`statuses` (counts), SOS entries also `paths`: which step-2 method gave the action ("exact", or "search"
+with the reason the exact proposal was not used); `settings` records the thread limits (`--threads`,
+applied to BLAS, OpenMP and torch), the state sets and the barriers.
 """
 from __future__ import annotations
 
