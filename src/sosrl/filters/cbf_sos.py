@@ -415,20 +415,20 @@ class CbfSosFilter(SafetyFilter):
         """Steps 1-2 with the exact proposal (module docstring); the search only when its certificate fails."""
         lo, hi = self._lo, self._hi
         a_mid, a_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        Cb = self._q_bivariate(step, a_mid, a_rad, self._ix, hnow)  # q_i(x, u) on the torque box
-        x_prop = (a_prop - a_mid) / a_rad
-        Cu = self._univariate_at(Cb, x_prop)
+        Cu = self._q_univariate(step, a_prop, hnow)
         m_prop = min_on_interval(Cu, -1.0, 1.0)
         extra["exact_margin"] = m_prop
         if m_prop >= 0.0:  # 1. certify the (clipped) nominal action
             sol = self._cert.solve(self._targets(Cu), injector=self.injector)
             if not sol.ok:
-                return self._fault(Cb, sol, a_nom, hval, extra)
+                return self._fault(self._q_bivariate(step, a_mid, a_rad, self._ix, hnow), sol, a_nom, hval, extra)
             eps = sol.values["eps"] - sol.check.error_bound
             extra["eps"] = eps
             if eps >= 0.0:
                 return self._certified(a_prop, a_prop, a_nom, hval, eps, "certified", extra)
         # 2. the nearest point of the exact safe set (with margin), certified on its own
+        Cb = self._q_bivariate(step, a_mid, a_rad, self._ix, hnow)  # q_i(x, u) on the torque box
+        x_prop = (a_prop - a_mid) / a_rad
         x_p, why = nearest_safe_point(Cb, x_prop, shift=self.proposal_margin, inset=self.action_margin / a_rad)
         if x_p == x_prop:  # a_nom itself is in the set but its certificate failed: nothing new to propose
             x_p, why = None, "proposal_is_a_nom"
