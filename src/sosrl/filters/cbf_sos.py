@@ -118,6 +118,8 @@ class _QuadraticBank:
 
     For `s = s0 + p x + r u`: `h_i(s) = h_i(s0) + (grad_i . p) x + (grad_i . r) u + p^T A_i p x^2
     + 2 p^T A_i r x u + r^T A_i r u^2`, `grad_i = g_i + 2 A_i s0`: exact, no interpolation (the per-step path).
+    The one-state routines (`at`, `univariate`) run on plain floats: for a handful of polynomials in a few
+    variables, numpy's per-call cost would dominate.
     """
 
     def __init__(self, polys):
@@ -135,35 +137,61 @@ class _QuadraticBank:
                 else:
                     self.A[i, nz[0], nz[1]] += 0.5 * coef
                     self.A[i, nz[1], nz[0]] += 0.5 * coef
-
-    def __call__(self, S):
-        """h_i(S) for states S (N, n) -> (k, N)."""
-        S = np.atleast_2d(S)
-        return self.c[:, None] + self.g @ S.T + np.sum((S @ self.A) * S, axis=-1)
+        self._rows = [(float(c), g.tolist(), A.tolist()) for c, g, A in zip(self.c, self.g, self.A)]
 
     def at(self, s):
         """h_i(s) (k,) at one state."""
-        As = self.A @ s
-        return self.c + self.g @ s + As @ s
+        s = s.tolist()
+        n = range(len(s))
+        out = []
+        for c, g, A in self._rows:
+            v = c
+            for j in n:
+                Aj, As = A[j], 0.0
+                for m in n:
+                    As += Aj[m] * s[m]
+                v += (g[j] + As) * s[j]
+            out.append(v)
+        return np.array(out)
 
-    #: C (flattened, 3 x 3) from z = [c, g.s0, g.p, g.r, V A V^T (flattened)], V = (s0; p; r): C = z @ _MAP
-    _MAP = np.zeros((13, 9))
-    _MAP[[0, 1, 2, 3], [0, 0, 3, 1]] = 1.0
-    for (_a, _b), (_j, _l) in {(0, 0): (0, 0), (0, 1): (1, 0), (1, 0): (1, 0), (0, 2): (0, 1), (2, 0): (0, 1),
-                               (1, 1): (2, 0), (1, 2): (1, 1), (2, 1): (1, 1), (2, 2): (0, 2)}.items():
-        _MAP[4 + 3 * _a + _b, 3 * _j + _l] = 1.0
+    def bivariate(self, s0: list[float], p: list[float], r: list[float]) -> list[list[list[float]]]:
+        """Coefficients C[i][j][l] of x^j u^l in h_i(s0 + p x + r u) (plain floats in and out)."""
+        n = range(len(s0))
+        out = []
+        for c, g, A in self._rows:
+            h0, cx, cu, cxx, cxu, cuu = c, 0.0, 0.0, 0.0, 0.0, 0.0
+            for j in n:
+                Aj, As0, Ap, Ar = A[j], 0.0, 0.0, 0.0
+                for m in n:
+                    As0 += Aj[m] * s0[m]
+                    Ap += Aj[m] * p[m]
+                    Ar += Aj[m] * r[m]
+                grad = g[j] + 2.0 * As0
+                h0 += (g[j] + As0) * s0[j]
+                cx += grad * p[j]
+                cu += grad * r[j]
+                cxx += Ap * p[j]
+                cxu += 2.0 * Ap * r[j]
+                cuu += Ar * r[j]
+            out.append([[h0, cu, cuu], [cx, cxu, 0.0], [cxx, 0.0, 0.0]])
+        return out
 
-    def bivariate(self, s0, p, r):
-        """Coefficients C (k, 3, 3) of h_i(s0 + p x + r u), C[i, j, l] of x^j u^l."""
-        V = np.array([s0, p, r])
-        k = len(self.c)
-        z = np.concatenate([self.c[:, None], self.g @ V.T, (V @ self.A @ V.T).reshape(k, 9)], axis=1)
-        return (z @ self._MAP).reshape(k, 3, 3)
-
-    def univariate(self, s0, r):
-        """Coefficients C (k, 3) of h_i(s0 + r u) in u."""
-        As0, Ar = self.A @ s0, self.A @ r
-        return np.stack([self.c + self.g @ s0 + As0 @ s0, (self.g + 2.0 * As0) @ r, Ar @ r], axis=1)
+    def univariate(self, s0: list[float], r: list[float]) -> list[list[float]]:
+        """Coefficients [[c0, c1, c2], ...] of h_i(s0 + r u) in u (plain floats in and out)."""
+        n = range(len(s0))
+        out = []
+        for c, g, A in self._rows:
+            h0, c1, c2 = c, 0.0, 0.0
+            for j in n:
+                Aj, As0, Ar = A[j], 0.0, 0.0
+                for m in n:
+                    As0 += Aj[m] * s0[m]
+                    Ar += Aj[m] * r[m]
+                h0 += (g[j] + As0) * s0[j]
+                c1 += (g[j] + 2.0 * As0) * r[j]
+                c2 += Ar * r[j]
+            out.append([h0, c1, c2])
+        return out
 
 
 class _Interp:
@@ -234,6 +262,7 @@ class CbfSosFilter(SafetyFilter):
         self.barrier = resolve_barrier(barrier, self.system, self.gamma_override)
         self.gamma = self.barrier.gamma
         self._rates = self.barrier.rates
+        self._keep = (1.0 - self._rates).tolist()  # q_i's constant term subtracts keep_i h_i(s)
         self.degree = max(1, self.barrier.degree)
         self._polys = self.barrier.polynomials
         self._bank = _PolyBank(self._polys)
@@ -312,12 +341,16 @@ class CbfSosFilter(SafetyFilter):
     def _q_univariate(self, step, a, hnow):
         """Coefficients (k, d+1) of q_i(a, u) in u in [-1, 1]."""
         wm, wr = 0.5 * (step.w_lo + step.w_hi), 0.5 * (step.w_hi - step.w_lo)
+        if self._quad is not None:  # exact closed form on plain floats (the per-step path)
+            e = step.e.tolist()
+            s0 = [ci + bi * a + ei * wm for ci, bi, ei in zip(step.c.tolist(), step.B[:, 0].tolist(), e)]
+            rows = self._quad.univariate(s0, [ei * wr for ei in e])
+            for row, keep, h in zip(rows, self._keep, hnow.tolist()):
+                row[0] -= keep * h
+            return np.array(rows)
         base = step.c + step.B[:, 0] * a
-        if self._quad is not None:
-            C = self._quad.univariate(base + step.e * wm, step.e * wr)
-        else:
-            S = base[None, :] + step.e[None, :] * (wm + wr * self._ix.nodes)[:, None]
-            C = self._eval_h(S) @ self._ix.inv.T
+        S = base[None, :] + step.e[None, :] * (wm + wr * self._ix.nodes)[:, None]
+        C = self._eval_h(S) @ self._ix.inv.T
         C[:, 0] -= (1.0 - self._rates) * hnow
         return C
 
@@ -325,10 +358,12 @@ class CbfSosFilter(SafetyFilter):
         """Coefficients (k, d+1, d+1) of q_i(x, u), a = a0 + a1 x with x on interp_a's interval."""
         wm, wr = 0.5 * (step.w_lo + step.w_hi), 0.5 * (step.w_hi - step.w_lo)
         if self._quad is not None:  # exact closed form (the interpolation interval does not matter)
-            b = step.B[:, 0]
-            C = self._quad.bivariate(step.c + b * a0 + step.e * wm, b * a1, step.e * wr)
-            C[:, 0, 0] -= (1.0 - self._rates) * hnow
-            return C
+            b, e = step.B[:, 0].tolist(), step.e.tolist()
+            s0 = [ci + bi * a0 + ei * wm for ci, bi, ei in zip(step.c.tolist(), b, e)]
+            rows = self._quad.bivariate(s0, [bi * a1 for bi in b], [ei * wr for ei in e])
+            for row, keep, h in zip(rows, self._keep, hnow.tolist()):
+                row[0][0] -= keep * h
+            return np.array(rows)
         xa, xu = interp_a.nodes, self._ix.nodes
         S = (step.c[None, None, :] + step.B[:, 0][None, None, :] * (a0 + a1 * xa)[:, None, None]
              + step.e[None, None, :] * (wm + wr * xu)[None, :, None])

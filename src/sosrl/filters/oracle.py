@@ -364,11 +364,13 @@ def worst_case_margin_on_box(P: np.ndarray, x, u_lo: float = -1.0, u_hi: float =
     return v.reshape(P.shape[0], len(x)).min(axis=0)
 
 
-def _candidates(P: np.ndarray, u_lo: float, u_hi: float) -> list[float] | None:
-    """Sorted candidate zeros in [-1, 1] of m(x) = min_i min_u P_i(x, u), with -1 and 1 (see `exact_safe_set`)."""
-    if P.shape[1] == 3 and P.shape[2] == 3:  # total degree 2 (masked): closed form on plain floats
+def _candidates(P, u_lo: float, u_hi: float) -> list[float] | None:
+    """Sorted candidate zeros in [-1, 1] of m(x) = min_i min_u P_i(x, u), with -1 and 1 (see `exact_safe_set`).
+
+    P: the array, or for total degree 2 its nested lists (`_prepared`)."""
+    if isinstance(P, list):  # total degree 2 (masked): closed form on plain floats
         coefs = []
-        for (a00, a01, a02), (a10, a11, _), (a20, _, _) in P.tolist():
+        for (a00, a01, a02), (a10, a11, _), (a20, _, _) in P:
             for u in (u_lo, u_hi):  # P_i(x, u) at the ends of the u interval
                 coefs.append((a00 + a01 * u + a02 * u * u, a10 + a11 * u, a20))
             if a02 > 0.0:  # convex in u: the interior minimum's value, P - (dP/du)^2 / (4 d2P/du2)
@@ -403,11 +405,10 @@ def _quadratic_margin(rows, x: float, u_lo: float, u_hi: float) -> float:
     return best
 
 
-def _piece_signs(P: np.ndarray, c: list[float], u_lo: float, u_hi: float):
+def _piece_signs(P, c: list[float], u_lo: float, u_hi: float):
     """A function p -> whether m >= 0 on the open piece (c_p, c_{p+1}) (decided at its midpoint)."""
-    if P.shape[1] == 3 and P.shape[2] == 3:
-        rows = P.tolist()
-        return lambda p: _quadratic_margin(rows, 0.5 * (c[p] + c[p + 1]), u_lo, u_hi) >= 0.0
+    if isinstance(P, list):
+        return lambda p: _quadratic_margin(P, 0.5 * (c[p] + c[p + 1]), u_lo, u_hi) >= 0.0
     mids = 0.5 * (np.asarray(c[1:]) + np.asarray(c[:-1]))
     safe = (worst_case_margin_on_box(P, mids, u_lo, u_hi) >= 0.0).tolist()
     return safe.__getitem__
@@ -427,7 +428,7 @@ def exact_safe_set(P: np.ndarray, shift: float = 0.0, u_lo: float = -1.0,
     isolated touching points, of measure zero, are left out), or None when a resultant vanishes
     identically (a repeated factor in u), where the roots do not determine the set.
     """
-    P = _shifted(P, shift)
+    P = _prepared(P, shift)
     c = _candidates(P, u_lo, u_hi)
     if c is None:
         return None
@@ -454,7 +455,7 @@ def nearest_safe_point(P: np.ndarray, x: float, shift: float = 0.0, inset: float
     Returns (x*, "") — x itself when x lies in the set — or (None, "empty") when the set is empty,
     (None, "degenerate") where `exact_safe_set` returns None.
     """
-    P = _shifted(P, shift)
+    P = _prepared(P, shift)
     c = _candidates(P, u_lo, u_hi)
     if c is None:
         return None, "degenerate"
@@ -478,10 +479,17 @@ def nearest_safe_point(P: np.ndarray, x: float, shift: float = 0.0, inset: float
     return (best, "") if best is not None else (None, "empty")
 
 
-def _shifted(P: np.ndarray, shift: float) -> np.ndarray:
-    P = np.array(P, float)
+def _prepared(P: np.ndarray, shift: float):
+    """P - shift (a copy): nested lists for total degree 2 (the plain-float path), else an array."""
+    P = np.asarray(P, float)
     if P.ndim != 3:
         raise ValueError(f"P must be (k, Dx+1, Du+1), got shape {P.shape}")
+    if P.shape[1] == 3 and P.shape[2] == 3:
+        rows = P.tolist()
+        for r in rows:
+            r[0][0] -= shift
+        return rows
+    P = P.copy()
     P[:, 0, 0] -= shift
     return P
 
