@@ -247,7 +247,14 @@ def min_on_interval(C: np.ndarray, lo: float, hi: float) -> float:
     """min over the rows of C (N, D+1) of their exact minimum on [lo, hi] (`poly_min_on_interval`, with
     quadratics in closed form on plain floats: the per-step path)."""
     if C.shape[1] != 3:
-        return float(np.min(poly_min_on_interval(C, lo, hi)[0]))
+        # rows whose derivative cannot vanish on the interval take their minimum at an end (no eigenvalues)
+        ls = np.arange(C.shape[1])
+        um = max(abs(lo), abs(hi))
+        mono = np.abs(C[:, 1]) > np.sum(np.abs(C[:, 2:]) * (ls[2:] * um ** (ls[2:] - 1))[None, :], axis=1)
+        v = np.minimum(C @ (lo ** ls), C @ (hi ** ls))
+        if not mono.all():
+            v[~mono] = poly_min_on_interval(C[~mono], lo, hi)[0]
+        return float(np.min(v))
     best = math.inf
     for c0, c1, c2 in C.tolist():
         v = min(c0 + (c1 + c2 * lo) * lo, c0 + (c1 + c2 * hi) * hi)
@@ -356,16 +363,27 @@ def _resultant_roots(Q: np.ndarray, lo: float, hi: float) -> np.ndarray | None:
     return 0.5 * (hi + lo) + 0.5 * (hi - lo) * tr
 
 
-def worst_case_margin_on_box(P: np.ndarray, x, u_lo: float = -1.0, u_hi: float = 1.0) -> np.ndarray:
-    """min_i min_{u in [u_lo, u_hi]} P_i(x, u) at points x (T,), P (k, Dx+1, Du+1) ascending in (x, u)."""
+def worst_case_margin_on_box(P: np.ndarray, x, u_lo: float = -1.0, u_hi: float = 1.0,
+                             monotone=None) -> np.ndarray:
+    """min_i min_{u in [u_lo, u_hi]} P_i(x, u) at points x (T,), P (k, Dx+1, Du+1) ascending in (x, u).
+
+    monotone (k,) bool, optional: polynomials known to have dP_i/du != 0 on the box (`_monotone_in_u`),
+    whose minimum is taken at the ends of the u interval without root finding.
+    """
     x = np.atleast_1d(np.asarray(x, float))
-    Cu = np.einsum("tj,ijl->itl", x[:, None] ** np.arange(P.shape[1])[None, :], P)
-    v = poly_min_on_interval(Cu.reshape(-1, P.shape[2]), u_lo, u_hi)[0]
-    return v.reshape(P.shape[0], len(x)).min(axis=0)
+    X = x[:, None] ** np.arange(P.shape[1])[None, :]
+    ls = np.arange(P.shape[2])
+    v = np.minimum(X @ (P @ (u_lo ** ls)).T, X @ (P @ (u_hi ** ls)).T).T  # (k, T): the ends of the u interval
+    rest = np.arange(len(P)) if monotone is None else np.flatnonzero(~np.asarray(monotone, bool))
+    if len(rest):
+        Cu = np.einsum("tj,ijl->itl", X, P[rest])
+        v[rest] = poly_min_on_interval(Cu.reshape(-1, P.shape[2]), u_lo, u_hi)[0].reshape(len(rest), len(x))
+    return v.min(axis=0)
 
 
-def _candidates(P, u_lo: float, u_hi: float) -> list[float] | None:
-    """Sorted candidate zeros in [-1, 1] of m(x) = min_i min_u P_i(x, u), with -1 and 1 (see `exact_safe_set`).
+def _candidates(P, u_lo: float, u_hi: float) -> tuple[list[float] | None, np.ndarray | None]:
+    """Sorted candidate zeros in [-1, 1] of m(x) = min_i min_u P_i(x, u), with -1 and 1 (see `exact_safe_set`),
+    and which polynomials are monotone in u (None for total degree 2).
 
     P: the array, or for total degree 2 its nested lists (`_prepared`)."""
     if isinstance(P, list):  # total degree 2 (masked): closed form on plain floats
@@ -376,21 +394,25 @@ def _candidates(P, u_lo: float, u_hi: float) -> list[float] | None:
             if a02 > 0.0:  # convex in u: the interior minimum's value, P - (dP/du)^2 / (4 d2P/du2)
                 g = 0.25 / a02
                 coefs.append((a00 - g * a01 * a01, a10 - 2.0 * g * a01 * a11, a20 - g * a11 * a11))
-        return sorted(set([-1.0, 1.0] + _quadratic_roots_scalar(coefs, -1.0, 1.0)))
+        return sorted(set([-1.0, 1.0] + _quadratic_roots_scalar(coefs, -1.0, 1.0))), None
     du = P.shape[2]
     rows = [P @ (u_lo ** np.arange(du)), P @ (u_hi ** np.arange(du))]  # P_i(x, u_lo), P_i(x, u_hi)
     cands = [np.array([-1.0, 1.0]), real_roots(np.vstack(rows), -1.0, 1.0)]
-    for Q in P:
+    mono = np.ones(len(P), bool)
+    for i, Q in enumerate(P):
         if not np.any(Q):
             continue
         l_big = np.nonzero(np.any(np.abs(Q) > COEF_RTOL * np.max(np.abs(Q)), axis=0))[0]
-        if l_big[-1] < 2 or _monotone_in_u(Q, u_lo, u_hi):
-            continue  # no interior minimum in u
+        if l_big[-1] < 2:
+            continue  # at most linear in u: no interior minimum
+        if _monotone_in_u(Q, u_lo, u_hi):
+            continue
+        mono[i] = False
         r = _resultant_roots(Q, -1.0, 1.0)
         if r is None:
-            return None
+            return None, None
         cands.append(r)
-    return np.unique(np.concatenate(cands)).tolist()
+    return np.unique(np.concatenate(cands)).tolist(), mono
 
 
 def _quadratic_margin(rows, x: float, u_lo: float, u_hi: float) -> float:
@@ -405,12 +427,12 @@ def _quadratic_margin(rows, x: float, u_lo: float, u_hi: float) -> float:
     return best
 
 
-def _piece_signs(P, c: list[float], u_lo: float, u_hi: float):
+def _piece_signs(P, c: list[float], u_lo: float, u_hi: float, monotone=None):
     """A function p -> whether m >= 0 on the open piece (c_p, c_{p+1}) (decided at its midpoint)."""
     if isinstance(P, list):
         return lambda p: _quadratic_margin(P, 0.5 * (c[p] + c[p + 1]), u_lo, u_hi) >= 0.0
     mids = 0.5 * (np.asarray(c[1:]) + np.asarray(c[:-1]))
-    safe = (worst_case_margin_on_box(P, mids, u_lo, u_hi) >= 0.0).tolist()
+    safe = (worst_case_margin_on_box(P, mids, u_lo, u_hi, monotone) >= 0.0).tolist()
     return safe.__getitem__
 
 
@@ -429,10 +451,10 @@ def exact_safe_set(P: np.ndarray, shift: float = 0.0, u_lo: float = -1.0,
     identically (a repeated factor in u), where the roots do not determine the set.
     """
     P = _prepared(P, shift)
-    c = _candidates(P, u_lo, u_hi)
+    c, mono = _candidates(P, u_lo, u_hi)
     if c is None:
         return None
-    safe = _piece_signs(P, c, u_lo, u_hi)
+    safe = _piece_signs(P, c, u_lo, u_hi, mono)
     intervals: list[tuple[float, float]] = []
     k = 0
     while k < len(c) - 1:
@@ -456,10 +478,10 @@ def nearest_safe_point(P: np.ndarray, x: float, shift: float = 0.0, inset: float
     (None, "degenerate") where `exact_safe_set` returns None.
     """
     P = _prepared(P, shift)
-    c = _candidates(P, u_lo, u_hi)
+    c, mono = _candidates(P, u_lo, u_hi)
     if c is None:
         return None, "degenerate"
-    safe = _piece_signs(P, c, u_lo, u_hi)
+    safe = _piece_signs(P, c, u_lo, u_hi, mono)
     j = min(max(bisect.bisect_right(c, x) - 1, 0), len(c) - 2)  # the piece holding x
     if safe(j):
         return x, ""
