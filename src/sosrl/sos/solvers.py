@@ -129,12 +129,13 @@ def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOp
         return SolveOutcome(False, f"exception:{type(err).__name__}", solver_name, time.perf_counter() - t0, None,
                             "raise", inject)
     dt = time.perf_counter() - t0
-    status = _status_string(result)
     if inject == "timeout" or (time_limit_s is not None and dt > time_limit_s):
         return SolveOutcome(False, "time_limit", solver_name, dt, None, "timeout", inject)
     if inject == "status" or not result.is_success():
-        return SolveOutcome(False, status if inject != "status" else "injected_status", solver_name, dt, None,
-                            "status", inject)
+        return SolveOutcome(False, _status_string(result) if inject != "status" else "injected_status", solver_name,
+                            dt, None, "status", inject)
+    # a success needs no solver details (reading them costs about as much as the Python around the solve)
+    status = result.get_solution_result().name
     x = np.asarray(result.get_x_val(), float)
     if inject == "nan":
         x = np.full_like(x, np.nan)
