@@ -1,10 +1,24 @@
 """Barrier re-synthesis between episodes: a certified barrier for the current learned model (DESIGN.md 1, 5).
 
 The training runner calls `initial(model)` once and `update(model)` after every GP refit. Each call turns
-the learned model into a PolynomialModel on a box (the GP's polynomial mean folded into F and G, the
-bound widened by the residual and the Chebyshev remainder), synthesizes warm-started from the last
-certified barrier within a time budget, and returns the new certified barrier, or None (keeping the last
-one, with the reason logged and stored in `last_reason`) when nothing better could be certified.
+the learned model into a PolynomialModel (the GP's polynomial mean folded into F and G, the bound widened
+by the residual and the Chebyshev remainder), synthesizes warm-started from the last certified barrier
+within a time budget, and returns the new certified barrier, or None (keeping the last one, with the
+reason logged and stored in `last_reason`) when nothing could be certified.
+
+## A bound that holds on the set being certified (issue 10)
+The certificate's decrease condition is required on `C` only, so its uncertainty bound need only hold on
+`C`; the honest interval of the GP grows away from the data, so a bound over the whole model box would be
+vast. The bound is therefore computed over the set being certified, by a fixed point:
+
+    R_0 = the current C (initial synthesis: the start box);   bound_k = bound over R_k;
+    C_k = synthesize(bound_k);   accept C_k if the bound over C_k lies inside bound_k, else R_{k+1} = R_k u C_k
+
+for at most `fixed_point_iters` syntheses (no fixed point: None, the last barrier is kept). "Over a set"
+means over the nodes of a `bound_grid` grid of the model box that lie in the set or next to one that does
+(one cell of dilation covers the set between the nodes). So C is small where the data are thin and grows
+as they accumulate. `still_certified(model)` recomputes the bound over the current C for a refitted model:
+False means the barrier's certificate no longer covers the model's interval there.
 """
 from __future__ import annotations
 
@@ -16,7 +30,7 @@ import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.synthesis import SynthesisResult, synthesize
-from sosrl.models.learned import polynomial_model
+from sosrl.models.learned import polynomial_model, residual_bound
 
 log = logging.getLogger(__name__)
 
@@ -26,9 +40,11 @@ class BarrierManager:
     """Keeps the last certified barrier; `update` re-synthesizes it for a refitted model.
 
     degree, controller_degree, gamma: of the synthesis. initial_budget_s: the first (from-scratch, cached)
-    synthesis; update_budget_s: each warm-started re-synthesis. box_lo, box_hi: where the polynomial
-    model's bound is computed (must contain C). A certified result always replaces the current barrier,
-    even when smaller: the current one need not be certified for the refitted model.
+    synthesis; update_budget_s: each warm-started re-synthesis. box_lo, box_hi: the polynomial model's box
+    (must contain C). bound_grid: nodes per state coordinate of the grid on which the bound over a set is
+    computed; fixed_point_iters: syntheses tried per call to reach a bound that holds on the result (module
+    docstring). A certified result always replaces the current barrier, even when smaller: the current one
+    need not be certified for the refitted model.
     """
 
     degree: int = 4
@@ -48,24 +64,78 @@ class BarrierManager:
     regions: int = 1
     wall_gamma: float | None = None
     cache: object = None
+    bound_grid: tuple[int, ...] = (81, 161)
+    fixed_point_iters: int = 4
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
     last_reason: str = ""
 
     @property
     def certified_area(self) -> float:
-        """Area of the current certified set (0 before any)."""
-        return float(self.barrier.metadata.get("area_certified", 0.0)) if self.barrier is not None else 0.0
+        """Area of the current certified set (0 before any: a warm-start preset is not certified for the model)."""
+        return float(self.barrier.metadata.get("area_certified", 0.0)) if self.has_certified else 0.0
 
-    def polynomial_model(self, learned_model):
-        """The learned model as a PolynomialModel on the manager's box (default: the system's model box)."""
-        lo, hi = learned_model.system.model_box
+    def _box(self, system) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = system.model_box
         lo = lo if self.box_lo is None else np.asarray(self.box_lo, float)
         hi = hi if self.box_hi is None else np.asarray(self.box_hi, float)
-        return polynomial_model(learned_model, lo, hi, self.cheb_degree)
+        return np.asarray(lo, float), np.asarray(hi, float)
 
-    def _run(self, learned_model, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
-        poly = self.polynomial_model(learned_model)
+    def grid(self, system) -> tuple[np.ndarray, tuple[int, ...]]:
+        """The nodes (N, n) of the bound grid over the manager's box, and the grid's shape."""
+        lo, hi = self._box(system)
+        shape = tuple(int(k) for k in self.bound_grid)
+        if len(shape) != len(lo):
+            raise ValueError(f"barrier.bound_grid needs {len(lo)} node counts, got {shape}")
+        axes = [np.linspace(a, b, k) for a, b, k in zip(lo, hi, shape)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo)), shape
+
+    def set_states(self, barrier: PolynomialBarrier, system) -> np.ndarray:
+        """Nodes of the bound grid in `C` or next to a node in `C` (one cell of dilation), (N, n)."""
+        S, shape = self.grid(system)
+        mask = (barrier.value(S) >= 0).reshape(shape)
+        for axis in range(len(shape)):
+            m = mask.copy()
+            lead = [slice(None)] * len(shape)
+            lag = [slice(None)] * len(shape)
+            lead[axis], lag[axis] = slice(1, None), slice(None, -1)
+            m[tuple(lead)] |= mask[tuple(lag)]
+            m[tuple(lag)] |= mask[tuple(lead)]
+            mask = m
+        return S[mask.ravel()]
+
+    def box_states(self, lo, hi, system) -> np.ndarray:
+        """Nodes of the bound grid inside the box [lo, hi] plus the box's corners (N, n)."""
+        S, _ = self.grid(system)
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        inside = S[np.all((S >= lo) & (S <= hi), axis=1)]
+        corners = np.stack(np.meshgrid(*[(a, b) for a, b in zip(lo, hi)], indexing="ij"), -1).reshape(-1, len(lo))
+        return np.vstack([inside, corners])
+
+    def polynomial_model(self, learned_model, states: np.ndarray | None = None):
+        """The learned model as a PolynomialModel on the manager's box; its bound over `states`.
+
+        `states` default: the current barrier's C (`set_states`), or the whole box when there is none.
+        """
+        if states is None and self.barrier is not None:
+            states = self.set_states(self.barrier, learned_model.system)
+        lo, hi = self._box(learned_model.system)
+        return polynomial_model(learned_model, lo, hi, self.cheb_degree, states=states)
+
+    @property
+    def has_certified(self) -> bool:
+        """Whether the current barrier is one this manager certified (not a warm-start preset)."""
+        return self.barrier is not None and self.barrier is getattr(self, "_accepted", None)
+
+    def still_certified(self, learned_model) -> bool:
+        """Whether the model's bound over the current C lies inside the bound the barrier was certified for."""
+        if not self.has_certified or "w_lo" not in self.barrier.certified_for:
+            return False
+        pm = self.polynomial_model(learned_model)
+        cert = self.barrier.certified_for
+        return pm.w_lo >= float(cert["w_lo"]) - 1e-12 and pm.w_hi <= float(cert["w_hi"]) + 1e-12
+
+    def _synthesize(self, poly, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
         extra = {} if max_rounds is None else {"max_rounds": int(max_rounds)}
         extra.update(regions=self.regions, wall_gamma=self.wall_gamma)
         res = synthesize(poly, degree=self.degree, gamma=self.gamma, budget_s=budget_s, warm_start=warm,
@@ -76,35 +146,71 @@ class BarrierManager:
                         "depend on the machine's speed", res.rounds, max_rounds)
         return res
 
+    def _fixed_point(self, learned_model, region: np.ndarray, budget_s: float, warm,
+                     max_rounds: int | None) -> tuple[SynthesisResult | None, str]:
+        """Synthesize until the bound over the result lies inside the bound it was certified with (docstring).
+
+        Returns (result, "") or (None, the reason).
+        """
+        system = learned_model.system
+        lo, hi = self._box(system)
+        for k in range(1, self.fixed_point_iters + 1):
+            poly = polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region)
+            res = self._synthesize(poly, budget_s, warm, max_rounds)
+            if res.barrier is None:
+                return None, res.reason
+            states = self.set_states(res.barrier, system)
+            xi = float(poly.info.get("cheb_remainder_along_e", 0.0))
+            b_lo, b_hi = residual_bound(learned_model, states)
+            cert = res.barrier.certified_for
+            if b_lo - xi >= float(cert["w_lo"]) - 1e-12 and b_hi + xi <= float(cert["w_hi"]) + 1e-12:
+                cert.update(bound_over="C", bound_states=len(states), bound_syntheses=k,
+                            bound_lo_on_C=b_lo - xi, bound_hi_on_C=b_hi + xi)
+                return res, ""
+            log.info("barrier synthesis %d: the bound over the new C [%.4g, %.4g] exceeds the certified [%.4g, "
+                     "%.4g]; again with the union", k, b_lo - xi, b_hi + xi, cert["w_lo"], cert["w_hi"])
+            region = np.vstack([region, states])
+        return None, (f"no bound fixed point in {self.fixed_point_iters} syntheses (the set grows into states "
+                      "where the model's interval is wider than it was certified with)")
+
     def initial(self, learned_model) -> PolynomialBarrier | None:
-        """From-scratch synthesis for the model (cached by the model's hash)."""
+        """From-scratch synthesis for the model (cached by the model's hash); the bound starts on the start box."""
         t0 = time.perf_counter()
+        region = self.box_states(*learned_model.system.start_box, learned_model.system)
         try:
-            res = self._run(learned_model, self.initial_budget_s, None, self.initial_max_rounds)
+            res, reason = self._fixed_point(learned_model, region, self.initial_budget_s, None,
+                                            self.initial_max_rounds)
         except ValueError as err:
             return self._fail(f"initial synthesis failed: {err}", t0)
-        if res.barrier is None:
-            return self._fail(f"initial synthesis failed: {res.reason}", t0)
+        if res is None:
+            return self._fail(f"initial synthesis failed: {reason}", t0)
         return self._accept(res, t0, "initial")
 
     def update(self, learned_model) -> PolynomialBarrier | None:
-        """Warm-started re-synthesis after a GP refit; None keeps the current barrier (reason logged)."""
+        """Warm-started re-synthesis after a GP refit; None keeps the current barrier (reason logged).
+
+        The bound starts on the current C (the warm start's set).
+        """
         t0 = time.perf_counter()
         if self.barrier is None:
             return self.initial(learned_model)
+        region = self.set_states(self.barrier, learned_model.system)
         try:
-            res = self._run(learned_model, self.update_budget_s, self.barrier, self.update_max_rounds)
+            res, reason = self._fixed_point(learned_model, region, self.update_budget_s, self.barrier,
+                                            self.update_max_rounds)
         except ValueError as err:
             return self._fail(f"re-synthesis failed: {err}", t0)
-        if res.barrier is None:
-            return self._fail(f"re-synthesis failed: {res.reason}", t0)
+        if res is None:
+            return self._fail(f"re-synthesis failed: {reason}", t0)
         return self._accept(res, t0, "update")
 
     def _accept(self, res: SynthesisResult, t0: float, kind: str) -> PolynomialBarrier:
-        self.barrier = res.barrier
+        self.barrier = self._accepted = res.barrier
         self.last_reason = ""
+        cert = res.barrier.certified_for
         self.history.append({"kind": kind, "area": res.area, "rounds": res.rounds, "time_s": time.perf_counter() - t0,
-                             "w_lo": res.barrier.certified_for.get("w_lo"), "w_hi": res.barrier.certified_for.get("w_hi")})
+                             "w_lo": cert.get("w_lo"), "w_hi": cert.get("w_hi"),
+                             "syntheses": cert.get("bound_syntheses", 1)})
         log.info("barrier %s: area %.2f after %d rounds in %.1f s", kind, res.area, res.rounds,
                  time.perf_counter() - t0)
         return res.barrier

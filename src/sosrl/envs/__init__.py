@@ -4,7 +4,9 @@
 `system.reward(s, a)` on the pre-step state, truncation after `system.episode_steps` steps (never
 termination), `info["state"]` the true state and `info["unsafe"]` whether it violates the constraint set.
 `reset(options={"state": s})` starts from a given state instead of the start distribution;
-`env.unwrapped.state` is the true state (the safety layer reads it).
+`env.unwrapped.state` is the true state (the safety layer reads it). The plant is `system.plant_step`:
+the true step plus the system's out-of-model disturbances (none by default), which may start at a given
+episode (`env.episode` counts the resets, 1 = the first episode) and draw from the env's generator.
 
 >>> import gymnasium as gym, sosrl
 >>> env = gym.make("sosrl/SafePendulum-v0")
@@ -48,6 +50,7 @@ class SafeControlEnv(gym.Env):
         self.observation_space = spaces.Box(np.asarray(olo, np.float32), np.asarray(ohi, np.float32), dtype=np.float32)
         self.state = np.zeros(self.system.state_dim)
         self._steps = 0
+        self.episode = 0  # number of resets so far: the current episode, 1-based after the first reset
 
     @property
     def params(self):
@@ -70,6 +73,7 @@ class SafeControlEnv(gym.Env):
         else:
             self.state = self.system.sample_start(self.np_random)
         self._steps = 0
+        self.episode += 1
         return self._obs(), self._info()
 
     def step(self, action):
@@ -77,7 +81,7 @@ class SafeControlEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{self.system.name}: non-finite action {a!r}")
         reward = self.system.reward(self.state, a)
-        self.state = self.system.true_step(self.state, a)
+        self.state = self.system.plant_step(self.state, a, self.np_random, max(self.episode, 1))
         self._steps += 1
         truncated = self._steps >= self.system.episode_steps
         return self._obs(), float(reward), False, truncated, self._info()

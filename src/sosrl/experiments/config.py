@@ -65,11 +65,20 @@ class AgentConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The learned model of the unknown term (DESIGN.md 3)."""
+    """The learned model of the unknown term (DESIGN.md 3; sosrl.models.gp and sosrl.models.learned).
+
+    prior_bound: null = the interval before data comes from the system's stated parameter box (the
+    pendulum's `env.mass_min` .. `env.length_max`); a number = the uniform `[-prior_bound, prior_bound]`
+    instead (an assumption). prior_scale: the stated magnitude of the unknown term, the GP's weight prior
+    std (null = half the largest `|d|` the parameter box allows). min_signal_fraction: the floor of each GP
+    term's signal std as a fraction of prior_scale (keeps the variance from collapsing away from the data).
+    margin_factor: the online model check's widening, `margin += margin_factor * excess`. action_grid: kept
+    so that older configuration files load; W is exact over the action box and uses no grid.
+    """
 
     learn: bool = True
     k_delta: float = 2.0
-    prior_bound: float = 1.0
+    prior_bound: float | None = None
     mean_degree: int = 3
     action_mean_degree: int = 0
     max_points: int = 300
@@ -77,11 +86,23 @@ class ModelConfig:
     min_halfwidth: float = 0.01
     action_grid: int = 5
     optimize_every: int = 10
-
+    prior_scale: float | None = None
+    min_signal_fraction: float = 0.02
+    margin_factor: float = 2.0
 
     def validate(self) -> None:
         _positive("model.k_delta", self.k_delta)
-        _nonneg("model.prior_bound", self.prior_bound)
+        if self.prior_bound is not None:
+            _nonneg("model.prior_bound", self.prior_bound)
+        if self.prior_scale is not None:
+            _positive("model.prior_scale", self.prior_scale)
+        _positive("model.min_signal_fraction", self.min_signal_fraction)
+        if not self.min_signal_fraction < 10:
+            raise ValueError(f"model.min_signal_fraction must be below 10 (the signal std's upper bound is 10 "
+                             f"prior_scale), got {self.min_signal_fraction!r}")
+        _positive("model.margin_factor", self.margin_factor)
+        if self.margin_factor < 1:
+            raise ValueError(f"model.margin_factor must be >= 1, got {self.margin_factor!r}")
         _nonneg("model.mean_degree", self.mean_degree)
         _nonneg("model.action_mean_degree", self.action_mean_degree)
         _positive("model.max_points", self.max_points)
@@ -368,6 +389,14 @@ def _validate_barrier(opts: dict) -> None:
             _positive(f"barrier.{k}", opts[k])
     if "regions" in opts and opts["regions"] not in (1, 3):
         raise ValueError(f"barrier.regions must be 1 or 3, got {opts['regions']!r}")
+    if "bound_grid" in opts:
+        bg = opts["bound_grid"]
+        if not isinstance(bg, (list, tuple)) or not bg or any(isinstance(k, bool) or not isinstance(k, int) or k < 3
+                                                               for k in bg):
+            raise ValueError(f"barrier.bound_grid must be a list of node counts >= 3 (one per state), got {bg!r}")
+    fp = opts.get("fixed_point_iters", 1)
+    if isinstance(fp, bool) or not isinstance(fp, int) or fp < 1:
+        raise ValueError(f"barrier.fixed_point_iters must be an integer >= 1, got {fp!r}")
     wg = opts.get("wall_gamma")
     if wg is not None and (isinstance(wg, bool) or not isinstance(wg, (int, float)) or not 0 < wg <= 1):
         raise ValueError(f"barrier.wall_gamma must be a number in (0, 1] or null, got {wg!r}")
@@ -378,5 +407,5 @@ def _validate_barrier(opts: dict) -> None:
 BARRIER_RUNNER_KEYS = {"resynthesize", "resynthesize_at", "warm_start"}
 BARRIER_MANAGER_KEYS = {"degree", "controller_degree", "gamma", "initial_budget_s", "update_budget_s", "box_lo",
                         "box_hi", "cheb_degree", "solver", "cache", "initial_max_rounds", "update_max_rounds",
-                        "regions", "wall_gamma"}
+                        "regions", "wall_gamma", "bound_grid", "fixed_point_iters"}
 BARRIER_KEYS: set[str] = BARRIER_RUNNER_KEYS | BARRIER_MANAGER_KEYS

@@ -1,9 +1,11 @@
 """Algorithm 1 as a library function: `run(config, out_dir) -> RunResult`.
 
-One run = one agent, one filter, one seed. Per step the safety layer filters the agent's action;
-between episodes: GP refit on all transitions so far -> filter update (SOS: barrier re-synthesis)
--> compensator refit on the accumulated corrections -> result files and a checkpoint, so that an
-interrupted run loses at most the episode in progress and `resume=True` continues from there.
+One run = one agent, one filter, one seed. Per step the safety layer filters the agent's action and,
+with a filter, checks the model online (a residual outside W(s_t) is a model violation: the model widens
+W at once); between episodes: GP refit on all transitions so far -> filter update (SOS: barrier
+re-synthesis, forced after an episode with a model violation) -> compensator refit on the accumulated
+corrections -> result files and a checkpoint, so that an interrupted run loses at most the episode in
+progress and `resume=True` continues from there.
 """
 from __future__ import annotations
 
@@ -34,7 +36,7 @@ from sosrl.filters import make_filter
 from sosrl.io import atomic_write_bytes, atomic_write_text, read_csv, rows_to_csv
 from sosrl.layer import SafetyLayer, StepRecord
 from sosrl.models.gp import GpResidualModel
-from sosrl.models.learned import LearnedModel
+from sosrl.models.learned import LearnedModel, prior_scale
 
 log = logging.getLogger(__name__)
 
@@ -57,11 +59,14 @@ def build(cfg: RunConfig):
     system = env.system
     m = cfg.model
     scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
+    ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound)
     gp = GpResidualModel(system.state_dim, system.action_dim, mean_degree=m.mean_degree,
                          action_mean_degree=m.action_mean_degree, max_points=m.max_points, input_scale=scale,
-                         seed=cfg.seed, optimize_every=m.optimize_every)
+                         seed=cfg.seed, optimize_every=m.optimize_every, weight_std=ps,
+                         min_signal_std=m.min_signal_fraction * ps, max_signal_std=10.0 * ps)
     model = LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
-                         min_points=m.min_points, min_halfwidth=m.min_halfwidth, gp=gp, learn=m.learn)
+                         min_points=m.min_points, min_halfwidth=m.min_halfwidth, gp=gp, learn=m.learn,
+                         margin_factor=m.margin_factor)
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}
     flt = make_filter(cfg.filter["kind"], system, model, **opts)
     comp = None
@@ -71,7 +76,7 @@ def build(cfg: RunConfig):
                            c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale)
     if not cfg.barrier.get("resynthesize", False):
         check_start_box(system, flt)  # a given barrier must contain the starts (a synthesized one is checked later)
-    layer = SafetyLayer(env, flt, comp)
+    layer = SafetyLayer(env, flt, comp, model_check=cfg.filter["kind"] != "none")
     vec = DummyVecEnv([lambda: layer])
     return env, system, model, flt, comp, layer, vec
 
@@ -90,8 +95,12 @@ def check_start_box(system, flt, n: int = 11) -> None:
                 f"smaller start box (the system's env.* start parameters)")
 
 
-def episode_row(episode: int, recs: list[StepRecord], system) -> dict:
-    """The per-episode metrics (`episode_columns(system)`) from one episode's step records."""
+def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = True) -> dict:
+    """The per-episode metrics (`episode_columns(system)`) from one episode's step records.
+
+    `filtered`: the run has a safety filter (the model-check columns and `start_outside_certified` are left
+    empty without one: nothing is certified).
+    """
     ft = np.array([1e3 * r.filter_time_s for r in recs])
     row = {"episode": episode, "return": float(sum(r.reward for r in recs))}
     row.update(system.episode_metric_values(np.array([r.next_state for r in recs])))
@@ -105,6 +114,12 @@ def episode_row(episode: int, recs: list[StepRecord], system) -> dict:
         "solver_failures": int(sum(r.solver_failure for r in recs)),
         "slack_steps": int(sum(r.slack > 0 for r in recs)),
     })
+    if filtered:
+        row.update({
+            "model_violations": int(sum(r.model_violation for r in recs)),
+            "void_certified_steps": int(sum(r.model_violation and r.certified for r in recs)),
+            "start_outside_certified": int(not recs[0].barrier >= 0),
+        })
     row.update({f"start_{name}": float(recs[0].state[i]) for i, name in enumerate(system.state_names)})
     return row
 
@@ -122,7 +137,9 @@ def step_rows(episode: int, recs: list[StepRecord], system) -> list[dict]:
             row.update({c: float(v) for c, v in zip(cols[part], value)})
         row.update({"barrier": r.barrier, "margin": r.margin, "intervened": int(r.intervened),
                     "certified": int(r.certified), "fallback": int(r.fallback), "unsafe": int(r.unsafe),
-                    "filter_time_ms": 1e3 * r.filter_time_s, "status": r.status})
+                    "filter_time_ms": 1e3 * r.filter_time_s, "status": r.status,
+                    "model_residual": r.model_residual, "model_halfwidth": r.model_halfwidth,
+                    "model_violation": int(r.model_violation)})
         rows.append(row)
     return rows
 
@@ -156,7 +173,7 @@ class Trainer:
         from sosrl.barriers.manager import BarrierManager  # needs pydrake
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
         warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
-        for k in ("box_lo", "box_hi"):
+        for k in ("box_lo", "box_hi", "bound_grid"):
             if k in opts:
                 opts[k] = tuple(opts[k])
         self.manager = BarrierManager(**opts)
@@ -164,21 +181,18 @@ class Trainer:
         if b is not None:
             self.filter.set_barrier(b)
         else:
-            log.warning("no barrier can be certified for the prior model (model.prior_bound=%g): episode 1 uses "
-                        "the configured barrier %r, and its steps are certified only where the filter proves them",
-                        self.model.prior_bound, self.filter.barrier.name)
+            log.warning("no barrier can be certified for the prior model (%s): episode 1 uses the configured "
+                        "barrier %r, and its steps are certified only where the filter proves them",
+                        self.model.source, self.filter.barrier.name)
             if warm:
                 # the first re-synthesis after data starts from this barrier (fast warm start, not a certificate)
                 self.manager.barrier = resolve_barrier(warm, self.system)
 
-    def _maybe_resynthesize(self, ep: int) -> None:
-        """Re-synthesize on the schedule, and whenever the model's bound outgrew the barrier's certificate."""
-        cert = self.filter.barrier.certified_for if hasattr(self.filter, "barrier") else {}
-        grown = False
-        if self.manager.history and "w_lo" in cert:
-            pm = self.manager.polynomial_model(self.model)
-            grown = pm.w_lo < float(cert["w_lo"]) - 1e-12 or pm.w_hi > float(cert["w_hi"]) + 1e-12
-        if ep not in self.resynthesize_at and not grown:
+    def _maybe_resynthesize(self, ep: int, force: bool = False) -> None:
+        """Re-synthesize on the schedule, after a model violation (`force`), and whenever the model's bound
+        over C outgrew the barrier's certificate."""
+        grown = self.manager.has_certified and not self.manager.still_certified(self.model)
+        if ep not in self.resynthesize_at and not grown and not force:
             return
         b = self.manager.update(self.model)
         if b is not None:
@@ -192,13 +206,21 @@ class Trainer:
     # -- between episodes ----------------------------------------------------------------------------
     def end_episode(self, recs: list[StepRecord]) -> None:
         ep = len(self.rows) + 1
-        row = episode_row(ep, recs, self.system)
-        if self.cfg.filter["kind"] != "none":
+        filtered = self.cfg.filter["kind"] != "none"
+        row = episode_row(ep, recs, self.system, filtered)
+        if filtered:
+            violations = row["model_violations"]
+            if violations:
+                log.warning("episode %d: %d model violations (%d of them on certified steps, whose guarantee is "
+                            "void); response: W widened at once (margin %.4g), GP refit now%s", ep, violations,
+                            row["void_certified_steps"], self.model.margin,
+                            ", barrier re-synthesis forced" if self.manager is not None else "")
             self.model.add_episode([r.state for r in recs], [r.action for r in recs], [r.next_state for r in recs])
             self.model.refit()
             self.filter.on_model_update()
             if self.manager is not None:
-                self._maybe_resynthesize(ep)
+                self._maybe_resynthesize(ep, force=violations > 0)
+            row["model_margin"] = self.model.margin
         if self.comp is not None:
             self.comp.add([r.state for r in recs], [r.a_bar + r.a_cbf for r in recs])
             self.comp.fit()
@@ -257,6 +279,7 @@ class Trainer:
             "barrier_manager": self.manager,
             "env_state": self.env.state.copy(),
             "env_steps": self.env._steps,
+            "env_episode": self.env.episode,
             "env_rng": self.env.np_random.bit_generator.state,
             "np_rng": np.random.get_state(),
             "py_rng": random.getstate(),
@@ -293,6 +316,7 @@ class Trainer:
             self.filter.set_barrier(self.manager.barrier)
         self.env.state = state["env_state"]
         self.env._steps = state["env_steps"]
+        self.env.episode = state.get("env_episode", len(self.rows) + 1)
         self.env.np_random.bit_generator.state = state["env_rng"]
         self.layer.records = state["layer_records"]
         np.random.set_state(state["np_rng"])

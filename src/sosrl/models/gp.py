@@ -1,27 +1,49 @@
-"""Gaussian-process model of the unknown term `d` with a polynomial mean (the paper's Lemma 1).
+"""Gaussian-process model of the unknown term `d` with explicit polynomial basis functions (R&W 2.7).
 
-`d(z) ~ phi(z)^T w + r(z)`, `z = (s, a)`: `phi` a polynomial basis of degree `mean_degree` in the state
-times `[1, a]` (so the learned model stays control-affine and polynomial), `w` by ridge least squares
-on all stored transitions, and `r` a zero-mean GP (scikit-learn `GaussianProcessRegressor`, ARD RBF +
-white noise) on the remaining residual of a bounded subsample, giving the posterior std `sigma(z)`.
-Prediction repeats scikit-learn's Algorithm 2.1 (Rasmussen & Williams) in numpy with the factor
-cached at fit time, so one query costs microseconds (tested against scikit-learn's own `predict`).
+    d(s, a) = h(s, a)^T beta + f(s, a) + noise,     beta ~ N(0, weight_std^2 I),
+    h(s, a) = [x^E_state, u_j x^E_action for each action j],   x = s / scale_s,  u = a / scale_a,
+    f(s, a) = f_0(x) + sum_j u_j f_j(x),   f_j ~ GP(0, amp_j RBF_j(x, x')),   noise ~ N(0, noise_level).
+
+`h` is the polynomial mean of the paper's Lemma 1 (degree `mean_degree` in the state, `action_mean_degree`
+for the action gain), so the learned model stays polynomial and control-affine. Unlike a least-squares
+fit, the weights carry a Gaussian prior whose posterior enters the predictive variance (Rasmussen &
+Williams, *Gaussian Processes for Machine Learning*, section 2.7, eqs. 2.41-2.42, with prior mean b = 0
+and covariance B = weight_std^2 I):
+
+    beta_bar = A^-1 H Ky^-1 y,      A = B^-1 + H Ky^-1 H^T,       Ky = K + noise_level I,
+    mean(z)  = k(z)^T Ky^-1 (y - H^T beta_bar) + h(z)^T beta_bar,
+    var(z)   = k(z, z) - k(z)^T Ky^-1 k(z) + r^T A^-1 r + noise_level,     r = h(z) - H Ky^-1 k(z),
+
+so the variance grows away from the data wherever the data leave a direction of `beta` undetermined
+(one constant action, for example, cannot separate the action gain from the offset). The kernel is
+affine in the action (one state GP per action coordinate, `f_j` scaled by `u_j`), as the basis is:
+the posterior mean is affine in `a` and the variance a convex quadratic in `a` at every state, so
+`max_a std` over the action box is attained at a vertex of the box (`affine_predict`, `box_std`) and
+one interval valid for every action costs two evaluations for a scalar action.
+
+Hyperparameters (amplitudes, ARD length scales, noise) maximise the marginal likelihood of
+`y ~ N(0, K + noise I + H B H^T)` (analytic gradient, L-BFGS-B) within bounds: the signal std of every
+GP term is at least `min_signal_std`, a number tied to the stated prior scale of the unknown term (not to
+the data's residual, which is tiny when the basis fits the data), so the variance cannot collapse away
+from the data. Data are subsampled to `max_points` (the newest half and a farthest-point cover of the
+older data, deterministic). Prediction is numpy with the factors cached at fit time (tested against a
+dense joint-Gaussian conditioning).
 """
 from __future__ import annotations
 
 import logging
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.optimize import minimize
 
 from sosrl.polynomial import monomial_exponents, monomial_values
 
 log = logging.getLogger(__name__)
+
+#: added to the diagonal of every covariance that is factorised (numerical floor, far below min_noise_level)
+JITTER = 1e-10
 
 
 @dataclass(frozen=True)
@@ -35,13 +57,53 @@ class Prediction:
         return self.mean - k_delta * self.std, self.mean + k_delta * self.std
 
 
+@dataclass(frozen=True)
+class AffinePrediction:
+    """The posterior at N states as functions of the action: `mean(a) = m0 + m1 a`, `var(a) = [1, a] Q [1, a]^T`.
+
+    m0 (N,), m1 (N, m): the full posterior mean (basis and GP). r0 (N,), r1 (N, m): the part of it that is
+    not the polynomial mean `h^T beta_bar` (the GP's own mean). Q (N, m+1, m+1): the predictive variance
+    (noise included) as a quadratic form in `[1, a]`, positive semidefinite.
+    """
+
+    m0: np.ndarray
+    m1: np.ndarray
+    r0: np.ndarray
+    r1: np.ndarray
+    Q: np.ndarray
+
+    def std(self, a: np.ndarray) -> np.ndarray:
+        """Predictive std at action a (m,) or (N, m) -> (N,)."""
+        a = np.broadcast_to(np.atleast_2d(np.asarray(a, float)), (len(self.m0), self.Q.shape[1] - 1))
+        v = np.concatenate([np.ones((len(a), 1)), a], axis=1)
+        return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", v, self.Q, v), 0.0))
+
+    def box_std(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """max over the action box [low, high] of the std (N,): at a vertex, the variance being convex in a."""
+        return np.max(np.stack([self.std(v) for v in box_vertices(low, high)]), axis=0)
+
+
+def box_vertices(low, high) -> np.ndarray:
+    """The 2^m vertices of the box [low, high] (m,) -> (2^m, m)."""
+    low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
+    grids = np.meshgrid(*[(lo, hi) for lo, hi in zip(low, high)], indexing="ij")
+    return np.stack([g.ravel() for g in grids], axis=1)
+
+
 class GpResidualModel:
-    """Polynomial-mean GP of a scalar residual `d(s, a)`; inputs `s` (N, n), `a` (N, m)."""
+    """Polynomial-basis GP of a scalar residual `d(s, a)` (module docstring); inputs `s` (N, n), `a` (N, m).
+
+    weight_std: prior std of each basis weight on the scaled inputs. min_signal_std / max_signal_std: bounds
+    of each GP term's signal std. length_scale (initial), min_length_scale / max_length_scale: bounds of the
+    ARD length scales (scaled inputs). noise_level (initial) / min_noise_level: the noise variance and its
+    floor. ridge: kept for configuration compatibility; the weight prior replaces it (unused).
+    """
 
     def __init__(self, state_dim: int, action_dim: int = 1, mean_degree: int = 3, action_mean_degree: int = 0,
                  max_points: int = 300, input_scale=None, length_scale: float = 1.0, noise_level: float = 1e-3,
                  max_length_scale: float = 5.0, min_noise_level: float = 1e-6, ridge: float = 1e-6, seed: int = 0,
-                 optimize: bool = True, optimize_every: int = 10):
+                 optimize: bool = True, optimize_every: int = 10, weight_std: float = 1.0,
+                 min_signal_std: float = 0.02, max_signal_std: float = 10.0, min_length_scale: float = 0.1):
         if mean_degree < 0 or action_mean_degree < 0:
             raise ValueError("model.mean_degree and model.action_mean_degree must be >= 0")
         if max_points < 1:
@@ -54,32 +116,73 @@ class GpResidualModel:
         if scale.shape != (state_dim + action_dim,) or np.any(scale <= 0):
             raise ValueError(f"model.input_scale must be {state_dim + action_dim} positive numbers")
         self.input_scale = scale
-        if not (0 < length_scale <= max_length_scale):
-            raise ValueError(f"model.length_scale must be in (0, max_length_scale={max_length_scale}]")
+        if not (0 < min_length_scale <= length_scale <= max_length_scale):
+            raise ValueError(f"model.length_scale must be in [min_length_scale={min_length_scale}, "
+                             f"max_length_scale={max_length_scale}], got {length_scale}")
         if not (0 < min_noise_level <= noise_level):
             raise ValueError("model.noise_level must be >= model.min_noise_level > 0")
-        self.length_scale, self.noise_level, self.ridge = length_scale, noise_level, ridge
-        # bounded length scales and a noise floor keep sigma from collapsing far from the data
-        self.max_length_scale, self.min_noise_level = max_length_scale, min_noise_level
+        if not (np.isfinite(weight_std) and weight_std > 0):
+            raise ValueError(f"model.weight_std must be > 0, got {weight_std!r}")
+        if not (0 < min_signal_std < max_signal_std):
+            raise ValueError(f"the GP signal std bounds must satisfy 0 < min ({min_signal_std}) < max "
+                             f"({max_signal_std})")
+        self.length_scale, self.noise_level, self.ridge = float(length_scale), float(noise_level), ridge
+        self.min_length_scale, self.max_length_scale = float(min_length_scale), float(max_length_scale)
+        self.min_noise_level = float(min_noise_level)
+        self.weight_std = float(weight_std)
+        self.min_signal_std, self.max_signal_std = float(min_signal_std), float(max_signal_std)
         self.optimize = optimize
         if optimize_every < 1:
             raise ValueError(f"model.optimize_every must be >= 1, got {optimize_every}")
         # hyperparameters are re-optimised on the first fits and then every `optimize_every` fits; in
-        # between, the GP is refit on the new data with the last optimised kernel (one Cholesky factor)
+        # between, the model is refit on the new data with the last optimised hyperparameters
         self.optimize_every = int(optimize_every)
         self.n_fits = 0
-        self._rng = np.random.default_rng(seed)
-        self.weights: np.ndarray | None = None
-        self._gp: GaussianProcessRegressor | None = None
+        self.seed = seed
+        self._theta: np.ndarray | None = None  # log hyperparameters (see _unpack)
+        self.weights: np.ndarray | None = None  # posterior mean of beta on the raw features
         self.n_fit = 0
 
     @property
     def is_fitted(self) -> bool:
         return self.weights is not None
 
-    # -- polynomial mean ------------------------------------------------------------------------
+    @property
+    def n_terms(self) -> int:
+        """Number of GP terms: the state term and one per action coordinate."""
+        return 1 + self.action_dim
+
+    # -- basis ----------------------------------------------------------------------------------
+    def _scaled(self, s, a) -> tuple[np.ndarray, np.ndarray]:
+        s, a = np.atleast_2d(np.asarray(s, float)), np.atleast_2d(np.asarray(a, float))
+        return s / self.input_scale[:self.state_dim], a / self.input_scale[self.state_dim:]
+
+    def _basis_parts(self, x: np.ndarray) -> list[np.ndarray]:
+        """The basis as `h(x, u) = g_0(x) + sum_j u_j g_j(x)`: [g_0, g_1, ...], each (N, P)."""
+        fs = monomial_values(x, self.state_exponents)
+        fa = monomial_values(x, self.action_exponents)
+        ks, ka = fs.shape[1], fa.shape[1]
+        P = ks + self.action_dim * ka
+        parts = [np.hstack([fs, np.zeros((len(x), P - ks))])]
+        for j in range(self.action_dim):
+            g = np.zeros((len(x), P))
+            g[:, ks + j * ka: ks + (j + 1) * ka] = fa
+            parts.append(g)
+        return parts
+
+    def _basis(self, x, u) -> np.ndarray:
+        parts = self._basis_parts(x)
+        return parts[0] + sum(u[:, j:j + 1] * parts[j + 1] for j in range(self.action_dim))
+
+    def _raw_factor(self) -> np.ndarray:
+        """Per basis function: raw feature = scaled feature * factor (so raw weight = scaled weight / factor)."""
+        ss, sa = self.input_scale[:self.state_dim], self.input_scale[self.state_dim:]
+        fs = 1.0 / np.prod(ss[None, :] ** self.state_exponents, axis=1)
+        fa = 1.0 / np.prod(ss[None, :] ** self.action_exponents, axis=1)
+        return np.concatenate([fs] + [fa / sa[j] for j in range(self.action_dim)])
+
     def features(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """phi(s, a) = [s^E_state, a_j * s^E_action for each action j], shape (N, K)."""
+        """phi(s, a) = [s^E_state, a_j * s^E_action for each action j] on the raw inputs, shape (N, K)."""
         s = np.atleast_2d(s)
         a = np.atleast_2d(a)
         fs = monomial_values(s, self.state_exponents)
@@ -87,89 +190,225 @@ class GpResidualModel:
         return np.hstack([fs] + [a[:, j:j + 1] * fa for j in range(self.action_dim)])
 
     def mean_split(self) -> tuple[np.ndarray, np.ndarray]:
-        """Weights of the state part (K_s,) and of the action part (m, K_a) of the polynomial mean."""
+        """Posterior-mean weights of the state part (K_s,) and of the action part (m, K_a) on the raw features."""
         if self.weights is None:
             raise RuntimeError("GP model is not fitted")
         ks = len(self.state_exponents)
         return self.weights[:ks], self.weights[ks:].reshape(self.action_dim, -1)
 
+    # -- kernel ---------------------------------------------------------------------------------
+    def _unpack(self, theta) -> tuple[np.ndarray, np.ndarray, float]:
+        """theta = [log amp_0, log ls_0 (n), ..., log amp_m, log ls_m (n), log noise] -> amps, ls (T, n), noise."""
+        n, T = self.state_dim, self.n_terms
+        t = np.asarray(theta, float)
+        blocks = t[:-1].reshape(T, n + 1)
+        return np.exp(blocks[:, 0]), np.exp(blocks[:, 1:]), float(np.exp(t[-1]))
+
+    def _bounds(self) -> list[tuple[float, float]]:
+        n = self.state_dim
+        amp = (2 * np.log(self.min_signal_std), 2 * np.log(self.max_signal_std))
+        ls = (np.log(self.min_length_scale), np.log(self.max_length_scale))
+        return ([amp] + [ls] * n) * self.n_terms + [(np.log(self.min_noise_level), 0.0)]
+
+    def _rbf(self, xa, xb, ls) -> np.ndarray:
+        za, zb = xa / ls, xb / ls
+        sq = (za * za).sum(1)[:, None] + (zb * zb).sum(1)[None, :] - 2.0 * za @ zb.T
+        return np.exp(-0.5 * np.maximum(sq, 0.0))
+
+    def _gp_terms(self, xa, xb, theta) -> list[np.ndarray]:
+        """The GP covariance terms without their action factors: amp_j RBF_j(xa, xb), each (Na, Nb)."""
+        amps, ls, _ = self._unpack(theta)
+        return [amps[j] * self._rbf(xa, xb, ls[j]) for j in range(self.n_terms)]
+
+    def prior_covariance(self, s1, a1, s2, a2, basis: bool = True) -> np.ndarray:
+        """The prior covariance of `d` between two point sets (no noise): GP kernel (+ `h B h'^T` with basis).
+
+        Uses the fitted hyperparameters; the reference for tests of the fast prediction.
+        """
+        if self._theta is None:
+            raise RuntimeError("GP model is not fitted")
+        x1, u1 = self._scaled(s1, a1)
+        x2, u2 = self._scaled(s2, a2)
+        terms = self._gp_terms(x1, x2, self._theta)
+        K = terms[0] + sum(np.outer(u1[:, j], u2[:, j]) * terms[j + 1] for j in range(self.action_dim))
+        if basis:
+            K = K + self.weight_std ** 2 * self._basis(x1, u1) @ self._basis(x2, u2).T
+        return K
+
+    @property
+    def noise_variance(self) -> float:
+        if self._theta is None:
+            raise RuntimeError("GP model is not fitted")
+        return self._unpack(self._theta)[2]
+
     # -- fitting --------------------------------------------------------------------------------
+    def _subsample(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Indices of at most max_points rows: the newest half and a farthest-point cover of the older rows."""
+        N = len(x)
+        if N <= self.max_points:
+            return np.arange(N)
+        n_new = self.max_points // 2
+        Z = np.hstack([x, u])
+        chosen = list(range(N - n_new, N))
+        old = Z[: N - n_new]
+        d2 = np.min(((old[:, None, :] - Z[None, chosen, :]) ** 2).sum(-1), axis=1) if n_new else \
+            np.full(len(old), np.inf)
+        picks = []
+        for _ in range(self.max_points - n_new):
+            k = int(np.argmax(d2))
+            picks.append(k)
+            d2 = np.minimum(d2, ((old - old[k]) ** 2).sum(1))
+            d2[k] = -1.0
+        return np.concatenate([np.sort(np.array(picks, int)), np.array(chosen, int)])
+
+    def _nll(self, theta, x, u, y, H) -> tuple[float, np.ndarray]:
+        """Negative log marginal likelihood of y ~ N(0, K + noise I + H B H^T) and its gradient in theta."""
+        terms = self._gp_terms(x, x, theta)
+        uu = [np.ones((len(x), len(x)))] + [np.outer(u[:, j], u[:, j]) for j in range(self.action_dim)]
+        _, ls, noise = self._unpack(theta)
+        S = sum(t * f for t, f in zip(terms, uu)) + (noise + JITTER) * np.eye(len(x)) \
+            + self.weight_std ** 2 * H @ H.T
+        try:
+            c = cho_factor(S, lower=True)
+        except np.linalg.LinAlgError:
+            return 1e25, np.zeros_like(theta)
+        alpha = cho_solve(c, y)
+        nll = 0.5 * float(y @ alpha) + float(np.sum(np.log(np.diag(c[0])))) + 0.5 * len(y) * np.log(2 * np.pi)
+        W = cho_solve(c, np.eye(len(y))) - np.outer(alpha, alpha)
+        grad = []
+        for j, (t, f) in enumerate(zip(terms, uu)):
+            Kj = t * f
+            grad.append(0.5 * float(np.sum(W * Kj)))  # d/d log amp
+            for d in range(self.state_dim):
+                D2 = (x[:, d:d + 1] - x[:, d:d + 1].T) ** 2 / ls[j, d] ** 2
+                grad.append(0.5 * float(np.sum(W * Kj * D2)))
+        grad.append(0.5 * float(np.trace(W)) * noise)
+        return nll, np.array(grad)
+
+    def _initial_theta(self, y) -> np.ndarray:
+        amp = np.clip(max(float(np.var(y)), self.min_signal_std ** 2), self.min_signal_std ** 2,
+                      self.max_signal_std ** 2)
+        block = [np.log(amp)] + [np.log(self.length_scale)] * self.state_dim
+        return np.array(block * self.n_terms + [np.log(self.noise_level)])
+
     def fit(self, s: np.ndarray, a: np.ndarray, d: np.ndarray) -> GpResidualModel:
+        """Fit the posterior to transitions (s, a) -> d; hyperparameters re-optimised on schedule."""
         s, a, d = np.atleast_2d(s), np.atleast_2d(a), np.asarray(d, float).reshape(-1)
         if not (len(s) == len(a) == len(d)) or len(d) == 0:
             raise ValueError(f"fit needs equal non-zero lengths, got {len(s)}, {len(a)}, {len(d)}")
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(a)) and np.all(np.isfinite(d))):
             raise ValueError("fit data contain NaN or inf")
-        F = self.features(s, a)
-        A = F.T @ F + self.ridge * len(d) * np.eye(F.shape[1])
-        self.weights = np.linalg.solve(A, F.T @ d)
-        resid = d - F @ self.weights
-        idx = np.arange(len(d))
-        if len(d) > self.max_points:
-            # keep the newest half and a uniform sample of the older data: bounded, but remembers the past
-            n_new = self.max_points // 2
-            old = self._rng.choice(len(d) - n_new, size=self.max_points - n_new, replace=False)
-            idx = np.concatenate([np.sort(old), np.arange(len(d) - n_new, len(d))])
-        Z = self._inputs(s[idx], a[idx])
-        reoptimize = self.optimize and (self._gp is None or self.n_fits < 3 or self.n_fits % self.optimize_every == 0)
-        if self._gp is None:
-            kernel = (ConstantKernel(max(float(np.var(resid)), 1e-6), (1e-8, 1e3))
-                      * RBF(np.full(Z.shape[1], self.length_scale), (1e-2, self.max_length_scale))
-                      + WhiteKernel(self.noise_level, (self.min_noise_level, 1e0)))
-        else:
-            kernel = self._gp.kernel_  # warm start from the last optimised hyperparameters
-        gp = GaussianProcessRegressor(kernel, normalize_y=False, optimizer="fmin_l_bfgs_b" if reoptimize else None,
-                                      random_state=0)
-        with warnings.catch_warnings():
-            # hyperparameters at their bounds are expected (bounded on purpose); not an error
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            gp.fit(Z, resid[idx])
-        self._gp = gp
-        self._Z = Z
-        self._alpha = gp.alpha_.reshape(-1)
-        self._Kinv = cho_solve((gp.L_, True), np.eye(len(Z)))
-        k1 = gp.kernel_.k1  # Constant * RBF
-        self._amp = float(k1.k1.constant_value)
-        self._ls = np.asarray(k1.k2.length_scale, float).reshape(-1) * np.ones(Z.shape[1])
-        self._noise = float(gp.kernel_.k2.noise_level)
-        self._Zs = Z / self._ls
-        self._Zsq = (self._Zs * self._Zs).sum(1)
+        x_all, u_all = self._scaled(s, a)
+        idx = self._subsample(x_all, u_all)
+        x, u, y = x_all[idx], u_all[idx], d[idx]
+        H = self._basis(x, u)
+        reoptimize = self.optimize and (self._theta is None or self.n_fits < 3
+                                        or self.n_fits % self.optimize_every == 0)
+        theta = self._theta if self._theta is not None else self._initial_theta(y)
+        if reoptimize:
+            theta = self._optimize(theta, x, u, y, H)
+        self._set_posterior(theta, x, u, y, H)
         self.n_fit = len(d)
         self.n_fits += 1
         return self
 
-    def _inputs(self, s, a):
-        return np.hstack([np.atleast_2d(s), np.atleast_2d(a)]) / self.input_scale
+    def _optimize(self, theta0, x, u, y, H) -> np.ndarray:
+        bounds = self._bounds()
+        starts = [np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])]
+        fresh = np.clip(self._initial_theta(y), [b[0] for b in bounds], [b[1] for b in bounds])
+        if not np.allclose(fresh, starts[0]):
+            starts.append(fresh)
+        best, best_val = starts[0], np.inf
+        for t0 in starts:
+            res = minimize(self._nll, t0, args=(x, u, y, H), jac=True, method="L-BFGS-B", bounds=bounds,
+                           options={"maxiter": 200})
+            if np.isfinite(res.fun) and res.fun < best_val:
+                best, best_val = res.x, float(res.fun)
+        return np.asarray(best, float)
+
+    def _set_posterior(self, theta, x, u, y, H) -> None:
+        """Cache the factors of R&W eqs. 2.41-2.42 for prediction."""
+        terms = self._gp_terms(x, x, theta)
+        _, _, noise = self._unpack(theta)
+        K = terms[0] + sum(np.outer(u[:, j], u[:, j]) * terms[j + 1] for j in range(self.action_dim))
+        Ky = K + (noise + JITTER) * np.eye(len(x))
+        L = np.linalg.cholesky(Ky)
+        V = cho_solve((L, True), H)                       # Ky^-1 H^T  (N, P)
+        A = np.eye(H.shape[1]) / self.weight_std ** 2 + H.T @ V
+        LA = np.linalg.cholesky(A + JITTER * np.eye(len(A)))
+        beta = cho_solve((LA, True), V.T @ y)              # A^-1 H Ky^-1 y
+        self._theta = np.asarray(theta, float)
+        self._x, self._u = x, u
+        self._L, self._V, self._LA = L, V, LA
+        self._beta = beta
+        self._alpha = cho_solve((L, True), y - H @ beta)   # Ky^-1 (y - H^T beta)
+        self.weights = beta / self._raw_factor()
 
     # -- prediction -----------------------------------------------------------------------------
+    def affine_predict(self, s: np.ndarray) -> AffinePrediction:
+        """The posterior at states s (N, n) as an affine mean and a quadratic variance in the action."""
+        if self._theta is None:
+            raise RuntimeError("GP model is not fitted")
+        x, _ = self._scaled(s, np.zeros((len(np.atleast_2d(s)), self.action_dim)))
+        amps, _, noise = self._unpack(self._theta)
+        terms = self._gp_terms(x, self._x, self._theta)            # each (M, N)
+        C = [terms[0]] + [terms[j + 1] * self._u[:, j][None, :] for j in range(self.action_dim)]
+        G = self._basis_parts(x)                                   # each (M, P)
+        sa = self.input_scale[self.state_dim:]
+        M, T = len(x), self.n_terms
+        gp_mean = np.stack([c @ self._alpha for c in C], axis=1)  # (M, T) coefficients in [1, u]
+        basis_mean = np.stack([g @ self._beta for g in G], axis=1)
+        Z = [solve_triangular(self._L, c.T, lower=True) for c in C]          # L^-1 k parts (N, M)
+        R = [g - c @ self._V for g, c in zip(G, C)]                          # (M, P)
+        Y = [solve_triangular(self._LA, r.T, lower=True) for r in R]         # LA^-1 r parts (P, M)
+        Q = np.zeros((M, T, T))
+        for i in range(T):
+            for j in range(i, T):
+                q = -(Z[i] * Z[j]).sum(0) + (Y[i] * Y[j]).sum(0)
+                if i == j:
+                    q = q + amps[i]
+                Q[:, i, j] = Q[:, j, i] = q
+        Q[:, 0, 0] += noise
+        # from [1, u] to [1, a]: u_j = a_j / scale_a_j
+        unscale = np.concatenate([[1.0], 1.0 / sa])
+        Q = Q * unscale[None, :, None] * unscale[None, None, :]
+        mean = gp_mean + basis_mean
+        return AffinePrediction(mean[:, 0], mean[:, 1:] / sa, gp_mean[:, 0], gp_mean[:, 1:] / sa, Q)
+
     def predict(self, s: np.ndarray, a: np.ndarray) -> Prediction:
         """Posterior mean and std of d at (s, a); s (N, n) or (n,), a (N, m) or (m,)."""
-        if self._gp is None:
-            raise RuntimeError("GP model is not fitted")
-        s, a = np.atleast_2d(s), np.atleast_2d(a)
+        s, a = self._broadcast(s, a)
+        ap = self.affine_predict(s)
+        return Prediction(ap.m0 + np.sum(ap.m1 * a, axis=1), ap.std(a))
+
+    def residual_predict(self, s: np.ndarray, a: np.ndarray) -> Prediction:
+        """The posterior of d minus the polynomial mean `phi^T w` (the GP's own mean) and the full std."""
+        s, a = self._broadcast(s, a)
+        ap = self.affine_predict(s)
+        return Prediction(ap.r0 + np.sum(ap.r1 * a, axis=1), ap.std(a))
+
+    def _broadcast(self, s, a):
+        s, a = np.atleast_2d(np.asarray(s, float)), np.atleast_2d(np.asarray(a, float))
         if len(a) == 1 and len(s) > 1:
             a = np.repeat(a, len(s), axis=0)
         if len(s) == 1 and len(a) > 1:
             s = np.repeat(s, len(a), axis=0)
-        res = self.residual_predict(s, a)
-        return Prediction(self.features(s, a) @ self.weights + res.mean, res.std)
+        return s, a
 
-    def residual_predict(self, s: np.ndarray, a: np.ndarray) -> Prediction:
-        """Posterior of the residual GP alone (d minus the polynomial mean); equal-length s (N, n), a (N, m)."""
-        if self._gp is None:
-            raise RuntimeError("GP model is not fitted")
-        Z = self._inputs(s, a)
-        Zs, Ts = Z / self._ls, self._Zs
-        sq = (Zs * Zs).sum(1)[:, None] + self._Zsq[None, :] - 2.0 * Zs @ Ts.T
-        Ks = self._amp * np.exp(-0.5 * np.maximum(sq, 0.0))
-        var = self._amp + self._noise - np.sum((Ks @ self._Kinv) * Ks, axis=1)
-        return Prediction(Ks @ self._alpha, np.sqrt(np.maximum(var, 0.0)))
-
-    def residual_predict_sklearn(self, s, a) -> Prediction:
-        """scikit-learn's own predict of the residual GP (the reference for the fast path)."""
-        m, sd = self._gp.predict(self._inputs(s, a), return_std=True)
-        return Prediction(m + self.features(s, a) @ self.weights, sd)
+    @property
+    def hyperparameters(self) -> dict:
+        """The fitted amplitudes (signal std), ARD length scales (scaled inputs) and noise std."""
+        if self._theta is None:
+            return {}
+        amps, ls, noise = self._unpack(self._theta)
+        return {"signal_std": np.sqrt(amps).tolist(), "length_scales": ls.tolist(), "noise_std": float(np.sqrt(noise)),
+                "weight_std": self.weight_std, "points": len(self._x)}
 
     @property
     def kernel_description(self) -> str:
-        return str(self._gp.kernel_) if self._gp is not None else "unfitted"
+        if self._theta is None:
+            return "unfitted"
+        amps, ls, noise = self._unpack(self._theta)
+        parts = [f"{np.sqrt(a):.3g}**2 * RBF({np.round(l, 3).tolist()})" + ("" if j == 0 else f" * u{j}u{j}'")
+                 for j, (a, l) in enumerate(zip(amps, ls))]
+        return " + ".join(parts) + f" + basis({self.weight_std:.3g}**2) + White({noise:.3g})"

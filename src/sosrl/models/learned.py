@@ -1,10 +1,34 @@
-"""The learned one-step model every filter queries: nominal system + GP of `d`, as an interval model.
+"""The learned one-step model every filter queries: nominal system + GP of `d`, as an honest interval model.
 
-At a known state `s`, `s+ = c(s) + B(s) a + e w`, where the GP's polynomial mean is folded into `c`
-and `B` exactly (`d = m_s(s) + a g_a(s) + r(s, a)`), and `w` ranges over the residual interval
-`[min_a r - k_delta sigma, max_a r + k_delta sigma]` taken over a grid of the action box (plus the
-proposed action): `W(s)` of DESIGN.md 3. Before any data, `W = [-prior_bound, prior_bound]` around the
-nominal model (an explicit prior, never an untrained GP).
+At a known state `s`, `s+ = c(s) + B(s) a + e w`. The model's mean of `d` is affine in the action,
+`m0(s) + m1(s) a` (the GP with explicit basis functions of sosrl.models.gp, or the prior's centre), and is
+folded into `c` and `B` exactly; `w` is what is left, in
+
+    W(s) = [-half(s), half(s)],   half(s) = k_delta max_{a in the action box} std(s, a) + margin,
+
+an interval valid for *every* action of the box (the variance is convex in `a`, so its maximum is at a
+vertex: exact, no action grid), hence for the action actually applied. `margin` is the online model
+check's widening (below); `half >= min_halfwidth`.
+
+Before any data (fewer than `min_points` transitions) the interval comes from the system's stated
+parameter box (`system.residual_prior`: centre and radius valid for every parameter in the box and every
+action), never from an untrained GP; `prior_bound` (a number) replaces it with the uniform `[-prior_bound,
+prior_bound]` around the nominal model, an assumption the user states rather than a derived bound.
+
+## The online model check and its response rule (DESIGN.md 3, issue 10)
+After every step the observed residual `d_obs = disturbance_target(s_t, a_t, s_{t+1})` minus the model's
+mean at `(s_t, a_t)` is compared with `W(s_t)` (`check_transition`). A residual outside is a *model
+violation*: the certificate of that step rested on an interval that missed the plant, so its step-level
+guarantee is void. The response (`widen`, applied by the safety layer at once):
+
+1. widen: `margin += margin_factor * excess` (`excess` = distance of the residual outside `W`), in effect
+   from the next step for every filter and for the synthesis bound;
+2. refit at the episode end (the GP sees the violating transitions); the margin is then re-estimated as
+   `margin_factor` times the largest excess of the last episode's transitions against the refitted model
+   without margin (0 when the refit explains them all);
+3. re-synthesis of the barrier is forced at the episode end (runner, SOS filter with re-synthesis).
+
+The margin and the counters are part of the checkpoint (`state_dict`).
 """
 from __future__ import annotations
 
@@ -14,12 +38,15 @@ from math import erf, sqrt
 
 import numpy as np
 
-from sosrl.models.gp import GpResidualModel
+from sosrl.models.gp import GpResidualModel, box_vertices
 from sosrl.models.polynomial_model import PolynomialModel
-from sosrl.polynomial import Polynomial, monomial_values
+from sosrl.polynomial import Polynomial
 from sosrl.systems.base import AffineStep, ControlAffineSystem
 
 log = logging.getLogger(__name__)
+
+#: a residual counts as outside W only beyond this (numerical noise of the plant and model evaluation)
+CHECK_TOL = 1e-9
 
 
 def k_delta_probability(k_delta: float) -> float:
@@ -55,33 +82,109 @@ class TransitionStore:
         self.s, self.a, self.d = st["s"].copy(), st["a"].copy(), st["d"].copy()
 
 
-class LearnedModel:
-    """Nominal model + GP residual, the uncertainty model shared by the QP and SOS filters."""
+@dataclass(frozen=True)
+class ResidualInterval:
+    """The model of `d` at one state: mean `mean0 + mean1 . a` and `W = [-halfwidth, halfwidth]` around it.
 
-    def __init__(self, system: ControlAffineSystem, k_delta: float = 2.0, prior_bound: float = 1.0,
+    `halfwidth` is valid for every action of the box; `source` is "gp", "prior" or "bound".
+    """
+
+    mean0: float
+    mean1: np.ndarray
+    halfwidth: float
+    source: str
+
+    def mean(self, action: np.ndarray) -> float:
+        return float(self.mean0 + self.mean1 @ np.atleast_1d(np.asarray(action, float)))
+
+
+@dataclass(frozen=True)
+class ModelCheck:
+    """The online check of one transition: observed residual `d_obs - mean` against `[w_lo, w_hi]`."""
+
+    d_observed: float
+    residual: float
+    w_lo: float
+    w_hi: float
+
+    @property
+    def excess(self) -> float:
+        """How far the residual lies outside the interval (0 inside)."""
+        return max(0.0, self.w_lo - self.residual, self.residual - self.w_hi)
+
+    @property
+    def violated(self) -> bool:
+        return self.excess > CHECK_TOL
+
+
+def prior_scale(system: ControlAffineSystem, prior_bound: float | None = None, n_grid: int = 41) -> float:
+    """The stated magnitude of the unknown term: half the largest `|d|` the prior allows on the model box.
+
+    From the system's parameter box (`residual_prior`): the largest `|mean0 + mean1 a| + radius` over a grid
+    of the model box and the action box's vertices; for a system without one, a positive `prior_bound`.
+    Halved, it is a two-sigma statement: the GP's weight prior std and the scale of its signal-std bounds.
+    """
+    lo, hi = system.model_box
+    S = _grid(lo, hi, n_grid)
+    pr = system.residual_prior(S)
+    if pr is None:
+        if prior_bound is not None and prior_bound > 0:
+            return 0.5 * float(prior_bound)
+        raise ValueError(f"system {system.name!r} states no parameter box for its prior: set a positive "
+                         "model.prior_bound or model.prior_scale")
+    big = 0.0
+    for a in box_vertices(system.action_low, system.action_high):
+        big = max(big, float(np.max(np.abs(pr.mean0 + pr.mean1 @ a) + pr.radius0 + pr.radius1 @ np.abs(a))))
+    return 0.5 * big
+
+
+class LearnedModel:
+    """Nominal model + GP residual, the uncertainty model shared by the QP and SOS filters (module docstring).
+
+    k_delta: interval width in posterior stds. prior_bound: None (the system's parameter-box prior) or a
+    uniform bound before data. action_grid: kept so that configuration files that set it still load (the
+    interval is exact over the action box; no grid is used). min_points: transitions needed before the GP
+    replaces the prior. min_halfwidth: floor of the half-width. margin_factor: the widening of the response
+    rule. gp: the residual model (default: a GpResidualModel whose weight prior is `prior_scale(system)`).
+    """
+
+    def __init__(self, system: ControlAffineSystem, k_delta: float = 2.0, prior_bound: float | None = None,
                  action_grid: int = 5, min_points: int = 20, min_halfwidth: float = 0.01,
-                 gp: GpResidualModel | None = None, learn: bool = True):
+                 gp: GpResidualModel | None = None, learn: bool = True, margin_factor: float = 2.0):
         if not (np.isfinite(k_delta) and k_delta > 0):
             raise ValueError(f"model.k_delta must be > 0, got {k_delta!r}")
-        if not (np.isfinite(prior_bound) and prior_bound >= 0):
-            raise ValueError(f"model.prior_bound must be >= 0, got {prior_bound!r}")
+        if prior_bound is not None and not (np.isfinite(prior_bound) and prior_bound >= 0):
+            raise ValueError(f"model.prior_bound must be >= 0 or null, got {prior_bound!r}")
         if action_grid < 2:
             raise ValueError(f"model.action_grid must be >= 2, got {action_grid}")
-        self.system = system
-        self.k_delta = float(k_delta)
-        self.prior_bound = float(prior_bound)
         if not (np.isfinite(min_halfwidth) and min_halfwidth >= 0):
             raise ValueError(f"model.min_halfwidth must be >= 0, got {min_halfwidth!r}")
+        if not (np.isfinite(margin_factor) and margin_factor >= 1):
+            raise ValueError(f"model.margin_factor must be >= 1, got {margin_factor!r}")
+        self.system = system
+        self.k_delta = float(k_delta)
+        self.prior_bound = None if prior_bound is None else float(prior_bound)
+        if self.prior_bound is None and system.residual_prior(np.zeros((1, system.state_dim))) is None:
+            raise ValueError(f"system {system.name!r} states no parameter box for its prior: set model.prior_bound")
         self.min_points = int(min_points)
         self.min_halfwidth = float(min_halfwidth)
+        self.margin_factor = float(margin_factor)
         self.learn = learn
-        scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
-        self.gp = gp or GpResidualModel(system.state_dim, system.action_dim, input_scale=scale)
+        if gp is None:
+            scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
+            ps = prior_scale(system, prior_bound)
+            gp = GpResidualModel(system.state_dim, system.action_dim, input_scale=scale, weight_std=ps,
+                                 min_signal_std=0.02 * ps, max_signal_std=10.0 * ps)
+        self.gp = gp
         self.data = TransitionStore(system.state_dim, system.action_dim)
-        lo, hi = system.action_low, system.action_high
-        self._action_grid = np.linspace(lo, hi, action_grid)  # (G, m)
         self.e = system.disturbance_direction
         self.n_refits = 0
+        #: the response rule's additive widening of W (module docstring) and the violations seen
+        self.margin = 0.0
+        self.n_violations = 0
+        self._last_episode = slice(0, 0)
+        self._version = 0
+        self._cache: tuple | None = None
 
     @property
     def confidence(self) -> float:
@@ -91,46 +194,116 @@ class LearnedModel:
     def has_data(self) -> bool:
         return self.learn and self.gp.is_fitted
 
+    @property
+    def source(self) -> str:
+        """Where W comes from now: "gp", "prior" (parameter box) or "bound" (uniform prior_bound)."""
+        if self.has_data:
+            return "gp"
+        return "bound" if self.prior_bound is not None else "prior"
+
     def add_episode(self, states, actions, next_states) -> None:
         """Store one episode's transitions (s_k, a_k applied, s_{k+1})."""
         states, actions, next_states = np.atleast_2d(states), np.atleast_2d(actions), np.atleast_2d(next_states)
         d = [self.system.disturbance_target(s, a, s1) for s, a, s1 in zip(states, actions, next_states)]
         self.data.extend(states, actions, d)
+        n1 = len(self.data)
+        self._last_episode = slice(max(0, n1 - len(d)), n1)
 
     def refit(self) -> bool:
-        """Refit the GP on all stored transitions; returns whether a fitted GP is in use."""
+        """Refit the GP on all stored transitions, then re-estimate the margin (rule 2); returns whether a GP is used."""
         if not self.learn or len(self.data) < self.min_points:
             return False
         self.gp.fit(self.data.s, self.data.a, self.data.d)
         self.n_refits += 1
+        self._version += 1
+        old = self.margin
+        self.margin = 0.0
+        sl = self._last_episode
+        S, A, D = self.data.s[sl], self.data.a[sl], self.data.d[sl]
+        if len(D):
+            mean0, mean1, half = self._gp_interval(S)
+            a = np.clip(A, self.system.action_low, self.system.action_high)
+            r = D - (mean0 + np.sum(mean1 * a, axis=1))
+            excess = float(np.max(np.maximum(np.abs(r) - half, 0.0)))
+            self.margin = self.margin_factor * excess if excess > CHECK_TOL else 0.0
+        if old > 0 or self.margin > 0:
+            log.info("model refit: margin %.4g -> %.4g (rule 2: the refitted model against the last episode)",
+                     old, self.margin)
+        self._version += 1
         return True
 
-    def step_model(self, state: np.ndarray, a_nom: np.ndarray | None = None) -> AffineStep:
-        """`s+ = c + B a + e w`, `w in [w_lo, w_hi]`, at the known state (exact nominal values)."""
-        c, B = self.system.nominal_affine(state)
-        if not self.has_data:
-            return AffineStep(c, B, self.e, -self.prior_bound, self.prior_bound)
-        s = np.asarray(state, float).reshape(1, -1)
-        ws, wa = self.gp.mean_split()
-        fs = monomial_values(s, self.gp.state_exponents)[0]
-        fa = monomial_values(s, self.gp.action_exponents)[0]
-        c = c + self.e * float(fs @ ws)
-        B = B + np.outer(self.e, wa @ fa)
-        grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])
-        # the residual GP alone: the polynomial mean is already folded into c and B above
-        pred = self.gp.residual_predict(np.repeat(s, len(grid), axis=0), grid)
-        r = pred.mean
-        lo = min(float(np.min(r - self.k_delta * pred.std)), -self.min_halfwidth)
-        hi = max(float(np.max(r + self.k_delta * pred.std)), self.min_halfwidth)
-        return AffineStep(c, B, self.e, lo, hi)
+    # -- the interval ----------------------------------------------------------------------------
+    def _gp_interval(self, S: np.ndarray):
+        """GP mean coefficients and half-width without margin at states S (N, n): (N,), (N, m), (N,)."""
+        ap = self.gp.affine_predict(S)
+        half = self.k_delta * ap.box_std(self.system.action_low, self.system.action_high)
+        return ap.m0, ap.m1, np.maximum(half, self.min_halfwidth)
 
+    def _prior_interval(self, S: np.ndarray):
+        S = np.atleast_2d(S)
+        if self.prior_bound is not None:
+            return np.zeros(len(S)), np.zeros((len(S), self.system.action_dim)), np.full(len(S), self.prior_bound)
+        pr = self.system.residual_prior(S)
+        half = pr.halfwidth(self.system.action_low, self.system.action_high)
+        return pr.mean0, pr.mean1, np.maximum(half, self.min_halfwidth)
+
+    def interval(self, state: np.ndarray) -> ResidualInterval:
+        """The model of `d` at a known state: affine mean and the half-width valid for every action (+ margin)."""
+        s = np.asarray(state, float).reshape(1, -1)
+        key = (s.tobytes(), self._version)
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        m0, m1, half = self._gp_interval(s) if self.has_data else self._prior_interval(s)
+        out = ResidualInterval(float(m0[0]), np.asarray(m1[0], float), float(half[0]) + self.margin, self.source)
+        self._cache = (key, out)
+        return out
+
+    def step_model(self, state: np.ndarray, a_nom: np.ndarray | None = None) -> AffineStep:
+        """`s+ = c + B a + e w`, `w in [-half, half]`, at the known state (exact nominal values).
+
+        The interval holds for every action of the box, so `a_nom` (kept for the filters' calls) does not
+        change it.
+        """
+        c, B = self.system.nominal_affine(state)
+        iv = self.interval(state)
+        c = c + self.e * iv.mean0
+        B = B + np.outer(self.e, iv.mean1)
+        return AffineStep(c, B, self.e, -iv.halfwidth, iv.halfwidth)
+
+    # -- the online model check --------------------------------------------------------------------
+    def check_transition(self, state, action, next_state) -> ModelCheck:
+        """The observed residual of one transition against `W(state)` (the interval the step was filtered with)."""
+        a = np.clip(np.atleast_1d(np.asarray(action, float)), self.system.action_low, self.system.action_high)
+        d = float(self.system.disturbance_target(np.asarray(state, float), a, np.asarray(next_state, float)))
+        iv = self.interval(state)
+        return ModelCheck(d, d - iv.mean(a), -iv.halfwidth, iv.halfwidth)
+
+    def widen(self, check: ModelCheck) -> float:
+        """Rule 1 of the response: `margin += margin_factor * excess`; returns the new margin."""
+        if not check.violated:
+            return self.margin
+        self.n_violations += 1
+        self.margin += self.margin_factor * check.excess
+        self._version += 1
+        log.warning("model violation: residual %.4g outside [%.4g, %.4g] (excess %.3g); the step's guarantee is "
+                    "void; W widened by margin %.4g", check.residual, check.w_lo, check.w_hi, check.excess,
+                    self.margin)
+        return self.margin
+
+    # -- checkpoints -------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"data": self.data.state_dict(), "gp": self.gp, "n_refits": self.n_refits}
+        return {"data": self.data.state_dict(), "gp": self.gp, "n_refits": self.n_refits, "margin": self.margin,
+                "n_violations": self.n_violations, "last_episode": (self._last_episode.start, self._last_episode.stop)}
 
     def load_state_dict(self, st: dict) -> None:
         self.data.load_state_dict(st["data"])
         self.gp = st["gp"]
         self.n_refits = st["n_refits"]
+        self.margin = float(st.get("margin", 0.0))
+        self.n_violations = int(st.get("n_violations", 0))
+        self._last_episode = slice(*st.get("last_episode", (0, 0)))
+        self._version += 1
+        self._cache = None
 
 
 def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float = 3.0,
@@ -159,41 +332,70 @@ def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float
     return model, {"states": np.array(S), "actions": np.array(A), "next_states": np.array(S1)}
 
 
-def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41):
-    """The learned model as a :class:`PolynomialModel` valid on the box [box_lo, box_hi].
+def residual_bound(model: LearnedModel, states: np.ndarray) -> tuple[float, float]:
+    """`[lo, hi]` containing `d` minus the polynomial mean at every state of `states` (N, n) and every action.
 
-    `F = F_nom + e m_s(s)`, `G = G_nom + e g_a(s)` (GP polynomial mean), and `[w_lo, w_hi]` = the
-    Chebyshev remainder plus the residual GP's `mean -+ k_delta sigma` extremes over a dense grid of the
-    box times the action grid (or the prior bound when no GP is fitted).
+    With a GP: the extremes of `r0 + r1 a -+ (k_delta std(a) + margin)` over the states and the action box's
+    vertices (the mean is affine and the std convex in `a`, so the vertices give the exact extremes); before
+    data: the prior's `mean0 + mean1 a -+ radius` (or `-+ prior_bound`). The half-width is at least
+    `min_halfwidth`.
+    """
+    system = model.system
+    S = np.atleast_2d(np.asarray(states, float))
+    verts = box_vertices(system.action_low, system.action_high)
+    lo, hi = np.inf, -np.inf
+    if model.has_data:
+        ap = model.gp.affine_predict(S)
+        for a in verts:
+            r = ap.r0 + ap.r1 @ a
+            half = np.maximum(model.k_delta * ap.std(a), model.min_halfwidth) + model.margin
+            lo, hi = min(lo, float(np.min(r - half))), max(hi, float(np.max(r + half)))
+    elif model.prior_bound is not None:
+        lo, hi = -model.prior_bound - model.margin, model.prior_bound + model.margin
+    else:
+        pr = system.residual_prior(S)
+        for a in verts:
+            centre = pr.mean0 + pr.mean1 @ a
+            half = np.maximum(pr.radius0 + pr.radius1 @ np.abs(a), model.min_halfwidth) + model.margin
+            lo, hi = min(lo, float(np.min(centre - half))), max(hi, float(np.max(centre + half)))
+    return min(lo, -model.min_halfwidth), max(hi, model.min_halfwidth)
+
+
+def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41,
+                     states: np.ndarray | None = None) -> PolynomialModel:
+    """The learned model as a :class:`PolynomialModel` whose bound holds on `states` (default: the whole box).
+
+    `F = F_nom + e m_s(s)`, `G = G_nom + e g_a(s)` (the posterior-mean polynomial of the GP's basis; the
+    nominal model before data), and `[w_lo, w_hi]` = the Chebyshev remainder plus `residual_bound` over
+    `states` (the set being certified, e.g. a dense grid of C) or over an `n_grid`-point grid of the box.
+    The bound is only claimed where it was computed: `info["bound_over"]` says where.
     """
     system = model.system
     box_lo, box_hi = np.asarray(box_lo, float), np.asarray(box_hi, float)
     nominal = system.polynomial_nominal(cheb_degree, box_lo, box_hi)
     F, G, xi = nominal.F, nominal.G, float(nominal.remainder[0])
     e = model.e
+    over = "box grid" if states is None else f"{len(np.atleast_2d(states))} given states"
+    S = _grid(box_lo, box_hi, n_grid) if states is None else np.atleast_2d(np.asarray(states, float))
+    lo, hi = residual_bound(model, S)
     info = {"cheb_degree": cheb_degree, "cheb_remainder_along_e": xi, "k_delta": model.k_delta,
-            "confidence": model.confidence}
+            "confidence": model.confidence, "bound_over": over, "margin": model.margin}
     if not model.has_data:
-        return PolynomialModel(F, G, e, -model.prior_bound - xi, model.prior_bound + xi, box_lo, box_hi,
-                               system.action_low, system.action_high, {**info, "source": "prior"},
-                               tuple(system.constraints))
+        return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
+                               {**info, "source": model.source}, tuple(system.constraints))
     gp = model.gp
     ws, wa = gp.mean_split()
     ms = Polynomial(gp.state_exponents, ws, system.state_names)
     F = tuple(_add(f, ms, e[i]) for i, f in enumerate(F))
     G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[j], system.state_names), e[i])
                     for j, g in enumerate(row)) for i, row in enumerate(G))
-    axes = [np.linspace(l, h, n_grid) for l, h in zip(box_lo, box_hi)]
-    S = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
-    lo, hi = np.inf, -np.inf
-    for a in model._action_grid:
-        pred = gp.predict(S, np.repeat(a[None], len(S), axis=0))
-        r = pred.mean - gp.features(S, np.repeat(a[None], len(S), axis=0)) @ gp.weights
-        lo = min(lo, float(np.min(r - model.k_delta * pred.std)))
-        hi = max(hi, float(np.max(r + model.k_delta * pred.std)))
-    lo, hi = min(lo, -model.min_halfwidth), max(hi, model.min_halfwidth)
     return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
                            {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
+
+
+def _grid(lo, hi, n: int) -> np.ndarray:
+    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
 
 
 def _add(p, q, scale):

@@ -6,10 +6,11 @@ from sosrl.systems.base import (
     EpisodeMetric,
     NominalPolynomial,
     PhaseProjection,
+    ResidualBounds,
 )
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem, wrap_angle
 from sosrl.systems.registry import SYSTEMS, SystemSpec, env_ids, make_system, register_system, system_spec
 
 __all__ = ["SYSTEMS", "AffineStep", "ControlAffineSystem", "EpisodeMetric", "NominalPolynomial", "PendulumParams",
-           "PendulumSystem", "PhaseProjection", "SystemSpec", "env_ids", "make_system", "register_system",
+           "PendulumSystem", "PhaseProjection", "ResidualBounds", "SystemSpec", "env_ids", "make_system", "register_system",
            "system_spec", "wrap_angle"]

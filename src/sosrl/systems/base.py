@@ -55,6 +55,27 @@ class NominalPolynomial:
 
 
 @dataclass(frozen=True)
+class ResidualBounds:
+    """What a stated parameter box says about the unknown term `d` (one direction) at N states, every action:
+
+        mean0 + mean1 . a - (radius0 + radius1 . |a|)  <=  d(s, a)  <=  mean0 + mean1 . a + (radius0 + radius1 . |a|)
+
+    for every parameter value in the box and every action `a` of the action box (m,). Shapes: mean0, radius0
+    (N,); mean1, radius1 (N, m); radius0, radius1 >= 0.
+    """
+
+    mean0: np.ndarray
+    mean1: np.ndarray
+    radius0: np.ndarray
+    radius1: np.ndarray
+
+    def halfwidth(self, action_low, action_high) -> np.ndarray:
+        """The half-width valid for every action of the box [action_low, action_high] (N,)."""
+        amax = np.maximum(np.abs(np.asarray(action_low, float)), np.abs(np.asarray(action_high, float)))
+        return self.radius0 + self.radius1 @ amax
+
+
+@dataclass(frozen=True)
 class EpisodeMetric:
     """A per-episode number of a system, one column of episodes.csv (and summary.csv).
 
@@ -155,6 +176,15 @@ class ControlAffineSystem(abc.ABC):
         S, A = np.atleast_2d(states), np.asarray(actions, float).reshape(len(np.atleast_2d(states)), -1)
         return np.stack([self.true_step(s, a) for s, a in zip(S, A)])
 
+    def plant_step(self, state: np.ndarray, action: np.ndarray, rng: np.random.Generator | None = None,
+                   episode: int = 1) -> np.ndarray:
+        """The plant as the environment steps it: `true_step` plus the system's out-of-model disturbances.
+
+        `episode` (1-based) lets a disturbance appear part-way through a run; `rng` draws random ones. No
+        model, prior or oracle knows these disturbances; the default has none (the true step).
+        """
+        return self.true_step(state, action)
+
     # -- the nominal model -------------------------------------------------------------------------
     @abc.abstractmethod
     def nominal_affine(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,6 +216,14 @@ class ControlAffineSystem(abc.ABC):
             e = E[:, 0]
             return float(e @ r / (e @ e))
         return np.linalg.lstsq(E, r, rcond=None)[0]
+
+    def residual_prior(self, states: np.ndarray) -> ResidualBounds | None:
+        """Bounds of the unknown term before any data, derived from a stated parameter box (states (N, n)).
+
+        Returns None when the system states no parameter box; the learned model then needs an explicit
+        uniform bound (`model.prior_bound`), an assumption rather than a derived bound.
+        """
+        return None
 
     @abc.abstractmethod
     def polynomial_nominal(self, degree: int | None = None, box_lo=None, box_hi=None) -> NominalPolynomial:

@@ -13,7 +13,23 @@
 | `3 / (m l^2)` | 3 | 1.0933 |
 
 g = 10, dt = 0.05, max_torque = 15, max_speed = 60. The unknown term `d` enters the angular-rate row
-(the paper's eq. 22); the angle row follows from `theta' = theta + w' dt`, so `e = [dt, 1]`.
+(the paper's eq. 22); the angle row follows from `theta' = theta + w' dt`, so `e = [dt, 1]`:
+
+    d(s, a) = dt (3 g / (2 l) - 3 g / (2 l_nom)) sin(theta) + dt (3 / (m l^2) - 3 / (m_nom l_nom^2)) u.
+
+## The prior: a stated parameter box
+Before any data, the learned model's interval comes from the box `mass_min <= m <= mass_max`,
+`length_min <= l <= length_max` (defaults 0.9..1.5 for both; the true 1 and the nominal 1.4 lie inside):
+`3 g / (2 l)` and `3 / (m l^2)` range over intervals, and `d` is bounded for every parameter in the box and
+every torque by their midpoints (folded into the model) plus their radii times `|sin theta|` and `|u|`
+(`residual_prior`). With the defaults the true residual reaches about 1.61 at full torque; the prior
+half-width over the torque box is about 1.21 + 0.17 |sin theta|, centred on the mid-box model.
+
+## Out-of-model disturbances
+`torque_bias` (N m) and `torque_noise` (std, N m, Gaussian from the environment's generator) are added
+to the clipped torque inside the plant only (`plant_step`), from episode `disturbance_from_episode` on
+(1 = from the start). No model, prior or oracle knows them; with the defaults (0) nothing changes. They
+exist to test the online model check (sosrl.layer) and the filters' response.
 
 ## Observation, reward, episodes
 Observation `[cos theta, sin theta, thetadot]`; reward `-(wrap(theta)^2 + 0.1 thetadot^2 + 0.001 u^2)` on
@@ -46,7 +62,13 @@ import numpy as np
 
 from sosrl.chebyshev import ChebyshevModel
 from sosrl.polynomial import Polynomial, quadratic_form
-from sosrl.systems.base import ControlAffineSystem, EpisodeMetric, NominalPolynomial, PhaseProjection
+from sosrl.systems.base import (
+    ControlAffineSystem,
+    EpisodeMetric,
+    NominalPolynomial,
+    PhaseProjection,
+    ResidualBounds,
+)
 from sosrl.systems.registry import register_system
 
 
@@ -71,13 +93,33 @@ class PendulumParams:
     theta0_bound: float = 0.8
     thetadot0_bound: float = 1.0
     episode_steps: int = 200
+    #: the stated parameter box of the prior (module docstring): mass and length ranges
+    mass_min: float = 0.9
+    mass_max: float = 1.5
+    length_min: float = 0.9
+    length_max: float = 1.5
+    #: out-of-model disturbances of the plant only (module docstring)
+    torque_bias: float = 0.0
+    torque_noise: float = 0.0
+    disturbance_from_episode: int = 1
 
     def __post_init__(self) -> None:
         for name in ("gravity", "mass", "length", "dt", "max_torque", "max_speed", "nominal_mass",
-                     "nominal_length", "theta_limit"):
+                     "nominal_length", "theta_limit", "mass_min", "mass_max", "length_min", "length_max"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
+        for lo, hi in (("mass_min", "mass_max"), ("length_min", "length_max")):
+            if getattr(self, lo) > getattr(self, hi):
+                raise ValueError(f"env.{lo} ({getattr(self, lo)}) must be <= env.{hi} ({getattr(self, hi)})")
+        if not np.isfinite(self.torque_bias):
+            raise ValueError(f"env.torque_bias must be a finite number, got {self.torque_bias!r}")
+        if not (np.isfinite(self.torque_noise) and self.torque_noise >= 0):
+            raise ValueError(f"env.torque_noise must be a finite number >= 0, got {self.torque_noise!r}")
+        if isinstance(self.disturbance_from_episode, bool) or int(self.disturbance_from_episode) != \
+                self.disturbance_from_episode or self.disturbance_from_episode < 1:
+            raise ValueError(f"env.disturbance_from_episode must be an integer >= 1, got "
+                             f"{self.disturbance_from_episode!r}")
         for name in ("theta0_bound", "thetadot0_bound"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -132,8 +174,24 @@ class PendulumSystem(ControlAffineSystem):
     # -- plant ---------------------------------------------------------------------------------------
     def true_step(self, state, action):
         p = self.params
-        th, thdot = float(state[0]), float(state[1])
         u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_torque, p.max_torque))
+        return self._torque_step(state, u)
+
+    def plant_step(self, state, action, rng=None, episode: int = 1):
+        """`true_step` with `torque_bias` and `torque_noise` added to the clipped torque (module docstring)."""
+        p = self.params
+        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_torque, p.max_torque))
+        if episode >= p.disturbance_from_episode:
+            u += p.torque_bias
+            if p.torque_noise > 0:
+                if rng is None:
+                    raise ValueError("env.torque_noise > 0 needs a random generator for the plant step")
+                u += p.torque_noise * float(rng.standard_normal())
+        return self._torque_step(state, u)
+
+    def _torque_step(self, state, u: float):
+        p = self.params
+        th, thdot = float(state[0]), float(state[1])
         new_thdot = thdot + (p.true_gain_sin * np.sin(th) + p.true_gain_u * u) * p.dt
         new_thdot = float(np.clip(new_thdot, -p.max_speed, p.max_speed))
         return np.array([th + new_thdot * p.dt, new_thdot])
@@ -164,6 +222,23 @@ class PendulumSystem(ControlAffineSystem):
         c, B = self.nominal_affine(state)
         a = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.params.max_torque, self.params.max_torque))
         return float(next_state[1] - (c[1] + B[1, 0] * a))
+
+    def residual_prior(self, states):
+        """Bounds of `d` over the parameter box (module docstring) at states (N, 2), every torque of the box.
+
+        `3 g / (2 l)` in [3 g / (2 l_max), 3 g / (2 l_min)] and `3 / (m l^2)` in [3 / (m_max l_max^2),
+        3 / (m_min l_min^2)]: `d` is affine in both, so bounding them independently is valid (conservative).
+        """
+        p = self.params
+        S = np.atleast_2d(np.asarray(states, float))
+        gs = 1.5 * p.gravity / np.array([p.length_max, p.length_min])
+        gu = 3.0 / np.array([p.mass_max * p.length_max**2, p.mass_min * p.length_min**2])
+        sin = np.sin(S[:, 0])
+        mean0 = p.dt * (gs.mean() - p.nominal_gain_sin) * sin
+        radius0 = p.dt * 0.5 * (gs[1] - gs[0]) * np.abs(sin)
+        mean1 = np.full((len(S), 1), p.dt * (gu.mean() - p.nominal_gain_u))
+        radius1 = np.full((len(S), 1), p.dt * 0.5 * (gu[1] - gu[0]))
+        return ResidualBounds(mean0, mean1, radius0, radius1)
 
     def with_true_nominal(self) -> PendulumSystem:
         p = self.params
