@@ -49,22 +49,30 @@ def test_gp_interpolates_near_noise_free_data(rng):
     assert far.std[0] > 10 * pred.std.max()  # uncertainty grows away from the data
 
 
-def test_fast_predict_equals_sklearn(rng):
+def test_fast_predict_equals_dense_joint_gaussian_conditioning(rng):
+    """The cached R&W 2.7 factors give the posterior of the dense joint Gaussian with covariance K + H B H^T."""
     s = rng.uniform(-1, 1, size=(80, 2))
     a = rng.uniform(-15, 15, size=(80, 1))
     d = 0.3 * s[:, 0] ** 2 + 0.01 * a[:, 0] + 0.01 * rng.standard_normal(80)
     gp = GpResidualModel(2, 1, mean_degree=2, max_points=60, input_scale=[1, 5, 15]).fit(s, a, d)
+    idx = gp._subsample(*gp._scaled(s, a))
+    X, U, y = s[idx], a[idx], d[idx]
     q, qa = rng.uniform(-1.5, 1.5, size=(30, 2)), rng.uniform(-15, 15, size=(30, 1))
-    p1, p2 = gp.predict(q, qa), gp.residual_predict_sklearn(q, qa)
-    np.testing.assert_allclose(p1.mean, p2.mean, atol=1e-9)
-    np.testing.assert_allclose(p1.std, p2.std, atol=1e-7)
+    noise = gp.noise_variance
+    Kxx = gp.prior_covariance(X, U, X, U) + (noise + 1e-10) * np.eye(len(X))
+    Kqx, Kqq = gp.prior_covariance(q, qa, X, U), gp.prior_covariance(q, qa, q, qa)
+    mean = Kqx @ np.linalg.solve(Kxx, y)
+    std = np.sqrt(np.diag(Kqq - Kqx @ np.linalg.solve(Kxx, Kqx.T)) + noise)
+    p = gp.predict(q, qa)
+    np.testing.assert_allclose(p.mean, mean, atol=1e-8)
+    np.testing.assert_allclose(p.std, std, rtol=1e-6, atol=1e-9)
 
 
 def test_gp_keeps_a_bounded_set(rng):
     n = 2000
     s, a = rng.uniform(-1, 1, size=(n, 2)), rng.uniform(-1, 1, size=(n, 1))
     gp = GpResidualModel(2, 1, max_points=100).fit(s, a, s[:, 0])
-    assert gp._Z.shape[0] == 100 and gp.n_fit == n
+    assert gp.hyperparameters["points"] == 100 and gp.n_fit == n
 
 
 def test_k_delta_probability():

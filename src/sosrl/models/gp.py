@@ -175,7 +175,7 @@ class GpResidualModel:
         return parts[0] + sum(u[:, j:j + 1] * parts[j + 1] for j in range(self.action_dim))
 
     def _raw_factor(self) -> np.ndarray:
-        """Per basis function: raw feature = scaled feature * factor (so raw weight = scaled weight / factor)."""
+        """Per basis function: scaled feature = raw feature * factor (so raw weight = scaled weight * factor)."""
         ss, sa = self.input_scale[:self.state_dim], self.input_scale[self.state_dim:]
         fs = 1.0 / np.prod(ss[None, :] ** self.state_exponents, axis=1)
         fa = 1.0 / np.prod(ss[None, :] ** self.action_exponents, axis=1)
@@ -342,7 +342,7 @@ class GpResidualModel:
         self._L, self._V, self._LA = L, V, LA
         self._beta = beta
         self._alpha = cho_solve((L, True), y - H @ beta)   # Ky^-1 (y - H^T beta)
-        self.weights = beta / self._raw_factor()
+        self.weights = beta * self._raw_factor()
 
     # -- prediction -----------------------------------------------------------------------------
     def affine_predict(self, s: np.ndarray) -> AffinePrediction:
