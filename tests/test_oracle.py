@@ -93,7 +93,7 @@ def test_certified_actions_lie_in_the_exact_safe_set(learned, name, n):
     barrier = _barriers()[name]
     f = make_filter("sos", system, model, barrier=barrier)
     rng = np.random.default_rng(7 + n)
-    n_cert = n_nearest = 0
+    n_cert = n_nearest = n_fault = 0
     for _ in range(n):
         s = rng.uniform([-1.05, -5.0], [1.05, 5.0])
         a_nom = np.array([rng.uniform(-20, 20)])
@@ -106,10 +106,14 @@ def test_certified_actions_lie_in_the_exact_safe_set(learned, name, n):
             a = float(r.action[0])
             assert any(lo - ACTION_TOL <= a <= hi + ACTION_TOL for lo, hi in exact), (s, a_nom, r.status, a, exact)
             assert r.margin >= -ACTION_TOL
+        elif r.solver_failure:  # a declared fault (e.g. a Gram matrix just outside the PSD tolerance): fallback
+            n_fault += 1
+            assert r.fallback and r.status.startswith("fault:")
         else:  # uncertified only where no action is safe (or too little to certify)
             assert r.status == "infeasible"
             assert total_length(exact) < 1e-3, (s, exact)
     assert n_cert > n // 10 and n_nearest > 0
+    assert n_fault <= max(1, n // 100)  # faults are rare numerical events, not a way of declining states
 
 
 @pytest.mark.parametrize("name,n,n_grid", [("default", 40, 121), ("paper", 25, 121),

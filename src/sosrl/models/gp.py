@@ -35,7 +35,7 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
 from sosrl.polynomial import monomial_exponents, monomial_values
@@ -80,7 +80,10 @@ class AffinePrediction:
 
     def box_std(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """max over the action box [low, high] of the std (N,): at a vertex, the variance being convex in a."""
-        return np.max(np.stack([self.std(v) for v in box_vertices(low, high)]), axis=0)
+        V = box_vertices(low, high)
+        V = np.concatenate([np.ones((len(V), 1)), V], axis=1)                # (2^m, m+1)
+        var = np.einsum("vi,nij,vj->nv", V, self.Q, V)
+        return np.sqrt(np.maximum(var.max(axis=1), 0.0))
 
 
 def box_vertices(low, high) -> np.ndarray:
@@ -339,7 +342,11 @@ class GpResidualModel:
         beta = cho_solve((LA, True), V.T @ y)              # A^-1 H Ky^-1 y
         self._theta = np.asarray(theta, float)
         self._x, self._u = x, u
-        self._L, self._V, self._LA = L, V, LA
+        self._V = V
+        # explicit inverses: prediction is then matmuls only (microseconds per state; tested against the
+        # dense conditioning, the conditioning being bounded by the noise floor)
+        self._Kinv = cho_solve((L, True), np.eye(len(x)))
+        self._Ainv = cho_solve((LA, True), np.eye(len(A)))
         self._beta = beta
         self._alpha = cho_solve((L, True), y - H @ beta)   # Ky^-1 (y - H^T beta)
         self.weights = beta * self._raw_factor()
@@ -358,13 +365,13 @@ class GpResidualModel:
         M, T = len(x), self.n_terms
         gp_mean = np.stack([c @ self._alpha for c in C], axis=1)  # (M, T) coefficients in [1, u]
         basis_mean = np.stack([g @ self._beta for g in G], axis=1)
-        Z = [solve_triangular(self._L, c.T, lower=True) for c in C]          # L^-1 k parts (N, M)
-        R = [g - c @ self._V for g, c in zip(G, C)]                          # (M, P)
-        Y = [solve_triangular(self._LA, r.T, lower=True) for r in R]         # LA^-1 r parts (P, M)
+        KC = [c @ self._Kinv for c in C]                                     # k parts times Ky^-1 (M, N)
+        R = [g - c @ self._V for g, c in zip(G, C)]                          # r parts (M, P)
+        RA = [r @ self._Ainv for r in R]
         Q = np.zeros((M, T, T))
         for i in range(T):
             for j in range(i, T):
-                q = -(Z[i] * Z[j]).sum(0) + (Y[i] * Y[j]).sum(0)
+                q = -np.einsum("mn,mn->m", KC[i], C[j]) + np.einsum("mp,mp->m", RA[i], R[j])
                 if i == j:
                     q = q + amps[i]
                 Q[:, i, j] = Q[:, j, i] = q
