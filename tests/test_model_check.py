@@ -1,0 +1,154 @@
+"""The online model check (issue 10): out-of-model disturbances, violations, the response rule, result columns."""
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sosrl.experiments.config import make_config
+from sosrl.experiments.runner import episode_row, run
+from sosrl.filters import make_filter
+from sosrl.io import read_csv
+from sosrl.layer import SafetyLayer, StepRecord
+from sosrl.models.learned import LearnedModel, ModelCheck
+from sosrl.systems import PendulumParams, PendulumSystem
+
+BIAS = 0.5
+#: the bias's effect on the rate row: bias * 3 / (m l^2) * dt with the true m = l = 1
+BIAS_RATE = BIAS * 3.0 * 0.05
+#: the issue's detection target: violations within this many steps of the bias appearing
+DETECTION_STEPS = 10
+SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
+         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
+
+
+def _fitted_model(sysm, rng, n=800):
+    S = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-3, 3, n)])
+    A = rng.uniform(-15, 15, (n, 1))
+    m = LearnedModel(sysm)
+    m.add_episode(S, A, sysm.true_step_batch(S, A))
+    m.refit()
+    return m
+
+
+def test_plant_step_adds_the_bias_from_its_episode_and_the_noise_from_the_generator(rng):
+    sysm = PendulumSystem(PendulumParams(torque_bias=BIAS, disturbance_from_episode=3))
+    s, a = np.array([0.2, 0.5]), np.array([4.0])
+    np.testing.assert_array_equal(sysm.plant_step(s, a, episode=2), sysm.true_step(s, a))
+    d = sysm.plant_step(s, a, episode=3)[1] - sysm.true_step(s, a)[1]
+    assert d == pytest.approx(BIAS_RATE, abs=1e-12)
+    noisy = PendulumSystem(PendulumParams(torque_noise=1.0))
+    with pytest.raises(ValueError, match="torque_noise"):
+        noisy.plant_step(s, a)
+    draws = np.array([noisy.plant_step(s, a, np.random.default_rng(k))[1] for k in range(400)]) \
+        - sysm.true_step(s, a)[1]
+    assert abs(draws.mean()) < 4 * 0.15 / np.sqrt(400) and draws.std() == pytest.approx(0.15, rel=0.15)
+
+
+def test_env_counts_episodes_and_applies_the_disturbance_from_its_episode():
+    env = gym.make("sosrl/SafePendulum-v0", torque_bias=BIAS, disturbance_from_episode=2).unwrapped
+    for episode in (1, 2):
+        env.reset(seed=0, options={"state": [0.1, 0.0]})
+        assert env.episode == episode
+        s = env.state.copy()
+        env.step(np.array([1.0], np.float32))
+        expected = env.system.true_step(s, [1.0])[1] + (BIAS_RATE if episode == 2 else 0.0)
+        assert env.state[1] == pytest.approx(expected, abs=1e-9)
+
+
+def test_check_finds_no_violation_on_the_true_plant_and_one_with_a_bias(rng):
+    sysm = PendulumSystem()
+    m = _fitted_model(sysm, rng)
+    for _ in range(50):
+        s, a = rng.uniform([-0.9, -2.5], [0.9, 2.5]), rng.uniform(-15, 15, 1)
+        assert not m.check_transition(s, a, sysm.true_step(s, a)).violated
+    biased = PendulumSystem(PendulumParams(torque_bias=BIAS))
+    s, a = np.array([0.1, 0.3]), np.array([2.0])
+    chk = m.check_transition(s, a, biased.plant_step(s, a))
+    clean = m.check_transition(s, a, sysm.true_step(s, a))
+    assert chk.violated and chk.residual - clean.residual == pytest.approx(BIAS_RATE, abs=1e-9)
+    assert chk.excess == pytest.approx(chk.residual - chk.w_hi, abs=1e-12)
+
+
+def test_widen_rule_and_refit_re_estimate(rng):
+    sysm = PendulumSystem()
+    m = _fitted_model(sysm, rng)
+    chk = ModelCheck(d_observed=0.0, residual=0.05, w_lo=-0.01, w_hi=0.01)
+    assert m.widen(chk) == pytest.approx(m.margin_factor * 0.04) and m.n_violations == 1
+    st = m.step_model(np.array([0.1, 0.3]))
+    assert st.w_hi >= 0.01 + m.margin_factor * 0.04 - 1e-12  # W is wider from now on
+    assert m.widen(ModelCheck(0.0, 0.0, -0.01, 0.01)) == m.margin and m.n_violations == 1  # inside: no change
+    # rule 2: after a refit, margin = factor x the largest excess of the last episode against the refitted W
+    biased = PendulumSystem(PendulumParams(torque_bias=BIAS))
+    S = np.column_stack([rng.uniform(-0.5, 0.5, 60), rng.uniform(-1, 1, 60)])
+    A = rng.uniform(-15, 15, (60, 1))
+    m.add_episode(S, A, np.array([biased.plant_step(s, a) for s, a in zip(S, A)]))
+    m.refit()
+    margin = m.margin
+    m.margin = 0.0
+    m._version += 1
+    excess = max(m.check_transition(s, a, biased.plant_step(s, a)).excess for s, a in zip(S, A))
+    assert margin == pytest.approx(m.margin_factor * excess if excess > 1e-9 else 0.0, abs=1e-12)
+
+
+def test_margin_and_counters_survive_a_checkpoint(rng):
+    sysm = PendulumSystem()
+    m = _fitted_model(sysm, rng)
+    m.widen(ModelCheck(0.0, 0.2, -0.01, 0.01))
+    m2 = LearnedModel(sysm)
+    m2.load_state_dict(m.state_dict())
+    assert (m2.margin, m2.n_violations) == (m.margin, 1)
+    s = np.array([0.1, 0.2])
+    assert m2.step_model(s).w_hi == pytest.approx(m.step_model(s).w_hi, abs=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["qp", "sos"])
+def test_layer_detects_a_bias_at_once_and_widens_before_the_next_step(rng, kind):
+    env = gym.make("sosrl/SafePendulum-v0", torque_bias=BIAS, disturbance_from_episode=2).unwrapped
+    model = _fitted_model(env.system, rng)
+    flt = make_filter(kind, env.system, model)
+    layer = SafetyLayer(env, flt, model_check=True)
+    layer.reset(seed=0, options={"state": [0.2, 0.0]})
+    for _ in range(30):
+        layer.step(np.array([0.0], np.float32))
+    assert not any(r.model_violation for r in layer.records)  # episode 1: the plant is the true one
+    layer.reset(seed=0, options={"state": [0.2, 0.0]})
+    halfwidths, first = [], None
+    for k in range(30):
+        _, _, _, _, info = layer.step(np.array([0.0], np.float32))
+        halfwidths.append(info["model_halfwidth"])
+        if info["model_violation"] and first is None:
+            first = k
+    assert first is not None and first < DETECTION_STEPS
+    assert halfwidths[first + 1] > halfwidths[first]  # the next step was filtered with a wider W
+    assert model.n_violations >= 1 and model.margin > BIAS_RATE - layer.records[first].model_halfwidth
+    assert not any(r.unsafe for r in layer.records)
+
+
+def test_episode_row_counts_violations_void_steps_and_a_start_outside():
+    sysm = PendulumSystem()
+    z = np.zeros(1)
+
+    def rec(barrier, certified, violation):
+        return StepRecord(np.zeros(2), np.zeros(2), z, z, z, z, 0.0, barrier, 0.0, False, certified, False, False,
+                          0.0, False, 1e-4, "x", 0.0, 0.01, violation)
+
+    recs = [rec(-0.1, True, True), rec(0.2, False, True), rec(0.3, True, False)]
+    row = episode_row(1, recs, sysm)
+    assert (row["model_violations"], row["void_certified_steps"], row["start_outside_certified"]) == (2, 1, 1)
+    assert "model_violations" not in episode_row(1, recs, sysm, filtered=False)
+
+
+def test_run_records_the_check_in_its_files(tmp_path):
+    cfg = make_config("ddpg-qp", seed=0, episodes=2,
+                      overrides={**SMALL, "env.torque_bias": BIAS, "env.disturbance_from_episode": 2})
+    run(cfg, tmp_path / "qp", progress=False)
+    rows = read_csv(tmp_path / "qp" / "episodes.csv")
+    steps = read_csv(tmp_path / "qp" / "steps.csv")
+    for ep, row in enumerate(rows, start=1):
+        st = [s for s in steps if int(s["episode"]) == ep]
+        assert int(row["model_violations"]) == sum(int(s["model_violation"]) for s in st)
+        assert int(row["void_certified_steps"]) == sum(int(s["model_violation"]) * int(s["certified"]) for s in st)
+        assert row["start_outside_certified"] in ("0", "1")
+        assert float(row["model_margin"]) >= 0
+    assert int(rows[0]["model_violations"]) == 0  # the prior's interval contains the undisturbed plant
+    first = [int(s["step"]) for s in steps if int(s["episode"]) == 2 and s["model_violation"] == "1"]
+    assert first and first[0] < DETECTION_STEPS
