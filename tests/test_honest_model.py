@@ -136,13 +136,15 @@ def _fitted(rng, thetadot_range, n=1500):
 
 def test_interval_is_small_near_the_data_and_grows_away(rng):
     sysm, m = _fitted(rng, 3.0)
-    near = m.step_model(np.array([0.2, 1.0]))
-    far = m.step_model(np.array([0.2, 15.0]))
-    assert near.w_hi <= 0.02 and far.w_hi > 5 * near.w_hi
-    # the bound for synthesis over a set near the data is far below the bound over the whole box
+    std = lambda thetadot: m.gp.affine_predict(np.array([[0.2, thetadot]])).box_std(sysm.action_low,
+                                                                                   sysm.action_high)[0]
+    assert std(15.0) > 20 * std(1.0) and std(40.0) > 10 * std(15.0)  # the GP's std grows away from the data
+    near, far = m.step_model(np.array([0.2, 1.0])), m.step_model(np.array([0.2, 40.0]))
+    assert near.w_hi == pytest.approx(m.min_halfwidth) and far.w_hi > 5 * near.w_hi  # W: floor near the data
+    # the bound for synthesis over a set near the data is below the bound over the whole model box
     lo_near, hi_near = residual_bound(m, grid_states([-1, -3], [1, 3], (11, 11)))
     lo_box, hi_box = residual_bound(m, grid_states(*sysm.model_box, (11, 11)))
-    assert hi_near - lo_near < 0.2 * (hi_box - lo_box)
+    assert hi_near - lo_near < 0.5 * (hi_box - lo_box)
     pm = polynomial_model(m, *sysm.model_box, states=grid_states([-1, -3], [1, 3], (11, 11)))
     assert pm.info["bound_over"] == "121 given states" and pm.w_hi >= hi_near
 

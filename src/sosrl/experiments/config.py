@@ -72,7 +72,8 @@ class ModelConfig:
     instead (an assumption). prior_scale: the stated magnitude of the unknown term, the GP's weight prior
     std (null = half the largest `|d|` the parameter box allows). min_signal_fraction: the floor of each GP
     term's signal std as a fraction of prior_scale (keeps the variance from collapsing away from the data).
-    margin_factor: the online model check's widening, `margin += margin_factor * excess`. action_grid: kept
+    min_noise_level: the floor of the GP's noise variance. margin_factor: the online model check's
+    widening, `margin += margin_factor * excess`. action_grid: kept
     so that older configuration files load; W is exact over the action box and uses no grid.
     """
 
@@ -88,6 +89,7 @@ class ModelConfig:
     optimize_every: int = 10
     prior_scale: float | None = None
     min_signal_fraction: float = 0.02
+    min_noise_level: float = 1e-8
     margin_factor: float = 2.0
 
     def validate(self) -> None:
@@ -100,6 +102,10 @@ class ModelConfig:
         if not self.min_signal_fraction < 10:
             raise ValueError(f"model.min_signal_fraction must be below 10 (the signal std's upper bound is 10 "
                              f"prior_scale), got {self.min_signal_fraction!r}")
+        _positive("model.min_noise_level", self.min_noise_level)
+        if not self.min_noise_level < 1e-3:
+            raise ValueError(f"model.min_noise_level must be below 1e-3 (the initial noise variance), got "
+                             f"{self.min_noise_level!r}")
         _positive("model.margin_factor", self.margin_factor)
         if self.margin_factor < 1:
             raise ValueError(f"model.margin_factor must be >= 1, got {self.margin_factor!r}")

@@ -5,7 +5,8 @@
   fits it after the episode. Data regimes: a constant proposal (+15 throughout), uniformly random ones.
 - `residual_coverage`: over states (N, n) x actions (M, m), the fraction of points where the true residual
   `d_true(s, a) - mean(s, a)` lies inside the filter's interval `W(s) = [-half(s), half(s)]` (valid for every
-  action) and inside the pointwise interval `mean -+ k std(s, a)`, for several `k_delta`, with the widths.
+  action) and inside the GP's own pointwise interval `mean -+ k std(s, a)` (no floor, no margin: the GP's
+  calibration), for several `k_delta`, with the widths.
 - `adversarial_check`: after a first episode, the barrier re-synthesized as the run would (the ddpg-sosp
   preset's BarrierManager, warm-started from the system's preset); then adversarial but legal proposal
   policies (constant; outward: the full action that brings the nominal next state closest to the
@@ -141,7 +142,7 @@ def residual_coverage(model: LearnedModel, states: np.ndarray, actions: np.ndarr
     for k in k_deltas:
         if box_std is not None:
             half = np.maximum(k * box_std, model.min_halfwidth) + model.margin
-            point = np.maximum(k * std, model.min_halfwidth) + model.margin
+            point = k * std  # the GP's own interval at the action: no floor, no margin
         else:
             point = half[:, None] + 0.0 * err
         cov = err <= half[:, None] + 1e-12

@@ -63,7 +63,8 @@ def build(cfg: RunConfig):
     gp = GpResidualModel(system.state_dim, system.action_dim, mean_degree=m.mean_degree,
                          action_mean_degree=m.action_mean_degree, max_points=m.max_points, input_scale=scale,
                          seed=cfg.seed, optimize_every=m.optimize_every, weight_std=ps,
-                         min_signal_std=m.min_signal_fraction * ps, max_signal_std=10.0 * ps)
+                         min_signal_std=m.min_signal_fraction * ps, max_signal_std=10.0 * ps,
+                         min_noise_level=m.min_noise_level)
     model = LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
                          min_points=m.min_points, min_halfwidth=m.min_halfwidth, gp=gp, learn=m.learn,
                          margin_factor=m.margin_factor)

@@ -99,12 +99,15 @@ class GpResidualModel:
     weight_std: prior std of each basis weight on the scaled inputs. min_signal_std / max_signal_std: bounds
     of each GP term's signal std. length_scale (initial), min_length_scale / max_length_scale: bounds of the
     ARD length scales (scaled inputs). noise_level (initial) / min_noise_level: the noise variance and its
-    floor. ridge: kept for configuration compatibility; the weight prior replaces it (unused).
+    floor (default 1e-8, a std of 1e-4: far above the float32 rounding of the applied action, and it keeps
+    the Gram matrix conditioned; it also bounds how precisely the data determine the basis weights, hence
+    how far the interval stays narrow when extrapolating). ridge: kept for configuration compatibility; the
+    weight prior replaces it (unused).
     """
 
     def __init__(self, state_dim: int, action_dim: int = 1, mean_degree: int = 3, action_mean_degree: int = 0,
                  max_points: int = 300, input_scale=None, length_scale: float = 1.0, noise_level: float = 1e-3,
-                 max_length_scale: float = 5.0, min_noise_level: float = 1e-6, ridge: float = 1e-6, seed: int = 0,
+                 max_length_scale: float = 5.0, min_noise_level: float = 1e-8, ridge: float = 1e-6, seed: int = 0,
                  optimize: bool = True, optimize_every: int = 10, weight_std: float = 1.0,
                  min_signal_std: float = 0.02, max_signal_std: float = 10.0, min_length_scale: float = 0.1):
         if mean_degree < 0 or action_mean_degree < 0:
