@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from sosrl.experiments.config import make_config
+from sosrl.experiments.report import discussion
+from sosrl.experiments.summary import aggregate, summarize_run
 from sosrl.experiments.runner import episode_row, run
 from sosrl.filters import make_filter
 from sosrl.io import read_csv
@@ -152,3 +154,7 @@ def test_run_records_the_check_in_its_files(tmp_path):
     assert int(rows[0]["model_violations"]) == 0  # the prior's interval contains the undisturbed plant
     first = [int(s["step"]) for s in steps if int(s["episode"]) == 2 and s["model_violation"] == "1"]
     assert first and first[0] < DETECTION_STEPS
+    summary = summarize_run(tmp_path / "qp")
+    assert summary["model_violations"] == sum(int(r["model_violations"]) for r in rows) > 0
+    assert summary["void_certified_steps"] == sum(int(r["void_certified_steps"]) for r in rows)
+    assert "Online model check" in " ".join(discussion(aggregate([{**summary, "algo": "ddpg-sosp"}]), 2))

@@ -207,20 +207,40 @@ def set_starts(mgr: BarrierManager, barrier, system, n_inside: int, n_boundary: 
 
 
 def adversarial_check(data_policy: str, seed: int, policies=("constant-", "constant+", "outward", "pumping"),
-                      n_inside: int = 5, n_boundary: int = 10, steps: int = 60, cfg: RunConfig | None = None) -> dict:
-    """The adversarial check of the module docstring for one data seed; returns the counts."""
+                      n_inside: int = 5, n_boundary: int = 10, steps: int = 60, cfg: RunConfig | None = None,
+                      data_overrides: dict | None = None, barrier: str = "resynthesized") -> dict:
+    """The adversarial check of the module docstring for one data seed; returns the counts.
+
+    `data_overrides`: config overrides of the data episode only (e.g. `{"model.prior_bound": 1.0}`, the former
+    uniform prior whose filter let a constant +15 through: the issue's narrow data); the model is then the
+    run's own (`cfg`), fitted on those data. `barrier`: "resynthesized" (the run's barrier after the episode;
+    the configured one when nothing could be certified) or a preset name of the system (e.g. its large warm
+    start, which the model cannot certify: every step is then certified or not by the per-step program
+    alone, the hardest test of W).
+    """
     cfg = cfg or sosp_config(seed)
-    data, model, flt, env = first_episode(data_policy, seed, cfg)
+    if data_overrides:
+        data, *_ = first_episode(data_policy, seed, sosp_config(seed, data_overrides), fit=False)
+        _env, _sys, model, flt, _c, _l, _v = build(cfg)
+        env = _env
+        model.add_episode(data.states, data.actions, data.next_states)
+        model.refit()
+        flt.on_model_update()
+    else:
+        data, model, flt, env = first_episode(data_policy, seed, cfg)
     system = model.system
-    mgr, barrier = resynthesize(model, cfg)
-    if barrier is not None:
-        flt.set_barrier(barrier)
+    mgr, synthesized = resynthesize(model, cfg)
+    if barrier != "resynthesized":
+        flt.set_barrier(resolve_barrier(barrier, system))
+    elif synthesized is not None:
+        flt.set_barrier(synthesized)
     rng = np.random.default_rng(20_000 + seed)
     inside, boundary = set_starts(mgr, flt.barrier, system, n_inside, n_boundary, rng)
     layer = SafetyLayer(env, flt, None, model_check=False)
-    out = {"data_policy": data_policy, "seed": seed, "data_certified_steps": data.certified_steps,
+    out = {"data_policy": data_policy, "data_overrides": data_overrides or {}, "seed": seed,
+           "data_certified_steps": data.certified_steps,
            "data_theta_range": [float(data.states[:, 0].min()), float(data.states[:, 0].max())],
-           "resynthesized": barrier is not None, "certified_area": mgr.certified_area,
+           "resynthesized": synthesized is not None, "certified_area": mgr.certified_area,
            "barrier": flt.barrier.name, "kernel": model.gp.kernel_description if model.has_data else "prior",
            "rollouts": 0, "steps": 0, "certified_steps": 0, "certified_unsafe": 0, "certified_outside_W": 0,
            "unsafe_steps": 0, "uncertified_steps": 0, "min_constraint_after_certified": float("inf")}

@@ -266,6 +266,7 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
                       "in the torque box has a non-negative worst-case margin for the current model interval, "
                       "or the interval missed the true disturbance).")
         text = f"**DDPG-SOSP.** {safety} Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}. "
+        text += _model_check_sentence(s)
         if worse:
             text += "Worse than the paper in " + ", ".join(worse) + ". "
         text += ("The published DDPG-SOSP run did not filter the agent: its SOS program contained neither the "
@@ -288,6 +289,23 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
             f"costing {fmt_value(filt, 'float3')} ms per step. The published 2.33 s per step came from "
             "solving the same constant program 40 times per step through MATLAB (SOSOPT + MOSEK).")
     return out
+
+
+def _model_check_sentence(s: dict[str, Spread]) -> str:
+    """What the online model check saw (residuals outside W) and what the runs did about it."""
+    if "model_violations" not in s or not s["model_violations"].n:
+        return ""
+    v, void = s["model_violations"], s["void_certified_steps"]
+    starts = s["starts_outside_certified"]
+    text = (f"Online model check: {fmt_spread(v, 'count_of_steps')} steps whose observed residual lay outside the "
+            f"model interval W, {fmt_spread(void, 'count_of_steps')} of them certified steps, whose step-level "
+            "guarantee is void (the certificate rested on an interval that missed the plant)")
+    text += ("; each was answered at once by the response rule (W widened from the next step, GP refit and "
+             "barrier re-synthesis at the episode end). " if v.max > 0 else ". ")
+    if starts.n and starts.max > 0:
+        text += (f"{fmt_spread(starts, 'count_of_episodes')} episodes started outside the certified set (their "
+                 "first steps can only be steered towards it). ")
+    return text
 
 
 def _worse_than_paper(s: dict[str, Spread], pub: dict) -> list[str]:

@@ -13,7 +13,9 @@ Definitions (one per metric, the same as REFERENCE.md's published table):
 - `filter_time_ms_mean`: the per-step filter time, averaged over all steps (episode means weighted by
   their number of steps);
 - `wall_time_s`: the run's training wall time (run.json, else the last episode's cumulative time);
-- `wall_time_per_step_s`: `wall_time_s` over all steps.
+- `wall_time_per_step_s`: `wall_time_s` over all steps;
+- `model_violations`, `void_certified_steps`, `starts_outside_certified`: sums over episodes of the online
+  model check's columns (empty for a run without a filter).
 """
 from __future__ import annotations
 
@@ -39,6 +41,7 @@ SUMMARY_COLUMNS = [
     "wall_time_s",
     # extensions
     "status", "filter", "steps", "wall_time_per_step_s", "final_certified_area",
+    "model_violations", "void_certified_steps", "starts_outside_certified",
 ]
 # Metrics aggregated over seeds (everything numeric except the identifiers).
 METRICS = [c for c in SUMMARY_COLUMNS if c not in ("algo", "seed", "status", "filter")]
@@ -66,6 +69,11 @@ def _float(value) -> float:
 def _nanmax(values: list[float]) -> float:
     vals = [v for v in values if not math.isnan(v)]
     return max(vals) if vals else math.nan
+
+
+def _nansum(values: list[float]) -> float:
+    vals = [v for v in values if not math.isnan(v)]
+    return float(sum(vals)) if vals else math.nan
 
 
 def _nanmean(values: list[float], weights: list[float] | None = None) -> float:
@@ -117,7 +125,8 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
     n = len(rows)
     col = {c: [r.get(c, math.nan) for r in rows] for c in
            ("episode", "return", "max_abs_theta", "max_abs_thetadot", "unsafe_steps", "intervention_steps",
-            "uncertified_steps", "filter_time_ms_mean", "wall_time_s", "certified_area")}
+            "uncertified_steps", "filter_time_ms_mean", "wall_time_s", "certified_area", "model_violations",
+            "void_certified_steps", "start_outside_certified")}
     steps = steps_per_episode(run_dir, col["episode"])
     total_steps = sum(steps)
     unsafe = [0.0 if math.isnan(u) else u for u in col["unsafe_steps"]]
@@ -151,6 +160,9 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
         "steps": int(total_steps),
         "wall_time_per_step_s": wall / total_steps if total_steps > 0 else math.nan,
         "final_certified_area": areas[-1] if areas else math.nan,
+        "model_violations": _nansum(col["model_violations"]),
+        "void_certified_steps": _nansum(col["void_certified_steps"]),
+        "starts_outside_certified": _nansum(col["start_outside_certified"]),
     }
 
 
