@@ -33,7 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.barriers.viability import true_kernel
-from sosrl.experiments.model_audit import action_grid, first_episode, grid_states, residual_coverage, sosp_config
+from sosrl.experiments.model_audit import (
+    action_grid,
+    first_episode,
+    grid_states,
+    residual_coverage,
+    sosp_config,
+)
 from sosrl.experiments.runner import build
 from sosrl.io import read_csv
 from sosrl.models.learned import reference_model

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from sosrl.experiments.config import make_config
-from sosrl.experiments.model_audit import action_grid, first_episode, grid_states, residual_coverage, true_residual
+from sosrl.experiments.model_audit import (
+    action_grid,
+    first_episode,
+    grid_states,
+    residual_coverage,
+    true_residual,
+)
 from sosrl.models.gp import GpResidualModel
 from sosrl.models.learned import LearnedModel, polynomial_model, prior_scale, residual_bound
 from sosrl.systems import PendulumParams, PendulumSystem

@@ -5,8 +5,8 @@ import pytest
 
 from sosrl.experiments.config import make_config
 from sosrl.experiments.report import discussion
-from sosrl.experiments.summary import aggregate, summarize_run
 from sosrl.experiments.runner import episode_row, run
+from sosrl.experiments.summary import aggregate, summarize_run
 from sosrl.filters import make_filter
 from sosrl.io import read_csv
 from sosrl.layer import SafetyLayer, StepRecord
