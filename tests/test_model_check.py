@@ -158,3 +158,33 @@ def test_run_records_the_check_in_its_files(tmp_path):
     assert summary["model_violations"] == sum(int(r["model_violations"]) for r in rows) > 0
     assert summary["void_certified_steps"] == sum(int(r["void_certified_steps"]) for r in rows)
     assert "Online model check" in " ".join(discussion(aggregate([{**summary, "algo": "ddpg-sosp"}]), 2))
+
+
+@pytest.mark.slow
+def test_sosp_run_notices_a_bias_within_ten_steps_and_stays_safe_after(tmp_path):
+    cfg = make_config("ddpg-sosp", seed=0, episodes=5,
+                      overrides={**SMALL, "env.torque_bias": BIAS, "env.disturbance_from_episode": 4})
+    run(cfg, tmp_path / "sosp", progress=False)
+    steps = read_csv(tmp_path / "sosp" / "steps.csv")
+    before = [s for s in steps if int(s["episode"]) < 4]
+    after = [s for s in steps if int(s["episode"]) >= 4]
+    assert sum(int(s["model_violation"]) for s in before) == 0
+    first = next(k for k, s in enumerate(after) if s["model_violation"] == "1")
+    assert first < DETECTION_STEPS
+    assert sum(int(s["unsafe"]) for s in after[first + 1:]) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("prior_bound", [None, 1.0])
+def test_adversarial_policies_find_no_certified_unsafe_step(prior_bound):
+    """A reduced benchmarks/adversarial.py: narrow first-episode data (a constant +15 proposal; under the former
+    uniform prior its filter let the +15 through), the re-synthesized set, then constant, outward and pumping
+    proposals from starts inside and on its boundary (and from the large preset set the model cannot certify)."""
+    from sosrl.experiments.model_audit import adversarial_check
+
+    over = None if prior_bound is None else {"model.prior_bound": prior_bound}
+    for barrier in ("resynthesized", "pendulum-warm-switched"):
+        res = adversarial_check("constant+", 0, n_inside=2, n_boundary=4, steps=30, data_overrides=over,
+                                barrier=barrier)
+        assert res["certified_steps"] > 0 and res["rollouts"] == 24
+        assert res["certified_unsafe"] == 0 and res["certified_outside_W"] == 0, res
