@@ -184,7 +184,8 @@ def test_sosp_with_faults_resumes_exactly_and_counts_every_fault(tmp_path, monke
 
 def test_sosp_with_resynthesis_is_deterministic(tmp_path):
     """Barriers are re-synthesized for a fixed number of rounds, not a time budget: same seed, same run."""
-    over = {**SMALL, "barrier.update_max_rounds": 2, "barrier.resynthesize_at": [1, 2]}
+    # full-length episodes: the honest interval needs about two episodes of data before a set can be certified
+    over = {**SMALL, "env.episode_steps": 200, "barrier.update_max_rounds": 2, "barrier.resynthesize_at": [1, 2]}
     cfg = make_config("ddpg-sosp", seed=6, episodes=2, overrides=over)
     run(cfg, tmp_path / "a", progress=False)
     run(cfg, tmp_path / "b", progress=False)
