@@ -32,9 +32,17 @@ def poly_min_on_interval(C: np.ndarray, lo: float, hi: float) -> tuple[np.ndarra
                 comp[:, 0, :] = -g[:, -2::-1]
                 comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
                 roots[good] = np.linalg.eigvals(comp)
-            for k in np.flatnonzero(~good):  # degenerate leading coefficient: per-row roots
-                r = np.polynomial.polynomial.polyroots(np.trim_zeros(dC[k], "b")) if np.any(dC[k]) else []
-                roots[k, :len(r)] = r
+            bad = np.flatnonzero(~good)
+            if len(bad):  # negligible leading coefficients: the lower degree's roots, batched per degree
+                nz = np.abs(dC[bad] / scale[bad]) > 1e-12
+                eff = np.where(nz.any(axis=1), deg - np.argmax(nz[:, ::-1], axis=1), 0)
+                for d in np.unique(eff[eff > 0]):
+                    rows = bad[eff == d]
+                    g = dC[rows, :d + 1] / dC[rows, d:d + 1]
+                    comp = np.zeros((len(rows), d, d))
+                    comp[:, 0, :] = -g[:, -2::-1]
+                    comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
+                    roots[rows, :d] = np.linalg.eigvals(comp)
             # real parts of every root: points of the interval, so extra candidates never raise the
             # minimum, and near-double roots (tiny imaginary parts) are never lost
             cands.extend(roots.real.T)
