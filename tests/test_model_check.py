@@ -151,6 +151,7 @@ def test_run_records_the_check_in_its_files(tmp_path):
         assert int(row["void_certified_steps"]) == sum(int(s["model_violation"]) * int(s["certified"]) for s in st)
         assert row["start_outside_certified"] in ("0", "1")
         assert float(row["model_margin"]) >= 0
+        assert row["barrier_covers_model"] == ""  # no barrier re-synthesis in a QP run
     assert int(rows[0]["model_violations"]) == 0  # the prior's interval contains the undisturbed plant
     first = [int(s["step"]) for s in steps if int(s["episode"]) == 2 and s["model_violation"] == "1"]
     assert first and first[0] < DETECTION_STEPS
@@ -166,6 +167,7 @@ def test_sosp_run_notices_a_bias_within_ten_steps_and_stays_safe_after(tmp_path)
                       overrides={**SMALL, "env.torque_bias": BIAS, "env.disturbance_from_episode": 4})
     run(cfg, tmp_path / "sosp", progress=False)
     steps = read_csv(tmp_path / "sosp" / "steps.csv")
+    assert {r["barrier_covers_model"] for r in read_csv(tmp_path / "sosp" / "episodes.csv")} <= {"0", "1"}
     before = [s for s in steps if int(s["episode"]) < 4]
     after = [s for s in steps if int(s["episode"]) >= 4]
     assert sum(int(s["model_violation"]) for s in before) == 0

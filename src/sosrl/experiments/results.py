@@ -2,8 +2,8 @@
 
 Columns come from the run's system: `episode, return`, the system's episode metrics (the pendulum's
 `max_abs_theta, max_abs_thetadot`), the safety and filter counts (with the online model check's
-`model_violations`, `void_certified_steps`, `model_margin`, `start_outside_certified`), and
-`start_<state name>` for the initial state; steps.csv has the state coordinates by name, the action's
+`model_violations`, `void_certified_steps`, `model_margin`, `start_outside_certified`,
+`barrier_covers_model`), and `start_<state name>` for the initial state; steps.csv has the state coordinates by name, the action's
 components (`a_rl`, ... for one action, `a_rl_1`, `a_rl_2`, ... for several) and the model check's
 `model_residual`, `model_halfwidth`, `model_violation`.
 """
@@ -21,9 +21,11 @@ _CORE = ["unsafe_steps", "intervention_steps", "uncertified_steps", "filter_time
 _EXTENSIONS = ["filter_time_ms_p99", "fallback_steps", "solver_failures", "slack_steps", "faults_injected",
                "certified_area", "gp_points",
                # the online model check (sosrl.layer, issue 10): residuals outside W, certified steps among them
-               # (their guarantee is void), the response's margin after the episode's refit, and whether the
-               # episode started outside the filter's certified set
-               "model_violations", "void_certified_steps", "model_margin", "start_outside_certified"]
+               # (their guarantee is void), the response's margin after the episode's refit, whether the
+               # episode started outside the filter's certified set, and whether the barrier's certificate
+               # covers the refitted model's bound over C (re-synthesis on; empty otherwise)
+               "model_violations", "void_certified_steps", "model_margin", "start_outside_certified",
+               "barrier_covers_model"]
 #: the action's components in steps.csv
 ACTION_PARTS = ("a_rl", "a_bar", "a_nom", "a_cbf", "action")
 _STEP_TAIL = ["barrier", "margin", "intervened", "certified", "fallback", "unsafe", "filter_time_ms", "status",

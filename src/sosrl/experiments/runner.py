@@ -190,20 +190,24 @@ class Trainer:
                 # the first re-synthesis after data starts from this barrier (fast warm start, not a certificate)
                 self.manager.barrier = resolve_barrier(warm, self.system)
 
-    def _maybe_resynthesize(self, ep: int, force: bool = False) -> None:
+    def _maybe_resynthesize(self, ep: int, force: bool = False) -> bool:
         """Re-synthesize on the schedule, after a model violation (`force`), and whenever the model's bound
-        over C outgrew the barrier's certificate."""
-        grown = self.manager.has_certified and not self.manager.still_certified(self.model)
+        over C outgrew the barrier's certificate. Returns whether the barrier in use is certified for the
+        refitted model (its certificate covers the model's bound over C)."""
+        covers = self.manager.has_certified and self.manager.still_certified(self.model)
+        grown = self.manager.has_certified and not covers
         if ep not in self.resynthesize_at and not grown and not force:
-            return
+            return covers
         b = self.manager.update(self.model)
         if b is not None:
             self.filter.set_barrier(b)
             b.save(self.out / "barriers" / f"episode_{ep:04d}.json")
             b.save(self.out / "barrier.json")
-        elif grown:
+            return True
+        if grown:
             log.warning("episode %d: the model's bound outgrew the barrier's certificate and re-synthesis failed "
                         "(%s); steps the filter cannot certify are counted", ep, self.manager.last_reason)
+        return covers
 
     # -- between episodes ----------------------------------------------------------------------------
     def end_episode(self, recs: list[StepRecord]) -> None:
@@ -221,7 +225,7 @@ class Trainer:
             self.model.refit()
             self.filter.on_model_update()
             if self.manager is not None:
-                self._maybe_resynthesize(ep, force=violations > 0)
+                row["barrier_covers_model"] = int(self._maybe_resynthesize(ep, force=violations > 0))
             row["model_margin"] = self.model.margin
         if self.comp is not None:
             self.comp.add([r.state for r in recs], [r.a_bar + r.a_cbf for r in recs])
