@@ -91,6 +91,35 @@ def test_widen_rule_and_refit_re_estimate(rng):
     assert margin == pytest.approx(m.margin_factor * excess if excess > 1e-9 else 0.0, abs=1e-12)
 
 
+@pytest.mark.parametrize("forget", [True, False])
+def test_a_plant_change_drops_the_older_transitions(rng, forget):
+    """Rule 4: a bias that appears contradicts the old data; the refit keeps only the data since the violation."""
+    sysm = PendulumSystem()
+    m = _fitted_model(sysm, rng)
+    m.forget_on_change = forget
+    biased = PendulumSystem(PendulumParams(torque_bias=BIAS))
+    S = np.column_stack([rng.uniform(-0.5, 0.5, 150), rng.uniform(-1.5, 1.5, 150)])
+    A = rng.uniform(-15, 15, (150, 1))
+    S1 = np.array([biased.plant_step(s, a) for s, a in zip(S, A)])
+    for s, a, s1 in zip(S, A, S1):  # the layer's check during the episode
+        m.widen(m.check_transition(s, a, s1))
+    assert m.n_violations > 0
+    m.add_episode(S, A, S1)
+    m.refit()
+    if forget:
+        assert m.n_forgets == 1 and len(m.data) == 150 and m.margin == 0.0
+        np.testing.assert_array_equal(m.data.s, S)
+    else:
+        assert m.n_forgets == 0 and len(m.data) == 950
+    # an episode the refitted model explains changes nothing
+    n = len(m.data)
+    S2 = np.column_stack([rng.uniform(-0.5, 0.5, 50), rng.uniform(-1.5, 1.5, 50)])
+    A2 = rng.uniform(-15, 15, (50, 1))
+    m.add_episode(S2, A2, np.array([biased.plant_step(s, a) for s, a in zip(S2, A2)]))
+    m.refit()
+    assert len(m.data) == n + 50
+
+
 def test_margin_and_counters_survive_a_checkpoint(rng):
     sysm = PendulumSystem()
     m = _fitted_model(sysm, rng)

@@ -73,7 +73,8 @@ class ModelConfig:
     std (null = half the largest `|d|` the parameter box allows). min_signal_fraction: the floor of each GP
     term's signal std as a fraction of prior_scale (keeps the variance from collapsing away from the data).
     min_noise_level: the floor of the GP's noise variance. margin_factor: the online model check's
-    widening, `margin += margin_factor * excess`. action_grid: kept
+    widening, `margin += margin_factor * excess`; forget_on_change: drop the transitions from before a
+    detected plant change (rule 4 of sosrl.models.learned). action_grid: kept
     so that older configuration files load; W is exact over the action box and uses no grid.
     """
 
@@ -91,6 +92,7 @@ class ModelConfig:
     min_signal_fraction: float = 0.02
     min_noise_level: float = 1e-8
     margin_factor: float = 2.0
+    forget_on_change: bool = True
 
     def validate(self) -> None:
         _positive("model.k_delta", self.k_delta)

@@ -67,7 +67,7 @@ def build(cfg: RunConfig):
                          min_noise_level=m.min_noise_level)
     model = LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
                          min_points=m.min_points, min_halfwidth=m.min_halfwidth, gp=gp, learn=m.learn,
-                         margin_factor=m.margin_factor)
+                         margin_factor=m.margin_factor, forget_on_change=m.forget_on_change)
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}
     flt = make_filter(cfg.filter["kind"], system, model, **opts)
     comp = None

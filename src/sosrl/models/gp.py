@@ -297,8 +297,8 @@ class GpResidualModel:
         block = [np.log(amp)] + [np.log(self.length_scale)] * self.state_dim
         return np.array(block * self.n_terms + [np.log(self.noise_level)])
 
-    def fit(self, s: np.ndarray, a: np.ndarray, d: np.ndarray) -> GpResidualModel:
-        """Fit the posterior to transitions (s, a) -> d; hyperparameters re-optimised on schedule."""
+    def fit(self, s: np.ndarray, a: np.ndarray, d: np.ndarray, reoptimize: bool | None = None) -> GpResidualModel:
+        """Fit the posterior to transitions (s, a) -> d; hyperparameters re-optimised on schedule (or as told)."""
         s, a, d = np.atleast_2d(s), np.atleast_2d(a), np.asarray(d, float).reshape(-1)
         if not (len(s) == len(a) == len(d)) or len(d) == 0:
             raise ValueError(f"fit needs equal non-zero lengths, got {len(s)}, {len(a)}, {len(d)}")
@@ -308,8 +308,9 @@ class GpResidualModel:
         idx = self._subsample(x_all, u_all)
         x, u, y = x_all[idx], u_all[idx], d[idx]
         H = self._basis(x, u)
-        reoptimize = self.optimize and (self._theta is None or self.n_fits < 3
-                                        or self.n_fits % self.optimize_every == 0)
+        if reoptimize is None:
+            reoptimize = self.optimize and (self._theta is None or self.n_fits < 3
+                                            or self.n_fits % self.optimize_every == 0)
         theta = self._theta if self._theta is not None else self._initial_theta(y)
         if reoptimize:
             theta = self._optimize(theta, x, u, y, H)

@@ -26,12 +26,20 @@ guarantee is void. The response (`widen`, applied by the safety layer at once):
 2. refit at the episode end (the GP sees the violating transitions); the margin is then re-estimated as
    `margin_factor` times the largest excess of the last episode's transitions against the refitted model
    without margin (0 when the refit explains them all);
-3. re-synthesis of the barrier is forced at the episode end (runner, SOS filter with re-synthesis).
+3. re-synthesis of the barrier is forced at the episode end (runner, SOS filter with re-synthesis);
+4. plant change (`forget_on_change`): when the refit on all data does not explain the last episode (rule 2
+   leaves a margin) but a refit on the transitions since the first violating episode does, the plant is
+   taken to have changed (a bias that appeared, say): the older transitions are dropped and that refit is
+   kept. Old and new data would otherwise contradict each other and the GP would explain the conflict with
+   short length scales and a large noise, an interval too wide to certify anything for the rest of the run.
+   With thin new data the interval is wide again away from them, and the certified set shrinks until the
+   data accumulate.
 
 The margin and the counters are part of the checkpoint (`state_dict`).
 """
 from __future__ import annotations
 
+import copy
 import logging
 from dataclasses import dataclass
 from math import erf, sqrt
@@ -74,6 +82,10 @@ class TransitionStore:
         self.s = np.vstack([self.s, np.atleast_2d(s)])[-self.capacity:]
         self.a = np.vstack([self.a, np.atleast_2d(a)])[-self.capacity:]
         self.d = np.concatenate([self.d, np.asarray(d, float).reshape(-1)])[-self.capacity:]
+
+    def keep_from(self, start: int) -> None:
+        """Drop the transitions before index `start`."""
+        self.s, self.a, self.d = self.s[start:], self.a[start:], self.d[start:]
 
     def state_dict(self) -> dict:
         return {"s": self.s.copy(), "a": self.a.copy(), "d": self.d.copy()}
@@ -145,12 +157,14 @@ class LearnedModel:
     uniform bound before data. action_grid: kept so that configuration files that set it still load (the
     interval is exact over the action box; no grid is used). min_points: transitions needed before the GP
     replaces the prior. min_halfwidth: floor of the half-width. margin_factor: the widening of the response
-    rule. gp: the residual model (default: a GpResidualModel whose weight prior is `prior_scale(system)`).
+    rule; forget_on_change: its rule 4. gp: the residual model (default: a GpResidualModel whose weight prior
+    is `prior_scale(system)`).
     """
 
     def __init__(self, system: ControlAffineSystem, k_delta: float = 2.0, prior_bound: float | None = None,
                  action_grid: int = 5, min_points: int = 20, min_halfwidth: float = 0.01,
-                 gp: GpResidualModel | None = None, learn: bool = True, margin_factor: float = 2.0):
+                 gp: GpResidualModel | None = None, learn: bool = True, margin_factor: float = 2.0,
+                 forget_on_change: bool = True):
         if not (np.isfinite(k_delta) and k_delta > 0):
             raise ValueError(f"model.k_delta must be > 0, got {k_delta!r}")
         if prior_bound is not None and not (np.isfinite(prior_bound) and prior_bound >= 0):
@@ -169,6 +183,7 @@ class LearnedModel:
         self.min_points = int(min_points)
         self.min_halfwidth = float(min_halfwidth)
         self.margin_factor = float(margin_factor)
+        self.forget_on_change = bool(forget_on_change)
         self.learn = learn
         if gp is None:
             scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
@@ -182,6 +197,8 @@ class LearnedModel:
         #: the response rule's additive widening of W (module docstring) and the violations seen
         self.margin = 0.0
         self.n_violations = 0
+        self.n_forgets = 0          # rule 4: plant changes answered by dropping the older transitions
+        self._violation_start: int | None = None  # data index where the unexplained violations began
         self._last_episode = slice(0, 0)
         self._version = 0
         self._cache: tuple | None = None
@@ -210,27 +227,52 @@ class LearnedModel:
         self._last_episode = slice(max(0, n1 - len(d)), n1)
 
     def refit(self) -> bool:
-        """Refit the GP on all stored transitions, then re-estimate the margin (rule 2); returns whether a GP is used."""
+        """Refit the GP on all stored transitions, then rules 2 and 4 of the response (module docstring).
+
+        Returns whether a fitted GP is in use.
+        """
         if not self.learn or len(self.data) < self.min_points:
             return False
         self.gp.fit(self.data.s, self.data.a, self.data.d)
         self.n_refits += 1
         self._version += 1
         old = self.margin
-        self.margin = 0.0
-        sl = self._last_episode
-        S, A, D = self.data.s[sl], self.data.a[sl], self.data.d[sl]
-        if len(D):
-            mean0, mean1, half = self._gp_interval(S)
-            a = np.clip(A, self.system.action_low, self.system.action_high)
-            r = D - (mean0 + np.sum(mean1 * a, axis=1))
-            excess = float(np.max(np.maximum(np.abs(r) - half, 0.0)))
-            self.margin = self.margin_factor * excess if excess > CHECK_TOL else 0.0
+        excess = self._last_episode_excess(self.gp)
+        start = self._violation_start
+        if excess > CHECK_TOL and self.forget_on_change and start is not None and 0 < start \
+                and len(self.data) - start >= self.min_points:
+            trial = copy.deepcopy(self.gp)
+            trial.fit(self.data.s[start:], self.data.a[start:], self.data.d[start:], reoptimize=True)
+            trial_excess = self._last_episode_excess(trial)
+            if trial_excess <= CHECK_TOL:
+                log.warning("model: the refit on all data does not explain the last episode (excess %.3g) but a "
+                            "refit on the %d transitions since the first violation does: the plant changed; the %d "
+                            "older transitions are dropped (rule 4)", excess, len(self.data) - start, start)
+                self.data.keep_from(start)
+                self._last_episode = slice(max(0, self._last_episode.start - start), self._last_episode.stop - start)
+                self.gp, excess = trial, trial_excess
+                self.n_forgets += 1
+        self.margin = self.margin_factor * excess if excess > CHECK_TOL else 0.0
+        if excess <= CHECK_TOL:
+            self._violation_start = None  # explained: a later violation starts a new search for a change
         if old > 0 or self.margin > 0:
             log.info("model refit: margin %.4g -> %.4g (rule 2: the refitted model against the last episode)",
                      old, self.margin)
         self._version += 1
         return True
+
+    def _last_episode_excess(self, gp: GpResidualModel) -> float:
+        """The largest distance of the last episode's residuals outside the margin-free W of `gp`."""
+        sl = self._last_episode
+        S, A, D = self.data.s[sl], self.data.a[sl], self.data.d[sl]
+        if not len(D):
+            return 0.0
+        ap = gp.affine_predict(S)
+        half = np.maximum(self.k_delta * ap.box_std(self.system.action_low, self.system.action_high),
+                          self.min_halfwidth)
+        a = np.clip(A, self.system.action_low, self.system.action_high)
+        r = D - (ap.m0 + np.sum(ap.m1 * a, axis=1))
+        return float(np.max(np.maximum(np.abs(r) - half, 0.0)))
 
     # -- the interval ----------------------------------------------------------------------------
     def _gp_interval(self, S: np.ndarray):
@@ -283,6 +325,8 @@ class LearnedModel:
         if not check.violated:
             return self.margin
         self.n_violations += 1
+        if self._violation_start is None:
+            self._violation_start = len(self.data)  # the current episode's transitions are stored from here
         self.margin += self.margin_factor * check.excess
         self._version += 1
         log.warning("model violation: residual %.4g outside [%.4g, %.4g] (excess %.3g); the step's guarantee is "
@@ -293,7 +337,8 @@ class LearnedModel:
     # -- checkpoints -------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         return {"data": self.data.state_dict(), "gp": self.gp, "n_refits": self.n_refits, "margin": self.margin,
-                "n_violations": self.n_violations, "last_episode": (self._last_episode.start, self._last_episode.stop)}
+                "n_violations": self.n_violations, "last_episode": (self._last_episode.start, self._last_episode.stop),
+                "n_forgets": self.n_forgets, "violation_start": self._violation_start}
 
     def load_state_dict(self, st: dict) -> None:
         self.data.load_state_dict(st["data"])
@@ -302,6 +347,8 @@ class LearnedModel:
         self.margin = float(st.get("margin", 0.0))
         self.n_violations = int(st.get("n_violations", 0))
         self._last_episode = slice(*st.get("last_episode", (0, 0)))
+        self.n_forgets = int(st.get("n_forgets", 0))
+        self._violation_start = st.get("violation_start")
         self._version += 1
         self._cache = None
 
