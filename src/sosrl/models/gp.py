@@ -251,7 +251,7 @@ class GpResidualModel:
     def _subsample(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Indices of at most max_points rows: the newest half and a farthest-point cover of the older rows."""
         N = len(x)
-        if N <= self.max_points:
+        if self.max_points >= N:
             return np.arange(N)
         n_new = self.max_points // 2
         Z = np.hstack([x, u])

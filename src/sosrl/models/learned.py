@@ -239,7 +239,7 @@ class LearnedModel:
         old = self.margin
         excess = self._last_episode_excess(self.gp)
         start = self._violation_start
-        if excess > CHECK_TOL and self.forget_on_change and start is not None and 0 < start \
+        if excess > CHECK_TOL and self.forget_on_change and start is not None and start > 0 \
                 and len(self.data) - start >= self.min_points:
             trial = copy.deepcopy(self.gp)
             trial.fit(self.data.s[start:], self.data.a[start:], self.data.d[start:], reoptimize=True)
