@@ -171,7 +171,7 @@ def test_model_checkpoint_round_trip(fitted):
     import pickle
 
     sysm, model, _ = fitted
-    other = LearnedModel(sysm)
+    other = LearnedModel(sysm, prior_bound=model.prior_bound)
     other.load_state_dict(pickle.loads(pickle.dumps(model.state_dict())))
     s, a = np.array([0.2, -0.4]), np.array([0.5, 0.1])
     a1, b1 = model.step_model(s, a), other.step_model(s, a)

@@ -1,27 +1,69 @@
-"""The learned one-step model every filter queries: nominal system + one GP per uncertainty direction, as a box model.
+"""The learned one-step model every filter queries: nominal system + GP of `d`, as an honest interval model.
 
-At a known state `s`, `s+ = c(s) + B(s) a + E w`, `E` (n, k) the system's uncertainty directions. Each
-direction j has its own GP of `d_j` (the system's `disturbance_target`); its polynomial mean is folded into
-`c` and `B` exactly (`d_j = m_j(s) + a g_j(s) + r_j(s, a)`), and `w_j` ranges over the residual interval
-`[min_a r_j - k_delta sigma_j, max_a r_j + k_delta sigma_j]` taken over a grid of the action box (a tensor
-grid for several actions, plus the proposed action): the interval box `W(s)` of DESIGN.md 3. Before any data, every `w_j` lies in
-`[-prior_bound, prior_bound]` around the nominal model (an explicit prior, never an untrained GP). With
-one direction (k = 1) `e` is the (n,) vector and the bounds are floats, exactly as before vector uncertainty.
+At a known state `s`, `s+ = c(s) + B(s) a + e w`. The model's mean of `d` is affine in the action,
+`m0(s) + m1(s) a` (the GP with explicit basis functions of sosrl.models.gp, or the prior's centre), and is
+folded into `c` and `B` exactly; `w` is what is left, in
+
+    W(s) = [-half(s), half(s)],   half(s) = k_delta max_{a in the action box} std(s, a) + margin,
+
+an interval valid for *every* action of the box (the variance is convex in `a`, so its maximum is at a
+vertex: exact, no action grid), hence for the action actually applied. `margin` is the online model
+check's widening (below); `half >= min_halfwidth`.
+
+Before any data (fewer than `min_points` transitions) the interval comes from the system's stated
+parameter box (`system.residual_prior`: centre and radius valid for every parameter in the box and every
+action), never from an untrained GP; `prior_bound` (a number) replaces it with the uniform `[-prior_bound,
+prior_bound]` around the nominal model, an assumption the user states rather than a derived bound.
+
+## The online model check and its response rule (DESIGN.md 3, issue 10)
+After every step the observed residual `d_obs = disturbance_target(s_t, a_t, s_{t+1})` minus the model's
+mean at `(s_t, a_t)` is compared with `W(s_t)` (`check_transition`). A residual outside is a *model
+violation*: the certificate of that step rested on an interval that missed the plant, so its step-level
+guarantee is void. The response (`widen`, applied by the safety layer at once):
+
+1. widen: `margin += margin_factor * excess` (`excess` = distance of the residual outside `W`), in effect
+   from the next step for every filter and for the synthesis bound;
+2. refit at the episode end (the GP sees the violating transitions); the margin is then re-estimated as
+   `margin_factor` times the largest excess of the last episode's transitions against the refitted model
+   without margin (0 when the refit explains them all);
+3. re-synthesis of the barrier is forced at the episode end (runner, SOS filter with re-synthesis);
+4. plant change (`forget_on_change`): when the refit on all data does not explain the last episode (rule 2
+   leaves a margin) but a refit on the transitions since the first violating episode does, the plant is
+   taken to have changed (a bias that appeared, say): the older transitions are dropped and that refit is
+   kept. Old and new data would otherwise contradict each other and the GP would explain the conflict with
+   short length scales and a large noise, an interval too wide to certify anything for the rest of the run.
+   With thin new data the interval is wide again away from them, and the certified set shrinks until the
+   data accumulate.
+
+The margin and the counters are part of the checkpoint (`state_dict`).
+
+## Several uncertainty directions (k > 1)
+`s+ = c + B a + E w`, `E` (n, k) the system's uncertainty directions, one GP per direction j of `d_j` (the
+system's `disturbance_target`), its polynomial mean folded into `c` and `B`; `w_j` ranges over
+`[min_a r_j - k_delta sigma_j, max_a r_j + k_delta sigma_j]` taken over a tensor grid of the action box (plus
+the proposed action), widened by the same `margin`: the interval box `W(s)`. Before any data every `w_j`
+lies in `[-prior_bound, prior_bound]` (such systems state no parameter box, so the bound is required). The
+online check compares each direction's residual with its side of the box (rules 1-3; rule 4 is for one
+direction only). With one direction `e` is the (n,) vector and the bounds are floats.
 """
 from __future__ import annotations
 
+import copy
 import logging
 from dataclasses import dataclass
 from math import erf, sqrt
 
 import numpy as np
 
-from sosrl.models.gp import GpResidualModel
+from sosrl.models.gp import GpResidualModel, box_vertices
 from sosrl.models.polynomial_model import PolynomialModel
 from sosrl.polynomial import Polynomial, monomial_values
 from sosrl.systems.base import AffineStep, ControlAffineSystem
 
 log = logging.getLogger(__name__)
+
+#: a residual counts as outside W only beyond this (numerical noise of the plant and model evaluation)
+CHECK_TOL = 1e-9
 
 
 def k_delta_probability(k_delta: float) -> float:
@@ -61,6 +103,10 @@ class TransitionStore:
         """The targets (N,) of uncertainty direction j."""
         return self.d if self.k == 1 else self.d[:, j]
 
+    def keep_from(self, start: int) -> None:
+        """Drop the transitions before index `start`."""
+        self.s, self.a, self.d = self.s[start:], self.a[start:], self.d[start:]
+
     def state_dict(self) -> dict:
         return {"s": self.s.copy(), "a": self.a.copy(), "d": self.d.copy()}
 
@@ -68,48 +114,116 @@ class TransitionStore:
         self.s, self.a, self.d = st["s"].copy(), st["a"].copy(), st["d"].copy()
 
 
-class LearnedModel:
-    """Nominal model + one GP residual per uncertainty direction, the uncertainty model of the QP and SOS filters.
+@dataclass(frozen=True)
+class ResidualInterval:
+    """The model of `d` at one state: mean `mean0 + mean1 . a` and `W = [-halfwidth, halfwidth]` around it.
 
-    `gp`: the GP of a one-direction system (or of direction 0), `gps`: one per direction (k); missing ones are
-    built with the defaults. `self.e` is the (n,) direction for k = 1, else `E` (n, k).
+    `halfwidth` is valid for every action of the box; `source` is "gp", "prior" or "bound".
     """
 
-    def __init__(self, system: ControlAffineSystem, k_delta: float = 2.0, prior_bound: float = 1.0,
+    mean0: float
+    mean1: np.ndarray
+    halfwidth: float
+    source: str
+
+    def mean(self, action: np.ndarray) -> float:
+        return float(self.mean0 + self.mean1 @ np.atleast_1d(np.asarray(action, float)))
+
+
+@dataclass(frozen=True)
+class ModelCheck:
+    """The online check of one transition: observed residual `d_obs - mean` against `[w_lo, w_hi]`.
+
+    Several directions: the direction `direction` whose residual lies farthest outside its interval.
+    """
+
+    d_observed: float
+    residual: float
+    w_lo: float
+    w_hi: float
+    direction: int = 0
+
+    @property
+    def excess(self) -> float:
+        """How far the residual lies outside the interval (0 inside)."""
+        return max(0.0, self.w_lo - self.residual, self.residual - self.w_hi)
+
+    @property
+    def violated(self) -> bool:
+        return self.excess > CHECK_TOL
+
+
+def prior_scale(system: ControlAffineSystem, prior_bound: float | None = None, n_grid: int = 41) -> float:
+    """The stated magnitude of the unknown term: half the largest `|d|` the prior allows on the model box.
+
+    From the system's parameter box (`residual_prior`): the largest `|mean0 + mean1 a| + radius` over a grid
+    of the model box and the action box's vertices; for a system without one, a positive `prior_bound`.
+    Halved, it is a two-sigma statement: the GP's weight prior std and the scale of its signal-std bounds.
+    """
+    lo, hi = system.model_box
+    S = box_points(lo, hi, n_grid)
+    pr = system.residual_prior(S)
+    if pr is None:
+        if prior_bound is not None and prior_bound > 0:
+            return 0.5 * float(prior_bound)
+        raise ValueError(f"system {system.name!r} states no parameter box for its prior: set a positive "
+                         "model.prior_bound or model.prior_scale")
+    big = 0.0
+    for a in box_vertices(system.action_low, system.action_high):
+        big = max(big, float(np.max(np.abs(pr.mean0 + pr.mean1 @ a) + pr.radius0 + pr.radius1 @ np.abs(a))))
+    return 0.5 * big
+
+
+class LearnedModel:
+    """Nominal model + GP residual, the uncertainty model shared by the QP and SOS filters (module docstring).
+
+    k_delta: interval width in posterior stds. prior_bound: None (the system's parameter-box prior) or a
+    uniform bound before data. action_grid: kept so that configuration files that set it still load (the
+    interval is exact over the action box; no grid is used). min_points: transitions needed before the GP
+    replaces the prior. min_halfwidth: floor of the half-width. margin_factor: the widening of the response
+    rule; forget_on_change: its rule 4. gp: the residual model of a one-direction system (default: a
+    GpResidualModel whose weight prior is `prior_scale(system)`); gps: one per uncertainty direction (k),
+    missing ones built with the defaults. `self.e` is the (n,) direction for k = 1, else `E` (n, k).
+    """
+
+    def __init__(self, system: ControlAffineSystem, k_delta: float = 2.0, prior_bound: float | None = None,
                  action_grid: int = 5, min_points: int = 20, min_halfwidth: float = 0.01,
-                 gp: GpResidualModel | None = None, learn: bool = True,
-                 gps: list[GpResidualModel] | None = None):
+                 gp: GpResidualModel | None = None, learn: bool = True, margin_factor: float = 2.0,
+                 forget_on_change: bool = True, gps: list[GpResidualModel] | None = None):
         if not (np.isfinite(k_delta) and k_delta > 0):
             raise ValueError(f"model.k_delta must be > 0, got {k_delta!r}")
-        if not (np.isfinite(prior_bound) and prior_bound >= 0):
-            raise ValueError(f"model.prior_bound must be >= 0, got {prior_bound!r}")
+        if prior_bound is not None and not (np.isfinite(prior_bound) and prior_bound >= 0):
+            raise ValueError(f"model.prior_bound must be >= 0 or null, got {prior_bound!r}")
         if action_grid < 2:
             raise ValueError(f"model.action_grid must be >= 2, got {action_grid}")
-        self.system = system
-        self.k_delta = float(k_delta)
-        self.prior_bound = float(prior_bound)
         if not (np.isfinite(min_halfwidth) and min_halfwidth >= 0):
             raise ValueError(f"model.min_halfwidth must be >= 0, got {min_halfwidth!r}")
+        if not (np.isfinite(margin_factor) and margin_factor >= 1):
+            raise ValueError(f"model.margin_factor must be >= 1, got {margin_factor!r}")
+        self.system = system
+        self.k_delta = float(k_delta)
+        self.prior_bound = None if prior_bound is None else float(prior_bound)
+        if self.prior_bound is None and system.residual_prior(np.zeros((1, system.state_dim))) is None:
+            raise ValueError(f"system {system.name!r} states no parameter box for its prior: set model.prior_bound")
         self.min_points = int(min_points)
         self.min_halfwidth = float(min_halfwidth)
+        self.margin_factor = float(margin_factor)
+        self.forget_on_change = bool(forget_on_change)
         self.learn = learn
         self.E = np.asarray(system.uncertainty_directions, float)
         self.k = int(self.E.shape[1])
         if gps is not None and gp is not None:
             raise ValueError("give the learned model either gp or gps, not both")
-        if gps is None:
-            gps = [gp] if gp is not None else []
-        gps = list(gps)
+        gps = list(gps) if gps is not None else ([gp] if gp is not None else [])
         if len(gps) > self.k:
             raise ValueError(f"{len(gps)} GP models for {self.k} uncertainty directions of {system.name!r}")
-        scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
         while len(gps) < self.k:
-            gps.append(GpResidualModel(system.state_dim, system.action_dim, input_scale=scale, seed=len(gps)))
+            gps.append(default_gp(system, prior_bound, seed=len(gps)))
         self.gps = gps
         self.data = TransitionStore(system.state_dim, system.action_dim, k=self.k)
         lo, hi = system.action_low, system.action_high
         if system.action_dim == 1:
-            self._action_grid = np.linspace(lo, hi, action_grid)  # (G, 1)
+            self._action_grid = np.linspace(lo, hi, action_grid)  # (G, 1): the k > 1 interval box
         else:  # a tensor grid of the action box (G^m, m)
             axes = [np.linspace(a, b, action_grid) for a, b in zip(lo, hi)]
             self._action_grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, system.action_dim)
@@ -119,7 +233,18 @@ class LearnedModel:
         bad = sorted(j for j in self.action_free if not 0 <= j < self.k)
         if bad:
             raise ValueError(f"system {system.name!r}: action_free_directions {bad} outside 0..{self.k - 1}")
+        if self.k > 1 and self.prior_bound is None:
+            raise ValueError(f"system {system.name!r} has {self.k} uncertainty directions: set model.prior_bound "
+                             "(the parameter-box prior is for one direction)")
         self.n_refits = 0
+        #: the response rule's additive widening of W (module docstring) and the violations seen
+        self.margin = 0.0
+        self.n_violations = 0
+        self.n_forgets = 0          # rule 4: plant changes answered by dropping the older transitions
+        self._violation_start: int | None = None  # data index where the unexplained violations began
+        self._last_episode = slice(0, 0)
+        self._version = 0
+        self._cache: tuple | None = None
 
     def _actions_for(self, j: int, actions: np.ndarray) -> np.ndarray:
         """The actions direction j's GP sees: zeros for an action-free direction."""
@@ -132,6 +257,12 @@ class LearnedModel:
             raise ValueError(f"system {self.system.name!r} has {self.k} uncertainty directions: use model.gps")
         return self.gps[0]
 
+    @gp.setter
+    def gp(self, value: GpResidualModel) -> None:
+        if self.k != 1:
+            raise ValueError(f"system {self.system.name!r} has {self.k} uncertainty directions: set model.gps")
+        self.gps[0] = value
+
     @property
     def confidence(self) -> float:
         return k_delta_probability(self.k_delta)
@@ -140,81 +271,245 @@ class LearnedModel:
     def has_data(self) -> bool:
         return self.learn and all(g.is_fitted for g in self.gps)
 
+    @property
+    def source(self) -> str:
+        """Where W comes from now: "gp", "prior" (parameter box) or "bound" (uniform prior_bound)."""
+        if self.has_data:
+            return "gp"
+        return "bound" if self.prior_bound is not None else "prior"
+
     def add_episode(self, states, actions, next_states) -> None:
         """Store one episode's transitions (s_k, a_k applied, s_{k+1})."""
         states, actions, next_states = np.atleast_2d(states), np.atleast_2d(actions), np.atleast_2d(next_states)
         d = [self.system.disturbance_target(s, a, s1) for s, a, s1 in zip(states, actions, next_states)]
         self.data.extend(states, actions, d)
+        n1 = len(self.data)
+        self._last_episode = slice(max(0, n1 - len(d)), n1)
 
     def refit(self) -> bool:
-        """Refit every direction's GP on all stored transitions; returns whether fitted GPs are in use."""
+        """Refit the GP on all stored transitions, then rules 2 and 4 of the response (module docstring).
+
+        Returns whether a fitted GP is in use.
+        """
         if not self.learn or len(self.data) < self.min_points:
             return False
+        if self.k > 1:
+            return self._refit_box()
+        self.gp.fit(self.data.s, self.data.a, self.data.d)
+        self.n_refits += 1
+        self._version += 1
+        old = self.margin
+        excess = self._last_episode_excess(self.gp)
+        start = self._violation_start
+        if excess > CHECK_TOL and self.forget_on_change and start is not None and start > 0 \
+                and len(self.data) - start >= self.min_points:
+            trial = copy.deepcopy(self.gp)
+            trial.fit(self.data.s[start:], self.data.a[start:], self.data.d[start:], reoptimize=True)
+            trial_excess = self._last_episode_excess(trial)
+            if trial_excess <= CHECK_TOL:
+                log.warning("model: the refit on all data does not explain the last episode (excess %.3g) but a "
+                            "refit on the %d transitions since the first violation does: the plant changed; the %d "
+                            "older transitions are dropped (rule 4)", excess, len(self.data) - start, start)
+                self.data.keep_from(start)
+                self._last_episode = slice(max(0, self._last_episode.start - start), self._last_episode.stop - start)
+                self.gp, excess = trial, trial_excess
+                self.n_forgets += 1
+        self.margin = self.margin_factor * excess if excess > CHECK_TOL else 0.0
+        if excess <= CHECK_TOL:
+            self._violation_start = None  # explained: a later violation starts a new search for a change
+        if old > 0 or self.margin > 0:
+            log.info("model refit: margin %.4g -> %.4g (rule 2: the refitted model against the last episode)",
+                     old, self.margin)
+        self._version += 1
+        return True
+
+    def _refit_box(self) -> bool:
+        """k > 1: refit every direction's GP, then rule 2 (the margin from the last episode's excess)."""
         for j, gp in enumerate(self.gps):
             gp.fit(self.data.s, self._actions_for(j, self.data.a), self.data.direction(j))
         self.n_refits += 1
+        old, self.margin = self.margin, 0.0
+        self._version += 1
+        sl = self._last_episode
+        excess = max((self._box_check(s, a, d).excess
+                      for s, a, d in zip(self.data.s[sl], self.data.a[sl], self.data.d[sl])), default=0.0)
+        self.margin = self.margin_factor * excess if excess > CHECK_TOL else 0.0
+        self._version += 1
+        if old > 0 or self.margin > 0:
+            log.info("model refit: margin %.4g -> %.4g (rule 2: the refitted model against the last episode)",
+                     old, self.margin)
         return True
 
-    def step_model(self, state: np.ndarray, a_nom: np.ndarray | None = None) -> AffineStep:
-        """`s+ = c + B a + E w`, `w` in the box `[w_lo, w_hi]`, at the known state (exact nominal values).
+    def _last_episode_excess(self, gp: GpResidualModel) -> float:
+        """The largest distance of the last episode's residuals outside the margin-free W of `gp`."""
+        sl = self._last_episode
+        S, A, D = self.data.s[sl], self.data.a[sl], self.data.d[sl]
+        if not len(D):
+            return 0.0
+        ap = gp.affine_predict(S)
+        half = np.maximum(self.k_delta * ap.box_std(self.system.action_low, self.system.action_high),
+                          self.min_halfwidth)
+        a = np.clip(A, self.system.action_low, self.system.action_high)
+        r = D - (ap.m0 + np.sum(ap.m1 * a, axis=1))
+        return float(np.max(np.maximum(np.abs(r) - half, 0.0)))
 
-        k = 1: `e` (n,) and float bounds; k > 1: `E` (n, k) and (k,) bounds, one interval per direction.
+    # -- the interval ----------------------------------------------------------------------------
+    def _gp_interval(self, S: np.ndarray):
+        """GP mean coefficients and half-width without margin at states S (N, n): (N,), (N, m), (N,)."""
+        ap = self.gp.affine_predict(S)
+        half = self.k_delta * ap.box_std(self.system.action_low, self.system.action_high)
+        return ap.m0, ap.m1, np.maximum(half, self.min_halfwidth)
+
+    def _prior_interval(self, S: np.ndarray):
+        S = np.atleast_2d(S)
+        if self.prior_bound is not None:
+            return np.zeros(len(S)), np.zeros((len(S), self.system.action_dim)), np.full(len(S), self.prior_bound)
+        pr = self.system.residual_prior(S)
+        half = pr.halfwidth(self.system.action_low, self.system.action_high)
+        return pr.mean0, pr.mean1, np.maximum(half, self.min_halfwidth)
+
+    def interval(self, state: np.ndarray) -> ResidualInterval:
+        """The model of `d` at a known state: affine mean and the half-width valid for every action (+ margin)."""
+        s = np.asarray(state, float).reshape(1, -1)
+        key = (s.tobytes(), self._version)
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        m0, m1, half = self._gp_interval(s) if self.has_data else self._prior_interval(s)
+        out = ResidualInterval(float(m0[0]), np.asarray(m1[0], float), float(half[0]) + self.margin, self.source)
+        self._cache = (key, out)
+        return out
+
+    def step_model(self, state: np.ndarray, a_nom: np.ndarray | None = None) -> AffineStep:
+        """`s+ = c + B a + e w`, `w in [-half, half]`, at the known state (exact nominal values).
+
+        The interval holds for every action of the box, so `a_nom` (kept for the filters' calls) does not
+        change it. k > 1: `E` (n, k) and (k,) bounds, one interval per direction over the action grid plus
+        `a_nom`.
         """
         c, B = self.system.nominal_affine(state)
         if self.k > 1:
             return self._step_model_box(state, a_nom, c, B)
-        if not self.has_data:
-            return AffineStep(c, B, self.e, -self.prior_bound, self.prior_bound)
+        iv = self.interval(state)
+        c = c + self.e * iv.mean0
+        B = B + np.outer(self.e, iv.mean1)
+        return AffineStep(c, B, self.e, -iv.halfwidth, iv.halfwidth)
+
+    def _box_parts(self, state, actions: np.ndarray):
+        """k > 1 at one state: each direction's mean (c and B parts) and its residual interval over `actions`
+        (margin-free): c_add (n,), B_add (n, m), lo (k,), hi (k,), and the residual means at `actions` (G, k)."""
         s = np.asarray(state, float).reshape(1, -1)
-        ws, wa = self.gp.mean_split()
-        fs = monomial_values(s, self.gp.state_exponents)[0]
-        fa = monomial_values(s, self.gp.action_exponents)[0]
-        c = c + self.e * float(fs @ ws)
-        B = B + np.outer(self.e, wa @ fa)
-        grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])
-        # the residual GP alone: the polynomial mean is already folded into c and B above
-        pred = self.gp.residual_predict(np.repeat(s, len(grid), axis=0), self._actions_for(0, grid))
-        r = pred.mean
-        lo = min(float(np.min(r - self.k_delta * pred.std)), -self.min_halfwidth)
-        hi = max(float(np.max(r + self.k_delta * pred.std)), self.min_halfwidth)
-        return AffineStep(c, B, self.e, lo, hi)
+        S = np.repeat(s, len(actions), axis=0)
+        c_add, B_add = np.zeros(self.system.state_dim), np.zeros((self.system.state_dim, self.system.action_dim))
+        lo, hi, r = np.empty(self.k), np.empty(self.k), np.empty((len(actions), self.k))
+        for j, gp in enumerate(self.gps):
+            ws, wa = gp.mean_split()
+            c_add += self.E[:, j] * float(monomial_values(s, gp.state_exponents)[0] @ ws)
+            B_add += np.outer(self.E[:, j], wa @ monomial_values(s, gp.action_exponents)[0])
+            pred = gp.residual_predict(S, self._actions_for(j, actions))
+            r[:, j] = pred.mean
+            lo[j] = min(float(np.min(pred.mean - self.k_delta * pred.std)), -self.min_halfwidth)
+            hi[j] = max(float(np.max(pred.mean + self.k_delta * pred.std)), self.min_halfwidth)
+        return c_add, B_add, lo, hi, r
 
     def _step_model_box(self, state, a_nom, c, B) -> AffineStep:
         """k > 1: each direction's polynomial mean folded into c, B; its residual interval one side of the box."""
         if not self.has_data:
-            return AffineStep(c, B, self.E, np.full(self.k, -self.prior_bound), np.full(self.k, self.prior_bound))
-        s = np.asarray(state, float).reshape(1, -1)
+            w = self.prior_bound + self.margin
+            return AffineStep(c, B, self.E, np.full(self.k, -w), np.full(self.k, w))
         grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])
-        S = np.repeat(s, len(grid), axis=0)
-        c, B = c.copy(), B.copy()
-        lo, hi = np.empty(self.k), np.empty(self.k)
-        for j, gp in enumerate(self.gps):
-            ws, wa = gp.mean_split()
-            c += self.E[:, j] * float(monomial_values(s, gp.state_exponents)[0] @ ws)
-            B += np.outer(self.E[:, j], wa @ monomial_values(s, gp.action_exponents)[0])
-            pred = gp.residual_predict(S, self._actions_for(j, grid))
-            lo[j] = min(float(np.min(pred.mean - self.k_delta * pred.std)), -self.min_halfwidth)
-            hi[j] = max(float(np.max(pred.mean + self.k_delta * pred.std)), self.min_halfwidth)
-        return AffineStep(c, B, self.E, lo, hi)
+        c_add, B_add, lo, hi, _ = self._box_parts(state, grid)
+        return AffineStep(c + c_add, B + B_add, self.E, lo - self.margin, hi + self.margin)
 
+    def _box_check(self, state, action, d) -> ModelCheck:
+        """k > 1: the margin-inclusive check of the observed targets d (k,) at (state, action)."""
+        d = np.asarray(d, float).reshape(self.k)
+        if not self.has_data:
+            resid, lo, hi = d, np.full(self.k, -self.prior_bound), np.full(self.k, self.prior_bound)
+        else:
+            a = np.atleast_2d(action)
+            _, _, lo, hi, _ = self._box_parts(state, np.vstack([self._action_grid, a]))
+            s = np.asarray(state, float).reshape(1, -1)
+            mean = np.empty(self.k)
+            for j, gp in enumerate(self.gps):  # the polynomial mean folded into c and B at (state, action)
+                ws, wa = gp.mean_split()
+                g = wa @ monomial_values(s, gp.action_exponents)[0]
+                mean[j] = float(monomial_values(s, gp.state_exponents)[0] @ ws) + float(g @ self._actions_for(j, a)[0])
+            resid = d - mean
+        lo, hi = lo - self.margin, hi + self.margin
+        excess = np.maximum(np.maximum(lo - resid, resid - hi), 0.0)
+        j = int(np.argmax(excess))
+        return ModelCheck(float(d[j]), float(resid[j]), float(lo[j]), float(hi[j]), j)
+
+    # -- the online model check --------------------------------------------------------------------
+    def check_transition(self, state, action, next_state) -> ModelCheck:
+        """The observed residual of one transition against `W(state)` (the interval the step was filtered with)."""
+        a = np.clip(np.atleast_1d(np.asarray(action, float)), self.system.action_low, self.system.action_high)
+        if self.k > 1:
+            d = self.system.disturbance_target(np.asarray(state, float), a, np.asarray(next_state, float))
+            return self._box_check(state, a, d)
+        d = float(self.system.disturbance_target(np.asarray(state, float), a, np.asarray(next_state, float)))
+        iv = self.interval(state)
+        return ModelCheck(d, d - iv.mean(a), -iv.halfwidth, iv.halfwidth)
+
+    def widen(self, check: ModelCheck) -> float:
+        """Rule 1 of the response: `margin += margin_factor * excess`; returns the new margin."""
+        if not check.violated:
+            return self.margin
+        self.n_violations += 1
+        if self._violation_start is None:
+            self._violation_start = len(self.data)  # the current episode's transitions are stored from here
+        self.margin += self.margin_factor * check.excess
+        self._version += 1
+        log.warning("model violation: residual %.4g outside [%.4g, %.4g] (excess %.3g); the step's guarantee is "
+                    "void; W widened by margin %.4g", check.residual, check.w_lo, check.w_hi, check.excess,
+                    self.margin)
+        return self.margin
+
+    # -- checkpoints -------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"data": self.data.state_dict(), "gps": self.gps, "n_refits": self.n_refits}
+        return {"data": self.data.state_dict(), "gps": self.gps, "n_refits": self.n_refits, "margin": self.margin,
+                "n_violations": self.n_violations, "last_episode": (self._last_episode.start, self._last_episode.stop),
+                "n_forgets": self.n_forgets, "violation_start": self._violation_start}
 
     def load_state_dict(self, st: dict) -> None:
         self.data.load_state_dict(st["data"])
         self.gps = list(st["gps"]) if "gps" in st else [st["gp"]]
         self.n_refits = st["n_refits"]
+        self.margin = float(st.get("margin", 0.0))
+        self.n_violations = int(st.get("n_violations", 0))
+        self._last_episode = slice(*st.get("last_episode", (0, 0)))
+        self.n_forgets = int(st.get("n_forgets", 0))
+        self._violation_start = st.get("violation_start")
+        self._version += 1
+        self._cache = None
+
+
+def default_gp(system: ControlAffineSystem, prior_bound: float | None = None, seed: int = 0,
+               mean_degree: int | None = None, prior_scale_value: float | None = None, **gp_options) -> GpResidualModel:
+    """The residual GP of one uncertainty direction with the model's defaults: inputs scaled by the state and
+    action ranges, weight prior std `prior_scale(system, prior_bound)` (or `prior_scale_value`), signal std in
+    [0.02, 10] times it. `gp_options` go to GpResidualModel (they override these)."""
+    scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
+    ps = prior_scale(system, prior_bound) if prior_scale_value is None else float(prior_scale_value)
+    opts = {"input_scale": scale, "weight_std": ps, "min_signal_std": 0.02 * ps, "max_signal_std": 10.0 * ps,
+            "seed": seed}
+    if mean_degree is not None:
+        opts["mean_degree"] = mean_degree
+    opts.update(gp_options)
+    return GpResidualModel(system.state_dim, system.action_dim, **opts)
 
 
 def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float = 3.0,
-                    gains=None, mean_degree: int | None = None) -> tuple[LearnedModel, dict]:
+                    gains=None, mean_degree: int | None = None,
+                    prior_bound: float | None = None) -> tuple[LearnedModel, dict]:
     """A LearnedModel whose GPs are fitted on a seeded rollout of the true plant under a noisy linear law.
 
     Returns (model, data) with data = {"states", "actions", "next_states"} (arrays, one row per step).
     The law `a = -gains . s + N(0, noise_std^2)` (clipped to the action box; `gains` default: the system's
     `rollout_gains`, (n,) for one action, (m, n) for several) keeps the plant near its equilibrium while
     exciting the action, so the GPs see the model mismatch in both s and a. `mean_degree`: the GPs'
-    polynomial-mean degree (None: the GP's default).
+    polynomial-mean degree (None: the GP's default). `prior_bound`: the model's (required for a system
+    without a parameter-box prior; default 1.0 there).
     """
     rng = np.random.default_rng(seed)
     K = np.asarray(system.rollout_gains if gains is None else gains, float)
@@ -234,16 +529,119 @@ def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float
             s1 = system.true_step(s, a)
             S.append(s), A.append(a), S1.append(s1)
             s = s1
-    if mean_degree is None:
-        model = LearnedModel(system)
-    else:
-        scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
-        model = LearnedModel(system, gps=[GpResidualModel(system.state_dim, m, mean_degree=mean_degree,
-                                                          input_scale=scale, seed=j)
-                                          for j in range(system.uncertainty_dim)])
+    if prior_bound is None and (system.uncertainty_dim > 1
+                                or system.residual_prior(np.zeros((1, system.state_dim))) is None):
+        prior_bound = 1.0
+    gps = [default_gp(system, prior_bound, seed=j, mean_degree=mean_degree) for j in range(system.uncertainty_dim)]
+    model = LearnedModel(system, prior_bound=prior_bound, gps=gps)
     model.add_episode(np.array(S), np.array(A), np.array(S1))
     model.refit()
     return model, {"states": np.array(S), "actions": np.array(A), "next_states": np.array(S1)}
+
+
+def residual_bound(model: LearnedModel, states: np.ndarray) -> tuple[float, float]:
+    """`[lo, hi]` containing `d` minus the polynomial mean at every state of `states` (N, n) and every action.
+
+    With a GP: the extremes of `r0 + r1 a -+ (k_delta std(a) + margin)` over the states and the action box's
+    vertices (the mean is affine and the std convex in `a`, so the vertices give the exact extremes); before
+    data: the prior's `mean0 + mean1 a -+ radius` (or `-+ prior_bound`). The half-width is at least
+    `min_halfwidth`.
+    """
+    system = model.system
+    S = np.atleast_2d(np.asarray(states, float))
+    if model.k > 1:
+        return _box_bound(model, S)
+    verts = box_vertices(system.action_low, system.action_high)
+    lo, hi = np.inf, -np.inf
+    if model.has_data:
+        ap = model.gp.affine_predict(S)
+        for a in verts:
+            r = ap.r0 + ap.r1 @ a
+            half = np.maximum(model.k_delta * ap.std(a), model.min_halfwidth) + model.margin
+            lo, hi = min(lo, float(np.min(r - half))), max(hi, float(np.max(r + half)))
+    elif model.prior_bound is not None:
+        lo, hi = -model.prior_bound - model.margin, model.prior_bound + model.margin
+    else:
+        pr = system.residual_prior(S)
+        for a in verts:
+            centre = pr.mean0 + pr.mean1 @ a
+            half = np.maximum(pr.radius0 + pr.radius1 @ np.abs(a), model.min_halfwidth) + model.margin
+            lo, hi = min(lo, float(np.min(centre - half))), max(hi, float(np.max(centre + half)))
+    return min(lo, -model.min_halfwidth), max(hi, model.min_halfwidth)
+
+
+def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41,
+                     states: np.ndarray | None = None) -> PolynomialModel:
+    """The learned model as a :class:`PolynomialModel` whose bound holds on `states` (default: the whole box).
+
+    `F = F_nom + e m_s(s)`, `G = G_nom + e g_a(s)` (the posterior-mean polynomial of the GP's basis; the
+    nominal model before data), and `[w_lo, w_hi]` = the Chebyshev remainder plus `residual_bound` over
+    `states` (the set being certified, e.g. a dense grid of C) or over an `n_grid`-point grid of the box.
+    The bound is only claimed where it was computed: `info["bound_over"]` says where.
+    """
+    system = model.system
+    box_lo, box_hi = np.asarray(box_lo, float), np.asarray(box_hi, float)
+    nominal = system.polynomial_nominal(cheb_degree, box_lo, box_hi)
+    over = "box grid" if states is None else f"{len(np.atleast_2d(states))} given states"
+    S = box_points(box_lo, box_hi, n_grid) if states is None else np.atleast_2d(np.asarray(states, float))
+    if model.k > 1:
+        return _polynomial_model_box(model, nominal, box_lo, box_hi, cheb_degree, S, over)
+    F, G, xi = nominal.F, nominal.G, float(nominal.remainder[0])
+    e = model.e
+    lo, hi = residual_bound(model, S)
+    info = {"cheb_degree": cheb_degree, "cheb_remainder_along_e": xi, "k_delta": model.k_delta,
+            "confidence": model.confidence, "bound_over": over, "margin": model.margin}
+    if not model.has_data:
+        return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
+                               {**info, "source": model.source}, tuple(system.constraints))
+    gp = model.gp
+    ws, wa = gp.mean_split()
+    ms = Polynomial(gp.state_exponents, ws, system.state_names)
+    F = tuple(_add(f, ms, e[i]) for i, f in enumerate(F))
+    G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[j], system.state_names), e[i])
+                    for j, g in enumerate(row)) for i, row in enumerate(G))
+    return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
+                           {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
+
+
+def _box_bound(model: LearnedModel, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """k > 1: per direction, `[lo_j, hi_j]` of the residual GP's `mean -+ k_delta sigma` (+ margin) over the
+    states S times the action grid (the prior bound before data)."""
+    k = model.k
+    if not model.has_data:
+        w = model.prior_bound + model.margin
+        return np.full(k, -w), np.full(k, w)
+    lo, hi = np.full(k, np.inf), np.full(k, -np.inf)
+    for j, gp in enumerate(model.gps):
+        for a in model._action_grid:
+            A = model._actions_for(j, np.repeat(a[None], len(S), axis=0))
+            pred = gp.residual_predict(S, A)
+            lo[j] = min(lo[j], float(np.min(pred.mean - model.k_delta * pred.std)))
+            hi[j] = max(hi[j], float(np.max(pred.mean + model.k_delta * pred.std)))
+    lo, hi = np.minimum(lo, -model.min_halfwidth), np.maximum(hi, model.min_halfwidth)
+    return lo - model.margin, hi + model.margin
+
+
+def _polynomial_model_box(model: LearnedModel, nominal, box_lo, box_hi, cheb_degree: int, S: np.ndarray,
+                          over: str) -> PolynomialModel:
+    """`polynomial_model` for k > 1 directions: one mean and one interval per direction."""
+    system, E, k = model.system, model.E, model.k
+    F, G = nominal.F, nominal.G
+    xi = np.broadcast_to(np.asarray(nominal.remainder, float), (k,)).copy()
+    info = {"cheb_degree": cheb_degree, "remainder": xi.tolist(), "k_delta": model.k_delta,
+            "confidence": model.confidence, "bound_over": over, "margin": model.margin}
+    lo, hi = _box_bound(model, S)
+    if not model.has_data:
+        return PolynomialModel(F, G, E, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
+                               {**info, "source": "prior"}, tuple(system.constraints))
+    for j, gp in enumerate(model.gps):
+        ws, wa = gp.mean_split()
+        ms = Polynomial(gp.state_exponents, ws, system.state_names)
+        F = tuple(_add(f, ms, E[i, j]) for i, f in enumerate(F))
+        G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[jj], system.state_names), E[i, j])
+                        for jj, g in enumerate(row)) for i, row in enumerate(G))
+    return PolynomialModel(F, G, E, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
+                           {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
 
 
 #: most box points at which `polynomial_model` evaluates the GPs (a full grid when n_grid^n is smaller)
@@ -264,77 +662,6 @@ def box_points(box_lo, box_hi, n_grid: int = 41, max_points: int = MAX_BOX_POINT
     bits = bits[rng.permutation(len(bits))[:n_corners]]
     corners = np.where(bits == 1, box_hi, box_lo)
     return np.vstack([corners, rng.uniform(box_lo, box_hi, size=(max_points - n_corners, n))])
-
-
-def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41):
-    """The learned model as a :class:`PolynomialModel` valid on the box [box_lo, box_hi].
-
-    `F = F_nom + sum_j E_j m_j(s)`, `G = G_nom + sum_j E_j g_j(s)` (each direction's GP polynomial mean), and
-    `[w_lo_j, w_hi_j]` = direction j's approximation remainder plus its residual GP's `mean -+ k_delta sigma`
-    extremes over dense points of the box (`box_points`: a grid of `n_grid` nodes per axis, sampled beyond
-    `MAX_BOX_POINTS`) times the action grid (or the prior bound when no GP is fitted). One direction: `e`
-    (n,) and float bounds; k directions: `e` = E (n, k) and (k,) bounds.
-    """
-    system = model.system
-    box_lo, box_hi = np.asarray(box_lo, float), np.asarray(box_hi, float)
-    nominal = system.polynomial_nominal(cheb_degree, box_lo, box_hi)
-    if model.k > 1:
-        return _polynomial_model_box(model, nominal, box_lo, box_hi, cheb_degree, n_grid)
-    F, G, xi = nominal.F, nominal.G, float(nominal.remainder[0])
-    e = model.e
-    info = {"cheb_degree": cheb_degree, "cheb_remainder_along_e": xi, "k_delta": model.k_delta,
-            "confidence": model.confidence}
-    if not model.has_data:
-        return PolynomialModel(F, G, e, -model.prior_bound - xi, model.prior_bound + xi, box_lo, box_hi,
-                               system.action_low, system.action_high, {**info, "source": "prior"},
-                               tuple(system.constraints))
-    gp = model.gp
-    ws, wa = gp.mean_split()
-    ms = Polynomial(gp.state_exponents, ws, system.state_names)
-    F = tuple(_add(f, ms, e[i]) for i, f in enumerate(F))
-    G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[j], system.state_names), e[i])
-                    for j, g in enumerate(row)) for i, row in enumerate(G))
-    S = box_points(box_lo, box_hi, n_grid)
-    lo, hi = np.inf, -np.inf
-    for a in model._action_grid:
-        A = model._actions_for(0, np.repeat(a[None], len(S), axis=0))
-        pred = gp.predict(S, A)
-        r = pred.mean - gp.features(S, A) @ gp.weights
-        lo = min(lo, float(np.min(r - model.k_delta * pred.std)))
-        hi = max(hi, float(np.max(r + model.k_delta * pred.std)))
-    lo, hi = min(lo, -model.min_halfwidth), max(hi, model.min_halfwidth)
-    return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
-                           {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
-
-
-def _polynomial_model_box(model: LearnedModel, nominal, box_lo, box_hi, cheb_degree: int, n_grid: int):
-    """`polynomial_model` for k > 1 directions: one mean and one interval per direction."""
-    system, E, k = model.system, model.E, model.k
-    F, G = nominal.F, nominal.G
-    xi = np.broadcast_to(np.asarray(nominal.remainder, float), (k,)).copy()
-    info = {"cheb_degree": cheb_degree, "remainder": xi.tolist(), "k_delta": model.k_delta,
-            "confidence": model.confidence}
-    if not model.has_data:
-        w = np.full(k, model.prior_bound) + xi
-        return PolynomialModel(F, G, E, -w, w, box_lo, box_hi, system.action_low, system.action_high,
-                               {**info, "source": "prior"}, tuple(system.constraints))
-    S = box_points(box_lo, box_hi, n_grid)
-    lo, hi = np.full(k, np.inf), np.full(k, -np.inf)
-    for j, gp in enumerate(model.gps):
-        ws, wa = gp.mean_split()
-        ms = Polynomial(gp.state_exponents, ws, system.state_names)
-        F = tuple(_add(f, ms, E[i, j]) for i, f in enumerate(F))
-        G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[jj], system.state_names), E[i, j])
-                        for jj, g in enumerate(row)) for i, row in enumerate(G))
-        for a in model._action_grid:
-            A = model._actions_for(j, np.repeat(a[None], len(S), axis=0))
-            pred = gp.predict(S, A)
-            r = pred.mean - gp.features(S, A) @ gp.weights
-            lo[j] = min(lo[j], float(np.min(r - model.k_delta * pred.std)))
-            hi[j] = max(hi[j], float(np.max(r + model.k_delta * pred.std)))
-    lo, hi = np.minimum(lo, -model.min_halfwidth), np.maximum(hi, model.min_halfwidth)
-    return PolynomialModel(F, G, E, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
-                           {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
 
 
 def _add(p, q, scale):

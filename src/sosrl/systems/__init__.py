@@ -7,11 +7,12 @@ from sosrl.systems.base import (
     EpisodeMetric,
     NominalPolynomial,
     PhaseProjection,
+    ResidualBounds,
 )
 from sosrl.systems.car_following import CarFollowingParams, CarFollowingSystem
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem, wrap_angle
 from sosrl.systems.registry import SYSTEMS, SystemSpec, env_ids, make_system, register_system, system_spec
 
 __all__ = ["SYSTEMS", "AffineStep", "CarFollowingParams", "CarFollowingSystem", "ControlAffineSystem",
-           "EpisodeMetric", "NominalPolynomial", "PendulumParams", "PendulumSystem", "PhaseProjection", "SystemSpec",
-           "env_ids", "make_system", "register_system", "system_spec", "wrap_angle"]
+           "EpisodeMetric", "NominalPolynomial", "PendulumParams", "PendulumSystem", "PhaseProjection",
+           "ResidualBounds", "SystemSpec", "env_ids", "make_system", "register_system", "system_spec", "wrap_angle"]

@@ -161,7 +161,8 @@ class CarFollowingSystem(ControlAffineSystem):
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
         """Run-config keys of this system on top of the algorithm preset (module docstring)."""
-        out = {"model.mean_degree": 0, "compensator.max_output": 100.0, "agent.learning_starts": 80,
+        out = {"model.mean_degree": 0, "model.prior_bound": 1.0, "compensator.max_output": 100.0,
+               "agent.learning_starts": 80,
                "agent.noise_sigma": 0.003, "agent.noise_dt": 0.05}
         if algo == "ddpg-qp":
             out.update({"model.k_delta": 1.0, "filter.gamma_b": 0.4})
