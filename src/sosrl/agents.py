@@ -1,15 +1,73 @@
 """Stable-Baselines3 agents with the paper's DDPG settings (DESIGN.md 6): DDPG, TD3 or SAC by a config key.
 
-Two additions on top of SB3: separate actor and critic learning rates (the paper: 1e-4 / 1e-3), and
-the choice of the action stored in the replay buffer ("agent": the agent's own action, Cheng's and the
-paper's choice; "applied": the action the safety layer applied, read from `info["action"]`).
+Additions on top of SB3:
+
+- separate actor and critic learning rates (the paper: 1e-4 / 1e-3);
+- the action stored in the replay buffer (`replay_action`): "agent" (the agent's own action, Cheng's
+  and the paper's choice), "applied" (the action the safety layer applied, `info["action"]`) or
+  "applied_minus_compensator" (`info["action"] - info["a_bar"]`: the agent-coordinate action that was
+  effectively applied, since the layer adds the compensator's output to whatever the agent proposes);
+  stored, like SB3's own, scaled to the agent's [-1, 1] action box and clipped to it;
+- exploration noise (Ornstein-Uhlenbeck or Gaussian) whose standard deviation decays linearly from
+  `sigma` to `final_sigma` over the first `decay_steps` environment steps (`DecayingNoise`).
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 from stable_baselines3 import DDPG, SAC, TD3
-from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+
+class DecayingNoise(ActionNoise):
+    """`sigma_t * base()`, `sigma_t = sigma + (final_sigma - sigma) min(1, t / decay_steps)`, `base` of unit sigma.
+
+    `t` counts the calls (one per environment step). An OU process scaled this way is the OU process
+    of the scaled sigma (it is linear in sigma). Saved with the agent, so a resumed run continues the
+    schedule.
+    """
+
+    def __init__(self, base: ActionNoise, sigma: float, final_sigma: float, decay_steps: int):
+        super().__init__()
+        if decay_steps < 1:
+            raise ValueError(f"decay_steps must be >= 1, got {decay_steps}")
+        self.base = base
+        self.sigma, self.final_sigma, self.decay_steps = float(sigma), float(final_sigma), int(decay_steps)
+        self.t = 0
+
+    @property
+    def current_sigma(self) -> float:
+        """The standard deviation of the next draw."""
+        return self.sigma + (self.final_sigma - self.sigma) * min(1.0, self.t / self.decay_steps)
+
+    def __call__(self) -> np.ndarray:
+        sigma_t = self.current_sigma
+        self.t += 1
+        return sigma_t * self.base()
+
+    def reset(self) -> None:
+        self.base.reset()
+
+    def __repr__(self) -> str:
+        return (f"DecayingNoise({self.base!r}, sigma={self.sigma}, final_sigma={self.final_sigma}, "
+                f"decay_steps={self.decay_steps}, t={self.t})")
+
+
+def make_noise(cfg, n: int) -> ActionNoise | None:
+    """The exploration noise of an AgentConfig for an `n`-dimensional action (None for "none").
+
+    Without decay this is SB3's own noise object with sigma `noise_sigma` (the paper's OU noise).
+    """
+    if cfg.noise_kind == "none":
+        return None
+    sigma = 1.0 if cfg.noise_decay_steps else cfg.noise_sigma
+    if cfg.noise_kind == "ou":
+        base = OrnsteinUhlenbeckActionNoise(np.zeros(n), sigma * np.ones(n), theta=cfg.noise_theta, dt=cfg.noise_dt)
+    else:
+        base = NormalActionNoise(np.zeros(n), sigma * np.ones(n))
+    if not cfg.noise_decay_steps:
+        return base
+    return DecayingNoise(base, cfg.noise_sigma, cfg.noise_final_sigma, cfg.noise_decay_steps)
 
 
 class _SafeLayerMixin:
@@ -34,10 +92,23 @@ class _SafeLayerMixin:
                 group["lr"] = self.critic_lr
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
-        if self.replay_action == "applied":
-            applied = np.array([np.asarray(info["action"], dtype=np.float32) for info in infos])
-            buffer_action = self.policy.scale_action(applied)
+        buffer_action = replay_buffer_action(self.replay_action, self.policy.scale_action, buffer_action, infos)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+
+def replay_buffer_action(kind: str, scale_action, buffer_action: np.ndarray, infos: list[dict]) -> np.ndarray:
+    """The (scaled, clipped to [-1, 1]) action to store for `kind` (see the module docstring)."""
+    if kind == "agent":
+        return buffer_action
+    if kind == "applied":
+        actions = [np.asarray(info["action"], dtype=np.float64) for info in infos]
+    elif kind == "applied_minus_compensator":
+        actions = [np.asarray(info["action"], dtype=np.float64) - np.asarray(info["a_bar"], dtype=np.float64)
+                   for info in infos]
+    else:
+        raise ValueError(f"agent.replay_action must be agent, applied or applied_minus_compensator; got {kind!r}")
+    scaled = scale_action(np.array(actions, dtype=np.float32))
+    return np.clip(scaled, -1.0, 1.0).astype(np.float32)
 
 
 class SafeDDPG(_SafeLayerMixin, DDPG):
@@ -60,13 +131,11 @@ def make_agent(cfg, env, seed: int):
     torch.set_num_threads(cfg.torch_threads)
     cls = AGENT_CLASSES[cfg.kind]
     kwargs = dict(learning_rate=cfg.actor_lr, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
-                  batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=1, gradient_steps=1,
-                  seed=seed, device="cpu", verbose=0,
+                  batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=cfg.train_freq,
+                  gradient_steps=cfg.gradient_steps, seed=seed, device="cpu", verbose=0,
                   policy_kwargs=dict(net_arch=dict(pi=list(cfg.actor_layers), qf=list(cfg.critic_layers))))
-    if cfg.kind != "sac":
-        n = env.action_space.shape[0]
-        kwargs["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n), cfg.noise_sigma * np.ones(n),
-                                                              theta=cfg.noise_theta, dt=cfg.noise_dt)
+    if cfg.kind != "sac":  # SAC explores with its stochastic policy
+        kwargs["action_noise"] = make_noise(cfg, env.action_space.shape[0])
     agent = cls("MlpPolicy", env, **kwargs)
     agent.step_hook = None
     agent.critic_lr = cfg.critic_lr

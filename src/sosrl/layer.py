@@ -4,6 +4,13 @@
 
 It needs the true state (`env.unwrapped.state`), which an `ActionWrapper` never sees, so any agent can
 use it. Every step's decision is returned in `info` and kept as a `StepRecord` for the runner.
+
+The reward handed to the agent may be shaped for training only: `r_t - c ||a_CBF||^2` with
+`intervention_penalty = c` (0: the environment's reward). `info["env_reward"]` and every `StepRecord`
+keep the environment's own reward, which is what every reported return sums.
+
+`ObservationFeatures` chooses what the agent observes: the env's own observation or the true state,
+optionally divided component-wise by a scale.
 """
 from __future__ import annotations
 
@@ -23,7 +30,7 @@ class StepRecord:
     a_bar: np.ndarray
     a_nom: np.ndarray
     action: np.ndarray       # applied
-    reward: float
+    reward: float            # the environment's reward (never shaped)
     barrier: float
     margin: float
     intervened: bool
@@ -34,6 +41,7 @@ class StepRecord:
     unsafe: bool
     filter_time_s: float
     status: str
+    penalty: float = 0.0     # intervention penalty subtracted from the agent's training reward
 
     @property
     def a_cbf(self) -> np.ndarray:
@@ -41,12 +49,19 @@ class StepRecord:
 
 
 class SafetyLayer(gym.Wrapper):
-    """Compose compensator + filter around an env whose `unwrapped.state` is the true state."""
+    """Compose compensator + filter around an env whose `unwrapped.state` is the true state.
 
-    def __init__(self, env: gym.Env, safety_filter: SafetyFilter, compensator=None):
+    `intervention_penalty` c >= 0: the agent's reward is `r - c ||a_CBF||^2` (training only).
+    """
+
+    def __init__(self, env: gym.Env, safety_filter: SafetyFilter, compensator=None,
+                 intervention_penalty: float = 0.0):
         super().__init__(env)
+        if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0):
+            raise ValueError(f"agent.intervention_penalty must be a finite number >= 0, got {intervention_penalty!r}")
         self.filter = safety_filter
         self.compensator = compensator
+        self.intervention_penalty = float(intervention_penalty)
         self.records: list[StepRecord] = []
         self.finished: list[list[StepRecord]] = []
 
@@ -62,6 +77,12 @@ class SafetyLayer(gym.Wrapper):
         out, self.finished = self.finished, []
         return out
 
+    def _compensation(self, s: np.ndarray, a_rl: np.ndarray) -> np.ndarray:
+        if self.compensator is None:
+            return np.zeros_like(a_rl)
+        output = getattr(self.compensator, "output", None)  # Compensator.output applies its `opposing` rule
+        return np.asarray(output(s, a_rl) if output is not None else self.compensator.predict(s), float)
+
     def step(self, action):
         a_rl = np.asarray(action, dtype=float).reshape(-1)
         if not np.all(np.isfinite(a_rl)):
@@ -69,18 +90,57 @@ class SafetyLayer(gym.Wrapper):
         s = np.asarray(self.env.unwrapped.state, dtype=float).copy()
         if not np.all(np.isfinite(s)):
             raise ValueError(f"safety layer: the plant state is non-finite {s!r}")
-        a_bar = self.compensator.predict(s) if self.compensator is not None else np.zeros_like(a_rl)
+        a_bar = self._compensation(s, a_rl)
         a_nom = a_rl + a_bar
         res = self.filter.certify(s, a_nom)
         obs, reward, terminated, truncated, info = self.env.step(res.action.astype(np.float32))
         s1 = np.asarray(self.env.unwrapped.state, dtype=float).copy()
+        a_cbf = res.action - a_nom
+        penalty = self.intervention_penalty * float(a_cbf @ a_cbf) if self.intervention_penalty else 0.0
         rec = StepRecord(s, s1, a_rl, a_bar, a_nom, res.action, float(reward), res.barrier_value, res.margin,
                          res.intervened, res.certified, res.fallback, res.solver_failure, res.slack,
-                         bool(info.get("unsafe", False)), res.solve_time_s, res.status)
+                         bool(info.get("unsafe", False)), res.solve_time_s, res.status, penalty)
         self.records.append(rec)
         info = dict(info)
         info.update(a_rl=a_rl, a_bar=a_bar, a_nom=a_nom, a_cbf=rec.a_cbf, action=res.action,
                     intervened=res.intervened, certified=res.certified, barrier=res.barrier_value,
                     margin=res.margin, fallback=res.fallback, solver_failure=res.solver_failure,
-                    filter_time_ms=1e3 * res.solve_time_s, filter_status=res.status)
-        return obs, reward, terminated, truncated, info
+                    filter_time_ms=1e3 * res.solve_time_s, filter_status=res.status, env_reward=float(reward),
+                    intervention_penalty=penalty)
+        return obs, float(reward) - penalty if penalty else reward, terminated, truncated, info
+
+
+OBSERVATIONS = ("env", "state")
+
+
+class ObservationFeatures(gym.ObservationWrapper):
+    """The agent's observation: "env" (the wrapped env's own) or "state" (`env.unwrapped.state`), / `scale`.
+
+    `scale` (empty: none) divides the features component-wise; its length must match theirs.
+    """
+
+    def __init__(self, env: gym.Env, features: str = "env", scale=()):
+        super().__init__(env)
+        if features not in OBSERVATIONS:
+            raise ValueError(f"agent.observation must be one of {', '.join(OBSERVATIONS)}; got {features!r}")
+        self.features = features
+        if features == "env":
+            low, high = np.asarray(env.observation_space.low, float), np.asarray(env.observation_space.high, float)
+        else:
+            n = np.asarray(env.unwrapped.state).reshape(-1).size
+            low, high = np.full(n, -np.inf), np.full(n, np.inf)
+        scale = np.asarray(scale, float).reshape(-1)
+        if scale.size == 0:
+            scale = np.ones(low.size)
+        if scale.size != low.size:
+            raise ValueError(f"agent.observation_scale has {scale.size} entries, the {features!r} observation "
+                             f"has {low.size} components")
+        if not np.all(np.isfinite(scale) & (scale > 0)):
+            raise ValueError(f"agent.observation_scale must hold positive finite numbers, got {scale.tolist()}")
+        self.scale = scale
+        self.observation_space = gym.spaces.Box((low / scale).astype(np.float32), (high / scale).astype(np.float32),
+                                                dtype=np.float32)
+
+    def observation(self, observation):
+        x = observation if self.features == "env" else self.env.unwrapped.state
+        return (np.asarray(x, float).reshape(-1) / self.scale).astype(np.float32)

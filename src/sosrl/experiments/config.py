@@ -20,11 +20,29 @@ from sosrl.envs.pendulum import PendulumParams
 
 ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
 AGENTS = ("ddpg", "td3", "sac")
+REPLAY_ACTIONS = ("agent", "applied", "applied_minus_compensator")
+NOISE_KINDS = ("ou", "gaussian", "none")
+OBSERVATIONS = ("env", "state")
+COMPENSATOR_TARGETS = ("total", "correction")
+COMPENSATOR_OPPOSING = ("allow", "zero", "clip")
 
 
 @dataclass(frozen=True)
 class AgentConfig:
-    """Stable-Baselines3 agent; defaults are the paper's DDPG (DESIGN.md 6)."""
+    """Stable-Baselines3 agent and what it learns from; defaults are the paper's DDPG (DESIGN.md 6).
+
+    Exploration noise (ddpg, td3; SAC explores with its stochastic policy and ignores these keys):
+    `noise_kind` "ou" (Ornstein-Uhlenbeck, the paper's) or "gaussian" or "none", standard deviation
+    `noise_sigma` in the agent's normalised action units ([-1, 1] = the torque box), decayed linearly to
+    `noise_final_sigma` over the first `noise_decay_steps` environment steps (0: never decayed).
+    `replay_action`: the action stored in the replay buffer, "agent" (the agent's own action: Cheng's
+    and the paper's choice), "applied" (what the safety layer applied) or "applied_minus_compensator"
+    (applied minus the compensator's output: the agent-coordinate action that was effectively applied).
+    `intervention_penalty` c shapes the *training* reward only: r - c * ||a_CBF||^2; every reported
+    return is the environment's reward. `observation`: what the agent sees, "env" (the env's own
+    observation) or "state" (the true state), each component divided by `observation_scale` (empty:
+    unscaled).
+    """
 
     kind: str = "ddpg"
     actor_layers: tuple[int, ...] = (400, 300)
@@ -36,29 +54,43 @@ class AgentConfig:
     batch_size: int = 64
     buffer_size: int = 1_000_000
     learning_starts: int = 200
-    noise_sigma: float = 0.3   # OU noise, in the agent's normalised action units ([-1, 1] = the torque box)
-    noise_theta: float = 0.15
-    noise_dt: float = 0.01
-    replay_action: str = "agent"  # what the replay buffer stores: "agent" (its own action) or "applied"
+    train_freq: int = 1          # environment steps between two training phases
+    gradient_steps: int = 1      # gradient steps per training phase
+    noise_kind: str = "ou"
+    noise_sigma: float = 0.3     # in the agent's normalised action units ([-1, 1] = the torque box)
+    noise_theta: float = 0.15    # OU only
+    noise_dt: float = 0.01       # OU only
+    noise_final_sigma: float = 0.0
+    noise_decay_steps: int = 0   # 0: sigma stays noise_sigma
+    replay_action: str = "agent"
+    intervention_penalty: float = 0.0
+    observation: str = "env"
+    observation_scale: tuple[float, ...] = ()
     torch_threads: int = 1
 
     def validate(self) -> None:
         _choice("agent.kind", self.kind, AGENTS)
-        _choice("agent.replay_action", self.replay_action, ("agent", "applied"))
+        _choice("agent.replay_action", self.replay_action, REPLAY_ACTIONS)
+        _choice("agent.noise_kind", self.noise_kind, NOISE_KINDS)
+        _choice("agent.observation", self.observation, OBSERVATIONS)
         for k in ("actor_lr", "critic_lr", "tau", "noise_dt"):
             _positive(f"agent.{k}", getattr(self, k))
-        _nonneg("agent.noise_sigma", self.noise_sigma)
-        _nonneg("agent.noise_theta", self.noise_theta)
+        for k in ("noise_sigma", "noise_theta", "noise_final_sigma", "intervention_penalty"):
+            _nonneg(f"agent.{k}", getattr(self, k))
         if not 0 < self.gamma <= 1:
             raise ValueError(f"agent.gamma must be in (0, 1], got {self.gamma}")
         if not 0 < self.tau <= 1:
             raise ValueError(f"agent.tau must be in (0, 1], got {self.tau}")
-        for k in ("batch_size", "buffer_size", "torch_threads"):
+        for k in ("batch_size", "buffer_size", "torch_threads", "train_freq", "gradient_steps"):
             _positive(f"agent.{k}", getattr(self, k))
         _nonneg("agent.learning_starts", self.learning_starts)
+        _nonneg("agent.noise_decay_steps", self.noise_decay_steps)
         for k in ("actor_layers", "critic_layers"):
             if not getattr(self, k) or any(n < 1 for n in getattr(self, k)):
                 raise ValueError(f"agent.{k} must be a non-empty list of positive layer sizes")
+        if any(not (x > 0 and x != float("inf")) for x in self.observation_scale):
+            raise ValueError(f"agent.observation_scale must be a list of positive finite numbers (or empty), "
+                             f"got {list(self.observation_scale)}")
 
 
 @dataclass(frozen=True)
@@ -92,7 +124,14 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class CompensatorConfig:
-    """The MLP `abar_phi(s)` that learns the accumulated CBF corrections (Cheng et al.'s boosting term)."""
+    """The MLP `abar_phi(s)` that learns the accumulated CBF corrections (Cheng et al.'s boosting term).
+
+    `target`: what it is refit on at each visited state, "total" (its own output there plus the filter's
+    correction, `abar_phi(s) + a_CBF(s)`: Cheng et al.'s accumulated correction) or "correction" (the
+    filter's correction `a_CBF(s)` alone). `opposing`: its output where it opposes the actor's action
+    (opposite signs), "allow" (unchanged), "zero" (dropped) or "clip" (limited to `|a_RL|`, so that
+    `a_RL + abar_phi` never reverses the actor's sign).
+    """
 
     enabled: bool = True
     hidden_layers: tuple[int, ...] = (30, 20)
@@ -100,6 +139,8 @@ class CompensatorConfig:
     max_iter: int = 200
     learning_rate_init: float = 1e-3
     max_output: float = 15.0
+    target: str = "total"
+    opposing: str = "allow"
 
     def validate(self) -> None:
         if not self.hidden_layers or any(n < 1 for n in self.hidden_layers):
@@ -108,11 +149,14 @@ class CompensatorConfig:
         _positive("compensator.max_iter", self.max_iter)
         _positive("compensator.learning_rate_init", self.learning_rate_init)
         _nonneg("compensator.max_output", self.max_output)
+        _choice("compensator.target", self.target, COMPENSATOR_TARGETS)
+        _choice("compensator.opposing", self.opposing, COMPENSATOR_OPPOSING)
 
 
 @dataclass(frozen=True)
 class RunConfig:
     algo: str = "ddpg-qp"
+    recipe: str = "paper"     # the named learning recipe the run was resolved with (RECIPES)
     seed: int = 0
     episodes: int = 150
     env_id: str = "sosrl/SafePendulum-v0"
@@ -127,6 +171,7 @@ class RunConfig:
 
     def validate(self) -> None:
         _choice("algo", self.algo, ALGOS)
+        _choice("recipe", self.recipe, tuple(RECIPES))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
@@ -165,17 +210,37 @@ PRESETS = {
 }
 
 
+#: learning recipes: what the agent learns from and how, applied alike to every algorithm (a fair comparison).
+#: `paper` is the paper's setting exactly (the defaults above); see the README's recipes section.
+RECIPES: dict[str, dict] = {
+    "paper": {},
+}
+#: the recipe `sosrl train` and `sosrl reproduce` run without `--recipe`
+DEFAULT_RECIPE = "paper"
+
+
 def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict | None = None,
-                base: dict | None = None) -> RunConfig:
-    """Resolve a run's configuration: defaults < algorithm preset < `base` (a file) < `overrides`."""
+                base: dict | None = None, recipe: str | None = None) -> RunConfig:
+    """Resolve a run's configuration: defaults < recipe < algorithm preset < `base` (a file) < `overrides`.
+
+    `recipe` names an entry of RECIPES (default DEFAULT_RECIPE). A `recipe` key in `base` or `overrides`
+    must name the same recipe (it cannot switch recipes half-way through the resolution).
+    """
     _choice("algo", algo, ALGOS)
-    data = {"algo": algo, "seed": seed, "episodes": episodes}
+    recipe = DEFAULT_RECIPE if recipe is None else recipe
+    _choice("recipe", recipe, tuple(RECIPES))
+    data = {"algo": algo, "seed": seed, "episodes": episodes, "recipe": recipe}
     tree = _plain(dataclasses.asdict(RunConfig()))
     tree.update(data)
+    for k, v in RECIPES[recipe].items():
+        _set_dotted(tree, k, v)
     for k, v in PRESETS[algo].items():
         _set_dotted(tree, k, v)
     for src in (base or {}), (overrides or {}):
         flat = _flatten(src) if src is base else src
+        if "recipe" in flat and flat["recipe"] != recipe:
+            raise ValueError(f"recipe {flat['recipe']!r} in the configuration differs from the chosen recipe "
+                             f"{recipe!r}: choose the recipe with --recipe")
         for k, v in flat.items():
             _set_dotted(tree, k, v)
     cfg = from_dict(tree)
@@ -317,7 +382,8 @@ def _coerce(tp, v, key):
     if origin is tuple:
         if not isinstance(v, (list, tuple)):
             raise ValueError(f"{key} must be a list, got {v!r}")
-        return tuple(_coerce(int, x, key) for x in v)
+        item = typing.get_args(tp)[0]
+        return tuple(_coerce(item, x, key) for x in v)
     if tp is dict or origin is dict:
         if not isinstance(v, dict):
             raise ValueError(f"{key} must be a mapping, got {v!r}")

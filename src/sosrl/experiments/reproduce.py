@@ -3,9 +3,12 @@
 Every algorithm runs on the same pendulum and, for a given seed, the same sequence of initial states,
 into `DIR/runs/{algo}/seed_{k}/` (the result folders of `sosrl.experiments.runner.run`). Runs go in
 parallel over local cores (one process per run, one torch thread each). Running the same command again
-skips the finished runs and resumes the others; a reproduction is defined by its episodes and
-`--set` overrides (`DIR/reproduction.json`), and more seeds or algorithms may be added to it later.
-Then `DIR/summary.csv`, `DIR/figures/*.png` and `DIR/report.md` are written from the result folders.
+skips the finished runs and resumes the others; a reproduction is defined by its episodes, learning
+recipe (`--recipe`, the same for every algorithm) and `--set` overrides (`DIR/reproduction.json`), and
+more seeds or algorithms may be added to it later. Then the references (`DIR/reference.csv`,
+`DIR/reference.json`: the system's reference controller from every run's initial states;
+`DIR/kernel.json`, `DIR/kernel.npz`: the true plant's viability kernel), `DIR/summary.csv`,
+`DIR/figures/*.png` and `DIR/report.md` are written from the result folders.
 """
 from __future__ import annotations
 
@@ -46,10 +49,11 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 @dataclass(frozen=True)
 class Reproduction:
-    """What a reproduction runs: algorithms x seeds, each for `episodes` episodes with `overrides`.
+    """What a reproduction runs: algorithms x seeds, each for `episodes` episodes of `recipe` with `overrides`.
 
-    `overrides` maps config keys to values for every algorithm; a key `ALGO:key` applies to ALGO only
-    (e.g. `ddpg-qp:filter.gamma_b`).
+    `recipe` names the learning recipe (experiments.config.RECIPES) of every algorithm; None is the
+    default recipe. `overrides` maps config keys to values for every algorithm; a key `ALGO:key`
+    applies to ALGO only (e.g. `ddpg-qp:filter.gamma_b`).
     """
 
     algos: tuple[str, ...] = ALGOS
@@ -57,8 +61,15 @@ class Reproduction:
     episodes: int = 150
     overrides: dict = field(default_factory=dict)
     quick: bool = False
+    recipe: str | None = None
 
     def __post_init__(self) -> None:
+        from sosrl.experiments.config import DEFAULT_RECIPE, RECIPES
+
+        if self.recipe is None:
+            object.__setattr__(self, "recipe", DEFAULT_RECIPE)
+        if self.recipe not in RECIPES:
+            raise ValueError(f"unknown recipe {self.recipe!r}; choose from {', '.join(RECIPES)}")
         if not self.algos:
             raise ValueError("--algos names no algorithm")
         for a in self.algos:
@@ -83,21 +94,24 @@ class Reproduction:
         """The resolved RunConfig of one run (raises ValueError on a bad override)."""
         from sosrl.experiments.config import make_config
 
-        return make_config(algo, seed=seed, episodes=self.episodes, overrides=self.overrides_for(algo))
+        return make_config(algo, seed=seed, episodes=self.episodes, overrides=self.overrides_for(algo),
+                           recipe=self.recipe)
 
     def identity(self) -> dict:
         """What must agree for two invocations to be the same reproduction."""
-        return json.loads(json.dumps({"episodes": self.episodes, "overrides": self.overrides}, sort_keys=True))
+        return json.loads(json.dumps({"episodes": self.episodes, "recipe": self.recipe, "overrides": self.overrides},
+                                     sort_keys=True))
 
     def to_json(self) -> dict:
         return {"algos": list(self.algos), "seeds": list(self.seeds), "episodes": self.episodes,
-                "overrides": self.overrides, "quick": self.quick}
+                "recipe": self.recipe, "overrides": self.overrides, "quick": self.quick}
 
     def merged(self, other: Reproduction) -> Reproduction:
         """This reproduction extended by `other`'s algorithms and seeds (same identity)."""
         algos = tuple(a for a in ALGOS if a in self.algos or a in other.algos)
         seeds = tuple(sorted(set(self.seeds) | set(other.seeds)))
-        return Reproduction(algos, seeds, self.episodes, dict(self.overrides), self.quick and other.quick)
+        return Reproduction(algos, seeds, self.episodes, dict(self.overrides), self.quick and other.quick,
+                            self.recipe)
 
 
 @dataclass(frozen=True)
@@ -144,8 +158,10 @@ def load_manifest(root: Path) -> Reproduction | None:
         return None
     try:
         data = json.loads(path.read_text())
+        # a manifest written before recipes existed holds a run of the paper's recipe
         return Reproduction(tuple(data["algos"]), tuple(int(s) for s in data["seeds"]), int(data["episodes"]),
-                            dict(data.get("overrides", {})), bool(data.get("quick", False)))
+                            dict(data.get("overrides", {})), bool(data.get("quick", False)),
+                            str(data.get("recipe", "paper")))
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise ValueError(f"{path} is not a reproduction manifest ({err}); choose another --out") from None
 
@@ -164,7 +180,7 @@ def prepare_folder(root: Path, wanted: Reproduction) -> Reproduction:
         return wanted
     if old.identity() != wanted.identity():
         diffs = [f"{k}: {old.identity()[k]!r} there, {wanted.identity()[k]!r} now"
-                 for k in ("episodes", "overrides") if old.identity()[k] != wanted.identity()[k]]
+                 for k in ("episodes", "recipe", "overrides") if old.identity()[k] != wanted.identity()[k]]
         raise FileExistsError(f"{root} holds a different reproduction ({'; '.join(diffs)}); it is left "
                               f"untouched: rerun with the same settings to resume it, or choose another --out")
     return old.merged(wanted)
@@ -405,6 +421,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK['seeds']} seed, {QUICK['episodes']} episodes: the whole pipeline in minutes")
     parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated subset of {','.join(ALGOS)}")
+    from sosrl.experiments.config import DEFAULT_RECIPE, RECIPES
+
+    parser.add_argument("--recipe", default=None, choices=tuple(RECIPES),
+                        help=f"learning recipe of every algorithm (default {DEFAULT_RECIPE}; 'paper': the paper's "
+                             "DDPG settings, to rerun the published experiment)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="config override for every run (repeatable); ALGO:KEY=VALUE for one algorithm")
     parser.add_argument("--resume", action="store_true",
@@ -422,7 +443,8 @@ def settings_from_args(args: argparse.Namespace) -> Reproduction:
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos.split(",") if a.strip()))
     if args.jobs is not None and args.jobs < 1:
         raise ValueError(f"--jobs must be a positive integer, got {args.jobs}")
-    return Reproduction(algos, tuple(range(n_seeds)), episodes, parse_overrides(args.overrides), args.quick)
+    return Reproduction(algos, tuple(range(n_seeds)), episodes, parse_overrides(args.overrides), args.quick,
+                        getattr(args, "recipe", None))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -38,7 +38,7 @@ from sosrl.experiments.results import (
     rows_to_csv,
 )
 from sosrl.filters import make_filter
-from sosrl.layer import SafetyLayer, StepRecord
+from sosrl.layer import ObservationFeatures, SafetyLayer, StepRecord
 from sosrl.models.gp import GpResidualModel
 from sosrl.models.learned import LearnedModel
 
@@ -74,11 +74,15 @@ def build(cfg: RunConfig):
     if cfg.compensator.enabled and cfg.filter["kind"] != "none":
         c = cfg.compensator
         comp = Compensator(system.state_dim, system.action_dim, c.hidden_layers, c.max_points, c.max_iter,
-                           c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale)
+                           c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale,
+                           target=c.target, opposing=c.opposing)
     if not cfg.barrier.get("resynthesize", False):
         check_start_box(system, flt)  # a given barrier must contain the starts (a synthesized one is checked later)
-    layer = SafetyLayer(env, flt, comp)
-    vec = DummyVecEnv([lambda: layer])
+    layer = SafetyLayer(env, flt, comp, intervention_penalty=cfg.agent.intervention_penalty)
+    agent_env = layer
+    if cfg.agent.observation != "env" or cfg.agent.observation_scale:
+        agent_env = ObservationFeatures(layer, cfg.agent.observation, cfg.agent.observation_scale)
+    vec = DummyVecEnv([lambda: agent_env])
     return env, system, model, flt, comp, layer, vec
 
 
@@ -202,7 +206,7 @@ class Trainer:
             if self.manager is not None:
                 self._maybe_resynthesize(ep)
         if self.comp is not None:
-            self.comp.add([r.state for r in recs], [r.a_bar + r.a_cbf for r in recs])
+            self.comp.add_episode([r.state for r in recs], [r.a_bar for r in recs], [r.a_cbf for r in recs])
             self.comp.fit()
         row.update(self.filter.episode_stats())
         if self.manager is not None:
@@ -235,7 +239,8 @@ class Trainer:
         self._write_meta("running" if ep < self.cfg.episodes else "complete")
 
     def _write_meta(self, status: str) -> None:
-        meta = {"status": status, "algo": self.cfg.algo, "seed": self.cfg.seed, "episodes": self.cfg.episodes,
+        meta = {"status": status, "algo": self.cfg.algo, "recipe": self.cfg.recipe, "seed": self.cfg.seed,
+                "episodes": self.cfg.episodes,
                 "episodes_done": len(self.rows), "wall_time_s": self.rows[-1]["wall_time_s"] if self.rows else 0.0,
                 "config_hash": self.cfg.config_hash, "filter": self.cfg.filter["kind"],
                 "k_delta": self.model.k_delta, "k_delta_confidence": self.model.confidence,

@@ -3,7 +3,14 @@ from __future__ import annotations
 
 import argparse
 
-from sosrl.experiments.config import ALGOS, load_config_file, make_config, parse_overrides
+from sosrl.experiments.config import (
+    ALGOS,
+    DEFAULT_RECIPE,
+    RECIPES,
+    load_config_file,
+    make_config,
+    parse_overrides,
+)
 
 HELP = "train one algorithm (ddpg, ddpg-qp, ddpg-sosp) for one seed and write its result folder"
 
@@ -13,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (also fixes the initial-state sequence)")
     p.add_argument("--episodes", type=int, default=150, help="number of 200-step episodes")
     p.add_argument("--out", required=True, help="result folder (created; refused if it holds another run)")
+    p.add_argument("--recipe", default=DEFAULT_RECIPE, choices=tuple(RECIPES),
+                   help=f"learning recipe: the agent's settings (default {DEFAULT_RECIPE}; 'paper': the paper's DDPG)")
     p.add_argument("--config", help="YAML file of config keys (see the README for the keys)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config key, e.g. --set model.k_delta=2 (repeatable)")
@@ -23,13 +32,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     base = load_config_file(args.config) if args.config else None
     cfg = make_config(args.algo, seed=args.seed, episodes=args.episodes, overrides=parse_overrides(args.set),
-                      base=base)
+                      base=base, recipe=args.recipe)
     from sosrl.experiments.runner import run as run_training
     res = run_training(cfg, args.out, resume=args.resume, progress=False if args.no_progress else None)
     rows = res.episodes
     last = rows[-10:]
     unsafe = sum(int(r["unsafe_steps"]) for r in rows)
     mean_last = sum(float(r["return"]) for r in last) / max(len(last), 1)
-    print(f"{cfg.algo} seed {cfg.seed}: {len(rows)} episodes, {res.status}, wall {res.wall_time_s:.1f} s, "
+    print(f"{cfg.algo} seed {cfg.seed} (recipe {cfg.recipe}): {len(rows)} episodes, {res.status}, wall {res.wall_time_s:.1f} s, "
           f"unsafe steps {unsafe}, mean return of the last {len(last)} episodes {mean_last:.2f} -> {res.out_dir}")
     return 0 if res.status == "complete" else 1
