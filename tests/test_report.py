@@ -148,6 +148,7 @@ def _three_algo_root(root: Path, n_seeds: int = 1) -> Path:
 
 def test_report_renders_numbers_next_to_the_published_ones(tmp_path):
     root = _three_algo_root(tmp_path / "repro")
+    (root / "kernel.json").write_text(json.dumps({"area": 38.4, "grid": {"n_theta": 401, "n_thetadot": 801}}))
     rows = summarize_reproduction(root)
     text = render_report(rows, root=root)
     lines = text.splitlines()
@@ -165,7 +166,9 @@ def test_report_renders_numbers_next_to_the_published_ones(tmp_path):
     assert "max |theta| 3.0000, max |thetadot| 12.00. This is the unconstrained baseline" in text
     # wall time per step: DDPG 2 s / 8 steps, SOSP 8 s / 8 steps: ratio 4
     assert "Wall-time ratio DDPG-SOSP / DDPG per step: ours 4.00x, paper 16.3x." in text
-    assert "| certified set area, last episode (kernel 38.1) | – | – | – | – | 25.00 (66% of kernel) |" in text
+    # the kernel's area is the reproduction's computed one (kernel.json), never a typed-in constant
+    assert "| certified set area, last episode (kernel 38.4) | – | – | – | – | 25.00 (65% of kernel) |" in text
+    assert "area 38.4 on a 401 x 801 grid" in text
     # the discussion is computed from these numbers
     assert "torque limit 2, speed limit 8" in text
     assert "No unsafe step in any run." in text
@@ -205,7 +208,9 @@ def test_figures_from_synthetic_folders(tmp_path):
     for path in figs.paths.values():
         assert path.parent == root / "figures"
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
-    assert figs.notes == ["no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped"]
+    assert figs.notes == ["no reference.csv: sample-efficiency figure skipped",
+                          "no kernel.json: the certified-area figure has no viability-kernel line",
+                          "no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped"]
     report = write_report(root, summarize_reproduction(root), figs)
     text = report.read_text()
     assert "![Max |theta| per episode (the paper's Fig. 2); dashed: the safe boundary |theta| = 1.](figures/max_theta.png)" in text
@@ -248,7 +253,10 @@ def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
     from sosrl.plots.aggregate import sosp_barriers
     from sosrl.polynomial import quadratic_form
 
-    monkeypatch.setattr(viability, "true_plant_kernel", lambda *a, **k: None)  # no grid DP in the quick tier
+    def no_grid_dp(*a, **k):  # plots read the kernel files; they never compute it
+        raise AssertionError("a plot computed the viability kernel")
+
+    monkeypatch.setattr(viability, "true_plant_kernel", no_grid_dp)
     root = _three_algo_root(tmp_path / "repro")
     run = run_dir_for(root, "ddpg-sosp", 0)
     for k, scale in ((1, 1.0), (2, 0.5)):
@@ -258,4 +266,7 @@ def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
     assert [lab for lab, _ in labelled] == ["first certified set (episode_0001)", "last certified set (barriers/episode_0002)"]
     assert labelled[1][1].contains(np.array([0.0, 4.0])) and not labelled[0][1].contains(np.array([0.0, 4.0]))
     figs = make_figures(root)
-    assert figs.notes == [] and figs.paths["phase"].read_bytes()[:4] == b"\x89PNG"
+    assert figs.notes == ["no reference.csv: sample-efficiency figure skipped",
+                          "no kernel.json: the certified-area figure has no viability-kernel line",
+                          "no kernel.npz: the phase portrait has no viability kernel"]
+    assert figs.paths["phase"].read_bytes()[:4] == b"\x89PNG"

@@ -81,7 +81,7 @@ def test_summary_and_report_come_from_the_result_files(tmp_path):
     assert float(r["mean_return"]) == -2.5 and float(r["max_abs_theta"]) == 0.2 and r["steps"] == "6"
     assert r["violating_episodes"] == "0" and r["status"] == "complete"
     text = result.report_path.read_text()
-    assert "Settings: 2 seeds (0, 1); 2 episodes of 200 steps per run." in text
+    assert "Settings: 2 seeds (0, 1); 2 episodes of 200 steps per run; learning recipe `paper` for every algorithm." in text
     assert "| mean episode return | -2.00 ± 0.71 | -1093.18 | -2.00 ± 0.71 | -78.92 |" in text
     assert set(result.figures) >= {"max_theta", "max_thetadot", "return", "traces_ddpg-qp"}
     assert all(p.exists() for p in result.figures.values())

@@ -38,6 +38,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sosrl.control import SaturatedLinearPolicy, dlqr
 from sosrl.envs.base import ControlAffineSystem
 from sosrl.polynomial import Polynomial
 
@@ -184,6 +185,33 @@ class PendulumSystem(ControlAffineSystem):
         G = ((Polynomial.from_terms({(0, 0): gu * p.dt * p.dt}, self.state_names),),
              (Polynomial.from_terms({(0, 0): gu * p.dt}, self.state_names),))
         return F, G, k * cheb.remainder_bound
+
+    #: the reward's weights: reward = -(wrap(theta)^2 + 0.1 thetadot^2 + 0.001 u^2) = -(x' Q x + u' R u)
+    REWARD_Q = ((1.0, 0.0), (0.0, 0.1))
+    REWARD_R = ((0.001,),)
+
+    def linearization(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) of the true plant's step (the env's semi-implicit Euler) at the upright, `theta = w = u = 0`.
+
+            w'     = w + (k_sin theta + k_u u) dt      (sin theta ~ theta; no clip is active there)
+            theta' = theta + w' dt
+        """
+        p = self.params
+        k_sin, k_u, dt = p.true_gain_sin, p.true_gain_u, p.dt
+        A = np.array([[1.0 + k_sin * dt * dt, dt], [k_sin * dt, 1.0]])
+        B = np.array([[k_u * dt * dt], [k_u * dt]])
+        return A, B
+
+    def reference_controller(self):
+        """The saturated LQR law of the true plant: `u = clip(-K s, -max_torque, max_torque)`.
+
+        K from the discrete Riccati equation on `linearization()` with the reward's own weights
+        (REWARD_Q, REWARD_R), so it is the optimum of the task's cost near the upright; about
+        [19.69, 5.26] for the paper's pendulum. Returns a `sosrl.control.SaturatedLinearPolicy`.
+        """
+        A, B = self.linearization()
+        K, _ = dlqr(A, B, np.array(self.REWARD_Q), np.array(self.REWARD_R))
+        return SaturatedLinearPolicy(K, self.action_low, self.action_high, name="saturated LQR of the true plant")
 
     def reward(self, state, action) -> float:
         u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.params.max_torque, self.params.max_torque))

@@ -13,14 +13,14 @@ import math
 import subprocess
 from pathlib import Path
 
+from sosrl.experiments.reference import load_kernel_info, load_reference_summary
 from sosrl.experiments.results import atomic_write_text
-from sosrl.experiments.summary import ALGOS, Spread, aggregate, algo_label
+from sosrl.experiments.summary import ALGOS, WITHIN_FACTOR, WITHIN_WINDOW, Spread, aggregate, algo_label
 
 log = logging.getLogger(__name__)
 
 PUBLISHED_EPISODES = 150
 PUBLISHED_STEPS = 30_000
-VIABILITY_KERNEL_AREA = 38.1  # REFERENCE.md: the true plant's viability kernel of |theta| <= 1, |a| <= 15
 #: REFERENCE.md, "Published results (first 150 episodes of each logged run)"
 PUBLISHED = {
     "ddpg": {"label": "DDPG-ONLY", "violating_episodes": 150, "unsafe_steps": 22_104, "max_abs_theta": 3.1416,
@@ -64,7 +64,7 @@ def fmt_value(value: float, kind: str) -> str:
         return f"{100 * value:.1f}%"
     if kind == "duration":
         return fmt_duration(value)
-    digits = {"float2": 2, "float3": 3, "float4": 4}.get(kind, 3)
+    digits = {"float1": 1, "float2": 2, "float3": 3, "float4": 4}.get(kind, 3)
     return f"{value:.{digits}f}"
 
 
@@ -126,8 +126,12 @@ def unfiltered_algos(rows: list[dict]) -> set[str]:
     return {a for a, k in kinds.items() if k == {"none"}}
 
 
-def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] = frozenset()) -> list[str]:
-    """The markdown table: one row per metric, our column and the paper's column for each algorithm."""
+def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] = frozenset(),
+                     kernel_area: float | None = None) -> list[str]:
+    """The markdown table: one row per metric, our column and the paper's column for each algorithm.
+
+    `kernel_area`: the true plant's viability kernel area (kernel.json) the certified area is compared with.
+    """
     algos = [a for a in ALGOS if a in stats] + [a for a in stats if a not in ALGOS]
     head = ["metric"]
     for a in algos:
@@ -141,12 +145,66 @@ def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] =
         lines.append("| " + " | ".join(cells) + " |")
     if "ddpg-sosp" in stats and stats["ddpg-sosp"]["final_certified_area"].n:
         s = stats["ddpg-sosp"]["final_certified_area"]
-        cells = ["certified set area, last episode (kernel 38.1)"]
+        label = "certified set area, last episode" + (f" (kernel {kernel_area:.1f})" if kernel_area else "")
+        ours = fmt_spread(s, "float2") + (f" ({100 * s.mean / kernel_area:.0f}% of kernel)" if kernel_area else "")
+        cells = [label]
         for a in algos:
-            cells += [fmt_spread(s, "float2") + f" ({100 * s.mean / VIABILITY_KERNEL_AREA:.0f}% of kernel)"
-                      if a == "ddpg-sosp" else "–", "3.4 (fixed ellipse)" if a == "ddpg-sosp" else "–"]
+            cells += [ours if a == "ddpg-sosp" else "–", "3.4 (fixed ellipse)" if a == "ddpg-sosp" else "–"]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | None) -> list[str]:
+    """The reference controller's returns and each algorithm's gap to it and sample efficiency (markdown)."""
+    if not reference:
+        return ["No reference returns (`reference.json`): the runs recorded no initial states, or the system "
+                "has no reference controller.", ""]
+    n_seeds = len(reference.get("seeds", {}))
+    gain = reference.get("gain") or []
+    gain_text = f", gain K = [{', '.join(f'{g:.2f}' for g in (gain[0] if gain and isinstance(gain[0], list) else gain))}]" \
+        if gain else ""
+    out = [f"The yardstick is the **{reference['controller']}**{gain_text}, computed by the project and rolled "
+           f"out on the true plant from every initial state our runs saw ({n_seeds} seed{'s' if n_seeds != 1 else ''}), "
+           f"{reference['episode_steps']} steps, unshaped reward: mean return "
+           f"**{reference['mean_return']:.3f}** per episode, {reference['mean_return_last10']:.3f} over the "
+           f"last 10 episodes' starts, {reference['unsafe_steps']} unsafe steps"
+           + ("" if reference.get("starts_agree", True) else
+              " (warning: the algorithms of a seed did not all start from the same states)") + ".", ""]
+    head = ["", *[algo_label(a) for a in stats]]
+    rows = [
+        ("mean return, last 10 episodes", lambda s: fmt_spread(s["mean_return_last10"], "float2")),
+        ("reference, same starts", lambda s: fmt_spread(s["reference_return_last10"], "float3")),
+        ("gap (ours - reference)", lambda s: fmt_spread(s["return_gap_last10"], "float2")),
+        ("cost ratio (ours / reference)", lambda s: _ratio_cell(s)),
+        (f"episodes until the return stays within {WITHIN_FACTOR:g}x of the reference", _efficiency_cell),
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, cell in rows:
+        lines.append("| " + " | ".join([label, *[cell(stats[a]) for a in stats]]) + " |")
+    out += lines
+    out += ["", (f"*Sample efficiency:* the first episode k from which the moving mean of the return over the "
+                 f"last {WITHIN_WINDOW} episodes (fewer at the start) stays at least {WITHIN_FACTOR:g}x the "
+                 "reference's moving mean over the same episodes' starts (return >= "
+                 f"{WITHIN_FACTOR:g} x reference return, both negative) through the run's last episode; "
+                 "mean ± std over the seeds that get there, and how many do. *Cost ratio:* the last-10 mean "
+                 "return over the reference's on the same starts (1 = the reference)."), ""]
+    return out
+
+
+def _ratio_cell(s: dict[str, Spread]) -> str:
+    ours, ref = s["mean_return_last10"].mean, s["reference_return_last10"].mean
+    if math.isnan(ours) or math.isnan(ref) or ref >= 0:
+        return "n/a"
+    return f"{ours / ref:.2f}x"
+
+
+def _efficiency_cell(s: dict[str, Spread]) -> str:
+    reached, total = s["episodes_to_2x_reference"], s["episodes"].n
+    if total == 0:
+        return "n/a"
+    if reached.n == 0:
+        return f"never (0 / {total} seeds)"
+    return f"{fmt_spread(reached, 'float1')} ({reached.n} / {total} seeds)"
 
 
 def wall_time_ratio(stats: dict[str, dict[str, Spread]]) -> tuple[float, float]:
@@ -312,11 +370,14 @@ def _pct(x: float, digits: int = 1) -> str:
 
 
 def per_run_table(rows: list[dict]) -> list[str]:
+    """One line per run; filter metrics of a run without a filter (DDPG) show "–"."""
     cols = [("algo", "algorithm"), ("seed", "seed"), ("status", "status"), ("episodes", "episodes"),
             ("violating_episodes", "violating"), ("unsafe_steps", "unsafe steps"), ("max_abs_theta", "max |theta|"),
             ("mean_return", "mean return"), ("mean_return_last10", "last-10 return"),
+            ("return_gap_last10", "gap to reference"), ("episodes_to_2x_reference", "episodes to 2x reference"),
             ("uncertified_rate", "uncertified"), ("wall_time_s", "wall time")]
     kinds = {"max_abs_theta": "float4", "mean_return": "float2", "mean_return_last10": "float2",
+             "return_gap_last10": "float2", "episodes_to_2x_reference": "int",
              "uncertified_rate": "percent", "wall_time_s": "duration"}
     lines = ["| " + " | ".join(label.replace("|", "\\|") for _, label in cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
@@ -325,6 +386,11 @@ def per_run_table(rows: list[dict]) -> list[str]:
             v = r.get(key, "")
             if key == "algo":
                 cells.append(algo_label(v))
+            elif key in FILTER_METRICS and r.get("filter") == "none":
+                cells.append("–")
+            elif key == "episodes_to_2x_reference" and v != "" and math.isnan(float(v)) \
+                    and not math.isnan(float(r.get("reference_return_last10", math.nan))):
+                cells.append("never")
             elif key in kinds:
                 cells.append(fmt_value(float(v), kinds[key]) if v != "" else "n/a")
             else:
@@ -336,7 +402,9 @@ def per_run_table(rows: list[dict]) -> list[str]:
 FIGURE_CAPTIONS = {
     "max_theta": "Max |theta| per episode (the paper's Fig. 2); dashed: the safe boundary |theta| = 1.",
     "max_thetadot": "Max |thetadot| per episode (Fig. 3).",
-    "return": "Return per episode (Fig. 4).",
+    "return": "Return per episode (Fig. 4); dotted: the reference controller's mean return.",
+    "sample_efficiency": ("Sample efficiency: each algorithm's return over the reference controller's from the same "
+                          "starts (moving mean of 10 episodes; 1 = the reference, dashed: 2x its cost)."),
     "traces_ddpg-qp": "DDPG-QP, 2nd and last episode of the first seed: theta and the action's components (Fig. 5).",
     "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (Fig. 5).",
     "certified_area": ("Area of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to the "
@@ -379,6 +447,10 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
                  f"{_version_text()}.")
     settings = [f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))})",
                 f"{episodes} episodes of {steps} steps per run"]
+    recipes = recipe_names(rows, reproduction)
+    if recipes:
+        settings.append(("learning recipe " if len(recipes) == 1 else "learning recipes (mixed!) ")
+                        + ", ".join(f"`{r}`" for r in recipes) + " for every algorithm")
     if reproduction is not None:
         if reproduction.quick:
             settings.append("the `--quick` preset")
@@ -404,9 +476,17 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
                           else "one seed") +
               "; counts are per run, out of the run's episodes or steps. Paper: REFERENCE.md, the first 150 "
               "episodes of each published run (one run each).", ""]
-    lines += comparison_table(stats, unfiltered_algos(rows)) if stats else ["No run has finished an episode yet."]
+    kernel = load_kernel_info(root) if root is not None else None
+    lines += (comparison_table(stats, unfiltered_algos(rows), kernel["area"] if kernel else None) if stats
+              else ["No run has finished an episode yet."])
     ours, paper = wall_time_ratio(stats)
     lines += ["", f"Wall-time ratio DDPG-SOSP / DDPG per step: ours {_ratio(ours)}, paper {paper:.1f}x.", ""]
+    if kernel:
+        lines += [f"Viability kernel of the true plant (computed for this reproduction, `kernel.json`): area "
+                  f"{kernel['area']:.1f} on a {kernel['grid']['n_theta']} x {kernel['grid']['n_thetadot']} grid.", ""]
+    if stats:
+        lines += ["## Against the reference controller", ""]
+        lines += reference_section(stats, load_reference_summary(root) if root is not None else None)
 
     lines += ["## Figures", ""]
     paths = getattr(figures, "paths", {}) or {}
@@ -436,6 +516,14 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
               "Filter time is the safety filter's time per step; wall time includes training. Per-run "
               "numbers: `summary.csv`; per-episode and per-step data: `runs/{algo}/seed_{k}/`."), ""]
     return "\n".join(lines)
+
+
+def recipe_names(rows: list[dict], reproduction=None) -> list[str]:
+    """The learning recipe(s) the runs were resolved with (run.json), else the reproduction's."""
+    names = list(dict.fromkeys(r.get("recipe") for r in rows if r.get("recipe")))
+    if not names and reproduction is not None and getattr(reproduction, "recipe", None):
+        names = [reproduction.recipe]
+    return names
 
 
 def _ratio(x: float) -> str:

@@ -384,6 +384,7 @@ def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner:
     Raises ValueError on a bad setting and FileExistsError on a folder holding something else, both
     before any run starts; KeyboardInterrupt leaves every finished run and episode on disk.
     """
+    from sosrl.experiments.reference import evaluate_reference, write_kernel
     from sosrl.experiments.report import write_report
     from sosrl.plots.aggregate import make_figures
 
@@ -396,6 +397,12 @@ def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner:
     log.info("%d runs in %s: %d complete already, %d to run on %d process%s", len(todo) + len(done), root,
              len(done), len(todo), jobs, "" if jobs == 1 else "es")
     outcomes = done + execute(todo, jobs, runner, progress)
+    reference = evaluate_reference(root, list(repro.algos), list(repro.seeds))
+    if reference is not None:
+        log.info("reference (%s): mean return %.3f over %d seeds", reference.controller, reference.mean_return,
+                 len(reference.seeds))
+    if "ddpg-sosp" in repro.algos and write_kernel(root) is None:
+        log.info("no run config yet: viability kernel files not written")
     rows = summarize_reproduction(root, list(repro.algos), list(repro.seeds))
     ended = {(o.algo, o.seed): o.status for o in outcomes}
     for row in rows:  # a run that failed before writing run.json is "failed", not "missing"

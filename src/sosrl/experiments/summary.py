@@ -13,7 +13,15 @@ Definitions (one per metric, the same as REFERENCE.md's published table):
 - `filter_time_ms_mean`: the per-step filter time, averaged over all steps (episode means weighted by
   their number of steps);
 - `wall_time_s`: the run's training wall time (run.json, else the last episode's cumulative time);
-- `wall_time_per_step_s`: `wall_time_s` over all steps.
+- `wall_time_per_step_s`: `wall_time_s` over all steps;
+- `reference_mean_return`, `reference_return_last10`: the reference controller's return
+  (`reference.csv`, see `sosrl.experiments.reference`) from the same initial states, over all episodes
+  and over the same last min(10, n) episodes; `return_gap_last10` = `mean_return_last10` -
+  `reference_return_last10` (0: as good as the reference, negative: worse);
+- `episodes_to_2x_reference` (sample efficiency): the first episode k such that from k to the run's
+  last episode the moving mean of the return over the last min(10, j) episodes stays within 2x of the
+  reference's moving mean over the same episodes (return_j >= 2 reference_j, returns being negative
+  costs); empty (NaN) when the run never stays there (in particular when its last window is not).
 """
 from __future__ import annotations
 
@@ -39,9 +47,16 @@ SUMMARY_COLUMNS = [
     "wall_time_s",
     # extensions
     "status", "filter", "steps", "wall_time_per_step_s", "final_certified_area",
+    "recipe", "reference_mean_return", "reference_return_last10", "return_gap_last10", "episodes_to_2x_reference",
 ]
 # Metrics aggregated over seeds (everything numeric except the identifiers).
-METRICS = [c for c in SUMMARY_COLUMNS if c not in ("algo", "seed", "status", "filter")]
+METRICS = [c for c in SUMMARY_COLUMNS if c not in ("algo", "seed", "status", "filter", "recipe")]
+#: files a reproduction keeps its reference controller's returns in (written by experiments.reference)
+REFERENCE_CSV = "reference.csv"
+REFERENCE_JSON = "reference.json"
+#: sample efficiency: the factor of the reference's return and the moving-mean window
+WITHIN_FACTOR = 2.0
+WITHIN_WINDOW = 10
 
 
 def algo_label(algo: str) -> str:
@@ -105,11 +120,54 @@ def steps_per_episode(run_dir: Path, episodes: list[float]) -> list[float]:
     return [float(DEFAULT_EPISODE_STEPS)] * len(episodes)
 
 
-def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = None) -> dict:
+def moving_mean(values: list[float], window: int = WITHIN_WINDOW) -> list[float]:
+    """Mean over the last min(window, j) values, for j = 1..n."""
+    out, total = [], 0.0
+    for j, v in enumerate(values):
+        total += v
+        if j >= window:
+            total -= values[j - window]
+        out.append(total / min(window, j + 1))
+    return out
+
+
+def episodes_within_factor(returns: list[float], reference: list[float], factor: float = WITHIN_FACTOR,
+                           window: int = WITHIN_WINDOW) -> float:
+    """The first episode (1-based) from which the moving mean of `returns` stays >= factor x the reference's.
+
+    Both lists are per episode, in episode order, of equal length (returns are negative costs, so
+    "within 2x" is `mean >= 2 * reference mean`). NaN when the last window is not within the factor.
+    """
+    if len(returns) != len(reference):
+        raise ValueError(f"{len(returns)} returns but {len(reference)} reference returns")
+    ok = [m >= factor * r for m, r in zip(moving_mean(returns, window), moving_mean(reference, window))]
+    if not ok or not ok[-1]:
+        return math.nan
+    k = len(ok)
+    while k > 0 and ok[k - 1]:
+        k -= 1
+    return float(k + 1)
+
+
+def load_reference_returns(root: Path) -> dict[int, dict[int, float]]:
+    """seed -> episode -> the reference controller's return, from a reproduction's reference.csv ({} if none)."""
+    path = Path(root) / REFERENCE_CSV
+    if not path.exists():
+        return {}
+    out: dict[int, dict[int, float]] = {}
+    for r in read_csv(path):
+        out.setdefault(int(r["seed"]), {})[int(r["episode"])] = _float(r["return"])
+    return out
+
+
+def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = None,
+                  reference: dict[int, float] | None = None) -> dict:
     """One summary row (SUMMARY_COLUMNS) from a result folder.
 
     `algo` and `seed` default to run.json's; a folder without episodes gives counts of 0 and NaN
-    metrics, with its status ("missing" when there is no run.json).
+    metrics, with its status ("missing" when there is no run.json). `reference`: episode -> the
+    reference controller's return from that episode's start (the reference columns stay NaN without it,
+    or when it misses one of the run's episodes).
     """
     run_dir = Path(run_dir)
     meta = read_run_json(run_dir)
@@ -132,6 +190,12 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
         wall = _nanmax(col["wall_time_s"])
     last10 = col["return"][-10:]
     areas = [a for a in col["certified_area"] if not math.isnan(a)]
+    ref = [math.nan] * n
+    if reference:
+        ref = [reference.get(int(e), math.nan) if not math.isnan(e) else math.nan for e in col["episode"]]
+    has_ref = n > 0 and not any(math.isnan(v) for v in ref)
+    ref_last10 = _nanmean(ref[-10:]) if has_ref else math.nan
+    mean_last10 = _nanmean(last10)
     return {
         "algo": algo if algo is not None else meta.get("algo", ""),
         "seed": int(seed if seed is not None else meta.get("seed", -1)),
@@ -141,7 +205,7 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
         "max_abs_theta": _nanmax(col["max_abs_theta"]),
         "max_abs_thetadot": _nanmax(col["max_abs_thetadot"]),
         "mean_return": _nanmean(col["return"]),
-        "mean_return_last10": _nanmean(last10),
+        "mean_return_last10": mean_last10,
         "intervention_rate": rate("intervention_steps"),
         "uncertified_rate": rate("uncertified_steps"),
         "filter_time_ms_mean": _nanmean(col["filter_time_ms_mean"], steps),
@@ -151,6 +215,11 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
         "steps": int(total_steps),
         "wall_time_per_step_s": wall / total_steps if total_steps > 0 else math.nan,
         "final_certified_area": areas[-1] if areas else math.nan,
+        "recipe": meta.get("recipe", ""),
+        "reference_mean_return": _nanmean(ref) if has_ref else math.nan,
+        "reference_return_last10": ref_last10,
+        "return_gap_last10": mean_last10 - ref_last10 if has_ref else math.nan,
+        "episodes_to_2x_reference": episodes_within_factor(col["return"], ref) if has_ref else math.nan,
     }
 
 
@@ -180,14 +249,18 @@ def discover_runs(root: Path) -> list[tuple[str, int, Path]]:
 
 def summarize_reproduction(root: Path, algos: list[str] | None = None, seeds: list[int] | None = None,
                            ) -> list[dict]:
-    """Summary rows for the runs of a reproduction folder (all found, or the given algos x seeds)."""
+    """Summary rows for the runs of a reproduction folder (all found, or the given algos x seeds).
+
+    The reference columns come from the folder's reference.csv when it exists.
+    """
+    reference = load_reference_returns(root)
     if algos is None or seeds is None:
         found = discover_runs(root)
         pairs = [(a, s) for a, s, _ in found
                  if (algos is None or a in algos) and (seeds is None or s in seeds)]
     else:
         pairs = [(a, s) for a in algos for s in seeds]
-    return [summarize_run(run_dir_for(root, a, s), a, s) for a, s in pairs]
+    return [summarize_run(run_dir_for(root, a, s), a, s, reference.get(s)) for a, s in pairs]
 
 
 def write_summary_csv(rows: list[dict], path: Path) -> None:

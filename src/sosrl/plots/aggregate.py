@@ -3,11 +3,14 @@
 - Fig. 2: max |theta| per episode, with the safe boundary |theta| = 1;
 - Fig. 3: max |thetadot| per episode;
 - Fig. 4: return per episode;
-- Fig. 5: step traces (theta and the action's components) of the 2nd and the last episode.
+- Fig. 5: step traces (theta and the action's components) of the 2nd and the last episode;
+- sample efficiency: each algorithm's moving-mean return over the reference controller's, per episode.
 
 Each algorithm is drawn as its mean over seeds with a min-max band. Every function reads result
-folders (`episodes.csv`, `steps.csv`) and nothing else; a reproduction folder keeps them as
-`runs/{algo}/seed_{k}/` (see `sosrl.experiments.summary.discover_runs`).
+folders (`episodes.csv`, `steps.csv`) and the files a reproduction writes beside them
+(`reference.csv` / `reference.json`, `kernel.json` / `kernel.npz`, see `sosrl.experiments.reference`)
+and nothing else; a reproduction folder keeps the runs as `runs/{algo}/seed_{k}/` (see
+`sosrl.experiments.summary.discover_runs`).
 """
 from __future__ import annotations
 
@@ -23,8 +26,18 @@ matplotlib.use("Agg")  # files only; never a window
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sosrl.experiments.reference import load_kernel, load_kernel_info, load_reference_summary
 from sosrl.experiments.results import read_csv
-from sosrl.experiments.summary import THETA_LIMIT, algo_label, discover_runs, episode_rows
+from sosrl.experiments.summary import (
+    THETA_LIMIT,
+    WITHIN_FACTOR,
+    WITHIN_WINDOW,
+    algo_label,
+    discover_runs,
+    episode_rows,
+    load_reference_returns,
+    moving_mean,
+)
 
 log = logging.getLogger(__name__)
 
@@ -87,8 +100,11 @@ def plot_episode_metric(ax, runs: RunsByAlgo, column: str) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path) -> Path:
-    """One of Figs. 2-4 (name in EPISODE_FIGURES) saved as PNG at `path`."""
+def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path, reference: dict | None = None) -> Path:
+    """One of Figs. 2-4 (name in EPISODE_FIGURES) saved as PNG at `path`.
+
+    `reference`: reference.json's content; the return figure draws its mean return as a horizontal line.
+    """
     column, ylabel, title = EPISODE_FIGURES[name]
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_episode_metric(ax, runs, column)
@@ -101,6 +117,10 @@ def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path) -> Path:
         if values.size and values.min() < -100 and np.abs(values).max() / max(np.abs(values).min(), 1) > 50:
             ax.set_yscale("symlog", linthresh=10)
             ylabel += " (symmetric log scale)"
+        if reference and np.isfinite(reference.get("mean_return", math.nan)):
+            ax.axhline(reference["mean_return"], color="black", ls=":", lw=1.2,
+                       label=f"reference: {reference.get('controller', 'reference controller')} "
+                             f"(mean {reference['mean_return']:.2f})")
     if name == "max_thetadot":
         values = np.concatenate([episode_matrix(d, column).ravel() for d in runs.values()] or [np.zeros(1)])
         values = values[np.isfinite(values) & (values > 0)]
@@ -115,17 +135,77 @@ def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path) -> Path:
     return _save(fig, path)
 
 
+def reference_ratio_matrix(run_dirs: list[tuple[int, Path]], reference: dict[int, dict[int, float]],
+                           window: int = WITHIN_WINDOW) -> np.ndarray:
+    """(n_runs, n_episodes): moving-mean return over the reference's moving mean (1 = as good as the reference).
+
+    `run_dirs`: (seed, folder); `reference`: seed -> episode -> reference return. Runs without a
+    reference for every episode are left out; NaN-padded where a run is shorter.
+    """
+    series = []
+    for seed, d in run_dirs:
+        rows = episode_rows(d)
+        ref = reference.get(seed, {})
+        eps = [int(r["episode"]) for r in rows]
+        if not rows or any(e not in ref for e in eps):
+            continue
+        ours = moving_mean([r["return"] for r in rows], window)
+        theirs = moving_mean([ref[e] for e in eps], window)
+        series.append([o / t if t < 0 else math.nan for o, t in zip(ours, theirs)])
+    if not series:
+        return np.empty((0, 0))
+    out = np.full((len(series), max(len(x) for x in series)), np.nan)
+    for i, x in enumerate(series):
+        out[i, : len(x)] = x
+    return out
+
+
+def figure_sample_efficiency(root: Path, path: Path, factor: float = WITHIN_FACTOR) -> Path | str:
+    """Cost ratio to the reference controller per episode (moving mean of 10), with the `factor` line.
+
+    Returns the path, or a sentence saying why it was not drawn (no reference.csv).
+    """
+    reference = load_reference_returns(root)
+    if not reference:
+        return "no reference.csv: sample-efficiency figure skipped"
+    grouped: dict[str, list[tuple[int, Path]]] = {}
+    for algo, seed, d in discover_runs(root):
+        grouped.setdefault(algo, []).append((seed, d))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    drawn = False
+    for algo, dirs in grouped.items():
+        m = reference_ratio_matrix(dirs, reference)
+        if m.size == 0:
+            continue
+        drawn = True
+        x = np.arange(1, m.shape[1] + 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", category=RuntimeWarning)
+            mean, lo, hi = np.nanmean(m, 0), np.nanmin(m, 0), np.nanmax(m, 0)
+        color = COLORS.get(algo)
+        n = m.shape[0]
+        ax.plot(x, mean, color=color, lw=1.5, label=f"{algo_label(algo)} ({'mean of %d seeds' % n if n > 1 else '1 seed'})")
+        if n > 1:
+            ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
+    if not drawn:
+        plt.close(fig)
+        return "no run has a reference return for each of its episodes: sample-efficiency figure skipped"
+    ax.axhline(factor, color="black", ls="--", lw=1, label=f"{factor:g}x the reference's cost")
+    ax.axhline(1.0, color="black", ls=":", lw=1, label="the reference")
+    ax.set_yscale("log")
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"return / reference return (moving mean of {WITHIN_WINDOW}, log scale)")
+    ax.set_title("Sample efficiency: cost relative to the reference controller")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def figure_certified_area(runs: RunsByAlgo, path: Path, kernel_area: float | None = None) -> Path:
     """Area of the certified set per episode (mean and min-max band over seeds), with the true kernel's area."""
     column, ylabel, title = AREA_FIGURE
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_episode_metric(ax, runs, column)
-    if kernel_area is None:
-        try:
-            from sosrl.barriers.viability import true_plant_kernel
-            kernel_area = true_plant_kernel().area
-        except Exception:  # noqa: BLE001 - the reference line is optional
-            kernel_area = None
     if kernel_area:
         ax.axhline(kernel_area, color="black", ls="--", lw=1, label=f"viability kernel of the true plant ({kernel_area:.1f})")
     ax.set_ylim(bottom=0)
@@ -209,9 +289,10 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
                  ) -> FigureSet:
     """All figures of a reproduction folder into `fig_dir` (default `root/figures`).
 
-    Figs. 2-4 over every algorithm and seed; Fig. 5 for the first seed of each of `trace_algos`; the
-    phase portrait of the first DDPG-SOSP seed when `sosrl.plots.phase` is installed. What is skipped
-    is named in `notes`.
+    Figs. 2-4 over every algorithm and seed (the return figure with the reference controller's mean
+    return from reference.json); Fig. 5 for the first seed of each of `trace_algos`; the sample
+    efficiency against reference.csv; the certified area against kernel.json's area; the phase
+    portrait of the first DDPG-SOSP seed with kernel.npz. What is skipped is named in `notes`.
     """
     root = Path(root)
     fig_dir = Path(fig_dir) if fig_dir is not None else root / "figures"
@@ -221,22 +302,35 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
     if not runs:
         out.notes.append("no run has completed an episode: no figures")
         return out
+    reference = load_reference_summary(root)
     for name in EPISODE_FIGURES:
-        out.paths[name] = figure_episode_metric(runs, name, fig_dir / f"{name}.png")
+        out.paths[name] = figure_episode_metric(runs, name, fig_dir / f"{name}.png", reference)
+    efficiency = figure_sample_efficiency(root, fig_dir / "sample_efficiency.png")
+    if isinstance(efficiency, Path):
+        out.paths["sample_efficiency"] = efficiency
+    else:
+        out.notes.append(efficiency)
     for algo in trace_algos:
         dirs = [d for d in runs.get(algo, []) if (d / "steps.csv").exists()]
         if not dirs:
             out.notes.append(f"no step trace of {algo_label(algo)}: Fig. 5 panel skipped")
             continue
         out.paths[f"traces_{algo}"] = figure_step_traces(dirs[0], fig_dir / f"traces_{algo}.png", algo)
+    kernel_info = load_kernel_info(root)
     area_runs = {a: d for a, d in runs.items() if np.isfinite(episode_matrix(d, AREA_FIGURE[0])).any()}
     if area_runs:
-        out.paths["certified_area"] = figure_certified_area(area_runs, fig_dir / "certified_area.png")
+        out.paths["certified_area"] = figure_certified_area(area_runs, fig_dir / "certified_area.png",
+                                                            kernel_info["area"] if kernel_info else None)
+        if kernel_info is None:
+            out.notes.append("no kernel.json: the certified-area figure has no viability-kernel line")
     else:
         out.notes.append("no run recorded a certified area: its figure is skipped")
-    phase = phase_figure(runs.get("ddpg-sosp", []), fig_dir / "phase.png")
+    kernel = load_kernel(root)
+    phase = phase_figure(runs.get("ddpg-sosp", []), fig_dir / "phase.png", kernel)
     if isinstance(phase, Path):
         out.paths["phase"] = phase
+        if kernel is None:
+            out.notes.append("no kernel.npz: the phase portrait has no viability kernel")
     else:
         out.notes.append(phase)
     return out
@@ -267,11 +361,12 @@ def sosp_barriers(run_dir: Path) -> list[tuple[str, object]]:
     return [(f"certified set used by the filter ({spec if isinstance(spec, str) else 'configured'}, fixed)", barrier)]
 
 
-def phase_figure(sosp_dirs: list[Path], path: Path) -> Path | str:
+def phase_figure(sosp_dirs: list[Path], path: Path, kernel=None) -> Path | str:
     """The phase portrait of the first DDPG-SOSP run, drawn by `sosrl.plots.phase.plot_phase`.
 
-    The true plant's viability kernel, the run's certified set(s) (`sosp_barriers`), the QP diamond, the
-    published ellipse. Returns the path written, or a sentence saying why there is no phase portrait.
+    `kernel`: the true plant's viability kernel as the reproduction wrote it (`load_kernel`; None: drawn
+    without it). The run's certified set(s) (`sosp_barriers`), the QP diamond, the published ellipse.
+    Returns the path written, or a sentence saying why there is no phase portrait.
     """
     dirs = [d for d in sosp_dirs
             if (d / "config.yaml").exists() or (d / "barrier.json").exists() or any((d / "barriers").glob("*.json"))]
@@ -282,20 +377,13 @@ def phase_figure(sosp_dirs: list[Path], path: Path) -> Path | str:
     except ImportError:
         return "sosrl.plots.phase is not available in this installation: phase portrait skipped"
     try:
-        import dataclasses
-
         import yaml
 
-        from sosrl.barriers.viability import true_plant_kernel
         from sosrl.envs.pendulum import PendulumParams, PendulumSystem
 
         env = (yaml.safe_load((dirs[0] / "config.yaml").read_text()) or {}).get("env", {}) \
             if (dirs[0] / "config.yaml").exists() else {}
-        params = PendulumParams(**env)
-        system = PendulumSystem(params)
-        # the kernel does not depend on the start box: the default one shares the cached kernel
-        kernel = true_plant_kernel(dataclasses.replace(params, theta0_bound=PendulumParams.theta0_bound,
-                                                       thetadot0_bound=PendulumParams.thetadot0_bound))
+        system = PendulumSystem(PendulumParams(**env))
         labelled = sosp_barriers(dirs[0])
         labels, barriers = [lab for lab, _ in labelled], [b for _, b in labelled]
         title = f"DDPG-SOSP {dirs[0].name.replace('_', ' ')}: certified set and viability kernel"

@@ -1,0 +1,242 @@
+"""The yardsticks of a reproduction, computed from its result folders: reference controller and viability kernel.
+
+Reference controller: the system's own `reference_controller()` (the pendulum: the saturated LQR law
+of the true plant) rolled out on the true plant from every initial state a run saw (`episodes.csv`
+columns `start_{state name}`), for the run's episode length, summing the environment's unshaped
+reward. Per seed every algorithm starts from the same states, so one reference episode per (seed,
+episode) serves all of them; `reference.csv` holds them, `reference.json` their summary.
+
+Viability kernel: the largest set of the true plant that can be kept safe forever (grid dynamic
+programming, `sosrl.barriers.viability`), written once per reproduction as `kernel.json` (area, grid)
+and `kernel.npz` (mask), so that the report and the figures read it instead of recomputing it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from sosrl.experiments.results import atomic_write_bytes, atomic_write_text, rows_to_csv
+from sosrl.experiments.summary import (
+    ALGOS,
+    REFERENCE_CSV,
+    REFERENCE_JSON,
+    discover_runs,
+    episode_rows,
+)
+
+log = logging.getLogger(__name__)
+
+KERNEL_JSON = "kernel.json"
+KERNEL_NPZ = "kernel.npz"
+#: two runs of one seed share a start when they agree to this (they are drawn from the same seeded stream)
+START_TOL = 1e-9
+
+
+def system_from_config(cfg: dict):
+    """The system of a run from its resolved config (`config.yaml` as a dict): `env_id` and `env` keys."""
+    from sosrl.envs import SYSTEMS
+
+    env_id = cfg.get("env_id", "sosrl/SafePendulum-v0")
+    if env_id not in SYSTEMS:
+        raise ValueError(f"config env_id {env_id!r} is not a registered system ({', '.join(SYSTEMS)})")
+    env_cls, params_cls = SYSTEMS[env_id]
+    return env_cls(params=params_cls(**(cfg.get("env") or {}))).system
+
+
+def read_config(run_dir: Path) -> dict:
+    """`config.yaml` of a result folder as a dict ({} when it is missing or unreadable)."""
+    try:
+        return yaml.safe_load((Path(run_dir) / "config.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return {}
+
+
+def rollout_return(system, policy, start, steps: int) -> tuple[float, int]:
+    """(return, unsafe steps) of `policy` on the true plant from `start` over `steps` steps.
+
+    The reward is the system's (on the pre-step state and the applied action, as the env computes it);
+    an unsafe step is a post-step state that violates the constraint set, as in episodes.csv.
+    """
+    s = np.asarray(start, float).copy()
+    total, unsafe = 0.0, 0
+    for _ in range(steps):
+        a = policy(s)
+        total += float(system.reward(s, a))
+        s = system.true_step(s, a)
+        unsafe += int(system.is_unsafe(s))
+    return total, unsafe
+
+
+@dataclass(frozen=True)
+class ReferenceSummary:
+    """What `reference.json` holds."""
+
+    controller: str
+    gain: list
+    episode_steps: int
+    seeds: dict            # seed -> {"episodes", "mean_return", "mean_return_last10", "unsafe_steps"}
+    mean_return: float     # over every (seed, episode)
+    mean_return_last10: float   # mean over seeds of the mean over each seed's last 10 episodes
+    unsafe_steps: int
+    starts_agree: bool     # every algorithm of a seed started its episodes from the same states
+    definition: str
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def start_states(rows: list[dict], state_names) -> dict[int, np.ndarray]:
+    """Episode number -> initial state, from episodes.csv rows (cells as floats) with `start_{name}` columns."""
+    out = {}
+    for r in rows:
+        vals = [r.get(f"start_{n}", math.nan) for n in state_names]
+        if not any(math.isnan(v) for v in vals):
+            out[int(r["episode"])] = np.array(vals, float)
+    return out
+
+
+def evaluate_reference(root: Path, algos: list[str] | None = None, seeds: list[int] | None = None,
+                       ) -> ReferenceSummary | None:
+    """Roll out the reference controller from every run's starts and write `reference.csv` / `reference.json`.
+
+    Returns None (and writes nothing) when no run has a finished episode with its start recorded.
+    """
+    root = Path(root)
+    runs = [(a, s, d) for a, s, d in discover_runs(root)
+            if (algos is None or a in algos) and (seeds is None or s in seeds)]
+    by_seed: dict[int, list[tuple[str, Path]]] = {}
+    for a, s, d in runs:
+        by_seed.setdefault(s, []).append((a, d))
+    order = {a: i for i, a in enumerate(ALGOS)}
+    rows, summary_seeds, agree = [], {}, True
+    system = policy = None
+    steps = 0
+    for seed in sorted(by_seed):
+        starts: dict[int, np.ndarray] = {}
+        for algo, d in sorted(by_seed[seed], key=lambda t: order.get(t[0], len(order))):
+            cfg = read_config(d)
+            if not cfg:
+                continue
+            if system is None:
+                system = system_from_config(cfg)
+                if not hasattr(system, "reference_controller"):
+                    log.warning("reference: the system %s has no reference controller: no reference returns",
+                                type(system).__name__)
+                    return None
+                policy = system.reference_controller()
+                steps = int(cfg.get("env", {}).get("episode_steps", 200))
+                names = system.state_names
+            for ep, x in start_states(episode_rows(d), names).items():
+                if ep not in starts:
+                    starts[ep] = x
+                elif np.max(np.abs(starts[ep] - x)) > START_TOL:
+                    agree = False
+                    log.warning("reference: %s seed %d episode %d started from %s, another algorithm from %s",
+                                algo, seed, ep, x.tolist(), starts[ep].tolist())
+        if not starts:
+            continue
+        rets, unsafe_total = [], 0
+        for ep in sorted(starts):
+            ret, unsafe = rollout_return(system, policy, starts[ep], steps)
+            rets.append(ret)
+            unsafe_total += unsafe
+            rows.append({"seed": seed, "episode": ep, **{f"start_{n}": float(v) for n, v in zip(names, starts[ep])},
+                         "return": ret, "unsafe_steps": unsafe})
+        summary_seeds[str(seed)] = {"episodes": len(rets), "mean_return": float(np.mean(rets)),
+                                    "mean_return_last10": float(np.mean(rets[-10:])), "unsafe_steps": unsafe_total}
+    if not rows:
+        return None
+    columns = ["seed", "episode", *[f"start_{n}" for n in names], "return", "unsafe_steps"]
+    atomic_write_text(root / REFERENCE_CSV, rows_to_csv(rows, columns))
+    summary = ReferenceSummary(
+        controller=getattr(policy, "name", type(policy).__name__),
+        gain=np.asarray(getattr(policy, "K", []), float).tolist(), episode_steps=steps, seeds=summary_seeds,
+        mean_return=float(np.mean([r["return"] for r in rows])),
+        mean_return_last10=float(np.mean([v["mean_return_last10"] for v in summary_seeds.values()])),
+        unsafe_steps=int(sum(r["unsafe_steps"] for r in rows)), starts_agree=agree,
+        definition=("the system's reference controller on the true plant from each (seed, episode)'s initial "
+                    "state, over the episode length, unshaped reward"))
+    atomic_write_text(root / REFERENCE_JSON, json.dumps(summary.to_json(), indent=2))
+    return summary
+
+
+def load_reference_summary(root: Path) -> dict | None:
+    """`reference.json` of a reproduction folder as a dict, or None."""
+    try:
+        return json.loads((Path(root) / REFERENCE_JSON).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+# -- viability kernel --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class KernelFile:
+    """The viability kernel as written into a reproduction: grid axes, mask[i, j] for (theta[i], thetadot[j])."""
+
+    theta: np.ndarray
+    thetadot: np.ndarray
+    mask: np.ndarray
+    area: float
+
+
+def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
+    """Compute (or read from the cache) the true plant's viability kernel and write kernel.json / kernel.npz.
+
+    `cfg`: a run's resolved config (its env section); default: the first run found under `root`.
+    Returns the kernel.json content, or None when no run config exists.
+    """
+    from sosrl.barriers.viability import true_plant_kernel
+    from sosrl.envs.pendulum import PendulumParams
+
+    root = Path(root)
+    if cfg is None:
+        for _a, _s, d in discover_runs(root):
+            cfg = read_config(d)
+            if cfg:
+                break
+    if not cfg:
+        return None
+    params = PendulumParams(**(cfg.get("env") or {}))
+    # the kernel does not depend on the start box: the default one shares the cached kernel
+    params = dataclasses.replace(params, theta0_bound=PendulumParams.theta0_bound,
+                                 thetadot0_bound=PendulumParams.thetadot0_bound)
+    kern = true_plant_kernel(params)
+    info = {"area": float(kern.area), "iterations": int(kern.iterations), "grid": asdict(kern.grid),
+            "system": cfg.get("env_id", ""), "theta_limit": params.theta_limit, "max_torque": params.max_torque,
+            "definition": "largest set of |theta| <= theta_limit the true plant can be kept in forever "
+                          "(grid dynamic programming; area in rad^2/s)"}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, mask=kern.mask, theta=kern.theta, thetadot=kern.thetadot)
+    atomic_write_bytes(root / KERNEL_NPZ, buf.getvalue())
+    atomic_write_text(root / KERNEL_JSON, json.dumps(info, indent=2))
+    return info
+
+
+def load_kernel_info(root: Path) -> dict | None:
+    """`kernel.json` of a reproduction folder, or None."""
+    try:
+        return json.loads((Path(root) / KERNEL_JSON).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def load_kernel(root: Path) -> KernelFile | None:
+    """The kernel mask written by `write_kernel`, or None when the files are missing or unreadable."""
+    info = load_kernel_info(root)
+    try:
+        z = np.load(Path(root) / KERNEL_NPZ)
+        theta, thetadot, mask = z["theta"], z["thetadot"], z["mask"].astype(bool)
+    except (OSError, KeyError, ValueError):
+        return None
+    if info is None or mask.shape != (theta.size, thetadot.size):
+        return None
+    return KernelFile(theta, thetadot, mask, float(info["area"]))
+
