@@ -30,7 +30,14 @@ from pathlib import Path
 
 from sosrl.experiments.reproduce import MANIFEST, Reproduction, load_manifest, reproduce
 from sosrl.experiments.results import atomic_write_text, rows_to_csv
-from sosrl.experiments.summary import ALGOS, Spread, algo_label, episode_rows, run_dir_for, summarize_reproduction
+from sosrl.experiments.summary import (
+    ALGOS,
+    Spread,
+    algo_label,
+    episode_rows,
+    run_dir_for,
+    summarize_reproduction,
+)
 
 log = logging.getLogger("ablation")
 
@@ -173,11 +180,11 @@ def write_table(root: Path, names: list[str], command: str) -> list[dict]:
     atomic_write_text(root / "ablation.csv", rows_to_csv(rows, COLUMNS))
     text = ["# Ablation of the learning recipe", "",
             f"Command: `{command}`", "",
-            "Mean ± sample std over seeds of the mean return of each run's last 10 episodes (training episodes, "
+            ("Mean ± sample std over seeds of the mean return of each run's last 10 episodes (training episodes, "
             "exploration noise included; the environment's unshaped reward). Reference: the saturated LQR of the "
             "true plant from the same starts. Episodes to 2x reference: the first episode from which the "
             "10-episode moving mean of the return stays within 2x of the reference's (mean over the seeds that "
-            "get there, and how many). Wall time per run: 1 process, one torch and BLAS thread.", "",
+            "get there, and how many). Wall time per run: 1 process, one torch and BLAS thread."), "",
             markdown(rows)]
     atomic_write_text(root / "ablation.md", "\n".join(text))
     return rows

@@ -17,7 +17,6 @@ import numpy as np
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.neural_network import MLPRegressor
 
-
 TARGETS = ("total", "correction")
 OPPOSING = ("allow", "zero", "clip")
 

@@ -157,8 +157,8 @@ def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] =
 def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | None) -> list[str]:
     """The reference controller's returns and each algorithm's gap to it and sample efficiency (markdown)."""
     if not reference:
-        return ["No reference returns (`reference.json`): the runs recorded no initial states, or the system "
-                "has no reference controller.", ""]
+        return [("No reference returns (`reference.json`): the runs recorded no initial states, or the system "
+                "has no reference controller."), ""]
     n_seeds = len(reference.get("seeds", {}))
     gain = reference.get("gain") or []
     gain_text = f", gain K = [{', '.join(f'{g:.2f}' for g in (gain[0] if gain and isinstance(gain[0], list) else gain))}]" \
@@ -482,8 +482,8 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
     ours, paper = wall_time_ratio(stats)
     lines += ["", f"Wall-time ratio DDPG-SOSP / DDPG per step: ours {_ratio(ours)}, paper {paper:.1f}x.", ""]
     if kernel:
-        lines += [f"Viability kernel of the true plant (computed for this reproduction, `kernel.json`): area "
-                  f"{kernel['area']:.1f} on a {kernel['grid']['n_theta']} x {kernel['grid']['n_thetadot']} grid.", ""]
+        lines += [(f"Viability kernel of the true plant (computed for this reproduction, `kernel.json`): area "
+                  f"{kernel['area']:.1f} on a {kernel['grid']['n_theta']} x {kernel['grid']['n_thetadot']} grid."), ""]
     if stats:
         lines += ["## Against the reference controller", ""]
         lines += reference_section(stats, load_reference_summary(root) if root is not None else None)

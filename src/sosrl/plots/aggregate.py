@@ -184,7 +184,8 @@ def figure_sample_efficiency(root: Path, path: Path, factor: float = WITHIN_FACT
             mean, lo, hi = np.nanmean(m, 0), np.nanmin(m, 0), np.nanmax(m, 0)
         color = COLORS.get(algo)
         n = m.shape[0]
-        ax.plot(x, mean, color=color, lw=1.5, label=f"{algo_label(algo)} ({'mean of %d seeds' % n if n > 1 else '1 seed'})")
+        seeds = f"mean of {n} seeds" if n > 1 else "1 seed"
+        ax.plot(x, mean, color=color, lw=1.5, label=f"{algo_label(algo)} ({seeds})")
         if n > 1:
             ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
     if not drawn:
