@@ -7,13 +7,13 @@ from sosrl.experiments.config import make_config, parse_overrides
 
 def test_presets():
     assert make_config("ddpg").filter["kind"] == "none" and not make_config("ddpg").compensator.enabled
-    qp = make_config("ddpg-qp")
+    qp = make_config("ddpg-qp", recipe="paper")
     assert qp.filter["kind"] == "qp" and qp.model.k_delta == 1.5 and qp.compensator.enabled
     assert make_config("ddpg-qp", overrides={"filter.gamma_b": 0.3}).filter == {"kind": "qp", "gamma_b": 0.3}
 
 
-def test_paper_hyperparameters_are_the_defaults():
-    a = make_config("ddpg").agent
+def test_paper_hyperparameters_are_the_paper_recipe():
+    a = make_config("ddpg", recipe="paper").agent
     assert (a.actor_layers, a.critic_layers, a.actor_lr, a.critic_lr, a.tau, a.gamma, a.batch_size) == (
         (400, 300), (400, 300), 1e-4, 1e-3, 0.001, 0.99, 64)
     assert (a.noise_sigma, a.noise_theta, a.noise_dt, a.replay_action) == (0.3, 0.15, 0.01, "agent")

@@ -140,7 +140,8 @@ def test_intervention_penalty_shapes_the_training_reward_only(tmp_path):
 
 def test_replay_buffer_can_store_the_applied_action_minus_the_compensator(tmp_path):
     cfg = make_config("ddpg-qp", seed=1, episodes=3, overrides={
-        **SMALL, "agent.replay_action": "applied_minus_compensator", "compensator.max_iter": 50})
+        **SMALL, "agent.replay_action": "applied_minus_compensator", "compensator.enabled": True,
+        "compensator.max_iter": 50})
     trainer = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
     trainer.out.mkdir(parents=True)
     trainer.train()
@@ -169,15 +170,17 @@ def test_decaying_noise_follows_its_linear_schedule():
 
 
 def test_make_noise_kinds():
-    paper = make_config("ddpg").agent
+    paper = make_config("ddpg", recipe="paper").agent
     ou = make_noise(paper, 1)
     assert type(ou) is OrnsteinUhlenbeckActionNoise and ou._sigma[0] == 0.3 and ou._theta == 0.15
-    gauss = make_config("ddpg", overrides={"agent.noise_kind": "gaussian", "agent.noise_sigma": 0.2}).agent
+    gauss = make_config("ddpg", recipe="paper",
+                        overrides={"agent.noise_kind": "gaussian", "agent.noise_sigma": 0.2}).agent
     assert type(make_noise(gauss, 1)) is NormalActionNoise
-    decay = make_config("ddpg", overrides={"agent.noise_decay_steps": 100, "agent.noise_final_sigma": 0.05}).agent
+    decay = make_config("ddpg", recipe="paper", overrides={"agent.noise_decay_steps": 100,
+                                                           "agent.noise_final_sigma": 0.05}).agent
     d = make_noise(decay, 1)
     assert isinstance(d, DecayingNoise) and (d.sigma, d.final_sigma, d.decay_steps) == (0.3, 0.05, 100)
-    assert make_noise(make_config("ddpg", overrides={"agent.noise_kind": "none"}).agent, 1) is None
+    assert make_noise(make_config("ddpg", recipe="paper", overrides={"agent.noise_kind": "none"}).agent, 1) is None
 
 
 def test_a_decaying_schedule_survives_an_interrupt(tmp_path, monkeypatch):
