@@ -215,6 +215,11 @@ PRESETS = {
 RECIPES: dict[str, dict] = {
     "paper": {},
 }
+#: one line per recipe, for reports and `--help`
+RECIPE_NOTES: dict[str, str] = {
+    "paper": "the paper's DDPG: 400-300 networks, Adam 1e-4 / 1e-3, tau 0.001, batch 64, OU noise sigma 0.3 never "
+             "decayed, the agent's own action in the replay buffer, the compensator on",
+}
 #: the recipe `sosrl train` and `sosrl reproduce` run without `--recipe`
 DEFAULT_RECIPE = "paper"
 

@@ -13,6 +13,7 @@ import math
 import subprocess
 from pathlib import Path
 
+from sosrl.experiments.config import RECIPE_NOTES
 from sosrl.experiments.reference import load_kernel_info, load_reference_summary
 from sosrl.experiments.results import atomic_write_text
 from sosrl.experiments.summary import ALGOS, WITHIN_FACTOR, WITHIN_WINDOW, Spread, aggregate, algo_label
@@ -457,6 +458,9 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
         if reproduction.overrides:
             settings.append("overrides " + ", ".join(f"`{k}={v}`" for k, v in reproduction.overrides.items()))
     lines += [f"Settings: {'; '.join(settings)}.", ""]
+    lines += [f"- Recipe `{r}`: {RECIPE_NOTES[r]}." for r in recipes if r in RECIPE_NOTES]
+    if any(r in RECIPE_NOTES for r in recipes):
+        lines.append("")
     errors = {(o.algo, o.seed): o.error for o in outcomes or [] if o.error}
     incomplete = [r for r in rows if r.get("status") != "complete"]
     if incomplete:
