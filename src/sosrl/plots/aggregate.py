@@ -195,7 +195,7 @@ def figure_sample_efficiency(root: Path, path: Path, factor: float = WITHIN_FACT
     ax.axhline(1.0, color="black", ls=":", lw=1, label="the reference")
     ax.set_yscale("log")
     ax.set_xlabel("episode")
-    ax.set_ylabel(f"return / reference return (moving mean of {WITHIN_WINDOW}, log scale)")
+    ax.set_ylabel(f"return / reference (mean of {WITHIN_WINDOW} episodes)")
     ax.set_title("Sample efficiency: cost relative to the reference controller")
     ax.grid(True, alpha=0.3, which="both")
     ax.legend(fontsize=8)
