@@ -15,8 +15,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sosrl.experiments.backends import Backend, add_backend_arguments, check_backend_arguments
-from sosrl.experiments.config import parse_overrides, with_system
+from sosrl.experiments.config import DEFAULT_RECIPE, RECIPES, parse_overrides, with_system
 from sosrl.experiments.episode_logger import require_tensorboard
+from sosrl.experiments.reference import evaluate_reference, write_kernel
 from sosrl.experiments.report import write_report
 from sosrl.experiments.reproduce import (
     DEFAULTS,
@@ -65,6 +66,12 @@ def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner:
         log.info("%d runs in %s: %d complete already, %d to run on %s", len(todo) + len(done), root,
                  len(done), len(todo), engine.describe())
         outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
+    reference = evaluate_reference(root, list(repro.algos), list(repro.seeds))
+    if reference is not None:
+        log.info("reference (%s): mean return %.3f over %d seeds", reference.controller, reference.mean_return,
+                 len(reference.seeds))
+    if "ddpg-sosp" in repro.algos and write_kernel(root) is None:
+        log.info("no run config yet (or no kernel for this system): viability kernel files not written")
     rows = summary_rows(root, repro, outcomes)
     write_summary_csv(rows, root / "summary.csv")
     figures = make_figures(root, root / "figures")
@@ -86,6 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK['seeds']} seed, {QUICK['episodes']} episodes: the whole pipeline in minutes")
     parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated subset of {','.join(ALGOS)}")
+    parser.add_argument("--recipe", default=None, choices=tuple(RECIPES),
+                        help=f"learning recipe of every algorithm (default {DEFAULT_RECIPE}; 'paper': the paper's "
+                             "DDPG settings, to rerun the published experiment)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="config override for every run (repeatable); ALGO:KEY=VALUE for one algorithm")
     parser.add_argument("--resume", action="store_true",
@@ -109,7 +119,7 @@ def settings_from_args(args: argparse.Namespace) -> Reproduction:
     algos = tuple(dict.fromkeys(a.strip() for a in args.algos.split(",") if a.strip()))
     check_backend_arguments(args)
     overrides = with_system(parse_overrides(args.overrides), getattr(args, "system", None))
-    return Reproduction(algos, tuple(range(n_seeds)), episodes, overrides, args.quick)
+    return Reproduction(algos, tuple(range(n_seeds)), episodes, overrides, args.quick, getattr(args, "recipe", None))
 
 
 def run(args: argparse.Namespace) -> int:

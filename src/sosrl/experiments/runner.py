@@ -34,7 +34,7 @@ from sosrl.experiments.config import RunConfig
 from sosrl.experiments.results import ACTION_PARTS, action_columns, episode_columns, step_columns
 from sosrl.filters import make_filter
 from sosrl.io import atomic_write_bytes, atomic_write_text, read_csv, rows_to_csv
-from sosrl.layer import SafetyLayer, StepRecord
+from sosrl.layer import ObservationFeatures, SafetyLayer, StepRecord
 from sosrl.models.learned import LearnedModel, default_gp, prior_scale
 
 log = logging.getLogger(__name__)
@@ -72,11 +72,16 @@ def build(cfg: RunConfig):
     if cfg.compensator.enabled and cfg.filter["kind"] != "none":
         c = cfg.compensator
         comp = Compensator(system.state_dim, system.action_dim, c.hidden_layers, c.max_points, c.max_iter,
-                           c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale)
+                           c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale,
+                           target=c.target, opposing=c.opposing)
     if not cfg.barrier.get("resynthesize", False):
         check_start_box(system, flt)  # a given barrier must contain the starts (a synthesized one is checked later)
-    layer = SafetyLayer(env, flt, comp, model_check=cfg.filter["kind"] != "none")
-    vec = DummyVecEnv([lambda: layer])
+    layer = SafetyLayer(env, flt, comp, model_check=cfg.filter["kind"] != "none",
+                        intervention_penalty=cfg.agent.intervention_penalty)
+    agent_env = layer
+    if cfg.agent.observation != "env" or cfg.agent.observation_scale:
+        agent_env = ObservationFeatures(layer, cfg.agent.observation, cfg.agent.observation_scale)
+    vec = DummyVecEnv([lambda: agent_env])
     return env, system, model, flt, comp, layer, vec
 
 
@@ -244,7 +249,7 @@ class Trainer:
                 row["barrier_covers_model"] = int(self._maybe_resynthesize(ep, force=violations > 0))
             row["model_margin"] = self.model.margin
         if self.comp is not None:
-            self.comp.add([r.state for r in recs], [r.a_bar + r.a_cbf for r in recs])
+            self.comp.add_episode([r.state for r in recs], [r.a_bar for r in recs], [r.a_cbf for r in recs])
             self.comp.fit()
         row.update(self.filter.episode_stats())
         if self.manager is not None:
@@ -279,7 +284,8 @@ class Trainer:
         self._write_meta("running" if ep < self.cfg.episodes else "complete")
 
     def _write_meta(self, status: str) -> None:
-        meta = {"status": status, "algo": self.cfg.algo, "seed": self.cfg.seed, "episodes": self.cfg.episodes,
+        meta = {"status": status, "algo": self.cfg.algo, "recipe": self.cfg.recipe, "seed": self.cfg.seed,
+                "episodes": self.cfg.episodes,
                 "episodes_done": len(self.rows), "wall_time_s": self.rows[-1]["wall_time_s"] if self.rows else 0.0,
                 "config_hash": self.cfg.config_hash, "filter": self.cfg.filter["kind"],
                 "k_delta": self.model.k_delta, "k_delta_confidence": self.model.confidence,

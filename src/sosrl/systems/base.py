@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sosrl.control import dlqr, saturated_linear
+from sosrl.control import SaturatedLinearPolicy, dlqr
 from sosrl.polynomial import Polynomial
 
 
@@ -351,11 +351,12 @@ class ControlAffineSystem(abc.ABC):
                       for ej in np.eye(m)], axis=1)
         return A, B
 
-    def reference_controller(self) -> Callable[[np.ndarray], np.ndarray]:
-        """The saturated LQR law of the true plant with the reward's weights (`reference_weights`)."""
+    def reference_controller(self) -> SaturatedLinearPolicy:
+        """The saturated LQR law of the true plant with the reward's weights (`reference_weights`): a callable
+        `sosrl.control.SaturatedLinearPolicy` (state (n,) -> action (m,))."""
         if self.reference_weights is None:
             raise ValueError(f"system {self.name!r} declares no reference_weights for its LQR reference")
         A, B = self.linearization()
         Q, R = np.diag(self.reference_weights[0]), np.diag(self.reference_weights[1])
         K, _ = dlqr(A, B, Q, R)
-        return saturated_linear(K, self.action_low, self.action_high)
+        return SaturatedLinearPolicy(K, self.action_low, self.action_high, name="saturated LQR of the true plant")
