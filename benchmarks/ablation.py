@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sosrl.commands.reproduce import reproduce
+from sosrl.experiments.config import RECIPES
 from sosrl.experiments.reproduce import MANIFEST, Reproduction, load_manifest
 from sosrl.experiments.summary import (
     ALGOS,
@@ -54,12 +55,7 @@ class Candidate:
 
 #: the base of the one-factor variants: TD3 with small networks, SB3-like rates, Gaussian noise decayed to 0
 #: over the first 20,000 steps (of 30,000), the agent-coordinate applied action in the replay buffer
-BASE = {
-    "agent.kind": "td3", "agent.actor_layers": [64, 64], "agent.critic_layers": [64, 64],
-    "agent.actor_lr": 1e-3, "agent.critic_lr": 1e-3, "agent.tau": 0.005, "agent.batch_size": 256,
-    "agent.noise_kind": "gaussian", "agent.noise_sigma": 0.1, "agent.noise_final_sigma": 0.0,
-    "agent.noise_decay_steps": 20000, "agent.replay_action": "applied_minus_compensator",
-}
+BASE = dict(RECIPES["td3"])
 
 
 def _variant(what: str, **changes) -> Candidate:

@@ -134,7 +134,8 @@ def test_intervention_penalty_shapes_the_training_reward_only(tmp_path):
     # episodes.csv reports the environment's reward, not the shaped one
     for k, row in enumerate(trainer.rows):
         ep_steps = slice(40 * k, 40 * (k + 1))
-        assert row["return"] == pytest.approx(env_reward[ep_steps].sum(), rel=1e-9)
+        # the env applies the float32 action, steps.csv records the float64 one: 1e-7 relative covers the rounding
+        assert row["return"] == pytest.approx(env_reward[ep_steps].sum(), rel=1e-7)
     shaped = [sum((env_reward - penalty)[40 * k: 40 * (k + 1)]) for k in range(2)]
     assert [r["return"] for r in trainer.rows] != pytest.approx(shaped, rel=1e-6)
 
