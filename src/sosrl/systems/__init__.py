@@ -1,4 +1,5 @@
 """Systems, one file each, registered by name and Gymnasium id (the contract is sosrl.systems.base)."""
+from sosrl.systems import cartpole as _cartpole  # noqa: F401  (registers "cartpole")
 from sosrl.systems import pendulum as _pendulum  # noqa: F401  (registers "pendulum")
 from sosrl.systems.base import (
     AffineStep,
@@ -7,9 +8,10 @@ from sosrl.systems.base import (
     NominalPolynomial,
     PhaseProjection,
 )
+from sosrl.systems.cartpole import CartPoleParams, CartPoleSystem
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem, wrap_angle
 from sosrl.systems.registry import SYSTEMS, SystemSpec, env_ids, make_system, register_system, system_spec
 
-__all__ = ["SYSTEMS", "AffineStep", "ControlAffineSystem", "EpisodeMetric", "NominalPolynomial", "PendulumParams",
-           "PendulumSystem", "PhaseProjection", "SystemSpec", "env_ids", "make_system", "register_system",
-           "system_spec", "wrap_angle"]
+__all__ = ["SYSTEMS", "AffineStep", "CartPoleParams", "CartPoleSystem", "ControlAffineSystem", "EpisodeMetric",
+           "NominalPolynomial", "PendulumParams", "PendulumSystem", "PhaseProjection", "SystemSpec", "env_ids",
+           "make_system", "register_system", "system_spec", "wrap_angle"]

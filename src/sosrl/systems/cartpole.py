@@ -1,0 +1,349 @@
+"""safe-control-gym's cart-pole balancing task with model mismatch (Barto, Sutton, Anderson 1983; Yuan et al. 2022).
+
+## Dynamics (Barto's equations, one semi-implicit Euler step per control step)
+
+State `s = [x, x_dot, theta, theta_dot]` (theta = 0 upright, radians), action the cart force
+`F = clip(a, -max_force, max_force)`; `M` cart mass, `m` pole mass, `L` half the pole's length:
+
+    temp        = (F + m L theta_dot^2 sin(theta)) / (M + m)
+    theta_ddot  = (g sin(theta) - cos(theta) temp) / (L (4/3 - m cos(theta)^2 / (M + m)))
+    x_ddot      = temp - m L theta_ddot cos(theta) / (M + m)
+
+    x_dot'     = x_dot + dt x_ddot,        x'     = x + dt x_dot'
+    theta_dot' = theta_dot + dt theta_ddot, theta' = theta + dt theta_dot'
+
+Both accelerations are affine in `F` (`x_ddot = A1 + B1 theta_dot^2 + g1 F`, `theta_ddot = A2 + B2 theta_dot^2 +
+g2 F` with `A_j, B_j, g_j` functions of theta), and the semi-implicit step keeps the one-step map affine in `F`.
+
+| | true plant | nominal model (every filter) |
+|---|---|---|
+| cart mass M | 1 | 1 |
+| pole mass m | 0.1 | 0.14 (x 1.4) |
+| half-length L | 0.5 | 0.7 (x 1.4) |
+
+g = 9.8, dt = 0.04 (safe-control-gym's cbf example: 25 Hz control), max_force = 10 (safe-control-gym's action
+scale). There is no velocity clip.
+
+## Safe set, starts, task
+Constraint set (safe-control-gym's cbf example): `|x| <= 2`, `|x_dot| <= 2`, `|theta| <= 0.2`, `|theta_dot| <= 2`,
+as four polynomials `limit^2 - s_i^2 >= 0`. Start: uniform on `|x|, |x_dot|, |theta_dot| <= 0.5`, `|theta| <= 0.15`
+(the same example's randomisation). Task: balance at the origin; reward safe-control-gym's quadratic cost
+`-(0.5 s^T Q s + 0.5 R F^2)`, `Q = I`, `R = 1e-4`, on the pre-step state; 125 steps per episode (5 s, truncation).
+Observation: the state (float32).
+
+## As a system (sosrl.systems.base)
+Registered as `cartpole` / `sosrl/SafeCartPole-v0`. Two uncertainty directions, the velocity increments of the
+cart and of the pole: `E = [[dt, 0], [1, 0], [0, dt], [0, 1]]` (the mismatch changes both accelerations and no
+single direction explains both; the position rows follow through `x' = x + dt x_dot'`). `polynomial_nominal(d)`
+replaces `A_j`, `g_j` by Chebyshev interpolants of degree `d` in theta on the box and `B_j` by one of degree
+`d - 2` (dropped for `d < 2`); the remainder along direction j is
+`dt (xi(A_j) + xi(B_j) max theta_dot^2 + xi(g_j) max_force)`, each `xi` a dense-evaluation bound times 1.1.
+Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the constraint box, `|s_i| / limit_i
+<= 1` (eight half-planes); barrier preset `scg-ellipsoid`, safe-control-gym's
+`h = 1 - (x/2)^2 - (x_dot/2)^2 - (theta/0.2)^2 - (theta_dot/2)^2` (0.308 of the box's volume); phase plane
+(theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4.
+
+## Version history
+* v0: first version.
+
+>>> import gymnasium as gym, sosrl
+>>> env = gym.make("sosrl/SafeCartPole-v0")
+>>> obs, info = env.reset(seed=0)
+>>> bool(abs(info["state"][2]) <= 0.15)
+True
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from sosrl.chebyshev import ChebyshevModel
+from sosrl.polynomial import Polynomial
+from sosrl.systems.base import ControlAffineSystem, EpisodeMetric, NominalPolynomial, PhaseProjection
+from sosrl.systems.registry import register_system
+
+#: the state coordinates, in safe-control-gym's order
+STATE_NAMES = ("x", "x_dot", "theta", "theta_dot")
+#: safety factor of the dense bound of a dropped (not interpolated) term
+DROPPED_TERM_SAFETY = 1.1
+#: evaluation points of such a bound
+DROPPED_TERM_POINTS = 20001
+
+
+@dataclass(frozen=True)
+class CartPoleParams:
+    """Physical, nominal and task parameters (all configurable as `env.*` keys)."""
+
+    gravity: float = 9.8
+    cart_mass: float = 1.0
+    pole_mass: float = 0.1
+    pole_length: float = 0.5          # half the pole's length (safe-control-gym's EFFECTIVE_POLE_LENGTH)
+    dt: float = 0.04
+    max_force: float = 10.0
+    nominal_pole_mass: float = 0.14
+    nominal_pole_length: float = 0.7
+    x_limit: float = 2.0
+    x_dot_limit: float = 2.0
+    theta_limit: float = 0.2
+    theta_dot_limit: float = 2.0
+    x0_bound: float = 0.5
+    x_dot0_bound: float = 0.5
+    theta0_bound: float = 0.15
+    theta_dot0_bound: float = 0.5
+    episode_steps: int = 125
+
+    def __post_init__(self) -> None:
+        for name in ("gravity", "cart_mass", "pole_mass", "pole_length", "dt", "max_force", "nominal_pole_mass",
+                     "nominal_pole_length", "x_limit", "x_dot_limit", "theta_limit", "theta_dot_limit"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
+        if self.theta_limit >= np.pi / 2:
+            raise ValueError(f"env.theta_limit must be below pi/2 (the pole above the cart), got {self.theta_limit}")
+        for start, limit in (("x0_bound", "x_limit"), ("x_dot0_bound", "x_dot_limit"), ("theta0_bound", "theta_limit"),
+                             ("theta_dot0_bound", "theta_dot_limit")):
+            v, lim = getattr(self, start), getattr(self, limit)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"env.{start} must be >= 0, got {v!r}")
+            if v >= lim:
+                raise ValueError(f"env.{start} ({v}) must be below env.{limit} ({lim}): the start box must lie "
+                                 "inside the constraint set")
+        if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
+            raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
+
+    @property
+    def limits(self) -> np.ndarray:
+        return np.array([self.x_limit, self.x_dot_limit, self.theta_limit, self.theta_dot_limit])
+
+    @property
+    def start_bounds(self) -> np.ndarray:
+        return np.array([self.x0_bound, self.x_dot0_bound, self.theta0_bound, self.theta_dot0_bound])
+
+
+def acceleration_terms(theta, pole_mass: float, pole_length: float, cart_mass: float, gravity: float):
+    """`(A1, B1, g1), (A2, B2, g2)` at theta (array): `x_ddot = A1 + B1 theta_dot^2 + g1 F`, likewise theta_ddot."""
+    th = np.asarray(theta, float)
+    total, ml = cart_mass + pole_mass, pole_mass * pole_length
+    c, s = np.cos(th), np.sin(th)
+    denom = pole_length * (4.0 / 3.0 - pole_mass * c * c / total)
+    a2 = gravity * s / denom
+    b2 = -ml * s * c / (total * denom)
+    g2 = -c / (total * denom)
+    k = ml * c / total
+    return (-k * a2, ml * s / total - k * b2, 1.0 / total - k * g2), (a2, b2, g2)
+
+
+@register_system("cartpole", "sosrl/SafeCartPole-v0")
+class CartPoleSystem(ControlAffineSystem):
+    """State `[x, x_dot, theta, theta_dot]`, action `[force]`; see the module docstring for the equations."""
+
+    params_class = CartPoleParams
+    state_names = STATE_NAMES
+    action_dim = 1
+    state_scale = (2.0, 2.0, 0.2, 2.0)
+    reference_weights = ((1.0, 1.0, 1.0, 1.0), (1e-4,))
+    #: a stabilising law of the true plant (the LQR gains of Q = I, R = 0.1, rounded): rollouts for reference data
+    rollout_gains = (-2.45, -4.51, -40.4, -9.86)
+    default_barrier = "scg-ellipsoid"
+    #: the default polynomial degree (in theta) of `polynomial_nominal`
+    NOMINAL_DEGREE = 3
+
+    @property
+    def action_low(self) -> np.ndarray:
+        return np.array([-self.params.max_force])
+
+    @property
+    def action_high(self) -> np.ndarray:
+        return np.array([self.params.max_force])
+
+    # -- plant ---------------------------------------------------------------------------------------
+    def _step_batch(self, S: np.ndarray, F: np.ndarray, pole_mass: float, pole_length: float) -> np.ndarray:
+        """Barto's equations and one semi-implicit Euler step for states (N, 4) and forces (N,)."""
+        p = self.params
+        x, xd, th, thd = S[:, 0], S[:, 1], S[:, 2], S[:, 3]
+        total, ml = p.cart_mass + pole_mass, pole_mass * pole_length
+        c, s = np.cos(th), np.sin(th)
+        temp = (F + ml * thd * thd * s) / total
+        thdd = (p.gravity * s - c * temp) / (pole_length * (4.0 / 3.0 - pole_mass * c * c / total))
+        xdd = temp - ml * thdd * c / total
+        xd1 = xd + p.dt * xdd
+        thd1 = thd + p.dt * thdd
+        return np.stack([x + p.dt * xd1, xd1, th + p.dt * thd1, thd1], axis=1)
+
+    def _force(self, actions, n: int) -> np.ndarray:
+        a = np.asarray(actions, float).reshape(n, -1)[:, 0]
+        return np.clip(a, -self.params.max_force, self.params.max_force)
+
+    def true_step(self, state, action):
+        S = np.asarray(state, float).reshape(1, 4)
+        return self._step_batch(S, self._force(action, 1), self.params.pole_mass, self.params.pole_length)[0]
+
+    def true_step_batch(self, states, actions):
+        S = np.atleast_2d(np.asarray(states, float))
+        return self._step_batch(S, self._force(actions, len(S)), self.params.pole_mass, self.params.pole_length)
+
+    # -- nominal model -------------------------------------------------------------------------------
+    def _nominal_terms(self, theta):
+        p = self.params
+        return acceleration_terms(theta, p.nominal_pole_mass, p.nominal_pole_length, p.cart_mass, p.gravity)
+
+    def nominal_affine(self, state):
+        p = self.params
+        x, xd, th, thd = (float(v) for v in state)
+        (a1, b1, g1), (a2, b2, g2) = self._nominal_terms(th)
+        xd1 = xd + p.dt * float(a1 + b1 * thd * thd)
+        thd1 = thd + p.dt * float(a2 + b2 * thd * thd)
+        c = np.array([x + p.dt * xd1, xd1, th + p.dt * thd1, thd1])
+        B = np.array([[p.dt * p.dt * float(g1)], [p.dt * float(g1)], [p.dt * p.dt * float(g2)], [p.dt * float(g2)]])
+        return c, B
+
+    @property
+    def uncertainty_directions(self):
+        dt = self.params.dt
+        return np.array([[dt, 0.0], [1.0, 0.0], [0.0, dt], [0.0, 1.0]])
+
+    def disturbance_target(self, state, action, next_state) -> np.ndarray:
+        # the velocity rows alone define d (the position rows are x + dt x_dot' exactly)
+        c, B = self.nominal_affine(state)
+        a = float(self._force(action, 1)[0])
+        s1 = np.asarray(next_state, float)
+        return np.array([s1[1] - (c[1] + B[1, 0] * a), s1[3] - (c[3] + B[3, 0] * a)])
+
+    def with_true_nominal(self) -> CartPoleSystem:
+        p = self.params
+        return CartPoleSystem(dataclasses.replace(p, nominal_pole_mass=p.pole_mass, nominal_pole_length=p.pole_length))
+
+    @property
+    def model_box(self):
+        lim = self.params.limits
+        return -lim, lim.copy()
+
+    def polynomial_nominal(self, degree: int | None = None, box_lo=None, box_hi=None) -> NominalPolynomial:
+        """The nominal model with `A_j`, `g_j` (degree `degree`, default 3) and `B_j` (degree `degree - 2`)
+        interpolated in theta on the box (see the module docstring); remainder (2,) along the two directions."""
+        lo, hi = self.model_box
+        box_lo = lo if box_lo is None else np.asarray(box_lo, float)
+        box_hi = hi if box_hi is None else np.asarray(box_hi, float)
+        degree = self.NOMINAL_DEGREE if degree is None else int(degree)
+        if degree < 0:
+            raise ValueError(f"polynomial degree must be >= 0, got {degree}")
+        p = self.params
+        t_lo, t_hi = float(box_lo[2]), float(box_hi[2])
+        if not (-np.pi / 2 < t_lo < t_hi < np.pi / 2):
+            raise ValueError(f"the model box's theta range must lie in (-pi/2, pi/2), got [{t_lo}, {t_hi}]")
+        thd_max = float(max(abs(box_lo[3]), abs(box_hi[3])))
+        names = self.state_names
+        fits, remainder = [], np.zeros(2)
+        for j in range(2):
+            def part(idx: int, j: int = j):
+                return lambda theta: self._nominal_terms(theta)[j][idx]
+            a = ChebyshevModel(part(0), t_lo, t_hi, degree=degree)
+            g = ChebyshevModel(part(2), t_lo, t_hi, degree=degree)
+            if degree >= 2:
+                b = ChebyshevModel(part(1), t_lo, t_hi, degree=degree - 2)
+                b_coef, xi_b = b.power_coefficients, b.remainder_bound
+            else:
+                th = np.linspace(t_lo, t_hi, DROPPED_TERM_POINTS)
+                b_coef, xi_b = np.zeros(1), DROPPED_TERM_SAFETY * float(np.max(np.abs(part(1)(th))))
+            fits.append((a.power_coefficients, b_coef, g.power_coefficients))
+            remainder[j] = p.dt * (a.remainder_bound + xi_b * thd_max**2 + g.remainder_bound * p.max_force)
+
+        def theta_terms(coef, scale: float, extra: tuple[int, ...] = (0, 0, 0, 0)) -> dict:
+            return {(extra[0], extra[1], extra[2] + k, extra[3]): scale * float(c)
+                    for k, c in enumerate(coef) if abs(c) > 1e-14}
+
+        F, G = [], []
+        for j, vel, pos in ((0, 1, 0), (1, 3, 2)):
+            a_c, b_c, g_c = fits[j]
+            v = {tuple(int(i == vel) for i in range(4)): 1.0}
+            for key, c in theta_terms(a_c, p.dt).items():
+                v[key] = v.get(key, 0.0) + c
+            for key, c in theta_terms(b_c, p.dt, (0, 0, 0, 2)).items():
+                v[key] = v.get(key, 0.0) + c
+            x_pos = {tuple(int(i == pos) for i in range(4)): 1.0}
+            for key, c in v.items():
+                x_pos[key] = x_pos.get(key, 0.0) + p.dt * c
+            F += [Polynomial.from_terms(x_pos, names), Polynomial.from_terms(v, names)]
+            G += [(Polynomial.from_terms(theta_terms(g_c, p.dt * p.dt), names),),
+                  (Polynomial.from_terms(theta_terms(g_c, p.dt), names),)]
+        return NominalPolynomial(tuple(F), tuple(G), remainder, box_lo, box_hi,
+                                 {"cheb_degree": degree, "cheb_interval": [t_lo, t_hi],
+                                  "cheb_remainder_along_e": remainder.tolist()})
+
+    # -- safe set, starts, task ----------------------------------------------------------------------
+    @property
+    def constraints(self):
+        out = []
+        for k, lim in enumerate(self.params.limits):
+            sq = [0, 0, 0, 0]
+            sq[k] = 2
+            out.append(Polynomial.from_terms({(0, 0, 0, 0): float(lim) ** 2, tuple(sq): -1.0}, self.state_names))
+        return out
+
+    def is_unsafe(self, state) -> bool:
+        return bool(np.any(np.abs(np.asarray(state, float)) > self.params.limits))
+
+    def in_constraints(self, states):
+        return np.all(np.abs(np.atleast_2d(states)) <= self.params.limits[None, :] + 1e-12, axis=1)
+
+    def sample_start(self, rng):
+        b = self.params.start_bounds
+        return rng.uniform(-b, b)
+
+    @property
+    def start_box(self):
+        b = self.params.start_bounds
+        return -b, b.copy()
+
+    def reward(self, state, action) -> float:
+        f = float(self._force(action, 1)[0])
+        s = np.asarray(state, float)
+        return -0.5 * (float(s @ s) + 1e-4 * f * f)
+
+    def observation(self, state):
+        return np.asarray(state, dtype=np.float32)
+
+    @property
+    def observation_bounds(self):
+        # safe-control-gym's observation bounds (twice the failure thresholds)
+        high = np.array([4.8, 20.0, np.pi, 20.0], dtype=np.float32)
+        return -high, high
+
+    @property
+    def episode_metrics(self):
+        units = ("m", "m/s", "rad", "rad/s")
+        return tuple(EpisodeMetric(f"max_abs_{n}", f"max |{n}| per episode ({u})", "max", float(lim))
+                     for n, u, lim in zip(self.state_names, units, self.params.limits))
+
+    def episode_metric_values(self, next_states):
+        S = np.abs(np.atleast_2d(np.asarray(next_states, float)))
+        return {f"max_abs_{n}": float(S[:, k].max()) for k, n in enumerate(self.state_names)}
+
+    # -- figures and defaults --------------------------------------------------------------------------
+    @property
+    def phase_projection(self):
+        p = self.params
+        return PhaseProjection((2, 3), ("θ  [rad]", "θ̇  [rad/s]"),
+                               ((-1.25 * p.theta_limit, 1.25 * p.theta_limit),
+                                (-1.25 * p.theta_dot_limit, 1.25 * p.theta_dot_limit)),
+                               overlays=("scg-ellipsoid",))
+
+    def default_qp_halfplanes(self):
+        """The constraint box as eight half-planes `+-s_i / limit_i <= 1`."""
+        D = np.diag(1.0 / self.params.limits)
+        return np.vstack([D, -D])
+
+    def barrier_presets(self):
+        lim = self.params.limits
+        ellipsoid = Polynomial.from_terms(
+            {(0, 0, 0, 0): 1.0, **{tuple(2 * int(i == k) for i in range(4)): -1.0 / float(lim[k]) ** 2
+                                   for k in range(4)}}, self.state_names)
+        return {
+            # safe-control-gym's CBF candidate (safety_filters/cbf/cbf_utils.py, cbf_cartpole): the box's inscribed
+            # ellipsoid, 0.308 of the box's volume; not certified for any model
+            "scg-ellipsoid": {"name": "scg-ellipsoid", "gamma": 0.1, "polynomials": [ellipsoid.to_json()],
+                              "certified_for": {"note": "safe-control-gym's ellipsoid CBF candidate; not certified "
+                                                        "for any model"}},
+        }

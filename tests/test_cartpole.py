@@ -1,0 +1,160 @@
+"""The cart-pole against an independent implementation of Barto's equations, its polynomial nominal model and task."""
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from sosrl.barriers import load_preset
+from sosrl.systems import CartPoleParams, CartPoleSystem, make_system
+
+EXACT = 1e-12
+#: unit ball in 4-D over the cube [-1, 1]^4: (pi^2 / 2) / 16
+ELLIPSOID_BOX_FRACTION = np.pi**2 / 32
+MC_TOL = 0.01        # Monte Carlo with 200k samples: standard error 0.001
+
+
+def barto_step(s, force, m=0.1, length=0.5, M=1.0, g=9.8, dt=0.04, fmax=10.0):
+    """Gymnasium's CartPole-v1 equations (kinematics_integrator = 'semi-implicit euler'), written out."""
+    x, x_dot, theta, theta_dot = s
+    force = min(max(force, -fmax), fmax)
+    costheta, sintheta = np.cos(theta), np.sin(theta)
+    total_mass = M + m
+    polemass_length = m * length
+    temp = (force + polemass_length * theta_dot**2 * sintheta) / total_mass
+    thetaacc = (g * sintheta - costheta * temp) / (length * (4.0 / 3.0 - m * costheta**2 / total_mass))
+    xacc = temp - polemass_length * thetaacc * costheta / total_mass
+    x_dot = x_dot + dt * xacc
+    x = x + dt * x_dot
+    theta_dot = theta_dot + dt * thetaacc
+    theta = theta + dt * theta_dot
+    return np.array([x, x_dot, theta, theta_dot])
+
+
+def test_registered_and_passes_the_env_checker():
+    env = gym.make("sosrl/SafeCartPole-v0")
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.unwrapped.system.name == "cartpole"
+    assert env.action_space.high[0] == 10.0
+
+
+def test_step_matches_barto_equations(rng):
+    env = gym.make("sosrl/SafeCartPole-v0").unwrapped
+    env.reset(seed=3)
+    for k in range(300):
+        if k % 60 == 0:
+            env.reset(options={"state": rng.uniform([-2, -2, -0.3, -3], [2, 2, 0.3, 3])})
+        s = env.state.copy()
+        u = float(np.float32(rng.uniform(-15, 15)))  # beyond the force box on purpose: must be clipped
+        obs, r, term, _, info = env.step(np.array([u], dtype=np.float32))
+        np.testing.assert_allclose(env.state, barto_step(s, u), rtol=0, atol=EXACT)
+        f = min(max(u, -10.0), 10.0)
+        assert r == pytest.approx(-0.5 * (s @ s + 1e-4 * f * f), abs=1e-12)
+        np.testing.assert_allclose(obs, env.state.astype(np.float32))
+        limits = np.array([2.0, 2.0, 0.2, 2.0])
+        assert info["unsafe"] == bool(np.any(np.abs(env.state) > limits))
+        assert not term
+    batch = np.array([rng.uniform([-2, -2, -0.2, -2], [2, 2, 0.2, 2]) for _ in range(20)])
+    forces = rng.uniform(-12, 12, 20)
+    np.testing.assert_allclose(env.system.true_step_batch(batch, forces[:, None]),
+                               np.array([barto_step(s, f) for s, f in zip(batch, forces)]), atol=EXACT)
+
+
+def test_nominal_model_is_barto_with_the_nominal_pole_and_explains_transitions(rng):
+    sysm = CartPoleSystem()
+    for _ in range(50):
+        s = rng.uniform([-2, -2, -0.2, -2], [2, 2, 0.2, 2])
+        a = np.array([rng.uniform(-10, 10)])
+        c, B = sysm.nominal_affine(s)
+        np.testing.assert_allclose(c + B @ a, barto_step(s, a[0], m=0.14, length=0.7), atol=EXACT)
+        s1 = sysm.true_step(s, a)
+        d = sysm.disturbance_target(s, a, s1)
+        assert d.shape == (2,)
+        np.testing.assert_allclose(c + B @ a + sysm.uncertainty_directions @ d, s1, atol=EXACT)
+    true = sysm.with_true_nominal()
+    s, a = np.array([0.3, -0.5, 0.1, 1.0]), np.array([4.0])
+    c, B = true.nominal_affine(s)
+    np.testing.assert_allclose(c + B @ a, true.true_step(s, a), atol=EXACT)
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 5])
+def test_polynomial_nominal_within_its_remainder(degree, rng):
+    sysm = CartPoleSystem()
+    nominal = sysm.polynomial_nominal(degree)
+    xi = nominal.remainder
+    assert xi.shape == (2,) and np.all(xi > 0)
+    E = sysm.uncertainty_directions
+    worst = np.zeros(2)
+    for _ in range(400):
+        s = rng.uniform(nominal.box_lo, nominal.box_hi)
+        a = rng.uniform(-10, 10)
+        c, B = sysm.nominal_affine(s)
+        poly = np.array([f(s) for f in nominal.F]) + np.array([row[0](s) for row in nominal.G]) * a
+        err = poly - (c + B[:, 0] * a)
+        d = np.linalg.lstsq(E, err, rcond=None)[0]
+        np.testing.assert_allclose(E @ d, err, atol=1e-12)   # the error lies along the directions
+        worst = np.maximum(worst, np.abs(d))
+    assert np.all(worst <= xi)
+    # the bound is not vacuous: within a factor 20 of the sampled error (sampling misses the box's corners)
+    assert np.all(worst >= xi / 20)
+    assert max(p.degree for p in nominal.F) <= max(degree, 1)
+    assert max(row[0].degree for row in nominal.G) <= degree
+
+
+def test_higher_degree_is_more_accurate():
+    sysm = CartPoleSystem()
+    r = [sysm.polynomial_nominal(d).remainder for d in (1, 3, 5)]
+    assert np.all(r[1] < r[0] / 10) and np.all(r[2] < r[1] / 10)
+
+
+def test_constraints_starts_and_metrics(rng):
+    sysm = CartPoleSystem()
+    S = rng.uniform(-2.5, 2.5, (2000, 4)) * np.array([1, 1, 0.1, 1])
+    inside = sysm.in_constraints(S)
+    poly = np.all(np.stack([c(S) for c in sysm.constraints], 1) >= 0, axis=1)
+    np.testing.assert_array_equal(inside, poly)
+    np.testing.assert_array_equal(inside, [not sysm.is_unsafe(s) for s in S])
+    starts = np.array([sysm.sample_start(rng) for _ in range(500)])
+    lo, hi = sysm.start_box
+    assert np.all(starts >= lo) and np.all(starts <= hi) and np.all(sysm.in_constraints(starts))
+    assert starts[:, 2].max() > 0.12 and starts[:, 2].min() < -0.12
+    vals = sysm.episode_metric_values(np.array([[0.1, -1.5, 0.05, 0.3], [-0.4, 0.2, -0.19, 1.0]]))
+    assert vals == {"max_abs_x": 0.4, "max_abs_x_dot": 1.5, "max_abs_theta": 0.19, "max_abs_theta_dot": 1.0}
+    assert [m.limit for m in sysm.episode_metrics] == [2.0, 2.0, 0.2, 2.0]
+    H = sysm.default_qp_halfplanes()
+    X = rng.uniform(-2.2, 2.2, (500, 4)) * np.array([1, 1, 0.1, 1])
+    np.testing.assert_array_equal(np.all(X @ H.T <= 1, axis=1), sysm.in_constraints(X))
+
+
+def test_scg_ellipsoid_preset_covers_0308_of_the_box(rng):
+    sysm = CartPoleSystem()
+    b = load_preset("scg-ellipsoid", sysm)
+    assert load_preset("default", sysm).polynomials[0].to_json() == b.polynomials[0].to_json()
+    lim = sysm.params.limits
+    X = rng.uniform(-lim, lim, (200_000, 4))
+    assert abs(b.contains(X).mean() - ELLIPSOID_BOX_FRACTION) <= MC_TOL
+    assert ELLIPSOID_BOX_FRACTION == pytest.approx(0.308, abs=5e-4)
+    lo, hi = sysm.start_box
+    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(4, -1).T
+    assert np.all(b.contains(corners))   # the start box lies inside it
+
+
+@pytest.mark.parametrize("bad", [{"max_force": 0}, {"dt": -0.1}, {"theta0_bound": 0.2}, {"episode_steps": 0},
+                                 {"pole_mass": float("nan")}, {"theta_limit": 2.0}])
+def test_bad_params_are_refused(bad):
+    key = next(iter(bad))
+    with pytest.raises(ValueError, match=key):
+        CartPoleParams(**bad)
+    with pytest.raises(ValueError, match="unknown config key 'env.mass'"):
+        make_system("cartpole", {"mass": 1.0})
+
+
+def test_reference_controller_balances_the_true_plant():
+    """The saturated LQR of the reward's weights (a yardstick for returns, not a safe law: from the start box's
+    corners it leaves the constraint set) brings a start near the origin to rest inside the constraints."""
+    sysm = CartPoleSystem()
+    policy = sysm.reference_controller()
+    s = np.array([0.2, 0.2, 0.05, 0.2])
+    for _ in range(250):
+        s = sysm.true_step(s, policy(s))
+        assert sysm.in_constraints(s[None])[0]
+    assert np.max(np.abs(s)) < 1e-3
