@@ -156,3 +156,64 @@ def test_program_fault_check_fails_certificate():
     sp.add_sos_constraint(x[0] ** 2 + 1)
     assert sp.solve("clarabel").certified
     assert not sp.solve("clarabel", injector=FaultInjector(1.0, ("check",))).certified
+
+
+class _RaisingSolver:
+    """A solver that raises (CSDP does on trivially infeasible data)."""
+
+    def available(self):
+        return True
+
+    def Solve(self, prog, guess=None, options=None):
+        raise RuntimeError("trivially infeasible constraint")
+
+
+def _box_lp():
+    from pydrake.solvers import MathematicalProgram
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(1)[0]
+    prog.AddBoundingBoxConstraint(1.0, 2.0, x)
+    prog.AddLinearCost(x)
+    return prog, x
+
+
+def test_fallback_skips_a_raising_solver(monkeypatch):
+    """A solver that raises is skipped, not fatal: the next one of the fallback order answers."""
+    from sosrl.sos import solvers
+    monkeypatch.setitem(solvers.SOLVERS, "clarabel", _RaisingSolver)
+    prog, x = _box_lp()
+    res, name = solvers.solve_with_fallback(prog, "clarabel")
+    assert name in ("csdp", "scs") and res.is_success()
+    assert abs(res.GetSolution(x) - 1.0) < 1e-4
+
+
+def test_fallback_stops_at_a_proved_infeasibility(monkeypatch):
+    from pydrake.solvers import MathematicalProgram
+
+    from sosrl.sos import solvers
+    tried = []
+    real = dict(solvers.SOLVERS)
+    for name in ("csdp", "scs"):
+        def make(name=name):
+            tried.append(name)
+            return real[name]()
+        monkeypatch.setitem(solvers.SOLVERS, name, make)
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(1)[0]
+    prog.AddLinearConstraint(x >= 1.0)
+    prog.AddLinearConstraint(x <= 0.0)
+    res, name = solvers.solve_with_fallback(prog, "clarabel")
+    assert name == "clarabel" and not res.is_success()
+    assert res.get_solution_result() in solvers.PROVED_STATUSES
+    assert tried == []   # a proved infeasibility is an answer: no other solver is tried
+
+
+def test_box_margin_and_clip_psd_known_answers():
+    from sosrl.sos import box_margin, clip_psd
+    # p = 0.5 + 0.1 x - 0.2 x y on |x| <= 2, |y| <= 3: min >= 0.5 - 0.2 - 1.2
+    margin, const, resid = box_margin(np.array([[0, 0], [1, 0], [1, 1]]), np.array([0.5, 0.1, -0.2]),
+                                      np.array([2.0, 3.0]))
+    assert const == 0.5 and resid == pytest.approx(0.2 + 1.2) and margin == pytest.approx(0.5 - 1.4)
+    Q = np.array([[2.0, 0.0], [0.0, -1.0]])
+    np.testing.assert_allclose(clip_psd(Q), [[2.0, 0.0], [0.0, 0.0]], atol=1e-15)
+    assert np.linalg.eigvalsh(clip_psd(np.array([[1.0, 3.0], [3.0, 1.0]])))[0] >= -1e-12

@@ -89,27 +89,3 @@ def test_degree_four_true_plant_ratio(cache):
     res = synthesize(nominal_model(PendulumSystem(TRUE)), degree=4, controller_degree=1, budget_s=180.0, cache=cache)
     assert res.certified and res.area / KERNEL_AREA >= MIN_RATIO_SLOW
     assert dense_check(res.barrier, nominal_model(PendulumSystem(TRUE)), (31, 61)).fraction_feasible == 1.0
-
-
-def test_solver_exception_falls_back_to_the_next_solver(monkeypatch):
-    """A solver that raises (CSDP does on trivially infeasible data) is skipped, not fatal."""
-    import pydrake.solvers as ps
-    from pydrake.solvers import MathematicalProgram
-
-    from sosrl.barriers import synthesis
-
-    class Raising:
-        def available(self):
-            return True
-
-        def Solve(self, prog):
-            raise RuntimeError("trivially infeasible constraint")
-
-    monkeypatch.setattr(ps, "ClarabelSolver", Raising)
-    prog = MathematicalProgram()
-    x = prog.NewContinuousVariables(1)[0]
-    prog.AddBoundingBoxConstraint(1.0, 2.0, x)
-    prog.AddLinearCost(x)
-    res, name = synthesis._solve(prog, "clarabel")
-    assert name in ("csdp", "scs") and res.is_success()
-    assert abs(res.GetSolution(x) - 1.0) < 1e-4

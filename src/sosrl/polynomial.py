@@ -27,6 +27,34 @@ def monomial_values(X: np.ndarray, exponents: np.ndarray) -> np.ndarray:
     return np.prod(X[:, None, :] ** np.asarray(exponents)[None, :, :], axis=2)
 
 
+def evaluate_terms(exponents: np.ndarray, coefficients: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """`sum_k c_k x^E_k` at points X (N, n), from the powers of each coordinate (no per-monomial pow).
+
+    The fast path of repeated evaluations (barrier synthesis); `Polynomial.__call__` is the general one.
+    """
+    E, c = exponents, coefficients
+    X = np.asarray(X, float)
+    if len(E) == 0:
+        return np.zeros(len(X))
+    d = int(E.max())
+    powers = []
+    for i in range(X.shape[1]):
+        P = np.ones((d + 1, len(X)))
+        for k in range(1, d + 1):
+            P[k] = P[k - 1] * X[:, i]
+        powers.append(P)
+    out = np.zeros(len(X))
+    for e, v in zip(E, c):
+        if v == 0.0:
+            continue
+        term = np.full(len(X), float(v))
+        for i, k in enumerate(e):
+            if k:
+                term = term * powers[i][k]
+        out += term
+    return out
+
+
 @dataclass(frozen=True)
 class Polynomial:
     exponents: np.ndarray

@@ -1,4 +1,4 @@
-"""Viability kernel by grid dynamic programming: the largest set that can be kept safe forever.
+"""Viability kernel by grid dynamic programming, and a rollout inner estimate where a grid DP does not fit.
 
 For a discrete-time plant `s+ = step(s, a) + e w`, `a` in a finite action set, `w in [w_lo, w_hi]`, the
 kernel of the constraint set `K_0` is the limit of
@@ -11,6 +11,15 @@ successors, sampled at the grid resolution). This is the physical reference for 
 sets (DESIGN.md 5; REFERENCE.md: area about 38 for the true pendulum on a 401 x 801 grid with 61 actions).
 The default grid is the system's (`kernel_grid`); results are cached to disk, keyed by a hash of
 everything that defines them.
+
+In four dimensions a grid coarse enough to fit in memory cannot resolve one control step (the cart-pole
+moves a few percent of a cell per step, so nearest-node snapping would freeze it), so a system may declare
+`kernel_grid["method"] = "rollouts"`: the *rollout reference set*, an inner estimate of the kernel. Every
+node of a cell-centred grid of the constraint box is simulated on the true plant under a seeded family of
+backup laws (saturated LQR laws of the true plant's linearisation with random weights, each also with a
+constant full-force push for a few first steps) for `horizon` steps; a node belongs to the set when some law
+keeps every step inside the constraint set and ends within `terminal_fraction` of the box around the origin.
+Every such state is viable (the simulation is exact), so the set's volume is a lower bound of the kernel's.
 """
 from __future__ import annotations
 
@@ -25,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sosrl.control import dlqr
 from sosrl.io import cache_dir
 
 log = logging.getLogger(__name__)
@@ -76,13 +86,21 @@ class GridSpec:
 
 @dataclass(frozen=True)
 class ViabilityKernel:
-    """The kernel on a grid: `mask[i, j, ...]` for the node `(axis0[i], axis1[j], ...)`; `area` its volume."""
+    """The kernel on a grid: `mask[i, j, ...]` for the node `(axis0[i], axis1[j], ...)`; `area` its volume.
+
+    `method` names how it was computed ("grid viability" or "rollouts", see the module docstring)."""
 
     grid: GridSpec
     mask: np.ndarray
     area: float
     iterations: int
     key: str = ""
+    method: str = "grid viability"
+
+    @property
+    def node_fraction(self) -> float:
+        """The fraction of grid nodes in the set (of a cell-centred grid: the fraction of its box's volume)."""
+        return float(self.mask.mean())
 
     def axis(self, k: int) -> np.ndarray:
         return self.grid.axis(k)
@@ -110,7 +128,7 @@ class ViabilityKernel:
         tmp = path.with_suffix(".tmp.npz")
         np.savez_compressed(tmp, mask=self.mask, lo=np.array(self.grid.lo), hi=np.array(self.grid.hi),
                             shape=np.array(self.grid.shape), n_actions=self.grid.n_actions, area=self.area,
-                            iterations=self.iterations, key=self.key)
+                            iterations=self.iterations, key=self.key, method=self.method)
         os.replace(tmp, path)
 
     @classmethod
@@ -118,7 +136,8 @@ class ViabilityKernel:
         try:
             z = np.load(path)
             grid = GridSpec(tuple(z["lo"]), tuple(z["hi"]), tuple(int(v) for v in z["shape"]), int(z["n_actions"]))
-            return cls(grid, z["mask"].astype(bool), float(z["area"]), int(z["iterations"]), str(z["key"]))
+            method = str(z["method"]) if "method" in z.files else "grid viability"
+            return cls(grid, z["mask"].astype(bool), float(z["area"]), int(z["iterations"]), str(z["key"]), method)
         except (OSError, KeyError, ValueError) as err:
             raise ValueError(f"{path} is not a viability kernel file: {err}") from None
 
@@ -134,33 +153,55 @@ def _nearest(grid: GridSpec, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(inside, idx, -1).astype(np.int64), inside
 
 
+def _offsets(grid: GridSpec, e, w_lo, w_hi) -> np.ndarray:
+    """Successor offsets `E w` (W, dim) for w on a grid of the box, no further apart than half a cell."""
+    E = np.asarray(e, float).reshape(grid.dim, -1)
+    lo = np.broadcast_to(np.asarray(w_lo, float), (E.shape[1],))
+    hi = np.broadcast_to(np.asarray(w_hi, float), (E.shape[1],))
+    if np.any(hi < lo):
+        raise ValueError(f"uncertainty box must satisfy w_lo <= w_hi, got [{lo.tolist()}, {hi.tolist()}]")
+    d = grid.spacing
+    axes = []
+    for j in range(E.shape[1]):
+        span = (hi[j] - lo[j]) * max(abs(E[k, j]) / d[k] for k in range(grid.dim))
+        axes.append(np.linspace(lo[j], hi[j], max(1, int(np.ceil(2 * span)) + 1)) if hi[j] > lo[j]
+                    else np.array([lo[j]]))
+    W = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, E.shape[1])
+    return W @ E.T
+
+
 def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid: GridSpec,
                      action_low: float, action_high: float, constraint: Callable[[np.ndarray], np.ndarray],
-                     e: np.ndarray | None = None, w_lo: float = 0.0, w_hi: float = 0.0,
+                     e: np.ndarray | None = None, w_lo: float | np.ndarray = 0.0, w_hi: float | np.ndarray = 0.0,
                      max_iterations: int = 5000) -> ViabilityKernel:
     """Grid dynamic programming for the (robust) viability kernel.
 
     step(S (N, dim), a (N,)) -> (N, dim): the nominal successor, vectorised. constraint(S) -> (N,) bool: the
-    constraint set K_0. The successor set for one action is the segment `step(s, a) + e w`,
-    `w in [w_lo, w_hi]`; every node the segment passes (sampled finer than the grid) must be in the set.
-    Returns the mask, its volume (node count x cell volume) and the number of iterations to the fixed point.
+    constraint set K_0. The successor set for one action is `step(s, a) + E w`, `w` in the box `[w_lo, w_hi]`
+    (one direction: `e` (dim,) and scalar bounds, the segment of successors; k directions: `e` (dim, k) and
+    (k,) bounds); every node the set passes (sampled finer than the grid) must be in the set. Returns the
+    mask, its volume (node count x cell volume) and the number of iterations to the fixed point.
     """
-    if w_hi < w_lo:
-        raise ValueError(f"uncertainty interval must satisfy w_lo <= w_hi, got [{w_lo}, {w_hi}]")
     S = grid.points()
     actions = np.linspace(action_low, action_high, grid.n_actions)
     n = len(S)
     e = np.zeros(grid.dim) if e is None else np.asarray(e, float)
-    d = grid.spacing
-    # w samples no further apart than half a cell along e
-    span = (w_hi - w_lo) * max(abs(e[k]) / d[k] for k in range(grid.dim))
-    ws = np.linspace(w_lo, w_hi, max(1, int(np.ceil(2 * span)) + 1)) if w_hi > w_lo else np.array([w_lo])
+    if e.ndim == 1:
+        if w_hi < w_lo:
+            raise ValueError(f"uncertainty interval must satisfy w_lo <= w_hi, got [{w_lo}, {w_hi}]")
+        d = grid.spacing
+        # w samples no further apart than half a cell along e
+        span = (w_hi - w_lo) * max(abs(e[k]) / d[k] for k in range(grid.dim))
+        ws = np.linspace(w_lo, w_hi, max(1, int(np.ceil(2 * span)) + 1)) if w_hi > w_lo else np.array([w_lo])
+        offsets = [w * e[None, :] for w in ws]
+    else:
+        offsets = [o[None, :] for o in _offsets(grid, e, w_lo, w_hi)]
     # successor node of every (state, action, w): index n is a sentinel 'unsafe' cell
-    succ = np.empty((len(actions), len(ws), n), dtype=np.int32)
+    succ = np.empty((len(actions), len(offsets), n), dtype=np.int32)
     for k, a in enumerate(actions):
         base = step(S, np.full(n, a))
-        for m, w in enumerate(ws):
-            idx, inside = _nearest(grid, base + w * e[None, :])
+        for m, off in enumerate(offsets):
+            idx, inside = _nearest(grid, base + off)
             succ[k, m] = np.where(inside, idx, n)
     mask = np.append(np.asarray(constraint(S), bool), False)
     it = 0
@@ -170,7 +211,7 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
         ok = np.zeros(len(alive), bool)
         for k in range(len(actions)):
             good = np.ones(len(alive), bool)
-            for m in range(len(ws)):
+            for m in range(len(offsets)):
                 good &= mask[succ[k, m, alive]]
             ok |= good
         if ok.all():
@@ -191,11 +232,12 @@ def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSp
             z = np.load(path)
             mask = z["mask"].astype(bool)
             if mask.shape == grid.shape:
-                return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(z["iterations"]), key)
+                return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(z["iterations"]), key,
+                                       str(key_data.get("method", "grid viability")))
         except (OSError, KeyError, ValueError) as err:
             log.warning("ignoring unreadable kernel cache %s: %s", path, err)
     kern = compute()
-    kern = ViabilityKernel(kern.grid, kern.mask, kern.area, kern.iterations, key)
+    kern = ViabilityKernel(kern.grid, kern.mask, kern.area, kern.iterations, key, kern.method)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
@@ -204,11 +246,25 @@ def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSp
     return kern
 
 
+#: options of the rollout reference set (`kernel_grid` keys besides the grid's) and their defaults
+ROLLOUT_DEFAULTS = {"horizon": 250, "n_laws": 48, "push_steps": (0, 3, 6), "terminal_fraction": 0.05, "seed": 0}
+
+
 def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | None | bool = None) -> ViabilityKernel:
     """Viability kernel of the system's constraint set for its true plant, on `grid` (default: the system's
     `kernel_grid` = GridSpec fields). cache: a folder, None for the default folder, False to disable.
+
+    A `kernel_grid` with `"method": "rollouts"` gives the rollout reference set instead (an inner estimate,
+    see the module docstring; its other keys: `ROLLOUT_DEFAULTS`).
     """
-    grid = grid or GridSpec(**system.kernel_grid)
+    spec = dict(system.kernel_grid)
+    method = spec.pop("method", "grid")
+    if method == "rollouts":
+        opts = {k: spec.pop(k, v) for k, v in ROLLOUT_DEFAULTS.items()}
+        return rollout_reference(system, grid or GridSpec(**spec), cache=cache, **opts)
+    if method != "grid":
+        raise ValueError(f"system {system.name!r}: kernel_grid method must be 'grid' or 'rollouts', got {method!r}")
+    grid = grid or GridSpec(**spec)
     params = {k: v for k, v in dataclasses.asdict(system.params).items()}
     data = {"kind": "true", "system": system.name, "params": params, "grid": dataclasses.asdict(grid), "v": 2}
     lo, hi = system.action_low, system.action_high
@@ -220,6 +276,71 @@ def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | None |
 
     return _cached(data, lambda: viability_kernel(step, grid, float(lo[0]), float(hi[0]), system.in_constraints),
                    grid, cache)
+
+
+def backup_laws(system, n_laws: int, seed: int = 0) -> list[np.ndarray]:
+    """Gains K (n,) of saturated LQR laws `a = clip(-K s)` of the true plant's linearisation: the first with
+    `Q = diag(1 / bound_k^2)`, `R = 1 / a_max^2` (bounds: the model box), the others with each weight scaled by
+    a seeded log-uniform factor in [0.1, 10] (R in [0.01, 100])."""
+    A, B = system.linearization()
+    lo, hi = system.model_box
+    bound = np.maximum(np.abs(np.asarray(lo, float)), np.abs(np.asarray(hi, float)))
+    a_max = float(np.min(system.action_high))
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n_laws):
+        q = np.ones(len(bound)) if k == 0 else 10.0 ** rng.uniform(-1, 1, len(bound))
+        r = 1.0 if k == 0 else 10.0 ** rng.uniform(-2, 2)
+        K, _ = dlqr(A, B, np.diag(q / bound**2), np.array([[r / a_max**2]]))
+        out.append(K[0])
+    return out
+
+
+def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 48, push_steps=(0, 3, 6),
+                      terminal_fraction: float = 0.05, seed: int = 0,
+                      cache: str | Path | None | bool = None) -> ViabilityKernel:
+    """The rollout reference set of the true plant on `grid` (an inner estimate of the viability kernel).
+
+    Each node is simulated for `horizon` steps under every law of `backup_laws(system, n_laws, seed)`, and
+    under each law after a constant push `a = +-a_max` held for `p` first steps (p in `push_steps`, 0: none; the
+    push sign of law k alternates); the node is in the set when one of these rollouts stays in the constraint
+    set at every step and ends with `|s_i| <= terminal_fraction * bound_i` (bounds: the model box).
+    """
+    if len(system.action_low) != 1:
+        raise ValueError("the rollout reference set handles one input")
+    if horizon < 1 or n_laws < 1 or not 0 < terminal_fraction < 1:
+        raise ValueError(f"rollout reference: need horizon >= 1, n_laws >= 1, 0 < terminal_fraction < 1; got "
+                         f"{horizon}, {n_laws}, {terminal_fraction}")
+    params = {k: v for k, v in dataclasses.asdict(system.params).items()}
+    data = {"kind": "true-rollouts", "system": system.name, "params": params, "grid": dataclasses.asdict(grid),
+            "horizon": int(horizon), "n_laws": int(n_laws), "push_steps": [int(p) for p in push_steps],
+            "terminal_fraction": float(terminal_fraction), "seed": int(seed), "method": "rollouts", "v": 1}
+
+    def compute() -> ViabilityKernel:
+        S0 = grid.points()
+        lo, hi = system.model_box
+        bound = np.maximum(np.abs(np.asarray(lo, float)), np.abs(np.asarray(hi, float)))
+        a_lo, a_hi = float(system.action_low[0]), float(system.action_high[0])
+        viable = np.zeros(len(S0), bool)
+        for k, K in enumerate(backup_laws(system, n_laws, seed)):
+            for p in push_steps:
+                idx = np.flatnonzero(~viable)
+                S = S0[idx]
+                push = a_hi if k % 2 == 0 else a_lo
+                for t in range(horizon):
+                    if not len(idx):
+                        break
+                    a = np.full(len(S), push) if t < p else np.clip(-S @ K, a_lo, a_hi)
+                    S = system.true_step_batch(S, a[:, None])
+                    alive = system.in_constraints(S)   # a rollout that leaves the set is dropped
+                    S, idx = S[alive], idx[alive]
+                ok = np.all(np.abs(S) <= terminal_fraction * bound[None, :], axis=1)
+                viable[idx[ok]] = True
+            log.info("rollout reference: law %d of %d, %.4f of the nodes viable", k + 1, n_laws, viable.mean())
+        mask = viable.reshape(grid.shape)
+        return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(horizon), method="rollouts")
+
+    return _cached(data, compute, grid, cache)
 
 
 def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | None | bool = None) -> ViabilityKernel:
@@ -245,11 +366,16 @@ def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | None | 
         model.e, model.w_lo, model.w_hi), grid, cache)
 
 
+def _rounded(v):
+    a = np.asarray(v, float)
+    return round(float(a), 12) if a.ndim == 0 else a.round(12).tolist()
+
+
 def model_fingerprint(model) -> str:
-    """A stable hash of a PolynomialModel's data (polynomials, direction, bound, box, torque box)."""
+    """A stable hash of a PolynomialModel's data (polynomials, directions, bound, box, action box)."""
     parts = [[p.to_json() for p in model.F], [[g.to_json() for g in row] for row in model.G],
-             np.asarray(model.e, float).round(12).tolist(), round(float(model.w_lo), 12),
-             round(float(model.w_hi), 12), np.asarray(model.box_lo, float).tolist(),
+             np.asarray(model.e, float).round(12).tolist(), _rounded(model.w_lo),
+             _rounded(model.w_hi), np.asarray(model.box_lo, float).tolist(),
              np.asarray(model.box_hi, float).tolist(), np.asarray(model.action_low, float).tolist(),
              np.asarray(model.action_high, float).tolist()]
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:20]

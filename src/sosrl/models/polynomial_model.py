@@ -1,10 +1,12 @@
 """The polynomial model used where the state is an indeterminate (barrier synthesis, DESIGN.md 3, 5).
 
-    s+ = F(s) + G(s) a + e w,   w in [w_lo, w_hi]   for every s in the box,
+    s+ = F(s) + G(s) a + E w,   w in the box [w_lo, w_hi]   for every s in the box,
 
-`F`, `G` polynomial (Chebyshev interpolant of the smooth nominal part plus the GP's polynomial mean),
-and the interval widened uniformly by the Chebyshev remainder and the residual GP's `|mean| + k sigma`
-maxima over the box (dense evaluation), as DESIGN.md 3 prescribes.
+`F`, `G` polynomial (Chebyshev interpolant of the smooth nominal part plus the GPs' polynomial means),
+and each direction's interval widened uniformly by its approximation remainder and its residual GP's
+`|mean| + k sigma` maxima over the box (dense evaluation), as DESIGN.md 3 prescribes. One uncertainty
+direction: `e` (n,) and float bounds; k directions: `e` (n, k) and (k,) bounds (`E`, `lo`, `hi` give the
+(n, k) / (k,) form in either case).
 """
 from __future__ import annotations
 
@@ -20,8 +22,8 @@ class PolynomialModel:
     F: tuple[Polynomial, ...]            # n polynomials in the state
     G: tuple[tuple[Polynomial, ...], ...]  # n x m polynomials in the state
     e: np.ndarray                        # (n,) direction of the uncertainty, or (n, k) directions
-    w_lo: float                          # scalar, or (k,) for k directions
-    w_hi: float
+    w_lo: float | np.ndarray             # scalar, or (k,) for k directions
+    w_hi: float | np.ndarray
     box_lo: np.ndarray                   # (n,) where the bounds hold
     box_hi: np.ndarray
     action_low: np.ndarray
@@ -30,29 +32,60 @@ class PolynomialModel:
     #: the system's constraint polynomials p_i(s) >= 0 (the walls of a synthesized barrier)
     constraints: tuple[Polynomial, ...] = ()
 
-    def next_state(self, s: np.ndarray, a: np.ndarray, w: float = 0.0) -> np.ndarray:
-        """s (N, n), a (N, m) -> (N, n)."""
+    @property
+    def E(self) -> np.ndarray:
+        """The uncertainty directions (n, k)."""
+        e = np.asarray(self.e, float)
+        return e[:, None] if e.ndim == 1 else e
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.atleast_1d(np.asarray(self.w_lo, float))
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.atleast_1d(np.asarray(self.w_hi, float))
+
+    @property
+    def k(self) -> int:
+        return int(self.E.shape[1])
+
+    def next_state(self, s: np.ndarray, a: np.ndarray, w: float | np.ndarray = 0.0) -> np.ndarray:
+        """s (N, n), a (N, m), w scalar or (N,) for one direction, (k,) or (N, k) for k -> (N, n)."""
         s, a = np.atleast_2d(s), np.atleast_2d(a)
         out = np.stack([f(s) for f in self.F], axis=1)
         for i, row in enumerate(self.G):
             for j, g in enumerate(row):
                 out[:, i] += g(s) * a[:, j]
-        return out + np.asarray(w).reshape(-1, 1) * self.e[None, :]
+        if np.asarray(self.e).ndim == 1:
+            return out + np.asarray(w).reshape(-1, 1) * self.e[None, :]
+        return out + np.atleast_2d(np.broadcast_to(w, (len(s), self.k))) @ self.E.T
 
-    def with_bound(self, w_lo: float, w_hi: float, **info) -> PolynomialModel:
-        return PolynomialModel(self.F, self.G, self.e, float(w_lo), float(w_hi), self.box_lo, self.box_hi,
+    def with_bound(self, w_lo, w_hi, **info) -> PolynomialModel:
+        """The same model with other bounds (floats for one direction, (k,) arrays for k)."""
+        if np.asarray(self.e).ndim == 1:
+            w_lo, w_hi = float(w_lo), float(w_hi)
+        else:
+            w_lo = np.broadcast_to(np.asarray(w_lo, float), (self.k,)).copy()
+            w_hi = np.broadcast_to(np.asarray(w_hi, float), (self.k,)).copy()
+        return PolynomialModel(self.F, self.G, self.e, w_lo, w_hi, self.box_lo, self.box_hi,
                                self.action_low, self.action_high, {**self.info, **info}, self.constraints)
 
 
 def nominal_model(system, bound: float = 0.0, degree: int | None = None, box_lo=None, box_hi=None) -> PolynomialModel:
-    """The system's nominal polynomial model with a uniform bound `|w| <= bound` plus its approximation remainder.
+    """The system's nominal polynomial model with a uniform bound `|w_j| <= bound` plus its approximation remainder.
 
     Box: `system.model_box` unless given. For a system whose nominal model is the true plant's
     (`system.with_true_nominal()`), `bound=0` gives the true plant up to the approximation remainder.
+    One uncertainty direction: float bounds along `e` (n,); k directions: (k,) bounds along `E` (n, k).
     """
     nominal = system.polynomial_nominal(degree, box_lo, box_hi)
-    w = float(bound or 0.0) + float(nominal.remainder[0])
-    return PolynomialModel(nominal.F, nominal.G, system.disturbance_direction, -w, w, nominal.box_lo, nominal.box_hi,
-                           system.action_low, system.action_high,
-                           {"source": system.name, "bound": float(bound or 0.0), **nominal.info},
-                           tuple(system.constraints))
+    info = {"source": system.name, "bound": float(bound or 0.0), **nominal.info}
+    if system.uncertainty_dim == 1:
+        w = float(bound or 0.0) + float(nominal.remainder[0])
+        return PolynomialModel(nominal.F, nominal.G, system.disturbance_direction, -w, w, nominal.box_lo,
+                               nominal.box_hi, system.action_low, system.action_high, info, tuple(system.constraints))
+    k = system.uncertainty_dim
+    w = float(bound or 0.0) + np.broadcast_to(np.asarray(nominal.remainder, float), (k,))
+    return PolynomialModel(nominal.F, nominal.G, system.uncertainty_directions, -w, w.copy(), nominal.box_lo,
+                           nominal.box_hi, system.action_low, system.action_high, info, tuple(system.constraints))

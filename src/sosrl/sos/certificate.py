@@ -10,6 +10,11 @@ only approximately. With the identity residual `rho = lhs - p` (its coefficients
 a rigorous statement about the computed numbers (up to floating point). The check *passes* when the
 residual and the Gram eigenvalues are within the named tolerances below; callers subtract
 `error_bound` from the certified value so a passed check never overstates it.
+
+Programs solved once (barrier synthesis) use the second form: every Gram matrix is clipped to its PSD
+part (`clip_psd`), the identity is recomputed with the clipped matrices, and what is left, `eps + r(z)`,
+is bounded below on the box by `box_margin`: its constant term minus `sum |r_alpha| zmax^alpha`. A
+positive margin certifies the condition with the clipped (exactly PSD) multipliers.
 """
 from __future__ import annotations
 
@@ -74,3 +79,20 @@ def check_certificate(residual_coefs: np.ndarray, residual_bounds: np.ndarray, g
     if min_eig < -gram_tol:
         reasons.append(f"Gram eigenvalue {min_eig:.3g} < -{gram_tol:g}")
     return CertificateCheck(not reasons, res, min_eig, err, "; ".join(reasons))
+
+
+def clip_psd(Q: np.ndarray) -> np.ndarray:
+    """The PSD part of the symmetrised matrix: eigenvalues below zero set to zero."""
+    Q = 0.5 * (Q + Q.T)
+    lam, V = np.linalg.eigh(Q)
+    return (V * np.maximum(lam, 0.0)) @ V.T
+
+
+def box_margin(exponents: np.ndarray, coefficients: np.ndarray, bound: np.ndarray) -> tuple[float, float, float]:
+    """`(margin, constant, residual)` of `p(z) = constant + r(z)` on the box `|z_k| <= bound_k`:
+    `margin = constant - sum_alpha |r_alpha| prod bound^alpha <= min p` (exponents (K, n), coefficients (K,))."""
+    E, c = np.asarray(exponents), np.asarray(coefficients, float)
+    const = E.sum(axis=1) == 0
+    lead = float(c[const].sum())
+    resid = float(np.sum(np.abs(c[~const]) * np.prod(np.asarray(bound)[None, :] ** E[~const], axis=1)))
+    return lead - resid, lead, resid

@@ -162,3 +162,42 @@ def expression(poly, x) -> sym.Expression:
                 term = term * xi ** int(k)
         out = out + term
     return out
+
+
+def gram_polynomial(Q: np.ndarray, basis) -> sym.Polynomial:
+    """`m^T Q m` as a numeric Drake polynomial (basis: the monomials m)."""
+    terms = {}
+    n = len(basis)
+    for a in range(n):
+        for b in range(a, n):
+            v = Q[a, b] * (1.0 if a == b else 2.0)
+            if v != 0.0:
+                m = basis[a] * basis[b]
+                terms[m] = terms.get(m, 0.0) + float(v)
+    if not terms:
+        terms[sym.Monomial()] = 0.0
+    return sym.Polynomial({m: sym.Expression(v) for m, v in terms.items()})
+
+
+def polynomial_terms(p: sym.Polynomial, variables) -> tuple[np.ndarray, np.ndarray]:
+    """A numeric Drake polynomial as (exponents (K, n), coefficients (K,)) in the given variables' order."""
+    E, c = [], []
+    for m, coef in p.monomial_to_coefficient_map().items():
+        E.append([m.degree(v) for v in variables])
+        c.append(coef.Evaluate())
+    n = len(variables)
+    return np.array(E, dtype=np.int64).reshape(-1, n), np.array(c, float)
+
+
+def numeric_polynomial(exponents: np.ndarray, coefficients: np.ndarray, variables) -> sym.Polynomial:
+    """`sum_k c_k z^E_k` as a Drake polynomial in the first `E.shape[1]` of `variables` (zero terms dropped)."""
+    vars_ = variables[:exponents.shape[1]]
+    terms = {}
+    for e, v in zip(exponents, coefficients):
+        if v == 0.0:
+            continue
+        m = sym.Monomial({var: int(k) for var, k in zip(vars_, e) if k > 0})
+        terms[m] = terms.get(m, 0.0) + float(v)
+    if not terms:
+        terms[sym.Monomial()] = 0.0
+    return sym.Polynomial({m: sym.Expression(v) for m, v in terms.items()})

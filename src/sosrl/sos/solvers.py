@@ -5,6 +5,11 @@ enabled (licensed). `solve` never raises for a solver fault: a raising solver, a
 limit, a non-success status or a non-finite solution come back as a `SolveOutcome` with `ok=False` and
 the fault named, so the caller can apply its declared fallback. A seeded `FaultInjector` produces each
 of these faults on purpose (and a failed a-posteriori check, kind `"check"`) for the fallback tests.
+
+`solve_with_fallback` is the solver fallback of programs solved once (barrier synthesis): the requested
+solver first, then the others of `FALLBACK_ORDER` (Clarabel -> CSDP -> SCS) when it raises or fails
+numerically (Clarabel's `NumericalError` when a program gets tight); a proved infeasibility is an answer
+and ends the search.
 """
 from __future__ import annotations
 
@@ -21,6 +26,7 @@ from pydrake.solvers import (
     MathematicalProgramResult,
     MosekSolver,
     ScsSolver,
+    SolutionResult,
     SolverOptions,
 )
 
@@ -31,6 +37,8 @@ SOLVERS = {"clarabel": ClarabelSolver, "csdp": CsdpSolver, "scs": ScsSolver, "mo
 FAULT_KINDS = ("raise", "timeout", "nan", "status", "check")
 #: SCS's primal/dual accuracy target, tight enough for the certificate checks
 SCS_EPS = 1e-9
+#: the solvers `solve_with_fallback` tries after the requested one, in this order
+FALLBACK_ORDER = ("clarabel", "csdp", "scs")
 
 
 def make_solver(name: str):
@@ -141,3 +149,37 @@ def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOp
     if not np.all(np.isfinite(x)):
         return SolveOutcome(False, "nonfinite_solution", solver_name, dt, None, "nan", inject)
     return SolveOutcome(True, status, solver_name, dt, x, None, inject, result)
+
+
+#: statuses that prove the program infeasible (or unbounded): no other solver is tried
+PROVED_STATUSES = (SolutionResult.kInfeasibleConstraints, SolutionResult.kDualInfeasible,
+                   SolutionResult.kInfeasibleOrUnbounded)
+
+
+def solve_with_fallback(prog: MathematicalProgram, solver: str = "clarabel", order=FALLBACK_ORDER,
+                        options: SolverOptions | None = None) -> tuple[MathematicalProgramResult | None, str]:
+    """Solve with `solver`; on an exception or a non-success status try the next solver of `order`.
+
+    Returns `(result, name)` of the first success, else of the last failure (`(None, "none")` when no
+    solver ran). A proved infeasibility (`PROVED_STATUSES`) ends the search. Solvers not built into
+    this Drake are skipped. `options` (default none: each solver's own settings) apply to every solver.
+    """
+    names = [solver] + [s for s in order if s != solver]
+    last: tuple[MathematicalProgramResult | None, str] = (None, "none")
+    for name in names:
+        s = SOLVERS[name]()
+        if not s.available():
+            continue
+        try:
+            res = s.Solve(prog, None, options)
+        except RuntimeError as err:  # e.g. CSDP refusing a trivially infeasible constraint
+            log.debug("solver %s raised: %s", name, err)
+            continue
+        if res.is_success():
+            return res, name
+        status = res.get_solution_result()
+        log.debug("solver %s failed: %s", name, status)
+        last = (res, name)
+        if status in PROVED_STATUSES:
+            break  # a proved infeasibility is an answer, not a numerical failure
+    return last

@@ -288,6 +288,16 @@ class CartPoleSystem(ControlAffineSystem):
     def in_constraints(self, states):
         return np.all(np.abs(np.atleast_2d(states)) <= self.params.limits[None, :] + 1e-12, axis=1)
 
+    @property
+    def kernel_grid(self):
+        """The rollout reference set (sosrl.barriers.viability): 20 cell-centred nodes per coordinate of the
+        constraint box (160,000 states), 48 saturated-LQR backup laws with full-force pushes of 0, 3, 6 steps,
+        250 steps (10 s) each."""
+        lim = self.params.limits
+        n = 20
+        return {"method": "rollouts", "lo": tuple(-lim + lim / n), "hi": tuple(lim - lim / n), "shape": (n,) * 4,
+                "horizon": 250, "n_laws": 48, "push_steps": (0, 3, 6), "terminal_fraction": 0.05}
+
     def sample_start(self, rng):
         b = self.params.start_bounds
         return rng.uniform(-b, b)

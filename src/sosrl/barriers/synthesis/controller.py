@@ -1,0 +1,204 @@
+"""The backup law between certificates: the LQR start, the refit to the middle of the safe actions, blends.
+
+`lqr_start` linearises the model at the origin (`A + E dN/ds`, `E Gd(0)`), solves the discrete LQR
+(`SynthesisConfig.lqr_for`) and returns its Riccati matrix (the initial ellipse's shape) with the linear law
+in the problem's form. `refit_laws` (DESIGN.md 5) fits each region's law by weighted least squares to the
+middle of the robustly safe actions (increments, for the increment form) at sample states of C, found by
+scanning the action box against a grid of the uncertainty box; a refit is accepted only through the
+certificate (the driver's blend line search).
+"""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from sosrl.barriers.synthesis.problem import Barriers, Problem, barrier_values
+from sosrl.barriers.synthesis.volume import VolumeGrid
+from sosrl.control import dlqr
+from sosrl.polynomial import evaluate_terms, monomial_exponents, monomial_values
+
+#: uncertainty samples per direction in the refit (one direction: 5 including the ends; more: 3 each)
+REFIT_W_1D = 5
+REFIT_W_ND = 3
+
+
+def _safe_mask(prob: Problem, bar: Barriers, X: np.ndarray, succ) -> np.ndarray:
+    """ok[i, a]: every barrier's condition holds at successor states succ (N, n_a, n) (original units)."""
+    barriers = bar.all(prob)
+    hs_now = np.stack([evaluate_terms(*t, X) for t in barriers], axis=1)
+    Yx = (succ / prob.scale).reshape(-1, prob.n)
+    ok = np.ones(succ.shape[:2], bool)
+    for j, t in enumerate(barriers):
+        hv = evaluate_terms(*t, Yx).reshape(succ.shape[:2])
+        ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j:j + 1]
+    return ok
+
+
+def _region_rows(prob: Problem, bar: Barriers, grid: VolumeGrid, per_region: int):
+    inside = barrier_values(prob, bar, grid.X) >= 0
+    masks = [evaluate_terms(*t, grid.X) >= 0 for t in prob.region_terms] or [np.ones(len(grid.X), bool)]
+    rng = np.random.default_rng(0)
+    rows = []
+    for m in masks:
+        idx = np.flatnonzero(inside & m)
+        rows.append(idx if len(idx) <= per_region else rng.choice(idx, per_region, replace=False))
+    union = np.unique(np.concatenate(rows)) if rows else np.zeros(0, np.int64)
+    return rows, union, len(masks)
+
+
+def refit_laws(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int = 121, per_region: int = 2500) -> list:
+    """Least-squares fit of each region's law to the middle of the safe actions (increments) at states of C:
+    one entry per region of the backup law, None where too few states have a safe one."""
+    if prob.law == "action":
+        return _refit_actions(prob, bar, grid, n_t, per_region)
+    p, cfg = prob.p, prob.cfg
+    rows, union, n_masks = _region_rows(prob, bar, grid, per_region)
+    if len(union) < 20:
+        return [None] * n_masks
+    S = grid.S[union]
+    X = S / prob.scale
+    n, g = p.n(S), p.g(S)
+    frac = np.linspace(-1.0, 1.0, n_t)
+    T = n[:, None] + p.a_max * g[:, None] * frac[None, :]                     # (N, n_t) admissible
+    ws = np.linspace(p.w_lo, p.w_hi, REFIT_W_1D)
+    barriers = bar.all(prob)
+    hs_now = np.stack([evaluate_terms(*t, X) for t in barriers], axis=1)     # (N, k)
+    ok = np.ones(T.shape, bool)
+    base = S @ p.A.T + p.b
+    for w in ws:
+        Y = base[:, None, :] + p.e[None, None, :] * (T + w)[:, :, None]      # (N, n_t, n)
+        Yx = (Y / prob.scale).reshape(-1, prob.n)
+        for j, t in enumerate(barriers):
+            hv = evaluate_terms(*t, Yx).reshape(T.shape)
+            ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j:j + 1]
+    has = ok.any(axis=1)
+    # middle of the feasible increments (first to last feasible sample)
+    first = np.argmax(ok, axis=1)
+    last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
+    r_ = np.arange(len(S))
+    mid = 0.5 * (T[r_, first] + T[r_, last])
+    width = T[r_, last] - T[r_, first]
+    Ez = monomial_exponents(prob.n, cfg.controller_degree)
+    fits = []
+    for idx in rows:
+        sel = np.isin(union, idx) & has
+        if sel.sum() < 20:
+            fits.append(None)
+            continue
+        Phi = monomial_values(X[sel], Ez)
+        wts = 1.0 / (width[sel] + 0.05 * p.a_max * float(np.max(g)))
+        coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[sel] * wts, rcond=None)
+        fits.append((Ez, coef))
+    return fits
+
+
+def uncertainty_samples(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """A grid of the uncertainty box including its vertices: (W, k)."""
+    axes = [np.linspace(lo[d], hi[d], REFIT_W_1D if len(lo) == 1 else REFIT_W_ND) for d in range(len(lo))]
+    return np.array(list(itertools.product(*axes)))
+
+
+def _refit_actions(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int, per_region: int) -> list:
+    p, cfg = prob.p, prob.cfg
+    rows, union, n_masks = _region_rows(prob, bar, grid, per_region)
+    if len(union) < 20:
+        return [None] * n_masks
+    S = grid.S[union]
+    X = S / prob.scale
+    acts = np.linspace(-p.a_max, p.a_max, n_t)
+    Nv = np.stack([q(S) for q in p.N], axis=1)                                 # (N, k)
+    Gv = np.stack([q(S) for q in p.Gd], axis=1)
+    base = S @ p.A.T + p.b + Nv @ p.E.T
+    push = Gv @ p.E.T                                                           # successor change per unit action
+    ok = np.ones((len(S), n_t), bool)
+    for w in uncertainty_samples(p.lo, p.hi):
+        succ = (base + p.E @ w)[:, None, :] + acts[None, :, None] * push[:, None, :]
+        ok &= _safe_mask(prob, bar, X, succ)
+    has = ok.any(axis=1)
+    first = np.argmax(ok, axis=1)
+    last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
+    mid = 0.5 * (acts[first] + acts[last])
+    width = acts[last] - acts[first]
+    Ez = monomial_exponents(prob.n, cfg.controller_degree)
+    fits = []
+    for idx in rows:
+        sel = np.isin(union, idx) & has
+        if sel.sum() < 20:
+            fits.append(None)
+            continue
+        Phi = monomial_values(X[sel], Ez)
+        wts = 1.0 / (width[sel] + 0.05 * p.a_max)
+        coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[sel] * wts, rcond=None)
+        fits.append((Ez, coef))
+    return fits
+
+
+def blend(a, b, alpha: float):
+    """(1 - alpha) a + alpha b for polynomial terms on possibly different exponent sets."""
+    terms = {}
+    for (E, c), f in ((a, 1.0 - alpha), (b, alpha)):
+        for e, v in zip(E, c):
+            terms[tuple(e)] = terms.get(tuple(e), 0.0) + f * float(v)
+    keys = sorted(terms, key=lambda k: (sum(k), k))
+    return np.array(keys, dtype=np.int64), np.array([terms[k] for k in keys])
+
+
+def _gradient(poly, n: int, h: float = 1e-5) -> np.ndarray:
+    """Central differences of a polynomial at the origin."""
+    out = []
+    for i in range(n):
+        up, down = np.zeros((1, n)), np.zeros((1, n))
+        up[0, i], down[0, i] = h, -h
+        out.append((poly(up)[0] - poly(down)[0]) / (2 * h))
+    return np.array(out)
+
+
+def lqr_start(prob: Problem):
+    """LQR of the linearisation: the ellipse matrix P (in s), the linear law in the problem's form (in x),
+    and the linear action kappa(x) (the switched law's regions are built from it)."""
+    p, n = prob.p, prob.n
+    S = prob.scale
+    Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])   # 1, x_0, ..., x_{n-1}
+    if prob.law == "action":
+        dN = np.stack([_gradient(q, n) for q in p.N])                      # (k, n)
+        N0 = np.array([q(np.zeros((1, n)))[0] for q in p.N])
+        G0 = np.array([q(np.zeros((1, n)))[0] for q in p.Gd])
+        A = p.A + p.E @ dN
+        B = (p.E @ G0).reshape(n, 1)
+        Q, R = prob.cfg.lqr_for(n, S, p.a_max)
+        K, P = dlqr(A, B, Q, R)
+        K = K[0]
+        drift = p.b + p.E @ N0
+        a_ff = -float(B[:, 0] @ drift) / float(B[:, 0] @ B[:, 0])
+        kappa = (Ez.copy(), np.concatenate([[a_ff], -K * S]))
+        return P, kappa, kappa
+    n0 = p.n(np.zeros((1, n)))[0]
+    grad = _gradient(p.n, n)
+    g0 = float(p.g(np.zeros((1, n)))[0])
+    A = p.A + np.outer(p.e, grad)
+    B = (p.e * g0).reshape(n, 1)
+    Q, R = prob.cfg.lqr_for(n, S, p.a_max)
+    K, P = dlqr(A, B, Q, R)
+    K = K[0]
+    drift = p.b + p.e * n0
+    a_ff = -float(p.e @ drift) / float(p.e @ p.e) / g0
+    # z(s) = n0 + grad.s + g0 (a_ff - K s), written in x = s / scale
+    cz = np.array([n0 + g0 * a_ff] + [(grad[i] - g0 * K[i]) * S[i] for i in range(n)])
+    kappa = (Ez.copy(), np.array([a_ff] + [-K[i] * S[i] for i in range(n)]))
+    return P, (Ez, cz), kappa
+
+
+def ellipse_terms(P: np.ndarray, level: float, S: np.ndarray):
+    """1 - s^T P s / level in x = s / scale."""
+    Px = (S[:, None] * P * S[None, :]) / level
+    n = len(S)
+    E, c = [np.zeros(n, dtype=np.int64)], [1.0]
+    for i in range(n):
+        for j in range(i, n):
+            e = np.zeros(n, dtype=np.int64)
+            e[i] += 1
+            e[j] += 1
+            E.append(e)
+            c.append(-Px[i, i] if i == j else -2 * Px[i, j])
+    return np.array(E, dtype=np.int64), np.array(c)

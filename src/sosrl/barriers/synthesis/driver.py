@@ -1,0 +1,278 @@
+"""The synthesis driver: initial set, alternation rounds within a budget, the certified result and its cache."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sosrl.barriers.barrier import PolynomialBarrier
+from sosrl.barriers.synthesis.cache import cache_key, cache_load, cache_store, model_hash
+from sosrl.barriers.synthesis.certify import certify
+from sosrl.barriers.synthesis.config import RoundRecord, SynthesisConfig, SynthesisResult
+from sosrl.barriers.synthesis.controller import blend, ellipse_terms, lqr_start, refit_laws
+from sosrl.barriers.synthesis.hstep import h_step
+from sosrl.barriers.synthesis.plant import model_directions, plant_from_model, scaled_terms, unscaled
+from sosrl.barriers.synthesis.problem import Barriers, Problem
+from sosrl.barriers.synthesis.volume import VolumeGrid
+from sosrl.barriers.viability import GridSpec, model_kernel
+from sosrl.polynomial import Polynomial, coordinate_bounds
+
+log = logging.getLogger(__name__)
+
+
+def _kernel_points(model, cfg: SynthesisConfig, constraints, cache) -> np.ndarray:
+    """States of the model's robust viability kernel on a coarse grid (where the h-step pushes h up)."""
+    lo, hi = np.asarray(model.box_lo, float).copy(), np.asarray(model.box_hi, float).copy()
+    for k, b in coordinate_bounds(constraints, lo, hi).items():
+        lo[k], hi[k] = max(lo[k], -b), min(hi[k], b)
+    grid = GridSpec(tuple(lo), tuple(hi), tuple(cfg.grid_n), 31)
+    kern = model_kernel(model, constraints, grid, cache=cache)
+    pts = grid.points()[kern.mask.ravel()]
+    if len(pts) == 0:
+        raise ValueError("the model's viability kernel is empty: no barrier can be certified")
+    return pts
+
+
+def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180.0,
+               warm_start: PolynomialBarrier | None = None, constraints: Sequence[Polynomial] | None = None,
+               controller_degree: int = 3, walls: bool = True, solver: str = "clarabel",
+               cache: str | Path | None | bool = None, **options) -> SynthesisResult:
+    """Certified barrier `C = {walls >= 0, h >= 0}` and backup controller for a PolynomialModel.
+
+    model: :class:`~sosrl.models.polynomial_model.PolynomialModel` with one action, its nonlinear part and
+    actuation along its uncertainty directions (one direction `e` (n,) or several `e` (n, k) with a box
+    bound). constraints: the constraint polynomials `c(s) >= 0` (default: the model's own). With `walls` they
+    are part of the barrier (C is their intersection with `{h >= 0}`), otherwise `{h >= 0}` is certified to
+    lie inside them. warm_start: a previous barrier of the same kind (its `h` and backup law) that the rounds
+    start from; if it is not certifiable for this model it is shrunk, and failing that the search restarts
+    from the LQR ellipse. Stops on convergence, `max_rounds` or `budget_s` (a round that would not fit is not
+    started). Every accepted round is certified a posteriori; the result is the last certified one. `cache`
+    (folder, None = default, False = off) stores from-scratch results by the hash of the model and the
+    configuration. Returns `certified=False` and `barrier=None` when nothing could be certified (the reason is
+    in `reason`). Further `options` are SynthesisConfig fields, notably `regions=3` (switched backup law) and
+    `wall_gamma=1.0` (walls at rate 1): `sosrl barrier` and the ddpg-sosp preset use both; the defaults here
+    keep the single polynomial law and one rate. For more than two states the result's `area` is the volume
+    of C (`volume_samples` quasi-random states of the wall-bounded box).
+    """
+    t0 = time.perf_counter()
+    cfg = SynthesisConfig(degree=degree, controller_degree=controller_degree, gamma=gamma, budget_s=budget_s,
+                          walls=walls, solver=solver, **options)
+    if constraints is None:
+        constraints = tuple(model.constraints)
+    if not constraints:
+        raise ValueError("barrier synthesis needs the constraint polynomials (the model carries none)")
+    n = len(model.F)
+    cfg.law(model_directions(model).shape[1])  # refuses a form the model cannot have, before any work
+    scale = cfg.scale_for(n, coordinate_bounds(constraints, model.box_lo, model.box_hi), model.box_lo, model.box_hi)
+    key = cache_key(model, constraints, cfg, scale)
+    if warm_start is None:
+        hit = cache_load(key, cache)
+        if hit is not None:
+            return hit
+    plant = plant_from_model(model, constraints, cfg.min_halfwidth)
+    prob = Problem(plant, cfg, _kernel_points(model, cfg, constraints, cache) if n == 2 else None)
+    if cfg.regions == 3:
+        prob.set_regions(lqr_start(prob)[2])
+    grid = VolumeGrid(prob)
+    if prob.area_points is None:
+        prob.area_points = grid.X  # more than two states: the h-step grows towards the volume samples
+    history: list[RoundRecord] = []
+
+    def record(step, bar_, cert_, ok, note="", t_start=None):
+        history.append(RoundRecord(len(history), grid.area(prob, bar_) if ok else (history[-1].area if history else 0.0),
+                                   ok, step, cert_.solver if cert_ else "", cert_.margin if cert_ else float("nan"),
+                                   time.perf_counter() - (t_start or t0), note))
+
+    bar, cert = None, None
+    if warm_start is not None:
+        bar, cert = _warm(prob, warm_start, record)
+    if bar is None:
+        bar, cert = _initial(prob, record)
+    if bar is None:
+        reason = "no initial set could be certified: " + (history[-1].note if history else "")
+        log.warning("barrier synthesis: %s", reason)
+        return SynthesisResult(None, 0.0, 0, tuple(history), None, time.perf_counter() - t0, False, reason)
+
+    area = grid.area(prob, bar)
+    areas = [area]
+    round_times = []
+    rounds = 0
+    for rounds in range(1, cfg.max_rounds + 1):
+        elapsed = time.perf_counter() - t0
+        est = max(round_times[-3:]) if round_times else 0.0
+        if elapsed + est > cfg.budget_s:
+            log.info("barrier synthesis: time budget reached after %d rounds", rounds - 1)
+            rounds -= 1
+            break
+        tr = time.perf_counter()
+        if cfg.refit_every and rounds % cfg.refit_every == 0:
+            fits = refit_laws(prob, bar, grid)
+            if any(f is not None for f in fits):
+                for alpha in (1.0, 0.5, 0.25):
+                    zb = Barriers(bar.h, [z if f is None else blend(z, f, alpha) for z, f in zip(bar.zs, fits)])
+                    c2 = certify(prob, zb)
+                    if c2.ok:
+                        bar, cert = zb, c2
+                        record(f"refit z (alpha {alpha})", bar, cert, True, t_start=tr)
+                        break
+                else:
+                    record("refit z", bar, cert, False, "no blend certified", t_start=tr)
+        h_new = h_step(prob, bar, cert)
+        accepted = False
+        if h_new is not None:
+            for beta in (1.0, 0.6, 0.3):
+                hb = Barriers(blend(bar.h, h_new, beta), bar.zs)
+                c2 = certify(prob, hb)
+                if c2.ok:
+                    bar, cert, accepted = hb, c2, True
+                    record(f"h-step (beta {beta})", bar, cert, True, t_start=tr)
+                    break
+            else:
+                record("h-step", bar, c2, False, c2.failed, t_start=tr)
+        else:
+            record("h-step", bar, cert, False, "h-step infeasible", t_start=tr)
+        round_times.append(time.perf_counter() - tr)
+        area = grid.area(prob, bar)
+        areas.append(area)
+        log.info("barrier synthesis round %d: area %.3f (%s, %.1f s)", rounds, area,
+                 "accepted" if accepted else "kept", round_times[-1])
+        if len(areas) > 3 and areas[-1] - areas[-4] < cfg.tol_growth * max(areas[-1], 1e-9):
+            break
+    result = _result(prob, bar, cert, grid, rounds, history, model, constraints, time.perf_counter() - t0, key)
+    if warm_start is None:
+        cache_store(key, result, cache)
+    return result
+
+
+def _initial(prob: Problem, record):
+    tr = time.perf_counter()
+    P, z, _ = lqr_start(prob)
+    zs = [z] * prob.n_regions
+    # largest level inside the walls |x_k| <= b_k: level = min_k b_k^2 / (P^-1)_kk
+    Pinv = np.linalg.inv(P)
+    bounds = prob.wall_bounds or {0: 1.0}
+    level = min(b * b / float(Pinv[k, k]) for k, b in bounds.items())
+    for _ in range(12):
+        bar = Barriers(ellipse_terms(P, level, prob.scale), zs)
+        cert = certify(prob, bar)
+        if cert.ok:
+            record(f"initial LQR ellipse (level {level:.3g})", bar, cert, True, t_start=tr)
+            return bar, cert
+        level *= 0.6
+    record("initial LQR ellipse", bar, cert, False, cert.failed, t_start=tr)
+    return None, None
+
+
+#: barrier metadata keys of the backup law, by the law's form: the single law, and a switched piece's law
+LAW_KEYS = {"increment": ("backup_increment", "increment"), "action": ("backup_action", "action")}
+
+
+def _warm(prob: Problem, barrier: PolynomialBarrier, record):
+    tr = time.perf_counter()
+    law_key, piece_key = LAW_KEYS[prob.law]
+    if law_key not in barrier.metadata:
+        return None, None
+    S = prob.scale
+    free = barrier.polynomials[-1]
+    E, c = scaled_terms(free, S)
+    zP = Polynomial.from_json(barrier.metadata[law_key])
+    zs = [scaled_terms(zP, S)] * prob.n_regions
+    if E.shape[1] != prob.n or int(E[c != 0].sum(axis=1).max()) > prob.cfg.degree:
+        return None, None
+    h0 = float(c[E.sum(axis=1) == 0].sum())
+    if h0 <= 0:
+        return None, None
+    pieces = barrier.metadata.get("backup_pieces") or []
+    if prob.region_terms and len(pieces) == prob.n_regions and all(piece_key in pc for pc in pieces):
+        # the warm start's own switched law: its regions replace the LQR ones for this synthesis
+        prob.region_terms = [scaled_terms(Polynomial.from_json(pc["region"]), S) for pc in pieces]
+        zs = [scaled_terms(Polynomial.from_json(pc[piece_key]), S) for pc in pieces]
+    c = c / h0
+    for shift in (0.0, 0.05, 0.15, 0.3, 0.5, 0.7):
+        cs = c.copy()
+        cs[E.sum(axis=1) == 0] -= shift  # h - shift (h(0) = 1): a smaller sublevel set
+        cs = cs / (1.0 - shift)
+        bar = Barriers((E, cs), zs)
+        cert = certify(prob, bar)
+        if cert.ok:
+            record(f"warm start (shift {shift})", bar, cert, True, t_start=tr)
+            return bar, cert
+    record("warm start", bar, cert, False, cert.failed, t_start=tr)
+    return None, None
+
+
+def _bound_json(v):
+    """A model bound as barrier.json stores it: a number for a scalar, a list for a box."""
+    a = np.asarray(v, float)
+    return float(a) if a.ndim == 0 else [float(x) for x in a.reshape(-1)]
+
+
+def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, key) -> SynthesisResult:
+    p, cfg = prob.p, prob.cfg
+    names = p.names
+    h = unscaled(*bar.h, prob.scale, names)
+    zs = [unscaled(*z, prob.scale, names) for z in bar.zs]
+    polys = (tuple(constraints) if cfg.walls else ()) + (h,)
+    area = grid.area(prob, bar)
+    one = Polynomial.from_terms({tuple([0] * prob.n): 1.0}, names)
+    if prob.law == "increment":
+        nums, den = [_numerator(z, p.n) for z in zs], p.g
+    else:
+        nums, den = zs, one
+    certified_for = {
+        "model_hash": model_hash(model, constraints),
+        "model_source": str(model.info.get("source", "")) if isinstance(model.info, dict) else "",
+        "w_lo": p.bound_json(p.lo), "w_hi": p.bound_json(p.hi),
+        "model_w_lo": _bound_json(model.w_lo), "model_w_hi": _bound_json(model.w_hi),
+        "e": p.e.tolist() if p.k == 1 and np.asarray(model.e).ndim == 1 else p.E.tolist(),
+        "box_lo": p.box_lo.tolist(), "box_hi": p.box_hi.tolist(),
+        "torque_bound": p.a_max, "gamma": cfg.gamma, "solver": cert.solver,
+        "condition": "h_i(s+) >= (1 - gamma) h_i(s) for all w in [w_lo, w_hi], some |a| <= torque_bound",
+        "certificate_margin": cert.margin,
+    }
+    meta = {
+        "area_certified": area,
+        "rounds": rounds,
+        LAW_KEYS[prob.law][0]: zs[0].to_json(),
+        "backup_controller": {"numerator": nums[0].to_json(), "denominator": den.to_json(),
+                              "formula": "kappa(s) = numerator(s) / denominator(s)"},
+        "synthesis": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
+        "cache_key": key,
+    }
+    meta["synthesis"]["coordinate_scale"] = [float(v) for v in prob.scale]
+    if prob.law == "action":
+        _, lo, hi = prob.lifted(bar.zs[0])
+        certified_for["lifted_w_lo"], certified_for["lifted_w_hi"] = p.bound_json(lo), p.bound_json(hi)
+        certified_for["condition"] = ("h_i(s+) >= (1 - gamma) h_i(s) for all w in the box [w_lo, w_hi], "
+                                      "some |a| <= torque_bound")
+    if prob.region_terms:
+        piece_key = LAW_KEYS[prob.law][1]
+        regions = [unscaled(*t, prob.scale, names) for t in prob.region_terms]
+        meta["backup_pieces"] = [{"region": r.to_json(), piece_key: zi.to_json()} for r, zi in zip(regions, zs)]
+        meta["backup_controller"] = {
+            "pieces": [{"region": r.to_json(), "numerator": nm.to_json()} for r, nm in zip(regions, nums)],
+            "denominator": den.to_json(),
+            "formula": "kappa(s) = numerator_k(s) / denominator(s) for the first piece k with region_k(s) >= 0",
+        }
+    gammas = None
+    if cfg.walls and cfg.wall_gamma is not None and cfg.wall_gamma != cfg.gamma:
+        gammas = tuple(prob.rate(j) for j in range(len(polys)))
+        certified_for["gammas"] = list(gammas)
+        certified_for["condition"] = ("h_i(s+) >= (1 - gammas[i]) h_i(s) for all w in [w_lo, w_hi], "
+                                      "some |a| <= torque_bound")
+    if prob.region_terms:
+        certified_for["backup_law"] = "switched: 3 regions (backup_pieces), each certified on its part of C"
+    barrier = PolynomialBarrier(polys, cfg.gamma, f"sos-deg{cfg.degree}", certified_for, meta, gammas)
+    return SynthesisResult(barrier, area, rounds, tuple(history), (nums[0], den), time_s, True)
+
+
+def _numerator(z: Polynomial, n: Polynomial) -> Polynomial:
+    """z - n: the backup action times g."""
+    terms = dict(z.terms())
+    for k, v in n.terms().items():
+        terms[k] = terms.get(k, 0.0) - v
+    return Polynomial.from_terms(terms, z.variables)

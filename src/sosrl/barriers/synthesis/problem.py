@@ -1,0 +1,353 @@
+"""The synthesis problem in scaled coordinates: indeterminates, the lifted successor, the SOS conditions.
+
+The program works in `x = s / scale` and one lifting variable per uncertainty direction, `tau_d = t_d /
+t_scale_d`, with the successor `s+ = A s + b + E t` (linear in `(s, t)`) and `t` on the box
+
+    T(s) = {t : rho_d(s, t) = (t_d - z_d(s) - lo_d)(z_d(s) + hi_d - t_d) >= 0 for every d},
+
+`z_d(s)` the backup law's closed-loop increment along direction d. Two forms of the law:
+
+- *increment* (one direction, the pendulum's): `z(s)` is the synthesized polynomial and the action is
+  `kappa = (z - n) / g`; the input bound is `|z - n| <= a_max g` (g > 0 on the box).
+- *action* (any number of directions, one input): `kappa(s)` is the synthesized polynomial, `z_d = N_d +
+  Gd_d kappa`; the terms of `N_d` above `lift_degree` and of `Gd_d` above `lift_degree - deg(kappa)` are
+  bounded on C (`sum |c| prod bound^alpha` on the box, times `a_max` for the actuation's: `|kappa| <= a_max`
+  is certified on C) and widen `[lo_d, hi_d]`, so every `rho_d` stays quadratic in `t_d`; the input bound is
+  `|kappa| <= a_max`.
+
+`conditions` lists every SOS condition of the certificate (DESIGN.md 5, eqs. 15-16) with its multipliers'
+monomial bases; `Barriers` holds the current polynomials (walls, then the free h) and the law of each region.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pydrake.symbolic as sym
+
+from sosrl.barriers.synthesis.config import SynthesisConfig
+from sosrl.barriers.synthesis.plant import Plant, scaled_terms
+from sosrl.polynomial import coordinate_bounds, evaluate_terms, monomial_exponents
+from sosrl.sos.program import numeric_polynomial, polynomial_terms
+
+#: nodes per axis of the grid on which the lifting variables' ranges are measured (two states: 201)
+RANGE_NODES = {2: 201}
+RANGE_NODES_DEFAULT = 9
+
+
+def _box_points(lo: np.ndarray, hi: np.ndarray, nodes: int) -> np.ndarray:
+    axes = [np.linspace(lo[k], hi[k], nodes) for k in range(len(lo))]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+
+
+def _product(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    terms: dict[tuple[int, ...], float] = {}
+    for e1, v1 in zip(*a):
+        for e2, v2 in zip(*b):
+            key = tuple(int(v) for v in np.add(e1, e2))
+            terms[key] = terms.get(key, 0.0) + float(v1) * float(v2)
+    keys = sorted(terms, key=lambda k: (sum(k), k))
+    return np.array(keys, dtype=np.int64).reshape(-1, len(a[0][0])), np.array([terms[k] for k in keys])
+
+
+def _split(terms: tuple[np.ndarray, np.ndarray], top: int):
+    """(terms of degree <= top, the others); top < 0 keeps nothing."""
+    E, c = terms
+    deg = E.sum(axis=1)
+    keep = (deg <= top) & (c != 0)
+    rest = (deg > top) & (c != 0)
+    return (E[keep], c[keep]), (E[rest], c[rest])
+
+
+class Problem:
+    """The synthesis problem in scaled coordinates x = s / scale, tau = t / t_scale (built once per model)."""
+
+    def __init__(self, plant: Plant, cfg: SynthesisConfig, area_points: np.ndarray | None):
+        self.sym = sym
+        self.p, self.cfg = plant, cfg
+        n, k = plant.n_states, plant.k
+        self.n, self.k = n, k
+        self.law = cfg.law(k)
+        self.scale = cfg.scale_for(n, coordinate_bounds(plant.constraints, plant.box_lo, plant.box_hi),
+                                   plant.box_lo, plant.box_hi)
+        self.x = [sym.Variable(f"x{i}") for i in range(n)]
+        self.taus = [sym.Variable("tau")] if k == 1 else [sym.Variable(f"tau{d}") for d in range(k)]
+        self.tau = self.taus[0]
+        self.vars = self.x + self.taus
+        self.xv = sym.Variables(self.x)
+        self.xtv = sym.Variables(self.vars)
+        S = _box_points(plant.box_lo, plant.box_hi, RANGE_NODES.get(n, RANGE_NODES_DEFAULT))
+        if self.law == "increment":
+            gv = plant.g(S)
+            if np.any(gv <= 0):
+                raise ValueError("the model's input gain g(s) must be positive on its box")
+            t_max = float(np.max(np.abs(plant.n(S))) + plant.a_max * np.max(gv)
+                          + max(abs(plant.w_lo), abs(plant.w_hi)))
+            t_base = np.array([t_max])
+        else:
+            t_base = np.array([float(np.max(np.abs(plant.N[d](S))) + plant.a_max * np.max(np.abs(plant.Gd[d](S)))
+                                     + max(abs(plant.lo[d]), abs(plant.hi[d]))) for d in range(k)])
+        self.t_base = t_base
+        self.t_scale = np.maximum(t_base / 2.0, 1e-3)
+        self.t_max = 1.25 * t_base
+        #: target states of the h-step (scaled); None until the driver sets them
+        self.area_points = None if area_points is None else np.asarray(area_points, float) / self.scale
+        self.walls = tuple(plant.constraints) if cfg.walls else ()
+        self.fixed = [scaled_terms(c, self.scale) for c in self.walls]
+        self.E = monomial_exponents(n, cfg.degree)                 # monomials of the free h
+        self.mono = [self.poly(e[None], np.ones(1)) for e in self.E]
+        self._y = self._successor_coordinates()
+        self.succ = [self._successor(e) for e in self.E]  # x^e composed with the successor
+        self.N_terms = [scaled_terms(q, self.scale) for q in plant.N]
+        self.G_terms = [scaled_terms(q, self.scale) for q in plant.Gd]
+        if self.law == "increment":
+            self.n_poly = self.poly(*self.N_terms[0])
+            self.g_poly = self.poly(*self.G_terms[0])
+        self.box = []
+        for i in range(n):
+            lo, hi = plant.box_lo[i] / self.scale[i], plant.box_hi[i] / self.scale[i]
+            xi = sym.Polynomial(self.x[i], self.xv)
+            self.box.append((xi - lo) * (hi - xi))
+        self.contain = [] if cfg.walls else [self.poly(*scaled_terms(c, self.scale)) for c in plant.constraints]
+        b = np.maximum(np.abs(plant.box_lo), np.abs(plant.box_hi)) / self.scale
+        #: coordinates bounded by a wall |x_k| <= bound_k (no box condition needed for them)
+        self.wall_bounds = coordinate_bounds(self.walls, plant.box_lo, plant.box_hi)
+        for i, bk in self.wall_bounds.items():
+            b[i] = min(b[i], bk / self.scale[i] + 1e-9)
+        self.bound_x = b
+        self.bound_xt = np.append(b, self.t_max / self.t_scale)
+        self.region_terms: list[tuple[np.ndarray, np.ndarray]] = []   # R_r = {r(x) >= 0}, empty: one region
+
+    def set_regions(self, kappa: tuple[np.ndarray, np.ndarray]) -> None:
+        """Three regions of the switched backup law from an affine action kappa(x) (in x):
+        {l >= lo}, {hi^2 - l^2 >= 0}, {-l >= lo} with l = kappa / a_max; they overlap and cover the space."""
+        lo, hi = self.cfg.region_split
+        E, c = kappa
+        c = np.asarray(c, float) / self.p.a_max
+        terms = {}
+        for e1, v1 in zip(E, c):
+            for e2, v2 in zip(E, c):
+                key = tuple(np.add(e1, e2))
+                terms[key] = terms.get(key, 0.0) - v1 * v2
+        zero = tuple([0] * self.n)
+        terms[zero] = terms.get(zero, 0.0) + hi * hi
+        keys = sorted(terms, key=lambda key: (sum(key), key))
+        mid = (np.array(keys, dtype=np.int64), np.array([terms[key] for key in keys]))
+        const = (E.sum(axis=1) == 0)
+        up, down = c.copy(), -c.copy()
+        up[const] -= lo
+        down[const] -= lo
+        self.region_terms = [(E.copy(), up), mid, (E.copy(), down)]
+
+    def rate(self, j: int) -> float:
+        """Decay rate of barrier j (walls first, then the free h)."""
+        wg = self.cfg.wall_gamma
+        return self.cfg.gamma if (wg is None or j >= len(self.fixed)) else wg
+
+    @property
+    def n_regions(self) -> int:
+        return max(1, len(self.region_terms))
+
+    # numeric polynomials -------------------------------------------------------------------------------
+    def poly(self, E: np.ndarray, c: np.ndarray):
+        return numeric_polynomial(E, c, self.vars)
+
+    def terms(self, p, n_vars: int) -> tuple[np.ndarray, np.ndarray]:
+        return polynomial_terms(p, self.vars[:n_vars])
+
+    def _successor_coordinates(self) -> list:
+        """The successor's scaled coordinates `(A s + b + E t)_i / scale_i` as expressions in (x, tau)."""
+        S, st = self.scale, self.t_scale
+        A, b, E = self.p.A, self.p.b, self.p.E
+        x = self.x
+        y = []
+        for i in range(self.n):
+            expr = A[i, 0] * S[0] * x[0]
+            for j in range(1, self.n):
+                expr = expr + A[i, j] * S[j] * x[j]
+            expr = expr + b[i]
+            for d in range(self.k):
+                expr = expr + E[i, d] * st[d] * self.taus[d]
+            y.append(expr / S[i])
+        return y
+
+    def _monomial(self, e, coef: float | None = None) -> sym.Expression:
+        """`coef * y_0^e_0 * y_1^e_1 * ...`, multiplied left to right (the successor's coordinates y)."""
+        y = self._y
+        out = y[0] ** int(e[0]) if coef is None else coef * y[0] ** int(e[0])
+        for i in range(1, self.n):
+            out = out * y[i] ** int(e[i])
+        return out
+
+    def _successor(self, e: np.ndarray):
+        return sym.Polynomial(self._monomial(e), self.xtv)
+
+    def compose(self, E: np.ndarray, c: np.ndarray):
+        """h(successor) for a numeric h given by (E, c) in x."""
+        expr = sym.Expression(0.0)
+        for ex, v in zip(E, c):
+            if v != 0.0:
+                expr += self._monomial(ex, float(v))
+        return sym.Polynomial(expr, self.xtv)
+
+    # the backup law ---------------------------------------------------------------------------------
+    def lifted(self, law) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
+        """`(z_d terms kept, lo'_d, hi'_d)`: the increments along each direction in x and their intervals.
+
+        Increment form: z is the law itself, the bound the plant's. Action form: `z_d = N_d + Gd_d kappa`
+        truncated at `lift_degree`, the interval widened by the rigorous bound of the dropped terms on the box.
+        """
+        p = self.p
+        if self.law == "increment":
+            return [law], p.lo, p.hi
+        top = self.cfg.lift_degree
+        law_degree = int(law[0][law[1] != 0].sum(axis=1).max()) if np.any(law[1] != 0) else 0
+        zs, lo, hi = [], p.lo.copy(), p.hi.copy()
+        for d in range(self.k):
+            # z_d = N_keep + G_keep kappa (degree <= lift_degree) + N_rest + G_rest kappa, and on C
+            # |N_rest + G_rest kappa| <= |N_rest|_box + a_max |G_rest|_box (|kappa| <= a_max is certified on C)
+            n_keep, n_rest = _split(self.N_terms[d], top)
+            g_keep, g_rest = _split(self.G_terms[d], top - law_degree)
+            terms: dict[tuple[int, ...], float] = {}
+            for E_, c_ in (n_keep, _product(g_keep, law) if len(g_keep[0]) else g_keep):
+                for e, v in zip(E_, c_):
+                    key = tuple(int(u) for u in e)
+                    terms[key] = terms.get(key, 0.0) + float(v)
+            bound = self._box_bound(n_rest) + p.a_max * self._box_bound(g_rest)
+            lo[d] -= bound
+            hi[d] += bound
+            keys = sorted(terms, key=lambda key: (sum(key), key)) or [tuple([0] * self.n)]
+            zs.append((np.array(keys, dtype=np.int64), np.array([terms.get(key, 0.0) for key in keys])))
+        return zs, lo, hi
+
+    def _box_bound(self, terms: tuple[np.ndarray, np.ndarray]) -> float:
+        """`sum |c| prod bound_x^alpha`: a rigorous bound of |p(x)| on the (wall-bounded) box."""
+        E, c = terms
+        if not len(E):
+            return 0.0
+        return float(np.sum(np.abs(c) * np.prod(self.bound_x[None, :] ** E, axis=1)))
+
+    def rhos(self, law) -> list:
+        """`rho_d(x, tau)` for every direction (see the module docstring)."""
+        zs, lo, hi = self.lifted(law)
+        if self.law == "increment":
+            zp = self.poly(*zs[0])
+            t = self.sym.Polynomial(self.t_scale[0] * self.tau, self.xtv)
+            return [(t - zp - self.p.w_lo) * (zp + self.p.w_hi - t)]
+        out = []
+        for d in range(self.k):
+            zp = self.poly(*zs[d])
+            t = self.sym.Polynomial(self.t_scale[d] * self.taus[d], self.xtv)
+            out.append((t - zp - float(lo[d])) * (zp + float(hi[d]) - t))
+        return out
+
+    def bound_xt_for(self, law) -> np.ndarray:
+        """The box of (x, tau) on which a certificate's residual is bounded (the lifting ranges included)."""
+        if self.law == "increment":
+            return self.bound_xt
+        _, lo, hi = self.lifted(law)
+        widen = (hi - self.p.hi) + (self.p.lo - lo)   # twice the truncation bound per direction
+        return np.append(self.bound_x, 1.25 * (self.t_base + widen) / self.t_scale)
+
+    def input_polys(self, law):
+        """The input bound `a_max g -+ (z - n) >= 0` (increment form) or `a_max -+ kappa >= 0` (action form)."""
+        zp = self.poly(*law)
+        if self.law == "increment":
+            return [self.p.a_max * self.g_poly - (zp - self.n_poly), (zp - self.n_poly) + self.p.a_max * self.g_poly]
+        one = sym.Polynomial(sym.Expression(self.p.a_max))
+        return [one - zp, zp + one]
+
+    def law_values(self, law, X: np.ndarray) -> np.ndarray:
+        """The backup action kappa at scaled states X (N, n)."""
+        if self.law == "increment":
+            return (evaluate_terms(*law, X) - evaluate_terms(*self.N_terms[0], X)) / evaluate_terms(*self.G_terms[0], X)
+        return evaluate_terms(*law, X)
+
+    # degrees --------------------------------------------------------------------------------------------
+    @property
+    def Du(self) -> int:
+        cfg = self.cfg
+        if self.law == "increment":
+            d = max(cfg.degree + cfg.input_multiplier_degree, self.p.n.degree + 1, cfg.controller_degree + 1)
+        else:
+            d = max(cfg.degree + cfg.input_multiplier_degree, cfg.controller_degree + 1)
+        return d + d % 2
+
+
+@dataclass
+class Barriers:
+    """Current barrier polynomials in x: walls (fixed) then the free h; zs the backup law of each region
+    (its closed-loop increment z, or its action kappa, by the problem's form; one entry without regions)."""
+
+    h: tuple[np.ndarray, np.ndarray]
+    zs: list
+
+    @property
+    def z(self):
+        return self.zs[0]
+
+    def all(self, prob: Problem) -> list[tuple[np.ndarray, np.ndarray]]:
+        return list(prob.fixed) + [self.h]
+
+
+def basis(vars_, max_total: int, max_x: int | None = None, max_t: int | None = None, n_x: int = 2):
+    """Monomials in vars_ (the n_x state variables, then the lifting ones) with total degree <= max_total,
+    state degree <= max_x, lifting degree <= max_t."""
+    nv = len(vars_)
+    out = []
+    for e in monomial_exponents(nv, max(0, max_total)):
+        if max_x is not None and sum(e[:n_x]) > max_x:
+            continue
+        if nv > n_x and max_t is not None and sum(e[n_x:]) > max_t:
+            continue
+        out.append(sym.Monomial({v: int(k) for v, k in zip(vars_, e) if k > 0}))
+    return np.array(out, dtype=object)
+
+
+def even_floor(d: int) -> int:
+    return max(0, d - d % 2)
+
+
+def conditions(prob: Problem, H: list, Hc: list, zs, degs: list[int]):
+    """The SOS conditions as (name, base, [(set poly, multiplier Gram basis)], n_vars, residual box bound).
+
+    H: barrier polynomials in x (drake); Hc: their successor compositions; degs: their degrees (the free h
+    counted at the configured degree so that multipliers fit the h-step). The rho multipliers need
+    tau-degree deg(h_j) - 2 to cancel the leading -tau^deg(h_j) of h_j(s+)."""
+    cfg = prob.cfg
+    n = prob.n
+    xt, x = prob.vars, prob.vars[:n]
+    Dl = cfg.degree + cfg.multiplier_degree
+    Du = prob.Du
+    out = []
+    xsets = [(H[i], basis(x, even_floor(Du - degs[i]) // 2, n_x=n)) for i in range(len(H))]
+    for r, z in enumerate(zs):
+        rhos = prob.rhos(z)
+        bound_xt = prob.bound_xt_for(z)
+        tag = f".{r}" if prob.region_terms else ""
+        rsets, rxsets = [], []
+        if prob.region_terms:
+            E, c = prob.region_terms[r]
+            rp, rd = prob.poly(E, c), int(E[c != 0].sum(axis=1).max())
+            rsets = [(rp, basis(xt, even_floor(Dl - rd) // 2, n_x=n))]
+            rxsets = [(rp, basis(x, even_floor(Du - rd) // 2, n_x=n))]
+        for j in range(len(H)):
+            sets = [(H[i], basis(xt, even_floor(Dl - degs[i]) // 2, n_x=n)) for i in range(len(H))] + rsets
+            for rho in rhos:
+                sets.append((rho, basis(xt, cfg.multiplier_degree // 2 + max(0, degs[j] - 2) // 2,
+                                        cfg.multiplier_degree // 2, max(0, degs[j] - 2) // 2, n_x=n)))
+            out.append((f"decrease{j}{tag}", Hc[j] - (1.0 - prob.rate(j)) * H[j], sets, n + prob.k, bound_xt))
+        for k, up in enumerate(prob.input_polys(z)):
+            out.append((f"input{k}{tag}", up, xsets + rxsets, n, prob.bound_x))
+    for k, bp in enumerate(prob.box):
+        if k in prob.wall_bounds:
+            continue  # the walls bound this coordinate inside the box
+        out.append((f"box{k}", bp, xsets, n, prob.bound_x))
+    for k, cp in enumerate(prob.contain):
+        out.append((f"contain{k}", cp, xsets, n, prob.bound_x))
+    return out
+
+
+def barrier_values(prob: Problem, bar: Barriers, X: np.ndarray) -> np.ndarray:
+    """min_i h_i at scaled points X (N, n)."""
+    return np.min(np.stack([evaluate_terms(*t, X) for t in bar.all(prob)], axis=1), axis=1)
