@@ -1,4 +1,12 @@
-"""`sosrl barrier`: synthesize a certified SOS barrier, check it densely, write barrier.json and a phase portrait."""
+"""`sosrl barrier`: synthesize a certified SOS barrier, check it densely, write barrier.json and a phase portrait.
+
+For any registered system (`--system`): the synthesis for the chosen model, the reference set of the true plant
+(the system's `kernel_grid`: grid viability, or the rollout inner estimate in four dimensions), the dense
+check on the model (exact oracle for one uncertainty direction, sampled for more), the true-plant check of the
+certified backup law (states drawn from C, stepped and rolled out on the true plant), the volume of C as a
+fraction of the model box and of the reference set next to the system's reference barriers (its phase
+projection's overlays), and the phase portrait in the system's projection.
+"""
 from __future__ import annotations
 
 import argparse
@@ -41,13 +49,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="bound of the model box on the second state coordinate (pendulum: |thetadot|; default "
                         "the system's model box)")
     p.add_argument("--check-grid", type=int, nargs="+", default=None, metavar="N",
-                   help="nodes per state coordinate of the dense check (default 61 121 for two states; 0 to skip)")
+                   help="nodes per state coordinate of the dense check (default 61 121 for two states, 9 per "
+                        "coordinate for more; 0 to skip)")
+    p.add_argument("--true-check", type=int, default=20000, metavar="N",
+                   help="states of C stepped on the true plant under the backup law (0 to skip; default 20000)")
+    p.add_argument("--nominal-degree", type=int, default=None,
+                   help="degree of the system's polynomial nominal model (default the system's)")
     p.add_argument("--cache-dir", default=None, help="cache folder (default $SOSRL_CACHE_DIR or ~/.cache/sosrl)")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
 
 
+def box_fraction(barrier, lo, hi, n: int = 200_000, seed: int = 0) -> float:
+    """The fraction of the box [lo, hi] inside C (seeded Monte Carlo; standard error below 0.0012)."""
+    X = np.random.default_rng(seed).uniform(lo, hi, (n, len(lo)))
+    return float(np.mean(barrier.contains(X)))
+
+
 def run(args) -> int:
-    from sosrl.barriers.check import dense_check
+    from sosrl.barriers.check import dense_check, sample_in_set, true_plant_check
     from sosrl.barriers.presets import load_preset
     from sosrl.barriers.synthesis import synthesize
     from sosrl.barriers.viability import true_kernel
@@ -74,18 +93,22 @@ def run(args) -> int:
             raise ValueError(f"--thetadot-bound must be > 0 and needs a system with two states or more, got "
                              f"{args.thetadot_bound} for {system.name!r}")
         box_lo[1], box_hi[1] = -args.thetadot_bound, args.thetadot_bound
-    check_grid = tuple(args.check_grid) if args.check_grid else ((61, 121) if system.state_dim == 2 else None)
+    if args.true_check < 0:
+        raise ValueError(f"--true-check must be >= 0, got {args.true_check}")
+    check_grid = tuple(args.check_grid) if args.check_grid else ((61, 121) if system.state_dim == 2
+                                                                 else (9,) * system.state_dim)
     if check_grid is not None and check_grid[0] > 0 and len(check_grid) != system.state_dim:
         raise ValueError(f"--check-grid needs {system.state_dim} node counts for {system.name!r}, got {list(check_grid)}")
     out = Path(args.out)
     cache = False if args.no_cache else args.cache_dir
+    deg = args.nominal_degree
     if args.bound is not None:
-        model, source = nominal_model(system, args.bound, box_lo=box_lo, box_hi=box_hi), f"nominal, |w| <= {args.bound}"
+        model, source = nominal_model(system, args.bound, deg, box_lo, box_hi), f"nominal, |w| <= {args.bound}"
     elif args.model == "nominal":
-        model, source = nominal_model(system, args.prior_bound, box_lo=box_lo, box_hi=box_hi), \
+        model, source = nominal_model(system, args.prior_bound, deg, box_lo, box_hi), \
             f"nominal, |w| <= {args.prior_bound}"
     else:
-        model, source = nominal_model(system.with_true_nominal(), 0.0, box_lo=box_lo, box_hi=box_hi), "true plant"
+        model, source = nominal_model(system.with_true_nominal(), 0.0, deg, box_lo, box_hi), "true plant"
     t0 = time.perf_counter()
     res = synthesize(model, degree=args.degree, gamma=args.gamma, budget_s=args.budget,
                      controller_degree=args.controller_degree, walls=not args.no_walls, solver=args.solver,
@@ -100,19 +123,45 @@ def run(args) -> int:
                  "model": source, "synthesis_time_s": res.time_s, "wall_time_s": time.perf_counter() - t0,
                  "history": [r.__dict__ for r in res.history], "from_cache": res.reason == "cached",
                  "system": system.name})
+    overlays = [(name, load_preset(name, system)) for name in system.phase_projection.overlays]
+    if system.state_dim > 2:
+        # volumes: C, the reference set and the reference barriers as fractions of the model box
+        c_frac = box_fraction(barrier, box_lo, box_hi)
+        inside = sample_in_set(barrier, box_lo, box_hi, 20000)
+        meta["volume"] = {
+            "box_volume": float(np.prod(box_hi - box_lo)), "certified_fraction_of_box": c_frac,
+            "reference_fraction_of_box": float(kernel.area / np.prod(box_hi - box_lo)),
+            "certified_over_reference": res.area / kernel.area,
+            "certified_inside_reference": float(np.mean(kernel.contains(inside))) if len(inside) else 0.0,
+            "overlays_fraction_of_box": {name: box_fraction(b, box_lo, box_hi) for name, b in overlays},
+            "monte_carlo_states": 200_000}
+        meta["reference_set"] = {"method": kernel.method, "grid": {"lo": list(kernel.grid.lo),
+                                 "hi": list(kernel.grid.hi), "shape": list(kernel.grid.shape)},
+                                 "volume": kernel.area, "fraction_of_grid_nodes": kernel.node_fraction}
     if check_grid is not None and check_grid[0] > 0:
         chk = dense_check(barrier, model, check_grid)
         meta["dense_check"] = {"grid": list(check_grid), "states": chk.n_states,
                                "fraction_feasible": chk.fraction_feasible, "fraction_backup": chk.fraction_backup,
-                               "inside_constraints": chk.inside_constraints}
+                               "inside_constraints": chk.inside_constraints, "method": chk.method}
+    if args.true_check > 0:
+        tc = true_plant_check(barrier, system, args.true_check)
+        meta["true_plant_check"] = {"states": tc.n_states, "fraction_condition": tc.fraction_condition,
+                                    "fraction_invariant": tc.fraction_invariant, "rollout_steps": tc.steps,
+                                    "method": "dense sampling of C, true plant under the certified backup law"}
     barrier = dataclasses.replace(barrier, metadata=meta)
     barrier.save(out / "barrier.json")
-    overlays = [(name, load_preset(name, system)) for name in system.phase_projection.overlays]
+    what = "area" if system.state_dim == 2 else "volume"
+    ref = "the kernel" if kernel.method == "grid viability" else "the rollout reference set"
     plot_phase(out / "phase.png", system, kernel, [barrier], [f"certified C (deg {args.degree}, {source})"],
                overlays=overlays,
-               title=f"Certified C: area {res.area:.1f} = {res.area / kernel.area:.0%} of the kernel")
+               title=f"Certified C: {what} {res.area:.3g} = {res.area / kernel.area:.0%} of {ref}")
     summary = {k: meta[k] for k in ("area_certified", "area_kernel", "area_ratio") if k in meta}
     if "dense_check" in meta:
         summary["dense_check_fraction"] = meta["dense_check"]["fraction_feasible"]
+    if "true_plant_check" in meta:
+        summary["true_plant_check"] = [meta["true_plant_check"]["fraction_condition"],
+                                       meta["true_plant_check"]["fraction_invariant"]]
+    if "volume" in meta:
+        summary["certified_fraction_of_box"] = meta["volume"]["certified_fraction_of_box"]
     log.info("barrier: %s -> %s", json.dumps(summary), out / "barrier.json")
     return 0

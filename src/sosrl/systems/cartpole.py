@@ -70,6 +70,8 @@ STATE_NAMES = ("x", "x_dot", "theta", "theta_dot")
 DROPPED_TERM_SAFETY = 1.1
 #: evaluation points of such a bound
 DROPPED_TERM_POINTS = 20001
+#: relative size below which an interpolation coefficient of the wrong parity is rounding noise
+PARITY_TOL = 1e-10
 
 
 @dataclass(frozen=True)
@@ -251,8 +253,11 @@ class CartPoleSystem(ControlAffineSystem):
             remainder[j] = p.dt * (a.remainder_bound + xi_b * thd_max**2 + g.remainder_bound * p.max_force)
 
         def theta_terms(coef, scale: float, extra: tuple[int, ...] = (0, 0, 0, 0)) -> dict:
+            # A_j, B_j are odd and g_j even in theta: the other parity's interpolation coefficients are rounding
+            # noise (below PARITY_TOL of the largest), dropped so that the model keeps its degree
+            top = float(np.max(np.abs(coef))) if len(coef) else 0.0
             return {(extra[0], extra[1], extra[2] + k, extra[3]): scale * float(c)
-                    for k, c in enumerate(coef) if abs(c) > 1e-14}
+                    for k, c in enumerate(coef) if abs(c) > max(1e-14, PARITY_TOL * top)}
 
         F, G = [], []
         for j, vel, pos in ((0, 1, 0), (1, 3, 2)):

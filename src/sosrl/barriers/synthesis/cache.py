@@ -18,7 +18,8 @@ log = logging.getLogger(__name__)
 
 #: options added after the first cached results: dropped from the key at their default so earlier keys stay valid
 _KEY_DEFAULTS = {"wall_gamma": None, "regions": 1, "region_split": (0.8, 1.2), "backup_law": "auto",
-                 "lift_degree": 1, "lqr_weights": None, "volume_samples": 32768}
+                 "lift_degree": 1, "lqr_weights": None, "volume_samples": 32768,
+                 "uncertainty": "auto"}
 
 
 def model_hash(model, constraints: Sequence[Polynomial] = ()) -> str:

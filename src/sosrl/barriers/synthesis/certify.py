@@ -22,6 +22,23 @@ from sosrl.sos.solvers import solve_with_fallback
 log = logging.getLogger(__name__)
 
 
+#: largest eigenvalue of a barrier's D^T H D accepted as concave (vertex form)
+CONCAVITY_TOL = 1e-9
+
+
+def vertex_compositions(prob: Problem, bar: Barriers, compose):
+    """`Hc(r, j, w)` for the vertex form: barrier j composed (by `compose(j, y)`) with region r's successor y at
+    the directions' values w, each successor built once."""
+    succ: dict = {}
+
+    def Hc(r: int, j: int, w: dict):
+        key = (r, tuple(sorted(w.items())))
+        if key not in succ:
+            succ[key] = prob.vertex_successor(bar.zs[r], w)
+        return compose(j, succ[key])
+    return Hc
+
+
 @dataclass
 class Certificate:
     multipliers: dict          # name -> list of numeric multiplier polynomials (one per set)
@@ -42,9 +59,17 @@ def certify(prob: Problem, bar: Barriers, stop_at_failure: bool = True) -> Certi
     sym = prob.sym
     Hterms = bar.all(prob)
     H = [prob.poly(*t) for t in Hterms]
-    Hc = [prob.compose(*t) for t in Hterms]
     degs = degrees(prob, Hterms)
     mult, worst, solvers, failed = {}, np.inf, set(), ""
+    if prob.form == "vertices":
+        Hc = vertex_compositions(prob, bar, lambda j, y: prob.poly(*prob.compose_vertex(Hterms[j], y)))
+        for j, t in enumerate(Hterms):  # the vertices suffice only for barriers concave along the directions
+            top = prob.concavity(t)
+            if top > CONCAVITY_TOL:
+                return Certificate({}, -np.inf, "", False, f"barrier {j} is not concave along the uncertainty "
+                                                          f"directions (eigenvalue {top:.3g})")
+    else:
+        Hc = [prob.compose(*t) for t in Hterms]
     for name, base, sets, nv, bound in conditions(prob, H, Hc, bar.zs, degs):
         prog = MathematicalProgram()
         vars_ = prob.vars[:nv]

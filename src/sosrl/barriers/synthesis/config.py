@@ -13,6 +13,8 @@ from sosrl.sos.solvers import FALLBACK_ORDER
 SOLVERS = FALLBACK_ORDER
 #: forms of the backup law: the closed-loop increment along the one uncertainty direction, or the action
 BACKUP_LAWS = ("auto", "increment", "action")
+#: how the uncertainty box enters the certificate: lifted increments, or the box's vertices (see problem.py)
+UNCERTAINTY_FORMS = ("auto", "lift", "vertices")
 
 
 @dataclass(frozen=True)
@@ -64,8 +66,8 @@ class SynthesisConfig:
     the two-state values are the ones tuned on the pendulum: `coordinate_scale` (the program works in
     x = s / scale): (1, 10) for two states, else the constraints' bound of each coordinate they bound and half
     the model box's half-width for the others; `lqr_weights` (state weights then the action weight of the
-    initial LQR, in the original units): (1, 0.05, 0.002) for two states, else the identity in scaled
-    coordinates and action (`1 / scale_k^2`, `1 / a_max^2`). `grid_n` (the model kernel's
+    initial LQR, in the original units): (1, 0.05, 0.002) for two states, else `1 / scale_k^2` for the states
+    and `10 / a_max^2` for the action (the identity in scaled coordinates, a ten times dearer action). `grid_n` (the model kernel's
     grid that tells the h-step where to grow) is used for two states; for more, the h-step grows towards the
     `volume_samples` quasi-random states of the wall-bounded box that also estimate the volume.
     """
@@ -94,6 +96,7 @@ class SynthesisConfig:
     lift_degree: int = 1                # action form: increment terms above this degree widen the interval
     lqr_weights: tuple[float, ...] | None = None       # None: resolved (see the class docstring)
     volume_samples: int = 32768         # more than two states: quasi-random states of the box (volume, targets)
+    uncertainty: str = "auto"           # lift | vertices (action form, quadratic h) | auto (vertices where it can)
 
     def __post_init__(self) -> None:
         if not 2 <= self.degree <= 8 or self.degree % 2:
@@ -117,6 +120,8 @@ class SynthesisConfig:
             raise ValueError(f"backup_law must be one of {', '.join(BACKUP_LAWS)}, got {self.backup_law!r}")
         if not 1 <= self.lift_degree <= 4:
             raise ValueError(f"lift_degree must be in [1, 4], got {self.lift_degree}")
+        if self.uncertainty not in UNCERTAINTY_FORMS:
+            raise ValueError(f"uncertainty must be one of {', '.join(UNCERTAINTY_FORMS)}, got {self.uncertainty!r}")
         if self.volume_samples < 1024:
             raise ValueError(f"volume_samples must be >= 1024, got {self.volume_samples}")
         if self.coordinate_scale is not None and not all(np.isfinite(v) and v > 0 for v in self.coordinate_scale):
@@ -131,6 +136,16 @@ class SynthesisConfig:
         if self.backup_law == "increment" and k != 1:
             raise ValueError(f"backup_law 'increment' needs one uncertainty direction, the model has {k}")
         return self.backup_law
+
+    def uncertainty_form(self, k: int) -> str:
+        """How the uncertainty enters (auto: the vertices for the action form with a quadratic h, else lifted)."""
+        law = self.law(k)
+        if self.uncertainty == "auto":
+            return "vertices" if law == "action" and self.degree == 2 else "lift"
+        if self.uncertainty == "vertices" and (law != "action" or self.degree != 2):
+            raise ValueError("uncertainty 'vertices' needs the action form of the backup law and a quadratic h "
+                             f"(got backup law {law!r}, degree {self.degree})")
+        return self.uncertainty
 
     def scale_for(self, n: int, wall_bounds: dict[int, float], box_lo, box_hi) -> np.ndarray:
         """The coordinate scale (n,) (see the class docstring)."""
@@ -152,4 +167,4 @@ class SynthesisConfig:
             return np.diag(self.lqr_weights[:n]), np.array([[self.lqr_weights[n]]])
         if n == 2:
             return np.diag([1.0, 0.05]), np.array([[0.002]])
-        return np.diag(1.0 / np.asarray(scale, float) ** 2), np.array([[1.0 / a_max**2]])
+        return np.diag(1.0 / np.asarray(scale, float) ** 2), np.array([[10.0 / a_max**2]])

@@ -65,15 +65,16 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
         constraints = tuple(model.constraints)
     if not constraints:
         raise ValueError("barrier synthesis needs the constraint polynomials (the model carries none)")
-    n = len(model.F)
-    cfg.law(model_directions(model).shape[1])  # refuses a form the model cannot have, before any work
+    n, k = len(model.F), model_directions(model).shape[1]
+    form = cfg.uncertainty_form(k)  # refuses a form the model cannot have, before any work
     scale = cfg.scale_for(n, coordinate_bounds(constraints, model.box_lo, model.box_hi), model.box_lo, model.box_hi)
     key = cache_key(model, constraints, cfg, scale)
     if warm_start is None:
         hit = cache_load(key, cache)
         if hit is not None:
             return hit
-    plant = plant_from_model(model, constraints, cfg.min_halfwidth)
+    # the lifted interval's conditioning needs a minimum width; the vertex form uses the model's bound as is
+    plant = plant_from_model(model, constraints, cfg.min_halfwidth if form == "lift" else 0.0)
     prob = Problem(plant, cfg, _kernel_points(model, cfg, constraints, cache) if n == 2 else None)
     if cfg.regions == 3:
         prob.set_regions(lqr_start(prob)[2])
@@ -226,7 +227,7 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
     certified_for = {
         "model_hash": model_hash(model, constraints),
         "model_source": str(model.info.get("source", "")) if isinstance(model.info, dict) else "",
-        "w_lo": p.bound_json(p.lo), "w_hi": p.bound_json(p.hi),
+        "w_lo": p.bound_json(prob.lo), "w_hi": p.bound_json(prob.hi),
         "model_w_lo": _bound_json(model.w_lo), "model_w_hi": _bound_json(model.w_hi),
         "e": p.e.tolist() if p.k == 1 and np.asarray(model.e).ndim == 1 else p.E.tolist(),
         "box_lo": p.box_lo.tolist(), "box_hi": p.box_hi.tolist(),
@@ -245,8 +246,10 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
     }
     meta["synthesis"]["coordinate_scale"] = [float(v) for v in prob.scale]
     if prob.law == "action":
-        _, lo, hi = prob.lifted(bar.zs[0])
-        certified_for["lifted_w_lo"], certified_for["lifted_w_hi"] = p.bound_json(lo), p.bound_json(hi)
+        if prob.form == "lift":
+            _, lo, hi = prob.lifted(bar.zs[0])
+            certified_for["lifted_w_lo"], certified_for["lifted_w_hi"] = p.bound_json(lo), p.bound_json(hi)
+        certified_for["uncertainty"] = prob.form
         certified_for["condition"] = ("h_i(s+) >= (1 - gamma) h_i(s) for all w in the box [w_lo, w_hi], "
                                       "some |a| <= torque_bound")
     if prob.region_terms:

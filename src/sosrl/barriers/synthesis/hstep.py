@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.solvers import MathematicalProgram
 from scipy.spatial import cKDTree
 
-from sosrl.barriers.synthesis.certify import Certificate
+from sosrl.barriers.synthesis.certify import Certificate, vertex_compositions
 from sosrl.barriers.synthesis.problem import Barriers, Problem, barrier_values, conditions, even_floor
 from sosrl.polynomial import monomial_values
 from sosrl.sos.solvers import solve_with_fallback
@@ -34,12 +34,44 @@ def h_step(prob: Problem, bar: Barriers, cert: Certificate) -> tuple[np.ndarray,
     prog.AddIndeterminates(prob.vars)
     c = prog.NewContinuousVariables(len(prob.E), "c")
     h = sym.Polynomial()
-    hc = sym.Polynomial()
     for k in range(len(prob.E)):
         h = h + prob.mono[k] * c[k]
-        hc = hc + prob.succ[k] * c[k]
     H = [prob.poly(*t) for t in prob.fixed] + [h]
-    Hc = [prob.compose(*t) for t in prob.fixed] + [hc]
+    if prob.form == "vertices":
+        nf = len(prob.fixed)
+
+        def compose(j, y):
+            if j < nf:
+                return prob.poly(*prob.compose_vertex(prob.fixed[j], y))
+            out = sym.Polynomial()
+            for k, e in enumerate(prob.E):
+                out = out + prob.poly(*prob.compose_vertex((e[None], np.ones(1)), y)) * c[k]
+            return out
+        Hc = vertex_compositions(prob, bar, compose)
+        # the vertices suffice for h concave along the directions: D^T H D <= 0 (H: h's quadratic part)
+        Hq = np.full((prob.n, prob.n), sym.Expression(0.0), dtype=object)
+        for k, e in enumerate(prob.E):
+            if e.sum() != 2:
+                continue
+            idx = np.flatnonzero(e)
+            if len(idx) == 1:
+                Hq[idx[0], idx[0]] = Hq[idx[0], idx[0]] + c[k]
+            else:
+                Hq[idx[0], idx[1]] = Hq[idx[0], idx[1]] + 0.5 * c[k]
+                Hq[idx[1], idx[0]] = Hq[idx[1], idx[0]] + 0.5 * c[k]
+        D = prob.D
+        M = np.array([[-sum(D[a, i] * D[b, j] * Hq[a, b] for a in range(prob.n) for b in range(prob.n)
+                            if D[a, i] != 0.0 and D[b, j] != 0.0) for j in range(prob.k)] for i in range(prob.k)],
+                     dtype=object)
+        if M.shape == (1, 1):
+            prog.AddLinearConstraint(M[0, 0] >= 0)
+        else:
+            prog.AddPositiveSemidefiniteConstraint(M)
+    else:
+        hc = sym.Polynomial()
+        for k in range(len(prob.E)):
+            hc = hc + prob.succ[k] * c[k]
+        Hc = [prob.compose(*t) for t in prob.fixed] + [hc]
     degs = [int(t[0][t[1] != 0].sum(axis=1).max()) for t in prob.fixed] + [cfg.degree]
     for name, base, sets, _, _ in conditions(prob, H, Hc, bar.zs, degs):
         expr = base

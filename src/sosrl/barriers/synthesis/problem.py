@@ -15,11 +15,20 @@ t_scale_d`, with the successor `s+ = A s + b + E t` (linear in `(s, t)`) and `t`
   is certified on C) and widen `[lo_d, hi_d]`, so every `rho_d` stays quadratic in `t_d`; the input bound is
   `|kappa| <= a_max`.
 
+With the action form and a quadratic h, the uncertainty can instead be handled at the *vertices* of the box
+(`uncertainty="vertices"`, the default there): the successor `s+ = A s + b + E (z(s) + w)` keeps the exact
+increments `z_d` (no lifting, no truncation), and every quadratic barrier `h_j` whose restriction to the
+directions is concave (`D^T H_j D <= 0`, `D = diag(1 / scale) E`; the walls are, the h-step enforces it for
+the free h) satisfies its condition for every w in the box once it does at the box's vertices (a concave
+function's minimum on a box is at a vertex). Each decrease condition is then one SOS condition in s per
+vertex of the directions that move the barrier's variables.
+
 `conditions` lists every SOS condition of the certificate (DESIGN.md 5, eqs. 15-16) with its multipliers'
 monomial bases; `Barriers` holds the current polynomials (walls, then the free h) and the law of each region.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +39,8 @@ from sosrl.barriers.synthesis.plant import Plant, scaled_terms
 from sosrl.polynomial import coordinate_bounds, evaluate_terms, monomial_exponents
 from sosrl.sos.program import numeric_polynomial, polynomial_terms
 
+#: action form: terms of N_d, Gd_d whose bound on the box is below this are dropped (and widen the bound)
+PRUNE_TOL = 1e-10
 #: nodes per axis of the grid on which the lifting variables' ranges are measured (two states: 201)
 RANGE_NODES = {2: 201}
 RANGE_NODES_DEFAULT = 9
@@ -50,6 +61,35 @@ def _product(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray])
     return np.array(keys, dtype=np.int64).reshape(-1, len(a[0][0])), np.array([terms[k] for k in keys])
 
 
+def _terms_arrays(terms: dict[tuple[int, ...], float], n: int) -> tuple[np.ndarray, np.ndarray]:
+    keys = sorted((k for k, v in terms.items() if v != 0.0), key=lambda k: (sum(k), k)) or [tuple([0] * n)]
+    return np.array(keys, dtype=np.int64).reshape(-1, n), np.array([terms.get(k, 0.0) for k in keys])
+
+
+def _add_terms(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    terms: dict[tuple[int, ...], float] = {}
+    for E_, c_ in (a, b):
+        for e, v in zip(E_, c_):
+            key = tuple(int(u) for u in e)
+            terms[key] = terms.get(key, 0.0) + float(v)
+    return _terms_arrays(terms, a[0].shape[1])
+
+
+def quadratic_matrix(terms: tuple[np.ndarray, np.ndarray], n: int) -> np.ndarray:
+    """The symmetric H of the quadratic part x^T H x of a polynomial (E, c)."""
+    H = np.zeros((n, n))
+    for e, v in zip(*terms):
+        if e.sum() != 2:
+            continue
+        idx = np.flatnonzero(e)
+        if len(idx) == 1:
+            H[idx[0], idx[0]] += v
+        else:
+            H[idx[0], idx[1]] += 0.5 * v
+            H[idx[1], idx[0]] += 0.5 * v
+    return H
+
+
 def _split(terms: tuple[np.ndarray, np.ndarray], top: int):
     """(terms of degree <= top, the others); top < 0 keeps nothing."""
     E, c = terms
@@ -68,11 +108,15 @@ class Problem:
         n, k = plant.n_states, plant.k
         self.n, self.k = n, k
         self.law = cfg.law(k)
+        self.form = cfg.uncertainty_form(k)
         self.scale = cfg.scale_for(n, coordinate_bounds(plant.constraints, plant.box_lo, plant.box_hi),
                                    plant.box_lo, plant.box_hi)
         self.x = [sym.Variable(f"x{i}") for i in range(n)]
-        self.taus = [sym.Variable("tau")] if k == 1 else [sym.Variable(f"tau{d}") for d in range(k)]
-        self.tau = self.taus[0]
+        if self.form == "lift":
+            self.taus = [sym.Variable("tau")] if k == 1 else [sym.Variable(f"tau{d}") for d in range(k)]
+            self.tau = self.taus[0]
+        else:
+            self.taus = []
         self.vars = self.x + self.taus
         self.xv = sym.Variables(self.x)
         self.xtv = sym.Variables(self.vars)
@@ -96,10 +140,19 @@ class Problem:
         self.fixed = [scaled_terms(c, self.scale) for c in self.walls]
         self.E = monomial_exponents(n, cfg.degree)                 # monomials of the free h
         self.mono = [self.poly(e[None], np.ones(1)) for e in self.E]
-        self._y = self._successor_coordinates()
-        self.succ = [self._successor(e) for e in self.E]  # x^e composed with the successor
+        if self.form == "lift":
+            self._y = self._successor_coordinates()
+            self.succ = [self._successor(e) for e in self.E]  # x^e composed with the successor
+        #: the uncertainty directions in x (n, k), and the directions that move each state coordinate
+        self.D = plant.E / self.scale[:, None]
+        self._moved_by = [set(np.flatnonzero(plant.E[i] != 0).tolist()) for i in range(n)]
+        #: vertex form: the directions that move each barrier (walls, then the free h: all of them)
+        self.barrier_dirs = [self.barrier_directions(t) for t in self.fixed] + [list(range(k))]
         self.N_terms = [scaled_terms(q, self.scale) for q in plant.N]
         self.G_terms = [scaled_terms(q, self.scale) for q in plant.Gd]
+        #: the bound the certificate uses (k,): the plant's, widened in the action form by the negligible terms
+        #: dropped from N_d and Gd_d (each at most PRUNE_TOL on the box; their box bound, times a_max for Gd)
+        self.lo, self.hi = plant.lo.copy(), plant.hi.copy()
         if self.law == "increment":
             self.n_poly = self.poly(*self.N_terms[0])
             self.g_poly = self.poly(*self.G_terms[0])
@@ -115,7 +168,13 @@ class Problem:
         for i, bk in self.wall_bounds.items():
             b[i] = min(b[i], bk / self.scale[i] + 1e-9)
         self.bound_x = b
-        self.bound_xt = np.append(b, self.t_max / self.t_scale)
+        self.bound_xt = np.append(b, self.t_max / self.t_scale) if self.form == "lift" else b
+        if self.law == "action":
+            for d in range(k):
+                self.N_terms[d], dn = self._prune(self.N_terms[d])
+                self.G_terms[d], dg = self._prune(self.G_terms[d])
+                self.lo[d] -= dn + plant.a_max * dg
+                self.hi[d] += dn + plant.a_max * dg
         self.region_terms: list[tuple[np.ndarray, np.ndarray]] = []   # R_r = {r(x) >= 0}, empty: one region
 
     def set_regions(self, kappa: tuple[np.ndarray, np.ndarray]) -> None:
@@ -202,7 +261,7 @@ class Problem:
             return [law], p.lo, p.hi
         top = self.cfg.lift_degree
         law_degree = int(law[0][law[1] != 0].sum(axis=1).max()) if np.any(law[1] != 0) else 0
-        zs, lo, hi = [], p.lo.copy(), p.hi.copy()
+        zs, lo, hi = [], self.lo.copy(), self.hi.copy()
         for d in range(self.k):
             # z_d = N_keep + G_keep kappa (degree <= lift_degree) + N_rest + G_rest kappa, and on C
             # |N_rest + G_rest kappa| <= |N_rest|_box + a_max |G_rest|_box (|kappa| <= a_max is certified on C)
@@ -219,6 +278,18 @@ class Problem:
             keys = sorted(terms, key=lambda key: (sum(key), key)) or [tuple([0] * self.n)]
             zs.append((np.array(keys, dtype=np.int64), np.array([terms.get(key, 0.0) for key in keys])))
         return zs, lo, hi
+
+    def _prune(self, terms: tuple[np.ndarray, np.ndarray]) -> tuple[tuple[np.ndarray, np.ndarray], float]:
+        """Drop the terms whose box bound is below PRUNE_TOL; returns the rest and the dropped terms' bound."""
+        E, c = terms
+        size = np.abs(c) * np.prod(self.bound_x[None, :] ** E, axis=1)
+        drop = (size <= PRUNE_TOL) & (c != 0)
+        keep = ~drop
+        if not keep.any():
+            keep = np.zeros(len(c), bool)
+            E, c = np.zeros((1, self.n), dtype=np.int64), np.zeros(1)
+            return (E, c), float(size[drop].sum())
+        return (E[keep], c[keep]), float(size[drop].sum())
 
     def _box_bound(self, terms: tuple[np.ndarray, np.ndarray]) -> float:
         """`sum |c| prod bound_x^alpha`: a rigorous bound of |p(x)| on the (wall-bounded) box."""
@@ -246,7 +317,7 @@ class Problem:
         if self.law == "increment":
             return self.bound_xt
         _, lo, hi = self.lifted(law)
-        widen = (hi - self.p.hi) + (self.p.lo - lo)   # twice the truncation bound per direction
+        widen = (hi - self.p.hi) + (self.p.lo - lo)   # twice the truncation (and pruning) bound per direction
         return np.append(self.bound_x, 1.25 * (self.t_base + widen) / self.t_scale)
 
     def input_polys(self, law):
@@ -262,6 +333,83 @@ class Problem:
         if self.law == "increment":
             return (evaluate_terms(*law, X) - evaluate_terms(*self.N_terms[0], X)) / evaluate_terms(*self.G_terms[0], X)
         return evaluate_terms(*law, X)
+
+    # the vertex form --------------------------------------------------------------------------------
+    def vertex_successor(self, law, w: dict[int, float]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The successor's scaled coordinates `(A s + b + E (z(s) + w))_i / scale_i` as numeric polynomials in x,
+        with the exact increments z_d = N_d + Gd_d kappa; `w` gives the directions' values (others unused: the
+        coordinates they move are returned as None)."""
+        p, S = self.p, self.scale
+        zs = {}
+        out = []
+        for i in range(self.n):
+            dirs = self._moved_by[i]
+            if not dirs <= set(w):
+                out.append(None)
+                continue
+            terms: dict[tuple[int, ...], float] = {}
+            for j in range(self.n):
+                if p.A[i, j] != 0.0:
+                    key = tuple(int(j == q) for q in range(self.n))
+                    terms[key] = terms.get(key, 0.0) + p.A[i, j] * S[j] / S[i]
+            zero = tuple([0] * self.n)
+            terms[zero] = terms.get(zero, 0.0) + p.b[i] / S[i]
+            for d in sorted(dirs):
+                if d not in zs:
+                    zs[d] = _add_terms(self.N_terms[d], _product(self.G_terms[d], law))
+                for e, v in zip(*zs[d]):
+                    key = tuple(int(u) for u in e)
+                    terms[key] = terms.get(key, 0.0) + p.E[i, d] * float(v) / S[i]
+                terms[zero] = terms.get(zero, 0.0) + p.E[i, d] * float(w[d]) / S[i]
+            out.append(_terms_arrays(terms, self.n))
+        return out
+
+    def barrier_directions(self, terms: tuple[np.ndarray, np.ndarray]) -> list[int]:
+        """The uncertainty directions that move a barrier polynomial's variables."""
+        E, c = terms
+        used = np.flatnonzero(np.any(E[c != 0] > 0, axis=0))
+        return sorted(set().union(*[self._moved_by[i] for i in used])) if len(used) else []
+
+    def vertices(self, dirs: list[int]) -> list[dict[int, float]]:
+        """The vertices of the uncertainty box along the given directions."""
+        return [dict(zip(dirs, v)) for v in itertools.product(*[(float(self.lo[d]), float(self.hi[d])) for d in dirs])]
+
+    def compose_vertex(self, terms: tuple[np.ndarray, np.ndarray], y: list) -> tuple[np.ndarray, np.ndarray]:
+        """`h(y(x))` for a numeric h (E, c) and numeric successor coordinates y (exact polynomial arithmetic)."""
+        E, c = terms
+        out: dict[tuple[int, ...], float] = {}
+        powers: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+        def power(i: int, k: int):
+            if (i, k) not in powers:
+                powers[(i, k)] = y[i] if k == 1 else _product(power(i, k - 1), y[i])
+            return powers[(i, k)]
+
+        for e, v in zip(E, c):
+            if v == 0.0:
+                continue
+            term = (np.zeros((1, self.n), dtype=np.int64), np.array([float(v)]))
+            for i, k in enumerate(e):
+                if k:
+                    term = _product(term, power(i, int(k)))
+            for ee, vv in zip(*term):
+                key = tuple(int(u) for u in ee)
+                out[key] = out.get(key, 0.0) + float(vv)
+        return _terms_arrays(out, self.n)
+
+    def concavity(self, terms: tuple[np.ndarray, np.ndarray]) -> float:
+        """Largest eigenvalue of `D^T H D` for a quadratic h = ... + x^T H x (<= 0: concave along the directions)."""
+        return float(np.linalg.eigvalsh(self.D.T @ quadratic_matrix(terms, self.n) @ self.D)[-1])
+
+    def successor_degree(self, law) -> int:
+        """Degree of the closed-loop successor map in x (vertex form)."""
+        degs = [1]
+        for d in range(self.k):
+            z = _add_terms(self.N_terms[d], _product(self.G_terms[d], law))
+            nz = z[1] != 0
+            if nz.any():
+                degs.append(int(z[0][nz].sum(axis=1).max()))
+        return max(degs)
 
     # degrees --------------------------------------------------------------------------------------------
     @property
@@ -322,9 +470,15 @@ def conditions(prob: Problem, H: list, Hc: list, zs, degs: list[int]):
     out = []
     xsets = [(H[i], basis(x, even_floor(Du - degs[i]) // 2, n_x=n)) for i in range(len(H))]
     for r, z in enumerate(zs):
+        tag = f".{r}" if prob.region_terms else ""
+        if prob.form == "vertices":
+            out += _vertex_decrease(prob, H, Hc, r, z, degs, tag)
+            rxsets = _region_sets(prob, r, x, Du)
+            for k, up in enumerate(prob.input_polys(z)):
+                out.append((f"input{k}{tag}", up, xsets + rxsets, n, prob.bound_x))
+            continue
         rhos = prob.rhos(z)
         bound_xt = prob.bound_xt_for(z)
-        tag = f".{r}" if prob.region_terms else ""
         rsets, rxsets = [], []
         if prob.region_terms:
             E, c = prob.region_terms[r]
@@ -345,6 +499,31 @@ def conditions(prob: Problem, H: list, Hc: list, zs, degs: list[int]):
         out.append((f"box{k}", bp, xsets, n, prob.bound_x))
     for k, cp in enumerate(prob.contain):
         out.append((f"contain{k}", cp, xsets, n, prob.bound_x))
+    return out
+
+
+def _region_sets(prob: Problem, r: int, vars_, D: int) -> list:
+    if not prob.region_terms:
+        return []
+    E, c = prob.region_terms[r]
+    rp, rd = prob.poly(E, c), int(E[c != 0].sum(axis=1).max())
+    return [(rp, basis(vars_, even_floor(D - rd) // 2, n_x=prob.n))]
+
+
+def _vertex_decrease(prob: Problem, H: list, Hc, r: int, z, degs: list[int], tag: str) -> list:
+    """Decrease conditions of the vertex form for region r: one per barrier and vertex of its directions.
+
+    `Hc(r, j, w)` returns barrier j composed with region r's successor at the directions' values w."""
+    cfg, n = prob.cfg, prob.n
+    x = prob.vars[:n]
+    Dl = max(cfg.degree + cfg.multiplier_degree, cfg.degree * prob.successor_degree(z))
+    Dl += Dl % 2
+    rsets = _region_sets(prob, r, x, Dl)
+    sets = [(H[i], basis(x, even_floor(Dl - degs[i]) // 2, n_x=n)) for i in range(len(H))] + rsets
+    out = []
+    for j in range(len(H)):
+        for v, w in enumerate(prob.vertices(prob.barrier_dirs[j])):
+            out.append((f"decrease{j}{tag}.v{v}", Hc(r, j, w) - (1.0 - prob.rate(j)) * H[j], sets, n, prob.bound_x))
     return out
 
 
