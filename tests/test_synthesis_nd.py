@@ -119,3 +119,18 @@ def test_synthesis_options_are_validated():
         synthesize(pm, degree=2, coordinate_scale=(1.0, 1.0), cache=False)
     with pytest.raises(ValueError, match="uncertainty must be one of"):
         synthesize(pm, degree=2, uncertainty="box", cache=False)
+
+
+def test_quadratic_envelopes_bound_their_monomials(rng):
+    from sosrl.barriers.synthesis.problem import envelope
+    bound = np.array([1.0, 0.5, 2.0, 1.5])
+    X = rng.uniform(-bound, bound, (20000, 4))
+    for e in ([0, 0, 3, 0], [0, 0, 1, 2], [1, 1, 1, 0], [2, 0, 1, 1], [1, 0, 0, 1], [0, 0, 0, 2], [1, 2, 0, 3]):
+        env = envelope(np.array(e), bound)
+        assert all(sum(k) == 2 and max(k) == 2 for k in env)          # a diagonal quadratic form
+        q = sum(c * np.prod(X ** np.array(k), axis=1) for k, c in env.items())
+        m = np.abs(np.prod(X ** np.array(e), axis=1))
+        assert np.all(q >= m - 1e-12), e
+        # tight at a corner of the box for a monomial with a square
+    corner = envelope(np.array([0, 0, 1, 2]), bound)
+    assert corner == {(0, 0, 0, 2): 2.0}                              # |x2 x3^2| <= 2 x3^2 on |x2| <= 2

@@ -15,13 +15,15 @@ t_scale_d`, with the successor `s+ = A s + b + E t` (linear in `(s, t)`) and `t`
   is certified on C) and widen `[lo_d, hi_d]`, so every `rho_d` stays quadratic in `t_d`; the input bound is
   `|kappa| <= a_max`.
 
-With the action form and a quadratic h, the uncertainty can instead be handled at the *vertices* of the box
-(`uncertainty="vertices"`, the default there): the successor `s+ = A s + b + E (z(s) + w)` keeps the exact
-increments `z_d` (no lifting, no truncation), and every quadratic barrier `h_j` whose restriction to the
-directions is concave (`D^T H_j D <= 0`, `D = diag(1 / scale) E`; the walls are, the h-step enforces it for
-the free h) satisfies its condition for every w in the box once it does at the box's vertices (a concave
-function's minimum on a box is at a vertex). Each decrease condition is then one SOS condition in s per
-vertex of the directions that move the barrier's variables.
+With the action form and a quadratic h, the uncertainty can instead be handled at the *vertices* of a box
+(`uncertainty="vertices"`, the default there): each increment is split into its part of degree <= 2, `zq_d`,
+kept exactly, and the rest, bounded on C by a quadratic envelope `rho_d(s) >= 0` (`envelope`), so that
+`t_d` lies in the state-dependent box `[zq_d + lo_d - rho_d, zq_d + hi_d + rho_d]` and the successor at each
+vertex is quadratic in s. Every quadratic barrier `h_j` whose restriction to the directions is concave
+(`D^T H_j D <= 0`, `D = diag(1 / scale) E`; the walls are, the h-step enforces it for the free h) satisfies its
+condition for every t in that box once it does at the box's vertices (a concave function's minimum on a box is
+at a vertex). Each decrease condition is then one SOS condition in s of degree 4 per vertex of the directions
+that move the barrier's variables.
 
 `conditions` lists every SOS condition of the certificate (DESIGN.md 5, eqs. 15-16) with its multipliers'
 monomial bases; `Barriers` holds the current polynomials (walls, then the free h) and the law of each region.
@@ -88,6 +90,38 @@ def quadratic_matrix(terms: tuple[np.ndarray, np.ndarray], n: int) -> np.ndarray
             H[idx[0], idx[1]] += 0.5 * v
             H[idx[1], idx[0]] += 0.5 * v
     return H
+
+
+def envelope(e: np.ndarray, bound: np.ndarray) -> dict[tuple[int, ...], float]:
+    """A quadratic form q >= |x^e| on the box |x_i| <= bound_i, as {exponent: coefficient} (degree(e) >= 2).
+
+    Degree 2: `|x_p x_q| <= (x_p^2 + x_q^2) / 2` (or x_p^2 itself). Higher: keep a square `x_j^2` of a coordinate
+    with e_j >= 2 (the one with the largest bound) and bound the other factors by the box; with every e_i <= 1,
+    bound all but two factors p, q and use the degree-2 rule for them.
+    """
+    e = np.asarray(e, int)
+    n = len(e)
+
+    def sq(j: int) -> tuple[int, ...]:
+        return tuple(2 * int(i == j) for i in range(n))
+
+    if e.sum() == 2:
+        idx = np.flatnonzero(e)
+        if len(idx) == 1:
+            return {sq(int(idx[0])): 1.0}
+        return {sq(int(idx[0])): 0.5, sq(int(idx[1])): 0.5}
+    twice = [j for j in range(n) if e[j] >= 2]
+    if twice:
+        j = max(twice, key=lambda i: bound[i])
+        rest = e.copy()
+        rest[j] -= 2
+        return {sq(j): float(np.prod(bound ** rest))}
+    p, q = sorted(np.flatnonzero(e), key=lambda i: -bound[i])[:2]
+    rest = e.copy()
+    rest[p] -= 1
+    rest[q] -= 1
+    k = float(np.prod(bound ** rest))
+    return {sq(int(p)): 0.5 * k, sq(int(q)): 0.5 * k}
 
 
 def _split(terms: tuple[np.ndarray, np.ndarray], top: int):
@@ -335,16 +369,32 @@ class Problem:
         return evaluate_terms(*law, X)
 
     # the vertex form --------------------------------------------------------------------------------
-    def vertex_successor(self, law, w: dict[int, float]) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The successor's scaled coordinates `(A s + b + E (z(s) + w))_i / scale_i` as numeric polynomials in x,
-        with the exact increments z_d = N_d + Gd_d kappa; `w` gives the directions' values (others unused: the
-        coordinates they move are returned as None)."""
+    def increments(self, law, d: int):
+        """`(zq, rho)` of direction d: the closed-loop increment's part of degree <= 2 kept exactly, and a quadratic
+        envelope `rho(x) >= |rest(x)|` of the rest on C (each monomial of degree >= 3 bounded by box bounds times a
+        square, `envelope`; the actuation's rest `Gd_rest kappa` by `a_max |Gd_rest|`: `|kappa| <= a_max` on C)."""
+        p = self.p
+        law_degree = int(law[0][law[1] != 0].sum(axis=1).max()) if np.any(law[1] != 0) else 0
+        n_keep, n_rest = _split(self.N_terms[d], 2)
+        g_keep, g_rest = _split(self.G_terms[d], 2 - law_degree)
+        zq = _add_terms(n_keep, _product(g_keep, law) if len(g_keep[0]) else g_keep)
+        env: dict[tuple[int, ...], float] = {}
+        for (E_, c_), factor in ((n_rest, 1.0), (g_rest, p.a_max)):
+            for e, v in zip(E_, c_):
+                for key, w in envelope(e, self.bound_x).items():
+                    env[key] = env.get(key, 0.0) + factor * abs(float(v)) * w
+        return zq, _terms_arrays(env, self.n)
+
+    def vertex_successor(self, law, sides: dict[int, int]) -> list:
+        """The successor's scaled coordinates `(A s + b + E t)_i / scale_i` as numeric polynomials in x at a vertex
+        of the increments' box: `t_d = zq_d + hi_d + rho_d` (side +1) or `zq_d + lo_d - rho_d` (side -1), see
+        `increments`; coordinates moved by a direction not in `sides` are returned as None."""
         p, S = self.p, self.scale
-        zs = {}
+        inc = {}
         out = []
         for i in range(self.n):
             dirs = self._moved_by[i]
-            if not dirs <= set(w):
+            if not dirs <= set(sides):
                 out.append(None)
                 continue
             terms: dict[tuple[int, ...], float] = {}
@@ -355,12 +405,18 @@ class Problem:
             zero = tuple([0] * self.n)
             terms[zero] = terms.get(zero, 0.0) + p.b[i] / S[i]
             for d in sorted(dirs):
-                if d not in zs:
-                    zs[d] = _add_terms(self.N_terms[d], _product(self.G_terms[d], law))
-                for e, v in zip(*zs[d]):
+                if d not in inc:
+                    inc[d] = self.increments(law, d)
+                zq, rho = inc[d]
+                f = p.E[i, d] / S[i]
+                for e, v in zip(*zq):
                     key = tuple(int(u) for u in e)
-                    terms[key] = terms.get(key, 0.0) + p.E[i, d] * float(v) / S[i]
-                terms[zero] = terms.get(zero, 0.0) + p.E[i, d] * float(w[d]) / S[i]
+                    terms[key] = terms.get(key, 0.0) + f * float(v)
+                side = sides[d]
+                for e, v in zip(*rho):
+                    key = tuple(int(u) for u in e)
+                    terms[key] = terms.get(key, 0.0) + f * side * float(v)
+                terms[zero] = terms.get(zero, 0.0) + f * float(self.hi[d] if side > 0 else self.lo[d])
             out.append(_terms_arrays(terms, self.n))
         return out
 
@@ -370,9 +426,9 @@ class Problem:
         used = np.flatnonzero(np.any(E[c != 0] > 0, axis=0))
         return sorted(set().union(*[self._moved_by[i] for i in used])) if len(used) else []
 
-    def vertices(self, dirs: list[int]) -> list[dict[int, float]]:
-        """The vertices of the uncertainty box along the given directions."""
-        return [dict(zip(dirs, v)) for v in itertools.product(*[(float(self.lo[d]), float(self.hi[d])) for d in dirs])]
+    def vertices(self, dirs: list[int]) -> list[dict[int, int]]:
+        """The vertices of the increments' box along the given directions, as sides (-1 lower, +1 upper)."""
+        return [dict(zip(dirs, v)) for v in itertools.product(*[(-1, 1) for _ in dirs])]
 
     def compose_vertex(self, terms: tuple[np.ndarray, np.ndarray], y: list) -> tuple[np.ndarray, np.ndarray]:
         """`h(y(x))` for a numeric h (E, c) and numeric successor coordinates y (exact polynomial arithmetic)."""
@@ -402,13 +458,13 @@ class Problem:
         return float(np.linalg.eigvalsh(self.D.T @ quadratic_matrix(terms, self.n) @ self.D)[-1])
 
     def successor_degree(self, law) -> int:
-        """Degree of the closed-loop successor map in x (vertex form)."""
+        """Degree of the closed-loop successor map in x at the vertices (vertex form: 1 or 2)."""
         degs = [1]
         for d in range(self.k):
-            z = _add_terms(self.N_terms[d], _product(self.G_terms[d], law))
-            nz = z[1] != 0
-            if nz.any():
-                degs.append(int(z[0][nz].sum(axis=1).max()))
+            for E_, c_ in self.increments(law, d):
+                nz = c_ != 0
+                if nz.any():
+                    degs.append(int(E_[nz].sum(axis=1).max()))
         return max(degs)
 
     # degrees --------------------------------------------------------------------------------------------
