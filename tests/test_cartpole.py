@@ -132,7 +132,7 @@ def test_scg_ellipsoid_preset_covers_0308_of_the_box(rng):
     lim = sysm.params.limits
     X = rng.uniform(-lim, lim, (200_000, 4))
     assert abs(b.contains(X).mean() - ELLIPSOID_BOX_FRACTION) <= MC_TOL
-    assert ELLIPSOID_BOX_FRACTION == pytest.approx(0.308, abs=5e-4)
+    assert pytest.approx(0.308, abs=5e-4) == ELLIPSOID_BOX_FRACTION
     lo, hi = sysm.start_box
     corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(4, -1).T
     assert np.all(b.contains(corners))   # the start box lies inside it
@@ -144,7 +144,7 @@ def test_bad_params_are_refused(bad):
     key = next(iter(bad))
     with pytest.raises(ValueError, match=key):
         CartPoleParams(**bad)
-    with pytest.raises(ValueError, match="unknown config key 'env.mass'"):
+    with pytest.raises(ValueError, match=r"unknown config key 'env\.mass'"):
         make_system("cartpole", {"mass": 1.0})
 
 

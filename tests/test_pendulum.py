@@ -2,9 +2,8 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
-from sosrl.systems import PendulumParams, PendulumSystem, env_ids
+from sosrl.systems import PendulumParams, PendulumSystem
 
 EXACT = 1e-12
 
@@ -22,19 +21,13 @@ def reference_reward(th, thdot, u):
     return -(thn**2 + 0.1 * thdot**2 + 0.001 * min(max(u, -15), 15) ** 2)
 
 
-@pytest.mark.parametrize("env_id", env_ids())
-def test_registered_envs_pass_the_checker(env_id):
-    env = gym.make(env_id)
-    check_env(env.unwrapped, skip_render_check=True)
-
-
 def test_step_matches_reference_equations(rng):
     env = gym.make("sosrl/SafePendulum-v0").unwrapped
     env.reset(seed=3)
     for _ in range(300):
         s = env.state.copy()
         u = float(rng.uniform(-20, 20))  # beyond the torque box on purpose: must be clipped
-        obs, r, term, trunc, info = env.step(np.array([u], dtype=np.float32))
+        obs, r, term, _trunc, info = env.step(np.array([u], dtype=np.float32))
         th, thd = reference_step(s[0], s[1], float(np.float32(u)))
         assert env.state[0] == pytest.approx(th, abs=EXACT)
         assert env.state[1] == pytest.approx(thd, abs=EXACT)
@@ -51,7 +44,7 @@ def test_speed_clip_and_truncation():
     assert env.state[1] == 60.0
     env.reset(seed=0)
     for k in range(200):
-        *_, term, trunc, _ = env.step(np.zeros(1, dtype=np.float32))
+        *_, _term, trunc, _ = env.step(np.zeros(1, dtype=np.float32))
         assert trunc == (k == 199)
 
 

@@ -8,15 +8,8 @@ import pytest
 from test_report import ep, write_run
 
 from sosrl.cli import main
-from sosrl.experiments.reproduce import (
-    MANIFEST,
-    Reproduction,
-    execute,
-    plan,
-    prepare_folder,
-    reproduce,
-    settings_from_args,
-)
+from sosrl.commands.reproduce import reproduce, settings_from_args
+from sosrl.experiments.reproduce import MANIFEST, Reproduction, execute, plan, prepare_folder
 from sosrl.experiments.summary import read_csv, run_dir_for
 
 
@@ -119,7 +112,7 @@ def test_a_failed_run_does_not_stop_the_others(tmp_path):
 def test_a_folder_with_other_settings_is_refused(tmp_path):
     root = tmp_path / "repro"
     reproduce(root, SMALL, jobs=1, runner=FakeRunner(), progress=False)
-    with pytest.raises(FileExistsError, match="holds a different reproduction .*episodes: 2 there, 3 now"):
+    with pytest.raises(FileExistsError, match=r"holds a different reproduction .*episodes: 2 there, 3 now"):
         prepare_folder(root, Reproduction(SMALL.algos, SMALL.seeds, 3))
     with pytest.raises(FileExistsError, match="overrides"):
         prepare_folder(root, Reproduction(SMALL.algos, SMALL.seeds, 2, {"agent.noise_sigma": 0.2}))
@@ -152,7 +145,7 @@ def test_overrides_are_validated_and_scoped(tmp_path):
     with pytest.raises(ValueError, match="unknown algorithm"):
         Reproduction(algos=("ddpg", "ppo"))
     runner = FakeRunner()
-    with pytest.raises(ValueError, match="agent.no_such_key"):
+    with pytest.raises(ValueError, match=r"agent\.no_such_key"):
         reproduce(tmp_path / "r", Reproduction(seeds=(0,), episodes=1, overrides={"agent.no_such_key": 1}),
                   runner=runner, progress=False)
     assert runner.calls == [] and not (tmp_path / "r").exists()

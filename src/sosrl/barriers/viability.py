@@ -205,7 +205,7 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
             succ[k, m] = np.where(inside, idx, n)
     mask = np.append(np.asarray(constraint(S), bool), False)
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007  (the count is returned)
         alive = np.flatnonzero(mask[:-1])
         # a state stays if some action keeps every w-successor inside
         ok = np.zeros(len(alive), bool)
@@ -224,7 +224,7 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
 
 
 def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSpec,
-            cache: str | Path | None | bool) -> ViabilityKernel:
+            cache: str | Path | bool | None) -> ViabilityKernel:
     key = hashlib.sha256(json.dumps(key_data, sort_keys=True, default=str).encode()).hexdigest()[:20]
     path = None if cache is False else cache_dir(None if cache is True else cache) / f"kernel-{key}.npz"
     if path is not None and path.exists():
@@ -250,7 +250,7 @@ def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSp
 ROLLOUT_DEFAULTS = {"horizon": 250, "n_laws": 48, "push_steps": (0, 3, 6), "terminal_fraction": 0.05, "seed": 0}
 
 
-def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | None | bool = None) -> ViabilityKernel:
+def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | bool | None = None) -> ViabilityKernel:
     """Viability kernel of the system's constraint set for its true plant, on `grid` (default: the system's
     `kernel_grid` = GridSpec fields). cache: a folder, None for the default folder, False to disable.
 
@@ -265,7 +265,7 @@ def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | None |
     if method != "grid":
         raise ValueError(f"system {system.name!r}: kernel_grid method must be 'grid' or 'rollouts', got {method!r}")
     grid = grid or GridSpec(**spec)
-    params = {k: v for k, v in dataclasses.asdict(system.params).items()}
+    params = dict(dataclasses.asdict(system.params).items())
     data = {"kind": "true", "system": system.name, "params": params, "grid": dataclasses.asdict(grid), "v": 2}
     lo, hi = system.action_low, system.action_high
     if len(lo) != 1:
@@ -298,7 +298,7 @@ def backup_laws(system, n_laws: int, seed: int = 0) -> list[np.ndarray]:
 
 def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 48, push_steps=(0, 3, 6),
                       terminal_fraction: float = 0.05, seed: int = 0,
-                      cache: str | Path | None | bool = None) -> ViabilityKernel:
+                      cache: str | Path | bool | None = None) -> ViabilityKernel:
     """The rollout reference set of the true plant on `grid` (an inner estimate of the viability kernel).
 
     Each node is simulated for `horizon` steps under every law of `backup_laws(system, n_laws, seed)`, and
@@ -311,7 +311,7 @@ def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 
     if horizon < 1 or n_laws < 1 or not 0 < terminal_fraction < 1:
         raise ValueError(f"rollout reference: need horizon >= 1, n_laws >= 1, 0 < terminal_fraction < 1; got "
                          f"{horizon}, {n_laws}, {terminal_fraction}")
-    params = {k: v for k, v in dataclasses.asdict(system.params).items()}
+    params = dict(dataclasses.asdict(system.params).items())
     data = {"kind": "true-rollouts", "system": system.name, "params": params, "grid": dataclasses.asdict(grid),
             "horizon": int(horizon), "n_laws": int(n_laws), "push_steps": [int(p) for p in push_steps],
             "terminal_fraction": float(terminal_fraction), "seed": int(seed), "method": "rollouts", "v": 1}
@@ -343,7 +343,7 @@ def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 
     return _cached(data, compute, grid, cache)
 
 
-def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | None | bool = None) -> ViabilityKernel:
+def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | bool | None = None) -> ViabilityKernel:
     """Robust viability kernel of `{p(s) >= 0 for p in constraints}` for a PolynomialModel: for every w in its bound.
 
     States outside the model's box are treated as unsafe (the bound is only known on the box).
@@ -356,7 +356,7 @@ def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | None | 
         return model.next_state(S, a.reshape(-1, 1), 0.0)
 
     def constraint(S):
-        ok = np.all((S >= lo) & (S <= hi), axis=1)
+        ok = np.all((lo <= S) & (hi >= S), axis=1)
         for p in constraints:
             ok &= p(S) >= -1e-12
         return ok

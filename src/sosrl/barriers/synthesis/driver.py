@@ -40,7 +40,7 @@ def _kernel_points(model, cfg: SynthesisConfig, constraints, cache) -> np.ndarra
 def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180.0,
                warm_start: PolynomialBarrier | None = None, constraints: Sequence[Polynomial] | None = None,
                controller_degree: int = 3, walls: bool = True, solver: str = "clarabel",
-               cache: str | Path | None | bool = None, **options) -> SynthesisResult:
+               cache: str | Path | bool | None = None, **options) -> SynthesisResult:
     """Certified barrier `C = {walls >= 0, h >= 0}` and backup controller for a PolynomialModel.
 
     model: :class:`~sosrl.models.polynomial_model.PolynomialModel` with one action, its nonlinear part and
