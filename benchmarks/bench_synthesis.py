@@ -1,14 +1,17 @@
 """Timing of barrier synthesis: from scratch (true-plant model) and warm-started after a GP refit.
 
-    python benchmarks/bench_synthesis.py [--degrees 2 4] [--budget 180] [--points 300 600]
-        [--regions 1|3] [--wall-gamma G] [--update-rounds 6]
+    python benchmarks/bench_synthesis.py [--system NAME] [--degrees 2 4] [--budget 180] [--points 300 600]
+        [--regions 1|3] [--wall-gamma G] [--update-rounds 6] [--max-rounds N]
 
 The defaults are the switched backup law with the walls at rate 1 (`sosrl barrier`, ddpg-sosp); run it
 a second time with `--regions 1 --wall-gamma 0.1` side by side for the single-law baseline.
 
-Prints one JSON line per measurement (not run in CI). The learned model is the nominal (m = l = 1.4)
-pendulum plus a GP of the mismatch fitted on true-plant transitions from uniformly drawn states and
-actions; the warm start is the re-synthesis after refitting on more data (BarrierManager.update).
+Prints one JSON line per measurement (not run in CI): time, rounds, the certified area (two states) or volume,
+and its ratio to the system's reference set (the viability kernel, or the cart-pole's rollout inner
+estimate). The learned model is the system's nominal (mismatched) model plus the GPs of the mismatch fitted on
+true-plant transitions from uniformly drawn states (the constraint set, coordinates without a constraint over
+half the model box) and actions; the warm start is the re-synthesis after refitting on more data
+(BarrierManager.update).
 """
 from __future__ import annotations
 
@@ -25,41 +28,67 @@ from sosrl.barriers.synthesis import synthesize
 from sosrl.barriers.viability import true_kernel
 from sosrl.models.learned import LearnedModel
 from sosrl.models.polynomial_model import nominal_model
-from sosrl.systems.pendulum import PendulumParams, PendulumSystem
+from sosrl.polynomial import coordinate_bounds
+from sosrl.systems import make_system
+
+
+def data_box(system) -> tuple[np.ndarray, np.ndarray]:
+    """Where the GP's transitions are drawn: the constraints' bounds, half the model box elsewhere."""
+    lo, hi = (np.asarray(b, float) for b in system.model_box)
+    half = 0.5 * (hi - lo) / 2
+    mid = 0.5 * (hi + lo)
+    lo, hi = mid - half, mid + half
+    for k, b in coordinate_bounds(system.constraints, *system.model_box).items():
+        lo[k], hi[k] = -b, b
+    return lo, hi
 
 
 def transitions(system, n, rng):
-    s = rng.uniform([-1.0, -10.0], [1.0, 10.0], (n, 2))
-    a = rng.uniform(-15.0, 15.0, (n, 1))
-    s1 = np.array([system.true_step(x, u) for x, u in zip(s, a)])
+    lo, hi = data_box(system)
+    s = rng.uniform(lo, hi, (n, system.state_dim))
+    a = rng.uniform(system.action_low, system.action_high, (n, system.action_dim))
+    s1 = system.true_step_batch(s, a)
     return s, a, s1
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--system", default="pendulum", help="registered system (default pendulum)")
     ap.add_argument("--degrees", type=int, nargs="+", default=[2, 4])
     ap.add_argument("--controller-degree", type=int, default=1)
     ap.add_argument("--budget", type=float, default=180.0)
+    ap.add_argument("--max-rounds", type=int, default=None, help="round limit of the from-scratch syntheses")
     ap.add_argument("--update-budget", type=float, default=60.0, help="time guard of the update (ddpg-sosp: 60)")
     ap.add_argument("--update-rounds", type=int, default=6, help="rounds of the update (ddpg-sosp: 6)")
     ap.add_argument("--points", type=int, nargs=2, default=[300, 600], help="GP data before / after the refit")
     ap.add_argument("--skip-true", action="store_true")
+    ap.add_argument("--skip-learned", action="store_true")
     ap.add_argument("--regions", type=int, choices=(1, 3), default=3)
     ap.add_argument("--wall-gamma", type=float, default=1.0)
+    ap.add_argument("--check-grid", type=int, default=None,
+                    help="dense-check nodes per coordinate (default 21 x 41 for two states, 7 for more)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    kernel = true_kernel(PendulumSystem())
+    system = make_system(args.system)
+    kernel = true_kernel(system)
+    n = system.state_dim
+    check = (args.check_grid,) * n if args.check_grid else ((21, 41) if n == 2 else (7,) * n)
+    extra = {} if args.max_rounds is None else {"max_rounds": args.max_rounds}
+
     def emit(**kw):
-        return print(json.dumps(kw), flush=True)
-    true = PendulumParams(nominal_mass=1, nominal_length=1)
+        print(json.dumps(kw), flush=True)
+
     if not args.skip_true:
         for d in args.degrees:
             t = time.perf_counter()
-            r = synthesize(nominal_model(PendulumSystem(true)), degree=d, controller_degree=args.controller_degree,
-                           budget_s=args.budget, cache=False, regions=args.regions, wall_gamma=args.wall_gamma)
-            emit(case="true-plant from scratch", degree=d, time_s=round(time.perf_counter() - t, 1),
-                 rounds=r.rounds, area=round(r.area, 2), ratio=round(r.area / kernel.area, 3))
-    system = PendulumSystem(PendulumParams())
+            r = synthesize(nominal_model(system.with_true_nominal()), degree=d,
+                           controller_degree=args.controller_degree, budget_s=args.budget, cache=False,
+                           regions=args.regions, wall_gamma=args.wall_gamma, **extra)
+            emit(case="true-plant from scratch", system=system.name, degree=d,
+                 time_s=round(time.perf_counter() - t, 1), rounds=r.rounds, area=round(r.area, 3),
+                 ratio=round(r.area / kernel.area, 3), reference=kernel.method)
+    if args.skip_learned:
+        return
     rng = np.random.default_rng(0)
     for d in args.degrees:
         model = LearnedModel(system, k_delta=2.0)
@@ -67,22 +96,23 @@ def main() -> None:
         model.refit()
         mgr = BarrierManager(degree=d, controller_degree=args.controller_degree, initial_budget_s=args.budget,
                              update_budget_s=args.update_budget, update_max_rounds=args.update_rounds,
-                             cache=False, regions=args.regions,
+                             initial_max_rounds=args.max_rounds, cache=False, regions=args.regions,
                              wall_gamma=args.wall_gamma)
         t = time.perf_counter()
         b0 = mgr.initial(model)
         poly = mgr.polynomial_model(model)
-        emit(case="learned from scratch", degree=d, time_s=round(time.perf_counter() - t, 1),
-             w=[round(poly.w_lo, 4), round(poly.w_hi, 4)], area=round(mgr.certified_area, 2),
+        emit(case="learned from scratch", system=system.name, degree=d, time_s=round(time.perf_counter() - t, 1),
+             w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()], area=round(mgr.certified_area, 3),
              ratio=round(mgr.certified_area / kernel.area, 3), certified=b0 is not None)
         model.data.extend(*_targets(system, *transitions(system, args.points[1] - args.points[0], rng)))
         model.refit()
         t = time.perf_counter()
         b1 = mgr.update(model)
         poly = mgr.polynomial_model(model)
-        chk = dense_check(mgr.barrier, poly, (21, 41)) if b1 is not None else None
-        emit(case="learned warm-started update", degree=d, time_s=round(time.perf_counter() - t, 1),
-             w=[round(poly.w_lo, 4), round(poly.w_hi, 4)], area=round(mgr.certified_area, 2),
+        chk = dense_check(mgr.barrier, poly, check) if b1 is not None else None
+        emit(case="learned warm-started update", system=system.name, degree=d,
+             time_s=round(time.perf_counter() - t, 1),
+             w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()], area=round(mgr.certified_area, 3),
              ratio=round(mgr.certified_area / kernel.area, 3), certified=b1 is not None,
              dense_check=None if chk is None else chk.fraction_feasible)
 

@@ -278,14 +278,12 @@ def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | bool |
                    grid, cache)
 
 
-def backup_laws(system, n_laws: int, seed: int = 0) -> list[np.ndarray]:
-    """Gains K (n,) of saturated LQR laws `a = clip(-K s)` of the true plant's linearisation: the first with
-    `Q = diag(1 / bound_k^2)`, `R = 1 / a_max^2` (bounds: the model box), the others with each weight scaled by
-    a seeded log-uniform factor in [0.1, 10] (R in [0.01, 100])."""
-    A, B = system.linearization()
-    lo, hi = system.model_box
-    bound = np.maximum(np.abs(np.asarray(lo, float)), np.abs(np.asarray(hi, float)))
-    a_max = float(np.min(system.action_high))
+def lqr_family(A: np.ndarray, B: np.ndarray, bound: np.ndarray, a_max: float, n_laws: int,
+               seed: int = 0) -> list[np.ndarray]:
+    """Gains K (n,) of LQR laws `a = -K s` of `s+ = A s + B a`: the first with `Q = diag(1 / bound_k^2)`,
+    `R = 1 / a_max^2`, the others with each weight scaled by a seeded log-uniform factor in [0.1, 10] (R in
+    [0.01, 100])."""
+    bound = np.asarray(bound, float)
     rng = np.random.default_rng(seed)
     out = []
     for k in range(n_laws):
@@ -294,6 +292,68 @@ def backup_laws(system, n_laws: int, seed: int = 0) -> list[np.ndarray]:
         K, _ = dlqr(A, B, np.diag(q / bound**2), np.array([[r / a_max**2]]))
         out.append(K[0])
     return out
+
+
+def backup_laws(system, n_laws: int, seed: int = 0) -> list[np.ndarray]:
+    """`lqr_family` of the true plant's linearisation (bounds: the model box)."""
+    A, B = system.linearization()
+    lo, hi = system.model_box
+    bound = np.maximum(np.abs(np.asarray(lo, float)), np.abs(np.asarray(hi, float)))
+    return lqr_family(A, B, bound, float(np.min(system.action_high)), n_laws, seed)
+
+
+def rollout_viable(step: Callable[[np.ndarray, np.ndarray], np.ndarray], S0: np.ndarray, gains,
+                   a_lo: float, a_hi: float, in_set: Callable[[np.ndarray], np.ndarray], horizon: int,
+                   push_steps, terminal: np.ndarray) -> np.ndarray:
+    """(N,) bool: the states S0 (N, n) from which a rollout of `step(S, a (N, 1))` stays in `in_set` for `horizon`
+    steps and ends with `|s_i| <= terminal_i`, under one of the saturated laws `a = clip(-K s)` (each also after a
+    constant push a_hi / a_lo, alternating by law, held for p first steps, p in push_steps; 0: no push)."""
+    viable = np.zeros(len(S0), bool)
+    for k, K in enumerate(gains):
+        for p in push_steps:
+            idx = np.flatnonzero(~viable)
+            S = S0[idx]
+            push = a_hi if k % 2 == 0 else a_lo
+            for t in range(horizon):
+                if not len(idx):
+                    break
+                a = np.full(len(S), push) if t < p else np.clip(-S @ K, a_lo, a_hi)
+                S = step(S, a[:, None])
+                alive = in_set(S)   # a rollout that leaves the set is dropped
+                S, idx = S[alive], idx[alive]
+            ok = np.all(np.abs(S) <= terminal[None, :], axis=1)
+            viable[idx[ok]] = True
+        log.debug("rollouts: law %d of %d, %.4f of the states viable", k + 1, len(gains), viable.mean())
+    return viable
+
+
+def model_rollout_set(model, constraints, S0: np.ndarray, n_laws: int = 12, horizon: int = 150,
+                      terminal_fraction: float = 0.05, seed: int = 0) -> np.ndarray:
+    """(N,) bool: states of S0 that one of the model's saturated LQR laws keeps inside the constraints and the box
+    (the model's mean successor, w = 0) and brings near the origin: where a synthesis should grow C."""
+    lo, hi = np.asarray(model.box_lo, float), np.asarray(model.box_hi, float)
+    n = len(lo)
+    A = np.zeros((n, n))
+    for i, f in enumerate(model.F):
+        for ex, c in zip(f.exponents, f.coefficients):
+            if ex.sum() == 1:
+                A[i, int(np.argmax(ex))] += c
+    B = np.array([[row[0](np.zeros(n))] for row in model.G])
+    bound = np.maximum(np.abs(lo), np.abs(hi))
+    a_lo, a_hi = float(model.action_low[0]), float(model.action_high[0])
+
+    def step(S, a):
+        return model.next_state(S, a, 0.0)
+
+    def in_set(S):
+        ok = np.all((lo <= S) & (hi >= S), axis=1)
+        for c in constraints:
+            ok &= c(S) >= -1e-12
+        return ok
+
+    gains = lqr_family(A, B, bound, min(-a_lo, a_hi), n_laws, seed)
+    return rollout_viable(step, np.asarray(S0, float), gains, a_lo, a_hi, in_set, horizon, (0,),
+                          terminal_fraction * bound)
 
 
 def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 48, push_steps=(0, 3, 6),
@@ -317,26 +377,12 @@ def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 
             "terminal_fraction": float(terminal_fraction), "seed": int(seed), "method": "rollouts", "v": 1}
 
     def compute() -> ViabilityKernel:
-        S0 = grid.points()
         lo, hi = system.model_box
         bound = np.maximum(np.abs(np.asarray(lo, float)), np.abs(np.asarray(hi, float)))
-        a_lo, a_hi = float(system.action_low[0]), float(system.action_high[0])
-        viable = np.zeros(len(S0), bool)
-        for k, K in enumerate(backup_laws(system, n_laws, seed)):
-            for p in push_steps:
-                idx = np.flatnonzero(~viable)
-                S = S0[idx]
-                push = a_hi if k % 2 == 0 else a_lo
-                for t in range(horizon):
-                    if not len(idx):
-                        break
-                    a = np.full(len(S), push) if t < p else np.clip(-S @ K, a_lo, a_hi)
-                    S = system.true_step_batch(S, a[:, None])
-                    alive = system.in_constraints(S)   # a rollout that leaves the set is dropped
-                    S, idx = S[alive], idx[alive]
-                ok = np.all(np.abs(S) <= terminal_fraction * bound[None, :], axis=1)
-                viable[idx[ok]] = True
-            log.info("rollout reference: law %d of %d, %.4f of the nodes viable", k + 1, n_laws, viable.mean())
+        viable = rollout_viable(system.true_step_batch, grid.points(), backup_laws(system, n_laws, seed),
+                                float(system.action_low[0]), float(system.action_high[0]), system.in_constraints,
+                                horizon, push_steps, terminal_fraction * bound)
+        log.info("rollout reference: %.4f of the nodes viable", viable.mean())
         mask = viable.reshape(grid.shape)
         return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(horizon), method="rollouts")
 

@@ -18,7 +18,7 @@ from sosrl.barriers.synthesis.hstep import h_step
 from sosrl.barriers.synthesis.plant import model_directions, plant_from_model, scaled_terms, unscaled
 from sosrl.barriers.synthesis.problem import Barriers, Problem
 from sosrl.barriers.synthesis.volume import VolumeGrid
-from sosrl.barriers.viability import GridSpec, model_kernel
+from sosrl.barriers.viability import GridSpec, model_kernel, model_rollout_set
 from sosrl.polynomial import Polynomial, coordinate_bounds
 
 log = logging.getLogger(__name__)
@@ -80,7 +80,12 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
         prob.set_regions(lqr_start(prob)[2])
     grid = VolumeGrid(prob)
     if prob.area_points is None:
-        prob.area_points = grid.X  # more than two states: the h-step grows towards the volume samples
+        # more than two states: the h-step grows towards the volume samples the model's own saturated LQR laws
+        # keep safe (a rollout inner estimate of its kernel; all samples when none is found)
+        viable = model_rollout_set(model, constraints, grid.S)
+        prob.area_points = grid.X[viable] if viable.sum() >= 100 else grid.X
+        log.info("synthesis targets: %d of %d volume samples viable for the model's LQR laws", int(viable.sum()),
+                 len(viable))
     history: list[RoundRecord] = []
 
     def record(step, bar_, cert_, ok, note="", t_start=None):
