@@ -134,3 +134,21 @@ def test_quadratic_envelopes_bound_their_monomials(rng):
         # tight at a corner of the box for a monomial with a square
     corner = envelope(np.array([0, 0, 1, 2]), bound)
     assert corner == {(0, 0, 0, 2): 2.0}                              # |x2 x3^2| <= 2 x3^2 on |x2| <= 2
+
+
+@pytest.mark.slow
+def test_cartpole_true_plant_synthesis_passes_the_dense_and_true_plant_checks():
+    """Four states, two directions, the switched law: certified, the sampled model check and the true plant
+    under the certified backup law (dense sampling of C, 250-step rollouts) find no violation."""
+    from sosrl.barriers.check import true_plant_check
+    from sosrl.systems import CartPoleSystem
+    sysm = CartPoleSystem()
+    pm = nominal_model(sysm.with_true_nominal())
+    res = synthesize(pm, degree=2, controller_degree=1, budget_s=1800.0, max_rounds=5, regions=3, wall_gamma=1.0,
+                     cache=False)
+    assert res.certified and len(res.barrier.metadata["backup_pieces"]) == 3
+    assert res.area > res.history[0].area
+    chk = dense_check(res.barrier, pm, (7, 7, 7, 7))
+    assert chk.method == "sampled" and chk.passed and chk.fraction_backup == 1.0
+    tc = true_plant_check(res.barrier, sysm, 5000, steps=250)
+    assert tc.passed, tc

@@ -95,6 +95,10 @@ def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=L
     bound before any GP fit exceeds the control authority).
     """
     system = model.system
+    if system.state_dim != 2 or system.uncertainty_dim != 1:
+        raise ValueError(f"largest_certified_ellipse handles two states and one uncertainty direction (system "
+                         f"{system.name!r} has {system.state_dim} and {system.uncertainty_dim}); synthesize a barrier "
+                         "with sosrl.barriers.synthesis instead")
     lim = float(np.sqrt(max(p(np.zeros(system.state_dim)) for p in system.constraints)))
     best, best_area = None, 0.0
     for qw in weights:

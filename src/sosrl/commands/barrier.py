@@ -26,8 +26,12 @@ log = logging.getLogger(__name__)
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (barrier.json, phase.png)")
     p.add_argument("--system", default="pendulum", help="registered system (default pendulum)")
-    p.add_argument("--degree", type=int, default=4, help="degree of the free barrier polynomial (even, 2..8)")
-    p.add_argument("--controller-degree", type=int, default=1, help="degree of the backup increment z(s)")
+    p.add_argument("--degree", type=int, default=None,
+                   help="degree of the free barrier polynomial (even, 2..8; default 4 for one uncertainty direction, "
+                        "2 for more: the vertex form)")
+    p.add_argument("--controller-degree", type=int, default=1,
+                   help="degree of the backup law's polynomial (the increment z(s), or the action for several "
+                        "uncertainty directions)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--bound", type=float, default=None,
                      help="nominal (mismatched) model with a uniform bound |w| <= W on the uncertainty direction")
@@ -79,6 +83,8 @@ def run(args) -> int:
         raise ValueError(f"--budget must be > 0, got {args.budget}")
     if args.bound is not None and args.bound < 0:
         raise ValueError(f"--bound must be >= 0, got {args.bound}")
+    if args.degree is None:
+        args.degree = 4 if system.uncertainty_dim == 1 else 2
     if args.degree < 2 or args.degree > 8 or args.degree % 2:
         raise ValueError(f"barrier degree must be even in [2, 8], got {args.degree}")
     if args.controller_degree < 0:

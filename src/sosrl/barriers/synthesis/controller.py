@@ -154,6 +154,26 @@ def _gradient(poly, n: int, h: float = 1e-5) -> np.ndarray:
     return np.array(out)
 
 
+def _action_linearisation(prob: Problem):
+    """`(A, B, drift)` of the action form's model at the origin: `s+ ~ drift + A s + B a`."""
+    p, n = prob.p, prob.n
+    dN = np.stack([_gradient(q, n) for q in p.N])                      # (k, n)
+    N0 = np.array([q(np.zeros((1, n)))[0] for q in p.N])
+    G0 = np.array([q(np.zeros((1, n)))[0] for q in p.Gd])
+    return p.A + p.E @ dN, (p.E @ G0).reshape(n, 1), p.b + p.E @ N0
+
+
+def _action_lqr(prob: Problem, Q: np.ndarray, R: np.ndarray):
+    """(P, kappa in x) of the action form's LQR with weights Q, R."""
+    n, S = prob.n, prob.scale
+    A, B, drift = _action_linearisation(prob)
+    K, P = dlqr(A, B, Q, R)
+    K = K[0]
+    a_ff = -float(B[:, 0] @ drift) / float(B[:, 0] @ B[:, 0])
+    Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])   # 1, x_0, ..., x_{n-1}
+    return P, (Ez, np.concatenate([[a_ff], -K * S]))
+
+
 def lqr_start(prob: Problem):
     """LQR of the linearisation: the ellipse matrix P (in s), the linear law in the problem's form (in x),
     and the linear action kappa(x) (the switched law's regions are built from it)."""
@@ -161,17 +181,7 @@ def lqr_start(prob: Problem):
     S = prob.scale
     Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])   # 1, x_0, ..., x_{n-1}
     if prob.law == "action":
-        dN = np.stack([_gradient(q, n) for q in p.N])                      # (k, n)
-        N0 = np.array([q(np.zeros((1, n)))[0] for q in p.N])
-        G0 = np.array([q(np.zeros((1, n)))[0] for q in p.Gd])
-        A = p.A + p.E @ dN
-        B = (p.E @ G0).reshape(n, 1)
-        Q, R = prob.cfg.lqr_for(n, S, p.a_max)
-        K, P = dlqr(A, B, Q, R)
-        K = K[0]
-        drift = p.b + p.E @ N0
-        a_ff = -float(B[:, 0] @ drift) / float(B[:, 0] @ B[:, 0])
-        kappa = (Ez.copy(), np.concatenate([[a_ff], -K * S]))
+        P, kappa = _action_lqr(prob, *prob.cfg.lqr_for(n, S, p.a_max))
         return P, kappa, kappa
     n0 = p.n(np.zeros((1, n)))[0]
     grad = _gradient(p.n, n)
@@ -202,3 +212,68 @@ def ellipse_terms(P: np.ndarray, level: float, S: np.ndarray):
             E.append(e)
             c.append(-Px[i, i] if i == j else -2 * Px[i, j])
     return np.array(E, dtype=np.int64), np.array(c)
+
+
+#: the vertex form's initial set: LQR weights tried (the configured one first, then seeded random ones),
+#: sampled states per check, ellipse levels tried per weight (fractions of the largest admissible level)
+SCREEN_WEIGHTS = 64
+SCREEN_STATES = 8000
+SCREEN_LEVELS = (1.0, 0.6, 0.36, 0.2, 0.12, 0.07, 0.04, 0.025, 0.015, 0.01)
+
+
+def _screen_margin(prob: Problem, h, law, X: np.ndarray) -> float:
+    """The worst sampled margin of every barrier's vertex condition at scaled states X of C under the law."""
+    terms = list(prob.fixed) + [h]
+    now = np.stack([evaluate_terms(*t, X) for t in terms], axis=1)
+    worst = np.inf
+    dirs = list(range(prob.k))
+    for sides in prob.vertices(dirs):
+        y = prob.vertex_successor(law, sides)
+        Y = np.stack([evaluate_terms(*yi, X) for yi in y], axis=1)
+        for j, t in enumerate(terms):
+            worst = min(worst, float(np.min(evaluate_terms(*t, Y) - (1.0 - prob.rate(j)) * now[:, j])))
+    return worst
+
+
+def screened_ellipses(prob: Problem, n_weights: int = SCREEN_WEIGHTS, seed: int = 0) -> list:
+    """Vertex form: LQR ellipses `(volume, P, law, level)` whose sampled vertex conditions hold, largest first.
+
+    Weights: the configured `lqr_weights` (or their default) first, then `n_weights - 1` with each state weight
+    and the action weight scaled by seeded log-uniform factors in [0.01, 100]. For each, the largest level
+    inside the walls with `|kappa| <= a_max` on the ellipse, shrunk through `SCREEN_LEVELS` until the worst
+    margin over `SCREEN_STATES` sampled states of C (half on the ellipse's boundary, half uniform inside, within
+    the walls) and every vertex is positive. A screen, not a certificate: the driver certifies the candidates in this order.
+    """
+    p, n, S = prob.p, prob.n, prob.scale
+    Q0, R0 = prob.cfg.lqr_for(n, S, p.a_max)
+    rng = np.random.default_rng(seed)
+    dirs = rng.standard_normal((SCREEN_STATES, n))
+    # half on the ellipse's boundary (where the conditions bind), half uniform inside
+    radii = np.where(np.arange(SCREEN_STATES)[:, None] % 2 == 0, 1.0,
+                     rng.uniform(0.0, 1.0, (SCREEN_STATES, 1)) ** (1.0 / n))
+    out = []
+    for k in range(n_weights):
+        Q = Q0 if k == 0 else Q0 * np.diag(10.0 ** rng.uniform(-2, 2, n))
+        R = R0 if k == 0 else R0 * 10.0 ** rng.uniform(-2, 2)
+        try:
+            P, law = _action_lqr(prob, Q, R)
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        Pinv = np.linalg.inv(P)
+        Ks = law[1][1:] / S                     # kappa = a_ff + Ks . s
+        bounds = prob.wall_bounds or {0: 1.0}
+        top = min(min(b * b / float(Pinv[i, i]) for i, b in bounds.items()),
+                  p.a_max**2 / float(Ks @ Pinv @ Ks))
+        L = np.linalg.cholesky(Pinv)
+        for f in SCREEN_LEVELS:
+            level = top * f
+            U = dirs / np.linalg.norm(dirs, axis=1, keepdims=True) * radii
+            Xs = (U @ L.T) * np.sqrt(level)       # states with s^T P s <= level
+            Xs = Xs[np.all(np.abs(Xs) <= prob.bound_x * S, axis=1)] / S
+            h = ellipse_terms(P, level, S)
+            if len(Xs) and _screen_margin(prob, h, law, Xs) > 0:
+                vol = level ** (n / 2) / np.sqrt(np.linalg.det(P))
+                out.append((float(vol), P, law, level))
+                break
+    out.sort(key=lambda c: -c[0])
+    return out

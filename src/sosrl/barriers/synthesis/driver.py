@@ -13,7 +13,7 @@ from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.synthesis.cache import cache_key, cache_load, cache_store, model_hash
 from sosrl.barriers.synthesis.certify import certify
 from sosrl.barriers.synthesis.config import RoundRecord, SynthesisConfig, SynthesisResult
-from sosrl.barriers.synthesis.controller import blend, ellipse_terms, lqr_start, refit_laws
+from sosrl.barriers.synthesis.controller import blend, ellipse_terms, lqr_start, refit_laws, screened_ellipses
 from sosrl.barriers.synthesis.hstep import h_step
 from sosrl.barriers.synthesis.plant import model_directions, plant_from_model, scaled_terms, unscaled
 from sosrl.barriers.synthesis.problem import Barriers, Problem
@@ -76,8 +76,9 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     # the lifted interval's conditioning needs a minimum width; the vertex form uses the model's bound as is
     plant = plant_from_model(model, constraints, cfg.min_halfwidth if form == "lift" else 0.0)
     prob = Problem(plant, cfg, _kernel_points(model, cfg, constraints, cache) if n == 2 else None)
+    candidates = screened_ellipses(prob) if prob.form == "vertices" else []
     if cfg.regions == 3:
-        prob.set_regions(lqr_start(prob)[2])
+        prob.set_regions(candidates[0][2] if candidates else lqr_start(prob)[2])
     grid = VolumeGrid(prob)
     if prob.area_points is None:
         # more than two states: the h-step grows towards the volume samples the model's own saturated LQR laws
@@ -97,7 +98,7 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     if warm_start is not None:
         bar, cert = _warm(prob, warm_start, record)
     if bar is None:
-        bar, cert = _initial(prob, record)
+        bar, cert = _initial_screened(prob, candidates, record) if candidates else _initial(prob, record)
     if bar is None:
         reason = "no initial set could be certified: " + (history[-1].note if history else "")
         log.warning("barrier synthesis: %s", reason)
@@ -170,6 +171,28 @@ def _initial(prob: Problem, record):
             return bar, cert
         level *= 0.6
     record("initial LQR ellipse", bar, cert, False, cert.failed, t_start=tr)
+    return None, None
+
+
+#: certificates tried per screened candidate (the screened level, then shrunk by 0.6 each), and candidates tried
+SCREENED_SHRINKS = 3
+SCREENED_CANDIDATES = 4
+
+
+def _initial_screened(prob: Problem, candidates: list, record):
+    """The vertex form's initial set: the largest screened LQR ellipses (`screened_ellipses`), certified in order."""
+    tr = time.perf_counter()
+    bar, cert = None, None
+    for _, P, law, level in candidates[:SCREENED_CANDIDATES]:
+        zs = [law] * prob.n_regions
+        for _ in range(SCREENED_SHRINKS):
+            bar = Barriers(ellipse_terms(P, level, prob.scale), zs)
+            cert = certify(prob, bar)
+            if cert.ok:
+                record(f"initial LQR ellipse (screened, level {level:.3g})", bar, cert, True, t_start=tr)
+                return bar, cert
+            level *= 0.6
+    record("initial LQR ellipse (screened)", bar, cert, False, cert.failed if cert else "no candidate", t_start=tr)
     return None, None
 
 

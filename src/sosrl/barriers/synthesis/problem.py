@@ -93,9 +93,9 @@ def quadratic_matrix(terms: tuple[np.ndarray, np.ndarray], n: int) -> np.ndarray
 
 
 def envelope(e: np.ndarray, bound: np.ndarray) -> dict[tuple[int, ...], float]:
-    """A quadratic form q >= |x^e| on the box |x_i| <= bound_i, as {exponent: coefficient} (degree(e) >= 2).
+    """A quadratic form q >= |x^e| on the box |x_i| <= bound_i, as {exponent: coefficient}.
 
-    Degree 2: `|x_p x_q| <= (x_p^2 + x_q^2) / 2` (or x_p^2 itself). Higher: keep a square `x_j^2` of a coordinate
+    Degree 0 or 1: the box bound (a constant). Degree 2: `|x_p x_q| <= (x_p^2 + x_q^2) / 2` (or x_p^2 itself). Higher: keep a square `x_j^2` of a coordinate
     with e_j >= 2 (the one with the largest bound) and bound the other factors by the box; with every e_i <= 1,
     bound all but two factors p, q and use the degree-2 rule for them.
     """
@@ -105,6 +105,8 @@ def envelope(e: np.ndarray, bound: np.ndarray) -> dict[tuple[int, ...], float]:
     def sq(j: int) -> tuple[int, ...]:
         return tuple(2 * int(i == j) for i in range(n))
 
+    if e.sum() <= 1:   # a constant or one coordinate: its box bound
+        return {tuple([0] * n): float(np.prod(bound ** e))}
     if e.sum() == 2:
         idx = np.flatnonzero(e)
         if len(idx) == 1:
@@ -371,18 +373,37 @@ class Problem:
     # the vertex form --------------------------------------------------------------------------------
     def increments(self, law, d: int):
         """`(zq, rho)` of direction d: the closed-loop increment's part of degree <= 2 kept exactly, and a quadratic
-        envelope `rho(x) >= |rest(x)|` of the rest on C (each monomial of degree >= 3 bounded by box bounds times a
-        square, `envelope`; the actuation's rest `Gd_rest kappa` by `a_max |Gd_rest|`: `|kappa| <= a_max` on C)."""
-        p = self.p
+        envelope `rho(x) >= |rest(x)|` of the rest on C.
+
+        The rest of `N_d` (monomials of degree >= 3): `envelope`, box bounds times a square. The rest of the
+        actuation, `Gd_rest kappa`: for a linear law, each monomial `c x^e` of `Gd_rest` as `c x_j x^(e - e_j) kappa`
+        with `|x_j kappa| <= (a_max x_j^2 / b_j + b_j kappa^2 / a_max) / 2` (AM-GM; tight where |x_j| = b_j and
+        |kappa| = a_max), quadratic since kappa is linear; for a law of higher degree, `a_max |Gd_rest|`
+        (`|kappa| <= a_max` is certified on C)."""
+        p, b = self.p, self.bound_x
         law_degree = int(law[0][law[1] != 0].sum(axis=1).max()) if np.any(law[1] != 0) else 0
         n_keep, n_rest = _split(self.N_terms[d], 2)
         g_keep, g_rest = _split(self.G_terms[d], 2 - law_degree)
         zq = _add_terms(n_keep, _product(g_keep, law) if len(g_keep[0]) else g_keep)
         env: dict[tuple[int, ...], float] = {}
-        for (E_, c_), factor in ((n_rest, 1.0), (g_rest, p.a_max)):
-            for e, v in zip(E_, c_):
-                for key, w in envelope(e, self.bound_x).items():
-                    env[key] = env.get(key, 0.0) + factor * abs(float(v)) * w
+
+        def add(terms: dict, factor: float) -> None:
+            for key, w in terms.items():
+                env[key] = env.get(key, 0.0) + factor * w
+
+        for e, v in zip(*n_rest):
+            add(envelope(e, b), abs(float(v)))
+        kappa_sq = _product(law, law)
+        for e, v in zip(*g_rest):
+            if law_degree <= 1 and e.sum() >= 1:
+                j = max(np.flatnonzero(e), key=lambda i: b[i])
+                rest = e.copy()
+                rest[j] -= 1
+                k = abs(float(v)) * float(np.prod(b ** rest))
+                add({tuple(2 * int(i == j) for i in range(self.n)): 0.5 * p.a_max / b[j]}, k)
+                add({tuple(int(u) for u in ee): float(vv) for ee, vv in zip(*kappa_sq)}, 0.5 * k * b[j] / p.a_max)
+            else:
+                add(envelope(e, b), p.a_max * abs(float(v)))
         return zq, _terms_arrays(env, self.n)
 
     def vertex_successor(self, law, sides: dict[int, int]) -> list:
