@@ -232,7 +232,7 @@ def test_config_presets_and_refused_synthesis(tmp_path):
 
 
 def test_ddpg_sosp_trains_two_episodes_with_certified_steps(tmp_path):
-    cfg = make_config("ddpg-sosp", seed=0, episodes=2, overrides={
+    cfg = make_config("ddpg-sosp", seed=0, episodes=2, recipe="paper", overrides={
         "env_id": "sosrl/CarFollowing-v0", "agent.actor_layers": [32, 32], "agent.critic_layers": [32, 32]})
     res = run(cfg, tmp_path / "cf", progress=False)
     assert res.status == "complete" and len(res.episodes) == 2

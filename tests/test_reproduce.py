@@ -9,6 +9,7 @@ from test_report import ep, write_run
 
 from sosrl.cli import main
 from sosrl.commands.reproduce import reproduce, settings_from_args
+from sosrl.experiments.config import DEFAULT_RECIPE
 from sosrl.experiments.reproduce import MANIFEST, Reproduction, execute, plan, prepare_folder
 from sosrl.experiments.summary import read_csv, run_dir_for
 
@@ -74,7 +75,8 @@ def test_summary_and_report_come_from_the_result_files(tmp_path):
     assert float(r["mean_return"]) == -2.5 and float(r["max_abs_theta"]) == 0.2 and r["steps"] == "6"
     assert r["violating_episodes"] == "0" and r["status"] == "complete"
     text = result.report_path.read_text()
-    assert "Settings: 2 seeds (0, 1); 2 episodes of 200 steps per run; learning recipe `paper` for every algorithm." in text
+    assert (f"Settings: 2 seeds (0, 1); 2 episodes of 200 steps per run; learning recipe `{DEFAULT_RECIPE}` for every "
+            "algorithm.") in text
     assert "| mean episode return | -2.00 ± 0.71 | -1093.18 | -2.00 ± 0.71 | -78.92 |" in text
     assert set(result.figures) >= {"max_theta", "max_thetadot", "return", "traces_ddpg-qp"}
     assert all(p.exists() for p in result.figures.values())

@@ -186,7 +186,8 @@ def test_sosp_with_resynthesis_is_deterministic(tmp_path):
     """Barriers are re-synthesized for a fixed number of rounds, not a time budget: same seed, same run."""
     # full-length episodes: the honest interval needs about two episodes of data before a set can be certified
     over = {**SMALL, "env.episode_steps": 200, "barrier.update_max_rounds": 2, "barrier.resynthesize_at": [1, 2]}
-    cfg = make_config("ddpg-sosp", seed=6, episodes=2, overrides=over)
+    # the paper's exploration (OU 0.3) covers enough of the set in two episodes for the honest interval to certify one
+    cfg = make_config("ddpg-sosp", seed=6, episodes=2, overrides=over, recipe="paper")
     run(cfg, tmp_path / "a", progress=False)
     run(cfg, tmp_path / "b", progress=False)
     a, b = read_csv(tmp_path / "a" / "episodes.csv"), read_csv(tmp_path / "b" / "episodes.csv")
