@@ -5,7 +5,9 @@ with a filter, checks the model online (a residual outside W(s_t) is a model vio
 W at once); between episodes: GP refit on all transitions so far -> filter update (SOS: barrier
 re-synthesis, forced after an episode with a model violation) -> compensator refit on the accumulated
 corrections -> result files and a checkpoint, so that an interrupted run loses at most the episode in
-progress and `resume=True` continues from there.
+progress and `resume=True` continues from there. The between-episode work is `EpisodeUpdater.update`, the
+same code path `sosrl.make_safe_env(...).end_episode()` runs for any other driver. A checkpoint keeps the
+replay buffer's filled part only (`replay_contents`), restored exactly into a fresh buffer on resume.
 """
 from __future__ import annotations
 
@@ -52,8 +54,12 @@ class _Stop(Exception):
     """Raised from a signal handler to end training at a safe point."""
 
 
-def build(cfg: RunConfig):
-    """Construct env, model, filter, compensator, layer and agent from a validated config."""
+def build_env(cfg: RunConfig):
+    """Construct env, model, filter, compensator, layer and the agent-facing env from a validated config.
+
+    Returns `(env, system, model, filter, compensator, layer, agent_env)`: `env` the unwrapped plant env,
+    `layer` the SafetyLayer around it, `agent_env` the layer or its ObservationFeatures (what an agent steps).
+    """
     env = gym.make(cfg.env_id, params=cfg.env).unwrapped
     system = env.system
     m = cfg.model
@@ -81,8 +87,140 @@ def build(cfg: RunConfig):
     agent_env = layer
     if cfg.agent.observation != "env" or cfg.agent.observation_scale:
         agent_env = ObservationFeatures(layer, cfg.agent.observation, cfg.agent.observation_scale)
+    return env, system, model, flt, comp, layer, agent_env
+
+
+def build(cfg: RunConfig):
+    """`build_env` plus the agent's one-env DummyVecEnv: `(env, system, model, filter, compensator, layer, vec)`."""
+    env, system, model, flt, comp, layer, agent_env = build_env(cfg)
     vec = DummyVecEnv([lambda: agent_env])
     return env, system, model, flt, comp, layer, vec
+
+
+@dataclass(frozen=True)
+class EpisodeUpdate:
+    """What the between-episode work did after one episode (`EpisodeUpdater.update`).
+
+    `model_refit`: a fitted GP is in use after the refit (False: the prior interval, or no filter).
+    `barrier`: the barrier re-synthesized and set after this episode (None: the previous one stays).
+    `barrier_covers_model` and `certified_area` [state units^2]: None without barrier re-synthesis.
+    `filter_stats`: the filter's per-episode quantities (`SafetyFilter.episode_stats`).
+    """
+    episode: int
+    steps: int
+    model_violations: int
+    void_certified_steps: int
+    model_refit: bool
+    model_margin: float
+    gp_points: int
+    barrier: object | None
+    barrier_covers_model: bool | None
+    certified_area: float | None
+    compensator_refit: bool
+    filter_stats: dict = field(default_factory=dict)
+
+    @property
+    def barrier_resynthesized(self) -> bool:
+        """Whether a new barrier was certified and set after this episode."""
+        return self.barrier is not None
+
+
+class EpisodeUpdater:
+    """The between-episode work of Algorithm 1, the one implementation the runner and any driver call.
+
+    After each episode (`update(records, episode)`), with a filter: the episode's transitions join the
+    model's data, the GP is refit (the online check's response rules run in `LearnedModel.refit`), the
+    filter takes the new model, and with `barrier.resynthesize` (SOS filter) the barrier is re-synthesized
+    on the schedule `barrier.resynthesize_at`, after an episode with a model violation, and whenever the
+    model's bound over C outgrew the barrier's certificate; then the compensator is refit on the
+    accumulated corrections. Without a filter only the compensator (if any) is refit.
+
+    `barrier_options`: the config's `barrier` section. Building it with re-synthesis synthesizes the
+    first barrier for the prior model (needs pydrake; ValueError for a system without a polynomial model).
+    """
+
+    def __init__(self, system, model: LearnedModel, safety_filter, compensator, barrier_options: dict,
+                 filtered: bool):
+        self.system = system
+        self.model = model
+        self.filter = safety_filter
+        self.compensator = compensator
+        self.filtered = bool(filtered)
+        self.manager = None
+        self.resynthesize_at: set[int] = set()
+        self._init_barrier_manager(dict(barrier_options))
+
+    def _init_barrier_manager(self, opts: dict) -> None:
+        if not opts.pop("resynthesize", False) or not hasattr(self.filter, "set_barrier"):
+            return
+        # a system without a polynomial model on a box refuses re-synthesis here, before any work (ValueError)
+        self.system.polynomial_nominal()
+        from sosrl.barriers.manager import BarrierManager  # needs pydrake
+        self.resynthesize_at = set(opts.pop("resynthesize_at", []))
+        warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
+        for k in ("box_lo", "box_hi", "bound_grid"):
+            if k in opts:
+                opts[k] = tuple(opts[k])
+        self.manager = BarrierManager(**opts)
+        b = self.manager.initial(self.model)  # for the prior model: often nothing can be certified
+        if b is not None:
+            self.filter.set_barrier(b)
+        else:
+            log.warning("no barrier can be certified for the prior model (%s): episode 1 uses the configured "
+                        "barrier %r, and its steps are certified only where the filter proves them",
+                        self.model.source, self.filter.barrier.name)
+            if warm:
+                # the first re-synthesis after data starts from this barrier (fast warm start, not a certificate)
+                self.manager.barrier = resolve_barrier(warm, self.system)
+
+    def _maybe_resynthesize(self, ep: int, force: bool = False):
+        """Re-synthesize on the schedule, after a model violation (`force`), and whenever the model's bound
+        over C outgrew the barrier's certificate. Returns (the new barrier or None, whether the barrier in use
+        is certified for the refitted model: its certificate covers the model's bound over C)."""
+        covers = self.manager.has_certified and self.manager.still_certified(self.model)
+        grown = self.manager.has_certified and not covers
+        if ep not in self.resynthesize_at and not grown and not force:
+            return None, covers
+        b = self.manager.update(self.model)
+        if b is not None:
+            self.filter.set_barrier(b)
+            return b, True
+        if grown:
+            log.warning("episode %d: the model's bound outgrew the barrier's certificate and re-synthesis failed "
+                        "(%s); steps the filter cannot certify are counted", ep, self.manager.last_reason)
+        return None, covers
+
+    def update(self, records: list[StepRecord], episode: int) -> EpisodeUpdate:
+        """Run the between-episode work for one finished episode (1-based `episode`, which the re-synthesis
+        schedule reads) from its step records; returns what was done."""
+        if not records:
+            raise ValueError("the between-episode update needs the records of a finished episode, got none")
+        violations = int(sum(r.model_violation for r in records))
+        void = int(sum(r.model_violation and r.certified for r in records))
+        refit, barrier, covers = False, None, None
+        if self.filtered:
+            if violations:
+                log.warning("episode %d: %d model violations (%d of them on certified steps, whose guarantee is "
+                            "void); response: W widened at once (margin %.4g), GP refit now%s", episode, violations,
+                            void, self.model.margin, ", barrier re-synthesis forced" if self.manager is not None else "")
+            self.model.add_episode([r.state for r in records], [r.action for r in records],
+                                   [r.next_state for r in records])
+            refit = bool(self.model.refit())
+            self.filter.on_model_update()
+            if self.manager is not None:
+                barrier, covers = self._maybe_resynthesize(episode, force=violations > 0)
+                covers = bool(covers)
+        if self.compensator is not None:
+            self.compensator.add_episode([r.state for r in records], [r.a_bar for r in records],
+                                         [r.a_cbf for r in records])
+            self.compensator.fit()
+        stats = self.filter.episode_stats()
+        return EpisodeUpdate(
+            episode=episode, steps=len(records), model_violations=violations if self.filtered else 0,
+            void_certified_steps=void if self.filtered else 0, model_refit=refit, model_margin=self.model.margin,
+            gp_points=len(self.model.data), barrier=barrier, barrier_covers_model=covers,
+            certified_area=self.manager.certified_area if self.manager is not None else None,
+            compensator_refit=self.compensator is not None, filter_stats=stats)
 
 
 #: most start-box points the start check evaluates (beyond: the box's corners and a seeded sample)
@@ -164,6 +302,36 @@ def step_rows(episode: int, recs: list[StepRecord], system) -> list[dict]:
     return rows
 
 
+#: the per-transition arrays of an SB3 ReplayBuffer (`next_observations` is None with optimize_memory_usage)
+REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def replay_contents(buffer) -> dict:
+    """The filled part of an SB3 ReplayBuffer (what a checkpoint needs, not its unused capacity)."""
+    n = buffer.buffer_size if buffer.full else buffer.pos
+    arrays = {}
+    for name in REPLAY_ARRAYS:
+        value = getattr(buffer, name, None)
+        if value is not None:
+            # without next_observations the next observation of the last transition sits one row further
+            rows = n + 1 if name == "observations" and buffer.next_observations is None else n
+            arrays[name] = np.array(value[:min(rows, buffer.buffer_size)])
+    return {"buffer_size": buffer.buffer_size, "pos": buffer.pos, "full": buffer.full, "arrays": arrays}
+
+
+def restore_replay(buffer, contents: dict) -> None:
+    """Fill a freshly allocated SB3 ReplayBuffer with `replay_contents` output (exact: the rest stays zero)."""
+    if contents["buffer_size"] != buffer.buffer_size:
+        raise ValueError(f"checkpoint's replay buffer holds {contents['buffer_size']} transitions, the agent's "
+                         f"agent.buffer_size is {buffer.buffer_size}")
+    for name, value in contents["arrays"].items():
+        target = getattr(buffer, name)
+        if target is None or target.shape[1:] != value.shape[1:]:
+            raise ValueError(f"checkpoint's replay array {name!r} does not fit the agent's buffer")
+        target[:len(value)] = value
+    buffer.pos, buffer.full = contents["pos"], contents["full"]
+
+
 class Trainer:
     """Holds one run's components and writes its result folder."""
 
@@ -182,79 +350,49 @@ class Trainer:
             progress = sys.stderr.isatty() and not os.environ.get("CI")
         self.progress = progress
         self._bar = None
-        self.manager = None
-        self.resynthesize_at: set[int] = set()
-        self._init_barrier_manager()
+        self.updater = EpisodeUpdater(self.system, self.model, self.filter, self.comp, cfg.barrier,
+                                      filtered=cfg.filter["kind"] != "none")
 
-    # -- barrier re-synthesis (SOS filter) -----------------------------------------------------------
-    def _init_barrier_manager(self) -> None:
-        opts = dict(self.cfg.barrier)
-        if not opts.pop("resynthesize", False) or not hasattr(self.filter, "set_barrier"):
-            return
-        # a system without a polynomial model on a box refuses re-synthesis here, before any work (ValueError)
-        self.system.polynomial_nominal()
-        from sosrl.barriers.manager import BarrierManager  # needs pydrake
-        self.resynthesize_at = set(opts.pop("resynthesize_at", []))
-        warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
-        for k in ("box_lo", "box_hi", "bound_grid"):
-            if k in opts:
-                opts[k] = tuple(opts[k])
-        self.manager = BarrierManager(**opts)
-        b = self.manager.initial(self.model)  # for the prior model: often nothing can be certified
-        if b is not None:
-            self.filter.set_barrier(b)
-        else:
-            log.warning("no barrier can be certified for the prior model (%s): episode 1 uses the configured "
-                        "barrier %r, and its steps are certified only where the filter proves them",
-                        self.model.source, self.filter.barrier.name)
-            if warm:
-                # the first re-synthesis after data starts from this barrier (fast warm start, not a certificate)
-                self.manager.barrier = resolve_barrier(warm, self.system)
+    @property
+    def manager(self):
+        """The barrier manager of SOS re-synthesis (None without it)."""
+        return self.updater.manager
 
-    def _maybe_resynthesize(self, ep: int, force: bool = False) -> bool:
-        """Re-synthesize on the schedule, after a model violation (`force`), and whenever the model's bound
-        over C outgrew the barrier's certificate. Returns whether the barrier in use is certified for the
-        refitted model (its certificate covers the model's bound over C)."""
-        covers = self.manager.has_certified and self.manager.still_certified(self.model)
-        grown = self.manager.has_certified and not covers
-        if ep not in self.resynthesize_at and not grown and not force:
-            return covers
-        b = self.manager.update(self.model)
-        if b is not None:
-            self.filter.set_barrier(b)
-            b.save(self.out / "barriers" / f"episode_{ep:04d}.json")
-            b.save(self.out / "barrier.json")
-            return True
-        if grown:
-            log.warning("episode %d: the model's bound outgrew the barrier's certificate and re-synthesis failed "
-                        "(%s); steps the filter cannot certify are counted", ep, self.manager.last_reason)
-        return covers
+    @manager.setter
+    def manager(self, value) -> None:
+        self.updater.manager = value
+
+    @property
+    def comp(self):
+        """The compensator (None without it), shared by the layer and the between-episode update."""
+        return self._comp
+
+    @comp.setter
+    def comp(self, value) -> None:
+        self._comp = value
+        if getattr(self, "updater", None) is not None:
+            self.updater.compensator = value
+        if getattr(self, "layer", None) is not None:
+            self.layer.compensator = value
 
     # -- between episodes ----------------------------------------------------------------------------
     def end_episode(self, recs: list[StepRecord]) -> None:
+        """Close one episode: the between-episode update (EpisodeUpdater), its row, result files, checkpoint."""
         ep = len(self.rows) + 1
         filtered = self.cfg.filter["kind"] != "none"
         row = episode_row(ep, recs, self.system, filtered)
+        upd = self.updater.update(recs, ep)
+        if upd.barrier is not None:
+            upd.barrier.save(self.out / "barriers" / f"episode_{ep:04d}.json")
+            upd.barrier.save(self.out / "barrier.json")
         if filtered:
-            violations = row["model_violations"]
-            if violations:
-                log.warning("episode %d: %d model violations (%d of them on certified steps, whose guarantee is "
-                            "void); response: W widened at once (margin %.4g), GP refit now%s", ep, violations,
-                            row["void_certified_steps"], self.model.margin,
-                            ", barrier re-synthesis forced" if self.manager is not None else "")
-            self.model.add_episode([r.state for r in recs], [r.action for r in recs], [r.next_state for r in recs])
-            self.model.refit()
-            self.filter.on_model_update()
-            if self.manager is not None:
-                row["barrier_covers_model"] = int(self._maybe_resynthesize(ep, force=violations > 0))
-            row["model_margin"] = self.model.margin
-        if self.comp is not None:
-            self.comp.add_episode([r.state for r in recs], [r.a_bar for r in recs], [r.a_cbf for r in recs])
-            self.comp.fit()
-        row.update(self.filter.episode_stats())
-        if self.manager is not None:
-            row["certified_area"] = self.manager.certified_area
-        row["gp_points"] = len(self.model.data)
+            if upd.barrier_covers_model is not None:
+                row["barrier_covers_model"] = int(upd.barrier_covers_model)
+            row["model_margin"] = upd.model_margin
+        row.update(upd.filter_stats)
+        if upd.certified_area is not None:
+            row["certified_area"] = upd.certified_area
+        row["gp_points"] = upd.gp_points
         now = time.perf_counter()
         row["episode_time_s"] = now - self.t_episode
         row["wall_time_s"] = self.elapsed_before + now - self.t_start
@@ -300,7 +438,7 @@ class Trainer:
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
         self.agent.save(tmp / "agent.zip")
-        self.agent.save_replay_buffer(tmp / "replay.pkl")
+        atomic_write_bytes(tmp / "replay.pkl", pickle.dumps(replay_contents(self.agent.replay_buffer)))
         state = {
             "rows": self.rows,
             "model": self.model.state_dict(),
@@ -331,14 +469,18 @@ class Trainer:
         state = pickle.loads((ck / "state.pkl").read_bytes())
         cls = AGENT_CLASSES[self.cfg.agent.kind]
         agent = cls.load(ck / "agent.zip", env=self.vec, device="cpu", force_reset=False)
-        agent.load_replay_buffer(ck / "replay.pkl")
+        contents = pickle.loads((ck / "replay.pkl").read_bytes())
+        if isinstance(contents, dict):
+            restore_replay(agent.replay_buffer, contents)
+        else:  # a checkpoint of an earlier version: SB3's pickled buffer, whole capacity included
+            agent.replay_buffer = contents
+            agent.replay_buffer.device = agent.device
         agent.critic_lr, agent.replay_action = self.cfg.agent.critic_lr, self.cfg.agent.replay_action
         agent.step_hook = None
         self.agent = agent
         self.rows = state["rows"]
         self.model.load_state_dict(state["model"])
-        self.comp = state["compensator"]
-        self.layer.compensator = self.comp
+        self.comp = state["compensator"]  # also the layer's and the between-episode update's
         self.filter.load_state_dict(state["filter"])
         self.filter.on_model_update()
         self.manager = state["barrier_manager"]
