@@ -88,7 +88,12 @@ class SafeEnv(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def reset(self, *, seed=None, options=None):
-        """Start an episode (see the class docstring: never runs `end_episode`)."""
+        """Start an episode (see the class docstring: never runs `end_episode`).
+
+        `options={"state": s}` is validated before anything changes (ValueError naming the bad value)."""
+        start = self.unwrapped.check_reset_options(options)
+        if start is not None:
+            options = {**options, "state": start}
         self._episode_over = False
         return self.env.reset(seed=seed, options=options)
 

@@ -4,7 +4,8 @@
 `system.reward(s, a)` on the pre-step state, truncation after `system.episode_steps` steps (never
 termination), `info["state"]` the true state, `info["unsafe"]` whether it violates the constraint set and
 `info["cost"]` the same as the per-step constraint cost of Safety-Gymnasium (1.0 on an unsafe step, else 0.0).
-`reset(options={"state": s})` starts from a given state instead of the start distribution;
+`reset(options={"state": s})` starts from a given state (`state_dim` finite numbers, else ValueError and
+nothing changes) instead of the start distribution;
 `env.unwrapped.state` is the true state (the safety layer reads it). The plant is `system.plant_step`:
 the true step plus the system's out-of-model disturbances (none by default), which may start at a given
 episode (`env.episode` counts the resets, 1 = the first episode) and draw from the env's generator.
@@ -64,16 +65,33 @@ class SafeControlEnv(gym.Env):
         unsafe = self.system.is_unsafe(self.state)
         return {"state": self.state.copy(), "unsafe": unsafe, "cost": 1.0 if unsafe else 0.0}
 
+    def check_state(self, value) -> np.ndarray:
+        """`value` as a start state: a (state_dim,) float array; ValueError naming the bad value otherwise."""
+        try:
+            s = np.asarray(value, float).reshape(-1)
+        except (TypeError, ValueError):
+            s = None
+        if s is None or s.shape != (self.system.state_dim,) or not np.all(np.isfinite(s)):
+            raise ValueError(f"reset(options={{'state': ...}}) needs {self.system.state_dim} finite numbers "
+                             f"({', '.join(self.system.state_names)}), got {value!r}")
+        return s.copy()
+
+    def check_reset_options(self, options) -> np.ndarray | None:
+        """The start state `reset(options=...)` asks for (None: sample one); ValueError for an unknown key or
+        a bad state (`check_state`)."""
+        if not options:
+            return None
+        unknown = sorted(set(options) - {"state"})
+        if unknown:
+            raise ValueError(f"reset options: unknown key(s) {', '.join(map(repr, unknown))} (known: 'state')")
+        return self.check_state(options["state"]) if "state" in options else None
+
     def reset(self, *, seed=None, options=None):
+        """Start an episode: from `options["state"]` when given (validated first: a bad option changes
+        nothing, not even the generator's seed), else from `system.sample_start`."""
+        start = self.check_reset_options(options)
         super().reset(seed=seed)
-        if options and "state" in options:
-            s = np.asarray(options["state"], float).reshape(-1)
-            if s.shape != (self.system.state_dim,) or not np.all(np.isfinite(s)):
-                raise ValueError(f"reset(options={{'state': ...}}) needs {self.system.state_dim} finite numbers "
-                                 f"({', '.join(self.system.state_names)}), got {options['state']!r}")
-            self.state = s.copy()
-        else:
-            self.state = self.system.sample_start(self.np_random)
+        self.state = start if start is not None else self.system.sample_start(self.np_random)
         self._steps = 0
         self.episode += 1
         return self._obs(), self._info()
