@@ -53,7 +53,7 @@ def test_sos_filter_gets_the_runners_barrier_resynthesis():
 def test_options_are_run_config_keys_applied_and_checked():
     env = sosrl.make_safe_env("pendulum", filter="qp", seed=3, **{"model.k_delta": 3.0, "env.episode_steps": 7})
     assert (env.model.k_delta, env.system.episode_steps, env.config.seed) == (3.0, 7, 3)
-    with pytest.raises(ValueError, match="model.k_deltaa"):
+    with pytest.raises(ValueError, match=r"model\.k_deltaa"):
         sosrl.make_safe_env("pendulum", filter="qp", **{"model.k_deltaa": 3.0})
     with pytest.raises(ValueError, match="k_delta"):
         sosrl.make_safe_env("pendulum", filter="qp", **{"model.k_delta": -1.0})
@@ -128,7 +128,7 @@ def test_reset_to_a_given_state_validates_first():
                        (["x", 0.0], "finite numbers")):
         with pytest.raises(ValueError, match=match):
             env.reset(options={"state": bad})
-    with pytest.raises(ValueError, match="unknown key.*'start'"):
+    with pytest.raises(ValueError, match=r"unknown key.*'start'"):
         env.reset(options={"start": [0.0, 0.0]})
     assert len(env.records) == 1 and env.layer.finished == []  # the refused resets changed nothing
 
@@ -141,6 +141,7 @@ def test_model_accessors_are_public():
     step = env.model.step_model(s)
     c, B = env.system.nominal_affine(s)
     np.testing.assert_allclose(step.c, c + env.model.e * iv.mean0, rtol=EXACT, atol=EXACT)
+    np.testing.assert_allclose(step.B, B + np.outer(env.model.e, iv.mean1), rtol=EXACT, atol=EXACT)
     assert (step.w_lo, step.w_hi) == (-iv.halfwidth, iv.halfwidth)
     assert env.model.gps == [env.model.gp] and not env.model.gp.is_fitted
     drive(env, np.zeros((STEPS, 1)))

@@ -205,3 +205,32 @@ def test_plot_keeps_one_trace_figure_per_run(tmp_path):
     assert main(["plot", *dirs, "--out", str(tmp_path / "figs")]) == 0
     names = sorted(p.name for p in (tmp_path / "figs").glob("traces_*.png"))
     assert names == ["traces_ddpg-qp_seed0.png", "traces_ddpg_seed0.png"]
+
+
+def test_checkpoint_keeps_the_filled_part_of_the_replay_buffer_and_restores_it(tmp_path):
+    import pickle
+    cfg = make_config("ddpg-qp", seed=0, episodes=2, overrides=SMALL)
+    run(cfg, tmp_path / "r", progress=False)
+    ck = tmp_path / "r" / "checkpoint"
+    contents = pickle.loads((ck / "replay.pkl").read_bytes())
+    n = 2 * cfg.env.episode_steps
+    assert (contents["pos"], contents["full"], contents["buffer_size"]) == (n, False, cfg.agent.buffer_size)
+    assert {k: len(v) for k, v in contents["arrays"].items()} == dict.fromkeys(runner_mod.REPLAY_ARRAYS, n)
+    # the whole buffer would hold >= 4 bytes per slot and array; the slimmed one a few times n
+    assert (ck / "replay.pkl").stat().st_size < cfg.agent.buffer_size * 4
+    trainer = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
+    trainer.load_checkpoint()
+    buf = trainer.agent.replay_buffer
+    assert (buf.pos, buf.full, buf.buffer_size) == (n, False, cfg.agent.buffer_size)
+    for name, value in contents["arrays"].items():
+        np.testing.assert_array_equal(getattr(buf, name)[:n], value)
+        assert not getattr(buf, name)[n:].any()
+    assert float(np.abs(buf.observations[:n]).sum()) > 0  # real transitions, not a fresh buffer
+    with pytest.raises(ValueError, match="agent.buffer_size"):
+        runner_mod.restore_replay(buf, {**contents, "buffer_size": cfg.agent.buffer_size + 1})
+    # a checkpoint of an earlier version holds SB3's own pickled buffer: it still resumes
+    trainer.agent.save_replay_buffer(ck / "replay.pkl")
+    old = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
+    old.load_checkpoint()
+    assert old.agent.replay_buffer.pos == n
+    np.testing.assert_array_equal(old.agent.replay_buffer.actions[:n], contents["arrays"]["actions"])

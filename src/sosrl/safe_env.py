@@ -54,7 +54,7 @@ class SafeEnv(gym.Wrapper):
 
     def __init__(self, config: RunConfig):
         config.validate()
-        env, system, model, flt, comp, layer, agent_env = build_env(config)
+        _env, system, model, flt, comp, layer, agent_env = build_env(config)
         super().__init__(agent_env)
         self.config = config
         self.system = system
@@ -127,7 +127,7 @@ class SafeEnv(gym.Wrapper):
         return update
 
 
-def make_safe_env(system_id: str = "pendulum", filter: str = "sos", **options) -> SafeEnv:  # noqa: A002
+def make_safe_env(system_id: str = "pendulum", filter: str = "sos", **options) -> SafeEnv:
     """The safety-filtered env of a registered system, constructed as `sosrl train` constructs it.
 
     `system_id`: a registered name ("pendulum", "cartpole", "car-following") or its env id
