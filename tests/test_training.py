@@ -226,7 +226,7 @@ def test_checkpoint_keeps_the_filled_part_of_the_replay_buffer_and_restores_it(t
         np.testing.assert_array_equal(getattr(buf, name)[:n], value)
         assert not getattr(buf, name)[n:].any()
     assert float(np.abs(buf.observations[:n]).sum()) > 0  # real transitions, not a fresh buffer
-    with pytest.raises(ValueError, match="agent.buffer_size"):
+    with pytest.raises(ValueError, match=r"agent\.buffer_size"):
         runner_mod.restore_replay(buf, {**contents, "buffer_size": cfg.agent.buffer_size + 1})
     # a checkpoint of an earlier version holds SB3's own pickled buffer: it still resumes
     trainer.agent.save_replay_buffer(ck / "replay.pkl")
