@@ -147,3 +147,20 @@ def test_model_accessors_are_public():
     drive(env, np.zeros((STEPS, 1)))
     env.end_episode()
     assert env.model.gp.is_fitted and env.model.interval(s).source == "gp"
+
+
+
+def test_same_seed_same_steps_apart_from_the_filters_wall_time():
+    """The determinism gymnasium's check_env asks of a seeded reset and step; only `filter_time_ms` (a wall
+    clock measurement) differs, which is why check_env is run on the unwrapped envs (tests/test_envs.py)."""
+    from gymnasium.utils.env_checker import data_equivalence
+    env = sosrl.make_safe_env("pendulum", filter="qp", **SHORT)
+    action = np.array([7.5], np.float32)
+    infos = []
+    for _ in range(2):
+        obs, _ = env.reset(seed=5)
+        infos.append((obs, *env.step(action)))
+    (obs0, o0, r0, *_, i0), (obs1, o1, r1, *_, i1) = infos
+    assert data_equivalence((obs0, o0, r0), (obs1, o1, r1))
+    assert [k for k in i0 if not data_equivalence(i0[k], i1[k])] in ([], ["filter_time_ms"])
+    assert i0["intervened"] == i1["intervened"] and i0["action"] == pytest.approx(i1["action"], abs=EXACT)

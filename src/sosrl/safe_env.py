@@ -21,7 +21,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from sosrl.experiments.config import RunConfig, make_config, with_system
-from sosrl.experiments.runner import EpisodeUpdate, EpisodeUpdater, build_env, episode_row
+from sosrl.experiments.runner import EpisodeUpdate, EpisodeUpdater, build_env, episode_row, update_columns
 from sosrl.layer import StepRecord
 
 #: the filter names of `make_safe_env` and the run algorithm whose preset configures each
@@ -49,7 +49,7 @@ class SafeEnv(gym.Wrapper):
     `safety_filter`, `compensator` (None without), `barrier_manager` (None without re-synthesis), `layer`,
     `system`, `config` (the resolved RunConfig), `records` (the StepRecords of the episode in progress),
     `updates` (one EpisodeUpdate per closed episode) and `episode_rows` (the runner's per-episode metrics of
-    each closed episode, `episode_columns`).
+    each closed episode, `episode_columns`, timing columns aside).
     """
 
     def __init__(self, config: RunConfig):
@@ -120,8 +120,7 @@ class SafeEnv(gym.Wrapper):
             ep = len(self.updates) + 1
             row = episode_row(ep, recs, self.system, self.filtered)
             update = self._updater.update(recs, ep)
-            if update.certified_area is not None:
-                row["certified_area"] = update.certified_area
+            row.update(update_columns(update, self.filtered))
             self.updates.append(update)
             self.episode_rows.append(row)
         return update

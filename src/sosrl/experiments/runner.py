@@ -282,6 +282,20 @@ def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = T
     return row
 
 
+def update_columns(update: EpisodeUpdate, filtered: bool = True) -> dict:
+    """The episode row's columns (`episode_columns`) that the between-episode update determines."""
+    row = {}
+    if filtered:
+        if update.barrier_covers_model is not None:
+            row["barrier_covers_model"] = int(update.barrier_covers_model)
+        row["model_margin"] = update.model_margin
+    row.update(update.filter_stats)
+    if update.certified_area is not None:
+        row["certified_area"] = update.certified_area
+    row["gp_points"] = update.gp_points
+    return row
+
+
 def step_rows(episode: int, recs: list[StepRecord], system) -> list[dict]:
     """One steps.csv row per step record (`step_columns(system)`)."""
     names = system.state_names
@@ -385,14 +399,7 @@ class Trainer:
         if upd.barrier is not None:
             upd.barrier.save(self.out / "barriers" / f"episode_{ep:04d}.json")
             upd.barrier.save(self.out / "barrier.json")
-        if filtered:
-            if upd.barrier_covers_model is not None:
-                row["barrier_covers_model"] = int(upd.barrier_covers_model)
-            row["model_margin"] = upd.model_margin
-        row.update(upd.filter_stats)
-        if upd.certified_area is not None:
-            row["certified_area"] = upd.certified_area
-        row["gp_points"] = upd.gp_points
+        row.update(update_columns(upd, filtered))
         now = time.perf_counter()
         row["episode_time_s"] = now - self.t_episode
         row["wall_time_s"] = self.elapsed_before + now - self.t_start
