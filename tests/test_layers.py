@@ -17,7 +17,7 @@ LAYERS = [
     {"barriers"},
     {"filters"},
     {"layer", "agents", "compensator"},
-    {"experiments", "bench"},
+    {"experiments", "bench", "safe_env"},
     {"plots"},
     {"commands", "cli", "__init__", "__main__"},
 ]
