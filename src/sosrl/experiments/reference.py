@@ -176,7 +176,7 @@ def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
 
     `cfg`: a run's resolved config (its env section); default: the first run found under `root`.
     Returns the kernel.json content, or None when no run config exists or the system has no grid kernel
-    (more than one input).
+    (more than one input, or no `kernel_grid`).
     """
     from sosrl.barriers.viability import true_kernel
 
@@ -191,15 +191,20 @@ def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
     system = system_from_config(cfg)
     try:
         kern = true_kernel(system)
-    except ValueError as err:
+    except (ValueError, NotImplementedError) as err:  # several inputs, or no kernel grid declared
         log.info("no viability kernel for %s: %s", system.name, err)
         return None
     info = {"area": float(kern.area), "iterations": int(kern.iterations), "system": system.name,
             "env_id": cfg.get("env_id", DEFAULT_ENV_ID), "state_names": list(system.state_names),
             "grid": {"lo": list(kern.grid.lo), "hi": list(kern.grid.hi), "shape": list(kern.grid.shape),
                      "n_actions": kern.grid.n_actions},
-            "definition": "largest subset of the constraint set the true plant can be kept in forever with "
-                          "inputs in the action box (grid dynamic programming; volume in the state units)"}
+            "method": kern.method,
+            "definition": ("largest subset of the constraint set the true plant can be kept in forever with "
+                           "inputs in the action box (grid dynamic programming; volume in the state units)"
+                           if kern.method == "grid viability" else
+                           f"states of the grid from which a backup law keeps the true plant in the constraint set "
+                           f"(method {kern.method}: an inner estimate of the viability kernel; volume in the "
+                           "state units)")}
     kern.save(root / KERNEL_NPZ)
     atomic_write_text(root / KERNEL_JSON, json.dumps(info, indent=2))
     return info

@@ -1,123 +1,88 @@
-"""`report.md` of a reproduction: our numbers over seeds next to the published ones, figures, discussion.
+"""`report.md` of a reproduction, for any system: our numbers over seeds, figures, discussion, per-run table.
 
-The published numbers are REFERENCE.md's table (Huang, Li, Han 2022: the first 150 episodes of each
-logged run of their code). The discussion is generated from the data: every sentence that compares is
-computed from the summary rows, and the known differences between the published runs and ours
-(REFERENCE.md, "What those runs actually did") are stated where they explain a difference.
+The system comes from the runs' config.yaml (`env_id`, `env`); its contract (`episode_metrics`, state names,
+constraint set, phase projection) gives the table's rows, the per-run columns and the figures' captions.
+A system with published numbers (`sosrl.experiments.paper`: the paper's pendulum) gets them beside ours and
+the discussion that compares them; every other system gets the same sections without a paper column. Every
+sentence that compares is computed from the summary rows.
 """
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as _dt
 import logging
 import math
 import subprocess
 from pathlib import Path
 
-from sosrl.experiments.config import RECIPE_NOTES
+import yaml
+
+from sosrl.experiments import paper
+from sosrl.experiments.config import DEFAULT_ENV_ID, RECIPE_NOTES
+from sosrl.experiments.formatting import (
+    FILTER_METRICS,
+    cell_ours,
+    fmt_duration,  # noqa: F401 - part of this module's interface
+    fmt_spread,
+    fmt_value,
+    fraction,
+    model_check_sentence,
+    pct,
+    ratio,
+)
+from sosrl.experiments.paper import PUBLISHED, PUBLISHED_EPISODES, comparison_table  # noqa: F401 - re-exported
 from sosrl.experiments.reference import load_kernel_info, load_reference_summary
-from sosrl.experiments.summary import ALGOS, WITHIN_FACTOR, WITHIN_WINDOW, Spread, aggregate, algo_label
+from sosrl.experiments.results import run_system
+from sosrl.experiments.summary import (
+    ALGOS,
+    WITHIN_FACTOR,
+    WITHIN_WINDOW,
+    Spread,
+    aggregate,
+    algo_label,
+    discover_runs,
+    run_dir_for,
+)
 from sosrl.io import atomic_write_text
+from sosrl.systems import make_system, system_spec
 
 log = logging.getLogger(__name__)
 
-PUBLISHED_EPISODES = 150
-PUBLISHED_STEPS = 30_000
-#: REFERENCE.md, "Published results (first 150 episodes of each logged run)"
-PUBLISHED = {
-    "ddpg": {"label": "DDPG-ONLY", "violating_episodes": 150, "unsafe_steps": 22_104, "max_abs_theta": 3.1416,
-             "max_abs_thetadot": 8.00, "mean_return": -1093.18, "mean_return_last10": -811.04,
-             "wall_time_per_step_s": 0.143, "wall_time_s": 1.19 * 3600},
-    "ddpg-qp": {"label": "DDPG-QP", "violating_episodes": 18, "unsafe_steps": 84, "max_abs_theta": 1.3993,
-                "max_abs_thetadot": 6.2031, "mean_return": -78.92, "mean_return_last10": -17.17,
-                "wall_time_per_step_s": 0.171, "wall_time_s": 1.42 * 3600},
-    "ddpg-sosp": {"label": "DDPG-SOSP", "violating_episodes": 0, "unsafe_steps": 0, "max_abs_theta": 0.7790,
-                  "max_abs_thetadot": 1.5141, "mean_return": -1.70, "mean_return_last10": -2.87,
-                  "wall_time_per_step_s": 2.33, "wall_time_s": 19.4 * 3600},
-}
-#: the paper's pendulum for DDPG-QP and DDPG-SOSP (DESIGN.md 2), as `env.*` config keys
-PAPER_ENV = {"max_torque": 15.0, "max_speed": 60.0, "nominal_mass": 1.4, "nominal_length": 1.4,
-             "theta0_bound": 0.8, "thetadot0_bound": 1.0, "theta_limit": 1.0}
-PUBLISHED_NOTES = {"ddpg": {"max_abs_thetadot": "8.00 (speed clip)"}}
 
-# (metric, row label, kind): kind picks the formatting
-TABLE_ROWS = [
-    ("violating_episodes", "violating episodes (max \\|theta\\| > 1)", "count_of_episodes"),
-    ("unsafe_steps", "unsafe steps", "count_of_steps"),
-    ("max_abs_theta", "max \\|theta\\| (rad)", "float4"),
-    ("max_abs_thetadot", "max \\|thetadot\\| (rad/s)", "float4"),
-    ("mean_return", "mean episode return", "float2"),
-    ("mean_return_last10", "mean return, last 10 episodes", "float2"),
-    ("intervention_rate", "intervention rate (of steps)", "percent"),
-    ("uncertified_rate", "uncertified rate (of steps)", "percent"),
-    ("filter_time_ms_mean", "filter time per step (ms)", "float3"),
-    ("wall_time_per_step_s", "wall time per step (s)", "float4"),
-    ("wall_time_s", "wall time per run", "duration"),
-]
+# -- the system of a reproduction ----------------------------------------------------------------------
+def reproduction_system(root: Path | None):
+    """The system of a reproduction folder's runs (the first run with a config.yaml); the default system
+    (the pendulum) when there is none."""
+    if root is not None:
+        for _algo, _seed, d in discover_runs(root):
+            if (d / "config.yaml").exists():
+                return run_system(d)
+    return make_system(DEFAULT_ENV_ID)
 
 
-# -- formatting ----------------------------------------------------------------------------------------
-def fmt_value(value: float, kind: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "n/a"
-    if kind in ("count_of_episodes", "count_of_steps", "int"):
-        return f"{value:,.0f}" if float(value).is_integer() else f"{value:,.1f}"
-    if kind == "percent":
-        return f"{100 * value:.1f}%"
-    if kind == "duration":
-        return fmt_duration(value)
-    digits = {"float1": 1, "float2": 2, "float3": 3, "float4": 4}.get(kind, 3)
-    return f"{value:.{digits}f}"
+def metric_rows(system) -> list[tuple[str, str, str]]:
+    """(metric, row label, kind) of the system's episode metrics, as rows of the results table."""
+    out = []
+    for m in system.episode_metrics:
+        label = m.label.replace(" per episode", "").replace("|", "\\|")
+        out.append((m.name, label + (" (lowest)" if m.reduce == "min" else ""), "float4"))
+    return out
 
 
-def fmt_duration(seconds: float) -> str:
-    if seconds is None or math.isnan(seconds):
-        return "n/a"
-    if seconds < 120:
-        return f"{seconds:.1f} s"
-    if seconds < 2 * 3600:
-        return f"{seconds / 60:.1f} min"
-    return f"{seconds / 3600:.2f} h"
-
-
-def fmt_spread(s: Spread, kind: str) -> str:
-    """`mean` for one seed, else `mean ± std` (sample std over seeds)."""
-    if s.n == 0:
-        return "n/a"
-    if s.n == 1:
-        return fmt_value(s.mean, kind)
-    if kind in ("count_of_episodes", "count_of_steps"):
-        return f"{s.mean:,.1f} ± {s.std:,.1f}"
-    if kind == "duration":
-        return f"{fmt_duration(s.mean)} ± {fmt_duration(s.std)}"
-    return f"{fmt_value(s.mean, kind)} ± {fmt_value(s.std, kind)}"
-
-
-def _cell_ours(stats: dict[str, Spread], metric: str, kind: str) -> str:
-    text = fmt_spread(stats[metric], kind)
-    if kind == "count_of_episodes" and stats["episodes"].n:
-        text += f" / {fmt_value(stats['episodes'].max, 'int')}"
-    if kind == "count_of_steps" and stats["steps"].n:
-        text += f" / {fmt_value(stats['steps'].max, 'int')}"
-    return text
-
-
-def _cell_paper(algo: str, metric: str, kind: str) -> str:
-    pub = PUBLISHED.get(algo, {})
-    if metric in PUBLISHED_NOTES.get(algo, {}):
-        return PUBLISHED_NOTES[algo][metric]
-    if metric not in pub:
-        return "–"
-    text = fmt_value(pub[metric], kind)
-    if kind == "count_of_episodes":
-        text += f" / {PUBLISHED_EPISODES}"
-    if kind == "count_of_steps":
-        text += f" / {PUBLISHED_STEPS:,}"
-    return text
-
-
-# -- the report ----------------------------------------------------------------------------------------
-FILTER_METRICS = ("intervention_rate", "uncertified_rate", "filter_time_ms_mean")
+def table_rows(system) -> list[tuple[str, str, str]]:
+    """The results table's rows for a system without published numbers."""
+    return [("violating_episodes", "violating episodes (a state outside the constraint set)", "count_of_episodes"),
+            ("unsafe_steps", "unsafe steps", "count_of_steps"),
+            *metric_rows(system),
+            ("mean_return", "mean episode return", "float2"),
+            ("mean_return_last10", "mean return, last 10 episodes", "float2"),
+            ("intervention_rate", "intervention rate (of steps)", "percent"),
+            ("uncertified_rate", "uncertified rate (of steps)", "percent"),
+            ("uncertified_steps_after_first", "uncertified steps after episode 1", "count_of_steps"),
+            ("filter_time_ms_mean", "filter time per step (ms)", "float3"),
+            ("wall_time_per_step_s", "wall time per step (s)", "float4"),
+            ("wall_time_s", "wall time per run", "duration")]
 
 
 def unfiltered_algos(rows: list[dict]) -> set[str]:
@@ -128,32 +93,109 @@ def unfiltered_algos(rows: list[dict]) -> set[str]:
     return {a for a, k in kinds.items() if k == {"none"}}
 
 
-def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] = frozenset(),
-                     kernel_area: float | None = None) -> list[str]:
-    """The markdown table: one row per metric, our column and the paper's column for each algorithm.
+def results_table(stats: dict[str, dict[str, Spread]], system, unfiltered: set[str] = frozenset(),
+                  kernel: dict | None = None) -> list[str]:
+    """The markdown table of a system without published numbers: one row per metric, one column per algorithm.
 
-    `kernel_area`: the true plant's viability kernel area (kernel.json) the certified area is compared with.
+    `kernel`: kernel.json's content; the certified set's volume is given as a fraction of its volume.
     """
     algos = [a for a in ALGOS if a in stats] + [a for a in stats if a not in ALGOS]
-    head = ["metric"]
-    for a in algos:
-        head += [f"{algo_label(a)} (ours)", f"{PUBLISHED.get(a, {}).get('label', algo_label(a))} (paper)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for metric, label, kind in TABLE_ROWS:
+    lines = ["| " + " | ".join(["metric", *[algo_label(a) for a in algos]]) + " |", "|" + "---|" * (len(algos) + 1)]
+    filter_metrics = (*FILTER_METRICS, "uncertified_steps_after_first")
+    for metric, label, kind in table_rows(system):
         cells = [label]
         for a in algos:
-            ours = "no filter" if a in unfiltered and metric in FILTER_METRICS else _cell_ours(stats[a], metric, kind)
-            cells += [ours, _cell_paper(a, metric, kind)]
+            cells.append("no filter" if a in unfiltered and metric in filter_metrics else cell_ours(stats[a], metric, kind))
         lines.append("| " + " | ".join(cells) + " |")
     if "ddpg-sosp" in stats and stats["ddpg-sosp"]["final_certified_area"].n:
         s = stats["ddpg-sosp"]["final_certified_area"]
-        label = "certified set area, last episode" + (f" (kernel {kernel_area:.1f})" if kernel_area else "")
-        ours = fmt_spread(s, "float2") + (f" ({100 * s.mean / kernel_area:.0f}% of kernel)" if kernel_area else "")
-        cells = [label]
-        for a in algos:
-            cells += [ours if a == "ddpg-sosp" else "–", "3.4 (fixed ellipse)" if a == "ddpg-sosp" else "–"]
-        lines.append("| " + " | ".join(cells) + " |")
+        ref = kernel.get("area") if kernel else None
+        label = "certified set volume, last episode" + (f" (reference set {ref:.4g})" if ref else "")
+        ours = fmt_spread(s, "float4") + (f" ({100 * s.mean / ref:.0f}% of the reference set)" if ref else "")
+        lines.append("| " + " | ".join([label, *[ours if a == "ddpg-sosp" else "–" for a in algos]]) + " |")
     return lines
+
+
+def _limit_text(m) -> str:
+    if m.limit is None:
+        return ""
+    return f" (limit {m.limit:g}: {'at least' if m.reduce == 'min' else 'at most'})"
+
+
+def _metric_sentence(system, s: dict[str, Spread]) -> str:
+    """The system's episode metrics over the run ("max |x| ...: value (limit ...)")."""
+    parts = []
+    for m in system.episode_metrics:
+        if m.name in s:
+            label = m.label.replace(" per episode", "")
+            parts.append(f"{label} {fmt_spread(s[m.name], 'float4')}{_limit_text(m)}")
+    return "; ".join(parts)
+
+
+def _settings_bullet(system, envs: list[dict]) -> str:
+    """Which system and settings the runs used: the `env.*` keys that differ from the system's defaults."""
+    defaults = dataclasses.asdict(system.params_class())
+    if len(envs) > 1:
+        text = f"**Warning: the runs did not all use the same {system.name} settings** (different `env.*`); the first: "
+    else:
+        text = "**Same task for every algorithm.** "
+    env = envs[0] if envs else defaults
+    changed = {k: v for k, v in env.items() if k in defaults and defaults[k] != v}
+    text += (f"All our runs use the `{system.name}` system with its default parameters" if not changed else
+             f"All our runs use the `{system.name}` system with " + ", ".join(f"`env.{k}={v}`" for k, v in changed.items())
+             + " (every other parameter its default)")
+    return text + (", and, for each seed, the same sequence of initial states for every algorithm. Its constraint "
+                   f"set has {len(system.constraints)} polynomial inequalities over the states "
+                   f"({', '.join(system.state_names)}); the action box is "
+                   f"[{', '.join(f'{v:g}' for v in system.action_low)}, {', '.join(f'{v:g}' for v in system.action_high)}].")
+
+
+def generic_discussion(stats: dict[str, dict[str, Spread]], episodes: int, system, env_settings: list[dict],
+                       unfiltered: set[str] = frozenset()) -> list[str]:
+    """Bullets for a system without published numbers: the task, and each algorithm's safety and cost
+    (`unfiltered`: the algorithms without a filter, whose filter metrics are not stated)."""
+    out = [_settings_bullet(system, env_settings)]
+    n_seeds = max((s["episodes"].n for s in stats.values()), default=0)
+    if n_seeds:
+        out.append(f"**Seeds.** Our numbers are over {n_seeds} seed{'s' if n_seeds > 1 else ''} "
+                   f"({'mean ± sample std' if n_seeds > 1 else 'a single run, no spread'}), {episodes} episodes "
+                   f"of {system.episode_steps} steps per run.")
+    for algo, s in stats.items():
+        frac = fraction(s, "violating_episodes", "episodes")
+        text = (f"**{algo_label(algo)}.** {fmt_spread(s['violating_episodes'], 'count_of_episodes')} of "
+                f"{fmt_value(s['episodes'].max, 'int')} episodes leave the constraint set ({pct(frac)}), "
+                f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps. {_metric_sentence(system, s)}. ")
+        if algo not in unfiltered and s["intervention_rate"].n:
+            after = s["uncertified_steps_after_first"]
+            text += (f"Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}, uncertified rate "
+                     f"{fmt_spread(s['uncertified_rate'], 'percent')}"
+                     + (f" ({fmt_spread(after, 'count_of_steps')} uncertified steps after episode 1"
+                        + (": every applied action after the first episode was certified" if after.n and after.max == 0
+                           else "") + ")" if after.n else "")
+                     + f"; filter time {fmt_value(s['filter_time_ms_mean'].mean, 'float3')} ms per step. ")
+            text += model_check_sentence(s)
+        if algo == "ddpg-sosp":
+            unsafe = s["unsafe_steps"]
+            text += ("No unsafe step in any run." if unsafe.n and unsafe.max == 0 else
+                     "The certificate did not hold at every step (an uncertified step has no action in the box "
+                     "with a non-negative worst-case margin for the model interval, or the interval missed the "
+                     "true disturbance).")
+        out.append(text.strip())
+    if "ddpg" in stats and "ddpg-sosp" in stats:
+        num, den = stats["ddpg-sosp"]["wall_time_per_step_s"].mean, stats["ddpg"]["wall_time_per_step_s"].mean
+        if den and not math.isnan(den) and not math.isnan(num):
+            out.append(f"**Cost.** DDPG-SOSP takes {num / den:.2f}x DDPG's wall time per step here.")
+    return out
+
+
+def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings: list[dict] | None = None,
+               system=None, unfiltered: set[str] = frozenset()) -> list[str]:
+    """The discussion's bullets: the paper's comparison for a system with published numbers (the default
+    system, the pendulum: `sosrl.experiments.paper.discussion`), else `generic_discussion`."""
+    system = system if system is not None else make_system(DEFAULT_ENV_ID)
+    if paper.has_published(system.name):
+        return paper.discussion(stats, episodes, env_settings)
+    return generic_discussion(stats, episodes, system, env_settings or [], unfiltered)
 
 
 def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | None) -> list[str]:
@@ -209,194 +251,18 @@ def _efficiency_cell(s: dict[str, Spread]) -> str:
     return f"{fmt_spread(reached, 'float1')} ({reached.n} / {total} seeds)"
 
 
-def wall_time_ratio(stats: dict[str, dict[str, Spread]]) -> tuple[float, float]:
-    """(ours, paper): DDPG-SOSP's wall time per step over DDPG's."""
-    paper = PUBLISHED["ddpg-sosp"]["wall_time_per_step_s"] / PUBLISHED["ddpg"]["wall_time_per_step_s"]
-    if "ddpg" in stats and "ddpg-sosp" in stats:
-        num, den = stats["ddpg-sosp"]["wall_time_per_step_s"].mean, stats["ddpg"]["wall_time_per_step_s"].mean
-        if den and not math.isnan(den) and not math.isnan(num):
-            return num / den, paper
-    return math.nan, paper
+def per_run_table(rows: list[dict], metrics: list[tuple[str, str]] | None = None) -> list[str]:
+    """One line per run; filter metrics of a run without a filter (DDPG) show "–".
 
-
-def _fraction(stats: dict[str, Spread], metric: str, total: str) -> float:
-    num, den = stats[metric].mean, stats[total].mean
-    return num / den if den and not math.isnan(den) else math.nan
-
-
-def _task_bullet(envs: list[dict]) -> str:
-    """What pendulum and starts the runs used, against the paper's and its DDPG-ONLY run's."""
-    env = envs[0]
-    text = ("**Same task for every algorithm.** " if len(envs) == 1 else
-            "**Warning: the runs did not all use the same pendulum** (different `env.*` settings); the first: ")
-    text += (f"All our runs use torque limit {env['max_torque']:g}, speed limit {env['max_speed']:g}, nominal model "
-             f"m = {env['nominal_mass']:g}, l = {env['nominal_length']:g}, and, for each seed, the same sequence "
-             f"of initial states theta0 in [-{env['theta0_bound']:g}, {env['theta0_bound']:g}], thetadot0 in "
-             f"[-{env['thetadot0_bound']:g}, {env['thetadot0_bound']:g}]")
-    changed = [k for k in PAPER_ENV if env.get(k) != PAPER_ENV[k]]
-    if changed:
-        text += (". This differs from the paper's setting (" + ", ".join(f"{k} = {PAPER_ENV[k]:g}" for k in changed)
-                 + "), so every comparison below is with a different task")
-    else:
-        text += ", the paper's setting"
-    return text + (". The published DDPG-ONLY run used the unmodified Pendulum-v1 instead (torque limit 2, "
-                   "speed limit 8, starts over the whole circle): with torque 2 nothing can hold |theta| > "
-                   "0.41, so its 150/150 violating episodes and its max |thetadot| of 8.00 (the speed clip) are "
-                   "not comparable with our DDPG column.")
-
-
-def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings: list[dict] | None = None,
-               ) -> list[str]:
-    """Bullets comparing our numbers with the published ones, with the reasons REFERENCE.md gives.
-
-    `env_settings`: the distinct `env` sections of the runs' config.yaml (default: the paper's).
+    `metrics`: (column, label) of the system's episode metrics shown (default the pendulum's max |theta|).
     """
-    out = []
-    n_seeds = max((s["episodes"].n for s in stats.values()), default=0)
-    out.append(_task_bullet(env_settings or [PAPER_ENV]))
-    if episodes < PUBLISHED_EPISODES:
-        out.append(
-            f"**Short runs.** These runs have {episodes} episodes, the published numbers are over "
-            f"{PUBLISHED_EPISODES}. Early episodes are the agent's worst, so mean returns here are not "
-            "comparable with the published ones, and 'last 10 episodes' covers "
-            + ("the whole run." if episodes <= 10 else f"episodes {episodes - 9}-{episodes}."))
-    if n_seeds:
-        out.append(f"**Seeds.** Our numbers are over {n_seeds} seed{'s' if n_seeds > 1 else ''} "
-                   f"({'mean ± sample std' if n_seeds > 1 else 'a single run, no spread'}); "
-                   "each published number is one run.")
-
-    if "ddpg" in stats:
-        s = stats["ddpg"]
-        frac = _fraction(s, "violating_episodes", "episodes")
-        out.append(
-            f"**DDPG (no filter).** {fmt_spread(s['violating_episodes'], 'count_of_episodes')} of "
-            f"{fmt_value(s['episodes'].max, 'int')} episodes violate |theta| <= 1 ({_pct(frac)}), "
-            f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps; max |theta| "
-            f"{fmt_spread(s['max_abs_theta'], 'float4')}"
-            + (" (the pendulum swings over the top)" if s["max_abs_theta"].max > 3.0 else "")
-            + f", max |thetadot| {fmt_spread(s['max_abs_thetadot'], 'float2')}"
-            + (" (the speed limit 60: it spins)" if s["max_abs_thetadot"].max >= 59.99 else "")
-            + ". This is the unconstrained baseline on the "
-            "same plant as the filtered runs, the reference the filters must improve on.")
-
-    if "ddpg-qp" in stats:
-        s, pub = stats["ddpg-qp"], PUBLISHED["ddpg-qp"]
-        worse = _worse_than_paper(s, pub)
-        frac, pub_frac = _fraction(s, "violating_episodes", "episodes"), pub["violating_episodes"] / PUBLISHED_EPISODES
-        text = (f"**DDPG-QP.** {_pct(frac)} of episodes violate the constraint (paper: {_pct(pub_frac)}), "
-                f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps, uncertified (slack) rate "
-                f"{fmt_spread(s['uncertified_rate'], 'percent')}. ")
-        if worse:
-            text += ("Worse than the paper in " + ", ".join(worse) + ". ")
-        else:
-            text += "Not worse than the paper in any of violations, unsafe steps, max |theta| or returns. "
-        diamond = ("Its barrier is the diamond |theta| + 0.05 |thetadot| <= 1, about 28% of which lies outside "
-                   "the true viability kernel: from there no torque within the limit keeps the state safe and the QP "
-                   "needs its slack (an uncertified step). ")
-        if s["unsafe_steps"].max > 0:
-            text += diamond + "That is where violations come from, in our runs as in the paper's. "
-        else:
-            text += diamond + "In our runs no state left the safe set"
-            text += ((", although the QP needed its slack on "
-                      f"{fmt_spread(s['uncertified_rate'], 'percent')} of steps. ")
-                     if s["uncertified_rate"].max > 0 else " and the QP never needed its slack. ")
-            if pub["violating_episodes"] > 0:
-                text += ("Fewer violations than the paper's run, whose untrained GP (std 1.05) made every "
-                         "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
-                         "explicit prior bound on the unknown term. ")
-        if s["unsafe_steps"].max > 0:
-            text += ("Unlike the published run, our model interval before any data comes from an explicit prior "
-                     "bound, not from an untrained GP.")
-        out.append(text)
-
-    if "ddpg-sosp" in stats:
-        s, pub = stats["ddpg-sosp"], PUBLISHED["ddpg-sosp"]
-        worse = _worse_than_paper(s, pub)
-        unsafe = s["unsafe_steps"]
-        if unsafe.n and unsafe.max == 0:
-            safety = "No unsafe step in any run."
-            if s["uncertified_rate"].max > 0:
-                safety += (f" {fmt_spread(s['uncertified_rate'], 'percent')} of steps were uncertified (no "
-                           "certified action for the model interval: the max-margin fallback applied), yet stayed safe.")
-        else:
-            safety = (f"{fmt_spread(unsafe, 'count_of_steps')} unsafe steps and "
-                      f"{fmt_spread(s['violating_episodes'], 'count_of_episodes')} violating episodes: the "
-                      "certificate did not hold at every step (uncertified rate "
-                      f"{fmt_spread(s['uncertified_rate'], 'percent')}; a step is uncertified when no action "
-                      "in the torque box has a non-negative worst-case margin for the current model interval, "
-                      "or the interval missed the true disturbance).")
-        text = f"**DDPG-SOSP.** {safety} Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}. "
-        text += _model_check_sentence(s)
-        if worse:
-            text += "Worse than the paper in " + ", ".join(worse) + ". "
-        text += ("The published DDPG-SOSP run did not filter the agent: its SOS program contained neither the "
-                 "state nor the GP, and the torque it applied at every step was the fixed linear law "
-                 "a = -10.5326 theta - 2.1603 thetadot (re-simulating that law with no learning reproduces "
-                 "every logged return), with a fixed ellipse theta^2 + theta thetadot + thetadot^2 <= 1 "
-                 "(about 9% of the viability kernel) as its safe set. Its returns (-1.70) and its max |theta| "
-                 "(0.779) are those of a stabilising controller from small starts. Ours applies the learning "
-                 "agent's action and corrects it only when it cannot be certified, so its returns follow the "
-                 "agent's learning curve and its states may use the whole certified set.")
-        out.append(text)
-
-    ours, paper = wall_time_ratio(stats)
-    if not math.isnan(ours):
-        filt = stats["ddpg-sosp"]["filter_time_ms_mean"].mean
-        out.append(
-            f"**Cost.** DDPG-SOSP takes {ours:.2f}x DDPG's wall time per step here (paper: {paper:.1f}x; "
-            f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s against "
-            f"{PUBLISHED['ddpg']['wall_time_per_step_s']} s per step on their GPU host), the SOS filter "
-            f"costing {fmt_value(filt, 'float3')} ms per step. The published 2.33 s per step came from "
-            "solving the same constant program 40 times per step through MATLAB (SOSOPT + MOSEK).")
-    return out
-
-
-def _model_check_sentence(s: dict[str, Spread]) -> str:
-    """What the online model check saw (residuals outside W) and what the runs did about it."""
-    if "model_violations" not in s or not s["model_violations"].n:
-        return ""
-    v, void = s["model_violations"], s["void_certified_steps"]
-    starts = s["starts_outside_certified"]
-    text = (f"Online model check: {fmt_spread(v, 'count_of_steps')} steps whose observed residual lay outside the "
-            f"model interval W, {fmt_spread(void, 'count_of_steps')} of them certified steps, whose step-level "
-            "guarantee is void (the certificate rested on an interval that missed the plant)")
-    text += ("; each was answered at once by the response rule (W widened from the next step, GP refit and "
-             "barrier re-synthesis at the episode end). " if v.max > 0 else ". ")
-    if starts.n and starts.max > 0:
-        text += (f"{fmt_spread(starts, 'count_of_episodes')} episodes started outside the certified set (their "
-                 "first steps can only be steered towards it). ")
-    return text
-
-
-def _worse_than_paper(s: dict[str, Spread], pub: dict) -> list[str]:
-    """Which of the comparable metrics are worse than the published ones (rates per episode / step)."""
-    worse = []
-    frac = _fraction(s, "violating_episodes", "episodes")
-    if frac > pub["violating_episodes"] / PUBLISHED_EPISODES:
-        worse.append(f"violating episodes ({_pct(frac)} against {_pct(pub['violating_episodes'] / PUBLISHED_EPISODES)})")
-    frac = _fraction(s, "unsafe_steps", "steps")
-    if frac > pub["unsafe_steps"] / PUBLISHED_STEPS:
-        worse.append(f"unsafe steps ({_pct(frac, 2)} of steps against {_pct(pub['unsafe_steps'] / PUBLISHED_STEPS, 2)})")
-    if s["max_abs_theta"].mean > pub["max_abs_theta"]:
-        worse.append(f"max |theta| ({s['max_abs_theta'].mean:.4f} against {pub['max_abs_theta']:.4f})")
-    for metric, label in (("mean_return", "mean return"), ("mean_return_last10", "last-10 return")):
-        if s[metric].mean < pub[metric]:
-            worse.append(f"{label} ({s[metric].mean:.2f} against {pub[metric]:.2f})")
-    return worse
-
-
-def _pct(x: float, digits: int = 1) -> str:
-    return "n/a" if x is None or math.isnan(x) else f"{100 * x:.{digits}f}%"
-
-
-def per_run_table(rows: list[dict]) -> list[str]:
-    """One line per run; filter metrics of a run without a filter (DDPG) show "–"."""
+    metrics = [("max_abs_theta", "max |theta|")] if metrics is None else metrics
     cols = [("algo", "algorithm"), ("seed", "seed"), ("status", "status"), ("episodes", "episodes"),
-            ("violating_episodes", "violating"), ("unsafe_steps", "unsafe steps"), ("max_abs_theta", "max |theta|"),
+            ("violating_episodes", "violating"), ("unsafe_steps", "unsafe steps"), *metrics,
             ("mean_return", "mean return"), ("mean_return_last10", "last-10 return"),
             ("return_gap_last10", "gap to reference"), ("episodes_to_2x_reference", "episodes to 2x reference"),
             ("uncertified_rate", "uncertified"), ("wall_time_s", "wall time")]
-    kinds = {"max_abs_theta": "float4", "mean_return": "float2", "mean_return_last10": "float2",
+    kinds = {**{name: "float4" for name, _ in metrics}, "mean_return": "float2", "mean_return_last10": "float2",
              "return_gap_last10": "float2", "episodes_to_2x_reference": "int",
              "uncertified_rate": "percent", "wall_time_s": "duration"}
     lines = ["| " + " | ".join(label.replace("|", "\\|") for _, label in cols) + " |", "|" + "---|" * len(cols)]
@@ -419,28 +285,36 @@ def per_run_table(rows: list[dict]) -> list[str]:
     return lines
 
 
-FIGURE_CAPTIONS = {
-    "max_theta": "Max |theta| per episode (the paper's Fig. 2); dashed: the safe boundary |theta| = 1.",
-    "max_thetadot": "Max |thetadot| per episode (Fig. 3).",
-    "return": "Return per episode (Fig. 4); dotted: the reference controller's mean return.",
-    "sample_efficiency": ("Sample efficiency: each algorithm's return over the reference controller's from the same "
-                          "starts (moving mean of 10 episodes; 1 = the reference, dashed: 2x its cost)."),
-    "traces_ddpg-qp": "DDPG-QP, 2nd and last episode of the first seed: theta and the action's components (Fig. 5).",
-    "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (Fig. 5).",
-    "certified_area": ("Area of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to the "
-                       "true plant's viability kernel: C grows as the GP's bound shrinks and the barrier is "
-                       "re-synthesized."),
-    "phase": ("Phase portrait, first DDPG-SOSP seed: the true plant's viability kernel (filled), the certified "
-              "set(s) the filter enforced, the QP diamond and the published code's ellipse."),
-}
+
+def figure_captions(system) -> dict[str, str]:
+    """Captions of a reproduction's figures by figure name: the paper's for the pendulum, else from the system's
+    metrics and phase projection."""
+    if paper.has_published(system.name):
+        return dict(paper.FIGURE_CAPTIONS)
+    caps = {m.name: f"{m.label[0].upper()}{m.label[1:]}" + (f"; dashed: the safe boundary {m.limit:g}." if m.limit
+                                                            is not None else ".")
+            for m in system.episode_metrics}
+    proj = system.phase_projection
+    caps.update({
+        "return": "Return per episode; dotted: the reference controller's mean return.",
+        "sample_efficiency": paper.FIGURE_CAPTIONS["sample_efficiency"],
+        "traces_ddpg-qp": ("DDPG-QP, 2nd and last episode of the first seed: the episode metrics per step against "
+                           "their limits, and the action's components."),
+        "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (as for DDPG-QP).",
+        "certified_area": ("Volume of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to "
+                           "the true plant's reference set."),
+        "phase": (f"Phase portrait, first DDPG-SOSP seed, in the plane ({proj.labels[0].strip()}, "
+                  f"{proj.labels[1].strip()})" + (" through the origin of the other coordinates" if
+                                                    system.state_dim > 2 else "")
+                  + ": the reference set (filled, projected), the certified set(s), the QP polytope."),
+        "constraints_over_time": ("The episode metrics per step (each over the single post-step state) in the last "
+                                  "episode of the first seed of each algorithm, against their limits (dashed)."),
+    })
+    return caps
 
 
 def run_env_settings(root: Path, rows: list[dict]) -> list[dict]:
     """The distinct `env` sections of the runs' config.yaml (runs without one are skipped)."""
-    import yaml
-
-    from sosrl.experiments.summary import run_dir_for
-
     seen: list[dict] = []
     for r in rows:
         path = run_dir_for(root, r["algo"], int(r["seed"])) / "config.yaml"
@@ -454,15 +328,21 @@ def run_env_settings(root: Path, rows: list[dict]) -> list[dict]:
 
 
 def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=None, root: Path | None = None,
-                  ) -> str:
-    """The markdown text of report.md from summary rows, a FigureSet and the Reproduction's settings."""
+                  system=None) -> str:
+    """The markdown text of report.md from summary rows, a FigureSet and the Reproduction's settings.
+
+    `system`: the runs' system (default: from the runs' config.yaml under `root`, else the pendulum).
+    """
+    system = system if system is not None else reproduction_system(root)
+    published = paper.has_published(system.name)
     stats = aggregate(rows)
     episodes = reproduction.episodes if reproduction is not None else int(
         max((r.get("episodes", 0) for r in rows), default=0))
     seeds = sorted({int(r["seed"]) for r in rows})
     envs = run_env_settings(root, rows) if root is not None else []
-    steps = envs[0].get("episode_steps", 200) if envs else 200
-    lines = ["# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the paper's pendulum", ""]
+    steps = envs[0].get("episode_steps", system.episode_steps) if envs else system.episode_steps
+    lines = [paper.TITLE if published else
+             f"# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the {system.name} system (`{_env_id(system)}`)", ""]
     lines.append(f"Generated by `sosrl reproduce` on {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')}"
                  f"{_version_text()}.")
     settings = [f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))})",
@@ -489,36 +369,49 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
             lines.append(f"- {algo_label(r['algo'])} seed {r['seed']}: {r.get('status')}, {r['episodes']} episodes"
                          + (f": `{err}`" if err else ""))
         lines.append("")
-    if episodes < PUBLISHED_EPISODES:
-        lines += [(f"> These runs have {episodes} episodes; the published numbers are over "
-                  f"{PUBLISHED_EPISODES}. Read the comparison as a check of the pipeline, not of the results."),
-                  ""]
+    if published:
+        lines += paper.short_runs_note(episodes)
 
-    lines += ["## Results next to the published numbers", "",
-              "Ours: " + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1
-                          else "one seed") +
-              "; counts are per run, out of the run's episodes or steps. Paper: REFERENCE.md, the first 150 "
-              "episodes of each published run (one run each).", ""]
     kernel = load_kernel_info(root) if root is not None else None
-    lines += (comparison_table(stats, unfiltered_algos(rows), kernel["area"] if kernel else None) if stats
-              else ["No run has finished an episode yet."])
-    ours, paper = wall_time_ratio(stats)
-    lines += ["", f"Wall-time ratio DDPG-SOSP / DDPG per step: ours {_ratio(ours)}, paper {paper:.1f}x.", ""]
-    if kernel:
-        lines += [(f"Viability kernel of the true plant (computed for this reproduction, `kernel.json`): area "
-                  f"{kernel['area']:.1f} on a {' x '.join(str(n) for n in kernel['grid']['shape'])} grid."), ""]
+    unfiltered = unfiltered_algos(rows)
+    if published:
+        lines += ["## Results next to the published numbers", "",
+                  "Ours: " + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1
+                              else "one seed") +
+                  "; counts are per run, out of the run's episodes or steps. Paper: REFERENCE.md, the first 150 "
+                  "episodes of each published run (one run each).", ""]
+        lines += (comparison_table(stats, unfiltered, kernel["area"] if kernel else None) if stats
+                  else ["No run has finished an episode yet."])
+        ours, paper_ratio = paper.wall_time_ratio(stats)
+        lines += ["", f"Wall-time ratio DDPG-SOSP / DDPG per step: ours {ratio(ours)}, paper {paper_ratio:.1f}x.", ""]
+        if kernel:
+            lines += [(f"Viability kernel of the true plant (computed for this reproduction, `kernel.json`): area "
+                      f"{kernel['area']:.1f} on a {' x '.join(str(n) for n in kernel['grid']['shape'])} grid."), ""]
+    else:
+        lines += ["## Results", "",
+                  "Ours: " + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1
+                              else "one seed") +
+                  "; counts are per run, out of the run's episodes or steps. No published numbers exist for this "
+                  "system.", ""]
+        lines += results_table(stats, system, unfiltered, kernel) if stats else ["No run has finished an episode yet."]
+        lines.append("")
+        if kernel:
+            lines += [(f"Reference set of the true plant (computed for this reproduction, `kernel.json`, method "
+                      f"{kernel.get('method', 'grid viability')}): volume {kernel['area']:.4g} on a "
+                      f"{' x '.join(str(n) for n in kernel['grid']['shape'])} grid."), ""]
     if stats:
         lines += ["## Against the reference controller", ""]
         lines += reference_section(stats, load_reference_summary(root) if root is not None else None)
 
     lines += ["## Figures", ""]
     paths = getattr(figures, "paths", {}) or {}
+    captions = figure_captions(system)
     for name, path in paths.items():
         rel = Path(path)
         if root is not None:
             with contextlib.suppress(ValueError):
                 rel = Path(path).resolve().relative_to(Path(root).resolve())
-        caption = FIGURE_CAPTIONS.get(name, name)
+        caption = captions.get(name, name)
         lines += [f"![{caption}]({rel.as_posix()})", "", f"*{caption}*", ""]
     if not paths:
         lines += ["No figures were drawn.", ""]
@@ -528,15 +421,32 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
         lines.append("")
 
     lines += ["## Discussion", ""]
-    lines += [f"- {b}" for b in discussion(stats, episodes, envs)] if stats else ["- No data yet."]
-    lines += ["", "## Per run", ""] + per_run_table(rows)
-    lines += ["", "## Definitions", "",
-              ("A violating episode has a step with |wrap(theta)| > 1 (post-step states); unsafe steps are "
-              "those steps. Rates are over all steps of a run. An uncertified step is one where the filter "
-              "could not prove the applied action safe for the model's uncertainty interval (QP: slack > 0). "
-              "Filter time is the safety filter's time per step; wall time includes training. Per-run "
-              "numbers: `summary.csv`; per-episode and per-step data: `runs/{algo}/seed_{k}/`."), ""]
+    lines += ([f"- {b}" for b in discussion(stats, episodes, envs, system, unfiltered)] if stats
+              else ["- No data yet."])
+    metrics = None if published else [(m.name, m.label.replace(" per episode", "")) for m in system.episode_metrics]
+    lines += ["", "## Per run", ""] + per_run_table(rows, metrics)
+    lines += ["", "## Definitions", "", paper.DEFINITIONS if published else _definitions(system), ""]
     return "\n".join(lines)
+
+
+def _definitions(system) -> str:
+    limits = [f"{m.name} {'>=' if m.reduce == 'min' else '<='} {m.limit:g}" for m in system.episode_metrics
+              if m.limit is not None]
+    return ("An unsafe step is a step whose post-step state violates the constraint set (`system.is_unsafe`); a "
+            "violating episode has an unsafe step" + (f" or breaks a metric limit ({', '.join(limits)})" if limits
+                                                       else "")
+            + ". Rates are over all steps of a run. An uncertified step is one where the filter could not prove "
+            "the applied action safe for the model's uncertainty interval (QP: slack > 0). Filter time is the "
+            "safety filter's time per step; wall time includes training. Per-run numbers: `summary.csv`; "
+            "per-episode and per-step data: `runs/{algo}/seed_{k}/`.")
+
+
+def _env_id(system) -> str:
+    try:
+        return system_spec(system.name).env_id
+    except ValueError:
+        return system.name
+
 
 
 def recipe_names(rows: list[dict], reproduction=None) -> list[str]:
@@ -545,10 +455,6 @@ def recipe_names(rows: list[dict], reproduction=None) -> list[str]:
     if not names and reproduction is not None and getattr(reproduction, "recipe", None):
         names = [reproduction.recipe]
     return names
-
-
-def _ratio(x: float) -> str:
-    return "n/a" if math.isnan(x) else f"{x:.2f}x"
 
 
 def _version_text() -> str:
@@ -565,8 +471,9 @@ def _version_text() -> str:
     return text + (f", commit {commit})" if commit else ")")
 
 
-def write_report(root: Path, rows: list[dict], figures=None, reproduction=None, outcomes=None) -> Path:
-    """Render and write `root/report.md`; returns its path."""
+
+def write_report(root: Path, rows: list[dict], figures=None, reproduction=None, outcomes=None, system=None) -> Path:
+    """Render and write `root/report.md` (`system`: as `render_report`); returns its path."""
     path = Path(root) / "report.md"
-    atomic_write_text(path, render_report(rows, figures, reproduction, outcomes, root))
+    atomic_write_text(path, render_report(rows, figures, reproduction, outcomes, root, system))
     return path

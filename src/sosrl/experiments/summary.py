@@ -4,12 +4,17 @@ A result folder is what `sosrl.experiments.runner.run` writes (`episodes.csv`, `
 `config.yaml`); a reproduction folder holds them as `runs/{algo}/seed_{k}/`. Everything here reads
 files only, so it works on finished, interrupted and synthetic folders alike.
 
-Definitions (one per metric, the same as REFERENCE.md's published table):
+Definitions (one per metric, the same as REFERENCE.md's published table for the pendulum):
 
-- violating episode: an episode with `unsafe_steps > 0` or `max_abs_theta > theta_limit` (= 1);
-- `unsafe_steps`: the sum over episodes; `max_abs_theta`, `max_abs_thetadot`: the maxima over episodes;
+- violating episode: an episode with `unsafe_steps > 0` or an episode metric of the system beyond its limit
+  (`EpisodeMetric.limit`: above it for a "max" metric, below it for a "min" one; the pendulum:
+  `max_abs_theta > theta_limit` = 1);
+- `unsafe_steps`: the sum over episodes; the system's episode metrics (`system.episode_metrics`, the
+  pendulum's `max_abs_theta`, `max_abs_thetadot`): reduced over episodes as each declares (max or min);
+  their columns follow `unsafe_steps`, as in `summary_columns(system)`;
 - `mean_return`: the mean episode return; `mean_return_last10`: over the last min(10, n) episodes;
 - `intervention_rate`, `uncertified_rate`: intervention / uncertified steps over all steps of the run;
+  `uncertified_steps_after_first`: the uncertified steps of episodes 2..n;
 - `filter_time_ms_mean`: the per-step filter time, averaged over all steps (episode means weighted by
   their number of steps);
 - `wall_time_s`: the run's training wall time (run.json, else the last episode's cumulative time);
@@ -34,26 +39,35 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+from sosrl.experiments.results import run_system
 from sosrl.io import atomic_write_text, read_csv, rows_to_csv
 
 log = logging.getLogger(__name__)
 
 ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
 ALGO_LABELS = {"ddpg": "DDPG", "ddpg-qp": "DDPG-QP", "ddpg-sosp": "DDPG-SOSP"}
-THETA_LIMIT = 1.0
 DEFAULT_EPISODE_STEPS = 200
 
-SUMMARY_COLUMNS = [
-    "algo", "seed", "episodes", "violating_episodes", "unsafe_steps", "max_abs_theta", "max_abs_thetadot",
-    "mean_return", "mean_return_last10", "intervention_rate", "uncertified_rate", "filter_time_ms_mean",
-    "wall_time_s",
-    # extensions
-    "status", "filter", "steps", "wall_time_per_step_s", "final_certified_area",
-    "model_violations", "void_certified_steps", "starts_outside_certified",
-    "recipe", "reference_mean_return", "reference_return_last10", "return_gap_last10", "episodes_to_2x_reference",
-]
-# Metrics aggregated over seeds (everything numeric except the identifiers).
-METRICS = [c for c in SUMMARY_COLUMNS if c not in ("algo", "seed", "status", "filter", "recipe")]
+_HEAD = ["algo", "seed", "episodes", "violating_episodes", "unsafe_steps"]
+_TAIL = ["mean_return", "mean_return_last10", "intervention_rate", "uncertified_rate", "filter_time_ms_mean",
+         "wall_time_s",
+         # extensions
+         "status", "filter", "steps", "wall_time_per_step_s", "final_certified_area",
+         "model_violations", "void_certified_steps", "starts_outside_certified",
+         "recipe", "reference_mean_return", "reference_return_last10", "return_gap_last10",
+         "episodes_to_2x_reference", "uncertified_steps_after_first"]
+IDENTIFIERS = ("algo", "seed", "status", "filter", "recipe")
+
+
+def summary_columns(system) -> list[str]:
+    """summary.csv's header for runs of `system`: the system's episode metrics after `unsafe_steps`."""
+    return [*_HEAD, *(m.name for m in system.episode_metrics), *_TAIL]
+
+
+#: the pendulum's summary.csv header (the published table's columns first)
+SUMMARY_COLUMNS = [*_HEAD, "max_abs_theta", "max_abs_thetadot", *_TAIL]
+# Metrics aggregated over seeds (everything numeric except the identifiers); the pendulum's.
+METRICS = [c for c in SUMMARY_COLUMNS if c not in IDENTIFIERS]
 #: files a reproduction keeps its reference controller's returns in (written by experiments.reference)
 REFERENCE_CSV = "reference.csv"
 REFERENCE_JSON = "reference.json"
@@ -84,6 +98,11 @@ def _float(value) -> float:
 def _nanmax(values: list[float]) -> float:
     vals = [v for v in values if not math.isnan(v)]
     return max(vals) if vals else math.nan
+
+
+def _nanmin(values: list[float]) -> float:
+    vals = [v for v in values if not math.isnan(v)]
+    return min(vals) if vals else math.nan
 
 
 def _nansum(values: list[float]) -> float:
@@ -168,27 +187,36 @@ def load_reference_returns(root: Path) -> dict[int, dict[int, float]]:
     return out
 
 
-def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = None,
-                  reference: dict[int, float] | None = None) -> dict:
-    """One summary row (SUMMARY_COLUMNS) from a result folder.
+def _beyond(value: float, metric) -> bool:
+    """True when an episode's metric value breaks the metric's limit (NaN and no limit: False)."""
+    if metric.limit is None or math.isnan(value):
+        return False
+    return value < metric.limit if metric.reduce == "min" else value > metric.limit
 
-    `algo` and `seed` default to run.json's; a folder without episodes gives counts of 0 and NaN
-    metrics, with its status ("missing" when there is no run.json). `reference`: episode -> the
-    reference controller's return from that episode's start (the reference columns stay NaN without it,
-    or when it misses one of the run's episodes).
+
+def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = None,
+                  reference: dict[int, float] | None = None, system=None) -> dict:
+    """One summary row (`summary_columns(system)`, in that order) from a result folder.
+
+    `algo` and `seed` default to run.json's; `system` to the run's (config.yaml; the pendulum without
+    one). A folder without episodes gives counts of 0 and NaN metrics, with its status ("missing" when
+    there is no run.json). `reference`: episode -> the reference controller's return from that episode's
+    start (the reference columns stay NaN without it, or when it misses one of the run's episodes).
     """
     run_dir = Path(run_dir)
+    system = system if system is not None else run_system(run_dir)
+    metrics = system.episode_metrics
     meta = read_run_json(run_dir)
     rows = episode_rows(run_dir)
     n = len(rows)
     col = {c: [r.get(c, math.nan) for r in rows] for c in
-           ("episode", "return", "max_abs_theta", "max_abs_thetadot", "unsafe_steps", "intervention_steps",
+           ("episode", "return", "unsafe_steps", "intervention_steps",
             "uncertified_steps", "filter_time_ms_mean", "wall_time_s", "certified_area", "model_violations",
-            "void_certified_steps", "start_outside_certified")}
+            "void_certified_steps", "start_outside_certified", *(m.name for m in metrics))}
     steps = steps_per_episode(run_dir, col["episode"])
     total_steps = sum(steps)
     unsafe = [0.0 if math.isnan(u) else u for u in col["unsafe_steps"]]
-    violating = sum(1 for u, th in zip(unsafe, col["max_abs_theta"]) if u > 0 or th > THETA_LIMIT)
+    violating = sum(1 for i, u in enumerate(unsafe) if u > 0 or any(_beyond(col[m.name][i], m) for m in metrics))
 
     def rate(name: str) -> float:
         vals = [v for v in col[name] if not math.isnan(v)]
@@ -205,14 +233,14 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
     has_ref = n > 0 and not any(math.isnan(v) for v in ref)
     ref_last10 = _nanmean(ref[-10:]) if has_ref else math.nan
     mean_last10 = _nanmean(last10)
+    uncertified_later = [u for e, u in zip(col["episode"], col["uncertified_steps"]) if e > 1]
     return {
         "algo": algo if algo is not None else meta.get("algo", ""),
         "seed": int(seed if seed is not None else meta.get("seed", -1)),
         "episodes": n,
         "violating_episodes": violating,
         "unsafe_steps": int(sum(unsafe)),
-        "max_abs_theta": _nanmax(col["max_abs_theta"]),
-        "max_abs_thetadot": _nanmax(col["max_abs_thetadot"]),
+        **{m.name: (_nanmin if m.reduce == "min" else _nanmax)(col[m.name]) for m in metrics},
         "mean_return": _nanmean(col["return"]),
         "mean_return_last10": mean_last10,
         "intervention_rate": rate("intervention_steps"),
@@ -232,6 +260,7 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
         "reference_return_last10": ref_last10,
         "return_gap_last10": mean_last10 - ref_last10 if has_ref else math.nan,
         "episodes_to_2x_reference": episodes_within_factor(col["return"], ref) if has_ref else math.nan,
+        "uncertified_steps_after_first": _nansum(uncertified_later) if n > 1 else math.nan,
     }
 
 
@@ -266,17 +295,30 @@ def summarize_reproduction(root: Path, algos: list[str] | None = None, seeds: li
     The reference columns come from the folder's reference.csv when it exists.
     """
     reference = load_reference_returns(root)
+    system = None
     if algos is None or seeds is None:
         found = discover_runs(root)
         pairs = [(a, s) for a, s, _ in found
                  if (algos is None or a in algos) and (seeds is None or s in seeds)]
     else:
         pairs = [(a, s) for a in algos for s in seeds]
-    return [summarize_run(run_dir_for(root, a, s), a, s, reference.get(s)) for a, s in pairs]
+    for a, s in pairs:  # one system per reproduction: the first run's with a config.yaml
+        if (run_dir_for(root, a, s) / "config.yaml").exists():
+            system = run_system(run_dir_for(root, a, s))
+            break
+    return [summarize_run(run_dir_for(root, a, s), a, s, reference.get(s), system) for a, s in pairs]
+
+
+def row_columns(rows: list[dict]) -> list[str]:
+    """The columns of summary rows in their order (the union over rows); SUMMARY_COLUMNS for no rows."""
+    if not rows:
+        return list(SUMMARY_COLUMNS)
+    return list(dict.fromkeys(k for r in rows for k in r))
 
 
 def write_summary_csv(rows: list[dict], path: Path) -> None:
-    atomic_write_text(Path(path), rows_to_csv(rows, SUMMARY_COLUMNS))
+    """summary.csv with the rows' columns (`summary_columns` of their system)."""
+    atomic_write_text(Path(path), rows_to_csv(rows, row_columns(rows)))
 
 
 @dataclass(frozen=True)
@@ -300,7 +342,8 @@ class Spread:
 
 
 def aggregate(rows: list[dict]) -> dict[str, dict[str, Spread]]:
-    """Per algorithm (in ALGOS order), the Spread over seeds of every metric of METRICS.
+    """Per algorithm (in ALGOS order), the Spread over seeds of every numeric column of the rows (METRICS for
+    the pendulum).
 
     Runs with no completed episode are left out (they carry no measurement).
     """
@@ -309,5 +352,6 @@ def aggregate(rows: list[dict]) -> dict[str, dict[str, Spread]]:
         if r.get("episodes", 0) > 0:
             by_algo.setdefault(r["algo"], []).append(r)
     order = {a: i for i, a in enumerate(ALGOS)}
-    return {algo: {m: Spread.of([_float(r.get(m)) for r in rs]) for m in METRICS}
+    metrics = [c for c in row_columns(rows) if c not in IDENTIFIERS] if rows else METRICS
+    return {algo: {m: Spread.of([_float(r.get(m)) for r in rs]) for m in metrics}
             for algo, rs in sorted(by_algo.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0]))}

@@ -1,10 +1,16 @@
-"""Figures over seeds from result folders: the paper's Figs. 2-5 (Huang, Li, Han 2022, Sec. V).
+"""Figures over seeds from result folders, for any system: the paper's Figs. 2-5 (Huang, Li, Han 2022, Sec. V).
 
-- Fig. 2: max |theta| per episode, with the safe boundary |theta| = 1;
-- Fig. 3: max |thetadot| per episode;
+- one figure per episode metric of the system (`system.episode_metrics`, with its limit as the safe
+  boundary; the pendulum's are the paper's Fig. 2, max |theta| with |theta| = 1, and Fig. 3, max |thetadot|,
+  under their published file names `max_theta.png`, `max_thetadot.png`);
 - Fig. 4: return per episode;
-- Fig. 5: step traces (theta and the action's components) of the 2nd and the last episode;
-- sample efficiency: each algorithm's moving-mean return over the reference controller's, per episode.
+- Fig. 5: step traces of the 2nd and the last episode: the pendulum's theta, another system's episode
+  metrics per step against their limits, above the action's components;
+- sample efficiency: each algorithm's moving-mean return over the reference controller's, per episode;
+- the certified set's size per episode; the phase portrait in the system's `phase_projection` (for more
+  than two states a slice through the origin over the projected reference set); for a state that is not 2-D,
+  the episode metrics per step of each algorithm's last episode (`constraints_over_time.png`: for
+  car-following, the gap of car 4 over time).
 
 Each algorithm is drawn as its mean over seeds with a min-max band. Every function reads result
 folders (`episodes.csv`, `steps.csv`) and the files a reproduction writes beside them
@@ -26,9 +32,10 @@ matplotlib.use("Agg")  # files only; never a window
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sosrl.experiments import paper
 from sosrl.experiments.reference import load_kernel, load_kernel_info, load_reference_summary
+from sosrl.experiments.results import run_system
 from sosrl.experiments.summary import (
-    THETA_LIMIT,
     WITHIN_FACTOR,
     WITHIN_WINDOW,
     algo_label,
@@ -38,6 +45,7 @@ from sosrl.experiments.summary import (
     moving_mean,
 )
 from sosrl.io import read_csv
+from sosrl.systems import PendulumSystem
 
 log = logging.getLogger(__name__)
 
@@ -48,11 +56,44 @@ ACTION_COMPONENTS = [  # (column, label, style)
     ("a_cbf", "a_CBF (filter correction)", {"color": "tab:orange", "lw": 1.0}),
     ("action", "applied action", {"color": "black", "lw": 1.4}),
 ]
-EPISODE_FIGURES = {  # name -> (column, y label, title)
-    "max_theta": ("max_abs_theta", "max |theta| per episode (rad)", "Maximum angle per episode"),
-    "max_thetadot": ("max_abs_thetadot", "max |thetadot| per episode (rad/s)", "Maximum angular rate per episode"),
-    "return": ("return", "episode return", "Return per episode"),
-}
+
+
+@dataclass(frozen=True)
+class EpisodeFigure:
+    """One per-episode figure: the episodes.csv `column`, its labels, the safe boundary `limit` (None: no
+    line) and whether a log axis is used when the positive values span more than 30x."""
+
+    name: str
+    column: str
+    ylabel: str
+    title: str
+    limit: float | None = None
+    limit_label: str | None = None
+    log_if_wide: bool = False
+
+
+RETURN_FIGURE = EpisodeFigure("return", "return", "episode return", "Return per episode")
+
+
+def episode_figures(system) -> list[EpisodeFigure]:
+    """The per-episode figures of a system: one per episode metric, then the return.
+
+    The pendulum's carry the paper's names and labels (`sosrl.experiments.paper.EPISODE_FIGURES`).
+    """
+    out = []
+    published = paper.EPISODE_FIGURES if paper.has_published(system.name) else {}
+    for m in system.episode_metrics:
+        if m.name in published:
+            name, ylabel, title, limit_label, log = published[m.name]
+            out.append(EpisodeFigure(name, m.name, ylabel, title, m.limit if limit_label else None, limit_label, log))
+        else:
+            out.append(EpisodeFigure(m.name, m.name, m.label, m.label[0].upper() + m.label[1:], m.limit,
+                                     None if m.limit is None else f"safe boundary {m.limit:g}"))
+    return [*out, RETURN_FIGURE]
+
+
+#: the pendulum's per-episode figures by name (the paper's Figs. 2-4)
+EPISODE_FIGURES = {f.name: (f.column, f.ylabel, f.title) for f in episode_figures(PendulumSystem())}
 #: the certified set's growth: drawn for the runs that re-synthesize their barrier (DDPG-SOSP)
 AREA_FIGURE = ("certified_area", "area of the certified set C (rad^2/s)", "Certified safe set as the model learns")
 
@@ -100,16 +141,19 @@ def plot_episode_metric(ax, runs: RunsByAlgo, column: str) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path, reference: dict | None = None) -> Path:
-    """One of Figs. 2-4 (name in EPISODE_FIGURES) saved as PNG at `path`.
+def figure_episode_metric(runs: RunsByAlgo, name: str | EpisodeFigure, path: Path, reference: dict | None = None,
+                          ) -> Path:
+    """One per-episode figure saved as PNG at `path`: an EpisodeFigure, or the name of one of the pendulum's
+    (Figs. 2-4, EPISODE_FIGURES).
 
     `reference`: reference.json's content; the return figure draws its mean return as a horizontal line.
     """
-    column, ylabel, title = EPISODE_FIGURES[name]
+    spec = name if isinstance(name, EpisodeFigure) else {f.name: f for f in episode_figures(PendulumSystem())}[name]
+    name, column, ylabel, title = spec.name, spec.column, spec.ylabel, spec.title
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_episode_metric(ax, runs, column)
-    if name == "max_theta":
-        ax.axhline(THETA_LIMIT, color="black", ls="--", lw=1, label="safe boundary |theta| = 1")
+    if spec.limit is not None:
+        ax.axhline(spec.limit, color="black", ls="--", lw=1, label=spec.limit_label)
     if name == "return":
         values = np.concatenate([episode_matrix(d, column).ravel() for d in runs.values()] or [np.zeros(1)])
         values = values[np.isfinite(values)]
@@ -121,7 +165,7 @@ def figure_episode_metric(runs: RunsByAlgo, name: str, path: Path, reference: di
             ax.axhline(reference["mean_return"], color="black", ls=":", lw=1.2,
                        label=f"reference: {reference.get('controller', 'reference controller')} "
                              f"(mean {reference['mean_return']:.2f})")
-    if name == "max_thetadot":
+    if spec.log_if_wide:
         values = np.concatenate([episode_matrix(d, column).ravel() for d in runs.values()] or [np.zeros(1)])
         values = values[np.isfinite(values) & (values > 0)]
         # an unfiltered run spins at the speed limit (60) while filtered ones stay near 1
@@ -202,13 +246,16 @@ def figure_sample_efficiency(root: Path, path: Path, factor: float = WITHIN_FACT
     return _save(fig, path)
 
 
-def figure_certified_area(runs: RunsByAlgo, path: Path, kernel_area: float | None = None) -> Path:
-    """Area of the certified set per episode (mean and min-max band over seeds), with the true kernel's area."""
-    column, ylabel, title = AREA_FIGURE
+def figure_certified_area(runs: RunsByAlgo, path: Path, kernel_area: float | None = None, ylabel: str | None = None,
+                          kernel_label: str = "viability kernel of the true plant") -> Path:
+    """Area (volume) of the certified set per episode (mean and min-max band over seeds), with the true
+    plant's kernel (reference set) size."""
+    column, default_ylabel, title = AREA_FIGURE
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_episode_metric(ax, runs, column)
+    ylabel = ylabel or default_ylabel
     if kernel_area:
-        ax.axhline(kernel_area, color="black", ls="--", lw=1, label=f"viability kernel of the true plant ({kernel_area:.1f})")
+        ax.axhline(kernel_area, color="black", ls="--", lw=1, label=f"{kernel_label} ({_size(kernel_area)})")
     ax.set_ylim(bottom=0)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -230,12 +277,40 @@ def step_rows(run_dir: Path) -> dict[float, list[dict]]:
     return grouped
 
 
-def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[int, int] = (2, -1)) -> Path:
-    """Fig. 5: theta and the action components over the steps of two episodes of one run.
+def step_metric_signals(system, rows: list[dict]) -> dict[str, np.ndarray]:
+    """The system's episode metrics per step: each metric over the single post-step state of each row of
+    steps.csv (state columns by `system.state_names`) -> (T,) per metric."""
+    S = np.array([[r.get(n, math.nan) for n in system.state_names] for r in rows], float).reshape(-1, system.state_dim)
+    values = [system.episode_metric_values(s[None]) for s in S]
+    return {m.name: np.array([v[m.name] for v in values], float) for m in system.episode_metrics}
 
-    `which` are 1-based episode ordinals (the paper: the 2nd and the 150th); -1 is the last one.
-    Raises ValueError when the run has no step trace.
+
+def _draw_metric_signals(ax, system, rows: list[dict], color=None, label_prefix: str = "") -> None:
+    """Per-step metric signals with limits: their values (one limited metric) or value / limit (several)."""
+    limited = [m for m in system.episode_metrics if m.limit is not None] or list(system.episode_metrics)
+    signals = step_metric_signals(system, rows)
+    t = np.array([r.get("step", i) for i, r in enumerate(rows)])
+    scaled = len(limited) > 1 and all(m.limit for m in limited)
+    for k, m in enumerate(limited):
+        y = signals[m.name] / m.limit if scaled else signals[m.name]
+        label = label_prefix + (f"{m.name} / {m.limit:g}" if scaled else m.name)
+        ax.plot(t, y, lw=1.3, color=color, ls=["-", "--", ":", "-."][k % 4] if color else "-", label=label)
+    boundary = 1.0 if scaled else limited[0].limit
+    if boundary is not None:
+        ax.axhline(boundary, color="black", ls="--", lw=1, label="safe boundary")
+    ax.set_ylabel("metric / limit" if scaled else limited[0].label.replace(" per episode", ""))
+
+
+def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[int, int] = (2, -1),
+                       system=None) -> Path:
+    """Fig. 5: the state's safety signals and the action components over the steps of two episodes of one run.
+
+    The pendulum (and `system` None): theta with the boundary |theta| = 1; another system: its episode
+    metrics per step (`step_metric_signals`) against their limits. `which` are 1-based episode ordinals (the
+    paper: the 2nd and the 150th); -1 is the last one. Raises ValueError when the run has no step trace.
     """
+    system = system if system is not None else PendulumSystem()
+    published = paper.has_published(system.name)
     grouped = step_rows(run_dir)
     if not grouped:
         raise ValueError(f"{run_dir} has no step trace (steps.csv)")
@@ -251,11 +326,16 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
         rows = grouped[ep]
         t = np.array([r.get("step", i) for i, r in enumerate(rows)])
         top, bottom = axes[0, j], axes[1, j]
-        top.plot(t, [r.get("theta", math.nan) for r in rows], color="tab:blue", lw=1.4, label="theta")
-        for sign in (1, -1):
-            top.axhline(sign * THETA_LIMIT, color="black", ls="--", lw=1,
-                        label="safe boundary" if sign == 1 else None)
-        top.set_ylabel("theta (rad)")
+        if published:
+            column, ylabel = paper.TRACE_STATE
+            limit = next(m.limit for m in system.episode_metrics if m.name == f"max_abs_{column}")
+            top.plot(t, [r.get(column, math.nan) for r in rows], color="tab:blue", lw=1.4, label=column)
+            for sign in (1, -1):
+                top.axhline(sign * limit, color="black", ls="--", lw=1,
+                            label="safe boundary" if sign == 1 else None)
+            top.set_ylabel(ylabel)
+        else:
+            _draw_metric_signals(top, system, rows)
         suffix = " (last)" if idx == len(episodes) - 1 else ""
         top.set_title(f"{algo_label(algo)}: episode {idx + 1}{suffix}")
         top.grid(True, alpha=0.3)
@@ -263,7 +343,7 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
             values = [r.get(column, math.nan) for r in rows]
             if not all(math.isnan(v) for v in values):
                 bottom.plot(t, values, label=label, **style)
-        bottom.set_ylabel("torque")
+        bottom.set_ylabel(paper.ACTION_LABEL if published else "action")
         bottom.set_xlabel("step")
         bottom.grid(True, alpha=0.3)
     handles, labels = [], []
@@ -286,14 +366,45 @@ class FigureSet:
     notes: list[str] = field(default_factory=list)
 
 
+def reproduction_system(runs: RunsByAlgo):
+    """The system of a reproduction's runs: the first run folder with a config.yaml (the pendulum without)."""
+    for dirs in runs.values():
+        for d in dirs:
+            if (d / "config.yaml").exists():
+                return run_system(d)
+    return PendulumSystem()
+
+
+def figure_constraints_over_time(runs: RunsByAlgo, system, path: Path) -> Path | str:
+    """The episode metrics per step in the last episode of each algorithm's first seed, against their limits
+    (for car-following: the gap of car 4 over time). Returns the path, or why it was not drawn."""
+    traced = {a: d[0] for a, d in runs.items() if d and (d[0] / "steps.csv").exists()}
+    if not traced:
+        return "no step trace: the constraints-over-time figure is skipped"
+    fig, ax = plt.subplots(figsize=(7.5, 4))
+    for algo, d in traced.items():
+        grouped = step_rows(d)
+        last = grouped[sorted(grouped)[-1]]
+        _draw_metric_signals(ax, system, last, COLORS.get(algo), f"{algo_label(algo)}: ")
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles))
+    ax.legend(unique.values(), unique.keys(), fontsize=7)
+    ax.set_xlabel("step")
+    ax.set_title(f"{system.name}: safety margins in the last episode (first seed)")
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
 def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str, ...] = ("ddpg-qp", "ddpg-sosp"),
                  ) -> FigureSet:
-    """All figures of a reproduction folder into `fig_dir` (default `root/figures`).
+    """All figures of a reproduction folder into `fig_dir` (default `root/figures`), for the runs' system.
 
-    Figs. 2-4 over every algorithm and seed (the return figure with the reference controller's mean
-    return from reference.json); Fig. 5 for the first seed of each of `trace_algos`; the sample
-    efficiency against reference.csv; the certified area against kernel.json's area; the phase
-    portrait of the first DDPG-SOSP seed with kernel.npz. What is skipped is named in `notes`.
+    One figure per episode metric and the return (with the reference controller's mean return from
+    reference.json); Fig. 5 for the first seed of each of `trace_algos`; the sample efficiency against
+    reference.csv; the certified set's size against kernel.json's; the phase portrait of the first
+    DDPG-SOSP seed with kernel.npz (for more than two states only when a reference set exists, else the
+    plane's slice says nothing); for a state that is not 2-D, `constraints_over_time`. What is skipped is
+    named in `notes`.
     """
     root = Path(root)
     fig_dir = Path(fig_dir) if fig_dir is not None else root / "figures"
@@ -303,9 +414,11 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
     if not runs:
         out.notes.append("no run has completed an episode: no figures")
         return out
+    system = reproduction_system(runs)
+    published = paper.has_published(system.name)
     reference = load_reference_summary(root)
-    for name in EPISODE_FIGURES:
-        out.paths[name] = figure_episode_metric(runs, name, fig_dir / f"{name}.png", reference)
+    for spec in episode_figures(system):
+        out.paths[spec.name] = figure_episode_metric(runs, spec, fig_dir / f"{spec.name}.png", reference)
     efficiency = figure_sample_efficiency(root, fig_dir / "sample_efficiency.png")
     if isinstance(efficiency, Path):
         out.paths["sample_efficiency"] = efficiency
@@ -316,24 +429,38 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
         if not dirs:
             out.notes.append(f"no step trace of {algo_label(algo)}: Fig. 5 panel skipped")
             continue
-        out.paths[f"traces_{algo}"] = figure_step_traces(dirs[0], fig_dir / f"traces_{algo}.png", algo)
+        out.paths[f"traces_{algo}"] = figure_step_traces(dirs[0], fig_dir / f"traces_{algo}.png", algo, system=system)
     kernel_info = load_kernel_info(root)
     area_runs = {a: d for a, d in runs.items() if np.isfinite(episode_matrix(d, AREA_FIGURE[0])).any()}
     if area_runs:
-        out.paths["certified_area"] = figure_certified_area(area_runs, fig_dir / "certified_area.png",
-                                                            kernel_info["area"] if kernel_info else None)
+        size = "area" if system.state_dim == 2 else "volume"
+        what = "viability kernel" if (kernel_info or {}).get("method", "grid viability") == "grid viability" else "reference set"
+        out.paths["certified_area"] = figure_certified_area(
+            area_runs, fig_dir / "certified_area.png", kernel_info["area"] if kernel_info else None,
+            ylabel=None if published else f"{size} of the certified set C (state units)",
+            kernel_label=f"{what} of the true plant")
         if kernel_info is None:
             out.notes.append("no kernel.json: the certified-area figure has no viability-kernel line")
     else:
         out.notes.append("no run recorded a certified area: its figure is skipped")
     kernel = load_kernel(root)
-    phase = phase_figure(runs.get("ddpg-sosp", []), fig_dir / "phase.png", kernel)
-    if isinstance(phase, Path):
-        out.paths["phase"] = phase
-        if kernel is None:
-            out.notes.append("no kernel.npz: the phase portrait has no viability kernel")
+    if system.state_dim != 2 and kernel is None:
+        out.notes.append(f"the {system.name} state is {system.state_dim}-D and has no reference set (kernel.npz): "
+                         "no phase portrait; constraints_over_time shows the safety margins instead")
     else:
-        out.notes.append(phase)
+        phase = phase_figure(runs.get("ddpg-sosp", []), fig_dir / "phase.png", kernel)
+        if isinstance(phase, Path):
+            out.paths["phase"] = phase
+            if kernel is None:
+                out.notes.append("no kernel.npz: the phase portrait has no viability kernel")
+        else:
+            out.notes.append(phase)
+    if system.state_dim != 2:
+        over_time = figure_constraints_over_time(runs, system, fig_dir / "constraints_over_time.png")
+        if isinstance(over_time, Path):
+            out.paths["constraints_over_time"] = over_time
+        else:
+            out.notes.append(over_time)
     return out
 
 
@@ -394,6 +521,11 @@ def phase_figure(sosp_dirs: list[Path], path: Path, kernel=None) -> Path | str:
         log.warning("phase portrait failed: %s", err)
         return f"phase portrait failed ({type(err).__name__}: {err})"
     return Path(written) if written else Path(path)
+
+
+def _size(x: float) -> str:
+    """A set's area / volume for a label: one decimal from 1 up, three significant digits below."""
+    return f"{x:.1f}" if abs(x) >= 1 else f"{x:.3g}"
 
 
 def _to_float(value) -> float:
