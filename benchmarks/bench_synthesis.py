@@ -1,7 +1,7 @@
 """Timing of barrier synthesis: from scratch (true-plant model) and warm-started after a GP refit.
 
     python benchmarks/bench_synthesis.py [--system NAME] [--degrees 2 4] [--budget 180] [--points 300 600]
-        [--regions 1|3] [--wall-gamma G] [--update-rounds 6] [--max-rounds N]
+        [--regions 1|3] [--wall-gamma G] [--update-rounds 6] [--max-rounds N] [--true-check N]
 
 The defaults are the switched backup law with the walls at rate 1 (`sosrl barrier`, ddpg-sosp); run it
 a second time with `--regions 1 --wall-gamma 0.1` side by side for the single-law baseline.
@@ -11,7 +11,10 @@ and its ratio to the system's reference set (the viability kernel, or the cart-p
 estimate). The learned model is the system's nominal (mismatched) model plus the GPs of the mismatch fitted on
 true-plant transitions from uniformly drawn states (the constraint set, coordinates without a constraint over
 half the model box) and actions; the warm start is the re-synthesis after refitting on more data
-(BarrierManager.update).
+(BarrierManager.update). Sizes are also given as a fraction of the constraint box (`box_fraction`; the
+cart-pole's safe-control-gym ellipsoid covers 0.308 of it), and `--true-check N` checks every certified learned
+barrier a posteriori on the true plant: N states sampled uniformly in C, the certified backup law applied for
+250 steps (`sosrl.barriers.check.true_plant_check`: the one-step condition and invariance, fractions of the N).
 """
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ import time
 
 import numpy as np
 
-from sosrl.barriers.check import dense_check
+from sosrl.barriers.check import dense_check, true_plant_check
 from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.synthesis import synthesize
 from sosrl.barriers.viability import true_kernel
@@ -65,6 +68,8 @@ def main() -> None:
     ap.add_argument("--skip-learned", action="store_true")
     ap.add_argument("--regions", type=int, choices=(1, 3), default=3)
     ap.add_argument("--wall-gamma", type=float, default=1.0)
+    ap.add_argument("--true-check", type=int, default=0,
+                    help="states of the a-posteriori true-plant check of each learned barrier (0: none)")
     ap.add_argument("--check-grid", type=int, default=None,
                     help="dense-check nodes per coordinate (default 21 x 41 for two states, 7 for more)")
     args = ap.parse_args()
@@ -75,8 +80,19 @@ def main() -> None:
     check = (args.check_grid,) * n if args.check_grid else ((21, 41) if n == 2 else (7,) * n)
     extra = {} if args.max_rounds is None else {"max_rounds": args.max_rounds}
 
+    box = constraint_box_volume(system)
+
     def emit(**kw):
+        if "area" in kw:
+            kw["box_fraction"] = round(kw["area"] / box, 3)
         print(json.dumps(kw), flush=True)
+
+    def true_check(barrier) -> dict:
+        if not args.true_check or barrier is None:
+            return {}
+        tc = true_plant_check(barrier, system, args.true_check, steps=250)
+        return {"true_plant_check": {"n": tc.n_states, "condition": round(tc.fraction_condition, 4),
+                                     "invariant": round(tc.fraction_invariant, 4), "passed": tc.passed}}
 
     if not args.skip_true:
         for d in args.degrees:
@@ -103,7 +119,7 @@ def main() -> None:
         poly = mgr.polynomial_model(model)
         emit(case="learned from scratch", system=system.name, degree=d, time_s=round(time.perf_counter() - t, 1),
              w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()], area=round(mgr.certified_area, 3),
-             ratio=round(mgr.certified_area / kernel.area, 3), certified=b0 is not None)
+             ratio=round(mgr.certified_area / kernel.area, 3), certified=b0 is not None, **true_check(b0))
         model.data.extend(*_targets(system, *transitions(system, args.points[1] - args.points[0], rng)))
         model.refit()
         t = time.perf_counter()
@@ -114,7 +130,16 @@ def main() -> None:
              time_s=round(time.perf_counter() - t, 1),
              w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()], area=round(mgr.certified_area, 3),
              ratio=round(mgr.certified_area / kernel.area, 3), certified=b1 is not None,
-             dense_check=None if chk is None else chk.fraction_feasible)
+             dense_check=None if chk is None else chk.fraction_feasible, **true_check(b1))
+
+
+def constraint_box_volume(system) -> float:
+    """Volume of the box of the constraints' coordinate bounds (the model box where a coordinate has none)."""
+    lo, hi = data_box(system)
+    full_lo, full_hi = (np.asarray(b, float) for b in system.model_box)
+    bounds = coordinate_bounds(system.constraints, full_lo, full_hi)
+    widths = [hi[k] - lo[k] if k in bounds else full_hi[k] - full_lo[k] for k in range(system.state_dim)]
+    return float(np.prod(widths))
 
 
 def _targets(system, s, a, s1):

@@ -39,7 +39,7 @@ from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.barriers.synthesis import model_hash
-from sosrl.experiments.config import BARRIER_RUNNER_KEYS, PRESETS
+from sosrl.experiments.config import BARRIER_RUNNER_KEYS, make_config, with_system
 from sosrl.io import atomic_write_text, cache_dir
 from sosrl.models.learned import reference_model
 from sosrl.systems import make_system
@@ -218,12 +218,13 @@ def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> d
 def training_barrier(system, model, cache=None):
     """The barrier ddpg-sosp trains with after its first GP refit, for this learned model: (barrier, note).
 
-    `BarrierManager` with the ddpg-sosp preset's `barrier` options, warm-started from the preset's
-    `warm_start` barrier and updated for `model` (what the runner does at the first re-synthesis).
+    `BarrierManager` with the ddpg-sosp preset's `barrier` options and the system's own on top of them
+    (`preset_overrides`, e.g. the cart-pole's 4-D bound grid), warm-started from the preset's `warm_start`
+    barrier and updated for `model` (what the runner does at the first re-synthesis).
     Cached in `<cache dir>/bench/` by the hash of the polynomial model and the options. When the
     synthesis certifies nothing, the warm-start barrier is returned and the note says so.
     """
-    opts = dict(PRESETS["ddpg-sosp"]["barrier"])
+    opts = dict(make_config("ddpg-sosp", overrides=with_system({}, system.name)).barrier)
     warm = opts.get("warm_start") or system.warm_start_barrier
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items() if k not in BARRIER_RUNNER_KEYS}
     manager = BarrierManager(**opts)

@@ -355,10 +355,18 @@ class CartPoleSystem(ControlAffineSystem):
     #: force box (dense sampling); 0.25 covers both, so episode 1's certificates rest on a true interval
     PRIOR_BOUND = 0.25
 
+    #: nodes per coordinate of the grid on which the SOS filter's model bound over C is computed (11^4 = 14,641
+    #: nodes: the pendulum's 81 x 161 grid has 13,041)
+    BOUND_GRID = (11, 11, 11, 11)
+
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
-        """Run-config keys of this system: the prior bound of its two uncertainty directions (PRIOR_BOUND)."""
-        return {"model.prior_bound": cls.PRIOR_BOUND}
+        """Run-config keys of this system: the prior bound of its two uncertainty directions (PRIOR_BOUND) and,
+        for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID)."""
+        out = {"model.prior_bound": cls.PRIOR_BOUND}
+        if algo == "ddpg-sosp":
+            out["barrier.bound_grid"] = list(cls.BOUND_GRID)
+        return out
 
     def barrier_presets(self):
         lim = self.params.limits
