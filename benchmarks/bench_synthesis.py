@@ -29,7 +29,8 @@ from sosrl.barriers.check import dense_check, true_plant_check
 from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.synthesis import synthesize
 from sosrl.barriers.viability import true_kernel
-from sosrl.models.learned import LearnedModel
+from sosrl.experiments.config import make_config, with_system
+from sosrl.models.learned import LearnedModel, default_gp, prior_scale
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.polynomial import coordinate_bounds
 from sosrl.systems import make_system
@@ -81,6 +82,9 @@ def main() -> None:
     extra = {} if args.max_rounds is None else {"max_rounds": args.max_rounds}
 
     box = constraint_box_volume(system)
+    # the system's grid of the model bound over C (ddpg-sosp's resolved barrier keys)
+    bound_grid = tuple(make_config("ddpg-sosp", overrides=with_system({}, system.name)).barrier.get(
+        "bound_grid", BarrierManager.bound_grid))
 
     def emit(**kw):
         if "area" in kw:
@@ -107,13 +111,13 @@ def main() -> None:
         return
     rng = np.random.default_rng(0)
     for d in args.degrees:
-        model = LearnedModel(system, k_delta=2.0)
+        model = learned_model(system)
         model.data.extend(*_targets(system, *transitions(system, args.points[0], rng)))
         model.refit()
         mgr = BarrierManager(degree=d, controller_degree=args.controller_degree, initial_budget_s=args.budget,
                              update_budget_s=args.update_budget, update_max_rounds=args.update_rounds,
                              initial_max_rounds=args.max_rounds, cache=False, regions=args.regions,
-                             wall_gamma=args.wall_gamma)
+                             wall_gamma=args.wall_gamma, bound_grid=bound_grid)
         t = time.perf_counter()
         b0 = mgr.initial(model)
         poly = mgr.polynomial_model(model)
@@ -131,6 +135,20 @@ def main() -> None:
              w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()], area=round(mgr.certified_area, 3),
              ratio=round(mgr.certified_area / kernel.area, 3), certified=b1 is not None,
              dense_check=None if chk is None else chk.fraction_feasible, **true_check(b1))
+
+
+def learned_model(system) -> LearnedModel:
+    """The learned model as ddpg-sosp builds it for `system` (its resolved `model.*` keys: the system's prior
+    bound, mean degree, k_delta; sosrl.experiments.runner.build), one GP per uncertainty direction."""
+    m = make_config("ddpg-sosp", overrides=with_system({}, system.name)).model
+    ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound)
+    gps = [default_gp(system, m.prior_bound, seed=j, mean_degree=m.mean_degree, prior_scale_value=ps,
+                      action_mean_degree=m.action_mean_degree, max_points=m.max_points,
+                      optimize_every=m.optimize_every, min_signal_std=m.min_signal_fraction * ps,
+                      min_noise_level=m.min_noise_level) for j in range(system.uncertainty_dim)]
+    return LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
+                        min_points=m.min_points, min_halfwidth=m.min_halfwidth, gps=gps,
+                        margin_factor=m.margin_factor, forget_on_change=m.forget_on_change)
 
 
 def constraint_box_volume(system) -> float:

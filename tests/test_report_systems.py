@@ -21,10 +21,12 @@ COMMON_FIGURES = {"return", "traces_ddpg-qp", "traces_ddpg-sosp"}
 
 
 def quick(system: str) -> Reproduction:
-    """1 seed x 2 episodes of 8 steps; no barrier re-synthesis (the fixed preset barrier), so it stays quick."""
-    return Reproduction(seeds=(0,), episodes=2,
-                        overrides={"env_id": system_spec(system).env_id, "env.episode_steps": 8,
-                                   "ddpg-sosp:barrier.resynthesize": False})
+    """1 seed x 2 episodes of 8 steps; the cart-pole's DDPG-SOSP keeps its preset barrier (a 4-D synthesis takes
+    minutes; the pendulum's is cached, car-following's preset never re-synthesizes)."""
+    overrides = {"env_id": system_spec(system).env_id, "env.episode_steps": 8}
+    if system == "cartpole":
+        overrides["ddpg-sosp:barrier.resynthesize"] = False
+    return Reproduction(seeds=(0,), episodes=2, overrides=overrides)
 
 
 @pytest.mark.parametrize("name", ["pendulum", "cartpole", "car-following"])
@@ -42,7 +44,9 @@ def test_reproduction_writes_report_summary_and_figures_for_each_system(name, tm
         assert "DDPG-ONLY (paper)" in text
     else:
         assert title == f"# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the {name} system (`{spec.env_id}`)"
-        assert "(paper)" not in text and "theta" not in text.split("## Per run")[1]
+        assert "(paper)" not in text and "REFERENCE.md" not in text
+        if "theta" not in system.state_names:  # nothing of the pendulum's leaks into another system's report
+            assert "theta" not in text
         for m in system.episode_metrics:
             assert f"| {m.name} |" not in text  # labels, not column names, in the table
             assert m.label.replace(" per episode", "").replace("|", "\\|") in text
