@@ -222,7 +222,8 @@ def training_barrier(system, model, cache=None):
     (`preset_overrides`, e.g. the cart-pole's 4-D bound grid), warm-started from the preset's `warm_start`
     barrier and updated for `model` (what the runner does at the first re-synthesis).
     Cached in `<cache dir>/bench/` by the hash of the polynomial model and the options. When the
-    synthesis certifies nothing, the warm-start barrier is returned and the note says so.
+    synthesis certifies nothing, the warm-start barrier (else the system's default barrier) is returned and
+    the note says so.
     """
     opts = dict(make_config("ddpg-sosp", overrides=with_system({}, system.name)).barrier)
     warm = opts.get("warm_start") or system.warm_start_barrier
@@ -238,6 +239,11 @@ def training_barrier(system, model, cache=None):
     manager.barrier = warm_barrier
     barrier = manager.update(model)
     if barrier is None:
+        if warm_barrier is None:  # no warm start either: the system's default barrier
+            log.warning("training barrier: synthesis failed (%s); using the system's default barrier %r",
+                        manager.last_reason, system.default_barrier)
+            return (resolve_barrier("default", system),
+                    f"default barrier {system.default_barrier!r} (synthesis failed: {manager.last_reason})")
         log.warning("training barrier: synthesis failed (%s); using the warm start %r", manager.last_reason, warm)
         return warm_barrier, f"warm start {warm!r} (synthesis failed: {manager.last_reason})"
     path.parent.mkdir(parents=True, exist_ok=True)

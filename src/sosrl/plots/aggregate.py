@@ -351,10 +351,11 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
         h, lab = ax.get_legend_handles_labels()
         handles += h
         labels += lab
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels) if len(labels) <= 6 else 4, fontsize=8,
+               frameon=False)
     seed = Path(run_dir).name.removeprefix("seed_")
     fig.suptitle(f"Step traces, {algo_label(algo)}" + (f", seed {seed}" if seed.isdigit() else ""))
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.tight_layout(rect=(0, 0.05 if len(labels) <= 6 else 0.1, 1, 1))
     return _save(fig, path, layout=False)
 
 
