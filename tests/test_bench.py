@@ -94,6 +94,21 @@ def test_boundary_states_sit_inside_the_boundary_and_push_outward():
         boundary_states(nowhere, system, model, 5, np.random.default_rng(0))
 
 
+def test_boundary_states_with_two_uncertainty_directions():
+    from sosrl.systems import CartPoleSystem
+
+    system = CartPoleSystem()
+    model, _ = reference_model(system, n_episodes=1, seed=2)
+    assert system.uncertainty_dim == 2
+    barrier = load_preset("scg-ellipsoid", system)
+    S, A = boundary_states(barrier, system, model, 20, np.random.default_rng(0))
+    assert S.shape == (20, 4) and A.shape == (20, 1)
+    assert np.all(barrier.value(S) >= 0)
+    beyond = S * (1.0 + 2.0 * BOUNDARY_DEPTH)  # the start box is centred at the origin
+    assert np.mean(barrier.value(beyond) < 0) >= 0.9
+    assert np.all(np.abs(A) >= 0.25 * 10.0 - 1e-9) and np.all(np.abs(A) <= 10.0)
+
+
 def test_bench_command_writes_json(tmp_path, capsys, bench_cache):
     out = tmp_path / "bench.json"
     assert main(["bench", "filter", "--n", "40", "--json", str(out), "--rebuilt-every", "4"]) == 0

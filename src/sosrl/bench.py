@@ -258,7 +258,7 @@ def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, de
     Rays from the centre of the system's start box in directions scaled by its `state_scale` are bisected to
     C's boundary; each state sits a uniform fraction in [0, depth] of its ray inside it. The proposal goes
     a uniform fraction in `push` from the middle of the torque box to the end that gives the lower barrier
-    value at the model's mean next state (`c + B a + e (w_lo + w_hi) / 2`).
+    value at the model's mean next state (`c + B a + E (w_lo + w_hi) / 2`, any number of directions).
     """
     lo_s, hi_s = (np.asarray(v, float) for v in system.start_box)
     centre = 0.5 * (lo_s + hi_s)
@@ -286,8 +286,8 @@ def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, de
     for k, s in enumerate(S):
         st = model.step_model(s)
         w = 0.5 * (st.w_lo + st.w_hi)
-        v_lo = barrier.value(st.c + st.B @ a_lo + st.e * w)
-        v_hi = barrier.value(st.c + st.B @ a_hi + st.e * w)
+        v_lo = barrier.value(st.next_state(a_lo, w))
+        v_hi = barrier.value(st.next_state(a_hi, w))
         end = a_lo if v_lo < v_hi else a_hi
         A[k] = a_mid + (end - a_mid) * rng.uniform(*push)
     return S, A
