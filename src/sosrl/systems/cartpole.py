@@ -41,7 +41,9 @@ replaces `A_j`, `g_j` by Chebyshev interpolants of degree `d` in theta on the bo
 Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the constraint box, `|s_i| / limit_i
 <= 1` (eight half-planes); barrier preset `scg-ellipsoid`, safe-control-gym's
 `h = 1 - (x/2)^2 - (x_dot/2)^2 - (theta/0.2)^2 - (theta_dot/2)^2` (0.308 of the box's volume); phase plane
-(theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4.
+(theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4. Run-config
+keys of the system (`preset_overrides`): `model.prior_bound = 0.25` and, for DDPG-SOSP, the 4-D grid of the
+re-synthesis' model bound `barrier.bound_grid = [11, 11, 11, 11]`.
 
 ## Version history
 * v0: first version.
