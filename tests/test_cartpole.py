@@ -174,3 +174,15 @@ def test_prior_bound_covers_the_true_mismatch_on_the_constraint_box():
     assert np.abs(D).max() < CartPoleSystem.PRIOR_BOUND
     assert np.abs(D[:, 1]).max() > 0.5 * CartPoleSystem.PRIOR_BOUND  # the bound is not needlessly loose
     assert make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0"}).model.prior_bound == 0.25
+
+
+def test_ddpg_sosp_resolves_a_bound_grid_over_the_four_states():
+    from sosrl.barriers.manager import BarrierManager
+    from sosrl.experiments.config import make_config
+
+    cfg = make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0"})
+    assert tuple(cfg.barrier["bound_grid"]) == CartPoleSystem.BOUND_GRID == (11, 11, 11, 11)
+    nodes, shape = BarrierManager(bound_grid=tuple(cfg.barrier["bound_grid"])).grid(CartPoleSystem())
+    assert nodes.shape == (11**4, 4) and shape == (11, 11, 11, 11)
+    np.testing.assert_allclose(nodes.max(0), [2.0, 2.0, 0.2, 2.0], rtol=0, atol=EXACT)
+    assert "bound_grid" not in make_config("ddpg-qp", overrides={"env_id": "sosrl/SafeCartPole-v0"}).barrier
