@@ -39,7 +39,7 @@ from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.barriers.synthesis import model_hash
-from sosrl.experiments.config import BARRIER_RUNNER_KEYS, PRESETS
+from sosrl.experiments.config import BARRIER_RUNNER_KEYS, make_config, with_system
 from sosrl.io import atomic_write_text, cache_dir
 from sosrl.models.learned import reference_model
 from sosrl.systems import make_system
@@ -218,12 +218,14 @@ def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> d
 def training_barrier(system, model, cache=None):
     """The barrier ddpg-sosp trains with after its first GP refit, for this learned model: (barrier, note).
 
-    `BarrierManager` with the ddpg-sosp preset's `barrier` options, warm-started from the preset's
-    `warm_start` barrier and updated for `model` (what the runner does at the first re-synthesis).
+    `BarrierManager` with the ddpg-sosp preset's `barrier` options and the system's own on top of them
+    (`preset_overrides`, e.g. the cart-pole's 4-D bound grid), warm-started from the preset's `warm_start`
+    barrier and updated for `model` (what the runner does at the first re-synthesis).
     Cached in `<cache dir>/bench/` by the hash of the polynomial model and the options. When the
-    synthesis certifies nothing, the warm-start barrier is returned and the note says so.
+    synthesis certifies nothing, the warm-start barrier (else the system's default barrier) is returned and
+    the note says so.
     """
-    opts = dict(PRESETS["ddpg-sosp"]["barrier"])
+    opts = dict(make_config("ddpg-sosp", overrides=with_system({}, system.name)).barrier)
     warm = opts.get("warm_start") or system.warm_start_barrier
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items() if k not in BARRIER_RUNNER_KEYS}
     manager = BarrierManager(**opts)
@@ -237,6 +239,11 @@ def training_barrier(system, model, cache=None):
     manager.barrier = warm_barrier
     barrier = manager.update(model)
     if barrier is None:
+        if warm_barrier is None:  # no warm start either: the system's default barrier
+            log.warning("training barrier: synthesis failed (%s); using the system's default barrier %r",
+                        manager.last_reason, system.default_barrier)
+            return (resolve_barrier("default", system),
+                    f"default barrier {system.default_barrier!r} (synthesis failed: {manager.last_reason})")
         log.warning("training barrier: synthesis failed (%s); using the warm start %r", manager.last_reason, warm)
         return warm_barrier, f"warm start {warm!r} (synthesis failed: {manager.last_reason})"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -251,7 +258,7 @@ def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, de
     Rays from the centre of the system's start box in directions scaled by its `state_scale` are bisected to
     C's boundary; each state sits a uniform fraction in [0, depth] of its ray inside it. The proposal goes
     a uniform fraction in `push` from the middle of the torque box to the end that gives the lower barrier
-    value at the model's mean next state (`c + B a + e (w_lo + w_hi) / 2`).
+    value at the model's mean next state (`c + B a + E (w_lo + w_hi) / 2`, any number of directions).
     """
     lo_s, hi_s = (np.asarray(v, float) for v in system.start_box)
     centre = 0.5 * (lo_s + hi_s)
@@ -279,8 +286,8 @@ def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, de
     for k, s in enumerate(S):
         st = model.step_model(s)
         w = 0.5 * (st.w_lo + st.w_hi)
-        v_lo = barrier.value(st.c + st.B @ a_lo + st.e * w)
-        v_hi = barrier.value(st.c + st.B @ a_hi + st.e * w)
+        v_lo = barrier.value(st.next_state(a_lo, w))
+        v_hi = barrier.value(st.next_state(a_hi, w))
         end = a_lo if v_lo < v_hi else a_hi
         A[k] = a_mid + (end - a_mid) * rng.uniform(*push)
     return S, A

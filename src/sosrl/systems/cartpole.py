@@ -41,7 +41,9 @@ replaces `A_j`, `g_j` by Chebyshev interpolants of degree `d` in theta on the bo
 Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the constraint box, `|s_i| / limit_i
 <= 1` (eight half-planes); barrier preset `scg-ellipsoid`, safe-control-gym's
 `h = 1 - (x/2)^2 - (x_dot/2)^2 - (theta/0.2)^2 - (theta_dot/2)^2` (0.308 of the box's volume); phase plane
-(theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4.
+(theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4. Run-config
+keys of the system (`preset_overrides`): `model.prior_bound = 0.25` and, for DDPG-SOSP, the 4-D grid of the
+re-synthesis' model bound `barrier.bound_grid = [11, 11, 11, 11]`.
 
 ## Version history
 * v0: first version.
@@ -355,10 +357,18 @@ class CartPoleSystem(ControlAffineSystem):
     #: force box (dense sampling); 0.25 covers both, so episode 1's certificates rest on a true interval
     PRIOR_BOUND = 0.25
 
+    #: nodes per coordinate of the grid on which the SOS filter's model bound over C is computed (11^4 = 14,641
+    #: nodes: the pendulum's 81 x 161 grid has 13,041)
+    BOUND_GRID = (11, 11, 11, 11)
+
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
-        """Run-config keys of this system: the prior bound of its two uncertainty directions (PRIOR_BOUND)."""
-        return {"model.prior_bound": cls.PRIOR_BOUND}
+        """Run-config keys of this system: the prior bound of its two uncertainty directions (PRIOR_BOUND) and,
+        for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID)."""
+        out = {"model.prior_bound": cls.PRIOR_BOUND}
+        if algo == "ddpg-sosp":
+            out["barrier.bound_grid"] = list(cls.BOUND_GRID)
+        return out
 
     def barrier_presets(self):
         lim = self.params.limits
