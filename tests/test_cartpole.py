@@ -186,3 +186,15 @@ def test_ddpg_sosp_resolves_a_bound_grid_over_the_four_states():
     assert nodes.shape == (11**4, 4) and shape == (11, 11, 11, 11)
     np.testing.assert_allclose(nodes.max(0), [2.0, 2.0, 0.2, 2.0], rtol=0, atol=EXACT)
     assert "bound_grid" not in make_config("ddpg-qp", overrides={"env_id": "sosrl/SafeCartPole-v0"}).barrier
+
+
+def test_ddpg_sosp_on_the_cartpole_filters_with_the_preset_until_its_synthesis_certifies():
+    """Re-synthesis is off by default for the cart-pole (its 4-D synthesis does not certify yet); it stays
+    selectable, and the bound grid is 4-D either way."""
+    from sosrl.experiments.config import make_config
+
+    cfg = make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0"})
+    assert cfg.barrier["resynthesize"] is False and cfg.barrier["bound_grid"] == [11, 11, 11, 11]
+    on = make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0", "barrier.resynthesize": True})
+    assert on.barrier["resynthesize"] is True
+    assert make_config("ddpg-sosp").barrier["resynthesize"] is True  # the pendulum keeps its re-synthesis

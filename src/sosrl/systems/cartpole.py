@@ -364,10 +364,14 @@ class CartPoleSystem(ControlAffineSystem):
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
         """Run-config keys of this system: the prior bound of its two uncertainty directions (PRIOR_BOUND) and,
-        for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID)."""
+        for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by
+        default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
+        back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `scg-ellipsoid` preset and
+        counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
         out = {"model.prior_bound": cls.PRIOR_BOUND}
         if algo == "ddpg-sosp":
             out["barrier.bound_grid"] = list(cls.BOUND_GRID)
+            out["barrier.resynthesize"] = False
         return out
 
     def barrier_presets(self):
