@@ -52,7 +52,7 @@ def refit_laws(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int = 121, p
     one entry per region of the backup law, None where too few states have a safe one."""
     if prob.law == "action":
         return _refit_actions(prob, bar, grid, n_t, per_region)
-    p, cfg = prob.p, prob.cfg
+    p = prob.p
     rows, union, n_masks = _region_rows(prob, bar, grid, per_region)
     if len(union) < 20:
         return [None] * n_masks
@@ -72,14 +72,19 @@ def refit_laws(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int = 121, p
         for j, t in enumerate(barriers):
             hv = evaluate_terms(*t, Yx).reshape(T.shape)
             ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j:j + 1]
-    has = ok.any(axis=1)
     # middle of the feasible increments (first to last feasible sample)
     first = np.argmax(ok, axis=1)
     last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
     r_ = np.arange(len(S))
     mid = 0.5 * (T[r_, first] + T[r_, last])
     width = T[r_, last] - T[r_, first]
-    Ez = monomial_exponents(prob.n, cfg.controller_degree)
+    return _fit_region_laws(prob, rows, union, ok.any(axis=1), X, mid, width, 0.05 * p.a_max * float(np.max(g)))
+
+
+def _fit_region_laws(prob: Problem, rows, union, has, X, mid, width, width_floor: float) -> list:
+    """Per region, the weighted least-squares polynomial law through the middle of the feasible values
+    (weights 1 / (width + width_floor): narrow feasible ranges count most); None with fewer than 20 states."""
+    Ez = monomial_exponents(prob.n, prob.cfg.controller_degree)
     fits = []
     for idx in rows:
         sel = np.isin(union, idx) & has
@@ -87,7 +92,7 @@ def refit_laws(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int = 121, p
             fits.append(None)
             continue
         Phi = monomial_values(X[sel], Ez)
-        wts = 1.0 / (width[sel] + 0.05 * p.a_max * float(np.max(g)))
+        wts = 1.0 / (width[sel] + width_floor)
         coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[sel] * wts, rcond=None)
         fits.append((Ez, coef))
     return fits
@@ -100,7 +105,7 @@ def uncertainty_samples(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def _refit_actions(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int, per_region: int) -> list:
-    p, cfg = prob.p, prob.cfg
+    p = prob.p
     rows, union, n_masks = _region_rows(prob, bar, grid, per_region)
     if len(union) < 20:
         return [None] * n_masks
@@ -115,23 +120,11 @@ def _refit_actions(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int, per
     for w in uncertainty_samples(p.lo, p.hi):
         succ = (base + p.E @ w)[:, None, :] + acts[None, :, None] * push[:, None, :]
         ok &= _safe_mask(prob, bar, X, succ)
-    has = ok.any(axis=1)
     first = np.argmax(ok, axis=1)
     last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
     mid = 0.5 * (acts[first] + acts[last])
     width = acts[last] - acts[first]
-    Ez = monomial_exponents(prob.n, cfg.controller_degree)
-    fits = []
-    for idx in rows:
-        sel = np.isin(union, idx) & has
-        if sel.sum() < 20:
-            fits.append(None)
-            continue
-        Phi = monomial_values(X[sel], Ez)
-        wts = 1.0 / (width[sel] + 0.05 * p.a_max)
-        coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[sel] * wts, rcond=None)
-        fits.append((Ez, coef))
-    return fits
+    return _fit_region_laws(prob, rows, union, ok.any(axis=1), X, mid, width, 0.05 * p.a_max)
 
 
 def blend(a, b, alpha: float):
