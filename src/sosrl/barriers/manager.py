@@ -132,8 +132,7 @@ class BarrierManager:
         if not self.has_certified or "w_lo" not in self.barrier.certified_for:
             return False
         pm = self.polynomial_model(learned_model)
-        cert = self.barrier.certified_for
-        return pm.w_lo >= float(cert["w_lo"]) - 1e-12 and pm.w_hi <= float(cert["w_hi"]) + 1e-12
+        return _bound_inside(pm.w_lo, pm.w_hi, self.barrier.certified_for)
 
     def _synthesize(self, poly, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
         extra = {} if max_rounds is None else {"max_rounds": int(max_rounds)}
@@ -160,15 +159,17 @@ class BarrierManager:
             if res.barrier is None:
                 return None, res.reason
             states = self.set_states(res.barrier, system)
-            xi = float(poly.info.get("cheb_remainder_along_e", 0.0))
+            # the approximation remainder: a float along e (one direction) or one per direction
+            xi = poly.info["remainder"] if "remainder" in poly.info else poly.info.get("cheb_remainder_along_e", 0.0)
+            xi = np.asarray(xi, float) if np.ndim(xi) else float(xi)
             b_lo, b_hi = residual_bound(learned_model, states)
             cert = res.barrier.certified_for
-            if b_lo - xi >= float(cert["w_lo"]) - 1e-12 and b_hi + xi <= float(cert["w_hi"]) + 1e-12:
+            if _bound_inside(b_lo - xi, b_hi + xi, cert):
                 cert.update(bound_over="C", bound_states=len(states), bound_syntheses=k,
-                            bound_lo_on_C=b_lo - xi, bound_hi_on_C=b_hi + xi)
+                            bound_lo_on_C=_json_bound(b_lo - xi), bound_hi_on_C=_json_bound(b_hi + xi))
                 return res, ""
-            log.info("barrier synthesis %d: the bound over the new C [%.4g, %.4g] exceeds the certified [%.4g, "
-                     "%.4g]; again with the union", k, b_lo - xi, b_hi + xi, cert["w_lo"], cert["w_hi"])
+            log.info("barrier synthesis %d: the bound over the new C [%s, %s] exceeds the certified [%s, %s]; again "
+                     "with the union", k, _json_bound(b_lo - xi), _json_bound(b_hi + xi), cert["w_lo"], cert["w_hi"])
             region = np.vstack([region, states])
         return None, (f"no bound fixed point in {self.fixed_point_iters} syntheses (the set grows into states "
                       "where the model's interval is wider than it was certified with)")
@@ -219,3 +220,15 @@ class BarrierManager:
         self.last_reason = reason
         self.history.append({"kind": "failed", "reason": reason, "time_s": time.perf_counter() - t0})
         log.warning("barrier manager: %s; keeping the last certified barrier", reason)
+
+
+def _bound_inside(lo, hi, certified_for: dict, tol: float = 1e-12) -> bool:
+    """Whether the bound [lo, hi] (floats, or one entry per uncertainty direction) lies inside the one a
+    barrier was certified for (`certified_for["w_lo"]`, `["w_hi"]`)."""
+    return bool(np.all(np.asarray(lo, float) >= np.asarray(certified_for["w_lo"], float) - tol)
+                and np.all(np.asarray(hi, float) <= np.asarray(certified_for["w_hi"], float) + tol))
+
+
+def _json_bound(x):
+    """A bound as barrier.json stores it: a float, or a list with one entry per direction."""
+    return float(x) if np.ndim(x) == 0 else [float(v) for v in np.ravel(x)]
