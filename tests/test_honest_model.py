@@ -142,9 +142,10 @@ def _fitted(rng, thetadot_range, n=1500):
 
 def test_interval_is_small_near_the_data_and_grows_away(rng):
     sysm, m = _fitted(rng, 3.0)
+
     def std(thetadot):
-        return m.gp.affine_predict(np.array([[0.2, thetadot]])).box_std(sysm.action_low,
-                                                                                       sysm.action_high)[0]
+        return m.gp.affine_predict(np.array([[0.2, thetadot]])).box_std(sysm.action_low, sysm.action_high)[0]
+
     assert std(15.0) > 20 * std(1.0) and std(40.0) > 10 * std(15.0)  # the GP's std grows away from the data
     near, far = m.step_model(np.array([0.2, 1.0])), m.step_model(np.array([0.2, 40.0]))
     assert near.w_hi == pytest.approx(m.min_halfwidth) and far.w_hi > 5 * near.w_hi  # W: floor near the data
@@ -191,3 +192,18 @@ def test_coverage_after_one_first_episode_of_each_regime(policy):
         sysm = m.system
         cov = residual_coverage(m, grid_states(*sysm.model_box, (41, 81)), action_grid(sysm, 13), (1.0, 2.0, 3.0))
         assert cov["k=2"]["coverage_W"] >= COVERAGE_TARGET, (seed, cov)
+
+
+def test_the_interval_cache_changes_no_result(rng):
+    """interval() caches the last state; clearing it (as `sosrl bench filter` does before each timed call)
+    recomputes the same interval, and a refit invalidates it."""
+    sysm, m = _fitted(rng, 3.0, n=300)
+    s = np.array([0.2, 1.0])
+    first = m.interval(s)
+    assert m.interval(s) is first            # the cached object
+    m.clear_cache()
+    again = m.interval(s)
+    assert again is not first and again.halfwidth == first.halfwidth and again.mean0 == first.mean0
+    m.add_episode(s[None], np.array([[15.0]]), sysm.true_step_batch(s[None], np.array([[15.0]])))
+    m.refit()
+    assert m.interval(s) is not again

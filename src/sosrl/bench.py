@@ -294,7 +294,11 @@ def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, de
 
 
 def benchmark(states, proposals, filters: dict, rebuilt_every: int = 1, seed: int = 0, warmup: int = 20) -> dict:
-    """Interleaved timing: {kind: {"times_s": [...], "statuses": {...}, "intervened": k}}."""
+    """Interleaved timing: {kind: {"times_s": [...], "statuses": {...}, "intervened": k}}.
+
+    Every timed call starts with the model's interval cache cleared, so each filter pays for the model's
+    interval W(s) at the state as it does once per step in training (otherwise the first filter of a state
+    would pay for the others)."""
     rng = np.random.default_rng(seed)
     out = {k: {"times_s": [], "statuses": {}, "paths": {}, "intervened": 0, "certified": 0} for k in filters}
     for s, a in zip(states[:warmup], proposals[:warmup]):
@@ -303,6 +307,9 @@ def benchmark(states, proposals, filters: dict, rebuilt_every: int = 1, seed: in
     for i, (s, a) in enumerate(zip(states, proposals)):
         kinds = [k for k in filters if k != "sos_rebuilt" or i % rebuilt_every == 0]
         for k in rng.permutation(kinds):
+            clear = getattr(getattr(filters[k], "model", None), "clear_cache", None)
+            if clear is not None:
+                clear()
             t0 = time.perf_counter()
             r = filters[k].certify(s, a)
             dt = time.perf_counter() - t0

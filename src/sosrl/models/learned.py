@@ -368,6 +368,10 @@ class LearnedModel:
         half = pr.halfwidth(self.system.action_low, self.system.action_high)
         return pr.mean0, pr.mean1, np.maximum(half, self.min_halfwidth)
 
+    def clear_cache(self) -> None:
+        """Forget the cached interval of the last state (the next query recomputes it; results are unchanged)."""
+        self._cache = None
+
     def interval(self, state: np.ndarray) -> ResidualInterval:
         """The model of `d` at a known state: affine mean and the half-width valid for every action (+ margin)."""
         s = np.asarray(state, float).reshape(1, -1)
