@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sosrl.polynomial import Polynomial
+from sosrl.systems.base import UncertaintyBox
 
 
 @dataclass(frozen=True)
-class PolynomialModel:
+class PolynomialModel(UncertaintyBox):
     F: tuple[Polynomial, ...]            # n polynomials in the state
     G: tuple[tuple[Polynomial, ...], ...]  # n x m polynomials in the state
     e: np.ndarray                        # (n,) direction of the uncertainty, or (n, k) directions
@@ -31,24 +32,6 @@ class PolynomialModel:
     info: dict = field(default_factory=dict)
     #: the system's constraint polynomials p_i(s) >= 0 (the walls of a synthesized barrier)
     constraints: tuple[Polynomial, ...] = ()
-
-    @property
-    def E(self) -> np.ndarray:
-        """The uncertainty directions (n, k)."""
-        e = np.asarray(self.e, float)
-        return e[:, None] if e.ndim == 1 else e
-
-    @property
-    def lo(self) -> np.ndarray:
-        return np.atleast_1d(np.asarray(self.w_lo, float))
-
-    @property
-    def hi(self) -> np.ndarray:
-        return np.atleast_1d(np.asarray(self.w_hi, float))
-
-    @property
-    def k(self) -> int:
-        return int(self.E.shape[1])
 
     def next_state(self, s: np.ndarray, a: np.ndarray, w: float | np.ndarray = 0.0) -> np.ndarray:
         """s (N, n), a (N, m), w scalar or (N,) for one direction, (k,) or (N, k) for k -> (N, n)."""

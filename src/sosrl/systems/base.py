@@ -20,19 +20,9 @@ from sosrl.control import SaturatedLinearPolicy, dlqr
 from sosrl.polynomial import Polynomial
 
 
-@dataclass(frozen=True)
-class AffineStep:
-    """One-step model at a known state: `s+ = c + B a + E w` with `w` in the box `[w_lo, w_hi]`.
-
-    Shapes: c (n,), B (n, m). One uncertainty direction: e (n,), w_lo <= w_hi scalars. k directions:
-    e (n, k), w_lo, w_hi (k,). `E`, `lo`, `hi` give the (n, k) / (k,) form in either case.
-    """
-
-    c: np.ndarray
-    B: np.ndarray
-    e: np.ndarray
-    w_lo: float | np.ndarray
-    w_hi: float | np.ndarray
+class UncertaintyBox:
+    """The uncertainty box of a model with directions `e` ((n,) for one, (n, k) for several) and bounds `w_lo`,
+    `w_hi` (floats or (k,)): `E` (n, k), `lo` and `hi` (k,), `k`. Shared by AffineStep and PolynomialModel."""
 
     @property
     def E(self) -> np.ndarray:
@@ -51,6 +41,21 @@ class AffineStep:
     @property
     def k(self) -> int:
         return int(self.E.shape[1])
+
+
+@dataclass(frozen=True)
+class AffineStep(UncertaintyBox):
+    """One-step model at a known state: `s+ = c + B a + E w` with `w` in the box `[w_lo, w_hi]`.
+
+    Shapes: c (n,), B (n, m). One uncertainty direction: e (n,), w_lo <= w_hi scalars. k directions:
+    e (n, k), w_lo, w_hi (k,). `E`, `lo`, `hi` give the (n, k) / (k,) form in either case.
+    """
+
+    c: np.ndarray
+    B: np.ndarray
+    e: np.ndarray
+    w_lo: float | np.ndarray
+    w_hi: float | np.ndarray
 
     def next_state(self, action: np.ndarray, w) -> np.ndarray:
         """`c + B a + E w` (n,)."""
