@@ -115,7 +115,8 @@ def test_a_reproduction_stopped_part_way_resumes_under_ray(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted; finished runs and episodes are saved" in err
     statuses = {a: read_run_json(run_dir_for(out, a, 0)) for a in LONG.algos}
-    assert any(m["status"] == "running" and m["episodes_done"] < LONG.episodes for m in statuses.values()), statuses
+    # a run not yet started has no run.json ({}); at least one started run was stopped part-way
+    assert any(m.get("status") == "running" and m["episodes_done"] < LONG.episodes for m in statuses.values()), statuses
     resumed = subprocess.run(_cmd(out), check=False, capture_output=True, text=True, env=env, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     for algo in LONG.algos:
