@@ -11,7 +11,7 @@ from sosrl.barriers import load_preset
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.check import backup_action, dense_check, model_step
 from sosrl.barriers.oracle import exact_safe_actions
-from sosrl.barriers.synthesis import synthesize
+from sosrl.barriers.synthesis import recertify, synthesize
 from sosrl.barriers.viability import true_kernel
 from sosrl.filters import make_filter
 from sosrl.models.polynomial_model import nominal_model
@@ -141,10 +141,18 @@ def test_shipped_true_plant_barrier_covers_the_kernel_and_passes_the_dense_check
     assert chk.passed and chk.fraction_backup == 1.0
 
 
-def test_switched_synthesis_is_certified_checked_and_warm_starts(tmp_path):
+#: the training's synthesis structure (the ddpg-sosp preset): quadratic h, linear laws, switched, walls at rate 1
+SWITCHED = {"degree": 2, "controller_degree": 1, "regions": 3, "wall_gamma": 1.0}
+
+
+@pytest.fixture(scope="module")
+def switched():
+    return synthesize(nominal_model(PendulumSystem(TRUE)), budget_s=120.0, max_rounds=8, cache=False, **SWITCHED)
+
+
+def test_switched_synthesis_is_certified_checked_and_warm_starts(switched):
     pm = nominal_model(PendulumSystem(TRUE))
-    res = synthesize(pm, degree=2, controller_degree=1, budget_s=120.0, max_rounds=8, regions=3, wall_gamma=1.0,
-                     cache=False)
+    res = switched
     assert res.certified and res.area >= MIN_AREA_FAST
     b = res.barrier
     np.testing.assert_array_equal(b.rates, [1.0, 0.1])
@@ -155,3 +163,23 @@ def test_switched_synthesis_is_certified_checked_and_warm_starts(tmp_path):
                       warm_start=b, cache=False)
     assert warm.certified and warm.history[0].step == "warm start (shift 0.0)"
     assert warm.area >= res.area - 1e-9
+
+
+def test_recertify_keeps_the_set_for_a_slightly_wider_bound_and_refuses_a_wide_one(switched):
+    """The cheap path of a re-synthesis: the same C certified for a new model, checked by the dense check of
+    that model; a bound it cannot hold is refused without shrinking anything."""
+    b = switched.barrier
+    X = np.random.default_rng(3).uniform([-1, -8], [1, 8], (4000, 2))
+    wider = nominal_model(PendulumSystem(TRUE), 0.01)   # the bound the fast synthesis was certified for, plus 0.01
+    res = recertify(wider, b, cache=False, **SWITCHED)
+    assert res.certified and res.rounds == 0
+    np.testing.assert_array_equal(res.barrier.contains(X), b.contains(X))    # the same set
+    assert res.area == pytest.approx(switched.area, rel=1e-12)
+    assert res.barrier.certified_for["w_hi"] > b.certified_for["w_hi"] + 0.005   # certified for the new model
+    chk = dense_check(res.barrier, wider, (21, 41))
+    assert chk.passed and chk.fraction_backup == 1.0
+    wide = nominal_model(PendulumSystem(TRUE), 5.0)     # a third of the torque's authority: C cannot be held
+    bad = recertify(wide, b, cache=False, **SWITCHED)
+    assert not bad.certified and bad.barrier is None
+    assert bad.reason.startswith("the barrier is not certified for this model")
+    np.testing.assert_array_equal(b.contains(X), switched.barrier.contains(X))  # the input barrier is untouched

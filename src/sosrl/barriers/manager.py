@@ -19,6 +19,15 @@ means over the nodes of a `bound_grid` grid of the model box that lie in the set
 (one cell of dilation covers the set between the nodes). So C is small where the data are thin and grows
 as they accumulate. `still_certified(model)` recomputes the bound over the current C for a refitted model:
 False means the barrier's certificate no longer covers the model's interval there.
+
+## Re-certify before re-synthesizing
+When a refit only moved the model's bound over C (no scheduled re-synthesis, no model violation),
+`update(model, recertify=True)` first asks for the certificate of the current barrier itself for the new
+model: one step-1 program with the bound over the current C (`synthesis.recertify`), whose set is C, so the
+fixed point holds at once. Only if that fails does the warm-started synthesis run. Same guarantee (the
+barrier in use is certified for the model's bound over C either way), at the cost of one program instead of
+a few rounds; the set does not grow on such a call. `recertify_first=False` restores the synthesis on every
+call.
 """
 from __future__ import annotations
 
@@ -29,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
-from sosrl.barriers.synthesis import SynthesisResult, synthesize
+from sosrl.barriers.synthesis import SynthesisResult, recertify, synthesize
 from sosrl.models.learned import polynomial_model, residual_bound
 
 log = logging.getLogger(__name__)
@@ -66,6 +75,8 @@ class BarrierManager:
     cache: object = None
     bound_grid: tuple[int, ...] = (81, 161)
     fixed_point_iters: int = 4
+    #: `update(model, recertify=True)` tries the current barrier's certificate before a synthesis (docstring)
+    recertify_first: bool = True
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
     last_reason: str = ""
@@ -158,18 +169,12 @@ class BarrierManager:
             res = self._synthesize(poly, budget_s, warm, max_rounds)
             if res.barrier is None:
                 return None, res.reason
-            states = self.set_states(res.barrier, system)
-            # the approximation remainder: a float along e (one direction) or one per direction
-            xi = poly.info["remainder"] if "remainder" in poly.info else poly.info.get("cheb_remainder_along_e", 0.0)
-            xi = np.asarray(xi, float) if np.ndim(xi) else float(xi)
-            b_lo, b_hi = residual_bound(learned_model, states)
-            cert = res.barrier.certified_for
-            if _bound_inside(b_lo - xi, b_hi + xi, cert):
-                cert.update(bound_over="C", bound_states=len(states), bound_syntheses=k,
-                            bound_lo_on_C=_json_bound(b_lo - xi), bound_hi_on_C=_json_bound(b_hi + xi))
+            holds, states, b_lo, b_hi = self._bound_holds(learned_model, poly, res, k)
+            if holds:
                 return res, ""
             log.info("barrier synthesis %d: the bound over the new C [%s, %s] exceeds the certified [%s, %s]; again "
-                     "with the union", k, _json_bound(b_lo - xi), _json_bound(b_hi + xi), cert["w_lo"], cert["w_hi"])
+                     "with the union", k, _json_bound(b_lo), _json_bound(b_hi), res.barrier.certified_for["w_lo"],
+                     res.barrier.certified_for["w_hi"])
             region = np.vstack([region, states])
         return None, (f"no bound fixed point in {self.fixed_point_iters} syntheses (the set grows into states "
                       "where the model's interval is wider than it was certified with)")
@@ -187,15 +192,20 @@ class BarrierManager:
             return self._fail(f"initial synthesis failed: {reason}", t0)
         return self._accept(res, t0, "initial")
 
-    def update(self, learned_model) -> PolynomialBarrier | None:
+    def update(self, learned_model, recertify: bool = False) -> PolynomialBarrier | None:
         """Warm-started re-synthesis after a GP refit; None keeps the current barrier (reason logged).
 
-        The bound starts on the current C (the warm start's set).
+        The bound starts on the current C (the warm start's set). `recertify` (honoured with
+        `recertify_first`): first try the current barrier's own certificate for the model (module docstring).
         """
         t0 = time.perf_counter()
         if self.barrier is None:
             return self.initial(learned_model)
         region = self.set_states(self.barrier, learned_model.system)
+        if recertify and self.recertify_first and self.has_certified:
+            b = self._recertify(learned_model, region, t0)
+            if b is not None:
+                return b
         try:
             res, reason = self._fixed_point(learned_model, region, self.update_budget_s, self.barrier,
                                             self.update_max_rounds)
@@ -204,6 +214,43 @@ class BarrierManager:
         if res is None:
             return self._fail(f"re-synthesis failed: {reason}", t0)
         return self._accept(res, t0, "update")
+
+    def _recertify(self, learned_model, region: np.ndarray, t0: float) -> PolynomialBarrier | None:
+        """The current barrier certified for the model's bound over its own C, or None (the reason logged)."""
+        lo, hi = self._box(learned_model.system)
+        try:
+            poly = polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region)
+            res = recertify(poly, self.barrier, degree=self.degree, gamma=self.gamma,
+                            controller_degree=self.controller_degree, solver=self.solver, cache=self.cache,
+                            regions=self.regions, wall_gamma=self.wall_gamma)
+        except ValueError as err:
+            log.info("barrier re-certification failed (%s); re-synthesizing", err)
+            return None
+        if res.barrier is None:
+            log.info("barrier re-certification failed (%s); re-synthesizing", res.reason)
+            return None
+        # the set is the current one, so the bound over it is the one it was certified with (checked all the same)
+        if not self._bound_holds(learned_model, poly, res, 0)[0]:
+            log.info("barrier re-certification: the bound over C exceeds the certified one; re-synthesizing")
+            return None
+        return self._accept(res, t0, "recertified")
+
+    def _bound_holds(self, learned_model, poly, res: SynthesisResult, syntheses: int):
+        """Whether the model's bound over the result's C (plus the polynomial approximation's remainder) lies
+        inside the bound it was certified with; if so it is recorded in the certificate. Returns
+        (holds, the bound grid's states of C, bound lo, bound hi)."""
+        states = self.set_states(res.barrier, learned_model.system)
+        # the approximation remainder: a float along e (one direction) or one per direction
+        xi = poly.info["remainder"] if "remainder" in poly.info else poly.info.get("cheb_remainder_along_e", 0.0)
+        xi = np.asarray(xi, float) if np.ndim(xi) else float(xi)
+        b_lo, b_hi = residual_bound(learned_model, states)
+        b_lo, b_hi = b_lo - xi, b_hi + xi
+        cert = res.barrier.certified_for
+        holds = _bound_inside(b_lo, b_hi, cert)
+        if holds:
+            cert.update(bound_over="C", bound_states=len(states), bound_syntheses=syntheses,
+                        bound_lo_on_C=_json_bound(b_lo), bound_hi_on_C=_json_bound(b_hi))
+        return holds, states, b_lo, b_hi
 
     def _accept(self, res: SynthesisResult, t0: float, kind: str) -> PolynomialBarrier:
         self.barrier = self._accepted = res.barrier

@@ -505,6 +505,8 @@ def _validate_barrier(opts: dict) -> None:
     fp = opts.get("fixed_point_iters", 1)
     if isinstance(fp, bool) or not isinstance(fp, int) or fp < 1:
         raise ValueError(f"barrier.fixed_point_iters must be an integer >= 1, got {fp!r}")
+    if not isinstance(opts.get("recertify_first", True), bool):
+        raise ValueError(f"barrier.recertify_first must be true or false, got {opts['recertify_first']!r}")
     wg = opts.get("wall_gamma")
     if wg is not None and (isinstance(wg, bool) or not isinstance(wg, (int, float)) or not 0 < wg <= 1):
         raise ValueError(f"barrier.wall_gamma must be a number in (0, 1] or null, got {wg!r}")
@@ -515,5 +517,5 @@ def _validate_barrier(opts: dict) -> None:
 BARRIER_RUNNER_KEYS = {"resynthesize", "resynthesize_at", "warm_start"}
 BARRIER_MANAGER_KEYS = {"degree", "controller_degree", "gamma", "initial_budget_s", "update_budget_s", "box_lo",
                         "box_hi", "cheb_degree", "solver", "cache", "initial_max_rounds", "update_max_rounds",
-                        "regions", "wall_gamma", "bound_grid", "fixed_point_iters"}
+                        "regions", "wall_gamma", "bound_grid", "fixed_point_iters", "recertify_first"}
 BARRIER_KEYS: set[str] = BARRIER_RUNNER_KEYS | BARRIER_MANAGER_KEYS

@@ -179,9 +179,11 @@ class EpisodeUpdater:
         is certified for the refitted model: its certificate covers the model's bound over C)."""
         covers = self.manager.has_certified and self.manager.still_certified(self.model)
         grown = self.manager.has_certified and not covers
-        if ep not in self.resynthesize_at and not grown and not force:
+        scheduled = ep in self.resynthesize_at
+        if not scheduled and not grown and not force:
             return None, covers
-        b = self.manager.update(self.model)
+        # only the bound moved: the current barrier's own certificate is tried first (BarrierManager docstring)
+        b = self.manager.update(self.model, recertify=grown and not scheduled and not force)
         if b is not None:
             self.filter.set_barrier(b)
             return b, True

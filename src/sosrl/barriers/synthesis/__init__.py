@@ -45,10 +45,11 @@ kernel on a coarse grid; more: quasi-random states of the box) with `h(0) = 1` a
 SOS, so `C` only grows (`hstep.py`); every few rounds the law is refit to the middle of the safe actions on
 states of `C` and accepted through a blend line search (`driver.py`). Every program is solved through
 `sosrl.sos.solve_with_fallback` (Clarabel, then CSDP and SCS when it fails numerically); from-scratch results
-are cached by the model's hash (`cache.py`).
+are cached by the model's hash (`cache.py`). `recertify` runs step 1 alone for an existing barrier and a new
+model: the cheap path of a re-synthesis when only the model's bound moved.
 """
 from sosrl.barriers.synthesis.cache import model_hash
 from sosrl.barriers.synthesis.config import RoundRecord, SynthesisConfig, SynthesisResult
-from sosrl.barriers.synthesis.driver import synthesize
+from sosrl.barriers.synthesis.driver import recertify, synthesize
 
-__all__ = ["RoundRecord", "SynthesisConfig", "SynthesisResult", "model_hash", "synthesize"]
+__all__ = ["RoundRecord", "SynthesisConfig", "SynthesisResult", "model_hash", "recertify", "synthesize"]

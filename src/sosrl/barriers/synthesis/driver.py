@@ -61,25 +61,12 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     t0 = time.perf_counter()
     cfg = SynthesisConfig(degree=degree, controller_degree=controller_degree, gamma=gamma, budget_s=budget_s,
                           walls=walls, solver=solver, **options)
-    if constraints is None:
-        constraints = tuple(model.constraints)
-    if not constraints:
-        raise ValueError("barrier synthesis needs the constraint polynomials (the model carries none)")
-    n, k = len(model.F), model_directions(model).shape[1]
-    form = cfg.uncertainty_form(k)  # refuses a form the model cannot have, before any work
-    scale = cfg.scale_for(n, coordinate_bounds(constraints, model.box_lo, model.box_hi), model.box_lo, model.box_hi)
-    key = cache_key(model, constraints, cfg, scale)
+    constraints, key = _resolve(model, constraints, cfg)
     if warm_start is None:
         hit = cache_load(key, cache)
         if hit is not None:
             return hit
-    # the lifted interval's conditioning needs a minimum width; the vertex form uses the model's bound as is
-    plant = plant_from_model(model, constraints, cfg.min_halfwidth if form == "lift" else 0.0)
-    prob = Problem(plant, cfg, _kernel_points(model, cfg, constraints, cache) if n == 2 else None)
-    candidates = screened_ellipses(prob) if prob.form == "vertices" else []
-    if cfg.regions == 3:
-        prob.set_regions(candidates[0][2] if candidates else lqr_start(prob)[2])
-    grid = VolumeGrid(prob)
+    prob, candidates, grid = _prepare(model, constraints, cfg, cache)
     if prob.area_points is None:
         # more than two states: the h-step grows towards the volume samples the model's own saturated LQR laws
         # keep safe (a rollout inner estimate of its kernel; all samples when none is found)
@@ -155,6 +142,65 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     return result
 
 
+def recertify(model, barrier: PolynomialBarrier, degree: int = 6, gamma: float = 0.1,
+              constraints: Sequence[Polynomial] | None = None, controller_degree: int = 3, walls: bool = True,
+              solver: str = "clarabel", cache: str | Path | bool | None = None, **options) -> SynthesisResult:
+    """The certificate of an existing barrier for a new model: `barrier`'s own set C and backup law, step 1 only.
+
+    The cheap path of a re-synthesis (no rounds, no growth): the model and the options are those `synthesize`
+    takes, `barrier` one it returned (its free polynomial and backup law). Returns the re-certified barrier
+    (the same C, new multipliers and margin, `certified_for` of this model), or `certified=False` with the
+    reason when the certificate fails for this model (then nothing is shrunk: the caller re-synthesizes).
+    """
+    t0 = time.perf_counter()
+    cfg = SynthesisConfig(degree=degree, controller_degree=controller_degree, gamma=gamma, budget_s=1.0,
+                          walls=walls, solver=solver, max_rounds=0, **options)
+    constraints, key = _resolve(model, constraints, cfg)
+    prob, _, grid = _prepare(model, constraints, cfg, cache, targets=False)
+    history: list[RoundRecord] = []
+
+    def record(step, bar_, cert_, ok, note="", t_start=None):
+        history.append(RoundRecord(len(history), grid.area(prob, bar_) if ok else 0.0, ok, step,
+                                   cert_.solver if cert_ else "", cert_.margin if cert_ else float("nan"),
+                                   time.perf_counter() - (t_start or t0), note))
+
+    bar, cert = _warm(prob, barrier, record, shifts=(0.0,))
+    if bar is None:
+        reason = "the barrier is not certified for this model: " + (history[-1].note if history else
+                                                                     "it is not a synthesized barrier of this kind")
+        return SynthesisResult(None, 0.0, 0, tuple(history), None, time.perf_counter() - t0, False, reason)
+    return _result(prob, bar, cert, grid, 0, history, model, constraints, time.perf_counter() - t0, key)
+
+
+def _resolve(model, constraints, cfg: SynthesisConfig):
+    """The constraint polynomials (default: the model's own) and the cache key of a synthesis."""
+    if constraints is None:
+        constraints = tuple(model.constraints)
+    if not constraints:
+        raise ValueError("barrier synthesis needs the constraint polynomials (the model carries none)")
+    n, k = len(model.F), model_directions(model).shape[1]
+    cfg.uncertainty_form(k)  # refuses a form the model cannot have, before any work
+    scale = cfg.scale_for(n, coordinate_bounds(constraints, model.box_lo, model.box_hi), model.box_lo, model.box_hi)
+    return constraints, cache_key(model, constraints, cfg, scale)
+
+
+def _prepare(model, constraints, cfg: SynthesisConfig, cache, targets: bool = True):
+    """The program (`Problem`), the screened initial ellipses (vertex form) and the volume grid.
+
+    `targets`: also the states the h-step grows towards (two states: the model's kernel on a coarse grid);
+    a certificate alone (`recertify`) needs none.
+    """
+    n = len(model.F)
+    form = cfg.uncertainty_form(model_directions(model).shape[1])
+    # the lifted interval's conditioning needs a minimum width; the vertex form uses the model's bound as is
+    plant = plant_from_model(model, constraints, cfg.min_halfwidth if form == "lift" else 0.0)
+    prob = Problem(plant, cfg, _kernel_points(model, cfg, constraints, cache) if n == 2 and targets else None)
+    candidates = screened_ellipses(prob) if prob.form == "vertices" and targets else []
+    if cfg.regions == 3:
+        prob.set_regions(candidates[0][2] if candidates else lqr_start(prob)[2])
+    return prob, candidates, VolumeGrid(prob)
+
+
 def _initial(prob: Problem, record):
     tr = time.perf_counter()
     P, z, _ = lqr_start(prob)
@@ -200,7 +246,11 @@ def _initial_screened(prob: Problem, candidates: list, record):
 LAW_KEYS = {"increment": ("backup_increment", "increment"), "action": ("backup_action", "action")}
 
 
-def _warm(prob: Problem, barrier: PolynomialBarrier, record):
+#: sublevel shifts of a warm start tried in turn (h - shift, renormalised): the warm set, then smaller ones
+WARM_SHIFTS = (0.0, 0.05, 0.15, 0.3, 0.5, 0.7)
+
+
+def _warm(prob: Problem, barrier: PolynomialBarrier, record, shifts=WARM_SHIFTS):
     tr = time.perf_counter()
     law_key, piece_key = LAW_KEYS[prob.law]
     if law_key not in barrier.metadata:
@@ -221,7 +271,7 @@ def _warm(prob: Problem, barrier: PolynomialBarrier, record):
         prob.region_terms = [scaled_terms(Polynomial.from_json(pc["region"]), S) for pc in pieces]
         zs = [scaled_terms(Polynomial.from_json(pc[piece_key]), S) for pc in pieces]
     c = c / h0
-    for shift in (0.0, 0.05, 0.15, 0.3, 0.5, 0.7):
+    for shift in shifts:
         cs = c.copy()
         cs[E.sum(axis=1) == 0] -= shift  # h - shift (h(0) = 1): a smaller sublevel set
         cs = cs / (1.0 - shift)
