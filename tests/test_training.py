@@ -235,3 +235,43 @@ def test_checkpoint_keeps_the_filled_part_of_the_replay_buffer_and_restores_it(t
     old.load_checkpoint()
     assert old.agent.replay_buffer.pos == n
     np.testing.assert_array_equal(old.agent.replay_buffer.actions[:n], contents["arrays"]["actions"])
+
+
+class RecordingManager:
+    """The BarrierManager's interface to the between-episode update, recording how it is asked to update."""
+
+    def __init__(self, covers: bool):
+        self.covers, self.calls = covers, []
+        self.has_certified, self.last_reason, self.certified_area = True, "", 1.0
+
+    def still_certified(self, model):
+        return self.covers
+
+    def update(self, model, recertify=False):
+        self.calls.append(recertify)
+        return "new barrier"
+
+
+class RecordingFilter:
+    def __init__(self):
+        self.barriers = []
+
+    def set_barrier(self, b):
+        self.barriers.append(b)
+
+
+@pytest.mark.parametrize("episode, covers, force, expected", [
+    (2, False, False, [True]),    # only the bound moved: the current barrier's certificate is tried first
+    (3, False, False, [False]),   # on the schedule: a synthesis that may grow the set
+    (2, False, True, [False]),    # after a model violation: a synthesis, as the response rule says
+    (3, True, False, [False]),
+    (2, True, False, []),         # still certified and not scheduled: nothing to do
+])
+def test_a_resynthesis_is_a_recertification_only_when_the_bound_alone_moved(episode, covers, force, expected):
+    upd = runner_mod.EpisodeUpdater(PendulumSystem(), LearnedModel(PendulumSystem()), RecordingFilter(), None,
+                                    {"resynthesize": False}, filtered=True)
+    upd.manager, upd.resynthesize_at = RecordingManager(covers), {1, 3}
+    barrier, covered = upd._maybe_resynthesize(episode, force=force)
+    assert upd.manager.calls == expected
+    assert upd.filter.barriers == (["new barrier"] if expected else [])
+    assert (barrier, covered) == (("new barrier", True) if expected else (None, True))

@@ -242,19 +242,24 @@ PRESETS = {
 }
 
 
+#: the td3 recipe's settings (chosen from the ablation: benchmarks/ablation.py, README "Recipes"): TD3 with small
+#: networks, SB3-like rates, Gaussian exploration decayed to 0 over the first 20,000 steps, and the
+#: agent-coordinate action that was effectively applied (applied minus the compensator) in the replay buffer
+_TD3 = {
+    "agent.kind": "td3", "agent.actor_layers": [64, 64], "agent.critic_layers": [64, 64],
+    "agent.actor_lr": 1e-3, "agent.critic_lr": 1e-3, "agent.tau": 0.005, "agent.batch_size": 256,
+    "agent.noise_kind": "gaussian", "agent.noise_sigma": 0.1, "agent.noise_final_sigma": 0.0,
+    "agent.noise_decay_steps": 20000, "agent.replay_action": "applied_minus_compensator",
+}
 #: learning recipes: what the agent learns from and how, applied alike to every algorithm (a fair comparison).
 #: `paper` is the paper's setting exactly (the defaults above); see the README's recipes section.
 RECIPES: dict[str, dict] = {
     "paper": {},
-    # chosen from the ablation (benchmarks/ablation.py, README "Recipes"): TD3 with small networks, SB3-like
-    # rates, Gaussian exploration decayed to 0 over the first 20,000 steps, and the agent-coordinate action
-    # that was effectively applied (applied minus the compensator) in the replay buffer
-    "td3": {
-        "agent.kind": "td3", "agent.actor_layers": [64, 64], "agent.critic_layers": [64, 64],
-        "agent.actor_lr": 1e-3, "agent.critic_lr": 1e-3, "agent.tau": 0.005, "agent.batch_size": 256,
-        "agent.noise_kind": "gaussian", "agent.noise_sigma": 0.1, "agent.noise_final_sigma": 0.0,
-        "agent.noise_decay_steps": 20000, "agent.replay_action": "applied_minus_compensator",
-    },
+    "td3": _TD3,
+    # td3 with the compensator refit on the filter's correction alone: its output fades where the filter stops
+    # correcting (with the accumulated target it keeps the early, small-set corrections and the actor pushes
+    # against it); the default (README "Recipes")
+    "td3-correction": {**_TD3, "compensator.target": "correction"},
 }
 #: one line per recipe, for reports and `--help`
 RECIPE_NOTES: dict[str, str] = {
@@ -262,9 +267,11 @@ RECIPE_NOTES: dict[str, str] = {
              "decayed, the agent's own action in the replay buffer, the compensator on",
     "td3": "TD3 64-64, Adam 1e-3, tau 0.005, batch 256, Gaussian noise sigma 0.1 decayed to 0 over 20,000 steps, "
            "the applied action minus the compensator's output in the replay buffer, the compensator on",
+    "td3-correction": "td3, with the compensator refit on the filter's correction a_CBF alone (not its own output "
+                      "plus the correction), so it fades where the filter stops correcting",
 }
 #: the recipe `sosrl train` and `sosrl reproduce` run without `--recipe`
-DEFAULT_RECIPE = "td3"
+DEFAULT_RECIPE = "td3-correction"
 
 
 def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict | None = None,

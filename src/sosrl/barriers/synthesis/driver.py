@@ -75,11 +75,7 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
         log.info("synthesis targets: %d of %d volume samples viable for the model's LQR laws", int(viable.sum()),
                  len(viable))
     history: list[RoundRecord] = []
-
-    def record(step, bar_, cert_, ok, note="", t_start=None):
-        history.append(RoundRecord(len(history), grid.area(prob, bar_) if ok else (history[-1].area if history else 0.0),
-                                   ok, step, cert_.solver if cert_ else "", cert_.margin if cert_ else float("nan"),
-                                   time.perf_counter() - (t_start or t0), note))
+    record = _recorder(history, prob, grid, t0)
 
     bar, cert = None, None
     if warm_start is not None:
@@ -158,11 +154,7 @@ def recertify(model, barrier: PolynomialBarrier, degree: int = 6, gamma: float =
     constraints, key = _resolve(model, constraints, cfg)
     prob, _, grid = _prepare(model, constraints, cfg, cache, targets=False)
     history: list[RoundRecord] = []
-
-    def record(step, bar_, cert_, ok, note="", t_start=None):
-        history.append(RoundRecord(len(history), grid.area(prob, bar_) if ok else 0.0, ok, step,
-                                   cert_.solver if cert_ else "", cert_.margin if cert_ else float("nan"),
-                                   time.perf_counter() - (t_start or t0), note))
+    record = _recorder(history, prob, grid, t0)
 
     bar, cert = _warm(prob, barrier, record, shifts=(0.0,))
     if bar is None:
@@ -170,6 +162,16 @@ def recertify(model, barrier: PolynomialBarrier, degree: int = 6, gamma: float =
                                                                      "it is not a synthesized barrier of this kind")
         return SynthesisResult(None, 0.0, 0, tuple(history), None, time.perf_counter() - t0, False, reason)
     return _result(prob, bar, cert, grid, 0, history, model, constraints, time.perf_counter() - t0, key)
+
+
+def _recorder(history: list, prob: Problem, grid: VolumeGrid, t0: float):
+    """`record(step, barriers, certificate, ok, note, t_start)`: appends a RoundRecord to `history` (a step that
+    was not accepted keeps the last accepted area)."""
+    def record(step, bar_, cert_, ok, note="", t_start=None):
+        history.append(RoundRecord(len(history), grid.area(prob, bar_) if ok else (history[-1].area if history else 0.0),
+                                   ok, step, cert_.solver if cert_ else "", cert_.margin if cert_ else float("nan"),
+                                   time.perf_counter() - (t_start or t0), note))
+    return record
 
 
 def _resolve(model, constraints, cfg: SynthesisConfig):
