@@ -7,14 +7,15 @@ import pytest
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.cli import main
 
-MIN_RATIO = 0.25   # deg 2, linear controller, 20 s (see tests/test_synthesis.py)
+MIN_RATIO = 0.25   # deg 2, linear controller, 8 rounds (the switched law: measured 0.58)
 
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory):
     cache = tmp_path_factory.getbasetemp() / "sosrl-cache"   # shared with test_synthesis.py's fast case
     d = tmp_path_factory.mktemp("barrier")
-    rc = main(["barrier", "--out", str(d), "--degree", "2", "--controller-degree", "1", "--budget", "20",
+    rc = main(["barrier", "--out", str(d), "--degree", "2", "--controller-degree", "1", "--budget", "300",
+               "--max-rounds", "8",
                "--check-grid", "15", "29", "--cache-dir", str(cache)])
     assert rc == 0
     return d
@@ -50,4 +51,6 @@ def test_phase_portrait_written(out):
 def test_bad_input_exits_2(tmp_path, capsys):
     assert main(["barrier", "--out", str(tmp_path), "--budget", "-1"]) == 2
     assert "budget" in capsys.readouterr().err
+    assert main(["barrier", "--out", str(tmp_path), "--max-rounds", "-1"]) == 2
+    assert "--max-rounds must be >= 0" in capsys.readouterr().err
     assert main(["barrier", "--out", str(tmp_path), "--degree", "3", "--no-cache"]) == 2

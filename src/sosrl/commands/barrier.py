@@ -40,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                           "(mismatched) model with --prior-bound")
     p.add_argument("--prior-bound", type=float, default=1.0, help="bound |w| for --model nominal")
     p.add_argument("--budget", type=float, default=180.0, help="time budget in seconds")
+    p.add_argument("--max-rounds", type=int, default=None, metavar="N",
+                   help="stop after N alternation rounds (the same barrier on any machine; the budget then only "
+                        "guards against a stalled solve)")
     p.add_argument("--gamma", type=float, default=0.1, help="decay rate of h(s+) >= (1 - gamma) h(s)")
     p.add_argument("--solver", choices=("clarabel", "csdp", "scs"), default="clarabel")
     p.add_argument("--regions", type=int, choices=(1, 3), default=3,
@@ -81,6 +84,8 @@ def run(args) -> int:
     system = make_system(args.system)
     if args.budget <= 0:
         raise ValueError(f"--budget must be > 0, got {args.budget}")
+    if args.max_rounds is not None and args.max_rounds < 0:
+        raise ValueError(f"--max-rounds must be >= 0, got {args.max_rounds}")
     if args.bound is not None and args.bound < 0:
         raise ValueError(f"--bound must be >= 0, got {args.bound}")
     if args.degree is None:
@@ -118,7 +123,8 @@ def run(args) -> int:
     t0 = time.perf_counter()
     res = synthesize(model, degree=args.degree, gamma=args.gamma, budget_s=args.budget,
                      controller_degree=args.controller_degree, walls=not args.no_walls, solver=args.solver,
-                     cache=cache, regions=args.regions, wall_gamma=args.wall_gamma)
+                     cache=cache, regions=args.regions, wall_gamma=args.wall_gamma,
+                     **({} if args.max_rounds is None else {"max_rounds": args.max_rounds}))
     if res.barrier is None:
         raise ValueError(f"no barrier could be certified: {res.reason}")
     out.mkdir(parents=True, exist_ok=True)
