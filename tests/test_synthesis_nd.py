@@ -14,8 +14,10 @@ from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 #: the pendulum's synthesis by the code before the generalisation (commit cd39ca0), same options
 MAIN = json.loads((Path(__file__).parent / "data" / "pendulum_synthesis_main.json").read_text())
-#: agreement with those numbers (the arithmetic is the same; only BLAS rounding may differ)
-SAME_RTOL = 1e-9
+#: agreement with those numbers: the arithmetic is the same, but the interior-point solver's iterations carry
+#: the floating-point rounding of the machine's BLAS, which differs between CPUs (measured up to 7e-7 relative
+#: on one machine against the recording); a changed program or algorithm moves the numbers by far more
+SAME_RTOL = 1e-5
 
 DT = 0.1
 NAMES = ("x", "v", "y")
@@ -40,7 +42,7 @@ def test_pendulum_answers_unchanged(case):
         assert [t[0] for t in new["terms"]] == [t[0] for t in old["terms"]]
         np.testing.assert_allclose([t[1] for t in new["terms"]], [t[1] for t in old["terms"]], rtol=SAME_RTOL,
                                    atol=1e-15)
-    assert b["certified_for"]["certificate_margin"] == pytest.approx(ref["certificate_margin"], rel=1e-6)
+    assert b["certified_for"]["certificate_margin"] == pytest.approx(ref["certificate_margin"], rel=SAME_RTOL)
 
 
 def _poly(terms):
