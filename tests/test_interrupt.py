@@ -15,7 +15,7 @@ SMALL = ["--set", "agent.actor_layers=[16,16]", "--set", "agent.critic_layers=[1
          "--set", "agent.learning_starts=30", "--set", "env.episode_steps=40", "--set", "agent.buffer_size=5000"]
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 #: episodes per run: enough that the signal, sent after episode 2, lands before the run ends
-EPISODES = 16
+EPISODES = 48
 
 
 def _cmd(out, episodes, *extra):
