@@ -36,6 +36,7 @@ def test_paper_hyperparameters_are_the_paper_recipe():
     ({"barrier.regions": 2}, "barrier.regions"),
     ({"barrier.wall_gamma": 0}, "barrier.wall_gamma"),
     ({"barrier.wall_gamma": "one"}, "barrier.wall_gamma"),
+    ({"barrier.recertify_first": "sometimes"}, "barrier.recertify_first"),
     ({"compensator.enabled": "yes"}, "compensator.enabled"),
 ])
 def test_bad_values_are_named(overrides, message):
