@@ -15,9 +15,7 @@ SMALL = ["--set", "agent.actor_layers=[16,16]", "--set", "agent.critic_layers=[1
          "--set", "agent.learning_starts=30", "--set", "env.episode_steps=40", "--set", "agent.buffer_size=5000"]
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 #: episodes per run: enough that the signal, sent after episode 2, lands before the run ends
-EPISODES = 48
-#: runs started per case until the signal lands before the run's end (the poll that sends it may be late)
-ATTEMPTS = 3
+EPISODES = 16
 
 
 def _cmd(out, episodes, *extra):
@@ -44,20 +42,20 @@ def reference(tmp_path_factory):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
 def test_signal_then_resume_equals_an_uninterrupted_run(tmp_path, reference, sig):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    for attempt in range(ATTEMPTS):
-        out, log = tmp_path / f"run{attempt}", tmp_path / f"run{attempt}.log"
-        with open(log, "w") as err:  # a file, not a pipe: the child can never block on a full pipe
-            proc = subprocess.Popen(_cmd(out, EPISODES), stdout=subprocess.DEVNULL, stderr=err, env=env)
-            deadline = time.time() + 120
-            while len(_rows(out)) < 2 and time.time() < deadline and proc.poll() is None:
-                time.sleep(0.05)
-            assert proc.poll() is None, log.read_text()
-            proc.send_signal(sig)
-            proc.wait(timeout=60)
-        done = len(_rows(out))
-        if done < EPISODES:
-            break   # the signal landed mid-run (else the run had ended first: a slow poll; try again)
-    assert 2 <= done < EPISODES, f"the signal never landed before the run's end in {ATTEMPTS} attempts"
+    out, log = tmp_path / "run", tmp_path / "run.log"
+    with open(log, "w") as err:  # a file, not a pipe: the child can never block on a full pipe
+        # SIGINT back to its default in the child: a shell without job control starts background jobs (and so
+        # this test, when the suite runs in the background) with SIGINT ignored, which Python keeps
+        proc = subprocess.Popen(_cmd(out, EPISODES), stdout=subprocess.DEVNULL, stderr=err, env=env,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        deadline = time.time() + 120
+        while len(_rows(out)) < 2 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert proc.poll() is None, log.read_text()
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+    done = len(_rows(out))
+    assert 2 <= done < EPISODES
     meta = json.loads((out / "run.json").read_text())
     assert meta["status"] == "running"
     resumed = subprocess.run(_cmd(out, EPISODES, "--resume"), check=False, capture_output=True, text=True, env=env)
