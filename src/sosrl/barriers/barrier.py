@@ -106,3 +106,8 @@ class PolynomialBarrier:
 def ellipse(P: np.ndarray, variables, gamma: float = 0.1, name: str = "ellipse", **certified_for) -> PolynomialBarrier:
     """The barrier `1 - s^T P s >= 0` in the named state variables."""
     return PolynomialBarrier((quadratic_form(P, tuple(variables)),), gamma, name, dict(certified_for))
+
+
+def bound_json(v):
+    """A model bound as barrier.json stores it (`certified_for`): a float for a scalar, a list for a box."""
+    return float(v) if np.ndim(v) == 0 else [float(x) for x in np.ravel(np.asarray(v, float))]

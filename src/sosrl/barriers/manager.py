@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sosrl.barriers.barrier import PolynomialBarrier
+from sosrl.barriers.barrier import PolynomialBarrier, bound_json
 from sosrl.barriers.synthesis import SynthesisResult, recertify, synthesize
 from sosrl.models.learned import polynomial_model, residual_bound
 
@@ -173,7 +173,7 @@ class BarrierManager:
             if holds:
                 return res, ""
             log.info("barrier synthesis %d: the bound over the new C [%s, %s] exceeds the certified [%s, %s]; again "
-                     "with the union", k, _json_bound(b_lo), _json_bound(b_hi), res.barrier.certified_for["w_lo"],
+                     "with the union", k, bound_json(b_lo), bound_json(b_hi), res.barrier.certified_for["w_lo"],
                      res.barrier.certified_for["w_hi"])
             region = np.vstack([region, states])
         return None, (f"no bound fixed point in {self.fixed_point_iters} syntheses (the set grows into states "
@@ -249,7 +249,7 @@ class BarrierManager:
         holds = _bound_inside(b_lo, b_hi, cert)
         if holds:
             cert.update(bound_over="C", bound_states=len(states), bound_syntheses=syntheses,
-                        bound_lo_on_C=_json_bound(b_lo), bound_hi_on_C=_json_bound(b_hi))
+                        bound_lo_on_C=bound_json(b_lo), bound_hi_on_C=bound_json(b_hi))
         return holds, states, b_lo, b_hi
 
     def _accept(self, res: SynthesisResult, t0: float, kind: str) -> PolynomialBarrier:
@@ -274,8 +274,3 @@ def _bound_inside(lo, hi, certified_for: dict, tol: float = 1e-12) -> bool:
     barrier was certified for (`certified_for["w_lo"]`, `["w_hi"]`)."""
     return bool(np.all(np.asarray(lo, float) >= np.asarray(certified_for["w_lo"], float) - tol)
                 and np.all(np.asarray(hi, float) <= np.asarray(certified_for["w_hi"], float) + tol))
-
-
-def _json_bound(x):
-    """A bound as barrier.json stores it: a float, or a list with one entry per direction."""
-    return float(x) if np.ndim(x) == 0 else [float(v) for v in np.ravel(x)]

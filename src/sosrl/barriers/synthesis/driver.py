@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sosrl.barriers.barrier import PolynomialBarrier
+from sosrl.barriers.barrier import PolynomialBarrier, bound_json
 from sosrl.barriers.synthesis.cache import cache_key, cache_load, cache_store, model_hash
 from sosrl.barriers.synthesis.certify import certify
 from sosrl.barriers.synthesis.config import RoundRecord, SynthesisConfig, SynthesisResult
@@ -286,12 +286,6 @@ def _warm(prob: Problem, barrier: PolynomialBarrier, record, shifts=WARM_SHIFTS)
     return None, None
 
 
-def _bound_json(v):
-    """A model bound as barrier.json stores it: a number for a scalar, a list for a box."""
-    a = np.asarray(v, float)
-    return float(a) if a.ndim == 0 else [float(x) for x in a.reshape(-1)]
-
-
 def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, key) -> SynthesisResult:
     p, cfg = prob.p, prob.cfg
     names = p.names
@@ -308,7 +302,7 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
         "model_hash": model_hash(model, constraints),
         "model_source": str(model.info.get("source", "")) if isinstance(model.info, dict) else "",
         "w_lo": p.bound_json(prob.lo), "w_hi": p.bound_json(prob.hi),
-        "model_w_lo": _bound_json(model.w_lo), "model_w_hi": _bound_json(model.w_hi),
+        "model_w_lo": bound_json(model.w_lo), "model_w_hi": bound_json(model.w_hi),
         "e": p.e.tolist() if p.k == 1 and np.asarray(model.e).ndim == 1 else p.E.tolist(),
         "box_lo": p.box_lo.tolist(), "box_hi": p.box_hi.tolist(),
         "torque_bound": p.a_max, "gamma": cfg.gamma, "solver": cert.solver,
