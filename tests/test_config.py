@@ -37,6 +37,8 @@ def test_paper_hyperparameters_are_the_paper_recipe():
     ({"barrier.wall_gamma": 0}, "barrier.wall_gamma"),
     ({"barrier.wall_gamma": "one"}, "barrier.wall_gamma"),
     ({"barrier.recertify_first": "sometimes"}, "barrier.recertify_first"),
+    ({"barrier.bound_headroom": -0.1}, "barrier.bound_headroom must be a number in"),
+    ({"barrier.bound_headroom": True}, "barrier.bound_headroom must be a number in"),
     ({"compensator.enabled": "yes"}, "compensator.enabled"),
 ])
 def test_bad_values_are_named(overrides, message):

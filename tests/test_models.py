@@ -136,3 +136,29 @@ def test_polynomial_model_bounds_the_true_plant(rng):
 def test_learned_model_refuses_bad_values(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         LearnedModel(PendulumSystem(), **bad)
+
+
+def _plain_cover(max_points, x, u):
+    """The farthest-point subsample written out with an (N, k, d) distance array (the reference)."""
+    N, n_new = len(x), max_points // 2
+    Z = np.hstack([x, u])
+    chosen = list(range(N - n_new, N))
+    old = Z[: N - n_new]
+    d2 = np.min(((old[:, None, :] - Z[None, chosen, :]) ** 2).sum(-1), axis=1)
+    picks = []
+    for _ in range(max_points - n_new):
+        k = int(np.argmax(d2))
+        picks.append(k)
+        d2 = np.minimum(d2, ((old - old[k]) ** 2).sum(1))
+        d2[k] = -1.0
+    return np.concatenate([np.sort(np.array(picks, int)), np.array(chosen, int)])
+
+
+@pytest.mark.parametrize("n, max_points, dim", [(3000, 300, 2), (900, 301, 4), (400, 2, 3)])
+def test_subsample_is_the_farthest_point_cover_of_the_plain_formula(rng, n, max_points, dim):
+    x, u = rng.standard_normal((n, dim)), rng.uniform(-1, 1, (n, 1))
+    x[5] = x[6]  # a duplicate
+    gp = GpResidualModel(dim, 1, max_points=max_points)
+    idx = gp._subsample(x, u)
+    np.testing.assert_array_equal(idx, _plain_cover(max_points, x, u))
+    assert len(idx) == max_points and len(np.unique(idx)) == max_points

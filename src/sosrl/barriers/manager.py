@@ -26,8 +26,20 @@ When a refit only moved the model's bound over C (no scheduled re-synthesis, no 
 model: one step-1 program with the bound over the current C (`synthesis.recertify`), whose set is C, so the
 fixed point holds at once. Only if that fails does the warm-started synthesis run. Same guarantee (the
 barrier in use is certified for the model's bound over C either way), at the cost of one program instead of
-a few rounds; the set does not grow on such a call. `recertify_first=False` restores the synthesis on every
-call.
+a few rounds; the set does not grow on such a call. Likewise inside the fixed point: when the bound over a
+synthesized C exceeds the one it was certified with, that C itself is first re-certified for the bound over
+the union, and only if that fails is the synthesis run again. `recertify_first=False` restores the synthesis
+on every call and every step of the fixed point.
+
+## Headroom in the certified bound
+With `bound_headroom = h > 0` every synthesis and re-certification asks for a certificate for the model's
+bound widened by `h` times its half-width on each side (`[lo - h (hi - lo) / 2, hi + h (hi - lo) / 2]`),
+and the a-posteriori check compares the model's own bound over the result's C with that wider one. A
+certificate for a wider interval holds for every narrower one, so the guarantee is the same; what changes is
+how often it must be renewed: a refit that moves the bound by less than the headroom leaves the barrier
+certified (no re-certification), and the bound over a grown C usually stays inside at the first synthesis
+(no second one of the fixed point). The price is a set certified for a wider interval (a little smaller).
+When a synthesis with headroom certifies nothing, the same call retries without it.
 """
 from __future__ import annotations
 
@@ -77,6 +89,8 @@ class BarrierManager:
     fixed_point_iters: int = 4
     #: `update(model, recertify=True)` tries the current barrier's certificate before a synthesis (docstring)
     recertify_first: bool = True
+    #: the certified bound's widening (module docstring): a fraction of the model's bound's half-width per side
+    bound_headroom: float = 0.0
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
     last_reason: str = ""
@@ -133,6 +147,16 @@ class BarrierManager:
         lo, hi = self._box(learned_model.system)
         return polynomial_model(learned_model, lo, hi, self.cheb_degree, states=states)
 
+    def with_headroom(self, poly, headroom: float | None = None):
+        """The polynomial model with its bound widened by the headroom (module docstring); as is for 0."""
+        h = self.bound_headroom if headroom is None else float(headroom)
+        if h <= 0:
+            return poly
+        lo, hi = np.asarray(poly.w_lo, float), np.asarray(poly.w_hi, float)
+        pad = 0.5 * h * (hi - lo)
+        return poly.with_bound(lo - pad, hi + pad, bound_headroom=h, model_bound_lo=bound_json(lo),
+                               model_bound_hi=bound_json(hi))
+
     @property
     def has_certified(self) -> bool:
         """Whether the current barrier is one this manager certified (not a warm-start preset)."""
@@ -158,20 +182,44 @@ class BarrierManager:
 
     def _fixed_point(self, learned_model, region: np.ndarray, budget_s: float, warm,
                      max_rounds: int | None) -> tuple[SynthesisResult | None, str]:
-        """Synthesize until the bound over the result lies inside the bound it was certified with (docstring).
+        """Synthesize until the bound over the result lies inside the bound it was certified with (docstring);
+        with headroom first, without it when that certifies nothing.
 
         Returns (result, "") or (None, the reason).
         """
+        res, reason = self._fixed_point_at(learned_model, region, budget_s, warm, max_rounds, self.bound_headroom)
+        if res is None and self.bound_headroom > 0:
+            log.info("barrier synthesis with bound headroom %.3g failed (%s); again without headroom",
+                     self.bound_headroom, reason)
+            res, reason = self._fixed_point_at(learned_model, region, budget_s, warm, max_rounds, 0.0)
+        return res, reason
+
+    def _fixed_point_at(self, learned_model, region: np.ndarray, budget_s: float, warm, max_rounds: int | None,
+                        headroom: float) -> tuple[SynthesisResult | None, str]:
         system = learned_model.system
         lo, hi = self._box(system)
+        last = None
         for k in range(1, self.fixed_point_iters + 1):
-            poly = polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region)
+            poly = self.with_headroom(polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region),
+                                      headroom)
+            if last is not None and self.recertify_first:
+                # the last result's own C for the bound over the union: one program instead of the rounds again
+                try:
+                    again = self._certify_existing(poly, last.barrier)
+                except ValueError as err:
+                    log.info("barrier synthesis %d: re-certifying the last result failed (%s)", k, err)
+                    again = None
+                if again is not None and again.barrier is not None \
+                        and self._bound_holds(learned_model, poly, again, k)[0]:
+                    log.info("barrier synthesis %d: the last result re-certified for the bound over the union", k)
+                    return again, ""
             res = self._synthesize(poly, budget_s, warm, max_rounds)
             if res.barrier is None:
                 return None, res.reason
             holds, states, b_lo, b_hi = self._bound_holds(learned_model, poly, res, k)
             if holds:
                 return res, ""
+            last = res
             log.info("barrier synthesis %d: the bound over the new C [%s, %s] exceeds the certified [%s, %s]; again "
                      "with the union", k, bound_json(b_lo), bound_json(b_hi), res.barrier.certified_for["w_lo"],
                      res.barrier.certified_for["w_hi"])
@@ -219,10 +267,8 @@ class BarrierManager:
         """The current barrier certified for the model's bound over its own C, or None (the reason logged)."""
         lo, hi = self._box(learned_model.system)
         try:
-            poly = polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region)
-            res = recertify(poly, self.barrier, degree=self.degree, gamma=self.gamma,
-                            controller_degree=self.controller_degree, solver=self.solver, cache=self.cache,
-                            regions=self.regions, wall_gamma=self.wall_gamma)
+            poly = self.with_headroom(polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region))
+            res = self._certify_existing(poly, self.barrier)
         except ValueError as err:
             log.info("barrier re-certification failed (%s); re-synthesizing", err)
             return None
@@ -234,6 +280,11 @@ class BarrierManager:
             log.info("barrier re-certification: the bound over C exceeds the certified one; re-synthesizing")
             return None
         return self._accept(res, t0, "recertified")
+
+    def _certify_existing(self, poly, barrier: PolynomialBarrier) -> SynthesisResult:
+        """`synthesis.recertify` of `barrier` for `poly` with this manager's synthesis options."""
+        return recertify(poly, barrier, degree=self.degree, gamma=self.gamma, controller_degree=self.controller_degree,
+                         solver=self.solver, cache=self.cache, regions=self.regions, wall_gamma=self.wall_gamma)
 
     def _bound_holds(self, learned_model, poly, res: SynthesisResult, syntheses: int):
         """Whether the model's bound over the result's C (plus the polynomial approximation's remainder) lies
@@ -249,6 +300,7 @@ class BarrierManager:
         holds = _bound_inside(b_lo, b_hi, cert)
         if holds:
             cert.update(bound_over="C", bound_states=len(states), bound_syntheses=syntheses,
+                        bound_headroom=float(poly.info.get("bound_headroom", 0.0)),
                         bound_lo_on_C=bound_json(b_lo), bound_hi_on_C=bound_json(b_hi))
         return holds, states, b_lo, b_hi
 

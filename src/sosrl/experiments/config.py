@@ -514,6 +514,9 @@ def _validate_barrier(opts: dict) -> None:
         raise ValueError(f"barrier.fixed_point_iters must be an integer >= 1, got {fp!r}")
     if not isinstance(opts.get("recertify_first", True), bool):
         raise ValueError(f"barrier.recertify_first must be true or false, got {opts['recertify_first']!r}")
+    bh = opts.get("bound_headroom", 0.0)
+    if isinstance(bh, bool) or not isinstance(bh, (int, float)) or not 0 <= bh <= 10:
+        raise ValueError(f"barrier.bound_headroom must be a number in [0, 10], got {bh!r}")
     wg = opts.get("wall_gamma")
     if wg is not None and (isinstance(wg, bool) or not isinstance(wg, (int, float)) or not 0 < wg <= 1):
         raise ValueError(f"barrier.wall_gamma must be a number in (0, 1] or null, got {wg!r}")
@@ -524,5 +527,6 @@ def _validate_barrier(opts: dict) -> None:
 BARRIER_RUNNER_KEYS = {"resynthesize", "resynthesize_at", "warm_start"}
 BARRIER_MANAGER_KEYS = {"degree", "controller_degree", "gamma", "initial_budget_s", "update_budget_s", "box_lo",
                         "box_hi", "cheb_degree", "solver", "cache", "initial_max_rounds", "update_max_rounds",
-                        "regions", "wall_gamma", "bound_grid", "fixed_point_iters", "recertify_first"}
+                        "regions", "wall_gamma", "bound_grid", "fixed_point_iters", "recertify_first",
+                        "bound_headroom"}
 BARRIER_KEYS: set[str] = BARRIER_RUNNER_KEYS | BARRIER_MANAGER_KEYS

@@ -249,23 +249,40 @@ class GpResidualModel:
 
     # -- fitting --------------------------------------------------------------------------------
     def _subsample(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Indices of at most max_points rows: the newest half and a farthest-point cover of the older rows."""
+        """Indices of at most max_points rows: the newest half and a farthest-point cover of the older rows.
+
+        Squared distances are summed coordinate by coordinate on contiguous columns (the same sums, in the
+        same order, as a row-wise sum: the cover is that of the plain formula, without its (N, k, d) array).
+        """
         N = len(x)
         if self.max_points >= N:
             return np.arange(N)
         n_new = self.max_points // 2
         Z = np.hstack([x, u])
-        chosen = list(range(N - n_new, N))
-        old = Z[: N - n_new]
-        d2 = np.min(((old[:, None, :] - Z[None, chosen, :]) ** 2).sum(-1), axis=1) if n_new else \
-            np.full(len(old), np.inf)
+        chosen = np.arange(N - n_new, N)
+        cols = [np.ascontiguousarray(Z[: N - n_new, c]) for c in range(Z.shape[1])]
+
+        d, e = np.empty(N - n_new), np.empty(N - n_new)
+
+        def sq_dist(p: np.ndarray) -> np.ndarray:
+            np.subtract(cols[0], p[0], out=d)
+            np.multiply(d, d, out=d)
+            for c in range(1, len(cols)):
+                np.subtract(cols[c], p[c], out=e)
+                np.multiply(e, e, out=e)
+                np.add(d, e, out=d)
+            return d
+
+        d2 = np.full(N - n_new, np.inf)
+        for k in chosen:
+            np.minimum(d2, sq_dist(Z[k]), out=d2)
         picks = []
         for _ in range(self.max_points - n_new):
             k = int(np.argmax(d2))
             picks.append(k)
-            d2 = np.minimum(d2, ((old - old[k]) ** 2).sum(1))
+            np.minimum(d2, sq_dist(Z[k]), out=d2)
             d2[k] = -1.0
-        return np.concatenate([np.sort(np.array(picks, int)), np.array(chosen, int)])
+        return np.concatenate([np.sort(np.array(picks, int)), chosen])
 
     def _nll(self, theta, x, u, y, H) -> tuple[float, np.ndarray]:
         """Negative log marginal likelihood of y ~ N(0, K + noise I + H B H^T) and its gradient in theta."""

@@ -49,6 +49,7 @@ direction only). With one direction `e` is the (n,) vector and the bounds are fl
 from __future__ import annotations
 
 import copy
+import hashlib
 import logging
 from dataclasses import dataclass
 from math import erf, sqrt
@@ -245,6 +246,7 @@ class LearnedModel:
         self._last_episode = slice(0, 0)
         self._version = 0
         self._cache: tuple | None = None
+        self._bound_memo: tuple | None = None  # the last residual_bound: (key, (lo, hi))
 
     def _actions_for(self, j: int, actions: np.ndarray) -> np.ndarray:
         """The actions direction j's GP sees: zeros for an action-free direction."""
@@ -262,6 +264,7 @@ class LearnedModel:
         if self.k != 1:
             raise ValueError(f"system {self.system.name!r} has {self.k} uncertainty directions: set model.gps")
         self.gps[0] = value
+        self._version += 1
 
     @property
     def confidence(self) -> float:
@@ -369,8 +372,10 @@ class LearnedModel:
         return pr.mean0, pr.mean1, np.maximum(half, self.min_halfwidth)
 
     def clear_cache(self) -> None:
-        """Forget the cached interval of the last state (the next query recomputes it; results are unchanged)."""
+        """Forget the cached interval of the last state and the last `residual_bound` (the next query recomputes
+        them; results are unchanged)."""
         self._cache = None
+        self._bound_memo = None
 
     def interval(self, state: np.ndarray) -> ResidualInterval:
         """The model of `d` at a known state: affine mean and the half-width valid for every action (+ margin)."""
@@ -485,7 +490,7 @@ class LearnedModel:
         self.n_forgets = int(st.get("n_forgets", 0))
         self._violation_start = st.get("violation_start")
         self._version += 1
-        self._cache = None
+        self.clear_cache()
 
 
 def default_gp(system: ControlAffineSystem, prior_bound: float | None = None, seed: int = 0,
@@ -551,10 +556,23 @@ def residual_bound(model: LearnedModel, states: np.ndarray) -> tuple[float, floa
     data: the prior's `mean0 + mean1 a -+ radius` (or `-+ prior_bound`). The half-width is at least
     `min_halfwidth`.
     """
-    system = model.system
     S = np.atleast_2d(np.asarray(states, float))
-    if model.k > 1:
-        return _box_bound(model, S)
+    # the between-episode work asks for the bound over the same C up to three times for one model (the
+    # still-certified check, a re-certification, its a-posteriori check): the last answer is kept
+    key = (getattr(model, "_version", None), tuple(g.n_fits for g in model.gps), model.has_data, model.margin,
+           model.k_delta, model.min_halfwidth, model.prior_bound, S.shape,
+           hashlib.blake2b(np.ascontiguousarray(S).tobytes(), digest_size=16).digest())
+    memo = getattr(model, "_bound_memo", None)
+    if memo is None or memo[0] != key or key[0] is None:
+        memo = (key, _box_bound(model, S) if model.k > 1 else _residual_bound(model, S))
+        model._bound_memo = memo
+    lo, hi = memo[1]
+    return (lo.copy(), hi.copy()) if isinstance(lo, np.ndarray) else (lo, hi)
+
+
+def _residual_bound(model: LearnedModel, S: np.ndarray) -> tuple[float, float]:
+    """`residual_bound` for one direction, computed."""
+    system = model.system
     verts = box_vertices(system.action_low, system.action_high)
     lo, hi = np.inf, -np.inf
     if model.has_data:
@@ -634,7 +652,7 @@ def _polynomial_model_box(model: LearnedModel, nominal, box_lo, box_hi, cheb_deg
     xi = np.broadcast_to(np.asarray(nominal.remainder, float), (k,)).copy()
     info = {"cheb_degree": cheb_degree, "remainder": xi.tolist(), "k_delta": model.k_delta,
             "confidence": model.confidence, "bound_over": over, "margin": model.margin}
-    lo, hi = _box_bound(model, S)
+    lo, hi = residual_bound(model, S)
     if not model.has_data:
         return PolynomialModel(F, G, E, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
                                {**info, "source": "prior"}, tuple(system.constraints))
