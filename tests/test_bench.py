@@ -41,14 +41,16 @@ def test_rebuilt_baseline_solves_the_same_programs():
     system = PendulumSystem()
     model, _data = reference_model(system, n_episodes=1, seed=2)
     filters = make_filters(system, model, "default", "clarabel")
-    fast, slow = filters["sos"], filters["sos_rebuilt"]
+    closed, fast, slow = filters["sos"], filters["sos_sdp"], filters["sos_rebuilt"]
     assert isinstance(slow._cert, RebuiltTemplate) and isinstance(slow._near, RebuiltTemplate)
     for s, a in [(np.array([0.2, 0.3]), 0.0), (np.array([0.2, 0.3]), 15.0), (np.array([-0.4, 1.0]), -15.0)]:
-        r1, r2 = fast.certify(s, [a]), slow.certify(s, [a])
-        assert r1.status == r2.status and r1.certified == r2.certified
+        r0, r1, r2 = closed.certify(s, [a]), fast.certify(s, [a]), slow.certify(s, [a])
+        assert r0.status == r1.status == r2.status and r0.certified == r1.certified == r2.certified
         assert r1.action[0] == pytest.approx(r2.action[0], abs=1e-3)
+        assert r0.action[0] == pytest.approx(r1.action[0], abs=1e-3)
         if "eps" in r1.extra:
             assert r1.extra["eps"] == pytest.approx(r2.extra["eps"], abs=OPT_TOL)
+            assert r0.extra["eps"] == pytest.approx(r1.extra["eps"], abs=OPT_TOL)   # closed form = SDP optimum
 
 
 def test_benchmark_interleaves_all_filters():
@@ -56,11 +58,11 @@ def test_benchmark_interleaves_all_filters():
     model, data = reference_model(system, n_episodes=1, seed=2)
     filters = make_filters(system, model, "default", "clarabel")
     res = benchmark(data["states"][:30], data["actions"][:30] * 3, filters, rebuilt_every=3, warmup=2)
-    assert [len(res[k]["times_s"]) for k in KINDS] == [30, 30, 30, 30, 10]
+    assert [len(res[k]["times_s"]) for k in KINDS] == [30, 30, 30, 30, 30, 10]
     assert all(t > 0 for k in KINDS for t in res[k]["times_s"])
     # the same decisions with either step-2 method
-    assert res["sos"]["certified"] == res["sos_search"]["certified"] == 30
-    assert res["sos"]["intervened"] == res["sos_search"]["intervened"] > 0
+    assert res["sos"]["certified"] == res["sos_search"]["certified"] == res["sos_sdp"]["certified"] == 30
+    assert res["sos"]["intervened"] == res["sos_search"]["intervened"] == res["sos_sdp"]["intervened"] > 0
     assert sum(res["sos"]["paths"].values()) == res["sos"]["statuses"]["nearest"]
 
 
@@ -114,7 +116,7 @@ def test_bench_command_writes_json(tmp_path, capsys, bench_cache):
     assert main(["bench", "filter", "--n", "40", "--json", str(out), "--rebuilt-every", "4"]) == 0
     data = json.loads(out.read_text())
     boundary = {f"{k}_boundary" for k in BOUNDARY_KINDS}
-    assert set(data) == {"passthrough", "qp", "sos", "sos_search", "sos_rebuilt", "settings"} | boundary
+    assert set(data) == {"passthrough", "qp", "sos", "sos_search", "sos_sdp", "sos_rebuilt", "settings"} | boundary
     for k, v in data.items():
         if k == "settings":
             continue
@@ -136,7 +138,7 @@ def test_bench_command_default_set_only(tmp_path):
     out = tmp_path / "bench.json"
     assert main(["bench", "filter", "--n", "20", "--boundary-n", "0", "--rebuilt-every", "10",
                  "--json", str(out)]) == 0
-    assert set(json.loads(out.read_text())) == {"passthrough", "qp", "sos", "sos_search", "sos_rebuilt", "settings"}
+    assert set(json.loads(out.read_text())) == {"passthrough", "qp", "sos", "sos_search", "sos_sdp", "sos_rebuilt", "settings"}
 
 
 def test_bench_command_rejects_bad_input(tmp_path):

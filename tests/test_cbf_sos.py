@@ -107,7 +107,7 @@ def test_every_fault_kind_applies_the_declared_fallback(learned, kind):
 
 def test_time_limit_is_a_fault(learned):
     system, model = learned
-    f = make_filter("sos", system, model, barrier="default", time_limit_s=1e-9)
+    f = make_filter("sos", system, model, barrier="default", time_limit_s=1e-9, closed_form=False)
     r = f.certify(SAFE_STATE, [0.0])
     assert not r.certified and r.solver_failure and r.fallback and r.extra["fault"] == "timeout"
 
@@ -138,7 +138,9 @@ def test_episode_one_prior_bound_never_crashes():
 def test_other_solvers_agree(learned, solver):
     system, model = learned
     ref = make_filter("sos", system, model, barrier="default")
-    f = make_filter("sos", system, model, barrier="default", solver=solver, time_limit_s=10.0)  # SCS is slow
+    # every step-1 certificate from the solver under test (closed_form=False), against the closed form
+    f = make_filter("sos", system, model, barrier="default", solver=solver, time_limit_s=10.0,  # SCS is slow
+                    closed_form=False)
     for a_nom in (0.0, 15.0, -15.0):
         r, r0 = f.certify(SAFE_STATE, [a_nom]), ref.certify(SAFE_STATE, [a_nom])
         assert r.status == r0.status and r.certified == r0.certified

@@ -212,8 +212,8 @@ def test_unsafe_proposal_skips_the_doomed_certificate(learned, monkeypatch):
     system, model = learned
     f = make_filter("sos", system, model, barrier="default")
     calls = []
-    solve = f._cert.solve
-    monkeypatch.setattr(f._cert, "solve", lambda *a, **k: calls.append(1) or solve(*a, **k))
+    solve = f._solve_step1   # every step-1 program, in closed form or by the solver
+    monkeypatch.setattr(f, "_solve_step1", lambda *a, **k: calls.append(1) or solve(*a, **k))
     r = f.certify(np.array([0.2, 0.3]), np.array([15.0]))
     assert r.status == "nearest" and r.extra["exact_margin"] < 0 and len(calls) == 1  # the proposal's only
     calls.clear()

@@ -7,8 +7,9 @@ by state (the order shuffled per state), so machine load affects them alike:
   seeded rollout of the true plant under a noisy linear controller with the GP fitted on that rollout,
   proposals with extra noise; SOS filters with `--barrier` (default: the LQR ellipse). JSON keys
   `passthrough`, `qp`, `sos` (the default step 2, `nearest="exact"`), `sos_search` (`nearest="search"`)
-  and `sos_rebuilt`: the `sos` filter whose programs are rebuilt from scratch with cvxpy (Clarabel) at
-  every solve instead of updating a Drake template (the naive baseline).
+  `sos_sdp` (the `sos` filter with `closed_form=False`: every step-1 certificate from the SDP solver, as
+  before the closed form) and `sos_rebuilt`: the `sos_sdp` filter whose programs are rebuilt from scratch
+  with cvxpy (Clarabel) at every solve instead of updating a Drake template (the naive baseline).
 - the *boundary set* (`--boundary-n`, 0 skips it): states just inside the boundary of the certified set
   of `--boundary-barrier` (rays from the centre of the start box, bisected to the boundary, then moved
   inwards by up to `BOUNDARY_DEPTH` of the ray), each with a proposal pushing outward (towards the end of
@@ -16,7 +17,8 @@ by state (the order shuffled per state), so machine load affects them alike:
   `PUSH_RANGE` of the way). The default barrier `training` is the one ddpg-sosp trains with after its
   first GP refit: `BarrierManager` with the ddpg-sosp preset's options, warm-started from its
   `warm_start` preset and re-synthesized for the benchmark's learned model (cached by the model's hash).
-  JSON keys `passthrough_boundary`, `qp_boundary`, `sos_boundary`, `sos_search_boundary`.
+  JSON keys `passthrough_boundary`, `qp_boundary`, `sos_boundary`, `sos_search_boundary`,
+  `sos_sdp_boundary`.
 
 Each JSON entry holds `n`, `p50_ms`, `p90_ms`, `p99_ms`, `intervention_fraction`, `certified_fraction` and
 `statuses` (counts), SOS entries also `paths`: which step-2 method gave the action ("exact", or "search"
@@ -46,9 +48,9 @@ from sosrl.systems import make_system
 
 HELP = "time the safety filters per step (sosrl bench filter [--json FILE] [--n N] [--boundary-n N])"
 #: filters of the default set (JSON keys as they are)
-KINDS = ("passthrough", "qp", "sos", "sos_search", "sos_rebuilt")
+KINDS = ("passthrough", "qp", "sos", "sos_search", "sos_sdp", "sos_rebuilt")
 #: filters of the boundary set (JSON keys with the suffix "_boundary")
-BOUNDARY_KINDS = ("passthrough", "qp", "sos", "sos_search")
+BOUNDARY_KINDS = ("passthrough", "qp", "sos", "sos_search", "sos_sdp")
 #: boundary states lie up to this fraction of their ray inside the certified set's boundary
 BOUNDARY_DEPTH = 0.05
 #: an outward proposal goes this fraction (uniform in the range) from the middle of the torque box to its end
@@ -206,9 +208,11 @@ def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> d
 
     filters = {"passthrough": make_filter("none", system, model), "qp": make_filter("qp", system, model),
                "sos": make_filter("sos", system, model, barrier=barrier, solver=solver),
-               "sos_search": make_filter("sos", system, model, barrier=barrier, solver=solver, nearest="search")}
+               "sos_search": make_filter("sos", system, model, barrier=barrier, solver=solver, nearest="search"),
+               "sos_sdp": make_filter("sos", system, model, barrier=barrier, solver=solver, closed_form=False)}
     if rebuilt:
-        slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0)
+        slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0,
+                           closed_form=False)
         slow._cert = RebuiltTemplate(slow._cert)
         slow._near = RebuiltTemplate(slow._near)
         filters["sos_rebuilt"] = slow

@@ -56,6 +56,7 @@ from sosrl.filters.base import INTERVENTION_TOL, FilterResult, SafetyFilter, reg
 from sosrl.filters.cbf_sos_vector import VectorSosPath
 from sosrl.polynomial import monomial_exponents
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
+from sosrl.sos.interval import quadratic_interval_certificate, quadratic_min_on_interval
 from sosrl.univariate import poly_min_on_interval
 
 log = logging.getLogger(__name__)
@@ -199,13 +200,16 @@ class CbfSosFilter(SafetyFilter):
         (k > 1 or m > 1) has no exact safe set: "exact" and "search" both mean its segment program
       proposal_margin: worst-case margin the exact proposal keeps, min_u q_i(a_p, u) >= proposal_margin
         (barrier units); the proposal also keeps action_margin from the end of its exact safe interval
+      closed_form: step-1 certificates of a barrier whose polynomials have degree <= 2 are constructed in
+        closed form (`sosrl.sos.interval`) and checked a posteriori like a solver's; the solver runs only
+        when that check fails, for higher degrees, or with fault injection on. False: always the solver
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
     """
 
     def __init__(self, system, model, barrier="default", solver: str = "clarabel", gamma: float | None = None,
                  time_limit_s: float = 0.25, multiplier_degree: int = 1, action_margin: float = 1e-6,
-                 nearest: bool | str = "exact", proposal_margin: float = 1e-9, fault_rate: float = 0.0,
-                 fault_kinds=FAULT_KINDS, seed: int = 0):
+                 nearest: bool | str = "exact", proposal_margin: float = 1e-9, closed_form: bool = True,
+                 fault_rate: float = 0.0, fault_kinds=FAULT_KINDS, seed: int = 0):
         super().__init__(system, model)
         make_solver(solver)  # validates the name and the licence
         if not (np.isfinite(time_limit_s) and time_limit_s > 0):
@@ -224,7 +228,10 @@ class CbfSosFilter(SafetyFilter):
         if isinstance(proposal_margin, bool) or not (isinstance(proposal_margin, (int, float))
                                                      and np.isfinite(proposal_margin) and proposal_margin >= 0):
             raise ValueError(f"filter.proposal_margin must be a number >= 0, got {proposal_margin!r}")
+        if not isinstance(closed_form, bool):
+            raise ValueError(f"filter.closed_form must be true or false, got {closed_form!r}")
         self.solver = str(solver).lower()
+        self.closed_form = closed_form
         self.gamma_override = gamma
         self.time_limit_s = float(time_limit_s)
         self.multiplier_degree = int(multiplier_degree)
@@ -259,6 +266,12 @@ class CbfSosFilter(SafetyFilter):
             return
         d = self.degree
         self._cert = self._template_certify(self._degs)
+        # closed-form step 1 (every q_i of degree <= 2): the Gram and multiplier columns of each identity
+        self._closed_cols = None
+        if self.closed_form and max(self._degs) <= 2:
+            cols = self._cert.gram_columns
+            self._closed_cols = [(cols[(f"q{i}", "s0")], int(cols[(f"q{i}", "lam")][0, 0])) for i in range(self._k)]
+            self._eps_col = self._cert.free_columns["eps"]
         self._near = self._template_nearest(self._degs, self.multiplier_degree) if self.nearest else None
         self._near_targets = {f"a{i}": [1.0] for i in range(self._k)}
         self._ix = self._interp_for(d, -1.0, 1.0)
@@ -370,6 +383,33 @@ class CbfSosFilter(SafetyFilter):
         return poly_min_on_interval(Cu, -1.0, 1.0)[0].reshape(Cb.shape[0], -1).min(axis=0)
 
     # -- the filter ------------------------------------------------------------------------------
+    def _solve_step1(self, Cu):
+        """The step-1 program for q_i's coefficients `Cu`: in closed form when possible (`closed_form`), its
+        candidate checked like a solver's; otherwise, or when that check fails, by the solver."""
+        targets = self._targets(Cu)
+        if self._closed_cols is not None and self.injector.rate == 0.0:
+            x = self._closed_step1(Cu)
+            if x is not None:
+                sol = self._cert.check_candidate(x, targets)
+                if sol is not None:
+                    return sol
+        return self._cert.solve(targets, injector=self.injector)
+
+    def _closed_step1(self, Cu):
+        """The optimal step-1 solution for q_i of degree <= 2 (`sosrl.sos.interval`), binding order, or None."""
+        rows = [(float(r[2]) if d == 2 else 0.0, float(r[1]), float(r[0])) for r, d in zip(Cu, self._degs)]
+        eps = min(quadratic_min_on_interval(a, b, c) for a, b, c in rows)
+        x = np.zeros(self._cert.n_cols)
+        x[self._eps_col] = eps
+        for (a, b, c), (g, lam_col) in zip(rows, self._closed_cols):
+            cert = quadratic_interval_certificate(a, b, c - eps)
+            if cert is None:
+                return None
+            lam, S = cert
+            x[lam_col] = lam
+            x[g[0, 0]], x[g[0, 1]], x[g[1, 1]] = S[0, 0], S[0, 1], S[1, 1]
+        return x
+
     def certify_action(self, state, a, step=None):
         """Step 1 only: (certified, eps* - err, solution) for action a at the state (tests, dense checks)."""
         if self._vector is not None:
@@ -377,7 +417,7 @@ class CbfSosFilter(SafetyFilter):
         state = np.asarray(state, float).reshape(-1)
         step = step or self.model.step_model(state, np.atleast_1d(a))
         Cu = self._q_univariate(step, float(a), self._h_now(state))
-        sol = self._cert.solve(self._targets(Cu), injector=self.injector)
+        sol = self._solve_step1(Cu)
         if not sol.ok:
             return False, float("nan"), sol
         val = sol.values["eps"] - sol.check.error_bound
@@ -429,7 +469,7 @@ class CbfSosFilter(SafetyFilter):
             return self._certify_exact(state, step, a_prop, a_nom, hnow, hval, extra)
         # 1. certify the (clipped) nominal action
         Cu = self._q_univariate(step, a_prop, hnow)
-        sol = self._cert.solve(self._targets(Cu), injector=self.injector)
+        sol = self._solve_step1(Cu)
         if sol.ok:
             eps = sol.values["eps"] - sol.check.error_bound
             extra["eps"] = eps
@@ -447,7 +487,7 @@ class CbfSosFilter(SafetyFilter):
         m_prop = min_on_interval(Cu, -1.0, 1.0)
         extra["exact_margin"] = m_prop
         if m_prop >= 0.0:  # 1. certify the (clipped) nominal action
-            sol = self._cert.solve(self._targets(Cu), injector=self.injector)
+            sol = self._solve_step1(Cu)
             if not sol.ok:
                 return self._fault(self._q_bivariate(step, a_mid, a_rad, self._ix, hnow), sol, a_nom, hval, extra)
             eps = sol.values["eps"] - sol.check.error_bound
@@ -464,8 +504,7 @@ class CbfSosFilter(SafetyFilter):
             extra["exact_rejected"] = why
         if x_p is not None:
             a_p = min(max(a_mid + a_rad * x_p, lo), hi)
-            sol_p = self._cert.solve(self._targets(self._univariate_at(Cb, (a_p - a_mid) / a_rad)),
-                                     injector=self.injector)
+            sol_p = self._solve_step1(self._univariate_at(Cb, (a_p - a_mid) / a_rad))
             if not sol_p.ok:
                 return self._fault(Cb, sol_p, a_nom, hval, extra)
             eps_p = sol_p.values["eps"] - sol_p.check.error_bound

@@ -14,6 +14,7 @@ calls `UpdateCoefficients` on the binding and solves. Every solution is checked 
 from __future__ import annotations
 
 import itertools
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -236,6 +237,24 @@ class SosTemplate:
         values, grams, check = self.check_solution(x, A, b, multipliers)
         return TemplateSolution(out, values, grams, check)
 
+
+    def check_candidate(self, x: np.ndarray, targets: dict[str, np.ndarray],
+                        multipliers: dict[tuple[str, str], np.ndarray] | None = None) -> TemplateSolution | None:
+        """A solution constructed without the solver (e.g. in closed form; `x` in the binding order of
+        `gram_columns` / `free_columns`), checked a posteriori exactly like a solver's: the solution (status
+        "closed_form") when the check passes, None otherwise (the caller then solves)."""
+        if not self._built:
+            raise RuntimeError("SosTemplate.build() must be called before check_candidate()")
+        t0 = time.perf_counter()
+        x = np.asarray(x, float)
+        if x.shape != (self.n_cols,) or not np.all(np.isfinite(x)):
+            return None
+        A, b = self.data(targets, multipliers)
+        values, grams, check = self.check_solution(x, A, b, multipliers)
+        if not check.passed:
+            return None
+        out = SolveOutcome(True, "closed_form", "closed-form", time.perf_counter() - t0, x)
+        return TemplateSolution(out, values, grams, check)
 
     def check_solution(self, x: np.ndarray, A: np.ndarray, b: np.ndarray, multipliers=None):
         """(free values, Gram matrices, CertificateCheck) of a solution x (binding order) of `A x = b`."""
