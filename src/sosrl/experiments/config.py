@@ -238,7 +238,10 @@ PRESETS = {
                               "update_budget_s": 60.0, "initial_max_rounds": 20, "update_max_rounds": 6,
                               "resynthesize_at": [1, 3, 10, 30, 100], "warm_start": None,  # None: the system's
                               # switched backup law, walls at rate 1: C about 87% of the kernel (60% without)
-                              "regions": 3, "wall_gamma": 1.0}},
+                              "regions": 3, "wall_gamma": 1.0,
+                              # certificates for the bound widened by a quarter of its half-width per side: a
+                              # refit that moves the bound less than that needs no re-certification
+                              "bound_headroom": 0.25}},
 }
 
 

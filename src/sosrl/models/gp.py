@@ -374,30 +374,33 @@ class GpResidualModel:
 
     # -- prediction -----------------------------------------------------------------------------
     def affine_predict(self, s: np.ndarray) -> AffinePrediction:
-        """The posterior at states s (N, n) as an affine mean and a quadratic variance in the action."""
+        """The posterior at states s (N, n) as an affine mean and a quadratic variance in the action.
+
+        The GP terms are stacked (T, M, N) so that one state (the per-step query) costs a handful of numpy
+        calls: one product with `Ky^-1` for every term, one contraction per quadratic form.
+        """
         if self._theta is None:
             raise RuntimeError("GP model is not fitted")
-        x, _ = self._scaled(s, np.zeros((len(np.atleast_2d(s)), self.action_dim)))
-        amps, _, noise = self._unpack(self._theta)
-        terms = self._gp_terms(x, self._x, self._theta)            # each (M, N)
-        C = [terms[0]] + [terms[j + 1] * self._u[:, j][None, :] for j in range(self.action_dim)]
-        G = self._basis_parts(x)                                   # each (M, P)
-        sa = self.input_scale[self.state_dim:]
-        M, T = len(x), self.n_terms
-        gp_mean = np.stack([c @ self._alpha for c in C], axis=1)  # (M, T) coefficients in [1, u]
-        basis_mean = np.stack([g @ self._beta for g in G], axis=1)
-        KC = [c @ self._Kinv for c in C]                                     # k parts times Ky^-1 (M, N)
-        R = [g - c @ self._V for g, c in zip(G, C)]                          # r parts (M, P)
-        RA = [r @ self._Ainv for r in R]
-        Q = np.zeros((M, T, T))
-        for i in range(T):
-            for j in range(i, T):
-                q = -np.einsum("mn,mn->m", KC[i], C[j]) + np.einsum("mp,mp->m", RA[i], R[j])
-                if i == j:
-                    q = q + amps[i]
-                Q[:, i, j] = Q[:, j, i] = q
+        x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[:self.state_dim]
+        amps, ls, noise = self._unpack(self._theta)
+        T, M, N = self.n_terms, len(x), len(self._x)
+        C = np.empty((T, M, N))                                    # k parts: amp_j RBF_j(x, X) (u_j of the data)
+        for j in range(T):
+            C[j] = amps[j] * self._rbf(x, self._x, ls[j])
+            if j:
+                C[j] *= self._u[:, j - 1][None, :]
+        G = np.stack(self._basis_parts(x))                         # (T, M, P)
+        gp_mean = (C @ self._alpha).T                              # (M, T) coefficients in [1, u]
+        basis_mean = (G @ self._beta).T
+        KC = (C.reshape(T * M, N) @ self._Kinv).reshape(T, M, N)   # k parts times Ky^-1
+        R = G - C @ self._V                                        # r parts (T, M, P)
+        Q = np.einsum("imp,jmp->mij", R @ self._Ainv, R) - np.einsum("imn,jmn->mij", KC, C)
+        Q = 0.5 * (Q + Q.transpose(0, 2, 1))
+        diag = np.arange(T)
+        Q[:, diag, diag] += amps
         Q[:, 0, 0] += noise
         # from [1, u] to [1, a]: u_j = a_j / scale_a_j
+        sa = self.input_scale[self.state_dim:]
         unscale = np.concatenate([[1.0], 1.0 / sa])
         Q = Q * unscale[None, :, None] * unscale[None, None, :]
         mean = gp_mean + basis_mean
