@@ -126,6 +126,20 @@ def test_interrupted_run_resumes_to_the_same_results(tmp_path, monkeypatch):
     assert len(read_csv(tmp_path / "cut" / "steps.csv")) == 4 * 40
 
 
+def test_a_save_interrupted_before_removing_the_old_checkpoint_does_not_block_the_resume(tmp_path, monkeypatch):
+    """Killed between `.checkpoint.old`'s creation and its removal: both folders exist; the resume goes on
+    from `checkpoint` and its next save replaces the stale one."""
+    cfg = make_config("ddpg", seed=2, episodes=3, overrides=SMALL)
+    run(cfg, tmp_path / "full", progress=False)
+    interrupt_after(monkeypatch, cfg, tmp_path / "cut", 2)
+    stale = tmp_path / "cut" / ".checkpoint.old"
+    stale.mkdir()
+    (stale / "state.pkl").write_bytes(b"an older checkpoint")
+    res = run(cfg, tmp_path / "cut", resume=True, progress=False)
+    assert res.status == "complete" and not stale.exists()
+    assert _values(read_csv(tmp_path / "cut" / "episodes.csv")) == _values(read_csv(tmp_path / "full" / "episodes.csv"))
+
+
 def test_a_folder_with_another_run_is_not_overwritten(tmp_path):
     run(make_config("ddpg", seed=0, episodes=1, overrides=SMALL), tmp_path / "r", progress=False)
     before = (tmp_path / "r" / "episodes.csv").read_text()

@@ -465,6 +465,8 @@ class Trainer:
         }
         atomic_write_bytes(tmp / "state.pkl", pickle.dumps(state))
         old = self.out / ".checkpoint.old"
+        if old.exists() and ck.exists():
+            shutil.rmtree(old)  # left by a save interrupted after its second rename: `checkpoint` is the newer
         if ck.exists():
             ck.rename(old)
         tmp.rename(ck)

@@ -31,6 +31,7 @@ dense joint-Gaussian conditioning).
 """
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -87,8 +88,14 @@ class AffinePrediction:
 
 
 def box_vertices(low, high) -> np.ndarray:
-    """The 2^m vertices of the box [low, high] (m,) -> (2^m, m)."""
+    """The 2^m vertices of the box [low, high] (m,) -> (2^m, m) (a fresh array; the per-step callers'
+    boxes are remembered)."""
     low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
+    return _box_vertices(tuple(low.tolist()), tuple(high.tolist())).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _box_vertices(low: tuple, high: tuple) -> np.ndarray:
     grids = np.meshgrid(*[(lo, hi) for lo, hi in zip(low, high)], indexing="ij")
     return np.stack([g.ravel() for g in grids], axis=1)
 
@@ -362,6 +369,7 @@ class GpResidualModel:
         LA = np.linalg.cholesky(A + JITTER * np.eye(len(A)))
         beta = cho_solve((LA, True), V.T @ y)              # A^-1 H Ky^-1 y
         self._theta = np.asarray(theta, float)
+        self._hyper = self._unpack(self._theta)           # amps, length scales, noise of the fitted theta
         self._x, self._u = x, u
         self._V = V
         # explicit inverses: prediction is then matmuls only (microseconds per state; tested against the
@@ -382,7 +390,7 @@ class GpResidualModel:
         if self._theta is None:
             raise RuntimeError("GP model is not fitted")
         x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[:self.state_dim]
-        amps, ls, noise = self._unpack(self._theta)
+        amps, ls, noise = self._hyper if getattr(self, "_hyper", None) is not None else self._unpack(self._theta)
         T, M, N = self.n_terms, len(x), len(self._x)
         C = np.empty((T, M, N))                                    # k parts: amp_j RBF_j(x, X) (u_j of the data)
         for j in range(T):
