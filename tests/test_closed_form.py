@@ -77,7 +77,7 @@ def test_closed_form_is_used_for_degree_two_and_not_for_quartics(filters):
 
 
 def test_closed_form_filter_agrees_with_the_solver_and_stays_in_the_exact_safe_set(filters):
-    system, model, closed, sdp = filters
+    _, model, closed, sdp = filters
     rng = np.random.default_rng(11)
     n_certified = n_corrected = 0
     for _ in range(150):
@@ -109,5 +109,5 @@ def test_fault_injection_still_reaches_the_solver(filters):
 
 def test_closed_form_option_is_validated(filters):
     system, model, _, _ = filters
-    with pytest.raises(ValueError, match="filter.closed_form must be true or false"):
+    with pytest.raises(ValueError, match=r"filter\.closed_form must be true or false"):
         make_filter("sos", system, model, closed_form="yes")
