@@ -228,6 +228,16 @@ class GpResidualModel:
         sq = (za * za).sum(1)[:, None] + (zb * zb).sum(1)[None, :] - 2.0 * za @ zb.T
         return np.exp(-0.5 * np.maximum(sq, 0.0))
 
+    def _rbf_to_data(self, xa, j: int, ls) -> np.ndarray:
+        """`_rbf(xa, data, ls)` of term j with the data's side kept from the fit (the same numbers)."""
+        zdata = getattr(self, "_zdata", None)
+        if zdata is None:
+            return self._rbf(xa, self._x, ls)
+        zb, zb2 = zdata[j]
+        za = xa / ls
+        sq = (za * za).sum(1)[:, None] + zb2[None, :] - 2.0 * za @ zb.T
+        return np.exp(-0.5 * np.maximum(sq, 0.0))
+
     def _gp_terms(self, xa, xb, theta) -> list[np.ndarray]:
         """The GP covariance terms without their action factors: amp_j RBF_j(xa, xb), each (Na, Nb)."""
         amps, ls, _ = self._unpack(theta)
@@ -371,6 +381,8 @@ class GpResidualModel:
         self._theta = np.asarray(theta, float)
         self._hyper = self._unpack(self._theta)           # amps, length scales, noise of the fitted theta
         self._x, self._u = x, u
+        # the data's side of every term's RBF (scaled points and their squared norms), as _rbf computes it
+        self._zdata = [(x / ls_j, ((x / ls_j) * (x / ls_j)).sum(1)) for ls_j in self._hyper[1]]
         self._V = V
         # explicit inverses: prediction is then matmuls only (microseconds per state; tested against the
         # dense conditioning, the conditioning being bounded by the noise floor)
@@ -394,7 +406,7 @@ class GpResidualModel:
         T, M, N = self.n_terms, len(x), len(self._x)
         C = np.empty((T, M, N))                                    # k parts: amp_j RBF_j(x, X) (u_j of the data)
         for j in range(T):
-            C[j] = amps[j] * self._rbf(x, self._x, ls[j])
+            C[j] = amps[j] * self._rbf_to_data(x, j, ls[j])
             if j:
                 C[j] *= self._u[:, j - 1][None, :]
         G = np.stack(self._basis_parts(x))                         # (T, M, P)
