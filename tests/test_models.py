@@ -162,3 +162,11 @@ def test_subsample_is_the_farthest_point_cover_of_the_plain_formula(rng, n, max_
     idx = gp._subsample(x, u)
     np.testing.assert_array_equal(idx, _plain_cover(max_points, x, u))
     assert len(idx) == max_points and len(np.unique(idx)) == max_points
+
+
+def test_prediction_reuses_the_data_side_of_each_kernel_term_exactly(rng):
+    s, a = rng.uniform(-1, 1, size=(400, 2)), rng.uniform(-1, 1, size=(400, 1))
+    gp = GpResidualModel(2, 1, max_points=100).fit(s, a, np.sin(s[:, 0]) + 0.1 * a[:, 0])
+    x = rng.uniform(-2, 2, size=(7, 2))
+    for j, ls in enumerate(gp._hyper[1]):
+        np.testing.assert_array_equal(gp._rbf_to_data(x, j, ls), gp._rbf(x, gp._x, ls))
