@@ -43,6 +43,7 @@ When a synthesis with headroom certifies nothing, the same call retries without 
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -212,7 +213,8 @@ class BarrierManager:
                 if again is not None and again.barrier is not None \
                         and self._bound_holds(learned_model, poly, again, k)[0]:
                     log.info("barrier synthesis %d: the last result re-certified for the bound over the union", k)
-                    return again, ""
+                    # the set is the synthesis' own: its rounds and history, then the re-certification's
+                    return dataclasses.replace(again, rounds=last.rounds, history=last.history + again.history), ""
             res = self._synthesize(poly, budget_s, warm, max_rounds)
             if res.barrier is None:
                 return None, res.reason
