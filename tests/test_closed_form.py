@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from sosrl.barriers import load_preset
-from sosrl.barriers.oracle import exact_safe_actions, worst_case_margin
+from sosrl.barriers.oracle import exact_safe_actions, min_on_interval, worst_case_margin
 from sosrl.filters import make_filter
 from sosrl.models.learned import reference_model
-from sosrl.sos.interval import quadratic_interval_certificate, quadratic_min_on_interval
+from sosrl.sos.interval import quadratic_interval_certificate
 from sosrl.systems.pendulum import PendulumSystem
 
 U = np.linspace(-1.0, 1.0, 20001)
@@ -25,13 +25,14 @@ def _coefficients(rng, n):
 def test_minimum_on_the_interval_equals_the_dense_grid(rng):
     for a, b, c in _coefficients(rng, 400):
         grid = float(np.min(a * U ** 2 + b * U + c))
-        assert quadratic_min_on_interval(a, b, c) == pytest.approx(grid, abs=GRID_TOL * max(1, abs(a)))
+        exact = min_on_interval(np.array([[c, b, a]]), -1.0, 1.0)   # the minimum the closed form certifies
+        assert exact == pytest.approx(grid, abs=GRID_TOL * max(1, abs(a)))
 
 
 def test_certificate_is_an_identity_and_psd_exactly_when_nonnegative_on_the_interval(rng):
     n_pos = n_neg = 0
     for a, b, c in _coefficients(rng, 600):
-        m = quadratic_min_on_interval(a, b, c)
+        m = min_on_interval(np.array([[c, b, a]]), -1.0, 1.0)
         # shift so that about half are nonnegative on [-1, 1], some of them tight (minimum exactly 0)
         c = c - m + rng.choice([0.0, 1e-3, -1e-3, 0.5, -0.5])
         m = float(np.min(a * U ** 2 + b * U + c))

@@ -169,4 +169,4 @@ def test_prediction_reuses_the_data_side_of_each_kernel_term_exactly(rng):
     gp = GpResidualModel(2, 1, max_points=100).fit(s, a, np.sin(s[:, 0]) + 0.1 * a[:, 0])
     x = rng.uniform(-2, 2, size=(7, 2))
     for j, ls in enumerate(gp._hyper[1]):
-        np.testing.assert_array_equal(gp._rbf_to_data(x, j, ls), gp._rbf(x, gp._x, ls))
+        np.testing.assert_array_equal(gp._rbf(x, gp._x, ls, gp._zdata[j]), gp._rbf(x, gp._x, ls))

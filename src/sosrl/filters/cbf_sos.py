@@ -56,7 +56,7 @@ from sosrl.filters.base import INTERVENTION_TOL, FilterResult, SafetyFilter, reg
 from sosrl.filters.cbf_sos_vector import VectorSosPath
 from sosrl.polynomial import monomial_exponents
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
-from sosrl.sos.interval import quadratic_interval_certificate, quadratic_min_on_interval
+from sosrl.sos.interval import quadratic_interval_certificate
 from sosrl.univariate import poly_min_on_interval
 
 log = logging.getLogger(__name__)
@@ -398,7 +398,7 @@ class CbfSosFilter(SafetyFilter):
     def _closed_step1(self, Cu):
         """The optimal step-1 solution for q_i of degree <= 2 (`sosrl.sos.interval`), binding order, or None."""
         rows = [(float(r[2]) if d == 2 else 0.0, float(r[1]), float(r[0])) for r, d in zip(Cu, self._degs)]
-        eps = min(quadratic_min_on_interval(a, b, c) for a, b, c in rows)
+        eps = min_on_interval(np.array([(c, b, a) for a, b, c in rows]), -1.0, 1.0)
         x = np.zeros(self._cert.n_cols)
         x[self._eps_col] = eps
         for (a, b, c), (g, lam_col) in zip(rows, self._closed_cols):

@@ -223,18 +223,10 @@ class GpResidualModel:
         ls = (np.log(self.min_length_scale), np.log(self.max_length_scale))
         return ([amp] + [ls] * n) * self.n_terms + [(np.log(self.min_noise_level), 0.0)]
 
-    def _rbf(self, xa, xb, ls) -> np.ndarray:
-        za, zb = xa / ls, xb / ls
-        sq = (za * za).sum(1)[:, None] + (zb * zb).sum(1)[None, :] - 2.0 * za @ zb.T
-        return np.exp(-0.5 * np.maximum(sq, 0.0))
-
-    def _rbf_to_data(self, xa, j: int, ls) -> np.ndarray:
-        """`_rbf(xa, data, ls)` of term j with the data's side kept from the fit (the same numbers)."""
-        zdata = getattr(self, "_zdata", None)
-        if zdata is None:
-            return self._rbf(xa, self._x, ls)
-        zb, zb2 = zdata[j]
+    def _rbf(self, xa, xb, ls, zb_side=None) -> np.ndarray:
+        """RBF(xa, xb) with length scales ls; `zb_side`: `(xb / ls, |xb / ls|^2)` computed before (the same numbers)."""
         za = xa / ls
+        zb, zb2 = zb_side if zb_side is not None else (xb / ls, ((xb / ls) * (xb / ls)).sum(1))
         sq = (za * za).sum(1)[:, None] + zb2[None, :] - 2.0 * za @ zb.T
         return np.exp(-0.5 * np.maximum(sq, 0.0))
 
@@ -406,7 +398,8 @@ class GpResidualModel:
         T, M, N = self.n_terms, len(x), len(self._x)
         C = np.empty((T, M, N))                                    # k parts: amp_j RBF_j(x, X) (u_j of the data)
         for j in range(T):
-            C[j] = amps[j] * self._rbf_to_data(x, j, ls[j])
+            zdata = getattr(self, "_zdata", None)   # absent in a model pickled before it was kept
+            C[j] = amps[j] * self._rbf(x, self._x, ls[j], None if zdata is None else zdata[j])
             if j:
                 C[j] *= self._u[:, j - 1][None, :]
         G = np.stack(self._basis_parts(x))                         # (T, M, P)

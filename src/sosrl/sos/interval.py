@@ -9,11 +9,10 @@ holds for every `lam`, and `S` is PSD iff `a + lam >= 0`, `c - lam >= 0` and `(a
 The product is concave in `lam`, so its maximiser over `[max(0, -a), c]` (the midpoint `(c - a)/2`,
 clipped) is a certificate whenever one exists. These are the step-1 programs of the SOS filter for a
 barrier of degree 2 (maximise `eps` s.t. `q_i(u) - eps` has such a decomposition, for every i): their
-optimum is `eps* = min_i min_[-1,1] q_i`, with the decompositions above for `q_i - eps*`. The numbers are
-a candidate solution only; the caller checks it a posteriori like a solver's (`SosTemplate.check_candidate`).
+optimum is `eps* = min_i min_[-1,1] q_i` (the caller's exact minimum, `barriers.oracle.min_on_interval`),
+with the decompositions above for `q_i - eps*`. The numbers are a candidate solution only; the caller
+checks it a posteriori like a solver's (`SosTemplate.check_candidate`).
 
->>> quadratic_min_on_interval(1.0, 0.0, -0.25)    # u^2 - 1/4: minimum at u = 0
--0.25
 >>> lam, S = quadratic_interval_certificate(-1.0, 0.0, 1.0)    # 1 - u^2 = 0 + 1 * (1 - u^2)
 >>> float(lam), S.tolist()
 (1.0, [[0.0, 0.0], [0.0, 0.0]])
@@ -21,14 +20,6 @@ a candidate solution only; the caller checks it a posteriori like a solver's (`S
 from __future__ import annotations
 
 import numpy as np
-
-
-def quadratic_min_on_interval(a: float, b: float, c: float) -> float:
-    """min over u in [-1, 1] of `a u^2 + b u + c` (the end points, and the vertex when it lies inside)."""
-    m = min(a + b + c, a - b + c)
-    if a > 0.0 and abs(b) < 2.0 * a:
-        m = min(m, c - b * b / (4.0 * a))
-    return float(m)
 
 
 def quadratic_interval_certificate(a: float, b: float, c: float) -> tuple[float, np.ndarray] | None:
