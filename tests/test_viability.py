@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sosrl.barriers.viability import GridSpec, model_kernel, true_kernel, viability_kernel
+from sosrl.barriers.viability import GridSpec, _offsets, model_kernel, true_kernel, viability_kernel
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
@@ -85,7 +85,51 @@ def test_robust_kernel_shrinks_with_the_bound():
     assert abs(small.area - ref.area) <= 0.03 * ref.area
 
 
+def _plain_kernel(step, grid, a_lo, a_hi, constraint, offsets):
+    """The kernel's definition, state by state: the Jacobi iteration on the full successor table."""
+    S = grid.points()
+    d, lo = grid.spacing, np.asarray(grid.lo)
+    acts = np.linspace(a_lo, a_hi, grid.n_actions)
+    succ = {}
+    for k, a in enumerate(acts):
+        base = step(S, np.full(len(S), a))
+        for m, off in enumerate(offsets):
+            i = np.rint((base + off - lo) / d).astype(int)
+            inside = np.all((i >= 0) & (i < np.array(grid.shape)), axis=1)
+            succ[k, m] = np.where(inside, np.ravel_multi_index(np.clip(i, 0, np.array(grid.shape) - 1).T,
+                                                               grid.shape), -1)
+    alive = np.asarray(constraint(S), bool)
+    for it in range(1, 1000):
+        ok = np.array([any(all(succ[k, m][v] >= 0 and alive[succ[k, m][v]] for m in range(len(offsets)))
+                           for k in range(len(acts))) for v in range(len(S))])
+        if np.all(ok[alive]):
+            return alive.reshape(grid.shape), it
+        alive &= ok
+    raise AssertionError("no fixed point")
+
+
+@pytest.mark.parametrize("e, w_lo, w_hi", [
+    (np.array([0.1, 1.0]), -0.3, 0.25),                                     # one direction, a segment
+    (np.array([[0.1, 0.0], [1.0, 0.5]]), np.array([-0.1, -0.2]), np.array([0.12, 0.3])),   # a box of two
+])
+def test_kernel_matches_its_definition_state_by_state(e, w_lo, w_hi):
+    """The pruned, witness-based iteration gives the mask and iteration count of the plain definition."""
+    grid = GridSpec((-1, -2), (1, 2), (21, 41), 7)
+    step = _double_integrator(dt=0.2)
+    constraint = lambda S: np.abs(S[:, 0]) <= 0.8 + 1e-12  # noqa: E731
+    kern = viability_kernel(step, grid, -2.0, 2.0, constraint, e, w_lo, w_hi)
+    if np.ndim(e) == 1:
+        span = (w_hi - w_lo) * max(abs(e[k]) / grid.spacing[k] for k in range(2))
+        offsets = [w * e for w in np.linspace(w_lo, w_hi, int(np.ceil(2 * span)) + 1)]
+    else:
+        offsets = list(_offsets(grid, e, w_lo, w_hi))
+    mask, it = _plain_kernel(step, grid, -2.0, 2.0, constraint, offsets)
+    assert 0 < mask.sum() < np.asarray(constraint(grid.points())).sum()   # the bound removes some, not all
+    assert it >= 10                                                         # many iterations
+    assert np.array_equal(kern.mask, mask) and kern.iterations == it
+
+
 def test_bad_interval_raises():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="w_lo <= w_hi"):
         viability_kernel(_double_integrator(), GridSpec((-1, -1), (1, 1), (5, 5), 3), -1, 1,
                          lambda S: np.ones(len(S), bool), np.array([0.0, 1.0]), 1.0, 0.0)

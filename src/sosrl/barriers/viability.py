@@ -196,24 +196,53 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
         offsets = [w * e[None, :] for w in ws]
     else:
         offsets = [o[None, :] for o in _offsets(grid, e, w_lo, w_hi)]
-    # successor node of every (state, action, w): index n is a sentinel 'unsafe' cell
-    succ = np.empty((len(actions), len(offsets), n), dtype=np.int32)
+    mask = np.append(np.asarray(constraint(S), bool), False)   # index n: a sentinel 'unsafe' cell
+    # the (state, action) pairs whose every w-successor is in K_0, with their successor nodes (W, P). A pair
+    # with a successor outside K_0 (or off the grid) fails in every iteration, since the set only shrinks: it
+    # is dropped at once; the extreme w first, where successors leave the set first.
+    order = [0, len(offsets) - 1, *range(1, len(offsets) - 1)] if len(offsets) > 1 else [0]
+    pair_of = np.full((len(actions), n), -1, dtype=np.int64)   # (action, state) -> its column of `succ`
+    cols_kept, total = [], 0
+    start = np.flatnonzero(mask[:-1])
     for k, a in enumerate(actions):
         base = step(S, np.full(n, a))
-        for m, off in enumerate(offsets):
-            idx, inside = _nearest(grid, base + off)
-            succ[k, m] = np.where(inside, idx, n)
-    mask = np.append(np.asarray(constraint(S), bool), False)
+        sel, b = np.arange(len(start)), base[start]          # the candidates, as positions in `start`
+        live = np.ones(len(sel), bool)
+        cols = np.empty((len(offsets), len(start)), dtype=np.int32)
+        for m in order:
+            idx, inside = _nearest(grid, b + offsets[m])
+            cols[m, sel] = idx
+            live &= inside & mask[np.where(inside, idx, n)]
+            if live.sum() < 0.75 * len(live):                 # compress once a quarter has failed
+                sel, b, live = sel[live], b[live], live[live]
+                if not len(sel):
+                    break
+        sel = sel[live]
+        pair_of[k, start[sel]] = total + np.arange(len(sel))
+        cols_kept.append(cols[:, sel])
+        total += len(sel)
+    succ = np.concatenate(cols_kept, axis=1)
+    del cols_kept
+    # Jacobi iteration: a state stays if some action keeps every w-successor inside (the set of the previous
+    # iteration). Each state keeps a witness action, the first whose pair has not failed: a failed pair fails
+    # in every later iteration, so only states whose witness failed search on, from the next action.
+    n_act = len(actions)
+    witness = np.zeros(n, dtype=np.int64)
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007  (the count is returned)
         alive = np.flatnonzero(mask[:-1])
-        # a state stays if some action keeps every w-successor inside
         ok = np.zeros(len(alive), bool)
-        for k in range(len(actions)):
-            good = np.ones(len(alive), bool)
-            for m in range(len(offsets)):
-                good &= mask[succ[k, m, alive]]
-            ok |= good
+        search, act = np.arange(len(alive)), witness[alive]
+        while len(search):
+            pair = pair_of[act, alive[search]]
+            has = pair >= 0
+            good = np.zeros(len(search), bool)
+            good[has] = mask[succ[:, pair[has]]].all(axis=0)
+            ok[search[good]] = True
+            witness[alive[search[good]]] = act[good]
+            search, act = search[~good], act[~good] + 1
+            more = act < n_act
+            search, act = search[more], act[more]
         if ok.all():
             break
         mask[alive[~ok]] = False
@@ -398,8 +427,12 @@ def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | bool | 
             "constraints": [p.to_json() for p in constraints], "grid": dataclasses.asdict(grid), "v": 2}
     lo, hi = np.asarray(model.box_lo, float), np.asarray(model.box_hi, float)
 
+    memo: list = [None, None]   # the grid's states and their F, G: every action steps the same states
+
     def step(S, a):
-        return model.next_state(S, a.reshape(-1, 1), 0.0)
+        if memo[0] is not S:
+            memo[:] = [S, model.affine_parts(S)]
+        return model.next_state(S, a.reshape(-1, 1), 0.0, parts=memo[1])
 
     def constraint(S):
         ok = np.all((lo <= S) & (hi >= S), axis=1)

@@ -33,13 +33,23 @@ class PolynomialModel(UncertaintyBox):
     #: the system's constraint polynomials p_i(s) >= 0 (the walls of a synthesized barrier)
     constraints: tuple[Polynomial, ...] = ()
 
-    def next_state(self, s: np.ndarray, a: np.ndarray, w: float | np.ndarray = 0.0) -> np.ndarray:
-        """s (N, n), a (N, m), w scalar or (N,) for one direction, (k,) or (N, k) for k -> (N, n)."""
+    def affine_parts(self, s: np.ndarray) -> tuple[np.ndarray, list[list[np.ndarray]]]:
+        """`F(s)` (N, n) and the entries `G_ij(s)` (N,) at states s (N, n): what `next_state` evaluates, for
+        callers that step the same states under many actions."""
+        s = np.atleast_2d(s)
+        return np.stack([f(s) for f in self.F], axis=1), [[g(s) for g in row] for row in self.G]
+
+    def next_state(self, s: np.ndarray, a: np.ndarray, w: float | np.ndarray = 0.0,
+                   parts: tuple[np.ndarray, list[list[np.ndarray]]] | None = None) -> np.ndarray:
+        """s (N, n), a (N, m), w scalar or (N,) for one direction, (k,) or (N, k) for k -> (N, n).
+
+        `parts`: `affine_parts(s)` when already computed (the same numbers either way)."""
         s, a = np.atleast_2d(s), np.atleast_2d(a)
-        out = np.stack([f(s) for f in self.F], axis=1)
-        for i, row in enumerate(self.G):
+        f_s, g_s = self.affine_parts(s) if parts is None else parts
+        out = f_s.copy()
+        for i, row in enumerate(g_s):
             for j, g in enumerate(row):
-                out[:, i] += g(s) * a[:, j]
+                out[:, i] += g * a[:, j]
         if np.asarray(self.e).ndim == 1:
             return out + np.asarray(w).reshape(-1, 1) * self.e[None, :]
         return out + np.atleast_2d(np.broadcast_to(w, (len(s), self.k))) @ self.E.T
