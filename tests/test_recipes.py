@@ -218,6 +218,22 @@ def test_compensator_targets():
         Compensator(2, target="mean")
 
 
+def test_compensator_outputs_zero_once_its_window_holds_no_correction():
+    """Corrections that stopped leave no stale output: after a window of zero targets abar_phi is 0."""
+    rng = np.random.default_rng(0)
+    comp = Compensator(2, target="correction", max_points=200)
+    S = rng.uniform(-1, 1, (200, 2))
+    comp.add_episode(S, np.zeros((200, 1)), 3.0 * np.ones((200, 1)))
+    assert comp.fit()
+    assert abs(comp.predict(np.zeros(2))[0] - 3.0) < 1.0        # it learned the corrections
+    comp.add_episode(S, np.zeros((200, 1)), np.zeros((200, 1)))  # the window now holds no correction
+    assert comp.fit()
+    np.testing.assert_array_equal(comp.predict(np.zeros(2)), [0.0])
+    assert not comp.fit()                                        # nothing left to change
+    comp.add_episode(S[:50], np.zeros((50, 1)), -2.0 * np.ones((50, 1)))
+    assert comp.fit() and comp.predict(S[0])[0] < -0.2             # corrections return, without the old ones
+
+
 # -- observation features ----------------------------------------------------------------------------------
 def test_state_observation_is_the_true_state_over_its_scale(tmp_path):
     cfg = make_config("ddpg-qp", seed=0, episodes=1, overrides={**SMALL, "agent.observation": "state",

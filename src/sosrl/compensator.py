@@ -72,9 +72,19 @@ class Compensator:
         self.add(states, a_bar + a_cbf if self.target == "total" else a_cbf)
 
     def fit(self) -> bool:
-        """Refit on the stored (state, target) pairs; no-op (False) when every target is zero."""
-        if len(self.S) < 10 or not np.any(np.abs(self.Y) > 1e-9):
+        """Refit on the stored (state, target) pairs; whether the output changed.
+
+        When every stored target is zero (no correction left in the window) the fit is the zero function: the
+        output is zero until targets return, and the next fit starts from a new network (the last one's
+        weights would carry the old corrections into it).
+        """
+        if len(self.S) < 10:
             return False
+        if not np.any(np.abs(self.Y) > 1e-9):
+            if self._weights is None:
+                return False
+            self._weights, self._net = None, None
+            return True
         if self._net is None:
             net = MLPRegressor(hidden_layer_sizes=self.hidden_layers, activation="tanh", learning_rate_init=self.lr,
                                max_iter=self.max_iter, random_state=self.seed, early_stopping=False, warm_start=True)
@@ -90,7 +100,7 @@ class Compensator:
         return True
 
     def predict(self, state: np.ndarray) -> np.ndarray:
-        """abar_phi(s) (m,), clipped to +-max_output; zero before the first fit."""
+        """abar_phi(s) (m,), clipped to +-max_output; zero before the first fit and while every target is zero."""
         if self._weights is None:
             return np.zeros(self.action_dim)
         x = np.asarray(state, float).reshape(1, -1) / self.scale
