@@ -170,3 +170,56 @@ def test_prediction_reuses_the_data_side_of_each_kernel_term_exactly(rng):
     x = rng.uniform(-2, 2, size=(7, 2))
     for j, ls in enumerate(gp._hyper[1]):
         np.testing.assert_array_equal(gp._rbf(x, gp._x, ls, gp._zdata[j]), gp._rbf(x, gp._x, ls))
+
+
+def test_variance_cover_never_has_less_variance(rng):
+    """Conditioning on a quarter of the points: the dense-conditioning variance at every probe is at least the
+    full model's (the oracle: the dense joint Gaussian of the test above, on the cover's points)."""
+    s, a = rng.uniform(-1, 1, size=(300, 2)), rng.uniform(-15, 15, size=(300, 1))
+    d = 0.3 * np.sin(3 * s[:, 0]) + 0.01 * a[:, 0] * s[:, 1] + 0.01 * rng.standard_normal(300)
+    gp = GpResidualModel(2, 1, mean_degree=2, max_points=200, input_scale=[1, 5, 15]).fit(s, a, d)
+    cover = gp.variance_cover(4)
+    assert len(cover.rows) == 50 and gp.variance_cover(4) is cover      # cached until the next fit
+    q, qa = rng.uniform(-1.5, 1.5, size=(400, 2)), rng.uniform(-15, 15, size=(400, 1))
+    full, sub = gp.predict(q, qa).std, cover.predict(q, qa).std
+    assert np.all(sub >= full * (1 - 1e-9))
+    assert np.mean(sub > 1.2 * full) > 0.1          # a real difference, so the check above can fail
+    # the cover is the same GP on those points: dense conditioning on them gives its variance
+    X, U = gp._x[cover.rows] * gp.input_scale[:2], gp._u[cover.rows] * gp.input_scale[2:]
+    noise = gp.noise_variance
+    Kxx = gp.prior_covariance(X, U, X, U) + (noise + 1e-10) * np.eye(len(X))
+    Kqx, Kqq = gp.prior_covariance(q, qa, X, U), gp.prior_covariance(q, qa, q, qa)
+    dense = np.sqrt(np.diag(Kqq - Kqx @ np.linalg.solve(Kxx, Kqx.T)) + noise)
+    np.testing.assert_allclose(sub, dense, rtol=1e-6, atol=1e-9)
+    gp.fit(s[:250], a[:250], d[:250])
+    assert gp.variance_cover(4) is not cover
+
+
+def test_pruned_bound_over_many_states_equals_the_full_evaluation(rng):
+    """residual_bound over thousands of states (pruned with the variance cover) gives the extremes of the full
+    posterior at every state."""
+    from sosrl.models import learned
+    sysm = PendulumSystem()
+    m = LearnedModel(sysm, k_delta=2.0)
+    S, A, S1 = _pendulum_data(sysm, rng, n=600)
+    m.add_episode(S, A, S1)
+    m.refit()
+    states = np.column_stack([rng.uniform(-1, 1, 3000), rng.uniform(-8, 8, 3000)])
+    verts = learned.box_vertices(sysm.action_low, sysm.action_high)
+    assert len(states) >= learned.BOUND_PRUNE_MIN_STATES
+    full = learned._gp_bound_at(m, states, verts)
+    exact = [0]
+    plain = learned._gp_bound_at
+
+    def counting(model, S_, v, ap=None):
+        exact[0] += len(S_)
+        return plain(model, S_, v, ap)
+    learned._gp_bound_at = counting
+    try:
+        pruned = learned._pruned_gp_bound(m, states, verts)
+    finally:
+        learned._gp_bound_at = plain
+    np.testing.assert_allclose(pruned, full, rtol=1e-12, atol=1e-14)
+    assert exact[0] < len(states) // 2          # most states were settled by the cover's bound
+    lo, hi = learned.residual_bound(m, states)
+    assert (lo, hi) == (min(pruned[0], -m.min_halfwidth), max(pruned[1], m.min_halfwidth))

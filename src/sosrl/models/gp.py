@@ -31,6 +31,7 @@ dense joint-Gaussian conditioning).
 """
 from __future__ import annotations
 
+import copy
 import functools
 import logging
 from dataclasses import dataclass
@@ -227,8 +228,13 @@ class GpResidualModel:
         """RBF(xa, xb) with length scales ls; `zb_side`: `(xb / ls, |xb / ls|^2)` computed before (the same numbers)."""
         za = xa / ls
         zb, zb2 = zb_side if zb_side is not None else (xb / ls, ((xb / ls) * (xb / ls)).sum(1))
-        sq = (za * za).sum(1)[:, None] + zb2[None, :] - 2.0 * za @ zb.T
-        return np.exp(-0.5 * np.maximum(sq, 0.0))
+        # exp(-0.5 max(|za|^2 + |zb|^2 - 2 za zb^T, 0)), evaluated in place (the same operations, in order)
+        cross = 2.0 * za @ zb.T
+        sq = np.add((za * za).sum(1)[:, None], zb2[None, :])
+        np.subtract(sq, cross, out=sq)
+        np.maximum(sq, 0.0, out=sq)
+        np.multiply(sq, -0.5, out=sq)
+        return np.exp(sq, out=sq)
 
     def _gp_terms(self, xa, xb, theta) -> list[np.ndarray]:
         """The GP covariance terms without their action factors: amp_j RBF_j(xa, xb), each (Na, Nb)."""
@@ -373,6 +379,7 @@ class GpResidualModel:
         self._theta = np.asarray(theta, float)
         self._hyper = self._unpack(self._theta)           # amps, length scales, noise of the fitted theta
         self._x, self._u = x, u
+        self._cover = None
         # the data's side of every term's RBF (scaled points and their squared norms), as _rbf computes it
         self._zdata = [(x / ls_j, ((x / ls_j) * (x / ls_j)).sum(1)) for ls_j in self._hyper[1]]
         self._V = V
@@ -393,16 +400,14 @@ class GpResidualModel:
         """
         if self._theta is None:
             raise RuntimeError("GP model is not fitted")
-        x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[:self.state_dim]
-        amps, ls, noise = self._hyper if getattr(self, "_hyper", None) is not None else self._unpack(self._theta)
-        T, M, N = self.n_terms, len(x), len(self._x)
-        C = np.empty((T, M, N))                                    # k parts: amp_j RBF_j(x, X) (u_j of the data)
-        for j in range(T):
-            zdata = getattr(self, "_zdata", None)   # absent in a model pickled before it was kept
-            C[j] = amps[j] * self._rbf(x, self._x, ls[j], None if zdata is None else zdata[j])
-            if j:
-                C[j] *= self._u[:, j - 1][None, :]
-        G = np.stack(self._basis_parts(x))                         # (T, M, P)
+        return self._affine_from(*self._cross(s))
+
+    def _affine_from(self, x: np.ndarray, C: np.ndarray, G: np.ndarray | None = None) -> AffinePrediction:
+        """`affine_predict` from the scaled states x (M, n), their k parts C (T, M, N) (`_cross`) and their basis
+        parts G (T, M, P) (`_basis_parts`, computed here when not given)."""
+        amps, _, noise = self._fitted_hyper()
+        T, M, N = C.shape
+        G = np.stack(self._basis_parts(x)) if G is None else G     # (T, M, P)
         gp_mean = (C @ self._alpha).T                              # (M, T) coefficients in [1, u]
         basis_mean = (G @ self._beta).T
         KC = (C.reshape(T * M, N) @ self._Kinv).reshape(T, M, N)   # k parts times Ky^-1
@@ -418,6 +423,46 @@ class GpResidualModel:
         Q = Q * unscale[None, :, None] * unscale[None, None, :]
         mean = gp_mean + basis_mean
         return AffinePrediction(mean[:, 0], mean[:, 1:] / sa, gp_mean[:, 0], gp_mean[:, 1:] / sa, Q)
+
+    def _fitted_hyper(self):
+        return self._hyper if getattr(self, "_hyper", None) is not None else self._unpack(self._theta)
+
+    def _cross(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The scaled states x (M, n) and the k parts `amp_j RBF_j(x, X) u_j` of the data (T, M, N)."""
+        if self._theta is None:
+            raise RuntimeError("GP model is not fitted")
+        x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[:self.state_dim]
+        amps, ls, _ = self._fitted_hyper()
+        C = np.empty((self.n_terms, len(x), len(self._x)))
+        zdata = getattr(self, "_zdata", None)   # absent in a model pickled before it was kept
+        for j in range(self.n_terms):
+            C[j] = amps[j] * self._rbf(x, self._x, ls[j], None if zdata is None else zdata[j])
+            if j:
+                C[j] *= self._u[:, j - 1][None, :]
+        return x, C
+
+    def residual_mean(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The GP's own posterior mean from the k parts C (T, M, N) of M states (`_cross`) as `r0 + r1 a`:
+        r0 (M,), r1 (M, m) (`AffinePrediction`'s r0, r1 without the quadratic forms)."""
+        gp_mean = (C @ self._alpha).T
+        return gp_mean[:, 0], gp_mean[:, 1:] / self.input_scale[self.state_dim:]
+
+    def variance_cover(self, stride: int = 3) -> GpResidualModel:
+        """The same GP conditioned on every `stride`-th of its points: its predictive variance is at least this
+        model's at every input (conditioning a Gaussian on fewer observations never lowers a variance), for a
+        fraction of the cost. For variances only: it is conditioned on zero targets (a variance does not depend
+        on them), so its mean is not this model's. Cached until the next fit."""
+        cached = getattr(self, "_cover", None)
+        if cached is not None and cached[0] == (self.n_fits, stride):
+            return cached[1]
+        sub = copy.copy(self)
+        sub._cover = None
+        idx = np.arange(0, len(self._x), stride)
+        x, u = self._x[idx], self._u[idx]
+        sub._set_posterior(self._theta, x, u, np.zeros(len(idx)), self._basis(x, u))
+        sub.rows = idx   # its points among this model's: its k parts are those columns of this model's
+        self._cover = ((self.n_fits, stride), sub)
+        return sub
 
     def predict(self, s: np.ndarray, a: np.ndarray) -> Prediction:
         """Posterior mean and std of d at (s, a); s (N, n) or (n,), a (N, m) or (m,)."""

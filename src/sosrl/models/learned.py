@@ -575,12 +575,10 @@ def _residual_bound(model: LearnedModel, S: np.ndarray) -> tuple[float, float]:
     system = model.system
     verts = box_vertices(system.action_low, system.action_high)
     lo, hi = np.inf, -np.inf
-    if model.has_data:
-        ap = model.gp.affine_predict(S)
-        for a in verts:
-            r = ap.r0 + ap.r1 @ a
-            half = np.maximum(model.k_delta * ap.std(a), model.min_halfwidth) + model.margin
-            lo, hi = min(lo, float(np.min(r - half))), max(hi, float(np.max(r + half)))
+    if model.has_data and len(S) >= BOUND_PRUNE_MIN_STATES and len(model.gp._x) >= 3 * BOUND_COVER_STRIDE:
+        lo, hi = _pruned_gp_bound(model, S, verts)
+    elif model.has_data:
+        lo, hi = _gp_bound_at(model, S, verts)
     elif model.prior_bound is not None:
         lo, hi = -model.prior_bound - model.margin, model.prior_bound + model.margin
     else:
@@ -590,6 +588,63 @@ def _residual_bound(model: LearnedModel, S: np.ndarray) -> tuple[float, float]:
             half = np.maximum(pr.radius0 + pr.radius1 @ np.abs(a), model.min_halfwidth) + model.margin
             lo, hi = min(lo, float(np.min(centre - half))), max(hi, float(np.max(centre + half)))
     return min(lo, -model.min_halfwidth), max(hi, model.min_halfwidth)
+
+
+#: from this many states on, `residual_bound` prunes with the variance cover (`_pruned_gp_bound`)
+BOUND_PRUNE_MIN_STATES = 512
+#: the variance cover conditions on every this many of the GP's points
+BOUND_COVER_STRIDE = 4
+#: states evaluated exactly per round of the pruning
+BOUND_PRUNE_BATCH = 256
+
+
+def _gp_bound_at(model: LearnedModel, S: np.ndarray, verts: np.ndarray, ap=None) -> tuple[float, float]:
+    """The extremes of `r -+ half` over the states S and the action vertices, from the full posterior (`ap`:
+    its AffinePrediction at S when already computed)."""
+    lo, hi = np.inf, -np.inf
+    ap = model.gp.affine_predict(S) if ap is None else ap
+    for a in verts:
+        r = ap.r0 + ap.r1 @ a
+        half = np.maximum(model.k_delta * ap.std(a), model.min_halfwidth) + model.margin
+        lo, hi = min(lo, float(np.min(r - half))), max(hi, float(np.max(r + half)))
+    return lo, hi
+
+
+def _pruned_gp_bound(model: LearnedModel, S: np.ndarray, verts: np.ndarray) -> tuple[float, float]:
+    """`_gp_bound_at` over many states without the full posterior variance at most of them (same extremes).
+
+    The GP conditioned on a third of its points (`variance_cover`) has at least the full posterior's variance
+    everywhere, so with the exact mean it gives at every state an upper bound of `r + half` and a lower bound of
+    `r - half`. The full posterior is evaluated at the states whose bounds could still beat the extremes found
+    so far, most promising first, until no state can: the extremes are those of every state (up to rounding;
+    a relative tolerance keeps states within it).
+    """
+    gp = model.gp
+    x, C = gp._cross(S)
+    G = np.stack(gp._basis_parts(x))
+    r0, r1 = gp.residual_mean(C)
+    sub = gp.variance_cover(BOUND_COVER_STRIDE)
+    cover = sub._affine_from(x, np.ascontiguousarray(C[:, :, sub.rows]), G)
+    up, dn = np.full(len(S), -np.inf), np.full(len(S), np.inf)
+    for a in verts:
+        r = r0 + r1 @ a
+        half = np.maximum(model.k_delta * cover.std(a), model.min_halfwidth) + model.margin
+        np.maximum(up, r + half, out=up)
+        np.minimum(dn, r - half, out=dn)
+    tol = 1e-9 * (1.0 + np.abs(up) + np.abs(dn))
+    up, dn = up + tol, dn - tol
+    lo, hi = np.inf, -np.inf
+    todo = np.ones(len(S), bool)
+    while True:
+        open_hi = np.flatnonzero(todo & (up > hi))
+        open_lo = np.flatnonzero(todo & (dn < lo))
+        if not len(open_hi) and not len(open_lo):
+            return lo, hi
+        pick = np.union1d(open_hi[np.argsort(-up[open_hi])[:BOUND_PRUNE_BATCH]],
+                          open_lo[np.argsort(dn[open_lo])[:BOUND_PRUNE_BATCH]])
+        l_, h_ = _gp_bound_at(model, S[pick], verts, gp._affine_from(x[pick], C[:, pick, :], G[:, pick, :]))
+        lo, hi = min(lo, l_), max(hi, h_)
+        todo[pick] = False
 
 
 def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41,
