@@ -187,6 +187,28 @@ def test_fallback_skips_a_raising_solver(monkeypatch):
     assert abs(res.GetSolution(x) - 1.0) < 1e-4
 
 
+def test_time_limited_fallback_skips_a_solver_without_a_time_limit(monkeypatch):
+    """With `fallback_time_s` the fallbacks run time-limited and CSDP (no time limit) is never started."""
+    from sosrl.sos import solvers
+    tried = []
+    real = dict(solvers.SOLVERS)
+    monkeypatch.setitem(solvers.SOLVERS, "clarabel", _RaisingSolver)
+    for name in ("csdp", "scs"):
+        def make(name=name):
+            tried.append(name)
+            return real[name]()
+        monkeypatch.setitem(solvers.SOLVERS, name, make)
+    prog, x = _box_lp()
+    res, name = solvers.solve_with_fallback(prog, "clarabel", fallback_time_s=5.0)
+    assert name == "scs" and res.is_success() and tried == ["scs"]
+    assert abs(res.GetSolution(x) - 1.0) < 1e-6          # under the fallback's own (tight) SCS accuracy
+    tried.clear()
+    res, name = solvers.solve_with_fallback(prog, "clarabel")
+    assert tried[0] == "csdp" and name == "csdp"          # without a limit the order is unchanged
+    with pytest.raises(ValueError, match="fallback_time_s must be a positive"):
+        solvers.solve_with_fallback(prog, "clarabel", fallback_time_s=0.0)
+
+
 def test_fallback_stops_at_a_proved_infeasibility(monkeypatch):
     from pydrake.solvers import MathematicalProgram
 

@@ -8,8 +8,10 @@ of these faults on purpose (and a failed a-posteriori check, kind `"check"`) for
 
 `solve_with_fallback` is the solver fallback of programs solved once (barrier synthesis): the requested
 solver first, then the others of `FALLBACK_ORDER` (Clarabel -> CSDP -> SCS) when it raises or fails
-numerically (Clarabel's `NumericalError` when a program gets tight); a proved infeasibility is an answer
-and ends the search.
+numerically (Clarabel's `NumericalError` or `InsufficientProgress` when a program gets tight); a proved
+infeasibility is an answer and ends the search. With `fallback_time_s` the fallbacks run under that time
+limit and a solver without one (CSDP: its elimination of free variables took 210 s on one h-step program
+of a training run) is skipped, so that a numerical failure costs at most that long.
 """
 from __future__ import annotations
 
@@ -157,26 +159,44 @@ PROVED_STATUSES = (SolutionResult.kInfeasibleConstraints, SolutionResult.kDualIn
                    SolutionResult.kInfeasibleOrUnbounded)
 
 
+#: solvers whose time limit `solver_options` can set (the others cannot be stopped once started)
+TIME_LIMITED = ("clarabel", "scs", "mosek")
+
+
 def solve_with_fallback(prog: MathematicalProgram, solver: str = "clarabel", order=FALLBACK_ORDER,
-                        options: SolverOptions | None = None) -> tuple[MathematicalProgramResult | None, str]:
+                        options: SolverOptions | None = None, fallback_time_s: float | None = None
+                        ) -> tuple[MathematicalProgramResult | None, str]:
     """Solve with `solver`; on an exception or a non-success status try the next solver of `order`.
 
     Returns `(result, name)` of the first success, else of the last failure (`(None, "none")` when no
     solver ran). A proved infeasibility (`PROVED_STATUSES`) ends the search. Solvers not built into
     this Drake are skipped. `options` (default none: each solver's own settings) apply to every solver.
+    `fallback_time_s`: the fallbacks (every solver after the first) run with `solver_options(name,
+    fallback_time_s)` instead, and those without a time limit (not in `TIME_LIMITED`) are skipped.
     """
+    if fallback_time_s is not None and not (np.isfinite(fallback_time_s) and fallback_time_s > 0):
+        raise ValueError(f"fallback_time_s must be a positive number of seconds, got {fallback_time_s!r}")
     names = [solver] + [s for s in order if s != solver]
     last: tuple[MathematicalProgramResult | None, str] = (None, "none")
-    for name in names:
+    for k, name in enumerate(names):
+        opts = options
+        if k and fallback_time_s is not None:
+            if name not in TIME_LIMITED:
+                log.debug("fallback solver %s skipped: it has no time limit", name)
+                continue
+            opts = solver_options(name, fallback_time_s)
         s = SOLVERS[name]()
         if not s.available():
             continue
         try:
-            res = s.Solve(prog, None, options)
+            res = s.Solve(prog, None, opts)
         except RuntimeError as err:  # e.g. CSDP refusing a trivially infeasible constraint
             log.debug("solver %s raised: %s", name, err)
             continue
         if res.is_success():
+            if k:
+                log.info("solver %s failed (%s); %s solved the program", names[0], last[0].get_solution_result()
+                         if last[0] is not None else "raised", name)
             return res, name
         status = res.get_solution_result()
         log.debug("solver %s failed: %s", name, status)

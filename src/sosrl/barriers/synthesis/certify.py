@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
+from sosrl.barriers.synthesis.config import FALLBACK_TIME_S
 from sosrl.barriers.synthesis.problem import Barriers, Problem, conditions
 from sosrl.sos.certificate import box_margin, clip_psd
 from sosrl.sos.program import gram_polynomial
@@ -91,7 +92,7 @@ def certify(prob: Problem, bar: Barriers, stop_at_failure: bool = True) -> Certi
         # constant margin: expr - eps = m^T Q m with the constant monomial in m, so expr >= eps - |residual|
         Qe, basis = prog.AddSosConstraint(expr - eps)
         prog.AddLinearCost(-eps)
-        res, sname = solve_with_fallback(prog, prob.cfg.solver)
+        res, sname = solve_with_fallback(prog, prob.cfg.solver, fallback_time_s=FALLBACK_TIME_S)
         solvers.add(sname)
         if res is None or not res.is_success():
             worst, failed = -np.inf, f"{name}: {res.get_solution_result() if res else 'no solver'}"

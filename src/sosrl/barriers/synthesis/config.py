@@ -11,6 +11,9 @@ from sosrl.sos.solvers import FALLBACK_ORDER
 
 #: the solvers a synthesis may start with (the others of the list are its fallbacks)
 SOLVERS = FALLBACK_ORDER
+#: time limit of each fallback solve after the first solver fails numerically (`solve_with_fallback`): a
+#: program that fails gets at most this long more, then counts as not certified (the round keeps its last set)
+FALLBACK_TIME_S = 10.0
 #: forms of the backup law: the closed-loop increment along the one uncertainty direction, or the action
 BACKUP_LAWS = ("auto", "increment", "action")
 #: how the uncertainty box enters the certificate: lifted increments, or the box's vertices (see problem.py)

@@ -14,6 +14,7 @@ from pydrake.solvers import MathematicalProgram
 from scipy.spatial import cKDTree
 
 from sosrl.barriers.synthesis.certify import Certificate, vertex_compositions
+from sosrl.barriers.synthesis.config import FALLBACK_TIME_S
 from sosrl.barriers.synthesis.problem import Barriers, Problem, barrier_values, conditions, even_floor
 from sosrl.polynomial import monomial_values
 from sosrl.sos.solvers import solve_with_fallback
@@ -121,7 +122,7 @@ def h_step(prob: Problem, bar: Barriers, cert: Certificate) -> tuple[np.ndarray,
     w = monomial_values(pts, prob.E).mean(axis=0)
     prog.AddLinearCost(-np.concatenate([cfg.mean_weight * w, np.full(len(out), 1.0 / len(out))]),
                        np.concatenate([c, u]))
-    res, _ = solve_with_fallback(prog, cfg.solver)
+    res, _ = solve_with_fallback(prog, cfg.solver, fallback_time_s=FALLBACK_TIME_S)
     if res is None or not res.is_success():
         log.debug("h-step failed (%s)", res.get_solution_result() if res else "no solver")
         return None
