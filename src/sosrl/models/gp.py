@@ -398,9 +398,7 @@ class GpResidualModel:
         The GP terms are stacked (T, M, N) so that one state (the per-step query) costs a handful of numpy
         calls: one product with `Ky^-1` for every term, one contraction per quadratic form.
         """
-        if self._theta is None:
-            raise RuntimeError("GP model is not fitted")
-        return self._affine_from(*self._cross(s))
+        return self._affine_from(*self._cross(s))   # _cross refuses an unfitted model
 
     def _affine_from(self, x: np.ndarray, C: np.ndarray, G: np.ndarray | None = None) -> AffinePrediction:
         """`affine_predict` from the scaled states x (M, n), their k parts C (T, M, N) (`_cross`) and their basis

@@ -613,7 +613,7 @@ def _gp_bound_at(model: LearnedModel, S: np.ndarray, verts: np.ndarray, ap=None)
 def _pruned_gp_bound(model: LearnedModel, S: np.ndarray, verts: np.ndarray) -> tuple[float, float]:
     """`_gp_bound_at` over many states without the full posterior variance at most of them (same extremes).
 
-    The GP conditioned on a third of its points (`variance_cover`) has at least the full posterior's variance
+    The GP conditioned on a quarter of its points (`variance_cover`) has at least the full posterior's variance
     everywhere, so with the exact mean it gives at every state an upper bound of `r + half` and a lower bound of
     `r - half`. The full posterior is evaluated at the states whose bounds could still beat the extremes found
     so far, most promising first, until no state can: the extremes are those of every state (up to rounding;
