@@ -3,9 +3,9 @@
     python benchmarks/bench_between_episodes.py [--repeats 5] [--bounds 0.5 1.25 3.1 49] [--states 5600]
 
 1. The robust viability kernel of the pendulum's polynomial model (the synthesis' targets, computed at every
-   re-synthesis for the refitted model) for several uncertainty bounds: `viability_kernel` (pairs that leave
-   K_0 dropped at once, a witness action per state) against the plain Jacobi iteration on the full successor
-   table, written out below as the baseline. The masks and iteration counts must be equal.
+   re-synthesis for the refitted model) for several uncertainty bounds: `model_kernel` without its cache
+   (pairs that leave K_0 dropped at once, a witness action per state, F and G of the grid once) against the
+   plain Jacobi iteration on the full successor table, written out below as the baseline. The masks and iteration counts must be equal.
 2. The model's bound over C (`residual_bound`, every episode once a barrier is certified) at `--states` states
    of the constraint set: pruned with the variance cover against the full posterior at every state. The
    bounds must be equal.
@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from sosrl.barriers.manager import BarrierManager
-from sosrl.barriers.viability import GridSpec, _nearest, viability_kernel
+from sosrl.barriers.viability import GridSpec, _nearest, model_kernel
 from sosrl.models import learned
 from sosrl.models.learned import reference_model
 from sosrl.models.polynomial_model import nominal_model
@@ -82,15 +82,8 @@ def bench_kernel(system, grid: GridSpec, bound: float, repeats: int) -> None:
     def step(S, a):
         return model.next_state(S, a.reshape(-1, 1), 0.0)
 
-    memo: list = [None, None]
-
-    def memo_step(S, a):  # the grid's F, G once for all actions, as model_kernel does
-        if memo[0] is not S:
-            memo[:] = [S, model.affine_parts(S)]
-        return model.next_state(S, a.reshape(-1, 1), 0.0, parts=memo[1])
-
     args = (float(model.action_low[0]), float(model.action_high[0]), constraint, model.e, model.w_lo, model.w_hi)
-    t_new, kern = best_of(lambda: viability_kernel(memo_step, grid, *args), repeats)
+    t_new, kern = best_of(lambda: model_kernel(model, model.constraints, grid, cache=False), repeats)
     t_old, (mask, it) = best_of(lambda: plain_kernel(step, grid, *args), max(1, repeats // 2))
     print(json.dumps({"what": "viability kernel", "bound": bound, "w_lo": round(float(model.w_lo), 4),
                       "w_hi": round(float(model.w_hi), 4), "area": round(kern.area, 3),
