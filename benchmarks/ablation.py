@@ -81,6 +81,17 @@ CANDIDATES: dict[str, Candidate] = {
     # intervention penalty in the training reward
     "penalty-0.001": _variant("base, training reward - 0.001 a_CBF^2", agent__intervention_penalty=0.001),
     "penalty-0.01": _variant("base, training reward - 0.01 a_CBF^2", agent__intervention_penalty=0.01),
+    # the shield's punished proposal beside the applied action (on td3-correction, the default recipe)
+    "correction": _variant("base, compensator fit on a_CBF alone (= the td3-correction recipe)",
+                           compensator__target="correction"),
+    "proposal-0": _variant("td3-correction, also replay the agent's proposal on intervened steps, reward unchanged",
+                           compensator__target="correction", agent__replay_proposal=True),
+    "proposal-0.001": _variant("td3-correction, also replay the agent's proposal on intervened steps, "
+                               "reward - 0.001 a_CBF^2", compensator__target="correction",
+                               agent__replay_proposal=True, agent__proposal_penalty=0.001),
+    "proposal-0.01": _variant("td3-correction, also replay the agent's proposal on intervened steps, "
+                              "reward - 0.01 a_CBF^2", compensator__target="correction",
+                              agent__replay_proposal=True, agent__proposal_penalty=0.01),
     # agents
     "ddpg": _variant("base with DDPG instead of TD3", agent__kind="ddpg"),
     "sac": _variant("base with SAC instead of TD3 (SAC's own exploration, lr 1e-3)", agent__kind="sac"),

@@ -157,6 +157,47 @@ def test_replay_buffer_can_store_the_applied_action_minus_the_compensator(tmp_pa
     np.testing.assert_allclose(buf.actions[:n, 0, 0], expected, atol=FLOAT32)
 
 
+def test_replay_proposal_stores_the_punished_proposal_beside_the_applied_action(tmp_path):
+    c = 0.02
+    cfg = make_config("ddpg-qp", seed=1, episodes=2, overrides={
+        **SMALL, "agent.replay_action": "applied_minus_compensator", "agent.replay_proposal": True,
+        "agent.proposal_penalty": c, "compensator.enabled": False})
+    trainer = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
+    trainer.out.mkdir(parents=True)
+    trainer.train()
+    steps = read_csv(tmp_path / "r" / "steps.csv")
+    intervened = np.array([s["intervened"] in ("1", "True") for s in steps])
+    assert 0 < intervened.sum() < len(steps)  # both kinds of step occur: the test can tell them apart
+    system = PendulumSystem()
+    # the expected buffer, built from steps.csv alone: per step the proposal first (if intervened), then the
+    # applied action
+    exp_actions, exp_rewards = [], []
+    for s, hit in zip(steps, intervened):
+        applied, a_cbf = float(s["action"]), float(s["a_cbf"])
+        reward = system.reward([float(s["theta"]), float(s["thetadot"])], [applied])
+        if hit:
+            exp_actions.append(np.clip(float(s["a_rl"]) / 15.0, -1.0, 1.0))
+            exp_rewards.append(reward - c * a_cbf ** 2)
+        exp_actions.append(np.clip(applied / 15.0, -1.0, 1.0))
+        exp_rewards.append(reward)
+    buf = trainer.agent.replay_buffer
+    n = buf.pos
+    assert n == len(steps) + intervened.sum()
+    np.testing.assert_allclose(buf.actions[:n, 0, 0], exp_actions, atol=FLOAT32)
+    np.testing.assert_allclose(buf.rewards[:n, 0], exp_rewards, rtol=FLOAT32, atol=FLOAT32)
+    # a proposal and its applied twin share the observation and the next observation
+    first = np.cumsum(intervened + 1) - (intervened + 1)  # buffer index of each step's first transition
+    for i in np.flatnonzero(intervened):
+        k = first[i]
+        np.testing.assert_array_equal(buf.observations[k], buf.observations[k + 1])
+        np.testing.assert_array_equal(buf.next_observations[k], buf.next_observations[k + 1])
+    with pytest.raises(ValueError, match=r"replay_proposal.*not agent"):
+        make_config("ddpg-qp", overrides={"agent.replay_action": "agent", "agent.replay_proposal": True})
+    with pytest.raises(ValueError, match="proposal_penalty"):
+        make_config("ddpg-qp", overrides={"agent.replay_action": "applied", "agent.replay_proposal": True,
+                                          "agent.proposal_penalty": -1.0})
+
+
 # -- exploration noise -------------------------------------------------------------------------------------
 def test_decaying_noise_follows_its_linear_schedule():
     np.random.seed(3)

@@ -8,6 +8,9 @@ Additions on top of SB3:
   "applied_minus_compensator" (`info["action"] - info["a_bar"]`: the agent-coordinate action that was
   effectively applied, since the layer adds the compensator's output to whatever the agent proposes);
   stored, like SB3's own, scaled to the agent's [-1, 1] action box and clipped to it;
+- the shield's punished proposal (`replay_proposal`): on a step where the filter intervened, a second
+  transition with the agent's own proposal, the same next state and the reward minus
+  `proposal_penalty * ||a_CBF||^2` (Alshiekh et al. 2018, "Safe reinforcement learning via shielding");
 - exploration noise (Ornstein-Uhlenbeck or Gaussian) whose standard deviation decays linearly from
   `sigma` to `final_sigma` over the first `decay_steps` environment steps (`DecayingNoise`).
 """
@@ -73,6 +76,8 @@ def make_noise(cfg, n: int) -> ActionNoise | None:
 class _SafeLayerMixin:
     critic_lr: float | None = None
     replay_action: str = "agent"
+    replay_proposal: bool = False
+    proposal_penalty: float = 0.0
     #: called before each environment step is collected: the consistent point between two steps, when the
     #: previous transition is stored and trained on, where the runner does its between-episode work
     step_hook = None
@@ -92,8 +97,17 @@ class _SafeLayerMixin:
                 group["lr"] = self.critic_lr
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
-        buffer_action = replay_buffer_action(self.replay_action, self.policy.scale_action, buffer_action, infos)
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        stored = replay_buffer_action(self.replay_action, self.policy.scale_action, buffer_action, infos)
+        if self.replay_proposal:
+            if len(infos) != 1:
+                raise ValueError(f"agent.replay_proposal needs a single environment, got {len(infos)}")
+            if infos[0].get("intervened"):
+                a_cbf = np.asarray(infos[0]["a_cbf"], dtype=np.float64).reshape(-1)
+                punished = np.asarray(reward, dtype=np.float32) - np.float32(self.proposal_penalty * (a_cbf @ a_cbf))
+                last = self._last_obs  # the base class moves it on to new_obs; the applied transition needs it
+                super()._store_transition(replay_buffer, buffer_action, new_obs, punished, dones, infos)
+                self._last_obs = last
+        super()._store_transition(replay_buffer, stored, new_obs, reward, dones, infos)
 
 
 def replay_buffer_action(kind: str, scale_action, buffer_action: np.ndarray, infos: list[dict]) -> np.ndarray:
@@ -138,6 +152,12 @@ def make_agent(cfg, env, seed: int):
         kwargs["action_noise"] = make_noise(cfg, env.action_space.shape[0])
     agent = cls("MlpPolicy", env, **kwargs)
     agent.step_hook = None
+    set_replay(agent, cfg)
+    return agent
+
+
+def set_replay(agent, cfg) -> None:
+    """Give `agent` the replay settings of `cfg` (an AgentConfig): a loaded agent gets them from its config."""
     agent.critic_lr = cfg.critic_lr
     agent.replay_action = cfg.replay_action
-    return agent
+    agent.replay_proposal, agent.proposal_penalty = cfg.replay_proposal, cfg.proposal_penalty

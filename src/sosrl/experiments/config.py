@@ -41,7 +41,10 @@ class AgentConfig:
     and the paper's choice), "applied" (what the safety layer applied) or "applied_minus_compensator"
     (applied minus the compensator's output: the agent-coordinate action that was effectively applied).
     `intervention_penalty` c shapes the *training* reward only: r - c * ||a_CBF||^2; every reported
-    return is the environment's reward. `observation`: what the agent sees, "env" (the env's own
+    return is the environment's reward. `replay_proposal`: on every step where the filter intervened, the
+    buffer also stores the agent's own (noisy) proposal with the same next state and the training reward
+    minus `proposal_penalty` * ||a_CBF||^2 (the shield's punished proposal: the critic learns what proposing
+    an unsafe action leads to, instead of extrapolating from actions it never saw applied). `observation`: what the agent sees, "env" (the env's own
     observation) or "state" (the true state), each component divided by `observation_scale` (empty:
     unscaled).
     """
@@ -66,6 +69,8 @@ class AgentConfig:
     noise_decay_steps: int = 0   # 0: sigma stays noise_sigma
     replay_action: str = "agent"
     intervention_penalty: float = 0.0
+    replay_proposal: bool = False
+    proposal_penalty: float = 0.0
     observation: str = "env"
     observation_scale: tuple[float, ...] = ()
     torch_threads: int = 1
@@ -77,8 +82,13 @@ class AgentConfig:
         _choice("agent.observation", self.observation, OBSERVATIONS)
         for k in ("actor_lr", "critic_lr", "tau", "noise_dt"):
             _positive(f"agent.{k}", getattr(self, k))
-        for k in ("noise_sigma", "noise_theta", "noise_final_sigma", "intervention_penalty"):
+        for k in ("noise_sigma", "noise_theta", "noise_final_sigma", "intervention_penalty", "proposal_penalty"):
             _nonneg(f"agent.{k}", getattr(self, k))
+        if not isinstance(self.replay_proposal, bool):
+            raise ValueError(f"agent.replay_proposal must be true or false, got {self.replay_proposal!r}")
+        if self.replay_proposal and self.replay_action == "agent":
+            raise ValueError("agent.replay_proposal stores the agent's proposal beside the applied action: it needs "
+                             "agent.replay_action applied or applied_minus_compensator, not agent")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"agent.gamma must be in (0, 1], got {self.gamma}")
         if not 0 < self.tau <= 1:

@@ -29,7 +29,7 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sosrl.agents import AGENT_CLASSES, make_agent
+from sosrl.agents import AGENT_CLASSES, make_agent, set_replay
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.compensator import Compensator
 from sosrl.experiments.config import RunConfig
@@ -486,7 +486,7 @@ class Trainer:
         else:  # a checkpoint of an earlier version: SB3's pickled buffer, whole capacity included
             agent.replay_buffer = contents
             agent.replay_buffer.device = agent.device
-        agent.critic_lr, agent.replay_action = self.cfg.agent.critic_lr, self.cfg.agent.replay_action
+        set_replay(agent, self.cfg.agent)
         agent.step_hook = None
         self.agent = agent
         self.rows = state["rows"]
