@@ -84,6 +84,8 @@ CANDIDATES: dict[str, Candidate] = {
     # the shield's punished proposal beside the applied action (on td3-correction, the default recipe)
     "correction": _variant("base, compensator fit on a_CBF alone (= the td3-correction recipe)",
                            compensator__target="correction"),
+    "correction-grad-2": _variant("td3-correction, 2 gradient steps per environment step",
+                                  compensator__target="correction", agent__gradient_steps=2),
     "proposal-0": _variant("td3-correction, also replay the agent's proposal on intervened steps, reward unchanged",
                            compensator__target="correction", agent__replay_proposal=True),
     "proposal-0.001": _variant("td3-correction, also replay the agent's proposal on intervened steps, "
