@@ -78,7 +78,7 @@ STATE_NAMES = tuple(f"{q}{i}" for i in range(1, N_CARS + 1) for q in ("p", "v"))
 _P = np.arange(N_CARS) * 2      # state index of p_i (car i + 1)
 _V = _P + 1                      # state index of v_i
 _T = 2 * N_CARS                  # state index of t
-P3, V3, P4, V4, P5, V5 = 4, 5, 6, 7, 8, 9
+P2, P3, V3, P4, V4, P5, V5 = 2, 4, 5, 6, 7, 8, 9
 #: floor of |gap| in the reward's 500 / gap (a collision gives a large, finite penalty)
 REWARD_GAP_FLOOR = 0.01
 
@@ -105,6 +105,8 @@ class CarFollowingParams:
     min_gap: float = 2.0
     halfplane_speed_weight: float = 0.002
     headway_s: float = 0.3
+    anticipation_gain: float = 0.0
+    anticipation_gap: float = 8.0
     reward_gap: float = 2.99
     reward_gap_penalty: float = 500.0
     lead_start_position: float = 34.0
@@ -120,7 +122,7 @@ class CarFollowingParams:
                 raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
         for name in ("damping", "speed_gain", "brake_gain", "rear_brake_factor", "lead_amplitude", "lead_frequency",
                      "nominal_speed_gain", "nominal_brake_gain", "nominal_damping", "halfplane_speed_weight", "headway_s",
-                     "reward_gap", "reward_gap_penalty", "start_speed", "start_position_noise"):
+                     "anticipation_gain", "anticipation_gap", "reward_gap", "reward_gap_penalty", "start_speed", "start_position_noise"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"env.{name} must be a finite number >= 0, got {v!r}")
@@ -145,8 +147,11 @@ class CarFollowingSystem(ControlAffineSystem):
     action_dim = 1
     #: input scaling of learned models: positions by 20 m, speeds by 10 m/s, time by the episode's 4 s
     state_scale = (20.0, 10.0) * N_CARS + (4.0,)
-    #: the rows of cars 3 and 5 (directions 0, 1, 4, 5): their controllers never see car 4's action
-    action_free_directions = (0, 1, 4, 5)
+    @property
+    def action_free_directions(self) -> tuple[int, ...]:
+        """The rows of cars 3 and 5 (directions 0, 1, 4, 5) and car 2's position (6, with the anticipation
+        plane): their controllers never see car 4's action."""
+        return (0, 1, 4, 5, 6) if self.params.anticipation_gain > 0 else (0, 1, 4, 5)
     #: the rollout law of reference data: u4 = 4 (v3 - v4) + 2 ((p3 - p4) - (p4 - p5)) (car 4 between 3 and 5)
     rollout_gains = tuple(float(g) for g in np.array([0, 0, 0, 0, -2.0, -4.0, 4.0, 4.0, -2.0, 0, 0]))
 
@@ -226,8 +231,9 @@ class CarFollowingSystem(ControlAffineSystem):
 
     @property
     def uncertainty_directions(self):
-        E = np.zeros((self.state_dim, 6))
-        for j, row in enumerate((P3, V3, P4, V4, P5, V5)):
+        rows = (P3, V3, P4, V4, P5, V5) + ((P2,) if self.params.anticipation_gain > 0 else ())
+        E = np.zeros((self.state_dim, len(rows)))
+        for j, row in enumerate(rows):
             E[row, j] = 1.0
         return E
 
@@ -361,12 +367,33 @@ class CarFollowingSystem(ControlAffineSystem):
             H[row, back + 1], H[row, front + 1] = p.headway_s, -p.headway_s
         return H, np.full(2, -p.min_gap)
 
+    def anticipation_halfplane(self) -> tuple[np.ndarray, np.ndarray]:
+        """`(H, b)` of the plane that keeps car 4 back while car 3 may brake:
+        `p3 - p4 - 2 - mu (G - (p2 - p3)) >= 0` (`mu` = `anticipation_gain`, `G` = `anticipation_gap`).
+
+        Car 3 brakes at about 20 x its gap in one step once its gap to car 2 falls below 6 m, harder than car 4
+        can, and the headway plane loses `headway_s` x the excess in that step. While car 3's gap is below `G`
+        this plane keeps car 4's gap `mu (G - gap23)` above 2 m, so the headway plane has that slack when the
+        brake comes; the plane itself has no speed term, so the brake's excess barely moves it (car 3 drops
+        back from car 2 as it brakes: the plane gains). Above `G` it is looser than the gap plane. It reads car
+        2's next position (uncertainty direction 6).
+        """
+        p = self.params
+        mu = p.anticipation_gain
+        H = np.zeros((1, self.state_dim))
+        H[0, P2], H[0, P3], H[0, P4] = -mu, -(1.0 - mu), 1.0
+        return H, np.array([-p.min_gap - mu * p.anticipation_gap])
+
     def barrier_presets(self):
         note = "fixed preset: the filter certifies each step; no backup law is certified for it"
+        p = self.params
         H, b = self.default_qp_halfplanes(), self.default_qp_offsets()
         Hh, bh = self.headway_halfplanes()
         cheng = {"name": "cheng-halfplanes", "gamma": 0.4, "polynomials": self._affine_polys(H, b),
                  "certified_for": {"note": "Cheng et al.'s eight half-planes; " + note}}
+        if p.anticipation_gain > 0:
+            Ha, ba = self.anticipation_halfplane()
+            Hh, bh = np.vstack([Hh, Ha]), np.r_[bh, ba]
         headway = {"name": "halfplanes-headway", "gamma": 0.4,
                    "polynomials": self._affine_polys(np.vstack([H, Hh]), np.r_[b, bh]),
                    "certified_for": {"note": "Cheng et al.'s eight half-planes and two headway half-planes; "
