@@ -175,6 +175,35 @@ def test_sos_presets_are_the_half_planes_and_the_headway_planes(rng):
         np.testing.assert_allclose(default.values(s)[:8], cheng.values(s), atol=EXACT)
 
 
+def test_the_anticipation_plane_reads_car_2s_position_as_a_seventh_direction(rng):
+    from sosrl.barriers import load_preset
+
+    mu, G = 0.5, 8.0
+    sysm = make_system("car-following", {"anticipation_gain": mu, "anticipation_gap": G})
+    E = sysm.uncertainty_directions
+    assert E.shape == (11, 7) and sysm.action_free_directions == (0, 1, 4, 5, 6)
+    np.testing.assert_array_equal(np.argmax(E, axis=0), [P3, V3, P4, V4, P5, V5, 2])
+    default = load_preset("default", sysm)
+    assert len(default.polynomials) == 11 and default.degree == 1
+    for _ in range(20):
+        s = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4])
+        expected = (s[P3] - s[P4]) - 2 - mu * (G - (s[2] - s[P3]))
+        assert default.values(s)[10] == pytest.approx(expected, abs=1e-9)
+    # the seventh target is car 2's position residual against Cheng's returnStep
+    pos, vel = [40.0, 35.5, 30.0, 27.0, 20.0], [29.0, 31.0, 30.0, 28.0, 30.5]   # car 2 brakes (gap 4.5 m)
+    s = _state(pos, vel, 1.0)
+    new_p = reference_step(pos, vel, 1.0, 10.0)[0]
+    nominal_p = cheng_nominal(pos, vel, 1.0)[0]
+    d = sysm.disturbance_target(s, [10.0], sysm.true_step(s, [10.0]))
+    assert d[6] == pytest.approx(new_p[1] - nominal_p[1], abs=1e-9)
+    assert d[6] < -0.2  # braking: the nominal model's old-speed position update is off by about a dt^2 (-0.26 m)
+    # off (the default): six directions, ten planes
+    assert CarFollowingSystem().uncertainty_directions.shape == (11, 6)
+    assert len(load_preset("default", CarFollowingSystem()).polynomials) == 10
+    with pytest.raises(ValueError, match=r"env\.anticipation_gain"):
+        make_system("car-following", {"anticipation_gain": -0.5})
+
+
 def test_qp_constraints_are_chengs_program():
     """alpha a <= beta equals Cheng et al.'s G u <= h (cbf.control_barrier) with f, g the nominal model."""
     sysm = CarFollowingSystem()
