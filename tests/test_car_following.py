@@ -97,7 +97,7 @@ def test_nominal_model_is_chengs_return_step(rng):
 
 
 def test_uncertainty_directions_are_the_rows_of_cars_3_to_5():
-    sysm = CarFollowingSystem()
+    sysm = make_system("car-following", {"anticipation_gain": 0.0})  # without the anticipation plane's car 2
     E = sysm.uncertainty_directions
     assert E.shape == (11, 6) and sysm.uncertainty_dim == 6
     np.testing.assert_array_equal(np.argmax(E, axis=0), [P3, V3, P4, V4, P5, V5])
@@ -111,7 +111,7 @@ def test_uncertainty_directions_are_the_rows_of_cars_3_to_5():
 def test_only_car_4s_rows_depend_on_the_action():
     sysm = CarFollowingSystem()
     model, data = reference_model(sysm, n_episodes=2, seed=0, mean_degree=0)
-    assert model.action_free == {0, 1, 4, 5}
+    assert model.action_free == {0, 1, 4, 5, 6}  # 6: car 2's position (the anticipation plane)
     s = data["states"][37]
     step = model.step_model(s, np.array([40.0]))
     B_nom = sysm.nominal_affine(s)[1]
@@ -163,7 +163,7 @@ def test_sos_presets_are_the_half_planes_and_the_headway_planes(rng):
 
     sysm = CarFollowingSystem()
     cheng, default = load_preset("cheng-halfplanes", sysm), load_preset("default", sysm)
-    assert len(cheng.polynomials) == 8 and len(default.polynomials) == 10 and default.degree == 1
+    assert len(cheng.polynomials) == 8 and len(default.polynomials) == 11 and default.degree == 1
     tau = sysm.params.headway_s
     for _ in range(20):
         s = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4])
@@ -171,7 +171,7 @@ def test_sos_presets_are_the_half_planes_and_the_headway_planes(rng):
                                    atol=1e-9)
         front = s[P3] - s[P4] - 2 - tau * (s[V4] - s[V3])
         back = s[P4] - s[P5] - 2 - tau * (s[V5] - s[V4])
-        np.testing.assert_allclose(default.values(s)[8:], [front, back], atol=1e-9)
+        np.testing.assert_allclose(default.values(s)[8:10], [front, back], atol=1e-9)
         np.testing.assert_allclose(default.values(s)[:8], cheng.values(s), atol=EXACT)
 
 
@@ -197,9 +197,10 @@ def test_the_anticipation_plane_reads_car_2s_position_as_a_seventh_direction(rng
     d = sysm.disturbance_target(s, [10.0], sysm.true_step(s, [10.0]))
     assert d[6] == pytest.approx(new_p[1] - nominal_p[1], abs=1e-9)
     assert d[6] < -0.2  # braking: the nominal model's old-speed position update is off by about a dt^2 (-0.26 m)
-    # off (the default): six directions, ten planes
-    assert CarFollowingSystem().uncertainty_directions.shape == (11, 6)
-    assert len(load_preset("default", CarFollowingSystem()).polynomials) == 10
+    # the default is on; off: six directions, ten planes
+    assert CarFollowingSystem().uncertainty_directions.shape == (11, 7)
+    off = make_system("car-following", {"anticipation_gain": 0.0})
+    assert off.uncertainty_directions.shape == (11, 6) and len(load_preset("default", off).polynomials) == 10
     with pytest.raises(ValueError, match=r"env\.anticipation_gain"):
         make_system("car-following", {"anticipation_gain": -0.5})
 

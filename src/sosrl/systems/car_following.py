@@ -20,11 +20,12 @@ many metres to each position; 0 by default, as Cheng et al.).
 Cheng et al.'s deliberately wrong `returnStep`: gains 3.5 and 18 instead of 4 and 20 (car 5: 18 / 2), no
 damping on any car, and the position update with the old speed, `p' = p + v dt + accel dt^2 / 2`; car 4
 is `p' = p + v dt + u dt^2 / 2`, `v' = v + u dt`; car 1 keeps the true gain 4 (as in their code); time is
-exact. The unknown term `d` (k = 6) enters the position and speed rows of cars 3, 4 and 5 (`E` = the six
-unit vectors; Cheng et al.'s six GPs): the rows every barrier reads. The residual of cars 1 and 2 is not
-modelled; the one-step conditions never read their next state. Only car 4's rows depend on the action
-(`action_free_directions`: the GPs of cars 3 and 5 see the state alone, so they cannot learn a spurious
-effect of car 4's action on the other cars).
+exact. The unknown term `d` enters the position and speed rows of cars 3, 4 and 5 (Cheng et al.'s six
+GPs) and, with the anticipation plane (below, on by default), car 2's position row (k = 7; k = 6 with
+`anticipation_gain` 0): `E` = those unit vectors, the rows every barrier reads. The residual of car 1 and of
+car 2's speed is not modelled; the one-step conditions never read them. Only car 4's rows depend on the
+action (`action_free_directions`: the GPs of cars 2, 3 and 5 see the state alone, so they cannot learn a
+spurious effect of car 4's action on the other cars).
 
 ## Safe set, reward, observation
 
@@ -35,8 +36,11 @@ with `b_i = -2`; the SOS preset "cheng-halfplanes", gamma 0.4). The SOS filter's
 ("halfplanes-headway", gamma 0.4) adds two headway half-planes, `gap - 2 - headway_s * closing speed >= 0`
 (`headway_s` = 0.3 s): Cheng et al.'s planes weigh the speeds by 0.002 s only, so a one-step condition on
 them sees a closing speed only when one step of braking (at most 0.125 m of position) can no longer help,
-and a learner that closes in fast ends in states where no action is certifiable. Barrier synthesis is
-refused: the model is not polynomial on a box (brake switches, a sine of time).
+and a learner that closes in fast ends in states where no action is certifiable. It also adds the
+anticipation plane `p3 - p4 - 2 - anticipation_gain * (anticipation_gap - (p2 - p3)) >= 0` (0.5, 8 m; gain 0
+drops it): car 3 brakes at about 20 x its gap, harder than car 4 can, once its gap to car 2 falls below
+6 m, so while that gap is small car 4 keeps the room the brake takes from the headway plane. Barrier
+synthesis is refused: the model is not polynomial on a box (brake switches, a sine of time).
 Reward, on the post-step state as Cheng et al.'s simulator computes it: `-v4 u` for `u > 0`, minus
 `500 / gap` for each gap below 2.99 m (`|gap|` floored at 0.01 m so that a collision stays finite).
 Observation (float32, 10 values, translation invariant): the four gaps / 10, `(v_i - 30) / 10`, `t / 4`.
@@ -105,7 +109,7 @@ class CarFollowingParams:
     min_gap: float = 2.0
     halfplane_speed_weight: float = 0.002
     headway_s: float = 0.3
-    anticipation_gain: float = 0.0
+    anticipation_gain: float = 0.5
     anticipation_gap: float = 8.0
     reward_gap: float = 2.99
     reward_gap_penalty: float = 500.0
