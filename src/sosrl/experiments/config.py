@@ -271,8 +271,12 @@ RECIPES: dict[str, dict] = {
     "td3": _TD3,
     # td3 with the compensator refit on the filter's correction alone: its output fades where the filter stops
     # correcting (with the accumulated target it keeps the early, small-set corrections and the actor pushes
-    # against it); the default (README "Recipes")
+    # against it); the default before td3-proposal
     "td3-correction": {**_TD3, "compensator.target": "correction"},
+    # td3-correction with the agent's own proposal replayed beside the applied action on intervened steps (the
+    # shield's proposal, reward unchanged): the critic sees where an outward push leads instead of extrapolating
+    # to it; the default (README "Recipes")
+    "td3-proposal": {**_TD3, "compensator.target": "correction", "agent.replay_proposal": True},
 }
 #: one line per recipe, for reports and `--help`
 RECIPE_NOTES: dict[str, str] = {
@@ -282,9 +286,11 @@ RECIPE_NOTES: dict[str, str] = {
            "the applied action minus the compensator's output in the replay buffer, the compensator on",
     "td3-correction": "td3, with the compensator refit on the filter's correction a_CBF alone (not its own output "
                       "plus the correction), so it fades where the filter stops correcting",
+    "td3-proposal": "td3-correction, and on every intervened step the replay buffer also stores the agent's own "
+                    "proposal with the same next state and reward, beside the applied action",
 }
 #: the recipe `sosrl train` and `sosrl reproduce` run without `--recipe`
-DEFAULT_RECIPE = "td3-correction"
+DEFAULT_RECIPE = "td3-proposal"
 
 
 def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict | None = None,
