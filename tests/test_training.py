@@ -15,8 +15,10 @@ from sosrl.layer import SafetyLayer
 from sosrl.models import LearnedModel
 from sosrl.systems import PendulumSystem
 
+#: small and fast; one buffer slot per step (the default recipe's proposal replay off: buffer-layout tests)
 SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
-         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
+         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30,
+         "agent.replay_proposal": False}
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 
 
