@@ -219,3 +219,41 @@ def test_adversarial_policies_find_no_certified_unsafe_step(prior_bound):
                                 barrier=barrier)
         assert res["certified_steps"] > 0 and res["rollouts"] == 24
         assert res["certified_unsafe"] == 0 and res["certified_outside_W"] == 0, res
+
+
+def test_several_directions_keep_their_own_margins(rng):
+    """Rules 1 and 2 per direction: a residual only the pole's GP misses widens the pole's interval alone."""
+    from sosrl.systems import CartPoleSystem
+
+    sysm = CartPoleSystem()
+    n = 300
+    lim = np.array([2.0, 2.0, 0.2, 2.0])
+    S = rng.uniform(-lim, lim, (n, 4))
+    A = rng.uniform(-10, 10, (n, 1))
+    m = LearnedModel(sysm, prior_bound=0.25)
+    m.add_episode(S, A, sysm.true_step_batch(S, A))
+    m.refit()
+    s, a = S[0], A[0]
+    before = m.step_model(s, a)
+    bump = 0.3                                           # along direction 1 (the pole's velocity increment)
+    s1 = sysm.true_step_batch(s[None], a[None])[0] + bump * m.E[:, 1]
+    chk = m.check_transition(s, a, s1)
+    assert chk.direction == 1 and chk.excesses[0] == 0.0 and chk.excesses[1] == pytest.approx(chk.excess)
+    m.widen(chk)
+    np.testing.assert_array_equal(m.margins, [0.0, m.margin_factor * chk.excess])
+    after = m.step_model(s, a)
+    assert (after.w_lo[0], after.w_hi[0]) == (before.w_lo[0], before.w_hi[0])   # the cart's interval unchanged
+    assert after.w_hi[1] - before.w_hi[1] == pytest.approx(m.margin_factor * chk.excess, abs=1e-12)
+    m2 = LearnedModel(sysm, prior_bound=0.25)
+    m2.load_state_dict(m.state_dict())
+    np.testing.assert_array_equal(m2.margins, m.margins)
+    # rule 2 after a refit: each direction's margin from its own largest excess of the last episode
+    S2, A2 = S[:40] * 0.5, A[:40]
+    S21 = sysm.true_step_batch(S2, A2) + 0.3 * m.E[:, 1]
+    m.add_episode(S2, A2, S21)
+    m.refit()
+    margins = m.margins.copy()
+    assert margins[0] == 0.0 and margins[1] > 0.0 and m.margin == margins[1]
+    m.margin = 0.0
+    ex = max(m.check_transition(x, u, x1).excesses[1] for x, u, x1 in zip(S2, A2, S21))
+    assert margins[1] == pytest.approx(m.margin_factor * ex, abs=1e-12)

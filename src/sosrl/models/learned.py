@@ -41,10 +41,11 @@ The margin and the counters are part of the checkpoint (`state_dict`).
 `s+ = c + B a + E w`, `E` (n, k) the system's uncertainty directions, one GP per direction j of `d_j` (the
 system's `disturbance_target`), its polynomial mean folded into `c` and `B`; `w_j` ranges over
 `[min_a r_j - k_delta sigma_j, max_a r_j + k_delta sigma_j]` taken over a tensor grid of the action box (plus
-the proposed action), widened by the same `margin`: the interval box `W(s)`. Before any data every `w_j`
-lies in `[-prior_bound, prior_bound]` (such systems state no parameter box, so the bound is required). The
-online check compares each direction's residual with its side of the box (rules 1-3; rule 4 is for one
-direction only). With one direction `e` is the (n,) vector and the bounds are floats.
+the proposed action), widened by that direction's own margin (`margins`, (k,)): the interval box `W(s)`.
+Before any data every `w_j` lies in `[-prior_bound, prior_bound]` (such systems state no parameter box, so
+the bound is required). The online check compares each direction's residual with its side of the box; rules
+1 and 2 widen each direction by its own excess (a residual that one direction's GP misses says nothing about
+the others'), rule 3 as above; rule 4 is for one direction only. `margin` is then the largest of them. With one direction `e` is the (n,) vector and the bounds are floats.
 """
 from __future__ import annotations
 
@@ -143,6 +144,8 @@ class ModelCheck:
     w_lo: float
     w_hi: float
     direction: int = 0
+    #: several directions: every direction's distance outside its interval (k,), for rule 1 per direction
+    excesses: tuple[float, ...] | None = None
 
     @property
     def excess(self) -> float:
@@ -238,8 +241,8 @@ class LearnedModel:
             raise ValueError(f"system {system.name!r} has {self.k} uncertainty directions: set model.prior_bound "
                              "(the parameter-box prior is for one direction)")
         self.n_refits = 0
-        #: the response rule's additive widening of W (module docstring) and the violations seen
-        self.margin = 0.0
+        #: the response rule's additive widening of W (module docstring), one per direction, and the violations
+        self.margins = np.zeros(self.k)
         self.n_violations = 0
         self.n_forgets = 0          # rule 4: plant changes answered by dropping the older transitions
         self._violation_start: int | None = None  # data index where the unexplained violations began
@@ -247,6 +250,17 @@ class LearnedModel:
         self._version = 0
         self._cache: tuple | None = None
         self._bound_memo: tuple | None = None  # the last residual_bound: (key, (lo, hi))
+
+    @property
+    def margin(self) -> float:
+        """The response rule's widening of W: one direction's, or the largest over the directions (k > 1; each
+        direction has its own, `margins`). Setting it sets every direction's."""
+        return float(self.margins[0]) if self.k == 1 else float(self.margins.max())
+
+    @margin.setter
+    def margin(self, value: float) -> None:
+        self.margins = np.full(self.k, float(value))
+        self._version += 1
 
     def _actions_for(self, j: int, actions: np.ndarray) -> np.ndarray:
         """The actions direction j's GP sees: zeros for an action-free direction."""
@@ -331,16 +345,18 @@ class LearnedModel:
         for j, gp in enumerate(self.gps):
             gp.fit(self.data.s, self._actions_for(j, self.data.a), self.data.direction(j))
         self.n_refits += 1
-        old, self.margin = self.margin, 0.0
+        old = self.margins.copy()
+        self.margins = np.zeros(self.k)
         self._version += 1
         sl = self._last_episode
-        excess = max((self._box_check(s, a, d).excess
-                      for s, a, d in zip(self.data.s[sl], self.data.a[sl], self.data.d[sl])), default=0.0)
-        self.margin = self.margin_factor * excess if excess > CHECK_TOL else 0.0
+        excess = np.zeros(self.k)   # per direction: its own margin (a residual of one direction widens that one)
+        for s, a, d in zip(self.data.s[sl], self.data.a[sl], self.data.d[sl]):
+            excess = np.maximum(excess, self._box_check(s, a, d).excesses)
+        self.margins = np.where(excess > CHECK_TOL, self.margin_factor * excess, 0.0)
         self._version += 1
-        if old > 0 or self.margin > 0:
-            log.info("model refit: margin %.4g -> %.4g (rule 2: the refitted model against the last episode)",
-                     old, self.margin)
+        if old.max() > 0 or self.margins.max() > 0:
+            log.info("model refit: margins %s -> %s (rule 2: the refitted model against the last episode)",
+                     np.array2string(old, precision=4), np.array2string(self.margins, precision=4))
         return True
 
     def _last_episode_excess(self, gp: GpResidualModel) -> float:
@@ -423,11 +439,11 @@ class LearnedModel:
     def _step_model_box(self, state, a_nom, c, B) -> AffineStep:
         """k > 1: each direction's polynomial mean folded into c, B; its residual interval one side of the box."""
         if not self.has_data:
-            w = self.prior_bound + self.margin
-            return AffineStep(c, B, self.E, np.full(self.k, -w), np.full(self.k, w))
+            w = self.prior_bound + self.margins
+            return AffineStep(c, B, self.E, -w, w)
         grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])
         c_add, B_add, lo, hi, _ = self._box_parts(state, grid)
-        return AffineStep(c + c_add, B + B_add, self.E, lo - self.margin, hi + self.margin)
+        return AffineStep(c + c_add, B + B_add, self.E, lo - self.margins, hi + self.margins)
 
     def _box_check(self, state, action, d) -> ModelCheck:
         """k > 1: the margin-inclusive check of the observed targets d (k,) at (state, action)."""
@@ -444,10 +460,10 @@ class LearnedModel:
                 g = wa @ monomial_values(s, gp.action_exponents)[0]
                 mean[j] = float(monomial_values(s, gp.state_exponents)[0] @ ws) + float(g @ self._actions_for(j, a)[0])
             resid = d - mean
-        lo, hi = lo - self.margin, hi + self.margin
+        lo, hi = lo - self.margins, hi + self.margins
         excess = np.maximum(np.maximum(lo - resid, resid - hi), 0.0)
         j = int(np.argmax(excess))
-        return ModelCheck(float(d[j]), float(resid[j]), float(lo[j]), float(hi[j]), j)
+        return ModelCheck(float(d[j]), float(resid[j]), float(lo[j]), float(hi[j]), j, tuple(excess.tolist()))
 
     # -- the online model check --------------------------------------------------------------------
     def check_transition(self, state, action, next_state) -> ModelCheck:
@@ -461,13 +477,21 @@ class LearnedModel:
         return ModelCheck(d, d - iv.mean(a), -iv.halfwidth, iv.halfwidth)
 
     def widen(self, check: ModelCheck) -> float:
-        """Rule 1 of the response: `margin += margin_factor * excess`; returns the new margin."""
+        """Rule 1 of the response: `margin += margin_factor * excess`; returns the new margin.
+
+        Several directions: each violated direction's own margin grows by its own excess (`check.excesses`;
+        a check without them widens its `direction`); `margin` is then the largest.
+        """
         if not check.violated:
             return self.margin
         self.n_violations += 1
         if self._violation_start is None:
             self._violation_start = len(self.data)  # the current episode's transitions are stored from here
-        self.margin += self.margin_factor * check.excess
+        if self.k > 1 and check.excesses is not None:
+            ex = np.asarray(check.excesses, float)
+            self.margins = self.margins + np.where(ex > CHECK_TOL, self.margin_factor * ex, 0.0)
+        else:
+            self.margins[check.direction] += self.margin_factor * check.excess
         self._version += 1
         log.warning("model violation: residual %.4g outside [%.4g, %.4g] (excess %.3g); the step's guarantee is "
                     "void; W widened by margin %.4g", check.residual, check.w_lo, check.w_hi, check.excess,
@@ -477,6 +501,7 @@ class LearnedModel:
     # -- checkpoints -------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         return {"data": self.data.state_dict(), "gps": self.gps, "n_refits": self.n_refits, "margin": self.margin,
+                "margins": self.margins.tolist(),
                 "n_violations": self.n_violations, "last_episode": (self._last_episode.start, self._last_episode.stop),
                 "n_forgets": self.n_forgets, "violation_start": self._violation_start}
 
@@ -484,7 +509,9 @@ class LearnedModel:
         self.data.load_state_dict(st["data"])
         self.gps = list(st["gps"]) if "gps" in st else [st["gp"]]
         self.n_refits = st["n_refits"]
-        self.margin = float(st.get("margin", 0.0))
+        margins = st.get("margins")   # absent in a checkpoint from before the per-direction margins
+        self.margins = (np.asarray(margins, float).reshape(self.k) if margins is not None
+                        else np.full(self.k, float(st.get("margin", 0.0))))
         self.n_violations = int(st.get("n_violations", 0))
         self._last_episode = slice(*st.get("last_episode", (0, 0)))
         self.n_forgets = int(st.get("n_forgets", 0))
@@ -559,7 +586,8 @@ def residual_bound(model: LearnedModel, states: np.ndarray) -> tuple[float, floa
     S = np.atleast_2d(np.asarray(states, float))
     # the between-episode work asks for the bound over the same C up to three times for one model (the
     # still-certified check, a re-certification, its a-posteriori check): the last answer is kept
-    key = (getattr(model, "_version", None), tuple(g.n_fits for g in model.gps), model.has_data, model.margin,
+    key = (getattr(model, "_version", None), tuple(g.n_fits for g in model.gps), model.has_data,
+           tuple(model.margins.tolist()),
            model.k_delta, model.min_halfwidth, model.prior_bound, S.shape,
            hashlib.blake2b(np.ascontiguousarray(S).tobytes(), digest_size=16).digest())
     memo = getattr(model, "_bound_memo", None)
@@ -686,8 +714,8 @@ def _box_bound(model: LearnedModel, S: np.ndarray) -> tuple[np.ndarray, np.ndarr
     states S times the action grid (the prior bound before data)."""
     k = model.k
     if not model.has_data:
-        w = model.prior_bound + model.margin
-        return np.full(k, -w), np.full(k, w)
+        w = model.prior_bound + model.margins
+        return -w, w
     lo, hi = np.full(k, np.inf), np.full(k, -np.inf)
     for j, gp in enumerate(model.gps):
         for a in model._action_grid:
@@ -696,7 +724,7 @@ def _box_bound(model: LearnedModel, S: np.ndarray) -> tuple[np.ndarray, np.ndarr
             lo[j] = min(lo[j], float(np.min(pred.mean - model.k_delta * pred.std)))
             hi[j] = max(hi[j], float(np.max(pred.mean + model.k_delta * pred.std)))
     lo, hi = np.minimum(lo, -model.min_halfwidth), np.maximum(hi, model.min_halfwidth)
-    return lo - model.margin, hi + model.margin
+    return lo - model.margins, hi + model.margins
 
 
 def _polynomial_model_box(model: LearnedModel, nominal, box_lo, box_hi, cheb_degree: int, S: np.ndarray,
