@@ -205,6 +205,30 @@ def test_the_anticipation_plane_reads_car_2s_position_as_a_seventh_direction(rng
         make_system("car-following", {"anticipation_gain": -0.5})
 
 
+def test_the_default_preset_decays_at_0_8_where_0_4_leaves_no_certifiable_action():
+    """A state of a DDPG-SOSP run: car 4 at 36.4 m/s, 5 m behind car 3, whose brake comes (its gap to car 2 is
+    5.55 m). At Cheng et al.'s rate 0.4 no action is certifiable; at the preset's 0.8 the filter certifies one,
+    and on the true plant it keeps every plane non-negative and both gaps above 2 m."""
+    from sosrl.barriers import load_preset
+    from sosrl.filters.sampled import sampled_worst_margin
+
+    sysm = CarFollowingSystem()
+    model, _ = reference_model(sysm, n_episodes=2, seed=0, mean_degree=0)
+    s = np.array([38.44654120528749, 29.580049181612008, 32.00184596687501, 23.63744622500012, 26.45173346875,
+                  29.63594625, 21.473536623021605, 36.415914334888456, 14.001733468750002, 23.63594625, 0.15])
+    a_rl = np.array([93.4])
+    assert load_preset("default", sysm).gamma == sysm.HEADWAY_GAMMA == 0.8
+    slow = make_filter("sos", sysm, model, gamma=0.4).certify(s, a_rl)
+    assert (slow.certified, slow.status) == (False, "infeasible")
+    flt = make_filter("sos", sysm, model)
+    res = flt.certify(s, a_rl)
+    assert res.certified and res.status == "nearest" and res.action[0] < -80.0   # brakes hard
+    # independent checks: the sampled worst margin over W at the applied action, and the true plant's next state
+    assert sampled_worst_margin(flt.barrier, s, model.step_model(s, res.action), res.action[None])[0] >= -1e-9
+    s1 = sysm.true_step(s, res.action)
+    assert flt.barrier.values(s1).min() >= 0.0 and min(s1[P3] - s1[P4], s1[P4] - s1[P5]) > 2.0
+
+
 def test_qp_constraints_are_chengs_program():
     """alpha a <= beta equals Cheng et al.'s G u <= h (cbf.control_barrier) with f, g the nominal model."""
     sysm = CarFollowingSystem()

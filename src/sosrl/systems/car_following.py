@@ -33,13 +33,16 @@ Constraint set: both gaps of car 4 at least `min_gap` = 2 m (`p3 - p4 - 2 >= 0`,
 whose post-step state leaves it is unsafe. The QP filter's barriers are Cheng et al.'s eight half-planes
 `(p3 - p4) +- 0.002 v3 +- 0.002 v4 >= 2` and `(p4 - p5) +- 0.002 v4 +- 0.002 v5 >= 2` (`h_i(s) = b_i - H_i s`
 with `b_i = -2`; the SOS preset "cheng-halfplanes", gamma 0.4). The SOS filter's preset "default"
-("halfplanes-headway", gamma 0.4) adds two headway half-planes, `gap - 2 - headway_s * closing speed >= 0`
+("halfplanes-headway", gamma 0.8: below) adds two headway half-planes, `gap - 2 - headway_s * closing speed >= 0`
 (`headway_s` = 0.3 s): Cheng et al.'s planes weigh the speeds by 0.002 s only, so a one-step condition on
 them sees a closing speed only when one step of braking (at most 0.125 m of position) can no longer help,
 and a learner that closes in fast ends in states where no action is certifiable. It also adds the
 anticipation plane `p3 - p4 - 2 - anticipation_gain * (anticipation_gap - (p2 - p3)) >= 0` (0.5, 8 m; gain 0
 drops it): car 3 brakes at about 20 x its gap, harder than car 4 can, once its gap to car 2 falls below
-6 m, so while that gap is small car 4 keeps the room the brake takes from the headway plane. Barrier
+6 m, so while that gap is small car 4 keeps the room the brake takes from the headway plane. The preset's
+decay rate is 0.8 (`h_i(s+) >= 0.2 h_i(s)`), not Cheng et al.'s 0.4: the brake takes most of the headway
+plane's value in one step while the plane is still well positive, and a rate of 0.4 then leaves no
+certifiable action although a safe one exists (`filter.gamma` overrides it). Barrier
 synthesis is refused: the model is not polynomial on a box (brake switches, a sine of time).
 Reward, on the post-step state as Cheng et al.'s simulator computes it: `-v4 u` for `u > 0`, minus
 `500 / gap` for each gap below 2.99 m (`|gap|` floored at 0.01 m so that a collision stays finite).
@@ -388,6 +391,12 @@ class CarFollowingSystem(ControlAffineSystem):
         H[0, P2], H[0, P3], H[0, P4] = -mu, -(1.0 - mu), 1.0
         return H, np.array([-p.min_gap - mu * p.anticipation_gap])
 
+    #: decay rate of the SOS filter's default preset, `h_i(s+) >= (1 - gamma) h_i(s)`: car 3's brake takes most of
+    #: the headway plane's value in one step while the plane is still well positive, and with Cheng et al.'s
+    #: 0.4 (at most 40% of the value per step) no action was certifiable at such steps (40 uncertified steps
+    #: after episode 1 in 5 seeds x 50 episodes); 0.8 still keeps every plane positive, by a fifth of its value
+    HEADWAY_GAMMA = 0.8
+
     def barrier_presets(self):
         note = "fixed preset: the filter certifies each step; no backup law is certified for it"
         p = self.params
@@ -398,7 +407,7 @@ class CarFollowingSystem(ControlAffineSystem):
         if p.anticipation_gain > 0:
             Ha, ba = self.anticipation_halfplane()
             Hh, bh = np.vstack([Hh, Ha]), np.r_[bh, ba]
-        headway = {"name": "halfplanes-headway", "gamma": 0.4,
+        headway = {"name": "halfplanes-headway", "gamma": self.HEADWAY_GAMMA,
                    "polynomials": self._affine_polys(np.vstack([H, Hh]), np.r_[b, bh]),
                    "certified_for": {"note": "Cheng et al.'s eight half-planes and two headway half-planes; "
                                              + note}}
