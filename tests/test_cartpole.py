@@ -116,7 +116,7 @@ def test_constraints_starts_and_metrics(rng):
     starts = np.array([sysm.sample_start(rng) for _ in range(500)])
     lo, hi = sysm.start_box
     assert np.all(starts >= lo) and np.all(starts <= hi) and np.all(sysm.in_constraints(starts))
-    assert starts[:, 2].max() > 0.12 and starts[:, 2].min() < -0.12
+    assert starts[:, 2].max() > 0.09 and starts[:, 2].min() < -0.09   # theta uniform on +-0.105
     vals = sysm.episode_metric_values(np.array([[0.1, -1.5, 0.05, 0.3], [-0.4, 0.2, -0.19, 1.0]]))
     assert vals == {"max_abs_x": 0.4, "max_abs_x_dot": 1.5, "max_abs_theta": 0.19, "max_abs_theta_dot": 1.0}
     assert [m.limit for m in sysm.episode_metrics] == [2.0, 2.0, 0.2, 2.0]
@@ -128,7 +128,7 @@ def test_constraints_starts_and_metrics(rng):
 def test_scg_ellipsoid_preset_covers_0308_of_the_box(rng):
     sysm = CartPoleSystem()
     b = load_preset("scg-ellipsoid", sysm)
-    assert load_preset("default", sysm).polynomials[0].to_json() == b.polynomials[0].to_json()
+    assert load_preset("default", sysm).name == "admissible-planes"
     lim = sysm.params.limits
     X = rng.uniform(-lim, lim, (200_000, 4))
     assert abs(b.contains(X).mean() - ELLIPSOID_BOX_FRACTION) <= MC_TOL
@@ -138,8 +138,46 @@ def test_scg_ellipsoid_preset_covers_0308_of_the_box(rng):
     assert np.all(b.contains(corners))   # the start box lies inside it
 
 
+#: the admissible-planes preset's share of the box (Monte Carlo, 200,000 states: 0.316)
+ADMISSIBLE_BOX_FRACTION = 0.316
+
+
+def test_admissible_planes_are_robustly_invariant_for_the_linear_nominal_model(rng):
+    """The default preset: the start box inside it; under the nominal linearization's LQR law every sampled state
+    of it stays inside for constant and random disturbances of +-invariant_w_bar, with |F| <= 10 (simulation is
+    the oracle); its volume."""
+    from sosrl.control import dlqr
+
+    sysm = CartPoleSystem()
+    p = sysm.params
+    b = load_preset("admissible-planes", sysm)
+    assert b.degree == 1 and b.gamma == 1.0 and len(b.polynomials) > 8
+    lo, hi = sysm.start_box
+    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(4, -1).T
+    assert np.all(b.contains(corners))
+    lim = p.limits
+    X = rng.uniform(-lim, lim, (200_000, 4))
+    inside = b.contains(X)
+    assert abs(inside.mean() - ADMISSIBLE_BOX_FRACTION) <= MC_TOL
+    A, B = sysm.nominal_linearization()
+    K, _ = dlqr(A, B, np.eye(4), np.array([[p.invariant_lqr_r]]))
+    E = sysm.uncertainty_directions
+    S = X[inside][:3000]
+    for w in ([p.invariant_w_bar] * 2, [-p.invariant_w_bar, p.invariant_w_bar], "random"):
+        x = S.copy()
+        for _ in range(60):
+            assert np.abs(x @ K.T).max() <= p.max_force + 1e-9
+            ws = rng.uniform(-p.invariant_w_bar, p.invariant_w_bar, (len(x), 2)) if w == "random" else np.array(w)
+            x = x @ (A - B @ K).T + ws @ E.T
+            assert b.values(x).min() >= -1e-9
+    # a disturbance bound too large for any robust set is refused by name
+    with pytest.raises(ValueError, match="exhausts a constraint"):
+        make_system("cartpole", {"invariant_w_bar": 0.05}).admissible_halfplanes()
+
+
 @pytest.mark.parametrize("bad", [{"max_force": 0}, {"dt": -0.1}, {"theta0_bound": 0.2}, {"episode_steps": 0},
-                                 {"pole_mass": float("nan")}, {"theta_limit": 2.0}])
+                                 {"pole_mass": float("nan")}, {"theta_limit": 2.0}, {"invariant_lqr_r": 0.0},
+                                 {"invariant_w_bar": -0.01}])
 def test_bad_params_are_refused(bad):
     key = next(iter(bad))
     with pytest.raises(ValueError, match=key):

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sosrl.control import SaturatedLinearPolicy, dlqr
+from sosrl.control import SaturatedLinearPolicy, dlqr, robust_admissible_set
 
 TOL = 1e-10
 GOLDEN = (1 + np.sqrt(5)) / 2
@@ -54,3 +54,40 @@ def test_saturated_policy_is_linear_inside_the_box_and_clips_outside():
     np.testing.assert_allclose(shifted([1.0, 0.0]), [0.5], atol=TOL)
     with pytest.raises(ValueError, match="action box"):
         SaturatedLinearPolicy(np.array([[2.0, 1.0]]), [3.0], [-3.0])
+
+
+def test_robust_admissible_set_keeps_every_disturbed_trajectory_and_is_maximal(rng):
+    """A double integrator under LQR with a disturbance box: simulated trajectories from the set never leave the
+    constraints (constant worst-case vertex sequences and random ones); without disturbance the set is exactly
+    the states whose trajectory keeps them (simulation is the oracle)."""
+    dt = 0.1
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[0.5 * dt * dt], [dt]])
+    K, _ = dlqr(A, B, np.eye(2), np.array([[1.0]]))
+    A_cl = A - B @ K
+    C = np.vstack([np.diag([1.0, 1.0 / 2.0]), K / 3.0])      # |x| <= 1, |v| <= 2, |u| <= 3
+    E = np.array([[0.0], [1.0]])
+    w = 0.02
+    H, b = robust_admissible_set(A_cl, C, E, [w])
+    X = rng.uniform([-1.0, -2.0], [1.0, 2.0], (4000, 2))
+    X = X[(b >= X @ H.T).all(axis=1)]
+    assert len(X) > 500
+    for seq in ("plus", "minus", "random"):
+        x = X.copy()
+        for _ in range(200):
+            ws = {"plus": w, "minus": -w}.get(seq, rng.uniform(-w, w, (len(x), 1)))
+            x = x @ A_cl.T + (np.broadcast_to(ws, (len(x), 1)) @ E.T)
+            assert np.abs(x @ C.T).max() <= 1.0 + 1e-9        # never outside the constraints
+            assert (x @ H.T <= b + 1e-9).all()                 # robustly invariant
+    # maximal (without disturbance the set is exactly the states whose undisturbed trajectory keeps |C x| <= 1)
+    H0, b0 = robust_admissible_set(A_cl, C, E, [0.0])
+    Y = rng.uniform([-1.0, -2.0], [1.0, 2.0], (4000, 2))
+    keeps = np.ones(len(Y), bool)
+    y = Y.copy()
+    for _ in range(400):
+        keeps &= np.abs(y @ C.T).max(axis=1) <= 1.0
+        y = y @ A_cl.T
+    np.testing.assert_array_equal((b0 + 1e-12 >= Y @ H0.T).all(axis=1), keeps)
+    assert (b0 + 1e-9 >= X @ H0.T).all() and (~keeps).sum() > 100   # the robust set lies inside the nominal one
+    with pytest.raises(ValueError, match="exhausts a constraint"):
+        robust_admissible_set(A_cl, C, E, [1.0])

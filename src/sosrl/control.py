@@ -72,3 +72,56 @@ class SaturatedLinearPolicy:
     def __call__(self, state) -> np.ndarray:
         x = np.asarray(state, float).reshape(-1)
         return np.clip(self.u_ref - self.K @ (x - self.x_ref), self.low, self.high)
+
+
+def robust_admissible_set(A_cl, C, E, w_bar, max_steps: int = 300, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """The maximal robust output-admissible set of `x+ = A_cl x + E w`, `|w_j| <= w_bar_j`, for `|C x| <= 1`.
+
+    `O = {x : c_i A_cl^t x <= 1 - sum_{s<t} |c_i A_cl^s E| w_bar  for every row +-c_i of C and t = 0..T}`
+    (Gilbert and Tan 1991; Kolmanovsky and Gilbert 1998): every trajectory from O under the linear law keeps
+    `|C x| <= 1` for every disturbance sequence in the box, and O is robustly invariant (`x in O` implies
+    `A_cl x + E w in O`). Rows implied by the ones kept (a linear program each) are dropped; the recursion
+    stops when a whole step adds none (then the remaining horizon adds none either, A_cl being stable: the
+    usual finite determinedness, checked up to `max_steps`).
+
+    Returns `(H, b)` with `O = {x : H x <= b}`. ValueError when the tightening exhausts a constraint (no
+    robust set for this disturbance) or no step adds nothing within `max_steps`.
+
+    >>> H, b = robust_admissible_set(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), [0.25])
+    >>> H.ravel().tolist(), b.tolist()   # |x| <= 1: then |0.5 x + w| <= 0.75 keeps it
+    ([1.0, -1.0], [1.0, 1.0])
+    >>> robust_admissible_set(np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]), [0.5])  # 0.5 / 0.1 > 1
+    Traceback (most recent call last):
+    ValueError: robust_admissible_set: the disturbance bound exhausts a constraint (no robust set)
+    """
+    from scipy.optimize import linprog
+
+    A_cl, C, E = (np.atleast_2d(np.asarray(M, float)) for M in (A_cl, C, E))
+    n = A_cl.shape[0]
+    w_bar = np.broadcast_to(np.asarray(w_bar, float), (E.shape[1],))
+    if np.max(np.abs(np.linalg.eigvals(A_cl))) >= 1.0:
+        raise ValueError("robust_admissible_set: A_cl is not stable")
+    rows: list[np.ndarray] = []
+    offs: list[float] = []
+    M = np.eye(n)
+    tight = np.zeros(len(C))
+    for _ in range(max_steps):
+        added = False
+        for i, r in enumerate(C @ M):
+            b = 1.0 - tight[i]
+            if b <= 0.0:
+                raise ValueError("robust_admissible_set: the disturbance bound exhausts a constraint (no robust set)")
+            for h in (r, -r):
+                if rows:
+                    res = linprog(-h, A_ub=np.array(rows), b_ub=np.array(offs), bounds=[(None, None)] * n,
+                                  method="highs")
+                    if res.status == 0 and -res.fun <= b + tol:
+                        continue
+                rows.append(h)
+                offs.append(b)
+                added = True
+        if not added and len(rows) > 0:
+            return np.array(rows), np.array(offs)
+        tight += np.abs(C @ M @ E) @ w_bar
+        M = A_cl @ M
+    raise ValueError(f"robust_admissible_set: not finitely determined within {max_steps} steps")

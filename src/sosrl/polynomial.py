@@ -148,6 +148,27 @@ def quadratic_form(P: np.ndarray, variables: Iterable[str], constant: float = 1.
     return Polynomial.from_terms(terms, tuple(variables))
 
 
+def halfplanes(H: np.ndarray, b: np.ndarray, variables: Sequence[str]) -> list[Polynomial]:
+    """The half-planes `b_i - H_i x >= 0` as polynomials of degree 1, one per row of H (N, n).
+
+    >>> [p.terms() for p in halfplanes(np.array([[1.0, -2.0]]), np.array([3.0]), ("x", "y"))]
+    [{(0, 0): 3.0, (1, 0): -1.0, (0, 1): 2.0}]
+    """
+    H, b = np.atleast_2d(np.asarray(H, float)), np.atleast_1d(np.asarray(b, float))
+    if H.shape != (len(b), len(variables)):
+        raise ValueError(f"halfplanes: H {H.shape} must be ({len(b)}, {len(variables)}) for {len(b)} offsets")
+    zero = tuple([0] * H.shape[1])
+    out = []
+    for Hi, bi in zip(H, b):
+        terms = {zero: float(bi)}
+        for j in np.flatnonzero(Hi):
+            e = [0] * H.shape[1]
+            e[j] = 1
+            terms[tuple(e)] = -float(Hi[j])
+        out.append(Polynomial.from_terms(terms, tuple(variables)))
+    return out
+
+
 def coordinate_bounds(constraints, box_lo, box_hi) -> dict[int, float]:
     """{k: b}: coordinates that a constraint `c - a x_k^2 >= 0` bounds to |x_k| <= b = sqrt(c / a) within the box.
 

@@ -26,6 +26,8 @@ def load_preset(name: str, system) -> PolynomialBarrier:
         raise ValueError(f"unknown barrier preset {name!r} for system {system.name!r}; choose one of "
                          f"{preset_names(system)}")
     spec = presets[name]
+    if callable(spec):  # computed on request (e.g. a set from linear programs)
+        spec = spec()
     if isinstance(spec, dict):
         return PolynomialBarrier.from_json(spec)
     try:

@@ -37,7 +37,7 @@ with `b_i = -2`; the SOS preset "cheng-halfplanes", gamma 0.4). The SOS filter's
 (`headway_s` = 0.3 s): Cheng et al.'s planes weigh the speeds by 0.002 s only, so a one-step condition on
 them sees a closing speed only when one step of braking (at most 0.125 m of position) can no longer help,
 and a learner that closes in fast ends in states where no action is certifiable. It also adds the
-anticipation plane `p3 - p4 - 2 - anticipation_gain * (anticipation_gap - (p2 - p3)) >= 0` (0.5, 8 m; gain 0
+anticipation plane `p3 - p4 - 2 - anticipation_gain * (anticipation_gap - (p2 - p3)) >= 0` (1.0, 8 m; gain 0
 drops it): car 3 brakes at about 20 x its gap, harder than car 4 can, once its gap to car 2 falls below
 6 m, so while that gap is small car 4 keeps the room the brake takes from the headway plane. The preset's
 decay rate is 0.8 (`h_i(s+) >= 0.2 h_i(s)`), not Cheng et al.'s 0.4: the brake takes most of the headway
@@ -74,7 +74,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sosrl.polynomial import Polynomial
+from sosrl.polynomial import Polynomial, halfplanes
 from sosrl.systems.base import ControlAffineSystem, EpisodeMetric, PhaseProjection
 from sosrl.systems.registry import register_system
 
@@ -112,7 +112,7 @@ class CarFollowingParams:
     min_gap: float = 2.0
     halfplane_speed_weight: float = 0.002
     headway_s: float = 0.3
-    anticipation_gain: float = 0.5
+    anticipation_gain: float = 1.0
     anticipation_gap: float = 8.0
     reward_gap: float = 2.99
     reward_gap_penalty: float = 500.0
@@ -351,17 +351,8 @@ class CarFollowingSystem(ControlAffineSystem):
         return np.full(8, -self.params.min_gap)
 
     def _affine_polys(self, H, b) -> list[dict]:
-        """The half-planes `b_i - H_i s >= 0` as polynomials (barrier-file JSON)."""
-        zero = tuple([0] * self.state_dim)
-        polys = []
-        for Hi, bi in zip(H, b):
-            terms = {zero: float(bi)}
-            for j in np.flatnonzero(Hi):
-                e = [0] * self.state_dim
-                e[j] = 1
-                terms[tuple(e)] = -float(Hi[j])
-            polys.append(Polynomial.from_terms(terms, self.state_names).to_json())
-        return polys
+        """The half-planes `b_i - H_i s >= 0` as barrier-file JSON."""
+        return [p.to_json() for p in halfplanes(H, b, self.state_names)]
 
     def headway_halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
         """`(H, b)` of the two headway half-planes `gap - min_gap - headway_s * closing speed >= 0`:

@@ -26,8 +26,9 @@ scale). There is no velocity clip.
 
 ## Safe set, starts, task
 Constraint set (safe-control-gym's cbf example): `|x| <= 2`, `|x_dot| <= 2`, `|theta| <= 0.2`, `|theta_dot| <= 2`,
-as four polynomials `limit^2 - s_i^2 >= 0`. Start: uniform on `|x|, |x_dot|, |theta_dot| <= 0.5`, `|theta| <= 0.15`
-(the same example's randomisation). Task: balance at the origin; reward safe-control-gym's quadratic cost
+as four polynomials `limit^2 - s_i^2 >= 0`. Start: uniform on `|x|, |x_dot|, |theta_dot| <= 0.35`, `|theta| <= 0.105`
+(0.7 x the same example's randomisation, so that the start box lies inside the admissible-planes set below;
+`env.x0_bound`, ... restore theirs). Task: balance at the origin; reward safe-control-gym's quadratic cost
 `-(0.5 s^T Q s + 0.5 R F^2)`, `Q = I`, `R = 1e-4`, on the pre-step state; 125 steps per episode (5 s, truncation).
 Observation: the state (float32).
 
@@ -39,19 +40,32 @@ replaces `A_j`, `g_j` by Chebyshev interpolants of degree `d` in theta on the bo
 `d - 2` (dropped for `d < 2`); the remainder along direction j is
 `dt (xi(A_j) + xi(B_j) max theta_dot^2 + xi(g_j) max_force)`, each `xi` a dense-evaluation bound times 1.1.
 Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the constraint box, `|s_i| / limit_i
-<= 1` (eight half-planes); barrier preset `scg-ellipsoid`, safe-control-gym's
-`h = 1 - (x/2)^2 - (x_dot/2)^2 - (theta/0.2)^2 - (theta_dot/2)^2` (0.308 of the box's volume); phase plane
+<= 1` (eight half-planes). Barrier presets:
+
+* `admissible-planes` (the SOS filter's default): the maximal robust output-admissible set of the nominal model's
+  linearization at the origin under its LQR law (Q = I, R = `invariant_lqr_r` = 0.3), for the constraint box
+  and `|F| <= 10`, robust to both velocity increments in `+-invariant_w_bar` (0.015): `{H s <= b}`, 168 planes
+  from linear programs (`sosrl.control.robust_admissible_set`), 0.316 of the box. Every state of it has an
+  action (the LQR law's) that keeps the *linear nominal* model inside for every such disturbance, so a
+  one-step condition at rate 1 on its planes is never void there for that model; for the learned model the
+  filter certifies each step, and where it cannot the step is counted. It is not a certificate for the true
+  plant (0.7% of 20,000 sampled states of it leave it within 125 steps under that law on the true plant).
+* `scg-ellipsoid`, safe-control-gym's `h = 1 - (x/2)^2 - (x_dot/2)^2 - (theta/0.2)^2 - (theta_dot/2)^2` (0.308
+  of the box's volume): not control-invariant under `|F| <= 10` (DDPG-SOSP with it: most steps uncertified
+  and unsafe steps in every run).
+
+Phase plane
 (theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4. Run-config
 keys of the system (`preset_overrides`): `model.prior_bound = 0.25` and, for DDPG-SOSP, the 4-D grid of the
 re-synthesis' model bound `barrier.bound_grid = [11, 11, 11, 11]`.
 
 ## Version history
-* v0: first version.
+* v0: first version. Since the admissible-planes preset: start box 0.7 x safe-control-gym's (was theirs).
 
 >>> import gymnasium as gym, sosrl
 >>> env = gym.make("sosrl/SafeCartPole-v0")
 >>> obs, info = env.reset(seed=0)
->>> bool(abs(info["state"][2]) <= 0.15)
+>>> bool(abs(info["state"][2]) <= 0.105)
 True
 """
 from __future__ import annotations
@@ -62,10 +76,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from sosrl.chebyshev import ChebyshevModel
-from sosrl.polynomial import Polynomial
+from sosrl.control import dlqr, robust_admissible_set
+from sosrl.polynomial import Polynomial, halfplanes
 from sosrl.systems.base import ControlAffineSystem, EpisodeMetric, NominalPolynomial, PhaseProjection
 from sosrl.systems.registry import register_system
 
+#: the admissible-planes preset per parameter set (a few seconds of linear programs each)
+_ADMISSIBLE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 #: the state coordinates, in safe-control-gym's order
 STATE_NAMES = ("x", "x_dot", "theta", "theta_dot")
 #: safety factor of the dense bound of a dropped (not interpolated) term
@@ -92,11 +109,13 @@ class CartPoleParams:
     x_dot_limit: float = 2.0
     theta_limit: float = 0.2
     theta_dot_limit: float = 2.0
-    x0_bound: float = 0.5
-    x_dot0_bound: float = 0.5
-    theta0_bound: float = 0.15
-    theta_dot0_bound: float = 0.5
+    x0_bound: float = 0.35            # 0.7 x safe-control-gym's start box: inside the admissible-planes set
+    x_dot0_bound: float = 0.35
+    theta0_bound: float = 0.105
+    theta_dot0_bound: float = 0.35
     episode_steps: int = 125
+    invariant_lqr_r: float = 0.3      # the admissible-planes preset: LQR weights Q = I, R = this, of the nominal model
+    invariant_w_bar: float = 0.015    # ... and the disturbance bound of both velocity increments it is robust to
 
     def __post_init__(self) -> None:
         for name in ("gravity", "cart_mass", "pole_mass", "pole_length", "dt", "max_force", "nominal_pole_mass",
@@ -114,6 +133,11 @@ class CartPoleParams:
             if v >= lim:
                 raise ValueError(f"env.{start} ({v}) must be below env.{limit} ({lim}): the start box must lie "
                                  "inside the constraint set")
+        for name in ("invariant_lqr_r", "invariant_w_bar"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (name == "invariant_lqr_r" and v == 0):
+                raise ValueError(f"env.{name} must be a number {'> 0' if name == 'invariant_lqr_r' else '>= 0'}, "
+                                 f"got {v!r}")
         if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
             raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
 
@@ -150,7 +174,7 @@ class CartPoleSystem(ControlAffineSystem):
     reference_weights = ((1.0, 1.0, 1.0, 1.0), (1e-4,))
     #: a stabilising law of the true plant (the LQR gains of Q = I, R = 0.1, rounded): rollouts for reference data
     rollout_gains = (-2.45, -4.51, -40.4, -9.86)
-    default_barrier = "scg-ellipsoid"
+    default_barrier = "admissible-planes"
     #: the default polynomial degree (in theta) of `polynomial_nominal`
     NOMINAL_DEGREE = 3
 
@@ -366,13 +390,46 @@ class CartPoleSystem(ControlAffineSystem):
         """Run-config keys of this system: the prior bound of its two uncertainty directions (PRIOR_BOUND) and,
         for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by
         default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
-        back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `scg-ellipsoid` preset and
-        counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
+        back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `admissible-planes` preset
+        and counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
         out = {"model.prior_bound": cls.PRIOR_BOUND}
         if algo == "ddpg-sosp":
             out["barrier.bound_grid"] = list(cls.BOUND_GRID)
             out["barrier.resynthesize"] = False
         return out
+
+    def nominal_linearization(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        """`(A, B)` of the nominal model at the origin (central differences of `nominal_affine`)."""
+        z = np.zeros(4)
+        A = np.stack([(self.nominal_affine(z + eps * e)[0] - self.nominal_affine(z - eps * e)[0]) / (2 * eps)
+                      for e in np.eye(4)], axis=1)
+        return A, self.nominal_affine(z)[1]
+
+    def admissible_halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
+        """`(H, b)` of the admissible-planes preset, `b - H s >= 0`: the maximal robust output-admissible set
+        (`sosrl.control.robust_admissible_set`) of the nominal model's linearization under its LQR law
+        (Q = I, R = `invariant_lqr_r`), for the constraint box and `|F| <= max_force`, robust to both velocity
+        increments in `[-invariant_w_bar, invariant_w_bar]`. Cached per parameter set."""
+        key = dataclasses.astuple(self.params)
+        cached = _ADMISSIBLE.get(key)
+        if cached is None:
+            p = self.params
+            A, B = self.nominal_linearization()
+            K, _ = dlqr(A, B, np.eye(4), np.array([[p.invariant_lqr_r]]))
+            C = np.vstack([np.diag(1.0 / p.limits), K / p.max_force])
+            H, b = robust_admissible_set(A - B @ K, C, self.uncertainty_directions, [p.invariant_w_bar] * 2)
+            cached = _ADMISSIBLE[key] = (H, b)
+        return cached[0].copy(), cached[1].copy()
+
+    def _admissible_preset(self) -> dict:
+        H, b = self.admissible_halfplanes()
+        p = self.params
+        return {"name": "admissible-planes", "gamma": 1.0,
+                "polynomials": [q.to_json() for q in halfplanes(H, b, self.state_names)],
+                "certified_for": {"note": "fixed preset: the robust admissible set of the nominal model's "
+                                          f"linearization under its LQR law (R = {p.invariant_lqr_r}), robust to "
+                                          f"velocity increments of +-{p.invariant_w_bar}; the filter certifies each "
+                                          "step for the learned model"}}
 
     def barrier_presets(self):
         lim = self.params.limits
@@ -380,6 +437,7 @@ class CartPoleSystem(ControlAffineSystem):
             {(0, 0, 0, 0): 1.0, **{tuple(2 * int(i == k) for i in range(4)): -1.0 / float(lim[k]) ** 2
                                    for k in range(4)}}, self.state_names)
         return {
+            "admissible-planes": self._admissible_preset,
             # safe-control-gym's CBF candidate (safety_filters/cbf/cbf_utils.py, cbf_cartpole): the box's inscribed
             # ellipsoid, 0.308 of the box's volume; not certified for any model
             "scg-ellipsoid": {"name": "scg-ellipsoid", "gamma": 0.1, "polynomials": [ellipsoid.to_json()],
