@@ -261,3 +261,39 @@ def test_config_accepts_and_rejects_the_options():
     assert cfg.filter["nearest"] == "search"
     with pytest.raises(ValueError, match=r"filter\.nearest_method"):
         make_config("ddpg-sosp", overrides={"filter.nearest_method": "exact"})
+
+
+def test_degree_1_general_path_proposes_the_exact_interval_and_certifies_in_closed_form(rng):
+    """Several directions, one action, planes (the cart-pole's admissible planes): the exact proposal's action is the
+    search's up to its margin, each applied action carries a checked certificate whose worst margin holds under
+    dense sampling of W, and the closed-form step 1 attains the solver's optimum."""
+    from sosrl.filters.sampled import sampled_worst_margin
+    from sosrl.polynomial import halfplanes
+    from sosrl.systems import CartPoleSystem
+
+    system = CartPoleSystem()
+    model, _ = reference_model(system, n_episodes=2, seed=0)
+    H, b = system.admissible_halfplanes()
+    keep = np.r_[np.arange(8), rng.choice(np.arange(8, len(H)), 16, replace=False)]   # a subset: faster to build
+    planes = PolynomialBarrier(tuple(halfplanes(H[keep], b[keep], system.state_names)), 1.0, "planes")
+    exact = make_filter("sos", system, model, barrier=planes)
+    search = make_filter("sos", system, model, barrier=planes, nearest="search")
+    solver = make_filter("sos", system, model, barrier=planes, closed_form=False)
+    lim = system.params.limits
+    X = rng.uniform(-lim, lim, (6000, 4))
+    X = X[exact.barrier.contains(X)][:30]
+    paths = []
+    for s in X:
+        a = rng.uniform(-10.0, 10.0, 1)
+        r, q = exact.certify(s, a), search.certify(s, a)
+        assert r.certified == q.certified
+        if r.certified:
+            assert abs(float(r.action[0]) - float(q.action[0])) <= 1e-4
+            step = model.step_model(s, r.action)
+            assert sampled_worst_margin(exact.barrier, s, step, r.action[None])[0] >= -1e-9
+        paths.append(r.extra.get("path", r.status))
+        ok_c, eps_c, sol_c = exact._vector.certify_point(model.step_model(s, a), np.clip(a, -10, 10), exact._h_now(s))
+        ok_s, eps_s, sol_s = solver._vector.certify_point(model.step_model(s, a), np.clip(a, -10, 10), solver._h_now(s))
+        assert sol_c.outcome.status == "closed_form" and sol_s.outcome.status != "closed_form"
+        assert ok_c == ok_s and abs(eps_c - eps_s) <= 1e-6
+    assert paths.count("exact") >= 3   # proposals outside the set were corrected by the exact path

@@ -63,6 +63,8 @@ log = logging.getLogger(__name__)
 
 #: grid of the max-margin search (first level over the box, second level around the best point)
 SEED_GRID = (41, 21)
+#: the SOS templates of this process per (solver, time limit), then per structure (`CbfSosFilter._templates`)
+_TEMPLATES: dict[tuple, dict[tuple, SosTemplate]] = {}
 #: methods of step 2 (`filter.nearest`; true means "exact", false skips step 2)
 NEAREST_METHODS = ("exact", "search")
 
@@ -239,7 +241,9 @@ class CbfSosFilter(SafetyFilter):
         self.nearest = nearest
         self.proposal_margin = float(proposal_margin)
         self.injector = FaultInjector(fault_rate, fault_kinds, seed)
-        self._templates: dict[tuple, SosTemplate] = {}
+        # the programs, shared by every filter of this process with the same solver and time limit: a template
+        # holds no state between solves (each solve sets all of its data), and a large one takes a minute to build
+        self._templates = _TEMPLATES.setdefault((self.solver, self.time_limit_s), {})
         self._interp: dict[tuple, _Interp] = {}
         # several uncertainty directions or actions: the general path (k = m = 1 stays on the scalar path)
         self._vector = VectorSosPath(self) if system.action_dim > 1 or system.uncertainty_dim > 1 else None

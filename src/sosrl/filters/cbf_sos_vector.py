@@ -121,13 +121,24 @@ class VectorSosPath:
         self.affine = self.d == 1
         self.md = 0 if self.affine else f.multiplier_degree
         f._cert = self._template_certify()
-        f._near = self._template_nearest() if f.nearest else None
+        # degree 1, one action, nearest "exact": the exact interval proposes and the search is the fallback, so
+        # its program (the larger one) is built when first needed
+        self._near_lazy = bool(self.affine and self.m == 1 and f.nearest == "exact")
+        f._near = self._template_nearest() if f.nearest and not self._near_lazy else None
         self._ic = self._interp_for(self.k, [(-1.0, 1.0)] * self.k)
         self._in = self._interp_for(self.k + 1, [(0.0, 1.0)] + [(-1.0, 1.0)] * self.k)
         self._sizes_c = [len(monomial_exponents(self.k, d)) for d in self.degs]
         self._sizes_n = [len(monomial_exponents(self.k + 1, d)) for d in self.degs]
         # degree 1: h_i(s) = h0_i + g_i . s, evaluated and composed exactly (no interpolation, no sampling)
         self._lin = _linear_form(f._polys) if self.affine else None
+        # degree 1: the step-1 certificate in closed form (`_closed_certificate`), checked like a solver's
+        self._closed = None
+        if self.affine and f.closed_form:
+            cols = f._cert.gram_columns
+            self._closed = ([[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(len(self.degs))],
+                            [[int(cols[(f"q{i}", f"lam{j}")][0, 0]) for j in range(self.k)]
+                             for i in range(len(self.degs))],
+                            f._cert.free_columns["eps"])
 
     def _interp_for(self, n_vars, box) -> MultiInterp:
         key = (n_vars, self.d, tuple(map(tuple, box)))
@@ -208,10 +219,47 @@ class VectorSosPath:
         scale = _scale(C)
         return {f"q{i}": C[i, :n] / scale for i, n in enumerate(self._sizes_c)}, scale
 
+    def _closed_certificate(self, targets) -> np.ndarray | None:
+        """The optimal step-1 solution of a barrier of degree 1 (binding order), or None.
+
+        `q_i(u) = q0_i + g_i . u`: `eps* = min_i (q0_i - sum_j |g_ij|)` (the minimum over the box), and with the
+        slack `c_i = q0_i - eps* - sum_j |g_ij| >= 0`, `q_i - eps* = sum_j [1, u_j] Q_ij [1, u_j]^T + sum_j
+        lam_ij (1 - u_j^2)` for `lam_ij = |g_ij| / 2`, `Q_ij = [[|g_ij| / 2 + c_i / k, g_ij / 2], [g_ij / 2,
+        |g_ij| / 2]]` (determinant `c_i |g_ij| / (2k) >= 0`).
+        """
+        grams, lams, eps_col = self._closed
+        lin, var = self._ic.linear_rows, self._ic.linear_vars
+        Q0 = np.array([float(targets[f"q{i}"][0]) for i in range(len(self.degs))])
+        Gs = np.zeros((len(self.degs), self.k))
+        for i in range(len(self.degs)):
+            Gs[i, var] = np.asarray(targets[f"q{i}"], float)[lin]
+        absG = np.abs(Gs)
+        eps = float(np.min(Q0 - absG.sum(axis=1)))
+        slack = np.maximum(Q0 - eps - absG.sum(axis=1), 0.0) / self.k
+        x = np.zeros(self.f._cert.n_cols)
+        x[eps_col] = eps
+        for i in range(len(self.degs)):
+            for j in range(self.k):
+                g, a = Gs[i, j], absG[i, j]
+                idx = grams[i][j]
+                x[idx[0, 0]], x[idx[0, 1]], x[idx[1, 1]] = 0.5 * a + slack[i], 0.5 * g, 0.5 * a
+                x[lams[i][j]] = 0.5 * a
+        return x
+
+    def _solve_step1(self, targets):
+        """Step 1 for `targets`: in closed form for a barrier of degree 1 (`closed_form`; checked like a solver's
+        solution), otherwise, or when that check fails, by the solver."""
+        f = self.f
+        if self._closed is not None and f.injector.rate == 0.0:
+            sol = f._cert.check_candidate(self._closed_certificate(targets), targets)
+            if sol is not None:
+                return sol
+        return f._cert.solve(targets, injector=f.injector)
+
     def certify_point(self, step, a, hnow):
         """Step 1 at action a (m,): (certified, eps* - err, solution), eps in barrier units."""
         targets, scale = self._certify_data(step, a, hnow)
-        sol = self.f._cert.solve(targets, injector=self.f.injector)
+        sol = self._solve_step1(targets)
         if not sol.ok:
             return False, float("nan"), sol
         val = sol.values["eps"] - sol.check.error_bound
@@ -291,6 +339,18 @@ class VectorSosPath:
             extra["eps"] = eps
             if ok:
                 return f._result(a_prop, a_nom, True, hval, eps, "certified", False, False, extra)
+        # 2a. degree 1, one action, nearest "exact": the exact certified interval of the action gives the proposal,
+        #     which is applied only with its own step-1 certificate (the search below otherwise)
+        if self._lin is not None and self.m == 1 and f.nearest == "exact":
+            a_x = self._exact_proposal(step, a_prop, hnow)
+            if a_x is not None:
+                ok_x, eps_x, sol_x = self.certify_point(step, a_x, hnow)
+                if sol_x.ok and ok_x:
+                    extra.update(a_proposal=a_x.tolist(), eps_proposal=eps_x, path="exact")
+                    return f._result(a_x, a_nom, True, hval, eps_x, "nearest", False, False, extra)
+                extra["exact_rejected"] = "certificate" if sol_x.ok else f"fault:{sol_x.status}"
+            else:
+                extra["exact_rejected"] = "empty"
         # 2. seed: the max-margin action
         a_c, m_c = self.seed(step, hnow)
         extra.update(a_c=a_c.tolist(), seed_margin=m_c)
@@ -299,6 +359,8 @@ class VectorSosPath:
         # 3. nearest certified action on the segment from a_c to a_prop; tau - err > 0 also certifies a_c
         d = a_prop - a_c
         length = float(np.max(np.abs(d)))
+        if f._near is None and self._near_lazy:
+            f._near = self._template_nearest()
         if f._near is None or length <= f.action_margin:
             return self._seed_result(step, a_c, m_c, a_nom, hnow, hval, extra)
         wm, wr = 0.5 * (lo + hi), 0.5 * (hi - lo)
@@ -321,6 +383,27 @@ class VectorSosPath:
         a = a_c + v * d
         margin = float(self.margins(step, a[None, :], hnow)[0])
         return f._result(a, a_nom, True, hval, margin, "nearest", False, False, extra)
+
+    def _exact_proposal(self, step, a_prop, hnow) -> np.ndarray | None:
+        """Degree 1, one action: the point of the exact certified interval `{a : min_i (alpha_i + beta_i a) >=
+        proposal_margin}` nearest to `a_prop`, kept `action_margin` inside it (its midpoint when narrower), or None
+        when the interval is empty. Only a proposal: `certify` applies it with its own certificate."""
+        f = self.f
+        h0, G = self._lin
+        wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
+        alpha = (h0 + G @ (step.c + step.E @ wm) - np.abs(G @ step.E) @ wr - (1.0 - f._rates) * hnow
+                 - f.proposal_margin)
+        beta = G @ np.asarray(step.B, float)[:, 0]
+        lo, hi = float(f.low[0]), float(f.high[0])
+        up, dn = beta > 0, beta < 0
+        if np.any(~up & ~dn & (alpha < 0)):
+            return None
+        L = max([lo] + list(-alpha[up] / beta[up]))
+        U = min([hi] + list(-alpha[dn] / beta[dn]))
+        if L > U:
+            return None
+        inset = min(f.action_margin, 0.5 * (U - L))
+        return np.array([min(max(float(a_prop[0]), L + inset), U - inset)])
 
     def _seed_result(self, step, a_c, m_c, a_nom, hnow, hval, extra):
         """Apply the max-margin action a_c, certified by its own step-1 program when possible."""
