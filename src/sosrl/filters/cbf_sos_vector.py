@@ -36,6 +36,13 @@ seeded sample: an upper bound). It only chooses which action to certify; certifi
 4. If no grid action has a non-negative worst margin, or `a_c` cannot be certified, `a_c` is applied
    uncertified (status "infeasible").
 
+Barriers of degree 1 (planes), `closed_form` and `nearest="exact"` (the defaults): step 1's optimum is built in
+closed form (`_closed_certificate`: `eps* = min_i (q0_i - sum_j |g_ij|)` with its separable Gram matrices and
+multipliers) and checked a posteriori like a solver's (the solver runs when the check fails); with one action,
+between steps 1 and 2 the exact certified interval `{a : min_i (alpha_i + beta_i a) >= proposal_margin}` gives
+the proposal nearest to `a_p` (`action_margin` inside), applied only with its own step-1 certificate (status
+"nearest", `extra["path"]` "exact"); otherwise steps 2-3 run, and their program is built when first needed.
+
 Solver faults (exception, time limit, NaN, non-success status, failed a-posteriori check) apply the
 declared fallback, the seed, with `certified=False, fallback=True, solver_failure=True`. Both programs are
 `SosTemplate`s built once per structure (barrier degrees, k); only their data change per step, divided by

@@ -52,7 +52,7 @@ states with a gap <= 0).
 
 ## As a system (sosrl.systems.base)
 Registered as `car-following` / `sosrl/CarFollowing-v0`. State `[p1, v1, ..., p5, v5, t]` (n = 11),
-action `[u4]` (m = 1), uncertainty k = 6. Run-config defaults (`preset_overrides`): Cheng et al.'s QP
+action `[u4]` (m = 1), uncertainty k = 7 (6 with `anticipation_gain` 0). Run-config defaults (`preset_overrides`): Cheng et al.'s QP
 settings (`filter.gamma_b` 0.4, `model.k_delta` 1), a constant GP mean (`model.mean_degree` 0: every car
 but car 4 repeats the same trajectory each episode, so a polynomial mean in the absolute positions is not
 identifiable from the data and extrapolates without bound, while the GP's posterior reverts to its prior away
@@ -385,7 +385,8 @@ class CarFollowingSystem(ControlAffineSystem):
     #: decay rate of the SOS filter's default preset, `h_i(s+) >= (1 - gamma) h_i(s)`: car 3's brake takes most of
     #: the headway plane's value in one step while the plane is still well positive, and with Cheng et al.'s
     #: 0.4 (at most 40% of the value per step) no action was certifiable at such steps (40 uncertified steps
-    #: after episode 1 in 5 seeds x 50 episodes); 0.8 still keeps every plane positive, by a fifth of its value
+    #: after episode 1 in 5 seeds x 50 episodes; 0 at 0.8 with the anticipation gain 1.0); 0.8 still keeps
+    #: every plane positive, by a fifth of its value
     HEADWAY_GAMMA = 0.8
 
     def barrier_presets(self):
