@@ -58,9 +58,33 @@ class PolynomialBarrier:
         return max(p.degree for p in self.polynomials)
 
     def values(self, x: np.ndarray) -> np.ndarray:
-        """h_i(x) for each polynomial: (k,) for x (n,), (N, k) for x (N, n)."""
+        """h_i(x) for each polynomial: (k,) for x (n,), (N, k) for x (N, n).
+
+        Planes (every polynomial of degree <= 1) are evaluated at once, `h0 + x G^T`: a polytope of a hundred
+        planes costs one matrix product instead of a hundred polynomial evaluations.
+        """
+        if self.degree <= 1:
+            h0, G = self._planes()
+            X = np.asarray(x, float)
+            return h0 + X @ G.T
         v = np.stack([np.atleast_1d(p(x)) for p in self.polynomials], axis=-1)
         return v[0] if np.asarray(x).ndim == 1 else v
+
+    def _planes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(h0 (k,), G (k, n)) of polynomials of degree <= 1, `h_i(x) = h0_i + G_i . x` (computed once)."""
+        cached = self.__dict__.get("_plane_form")
+        if cached is None:
+            n = self.polynomials[0].n_vars
+            h0, G = np.zeros(len(self.polynomials)), np.zeros((len(self.polynomials), n))
+            for i, p in enumerate(self.polynomials):
+                for e, c in zip(p.exponents, p.coefficients):
+                    if e.sum() == 0:
+                        h0[i] += c
+                    else:
+                        G[i, int(np.argmax(e))] += c
+            cached = (h0, G)
+            object.__setattr__(self, "_plane_form", cached)
+        return cached
 
     def value(self, x: np.ndarray) -> np.ndarray | float:
         """min_i h_i(x): >= 0 exactly on C."""
