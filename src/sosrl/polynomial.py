@@ -169,6 +169,27 @@ def halfplanes(H: np.ndarray, b: np.ndarray, variables: Sequence[str]) -> list[P
     return out
 
 
+def plane_form(polys: Sequence[Polynomial]) -> tuple[np.ndarray, np.ndarray]:
+    """`(h0 (P,), G (P, n))` with `p_i(x) = h0_i + G_i . x` for polynomials of degree <= 1 (`halfplanes`' inverse,
+    `b = h0`, `H = -G`).
+
+    >>> h0, G = plane_form(halfplanes(np.array([[1.0, -2.0]]), np.array([3.0]), ("x", "y")))
+    >>> h0.tolist(), G.tolist()
+    ([3.0], [[-1.0, 2.0]])
+    """
+    if any(p.degree > 1 for p in polys):
+        raise ValueError("plane_form: every polynomial must have degree <= 1")
+    n = polys[0].n_vars
+    h0, G = np.zeros(len(polys)), np.zeros((len(polys), n))
+    for i, p in enumerate(polys):
+        for e, c in zip(p.exponents, p.coefficients):
+            if e.sum() == 0:
+                h0[i] += c
+            else:
+                G[i, int(np.argmax(e))] += c
+    return h0, G
+
+
 def coordinate_bounds(constraints, box_lo, box_hi) -> dict[int, float]:
     """{k: b}: coordinates that a constraint `c - a x_k^2 >= 0` bounds to |x_k| <= b = sqrt(c / a) within the box.
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.io import atomic_write_text
-from sosrl.polynomial import Polynomial, quadratic_form
+from sosrl.polynomial import Polynomial, plane_form, quadratic_form
 
 
 @dataclass(frozen=True)
@@ -74,15 +74,7 @@ class PolynomialBarrier:
         """(h0 (k,), G (k, n)) of polynomials of degree <= 1, `h_i(x) = h0_i + G_i . x` (computed once)."""
         cached = self.__dict__.get("_plane_form")
         if cached is None:
-            n = self.polynomials[0].n_vars
-            h0, G = np.zeros(len(self.polynomials)), np.zeros((len(self.polynomials), n))
-            for i, p in enumerate(self.polynomials):
-                for e, c in zip(p.exponents, p.coefficients):
-                    if e.sum() == 0:
-                        h0[i] += c
-                    else:
-                        G[i, int(np.argmax(e))] += c
-            cached = (h0, G)
+            cached = plane_form(self.polynomials)
             object.__setattr__(self, "_plane_form", cached)
         return cached
 

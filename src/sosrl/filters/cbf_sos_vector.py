@@ -55,7 +55,7 @@ from __future__ import annotations
 import numpy as np
 
 from sosrl.filters.sampled import sampled_margins, unit_box_samples
-from sosrl.polynomial import monomial_exponents, monomial_values
+from sosrl.polynomial import monomial_exponents, monomial_values, plane_form
 from sosrl.sos import SosTemplate
 
 #: grid of the seed search for one action (first level over the box, second level around the best point)
@@ -83,19 +83,6 @@ class MultiInterp:
         self.pinv = np.linalg.pinv(monomial_values(self.nodes, self.exponents))  # (K, N)
         self.linear_rows = np.flatnonzero(self.exponents.sum(axis=1) == 1)
         self.linear_vars = np.argmax(self.exponents[self.linear_rows], axis=1)
-
-
-def _linear_form(polys) -> tuple[np.ndarray, np.ndarray]:
-    """(h0 (P,), G (P, n)) with h_i(s) = h0_i + G_i . s for polynomials of degree <= 1."""
-    n = polys[0].n_vars
-    h0, G = np.zeros(len(polys)), np.zeros((len(polys), n))
-    for i, p in enumerate(polys):
-        for e, c in zip(p.exponents, p.coefficients):
-            if e.sum() == 0:
-                h0[i] += c
-            else:
-                G[i, int(np.argmax(e))] += c
-    return h0, G
 
 
 def _scale(C: np.ndarray) -> float:
@@ -137,7 +124,7 @@ class VectorSosPath:
         self._sizes_c = [len(monomial_exponents(self.k, d)) for d in self.degs]
         self._sizes_n = [len(monomial_exponents(self.k + 1, d)) for d in self.degs]
         # degree 1: h_i(s) = h0_i + g_i . s, evaluated and composed exactly (no interpolation, no sampling)
-        self._lin = _linear_form(f._polys) if self.affine else None
+        self._lin = plane_form(f._polys) if self.affine else None
         # degree 1: the step-1 certificate in closed form (`_closed_certificate`), checked like a solver's
         self._closed = None
         if self.affine and f.closed_form:

@@ -356,6 +356,14 @@ class ControlAffineSystem(abc.ABC):
                       for ej in np.eye(m)], axis=1)
         return A, B
 
+    def nominal_linearization(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        """`(A, B)` of the nominal model at the origin: central differences of `nominal_affine`'s `c` and its `B`
+        there (what a designer who knows only the nominal model linearizes)."""
+        n, z = self.state_dim, np.zeros(self.state_dim)
+        A = np.stack([(self.nominal_affine(z + eps * ei)[0] - self.nominal_affine(z - eps * ei)[0]) / (2 * eps)
+                      for ei in np.eye(n)], axis=1)
+        return A, np.asarray(self.nominal_affine(z)[1], float)
+
     def reference_controller(self) -> SaturatedLinearPolicy:
         """The saturated LQR law of the true plant with the reward's weights (`reference_weights`): a callable
         `sosrl.control.SaturatedLinearPolicy` (state (n,) -> action (m,))."""

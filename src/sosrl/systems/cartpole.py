@@ -398,13 +398,6 @@ class CartPoleSystem(ControlAffineSystem):
             out["barrier.resynthesize"] = False
         return out
 
-    def nominal_linearization(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-        """`(A, B)` of the nominal model at the origin (central differences of `nominal_affine`)."""
-        z = np.zeros(4)
-        A = np.stack([(self.nominal_affine(z + eps * e)[0] - self.nominal_affine(z - eps * e)[0]) / (2 * eps)
-                      for e in np.eye(4)], axis=1)
-        return A, self.nominal_affine(z)[1]
-
     def admissible_halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
         """`(H, b)` of the admissible-planes preset, `b - H s >= 0`: the maximal robust output-admissible set
         (`sosrl.control.robust_admissible_set`) of the nominal model's linearization under its LQR law
