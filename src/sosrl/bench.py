@@ -214,8 +214,8 @@ def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> d
         slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0,
                            closed_form=False)
         slow._cert = RebuiltTemplate(slow._cert)
-        if slow._near is None and slow._vector is not None and slow._vector._near_lazy:
-            slow._near = slow._vector._template_nearest()   # built on first need otherwise: rebuilt from the start
+        if slow._vector is not None:
+            slow._vector.nearest_template()   # left for first need otherwise: the rebuilt one from the start
         slow._near = RebuiltTemplate(slow._near)
         filters["sos_rebuilt"] = slow
     return filters

@@ -134,6 +134,13 @@ class VectorSosPath:
                              for i in range(len(self.degs))],
                             f._cert.free_columns["eps"])
 
+    def nearest_template(self) -> SosTemplate | None:
+        """Step 3's program (built now if it was left for first need), or None when step 2 is off."""
+        f = self.f
+        if f._near is None and self._near_lazy:
+            f._near = self._template_nearest()
+        return f._near
+
     def _interp_for(self, n_vars, box) -> MultiInterp:
         key = (n_vars, self.d, tuple(map(tuple, box)))
         if key not in self._interp:
@@ -213,8 +220,8 @@ class VectorSosPath:
         scale = _scale(C)
         return {f"q{i}": C[i, :n] / scale for i, n in enumerate(self._sizes_c)}, scale
 
-    def _closed_certificate(self, targets) -> np.ndarray | None:
-        """The optimal step-1 solution of a barrier of degree 1 (binding order), or None.
+    def _closed_certificate(self, targets) -> np.ndarray:
+        """The optimal step-1 solution of a barrier of degree 1 (binding order; checked by the caller).
 
         `q_i(u) = q0_i + g_i . u`: `eps* = min_i (q0_i - sum_j |g_ij|)` (the minimum over the box), and with the
         slack `c_i = q0_i - eps* - sum_j |g_ij| >= 0`, `q_i - eps* = sum_j [1, u_j] Q_ij [1, u_j]^T + sum_j
@@ -353,9 +360,7 @@ class VectorSosPath:
         # 3. nearest certified action on the segment from a_c to a_prop; tau - err > 0 also certifies a_c
         d = a_prop - a_c
         length = float(np.max(np.abs(d)))
-        if f._near is None and self._near_lazy:
-            f._near = self._template_nearest()
-        if f._near is None or length <= f.action_margin:
+        if self.nearest_template() is None or length <= f.action_margin:
             return self._seed_result(step, a_c, m_c, a_nom, hnow, hval, extra)
         wm, wr = 0.5 * (lo + hi), 0.5 * (hi - lo)
         s0 = step.c + np.asarray(step.B, float) @ a_c + step.E @ wm
