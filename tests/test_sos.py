@@ -239,3 +239,52 @@ def test_box_margin_and_clip_psd_known_answers():
     Q = np.array([[2.0, 0.0], [0.0, -1.0]])
     np.testing.assert_allclose(clip_psd(Q), [[2.0, 0.0], [0.0, 0.0]], atol=1e-15)
     assert np.linalg.eigvalsh(clip_psd(np.array([[1.0, 3.0], [3.0, 1.0]])))[0] >= -1e-12
+
+
+def _two_interval_template():
+    """Two identities `q_i - eps = s0_i + lam_i (1 - u^2)` of degree 2 (2 x 2 and 1 x 1 Gram matrices)."""
+    T = SosTemplate([(-1.0, 1.0)])
+    T.add_free("eps")
+    for name in ("q0", "q1"):
+        T.add_identity(name, [(0,), (1,), (2,)]).add_free_term("eps", {(0,): 1.0}).add_sos_term(
+            "s0", 1).add_sos_term("lam", 0, {(0,): 1.0, (2,): -1.0})
+    T.maximize({"eps": 1.0})
+    T.build("clarabel")
+    return T
+
+
+def test_candidate_check_bounds_the_error_of_a_non_psd_gram_exactly():
+    # q0 = 1 + u^2, q1 = 2 and eps = 0.5: q0 - eps = [1, u] diag(0.5, 1) [1, u]^T exactly; for q1 the candidate
+    # diag(1.5, -1) (lam = 0) leaves the residual -u^2 (bound 1 on the box) and the eigenvalue -1, so the error
+    # bound is 1 + |-1| * max ||[1, u]||^2 (= 2) * max |g| (= 1) = 3, and the check fails on both counts
+    T = _two_interval_template()
+    cols = T.gram_columns
+    targets = np.array([[1.0, 0.0, 1.0], [2.0, 0.0, 0.0]])
+    x = np.zeros(T.n_cols)
+    x[T.free_columns["eps"]] = 0.5
+    q = cols[("q0", "s0")]
+    x[q[0, 0]], x[q[1, 1]] = 0.5, 1.0                # q0 - 0.5 = 0.5 + u^2: exact, PSD
+    q = cols[("q1", "s0")]
+    x[q[0, 0]], x[q[0, 1]], x[q[1, 1]] = 1.5, 0.0, -1.0
+    assert T.check_candidate(x, targets) is None
+    A, b = T.data(targets)
+    _, grams, check = T.check_solution(x, A, b)
+    assert check.identity_residual == pytest.approx(1.0, abs=1e-12)
+    assert check.min_gram_eigenvalue == pytest.approx(-1.0, abs=1e-12)
+    assert check.error_bound == pytest.approx(1.0 + 1.0 * 2.0 * 1.0, abs=1e-12)
+    assert np.array_equal(grams[("q1", "s0")], np.array([[1.5, 0.0], [0.0, -1.0]]))
+    assert "Gram eigenvalue" in check.reason and "identity residual" in check.reason
+
+
+def test_targets_as_one_array_solve_like_the_dict():
+    T = _two_interval_template()
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        C = rng.normal(size=(2, 3))
+        a = T.solve(C)
+        d = T.solve({"q0": C[0], "q1": C[1]})
+        assert a.ok and d.ok
+        assert a.values["eps"] == d.values["eps"]
+        assert a.values["eps"] == pytest.approx(min(_grid_min(c, -1, 1) for c in C), abs=OPT_TOL)
+    with pytest.raises(ValueError, match=r"targets array of shape \(3, 3\)"):
+        T.solve(np.zeros((3, 3)))

@@ -128,11 +128,12 @@ class VectorSosPath:
         # degree 1: the step-1 certificate in closed form (`_closed_certificate`), checked like a solver's
         self._closed = None
         if self.affine and f.closed_form:
-            cols = f._cert.gram_columns
-            self._closed = ([[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(len(self.degs))],
-                            [[int(cols[(f"q{i}", f"lam{j}")][0, 0]) for j in range(self.k)]
-                             for i in range(len(self.degs))],
-                            f._cert.free_columns["eps"])
+            cols, P = f._cert.gram_columns, len(self.degs)
+            gram = np.array([[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(P)], int)  # (P, k, 2, 2)
+            lam = np.array([[cols[(f"q{i}", f"lam{j}")][0, 0] for j in range(self.k)] for i in range(P)], int)
+            self._closed = (gram[:, :, 0, 0], gram[:, :, 0, 1], gram[:, :, 1, 1], lam, f._cert.free_columns["eps"])
+        # targets as one array (a row per barrier polynomial) when every polynomial has the same degree
+        self._stacked = len(set(self.degs)) == 1
 
     def nearest_template(self) -> SosTemplate | None:
         """Step 3's program (built now if it was left for first need), or None when step 2 is off."""
@@ -218,6 +219,8 @@ class VectorSosPath:
         s0 = step.c + np.asarray(step.B, float) @ a + step.E @ wm
         C = self._coefficients(self._ic, s0, step.E * wr[None, :], hnow)
         scale = _scale(C)
+        if self._stacked:
+            return C / scale, scale
         return {f"q{i}": C[i, :n] / scale for i, n in enumerate(self._sizes_c)}, scale
 
     def _closed_certificate(self, targets) -> np.ndarray:
@@ -228,23 +231,21 @@ class VectorSosPath:
         lam_ij (1 - u_j^2)` for `lam_ij = |g_ij| / 2`, `Q_ij = [[|g_ij| / 2 + c_i / k, g_ij / 2], [g_ij / 2,
         |g_ij| / 2]]` (determinant `c_i |g_ij| / (2k) >= 0`).
         """
-        grams, lams, eps_col = self._closed
+        i00, i01, i11, lams, eps_col = self._closed
         lin, var = self._ic.linear_rows, self._ic.linear_vars
-        Q0 = np.array([float(targets[f"q{i}"][0]) for i in range(len(self.degs))])
+        T = targets if isinstance(targets, np.ndarray) else np.array([targets[f"q{i}"] for i in range(len(self.degs))])
+        Q0 = T[:, 0]
         Gs = np.zeros((len(self.degs), self.k))
-        for i in range(len(self.degs)):
-            Gs[i, var] = np.asarray(targets[f"q{i}"], float)[lin]
+        Gs[:, var] = T[:, lin]
         absG = np.abs(Gs)
         eps = float(np.min(Q0 - absG.sum(axis=1)))
         slack = np.maximum(Q0 - eps - absG.sum(axis=1), 0.0) / self.k
         x = np.zeros(self.f._cert.n_cols)
         x[eps_col] = eps
-        for i in range(len(self.degs)):
-            for j in range(self.k):
-                g, a = Gs[i, j], absG[i, j]
-                idx = grams[i][j]
-                x[idx[0, 0]], x[idx[0, 1]], x[idx[1, 1]] = 0.5 * a + slack[i], 0.5 * g, 0.5 * a
-                x[lams[i][j]] = 0.5 * a
+        x[i00] = 0.5 * absG + slack[:, None]
+        x[i01] = 0.5 * Gs
+        x[i11] = 0.5 * absG
+        x[lams] = 0.5 * absG
         return x
 
     def _solve_step1(self, targets):

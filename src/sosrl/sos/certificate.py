@@ -56,6 +56,12 @@ def _min_eigenvalue(Q: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(Q)[0])
 
 
+def min_eigenvalues_2x2(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalues of the symmetric matrices `[[a, b], [b, c]]` (arrays of equal shape), the same
+    numbers as `_min_eigenvalue` matrix by matrix."""
+    return 0.5 * (a + c) - np.hypot(0.5 * (a - c), b)
+
+
 def check_certificate(residual_coefs: np.ndarray, residual_bounds: np.ndarray, grams: list[np.ndarray],
                       basis_bounds: list[float], multiplier_bounds: list[float],
                       identity_tol: float = IDENTITY_TOL, gram_tol: float = GRAM_PSD_TOL) -> CertificateCheck:
@@ -64,14 +70,24 @@ def check_certificate(residual_coefs: np.ndarray, residual_bounds: np.ndarray, g
     residual_coefs (K,), residual_bounds (K,) = max |z^alpha| on the box; grams: Q_i; basis_bounds:
     max ||m_i(z)||^2 on the box; multiplier_bounds: max |g_i(z)| on the box.
     """
+    eigs = np.array([_min_eigenvalue(Q) for Q in grams], float)
+    return check_from_eigenvalues(residual_coefs, residual_bounds, eigs, np.asarray(basis_bounds, float),
+                                  np.asarray(multiplier_bounds, float), identity_tol, gram_tol)
+
+
+def check_from_eigenvalues(residual_coefs: np.ndarray, residual_bounds: np.ndarray, min_eigs: np.ndarray,
+                           basis_bounds: np.ndarray, multiplier_bounds: np.ndarray,
+                           identity_tol: float = IDENTITY_TOL, gram_tol: float = GRAM_PSD_TOL) -> CertificateCheck:
+    """`check_certificate` from the Gram matrices' smallest eigenvalues (arrays in the matrices' order).
+
+    The error bound is summed in that order, term after term, so it is the same number as a loop over the
+    matrices would give."""
     res = float(np.sum(np.abs(residual_coefs) * residual_bounds))
-    min_eig = np.inf
-    err = res
-    for Q, mb, gb in zip(grams, basis_bounds, multiplier_bounds):
-        lam = _min_eigenvalue(Q)
-        min_eig = min(min_eig, lam)
-        err += max(0.0, -lam) * mb * gb
-    if not np.isfinite(res) or not np.isfinite(min_eig if grams else 0.0):
+    min_eigs = np.asarray(min_eigs, float)
+    min_eig = float(np.min(min_eigs)) if len(min_eigs) else np.inf
+    terms = np.maximum(0.0, -min_eigs) * basis_bounds * multiplier_bounds
+    err = float(np.cumsum(np.concatenate([[res], terms]))[-1])
+    if not np.isfinite(res) or not np.isfinite(min_eig if len(min_eigs) else 0.0):
         return CertificateCheck(False, res, min_eig, np.inf, "non-finite certificate")
     reasons = []
     if res > identity_tol:

@@ -15,14 +15,19 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
 from pydrake.solvers import MathematicalProgram
 
 from sosrl.polynomial import monomial_exponents
-from sosrl.sos.certificate import CertificateCheck, check_certificate, monomial_bounds
+from sosrl.sos.certificate import CertificateCheck, check_from_eigenvalues, min_eigenvalues_2x2, monomial_bounds
 from sosrl.sos.solvers import FaultInjector, SolveOutcome, make_solver, solve, solver_options
+
+#: entries of a fixed equality matrix from which the a-posteriori check multiplies it in sparse form
+SPARSE_CHECK_SIZE = 100_000
 
 
 @dataclass
@@ -41,13 +46,29 @@ class _Identity:
     sos_terms: list[_SosTerm]
 
 
+class _Grams(Mapping):
+    """The Gram matrices of a solution x, read from x when asked for ((identity, term) -> Q)."""
+
+    def __init__(self, x: np.ndarray, columns: dict):
+        self._x, self._cols = x, columns
+
+    def __getitem__(self, key):
+        return self._x[self._cols[key]]
+
+    def __iter__(self):
+        return iter(self._cols)
+
+    def __len__(self):
+        return len(self._cols)
+
+
 @dataclass(frozen=True)
 class TemplateSolution:
     """One template solve: solver outcome, the free scalars, the Gram matrices and the certificate check."""
 
     outcome: SolveOutcome
     values: dict  # free scalar name -> value (empty on a fault)
-    grams: dict  # (identity, term) -> Q
+    grams: Mapping  # (identity, term) -> Q
     check: CertificateCheck | None
 
     @property
@@ -187,10 +208,15 @@ class SosTemplate:
                     self._mult_bound_fixed[key] = float(np.sum(np.abs(g) * monomial_bounds(
                         np.array(term.support), self.box)))
         self._A0 = A0
+        # large fixed matrices: the check's residual A x - b as a sparse product (the per-step cost of a
+        # many-plane barrier); small ones stay dense
+        self._A0_sparse = (scipy.sparse.csr_matrix(A0) if not self._param and A0.size >= SPARSE_CHECK_SIZE
+                           else None)
         self._basis_bounds_list = [self._basis_bounds[key] for key in self._gram_cols]
         self._support_bounds = {key: monomial_bounds(np.array(t.support), self.box)
                                 for ident in self._identities.values() for t in ident.sos_terms
                                 for key in [(ident.name, t.name)]}
+        self._index_check()
         prog_vars = np.array(all_vars, dtype=object)
         self._eq = prog.AddLinearEqualityConstraint(A0, np.zeros(rows), prog_vars)
         # map the binding's variable order to the program's decision-variable order
@@ -203,6 +229,23 @@ class SosTemplate:
         self.prog = prog
         self._built = True
 
+    def _index_check(self) -> None:
+        """Index arrays of the a-posteriori check: the Gram matrices grouped by size (1, 2, larger), the targets'
+        rows as one array when every identity's target has the same support size."""
+        keys = list(self._gram_cols)
+        sizes = np.array([len(self._gram_cols[key]) for key in keys])
+        self._g1 = np.flatnonzero(sizes == 1)
+        self._g2 = np.flatnonzero(sizes == 2)
+        self._gn = np.flatnonzero(sizes > 2)
+        self._g1_cols = np.array([self._gram_cols[keys[i]][0, 0] for i in self._g1], int)
+        self._g2_cols = np.array([[self._gram_cols[keys[i]][0, 0], self._gram_cols[keys[i]][0, 1],
+                                   self._gram_cols[keys[i]][1, 1]] for i in self._g2], int).reshape(-1, 3)
+        self._basis_bounds_arr = np.array(self._basis_bounds_list, float)
+        self._mult_fixed_arr = np.array([self._mult_bound_fixed.get(key, np.nan) for key in keys], float)
+        self._mult_param = [(i, key) for i, key in enumerate(keys) if key not in self._mult_bound_fixed]
+        lengths = {len(r) for r in self._target_rows.values()}
+        self._target_rows_2d = (np.stack(list(self._target_rows.values())) if len(lengths) == 1 else None)
+
     # -- solve -----------------------------------------------------------------------------------
     def data(self, targets: dict[str, np.ndarray], multipliers: dict[tuple[str, str], np.ndarray] | None = None):
         """(A, b) for the given target coefficients and per-solve multipliers (on their supports)."""
@@ -213,13 +256,22 @@ class SosTemplate:
             # sums per touched entry in the contributions' order: the same numbers as a bincount over all of A
             A.flat[touched] += np.bincount(where, weights=w * g[gi], minlength=len(touched))
         b = np.zeros(self.n_rows)
+        if isinstance(targets, np.ndarray):
+            if self._target_rows_2d is None or targets.shape != self._target_rows_2d.shape:
+                raise ValueError(f"targets array of shape {targets.shape}; this template takes one row per identity "
+                                 f"of equal support size ({None if self._target_rows_2d is None else self._target_rows_2d.shape})")
+            b[self._target_rows_2d] = targets
+            return A, b
         for name, rows in self._target_rows.items():
             b[rows] = np.asarray(targets[name], float)
         return A, b
 
     def solve(self, targets: dict[str, np.ndarray], multipliers: dict[tuple[str, str], np.ndarray] | None = None,
               injector: FaultInjector | None = None) -> TemplateSolution:
-        """Update the data, solve, read the solution and check the certificate a posteriori."""
+        """Update the data, solve, read the solution and check the certificate a posteriori.
+
+        `targets`: {identity: coefficients on its target support}, or, when every identity's target support has
+        the same size, one array with a row per identity in declaration order."""
         if not self._built:
             raise RuntimeError("SosTemplate.build() must be called before solve()")
         A, b = self.data(targets, multipliers)
@@ -259,13 +311,21 @@ class SosTemplate:
     def check_solution(self, x: np.ndarray, A: np.ndarray, b: np.ndarray, multipliers=None):
         """(free values, Gram matrices, CertificateCheck) of a solution x (binding order) of `A x = b`."""
         values = {name: float(x[k]) for name, k in self._free_index.items()}
-        grams = {key: x[idx] for key, idx in self._gram_cols.items()}
-        mult_bounds = [self._mult_bound_fixed[key] if key in self._mult_bound_fixed else
-                       float(np.sum(np.abs(np.asarray(multipliers[key], float)) * self._support_bounds[key]))
-                       for key in self._gram_cols]
-        check = check_certificate(A @ x - b, self._row_bounds, list(grams.values()), self._basis_bounds_list,
-                                  mult_bounds)
-        return values, grams, check
+        eigs = np.empty(len(self._gram_cols))
+        eigs[self._g1] = x[self._g1_cols]
+        c2 = x[self._g2_cols]
+        eigs[self._g2] = min_eigenvalues_2x2(c2[:, 0], c2[:, 1], c2[:, 2])
+        keys = list(self._gram_cols) if len(self._gn) or self._mult_param else None
+        for i in self._gn:
+            eigs[i] = float(np.linalg.eigvalsh(x[self._gram_cols[keys[i]]])[0])
+        mult_bounds = self._mult_fixed_arr
+        if self._mult_param:
+            mult_bounds = mult_bounds.copy()
+            for i, key in self._mult_param:
+                mult_bounds[i] = float(np.sum(np.abs(np.asarray(multipliers[key], float)) * self._support_bounds[key]))
+        Ax = self._A0_sparse @ x if self._A0_sparse is not None and A is self._A0 else A @ x
+        check = check_from_eigenvalues(Ax - b, self._row_bounds, eigs, self._basis_bounds_arr, mult_bounds)
+        return values, _Grams(x, self._gram_cols), check
 
     @property
     def gram_columns(self) -> dict:
