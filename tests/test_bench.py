@@ -12,6 +12,7 @@ from sosrl.bench import (
     RebuiltTemplate,
     benchmark,
     boundary_states,
+    default_rebuilt_every,
     make_filters,
     training_barrier,
 )
@@ -159,3 +160,12 @@ def test_bench_reads_a_run_folder(tmp_path):
     assert main(["bench", "filter", "--run", str(tmp_path), "--n", "25", "--json", str(out),
                  "--rebuilt-every", "5", "--boundary-n", "0"]) == 0
     assert json.loads(out.read_text())["sos"]["n"] == 25
+
+
+def test_bench_command_times_at_most_the_default_number_of_rebuilt_solves(tmp_path):
+    # 450 states: the default stride ceil(450 / 200) = 3 times 150 of them, every third in order
+    assert default_rebuilt_every(450) == 3 and default_rebuilt_every(200) == 1
+    out = tmp_path / "b.json"
+    assert main(["bench", "filter", "--n", "450", "--boundary-n", "0", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["sos"]["n"] == 450 and data["sos_rebuilt"]["n"] == 150 and data["settings"]["rebuilt_every"] == 3

@@ -55,6 +55,8 @@ BOUNDARY_KINDS = ("passthrough", "qp", "sos", "sos_search", "sos_sdp")
 BOUNDARY_DEPTH = 0.05
 #: an outward proposal goes this fraction (uniform in the range) from the middle of the torque box to its end
 PUSH_RANGE = (0.25, 1.0)
+#: the rebuilt baseline's default: at most this many timed solves (`--rebuilt-every` unset)
+MAX_REBUILT = 200
 
 log = logging.getLogger(__name__)
 
@@ -76,9 +78,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="BLAS / OpenMP / torch threads (default 1)")
     parser.add_argument("--proposal-noise", type=float, default=3.0,
                         help="std of extra noise on the recorded proposals, to exercise corrections (default 3)")
-    parser.add_argument("--rebuilt-every", type=int, default=1,
-                        help="time the rebuilt baseline on every k-th state only (default 1: all)")
+    parser.add_argument("--rebuilt-every", type=int, default=None,
+                        help="time the rebuilt baseline on every k-th state only (default: every state up to "
+                        f"{MAX_REBUILT} states, beyond that at most {MAX_REBUILT} of them, evenly spread)")
     parser.add_argument("--seed", type=int, default=0)
+
+
+def default_rebuilt_every(n: int) -> int:
+    """The default stride of the rebuilt baseline over n states: at most `MAX_REBUILT` rebuilt solves (they take
+    about a second each for a barrier of many planes).
+
+    >>> default_rebuilt_every(150), default_rebuilt_every(3000), default_rebuilt_every(2001)
+    (1, 15, 11)
+    """
+    return max(1, -(-int(n) // MAX_REBUILT))
 
 
 def _percentiles(times_s) -> dict:
@@ -345,7 +358,7 @@ def _print_table(title: str, table: dict) -> None:
 def run(args) -> int:
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
-    if args.threads < 1 or args.rebuilt_every < 1:
+    if args.threads < 1 or (args.rebuilt_every is not None and args.rebuilt_every < 1):
         raise ValueError("--threads and --rebuilt-every must be >= 1")
     n_boundary = args.n if args.boundary_n is None else args.boundary_n
     if n_boundary < 0:
@@ -368,11 +381,12 @@ def run(args) -> int:
     S = S[idx]
     A = A[idx] + args.proposal_noise * rng.standard_normal(A[idx].shape)
     filters = make_filters(system, model, resolve_barrier(args.barrier, system), args.solver)
-    res = benchmark(S, A, filters, args.rebuilt_every, args.seed)
+    rebuilt_every = default_rebuilt_every(len(S)) if args.rebuilt_every is None else args.rebuilt_every
+    res = benchmark(S, A, filters, rebuilt_every, args.seed)
     table = {k: summarize(res[k]) for k in KINDS}
     print("threads: " + ", ".join(f"{k}={v}" for k, v in settings.items()))
     default_note = f"{len(S)} states from {source}, proposal noise {args.proposal_noise}"
-    settings.update(default_set=default_note, barrier=filters["sos"].barrier.name)
+    settings.update(default_set=default_note, barrier=filters["sos"].barrier.name, rebuilt_every=rebuilt_every)
     _print_table(f"default set: {default_note}; SOS barrier {filters['sos'].barrier.name!r}", table)
     print(f"sos speed-up over the rebuilt baseline (p50): {table['sos_rebuilt']['p50_ms'] / table['sos']['p50_ms']:.1f}x")
     if n_boundary:
