@@ -169,3 +169,15 @@ def test_bench_command_times_at_most_the_default_number_of_rebuilt_solves(tmp_pa
     assert main(["bench", "filter", "--n", "450", "--boundary-n", "0", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["sos"]["n"] == 450 and data["sos_rebuilt"]["n"] == 150 and data["settings"]["rebuilt_every"] == 3
+
+
+def test_training_barrier_of_a_system_without_resynthesis_is_its_configured_barrier(tmp_path):
+    # the cart-pole's ddpg-sosp trains with its default barrier (no synthesis): the bench uses that, at once
+    from sosrl.systems import make_system
+
+    system = make_system("cartpole")
+    model, _ = reference_model(system, n_episodes=1, seed=0)
+    barrier, note = training_barrier(system, model, cache=tmp_path)
+    assert barrier.name == "admissible-planes" and len(barrier.polynomials) == 168
+    assert "does not re-synthesize" in note
+    assert not list(tmp_path.rglob("training_barrier_*.json"))   # nothing synthesized, nothing cached

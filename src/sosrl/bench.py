@@ -240,11 +240,17 @@ def training_barrier(system, model, cache=None):
     `BarrierManager` with the ddpg-sosp preset's `barrier` options and the system's own on top of them
     (`preset_overrides`, e.g. the cart-pole's 4-D bound grid), warm-started from the preset's `warm_start`
     barrier and updated for `model` (what the runner does at the first re-synthesis).
+    For a system whose ddpg-sosp does not re-synthesize (`barrier.resynthesize` false, e.g. the cart-pole), it
+    is the configured barrier (`filter.barrier`, else the system's default).
     Cached in `<cache dir>/bench/` by the hash of the polynomial model and the options. When the
     synthesis certifies nothing, the warm-start barrier (else the system's default barrier) is returned and
     the note says so.
     """
-    opts = dict(make_config("ddpg-sosp", overrides=with_system({}, system.name)).barrier)
+    cfg = make_config("ddpg-sosp", overrides=with_system({}, system.name))
+    opts = dict(cfg.barrier)
+    if not opts.get("resynthesize", False):  # this system's ddpg-sosp trains with its configured barrier
+        spec = cfg.filter.get("barrier", "default")
+        return resolve_barrier(spec, system), f"the configured barrier {spec!r} (ddpg-sosp does not re-synthesize here)"
     warm = opts.get("warm_start") or system.warm_start_barrier
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items() if k not in BARRIER_RUNNER_KEYS}
     manager = BarrierManager(**opts)
