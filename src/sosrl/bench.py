@@ -249,8 +249,8 @@ def training_barrier(system, model, cache=None):
     cfg = make_config("ddpg-sosp", overrides=with_system({}, system.name))
     opts = dict(cfg.barrier)
     if not opts.get("resynthesize", False):  # this system's ddpg-sosp trains with its configured barrier
-        spec = cfg.filter.get("barrier", "default")
-        return resolve_barrier(spec, system), f"the configured barrier {spec!r} (ddpg-sosp does not re-synthesize here)"
+        barrier = resolve_barrier(cfg.filter.get("barrier", "default"), system)
+        return barrier, f"the configured barrier {barrier.name!r} (ddpg-sosp does not re-synthesize here)"
     warm = opts.get("warm_start") or system.warm_start_barrier
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items() if k not in BARRIER_RUNNER_KEYS}
     manager = BarrierManager(**opts)
