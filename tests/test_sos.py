@@ -288,3 +288,30 @@ def test_targets_as_one_array_solve_like_the_dict():
         assert a.values["eps"] == pytest.approx(min(_grid_min(c, -1, 1) for c in C), abs=OPT_TOL)
     with pytest.raises(ValueError, match=r"targets array of shape \(3, 3\)"):
         T.solve(np.zeros((3, 3)))
+
+
+def test_vectorized_check_equals_the_per_matrix_check():
+    # a template with Gram matrices of sizes 1, 2, 3 and 6 and a per-solve multiplier; random (non-solution)
+    # vectors x: the template's check gives the same numbers as `check_certificate` matrix by matrix
+    from sosrl.sos.certificate import check_certificate
+
+    T = SosTemplate([(-1.0, 1.0), (0.0, 1.0)])
+    T.add_free("eps")
+    ident = T.add_identity("q", [(i, j) for i in range(5) for j in range(5) if i + j <= 4])
+    ident.add_free_term("eps", {(0, 0): 1.0}).add_sos_term("s0", 2)
+    ident.add_sos_term("lam", 1, {(0, 0): 1.0, (2, 0): -1.0}).add_sos_term("mu", 0, {(0, 1): 1.0, (0, 2): -1.0})
+    ident.add_sos_term("g", 0, support=[(0, 0), (1, 0)]).add_sos_term("t", 1, basis=[(0, 0), (0, 1)])
+    T.build("clarabel")
+    sizes = sorted(len(idx) for idx in T.gram_columns.values())
+    assert sizes == [1, 1, 2, 3, 6]
+    rng = np.random.default_rng(7)
+    targets = {"q": rng.normal(size=15)}
+    mult = {("q", "g"): [0.5, -2.0]}
+    A, b = T.data(targets, mult)
+    for _ in range(20):
+        x = rng.normal(size=T.n_cols)
+        _, grams, check = T.check_solution(x, A, b, mult)
+        keys = list(T.gram_columns)
+        mbounds = [T._mult_bound_fixed.get(k, 2.5) for k in keys]    # |0.5 - 2 z1| <= 2.5 on the box
+        ref = check_certificate(A @ x - b, T._row_bounds, [grams[k] for k in keys], T._basis_bounds_list, mbounds)
+        assert check == ref
