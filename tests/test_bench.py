@@ -149,17 +149,23 @@ def test_bench_command_rejects_bad_input(tmp_path):
     assert main(["bench", "filter", "--boundary-barrier", "no-such-barrier"]) == 2
 
 
-def test_bench_reads_a_run_folder(tmp_path):
-    system = PendulumSystem()
+@pytest.mark.parametrize("name", ["pendulum", "car-following"])
+def test_bench_reads_a_run_folder(tmp_path, name):
+    # car-following states no parameter-box prior: the bench's model takes the default prior bound there
+    from sosrl.systems import make_system
+
+    system = make_system(name)
     _, data = reference_model(system, n_episodes=1, seed=4)
-    lines = ["episode,step,theta,thetadot,a_nom,action"]
+    lines = [",".join(["episode", "step", *system.state_names, "a_nom", "action"])]
     for k, (s, a) in enumerate(zip(data["states"], data["actions"])):
-        lines.append(f"1,{k},{s[0]},{s[1]},{a[0]},{a[0]}")
+        lines.append(",".join(map(str, [1, k, *s, a[0], a[0]])))
     (tmp_path / "steps.csv").write_text("\n".join(lines) + "\n")
     out = tmp_path / "b.json"
-    assert main(["bench", "filter", "--run", str(tmp_path), "--n", "25", "--json", str(out),
+    assert main(["bench", "filter", "--system", name, "--run", str(tmp_path), "--n", "10", "--json", str(out),
                  "--rebuilt-every", "5", "--boundary-n", "0"]) == 0
-    assert json.loads(out.read_text())["sos"]["n"] == 25
+    data = json.loads(out.read_text())
+    assert data["sos"]["n"] == 10 and data["sos_rebuilt"]["n"] == 2
+    assert data["settings"]["default_set"].startswith(f"10 states from steps.csv of {tmp_path}")
 
 
 def test_bench_command_times_at_most_the_default_number_of_rebuilt_solves(tmp_path):

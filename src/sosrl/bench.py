@@ -28,6 +28,7 @@ applied to BLAS, OpenMP and torch), the state sets and the barriers.
 from __future__ import annotations
 
 import argparse
+import csv
 import hashlib
 import json
 import logging
@@ -43,7 +44,7 @@ from sosrl.barriers.presets import resolve_barrier
 from sosrl.barriers.synthesis import model_hash
 from sosrl.experiments.config import BARRIER_RUNNER_KEYS, make_config, with_system
 from sosrl.io import atomic_write_text, cache_dir
-from sosrl.models.learned import reference_model
+from sosrl.models.learned import default_model, reference_model
 from sosrl.systems import make_system
 
 HELP = "time the safety filters per step (sosrl bench filter [--json FILE] [--n N] [--boundary-n N])"
@@ -133,10 +134,6 @@ def limit_threads(n: int) -> dict:
 
 def states_from_run(run: Path, system):
     """(states (N, n), proposals (N, 1), model) from a run folder's steps.csv (GP fitted on its transitions)."""
-    import csv
-
-    from sosrl.models.learned import LearnedModel
-
     path = Path(run) / "steps.csv" if Path(run).is_dir() else Path(run)
     if not path.exists():
         raise FileNotFoundError(f"no steps.csv at {path}")
@@ -150,7 +147,7 @@ def states_from_run(run: Path, system):
     a_nom = np.array([[float(r["a_nom"])] for r in rows])
     act = np.array([[float(r["action"])] for r in rows])
     same = ep[1:] == ep[:-1]  # transitions within one episode
-    model = LearnedModel(system)
+    model = default_model(system)   # the bench's default model, as for rollout states (`reference_model`)
     model.add_episode(S[:-1][same], act[:-1][same], S[1:][same])
     model.refit()
     return S, a_nom, model

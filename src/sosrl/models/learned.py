@@ -535,6 +535,19 @@ def default_gp(system: ControlAffineSystem, prior_bound: float | None = None, se
     return GpResidualModel(system.state_dim, system.action_dim, **opts)
 
 
+def default_model(system, prior_bound: float | None = None, mean_degree: int | None = None) -> LearnedModel:
+    """A LearnedModel with the default GP per uncertainty direction (direction j seeded with j), not fitted.
+
+    `prior_bound` None: the system's parameter-box prior where it has one (one direction), else 1.0 (a system
+    without one, e.g. car-following, needs a number).
+    """
+    if prior_bound is None and (system.uncertainty_dim > 1
+                                or system.residual_prior(np.zeros((1, system.state_dim))) is None):
+        prior_bound = 1.0
+    gps = [default_gp(system, prior_bound, seed=j, mean_degree=mean_degree) for j in range(system.uncertainty_dim)]
+    return LearnedModel(system, prior_bound=prior_bound, gps=gps)
+
+
 def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float = 3.0,
                     gains=None, mean_degree: int | None = None,
                     prior_bound: float | None = None) -> tuple[LearnedModel, dict]:
@@ -565,11 +578,7 @@ def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float
             s1 = system.true_step(s, a)
             S.append(s), A.append(a), S1.append(s1)
             s = s1
-    if prior_bound is None and (system.uncertainty_dim > 1
-                                or system.residual_prior(np.zeros((1, system.state_dim))) is None):
-        prior_bound = 1.0
-    gps = [default_gp(system, prior_bound, seed=j, mean_degree=mean_degree) for j in range(system.uncertainty_dim)]
-    model = LearnedModel(system, prior_bound=prior_bound, gps=gps)
+    model = default_model(system, prior_bound=prior_bound, mean_degree=mean_degree)
     model.add_episode(np.array(S), np.array(A), np.array(S1))
     model.refit()
     return model, {"states": np.array(S), "actions": np.array(A), "next_states": np.array(S1)}
