@@ -298,7 +298,7 @@ class SosTemplate:
         if not self._built:
             raise RuntimeError("SosTemplate.build() must be called before check_candidate()")
         t0 = time.perf_counter()
-        x = np.asarray(x, float)
+        x = np.array(x, float)   # a copy: the solution's Gram matrices are read from it later
         if x.shape != (self.n_cols,) or not np.all(np.isfinite(x)):
             return None
         A, b = self.data(targets, multipliers)
