@@ -51,14 +51,13 @@ def _min_eigenvalue(Q: np.ndarray) -> float:
     if n == 1:
         return float(Q[0, 0])
     if n == 2:
-        a, b, c = float(Q[0, 0]), float(Q[0, 1]), float(Q[1, 1])
-        return 0.5 * (a + c) - float(np.hypot(0.5 * (a - c), b))
+        return float(min_eigenvalues_2x2(float(Q[0, 0]), float(Q[0, 1]), float(Q[1, 1])))
     return float(np.linalg.eigvalsh(Q)[0])
 
 
-def min_eigenvalues_2x2(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Smallest eigenvalues of the symmetric matrices `[[a, b], [b, c]]` (arrays of equal shape), the same
-    numbers as `_min_eigenvalue` matrix by matrix."""
+def min_eigenvalues_2x2(a, b, c):
+    """Smallest eigenvalues of the symmetric matrices `[[a, b], [b, c]]` in closed form (scalars or arrays of
+    equal shape, element by element)."""
     return 0.5 * (a + c) - np.hypot(0.5 * (a - c), b)
 
 
