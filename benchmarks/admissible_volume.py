@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from sosrl.control import dlqr, robust_admissible_set
 from sosrl.io import atomic_write_text
 from sosrl.systems import make_system
 
@@ -38,17 +37,13 @@ def main(argv=None) -> int:
     if args.samples < 1 or args.w_bar < 0:
         raise SystemExit("--samples must be >= 1 and --w-bar >= 0")
     system = make_system("cartpole")
-    p = system.params
-    A, B = system.nominal_linearization()
-    lim = np.asarray(p.limits, float)
+    lim = np.asarray(system.params.limits, float)
     X = np.random.default_rng(args.seed).uniform(-1.0, 1.0, (args.samples, 4)) * lim
     union = np.zeros(len(X), bool)
     rows = []
     for q, r in LAWS:
-        K, _ = dlqr(A, B, np.diag(np.asarray(q, float)), np.array([[r]]))
-        C = np.vstack([np.diag(1.0 / lim), K / p.max_force])
         try:
-            H, b = robust_admissible_set(A - B @ K, C, system.uncertainty_directions, [args.w_bar] * 2, max_steps=600)
+            H, b = system.lqr_admissible_set(q, r, args.w_bar, max_steps=600)
         except ValueError as err:
             rows.append({"q": list(q), "r": r, "planes": 0, "volume": None, "note": str(err)})
             print(f"Q = diag{q}, R = {r}: no set ({err})")

@@ -232,7 +232,7 @@ class SosTemplate:
     def _index_check(self) -> None:
         """Index arrays of the a-posteriori check: the Gram matrices grouped by size (1, 2, larger), the targets'
         rows as one array when every identity's target has the same support size."""
-        keys = list(self._gram_cols)
+        self._gram_keys = keys = list(self._gram_cols)
         sizes = np.array([len(self._gram_cols[key]) for key in keys])
         self._g1 = np.flatnonzero(sizes == 1)
         self._g2 = np.flatnonzero(sizes == 2)
@@ -315,9 +315,8 @@ class SosTemplate:
         eigs[self._g1] = x[self._g1_cols]
         c2 = x[self._g2_cols]
         eigs[self._g2] = min_eigenvalues_2x2(c2[:, 0], c2[:, 1], c2[:, 2])
-        keys = list(self._gram_cols) if len(self._gn) or self._mult_param else None
         for i in self._gn:
-            eigs[i] = float(np.linalg.eigvalsh(x[self._gram_cols[keys[i]]])[0])
+            eigs[i] = float(np.linalg.eigvalsh(x[self._gram_cols[self._gram_keys[i]]])[0])
         mult_bounds = self._mult_fixed_arr
         if self._mult_param:
             mult_bounds = mult_bounds.copy()

@@ -407,12 +407,18 @@ class CartPoleSystem(ControlAffineSystem):
         cached = _ADMISSIBLE.get(key)
         if cached is None:
             p = self.params
-            A, B = self.nominal_linearization()
-            K, _ = dlqr(A, B, np.eye(4), np.array([[p.invariant_lqr_r]]))
-            C = np.vstack([np.diag(1.0 / p.limits), K / p.max_force])
-            H, b = robust_admissible_set(A - B @ K, C, self.uncertainty_directions, [p.invariant_w_bar] * 2)
-            cached = _ADMISSIBLE[key] = (H, b)
+            cached = _ADMISSIBLE[key] = self.lqr_admissible_set(np.ones(4), p.invariant_lqr_r, p.invariant_w_bar)
         return cached[0].copy(), cached[1].copy()
+
+    def lqr_admissible_set(self, q_diag, r: float, w_bar: float, max_steps: int = 300) -> tuple[np.ndarray, np.ndarray]:
+        """`(H, b)`, `H s <= b`: the maximal robust output-admissible set of the nominal linearization under the
+        LQR law of `Q = diag(q_diag)`, `R = r`, for the constraint box and `|F| <= max_force`, robust to both
+        velocity increments in `[-w_bar, w_bar]` (ValueError from `robust_admissible_set` when there is none)."""
+        p = self.params
+        A, B = self.nominal_linearization()
+        K, _ = dlqr(A, B, np.diag(np.asarray(q_diag, float)), np.array([[float(r)]]))
+        C = np.vstack([np.diag(1.0 / p.limits), K / p.max_force])
+        return robust_admissible_set(A - B @ K, C, self.uncertainty_directions, [float(w_bar)] * 2, max_steps=max_steps)
 
     def _admissible_preset(self) -> dict:
         H, b = self.admissible_halfplanes()
