@@ -125,3 +125,211 @@ def robust_admissible_set(A_cl, C, E, w_bar, max_steps: int = 300, tol: float = 
         tight += np.abs(C @ M @ E) @ w_bar
         M = A_cl @ M
     raise ValueError(f"robust_admissible_set: not finitely determined within {max_steps} steps")
+
+
+def box_support(G, w_lo, w_hi) -> np.ndarray:
+    """`max_{w in [w_lo, w_hi]} G w` row by row: (P,) for G (P, k), the box's support function.
+
+    >>> box_support(np.array([[1.0, -2.0]]), [-1.0, 0.0], [1.0, 0.5]).tolist()
+    [1.0]
+    """
+    G = np.atleast_2d(np.asarray(G, float))
+    lo, hi = np.asarray(w_lo, float).reshape(-1), np.asarray(w_hi, float).reshape(-1)
+    return np.maximum(G * lo[None, :], G * hi[None, :]).sum(axis=1)
+
+
+def action_intervals(H, b, c, B, E, w_lo, w_hi, u_low: float, u_high: float) -> tuple[np.ndarray, np.ndarray]:
+    """One input: the actions `u in [u_low, u_high]` with `H (c + B u + E w) <= b` for every `w` in the box.
+
+    `c` (N, n) the affine parts at N states (or (n,)), `B` (n,) or (n, 1) the input column, `E` (n, k) the
+    disturbance directions, `[w_lo, w_hi]` (k,) the box. Each row is one linear inequality in `u`, so the
+    answer is exact: an interval `[lo_i, hi_i]` per state, empty where `lo_i > hi_i`. Returns (lo (N,), hi (N,)).
+
+    >>> H, b = np.array([[1.0], [-1.0]]), np.array([1.0, 1.0])      # |x+| <= 1 for x+ = x + u + w
+    >>> lo, hi = action_intervals(H, b, np.array([[0.5]]), [1.0], [[1.0]], [-0.25], [0.25], -1.0, 1.0)
+    >>> float(lo[0]), float(hi[0])
+    (-1.0, 0.25)
+    """
+    H = np.atleast_2d(np.asarray(H, float))
+    C = np.atleast_2d(np.asarray(c, float))
+    g = H @ np.asarray(B, float).reshape(-1)
+    r = (np.asarray(b, float)[None, :] - box_support(H @ np.atleast_2d(np.asarray(E, float)), w_lo, w_hi)[None, :]
+         - C @ H.T)
+    lo = np.full(len(C), float(u_low))
+    hi = np.full(len(C), float(u_high))
+    pos, neg, zero = g > 0, g < 0, g == 0
+    if pos.any():
+        hi = np.minimum(hi, np.min(r[:, pos] / g[pos], axis=1))
+    if neg.any():
+        lo = np.maximum(lo, np.max(r[:, neg] / g[neg], axis=1))
+    if zero.any():
+        lo = np.where(np.any(r[:, zero] < 0, axis=1), np.inf, lo)
+    return lo, hi
+
+
+def hull_facets(V, decimals: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """`(H, b)` with `{x : H x <= b}` the convex hull of the points V (N, n): rows of unit norm, the triangulated
+    pieces of one facet merged (equal after rounding to `decimals`; qhull)."""
+    from scipy.spatial import ConvexHull
+
+    eq = ConvexHull(np.asarray(V, float)).equations          # normal . x + offset <= 0 inside
+    _, keep = np.unique(np.round(eq, decimals), axis=0, return_index=True)
+    eq = eq[np.sort(keep)]
+    return eq[:, :-1], -eq[:, -1]
+
+
+class RobustTubeSet:
+    """The feasible set of a robust tube program (Chisci, Rossiter and Zappa 2001) for `x+ = A x + B u + E w`.
+
+    With a stabilizing gain K, the inputs `u_t = -K x_t + c_t` (`c_t` free for `t < horizon`, 0 after) and
+    the disturbance box `|w_j| <= w_bar_j`, the state is `x_t = z_t + e_t`: `z_t` the nominal prediction of
+    `(x, c)` and `e_t = sum_{s<t} Phi^{t-1-s} E w_s`, `Phi = A - B K`. The constraints `|C_x x_t| <= 1` and
+    `u_low <= u_t <= u_high` are imposed on `z_t` with every row tightened by the largest `e_t` can add (the
+    sum of `|row Phi^s E| w_bar`), for `t = 0 .. horizon + tail`. A state is in the set when some `c` meets
+    them all: one linear program (`plan`). The set is robustly positively invariant under the law
+    `u = -K x + c_0(x)` (the plan shifted by one step, plus K's reaction to the disturbance met, is feasible
+    at the successor), provided the tail is long enough for `Phi^tail` to have made the last rows redundant
+    (`tail` steps of `c = 0`; the tightening is finitely determined for a stable Phi: `robust_admissible_set`).
+
+    >>> T = RobustTubeSet([[2.0]], [[1.0]], [[1.0]], [0.1], K=[[2.0]], C_x=[[1.0]], u_low=-1, u_high=1,
+    ...                   horizon=1, tail=3)
+    >>> [T.contains([x]) for x in (0.69, 0.71)]   # |x| <= 3/4 - w_bar / 2 for this deadbeat gain
+    [True, False]
+    """
+
+    def __init__(self, A, B, E, w_bar, K, C_x, u_low: float, u_high: float, horizon: int = 20, tail: int = 150):
+        A, B, E = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, E))
+        K, C_x = np.atleast_2d(np.asarray(K, float)), np.atleast_2d(np.asarray(C_x, float))
+        n = A.shape[0]
+        if B.shape != (n, 1) or K.shape != (1, n) or E.shape[0] != n or C_x.shape[1] != n:
+            raise ValueError(f"RobustTubeSet: one input; got A {A.shape}, B {B.shape}, K {K.shape}, E {E.shape}, "
+                             f"C_x {C_x.shape}")
+        if horizon < 1 or tail < 0:
+            raise ValueError(f"RobustTubeSet: horizon must be >= 1 and tail >= 0, got {horizon}, {tail}")
+        w_bar = np.broadcast_to(np.asarray(w_bar, float), (E.shape[1],))
+        Phi = A - B @ K
+        if np.max(np.abs(np.linalg.eigvals(Phi))) >= 1.0:
+            raise ValueError("RobustTubeSet: A - B K is not stable")
+        mid, half = 0.5 * (u_high + u_low), 0.5 * (u_high - u_low)
+        if half <= 0:
+            raise ValueError(f"RobustTubeSet: empty input box [{u_low}, {u_high}]")
+        # rows: the state constraints and the input's, the input as (u - mid) / half = (-K x + c - mid) / half
+        R = np.vstack([C_x, -K / half])
+        self.A, self.B, self.E, self.K, self.horizon, self.u_low, self.u_high = A, B, E, K, horizon, u_low, u_high
+        self.w_bar = w_bar.copy()
+        Gx, Gc, g = [], [], []
+        P = np.eye(n)
+        tight = np.zeros(len(R))
+        resp = []   # Phi^s B, the nominal response to c_{t-1-s}
+        for t in range(horizon + tail + 1):
+            Mc = np.zeros((len(R), horizon))
+            for j in range(min(t, horizon)):
+                Mc[:, j] = R @ resp[t - 1 - j]
+            off = np.zeros(len(R))
+            if t < horizon:
+                Mc[-1, t] += 1.0 / half
+            off[-1] = -mid / half
+            if np.any(tight >= 1.0):
+                raise ValueError("RobustTubeSet: the disturbance bound exhausts a constraint (empty set)")
+            for sgn in (1.0, -1.0):
+                Gx.append(sgn * (R @ P))
+                Gc.append(sgn * Mc)
+                g.append(1.0 - tight - sgn * off)
+            tight = tight + np.abs(R @ P @ E) @ w_bar
+            resp.append(P @ B[:, 0])
+            P = Phi @ P
+        self.Gx, self.Gc, self.g = np.vstack(Gx), np.vstack(Gc), np.concatenate(g)
+
+    def plan(self, x) -> np.ndarray | None:
+        """The free inputs `c` (horizon,) of a feasible plan from state x, or None when x is outside the set."""
+        from scipy.optimize import linprog
+
+        x = np.asarray(x, float).reshape(-1)
+        res = linprog(np.zeros(self.horizon), A_ub=self.Gc, b_ub=self.g - self.Gx @ x,
+                      bounds=[(None, None)] * self.horizon, method="highs")
+        return res.x if res.status == 0 else None
+
+    def contains(self, x) -> bool:
+        """Whether x is in the set (a feasible plan exists)."""
+        return self.plan(x) is not None
+
+    def action(self, x) -> float | None:
+        """The tube law's input at x, `-K x + c_0(x)` clipped to the input box (None outside the set)."""
+        c = self.plan(x)
+        if c is None:
+            return None
+        return float(np.clip(-(self.K @ np.asarray(x, float).reshape(-1))[0] + c[0], self.u_low, self.u_high))
+
+    def radial_points(self, directions) -> np.ndarray:
+        """The boundary point `t d` of the set along each direction d (rows of (D, n), from the origin, which must
+        be inside): one linear program each, `max t` over `(t, c)`. Returns (D, n)."""
+        from scipy.optimize import linprog
+
+        D = np.atleast_2d(np.asarray(directions, float))
+        out = np.empty_like(D)
+        A_ub = np.hstack([np.zeros((len(self.g), 1)), self.Gc])
+        for i, d in enumerate(D):
+            A_ub[:, 0] = self.Gx @ d
+            res = linprog(np.r_[-1.0, np.zeros(self.horizon)], A_ub=A_ub, b_ub=self.g,
+                          bounds=[(0, None)] + [(None, None)] * self.horizon, method="highs")
+            if res.status != 0:
+                raise ValueError(f"RobustTubeSet.radial_points: the origin is not inside the set ({res.message})")
+            out[i] = res.x[0] * d
+        return out
+
+
+def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate: float = 1e-4,
+                   max_rounds: int = 40, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """An explicit robust control-invariant polytope inside a tube set: the convex hull of points closed under
+    the tube law.
+
+    Start from the tube set's boundary points along `directions` (`RobustTubeSet.radial_points`). A hull is
+    robustly control invariant for `x+ = A x + B u + E w`, `w` in the box `[w_lo, w_hi]`, when every vertex
+    has an action (`action_intervals`: exact, one input) whose successors at the box's corners lie in it;
+    then a convex combination of the vertices' actions serves every point of the hull (linear model). While
+    some vertex has none, its successors under the tube law (which lie in the tube set: it is robustly
+    invariant) are added as points, for the box widened by `inflate` on each side; the closure stops when a
+    round adds no vertex. The final certificate is checked for the box itself: the widening leaves room
+    for rounding in the hull's facets. `tube` must be built for at least the widened box.
+
+    Returns `(V, H, b, rounds)`: the vertices, the facets `{H x <= b}` (unit rows) and the rounds taken.
+    ValueError when a vertex has no certified action for `[w_lo, w_hi]` after the closure.
+    """
+    from scipy.spatial import ConvexHull
+
+    A, E = np.atleast_2d(np.asarray(A, float)), np.atleast_2d(np.asarray(E, float))
+    Bv = np.asarray(B, float).reshape(-1)
+    lo, hi = np.asarray(w_lo, float).reshape(-1), np.asarray(w_hi, float).reshape(-1)
+    lo_i, hi_i = lo - inflate, hi + inflate
+    if np.any(np.maximum(-lo_i, hi_i) > tube.w_bar + 1e-15):
+        raise ValueError(f"invariant_hull: the tube set is built for |w| <= {tube.w_bar.tolist()}, less than the box "
+                         f"[{lo.tolist()}, {hi.tolist()}] widened by {inflate}")
+    corners = np.stack(np.meshgrid(*[(a, c) for a, c in zip(lo_i, hi_i)], indexing="ij"), -1).reshape(-1, len(lo))
+    P = tube.radial_points(directions)
+    V = P[np.sort(ConvexHull(P).vertices)]
+    for rounds in range(1, max_rounds + 1):
+        H, b = hull_facets(V)
+        a_lo, a_hi = action_intervals(H, b, V @ A.T, Bv, E, lo_i, hi_i, tube.u_low, tube.u_high)
+        bad = np.where(a_lo > a_hi)[0]
+        if progress is not None:
+            progress(rounds, len(V), len(H), len(bad))
+        new = []
+        for i in bad:
+            u = tube.action(V[i])
+            if u is None:   # on the tube set's boundary up to rounding
+                u = tube.action(V[i] * (1.0 - 1e-9))
+            if u is not None:
+                new.extend(A @ V[i] + Bv * u + E @ w for w in corners)
+        if not new:
+            break
+        allV = np.vstack([V, new])
+        keep = np.sort(ConvexHull(allV).vertices)
+        if np.all(keep < len(V)) and len(keep) == len(V):
+            break   # nothing added outside the hull
+        V = allV[keep]
+    H, b = hull_facets(V)
+    a_lo, a_hi = action_intervals(H, b, V @ A.T, Bv, E, lo, hi, tube.u_low, tube.u_high)
+    if np.any(a_lo > a_hi):
+        raise ValueError(f"invariant_hull: {int(np.sum(a_lo > a_hi))} of {len(V)} vertices have no certified action "
+                         f"after {rounds} rounds")
+    return V, H, b, rounds

@@ -57,6 +57,26 @@ from sosrl.models.learned import polynomial_model, residual_bound
 log = logging.getLogger(__name__)
 
 
+def dilate(inside: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """The flat mask of the grid nodes (of a grid of `shape`, C order) within one cell of a node in the set
+    along every axis (its 3^n neighbourhood): the dilation with which a bound over a set's nodes covers the
+    set between them.
+
+    >>> dilate(np.array([False, False, True, False, False]), (5,)).tolist()
+    [False, True, True, True, False]
+    """
+    mask = np.asarray(inside, bool).reshape(shape)
+    for axis in range(len(shape)):
+        m = mask.copy()
+        lead = [slice(None)] * len(shape)
+        lag = [slice(None)] * len(shape)
+        lead[axis], lag[axis] = slice(1, None), slice(None, -1)
+        m[tuple(lead)] |= mask[tuple(lag)]
+        m[tuple(lag)] |= mask[tuple(lead)]
+        mask = m
+    return mask.ravel()
+
+
 @dataclass
 class BarrierManager:
     """Keeps the last certified barrier; `update` re-synthesizes it for a refitted model.
@@ -119,16 +139,7 @@ class BarrierManager:
     def set_states(self, barrier: PolynomialBarrier, system) -> np.ndarray:
         """Nodes of the bound grid in `C` or next to a node in `C` (one cell of dilation), (N, n)."""
         S, shape = self.grid(system)
-        mask = (barrier.value(S) >= 0).reshape(shape)
-        for axis in range(len(shape)):
-            m = mask.copy()
-            lead = [slice(None)] * len(shape)
-            lag = [slice(None)] * len(shape)
-            lead[axis], lag[axis] = slice(1, None), slice(None, -1)
-            m[tuple(lead)] |= mask[tuple(lag)]
-            m[tuple(lag)] |= mask[tuple(lead)]
-            mask = m
-        return S[mask.ravel()]
+        return S[dilate(barrier.value(S) >= 0, shape)]
 
     def box_states(self, lo, hi, system) -> np.ndarray:
         """Nodes of the bound grid inside the box [lo, hi] plus the box's corners (N, n)."""

@@ -1,0 +1,211 @@
+"""A polytope certified robustly control invariant for a learned model of a one-input system.
+
+## The linear abstraction of the learned model
+The learned model's mean (the nominal model with the GPs' polynomial means folded in, `LearnedModel.step_model`)
+is `f(s, a) = c(s) + B(s) a`; its step is `s+ = f(s, a) + E r`, `r` in the interval box `W(s)`. With
+`A = dc/ds (0)` and `B0 = B(0)` (central differences at the origin), every step of the model is
+
+    s+ = A s + B0 a + E w,    w = rho(s, a) + r,
+
+where `rho` is the linearization's remainder, which lies along the uncertainty directions E (the velocity rows
+carry it; the position rows follow from them), so `E rho = f(s, a) - A s - B0 a` is solved for `rho` and the
+fit's residual checked. `rho` is affine in `a`, so its extremes over the action box are at the box's ends.
+Over a set C the disturbance box is `D = [min (rho + lo), max (rho + hi)]` taken over the nodes of a grid of
+the constraint box that lie in C or within one cell of one (`sosrl.barriers.manager.dilate`: the same
+convention as the SOS filter's bound over C). A polytope robustly control invariant for the linear system
+with D is then control invariant for the learned model on C, for every disturbance its interval allows.
+
+## The set
+1. A fixed point over D: `D_0` = the bound over the start box's nodes; the tube set `S(D_j)`
+   (`sosrl.control.RobustTubeSet`: an LQR gain of `(A, B0)`, inputs free for `horizon` steps) and the bound
+   `D_{j+1}` over its nodes; accepted when `D_{j+1}` lies in `D_j`, else `D_j` grows to hold both. No fixed
+   point within `max_iters` (the interval over the larger set is too wide): ValueError with the history.
+2. An explicit polytope inside `S(D)`: the convex hull of its boundary points along `n_directions` seeded
+   random directions, closed under the tube law (`sosrl.control.invariant_hull`), every vertex with an exact
+   certified action for D. Its facets are a barrier of degree 1 (one plane each).
+3. The bound over the hull's own nodes is checked to lie in D (the hull is inside S, so it does).
+
+The certified backup law at a state `s` of the polytope: the LQR action clipped to the certified interval
+`{a : A s + B0 a + E w in P for every w in D}` (`action_intervals`: exact, nonempty on P by convexity).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sosrl.barriers.manager import dilate
+from sosrl.control import RobustTubeSet, action_intervals, dlqr, invariant_hull
+from sosrl.polynomial import halfplanes
+
+log = logging.getLogger(__name__)
+
+#: relative residual above which the linearization's remainder is not along the uncertainty directions
+SPAN_TOL = 1e-8
+
+
+@dataclass
+class LinearAbstraction:
+    """`s+ = A s + B a + E w` with per-node bounds of `w` (the remainder plus the model's interval)."""
+
+    A: np.ndarray
+    B: np.ndarray          # (n,), one input
+    E: np.ndarray
+    nodes: np.ndarray      # (N, n), C order on a grid of `shape`
+    shape: tuple[int, ...]
+    w_lo: np.ndarray       # (N, k)
+    w_hi: np.ndarray       # (N, k)
+
+    def bound(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The disturbance box over the nodes of `mask` (flat, (N,)) and their one-cell dilation."""
+        m = dilate(mask, self.shape)
+        if not m.any():
+            raise ValueError("LinearAbstraction.bound: no node in the set")
+        return self.w_lo[m].min(axis=0), self.w_hi[m].max(axis=0)
+
+
+def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5) -> LinearAbstraction:
+    """The learned model's linearization at the origin and the bounds of its remainder plus interval at the nodes
+    of a `grid_shape` grid of the system's constraint box (`model_box`). One input only."""
+    system = model.system
+    if system.action_dim != 1:
+        raise ValueError(f"linear_abstraction handles one input; {system.name!r} has {system.action_dim}")
+    n = system.state_dim
+    shape = tuple(int(k) for k in grid_shape)
+    if len(shape) != n or min(shape) < 2:
+        raise ValueError(f"grid_shape needs {n} node counts >= 2, got {grid_shape}")
+
+    def mean(s):
+        st = model.step_model(np.asarray(s, float))
+        return st.c, np.asarray(st.B, float).reshape(n), st
+
+    _c0, B0, _ = mean(np.zeros(n))
+    A = np.stack([(mean(eps * e)[0] - mean(-eps * e)[0]) / (2 * eps) for e in np.eye(n)], axis=1)
+    lo_box, hi_box = (np.asarray(v, float) for v in system.model_box)
+    axes = [np.linspace(a, b, k) for a, b, k in zip(lo_box, hi_box, shape)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, n)
+    E = np.asarray(system.uncertainty_directions, float).reshape(n, -1)
+    pinv = np.linalg.pinv(E)
+    a_lo, a_hi = float(system.action_low[0]), float(system.action_high[0])
+    w_lo, w_hi = np.empty((len(nodes), E.shape[1])), np.empty((len(nodes), E.shape[1]))
+    for i, s in enumerate(nodes):
+        c, B, st = mean(s)
+        r0, r1 = c - A @ s, B - B0
+        v0, v1 = pinv @ r0, pinv @ r1
+        scale = max(1.0, float(np.abs(r0).max()), float(np.abs(r1).max()))
+        if max(float(np.abs(E @ v0 - r0).max()), float(np.abs(E @ v1 - r1).max())) > SPAN_TOL * scale:
+            raise ValueError(f"linear_abstraction: the remainder at {s.tolist()} is not along the uncertainty "
+                             "directions")
+        ends = np.stack([v0 + v1 * a_lo, v0 + v1 * a_hi])
+        w_lo[i] = ends.min(axis=0) + np.asarray(st.lo, float).reshape(-1)
+        w_hi[i] = ends.max(axis=0) + np.asarray(st.hi, float).reshape(-1)
+    return LinearAbstraction(A, B0, E, nodes, shape, w_lo, w_hi)
+
+
+@dataclass
+class CertifiedPolytope:
+    """`P = {s : H s <= b}`, robustly control invariant for `s+ = A s + B a + E w`, `w in [w_lo, w_hi]`."""
+
+    H: np.ndarray
+    b: np.ndarray
+    vertices: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    w_lo: np.ndarray
+    w_hi: np.ndarray
+    K: np.ndarray
+    u_low: float
+    u_high: float
+    history: list = field(default_factory=list)
+    seconds: float = 0.0
+
+    def contains(self, states, tol: float = 0.0) -> np.ndarray:
+        """Membership (N,) of states (N, n)."""
+        S = np.atleast_2d(np.asarray(states, float))
+        out = np.empty(len(S), bool)
+        for i in range(0, len(S), 4096):   # chunks: a hull has thousands of facets
+            out[i:i + 4096] = np.all(S[i:i + 4096] @ self.H.T <= self.b[None, :] + tol, axis=1)
+        return out
+
+    def action_intervals(self, states) -> tuple[np.ndarray, np.ndarray]:
+        """The certified actions at states (N, n): `[lo, hi]` each (empty where lo > hi, i.e. outside P)."""
+        S = np.atleast_2d(np.asarray(states, float))
+        return action_intervals(self.H, self.b, S @ self.A.T, self.B, self.E, self.w_lo, self.w_hi,
+                                self.u_low, self.u_high)
+
+    def backup_action(self, states) -> np.ndarray:
+        """The certified backup law: the LQR action `-K s` clipped to the certified interval, (N,)."""
+        S = np.atleast_2d(np.asarray(states, float))
+        lo, hi = self.action_intervals(S)
+        return np.clip(-(S @ self.K.T)[:, 0], lo, np.maximum(lo, hi))
+
+    def planes_preset(self, state_names, name: str = "certified-polytope") -> dict:
+        """The polytope as a barrier preset of degree 1 (`b_i - H_i s >= 0`, one polynomial per facet)."""
+        return {"name": name, "gamma": 1.0, "polynomials": [q.to_json() for q in halfplanes(self.H, self.b, state_names)],
+                "certified_for": {"note": "robustly control invariant for the learned model's linear abstraction "
+                                          f"with w in [{self.w_lo.tolist()}, {self.w_hi.tolist()}]",
+                                  "w_lo": self.w_lo.tolist(), "w_hi": self.w_hi.tolist()}}
+
+
+def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0.3, horizon: int = 20,
+                       tail: int = 150, n_directions: int = 1500, inflate: float = 1e-4, max_iters: int = 5,
+                       seed: int = 0, progress=None) -> CertifiedPolytope:
+    """The certified polytope of the module docstring for a learned model (`LearnedModel`, one input)."""
+    t0 = time.perf_counter()
+    system = model.system
+    n = system.state_dim
+    lin = linear_abstraction(model, grid_shape)
+    K, _ = dlqr(lin.A, lin.B.reshape(n, 1), np.diag(np.ones(n) if q_diag is None else np.asarray(q_diag, float)),
+                np.array([[float(r)]]))
+    Cx = np.asarray(system.default_qp_halfplanes(), float)
+    Cx = Cx[: len(Cx) // 2] if np.allclose(Cx[len(Cx) // 2:], -Cx[: len(Cx) // 2]) else None
+    if Cx is None:
+        raise ValueError(f"certified_polytope: {system.name!r}'s constraint half-planes are not a symmetric box")
+    u_low, u_high = float(system.action_low[0]), float(system.action_high[0])
+    start_lo, start_hi = (np.asarray(v, float) for v in system.start_box)
+    w_lo, w_hi = lin.bound(np.all((lin.nodes >= start_lo) & (lin.nodes <= start_hi), axis=1))
+    history = []
+    tube = None
+    for it in range(1, max_iters + 1):
+        w_bar = np.maximum(-w_lo, w_hi) + inflate
+        try:
+            tube = RobustTubeSet(lin.A, lin.B.reshape(n, 1), lin.E, w_bar, K, Cx, u_low, u_high, horizon, tail)
+        except ValueError as err:
+            history.append({"w_lo": w_lo.tolist(), "w_hi": w_hi.tolist(), "error": str(err)})
+            raise ValueError(f"certified_polytope: no tube set for the bound {w_lo.tolist()} .. {w_hi.tolist()} "
+                             f"(iteration {it}): {err}") from None
+        inside = np.array([tube.contains(s) for s in lin.nodes])
+        if not inside.any():
+            raise ValueError(f"certified_polytope: the tube set holds no grid node (bound {w_bar.tolist()})")
+        n_lo, n_hi = lin.bound(inside)
+        history.append({"iteration": it, "w_lo": w_lo.tolist(), "w_hi": w_hi.tolist(), "nodes_in": int(inside.sum()),
+                        "bound_lo": n_lo.tolist(), "bound_hi": n_hi.tolist()})
+        if progress is not None:
+            progress(history[-1])
+        if np.all(n_lo >= w_lo) and np.all(n_hi <= w_hi):
+            break
+        w_lo, w_hi = np.minimum(w_lo, n_lo), np.maximum(w_hi, n_hi)
+    else:
+        raise ValueError(f"certified_polytope: no fixed point of the bound within {max_iters} iterations "
+                         f"(last: {history[-1]})")
+    rng = np.random.default_rng(seed)
+    lim = np.maximum(np.abs(lin.nodes).max(axis=0), 1e-12)
+    D = rng.standard_normal((int(n_directions), n))
+    D = D / np.linalg.norm(D, axis=1)[:, None] * lim[None, :]
+    V, H, b, rounds = invariant_hull(lin.A, lin.B, lin.E, w_lo, w_hi, tube, D, inflate=inflate,
+                                     progress=None if progress is None else
+                                     (lambda k, nv, nf, nb: progress({"round": k, "vertices": nv, "facets": nf,
+                                                                      "failing": nb})))
+    out = CertifiedPolytope(H, b, V, lin.A, lin.B, lin.E, w_lo, w_hi, K, u_low, u_high, history)
+    inside = out.contains(lin.nodes)
+    h_lo, h_hi = lin.bound(inside)
+    if np.any(h_lo < w_lo) or np.any(h_hi > w_hi):
+        raise ValueError(f"certified_polytope: the bound over the hull {h_lo.tolist()} .. {h_hi.tolist()} leaves "
+                         f"the certified box {w_lo.tolist()} .. {w_hi.tolist()}")
+    history.append({"hull_rounds": rounds, "vertices": len(V), "facets": len(H), "hull_bound_lo": h_lo.tolist(),
+                    "hull_bound_hi": h_hi.tolist()})
+    out.seconds = time.perf_counter() - t0
+    return out

@@ -1,0 +1,70 @@
+"""The certified polytope of a learned model (sosrl.barriers.polytope): the linear abstraction against the
+system's own linearization and nominal model, the fixed point's refusal of a wide interval, and (slow) the
+certificate against the learned model itself at states sampled in the polytope."""
+import numpy as np
+import pytest
+
+from sosrl.barriers.polytope import certified_polytope, linear_abstraction
+from sosrl.models.learned import default_model
+from sosrl.systems import make_system
+
+PRIOR = 0.25
+
+
+@pytest.fixture(scope="module")
+def cartpole():
+    return make_system("cartpole")
+
+
+def test_linear_abstraction_of_the_prior_model_is_the_nominal_linearization_plus_its_remainder(cartpole):
+    model = default_model(cartpole, prior_bound=PRIOR)          # no data: the nominal model and +-PRIOR
+    lin = linear_abstraction(model, grid_shape=(3, 3, 3, 3))
+    A, B = cartpole.nominal_linearization()
+    np.testing.assert_allclose(lin.A, A, atol=1e-6)
+    np.testing.assert_allclose(lin.B, B[:, 0], atol=1e-12)
+    origin = np.where(np.all(lin.nodes == 0.0, axis=1))[0][0]
+    np.testing.assert_allclose(lin.w_lo[origin], [-PRIOR, -PRIOR], atol=1e-9)   # no remainder at the origin
+    np.testing.assert_allclose(lin.w_hi[origin], [PRIOR, PRIOR], atol=1e-9)
+    # a corner node: the remainder of the velocity rows (x_dot', theta_dot') of the nominal step, from the
+    # system's nominal_affine directly, at the force box's ends
+    k = int(np.argmax(lin.nodes @ np.array([1.0, 1.0, 10.0, 1.0])))
+    s = lin.nodes[k]
+    c, Bs = cartpole.nominal_affine(s)
+    ends = np.array([[c[1] - (A @ s)[1] + (Bs[1, 0] - B[1, 0]) * f, c[3] - (A @ s)[3] + (Bs[3, 0] - B[3, 0]) * f]
+                     for f in (-10.0, 10.0)])
+    np.testing.assert_allclose(lin.w_lo[k], ends.min(axis=0) - PRIOR, atol=1e-7)
+    np.testing.assert_allclose(lin.w_hi[k], ends.max(axis=0) + PRIOR, atol=1e-7)
+    assert np.abs(ends).max() > 1e-3          # a real remainder there
+
+
+def test_a_prior_interval_too_wide_for_any_tube_set_is_refused(cartpole):
+    model = default_model(cartpole, prior_bound=PRIOR)
+    with pytest.raises(ValueError, match="no tube set for the bound"):
+        certified_polytope(model, grid_shape=(3, 3, 3, 3))
+
+
+def test_a_grid_of_the_wrong_dimension_is_named(cartpole):
+    with pytest.raises(ValueError, match="grid_shape needs 4 node counts"):
+        linear_abstraction(default_model(cartpole, prior_bound=PRIOR), grid_shape=(9, 9))
+
+
+@pytest.mark.slow
+def test_certified_polytope_holds_for_the_learned_model_at_sampled_states(cartpole, rng):
+    """The oracle is the learned (nonlinear) model itself: from uniform states of the polytope under the backup
+    law, every corner of its interval W(s) lands in the polytope."""
+    lo, hi = (np.asarray(v, float) for v in cartpole.model_box)
+    S = rng.uniform(lo, hi, (2000, 4))
+    Ac = rng.uniform(-10.0, 10.0, (2000, 1))
+    model = default_model(cartpole)
+    model.add_episode(S, Ac, cartpole.true_step_batch(S, Ac))
+    model.refit()
+    P = certified_polytope(model, grid_shape=(5, 5, 5, 5), n_directions=300)
+    X = rng.uniform(lo, hi, (20000, 4))
+    X = X[P.contains(X)][:400]
+    assert len(X) == 400
+    U = P.backup_action(X)
+    for s, u in zip(X, U):
+        st = model.step_model(s)
+        corners = np.array([[a, b] for a in (st.lo[0], st.hi[0]) for b in (st.lo[1], st.hi[1])])
+        nxt = st.c[None, :] + st.B[:, 0][None, :] * u + corners @ st.E.T
+        assert P.contains(nxt, tol=1e-9).all()
