@@ -1,7 +1,7 @@
 """The cart-pole's certified polytope for a learned model: its volume and an a-posteriori check on the true plant.
 
     python benchmarks/certified_polytope.py [--data identification|run] [--run RUN] [--transitions 3000]
-        [--directions 1500] [--check 20000] [--rollouts 2000] [--json FILE] [--preset FILE]
+        [--directions 1500] [--check 20000] [--rollouts 2000] [--json FILE] [--barrier FILE]
 
 The learned model (the default GP per uncertainty direction) is fitted either on `--transitions` one-step
 transitions of the true plant from states and forces drawn uniformly over the constraint box and the force box
@@ -66,7 +66,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rollouts", type=int, default=2000, help="true-plant trajectories of the rollout check")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--preset", type=Path, default=None, help="write the polytope as a barrier preset (JSON)")
+    ap.add_argument("--barrier", type=Path, default=None,
+                    help="write the polytope as a barrier file (barrier.json format, for filter.barrier)")
     args = ap.parse_args(argv)
     if args.data == "run" and args.run is None:
         ap.error("--data run needs --run RUN")
@@ -82,8 +83,21 @@ def main(argv=None) -> int:
         model = identification_model(system, args.transitions, args.seed)
         source = f"{args.transitions} identification transitions (seed {args.seed})"
     print(f"model: {source} ({time.perf_counter() - t0:.1f} s)", flush=True)
-    P = certified_polytope(model, grid_shape=(args.grid,) * system.state_dim, n_directions=args.directions,
-                           seed=args.seed, progress=lambda h: print("  ", h, flush=True))
+    history: list = []
+
+    def progress(h):
+        history.append(h)
+        print("  ", h, flush=True)
+
+    try:
+        P = certified_polytope(model, grid_shape=(args.grid,) * system.state_dim, n_directions=args.directions,
+                               seed=args.seed, progress=progress)
+    except ValueError as err:   # no fixed point of the bound: reported, not hidden
+        print(f"no certified polytope for this model: {err}", flush=True)
+        if args.json is not None:
+            atomic_write_text(args.json, json.dumps({"system": system.name, "data": source, "error": str(err),
+                                                     "history": history}, indent=2))
+        return 1
     print(f"certified polytope: {len(P.H)} facets, {len(P.vertices)} vertices, w in {np.round(P.w_lo, 4).tolist()} .. "
           f"{np.round(P.w_hi, 4).tolist()} ({P.seconds:.0f} s)", flush=True)
 
@@ -97,6 +111,13 @@ def main(argv=None) -> int:
     print(f"volume: {vol:.4f} of the box = {vol / ref_vol:.3f} of the reference set ({ref_vol:.4f} of the box, "
           f"{kernel.method}); {float((inside & ref).sum() / max(ref.sum(), 1)):.3f} of the reference set inside it; "
           f"{float((inside & ~ref).mean()):.4f} of the box in it but outside the reference set", flush=True)
+
+    others = {}
+    if hasattr(system, "admissible_halfplanes"):
+        Ha, ba = system.admissible_halfplanes()
+        others["admissible-planes"] = float(np.all(ba[None, :] >= X @ Ha.T, axis=1).mean())
+    others["inscribed ellipsoid"] = float(((((X - (lo + hi) / 2) / ((hi - lo) / 2)) ** 2).sum(axis=1) <= 1.0).mean())
+    print("  beside it: " + ", ".join(f"{k} {v:.4f} of the box" for k, v in others.items()), flush=True)
 
     S = uniform_in(P, lo, hi, args.check, rng)
     U = P.backup_action(S)
@@ -123,13 +144,14 @@ def main(argv=None) -> int:
     out = {"system": system.name, "data": source, "facets": len(P.H), "vertices": len(P.vertices),
            "w_lo": P.w_lo.tolist(), "w_hi": P.w_hi.tolist(), "history": P.history, "seconds": P.seconds,
            "volume_of_box": vol, "reference_of_box": ref_vol, "volume_of_reference": vol / ref_vol,
+           "others_of_box": others,
            "check_states": len(S), "model_successors_outside": model_out, "true_successors_outside": true_out,
            "rollouts": args.rollouts, "rollout_steps": system.episode_steps,
            "rollouts_leaving_polytope": int(left_p.sum()), "rollouts_leaving_box": int(left_box.sum())}
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(out, indent=2))
-    if args.preset is not None:
-        atomic_write_text(args.preset, json.dumps(P.planes_preset(system.state_names)))
+    if args.barrier is not None:
+        P.barrier(system.state_names).save(args.barrier)
     return 0
 
 

@@ -278,6 +278,11 @@ class RobustTubeSet:
         return out
 
 
+#: successors at most this far outside the hull (unit facet normals) count as inside: a round that adds none
+#: cannot certify more, and the closure gives up
+CLOSED_TOL = 1e-12
+
+
 def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate: float = 1e-4,
                    max_rounds: int = 40, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """An explicit robust control-invariant polytope inside a tube set: the convex hull of points closed under
@@ -288,9 +293,10 @@ def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate
     has an action (`action_intervals`: exact, one input) whose successors at the box's corners lie in it;
     then a convex combination of the vertices' actions serves every point of the hull (linear model). While
     some vertex has none, its successors under the tube law (which lie in the tube set: it is robustly
-    invariant) are added as points, for the box widened by `inflate` on each side; the closure stops when a
-    round adds no vertex. The final certificate is checked for the box itself: the widening leaves room
-    for rounding in the hull's facets. `tube` must be built for at least the widened box.
+    invariant) are added as points, for the box widened by `inflate` on each side (room for rounding in the
+    hull's facets); the closure stops as soon as every vertex is certified for the box itself (exact intervals,
+    no tolerance), and gives up when a round's successors all lie in the hull already (up to `CLOSED_TOL`) or
+    after `max_rounds`. `tube` must be built for at least the widened box.
 
     Returns `(V, H, b, rounds)`: the vertices, the facets `{H x <= b}` (unit rows) and the rounds taken.
     ValueError when a vertex has no certified action for `[w_lo, w_hi]` after the closure.
@@ -309,27 +315,22 @@ def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate
     V = P[np.sort(ConvexHull(P).vertices)]
     for rounds in range(1, max_rounds + 1):
         H, b = hull_facets(V)
-        a_lo, a_hi = action_intervals(H, b, V @ A.T, Bv, E, lo_i, hi_i, tube.u_low, tube.u_high)
-        bad = np.where(a_lo > a_hi)[0]
+        a_lo, a_hi = action_intervals(H, b, V @ A.T, Bv, E, lo, hi, tube.u_low, tube.u_high)
+        n_fail = int(np.sum(a_lo > a_hi))
         if progress is not None:
-            progress(rounds, len(V), len(H), len(bad))
+            progress(rounds, len(V), len(H), n_fail)
+        if n_fail == 0:
+            return V, H, b, rounds
+        i_lo, i_hi = action_intervals(H, b, V @ A.T, Bv, E, lo_i, hi_i, tube.u_low, tube.u_high)
         new = []
-        for i in bad:
+        for i in np.where(i_lo > i_hi)[0]:
             u = tube.action(V[i])
             if u is None:   # on the tube set's boundary up to rounding
                 u = tube.action(V[i] * (1.0 - 1e-9))
             if u is not None:
                 new.extend(A @ V[i] + Bv * u + E @ w for w in corners)
-        if not new:
-            break
+        if not new or float(np.max(np.asarray(new) @ H.T - b[None, :])) <= CLOSED_TOL:
+            break   # every successor already in the hull (up to rounding): no round can certify more
         allV = np.vstack([V, new])
-        keep = np.sort(ConvexHull(allV).vertices)
-        if np.all(keep < len(V)) and len(keep) == len(V):
-            break   # nothing added outside the hull
-        V = allV[keep]
-    H, b = hull_facets(V)
-    a_lo, a_hi = action_intervals(H, b, V @ A.T, Bv, E, lo, hi, tube.u_low, tube.u_high)
-    if np.any(a_lo > a_hi):
-        raise ValueError(f"invariant_hull: {int(np.sum(a_lo > a_hi))} of {len(V)} vertices have no certified action "
-                         f"after {rounds} rounds")
-    return V, H, b, rounds
+        V = allV[np.sort(ConvexHull(allV).vertices)]
+    raise ValueError(f"invariant_hull: {n_fail} of {len(V)} vertices have no certified action after {rounds} rounds")

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.manager import dilate
 from sosrl.control import RobustTubeSet, action_intervals, dlqr, invariant_hull
 from sosrl.polynomial import halfplanes
@@ -142,12 +143,13 @@ class CertifiedPolytope:
         lo, hi = self.action_intervals(S)
         return np.clip(-(S @ self.K.T)[:, 0], lo, np.maximum(lo, hi))
 
-    def planes_preset(self, state_names, name: str = "certified-polytope") -> dict:
-        """The polytope as a barrier preset of degree 1 (`b_i - H_i s >= 0`, one polynomial per facet)."""
-        return {"name": name, "gamma": 1.0, "polynomials": [q.to_json() for q in halfplanes(self.H, self.b, state_names)],
-                "certified_for": {"note": "robustly control invariant for the learned model's linear abstraction "
-                                          f"with w in [{self.w_lo.tolist()}, {self.w_hi.tolist()}]",
-                                  "w_lo": self.w_lo.tolist(), "w_hi": self.w_hi.tolist()}}
+    def barrier(self, state_names, name: str = "certified-polytope") -> PolynomialBarrier:
+        """The polytope as a barrier of degree 1 (`b_i - H_i s >= 0`, one polynomial per facet, rate 1), for the
+        filters (`filter.barrier` = its saved JSON)."""
+        note = (f"robustly control invariant for the learned model's linear abstraction, w in {self.w_lo.tolist()} .. "
+                f"{self.w_hi.tolist()} over the set (sosrl.barriers.polytope)")
+        return PolynomialBarrier(tuple(halfplanes(self.H, self.b, state_names)), 1.0, name,
+                                 {"note": note, "w_lo": self.w_lo.tolist(), "w_hi": self.w_hi.tolist()})
 
 
 def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0.3, horizon: int = 20,
