@@ -67,7 +67,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--barrier", type=Path, default=None,
-                    help="write the polytope as a barrier file (barrier.json format, for filter.barrier)")
+                    help="write the polytope as a barrier file (barrier.json format)")
     args = ap.parse_args(argv)
     if args.data == "run" and args.run is None:
         ap.error("--data run needs --run RUN")

@@ -315,3 +315,11 @@ def test_vectorized_check_equals_the_per_matrix_check():
         mbounds = [T._mult_bound_fixed.get(k, 2.5) for k in keys]    # |0.5 - 2 z1| <= 2.5 on the box
         ref = check_certificate(A @ x - b, T._row_bounds, [grams[k] for k in keys], T._basis_bounds_list, mbounds)
         assert check == ref
+
+
+def test_a_program_too_large_for_a_dense_matrix_is_refused_by_name(monkeypatch):
+    import sosrl.sos.template as template
+
+    monkeypatch.setattr(template, "MAX_DENSE_BYTES", 64)     # this template's matrix takes more
+    with pytest.raises(ValueError, match=r"2 identities need a dense constraint matrix of \d+ x \d+"):
+        _two_interval_template()

@@ -144,8 +144,9 @@ class CertifiedPolytope:
         return np.clip(-(S @ self.K.T)[:, 0], lo, np.maximum(lo, hi))
 
     def barrier(self, state_names, name: str = "certified-polytope") -> PolynomialBarrier:
-        """The polytope as a barrier of degree 1 (`b_i - H_i s >= 0`, one polynomial per facet, rate 1), for the
-        filters (`filter.barrier` = its saved JSON)."""
+        """The polytope as a barrier of degree 1 (`b_i - H_i s >= 0`, one polynomial per facet, rate 1), to save
+        as barrier.json. A hull of thousands of facets is more than one per-step SOS program takes
+        (`sosrl.sos.template.MAX_DENSE_BYTES`): the filter refuses it by name."""
         note = (f"robustly control invariant for the learned model's linear abstraction, w in {self.w_lo.tolist()} .. "
                 f"{self.w_hi.tolist()} over the set (sosrl.barriers.polytope)")
         return PolynomialBarrier(tuple(halfplanes(self.H, self.b, state_names)), 1.0, name,

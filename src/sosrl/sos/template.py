@@ -28,6 +28,8 @@ from sosrl.sos.solvers import FaultInjector, SolveOutcome, make_solver, solve, s
 
 #: entries of a fixed equality matrix from which the a-posteriori check multiplies it in sparse form
 SPARSE_CHECK_SIZE = 100_000
+#: the largest dense constraint matrix a template builds (bytes); a larger program is refused by name
+MAX_DENSE_BYTES = 4 * 2**30
 
 
 @dataclass
@@ -172,6 +174,10 @@ class SosTemplate:
             for m, r in self._row_of[ident.name].items():
                 self.row_exponents[r] = m
         self._row_bounds = monomial_bounds(self.row_exponents, self.box)
+        if rows * cols * 8 > MAX_DENSE_BYTES:
+            raise ValueError(f"SosTemplate.build: {len(self._identities)} identities need a dense constraint matrix of "
+                             f"{rows} x {cols} ({rows * cols * 8 / 2**30:.1f} GiB, more than MAX_DENSE_BYTES "
+                             f"{MAX_DENSE_BYTES / 2**30:.0f} GiB): too many barrier polynomials for one program")
         # fixed part of A, and the scatter pattern of every per-solve multiplier
         A0 = np.zeros((rows, cols))
         self._param: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
