@@ -50,6 +50,9 @@ Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the 
   one-step condition at rate 1 on its planes is never void there for that model; for the learned model the
   filter certifies each step, and where it cannot the step is counted. It is not a certificate for the true
   plant (0.7% of 20,000 sampled states of it leave it within 125 steps under that law on the true plant).
+* A much larger set certified for a *learned* model, not a preset: `sosrl.barriers.polytope.certified_polytope`
+  (the model's linear abstraction, a tube set, its closed hull; `benchmarks/certified_polytope.py`: 0.504 of
+  the box, 15,166 planes, for a model fitted on transitions over the whole box).
 * `scg-ellipsoid`, safe-control-gym's `h = 1 - (x/2)^2 - (x_dot/2)^2 - (theta/0.2)^2 - (theta_dot/2)^2` (0.308
   of the box's volume): not control-invariant under `|F| <= 10` (DDPG-SOSP with it: most steps uncertified
   and unsafe steps in every run).
