@@ -64,6 +64,8 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=200_000, help="uniform samples of the box for the volumes")
     ap.add_argument("--check", type=int, default=20_000, help="states of the one-step a-posteriori checks")
     ap.add_argument("--rollouts", type=int, default=2000, help="true-plant trajectories of the rollout check")
+    ap.add_argument("--box-scale", type=float, default=1.0,
+                    help="build the set inside the constraint box scaled by this factor in (0, 1]")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--barrier", type=Path, default=None,
@@ -91,7 +93,7 @@ def main(argv=None) -> int:
 
     try:
         P = certified_polytope(model, grid_shape=(args.grid,) * system.state_dim, n_directions=args.directions,
-                               seed=args.seed, progress=progress)
+                               seed=args.seed, box_scale=args.box_scale, progress=progress)
     except ValueError as err:   # no fixed point of the bound: reported, not hidden
         print(f"no certified polytope for this model: {err}", flush=True)
         if args.json is not None:

@@ -68,3 +68,9 @@ def test_certified_polytope_holds_for_the_learned_model_at_sampled_states(cartpo
         corners = np.array([[a, b] for a in (st.lo[0], st.hi[0]) for b in (st.lo[1], st.hi[1])])
         nxt = st.c[None, :] + st.B[:, 0][None, :] * u + corners @ st.E.T
         assert P.contains(nxt, tol=1e-9).all()
+
+
+@pytest.mark.parametrize("scale", [0.0, 1.5])
+def test_a_box_scale_outside_0_1_is_named(cartpole, scale):
+    with pytest.raises(ValueError, match=r"box_scale must be in \(0, 1\]"):
+        certified_polytope(default_model(cartpole, prior_bound=PRIOR), box_scale=scale)

@@ -155,8 +155,13 @@ class CertifiedPolytope:
 
 def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0.3, horizon: int = 20,
                        tail: int = 150, n_directions: int = 1500, inflate: float = 1e-4, max_iters: int = 5,
-                       seed: int = 0, progress=None) -> CertifiedPolytope:
-    """The certified polytope of the module docstring for a learned model (`LearnedModel`, one input)."""
+                       seed: int = 0, box_scale: float = 1.0, progress=None) -> CertifiedPolytope:
+    """The certified polytope of the module docstring for a learned model (`LearnedModel`, one input).
+
+    `box_scale` in (0, 1] builds it inside the constraint box scaled by that factor (a smaller set whose bound
+    comes from nearer the data)."""
+    if not 0.0 < box_scale <= 1.0:
+        raise ValueError(f"certified_polytope: box_scale must be in (0, 1], got {box_scale}")
     t0 = time.perf_counter()
     system = model.system
     n = system.state_dim
@@ -167,6 +172,7 @@ def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0
     Cx = Cx[: len(Cx) // 2] if np.allclose(Cx[len(Cx) // 2:], -Cx[: len(Cx) // 2]) else None
     if Cx is None:
         raise ValueError(f"certified_polytope: {system.name!r}'s constraint half-planes are not a symmetric box")
+    Cx = Cx / float(box_scale)
     u_low, u_high = float(system.action_low[0]), float(system.action_high[0])
     start_lo, start_hi = (np.asarray(v, float) for v in system.start_box)
     w_lo, w_hi = lin.bound(np.all((lin.nodes >= start_lo) & (lin.nodes <= start_hi), axis=1))
@@ -197,7 +203,7 @@ def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0
     rng = np.random.default_rng(seed)
     lim = np.maximum(np.abs(lin.nodes).max(axis=0), 1e-12)
     D = rng.standard_normal((int(n_directions), n))
-    D = D / np.linalg.norm(D, axis=1)[:, None] * lim[None, :]
+    D = D / np.linalg.norm(D, axis=1)[:, None] * (box_scale * lim)[None, :]
     V, H, b, rounds = invariant_hull(lin.A, lin.B, lin.E, w_lo, w_hi, tube, D, inflate=inflate,
                                      progress=None if progress is None else
                                      (lambda k, nv, nf, nb: progress({"round": k, "vertices": nv, "facets": nf,
