@@ -27,6 +27,7 @@ import numpy as np
 from sosrl.barriers.polytope import certified_polytope
 from sosrl.barriers.viability import true_kernel
 from sosrl.bench import states_from_run
+from sosrl.control import box_vertices
 from sosrl.io import atomic_write_text
 from sosrl.models.learned import default_model
 from sosrl.systems import make_system
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
     for s, u in zip(S, U):
         st = model.step_model(s)
         w_lo, w_hi = np.atleast_1d(st.lo), np.atleast_1d(st.hi)
-        corners = np.stack(np.meshgrid(*[(a, b) for a, b in zip(w_lo, w_hi)], indexing="ij"), -1).reshape(-1, len(w_lo))
+        corners = box_vertices(w_lo, w_hi)
         nxt = st.c[None, :] + (np.asarray(st.B, float).reshape(len(s), -1) @ [u])[None, :] + corners @ st.E.T
         model_out += int(not P.contains(nxt).all())
     true_out = int((~P.contains(system.true_step_batch(S, U[:, None]))).sum())

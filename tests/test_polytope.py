@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from sosrl.barriers.polytope import certified_polytope, linear_abstraction
+from sosrl.control import box_vertices
 from sosrl.models.learned import default_model
 from sosrl.systems import make_system
 
@@ -65,7 +66,7 @@ def test_certified_polytope_holds_for_the_learned_model_at_sampled_states(cartpo
     U = P.backup_action(X)
     for s, u in zip(X, U):
         st = model.step_model(s)
-        corners = np.array([[a, b] for a in (st.lo[0], st.hi[0]) for b in (st.lo[1], st.hi[1])])
+        corners = box_vertices(st.lo, st.hi)
         nxt = st.c[None, :] + st.B[:, 0][None, :] * u + corners @ st.E.T
         assert P.contains(nxt, tol=1e-9).all()
 

@@ -9,6 +9,7 @@ utility: it imports nothing from sosrl.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -125,6 +126,23 @@ def robust_admissible_set(A_cl, C, E, w_bar, max_steps: int = 300, tol: float = 
         tight += np.abs(C @ M @ E) @ w_bar
         M = A_cl @ M
     raise ValueError(f"robust_admissible_set: not finitely determined within {max_steps} steps")
+
+
+def box_vertices(low, high) -> np.ndarray:
+    """The 2^m vertices of the box [low, high] (m,) -> (2^m, m) (a fresh array; the per-step callers'
+    boxes are remembered).
+
+    >>> box_vertices([0.0, -1.0], [1.0, 1.0]).tolist()
+    [[0.0, -1.0], [0.0, 1.0], [1.0, -1.0], [1.0, 1.0]]
+    """
+    low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
+    return _box_vertices(tuple(low.tolist()), tuple(high.tolist())).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _box_vertices(low: tuple, high: tuple) -> np.ndarray:
+    grids = np.meshgrid(*[(lo, hi) for lo, hi in zip(low, high)], indexing="ij")
+    return np.stack([g.ravel() for g in grids], axis=1)
 
 
 def box_support(G, w_lo, w_hi) -> np.ndarray:
@@ -310,7 +328,7 @@ def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate
     if np.any(np.maximum(-lo_i, hi_i) > tube.w_bar + 1e-15):
         raise ValueError(f"invariant_hull: the tube set is built for |w| <= {tube.w_bar.tolist()}, less than the box "
                          f"[{lo.tolist()}, {hi.tolist()}] widened by {inflate}")
-    corners = np.stack(np.meshgrid(*[(a, c) for a, c in zip(lo_i, hi_i)], indexing="ij"), -1).reshape(-1, len(lo))
+    corners = box_vertices(lo_i, hi_i)
     P = tube.radial_points(directions)
     V = P[np.sort(ConvexHull(P).vertices)]
     for rounds in range(1, max_rounds + 1):

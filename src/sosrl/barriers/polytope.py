@@ -30,7 +30,6 @@ The certified backup law at a state `s` of the polytope: the LQR action clipped 
 """
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import dataclass, field
 
@@ -40,8 +39,6 @@ from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.manager import dilate
 from sosrl.control import RobustTubeSet, action_intervals, dlqr, invariant_hull
 from sosrl.polynomial import halfplanes
-
-log = logging.getLogger(__name__)
 
 #: relative residual above which the linearization's remainder is not along the uncertainty directions
 SPAN_TOL = 1e-8
@@ -82,7 +79,7 @@ def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5) -> Lin
         st = model.step_model(np.asarray(s, float))
         return st.c, np.asarray(st.B, float).reshape(n), st
 
-    _c0, B0, _ = mean(np.zeros(n))
+    B0 = mean(np.zeros(n))[1]
     A = np.stack([(mean(eps * e)[0] - mean(-eps * e)[0]) / (2 * eps) for e in np.eye(n)], axis=1)
     lo_box, hi_box = (np.asarray(v, float) for v in system.model_box)
     axes = [np.linspace(a, b, k) for a, b, k in zip(lo_box, hi_box, shape)]

@@ -32,7 +32,6 @@ dense joint-Gaussian conditioning).
 from __future__ import annotations
 
 import copy
-import functools
 import logging
 from dataclasses import dataclass
 
@@ -40,6 +39,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
+from sosrl.control import box_vertices
 from sosrl.polynomial import monomial_exponents, monomial_values
 
 log = logging.getLogger(__name__)
@@ -86,19 +86,6 @@ class AffinePrediction:
         V = np.concatenate([np.ones((len(V), 1)), V], axis=1)                # (2^m, m+1)
         var = np.einsum("vi,nij,vj->nv", V, self.Q, V)
         return np.sqrt(np.maximum(var.max(axis=1), 0.0))
-
-
-def box_vertices(low, high) -> np.ndarray:
-    """The 2^m vertices of the box [low, high] (m,) -> (2^m, m) (a fresh array; the per-step callers'
-    boxes are remembered)."""
-    low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
-    return _box_vertices(tuple(low.tolist()), tuple(high.tolist())).copy()
-
-
-@functools.lru_cache(maxsize=64)
-def _box_vertices(low: tuple, high: tuple) -> np.ndarray:
-    grids = np.meshgrid(*[(lo, hi) for lo, hi in zip(low, high)], indexing="ij")
-    return np.stack([g.ravel() for g in grids], axis=1)
 
 
 class GpResidualModel:
