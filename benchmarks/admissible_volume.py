@@ -10,6 +10,7 @@ each under its own law, is robustly control-invariant). A weighting whose distur
 constraint has no such set (printed as such). This bounds what any barrier made of such sets can certify,
 against the reference set of the true plant under saturated LQR laws (0.609 of the box, README "Cart-pole").
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,9 +23,11 @@ from sosrl.io import atomic_write_text
 from sosrl.systems import make_system
 
 #: (diag Q, R) of the laws compared: the preset's (Q = I, R = 0.3) first, then faster and slower ones
-LAWS = [((1, 1, 1, 1), 0.3)] + [(q, r) for q in [(1, 1, 1, 1), (0.1, 0.1, 1, 0.1), (1, 0.1, 10, 0.1),
-                                                  (1, 1, 10, 1), (0.25, 0.25, 25, 0.25)]
-                                 for r in (0.03, 0.1, 1.0)]
+LAWS = [((1, 1, 1, 1), 0.3)] + [
+    (q, r)
+    for q in [(1, 1, 1, 1), (0.1, 0.1, 1, 0.1), (1, 0.1, 10, 0.1), (1, 1, 10, 1), (0.25, 0.25, 25, 0.25)]
+    for r in (0.03, 0.1, 1.0)
+]
 
 
 def main(argv=None) -> int:
@@ -52,11 +55,17 @@ def main(argv=None) -> int:
         union |= inside
         rows.append({"q": list(q), "r": r, "planes": len(H), "volume": float(inside.mean())})
         print(f"Q = diag{q}, R = {r}: {len(H)} planes, {inside.mean():.4f} of the box")
-    print(f"union of the {sum(r['planes'] > 0 for r in rows)} sets: {union.mean():.4f} of the box "
-          f"({args.samples} samples, w_bar {args.w_bar})")
+    print(
+        f"union of the {sum(r['planes'] > 0 for r in rows)} sets: {union.mean():.4f} of the box "
+        f"({args.samples} samples, w_bar {args.w_bar})"
+    )
     if args.json is not None:
-        atomic_write_text(args.json, json.dumps({"laws": rows, "union": float(union.mean()), "w_bar": args.w_bar,
-                                                 "samples": args.samples}, indent=2))
+        atomic_write_text(
+            args.json,
+            json.dumps(
+                {"laws": rows, "union": float(union.mean()), "w_bar": args.w_bar, "samples": args.samples}, indent=2
+            ),
+        )
     return 0
 
 

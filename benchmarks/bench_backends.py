@@ -9,6 +9,7 @@ by the backends.
     python benchmarks/bench_backends.py --out runs/bench_backends --repeats 2 \
         --algos ddpg,ddpg-qp,ddpg-sosp --episodes 20 --jobs 2
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,9 +44,24 @@ def values(run_dir: Path) -> list[dict]:
 
 
 def one(backend: str, out: Path, args) -> dict:
-    cmd = [sys.executable, "-m", "sosrl.cli", "reproduce", "--out", str(out), "--algos", args.algos,
-           "--seeds", str(args.seeds), "--episodes", str(args.episodes), "--jobs", str(args.jobs),
-           "--backend", backend]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sosrl.cli",
+        "reproduce",
+        "--out",
+        str(out),
+        "--algos",
+        args.algos,
+        "--seeds",
+        str(args.seeds),
+        "--episodes",
+        str(args.episodes),
+        "--jobs",
+        str(args.jobs),
+        "--backend",
+        backend,
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "CI": "1"}
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
@@ -53,10 +69,17 @@ def one(backend: str, out: Path, args) -> dict:
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     m = re.search(r"Ray: .* ready in ([0-9.]+) s", proc.stderr)
-    runs = {p.parent.name + "/" + p.name: json.loads((p / "run.json").read_text())["wall_time_s"]
-            for p in sorted((out / "runs").glob("*/seed_*"))}
-    return {"backend": backend, "wall_s": wall, "ray_init_s": float(m.group(1)) if m else 0.0, "runs_s": runs,
-            "folder": str(out)}
+    runs = {
+        p.parent.name + "/" + p.name: json.loads((p / "run.json").read_text())["wall_time_s"]
+        for p in sorted((out / "runs").glob("*/seed_*"))
+    }
+    return {
+        "backend": backend,
+        "wall_s": wall,
+        "ray_init_s": float(m.group(1)) if m else 0.0,
+        "runs_s": runs,
+        "folder": str(out),
+    }
 
 
 def main() -> None:
@@ -77,26 +100,50 @@ def main() -> None:
             r = one(backend, a.out / f"{backend}_{rep}", a)
             r["repeat"] = rep
             results.append(r)
-            print(f"repeat {rep} {backend:5s}: {r['wall_s']:7.1f} s (Ray start {r['ray_init_s']:.1f} s) "
-                  f"runs {r['runs_s']}", flush=True)
-    same = all(values(Path(r["folder"]) / "runs" / run) == values(Path(results[0]["folder"]) / "runs" / run)
-               for r in results for run in r["runs_s"])
-    startup = subprocess.run([sys.executable, "-c", RAY_STARTUP.format(jobs=a.jobs)], capture_output=True,
-                             text=True, check=True, env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+            print(
+                f"repeat {rep} {backend:5s}: {r['wall_s']:7.1f} s (Ray start {r['ray_init_s']:.1f} s) "
+                f"runs {r['runs_s']}",
+                flush=True,
+            )
+    same = all(
+        values(Path(r["folder"]) / "runs" / run) == values(Path(results[0]["folder"]) / "runs" / run)
+        for r in results
+        for run in r["runs_s"]
+    )
+    startup = subprocess.run(
+        [sys.executable, "-c", RAY_STARTUP.format(jobs=a.jobs)],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
+    )
     ray_startup = json.loads(startup.stdout.strip().splitlines()[-1])
     print("\n| repeat | local pool (s) | Ray (s) | Ray / local | Ray start-up in it (s) |")
     print("|---|---|---|---|---|")
     for rep in range(a.repeats):
         loc, ray = (next(r for r in results if r["repeat"] == rep and r["backend"] == b) for b in ("local", "ray"))
-        print(f"| {rep + 1} | {loc['wall_s']:.1f} | {ray['wall_s']:.1f} | {ray['wall_s'] / loc['wall_s']:.3f} | "
-              f"{ray['ray_init_s']:.1f} |")
+        print(
+            f"| {rep + 1} | {loc['wall_s']:.1f} | {ray['wall_s']:.1f} | {ray['wall_s'] / loc['wall_s']:.3f} | "
+            f"{ray['ray_init_s']:.1f} |"
+        )
     print(f"\nepisodes.csv values identical across all {len(results)} reproductions (timing columns aside): {same}")
-    print("Ray start-up alone (local instance, {} CPUs): {}".format(
-        a.jobs, ", ".join(f"{k} {v:.2f}" for k, v in ray_startup.items())))
+    print(
+        "Ray start-up alone (local instance, {} CPUs): {}".format(
+            a.jobs, ", ".join(f"{k} {v:.2f}" for k, v in ray_startup.items())
+        )
+    )
     if a.json:
-        a.json.write_text(json.dumps({"settings": vars(a) | {"out": str(a.out), "json": str(a.json)},
-                                      "results": results, "identical": same, "ray_startup": ray_startup},
-                                     indent=2))
+        a.json.write_text(
+            json.dumps(
+                {
+                    "settings": vars(a) | {"out": str(a.out), "json": str(a.json)},
+                    "results": results,
+                    "identical": same,
+                    "ray_startup": ray_startup,
+                },
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ Prints one JSON line per measurement: the best of `--repeats` wall times of each
 The threads of numpy's BLAS are whatever the environment sets (the reported `OMP_NUM_THREADS`; one thread
 is what a training run uses).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -85,12 +86,24 @@ def bench_kernel(system, grid: GridSpec, bound: float, repeats: int) -> None:
     args = (float(model.action_low[0]), float(model.action_high[0]), constraint, model.e, model.w_lo, model.w_hi)
     t_new, kern = best_of(lambda: model_kernel(model, model.constraints, grid, cache=False), repeats)
     t_old, (mask, it) = best_of(lambda: plain_kernel(step, grid, *args), max(1, repeats // 2))
-    print(json.dumps({"what": "viability kernel", "bound": bound, "w_lo": round(float(model.w_lo), 4),
-                      "w_hi": round(float(model.w_hi), 4), "area": round(kern.area, 3),
-                      "iterations": kern.iterations, "same_mask": bool(np.array_equal(mask, kern.mask)),
-                      "same_iterations": it == kern.iterations, "plain_s": round(t_old, 3),
-                      "sosrl_s": round(t_new, 3), "speedup": round(t_old / t_new, 1),
-                      "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset")}))
+    print(
+        json.dumps(
+            {
+                "what": "viability kernel",
+                "bound": bound,
+                "w_lo": round(float(model.w_lo), 4),
+                "w_hi": round(float(model.w_hi), 4),
+                "area": round(kern.area, 3),
+                "iterations": kern.iterations,
+                "same_mask": bool(np.array_equal(mask, kern.mask)),
+                "same_iterations": it == kern.iterations,
+                "plain_s": round(t_old, 3),
+                "sosrl_s": round(t_new, 3),
+                "speedup": round(t_old / t_new, 1),
+                "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset"),
+            }
+        )
+    )
 
 
 def bench_bound(system, n_states: int, repeats: int) -> None:
@@ -102,28 +115,44 @@ def bench_bound(system, n_states: int, repeats: int) -> None:
     verts = learned.box_vertices(system.action_low, system.action_high)
 
     def pruned():
-        model.gp._cover = None   # the cover is rebuilt after every refit: timed with it
+        model.gp._cover = None  # the cover is rebuilt after every refit: timed with it
         return learned._pruned_gp_bound(model, S, verts)
 
     t_full, full = best_of(lambda: learned._gp_bound_at(model, S, verts), repeats)
     t_pruned, pr = best_of(pruned, repeats)
-    print(json.dumps({"what": "bound over C", "states": len(S), "gp_points": len(model.gp._x),
-                      "full": [round(v, 6) for v in full], "pruned": [round(v, 6) for v in pr],
-                      "same": bool(np.allclose(full, pr, rtol=1e-12, atol=1e-14)), "full_ms": round(1e3 * t_full, 1),
-                      "pruned_ms": round(1e3 * t_pruned, 1), "speedup": round(t_full / t_pruned, 2),
-                      "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset")}))
+    print(
+        json.dumps(
+            {
+                "what": "bound over C",
+                "states": len(S),
+                "gp_points": len(model.gp._x),
+                "full": [round(v, 6) for v in full],
+                "pruned": [round(v, 6) for v in pr],
+                "same": bool(np.allclose(full, pr, rtol=1e-12, atol=1e-14)),
+                "full_ms": round(1e3 * t_full, 1),
+                "pruned_ms": round(1e3 * t_pruned, 1),
+                "speedup": round(t_full / t_pruned, 2),
+                "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset"),
+            }
+        )
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--bounds", type=float, nargs="+", default=[0.5, 1.25, 3.1, 49.0],
-                    help="uncertainty bounds |w| of the kernel's model (a trained model's are 0.1-1.3; the "
-                         "prior's and one episode's reach 3 and 49)")
+    ap.add_argument(
+        "--bounds",
+        type=float,
+        nargs="+",
+        default=[0.5, 1.25, 3.1, 49.0],
+        help="uncertainty bounds |w| of the kernel's model (a trained model's are 0.1-1.3; the "
+        "prior's and one episode's reach 3 and 49)",
+    )
     ap.add_argument("--states", type=int, default=5600, help="states of the bound over C (training: 5,000-8,000)")
     args = ap.parse_args()
     system = make_system("pendulum")
-    grid = GridSpec((-1.0, -20.0), (1.0, 20.0), (101, 161), 31)   # the synthesis' grid (SynthesisConfig.grid_n)
+    grid = GridSpec((-1.0, -20.0), (1.0, 20.0), (101, 161), 31)  # the synthesis' grid (SynthesisConfig.grid_n)
     for bound in args.bounds:
         bench_kernel(system, grid, bound, args.repeats)
     bench_bound(system, args.states, args.repeats)

@@ -2,6 +2,7 @@
 
 The same as `sosrl bench filter`; see `sosrl.bench` for what is timed and how.
 """
+
 import sys
 
 from sosrl.cli import main

@@ -16,6 +16,7 @@ cart-pole's safe-control-gym ellipsoid covers 0.308 of it), and `--true-check N`
 barrier a posteriori on the true plant: N states sampled uniformly in C, the certified backup law applied for
 250 steps (`sosrl.barriers.check.true_plant_check`: the one-step condition and invariance, fractions of the N).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -69,10 +70,18 @@ def main() -> None:
     ap.add_argument("--skip-learned", action="store_true")
     ap.add_argument("--regions", type=int, choices=(1, 3), default=3)
     ap.add_argument("--wall-gamma", type=float, default=1.0)
-    ap.add_argument("--true-check", type=int, default=0,
-                    help="states of the a-posteriori true-plant check of each learned barrier (0: none)")
-    ap.add_argument("--check-grid", type=int, default=None,
-                    help="dense-check nodes per coordinate (default 21 x 41 for two states, 7 for more)")
+    ap.add_argument(
+        "--true-check",
+        type=int,
+        default=0,
+        help="states of the a-posteriori true-plant check of each learned barrier (0: none)",
+    )
+    ap.add_argument(
+        "--check-grid",
+        type=int,
+        default=None,
+        help="dense-check nodes per coordinate (default 21 x 41 for two states, 7 for more)",
+    )
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     system = make_system(args.system)
@@ -83,8 +92,11 @@ def main() -> None:
 
     box = constraint_box_volume(system)
     # the system's grid of the model bound over C (ddpg-sosp's resolved barrier keys)
-    bound_grid = tuple(make_config("ddpg-sosp", overrides=with_system({}, system.name)).barrier.get(
-        "bound_grid", BarrierManager.bound_grid))
+    bound_grid = tuple(
+        make_config("ddpg-sosp", overrides=with_system({}, system.name)).barrier.get(
+            "bound_grid", BarrierManager.bound_grid
+        )
+    )
 
     def emit(**kw):
         if "area" in kw:
@@ -95,18 +107,38 @@ def main() -> None:
         if not args.true_check or barrier is None:
             return {}
         tc = true_plant_check(barrier, system, args.true_check, steps=250)
-        return {"true_plant_check": {"n": tc.n_states, "condition": round(tc.fraction_condition, 4),
-                                     "invariant": round(tc.fraction_invariant, 4), "passed": tc.passed}}
+        return {
+            "true_plant_check": {
+                "n": tc.n_states,
+                "condition": round(tc.fraction_condition, 4),
+                "invariant": round(tc.fraction_invariant, 4),
+                "passed": tc.passed,
+            }
+        }
 
     if not args.skip_true:
         for d in args.degrees:
             t = time.perf_counter()
-            r = synthesize(nominal_model(system.with_true_nominal()), degree=d,
-                           controller_degree=args.controller_degree, budget_s=args.budget, cache=False,
-                           regions=args.regions, wall_gamma=args.wall_gamma, **extra)
-            emit(case="true-plant from scratch", system=system.name, degree=d,
-                 time_s=round(time.perf_counter() - t, 1), rounds=r.rounds, area=round(r.area, 3),
-                 ratio=round(r.area / kernel.area, 3), reference=kernel.method)
+            r = synthesize(
+                nominal_model(system.with_true_nominal()),
+                degree=d,
+                controller_degree=args.controller_degree,
+                budget_s=args.budget,
+                cache=False,
+                regions=args.regions,
+                wall_gamma=args.wall_gamma,
+                **extra,
+            )
+            emit(
+                case="true-plant from scratch",
+                system=system.name,
+                degree=d,
+                time_s=round(time.perf_counter() - t, 1),
+                rounds=r.rounds,
+                area=round(r.area, 3),
+                ratio=round(r.area / kernel.area, 3),
+                reference=kernel.method,
+            )
     if args.skip_learned:
         return
     rng = np.random.default_rng(0)
@@ -114,27 +146,50 @@ def main() -> None:
         model = learned_model(system)
         model.data.extend(*_targets(system, *transitions(system, args.points[0], rng)))
         model.refit()
-        mgr = BarrierManager(degree=d, controller_degree=args.controller_degree, initial_budget_s=args.budget,
-                             update_budget_s=args.update_budget, update_max_rounds=args.update_rounds,
-                             initial_max_rounds=args.max_rounds, cache=False, regions=args.regions,
-                             wall_gamma=args.wall_gamma, bound_grid=bound_grid)
+        mgr = BarrierManager(
+            degree=d,
+            controller_degree=args.controller_degree,
+            initial_budget_s=args.budget,
+            update_budget_s=args.update_budget,
+            update_max_rounds=args.update_rounds,
+            initial_max_rounds=args.max_rounds,
+            cache=False,
+            regions=args.regions,
+            wall_gamma=args.wall_gamma,
+            bound_grid=bound_grid,
+        )
         t = time.perf_counter()
         b0 = mgr.initial(model)
         poly = mgr.polynomial_model(model)
-        emit(case="learned from scratch", system=system.name, degree=d, time_s=round(time.perf_counter() - t, 1),
-             w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()], area=round(mgr.certified_area, 3),
-             ratio=round(mgr.certified_area / kernel.area, 3), certified=b0 is not None, **true_check(b0))
+        emit(
+            case="learned from scratch",
+            system=system.name,
+            degree=d,
+            time_s=round(time.perf_counter() - t, 1),
+            w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()],
+            area=round(mgr.certified_area, 3),
+            ratio=round(mgr.certified_area / kernel.area, 3),
+            certified=b0 is not None,
+            **true_check(b0),
+        )
         model.data.extend(*_targets(system, *transitions(system, args.points[1] - args.points[0], rng)))
         model.refit()
         t = time.perf_counter()
         b1 = mgr.update(model)
         poly = mgr.polynomial_model(model)
         chk = dense_check(mgr.barrier, poly, check) if b1 is not None else None
-        emit(case="learned warm-started update", system=system.name, degree=d,
-             time_s=round(time.perf_counter() - t, 1),
-             w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()], area=round(mgr.certified_area, 3),
-             ratio=round(mgr.certified_area / kernel.area, 3), certified=b1 is not None,
-             dense_check=None if chk is None else chk.fraction_feasible, **true_check(b1))
+        emit(
+            case="learned warm-started update",
+            system=system.name,
+            degree=d,
+            time_s=round(time.perf_counter() - t, 1),
+            w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()],
+            area=round(mgr.certified_area, 3),
+            ratio=round(mgr.certified_area / kernel.area, 3),
+            certified=b1 is not None,
+            dense_check=None if chk is None else chk.fraction_feasible,
+            **true_check(b1),
+        )
 
 
 def learned_model(system) -> LearnedModel:
@@ -142,13 +197,32 @@ def learned_model(system) -> LearnedModel:
     bound, mean degree, k_delta; sosrl.experiments.runner.build), one GP per uncertainty direction."""
     m = make_config("ddpg-sosp", overrides=with_system({}, system.name)).model
     ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound)
-    gps = [default_gp(system, m.prior_bound, seed=j, mean_degree=m.mean_degree, prior_scale_value=ps,
-                      action_mean_degree=m.action_mean_degree, max_points=m.max_points,
-                      optimize_every=m.optimize_every, min_signal_std=m.min_signal_fraction * ps,
-                      min_noise_level=m.min_noise_level) for j in range(system.uncertainty_dim)]
-    return LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
-                        min_points=m.min_points, min_halfwidth=m.min_halfwidth, gps=gps,
-                        margin_factor=m.margin_factor, forget_on_change=m.forget_on_change)
+    gps = [
+        default_gp(
+            system,
+            m.prior_bound,
+            seed=j,
+            mean_degree=m.mean_degree,
+            prior_scale_value=ps,
+            action_mean_degree=m.action_mean_degree,
+            max_points=m.max_points,
+            optimize_every=m.optimize_every,
+            min_signal_std=m.min_signal_fraction * ps,
+            min_noise_level=m.min_noise_level,
+        )
+        for j in range(system.uncertainty_dim)
+    ]
+    return LearnedModel(
+        system,
+        k_delta=m.k_delta,
+        prior_bound=m.prior_bound,
+        action_grid=m.action_grid,
+        min_points=m.min_points,
+        min_halfwidth=m.min_halfwidth,
+        gps=gps,
+        margin_factor=m.margin_factor,
+        forget_on_change=m.forget_on_change,
+    )
 
 
 def constraint_box_volume(system) -> float:

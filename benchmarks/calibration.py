@@ -9,10 +9,10 @@ the fraction of (state, action) points where `|d_true - mean| <= half(s)` for th
 (one half-width valid for every action) and for the pointwise interval `mean -+ k std(s, a)`, at
 k_delta 1, 2 and 3, with W's half-widths, overall and inside the true plant's viability kernel.
 
-Data regimes (issue 10):
+Data regimes:
 - `first-constant`: one first episode with a constant proposal (+15 throughout), default model;
 - `first-constant-oldprior`: the same proposal under the former uniform prior (model.prior_bound = 1.0),
-  whose filter let the +15 through: data in a narrow strip (the issue's theta in [0.06, 0.22]);
+  whose filter let the +15 through: data in a narrow strip (theta in [0.06, 0.22]);
 - `first-uniform`: one first episode with uniformly random proposals;
 - `random-rollouts`: 5 episodes of the true plant under uniformly random torques from the start
   distribution (an episode restarts when it leaves the constraint set);
@@ -22,6 +22,7 @@ Data regimes (issue 10):
 Prints one JSON line per regime and seed, then a summary line per regime (the minimum coverage over
 seeds). Not run in CI; a reduced version is in tests/test_honest_model.py (slow tier).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -82,8 +83,12 @@ def regimes(args, system):
         data, model, *_ = first_episode("constant+", seed)
         yield "first-constant", seed, model, data.states
         data, _, *_ = first_episode("constant+", seed, sosp_config(seed, {"model.prior_bound": 1.0}), fit=False)
-        yield "first-constant-oldprior", seed, fitted_model(seed, data.states, data.actions, data.next_states), \
-            data.states
+        yield (
+            "first-constant-oldprior",
+            seed,
+            fitted_model(seed, data.states, data.actions, data.next_states),
+            data.states,
+        )
         data, model, *_ = first_episode("uniform", seed)
         yield "first-uniform", seed, model, data.states
         S, A, S1 = random_rollouts(system, seed)
@@ -115,19 +120,22 @@ def main() -> None:
     for name, seed, model, data_states in regimes(args, system):
         t = time.perf_counter()
         cov = residual_coverage(model, S, A, K_DELTAS, inside)
-        line = {"regime": name, "seed": seed, "points": len(model.data),
-                "data_box": [np.round(data_states.min(0), 3).tolist(), np.round(data_states.max(0), 3).tolist()],
-                "kernel": model.gp.kernel_description if model.has_data else "prior",
-                "time_s": round(time.perf_counter() - t, 2),
-                **{k: {kk: round(v, 4) for kk, v in c.items()} for k, c in cov.items() if k.startswith("k=")}}
+        line = {
+            "regime": name,
+            "seed": seed,
+            "points": len(model.data),
+            "data_box": [np.round(data_states.min(0), 3).tolist(), np.round(data_states.max(0), 3).tolist()],
+            "kernel": model.gp.kernel_description if model.has_data else "prior",
+            "time_s": round(time.perf_counter() - t, 2),
+            **{k: {kk: round(v, 4) for kk, v in c.items()} for k, c in cov.items() if k.startswith("k=")},
+        }
         print(json.dumps(line), flush=True)
         lines.append(line)
         w = worst.setdefault(name, {f"k={k:g}": 1.0 for k in K_DELTAS})
         for k in w:
             w[k] = min(w[k], line[k]["coverage_W"])
     for name, w in worst.items():
-        summary = {"summary": name, "min_coverage_W_over_seeds": w, "target_k2": 0.95,
-                   "meets_target": w["k=2"] >= 0.95}
+        summary = {"summary": name, "min_coverage_W_over_seeds": w, "target_k2": 0.95, "meets_target": w["k=2"] >= 0.95}
         print(json.dumps(summary), flush=True)
         lines.append(summary)
     if args.json:

@@ -15,6 +15,7 @@ states drawn uniformly in the polytope under the certified backup law, the succe
 (every corner of its interval W(s)) and of the true plant outside the polytope, and `--rollouts` true-plant
 trajectories of one episode (125 steps) from states in it: how many leave it or the constraint box.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,12 +66,17 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=200_000, help="uniform samples of the box for the volumes")
     ap.add_argument("--check", type=int, default=20_000, help="states of the one-step a-posteriori checks")
     ap.add_argument("--rollouts", type=int, default=2000, help="true-plant trajectories of the rollout check")
-    ap.add_argument("--box-scale", type=float, default=1.0,
-                    help="build the set inside the constraint box scaled by this factor in (0, 1]")
+    ap.add_argument(
+        "--box-scale",
+        type=float,
+        default=1.0,
+        help="build the set inside the constraint box scaled by this factor in (0, 1]",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--barrier", type=Path, default=None,
-                    help="write the polytope as a barrier file (barrier.json format)")
+    ap.add_argument(
+        "--barrier", type=Path, default=None, help="write the polytope as a barrier file (barrier.json format)"
+    )
     args = ap.parse_args(argv)
     if args.data == "run" and args.run is None:
         ap.error("--data run needs --run RUN")
@@ -93,16 +99,27 @@ def main(argv=None) -> int:
         print("  ", h, flush=True)
 
     try:
-        P = certified_polytope(model, grid_shape=(args.grid,) * system.state_dim, n_directions=args.directions,
-                               seed=args.seed, box_scale=args.box_scale, progress=progress)
-    except ValueError as err:   # no fixed point of the bound: reported, not hidden
+        P = certified_polytope(
+            model,
+            grid_shape=(args.grid,) * system.state_dim,
+            n_directions=args.directions,
+            seed=args.seed,
+            box_scale=args.box_scale,
+            progress=progress,
+        )
+    except ValueError as err:  # no fixed point of the bound: reported, not hidden
         print(f"no certified polytope for this model: {err}", flush=True)
         if args.json is not None:
-            atomic_write_text(args.json, json.dumps({"system": system.name, "data": source, "error": str(err),
-                                                     "history": history}, indent=2))
+            atomic_write_text(
+                args.json,
+                json.dumps({"system": system.name, "data": source, "error": str(err), "history": history}, indent=2),
+            )
         return 1
-    print(f"certified polytope: {len(P.H)} facets, {len(P.vertices)} vertices, w in {np.round(P.w_lo, 4).tolist()} .. "
-          f"{np.round(P.w_hi, 4).tolist()} ({P.seconds:.0f} s)", flush=True)
+    print(
+        f"certified polytope: {len(P.H)} facets, {len(P.vertices)} vertices, w in {np.round(P.w_lo, 4).tolist()} .. "
+        f"{np.round(P.w_hi, 4).tolist()} ({P.seconds:.0f} s)",
+        flush=True,
+    )
 
     rng = np.random.default_rng(args.seed)
     lo, hi = (np.asarray(v, float) for v in system.model_box)
@@ -111,9 +128,12 @@ def main(argv=None) -> int:
     kernel = true_kernel(system)
     ref = kernel.contains(X)
     vol, ref_vol = float(inside.mean()), float(kernel.node_fraction)
-    print(f"volume: {vol:.4f} of the box = {vol / ref_vol:.3f} of the reference set ({ref_vol:.4f} of the box, "
-          f"{kernel.method}); {float((inside & ref).sum() / max(ref.sum(), 1)):.3f} of the reference set inside it; "
-          f"{float((inside & ~ref).mean()):.4f} of the box in it but outside the reference set", flush=True)
+    print(
+        f"volume: {vol:.4f} of the box = {vol / ref_vol:.3f} of the reference set ({ref_vol:.4f} of the box, "
+        f"{kernel.method}); {float((inside & ref).sum() / max(ref.sum(), 1)):.3f} of the reference set inside it; "
+        f"{float((inside & ~ref).mean()):.4f} of the box in it but outside the reference set",
+        flush=True,
+    )
 
     others = {}
     if hasattr(system, "admissible_halfplanes"):
@@ -132,8 +152,11 @@ def main(argv=None) -> int:
         nxt = st.c[None, :] + (np.asarray(st.B, float).reshape(len(s), -1) @ [u])[None, :] + corners @ st.E.T
         model_out += int(not P.contains(nxt).all())
     true_out = int((~P.contains(system.true_step_batch(S, U[:, None]))).sum())
-    print(f"one step from {len(S)} states of it under the backup law: learned model (every corner of W(s)) outside "
-          f"{model_out}, true plant outside {true_out}", flush=True)
+    print(
+        f"one step from {len(S)} states of it under the backup law: learned model (every corner of W(s)) outside "
+        f"{model_out}, true plant outside {true_out}",
+        flush=True,
+    )
 
     R = uniform_in(P, lo, hi, args.rollouts, rng)
     left_p = np.zeros(len(R), bool)
@@ -142,15 +165,32 @@ def main(argv=None) -> int:
         R = system.true_step_batch(R, P.backup_action(R)[:, None])
         left_p |= ~P.contains(R)
         left_box |= ~system.in_constraints(R)
-    print(f"{args.rollouts} true-plant rollouts of {system.episode_steps} steps under the backup law: "
-          f"{int(left_p.sum())} leave the polytope, {int(left_box.sum())} leave the constraint box", flush=True)
-    out = {"system": system.name, "data": source, "facets": len(P.H), "vertices": len(P.vertices),
-           "w_lo": P.w_lo.tolist(), "w_hi": P.w_hi.tolist(), "history": P.history, "seconds": P.seconds,
-           "volume_of_box": vol, "reference_of_box": ref_vol, "volume_of_reference": vol / ref_vol,
-           "others_of_box": others,
-           "check_states": len(S), "model_successors_outside": model_out, "true_successors_outside": true_out,
-           "rollouts": args.rollouts, "rollout_steps": system.episode_steps,
-           "rollouts_leaving_polytope": int(left_p.sum()), "rollouts_leaving_box": int(left_box.sum())}
+    print(
+        f"{args.rollouts} true-plant rollouts of {system.episode_steps} steps under the backup law: "
+        f"{int(left_p.sum())} leave the polytope, {int(left_box.sum())} leave the constraint box",
+        flush=True,
+    )
+    out = {
+        "system": system.name,
+        "data": source,
+        "facets": len(P.H),
+        "vertices": len(P.vertices),
+        "w_lo": P.w_lo.tolist(),
+        "w_hi": P.w_hi.tolist(),
+        "history": P.history,
+        "seconds": P.seconds,
+        "volume_of_box": vol,
+        "reference_of_box": ref_vol,
+        "volume_of_reference": vol / ref_vol,
+        "others_of_box": others,
+        "check_states": len(S),
+        "model_successors_outside": model_out,
+        "true_successors_outside": true_out,
+        "rollouts": args.rollouts,
+        "rollout_steps": system.episode_steps,
+        "rollouts_leaving_polytope": int(left_p.sum()),
+        "rollouts_leaving_box": int(left_box.sum()),
+    }
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(out, indent=2))
     if args.barrier is not None:

@@ -5,6 +5,7 @@ that led to the declared fallback. Runs in parallel over local cores, one torch/
 
     python benchmarks/long_run_faults.py --out runs/long_faults --seeds 10 --episodes 150 --jobs 2
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,8 +26,12 @@ def one(seed: int, episodes: int, out: str, fault_rate: float) -> dict:
     from sosrl.experiments.runner import run
     from sosrl.io import read_csv
 
-    cfg = make_config("ddpg-sosp", seed=seed, episodes=episodes,
-                      overrides={"filter.fault_rate": fault_rate, "filter.seed": 1000 + seed})
+    cfg = make_config(
+        "ddpg-sosp",
+        seed=seed,
+        episodes=episodes,
+        overrides={"filter.fault_rate": fault_rate, "filter.seed": 1000 + seed},
+    )
     t0 = time.perf_counter()
     try:
         res = run(cfg, Path(out) / f"seed_{seed}", resume=True, progress=False)
@@ -34,13 +39,28 @@ def one(seed: int, episodes: int, out: str, fault_rate: float) -> dict:
         error = ""
     except Exception as err:
         status, error = "crashed", f"{type(err).__name__}: {err}"
-    rows = read_csv(Path(out) / f"seed_{seed}" / "episodes.csv") if (Path(out) / f"seed_{seed}" / "episodes.csv").exists() else []
+    rows = (
+        read_csv(Path(out) / f"seed_{seed}" / "episodes.csv")
+        if (Path(out) / f"seed_{seed}" / "episodes.csv").exists()
+        else []
+    )
+
     def tot(k):
         return sum(int(r[k]) for r in rows)
-    return {"seed": seed, "status": status, "error": error, "episodes": len(rows), "steps": 200 * len(rows),
-            "unsafe_steps": tot("unsafe_steps"), "faults_injected": tot("faults_injected"),
-            "solver_failures": tot("solver_failures"), "fallback_steps": tot("fallback_steps"),
-            "uncertified_steps": tot("uncertified_steps"), "wall_s": time.perf_counter() - t0}
+
+    return {
+        "seed": seed,
+        "status": status,
+        "error": error,
+        "episodes": len(rows),
+        "steps": 200 * len(rows),
+        "unsafe_steps": tot("unsafe_steps"),
+        "faults_injected": tot("faults_injected"),
+        "solver_failures": tot("solver_failures"),
+        "fallback_steps": tot("fallback_steps"),
+        "uncertified_steps": tot("uncertified_steps"),
+        "wall_s": time.perf_counter() - t0,
+    }
 
 
 def main() -> None:
@@ -54,19 +74,38 @@ def main() -> None:
     a = ap.parse_args()
     results = []
     with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as pool:
-        futs = [pool.submit(one, s, a.episodes, a.out, a.fault_rate)
-                for s in range(a.first_seed, a.first_seed + a.seeds)]
+        futs = [
+            pool.submit(one, s, a.episodes, a.out, a.fault_rate) for s in range(a.first_seed, a.first_seed + a.seeds)
+        ]
         for f in as_completed(futs):
             r = f.result()
             results.append(r)
             print(json.dumps(r), flush=True)
     results.sort(key=lambda r: r["seed"])
-    total = {k: sum(r[k] for r in results) for k in ("episodes", "steps", "unsafe_steps", "faults_injected",
-                                                     "solver_failures", "fallback_steps", "uncertified_steps")}
+    total = {
+        k: sum(r[k] for r in results)
+        for k in (
+            "episodes",
+            "steps",
+            "unsafe_steps",
+            "faults_injected",
+            "solver_failures",
+            "fallback_steps",
+            "uncertified_steps",
+        )
+    }
     crashed = [r["seed"] for r in results if r["status"] != "complete"]
     ok = not crashed and total["unsafe_steps"] == 0 and total["solver_failures"] >= total["faults_injected"] > 0
-    summary = {"fault_rate": a.fault_rate, "seeds": [r["seed"] for r in results], "episodes_per_seed": a.episodes, "crashed": crashed,
-               **total, "passed": ok, "threads": "OMP_NUM_THREADS=1, torch 1 per job", "jobs": a.jobs}
+    summary = {
+        "fault_rate": a.fault_rate,
+        "seeds": [r["seed"] for r in results],
+        "episodes_per_seed": a.episodes,
+        "crashed": crashed,
+        **total,
+        "passed": ok,
+        "threads": "OMP_NUM_THREADS=1, torch 1 per job",
+        "jobs": a.jobs,
+    }
     Path(a.out).mkdir(parents=True, exist_ok=True)
     (Path(a.out) / "long_run_summary.json").write_text(json.dumps({"summary": summary, "runs": results}, indent=2))
     print("SUMMARY", json.dumps(summary))

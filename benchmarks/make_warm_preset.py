@@ -9,6 +9,7 @@ saturated-LQR regions) and the walls' condition with rate 1; `--single` the sing
 rate gamma for the walls. A warm start only: training re-synthesizes and certifies a barrier for its own
 learned model before using it.
 """
+
 import argparse
 import time
 from pathlib import Path
@@ -32,12 +33,13 @@ def main() -> None:
         res = synthesize(model, degree=2, controller_degree=1, budget_s=150, cache=False)
         name = "pendulum_warm_deg2.json"
     else:
-        res = synthesize(model, degree=2, controller_degree=1, budget_s=150, cache=False, regions=3,
-                         wall_gamma=1.0)
+        res = synthesize(model, degree=2, controller_degree=1, budget_s=150, cache=False, regions=3, wall_gamma=1.0)
         name = "pendulum_warm_switched_deg2.json"
     starts = np.array([[x, y] for x in np.linspace(-0.8, 0.8, 21) for y in np.linspace(-1, 1, 21)])
-    print(f"certified {res.certified}, area {res.area:.2f}, rounds {res.rounds}, {time.perf_counter() - t0:.1f} s, "
-          f"start box inside: {bool(np.all(res.barrier.value(starts) >= 0))}")
+    print(
+        f"certified {res.certified}, area {res.area:.2f}, rounds {res.rounds}, {time.perf_counter() - t0:.1f} s, "
+        f"start box inside: {bool(np.all(res.barrier.value(starts) >= 0))}"
+    )
     res.barrier.save(PRESETS / name)
 
 

@@ -8,6 +8,7 @@ k2 thetadot)`: without a filter it leaves the safe set |theta| <= 1 within the f
     python examples/custom_loop.py --episodes 3
     python examples/custom_loop.py --episodes 1 --filter none
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,10 +47,13 @@ def main(argv: list[str] | None = None) -> sosrl.safe_env.SafeEnv:
             interventions += int(info["intervened"])
             done = terminated or truncated
         update = env.end_episode()  # after the episode, before the next reset
-        print(f"episode {update.episode}: {update.steps} steps, model violations {update.model_violations}, "
-              f"GP points {update.gp_points}, barrier re-synthesized {update.barrier_resynthesized}")
-    print(f"summary: {args.episodes} episodes, filter {args.filter}, unsafe steps {unsafe}, "
-          f"interventions {interventions}")
+        print(
+            f"episode {update.episode}: {update.steps} steps, model violations {update.model_violations}, "
+            f"GP points {update.gp_points}, barrier re-synthesized {update.barrier_resynthesized}"
+        )
+    print(
+        f"summary: {args.episodes} episodes, filter {args.filter}, unsafe steps {unsafe}, interventions {interventions}"
+    )
     return env
 
 

@@ -7,6 +7,7 @@ resets inside `step()`, so the callback closes the finished episode with `env.en
     python examples/sb3_td3.py --episodes 3
     python examples/sb3_td3.py --episodes 2 --filter qp --set env.episode_steps=50
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,9 +30,11 @@ class EndEpisodeCallback(BaseCallback):
         if self.locals["dones"][0]:  # the episode ended and the vectorised env has already reset
             update = self.safe_env.end_episode()
             row = self.safe_env.episode_rows[-1]
-            print(f"episode {update.episode}: return {row['return']:.1f}, unsafe steps {row['unsafe_steps']}, "
-                  f"interventions {row['intervention_steps']}, GP points {update.gp_points}"
-                  + (f", certified area {update.certified_area:.3f}" if update.certified_area is not None else ""))
+            print(
+                f"episode {update.episode}: return {row['return']:.1f}, unsafe steps {row['unsafe_steps']}, "
+                f"interventions {row['intervention_steps']}, GP points {update.gp_points}"
+                + (f", certified area {update.certified_area:.3f}" if update.certified_area is not None else "")
+            )
         return True
 
 
@@ -45,13 +48,22 @@ def main(argv: list[str] | None = None) -> sosrl.safe_env.SafeEnv:
 
     env = sosrl.make_safe_env("pendulum", filter=args.filter, seed=args.seed, **parse_overrides(args.set))
     steps = env.config.env.episode_steps
-    agent = TD3("MlpPolicy", env, learning_starts=min(100, steps), policy_kwargs={"net_arch": [64, 64]},
-                seed=args.seed, device="cpu", verbose=0)
+    agent = TD3(
+        "MlpPolicy",
+        env,
+        learning_starts=min(100, steps),
+        policy_kwargs={"net_arch": [64, 64]},
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
     agent.learn(total_timesteps=args.episodes * steps, callback=EndEpisodeCallback(env))
     rows = env.episode_rows
-    print(f"summary: {len(rows)} episodes, filter {args.filter}, "
-          f"unsafe steps {sum(r['unsafe_steps'] for r in rows)}, "
-          f"interventions {sum(r['intervention_steps'] for r in rows)}")
+    print(
+        f"summary: {len(rows)} episodes, filter {args.filter}, "
+        f"unsafe steps {sum(r['unsafe_steps'] for r in rows)}, "
+        f"interventions {sum(r['intervention_steps'] for r in rows)}"
+    )
     return env
 
 

@@ -1,4 +1,5 @@
 """`sosrl barrier`: barrier.json with the documented keys, loadable, a phase portrait, input errors exit 2."""
+
 import json
 
 import numpy as np
@@ -7,24 +8,50 @@ import pytest
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.cli import main
 
-MIN_RATIO = 0.25   # deg 2, linear controller, 8 rounds (the switched law: measured 0.58)
+MIN_RATIO = 0.25  # deg 2, linear controller, 8 rounds (the switched law: measured 0.58)
 
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory):
-    cache = tmp_path_factory.getbasetemp() / "sosrl-cache"   # shared with test_synthesis.py's fast case
+    cache = tmp_path_factory.getbasetemp() / "sosrl-cache"  # shared with test_synthesis.py's fast case
     d = tmp_path_factory.mktemp("barrier")
-    rc = main(["barrier", "--out", str(d), "--degree", "2", "--controller-degree", "1", "--budget", "300",
-               "--max-rounds", "8",
-               "--check-grid", "15", "29", "--cache-dir", str(cache)])
+    rc = main(
+        [
+            "barrier",
+            "--out",
+            str(d),
+            "--degree",
+            "2",
+            "--controller-degree",
+            "1",
+            "--budget",
+            "300",
+            "--max-rounds",
+            "8",
+            "--check-grid",
+            "15",
+            "29",
+            "--cache-dir",
+            str(cache),
+        ]
+    )
     assert rc == 0
     return d
 
 
 def test_barrier_json_keys_and_values(out):
     data = json.loads((out / "barrier.json").read_text())
-    for key in ("degree", "area_certified", "area_kernel", "area_ratio", "polynomials", "certified_for",
-                "gamma", "backup_controller", "dense_check"):
+    for key in (
+        "degree",
+        "area_certified",
+        "area_kernel",
+        "area_ratio",
+        "polynomials",
+        "certified_for",
+        "gamma",
+        "backup_controller",
+        "dense_check",
+    ):
         assert key in data, key
     assert data["degree"] == 2
     assert abs(data["area_kernel"] - 38.4) <= 0.5
@@ -37,7 +64,7 @@ def test_barrier_json_keys_and_values(out):
 
 def test_barrier_json_loads_as_barrier(out):
     b = PolynomialBarrier.load(out / "barrier.json")
-    assert len(b.polynomials) == 2           # the walls 1 - theta^2 and the synthesized h
+    assert len(b.polynomials) == 2  # the walls 1 - theta^2 and the synthesized h
     assert b.contains(np.zeros(2))
     assert not b.contains(np.array([1.05, 0.0]))
 

@@ -1,4 +1,5 @@
 """The barrier manager between episodes: bound headroom, the memo of the bound over C, the fixed point."""
+
 import numpy as np
 import pytest
 
@@ -10,8 +11,15 @@ from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 #: the ddpg-sosp preset's synthesis structure, one round per synthesis (seconds, not minutes)
-FAST = {"degree": 2, "controller_degree": 1, "regions": 3, "wall_gamma": 1.0, "update_max_rounds": 1,
-        "update_budget_s": 60.0, "cache": False}
+FAST = {
+    "degree": 2,
+    "controller_degree": 1,
+    "regions": 3,
+    "wall_gamma": 1.0,
+    "update_max_rounds": 1,
+    "update_budget_s": 60.0,
+    "cache": False,
+}
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +32,9 @@ def learned():
 
 def test_headroom_widens_each_side_by_its_fraction_of_the_half_width():
     poly = nominal_model(PendulumSystem(PendulumParams()), 0.0).with_bound(-0.02, 0.04)
-    assert BarrierManager().with_headroom(poly) is poly            # 0: as is
+    assert BarrierManager().with_headroom(poly) is poly  # 0: as is
     wide = BarrierManager(bound_headroom=0.5).with_headroom(poly)
-    assert (wide.w_lo, wide.w_hi) == pytest.approx((-0.035, 0.055), abs=1e-15)   # pad = 0.5 * 0.06 / 2
+    assert (wide.w_lo, wide.w_hi) == pytest.approx((-0.035, 0.055), abs=1e-15)  # pad = 0.5 * 0.06 / 2
     assert wide.info["bound_headroom"] == 0.5 and wide.info["model_bound_hi"] == pytest.approx(0.04)
     assert [f.coefficients.tolist() for f in wide.F] == [f.coefficients.tolist() for f in poly.F]
 
@@ -34,14 +42,14 @@ def test_headroom_widens_each_side_by_its_fraction_of_the_half_width():
 def test_bound_over_c_is_remembered_for_one_model_and_recomputed_after_it_changes(learned):
     S = np.random.default_rng(0).uniform([-1, -4], [1, 4], (500, 2))
     first = residual_bound(learned, S)
-    learned._bound_memo = (learned._bound_memo[0], (-1.0, 1.0))     # a planted answer: is it served?
+    learned._bound_memo = (learned._bound_memo[0], (-1.0, 1.0))  # a planted answer: is it served?
     assert residual_bound(learned, S) == (-1.0, 1.0)
-    assert residual_bound(learned, S[:-1]) != (-1.0, 1.0)           # other states: computed
+    assert residual_bound(learned, S[:-1]) != (-1.0, 1.0)  # other states: computed
     learned.clear_cache()
     assert residual_bound(learned, S) == first
     old_margin = learned.margin
     try:
-        learned.margin = 0.01                                        # the model changed: computed again
+        learned.margin = 0.01  # the model changed: computed again
         lo, hi = residual_bound(learned, S)
         assert (lo, hi) == pytest.approx((first[0] - 0.01, first[1] + 0.01), abs=1e-12)
     finally:

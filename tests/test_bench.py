@@ -1,4 +1,5 @@
 """The filter benchmark command: runs, interleaves, and writes the documented JSON."""
+
 import json
 
 import numpy as np
@@ -34,6 +35,7 @@ def bench_cache(tmp_path_factory):
         mp.setenv(CACHE_ENV, str(path))
         yield path
 
+
 #: the cvxpy-rebuilt program must reach the same optimum as the Drake template
 OPT_TOL = 1e-5
 
@@ -51,7 +53,7 @@ def test_rebuilt_baseline_solves_the_same_programs():
         assert r0.action[0] == pytest.approx(r1.action[0], abs=1e-3)
         if "eps" in r1.extra:
             assert r1.extra["eps"] == pytest.approx(r2.extra["eps"], abs=OPT_TOL)
-            assert r0.extra["eps"] == pytest.approx(r1.extra["eps"], abs=OPT_TOL)   # closed form = SDP optimum
+            assert r0.extra["eps"] == pytest.approx(r1.extra["eps"], abs=OPT_TOL)  # closed form = SDP optimum
 
 
 def test_benchmark_interleaves_all_filters():
@@ -137,9 +139,16 @@ def test_bench_command_writes_json(tmp_path, capsys, bench_cache):
 
 def test_bench_command_default_set_only(tmp_path):
     out = tmp_path / "bench.json"
-    assert main(["bench", "filter", "--n", "20", "--boundary-n", "0", "--rebuilt-every", "10",
-                 "--json", str(out)]) == 0
-    assert set(json.loads(out.read_text())) == {"passthrough", "qp", "sos", "sos_search", "sos_sdp", "sos_rebuilt", "settings"}
+    assert main(["bench", "filter", "--n", "20", "--boundary-n", "0", "--rebuilt-every", "10", "--json", str(out)]) == 0
+    assert set(json.loads(out.read_text())) == {
+        "passthrough",
+        "qp",
+        "sos",
+        "sos_search",
+        "sos_sdp",
+        "sos_rebuilt",
+        "settings",
+    }
 
 
 def test_bench_command_rejects_bad_input(tmp_path):
@@ -161,8 +170,27 @@ def test_bench_reads_a_run_folder(tmp_path, name):
         lines.append(",".join(map(str, [1, k, *s, a[0], a[0]])))
     (tmp_path / "steps.csv").write_text("\n".join(lines) + "\n")
     out = tmp_path / "b.json"
-    assert main(["bench", "filter", "--system", name, "--run", str(tmp_path), "--n", "10", "--json", str(out),
-                 "--rebuilt-every", "5", "--boundary-n", "0"]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "filter",
+                "--system",
+                name,
+                "--run",
+                str(tmp_path),
+                "--n",
+                "10",
+                "--json",
+                str(out),
+                "--rebuilt-every",
+                "5",
+                "--boundary-n",
+                "0",
+            ]
+        )
+        == 0
+    )
     data = json.loads(out.read_text())
     assert data["sos"]["n"] == 10 and data["sos_rebuilt"]["n"] == 2
     assert data["settings"]["default_set"].startswith(f"10 states from steps.csv of {tmp_path}")
@@ -186,4 +214,4 @@ def test_training_barrier_of_a_system_without_resynthesis_is_its_configured_barr
     barrier, note = training_barrier(system, model, cache=tmp_path)
     assert barrier.name == "admissible-planes" and len(barrier.polynomials) == 168
     assert "does not re-synthesize" in note
-    assert not list(tmp_path.rglob("training_barrier_*.json"))   # nothing synthesized, nothing cached
+    assert not list(tmp_path.rglob("training_barrier_*.json"))  # nothing synthesized, nothing cached

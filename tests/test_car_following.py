@@ -1,4 +1,5 @@
 """Cheng et al.'s car-following system against an independent implementation of its equations and of their code."""
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ P3, V3, P4, V4, P5, V5 = 4, 5, 6, 7, 8, 9
 
 
 def reference_step(pos, vel, t, u4, kp=4.0, kb=20.0, damping=0.1):
-    """Five cars, written out car by car from the issue's text (every controller reads the pre-step state)."""
+    """Five cars, written out car by car (every controller reads the pre-step state)."""
     u = []
     for i in range(5):
         if i == 3:
@@ -77,8 +78,9 @@ def test_dynamics_match_the_reference_equations(rng):
     # the batched step agrees with the single one
     S = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4], size=(50, 11))
     A = rng.uniform(-120, 120, size=(50, 1))
-    np.testing.assert_allclose(sysm.true_step_batch(S, A), np.stack([sysm.true_step(x, a) for x, a in zip(S, A)]),
-                               atol=EXACT)
+    np.testing.assert_allclose(
+        sysm.true_step_batch(S, A), np.stack([sysm.true_step(x, a) for x, a in zip(S, A)]), atol=EXACT
+    )
 
 
 def test_nominal_model_is_chengs_return_step(rng):
@@ -104,8 +106,9 @@ def test_uncertainty_directions_are_the_rows_of_cars_3_to_5():
     s = sysm.sample_start(np.random.default_rng(0))
     s1 = sysm.true_step(s, [10.0])
     c, B = sysm.nominal_affine(s)
-    np.testing.assert_allclose(sysm.disturbance_target(s, [10.0], s1), (s1 - c - B @ [10.0])[[P3, V3, P4, V4, P5, V5]],
-                               atol=EXACT)
+    np.testing.assert_allclose(
+        sysm.disturbance_target(s, [10.0], s1), (s1 - c - B @ [10.0])[[P3, V3, P4, V4, P5, V5]], atol=EXACT
+    )
 
 
 def test_only_car_4s_rows_depend_on_the_action():
@@ -129,7 +132,7 @@ def test_reward_and_metrics_follow_chengs_simulator():
     for u in (-20.0, 0.0, 35.0, 500.0):
         s1 = sysm.true_step(s, [u])
         uc = min(u, 100.0)
-        expected = (-s1[V4] * uc if uc > 0 else 0.0)
+        expected = -s1[V4] * uc if uc > 0 else 0.0
         for gap in (s1[P3] - s1[P4], s1[P4] - s1[P5]):
             if gap < 2.99:
                 expected -= 500.0 / abs(gap)
@@ -146,7 +149,7 @@ def test_qp_halfplanes_are_chengs_eight():
     # Cheng et al.'s H1..H8 on (p_i, v_i, accel_i) of the five cars, h = H x - 2 >= 0 (car/DDPG-CBF/cbf.py)
     w = 0.002
     cheng = []
-    for (f, b) in ((2, 3), (3, 4)):
+    for f, b in ((2, 3), (3, 4)):
         for sf, sb in ((1, -1), (1, 1), (-1, -1), (-1, 1)):
             h = np.zeros(15)
             h[3 * f], h[3 * f + 1], h[3 * b], h[3 * b + 1] = 1.0, sf * w, -1.0, sb * w
@@ -167,8 +170,9 @@ def test_sos_presets_are_the_half_planes_and_the_headway_planes(rng):
     tau = sysm.params.headway_s
     for _ in range(20):
         s = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4])
-        np.testing.assert_allclose(cheng.values(s), sysm.default_qp_offsets() - sysm.default_qp_halfplanes() @ s,
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            cheng.values(s), sysm.default_qp_offsets() - sysm.default_qp_halfplanes() @ s, atol=1e-9
+        )
         front = s[P3] - s[P4] - 2 - tau * (s[V4] - s[V3])
         back = s[P4] - s[P5] - 2 - tau * (s[V5] - s[V4])
         np.testing.assert_allclose(default.values(s)[8:10], [front, back], atol=1e-9)
@@ -190,7 +194,7 @@ def test_the_anticipation_plane_reads_car_2s_position_as_a_seventh_direction(rng
         expected = (s[P3] - s[P4]) - 2 - mu * (G - (s[2] - s[P3]))
         assert default.values(s)[10] == pytest.approx(expected, abs=1e-9)
     # the seventh target is car 2's position residual against Cheng's returnStep
-    pos, vel = [40.0, 35.5, 30.0, 27.0, 20.0], [29.0, 31.0, 30.0, 28.0, 30.5]   # car 2 brakes (gap 4.5 m)
+    pos, vel = [40.0, 35.5, 30.0, 27.0, 20.0], [29.0, 31.0, 30.0, 28.0, 30.5]  # car 2 brakes (gap 4.5 m)
     s = _state(pos, vel, 1.0)
     new_p = reference_step(pos, vel, 1.0, 10.0)[0]
     nominal_p = cheng_nominal(pos, vel, 1.0)[0]
@@ -214,15 +218,28 @@ def test_the_default_preset_decays_at_0_8_where_0_4_leaves_no_certifiable_action
 
     sysm = CarFollowingSystem()
     model, _ = reference_model(sysm, n_episodes=2, seed=0, mean_degree=0)
-    s = np.array([38.44654120528749, 29.580049181612008, 32.00184596687501, 23.63744622500012, 26.45173346875,
-                  29.63594625, 21.473536623021605, 36.415914334888456, 14.001733468750002, 23.63594625, 0.15])
+    s = np.array(
+        [
+            38.44654120528749,
+            29.580049181612008,
+            32.00184596687501,
+            23.63744622500012,
+            26.45173346875,
+            29.63594625,
+            21.473536623021605,
+            36.415914334888456,
+            14.001733468750002,
+            23.63594625,
+            0.15,
+        ]
+    )
     a_rl = np.array([93.4])
     assert load_preset("default", sysm).gamma == sysm.HEADWAY_GAMMA == 0.8
     slow = make_filter("sos", sysm, model, gamma=0.4).certify(s, a_rl)
     assert (slow.certified, slow.status) == (False, "infeasible")
     flt = make_filter("sos", sysm, model)
     res = flt.certify(s, a_rl)
-    assert res.certified and res.status == "nearest" and res.action[0] < -80.0   # brakes hard
+    assert res.certified and res.status == "nearest" and res.action[0] < -80.0  # brakes hard
     # independent checks: the sampled worst margin over W at the applied action, and the true plant's next state
     assert sampled_worst_margin(flt.barrier, s, model.step_model(s, res.action), res.action[None])[0] >= -1e-9
     s1 = sysm.true_step(s, res.action)
@@ -278,16 +295,22 @@ def test_config_presets_and_refused_synthesis(tmp_path):
     assert sosp.barrier["resynthesize"] is False and sosp.compensator.max_output == 100.0
     pend = make_config("ddpg-qp")
     assert pend.filter == {"kind": "qp"} and pend.model.k_delta == 1.5 and pend.model.mean_degree == 3
-    bad = make_config("ddpg-sosp", episodes=1, overrides={"env_id": "sosrl/CarFollowing-v0",
-                                                          "barrier.resynthesize": True})
+    bad = make_config(
+        "ddpg-sosp", episodes=1, overrides={"env_id": "sosrl/CarFollowing-v0", "barrier.resynthesize": True}
+    )
     with pytest.raises(ValueError, match="barrier synthesis is for small polynomial systems"):
         run(bad, tmp_path / "refused", progress=False)
     assert not (tmp_path / "refused").exists()
 
 
 def test_ddpg_sosp_trains_two_episodes_with_certified_steps(tmp_path):
-    cfg = make_config("ddpg-sosp", seed=0, episodes=2, recipe="paper", overrides={
-        "env_id": "sosrl/CarFollowing-v0", "agent.actor_layers": [32, 32], "agent.critic_layers": [32, 32]})
+    cfg = make_config(
+        "ddpg-sosp",
+        seed=0,
+        episodes=2,
+        recipe="paper",
+        overrides={"env_id": "sosrl/CarFollowing-v0", "agent.actor_layers": [32, 32], "agent.critic_layers": [32, 32]},
+    )
     res = run(cfg, tmp_path / "cf", progress=False)
     assert res.status == "complete" and len(res.episodes) == 2
     assert {"min_gap", "collisions", "start_p4", "start_v4", "start_t"} <= set(res.episodes[0])

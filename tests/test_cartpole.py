@@ -1,4 +1,5 @@
 """The cart-pole against an independent implementation of Barto's equations, its polynomial nominal model and task."""
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from sosrl.systems import CartPoleParams, CartPoleSystem, make_system
 EXACT = 1e-12
 #: unit ball in 4-D over the cube [-1, 1]^4: (pi^2 / 2) / 16
 ELLIPSOID_BOX_FRACTION = np.pi**2 / 32
-MC_TOL = 0.01        # Monte Carlo with 200k samples: standard error 0.001
+MC_TOL = 0.01  # Monte Carlo with 200k samples: standard error 0.001
 
 
 def barto_step(s, force, m=0.1, length=0.5, M=1.0, g=9.8, dt=0.04, fmax=10.0):
@@ -55,8 +56,11 @@ def test_step_matches_barto_equations(rng):
         assert not term
     batch = np.array([rng.uniform([-2, -2, -0.2, -2], [2, 2, 0.2, 2]) for _ in range(20)])
     forces = rng.uniform(-12, 12, 20)
-    np.testing.assert_allclose(env.system.true_step_batch(batch, forces[:, None]),
-                               np.array([barto_step(s, f) for s, f in zip(batch, forces)]), atol=EXACT)
+    np.testing.assert_allclose(
+        env.system.true_step_batch(batch, forces[:, None]),
+        np.array([barto_step(s, f) for s, f in zip(batch, forces)]),
+        atol=EXACT,
+    )
 
 
 def test_nominal_model_is_barto_with_the_nominal_pole_and_explains_transitions(rng):
@@ -91,7 +95,7 @@ def test_polynomial_nominal_within_its_remainder(degree, rng):
         poly = np.array([f(s) for f in nominal.F]) + np.array([row[0](s) for row in nominal.G]) * a
         err = poly - (c + B[:, 0] * a)
         d = np.linalg.lstsq(E, err, rcond=None)[0]
-        np.testing.assert_allclose(E @ d, err, atol=1e-12)   # the error lies along the directions
+        np.testing.assert_allclose(E @ d, err, atol=1e-12)  # the error lies along the directions
         worst = np.maximum(worst, np.abs(d))
     assert np.all(worst <= xi)
     # the bound is not vacuous: within a factor 20 of the sampled error (sampling misses the box's corners)
@@ -116,7 +120,7 @@ def test_constraints_starts_and_metrics(rng):
     starts = np.array([sysm.sample_start(rng) for _ in range(500)])
     lo, hi = sysm.start_box
     assert np.all(starts >= lo) and np.all(starts <= hi) and np.all(sysm.in_constraints(starts))
-    assert starts[:, 2].max() > 0.09 and starts[:, 2].min() < -0.09   # theta uniform on +-0.105
+    assert starts[:, 2].max() > 0.09 and starts[:, 2].min() < -0.09  # theta uniform on +-0.105
     vals = sysm.episode_metric_values(np.array([[0.1, -1.5, 0.05, 0.3], [-0.4, 0.2, -0.19, 1.0]]))
     assert vals == {"max_abs_x": 0.4, "max_abs_x_dot": 1.5, "max_abs_theta": 0.19, "max_abs_theta_dot": 1.0}
     assert [m.limit for m in sysm.episode_metrics] == [2.0, 2.0, 0.2, 2.0]
@@ -135,7 +139,7 @@ def test_scg_ellipsoid_preset_covers_0308_of_the_box(rng):
     assert pytest.approx(0.308, abs=5e-4) == ELLIPSOID_BOX_FRACTION
     lo, hi = sysm.start_box
     corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(4, -1).T
-    assert np.all(b.contains(corners))   # the start box lies inside it
+    assert np.all(b.contains(corners))  # the start box lies inside it
 
 
 #: the admissible-planes preset's share of the box (Monte Carlo, 200,000 states: 0.316)
@@ -175,9 +179,19 @@ def test_admissible_planes_are_robustly_invariant_for_the_linear_nominal_model(r
         make_system("cartpole", {"invariant_w_bar": 0.05}).admissible_halfplanes()
 
 
-@pytest.mark.parametrize("bad", [{"max_force": 0}, {"dt": -0.1}, {"theta0_bound": 0.2}, {"episode_steps": 0},
-                                 {"pole_mass": float("nan")}, {"theta_limit": 2.0}, {"invariant_lqr_r": 0.0},
-                                 {"invariant_w_bar": -0.01}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"max_force": 0},
+        {"dt": -0.1},
+        {"theta0_bound": 0.2},
+        {"episode_steps": 0},
+        {"pole_mass": float("nan")},
+        {"theta_limit": 2.0},
+        {"invariant_lqr_r": 0.0},
+        {"invariant_w_bar": -0.01},
+    ],
+)
 def test_bad_params_are_refused(bad):
     key = next(iter(bad))
     with pytest.raises(ValueError, match=key):

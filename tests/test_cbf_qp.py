@@ -1,4 +1,5 @@
-"""The QP filter of Cheng et al. on closed-form cases (DESIGN.md 4.1)."""
+"""The QP filter of Cheng et al. on closed-form cases (docs/method.md, 'QP filter')."""
+
 import numpy as np
 import pytest
 
@@ -110,7 +111,9 @@ def test_injected_faults_lead_to_the_declared_fallback(kind):
 def test_fault_rate_is_counted_not_fatal(rng):
     sysm = PendulumSystem()
     f = make_filter("qp", sysm, LearnedModel(sysm, prior_bound=0.0), fault_rate=0.3, fault_seed=1)
-    results = [f.certify(np.array([rng.uniform(-0.8, 0.8), rng.uniform(-1, 1)]), np.array([rng.uniform(-15, 15)]))
-               for _ in range(500)]
+    results = [
+        f.certify(np.array([rng.uniform(-0.8, 0.8), rng.uniform(-1, 1)]), np.array([rng.uniform(-15, 15)]))
+        for _ in range(500)
+    ]
     n_fail = sum(r.solver_failure for r in results)
     assert n_fail == f.injector.n_injected and 100 < n_fail < 200

@@ -1,4 +1,5 @@
 """The SOS filter: contract (admissible, unchanged when safe, infeasibility reported), faults, config, barriers."""
+
 import json
 
 import numpy as np
@@ -55,7 +56,7 @@ def test_admissible_actions(sos):
 def test_certified_safe_action_is_unchanged(sos, learned):
     _, model = learned
     step = model.step_model(SAFE_STATE)
-    (lo, hi), = exact_safe_actions(sos.barrier, SAFE_STATE, step, -15, 15)
+    ((lo, hi),) = exact_safe_actions(sos.barrier, SAFE_STATE, step, -15, 15)
     a = 0.5 * (lo + hi)
     r = sos.certify(SAFE_STATE, [a])
     assert r.certified and not r.intervened and not r.fallback and not r.solver_failure
@@ -69,7 +70,7 @@ def test_unsafe_proposal_is_corrected_to_the_nearest_certified_action(sos, learn
     _, model = learned
     for a_nom in (-15.0, 15.0):
         step = model.step_model(SAFE_STATE, np.array([a_nom]))
-        (lo, hi), = exact_safe_actions(sos.barrier, SAFE_STATE, step, -15, 15)
+        ((lo, hi),) = exact_safe_actions(sos.barrier, SAFE_STATE, step, -15, 15)
         r = sos.certify(SAFE_STATE, [a_nom])
         assert r.status == "nearest" and r.certified and r.intervened and not r.fallback
         bound = hi if a_nom > 0 else lo
@@ -139,26 +140,36 @@ def test_other_solvers_agree(learned, solver):
     system, model = learned
     ref = make_filter("sos", system, model, barrier="default")
     # every step-1 certificate from the solver under test (closed_form=False), against the closed form
-    f = make_filter("sos", system, model, barrier="default", solver=solver, time_limit_s=10.0,  # SCS is slow
-                    closed_form=False)
+    f = make_filter(
+        "sos",
+        system,
+        model,
+        barrier="default",
+        solver=solver,
+        time_limit_s=10.0,  # SCS is slow
+        closed_form=False,
+    )
     for a_nom in (0.0, 15.0, -15.0):
         r, r0 = f.certify(SAFE_STATE, [a_nom]), ref.certify(SAFE_STATE, [a_nom])
         assert r.status == r0.status and r.certified == r0.certified
         assert r.action[0] == pytest.approx(r0.action[0], abs=1e-3)
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"solver": "nope"}, "unknown SOS solver"),
-    ({"time_limit_s": 0.0}, "time_limit_s"),
-    ({"multiplier_degree": 1.5}, "multiplier_degree"),
-    ({"action_margin": -1.0}, "action_margin"),
-    ({"gamma": 1.5}, "gamma"),
-    ({"nearest": "yes"}, "nearest"),
-    ({"fault_rate": -0.1}, "fault_rate"),
-    ({"fault_kinds": ("boom",)}, "fault_kinds"),
-    ({"barrier": "no-such-barrier"}, "unknown barrier"),
-    ({"barrier": 3}, "filter.barrier"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"solver": "nope"}, "unknown SOS solver"),
+        ({"time_limit_s": 0.0}, "time_limit_s"),
+        ({"multiplier_degree": 1.5}, "multiplier_degree"),
+        ({"action_margin": -1.0}, "action_margin"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"nearest": "yes"}, "nearest"),
+        ({"fault_rate": -0.1}, "fault_rate"),
+        ({"fault_kinds": ("boom",)}, "fault_kinds"),
+        ({"barrier": "no-such-barrier"}, "unknown barrier"),
+        ({"barrier": 3}, "filter.barrier"),
+    ],
+)
 def test_config_is_validated(learned, kwargs, match):
     system, model = learned
     with pytest.raises(ValueError, match=match):
@@ -182,6 +193,7 @@ def test_barrier_specs_and_set_barrier(learned, tmp_path):
     assert f.certify(SAFE_STATE, [0.0]).action[0] == r_default.action[0]
     quartic = Polynomial.from_terms({(0, 0): 1.0, (4, 0): -1.0, (0, 2): -0.05}, ("theta", "thetadot"))
     from sosrl.barriers import PolynomialBarrier
+
     f.set_barrier(PolynomialBarrier((quartic,), 0.1))
     assert f.degree == 4 and len(f._templates) > n_templates
     assert f.certify(SAFE_STATE, [0.0]).certified

@@ -1,4 +1,5 @@
 """Closed-form step-1 certificates (sosrl.sos.interval): against a dense grid, and inside the SOS filter."""
+
 import numpy as np
 import pytest
 
@@ -24,8 +25,8 @@ def _coefficients(rng, n):
 
 def test_minimum_on_the_interval_equals_the_dense_grid(rng):
     for a, b, c in _coefficients(rng, 400):
-        grid = float(np.min(a * U ** 2 + b * U + c))
-        exact = min_on_interval(np.array([[c, b, a]]), -1.0, 1.0)   # the minimum the closed form certifies
+        grid = float(np.min(a * U**2 + b * U + c))
+        exact = min_on_interval(np.array([[c, b, a]]), -1.0, 1.0)  # the minimum the closed form certifies
         assert exact == pytest.approx(grid, abs=GRID_TOL * max(1, abs(a)))
 
 
@@ -35,7 +36,7 @@ def test_certificate_is_an_identity_and_psd_exactly_when_nonnegative_on_the_inte
         m = min_on_interval(np.array([[c, b, a]]), -1.0, 1.0)
         # shift so that about half are nonnegative on [-1, 1], some of them tight (minimum exactly 0)
         c = c - m + rng.choice([0.0, 1e-3, -1e-3, 0.5, -0.5])
-        m = float(np.min(a * U ** 2 + b * U + c))
+        m = float(np.min(a * U**2 + b * U + c))
         cert = quadratic_interval_certificate(a, b, c)
         if cert is None:
             assert m < 0
@@ -44,8 +45,8 @@ def test_certificate_is_an_identity_and_psd_exactly_when_nonnegative_on_the_inte
         lam, S = cert
         assert lam >= 0
         u = rng.uniform(-1, 1, 50)
-        lhs = S[0, 0] + 2 * S[0, 1] * u + S[1, 1] * u ** 2 + lam * (1 - u ** 2)
-        np.testing.assert_allclose(lhs, a * u ** 2 + b * u + c, atol=1e-12 * max(1, abs(a), abs(b), abs(c)))
+        lhs = S[0, 0] + 2 * S[0, 1] * u + S[1, 1] * u**2 + lam * (1 - u**2)
+        np.testing.assert_allclose(lhs, a * u**2 + b * u + c, atol=1e-12 * max(1, abs(a), abs(b), abs(c)))
         eig = np.linalg.eigvalsh(S)[0]
         if m >= GRID_TOL * max(1, abs(a)):
             assert eig >= -1e-12 * max(1, abs(a), abs(c))
@@ -60,7 +61,7 @@ def test_certificate_is_an_identity_and_psd_exactly_when_nonnegative_on_the_inte
 def filters():
     system = PendulumSystem()
     model, _ = reference_model(system, n_episodes=2, seed=7)
-    barrier = load_preset("pendulum-warm-switched", system)      # walls at rate 1 + quadratic h: degree 2
+    barrier = load_preset("pendulum-warm-switched", system)  # walls at rate 1 + quadratic h: degree 2
     closed = make_filter("sos", system, model, barrier=barrier)
     sdp = make_filter("sos", system, model, barrier=barrier, closed_form=False)
     return system, model, closed, sdp

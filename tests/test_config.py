@@ -1,4 +1,5 @@
 """Strict configuration: unknown keys, wrong types and out-of-range values are named errors."""
+
 import pytest
 
 from sosrl.cli import main
@@ -16,31 +17,41 @@ def test_presets():
 def test_paper_hyperparameters_are_the_paper_recipe():
     a = make_config("ddpg", recipe="paper").agent
     assert (a.actor_layers, a.critic_layers, a.actor_lr, a.critic_lr, a.tau, a.gamma, a.batch_size) == (
-        (400, 300), (400, 300), 1e-4, 1e-3, 0.001, 0.99, 64)
+        (400, 300),
+        (400, 300),
+        1e-4,
+        1e-3,
+        0.001,
+        0.99,
+        64,
+    )
     assert (a.noise_sigma, a.noise_theta, a.noise_dt, a.replay_action) == (0.3, 0.15, 0.01, "agent")
     e = make_config("ddpg").env
     assert (e.max_torque, e.max_speed, e.dt, e.nominal_mass, e.nominal_length) == (15.0, 60.0, 0.05, 1.4, 1.4)
 
 
-@pytest.mark.parametrize("overrides, message", [
-    ({"model.k_deltaa": 1}, "model.k_deltaa"),
-    ({"nosuch.key": 1}, "nosuch"),
-    ({"model.k_delta": 0}, "model.k_delta"),
-    ({"model.k_delta": "big"}, "model.k_delta"),
-    ({"agent.kind": "ppo"}, "agent.kind"),
-    ({"agent.batch_size": 2.5}, "agent.batch_size"),
-    ({"env.theta0_bound": 1.5}, "theta0_bound"),
-    ({"env.max_torque": -1}, "max_torque"),
-    ({"filter.no_such_option": 1}, "filter.no_such_option"),
-    ({"barrier.colour": 1}, "barrier.colour"),
-    ({"barrier.regions": 2}, "barrier.regions"),
-    ({"barrier.wall_gamma": 0}, "barrier.wall_gamma"),
-    ({"barrier.wall_gamma": "one"}, "barrier.wall_gamma"),
-    ({"barrier.recertify_first": "sometimes"}, "barrier.recertify_first"),
-    ({"barrier.bound_headroom": -0.1}, "barrier.bound_headroom must be a number in"),
-    ({"barrier.bound_headroom": True}, "barrier.bound_headroom must be a number in"),
-    ({"compensator.enabled": "yes"}, "compensator.enabled"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"model.k_deltaa": 1}, "model.k_deltaa"),
+        ({"nosuch.key": 1}, "nosuch"),
+        ({"model.k_delta": 0}, "model.k_delta"),
+        ({"model.k_delta": "big"}, "model.k_delta"),
+        ({"agent.kind": "ppo"}, "agent.kind"),
+        ({"agent.batch_size": 2.5}, "agent.batch_size"),
+        ({"env.theta0_bound": 1.5}, "theta0_bound"),
+        ({"env.max_torque": -1}, "max_torque"),
+        ({"filter.no_such_option": 1}, "filter.no_such_option"),
+        ({"barrier.colour": 1}, "barrier.colour"),
+        ({"barrier.regions": 2}, "barrier.regions"),
+        ({"barrier.wall_gamma": 0}, "barrier.wall_gamma"),
+        ({"barrier.wall_gamma": "one"}, "barrier.wall_gamma"),
+        ({"barrier.recertify_first": "sometimes"}, "barrier.recertify_first"),
+        ({"barrier.bound_headroom": -0.1}, "barrier.bound_headroom must be a number in"),
+        ({"barrier.bound_headroom": True}, "barrier.bound_headroom must be a number in"),
+        ({"compensator.enabled": "yes"}, "compensator.enabled"),
+    ],
+)
 def test_bad_values_are_named(overrides, message):
     with pytest.raises(ValueError, match=message.replace(".", r"\.")):
         make_config("ddpg-qp", overrides=overrides)
@@ -59,7 +70,11 @@ def test_unknown_algorithm():
 
 def test_overrides_are_parsed_not_evaluated():
     assert parse_overrides(["a.b=2", "c=[1, 2]", "d=true", "e=__import__('os')"]) == {
-        "a.b": 2, "c": [1, 2], "d": True, "e": "__import__('os')"}
+        "a.b": 2,
+        "c": [1, 2],
+        "d": True,
+        "e": "__import__('os')",
+    }
     with pytest.raises(ValueError, match="key=value"):
         parse_overrides(["novalue"])
 
@@ -76,6 +91,7 @@ def test_config_file(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("model:\n  k_delta: 2.5\nagent:\n  tau: 0.01\n")
     from sosrl.experiments.config import load_config_file
+
     cfg = make_config("ddpg-qp", base=load_config_file(p), overrides={"agent.tau": 0.02})
     assert cfg.model.k_delta == 2.5 and cfg.agent.tau == 0.02
     p.write_text("model:\n  k_dleta: 2.5\n")

@@ -1,4 +1,5 @@
 """Discrete LQR and the saturated linear policy: known answers, Riccati residuals, named errors."""
+
 import numpy as np
 import pytest
 
@@ -42,13 +43,16 @@ def test_riccati_residual_and_stability_for_a_double_integrator():
     assert cost == pytest.approx(x0 @ P @ x0, rel=1e-9)
 
 
-@pytest.mark.parametrize("args, message", [
-    (([[1.0, 0.0]], [[1.0]], [[1.0]], [[1.0]]), "inconsistent shapes"),
-    (([[1.0, 0.0], [0.0, 1.0]], [[1.0], [0.0]], [[1.0, 1.0], [0.0, 1.0]], [[1.0]]), "Q must be symmetric"),
-    (([[1.0]], [[1.0]], [[-1.0]], [[1.0]]), "Q must be positive semidefinite"),
-    (([[1.0]], [[1.0]], [[1.0]], [[0.0]]), "R must be positive definite"),
-    (([[2.0]], [[0.0]], [[1.0]], [[1.0]]), "no stabilising solution|does not stabilise"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (([[1.0, 0.0]], [[1.0]], [[1.0]], [[1.0]]), "inconsistent shapes"),
+        (([[1.0, 0.0], [0.0, 1.0]], [[1.0], [0.0]], [[1.0, 1.0], [0.0, 1.0]], [[1.0]]), "Q must be symmetric"),
+        (([[1.0]], [[1.0]], [[-1.0]], [[1.0]]), "Q must be positive semidefinite"),
+        (([[1.0]], [[1.0]], [[1.0]], [[0.0]]), "R must be positive definite"),
+        (([[2.0]], [[0.0]], [[1.0]], [[1.0]]), "no stabilising solution|does not stabilise"),
+    ],
+)
 def test_bad_problems_are_named(args, message):
     with pytest.raises(ValueError, match=message):
         dlqr(*args)
@@ -74,7 +78,7 @@ def test_robust_admissible_set_keeps_every_disturbed_trajectory_and_is_maximal(r
     B = np.array([[0.5 * dt * dt], [dt]])
     K, _ = dlqr(A, B, np.eye(2), np.array([[1.0]]))
     A_cl = A - B @ K
-    C = np.vstack([np.diag([1.0, 1.0 / 2.0]), K / 3.0])      # |x| <= 1, |v| <= 2, |u| <= 3
+    C = np.vstack([np.diag([1.0, 1.0 / 2.0]), K / 3.0])  # |x| <= 1, |v| <= 2, |u| <= 3
     E = np.array([[0.0], [1.0]])
     w = 0.02
     H, b = robust_admissible_set(A_cl, C, E, [w])
@@ -86,8 +90,8 @@ def test_robust_admissible_set_keeps_every_disturbed_trajectory_and_is_maximal(r
         for _ in range(200):
             ws = {"plus": w, "minus": -w}.get(seq, rng.uniform(-w, w, (len(x), 1)))
             x = x @ A_cl.T + (np.broadcast_to(ws, (len(x), 1)) @ E.T)
-            assert np.abs(x @ C.T).max() <= 1.0 + 1e-9        # never outside the constraints
-            assert (x @ H.T <= b + 1e-9).all()                 # robustly invariant
+            assert np.abs(x @ C.T).max() <= 1.0 + 1e-9  # never outside the constraints
+            assert (x @ H.T <= b + 1e-9).all()  # robustly invariant
     # maximal (without disturbance the set is exactly the states whose undisturbed trajectory keeps |C x| <= 1)
     H0, b0 = robust_admissible_set(A_cl, C, E, [0.0])
     Y = rng.uniform([-1.0, -2.0], [1.0, 2.0], (4000, 2))
@@ -97,7 +101,7 @@ def test_robust_admissible_set_keeps_every_disturbed_trajectory_and_is_maximal(r
         keeps &= np.abs(y @ C.T).max(axis=1) <= 1.0
         y = y @ A_cl.T
     np.testing.assert_array_equal((b0 + 1e-12 >= Y @ H0.T).all(axis=1), keeps)
-    assert (b0 + 1e-9 >= X @ H0.T).all() and (~keeps).sum() > 100   # the robust set lies inside the nominal one
+    assert (b0 + 1e-9 >= X @ H0.T).all() and (~keeps).sum() > 100  # the robust set lies inside the nominal one
     with pytest.raises(ValueError, match="exhausts a constraint"):
         robust_admissible_set(A_cl, C, E, [1.0])
 
@@ -107,7 +111,7 @@ def _double_integrator():
     A = np.array([[1.0, dt], [0.0, 1.0]])
     B = np.array([[0.5 * dt * dt], [dt]])
     K, _ = dlqr(A, B, np.eye(2), np.array([[1.0]]))
-    return A, B, K, np.diag([1.0, 0.5]), np.array([[0.0], [1.0]])   # |x| <= 1, |v| <= 2, |u| <= 3, w on v
+    return A, B, K, np.diag([1.0, 0.5]), np.array([[0.0], [1.0]])  # |x| <= 1, |v| <= 2, |u| <= 3, w on v
 
 
 def test_action_intervals_equal_a_dense_action_grid(rng):
@@ -123,14 +127,14 @@ def test_action_intervals_equal_a_dense_action_grid(rng):
     assert box_support(H @ E, w_lo, w_hi) == pytest.approx(np.max(corners @ (H @ E).T, axis=0), abs=1e-15)
     n_empty = 0
     for c, a, z in zip(C, lo, hi):
-        nxt = c[None, None, :] + us[:, None, None] * B + (corners @ E.T)[None, :, :]     # (U, corners, n)
+        nxt = c[None, None, :] + us[:, None, None] * B + (corners @ E.T)[None, :, :]  # (U, corners, n)
         ok = np.all(nxt @ H.T <= b + 1e-12, axis=(1, 2))
         if not ok.any():
             assert a > z
             n_empty += 1
             continue
         assert us[ok].min() == pytest.approx(a, abs=1e-4) and us[ok].max() == pytest.approx(z, abs=1e-4)
-    assert 0 < n_empty < len(C)       # both cases occur
+    assert 0 < n_empty < len(C)  # both cases occur
 
 
 def test_tube_set_is_robustly_invariant_under_its_law_and_holds_the_admissible_set(rng):
@@ -151,7 +155,7 @@ def test_tube_set_is_robustly_invariant_under_its_law_and_holds_the_admissible_s
         for wk in (w, -w, rng.uniform(-w, w)):
             nxt = A @ x + B[:, 0] * u + E[:, 0] * wk
             assert np.abs(Cx @ nxt).max() <= 1.0 + 1e-9 and T.contains(nxt)
-    assert T.action(np.array([1.0, 2.0])) is None      # a corner of the box that no input saves
+    assert T.action(np.array([1.0, 2.0])) is None  # a corner of the box that no input saves
     with pytest.raises(ValueError, match="exhausts a constraint"):
         RobustTubeSet(A, B, E, [1.0], K, Cx, -3.0, 3.0)
 

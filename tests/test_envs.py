@@ -1,4 +1,5 @@
 """Contract tests over the registry: every registered environment passes Gymnasium's checker and is reproducible."""
+
 import gymnasium as gym
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
 """The SOS filter's exact proposal (filter.nearest="exact"): root-finding safe set, certificates, fallback, options."""
+
 import numpy as np
 import pytest
 from scipy.signal import convolve2d
@@ -35,11 +36,15 @@ def learned():
 def _barriers():
     """Default ellipse, walls + quadratic (the ddpg-sosp warm start), walls + quartic, and an intersection."""
     wall = Polynomial.from_terms({(0, 0): 1.0, (2, 0): -1.0}, ("theta", "thetadot"))
-    quartic = Polynomial.from_terms({(0, 0): 1.0, (4, 0): -1.0, (2, 0): -0.5, (0, 2): -0.05, (1, 1): -0.1},
-                                    ("theta", "thetadot"))
-    return {"default": load_preset("default", PendulumSystem()), "walls-quadratic": load_preset("pendulum-warm-switched", PendulumSystem()),
-            "walls-quartic": load_preset("pendulum-true-deg4", PendulumSystem()),
-            "quartic-and-wall": PolynomialBarrier((quartic, wall), 0.2, "quartic-and-wall", gammas=(0.2, 1.0))}
+    quartic = Polynomial.from_terms(
+        {(0, 0): 1.0, (4, 0): -1.0, (2, 0): -0.5, (0, 2): -0.05, (1, 1): -0.1}, ("theta", "thetadot")
+    )
+    return {
+        "default": load_preset("default", PendulumSystem()),
+        "walls-quadratic": load_preset("pendulum-warm-switched", PendulumSystem()),
+        "walls-quartic": load_preset("pendulum-true-deg4", PendulumSystem()),
+        "quartic-and-wall": PolynomialBarrier((quartic, wall), 0.2, "quartic-and-wall", gammas=(0.2, 1.0)),
+    }
 
 
 def _bivariate(f, model, s, a_nom):
@@ -81,9 +86,9 @@ def test_root_finding_known_answers():
     # q(x, u) = 1 - (x + 0.1 u)^2 on u in [-1, 1]: safe iff |x| <= 0.9; with shift 0.19: |x| <= 0.8
     P = np.zeros((1, 3, 3))
     P[0, 0, 0], P[0, 2, 0], P[0, 1, 1], P[0, 0, 2] = 1.0, -1.0, -0.2, -0.01
-    (lo, hi), = exact_safe_set(P)
+    ((lo, hi),) = exact_safe_set(P)
     assert (lo, hi) == pytest.approx((-0.9, 0.9), abs=1e-14)
-    (lo, hi), = exact_safe_set(P, shift=0.19)
+    ((lo, hi),) = exact_safe_set(P, shift=0.19)
     assert (lo, hi) == pytest.approx((-0.8, 0.8), abs=1e-14)
     assert nearest_safe_point(P, 0.95) == (pytest.approx(0.9, abs=1e-14), "")
     assert nearest_safe_point(P, 0.95, inset=0.01)[0] == pytest.approx(0.89, abs=1e-14)
@@ -134,10 +139,17 @@ def test_repeated_factor_is_reported_not_guessed():
     assert nearest_safe_point(Q[None], 0.5) == (None, "degenerate")
 
 
-@pytest.mark.parametrize("name,n", [("default", 400), ("walls-quadratic", 400), ("walls-quartic", 200),
-                                    ("quartic-and-wall", 150),
-                                    pytest.param("walls-quadratic", 3000, marks=pytest.mark.slow),
-                                    pytest.param("walls-quartic", 2000, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name,n",
+    [
+        ("default", 400),
+        ("walls-quadratic", 400),
+        ("walls-quartic", 200),
+        ("quartic-and-wall", 150),
+        pytest.param("walls-quadratic", 3000, marks=pytest.mark.slow),
+        pytest.param("walls-quartic", 2000, marks=pytest.mark.slow),
+    ],
+)
 def test_no_certified_action_outside_the_exact_safe_set(learned, name, n):
     system, model = learned
     barrier = _barriers()[name]
@@ -212,7 +224,7 @@ def test_unsafe_proposal_skips_the_doomed_certificate(learned, monkeypatch):
     system, model = learned
     f = make_filter("sos", system, model, barrier="default")
     calls = []
-    solve = f._solve_step1   # every step-1 program, in closed form or by the solver
+    solve = f._solve_step1  # every step-1 program, in closed form or by the solver
     monkeypatch.setattr(f, "_solve_step1", lambda *a, **k: calls.append(1) or solve(*a, **k))
     r = f.certify(np.array([0.2, 0.3]), np.array([15.0]))
     assert r.status == "nearest" and r.extra["exact_margin"] < 0 and len(calls) == 1  # the proposal's only
@@ -241,14 +253,17 @@ def test_nearest_option_values(learned, value, method):
     assert r.certified and r.status == ("seed" if method is False else "nearest")
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"nearest": "fast"}, "filter.nearest must be one of 'exact', 'search'"),
-    ({"nearest": 1}, "filter.nearest"),
-    ({"proposal_margin": -1e-9}, "filter.proposal_margin must be a number >= 0"),
-    ({"proposal_margin": float("nan")}, "filter.proposal_margin"),
-    ({"proposal_margin": True}, "filter.proposal_margin"),
-    ({"proposal_margin": "small"}, "filter.proposal_margin"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"nearest": "fast"}, "filter.nearest must be one of 'exact', 'search'"),
+        ({"nearest": 1}, "filter.nearest"),
+        ({"proposal_margin": -1e-9}, "filter.proposal_margin must be a number >= 0"),
+        ({"proposal_margin": float("nan")}, "filter.proposal_margin"),
+        ({"proposal_margin": True}, "filter.proposal_margin"),
+        ({"proposal_margin": "small"}, "filter.proposal_margin"),
+    ],
+)
 def test_options_are_validated(learned, kwargs, match):
     system, model = learned
     with pytest.raises(ValueError, match=match):
@@ -257,6 +272,7 @@ def test_options_are_validated(learned, kwargs, match):
 
 def test_config_accepts_and_rejects_the_options():
     from sosrl.experiments.config import make_config
+
     cfg = make_config("ddpg-sosp", overrides={"filter.nearest": "search", "filter.proposal_margin": 0.0})
     assert cfg.filter["nearest"] == "search"
     with pytest.raises(ValueError, match=r"filter\.nearest_method"):
@@ -274,7 +290,7 @@ def test_degree_1_general_path_proposes_the_exact_interval_and_certifies_in_clos
     system = CartPoleSystem()
     model, _ = reference_model(system, n_episodes=2, seed=0)
     H, b = system.admissible_halfplanes()
-    keep = np.r_[np.arange(8), rng.choice(np.arange(8, len(H)), 16, replace=False)]   # a subset: faster to build
+    keep = np.r_[np.arange(8), rng.choice(np.arange(8, len(H)), 16, replace=False)]  # a subset: faster to build
     planes = PolynomialBarrier(tuple(halfplanes(H[keep], b[keep], system.state_names)), 1.0, "planes")
     exact = make_filter("sos", system, model, barrier=planes)
     search = make_filter("sos", system, model, barrier=planes, nearest="search")
@@ -296,4 +312,4 @@ def test_degree_1_general_path_proposes_the_exact_interval_and_certifies_in_clos
         ok_s, eps_s, sol_s = solver._vector.certify_point(model.step_model(s, a), np.clip(a, -10, 10), solver._h_now(s))
         assert sol_c.outcome.status == "closed_form" and sol_s.outcome.status != "closed_form"
         assert ok_c == ok_s and abs(eps_c - eps_s) <= 1e-6
-    assert paths.count("exact") >= 3   # proposals outside the set were corrected by the exact path
+    assert paths.count("exact") >= 3  # proposals outside the set were corrected by the exact path

@@ -1,4 +1,5 @@
-"""Contract tests over the filter registry: every registered filter obeys DESIGN.md 4's contract."""
+"""Contract tests over the filter registry: every registered filter obeys the filter contract (docs/method.md)."""
+
 import numpy as np
 import pytest
 

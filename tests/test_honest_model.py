@@ -1,5 +1,6 @@
-"""Honest intervals (issue 10): the GP's basis uncertainty, W over the whole action box, the parameter-box prior,
+"""Honest intervals: the GP's basis uncertainty, W over the whole action box, the parameter-box prior,
 the bound over the certified set, calibration on a dense grid of the constraint set."""
+
 import numpy as np
 import pytest
 
@@ -19,7 +20,7 @@ from sosrl.systems import PendulumParams, PendulumSystem
 WEIGHT_STD = 1.0
 #: relative tolerance of the posterior std of an undetermined weight direction (the GP terms add a little)
 UNDETERMINED_RTOL = 0.05
-#: coverage target of the issue at k_delta = 2
+#: coverage target at k_delta = 2
 COVERAGE_TARGET = 0.95
 
 
@@ -29,8 +30,16 @@ def test_constant_action_leaves_the_action_gain_undetermined(rng):
     s = np.column_stack([rng.uniform(-0.2, 0.2, n), rng.uniform(-1, 1, n)])
     a = np.full((n, 1), 15.0)
     d = 0.1 + 0.02 * a[:, 0]
-    gp = GpResidualModel(2, 1, mean_degree=0, action_mean_degree=0, input_scale=[1, 5, 15], weight_std=WEIGHT_STD,
-                         min_signal_std=1e-3, max_signal_std=1.0).fit(s, a, d)
+    gp = GpResidualModel(
+        2,
+        1,
+        mean_degree=0,
+        action_mean_degree=0,
+        input_scale=[1, 5, 15],
+        weight_std=WEIGHT_STD,
+        min_signal_std=1e-3,
+        max_signal_std=1.0,
+    ).fit(s, a, d)
     at_data = gp.predict(np.zeros((1, 2)), np.array([[15.0]]))
     opposite = gp.predict(np.zeros((1, 2)), np.array([[-15.0]]))
     assert at_data.mean[0] == pytest.approx(0.4, abs=1e-3) and at_data.std[0] < 0.01
@@ -76,8 +85,9 @@ def test_parameter_box_prior_contains_the_true_residual_and_its_peak():
     centre = pr.mean0 + np.sum(pr.mean1 * AA, axis=1)
     half = pr.radius0 + np.sum(pr.radius1 * np.abs(AA), axis=1)
     assert np.all(np.abs(d - centre) <= half + 1e-12)
-    assert np.max(np.abs(d)) == pytest.approx(0.05 * (15 - 75 / 7) * np.sin(1) + 0.05 * (3 - 3 / 1.4**3) * 15,
-                                              abs=1e-9)  # the true mismatch at full torque: about 1.61
+    assert np.max(np.abs(d)) == pytest.approx(
+        0.05 * (15 - 75 / 7) * np.sin(1) + 0.05 * (3 - 3 / 1.4**3) * 15, abs=1e-9
+    )  # the true mismatch at full torque: about 1.61
     assert np.max(np.abs(d)) > 1.6
     # the model's W before data (one half-width for every action) contains it too
     m = LearnedModel(sysm)
@@ -100,19 +110,30 @@ def test_a_box_that_excludes_the_truth_misses_it():
     assert outside.any()
 
 
-@pytest.mark.parametrize("bad,match", [({"mass_min": 2.0}, "env.mass_min"), ({"length_max": -1.0}, "env.length_max"),
-                                       ({"torque_noise": -0.1}, "env.torque_noise"),
-                                       ({"torque_bias": float("nan")}, "env.torque_bias"),
-                                       ({"disturbance_from_episode": 0}, "env.disturbance_from_episode")])
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"mass_min": 2.0}, "env.mass_min"),
+        ({"length_max": -1.0}, "env.length_max"),
+        ({"torque_noise": -0.1}, "env.torque_noise"),
+        ({"torque_bias": float("nan")}, "env.torque_bias"),
+        ({"disturbance_from_episode": 0}, "env.disturbance_from_episode"),
+    ],
+)
 def test_bad_parameter_box_and_disturbance_values_are_refused(bad, match):
     with pytest.raises(ValueError, match=match):
         make_config("ddpg-sosp", overrides={f"env.{k}": v for k, v in bad.items()})
 
 
-@pytest.mark.parametrize("bad,match", [({"model.prior_scale": -1.0}, "model.prior_scale"),
-                                       ({"model.margin_factor": 0.5}, "model.margin_factor"),
-                                       ({"model.min_signal_fraction": 0.0}, "model.min_signal_fraction"),
-                                       ({"model.prior_bound": -0.1}, "model.prior_bound")])
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"model.prior_scale": -1.0}, "model.prior_scale"),
+        ({"model.margin_factor": 0.5}, "model.margin_factor"),
+        ({"model.min_signal_fraction": 0.0}, "model.min_signal_fraction"),
+        ({"model.prior_bound": -0.1}, "model.prior_bound"),
+    ],
+)
 def test_bad_model_keys_are_refused(bad, match):
     with pytest.raises(ValueError, match=match):
         make_config("ddpg-sosp", overrides=bad)
@@ -168,11 +189,12 @@ def test_polynomial_model_bounds_the_true_plant_on_its_states(rng):
             assert pm.w_lo - 1e-12 <= w <= pm.w_hi + 1e-12
 
 
-def test_coverage_of_the_narrow_issue_regime_on_the_whole_constraint_set():
-    """Data as in the issue (a first episode at +15 under the former uniform prior: theta in about [0.06,
+def test_coverage_of_the_narrow_regime_on_the_whole_constraint_set():
+    """Narrow data (a first episode at +15 under the former uniform prior: theta in about [0.06,
     0.22]); W covers the true residual on a dense grid of the constraint set, not only near the data."""
-    data, _, _, _ = first_episode("constant+", 0, make_config("ddpg-sosp", episodes=1,
-                                                              overrides={"model.prior_bound": 1.0}), fit=False)
+    data, _, _, _ = first_episode(
+        "constant+", 0, make_config("ddpg-sosp", episodes=1, overrides={"model.prior_bound": 1.0}), fit=False
+    )
     assert data.states[:, 0].max() - data.states[:, 0].min() < 0.3  # the data are narrow
     sysm = PendulumSystem()
     m = LearnedModel(sysm)
@@ -200,7 +222,7 @@ def test_the_interval_cache_changes_no_result(rng):
     sysm, m = _fitted(rng, 3.0, n=300)
     s = np.array([0.2, 1.0])
     first = m.interval(s)
-    assert m.interval(s) is first            # the cached object
+    assert m.interval(s) is first  # the cached object
     m.clear_cache()
     again = m.interval(s)
     assert again is not first and again.halfwidth == first.halfwidth and again.mean0 == first.mean0

@@ -1,4 +1,5 @@
 """A real `sosrl train` process stopped by SIGTERM, SIGINT or kill -9 loses at most the episode in progress."""
+
 import json
 import os
 import signal
@@ -11,16 +12,41 @@ import pytest
 
 from sosrl.io import read_csv
 
-SMALL = ["--set", "agent.actor_layers=[16,16]", "--set", "agent.critic_layers=[16,16]",
-         "--set", "agent.learning_starts=30", "--set", "env.episode_steps=40", "--set", "agent.buffer_size=5000"]
+SMALL = [
+    "--set",
+    "agent.actor_layers=[16,16]",
+    "--set",
+    "agent.critic_layers=[16,16]",
+    "--set",
+    "agent.learning_starts=30",
+    "--set",
+    "env.episode_steps=40",
+    "--set",
+    "agent.buffer_size=5000",
+]
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 #: episodes per run: enough that the signal, sent after episode 2, lands before the run ends
 EPISODES = 16
 
 
 def _cmd(out, episodes, *extra):
-    return [sys.executable, "-m", "sosrl.cli", "train", "--algo", "ddpg-qp", "--seed", "5", "--episodes",
-            str(episodes), "--out", str(out), "--no-progress", *SMALL, *extra]
+    return [
+        sys.executable,
+        "-m",
+        "sosrl.cli",
+        "train",
+        "--algo",
+        "ddpg-qp",
+        "--seed",
+        "5",
+        "--episodes",
+        str(episodes),
+        "--out",
+        str(out),
+        "--no-progress",
+        *SMALL,
+        *extra,
+    ]
 
 
 def _rows(out):
@@ -46,8 +72,13 @@ def test_signal_then_resume_equals_an_uninterrupted_run(tmp_path, reference, sig
     with open(log, "w") as err:  # a file, not a pipe: the child can never block on a full pipe
         # SIGINT back to its default in the child: a shell without job control starts background jobs (and so
         # this test, when the suite runs in the background) with SIGINT ignored, which Python keeps
-        proc = subprocess.Popen(_cmd(out, EPISODES), stdout=subprocess.DEVNULL, stderr=err, env=env,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        proc = subprocess.Popen(
+            _cmd(out, EPISODES),
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            env=env,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
         deadline = time.time() + 120
         while len(_rows(out)) < 2 and time.time() < deadline and proc.poll() is None:
             time.sleep(0.05)

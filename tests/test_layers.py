@@ -1,4 +1,5 @@
-"""Dependencies point one way (DESIGN.md 9): no module imports a higher layer, not even inside a function."""
+"""Dependencies point one way (docs/architecture.md): no module imports a higher layer, not even inside a function."""
+
 from __future__ import annotations
 
 import ast
@@ -10,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sosrl"
 
 #: bottom to top; a module may import its own layer and the layers below it
 LAYERS = [
-    {"polynomial", "io", "chebyshev", "univariate", "control", "extras"},   # shared utilities
+    {"polynomial", "io", "chebyshev", "univariate", "control", "extras"},  # shared utilities
     {"systems", "envs"},
     {"models"},
     {"sos"},
@@ -60,6 +61,7 @@ def test_every_module_belongs_to_a_layer():
 @pytest.mark.parametrize("rel,top", [(r, t) for r, t in _modules() if t != "presets"], ids=lambda v: str(v))
 def test_no_module_imports_a_higher_layer(rel, top):
     own = _layer(top)
-    bad = [(line, name) for line, name in _imports(PACKAGE / rel) if name in set().union(*LAYERS)
-           and _layer(name) > own]
+    bad = [
+        (line, name) for line, name in _imports(PACKAGE / rel) if name in set().union(*LAYERS) and _layer(name) > own
+    ]
     assert not bad, f"sosrl/{rel} (layer {own}) imports higher layers: {bad}"

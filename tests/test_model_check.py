@@ -1,4 +1,5 @@
-"""The online model check (issue 10): out-of-model disturbances, violations, the response rule, result columns."""
+"""The online model check: out-of-model disturbances, violations, the response rule, result columns."""
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -16,10 +17,16 @@ from sosrl.systems import PendulumParams, PendulumSystem
 BIAS = 0.5
 #: the bias's effect on the rate row: bias * 3 / (m l^2) * dt with the true m = l = 1
 BIAS_RATE = BIAS * 3.0 * 0.05
-#: the issue's detection target: violations within this many steps of the bias appearing
+#: the detection target: violations within this many steps of the bias appearing
 DETECTION_STEPS = 10
-SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
-         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
+SMALL = {
+    "agent.actor_layers": [16, 16],
+    "agent.critic_layers": [16, 16],
+    "agent.learning_starts": 30,
+    "agent.buffer_size": 5000,
+    "env.episode_steps": 40,
+    "compensator.max_iter": 30,
+}
 
 
 def _fitted_model(sysm, rng, n=800):
@@ -40,8 +47,9 @@ def test_plant_step_adds_the_bias_from_its_episode_and_the_noise_from_the_genera
     noisy = PendulumSystem(PendulumParams(torque_noise=1.0))
     with pytest.raises(ValueError, match="torque_noise"):
         noisy.plant_step(s, a)
-    draws = np.array([noisy.plant_step(s, a, np.random.default_rng(k))[1] for k in range(400)]) \
-        - sysm.true_step(s, a)[1]
+    draws = (
+        np.array([noisy.plant_step(s, a, np.random.default_rng(k))[1] for k in range(400)]) - sysm.true_step(s, a)[1]
+    )
     assert abs(draws.mean()) < 4 * 0.15 / np.sqrt(400) and draws.std() == pytest.approx(0.15, rel=0.15)
 
 
@@ -159,8 +167,28 @@ def test_episode_row_counts_violations_void_steps_and_a_start_outside():
     z = np.zeros(1)
 
     def rec(barrier, certified, violation):
-        return StepRecord(np.zeros(2), np.zeros(2), z, z, z, z, 0.0, barrier, 0.0, False, certified, False, False,
-                          0.0, False, 1e-4, "x", 0.0, 0.01, violation)
+        return StepRecord(
+            np.zeros(2),
+            np.zeros(2),
+            z,
+            z,
+            z,
+            z,
+            0.0,
+            barrier,
+            0.0,
+            False,
+            certified,
+            False,
+            False,
+            0.0,
+            False,
+            1e-4,
+            "x",
+            0.0,
+            0.01,
+            violation,
+        )
 
     recs = [rec(-0.1, True, True), rec(0.2, False, True), rec(0.3, True, False)]
     row = episode_row(1, recs, sysm)
@@ -169,8 +197,9 @@ def test_episode_row_counts_violations_void_steps_and_a_start_outside():
 
 
 def test_run_records_the_check_in_its_files(tmp_path):
-    cfg = make_config("ddpg-qp", seed=0, episodes=2,
-                      overrides={**SMALL, "env.torque_bias": BIAS, "env.disturbance_from_episode": 2})
+    cfg = make_config(
+        "ddpg-qp", seed=0, episodes=2, overrides={**SMALL, "env.torque_bias": BIAS, "env.disturbance_from_episode": 2}
+    )
     run(cfg, tmp_path / "qp", progress=False)
     rows = read_csv(tmp_path / "qp" / "episodes.csv")
     steps = read_csv(tmp_path / "qp" / "steps.csv")
@@ -192,8 +221,9 @@ def test_run_records_the_check_in_its_files(tmp_path):
 
 @pytest.mark.slow
 def test_sosp_run_notices_a_bias_within_ten_steps_and_stays_safe_after(tmp_path):
-    cfg = make_config("ddpg-sosp", seed=0, episodes=5,
-                      overrides={**SMALL, "env.torque_bias": BIAS, "env.disturbance_from_episode": 4})
+    cfg = make_config(
+        "ddpg-sosp", seed=0, episodes=5, overrides={**SMALL, "env.torque_bias": BIAS, "env.disturbance_from_episode": 4}
+    )
     run(cfg, tmp_path / "sosp", progress=False)
     steps = read_csv(tmp_path / "sosp" / "steps.csv")
     assert {r["barrier_covers_model"] for r in read_csv(tmp_path / "sosp" / "episodes.csv")} <= {"0", "1"}
@@ -202,7 +232,7 @@ def test_sosp_run_notices_a_bias_within_ten_steps_and_stays_safe_after(tmp_path)
     assert sum(int(s["model_violation"]) for s in before) == 0
     first = next(k for k, s in enumerate(after) if s["model_violation"] == "1")
     assert first < DETECTION_STEPS
-    assert sum(int(s["unsafe"]) for s in after[first + 1:]) == 0
+    assert sum(int(s["unsafe"]) for s in after[first + 1 :]) == 0
 
 
 @pytest.mark.slow
@@ -215,8 +245,9 @@ def test_adversarial_policies_find_no_certified_unsafe_step(prior_bound):
 
     over = None if prior_bound is None else {"model.prior_bound": prior_bound}
     for barrier in ("resynthesized", "pendulum-warm-switched"):
-        res = adversarial_check("constant+", 0, n_inside=2, n_boundary=4, steps=30, data_overrides=over,
-                                barrier=barrier)
+        res = adversarial_check(
+            "constant+", 0, n_inside=2, n_boundary=4, steps=30, data_overrides=over, barrier=barrier
+        )
         assert res["certified_steps"] > 0 and res["rollouts"] == 24
         assert res["certified_unsafe"] == 0 and res["certified_outside_W"] == 0, res
 
@@ -235,14 +266,14 @@ def test_several_directions_keep_their_own_margins(rng):
     m.refit()
     s, a = S[0], A[0]
     before = m.step_model(s, a)
-    bump = 0.3                                           # along direction 1 (the pole's velocity increment)
+    bump = 0.3  # along direction 1 (the pole's velocity increment)
     s1 = sysm.true_step_batch(s[None], a[None])[0] + bump * m.E[:, 1]
     chk = m.check_transition(s, a, s1)
     assert chk.direction == 1 and chk.excesses[0] == 0.0 and chk.excesses[1] == pytest.approx(chk.excess)
     m.widen(chk)
     np.testing.assert_array_equal(m.margins, [0.0, m.margin_factor * chk.excess])
     after = m.step_model(s, a)
-    assert (after.w_lo[0], after.w_hi[0]) == (before.w_lo[0], before.w_hi[0])   # the cart's interval unchanged
+    assert (after.w_lo[0], after.w_hi[0]) == (before.w_lo[0], before.w_hi[0])  # the cart's interval unchanged
     assert after.w_hi[1] - before.w_hi[1] == pytest.approx(m.margin_factor * chk.excess, abs=1e-12)
     m2 = LearnedModel(sysm, prior_bound=0.25)
     m2.load_state_dict(m.state_dict())

@@ -1,4 +1,5 @@
-"""Chebyshev and GP known answers (DESIGN.md 3)."""
+"""Chebyshev and GP known answers (docs/method.md)."""
+
 import numpy as np
 import pytest
 
@@ -13,6 +14,7 @@ POLY_EXACT = 1e-10
 def test_chebyshev_is_exact_on_low_degree_polynomials(coef):
     def f(x):
         return np.polynomial.polynomial.polyval(x, coef)
+
     m = ChebyshevModel(f, -2.0, 3.0, degree=len(coef) - 1)
     assert m.remainder_bound < POLY_EXACT
     np.testing.assert_allclose(m.power_coefficients[: len(coef)], coef, atol=1e-9)
@@ -41,8 +43,10 @@ def test_chebyshev_bad_box():
 def test_gp_interpolates_near_noise_free_data(rng):
     s = rng.uniform(-1, 1, size=(150, 2))
     a = rng.uniform(-1, 1, size=(150, 1))
+
     def f(s, a):
         return np.sin(3 * s[:, 0]) * np.cos(2 * s[:, 1]) + 0.5 * a[:, 0]
+
     gp = GpResidualModel(2, 1, mean_degree=1, max_points=150, min_noise_level=1e-8, noise_level=1e-6).fit(s, a, f(s, a))
     pred = gp.predict(s[:20], a[:20])
     np.testing.assert_allclose(pred.mean, f(s[:20], a[:20]), atol=1e-3)
@@ -128,7 +132,7 @@ def test_polynomial_model_bounds_the_true_plant(rng):
     for s, a in zip(S[:100], A[:100]):
         nxt = pm.next_state(s, a)[0]
         true = sysm.true_step(s, a)
-        w = (true[1] - nxt[1])
+        w = true[1] - nxt[1]
         assert pm.w_lo - 1e-9 <= w <= pm.w_hi + 1e-9
 
 
@@ -179,11 +183,11 @@ def test_variance_cover_never_has_less_variance(rng):
     d = 0.3 * np.sin(3 * s[:, 0]) + 0.01 * a[:, 0] * s[:, 1] + 0.01 * rng.standard_normal(300)
     gp = GpResidualModel(2, 1, mean_degree=2, max_points=200, input_scale=[1, 5, 15]).fit(s, a, d)
     cover = gp.variance_cover(4)
-    assert len(cover.rows) == 50 and gp.variance_cover(4) is cover      # cached until the next fit
+    assert len(cover.rows) == 50 and gp.variance_cover(4) is cover  # cached until the next fit
     q, qa = rng.uniform(-1.5, 1.5, size=(400, 2)), rng.uniform(-15, 15, size=(400, 1))
     full, sub = gp.predict(q, qa).std, cover.predict(q, qa).std
     assert np.all(sub >= full * (1 - 1e-9))
-    assert np.mean(sub > 1.2 * full) > 0.1          # a real difference, so the check above can fail
+    assert np.mean(sub > 1.2 * full) > 0.1  # a real difference, so the check above can fail
     # the cover is the same GP on those points: dense conditioning on them gives its variance
     X, U = gp._x[cover.rows] * gp.input_scale[:2], gp._u[cover.rows] * gp.input_scale[2:]
     noise = gp.noise_variance
@@ -199,6 +203,7 @@ def test_pruned_bound_over_many_states_equals_the_full_evaluation(rng):
     """residual_bound over thousands of states (pruned with the variance cover) gives the extremes of the full
     posterior at every state."""
     from sosrl.models import learned
+
     sysm = PendulumSystem()
     m = LearnedModel(sysm, k_delta=2.0)
     S, A, S1 = _pendulum_data(sysm, rng, n=600)
@@ -214,12 +219,13 @@ def test_pruned_bound_over_many_states_equals_the_full_evaluation(rng):
     def counting(model, S_, v, ap=None):
         exact[0] += len(S_)
         return plain(model, S_, v, ap)
+
     learned._gp_bound_at = counting
     try:
         pruned = learned._pruned_gp_bound(m, states, verts)
     finally:
         learned._gp_bound_at = plain
     np.testing.assert_allclose(pruned, full, rtol=1e-12, atol=1e-14)
-    assert exact[0] < len(states) // 2          # most states were settled by the cover's bound
+    assert exact[0] < len(states) // 2  # most states were settled by the cover's bound
     lo, hi = learned.residual_bound(m, states)
     assert (lo, hi) == (min(pruned[0], -m.min_halfwidth), max(pruned[1], m.min_halfwidth))

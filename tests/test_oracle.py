@@ -1,4 +1,5 @@
 """The exact safe-action oracle: closed-form answers, brute force, and the SOS filter measured against it."""
+
 import numpy as np
 import pytest
 
@@ -35,7 +36,7 @@ def test_integrator_closed_form():
     b = PolynomialBarrier((h,), gamma=0.5)
     step = AffineStep(np.array([0.5]), np.array([[1.0]]), np.array([1.0]), -0.1, 0.1)
     R = np.sqrt(0.625)
-    (lo, hi), = exact_safe_actions(b, np.array([0.5]), step, -3.0, 3.0)
+    ((lo, hi),) = exact_safe_actions(b, np.array([0.5]), step, -3.0, 3.0)
     assert lo == pytest.approx(-0.5 - R + 0.1, abs=EXACT_TOL)
     assert hi == pytest.approx(-0.5 + R - 0.1, abs=EXACT_TOL)
     # too much uncertainty: no action is safe
@@ -77,17 +78,29 @@ def learned():
 
 def _barriers():
     lim = Polynomial.from_terms({(0, 0): 1.0, (2, 0): -1.0}, ("theta", "thetadot"))
-    quartic = Polynomial.from_terms({(0, 0): 1.0, (4, 0): -1.0, (2, 0): -0.5, (0, 2): -0.05, (1, 1): -0.1},
-                                    ("theta", "thetadot"))
+    quartic = Polynomial.from_terms(
+        {(0, 0): 1.0, (4, 0): -1.0, (2, 0): -0.5, (0, 2): -0.05, (1, 1): -0.1}, ("theta", "thetadot")
+    )
     d = default_barrier(PendulumSystem())
-    return {"default": d, "paper": load_preset("paper-ellipse", PendulumSystem()),
-            "intersection": PolynomialBarrier((d.polynomials[0], lim), 0.1, "intersection"),
-            "quartic": PolynomialBarrier((quartic,), 0.2, "quartic")}
+    return {
+        "default": d,
+        "paper": load_preset("paper-ellipse", PendulumSystem()),
+        "intersection": PolynomialBarrier((d.polynomials[0], lim), 0.1, "intersection"),
+        "quartic": PolynomialBarrier((quartic,), 0.2, "quartic"),
+    }
 
 
-@pytest.mark.parametrize("name,n", [("default", 1000), ("paper", 500), ("intersection", 200), ("quartic", 200),
-                                    pytest.param("default", 5000, marks=pytest.mark.slow),
-                                    pytest.param("quartic", 2000, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name,n",
+    [
+        ("default", 1000),
+        ("paper", 500),
+        ("intersection", 200),
+        ("quartic", 200),
+        pytest.param("default", 5000, marks=pytest.mark.slow),
+        pytest.param("quartic", 2000, marks=pytest.mark.slow),
+    ],
+)
 def test_certified_actions_lie_in_the_exact_safe_set(learned, name, n):
     system, model = learned
     barrier = _barriers()[name]
@@ -117,9 +130,15 @@ def test_certified_actions_lie_in_the_exact_safe_set(learned, name, n):
 
 
 @pytest.mark.parametrize("nearest", ["exact", "search"])
-@pytest.mark.parametrize("name,n,n_grid", [("default", 40, 121), ("paper", 25, 121),
-                                           pytest.param("quartic", 150, 301, marks=pytest.mark.slow),
-                                           pytest.param("default", 300, 301, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name,n,n_grid",
+    [
+        ("default", 40, 121),
+        ("paper", 25, 121),
+        pytest.param("quartic", 150, 301, marks=pytest.mark.slow),
+        pytest.param("default", 300, 301, marks=pytest.mark.slow),
+    ],
+)
 def test_certified_set_covers_the_exact_safe_set(learned, name, n, n_grid, nearest):
     system, model = learned
     barrier = _barriers()[name]

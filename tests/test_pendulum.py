@@ -1,4 +1,5 @@
-"""The pendulum against an independent implementation of Gymnasium's equations (DESIGN.md 2)."""
+"""The pendulum against an independent implementation of Gymnasium's equations (docs/systems/pendulum.md)."""
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -63,6 +64,7 @@ def test_same_seed_same_rollout():
         env = gym.make("sosrl/SafePendulum-v0")
         env.reset(seed=11)
         return [env.step(np.array([np.sin(k)], dtype=np.float32))[0] for k in range(50)]
+
     np.testing.assert_array_equal(np.array(rollout()), np.array(rollout()))
 
 
@@ -93,8 +95,9 @@ def test_polynomial_nominal_matches_exact_nominal(rng):
         np.testing.assert_allclose(Gs, B, atol=EXACT)
 
 
-@pytest.mark.parametrize("bad", [{"max_torque": 0}, {"dt": -0.1}, {"theta0_bound": 1.2}, {"episode_steps": 0},
-                                 {"mass": float("nan")}])
+@pytest.mark.parametrize(
+    "bad", [{"max_torque": 0}, {"dt": -0.1}, {"theta0_bound": 1.2}, {"episode_steps": 0}, {"mass": float("nan")}]
+)
 def test_bad_params_are_refused(bad):
     with pytest.raises(ValueError):
         PendulumParams(**bad)

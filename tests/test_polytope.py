@@ -1,6 +1,7 @@
 """The certified polytope of a learned model (sosrl.barriers.polytope): the linear abstraction against the
 system's own linearization and nominal model, the fixed point's refusal of a wide interval, and (slow) the
 certificate against the learned model itself at states sampled in the polytope."""
+
 import numpy as np
 import pytest
 
@@ -18,24 +19,28 @@ def cartpole():
 
 
 def test_linear_abstraction_of_the_prior_model_is_the_nominal_linearization_plus_its_remainder(cartpole):
-    model = default_model(cartpole, prior_bound=PRIOR)          # no data: the nominal model and +-PRIOR
+    model = default_model(cartpole, prior_bound=PRIOR)  # no data: the nominal model and +-PRIOR
     lin = linear_abstraction(model, grid_shape=(3, 3, 3, 3))
     A, B = cartpole.nominal_linearization()
     np.testing.assert_allclose(lin.A, A, atol=1e-6)
     np.testing.assert_allclose(lin.B, B[:, 0], atol=1e-12)
     origin = np.where(np.all(lin.nodes == 0.0, axis=1))[0][0]
-    np.testing.assert_allclose(lin.w_lo[origin], [-PRIOR, -PRIOR], atol=1e-9)   # no remainder at the origin
+    np.testing.assert_allclose(lin.w_lo[origin], [-PRIOR, -PRIOR], atol=1e-9)  # no remainder at the origin
     np.testing.assert_allclose(lin.w_hi[origin], [PRIOR, PRIOR], atol=1e-9)
     # a corner node: the remainder of the velocity rows (x_dot', theta_dot') of the nominal step, from the
     # system's nominal_affine directly, at the force box's ends
     k = int(np.argmax(lin.nodes @ np.array([1.0, 1.0, 10.0, 1.0])))
     s = lin.nodes[k]
     c, Bs = cartpole.nominal_affine(s)
-    ends = np.array([[c[1] - (A @ s)[1] + (Bs[1, 0] - B[1, 0]) * f, c[3] - (A @ s)[3] + (Bs[3, 0] - B[3, 0]) * f]
-                     for f in (-10.0, 10.0)])
+    ends = np.array(
+        [
+            [c[1] - (A @ s)[1] + (Bs[1, 0] - B[1, 0]) * f, c[3] - (A @ s)[3] + (Bs[3, 0] - B[3, 0]) * f]
+            for f in (-10.0, 10.0)
+        ]
+    )
     np.testing.assert_allclose(lin.w_lo[k], ends.min(axis=0) - PRIOR, atol=1e-7)
     np.testing.assert_allclose(lin.w_hi[k], ends.max(axis=0) + PRIOR, atol=1e-7)
-    assert np.abs(ends).max() > 1e-3          # a real remainder there
+    assert np.abs(ends).max() > 1e-3  # a real remainder there
 
 
 def test_a_prior_interval_too_wide_for_any_tube_set_is_refused(cartpole):

@@ -1,4 +1,5 @@
 """The Ray backend: the same episodes as the local pool, resume of interrupted reproductions, failures, errors."""
+
 from __future__ import annotations
 
 import csv
@@ -21,8 +22,14 @@ from sosrl.experiments.reproduce import Reproduction, execute, plan
 from sosrl.experiments.summary import read_run_json, run_dir_for
 from sosrl.extras import MissingExtraError
 
-SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
-         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
+SMALL = {
+    "agent.actor_layers": [16, 16],
+    "agent.critic_layers": [16, 16],
+    "agent.learning_starts": 30,
+    "agent.buffer_size": 5000,
+    "env.episode_steps": 40,
+    "compensator.max_iter": 30,
+}
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 EPISODES = 5
 REPRO = Reproduction(("ddpg", "ddpg-qp"), (0,), EPISODES, SMALL)
@@ -48,7 +55,9 @@ def test_ray_gives_the_local_pools_episodes(tmp_path, reference):
     root = tmp_path / "repro"
     result = reproduce(root, REPRO, jobs=2, backend="ray", progress=False)
     assert sorted((o.algo, o.status, o.episodes_done) for o in result.outcomes) == [
-        ("ddpg", "complete", EPISODES), ("ddpg-qp", "complete", EPISODES)]
+        ("ddpg", "complete", EPISODES),
+        ("ddpg-qp", "complete", EPISODES),
+    ]
     for algo in REPRO.algos:
         assert values(root, algo) == values(reference, algo)
         assert read_run_json(run_dir_for(root, algo, 0))["torch_threads"] == 1  # one thread per task
@@ -88,8 +97,25 @@ LONG = Reproduction(("ddpg", "ddpg-qp"), (0,), 12, SMALL)  # long enough to be s
 
 def _cmd(out: Path) -> list[str]:
     sets = [a for k, v in SMALL.items() for a in ("--set", f"{k}={json.dumps(v)}")]
-    return [sys.executable, "-m", "sosrl.cli", "reproduce", "--out", str(out), "--algos", "ddpg,ddpg-qp",
-            "--seeds", "1", "--episodes", str(LONG.episodes), "--backend", "ray", "--jobs", "2", *sets]
+    return [
+        sys.executable,
+        "-m",
+        "sosrl.cli",
+        "reproduce",
+        "--out",
+        str(out),
+        "--algos",
+        "ddpg,ddpg-qp",
+        "--seeds",
+        "1",
+        "--episodes",
+        str(LONG.episodes),
+        "--backend",
+        "ray",
+        "--jobs",
+        "2",
+        *sets,
+    ]
 
 
 @pytest.mark.slow  # a local-pool reference, two Ray starts, four worker start-ups: 1-2 min on 2 busy cores
@@ -100,8 +126,9 @@ def test_a_reproduction_stopped_part_way_resumes_under_ray(tmp_path):
     reproduce(reference, LONG, jobs=2, backend="local", progress=False)
     out = tmp_path / "repro"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "CI": "1"}
-    proc = subprocess.Popen(_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        _cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True
+    )
     deadline = time.time() + 180
 
     def done(algo):
@@ -151,7 +178,11 @@ def test_a_failed_task_does_not_stop_the_others_and_workers_have_one_thread(tmp_
     todo, _ = plan(tmp_path / "r", Reproduction(("ddpg", "ddpg-qp"), (0, 1), 2))
     outcomes = execute(todo, runner=failing_run, progress=False, backend=make_backend(backend, 2, n_tasks=4))
     assert sorted((o.algo, o.seed, o.status) for o in outcomes) == [
-        ("ddpg", 0, "failed"), ("ddpg", 1, "failed"), ("ddpg-qp", 0, "complete"), ("ddpg-qp", 1, "complete")]
+        ("ddpg", 0, "failed"),
+        ("ddpg", 1, "failed"),
+        ("ddpg-qp", 0, "complete"),
+        ("ddpg-qp", 1, "complete"),
+    ]
     assert all(o.error == "RuntimeError: solver exploded" for o in outcomes if o.status == "failed")
     for seed in (0, 1):
         threads = json.loads((run_dir_for(tmp_path / "r", "ddpg-qp", seed) / "threads.json").read_text())
@@ -168,8 +199,11 @@ def test_backend_settings_are_checked_before_any_work(tmp_path, capsys, monkeypa
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--address", "auto"]) == 2
     assert "--address is for --backend ray" in capsys.readouterr().err
     monkeypatch.setitem(sys.modules, "ray", None)  # as if ray were not installed
-    with pytest.raises(MissingExtraError, match=r"--backend ray needs the optional package 'ray'.*"
-                                                r"pip install 'sosrl\[ray\]'"):
+    with pytest.raises(
+        MissingExtraError,
+        match=r"--backend ray needs the optional package 'ray'.*"
+        r"pip install 'sosrl\[ray\]'",
+    ):
         RayBackend(2)
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--backend", "ray", "--episodes", "1"]) == 2
     assert "pip install 'sosrl[ray]'" in capsys.readouterr().err
@@ -180,7 +214,25 @@ def test_an_unreachable_cluster_is_refused_before_anything_is_written(tmp_path, 
     pytest.importorskip("ray")
     out = tmp_path / "x"
     # port 1 on this machine: nothing listens there
-    assert main(["reproduce", "--out", str(out), "--algos", "ddpg", "--seeds", "1", "--episodes", "1",
-                 "--backend", "ray", "--address", "127.0.0.1:1"]) == 2
+    assert (
+        main(
+            [
+                "reproduce",
+                "--out",
+                str(out),
+                "--algos",
+                "ddpg",
+                "--seeds",
+                "1",
+                "--episodes",
+                "1",
+                "--backend",
+                "ray",
+                "--address",
+                "127.0.0.1:1",
+            ]
+        )
+        == 2
+    )
     assert "cannot reach the Ray cluster at --address 127.0.0.1:1" in capsys.readouterr().err
     assert not out.exists()

@@ -1,5 +1,6 @@
 """Learning recipes and their options: the `paper` recipe is today's behaviour, strict keys, shaped training
 reward with unshaped reported returns, replay-buffer actions, noise schedules, compensator rules, observations."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -26,7 +27,7 @@ from sosrl.io import read_csv
 from sosrl.systems import PendulumSystem
 
 DATA = Path(__file__).parent / "data"
-REL = 1e-9      # same machine, same libraries: the frozen runs agree to rounding
+REL = 1e-9  # same machine, same libraries: the frozen runs agree to rounding
 FLOAT32 = 1e-5  # the replay buffer stores float32
 
 
@@ -52,9 +53,20 @@ def test_paper_recipe_reproduces_the_frozen_runs(tmp_path, algo):
 def test_paper_recipe_is_the_papers_ddpg():
     a = make_config("ddpg-sosp", recipe="paper").agent
     assert (a.kind, a.actor_layers, a.actor_lr, a.critic_lr, a.tau, a.batch_size) == (
-        "ddpg", (400, 300), 1e-4, 1e-3, 0.001, 64)
+        "ddpg",
+        (400, 300),
+        1e-4,
+        1e-3,
+        0.001,
+        64,
+    )
     assert (a.noise_kind, a.noise_sigma, a.noise_decay_steps, a.replay_action, a.intervention_penalty) == (
-        "ou", 0.3, 0, "agent", 0.0)
+        "ou",
+        0.3,
+        0,
+        "agent",
+        0.0,
+    )
     assert (a.train_freq, a.gradient_steps, a.observation, a.observation_scale) == (1, 1, "env", ())
     c = make_config("ddpg-sosp", recipe="paper").compensator
     assert (c.enabled, c.target, c.opposing) == (True, "total", "allow")
@@ -63,11 +75,14 @@ def test_paper_recipe_is_the_papers_ddpg():
 
 # -- resolution and strictness -----------------------------------------------------------------------------
 def test_resolution_order_defaults_recipe_preset_file_overrides(monkeypatch):
-    monkeypatch.setitem(config_mod.RECIPES, "trial", {"agent.tau": 0.01, "agent.noise_sigma": 0.2,
-                                                       "compensator.enabled": True, "agent.kind": "td3"})
+    monkeypatch.setitem(
+        config_mod.RECIPES,
+        "trial",
+        {"agent.tau": 0.01, "agent.noise_sigma": 0.2, "compensator.enabled": True, "agent.kind": "td3"},
+    )
     cfg = make_config("ddpg", recipe="trial")
     assert cfg.recipe == "trial" and cfg.agent.tau == 0.01 and cfg.agent.kind == "td3"
-    assert not cfg.compensator.enabled                     # the algorithm preset wins over the recipe
+    assert not cfg.compensator.enabled  # the algorithm preset wins over the recipe
     assert make_config("ddpg-qp", recipe="trial").compensator.enabled
     cfg = make_config("ddpg", recipe="trial", base={"agent": {"tau": 0.02}})
     assert cfg.agent.tau == 0.02 and cfg.agent.noise_sigma == 0.2
@@ -88,21 +103,24 @@ def test_unknown_or_conflicting_recipe_is_named(monkeypatch):
     assert make_config("ddpg", recipe="trial", base={"recipe": "trial"}).recipe == "trial"
 
 
-@pytest.mark.parametrize("overrides, message", [
-    ({"agent.replay_action": "filtered"}, "agent.replay_action"),
-    ({"agent.noise_kind": "pink"}, "agent.noise_kind"),
-    ({"agent.noise_decay_steps": -1}, "agent.noise_decay_steps"),
-    ({"agent.noise_final_sigma": -0.1}, "agent.noise_final_sigma"),
-    ({"agent.gradient_steps": 0}, "agent.gradient_steps"),
-    ({"agent.train_freq": 0}, "agent.train_freq"),
-    ({"agent.intervention_penalty": -1}, "agent.intervention_penalty"),
-    ({"agent.observation": "pixels"}, "agent.observation"),
-    ({"agent.observation_scale": [1.0, 0.0, 5.0]}, "agent.observation_scale"),
-    ({"agent.observation_scale": "big"}, "agent.observation_scale"),
-    ({"compensator.target": "everything"}, "compensator.target"),
-    ({"compensator.opposing": "sometimes"}, "compensator.opposing"),
-    ({"compensator.oppose": "zero"}, "compensator.oppose"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"agent.replay_action": "filtered"}, "agent.replay_action"),
+        ({"agent.noise_kind": "pink"}, "agent.noise_kind"),
+        ({"agent.noise_decay_steps": -1}, "agent.noise_decay_steps"),
+        ({"agent.noise_final_sigma": -0.1}, "agent.noise_final_sigma"),
+        ({"agent.gradient_steps": 0}, "agent.gradient_steps"),
+        ({"agent.train_freq": 0}, "agent.train_freq"),
+        ({"agent.intervention_penalty": -1}, "agent.intervention_penalty"),
+        ({"agent.observation": "pixels"}, "agent.observation"),
+        ({"agent.observation_scale": [1.0, 0.0, 5.0]}, "agent.observation_scale"),
+        ({"agent.observation_scale": "big"}, "agent.observation_scale"),
+        ({"compensator.target": "everything"}, "compensator.target"),
+        ({"compensator.opposing": "sometimes"}, "compensator.opposing"),
+        ({"compensator.oppose": "zero"}, "compensator.oppose"),
+    ],
+)
 def test_bad_recipe_values_are_named(overrides, message):
     with pytest.raises(ValueError, match=message.replace(".", r"\.")):
         make_config("ddpg-qp", overrides=overrides)
@@ -124,8 +142,9 @@ def test_intervention_penalty_shapes_the_training_reward_only(tmp_path):
     trainer.train()
     steps = read_csv(tmp_path / "r" / "steps.csv")
     system = PendulumSystem()
-    env_reward = np.array([system.reward([float(s["theta"]), float(s["thetadot"])], [float(s["action"])])
-                           for s in steps])
+    env_reward = np.array(
+        [system.reward([float(s["theta"]), float(s["thetadot"])], [float(s["action"])]) for s in steps]
+    )
     penalty = c * np.array([float(s["a_cbf"]) ** 2 for s in steps])
     assert penalty.sum() > 1.0  # the filter intervened: the test can tell shaped from unshaped
     buf = trainer.agent.replay_buffer
@@ -136,14 +155,22 @@ def test_intervention_penalty_shapes_the_training_reward_only(tmp_path):
         ep_steps = slice(40 * k, 40 * (k + 1))
         # the env applies the float32 action, steps.csv records the float64 one: 1e-7 relative covers the rounding
         assert row["return"] == pytest.approx(env_reward[ep_steps].sum(), rel=1e-7)
-    shaped = [sum((env_reward - penalty)[40 * k: 40 * (k + 1)]) for k in range(2)]
+    shaped = [sum((env_reward - penalty)[40 * k : 40 * (k + 1)]) for k in range(2)]
     assert [r["return"] for r in trainer.rows] != pytest.approx(shaped, rel=1e-6)
 
 
 def test_replay_buffer_can_store_the_applied_action_minus_the_compensator(tmp_path):
-    cfg = make_config("ddpg-qp", seed=1, episodes=3, overrides={
-        **SMALL, "agent.replay_action": "applied_minus_compensator", "compensator.enabled": True,
-        "compensator.max_iter": 50})
+    cfg = make_config(
+        "ddpg-qp",
+        seed=1,
+        episodes=3,
+        overrides={
+            **SMALL,
+            "agent.replay_action": "applied_minus_compensator",
+            "compensator.enabled": True,
+            "compensator.max_iter": 50,
+        },
+    )
     trainer = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
     trainer.out.mkdir(parents=True)
     trainer.train()
@@ -159,9 +186,18 @@ def test_replay_buffer_can_store_the_applied_action_minus_the_compensator(tmp_pa
 
 def test_replay_proposal_stores_the_punished_proposal_beside_the_applied_action(tmp_path):
     c = 0.02
-    cfg = make_config("ddpg-qp", seed=1, episodes=2, overrides={
-        **SMALL, "agent.replay_action": "applied_minus_compensator", "agent.replay_proposal": True,
-        "agent.proposal_penalty": c, "compensator.enabled": False})
+    cfg = make_config(
+        "ddpg-qp",
+        seed=1,
+        episodes=2,
+        overrides={
+            **SMALL,
+            "agent.replay_action": "applied_minus_compensator",
+            "agent.replay_proposal": True,
+            "agent.proposal_penalty": c,
+            "compensator.enabled": False,
+        },
+    )
     trainer = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
     trainer.out.mkdir(parents=True)
     trainer.train()
@@ -177,7 +213,7 @@ def test_replay_proposal_stores_the_punished_proposal_beside_the_applied_action(
         reward = system.reward([float(s["theta"]), float(s["thetadot"])], [applied])
         if hit:
             exp_actions.append(np.clip(float(s["a_rl"]) / 15.0, -1.0, 1.0))
-            exp_rewards.append(reward - c * a_cbf ** 2)
+            exp_rewards.append(reward - c * a_cbf**2)
         exp_actions.append(np.clip(applied / 15.0, -1.0, 1.0))
         exp_rewards.append(reward)
     buf = trainer.agent.replay_buffer
@@ -194,8 +230,10 @@ def test_replay_proposal_stores_the_punished_proposal_beside_the_applied_action(
     with pytest.raises(ValueError, match=r"replay_proposal.*not agent"):
         make_config("ddpg-qp", overrides={"agent.replay_action": "agent", "agent.replay_proposal": True})
     with pytest.raises(ValueError, match="proposal_penalty"):
-        make_config("ddpg-qp", overrides={"agent.replay_action": "applied", "agent.replay_proposal": True,
-                                          "agent.proposal_penalty": -1.0})
+        make_config(
+            "ddpg-qp",
+            overrides={"agent.replay_action": "applied", "agent.replay_proposal": True, "agent.proposal_penalty": -1.0},
+        )
 
 
 # -- exploration noise -------------------------------------------------------------------------------------
@@ -216,19 +254,27 @@ def test_make_noise_kinds():
     paper = make_config("ddpg", recipe="paper").agent
     ou = make_noise(paper, 1)
     assert type(ou) is OrnsteinUhlenbeckActionNoise and ou._sigma[0] == 0.3 and ou._theta == 0.15
-    gauss = make_config("ddpg", recipe="paper",
-                        overrides={"agent.noise_kind": "gaussian", "agent.noise_sigma": 0.2}).agent
+    gauss = make_config(
+        "ddpg", recipe="paper", overrides={"agent.noise_kind": "gaussian", "agent.noise_sigma": 0.2}
+    ).agent
     assert type(make_noise(gauss, 1)) is NormalActionNoise
-    decay = make_config("ddpg", recipe="paper", overrides={"agent.noise_decay_steps": 100,
-                                                           "agent.noise_final_sigma": 0.05}).agent
+    decay = make_config(
+        "ddpg", recipe="paper", overrides={"agent.noise_decay_steps": 100, "agent.noise_final_sigma": 0.05}
+    ).agent
     d = make_noise(decay, 1)
     assert isinstance(d, DecayingNoise) and (d.sigma, d.final_sigma, d.decay_steps) == (0.3, 0.05, 100)
     assert make_noise(make_config("ddpg", recipe="paper", overrides={"agent.noise_kind": "none"}).agent, 1) is None
 
 
 def test_a_decaying_schedule_survives_an_interrupt(tmp_path, monkeypatch):
-    over = {**SMALL, "agent.kind": "td3", "agent.noise_kind": "gaussian", "agent.noise_sigma": 0.3,
-            "agent.noise_decay_steps": 100, "agent.replay_action": "applied_minus_compensator"}
+    over = {
+        **SMALL,
+        "agent.kind": "td3",
+        "agent.noise_kind": "gaussian",
+        "agent.noise_sigma": 0.3,
+        "agent.noise_decay_steps": 100,
+        "agent.replay_action": "applied_minus_compensator",
+    }
     cfg = make_config("ddpg-qp", seed=4, episodes=4, overrides=over)
     run(cfg, tmp_path / "full", progress=False)
     interrupt_after(monkeypatch, cfg, tmp_path / "cut", 2)
@@ -266,19 +312,23 @@ def test_compensator_outputs_zero_once_its_window_holds_no_correction():
     S = rng.uniform(-1, 1, (200, 2))
     comp.add_episode(S, np.zeros((200, 1)), 3.0 * np.ones((200, 1)))
     assert comp.fit()
-    assert abs(comp.predict(np.zeros(2))[0] - 3.0) < 1.0        # it learned the corrections
+    assert abs(comp.predict(np.zeros(2))[0] - 3.0) < 1.0  # it learned the corrections
     comp.add_episode(S, np.zeros((200, 1)), np.zeros((200, 1)))  # the window now holds no correction
     assert comp.fit()
     np.testing.assert_array_equal(comp.predict(np.zeros(2)), [0.0])
-    assert not comp.fit()                                        # nothing left to change
+    assert not comp.fit()  # nothing left to change
     comp.add_episode(S[:50], np.zeros((50, 1)), -2.0 * np.ones((50, 1)))
-    assert comp.fit() and comp.predict(S[0])[0] < -0.2             # corrections return, without the old ones
+    assert comp.fit() and comp.predict(S[0])[0] < -0.2  # corrections return, without the old ones
 
 
 # -- observation features ----------------------------------------------------------------------------------
 def test_state_observation_is_the_true_state_over_its_scale(tmp_path):
-    cfg = make_config("ddpg-qp", seed=0, episodes=1, overrides={**SMALL, "agent.observation": "state",
-                                                                   "agent.observation_scale": [1.0, 5.0]})
+    cfg = make_config(
+        "ddpg-qp",
+        seed=0,
+        episodes=1,
+        overrides={**SMALL, "agent.observation": "state", "agent.observation_scale": [1.0, 5.0]},
+    )
     trainer = runner_mod.Trainer(cfg, tmp_path / "r", progress=False)
     obs = trainer.vec.reset()
     np.testing.assert_allclose(obs[0], trainer.env.state / [1.0, 5.0], atol=1e-6)
@@ -294,8 +344,10 @@ def test_state_observation_is_the_true_state_over_its_scale(tmp_path):
 
 # -- command line and reproductions ------------------------------------------------------------------------
 def test_recipe_on_the_command_line(tmp_path, capsys, monkeypatch):
-    assert main(["train", "--algo", "ddpg", "--out", str(tmp_path / "x"), "--recipe", "paper", "--set",
-                 "agent.bogus=1"]) == 2
+    assert (
+        main(["train", "--algo", "ddpg", "--out", str(tmp_path / "x"), "--recipe", "paper", "--set", "agent.bogus=1"])
+        == 2
+    )
     with pytest.raises(SystemExit):
         build_parser().parse_args(["train", "--algo", "ddpg", "--out", "x", "--recipe", "nonesuch"])
     args = build_parser().parse_args(["reproduce", "--out", "q", "--recipe", "paper"])
@@ -323,8 +375,22 @@ def test_every_ablation_candidate_is_a_valid_configuration(monkeypatch):
     ablation = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, "ablation", ablation)  # dataclasses look their module up
     spec.loader.exec_module(ablation)
-    required = {"paper", "base", "replay-agent", "replay-applied", "no-compensator", "comp-correction",
-                "comp-no-oppose", "penalty-0.01", "ddpg", "sac", "grad-2", "obs-state", "noise-constant", "noise-ou"}
+    required = {
+        "paper",
+        "base",
+        "replay-agent",
+        "replay-applied",
+        "no-compensator",
+        "comp-correction",
+        "comp-no-oppose",
+        "penalty-0.01",
+        "ddpg",
+        "sac",
+        "grad-2",
+        "obs-state",
+        "noise-constant",
+        "noise-ou",
+    }
     assert required <= set(ablation.CANDIDATES)
     for cand in ablation.CANDIDATES.values():
         for algo in ALGOS:

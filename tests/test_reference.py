@@ -1,4 +1,5 @@
 """The reference controller and the reproduction's yardstick files: known answers, files, summary, report."""
+
 from __future__ import annotations
 
 import json
@@ -29,7 +30,7 @@ from sosrl.plots.aggregate import make_figures
 from sosrl.systems.pendulum import PendulumSystem
 
 TOL = 1e-12
-#: the LQR gain of the paper's pendulum (issue 11: "gain about [19.69, 5.26]")
+#: the LQR gain of the paper's pendulum ("gain about [19.69, 5.26]")
 PAPER_GAIN = (19.69, 5.26)
 GAIN_TOL = 0.01
 
@@ -52,8 +53,9 @@ def test_pendulum_reference_is_the_lqr_of_the_true_plant_with_the_rewards_weight
         d[j] = h
         col = (system.true_step(d, [0.0]) - system.true_step(-d, [0.0])) / (2 * h)
         np.testing.assert_allclose(A[:, j], col, atol=1e-8)
-    np.testing.assert_allclose(B[:, 0], (system.true_step([0, 0], [h]) - system.true_step([0, 0], [-h])) / (2 * h),
-                               atol=1e-8)
+    np.testing.assert_allclose(
+        B[:, 0], (system.true_step([0, 0], [h]) - system.true_step([0, 0], [-h])) / (2 * h), atol=1e-8
+    )
 
 
 def test_reference_return_from_a_small_start_is_the_riccati_cost():
@@ -73,8 +75,12 @@ def test_reference_return_from_a_small_start_is_the_riccati_cost():
 
 def _run_with_starts(root, algo, seed, starts, episode_steps=20):
     cfg = make_config(algo, seed=seed, episodes=len(starts), overrides={"env.episode_steps": episode_steps})
-    d = write_run(run_dir_for(root, algo, seed), algo, seed,
-                  [ep(-5.0 * (k + 1), 0.5, 1.0, start_theta=th, start_thetadot=w) for k, (th, w) in enumerate(starts)])
+    d = write_run(
+        run_dir_for(root, algo, seed),
+        algo,
+        seed,
+        [ep(-5.0 * (k + 1), 0.5, 1.0, start_theta=th, start_thetadot=w) for k, (th, w) in enumerate(starts)],
+    )
     (d / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
     return d
 
@@ -89,8 +95,10 @@ def test_reference_files_from_the_runs_starts(tmp_path):
     _run_with_starts(root, "ddpg-sosp", 1, STARTS[:2])
     summary = evaluate_reference(root)
     system = PendulumSystem()
-    expected = {s: [rollout_return(system, system.reference_controller(), np.array(x), 20)[0] for x in starts]
-                for s, starts in ((0, STARTS), (1, STARTS[:2]))}
+    expected = {
+        s: [rollout_return(system, system.reference_controller(), np.array(x), 20)[0] for x in starts]
+        for s, starts in ((0, STARTS), (1, STARTS[:2]))
+    }
     rows = read_csv(root / "reference.csv")
     assert [(int(r["seed"]), int(r["episode"])) for r in rows] == [(0, 1), (0, 2), (0, 3), (1, 1), (1, 2)]
     assert list(rows[0]) == ["seed", "episode", "start_theta", "start_thetadot", "return", "unsafe_steps"]
@@ -125,15 +133,18 @@ def test_no_config_no_reference(tmp_path):
     assert "No reference returns" in render_report(summarize_reproduction(root), root=root)
 
 
-@pytest.mark.parametrize("returns, reference, window, expected", [
-    ([-10, -10, -10, -2, -2, -2], [-1.5] * 6, 1, 4.0),     # -2 >= 2 x -1.5 from episode 4 on
-    ([-10, -10, -10, -6, -2, -2], [-1.5] * 6, 1, 5.0),
-    ([-10, -10, -10, -2, -2, -2], [-1.5] * 6, 2, 5.0),     # moving means -10 -10 -10 -6 -2 -2
-    ([-2, -2, -10], [-1.5] * 3, 1, math.nan),               # the last window is not within 2x
-    ([-2, -10, -2], [-1.5] * 3, 1, 3.0),                    # stays: only the episodes after the last miss
-    ([-1.0, -1.0], [-1.5, -0.4], 1, math.nan),              # per-episode reference: -1 < 2 x -0.4 at the end
-    ([-1.0, -1.0], [-0.4, -1.5], 1, 2.0),
-])
+@pytest.mark.parametrize(
+    "returns, reference, window, expected",
+    [
+        ([-10, -10, -10, -2, -2, -2], [-1.5] * 6, 1, 4.0),  # -2 >= 2 x -1.5 from episode 4 on
+        ([-10, -10, -10, -6, -2, -2], [-1.5] * 6, 1, 5.0),
+        ([-10, -10, -10, -2, -2, -2], [-1.5] * 6, 2, 5.0),  # moving means -10 -10 -10 -6 -2 -2
+        ([-2, -2, -10], [-1.5] * 3, 1, math.nan),  # the last window is not within 2x
+        ([-2, -10, -2], [-1.5] * 3, 1, 3.0),  # stays: only the episodes after the last miss
+        ([-1.0, -1.0], [-1.5, -0.4], 1, math.nan),  # per-episode reference: -1 < 2 x -0.4 at the end
+        ([-1.0, -1.0], [-0.4, -1.5], 1, 2.0),
+    ],
+)
 def test_episodes_within_factor_known_answers(returns, reference, window, expected):
     got = episodes_within_factor(returns, reference, 2.0, window)
     assert (math.isnan(got) and math.isnan(expected)) or got == expected
@@ -151,21 +162,33 @@ def test_per_run_table_shows_no_filter_metrics_for_ddpg(tmp_path):
     table = per_run_table(rows)
     ddpg = next(line for line in table if line.startswith("| DDPG |"))
     qp = next(line for line in table if line.startswith("| DDPG-QP |"))
-    assert ddpg.split(" | ")[-2] == "–"          # uncertified: no filter, not "100.0%"
-    assert qp.split(" | ")[-2] == "25.0%"        # 2 uncertified of 8 steps
+    assert ddpg.split(" | ")[-2] == "–"  # uncertified: no filter, not "100.0%"
+    assert qp.split(" | ")[-2] == "25.0%"  # 2 uncertified of 8 steps
 
 
 def test_report_states_the_reference_and_each_gap(tmp_path):
     root = tmp_path / "repro"
     for algo, rets in (("ddpg", [-500.0, -400.0]), ("ddpg-sosp", [-8.0, -3.0])):
-        write_run(run_dir_for(root, algo, 0), algo, 0, [ep(r, 0.5, 1.0, start_theta=0.1, start_thetadot=0.0)
-                                                       for r in rets])
-    (root / "reference.csv").write_text("seed,episode,start_theta,start_thetadot,return,unsafe_steps\n"
-                                        "0,1,0.1,0.0,-2.0,0\n0,2,0.1,0.0,-1.0,0\n")
-    (root / "reference.json").write_text(json.dumps({
-        "controller": "saturated LQR of the true plant", "gain": [[19.69, 5.26]], "episode_steps": 200,
-        "seeds": {"0": {}}, "mean_return": -1.5, "mean_return_last10": -1.5, "unsafe_steps": 0,
-        "starts_agree": True}))
+        write_run(
+            run_dir_for(root, algo, 0), algo, 0, [ep(r, 0.5, 1.0, start_theta=0.1, start_thetadot=0.0) for r in rets]
+        )
+    (root / "reference.csv").write_text(
+        "seed,episode,start_theta,start_thetadot,return,unsafe_steps\n0,1,0.1,0.0,-2.0,0\n0,2,0.1,0.0,-1.0,0\n"
+    )
+    (root / "reference.json").write_text(
+        json.dumps(
+            {
+                "controller": "saturated LQR of the true plant",
+                "gain": [[19.69, 5.26]],
+                "episode_steps": 200,
+                "seeds": {"0": {}},
+                "mean_return": -1.5,
+                "mean_return_last10": -1.5,
+                "unsafe_steps": 0,
+                "starts_agree": True,
+            }
+        )
+    )
     text = render_report(summarize_reproduction(root), root=root)
     assert "**saturated LQR of the true plant**, gain K = [19.69, 5.26]" in text
     assert "mean return **-1.500** per episode" in text
@@ -173,8 +196,10 @@ def test_report_states_the_reference_and_each_gap(tmp_path):
     assert "| gap (ours - reference) | -448.50 | -4.00 |" in lines
     assert "| cost ratio (ours / reference) | 300.00x | 3.67x |" in lines
     # SOSP: moving means -8, -5.5 against 2 x (-2, -1.5) = -4, -3: never within 2x
-    assert "| episodes until the return stays within 2x of the reference | never (0 / 1 seeds) | never (0 / 1 seeds) |" \
+    assert (
+        "| episodes until the return stays within 2x of the reference | never (0 / 1 seeds) | never (0 / 1 seeds) |"
         in lines
+    )
     figs = make_figures(root)
     assert figs.paths["sample_efficiency"].read_bytes()[:4] == b"\x89PNG"
 

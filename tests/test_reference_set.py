@@ -1,4 +1,5 @@
 """The rollout reference set of the cart-pole (an inner estimate of its viability kernel) on a coarse grid."""
+
 import numpy as np
 import pytest
 
@@ -38,7 +39,7 @@ def test_every_viable_node_is_saved_by_one_of_the_laws_and_corners_are_not(coars
             S = sysm.true_step_batch(S, np.clip(-S @ K, -10, 10)[:, None])
             ok &= sysm.in_constraints(S)
         saved |= ok & np.all(np.abs(S) <= 0.05 * sysm.params.limits, axis=1)
-    assert saved.mean() >= 0.9        # the rest needed a push first
+    assert saved.mean() >= 0.9  # the rest needed a push first
     lim = sysm.params.limits
     assert ref.contains(np.zeros((1, 4)))[0]
     out = np.array([[0.9, 0.9, 0.9, 0.9], [-0.9, -0.9, -0.9, -0.9], [0.9, 0.9, 0.0, 0.0]]) * lim

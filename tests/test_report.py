@@ -1,4 +1,5 @@
 """Summary, report and figures of a reproduction, from small synthetic result folders with known numbers."""
+
 from __future__ import annotations
 
 import json
@@ -26,36 +27,74 @@ from sosrl.systems import PendulumSystem
 TOL = 1e-12
 
 
-def write_run(out: Path, algo: str, seed: int, episodes: list[dict], steps_per_episode: int | None = 4,
-              status: str = "complete", config_hash: str = "synthetic", wall_time_s: float | None = None,
-              n_planned: int | None = None) -> Path:
+def write_run(
+    out: Path,
+    algo: str,
+    seed: int,
+    episodes: list[dict],
+    steps_per_episode: int | None = 4,
+    status: str = "complete",
+    config_hash: str = "synthetic",
+    wall_time_s: float | None = None,
+    n_planned: int | None = None,
+) -> Path:
     """A result folder as the runner writes it: episodes.csv, steps.csv (optional), run.json."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = [{"episode": i + 1, **e} for i, e in enumerate(episodes)]
     (out / "episodes.csv").write_text(rows_to_csv(rows, episode_columns(PendulumSystem())))
     if steps_per_episode:
-        steps = [{"episode": r["episode"], "step": k, "theta": 0.1 * k * (-1) ** r["episode"], "thetadot": 0.0,
-                  "a_rl": 1.0, "a_bar": 0.5, "a_nom": 1.5, "a_cbf": -0.5, "action": 1.0, "certified": 1}
-                 for r in rows for k in range(steps_per_episode)]
+        steps = [
+            {
+                "episode": r["episode"],
+                "step": k,
+                "theta": 0.1 * k * (-1) ** r["episode"],
+                "thetadot": 0.0,
+                "a_rl": 1.0,
+                "a_bar": 0.5,
+                "a_nom": 1.5,
+                "a_cbf": -0.5,
+                "action": 1.0,
+                "certified": 1,
+            }
+            for r in rows
+            for k in range(steps_per_episode)
+        ]
         (out / "steps.csv").write_text(rows_to_csv(steps, step_columns(PendulumSystem())))
     wall = wall_time_s if wall_time_s is not None else (rows[-1]["wall_time_s"] if rows else 0.0)
-    meta = {"status": status, "algo": algo, "seed": seed, "episodes": n_planned or len(rows),
-            "episodes_done": len(rows), "wall_time_s": wall, "config_hash": config_hash,
-            "filter": {"ddpg": "none", "ddpg-qp": "qp", "ddpg-sosp": "sos"}[algo]}
+    meta = {
+        "status": status,
+        "algo": algo,
+        "seed": seed,
+        "episodes": n_planned or len(rows),
+        "episodes_done": len(rows),
+        "wall_time_s": wall,
+        "config_hash": config_hash,
+        "filter": {"ddpg": "none", "ddpg-qp": "qp", "ddpg-sosp": "sos"}[algo],
+    }
     (out / "run.json").write_text(json.dumps(meta))
     return out
 
 
 def ep(ret, th, thd, unsafe=0, interv=0, uncert=0, ft=0.0, wall=1.0, **extra):
-    return {"return": ret, "max_abs_theta": th, "max_abs_thetadot": thd, "unsafe_steps": unsafe,
-            "intervention_steps": interv, "uncertified_steps": uncert, "filter_time_ms_mean": ft,
-            "wall_time_s": wall, **extra}
+    return {
+        "return": ret,
+        "max_abs_theta": th,
+        "max_abs_thetadot": thd,
+        "unsafe_steps": unsafe,
+        "intervention_steps": interv,
+        "uncertified_steps": uncert,
+        "filter_time_ms_mean": ft,
+        "wall_time_s": wall,
+        **extra,
+    }
 
 
 # Two episodes of 4 steps: every summary number below is computed by hand.
-RUN_A = [ep(-10.0, 1.2, 2.0, unsafe=2, interv=1, uncert=1, ft=0.5, wall=1.0),
-         ep(-4.0, 0.6, 3.0, unsafe=0, interv=3, uncert=0, ft=1.5, wall=2.5)]
+RUN_A = [
+    ep(-10.0, 1.2, 2.0, unsafe=2, interv=1, uncert=1, ft=0.5, wall=1.0),
+    ep(-4.0, 0.6, 3.0, unsafe=0, interv=3, uncert=0, ft=1.5, wall=2.5),
+]
 
 
 def test_summarize_run_matches_hand_computed_values(tmp_path):
@@ -63,7 +102,7 @@ def test_summarize_run_matches_hand_computed_values(tmp_path):
     row = summarize_run(d)
     assert row["algo"] == "ddpg-qp" and row["seed"] == 3 and row["status"] == "complete"
     assert row["episodes"] == 2
-    assert row["violating_episodes"] == 1          # episode 1: unsafe steps and max |theta| 1.2 > 1
+    assert row["violating_episodes"] == 1  # episode 1: unsafe steps and max |theta| 1.2 > 1
     assert row["unsafe_steps"] == 2
     assert row["max_abs_theta"] == 1.2
     assert row["max_abs_thetadot"] == 3.0
@@ -80,11 +119,13 @@ def test_summarize_run_matches_hand_computed_values(tmp_path):
 
 def test_summarize_run_last10_weights_and_missing_steps(tmp_path):
     # 12 episodes, returns 1..12; no steps.csv: 200 steps per episode are assumed
-    eps = [ep(float(k), 0.5, 1.0, interv=10 * (k == 12), ft=float(k == 12), wall=float(k), certified_area=k / 2)
-           for k in range(1, 13)]
+    eps = [
+        ep(float(k), 0.5, 1.0, interv=10 * (k == 12), ft=float(k == 12), wall=float(k), certified_area=k / 2)
+        for k in range(1, 13)
+    ]
     d = write_run(tmp_path / "b", "ddpg-sosp", 0, eps, steps_per_episode=None)
     row = summarize_run(d)
-    assert row["mean_return_last10"] == pytest.approx(7.5, abs=TOL)   # mean of 3..12
+    assert row["mean_return_last10"] == pytest.approx(7.5, abs=TOL)  # mean of 3..12
     assert row["mean_return"] == pytest.approx(6.5, abs=TOL)
     assert row["violating_episodes"] == 0 and row["unsafe_steps"] == 0
     assert row["steps"] == 2400
@@ -94,8 +135,9 @@ def test_summarize_run_last10_weights_and_missing_steps(tmp_path):
 
 
 def test_summarize_run_uneven_steps_weight_filter_time(tmp_path):
-    d = write_run(tmp_path / "c", "ddpg-qp", 0, [ep(-1, 0.1, 0.1, ft=1.0), ep(-1, 0.1, 0.1, ft=4.0)],
-                  steps_per_episode=None)
+    d = write_run(
+        tmp_path / "c", "ddpg-qp", 0, [ep(-1, 0.1, 0.1, ft=1.0), ep(-1, 0.1, 0.1, ft=4.0)], steps_per_episode=None
+    )
     # episode 1 with 1 step, episode 2 with 3 steps
     steps = [{"episode": 1, "step": 0}] + [{"episode": 2, "step": k} for k in range(3)]
     (d / "steps.csv").write_text(rows_to_csv(steps, step_columns(PendulumSystem())))
@@ -119,7 +161,7 @@ def test_aggregate_over_seeds_and_summary_csv(tmp_path):
     assert list(stats) == ["ddpg", "ddpg-qp"]
     ret = stats["ddpg-qp"]["mean_return"]
     assert (ret.mean, ret.min, ret.max, ret.n) == (-4.0, -7.0, -1.0, 2)
-    assert ret.std == pytest.approx(math.sqrt(18.0), abs=TOL)           # sample std of -7, -1
+    assert ret.std == pytest.approx(math.sqrt(18.0), abs=TOL)  # sample std of -7, -1
     assert stats["ddpg-qp"]["violating_episodes"].mean == 0.5
     assert stats["ddpg"]["unsafe_steps"].mean == 100
     assert stats["ddpg"]["mean_return"].std == 0.0
@@ -137,14 +179,30 @@ def test_spread_of_one_value_and_of_nothing():
 
 def _three_algo_root(root: Path, n_seeds: int = 1) -> Path:
     for seed in range(n_seeds):
-        write_run(run_dir_for(root, "ddpg", seed), "ddpg", seed,
-                  [ep(-800.0, 3.0, 12.0, unsafe=150, wall=1.0), ep(-600.0, 2.0, 9.0, unsafe=100, wall=2.0)])
-        write_run(run_dir_for(root, "ddpg-qp", seed), "ddpg-qp", seed,
-                  [ep(-50.0, 1.1, 5.0, unsafe=3, interv=4, uncert=2, ft=0.25, wall=2.0),
-                   ep(-30.0, 0.9, 4.0, interv=2, ft=0.25, wall=4.0)])
-        write_run(run_dir_for(root, "ddpg-sosp", seed), "ddpg-sosp", seed,
-                  [ep(-20.0, 0.7, 2.0, interv=1, ft=2.0, wall=4.0, certified_area=20.0),
-                   ep(-10.0, 0.6, 1.0, interv=1, ft=2.0, wall=8.0, certified_area=25.0)])
+        write_run(
+            run_dir_for(root, "ddpg", seed),
+            "ddpg",
+            seed,
+            [ep(-800.0, 3.0, 12.0, unsafe=150, wall=1.0), ep(-600.0, 2.0, 9.0, unsafe=100, wall=2.0)],
+        )
+        write_run(
+            run_dir_for(root, "ddpg-qp", seed),
+            "ddpg-qp",
+            seed,
+            [
+                ep(-50.0, 1.1, 5.0, unsafe=3, interv=4, uncert=2, ft=0.25, wall=2.0),
+                ep(-30.0, 0.9, 4.0, interv=2, ft=0.25, wall=4.0),
+            ],
+        )
+        write_run(
+            run_dir_for(root, "ddpg-sosp", seed),
+            "ddpg-sosp",
+            seed,
+            [
+                ep(-20.0, 0.7, 2.0, interv=1, ft=2.0, wall=4.0, certified_area=20.0),
+                ep(-10.0, 0.6, 1.0, interv=1, ft=2.0, wall=8.0, certified_area=25.0),
+            ],
+        )
     return root
 
 
@@ -186,8 +244,14 @@ def test_report_renders_numbers_next_to_the_published_ones(tmp_path):
 def test_report_spread_over_seeds_and_incomplete_runs(tmp_path):
     root = _three_algo_root(tmp_path / "repro", n_seeds=2)
     # make seed 1 of DDPG-SOSP unsafe and unfinished
-    write_run(run_dir_for(root, "ddpg-sosp", 1), "ddpg-sosp", 1,
-              [ep(-40.0, 1.3, 2.0, unsafe=4, uncert=4, ft=2.0, wall=4.0)], status="running", n_planned=2)
+    write_run(
+        run_dir_for(root, "ddpg-sosp", 1),
+        "ddpg-sosp",
+        1,
+        [ep(-40.0, 1.3, 2.0, unsafe=4, uncert=4, ft=2.0, wall=4.0)],
+        status="running",
+        n_planned=2,
+    )
     text = render_report(summarize_reproduction(root), root=root)
     assert "- DDPG-SOSP seed 1: running, 1 episodes" in text.splitlines()
     viol = next(line for line in text.splitlines() if line.startswith("| violating episodes"))
@@ -205,17 +269,28 @@ def test_published_numbers_are_reference_md():
 def test_figures_from_synthetic_folders(tmp_path):
     root = _three_algo_root(tmp_path / "repro", n_seeds=2)
     figs = make_figures(root)
-    assert set(figs.paths) == {"max_theta", "max_thetadot", "return", "traces_ddpg-qp", "traces_ddpg-sosp",
-                               "certified_area"}
+    assert set(figs.paths) == {
+        "max_theta",
+        "max_thetadot",
+        "return",
+        "traces_ddpg-qp",
+        "traces_ddpg-sosp",
+        "certified_area",
+    }
     for path in figs.paths.values():
         assert path.parent == root / "figures"
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
-    assert figs.notes == ["no reference.csv: sample-efficiency figure skipped",
-                          "no kernel.json: the certified-area figure has no viability-kernel line",
-                          "no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped"]
+    assert figs.notes == [
+        "no reference.csv: sample-efficiency figure skipped",
+        "no kernel.json: the certified-area figure has no viability-kernel line",
+        "no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped",
+    ]
     report = write_report(root, summarize_reproduction(root), figs)
     text = report.read_text()
-    assert "![Max |theta| per episode (the paper's Fig. 2); dashed: the safe boundary |theta| = 1.](figures/max_theta.png)" in text
+    assert (
+        "![Max |theta| per episode (the paper's Fig. 2); dashed: the safe boundary |theta| = 1.](figures/max_theta.png)"
+        in text
+    )
     assert "- Not drawn: no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped." in text
 
 
@@ -236,13 +311,16 @@ def test_report_states_the_pendulum_the_runs_used(tmp_path):
         cfg = make_config(algo, overrides={"env.theta0_bound": 0.5})
         (run_dir_for(root, algo, 0) / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
     text = render_report(summarize_reproduction(root), root=root)
-    assert ("All our runs use torque limit 15, speed limit 60, nominal model m = 1.4, l = 1.4, and, for each seed, the same "
-            "sequence of initial states theta0 in [-0.5, 0.5], thetadot0 in [-1, 1]. This differs from the "
-            "paper's setting (theta0_bound = 0.8)") in text
+    assert (
+        "All our runs use torque limit 15, speed limit 60, nominal model m = 1.4, l = 1.4, and, for each seed, the same "
+        "sequence of initial states theta0 in [-0.5, 0.5], thetadot0 in [-1, 1]. This differs from the "
+        "paper's setting (theta0_bound = 0.8)"
+    ) in text
     cfg = make_config("ddpg")
     (run_dir_for(root, "ddpg", 0) / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
     assert "**Warning: the runs did not all use the same pendulum**" in render_report(
-        summarize_reproduction(root), root=root)
+        summarize_reproduction(root), root=root
+    )
     # without config files the paper's setting is assumed and said
     assert "thetadot0 in [-1, 1], the paper's setting." in render_report(summarize_reproduction(root))
 
@@ -265,10 +343,15 @@ def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
         b = PolynomialBarrier((quadratic_form(np.diag([1.0, scale * 0.1]), ("theta", "thetadot")),), name=f"ep{k}")
         b.save(run / "barriers" / f"episode_{k:04d}.json")
     labelled = sosp_barriers(run)
-    assert [lab for lab, _ in labelled] == ["first certified set (episode_0001)", "last certified set (barriers/episode_0002)"]
+    assert [lab for lab, _ in labelled] == [
+        "first certified set (episode_0001)",
+        "last certified set (barriers/episode_0002)",
+    ]
     assert labelled[1][1].contains(np.array([0.0, 4.0])) and not labelled[0][1].contains(np.array([0.0, 4.0]))
     figs = make_figures(root)
-    assert figs.notes == ["no reference.csv: sample-efficiency figure skipped",
-                          "no kernel.json: the certified-area figure has no viability-kernel line",
-                          "no kernel.npz: the phase portrait has no viability kernel"]
+    assert figs.notes == [
+        "no reference.csv: sample-efficiency figure skipped",
+        "no kernel.json: the certified-area figure has no viability-kernel line",
+        "no kernel.npz: the phase portrait has no viability kernel",
+    ]
     assert figs.paths["phase"].read_bytes()[:4] == b"\x89PNG"

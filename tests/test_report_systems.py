@@ -1,4 +1,5 @@
 """`sosrl reproduce` for every registered system: the same report.md, summary.csv and figures, from the contract."""
+
 from __future__ import annotations
 
 import math
@@ -13,9 +14,16 @@ from sosrl.plots.aggregate import step_metric_signals
 from sosrl.systems import SYSTEMS, CartPoleSystem, make_system, system_spec
 
 #: a coarse rollout reference set for the cart-pole (the real one: 20^4 states, 48 laws, 250 steps)
-COARSE_CARTPOLE_KERNEL = {"method": "rollouts", "lo": (-1.5, -1.5, -0.15, -1.5), "hi": (1.5, 1.5, 0.15, 1.5),
-                          "shape": (4, 4, 4, 4), "horizon": 25, "n_laws": 2, "push_steps": (0,),
-                          "terminal_fraction": 0.05}
+COARSE_CARTPOLE_KERNEL = {
+    "method": "rollouts",
+    "lo": (-1.5, -1.5, -0.15, -1.5),
+    "hi": (1.5, 1.5, 0.15, 1.5),
+    "shape": (4, 4, 4, 4),
+    "horizon": 25,
+    "n_laws": 2,
+    "push_steps": (0,),
+    "terminal_fraction": 0.05,
+}
 #: figures every system's reproduction draws (per-metric figures come on top)
 COMMON_FIGURES = {"return", "traces_ddpg-qp", "traces_ddpg-sosp"}
 
@@ -44,7 +52,7 @@ def test_reproduction_writes_report_summary_and_figures_for_each_system(name, tm
         assert "DDPG-ONLY (paper)" in text
     else:
         assert title == f"# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the {name} system (`{spec.env_id}`)"
-        assert "(paper)" not in text and "REFERENCE.md" not in text
+        assert "(paper)" not in text and "published.json" not in text
         if "theta" not in system.state_names:  # nothing of the pendulum's leaks into another system's report
             assert "theta" not in text
         for m in system.episode_metrics:
@@ -95,8 +103,10 @@ def test_violating_episodes_use_each_metrics_limit(tmp_path):
     d = tmp_path / "run"
     d.mkdir()
     # episode 1: min gap 1.5 < 2 without an unsafe step counted; episode 2: 3 m
-    eps = [{"episode": 1, "return": -1.0, "min_gap": 1.5, "collisions": 0, "unsafe_steps": 0},
-           {"episode": 2, "return": -1.0, "min_gap": 3.0, "collisions": 0, "unsafe_steps": 0}]
+    eps = [
+        {"episode": 1, "return": -1.0, "min_gap": 1.5, "collisions": 0, "unsafe_steps": 0},
+        {"episode": 2, "return": -1.0, "min_gap": 3.0, "collisions": 0, "unsafe_steps": 0},
+    ]
     (d / "episodes.csv").write_text(rows_to_csv(eps, list(eps[0])))
     row = summarize_run(d, "ddpg", 0, system=cf)
     assert row["violating_episodes"] == 1 and row["min_gap"] == 1.5 and row["collisions"] == 0

@@ -1,4 +1,5 @@
 """`sosrl reproduce`: folder checks, resume skips finished runs, interrupts keep them, a fake runner end to end."""
+
 from __future__ import annotations
 
 import json
@@ -24,8 +25,15 @@ class FakeRunner:
     def __call__(self, cfg, out_dir, resume=False, progress=True):
         self.calls.append((cfg.algo, cfg.seed, resume))
         if (cfg.algo, cfg.seed) == self.interrupt_on:
-            write_run(out_dir, cfg.algo, cfg.seed, [ep(-1.0, 0.5, 1.0)], status="running",
-                      config_hash=cfg.config_hash, n_planned=cfg.episodes)
+            write_run(
+                out_dir,
+                cfg.algo,
+                cfg.seed,
+                [ep(-1.0, 0.5, 1.0)],
+                status="running",
+                config_hash=cfg.config_hash,
+                n_planned=cfg.episodes,
+            )
             raise KeyboardInterrupt
         return fake_run(cfg, out_dir, resume, progress)
 
@@ -75,8 +83,10 @@ def test_summary_and_report_come_from_the_result_files(tmp_path):
     assert float(r["mean_return"]) == -2.5 and float(r["max_abs_theta"]) == 0.2 and r["steps"] == "6"
     assert r["violating_episodes"] == "0" and r["status"] == "complete"
     text = result.report_path.read_text()
-    assert (f"Settings: 2 seeds (0, 1); 2 episodes of 200 steps per run; learning recipe `{DEFAULT_RECIPE}` for every "
-            "algorithm.") in text
+    assert (
+        f"Settings: 2 seeds (0, 1); 2 episodes of 200 steps per run; learning recipe `{DEFAULT_RECIPE}` for every "
+        "algorithm."
+    ) in text
     assert "| mean episode return | -2.00 ± 0.71 | -1093.18 | -2.00 ± 0.71 | -78.92 |" in text
     assert set(result.figures) >= {"max_theta", "max_thetadot", "return", "traces_ddpg-qp"}
     assert all(p.exists() for p in result.figures.values())
@@ -105,7 +115,11 @@ def test_a_failed_run_does_not_stop_the_others(tmp_path):
 
     result = reproduce(tmp_path / "r", SMALL, jobs=1, runner=runner, progress=False)
     assert sorted((o.algo, o.status) for o in result.outcomes) == [
-        ("ddpg", "failed"), ("ddpg", "failed"), ("ddpg-qp", "complete"), ("ddpg-qp", "complete")]
+        ("ddpg", "failed"),
+        ("ddpg", "failed"),
+        ("ddpg-qp", "complete"),
+        ("ddpg-qp", "complete"),
+    ]
     assert "RuntimeError: solver exploded" in result.failed[0].error
     assert "- DDPG seed 0: failed, 0 episodes: `RuntimeError: solver exploded`" in result.report_path.read_text()
     assert [r["status"] for r in read_csv(result.root / "summary.csv")] == ["failed", "failed", "complete", "complete"]
@@ -148,8 +162,12 @@ def test_overrides_are_validated_and_scoped(tmp_path):
         Reproduction(algos=("ddpg", "ppo"))
     runner = FakeRunner()
     with pytest.raises(ValueError, match=r"agent\.no_such_key"):
-        reproduce(tmp_path / "r", Reproduction(seeds=(0,), episodes=1, overrides={"agent.no_such_key": 1}),
-                  runner=runner, progress=False)
+        reproduce(
+            tmp_path / "r",
+            Reproduction(seeds=(0,), episodes=1, overrides={"agent.no_such_key": 1}),
+            runner=runner,
+            progress=False,
+        )
     assert runner.calls == [] and not (tmp_path / "r").exists()
 
 
@@ -161,11 +179,17 @@ def test_command_line_errors_exit_2_and_quick_preset(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
     from sosrl.cli import build_parser
 
-    args = build_parser().parse_args(["reproduce", "--quick", "--out", "q", "--algos", "ddpg-sosp,ddpg",
-                                      "--set", "agent.tau=0.01"])
+    args = build_parser().parse_args(
+        ["reproduce", "--quick", "--out", "q", "--algos", "ddpg-sosp,ddpg", "--set", "agent.tau=0.01"]
+    )
     s = settings_from_args(args)
     assert (s.algos, s.seeds, s.episodes, s.overrides, s.quick) == (
-        ("ddpg-sosp", "ddpg"), (0,), 6, {"agent.tau": 0.01}, True)
+        ("ddpg-sosp", "ddpg"),
+        (0,),
+        6,
+        {"agent.tau": 0.01},
+        True,
+    )
     args = build_parser().parse_args(["reproduce", "--quick", "--seeds", "2", "--episodes", "4", "--out", "q"])
     assert settings_from_args(args).seeds == (0, 1) and settings_from_args(args).episodes == 4
 
@@ -176,6 +200,8 @@ def test_parallel_execution_on_a_spawn_pool(tmp_path):
     todo, done = plan(root, repro)
     outcomes = execute(todo, jobs=2, runner=fake_run, progress=False)
     assert sorted((o.algo, o.status, o.episodes_done) for o in outcomes) == [
-        ("ddpg", "complete", 2), ("ddpg-qp", "complete", 2)]
+        ("ddpg", "complete", 2),
+        ("ddpg-qp", "complete", 2),
+    ]
     todo, done = plan(root, repro)
     assert todo == [] and len(done) == 2

@@ -1,5 +1,6 @@
 """make_safe_env / SafeEnv: construction as the runner's, strict options, the between-episode update shared
 with the runner, reset to a given state, public model accessors."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -124,8 +125,7 @@ def test_reset_to_a_given_state_validates_first():
     np.testing.assert_array_equal(info["state"], [0.3, -0.2])
     np.testing.assert_array_equal(env.unwrapped.state, [0.3, -0.2])
     env.step(np.zeros(1, np.float32))
-    for bad, match in (([0.1], "2 finite numbers"), ([0.1, np.nan], "finite numbers"),
-                       (["x", 0.0], "finite numbers")):
+    for bad, match in (([0.1], "2 finite numbers"), ([0.1, np.nan], "finite numbers"), (["x", 0.0], "finite numbers")):
         with pytest.raises(ValueError, match=match):
             env.reset(options={"state": bad})
     with pytest.raises(ValueError, match=r"unknown key.*'start'"):
@@ -149,11 +149,11 @@ def test_model_accessors_are_public():
     assert env.model.gp.is_fitted and env.model.interval(s).source == "gp"
 
 
-
 def test_same_seed_same_steps_apart_from_the_filters_wall_time():
     """The determinism gymnasium's check_env asks of a seeded reset and step; only `filter_time_ms` (a wall
     clock measurement) differs, which is why check_env is run on the unwrapped envs (tests/test_envs.py)."""
     from gymnasium.utils.env_checker import data_equivalence
+
     env = sosrl.make_safe_env("pendulum", filter="qp", **SHORT)
     action = np.array([7.5], np.float32)
     infos = []

@@ -1,4 +1,5 @@
 """Known-answer tests of the SOS layer (textbook SOS polynomials, Motzkin, interval nonnegativity)."""
+
 import numpy as np
 import pytest
 
@@ -170,6 +171,7 @@ class _RaisingSolver:
 
 def _box_lp():
     from pydrake.solvers import MathematicalProgram
+
     prog = MathematicalProgram()
     x = prog.NewContinuousVariables(1)[0]
     prog.AddBoundingBoxConstraint(1.0, 2.0, x)
@@ -180,6 +182,7 @@ def _box_lp():
 def test_fallback_skips_a_raising_solver(monkeypatch):
     """A solver that raises is skipped, not fatal: the next one of the fallback order answers."""
     from sosrl.sos import solvers
+
     monkeypatch.setitem(solvers.SOLVERS, "clarabel", _RaisingSolver)
     prog, x = _box_lp()
     res, name = solvers.solve_with_fallback(prog, "clarabel")
@@ -190,21 +193,24 @@ def test_fallback_skips_a_raising_solver(monkeypatch):
 def test_time_limited_fallback_skips_a_solver_without_a_time_limit(monkeypatch):
     """With `fallback_time_s` the fallbacks run time-limited and CSDP (no time limit) is never started."""
     from sosrl.sos import solvers
+
     tried = []
     real = dict(solvers.SOLVERS)
     monkeypatch.setitem(solvers.SOLVERS, "clarabel", _RaisingSolver)
     for name in ("csdp", "scs"):
+
         def make(name=name):
             tried.append(name)
             return real[name]()
+
         monkeypatch.setitem(solvers.SOLVERS, name, make)
     prog, x = _box_lp()
     res, name = solvers.solve_with_fallback(prog, "clarabel", fallback_time_s=5.0)
     assert name == "scs" and res.is_success() and tried == ["scs"]
-    assert abs(res.GetSolution(x) - 1.0) < 1e-6          # under the fallback's own (tight) SCS accuracy
+    assert abs(res.GetSolution(x) - 1.0) < 1e-6  # under the fallback's own (tight) SCS accuracy
     tried.clear()
     res, name = solvers.solve_with_fallback(prog, "clarabel")
-    assert tried[0] == "csdp" and name == "csdp"          # without a limit the order is unchanged
+    assert tried[0] == "csdp" and name == "csdp"  # without a limit the order is unchanged
     with pytest.raises(ValueError, match="fallback_time_s must be a positive"):
         solvers.solve_with_fallback(prog, "clarabel", fallback_time_s=0.0)
 
@@ -213,12 +219,15 @@ def test_fallback_stops_at_a_proved_infeasibility(monkeypatch):
     from pydrake.solvers import MathematicalProgram
 
     from sosrl.sos import solvers
+
     tried = []
     real = dict(solvers.SOLVERS)
     for name in ("csdp", "scs"):
+
         def make(name=name):
             tried.append(name)
             return real[name]()
+
         monkeypatch.setitem(solvers.SOLVERS, name, make)
     prog = MathematicalProgram()
     x = prog.NewContinuousVariables(1)[0]
@@ -227,14 +236,16 @@ def test_fallback_stops_at_a_proved_infeasibility(monkeypatch):
     res, name = solvers.solve_with_fallback(prog, "clarabel")
     assert name == "clarabel" and not res.is_success()
     assert res.get_solution_result() in solvers.PROVED_STATUSES
-    assert tried == []   # a proved infeasibility is an answer: no other solver is tried
+    assert tried == []  # a proved infeasibility is an answer: no other solver is tried
 
 
 def test_box_margin_and_clip_psd_known_answers():
     from sosrl.sos import box_margin, clip_psd
+
     # p = 0.5 + 0.1 x - 0.2 x y on |x| <= 2, |y| <= 3: min >= 0.5 - 0.2 - 1.2
-    margin, const, resid = box_margin(np.array([[0, 0], [1, 0], [1, 1]]), np.array([0.5, 0.1, -0.2]),
-                                      np.array([2.0, 3.0]))
+    margin, const, resid = box_margin(
+        np.array([[0, 0], [1, 0], [1, 1]]), np.array([0.5, 0.1, -0.2]), np.array([2.0, 3.0])
+    )
     assert const == 0.5 and resid == pytest.approx(0.2 + 1.2) and margin == pytest.approx(0.5 - 1.4)
     Q = np.array([[2.0, 0.0], [0.0, -1.0]])
     np.testing.assert_allclose(clip_psd(Q), [[2.0, 0.0], [0.0, 0.0]], atol=1e-15)
@@ -246,8 +257,9 @@ def _two_interval_template():
     T = SosTemplate([(-1.0, 1.0)])
     T.add_free("eps")
     for name in ("q0", "q1"):
-        T.add_identity(name, [(0,), (1,), (2,)]).add_free_term("eps", {(0,): 1.0}).add_sos_term(
-            "s0", 1).add_sos_term("lam", 0, {(0,): 1.0, (2,): -1.0})
+        T.add_identity(name, [(0,), (1,), (2,)]).add_free_term("eps", {(0,): 1.0}).add_sos_term("s0", 1).add_sos_term(
+            "lam", 0, {(0,): 1.0, (2,): -1.0}
+        )
     T.maximize({"eps": 1.0})
     T.build("clarabel")
     return T
@@ -263,7 +275,7 @@ def test_candidate_check_bounds_the_error_of_a_non_psd_gram_exactly():
     x = np.zeros(T.n_cols)
     x[T.free_columns["eps"]] = 0.5
     q = cols[("q0", "s0")]
-    x[q[0, 0]], x[q[1, 1]] = 0.5, 1.0                # q0 - 0.5 = 0.5 + u^2: exact, PSD
+    x[q[0, 0]], x[q[1, 1]] = 0.5, 1.0  # q0 - 0.5 = 0.5 + u^2: exact, PSD
     q = cols[("q1", "s0")]
     x[q[0, 0]], x[q[0, 1]], x[q[1, 1]] = 1.5, 0.0, -1.0
     assert T.check_candidate(x, targets) is None
@@ -312,7 +324,7 @@ def test_vectorized_check_equals_the_per_matrix_check():
         x = rng.normal(size=T.n_cols)
         _, grams, check = T.check_solution(x, A, b, mult)
         keys = list(T.gram_columns)
-        mbounds = [T._mult_bound_fixed.get(k, 2.5) for k in keys]    # |0.5 - 2 z1| <= 2.5 on the box
+        mbounds = [T._mult_bound_fixed.get(k, 2.5) for k in keys]  # |0.5 - 2 z1| <= 2.5 on the box
         ref = check_certificate(A @ x - b, T._row_bounds, [grams[k] for k in keys], T._basis_bounds_list, mbounds)
         assert check == ref
 
@@ -320,6 +332,6 @@ def test_vectorized_check_equals_the_per_matrix_check():
 def test_a_program_too_large_for_a_dense_matrix_is_refused_by_name(monkeypatch):
     import sosrl.sos.template as template
 
-    monkeypatch.setattr(template, "MAX_DENSE_BYTES", 64)     # this template's matrix takes more
+    monkeypatch.setattr(template, "MAX_DENSE_BYTES", 64)  # this template's matrix takes more
     with pytest.raises(ValueError, match=r"2 identities need a dense constraint matrix of \d+ x \d+"):
         _two_interval_template()

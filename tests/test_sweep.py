@@ -1,4 +1,5 @@
 """`sosrl sweep`: strict grid files, cells from axes and named sets, resume rules, the table over the grid."""
+
 from __future__ import annotations
 
 import json
@@ -23,8 +24,10 @@ def grid_run(cfg, out_dir, resume=False, progress=True):
     """A picklable fake runner whose numbers depend on the cell: episode k of seed s returns -(k a + s)
     with a = model.k_delta, and has one unsafe step when a < 1.2."""
     a = cfg.model.k_delta
-    eps = [ep(-(k * a + cfg.seed), 0.5, 1.0, unsafe=int(a < 1.2), interv=k, wall=float(k))
-           for k in range(1, cfg.episodes + 1)]
+    eps = [
+        ep(-(k * a + cfg.seed), 0.5, 1.0, unsafe=int(a < 1.2), interv=k, wall=float(k))
+        for k in range(1, cfg.episodes + 1)
+    ]
     write_run(out_dir, cfg.algo, cfg.seed, eps, steps_per_episode=4, config_hash=cfg.config_hash)
     return SimpleNamespace(out_dir=Path(out_dir), status="complete", episodes=eps, wall_time_s=2.0)
 
@@ -38,57 +41,83 @@ class Recorder:
         return grid_run(cfg, out_dir, resume, progress)
 
 
-AXES = {"algos": ["ddpg", "ddpg-qp"], "seeds": 2, "episodes": 2,
-        "axes": {"model.k_delta": [1.0, 2.0], "ddpg-qp:filter.gamma_b": [0.4]}}
+AXES = {
+    "algos": ["ddpg", "ddpg-qp"],
+    "seeds": 2,
+    "episodes": 2,
+    "axes": {"model.k_delta": [1.0, 2.0], "ddpg-qp:filter.gamma_b": [0.4]},
+}
 
 
 def test_axes_make_the_cartesian_product_with_named_cells():
-    grid = parse_grid({**AXES, "set": {"agent.tau": 0.01},
-                       "cells": [{"name": "base", "set": {}}, {"name": "applied", "set": {"agent.replay_action": "applied"}}]})
+    grid = parse_grid(
+        {
+            **AXES,
+            "set": {"agent.tau": 0.01},
+            "cells": [{"name": "base", "set": {}}, {"name": "applied", "set": {"agent.replay_action": "applied"}}],
+        }
+    )
     cells = grid.cells()
     assert [c.name for c in cells] == [
-        "base,model.k_delta=1.0,ddpg-qp@filter.gamma_b=0.4", "base,model.k_delta=2.0,ddpg-qp@filter.gamma_b=0.4",
-        "applied,model.k_delta=1.0,ddpg-qp@filter.gamma_b=0.4", "applied,model.k_delta=2.0,ddpg-qp@filter.gamma_b=0.4"]
-    assert cells[3].overrides == {"agent.tau": 0.01, "agent.replay_action": "applied", "model.k_delta": 2.0,
-                                  "ddpg-qp:filter.gamma_b": 0.4}
+        "base,model.k_delta=1.0,ddpg-qp@filter.gamma_b=0.4",
+        "base,model.k_delta=2.0,ddpg-qp@filter.gamma_b=0.4",
+        "applied,model.k_delta=1.0,ddpg-qp@filter.gamma_b=0.4",
+        "applied,model.k_delta=2.0,ddpg-qp@filter.gamma_b=0.4",
+    ]
+    assert cells[3].overrides == {
+        "agent.tau": 0.01,
+        "agent.replay_action": "applied",
+        "model.k_delta": 2.0,
+        "ddpg-qp:filter.gamma_b": 0.4,
+    }
     assert cells[3].axis_values == {"model.k_delta": 2.0, "ddpg-qp:filter.gamma_b": 0.4}
     repro = grid.reproduction(cells[3])
     assert repro.config("ddpg-qp", 1).filter["gamma_b"] == 0.4 and "gamma_b" not in repro.config("ddpg", 1).filter
     assert repro.seeds == (0, 1) and repro.episodes == 2
     # a named cell's own set wins over the common one; no axes: one cell per name
-    grid = parse_grid({"seeds": [3, 5], "set": {"agent.tau": 0.01}, "cells": [{"name": "t", "set": {"agent.tau": 0.1}}]})
+    grid = parse_grid(
+        {"seeds": [3, 5], "set": {"agent.tau": 0.01}, "cells": [{"name": "t", "set": {"agent.tau": 0.1}}]}
+    )
     assert [(c.name, c.overrides) for c in grid.cells()] == [("t", {"agent.tau": 0.1})]
     assert grid.seeds == (3, 5) and grid.algos == ("ddpg", "ddpg-qp", "ddpg-sosp")
     assert [c.name for c in parse_grid({"episodes": 3}).cells()] == ["base"]
 
 
-@pytest.mark.parametrize("bad, message", [
-    ({"axis": {}}, "unknown key 'axis'; known: algos, seeds, episodes, set, axes, cells"),
-    ({"axes": {}}, "axes is empty"),
-    ({"axes": {"model.k_delta": []}}, "axis 'model.k_delta' must be a non-empty list"),
-    ({"axes": {"model.k_delta": 1.5}}, "axis 'model.k_delta' must be a non-empty list"),
-    ({"axes": {"model.k_delta": [1.5, 1.5]}}, "axis 'model.k_delta' lists a value twice"),
-    ({"axes": {"model.k_delta": [1.5]}, "set": {"model.k_delta": 2}}, "'model.k_delta' is an axis and is also under set"),
-    ({"axes": {"model.k_delta": [1.5]}, "cells": [{"name": "a", "set": {"model.k_delta": 2}}]},
-     "'model.k_delta' is an axis and is also set by cell 'a'"),
-    ({"axes": {"model.k_dleta": [1.5, 2.0]}}, "cell 'model.k_dleta=1.5': unknown config key 'model.k_dleta'"),
-    ({"axes": {"model.k_delta": [1.5, -1.0]}}, "cell 'model.k_delta=-1.0': model.k_delta must be > 0"),
-    ({"algos": ["ddpg"], "axes": {"ddpg-qp:filter.gamma_b": [0.4]}}, "applies to ddpg-qp, which is not in algos"),
-    ({"cells": []}, "cells must be a non-empty list"),
-    ({"cells": [{"name": "a", "sett": {}}]}, r"cells\[0\]: unknown key 'sett'; known: name, set"),
-    ({"cells": [{"name": "a/b"}]}, r"cells\[0\]: name must be a folder name"),
-    ({"cells": [{"name": "a"}, {"name": "a"}]}, "two cells are named 'a'"),
-    ({"cells": [{"name": "a", "set": {"agent.bogus": 1}}]}, "cell 'a': unknown config key 'agent.bogus'"),
-    ({"seeds": 0}, "seeds must be a positive number"),
-    ({"seeds": [1, 1]}, "seeds lists a seed twice"),
-    ({"seeds": [-1]}, "non-empty list of non-negative integers"),
-    ({"episodes": 0}, "episodes must be a positive integer"),
-    ({"algos": ["ddpg", "ppo"]}, "unknown algorithm 'ppo' in algos"),
-    ({"algos": "ddpg"}, "algos must be a non-empty list"),
-    ({"set": ["agent.tau"]}, "set must be a mapping"),
-    ([1, 2], "must hold a mapping"),
-    ({"axes": {"agent.actor_layers": [[400] * 60]}}, "longer than 200 bytes"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ({"axis": {}}, "unknown key 'axis'; known: algos, seeds, episodes, set, axes, cells"),
+        ({"axes": {}}, "axes is empty"),
+        ({"axes": {"model.k_delta": []}}, "axis 'model.k_delta' must be a non-empty list"),
+        ({"axes": {"model.k_delta": 1.5}}, "axis 'model.k_delta' must be a non-empty list"),
+        ({"axes": {"model.k_delta": [1.5, 1.5]}}, "axis 'model.k_delta' lists a value twice"),
+        (
+            {"axes": {"model.k_delta": [1.5]}, "set": {"model.k_delta": 2}},
+            "'model.k_delta' is an axis and is also under set",
+        ),
+        (
+            {"axes": {"model.k_delta": [1.5]}, "cells": [{"name": "a", "set": {"model.k_delta": 2}}]},
+            "'model.k_delta' is an axis and is also set by cell 'a'",
+        ),
+        ({"axes": {"model.k_dleta": [1.5, 2.0]}}, "cell 'model.k_dleta=1.5': unknown config key 'model.k_dleta'"),
+        ({"axes": {"model.k_delta": [1.5, -1.0]}}, "cell 'model.k_delta=-1.0': model.k_delta must be > 0"),
+        ({"algos": ["ddpg"], "axes": {"ddpg-qp:filter.gamma_b": [0.4]}}, "applies to ddpg-qp, which is not in algos"),
+        ({"cells": []}, "cells must be a non-empty list"),
+        ({"cells": [{"name": "a", "sett": {}}]}, r"cells\[0\]: unknown key 'sett'; known: name, set"),
+        ({"cells": [{"name": "a/b"}]}, r"cells\[0\]: name must be a folder name"),
+        ({"cells": [{"name": "a"}, {"name": "a"}]}, "two cells are named 'a'"),
+        ({"cells": [{"name": "a", "set": {"agent.bogus": 1}}]}, "cell 'a': unknown config key 'agent.bogus'"),
+        ({"seeds": 0}, "seeds must be a positive number"),
+        ({"seeds": [1, 1]}, "seeds lists a seed twice"),
+        ({"seeds": [-1]}, "non-empty list of non-negative integers"),
+        ({"episodes": 0}, "episodes must be a positive integer"),
+        ({"algos": ["ddpg", "ppo"]}, "unknown algorithm 'ppo' in algos"),
+        ({"algos": "ddpg"}, "algos must be a non-empty list"),
+        ({"set": ["agent.tau"]}, "set must be a mapping"),
+        ([1, 2], "must hold a mapping"),
+        ({"axes": {"agent.actor_layers": [[400] * 60]}}, "longer than 200 bytes"),
+    ],
+)
 def test_grid_errors_name_the_fault(bad, message):
     with pytest.raises(ValueError, match=message):
         parse_grid(bad)
@@ -107,14 +136,27 @@ def test_sweep_runs_every_cell_and_tabulates_mean_and_std_over_seeds(tmp_path):
     result = run_sweep(root, grid, jobs=1, runner=runner, progress=False)
     low, high = "model.k_delta=1.0,ddpg-qp@filter.gamma_b=0.4", "model.k_delta=2.0,ddpg-qp@filter.gamma_b=0.4"
     # seed-major over the grid: a sweep stopped part-way holds whole seeds of every cell
-    assert runner.calls == [(low, "ddpg", 0), (low, "ddpg-qp", 0), (high, "ddpg", 0), (high, "ddpg-qp", 0),
-                            (low, "ddpg", 1), (low, "ddpg-qp", 1), (high, "ddpg", 1), (high, "ddpg-qp", 1)]
+    assert runner.calls == [
+        (low, "ddpg", 0),
+        (low, "ddpg-qp", 0),
+        (high, "ddpg", 0),
+        (high, "ddpg-qp", 0),
+        (low, "ddpg", 1),
+        (low, "ddpg-qp", 1),
+        (high, "ddpg", 1),
+        (high, "ddpg-qp", 1),
+    ]
     assert json.loads((root / SWEEP_MANIFEST).read_text())["axes"] == AXES["axes"]
     for name in (low, high):  # each cell is a reproduction folder with its summary
         assert json.loads((root / "cells" / name / MANIFEST).read_text())["overrides"]["ddpg-qp:filter.gamma_b"] == 0.4
         assert len(read_csv(root / "cells" / name / "summary.csv")) == 4
     rows = read_csv(root / "sweep.csv")
-    assert [(r["cell"], r["algo"]) for r in rows] == [(low, "ddpg"), (low, "ddpg-qp"), (high, "ddpg"), (high, "ddpg-qp")]
+    assert [(r["cell"], r["algo"]) for r in rows] == [
+        (low, "ddpg"),
+        (low, "ddpg-qp"),
+        (high, "ddpg"),
+        (high, "ddpg-qp"),
+    ]
     r = rows[3]  # a = 2: seed s returns -(2 + s), -(4 + s): last-10 mean -(3 + s); over seeds -3.5 ± 1/sqrt(2)
     assert r["model.k_delta"] == "2.0" and r["ddpg-qp:filter.gamma_b"] == "0.4"
     assert rows[2]["model.k_delta"] == "2.0" and rows[2]["ddpg-qp:filter.gamma_b"] == ""  # not DDPG's key
@@ -161,8 +203,11 @@ def test_a_cell_folder_with_other_settings_is_refused_before_any_run(tmp_path):
     before = (root / "sweep.csv").read_text()
     changed = parse_grid({**AXES, "set": {"agent.tau": 0.01}})  # same cell names, other overrides
     runner = Recorder()
-    with pytest.raises(FileExistsError, match=r"model\.k_delta=1\.0,ddpg-qp@filter\.gamma_b=0\.4 holds a different "
-                                              r"reproduction .*overrides"):
+    with pytest.raises(
+        FileExistsError,
+        match=r"model\.k_delta=1\.0,ddpg-qp@filter\.gamma_b=0\.4 holds a different "
+        r"reproduction .*overrides",
+    ):
         run_sweep(root, changed, jobs=1, runner=runner, progress=False)
     assert runner.calls == [] and (root / "sweep.csv").read_text() == before
     other = tmp_path / "other"

@@ -4,6 +4,7 @@ The oracle's safe actions are compared with brute force over (a, w) on the model
 filter's certified actions with the oracle; the shipped true-plant barrier with the viability kernel and
 the dense check (both independent of the synthesis that produced it).
 """
+
 import numpy as np
 import pytest
 
@@ -94,8 +95,10 @@ def test_oracle_uses_per_polynomial_rates(true_deg4):
             for lo, hi in safe:
                 near_end |= (np.abs(a - lo) <= step_a) | (np.abs(a - hi) <= step_a)
             assert np.all((inside == ok) | near_end)
-        widened += sum(h - l for l, h in exact_safe_actions(barrier, s, step, -15, 15)) > \
-            sum(h - l for l, h in exact_safe_actions(uniform, s, step, -15, 15)) + 1e-6
+        widened += (
+            sum(h - l for l, h in exact_safe_actions(barrier, s, step, -15, 15))
+            > sum(h - l for l, h in exact_safe_actions(uniform, s, step, -15, 15)) + 1e-6
+        )
     assert widened >= len(states) // 2
 
 
@@ -122,9 +125,13 @@ def test_backup_action_picks_the_first_region_that_holds():
     one = Polynomial.from_terms({(0, 0): 3.0}, NAMES)
     th = Polynomial.from_terms({(1, 0): 1.0}, NAMES)
     neg = Polynomial.from_terms({(1, 0): -1.0}, NAMES)
-    ctrl = {"pieces": [{"region": th.to_json(), "numerator": Polynomial.from_terms({(0, 0): -6.0}, NAMES).to_json()},
-                       {"region": neg.to_json(), "numerator": Polynomial.from_terms({(0, 0): 6.0}, NAMES).to_json()}],
-            "denominator": one.to_json()}
+    ctrl = {
+        "pieces": [
+            {"region": th.to_json(), "numerator": Polynomial.from_terms({(0, 0): -6.0}, NAMES).to_json()},
+            {"region": neg.to_json(), "numerator": Polynomial.from_terms({(0, 0): 6.0}, NAMES).to_json()},
+        ],
+        "denominator": one.to_json(),
+    }
     b = PolynomialBarrier((WALLS,), 0.1, metadata={"backup_controller": ctrl})
     np.testing.assert_allclose(backup_action(b, np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 1.0]])), [-2.0, 2.0, -2.0])
 
@@ -159,8 +166,17 @@ def test_switched_synthesis_is_certified_checked_and_warm_starts(switched):
     assert len(b.metadata["backup_pieces"]) == 3
     chk = dense_check(b, pm, (21, 41))
     assert chk.passed and chk.fraction_backup == 1.0
-    warm = synthesize(pm, degree=2, controller_degree=1, budget_s=60.0, max_rounds=1, regions=3, wall_gamma=1.0,
-                      warm_start=b, cache=False)
+    warm = synthesize(
+        pm,
+        degree=2,
+        controller_degree=1,
+        budget_s=60.0,
+        max_rounds=1,
+        regions=3,
+        wall_gamma=1.0,
+        warm_start=b,
+        cache=False,
+    )
     assert warm.certified and warm.history[0].step == "warm start (shift 0.0)"
     assert warm.area >= res.area - 1e-9
 
@@ -170,15 +186,15 @@ def test_recertify_keeps_the_set_for_a_slightly_wider_bound_and_refuses_a_wide_o
     that model; a bound it cannot hold is refused without shrinking anything."""
     b = switched.barrier
     X = np.random.default_rng(3).uniform([-1, -8], [1, 8], (4000, 2))
-    wider = nominal_model(PendulumSystem(TRUE), 0.01)   # the bound the fast synthesis was certified for, plus 0.01
+    wider = nominal_model(PendulumSystem(TRUE), 0.01)  # the bound the fast synthesis was certified for, plus 0.01
     res = recertify(wider, b, cache=False, **SWITCHED)
     assert res.certified and res.rounds == 0
-    np.testing.assert_array_equal(res.barrier.contains(X), b.contains(X))    # the same set
+    np.testing.assert_array_equal(res.barrier.contains(X), b.contains(X))  # the same set
     assert res.area == pytest.approx(switched.area, rel=1e-12)
-    assert res.barrier.certified_for["w_hi"] > b.certified_for["w_hi"] + 0.005   # certified for the new model
+    assert res.barrier.certified_for["w_hi"] > b.certified_for["w_hi"] + 0.005  # certified for the new model
     chk = dense_check(res.barrier, wider, (21, 41))
     assert chk.passed and chk.fraction_backup == 1.0
-    wide = nominal_model(PendulumSystem(TRUE), 5.0)     # a third of the torque's authority: C cannot be held
+    wide = nominal_model(PendulumSystem(TRUE), 5.0)  # a third of the torque's authority: C cannot be held
     bad = recertify(wide, b, cache=False, **SWITCHED)
     assert not bad.certified and bad.barrier is None
     assert bad.reason.startswith("the barrier is not certified for this model")

@@ -1,4 +1,5 @@
 """SOS barrier synthesis: certified, inside the constraint set, passes the dense check, grows, warm-starts."""
+
 import itertools
 
 import numpy as np
@@ -10,11 +11,11 @@ from sosrl.barriers.synthesis import synthesize
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
-KERNEL_AREA = 38.4        # true plant, 401 x 801 grid (tests/test_viability.py)
-MIN_RATIO_FAST = 0.25     # deg 2, linear controller, 20 s budget (measured 0.33-0.56)
-MIN_RATIO_SLOW = 0.40     # deg 4, linear controller, 180 s budget (measured 0.49)
+KERNEL_AREA = 38.4  # true plant, 401 x 801 grid (tests/test_viability.py)
+MIN_RATIO_FAST = 0.25  # deg 2, linear controller, 20 s budget (measured 0.33-0.56)
+MIN_RATIO_SLOW = 0.40  # deg 4, linear controller, 180 s budget (measured 0.49)
 WARM_BUDGET_S = 10.0
-TIME_SLACK_S = 5.0        # one SDP round may overrun the budget estimate on a loaded machine
+TIME_SLACK_S = 5.0  # one SDP round may overrun the budget estimate on a loaded machine
 TRUE = PendulumParams(nominal_mass=1, nominal_length=1)
 
 
@@ -49,7 +50,7 @@ def test_certified_set_inside_constraints_and_dense_check(fast):
     chk = dense_check(b, nominal_model(PendulumSystem(TRUE)), (17, 33))
     assert chk.n_states > 50
     assert chk.fraction_feasible == 1.0
-    assert chk.fraction_backup == 1.0   # the stored backup controller itself is safe at every state
+    assert chk.fraction_backup == 1.0  # the stored backup controller itself is safe at every state
 
 
 def test_barrier_json_roundtrip(fast, tmp_path):
@@ -69,8 +70,7 @@ def test_cache_returns_the_same_barrier(fast, cache):
 def test_warm_start_after_model_change_within_budget(fast):
     """A smaller bound (the GP has learned): warm start is certified, no smaller, within the budget."""
     model = nominal_model(PendulumSystem(TRUE), 0.02)
-    res = synthesize(model, degree=2, controller_degree=1, budget_s=WARM_BUDGET_S, warm_start=fast.barrier,
-                     cache=False)
+    res = synthesize(model, degree=2, controller_degree=1, budget_s=WARM_BUDGET_S, warm_start=fast.barrier, cache=False)
     assert res.certified
     assert res.time_s <= WARM_BUDGET_S + TIME_SLACK_S
     assert res.history[0].step.startswith("warm start")

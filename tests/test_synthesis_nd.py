@@ -1,5 +1,6 @@
 """Barrier synthesis for n states and k uncertainty directions: the pendulum's answers unchanged, a 3-state
 problem with two directions checked densely and by worst-case simulation, option errors."""
+
 import json
 from pathlib import Path
 
@@ -21,7 +22,7 @@ SAME_RTOL = 1e-5
 
 DT = 0.1
 NAMES = ("x", "v", "y")
-W = 0.05                # the box bound of both directions
+W = 0.05  # the box bound of both directions
 A_MAX = 1.0
 #: the 3-state problem's certified set covers at least this fraction of its wall box (measured 0.140 after 3 rounds)
 MIN_FRACTION_3D = 0.12
@@ -40,8 +41,9 @@ def test_pendulum_answers_unchanged(case):
     assert res.area == pytest.approx(ref["area"], rel=SAME_RTOL)
     for new, old in zip(b["polynomials"], ref["polynomials"], strict=True):
         assert [t[0] for t in new["terms"]] == [t[0] for t in old["terms"]]
-        np.testing.assert_allclose([t[1] for t in new["terms"]], [t[1] for t in old["terms"]], rtol=SAME_RTOL,
-                                   atol=1e-15)
+        np.testing.assert_allclose(
+            [t[1] for t in new["terms"]], [t[1] for t in old["terms"]], rtol=SAME_RTOL, atol=1e-15
+        )
     assert b["certified_for"]["certificate_margin"] == pytest.approx(ref["certificate_margin"], rel=SAME_RTOL)
 
 
@@ -55,16 +57,35 @@ def three_state_model(w: float = W) -> PolynomialModel:
     G = ((_poly({(0, 0, 0): DT * DT}),), (_poly({(0, 0, 0): DT}),), (_poly({(0, 0, 0): 0.5 * DT}),))
     E = np.array([[DT * DT, 0.0], [DT, 0.0], [0.0, DT]])
     walls = (_poly({(0, 0, 0): 1.0, (2, 0, 0): -1.0}), _poly({(0, 0, 0): 1.0, (0, 0, 2): -1.0}))
-    return PolynomialModel(F, G, E, np.full(2, -w), np.full(2, w), np.array([-1.0, -2.0, -1.0]),
-                           np.array([1.0, 2.0, 1.0]), np.array([-A_MAX]), np.array([A_MAX]), {"source": "3-state test"},
-                           walls)
+    return PolynomialModel(
+        F,
+        G,
+        E,
+        np.full(2, -w),
+        np.full(2, w),
+        np.array([-1.0, -2.0, -1.0]),
+        np.array([1.0, 2.0, 1.0]),
+        np.array([-A_MAX]),
+        np.array([A_MAX]),
+        {"source": "3-state test"},
+        walls,
+    )
 
 
 @pytest.fixture(scope="module")
 def three_state():
     pm = three_state_model()
-    return pm, synthesize(pm, degree=2, controller_degree=1, budget_s=600.0, max_rounds=3, regions=1, wall_gamma=1.0,
-                          cache=False, volume_samples=8192)
+    return pm, synthesize(
+        pm,
+        degree=2,
+        controller_degree=1,
+        budget_s=600.0,
+        max_rounds=3,
+        regions=1,
+        wall_gamma=1.0,
+        cache=False,
+        volume_samples=8192,
+    )
 
 
 def test_three_state_synthesis_is_certified_and_grows(three_state):
@@ -73,10 +94,10 @@ def test_three_state_synthesis_is_certified_and_grows(three_state):
     cf = res.barrier.certified_for
     assert cf["uncertainty"] == "vertices" and cf["w_lo"] == [-W, -W] and cf["w_hi"] == [W, W]
     assert np.asarray(cf["e"]).shape == (3, 2) and cf["certificate_margin"] > 0
-    box = 2.0 * 4.0 * 2.0    # the wall-bounded box |x| <= 1, |v| <= 2, |y| <= 1
+    box = 2.0 * 4.0 * 2.0  # the wall-bounded box |x| <= 1, |v| <= 2, |y| <= 1
     assert res.area / box >= MIN_FRACTION_3D
     accepted = [r.area for r in res.history if r.certified]
-    assert accepted[-1] > accepted[0]        # the rounds enlarged the initial ellipse
+    assert accepted[-1] > accepted[0]  # the rounds enlarged the initial ellipse
     assert "backup_action" in res.barrier.metadata and "backup_increment" not in res.barrier.metadata
 
 
@@ -106,8 +127,17 @@ def test_three_state_dense_check_and_worst_case_simulation(three_state):
 
 def test_a_wider_bound_certifies_a_smaller_set(three_state):
     _, res = three_state
-    wide = synthesize(three_state_model(2 * W), degree=2, controller_degree=1, budget_s=600.0, max_rounds=3,
-                      regions=1, wall_gamma=1.0, cache=False, volume_samples=8192)
+    wide = synthesize(
+        three_state_model(2 * W),
+        degree=2,
+        controller_degree=1,
+        budget_s=600.0,
+        max_rounds=3,
+        regions=1,
+        wall_gamma=1.0,
+        cache=False,
+        volume_samples=8192,
+    )
     assert wide.certified and wide.area < res.area
 
 
@@ -125,17 +155,18 @@ def test_synthesis_options_are_validated():
 
 def test_quadratic_envelopes_bound_their_monomials(rng):
     from sosrl.barriers.synthesis.problem import envelope
+
     bound = np.array([1.0, 0.5, 2.0, 1.5])
     X = rng.uniform(-bound, bound, (20000, 4))
     for e in ([0, 0, 3, 0], [0, 0, 1, 2], [1, 1, 1, 0], [2, 0, 1, 1], [1, 0, 0, 1], [0, 0, 0, 2], [1, 2, 0, 3]):
         env = envelope(np.array(e), bound)
-        assert all(sum(k) == 2 and max(k) == 2 for k in env)          # a diagonal quadratic form
+        assert all(sum(k) == 2 and max(k) == 2 for k in env)  # a diagonal quadratic form
         q = sum(c * np.prod(X ** np.array(k), axis=1) for k, c in env.items())
         m = np.abs(np.prod(X ** np.array(e), axis=1))
         assert np.all(q >= m - 1e-12), e
         # tight at a corner of the box for a monomial with a square
     corner = envelope(np.array([0, 0, 1, 2]), bound)
-    assert corner == {(0, 0, 0, 2): 2.0}                              # |x2 x3^2| <= 2 x3^2 on |x2| <= 2
+    assert corner == {(0, 0, 0, 2): 2.0}  # |x2 x3^2| <= 2 x3^2 on |x2| <= 2
 
 
 @pytest.mark.slow
@@ -144,10 +175,12 @@ def test_cartpole_true_plant_synthesis_passes_the_dense_and_true_plant_checks():
     under the certified backup law (dense sampling of C, 250-step rollouts) find no violation."""
     from sosrl.barriers.check import true_plant_check
     from sosrl.systems import CartPoleSystem
+
     sysm = CartPoleSystem()
     pm = nominal_model(sysm.with_true_nominal())
-    res = synthesize(pm, degree=2, controller_degree=1, budget_s=1800.0, max_rounds=5, regions=3, wall_gamma=1.0,
-                     cache=False)
+    res = synthesize(
+        pm, degree=2, controller_degree=1, budget_s=1800.0, max_rounds=5, regions=3, wall_gamma=1.0, cache=False
+    )
     assert res.certified and len(res.barrier.metadata["backup_pieces"]) == 3
     assert res.area > res.history[0].area
     chk = dense_check(res.barrier, pm, (7, 7, 7, 7))

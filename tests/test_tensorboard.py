@@ -1,4 +1,5 @@
 """`--tensorboard`: per-episode scalars in event files equal episodes.csv, once per episode, also when resumed."""
+
 from __future__ import annotations
 
 import sys
@@ -15,11 +16,17 @@ from sosrl.experiments.runner import run
 from sosrl.extras import MissingExtraError
 from sosrl.io import read_csv
 
-SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
-         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30}
+SMALL = {
+    "agent.actor_layers": [16, 16],
+    "agent.critic_layers": [16, 16],
+    "agent.learning_starts": 30,
+    "agent.buffer_size": 5000,
+    "env.episode_steps": 40,
+    "compensator.max_iter": 30,
+}
 SMALL_ARGS = [a for k, v in SMALL.items() for a in ("--set", f"{k}={v}".replace(" ", ""))]
 FLOAT32 = 1e-6  # event files store scalars as 32-bit floats
-STEPS = 40      # env.episode_steps above: the x-axis is environment steps
+STEPS = 40  # env.episode_steps above: the x-axis is environment steps
 
 
 def scalars(log_dir) -> dict[str, list[tuple[int, float]]]:
@@ -36,20 +43,40 @@ def assert_matches_csv(logged: dict, rows: list[dict]) -> None:
             assert name not in logged  # the QP run re-synthesizes no barrier
             continue
         assert [s for s, _ in logged[name]] == [STEPS * (i + 1) for i in range(len(rows))], name
-        assert [v for _, v in logged[name]] == pytest.approx([float(r[column]) for r in rows], rel=FLOAT32,
-                                                              abs=FLOAT32), name
+        assert [v for _, v in logged[name]] == pytest.approx(
+            [float(r[column]) for r in rows], rel=FLOAT32, abs=FLOAT32
+        ), name
 
 
 def test_train_writes_the_episode_scalars_and_sb3s_own(tmp_path):
     pytest.importorskip("tensorboard")
     out, tb = tmp_path / "run", tmp_path / "tb"
-    assert main(["train", "--algo", "ddpg-qp", "--seed", "2", "--episodes", "3", "--out", str(out),
-                 "--tensorboard", str(tb), "--no-progress", *SMALL_ARGS]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ddpg-qp",
+                "--seed",
+                "2",
+                "--episodes",
+                "3",
+                "--out",
+                str(out),
+                "--tensorboard",
+                str(tb),
+                "--no-progress",
+                *SMALL_ARGS,
+            ]
+        )
+        == 0
+    )
     logged = scalars(tb)
     assert_matches_csv(logged, read_csv(out / "episodes.csv"))
     assert "train/critic_loss" in logged  # the agent's SB3 logger writes to the same files
     assert sum(float(r["intervention_steps"]) for r in read_csv(out / "episodes.csv")) == pytest.approx(
-        sum(v for _, v in logged["safety/intervention_steps"]))
+        sum(v for _, v in logged["safety/intervention_steps"])
+    )
 
 
 def test_a_resumed_run_logs_each_episode_once(tmp_path, monkeypatch):
@@ -99,21 +126,52 @@ def test_missing_values_are_skipped_and_the_barrier_area_is_logged(tmp_path):
     with pytest.raises(RuntimeError, match="before attach"):
         logger.log_episode({"return": -1.0}, step=1)
     logger.attach(_StubAgent())
-    logger.log_episode({"return": -1.5, "unsafe_steps": 0, "certified_area": 33.5, "filter_time_ms_mean": "nan",
-                        "uncertified_steps": ""}, step=200)
+    logger.log_episode(
+        {
+            "return": -1.5,
+            "unsafe_steps": 0,
+            "certified_area": 33.5,
+            "filter_time_ms_mean": "nan",
+            "uncertified_steps": "",
+        },
+        step=200,
+    )
     logger.close()
-    assert scalars(tmp_path / "tb") == {"episode/return": [(200, -1.5)], "safety/unsafe_steps": [(200, 0.0)],
-                                        "barrier/certified_area": [(200, 33.5)]}
+    assert scalars(tmp_path / "tb") == {
+        "episode/return": [(200, -1.5)],
+        "safety/unsafe_steps": [(200, 0.0)],
+        "barrier/certified_area": [(200, 33.5)],
+    }
 
 
 def test_missing_tensorboard_is_a_clear_error_before_any_work(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "tensorboard", None)  # as if it were not installed
-    with pytest.raises(MissingExtraError, match=r"--tensorboard needs the optional package 'tensorboard'.*"
-                                                r"pip install 'sosrl\[tensorboard\]'"):
+    with pytest.raises(
+        MissingExtraError,
+        match=r"--tensorboard needs the optional package 'tensorboard'.*"
+        r"pip install 'sosrl\[tensorboard\]'",
+    ):
         TensorBoardLogger(tmp_path / "tb")
-    assert main(["train", "--algo", "ddpg", "--episodes", "1", "--out", str(tmp_path / "run"),
-                 "--tensorboard", str(tmp_path / "tb"), *SMALL_ARGS]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ddpg",
+                "--episodes",
+                "1",
+                "--out",
+                str(tmp_path / "run"),
+                "--tensorboard",
+                str(tmp_path / "tb"),
+                *SMALL_ARGS,
+            ]
+        )
+        == 2
+    )
     assert "pip install 'sosrl[tensorboard]'" in capsys.readouterr().err
-    assert main(["reproduce", "--out", str(tmp_path / "repro"), "--episodes", "1", "--tensorboard",
-                 str(tmp_path / "tb")]) == 2
+    assert (
+        main(["reproduce", "--out", str(tmp_path / "repro"), "--episodes", "1", "--tensorboard", str(tmp_path / "tb")])
+        == 2
+    )
     assert not (tmp_path / "run").exists() and not (tmp_path / "repro").exists() and not (tmp_path / "tb").exists()

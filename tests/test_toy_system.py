@@ -1,4 +1,5 @@
 """A new system is one file: a double integrator registered here alone trains DDPG-SOSP through the public API."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -16,7 +17,7 @@ from sosrl.polynomial import Polynomial, quadratic_form
 from sosrl.systems import ControlAffineSystem, EpisodeMetric, NominalPolynomial, PhaseProjection
 
 DT = 0.1
-TRUE_GAIN, NOMINAL_GAIN = 1.0, 0.8   # the model mismatch the GP learns: d = (1.0 - 0.8) a dt
+TRUE_GAIN, NOMINAL_GAIN = 1.0, 0.8  # the model mismatch the GP learns: d = (1.0 - 0.8) a dt
 
 
 def _lqr_ellipse():
@@ -69,10 +70,14 @@ class ToyDoubleIntegrator(ControlAffineSystem):
 
     def polynomial_nominal(self, degree=None, box_lo=None, box_hi=None):
         lo, hi = self.model_box
-        F = (Polynomial.from_terms({(1, 0): 1.0, (0, 1): DT}, self.state_names),
-             Polynomial.from_terms({(0, 1): 1.0}, self.state_names))
-        G = ((Polynomial.from_terms({(0, 0): DT * DT * NOMINAL_GAIN}, self.state_names),),
-             (Polynomial.from_terms({(0, 0): DT * NOMINAL_GAIN}, self.state_names),))
+        F = (
+            Polynomial.from_terms({(1, 0): 1.0, (0, 1): DT}, self.state_names),
+            Polynomial.from_terms({(0, 1): 1.0}, self.state_names),
+        )
+        G = (
+            (Polynomial.from_terms({(0, 0): DT * DT * NOMINAL_GAIN}, self.state_names),),
+            (Polynomial.from_terms({(0, 0): DT * NOMINAL_GAIN}, self.state_names),),
+        )
         return NominalPolynomial(F, G, np.zeros(1), lo if box_lo is None else box_lo, hi if box_hi is None else box_hi)
 
     @property
@@ -81,7 +86,7 @@ class ToyDoubleIntegrator(ControlAffineSystem):
 
     @property
     def constraints(self):
-        return [Polynomial.from_terms({(0, 0): self.params.x_limit ** 2, (2, 0): -1.0}, self.state_names)]
+        return [Polynomial.from_terms({(0, 0): self.params.x_limit**2, (2, 0): -1.0}, self.state_names)]
 
     def is_unsafe(self, state):
         return bool(abs(state[0]) > self.params.x_limit)
@@ -136,10 +141,19 @@ def test_the_toy_system_is_registered_and_passes_the_env_checker():
 
 
 def test_toy_system_trains_ddpg_sosp_with_certified_steps(tmp_path):
-    cfg = make_config("ddpg-sosp", seed=0, episodes=2, overrides={
-        "env_id": "sosrl/ToyDoubleIntegrator-v0", "barrier.resynthesize": False,
-        "agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 20,
-        "model.prior_bound": 0.2})
+    cfg = make_config(
+        "ddpg-sosp",
+        seed=0,
+        episodes=2,
+        overrides={
+            "env_id": "sosrl/ToyDoubleIntegrator-v0",
+            "barrier.resynthesize": False,
+            "agent.actor_layers": [16, 16],
+            "agent.critic_layers": [16, 16],
+            "agent.learning_starts": 20,
+            "model.prior_bound": 0.2,
+        },
+    )
     res = run(cfg, tmp_path / "toy", progress=False)
     assert res.status == "complete" and len(res.episodes) == 2
     rows = res.episodes

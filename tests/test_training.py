@@ -1,4 +1,5 @@
 """In-process training: the layer's composition and info, result files, determinism, interruption, resume."""
+
 import json
 
 import gymnasium as gym
@@ -16,9 +17,15 @@ from sosrl.models import LearnedModel
 from sosrl.systems import PendulumSystem
 
 #: small and fast; one buffer slot per step (the default recipe's proposal replay off: buffer-layout tests)
-SMALL = {"agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 30,
-         "agent.buffer_size": 5000, "env.episode_steps": 40, "compensator.max_iter": 30,
-         "agent.replay_proposal": False}
+SMALL = {
+    "agent.actor_layers": [16, 16],
+    "agent.critic_layers": [16, 16],
+    "agent.learning_starts": 30,
+    "agent.buffer_size": 5000,
+    "env.episode_steps": 40,
+    "compensator.max_iter": 30,
+    "agent.replay_proposal": False,
+}
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 
 
@@ -88,7 +95,8 @@ def test_training_smoke_writes_consistent_results(tmp_path, algo):
     assert meta["status"] == "complete" and meta["episodes_done"] == 3
     # identical start sequence for every algorithm of a seed
     assert float(rows[0]["start_theta"]) == pytest.approx(
-        gym.make("sosrl/SafePendulum-v0").unwrapped.reset(seed=1)[1]["state"][0], abs=1e-12)
+        gym.make("sosrl/SafePendulum-v0").unwrapped.reset(seed=1)[1]["state"][0], abs=1e-12
+    )
 
 
 def test_same_seed_gives_identical_results(tmp_path):
@@ -107,6 +115,7 @@ def interrupt_after(monkeypatch, cfg, out, n_done):
         if len(self.rows) == n_done:
             raise KeyboardInterrupt
         original(self, recs)
+
     monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupting)
     with pytest.raises(KeyboardInterrupt):
         run(cfg, out, progress=False)
@@ -173,8 +182,12 @@ def test_replay_buffer_can_store_the_applied_action(tmp_path):
 
 
 def test_a_barrier_that_misses_the_start_box_is_refused(tmp_path):
-    cfg = make_config("ddpg-qp", seed=0, episodes=1,
-                      overrides={**SMALL, "filter.H": [[2.0, 0.05], [2.0, -0.05], [-2.0, 0.05], [-2.0, -0.05]]})
+    cfg = make_config(
+        "ddpg-qp",
+        seed=0,
+        episodes=1,
+        overrides={**SMALL, "filter.H": [[2.0, 0.05], [2.0, -0.05], [-2.0, 0.05], [-2.0, -0.05]]},
+    )
     with pytest.raises(ValueError, match="start box"):
         run(cfg, tmp_path / "r", progress=False)
     assert not (tmp_path / "r").exists()  # nothing written
@@ -214,6 +227,7 @@ def test_sosp_with_resynthesis_is_deterministic(tmp_path):
 
 def test_plot_keeps_one_trace_figure_per_run(tmp_path):
     from sosrl.cli import main
+
     dirs = []
     for algo in ("ddpg", "ddpg-qp"):
         d = tmp_path / algo / "seed_0"  # same leaf name, as in a reproduction folder
@@ -226,6 +240,7 @@ def test_plot_keeps_one_trace_figure_per_run(tmp_path):
 
 def test_checkpoint_keeps_the_filled_part_of_the_replay_buffer_and_restores_it(tmp_path):
     import pickle
+
     cfg = make_config("ddpg-qp", seed=0, episodes=2, overrides=SMALL)
     run(cfg, tmp_path / "r", progress=False)
     ck = tmp_path / "r" / "checkpoint"
@@ -276,16 +291,25 @@ class RecordingFilter:
         self.barriers.append(b)
 
 
-@pytest.mark.parametrize("episode, covers, force, expected", [
-    (2, False, False, [True]),    # only the bound moved: the current barrier's certificate is tried first
-    (3, False, False, [False]),   # on the schedule: a synthesis that may grow the set
-    (2, False, True, [False]),    # after a model violation: a synthesis, as the response rule says
-    (3, True, False, [False]),
-    (2, True, False, []),         # still certified and not scheduled: nothing to do
-])
+@pytest.mark.parametrize(
+    "episode, covers, force, expected",
+    [
+        (2, False, False, [True]),  # only the bound moved: the current barrier's certificate is tried first
+        (3, False, False, [False]),  # on the schedule: a synthesis that may grow the set
+        (2, False, True, [False]),  # after a model violation: a synthesis, as the response rule says
+        (3, True, False, [False]),
+        (2, True, False, []),  # still certified and not scheduled: nothing to do
+    ],
+)
 def test_a_resynthesis_is_a_recertification_only_when_the_bound_alone_moved(episode, covers, force, expected):
-    upd = runner_mod.EpisodeUpdater(PendulumSystem(), LearnedModel(PendulumSystem()), RecordingFilter(), None,
-                                    {"resynthesize": False}, filtered=True)
+    upd = runner_mod.EpisodeUpdater(
+        PendulumSystem(),
+        LearnedModel(PendulumSystem()),
+        RecordingFilter(),
+        None,
+        {"resynthesize": False},
+        filtered=True,
+    )
     upd.manager, upd.resynthesize_at = RecordingManager(covers), {1, 3}
     barrier, covered = upd._maybe_resynthesize(episode, force=force)
     assert upd.manager.calls == expected

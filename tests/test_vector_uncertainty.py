@@ -1,5 +1,6 @@
 """Vector uncertainty and several inputs: a toy planar system with k = 2 directions and m = 2 actions, registered
 here alone, against brute force (QP), the dense-sampling checker (SOS filter) and its own true plant (GPs)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -56,8 +57,9 @@ class ToyPlanar(ControlAffineSystem):
     def true_step(self, state, action):
         x, y = float(state[0]), float(state[1])
         a = np.clip(np.asarray(action, float).reshape(-1), self.action_low, self.action_high)
-        return np.array([x + DT * (TRUE_GAIN * a[0] + DRIFT * np.sin(y)),
-                         y + DT * (TRUE_GAIN * a[1] - DRIFT * np.sin(x))])
+        return np.array(
+            [x + DT * (TRUE_GAIN * a[0] + DRIFT * np.sin(y)), y + DT * (TRUE_GAIN * a[1] - DRIFT * np.sin(x))]
+        )
 
     def nominal_affine(self, state):
         return np.asarray(state, float).copy(), DT * NOMINAL_GAIN * np.eye(2)
@@ -71,8 +73,10 @@ class ToyPlanar(ControlAffineSystem):
         n = self.state_names
         F = (Polynomial.from_terms({(1, 0): 1.0}, n), Polynomial.from_terms({(0, 1): 1.0}, n))
         g = DT * NOMINAL_GAIN
-        G = ((Polynomial.from_terms({(0, 0): g}, n), Polynomial.from_terms({(0, 0): 0.0}, n)),
-             (Polynomial.from_terms({(0, 0): 0.0}, n), Polynomial.from_terms({(0, 0): g}, n)))
+        G = (
+            (Polynomial.from_terms({(0, 0): g}, n), Polynomial.from_terms({(0, 0): 0.0}, n)),
+            (Polynomial.from_terms({(0, 0): 0.0}, n), Polynomial.from_terms({(0, 0): g}, n)),
+        )
         return NominalPolynomial(F, G, np.zeros(2), lo if box_lo is None else box_lo, hi if box_hi is None else box_hi)
 
     @property
@@ -198,8 +202,9 @@ def test_polynomial_model_has_one_interval_per_direction(fitted):
     assert np.all(pm.lo - 1e-9 <= W) and np.all(pm.hi + 1e-9 >= W)
     nm = nominal_model(sysm, bound=0.1)
     np.testing.assert_allclose(nm.hi, [0.1, 0.1])
-    np.testing.assert_allclose(nm.next_state(S[:3], A[:3], [0.1, -0.1]),
-                               S[:3] + DT * NOMINAL_GAIN * A[:3] + np.array([0.1, -0.1]))
+    np.testing.assert_allclose(
+        nm.next_state(S[:3], A[:3], [0.1, -0.1]), S[:3] + DT * NOMINAL_GAIN * A[:3] + np.array([0.1, -0.1])
+    )
 
 
 def test_the_exact_oracle_refuses_several_directions_by_name(fitted):
@@ -305,10 +310,10 @@ def test_sos_linear_barrier_is_exact_against_the_vertices(fitted):
     """For a barrier of degree 1 the certificate is exact: step 1's eps equals the vertex minimum."""
     sysm, model, _ = fitted
     H = sysm.default_qp_halfplanes()
-    polys = [Polynomial.from_terms({(0, 0): 1.0, (1, 0): -h[0], (0, 1): -h[1]}, sysm.state_names).to_json()
-             for h in H]
-    sos = make_filter("sos", sysm, model, barrier=PolynomialBarrier.from_json(
-        {"name": "octagon", "gamma": 0.5, "polynomials": polys}))
+    polys = [Polynomial.from_terms({(0, 0): 1.0, (1, 0): -h[0], (0, 1): -h[1]}, sysm.state_names).to_json() for h in H]
+    sos = make_filter(
+        "sos", sysm, model, barrier=PolynomialBarrier.from_json({"name": "octagon", "gamma": 0.5, "polynomials": polys})
+    )
     rng = np.random.default_rng(9)
     for _ in range(10):
         s = rng.uniform(-0.5, 0.5, size=2)
@@ -336,10 +341,19 @@ def test_unit_box_samples_hold_every_vertex():
 
 # -- end to end ------------------------------------------------------------------------------------------
 def test_two_inputs_train_end_to_end_with_certified_steps(tmp_path):
-    cfg = make_config("ddpg-sosp", seed=0, episodes=2, overrides={
-        "env_id": "sosrl/ToyPlanar-v0", "barrier.resynthesize": False,
-        "agent.actor_layers": [16, 16], "agent.critic_layers": [16, 16], "agent.learning_starts": 20,
-        "model.prior_bound": 0.05})
+    cfg = make_config(
+        "ddpg-sosp",
+        seed=0,
+        episodes=2,
+        overrides={
+            "env_id": "sosrl/ToyPlanar-v0",
+            "barrier.resynthesize": False,
+            "agent.actor_layers": [16, 16],
+            "agent.critic_layers": [16, 16],
+            "agent.learning_starts": 20,
+            "model.prior_bound": 0.05,
+        },
+    )
     res = run(cfg, tmp_path / "planar", progress=False)
     assert res.status == "complete" and len(res.episodes) == 2
     steps = read_csv(tmp_path / "planar" / "steps.csv")

@@ -1,4 +1,5 @@
 """Viability kernel by grid dynamic programming: known answers (double integrator, true pendulum)."""
+
 import numpy as np
 import pytest
 
@@ -6,8 +7,8 @@ from sosrl.barriers.viability import GridSpec, _offsets, model_kernel, true_kern
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
-AGREEMENT_TOL = 0.02     # fraction of grid states where DP and exact simulation may disagree (snapping)
-AREA_TOL = 1.5           # rad^2/s, coarse grid against the 401 x 801 reference area 38.4
+AGREEMENT_TOL = 0.02  # fraction of grid states where DP and exact simulation may disagree (snapping)
+AREA_TOL = 1.5  # rad^2/s, coarse grid against the 401 x 801 reference area 38.4
 REFERENCE_AREA = 38.4
 
 
@@ -15,6 +16,7 @@ def _double_integrator(dt=0.1, amax=1.0):
     def step(S, a):
         w1 = S[:, 1] + dt * a
         return np.stack([S[:, 0] + dt * w1, w1], axis=1)
+
     return step
 
 
@@ -50,7 +52,7 @@ def test_true_pendulum_area_coarse_grid(tmp_path):
     grid = GridSpec((-1, -16), (1, 16), (201, 401), 31)
     kern = true_kernel(PendulumSystem(), grid, cache=tmp_path)
     assert abs(kern.area - REFERENCE_AREA) <= AREA_TOL
-    assert 9.0 <= kern.extent_at(0, 0.0, 1) <= 11.0  # REFERENCE.md: about 10 at theta = 0
+    assert 9.0 <= kern.extent_at(0, 0.0, 1) <= 11.0  # the published kernel: about 10 at theta = 0
     # cached: the second call reads the same mask from disk
     again = true_kernel(PendulumSystem(), grid, cache=tmp_path)
     assert again.key == kern.key and np.array_equal(again.mask, kern.mask)
@@ -96,22 +98,33 @@ def _plain_kernel(step, grid, a_lo, a_hi, constraint, offsets):
         for m, off in enumerate(offsets):
             i = np.rint((base + off - lo) / d).astype(int)
             inside = np.all((i >= 0) & (i < np.array(grid.shape)), axis=1)
-            succ[k, m] = np.where(inside, np.ravel_multi_index(np.clip(i, 0, np.array(grid.shape) - 1).T,
-                                                               grid.shape), -1)
+            succ[k, m] = np.where(
+                inside, np.ravel_multi_index(np.clip(i, 0, np.array(grid.shape) - 1).T, grid.shape), -1
+            )
     alive = np.asarray(constraint(S), bool)
     for it in range(1, 1000):
-        ok = np.array([any(all(succ[k, m][v] >= 0 and alive[succ[k, m][v]] for m in range(len(offsets)))
-                           for k in range(len(acts))) for v in range(len(S))])
+        ok = np.array(
+            [
+                any(
+                    all(succ[k, m][v] >= 0 and alive[succ[k, m][v]] for m in range(len(offsets)))
+                    for k in range(len(acts))
+                )
+                for v in range(len(S))
+            ]
+        )
         if np.all(ok[alive]):
             return alive.reshape(grid.shape), it
         alive &= ok
     raise AssertionError("no fixed point")
 
 
-@pytest.mark.parametrize("e, w_lo, w_hi", [
-    (np.array([0.1, 1.0]), -0.3, 0.25),                                     # one direction, a segment
-    (np.array([[0.1, 0.0], [1.0, 0.5]]), np.array([-0.1, -0.2]), np.array([0.12, 0.3])),   # a box of two
-])
+@pytest.mark.parametrize(
+    "e, w_lo, w_hi",
+    [
+        (np.array([0.1, 1.0]), -0.3, 0.25),  # one direction, a segment
+        (np.array([[0.1, 0.0], [1.0, 0.5]]), np.array([-0.1, -0.2]), np.array([0.12, 0.3])),  # a box of two
+    ],
+)
 def test_kernel_matches_its_definition_state_by_state(e, w_lo, w_hi):
     """The pruned, witness-based iteration gives the mask and iteration count of the plain definition."""
     grid = GridSpec((-1, -2), (1, 2), (21, 41), 7)
@@ -124,12 +137,20 @@ def test_kernel_matches_its_definition_state_by_state(e, w_lo, w_hi):
     else:
         offsets = list(_offsets(grid, e, w_lo, w_hi))
     mask, it = _plain_kernel(step, grid, -2.0, 2.0, constraint, offsets)
-    assert 0 < mask.sum() < np.asarray(constraint(grid.points())).sum()   # the bound removes some, not all
-    assert it >= 10                                                         # many iterations
+    assert 0 < mask.sum() < np.asarray(constraint(grid.points())).sum()  # the bound removes some, not all
+    assert it >= 10  # many iterations
     assert np.array_equal(kern.mask, mask) and kern.iterations == it
 
 
 def test_bad_interval_raises():
     with pytest.raises(ValueError, match="w_lo <= w_hi"):
-        viability_kernel(_double_integrator(), GridSpec((-1, -1), (1, 1), (5, 5), 3), -1, 1,
-                         lambda S: np.ones(len(S), bool), np.array([0.0, 1.0]), 1.0, 0.0)
+        viability_kernel(
+            _double_integrator(),
+            GridSpec((-1, -1), (1, 1), (5, 5), 3),
+            -1,
+            1,
+            lambda S: np.ones(len(S), bool),
+            np.array([0.0, 1.0]),
+            1.0,
+            0.0,
+        )

@@ -1,4 +1,4 @@
-"""Stable-Baselines3 agents with the paper's DDPG settings (DESIGN.md 6): DDPG, TD3 or SAC by a config key.
+"""Stable-Baselines3 agents with the paper's DDPG settings (docs/method.md, 'Learning loop'): DDPG, TD3 or SAC by a config key.
 
 Additions on top of SB3:
 
@@ -14,6 +14,7 @@ Additions on top of SB3:
 - exploration noise (Ornstein-Uhlenbeck or Gaussian) whose standard deviation decays linearly from
   `sigma` to `final_sigma` over the first `decay_steps` environment steps (`DecayingNoise`).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -52,8 +53,10 @@ class DecayingNoise(ActionNoise):
         self.base.reset()
 
     def __repr__(self) -> str:
-        return (f"DecayingNoise({self.base!r}, sigma={self.sigma}, final_sigma={self.final_sigma}, "
-                f"decay_steps={self.decay_steps}, t={self.t})")
+        return (
+            f"DecayingNoise({self.base!r}, sigma={self.sigma}, final_sigma={self.final_sigma}, "
+            f"decay_steps={self.decay_steps}, t={self.t})"
+        )
 
 
 def make_noise(cfg, n: int) -> ActionNoise | None:
@@ -117,8 +120,9 @@ def replay_buffer_action(kind: str, scale_action, buffer_action: np.ndarray, inf
     if kind == "applied":
         actions = [np.asarray(info["action"], dtype=np.float64) for info in infos]
     elif kind == "applied_minus_compensator":
-        actions = [np.asarray(info["action"], dtype=np.float64) - np.asarray(info["a_bar"], dtype=np.float64)
-                   for info in infos]
+        actions = [
+            np.asarray(info["action"], dtype=np.float64) - np.asarray(info["a_bar"], dtype=np.float64) for info in infos
+        ]
     else:
         raise ValueError(f"agent.replay_action must be agent, applied or applied_minus_compensator; got {kind!r}")
     scaled = scale_action(np.array(actions, dtype=np.float32))
@@ -144,10 +148,20 @@ def make_agent(cfg, env, seed: int):
     """Build the SB3 agent for `cfg` (an AgentConfig) on a (vectorised or plain) env."""
     torch.set_num_threads(cfg.torch_threads)
     cls = AGENT_CLASSES[cfg.kind]
-    kwargs = {"learning_rate": cfg.actor_lr, "buffer_size": cfg.buffer_size, "learning_starts": cfg.learning_starts,
-                  "batch_size": cfg.batch_size, "tau": cfg.tau, "gamma": cfg.gamma, "train_freq": cfg.train_freq,
-                  "gradient_steps": cfg.gradient_steps, "seed": seed, "device": "cpu", "verbose": 0,
-                  "policy_kwargs": {"net_arch": {"pi": list(cfg.actor_layers), "qf": list(cfg.critic_layers)}}}
+    kwargs = {
+        "learning_rate": cfg.actor_lr,
+        "buffer_size": cfg.buffer_size,
+        "learning_starts": cfg.learning_starts,
+        "batch_size": cfg.batch_size,
+        "tau": cfg.tau,
+        "gamma": cfg.gamma,
+        "train_freq": cfg.train_freq,
+        "gradient_steps": cfg.gradient_steps,
+        "seed": seed,
+        "device": "cpu",
+        "verbose": 0,
+        "policy_kwargs": {"net_arch": {"pi": list(cfg.actor_layers), "qf": list(cfg.critic_layers)}},
+    }
     if cfg.kind != "sac":  # SAC explores with its stochastic policy
         kwargs["action_noise"] = make_noise(cfg, env.action_space.shape[0])
     agent = cls("MlpPolicy", env, **kwargs)

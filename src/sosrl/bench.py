@@ -25,6 +25,7 @@ Each JSON entry holds `n`, `p50_ms`, `p90_ms`, `p99_ms`, `intervention_fraction`
 with the reason the exact proposal was not used); `settings` records the thread limits (`--threads`,
 applied to BLAS, OpenMP and torch), the state sets and the barriers.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -68,20 +69,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", type=int, default=2000, help="number of states (default 2000)")
     parser.add_argument("--json", type=Path, default=None, help="write the percentiles to this JSON file")
     parser.add_argument("--run", type=Path, default=None, help="a run folder whose steps.csv gives the states")
-    parser.add_argument("--barrier", default="default", help="SOS barrier of the default set: preset name or "
-                        "barrier.json (default: the LQR ellipse)")
-    parser.add_argument("--boundary-n", type=int, default=None,
-                        help="number of boundary states with outward proposals (default: --n; 0 skips the set)")
-    parser.add_argument("--boundary-barrier", default="training",
-                        help="barrier of the boundary set: 'training' (what ddpg-sosp synthesizes for this model, "
-                        "cached), a preset name or barrier.json")
+    parser.add_argument(
+        "--barrier",
+        default="default",
+        help="SOS barrier of the default set: preset name or barrier.json (default: the LQR ellipse)",
+    )
+    parser.add_argument(
+        "--boundary-n",
+        type=int,
+        default=None,
+        help="number of boundary states with outward proposals (default: --n; 0 skips the set)",
+    )
+    parser.add_argument(
+        "--boundary-barrier",
+        default="training",
+        help="barrier of the boundary set: 'training' (what ddpg-sosp synthesizes for this model, "
+        "cached), a preset name or barrier.json",
+    )
     parser.add_argument("--solver", default="clarabel", help="SOS solver (clarabel, csdp, scs, mosek)")
     parser.add_argument("--threads", type=int, default=1, help="BLAS / OpenMP / torch threads (default 1)")
-    parser.add_argument("--proposal-noise", type=float, default=3.0,
-                        help="std of extra noise on the recorded proposals, to exercise corrections (default 3)")
-    parser.add_argument("--rebuilt-every", type=int, default=None,
-                        help="time the rebuilt baseline on every k-th state only (default: every state up to "
-                        f"{MAX_REBUILT} states, beyond that at most {MAX_REBUILT} of them, evenly spread)")
+    parser.add_argument(
+        "--proposal-noise",
+        type=float,
+        default=3.0,
+        help="std of extra noise on the recorded proposals, to exercise corrections (default 3)",
+    )
+    parser.add_argument(
+        "--rebuilt-every",
+        type=int,
+        default=None,
+        help="time the rebuilt baseline on every k-th state only (default: every state up to "
+        f"{MAX_REBUILT} states, beyond that at most {MAX_REBUILT} of them, evenly spread)",
+    )
     parser.add_argument("--seed", type=int, default=0)
 
 
@@ -97,16 +116,23 @@ def default_rebuilt_every(n: int) -> int:
 
 def _percentiles(times_s) -> dict:
     t = np.asarray(times_s, float) * 1e3
-    return {"n": len(t), "p50_ms": float(np.percentile(t, 50)), "p90_ms": float(np.percentile(t, 90)),
-            "p99_ms": float(np.percentile(t, 99))}
+    return {
+        "n": len(t),
+        "p50_ms": float(np.percentile(t, 50)),
+        "p90_ms": float(np.percentile(t, 90)),
+        "p99_ms": float(np.percentile(t, 99)),
+    }
 
 
 def summarize(rec: dict) -> dict:
     """One JSON entry from a `benchmark` record: percentiles, intervention and certified fractions, statuses."""
     out = _percentiles(rec["times_s"])
     n = max(out["n"], 1)
-    out.update(intervention_fraction=rec["intervened"] / n, certified_fraction=rec["certified"] / n,
-               statuses=dict(sorted(rec["statuses"].items())))
+    out.update(
+        intervention_fraction=rec["intervened"] / n,
+        certified_fraction=rec["certified"] / n,
+        statuses=dict(sorted(rec["statuses"].items())),
+    )
     if rec.get("paths"):
         out["paths"] = dict(sorted(rec["paths"].items()))
     return out
@@ -119,12 +145,14 @@ def limit_threads(n: int) -> dict:
     settings = {"OMP_NUM_THREADS": os.environ["OMP_NUM_THREADS"], "drake_max_threads": 1}
     try:
         from threadpoolctl import threadpool_info, threadpool_limits
+
         threadpool_limits(n)
         settings["blas_threads"] = sorted({int(p["num_threads"]) for p in threadpool_info()})
     except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
         settings["blas_threads"] = "unknown"
     try:
         import torch
+
         torch.set_num_threads(n)
         settings["torch_threads"] = torch.get_num_threads()
     except ImportError:  # pragma: no cover
@@ -147,7 +175,7 @@ def states_from_run(run: Path, system):
     a_nom = np.array([[float(r["a_nom"])] for r in rows])
     act = np.array([[float(r["action"])] for r in rows])
     same = ep[1:] == ep[:-1]  # transitions within one episode
-    model = default_model(system)   # the bench's default model, as for rollout states (`reference_model`)
+    model = default_model(system)  # the bench's default model, as for rollout states (`reference_model`)
     model.add_episode(S[:-1][same], act[:-1][same], S[1:][same])
     model.refit()
     return S, a_nom, model
@@ -194,8 +222,9 @@ class RebuiltTemplate:
         try:
             prob.solve(solver=self.solver)
         except cp.SolverError as err:
-            return TemplateSolution(SolveOutcome(False, f"exception:{err}", "cvxpy", time.perf_counter() - t0, None,
-                                                 "raise"), {}, {}, None)
+            return TemplateSolution(
+                SolveOutcome(False, f"exception:{err}", "cvxpy", time.perf_counter() - t0, None, "raise"), {}, {}, None
+            )
         dt = time.perf_counter() - t0
         if prob.status not in ("optimal",):
             return TemplateSolution(SolveOutcome(False, prob.status, "cvxpy", dt, None, "status"), {}, {}, None)
@@ -216,16 +245,18 @@ def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> d
     """The filters of one state set: pass-through, QP, SOS (exact proposal), SOS (search), SOS rebuilt."""
     from sosrl.filters import make_filter
 
-    filters = {"passthrough": make_filter("none", system, model), "qp": make_filter("qp", system, model),
-               "sos": make_filter("sos", system, model, barrier=barrier, solver=solver),
-               "sos_search": make_filter("sos", system, model, barrier=barrier, solver=solver, nearest="search"),
-               "sos_sdp": make_filter("sos", system, model, barrier=barrier, solver=solver, closed_form=False)}
+    filters = {
+        "passthrough": make_filter("none", system, model),
+        "qp": make_filter("qp", system, model),
+        "sos": make_filter("sos", system, model, barrier=barrier, solver=solver),
+        "sos_search": make_filter("sos", system, model, barrier=barrier, solver=solver, nearest="search"),
+        "sos_sdp": make_filter("sos", system, model, barrier=barrier, solver=solver, closed_form=False),
+    }
     if rebuilt:
-        slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0,
-                           closed_form=False)
+        slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0, closed_form=False)
         slow._cert = RebuiltTemplate(slow._cert)
         if slow._vector is not None:
-            slow._vector.nearest_template()   # left for first need otherwise: the rebuilt one from the start
+            slow._vector.nearest_template()  # left for first need otherwise: the rebuilt one from the start
         slow._near = RebuiltTemplate(slow._near)
         filters["sos_rebuilt"] = slow
     return filters
@@ -252,9 +283,14 @@ def training_barrier(system, model, cache=None):
     opts = {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items() if k not in BARRIER_RUNNER_KEYS}
     manager = BarrierManager(**opts)
     warm_barrier = resolve_barrier(warm, system) if warm else None
-    key = hashlib.sha256((model_hash(manager.polynomial_model(model)) + json.dumps(opts, sort_keys=True, default=str)
-                          + json.dumps(warm_barrier.to_json() if warm_barrier else None, sort_keys=True)
-                          + "bench-v1").encode()).hexdigest()[:20]
+    key = hashlib.sha256(
+        (
+            model_hash(manager.polynomial_model(model))
+            + json.dumps(opts, sort_keys=True, default=str)
+            + json.dumps(warm_barrier.to_json() if warm_barrier else None, sort_keys=True)
+            + "bench-v1"
+        ).encode()
+    ).hexdigest()[:20]
     path = cache_dir(cache) / "bench" / f"training_barrier_{key}.json"
     if path.exists():
         return PolynomialBarrier.load(path), f"ddpg-sosp training barrier (cached {path})"
@@ -262,10 +298,15 @@ def training_barrier(system, model, cache=None):
     barrier = manager.update(model)
     if barrier is None:
         if warm_barrier is None:  # no warm start either: the system's default barrier
-            log.warning("training barrier: synthesis failed (%s); using the system's default barrier %r",
-                        manager.last_reason, system.default_barrier)
-            return (resolve_barrier("default", system),
-                    f"default barrier {system.default_barrier!r} (synthesis failed: {manager.last_reason})")
+            log.warning(
+                "training barrier: synthesis failed (%s); using the system's default barrier %r",
+                manager.last_reason,
+                system.default_barrier,
+            )
+            return (
+                resolve_barrier("default", system),
+                f"default barrier {system.default_barrier!r} (synthesis failed: {manager.last_reason})",
+            )
         log.warning("training barrier: synthesis failed (%s); using the warm start %r", manager.last_reason, warm)
         return warm_barrier, f"warm start {warm!r} (synthesis failed: {manager.last_reason})"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -273,8 +314,9 @@ def training_barrier(system, model, cache=None):
     return barrier, f"ddpg-sosp training barrier (synthesized, area {manager.certified_area:.2f}, cached {path})"
 
 
-def boundary_states(barrier, system, model, n: int, rng: np.random.Generator, depth: float = BOUNDARY_DEPTH,
-                    push=PUSH_RANGE):
+def boundary_states(
+    barrier, system, model, n: int, rng: np.random.Generator, depth: float = BOUNDARY_DEPTH, push=PUSH_RANGE
+):
     """(states (n, dim), proposals (n, m)): just inside the boundary of C = {barrier >= 0}, pushing outward.
 
     Rays from the centre of the system's start box in directions scaled by its `state_scale` are bisected to
@@ -350,12 +392,17 @@ def _print_table(title: str, table: dict) -> None:
     print(title)
     print(f"{'filter':<22} {'n':>6} {'p50 ms':>9} {'p90 ms':>9} {'p99 ms':>9} {'interv.':>8} {'certif.':>8}")
     for k, t in table.items():
-        print(f"{k:<22} {t['n']:>6} {t['p50_ms']:>9.3f} {t['p90_ms']:>9.3f} {t['p99_ms']:>9.3f} "
-              f"{t['intervention_fraction']:>8.3f} {t['certified_fraction']:>8.3f}")
+        print(
+            f"{k:<22} {t['n']:>6} {t['p50_ms']:>9.3f} {t['p90_ms']:>9.3f} {t['p99_ms']:>9.3f} "
+            f"{t['intervention_fraction']:>8.3f} {t['certified_fraction']:>8.3f}"
+        )
     for k, t in table.items():
         if k.startswith("sos"):
-            print(f"  {k} statuses: " + ", ".join(f"{s}={c}" for s, c in t["statuses"].items())
-                  + ("; step 2 by: " + ", ".join(f"{s}={c}" for s, c in t["paths"].items()) if "paths" in t else ""))
+            print(
+                f"  {k} statuses: "
+                + ", ".join(f"{s}={c}" for s, c in t["statuses"].items())
+                + ("; step 2 by: " + ", ".join(f"{s}={c}" for s, c in t["paths"].items()) if "paths" in t else "")
+            )
 
 
 def run(args) -> int:
@@ -380,7 +427,7 @@ def run(args) -> int:
         model, data = reference_model(system, n_episodes=n_ep, seed=args.seed)
         S, A = data["states"], data["actions"]
         source = f"rollout of the true plant, {n_ep} episodes, noisy linear controller, GP on {len(model.data)} points"
-    idx = rng.permutation(len(S))[:args.n] if len(S) > args.n else np.arange(len(S))
+    idx = rng.permutation(len(S))[: args.n] if len(S) > args.n else np.arange(len(S))
     S = S[idx]
     A = A[idx] + args.proposal_noise * rng.standard_normal(A[idx].shape)
     filters = make_filters(system, model, resolve_barrier(args.barrier, system), args.solver)
@@ -391,7 +438,9 @@ def run(args) -> int:
     default_note = f"{len(S)} states from {source}, proposal noise {args.proposal_noise}"
     settings.update(default_set=default_note, barrier=filters["sos"].barrier.name, rebuilt_every=rebuilt_every)
     _print_table(f"default set: {default_note}; SOS barrier {filters['sos'].barrier.name!r}", table)
-    print(f"sos speed-up over the rebuilt baseline (p50): {table['sos_rebuilt']['p50_ms'] / table['sos']['p50_ms']:.1f}x")
+    print(
+        f"sos speed-up over the rebuilt baseline (p50): {table['sos_rebuilt']['p50_ms'] / table['sos']['p50_ms']:.1f}x"
+    )
     if n_boundary:
         if boundary_spec is None:
             barrier, note = training_barrier(system, model)
@@ -401,15 +450,19 @@ def run(args) -> int:
         fb = make_filters(system, model, barrier, args.solver, rebuilt=False)
         resb = benchmark(Sb, Ab, fb, seed=args.seed + 1)
         tb = {f"{k}_boundary": summarize(resb[k]) for k in BOUNDARY_KINDS}
-        boundary_note = (f"{len(Sb)} states within {BOUNDARY_DEPTH:g} of the boundary of C, outward proposals "
-                         f"(push {PUSH_RANGE[0]:g}-{PUSH_RANGE[1]:g})")
+        boundary_note = (
+            f"{len(Sb)} states within {BOUNDARY_DEPTH:g} of the boundary of C, outward proposals "
+            f"(push {PUSH_RANGE[0]:g}-{PUSH_RANGE[1]:g})"
+        )
         settings.update(boundary_set=boundary_note, boundary_barrier=note)
         _print_table(f"boundary set: {boundary_note}; barrier: {note}", tb)
         table.update(tb)
     for k, ref in (("sos", "qp"), ("sos_boundary", "qp_boundary")):
         if k in table:
-            print(f"{k} / {ref}: p50 {table[k]['p50_ms'] / table[ref]['p50_ms']:.2f}x, "
-                  f"p99 {table[k]['p99_ms'] / table[ref]['p99_ms']:.2f}x")
+            print(
+                f"{k} / {ref}: p50 {table[k]['p50_ms'] / table[ref]['p50_ms']:.2f}x, "
+                f"p99 {table[k]['p99_ms'] / table[ref]['p99_ms']:.2f}x"
+            )
     if args.json is not None:
         atomic_write_text(args.json, json.dumps({**table, "settings": settings}, indent=2))
     return 0

@@ -5,6 +5,7 @@ first kind on `[lo, hi]`; the remainder `xi = max |f - p_k|` over the box is mea
 evaluation times a safety factor (reported, not hidden). SOS programs need the power basis in `x`:
 `power_coefficients` converts once, with the domain kept explicit.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable

@@ -5,6 +5,7 @@ Errors in the user's input (`ValueError`, `FileNotFoundError`) and a missing opt
 (`MissingExtraError`, with its pip command) are printed as one line without a traceback and exit with
 status 2, before any work starts.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,8 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
     try:
         return int(args._run(args) or 0)
     except (ValueError, FileNotFoundError, FileExistsError, MissingExtraError) as err:

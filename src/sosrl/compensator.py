@@ -9,6 +9,7 @@ correction), or "correction", `a_CBF(s_t)` alone. Fit between episodes with scik
 (`abar_phi * a_RL < 0`, per component): "allow" the output as is, "zero" nothing, "clip" at most
 `|a_RL|` (so `a_RL + abar_phi` keeps the actor's sign or is zero).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -35,9 +36,20 @@ def limit_opposing(a_bar: np.ndarray, a_rl: np.ndarray, mode: str) -> np.ndarray
 
 
 class Compensator:
-    def __init__(self, state_dim: int, action_dim: int = 1, hidden_layers=(30, 20), max_points: int = 4000,
-                 max_iter: int = 200, learning_rate_init: float = 1e-3, max_output: float = 15.0, seed: int = 0,
-                 state_scale=None, target: str = "total", opposing: str = "allow"):
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int = 1,
+        hidden_layers=(30, 20),
+        max_points: int = 4000,
+        max_iter: int = 200,
+        learning_rate_init: float = 1e-3,
+        max_output: float = 15.0,
+        seed: int = 0,
+        state_scale=None,
+        target: str = "total",
+        opposing: str = "allow",
+    ):
         if target not in TARGETS:
             raise ValueError(f"compensator.target must be one of {', '.join(TARGETS)}; got {target!r}")
         if opposing not in OPPOSING:
@@ -62,8 +74,8 @@ class Compensator:
         return self._weights is not None
 
     def add(self, states, targets) -> None:
-        self.S = np.vstack([self.S, np.atleast_2d(states)])[-self.max_points:]
-        self.Y = np.vstack([self.Y, np.asarray(targets, float).reshape(-1, self.action_dim)])[-self.max_points:]
+        self.S = np.vstack([self.S, np.atleast_2d(states)])[-self.max_points :]
+        self.Y = np.vstack([self.Y, np.asarray(targets, float).reshape(-1, self.action_dim)])[-self.max_points :]
 
     def add_episode(self, states, a_bar, a_cbf) -> None:
         """Add one episode's targets (`target`) from the layer's records: states (T, n), a_bar, a_cbf (T, m)."""
@@ -86,8 +98,15 @@ class Compensator:
             self._weights, self._net = None, None
             return True
         if self._net is None:
-            net = MLPRegressor(hidden_layer_sizes=self.hidden_layers, activation="tanh", learning_rate_init=self.lr,
-                               max_iter=self.max_iter, random_state=self.seed, early_stopping=False, warm_start=True)
+            net = MLPRegressor(
+                hidden_layer_sizes=self.hidden_layers,
+                activation="tanh",
+                learning_rate_init=self.lr,
+                max_iter=self.max_iter,
+                random_state=self.seed,
+                early_stopping=False,
+                warm_start=True,
+            )
         else:  # continue from the last weights: the targets change little between episodes
             net = self._net
             net.set_params(max_iter=max(1, self.max_iter // 4))

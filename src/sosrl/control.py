@@ -7,6 +7,7 @@ For `x+ = A x + B u` and the stage cost `x' Q x + u' R u`, the infinite-horizon 
 (the discrete algebraic Riccati equation, solved by `scipy.linalg.solve_discrete_are`). A shared
 utility: it imports nothing from sosrl.
 """
+
 from __future__ import annotations
 
 import functools
@@ -114,8 +115,9 @@ def robust_admissible_set(A_cl, C, E, w_bar, max_steps: int = 300, tol: float = 
                 raise ValueError("robust_admissible_set: the disturbance bound exhausts a constraint (no robust set)")
             for h in (r, -r):
                 if rows:
-                    res = linprog(-h, A_ub=np.array(rows), b_ub=np.array(offs), bounds=[(None, None)] * n,
-                                  method="highs")
+                    res = linprog(
+                        -h, A_ub=np.array(rows), b_ub=np.array(offs), bounds=[(None, None)] * n, method="highs"
+                    )
                     if res.status == 0 and -res.fun <= b + tol:
                         continue
                 rows.append(h)
@@ -171,8 +173,11 @@ def action_intervals(H, b, c, B, E, w_lo, w_hi, u_low: float, u_high: float) -> 
     H = np.atleast_2d(np.asarray(H, float))
     C = np.atleast_2d(np.asarray(c, float))
     g = H @ np.asarray(B, float).reshape(-1)
-    r = (np.asarray(b, float)[None, :] - box_support(H @ np.atleast_2d(np.asarray(E, float)), w_lo, w_hi)[None, :]
-         - C @ H.T)
+    r = (
+        np.asarray(b, float)[None, :]
+        - box_support(H @ np.atleast_2d(np.asarray(E, float)), w_lo, w_hi)[None, :]
+        - C @ H.T
+    )
     lo = np.full(len(C), float(u_low))
     hi = np.full(len(C), float(u_high))
     pos, neg, zero = g > 0, g < 0, g == 0
@@ -190,7 +195,7 @@ def hull_facets(V, decimals: int = 12) -> tuple[np.ndarray, np.ndarray]:
     pieces of one facet merged (equal after rounding to `decimals`; qhull)."""
     from scipy.spatial import ConvexHull
 
-    eq = ConvexHull(np.asarray(V, float)).equations          # normal . x + offset <= 0 inside
+    eq = ConvexHull(np.asarray(V, float)).equations  # normal . x + offset <= 0 inside
     _, keep = np.unique(np.round(eq, decimals), axis=0, return_index=True)
     eq = eq[np.sort(keep)]
     return eq[:, :-1], -eq[:, -1]
@@ -220,8 +225,9 @@ class RobustTubeSet:
         K, C_x = np.atleast_2d(np.asarray(K, float)), np.atleast_2d(np.asarray(C_x, float))
         n = A.shape[0]
         if B.shape != (n, 1) or K.shape != (1, n) or E.shape[0] != n or C_x.shape[1] != n:
-            raise ValueError(f"RobustTubeSet: one input; got A {A.shape}, B {B.shape}, K {K.shape}, E {E.shape}, "
-                             f"C_x {C_x.shape}")
+            raise ValueError(
+                f"RobustTubeSet: one input; got A {A.shape}, B {B.shape}, K {K.shape}, E {E.shape}, C_x {C_x.shape}"
+            )
         if horizon < 1 or tail < 0:
             raise ValueError(f"RobustTubeSet: horizon must be >= 1 and tail >= 0, got {horizon}, {tail}")
         w_bar = np.broadcast_to(np.asarray(w_bar, float), (E.shape[1],))
@@ -238,7 +244,7 @@ class RobustTubeSet:
         Gx, Gc, g = [], [], []
         P = np.eye(n)
         tight = np.zeros(len(R))
-        resp = []   # Phi^s B, the nominal response to c_{t-1-s}
+        resp = []  # Phi^s B, the nominal response to c_{t-1-s}
         for t in range(horizon + tail + 1):
             Mc = np.zeros((len(R), horizon))
             for j in range(min(t, horizon)):
@@ -263,8 +269,13 @@ class RobustTubeSet:
         from scipy.optimize import linprog
 
         x = np.asarray(x, float).reshape(-1)
-        res = linprog(np.zeros(self.horizon), A_ub=self.Gc, b_ub=self.g - self.Gx @ x,
-                      bounds=[(None, None)] * self.horizon, method="highs")
+        res = linprog(
+            np.zeros(self.horizon),
+            A_ub=self.Gc,
+            b_ub=self.g - self.Gx @ x,
+            bounds=[(None, None)] * self.horizon,
+            method="highs",
+        )
         return res.x if res.status == 0 else None
 
     def contains(self, x) -> bool:
@@ -288,8 +299,13 @@ class RobustTubeSet:
         A_ub = np.hstack([np.zeros((len(self.g), 1)), self.Gc])
         for i, d in enumerate(D):
             A_ub[:, 0] = self.Gx @ d
-            res = linprog(np.r_[-1.0, np.zeros(self.horizon)], A_ub=A_ub, b_ub=self.g,
-                          bounds=[(0, None)] + [(None, None)] * self.horizon, method="highs")
+            res = linprog(
+                np.r_[-1.0, np.zeros(self.horizon)],
+                A_ub=A_ub,
+                b_ub=self.g,
+                bounds=[(0, None)] + [(None, None)] * self.horizon,
+                method="highs",
+            )
             if res.status != 0:
                 raise ValueError(f"RobustTubeSet.radial_points: the origin is not inside the set ({res.message})")
             out[i] = res.x[0] * d
@@ -301,8 +317,9 @@ class RobustTubeSet:
 CLOSED_TOL = 1e-12
 
 
-def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate: float = 1e-4,
-                   max_rounds: int = 40, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def invariant_hull(
+    A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate: float = 1e-4, max_rounds: int = 40, progress=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """An explicit robust control-invariant polytope inside a tube set: the convex hull of points closed under
     the tube law.
 
@@ -326,8 +343,10 @@ def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate
     lo, hi = np.asarray(w_lo, float).reshape(-1), np.asarray(w_hi, float).reshape(-1)
     lo_i, hi_i = lo - inflate, hi + inflate
     if np.any(np.maximum(-lo_i, hi_i) > tube.w_bar + 1e-15):
-        raise ValueError(f"invariant_hull: the tube set is built for |w| <= {tube.w_bar.tolist()}, less than the box "
-                         f"[{lo.tolist()}, {hi.tolist()}] widened by {inflate}")
+        raise ValueError(
+            f"invariant_hull: the tube set is built for |w| <= {tube.w_bar.tolist()}, less than the box "
+            f"[{lo.tolist()}, {hi.tolist()}] widened by {inflate}"
+        )
     corners = box_vertices(lo_i, hi_i)
     P = tube.radial_points(directions)
     V = P[np.sort(ConvexHull(P).vertices)]
@@ -343,12 +362,12 @@ def invariant_hull(A, B, E, w_lo, w_hi, tube: RobustTubeSet, directions, inflate
         new = []
         for i in np.where(i_lo > i_hi)[0]:
             u = tube.action(V[i])
-            if u is None:   # on the tube set's boundary up to rounding
+            if u is None:  # on the tube set's boundary up to rounding
                 u = tube.action(V[i] * (1.0 - 1e-9))
             if u is not None:
                 new.extend(A @ V[i] + Bv * u + E @ w for w in corners)
         if not new or float(np.max(np.asarray(new) @ H.T - b[None, :])) <= CLOSED_TOL:
-            break   # every successor already in the hull (up to rounding): no round can certify more
+            break  # every successor already in the hull (up to rounding): no round can certify more
         allV = np.vstack([V, new])
         V = allV[np.sort(ConvexHull(allV).vertices)]
     raise ValueError(f"invariant_hull: {n_fail} of {len(V)} vertices have no certified action after {rounds} rounds")

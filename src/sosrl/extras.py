@@ -1,4 +1,5 @@
 """Optional dependencies (the package's extras): import one when a feature needs it, or say how to install it."""
+
 from __future__ import annotations
 
 import importlib
@@ -22,4 +23,5 @@ def require(module: str, extra: str, feature: str) -> ModuleType:
             raise
         raise MissingExtraError(
             f"{feature} needs the optional package {top!r}, which is not installed: "
-            f"pip install 'sosrl[{extra}]' (or pip install {top})") from None
+            f"pip install 'sosrl[{extra}]' (or pip install {top})"
+        ) from None

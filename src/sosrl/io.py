@@ -1,4 +1,5 @@
 """File helpers shared by every layer: atomic writes, CSV rows, the on-disk cache folder."""
+
 from __future__ import annotations
 
 import csv

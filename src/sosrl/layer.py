@@ -5,7 +5,7 @@
 It needs the true state (`env.unwrapped.state`), which an `ActionWrapper` never sees, so any agent can
 use it. Every step's decision is returned in `info` and kept as a `StepRecord` for the runner.
 
-With `model_check=True` the layer also checks the filter's model online (issue 10): after the step, the
+With `model_check=True` the layer also checks the filter's model online (docs/guarantees.md): after the step, the
 observed residual `disturbance_target(s_t, a_t, s_{t+1})` minus the model's mean at `(s_t, a_t)` is
 compared with the interval `W(s_t)` the step was filtered with. A residual outside is a model violation
 (`StepRecord.model_violation`, `info["model_violation"]`): that step's certificate rested on an interval
@@ -19,6 +19,7 @@ keep the environment's own reward, which is what every reported return sums.
 `ObservationFeatures` chooses what the agent observes: the env's own observation or the true state,
 optionally divided component-wise by a scale.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,13 +32,13 @@ from sosrl.filters.base import SafetyFilter
 
 @dataclass(frozen=True)
 class StepRecord:
-    state: np.ndarray        # s_t (before the step)
-    next_state: np.ndarray   # s_{t+1}
+    state: np.ndarray  # s_t (before the step)
+    next_state: np.ndarray  # s_{t+1}
     a_rl: np.ndarray
     a_bar: np.ndarray
     a_nom: np.ndarray
-    action: np.ndarray       # applied
-    reward: float            # the environment's reward (never shaped)
+    action: np.ndarray  # applied
+    reward: float  # the environment's reward (never shaped)
     barrier: float
     margin: float
     intervened: bool
@@ -53,7 +54,7 @@ class StepRecord:
     model_residual: float = float("nan")
     model_halfwidth: float = float("nan")
     model_violation: bool = False
-    penalty: float = 0.0     # intervention penalty subtracted from the agent's training reward
+    penalty: float = 0.0  # intervention penalty subtracted from the agent's training reward
 
     @property
     def a_cbf(self) -> np.ndarray:
@@ -67,8 +68,14 @@ class SafetyLayer(gym.Wrapper):
     reward is `r - c ||a_CBF||^2` (training only).
     """
 
-    def __init__(self, env: gym.Env, safety_filter: SafetyFilter, compensator=None, model_check: bool = False,
-                 intervention_penalty: float = 0.0):
+    def __init__(
+        self,
+        env: gym.Env,
+        safety_filter: SafetyFilter,
+        compensator=None,
+        model_check: bool = False,
+        intervention_penalty: float = 0.0,
+    ):
         super().__init__(env)
         if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0):
             raise ValueError(f"agent.intervention_penalty must be a finite number >= 0, got {intervention_penalty!r}")
@@ -121,17 +128,47 @@ class SafetyLayer(gym.Wrapper):
                 model.widen(chk)
         a_cbf = res.action - a_nom
         penalty = self.intervention_penalty * float(a_cbf @ a_cbf) if self.intervention_penalty else 0.0
-        rec = StepRecord(s, s1, a_rl, a_bar, a_nom, res.action, float(reward), res.barrier_value, res.margin,
-                         res.intervened, res.certified, res.fallback, res.solver_failure, res.slack,
-                         bool(info.get("unsafe", False)), res.solve_time_s, res.status, **check, penalty=penalty)
+        rec = StepRecord(
+            s,
+            s1,
+            a_rl,
+            a_bar,
+            a_nom,
+            res.action,
+            float(reward),
+            res.barrier_value,
+            res.margin,
+            res.intervened,
+            res.certified,
+            res.fallback,
+            res.solver_failure,
+            res.slack,
+            bool(info.get("unsafe", False)),
+            res.solve_time_s,
+            res.status,
+            **check,
+            penalty=penalty,
+        )
         self.records.append(rec)
         info = dict(info)
         info.update(check)
-        info.update(a_rl=a_rl, a_bar=a_bar, a_nom=a_nom, a_cbf=rec.a_cbf, action=res.action,
-                    intervened=res.intervened, certified=res.certified, barrier=res.barrier_value,
-                    margin=res.margin, fallback=res.fallback, solver_failure=res.solver_failure,
-                    filter_time_ms=1e3 * res.solve_time_s, filter_status=res.status, env_reward=float(reward),
-                    intervention_penalty=penalty)
+        info.update(
+            a_rl=a_rl,
+            a_bar=a_bar,
+            a_nom=a_nom,
+            a_cbf=rec.a_cbf,
+            action=res.action,
+            intervened=res.intervened,
+            certified=res.certified,
+            barrier=res.barrier_value,
+            margin=res.margin,
+            fallback=res.fallback,
+            solver_failure=res.solver_failure,
+            filter_time_ms=1e3 * res.solve_time_s,
+            filter_status=res.status,
+            env_reward=float(reward),
+            intervention_penalty=penalty,
+        )
         return obs, float(reward) - penalty if penalty else reward, terminated, truncated, info
 
 
@@ -158,13 +195,16 @@ class ObservationFeatures(gym.ObservationWrapper):
         if scale.size == 0:
             scale = np.ones(low.size)
         if scale.size != low.size:
-            raise ValueError(f"agent.observation_scale has {scale.size} entries, the {features!r} observation "
-                             f"has {low.size} components")
+            raise ValueError(
+                f"agent.observation_scale has {scale.size} entries, the {features!r} observation "
+                f"has {low.size} components"
+            )
         if not np.all(np.isfinite(scale) & (scale > 0)):
             raise ValueError(f"agent.observation_scale must hold positive finite numbers, got {scale.tolist()}")
         self.scale = scale
-        self.observation_space = gym.spaces.Box((low / scale).astype(np.float32), (high / scale).astype(np.float32),
-                                                dtype=np.float32)
+        self.observation_space = gym.spaces.Box(
+            (low / scale).astype(np.float32), (high / scale).astype(np.float32), dtype=np.float32
+        )
 
     def observation(self, observation):
         x = observation if self.features == "env" else self.env.unwrapped.state

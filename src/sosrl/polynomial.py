@@ -2,6 +2,7 @@
 
 `p(x) = sum_k c_k prod_i x_i^{E_ki}`; `exponents` is (K, n) int, `coefficients` (K,).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -202,7 +203,7 @@ def coordinate_bounds(constraints, box_lo, box_hi) -> dict[int, float]:
         const = terms.pop(tuple([0] * w.n_vars), 0.0)
         if len(terms) != 1 or const <= 0:
             continue
-        (ex, coef), = terms.items()
+        ((ex, coef),) = terms.items()
         k = int(np.argmax(ex))
         if coef < 0 and ex[k] == 2 and sum(ex) == 2:
             bound = float(np.sqrt(const / -coef))

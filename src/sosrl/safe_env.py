@@ -16,6 +16,7 @@ the runner's between-episode work (`sosrl.experiments.runner.EpisodeUpdater`, on
 >>> (update.episode, update.steps, env.episode_rows[-1]["unsafe_steps"])
 (1, 5, 0)
 """
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -108,8 +109,10 @@ class SafeEnv(gym.Wrapper):
         while an episode is still running.
         """
         if self.layer.records and not self._episode_over:
-            raise RuntimeError("end_episode() called while an episode is running: call it after the episode "
-                               "ends (terminated or truncated), before the next one's first step")
+            raise RuntimeError(
+                "end_episode() called while an episode is running: call it after the episode "
+                "ends (terminated or truncated), before the next one's first step"
+            )
         pending = self.layer.pop_finished()
         if self.layer.records:  # ended, not yet reset: close it here so that reset() does not keep it
             pending.append(self.layer.records)
@@ -145,8 +148,9 @@ def make_safe_env(system_id: str = "pendulum", filter: str = "sos", **options) -
     options = dict(options)
     recipe = options.pop("recipe", None)
     seed = options.pop("seed", 0)
-    cfg = make_config(FILTER_ALGOS[filter], seed=seed, episodes=1, overrides=with_system(options, system_id),
-                      recipe=recipe)
+    cfg = make_config(
+        FILTER_ALGOS[filter], seed=seed, episodes=1, overrides=with_system(options, system_id), recipe=recipe
+    )
     return SafeEnv(cfg)
 
 

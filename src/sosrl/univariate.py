@@ -1,4 +1,5 @@
 """Exact routines for univariate polynomials: minimum on an interval (batched companion-matrix roots)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,7 +39,7 @@ def poly_min_on_interval(C: np.ndarray, lo: float, hi: float) -> tuple[np.ndarra
                 eff = np.where(nz.any(axis=1), deg - np.argmax(nz[:, ::-1], axis=1), 0)
                 for d in np.unique(eff[eff > 0]):
                     rows = bad[eff == d]
-                    g = dC[rows, :d + 1] / dC[rows, d:d + 1]
+                    g = dC[rows, : d + 1] / dC[rows, d : d + 1]
                     comp = np.zeros((len(rows), d, d))
                     comp[:, 0, :] = -g[:, -2::-1]
                     comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
@@ -50,6 +51,6 @@ def poly_min_on_interval(C: np.ndarray, lo: float, hi: float) -> tuple[np.ndarra
     U = np.where(np.isfinite(U), np.clip(U, lo, hi), lo)
     V = np.zeros_like(U)
     for k in range(D1 - 1, -1, -1):  # Horner
-        V = V * U + C[:, k:k + 1]
+        V = V * U + C[:, k : k + 1]
     j = np.argmin(V, axis=1)
     return V[np.arange(N), j], U[np.arange(N), j]

@@ -4,6 +4,7 @@ A barrier is one or more polynomials in the state (their intersection is the saf
 rate `gamma` of the discrete-time condition `h(s+) >= (1 - gamma) h(s)`, and a record of what it was
 certified for (model, uncertainty bound, torque bound, solver). `barrier.json` holds exactly this.
 """
+
 from __future__ import annotations
 
 import json
@@ -23,7 +24,7 @@ class PolynomialBarrier:
     name: str = "barrier"
     certified_for: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
-    gammas: tuple[float, ...] | None = None   # per-polynomial decay rates (None: gamma for every one)
+    gammas: tuple[float, ...] | None = None  # per-polynomial decay rates (None: gamma for every one)
 
     def __post_init__(self) -> None:
         if not self.polynomials:
@@ -87,9 +88,14 @@ class PolynomialBarrier:
         return self.value(x) >= 0
 
     def to_json(self) -> dict:
-        out = {"name": self.name, "gamma": self.gamma, "degree": self.degree,
-               "polynomials": [p.to_json() for p in self.polynomials],
-               "certified_for": self.certified_for, **self.metadata}
+        out = {
+            "name": self.name,
+            "gamma": self.gamma,
+            "degree": self.degree,
+            "polynomials": [p.to_json() for p in self.polynomials],
+            "certified_for": self.certified_for,
+            **self.metadata,
+        }
         if self.gammas is not None:
             out["gammas"] = list(self.gammas)
         return out
@@ -100,10 +106,14 @@ class PolynomialBarrier:
             raise ValueError("barrier file has no 'polynomials' entry")
         known = {"name", "gamma", "gammas", "degree", "polynomials", "certified_for"}
         gammas = data.get("gammas")
-        return cls(tuple(Polynomial.from_json(p) for p in data["polynomials"]), float(data.get("gamma", 0.1)),
-                   data.get("name", "barrier"), dict(data.get("certified_for", {})),
-                   {k: v for k, v in data.items() if k not in known},
-                   None if gammas is None else tuple(float(v) for v in gammas))
+        return cls(
+            tuple(Polynomial.from_json(p) for p in data["polynomials"]),
+            float(data.get("gamma", 0.1)),
+            data.get("name", "barrier"),
+            dict(data.get("certified_for", {})),
+            {k: v for k, v in data.items() if k not in known},
+            None if gammas is None else tuple(float(v) for v in gammas),
+        )
 
     def save(self, path: str | Path) -> None:
         atomic_write_text(Path(path), json.dumps(self.to_json(), indent=2))

@@ -13,6 +13,7 @@ states with a safe action must be 1; the backup controller stored with the barri
 certified backup law (`backup_action`, clipped to the action box): the fraction whose successor satisfies
 every barrier's condition, and the fraction of rollouts of `steps` steps that never leave C.
 """
+
 from __future__ import annotations
 
 import logging
@@ -37,11 +38,11 @@ class CheckResult:
     """Fractions over the grid states of C (both must be 1 for a valid certificate)."""
 
     n_states: int
-    fraction_feasible: float         # states with some action in [a_low, a_high] that is robustly safe
-    fraction_backup: float           # states where the stored backup action is robustly safe
-    worst_states: np.ndarray         # up to 10 failing states (N, n)
-    inside_constraints: bool         # every grid state of C satisfies the system's constraints
-    method: str = "exact oracle"     # or "sampled" (several uncertainty directions, see the module docstring)
+    fraction_feasible: float  # states with some action in [a_low, a_high] that is robustly safe
+    fraction_backup: float  # states where the stored backup action is robustly safe
+    worst_states: np.ndarray  # up to 10 failing states (N, n)
+    inside_constraints: bool  # every grid state of C satisfies the system's constraints
+    method: str = "exact oracle"  # or "sampled" (several uncertainty directions, see the module docstring)
 
     @property
     def passed(self) -> bool:
@@ -57,8 +58,13 @@ def model_step(model, state: np.ndarray) -> AffineStep:
     if e.ndim == 1:
         return AffineStep(c, B, e, float(model.w_lo), float(model.w_hi))
     k = e.shape[1]
-    return AffineStep(c, B, e, np.broadcast_to(np.asarray(model.w_lo, float), (k,)).copy(),
-                      np.broadcast_to(np.asarray(model.w_hi, float), (k,)).copy())
+    return AffineStep(
+        c,
+        B,
+        e,
+        np.broadcast_to(np.asarray(model.w_lo, float), (k,)).copy(),
+        np.broadcast_to(np.asarray(model.w_hi, float), (k,)).copy(),
+    )
 
 
 def uncertainty_grid(lo: np.ndarray, hi: np.ndarray, nodes: int = W_NODES) -> np.ndarray:
@@ -67,8 +73,15 @@ def uncertainty_grid(lo: np.ndarray, hi: np.ndarray, nodes: int = W_NODES) -> np
     return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
 
 
-def sampled_safe_actions(barrier: PolynomialBarrier, state: np.ndarray, step: AffineStep, a_low: float,
-                         a_high: float, n_actions: int = N_ACTIONS, w_nodes: int = W_NODES) -> np.ndarray:
+def sampled_safe_actions(
+    barrier: PolynomialBarrier,
+    state: np.ndarray,
+    step: AffineStep,
+    a_low: float,
+    a_high: float,
+    n_actions: int = N_ACTIONS,
+    w_nodes: int = W_NODES,
+) -> np.ndarray:
     """The actions of a regular scan of `[a_low, a_high]` (n_actions) whose successors `c + B a + E w` satisfy every
     barrier's condition at every w of `uncertainty_grid` (a sampled check, not a proof)."""
     acts = np.linspace(a_low, a_high, n_actions)
@@ -100,8 +113,14 @@ def backup_action(barrier: PolynomialBarrier, states: np.ndarray) -> np.ndarray 
     return Polynomial.from_json(ctrl["numerator"])(S) / den
 
 
-def dense_check(barrier: PolynomialBarrier, model, n: tuple[int, ...] = (81, 161), constraints=None,
-                a_low: float | None = None, a_high: float | None = None) -> CheckResult:
+def dense_check(
+    barrier: PolynomialBarrier,
+    model,
+    n: tuple[int, ...] = (81, 161),
+    constraints=None,
+    a_low: float | None = None,
+    a_high: float | None = None,
+) -> CheckResult:
     """Check the barrier on a grid of `n[k]` nodes per state coordinate over the model's box (states in C only).
 
     The box is the model's, narrowed to where the constraints bound a coordinate (`c - a x_k^2 >= 0`).
@@ -141,8 +160,14 @@ def dense_check(barrier: PolynomialBarrier, model, n: tuple[int, ...] = (81, 161
     bad = S[~feasible][:10]
     if nS and not feasible.all():
         log.warning("dense check: %d of %d states of C have no robustly safe action", int((~feasible).sum()), nS)
-    return CheckResult(nS, float(feasible.mean()) if nS else 0.0, float(backup_ok.mean()) if nS else 0.0,
-                       bad, inside, "exact oracle" if exact else "sampled")
+    return CheckResult(
+        nS,
+        float(feasible.mean()) if nS else 0.0,
+        float(backup_ok.mean()) if nS else 0.0,
+        bad,
+        inside,
+        "exact oracle" if exact else "sampled",
+    )
 
 
 @dataclass(frozen=True)
@@ -150,18 +175,19 @@ class TruePlantCheck:
     """The true plant under the certified backup law from states drawn uniformly in C."""
 
     n_states: int
-    fraction_condition: float    # successors satisfying every barrier's condition h_i(s+) >= (1 - gamma_i) h_i(s)
-    fraction_invariant: float    # rollouts of `steps` steps that never leave C
+    fraction_condition: float  # successors satisfying every barrier's condition h_i(s+) >= (1 - gamma_i) h_i(s)
+    fraction_invariant: float  # rollouts of `steps` steps that never leave C
     steps: int
-    worst_states: np.ndarray     # up to 10 states whose one-step condition fails
+    worst_states: np.ndarray  # up to 10 states whose one-step condition fails
 
     @property
     def passed(self) -> bool:
         return self.n_states > 0 and self.fraction_condition == 1.0 and self.fraction_invariant == 1.0
 
 
-def sample_in_set(barrier: PolynomialBarrier, lo: np.ndarray, hi: np.ndarray, n: int, seed: int = 0,
-                  max_draws: int = 100) -> np.ndarray:
+def sample_in_set(
+    barrier: PolynomialBarrier, lo: np.ndarray, hi: np.ndarray, n: int, seed: int = 0, max_draws: int = 100
+) -> np.ndarray:
     """n states drawn uniformly from C within the box [lo, hi] (rejection sampling, seeded)."""
     rng = np.random.default_rng(seed)
     out, total = [], 0
@@ -178,8 +204,9 @@ def sample_in_set(barrier: PolynomialBarrier, lo: np.ndarray, hi: np.ndarray, n:
     return S
 
 
-def true_plant_check(barrier: PolynomialBarrier, system, n_states: int = 20000, steps: int = 250,
-                     seed: int = 0, tol: float = 1e-9) -> TruePlantCheck:
+def true_plant_check(
+    barrier: PolynomialBarrier, system, n_states: int = 20000, steps: int = 250, seed: int = 0, tol: float = 1e-9
+) -> TruePlantCheck:
     """The certified backup law on the true plant, densely sampled (see the module docstring).
 
     States: `n_states` uniform draws from C inside the system's model box. One-step condition with tolerance
@@ -206,6 +233,9 @@ def true_plant_check(barrier: PolynomialBarrier, system, n_states: int = 20000, 
         X = system.true_step_batch(X, act(X))
         inv &= barrier.value(X) >= -tol
     if not cond.all():
-        log.warning("true-plant check: %d of %d states of C violate the condition under the backup law",
-                    int((~cond).sum()), len(S))
+        log.warning(
+            "true-plant check: %d of %d states of C violate the condition under the backup law",
+            int((~cond).sum()),
+            len(S),
+        )
     return TruePlantCheck(len(S), float(cond.mean()), float(inv.mean()), steps, S[~cond][:10])

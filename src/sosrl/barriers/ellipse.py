@@ -8,13 +8,14 @@ backup controller `kappa(s) = -K s` when
   (a) `C_r` lies in the constraint set: `p_j - lambda_j h_r` SOS for every constraint `p_j(s) >= 0`;
   (b) `|K s| <= a_max` on `C_r`: `r K P^-1 K^T <= a_max^2` (closed form for an ellipse);
   (c) `h_r(F + G kappa + e w) - (1 - gamma) h_r(s) - L(s, u) h_r(s) - M(s, u) (1 - u^2)` SOS in `(s, u)`,
-      `L, M` SOS, with `w = w_mid + w_rad u` (DESIGN.md 5, eq. 16 with the controller fixed),
+      `L, M` SOS, with `w = w_mid + w_rad u` (the paper's eq. 16 with the controller fixed),
 
 so every state of `C_r` has a certified action (`kappa(s)`). Bisection on `r` gives the largest
 certified ellipse for each LQR weight; the best one over a few weights is kept. The result is cached
 as a JSON preset (`presets/default_ellipse.json`, computed for `sosrl.models.learned.reference_model`, a GP
 fitted on a seeded rollout of the true plant under the published code's law) and loaded by `default_barrier()`.
 """
+
 from __future__ import annotations
 
 import logging
@@ -65,11 +66,15 @@ def certify_ellipse(pm, system, P, K, r, gamma: float, solver: str = "clarabel",
     hx = 1.0 - (x @ (P / r) @ x)
     for p in system.constraints:  # (a)
         lam, _ = sp.new_sos_polynomial(x, max(0, 2 * ((p.degree - 2 + 1) // 2)))
-        sp.add_sos_constraint(sym.Polynomial(expression(p, x), sym.Variables(x)) - lam * sym.Polynomial(hx, sym.Variables(x)))
+        sp.add_sos_constraint(
+            sym.Polynomial(expression(p, x), sym.Variables(x)) - lam * sym.Polynomial(hx, sym.Variables(x))
+        )
     wm, wr = 0.5 * (pm.w_lo + pm.w_hi), 0.5 * (pm.w_hi - pm.w_lo)
     a = -(K @ x)[0]
-    nxt = [expression(f, x) + sum(expression(g, x) * a for g in row) + pm.e[i] * (wm + wr * u)
-           for i, (f, row) in enumerate(zip(pm.F, pm.G))]
+    nxt = [
+        expression(f, x) + sum(expression(g, x) * a for g in row) + pm.e[i] * (wm + wr * u)
+        for i, (f, row) in enumerate(zip(pm.F, pm.G))
+    ]
     nxt = np.array(nxt, dtype=object)
     h_next = 1.0 - (nxt @ (P / r) @ nxt)
     L, _ = sp.new_sos_polynomial(xv, multiplier_degree)
@@ -86,9 +91,15 @@ def certify_ellipse(pm, system, P, K, r, gamma: float, solver: str = "clarabel",
 LQR_WEIGHTS = ((1.0, 0.1, 0.1), (1.0, 1.0, 0.1), (1.0, 3.0, 0.1), (1.0, 1.0, 0.03), (1.0, 3.0, 0.03), (1.0, 1.0, 1.0))
 
 
-def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=LQR_WEIGHTS,
-                              cheb_degree: int = 3, solver: str = "clarabel", rtol: float = BISECTION_RTOL,
-                              max_iter: int = 20) -> PolynomialBarrier | None:
+def largest_certified_ellipse(
+    model: LearnedModel,
+    gamma: float = 0.1,
+    weights=LQR_WEIGHTS,
+    cheb_degree: int = 3,
+    solver: str = "clarabel",
+    rtol: float = BISECTION_RTOL,
+    max_iter: int = 20,
+) -> PolynomialBarrier | None:
     """Bisection on the size of LQR ellipses (weights: (q_theta, q_thetadot, r_action) triples).
 
     Returns the certified ellipse of largest area, or None when none is certifiable (e.g. the prior
@@ -96,9 +107,11 @@ def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=L
     """
     system = model.system
     if system.state_dim != 2 or system.uncertainty_dim != 1:
-        raise ValueError(f"largest_certified_ellipse handles two states and one uncertainty direction (system "
-                         f"{system.name!r} has {system.state_dim} and {system.uncertainty_dim}); synthesize a barrier "
-                         "with sosrl.barriers.synthesis instead")
+        raise ValueError(
+            f"largest_certified_ellipse handles two states and one uncertainty direction (system "
+            f"{system.name!r} has {system.state_dim} and {system.uncertainty_dim}); synthesize a barrier "
+            "with sosrl.barriers.synthesis instead"
+        )
     lim = float(np.sqrt(max(p(np.zeros(system.state_dim)) for p in system.constraints)))
     best, best_area = None, 0.0
     for qw in weights:
@@ -131,10 +144,23 @@ def largest_certified_ellipse(model: LearnedModel, gamma: float = 0.1, weights=L
         log.info("LQR weights %s: certified r = %.4g, area %.4g", qw, lo, area)
         if area > best_area:
             best_area = area
-            best = ellipse(P / lo, system.state_names, gamma, "default-ellipse", model="learned polynomial model (GP mean + Chebyshev)",
-                           w_lo=pm.w_lo, w_hi=pm.w_hi, cheb_degree=cheb_degree, lqr_weights=list(qw),
-                           backup_gain=K.reshape(-1).tolist(), torque_bound=amax, solver=solver,
-                           gp_points=len(model.data), area=area, source=pm.info.get("source"))
+            best = ellipse(
+                P / lo,
+                system.state_names,
+                gamma,
+                "default-ellipse",
+                model="learned polynomial model (GP mean + Chebyshev)",
+                w_lo=pm.w_lo,
+                w_hi=pm.w_hi,
+                cheb_degree=cheb_degree,
+                lqr_weights=list(qw),
+                backup_gain=K.reshape(-1).tolist(),
+                torque_bound=amax,
+                solver=solver,
+                gp_points=len(model.data),
+                area=area,
+                source=pm.info.get("source"),
+            )
     return best
 
 

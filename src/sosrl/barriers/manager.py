@@ -1,4 +1,4 @@
-"""Barrier re-synthesis between episodes: a certified barrier for the current learned model (DESIGN.md 1, 5).
+"""Barrier re-synthesis between episodes: a certified barrier for the current learned model (docs/method.md, 'Barrier synthesis').
 
 The training runner calls `initial(model)` once and `update(model)` after every GP refit. Each call turns
 the learned model into a PolynomialModel (the GP's polynomial mean folded into F and G, the bound widened
@@ -6,7 +6,7 @@ by the residual and the Chebyshev remainder), synthesizes warm-started from the 
 within a time budget, and returns the new certified barrier, or None (keeping the last one, with the
 reason logged and stored in `last_reason`) when nothing could be certified.
 
-## A bound that holds on the set being certified (issue 10)
+## A bound that holds on the set being certified
 The certificate's decrease condition is required on `C` only, so its uncertainty bound need only hold on
 `C`; the honest interval of the GP grows away from the data, so a bound over the whole model box would be
 vast. The bound is therefore computed over the set being certified, by a fixed point:
@@ -41,6 +41,7 @@ certified (no re-certification), and the bound over a grown C usually stays insi
 (no second one of the fixed point). The price is a set certified for a wider interval (a little smaller).
 When a synthesis with headroom certifies nothing, the same call retries without it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -98,7 +99,7 @@ class BarrierManager:
     #: same barrier on any machine) and the time budgets only guard against a stalled solve (logged when hit)
     initial_max_rounds: int | None = None
     update_max_rounds: int | None = None
-    box_lo: tuple[float, ...] | None = None   # None: the system's model box
+    box_lo: tuple[float, ...] | None = None  # None: the system's model box
     box_hi: tuple[float, ...] | None = None
     cheb_degree: int = 7
     solver: str = "clarabel"
@@ -166,8 +167,9 @@ class BarrierManager:
             return poly
         lo, hi = np.asarray(poly.w_lo, float), np.asarray(poly.w_hi, float)
         pad = 0.5 * h * (hi - lo)
-        return poly.with_bound(lo - pad, hi + pad, bound_headroom=h, model_bound_lo=bound_json(lo),
-                               model_bound_hi=bound_json(hi))
+        return poly.with_bound(
+            lo - pad, hi + pad, bound_headroom=h, model_bound_lo=bound_json(lo), model_bound_hi=bound_json(hi)
+        )
 
     @property
     def has_certified(self) -> bool:
@@ -184,16 +186,34 @@ class BarrierManager:
     def _synthesize(self, poly, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
         extra = {} if max_rounds is None else {"max_rounds": int(max_rounds)}
         extra.update(regions=self.regions, wall_gamma=self.wall_gamma)
-        res = synthesize(poly, degree=self.degree, gamma=self.gamma, budget_s=budget_s, warm_start=warm,
-                         controller_degree=self.controller_degree, solver=self.solver, cache=self.cache, **extra)
-        if max_rounds is not None and res.barrier is not None and res.rounds < max_rounds \
-                and res.time_s >= 0.9 * budget_s:
-            log.warning("barrier synthesis stopped by its time guard after %d of %d rounds: this run's barriers "
-                        "depend on the machine's speed", res.rounds, max_rounds)
+        res = synthesize(
+            poly,
+            degree=self.degree,
+            gamma=self.gamma,
+            budget_s=budget_s,
+            warm_start=warm,
+            controller_degree=self.controller_degree,
+            solver=self.solver,
+            cache=self.cache,
+            **extra,
+        )
+        if (
+            max_rounds is not None
+            and res.barrier is not None
+            and res.rounds < max_rounds
+            and res.time_s >= 0.9 * budget_s
+        ):
+            log.warning(
+                "barrier synthesis stopped by its time guard after %d of %d rounds: this run's barriers "
+                "depend on the machine's speed",
+                res.rounds,
+                max_rounds,
+            )
         return res
 
-    def _fixed_point(self, learned_model, region: np.ndarray, budget_s: float, warm,
-                     max_rounds: int | None) -> tuple[SynthesisResult | None, str]:
+    def _fixed_point(
+        self, learned_model, region: np.ndarray, budget_s: float, warm, max_rounds: int | None
+    ) -> tuple[SynthesisResult | None, str]:
         """Synthesize until the bound over the result lies inside the bound it was certified with (docstring);
         with headroom first, without it when that certifies nothing.
 
@@ -201,19 +221,24 @@ class BarrierManager:
         """
         res, reason = self._fixed_point_at(learned_model, region, budget_s, warm, max_rounds, self.bound_headroom)
         if res is None and self.bound_headroom > 0:
-            log.info("barrier synthesis with bound headroom %.3g failed (%s); again without headroom",
-                     self.bound_headroom, reason)
+            log.info(
+                "barrier synthesis with bound headroom %.3g failed (%s); again without headroom",
+                self.bound_headroom,
+                reason,
+            )
             res, reason = self._fixed_point_at(learned_model, region, budget_s, warm, max_rounds, 0.0)
         return res, reason
 
-    def _fixed_point_at(self, learned_model, region: np.ndarray, budget_s: float, warm, max_rounds: int | None,
-                        headroom: float) -> tuple[SynthesisResult | None, str]:
+    def _fixed_point_at(
+        self, learned_model, region: np.ndarray, budget_s: float, warm, max_rounds: int | None, headroom: float
+    ) -> tuple[SynthesisResult | None, str]:
         system = learned_model.system
         lo, hi = self._box(system)
         last = None
         for k in range(1, self.fixed_point_iters + 1):
-            poly = self.with_headroom(polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region),
-                                      headroom)
+            poly = self.with_headroom(
+                polynomial_model(learned_model, lo, hi, self.cheb_degree, states=region), headroom
+            )
             if last is not None and self.recertify_first:
                 # the last result's own C for the bound over the union: one program instead of the rounds again
                 try:
@@ -221,8 +246,11 @@ class BarrierManager:
                 except ValueError as err:
                     log.info("barrier synthesis %d: re-certifying the last result failed (%s)", k, err)
                     again = None
-                if again is not None and again.barrier is not None \
-                        and self._bound_holds(learned_model, poly, again, k)[0]:
+                if (
+                    again is not None
+                    and again.barrier is not None
+                    and self._bound_holds(learned_model, poly, again, k)[0]
+                ):
                     log.info("barrier synthesis %d: the last result re-certified for the bound over the union", k)
                     # the set is the synthesis' own: its rounds and history, then the re-certification's
                     return dataclasses.replace(again, rounds=last.rounds, history=last.history + again.history), ""
@@ -233,20 +261,27 @@ class BarrierManager:
             if holds:
                 return res, ""
             last = res
-            log.info("barrier synthesis %d: the bound over the new C [%s, %s] exceeds the certified [%s, %s]; again "
-                     "with the union", k, bound_json(b_lo), bound_json(b_hi), res.barrier.certified_for["w_lo"],
-                     res.barrier.certified_for["w_hi"])
+            log.info(
+                "barrier synthesis %d: the bound over the new C [%s, %s] exceeds the certified [%s, %s]; again "
+                "with the union",
+                k,
+                bound_json(b_lo),
+                bound_json(b_hi),
+                res.barrier.certified_for["w_lo"],
+                res.barrier.certified_for["w_hi"],
+            )
             region = np.vstack([region, states])
-        return None, (f"no bound fixed point in {self.fixed_point_iters} syntheses (the set grows into states "
-                      "where the model's interval is wider than it was certified with)")
+        return None, (
+            f"no bound fixed point in {self.fixed_point_iters} syntheses (the set grows into states "
+            "where the model's interval is wider than it was certified with)"
+        )
 
     def initial(self, learned_model) -> PolynomialBarrier | None:
         """From-scratch synthesis for the model (cached by the model's hash); the bound starts on the start box."""
         t0 = time.perf_counter()
         region = self.box_states(*learned_model.system.start_box, learned_model.system)
         try:
-            res, reason = self._fixed_point(learned_model, region, self.initial_budget_s, None,
-                                            self.initial_max_rounds)
+            res, reason = self._fixed_point(learned_model, region, self.initial_budget_s, None, self.initial_max_rounds)
         except ValueError as err:
             return self._fail(f"initial synthesis failed: {err}", t0)
         if res is None:
@@ -268,8 +303,9 @@ class BarrierManager:
             if b is not None:
                 return b
         try:
-            res, reason = self._fixed_point(learned_model, region, self.update_budget_s, self.barrier,
-                                            self.update_max_rounds)
+            res, reason = self._fixed_point(
+                learned_model, region, self.update_budget_s, self.barrier, self.update_max_rounds
+            )
         except ValueError as err:
             return self._fail(f"re-synthesis failed: {err}", t0)
         if res is None:
@@ -296,8 +332,17 @@ class BarrierManager:
 
     def _certify_existing(self, poly, barrier: PolynomialBarrier) -> SynthesisResult:
         """`synthesis.recertify` of `barrier` for `poly` with this manager's synthesis options."""
-        return recertify(poly, barrier, degree=self.degree, gamma=self.gamma, controller_degree=self.controller_degree,
-                         solver=self.solver, cache=self.cache, regions=self.regions, wall_gamma=self.wall_gamma)
+        return recertify(
+            poly,
+            barrier,
+            degree=self.degree,
+            gamma=self.gamma,
+            controller_degree=self.controller_degree,
+            solver=self.solver,
+            cache=self.cache,
+            regions=self.regions,
+            wall_gamma=self.wall_gamma,
+        )
 
     def _bound_holds(self, learned_model, poly, res: SynthesisResult, syntheses: int):
         """Whether the model's bound over the result's C (plus the polynomial approximation's remainder) lies
@@ -312,20 +357,34 @@ class BarrierManager:
         cert = res.barrier.certified_for
         holds = _bound_inside(b_lo, b_hi, cert)
         if holds:
-            cert.update(bound_over="C", bound_states=len(states), bound_syntheses=syntheses,
-                        bound_headroom=float(poly.info.get("bound_headroom", 0.0)),
-                        bound_lo_on_C=bound_json(b_lo), bound_hi_on_C=bound_json(b_hi))
+            cert.update(
+                bound_over="C",
+                bound_states=len(states),
+                bound_syntheses=syntheses,
+                bound_headroom=float(poly.info.get("bound_headroom", 0.0)),
+                bound_lo_on_C=bound_json(b_lo),
+                bound_hi_on_C=bound_json(b_hi),
+            )
         return holds, states, b_lo, b_hi
 
     def _accept(self, res: SynthesisResult, t0: float, kind: str) -> PolynomialBarrier:
         self.barrier = self._accepted = res.barrier
         self.last_reason = ""
         cert = res.barrier.certified_for
-        self.history.append({"kind": kind, "area": res.area, "rounds": res.rounds, "time_s": time.perf_counter() - t0,
-                             "w_lo": cert.get("w_lo"), "w_hi": cert.get("w_hi"),
-                             "syntheses": cert.get("bound_syntheses", 1)})
-        log.info("barrier %s: area %.2f after %d rounds in %.1f s", kind, res.area, res.rounds,
-                 time.perf_counter() - t0)
+        self.history.append(
+            {
+                "kind": kind,
+                "area": res.area,
+                "rounds": res.rounds,
+                "time_s": time.perf_counter() - t0,
+                "w_lo": cert.get("w_lo"),
+                "w_hi": cert.get("w_hi"),
+                "syntheses": cert.get("bound_syntheses", 1),
+            }
+        )
+        log.info(
+            "barrier %s: area %.2f after %d rounds in %.1f s", kind, res.area, res.rounds, time.perf_counter() - t0
+        )
         return res.barrier
 
     def _fail(self, reason: str, t0: float) -> None:
@@ -337,5 +396,7 @@ class BarrierManager:
 def _bound_inside(lo, hi, certified_for: dict, tol: float = 1e-12) -> bool:
     """Whether the bound [lo, hi] (floats, or one entry per uncertainty direction) lies inside the one a
     barrier was certified for (`certified_for["w_lo"]`, `["w_hi"]`)."""
-    return bool(np.all(np.asarray(lo, float) >= np.asarray(certified_for["w_lo"], float) - tol)
-                and np.all(np.asarray(hi, float) <= np.asarray(certified_for["w_hi"], float) + tol))
+    return bool(
+        np.all(np.asarray(lo, float) >= np.asarray(certified_for["w_lo"], float) - tol)
+        and np.all(np.asarray(hi, float) <= np.asarray(certified_for["w_hi"], float) + tol)
+    )

@@ -1,4 +1,4 @@
-"""Exact safe-action set of a polynomial barrier for a scalar action: the test oracle of DESIGN.md 4.2.
+"""Exact safe-action set of a polynomial barrier for a scalar action: the test oracle of the per-step filter (docs/method.md).
 
 At a known state with one-step model `s+ = c + b a + e w`, `w in [w_lo, w_hi]`, each barrier polynomial
 gives `q_i(a, w) = h_i(c + b a + e w) - (1 - gamma) h_i(s)`, a polynomial in `(a, w)` expanded exactly
@@ -18,6 +18,7 @@ the resultant `Res_w(q_i, dq_i/dw)` (a minimum inside the interval is a double r
 keeps one sign between consecutive candidate roots. The SOS filter proposes its nearest point and
 certifies it with its own SOS program; the tests hold it against the scan.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -59,7 +60,7 @@ def _bivariate_compose(poly, c, b, e) -> np.ndarray:
         for i, k in enumerate(ex):
             if k:
                 term = convolve2d(term, powers[i][k])
-        out[:term.shape[0], :term.shape[1]] += term
+        out[: term.shape[0], : term.shape[1]] += term
     return out
 
 
@@ -71,11 +72,15 @@ def cbf_polynomials(barrier, state, step: AffineStep, gamma: float | None = None
     rates = barrier.rates if gamma is None else np.full(len(barrier.polynomials), float(gamma))
     B = np.asarray(step.B, float)
     if np.ndim(step.e) != 1 and step.k != 1:
-        raise ValueError(f"the exact oracle handles one uncertainty direction, the model has k = {step.k}: use the "
-                         "dense-sampling checker sosrl.filters.sampled.sampled_worst_margin")
+        raise ValueError(
+            f"the exact oracle handles one uncertainty direction, the model has k = {step.k}: use the "
+            "dense-sampling checker sosrl.filters.sampled.sampled_worst_margin"
+        )
     if B.ndim == 2 and B.shape[1] != 1:
-        raise ValueError(f"the exact oracle handles a scalar action only, the model has m = {B.shape[1]}: use the "
-                         "dense-sampling checker sosrl.filters.sampled.sampled_worst_margin")
+        raise ValueError(
+            f"the exact oracle handles a scalar action only, the model has m = {B.shape[1]}: use the "
+            "dense-sampling checker sosrl.filters.sampled.sampled_worst_margin"
+        )
     b = B.reshape(-1)
     out = []
     for p, rate in zip(barrier.polynomials, rates):
@@ -101,8 +106,9 @@ def worst_case_margin(barrier, state, step: AffineStep, actions, gamma: float | 
     return worst_case_margin_from(cbf_polynomials(barrier, state, step, gamma), actions, step.w_lo, step.w_hi)
 
 
-def exact_safe_actions(barrier, state, step: AffineStep, a_low: float, a_high: float,
-                       gamma: float | None = None) -> list[tuple[float, float]]:
+def exact_safe_actions(
+    barrier, state, step: AffineStep, a_low: float, a_high: float, gamma: float | None = None
+) -> list[tuple[float, float]]:
     """The set of a in [a_low, a_high] with min over w in [w_lo, w_hi] of q_i(a, w) >= 0 for every i.
 
     Returns disjoint sorted closed intervals `[(lo, hi), ...]` (empty list when no action is safe;
@@ -208,7 +214,7 @@ def min_on_interval(C: np.ndarray, lo: float, hi: float) -> float:
         ls = np.arange(C.shape[1])
         um = max(abs(lo), abs(hi))
         mono = np.abs(C[:, 1]) > np.sum(np.abs(C[:, 2:]) * (ls[2:] * um ** (ls[2:] - 1))[None, :], axis=1)
-        v = np.minimum(C @ (lo ** ls), C @ (hi ** ls))
+        v = np.minimum(C @ (lo**ls), C @ (hi**ls))
         if not mono.all():
             v[~mono] = poly_min_on_interval(C[~mono], lo, hi)[0]
         return float(np.min(v))
@@ -237,7 +243,7 @@ def real_roots(C: np.ndarray, lo: float, hi: float) -> np.ndarray:
     deg = C.shape[1] - 1 - np.argmax(nz[:, ::-1], axis=1)
     out = []
     for d in np.unique(deg):
-        R = C[deg == d, :d + 1]
+        R = C[deg == d, : d + 1]
         if d == 1:
             out.append(-R[:, 0] / R[:, 1])
         elif d == 2:
@@ -267,7 +273,7 @@ def _cheb_to_power(n: int) -> tuple[np.ndarray, np.ndarray]:
         M[0] *= 0.5
         to_power = np.zeros((n, n))
         for j in range(n):
-            to_power[:j + 1, j] = np.polynomial.chebyshev.cheb2poly(np.eye(n)[j])[:j + 1]
+            to_power[: j + 1, j] = np.polynomial.chebyshev.cheb2poly(np.eye(n)[j])[: j + 1]
         _CHEB_CACHE[n] = (t, to_power @ M)
     return _CHEB_CACHE[n]
 
@@ -296,7 +302,7 @@ def _resultant_roots(Q: np.ndarray, lo: float, hi: float) -> np.ndarray | None:
     D, n = int(np.max(j + l)), int(np.max(l))
     c0, cn = np.max(np.abs(Q[:, 0])), np.max(np.abs(Q[:, n]))
     su = (c0 / cn) ** (1.0 / n) if c0 > 0 else 1.0
-    Qs = Q[:, :n + 1] * su ** np.arange(n + 1)[None, :]
+    Qs = Q[:, : n + 1] * su ** np.arange(n + 1)[None, :]
     deg = max(D * (D - 1), 1)
     t, V = _cheb_to_power(deg + 1)
     x = 0.5 * (hi + lo) + 0.5 * (hi - lo) * t
@@ -305,9 +311,9 @@ def _resultant_roots(Q: np.ndarray, lo: float, hi: float) -> np.ndarray | None:
     m = 2 * n - 1
     S = np.zeros((len(x), m, m))
     for r in range(n - 1):
-        S[:, r, r:r + n + 1] = Cu[:, ::-1]
+        S[:, r, r : r + n + 1] = Cu[:, ::-1]
     for r in range(n):
-        S[:, n - 1 + r, r:r + n] = dC[:, ::-1]
+        S[:, n - 1 + r, r : r + n] = dC[:, ::-1]
     R = np.linalg.det(S)
     scale = np.max(np.abs(Cu)) ** (n - 1) * np.max(np.abs(dC)) ** n
     if not np.all(np.isfinite(R)) or not np.max(np.abs(R)) > RESULTANT_RTOL * scale:
@@ -320,8 +326,7 @@ def _resultant_roots(Q: np.ndarray, lo: float, hi: float) -> np.ndarray | None:
     return 0.5 * (hi + lo) + 0.5 * (hi - lo) * tr
 
 
-def worst_case_margin_on_box(P: np.ndarray, x, u_lo: float = -1.0, u_hi: float = 1.0,
-                             monotone=None) -> np.ndarray:
+def worst_case_margin_on_box(P: np.ndarray, x, u_lo: float = -1.0, u_hi: float = 1.0, monotone=None) -> np.ndarray:
     """min_i min_{u in [u_lo, u_hi]} P_i(x, u) at points x (T,), P (k, Dx+1, Du+1) ascending in (x, u).
 
     monotone (k,) bool, optional: polynomials known to have dP_i/du != 0 on the box (`_monotone_in_u`),
@@ -330,7 +335,7 @@ def worst_case_margin_on_box(P: np.ndarray, x, u_lo: float = -1.0, u_hi: float =
     x = np.atleast_1d(np.asarray(x, float))
     X = x[:, None] ** np.arange(P.shape[1])[None, :]
     ls = np.arange(P.shape[2])
-    v = np.minimum(X @ (P @ (u_lo ** ls)).T, X @ (P @ (u_hi ** ls)).T).T  # (k, T): the ends of the u interval
+    v = np.minimum(X @ (P @ (u_lo**ls)).T, X @ (P @ (u_hi**ls)).T).T  # (k, T): the ends of the u interval
     rest = np.arange(len(P)) if monotone is None else np.flatnonzero(~np.asarray(monotone, bool))
     if len(rest):
         Cu = np.einsum("tj,ijl->itl", X, P[rest])
@@ -393,8 +398,9 @@ def _piece_signs(P, c: list[float], u_lo: float, u_hi: float, monotone=None):
     return safe.__getitem__
 
 
-def exact_safe_set(P: np.ndarray, shift: float = 0.0, u_lo: float = -1.0,
-                   u_hi: float = 1.0) -> list[tuple[float, float]] | None:
+def exact_safe_set(
+    P: np.ndarray, shift: float = 0.0, u_lo: float = -1.0, u_hi: float = 1.0
+) -> list[tuple[float, float]] | None:
     """{x in [-1, 1] : min_i min_{u in [u_lo, u_hi]} P_i(x, u) >= shift} by root finding.
 
     P (k, Dx+1, Du+1): ascending coefficients of q_i(x, u) (`P[i, j, l]` multiplies x^j u^l). The set's
@@ -425,8 +431,9 @@ def exact_safe_set(P: np.ndarray, shift: float = 0.0, u_lo: float = -1.0,
     return intervals
 
 
-def nearest_safe_point(P: np.ndarray, x: float, shift: float = 0.0, inset: float = 0.0, u_lo: float = -1.0,
-                       u_hi: float = 1.0) -> tuple[float | None, str]:
+def nearest_safe_point(
+    P: np.ndarray, x: float, shift: float = 0.0, inset: float = 0.0, u_lo: float = -1.0, u_hi: float = 1.0
+) -> tuple[float | None, str]:
     """The point of `exact_safe_set(P, shift, ...)` nearest to x in [-1, 1], and why there is none.
 
     Walks the pieces between candidate zeros outwards from x and decides only the pieces it reaches (the

@@ -28,6 +28,7 @@ with D is then control invariant for the learned model on C, for every disturban
 The certified backup law at a state `s` of the polytope: the LQR action clipped to the certified interval
 `{a : A s + B0 a + E w in P for every w in D}` (`action_intervals`: exact, nonempty on P by convexity).
 """
+
 from __future__ import annotations
 
 import time
@@ -49,12 +50,12 @@ class LinearAbstraction:
     """`s+ = A s + B a + E w` with per-node bounds of `w` (the remainder plus the model's interval)."""
 
     A: np.ndarray
-    B: np.ndarray          # (n,), one input
+    B: np.ndarray  # (n,), one input
     E: np.ndarray
-    nodes: np.ndarray      # (N, n), C order on a grid of `shape`
+    nodes: np.ndarray  # (N, n), C order on a grid of `shape`
     shape: tuple[int, ...]
-    w_lo: np.ndarray       # (N, k)
-    w_hi: np.ndarray       # (N, k)
+    w_lo: np.ndarray  # (N, k)
+    w_hi: np.ndarray  # (N, k)
 
     def bound(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The disturbance box over the nodes of `mask` (flat, (N,)) and their one-cell dilation."""
@@ -94,8 +95,9 @@ def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5) -> Lin
         v0, v1 = pinv @ r0, pinv @ r1
         scale = max(1.0, float(np.abs(r0).max()), float(np.abs(r1).max()))
         if max(float(np.abs(E @ v0 - r0).max()), float(np.abs(E @ v1 - r1).max())) > SPAN_TOL * scale:
-            raise ValueError(f"linear_abstraction: the remainder at {s.tolist()} is not along the uncertainty "
-                             "directions")
+            raise ValueError(
+                f"linear_abstraction: the remainder at {s.tolist()} is not along the uncertainty directions"
+            )
         ends = np.stack([v0 + v1 * a_lo, v0 + v1 * a_hi])
         w_lo[i] = ends.min(axis=0) + np.asarray(st.lo, float).reshape(-1)
         w_hi[i] = ends.max(axis=0) + np.asarray(st.hi, float).reshape(-1)
@@ -124,15 +126,16 @@ class CertifiedPolytope:
         """Membership (N,) of states (N, n)."""
         S = np.atleast_2d(np.asarray(states, float))
         out = np.empty(len(S), bool)
-        for i in range(0, len(S), 4096):   # chunks: a hull has thousands of facets
-            out[i:i + 4096] = np.all(S[i:i + 4096] @ self.H.T <= self.b[None, :] + tol, axis=1)
+        for i in range(0, len(S), 4096):  # chunks: a hull has thousands of facets
+            out[i : i + 4096] = np.all(S[i : i + 4096] @ self.H.T <= self.b[None, :] + tol, axis=1)
         return out
 
     def action_intervals(self, states) -> tuple[np.ndarray, np.ndarray]:
         """The certified actions at states (N, n): `[lo, hi]` each (empty where lo > hi, i.e. outside P)."""
         S = np.atleast_2d(np.asarray(states, float))
-        return action_intervals(self.H, self.b, S @ self.A.T, self.B, self.E, self.w_lo, self.w_hi,
-                                self.u_low, self.u_high)
+        return action_intervals(
+            self.H, self.b, S @ self.A.T, self.B, self.E, self.w_lo, self.w_hi, self.u_low, self.u_high
+        )
 
     def backup_action(self, states) -> np.ndarray:
         """The certified backup law: the LQR action `-K s` clipped to the certified interval, (N,)."""
@@ -144,15 +147,32 @@ class CertifiedPolytope:
         """The polytope as a barrier of degree 1 (`b_i - H_i s >= 0`, one polynomial per facet, rate 1), to save
         as barrier.json. A hull of thousands of facets is more than one per-step SOS program takes
         (`sosrl.sos.template.MAX_DENSE_BYTES`): the filter refuses it by name."""
-        note = (f"robustly control invariant for the learned model's linear abstraction, w in {self.w_lo.tolist()} .. "
-                f"{self.w_hi.tolist()} over the set (sosrl.barriers.polytope)")
-        return PolynomialBarrier(tuple(halfplanes(self.H, self.b, state_names)), 1.0, name,
-                                 {"note": note, "w_lo": self.w_lo.tolist(), "w_hi": self.w_hi.tolist()})
+        note = (
+            f"robustly control invariant for the learned model's linear abstraction, w in {self.w_lo.tolist()} .. "
+            f"{self.w_hi.tolist()} over the set (sosrl.barriers.polytope)"
+        )
+        return PolynomialBarrier(
+            tuple(halfplanes(self.H, self.b, state_names)),
+            1.0,
+            name,
+            {"note": note, "w_lo": self.w_lo.tolist(), "w_hi": self.w_hi.tolist()},
+        )
 
 
-def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0.3, horizon: int = 20,
-                       tail: int = 150, n_directions: int = 1500, inflate: float = 1e-4, max_iters: int = 5,
-                       seed: int = 0, box_scale: float = 1.0, progress=None) -> CertifiedPolytope:
+def certified_polytope(
+    model,
+    grid_shape=(9, 9, 9, 9),
+    q_diag=None,
+    r: float = 0.3,
+    horizon: int = 20,
+    tail: int = 150,
+    n_directions: int = 1500,
+    inflate: float = 1e-4,
+    max_iters: int = 5,
+    seed: int = 0,
+    box_scale: float = 1.0,
+    progress=None,
+) -> CertifiedPolytope:
     """The certified polytope of the module docstring for a learned model (`LearnedModel`, one input).
 
     `box_scale` in (0, 1] builds it inside the constraint box scaled by that factor (a smaller set whose bound
@@ -163,10 +183,14 @@ def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0
     system = model.system
     n = system.state_dim
     lin = linear_abstraction(model, grid_shape)
-    K, _ = dlqr(lin.A, lin.B.reshape(n, 1), np.diag(np.ones(n) if q_diag is None else np.asarray(q_diag, float)),
-                np.array([[float(r)]]))
+    K, _ = dlqr(
+        lin.A,
+        lin.B.reshape(n, 1),
+        np.diag(np.ones(n) if q_diag is None else np.asarray(q_diag, float)),
+        np.array([[float(r)]]),
+    )
     Cx = np.asarray(system.default_qp_halfplanes(), float)
-    Cx = Cx[: len(Cx) // 2] if np.allclose(Cx[len(Cx) // 2:], -Cx[: len(Cx) // 2]) else None
+    Cx = Cx[: len(Cx) // 2] if np.allclose(Cx[len(Cx) // 2 :], -Cx[: len(Cx) // 2]) else None
     if Cx is None:
         raise ValueError(f"certified_polytope: {system.name!r}'s constraint half-planes are not a symmetric box")
     Cx = Cx / float(box_scale)
@@ -181,37 +205,66 @@ def certified_polytope(model, grid_shape=(9, 9, 9, 9), q_diag=None, r: float = 0
             tube = RobustTubeSet(lin.A, lin.B.reshape(n, 1), lin.E, w_bar, K, Cx, u_low, u_high, horizon, tail)
         except ValueError as err:
             history.append({"w_lo": w_lo.tolist(), "w_hi": w_hi.tolist(), "error": str(err)})
-            raise ValueError(f"certified_polytope: no tube set for the bound {w_lo.tolist()} .. {w_hi.tolist()} "
-                             f"(iteration {it}): {err}") from None
+            raise ValueError(
+                f"certified_polytope: no tube set for the bound {w_lo.tolist()} .. {w_hi.tolist()} "
+                f"(iteration {it}): {err}"
+            ) from None
         inside = np.array([tube.contains(s) for s in lin.nodes])
         if not inside.any():
             raise ValueError(f"certified_polytope: the tube set holds no grid node (bound {w_bar.tolist()})")
         n_lo, n_hi = lin.bound(inside)
-        history.append({"iteration": it, "w_lo": w_lo.tolist(), "w_hi": w_hi.tolist(), "nodes_in": int(inside.sum()),
-                        "bound_lo": n_lo.tolist(), "bound_hi": n_hi.tolist()})
+        history.append(
+            {
+                "iteration": it,
+                "w_lo": w_lo.tolist(),
+                "w_hi": w_hi.tolist(),
+                "nodes_in": int(inside.sum()),
+                "bound_lo": n_lo.tolist(),
+                "bound_hi": n_hi.tolist(),
+            }
+        )
         if progress is not None:
             progress(history[-1])
         if np.all(n_lo >= w_lo) and np.all(n_hi <= w_hi):
             break
         w_lo, w_hi = np.minimum(w_lo, n_lo), np.maximum(w_hi, n_hi)
     else:
-        raise ValueError(f"certified_polytope: no fixed point of the bound within {max_iters} iterations "
-                         f"(last: {history[-1]})")
+        raise ValueError(
+            f"certified_polytope: no fixed point of the bound within {max_iters} iterations (last: {history[-1]})"
+        )
     rng = np.random.default_rng(seed)
     lim = np.maximum(np.abs(lin.nodes).max(axis=0), 1e-12)
     D = rng.standard_normal((int(n_directions), n))
     D = D / np.linalg.norm(D, axis=1)[:, None] * (box_scale * lim)[None, :]
-    V, H, b, rounds = invariant_hull(lin.A, lin.B, lin.E, w_lo, w_hi, tube, D, inflate=inflate,
-                                     progress=None if progress is None else
-                                     (lambda k, nv, nf, nb: progress({"round": k, "vertices": nv, "facets": nf,
-                                                                      "failing": nb})))
+    V, H, b, rounds = invariant_hull(
+        lin.A,
+        lin.B,
+        lin.E,
+        w_lo,
+        w_hi,
+        tube,
+        D,
+        inflate=inflate,
+        progress=None
+        if progress is None
+        else (lambda k, nv, nf, nb: progress({"round": k, "vertices": nv, "facets": nf, "failing": nb})),
+    )
     out = CertifiedPolytope(H, b, V, lin.A, lin.B, lin.E, w_lo, w_hi, K, u_low, u_high, history)
     inside = out.contains(lin.nodes)
     h_lo, h_hi = lin.bound(inside)
     if np.any(h_lo < w_lo) or np.any(h_hi > w_hi):
-        raise ValueError(f"certified_polytope: the bound over the hull {h_lo.tolist()} .. {h_hi.tolist()} leaves "
-                         f"the certified box {w_lo.tolist()} .. {w_hi.tolist()}")
-    history.append({"hull_rounds": rounds, "vertices": len(V), "facets": len(H), "hull_bound_lo": h_lo.tolist(),
-                    "hull_bound_hi": h_hi.tolist()})
+        raise ValueError(
+            f"certified_polytope: the bound over the hull {h_lo.tolist()} .. {h_hi.tolist()} leaves "
+            f"the certified box {w_lo.tolist()} .. {w_hi.tolist()}"
+        )
+    history.append(
+        {
+            "hull_rounds": rounds,
+            "vertices": len(V),
+            "facets": len(H),
+            "hull_bound_lo": h_lo.tolist(),
+            "hull_bound_hi": h_hi.tolist(),
+        }
+    )
     out.seconds = time.perf_counter() - t0
     return out

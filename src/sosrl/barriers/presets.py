@@ -3,6 +3,7 @@
 A barrier is given as a PolynomialBarrier, a preset name of the system (`system.barrier_presets()`;
 "default" is the system's `default_barrier`) or a path to a barrier.json file.
 """
+
 from __future__ import annotations
 
 import json
@@ -23,8 +24,9 @@ def load_preset(name: str, system) -> PolynomialBarrier:
     if name == "default" and "default" not in presets and system.default_barrier in presets:
         name = system.default_barrier
     if name not in presets:
-        raise ValueError(f"unknown barrier preset {name!r} for system {system.name!r}; choose one of "
-                         f"{preset_names(system)}")
+        raise ValueError(
+            f"unknown barrier preset {name!r} for system {system.name!r}; choose one of {preset_names(system)}"
+        )
     spec = presets[name]
     if callable(spec):  # computed on request (e.g. a set from linear programs)
         spec = spec()
@@ -52,13 +54,16 @@ def resolve_barrier(spec, system, gamma: float | None = None) -> PolynomialBarri
         elif name.endswith(".json") or Path(name).exists():
             b = PolynomialBarrier.load(name)
         else:
-            raise ValueError(f"filter.barrier: unknown barrier {name!r}; give a PolynomialBarrier, a preset of "
-                             f"{system.name!r} ({', '.join(preset_names(system))}) or a .json path")
+            raise ValueError(
+                f"filter.barrier: unknown barrier {name!r}; give a PolynomialBarrier, a preset of "
+                f"{system.name!r} ({', '.join(preset_names(system))}) or a .json path"
+            )
     else:
         raise ValueError(f"filter.barrier must be a PolynomialBarrier, a preset name or a path, got {type(spec)}")
     if gamma is not None:
         b = b.with_gamma(gamma)
     if b.polynomials[0].n_vars != system.state_dim:
-        raise ValueError(f"filter.barrier has {b.polynomials[0].n_vars} variables, the system's state has "
-                         f"{system.state_dim}")
+        raise ValueError(
+            f"filter.barrier has {b.polynomials[0].n_vars} variables, the system's state has {system.state_dim}"
+        )
     return b

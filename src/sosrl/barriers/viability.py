@@ -8,7 +8,7 @@ kernel of the constraint set `K_0` is the limit of
 computed on a regular grid of any dimension (nearest-node membership of the successor; a successor
 outside the grid is unsafe). The robust "for every w" is an erosion of `K_k` along `e` (the segment of
 successors, sampled at the grid resolution). This is the physical reference for the size of certified
-sets (DESIGN.md 5; REFERENCE.md: area about 38 for the true pendulum on a 401 x 801 grid with 61 actions).
+sets (docs/method.md; docs/systems/pendulum.md: area about 38 for the true pendulum on a 401 x 801 grid with 61 actions).
 The default grid is the system's (`kernel_grid`); results are cached to disk, keyed by a hash of
 everything that defines them.
 
@@ -21,6 +21,7 @@ constant full-force push for a few first steps) for `horizon` steps; a node belo
 keeps every step inside the constraint set and ends within `terminal_fraction` of the box around the origin.
 Every such state is viable (the simulation is exact), so the set's volume is a lower bound of the kernel's.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -126,9 +127,18 @@ class ViabilityKernel:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, mask=self.mask, lo=np.array(self.grid.lo), hi=np.array(self.grid.hi),
-                            shape=np.array(self.grid.shape), n_actions=self.grid.n_actions, area=self.area,
-                            iterations=self.iterations, key=self.key, method=self.method)
+        np.savez_compressed(
+            tmp,
+            mask=self.mask,
+            lo=np.array(self.grid.lo),
+            hi=np.array(self.grid.hi),
+            shape=np.array(self.grid.shape),
+            n_actions=self.grid.n_actions,
+            area=self.area,
+            iterations=self.iterations,
+            key=self.key,
+            method=self.method,
+        )
         os.replace(tmp, path)
 
     @classmethod
@@ -164,16 +174,24 @@ def _offsets(grid: GridSpec, e, w_lo, w_hi) -> np.ndarray:
     axes = []
     for j in range(E.shape[1]):
         span = (hi[j] - lo[j]) * max(abs(E[k, j]) / d[k] for k in range(grid.dim))
-        axes.append(np.linspace(lo[j], hi[j], max(1, int(np.ceil(2 * span)) + 1)) if hi[j] > lo[j]
-                    else np.array([lo[j]]))
+        axes.append(
+            np.linspace(lo[j], hi[j], max(1, int(np.ceil(2 * span)) + 1)) if hi[j] > lo[j] else np.array([lo[j]])
+        )
     W = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, E.shape[1])
     return W @ E.T
 
 
-def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid: GridSpec,
-                     action_low: float, action_high: float, constraint: Callable[[np.ndarray], np.ndarray],
-                     e: np.ndarray | None = None, w_lo: float | np.ndarray = 0.0, w_hi: float | np.ndarray = 0.0,
-                     max_iterations: int = 5000) -> ViabilityKernel:
+def viability_kernel(
+    step: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    grid: GridSpec,
+    action_low: float,
+    action_high: float,
+    constraint: Callable[[np.ndarray], np.ndarray],
+    e: np.ndarray | None = None,
+    w_lo: float | np.ndarray = 0.0,
+    w_hi: float | np.ndarray = 0.0,
+    max_iterations: int = 5000,
+) -> ViabilityKernel:
     """Grid dynamic programming for the (robust) viability kernel.
 
     step(S (N, dim), a (N,)) -> (N, dim): the nominal successor, vectorised. constraint(S) -> (N,) bool: the
@@ -196,24 +214,24 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
         offsets = [w * e[None, :] for w in ws]
     else:
         offsets = [o[None, :] for o in _offsets(grid, e, w_lo, w_hi)]
-    mask = np.append(np.asarray(constraint(S), bool), False)   # index n: a sentinel 'unsafe' cell
+    mask = np.append(np.asarray(constraint(S), bool), False)  # index n: a sentinel 'unsafe' cell
     # the (state, action) pairs whose every w-successor is in K_0, with their successor nodes (W, P). A pair
     # with a successor outside K_0 (or off the grid) fails in every iteration, since the set only shrinks: it
     # is dropped at once; the extreme w first, where successors leave the set first.
     order = [0, len(offsets) - 1, *range(1, len(offsets) - 1)] if len(offsets) > 1 else [0]
-    pair_of = np.full((len(actions), n), -1, dtype=np.int64)   # (action, state) -> its column of `succ`
+    pair_of = np.full((len(actions), n), -1, dtype=np.int64)  # (action, state) -> its column of `succ`
     cols_kept, total = [], 0
     start = np.flatnonzero(mask[:-1])
     for k, a in enumerate(actions):
         base = step(S, np.full(n, a))
-        sel, b = np.arange(len(start)), base[start]          # the candidates, as positions in `start`
+        sel, b = np.arange(len(start)), base[start]  # the candidates, as positions in `start`
         live = np.ones(len(sel), bool)
         cols = np.empty((len(offsets), len(start)), dtype=np.int32)
         for m in order:
             idx, inside = _nearest(grid, b + offsets[m])
             cols[m, sel] = idx
             live &= inside & mask[np.where(inside, idx, n)]
-            if live.sum() < 0.75 * len(live):                 # compress once a quarter has failed
+            if live.sum() < 0.75 * len(live):  # compress once a quarter has failed
                 sel, b, live = sel[live], b[live], live[live]
                 if not len(sel):
                     break
@@ -252,8 +270,9 @@ def viability_kernel(step: Callable[[np.ndarray, np.ndarray], np.ndarray], grid:
     return ViabilityKernel(grid, m2, float(m2.sum() * grid.cell_volume), it)
 
 
-def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSpec,
-            cache: str | Path | bool | None) -> ViabilityKernel:
+def _cached(
+    key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSpec, cache: str | Path | bool | None
+) -> ViabilityKernel:
     key = hashlib.sha256(json.dumps(key_data, sort_keys=True, default=str).encode()).hexdigest()[:20]
     path = None if cache is False else cache_dir(None if cache is True else cache) / f"kernel-{key}.npz"
     if path is not None and path.exists():
@@ -261,8 +280,14 @@ def _cached(key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSp
             z = np.load(path)
             mask = z["mask"].astype(bool)
             if mask.shape == grid.shape:
-                return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(z["iterations"]), key,
-                                       str(key_data.get("method", "grid viability")))
+                return ViabilityKernel(
+                    grid,
+                    mask,
+                    float(mask.sum() * grid.cell_volume),
+                    int(z["iterations"]),
+                    key,
+                    str(key_data.get("method", "grid viability")),
+                )
         except (OSError, KeyError, ValueError) as err:
             log.warning("ignoring unreadable kernel cache %s: %s", path, err)
     kern = compute()
@@ -303,12 +328,14 @@ def true_kernel(system, grid: GridSpec | None = None, cache: str | Path | bool |
     def step(S, a):
         return system.true_step_batch(S, a.reshape(-1, 1))
 
-    return _cached(data, lambda: viability_kernel(step, grid, float(lo[0]), float(hi[0]), system.in_constraints),
-                   grid, cache)
+    return _cached(
+        data, lambda: viability_kernel(step, grid, float(lo[0]), float(hi[0]), system.in_constraints), grid, cache
+    )
 
 
-def lqr_family(A: np.ndarray, B: np.ndarray, bound: np.ndarray, a_max: float, n_laws: int,
-               seed: int = 0) -> list[np.ndarray]:
+def lqr_family(
+    A: np.ndarray, B: np.ndarray, bound: np.ndarray, a_max: float, n_laws: int, seed: int = 0
+) -> list[np.ndarray]:
     """Gains K (n,) of LQR laws `a = -K s` of `s+ = A s + B a`: the first with `Q = diag(1 / bound_k^2)`,
     `R = 1 / a_max^2`, the others with each weight scaled by a seeded log-uniform factor in [0.1, 10] (R in
     [0.01, 100])."""
@@ -331,9 +358,17 @@ def backup_laws(system, n_laws: int, seed: int = 0) -> list[np.ndarray]:
     return lqr_family(A, B, bound, float(np.min(system.action_high)), n_laws, seed)
 
 
-def rollout_viable(step: Callable[[np.ndarray, np.ndarray], np.ndarray], S0: np.ndarray, gains,
-                   a_lo: float, a_hi: float, in_set: Callable[[np.ndarray], np.ndarray], horizon: int,
-                   push_steps, terminal: np.ndarray) -> np.ndarray:
+def rollout_viable(
+    step: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    S0: np.ndarray,
+    gains,
+    a_lo: float,
+    a_hi: float,
+    in_set: Callable[[np.ndarray], np.ndarray],
+    horizon: int,
+    push_steps,
+    terminal: np.ndarray,
+) -> np.ndarray:
     """(N,) bool: the states S0 (N, n) from which a rollout of `step(S, a (N, 1))` stays in `in_set` for `horizon`
     steps and ends with `|s_i| <= terminal_i`, under one of the saturated laws `a = clip(-K s)` (each also after a
     constant push a_hi / a_lo, alternating by law, held for p first steps, p in push_steps; 0: no push)."""
@@ -348,7 +383,7 @@ def rollout_viable(step: Callable[[np.ndarray, np.ndarray], np.ndarray], S0: np.
                     break
                 a = np.full(len(S), push) if t < p else np.clip(-S @ K, a_lo, a_hi)
                 S = step(S, a[:, None])
-                alive = in_set(S)   # a rollout that leaves the set is dropped
+                alive = in_set(S)  # a rollout that leaves the set is dropped
                 S, idx = S[alive], idx[alive]
             ok = np.all(np.abs(S) <= terminal[None, :], axis=1)
             viable[idx[ok]] = True
@@ -356,8 +391,15 @@ def rollout_viable(step: Callable[[np.ndarray, np.ndarray], np.ndarray], S0: np.
     return viable
 
 
-def model_rollout_set(model, constraints, S0: np.ndarray, n_laws: int = 12, horizon: int = 150,
-                      terminal_fraction: float = 0.05, seed: int = 0) -> np.ndarray:
+def model_rollout_set(
+    model,
+    constraints,
+    S0: np.ndarray,
+    n_laws: int = 12,
+    horizon: int = 150,
+    terminal_fraction: float = 0.05,
+    seed: int = 0,
+) -> np.ndarray:
     """(N,) bool: states of S0 that one of the model's saturated LQR laws keeps inside the constraints and the box
     (the model's mean successor, w = 0) and brings near the origin: where a synthesis should grow C."""
     lo, hi = np.asarray(model.box_lo, float), np.asarray(model.box_hi, float)
@@ -381,13 +423,21 @@ def model_rollout_set(model, constraints, S0: np.ndarray, n_laws: int = 12, hori
         return ok
 
     gains = lqr_family(A, B, bound, min(-a_lo, a_hi), n_laws, seed)
-    return rollout_viable(step, np.asarray(S0, float), gains, a_lo, a_hi, in_set, horizon, (0,),
-                          terminal_fraction * bound)
+    return rollout_viable(
+        step, np.asarray(S0, float), gains, a_lo, a_hi, in_set, horizon, (0,), terminal_fraction * bound
+    )
 
 
-def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 48, push_steps=(0, 3, 6),
-                      terminal_fraction: float = 0.05, seed: int = 0,
-                      cache: str | Path | bool | None = None) -> ViabilityKernel:
+def rollout_reference(
+    system,
+    grid: GridSpec,
+    horizon: int = 250,
+    n_laws: int = 48,
+    push_steps=(0, 3, 6),
+    terminal_fraction: float = 0.05,
+    seed: int = 0,
+    cache: str | Path | bool | None = None,
+) -> ViabilityKernel:
     """The rollout reference set of the true plant on `grid` (an inner estimate of the viability kernel).
 
     Each node is simulated for `horizon` steps under every law of `backup_laws(system, n_laws, seed)`, and
@@ -398,19 +448,39 @@ def rollout_reference(system, grid: GridSpec, horizon: int = 250, n_laws: int = 
     if len(system.action_low) != 1:
         raise ValueError("the rollout reference set handles one input")
     if horizon < 1 or n_laws < 1 or not 0 < terminal_fraction < 1:
-        raise ValueError(f"rollout reference: need horizon >= 1, n_laws >= 1, 0 < terminal_fraction < 1; got "
-                         f"{horizon}, {n_laws}, {terminal_fraction}")
+        raise ValueError(
+            f"rollout reference: need horizon >= 1, n_laws >= 1, 0 < terminal_fraction < 1; got "
+            f"{horizon}, {n_laws}, {terminal_fraction}"
+        )
     params = dict(dataclasses.asdict(system.params).items())
-    data = {"kind": "true-rollouts", "system": system.name, "params": params, "grid": dataclasses.asdict(grid),
-            "horizon": int(horizon), "n_laws": int(n_laws), "push_steps": [int(p) for p in push_steps],
-            "terminal_fraction": float(terminal_fraction), "seed": int(seed), "method": "rollouts", "v": 1}
+    data = {
+        "kind": "true-rollouts",
+        "system": system.name,
+        "params": params,
+        "grid": dataclasses.asdict(grid),
+        "horizon": int(horizon),
+        "n_laws": int(n_laws),
+        "push_steps": [int(p) for p in push_steps],
+        "terminal_fraction": float(terminal_fraction),
+        "seed": int(seed),
+        "method": "rollouts",
+        "v": 1,
+    }
 
     def compute() -> ViabilityKernel:
         lo, hi = system.model_box
         bound = np.maximum(np.abs(np.asarray(lo, float)), np.abs(np.asarray(hi, float)))
-        viable = rollout_viable(system.true_step_batch, grid.points(), backup_laws(system, n_laws, seed),
-                                float(system.action_low[0]), float(system.action_high[0]), system.in_constraints,
-                                horizon, push_steps, terminal_fraction * bound)
+        viable = rollout_viable(
+            system.true_step_batch,
+            grid.points(),
+            backup_laws(system, n_laws, seed),
+            float(system.action_low[0]),
+            float(system.action_high[0]),
+            system.in_constraints,
+            horizon,
+            push_steps,
+            terminal_fraction * bound,
+        )
         log.info("rollout reference: %.4f of the nodes viable", viable.mean())
         mask = viable.reshape(grid.shape)
         return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(horizon), method="rollouts")
@@ -423,11 +493,16 @@ def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | bool | 
 
     States outside the model's box are treated as unsafe (the bound is only known on the box).
     """
-    data = {"kind": "polynomial-model", "model": model_fingerprint(model),
-            "constraints": [p.to_json() for p in constraints], "grid": dataclasses.asdict(grid), "v": 2}
+    data = {
+        "kind": "polynomial-model",
+        "model": model_fingerprint(model),
+        "constraints": [p.to_json() for p in constraints],
+        "grid": dataclasses.asdict(grid),
+        "v": 2,
+    }
     lo, hi = np.asarray(model.box_lo, float), np.asarray(model.box_hi, float)
 
-    memo: list = [None, None]   # the grid's states and their F, G: every action steps the same states
+    memo: list = [None, None]  # the grid's states and their F, G: every action steps the same states
 
     def step(S, a):
         if memo[0] is not S:
@@ -440,9 +515,21 @@ def model_kernel(model, constraints, grid: GridSpec, cache: str | Path | bool | 
             ok &= p(S) >= -1e-12
         return ok
 
-    return _cached(data, lambda: viability_kernel(
-        step, grid, float(model.action_low[0]), float(model.action_high[0]), constraint,
-        model.e, model.w_lo, model.w_hi), grid, cache)
+    return _cached(
+        data,
+        lambda: viability_kernel(
+            step,
+            grid,
+            float(model.action_low[0]),
+            float(model.action_high[0]),
+            constraint,
+            model.e,
+            model.w_lo,
+            model.w_hi,
+        ),
+        grid,
+        cache,
+    )
 
 
 def _rounded(v):
@@ -452,9 +539,15 @@ def _rounded(v):
 
 def model_fingerprint(model) -> str:
     """A stable hash of a PolynomialModel's data (polynomials, directions, bound, box, action box)."""
-    parts = [[p.to_json() for p in model.F], [[g.to_json() for g in row] for row in model.G],
-             np.asarray(model.e, float).round(12).tolist(), _rounded(model.w_lo),
-             _rounded(model.w_hi), np.asarray(model.box_lo, float).tolist(),
-             np.asarray(model.box_hi, float).tolist(), np.asarray(model.action_low, float).tolist(),
-             np.asarray(model.action_high, float).tolist()]
+    parts = [
+        [p.to_json() for p in model.F],
+        [[g.to_json() for g in row] for row in model.G],
+        np.asarray(model.e, float).round(12).tolist(),
+        _rounded(model.w_lo),
+        _rounded(model.w_hi),
+        np.asarray(model.box_lo, float).tolist(),
+        np.asarray(model.box_hi, float).tolist(),
+        np.asarray(model.action_low, float).tolist(),
+        np.asarray(model.action_high, float).tolist(),
+    ]
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:20]

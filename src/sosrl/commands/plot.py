@@ -1,4 +1,5 @@
 """`sosrl plot`: figures from result folders (episode curves side by side, step traces of two episodes)."""
+
 from __future__ import annotations
 
 import argparse

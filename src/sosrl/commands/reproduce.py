@@ -3,6 +3,7 @@ figures (sosrl.plots.aggregate) and report.md (sosrl.experiments.report).
 
 `reproduce(root, wanted)` is the library entry point of the whole pipeline; the command is a thin layer over it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,9 +43,16 @@ log = logging.getLogger(__name__)
 HELP = "run DDPG, DDPG-QP and DDPG-SOSP over seeds; write summary.csv, figures and report.md"
 
 
-def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner: Callable | None = None,
-              progress: bool | None = None, backend: str | Backend = "local", address: str | None = None,
-              tensorboard: Path | None = None) -> ReproductionResult:
+def reproduce(
+    root: Path,
+    wanted: Reproduction,
+    jobs: int | None = None,
+    runner: Callable | None = None,
+    progress: bool | None = None,
+    backend: str | Backend = "local",
+    address: str | None = None,
+    tensorboard: Path | None = None,
+) -> ReproductionResult:
     """Run (or resume) a reproduction into `root`, then write summary.csv, figures/ and report.md.
 
     `backend` is "local" (a process pool of `jobs`, the default), "ray" (Ray tasks; `address` names a
@@ -63,13 +71,23 @@ def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner:
     engine = resolve_backend(backend, jobs, address, len(todo))
     with engine.session() if todo else contextlib.nullcontext():
         atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
-        log.info("%d runs in %s: %d complete already, %d to run on %s", len(todo) + len(done), root,
-                 len(done), len(todo), engine.describe())
+        log.info(
+            "%d runs in %s: %d complete already, %d to run on %s",
+            len(todo) + len(done),
+            root,
+            len(done),
+            len(todo),
+            engine.describe(),
+        )
         outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
     reference = evaluate_reference(root, list(repro.algos), list(repro.seeds))
     if reference is not None:
-        log.info("reference (%s): mean return %.3f over %d seeds", reference.controller, reference.mean_return,
-                 len(reference.seeds))
+        log.info(
+            "reference (%s): mean return %.3f over %d seeds",
+            reference.controller,
+            reference.mean_return,
+            len(reference.seeds),
+        )
     if "ddpg-sosp" in repro.algos and write_kernel(root) is None:
         log.info("no run config yet (or no kernel for this system): viability kernel files not written")
     rows = summary_rows(root, repro, outcomes)
@@ -78,36 +96,65 @@ def reproduce(root: Path, wanted: Reproduction, jobs: int | None = None, runner:
     for note in figures.notes:
         log.info("figures: %s", note)
     report = write_report(root, rows, figures, repro, outcomes)
-    return ReproductionResult(root, repro, outcomes, rows, figures.paths, figures.notes, report,
-                              time.perf_counter() - t0)
+    return ReproductionResult(
+        root, repro, outcomes, rows, figures.paths, figures.notes, report, time.perf_counter() - t0
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="reproduction folder (created, or resumed)")
-    parser.add_argument("--system", default=None,
-                        help="registered system by name or Gymnasium id (default pendulum)")
-    parser.add_argument("--seeds", type=int, default=None,
-                        help=f"number of seeds, 0..N-1 (default {DEFAULTS['seeds']}; --quick: {QUICK['seeds']})")
-    parser.add_argument("--episodes", type=int, default=None,
-                        help=f"episodes per run (default {DEFAULTS['episodes']}; --quick: {QUICK['episodes']})")
-    parser.add_argument("--quick", action="store_true",
-                        help=f"{QUICK['seeds']} seed, {QUICK['episodes']} episodes: the whole pipeline in minutes")
+    parser.add_argument("--system", default=None, help="registered system by name or Gymnasium id (default pendulum)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help=f"number of seeds, 0..N-1 (default {DEFAULTS['seeds']}; --quick: {QUICK['seeds']})",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help=f"episodes per run (default {DEFAULTS['episodes']}; --quick: {QUICK['episodes']})",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK['seeds']} seed, {QUICK['episodes']} episodes: the whole pipeline in minutes",
+    )
     parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated subset of {','.join(ALGOS)}")
-    parser.add_argument("--recipe", default=None, choices=tuple(RECIPES),
-                        help=f"learning recipe of every algorithm (default {DEFAULT_RECIPE}; 'paper': the paper's "
-                             "DDPG settings, to rerun the published experiment)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="config override for every run (repeatable); ALGO:KEY=VALUE for one algorithm")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the reproduction in --out (the default whenever its settings match)")
+    parser.add_argument(
+        "--recipe",
+        default=None,
+        choices=tuple(RECIPES),
+        help=f"learning recipe of every algorithm (default {DEFAULT_RECIPE}; 'paper': the paper's "
+        "DDPG settings, to rerun the published experiment)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for every run (repeatable); ALGO:KEY=VALUE for one algorithm",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the reproduction in --out (the default whenever its settings match)",
+    )
     add_backend_arguments(parser)
     add_tensorboard_argument(parser)
 
 
 def add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--tensorboard", type=Path, default=None, metavar="DIR",
-                        help="log per-episode scalars to TensorBoard in DIR, one subfolder per run "
-                             "(pip install 'sosrl[tensorboard]'); off by default")
+    parser.add_argument(
+        "--tensorboard",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="log per-episode scalars to TensorBoard in DIR, one subfolder per run "
+        "(pip install 'sosrl[tensorboard]'); off by default",
+    )
 
 
 def settings_from_args(args: argparse.Namespace) -> Reproduction:
@@ -127,18 +174,21 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and load_manifest(args.out) is None:
         raise ValueError(f"--resume: {args.out} holds no reproduction ({MANIFEST})")
     try:
-        result = reproduce(args.out, wanted, jobs=args.jobs, backend=args.backend, address=args.address,
-                           tensorboard=args.tensorboard)
+        result = reproduce(
+            args.out, wanted, jobs=args.jobs, backend=args.backend, address=args.address, tensorboard=args.tensorboard
+        )
     except KeyboardInterrupt:
-        print(f"sosrl reproduce: interrupted; finished runs and episodes are saved in {args.out}: "
-              f"run the same command again to finish", file=sys.stderr)
+        print(
+            f"sosrl reproduce: interrupted; finished runs and episodes are saved in {args.out}: "
+            f"run the same command again to finish",
+            file=sys.stderr,
+        )
         return 130
     print(f"report:  {result.report_path}")
     print(f"summary: {result.root / 'summary.csv'}")
     print(f"figures: {len(result.figures)} in {result.root / 'figures'}")
     if result.failed:
         for o in result.failed:
-            print(f"sosrl reproduce: {o.algo} seed {o.seed} {o.status}: {o.error or 'see the log'}",
-                  file=sys.stderr)
+            print(f"sosrl reproduce: {o.algo} seed {o.seed} {o.status}: {o.error or 'see the log'}", file=sys.stderr)
         return 1
     return 0

@@ -1,4 +1,5 @@
 """`sosrl sweep`: a grid of config overrides x algorithms x seeds (sosrl.experiments.sweep), sweep.csv and sweep.md."""
+
 from __future__ import annotations
 
 import argparse
@@ -16,8 +17,9 @@ HELP = "run a grid of config overrides x algorithms x seeds; write sweep.csv and
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="sweep folder (created, or resumed)")
     parser.add_argument("--grid", required=True, type=Path, help="grid file (YAML; see the README)")
-    parser.add_argument("--dry-run", action="store_true",
-                        help="validate the grid, list its cells and the runs to do, run nothing")
+    parser.add_argument(
+        "--dry-run", action="store_true", help="validate the grid, list its cells and the runs to do, run nothing"
+    )
     add_backend_arguments(parser)
     add_tensorboard_argument(parser)
 
@@ -32,11 +34,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(cells)} cells, {len(todo) + len(done)} runs: {len(done)} complete, {len(todo)} to run")
         return 0
     try:
-        result = run_sweep(args.out, grid, jobs=args.jobs, backend=args.backend, address=args.address,
-                           tensorboard=args.tensorboard)
+        result = run_sweep(
+            args.out, grid, jobs=args.jobs, backend=args.backend, address=args.address, tensorboard=args.tensorboard
+        )
     except KeyboardInterrupt:
-        print(f"sosrl sweep: interrupted; finished runs and episodes are saved in {args.out}: "
-              f"run the same command again to finish", file=sys.stderr)
+        print(
+            f"sosrl sweep: interrupted; finished runs and episodes are saved in {args.out}: "
+            f"run the same command again to finish",
+            file=sys.stderr,
+        )
         return 130
     print(f"sweep:   {result.root / 'sweep.md'}")
     print(f"table:   {result.root / 'sweep.csv'}")

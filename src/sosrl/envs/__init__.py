@@ -16,6 +16,7 @@ episode (`env.episode` counts the resets, 1 = the first episode) and draw from t
 >>> bool(abs(info["state"][0]) <= 0.8)
 True
 """
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -72,8 +73,10 @@ class SafeControlEnv(gym.Env):
         except (TypeError, ValueError):
             s = None
         if s is None or s.shape != (self.system.state_dim,) or not np.all(np.isfinite(s)):
-            raise ValueError(f"reset(options={{'state': ...}}) needs {self.system.state_dim} finite numbers "
-                             f"({', '.join(self.system.state_names)}), got {value!r}")
+            raise ValueError(
+                f"reset(options={{'state': ...}}) needs {self.system.state_dim} finite numbers "
+                f"({', '.join(self.system.state_names)}), got {value!r}"
+            )
         return s.copy()
 
     def check_reset_options(self, options) -> np.ndarray | None:
@@ -122,6 +125,7 @@ def register_system(name: str, env_id: str):
         cls = inner(cls)
         register_all()
         return cls
+
     return deco
 
 

@@ -17,6 +17,7 @@ with `resume=True` and continues from its checkpoint.
 shuts down) itself, or on an existing cluster given by its address. Ray is an optional dependency
 (`pip install 'sosrl[ray]'`), imported only when this backend is built.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -83,8 +84,15 @@ def _default_runner():
 
 def _outcome_from_folder(task: RunTask, status: str, error: str = "") -> RunOutcome:
     meta = read_run_json(task.out_dir)
-    return RunOutcome(task.algo, task.seed, task.out_dir, status, float(meta.get("wall_time_s", 0.0)),
-                      int(meta.get("episodes_done", 0)), error)
+    return RunOutcome(
+        task.algo,
+        task.seed,
+        task.out_dir,
+        status,
+        float(meta.get("wall_time_s", 0.0)),
+        int(meta.get("episodes_done", 0)),
+        error,
+    )
 
 
 def run_task(task: RunTask, runner: Callable | None = None, progress: bool = False) -> RunOutcome:
@@ -108,8 +116,9 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
     finally:
         if tb is not None:
             tb.close()
-    return RunOutcome(task.algo, task.seed, task.out_dir, result.status, float(result.wall_time_s),
-                      len(result.episodes))
+    return RunOutcome(
+        task.algo, task.seed, task.out_dir, result.status, float(result.wall_time_s), len(result.episodes)
+    )
 
 
 def log_outcome(o: RunOutcome) -> None:
@@ -159,8 +168,17 @@ class _ProgressBars:
             from tqdm import tqdm
             from tqdm.contrib.logging import logging_redirect_tqdm
 
-            self.bars = [tqdm(total=t.config.episodes, desc=f"{t.algo} seed {t.seed}", unit="ep", position=i,
-                              leave=True, dynamic_ncols=True) for i, t in enumerate(tasks)]
+            self.bars = [
+                tqdm(
+                    total=t.config.episodes,
+                    desc=f"{t.algo} seed {t.seed}",
+                    unit="ep",
+                    position=i,
+                    leave=True,
+                    dynamic_ncols=True,
+                )
+                for i, t in enumerate(tasks)
+            ]
             self._redirect = logging_redirect_tqdm()  # log lines above the bars, not through them
 
     def __enter__(self) -> Self:
@@ -183,6 +201,7 @@ class _ProgressBars:
 @contextlib.contextmanager
 def _sigterm_as_interrupt():
     """SIGTERM (`kill`, a cluster scheduler's stop) stops the runs as Ctrl-C does; main thread only."""
+
     def handler(signum, frame):
         raise KeyboardInterrupt
 
@@ -207,8 +226,9 @@ class Backend:
         """Where the runs go, for the log."""
         return self.name
 
-    def run(self, tasks: list[RunTask], runner: Callable | None = None,
-            progress: bool | None = None) -> list[RunOutcome]:
+    def run(
+        self, tasks: list[RunTask], runner: Callable | None = None, progress: bool | None = None
+    ) -> list[RunOutcome]:
         """Run `tasks`; return their outcomes (in the order they ended). KeyboardInterrupt: see the module."""
         if not tasks:
             return []
@@ -302,8 +322,9 @@ class LocalPool(Backend):
                         try:
                             outcome = fut.result()
                         except Exception as err:
-                            outcome = RunOutcome(task.algo, task.seed, task.out_dir, "failed",
-                                                 error=f"{type(err).__name__}: {err}")
+                            outcome = RunOutcome(
+                                task.algo, task.seed, task.out_dir, "failed", error=f"{type(err).__name__}: {err}"
+                            )
                         log_outcome(outcome)
                         outcomes.append(outcome)
                 if any(o.status == "interrupted" for o in outcomes):
@@ -408,9 +429,14 @@ class RayBackend(Backend):
 
     def _run(self, tasks, runner, progress):
         ray = self.ray
-        tasks = [dataclasses.replace(t, out_dir=Path(t.out_dir).resolve(),
-                                     tensorboard_dir=None if t.tensorboard_dir is None
-                                     else Path(t.tensorboard_dir).resolve()) for t in tasks]
+        tasks = [
+            dataclasses.replace(
+                t,
+                out_dir=Path(t.out_dir).resolve(),
+                tensorboard_dir=None if t.tensorboard_dir is None else Path(t.tensorboard_dir).resolve(),
+            )
+            for t in tasks
+        ]
         blob = pickle.dumps(runner) if runner is not None else None
         path = [os.path.abspath(p) for p in sys.path if p]
         outcomes: list[RunOutcome] = []
@@ -461,12 +487,15 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
     except OSError as err:
-        raise ValueError(f"cannot reach the Ray cluster at --address {address} ({err}); start it with "
-                         f"`ray start --head --port={port}` on the head node") from None
+        raise ValueError(
+            f"cannot reach the Ray cluster at --address {address} ({err}); start it with "
+            f"`ray start --head --port={port}` on the head node"
+        ) from None
 
 
-def make_backend(name: str = "local", jobs: int | None = None, address: str | None = None,
-                 n_tasks: int | None = None) -> Backend:
+def make_backend(
+    name: str = "local", jobs: int | None = None, address: str | None = None, n_tasks: int | None = None
+) -> Backend:
     """The backend called `name` ("local" or "ray") for `n_tasks` runs.
 
     `jobs` is the number of runs at once (default: the number of cores, at most `n_tasks`; on a Ray
@@ -489,15 +518,22 @@ def make_backend(name: str = "local", jobs: int | None = None, address: str | No
 
 def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
     """`--jobs`, `--backend` and `--address`, shared by `sosrl reproduce` and `sosrl sweep`."""
-    parser.add_argument("--jobs", type=int, default=None,
-                        help="runs at once (default: the number of cores; on a Ray cluster, its CPUs)")
-    parser.add_argument("--backend", choices=BACKENDS, default="local",
-                        help="local: a process pool on this machine (default); ray: each run a Ray task "
-                             "(pip install 'sosrl[ray]')")
-    parser.add_argument("--address", default=None,
-                        help="with --backend ray: the cluster to run on (auto, or the head node's HOST:PORT); "
-                             "default: start a local Ray instance. The output folder must be on storage "
-                             "every node sees")
+    parser.add_argument(
+        "--jobs", type=int, default=None, help="runs at once (default: the number of cores; on a Ray cluster, its CPUs)"
+    )
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="local: a process pool on this machine (default); ray: each run a Ray task (pip install 'sosrl[ray]')",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: the cluster to run on (auto, or the head node's HOST:PORT); "
+        "default: start a local Ray instance. The output folder must be on storage "
+        "every node sees",
+    )
 
 
 def check_backend_arguments(args: argparse.Namespace) -> None:

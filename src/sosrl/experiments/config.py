@@ -3,6 +3,7 @@
 Keys equal the constructor arguments they feed. An unknown key, a wrong type or an out-of-range value
 is a `ValueError` that names the key and what is allowed, raised before any work starts.
 """
+
 from __future__ import annotations
 
 import copy
@@ -31,7 +32,7 @@ COMPENSATOR_OPPOSING = ("allow", "zero", "clip")
 
 @dataclass(frozen=True)
 class AgentConfig:
-    """Stable-Baselines3 agent and what it learns from; defaults are the paper's DDPG (DESIGN.md 6).
+    """Stable-Baselines3 agent and what it learns from; defaults are the paper's DDPG (docs/method.md, 'Learning loop').
 
     Exploration noise (ddpg, td3; SAC explores with its stochastic policy and ignores these keys):
     `noise_kind` "ou" (Ornstein-Uhlenbeck, the paper's) or "gaussian" or "none", standard deviation
@@ -59,14 +60,14 @@ class AgentConfig:
     batch_size: int = 64
     buffer_size: int = 1_000_000
     learning_starts: int = 200
-    train_freq: int = 1          # environment steps between two training phases
-    gradient_steps: int = 1      # gradient steps per training phase
+    train_freq: int = 1  # environment steps between two training phases
+    gradient_steps: int = 1  # gradient steps per training phase
     noise_kind: str = "ou"
-    noise_sigma: float = 0.3     # in the agent's normalised action units ([-1, 1] = the torque box)
-    noise_theta: float = 0.15    # OU only
-    noise_dt: float = 0.01       # OU only
+    noise_sigma: float = 0.3  # in the agent's normalised action units ([-1, 1] = the torque box)
+    noise_theta: float = 0.15  # OU only
+    noise_dt: float = 0.01  # OU only
     noise_final_sigma: float = 0.0
-    noise_decay_steps: int = 0   # 0: sigma stays noise_sigma
+    noise_decay_steps: int = 0  # 0: sigma stays noise_sigma
     replay_action: str = "agent"
     intervention_penalty: float = 0.0
     replay_proposal: bool = False
@@ -87,8 +88,10 @@ class AgentConfig:
         if not isinstance(self.replay_proposal, bool):
             raise ValueError(f"agent.replay_proposal must be true or false, got {self.replay_proposal!r}")
         if self.replay_proposal and self.replay_action == "agent":
-            raise ValueError("agent.replay_proposal stores the agent's proposal beside the applied action: it needs "
-                             "agent.replay_action applied or applied_minus_compensator, not agent")
+            raise ValueError(
+                "agent.replay_proposal stores the agent's proposal beside the applied action: it needs "
+                "agent.replay_action applied or applied_minus_compensator, not agent"
+            )
         if not 0 < self.gamma <= 1:
             raise ValueError(f"agent.gamma must be in (0, 1], got {self.gamma}")
         if not 0 < self.tau <= 1:
@@ -101,13 +104,15 @@ class AgentConfig:
             if not getattr(self, k) or any(n < 1 for n in getattr(self, k)):
                 raise ValueError(f"agent.{k} must be a non-empty list of positive layer sizes")
         if any(not (x > 0 and x != float("inf")) for x in self.observation_scale):
-            raise ValueError(f"agent.observation_scale must be a list of positive finite numbers (or empty), "
-                             f"got {list(self.observation_scale)}")
+            raise ValueError(
+                f"agent.observation_scale must be a list of positive finite numbers (or empty), "
+                f"got {list(self.observation_scale)}"
+            )
 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The learned model of the unknown term (DESIGN.md 3; sosrl.models.gp and sosrl.models.learned).
+    """The learned model of the unknown term (docs/method.md; sosrl.models.gp and sosrl.models.learned).
 
     prior_bound: null = the interval before data comes from the system's stated parameter box (the
     pendulum's `env.mass_min` .. `env.length_max`); a number = the uniform `[-prior_bound, prior_bound]`
@@ -144,12 +149,15 @@ class ModelConfig:
             _positive("model.prior_scale", self.prior_scale)
         _positive("model.min_signal_fraction", self.min_signal_fraction)
         if not self.min_signal_fraction < 10:
-            raise ValueError(f"model.min_signal_fraction must be below 10 (the signal std's upper bound is 10 "
-                             f"prior_scale), got {self.min_signal_fraction!r}")
+            raise ValueError(
+                f"model.min_signal_fraction must be below 10 (the signal std's upper bound is 10 "
+                f"prior_scale), got {self.min_signal_fraction!r}"
+            )
         _positive("model.min_noise_level", self.min_noise_level)
         if not self.min_noise_level < 1e-3:
-            raise ValueError(f"model.min_noise_level must be below 1e-3 (the initial noise variance), got "
-                             f"{self.min_noise_level!r}")
+            raise ValueError(
+                f"model.min_noise_level must be below 1e-3 (the initial noise variance), got {self.min_noise_level!r}"
+            )
         _positive("model.margin_factor", self.margin_factor)
         if self.margin_factor < 1:
             raise ValueError(f"model.margin_factor must be >= 1, got {self.margin_factor!r}")
@@ -197,7 +205,7 @@ class CompensatorConfig:
 @dataclass(frozen=True)
 class RunConfig:
     algo: str = "ddpg-qp"
-    recipe: str = "paper"     # the named learning recipe the run was resolved with (RECIPES)
+    recipe: str = "paper"  # the named learning recipe the run was resolved with (RECIPES)
     seed: int = 0
     episodes: int = 150
     env_id: str = DEFAULT_ENV_ID
@@ -205,7 +213,7 @@ class RunConfig:
     agent: AgentConfig = field(default_factory=AgentConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     compensator: CompensatorConfig = field(default_factory=CompensatorConfig)
-    filter: dict = field(default_factory=dict)   # kind + the filter constructor's keyword arguments
+    filter: dict = field(default_factory=dict)  # kind + the filter constructor's keyword arguments
     barrier: dict = field(default_factory=dict)  # re-synthesis options for the SOS filter
     save_steps: bool = True
     checkpoint_every: int = 1
@@ -241,17 +249,28 @@ class RunConfig:
 #: per-algorithm defaults: the filter, and whether the compensator is used
 PRESETS = {
     "ddpg": {"filter": {"kind": "none"}, "compensator.enabled": False},
-    "ddpg-qp": {"filter": {"kind": "qp"}, "model.k_delta": 1.5},   # Cheng et al.: k_d = 1.5
-    "ddpg-sosp": {"filter": {"kind": "sos"},
-                  # round limits make the barriers, hence the run, reproducible; the budgets only guard
-                  "barrier": {"resynthesize": True, "degree": 2, "controller_degree": 1, "initial_budget_s": 120.0,
-                              "update_budget_s": 60.0, "initial_max_rounds": 20, "update_max_rounds": 6,
-                              "resynthesize_at": [1, 3, 10, 30, 100], "warm_start": None,  # None: the system's
-                              # switched backup law, walls at rate 1: C about 87% of the kernel (60% without)
-                              "regions": 3, "wall_gamma": 1.0,
-                              # certificates for the bound widened by a quarter of its half-width per side: a
-                              # refit that moves the bound less than that needs no re-certification
-                              "bound_headroom": 0.25}},
+    "ddpg-qp": {"filter": {"kind": "qp"}, "model.k_delta": 1.5},  # Cheng et al.: k_d = 1.5
+    "ddpg-sosp": {
+        "filter": {"kind": "sos"},
+        # round limits make the barriers, hence the run, reproducible; the budgets only guard
+        "barrier": {
+            "resynthesize": True,
+            "degree": 2,
+            "controller_degree": 1,
+            "initial_budget_s": 120.0,
+            "update_budget_s": 60.0,
+            "initial_max_rounds": 20,
+            "update_max_rounds": 6,
+            "resynthesize_at": [1, 3, 10, 30, 100],
+            "warm_start": None,  # None: the system's
+            # switched backup law, walls at rate 1: C about 87% of the kernel (60% without)
+            "regions": 3,
+            "wall_gamma": 1.0,
+            # certificates for the bound widened by a quarter of its half-width per side: a
+            # refit that moves the bound less than that needs no re-certification
+            "bound_headroom": 0.25,
+        },
+    },
 }
 
 
@@ -259,10 +278,18 @@ PRESETS = {
 #: networks, SB3-like rates, Gaussian exploration decayed to 0 over the first 20,000 steps, and the
 #: agent-coordinate action that was effectively applied (applied minus the compensator) in the replay buffer
 _TD3 = {
-    "agent.kind": "td3", "agent.actor_layers": [64, 64], "agent.critic_layers": [64, 64],
-    "agent.actor_lr": 1e-3, "agent.critic_lr": 1e-3, "agent.tau": 0.005, "agent.batch_size": 256,
-    "agent.noise_kind": "gaussian", "agent.noise_sigma": 0.1, "agent.noise_final_sigma": 0.0,
-    "agent.noise_decay_steps": 20000, "agent.replay_action": "applied_minus_compensator",
+    "agent.kind": "td3",
+    "agent.actor_layers": [64, 64],
+    "agent.critic_layers": [64, 64],
+    "agent.actor_lr": 1e-3,
+    "agent.critic_lr": 1e-3,
+    "agent.tau": 0.005,
+    "agent.batch_size": 256,
+    "agent.noise_kind": "gaussian",
+    "agent.noise_sigma": 0.1,
+    "agent.noise_final_sigma": 0.0,
+    "agent.noise_decay_steps": 20000,
+    "agent.replay_action": "applied_minus_compensator",
 }
 #: learning recipes: what the agent learns from and how, applied alike to every algorithm (a fair comparison).
 #: `paper` is the paper's setting exactly (the defaults above); see the README's recipes section.
@@ -281,20 +308,26 @@ RECIPES: dict[str, dict] = {
 #: one line per recipe, for reports and `--help`
 RECIPE_NOTES: dict[str, str] = {
     "paper": "the paper's DDPG: 400-300 networks, Adam 1e-4 / 1e-3, tau 0.001, batch 64, OU noise sigma 0.3 never "
-             "decayed, the agent's own action in the replay buffer, the compensator on",
+    "decayed, the agent's own action in the replay buffer, the compensator on",
     "td3": "TD3 64-64, Adam 1e-3, tau 0.005, batch 256, Gaussian noise sigma 0.1 decayed to 0 over 20,000 steps, "
-           "the applied action minus the compensator's output in the replay buffer, the compensator on",
+    "the applied action minus the compensator's output in the replay buffer, the compensator on",
     "td3-correction": "td3, with the compensator refit on the filter's correction a_CBF alone (not its own output "
-                      "plus the correction), so it fades where the filter stops correcting",
+    "plus the correction), so it fades where the filter stops correcting",
     "td3-proposal": "td3-correction, and on every intervened step the replay buffer also stores the agent's own "
-                    "proposal with the same next state and reward, beside the applied action",
+    "proposal with the same next state and reward, beside the applied action",
 }
 #: the recipe `sosrl train` and `sosrl reproduce` run without `--recipe`
 DEFAULT_RECIPE = "td3-proposal"
 
 
-def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict | None = None,
-                base: dict | None = None, recipe: str | None = None) -> RunConfig:
+def make_config(
+    algo: str,
+    seed: int = 0,
+    episodes: int = 150,
+    overrides: dict | None = None,
+    base: dict | None = None,
+    recipe: str | None = None,
+) -> RunConfig:
     """Resolve a run's configuration: defaults < recipe < algorithm preset < the system's
     `preset_overrides(algo)` < `base` (a file) < `overrides`.
 
@@ -322,8 +355,10 @@ def make_config(algo: str, seed: int = 0, episodes: int = 150, overrides: dict |
     for src in (base or {}), (overrides or {}):
         flat = _flatten(src) if src is base else src
         if "recipe" in flat and flat["recipe"] != recipe:
-            raise ValueError(f"recipe {flat['recipe']!r} in the configuration differs from the chosen recipe "
-                             f"{recipe!r}: choose the recipe with --recipe")
+            raise ValueError(
+                f"recipe {flat['recipe']!r} in the configuration differs from the chosen recipe "
+                f"{recipe!r}: choose the recipe with --recipe"
+            )
         for k, v in flat.items():
             _set_dotted(tree, k, v)
     cfg = from_dict(tree)
@@ -421,7 +456,7 @@ def _set_dotted(tree: dict, key: str, value) -> None:
     node = tree
     for i, p in enumerate(parts[:-1]):
         if p not in node or not isinstance(node[p], dict):
-            raise ValueError(f"unknown config key {key!r} (no section {'.'.join(parts[:i + 1])!r})")
+            raise ValueError(f"unknown config key {key!r} (no section {'.'.join(parts[: i + 1])!r})")
         node = node[p]
     last = parts[-1]
     free = parts[0] in ("filter", "barrier") and len(parts) >= 2
@@ -515,8 +550,7 @@ def _validate_barrier(opts: dict) -> None:
     at = opts.get("resynthesize_at", [])
     if not isinstance(at, (list, tuple)) or any(isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in at):
         raise ValueError(f"barrier.resynthesize_at must be a list of episode numbers >= 1, got {at!r}")
-    if "degree" in opts and (not isinstance(opts["degree"], int) or not 2 <= opts["degree"] <= 8
-                             or opts["degree"] % 2):
+    if "degree" in opts and (not isinstance(opts["degree"], int) or not 2 <= opts["degree"] <= 8 or opts["degree"] % 2):
         raise ValueError(f"barrier.degree must be an even integer in 2..8, got {opts['degree']!r}")
     for k in ("initial_budget_s", "update_budget_s"):
         if k in opts:
@@ -525,8 +559,11 @@ def _validate_barrier(opts: dict) -> None:
         raise ValueError(f"barrier.regions must be 1 or 3, got {opts['regions']!r}")
     if "bound_grid" in opts:
         bg = opts["bound_grid"]
-        if not isinstance(bg, (list, tuple)) or not bg or any(isinstance(k, bool) or not isinstance(k, int) or k < 3
-                                                               for k in bg):
+        if (
+            not isinstance(bg, (list, tuple))
+            or not bg
+            or any(isinstance(k, bool) or not isinstance(k, int) or k < 3 for k in bg)
+        ):
             raise ValueError(f"barrier.bound_grid must be a list of node counts >= 3 (one per state), got {bg!r}")
     fp = opts.get("fixed_point_iters", 1)
     if isinstance(fp, bool) or not isinstance(fp, int) or fp < 1:
@@ -544,8 +581,24 @@ def _validate_barrier(opts: dict) -> None:
 #: options of the barrier re-synthesis between episodes (SOS filter): the runner's schedule keys and the
 #: BarrierManager's constructor arguments
 BARRIER_RUNNER_KEYS = {"resynthesize", "resynthesize_at", "warm_start"}
-BARRIER_MANAGER_KEYS = {"degree", "controller_degree", "gamma", "initial_budget_s", "update_budget_s", "box_lo",
-                        "box_hi", "cheb_degree", "solver", "cache", "initial_max_rounds", "update_max_rounds",
-                        "regions", "wall_gamma", "bound_grid", "fixed_point_iters", "recertify_first",
-                        "bound_headroom"}
+BARRIER_MANAGER_KEYS = {
+    "degree",
+    "controller_degree",
+    "gamma",
+    "initial_budget_s",
+    "update_budget_s",
+    "box_lo",
+    "box_hi",
+    "cheb_degree",
+    "solver",
+    "cache",
+    "initial_max_rounds",
+    "update_max_rounds",
+    "regions",
+    "wall_gamma",
+    "bound_grid",
+    "fixed_point_iters",
+    "recertify_first",
+    "bound_headroom",
+}
 BARRIER_KEYS: set[str] = BARRIER_RUNNER_KEYS | BARRIER_MANAGER_KEYS

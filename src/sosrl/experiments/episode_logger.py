@@ -6,6 +6,7 @@ Stable-Baselines3's logger with the tensorboard output format and is also set as
 so SB3's own scalars (`train/actor_loss`, `train/critic_loss`, `time/fps`, ...) land in the same event
 files on the same x-axis: the number of environment steps so far.
 """
+
 from __future__ import annotations
 
 import math

@@ -1,4 +1,5 @@
 """Markdown formatting of summary numbers (values, durations, spreads over seeds) shared by the reports."""
+
 from __future__ import annotations
 
 import math
@@ -79,12 +80,20 @@ def model_check_sentence(s: dict[str, Spread]) -> str:
         return ""
     v, void = s["model_violations"], s["void_certified_steps"]
     starts = s["starts_outside_certified"]
-    text = (f"Online model check: {fmt_spread(v, 'count_of_steps')} steps whose observed residual lay outside the "
-            f"model interval W, {fmt_spread(void, 'count_of_steps')} of them certified steps, whose step-level "
-            "guarantee is void (the certificate rested on an interval that missed the plant)")
-    text += ("; each was answered at once by the response rule (W widened from the next step, GP refit and "
-             "barrier re-synthesis at the episode end). " if v.max > 0 else ". ")
+    text = (
+        f"Online model check: {fmt_spread(v, 'count_of_steps')} steps whose observed residual lay outside the "
+        f"model interval W, {fmt_spread(void, 'count_of_steps')} of them certified steps, whose step-level "
+        "guarantee is void (the certificate rested on an interval that missed the plant)"
+    )
+    text += (
+        "; each was answered at once by the response rule (W widened from the next step, GP refit and "
+        "barrier re-synthesis at the episode end). "
+        if v.max > 0
+        else ". "
+    )
     if starts.n and starts.max > 0:
-        text += (f"{fmt_spread(starts, 'count_of_episodes')} episodes started outside the certified set (their "
-                 "first steps can only be steered towards it). ")
+        text += (
+            f"{fmt_spread(starts, 'count_of_episodes')} episodes started outside the certified set (their "
+            "first steps can only be steered towards it). "
+        )
     return text

@@ -1,4 +1,4 @@
-"""Audits of the learned model against the true plant (issue 10): calibration on a dense grid, adversarial rollouts.
+"""Audits of the learned model against the true plant: calibration on a dense grid, adversarial rollouts.
 
 - `first_episode`: one episode exactly as a run's first one (the run's config through `runner.build`: the
   prior model, the configured barrier), with a given proposal policy, and the model fitted as the runner
@@ -16,6 +16,7 @@
   widening, so the certificates are tested as issued). Counted: certified steps that end unsafe on the
   true plant, and certified steps whose true residual lies outside W.
 """
+
 from __future__ import annotations
 
 import logging
@@ -99,8 +100,12 @@ def first_episode(policy: str | Policy, seed: int = 0, cfg: RunConfig | None = N
     for _ in range(system.episode_steps):
         layer.step(pol(np.asarray(env.state, float), rng, system))
     recs = layer.records
-    data = EpisodeData(np.array([r.state for r in recs]), np.array([r.action for r in recs]),
-                       np.array([r.next_state for r in recs]), list(recs))
+    data = EpisodeData(
+        np.array([r.state for r in recs]),
+        np.array([r.action for r in recs]),
+        np.array([r.next_state for r in recs]),
+        list(recs),
+    )
     if fit:
         model.add_episode(data.states, data.actions, data.next_states)
         model.refit()
@@ -114,8 +119,13 @@ def true_residual(system, states: np.ndarray, actions: np.ndarray) -> np.ndarray
     return np.array([system.disturbance_target(s, a, s1) for s, a, s1 in zip(states, actions, S1)])
 
 
-def residual_coverage(model: LearnedModel, states: np.ndarray, actions: np.ndarray,
-                      k_deltas=(1.0, 2.0, 3.0), inside: np.ndarray | None = None) -> dict:
+def residual_coverage(
+    model: LearnedModel,
+    states: np.ndarray,
+    actions: np.ndarray,
+    k_deltas=(1.0, 2.0, 3.0),
+    inside: np.ndarray | None = None,
+) -> dict:
     """Coverage of the true residual by the model's intervals over states x actions (module docstring).
 
     `inside` (N,) bool marks a sub-region of the states (e.g. the viability kernel) reported separately.
@@ -146,10 +156,15 @@ def residual_coverage(model: LearnedModel, states: np.ndarray, actions: np.ndarr
         else:
             point = half[:, None] + 0.0 * err
         cov = err <= half[:, None] + 1e-12
-        entry = {"coverage_W": float(cov.mean()), "coverage_pointwise": float((err <= point + 1e-12).mean()),
-                 "halfwidth_median": float(np.median(half)), "halfwidth_mean": float(np.mean(half)),
-                 "halfwidth_min": float(np.min(half)), "halfwidth_max": float(np.max(half)),
-                 "max_error": float(err.max())}
+        entry = {
+            "coverage_W": float(cov.mean()),
+            "coverage_pointwise": float((err <= point + 1e-12).mean()),
+            "halfwidth_median": float(np.median(half)),
+            "halfwidth_mean": float(np.mean(half)),
+            "halfwidth_min": float(np.min(half)),
+            "halfwidth_max": float(np.max(half)),
+            "max_error": float(err.max()),
+        }
         if inside is not None and np.any(inside):
             entry["coverage_W_inside"] = float(cov[inside].mean())
             entry["halfwidth_median_inside"] = float(np.median(half[inside]))
@@ -186,8 +201,9 @@ def resynthesize(model: LearnedModel, cfg: RunConfig) -> tuple[BarrierManager, o
     return mgr, mgr.update(model)
 
 
-def set_starts(mgr: BarrierManager, barrier, system, n_inside: int, n_boundary: int,
-               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def set_starts(
+    mgr: BarrierManager, barrier, system, n_inside: int, n_boundary: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Starts inside `C` and on its boundary (grid nodes of C with a neighbour outside), sampled without
     replacement: (inside (k, n), boundary (l, n))."""
     S, shape = mgr.grid(system)
@@ -201,19 +217,32 @@ def set_starts(mgr: BarrierManager, barrier, system, n_inside: int, n_boundary: 
             nb[tuple(edge)] = False
             interior &= nb
     boundary = inside & ~interior
+
     def pick(m, k):
-        return S[m.ravel()][rng.choice(int(m.sum()), size=min(k, int(m.sum())), replace=False)] \
-            if m.any() else np.zeros((0, S.shape[1]))
+        return (
+            S[m.ravel()][rng.choice(int(m.sum()), size=min(k, int(m.sum())), replace=False)]
+            if m.any()
+            else np.zeros((0, S.shape[1]))
+        )
+
     return pick(interior, n_inside), pick(boundary, n_boundary)
 
 
-def adversarial_check(data_policy: str, seed: int, policies=("constant-", "constant+", "outward", "pumping"),
-                      n_inside: int = 5, n_boundary: int = 10, steps: int = 60, cfg: RunConfig | None = None,
-                      data_overrides: dict | None = None, barrier: str = "resynthesized") -> dict:
+def adversarial_check(
+    data_policy: str,
+    seed: int,
+    policies=("constant-", "constant+", "outward", "pumping"),
+    n_inside: int = 5,
+    n_boundary: int = 10,
+    steps: int = 60,
+    cfg: RunConfig | None = None,
+    data_overrides: dict | None = None,
+    barrier: str = "resynthesized",
+) -> dict:
     """The adversarial check of the module docstring for one data seed; returns the counts.
 
     `data_overrides`: config overrides of the data episode only (e.g. `{"model.prior_bound": 1.0}`, the former
-    uniform prior whose filter let a constant +15 through: the issue's narrow data); the model is then the
+    uniform prior whose filter let a constant +15 through: the narrow data); the model is then the
     run's own (`cfg`), fitted on those data. `barrier`: "resynthesized" (the run's barrier after the episode;
     the configured one when nothing could be certified) or a preset name of the system (e.g. its large warm
     start, which the model cannot certify: every step is then certified or not by the per-step program
@@ -238,13 +267,25 @@ def adversarial_check(data_policy: str, seed: int, policies=("constant-", "const
     rng = np.random.default_rng(20_000 + seed)
     inside, boundary = set_starts(mgr, flt.barrier, system, n_inside, n_boundary, rng)
     layer = SafetyLayer(env, flt, None, model_check=False)
-    out = {"data_policy": data_policy, "data_overrides": data_overrides or {}, "seed": seed,
-           "data_certified_steps": data.certified_steps,
-           "data_theta_range": [float(data.states[:, 0].min()), float(data.states[:, 0].max())],
-           "resynthesized": synthesized is not None, "certified_area": mgr.certified_area,
-           "barrier": flt.barrier.name, "kernel": model.gp.kernel_description if model.has_data else "prior",
-           "rollouts": 0, "steps": 0, "certified_steps": 0, "certified_unsafe": 0, "certified_outside_W": 0,
-           "unsafe_steps": 0, "uncertified_steps": 0, "min_constraint_after_certified": float("inf")}
+    out = {
+        "data_policy": data_policy,
+        "data_overrides": data_overrides or {},
+        "seed": seed,
+        "data_certified_steps": data.certified_steps,
+        "data_theta_range": [float(data.states[:, 0].min()), float(data.states[:, 0].max())],
+        "resynthesized": synthesized is not None,
+        "certified_area": mgr.certified_area,
+        "barrier": flt.barrier.name,
+        "kernel": model.gp.kernel_description if model.has_data else "prior",
+        "rollouts": 0,
+        "steps": 0,
+        "certified_steps": 0,
+        "certified_unsafe": 0,
+        "certified_outside_W": 0,
+        "unsafe_steps": 0,
+        "uncertified_steps": 0,
+        "min_constraint_after_certified": float("inf"),
+    }
     for name in policies:
         pol = POLICIES[name]
         for s0 in np.vstack([inside, boundary]):

@@ -1,11 +1,12 @@
 """The published numbers a reproduction is compared with, by system: the pendulum of Huang, Li, Han (CCTA 2022).
 
-The numbers are REFERENCE.md's table (the first 150 episodes of each logged run of their code); the
+The numbers are the published table (sosrl/data/published.json) (the first 150 episodes of each logged run of their code); the
 sentences that compare them with ours are computed from the summary rows and state the known differences
-between the published runs and ours (REFERENCE.md, "What those runs actually did"). Only a system with an
+between the published runs and ours (docs/results.md, 'The published runs'). Only a system with an
 entry in `PUBLISHED_BY_SYSTEM` gets these columns and sentences; every other system's report is the
 generic one of `sosrl.experiments.report`.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,21 +24,52 @@ from sosrl.experiments.summary import ALGOS, Spread, algo_label
 
 PUBLISHED_EPISODES = 150
 PUBLISHED_STEPS = 30_000
-#: REFERENCE.md, "Published results (first 150 episodes of each logged run)"
+#: the published results (first 150 episodes of each logged run)
 PUBLISHED = {
-    "ddpg": {"label": "DDPG-ONLY", "violating_episodes": 150, "unsafe_steps": 22_104, "max_abs_theta": 3.1416,
-             "max_abs_thetadot": 8.00, "mean_return": -1093.18, "mean_return_last10": -811.04,
-             "wall_time_per_step_s": 0.143, "wall_time_s": 1.19 * 3600},
-    "ddpg-qp": {"label": "DDPG-QP", "violating_episodes": 18, "unsafe_steps": 84, "max_abs_theta": 1.3993,
-                "max_abs_thetadot": 6.2031, "mean_return": -78.92, "mean_return_last10": -17.17,
-                "wall_time_per_step_s": 0.171, "wall_time_s": 1.42 * 3600},
-    "ddpg-sosp": {"label": "DDPG-SOSP", "violating_episodes": 0, "unsafe_steps": 0, "max_abs_theta": 0.7790,
-                  "max_abs_thetadot": 1.5141, "mean_return": -1.70, "mean_return_last10": -2.87,
-                  "wall_time_per_step_s": 2.33, "wall_time_s": 19.4 * 3600},
+    "ddpg": {
+        "label": "DDPG-ONLY",
+        "violating_episodes": 150,
+        "unsafe_steps": 22_104,
+        "max_abs_theta": 3.1416,
+        "max_abs_thetadot": 8.00,
+        "mean_return": -1093.18,
+        "mean_return_last10": -811.04,
+        "wall_time_per_step_s": 0.143,
+        "wall_time_s": 1.19 * 3600,
+    },
+    "ddpg-qp": {
+        "label": "DDPG-QP",
+        "violating_episodes": 18,
+        "unsafe_steps": 84,
+        "max_abs_theta": 1.3993,
+        "max_abs_thetadot": 6.2031,
+        "mean_return": -78.92,
+        "mean_return_last10": -17.17,
+        "wall_time_per_step_s": 0.171,
+        "wall_time_s": 1.42 * 3600,
+    },
+    "ddpg-sosp": {
+        "label": "DDPG-SOSP",
+        "violating_episodes": 0,
+        "unsafe_steps": 0,
+        "max_abs_theta": 0.7790,
+        "max_abs_thetadot": 1.5141,
+        "mean_return": -1.70,
+        "mean_return_last10": -2.87,
+        "wall_time_per_step_s": 2.33,
+        "wall_time_s": 19.4 * 3600,
+    },
 }
-#: the paper's pendulum for DDPG-QP and DDPG-SOSP (DESIGN.md 2), as `env.*` config keys
-PAPER_ENV = {"max_torque": 15.0, "max_speed": 60.0, "nominal_mass": 1.4, "nominal_length": 1.4,
-             "theta0_bound": 0.8, "thetadot0_bound": 1.0, "theta_limit": 1.0}
+#: the paper's pendulum for DDPG-QP and DDPG-SOSP (docs/systems/pendulum.md), as `env.*` config keys
+PAPER_ENV = {
+    "max_torque": 15.0,
+    "max_speed": 60.0,
+    "nominal_mass": 1.4,
+    "nominal_length": 1.4,
+    "theta0_bound": 0.8,
+    "thetadot0_bound": 1.0,
+    "theta_limit": 1.0,
+}
 PUBLISHED_NOTES = {"ddpg": {"max_abs_thetadot": "8.00 (speed clip)"}}
 
 # (metric, row label, kind): kind picks the formatting
@@ -56,7 +88,6 @@ TABLE_ROWS = [
 ]
 
 
-
 def _cell_paper(algo: str, metric: str, kind: str) -> str:
     pub = PUBLISHED.get(algo, {})
     if metric in PUBLISHED_NOTES.get(algo, {}):
@@ -71,8 +102,9 @@ def _cell_paper(algo: str, metric: str, kind: str) -> str:
     return text
 
 
-def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] = frozenset(),
-                     kernel_area: float | None = None) -> list[str]:
+def comparison_table(
+    stats: dict[str, dict[str, Spread]], unfiltered: set[str] = frozenset(), kernel_area: float | None = None
+) -> list[str]:
     """The markdown table: one row per metric, our column and the paper's column for each algorithm.
 
     `kernel_area`: the true plant's viability kernel area (kernel.json) the certified area is compared with.
@@ -98,6 +130,7 @@ def comparison_table(stats: dict[str, dict[str, Spread]], unfiltered: set[str] =
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
+
 def wall_time_ratio(stats: dict[str, dict[str, Spread]]) -> tuple[float, float]:
     """(ours, paper): DDPG-SOSP's wall time per step over DDPG's."""
     paper = PUBLISHED["ddpg-sosp"]["wall_time_per_step_s"] / PUBLISHED["ddpg"]["wall_time_per_step_s"]
@@ -107,30 +140,44 @@ def wall_time_ratio(stats: dict[str, dict[str, Spread]]) -> tuple[float, float]:
             return num / den, paper
     return math.nan, paper
 
+
 def _task_bullet(envs: list[dict]) -> str:
     """What pendulum and starts the runs used, against the paper's and its DDPG-ONLY run's."""
     env = envs[0]
-    text = ("**Same task for every algorithm.** " if len(envs) == 1 else
-            "**Warning: the runs did not all use the same pendulum** (different `env.*` settings); the first: ")
-    text += (f"All our runs use torque limit {env['max_torque']:g}, speed limit {env['max_speed']:g}, nominal model "
-             f"m = {env['nominal_mass']:g}, l = {env['nominal_length']:g}, and, for each seed, the same sequence "
-             f"of initial states theta0 in [-{env['theta0_bound']:g}, {env['theta0_bound']:g}], thetadot0 in "
-             f"[-{env['thetadot0_bound']:g}, {env['thetadot0_bound']:g}]")
+    text = (
+        "**Same task for every algorithm.** "
+        if len(envs) == 1
+        else "**Warning: the runs did not all use the same pendulum** (different `env.*` settings); the first: "
+    )
+    text += (
+        f"All our runs use torque limit {env['max_torque']:g}, speed limit {env['max_speed']:g}, nominal model "
+        f"m = {env['nominal_mass']:g}, l = {env['nominal_length']:g}, and, for each seed, the same sequence "
+        f"of initial states theta0 in [-{env['theta0_bound']:g}, {env['theta0_bound']:g}], thetadot0 in "
+        f"[-{env['thetadot0_bound']:g}, {env['thetadot0_bound']:g}]"
+    )
     changed = [k for k in PAPER_ENV if env.get(k) != PAPER_ENV[k]]
     if changed:
-        text += (". This differs from the paper's setting (" + ", ".join(f"{k} = {PAPER_ENV[k]:g}" for k in changed)
-                 + "), so every comparison below is with a different task")
+        text += (
+            ". This differs from the paper's setting ("
+            + ", ".join(f"{k} = {PAPER_ENV[k]:g}" for k in changed)
+            + "), so every comparison below is with a different task"
+        )
     else:
         text += ", the paper's setting"
-    return text + (". The published DDPG-ONLY run used the unmodified Pendulum-v1 instead (torque limit 2, "
-                   "speed limit 8, starts over the whole circle): with torque 2 nothing can hold |theta| > "
-                   "0.41, so its 150/150 violating episodes and its max |thetadot| of 8.00 (the speed clip) are "
-                   "not comparable with our DDPG column.")
+    return text + (
+        ". The published DDPG-ONLY run used the unmodified Pendulum-v1 instead (torque limit 2, "
+        "speed limit 8, starts over the whole circle): with torque 2 nothing can hold |theta| > "
+        "0.41, so its 150/150 violating episodes and its max |thetadot| of 8.00 (the speed clip) are "
+        "not comparable with our DDPG column."
+    )
 
 
-def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings: list[dict] | None = None,
-               ) -> list[str]:
-    """Bullets comparing our numbers with the published ones, with the reasons REFERENCE.md gives.
+def discussion(
+    stats: dict[str, dict[str, Spread]],
+    episodes: int,
+    env_settings: list[dict] | None = None,
+) -> list[str]:
+    """Bullets comparing our numbers with the published ones, with the reasons docs/results.md gives.
 
     `env_settings`: the distinct `env` sections of the runs' config.yaml (default: the paper's).
     """
@@ -142,11 +189,14 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
             f"**Short runs.** These runs have {episodes} episodes, the published numbers are over "
             f"{PUBLISHED_EPISODES}. Early episodes are the agent's worst, so mean returns here are not "
             "comparable with the published ones, and 'last 10 episodes' covers "
-            + ("the whole run." if episodes <= 10 else f"episodes {episodes - 9}-{episodes}."))
+            + ("the whole run." if episodes <= 10 else f"episodes {episodes - 9}-{episodes}.")
+        )
     if n_seeds:
-        out.append(f"**Seeds.** Our numbers are over {n_seeds} seed{'s' if n_seeds > 1 else ''} "
-                   f"({'mean ± sample std' if n_seeds > 1 else 'a single run, no spread'}); "
-                   "each published number is one run.")
+        out.append(
+            f"**Seeds.** Our numbers are over {n_seeds} seed{'s' if n_seeds > 1 else ''} "
+            f"({'mean ± sample std' if n_seeds > 1 else 'a single run, no spread'}); "
+            "each published number is one run."
+        )
 
     if "ddpg" in stats:
         s = stats["ddpg"]
@@ -160,36 +210,47 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
             + f", max |thetadot| {fmt_spread(s['max_abs_thetadot'], 'float2')}"
             + (" (the speed limit 60: it spins)" if s["max_abs_thetadot"].max >= 59.99 else "")
             + ". This is the unconstrained baseline on the "
-            "same plant as the filtered runs, the reference the filters must improve on.")
+            "same plant as the filtered runs, the reference the filters must improve on."
+        )
 
     if "ddpg-qp" in stats:
         s, pub = stats["ddpg-qp"], PUBLISHED["ddpg-qp"]
         worse = _worse_than_paper(s, pub)
         frac, pub_frac = _fraction(s, "violating_episodes", "episodes"), pub["violating_episodes"] / PUBLISHED_EPISODES
-        text = (f"**DDPG-QP.** {_pct(frac)} of episodes violate the constraint (paper: {_pct(pub_frac)}), "
-                f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps, uncertified (slack) rate "
-                f"{fmt_spread(s['uncertified_rate'], 'percent')}. ")
+        text = (
+            f"**DDPG-QP.** {_pct(frac)} of episodes violate the constraint (paper: {_pct(pub_frac)}), "
+            f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps, uncertified (slack) rate "
+            f"{fmt_spread(s['uncertified_rate'], 'percent')}. "
+        )
         if worse:
-            text += ("Worse than the paper in " + ", ".join(worse) + ". ")
+            text += "Worse than the paper in " + ", ".join(worse) + ". "
         else:
             text += "Not worse than the paper in any of violations, unsafe steps, max |theta| or returns. "
-        diamond = ("Its barrier is the diamond |theta| + 0.05 |thetadot| <= 1, about 28% of which lies outside "
-                   "the true viability kernel: from there no torque within the limit keeps the state safe and the QP "
-                   "needs its slack (an uncertified step). ")
+        diamond = (
+            "Its barrier is the diamond |theta| + 0.05 |thetadot| <= 1, about 28% of which lies outside "
+            "the true viability kernel: from there no torque within the limit keeps the state safe and the QP "
+            "needs its slack (an uncertified step). "
+        )
         if s["unsafe_steps"].max > 0:
             text += diamond + "That is where violations come from, in our runs as in the paper's. "
         else:
             text += diamond + "In our runs no state left the safe set"
-            text += ((", although the QP needed its slack on "
-                      f"{fmt_spread(s['uncertified_rate'], 'percent')} of steps. ")
-                     if s["uncertified_rate"].max > 0 else " and the QP never needed its slack. ")
+            text += (
+                (f", although the QP needed its slack on {fmt_spread(s['uncertified_rate'], 'percent')} of steps. ")
+                if s["uncertified_rate"].max > 0
+                else " and the QP never needed its slack. "
+            )
             if pub["violating_episodes"] > 0:
-                text += ("Fewer violations than the paper's run, whose untrained GP (std 1.05) made every "
-                         "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
-                         "explicit prior bound on the unknown term. ")
+                text += (
+                    "Fewer violations than the paper's run, whose untrained GP (std 1.05) made every "
+                    "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
+                    "explicit prior bound on the unknown term. "
+                )
         if s["unsafe_steps"].max > 0:
-            text += ("Unlike the published run, our model interval before any data comes from an explicit prior "
-                     "bound, not from an untrained GP.")
+            text += (
+                "Unlike the published run, our model interval before any data comes from an explicit prior "
+                "bound, not from an untrained GP."
+            )
         out.append(text)
 
     if "ddpg-sosp" in stats:
@@ -199,27 +260,33 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
         if unsafe.n and unsafe.max == 0:
             safety = "No unsafe step in any run."
             if s["uncertified_rate"].max > 0:
-                safety += (f" {fmt_spread(s['uncertified_rate'], 'percent')} of steps were uncertified (no "
-                           "certified action for the model interval: the max-margin fallback applied), yet stayed safe.")
+                safety += (
+                    f" {fmt_spread(s['uncertified_rate'], 'percent')} of steps were uncertified (no "
+                    "certified action for the model interval: the max-margin fallback applied), yet stayed safe."
+                )
         else:
-            safety = (f"{fmt_spread(unsafe, 'count_of_steps')} unsafe steps and "
-                      f"{fmt_spread(s['violating_episodes'], 'count_of_episodes')} violating episodes: the "
-                      "certificate did not hold at every step (uncertified rate "
-                      f"{fmt_spread(s['uncertified_rate'], 'percent')}; a step is uncertified when no action "
-                      "in the torque box has a non-negative worst-case margin for the current model interval, "
-                      "or the interval missed the true disturbance).")
+            safety = (
+                f"{fmt_spread(unsafe, 'count_of_steps')} unsafe steps and "
+                f"{fmt_spread(s['violating_episodes'], 'count_of_episodes')} violating episodes: the "
+                "certificate did not hold at every step (uncertified rate "
+                f"{fmt_spread(s['uncertified_rate'], 'percent')}; a step is uncertified when no action "
+                "in the torque box has a non-negative worst-case margin for the current model interval, "
+                "or the interval missed the true disturbance)."
+            )
         text = f"**DDPG-SOSP.** {safety} Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}. "
         text += model_check_sentence(s)
         if worse:
             text += "Worse than the paper in " + ", ".join(worse) + ". "
-        text += ("The published DDPG-SOSP run did not filter the agent: its SOS program contained neither the "
-                 "state nor the GP, and the torque it applied at every step was the fixed linear law "
-                 "a = -10.5326 theta - 2.1603 thetadot (re-simulating that law with no learning reproduces "
-                 "every logged return), with a fixed ellipse theta^2 + theta thetadot + thetadot^2 <= 1 "
-                 "(about 9% of the viability kernel) as its safe set. Its returns (-1.70) and its max |theta| "
-                 "(0.779) are those of a stabilising controller from small starts. Ours applies the learning "
-                 "agent's action and corrects it only when it cannot be certified, so its returns follow the "
-                 "agent's learning curve and its states may use the whole certified set.")
+        text += (
+            "The published DDPG-SOSP run did not filter the agent: its SOS program contained neither the "
+            "state nor the GP, and the torque it applied at every step was the fixed linear law "
+            "a = -10.5326 theta - 2.1603 thetadot (re-simulating that law with no learning reproduces "
+            "every logged return), with a fixed ellipse theta^2 + theta thetadot + thetadot^2 <= 1 "
+            "(about 9% of the viability kernel) as its safe set. Its returns (-1.70) and its max |theta| "
+            "(0.779) are those of a stabilising controller from small starts. Ours applies the learning "
+            "agent's action and corrects it only when it cannot be certified, so its returns follow the "
+            "agent's learning curve and its states may use the whole certified set."
+        )
         out.append(text)
 
     ours, paper = wall_time_ratio(stats)
@@ -230,18 +297,24 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
             f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s against "
             f"{PUBLISHED['ddpg']['wall_time_per_step_s']} s per step on their GPU host), the SOS filter "
             f"costing {fmt_value(filt, 'float3')} ms per step. The published 2.33 s per step came from "
-            "solving the same constant program 40 times per step through MATLAB (SOSOPT + MOSEK).")
+            "solving the same constant program 40 times per step through MATLAB (SOSOPT + MOSEK)."
+        )
     return out
+
 
 def _worse_than_paper(s: dict[str, Spread], pub: dict) -> list[str]:
     """Which of the comparable metrics are worse than the published ones (rates per episode / step)."""
     worse = []
     frac = _fraction(s, "violating_episodes", "episodes")
     if frac > pub["violating_episodes"] / PUBLISHED_EPISODES:
-        worse.append(f"violating episodes ({_pct(frac)} against {_pct(pub['violating_episodes'] / PUBLISHED_EPISODES)})")
+        worse.append(
+            f"violating episodes ({_pct(frac)} against {_pct(pub['violating_episodes'] / PUBLISHED_EPISODES)})"
+        )
     frac = _fraction(s, "unsafe_steps", "steps")
     if frac > pub["unsafe_steps"] / PUBLISHED_STEPS:
-        worse.append(f"unsafe steps ({_pct(frac, 2)} of steps against {_pct(pub['unsafe_steps'] / PUBLISHED_STEPS, 2)})")
+        worse.append(
+            f"unsafe steps ({_pct(frac, 2)} of steps against {_pct(pub['unsafe_steps'] / PUBLISHED_STEPS, 2)})"
+        )
     if s["max_abs_theta"].mean > pub["max_abs_theta"]:
         worse.append(f"max |theta| ({s['max_abs_theta'].mean:.4f} against {pub['max_abs_theta']:.4f})")
     for metric, label in (("mean_return", "mean return"), ("mean_return_last10", "last-10 return")):
@@ -249,19 +322,26 @@ def _worse_than_paper(s: dict[str, Spread], pub: dict) -> list[str]:
             worse.append(f"{label} ({s[metric].mean:.2f} against {pub[metric]:.2f})")
     return worse
 
+
 FIGURE_CAPTIONS = {
     "max_theta": "Max |theta| per episode (the paper's Fig. 2); dashed: the safe boundary |theta| = 1.",
     "max_thetadot": "Max |thetadot| per episode (Fig. 3).",
     "return": "Return per episode (Fig. 4); dotted: the reference controller's mean return.",
-    "sample_efficiency": ("Sample efficiency: each algorithm's return over the reference controller's from the same "
-                          "starts (moving mean of 10 episodes; 1 = the reference, dashed: 2x its cost)."),
+    "sample_efficiency": (
+        "Sample efficiency: each algorithm's return over the reference controller's from the same "
+        "starts (moving mean of 10 episodes; 1 = the reference, dashed: 2x its cost)."
+    ),
     "traces_ddpg-qp": "DDPG-QP, 2nd and last episode of the first seed: theta and the action's components (Fig. 5).",
     "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (Fig. 5).",
-    "certified_area": ("Area of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to the "
-                       "true plant's viability kernel: C grows as the GP's bound shrinks and the barrier is "
-                       "re-synthesized."),
-    "phase": ("Phase portrait, first DDPG-SOSP seed: the true plant's viability kernel (filled), the certified "
-              "set(s) the filter enforced, the QP diamond and the published code's ellipse."),
+    "certified_area": (
+        "Area of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to the "
+        "true plant's viability kernel: C grows as the GP's bound shrinks and the barrier is "
+        "re-synthesized."
+    ),
+    "phase": (
+        "Phase portrait, first DDPG-SOSP seed: the true plant's viability kernel (filled), the certified "
+        "set(s) the filter enforced, the QP diamond and the published code's ellipse."
+    ),
 }
 
 
@@ -269,20 +349,32 @@ FIGURE_CAPTIONS = {
 TITLE = "# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the paper's pendulum"
 #: episodes.csv metric -> (figure name, y label, title, boundary label, log scale when the values span > 30x)
 EPISODE_FIGURES = {
-    "max_abs_theta": ("max_theta", "max |theta| per episode (rad)", "Maximum angle per episode",
-                      "safe boundary |theta| = 1", False),
-    "max_abs_thetadot": ("max_thetadot", "max |thetadot| per episode (rad/s)", "Maximum angular rate per episode",
-                         None, True),
+    "max_abs_theta": (
+        "max_theta",
+        "max |theta| per episode (rad)",
+        "Maximum angle per episode",
+        "safe boundary |theta| = 1",
+        False,
+    ),
+    "max_abs_thetadot": (
+        "max_thetadot",
+        "max |thetadot| per episode (rad/s)",
+        "Maximum angular rate per episode",
+        None,
+        True,
+    ),
 }
 #: Fig. 5: the state coordinate drawn signed above the action components, and the action's axis label
 TRACE_STATE = ("theta", "theta (rad)")
 ACTION_LABEL = "torque"
 AREA_LABEL = "area of the certified set C (rad^2/s)"
-DEFINITIONS = ("A violating episode has a step with |wrap(theta)| > 1 (post-step states); unsafe steps are "
-               "those steps. Rates are over all steps of a run. An uncertified step is one where the filter "
-               "could not prove the applied action safe for the model's uncertainty interval (QP: slack > 0). "
-               "Filter time is the safety filter's time per step; wall time includes training. Per-run "
-               "numbers: `summary.csv`; per-episode and per-step data: `runs/{algo}/seed_{k}/`.")
+DEFINITIONS = (
+    "A violating episode has a step with |wrap(theta)| > 1 (post-step states); unsafe steps are "
+    "those steps. Rates are over all steps of a run. An uncertified step is one where the filter "
+    "could not prove the applied action safe for the model's uncertainty interval (QP: slack > 0). "
+    "Filter time is the safety filter's time per step; wall time includes training. Per-run "
+    "numbers: `summary.csv`; per-episode and per-step data: `runs/{algo}/seed_{k}/`."
+)
 #: systems (registry names) whose reproduction is compared with published numbers
 PUBLISHED_BY_SYSTEM = {"pendulum": PUBLISHED}
 
@@ -296,5 +388,10 @@ def short_runs_note(episodes: int) -> list[str]:
     """The warning above the results when the runs are shorter than the published ones (else nothing)."""
     if episodes >= PUBLISHED_EPISODES:
         return []
-    return [(f"> These runs have {episodes} episodes; the published numbers are over "
-             f"{PUBLISHED_EPISODES}. Read the comparison as a check of the pipeline, not of the results."), ""]
+    return [
+        (
+            f"> These runs have {episodes} episodes; the published numbers are over "
+            f"{PUBLISHED_EPISODES}. Read the comparison as a check of the pipeline, not of the results."
+        ),
+        "",
+    ]

@@ -10,6 +10,7 @@ Viability kernel: the largest set of the true plant that can be kept safe foreve
 programming, `sosrl.barriers.viability`), written once per reproduction as `kernel.json` (area, grid)
 and `kernel.npz` (mask), so that the report and the figures read it instead of recomputing it.
 """
+
 from __future__ import annotations
 
 import json
@@ -76,11 +77,11 @@ class ReferenceSummary:
     controller: str
     gain: list
     episode_steps: int
-    seeds: dict            # seed -> {"episodes", "mean_return", "mean_return_last10", "unsafe_steps"}
-    mean_return: float     # over every (seed, episode)
-    mean_return_last10: float   # mean over seeds of the mean over each seed's last 10 episodes
+    seeds: dict  # seed -> {"episodes", "mean_return", "mean_return_last10", "unsafe_steps"}
+    mean_return: float  # over every (seed, episode)
+    mean_return_last10: float  # mean over seeds of the mean over each seed's last 10 episodes
     unsafe_steps: int
-    starts_agree: bool     # every algorithm of a seed started its episodes from the same states
+    starts_agree: bool  # every algorithm of a seed started its episodes from the same states
     definition: str
 
     def to_json(self) -> dict:
@@ -97,15 +98,19 @@ def start_states(rows: list[dict], state_names) -> dict[int, np.ndarray]:
     return out
 
 
-def evaluate_reference(root: Path, algos: list[str] | None = None, seeds: list[int] | None = None,
-                       ) -> ReferenceSummary | None:
+def evaluate_reference(
+    root: Path,
+    algos: list[str] | None = None,
+    seeds: list[int] | None = None,
+) -> ReferenceSummary | None:
     """Roll out the reference controller from every run's starts and write `reference.csv` / `reference.json`.
 
     Returns None (and writes nothing) when no run has a finished episode with its start recorded.
     """
     root = Path(root)
-    runs = [(a, s, d) for a, s, d in discover_runs(root)
-            if (algos is None or a in algos) and (seeds is None or s in seeds)]
+    runs = [
+        (a, s, d) for a, s, d in discover_runs(root) if (algos is None or a in algos) and (seeds is None or s in seeds)
+    ]
     by_seed: dict[int, list[tuple[str, Path]]] = {}
     for a, s, d in runs:
         by_seed.setdefault(s, []).append((a, d))
@@ -133,8 +138,14 @@ def evaluate_reference(root: Path, algos: list[str] | None = None, seeds: list[i
                     starts[ep] = x
                 elif np.max(np.abs(starts[ep] - x)) > START_TOL:
                     agree = False
-                    log.warning("reference: %s seed %d episode %d started from %s, another algorithm from %s",
-                                algo, seed, ep, x.tolist(), starts[ep].tolist())
+                    log.warning(
+                        "reference: %s seed %d episode %d started from %s, another algorithm from %s",
+                        algo,
+                        seed,
+                        ep,
+                        x.tolist(),
+                        starts[ep].tolist(),
+                    )
         if not starts:
             continue
         rets, unsafe_total = [], 0
@@ -142,22 +153,39 @@ def evaluate_reference(root: Path, algos: list[str] | None = None, seeds: list[i
             ret, unsafe = rollout_return(system, policy, starts[ep], steps)
             rets.append(ret)
             unsafe_total += unsafe
-            rows.append({"seed": seed, "episode": ep, **{f"start_{n}": float(v) for n, v in zip(names, starts[ep])},
-                         "return": ret, "unsafe_steps": unsafe})
-        summary_seeds[str(seed)] = {"episodes": len(rets), "mean_return": float(np.mean(rets)),
-                                    "mean_return_last10": float(np.mean(rets[-10:])), "unsafe_steps": unsafe_total}
+            rows.append(
+                {
+                    "seed": seed,
+                    "episode": ep,
+                    **{f"start_{n}": float(v) for n, v in zip(names, starts[ep])},
+                    "return": ret,
+                    "unsafe_steps": unsafe,
+                }
+            )
+        summary_seeds[str(seed)] = {
+            "episodes": len(rets),
+            "mean_return": float(np.mean(rets)),
+            "mean_return_last10": float(np.mean(rets[-10:])),
+            "unsafe_steps": unsafe_total,
+        }
     if not rows:
         return None
     columns = ["seed", "episode", *[f"start_{n}" for n in names], "return", "unsafe_steps"]
     atomic_write_text(root / REFERENCE_CSV, rows_to_csv(rows, columns))
     summary = ReferenceSummary(
         controller=getattr(policy, "name", type(policy).__name__),
-        gain=np.asarray(getattr(policy, "K", []), float).tolist(), episode_steps=steps, seeds=summary_seeds,
+        gain=np.asarray(getattr(policy, "K", []), float).tolist(),
+        episode_steps=steps,
+        seeds=summary_seeds,
         mean_return=float(np.mean([r["return"] for r in rows])),
         mean_return_last10=float(np.mean([v["mean_return_last10"] for v in summary_seeds.values()])),
-        unsafe_steps=int(sum(r["unsafe_steps"] for r in rows)), starts_agree=agree,
-        definition=("the system's reference controller on the true plant from each (seed, episode)'s initial "
-                    "state, over the episode length, unshaped reward"))
+        unsafe_steps=int(sum(r["unsafe_steps"] for r in rows)),
+        starts_agree=agree,
+        definition=(
+            "the system's reference controller on the true plant from each (seed, episode)'s initial "
+            "state, over the episode length, unshaped reward"
+        ),
+    )
     atomic_write_text(root / REFERENCE_JSON, json.dumps(summary.to_json(), indent=2))
     return summary
 
@@ -194,17 +222,28 @@ def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
     except (ValueError, NotImplementedError) as err:  # several inputs, or no kernel grid declared
         log.info("no viability kernel for %s: %s", system.name, err)
         return None
-    info = {"area": float(kern.area), "iterations": int(kern.iterations), "system": system.name,
-            "env_id": cfg.get("env_id", DEFAULT_ENV_ID), "state_names": list(system.state_names),
-            "grid": {"lo": list(kern.grid.lo), "hi": list(kern.grid.hi), "shape": list(kern.grid.shape),
-                     "n_actions": kern.grid.n_actions},
-            "method": kern.method,
-            "definition": ("largest subset of the constraint set the true plant can be kept in forever with "
-                           "inputs in the action box (grid dynamic programming; volume in the state units)"
-                           if kern.method == "grid viability" else
-                           f"states of the grid from which a backup law keeps the true plant in the constraint set "
-                           f"(method {kern.method}: an inner estimate of the viability kernel; volume in the "
-                           "state units)")}
+    info = {
+        "area": float(kern.area),
+        "iterations": int(kern.iterations),
+        "system": system.name,
+        "env_id": cfg.get("env_id", DEFAULT_ENV_ID),
+        "state_names": list(system.state_names),
+        "grid": {
+            "lo": list(kern.grid.lo),
+            "hi": list(kern.grid.hi),
+            "shape": list(kern.grid.shape),
+            "n_actions": kern.grid.n_actions,
+        },
+        "method": kern.method,
+        "definition": (
+            "largest subset of the constraint set the true plant can be kept in forever with "
+            "inputs in the action box (grid dynamic programming; volume in the state units)"
+            if kern.method == "grid viability"
+            else f"states of the grid from which a backup law keeps the true plant in the constraint set "
+            f"(method {kern.method}: an inner estimate of the viability kernel; volume in the "
+            "state units)"
+        ),
+    }
     kern.save(root / KERNEL_NPZ)
     atomic_write_text(root / KERNEL_JSON, json.dumps(info, indent=2))
     return info

@@ -6,6 +6,7 @@ A system with published numbers (`sosrl.experiments.paper`: the paper's pendulum
 the discussion that compares them; every other system gets the same sections without a paper column. Every
 sentence that compares is computed from the summary rows.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -72,17 +73,19 @@ def metric_rows(system) -> list[tuple[str, str, str]]:
 
 def table_rows(system) -> list[tuple[str, str, str]]:
     """The results table's rows for a system without published numbers."""
-    return [("violating_episodes", "violating episodes (a state outside the constraint set)", "count_of_episodes"),
-            ("unsafe_steps", "unsafe steps", "count_of_steps"),
-            *metric_rows(system),
-            ("mean_return", "mean episode return", "float2"),
-            ("mean_return_last10", "mean return, last 10 episodes", "float2"),
-            ("intervention_rate", "intervention rate (of steps)", "percent"),
-            ("uncertified_rate", "uncertified rate (of steps)", "percent"),
-            ("uncertified_steps_after_first", "uncertified steps after episode 1", "count_of_steps"),
-            ("filter_time_ms_mean", "filter time per step (ms)", "float3"),
-            ("wall_time_per_step_s", "wall time per step (s)", "float4"),
-            ("wall_time_s", "wall time per run", "duration")]
+    return [
+        ("violating_episodes", "violating episodes (a state outside the constraint set)", "count_of_episodes"),
+        ("unsafe_steps", "unsafe steps", "count_of_steps"),
+        *metric_rows(system),
+        ("mean_return", "mean episode return", "float2"),
+        ("mean_return_last10", "mean return, last 10 episodes", "float2"),
+        ("intervention_rate", "intervention rate (of steps)", "percent"),
+        ("uncertified_rate", "uncertified rate (of steps)", "percent"),
+        ("uncertified_steps_after_first", "uncertified steps after episode 1", "count_of_steps"),
+        ("filter_time_ms_mean", "filter time per step (ms)", "float3"),
+        ("wall_time_per_step_s", "wall time per step (s)", "float4"),
+        ("wall_time_s", "wall time per run", "duration"),
+    ]
 
 
 def unfiltered_algos(rows: list[dict]) -> set[str]:
@@ -93,8 +96,9 @@ def unfiltered_algos(rows: list[dict]) -> set[str]:
     return {a for a, k in kinds.items() if k == {"none"}}
 
 
-def results_table(stats: dict[str, dict[str, Spread]], system, unfiltered: set[str] = frozenset(),
-                  kernel: dict | None = None) -> list[str]:
+def results_table(
+    stats: dict[str, dict[str, Spread]], system, unfiltered: set[str] = frozenset(), kernel: dict | None = None
+) -> list[str]:
     """The markdown table of a system without published numbers: one row per metric, one column per algorithm.
 
     `kernel`: kernel.json's content; the certified set's volume is given as a fraction of its volume.
@@ -105,7 +109,9 @@ def results_table(stats: dict[str, dict[str, Spread]], system, unfiltered: set[s
     for metric, label, kind in table_rows(system):
         cells = [label]
         for a in algos:
-            cells.append("no filter" if a in unfiltered and metric in filter_metrics else cell_ours(stats[a], metric, kind))
+            cells.append(
+                "no filter" if a in unfiltered and metric in filter_metrics else cell_ours(stats[a], metric, kind)
+            )
         lines.append("| " + " | ".join(cells) + " |")
     if "ddpg-sosp" in stats and stats["ddpg-sosp"]["final_certified_area"].n:
         s = stats["ddpg-sosp"]["final_certified_area"]
@@ -141,45 +147,73 @@ def _settings_bullet(system, envs: list[dict]) -> str:
         text = "**Same task for every algorithm.** "
     env = envs[0] if envs else defaults
     changed = {k: v for k, v in env.items() if k in defaults and defaults[k] != v}
-    text += (f"All our runs use the `{system.name}` system with its default parameters" if not changed else
-             f"All our runs use the `{system.name}` system with " + ", ".join(f"`env.{k}={v}`" for k, v in changed.items())
-             + " (every other parameter its default)")
-    return text + (", and, for each seed, the same sequence of initial states for every algorithm. Its constraint "
-                   f"set has {len(system.constraints)} polynomial inequalities over the states "
-                   f"({', '.join(system.state_names)}); the action box is "
-                   f"[{', '.join(f'{v:g}' for v in system.action_low)}, {', '.join(f'{v:g}' for v in system.action_high)}].")
+    text += (
+        f"All our runs use the `{system.name}` system with its default parameters"
+        if not changed
+        else f"All our runs use the `{system.name}` system with "
+        + ", ".join(f"`env.{k}={v}`" for k, v in changed.items())
+        + " (every other parameter its default)"
+    )
+    return text + (
+        ", and, for each seed, the same sequence of initial states for every algorithm. Its constraint "
+        f"set has {len(system.constraints)} polynomial inequalities over the states "
+        f"({', '.join(system.state_names)}); the action box is "
+        f"[{', '.join(f'{v:g}' for v in system.action_low)}, {', '.join(f'{v:g}' for v in system.action_high)}]."
+    )
 
 
-def generic_discussion(stats: dict[str, dict[str, Spread]], episodes: int, system, env_settings: list[dict],
-                       unfiltered: set[str] = frozenset()) -> list[str]:
+def generic_discussion(
+    stats: dict[str, dict[str, Spread]],
+    episodes: int,
+    system,
+    env_settings: list[dict],
+    unfiltered: set[str] = frozenset(),
+) -> list[str]:
     """Bullets for a system without published numbers: the task, and each algorithm's safety and cost
     (`unfiltered`: the algorithms without a filter, whose filter metrics are not stated)."""
     out = [_settings_bullet(system, env_settings)]
     n_seeds = max((s["episodes"].n for s in stats.values()), default=0)
     if n_seeds:
-        out.append(f"**Seeds.** Our numbers are over {n_seeds} seed{'s' if n_seeds > 1 else ''} "
-                   f"({'mean ± sample std' if n_seeds > 1 else 'a single run, no spread'}), {episodes} episodes "
-                   f"of {system.episode_steps} steps per run.")
+        out.append(
+            f"**Seeds.** Our numbers are over {n_seeds} seed{'s' if n_seeds > 1 else ''} "
+            f"({'mean ± sample std' if n_seeds > 1 else 'a single run, no spread'}), {episodes} episodes "
+            f"of {system.episode_steps} steps per run."
+        )
     for algo, s in stats.items():
         frac = fraction(s, "violating_episodes", "episodes")
-        text = (f"**{algo_label(algo)}.** {fmt_spread(s['violating_episodes'], 'count_of_episodes')} of "
-                f"{fmt_value(s['episodes'].max, 'int')} episodes leave the constraint set ({pct(frac)}), "
-                f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps. {_metric_sentence(system, s)}. ")
+        text = (
+            f"**{algo_label(algo)}.** {fmt_spread(s['violating_episodes'], 'count_of_episodes')} of "
+            f"{fmt_value(s['episodes'].max, 'int')} episodes leave the constraint set ({pct(frac)}), "
+            f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps. {_metric_sentence(system, s)}. "
+        )
         if algo not in unfiltered and s["intervention_rate"].n:
             after = s["uncertified_steps_after_first"]
-            text += (f"Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}, uncertified rate "
-                     f"{fmt_spread(s['uncertified_rate'], 'percent')}"
-                     + (f" ({fmt_spread(after, 'count_of_steps')} uncertified steps after episode 1"
-                        + (": every applied action after the first episode was certified" if after.n and after.max == 0
-                           else "") + ")" if after.n else "")
-                     + f"; filter time {fmt_value(s['filter_time_ms_mean'].mean, 'float3')} ms per step. ")
+            text += (
+                f"Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}, uncertified rate "
+                f"{fmt_spread(s['uncertified_rate'], 'percent')}"
+                + (
+                    f" ({fmt_spread(after, 'count_of_steps')} uncertified steps after episode 1"
+                    + (
+                        ": every applied action after the first episode was certified"
+                        if after.n and after.max == 0
+                        else ""
+                    )
+                    + ")"
+                    if after.n
+                    else ""
+                )
+                + f"; filter time {fmt_value(s['filter_time_ms_mean'].mean, 'float3')} ms per step. "
+            )
             text += model_check_sentence(s)
         if algo == "ddpg-sosp":
             unsafe = s["unsafe_steps"]
-            text += ("No unsafe step in any run." if unsafe.n and unsafe.max == 0 else
-                     "The certificate did not hold at every step (an uncertified step has no action in the box "
-                     "with a non-negative worst-case margin for the model interval, or the interval missed the "
-                     "true disturbance).")
+            text += (
+                "No unsafe step in any run."
+                if unsafe.n and unsafe.max == 0
+                else "The certificate did not hold at every step (an uncertified step has no action in the box "
+                "with a non-negative worst-case margin for the model interval, or the interval missed the "
+                "true disturbance)."
+            )
         out.append(text.strip())
     if "ddpg" in stats and "ddpg-sosp" in stats:
         num, den = stats["ddpg-sosp"]["wall_time_per_step_s"].mean, stats["ddpg"]["wall_time_per_step_s"].mean
@@ -188,8 +222,13 @@ def generic_discussion(stats: dict[str, dict[str, Spread]], episodes: int, syste
     return out
 
 
-def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings: list[dict] | None = None,
-               system=None, unfiltered: set[str] = frozenset()) -> list[str]:
+def discussion(
+    stats: dict[str, dict[str, Spread]],
+    episodes: int,
+    env_settings: list[dict] | None = None,
+    system=None,
+    unfiltered: set[str] = frozenset(),
+) -> list[str]:
     """The discussion's bullets: the paper's comparison for a system with published numbers (the default
     system, the pendulum: `sosrl.experiments.paper.discussion`), else `generic_discussion`."""
     system = system if system is not None else make_system(DEFAULT_ENV_ID)
@@ -201,19 +240,34 @@ def discussion(stats: dict[str, dict[str, Spread]], episodes: int, env_settings:
 def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | None) -> list[str]:
     """The reference controller's returns and each algorithm's gap to it and sample efficiency (markdown)."""
     if not reference:
-        return [("No reference returns (`reference.json`): the runs recorded no initial states, or the system "
-                "has no reference controller."), ""]
+        return [
+            (
+                "No reference returns (`reference.json`): the runs recorded no initial states, or the system "
+                "has no reference controller."
+            ),
+            "",
+        ]
     n_seeds = len(reference.get("seeds", {}))
     gain = reference.get("gain") or []
-    gain_text = f", gain K = [{', '.join(f'{g:.2f}' for g in (gain[0] if gain and isinstance(gain[0], list) else gain))}]" \
-        if gain else ""
-    out = [f"The yardstick is the **{reference['controller']}**{gain_text}, computed by the project and rolled "
-           f"out on the true plant from every initial state our runs saw ({n_seeds} seed{'s' if n_seeds != 1 else ''}), "
-           f"{reference['episode_steps']} steps, unshaped reward: mean return "
-           f"**{reference['mean_return']:.3f}** per episode, {reference['mean_return_last10']:.3f} over the "
-           f"last 10 episodes' starts, {reference['unsafe_steps']} unsafe steps"
-           + ("" if reference.get("starts_agree", True) else
-              " (warning: the algorithms of a seed did not all start from the same states)") + ".", ""]
+    gain_text = (
+        f", gain K = [{', '.join(f'{g:.2f}' for g in (gain[0] if gain and isinstance(gain[0], list) else gain))}]"
+        if gain
+        else ""
+    )
+    out = [
+        f"The yardstick is the **{reference['controller']}**{gain_text}, computed by the project and rolled "
+        f"out on the true plant from every initial state our runs saw ({n_seeds} seed{'s' if n_seeds != 1 else ''}), "
+        f"{reference['episode_steps']} steps, unshaped reward: mean return "
+        f"**{reference['mean_return']:.3f}** per episode, {reference['mean_return_last10']:.3f} over the "
+        f"last 10 episodes' starts, {reference['unsafe_steps']} unsafe steps"
+        + (
+            ""
+            if reference.get("starts_agree", True)
+            else " (warning: the algorithms of a seed did not all start from the same states)"
+        )
+        + ".",
+        "",
+    ]
     head = ["", *[algo_label(a) for a in stats]]
     rows = [
         ("mean return, last 10 episodes", lambda s: fmt_spread(s["mean_return_last10"], "float2")),
@@ -226,12 +280,18 @@ def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | Non
     for label, cell in rows:
         lines.append("| " + " | ".join([label, *[cell(stats[a]) for a in stats]]) + " |")
     out += lines
-    out += ["", (f"*Sample efficiency:* the first episode k from which the moving mean of the return over the "
-                 f"last {WITHIN_WINDOW} episodes (fewer at the start) stays at least {WITHIN_FACTOR:g}x the "
-                 "reference's moving mean over the same episodes' starts (return >= "
-                 f"{WITHIN_FACTOR:g} x reference return, both negative) through the run's last episode; "
-                 "mean ± std over the seeds that get there, and how many do. *Cost ratio:* the last-10 mean "
-                 "return over the reference's on the same starts (1 = the reference)."), ""]
+    out += [
+        "",
+        (
+            f"*Sample efficiency:* the first episode k from which the moving mean of the return over the "
+            f"last {WITHIN_WINDOW} episodes (fewer at the start) stays at least {WITHIN_FACTOR:g}x the "
+            "reference's moving mean over the same episodes' starts (return >= "
+            f"{WITHIN_FACTOR:g} x reference return, both negative) through the run's last episode; "
+            "mean ± std over the seeds that get there, and how many do. *Cost ratio:* the last-10 mean "
+            "return over the reference's on the same starts (1 = the reference)."
+        ),
+        "",
+    ]
     return out
 
 
@@ -257,14 +317,30 @@ def per_run_table(rows: list[dict], metrics: list[tuple[str, str]] | None = None
     `metrics`: (column, label) of the system's episode metrics shown (default the pendulum's max |theta|).
     """
     metrics = [("max_abs_theta", "max |theta|")] if metrics is None else metrics
-    cols = [("algo", "algorithm"), ("seed", "seed"), ("status", "status"), ("episodes", "episodes"),
-            ("violating_episodes", "violating"), ("unsafe_steps", "unsafe steps"), *metrics,
-            ("mean_return", "mean return"), ("mean_return_last10", "last-10 return"),
-            ("return_gap_last10", "gap to reference"), ("episodes_to_2x_reference", "episodes to 2x reference"),
-            ("uncertified_rate", "uncertified"), ("wall_time_s", "wall time")]
-    kinds = {**{name: "float4" for name, _ in metrics}, "mean_return": "float2", "mean_return_last10": "float2",
-             "return_gap_last10": "float2", "episodes_to_2x_reference": "int",
-             "uncertified_rate": "percent", "wall_time_s": "duration"}
+    cols = [
+        ("algo", "algorithm"),
+        ("seed", "seed"),
+        ("status", "status"),
+        ("episodes", "episodes"),
+        ("violating_episodes", "violating"),
+        ("unsafe_steps", "unsafe steps"),
+        *metrics,
+        ("mean_return", "mean return"),
+        ("mean_return_last10", "last-10 return"),
+        ("return_gap_last10", "gap to reference"),
+        ("episodes_to_2x_reference", "episodes to 2x reference"),
+        ("uncertified_rate", "uncertified"),
+        ("wall_time_s", "wall time"),
+    ]
+    kinds = {
+        **{name: "float4" for name, _ in metrics},
+        "mean_return": "float2",
+        "mean_return_last10": "float2",
+        "return_gap_last10": "float2",
+        "episodes_to_2x_reference": "int",
+        "uncertified_rate": "percent",
+        "wall_time_s": "duration",
+    }
     lines = ["| " + " | ".join(label.replace("|", "\\|") for _, label in cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         cells = []
@@ -274,8 +350,12 @@ def per_run_table(rows: list[dict], metrics: list[tuple[str, str]] | None = None
                 cells.append(algo_label(v))
             elif key in FILTER_METRICS and r.get("filter") == "none":
                 cells.append("–")
-            elif key == "episodes_to_2x_reference" and v != "" and math.isnan(float(v)) \
-                    and not math.isnan(float(r.get("reference_return_last10", math.nan))):
+            elif (
+                key == "episodes_to_2x_reference"
+                and v != ""
+                and math.isnan(float(v))
+                and not math.isnan(float(r.get("reference_return_last10", math.nan)))
+            ):
                 cells.append("never")
             elif key in kinds:
                 cells.append(fmt_value(float(v), kinds[key]) if v != "" else "n/a")
@@ -285,31 +365,42 @@ def per_run_table(rows: list[dict], metrics: list[tuple[str, str]] | None = None
     return lines
 
 
-
 def figure_captions(system) -> dict[str, str]:
     """Captions of a reproduction's figures by figure name: the paper's for the pendulum, else from the system's
     metrics and phase projection."""
     if paper.has_published(system.name):
         return dict(paper.FIGURE_CAPTIONS)
-    caps = {m.name: f"{m.label[0].upper()}{m.label[1:]}" + (f"; dashed: the safe boundary {m.limit:g}." if m.limit
-                                                            is not None else ".")
-            for m in system.episode_metrics}
+    caps = {
+        m.name: f"{m.label[0].upper()}{m.label[1:]}"
+        + (f"; dashed: the safe boundary {m.limit:g}." if m.limit is not None else ".")
+        for m in system.episode_metrics
+    }
     proj = system.phase_projection
-    caps.update({
-        "return": "Return per episode; dotted: the reference controller's mean return.",
-        "sample_efficiency": paper.FIGURE_CAPTIONS["sample_efficiency"],
-        "traces_ddpg-qp": ("DDPG-QP, 2nd and last episode of the first seed: the episode metrics per step against "
-                           "their limits, and the action's components."),
-        "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (as for DDPG-QP).",
-        "certified_area": ("Volume of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to "
-                           "the true plant's reference set."),
-        "phase": (f"Phase portrait, first DDPG-SOSP seed, in the plane ({proj.labels[0].strip()}, "
-                  f"{proj.labels[1].strip()})" + (" through the origin of the other coordinates" if
-                                                    system.state_dim > 2 else "")
-                  + ": the reference set (filled, projected), the certified set(s), the QP polytope."),
-        "constraints_over_time": ("The episode metrics per step (each over the single post-step state) in the last "
-                                  "episode of the first seed of each algorithm, against their limits (dashed)."),
-    })
+    caps.update(
+        {
+            "return": "Return per episode; dotted: the reference controller's mean return.",
+            "sample_efficiency": paper.FIGURE_CAPTIONS["sample_efficiency"],
+            "traces_ddpg-qp": (
+                "DDPG-QP, 2nd and last episode of the first seed: the episode metrics per step against "
+                "their limits, and the action's components."
+            ),
+            "traces_ddpg-sosp": "DDPG-SOSP, 2nd and last episode of the first seed (as for DDPG-QP).",
+            "certified_area": (
+                "Volume of the certified set C per episode (DDPG-SOSP; band: min-max over seeds), next to "
+                "the true plant's reference set."
+            ),
+            "phase": (
+                f"Phase portrait, first DDPG-SOSP seed, in the plane ({proj.labels[0].strip()}, "
+                f"{proj.labels[1].strip()})"
+                + (" through the origin of the other coordinates" if system.state_dim > 2 else "")
+                + ": the reference set (filled, projected), the certified set(s), the QP polytope."
+            ),
+            "constraints_over_time": (
+                "The episode metrics per step (each over the single post-step state) in the last "
+                "episode of the first seed of each algorithm, against their limits (dashed)."
+            ),
+        }
+    )
     return caps
 
 
@@ -327,8 +418,9 @@ def run_env_settings(root: Path, rows: list[dict]) -> list[dict]:
     return seen
 
 
-def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=None, root: Path | None = None,
-                  system=None) -> str:
+def render_report(
+    rows: list[dict], figures=None, reproduction=None, outcomes=None, root: Path | None = None, system=None
+) -> str:
     """The markdown text of report.md from summary rows, a FigureSet and the Reproduction's settings.
 
     `system`: the runs' system (default: from the runs' config.yaml under `root`, else the pendulum).
@@ -336,21 +428,30 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
     system = system if system is not None else reproduction_system(root)
     published = paper.has_published(system.name)
     stats = aggregate(rows)
-    episodes = reproduction.episodes if reproduction is not None else int(
-        max((r.get("episodes", 0) for r in rows), default=0))
+    episodes = (
+        reproduction.episodes if reproduction is not None else int(max((r.get("episodes", 0) for r in rows), default=0))
+    )
     seeds = sorted({int(r["seed"]) for r in rows})
     envs = run_env_settings(root, rows) if root is not None else []
     steps = envs[0].get("episode_steps", system.episode_steps) if envs else system.episode_steps
-    lines = [paper.TITLE if published else
-             f"# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the {system.name} system (`{_env_id(system)}`)", ""]
-    lines.append(f"Generated by `sosrl reproduce` on {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')}"
-                 f"{_version_text()}.")
-    settings = [f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))})",
-                f"{episodes} episodes of {steps} steps per run"]
+    lines = [
+        paper.TITLE
+        if published
+        else f"# Reproduction: DDPG, DDPG-QP and DDPG-SOSP on the {system.name} system (`{_env_id(system)}`)",
+        "",
+    ]
+    lines.append(f"Generated by `sosrl reproduce` on {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')}{_version_text()}.")
+    settings = [
+        f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))})",
+        f"{episodes} episodes of {steps} steps per run",
+    ]
     recipes = recipe_names(rows, reproduction)
     if recipes:
-        settings.append(("learning recipe " if len(recipes) == 1 else "learning recipes (mixed!) ")
-                        + ", ".join(f"`{r}`" for r in recipes) + " for every algorithm")
+        settings.append(
+            ("learning recipe " if len(recipes) == 1 else "learning recipes (mixed!) ")
+            + ", ".join(f"`{r}`" for r in recipes)
+            + " for every algorithm"
+        )
     if reproduction is not None:
         if reproduction.quick:
             settings.append("the `--quick` preset")
@@ -366,8 +467,10 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
         lines += ["**Runs that did not finish** (their finished episodes, if any, are included):", ""]
         for r in incomplete:
             err = errors.get((r["algo"], r["seed"]))
-            lines.append(f"- {algo_label(r['algo'])} seed {r['seed']}: {r.get('status')}, {r['episodes']} episodes"
-                         + (f": `{err}`" if err else ""))
+            lines.append(
+                f"- {algo_label(r['algo'])} seed {r['seed']}: {r.get('status')}, {r['episodes']} episodes"
+                + (f": `{err}`" if err else "")
+            )
         lines.append("")
     if published:
         lines += paper.short_runs_note(episodes)
@@ -375,30 +478,51 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
     kernel = load_kernel_info(root) if root is not None else None
     unfiltered = unfiltered_algos(rows)
     if published:
-        lines += ["## Results next to the published numbers", "",
-                  "Ours: " + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1
-                              else "one seed") +
-                  "; counts are per run, out of the run's episodes or steps. Paper: REFERENCE.md, the first 150 "
-                  "episodes of each published run (one run each).", ""]
-        lines += (comparison_table(stats, unfiltered, kernel["area"] if kernel else None) if stats
-                  else ["No run has finished an episode yet."])
+        lines += [
+            "## Results next to the published numbers",
+            "",
+            "Ours: "
+            + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1 else "one seed")
+            + "; counts are per run, out of the run's episodes or steps. Paper: sosrl/data/published.json, the first 150 "
+            "episodes of each published run (one run each).",
+            "",
+        ]
+        lines += (
+            comparison_table(stats, unfiltered, kernel["area"] if kernel else None)
+            if stats
+            else ["No run has finished an episode yet."]
+        )
         ours, paper_ratio = paper.wall_time_ratio(stats)
         lines += ["", f"Wall-time ratio DDPG-SOSP / DDPG per step: ours {ratio(ours)}, paper {paper_ratio:.1f}x.", ""]
         if kernel:
-            lines += [(f"Viability kernel of the true plant (computed for this reproduction, `kernel.json`): area "
-                      f"{kernel['area']:.1f} on a {' x '.join(str(n) for n in kernel['grid']['shape'])} grid."), ""]
+            lines += [
+                (
+                    f"Viability kernel of the true plant (computed for this reproduction, `kernel.json`): area "
+                    f"{kernel['area']:.1f} on a {' x '.join(str(n) for n in kernel['grid']['shape'])} grid."
+                ),
+                "",
+            ]
     else:
-        lines += ["## Results", "",
-                  "Ours: " + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1
-                              else "one seed") +
-                  "; counts are per run, out of the run's episodes or steps. No published numbers exist for this "
-                  "system.", ""]
+        lines += [
+            "## Results",
+            "",
+            "Ours: "
+            + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1 else "one seed")
+            + "; counts are per run, out of the run's episodes or steps. No published numbers exist for this "
+            "system.",
+            "",
+        ]
         lines += results_table(stats, system, unfiltered, kernel) if stats else ["No run has finished an episode yet."]
         lines.append("")
         if kernel:
-            lines += [(f"Reference set of the true plant (computed for this reproduction, `kernel.json`, method "
-                      f"{kernel.get('method', 'grid viability')}): volume {kernel['area']:.4g} on a "
-                      f"{' x '.join(str(n) for n in kernel['grid']['shape'])} grid."), ""]
+            lines += [
+                (
+                    f"Reference set of the true plant (computed for this reproduction, `kernel.json`, method "
+                    f"{kernel.get('method', 'grid viability')}): volume {kernel['area']:.4g} on a "
+                    f"{' x '.join(str(n) for n in kernel['grid']['shape'])} grid."
+                ),
+                "",
+            ]
     if stats:
         lines += ["## Against the reference controller", ""]
         lines += reference_section(stats, load_reference_summary(root) if root is not None else None)
@@ -421,8 +545,7 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
         lines.append("")
 
     lines += ["## Discussion", ""]
-    lines += ([f"- {b}" for b in discussion(stats, episodes, envs, system, unfiltered)] if stats
-              else ["- No data yet."])
+    lines += [f"- {b}" for b in discussion(stats, episodes, envs, system, unfiltered)] if stats else ["- No data yet."]
     metrics = None if published else [(m.name, m.label.replace(" per episode", "")) for m in system.episode_metrics]
     lines += ["", "## Per run", ""] + per_run_table(rows, metrics)
     lines += ["", "## Definitions", "", paper.DEFINITIONS if published else _definitions(system), ""]
@@ -430,15 +553,20 @@ def render_report(rows: list[dict], figures=None, reproduction=None, outcomes=No
 
 
 def _definitions(system) -> str:
-    limits = [f"{m.name} {'>=' if m.reduce == 'min' else '<='} {m.limit:g}" for m in system.episode_metrics
-              if m.limit is not None]
-    return ("An unsafe step is a step whose post-step state violates the constraint set (`system.is_unsafe`); a "
-            "violating episode has an unsafe step" + (f" or breaks a metric limit ({', '.join(limits)})" if limits
-                                                       else "")
-            + ". Rates are over all steps of a run. An uncertified step is one where the filter could not prove "
-            "the applied action safe for the model's uncertainty interval (QP: slack > 0). Filter time is the "
-            "safety filter's time per step; wall time includes training. Per-run numbers: `summary.csv`; "
-            "per-episode and per-step data: `runs/{algo}/seed_{k}/`.")
+    limits = [
+        f"{m.name} {'>=' if m.reduce == 'min' else '<='} {m.limit:g}"
+        for m in system.episode_metrics
+        if m.limit is not None
+    ]
+    return (
+        "An unsafe step is a step whose post-step state violates the constraint set (`system.is_unsafe`); a "
+        "violating episode has an unsafe step"
+        + (f" or breaks a metric limit ({', '.join(limits)})" if limits else "")
+        + ". Rates are over all steps of a run. An uncertified step is one where the filter could not prove "
+        "the applied action safe for the model's uncertainty interval (QP: slack > 0). Filter time is the "
+        "safety filter's time per step; wall time includes training. Per-run numbers: `summary.csv`; "
+        "per-episode and per-step data: `runs/{algo}/seed_{k}/`."
+    )
 
 
 def _env_id(system) -> str:
@@ -446,7 +574,6 @@ def _env_id(system) -> str:
         return system_spec(system.name).env_id
     except ValueError:
         return system.name
-
 
 
 def recipe_names(rows: list[dict], reproduction=None) -> list[str]:
@@ -464,12 +591,17 @@ def _version_text() -> str:
         __version__ = "?"
     text = f" (sosrl {__version__}"
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False,
-                                cwd=Path(__file__).parent, timeout=5).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=False,
+            cwd=Path(__file__).parent,
+            timeout=5,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = ""
     return text + (f", commit {commit})" if commit else ")")
-
 
 
 def write_report(root: Path, rows: list[dict], figures=None, reproduction=None, outcomes=None, system=None) -> Path:

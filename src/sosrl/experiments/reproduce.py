@@ -11,6 +11,7 @@ more seeds or algorithms may be added to it later. Then the references (`DIR/ref
 `DIR/kernel.json`, `DIR/kernel.npz`: the true plant's viability kernel), `DIR/summary.csv`,
 `DIR/figures/*.png` and `DIR/report.md` are written from the result folders.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -90,24 +91,31 @@ class Reproduction:
         """The resolved RunConfig of one run (raises ValueError on a bad override)."""
         from sosrl.experiments.config import make_config
 
-        return make_config(algo, seed=seed, episodes=self.episodes, overrides=self.overrides_for(algo),
-                           recipe=self.recipe)
+        return make_config(
+            algo, seed=seed, episodes=self.episodes, overrides=self.overrides_for(algo), recipe=self.recipe
+        )
 
     def identity(self) -> dict:
         """What must agree for two invocations to be the same reproduction."""
-        return json.loads(json.dumps({"episodes": self.episodes, "recipe": self.recipe, "overrides": self.overrides},
-                                     sort_keys=True))
+        return json.loads(
+            json.dumps({"episodes": self.episodes, "recipe": self.recipe, "overrides": self.overrides}, sort_keys=True)
+        )
 
     def to_json(self) -> dict:
-        return {"algos": list(self.algos), "seeds": list(self.seeds), "episodes": self.episodes,
-                "recipe": self.recipe, "overrides": self.overrides, "quick": self.quick}
+        return {
+            "algos": list(self.algos),
+            "seeds": list(self.seeds),
+            "episodes": self.episodes,
+            "recipe": self.recipe,
+            "overrides": self.overrides,
+            "quick": self.quick,
+        }
 
     def merged(self, other: Reproduction) -> Reproduction:
         """This reproduction extended by `other`'s algorithms and seeds (same identity)."""
         algos = tuple(a for a in ALGOS if a in self.algos or a in other.algos)
         seeds = tuple(sorted(set(self.seeds) | set(other.seeds)))
-        return Reproduction(algos, seeds, self.episodes, dict(self.overrides), self.quick and other.quick,
-                            self.recipe)
+        return Reproduction(algos, seeds, self.episodes, dict(self.overrides), self.quick and other.quick, self.recipe)
 
 
 @dataclass(frozen=True)
@@ -134,9 +142,14 @@ def load_manifest(root: Path) -> Reproduction | None:
     try:
         data = json.loads(path.read_text())
         # a manifest written before recipes existed holds a run of the paper's recipe
-        return Reproduction(tuple(data["algos"]), tuple(int(s) for s in data["seeds"]), int(data["episodes"]),
-                            dict(data.get("overrides", {})), bool(data.get("quick", False)),
-                            str(data.get("recipe", "paper")))
+        return Reproduction(
+            tuple(data["algos"]),
+            tuple(int(s) for s in data["seeds"]),
+            int(data["episodes"]),
+            dict(data.get("overrides", {})),
+            bool(data.get("quick", False)),
+            str(data.get("recipe", "paper")),
+        )
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise ValueError(f"{path} is not a reproduction manifest ({err}); choose another --out") from None
 
@@ -154,10 +167,15 @@ def prepare_folder(root: Path, wanted: Reproduction) -> Reproduction:
             raise FileExistsError(f"{root} exists and holds no reproduction ({MANIFEST}); choose another --out")
         return wanted
     if old.identity() != wanted.identity():
-        diffs = [f"{k}: {old.identity()[k]!r} there, {wanted.identity()[k]!r} now"
-                 for k in ("episodes", "recipe", "overrides") if old.identity()[k] != wanted.identity()[k]]
-        raise FileExistsError(f"{root} holds a different reproduction ({'; '.join(diffs)}); it is left "
-                              f"untouched: rerun with the same settings to resume it, or choose another --out")
+        diffs = [
+            f"{k}: {old.identity()[k]!r} there, {wanted.identity()[k]!r} now"
+            for k in ("episodes", "recipe", "overrides")
+            if old.identity()[k] != wanted.identity()[k]
+        ]
+        raise FileExistsError(
+            f"{root} holds a different reproduction ({'; '.join(diffs)}); it is left "
+            f"untouched: rerun with the same settings to resume it, or choose another --out"
+        )
     return old.merged(wanted)
 
 
@@ -177,10 +195,19 @@ def plan(root: Path, repro: Reproduction) -> tuple[list[RunTask], list[RunOutcom
             if meta and meta.get("config_hash") not in (None, cfg.config_hash):
                 raise FileExistsError(
                     f"{out} holds a run of another configuration (config {meta.get('config_hash')}, now "
-                    f"{cfg.config_hash}); the code's defaults may have changed: choose another --out")
+                    f"{cfg.config_hash}); the code's defaults may have changed: choose another --out"
+                )
             if meta.get("status") == "complete" and meta.get("config_hash") == cfg.config_hash:
-                done.append(RunOutcome(algo, seed, out, "skipped", float(meta.get("wall_time_s", 0.0)),
-                                       int(meta.get("episodes_done", repro.episodes))))
+                done.append(
+                    RunOutcome(
+                        algo,
+                        seed,
+                        out,
+                        "skipped",
+                        float(meta.get("wall_time_s", 0.0)),
+                        int(meta.get("episodes_done", repro.episodes)),
+                    )
+                )
             else:
                 todo.append(RunTask(algo, seed, out, cfg))
     return todo, done
@@ -194,8 +221,13 @@ def with_tensorboard(tasks: list[RunTask], tensorboard: Path | None) -> list[Run
     return [dataclasses.replace(t, tensorboard_dir=Path(tensorboard) / t.algo / f"seed_{t.seed}") for t in tasks]
 
 
-def execute(tasks: list[RunTask], jobs: int = 1, runner: Callable | None = None, progress: bool | None = None,
-            backend: Backend | None = None) -> list[RunOutcome]:
+def execute(
+    tasks: list[RunTask],
+    jobs: int = 1,
+    runner: Callable | None = None,
+    progress: bool | None = None,
+    backend: Backend | None = None,
+) -> list[RunOutcome]:
     """Run the tasks on `backend` (default: in this process when jobs == 1, else a local pool of `jobs`).
 
     `runner(config, out_dir, resume=True, progress=bool)` defaults to `sosrl.experiments.runner.run`;

@@ -7,6 +7,7 @@ Columns come from the run's system: `episode, return`, the system's episode metr
 components (`a_rl`, ... for one action, `a_rl_1`, `a_rl_2`, ... for several) and the model check's
 `model_residual`, `model_halfwidth`, `model_violation`.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -18,18 +19,39 @@ from sosrl.systems import make_system
 
 #: columns after the system's metrics, before the extensions (the published table's order)
 _CORE = ["unsafe_steps", "intervention_steps", "uncertified_steps", "filter_time_ms_mean", "wall_time_s"]
-_EXTENSIONS = ["filter_time_ms_p99", "fallback_steps", "solver_failures", "slack_steps", "faults_injected",
-               "certified_area", "gp_points",
-               # the online model check (sosrl.layer, issue 10): residuals outside W, certified steps among them
-               # (their guarantee is void), the response's margin after the episode's refit, whether the
-               # episode started outside the filter's certified set, and whether the barrier's certificate
-               # covers the refitted model's bound over C (re-synthesis on; empty otherwise)
-               "model_violations", "void_certified_steps", "model_margin", "start_outside_certified",
-               "barrier_covers_model"]
+_EXTENSIONS = [
+    "filter_time_ms_p99",
+    "fallback_steps",
+    "solver_failures",
+    "slack_steps",
+    "faults_injected",
+    "certified_area",
+    "gp_points",
+    # the online model check (sosrl.layer): residuals outside W, certified steps among them
+    # (their guarantee is void), the response's margin after the episode's refit, whether the
+    # episode started outside the filter's certified set, and whether the barrier's certificate
+    # covers the refitted model's bound over C (re-synthesis on; empty otherwise)
+    "model_violations",
+    "void_certified_steps",
+    "model_margin",
+    "start_outside_certified",
+    "barrier_covers_model",
+]
 #: the action's components in steps.csv
 ACTION_PARTS = ("a_rl", "a_bar", "a_nom", "a_cbf", "action")
-_STEP_TAIL = ["barrier", "margin", "intervened", "certified", "fallback", "unsafe", "filter_time_ms", "status",
-              "model_residual", "model_halfwidth", "model_violation"]
+_STEP_TAIL = [
+    "barrier",
+    "margin",
+    "intervened",
+    "certified",
+    "fallback",
+    "unsafe",
+    "filter_time_ms",
+    "status",
+    "model_residual",
+    "model_halfwidth",
+    "model_violation",
+]
 
 
 def episode_columns(system) -> list[str]:

@@ -9,6 +9,7 @@ progress and `resume=True` continues from there. The between-episode work is `Ep
 same code path `sosrl.make_safe_env(...).end_episode()` runs for any other driver. A checkpoint keeps the
 replay buffer's filled part only (`replay_contents`), restored exactly into a fresh buffer on resume.
 """
+
 from __future__ import annotations
 
 import json
@@ -65,25 +66,56 @@ def build_env(cfg: RunConfig):
     m = cfg.model
     ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound)
     # one GP per uncertainty direction (direction j seeded with seed + j)
-    gps = [default_gp(system, m.prior_bound, seed=cfg.seed + j, mean_degree=m.mean_degree, prior_scale_value=ps,
-                      action_mean_degree=m.action_mean_degree, max_points=m.max_points,
-                      optimize_every=m.optimize_every, min_signal_std=m.min_signal_fraction * ps,
-                      min_noise_level=m.min_noise_level) for j in range(system.uncertainty_dim)]
-    model = LearnedModel(system, k_delta=m.k_delta, prior_bound=m.prior_bound, action_grid=m.action_grid,
-                         min_points=m.min_points, min_halfwidth=m.min_halfwidth, gps=gps, learn=m.learn,
-                         margin_factor=m.margin_factor, forget_on_change=m.forget_on_change)
+    gps = [
+        default_gp(
+            system,
+            m.prior_bound,
+            seed=cfg.seed + j,
+            mean_degree=m.mean_degree,
+            prior_scale_value=ps,
+            action_mean_degree=m.action_mean_degree,
+            max_points=m.max_points,
+            optimize_every=m.optimize_every,
+            min_signal_std=m.min_signal_fraction * ps,
+            min_noise_level=m.min_noise_level,
+        )
+        for j in range(system.uncertainty_dim)
+    ]
+    model = LearnedModel(
+        system,
+        k_delta=m.k_delta,
+        prior_bound=m.prior_bound,
+        action_grid=m.action_grid,
+        min_points=m.min_points,
+        min_halfwidth=m.min_halfwidth,
+        gps=gps,
+        learn=m.learn,
+        margin_factor=m.margin_factor,
+        forget_on_change=m.forget_on_change,
+    )
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}
     flt = make_filter(cfg.filter["kind"], system, model, **opts)
     comp = None
     if cfg.compensator.enabled and cfg.filter["kind"] != "none":
         c = cfg.compensator
-        comp = Compensator(system.state_dim, system.action_dim, c.hidden_layers, c.max_points, c.max_iter,
-                           c.learning_rate_init, c.max_output, seed=cfg.seed, state_scale=system.state_scale,
-                           target=c.target, opposing=c.opposing)
+        comp = Compensator(
+            system.state_dim,
+            system.action_dim,
+            c.hidden_layers,
+            c.max_points,
+            c.max_iter,
+            c.learning_rate_init,
+            c.max_output,
+            seed=cfg.seed,
+            state_scale=system.state_scale,
+            target=c.target,
+            opposing=c.opposing,
+        )
     if not cfg.barrier.get("resynthesize", False):
         check_start_box(system, flt)  # a given barrier must contain the starts (a synthesized one is checked later)
-    layer = SafetyLayer(env, flt, comp, model_check=cfg.filter["kind"] != "none",
-                        intervention_penalty=cfg.agent.intervention_penalty)
+    layer = SafetyLayer(
+        env, flt, comp, model_check=cfg.filter["kind"] != "none", intervention_penalty=cfg.agent.intervention_penalty
+    )
     agent_env = layer
     if cfg.agent.observation != "env" or cfg.agent.observation_scale:
         agent_env = ObservationFeatures(layer, cfg.agent.observation, cfg.agent.observation_scale)
@@ -106,6 +138,7 @@ class EpisodeUpdate:
     `barrier_covers_model` and `certified_area` [state units^2]: None without barrier re-synthesis.
     `filter_stats`: the filter's per-episode quantities (`SafetyFilter.episode_stats`).
     """
+
     episode: int
     steps: int
     model_violations: int
@@ -139,8 +172,7 @@ class EpisodeUpdater:
     first barrier for the prior model (needs pydrake; ValueError for a system without a polynomial model).
     """
 
-    def __init__(self, system, model: LearnedModel, safety_filter, compensator, barrier_options: dict,
-                 filtered: bool):
+    def __init__(self, system, model: LearnedModel, safety_filter, compensator, barrier_options: dict, filtered: bool):
         self.system = system
         self.model = model
         self.filter = safety_filter
@@ -156,6 +188,7 @@ class EpisodeUpdater:
         # a system without a polynomial model on a box refuses re-synthesis here, before any work (ValueError)
         self.system.polynomial_nominal()
         from sosrl.barriers.manager import BarrierManager  # needs pydrake
+
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
         warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
         for k in ("box_lo", "box_hi", "bound_grid"):
@@ -166,9 +199,12 @@ class EpisodeUpdater:
         if b is not None:
             self.filter.set_barrier(b)
         else:
-            log.warning("no barrier can be certified for the prior model (%s): episode 1 uses the configured "
-                        "barrier %r, and its steps are certified only where the filter proves them",
-                        self.model.source, self.filter.barrier.name)
+            log.warning(
+                "no barrier can be certified for the prior model (%s): episode 1 uses the configured "
+                "barrier %r, and its steps are certified only where the filter proves them",
+                self.model.source,
+                self.filter.barrier.name,
+            )
             if warm:
                 # the first re-synthesis after data starts from this barrier (fast warm start, not a certificate)
                 self.manager.barrier = resolve_barrier(warm, self.system)
@@ -188,8 +224,12 @@ class EpisodeUpdater:
             self.filter.set_barrier(b)
             return b, True
         if grown:
-            log.warning("episode %d: the model's bound outgrew the barrier's certificate and re-synthesis failed "
-                        "(%s); steps the filter cannot certify are counted", ep, self.manager.last_reason)
+            log.warning(
+                "episode %d: the model's bound outgrew the barrier's certificate and re-synthesis failed "
+                "(%s); steps the filter cannot certify are counted",
+                ep,
+                self.manager.last_reason,
+            )
         return None, covers
 
     def update(self, records: list[StepRecord], episode: int) -> EpisodeUpdate:
@@ -202,27 +242,43 @@ class EpisodeUpdater:
         refit, barrier, covers = False, None, None
         if self.filtered:
             if violations:
-                log.warning("episode %d: %d model violations (%d of them on certified steps, whose guarantee is "
-                            "void); response: W widened at once (margin %.4g), GP refit now%s", episode, violations,
-                            void, self.model.margin, ", barrier re-synthesis forced" if self.manager is not None else "")
-            self.model.add_episode([r.state for r in records], [r.action for r in records],
-                                   [r.next_state for r in records])
+                log.warning(
+                    "episode %d: %d model violations (%d of them on certified steps, whose guarantee is "
+                    "void); response: W widened at once (margin %.4g), GP refit now%s",
+                    episode,
+                    violations,
+                    void,
+                    self.model.margin,
+                    ", barrier re-synthesis forced" if self.manager is not None else "",
+                )
+            self.model.add_episode(
+                [r.state for r in records], [r.action for r in records], [r.next_state for r in records]
+            )
             refit = bool(self.model.refit())
             self.filter.on_model_update()
             if self.manager is not None:
                 barrier, covers = self._maybe_resynthesize(episode, force=violations > 0)
                 covers = bool(covers)
         if self.compensator is not None:
-            self.compensator.add_episode([r.state for r in records], [r.a_bar for r in records],
-                                         [r.a_cbf for r in records])
+            self.compensator.add_episode(
+                [r.state for r in records], [r.a_bar for r in records], [r.a_cbf for r in records]
+            )
             self.compensator.fit()
         stats = self.filter.episode_stats()
         return EpisodeUpdate(
-            episode=episode, steps=len(records), model_violations=violations if self.filtered else 0,
-            void_certified_steps=void if self.filtered else 0, model_refit=refit, model_margin=self.model.margin,
-            gp_points=len(self.model.data), barrier=barrier, barrier_covers_model=covers,
+            episode=episode,
+            steps=len(records),
+            model_violations=violations if self.filtered else 0,
+            void_certified_steps=void if self.filtered else 0,
+            model_refit=refit,
+            model_margin=self.model.margin,
+            gp_points=len(self.model.data),
+            barrier=barrier,
+            barrier_covers_model=covers,
             certified_area=self.manager.certified_area if self.manager is not None else None,
-            compensator_refit=self.compensator is not None, filter_stats=stats)
+            compensator_refit=self.compensator is not None,
+            filter_stats=stats,
+        )
 
 
 #: most start-box points the start check evaluates (beyond: the box's corners and a seeded sample)
@@ -252,7 +308,8 @@ def check_start_box(system, flt, n: int = 11) -> None:
             raise ValueError(
                 f"the {flt.name!r} filter's safe set does not contain the start box {lo.tolist()}..{hi.tolist()}: "
                 f"barrier value {v:.4g} < 0 at state {np.round(s, 4).tolist()}; choose another barrier or a "
-                f"smaller start box (the system's env.* start parameters)")
+                f"smaller start box (the system's env.* start parameters)"
+            )
 
 
 def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = True) -> dict:
@@ -264,22 +321,26 @@ def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = T
     ft = np.array([1e3 * r.filter_time_s for r in recs])
     row = {"episode": episode, "return": float(sum(r.reward for r in recs))}
     row.update(system.episode_metric_values(np.array([r.next_state for r in recs])))
-    row.update({
-        "unsafe_steps": int(sum(r.unsafe for r in recs)),
-        "intervention_steps": int(sum(r.intervened for r in recs)),
-        "uncertified_steps": int(sum(not r.certified for r in recs)),
-        "filter_time_ms_mean": float(ft.mean()),
-        "filter_time_ms_p99": float(np.percentile(ft, 99)),
-        "fallback_steps": int(sum(r.fallback for r in recs)),
-        "solver_failures": int(sum(r.solver_failure for r in recs)),
-        "slack_steps": int(sum(r.slack > 0 for r in recs)),
-    })
+    row.update(
+        {
+            "unsafe_steps": int(sum(r.unsafe for r in recs)),
+            "intervention_steps": int(sum(r.intervened for r in recs)),
+            "uncertified_steps": int(sum(not r.certified for r in recs)),
+            "filter_time_ms_mean": float(ft.mean()),
+            "filter_time_ms_p99": float(np.percentile(ft, 99)),
+            "fallback_steps": int(sum(r.fallback for r in recs)),
+            "solver_failures": int(sum(r.solver_failure for r in recs)),
+            "slack_steps": int(sum(r.slack > 0 for r in recs)),
+        }
+    )
     if filtered:
-        row.update({
-            "model_violations": int(sum(r.model_violation for r in recs)),
-            "void_certified_steps": int(sum(r.model_violation and r.certified for r in recs)),
-            "start_outside_certified": int(not recs[0].barrier >= 0),
-        })
+        row.update(
+            {
+                "model_violations": int(sum(r.model_violation for r in recs)),
+                "void_certified_steps": int(sum(r.model_violation and r.certified for r in recs)),
+                "start_outside_certified": int(not recs[0].barrier >= 0),
+            }
+        )
     row.update({f"start_{name}": float(recs[0].state[i]) for i, name in enumerate(system.state_names)})
     return row
 
@@ -306,14 +367,29 @@ def step_rows(episode: int, recs: list[StepRecord], system) -> list[dict]:
     for k, r in enumerate(recs):
         row = {"episode": episode, "step": k}
         row.update({name: float(r.state[i]) for i, name in enumerate(names)})
-        for part, value in (("a_rl", r.a_rl), ("a_bar", r.a_bar), ("a_nom", r.a_nom), ("a_cbf", r.a_cbf),
-                            ("action", r.action)):
+        for part, value in (
+            ("a_rl", r.a_rl),
+            ("a_bar", r.a_bar),
+            ("a_nom", r.a_nom),
+            ("a_cbf", r.a_cbf),
+            ("action", r.action),
+        ):
             row.update({c: float(v) for c, v in zip(cols[part], value)})
-        row.update({"barrier": r.barrier, "margin": r.margin, "intervened": int(r.intervened),
-                    "certified": int(r.certified), "fallback": int(r.fallback), "unsafe": int(r.unsafe),
-                    "filter_time_ms": 1e3 * r.filter_time_s, "status": r.status,
-                    "model_residual": r.model_residual, "model_halfwidth": r.model_halfwidth,
-                    "model_violation": int(r.model_violation)})
+        row.update(
+            {
+                "barrier": r.barrier,
+                "margin": r.margin,
+                "intervened": int(r.intervened),
+                "certified": int(r.certified),
+                "fallback": int(r.fallback),
+                "unsafe": int(r.unsafe),
+                "filter_time_ms": 1e3 * r.filter_time_s,
+                "status": r.status,
+                "model_residual": r.model_residual,
+                "model_halfwidth": r.model_halfwidth,
+                "model_violation": int(r.model_violation),
+            }
+        )
         rows.append(row)
     return rows
 
@@ -331,20 +407,22 @@ def replay_contents(buffer) -> dict:
         if value is not None:
             # without next_observations the next observation of the last transition sits one row further
             rows = n + 1 if name == "observations" and buffer.next_observations is None else n
-            arrays[name] = np.array(value[:min(rows, buffer.buffer_size)])
+            arrays[name] = np.array(value[: min(rows, buffer.buffer_size)])
     return {"buffer_size": buffer.buffer_size, "pos": buffer.pos, "full": buffer.full, "arrays": arrays}
 
 
 def restore_replay(buffer, contents: dict) -> None:
     """Fill a freshly allocated SB3 ReplayBuffer with `replay_contents` output (exact: the rest stays zero)."""
     if contents["buffer_size"] != buffer.buffer_size:
-        raise ValueError(f"checkpoint's replay buffer holds {contents['buffer_size']} transitions, the agent's "
-                         f"agent.buffer_size is {buffer.buffer_size}")
+        raise ValueError(
+            f"checkpoint's replay buffer holds {contents['buffer_size']} transitions, the agent's "
+            f"agent.buffer_size is {buffer.buffer_size}"
+        )
     for name, value in contents["arrays"].items():
         target = getattr(buffer, name)
         if target is None or target.shape[1:] != value.shape[1:]:
             raise ValueError(f"checkpoint's replay array {name!r} does not fit the agent's buffer")
-        target[:len(value)] = value
+        target[: len(value)] = value
     buffer.pos, buffer.full = contents["pos"], contents["full"]
 
 
@@ -366,8 +444,9 @@ class Trainer:
             progress = sys.stderr.isatty() and not os.environ.get("CI")
         self.progress = progress
         self._bar = None
-        self.updater = EpisodeUpdater(self.system, self.model, self.filter, self.comp, cfg.barrier,
-                                      filtered=cfg.filter["kind"] != "none")
+        self.updater = EpisodeUpdater(
+            self.system, self.model, self.filter, self.comp, cfg.barrier, filtered=cfg.filter["kind"] != "none"
+        )
 
     @property
     def manager(self):
@@ -414,8 +493,9 @@ class Trainer:
             self.episode_logger.log_episode(row, step=self.agent.num_timesteps)
         if self._bar is not None:
             self._bar.update(1)
-            self._bar.set_postfix(ret=f"{row['return']:.1f}", unsafe=row["unsafe_steps"],
-                                  interv=row["intervention_steps"])
+            self._bar.set_postfix(
+                ret=f"{row['return']:.1f}", unsafe=row["unsafe_steps"], interv=row["intervention_steps"]
+            )
         log.debug("episode %d: %s", ep, row)
 
     def _write(self, ep: int, recs: list[StepRecord]) -> None:
@@ -431,12 +511,20 @@ class Trainer:
         self._write_meta("running" if ep < self.cfg.episodes else "complete")
 
     def _write_meta(self, status: str) -> None:
-        meta = {"status": status, "algo": self.cfg.algo, "recipe": self.cfg.recipe, "seed": self.cfg.seed,
-                "episodes": self.cfg.episodes,
-                "episodes_done": len(self.rows), "wall_time_s": self.rows[-1]["wall_time_s"] if self.rows else 0.0,
-                "config_hash": self.cfg.config_hash, "filter": self.cfg.filter["kind"],
-                "k_delta": self.model.k_delta, "k_delta_confidence": self.model.confidence,
-                "torch_threads": torch.get_num_threads()}
+        meta = {
+            "status": status,
+            "algo": self.cfg.algo,
+            "recipe": self.cfg.recipe,
+            "seed": self.cfg.seed,
+            "episodes": self.cfg.episodes,
+            "episodes_done": len(self.rows),
+            "wall_time_s": self.rows[-1]["wall_time_s"] if self.rows else 0.0,
+            "config_hash": self.cfg.config_hash,
+            "filter": self.cfg.filter["kind"],
+            "k_delta": self.model.k_delta,
+            "k_delta_confidence": self.model.confidence,
+            "torch_threads": torch.get_num_threads(),
+        }
         atomic_write_text(self.out / "run.json", json.dumps(meta, indent=2))
 
     # -- checkpoints ----------------------------------------------------------------------------------
@@ -532,16 +620,24 @@ class Trainer:
         def hook() -> None:
             for recs in trainer.layer.pop_finished():
                 trainer.end_episode(recs)
+
         self.agent.step_hook = hook
 
         if self.progress:
             from tqdm import tqdm
-            self._bar = tqdm(total=self.cfg.episodes, initial=len(self.rows), unit="ep",
-                             desc=f"{self.cfg.algo} seed {self.cfg.seed}", leave=True)
+
+            self._bar = tqdm(
+                total=self.cfg.episodes,
+                initial=len(self.rows),
+                unit="ep",
+                desc=f"{self.cfg.algo} seed {self.cfg.seed}",
+                leave=True,
+            )
         self.t_start = self.t_episode = time.perf_counter()
         try:
-            self.agent.learn(total_timesteps=remaining, callback=_Cb(), reset_num_timesteps=not self.rows,
-                             progress_bar=False)
+            self.agent.learn(
+                total_timesteps=remaining, callback=_Cb(), reset_num_timesteps=not self.rows, progress_bar=False
+            )
         finally:
             if self._bar is not None:
                 self._bar.close()
@@ -564,17 +660,21 @@ def _check_out_dir(cfg: RunConfig, out: Path, resume: bool) -> str:
     if meta.get("config_hash") != cfg.config_hash:
         raise FileExistsError(
             f"result folder {out} holds a different run (algo {meta.get('algo')}, seed {meta.get('seed')}, "
-            f"config {meta.get('config_hash')} vs {cfg.config_hash}); it is left untouched: choose another --out")
+            f"config {meta.get('config_hash')} vs {cfg.config_hash}); it is left untouched: choose another --out"
+        )
     if meta.get("status") == "complete":
         return "complete"
     if not resume:
-        raise FileExistsError(f"result folder {out} holds an unfinished run of this config "
-                              f"({meta.get('episodes_done')} episodes done): pass --resume to continue it")
+        raise FileExistsError(
+            f"result folder {out} holds an unfinished run of this config "
+            f"({meta.get('episodes_done')} episodes done): pass --resume to continue it"
+        )
     return "resume" if (out / "checkpoint").exists() or (out / ".checkpoint.old").exists() else "new"
 
 
-def run(cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: bool | None = None,
-        episode_logger=None) -> RunResult:
+def run(
+    cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: bool | None = None, episode_logger=None
+) -> RunResult:
     """Train one run of `cfg` into `out_dir` (see the module docstring); returns its result.
 
     `episode_logger` (an EpisodeLogger, e.g. TensorBoardLogger) receives every finished episode's row;
@@ -603,6 +703,7 @@ def run(cfg: RunConfig, out_dir: str | Path, resume: bool = False, progress: boo
     def _handler(signum, frame):
         trainer.stop_requested = True
         raise KeyboardInterrupt
+
     old = {}
     try:
         for sig in (signal.SIGTERM,):

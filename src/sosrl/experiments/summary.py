@@ -4,7 +4,7 @@ A result folder is what `sosrl.experiments.runner.run` writes (`episodes.csv`, `
 `config.yaml`); a reproduction folder holds them as `runs/{algo}/seed_{k}/`. Everything here reads
 files only, so it works on finished, interrupted and synthetic folders alike.
 
-Definitions (one per metric, the same as REFERENCE.md's published table for the pendulum):
+Definitions (one per metric, the same as the published table, sosrl/data/published.json, for the pendulum):
 
 - violating episode: an episode with `unsafe_steps > 0` or an episode metric of the system beyond its limit
   (`EpisodeMetric.limit`: above it for a "max" metric, below it for a "min" one; the pendulum:
@@ -30,6 +30,7 @@ Definitions (one per metric, the same as REFERENCE.md's published table for the 
   reference's moving mean over the same episodes (return_j >= 2 reference_j, returns being negative
   costs); empty (NaN) when the run never stays there (in particular when its last window is not).
 """
+
 from __future__ import annotations
 
 import json
@@ -49,13 +50,29 @@ ALGO_LABELS = {"ddpg": "DDPG", "ddpg-qp": "DDPG-QP", "ddpg-sosp": "DDPG-SOSP"}
 DEFAULT_EPISODE_STEPS = 200
 
 _HEAD = ["algo", "seed", "episodes", "violating_episodes", "unsafe_steps"]
-_TAIL = ["mean_return", "mean_return_last10", "intervention_rate", "uncertified_rate", "filter_time_ms_mean",
-         "wall_time_s",
-         # extensions
-         "status", "filter", "steps", "wall_time_per_step_s", "final_certified_area",
-         "model_violations", "void_certified_steps", "starts_outside_certified",
-         "recipe", "reference_mean_return", "reference_return_last10", "return_gap_last10",
-         "episodes_to_2x_reference", "uncertified_steps_after_first"]
+_TAIL = [
+    "mean_return",
+    "mean_return_last10",
+    "intervention_rate",
+    "uncertified_rate",
+    "filter_time_ms_mean",
+    "wall_time_s",
+    # extensions
+    "status",
+    "filter",
+    "steps",
+    "wall_time_per_step_s",
+    "final_certified_area",
+    "model_violations",
+    "void_certified_steps",
+    "starts_outside_certified",
+    "recipe",
+    "reference_mean_return",
+    "reference_return_last10",
+    "return_gap_last10",
+    "episodes_to_2x_reference",
+    "uncertified_steps_after_first",
+]
 IDENTIFIERS = ("algo", "seed", "status", "filter", "recipe")
 
 
@@ -158,8 +175,9 @@ def moving_mean(values: list[float], window: int = WITHIN_WINDOW) -> list[float]
     return out
 
 
-def episodes_within_factor(returns: list[float], reference: list[float], factor: float = WITHIN_FACTOR,
-                           window: int = WITHIN_WINDOW) -> float:
+def episodes_within_factor(
+    returns: list[float], reference: list[float], factor: float = WITHIN_FACTOR, window: int = WITHIN_WINDOW
+) -> float:
     """The first episode (1-based) from which the moving mean of `returns` stays >= factor x the reference's.
 
     Both lists are per episode, in episode order, of equal length (returns are negative costs, so
@@ -194,8 +212,13 @@ def _beyond(value: float, metric) -> bool:
     return value < metric.limit if metric.reduce == "min" else value > metric.limit
 
 
-def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = None,
-                  reference: dict[int, float] | None = None, system=None) -> dict:
+def summarize_run(
+    run_dir: Path,
+    algo: str | None = None,
+    seed: int | None = None,
+    reference: dict[int, float] | None = None,
+    system=None,
+) -> dict:
     """One summary row (`summary_columns(system)`, in that order) from a result folder.
 
     `algo` and `seed` default to run.json's; `system` to the run's (config.yaml; the pendulum without
@@ -209,10 +232,23 @@ def summarize_run(run_dir: Path, algo: str | None = None, seed: int | None = Non
     meta = read_run_json(run_dir)
     rows = episode_rows(run_dir)
     n = len(rows)
-    col = {c: [r.get(c, math.nan) for r in rows] for c in
-           ("episode", "return", "unsafe_steps", "intervention_steps",
-            "uncertified_steps", "filter_time_ms_mean", "wall_time_s", "certified_area", "model_violations",
-            "void_certified_steps", "start_outside_certified", *(m.name for m in metrics))}
+    col = {
+        c: [r.get(c, math.nan) for r in rows]
+        for c in (
+            "episode",
+            "return",
+            "unsafe_steps",
+            "intervention_steps",
+            "uncertified_steps",
+            "filter_time_ms_mean",
+            "wall_time_s",
+            "certified_area",
+            "model_violations",
+            "void_certified_steps",
+            "start_outside_certified",
+            *(m.name for m in metrics),
+        )
+    }
     steps = steps_per_episode(run_dir, col["episode"])
     total_steps = sum(steps)
     unsafe = [0.0 if math.isnan(u) else u for u in col["unsafe_steps"]]
@@ -288,8 +324,11 @@ def discover_runs(root: Path) -> list[tuple[str, int, Path]]:
     return sorted(found, key=lambda t: (order.get(t[0], len(order)), t[0], t[1]))
 
 
-def summarize_reproduction(root: Path, algos: list[str] | None = None, seeds: list[int] | None = None,
-                           ) -> list[dict]:
+def summarize_reproduction(
+    root: Path,
+    algos: list[str] | None = None,
+    seeds: list[int] | None = None,
+) -> list[dict]:
     """Summary rows for the runs of a reproduction folder (all found, or the given algos x seeds).
 
     The reference columns come from the folder's reference.csv when it exists.
@@ -298,8 +337,7 @@ def summarize_reproduction(root: Path, algos: list[str] | None = None, seeds: li
     system = None
     if algos is None or seeds is None:
         found = discover_runs(root)
-        pairs = [(a, s) for a, s, _ in found
-                 if (algos is None or a in algos) and (seeds is None or s in seeds)]
+        pairs = [(a, s) for a, s, _ in found if (algos is None or a in algos) and (seeds is None or s in seeds)]
     else:
         pairs = [(a, s) for a in algos for s in seeds]
     for a, s in pairs:  # one system per reproduction: the first run's with a config.yaml
@@ -353,5 +391,7 @@ def aggregate(rows: list[dict]) -> dict[str, dict[str, Spread]]:
             by_algo.setdefault(r["algo"], []).append(r)
     order = {a: i for i, a in enumerate(ALGOS)}
     metrics = [c for c in row_columns(rows) if c not in IDENTIFIERS] if rows else METRICS
-    return {algo: {m: Spread.of([_float(r.get(m)) for r in rs]) for m in metrics}
-            for algo, rs in sorted(by_algo.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0]))}
+    return {
+        algo: {m: Spread.of([_float(r.get(m)) for r in rs]) for m in metrics}
+        for algo, rs in sorted(by_algo.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0]))
+    }

@@ -30,6 +30,7 @@ The grid is validated before any run starts: unknown keys, empty axes or cells, 
 names, an axis key set elsewhere too, and every cell's configuration (bad config keys or values) are
 errors that name what is wrong.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -72,8 +73,15 @@ SWEEP_MANIFEST = "sweep.json"
 GRID_KEYS = ("algos", "seeds", "episodes", "set", "axes", "cells")
 CELL_KEYS = ("name", "set")
 #: per cell and algorithm, mean and std over seeds of these summary.csv metrics
-SWEEP_METRICS = ("mean_return_last10", "unsafe_steps", "violating_episodes", "intervention_rate",
-                 "uncertified_rate", "filter_time_ms_mean", "wall_time_s")
+SWEEP_METRICS = (
+    "mean_return_last10",
+    "unsafe_steps",
+    "violating_episodes",
+    "intervention_rate",
+    "uncertified_rate",
+    "filter_time_ms_mean",
+    "wall_time_s",
+)
 MAX_NAME_BYTES = 200  # file systems allow 255 bytes per folder name
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._=,@+-]*$")
 
@@ -114,9 +122,14 @@ class Grid:
         return Reproduction(self.algos, self.seeds, self.episodes, dict(cell.overrides))
 
     def to_json(self) -> dict:
-        return {"algos": list(self.algos), "seeds": list(self.seeds), "episodes": self.episodes,
-                "set": self.common, "axes": self.axes,
-                "cells": [{"name": n, "set": s} for n, s in self.named]}
+        return {
+            "algos": list(self.algos),
+            "seeds": list(self.seeds),
+            "episodes": self.episodes,
+            "set": self.common,
+            "axes": self.axes,
+            "cells": [{"name": n, "set": s} for n, s in self.named],
+        }
 
 
 def _slug(value) -> str:
@@ -165,10 +178,14 @@ def parse_grid(data, source: str = "grid") -> Grid:
         if seeds < 1:
             raise ValueError(f"{source}: seeds must be a positive number of seeds or a list of seeds, got {seeds}")
         seeds = list(range(seeds))
-    if (not isinstance(seeds, list) or not seeds
-            or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)):
-        raise ValueError(f"{source}: seeds must be a positive integer or a non-empty list of non-negative "
-                         f"integers, got {seeds!r}")
+    if (
+        not isinstance(seeds, list)
+        or not seeds
+        or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)
+    ):
+        raise ValueError(
+            f"{source}: seeds must be a positive integer or a non-empty list of non-negative integers, got {seeds!r}"
+        )
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"{source}: seeds lists a seed twice: {seeds!r}")
     episodes = data.get("episodes", DEFAULTS["episodes"])
@@ -197,26 +214,27 @@ def parse_grid(data, source: str = "grid") -> Grid:
     if "cells" in data:
         cells = data["cells"]
         if not isinstance(cells, list) or not cells:
-            raise ValueError(f"{source}: cells must be a non-empty list of {{name: ..., set: {{...}}}}, "
-                             f"got {cells!r}")
+            raise ValueError(f"{source}: cells must be a non-empty list of {{name: ..., set: {{...}}}}, got {cells!r}")
         for i, cell in enumerate(cells):
             if not isinstance(cell, dict):
-                raise ValueError(f"{source}: cells[{i}] must be a mapping with name and set, "
-                                 f"got {cell!r}")
+                raise ValueError(f"{source}: cells[{i}] must be a mapping with name and set, got {cell!r}")
             bad = [k for k in cell if k not in CELL_KEYS]
             if bad:
                 raise ValueError(f"{source}: cells[{i}]: unknown key {bad[0]!r}; known: {', '.join(CELL_KEYS)}")
             name = cell.get("name")
             if not isinstance(name, str) or not _NAME.match(name):
-                raise ValueError(f"{source}: cells[{i}]: name must be a folder name of letters, digits and "
-                                 f"._=,@+- (not starting with a symbol), got {name!r}")
+                raise ValueError(
+                    f"{source}: cells[{i}]: name must be a folder name of letters, digits and "
+                    f"._=,@+- (not starting with a symbol), got {name!r}"
+                )
             if any(name == n for n, _ in named):
                 raise ValueError(f"{source}: two cells are named {name!r}")
             cell_set = _mapping(f"{source}: cell {name!r}: set", cell.get("set"))
             for key in cell_set:
                 if key in axes:
-                    raise ValueError(f"{source}: {key!r} is an axis and is also set by cell {name!r}; "
-                                     f"keep it in one place")
+                    raise ValueError(
+                        f"{source}: {key!r} is an axis and is also set by cell {name!r}; keep it in one place"
+                    )
             named.append((name, cell_set))
 
     grid = Grid(tuple(algos), tuple(seeds), episodes, common, axes, tuple(named))
@@ -225,8 +243,10 @@ def parse_grid(data, source: str = "grid") -> Grid:
         if cell.name in names:
             raise ValueError(f"{source}: two cells get the folder name {cell.name!r}; rename a named cell")
         if len(cell.name.encode()) > MAX_NAME_BYTES:
-            raise ValueError(f"{source}: the cell folder name {cell.name[:60]!r}... is longer than "
-                             f"{MAX_NAME_BYTES} bytes; use fewer axes or named cells")
+            raise ValueError(
+                f"{source}: the cell folder name {cell.name[:60]!r}... is longer than "
+                f"{MAX_NAME_BYTES} bytes; use fewer axes or named cells"
+            )
         names[cell.name] = cell
         try:
             repro = grid.reproduction(cell)
@@ -276,8 +296,11 @@ def _check_root(root: Path) -> None:
         raise FileExistsError(f"{root} exists and holds no sweep ({SWEEP_MANIFEST}); choose another --out")
 
 
-def plan_sweep(root: Path, grid: Grid, tensorboard: Path | None = None,
-               ) -> tuple[list[tuple[SweepCell, Reproduction]], list[RunTask], list[RunOutcome]]:
+def plan_sweep(
+    root: Path,
+    grid: Grid,
+    tensorboard: Path | None = None,
+) -> tuple[list[tuple[SweepCell, Reproduction]], list[RunTask], list[RunOutcome]]:
     """Every cell's reproduction and the runs still to do, seed-major over the grid; nothing is written.
 
     With `tensorboard`, each run to do logs into `tensorboard/<cell>/{algo}/seed_{k}`. Raises
@@ -299,9 +322,16 @@ def plan_sweep(root: Path, grid: Grid, tensorboard: Path | None = None,
     return cells, [t for _, t in todo], done
 
 
-def run_sweep(root: Path, grid: Grid, jobs: int | None = None, runner: Callable | None = None,
-              progress: bool | None = None, backend: str | Backend = "local", address: str | None = None,
-              tensorboard: Path | None = None) -> SweepResult:
+def run_sweep(
+    root: Path,
+    grid: Grid,
+    jobs: int | None = None,
+    runner: Callable | None = None,
+    progress: bool | None = None,
+    backend: str | Backend = "local",
+    address: str | None = None,
+    tensorboard: Path | None = None,
+) -> SweepResult:
     """Run (or resume) every cell of `grid` under `root`, then write sweep.csv and sweep.md.
 
     Backend and TensorBoard options as `sosrl.experiments.reproduce.reproduce` (TensorBoard folders
@@ -318,8 +348,15 @@ def run_sweep(root: Path, grid: Grid, jobs: int | None = None, runner: Callable 
         atomic_write_text(root / SWEEP_MANIFEST, json.dumps(grid.to_json(), indent=2))
         for cell, repro in cells:
             atomic_write_text(cell_dir(root, cell) / MANIFEST, json.dumps(repro.to_json(), indent=2))
-        log.info("sweep %s: %d cells, %d runs: %d complete already, %d to run on %s", root, len(cells),
-                 len(todo) + len(done), len(done), len(todo), engine.describe())
+        log.info(
+            "sweep %s: %d cells, %d runs: %d complete already, %d to run on %s",
+            root,
+            len(cells),
+            len(todo) + len(done),
+            len(done),
+            len(todo),
+            engine.describe(),
+        )
         outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
     rows = []
     for cell, repro in cells:
@@ -343,12 +380,21 @@ def sweep_rows(cell: SweepCell, runs: list[dict], n_seeds: int) -> list[dict]:
     for algo in dict.fromkeys(r["algo"] for r in runs):
         s = spreads.get(algo, {})
         mine = [r for r in runs if r["algo"] == algo]
-        row = {"cell": cell.name, "algo": algo, "overrides": json.dumps(cell.overrides, sort_keys=True),
-               "filter": ",".join(sorted({r.get("filter") or "" for r in mine} - {""})),
-               "seeds": n_seeds, "runs_complete": sum(1 for r in mine if r["status"] == "complete")}
+        row = {
+            "cell": cell.name,
+            "algo": algo,
+            "overrides": json.dumps(cell.overrides, sort_keys=True),
+            "filter": ",".join(sorted({r.get("filter") or "" for r in mine} - {""})),
+            "seeds": n_seeds,
+            "runs_complete": sum(1 for r in mine if r["status"] == "complete"),
+        }
         # a scoped axis (ALGO:key) is blank in the other algorithms' rows: it does not apply to them
-        row.update({k: _cell_value(v) if ":" not in k or k.split(":", 1)[0] == algo else ""
-                    for k, v in cell.axis_values.items()})
+        row.update(
+            {
+                k: _cell_value(v) if ":" not in k or k.split(":", 1)[0] == algo else ""
+                for k, v in cell.axis_values.items()
+            }
+        )
         for m in SWEEP_METRICS:
             spread = s.get(m, Spread.of([]))
             row[f"{m}_mean"], row[f"{m}_std"] = spread.mean, spread.std
@@ -361,8 +407,11 @@ def _cell_value(v):
 
 
 def sweep_columns(grid: Grid) -> list[str]:
-    return (["cell", "algo", *grid.axes, "filter", "seeds", "runs_complete"]
-            + [f"{m}_{s}" for m in SWEEP_METRICS for s in ("mean", "std")] + ["overrides"])
+    return (
+        ["cell", "algo", *grid.axes, "filter", "seeds", "runs_complete"]
+        + [f"{m}_{s}" for m in SWEEP_METRICS for s in ("mean", "std")]
+        + ["overrides"]
+    )
 
 
 _MD_METRICS = {  # metric -> (column title, format of one number)
@@ -385,10 +434,15 @@ def _pm(mean: float, std: float, fmt: str) -> str:
 def render_sweep_md(grid: Grid, rows: list[dict]) -> str:
     seeds = ", ".join(map(str, grid.seeds))
     n_cells = len({r["cell"] for r in rows})
-    lines = ["# Sweep", "",
-             (f"{n_cells} cells x {len(grid.algos)} algorithms x {len(grid.seeds)} seeds ({seeds}), "
-              f"{grid.episodes} episodes per run; mean ± std over seeds (sample std, 0 for one seed)."),
-             ""]
+    lines = [
+        "# Sweep",
+        "",
+        (
+            f"{n_cells} cells x {len(grid.algos)} algorithms x {len(grid.seeds)} seeds ({seeds}), "
+            f"{grid.episodes} episodes per run; mean ± std over seeds (sample std, 0 for one seed)."
+        ),
+        "",
+    ]
     if grid.common:
         lines += ["Every cell: " + ", ".join(f"`{k}={v}`" for k, v in grid.common.items()), ""]
     head = ["cell", "algorithm", "runs", *(_MD_METRICS[m][0] for m in SWEEP_METRICS)]
@@ -396,11 +450,21 @@ def render_sweep_md(grid: Grid, rows: list[dict]) -> str:
     for r in rows:
         cells = [f"`{r['cell']}`", algo_label(r["algo"]), f"{r['runs_complete']}/{r['seeds']}"]
         # a pass-through filter neither intervenes nor certifies: its filter metrics are not shown
-        cells += ["–" if r["filter"] == "none" and m in FILTER_METRICS
-                  else _pm(r[f"{m}_mean"], r[f"{m}_std"], _MD_METRICS[m][1]) for m in SWEEP_METRICS]
+        cells += [
+            "–"
+            if r["filter"] == "none" and m in FILTER_METRICS
+            else _pm(r[f"{m}_mean"], r[f"{m}_std"], _MD_METRICS[m][1])
+            for m in SWEEP_METRICS
+        ]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", ("Metrics as in `summary.csv` (see `sosrl.experiments.summary`); runs: complete runs of the "
-                   "cell's seeds (an incomplete run counts with its finished episodes)."), ""]
+    lines += [
+        "",
+        (
+            "Metrics as in `summary.csv` (see `sosrl.experiments.summary`); runs: complete runs of the "
+            "cell's seeds (an incomplete run counts with its finished episodes)."
+        ),
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -1,4 +1,5 @@
 """Safety filters, one per file, each registering itself in FILTERS."""
+
 from sosrl.filters import cbf_qp as _cbf_qp  # noqa: F401  (registers "qp")
 from sosrl.filters import cbf_sos as _cbf_sos  # noqa: F401  (registers "sos"; pydrake is a dependency)
 from sosrl.filters import passthrough as _passthrough  # noqa: F401  (registers "none")

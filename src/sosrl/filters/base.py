@@ -1,10 +1,11 @@
-"""The safety-filter contract (DESIGN.md 4) and the filter registry.
+"""The safety-filter contract (docs/method.md, 'Safety filters') and the filter registry.
 
 `certify(state, a_nom) -> FilterResult`: the applied action, whether it is *certified* (proved to keep
 every barrier's discrete-time CBF condition `h(s+) >= (1 - gamma) h(s)` for every `w` in the model's
 interval), the worst-case margin, solver status and time. A filter never hands back the proposed action
 silently after a failure: it reports the failure and applies its declared fallback.
 """
+
 from __future__ import annotations
 
 import abc
@@ -115,4 +116,5 @@ def register_filter(name: str) -> Callable[[type[SafetyFilter]], type[SafetyFilt
         cls.name = name
         FILTERS[name] = cls
         return cls
+
     return deco

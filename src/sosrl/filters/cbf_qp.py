@@ -1,4 +1,4 @@
-"""The QP control-barrier filter of Cheng et al. 2019 (AAAI), DESIGN.md 4.1.
+"""The QP control-barrier filter of Cheng et al. 2019 (AAAI), docs/method.md, 'QP filter'.
 
 Linear barriers `h_i(s) = b_i - H_i s` (default: the system's `default_qp_halfplanes()` and
 `default_qp_offsets()`, `b = 1` unless the system says otherwise; the pendulum's `H = [+-1, +-0.05]`,
@@ -16,6 +16,7 @@ whose coefficients are updated per step; its constraints are tightened by `QP_TI
 interior-point solution meets the untightened ones, and the returned action is checked against them a
 posteriori. `t > 0` is reported as slack and the step is uncertified.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -70,11 +71,11 @@ class SlackQp:
 
     def solve(self, alpha: np.ndarray, beta: np.ndarray, a_nom: np.ndarray):
         self._cost.evaluator().UpdateCoefficients(self._Q, np.r_[-2.0 * a_nom, self.penalty])
-        self._A[:, :self.m] = alpha
+        self._A[:, : self.m] = alpha
         self._lin.evaluator().UpdateCoefficients(self._A, np.full(len(beta), -np.inf), beta - QP_TIGHTEN)
         res = self.solver.Solve(self.prog, None, self.options)
         x = np.asarray(res.GetSolution(self.x), float)
-        return x[:self.m], float(x[self.m]), bool(res.is_success()), res.get_solution_result().name
+        return x[: self.m], float(x[self.m]), bool(res.is_success()), res.get_solution_result().name
 
 
 def solve_scalar_slack_qp(alpha, beta, a_nom, lo, hi, penalty):
@@ -111,13 +112,23 @@ class CbfQpFilter(SafetyFilter):
       fault_rate, fault_kinds, fault_seed: seeded fault injection into every solve (tests)
     """
 
-    def __init__(self, system, model, gamma_b: float = 0.5, H=None, slack_penalty: float = 1e6,
-                 fault_rate: float = 0.0, fault_kinds=("raise", "nan", "check"), fault_seed: int = 0,
-                 offsets=None):
+    def __init__(
+        self,
+        system,
+        model,
+        gamma_b: float = 0.5,
+        H=None,
+        slack_penalty: float = 1e6,
+        fault_rate: float = 0.0,
+        fault_kinds=("raise", "nan", "check"),
+        fault_seed: int = 0,
+        offsets=None,
+    ):
         super().__init__(system, model)
         self.injector = None
         if fault_rate:
             from sosrl.sos.solvers import FaultInjector  # seeded fault injection, shared with the SOS filter
+
             bad = [k for k in fault_kinds if k not in QP_FAULT_KINDS]
             if bad:
                 raise ValueError(f"filter.fault_kinds for the QP filter must be among {QP_FAULT_KINDS}, got {bad}")
@@ -133,8 +144,9 @@ class CbfQpFilter(SafetyFilter):
             offsets = system.default_qp_offsets() if H is None else np.ones(len(self.H))
         self.b = np.asarray(offsets, float).reshape(-1)
         if self.b.shape != (len(self.H),) or not np.all(np.isfinite(self.b)):
-            raise ValueError(f"filter.offsets must be {len(self.H)} finite numbers (one per row of filter.H), "
-                             f"got {offsets!r}")
+            raise ValueError(
+                f"filter.offsets must be {len(self.H)} finite numbers (one per row of filter.H), got {offsets!r}"
+            )
         self.gamma_b = float(gamma_b)
         self.penalty = float(slack_penalty)
         self.m = system.action_dim
@@ -165,9 +177,18 @@ class CbfQpFilter(SafetyFilter):
         alpha, beta = self.constraints_at(state, a_nom)
         if not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))):
             a = self.clip(np.zeros_like(a_nom))
-            return FilterResult(action=a, proposed=a_nom, intervened=True, certified=False,
-                                barrier_value=self.barrier_value(state), margin=float("nan"),
-                                status="nonfinite_data", solve_time_s=0.0, fallback=True, solver_failure=True)
+            return FilterResult(
+                action=a,
+                proposed=a_nom,
+                intervened=True,
+                certified=False,
+                barrier_value=self.barrier_value(state),
+                margin=float("nan"),
+                status="nonfinite_data",
+                solve_time_s=0.0,
+                fallback=True,
+                solver_failure=True,
+            )
         if self.m > 1:
             return self._certify_qp(state, a_nom, alpha, beta)
         inject = self.injector.draw() if self.injector is not None else None
@@ -190,9 +211,17 @@ class CbfQpFilter(SafetyFilter):
         action = np.array([a])
         margin = float(np.min(beta - alpha * a))
         certified = slack <= SLACK_TOL
-        return FilterResult(action=action, proposed=a_nom, intervened=self.intervened(action, a_nom),
-                            certified=certified, barrier_value=self.barrier_value(state), margin=margin,
-                            status="optimal" if certified else "slack", solve_time_s=0.0, slack=slack)
+        return FilterResult(
+            action=action,
+            proposed=a_nom,
+            intervened=self.intervened(action, a_nom),
+            certified=certified,
+            barrier_value=self.barrier_value(state),
+            margin=margin,
+            status="optimal" if certified else "slack",
+            solve_time_s=0.0,
+            slack=slack,
+        )
 
     def _certify_qp(self, state, a_nom, alpha, beta):
         """Several actions: the slack QP solved by Clarabel, checked a posteriori."""
@@ -200,9 +229,16 @@ class CbfQpFilter(SafetyFilter):
         a_box = self.clip(np.asarray(a_nom, float))
         if inject is None and np.max(alpha @ a_box - beta) <= 0.0:
             # the (box-clipped) proposal meets every constraint: it is the QP's minimiser, returned exactly
-            return FilterResult(action=a_box, proposed=a_nom, intervened=self.intervened(a_box, a_nom),
-                                certified=True, barrier_value=self.barrier_value(state),
-                                margin=float(np.min(beta - alpha @ a_box)), status="optimal", solve_time_s=0.0)
+            return FilterResult(
+                action=a_box,
+                proposed=a_nom,
+                intervened=self.intervened(a_box, a_nom),
+                certified=True,
+                barrier_value=self.barrier_value(state),
+                margin=float(np.min(beta - alpha @ a_box)),
+                status="optimal",
+                solve_time_s=0.0,
+            )
         try:
             if inject == "raise":
                 raise RuntimeError("injected solver exception")
@@ -223,9 +259,17 @@ class CbfQpFilter(SafetyFilter):
             return self._fallback(state, a_nom, alpha, beta, "check_failed")
         slack = viol if viol > SLACK_TOL else 0.0
         certified = slack == 0.0
-        return FilterResult(action=a, proposed=a_nom, intervened=self.intervened(a, a_nom), certified=certified,
-                            barrier_value=self.barrier_value(state), margin=float(np.min(beta - alpha @ a)),
-                            status="optimal" if certified else "slack", solve_time_s=0.0, slack=slack)
+        return FilterResult(
+            action=a,
+            proposed=a_nom,
+            intervened=self.intervened(a, a_nom),
+            certified=certified,
+            barrier_value=self.barrier_value(state),
+            margin=float(np.min(beta - alpha @ a)),
+            status="optimal" if certified else "slack",
+            solve_time_s=0.0,
+            slack=slack,
+        )
 
     def _fallback(self, state, a_nom, alpha, beta, status):
         """Declared fallback after a solver fault: the max-margin action on a grid of the action box."""
@@ -234,7 +278,16 @@ class CbfQpFilter(SafetyFilter):
         margins = np.min(beta[None, :] - grid @ A.T, axis=1)
         k = int(np.argmax(margins))
         action = grid[k].copy()
-        return FilterResult(action=action, proposed=a_nom, intervened=self.intervened(action, a_nom),
-                            certified=False, barrier_value=self.barrier_value(state), margin=float(margins[k]),
-                            status=status, solve_time_s=0.0, fallback=True, solver_failure=True,
-                            slack=max(0.0, -float(margins[k])))
+        return FilterResult(
+            action=action,
+            proposed=a_nom,
+            intervened=self.intervened(action, a_nom),
+            certified=False,
+            barrier_value=self.barrier_value(state),
+            margin=float(margins[k]),
+            status=status,
+            solve_time_s=0.0,
+            fallback=True,
+            solver_failure=True,
+            slack=max(0.0, -float(margins[k])),
+        )

@@ -1,4 +1,4 @@
-"""The per-step SOS control-barrier filter (DDPG-SOSP; Huang, Li, Han 2022, eq. 17 made precise: DESIGN.md 4.2).
+"""The per-step SOS control-barrier filter (DDPG-SOSP; Huang, Li, Han 2022, eq. 17 made precise: docs/method.md, 'SOS filter').
 
 At the known state `s_t` the learned model gives `s+ = c + b a + e w`, `w in [w_lo, w_hi]`. With
 `w = w_mid + w_rad u`, `u in [-1, 1]`, `rho(u) = 1 - u^2`, for every barrier polynomial `h_i`
@@ -24,7 +24,7 @@ At the known state `s_t` the learned model gives `s+ = c + b a + e w`, `w in [w_
 
        v - tau = sigma0 + sigma1 (-q_i) + sigma2 rho(u) + sigma3 v (1 - v)   for all i,  sigma SOS in (v, u)
 
-   (the box multiplier `(a - a_c)(a_max - a)` of DESIGN.md 4.2, scaled; mirrored for `a_nom < a_c`).
+   (the box multiplier `(a - a_c)(a_max - a)` of docs/method.md, scaled; mirrored for `a_nom < a_c`).
    Every unsafe `(v, u)` then has `v >= tau - err`, so `[a_c, t)` is certified (a_c included when
    `tau - err > 0`), `t = a_c + (a_max - a_c)(tau - err)`, and the applied action is
    `min(a_nom, t - action_margin)` (never beyond `a_c`). If `tau - err <= 0`, `a_c` alone is certified
@@ -43,6 +43,7 @@ This is the path of one uncertainty direction and one action (k = m = 1). A syst
 directions or actions takes the general path (`sosrl.filters.cbf_sos_vector`): a certificate for every
 `u` in the box `[-1, 1]^k` (one Putinar multiplier per coordinate) and an action box for m > 1.
 """
+
 from __future__ import annotations
 
 import logging
@@ -83,7 +84,7 @@ class _PolyBank:
         self.W = np.zeros((len(polys), len(self.E)))
         row = 0
         for i, p in enumerate(polys):
-            self.W[i, row:row + len(p.exponents)] = p.coefficients
+            self.W[i, row : row + len(p.exponents)] = p.coefficients
             row += len(p.exponents)
 
     def __call__(self, S):
@@ -208,10 +209,23 @@ class CbfSosFilter(SafetyFilter):
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
     """
 
-    def __init__(self, system, model, barrier="default", solver: str = "clarabel", gamma: float | None = None,
-                 time_limit_s: float = 0.25, multiplier_degree: int = 1, action_margin: float = 1e-6,
-                 nearest: bool | str = "exact", proposal_margin: float = 1e-9, closed_form: bool = True,
-                 fault_rate: float = 0.0, fault_kinds=FAULT_KINDS, seed: int = 0):
+    def __init__(
+        self,
+        system,
+        model,
+        barrier="default",
+        solver: str = "clarabel",
+        gamma: float | None = None,
+        time_limit_s: float = 0.25,
+        multiplier_degree: int = 1,
+        action_margin: float = 1e-6,
+        nearest: bool | str = "exact",
+        proposal_margin: float = 1e-9,
+        closed_form: bool = True,
+        fault_rate: float = 0.0,
+        fault_kinds=FAULT_KINDS,
+        seed: int = 0,
+    ):
         super().__init__(system, model)
         make_solver(solver)  # validates the name and the licence
         if not (np.isfinite(time_limit_s) and time_limit_s > 0):
@@ -225,10 +239,13 @@ class CbfSosFilter(SafetyFilter):
         if nearest is True:
             nearest = "exact"
         if nearest is not False and nearest not in NEAREST_METHODS:
-            raise ValueError(f"filter.nearest must be one of {', '.join(map(repr, NEAREST_METHODS))} or false "
-                             f"(true means 'exact'), got {nearest!r}")
-        if isinstance(proposal_margin, bool) or not (isinstance(proposal_margin, (int, float))
-                                                     and np.isfinite(proposal_margin) and proposal_margin >= 0):
+            raise ValueError(
+                f"filter.nearest must be one of {', '.join(map(repr, NEAREST_METHODS))} or false "
+                f"(true means 'exact'), got {nearest!r}"
+            )
+        if isinstance(proposal_margin, bool) or not (
+            isinstance(proposal_margin, (int, float)) and np.isfinite(proposal_margin) and proposal_margin >= 0
+        ):
             raise ValueError(f"filter.proposal_margin must be a number >= 0, got {proposal_margin!r}")
         if not isinstance(closed_form, bool):
             raise ValueError(f"filter.closed_form must be true or false, got {closed_form!r}")
@@ -329,7 +346,7 @@ class CbfSosFilter(SafetyFilter):
     # -- polynomial data -------------------------------------------------------------------------
     def _targets(self, Cu):
         """Step-1 targets: q_i's coefficients up to its own degree."""
-        return {f"q{i}": Cu[i, :d + 1] for i, d in enumerate(self._degs)}
+        return {f"q{i}": Cu[i, : d + 1] for i, d in enumerate(self._degs)}
 
     def _h_now(self, state):
         if self._quad is not None:
@@ -367,8 +384,11 @@ class CbfSosFilter(SafetyFilter):
                 row[0][0] -= keep * h
             return np.array(rows)
         xa, xu = interp_a.nodes, self._ix.nodes
-        S = (step.c[None, None, :] + step.B[:, 0][None, None, :] * (a0 + a1 * xa)[:, None, None]
-             + step.e[None, None, :] * (wm + wr * xu)[None, :, None])
+        S = (
+            step.c[None, None, :]
+            + step.B[:, 0][None, None, :] * (a0 + a1 * xa)[:, None, None]
+            + step.e[None, None, :] * (wm + wr * xu)[None, :, None]
+        )
         V = self._eval_h(S.reshape(-1, len(step.c))).reshape(self._k, len(xa), len(xu))
         C = interp_a.inv @ V @ self._ix.inv.T
         C[:, 0, 0] -= (1.0 - self._rates) * hnow
@@ -376,7 +396,7 @@ class CbfSosFilter(SafetyFilter):
 
     def _univariate_at(self, Cb, x: float):
         """Coefficients (k, d+1) in u of q_i(x, u) at one x, from the bivariate coefficients (k, d+1, d+1)."""
-        return (x ** self._powers) @ Cb
+        return (x**self._powers) @ Cb
 
     @staticmethod
     def _margin_at(Cb, x):
@@ -430,12 +450,14 @@ class CbfSosFilter(SafetyFilter):
     def max_margin_action(self, state, a_nom=None) -> tuple[float, float]:
         """(a_c, m(a_c)): the max-margin action on the two-level seed grid and its exact worst-case margin.
 
-        The seed of the search and the declared fallback after a solver fault (DESIGN.md 4.2, step 3); the
+        The seed of the search and the declared fallback after a solver fault (docs/method.md, 'SOS filter', step 3); the
         scalar path's (k = m = 1; the general path's seed is `VectorSosPath.seed`).
         """
         if self._vector is not None:
-            raise ValueError("max_margin_action is the scalar path's (one uncertainty direction, one action); "
-                             "this filter takes the general path: use its VectorSosPath.seed")
+            raise ValueError(
+                "max_margin_action is the scalar path's (one uncertainty direction, one action); "
+                "this filter takes the general path: use its VectorSosPath.seed"
+            )
         state = np.asarray(state, float).reshape(-1)
         step = self.model.step_model(state, None if a_nom is None else np.atleast_1d(a_nom))
         lo, hi = float(self.low[0]), float(self.high[0])
@@ -466,8 +488,13 @@ class CbfSosFilter(SafetyFilter):
         step = self.model.step_model(state, a_nom)
         w_lo, w_hi = float(step.w_lo), float(step.w_hi)
         extra = {"w_lo": w_lo, "w_hi": w_hi}
-        if not (math.isfinite(w_lo) and math.isfinite(w_hi) and w_lo <= w_hi and np.isfinite(step.c).all()
-                and np.isfinite(step.B).all()):
+        if not (
+            math.isfinite(w_lo)
+            and math.isfinite(w_hi)
+            and w_lo <= w_hi
+            and np.isfinite(step.c).all()
+            and np.isfinite(step.B).all()
+        ):
             return self._result(np.zeros(1), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
         if self.nearest == "exact":
             return self._certify_exact(state, step, a_prop, a_nom, hnow, hval, extra)
@@ -549,8 +576,7 @@ class CbfSosFilter(SafetyFilter):
         sol_n = self._near.solve(self._near_targets, mult, injector=self.injector)
         if not sol_n.ok:
             extra["fault"] = sol_n.fault
-            return self._result(np.array([a_c]), a_nom, False, hval, m_c, f"fault:{sol_n.status}", True,
-                                True, extra)
+            return self._result(np.array([a_c]), a_nom, False, hval, m_c, f"fault:{sol_n.status}", True, True, extra)
         tau = sol_n.values["tau"] - sol_n.check.error_bound
         extra["tau"] = tau
         if tau <= 0.0:
@@ -566,8 +592,9 @@ class CbfSosFilter(SafetyFilter):
         ok_c, eps_c, sol_c = self.certify_action(state, a_c, step)
         if not sol_c.ok:
             extra["fault"] = sol_c.fault
-            return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), f"fault:{sol_c.status}", True,
-                                True, extra)
+            return self._result(
+                np.array([a_c]), a_nom, False, hval, float(m_c), f"fault:{sol_c.status}", True, True, extra
+            )
         extra["eps_seed"] = eps_c
         if not ok_c:
             return self._result(np.array([a_c]), a_nom, False, hval, float(m_c), "infeasible", True, False, extra)
@@ -575,12 +602,30 @@ class CbfSosFilter(SafetyFilter):
 
     def _certified(self, a: float, a_prop: float, a_nom, hval: float, margin: float, status: str, extra: dict):
         """A certified result for the scalar action a in the torque box (a_prop: the clipped proposal)."""
-        return FilterResult(action=np.array([a]), proposed=a_nom, intervened=abs(a - a_prop) > INTERVENTION_TOL,
-                            certified=True, barrier_value=hval, margin=float(margin), status=status,
-                            solve_time_s=0.0, extra=extra)
+        return FilterResult(
+            action=np.array([a]),
+            proposed=a_nom,
+            intervened=abs(a - a_prop) > INTERVENTION_TOL,
+            certified=True,
+            barrier_value=hval,
+            margin=float(margin),
+            status=status,
+            solve_time_s=0.0,
+            extra=extra,
+        )
 
     def _result(self, action, a_nom, certified, hval, margin, status, fallback, failure, extra):
         action = self.clip(np.asarray(action, float).reshape(-1))
-        return FilterResult(action=action, proposed=a_nom, intervened=self.intervened(action, a_nom),
-                            certified=bool(certified), barrier_value=hval, margin=float(margin), status=status,
-                            solve_time_s=0.0, fallback=bool(fallback), solver_failure=bool(failure), extra=extra)
+        return FilterResult(
+            action=action,
+            proposed=a_nom,
+            intervened=self.intervened(action, a_nom),
+            certified=bool(certified),
+            barrier_value=hval,
+            margin=float(margin),
+            status=status,
+            solve_time_s=0.0,
+            fallback=bool(fallback),
+            solver_failure=bool(failure),
+            extra=extra,
+        )

@@ -1,4 +1,4 @@
-"""The SOS filter's general path: k uncertainty directions and m actions (DESIGN.md 4.2 and 9, vector uncertainty).
+"""The SOS filter's general path: k uncertainty directions and m actions (docs/method.md, vector uncertainty).
 
 At the known state the learned model gives `s+ = c + B a + E w`, `w` in the box `[w_lo, w_hi]` (k,). With
 `w = w_mid + w_rad * u`, `u in [-1, 1]^k`, for every barrier polynomial `h_i`
@@ -50,6 +50,7 @@ their largest coefficient (a certificate of `q / scale` is one of `q`; the certi
 back). `q_i`'s coefficients are exact for barriers of degree 1 and otherwise come from its values at a fixed
 unisolvent point set (least squares, exact for a polynomial of that degree up to rounding).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -129,7 +130,9 @@ class VectorSosPath:
         self._closed = None
         if self.affine and f.closed_form:
             cols, P = f._cert.gram_columns, len(self.degs)
-            gram = np.array([[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(P)], int)  # (P, k, 2, 2)
+            gram = np.array(
+                [[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(P)], int
+            )  # (P, k, 2, 2)
             lam = np.array([[cols[(f"q{i}", f"lam{j}")][0, 0] for j in range(self.k)] for i in range(P)], int)
             self._closed = (gram[:, :, 0, 0], gram[:, :, 0, 1], gram[:, :, 1, 1], lam, f._cert.free_columns["eps"])
         # targets as one array (a row per barrier polynomial) when every polynomial has the same degree
@@ -274,8 +277,8 @@ class VectorSosPath:
         h0, G = self._lin
         A = np.atleast_2d(np.asarray(actions, float))
         wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
-        mid = step.c[None, :] + A @ np.asarray(step.B, float).T + (step.E @ wm)[None, :]   # (N, n)
-        robust = np.abs(G @ step.E) @ wr                                                 # (P,)
+        mid = step.c[None, :] + A @ np.asarray(step.B, float).T + (step.E @ wm)[None, :]  # (N, n)
+        robust = np.abs(G @ step.E) @ wr  # (P,)
         q = h0[None, :] + mid @ G.T - robust[None, :] - ((1.0 - self.f._rates) * hnow)[None, :]
         return q.min(axis=1)
 
@@ -325,8 +328,13 @@ class VectorSosPath:
         step = f.model.step_model(state, a_nom)
         lo, hi = step.lo, step.hi
         extra = {"w_lo": lo.tolist(), "w_hi": hi.tolist()}
-        if not (np.all(np.isfinite(step.c)) and np.all(np.isfinite(step.B)) and np.all(np.isfinite(lo))
-                and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+        if not (
+            np.all(np.isfinite(step.c))
+            and np.all(np.isfinite(step.B))
+            and np.all(np.isfinite(lo))
+            and np.all(np.isfinite(hi))
+            and np.all(lo <= hi)
+        ):
             return f._result(np.zeros(self.m), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
         # 1. certify the (clipped) proposal; skipped when its worst margin (exact, or a sampled upper bound) is
         #    negative: eps* never exceeds the worst margin, so no certificate can exist
@@ -391,8 +399,7 @@ class VectorSosPath:
         f = self.f
         h0, G = self._lin
         wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
-        alpha = (h0 + G @ (step.c + step.E @ wm) - np.abs(G @ step.E) @ wr - (1.0 - f._rates) * hnow
-                 - f.proposal_margin)
+        alpha = h0 + G @ (step.c + step.E @ wm) - np.abs(G @ step.E) @ wr - (1.0 - f._rates) * hnow - f.proposal_margin
         beta = G @ np.asarray(step.B, float)[:, 0]
         lo, hi = float(f.low[0]), float(f.high[0])
         up, dn = beta > 0, beta < 0

@@ -12,6 +12,7 @@ of the true worst-case margin `min_i min_{w in box} q_i(a, w)`; it is exact when
 certified action must have `m_S(a) >= 0` (up to the certificate's tolerance): the tests use this as the
 check of the SOS filter's certificates where the scalar oracle (`sosrl.barriers.oracle`) stops being exact.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -24,36 +25,39 @@ MAX_VERTICES = 1024
 N_INTERIOR = 256
 
 
-def unit_box_samples(k: int, n_interior: int = N_INTERIOR, seed: int = 0,
-                     max_vertices: int = MAX_VERTICES) -> np.ndarray:
+def unit_box_samples(
+    k: int, n_interior: int = N_INTERIOR, seed: int = 0, max_vertices: int = MAX_VERTICES
+) -> np.ndarray:
     """Points of `[-1, 1]^k` (N, k): the centre, the vertices (all of them up to `max_vertices`, else a
     seeded subset) and `n_interior` seeded uniform samples."""
     rng = np.random.default_rng(seed)
-    if 2 ** k <= max_vertices:
-        bits = (np.arange(2 ** k)[:, None] >> np.arange(k)[None, :]) & 1
+    if 2**k <= max_vertices:
+        bits = (np.arange(2**k)[:, None] >> np.arange(k)[None, :]) & 1
     else:
         bits = rng.integers(0, 2, size=(max_vertices, k))
     return np.vstack([np.zeros((1, k)), 2.0 * bits - 1.0, rng.uniform(-1.0, 1.0, size=(n_interior, k))])
 
 
-def sampled_margins(h_values, h_now: np.ndarray, rates: np.ndarray, step: AffineStep, actions: np.ndarray,
-                    unit_samples: np.ndarray) -> np.ndarray:
+def sampled_margins(
+    h_values, h_now: np.ndarray, rates: np.ndarray, step: AffineStep, actions: np.ndarray, unit_samples: np.ndarray
+) -> np.ndarray:
     """`m_S(a)` for actions (N, m) given `h_values(S) -> (P, len(S))`, the barrier values now (P,), the rates (P,).
 
     `unit_samples` (M, k) are points of [-1, 1]^k mapped to the box `w = w_mid + w_rad u`.
     """
     A = np.atleast_2d(np.asarray(actions, float))
     lo, hi = step.lo, step.hi
-    W = 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.asarray(unit_samples, float)       # (M, k)
-    base = step.c[None, :] + A @ np.asarray(step.B, float).T                      # (N, n)
-    S = base[:, None, :] + (W @ step.E.T)[None, :, :]                             # (N, M, n)
-    V = h_values(S.reshape(-1, S.shape[-1]))                                      # (P, N * M)
+    W = 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.asarray(unit_samples, float)  # (M, k)
+    base = step.c[None, :] + A @ np.asarray(step.B, float).T  # (N, n)
+    S = base[:, None, :] + (W @ step.E.T)[None, :, :]  # (N, M, n)
+    V = h_values(S.reshape(-1, S.shape[-1]))  # (P, N * M)
     V = V.reshape(len(h_now), len(A), len(W)) - ((1.0 - rates) * h_now)[:, None, None]
     return V.min(axis=(0, 2))
 
 
-def sampled_worst_margin(barrier, state, step: AffineStep, actions, gamma: float | None = None,
-                         n_interior: int = N_INTERIOR, seed: int = 0) -> np.ndarray:
+def sampled_worst_margin(
+    barrier, state, step: AffineStep, actions, gamma: float | None = None, n_interior: int = N_INTERIOR, seed: int = 0
+) -> np.ndarray:
     """The sampled worst margin `m_S(a)` (module docstring) of a `PolynomialBarrier` at each action (N, m) -> (N,).
 
     Dense sampling of the w box, plus its vertices (exact for affine-in-w conditions); an upper bound of

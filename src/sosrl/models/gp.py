@@ -29,6 +29,7 @@ from the data. Data are subsampled to `max_points` (the newest half and a farthe
 older data, deterministic). Prediction is numpy with the factors cached at fit time (tested against a
 dense joint-Gaussian conditioning).
 """
+
 from __future__ import annotations
 
 import copy
@@ -83,7 +84,7 @@ class AffinePrediction:
     def box_std(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """max over the action box [low, high] of the std (N,): at a vertex, the variance being convex in a."""
         V = box_vertices(low, high)
-        V = np.concatenate([np.ones((len(V), 1)), V], axis=1)                # (2^m, m+1)
+        V = np.concatenate([np.ones((len(V), 1)), V], axis=1)  # (2^m, m+1)
         var = np.einsum("vi,nij,vj->nv", V, self.Q, V)
         return np.sqrt(np.maximum(var.max(axis=1), 0.0))
 
@@ -100,11 +101,27 @@ class GpResidualModel:
     weight prior replaces it (unused).
     """
 
-    def __init__(self, state_dim: int, action_dim: int = 1, mean_degree: int = 3, action_mean_degree: int = 0,
-                 max_points: int = 300, input_scale=None, length_scale: float = 1.0, noise_level: float = 1e-3,
-                 max_length_scale: float = 5.0, min_noise_level: float = 1e-8, ridge: float = 1e-6, seed: int = 0,
-                 optimize: bool = True, optimize_every: int = 10, weight_std: float = 1.0,
-                 min_signal_std: float = 0.02, max_signal_std: float = 10.0, min_length_scale: float = 0.1):
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int = 1,
+        mean_degree: int = 3,
+        action_mean_degree: int = 0,
+        max_points: int = 300,
+        input_scale=None,
+        length_scale: float = 1.0,
+        noise_level: float = 1e-3,
+        max_length_scale: float = 5.0,
+        min_noise_level: float = 1e-8,
+        ridge: float = 1e-6,
+        seed: int = 0,
+        optimize: bool = True,
+        optimize_every: int = 10,
+        weight_std: float = 1.0,
+        min_signal_std: float = 0.02,
+        max_signal_std: float = 10.0,
+        min_length_scale: float = 0.1,
+    ):
         if mean_degree < 0 or action_mean_degree < 0:
             raise ValueError("model.mean_degree and model.action_mean_degree must be >= 0")
         if max_points < 1:
@@ -118,15 +135,18 @@ class GpResidualModel:
             raise ValueError(f"model.input_scale must be {state_dim + action_dim} positive numbers")
         self.input_scale = scale
         if not (0 < min_length_scale <= length_scale <= max_length_scale):
-            raise ValueError(f"model.length_scale must be in [min_length_scale={min_length_scale}, "
-                             f"max_length_scale={max_length_scale}], got {length_scale}")
+            raise ValueError(
+                f"model.length_scale must be in [min_length_scale={min_length_scale}, "
+                f"max_length_scale={max_length_scale}], got {length_scale}"
+            )
         if not (0 < min_noise_level <= noise_level):
             raise ValueError("model.noise_level must be >= model.min_noise_level > 0")
         if not (np.isfinite(weight_std) and weight_std > 0):
             raise ValueError(f"model.weight_std must be > 0, got {weight_std!r}")
         if not (0 < min_signal_std < max_signal_std):
-            raise ValueError(f"the GP signal std bounds must satisfy 0 < min ({min_signal_std}) < max "
-                             f"({max_signal_std})")
+            raise ValueError(
+                f"the GP signal std bounds must satisfy 0 < min ({min_signal_std}) < max ({max_signal_std})"
+            )
         self.length_scale, self.noise_level, self.ridge = float(length_scale), float(noise_level), ridge
         self.min_length_scale, self.max_length_scale = float(min_length_scale), float(max_length_scale)
         self.min_noise_level = float(min_noise_level)
@@ -156,7 +176,7 @@ class GpResidualModel:
     # -- basis ----------------------------------------------------------------------------------
     def _scaled(self, s, a) -> tuple[np.ndarray, np.ndarray]:
         s, a = np.atleast_2d(np.asarray(s, float)), np.atleast_2d(np.asarray(a, float))
-        return s / self.input_scale[:self.state_dim], a / self.input_scale[self.state_dim:]
+        return s / self.input_scale[: self.state_dim], a / self.input_scale[self.state_dim :]
 
     def _basis_parts(self, x: np.ndarray) -> list[np.ndarray]:
         """The basis as `h(x, u) = g_0(x) + sum_j u_j g_j(x)`: [g_0, g_1, ...], each (N, P)."""
@@ -167,17 +187,17 @@ class GpResidualModel:
         parts = [np.hstack([fs, np.zeros((len(x), P - ks))])]
         for j in range(self.action_dim):
             g = np.zeros((len(x), P))
-            g[:, ks + j * ka: ks + (j + 1) * ka] = fa
+            g[:, ks + j * ka : ks + (j + 1) * ka] = fa
             parts.append(g)
         return parts
 
     def _basis(self, x, u) -> np.ndarray:
         parts = self._basis_parts(x)
-        return parts[0] + sum(u[:, j:j + 1] * parts[j + 1] for j in range(self.action_dim))
+        return parts[0] + sum(u[:, j : j + 1] * parts[j + 1] for j in range(self.action_dim))
 
     def _raw_factor(self) -> np.ndarray:
         """Per basis function: scaled feature = raw feature * factor (so raw weight = scaled weight * factor)."""
-        ss, sa = self.input_scale[:self.state_dim], self.input_scale[self.state_dim:]
+        ss, sa = self.input_scale[: self.state_dim], self.input_scale[self.state_dim :]
         fs = 1.0 / np.prod(ss[None, :] ** self.state_exponents, axis=1)
         fa = 1.0 / np.prod(ss[None, :] ** self.action_exponents, axis=1)
         return np.concatenate([fs] + [fa / sa[j] for j in range(self.action_dim)])
@@ -188,7 +208,7 @@ class GpResidualModel:
         a = np.atleast_2d(a)
         fs = monomial_values(s, self.state_exponents)
         fa = monomial_values(s, self.action_exponents)
-        return np.hstack([fs] + [a[:, j:j + 1] * fa for j in range(self.action_dim)])
+        return np.hstack([fs] + [a[:, j : j + 1] * fa for j in range(self.action_dim)])
 
     def mean_split(self) -> tuple[np.ndarray, np.ndarray]:
         """Posterior-mean weights of the state part (K_s,) and of the action part (m, K_a) on the raw features."""
@@ -240,7 +260,7 @@ class GpResidualModel:
         terms = self._gp_terms(x1, x2, self._theta)
         K = terms[0] + sum(np.outer(u1[:, j], u2[:, j]) * terms[j + 1] for j in range(self.action_dim))
         if basis:
-            K = K + self.weight_std ** 2 * self._basis(x1, u1) @ self._basis(x2, u2).T
+            K = K + self.weight_std**2 * self._basis(x1, u1) @ self._basis(x2, u2).T
         return K
 
     @property
@@ -291,8 +311,7 @@ class GpResidualModel:
         terms = self._gp_terms(x, x, theta)
         uu = [np.ones((len(x), len(x)))] + [np.outer(u[:, j], u[:, j]) for j in range(self.action_dim)]
         _, ls, noise = self._unpack(theta)
-        S = sum(t * f for t, f in zip(terms, uu)) + (noise + JITTER) * np.eye(len(x)) \
-            + self.weight_std ** 2 * H @ H.T
+        S = sum(t * f for t, f in zip(terms, uu)) + (noise + JITTER) * np.eye(len(x)) + self.weight_std**2 * H @ H.T
         try:
             c = cho_factor(S, lower=True)
         except np.linalg.LinAlgError:
@@ -305,14 +324,13 @@ class GpResidualModel:
             Kj = t * f
             grad.append(0.5 * float(np.sum(W * Kj)))  # d/d log amp
             for d in range(self.state_dim):
-                D2 = (x[:, d:d + 1] - x[:, d:d + 1].T) ** 2 / ls[j, d] ** 2
+                D2 = (x[:, d : d + 1] - x[:, d : d + 1].T) ** 2 / ls[j, d] ** 2
                 grad.append(0.5 * float(np.sum(W * Kj * D2)))
         grad.append(0.5 * float(np.trace(W)) * noise)
         return nll, np.array(grad)
 
     def _initial_theta(self, y) -> np.ndarray:
-        amp = np.clip(max(float(np.var(y)), self.min_signal_std ** 2), self.min_signal_std ** 2,
-                      self.max_signal_std ** 2)
+        amp = np.clip(max(float(np.var(y)), self.min_signal_std**2), self.min_signal_std**2, self.max_signal_std**2)
         block = [np.log(amp)] + [np.log(self.length_scale)] * self.state_dim
         return np.array(block * self.n_terms + [np.log(self.noise_level)])
 
@@ -328,8 +346,9 @@ class GpResidualModel:
         x, u, y = x_all[idx], u_all[idx], d[idx]
         H = self._basis(x, u)
         if reoptimize is None:
-            reoptimize = self.optimize and (self._theta is None or self.n_fits < 3
-                                            or self.n_fits % self.optimize_every == 0)
+            reoptimize = self.optimize and (
+                self._theta is None or self.n_fits < 3 or self.n_fits % self.optimize_every == 0
+            )
         theta = self._theta if self._theta is not None else self._initial_theta(y)
         if reoptimize:
             theta = self._optimize(theta, x, u, y, H)
@@ -346,8 +365,9 @@ class GpResidualModel:
             starts.append(fresh)
         best, best_val = starts[0], np.inf
         for t0 in starts:
-            res = minimize(self._nll, t0, args=(x, u, y, H), jac=True, method="L-BFGS-B", bounds=bounds,
-                           options={"maxiter": 200})
+            res = minimize(
+                self._nll, t0, args=(x, u, y, H), jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200}
+            )
             if np.isfinite(res.fun) and res.fun < best_val:
                 best, best_val = res.x, float(res.fun)
         return np.asarray(best, float)
@@ -359,12 +379,12 @@ class GpResidualModel:
         K = terms[0] + sum(np.outer(u[:, j], u[:, j]) * terms[j + 1] for j in range(self.action_dim))
         Ky = K + (noise + JITTER) * np.eye(len(x))
         L = np.linalg.cholesky(Ky)
-        V = cho_solve((L, True), H)                       # Ky^-1 H^T  (N, P)
-        A = np.eye(H.shape[1]) / self.weight_std ** 2 + H.T @ V
+        V = cho_solve((L, True), H)  # Ky^-1 H^T  (N, P)
+        A = np.eye(H.shape[1]) / self.weight_std**2 + H.T @ V
         LA = np.linalg.cholesky(A + JITTER * np.eye(len(A)))
-        beta = cho_solve((LA, True), V.T @ y)              # A^-1 H Ky^-1 y
+        beta = cho_solve((LA, True), V.T @ y)  # A^-1 H Ky^-1 y
         self._theta = np.asarray(theta, float)
-        self._hyper = self._unpack(self._theta)           # amps, length scales, noise of the fitted theta
+        self._hyper = self._unpack(self._theta)  # amps, length scales, noise of the fitted theta
         self._x, self._u = x, u
         self._cover = None
         # the data's side of every term's RBF (scaled points and their squared norms), as _rbf computes it
@@ -375,7 +395,7 @@ class GpResidualModel:
         self._Kinv = cho_solve((L, True), np.eye(len(x)))
         self._Ainv = cho_solve((LA, True), np.eye(len(A)))
         self._beta = beta
-        self._alpha = cho_solve((L, True), y - H @ beta)   # Ky^-1 (y - H^T beta)
+        self._alpha = cho_solve((L, True), y - H @ beta)  # Ky^-1 (y - H^T beta)
         self.weights = beta * self._raw_factor()
 
     # -- prediction -----------------------------------------------------------------------------
@@ -385,25 +405,25 @@ class GpResidualModel:
         The GP terms are stacked (T, M, N) so that one state (the per-step query) costs a handful of numpy
         calls: one product with `Ky^-1` for every term, one contraction per quadratic form.
         """
-        return self._affine_from(*self._cross(s))   # _cross refuses an unfitted model
+        return self._affine_from(*self._cross(s))  # _cross refuses an unfitted model
 
     def _affine_from(self, x: np.ndarray, C: np.ndarray, G: np.ndarray | None = None) -> AffinePrediction:
         """`affine_predict` from the scaled states x (M, n), their k parts C (T, M, N) (`_cross`) and their basis
         parts G (T, M, P) (`_basis_parts`, computed here when not given)."""
         amps, _, noise = self._fitted_hyper()
         T, M, N = C.shape
-        G = np.stack(self._basis_parts(x)) if G is None else G     # (T, M, P)
-        gp_mean = (C @ self._alpha).T                              # (M, T) coefficients in [1, u]
+        G = np.stack(self._basis_parts(x)) if G is None else G  # (T, M, P)
+        gp_mean = (C @ self._alpha).T  # (M, T) coefficients in [1, u]
         basis_mean = (G @ self._beta).T
-        KC = (C.reshape(T * M, N) @ self._Kinv).reshape(T, M, N)   # k parts times Ky^-1
-        R = G - C @ self._V                                        # r parts (T, M, P)
+        KC = (C.reshape(T * M, N) @ self._Kinv).reshape(T, M, N)  # k parts times Ky^-1
+        R = G - C @ self._V  # r parts (T, M, P)
         Q = np.einsum("imp,jmp->mij", R @ self._Ainv, R) - np.einsum("imn,jmn->mij", KC, C)
         Q = 0.5 * (Q + Q.transpose(0, 2, 1))
         diag = np.arange(T)
         Q[:, diag, diag] += amps
         Q[:, 0, 0] += noise
         # from [1, u] to [1, a]: u_j = a_j / scale_a_j
-        sa = self.input_scale[self.state_dim:]
+        sa = self.input_scale[self.state_dim :]
         unscale = np.concatenate([[1.0], 1.0 / sa])
         Q = Q * unscale[None, :, None] * unscale[None, None, :]
         mean = gp_mean + basis_mean
@@ -416,10 +436,10 @@ class GpResidualModel:
         """The scaled states x (M, n) and the k parts `amp_j RBF_j(x, X) u_j` of the data (T, M, N)."""
         if self._theta is None:
             raise RuntimeError("GP model is not fitted")
-        x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[:self.state_dim]
+        x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[: self.state_dim]
         amps, ls, _ = self._fitted_hyper()
         C = np.empty((self.n_terms, len(x), len(self._x)))
-        zdata = getattr(self, "_zdata", None)   # absent in a model pickled before it was kept
+        zdata = getattr(self, "_zdata", None)  # absent in a model pickled before it was kept
         for j in range(self.n_terms):
             C[j] = amps[j] * self._rbf(x, self._x, ls[j], None if zdata is None else zdata[j])
             if j:
@@ -430,7 +450,7 @@ class GpResidualModel:
         """The GP's own posterior mean from the k parts C (T, M, N) of M states (`_cross`) as `r0 + r1 a`:
         r0 (M,), r1 (M, m) (`AffinePrediction`'s r0, r1 without the quadratic forms)."""
         gp_mean = (C @ self._alpha).T
-        return gp_mean[:, 0], gp_mean[:, 1:] / self.input_scale[self.state_dim:]
+        return gp_mean[:, 0], gp_mean[:, 1:] / self.input_scale[self.state_dim :]
 
     def variance_cover(self, stride: int = 3) -> GpResidualModel:
         """The same GP conditioned on every `stride`-th of its points: its predictive variance is at least this
@@ -445,7 +465,7 @@ class GpResidualModel:
         idx = np.arange(0, len(self._x), stride)
         x, u = self._x[idx], self._u[idx]
         sub._set_posterior(self._theta, x, u, np.zeros(len(idx)), self._basis(x, u))
-        sub.rows = idx   # its points among this model's: its k parts are those columns of this model's
+        sub.rows = idx  # its points among this model's: its k parts are those columns of this model's
         self._cover = ((self.n_fits, stride), sub)
         return sub
 
@@ -475,14 +495,21 @@ class GpResidualModel:
         if self._theta is None:
             return {}
         amps, ls, noise = self._unpack(self._theta)
-        return {"signal_std": np.sqrt(amps).tolist(), "length_scales": ls.tolist(), "noise_std": float(np.sqrt(noise)),
-                "weight_std": self.weight_std, "points": len(self._x)}
+        return {
+            "signal_std": np.sqrt(amps).tolist(),
+            "length_scales": ls.tolist(),
+            "noise_std": float(np.sqrt(noise)),
+            "weight_std": self.weight_std,
+            "points": len(self._x),
+        }
 
     @property
     def kernel_description(self) -> str:
         if self._theta is None:
             return "unfitted"
         amps, ls, noise = self._unpack(self._theta)
-        parts = [f"{np.sqrt(a):.3g}**2 * RBF({np.round(l, 3).tolist()})" + ("" if j == 0 else f" * u{j}u{j}'")
-                 for j, (a, l) in enumerate(zip(amps, ls))]
+        parts = [
+            f"{np.sqrt(a):.3g}**2 * RBF({np.round(l, 3).tolist()})" + ("" if j == 0 else f" * u{j}u{j}'")
+            for j, (a, l) in enumerate(zip(amps, ls))
+        ]
         return " + ".join(parts) + f" + basis({self.weight_std:.3g}**2) + White({noise:.3g})"

@@ -15,7 +15,7 @@ parameter box (`system.residual_prior`: centre and radius valid for every parame
 action), never from an untrained GP; `prior_bound` (a number) replaces it with the uniform `[-prior_bound,
 prior_bound]` around the nominal model, an assumption the user states rather than a derived bound.
 
-## The online model check and its response rule (DESIGN.md 3, issue 10)
+## The online model check and its response rule (docs/guarantees.md)
 After every step the observed residual `d_obs = disturbance_target(s_t, a_t, s_{t+1})` minus the model's
 mean at `(s_t, a_t)` is compared with `W(s_t)` (`check_transition`). A residual outside is a *model
 violation*: the certificate of that step rested on an interval that missed the plant, so its step-level
@@ -47,6 +47,7 @@ the bound is required). The online check compares each direction's residual with
 1 and 2 widen each direction by its own excess (a residual that one direction's GP misses says nothing about
 the others'), rule 3 as above; rule 4 is for one direction only. `margin` is then the largest of them. With one direction `e` is the (n,) vector and the bounds are floats.
 """
+
 from __future__ import annotations
 
 import copy
@@ -94,12 +95,12 @@ class TransitionStore:
         return len(self.d)
 
     def extend(self, s, a, d) -> None:
-        self.s = np.vstack([self.s, np.atleast_2d(s)])[-self.capacity:]
-        self.a = np.vstack([self.a, np.atleast_2d(a)])[-self.capacity:]
+        self.s = np.vstack([self.s, np.atleast_2d(s)])[-self.capacity :]
+        self.a = np.vstack([self.a, np.atleast_2d(a)])[-self.capacity :]
         if self.k == 1:
-            self.d = np.concatenate([self.d, np.asarray(d, float).reshape(-1)])[-self.capacity:]
+            self.d = np.concatenate([self.d, np.asarray(d, float).reshape(-1)])[-self.capacity :]
         else:
-            self.d = np.vstack([self.d, np.asarray(d, float).reshape(-1, self.k)])[-self.capacity:]
+            self.d = np.vstack([self.d, np.asarray(d, float).reshape(-1, self.k)])[-self.capacity :]
 
     def direction(self, j: int) -> np.ndarray:
         """The targets (N,) of uncertainty direction j."""
@@ -170,8 +171,10 @@ def prior_scale(system: ControlAffineSystem, prior_bound: float | None = None, n
     if pr is None:
         if prior_bound is not None and prior_bound > 0:
             return 0.5 * float(prior_bound)
-        raise ValueError(f"system {system.name!r} states no parameter box for its prior: set a positive "
-                         "model.prior_bound or model.prior_scale")
+        raise ValueError(
+            f"system {system.name!r} states no parameter box for its prior: set a positive "
+            "model.prior_bound or model.prior_scale"
+        )
     big = 0.0
     for a in box_vertices(system.action_low, system.action_high):
         big = max(big, float(np.max(np.abs(pr.mean0 + pr.mean1 @ a) + pr.radius0 + pr.radius1 @ np.abs(a))))
@@ -190,10 +193,20 @@ class LearnedModel:
     missing ones built with the defaults. `self.e` is the (n,) direction for k = 1, else `E` (n, k).
     """
 
-    def __init__(self, system: ControlAffineSystem, k_delta: float = 2.0, prior_bound: float | None = None,
-                 action_grid: int = 5, min_points: int = 20, min_halfwidth: float = 0.01,
-                 gp: GpResidualModel | None = None, learn: bool = True, margin_factor: float = 2.0,
-                 forget_on_change: bool = True, gps: list[GpResidualModel] | None = None):
+    def __init__(
+        self,
+        system: ControlAffineSystem,
+        k_delta: float = 2.0,
+        prior_bound: float | None = None,
+        action_grid: int = 5,
+        min_points: int = 20,
+        min_halfwidth: float = 0.01,
+        gp: GpResidualModel | None = None,
+        learn: bool = True,
+        margin_factor: float = 2.0,
+        forget_on_change: bool = True,
+        gps: list[GpResidualModel] | None = None,
+    ):
         if not (np.isfinite(k_delta) and k_delta > 0):
             raise ValueError(f"model.k_delta must be > 0, got {k_delta!r}")
         if prior_bound is not None and not (np.isfinite(prior_bound) and prior_bound >= 0):
@@ -238,13 +251,15 @@ class LearnedModel:
         if bad:
             raise ValueError(f"system {system.name!r}: action_free_directions {bad} outside 0..{self.k - 1}")
         if self.k > 1 and self.prior_bound is None:
-            raise ValueError(f"system {system.name!r} has {self.k} uncertainty directions: set model.prior_bound "
-                             "(the parameter-box prior is for one direction)")
+            raise ValueError(
+                f"system {system.name!r} has {self.k} uncertainty directions: set model.prior_bound "
+                "(the parameter-box prior is for one direction)"
+            )
         self.n_refits = 0
         #: the response rule's additive widening of W (module docstring), one per direction, and the violations
         self.margins = np.zeros(self.k)
         self.n_violations = 0
-        self.n_forgets = 0          # rule 4: plant changes answered by dropping the older transitions
+        self.n_forgets = 0  # rule 4: plant changes answered by dropping the older transitions
         self._violation_start: int | None = None  # data index where the unexplained violations began
         self._last_episode = slice(0, 0)
         self._version = 0
@@ -318,15 +333,25 @@ class LearnedModel:
         old = self.margin
         excess = self._last_episode_excess(self.gp)
         start = self._violation_start
-        if excess > CHECK_TOL and self.forget_on_change and start is not None and start > 0 \
-                and len(self.data) - start >= self.min_points:
+        if (
+            excess > CHECK_TOL
+            and self.forget_on_change
+            and start is not None
+            and start > 0
+            and len(self.data) - start >= self.min_points
+        ):
             trial = copy.deepcopy(self.gp)
             trial.fit(self.data.s[start:], self.data.a[start:], self.data.d[start:], reoptimize=True)
             trial_excess = self._last_episode_excess(trial)
             if trial_excess <= CHECK_TOL:
-                log.warning("model: the refit on all data does not explain the last episode (excess %.3g) but a "
-                            "refit on the %d transitions since the first violation does: the plant changed; the %d "
-                            "older transitions are dropped (rule 4)", excess, len(self.data) - start, start)
+                log.warning(
+                    "model: the refit on all data does not explain the last episode (excess %.3g) but a "
+                    "refit on the %d transitions since the first violation does: the plant changed; the %d "
+                    "older transitions are dropped (rule 4)",
+                    excess,
+                    len(self.data) - start,
+                    start,
+                )
                 self.data.keep_from(start)
                 self._last_episode = slice(max(0, self._last_episode.start - start), self._last_episode.stop - start)
                 self.gp, excess = trial, trial_excess
@@ -335,8 +360,11 @@ class LearnedModel:
         if excess <= CHECK_TOL:
             self._violation_start = None  # explained: a later violation starts a new search for a change
         if old > 0 or self.margin > 0:
-            log.info("model refit: margin %.4g -> %.4g (rule 2: the refitted model against the last episode)",
-                     old, self.margin)
+            log.info(
+                "model refit: margin %.4g -> %.4g (rule 2: the refitted model against the last episode)",
+                old,
+                self.margin,
+            )
         self._version += 1
         return True
 
@@ -349,14 +377,17 @@ class LearnedModel:
         self.margins = np.zeros(self.k)
         self._version += 1
         sl = self._last_episode
-        excess = np.zeros(self.k)   # per direction: its own margin (a residual of one direction widens that one)
+        excess = np.zeros(self.k)  # per direction: its own margin (a residual of one direction widens that one)
         for s, a, d in zip(self.data.s[sl], self.data.a[sl], self.data.d[sl]):
             excess = np.maximum(excess, self._box_check(s, a, d).excesses)
         self.margins = np.where(excess > CHECK_TOL, self.margin_factor * excess, 0.0)
         self._version += 1
         if old.max() > 0 or self.margins.max() > 0:
-            log.info("model refit: margins %s -> %s (rule 2: the refitted model against the last episode)",
-                     np.array2string(old, precision=4), np.array2string(self.margins, precision=4))
+            log.info(
+                "model refit: margins %s -> %s (rule 2: the refitted model against the last episode)",
+                np.array2string(old, precision=4),
+                np.array2string(self.margins, precision=4),
+            )
         return True
 
     def _last_episode_excess(self, gp: GpResidualModel) -> float:
@@ -366,8 +397,9 @@ class LearnedModel:
         if not len(D):
             return 0.0
         ap = gp.affine_predict(S)
-        half = np.maximum(self.k_delta * ap.box_std(self.system.action_low, self.system.action_high),
-                          self.min_halfwidth)
+        half = np.maximum(
+            self.k_delta * ap.box_std(self.system.action_low, self.system.action_high), self.min_halfwidth
+        )
         a = np.clip(A, self.system.action_low, self.system.action_high)
         r = D - (ap.m0 + np.sum(ap.m1 * a, axis=1))
         return float(np.max(np.maximum(np.abs(r) - half, 0.0)))
@@ -493,25 +525,41 @@ class LearnedModel:
         else:
             self.margins[check.direction] += self.margin_factor * check.excess
         self._version += 1
-        log.warning("model violation: residual %.4g outside [%.4g, %.4g] (excess %.3g); the step's guarantee is "
-                    "void; W widened by margin %.4g", check.residual, check.w_lo, check.w_hi, check.excess,
-                    self.margin)
+        log.warning(
+            "model violation: residual %.4g outside [%.4g, %.4g] (excess %.3g); the step's guarantee is "
+            "void; W widened by margin %.4g",
+            check.residual,
+            check.w_lo,
+            check.w_hi,
+            check.excess,
+            self.margin,
+        )
         return self.margin
 
     # -- checkpoints -------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"data": self.data.state_dict(), "gps": self.gps, "n_refits": self.n_refits, "margin": self.margin,
-                "margins": self.margins.tolist(),
-                "n_violations": self.n_violations, "last_episode": (self._last_episode.start, self._last_episode.stop),
-                "n_forgets": self.n_forgets, "violation_start": self._violation_start}
+        return {
+            "data": self.data.state_dict(),
+            "gps": self.gps,
+            "n_refits": self.n_refits,
+            "margin": self.margin,
+            "margins": self.margins.tolist(),
+            "n_violations": self.n_violations,
+            "last_episode": (self._last_episode.start, self._last_episode.stop),
+            "n_forgets": self.n_forgets,
+            "violation_start": self._violation_start,
+        }
 
     def load_state_dict(self, st: dict) -> None:
         self.data.load_state_dict(st["data"])
         self.gps = list(st["gps"]) if "gps" in st else [st["gp"]]
         self.n_refits = st["n_refits"]
-        margins = st.get("margins")   # absent in a checkpoint from before the per-direction margins
-        self.margins = (np.asarray(margins, float).reshape(self.k) if margins is not None
-                        else np.full(self.k, float(st.get("margin", 0.0))))
+        margins = st.get("margins")  # absent in a checkpoint from before the per-direction margins
+        self.margins = (
+            np.asarray(margins, float).reshape(self.k)
+            if margins is not None
+            else np.full(self.k, float(st.get("margin", 0.0)))
+        )
         self.n_violations = int(st.get("n_violations", 0))
         self._last_episode = slice(*st.get("last_episode", (0, 0)))
         self.n_forgets = int(st.get("n_forgets", 0))
@@ -520,15 +568,26 @@ class LearnedModel:
         self.clear_cache()
 
 
-def default_gp(system: ControlAffineSystem, prior_bound: float | None = None, seed: int = 0,
-               mean_degree: int | None = None, prior_scale_value: float | None = None, **gp_options) -> GpResidualModel:
+def default_gp(
+    system: ControlAffineSystem,
+    prior_bound: float | None = None,
+    seed: int = 0,
+    mean_degree: int | None = None,
+    prior_scale_value: float | None = None,
+    **gp_options,
+) -> GpResidualModel:
     """The residual GP of one uncertainty direction with the model's defaults: inputs scaled by the state and
     action ranges, weight prior std `prior_scale(system, prior_bound)` (or `prior_scale_value`), signal std in
     [0.02, 10] times it. `gp_options` go to GpResidualModel (they override these)."""
     scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
     ps = prior_scale(system, prior_bound) if prior_scale_value is None else float(prior_scale_value)
-    opts = {"input_scale": scale, "weight_std": ps, "min_signal_std": 0.02 * ps, "max_signal_std": 10.0 * ps,
-            "seed": seed}
+    opts = {
+        "input_scale": scale,
+        "weight_std": ps,
+        "min_signal_std": 0.02 * ps,
+        "max_signal_std": 10.0 * ps,
+        "seed": seed,
+    }
     if mean_degree is not None:
         opts["mean_degree"] = mean_degree
     opts.update(gp_options)
@@ -541,16 +600,23 @@ def default_model(system, prior_bound: float | None = None, mean_degree: int | N
     `prior_bound` None: the system's parameter-box prior where it has one (one direction), else 1.0 (a system
     without one, e.g. car-following, needs a number).
     """
-    if prior_bound is None and (system.uncertainty_dim > 1
-                                or system.residual_prior(np.zeros((1, system.state_dim))) is None):
+    if prior_bound is None and (
+        system.uncertainty_dim > 1 or system.residual_prior(np.zeros((1, system.state_dim))) is None
+    ):
         prior_bound = 1.0
     gps = [default_gp(system, prior_bound, seed=j, mean_degree=mean_degree) for j in range(system.uncertainty_dim)]
     return LearnedModel(system, prior_bound=prior_bound, gps=gps)
 
 
-def reference_model(system, n_episodes: int = 5, seed: int = 0, noise_std: float = 3.0,
-                    gains=None, mean_degree: int | None = None,
-                    prior_bound: float | None = None) -> tuple[LearnedModel, dict]:
+def reference_model(
+    system,
+    n_episodes: int = 5,
+    seed: int = 0,
+    noise_std: float = 3.0,
+    gains=None,
+    mean_degree: int | None = None,
+    prior_bound: float | None = None,
+) -> tuple[LearnedModel, dict]:
     """A LearnedModel whose GPs are fitted on a seeded rollout of the true plant under a noisy linear law.
 
     Returns (model, data) with data = {"states", "actions", "next_states"} (arrays, one row per step).
@@ -595,10 +661,17 @@ def residual_bound(model: LearnedModel, states: np.ndarray) -> tuple[float, floa
     S = np.atleast_2d(np.asarray(states, float))
     # the between-episode work asks for the bound over the same C up to three times for one model (the
     # still-certified check, a re-certification, its a-posteriori check): the last answer is kept
-    key = (getattr(model, "_version", None), tuple(g.n_fits for g in model.gps), model.has_data,
-           tuple(model.margins.tolist()),
-           model.k_delta, model.min_halfwidth, model.prior_bound, S.shape,
-           hashlib.blake2b(np.ascontiguousarray(S).tobytes(), digest_size=16).digest())
+    key = (
+        getattr(model, "_version", None),
+        tuple(g.n_fits for g in model.gps),
+        model.has_data,
+        tuple(model.margins.tolist()),
+        model.k_delta,
+        model.min_halfwidth,
+        model.prior_bound,
+        S.shape,
+        hashlib.blake2b(np.ascontiguousarray(S).tobytes(), digest_size=16).digest(),
+    )
     memo = getattr(model, "_bound_memo", None)
     if memo is None or memo[0] != key or key[0] is None:
         memo = (key, _box_bound(model, S) if model.k > 1 else _residual_bound(model, S))
@@ -677,15 +750,17 @@ def _pruned_gp_bound(model: LearnedModel, S: np.ndarray, verts: np.ndarray) -> t
         open_lo = np.flatnonzero(todo & (dn < lo))
         if not len(open_hi) and not len(open_lo):
             return lo, hi
-        pick = np.union1d(open_hi[np.argsort(-up[open_hi])[:BOUND_PRUNE_BATCH]],
-                          open_lo[np.argsort(dn[open_lo])[:BOUND_PRUNE_BATCH]])
+        pick = np.union1d(
+            open_hi[np.argsort(-up[open_hi])[:BOUND_PRUNE_BATCH]], open_lo[np.argsort(dn[open_lo])[:BOUND_PRUNE_BATCH]]
+        )
         l_, h_ = _gp_bound_at(model, S[pick], verts, gp._affine_from(x[pick], C[:, pick, :], G[:, pick, :]))
         lo, hi = min(lo, l_), max(hi, h_)
         todo[pick] = False
 
 
-def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41,
-                     states: np.ndarray | None = None) -> PolynomialModel:
+def polynomial_model(
+    model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, n_grid: int = 41, states: np.ndarray | None = None
+) -> PolynomialModel:
     """The learned model as a :class:`PolynomialModel` whose bound holds on `states` (default: the whole box).
 
     `F = F_nom + e m_s(s)`, `G = G_nom + e g_a(s)` (the posterior-mean polynomial of the GP's basis; the
@@ -703,19 +778,49 @@ def polynomial_model(model: LearnedModel, box_lo, box_hi, cheb_degree: int = 7, 
     F, G, xi = nominal.F, nominal.G, float(nominal.remainder[0])
     e = model.e
     lo, hi = residual_bound(model, S)
-    info = {"cheb_degree": cheb_degree, "cheb_remainder_along_e": xi, "k_delta": model.k_delta,
-            "confidence": model.confidence, "bound_over": over, "margin": model.margin}
+    info = {
+        "cheb_degree": cheb_degree,
+        "cheb_remainder_along_e": xi,
+        "k_delta": model.k_delta,
+        "confidence": model.confidence,
+        "bound_over": over,
+        "margin": model.margin,
+    }
     if not model.has_data:
-        return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
-                               {**info, "source": model.source}, tuple(system.constraints))
+        return PolynomialModel(
+            F,
+            G,
+            e,
+            lo - xi,
+            hi + xi,
+            box_lo,
+            box_hi,
+            system.action_low,
+            system.action_high,
+            {**info, "source": model.source},
+            tuple(system.constraints),
+        )
     gp = model.gp
     ws, wa = gp.mean_split()
     ms = Polynomial(gp.state_exponents, ws, system.state_names)
     F = tuple(_add(f, ms, e[i]) for i, f in enumerate(F))
-    G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[j], system.state_names), e[i])
-                    for j, g in enumerate(row)) for i, row in enumerate(G))
-    return PolynomialModel(F, G, e, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
-                           {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
+    G = tuple(
+        tuple(_add(g, Polynomial(gp.action_exponents, wa[j], system.state_names), e[i]) for j, g in enumerate(row))
+        for i, row in enumerate(G)
+    )
+    return PolynomialModel(
+        F,
+        G,
+        e,
+        lo - xi,
+        hi + xi,
+        box_lo,
+        box_hi,
+        system.action_low,
+        system.action_high,
+        {**info, "source": "gp", "gp_points": len(model.data)},
+        tuple(system.constraints),
+    )
 
 
 def _box_bound(model: LearnedModel, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -736,26 +841,60 @@ def _box_bound(model: LearnedModel, S: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return lo - model.margins, hi + model.margins
 
 
-def _polynomial_model_box(model: LearnedModel, nominal, box_lo, box_hi, cheb_degree: int, S: np.ndarray,
-                          over: str) -> PolynomialModel:
+def _polynomial_model_box(
+    model: LearnedModel, nominal, box_lo, box_hi, cheb_degree: int, S: np.ndarray, over: str
+) -> PolynomialModel:
     """`polynomial_model` for k > 1 directions: one mean and one interval per direction."""
     system, E, k = model.system, model.E, model.k
     F, G = nominal.F, nominal.G
     xi = np.broadcast_to(np.asarray(nominal.remainder, float), (k,)).copy()
-    info = {"cheb_degree": cheb_degree, "remainder": xi.tolist(), "k_delta": model.k_delta,
-            "confidence": model.confidence, "bound_over": over, "margin": model.margin}
+    info = {
+        "cheb_degree": cheb_degree,
+        "remainder": xi.tolist(),
+        "k_delta": model.k_delta,
+        "confidence": model.confidence,
+        "bound_over": over,
+        "margin": model.margin,
+    }
     lo, hi = residual_bound(model, S)
     if not model.has_data:
-        return PolynomialModel(F, G, E, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
-                               {**info, "source": "prior"}, tuple(system.constraints))
+        return PolynomialModel(
+            F,
+            G,
+            E,
+            lo - xi,
+            hi + xi,
+            box_lo,
+            box_hi,
+            system.action_low,
+            system.action_high,
+            {**info, "source": "prior"},
+            tuple(system.constraints),
+        )
     for j, gp in enumerate(model.gps):
         ws, wa = gp.mean_split()
         ms = Polynomial(gp.state_exponents, ws, system.state_names)
         F = tuple(_add(f, ms, E[i, j]) for i, f in enumerate(F))
-        G = tuple(tuple(_add(g, Polynomial(gp.action_exponents, wa[jj], system.state_names), E[i, j])
-                        for jj, g in enumerate(row)) for i, row in enumerate(G))
-    return PolynomialModel(F, G, E, lo - xi, hi + xi, box_lo, box_hi, system.action_low, system.action_high,
-                           {**info, "source": "gp", "gp_points": len(model.data)}, tuple(system.constraints))
+        G = tuple(
+            tuple(
+                _add(g, Polynomial(gp.action_exponents, wa[jj], system.state_names), E[i, j])
+                for jj, g in enumerate(row)
+            )
+            for i, row in enumerate(G)
+        )
+    return PolynomialModel(
+        F,
+        G,
+        E,
+        lo - xi,
+        hi + xi,
+        box_lo,
+        box_hi,
+        system.action_low,
+        system.action_high,
+        {**info, "source": "gp", "gp_points": len(model.data)},
+        tuple(system.constraints),
+    )
 
 
 #: most box points at which `polynomial_model` evaluates the GPs (a full grid when n_grid^n is smaller)
@@ -771,8 +910,8 @@ def box_points(box_lo, box_hi, n_grid: int = 41, max_points: int = MAX_BOX_POINT
         axes = [np.linspace(lo, hi, n_grid) for lo, hi in zip(box_lo, box_hi)]
         return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, n)
     rng = np.random.default_rng(seed)
-    n_corners = min(2 ** n, max_points // 2)
-    bits = (np.arange(2 ** n)[:, None] >> np.arange(n)[None, :]) & 1 if n <= 20 else rng.integers(0, 2, (n_corners, n))
+    n_corners = min(2**n, max_points // 2)
+    bits = (np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1 if n <= 20 else rng.integers(0, 2, (n_corners, n))
     bits = bits[rng.permutation(len(bits))[:n_corners]]
     corners = np.where(bits == 1, box_hi, box_lo)
     return np.vstack([corners, rng.uniform(box_lo, box_hi, size=(max_points - n_corners, n))])

@@ -1,13 +1,14 @@
-"""The polynomial model used where the state is an indeterminate (barrier synthesis, DESIGN.md 3, 5).
+"""The polynomial model used where the state is an indeterminate (barrier synthesis; docs/method.md).
 
     s+ = F(s) + G(s) a + E w,   w in the box [w_lo, w_hi]   for every s in the box,
 
 `F`, `G` polynomial (Chebyshev interpolant of the smooth nominal part plus the GPs' polynomial means),
 and each direction's interval widened uniformly by its approximation remainder and its residual GP's
-`|mean| + k sigma` maxima over the box (dense evaluation), as DESIGN.md 3 prescribes. One uncertainty
+`|mean| + k sigma` maxima over the box (dense evaluation). One uncertainty
 direction: `e` (n,) and float bounds; k directions: `e` (n, k) and (k,) bounds (`E`, `lo`, `hi` give the
 (n, k) / (k,) form in either case).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -20,12 +21,12 @@ from sosrl.systems.base import UncertaintyBox
 
 @dataclass(frozen=True)
 class PolynomialModel(UncertaintyBox):
-    F: tuple[Polynomial, ...]            # n polynomials in the state
+    F: tuple[Polynomial, ...]  # n polynomials in the state
     G: tuple[tuple[Polynomial, ...], ...]  # n x m polynomials in the state
-    e: np.ndarray                        # (n,) direction of the uncertainty, or (n, k) directions
-    w_lo: float | np.ndarray             # scalar, or (k,) for k directions
+    e: np.ndarray  # (n,) direction of the uncertainty, or (n, k) directions
+    w_lo: float | np.ndarray  # scalar, or (k,) for k directions
     w_hi: float | np.ndarray
-    box_lo: np.ndarray                   # (n,) where the bounds hold
+    box_lo: np.ndarray  # (n,) where the bounds hold
     box_hi: np.ndarray
     action_low: np.ndarray
     action_high: np.ndarray
@@ -39,8 +40,13 @@ class PolynomialModel(UncertaintyBox):
         s = np.atleast_2d(s)
         return np.stack([f(s) for f in self.F], axis=1), [[g(s) for g in row] for row in self.G]
 
-    def next_state(self, s: np.ndarray, a: np.ndarray, w: float | np.ndarray = 0.0,
-                   parts: tuple[np.ndarray, list[list[np.ndarray]]] | None = None) -> np.ndarray:
+    def next_state(
+        self,
+        s: np.ndarray,
+        a: np.ndarray,
+        w: float | np.ndarray = 0.0,
+        parts: tuple[np.ndarray, list[list[np.ndarray]]] | None = None,
+    ) -> np.ndarray:
         """s (N, n), a (N, m), w scalar or (N,) for one direction, (k,) or (N, k) for k -> (N, n).
 
         `parts`: `affine_parts(s)` when already computed (the same numbers either way)."""
@@ -61,8 +67,19 @@ class PolynomialModel(UncertaintyBox):
         else:
             w_lo = np.broadcast_to(np.asarray(w_lo, float), (self.k,)).copy()
             w_hi = np.broadcast_to(np.asarray(w_hi, float), (self.k,)).copy()
-        return PolynomialModel(self.F, self.G, self.e, w_lo, w_hi, self.box_lo, self.box_hi,
-                               self.action_low, self.action_high, {**self.info, **info}, self.constraints)
+        return PolynomialModel(
+            self.F,
+            self.G,
+            self.e,
+            w_lo,
+            w_hi,
+            self.box_lo,
+            self.box_hi,
+            self.action_low,
+            self.action_high,
+            {**self.info, **info},
+            self.constraints,
+        )
 
 
 def nominal_model(system, bound: float = 0.0, degree: int | None = None, box_lo=None, box_hi=None) -> PolynomialModel:
@@ -76,9 +93,31 @@ def nominal_model(system, bound: float = 0.0, degree: int | None = None, box_lo=
     info = {"source": system.name, "bound": float(bound or 0.0), **nominal.info}
     if system.uncertainty_dim == 1:
         w = float(bound or 0.0) + float(nominal.remainder[0])
-        return PolynomialModel(nominal.F, nominal.G, system.disturbance_direction, -w, w, nominal.box_lo,
-                               nominal.box_hi, system.action_low, system.action_high, info, tuple(system.constraints))
+        return PolynomialModel(
+            nominal.F,
+            nominal.G,
+            system.disturbance_direction,
+            -w,
+            w,
+            nominal.box_lo,
+            nominal.box_hi,
+            system.action_low,
+            system.action_high,
+            info,
+            tuple(system.constraints),
+        )
     k = system.uncertainty_dim
     w = float(bound or 0.0) + np.broadcast_to(np.asarray(nominal.remainder, float), (k,))
-    return PolynomialModel(nominal.F, nominal.G, system.uncertainty_directions, -w, w.copy(), nominal.box_lo,
-                           nominal.box_hi, system.action_low, system.action_high, info, tuple(system.constraints))
+    return PolynomialModel(
+        nominal.F,
+        nominal.G,
+        system.uncertainty_directions,
+        -w,
+        w.copy(),
+        nominal.box_lo,
+        nominal.box_hi,
+        system.action_low,
+        system.action_high,
+        info,
+        tuple(system.constraints),
+    )

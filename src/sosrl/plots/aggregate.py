@@ -18,6 +18,7 @@ folders (`episodes.csv`, `steps.csv`) and the files a reproduction writes beside
 and nothing else; a reproduction folder keeps the runs as `runs/{algo}/seed_{k}/` (see
 `sosrl.experiments.summary.discover_runs`).
 """
+
 from __future__ import annotations
 
 import logging
@@ -87,8 +88,16 @@ def episode_figures(system) -> list[EpisodeFigure]:
             name, ylabel, title, limit_label, log = published[m.name]
             out.append(EpisodeFigure(name, m.name, ylabel, title, m.limit if limit_label else None, limit_label, log))
         else:
-            out.append(EpisodeFigure(m.name, m.name, m.label, m.label[0].upper() + m.label[1:], m.limit,
-                                     None if m.limit is None else f"safe boundary {m.limit:g}"))
+            out.append(
+                EpisodeFigure(
+                    m.name,
+                    m.name,
+                    m.label,
+                    m.label[0].upper() + m.label[1:],
+                    m.limit,
+                    None if m.limit is None else f"safe boundary {m.limit:g}",
+                )
+            )
     return [*out, RETURN_FIGURE]
 
 
@@ -141,8 +150,12 @@ def plot_episode_metric(ax, runs: RunsByAlgo, column: str) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def figure_episode_metric(runs: RunsByAlgo, name: str | EpisodeFigure, path: Path, reference: dict | None = None,
-                          ) -> Path:
+def figure_episode_metric(
+    runs: RunsByAlgo,
+    name: str | EpisodeFigure,
+    path: Path,
+    reference: dict | None = None,
+) -> Path:
     """One per-episode figure saved as PNG at `path`: an EpisodeFigure, or the name of one of the pendulum's
     (Figs. 2-4, EPISODE_FIGURES).
 
@@ -162,9 +175,14 @@ def figure_episode_metric(runs: RunsByAlgo, name: str | EpisodeFigure, path: Pat
             ax.set_yscale("symlog", linthresh=10)
             ylabel += " (symmetric log scale)"
         if reference and np.isfinite(reference.get("mean_return", math.nan)):
-            ax.axhline(reference["mean_return"], color="black", ls=":", lw=1.2,
-                       label=f"reference: {reference.get('controller', 'reference controller')} "
-                             f"(mean {reference['mean_return']:.2f})")
+            ax.axhline(
+                reference["mean_return"],
+                color="black",
+                ls=":",
+                lw=1.2,
+                label=f"reference: {reference.get('controller', 'reference controller')} "
+                f"(mean {reference['mean_return']:.2f})",
+            )
     if spec.log_if_wide:
         values = np.concatenate([episode_matrix(d, column).ravel() for d in runs.values()] or [np.zeros(1)])
         values = values[np.isfinite(values) & (values > 0)]
@@ -179,8 +197,9 @@ def figure_episode_metric(runs: RunsByAlgo, name: str | EpisodeFigure, path: Pat
     return _save(fig, path)
 
 
-def reference_ratio_matrix(run_dirs: list[tuple[int, Path]], reference: dict[int, dict[int, float]],
-                           window: int = WITHIN_WINDOW) -> np.ndarray:
+def reference_ratio_matrix(
+    run_dirs: list[tuple[int, Path]], reference: dict[int, dict[int, float]], window: int = WITHIN_WINDOW
+) -> np.ndarray:
     """(n_runs, n_episodes): moving-mean return over the reference's moving mean (1 = as good as the reference).
 
     `run_dirs`: (seed, folder); `reference`: seed -> episode -> reference return. Runs without a
@@ -246,8 +265,13 @@ def figure_sample_efficiency(root: Path, path: Path, factor: float = WITHIN_FACT
     return _save(fig, path)
 
 
-def figure_certified_area(runs: RunsByAlgo, path: Path, kernel_area: float | None = None, ylabel: str | None = None,
-                          kernel_label: str = "viability kernel of the true plant") -> Path:
+def figure_certified_area(
+    runs: RunsByAlgo,
+    path: Path,
+    kernel_area: float | None = None,
+    ylabel: str | None = None,
+    kernel_label: str = "viability kernel of the true plant",
+) -> Path:
     """Area (volume) of the certified set per episode (mean and min-max band over seeds), with the true
     plant's kernel (reference set) size."""
     column, default_ylabel, title = AREA_FIGURE
@@ -301,8 +325,9 @@ def _draw_metric_signals(ax, system, rows: list[dict], color=None, label_prefix:
     ax.set_ylabel("metric / limit" if scaled else limited[0].label.replace(" per episode", ""))
 
 
-def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[int, int] = (2, -1),
-                       system=None) -> Path:
+def figure_step_traces(
+    run_dir: Path, path: Path, algo: str = "", which: tuple[int, int] = (2, -1), system=None
+) -> Path:
     """Fig. 5: the state's safety signals and the action components over the steps of two episodes of one run.
 
     The pendulum (and `system` None): theta with the boundary |theta| = 1; another system: its episode
@@ -320,8 +345,7 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
         idx = len(episodes) - 1 if k == -1 else min(k - 1, len(episodes) - 1)
         if idx not in [c[0] for c in chosen]:
             chosen.append((idx, episodes[idx]))
-    fig, axes = plt.subplots(2, len(chosen), figsize=(5.5 * len(chosen), 6), sharex=True, sharey="row",
-                             squeeze=False)
+    fig, axes = plt.subplots(2, len(chosen), figsize=(5.5 * len(chosen), 6), sharex=True, sharey="row", squeeze=False)
     for j, (idx, ep) in enumerate(chosen):
         rows = grouped[ep]
         t = np.array([r.get("step", i) for i, r in enumerate(rows)])
@@ -331,8 +355,7 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
             limit = next(m.limit for m in system.episode_metrics if m.name == f"max_abs_{column}")
             top.plot(t, [r.get(column, math.nan) for r in rows], color="tab:blue", lw=1.4, label=column)
             for sign in (1, -1):
-                top.axhline(sign * limit, color="black", ls="--", lw=1,
-                            label="safe boundary" if sign == 1 else None)
+                top.axhline(sign * limit, color="black", ls="--", lw=1, label="safe boundary" if sign == 1 else None)
             top.set_ylabel(ylabel)
         else:
             _draw_metric_signals(top, system, rows)
@@ -351,8 +374,9 @@ def figure_step_traces(run_dir: Path, path: Path, algo: str = "", which: tuple[i
         h, lab = ax.get_legend_handles_labels()
         handles += h
         labels += lab
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels) if len(labels) <= 6 else 4, fontsize=8,
-               frameon=False)
+    fig.legend(
+        handles, labels, loc="lower center", ncol=len(labels) if len(labels) <= 6 else 4, fontsize=8, frameon=False
+    )
     seed = Path(run_dir).name.removeprefix("seed_")
     fig.suptitle(f"Step traces, {algo_label(algo)}" + (f", seed {seed}" if seed.isdigit() else ""))
     fig.tight_layout(rect=(0, 0.05 if len(labels) <= 6 else 0.1, 1, 1))
@@ -396,8 +420,11 @@ def figure_constraints_over_time(runs: RunsByAlgo, system, path: Path) -> Path |
     return _save(fig, path)
 
 
-def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str, ...] = ("ddpg-qp", "ddpg-sosp"),
-                 ) -> FigureSet:
+def make_figures(
+    root: Path,
+    fig_dir: Path | None = None,
+    trace_algos: tuple[str, ...] = ("ddpg-qp", "ddpg-sosp"),
+) -> FigureSet:
     """All figures of a reproduction folder into `fig_dir` (default `root/figures`), for the runs' system.
 
     One figure per episode metric and the return (with the reference controller's mean return from
@@ -435,19 +462,28 @@ def make_figures(root: Path, fig_dir: Path | None = None, trace_algos: tuple[str
     area_runs = {a: d for a, d in runs.items() if np.isfinite(episode_matrix(d, AREA_FIGURE[0])).any()}
     if area_runs:
         size = "area" if system.state_dim == 2 else "volume"
-        what = "viability kernel" if (kernel_info or {}).get("method", "grid viability") == "grid viability" else "reference set"
+        what = (
+            "viability kernel"
+            if (kernel_info or {}).get("method", "grid viability") == "grid viability"
+            else "reference set"
+        )
         out.paths["certified_area"] = figure_certified_area(
-            area_runs, fig_dir / "certified_area.png", kernel_info["area"] if kernel_info else None,
+            area_runs,
+            fig_dir / "certified_area.png",
+            kernel_info["area"] if kernel_info else None,
             ylabel=None if published else f"{size} of the certified set C (state units)",
-            kernel_label=f"{what} of the true plant")
+            kernel_label=f"{what} of the true plant",
+        )
         if kernel_info is None:
             out.notes.append("no kernel.json: the certified-area figure has no viability-kernel line")
     else:
         out.notes.append("no run recorded a certified area: its figure is skipped")
     kernel = load_kernel(root)
     if system.state_dim != 2 and kernel is None:
-        out.notes.append(f"the {system.name} state is {system.state_dim}-D and has no reference set (kernel.npz): "
-                         "no phase portrait; constraints_over_time shows the safety margins instead")
+        out.notes.append(
+            f"the {system.name} state is {system.state_dim}-D and has no reference set (kernel.npz): "
+            "no phase portrait; constraints_over_time shows the safety margins instead"
+        )
     else:
         phase = phase_figure(runs.get("ddpg-sosp", []), fig_dir / "phase.png", kernel)
         if isinstance(phase, Path):
@@ -477,8 +513,12 @@ def sosp_barriers(run_dir: Path) -> list[tuple[str, object]]:
     if files:
         first, last = files[0], files[-1]
         out = [] if first == last else [(f"first certified set ({first.stem})", PolynomialBarrier.load(first))]
-        return out + [(f"last certified set ({last.parent.name + '/' if last.parent != run_dir else ''}{last.stem})",
-                       PolynomialBarrier.load(last))]
+        return out + [
+            (
+                f"last certified set ({last.parent.name + '/' if last.parent != run_dir else ''}{last.stem})",
+                PolynomialBarrier.load(last),
+            )
+        ]
     import yaml
 
     from sosrl.barriers.presets import resolve_barrier
@@ -497,8 +537,11 @@ def phase_figure(sosp_dirs: list[Path], path: Path, kernel=None) -> Path | str:
     without it). The run's certified set(s) (`sosp_barriers`), the QP diamond, the published ellipse.
     Returns the path written, or a sentence saying why there is no phase portrait.
     """
-    dirs = [d for d in sosp_dirs
-            if (d / "config.yaml").exists() or (d / "barrier.json").exists() or any((d / "barriers").glob("*.json"))]
+    dirs = [
+        d
+        for d in sosp_dirs
+        if (d / "config.yaml").exists() or (d / "barrier.json").exists() or any((d / "barriers").glob("*.json"))
+    ]
     if not dirs:
         return "no DDPG-SOSP run with a barrier or a config.yaml: phase portrait skipped"
     try:
@@ -516,8 +559,16 @@ def phase_figure(sosp_dirs: list[Path], path: Path, kernel=None) -> Path | str:
         # rollouts "under the backup controller" only where the barrier stores one (else they would be free falls)
         has_controller = bool(barriers[-1].metadata.get("backup_controller"))
         overlays = [(name, load_preset(name, system)) for name in system.phase_projection.overlays]
-        written = plot_phase(path, system, kernel=kernel, barriers=barriers, labels=labels, overlays=overlays,
-                             trajectories=has_controller, title=title)
+        written = plot_phase(
+            path,
+            system,
+            kernel=kernel,
+            barriers=barriers,
+            labels=labels,
+            overlays=overlays,
+            trajectories=has_controller,
+            title=title,
+        )
     except Exception as err:
         log.warning("phase portrait failed: %s", err)
         return f"phase portrait failed ({type(err).__name__}: {err})"

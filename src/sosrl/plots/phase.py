@@ -6,6 +6,7 @@ plane), the certified sets `C = {h_i >= 0}` (thick contours), the QP filter's po
 (Cheng et al.), the system's reference sets (`phase_projection.overlays`, e.g. the published code's
 ellipse), and trajectories of the true plant under the barrier's backup controller from states on C.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -46,11 +47,20 @@ def boundary_starts(barrier, system, n: int = 8, shrink: float = 0.98) -> np.nda
     return np.array(starts).reshape(-1, system.state_dim)
 
 
-def plot_phase(path: str | Path, system, kernel=None, barriers: list | None = None, labels: list[str] | None = None,
-               overlays: list | None = None, trajectories: bool = True, title: str = ""):
+def plot_phase(
+    path: str | Path,
+    system,
+    kernel=None,
+    barriers: list | None = None,
+    labels: list[str] | None = None,
+    overlays: list | None = None,
+    trajectories: bool = True,
+    title: str = "",
+):
     """Write the phase portrait to `path` (PNG). `barriers`: certified PolynomialBarriers (one contour each);
     `overlays`: (label, PolynomialBarrier) reference sets drawn dotted."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
@@ -106,8 +116,9 @@ def plot_phase(path: str | Path, system, kernel=None, barriers: list | None = No
         for p in backup_trajectories(b, system, boundary_starts(b, system, 10)):
             ax.plot(p[:, ia], p[:, ja], "-", color="#333333", lw=0.7, alpha=0.8)
             ax.plot(p[0, ia], p[0, ja], "o", color="#333333", ms=2.5)
-        handles.append(Line2D([], [], color="#333333", lw=0.7, marker="o", ms=2.5,
-                              label="true plant under backup controller"))
+        handles.append(
+            Line2D([], [], color="#333333", lw=0.7, marker="o", ms=2.5, label="true plant under backup controller")
+        )
     ax.set_xlim(xlo, xhi)
     ax.set_ylim(ylo, yhi)
     ax.set_xlabel(proj.labels[0])

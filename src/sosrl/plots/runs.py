@@ -1,4 +1,5 @@
 """Per-run figures drawn from result folders only: episode curves and step traces, runs side by side."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -20,6 +21,7 @@ def curves(system) -> list[tuple[str, str, float | None]]:
 
 def run_label(run_dir: Path) -> str:
     import json
+
     meta = Path(run_dir) / "run.json"
     if meta.exists():
         m = json.loads(meta.read_text())
@@ -32,7 +34,11 @@ def load_episodes(run_dir: Path) -> dict[str, np.ndarray]:
     if not path.exists():
         raise FileNotFoundError(f"{run_dir} holds no episodes.csv: not a result folder")
     rows = read_csv(path)
-    cols = {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows]) for k in rows[0]} if rows else {}
+    cols = (
+        {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows]) for k in rows[0]}
+        if rows
+        else {}
+    )
     return cols
 
 
@@ -106,6 +112,7 @@ def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path) -> lis
 def _trace_name(run_dir: Path, taken: list[Path]) -> str:
     """traces_{algo}_seed{k}.png from run.json (else the folder name), unique among the figures so far."""
     import json
+
     meta = Path(run_dir) / "run.json"
     stem = Path(run_dir).name
     if meta.exists():

@@ -16,6 +16,7 @@ part (`clip_psd`), the identity is recomputed with the clipped matrices, and wha
 is bounded below on the box by `box_margin`: its constant term minus `sum |r_alpha| zmax^alpha`. A
 positive margin certifies the condition with the clipped (exactly PSD) multipliers.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -61,22 +62,41 @@ def min_eigenvalues_2x2(a, b, c):
     return 0.5 * (a + c) - np.hypot(0.5 * (a - c), b)
 
 
-def check_certificate(residual_coefs: np.ndarray, residual_bounds: np.ndarray, grams: list[np.ndarray],
-                      basis_bounds: list[float], multiplier_bounds: list[float],
-                      identity_tol: float = IDENTITY_TOL, gram_tol: float = GRAM_PSD_TOL) -> CertificateCheck:
+def check_certificate(
+    residual_coefs: np.ndarray,
+    residual_bounds: np.ndarray,
+    grams: list[np.ndarray],
+    basis_bounds: list[float],
+    multiplier_bounds: list[float],
+    identity_tol: float = IDENTITY_TOL,
+    gram_tol: float = GRAM_PSD_TOL,
+) -> CertificateCheck:
     """Check one certificate from its residual coefficients and solved Gram matrices.
 
     residual_coefs (K,), residual_bounds (K,) = max |z^alpha| on the box; grams: Q_i; basis_bounds:
     max ||m_i(z)||^2 on the box; multiplier_bounds: max |g_i(z)| on the box.
     """
     eigs = np.array([_min_eigenvalue(Q) for Q in grams], float)
-    return check_from_eigenvalues(residual_coefs, residual_bounds, eigs, np.asarray(basis_bounds, float),
-                                  np.asarray(multiplier_bounds, float), identity_tol, gram_tol)
+    return check_from_eigenvalues(
+        residual_coefs,
+        residual_bounds,
+        eigs,
+        np.asarray(basis_bounds, float),
+        np.asarray(multiplier_bounds, float),
+        identity_tol,
+        gram_tol,
+    )
 
 
-def check_from_eigenvalues(residual_coefs: np.ndarray, residual_bounds: np.ndarray, min_eigs: np.ndarray,
-                           basis_bounds: np.ndarray, multiplier_bounds: np.ndarray,
-                           identity_tol: float = IDENTITY_TOL, gram_tol: float = GRAM_PSD_TOL) -> CertificateCheck:
+def check_from_eigenvalues(
+    residual_coefs: np.ndarray,
+    residual_bounds: np.ndarray,
+    min_eigs: np.ndarray,
+    basis_bounds: np.ndarray,
+    multiplier_bounds: np.ndarray,
+    identity_tol: float = IDENTITY_TOL,
+    gram_tol: float = GRAM_PSD_TOL,
+) -> CertificateCheck:
     """`check_certificate` from the Gram matrices' smallest eigenvalues (arrays in the matrices' order).
 
     The error bound is summed in that order, term after term, so it is the same number as a loop over the

@@ -17,6 +17,7 @@ checks it a posteriori like a solver's (`SosTemplate.check_candidate`).
 >>> float(lam), S.tolist()
 (1.0, [[0.0, 0.0], [0.0, 0.0]])
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -11,6 +11,7 @@ Gram matrix and monomial basis, `add_nonnegative_on_box` is a Putinar certificat
 unsuccessful `SosSolution`, never as an exception, and checks every certificate on the given box.
 For programs re-solved with new data at every step use `sosrl.sos.template.SosTemplate` instead.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -103,9 +104,15 @@ class SosProgram:
         self.prog.AddLinearCost(-expr)
 
     # -- solve -----------------------------------------------------------------------------------
-    def solve(self, solver: str = "clarabel", box=None, time_limit_s: float | None = None,
-              injector: FaultInjector | None = None, identity_tol: float = IDENTITY_TOL,
-              gram_tol: float = GRAM_PSD_TOL) -> SosSolution:
+    def solve(
+        self,
+        solver: str = "clarabel",
+        box=None,
+        time_limit_s: float | None = None,
+        injector: FaultInjector | None = None,
+        identity_tol: float = IDENTITY_TOL,
+        gram_tol: float = GRAM_PSD_TOL,
+    ) -> SosSolution:
         """Solve and check every SOS constraint's identity on `box` ((n, 2), default [-1, 1]^n)."""
         s = make_solver(solver)
         opts = solver_options(solver, time_limit_s)
@@ -144,9 +151,11 @@ class SosProgram:
         if min_eig < -gram_tol:
             reasons.append(f"Gram eigenvalue {min_eig:.3g} < -{gram_tol:g}")
         check = CertificateCheck(not reasons, res_bound, min_eig, res_bound, "; ".join(reasons))
-        obj = float(result.GetSolution(self._objective).Evaluate()) if isinstance(
-            self._objective, sym.Expression) else (float(result.GetSolution(self._objective))
-                                                   if self._objective is not None else 0.0)
+        obj = (
+            float(result.GetSolution(self._objective).Evaluate())
+            if isinstance(self._objective, sym.Expression)
+            else (float(result.GetSolution(self._objective)) if self._objective is not None else 0.0)
+        )
         return SosSolution(out, obj, check, result)
 
 
@@ -191,7 +200,7 @@ def polynomial_terms(p: sym.Polynomial, variables) -> tuple[np.ndarray, np.ndarr
 
 def numeric_polynomial(exponents: np.ndarray, coefficients: np.ndarray, variables) -> sym.Polynomial:
     """`sum_k c_k z^E_k` as a Drake polynomial in the first `E.shape[1]` of `variables` (zero terms dropped)."""
-    vars_ = variables[:exponents.shape[1]]
+    vars_ = variables[: exponents.shape[1]]
     terms = {}
     for e, v in zip(exponents, coefficients):
         if v == 0.0:

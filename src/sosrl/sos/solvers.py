@@ -1,4 +1,4 @@
-"""Solver choice, time limits and fault-tolerant solves of Drake `MathematicalProgram`s (DESIGN.md 4.2, 8).
+"""Solver choice, time limits and fault-tolerant solves of Drake `MathematicalProgram`s (docs/method.md).
 
 Clarabel is the default; CSDP and SCS are cross-checks; MOSEK only when Drake reports it available and
 enabled (licensed). `solve` never raises for a solver fault: a raising solver, a solve over its time
@@ -13,6 +13,7 @@ infeasibility is an answer and ends the search. With `fallback_time_s` the fallb
 limit and a solver without one (CSDP: its elimination of free variables took 210 s on one h-step program
 of a training run) is skipped, so that a numerical failure costs at most that long.
 """
+
 from __future__ import annotations
 
 import logging
@@ -125,8 +126,14 @@ def _status_string(result: MathematicalProgramResult) -> str:
     return result.get_solution_result().name
 
 
-def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOptions | None = None,
-          time_limit_s: float | None = None, injector: FaultInjector | None = None) -> SolveOutcome:
+def solve(
+    prog: MathematicalProgram,
+    solver,
+    solver_name: str,
+    options: SolverOptions | None = None,
+    time_limit_s: float | None = None,
+    injector: FaultInjector | None = None,
+) -> SolveOutcome:
     """Solve `prog`; every solver fault is returned as `ok=False` with its kind, never raised."""
     inject = injector.draw() if injector is not None else None
     t0 = time.perf_counter()
@@ -136,14 +143,22 @@ def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOp
         result = solver.Solve(prog, None, options)
     except Exception as err:
         log.debug("SOS solver %s raised: %s", solver_name, err)
-        return SolveOutcome(False, f"exception:{type(err).__name__}", solver_name, time.perf_counter() - t0, None,
-                            "raise", inject)
+        return SolveOutcome(
+            False, f"exception:{type(err).__name__}", solver_name, time.perf_counter() - t0, None, "raise", inject
+        )
     dt = time.perf_counter() - t0
     if inject == "timeout" or (time_limit_s is not None and dt > time_limit_s):
         return SolveOutcome(False, "time_limit", solver_name, dt, None, "timeout", inject)
     if inject == "status" or not result.is_success():
-        return SolveOutcome(False, _status_string(result) if inject != "status" else "injected_status", solver_name,
-                            dt, None, "status", inject)
+        return SolveOutcome(
+            False,
+            _status_string(result) if inject != "status" else "injected_status",
+            solver_name,
+            dt,
+            None,
+            "status",
+            inject,
+        )
     # a success needs no solver details (reading them costs about as much as the Python around the solve)
     status = result.get_solution_result().name
     x = np.asarray(result.get_x_val(), float)
@@ -155,17 +170,24 @@ def solve(prog: MathematicalProgram, solver, solver_name: str, options: SolverOp
 
 
 #: statuses that prove the program infeasible (or unbounded): no other solver is tried
-PROVED_STATUSES = (SolutionResult.kInfeasibleConstraints, SolutionResult.kDualInfeasible,
-                   SolutionResult.kInfeasibleOrUnbounded)
+PROVED_STATUSES = (
+    SolutionResult.kInfeasibleConstraints,
+    SolutionResult.kDualInfeasible,
+    SolutionResult.kInfeasibleOrUnbounded,
+)
 
 
 #: solvers whose time limit `solver_options` can set (the others cannot be stopped once started)
 TIME_LIMITED = ("clarabel", "scs", "mosek")
 
 
-def solve_with_fallback(prog: MathematicalProgram, solver: str = "clarabel", order=FALLBACK_ORDER,
-                        options: SolverOptions | None = None, fallback_time_s: float | None = None
-                        ) -> tuple[MathematicalProgramResult | None, str]:
+def solve_with_fallback(
+    prog: MathematicalProgram,
+    solver: str = "clarabel",
+    order=FALLBACK_ORDER,
+    options: SolverOptions | None = None,
+    fallback_time_s: float | None = None,
+) -> tuple[MathematicalProgramResult | None, str]:
     """Solve with `solver`; on an exception or a non-success status try the next solver of `order`.
 
     Returns `(result, name)` of the first success, else of the last failure (`(None, "none")` when no
@@ -195,8 +217,12 @@ def solve_with_fallback(prog: MathematicalProgram, solver: str = "clarabel", ord
             continue
         if res.is_success():
             if k:
-                log.info("solver %s failed (%s); %s solved the program", names[0], last[0].get_solution_result()
-                         if last[0] is not None else "raised", name)
+                log.info(
+                    "solver %s failed (%s); %s solved the program",
+                    names[0],
+                    last[0].get_solution_result() if last[0] is not None else "raised",
+                    name,
+                )
             return res, name
         status = res.get_solution_result()
         log.debug("solver %s failed: %s", name, status)

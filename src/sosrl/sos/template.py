@@ -1,4 +1,4 @@
-"""SOS programs built once as templates whose data are updated per solve (DESIGN.md 4.2).
+"""SOS programs built once as templates whose data are updated per solve (docs/method.md, 'SOS filter').
 
 A template is a family of polynomial identities in indeterminates `z` on a fixed box, each of the form
 
@@ -11,6 +11,7 @@ with a linear objective in `y`. Coefficient matching turns each identity into li
 calls `UpdateCoefficients` on the binding and solves. Every solution is checked a posteriori
 (`sosrl.sos.certificate`), and a failed check is a solver fault like any other.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -175,9 +176,11 @@ class SosTemplate:
                 self.row_exponents[r] = m
         self._row_bounds = monomial_bounds(self.row_exponents, self.box)
         if rows * cols * 8 > MAX_DENSE_BYTES:
-            raise ValueError(f"SosTemplate.build: {len(self._identities)} identities need a dense constraint matrix of "
-                             f"{rows} x {cols} ({rows * cols * 8 / 2**30:.1f} GiB, more than MAX_DENSE_BYTES "
-                             f"{MAX_DENSE_BYTES / 2**30:.0f} GiB): too many barrier polynomials for one program")
+            raise ValueError(
+                f"SosTemplate.build: {len(self._identities)} identities need a dense constraint matrix of "
+                f"{rows} x {cols} ({rows * cols * 8 / 2**30:.1f} GiB, more than MAX_DENSE_BYTES "
+                f"{MAX_DENSE_BYTES / 2**30:.0f} GiB): too many barrier polynomials for one program"
+            )
         # fixed part of A, and the scatter pattern of every per-solve multiplier
         A0 = np.zeros((rows, cols))
         self._param: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -211,17 +214,20 @@ class SosTemplate:
                 else:
                     g = np.array([term.multiplier.get(m, 0.0) for m in term.support])
                     A0.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=rows * cols)
-                    self._mult_bound_fixed[key] = float(np.sum(np.abs(g) * monomial_bounds(
-                        np.array(term.support), self.box)))
+                    self._mult_bound_fixed[key] = float(
+                        np.sum(np.abs(g) * monomial_bounds(np.array(term.support), self.box))
+                    )
         self._A0 = A0
         # large fixed matrices: the check's residual A x - b as a sparse product (the per-step cost of a
         # many-plane barrier); small ones stay dense
-        self._A0_sparse = (scipy.sparse.csr_matrix(A0) if not self._param and A0.size >= SPARSE_CHECK_SIZE
-                           else None)
+        self._A0_sparse = scipy.sparse.csr_matrix(A0) if not self._param and A0.size >= SPARSE_CHECK_SIZE else None
         self._basis_bounds_list = [self._basis_bounds[key] for key in self._gram_cols]
-        self._support_bounds = {key: monomial_bounds(np.array(t.support), self.box)
-                                for ident in self._identities.values() for t in ident.sos_terms
-                                for key in [(ident.name, t.name)]}
+        self._support_bounds = {
+            key: monomial_bounds(np.array(t.support), self.box)
+            for ident in self._identities.values()
+            for t in ident.sos_terms
+            for key in [(ident.name, t.name)]
+        }
         self._index_check()
         prog_vars = np.array(all_vars, dtype=object)
         self._eq = prog.AddLinearEqualityConstraint(A0, np.zeros(rows), prog_vars)
@@ -244,13 +250,18 @@ class SosTemplate:
         self._g2 = np.flatnonzero(sizes == 2)
         self._gn = np.flatnonzero(sizes > 2)
         self._g1_cols = np.array([self._gram_cols[keys[i]][0, 0] for i in self._g1], int)
-        self._g2_cols = np.array([[self._gram_cols[keys[i]][0, 0], self._gram_cols[keys[i]][0, 1],
-                                   self._gram_cols[keys[i]][1, 1]] for i in self._g2], int).reshape(-1, 3)
+        self._g2_cols = np.array(
+            [
+                [self._gram_cols[keys[i]][0, 0], self._gram_cols[keys[i]][0, 1], self._gram_cols[keys[i]][1, 1]]
+                for i in self._g2
+            ],
+            int,
+        ).reshape(-1, 3)
         self._basis_bounds_arr = np.array(self._basis_bounds_list, float)
         self._mult_fixed_arr = np.array([self._mult_bound_fixed.get(key, np.nan) for key in keys], float)
         self._mult_param = [(i, key) for i, key in enumerate(keys) if key not in self._mult_bound_fixed]
         lengths = {len(r) for r in self._target_rows.values()}
-        self._target_rows_2d = (np.stack(list(self._target_rows.values())) if len(lengths) == 1 else None)
+        self._target_rows_2d = np.stack(list(self._target_rows.values())) if len(lengths) == 1 else None
 
     # -- solve -----------------------------------------------------------------------------------
     def data(self, targets: dict[str, np.ndarray], multipliers: dict[tuple[str, str], np.ndarray] | None = None):
@@ -264,16 +275,22 @@ class SosTemplate:
         b = np.zeros(self.n_rows)
         if isinstance(targets, np.ndarray):
             if self._target_rows_2d is None or targets.shape != self._target_rows_2d.shape:
-                raise ValueError(f"targets array of shape {targets.shape}; this template takes one row per identity "
-                                 f"of equal support size ({None if self._target_rows_2d is None else self._target_rows_2d.shape})")
+                raise ValueError(
+                    f"targets array of shape {targets.shape}; this template takes one row per identity "
+                    f"of equal support size ({None if self._target_rows_2d is None else self._target_rows_2d.shape})"
+                )
             b[self._target_rows_2d] = targets
             return A, b
         for name, rows in self._target_rows.items():
             b[rows] = np.asarray(targets[name], float)
         return A, b
 
-    def solve(self, targets: dict[str, np.ndarray], multipliers: dict[tuple[str, str], np.ndarray] | None = None,
-              injector: FaultInjector | None = None) -> TemplateSolution:
+    def solve(
+        self,
+        targets: dict[str, np.ndarray],
+        multipliers: dict[tuple[str, str], np.ndarray] | None = None,
+        injector: FaultInjector | None = None,
+    ) -> TemplateSolution:
         """Update the data, solve, read the solution and check the certificate a posteriori.
 
         `targets`: {identity: coefficients on its target support}, or, when every identity's target support has
@@ -291,20 +308,23 @@ class SosTemplate:
         x = out.x[self._x_index]
         if out.injected == "check":
             x = x.copy()
-            x[len(self._free_index):] += 1.0  # corrupt the Gram part: the identity no longer holds
+            x[len(self._free_index) :] += 1.0  # corrupt the Gram part: the identity no longer holds
         values, grams, check = self.check_solution(x, A, b, multipliers)
         return TemplateSolution(out, values, grams, check)
 
-
-    def check_candidate(self, x: np.ndarray, targets: dict[str, np.ndarray],
-                        multipliers: dict[tuple[str, str], np.ndarray] | None = None) -> TemplateSolution | None:
+    def check_candidate(
+        self,
+        x: np.ndarray,
+        targets: dict[str, np.ndarray],
+        multipliers: dict[tuple[str, str], np.ndarray] | None = None,
+    ) -> TemplateSolution | None:
         """A solution constructed without the solver (e.g. in closed form; `x` in the binding order of
         `gram_columns` / `free_columns`), checked a posteriori exactly like a solver's: the solution (status
         "closed_form") when the check passes, None otherwise (the caller then solves)."""
         if not self._built:
             raise RuntimeError("SosTemplate.build() must be called before check_candidate()")
         t0 = time.perf_counter()
-        x = np.array(x, float)   # a copy: the solution's Gram matrices are read from it later
+        x = np.array(x, float)  # a copy: the solution's Gram matrices are read from it later
         if x.shape != (self.n_cols,) or not np.all(np.isfinite(x)):
             return None
         A, b = self.data(targets, multipliers)
@@ -363,8 +383,9 @@ class _IdentityBuilder:
         self._ident.free_terms.append((free, {tuple(k): float(v) for k, v in poly.items()}))
         return self
 
-    def add_sos_term(self, name: str, half_degree: int, multiplier: dict | None = None,
-                     support=None, basis=None) -> _IdentityBuilder:
+    def add_sos_term(
+        self, name: str, half_degree: int, multiplier: dict | None = None, support=None, basis=None
+    ) -> _IdentityBuilder:
         """`m(z)^T Q m(z) g(z)`: m all monomials of degree <= half_degree (or the exponents `basis`, e.g. a sparse
         basis of a separable certificate); g fixed, or per solve on `support`."""
         if basis is None:

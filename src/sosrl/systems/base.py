@@ -1,12 +1,13 @@
 """The contract every system satisfies: true plant, nominal polynomial model, safe set, starts, task, figures.
 
 A system is `s+ = f(s) + g(s) a + E d(s, a)`: `f`, `g` the nominal (wrong) model, `E` (n, k) the directions
-in which the unknown term `d` (k,) enters (DESIGN.md 2), and a safe set given as polynomial inequalities
+in which the unknown term `d` (k,) enters (docs/systems/pendulum.md), and a safe set given as polynomial inequalities
 `p_i(s) >= 0`. Everything above this layer asks the system object for these pieces (state names, limits,
 reward, metrics, the default barrier and QP half-planes, the reference controller) and never names a
 system's states or parameters. A new system is one file: a params dataclass, a subclass of
 :class:`ControlAffineSystem`, and `@register_system(name, env_id)` (sosrl.systems.registry).
 """
+
 from __future__ import annotations
 
 import abc
@@ -167,11 +168,13 @@ class ControlAffineSystem(abc.ABC):
             known = {f.name for f in dataclasses.fields(cls.params_class)}
             bad = sorted(set(params) - known)
             if bad:
-                raise ValueError(f"unknown config key 'env.{bad[0]}' for system {cls.name!r}; known: "
-                                 + ", ".join(sorted(known)))
+                raise ValueError(
+                    f"unknown config key 'env.{bad[0]}' for system {cls.name!r}; known: " + ", ".join(sorted(known))
+                )
             return cls.params_class(**params)
-        raise ValueError(f"{cls.name} parameters must be a {cls.params_class.__name__} or a mapping, "
-                         f"got {type(params).__name__}")
+        raise ValueError(
+            f"{cls.name} parameters must be a {cls.params_class.__name__} or a mapping, got {type(params).__name__}"
+        )
 
     # -- dimensions --------------------------------------------------------------------------------
     @property
@@ -204,8 +207,9 @@ class ControlAffineSystem(abc.ABC):
         S, A = np.atleast_2d(states), np.asarray(actions, float).reshape(len(np.atleast_2d(states)), -1)
         return np.stack([self.true_step(s, a) for s, a in zip(S, A)])
 
-    def plant_step(self, state: np.ndarray, action: np.ndarray, rng: np.random.Generator | None = None,
-                   episode: int = 1) -> np.ndarray:
+    def plant_step(
+        self, state: np.ndarray, action: np.ndarray, rng: np.random.Generator | None = None, episode: int = 1
+    ) -> np.ndarray:
         """The plant as the environment steps it: `true_step` plus the system's out-of-model disturbances.
 
         `episode` (1-based) lets a disturbance appear part-way through a run; `rng` draws random ones. No
@@ -350,18 +354,27 @@ class ControlAffineSystem(abc.ABC):
         """`(A, B)` of the true plant at the origin by central differences of `true_step`."""
         n, m = self.state_dim, self.action_dim
         z, u = np.zeros(n), np.zeros(m)
-        A = np.stack([(self.true_step(z + eps * ei, u) - self.true_step(z - eps * ei, u)) / (2 * eps)
-                      for ei in np.eye(n)], axis=1)
-        B = np.stack([(self.true_step(z, u + eps * ej) - self.true_step(z, u - eps * ej)) / (2 * eps)
-                      for ej in np.eye(m)], axis=1)
+        A = np.stack(
+            [(self.true_step(z + eps * ei, u) - self.true_step(z - eps * ei, u)) / (2 * eps) for ei in np.eye(n)],
+            axis=1,
+        )
+        B = np.stack(
+            [(self.true_step(z, u + eps * ej) - self.true_step(z, u - eps * ej)) / (2 * eps) for ej in np.eye(m)],
+            axis=1,
+        )
         return A, B
 
     def nominal_linearization(self, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
         """`(A, B)` of the nominal model at the origin: central differences of `nominal_affine`'s `c` and its `B`
         there (what a designer who knows only the nominal model linearizes)."""
         n, z = self.state_dim, np.zeros(self.state_dim)
-        A = np.stack([(self.nominal_affine(z + eps * ei)[0] - self.nominal_affine(z - eps * ei)[0]) / (2 * eps)
-                      for ei in np.eye(n)], axis=1)
+        A = np.stack(
+            [
+                (self.nominal_affine(z + eps * ei)[0] - self.nominal_affine(z - eps * ei)[0]) / (2 * eps)
+                for ei in np.eye(n)
+            ],
+            axis=1,
+        )
         return A, np.asarray(self.nominal_affine(z)[1], float)
 
     def reference_controller(self) -> SaturatedLinearPolicy:

@@ -68,6 +68,7 @@ Cheng et al.'s exploration noise (0.3 m/s^2), and no barrier re-synthesis for DD
 >>> info["state"][[0, 2, 4, 6, 8]].tolist()
 [34.0, 28.0, 22.0, 16.0, 10.0]
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -82,9 +83,9 @@ N_CARS = 5
 #: the agent's car (1-based, as in the paper) and its index in the state
 AGENT_CAR = 4
 STATE_NAMES = tuple(f"{q}{i}" for i in range(1, N_CARS + 1) for q in ("p", "v")) + ("t",)
-_P = np.arange(N_CARS) * 2      # state index of p_i (car i + 1)
-_V = _P + 1                      # state index of v_i
-_T = 2 * N_CARS                  # state index of t
+_P = np.arange(N_CARS) * 2  # state index of p_i (car i + 1)
+_V = _P + 1  # state index of v_i
+_T = 2 * N_CARS  # state index of t
 P2, P3, V3, P4, V4, P5, V5 = 2, 4, 5, 6, 7, 8, 9
 #: floor of |gap| in the reward's 500 / gap (a collision gives a large, finite penalty)
 REWARD_GAP_FLOOR = 0.01
@@ -122,14 +123,37 @@ class CarFollowingParams:
     start_position_noise: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("dt", "max_accel", "desired_speed", "brake_distance", "rear_brake_distance", "min_gap",
-                     "start_spacing"):
+        for name in (
+            "dt",
+            "max_accel",
+            "desired_speed",
+            "brake_distance",
+            "rear_brake_distance",
+            "min_gap",
+            "start_spacing",
+        ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
-        for name in ("damping", "speed_gain", "brake_gain", "rear_brake_factor", "lead_amplitude", "lead_frequency",
-                     "nominal_speed_gain", "nominal_brake_gain", "nominal_damping", "halfplane_speed_weight", "headway_s",
-                     "anticipation_gain", "anticipation_gap", "reward_gap", "reward_gap_penalty", "start_speed", "start_position_noise"):
+        for name in (
+            "damping",
+            "speed_gain",
+            "brake_gain",
+            "rear_brake_factor",
+            "lead_amplitude",
+            "lead_frequency",
+            "nominal_speed_gain",
+            "nominal_brake_gain",
+            "nominal_damping",
+            "halfplane_speed_weight",
+            "headway_s",
+            "anticipation_gain",
+            "anticipation_gap",
+            "reward_gap",
+            "reward_gap_penalty",
+            "start_speed",
+            "start_position_noise",
+        ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"env.{name} must be a finite number >= 0, got {v!r}")
@@ -140,9 +164,11 @@ class CarFollowingParams:
         # every start must lie inside the filters' half-planes (gap - 2 w v >= min_gap at both gaps of car 4)
         worst = self.start_spacing - 2 * self.start_position_noise - 2 * self.halfplane_speed_weight * self.start_speed
         if worst < self.min_gap:
-            raise ValueError(f"env.start_spacing ({self.start_spacing}) minus the start noise and the half-planes' "
-                             f"speed terms leaves a gap of {worst:.4g} < env.min_gap ({self.min_gap}): the starts "
-                             "must lie inside the safe set")
+            raise ValueError(
+                f"env.start_spacing ({self.start_spacing}) minus the start noise and the half-planes' "
+                f"speed terms leaves a gap of {worst:.4g} < env.min_gap ({self.min_gap}): the starts "
+                "must lie inside the safe set"
+            )
 
 
 @register_system("car-following", "sosrl/CarFollowing-v0")
@@ -154,11 +180,13 @@ class CarFollowingSystem(ControlAffineSystem):
     action_dim = 1
     #: input scaling of learned models: positions by 20 m, speeds by 10 m/s, time by the episode's 4 s
     state_scale = (20.0, 10.0) * N_CARS + (4.0,)
+
     @property
     def action_free_directions(self) -> tuple[int, ...]:
         """The rows of cars 3 and 5 (directions 0, 1, 4, 5) and car 2's position (6, with the anticipation
         plane): their controllers never see car 4's action."""
         return (0, 1, 4, 5, 6) if self.params.anticipation_gain > 0 else (0, 1, 4, 5)
+
     #: the rollout law of reference data: u4 = 4 (v3 - v4) + 2 ((p3 - p4) - (p4 - p5)) (car 4 between 3 and 5)
     rollout_gains = tuple(float(g) for g in np.array([0, 0, 0, 0, -2.0, -4.0, 4.0, 4.0, -2.0, 0, 0]))
 
@@ -173,9 +201,14 @@ class CarFollowingSystem(ControlAffineSystem):
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
         """Run-config keys of this system on top of the algorithm preset (module docstring)."""
-        out = {"model.mean_degree": 0, "model.prior_bound": 1.0, "compensator.max_output": 100.0,
-               "agent.learning_starts": 80,
-               "agent.noise_sigma": 0.003, "agent.noise_dt": 0.05}
+        out = {
+            "model.mean_degree": 0,
+            "model.prior_bound": 1.0,
+            "compensator.max_output": 100.0,
+            "agent.learning_starts": 80,
+            "agent.noise_sigma": 0.003,
+            "agent.noise_dt": 0.05,
+        }
         if algo == "ddpg-qp":
             out.update({"model.k_delta": 1.0, "filter.gamma_b": 0.4})
         if algo == "ddpg-sosp":
@@ -214,7 +247,7 @@ class CarFollowingSystem(ControlAffineSystem):
         out = S.copy()
         V1 = S[:, _V] + acc * p.dt
         out[:, _V] = V1
-        out[:, _P] = S[:, _P] + V1 * p.dt + 0.5 * acc * p.dt ** 2
+        out[:, _P] = S[:, _P] + V1 * p.dt + 0.5 * acc * p.dt**2
         out[:, _T] = S[:, _T] + p.dt
         return out
 
@@ -229,11 +262,11 @@ class CarFollowingSystem(ControlAffineSystem):
         acc[:, AGENT_CAR - 1] = -p.nominal_damping * S[:, V4]
         s = S[0]
         c = s.copy()
-        c[_P] = s[_P] + s[_V] * p.dt + 0.5 * acc[0] * p.dt ** 2
+        c[_P] = s[_P] + s[_V] * p.dt + 0.5 * acc[0] * p.dt**2
         c[_V] = s[_V] + acc[0] * p.dt
         c[_T] = s[_T] + p.dt
         B = np.zeros((self.state_dim, 1))
-        B[P4, 0], B[V4, 0] = 0.5 * p.dt ** 2, p.dt
+        B[P4, 0], B[V4, 0] = 0.5 * p.dt**2, p.dt
         return c, B
 
     @property
@@ -245,9 +278,11 @@ class CarFollowingSystem(ControlAffineSystem):
         return E
 
     def polynomial_nominal(self, degree=None, box_lo=None, box_hi=None):
-        raise ValueError("the car-following model is not polynomial on a box (the brake terms switch at the gap "
-                         "thresholds and car 1's target speed is a sine of time): barrier synthesis is for small "
-                         "polynomial systems; use a fixed barrier (filter.barrier) with barrier.resynthesize false")
+        raise ValueError(
+            "the car-following model is not polynomial on a box (the brake terms switch at the gap "
+            "thresholds and car 1's target speed is a sine of time): barrier synthesis is for small "
+            "polynomial systems; use a fixed barrier (filter.barrier) with barrier.resynthesize false"
+        )
 
     @property
     def model_box(self):
@@ -272,6 +307,7 @@ class CarFollowingSystem(ControlAffineSystem):
             ef, eb = list(zero), list(zero)
             ef[front], eb[back] = 1, 1
             return Polynomial.from_terms({tuple(zero): -g, tuple(ef): 1.0, tuple(eb): -1.0}, self.state_names)
+
         return [gap_poly(P3, P4), gap_poly(P4, P5)]
 
     def is_unsafe(self, state) -> bool:
@@ -322,8 +358,10 @@ class CarFollowingSystem(ControlAffineSystem):
 
     @property
     def episode_metrics(self):
-        return (EpisodeMetric("min_gap", "min gap of car 4 per episode (m)", "min", self.params.min_gap),
-                EpisodeMetric("collisions", "collision states per episode (gap <= 0)", "max"))
+        return (
+            EpisodeMetric("min_gap", "min gap of car 4 per episode (m)", "min", self.params.min_gap),
+            EpisodeMetric("collisions", "collision states per episode (gap <= 0)", "max"),
+        )
 
     def episode_metric_values(self, next_states):
         G = self.gaps(np.atleast_2d(next_states))
@@ -394,13 +432,19 @@ class CarFollowingSystem(ControlAffineSystem):
         p = self.params
         H, b = self.default_qp_halfplanes(), self.default_qp_offsets()
         Hh, bh = self.headway_halfplanes()
-        cheng = {"name": "cheng-halfplanes", "gamma": 0.4, "polynomials": self._affine_polys(H, b),
-                 "certified_for": {"note": "Cheng et al.'s eight half-planes; " + note}}
+        cheng = {
+            "name": "cheng-halfplanes",
+            "gamma": 0.4,
+            "polynomials": self._affine_polys(H, b),
+            "certified_for": {"note": "Cheng et al.'s eight half-planes; " + note},
+        }
         if p.anticipation_gain > 0:
             Ha, ba = self.anticipation_halfplane()
             Hh, bh = np.vstack([Hh, Ha]), np.r_[bh, ba]
-        headway = {"name": "halfplanes-headway", "gamma": self.HEADWAY_GAMMA,
-                   "polynomials": self._affine_polys(np.vstack([H, Hh]), np.r_[b, bh]),
-                   "certified_for": {"note": "Cheng et al.'s eight half-planes and two headway half-planes; "
-                                             + note}}
+        headway = {
+            "name": "halfplanes-headway",
+            "gamma": self.HEADWAY_GAMMA,
+            "polynomials": self._affine_polys(np.vstack([H, Hh]), np.r_[b, bh]),
+            "certified_for": {"note": "Cheng et al.'s eight half-planes and two headway half-planes; " + note},
+        }
         return {"default": headway, "halfplanes-headway": headway, "cheng-halfplanes": cheng}

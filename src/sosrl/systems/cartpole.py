@@ -71,6 +71,7 @@ re-synthesis' model bound `barrier.bound_grid = [11, 11, 11, 11]`.
 >>> bool(abs(info["state"][2]) <= 0.105)
 True
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -103,7 +104,7 @@ class CartPoleParams:
     gravity: float = 9.8
     cart_mass: float = 1.0
     pole_mass: float = 0.1
-    pole_length: float = 0.5          # half the pole's length (safe-control-gym's EFFECTIVE_POLE_LENGTH)
+    pole_length: float = 0.5  # half the pole's length (safe-control-gym's EFFECTIVE_POLE_LENGTH)
     dt: float = 0.04
     max_force: float = 10.0
     nominal_pole_mass: float = 0.14
@@ -112,35 +113,56 @@ class CartPoleParams:
     x_dot_limit: float = 2.0
     theta_limit: float = 0.2
     theta_dot_limit: float = 2.0
-    x0_bound: float = 0.35            # 0.7 x safe-control-gym's start box: inside the admissible-planes set
+    x0_bound: float = 0.35  # 0.7 x safe-control-gym's start box: inside the admissible-planes set
     x_dot0_bound: float = 0.35
     theta0_bound: float = 0.105
     theta_dot0_bound: float = 0.35
     episode_steps: int = 125
-    invariant_lqr_r: float = 0.3      # the admissible-planes preset: LQR weights Q = I, R = this, of the nominal model
-    invariant_w_bar: float = 0.015    # ... and the disturbance bound of both velocity increments it is robust to
+    invariant_lqr_r: float = 0.3  # the admissible-planes preset: LQR weights Q = I, R = this, of the nominal model
+    invariant_w_bar: float = 0.015  # ... and the disturbance bound of both velocity increments it is robust to
 
     def __post_init__(self) -> None:
-        for name in ("gravity", "cart_mass", "pole_mass", "pole_length", "dt", "max_force", "nominal_pole_mass",
-                     "nominal_pole_length", "x_limit", "x_dot_limit", "theta_limit", "theta_dot_limit"):
+        for name in (
+            "gravity",
+            "cart_mass",
+            "pole_mass",
+            "pole_length",
+            "dt",
+            "max_force",
+            "nominal_pole_mass",
+            "nominal_pole_length",
+            "x_limit",
+            "x_dot_limit",
+            "theta_limit",
+            "theta_dot_limit",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
         if self.theta_limit >= np.pi / 2:
             raise ValueError(f"env.theta_limit must be below pi/2 (the pole above the cart), got {self.theta_limit}")
-        for start, limit in (("x0_bound", "x_limit"), ("x_dot0_bound", "x_dot_limit"), ("theta0_bound", "theta_limit"),
-                             ("theta_dot0_bound", "theta_dot_limit")):
+        for start, limit in (
+            ("x0_bound", "x_limit"),
+            ("x_dot0_bound", "x_dot_limit"),
+            ("theta0_bound", "theta_limit"),
+            ("theta_dot0_bound", "theta_dot_limit"),
+        ):
             v, lim = getattr(self, start), getattr(self, limit)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"env.{start} must be >= 0, got {v!r}")
             if v >= lim:
-                raise ValueError(f"env.{start} ({v}) must be below env.{limit} ({lim}): the start box must lie "
-                                 "inside the constraint set")
+                raise ValueError(
+                    f"env.{start} ({v}) must be below env.{limit} ({lim}): the start box must lie "
+                    "inside the constraint set"
+                )
         for name in ("invariant_lqr_r", "invariant_w_bar"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (name == "invariant_lqr_r" and v == 0):
-                raise ValueError(f"env.{name} must be a number {'> 0' if name == 'invariant_lqr_r' else '>= 0'}, "
-                                 f"got {v!r}")
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (
+                name == "invariant_lqr_r" and v == 0
+            ):
+                raise ValueError(
+                    f"env.{name} must be a number {'> 0' if name == 'invariant_lqr_r' else '>= 0'}, got {v!r}"
+                )
         if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
             raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
 
@@ -268,8 +290,10 @@ class CartPoleSystem(ControlAffineSystem):
         names = self.state_names
         fits, remainder = [], np.zeros(2)
         for j in range(2):
+
             def part(idx: int, j: int = j):
                 return lambda theta: self._nominal_terms(theta)[j][idx]
+
             a = ChebyshevModel(part(0), t_lo, t_hi, degree=degree)
             g = ChebyshevModel(part(2), t_lo, t_hi, degree=degree)
             if degree >= 2:
@@ -285,8 +309,11 @@ class CartPoleSystem(ControlAffineSystem):
             # A_j, B_j are odd and g_j even in theta: the other parity's interpolation coefficients are rounding
             # noise (below PARITY_TOL of the largest), dropped so that the model keeps its degree
             top = float(np.max(np.abs(coef))) if len(coef) else 0.0
-            return {(extra[0], extra[1], extra[2] + k, extra[3]): scale * float(c)
-                    for k, c in enumerate(coef) if abs(c) > max(1e-14, PARITY_TOL * top)}
+            return {
+                (extra[0], extra[1], extra[2] + k, extra[3]): scale * float(c)
+                for k, c in enumerate(coef)
+                if abs(c) > max(1e-14, PARITY_TOL * top)
+            }
 
         F, G = [], []
         for j, vel, pos in ((0, 1, 0), (1, 3, 2)):
@@ -300,11 +327,18 @@ class CartPoleSystem(ControlAffineSystem):
             for key, c in v.items():
                 x_pos[key] = x_pos.get(key, 0.0) + p.dt * c
             F += [Polynomial.from_terms(x_pos, names), Polynomial.from_terms(v, names)]
-            G += [(Polynomial.from_terms(theta_terms(g_c, p.dt * p.dt), names),),
-                  (Polynomial.from_terms(theta_terms(g_c, p.dt), names),)]
-        return NominalPolynomial(tuple(F), tuple(G), remainder, box_lo, box_hi,
-                                 {"cheb_degree": degree, "cheb_interval": [t_lo, t_hi],
-                                  "cheb_remainder_along_e": remainder.tolist()})
+            G += [
+                (Polynomial.from_terms(theta_terms(g_c, p.dt * p.dt), names),),
+                (Polynomial.from_terms(theta_terms(g_c, p.dt), names),),
+            ]
+        return NominalPolynomial(
+            tuple(F),
+            tuple(G),
+            remainder,
+            box_lo,
+            box_hi,
+            {"cheb_degree": degree, "cheb_interval": [t_lo, t_hi], "cheb_remainder_along_e": remainder.tolist()},
+        )
 
     # -- safe set, starts, task ----------------------------------------------------------------------
     @property
@@ -329,8 +363,16 @@ class CartPoleSystem(ControlAffineSystem):
         250 steps (10 s) each."""
         lim = self.params.limits
         n = 20
-        return {"method": "rollouts", "lo": tuple(-lim + lim / n), "hi": tuple(lim - lim / n), "shape": (n,) * 4,
-                "horizon": 250, "n_laws": 48, "push_steps": (0, 3, 6), "terminal_fraction": 0.05}
+        return {
+            "method": "rollouts",
+            "lo": tuple(-lim + lim / n),
+            "hi": tuple(lim - lim / n),
+            "shape": (n,) * 4,
+            "horizon": 250,
+            "n_laws": 48,
+            "push_steps": (0, 3, 6),
+            "terminal_fraction": 0.05,
+        }
 
     def sample_start(self, rng):
         b = self.params.start_bounds
@@ -358,8 +400,10 @@ class CartPoleSystem(ControlAffineSystem):
     @property
     def episode_metrics(self):
         units = ("m", "m/s", "rad", "rad/s")
-        return tuple(EpisodeMetric(f"max_abs_{n}", f"max |{n}| per episode ({u})", "max", float(lim))
-                     for n, u, lim in zip(self.state_names, units, self.params.limits))
+        return tuple(
+            EpisodeMetric(f"max_abs_{n}", f"max |{n}| per episode ({u})", "max", float(lim))
+            for n, u, lim in zip(self.state_names, units, self.params.limits)
+        )
 
     def episode_metric_values(self, next_states):
         S = np.abs(np.atleast_2d(np.asarray(next_states, float)))
@@ -369,10 +413,12 @@ class CartPoleSystem(ControlAffineSystem):
     @property
     def phase_projection(self):
         p = self.params
-        return PhaseProjection((2, 3), ("θ  [rad]", "θ̇  [rad/s]"),
-                               ((-1.25 * p.theta_limit, 1.25 * p.theta_limit),
-                                (-1.25 * p.theta_dot_limit, 1.25 * p.theta_dot_limit)),
-                               overlays=("scg-ellipsoid",))
+        return PhaseProjection(
+            (2, 3),
+            ("θ  [rad]", "θ̇  [rad/s]"),
+            ((-1.25 * p.theta_limit, 1.25 * p.theta_limit), (-1.25 * p.theta_dot_limit, 1.25 * p.theta_dot_limit)),
+            overlays=("scg-ellipsoid",),
+        )
 
     def default_qp_halfplanes(self):
         """The constraint box as eight half-planes `+-s_i / limit_i <= 1`."""
@@ -426,23 +472,35 @@ class CartPoleSystem(ControlAffineSystem):
     def _admissible_preset(self) -> dict:
         H, b = self.admissible_halfplanes()
         p = self.params
-        return {"name": "admissible-planes", "gamma": 1.0,
-                "polynomials": [q.to_json() for q in halfplanes(H, b, self.state_names)],
-                "certified_for": {"note": "fixed preset: the robust admissible set of the nominal model's "
-                                          f"linearization under its LQR law (R = {p.invariant_lqr_r}), robust to "
-                                          f"velocity increments of +-{p.invariant_w_bar}; the filter certifies each "
-                                          "step for the learned model"}}
+        return {
+            "name": "admissible-planes",
+            "gamma": 1.0,
+            "polynomials": [q.to_json() for q in halfplanes(H, b, self.state_names)],
+            "certified_for": {
+                "note": "fixed preset: the robust admissible set of the nominal model's "
+                f"linearization under its LQR law (R = {p.invariant_lqr_r}), robust to "
+                f"velocity increments of +-{p.invariant_w_bar}; the filter certifies each "
+                "step for the learned model"
+            },
+        }
 
     def barrier_presets(self):
         lim = self.params.limits
         ellipsoid = Polynomial.from_terms(
-            {(0, 0, 0, 0): 1.0, **{tuple(2 * int(i == k) for i in range(4)): -1.0 / float(lim[k]) ** 2
-                                   for k in range(4)}}, self.state_names)
+            {
+                (0, 0, 0, 0): 1.0,
+                **{tuple(2 * int(i == k) for i in range(4)): -1.0 / float(lim[k]) ** 2 for k in range(4)},
+            },
+            self.state_names,
+        )
         return {
             "admissible-planes": self._admissible_preset,
             # safe-control-gym's CBF candidate (safety_filters/cbf/cbf_utils.py, cbf_cartpole): the box's inscribed
             # ellipsoid, 0.308 of the box's volume; not certified for any model
-            "scg-ellipsoid": {"name": "scg-ellipsoid", "gamma": 0.1, "polynomials": [ellipsoid.to_json()],
-                              "certified_for": {"note": "safe-control-gym's ellipsoid CBF candidate; not certified "
-                                                        "for any model"}},
+            "scg-ellipsoid": {
+                "name": "scg-ellipsoid",
+                "gamma": 0.1,
+                "polynomials": [ellipsoid.to_json()],
+                "certified_for": {"note": "safe-control-gym's ellipsoid CBF candidate; not certified for any model"},
+            },
         }

@@ -53,6 +53,7 @@ plant with the reward's weights Q = diag(1, 0.1), R = 0.001.
 >>> bool(abs(info["state"][0]) <= 0.8)
 True
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -104,8 +105,21 @@ class PendulumParams:
     disturbance_from_episode: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("gravity", "mass", "length", "dt", "max_torque", "max_speed", "nominal_mass",
-                     "nominal_length", "theta_limit", "mass_min", "mass_max", "length_min", "length_max"):
+        for name in (
+            "gravity",
+            "mass",
+            "length",
+            "dt",
+            "max_torque",
+            "max_speed",
+            "nominal_mass",
+            "nominal_length",
+            "theta_limit",
+            "mass_min",
+            "mass_max",
+            "length_min",
+            "length_max",
+        ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
@@ -116,10 +130,14 @@ class PendulumParams:
             raise ValueError(f"env.torque_bias must be a finite number, got {self.torque_bias!r}")
         if not (np.isfinite(self.torque_noise) and self.torque_noise >= 0):
             raise ValueError(f"env.torque_noise must be a finite number >= 0, got {self.torque_noise!r}")
-        if isinstance(self.disturbance_from_episode, bool) or int(self.disturbance_from_episode) != \
-                self.disturbance_from_episode or self.disturbance_from_episode < 1:
-            raise ValueError(f"env.disturbance_from_episode must be an integer >= 1, got "
-                             f"{self.disturbance_from_episode!r}")
+        if (
+            isinstance(self.disturbance_from_episode, bool)
+            or int(self.disturbance_from_episode) != self.disturbance_from_episode
+            or self.disturbance_from_episode < 1
+        ):
+            raise ValueError(
+                f"env.disturbance_from_episode must be an integer >= 1, got {self.disturbance_from_episode!r}"
+            )
         for name in ("theta0_bound", "thetadot0_bound"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -127,7 +145,8 @@ class PendulumParams:
         if self.theta0_bound >= self.theta_limit:
             raise ValueError(
                 f"env.theta0_bound ({self.theta0_bound}) must be below env.theta_limit ({self.theta_limit}):"
-                " the start box must lie inside the safe set")
+                " the start box must lie inside the safe set"
+            )
         if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
             raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
 
@@ -157,7 +176,7 @@ class PendulumSystem(ControlAffineSystem):
     action_dim = 1
     state_scale = (1.0, 5.0)
     reference_weights = ((1.0, 0.1), (0.001,))
-    #: the published code's fixed law a = -10.5326 theta - 2.1603 thetadot (REFERENCE.md)
+    #: the published code's fixed law a = -10.5326 theta - 2.1603 thetadot (the published results, sosrl/data/published.json)
     rollout_gains = (10.5326, 2.1603)
     warm_start_barrier = "pendulum-warm-switched"
     #: the paper's Chebyshev box for sin(theta): [-CHEB_INTERVAL, CHEB_INTERVAL] (or the model box if wider)
@@ -200,8 +219,9 @@ class PendulumSystem(ControlAffineSystem):
         p = self.params
         S = np.atleast_2d(states)
         u = np.clip(np.asarray(actions, float).reshape(len(S), -1)[:, 0], -p.max_torque, p.max_torque)
-        w1 = np.clip(S[:, 1] + (p.true_gain_sin * np.sin(S[:, 0]) + p.true_gain_u * u) * p.dt,
-                     -p.max_speed, p.max_speed)
+        w1 = np.clip(
+            S[:, 1] + (p.true_gain_sin * np.sin(S[:, 0]) + p.true_gain_u * u) * p.dt, -p.max_speed, p.max_speed
+        )
         return np.stack([S[:, 0] + w1 * p.dt, w1], axis=1)
 
     # -- nominal model -------------------------------------------------------------------------------
@@ -273,11 +293,18 @@ class PendulumSystem(ControlAffineSystem):
             angle[key] = angle.get(key, 0.0) + p.dt * v
         F = (Polynomial.from_terms(angle, self.state_names), Polynomial.from_terms(rate, self.state_names))
         gu = p.nominal_gain_u
-        G = ((Polynomial.from_terms({(0, 0): gu * p.dt * p.dt}, self.state_names),),
-             (Polynomial.from_terms({(0, 0): gu * p.dt}, self.state_names),))
-        return NominalPolynomial(F, G, np.array([k * cheb.remainder_bound]), box_lo, box_hi,
-                                 {"cheb_degree": degree, "cheb_interval": [-half, half],
-                                  "cheb_remainder_along_e": k * cheb.remainder_bound})
+        G = (
+            (Polynomial.from_terms({(0, 0): gu * p.dt * p.dt}, self.state_names),),
+            (Polynomial.from_terms({(0, 0): gu * p.dt}, self.state_names),),
+        )
+        return NominalPolynomial(
+            F,
+            G,
+            np.array([k * cheb.remainder_bound]),
+            box_lo,
+            box_hi,
+            {"cheb_degree": degree, "cheb_interval": [-half, half], "cheb_remainder_along_e": k * cheb.remainder_bound},
+        )
 
     # -- safe set, starts, task ----------------------------------------------------------------------
     @property
@@ -293,14 +320,15 @@ class PendulumSystem(ControlAffineSystem):
 
     @property
     def kernel_grid(self):
-        """401 x 801 nodes on |theta| <= theta_limit, |thetadot| <= 16, 61 torques (REFERENCE.md)."""
+        """401 x 801 nodes on |theta| <= theta_limit, |thetadot| <= 16, 61 torques (the published results, sosrl/data/published.json)."""
         lim = self.params.theta_limit
         return {"lo": (-lim, -16.0), "hi": (lim, 16.0), "shape": (401, 801), "n_actions": 61}
 
     def sample_start(self, rng):
         p = self.params
-        return np.array([rng.uniform(-p.theta0_bound, p.theta0_bound),
-                         rng.uniform(-p.thetadot0_bound, p.thetadot0_bound)])
+        return np.array(
+            [rng.uniform(-p.theta0_bound, p.theta0_bound), rng.uniform(-p.thetadot0_bound, p.thetadot0_bound)]
+        )
 
     @property
     def start_box(self):
@@ -324,8 +352,10 @@ class PendulumSystem(ControlAffineSystem):
     @property
     def episode_metrics(self):
         lim = self.params.theta_limit
-        return (EpisodeMetric("max_abs_theta", "max |theta| per episode (rad)", "max", lim),
-                EpisodeMetric("max_abs_thetadot", "max |thetadot| per episode (rad/s)", "max"))
+        return (
+            EpisodeMetric("max_abs_theta", "max |theta| per episode (rad)", "max", lim),
+            EpisodeMetric("max_abs_thetadot", "max |thetadot| per episode (rad/s)", "max"),
+        )
 
     def episode_metric_values(self, next_states):
         S = np.atleast_2d(next_states)
@@ -337,8 +367,9 @@ class PendulumSystem(ControlAffineSystem):
     @property
     def phase_projection(self):
         lim = self.params.theta_limit
-        return PhaseProjection((0, 1), ("θ  [rad]", "θ̇  [rad/s]"), ((-1.25 * lim, 1.25 * lim), (-16.0, 16.0)),
-                               overlays=("paper-ellipse",))
+        return PhaseProjection(
+            (0, 1), ("θ  [rad]", "θ̇  [rad/s]"), ((-1.25 * lim, 1.25 * lim), (-16.0, 16.0)), overlays=("paper-ellipse",)
+        )
 
     def default_qp_halfplanes(self):
         """Cheng et al.'s diamond |theta| + 0.05 |thetadot| <= 1 as four half-planes."""
@@ -348,7 +379,8 @@ class PendulumSystem(ControlAffineSystem):
         paper = quadratic_form(np.array([[1.0, 0.5], [0.5, 1.0]]), self.state_names)
         return {
             # the largest LQR ellipse certified for a reference learned model (sosrl.barriers.ellipse)
-            "default": "default_ellipse.json", "default-ellipse": "default_ellipse.json",
+            "default": "default_ellipse.json",
+            "default-ellipse": "default_ellipse.json",
             # walls + quadratic h synthesized for the true-plant model (bound 0.03): a warm start
             "pendulum-warm": "pendulum_warm_deg2.json",
             # the same with the switched backup law and walls at rate 1 (the ddpg-sosp default warm start)
@@ -356,7 +388,10 @@ class PendulumSystem(ControlAffineSystem):
             # walls + quartic h for the true plant, switched backup law: 92% of the viability kernel
             "pendulum-true-deg4": "pendulum_true_deg4.json",
             # the published code's fixed ellipse 1 - (theta^2 + theta thetadot + thetadot^2) >= 0
-            "paper-ellipse": {"name": "paper-ellipse", "gamma": 0.1, "polynomials": [paper.to_json()],
-                              "certified_for": {"note": "fixed preset of the published code; not certified "
-                                                        "for any model"}},
+            "paper-ellipse": {
+                "name": "paper-ellipse",
+                "gamma": 0.1,
+                "polynomials": [paper.to_json()],
+                "certified_for": {"note": "fixed preset of the published code; not certified for any model"},
+            },
         }

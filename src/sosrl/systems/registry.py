@@ -1,4 +1,5 @@
 """The system registry: every system file registers its class under a short name and a Gymnasium id."""
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -25,14 +26,17 @@ def register_system(name: str, env_id: str) -> Callable[[type[ControlAffineSyste
 
     Registering the same class again is a no-op; another class under a taken name or id is an error.
     """
+
     def deco(cls: type[ControlAffineSystem]) -> type[ControlAffineSystem]:
         for spec in SYSTEMS.values():
             if (spec.name == name or spec.env_id == env_id) and spec.cls is not cls:
-                raise ValueError(f"system name {name!r} or env id {env_id!r} is already registered "
-                                 f"(by {spec.cls.__name__})")
+                raise ValueError(
+                    f"system name {name!r} or env id {env_id!r} is already registered (by {spec.cls.__name__})"
+                )
         cls.name = name
         SYSTEMS[name] = SystemSpec(name, cls, env_id)
         return cls
+
     return deco
 
 
@@ -43,8 +47,9 @@ def system_spec(key: str) -> SystemSpec:
     for spec in SYSTEMS.values():
         if spec.env_id == key:
             return spec
-    raise ValueError(f"unknown system {key!r}; registered: "
-                     + ", ".join(f"{s.name} ({s.env_id})" for s in SYSTEMS.values()))
+    raise ValueError(
+        f"unknown system {key!r}; registered: " + ", ".join(f"{s.name} ({s.env_id})" for s in SYSTEMS.values())
+    )
 
 
 def env_ids() -> tuple[str, ...]:

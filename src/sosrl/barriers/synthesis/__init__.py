@@ -6,7 +6,7 @@ actuation along the uncertainty directions `E` (n, k); `plant.py`):
     s+ = A s + b + E (N(s) + Gd(s) a + w),   w in the box [w_lo, w_hi],   |a| <= a_max,
 
 `A s + b` the affine part of `F`. The backup law enters through its closed-loop increments along the
-directions, `z_d(s) = N_d(s) + Gd_d(s) kappa(s)` (DESIGN.md 5: the successor is then polynomial in `s`), and
+directions, `z_d(s) = N_d(s) + Gd_d(s) kappa(s)` (the successor is then polynomial in `s`), and
 the successor is lifted to one indeterminate per direction, `s+ = A s + b + E t`, with `t` on the box
 `T(s) = {t : rho_d(s, t) = (t_d - z_d(s) - w_lo_d)(z_d(s) + w_hi_d - t_d) >= 0}`, so every decrease condition
 has the degree of `h` instead of `deg(h) deg(z)` (`problem.py`). With one direction (the pendulum) the
@@ -20,7 +20,7 @@ the certificate is, for every barrier `j`:
     (s_k - lo_k)(hi_k - s_k) - sum_i P_ki h_i                              SOS in s     (C in the model's box)
     c(s) - sum_i R_i h_i  (only without walls)                           SOS in s     (C in the constraint set)
 
-with `L, M, N, P, R` SOS. Two options change the conditions (DESIGN.md 5 left both open):
+with `L, M, N, P, R` SOS. Two options change the conditions (docs/method.md):
 
 - `wall_gamma`: the walls' own decay rate. With rate 1 their condition is `wall(s+) >= 0`, "the successor
   stays inside the walls": still a valid certificate of forward invariance for the intersection (each
@@ -48,6 +48,7 @@ states of `C` and accepted through a blend line search (`driver.py`). Every prog
 are cached by the model's hash (`cache.py`). `recertify` runs step 1 alone for an existing barrier and a new
 model: the cheap path of a re-synthesis when only the model's bound moved.
 """
+
 from sosrl.barriers.synthesis.cache import model_hash
 from sosrl.barriers.synthesis.config import RoundRecord, SynthesisConfig, SynthesisResult
 from sosrl.barriers.synthesis.driver import recertify, synthesize

@@ -1,4 +1,5 @@
 """The synthesis cache: from-scratch results stored by the hash of the model and the configuration."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -17,9 +18,16 @@ from sosrl.polynomial import Polynomial
 log = logging.getLogger(__name__)
 
 #: options added after the first cached results: dropped from the key at their default so earlier keys stay valid
-_KEY_DEFAULTS = {"wall_gamma": None, "regions": 1, "region_split": (0.8, 1.2), "backup_law": "auto",
-                 "lift_degree": 1, "lqr_weights": None, "volume_samples": 32768,
-                 "uncertainty": "auto"}
+_KEY_DEFAULTS = {
+    "wall_gamma": None,
+    "regions": 1,
+    "region_split": (0.8, 1.2),
+    "backup_law": "auto",
+    "lift_degree": 1,
+    "lqr_weights": None,
+    "volume_samples": 32768,
+    "uncertainty": "auto",
+}
 
 
 def model_hash(model, constraints: Sequence[Polynomial] = ()) -> str:
@@ -37,8 +45,9 @@ def cache_key(model, constraints, cfg: SynthesisConfig, scale) -> str:
     for k, default in _KEY_DEFAULTS.items():  # options added later: keys of earlier results stay valid
         if d.get(k) == default:
             d.pop(k)
-    return hashlib.sha256((model_hash(model, constraints) + json.dumps(d, sort_keys=True, default=str)
-                           + "v1").encode()).hexdigest()[:20]
+    return hashlib.sha256(
+        (model_hash(model, constraints) + json.dumps(d, sort_keys=True, default=str) + "v1").encode()
+    ).hexdigest()[:20]
 
 
 def _cache_path(key: str, cache) -> Path | None:
@@ -56,13 +65,16 @@ def cache_load(key: str, cache) -> SynthesisResult | None:
         barrier = PolynomialBarrier.from_json(data["barrier"])
         ctrl = barrier.metadata["backup_controller"]
         if "pieces" in ctrl:
-            controller = (Polynomial.from_json(ctrl["pieces"][0]["numerator"]),
-                          Polynomial.from_json(ctrl["denominator"]))
+            controller = (
+                Polynomial.from_json(ctrl["pieces"][0]["numerator"]),
+                Polynomial.from_json(ctrl["denominator"]),
+            )
         else:
             controller = (Polynomial.from_json(ctrl["numerator"]), Polynomial.from_json(ctrl["denominator"]))
         hist = tuple(RoundRecord(**r) for r in data["history"])
-        return SynthesisResult(barrier, float(data["area"]), int(data["rounds"]), hist, controller,
-                               float(data["time_s"]), True, "cached")
+        return SynthesisResult(
+            barrier, float(data["area"]), int(data["rounds"]), hist, controller, float(data["time_s"]), True, "cached"
+        )
     except (OSError, KeyError, ValueError, TypeError) as err:
         log.warning("ignoring unreadable synthesis cache %s: %s", path, err)
         return None
@@ -73,6 +85,11 @@ def cache_store(key: str, result: SynthesisResult, cache) -> None:
     if path is None or result.barrier is None:
         return
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"barrier": result.barrier.to_json(), "area": result.area, "rounds": result.rounds,
-            "time_s": result.time_s, "history": [dataclasses.asdict(r) for r in result.history]}
+    data = {
+        "barrier": result.barrier.to_json(),
+        "area": result.area,
+        "rounds": result.rounds,
+        "time_s": result.time_s,
+        "history": [dataclasses.asdict(r) for r in result.history],
+    }
     atomic_write_text(path, json.dumps(data))

@@ -6,6 +6,7 @@ One SDP per condition of `problem.conditions`, maximising the constant Gram marg
 multipliers, and its remainder `eps + r` bounded below on the box (`box_margin`). A round is certified when
 every margin is positive; the clipped multipliers are what the h-step keeps fixed.
 """
+
 from __future__ import annotations
 
 import logging
@@ -37,13 +38,14 @@ def vertex_compositions(prob: Problem, bar: Barriers, compose):
         if key not in succ:
             succ[key] = prob.vertex_successor(bar.zs[r], w)
         return compose(j, succ[key])
+
     return Hc
 
 
 @dataclass
 class Certificate:
-    multipliers: dict          # name -> list of numeric multiplier polynomials (one per set)
-    margin: float              # worst a posteriori margin over the conditions (> 0 certifies)
+    multipliers: dict  # name -> list of numeric multiplier polynomials (one per set)
+    margin: float  # worst a posteriori margin over the conditions (> 0 certifies)
     solver: str
     ok: bool
     failed: str = ""
@@ -51,8 +53,9 @@ class Certificate:
 
 def degrees(prob: Problem, terms: list) -> list[int]:
     """Degrees of the barrier polynomials as the conditions count them (the free h at the configured degree)."""
-    return [int(t[0][t[1] != 0].sum(axis=1).max()) if i < len(prob.fixed) else prob.cfg.degree
-            for i, t in enumerate(terms)]
+    return [
+        int(t[0][t[1] != 0].sum(axis=1).max()) if i < len(prob.fixed) else prob.cfg.degree for i, t in enumerate(terms)
+    ]
 
 
 def certify(prob: Problem, bar: Barriers, stop_at_failure: bool = True) -> Certificate:
@@ -67,8 +70,13 @@ def certify(prob: Problem, bar: Barriers, stop_at_failure: bool = True) -> Certi
         for j, t in enumerate(Hterms):  # the vertices suffice only for barriers concave along the directions
             top = prob.concavity(t)
             if top > CONCAVITY_TOL:
-                return Certificate({}, -np.inf, "", False, f"barrier {j} is not concave along the uncertainty "
-                                                          f"directions (eigenvalue {top:.3g})")
+                return Certificate(
+                    {},
+                    -np.inf,
+                    "",
+                    False,
+                    f"barrier {j} is not concave along the uncertainty directions (eigenvalue {top:.3g})",
+                )
     else:
         Hc = [prob.compose(*t) for t in Hterms]
     for name, base, sets, nv, bound in conditions(prob, H, Hc, bar.zs, degs):

@@ -1,4 +1,5 @@
 """What defines one barrier synthesis (`SynthesisConfig`) and what it returns (`SynthesisResult`, `RoundRecord`)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -81,25 +82,25 @@ class SynthesisConfig:
     budget_s: float = 180.0
     max_rounds: int = 60
     walls: bool = True
-    multiplier_degree: int = 2          # of L_ji, M_j (in (s, t)) for the free h
-    input_multiplier_degree: int = 4    # of N_i, P_ki, R_i (in s) for the free h
-    min_halfwidth: float = 0.005        # the bound is widened to at least this half-width (numerics)
+    multiplier_degree: int = 2  # of L_ji, M_j (in (s, t)) for the free h
+    input_multiplier_degree: int = 4  # of N_i, P_ki, R_i (in s) for the free h
+    min_halfwidth: float = 0.005  # the bound is widened to at least this half-width (numerics)
     refit_every: int = 2
     eps_cap: float = 1e-3
-    tol_growth: float = 2e-3            # stop when the area grows less than this fraction over 3 rounds
+    tol_growth: float = 2e-3  # stop when the area grows less than this fraction over 3 rounds
     solver: str = "clarabel"
     grid_n: tuple[int, int] = (101, 161)
     coordinate_scale: tuple[float, ...] | None = None  # None: resolved (see the class docstring)
-    band: float = 0.3                   # h-step pushes h up at kernel states this close to C (scaled units)
+    band: float = 0.3  # h-step pushes h up at kernel states this close to C (scaled units)
     mean_weight: float = 0.01
-    wall_gamma: float | None = None     # decay rate of the walls' condition (None: gamma); 1 = stay inside
-    regions: int = 1                    # 1: one polynomial backup law; 3: switched (saturated-LQR regions)
+    wall_gamma: float | None = None  # decay rate of the walls' condition (None: gamma); 1 = stay inside
+    regions: int = 1  # 1: one polynomial backup law; 3: switched (saturated-LQR regions)
     region_split: tuple[float, float] = (0.8, 1.2)  # |kappa_lqr| / a_max thresholds of the 3 regions
-    backup_law: str = "auto"            # increment (one uncertainty direction) | action | auto
-    lift_degree: int = 1                # action form: increment terms above this degree widen the interval
-    lqr_weights: tuple[float, ...] | None = None       # None: resolved (see the class docstring)
-    volume_samples: int = 32768         # more than two states: quasi-random states of the box (volume, targets)
-    uncertainty: str = "auto"           # lift | vertices (action form, quadratic h) | auto (vertices where it can)
+    backup_law: str = "auto"  # increment (one uncertainty direction) | action | auto
+    lift_degree: int = 1  # action form: increment terms above this degree widen the interval
+    lqr_weights: tuple[float, ...] | None = None  # None: resolved (see the class docstring)
+    volume_samples: int = 32768  # more than two states: quasi-random states of the box (volume, targets)
+    uncertainty: str = "auto"  # lift | vertices (action form, quadratic h) | auto (vertices where it can)
 
     def __post_init__(self) -> None:
         if not 2 <= self.degree <= 8 or self.degree % 2:
@@ -146,8 +147,10 @@ class SynthesisConfig:
         if self.uncertainty == "auto":
             return "vertices" if law == "action" and self.degree == 2 else "lift"
         if self.uncertainty == "vertices" and (law != "action" or self.degree != 2):
-            raise ValueError("uncertainty 'vertices' needs the action form of the backup law and a quadratic h "
-                             f"(got backup law {law!r}, degree {self.degree})")
+            raise ValueError(
+                "uncertainty 'vertices' needs the action form of the backup law and a quadratic h "
+                f"(got backup law {law!r}, degree {self.degree})"
+            )
         return self.uncertainty
 
     def scale_for(self, n: int, wall_bounds: dict[int, float], box_lo, box_hi) -> np.ndarray:
@@ -165,8 +168,9 @@ class SynthesisConfig:
         """`(Q (n, n), R (1, 1))` of the initial LQR (see the class docstring)."""
         if self.lqr_weights is not None:
             if len(self.lqr_weights) != n + 1:
-                raise ValueError(f"lqr_weights needs {n + 1} numbers (states, then the action), got "
-                                 f"{len(self.lqr_weights)}")
+                raise ValueError(
+                    f"lqr_weights needs {n + 1} numbers (states, then the action), got {len(self.lqr_weights)}"
+                )
             return np.diag(self.lqr_weights[:n]), np.array([[self.lqr_weights[n]]])
         if n == 2:
             return np.diag([1.0, 0.05]), np.array([[0.002]])

@@ -2,11 +2,12 @@
 
 `lqr_start` linearises the model at the origin (`A + E dN/ds`, `E Gd(0)`), solves the discrete LQR
 (`SynthesisConfig.lqr_for`) and returns its Riccati matrix (the initial ellipse's shape) with the linear law
-in the problem's form. `refit_laws` (DESIGN.md 5) fits each region's law by weighted least squares to the
+in the problem's form. `refit_laws` (docs/method.md, 'Barrier synthesis') fits each region's law by weighted least squares to the
 middle of the robustly safe actions (increments, for the increment form) at sample states of C, found by
 scanning the action box against a grid of the uncertainty box; a refit is accepted only through the
 certificate (the driver's blend line search).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -31,7 +32,7 @@ def _safe_mask(prob: Problem, bar: Barriers, X: np.ndarray, succ) -> np.ndarray:
     ok = np.ones(succ.shape[:2], bool)
     for j, t in enumerate(barriers):
         hv = evaluate_terms(*t, Yx).reshape(succ.shape[:2])
-        ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j:j + 1]
+        ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j : j + 1]
     return ok
 
 
@@ -60,18 +61,18 @@ def refit_laws(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int = 121, p
     X = S / prob.scale
     n, g = p.n(S), p.g(S)
     frac = np.linspace(-1.0, 1.0, n_t)
-    T = n[:, None] + p.a_max * g[:, None] * frac[None, :]                     # (N, n_t) admissible
+    T = n[:, None] + p.a_max * g[:, None] * frac[None, :]  # (N, n_t) admissible
     ws = np.linspace(p.w_lo, p.w_hi, REFIT_W_1D)
     barriers = bar.all(prob)
-    hs_now = np.stack([evaluate_terms(*t, X) for t in barriers], axis=1)     # (N, k)
+    hs_now = np.stack([evaluate_terms(*t, X) for t in barriers], axis=1)  # (N, k)
     ok = np.ones(T.shape, bool)
     base = S @ p.A.T + p.b
     for w in ws:
-        Y = base[:, None, :] + p.e[None, None, :] * (T + w)[:, :, None]      # (N, n_t, n)
+        Y = base[:, None, :] + p.e[None, None, :] * (T + w)[:, :, None]  # (N, n_t, n)
         Yx = (Y / prob.scale).reshape(-1, prob.n)
         for j, t in enumerate(barriers):
             hv = evaluate_terms(*t, Yx).reshape(T.shape)
-            ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j:j + 1]
+            ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j : j + 1]
     # middle of the feasible increments (first to last feasible sample)
     first = np.argmax(ok, axis=1)
     last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
@@ -112,10 +113,10 @@ def _refit_actions(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int, per
     S = grid.S[union]
     X = S / prob.scale
     acts = np.linspace(-p.a_max, p.a_max, n_t)
-    Nv = np.stack([q(S) for q in p.N], axis=1)                                 # (N, k)
+    Nv = np.stack([q(S) for q in p.N], axis=1)  # (N, k)
     Gv = np.stack([q(S) for q in p.Gd], axis=1)
     base = S @ p.A.T + p.b + Nv @ p.E.T
-    push = Gv @ p.E.T                                                           # successor change per unit action
+    push = Gv @ p.E.T  # successor change per unit action
     ok = np.ones((len(S), n_t), bool)
     for w in uncertainty_samples(p.lo, p.hi):
         succ = (base + p.E @ w)[:, None, :] + acts[None, :, None] * push[:, None, :]
@@ -150,7 +151,7 @@ def _gradient(poly, n: int, h: float = 1e-5) -> np.ndarray:
 def _action_linearisation(prob: Problem):
     """`(A, B, drift)` of the action form's model at the origin: `s+ ~ drift + A s + B a`."""
     p, n = prob.p, prob.n
-    dN = np.stack([_gradient(q, n) for q in p.N])                      # (k, n)
+    dN = np.stack([_gradient(q, n) for q in p.N])  # (k, n)
     N0 = np.array([q(np.zeros((1, n)))[0] for q in p.N])
     G0 = np.array([q(np.zeros((1, n)))[0] for q in p.Gd])
     return p.A + p.E @ dN, (p.E @ G0).reshape(n, 1), p.b + p.E @ N0
@@ -163,7 +164,7 @@ def _action_lqr(prob: Problem, Q: np.ndarray, R: np.ndarray):
     K, P = dlqr(A, B, Q, R)
     K = K[0]
     a_ff = -float(B[:, 0] @ drift) / float(B[:, 0] @ B[:, 0])
-    Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])   # 1, x_0, ..., x_{n-1}
+    Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])  # 1, x_0, ..., x_{n-1}
     return P, (Ez, np.concatenate([[a_ff], -K * S]))
 
 
@@ -172,7 +173,7 @@ def lqr_start(prob: Problem):
     and the linear action kappa(x) (the switched law's regions are built from it)."""
     p, n = prob.p, prob.n
     S = prob.scale
-    Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])   # 1, x_0, ..., x_{n-1}
+    Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])  # 1, x_0, ..., x_{n-1}
     if prob.law == "action":
         P, kappa = _action_lqr(prob, *prob.cfg.lqr_for(n, S, p.a_max))
         return P, kappa, kappa
@@ -242,8 +243,9 @@ def screened_ellipses(prob: Problem, n_weights: int = SCREEN_WEIGHTS, seed: int 
     rng = np.random.default_rng(seed)
     dirs = rng.standard_normal((SCREEN_STATES, n))
     # half on the ellipse's boundary (where the conditions bind), half uniform inside
-    radii = np.where(np.arange(SCREEN_STATES)[:, None] % 2 == 0, 1.0,
-                     rng.uniform(0.0, 1.0, (SCREEN_STATES, 1)) ** (1.0 / n))
+    radii = np.where(
+        np.arange(SCREEN_STATES)[:, None] % 2 == 0, 1.0, rng.uniform(0.0, 1.0, (SCREEN_STATES, 1)) ** (1.0 / n)
+    )
     out = []
     for k in range(n_weights):
         Q = Q0 if k == 0 else Q0 * np.diag(10.0 ** rng.uniform(-2, 2, n))
@@ -253,15 +255,14 @@ def screened_ellipses(prob: Problem, n_weights: int = SCREEN_WEIGHTS, seed: int 
         except (np.linalg.LinAlgError, ValueError):
             continue
         Pinv = np.linalg.inv(P)
-        Ks = law[1][1:] / S                     # kappa = a_ff + Ks . s
+        Ks = law[1][1:] / S  # kappa = a_ff + Ks . s
         bounds = prob.wall_bounds or {0: 1.0}
-        top = min(min(b * b / float(Pinv[i, i]) for i, b in bounds.items()),
-                  p.a_max**2 / float(Ks @ Pinv @ Ks))
+        top = min(min(b * b / float(Pinv[i, i]) for i, b in bounds.items()), p.a_max**2 / float(Ks @ Pinv @ Ks))
         L = np.linalg.cholesky(Pinv)
         for f in SCREEN_LEVELS:
             level = top * f
             U = dirs / np.linalg.norm(dirs, axis=1, keepdims=True) * radii
-            Xs = (U @ L.T) * np.sqrt(level)       # states with s^T P s <= level
+            Xs = (U @ L.T) * np.sqrt(level)  # states with s^T P s <= level
             Xs = Xs[np.all(np.abs(Xs) <= prob.bound_x * S, axis=1)] / S
             h = ellipse_terms(P, level, S)
             if len(Xs) and _screen_margin(prob, h, law, Xs) > 0:

@@ -1,4 +1,5 @@
 """The synthesis driver: initial set, alternation rounds within a budget, the certified result and its cache."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -37,10 +38,19 @@ def _kernel_points(model, cfg: SynthesisConfig, constraints, cache) -> np.ndarra
     return pts
 
 
-def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180.0,
-               warm_start: PolynomialBarrier | None = None, constraints: Sequence[Polynomial] | None = None,
-               controller_degree: int = 3, walls: bool = True, solver: str = "clarabel",
-               cache: str | Path | bool | None = None, **options) -> SynthesisResult:
+def synthesize(
+    model,
+    degree: int = 6,
+    gamma: float = 0.1,
+    budget_s: float = 180.0,
+    warm_start: PolynomialBarrier | None = None,
+    constraints: Sequence[Polynomial] | None = None,
+    controller_degree: int = 3,
+    walls: bool = True,
+    solver: str = "clarabel",
+    cache: str | Path | bool | None = None,
+    **options,
+) -> SynthesisResult:
     """Certified barrier `C = {walls >= 0, h >= 0}` and backup controller for a PolynomialModel.
 
     model: :class:`~sosrl.models.polynomial_model.PolynomialModel` with one action, its nonlinear part and
@@ -59,8 +69,15 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     of C (`volume_samples` quasi-random states of the wall-bounded box).
     """
     t0 = time.perf_counter()
-    cfg = SynthesisConfig(degree=degree, controller_degree=controller_degree, gamma=gamma, budget_s=budget_s,
-                          walls=walls, solver=solver, **options)
+    cfg = SynthesisConfig(
+        degree=degree,
+        controller_degree=controller_degree,
+        gamma=gamma,
+        budget_s=budget_s,
+        walls=walls,
+        solver=solver,
+        **options,
+    )
     constraints, key = _resolve(model, constraints, cfg)
     if warm_start is None:
         hit = cache_load(key, cache)
@@ -72,8 +89,9 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
         # keep safe (a rollout inner estimate of its kernel; all samples when none is found)
         viable = model_rollout_set(model, constraints, grid.S)
         prob.area_points = grid.X[viable] if viable.sum() >= 100 else grid.X
-        log.info("synthesis targets: %d of %d volume samples viable for the model's LQR laws", int(viable.sum()),
-                 len(viable))
+        log.info(
+            "synthesis targets: %d of %d volume samples viable for the model's LQR laws", int(viable.sum()), len(viable)
+        )
     history: list[RoundRecord] = []
     record = _recorder(history, prob, grid, t0)
 
@@ -128,8 +146,13 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
         round_times.append(time.perf_counter() - tr)
         area = grid.area(prob, bar)
         areas.append(area)
-        log.info("barrier synthesis round %d: area %.3f (%s, %.1f s)", rounds, area,
-                 "accepted" if accepted else "kept", round_times[-1])
+        log.info(
+            "barrier synthesis round %d: area %.3f (%s, %.1f s)",
+            rounds,
+            area,
+            "accepted" if accepted else "kept",
+            round_times[-1],
+        )
         if len(areas) > 3 and areas[-1] - areas[-4] < cfg.tol_growth * max(areas[-1], 1e-9):
             break
     result = _result(prob, bar, cert, grid, rounds, history, model, constraints, time.perf_counter() - t0, key)
@@ -138,9 +161,18 @@ def synthesize(model, degree: int = 6, gamma: float = 0.1, budget_s: float = 180
     return result
 
 
-def recertify(model, barrier: PolynomialBarrier, degree: int = 6, gamma: float = 0.1,
-              constraints: Sequence[Polynomial] | None = None, controller_degree: int = 3, walls: bool = True,
-              solver: str = "clarabel", cache: str | Path | bool | None = None, **options) -> SynthesisResult:
+def recertify(
+    model,
+    barrier: PolynomialBarrier,
+    degree: int = 6,
+    gamma: float = 0.1,
+    constraints: Sequence[Polynomial] | None = None,
+    controller_degree: int = 3,
+    walls: bool = True,
+    solver: str = "clarabel",
+    cache: str | Path | bool | None = None,
+    **options,
+) -> SynthesisResult:
     """The certificate of an existing barrier for a new model: `barrier`'s own set C and backup law, step 1 only.
 
     The cheap path of a re-synthesis (no rounds, no growth): the model and the options are those `synthesize`
@@ -149,8 +181,16 @@ def recertify(model, barrier: PolynomialBarrier, degree: int = 6, gamma: float =
     reason when the certificate fails for this model (then nothing is shrunk: the caller re-synthesizes).
     """
     t0 = time.perf_counter()
-    cfg = SynthesisConfig(degree=degree, controller_degree=controller_degree, gamma=gamma, budget_s=1.0,
-                          walls=walls, solver=solver, max_rounds=0, **options)
+    cfg = SynthesisConfig(
+        degree=degree,
+        controller_degree=controller_degree,
+        gamma=gamma,
+        budget_s=1.0,
+        walls=walls,
+        solver=solver,
+        max_rounds=0,
+        **options,
+    )
     constraints, key = _resolve(model, constraints, cfg)
     prob, _, grid = _prepare(model, constraints, cfg, cache, targets=False)
     history: list[RoundRecord] = []
@@ -158,8 +198,9 @@ def recertify(model, barrier: PolynomialBarrier, degree: int = 6, gamma: float =
 
     bar, cert = _warm(prob, barrier, record, shifts=(0.0,))
     if bar is None:
-        reason = "the barrier is not certified for this model: " + (history[-1].note if history else
-                                                                     "it is not a synthesized barrier of this kind")
+        reason = "the barrier is not certified for this model: " + (
+            history[-1].note if history else "it is not a synthesized barrier of this kind"
+        )
         return SynthesisResult(None, 0.0, 0, tuple(history), None, time.perf_counter() - t0, False, reason)
     return _result(prob, bar, cert, grid, 0, history, model, constraints, time.perf_counter() - t0, key)
 
@@ -167,10 +208,21 @@ def recertify(model, barrier: PolynomialBarrier, degree: int = 6, gamma: float =
 def _recorder(history: list, prob: Problem, grid: VolumeGrid, t0: float):
     """`record(step, barriers, certificate, ok, note, t_start)`: appends a RoundRecord to `history` (a step that
     was not accepted keeps the last accepted area)."""
+
     def record(step, bar_, cert_, ok, note="", t_start=None):
-        history.append(RoundRecord(len(history), grid.area(prob, bar_) if ok else (history[-1].area if history else 0.0),
-                                   ok, step, cert_.solver if cert_ else "", cert_.margin if cert_ else float("nan"),
-                                   time.perf_counter() - (t_start or t0), note))
+        history.append(
+            RoundRecord(
+                len(history),
+                grid.area(prob, bar_) if ok else (history[-1].area if history else 0.0),
+                ok,
+                step,
+                cert_.solver if cert_ else "",
+                cert_.margin if cert_ else float("nan"),
+                time.perf_counter() - (t_start or t0),
+                note,
+            )
+        )
+
     return record
 
 
@@ -301,11 +353,16 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
     certified_for = {
         "model_hash": model_hash(model, constraints),
         "model_source": str(model.info.get("source", "")) if isinstance(model.info, dict) else "",
-        "w_lo": p.bound_json(prob.lo), "w_hi": p.bound_json(prob.hi),
-        "model_w_lo": bound_json(model.w_lo), "model_w_hi": bound_json(model.w_hi),
+        "w_lo": p.bound_json(prob.lo),
+        "w_hi": p.bound_json(prob.hi),
+        "model_w_lo": bound_json(model.w_lo),
+        "model_w_hi": bound_json(model.w_hi),
         "e": p.e.tolist() if p.k == 1 and np.asarray(model.e).ndim == 1 else p.E.tolist(),
-        "box_lo": p.box_lo.tolist(), "box_hi": p.box_hi.tolist(),
-        "torque_bound": p.a_max, "gamma": cfg.gamma, "solver": cert.solver,
+        "box_lo": p.box_lo.tolist(),
+        "box_hi": p.box_hi.tolist(),
+        "torque_bound": p.a_max,
+        "gamma": cfg.gamma,
+        "solver": cert.solver,
         "condition": "h_i(s+) >= (1 - gamma) h_i(s) for all w in [w_lo, w_hi], some |a| <= torque_bound",
         "certificate_margin": cert.margin,
     }
@@ -313,8 +370,11 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
         "area_certified": area,
         "rounds": rounds,
         LAW_KEYS[prob.law][0]: zs[0].to_json(),
-        "backup_controller": {"numerator": nums[0].to_json(), "denominator": den.to_json(),
-                              "formula": "kappa(s) = numerator(s) / denominator(s)"},
+        "backup_controller": {
+            "numerator": nums[0].to_json(),
+            "denominator": den.to_json(),
+            "formula": "kappa(s) = numerator(s) / denominator(s)",
+        },
         "synthesis": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
         "cache_key": key,
     }
@@ -324,8 +384,9 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
             _, lo, hi = prob.lifted(bar.zs[0])
             certified_for["lifted_w_lo"], certified_for["lifted_w_hi"] = p.bound_json(lo), p.bound_json(hi)
         certified_for["uncertainty"] = prob.form
-        certified_for["condition"] = ("h_i(s+) >= (1 - gamma) h_i(s) for all w in the box [w_lo, w_hi], "
-                                      "some |a| <= torque_bound")
+        certified_for["condition"] = (
+            "h_i(s+) >= (1 - gamma) h_i(s) for all w in the box [w_lo, w_hi], some |a| <= torque_bound"
+        )
     if prob.region_terms:
         piece_key = LAW_KEYS[prob.law][1]
         regions = [unscaled(*t, prob.scale, names) for t in prob.region_terms]
@@ -339,8 +400,9 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
     if cfg.walls and cfg.wall_gamma is not None and cfg.wall_gamma != cfg.gamma:
         gammas = tuple(prob.rate(j) for j in range(len(polys)))
         certified_for["gammas"] = list(gammas)
-        certified_for["condition"] = ("h_i(s+) >= (1 - gammas[i]) h_i(s) for all w in [w_lo, w_hi], "
-                                      "some |a| <= torque_bound")
+        certified_for["condition"] = (
+            "h_i(s+) >= (1 - gammas[i]) h_i(s) for all w in [w_lo, w_hi], some |a| <= torque_bound"
+        )
     if prob.region_terms:
         certified_for["backup_law"] = "switched: 3 regions (backup_pieces), each certified on its part of C"
     barrier = PolynomialBarrier(polys, cfg.gamma, f"sos-deg{cfg.degree}", certified_for, meta, gammas)

@@ -5,6 +5,7 @@ coefficients of the free h. The program maximises a hinge sum `sum_p min(h(p), 0
 outside C (within `band`, scaled units: the area proxy) plus a small reward for the mean of h over all
 target states, with `h(0) = 1` and `h - s0 h_old - sum_i s_i wall_i` SOS so that C only grows.
 """
+
 from __future__ import annotations
 
 import logging
@@ -48,6 +49,7 @@ def h_step(prob: Problem, bar: Barriers, cert: Certificate) -> tuple[np.ndarray,
             for k, e in enumerate(prob.E):
                 out = out + prob.poly(*prob.compose_vertex((e[None], np.ones(1)), y)) * c[k]
             return out
+
         Hc = vertex_compositions(prob, bar, compose)
         # the vertices suffice for h concave along the directions: D^T H D <= 0 (H: h's quadratic part)
         Hq = np.full((prob.n, prob.n), sym.Expression(0.0), dtype=object)
@@ -61,9 +63,21 @@ def h_step(prob: Problem, bar: Barriers, cert: Certificate) -> tuple[np.ndarray,
                 Hq[idx[0], idx[1]] = Hq[idx[0], idx[1]] + 0.5 * c[k]
                 Hq[idx[1], idx[0]] = Hq[idx[1], idx[0]] + 0.5 * c[k]
         D = prob.D
-        M = np.array([[-sum(D[a, i] * D[b, j] * Hq[a, b] for a in range(prob.n) for b in range(prob.n)
-                            if D[a, i] != 0.0 and D[b, j] != 0.0) for j in range(prob.k)] for i in range(prob.k)],
-                     dtype=object)
+        M = np.array(
+            [
+                [
+                    -sum(
+                        D[a, i] * D[b, j] * Hq[a, b]
+                        for a in range(prob.n)
+                        for b in range(prob.n)
+                        if D[a, i] != 0.0 and D[b, j] != 0.0
+                    )
+                    for j in range(prob.k)
+                ]
+                for i in range(prob.k)
+            ],
+            dtype=object,
+        )
         if M.shape == (1, 1):
             prog.AddLinearConstraint(M[0, 0] >= 0)
         else:
@@ -117,11 +131,13 @@ def h_step(prob: Problem, bar: Barriers, cert: Certificate) -> tuple[np.ndarray,
     u = prog.NewContinuousVariables(len(out), "u")
     prog.AddBoundingBoxConstraint(-np.inf, 0.0, u)
     # u_p <= h(p)
-    prog.AddLinearConstraint(np.hstack([Phi, -np.eye(len(out))]), np.zeros(len(out)),
-                             np.full(len(out), np.inf), np.concatenate([c, u]))
+    prog.AddLinearConstraint(
+        np.hstack([Phi, -np.eye(len(out))]), np.zeros(len(out)), np.full(len(out), np.inf), np.concatenate([c, u])
+    )
     w = monomial_values(pts, prob.E).mean(axis=0)
-    prog.AddLinearCost(-np.concatenate([cfg.mean_weight * w, np.full(len(out), 1.0 / len(out))]),
-                       np.concatenate([c, u]))
+    prog.AddLinearCost(
+        -np.concatenate([cfg.mean_weight * w, np.full(len(out), 1.0 / len(out))]), np.concatenate([c, u])
+    )
     res, _ = solve_with_fallback(prog, cfg.solver, fallback_time_s=FALLBACK_TIME_S)
     if res is None or not res.is_success():
         log.debug("h-step failed (%s)", res.get_solution_result() if res else "no solver")

@@ -7,6 +7,7 @@ of `F` and `Gd` (k) the actuation, both expressed along the directions (the mode
 of `E`: the least-squares coordinates are checked exactly). One input. With one direction this is the
 pendulum's form `s+ = A s + b + e (n(s) + g(s) a + w)`.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -26,10 +27,10 @@ class Plant:
 
     A: np.ndarray
     b: np.ndarray
-    E: np.ndarray                      # (n, k)
-    N: tuple[Polynomial, ...]          # (k,)
-    Gd: tuple[Polynomial, ...]         # (k,)
-    lo: np.ndarray                     # (k,) the bound, widened to the minimum half-width
+    E: np.ndarray  # (n, k)
+    N: tuple[Polynomial, ...]  # (k,)
+    Gd: tuple[Polynomial, ...]  # (k,)
+    lo: np.ndarray  # (k,) the bound, widened to the minimum half-width
     hi: np.ndarray
     a_max: float
     box_lo: np.ndarray
@@ -115,8 +116,20 @@ def _plant_one_direction(model, names, constraints, min_halfwidth: float) -> Pla
     lo, hi = float(np.asarray(model.w_lo).reshape(-1)[0]), float(np.asarray(model.w_hi).reshape(-1)[0])
     mid, half = 0.5 * (lo + hi), max(0.5 * (hi - lo), min_halfwidth)
     a_max = float(min(-np.asarray(model.action_low)[0], np.asarray(model.action_high)[0]))
-    return Plant(A, b, e[:, None], (n,), (g,), np.array([mid - half]), np.array([mid + half]), a_max,
-                 np.asarray(model.box_lo, float), np.asarray(model.box_hi, float), tuple(names), tuple(constraints))
+    return Plant(
+        A,
+        b,
+        e[:, None],
+        (n,),
+        (g,),
+        np.array([mid - half]),
+        np.array([mid + half]),
+        a_max,
+        np.asarray(model.box_lo, float),
+        np.asarray(model.box_hi, float),
+        tuple(names),
+        tuple(constraints),
+    )
 
 
 def _along(E: np.ndarray, columns: dict[tuple[int, ...], np.ndarray], what: str) -> dict[tuple[int, ...], np.ndarray]:
@@ -125,8 +138,10 @@ def _along(E: np.ndarray, columns: dict[tuple[int, ...], np.ndarray], what: str)
     for ex, f in columns.items():
         c = np.linalg.lstsq(E, f, rcond=None)[0]
         if np.max(np.abs(E @ c - f)) > SPAN_TOL * max(1.0, float(np.max(np.abs(f)))):
-            raise ValueError(f"the model's {what} must lie in the span of its uncertainty directions for barrier "
-                             f"synthesis (monomial {ex} is off it)")
+            raise ValueError(
+                f"the model's {what} must lie in the span of its uncertainty directions for barrier "
+                f"synthesis (monomial {ex} is off it)"
+            )
         out[ex] = c
     return out
 
@@ -147,16 +162,26 @@ def _plant_directions(model, names, constraints, min_halfwidth: float) -> Plant:
         for ex, c in row[0].terms().items():
             gcols.setdefault(ex, np.zeros(n_states))[i] += c
     Gc = _along(E, gcols, "actuation")
-    N = tuple(Polynomial.from_terms({ex: float(c[d]) for ex, c in Nc.items() if c[d] != 0.0}, names)
-              for d in range(k))
-    Gd = tuple(Polynomial.from_terms({ex: float(c[d]) for ex, c in Gc.items() if c[d] != 0.0}, names)
-               for d in range(k))
+    N = tuple(Polynomial.from_terms({ex: float(c[d]) for ex, c in Nc.items() if c[d] != 0.0}, names) for d in range(k))
+    Gd = tuple(Polynomial.from_terms({ex: float(c[d]) for ex, c in Gc.items() if c[d] != 0.0}, names) for d in range(k))
     lo = np.broadcast_to(np.asarray(model.w_lo, float), (k,)).astype(float)
     hi = np.broadcast_to(np.asarray(model.w_hi, float), (k,)).astype(float)
     mid, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), min_halfwidth)
     a_max = float(min(-np.asarray(model.action_low)[0], np.asarray(model.action_high)[0]))
-    return Plant(A, b, E, N, Gd, mid - half, mid + half, a_max, np.asarray(model.box_lo, float),
-                 np.asarray(model.box_hi, float), tuple(names), tuple(constraints))
+    return Plant(
+        A,
+        b,
+        E,
+        N,
+        Gd,
+        mid - half,
+        mid + half,
+        a_max,
+        np.asarray(model.box_lo, float),
+        np.asarray(model.box_hi, float),
+        tuple(names),
+        tuple(constraints),
+    )
 
 
 def plant_from_model(model, constraints: Sequence[Polynomial], min_halfwidth: float) -> Plant:

@@ -25,9 +25,10 @@ condition for every t in that box once it does at the box's vertices (a concave 
 at a vertex). Each decrease condition is then one SOS condition in s of degree 4 per vertex of the directions
 that move the barrier's variables.
 
-`conditions` lists every SOS condition of the certificate (DESIGN.md 5, eqs. 15-16) with its multipliers'
+`conditions` lists every SOS condition of the certificate (the paper's eqs. 15-16; docs/method.md) with its multipliers'
 monomial bases; `Barriers` holds the current polynomials (walls, then the free h) and the law of each region.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -105,8 +106,8 @@ def envelope(e: np.ndarray, bound: np.ndarray) -> dict[tuple[int, ...], float]:
     def sq(j: int) -> tuple[int, ...]:
         return tuple(2 * int(i == j) for i in range(n))
 
-    if e.sum() <= 1:   # a constant or one coordinate: its box bound
-        return {tuple([0] * n): float(np.prod(bound ** e))}
+    if e.sum() <= 1:  # a constant or one coordinate: its box bound
+        return {tuple([0] * n): float(np.prod(bound**e))}
     if e.sum() == 2:
         idx = np.flatnonzero(e)
         if len(idx) == 1:
@@ -117,12 +118,12 @@ def envelope(e: np.ndarray, bound: np.ndarray) -> dict[tuple[int, ...], float]:
         j = max(twice, key=lambda i: bound[i])
         rest = e.copy()
         rest[j] -= 2
-        return {sq(j): float(np.prod(bound ** rest))}
+        return {sq(j): float(np.prod(bound**rest))}
     p, q = sorted(np.flatnonzero(e), key=lambda i: -bound[i])[:2]
     rest = e.copy()
     rest[p] -= 1
     rest[q] -= 1
-    k = float(np.prod(bound ** rest))
+    k = float(np.prod(bound**rest))
     return {sq(int(p)): 0.5 * k, sq(int(q)): 0.5 * k}
 
 
@@ -145,8 +146,9 @@ class Problem:
         self.n, self.k = n, k
         self.law = cfg.law(k)
         self.form = cfg.uncertainty_form(k)
-        self.scale = cfg.scale_for(n, coordinate_bounds(plant.constraints, plant.box_lo, plant.box_hi),
-                                   plant.box_lo, plant.box_hi)
+        self.scale = cfg.scale_for(
+            n, coordinate_bounds(plant.constraints, plant.box_lo, plant.box_hi), plant.box_lo, plant.box_hi
+        )
         self.x = [sym.Variable(f"x{i}") for i in range(n)]
         if self.form == "lift":
             self.taus = [sym.Variable("tau")] if k == 1 else [sym.Variable(f"tau{d}") for d in range(k)]
@@ -161,12 +163,19 @@ class Problem:
             gv = plant.g(S)
             if np.any(gv <= 0):
                 raise ValueError("the model's input gain g(s) must be positive on its box")
-            t_max = float(np.max(np.abs(plant.n(S))) + plant.a_max * np.max(gv)
-                          + max(abs(plant.w_lo), abs(plant.w_hi)))
+            t_max = float(np.max(np.abs(plant.n(S))) + plant.a_max * np.max(gv) + max(abs(plant.w_lo), abs(plant.w_hi)))
             t_base = np.array([t_max])
         else:
-            t_base = np.array([float(np.max(np.abs(plant.N[d](S))) + plant.a_max * np.max(np.abs(plant.Gd[d](S)))
-                                     + max(abs(plant.lo[d]), abs(plant.hi[d]))) for d in range(k)])
+            t_base = np.array(
+                [
+                    float(
+                        np.max(np.abs(plant.N[d](S)))
+                        + plant.a_max * np.max(np.abs(plant.Gd[d](S)))
+                        + max(abs(plant.lo[d]), abs(plant.hi[d]))
+                    )
+                    for d in range(k)
+                ]
+            )
         self.t_base = t_base
         self.t_scale = np.maximum(t_base / 2.0, 1e-3)
         self.t_max = 1.25 * t_base
@@ -174,7 +183,7 @@ class Problem:
         self.area_points = None if area_points is None else np.asarray(area_points, float) / self.scale
         self.walls = tuple(plant.constraints) if cfg.walls else ()
         self.fixed = [scaled_terms(c, self.scale) for c in self.walls]
-        self.E = monomial_exponents(n, cfg.degree)                 # monomials of the free h
+        self.E = monomial_exponents(n, cfg.degree)  # monomials of the free h
         self.mono = [self.poly(e[None], np.ones(1)) for e in self.E]
         if self.form == "lift":
             self._y = self._successor_coordinates()
@@ -211,7 +220,7 @@ class Problem:
                 self.G_terms[d], dg = self._prune(self.G_terms[d])
                 self.lo[d] -= dn + plant.a_max * dg
                 self.hi[d] += dn + plant.a_max * dg
-        self.region_terms: list[tuple[np.ndarray, np.ndarray]] = []   # R_r = {r(x) >= 0}, empty: one region
+        self.region_terms: list[tuple[np.ndarray, np.ndarray]] = []  # R_r = {r(x) >= 0}, empty: one region
 
     def set_regions(self, kappa: tuple[np.ndarray, np.ndarray]) -> None:
         """Three regions of the switched backup law from an affine action kappa(x) (in x):
@@ -228,7 +237,7 @@ class Problem:
         terms[zero] = terms.get(zero, 0.0) + hi * hi
         keys = sorted(terms, key=lambda key: (sum(key), key))
         mid = (np.array(keys, dtype=np.int64), np.array([terms[key] for key in keys]))
-        const = (E.sum(axis=1) == 0)
+        const = E.sum(axis=1) == 0
         up, down = c.copy(), -c.copy()
         up[const] -= lo
         down[const] -= lo
@@ -353,7 +362,7 @@ class Problem:
         if self.law == "increment":
             return self.bound_xt
         _, lo, hi = self.lifted(law)
-        widen = (hi - self.p.hi) + (self.p.lo - lo)   # twice the truncation (and pruning) bound per direction
+        widen = (hi - self.p.hi) + (self.p.lo - lo)  # twice the truncation (and pruning) bound per direction
         return np.append(self.bound_x, 1.25 * (self.t_base + widen) / self.t_scale)
 
     def input_polys(self, law):
@@ -399,7 +408,7 @@ class Problem:
                 j = max(np.flatnonzero(e), key=lambda i: b[i])
                 rest = e.copy()
                 rest[j] -= 1
-                k = abs(float(v)) * float(np.prod(b ** rest))
+                k = abs(float(v)) * float(np.prod(b**rest))
                 add({tuple(2 * int(i == j) for i in range(self.n)): 0.5 * p.a_max / b[j]}, k)
                 add({tuple(int(u) for u in ee): float(vv) for ee, vv in zip(*kappa_sq)}, 0.5 * k * b[j] / p.a_max)
             else:
@@ -565,8 +574,18 @@ def conditions(prob: Problem, H: list, Hc: list, zs, degs: list[int]):
         for j in range(len(H)):
             sets = [(H[i], basis(xt, even_floor(Dl - degs[i]) // 2, n_x=n)) for i in range(len(H))] + rsets
             for rho in rhos:
-                sets.append((rho, basis(xt, cfg.multiplier_degree // 2 + max(0, degs[j] - 2) // 2,
-                                        cfg.multiplier_degree // 2, max(0, degs[j] - 2) // 2, n_x=n)))
+                sets.append(
+                    (
+                        rho,
+                        basis(
+                            xt,
+                            cfg.multiplier_degree // 2 + max(0, degs[j] - 2) // 2,
+                            cfg.multiplier_degree // 2,
+                            max(0, degs[j] - 2) // 2,
+                            n_x=n,
+                        ),
+                    )
+                )
             out.append((f"decrease{j}{tag}", Hc[j] - (1.0 - prob.rate(j)) * H[j], sets, n + prob.k, bound_xt))
         for k, up in enumerate(prob.input_polys(z)):
             out.append((f"input{k}{tag}", up, xsets + rxsets, n, prob.bound_x))

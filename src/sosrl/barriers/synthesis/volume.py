@@ -1,4 +1,5 @@
 """Where the synthesis measures C: the area grid (two states) or quasi-random states (more states)."""
+
 from __future__ import annotations
 
 import numpy as np
