@@ -85,10 +85,18 @@ def test_slack_qp_against_dense_search(rng):
         assert t == pytest.approx(max(0.0, float(np.max(alpha * a - beta))), abs=1e-12)
 
 
-@pytest.mark.parametrize("kw", [{"gamma_b": 0.0}, {"gamma_b": 1.5}, {"slack_penalty": -1.0}, {"H": [[1.0, 0, 0]]}])
-def test_bad_qp_options_are_refused(kw):
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"gamma_b": 0.0}, r"filter.gamma_b must be in \(0, 1\], got 0.0"),
+        ({"gamma_b": 1.5}, r"filter.gamma_b must be in \(0, 1\], got 1.5"),
+        ({"slack_penalty": -1.0}, r"filter.slack_penalty must be > 0, got -1.0"),
+        ({"H": [[1.0, 0, 0]]}, r"filter.H must be \(k, 2\), got \(1, 3\)"),
+    ],
+)
+def test_bad_qp_options_are_refused(kw, message):
     sysm = PendulumSystem()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=message):
         make_filter("qp", sysm, LearnedModel(sysm), **kw)
 
 

@@ -208,7 +208,8 @@ def test_run_records_the_check_in_its_files(tmp_path):
         assert int(row["model_violations"]) == sum(int(s["model_violation"]) for s in st)
         assert int(row["void_certified_steps"]) == sum(int(s["model_violation"]) * int(s["certified"]) for s in st)
         assert row["start_outside_certified"] in ("0", "1")
-        assert float(row["model_margin"]) >= 0
+        # no violation in episode 1; in episode 2 the refit explains the biased plant, so the margin is re-estimated to 0
+        assert float(row["model_margin"]) == 0.0
         assert row["barrier_covers_model"] == ""  # no barrier re-synthesis in a QP run
     assert int(rows[0]["model_violations"]) == 0  # the prior's interval contains the undisturbed plant
     first = [int(s["step"]) for s in steps if int(s["episode"]) == 2 and s["model_violation"] == "1"]

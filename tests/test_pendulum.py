@@ -96,10 +96,17 @@ def test_polynomial_nominal_matches_exact_nominal(rng):
 
 
 @pytest.mark.parametrize(
-    "bad", [{"max_torque": 0}, {"dt": -0.1}, {"theta0_bound": 1.2}, {"episode_steps": 0}, {"mass": float("nan")}]
+    ("bad", "message"),
+    [
+        ({"max_torque": 0}, "env.max_torque must be a positive finite number, got 0"),
+        ({"dt": -0.1}, "env.dt must be a positive finite number, got -0.1"),
+        ({"theta0_bound": 1.2}, r"env.theta0_bound \(1.2\) must be below env.theta_limit \(1.0\)"),
+        ({"episode_steps": 0}, "env.episode_steps must be a positive integer, got 0"),
+        ({"mass": float("nan")}, "env.mass must be a positive finite number, got nan"),
+    ],
 )
-def test_bad_params_are_refused(bad):
-    with pytest.raises(ValueError):
+def test_bad_params_are_refused(bad, message):
+    with pytest.raises(ValueError, match=message):
         PendulumParams(**bad)
 
 

@@ -75,11 +75,12 @@ def test_a_run_left_running_is_continued_under_ray_and_complete_ones_skipped(tmp
 
     def stop_qp_after_3(self, recs):  # Ctrl-C while DDPG-QP closes its 4th episode
         if self.cfg.algo == "ddpg-qp" and len(self.rows) == 3:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt("interrupted by the test")
         original(self, recs)
 
     monkeypatch.setattr(runner_mod.Trainer, "end_episode", stop_qp_after_3)
-    with pytest.raises(KeyboardInterrupt):
+    # the backend stops the other runs and raises its own (bare) KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt, match=r"^$"):
         reproduce(root, REPRO, jobs=1, backend="local", progress=False)
     monkeypatch.setattr(runner_mod.Trainer, "end_episode", original)
     assert read_run_json(run_dir_for(root, "ddpg", 0))["status"] == "complete"

@@ -34,7 +34,7 @@ class FakeRunner:
                 config_hash=cfg.config_hash,
                 n_planned=cfg.episodes,
             )
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt("interrupted by the test")
         return fake_run(cfg, out_dir, resume, progress)
 
 
@@ -96,7 +96,8 @@ def test_summary_and_report_come_from_the_result_files(tmp_path):
 def test_an_interrupt_keeps_finished_runs_and_the_next_call_finishes(tmp_path):
     root = tmp_path / "repro"
     runner = FakeRunner(interrupt_on=("ddpg-qp", 0))
-    with pytest.raises(KeyboardInterrupt):
+    # the backend stops the other runs and raises its own (bare) KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt, match=r"^$"):
         reproduce(root, SMALL, jobs=1, runner=runner, progress=False)
     # seed-major order: a stopped reproduction holds whole seeds
     assert runner.calls == [("ddpg", 0, True), ("ddpg-qp", 0, True)]

@@ -12,10 +12,11 @@ from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 KERNEL_AREA = 38.4  # true plant, 401 x 801 grid (tests/test_viability.py)
-MIN_RATIO_FAST = 0.25  # deg 2, linear controller, 20 s budget (measured 0.33-0.56)
+MIN_RATIO_FAST = 0.25  # deg 2, linear controller, 4 rounds (measured 0.41)
+#: rounds, not a time budget, bound the default tier's syntheses: a budget's result depends on the machine's speed
+FAST_ROUNDS = 4
+WARM_ROUNDS = 3
 MIN_RATIO_SLOW = 0.40  # deg 4, linear controller, 180 s budget (measured 0.49)
-WARM_BUDGET_S = 10.0
-TIME_SLACK_S = 5.0  # one SDP round may overrun the budget estimate on a loaded machine
 TRUE = PendulumParams(nominal_mass=1, nominal_length=1)
 
 
@@ -26,7 +27,14 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fast(cache):
-    return synthesize(nominal_model(PendulumSystem(TRUE)), degree=2, controller_degree=1, budget_s=20.0, cache=cache)
+    return synthesize(
+        nominal_model(PendulumSystem(TRUE)),
+        degree=2,
+        controller_degree=1,
+        budget_s=1e4,
+        max_rounds=FAST_ROUNDS,
+        cache=cache,
+    )
 
 
 def test_fast_case_is_certified_and_large_enough(fast):
@@ -62,25 +70,34 @@ def test_barrier_json_roundtrip(fast, tmp_path):
 
 
 def test_cache_returns_the_same_barrier(fast, cache):
-    again = synthesize(nominal_model(PendulumSystem(TRUE)), degree=2, controller_degree=1, budget_s=20.0, cache=cache)
+    again = synthesize(
+        nominal_model(PendulumSystem(TRUE)),
+        degree=2,
+        controller_degree=1,
+        budget_s=1e4,
+        max_rounds=FAST_ROUNDS,
+        cache=cache,
+    )
     assert again.reason == "cached"
     assert again.barrier.to_json()["polynomials"] == fast.barrier.to_json()["polynomials"]
 
 
-def test_warm_start_after_model_change_within_budget(fast):
-    """A smaller bound (the GP has learned): warm start is certified, no smaller, within the budget."""
+def test_warm_start_after_model_change(fast):
+    """A smaller bound (the GP has learned): the warm start is certified as it is, and the rounds only grow it."""
     model = nominal_model(PendulumSystem(TRUE), 0.02)
-    res = synthesize(model, degree=2, controller_degree=1, budget_s=WARM_BUDGET_S, warm_start=fast.barrier, cache=False)
-    assert res.certified
-    assert res.time_s <= WARM_BUDGET_S + TIME_SLACK_S
-    assert res.history[0].step.startswith("warm start")
+    res = synthesize(
+        model, degree=2, controller_degree=1, budget_s=1e4, max_rounds=WARM_ROUNDS, warm_start=fast.barrier, cache=False
+    )
+    assert res.certified and res.rounds == WARM_ROUNDS
+    assert res.history[0].step.startswith("warm start") and res.history[0].certified
+    assert res.area >= fast.area - 1e-9
     assert dense_check(res.barrier, model, (11, 21)).fraction_feasible == 1.0
 
 
 def test_bad_arguments_raise():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"barrier degree must be even in \[2, 8\], got 3"):
         synthesize(nominal_model(PendulumSystem(TRUE)), degree=3)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\], got 0.0"):
         synthesize(nominal_model(PendulumSystem(TRUE)), gamma=0.0)
 
 

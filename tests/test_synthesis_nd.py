@@ -15,10 +15,16 @@ from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 #: the pendulum's synthesis by the code before the generalisation (commit cd39ca0), same options
 MAIN = json.loads((Path(__file__).parent / "data" / "pendulum_synthesis_main.json").read_text())
-#: agreement with those numbers: the arithmetic is the same, but the interior-point solver's iterations carry
-#: the floating-point rounding of the machine's BLAS, which differs between CPUs (measured up to 7e-7 relative
-#: on one machine against the recording); a changed program or algorithm moves the numbers by far more
-SAME_RTOL = 1e-5
+#: agreement with those numbers, at the accuracy a two-round bilinear alternation of interior-point solves has.
+#: The arithmetic is the same, but the solver's iterations carry the rounding of the machine's BLAS kernels, which
+#: differ between CPUs, and the second round amplifies the first round's differences: on one machine the SkylakeX and
+#: Zen kernels of OpenBLAS (OPENBLAS_CORETYPE) give barrier coefficients up to 1.1e-5 apart, 5.4e-6 of the largest
+#: coefficient (5e-5 relative on a coefficient of 1.7e-5). Coefficients are therefore compared in absolute value
+#: relative to the polynomial's largest one, with headroom; a changed program or algorithm moves them by far more.
+COEF_TOL = 1e-3
+#: the certified area (a count of grid cells of C), relative, and the certificate's margin (its target is 1e-3)
+AREA_RTOL = 1e-3
+MARGIN_ATOL = 1e-7
 
 DT = 0.1
 NAMES = ("x", "v", "y")
@@ -38,13 +44,12 @@ def test_pendulum_answers_unchanged(case):
     res = synthesize(pm, budget_s=1e4, cache=False, **opts)
     b = res.barrier.to_json()
     assert res.rounds == ref["rounds"]
-    assert res.area == pytest.approx(ref["area"], rel=SAME_RTOL)
+    assert res.area == pytest.approx(ref["area"], rel=AREA_RTOL)
     for new, old in zip(b["polynomials"], ref["polynomials"], strict=True):
         assert [t[0] for t in new["terms"]] == [t[0] for t in old["terms"]]
-        np.testing.assert_allclose(
-            [t[1] for t in new["terms"]], [t[1] for t in old["terms"]], rtol=SAME_RTOL, atol=1e-15
-        )
-    assert b["certified_for"]["certificate_margin"] == pytest.approx(ref["certificate_margin"], rel=SAME_RTOL)
+        want = np.array([t[1] for t in old["terms"]])
+        np.testing.assert_allclose([t[1] for t in new["terms"]], want, rtol=0, atol=COEF_TOL * np.abs(want).max())
+    assert b["certified_for"]["certificate_margin"] == pytest.approx(ref["certificate_margin"], abs=MARGIN_ATOL)
 
 
 def _poly(terms):

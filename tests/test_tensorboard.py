@@ -87,12 +87,12 @@ def test_a_resumed_run_logs_each_episode_once(tmp_path, monkeypatch):
 
     def interrupting(self, recs):  # Ctrl-C while episode 3 is closed: it is lost, and must not be logged
         if len(self.rows) == 2:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt("interrupted by the test")
         original(self, recs)
 
     monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupting)
     logger = TensorBoardLogger(tb)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt, match="interrupted by the test"):
         run(cfg, out, progress=False, episode_logger=logger)
     logger.close()
     assert [s for s, _ in scalars(tb)["episode/return"]] == [STEPS, 2 * STEPS]

@@ -5,6 +5,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import yaml
 
 from sosrl.experiments import runner as runner_mod
 from sosrl.experiments.config import make_config
@@ -14,7 +15,7 @@ from sosrl.filters import make_filter
 from sosrl.io import read_csv
 from sosrl.layer import SafetyLayer
 from sosrl.models import LearnedModel
-from sosrl.systems import PendulumSystem
+from sosrl.systems import PendulumSystem, wrap_angle
 
 #: small and fast; one buffer slot per step (the default recipe's proposal replay off: buffer-layout tests)
 SMALL = {
@@ -90,7 +91,9 @@ def test_training_smoke_writes_consistent_results(tmp_path, algo):
             assert float(s["a_nom"]) == pytest.approx(float(s["a_rl"]) + float(s["a_bar"]), abs=1e-9)
             assert float(s["a_cbf"]) == pytest.approx(float(s["action"]) - float(s["a_nom"]), abs=1e-9)
             assert abs(float(s["action"])) <= 15.0
-        assert 0 <= float(row["max_abs_theta"]) <= np.pi
+        # the metric is over the post-step states: at least every later step's pre-step angle, at most pi
+        later = [abs(wrap_angle(float(s["theta"]))) for s in st[1:]]
+        assert max(later) - 1e-12 <= float(row["max_abs_theta"]) <= np.pi
     meta = json.loads((tmp_path / algo / "run.json").read_text())
     assert meta["status"] == "complete" and meta["episodes_done"] == 3
     # identical start sequence for every algorithm of a seed
@@ -113,11 +116,11 @@ def interrupt_after(monkeypatch, cfg, out, n_done):
 
     def interrupting(self, recs):
         if len(self.rows) == n_done:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt("interrupted by the test")
         original(self, recs)
 
     monkeypatch.setattr(runner_mod.Trainer, "end_episode", interrupting)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt, match="interrupted by the test"):
         run(cfg, out, progress=False)
     monkeypatch.setattr(runner_mod.Trainer, "end_episode", original)
 
@@ -166,8 +169,11 @@ def test_a_folder_with_another_run_is_not_overwritten(tmp_path):
 def test_other_agents_train_through_the_same_layer(tmp_path, kind):
     cfg = make_config("ddpg-qp", seed=0, episodes=1, overrides={**SMALL, "agent.kind": kind})
     res = run(cfg, tmp_path / kind, progress=False)
-    assert res.status == "complete" and int(res.episodes[0]["unsafe_steps"]) >= 0
-    assert len(read_csv(tmp_path / kind / "steps.csv")) == 40
+    steps = read_csv(tmp_path / kind / "steps.csv")
+    assert res.status == "complete" and len(steps) == 40
+    assert yaml.safe_load((tmp_path / kind / "config.yaml").read_text())["agent"]["kind"] == kind
+    # the QP filter keeps this agent safe too, and the count is the trace's
+    assert int(res.episodes[0]["unsafe_steps"]) == sum(int(s["unsafe"]) for s in steps) == 0
 
 
 def test_replay_buffer_can_store_the_applied_action(tmp_path):
