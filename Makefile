@@ -11,4 +11,4 @@ quick:
 bench: setup
 	.venv/bin/sosrl bench filter
 lint: setup
-	.venv/bin/ruff check src tests
+	.venv/bin/ruff format --check src tests benchmarks examples && .venv/bin/ruff check src tests benchmarks examples && .venv/bin/mypy

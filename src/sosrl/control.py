@@ -244,7 +244,7 @@ class RobustTubeSet:
         Gx, Gc, g = [], [], []
         P = np.eye(n)
         tight = np.zeros(len(R))
-        resp = []  # Phi^s B, the nominal response to c_{t-1-s}
+        resp: list[np.ndarray] = []  # Phi^s B, the nominal response to c_{t-1-s}
         for t in range(horizon + tail + 1):
             Mc = np.zeros((len(R), horizon))
             for j in range(min(t, horizon)):
@@ -359,7 +359,7 @@ def invariant_hull(
         if n_fail == 0:
             return V, H, b, rounds
         i_lo, i_hi = action_intervals(H, b, V @ A.T, Bv, E, lo_i, hi_i, tube.u_low, tube.u_high)
-        new = []
+        new: list[np.ndarray] = []
         for i in np.where(i_lo > i_hi)[0]:
             u = tube.action(V[i])
             if u is None:  # on the tube set's boundary up to rounding

@@ -307,7 +307,7 @@ def run_dir_for(root: Path, algo: str, seed: int) -> Path:
 
 def discover_runs(root: Path) -> list[tuple[str, int, Path]]:
     """(algo, seed, folder) for every `runs/{algo}/seed_{k}` folder under a reproduction, sorted."""
-    found = []
+    found: list[tuple[str, int, Path]] = []
     runs = Path(root) / "runs"
     if not runs.is_dir():
         return found

@@ -340,7 +340,7 @@ def figure_step_traces(
     if not grouped:
         raise ValueError(f"{run_dir} has no step trace (steps.csv)")
     episodes = sorted(grouped)
-    chosen = []
+    chosen: list[tuple[int, int]] = []
     for k in which:
         idx = len(episodes) - 1 if k == -1 else min(k - 1, len(episodes) - 1)
         if idx not in [c[0] for c in chosen]:

@@ -75,7 +75,7 @@ def plot_curves(run_dirs: list[Path], out_dir: Path) -> list[Path]:
 def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path) -> list[Path]:
     """Per run: the state coordinates (top) and the action's components (bottom) over two episodes."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
+    paths: list[Path] = []
     for d in run_dirs:
         system = run_system(d)
         fig, axes = plt.subplots(2, len(episodes), figsize=(5 * len(episodes), 6), squeeze=False, sharex=True)

@@ -107,7 +107,7 @@ def synthesize(
 
     area = grid.area(prob, bar)
     areas = [area]
-    round_times = []
+    round_times: list[float] = []
     rounds = 0
     for rounds in range(1, cfg.max_rounds + 1):
         elapsed = time.perf_counter() - t0
