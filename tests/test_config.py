@@ -115,4 +115,6 @@ def test_system_option_sets_the_env_id_and_refuses_a_contradiction():
     with pytest.raises(ValueError, match="unknown system 'nope'"):
         with_system({}, "nope")
     with pytest.raises(ValueError, match="name different systems"):
+        with_system({"env_id": "sosrl/SafeCartPole-v0"}, "pendulum")
+    with pytest.raises(ValueError, match="unknown system 'sosrl/Other-v0'"):
         with_system({"env_id": "sosrl/Other-v0"}, "pendulum")

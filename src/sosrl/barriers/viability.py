@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import logging
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.control import dlqr
-from sosrl.io import cache_dir
+from sosrl.io import atomic_write_bytes, cache_dir
 
 log = logging.getLogger(__name__)
 
@@ -124,11 +124,9 @@ class ViabilityKernel:
 
     def save(self, path: str | Path) -> None:
         """The kernel as .npz (mask, grid, area, iterations): what figures and reports read."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
+        buf = io.BytesIO()
         np.savez_compressed(
-            tmp,
+            buf,
             mask=self.mask,
             lo=np.array(self.grid.lo),
             hi=np.array(self.grid.hi),
@@ -139,7 +137,7 @@ class ViabilityKernel:
             key=self.key,
             method=self.method,
         )
-        os.replace(tmp, path)
+        atomic_write_bytes(Path(path), buf.getvalue())
 
     @classmethod
     def load(cls, path: str | Path) -> ViabilityKernel:
@@ -292,11 +290,10 @@ def _cached(
             log.warning("ignoring unreadable kernel cache %s: %s", path, err)
     kern = compute()
     kern = ViabilityKernel(kern.grid, kern.mask, kern.area, kern.iterations, key, kern.method)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, mask=kern.mask, iterations=kern.iterations)
-        os.replace(tmp, path)
+    if path is not None:  # written atomically: processes sharing the cache never read a partial file
+        buf = io.BytesIO()
+        np.savez_compressed(buf, mask=kern.mask, iterations=kern.iterations)
+        atomic_write_bytes(path, buf.getvalue())
     return kern
 
 

@@ -23,8 +23,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sosrl.systems import SYSTEMS, ControlAffineSystem, make_system, system_spec
-from sosrl.systems import register_system as _register_system
+from sosrl.systems import ControlAffineSystem, make_system, system_spec
+from sosrl.systems.registry import register_all, register_system
 
 
 class SafeControlEnv(gym.Env):
@@ -108,25 +108,6 @@ class SafeControlEnv(gym.Env):
         self._steps += 1
         truncated = self._steps >= self.system.episode_steps
         return self._obs(), float(reward), False, truncated, self._info()
-
-
-def register_all() -> None:
-    """Register the Gymnasium id of every registered system (idempotent)."""
-    for spec in SYSTEMS.values():
-        if spec.env_id not in gym.registry:
-            gym.register(id=spec.env_id, entry_point="sosrl.envs:SafeControlEnv", kwargs={"system": spec.name})
-
-
-def register_system(name: str, env_id: str):
-    """Class decorator for a new system: registers it by name and its Gymnasium id in one call."""
-    inner = _register_system(name, env_id)
-
-    def deco(cls):
-        cls = inner(cls)
-        register_all()
-        return cls
-
-    return deco
 
 
 __all__ = ["SafeControlEnv", "register_all", "register_system"]

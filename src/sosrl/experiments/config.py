@@ -9,15 +9,17 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
+import importlib.util
 import inspect
 import json
+import sys
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
-from sosrl.systems import env_ids, system_spec
+from sosrl.systems import system_spec
 
 ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
 #: the system a run uses unless `env_id` (or `--system`) says otherwise
@@ -226,8 +228,10 @@ class RunConfig:
         if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
         _positive("checkpoint_every", self.checkpoint_every)
-        _choice("env_id", self.env_id, env_ids())
-        if not isinstance(self.env, system_spec(self.env_id).cls.params_class):
+        spec = system_spec(self.env_id)  # a name, id or MODULE:NAME: ValueError naming the choices
+        if self.env_id != spec.ref:
+            raise ValueError(f"env_id {self.env_id!r} must be the system's id {spec.ref!r}")
+        if not isinstance(self.env, spec.cls.params_class):
             raise ValueError(f"env must hold the parameters of {self.env_id}, got {type(self.env).__name__}")
         self.agent.validate()
         self.model.validate()
@@ -237,6 +241,11 @@ class RunConfig:
 
     def to_dict(self) -> dict:
         return _plain(dataclasses.asdict(self))
+
+    def __reduce__(self):
+        # pickled as its plain tree: unpickling resolves the system first (importing an outside system's module in
+        # a pool worker or a Ray task), then rebuilds the params dataclass
+        return (_restore, (self.to_dict(), _module_dir(self.env_id)))
 
     @property
     def config_hash(self) -> str:
@@ -342,8 +351,11 @@ def make_config(
     tree.update(data)
     # the system first: its parameters are the `env` section the other layers refine
     env_id = (overrides or {}).get("env_id", (base or {}).get("env_id", tree["env_id"]))
-    if env_id not in env_ids():
-        raise ValueError(f"env_id must be one of {', '.join(env_ids())}; got {env_id!r}")
+    env_id = system_spec(env_id).ref  # a name, id or MODULE:NAME; ValueError naming the choices
+    if overrides and "env_id" in overrides:
+        overrides = {**overrides, "env_id": env_id}
+    if base and "env_id" in base:
+        base = {**base, "env_id": env_id}
     tree["env_id"] = env_id
     tree["env"] = _plain(dataclasses.asdict(system_spec(env_id).cls.make_params()))
     for k, v in RECIPES[recipe].items():
@@ -370,6 +382,26 @@ def from_dict(tree: dict) -> RunConfig:
     return _build(RunConfig, tree, "")
 
 
+def _module_dir(env_id: str) -> str | None:
+    """The folder an outside system's module was imported from (None for the package's own systems)."""
+    module = system_spec(env_id).module
+    mod = sys.modules.get(module) if module else None
+    path = getattr(mod, "__file__", None)
+    if not path:
+        return None
+    depth = module.count(".") + (1 if Path(path).name == "__init__.py" else 0) if module else 0
+    return str(Path(path).resolve().parents[depth])
+
+
+def _restore(tree: dict, module_dir: str | None) -> RunConfig:
+    # the module's folder goes on the search path only if the module is not importable as it is
+    if module_dir and module_dir not in sys.path:
+        module = tree["env_id"].split(":", 1)[0] if ":" in tree["env_id"] else None
+        if module and importlib.util.find_spec(module.split(".")[0]) is None:
+            sys.path.append(module_dir)
+    return from_dict(tree)
+
+
 def load_config_file(path: str | Path) -> dict:
     p = Path(path)
     if not p.exists():
@@ -390,8 +422,8 @@ def with_system(overrides: dict, system: str | None) -> dict:
     """
     if system is None:
         return overrides
-    env_id = system_spec(system).env_id
-    if "env_id" in overrides and overrides["env_id"] != env_id:
+    env_id = system_spec(system).ref
+    if "env_id" in overrides and system_spec(overrides["env_id"]).ref != env_id:
         raise ValueError(f"--system {system} and --set env_id={overrides['env_id']} name different systems")
     if env_id == DEFAULT_ENV_ID and "env_id" not in overrides:
         return overrides
@@ -483,9 +515,7 @@ def _build(cls, data: dict, prefix: str):
             continue
         tp = hints[f.name]
         if cls is RunConfig and f.name == "env":  # the params dataclass of the run's system
-            env_id = data.get("env_id", DEFAULT_ENV_ID)
-            _choice("env_id", env_id, env_ids())
-            tp = system_spec(env_id).cls.params_class
+            tp = system_spec(data.get("env_id", DEFAULT_ENV_ID)).cls.params_class
         kwargs[f.name] = _coerce(tp, data[f.name], prefix + f.name)
     try:
         return cls(**kwargs)
