@@ -95,7 +95,7 @@ def test_make_safe_env_takes_the_import_string(outside):
     env = sosrl.make_safe_env(
         "acc_classic:acc-classic", filter="qp", **{"env.episode_steps": 5, "model.prior_bound": 1.0}
     )
-    obs, info = env.reset(seed=0)
+    obs, _info = env.reset(seed=0)
     assert obs.shape == (2,) and env.system.name == "acc-classic"
     for _ in range(5):
         obs, _r, _term, truncated, _info = env.step(np.array([0.0], np.float32))
