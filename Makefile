@@ -1,5 +1,5 @@
 # Common verbs; each sets up .venv first (scripts/setup.sh).
-.PHONY: setup test test-slow quick bench lint
+.PHONY: setup test test-slow quick bench lint docs
 setup:
 	bash scripts/setup.sh
 test:
@@ -12,3 +12,5 @@ bench: setup
 	.venv/bin/sosrl bench filter
 lint: setup
 	.venv/bin/ruff check src tests
+docs:
+	bash scripts/docs.sh

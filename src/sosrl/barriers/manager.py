@@ -88,6 +88,16 @@ class BarrierManager:
     computed; fixed_point_iters: syntheses tried per call to reach a bound that holds on the result (module
     docstring). A certified result always replaces the current barrier, even when smaller: the current one
     need not be certified for the refitted model.
+
+    initial_max_rounds, update_max_rounds: round limits of the first and of each later synthesis (None: the
+    time budget alone). cheb_degree: the degree of the Chebyshev interpolant of the nominal model's smooth
+    part. solver: the SDP solver of the synthesis programs. cache: where from-scratch results are cached (None
+    or true: the cache folder, a path: that folder, false: no cache). regions: 1 (one polynomial backup law) or
+    3 (a switched law on three saturated-LQR regions). wall_gamma: the decay rate of the constraint
+    polynomials' own conditions (None: gamma; 1: the successor stays inside them). recertify_first: try the
+    current barrier's certificate for the refitted model before a synthesis (module docstring).
+    bound_headroom: the certified bound's widening, a fraction of the model's bound's half-width per side
+    (module docstring).
     """
 
     degree: int = 4

@@ -48,6 +48,12 @@ class AgentConfig:
     an unsafe action leads to, instead of extrapolating from actions it never saw applied). `observation`: what the agent sees, "env" (the env's own
     observation) or "state" (the true state), each component divided by `observation_scale` (empty:
     unscaled).
+
+    kind: the algorithm, "ddpg", "td3" or "sac" (TD3 and SAC keep SB3's defaults for their own settings).
+    actor_layers, critic_layers: hidden layer sizes of the actor and the critic. actor_lr, critic_lr: their
+    Adam learning rates. tau: the target networks' soft-update rate. gamma: the discount factor. batch_size,
+    buffer_size: SB3's minibatch and replay buffer sizes. learning_starts: environment steps before the first
+    training phase. torch_threads: torch's threads in the run's process.
     """
 
     kind: str = "ddpg"
@@ -123,6 +129,13 @@ class ModelConfig:
     widening, `margin += margin_factor * excess`; forget_on_change: drop the transitions from before a
     detected plant change (rule 4 of sosrl.models.learned). action_grid: kept
     so that older configuration files load; W is exact over the action box and uses no grid.
+
+    learn: false keeps the prior interval for the whole run (the GP is never fitted). k_delta: the interval's
+    half-width in posterior standard deviations. mean_degree, action_mean_degree: the degrees of the GP's
+    polynomial mean in the state and of its action gain. max_points: the GP's data are subsampled to this
+    many transitions. min_points: transitions needed before the GP replaces the prior. min_halfwidth: the
+    floor of the interval's half-width. optimize_every: the GP's hyperparameters are re-optimised on the first
+    fits and then every this many fits (in between, the refit keeps the last hyperparameters).
     """
 
     learn: bool = True
@@ -180,6 +193,11 @@ class CompensatorConfig:
     filter's correction `a_CBF(s)` alone). `opposing`: its output where it opposes the actor's action
     (opposite signs), "allow" (unchanged), "zero" (dropped) or "clip" (limited to `|a_RL|`, so that
     `a_RL + abar_phi` never reverses the actor's sign).
+
+    enabled: whether a filtered run uses the compensator (a run without a filter never does). hidden_layers:
+    the MLP's hidden layer sizes. max_points: it is refit on the most recent this many visited states.
+    max_iter, learning_rate_init: scikit-learn `MLPRegressor`'s iterations and initial learning rate per fit.
+    max_output: the bound of its output (action units).
     """
 
     enabled: bool = True
@@ -204,6 +222,15 @@ class CompensatorConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
+    """One run's whole configuration: the top-level keys and the sections (`config.yaml` of a result folder).
+
+    algo: the algorithm, "ddpg" (no filter), "ddpg-qp" (the QP filter) or "ddpg-sosp" (the SOS filter); it
+    picks the preset (PRESETS). recipe: the learning recipe the run was resolved with (RECIPES). seed: the run's
+    seed (the agent and its environment, hence the starts; the GPs; the compensator). episodes: episodes of the run. env_id: the
+    system's Gymnasium id (`--system NAME` sets it). save_steps: write steps.csv (every step's record).
+    checkpoint_every: episodes between checkpoints (the last episode always writes one).
+    """
+
     algo: str = "ddpg-qp"
     recipe: str = "paper"  # the named learning recipe the run was resolved with (RECIPES)
     seed: int = 0

@@ -1,15 +1,18 @@
 """The published numbers a reproduction is compared with, by system: the pendulum of Huang, Li, Han (CCTA 2022).
 
-The numbers are the published table (sosrl/data/published.json) (the first 150 episodes of each logged run of their code); the
-sentences that compare them with ours are computed from the summary rows and state the known differences
-between the published runs and ours (docs/results.md, 'The published runs'). Only a system with an
-entry in `PUBLISHED_BY_SYSTEM` gets these columns and sentences; every other system's report is the
-generic one of `sosrl.experiments.report`.
+The numbers are package data, `sosrl/data/published.json` (`PUBLISHED_SOURCE`), with their provenance: the
+paper, the code repositories, and how each number was read off the logged data (the first 150 episodes of
+each logged run of their code). The sentences that compare them with ours are computed from the summary rows
+and state the known differences between the published runs and ours (docs/results.md, 'The published runs').
+Only a system with an entry in `PUBLISHED_BY_SYSTEM` gets these columns and sentences; every other system's
+report is the generic one of `sosrl.experiments.report`.
 """
 
 from __future__ import annotations
 
+import json
 import math
+from importlib import resources
 
 from sosrl.experiments.formatting import (
     FILTER_METRICS,
@@ -22,55 +25,60 @@ from sosrl.experiments.formatting import fraction as _fraction
 from sosrl.experiments.formatting import pct as _pct
 from sosrl.experiments.summary import ALGOS, Spread, algo_label
 
-PUBLISHED_EPISODES = 150
-PUBLISHED_STEPS = 30_000
-#: the published results (first 150 episodes of each logged run)
-PUBLISHED = {
-    "ddpg": {
-        "label": "DDPG-ONLY",
-        "violating_episodes": 150,
-        "unsafe_steps": 22_104,
-        "max_abs_theta": 3.1416,
-        "max_abs_thetadot": 8.00,
-        "mean_return": -1093.18,
-        "mean_return_last10": -811.04,
-        "wall_time_per_step_s": 0.143,
-        "wall_time_s": 1.19 * 3600,
-    },
-    "ddpg-qp": {
-        "label": "DDPG-QP",
-        "violating_episodes": 18,
-        "unsafe_steps": 84,
-        "max_abs_theta": 1.3993,
-        "max_abs_thetadot": 6.2031,
-        "mean_return": -78.92,
-        "mean_return_last10": -17.17,
-        "wall_time_per_step_s": 0.171,
-        "wall_time_s": 1.42 * 3600,
-    },
-    "ddpg-sosp": {
-        "label": "DDPG-SOSP",
-        "violating_episodes": 0,
-        "unsafe_steps": 0,
-        "max_abs_theta": 0.7790,
-        "max_abs_thetadot": 1.5141,
-        "mean_return": -1.70,
-        "mean_return_last10": -2.87,
-        "wall_time_per_step_s": 2.33,
-        "wall_time_s": 19.4 * 3600,
-    },
-}
+#: the package data file of the published numbers, as the report cites it
+PUBLISHED_SOURCE = "sosrl/data/published.json"
+#: the keys every system's entry of the file has (`load_published` checks them)
+ENTRY_KEYS = ("paper", "code", "how_read", "episodes", "steps", "task", "results", "notes", "published_runs")
+#: the metrics every algorithm's published results give (summary.csv column names)
+RESULT_KEYS = (
+    "label",
+    "violating_episodes",
+    "unsafe_steps",
+    "max_abs_theta",
+    "max_abs_thetadot",
+    "mean_return",
+    "mean_return_last10",
+    "wall_time_per_step_s",
+    "wall_time_s",
+)
+
+
+def load_published() -> dict:
+    """The published numbers by system name, read from the package data `sosrl/data/published.json`.
+
+    Each entry holds the provenance (`paper`, `code`, `how_read`), the published run length (`episodes`,
+    `steps`), the task's settings as `env.*` keys (`task`), the results per algorithm (`results`, summary.csv
+    metric names), cell texts that replace a number (`notes`) and what the published runs did
+    (`published_runs`). Raises ValueError naming the file and the missing key when the file is incomplete.
+    """
+    text = resources.files("sosrl").joinpath("data/published.json").read_text(encoding="utf-8")
+    data = json.loads(text)
+    systems = data.get("systems")
+    if not isinstance(systems, dict) or not systems:
+        raise ValueError(f"{PUBLISHED_SOURCE} holds no 'systems' mapping")
+    for name, entry in systems.items():
+        missing = [k for k in ENTRY_KEYS if k not in entry]
+        if missing:
+            raise ValueError(f"{PUBLISHED_SOURCE}: system {name!r} lacks {', '.join(missing)}")
+        for algo, res in entry["results"].items():
+            gaps = [k for k in RESULT_KEYS if k not in res]
+            if gaps:
+                raise ValueError(f"{PUBLISHED_SOURCE}: {name} results of {algo!r} lack {', '.join(gaps)}")
+    return systems
+
+
+#: the published numbers by system name (`load_published`)
+PUBLISHED_DATA = load_published()
+_PENDULUM = PUBLISHED_DATA["pendulum"]
+PUBLISHED_EPISODES = int(_PENDULUM["episodes"])
+PUBLISHED_STEPS = int(_PENDULUM["steps"])
+#: the published results of the pendulum (the first 150 episodes of each logged run), per algorithm
+PUBLISHED = _PENDULUM["results"]
 #: the paper's pendulum for DDPG-QP and DDPG-SOSP (docs/systems/pendulum.md), as `env.*` config keys
-PAPER_ENV = {
-    "max_torque": 15.0,
-    "max_speed": 60.0,
-    "nominal_mass": 1.4,
-    "nominal_length": 1.4,
-    "theta0_bound": 0.8,
-    "thetadot0_bound": 1.0,
-    "theta_limit": 1.0,
-}
-PUBLISHED_NOTES = {"ddpg": {"max_abs_thetadot": "8.00 (speed clip)"}}
+PAPER_ENV = _PENDULUM["task"]
+PUBLISHED_NOTES = _PENDULUM["notes"]
+#: what the published runs did (the applied law of DDPG-SOSP, its ellipse, the GP's initial std of DDPG-QP, ...)
+PUBLISHED_RUNS = _PENDULUM["published_runs"]
 
 # (metric, row label, kind): kind picks the formatting
 TABLE_ROWS = [
@@ -126,7 +134,8 @@ def comparison_table(
         ours = fmt_spread(s, "float2") + (f" ({100 * s.mean / kernel_area:.0f}% of kernel)" if kernel_area else "")
         cells = [label]
         for a in algos:
-            cells += [ours if a == "ddpg-sosp" else "–", "3.4 (fixed ellipse)" if a == "ddpg-sosp" else "–"]
+            pub_area = f"{PUBLISHED_RUNS['ddpg-sosp']['safe_set_area']:g} (fixed ellipse)"
+            cells += [ours if a == "ddpg-sosp" else "–", pub_area if a == "ddpg-sosp" else "–"]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -164,10 +173,12 @@ def _task_bullet(envs: list[dict]) -> str:
         )
     else:
         text += ", the paper's setting"
+    run = PUBLISHED_RUNS["ddpg"]
     return text + (
-        ". The published DDPG-ONLY run used the unmodified Pendulum-v1 instead (torque limit 2, "
-        "speed limit 8, starts over the whole circle): with torque 2 nothing can hold |theta| > "
-        "0.41, so its 150/150 violating episodes and its max |thetadot| of 8.00 (the speed clip) are "
+        f". The published DDPG-ONLY run used the unmodified Pendulum-v1 instead (torque limit {run['max_torque']:g}, "
+        f"speed limit {run['max_speed']:g}, starts over the whole circle): with torque 2 nothing can hold |theta| > "
+        f"0.41, so its {PUBLISHED['ddpg']['violating_episodes']}/{PUBLISHED_EPISODES} violating episodes and its "
+        f"max |thetadot| of {PUBLISHED['ddpg']['max_abs_thetadot']:.2f} (the speed clip) are "
         "not comparable with our DDPG column."
     )
 
@@ -242,7 +253,8 @@ def discussion(
             )
             if pub["violating_episodes"] > 0:
                 text += (
-                    "Fewer violations than the paper's run, whose untrained GP (std 1.05) made every "
+                    f"Fewer violations than the paper's run, whose untrained GP (std "
+                    f"{PUBLISHED_RUNS['ddpg-qp']['initial_gp_std']:g}) made every "
                     "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
                     "explicit prior bound on the unknown term. "
                 )
@@ -277,13 +289,16 @@ def discussion(
         text += model_check_sentence(s)
         if worse:
             text += "Worse than the paper in " + ", ".join(worse) + ". "
+        run = PUBLISHED_RUNS["ddpg-sosp"]
+        law = run["applied_law"]
         text += (
             "The published DDPG-SOSP run did not filter the agent: its SOS program contained neither the "
             "state nor the GP, and the torque it applied at every step was the fixed linear law "
-            "a = -10.5326 theta - 2.1603 thetadot (re-simulating that law with no learning reproduces "
-            "every logged return), with a fixed ellipse theta^2 + theta thetadot + thetadot^2 <= 1 "
-            "(about 9% of the viability kernel) as its safe set. Its returns (-1.70) and its max |theta| "
-            "(0.779) are those of a stabilising controller from small starts. Ours applies the learning "
+            f"a = {law['theta']:g} theta - {-law['thetadot']:g} thetadot (re-simulating that law with no learning "
+            f"reproduces every logged return), with a fixed ellipse {run['safe_set']} "
+            f"(about {100 * run['safe_set_kernel_fraction']:.0f}% of the viability kernel) as its safe set. Its "
+            f"returns ({pub['mean_return']:.2f}) and its max |theta| "
+            f"({pub['max_abs_theta']:.3f}) are those of a stabilising controller from small starts. Ours applies the learning "
             "agent's action and corrects it only when it cannot be certified, so its returns follow the "
             "agent's learning curve and its states may use the whole certified set."
         )
@@ -296,8 +311,10 @@ def discussion(
             f"**Cost.** DDPG-SOSP takes {ours:.2f}x DDPG's wall time per step here (paper: {paper:.1f}x; "
             f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s against "
             f"{PUBLISHED['ddpg']['wall_time_per_step_s']} s per step on their GPU host), the SOS filter "
-            f"costing {fmt_value(filt, 'float3')} ms per step. The published 2.33 s per step came from "
-            "solving the same constant program 40 times per step through MATLAB (SOSOPT + MOSEK)."
+            f"costing {fmt_value(filt, 'float3')} ms per step. The published "
+            f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s per step came from "
+            f"solving the same constant program {PUBLISHED_RUNS['ddpg-sosp']['solves_per_step']} times per step "
+            "through MATLAB (SOSOPT + MOSEK)."
         )
     return out
 

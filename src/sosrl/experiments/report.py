@@ -483,8 +483,8 @@ def render_report(
             "",
             "Ours: "
             + ("mean ± sample std over seeds (each seed: the per-run table below)" if len(seeds) > 1 else "one seed")
-            + "; counts are per run, out of the run's episodes or steps. Paper: sosrl/data/published.json, the first 150 "
-            "episodes of each published run (one run each).",
+            + f"; counts are per run, out of the run's episodes or steps. Paper: {paper.PUBLISHED_SOURCE}, the first "
+            f"{paper.PUBLISHED_EPISODES} episodes of each published run (one run each).",
             "",
         ]
         lines += (

@@ -170,6 +170,10 @@ class EpisodeUpdater:
 
     `barrier_options`: the config's `barrier` section. Building it with re-synthesis synthesizes the
     first barrier for the prior model (needs pydrake; ValueError for a system without a polynomial model).
+    The section's schedule keys: resynthesize: re-synthesize the barrier between episodes (SOS filter only).
+    resynthesize_at: the episodes after which a re-synthesis is scheduled. warm_start: the barrier preset the
+    first re-synthesis after data starts from (None: the system's `warm_start_barrier`). The other keys are
+    BarrierManager's.
     """
 
     def __init__(self, system, model: LearnedModel, safety_filter, compensator, barrier_options: dict, filtered: bool):

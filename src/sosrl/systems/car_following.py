@@ -93,7 +93,23 @@ REWARD_GAP_FLOOR = 0.01
 
 @dataclass(frozen=True)
 class CarFollowingParams:
-    """Physical, nominal and task parameters (all configurable as `env.*` keys); defaults: Cheng et al.'s."""
+    """Physical, nominal and task parameters (all configurable as `env.*` keys); defaults: Cheng et al.'s.
+
+    dt: the step (s). episode_steps: steps per episode (truncation). max_accel: car 4's acceleration box
+    `[-max_accel, max_accel]` (m/s^2). damping: the true plant's speed damping of every car. speed_gain,
+    brake_gain, brake_distance: the other cars' controller, `speed_gain (v_des - v) - [gap < brake_distance]
+    brake_gain gap`. rear_brake_distance, rear_brake_factor: car 5 brakes on its distance to car 3 below
+    rear_brake_distance, with rear_brake_factor times the brake gain. desired_speed: v_des of cars 2, 3 and 5
+    (m/s). lead_amplitude, lead_frequency: car 1 tracks `desired_speed - lead_amplitude sin(lead_frequency t)`.
+    nominal_speed_gain, nominal_brake_gain, nominal_damping: the same controller and damping in the nominal
+    model every filter uses. min_gap: the safe set, both gaps of car 4 at least min_gap (m).
+    halfplane_speed_weight: the speed weight of Cheng et al.'s eight half-planes (s). headway_s,
+    anticipation_gain, anticipation_gap: the SOS preset's headway and anticipation planes (module docstring).
+    reward_gap, reward_gap_penalty: the reward charges `reward_gap_penalty / gap` for each gap below
+    reward_gap (m). lead_start_position, start_spacing, start_speed: the start, car i at
+    `lead_start_position - (i - 1) start_spacing` (m), every car at start_speed (m/s). start_position_noise: a
+    uniform perturbation of each start position by up to this many metres (0: every episode starts alike).
+    """
 
     dt: float = 0.05
     episode_steps: int = 80

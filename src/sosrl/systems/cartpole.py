@@ -99,7 +99,16 @@ PARITY_TOL = 1e-10
 
 @dataclass(frozen=True)
 class CartPoleParams:
-    """Physical, nominal and task parameters (all configurable as `env.*` keys)."""
+    """Physical, nominal and task parameters (all configurable as `env.*` keys).
+
+    gravity, cart_mass, pole_mass, pole_length: g, M, m and L (half the pole's length) of the true plant. dt:
+    the step (s). max_force: the force box `[-max_force, max_force]` (N). nominal_pole_mass,
+    nominal_pole_length: m and L of the nominal model every filter uses. x_limit, x_dot_limit, theta_limit,
+    theta_dot_limit: the constraint box `|s_i| <= limit_i`. x0_bound, x_dot0_bound, theta0_bound,
+    theta_dot0_bound: the start box, each coordinate uniform on `[-bound, bound]`. episode_steps: steps per
+    episode (truncation). invariant_lqr_r, invariant_w_bar: the admissible-planes preset's LQR action weight
+    and the disturbance bound of both velocity increments it is robust to (module docstring).
+    """
 
     gravity: float = 9.8
     cart_mass: float = 1.0

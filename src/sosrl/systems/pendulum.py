@@ -80,7 +80,17 @@ def wrap_angle(theta):
 
 @dataclass(frozen=True)
 class PendulumParams:
-    """Physical, nominal and task parameters (all configurable as `env.*` keys)."""
+    """Physical, nominal and task parameters (all configurable as `env.*` keys).
+
+    gravity, mass, length: g, m and l of the true plant. dt: the step (s). max_torque: the torque box
+    `[-max_torque, max_torque]` (N m). max_speed: the clip of the angular rate (rad/s). nominal_mass,
+    nominal_length: m and l of the nominal model every filter uses. theta_limit: the safe set
+    `|wrap(theta)| <= theta_limit` (rad). theta0_bound, thetadot0_bound: the start box, theta0 ~
+    U[-theta0_bound, theta0_bound], thetadot0 ~ U[-thetadot0_bound, thetadot0_bound] (inside the safe set).
+    episode_steps: steps per episode (truncation). mass_min, mass_max, length_min, length_max: the stated
+    parameter box of the prior (module docstring). torque_bias, torque_noise, disturbance_from_episode: the
+    out-of-model disturbances of the plant only (module docstring).
+    """
 
     gravity: float = 10.0
     mass: float = 1.0
