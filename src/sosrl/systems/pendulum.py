@@ -330,7 +330,7 @@ class PendulumSystem(ControlAffineSystem):
 
     @property
     def kernel_grid(self):
-        """401 x 801 nodes on |theta| <= theta_limit, |thetadot| <= 16, 61 torques (the published results, sosrl/data/published.json)."""
+        """401 x 801 nodes on |theta| <= theta_limit, |thetadot| <= 16, 61 torques (docs/systems/pendulum.md)."""
         lim = self.params.theta_limit
         return {"lo": (-lim, -16.0), "hi": (lim, 16.0), "shape": (401, 801), "n_actions": 61}
 
