@@ -306,6 +306,9 @@ def configuration_page() -> str:
         "",
         inspect.cleandoc(class_doc(C.RunConfig)).split("\n\n")[0],
         "",
+        "The defaults shown are the dataclasses' own. Every command names the algorithm, and "
+        f"`make_config` resolves the recipe to `{C.DEFAULT_RECIPE}` unless `--recipe` names another.",
+        "",
     ]
     sections = ("env", "agent", "model", "compensator", "filter", "barrier")
     out += dataclass_entries(C.RunConfig, "", [], skip=sections)
@@ -316,7 +319,8 @@ def configuration_page() -> str:
         "each system has its own keys.",
         "",
     ]
-    for spec in SYSTEMS.values():
+    default_first = sorted(SYSTEMS.values(), key=lambda spec: spec.env_id != C.DEFAULT_ENV_ID)
+    for spec in default_first:
         cls = spec.cls.params_class
         out += [
             f"### {spec.name} (`{spec.env_id}`)",
