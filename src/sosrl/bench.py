@@ -65,7 +65,11 @@ log = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("what", choices=["filter"], help="what to benchmark")
-    parser.add_argument("--system", default="pendulum", help="registered system (default pendulum)")
+    parser.add_argument(
+        "--system",
+        default="pendulum",
+        help="system: a registered name or Gymnasium id, or MODULE:NAME (default pendulum)",
+    )
     parser.add_argument("--n", type=int, default=2000, help="number of states (default 2000)")
     parser.add_argument("--json", type=Path, default=None, help="write the percentiles to this JSON file")
     parser.add_argument("--run", type=Path, default=None, help="a run folder whose steps.csv gives the states")

@@ -22,6 +22,7 @@ COMMANDS = {
     "plot": "sosrl.commands.plot",
     "barrier": "sosrl.commands.barrier",
     "bench": "sosrl.bench",
+    "check-system": "sosrl.commands.check_system",
 }
 
 

@@ -26,7 +26,11 @@ log = logging.getLogger(__name__)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (barrier.json, phase.png)")
-    p.add_argument("--system", default="pendulum", help="registered system (default pendulum)")
+    p.add_argument(
+        "--system",
+        default="pendulum",
+        help="system: a registered name or Gymnasium id, or MODULE:NAME (default pendulum)",
+    )
     p.add_argument(
         "--degree",
         type=int,

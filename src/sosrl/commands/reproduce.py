@@ -103,7 +103,9 @@ def reproduce(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="reproduction folder (created, or resumed)")
-    parser.add_argument("--system", default=None, help="registered system by name or Gymnasium id (default pendulum)")
+    parser.add_argument(
+        "--system", default=None, help="system: a registered name or Gymnasium id, or MODULE:NAME (default pendulum)"
+    )
     parser.add_argument(
         "--seeds",
         type=int,

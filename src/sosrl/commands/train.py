@@ -22,10 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--system",
         default=None,
-        help="registered system by name or Gymnasium id (default: pendulum, or the config's env_id)",
+        help="system: a registered name or Gymnasium id, or MODULE:NAME of a system outside the package (default: pendulum, or the config's env_id)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (also fixes the initial-state sequence)")
-    p.add_argument("--episodes", type=int, default=150, help="number of 200-step episodes")
+    p.add_argument("--episodes", type=int, default=150, help="number of episodes (of env.episode_steps steps each)")
     p.add_argument("--out", required=True, help="result folder (created; refused if it holds another run)")
     p.add_argument(
         "--recipe",
