@@ -1,5 +1,6 @@
 import os
 import shutil
+import sys
 import tempfile
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -12,8 +13,17 @@ if "SOSRL_CACHE_DIR" not in os.environ:
 
 import numpy as np
 import pytest
+import toy_system  # noqa: F401  (registers the toy system: the contract tests run over it too)
 
 import sosrl  # noqa: F401  (registers the environments)
+from sosrl.systems.registry import system_spec
+
+#: the tutorial's outside system (examples/acc.py), registered by its import string like a user's file
+EXAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
+TUTORIAL = "acc:acc"
+if EXAMPLES not in sys.path:
+    sys.path.append(EXAMPLES)
+system_spec(TUTORIAL)
 
 
 def pytest_unconfigure(config):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sosrl.cli import main
-from sosrl.systems import PendulumSystem, make_system
+from sosrl.systems import SYSTEMS, PendulumSystem, make_system
 from sosrl.systems.check import check_system
 
 
@@ -17,8 +17,9 @@ def _verdicts(system, n=60):
     return {line.name: line.passed for line in check_system(system, n=n, seed=1)}
 
 
-@pytest.mark.parametrize("name", ["pendulum", "cartpole", "car-following"])
-def test_the_built_in_systems_pass(name):
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_every_registered_system_passes(name):
+    """The built-ins, the toy and the tutorial (registered by conftest.py)."""
     verdicts = _verdicts(make_system(name))
     assert False not in verdicts.values(), verdicts
     assert verdicts["true step affine in the action"] and verdicts["start box inside the constraint set"]

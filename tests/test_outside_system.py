@@ -19,6 +19,7 @@ from sosrl.systems import registry
 from sosrl.systems.registry import system_spec
 
 OUTSIDE = Path(__file__).parent / "outside"
+EXAMPLES = Path(__file__).parents[1] / "examples"
 REF = "acc_classic:acc/AccClassic-v0"
 #: small runs: 20 steps, the prior bound stated (the file declares no parameter box)
 SMALL = ["--set", "env.episode_steps=20", "--set", "model.prior_bound=1.0", "--set", "agent.learning_starts=10"]
@@ -57,8 +58,8 @@ def test_bad_import_strings_are_named_errors(outside):
         system_spec("acc_classic:nope")
     with pytest.raises(ValueError, match=r"the import form is MODULE:NAME"):
         system_spec(":acc")
-    with pytest.raises(ValueError, match=r"unknown system 'acc'; registered: .*pendulum .*MODULE:NAME"):
-        system_spec("acc")
+    with pytest.raises(ValueError, match=r"unknown system 'nope'; registered: .*pendulum .*MODULE:NAME"):
+        system_spec("nope")
 
 
 def test_the_cli_trains_and_resumes_an_outside_system_in_a_fresh_process(tmp_path):
@@ -79,24 +80,30 @@ def test_the_cli_trains_and_resumes_an_outside_system_in_a_fresh_process(tmp_pat
     assert not (tmp_path / "other").exists()
 
 
-def test_a_reproduction_of_an_outside_system_runs_in_pool_workers(tmp_path):
+def test_a_reproduction_of_the_tutorial_system_runs_in_pool_workers(tmp_path):
+    """examples/acc.py in the narrow contract, from its own folder, two pool workers, all three algorithms."""
     root = tmp_path / "repro"
-    args = ["reproduce", "--system", "acc_classic:acc-classic", "--out", str(root), "--jobs", "2"]
-    done = _sosrl([*args, "--seeds", "1", "--episodes", "1", "--algos", "ddpg,ddpg-qp", *SMALL], OUTSIDE)
+    args = ["reproduce", "--system", "acc:acc", "--out", str(root), "--jobs", "2", "--seeds", "1", "--episodes", "1"]
+    done = _sosrl([*args, "--set", "env.episode_steps=20", "--set", "agent.learning_starts=10"], EXAMPLES)
     assert done.returncode == 0, done.stderr
-    for algo in ("ddpg", "ddpg-qp"):
+    for algo in ("ddpg", "ddpg-qp", "ddpg-sosp"):
         run = root / "runs" / algo / "seed_0"
-        assert yaml.safe_load((run / "config.yaml").read_text())["env_id"] == REF
+        assert yaml.safe_load((run / "config.yaml").read_text())["env_id"] == "acc:acc/Acc-v0"
         assert len(read_csv(run / "steps.csv")) == 20
-    assert {r["algo"] for r in read_csv(root / "summary.csv")} == {"ddpg", "ddpg-qp"}
+    rows = {r["algo"]: r for r in read_csv(root / "summary.csv")}
+    assert set(rows) == {"ddpg", "ddpg-qp", "ddpg-sosp"} and rows["ddpg-sosp"]["unsafe_steps"] == "0"
 
 
-def test_make_safe_env_takes_the_import_string(outside):
-    env = sosrl.make_safe_env(
-        "acc_classic:acc-classic", filter="qp", **{"env.episode_steps": 5, "model.prior_bound": 1.0}
-    )
+@pytest.mark.parametrize(
+    ("system", "options"),
+    [("acc_classic:acc-classic", {"model.prior_bound": 1.0}), ("acc:acc", {})],
+    ids=["today's contract", "narrow contract"],
+)
+@pytest.mark.parametrize("flt", ["qp", "sos"])
+def test_make_safe_env_takes_the_import_string(outside, system, options, flt):
+    env = sosrl.make_safe_env(system, filter=flt, **{"env.episode_steps": 5, **options})
     obs, _info = env.reset(seed=0)
-    assert obs.shape == (2,) and env.system.name == "acc-classic"
+    assert obs.shape == (2,) and env.system.name == system.split(":")[1]
     for _ in range(5):
         obs, _r, _term, truncated, _info = env.step(np.array([0.0], np.float32))
     assert truncated and env.end_episode().steps == 5

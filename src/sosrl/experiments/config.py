@@ -389,6 +389,9 @@ def make_config(
         _set_dotted(tree, k, v)
     for k, v in PRESETS[algo].items():
         _set_dotted(tree, k, v)
+    if tree["barrier"].get("resynthesize") and not system_spec(env_id).cls.barrier_synthesis:
+        # re-synthesis only where the system supports it (the system's flag); a file or --set may still ask for it
+        _set_dotted(tree, "barrier.resynthesize", False)
     for k, v in system_spec(env_id).cls.preset_overrides(algo).items():  # the system's own settings
         _set_dotted(tree, k, v)
     for src in (base or {}), (overrides or {}):

@@ -189,6 +189,7 @@ class PendulumSystem(ControlAffineSystem):
     #: the published code's fixed law a = -10.5326 theta - 2.1603 thetadot (the published results, sosrl/data/published.json)
     rollout_gains = (10.5326, 2.1603)
     warm_start_barrier = "pendulum-warm-switched"
+    barrier_synthesis = True
     #: the paper's Chebyshev box for sin(theta): [-CHEB_INTERVAL, CHEB_INTERVAL] (or the model box if wider)
     CHEB_INTERVAL = 3.0
 
