@@ -88,7 +88,7 @@ def check_affine(system: ControlAffineSystem, S: np.ndarray, rng: np.random.Gene
             "true step affine in the action",
             worst_true <= tol,
             f"largest midpoint deviation {worst_true:.2e} of the step's scale over {len(S)} states"
-            + (f" (worst at state {np.round(where, 6).tolist()})" if worst_true > tol else ""),
+            + (f" (worst at state {np.round(np.asarray(where), 6).tolist()})" if worst_true > tol else ""),
         ),
         CheckLine(
             "nominal step affine in the action",
@@ -112,8 +112,9 @@ def check_nominal_polynomial(system: ControlAffineSystem, rng: np.random.Generat
     worst_along = np.zeros(E.shape[1])
     worst_off = 0.0
     for s, a in zip(S, A, strict=True):
-        poly = np.array([f(s[None])[0] for f in nom.F]) + np.array(
-            [sum(g(s[None])[0] * a[j] for j, g in enumerate(row)) for row in nom.G]
+        x = s[None]
+        poly = np.array([np.asarray(f(x)).reshape(-1)[0] for f in nom.F]) + np.array(
+            [sum(np.asarray(g(x)).reshape(-1)[0] * a[j] for j, g in enumerate(row)) for row in nom.G]
         )
         c, B = system.nominal_affine(s)
         diff = poly - (c + np.asarray(B, float) @ a)
