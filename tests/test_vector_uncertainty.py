@@ -222,6 +222,7 @@ def _grid(n=201):
 
 @pytest.mark.parametrize("state", [[0.0, 0.0], [0.7, 0.1], [0.55, 0.55], [-0.8, 0.3], [0.88, -0.05], [1.3, 0.0]])
 def test_qp_solution_matches_a_brute_force_grid(fitted, state):
+    """Hard constraints: the nearest feasible action; with none feasible, the max-margin action of the box."""
     sysm, model, _ = fitted
     qp = make_filter("qp", sysm, model, gamma_b=0.5)
     state = np.array(state)
@@ -232,16 +233,37 @@ def test_qp_solution_matches_a_brute_force_grid(fitted, state):
         r = qp.certify(state, a_nom)
         alpha, beta = qp.constraints_at(state, a_nom)
         assert alpha.shape == (8, 2)
+        margins = np.min(beta[None, :] - G @ alpha.T, axis=1)
+        a = r.action
+        assert np.all(np.abs(a) <= 1.0)
+        if r.certified:
+            feasible = margins >= 0
+            assert np.max(alpha @ a - beta) <= 0.0 and r.slack == 0.0
+            cost = np.sum((G[feasible] - a_nom) ** 2, axis=1)  # the box's half-widths are 1 here
+            assert float(np.sum((a - a_nom) ** 2)) <= float(np.min(cost)) + GRID_COST_TOL, (state, a_nom, a)
+        else:  # no feasible grid point either, and no grid point has a larger margin
+            assert r.status == "slack" and r.slack > 0 and np.max(margins) < 0
+            assert float(np.min(beta - alpha @ a)) >= float(np.max(margins)) - GRID_COST_TOL
+            assert r.slack == pytest.approx(-float(np.min(beta - alpha @ a)), abs=1e-6)
+
+
+@pytest.mark.parametrize("state", [[0.0, 0.0], [0.88, -0.05], [1.3, 0.0]])
+def test_the_slack_form_matches_a_brute_force_grid(fitted, state):
+    """Cheng et al.'s slack QP (filter.infeasible: slack): the penalized objective's minimiser."""
+    sysm, model, _ = fitted
+    qp = make_filter("qp", sysm, model, gamma_b=0.5, infeasible="slack")
+    state = np.array(state)
+    rng = np.random.default_rng(7)
+    G = _grid()
+    for _ in range(6):
+        a_nom = rng.uniform(-1.5, 1.5, size=2)
+        r = qp.certify(state, a_nom)
+        alpha, beta = qp.constraints_at(state, a_nom)
         viol = np.maximum(0.0, np.max(G @ alpha.T - beta[None, :], axis=1))
         cost = np.sum((G - a_nom) ** 2, axis=1) + qp.penalty * viol
         a = r.action
         cost_qp = float(np.sum((a - a_nom) ** 2) + qp.penalty * max(0.0, float(np.max(alpha @ a - beta))))
         assert cost_qp <= float(np.min(cost)) + GRID_COST_TOL, (state, a_nom, a, G[np.argmin(cost)])
-        assert np.all(np.abs(a) <= 1.0)
-        if r.certified:
-            assert np.max(alpha @ a - beta) <= 0.0 and r.slack == 0.0
-        else:  # no feasible grid point either
-            assert r.status == "slack" and r.slack > 0 and np.min(viol) > 0
 
 
 def test_qp_leaves_a_feasible_proposal_unchanged_and_reports_infeasibility(fitted):

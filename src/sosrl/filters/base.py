@@ -19,8 +19,9 @@ import numpy as np
 from sosrl.models.learned import LearnedModel
 from sosrl.systems.base import ControlAffineSystem
 
-#: intervention threshold: a change of the (torque-box clipped) action by more than this is a correction
-INTERVENTION_TOL = 1e-7
+#: intervention threshold: a change of the (box-clipped) action by more than this fraction of the action box's
+#: half-width is a correction (relative, so that the same decision holds in any units)
+INTERVENTION_TOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,9 @@ class SafetyFilter(abc.ABC):
         self.model = model
         self.low = np.asarray(system.action_low, float)
         self.high = np.asarray(system.action_high, float)
+        #: the action box's centre and half-widths: the filters' units-free action coordinates are (a - centre) / half
+        self.centre = 0.5 * (self.low + self.high)
+        self.half = np.where(self.high > self.low, 0.5 * (self.high - self.low), 1.0)
 
     def certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult:
         state = np.asarray(state, float).reshape(-1)
@@ -83,7 +87,7 @@ class SafetyFilter(abc.ABC):
         return np.clip(a, self.low, self.high)
 
     def intervened(self, action: np.ndarray, a_nom: np.ndarray) -> bool:
-        return bool(np.max(np.abs(action - self.clip(a_nom))) > INTERVENTION_TOL)
+        return bool(np.max(np.abs(action - self.clip(a_nom)) / self.half) > INTERVENTION_TOL)
 
     def state_dict(self) -> dict:
         """What a checkpoint must keep of this filter (beyond its constructor arguments)."""

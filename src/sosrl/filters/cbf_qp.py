@@ -4,17 +4,27 @@ Linear barriers `h_i(s) = b_i - H_i s` (default: the system's `default_qp_halfpl
 `default_qp_offsets()`, `b = 1` unless the system says otherwise; the pendulum's `H = [+-1, +-0.05]`,
 `b = 1` is Cheng et al.'s |theta| + 0.05 |thetadot| <= 1), the discrete-time condition
 `h_i(s+) >= (1 - gamma_b) h_i(s)` with `s+ = c + B a + E w_mid` (nominal plus GP mean) and the robust
-margin `sum_j |H_i E_j| w_rad_j` (`w_rad = k_delta sigma`, half the model's interval along direction j):
+margin `sum_j |H_i E_j| w_rad_j` (`w_rad = k_delta sigma`, half the model's interval along direction j). The
+conditions are linear in the action, `alpha_i a <= beta_i` with `alpha_i = H_i B` and
+`beta_i = b_i - H_i(c + E w_mid) - sum_j |H_i E_j| w_rad_j - (1 - gamma_b) h_i(s)`.
 
-    min_a,t  ||a - a_nom||^2 + K t   s.t.  alpha_i a <= beta_i + t,  t >= 0,  a in [a_min, a_max]
+`infeasible="max-margin"` (the default) solves the CBF-QP with hard constraints, in the action box's own
+coordinates `(a - centre) / half` so that it reads the same in any units:
 
-with `alpha_i = H_i B`, `beta_i = b_i - H_i(c + E w_mid) - sum_j |H_i E_j| w_rad_j - (1 - gamma_b) h_i(s)`.
-For a scalar action the objective is a convex piecewise quadratic in `a`; its minimiser is one of the
-stationary points of the pieces or the breakpoints, so the QP is solved exactly by evaluating those
-candidates. For several actions it is a real QP, built once as a Drake `MathematicalProgram` (Clarabel)
-whose coefficients are updated per step; its constraints are tightened by `QP_TIGHTEN` in the solve so the
-interior-point solution meets the untightened ones, and the returned action is checked against them a
-posteriori. `t > 0` is reported as slack and the step is uncertified.
+    min_a  ||(a - a_nom) / half||^2   s.t.  alpha_i a <= beta_i,  a in [a_min, a_max]
+
+and, when no action of the box meets every condition, applies the max-margin action of the box,
+`argmax_a min_i (beta_i - alpha_i a)` (the step is reported as slack, uncertified; `slack` is the violation left).
+For a scalar action both are exact in closed form: the feasible set is an interval (the proposal is clipped to
+it), and the max-margin action is a breakpoint of a convex piecewise-linear function. For several actions the
+max-margin linear program and the QP are Drake `MathematicalProgram`s (Clarabel), built once and updated per
+step; the QP's constraints are tightened by `QP_TIGHTEN` so the interior-point solution meets the untightened
+ones, and every returned action is checked against them a posteriori.
+
+`infeasible="slack"` is Cheng et al.'s own form, one slack with the weight `slack_penalty` (K) in the same
+box coordinates: `min ||(a - a_nom) / half||^2 + K t  s.t.  alpha_i a <= beta_i + t, t >= 0`. It trades a
+violated condition against the correction, so under infeasibility it applies a compromise rather than the
+max-margin action. `t > 0` is reported as slack and the step is uncertified, in either form.
 """
 
 from __future__ import annotations
@@ -34,6 +44,8 @@ QP_FAULT_KINDS = ("raise", "nan", "check")
 FALLBACK_GRID = 301
 #: several actions: the QP's constraints are tightened by this in the solve (interior-point feasibility)
 QP_TIGHTEN = 1e-8
+#: what the QP filter does when no action of the box meets every condition (the class docstring)
+QP_INFEASIBLE = ("max-margin", "slack")
 
 
 def box_grid(low, high, n_points: int = FALLBACK_GRID) -> np.ndarray:
@@ -78,6 +90,91 @@ class SlackQp:
         return x[: self.m], float(x[self.m]), bool(res.is_success()), res.get_solution_result().name
 
 
+class MaxMarginLp:
+    """`max_{a, t} t  s.t.  alpha a + t <= beta, low <= a <= high` for m actions, built once (Clarabel).
+
+    `solve(alpha, beta)` returns `(a, t, ok, status)`: the max-margin action of the box and its margin t.
+    """
+
+    def __init__(self, n_constraints: int, low, high):
+        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        m = len(self.low)
+        self.m = m
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(m + 1, "a_t")
+        prog.AddLinearCost(np.r_[np.zeros(m), -1.0], 0.0, x)
+        self._A = np.zeros((n_constraints, m + 1))
+        self._A[:, m] = 1.0
+        self._lin = prog.AddLinearConstraint(self._A, np.full(n_constraints, -np.inf), np.zeros(n_constraints), x)
+        prog.AddBoundingBoxConstraint(np.r_[self.low, -np.inf], np.r_[self.high, np.inf], x)
+        self.prog, self.x = prog, x
+        self.solver = ClarabelSolver()
+        self.options = SolverOptions()
+        self.options.SetOption(CommonSolverOption.kMaxThreads, 1)
+
+    def solve(self, alpha: np.ndarray, beta: np.ndarray):
+        self._A[:, : self.m] = alpha
+        self._lin.evaluator().UpdateCoefficients(self._A, np.full(len(beta), -np.inf), beta)
+        res = self.solver.Solve(self.prog, None, self.options)
+        x = np.asarray(res.GetSolution(self.x), float)
+        return x[: self.m], float(x[self.m]), bool(res.is_success()), res.get_solution_result().name
+
+
+class HardQp:
+    """`min ||(a - a_nom) / half||^2  s.t.  alpha a <= beta, low <= a <= high` for m actions, built once (Clarabel).
+
+    `solve(alpha, beta, a_nom)` returns `(a, ok, status)`; the constraints are tightened by `QP_TIGHTEN`.
+    """
+
+    def __init__(self, n_constraints: int, low, high, half):
+        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        self.m = len(self.low)
+        self._w = 1.0 / np.asarray(half, float) ** 2
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(self.m, "a")
+        self._Q = np.diag(2.0 * self._w)
+        self._cost = prog.AddQuadraticCost(self._Q, np.zeros(self.m), x, is_convex=True)
+        self._lin = prog.AddLinearConstraint(
+            np.zeros((n_constraints, self.m)), np.full(n_constraints, -np.inf), np.zeros(n_constraints), x
+        )
+        prog.AddBoundingBoxConstraint(self.low, self.high, x)
+        self.prog, self.x = prog, x
+        self.solver = ClarabelSolver()
+        self.options = SolverOptions()
+        self.options.SetOption(CommonSolverOption.kMaxThreads, 1)
+
+    def solve(self, alpha: np.ndarray, beta: np.ndarray, a_nom: np.ndarray):
+        self._cost.evaluator().UpdateCoefficients(self._Q, -2.0 * self._w * a_nom)
+        self._lin.evaluator().UpdateCoefficients(alpha, np.full(len(beta), -np.inf), beta - QP_TIGHTEN)
+        res = self.solver.Solve(self.prog, None, self.options)
+        return np.asarray(res.GetSolution(self.x), float), bool(res.is_success()), res.get_solution_result().name
+
+
+def solve_scalar_cbf_qp(alpha, beta, a_nom, lo, hi):
+    """The scalar CBF-QP with hard constraints: `(a, slack)`.
+
+    The conditions `alpha_i a <= beta_i` on [lo, hi] form an interval; when it is not empty the minimiser of
+    `(a - a_nom)^2` is the proposal clipped to it (slack 0). Otherwise the max-margin action: the minimiser of the
+    convex piecewise-linear `max_i (alpha_i a - beta_i)` on [lo, hi], at an end or where two conditions cross
+    (slack: its value there, > 0).
+    """
+    alpha, beta = np.asarray(alpha, float), np.asarray(beta, float)
+    up, down, flat = alpha > 0, alpha < 0, alpha == 0
+    upper = min(hi, float(np.min(beta[up] / alpha[up]))) if up.any() else hi
+    lower = max(lo, float(np.max(beta[down] / alpha[down]))) if down.any() else lo
+    if lower <= upper and not np.any(beta[flat] < 0):
+        return float(min(max(a_nom, lower), upper)), 0.0
+    cands = [lo, hi]
+    ai, bi = alpha[:, None], beta[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = (bi - bi.T) / (ai - ai.T)  # where two conditions' violations are equal
+    cands += list(cross[np.isfinite(cross)])
+    a = np.clip(np.array(cands, float), lo, hi)
+    viol = np.max(alpha[None, :] * a[:, None] - beta[None, :], axis=1)
+    k = int(np.argmin(viol))
+    return float(a[k]), max(float(viol[k]), 0.0)
+
+
 def solve_scalar_slack_qp(alpha, beta, a_nom, lo, hi, penalty):
     """Exact minimiser of (a - a_nom)^2 + K max(0, max_i(alpha_i a - beta_i)) on [lo, hi].
 
@@ -108,7 +205,10 @@ class CbfQpFilter(SafetyFilter):
       gamma_b: decay rate of the discrete-time condition
       H: the half-planes (k, n) of `h_i(s) = b_i - H_i s` (None: the system's `default_qp_halfplanes()`)
       offsets: `b` (k,) (None: the system's `default_qp_offsets()` when H is None, else ones)
-      slack_penalty: K, the weight of the one slack
+      infeasible: "max-margin" (hard constraints; the max-margin action of the box when none holds) or "slack"
+        (Cheng et al.'s slack QP, weight `slack_penalty`); both in the action box's units-free coordinates
+      slack_penalty: K, the weight of the one slack of the "slack" form (per unit of a condition's violation,
+        against a correction measured in box half-widths)
       fault_rate, fault_kinds, fault_seed: seeded fault injection into every solve (tests)
     """
 
@@ -123,8 +223,12 @@ class CbfQpFilter(SafetyFilter):
         fault_kinds=("raise", "nan", "check"),
         fault_seed: int = 0,
         offsets=None,
+        infeasible: str = "max-margin",
     ):
         super().__init__(system, model)
+        if infeasible not in QP_INFEASIBLE:
+            raise ValueError(f"filter.infeasible must be one of {', '.join(QP_INFEASIBLE)}, got {infeasible!r}")
+        self.infeasible = infeasible
         self.injector = None
         if fault_rate:
             from sosrl.sos.solvers import FaultInjector  # seeded fault injection, shared with the SOS filter
@@ -150,7 +254,12 @@ class CbfQpFilter(SafetyFilter):
         self.gamma_b = float(gamma_b)
         self.penalty = float(slack_penalty)
         self.m = system.action_dim
-        self._qp = SlackQp(len(self.H), self.low, self.high, self.penalty) if self.m > 1 else None
+        self._qp = self._lp = None
+        if self.m > 1 and infeasible == "slack":
+            self._qp = SlackQp(len(self.H), -np.ones(self.m), np.ones(self.m), self.penalty)
+        elif self.m > 1:
+            self._qp = HardQp(len(self.H), self.low, self.high, self.half)
+            self._lp = MaxMarginLp(len(self.H), self.low, self.high)
 
     def barrier_value(self, state):
         return float(np.min(self.b - self.H @ state))
@@ -196,7 +305,14 @@ class CbfQpFilter(SafetyFilter):
         try:
             if inject == "raise":
                 raise RuntimeError("injected solver exception")
-            a, slack = solve_scalar_slack_qp(alpha, beta, float(a_nom[0]), lo, hi, self.penalty)
+            if self.infeasible == "slack":  # in box coordinates u = (a - c) / h: alpha a = (alpha h) u + alpha c
+                c, h = float(self.centre[0]), float(self.half[0])
+                u, slack = solve_scalar_slack_qp(
+                    alpha * h, beta - alpha * c, (float(a_nom[0]) - c) / h, -1.0, 1.0, self.penalty
+                )
+                a = min(max(c + h * u, lo), hi)
+            else:
+                a, slack = solve_scalar_cbf_qp(alpha, beta, float(a_nom[0]), lo, hi)
             if inject == "nan":
                 a = float("nan")
         except Exception as err:
@@ -242,7 +358,7 @@ class CbfQpFilter(SafetyFilter):
         try:
             if inject == "raise":
                 raise RuntimeError("injected solver exception")
-            a, t, ok, status = self._qp.solve(alpha, beta, np.asarray(a_nom, float))
+            a, t, ok, status = self._solve_several(alpha, beta, np.asarray(a_nom, float))
             if inject == "nan":
                 a = np.full(self.m, np.nan)
         except Exception as err:  # any solver exception is a declared fault
@@ -270,6 +386,20 @@ class CbfQpFilter(SafetyFilter):
             solve_time_s=0.0,
             slack=slack,
         )
+
+    def _solve_several(self, alpha, beta, a_nom):
+        """Several actions: `(a, t, ok, status)`, t the slack (0 when every condition holds)."""
+        if self.infeasible == "slack":  # box coordinates u = (a - c) / h
+            A = alpha * self.half[None, :]
+            u, t, ok, status = self._qp.solve(A, beta - alpha @ self.centre, (a_nom - self.centre) / self.half)
+            return self.centre + self.half * u, t, ok, status
+        a_mm, margin, ok, status = self._lp.solve(alpha, beta)
+        if not ok:
+            return a_mm, 0.0, ok, status
+        if margin < QP_TIGHTEN:  # no action meets every condition (with the QP's tightening): the max-margin one
+            return a_mm, max(-margin, 0.0), True, status
+        a, ok, status = self._qp.solve(alpha, beta, a_nom)
+        return a, 0.0, ok, status
 
     def _fallback(self, state, a_nom, alpha, beta, status):
         """Declared fallback after a solver fault: the max-margin action on a grid of the action box."""

@@ -53,7 +53,7 @@ import numpy as np
 
 from sosrl.barriers.oracle import min_on_interval, nearest_safe_point
 from sosrl.barriers.presets import resolve_barrier
-from sosrl.filters.base import INTERVENTION_TOL, FilterResult, SafetyFilter, register_filter
+from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 from sosrl.filters.cbf_sos_vector import VectorSosPath
 from sosrl.polynomial import monomial_exponents
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
@@ -185,6 +185,10 @@ class _Interp:
         self.inv = np.linalg.inv(self.nodes[:, None] ** np.arange(d + 1)[None, :])
 
 
+#: the default action_margin as a fraction of the action box's half-width (units-free)
+ACTION_MARGIN = 1e-6 / 15
+
+
 @register_filter("sos")
 class CbfSosFilter(SafetyFilter):
     """Robust discrete-time SOS CBF filter (module docstring for the math; several uncertainty directions or
@@ -197,7 +201,8 @@ class CbfSosFilter(SafetyFilter):
       time_limit_s: a solve longer than this is a fault (degree-6 step-2 programs take ~20-50 ms)
       multiplier_degree: half-degree of sigma1 in step 2 (0 = constant multiplier; the general path uses a
         constant one for barriers of degree 1, where it is exact)
-      action_margin: distance kept from the certified bound t of the search (action units)
+      action_margin: distance kept from the certified bound t of the search (action units; None: ACTION_MARGIN
+        of the action box's half-width, 1e-6 N m on the pendulum's 15 N m box)
       nearest: step 2's method, "exact" (default; true means the same) or "search" (module docstring);
         false skips step 2 and applies the certified max-margin action when a_nom fails. The general path
         (k > 1 or m > 1) has no exact safe set: "exact" and "search" both mean its segment program
@@ -218,7 +223,7 @@ class CbfSosFilter(SafetyFilter):
         gamma: float | None = None,
         time_limit_s: float = 0.25,
         multiplier_degree: int = 1,
-        action_margin: float = 1e-6,
+        action_margin: float | None = None,
         nearest: bool | str = "exact",
         proposal_margin: float = 1e-9,
         closed_form: bool = True,
@@ -232,6 +237,8 @@ class CbfSosFilter(SafetyFilter):
             raise ValueError(f"filter.time_limit_s must be > 0, got {time_limit_s!r}")
         if int(multiplier_degree) != multiplier_degree or not 0 <= multiplier_degree <= 3:
             raise ValueError(f"filter.multiplier_degree must be an integer in [0, 3], got {multiplier_degree!r}")
+        if action_margin is None:
+            action_margin = ACTION_MARGIN * float(np.min(self.half))
         if not (np.isfinite(action_margin) and action_margin >= 0):
             raise ValueError(f"filter.action_margin must be >= 0, got {action_margin!r}")
         if gamma is not None and not (np.isfinite(gamma) and 0 < gamma <= 1):
@@ -605,7 +612,7 @@ class CbfSosFilter(SafetyFilter):
         return FilterResult(
             action=np.array([a]),
             proposed=a_nom,
-            intervened=abs(a - a_prop) > INTERVENTION_TOL,
+            intervened=self.intervened(np.array([a]), np.array([a_prop])),
             certified=True,
             barrier_value=hval,
             margin=float(margin),
