@@ -254,7 +254,8 @@ class CbfQpFilter(SafetyFilter):
         self.gamma_b = float(gamma_b)
         self.penalty = float(slack_penalty)
         self.m = system.action_dim
-        self._qp = self._lp = None
+        self._qp: SlackQp | HardQp | None = None
+        self._lp: MaxMarginLp | None = None
         if self.m > 1 and infeasible == "slack":
             self._qp = SlackQp(len(self.H), -np.ones(self.m), np.ones(self.m), self.penalty)
         elif self.m > 1:
