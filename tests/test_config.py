@@ -118,3 +118,20 @@ def test_system_option_sets_the_env_id_and_refuses_a_contradiction():
         with_system({"env_id": "sosrl/SafeCartPole-v0"}, "pendulum")
     with pytest.raises(ValueError, match="unknown system 'sosrl/Other-v0'"):
         with_system({"env_id": "sosrl/Other-v0"}, "pendulum")
+
+
+def test_numbers_read_as_yaml_1_2_in_overrides_and_files(tmp_path):
+    """`--set filter.slack_penalty=2.36e13` is a number (YAML 1.1 reads an exponent without a sign as a string)."""
+    from sosrl.experiments.config import load_config_file, parse_overrides
+
+    assert parse_overrides(["filter.slack_penalty=2.36e13", "model.k_delta=1e0", "a=-3e-2", "b=1.5", "c=abc"]) == {
+        "filter.slack_penalty": 2.36e13,
+        "model.k_delta": 1.0,
+        "a": -0.03,
+        "b": 1.5,
+        "c": "abc",
+    }
+    (tmp_path / "c.yaml").write_text("filter:\n  slack_penalty: 1e6\n")
+    assert load_config_file(tmp_path / "c.yaml") == {"filter": {"slack_penalty": 1e6}}
+    cfg = make_config("ddpg-qp", overrides=parse_overrides(["filter.slack_penalty=2.36e13"]))
+    assert cfg.filter["slack_penalty"] == 2.36e13

@@ -51,6 +51,7 @@ from sosrl.experiments.backends import (
     RunOutcome,
     RunTask,
 )
+from sosrl.experiments.config import load_yaml
 from sosrl.experiments.episode_logger import require_tensorboard
 from sosrl.experiments.report import FILTER_METRICS
 from sosrl.experiments.reproduce import (
@@ -263,7 +264,7 @@ def load_grid(path: str | Path) -> Grid:
     if not p.is_file():
         raise ValueError(f"grid file {p} does not exist")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml(p.read_text())
     except yaml.YAMLError as err:
         raise ValueError(f"grid file {p} is not valid YAML: {err}") from None
     return parse_grid(data, f"grid file {p}")

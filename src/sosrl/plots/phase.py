@@ -2,7 +2,7 @@
 
 Draws in the system's phase plane (`system.phase_projection`; for more than two states, the slice through
 the origin of the other coordinates): the viability kernel of the true plant (filled; projected onto the
-plane), the certified sets `C = {h_i >= 0}` (thick contours), the QP filter's polytope `H s <= 1`
+plane), the certified sets `C = {h_i >= 0}` (thick contours), the QP filter's polytope `H s <= b` (the system's half-planes and offsets)
 (Cheng et al.), the system's reference sets (`phase_projection.overlays`, e.g. the published code's
 ellipse), and trajectories of the true plant under the barrier's backup controller from states on C.
 """
@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.barriers.check import backup_action
+from sosrl.systems.base import NotAvailable
 
 
 def backup_trajectories(barrier, system, starts: np.ndarray, n_steps: int = 60) -> list[np.ndarray]:
@@ -101,10 +102,14 @@ def plot_phase(
         ax.contour(T, W, v, levels=[0.0], colors=[col], linewidths=2.0)
         area = b.metadata.get("area_certified")
         handles.append(Line2D([], [], color=col, lw=2, label=lab + (f" (area {area:.1f})" if area else "")))
-    H = system.default_qp_halfplanes()
-    qp = (1.0 - np.max(X @ H.T, axis=1)).reshape(T.shape)
-    ax.contour(T, W, qp, levels=[0.0], colors=["#555555"], linewidths=1.2, linestyles="--")
-    handles.append(Line2D([], [], color="#555555", ls="--", label="QP filter's polytope H s <= 1"))
+    try:
+        H, b0 = system.default_qp_halfplanes(), system.default_qp_offsets()
+    except NotAvailable:
+        H = None
+    if H is not None:  # the QP filter's polytope b - H s >= 0
+        qp = np.min(b0[None, :] - X @ H.T, axis=1).reshape(T.shape)
+        ax.contour(T, W, qp, levels=[0.0], colors=["#555555"], linewidths=1.2, linestyles="--")
+        handles.append(Line2D([], [], color="#555555", ls="--", label="QP filter's polytope H s <= b"))
     for k, (lab, b) in enumerate(overlays or []):
         col = ["#27ae60", "#7f8c8d"][k % 2]
         ax.contour(T, W, b.value(X).reshape(T.shape), levels=[0.0], colors=[col], linewidths=1.2, linestyles=":")
