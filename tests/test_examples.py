@@ -27,7 +27,8 @@ def run_example(name: str, argv: list[str], capsys):
 
 
 def test_every_example_has_a_test():
-    assert sorted(p.name for p in EXAMPLES.glob("*.py")) == ["custom_loop.py", "sb3_td3.py"]
+    # acc.py is the tutorial's system file: tests/test_contract.py, test_outside_system.py and test_units.py run it
+    assert sorted(p.name for p in EXAMPLES.glob("*.py")) == ["acc.py", "custom_loop.py", "sb3_td3.py"]
 
 
 @pytest.mark.parametrize("name", ["custom_loop.py", "sb3_td3.py"])

@@ -36,6 +36,8 @@ def test_step_matches_reference_equations(rng):
         np.testing.assert_allclose(obs, [np.cos(th), np.sin(th), thd], rtol=1e-6)
         assert info["unsafe"] == (abs(((th + np.pi) % (2 * np.pi)) - np.pi) > 1.0)
         assert not term
+        if _trunc:  # the episode is over: go on from the same state in a new one
+            env.reset(options={"state": env.state.copy()})
 
 
 def test_speed_clip_and_truncation():

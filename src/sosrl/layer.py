@@ -105,6 +105,10 @@ class SafetyLayer(gym.Wrapper):
         return np.asarray(output(s, a_rl) if output is not None else self.compensator.predict(s), float)
 
     def step(self, action):
+        plant = self.env.unwrapped
+        if hasattr(plant, "check_can_step"):  # the package's env: its ordering and action checks come first
+            plant.check_can_step()
+            plant.check_action(action)
         a_rl = np.asarray(action, dtype=float).reshape(-1)
         if not np.all(np.isfinite(a_rl)):
             raise ValueError(f"safety layer: the agent proposed a non-finite action {a_rl!r}")

@@ -53,6 +53,7 @@ class SafeControlEnv(gym.Env):
         self.observation_space = spaces.Box(np.asarray(olo, np.float32), np.asarray(ohi, np.float32), dtype=np.float32)
         self.state = np.zeros(self.system.state_dim)
         self._steps = 0
+        self._needs_reset = True  # before the first reset and after an episode's end
         self.episode = 0  # number of resets so far: the current episode, 1-based after the first reset
 
     @property
@@ -89,6 +90,33 @@ class SafeControlEnv(gym.Env):
             raise ValueError(f"reset options: unknown key(s) {', '.join(map(repr, unknown))} (known: 'state')")
         return self.check_state(options["state"]) if "state" in options else None
 
+    def check_action(self, action) -> np.ndarray:
+        """`action` as `action_dim` floats; ValueError naming the bad value (None, text, a wrong number of
+        components, non-finite numbers). Actions outside the box are allowed (the plant clips them)."""
+        m, name = self.system.action_dim, self.system.name
+        a = None
+        if action is not None:
+            try:
+                a = np.asarray(action, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                a = None
+        if a is None:
+            raise ValueError(f"{name}: an action is {m} number(s), got {action!r}")
+        if a.size != m:
+            raise ValueError(f"{name}: an action has {m} component(s), got {a.size}: {action!r}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name}: non-finite action {a!r}")
+        return a
+
+    def check_can_step(self) -> None:
+        """RuntimeError before the first `reset()` and after an episode ended (truncated): call `reset()`."""
+        if self._needs_reset:
+            if self.episode == 0:
+                raise RuntimeError(f"{self.system.name}: call reset() before the first step()")
+            raise RuntimeError(
+                f"{self.system.name}: episode {self.episode} ended (truncated after {self._steps} steps): call reset()"
+            )
+
     def reset(self, *, seed=None, options=None):
         """Start an episode: from `options["state"]` when given (validated first: a bad option changes
         nothing, not even the generator's seed), else from `system.sample_start`."""
@@ -96,17 +124,18 @@ class SafeControlEnv(gym.Env):
         super().reset(seed=seed)
         self.state = start if start is not None else self.system.sample_start(self.np_random)
         self._steps = 0
+        self._needs_reset = False
         self.episode += 1
         return self._obs(), self._info()
 
     def step(self, action):
-        a = np.asarray(action, dtype=float).reshape(-1)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{self.system.name}: non-finite action {a!r}")
+        self.check_can_step()
+        a = self.check_action(action)
         reward = self.system.reward(self.state, a)
         self.state = self.system.plant_step(self.state, a, self.np_random, max(self.episode, 1))
         self._steps += 1
         truncated = self._steps >= self.system.episode_steps
+        self._needs_reset = truncated
         return self._obs(), float(reward), False, truncated, self._info()
 
 

@@ -548,6 +548,7 @@ class Trainer:
             "barrier_manager": self.manager,
             "env_state": self.env.state.copy(),
             "env_steps": self.env._steps,
+            "env_needs_reset": self.env._needs_reset,
             "env_episode": self.env.episode,
             "env_rng": self.env.np_random.bit_generator.state,
             "np_rng": np.random.get_state(),
@@ -591,6 +592,7 @@ class Trainer:
             self.filter.set_barrier(self.manager.barrier)
         self.env.state = state["env_state"]
         self.env._steps = state["env_steps"]
+        self.env._needs_reset = state.get("env_needs_reset", False)  # saved after SB3's own reset of the episode
         self.env.episode = state.get("env_episode", len(self.rows) + 1)
         self.env.np_random.bit_generator.state = state["env_rng"]
         self.layer.records = state["layer_records"]

@@ -136,6 +136,14 @@ class PendulumParams:
         for lo, hi in (("mass_min", "mass_max"), ("length_min", "length_max")):
             if getattr(self, lo) > getattr(self, hi):
                 raise ValueError(f"env.{lo} ({getattr(self, lo)}) must be <= env.{hi} ({getattr(self, hi)})")
+        for name in ("mass", "length"):  # the stated parameter box is a claim about the true plant
+            v, lo, hi = getattr(self, name), getattr(self, f"{name}_min"), getattr(self, f"{name}_max")
+            if not lo <= v <= hi:
+                raise ValueError(
+                    f"env.{name} ({v}) lies outside the stated parameter box env.{name}_min..env.{name}_max "
+                    f"({lo}..{hi}), so the prior interval would not contain the true plant: widen the box, or model "
+                    "an out-of-model disturbance with env.torque_bias / env.torque_noise"
+                )
         if not np.isfinite(self.torque_bias):
             raise ValueError(f"env.torque_bias must be a finite number, got {self.torque_bias!r}")
         if not (np.isfinite(self.torque_noise) and self.torque_noise >= 0):
