@@ -12,15 +12,22 @@ Additions on top of SB3:
   transition with the agent's own proposal, the same next state and the reward minus
   `proposal_penalty * ||a_CBF||^2` (Alshiekh et al. 2018, "Safe reinforcement learning via shielding");
 - exploration noise (Ornstein-Uhlenbeck or Gaussian) whose standard deviation decays linearly from
-  `sigma` to `final_sigma` over the first `decay_steps` environment steps (`DecayingNoise`).
+  `sigma` to `final_sigma` over the first `decay_steps` environment steps (`DecayingNoise`);
+- a logger without outputs unless one is set (`agent.set_logger`, as `--tensorboard` does): SB3's default
+  one makes an empty `SB3-<date>` folder in the system temp folder at every `learn` call.
 """
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import torch
 from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+from sosrl.io import cache_dir
 
 
 class DecayingNoise(ActionNoise):
@@ -85,6 +92,11 @@ class _SafeLayerMixin:
     #: previous transition is stored and trained on, where the runner does its between-episode work
     step_hook = None
 
+    def _setup_learn(self, *args, **kwargs):
+        if not self._custom_logger:  # a built or loaded agent: no folder anywhere, no output
+            self.set_logger(Logger(folder=None, output_formats=[]))
+        return super()._setup_learn(*args, **kwargs)
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "step_hook"]
 
@@ -145,7 +157,12 @@ AGENT_CLASSES = {"ddpg": SafeDDPG, "td3": SafeTD3, "sac": SafeSAC}
 
 
 def make_agent(cfg, env, seed: int):
-    """Build the SB3 agent for `cfg` (an AgentConfig) on a (vectorised or plain) env."""
+    """Build the SB3 agent for `cfg` (an AgentConfig) on a (vectorised or plain) env.
+
+    Building torch's optimizers creates torch's compile-cache folder (empty: nothing is compiled); unless
+    TORCHINDUCTOR_CACHE_DIR names one, it goes into sosrl's cache folder instead of the system temp folder.
+    """
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache_dir() / "torchinductor"))
     torch.set_num_threads(cfg.torch_threads)
     cls = AGENT_CLASSES[cfg.kind]
     kwargs = {

@@ -32,11 +32,11 @@ from sosrl.experiments.reproduce import (
     prepare_folder,
     resolve_backend,
     summary_rows,
+    top_level_lock,
     with_tensorboard,
 )
 from sosrl.experiments.summary import ALGOS, write_summary_csv
 from sosrl.io import atomic_write_text
-from sosrl.plots.aggregate import make_figures
 
 log = logging.getLogger(__name__)
 
@@ -63,14 +63,17 @@ def reproduce(
     """
     t0 = time.perf_counter()
     root = Path(root)
-    repro = prepare_folder(root, wanted)
-    todo, done = plan(root, repro)
+    with top_level_lock(root):  # another reproduction may be writing its manifest right now
+        repro = prepare_folder(root, wanted)
+        todo, done = plan(root, repro)
     if tensorboard is not None:
         require_tensorboard()
         todo = with_tensorboard(todo, tensorboard)
     engine = resolve_backend(backend, jobs, address, len(todo))
     with engine.session() if todo else contextlib.nullcontext():
-        atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
+        with top_level_lock(root):
+            repro = prepare_folder(root, repro)  # with what another reproduction added since
+            atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
         log.info(
             "%d runs in %s: %d complete already, %d to run on %s",
             len(todo) + len(done),
@@ -80,6 +83,11 @@ def reproduce(
             engine.describe(),
         )
         outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
+    with top_level_lock(root):
+        return _write_top_level(root, prepare_folder(root, repro), outcomes, t0)
+
+
+def _write_top_level(root: Path, repro: Reproduction, outcomes: list, t0: float) -> ReproductionResult:
     reference = evaluate_reference(root, list(repro.algos), list(repro.seeds))
     if reference is not None:
         log.info(
@@ -92,6 +100,8 @@ def reproduce(
         log.info("no run config yet (or no kernel for this system): viability kernel files not written")
     rows = summary_rows(root, repro, outcomes)
     write_summary_csv(rows, root / "summary.csv")
+    from sosrl.plots.aggregate import make_figures  # matplotlib only where figures are drawn, not for `train`
+
     figures = make_figures(root, root / "figures")
     for note in figures.notes:
         log.info("figures: %s", note)
@@ -187,8 +197,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"report:  {result.report_path}")
     print(f"summary: {result.root / 'summary.csv'}")
     print(f"figures: {len(result.figures)} in {result.root / 'figures'}")
+    for o in result.elsewhere:
+        print(f"sosrl reproduce: {o.algo} seed {o.seed} not run here: {o.error}", file=sys.stderr)
     if result.failed:
         for o in result.failed:
             print(f"sosrl reproduce: {o.algo} seed {o.seed} {o.status}: {o.error or 'see the log'}", file=sys.stderr)
         return 1
-    return 0
+    return 1 if result.elsewhere else 0

@@ -46,8 +46,10 @@ def run(args: argparse.Namespace) -> int:
         return 130
     print(f"sweep:   {result.root / 'sweep.md'}")
     print(f"table:   {result.root / 'sweep.csv'}")
+    for o in result.elsewhere:
+        print(f"sosrl sweep: {o.out_dir} not run here: {o.error}", file=sys.stderr)
     if result.failed:
         for o in result.failed:
             print(f"sosrl sweep: {o.out_dir} {o.status}: {o.error or 'see the log'}", file=sys.stderr)
         return 1
-    return 0
+    return 1 if result.elsewhere else 0

@@ -41,6 +41,7 @@ from typing import Self
 from sosrl.experiments.episode_logger import TensorBoardLogger
 from sosrl.experiments.summary import algo_label, read_run_json
 from sosrl.extras import require
+from sosrl.lock import FolderInUseError, FolderLock
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +66,8 @@ class RunTask:
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """How one run of a reproduction ended: "complete", "skipped" (complete before), "interrupted", "failed"."""
+    """How one run of a reproduction ended: "complete", "skipped" (complete before), "interrupted", "failed",
+    or "in-use" (its folder was held by another process, which runs it: not run here)."""
 
     algo: str
     seed: int
@@ -100,7 +102,21 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
 
     `runner(config, out_dir, resume=True, progress=bool[, episode_logger=...])` defaults to
     `sosrl.experiments.runner.run`; `episode_logger` is passed only when the task has a TensorBoard folder.
+    The run folder's lock is held around the runner: a folder held by another process (another
+    reproduction, sweep or `sosrl train`, on any node) is not run here: outcome "in-use"; a run that
+    another process completed since the plan is "skipped".
     """
+    try:
+        with FolderLock(task.out_dir):
+            meta = read_run_json(task.out_dir)
+            if meta.get("status") == "complete" and meta.get("config_hash") == task.config.config_hash:
+                return _outcome_from_folder(task, "skipped")
+            return _run_task(task, runner, progress)
+    except FolderInUseError as err:
+        return RunOutcome(task.algo, task.seed, task.out_dir, "in-use", error=str(err))
+
+
+def _run_task(task: RunTask, runner: Callable | None, progress: bool) -> RunOutcome:
     runner = runner or _default_runner()
     kwargs = {}
     tb = None
@@ -122,6 +138,9 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
 
 
 def log_outcome(o: RunOutcome) -> None:
+    if o.status == "in-use":
+        log.warning("%s seed %d: not run here: %s", algo_label(o.algo), o.seed, o.error)
+        return
     text = f"{algo_label(o.algo)} seed {o.seed}: {o.status}, {o.episodes_done} episodes, {o.wall_time_s:.1f} s"
     (log.error if o.status == "failed" else log.info)(text + (f" ({o.error})" if o.error else ""))
 

@@ -35,6 +35,7 @@ from sosrl.experiments.summary import (
     run_dir_for,
     summarize_reproduction,
 )
+from sosrl.lock import LOCK_NAME, FolderLock
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +132,18 @@ class ReproductionResult:
 
     @property
     def failed(self) -> list[RunOutcome]:
-        return [o for o in self.outcomes if o.status not in ("complete", "skipped")]
+        return [o for o in self.outcomes if o.status not in ("complete", "skipped", "in-use")]
+
+    @property
+    def elsewhere(self) -> list[RunOutcome]:
+        """The runs another process held (not run here) that were not complete when the summary was written."""
+        return runs_elsewhere(self.outcomes, self.summary_rows)
+
+
+def runs_elsewhere(outcomes: list[RunOutcome], rows: list[dict]) -> list[RunOutcome]:
+    """The "in-use" outcomes whose summary row (`rows`, summary.csv's) is not complete."""
+    complete = {(r["algo"], int(r["seed"])) for r in rows if r.get("status") == "complete"}
+    return [o for o in outcomes if o.status == "in-use" and (o.algo, o.seed) not in complete]
 
 
 # -- the reproduction folder ---------------------------------------------------------------------------
@@ -163,7 +175,7 @@ def prepare_folder(root: Path, wanted: Reproduction) -> Reproduction:
     root = Path(root)
     old = load_manifest(root)
     if old is None:
-        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        if root.exists() and (not root.is_dir() or any(p.name != LOCK_NAME for p in root.iterdir())):
             raise FileExistsError(f"{root} exists and holds no reproduction ({MANIFEST}); choose another --out")
         return wanted
     if old.identity() != wanted.identity():
@@ -177,6 +189,17 @@ def prepare_folder(root: Path, wanted: Reproduction) -> Reproduction:
             f"untouched: rerun with the same settings to resume it, or choose another --out"
         )
     return old.merged(wanted)
+
+
+def top_level_lock(root: Path) -> FolderLock:
+    """The lock of a reproduction folder itself, for its own files (manifest, summary, references, figures,
+    report), waited for as long as it takes.
+
+    Two reproductions in one folder share the runs (each run's own folder lock gives a run to one of them)
+    and take turns at the top-level files: each writes them all from the result folders as they are when
+    its turn comes, so the one that finishes last leaves them complete and consistent.
+    """
+    return FolderLock(root, what="reproduction folder", wait=None)
 
 
 def plan(root: Path, repro: Reproduction) -> tuple[list[RunTask], list[RunOutcome]]:

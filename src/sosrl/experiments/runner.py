@@ -38,6 +38,7 @@ from sosrl.experiments.results import ACTION_PARTS, action_columns, episode_colu
 from sosrl.filters import make_filter
 from sosrl.io import atomic_write_bytes, atomic_write_text, read_csv, rows_to_csv
 from sosrl.layer import ObservationFeatures, SafetyLayer, StepRecord
+from sosrl.lock import LOCK_NAME, FolderLock
 from sosrl.models.learned import LearnedModel, default_gp, prior_scale
 
 log = logging.getLogger(__name__)
@@ -653,7 +654,7 @@ def _check_out_dir(cfg: RunConfig, out: Path, resume: bool) -> str:
     """'new', 'resume' or 'complete'; raises when the folder holds a different run."""
     meta_path = out / "run.json"
     if not meta_path.exists():
-        if out.exists() and any(out.iterdir()):
+        if out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
             raise FileExistsError(f"result folder {out} is not empty and holds no run; choose another --out")
         return "new"
     meta = json.loads(meta_path.read_text())
@@ -678,10 +679,17 @@ def run(
     """Train one run of `cfg` into `out_dir` (see the module docstring); returns its result.
 
     `episode_logger` (an EpisodeLogger, e.g. TensorBoardLogger) receives every finished episode's row;
-    the caller closes it.
+    the caller closes it. The folder's lock (`sosrl.lock.FolderLock`) is held from before the folder is read
+    until the run ends on any path; a folder held by another process raises FolderInUseError (a
+    FileExistsError naming the folder and its holder) before anything is written.
     """
     cfg.validate()
     out = Path(out_dir)
+    with FolderLock(out):
+        return _run_locked(cfg, out, resume, progress, episode_logger)
+
+
+def _run_locked(cfg: RunConfig, out: Path, resume: bool, progress: bool | None, episode_logger) -> RunResult:
     mode = _check_out_dir(cfg, out, resume)
     if mode == "complete":
         rows = read_csv(out / "episodes.csv")

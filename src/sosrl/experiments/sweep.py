@@ -62,10 +62,12 @@ from sosrl.experiments.reproduce import (
     prepare_folder,
     resolve_backend,
     summary_rows,
+    top_level_lock,
     with_tensorboard,
 )
-from sosrl.experiments.summary import ALGOS, Spread, aggregate, algo_label, write_summary_csv
+from sosrl.experiments.summary import ALGOS, Spread, aggregate, algo_label, read_run_json, write_summary_csv
 from sosrl.io import atomic_write_text, rows_to_csv
+from sosrl.lock import LOCK_NAME, FolderLock
 
 log = logging.getLogger(__name__)
 
@@ -281,7 +283,14 @@ class SweepResult:
 
     @property
     def failed(self) -> list[RunOutcome]:
-        return [o for o in self.outcomes if o.status not in ("complete", "skipped")]
+        return [o for o in self.outcomes if o.status not in ("complete", "skipped", "in-use")]
+
+    @property
+    def elsewhere(self) -> list[RunOutcome]:
+        """The runs another process held (not run here) that are not complete yet."""
+        return [
+            o for o in self.outcomes if o.status == "in-use" and read_run_json(o.out_dir).get("status") != "complete"
+        ]
 
 
 def cell_dir(root: Path, cell: SweepCell) -> Path:
@@ -292,7 +301,7 @@ def cell_dir(root: Path, cell: SweepCell) -> Path:
 def _check_root(root: Path) -> None:
     if (root / SWEEP_MANIFEST).exists():
         return
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+    if root.exists() and (not root.is_dir() or any(p.name != LOCK_NAME for p in root.iterdir())):
         raise FileExistsError(f"{root} exists and holds no sweep ({SWEEP_MANIFEST}); choose another --out")
 
 
@@ -342,12 +351,16 @@ def run_sweep(
     root = Path(root)
     if tensorboard is not None:
         require_tensorboard()
-    cells, todo, done = plan_sweep(root, grid, tensorboard)
+    with sweep_lock(root):  # another sweep may be writing its manifests right now
+        cells, todo, done = plan_sweep(root, grid, tensorboard)
     engine = resolve_backend(backend, jobs, address, len(todo))
     with engine.session() if todo else contextlib.nullcontext():
-        atomic_write_text(root / SWEEP_MANIFEST, json.dumps(grid.to_json(), indent=2))
-        for cell, repro in cells:
-            atomic_write_text(cell_dir(root, cell) / MANIFEST, json.dumps(repro.to_json(), indent=2))
+        with sweep_lock(root):
+            atomic_write_text(root / SWEEP_MANIFEST, json.dumps(grid.to_json(), indent=2))
+            for k, (cell, repro) in enumerate(cells):
+                with top_level_lock(cell_dir(root, cell)):
+                    cells[k] = (cell, prepare_folder(cell_dir(root, cell), repro))  # what others added since
+                    atomic_write_text(cell_dir(root, cell) / MANIFEST, json.dumps(cells[k][1].to_json(), indent=2))
         log.info(
             "sweep %s: %d cells, %d runs: %d complete already, %d to run on %s",
             root,
@@ -359,12 +372,19 @@ def run_sweep(
         )
         outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
     rows = []
-    for cell, repro in cells:
-        runs = summary_rows(cell_dir(root, cell), repro, outcomes_in(outcomes, cell_dir(root, cell)))
-        write_summary_csv(runs, cell_dir(root, cell) / "summary.csv")
-        rows += sweep_rows(cell, runs, len(repro.seeds))
-    write_sweep_tables(root, grid, rows)
+    with sweep_lock(root):  # the tables from the run folders as they are now (see top_level_lock)
+        for cell, repro in cells:
+            with top_level_lock(cell_dir(root, cell)):
+                runs = summary_rows(cell_dir(root, cell), repro, outcomes_in(outcomes, cell_dir(root, cell)))
+                write_summary_csv(runs, cell_dir(root, cell) / "summary.csv")
+            rows += sweep_rows(cell, runs, len(repro.seeds))
+        write_sweep_tables(root, grid, rows)
     return SweepResult(root, grid, [c for c, _ in cells], outcomes, rows, time.perf_counter() - t0)
+
+
+def sweep_lock(root: Path) -> FolderLock:
+    """The lock of a sweep folder itself (sweep.json, sweep.csv, sweep.md), as `top_level_lock` for a reproduction."""
+    return FolderLock(root, what="sweep folder", wait=None)
 
 
 def outcomes_in(outcomes: list[RunOutcome], folder: Path) -> list[RunOutcome]:
