@@ -12,7 +12,8 @@ Why the release order is safe: the file is unlinked while its lock is held, and 
 checks that the path still names the file it locked (same inode), else it tries again; so two processes never
 hold locks on two different files at one path.
 
-A process may take the lock of a folder it already holds (nested `with FolderLock(...)` blocks count). Across
+A thread may take the lock of a folder it already holds (nested `with FolderLock(...)` blocks count; another
+thread of the same process is refused like another process). Across
 hosts the lock needs shared storage whose `flock` locks are seen by every node (NFSv4, or a cluster file
 system mounted with flock support); where the file system does not support `flock` at all, a warning says
 that concurrent writers are not detected and the work goes on unlocked.
@@ -103,9 +104,9 @@ class FolderInUseError(FileExistsError):
         super().__init__(text + "; wait for it to finish or choose another --out")
 
 
-# the locks this process holds: (pid, resolved folder) -> [FolderLock, depth]; the pid keeps a forked
-# child from believing it holds its parent's locks
-_HELD: dict[tuple[int, str], list] = {}
+# the locks this process holds: (pid, thread, resolved folder) -> [FolderLock, depth]; the pid keeps a forked
+# child from believing it holds its parent's locks, the thread keeps two threads from sharing one
+_HELD: dict[tuple[int, int, str], list] = {}
 _HELD_GUARD = threading.Lock()
 
 
@@ -128,13 +129,13 @@ class FolderLock:
         self.stale: LockHolder | None = None
         self._fd: int | None = None
         self._created: list[Path] = []
-        self._key: tuple[int, str] | None = None
+        self._key: tuple[int, int, str] | None = None
 
     # -- taking and releasing -------------------------------------------------------------------------
     def acquire(self) -> FolderLock:
         if self.folder.exists() and not self.folder.is_dir():
             raise FileExistsError(f"{self.what} {self.folder} exists and is not a folder; choose another --out")
-        self._key = (os.getpid(), str(self.folder.resolve()))
+        self._key = (os.getpid(), threading.get_ident(), str(self.folder.resolve()))
         with _HELD_GUARD:
             entry = _HELD.get(self._key)
             if entry is not None:  # this process holds it already: a nested block
@@ -251,7 +252,7 @@ class FolderLock:
             here = previous.running_here()
             gone = " (that process no longer exists)" if here is False else ""
             log.warning(
-                "%s %s: taking over the stale lock of %s%s, which ended without releasing it",
+                "%s %s: taking over the stale lock of %s: it ended without releasing it%s",
                 self.what,
                 self.folder,
                 previous.describe(),
