@@ -55,9 +55,11 @@ class LockHolder:
     command: str = ""
 
     @classmethod
-    def this_process(cls) -> LockHolder:
+    def this_process(cls, command: str | None = None) -> LockHolder:
+        """This process, now; `command` defaults to its command line."""
         since = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-        command = shlex.join(sys.argv) if sys.argv and sys.argv[0] else sys.executable
+        if command is None:
+            command = shlex.join(sys.argv) if sys.argv and sys.argv[0] else sys.executable
         return cls(socket.gethostname(), os.getpid(), since, command[:_MAX_COMMAND])
 
     @classmethod
@@ -115,12 +117,21 @@ class FolderLock:
 
     `wait`: seconds to wait for a held lock before raising FolderInUseError (0: refuse at once, the
     default; None: wait as long as it takes, logging once whom it waits for). `what` names the folder in
-    messages ("result folder", "reproduction folder", ...). `stale` is the holder whose lock was taken
-    over, None when the lock file was new. Raises FileExistsError when `folder` exists and is not a folder.
+    messages ("result folder", "reproduction folder", ...). `command` says what holds it in the lock file
+    (default: this process's command line). `stale` is the holder whose lock was taken over, None when the
+    lock file was new. Raises FileExistsError when `folder` exists and is not a folder.
     """
 
-    def __init__(self, folder: str | Path, what: str = "result folder", wait: float | None = 0.0, poll_s: float = 0.1):
+    def __init__(
+        self,
+        folder: str | Path,
+        what: str = "result folder",
+        wait: float | None = 0.0,
+        poll_s: float = 0.1,
+        command: str | None = None,
+    ):
         self.folder = Path(folder)
+        self.command = command
         self.path = self.folder / LOCK_NAME
         self.what = what
         self.wait = wait
@@ -233,7 +244,7 @@ class FolderLock:
                     self.folder,
                     err,
                 )
-                self.holder = LockHolder.this_process()
+                self.holder = LockHolder.this_process(self.command)
                 return True, None
             try:
                 same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
@@ -259,7 +270,7 @@ class FolderLock:
                 gone,
             )
             self.stale = previous
-        self.holder = LockHolder.this_process()
+        self.holder = LockHolder.this_process(self.command)
         data = json.dumps(asdict(self.holder)).encode()
         os.ftruncate(self._fd, 0)
         os.pwrite(self._fd, data, 0)

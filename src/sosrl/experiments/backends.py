@@ -7,7 +7,9 @@ returns one `RunOutcome` per task. Every backend
 - starts the runs in the order given (the callers plan them seed-major, so a stopped reproduction holds
   whole seeds) with at most `jobs` running at once;
 - on KeyboardInterrupt (Ctrl-C, or SIGTERM to this process) stops the running runs at their last
-  finished episode (each saves its own folder), waits for them, and raises KeyboardInterrupt again.
+  finished episode (each saves its own folder), waits for them, and raises KeyboardInterrupt again;
+- holds each run folder's lock (`sosrl.lock.FolderLock`) for the run (`run_task`): a run whose folder
+  another process holds is not run twice but reported "in-use".
 
 Which runs are complete and which are resumed is decided before, from the result folders alone
 (`sosrl.experiments.reproduce.plan`), so every backend resumes the same way: a run is always called
@@ -107,7 +109,8 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
     another process completed since the plan is "skipped".
     """
     try:
-        with FolderLock(task.out_dir):
+        # a pool or Ray worker's own command line says nothing: the lock file names the run instead
+        with FolderLock(task.out_dir, command=f"the {task.algo} seed {task.seed} run of a reproduction or sweep"):
             meta = read_run_json(task.out_dir)
             if meta.get("status") == "complete" and meta.get("config_hash") == task.config.config_hash:
                 return _outcome_from_folder(task, "skipped")
