@@ -429,7 +429,7 @@ def test_two_reproductions_in_one_folder_run_every_run_once(tmp_path):
     assert not list(out.rglob(LOCK_NAME))
 
 
-@pytest.mark.slow  # 20 rounds of two cold `sosrl train` starts: 3-5 min on 2 cores
+@pytest.mark.slow  # 20 rounds of two cold `sosrl train` starts: 4-9 min on 2 busy cores
 def test_two_trains_racing_for_one_folder_twenty_rounds(tmp_path):
     episodes = 3
     references = {}
