@@ -217,7 +217,7 @@ def test_a_reproduction_skips_a_run_held_elsewhere_and_reports_it(tmp_path, jobs
     assert not list(root.rglob(LOCK_NAME))
 
 
-@pytest.mark.slow  # a Ray start: 10-25 s on 2 busy cores (the task body is run_task, as on the pool)
+@pytest.mark.slow  # a Ray start: 25-65 s on 2 busy cores (the task body is run_task, as on the pool)
 def test_ray_skips_a_task_whose_folder_another_task_holds(tmp_path):
     pytest.importorskip("ray")
     repro = Reproduction(("ddpg", "ddpg-qp"), (0,), 2)

@@ -254,11 +254,12 @@ class FolderLock:
                 os.close(fd)
                 continue
             self._fd = fd
-            self._claim()
+            self._claim(fd)
             return True, None
 
-    def _claim(self) -> None:
-        previous = LockHolder.parse(_read_text(self._fd))
+    def _claim(self, fd: int) -> None:
+        """Report a stale holder named in the file just locked (`fd`), then write this process into it."""
+        previous = LockHolder.parse(_read_text(fd))
         if previous is not None:
             here = previous.running_here()
             gone = " (that process no longer exists)" if here is False else ""
@@ -272,9 +273,9 @@ class FolderLock:
             self.stale = previous
         self.holder = LockHolder.this_process(self.command)
         data = json.dumps(asdict(self.holder)).encode()
-        os.ftruncate(self._fd, 0)
-        os.pwrite(self._fd, data, 0)
-        os.fsync(self._fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, data, 0)
+        os.fsync(fd)
 
 
 def _read_text(fd: int) -> str:
