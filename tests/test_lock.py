@@ -103,7 +103,7 @@ def test_a_held_folder_is_refused_naming_the_holder_and_left_untouched(tmp_path)
     finally:
         proc.kill()
         proc.wait()
-    assert not folder.exists()  # made by the lock, and nothing else was written: removed on release
+    assert not (folder / LOCK_NAME).exists()
 
 
 def test_nested_blocks_of_one_thread_share_the_lock_and_release_leaves_the_files(tmp_path):
@@ -128,6 +128,10 @@ def test_nested_blocks_of_one_thread_share_the_lock_and_release_leaves_the_files
         t.join()
         assert len(errors) == 1 and f"pid {os.getpid()}" in str(errors[0])
     assert sorted(os.listdir(folder)) == ["notes.txt"]
+    fresh = tmp_path / "new" / "run"
+    with FolderLock(fresh):
+        assert os.listdir(fresh) == [LOCK_NAME]
+    assert os.listdir(tmp_path) == ["run"]  # the folders the lock made, nothing else written: removed
 
 
 def test_the_stale_lock_of_a_killed_holder_is_reported_and_taken_over(tmp_path, caplog):
@@ -335,7 +339,7 @@ def test_a_killed_holder_leaves_a_stale_lock_that_resume_reports_and_takes_over(
     episodes = 4
     with open(tmp_path / "first.log", "w") as log:
         first = subprocess.Popen(_train(out, 0, episodes), stdout=log, stderr=subprocess.STDOUT, env=ENV)
-        _wait_for(lambda: len(_rows(out)) >= 1, first, "the first episode")
+        _wait_for(lambda: (out / "checkpoint").exists(), first, "the first checkpoint")
         first.kill()  # kill -9: no release
         first.wait()
     done = len(_rows(out))
@@ -344,7 +348,8 @@ def test_a_killed_holder_leaves_a_stale_lock_that_resume_reports_and_takes_over(
     assert resumed.returncode == 0, resumed.stderr
     assert f"taking over the stale lock of host {HOST} pid {first.pid}" in resumed.stderr
     assert "that process no longer exists" in resumed.stderr
-    assert f"at episode {done + 1}" in resumed.stderr  # resumed, not started again
+    resumed_at = re.search(r"resuming ddpg-qp seed 0 at episode (\d+)", resumed.stderr)
+    assert resumed_at and 2 <= int(resumed_at[1]) <= done + 1, resumed.stderr  # from the checkpoint, not anew
     assert [int(r["episode"]) for r in _rows(out)] == list(range(1, episodes + 1))
     assert len(read_csv(out / "steps.csv")) == episodes * STEPS
     assert not (out / LOCK_NAME).exists()
