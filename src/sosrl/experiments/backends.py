@@ -7,7 +7,9 @@ returns one `RunOutcome` per task. Every backend
 - starts the runs in the order given (the callers plan them seed-major, so a stopped reproduction holds
   whole seeds) with at most `jobs` running at once;
 - on KeyboardInterrupt (Ctrl-C, or SIGTERM to this process) stops the running runs at their last
-  finished episode (each saves its own folder), waits for them, and raises KeyboardInterrupt again.
+  finished episode (each saves its own folder), waits for them, and raises KeyboardInterrupt again;
+- holds each run folder's lock (`sosrl.lock.FolderLock`) for the run (`run_task`): a run whose folder
+  another process holds is not run twice but reported "in-use".
 
 Which runs are complete and which are resumed is decided before, from the result folders alone
 (`sosrl.experiments.reproduce.plan`), so every backend resumes the same way: a run is always called
@@ -41,6 +43,7 @@ from typing import Self
 from sosrl.experiments.episode_logger import TensorBoardLogger
 from sosrl.experiments.summary import algo_label, read_run_json
 from sosrl.extras import require
+from sosrl.lock import FolderInUseError, FolderLock
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +68,8 @@ class RunTask:
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """How one run of a reproduction ended: "complete", "skipped" (complete before), "interrupted", "failed"."""
+    """How one run of a reproduction ended: "complete", "skipped" (complete before), "interrupted", "failed",
+    or "in-use" (its folder was held by another process, which runs it: not run here)."""
 
     algo: str
     seed: int
@@ -100,7 +104,22 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
 
     `runner(config, out_dir, resume=True, progress=bool[, episode_logger=...])` defaults to
     `sosrl.experiments.runner.run`; `episode_logger` is passed only when the task has a TensorBoard folder.
+    The run folder's lock is held around the runner: a folder held by another process (another
+    reproduction, sweep or `sosrl train`, on any node) is not run here: outcome "in-use"; a run that
+    another process completed since the plan is "skipped".
     """
+    try:
+        # a pool or Ray worker's own command line says nothing: the lock file names the run instead
+        with FolderLock(task.out_dir, command=f"the {task.algo} seed {task.seed} run of a reproduction or sweep"):
+            meta = read_run_json(task.out_dir)
+            if meta.get("status") == "complete" and meta.get("config_hash") == task.config.config_hash:
+                return _outcome_from_folder(task, "skipped")
+            return _run_task(task, runner, progress)
+    except FolderInUseError as err:
+        return RunOutcome(task.algo, task.seed, task.out_dir, "in-use", error=str(err))
+
+
+def _run_task(task: RunTask, runner: Callable | None, progress: bool) -> RunOutcome:
     runner = runner or _default_runner()
     kwargs = {}
     tb = None
@@ -122,6 +141,9 @@ def run_task(task: RunTask, runner: Callable | None = None, progress: bool = Fal
 
 
 def log_outcome(o: RunOutcome) -> None:
+    if o.status == "in-use":
+        log.warning("%s seed %d: not run here: %s", algo_label(o.algo), o.seed, o.error)
+        return
     text = f"{algo_label(o.algo)} seed {o.seed}: {o.status}, {o.episodes_done} episodes, {o.wall_time_s:.1f} s"
     (log.error if o.status == "failed" else log.info)(text + (f" ({o.error})" if o.error else ""))
 
