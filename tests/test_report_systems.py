@@ -58,6 +58,9 @@ def test_reproduction_writes_report_summary_and_figures_for_each_system(name, tm
         for m in system.episode_metrics:
             assert f"| {m.name} |" not in text  # labels, not column names, in the table
             assert m.label.replace(" per episode", "").replace("|", "\\|") in text
+        # a fixed barrier is said to be one, not reported as a certified volume of 0
+        assert "| certified set | – | – | fixed barrier (not re-synthesized) |" in text
+        assert "certified set volume" not in text
     rows = read_csv(root / "summary.csv")
     assert list(rows[0]) == summary_columns(system)
     assert [r["algo"] for r in rows] == ["ddpg", "ddpg-qp", "ddpg-sosp"]

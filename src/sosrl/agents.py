@@ -24,6 +24,7 @@ import os
 import numpy as np
 import torch
 from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
@@ -192,3 +193,44 @@ def set_replay(agent, cfg) -> None:
     agent.critic_lr = cfg.critic_lr
     agent.replay_action = cfg.replay_action
     agent.replay_proposal, agent.proposal_penalty = cfg.replay_proposal, cfg.proposal_penalty
+
+
+class EndEpisodeCallback(BaseCallback):
+    """A Stable-Baselines3 callback that runs the safe env's between-episode work after every finished episode.
+
+    SB3's vectorised env resets inside `step()`, so the callback calls `end_episode()` of the i-th safe env
+    (`sosrl.make_safe_env(...)`) whenever `dones[i]` is set: the model refit, the online check's episode-end rules,
+    the barrier re-synthesis and the compensator refit happen between the episodes, as in `sosrl train`.
+    `safe_envs`: one safe env, or one per environment of the VecEnv in its order. `on_episode(i, update, row)`, if
+    given, is called after each with the env's index, its `EpisodeUpdate` and the episode's metrics row.
+
+    SB3's replay buffer stores the action SB3 passed to `step()`: the agent's own proposal, not the filtered action
+    that was applied (`info["action"]`); `sosrl train` offers both (`agent.replay_action`).
+
+    >>> import sosrl
+    >>> from stable_baselines3 import TD3
+    >>> env = sosrl.make_safe_env("pendulum", filter="qp", **{"env.episode_steps": 20})
+    >>> agent = TD3("MlpPolicy", env, learning_starts=20, seed=0, device="cpu")
+    >>> _ = agent.learn(total_timesteps=40, callback=EndEpisodeCallback(env))
+    >>> [u.episode for u in env.updates]
+    [1, 2]
+    """
+
+    def __init__(self, safe_envs, on_episode=None):
+        super().__init__()
+        self.safe_envs = list(safe_envs) if isinstance(safe_envs, (list, tuple)) else [safe_envs]
+        self.on_episode = on_episode
+
+    def _on_step(self) -> bool:
+        dones = np.atleast_1d(self.locals["dones"])
+        if len(dones) != len(self.safe_envs):
+            raise ValueError(
+                f"EndEpisodeCallback has {len(self.safe_envs)} safe env(s) for a VecEnv of {len(dones)} environments"
+            )
+        for i, done in enumerate(dones):
+            if done:
+                env = self.safe_envs[i]
+                update = env.end_episode()
+                if self.on_episode is not None and update is not None:
+                    self.on_episode(i, update, env.episode_rows[-1])
+        return True

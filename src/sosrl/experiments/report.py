@@ -119,6 +119,9 @@ def results_table(
         label = "certified set volume, last episode" + (f" (reference set {ref:.4g})" if ref else "")
         ours = fmt_spread(s, "float4") + (f" ({100 * s.mean / ref:.0f}% of the reference set)" if ref else "")
         lines.append("| " + " | ".join([label, *[ours if a == "ddpg-sosp" else "–" for a in algos]]) + " |")
+    elif "ddpg-sosp" in stats:  # no re-synthesis: the configured barrier throughout, not an empty set
+        cells = ["fixed barrier (not re-synthesized)" if a == "ddpg-sosp" else "–" for a in algos]
+        lines.append("| " + " | ".join(["certified set", *cells]) + " |")
     return lines
 
 
