@@ -158,7 +158,8 @@ def test_bench_command_rejects_bad_input(tmp_path):
     assert main(["bench", "filter", "--boundary-barrier", "no-such-barrier"]) == 2
 
 
-@pytest.mark.parametrize("name", ["pendulum", "car-following"])
+# the car-following variant reads a run folder as the pendulum's does, with a longer run: the slow tier
+@pytest.mark.parametrize("name", ["pendulum", pytest.param("car-following", marks=pytest.mark.slow)])
 def test_bench_reads_a_run_folder(tmp_path, name):
     # car-following states no parameter-box prior: the bench's model takes the default prior bound there
     from sosrl.systems import make_system

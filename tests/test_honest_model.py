@@ -98,9 +98,15 @@ def test_parameter_box_prior_contains_the_true_residual_and_its_peak():
             assert st.w_lo - 1e-12 <= w <= st.w_hi + 1e-12
 
 
-def test_a_box_that_excludes_the_truth_misses_it():
-    """The prior is only as good as its box: a box without the true mass misses the residual somewhere."""
-    sysm = PendulumSystem(PendulumParams(mass_min=1.1, mass_max=1.5, length_min=1.1, length_max=1.5))
+def test_a_box_that_excludes_the_truth_is_refused_and_would_miss_it():
+    """The prior is only as good as its box: a box without the true mass is refused by name, and for good reason:
+    its prior (built here by moving the truth outside a valid box) misses the residual somewhere."""
+    with pytest.raises(ValueError, match=r"env.mass \(1.0\) lies outside the stated parameter box"):
+        PendulumParams(mass_min=1.1, mass_max=1.5, length_min=1.1, length_max=1.5)
+    params = PendulumParams(mass=1.2, length=1.2, mass_min=1.1, mass_max=1.5, length_min=1.1, length_max=1.5)
+    object.__setattr__(params, "mass", 1.0)  # the plant the box claims to contain is not in it
+    object.__setattr__(params, "length", 1.0)
+    sysm = PendulumSystem(params)
     S = grid_states(*sysm.model_box, (21, 21))
     A = action_grid(sysm, 5)
     SS, AA = np.repeat(S, len(A), axis=0), np.tile(A, (len(S), 1))

@@ -65,7 +65,10 @@ def reference(tmp_path_factory):
     return _rows(out)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
+# SIGINT takes SIGTERM's path (the same handler): the slow tier runs it
+@pytest.mark.parametrize(
+    "sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow), signal.SIGKILL], ids=str
+)
 def test_signal_then_resume_equals_an_uninterrupted_run(tmp_path, reference, sig):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     out, log = tmp_path / "run", tmp_path / "run.log"

@@ -68,6 +68,7 @@ def test_ray_gives_the_local_pools_episodes(tmp_path, reference):
     assert [o.status for o in again.outcomes] == ["skipped", "skipped"]
 
 
+@pytest.mark.slow  # the resume rules are the local pool's (test_reproduce); this checks them under Ray
 def test_a_run_left_running_is_continued_under_ray_and_complete_ones_skipped(tmp_path, reference, monkeypatch):
     pytest.importorskip("ray")
     root = tmp_path / "repro"
@@ -170,7 +171,7 @@ def failing_run(cfg, out_dir, resume=False, progress=True):
     return result
 
 
-@pytest.mark.parametrize("backend", ["local", "ray"])
+@pytest.mark.parametrize("backend", ["local", pytest.param("ray", marks=pytest.mark.slow)])
 def test_a_failed_task_does_not_stop_the_others_and_workers_have_one_thread(tmp_path, monkeypatch, backend):
     if backend == "ray":
         pytest.importorskip("ray")
