@@ -240,6 +240,14 @@ def discussion(
     return generic_discussion(stats, episodes, system, env_settings or [], unfiltered)
 
 
+def _iqm_cell(s: dict[str, Spread], name: str) -> str:
+    """`IQM [low, high]` of an interval-estimate column (one value per algorithm), or a dash."""
+    if name not in s or not s[name].n or math.isnan(s[name].mean):
+        return "–"
+    lo, hi = s[f"{name}_ci_low"].mean, s[f"{name}_ci_high"].mean
+    return f"{s[name].mean:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | None) -> list[str]:
     """The reference controller's returns and each algorithm's gap to it and sample efficiency (markdown)."""
     if not reference:
@@ -276,6 +284,8 @@ def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | Non
         ("mean return, last 10 episodes", lambda s: fmt_spread(s["mean_return_last10"], "float2")),
         ("reference, same starts", lambda s: fmt_spread(s["reference_return_last10"], "float3")),
         ("gap (ours - reference)", lambda s: fmt_spread(s["return_gap_last10"], "float2")),
+        ("mean return, last 10: IQM [95% CI]", lambda s: _iqm_cell(s, "iqm_return_last10")),
+        ("gap, last 10: IQM [95% CI]", lambda s: _iqm_cell(s, "iqm_gap_last10")),
         ("cost ratio (ours / reference)", lambda s: _ratio_cell(s)),
         (f"episodes until the return stays within {WITHIN_FACTOR:g}x of the reference", _efficiency_cell),
     ]
@@ -291,7 +301,9 @@ def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | Non
             "reference's moving mean over the same episodes' starts (return >= "
             f"{WITHIN_FACTOR:g} x reference return, both negative) through the run's last episode; "
             "mean ± std over the seeds that get there, and how many do. *Cost ratio:* the last-10 mean "
-            "return over the reference's on the same starts (1 = the reference)."
+            "return over the reference's on the same starts (1 = the reference). *IQM [95% CI]:* the "
+            "interquartile mean over the seeds and its stratified-bootstrap confidence interval (Agarwal et al. "
+            "2021; `sosrl.experiments.stats`), next to the mean ± std."
         ),
         "",
     ]

@@ -25,6 +25,10 @@ Definitions (one per metric, the same as the published table, sosrl/data/publish
   (`reference.csv`, see `sosrl.experiments.reference`) from the same initial states, over all episodes
   and over the same last min(10, n) episodes; `return_gap_last10` = `mean_return_last10` -
   `reference_return_last10` (0: as good as the reference, negative: worse);
+- `iqm_return_last10`, `iqm_gap_last10` and their `_ci_low` / `_ci_high`: the interquartile mean over the
+  algorithm's runs with at least one episode of `mean_return_last10` and `return_gap_last10`, and its 95%
+  stratified-bootstrap confidence interval (`sosrl.experiments.stats`); one value per algorithm, repeated on each
+  of its rows;
 - `episodes_to_2x_reference` (sample efficiency): the first episode k such that from k to the run's
   last episode the moving mean of the return over the last min(10, j) episodes stays within 2x of the
   reference's moving mean over the same episodes (return_j >= 2 reference_j, returns being negative
@@ -41,6 +45,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sosrl.experiments.results import run_system
+from sosrl.experiments.stats import bootstrap_ci, iqm
 from sosrl.io import atomic_write_text, read_csv, rows_to_csv
 
 log = logging.getLogger(__name__)
@@ -72,6 +77,13 @@ _TAIL = [
     "return_gap_last10",
     "episodes_to_2x_reference",
     "uncertified_steps_after_first",
+    # interval estimates over the algorithm's runs (the same on each of its rows; `add_interval_estimates`)
+    "iqm_return_last10",
+    "iqm_return_last10_ci_low",
+    "iqm_return_last10_ci_high",
+    "iqm_gap_last10",
+    "iqm_gap_last10_ci_low",
+    "iqm_gap_last10_ci_high",
 ]
 IDENTIFIERS = ("algo", "seed", "status", "filter", "recipe")
 
@@ -344,7 +356,29 @@ def summarize_reproduction(
         if (run_dir_for(root, a, s) / "config.yaml").exists():
             system = run_system(run_dir_for(root, a, s))
             break
-    return [summarize_run(run_dir_for(root, a, s), a, s, reference.get(s), system) for a, s in pairs]
+    rows = [summarize_run(run_dir_for(root, a, s), a, s, reference.get(s), system) for a, s in pairs]
+    add_interval_estimates(rows)
+    return rows
+
+
+#: summary columns with interval estimates over an algorithm's runs -> the per-run column they estimate
+INTERVAL_ESTIMATES = {"iqm_return_last10": "mean_return_last10", "iqm_gap_last10": "return_gap_last10"}
+
+
+def add_interval_estimates(rows: list[dict]) -> None:
+    """Set the `iqm_*` columns of every row: the interquartile mean over its algorithm's runs (those with an episode)
+    and the 95% stratified-bootstrap interval (`sosrl.experiments.stats`), in place."""
+    by_algo: dict[str, list[dict]] = {}
+    for r in rows:
+        by_algo.setdefault(r["algo"], []).append(r)
+    for rs in by_algo.values():
+        done = [r for r in rs if r.get("episodes", 0) > 0]
+        for name, source in INTERVAL_ESTIMATES.items():
+            values = [_float(r.get(source)) for r in done]
+            centre = iqm(values)
+            low, high = bootstrap_ci(values) if not math.isnan(centre) else (math.nan, math.nan)
+            for r in rs:
+                r[name], r[f"{name}_ci_low"], r[f"{name}_ci_high"] = centre, low, high
 
 
 def row_columns(rows: list[dict]) -> list[str]:
