@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sosrl"
 
 #: bottom to top; a module may import its own layer and the layers below it
 LAYERS = [
-    {"polynomial", "io", "lock", "chebyshev", "univariate", "control", "extras"},  # shared utilities
+    {"polynomial", "grids", "io", "lock", "chebyshev", "univariate", "control", "extras"},  # shared utilities
     {"systems", "envs"},
     {"models"},
     {"sos"},

@@ -10,11 +10,12 @@ utility: it imports nothing from sosrl.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
+
+from sosrl.grids import box_vertices
 
 
 def dlqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
@@ -128,23 +129,6 @@ def robust_admissible_set(A_cl, C, E, w_bar, max_steps: int = 300, tol: float = 
         tight += np.abs(C @ M @ E) @ w_bar
         M = A_cl @ M
     raise ValueError(f"robust_admissible_set: not finitely determined within {max_steps} steps")
-
-
-def box_vertices(low, high) -> np.ndarray:
-    """The 2^m vertices of the box [low, high] (m,) -> (2^m, m) (a fresh array; the per-step callers'
-    boxes are remembered).
-
-    >>> box_vertices([0.0, -1.0], [1.0, 1.0]).tolist()
-    [[0.0, -1.0], [0.0, 1.0], [1.0, -1.0], [1.0, 1.0]]
-    """
-    low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
-    return _box_vertices(tuple(low.tolist()), tuple(high.tolist())).copy()
-
-
-@functools.lru_cache(maxsize=64)
-def _box_vertices(low: tuple, high: tuple) -> np.ndarray:
-    grids = np.meshgrid(*[(lo, hi) for lo, hi in zip(low, high)], indexing="ij")
-    return np.stack([g.ravel() for g in grids], axis=1)
 
 
 def box_support(G, w_lo, w_hi) -> np.ndarray:

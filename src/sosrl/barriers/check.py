@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
+from sosrl.grids import box_grid, grid_points
 from sosrl.polynomial import Polynomial, coordinate_bounds
 from sosrl.systems.base import AffineStep
 
@@ -69,8 +70,7 @@ def model_step(model, state: np.ndarray) -> AffineStep:
 
 def uncertainty_grid(lo: np.ndarray, hi: np.ndarray, nodes: int = W_NODES) -> np.ndarray:
     """The box's vertices and a regular grid of it, (W, k)."""
-    axes = [np.linspace(a, b, nodes) if b > a else np.array([a]) for a, b in zip(lo, hi)]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+    return grid_points([np.linspace(a, b, nodes) if b > a else np.array([a]) for a, b in zip(lo, hi)])
 
 
 def sampled_safe_actions(
@@ -135,8 +135,7 @@ def dense_check(
         lo[k], hi[k] = max(lo[k], -b), min(hi[k], b)
     if len(n) != len(lo):
         raise ValueError(f"dense check grid needs {len(lo)} node counts, got {tuple(n)}")
-    axes = [np.linspace(lo[k], hi[k], n[k]) for k in range(len(lo))]
-    S = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+    S = box_grid(lo, hi, n)
     S = S[barrier.value(S) >= 0]
     a_low = float(model.action_low[0]) if a_low is None else a_low
     a_high = float(model.action_high[0]) if a_high is None else a_high

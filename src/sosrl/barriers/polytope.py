@@ -39,6 +39,7 @@ import numpy as np
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.barriers.manager import dilate
 from sosrl.control import RobustTubeSet, action_intervals, dlqr, invariant_hull
+from sosrl.grids import box_grid
 from sosrl.polynomial import halfplanes
 
 #: relative residual above which the linearization's remainder is not along the uncertainty directions
@@ -83,8 +84,7 @@ def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5) -> Lin
     B0 = mean(np.zeros(n))[1]
     A = np.stack([(mean(eps * e)[0] - mean(-eps * e)[0]) / (2 * eps) for e in np.eye(n)], axis=1)
     lo_box, hi_box = (np.asarray(v, float) for v in system.model_box)
-    axes = [np.linspace(a, b, k) for a, b, k in zip(lo_box, hi_box, shape)]
-    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, n)
+    nodes = box_grid(lo_box, hi_box, shape)
     E = np.asarray(system.uncertainty_directions, float).reshape(n, -1)
     pinv = np.linalg.pinv(E)
     a_lo, a_hi = float(system.action_low[0]), float(system.action_high[0])

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.control import dlqr
+from sosrl.grids import grid_points
 from sosrl.io import atomic_write_bytes, cache_dir
 
 log = logging.getLogger(__name__)
@@ -81,8 +82,7 @@ class GridSpec:
 
     def points(self) -> np.ndarray:
         """All nodes, shape (prod(shape), dim), in C order (the last axis fastest)."""
-        mesh = np.meshgrid(*[self.axis(k) for k in range(self.dim)], indexing="ij")
-        return np.stack([m.ravel() for m in mesh], axis=1)
+        return grid_points([self.axis(k) for k in range(self.dim)])
 
 
 @dataclass(frozen=True)
@@ -175,7 +175,7 @@ def _offsets(grid: GridSpec, e, w_lo, w_hi) -> np.ndarray:
         axes.append(
             np.linspace(lo[j], hi[j], max(1, int(np.ceil(2 * span)) + 1)) if hi[j] > lo[j] else np.array([lo[j]])
         )
-    W = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, E.shape[1])
+    W = grid_points(axes)
     return W @ E.T
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, CommonSolverOption, MathematicalProgram, SolverOptions
 
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
+from sosrl.grids import box_grid
 
 #: slack below this counts as zero (the constraints hold to numerical precision)
 SLACK_TOL = 1e-9
@@ -48,13 +49,10 @@ QP_TIGHTEN = 1e-8
 QP_INFEASIBLE = ("max-margin", "slack")
 
 
-def box_grid(low, high, n_points: int = FALLBACK_GRID) -> np.ndarray:
+def fallback_actions(low, high, n_points: int = FALLBACK_GRID) -> np.ndarray:
     """About n_points actions (N, m) on a tensor grid of the box [low, high] (m = 1: exactly n_points)."""
-    low, high = np.atleast_1d(np.asarray(low, float)), np.atleast_1d(np.asarray(high, float))
-    m = len(low)
-    g = n_points if m == 1 else max(3, round(n_points ** (1.0 / m)))
-    axes = [np.linspace(lo, hi, g) for lo, hi in zip(low, high)]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
+    m = len(np.atleast_1d(low))
+    return box_grid(low, high, n_points if m == 1 else max(3, round(n_points ** (1.0 / m))))
 
 
 class SlackQp:
@@ -404,7 +402,7 @@ class CbfQpFilter(SafetyFilter):
 
     def _fallback(self, state, a_nom, alpha, beta, status):
         """Declared fallback after a solver fault: the max-margin action on a grid of the action box."""
-        grid = box_grid(self.low, self.high)
+        grid = fallback_actions(self.low, self.high)
         A = np.asarray(alpha, float).reshape(len(beta), -1)
         margins = np.min(beta[None, :] - grid @ A.T, axis=1)
         k = int(np.argmax(margins))

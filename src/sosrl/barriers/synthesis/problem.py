@@ -39,6 +39,7 @@ import pydrake.symbolic as sym
 
 from sosrl.barriers.synthesis.config import SynthesisConfig
 from sosrl.barriers.synthesis.plant import Plant, scaled_terms
+from sosrl.grids import box_grid
 from sosrl.polynomial import coordinate_bounds, evaluate_terms, monomial_exponents
 from sosrl.sos.program import numeric_polynomial, polynomial_terms
 
@@ -50,8 +51,7 @@ RANGE_NODES_DEFAULT = 9
 
 
 def _box_points(lo: np.ndarray, hi: np.ndarray, nodes: int) -> np.ndarray:
-    axes = [np.linspace(lo[k], hi[k], nodes) for k in range(len(lo))]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+    return box_grid(lo, hi, nodes)
 
 
 def _product(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

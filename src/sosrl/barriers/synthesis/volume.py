@@ -6,6 +6,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from sosrl.barriers.synthesis.problem import Barriers, Problem, barrier_values
+from sosrl.grids import grid_points
 
 #: nodes of the area grid for two states (theta-like, rate-like)
 AREA_GRID_2D = (201, 401)
@@ -32,7 +33,7 @@ class VolumeGrid:
         if prob.n == 2:
             th = np.linspace(lo[0], hi[0], n[0])
             wd = np.linspace(lo[1], hi[1], n[1])
-            S = np.stack(np.meshgrid(th, wd, indexing="ij"), -1).reshape(-1, 2)
+            S = grid_points([th, wd])
             self.cell = (th[1] - th[0]) * (wd[1] - wd[0])
             self.shape = n
         else:
