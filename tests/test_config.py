@@ -48,7 +48,9 @@ def test_paper_hyperparameters_are_the_paper_recipe():
         ({"barrier.wall_gamma": "one"}, "barrier.wall_gamma"),
         ({"barrier.recertify_first": "sometimes"}, "barrier.recertify_first"),
         ({"barrier.bound_headroom": -0.1}, "barrier.bound_headroom must be a number in"),
-        ({"barrier.bound_headroom": True}, "barrier.bound_headroom must be a number in"),
+        ({"barrier.bound_headroom": True}, "barrier.bound_headroom must be a number, got True"),
+        ({"filter.slack_penalty": "abc"}, "filter.slack_penalty must be a number, got 'abc'"),
+        ({"filter.gamma_b": [0.5]}, "filter.gamma_b must be a number"),
         ({"compensator.enabled": "yes"}, "compensator.enabled"),
     ],
 )

@@ -18,6 +18,7 @@ LAYERS = [
     {"barriers"},
     {"filters"},
     {"layer", "agents", "compensator"},
+    {"config"},
     {"experiments", "bench", "safe_env"},
     {"plots"},
     {"commands", "cli", "__init__", "__main__"},

@@ -21,6 +21,7 @@ import shutil
 import signal
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -177,7 +178,9 @@ class EpisodeUpdater:
     BarrierManager's.
     """
 
-    def __init__(self, system, model: LearnedModel, safety_filter, compensator, barrier_options: dict, filtered: bool):
+    def __init__(
+        self, system, model: LearnedModel, safety_filter, compensator, barrier_options: Mapping, filtered: bool
+    ):
         self.system = system
         self.model = model
         self.filter = safety_filter

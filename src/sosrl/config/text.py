@@ -1,0 +1,61 @@
+"""Configuration text: YAML files and `--set key=value` overrides, numbers read as YAML 1.2 reads them."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import yaml
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML's safe loader reading numbers as YAML 1.2 does: `1e6` and `2.36e13` are floats (YAML 1.1 needs a dot and
+    a signed exponent, and would hand them over as strings)."""
+
+
+_FLOAT_12 = re.compile(
+    r"""^(?:[-+]?(?:[0-9][0-9_]*)?\.[0-9_]*(?:[eE][-+]?[0-9]+)?|[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+"""
+    r"""|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"""
+)
+_Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+for _first in "-+0123456789.":
+    _Loader.yaml_implicit_resolvers.setdefault(_first, [])
+    _Loader.yaml_implicit_resolvers[_first] = [
+        r for r in _Loader.yaml_implicit_resolvers[_first] if r[0] != "tag:yaml.org,2002:float"
+    ]
+    _Loader.yaml_implicit_resolvers[_first].insert(0, ("tag:yaml.org,2002:float", _FLOAT_12))
+
+
+def load_yaml(text: str):
+    """A YAML document as plain data: safe (no objects), numbers as in YAML 1.2 (`1e6` is a float)."""
+    return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: no objects are built
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """`key=value` strings -> {key: value}; values are YAML scalars or lists (never evaluated as code)."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        k = k.strip()
+        if not k:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        try:
+            out[k] = load_yaml(v)
+        except yaml.YAMLError:
+            out[k] = v
+    return out
+
+
+def load_config_file(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"config file {p} does not exist")
+    try:
+        data = load_yaml(p.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ValueError(f"config file {p} is not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {p} must hold a mapping of keys")
+    return data
