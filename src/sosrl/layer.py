@@ -5,6 +5,13 @@
 It needs the true state (`env.unwrapped.state`), which an `ActionWrapper` never sees, so any agent can
 use it. Every step's decision is returned in `info` and kept as a `StepRecord` for the runner.
 
+The plant's state is wrapped once per step with the system's `wrap_state` (its periodic coordinates,
+sosrl.systems.base): the compensator, the filter, the model check and the `StepRecord` (`state`,
+`next_state`) all see `s_t` and `s_{t+1}` in the wrapped chart; the plant keeps its own continuous state.
+
+Each step is certified, recovering (it started outside the filter's certified set: `StepRecord.recovering`,
+`info["recovering"]`; never certified) or neither, as the filter contract defines them (sosrl.filters.base).
+
 With `model_check=True` the layer also checks the filter's model online (docs/guarantees.md): after the step, the
 observed residual `disturbance_target(s_t, a_t, s_{t+1})` minus the model's mean at `(s_t, a_t)` is
 compared with the interval `W(s_t)` the step was filtered with. A residual outside is a model violation
@@ -55,6 +62,8 @@ class StepRecord:
     model_halfwidth: float = float("nan")
     model_violation: bool = False
     penalty: float = 0.0  # intervention penalty subtracted from the agent's training reward
+    #: the step started outside the filter's certified set (sosrl.filters.base); `certified` is then False
+    recovering: bool = False
 
     @property
     def a_cbf(self) -> np.ndarray:
@@ -111,12 +120,14 @@ class SafetyLayer(gym.Wrapper):
         s = np.asarray(self.env.unwrapped.state, dtype=float).copy()
         if not np.all(np.isfinite(s)):
             raise ValueError(f"safety layer: the plant state is non-finite {s!r}")
+        system = self.filter.system
+        s = system.wrap_state(s)  # once per step, for everything below (module docstring)
         a_bar = self._compensation(s, a_rl)
         a_nom = a_rl + a_bar
         res = self.filter.certify(s, a_nom)
         applied = res.action.astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(applied)
-        s1 = np.asarray(self.env.unwrapped.state, dtype=float).copy()
+        s1 = system.wrap_state(np.asarray(self.env.unwrapped.state, dtype=float))
         check = {}
         # -- online model check (module docstring): W(s_t) is the interval the filter just used; a violation
         # widens it at once, before the next step is filtered
@@ -148,6 +159,7 @@ class SafetyLayer(gym.Wrapper):
             res.status,
             **check,
             penalty=penalty,
+            recovering=res.recovering,
         )
         self.records.append(rec)
         info = dict(info)
@@ -160,6 +172,7 @@ class SafetyLayer(gym.Wrapper):
             action=res.action,
             intervened=res.intervened,
             certified=res.certified,
+            recovering=res.recovering,
             barrier=res.barrier_value,
             margin=res.margin,
             fallback=res.fallback,

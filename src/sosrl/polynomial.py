@@ -191,6 +191,24 @@ def plane_form(polys: Sequence[Polynomial]) -> tuple[np.ndarray, np.ndarray]:
     return h0, G
 
 
+def coordinate_wall(p: Polynomial) -> tuple[int, float] | None:
+    """`(k, b)` when `p(x) = c - a x_k^2` with `c, a > 0`, i.e. `p >= 0` is the slab `|x_k| <= b = sqrt(c / a)`;
+    None for any other polynomial.
+
+    >>> coordinate_wall(Polynomial.from_terms({(0, 0): 4.0, (0, 2): -1.0}, ("x", "y")))
+    (1, 2.0)
+    """
+    terms = {k: v for k, v in p.terms().items() if v != 0.0}
+    const = terms.pop(tuple([0] * p.n_vars), 0.0)
+    if len(terms) != 1 or const <= 0:
+        return None
+    ((ex, coef),) = terms.items()
+    k = int(np.argmax(ex))
+    if coef < 0 and ex[k] == 2 and sum(ex) == 2:
+        return k, float(np.sqrt(const / -coef))
+    return None
+
+
 def coordinate_bounds(constraints, box_lo, box_hi) -> dict[int, float]:
     """{k: b}: coordinates that a constraint `c - a x_k^2 >= 0` bounds to |x_k| <= b = sqrt(c / a) within the box.
 
@@ -199,14 +217,29 @@ def coordinate_bounds(constraints, box_lo, box_hi) -> dict[int, float]:
     """
     out: dict[int, float] = {}
     for w in constraints:
-        terms = {k: v for k, v in w.terms().items() if v != 0.0}
-        const = terms.pop(tuple([0] * w.n_vars), 0.0)
-        if len(terms) != 1 or const <= 0:
+        wall = coordinate_wall(w)
+        if wall is None:
             continue
-        ((ex, coef),) = terms.items()
-        k = int(np.argmax(ex))
-        if coef < 0 and ex[k] == 2 and sum(ex) == 2:
-            bound = float(np.sqrt(const / -coef))
-            if bound <= max(abs(float(box_lo[k])), abs(float(box_hi[k]))):
-                out[k] = min(out.get(k, np.inf), bound)
+        k, bound = wall
+        if bound <= max(abs(float(box_lo[k])), abs(float(box_hi[k]))):
+            out[k] = min(out.get(k, np.inf), bound)
     return out
+
+
+def proportional(p: Polynomial, q: Polynomial, rtol: float = 1e-9) -> bool:
+    """Whether `q = lambda p` for some `lambda > 0` (the same set `{p >= 0}`), coefficient by coefficient to `rtol`.
+
+    >>> p = Polynomial.from_terms({(0,): 1.0, (1,): -0.5}, ("x",))
+    >>> proportional(p, Polynomial.from_terms({(0,): 2.0, (1,): -1.0}, ("x",)))
+    True
+    """
+    if p.n_vars != q.n_vars:
+        return False
+    tp = {k: v for k, v in p.terms().items() if v != 0.0}
+    tq = {k: v for k, v in q.terms().items() if v != 0.0}
+    if not tp or set(tp) != set(tq):
+        return False
+    keys = sorted(tp)
+    a, b = np.array([tp[k] for k in keys]), np.array([tq[k] for k in keys])
+    lam = float(b @ a / (a @ a))
+    return lam > 0 and bool(np.all(np.abs(b - lam * a) <= rtol * np.max(np.abs(b))))

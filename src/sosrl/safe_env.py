@@ -33,8 +33,8 @@ class SafeEnv(gym.Wrapper):
     """The safety-filtered env of one configuration, drivable by any agent or loop.
 
     `step(a)` filters the action a (after the compensator's term, if any), applies the result and returns
-    the layer's `info` (`a_rl`, `action`, `intervened`, `certified`, `barrier`, `unsafe`, `cost`, the online
-    model check's `model_violation`, ...). `reset(seed=..., options={"state": s})` starts from the state `s`
+    the layer's `info` (`a_rl`, `action`, `intervened`, `certified`, `recovering`, `barrier`, `unsafe`, `cost`,
+    the online model check's `model_violation`, ...). `reset(seed=..., options={"state": s})` starts from the state `s`
     (the system's `state_dim` finite numbers; ValueError otherwise) instead of the start distribution.
 
     Between episodes: call :meth:`end_episode` after an episode ends (terminated or truncated) and before

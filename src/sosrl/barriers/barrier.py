@@ -3,6 +3,21 @@
 A barrier is one or more polynomials in the state (their intersection is the safe set), the decay
 rate `gamma` of the discrete-time condition `h(s+) >= (1 - gamma) h(s)`, and a record of what it was
 certified for (model, uncertainty bound, torque bound, solver). `barrier.json` holds exactly this.
+
+## Walls: a certified step never leaves the constraint set
+`with_walls(constraints)` adds the system's constraint polynomials `p_j` (the walls) that the barrier does not
+already hold, each at decay rate 1: its condition is `p_j(s+) >= 0`, "the successor stays inside the
+constraint set", whatever `p_j(s)` is. A wall is held when the barrier has it up to a positive factor, or, for
+a slab wall `c - a x_k^2` (`|x_k| <= b`), both of its planes `1 - x_k / b`, `1 + x_k / b` (at rate 1 the same
+condition). A barrier of planes (degree 1) gets a missing slab wall as its two planes, so that it stays a
+polytope (the filters' exact, cheap path); any other barrier gets the wall polynomial itself.
+
+A filter that enforces a barrier with its walls certifies only actions whose successor lies inside the
+constraint set for every `w` in the model's interval, from any state. Where `C` lies inside the constraint set
+(every synthesized barrier, the presets) the walls remove no action at a state of `C`: `C`'s own condition
+there already keeps the successor in `C`. Where moreover every barrier polynomial lies below each wall it
+lacks (the pendulum's default ellipse below `1 - theta^2`), the barrier value `min_i h_i` and the worst-case
+margin at a state of `C` are the barrier's own.
 """
 
 from __future__ import annotations
@@ -14,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.io import atomic_write_text
-from sosrl.polynomial import Polynomial, plane_form, quadratic_form
+from sosrl.polynomial import Polynomial, coordinate_wall, plane_form, proportional, quadratic_form
 
 
 @dataclass(frozen=True)
@@ -57,6 +72,48 @@ class PolynomialBarrier:
     @property
     def degree(self) -> int:
         return max(p.degree for p in self.polynomials)
+
+    def with_walls(self, constraints, rate: float = 1.0) -> PolynomialBarrier:
+        """The barrier with every constraint polynomial it lacks added as a wall of decay rate `rate` (module
+        docstring, 'Walls'); the same barrier when it holds them all (each, or a slab's two planes, up to a
+        positive factor). `metadata["walls_added"]` counts the polynomials added."""
+        if not 0 < rate <= 1:
+            raise ValueError(f"wall decay rate must be in (0, 1], got {rate!r}")
+        have = list(self.polynomials)
+        added: list[Polynomial] = []
+
+        def held(p: Polynomial) -> bool:
+            return any(proportional(p, q) for q in have + added)
+
+        for p in constraints:
+            if p.n_vars != self.polynomials[0].n_vars:
+                raise ValueError(
+                    f"constraint polynomial in {p.n_vars} variables for a barrier in {self.polynomials[0].n_vars}"
+                )
+            wall = coordinate_wall(p)
+            planes = []
+            if wall is not None:
+                k, b = wall
+                names = p.variables or self.polynomials[0].variables
+                unit = tuple(int(j == k) for j in range(p.n_vars))
+                zero = tuple([0] * p.n_vars)
+                planes = [Polynomial.from_terms({zero: 1.0, unit: sign / b}, names) for sign in (-1.0, 1.0)]
+            if held(p) or (planes and all(held(q) for q in planes)):
+                continue
+            if planes and self.degree <= 1:
+                added.extend(q for q in planes if not held(q))
+            else:
+                added.append(p)
+        if not added:
+            return self
+        return PolynomialBarrier(
+            (*self.polynomials, *added),
+            self.gamma,
+            self.name,
+            self.certified_for,
+            {**self.metadata, "walls_added": int(self.metadata.get("walls_added", 0)) + len(added)},
+            (*self.rates.tolist(), *([float(rate)] * len(added))),
+        )
 
     def values(self, x: np.ndarray) -> np.ndarray:
         """h_i(x) for each polynomial: (k,) for x (n,), (N, k) for x (N, n).

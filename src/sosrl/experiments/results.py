@@ -3,9 +3,16 @@
 Columns come from the run's system: `episode, return`, the system's episode metrics (the pendulum's
 `max_abs_theta, max_abs_thetadot`), the safety and filter counts (with the online model check's
 `model_violations`, `void_certified_steps`, `model_margin`, `start_outside_certified`,
-`barrier_covers_model`), and `start_<state name>` for the initial state; steps.csv has the state coordinates by name, the action's
-components (`a_rl`, ... for one action, `a_rl_1`, `a_rl_2`, ... for several) and the model check's
-`model_residual`, `model_halfwidth`, `model_violation`.
+`barrier_covers_model`, `recovering_steps`), and `start_<state name>` for the initial state; steps.csv has the
+state coordinates by name (periodic ones wrapped, `system.wrap_state`), the action's components (`a_rl`, ... for
+one action, `a_rl_1`, `a_rl_2`, ... for several), the model check's `model_residual`, `model_halfwidth`,
+`model_violation`, and `recovering`.
+
+Certified, recovering, uncertified (sosrl.filters.base): a step is `certified` only when it starts in the
+filter's certified set `C`; a step that starts outside `C` is `recovering` (steps.csv `recovering` = 1, and
+`status` "recovering" when its condition was proved) and never certified. So `uncertified_steps` counts every
+step that is not certified, the episode's `recovering_steps` among them; for steps that start in `C` every
+column keeps its meaning.
 """
 
 from __future__ import annotations
@@ -36,6 +43,8 @@ _EXTENSIONS = [
     "model_margin",
     "start_outside_certified",
     "barrier_covers_model",
+    # steps that started outside the filter's certified set (never certified; empty without a filter)
+    "recovering_steps",
 ]
 #: the action's components in steps.csv
 ACTION_PARTS = ("a_rl", "a_bar", "a_nom", "a_cbf", "action")
@@ -51,6 +60,7 @@ _STEP_TAIL = [
     "model_residual",
     "model_halfwidth",
     "model_violation",
+    "recovering",
 ]
 
 

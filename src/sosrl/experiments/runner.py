@@ -315,8 +315,9 @@ def check_start_box(system, flt, n: int = 11) -> None:
 def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = True) -> dict:
     """The per-episode metrics (`episode_columns(system)`) from one episode's step records.
 
-    `filtered`: the run has a safety filter (the model-check columns and `start_outside_certified` are left
-    empty without one: nothing is certified).
+    `filtered`: the run has a safety filter (the model-check columns, `start_outside_certified` and
+    `recovering_steps` are left empty without one: nothing is certified). `uncertified_steps` counts every
+    step that is not certified, recovering steps (those that started outside the certified set) included.
     """
     ft = np.array([1e3 * r.filter_time_s for r in recs])
     row = {"episode": episode, "return": float(sum(r.reward for r in recs))}
@@ -339,6 +340,7 @@ def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = T
                 "model_violations": int(sum(r.model_violation for r in recs)),
                 "void_certified_steps": int(sum(r.model_violation and r.certified for r in recs)),
                 "start_outside_certified": int(not recs[0].barrier >= 0),
+                "recovering_steps": int(sum(r.recovering for r in recs)),
             }
         )
     row.update({f"start_{name}": float(recs[0].state[i]) for i, name in enumerate(system.state_names)})
@@ -388,6 +390,7 @@ def step_rows(episode: int, recs: list[StepRecord], system) -> list[dict]:
                 "model_residual": r.model_residual,
                 "model_halfwidth": r.model_halfwidth,
                 "model_violation": int(r.model_violation),
+                "recovering": int(r.recovering),
             }
         )
         rows.append(row)

@@ -20,7 +20,8 @@ Definitions (one per metric, the same as the published table, sosrl/data/publish
 - `wall_time_s`: the run's training wall time (run.json, else the last episode's cumulative time);
 - `wall_time_per_step_s`: `wall_time_s` over all steps;
 - `model_violations`, `void_certified_steps`, `starts_outside_certified`: sums over episodes of the online
-  model check's columns (empty for a run without a filter).
+  model check's columns (empty for a run without a filter); `recovering_steps`: the sum of the steps that
+  started outside the filter's certified set (counted among the uncertified ones; empty without a filter).
 - `reference_mean_return`, `reference_return_last10`: the reference controller's return
   (`reference.csv`, see `sosrl.experiments.reference`) from the same initial states, over all episodes
   and over the same last min(10, n) episodes; `return_gap_last10` = `mean_return_last10` -
@@ -72,6 +73,7 @@ _TAIL = [
     "return_gap_last10",
     "episodes_to_2x_reference",
     "uncertified_steps_after_first",
+    "recovering_steps",
 ]
 IDENTIFIERS = ("algo", "seed", "status", "filter", "recipe")
 
@@ -246,6 +248,7 @@ def summarize_run(
             "model_violations",
             "void_certified_steps",
             "start_outside_certified",
+            "recovering_steps",
             *(m.name for m in metrics),
         )
     }
@@ -297,6 +300,7 @@ def summarize_run(
         "return_gap_last10": mean_last10 - ref_last10 if has_ref else math.nan,
         "episodes_to_2x_reference": episodes_within_factor(col["return"], ref) if has_ref else math.nan,
         "uncertified_steps_after_first": _nansum(uncertified_later) if n > 1 else math.nan,
+        "recovering_steps": _nansum(col["recovering_steps"]),
     }
 
 

@@ -1,9 +1,34 @@
 """The safety-filter contract (docs/method.md, 'Safety filters') and the filter registry.
 
-`certify(state, a_nom) -> FilterResult`: the applied action, whether it is *certified* (proved to keep
-every barrier's discrete-time CBF condition `h(s+) >= (1 - gamma) h(s)` for every `w` in the model's
-interval), the worst-case margin, solver status and time. A filter never hands back the proposed action
+`certify(state, a_nom) -> FilterResult`: the applied action, whether it is *certified*, whether the step is
+*recovering*, the worst-case margin, solver status and time. A filter never hands back the proposed action
 silently after a failure: it reports the failure and applies its declared fallback.
+
+## What a certified step means (docs/guarantees.md)
+A filter enforces barrier polynomials `h_i` with their discrete-time CBF condition `h_i(s+) >= (1 - gamma_i)
+h_i(s)`; its certified set is `C = {s : h_i(s) >= 0 for every i}` and `barrier_value(s) = min_i h_i(s)`.
+For every step exactly one of these holds:
+
+- *certified* (`certified=True`): the step starts in `C` (`barrier_value >= 0`) and the condition is proved
+  for every `w` in the model's interval `W(s_t)`. If the plant's `d` lies in `W(s_t)` (the online model check
+  says whether it did), the successor lies in `C`, since `h_i(s+) >= (1 - gamma_i) h_i(s) >= 0`; with `C`
+  inside the constraint set (the SOS filter adds the constraint polynomials as walls, sosrl.barriers.barrier),
+  a certified step never leaves the constraint set.
+- *recovering* (`recovering=True`, `certified=False`): the step starts outside `C` (`barrier_value < 0`, or not
+  a number). The condition, when proved (status "recovering"), only says that no `h_i` falls faster than its
+  rate allows: `h_i(s+)` may stay negative, so the successor need not lie in `C`, and nothing is claimed about
+  later steps. For the SOS filter, which enforces the walls at rate 1, a proved recovering step still ends
+  inside the constraint set (for `d` in `W`); the QP filter has no walls, so its recovering steps may leave it.
+  When the condition could not be proved the status says why ("infeasible", "fault:...") as for any step.
+- neither: a step from inside `C` whose condition could not be proved (status "infeasible", "slack",
+  "fault:...": the declared fallback was applied).
+
+The pass-through filter certifies nothing and has no certified set: its steps are never recovering.
+
+## Periodic coordinates
+`certify`, `barrier_value` and the filters' other entry points wrap the state with the system's `wrap_state`
+(its periodic coordinates, sosrl.systems.base) before anything is evaluated, so a state shifted by whole
+periods gets the same decision, interval and barrier value.
 """
 
 from __future__ import annotations
@@ -39,6 +64,8 @@ class FilterResult:
     solver_failure: bool = False
     slack: float = 0.0
     extra: dict = field(default_factory=dict)
+    #: the step starts outside the filter's certified set (module docstring); then `certified` is False
+    recovering: bool = False
 
     @property
     def correction(self) -> np.ndarray:
@@ -50,6 +77,8 @@ class SafetyFilter(abc.ABC):
     """Base class; subclasses implement `_certify` and register with `@register_filter(name)`."""
 
     name: str = "base"
+    #: whether the filter certifies steps (it has a certified set; False for the pass-through filter)
+    certifies: bool = True
 
     def __init__(self, system: ControlAffineSystem, model: LearnedModel):
         self.system = system
@@ -58,22 +87,36 @@ class SafetyFilter(abc.ABC):
         self.high = np.asarray(system.action_high, float)
 
     def certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult:
+        """The filter's decision at the (wrapped) state for the proposal `a_nom`: a certified, recovering or
+        uncertified step (module docstring). ValueError for a non-finite state or proposal."""
         state = np.asarray(state, float).reshape(-1)
         a_nom = np.asarray(a_nom, float).reshape(-1)
         if not np.all(np.isfinite(state)):
             raise ValueError(f"{self.name} filter: non-finite state {state!r}")
         if not np.all(np.isfinite(a_nom)):
             raise ValueError(f"{self.name} filter: non-finite proposed action {a_nom!r}")
+        state = self.system.wrap_state(state)
         t0 = time.perf_counter()
         res = self._certify(state, a_nom)
         dt = time.perf_counter() - t0
-        return FilterResult(**{**res.__dict__, "solve_time_s": dt})
+        fields = {**res.__dict__, "solve_time_s": dt}
+        if self.certifies and not res.barrier_value >= 0.0:
+            # outside C: the condition no longer keeps the successor in C (module docstring)
+            fields.update(recovering=True, certified=False)
+            if res.certified:
+                fields.update(status="recovering", extra={**res.extra, "decision": res.status})
+        return FilterResult(**fields)
 
     @abc.abstractmethod
     def _certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult: ...
 
     def barrier_value(self, state: np.ndarray) -> float:
-        """min_i h_i(s) of the barrier(s) this filter enforces."""
+        """min_i h_i(s) of the barrier(s) this filter enforces at the (wrapped) state: >= 0 exactly on its
+        certified set."""
+        return self._barrier_value(self.system.wrap_state(np.asarray(state, float).reshape(-1)))
+
+    def _barrier_value(self, state: np.ndarray) -> float:
+        """`barrier_value` at an already wrapped state; the base: the system's constraint polynomials."""
         return float(min(p(state) for p in self.system.constraints))
 
     def on_model_update(self) -> None:  # noqa: B027  (an optional hook, empty by default)

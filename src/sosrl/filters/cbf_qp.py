@@ -15,6 +15,11 @@ candidates. For several actions it is a real QP, built once as a Drake `Mathemat
 whose coefficients are updated per step; its constraints are tightened by `QP_TIGHTEN` in the solve so the
 interior-point solution meets the untightened ones, and the returned action is checked against them a
 posteriori. `t > 0` is reported as slack and the step is uncertified.
+
+A step from outside the polytope `P = {h_i >= 0 for every i}` is *recovering*, not certified (the contract's
+semantics, sosrl.filters.base): there `h_i(s+) >= (1 - gamma_b) h_i(s)` allows `h_i(s+) < 0`. The QP enforces
+no walls (its conditions stay Cheng et al.'s linear ones), so a certified step ends in `P` for `d` in the
+model's interval, and inside the constraint set exactly when `P` lies inside it (the pendulum's diamond does).
 """
 
 from __future__ import annotations
@@ -152,11 +157,13 @@ class CbfQpFilter(SafetyFilter):
         self.m = system.action_dim
         self._qp = SlackQp(len(self.H), self.low, self.high, self.penalty) if self.m > 1 else None
 
-    def barrier_value(self, state):
+    def _barrier_value(self, state):
         return float(np.min(self.b - self.H @ state))
 
     def constraints_at(self, state, a_nom=None):
-        """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i here."""
+        """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i at the
+        (wrapped) state."""
+        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         st = self.model.step_model(state, a_nom)
         h_now = self.b - self.H @ state
         if np.ndim(st.e) == 1:  # one uncertainty direction
@@ -182,7 +189,7 @@ class CbfQpFilter(SafetyFilter):
                 proposed=a_nom,
                 intervened=True,
                 certified=False,
-                barrier_value=self.barrier_value(state),
+                barrier_value=self._barrier_value(state),
                 margin=float("nan"),
                 status="nonfinite_data",
                 solve_time_s=0.0,
@@ -216,7 +223,7 @@ class CbfQpFilter(SafetyFilter):
             proposed=a_nom,
             intervened=self.intervened(action, a_nom),
             certified=certified,
-            barrier_value=self.barrier_value(state),
+            barrier_value=self._barrier_value(state),
             margin=margin,
             status="optimal" if certified else "slack",
             solve_time_s=0.0,
@@ -234,7 +241,7 @@ class CbfQpFilter(SafetyFilter):
                 proposed=a_nom,
                 intervened=self.intervened(a_box, a_nom),
                 certified=True,
-                barrier_value=self.barrier_value(state),
+                barrier_value=self._barrier_value(state),
                 margin=float(np.min(beta - alpha @ a_box)),
                 status="optimal",
                 solve_time_s=0.0,
@@ -264,7 +271,7 @@ class CbfQpFilter(SafetyFilter):
             proposed=a_nom,
             intervened=self.intervened(a, a_nom),
             certified=certified,
-            barrier_value=self.barrier_value(state),
+            barrier_value=self._barrier_value(state),
             margin=float(np.min(beta - alpha @ a)),
             status="optimal" if certified else "slack",
             solve_time_s=0.0,
@@ -283,7 +290,7 @@ class CbfQpFilter(SafetyFilter):
             proposed=a_nom,
             intervened=self.intervened(action, a_nom),
             certified=False,
-            barrier_value=self.barrier_value(state),
+            barrier_value=self._barrier_value(state),
             margin=float(margins[k]),
             status=status,
             solve_time_s=0.0,

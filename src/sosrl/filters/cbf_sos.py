@@ -39,6 +39,12 @@ Solver faults (exception, time limit, NaN, non-success status, failed a-posterio
 declared fallback, the max-margin action, with `certified=False, fallback=True, solver_failure=True`.
 Both programs are `SosTemplate`s built once per barrier degree; only their data change per step.
 
+The barrier enforced is the configured (or re-synthesized) one with the system's constraint polynomials added as
+walls at rate 1 where it lacks them (`walls`, `PolynomialBarrier.with_walls`): every certified action keeps the
+successor inside the constraint set for every `w` in the interval. The certified set `C` is the intersection;
+a step from outside it is *recovering*, not certified (the contract's semantics, sosrl.filters.base), and
+still ends inside the constraint set when its condition is proved (status "recovering").
+
 This is the path of one uncertainty direction and one action (k = m = 1). A system with several
 directions or actions takes the general path (`sosrl.filters.cbf_sos_vector`): a certificate for every
 `u` in the box `[-1, 1]^k` (one Putinar multiplier per coordinate) and an action box for m > 1.
@@ -206,6 +212,9 @@ class CbfSosFilter(SafetyFilter):
       closed_form: step-1 certificates of a barrier whose polynomials have degree <= 2 are constructed in
         closed form (`sosrl.sos.interval`) and checked a posteriori like a solver's; the solver runs only
         when that check fails, for higher degrees, or with fault injection on. False: always the solver
+      walls: enforce the system's constraint polynomials at rate 1 alongside every barrier (module docstring);
+        false enforces the barrier's own polynomials only (a certified step may then leave the constraint set
+        from a state inside it but outside C, although such a step is reported as recovering)
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
     """
 
@@ -222,6 +231,7 @@ class CbfSosFilter(SafetyFilter):
         nearest: bool | str = "exact",
         proposal_margin: float = 1e-9,
         closed_form: bool = True,
+        walls: bool = True,
         fault_rate: float = 0.0,
         fault_kinds=FAULT_KINDS,
         seed: int = 0,
@@ -249,6 +259,9 @@ class CbfSosFilter(SafetyFilter):
             raise ValueError(f"filter.proposal_margin must be a number >= 0, got {proposal_margin!r}")
         if not isinstance(closed_form, bool):
             raise ValueError(f"filter.closed_form must be true or false, got {closed_form!r}")
+        if not isinstance(walls, bool):
+            raise ValueError(f"filter.walls must be true or false, got {walls!r}")
+        self.walls = walls
         self.solver = str(solver).lower()
         self.closed_form = closed_form
         self.gamma_override = gamma
@@ -268,8 +281,11 @@ class CbfSosFilter(SafetyFilter):
 
     # -- barrier ---------------------------------------------------------------------------------
     def set_barrier(self, barrier) -> None:
-        """Swap in a (re-synthesised) barrier; programs are cached per (degree, number of polynomials)."""
+        """Swap in a (re-synthesised) barrier, with the walls it lacks (`walls`); programs are cached per
+        structure (the polynomials' degrees)."""
         self.barrier = resolve_barrier(barrier, self.system, self.gamma_override)
+        if self.walls:
+            self.barrier = self.barrier.with_walls(self.system.constraints)
         self.gamma = self.barrier.gamma
         self._rates = self.barrier.rates
         self._keep = (1.0 - self._rates).tolist()  # q_i's constant term subtracts keep_i h_i(s)
@@ -300,7 +316,7 @@ class CbfSosFilter(SafetyFilter):
         # q_i's monomials x^j u^l with j + l <= deg h_i (interpolation leaves rounding noise elsewhere)
         self._pmask = np.add.outer(np.arange(d + 1), np.arange(d + 1))[None] <= np.array(self._degs)[:, None, None]
 
-    def barrier_value(self, state):
+    def _barrier_value(self, state):
         return float(self.barrier.value(np.asarray(state, float)))
 
     def _interp_for(self, d, lo, hi):
@@ -436,9 +452,9 @@ class CbfSosFilter(SafetyFilter):
 
     def certify_action(self, state, a, step=None):
         """Step 1 only: (certified, eps* - err, solution) for action a at the state (tests, dense checks)."""
+        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         if self._vector is not None:
             return self._vector.certify_action(state, a, step)
-        state = np.asarray(state, float).reshape(-1)
         step = step or self.model.step_model(state, np.atleast_1d(a))
         Cu = self._q_univariate(step, float(a), self._h_now(state))
         sol = self._solve_step1(Cu)
@@ -458,7 +474,7 @@ class CbfSosFilter(SafetyFilter):
                 "max_margin_action is the scalar path's (one uncertainty direction, one action); "
                 "this filter takes the general path: use its VectorSosPath.seed"
             )
-        state = np.asarray(state, float).reshape(-1)
+        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         step = self.model.step_model(state, None if a_nom is None else np.atleast_1d(a_nom))
         lo, hi = float(self.low[0]), float(self.high[0])
         Cb = self._q_bivariate(step, 0.5 * (lo + hi), 0.5 * (hi - lo), self._ix, self._h_now(state))

@@ -7,6 +7,8 @@ from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 
 @register_filter("none")
 class PassThroughFilter(SafetyFilter):
+    certifies = False  # no certified set: its steps are never recovering
+
     def _certify(self, state, a_nom):
         return FilterResult(
             action=self.clip(a_nom),

@@ -311,8 +311,9 @@ class LearnedModel:
         return "bound" if self.prior_bound is not None else "prior"
 
     def add_episode(self, states, actions, next_states) -> None:
-        """Store one episode's transitions (s_k, a_k applied, s_{k+1})."""
-        states, actions, next_states = np.atleast_2d(states), np.atleast_2d(actions), np.atleast_2d(next_states)
+        """Store one episode's transitions (s_k, a_k applied, s_{k+1}), states wrapped (`system.wrap_state`)."""
+        states, actions = self.system.wrap_state(np.atleast_2d(states)), np.atleast_2d(actions)
+        next_states = self.system.wrap_state(np.atleast_2d(next_states))
         d = [self.system.disturbance_target(s, a, s1) for s, a, s1 in zip(states, actions, next_states)]
         self.data.extend(states, actions, d)
         n1 = len(self.data)
@@ -426,8 +427,9 @@ class LearnedModel:
         self._bound_memo = None
 
     def interval(self, state: np.ndarray) -> ResidualInterval:
-        """The model of `d` at a known state: affine mean and the half-width valid for every action (+ margin)."""
-        s = np.asarray(state, float).reshape(1, -1)
+        """The model of `d` at a known state (wrapped, `system.wrap_state`): affine mean and the half-width valid
+        for every action (+ margin)."""
+        s = self.system.wrap_state(np.asarray(state, float).reshape(1, -1))
         key = (s.tobytes(), self._version)
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
@@ -441,8 +443,9 @@ class LearnedModel:
 
         The interval holds for every action of the box, so `a_nom` (kept for the filters' calls) does not
         change it. k > 1: `E` (n, k) and (k,) bounds, one interval per direction over the action grid plus
-        `a_nom`.
+        `a_nom`. The state is wrapped first (`system.wrap_state`): `c` lies in the wrapped state's chart.
         """
+        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         c, B = self.system.nominal_affine(state)
         if self.k > 1:
             return self._step_model_box(state, a_nom, c, B)
@@ -499,7 +502,10 @@ class LearnedModel:
 
     # -- the online model check --------------------------------------------------------------------
     def check_transition(self, state, action, next_state) -> ModelCheck:
-        """The observed residual of one transition against `W(state)` (the interval the step was filtered with)."""
+        """The observed residual of one transition against `W(state)` (the interval the step was filtered with);
+        both states wrapped (`system.wrap_state`)."""
+        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
+        next_state = self.system.wrap_state(np.asarray(next_state, float).reshape(-1))
         a = np.clip(np.atleast_1d(np.asarray(action, float)), self.system.action_low, self.system.action_high)
         if self.k > 1:
             d = self.system.disturbance_target(np.asarray(state, float), a, np.asarray(next_state, float))

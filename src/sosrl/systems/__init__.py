@@ -10,6 +10,7 @@ from sosrl.systems.base import (
     NominalPolynomial,
     PhaseProjection,
     ResidualBounds,
+    wrap_periodic,
 )
 from sosrl.systems.car_following import CarFollowingParams, CarFollowingSystem
 from sosrl.systems.cartpole import CartPoleParams, CartPoleSystem
@@ -36,4 +37,5 @@ __all__ = [
     "register_system",
     "system_spec",
     "wrap_angle",
+    "wrap_periodic",
 ]

@@ -6,6 +6,18 @@ in which the unknown term `d` (k,) enters (docs/systems/pendulum.md), and a safe
 reward, metrics, the default barrier and QP half-planes, the reference controller) and never names a
 system's states or parameters. A new system is one file: a params dataclass, a subclass of
 :class:`ControlAffineSystem`, and `@register_system(name, env_id)` (sosrl.systems.registry).
+
+## Periodic coordinates
+A system may declare state coordinates that are periodic (`periodic_coordinates`: `(index, period)` pairs,
+none by default), such as an angle. Two states that differ by whole periods in those coordinates are the same
+physical state, and `wrap_state` maps each such coordinate into `[-period / 2, period / 2)`: the one chart in
+which polynomials (barrier, model features, constraints) are evaluated. The safety layer wraps the plant's
+state once per step, before the compensator, the filter, the model and the step records see it; the filters
+and the learned model wrap what they are given as well, so a direct call with a shifted state gets the same
+answer. The plant itself (`true_step`, the env's `state`) keeps the continuous coordinate. Inside one step
+nothing is wrapped again: the successor `c + B a + E w` of a wrapped state is continuous in `(a, w)` and a
+barrier polynomial is evaluated there as it is (wrapping it would make the step condition non-polynomial);
+only the residual of an observed transition (`disturbance_target`) is reduced to the nearest representative.
 """
 
 from __future__ import annotations
@@ -19,6 +31,16 @@ import numpy as np
 
 from sosrl.control import SaturatedLinearPolicy, dlqr
 from sosrl.polynomial import Polynomial
+
+
+def wrap_periodic(x, period: float):
+    """Map values of a coordinate with the given period into `[-period / 2, period / 2)`.
+
+    >>> float(wrap_periodic(3.5, 2.0))
+    -0.5
+    """
+    half = 0.5 * float(period)
+    return ((np.asarray(x, float) + half) % float(period)) - half
 
 
 class UncertaintyBox:
@@ -153,6 +175,9 @@ class ControlAffineSystem(abc.ABC):
     reference_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None
     #: uncertainty directions whose unknown term does not depend on the action (their models see the state alone)
     action_free_directions: tuple[int, ...] = ()
+    #: periodic state coordinates as `(index, period)` pairs (module docstring); `wrap_state` maps each into
+    #: `[-period / 2, period / 2)`. Default: none
+    periodic_coordinates: tuple[tuple[int, float], ...] = ()
 
     def __init__(self, params=None):
         self.params = self.make_params(params)
@@ -175,6 +200,32 @@ class ControlAffineSystem(abc.ABC):
         raise ValueError(
             f"{cls.name} parameters must be a {cls.params_class.__name__} or a mapping, got {type(params).__name__}"
         )
+
+    # -- periodic coordinates (module docstring) -----------------------------------------------------
+    def wrap_state(self, state: np.ndarray) -> np.ndarray:
+        """The state (n,) or states (N, n) with every periodic coordinate mapped into `[-period / 2, period / 2)`.
+
+        Values already inside are returned bit for bit (a wrapped state wraps to itself). Returns a new float
+        array (a copy also when nothing is periodic). ValueError when a declaration in `periodic_coordinates`
+        names no state coordinate or has a period that is not a positive finite number.
+        """
+        s = np.array(state, dtype=float)
+        for index, period in self.periodic_coordinates:
+            if isinstance(index, bool) or int(index) != index or not 0 <= int(index) < self.state_dim:
+                raise ValueError(
+                    f"system {self.name!r}: periodic coordinate index {index!r} is not one of the "
+                    f"{self.state_dim} state coordinates"
+                )
+            if not (np.isfinite(period) and period > 0):
+                raise ValueError(
+                    f"system {self.name!r}: the period of coordinate {index} must be a positive finite number, "
+                    f"got {period!r}"
+                )
+            x = s[..., int(index)]  # a view: the assignment below writes into s
+            outside = (x < -0.5 * period) | (x >= 0.5 * period)
+            if np.any(outside):
+                x[outside] = wrap_periodic(x[outside], period)
+        return s
 
     # -- dimensions --------------------------------------------------------------------------------
     @property
@@ -238,11 +289,15 @@ class ControlAffineSystem(abc.ABC):
     def disturbance_target(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray):
         """The `d` that explains one observed transition, `s+ = c + B a + E d` (least squares in E).
 
+        The residual's periodic coordinates are reduced to their nearest representative (module docstring),
+        so a transition whose states were wrapped on either side of the seam gives the same `d`.
         Returns a float for k = 1, else an array (k,).
         """
         c, B = self.nominal_affine(state)
         a = np.clip(np.atleast_1d(action), self.action_low, self.action_high)
         r = np.asarray(next_state, float) - (c + B @ a)
+        for index, period in self.periodic_coordinates:
+            r[int(index)] = wrap_periodic(r[int(index)], period)
         E = self.uncertainty_directions
         if E.shape[1] == 1:
             e = E[:, 0]

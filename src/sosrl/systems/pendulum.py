@@ -35,7 +35,15 @@ exist to test the online model check (sosrl.layer) and the filters' response.
 Observation `[cos theta, sin theta, thetadot]`; reward `-(wrap(theta)^2 + 0.1 thetadot^2 + 0.001 u^2)` on
 the pre-step state; 200 steps per episode (truncation). Start: theta0 ~ U[-0.8, 0.8],
 thetadot0 ~ U[-1, 1]. Safety: `|wrap(theta)| <= theta_limit` (= 1); `info["unsafe"]` flags a violation.
-`env.unwrapped.state` is the true `[theta, thetadot]`.
+`env.unwrapped.state` is the true `[theta, thetadot]`, theta continuous (not wrapped).
+
+## The periodic angle
+theta is declared periodic (`periodic_coordinates`: period 2 pi, `wrap_state` maps it into [-pi, pi), as
+`wrap_angle`): the state `[theta + 2 pi k, thetadot]` is the same physical state as `[theta, thetadot]`, and
+the safety layer, the filters, the learned model and the step records see the wrapped one (the contract's
+"Periodic coordinates", sosrl.systems.base). The plant is 2 pi-periodic in theta (`sin`), so the nominal
+model and the true residual agree in every chart; the polynomials (Chebyshev model, barrier, GP features)
+are evaluated in the wrapped one.
 
 ## As a system (sosrl.systems.base)
 Registered as `pendulum` / `sosrl/SafePendulum-v0`. Uncertainty direction `E = [[dt], [1]]`; nominal
@@ -69,13 +77,14 @@ from sosrl.systems.base import (
     NominalPolynomial,
     PhaseProjection,
     ResidualBounds,
+    wrap_periodic,
 )
 from sosrl.systems.registry import register_system
 
 
 def wrap_angle(theta):
-    """Map an angle to [-pi, pi)."""
-    return ((np.asarray(theta) + np.pi) % (2 * np.pi)) - np.pi
+    """Map an angle to [-pi, pi) (`wrap_periodic` with period 2 pi)."""
+    return wrap_periodic(theta, 2 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -179,6 +188,8 @@ class PendulumSystem(ControlAffineSystem):
     #: the published code's fixed law a = -10.5326 theta - 2.1603 thetadot (the published results, sosrl/data/published.json)
     rollout_gains = (10.5326, 2.1603)
     warm_start_barrier = "pendulum-warm-switched"
+    #: theta is an angle (module docstring, 'The periodic angle')
+    periodic_coordinates = ((0, 2 * np.pi),)
     #: the paper's Chebyshev box for sin(theta): [-CHEB_INTERVAL, CHEB_INTERVAL] (or the model box if wider)
     CHEB_INTERVAL = 3.0
 
@@ -316,7 +327,7 @@ class PendulumSystem(ControlAffineSystem):
         return bool(abs(wrap_angle(state[0])) > self.params.theta_limit)
 
     def in_constraints(self, states):
-        return np.abs(np.atleast_2d(states)[:, 0]) <= self.params.theta_limit + 1e-12
+        return np.abs(self.wrap_state(np.atleast_2d(states))[:, 0]) <= self.params.theta_limit + 1e-12
 
     @property
     def kernel_grid(self):
