@@ -65,7 +65,8 @@ def test_root_finding_set_matches_the_scanning_oracle(learned, name):
         a_nom = np.array([rng.uniform(-20, 20)])
         P, step = _bivariate(f, model, s, a_nom)
         fast = exact_safe_set(P)
-        ref = [iv for iv in exact_safe_actions(barrier, s, step, -15, 15) if iv[1] > iv[0]]
+        # the barrier the filter enforces: the given one with the walls it lacks (filter.walls)
+        ref = [iv for iv in exact_safe_actions(f.barrier, s, step, -15, 15) if iv[1] > iv[0]]
         assert fast is not None
         assert len(fast) == len(ref), (s, fast, ref)
         for (lo, hi), (rlo, rhi) in zip(fast, ref):
@@ -161,8 +162,9 @@ def test_no_certified_action_outside_the_exact_safe_set(learned, name, n):
         s = rng.uniform([-1.05, -5.0], [1.05, 5.0])
         a_nom = np.array([rng.uniform(-25, 25)])
         r = f.certify(s, a_nom)
-        exact = exact_safe_actions(barrier, s, model.step_model(s, a_nom), -15, 15)
-        if r.certified:
+        exact = exact_safe_actions(f.barrier, s, model.step_model(s, a_nom), -15, 15)  # with its walls
+        assert r.recovering == (f.barrier.value(s) < 0) and not (r.certified and r.recovering)
+        if r.certified or r.status == "recovering":  # the condition proved, inside C or outside
             a = float(r.action[0])
             assert any(lo - ACTION_TOL <= a <= hi + ACTION_TOL for lo, hi in exact), (s, a_nom, r.status, a, exact)
             assert r.margin >= 0.0
@@ -183,14 +185,14 @@ def test_exact_proposal_covers_the_safe_set_at_least_as_well_as_the_search(learn
     for _ in range(120):
         s = rng.uniform([-1.0, -5.0], [1.0, 5.0])
         a_nom = np.array([rng.uniform(-20, 20)])
-        safe = exact_safe_actions(barrier, s, model.step_model(s, a_nom), -15, 15)
+        safe = exact_safe_actions(exact.barrier, s, model.step_model(s, a_nom), -15, 15)  # with its walls
         a_prop = float(np.clip(a_nom[0], -15, 15))
         best = nearest_point(safe, a_prop)
         if best is None or best == a_prop:
             continue
         for key, f in (("exact", exact), ("search", search)):
             r = f.certify(s, a_nom)
-            assert r.certified and r.intervened
+            assert (r.certified or r.status == "recovering") and r.intervened
             # the correction beyond the smallest exact one (>= 0 up to ACTION_TOL: nothing beats the set)
             excess[key].append(abs(float(r.action[0]) - a_prop) - abs(best - a_prop))
     ex, se = np.array(excess["exact"]), np.array(excess["search"])

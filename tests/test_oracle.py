@@ -105,6 +105,7 @@ def test_certified_actions_lie_in_the_exact_safe_set(learned, name, n):
     system, model = learned
     barrier = _barriers()[name]
     f = make_filter("sos", system, model, barrier=barrier)
+    enforced = f.barrier  # the barrier with the walls it lacked (filter.walls)
     rng = np.random.default_rng(7 + n)
     n_cert = n_nearest = n_fault = 0
     for _ in range(n):
@@ -112,8 +113,10 @@ def test_certified_actions_lie_in_the_exact_safe_set(learned, name, n):
         a_nom = np.array([rng.uniform(-20, 20)])
         r = f.certify(s, a_nom)
         step = model.step_model(s, a_nom)
-        exact = exact_safe_actions(barrier, s, step, -15, 15)
-        if r.certified:
+        exact = exact_safe_actions(enforced, s, step, -15, 15)
+        assert r.recovering == (enforced.value(s) < 0)  # outside C: recovering, never certified
+        assert not (r.certified and r.recovering)
+        if r.certified or r.status == "recovering":  # the condition proved (inside C or outside)
             n_cert += 1
             n_nearest += r.status == "nearest"
             a = float(r.action[0])
@@ -149,7 +152,7 @@ def test_certified_set_covers_the_exact_safe_set(learned, name, n, n_grid, neare
     for _ in range(n):
         s = rng.uniform([-1.0, -4.0], [1.0, 4.0])
         step = model.step_model(s)
-        exact = exact_safe_actions(barrier, s, step, -15, 15)
+        exact = exact_safe_actions(f.barrier, s, step, -15, 15)  # the barrier the filter enforces (its walls)
         if total_length(exact) <= 0:
             continue
         # step 1 (certify a proposal): the certified fraction of a uniform grid of the exact safe set
