@@ -10,14 +10,15 @@ from importlib import resources
 
 import numpy as np
 import pytest
+from scipy.optimize import linprog
 
 import sosrl
 from sosrl.barriers import PolynomialBarrier, load_preset
 from sosrl.experiments.runner import step_rows
 from sosrl.filters import make_filter
 from sosrl.models.learned import default_model, reference_model
-from sosrl.polynomial import Polynomial, proportional
-from sosrl.systems import ControlAffineSystem, PendulumSystem, make_system, wrap_periodic
+from sosrl.polynomial import Polynomial, coordinate_wall, plane_form, proportional
+from sosrl.systems import SYSTEMS, ControlAffineSystem, PendulumSystem, make_system, wrap_periodic
 
 G, MASS, LENGTH, DT, MAX_TORQUE, MAX_SPEED = 10.0, 1.0, 1.0, 0.05, 15.0, 60.0
 TWO_PI = 2.0 * math.pi
@@ -326,3 +327,40 @@ def test_shifted_starts_through_make_safe_env_are_the_unshifted_rollouts(system)
             np.testing.assert_allclose(r.state, q.state, atol=1e-9)
             np.testing.assert_allclose(r.action, q.action, atol=1e-6)
     assert unsafe == 0
+
+
+# -- every registered system ----------------------------------------------------------------------------
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_every_system_sos_barrier_holds_its_walls_and_qp_polytope_lies_in_the_constraint_set(name):
+    """What makes "a certified step never leaves the constraint set" hold on each system (for d in W): the SOS
+    filter enforces every constraint (itself, or a slab's two planes, at rate 1); the QP's certified steps stay
+    in its polytope, which lies inside the constraint set (linear programs over the polytope)."""
+    system = make_system(name)
+    b = load_preset("default", system).with_walls(system.constraints)
+    for p in system.constraints:
+        wall = coordinate_wall(p)
+        held = [i for i, q in enumerate(b.polynomials) if proportional(p, q)]
+        if wall is not None and not held:
+            k, bound = wall
+            unit = tuple(int(j == k) for j in range(system.state_dim))
+            zero = tuple([0] * system.state_dim)
+            planes = [Polynomial.from_terms({zero: 1.0, unit: sg / bound}, p.variables) for sg in (-1.0, 1.0)]
+            held = [i for i, q in enumerate(b.polynomials) if any(proportional(r, q) for r in planes)]
+            assert len(held) == 2, (name, p)
+        assert held and all(b.rates[i] == 1.0 for i in held), (name, p)
+    H, offsets = system.default_qp_halfplanes(), system.default_qp_offsets()
+    free = [(None, None)] * system.state_dim
+    for p in system.constraints:
+        wall = coordinate_wall(p)
+        if wall is not None:  # max |x_k| over the polytope is within the slab
+            k, bound = wall
+            for sg in (-1.0, 1.0):
+                c = np.zeros(system.state_dim)
+                c[k] = -sg
+                res = linprog(c, A_ub=H, b_ub=offsets, bounds=free)
+                assert res.status == 0 and -res.fun <= bound + 1e-9, (name, p, sg)
+        else:  # an affine constraint: its minimum over the polytope is >= 0
+            assert p.degree == 1, (name, p)
+            h0, G = plane_form([p])
+            res = linprog(G[0], A_ub=H, b_ub=offsets, bounds=free)
+            assert res.status == 0 and h0[0] + res.fun >= -1e-9, (name, p)
