@@ -25,6 +25,11 @@ ones, and every returned action is checked against them a posteriori.
 box coordinates: `min ||(a - a_nom) / half||^2 + K t  s.t.  alpha_i a <= beta_i + t, t >= 0`. It trades a
 violated condition against the correction, so under infeasibility it applies a compromise rather than the
 max-margin action. `t > 0` is reported as slack and the step is uncertified, in either form.
+
+A step from outside the polytope `P = {h_i >= 0 for every i}` is *recovering*, not certified (the contract's
+semantics, sosrl.filters.base): there `h_i(s+) >= (1 - gamma_b) h_i(s)` allows `h_i(s+) < 0`. The QP enforces
+no walls (its conditions stay Cheng et al.'s linear ones), so a certified step ends in `P` for `d` in the
+model's interval, and inside the constraint set exactly when `P` lies inside it (the pendulum's diamond does).
 """
 
 from __future__ import annotations
@@ -260,11 +265,13 @@ class CbfQpFilter(SafetyFilter):
             self._qp = HardQp(len(self.H), self.low, self.high, self.half)
             self._lp = MaxMarginLp(len(self.H), self.low, self.high)
 
-    def barrier_value(self, state):
+    def _barrier_value(self, state):
         return float(np.min(self.b - self.H @ state))
 
     def constraints_at(self, state, a_nom=None):
-        """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i here."""
+        """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i at the
+        (wrapped) state."""
+        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         st = self.model.step_model(state, a_nom)
         h_now = self.b - self.H @ state
         if np.ndim(st.e) == 1:  # one uncertainty direction
@@ -290,7 +297,7 @@ class CbfQpFilter(SafetyFilter):
                 proposed=a_nom,
                 intervened=True,
                 certified=False,
-                barrier_value=self.barrier_value(state),
+                barrier_value=self._barrier_value(state),
                 margin=float("nan"),
                 status="nonfinite_data",
                 solve_time_s=0.0,
@@ -331,7 +338,7 @@ class CbfQpFilter(SafetyFilter):
             proposed=a_nom,
             intervened=self.intervened(action, a_nom),
             certified=certified,
-            barrier_value=self.barrier_value(state),
+            barrier_value=self._barrier_value(state),
             margin=margin,
             status="optimal" if certified else "slack",
             solve_time_s=0.0,
@@ -349,7 +356,7 @@ class CbfQpFilter(SafetyFilter):
                 proposed=a_nom,
                 intervened=self.intervened(a_box, a_nom),
                 certified=True,
-                barrier_value=self.barrier_value(state),
+                barrier_value=self._barrier_value(state),
                 margin=float(np.min(beta - alpha @ a_box)),
                 status="optimal",
                 solve_time_s=0.0,
@@ -379,7 +386,7 @@ class CbfQpFilter(SafetyFilter):
             proposed=a_nom,
             intervened=self.intervened(a, a_nom),
             certified=certified,
-            barrier_value=self.barrier_value(state),
+            barrier_value=self._barrier_value(state),
             margin=float(np.min(beta - alpha @ a)),
             status="optimal" if certified else "slack",
             solve_time_s=0.0,
@@ -412,7 +419,7 @@ class CbfQpFilter(SafetyFilter):
             proposed=a_nom,
             intervened=self.intervened(action, a_nom),
             certified=False,
-            barrier_value=self.barrier_value(state),
+            barrier_value=self._barrier_value(state),
             margin=float(margins[k]),
             status=status,
             solve_time_s=0.0,
