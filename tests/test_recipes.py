@@ -39,11 +39,19 @@ def test_paper_recipe_reproduces_the_frozen_runs(tmp_path, algo):
     cfg = make_config(algo, seed=0, episodes=2, recipe="paper")
     run(cfg, tmp_path / algo, progress=False)
     rows = read_csv(tmp_path / algo / "episodes.csv")
+    steps = read_csv(tmp_path / algo / "steps.csv")
     assert len(rows) == len(frozen) == 2
     for got, want in zip(rows, frozen):
+        # a step from outside the certified set is recovering, never certified (sosrl.filters.base): the frozen
+        # runs, written before, counted those whose condition was proved (status "recovering") as certified
+        proved_recovering = sum(
+            r["status"] == "recovering" for r in steps if int(float(r["episode"])) == int(float(got["episode"]))
+        )
         for key, value in want.items():
             if value is None:
                 assert got[key] == "", key
+            elif key == "uncertified_steps":
+                assert float(got[key]) - proved_recovering == pytest.approx(value, rel=REL, abs=1e-12), key
             else:
                 assert float(got[key]) == pytest.approx(value, rel=REL, abs=1e-12), key
     assert yaml.safe_load((tmp_path / algo / "config.yaml").read_text())["recipe"] == "paper"
