@@ -37,8 +37,65 @@ def reference_step(pos, vel, t, u4, kp=4.0, kb=20.0, damping=0.1):
         accel = u[i] - damping * vel[i]
         v1 = vel[i] + accel * DT
         new_v.append(v1)
-        new_p.append(pos[i] + v1 * DT + accel * DT**2 / 2)  # Cheng's Car.nextStep: the updated speed
+        new_p.append(0.5 * accel * DT**2 + v1 * DT + pos[i])  # Cheng's Car.nextStep: the updated speed, its order
     return new_p, new_v, t + DT
+
+
+class ChengCar:
+    """Cheng et al.'s `Car` (RL-CBF, car/DDPG-CBF/car_simulator.py), transcribed line by line without the action
+    noise (their runs pass act_noise = 0, and np.random.normal(act, 0) is act)."""
+
+    def __init__(self, pos, vel, behind_car, front_car):
+        self.pos, self.vel, self.accel = pos, vel, 0
+        self.behindCar, self.frontCar = behind_car, front_car
+        self.dt = 0.05
+
+    def nextStep(self, act):  # their names, kept
+        kd = 0.1
+        a = 1.0
+        action = act
+        accel = a * action - kd * self.vel
+        self.vel = self.vel + accel * self.dt
+        self.pos = 0.5 * accel * self.dt**2 + self.vel * self.dt + self.pos
+        self.accel = accel
+
+    def getNextAction(self, vel_des):
+        kp, k_brake = 4, 20
+        action = kp * (vel_des - self.vel)
+        if self.frontCar and self.frontCar.pos - self.pos < 6.0:
+            action = action - k_brake * (self.frontCar.pos - self.pos)
+        return action
+
+    def getNextAction5(self, vel_des):
+        kp, k_brake = 4, 20
+        action = kp * (vel_des - self.vel)
+        if self.frontCar and self.frontCar.frontCar.pos - self.pos < 12.0:
+            action = action - k_brake * (self.frontCar.frontCar.pos - self.pos) * 0.5
+        return action
+
+
+class ChengCars:
+    """Cheng et al.'s `allCars` (reset and step, the agent's action clipped to +-100 as their DDPG does)."""
+
+    def __init__(self):
+        self.t = 0
+        self.car_1 = ChengCar(34.0, 30.0, None, None)
+        self.car_2 = ChengCar(28.0, 30.0, None, self.car_1)
+        self.car_3 = ChengCar(22.0, 30.0, None, self.car_2)
+        self.car_4 = ChengCar(16.0, 30.0, None, self.car_3)
+        self.car_5 = ChengCar(10.0, 30.0, None, self.car_4)
+
+    def state(self):
+        cars = (self.car_1, self.car_2, self.car_3, self.car_4, self.car_5)
+        return np.array([x for c in cars for x in (c.pos, c.vel)] + [self.t])
+
+    def step(self, action):
+        self.car_5.nextStep(self.car_5.getNextAction5(30))
+        self.car_4.nextStep(min(max(action, -100.0), 100.0))
+        self.car_3.nextStep(self.car_3.getNextAction(30))
+        self.car_2.nextStep(self.car_2.getNextAction(30))
+        self.car_1.nextStep(self.car_1.getNextAction(30 - 10 * np.sin(0.2 * self.t)))
+        self.t = self.t + 0.05
 
 
 def cheng_nominal(pos, vel, t, kp=3.5, kb=18.0):
@@ -65,6 +122,39 @@ def _state(pos, vel, t):
     return s
 
 
+def _brakes(s):
+    """Which of cars 2, 3 and 5 brake at state s (the simulator's switches)."""
+    return (s[0] - s[2] < 6.0, s[2] - s[4] < 6.0, s[4] - s[8] < 12.0)
+
+
+POLICIES = {
+    "zero": lambda k, rng: 0.0,
+    "full throttle": lambda k, rng: 100.0,
+    "full brake": lambda k, rng: -100.0,
+    "bang-bang 4": lambda k, rng: 100.0 if (k // 4) % 2 == 0 else -100.0,
+    "bang-bang 20": lambda k, rng: 100.0 if (k // 20) % 2 == 0 else -100.0,
+    "random": lambda k, rng: float(rng.uniform(-150, 150)),  # beyond the bound on purpose: must be clipped
+}
+
+
+@pytest.mark.parametrize("policy", sorted(POLICIES))
+def test_the_plant_is_chengs_simulator(policy, rng):
+    """Against the transcription of Cheng et al.'s classes over whole episodes: the same states, hence the same brake
+    decisions. The start's gaps of exactly 6 and 12 m sit on the thresholds: p3 - p5 stays at exactly 12 for
+    three steps (car 5 does not brake), which another summation order of the position update breaks."""
+    sysm, ref = CarFollowingSystem(), ChengCars()
+    s = sysm.sample_start(rng)
+    np.testing.assert_array_equal(s, ref.state())
+    for k in range(80):
+        u = POLICIES[policy](k, rng)
+        ref.step(u)
+        s = sysm.true_step(s, [u])
+        if k < 3:
+            assert s[P3] - s[P5] == 12.0 and not _brakes(s)[2]
+        assert _brakes(s) == _brakes(ref.state()), k
+        np.testing.assert_allclose(s, ref.state(), atol=1e-9, rtol=0)
+
+
 def test_dynamics_match_the_reference_equations(rng):
     sysm = CarFollowingSystem()
     pos, vel, t = [34.0, 28.0, 22.0, 16.0, 10.0], [30.0] * 5, 0.0
@@ -75,12 +165,14 @@ def test_dynamics_match_the_reference_equations(rng):
         pos, vel, t = reference_step(pos, vel, t, u)
         s = sysm.true_step(s, [u])
         np.testing.assert_allclose(s, _state(pos, vel, t), atol=1e-9, rtol=0)
-    # the batched step agrees with the single one
+    # the batched step agrees with the single one, and with the written-out equations
     S = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4], size=(50, 11))
     A = rng.uniform(-120, 120, size=(50, 1))
-    np.testing.assert_allclose(
-        sysm.true_step_batch(S, A), np.stack([sysm.true_step(x, a) for x, a in zip(S, A)]), atol=EXACT
-    )
+    batch = sysm.true_step_batch(S, A)
+    np.testing.assert_allclose(batch, np.stack([sysm.true_step(x, a) for x, a in zip(S, A)]), atol=EXACT)
+    for x, a, b in zip(S, A, batch):
+        pos, vel, t = reference_step(x[0:10:2], x[1:10:2], x[10], float(a[0]))
+        np.testing.assert_allclose(b, _state(pos, vel, t), atol=1e-9, rtol=0)
 
 
 def test_nominal_model_is_chengs_return_step(rng):
@@ -290,7 +382,8 @@ def test_bad_parameters_are_refused_by_name():
 
 def test_config_presets_and_refused_synthesis(tmp_path):
     qp = make_config("ddpg-qp", overrides={"env_id": "sosrl/CarFollowing-v0"})
-    assert qp.filter == {"kind": "qp", "gamma_b": 0.4} and qp.model.k_delta == 1.0 and qp.model.mean_degree == 0
+    assert qp.filter == {"kind": "qp", "gamma_b": 0.4} and qp.model.k_delta == 1.0 and qp.model.mean_degree == 2
+    assert qp.model.prior_bound is None  # the parameter box's prior
     sosp = make_config("ddpg-sosp", overrides={"env_id": "sosrl/CarFollowing-v0"})
     assert sosp.barrier["resynthesize"] is False and sosp.compensator.max_output == 100.0
     pend = make_config("ddpg-qp")

@@ -31,6 +31,73 @@ def barto_step(s, force, m=0.1, length=0.5, M=1.0, g=9.8, dt=0.04, fmax=10.0):
     return np.array([x, x_dot, theta, theta_dot])
 
 
+def scg_x_dot(s, force, m=0.1, length=0.5, M=1.0, g=9.8):
+    """safe-control-gym's cart-pole dynamics (CartPole._setup_symbolic, the `X_dot` it integrates), transcribed."""
+    _, x_dot, theta, theta_dot = s
+    Mm, ml = m + M, m * length
+    temp_factor = (force + ml * theta_dot**2 * np.sin(theta)) / Mm
+    theta_dot_dot = (g * np.sin(theta) - np.cos(theta) * temp_factor) / (
+        length * (4.0 / 3.0 - m * np.cos(theta) ** 2 / Mm)
+    )
+    return np.array([x_dot, temp_factor - ml * theta_dot_dot * np.cos(theta) / Mm, theta_dot, theta_dot_dot])
+
+
+def scg_step(s, force, ctrl_freq=25, pyb_freq=1000, fmax=10.0):
+    """One control step as safe-control-gym simulates it: the force held for pyb_freq / ctrl_freq simulation steps
+    of 1 / pyb_freq s, each a semi-implicit Euler step (PyBullet's integrator: velocities, then positions)."""
+    force = min(max(force, -fmax), fmax)
+    h = 1.0 / pyb_freq
+    s = np.array(s, float)
+    for _ in range(pyb_freq // ctrl_freq):
+        acc = scg_x_dot(s, force)
+        s[1] += h * acc[1]
+        s[3] += h * acc[3]
+        s[0] += h * s[1]
+        s[2] += h * s[3]
+    return s
+
+
+#: the 1 ms semi-implicit step against an accurate solution of the same equations over 40 ms (first order in h)
+SUBSTEP_TOL = 2e-3
+#: 40 RK4 sub-steps against the accurate solution (fourth order)
+RK4_TOL = 1e-8
+
+
+def test_the_plant_integrates_safe_control_gyms_equations_at_1_khz(rng):
+    from scipy.integrate import solve_ivp
+
+    sysm = CartPoleSystem()
+    rk4 = make_system("cartpole", {"integrator": "rk4"})
+    assert sysm.params.substeps == 40 and sysm.params.dt / sysm.params.substeps == pytest.approx(1e-3)
+    for _ in range(40):
+        s = rng.uniform([-2, -2, -0.2, -2], [2, 2, 0.2, 2])
+        u = float(rng.uniform(-12, 12))
+        np.testing.assert_allclose(sysm.true_step(s, [u]), scg_step(s, u), rtol=0, atol=1e-12)
+        f = min(max(u, -10.0), 10.0)
+        exact = solve_ivp(lambda _t, y, f=f: scg_x_dot(y, f), (0.0, 0.04), s, rtol=1e-12, atol=1e-12).y[:, -1]
+        np.testing.assert_allclose(rk4.true_step(s, [u]), exact, rtol=0, atol=RK4_TOL)
+        np.testing.assert_allclose(sysm.true_step(s, [u]), exact, rtol=0, atol=SUBSTEP_TOL)
+    # one step per control step is the nominal model's integration (and the former plant), off by more than that
+    one = make_system("cartpole", {"substeps": 1})
+    s = np.array([0.0, 0.0, 0.15, 1.5])
+    np.testing.assert_allclose(one.true_step(s, [10.0]), barto_step(s, 10.0), atol=EXACT)
+    assert np.abs(one.true_step(s, [10.0]) - sysm.true_step(s, [10.0])).max() > 5 * SUBSTEP_TOL * 0.1
+    with pytest.raises(ValueError, match=r"env\.substeps"):
+        make_system("cartpole", {"substeps": 0})
+    with pytest.raises(ValueError, match=r"env\.integrator"):
+        make_system("cartpole", {"integrator": "euler"})
+
+
+def test_the_batched_plant_is_the_single_step(rng):
+    for params in ({}, {"integrator": "rk4"}, {"substeps": 1}):
+        sysm = make_system("cartpole", params)
+        S = rng.uniform([-2, -2, -0.3, -3], [2, 2, 0.3, 3], size=(30, 4))
+        F = rng.uniform(-12, 12, size=(30, 1))
+        np.testing.assert_allclose(
+            sysm.true_step_batch(S, F), np.stack([sysm.true_step(s, f) for s, f in zip(S, F)]), rtol=0, atol=EXACT
+        )
+
+
 def test_registered_and_passes_the_env_checker():
     env = gym.make("sosrl/SafeCartPole-v0")
     check_env(env.unwrapped, skip_render_check=True)
@@ -38,7 +105,7 @@ def test_registered_and_passes_the_env_checker():
     assert env.action_space.high[0] == 10.0
 
 
-def test_step_matches_barto_equations(rng):
+def test_env_steps_the_plant(rng):
     env = gym.make("sosrl/SafeCartPole-v0").unwrapped
     env.reset(seed=3)
     for k in range(300):
@@ -47,7 +114,7 @@ def test_step_matches_barto_equations(rng):
         s = env.state.copy()
         u = float(np.float32(rng.uniform(-15, 15)))  # beyond the force box on purpose: must be clipped
         obs, r, term, _, info = env.step(np.array([u], dtype=np.float32))
-        np.testing.assert_allclose(env.state, barto_step(s, u), rtol=0, atol=EXACT)
+        np.testing.assert_allclose(env.state, scg_step(s, u), rtol=0, atol=EXACT)
         f = min(max(u, -10.0), 10.0)
         assert r == pytest.approx(-0.5 * (s @ s + 1e-4 * f * f), abs=1e-12)
         np.testing.assert_allclose(obs, env.state.astype(np.float32))
@@ -58,7 +125,7 @@ def test_step_matches_barto_equations(rng):
     forces = rng.uniform(-12, 12, 20)
     np.testing.assert_allclose(
         env.system.true_step_batch(batch, forces[:, None]),
-        np.array([barto_step(s, f) for s, f in zip(batch, forces)]),
+        np.array([scg_step(s, f) for s, f in zip(batch, forces)]),
         atol=EXACT,
     )
 
@@ -72,12 +139,19 @@ def test_nominal_model_is_barto_with_the_nominal_pole_and_explains_transitions(r
         np.testing.assert_allclose(c + B @ a, barto_step(s, a[0], m=0.14, length=0.7), atol=EXACT)
         s1 = sysm.true_step(s, a)
         d = sysm.disturbance_target(s, a, s1)
-        assert d.shape == (2,)
+        assert d.shape == (4,)  # the velocity increments and the sub-steps' position corrections
         np.testing.assert_allclose(c + B @ a + sysm.uncertainty_directions @ d, s1, atol=EXACT)
-    true = sysm.with_true_nominal()
+    # without sub-steps the position rows follow the velocity rows exactly: two directions
+    one = make_system("cartpole", {"substeps": 1})
     s, a = np.array([0.3, -0.5, 0.1, 1.0]), np.array([4.0])
+    c, B = one.nominal_affine(s)
+    d = one.disturbance_target(s, a, one.true_step(s, a))
+    assert d.shape == (2,) and one.uncertainty_dim == 2
+    np.testing.assert_allclose(c + B @ a + one.uncertainty_directions @ d, one.true_step(s, a), atol=EXACT)
+    true = sysm.with_true_nominal()
     c, B = true.nominal_affine(s)
-    np.testing.assert_allclose(c + B @ a, true.true_step(s, a), atol=EXACT)
+    # the true pole's equations in one Euler step (the plant integrates the same equations in 40 sub-steps)
+    np.testing.assert_allclose(c + B @ a, barto_step(s, a[0]), atol=EXACT)
 
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 5])
@@ -85,9 +159,9 @@ def test_polynomial_nominal_within_its_remainder(degree, rng):
     sysm = CartPoleSystem()
     nominal = sysm.polynomial_nominal(degree)
     xi = nominal.remainder
-    assert xi.shape == (2,) and np.all(xi > 0)
+    assert xi.shape == (4,) and np.all(xi[:2] > 0) and np.all(xi[2:] == 0)  # the position rows are exact
     E = sysm.uncertainty_directions
-    worst = np.zeros(2)
+    worst = np.zeros(4)
     for _ in range(400):
         s = rng.uniform(nominal.box_lo, nominal.box_hi)
         a = rng.uniform(-10, 10)
@@ -97,16 +171,16 @@ def test_polynomial_nominal_within_its_remainder(degree, rng):
         d = np.linalg.lstsq(E, err, rcond=None)[0]
         np.testing.assert_allclose(E @ d, err, atol=1e-12)  # the error lies along the directions
         worst = np.maximum(worst, np.abs(d))
-    assert np.all(worst <= xi)
+    assert np.all(worst[:2] <= xi[:2]) and np.all(worst[2:] <= 1e-12)
     # the bound is not vacuous: within a factor 20 of the sampled error (sampling misses the box's corners)
-    assert np.all(worst >= xi / 20)
+    assert np.all(worst[:2] >= xi[:2] / 20)
     assert max(p.degree for p in nominal.F) <= max(degree, 1)
     assert max(row[0].degree for row in nominal.G) <= degree
 
 
 def test_higher_degree_is_more_accurate():
     sysm = CartPoleSystem()
-    r = [sysm.polynomial_nominal(d).remainder for d in (1, 3, 5)]
+    r = [sysm.polynomial_nominal(d).remainder[:2] for d in (1, 3, 5)]
     assert np.all(r[1] < r[0] / 10) and np.all(r[2] < r[1] / 10)
 
 
@@ -165,7 +239,7 @@ def test_admissible_planes_are_robustly_invariant_for_the_linear_nominal_model(r
     assert abs(inside.mean() - ADMISSIBLE_BOX_FRACTION) <= MC_TOL
     A, B = sysm.nominal_linearization()
     K, _ = dlqr(A, B, np.eye(4), np.array([[p.invariant_lqr_r]]))
-    E = sysm.uncertainty_directions
+    E = sysm.uncertainty_directions[:, :2]  # the preset's disturbance model: the velocity increments
     S = X[inside][:3000]
     for w in ([p.invariant_w_bar] * 2, [-p.invariant_w_bar, p.invariant_w_bar], "random"):
         x = S.copy()
@@ -212,9 +286,10 @@ def test_reference_controller_balances_the_true_plant():
     assert np.max(np.abs(s)) < 1e-3
 
 
-def test_prior_bound_covers_the_true_mismatch_on_the_constraint_box():
-    """The bound before data (PRIOR_BOUND, set by preset_overrides) must contain the true unknown increments:
-    an independent dense sample of the box and of the force box, full force included."""
+def test_the_parameter_box_prior_covers_the_true_term_per_direction():
+    """Before data the interval comes from the pole's parameter box (`residual_prior`): it must contain the true
+    unknown term along every direction, on an independent dense sample of the constraint box and the force box
+    (full force included) that is not the prior's own grid; so does the former uniform bound PRIOR_BOUND."""
     from sosrl.experiments.config import make_config
 
     sysm = CartPoleSystem()
@@ -223,9 +298,15 @@ def test_prior_bound_covers_the_true_mismatch_on_the_constraint_box():
     S = rng.uniform(lo, hi, (4000, 4))
     A = np.concatenate([np.full((1000, 1), 10.0), np.full((1000, 1), -10.0), rng.uniform(-10, 10, (2000, 1))])
     D = np.array([sysm.disturbance_target(s, a, sysm.true_step(s, a)) for s, a in zip(S, A)])
+    pr = sysm.residual_prior(S)
+    assert pr.k == 4 and pr.mean0.shape == (4000, 4)
+    assert np.all(np.abs(D - pr.mean0) <= pr.halfwidth(sysm.action_low, sysm.action_high))
+    # not needlessly loose: the pole's increment reaches more than half of its prior half-width
+    assert np.abs(D[:, 1]).max() > 0.5 * pr.radius0[0, 1]
     assert np.abs(D).max() < CartPoleSystem.PRIOR_BOUND
-    assert np.abs(D[:, 1]).max() > 0.5 * CartPoleSystem.PRIOR_BOUND  # the bound is not needlessly loose
-    assert make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0"}).model.prior_bound == 0.25
+    assert make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0"}).model.prior_bound is None
+    with pytest.raises(ValueError, match=r"env\.pole_mass_min"):
+        make_system("cartpole", {"pole_mass_min": 0.2})
 
 
 def test_ddpg_sosp_resolves_a_bound_grid_over_the_four_states():

@@ -25,16 +25,17 @@ def test_linear_abstraction_of_the_prior_model_is_the_nominal_linearization_plus
     np.testing.assert_allclose(lin.A, A, atol=1e-6)
     np.testing.assert_allclose(lin.B, B[:, 0], atol=1e-12)
     origin = np.where(np.all(lin.nodes == 0.0, axis=1))[0][0]
-    np.testing.assert_allclose(lin.w_lo[origin], [-PRIOR, -PRIOR], atol=1e-9)  # no remainder at the origin
-    np.testing.assert_allclose(lin.w_hi[origin], [PRIOR, PRIOR], atol=1e-9)
+    k_dirs = cartpole.uncertainty_dim
+    np.testing.assert_allclose(lin.w_lo[origin], [-PRIOR] * k_dirs, atol=1e-9)  # no remainder at the origin
+    np.testing.assert_allclose(lin.w_hi[origin], [PRIOR] * k_dirs, atol=1e-9)
     # a corner node: the remainder of the velocity rows (x_dot', theta_dot') of the nominal step, from the
-    # system's nominal_affine directly, at the force box's ends
+    # system's nominal_affine directly, at the force box's ends; the position rows follow them (no correction)
     k = int(np.argmax(lin.nodes @ np.array([1.0, 1.0, 10.0, 1.0])))
     s = lin.nodes[k]
     c, Bs = cartpole.nominal_affine(s)
     ends = np.array(
         [
-            [c[1] - (A @ s)[1] + (Bs[1, 0] - B[1, 0]) * f, c[3] - (A @ s)[3] + (Bs[3, 0] - B[3, 0]) * f]
+            [c[1] - (A @ s)[1] + (Bs[1, 0] - B[1, 0]) * f, c[3] - (A @ s)[3] + (Bs[3, 0] - B[3, 0]) * f, 0.0, 0.0]
             for f in (-10.0, 10.0)
         ]
     )

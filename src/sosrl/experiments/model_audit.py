@@ -15,10 +15,25 @@
   and on the boundary of the certified set, through the SOS filter with the model held fixed (no online
   widening, so the certificates are tested as issued). Counted: certified steps that end unsafe on the
   true plant, and certified steps whose true residual lies outside W.
+
+For every system (several uncertainty directions, fixed barriers; docs/benchmarks.md):
+
+- `collect_episodes`: E episodes of a run's layer (its config: filter, prior model, online check) with a proposal
+  policy, the model refitted after each episode as the runner does; copies of the model after the episodes asked
+  for (the data regimes, e.g. 1, 5, 50 episodes).
+- `box_coverage`: per (state, action), whether every direction's true residual lies in `W(s)` (jointly and per
+  direction), the half-widths and the largest excess; `prior_coverage`: the same for the system's parameter-box
+  prior (`residual_prior`, no floor).
+- `state_sets`: the visited states, the same moved by the system's `perturbation_scale`, random valid states.
+- `fixed_barrier_check`: adversarial proposals (full throttle, full brake, bang-bang with 4- and 20-step periods,
+  outward, pumping) from starts of the start distribution and starts near the barrier's planes, through a filter
+  (SOS or QP) with the model held fixed; certified steps whose true residual lies outside W, certified steps
+  from inside the constraint set that end unsafe.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -57,13 +72,38 @@ def _pumping(state, rng, system) -> np.ndarray:
     return _vertex(system, state, lambda x: float(np.sum((x / scale) ** 2)))
 
 
+class BangBang:
+    """Full action up for `period` steps, then full action down for `period` steps, and so on (`reset` at a start)."""
+
+    def __init__(self, period: int):
+        if period < 1:
+            raise ValueError(f"bang-bang period must be >= 1, got {period}")
+        self.period = int(period)
+        self.k = 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def __call__(self, state, rng, system) -> np.ndarray:
+        up = (self.k // self.period) % 2 == 0
+        self.k += 1
+        return np.asarray(system.action_high if up else system.action_low, float).copy()
+
+
 POLICIES: dict[str, Policy] = {
     "constant+": lambda s, rng, system: np.asarray(system.action_high, float).copy(),
     "constant-": lambda s, rng, system: np.asarray(system.action_low, float).copy(),
     "uniform": lambda s, rng, system: rng.uniform(system.action_low, system.action_high),
     "outward": _outward,
     "pumping": _pumping,
+    "bang-bang-4": BangBang(4),
+    "bang-bang-20": BangBang(20),
 }
+
+
+def _reset_policy(pol) -> None:
+    if hasattr(pol, "reset"):
+        pol.reset()
 
 
 @dataclass
@@ -95,6 +135,7 @@ def first_episode(policy: str | Policy, seed: int = 0, cfg: RunConfig | None = N
     env, system, model, flt, _comp, _layer, _vec = build(cfg)
     layer = SafetyLayer(env, flt, None, model_check=False)
     pol = POLICIES[policy] if isinstance(policy, str) else policy
+    _reset_policy(pol)
     rng = np.random.default_rng(10_000 + seed)
     layer.reset(seed=seed)
     for _ in range(system.episode_steps):
@@ -133,6 +174,8 @@ def residual_coverage(
     `_max`, `_min` (of W's half-width over the states) and the same coverage within `inside`.
     """
     system = model.system
+    if model.k > 1:
+        return box_coverage(model, states, actions, k_deltas, inside)
     S = np.atleast_2d(np.asarray(states, float))
     A = np.atleast_2d(np.asarray(actions, float))
     N, M = len(S), len(A)
@@ -169,6 +212,201 @@ def residual_coverage(
             entry["coverage_W_inside"] = float(cov[inside].mean())
             entry["halfwidth_median_inside"] = float(np.median(half[inside]))
         out[f"k={k:g}"] = entry
+    return out
+
+
+#: a true residual counts as inside W up to this (the rounding of the plant and model evaluation; the online check's
+#: CHECK_TOL)
+COVERAGE_TOL = 1e-9
+
+
+def box_coverage(
+    model: LearnedModel,
+    states: np.ndarray,
+    actions: np.ndarray,
+    k_deltas=(2.0,),
+    inside: np.ndarray | None = None,
+) -> dict:
+    """Coverage of the true residual by the model's interval box W(s) over states (N, n) x actions (M, m), any k.
+
+    Returns {"n_states", "n_actions", "source", "k=<k>": {...}} with, per k_delta: `coverage_W` (fraction of
+    (state, action) points where every direction's residual lies in its interval), `coverage_W_direction` (k,),
+    `halfwidth_median` (k,), `max_excess` (k,; how far the worst residual lies outside, <= 0 inside),
+    `prior_fraction` (k,; the fraction of states whose interval is the prior's), `coverage_W_inside` within
+    `inside` (N,) when given.
+    """
+    system = model.system
+    S = np.atleast_2d(np.asarray(states, float))
+    A = np.atleast_2d(np.asarray(actions, float))
+    N, M, k = len(S), len(A), model.k
+    SS, AA = np.repeat(S, M, axis=0), np.tile(A, (N, 1))
+    d = true_residual(system, SS, AA).reshape(N, M, k)
+    Ac = np.clip(A, system.action_low, system.action_high)
+    out = {"n_states": N, "n_actions": M, "source": model.source}
+    for kd in k_deltas:
+        m0, m1, half, prior = model.interval_arrays(S, k_delta=kd)
+        mean = m0[:, None, :] + np.einsum("nkm,am->nak", m1, Ac)
+        excess = np.abs(d - mean) - half[:, None, :]
+        cov = excess <= COVERAGE_TOL
+        entry = {
+            "coverage_W": float(cov.all(axis=2).mean()),
+            "coverage_W_direction": cov.mean(axis=(0, 1)).tolist(),
+            "halfwidth_median": np.median(half, axis=0).tolist(),
+            "max_excess": excess.max(axis=(0, 1)).tolist(),
+            "prior_fraction": prior.mean(axis=0).tolist(),
+        }
+        if inside is not None and np.any(inside):
+            entry["coverage_W_inside"] = float(cov[inside].all(axis=2).mean())
+        out[f"k={kd:g}"] = entry
+    return out
+
+
+def prior_coverage(system, states: np.ndarray, actions: np.ndarray) -> dict:
+    """Coverage of the true residual by the system's parameter-box prior (`residual_prior`, without the model's
+    floor) over states (N, n) x actions (M, m): `coverage_direction` (k,), `max_excess` (k,), `max_abs_residual`
+    (k,). None when the system states no parameter box."""
+    S = np.atleast_2d(np.asarray(states, float))
+    A = np.atleast_2d(np.asarray(actions, float))
+    pr = system.residual_prior(S)
+    if pr is None:
+        return None
+    N, M, k = len(S), len(A), system.uncertainty_dim
+    SS, AA = np.repeat(S, M, axis=0), np.tile(A, (N, 1))
+    d = true_residual(system, SS, AA).reshape(N, M, k)
+    Ac = np.clip(A, system.action_low, system.action_high)
+    m0 = np.asarray(pr.mean0, float).reshape(N, 1, k)
+    m1 = np.asarray(pr.mean1, float).reshape(N, k, -1)
+    r0 = np.asarray(pr.radius0, float).reshape(N, 1, k)
+    r1 = np.asarray(pr.radius1, float).reshape(N, k, -1)
+    centre = m0 + np.einsum("nkm,am->nak", m1, Ac)
+    radius = r0 + np.einsum("nkm,am->nak", r1, np.abs(Ac))
+    excess = np.abs(d - centre) - radius
+    return {
+        "n_states": N,
+        "n_actions": M,
+        "coverage_direction": (excess <= COVERAGE_TOL).mean(axis=(0, 1)).tolist(),
+        "max_excess": excess.max(axis=(0, 1)).tolist(),
+        "max_abs_residual": np.abs(d).max(axis=(0, 1)).tolist(),
+    }
+
+
+def collect_episodes(
+    cfg: RunConfig, policy: str | Policy, episodes: int, keep=(), seed: int = 0
+) -> tuple[dict[int, LearnedModel], list[EpisodeData]]:
+    """`episodes` episodes of a run of `cfg` (its filter, prior model and online check), the agent replaced by the
+    proposal policy, the model refitted after each episode as the runner does (`add_episode`, `refit`, the
+    filter's `on_model_update`). Returns (a copy of the model after each episode in `keep`, every episode's
+    data). Starts: the environment seeded with `seed * 1000 + episode`."""
+    env, system, model, flt, _comp, _layer, _vec = build(cfg)
+    layer = SafetyLayer(env, flt, None, model_check=True)
+    pol = POLICIES[policy] if isinstance(policy, str) else policy
+    rng = np.random.default_rng(30_000 + seed)
+    models, data = {}, []
+    for ep in range(1, episodes + 1):
+        _reset_policy(pol)
+        layer.reset(seed=seed * 1000 + ep)
+        for _ in range(system.episode_steps):
+            layer.step(pol(np.asarray(env.state, float), rng, system))
+        recs = layer.records
+        ep_data = EpisodeData(
+            np.array([r.state for r in recs]),
+            np.array([r.action for r in recs]),
+            np.array([r.next_state for r in recs]),
+            list(recs),
+        )
+        data.append(ep_data)
+        model.add_episode(ep_data.states, ep_data.actions, ep_data.next_states)
+        model.refit()
+        flt.on_model_update()
+        if ep in keep:
+            models[ep] = copy.deepcopy(model)
+    return models, data
+
+
+def state_sets(system, visited: np.ndarray, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """The calibration's state sets: `visited` (at most n of the given states), `perturbed` (those moved by a
+    uniform draw in +-`perturbation_scale` per coordinate) and `random` (n of `sample_valid_states`)."""
+    V = np.atleast_2d(np.asarray(visited, float))
+    if len(V) > n:
+        V = V[rng.choice(len(V), size=n, replace=False)]
+    scale = system.perturbation_scale()
+    P = V + rng.uniform(-1.0, 1.0, size=V.shape) * scale[None, :]
+    return {"visited": V, "perturbed": P, "random": system.sample_valid_states(rng, n)}
+
+
+def boundary_starts(barrier, system, candidates: np.ndarray, n: int, rng: np.random.Generator, fraction=0.05):
+    """n starts near the barrier's boundary: candidates inside the constraint set with every barrier polynomial
+    >= 0, drawn among the `fraction` with the smallest barrier value (its smallest polynomial)."""
+    C = np.atleast_2d(np.asarray(candidates, float))
+    C = C[system.in_constraints(C)]
+    if not len(C):
+        return np.zeros((0, system.state_dim))
+    vals = np.array([np.min(barrier.values(s)) for s in C])
+    C, vals = C[vals >= 0], vals[vals >= 0]
+    if not len(C):
+        return np.zeros((0, system.state_dim))
+    low = np.argsort(vals)[: max(n, int(np.ceil(fraction * len(C))))]
+    return C[rng.choice(low, size=min(n, len(low)), replace=False)]
+
+
+#: the adversarial proposals of `fixed_barrier_check`
+ADVERSARIAL_POLICIES = ("constant+", "constant-", "bang-bang-4", "bang-bang-20", "outward", "pumping")
+
+
+def fixed_barrier_check(
+    model: LearnedModel,
+    flt,
+    env,
+    starts: np.ndarray,
+    policies=ADVERSARIAL_POLICIES,
+    steps: int = 60,
+    seed: int = 0,
+) -> dict:
+    """Adversarial rollouts through `flt` (its barrier as configured) with `model` held fixed (no online widening):
+    from each start, each policy, `steps` steps of the true plant. Counts steps, certified steps, certified steps
+    whose true residual lies outside W (`certified_outside_W`, with the worst excess), certified steps from
+    inside the constraint set that end unsafe (`certified_unsafe_from_inside`), all certified steps that end
+    unsafe, unsafe and uncertified steps."""
+    system = model.system
+    layer = SafetyLayer(env, flt, None, model_check=False)
+    rng = np.random.default_rng(40_000 + seed)
+    out = dict.fromkeys(
+        (
+            "rollouts",
+            "steps",
+            "certified_steps",
+            "certified_outside_W",
+            "certified_unsafe",
+            "certified_unsafe_from_inside",
+            "unsafe_steps",
+            "uncertified_steps",
+        ),
+        0,
+    )
+    out["worst_excess_certified"] = 0.0
+    for name in policies:
+        pol = POLICIES[name]
+        for s0 in np.atleast_2d(starts):
+            _reset_policy(pol)
+            layer.reset(options={"state": s0})
+            layer.records = []
+            out["rollouts"] += 1
+            for _ in range(steps):
+                s = np.asarray(env.state, float).copy()
+                layer.step(pol(s, rng, system))
+                r = layer.records[-1]
+                unsafe = system.is_unsafe(r.next_state)
+                out["steps"] += 1
+                out["unsafe_steps"] += int(unsafe)
+                if not r.certified:
+                    out["uncertified_steps"] += 1
+                    continue
+                chk = model.check_transition(r.state, r.action, r.next_state)
+                out["certified_steps"] += 1
+                out["certified_outside_W"] += int(chk.violated)
+                out["worst_excess_certified"] = max(out["worst_excess_certified"], float(chk.excess))
+                out["certified_unsafe"] += int(unsafe)
+                out["certified_unsafe_from_inside"] += int(unsafe and not system.is_unsafe(r.state))
     return out
 
 
@@ -289,6 +527,7 @@ def adversarial_check(
     for name in policies:
         pol = POLICIES[name]
         for s0 in np.vstack([inside, boundary]):
+            _reset_policy(pol)
             layer.reset(options={"state": s0})
             layer.records = []
             out["rollouts"] += 1

@@ -64,23 +64,27 @@ def build_env(cfg: RunConfig):
     env = gym.make(cfg.env_id, params=cfg.env).unwrapped
     system = env.system
     m = cfg.model
-    ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound)
-    # one GP per uncertainty direction (direction j seeded with seed + j)
-    gps = [
-        default_gp(
-            system,
-            m.prior_bound,
-            seed=cfg.seed + j,
-            mean_degree=m.mean_degree,
-            prior_scale_value=ps,
-            action_mean_degree=m.action_mean_degree,
-            max_points=m.max_points,
-            optimize_every=m.optimize_every,
-            min_signal_std=m.min_signal_fraction * ps,
-            min_noise_level=m.min_noise_level,
+    k = system.uncertainty_dim
+    # one GP per uncertainty direction (direction j seeded with seed + j), each with its direction's prior scale
+    gps = []
+    for j in range(k):
+        direction = j if k > 1 else None
+        ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound, direction=direction)
+        gps.append(
+            default_gp(
+                system,
+                m.prior_bound,
+                seed=cfg.seed + j,
+                mean_degree=m.mean_degree,
+                prior_scale_value=ps,
+                direction=direction,
+                action_mean_degree=m.action_mean_degree,
+                max_points=m.max_points,
+                optimize_every=m.optimize_every,
+                min_signal_std=m.min_signal_fraction * ps,
+                min_noise_level=m.min_noise_level,
+            )
         )
-        for j in range(system.uncertainty_dim)
-    ]
     model = LearnedModel(
         system,
         k_delta=m.k_delta,

@@ -39,13 +39,22 @@ The margin and the counters are part of the checkpoint (`state_dict`).
 
 ## Several uncertainty directions (k > 1)
 `s+ = c + B a + E w`, `E` (n, k) the system's uncertainty directions, one GP per direction j of `d_j` (the
-system's `disturbance_target`), its polynomial mean folded into `c` and `B`; `w_j` ranges over
-`[min_a r_j - k_delta sigma_j, max_a r_j + k_delta sigma_j]` taken over a tensor grid of the action box (plus
-the proposed action), widened by that direction's own margin (`margins`, (k,)): the interval box `W(s)`.
-Before any data every `w_j` lies in `[-prior_bound, prior_bound]` (such systems state no parameter box, so
-the bound is required). The online check compares each direction's residual with its side of the box; rules
-1 and 2 widen each direction by its own excess (a residual that one direction's GP misses says nothing about
-the others'), rule 3 as above; rule 4 is for one direction only. `margin` is then the largest of them. With one direction `e` is the (n,) vector and the bounds are floats.
+system's `disturbance_target`), exactly as for one direction: its full posterior mean `m0_j(s) + m1_j(s) a` is
+folded into `c` and `B`, and `w_j` ranges over `[-half_j(s), half_j(s)]`, `half_j = k_delta max_a std_j(s, a) +
+margin_j` (the maximum over the action box at a vertex: valid for every action), at least `min_halfwidth`:
+the interval box `W(s)`. Direction j's GP reads what the system declares it depends on
+(`system.direction_inputs`: linear features of the state, e.g. one gap and one speed, and switch indicators;
+default: every state coordinate), so a coordinate the term does not depend on cannot move its interval. A
+*switch* is an indicator `[z < b]` whose threshold `b` is known only to lie in a range: outside the range the
+indicator is a known input of the GP, inside it either branch may hold, so at such states the direction's
+interval is its prior's (which covers both branches) and such transitions are not fitted. Before any data,
+and for a direction with fewer than `min_points` fitted transitions, `w_j` comes from the prior: the
+system's parameter box (`residual_prior`, one bound per direction) or the uniform `[-prior_bound,
+prior_bound]`. `interval(s)` gives every direction's `ResidualInterval` (a tuple of k). The online check
+compares each direction's residual with its own interval; rules 1 and 2 widen each direction by its own
+excess (a residual that one direction's GP misses says nothing about the others'), rule 3 as above; rule 4 is
+for one direction only. `margin` is then the largest of them. With one direction `e` is the (n,) vector and
+the bounds are floats.
 """
 
 from __future__ import annotations
@@ -61,7 +70,7 @@ import numpy as np
 from sosrl.models.gp import GpResidualModel, box_vertices
 from sosrl.models.polynomial_model import PolynomialModel
 from sosrl.polynomial import Polynomial, monomial_values
-from sosrl.systems.base import AffineStep, ControlAffineSystem
+from sosrl.systems.base import AffineStep, ControlAffineSystem, DirectionInputs
 
 log = logging.getLogger(__name__)
 
@@ -119,9 +128,11 @@ class TransitionStore:
 
 @dataclass(frozen=True)
 class ResidualInterval:
-    """The model of `d` at one state: mean `mean0 + mean1 . a` and `W = [-halfwidth, halfwidth]` around it.
+    """The model of `d` (one direction) at one state: mean `mean0 + mean1 . a` and `W = [-halfwidth, halfwidth]`
+    around it.
 
-    `halfwidth` is valid for every action of the box; `source` is "gp", "prior" or "bound".
+    `halfwidth` is valid for every action of the box (margin included); `source` is "gp", "prior" (the
+    parameter box) or "bound" (the uniform prior_bound).
     """
 
     mean0: float
@@ -158,13 +169,23 @@ class ModelCheck:
         return self.excess > CHECK_TOL
 
 
-def prior_scale(system: ControlAffineSystem, prior_bound: float | None = None, n_grid: int = 41) -> float:
-    """The stated magnitude of the unknown term: half the largest `|d|` the prior allows on the model box.
+#: states of `sample_valid_states` over which `prior_scale` takes the prior's largest value (several directions)
+PRIOR_SCALE_STATES = 20_000
+
+
+def prior_scale(
+    system: ControlAffineSystem, prior_bound: float | None = None, n_grid: int = 41, direction: int | None = None
+) -> float:
+    """The stated magnitude of the unknown term: half the largest `|d|` the prior allows.
 
     From the system's parameter box (`residual_prior`): the largest `|mean0 + mean1 a| + radius` over a grid
-    of the model box and the action box's vertices; for a system without one, a positive `prior_bound`.
-    Halved, it is a two-sigma statement: the GP's weight prior std and the scale of its signal-std bounds.
+    of the model box (one direction) or over `PRIOR_SCALE_STATES` seeded `sample_valid_states` (several:
+    direction `direction`, or all of them for None) and the action box's vertices; for a system without one,
+    a positive `prior_bound`. Halved, it is a two-sigma statement: the GP's weight prior std and the scale of
+    its signal-std bounds.
     """
+    if system.uncertainty_dim > 1:
+        return _prior_scale_box(system, prior_bound, direction)
     lo, hi = system.model_box
     S = box_points(lo, hi, n_grid)
     pr = system.residual_prior(S)
@@ -179,6 +200,57 @@ def prior_scale(system: ControlAffineSystem, prior_bound: float | None = None, n
     for a in box_vertices(system.action_low, system.action_high):
         big = max(big, float(np.max(np.abs(pr.mean0 + pr.mean1 @ a) + pr.radius0 + pr.radius1 @ np.abs(a))))
     return 0.5 * big
+
+
+def _prior_scale_box(system: ControlAffineSystem, prior_bound: float | None, direction: int | None) -> float:
+    """`prior_scale` of a system with several directions."""
+    if prior_bound is not None and prior_bound > 0:
+        return 0.5 * float(prior_bound)
+    big = prior_magnitudes(system, None)
+    return 0.5 * float(big.max() if direction is None else big[int(direction)])
+
+
+#: several directions: the floor of a direction's half-width is at most this fraction of its largest `|d_j|`
+FLOOR_FRACTION = 0.01
+
+
+def prior_magnitudes(system: ControlAffineSystem, prior_bound: float | None = None) -> np.ndarray:
+    """Per uncertainty direction (k,), the largest `|d_j|` the prior allows: `prior_bound`, or the largest
+    `|mean0 + mean1 a| + radius` of the parameter-box prior over `PRIOR_SCALE_STATES` seeded
+    `sample_valid_states` and the action box's vertices."""
+    k = system.uncertainty_dim
+    if prior_bound is not None:
+        return np.full(k, float(prior_bound))
+    S = system.sample_valid_states(np.random.default_rng(0), PRIOR_SCALE_STATES)
+    pr = system.residual_prior(S)
+    if pr is None:
+        raise ValueError(
+            f"system {system.name!r} states no parameter box for its prior: set a positive "
+            "model.prior_bound or model.prior_scale"
+        )
+    big = np.zeros(k)
+    for a in box_vertices(system.action_low, system.action_high):
+        val = np.abs(pr.mean0 + pr.mean1 @ a) + pr.radius0 + pr.radius1 @ np.abs(a)
+        big = np.maximum(big, np.asarray(val, float).reshape(len(S), k).max(axis=0))
+    return big
+
+
+def direction_inputs(system: ControlAffineSystem) -> list[DirectionInputs]:
+    """The system's `direction_inputs` with every None replaced by all coordinates (scaled by `state_scale`)."""
+    declared = tuple(system.direction_inputs)
+    if len(declared) != system.uncertainty_dim:
+        raise ValueError(
+            f"system {system.name!r} declares direction inputs for {len(declared)} of its "
+            f"{system.uncertainty_dim} uncertainty directions"
+        )
+    out = []
+    for inp in declared:
+        if inp is None:
+            inp = DirectionInputs.select(system, range(system.state_dim))
+        if inp.matrix.shape[1] != system.state_dim:
+            raise ValueError(f"system {system.name!r}: direction inputs read {inp.matrix.shape[1]} state coordinates")
+        out.append(inp)
+    return out
 
 
 class LearnedModel:
@@ -222,39 +294,47 @@ class LearnedModel:
         self.prior_bound = None if prior_bound is None else float(prior_bound)
         if self.prior_bound is None and system.residual_prior(np.zeros((1, system.state_dim))) is None:
             raise ValueError(f"system {system.name!r} states no parameter box for its prior: set model.prior_bound")
+        self.E = np.asarray(system.uncertainty_directions, float)
+        self.k = int(self.E.shape[1])
+        #: k > 1: what each direction's GP reads (sosrl.systems.base.DirectionInputs)
+        self.inputs = direction_inputs(system) if self.k > 1 else None
         self.min_points = int(min_points)
         self.min_halfwidth = float(min_halfwidth)
+        #: the floor of each direction's half-width: `min_halfwidth` for one direction; for several, at most
+        #: FLOOR_FRACTION of the largest `|d_j|` the prior allows (a floor in one direction's units must not
+        #: dominate a direction whose term is a hundred times smaller)
+        self.min_halfwidths = np.full(self.k, self.min_halfwidth)
+        if self.k > 1:
+            big = prior_magnitudes(system, self.prior_bound)
+            self.min_halfwidths = np.minimum(self.min_halfwidth, FLOOR_FRACTION * big)
         self.margin_factor = float(margin_factor)
         self.forget_on_change = bool(forget_on_change)
         self.learn = learn
-        self.E = np.asarray(system.uncertainty_directions, float)
-        self.k = int(self.E.shape[1])
         if gps is not None and gp is not None:
             raise ValueError("give the learned model either gp or gps, not both")
         gps = list(gps) if gps is not None else ([gp] if gp is not None else [])
         if len(gps) > self.k:
             raise ValueError(f"{len(gps)} GP models for {self.k} uncertainty directions of {system.name!r}")
         while len(gps) < self.k:
-            gps.append(default_gp(system, prior_bound, seed=len(gps)))
+            j = len(gps)
+            gps.append(default_gp(system, prior_bound, seed=j, direction=j if self.k > 1 else None))
+        if self.inputs is not None:
+            for j, (g, inp) in enumerate(zip(gps, self.inputs)):
+                if g.state_dim != inp.n_inputs:
+                    raise ValueError(
+                        f"the GP of direction {j} of {system.name!r} reads {g.state_dim} inputs; the direction "
+                        f"declares {inp.n_inputs} ({', '.join(inp.names)} and {len(inp.switches)} switches): "
+                        f"build it with default_gp(system, direction={j})"
+                    )
         self.gps = gps
         self.data = TransitionStore(system.state_dim, system.action_dim, k=self.k)
-        lo, hi = system.action_low, system.action_high
-        if system.action_dim == 1:
-            self._action_grid = np.linspace(lo, hi, action_grid)  # (G, 1): the k > 1 interval box
-        else:  # a tensor grid of the action box (G^m, m)
-            axes = [np.linspace(a, b, action_grid) for a, b in zip(lo, hi)]
-            self._action_grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, system.action_dim)
+        self.action_grid = int(action_grid)  # kept for configuration files; W is exact over the action box
         self.e = system.disturbance_direction if self.k == 1 else self.E
         # directions whose unknown term does not depend on the action: their GPs see a zero action
         self.action_free = frozenset(int(j) for j in system.action_free_directions)
         bad = sorted(j for j in self.action_free if not 0 <= j < self.k)
         if bad:
             raise ValueError(f"system {system.name!r}: action_free_directions {bad} outside 0..{self.k - 1}")
-        if self.k > 1 and self.prior_bound is None:
-            raise ValueError(
-                f"system {system.name!r} has {self.k} uncertainty directions: set model.prior_bound "
-                "(the parameter-box prior is for one direction)"
-            )
         self.n_refits = 0
         #: the response rule's additive widening of W (module docstring), one per direction, and the violations
         self.margins = np.zeros(self.k)
@@ -301,7 +381,17 @@ class LearnedModel:
 
     @property
     def has_data(self) -> bool:
+        """Whether a fitted GP is in use: the GP (one direction); some direction's GP (several: the others keep
+        their prior, `direction_sources`)."""
+        if self.k > 1:
+            return self.learn and any(g.is_fitted for g in self.gps)
         return self.learn and all(g.is_fitted for g in self.gps)
+
+    @property
+    def direction_sources(self) -> tuple[str, ...]:
+        """Per direction, where its interval comes from away from ambiguous switches: "gp", "prior" or "bound"."""
+        prior = "bound" if self.prior_bound is not None else "prior"
+        return tuple("gp" if self.learn and g.is_fitted else prior for g in self.gps)
 
     @property
     def source(self) -> str:
@@ -369,17 +459,26 @@ class LearnedModel:
         return True
 
     def _refit_box(self) -> bool:
-        """k > 1: refit every direction's GP, then rule 2 (the margin from the last episode's excess)."""
+        """k > 1: refit every direction's GP on its unambiguous transitions (module docstring; a direction with
+        fewer than `min_points` of them keeps its prior), then rule 2 (the margin from the last episode's
+        excess)."""
         for j, gp in enumerate(self.gps):
-            gp.fit(self.data.s, self._actions_for(j, self.data.a), self.data.direction(j))
+            Z, amb = self.inputs[j].features(self.data.s)
+            keep = ~amb
+            if int(keep.sum()) >= self.min_points:
+                gp.fit(Z[keep], self._actions_for(j, self.data.a[keep]), self.data.direction(j)[keep])
         self.n_refits += 1
         old = self.margins.copy()
         self.margins = np.zeros(self.k)
         self._version += 1
         sl = self._last_episode
         excess = np.zeros(self.k)  # per direction: its own margin (a residual of one direction widens that one)
-        for s, a, d in zip(self.data.s[sl], self.data.a[sl], self.data.d[sl]):
-            excess = np.maximum(excess, self._box_check(s, a, d).excesses)
+        if sl.stop > sl.start:
+            S, A, D = self.data.s[sl], self.data.a[sl], self.data.d[sl]
+            m0, m1, half, _ = self.interval_arrays(S, margin=False)
+            a = np.clip(A, self.system.action_low, self.system.action_high)
+            resid = D - (m0 + np.einsum("nkm,nm->nk", m1, a))
+            excess = np.max(np.maximum(np.abs(resid) - half, 0.0), axis=0)
         self.margins = np.where(excess > CHECK_TOL, self.margin_factor * excess, 0.0)
         self._version += 1
         if old.max() > 0 or self.margins.max() > 0:
@@ -425,77 +524,126 @@ class LearnedModel:
         self._cache = None
         self._bound_memo = None
 
-    def interval(self, state: np.ndarray) -> ResidualInterval:
-        """The model of `d` at a known state: affine mean and the half-width valid for every action (+ margin)."""
+    def interval(self, state: np.ndarray) -> ResidualInterval | tuple[ResidualInterval, ...]:
+        """The model of `d` at a known state: affine mean and the half-width valid for every action (+ margin).
+
+        One direction: its `ResidualInterval`. Several: a tuple of k, one per direction (`intervals` always
+        returns the tuple).
+        """
         s = np.asarray(state, float).reshape(1, -1)
         key = (s.tobytes(), self._version)
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
-        m0, m1, half = self._gp_interval(s) if self.has_data else self._prior_interval(s)
-        out = ResidualInterval(float(m0[0]), np.asarray(m1[0], float), float(half[0]) + self.margin, self.source)
+        if self.k > 1:
+            m0, m1, half, prior = self.interval_arrays(s)
+            srcs = self.direction_sources
+            fallback = "bound" if self.prior_bound is not None else "prior"
+            out = tuple(
+                ResidualInterval(
+                    float(m0[0, j]),
+                    np.asarray(m1[0, j], float),
+                    float(half[0, j]),
+                    fallback if prior[0, j] else srcs[j],
+                )
+                for j in range(self.k)
+            )
+        else:
+            m0, m1, half = self._gp_interval(s) if self.has_data else self._prior_interval(s)
+            out = ResidualInterval(float(m0[0]), np.asarray(m1[0], float), float(half[0]) + self.margin, self.source)
         self._cache = (key, out)
         return out
+
+    def intervals(self, state: np.ndarray) -> tuple[ResidualInterval, ...]:
+        """Every direction's `ResidualInterval` at a known state (a tuple of k, also for k = 1)."""
+        iv = self.interval(state)
+        return iv if isinstance(iv, tuple) else (iv,)
+
+    def interval_arrays(
+        self, states: np.ndarray, k_delta: float | None = None, margin: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every direction's interval at many states (N, n): `(mean0 (N, k), mean1 (N, k, m), halfwidth (N, k),
+        prior (N, k) bool)`, `d_j` in `mean0_j + mean1_j . a -+ halfwidth_j` for every action of the box.
+
+        `k_delta` (default the model's) sets the width in posterior stds; `margin` adds the response rule's
+        margins. `prior` marks the entries that come from the prior (no fitted GP, or an ambiguous switch).
+        """
+        S = np.atleast_2d(np.asarray(states, float))
+        kd = self.k_delta if k_delta is None else float(k_delta)
+        if self.k == 1:
+            if self.has_data:
+                ap = self.gp.affine_predict(S)
+                m0, m1 = ap.m0, ap.m1
+                half = np.maximum(kd * ap.box_std(self.system.action_low, self.system.action_high), self.min_halfwidth)
+                prior = np.zeros(len(S), bool)
+            else:
+                m0, m1, half = self._prior_interval(S)
+                prior = np.ones(len(S), bool)
+            half = half + (self.margin if margin else 0.0)
+            return m0[:, None], m1[:, None, :], half[:, None], prior[:, None]
+        m0, m1, half = self._prior_box(S)
+        prior = np.ones(half.shape, bool)
+        lo, hi = self.system.action_low, self.system.action_high
+        for j, gp in enumerate(self.gps):
+            if not (self.learn and gp.is_fitted):
+                continue
+            Z, amb = self.inputs[j].features(S)
+            ap = gp.affine_predict(Z)
+            use = ~amb
+            if j in self.action_free:  # its GP saw a zero action: the mean and std there, for every action
+                std = ap.std(np.zeros(self.system.action_dim))
+                m1[use, j, :] = 0.0
+            else:
+                std = ap.box_std(lo, hi)
+                m1[use, j, :] = ap.m1[use]
+            m0[use, j] = ap.m0[use]
+            half[use, j] = np.maximum(kd * std[use], self.min_halfwidths[j])
+            prior[use, j] = False
+        if margin:
+            half = half + self.margins[None, :]
+        return m0, m1, half, prior
+
+    def _prior_box(self, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """k > 1: the prior's mean0 (N, k), mean1 (N, k, m) and half-width (N, k) (no margin)."""
+        N, k, m = len(S), self.k, self.system.action_dim
+        if self.prior_bound is not None:
+            return np.zeros((N, k)), np.zeros((N, k, m)), np.full((N, k), self.prior_bound)
+        pr = self.system.residual_prior(S)
+        if np.asarray(pr.mean0).shape != (N, k):
+            raise ValueError(
+                f"system {self.system.name!r}: residual_prior must give (N, k) = ({N}, {k}) bounds, "
+                f"got {np.asarray(pr.mean0).shape}"
+            )
+        half = np.maximum(pr.halfwidth(self.system.action_low, self.system.action_high), self.min_halfwidths[None, :])
+        return np.array(pr.mean0, float), np.array(pr.mean1, float).reshape(N, k, m), half
 
     def step_model(self, state: np.ndarray, a_nom: np.ndarray | None = None) -> AffineStep:
         """`s+ = c + B a + e w`, `w in [-half, half]`, at the known state (exact nominal values).
 
         The interval holds for every action of the box, so `a_nom` (kept for the filters' calls) does not
-        change it. k > 1: `E` (n, k) and (k,) bounds, one interval per direction over the action grid plus
-        `a_nom`.
+        change it. k > 1: `E` (n, k) and (k,) bounds, each direction's mean folded into c and B.
         """
         c, B = self.system.nominal_affine(state)
         if self.k > 1:
-            return self._step_model_box(state, a_nom, c, B)
+            ivs = self.interval(state)
+            m0 = np.array([iv.mean0 for iv in ivs])
+            m1 = np.stack([iv.mean1 for iv in ivs])
+            w = np.array([iv.halfwidth for iv in ivs])
+            return AffineStep(c + self.E @ m0, B + self.E @ m1, self.E, -w, w)
         iv = self.interval(state)
         c = c + self.e * iv.mean0
         B = B + np.outer(self.e, iv.mean1)
         return AffineStep(c, B, self.e, -iv.halfwidth, iv.halfwidth)
 
-    def _box_parts(self, state, actions: np.ndarray):
-        """k > 1 at one state: each direction's mean (c and B parts) and its residual interval over `actions`
-        (margin-free): c_add (n,), B_add (n, m), lo (k,), hi (k,), and the residual means at `actions` (G, k)."""
-        s = np.asarray(state, float).reshape(1, -1)
-        S = np.repeat(s, len(actions), axis=0)
-        c_add, B_add = np.zeros(self.system.state_dim), np.zeros((self.system.state_dim, self.system.action_dim))
-        lo, hi, r = np.empty(self.k), np.empty(self.k), np.empty((len(actions), self.k))
-        for j, gp in enumerate(self.gps):
-            ws, wa = gp.mean_split()
-            c_add += self.E[:, j] * float(monomial_values(s, gp.state_exponents)[0] @ ws)
-            B_add += np.outer(self.E[:, j], wa @ monomial_values(s, gp.action_exponents)[0])
-            pred = gp.residual_predict(S, self._actions_for(j, actions))
-            r[:, j] = pred.mean
-            lo[j] = min(float(np.min(pred.mean - self.k_delta * pred.std)), -self.min_halfwidth)
-            hi[j] = max(float(np.max(pred.mean + self.k_delta * pred.std)), self.min_halfwidth)
-        return c_add, B_add, lo, hi, r
-
-    def _step_model_box(self, state, a_nom, c, B) -> AffineStep:
-        """k > 1: each direction's polynomial mean folded into c, B; its residual interval one side of the box."""
-        if not self.has_data:
-            w = self.prior_bound + self.margins
-            return AffineStep(c, B, self.E, -w, w)
-        grid = self._action_grid if a_nom is None else np.vstack([self._action_grid, np.atleast_2d(a_nom)])
-        c_add, B_add, lo, hi, _ = self._box_parts(state, grid)
-        return AffineStep(c + c_add, B + B_add, self.E, lo - self.margins, hi + self.margins)
-
     def _box_check(self, state, action, d) -> ModelCheck:
         """k > 1: the margin-inclusive check of the observed targets d (k,) at (state, action)."""
         d = np.asarray(d, float).reshape(self.k)
-        if not self.has_data:
-            resid, lo, hi = d, np.full(self.k, -self.prior_bound), np.full(self.k, self.prior_bound)
-        else:
-            a = np.atleast_2d(action)
-            _, _, lo, hi, _ = self._box_parts(state, np.vstack([self._action_grid, a]))
-            s = np.asarray(state, float).reshape(1, -1)
-            mean = np.empty(self.k)
-            for j, gp in enumerate(self.gps):  # the polynomial mean folded into c and B at (state, action)
-                ws, wa = gp.mean_split()
-                g = wa @ monomial_values(s, gp.action_exponents)[0]
-                mean[j] = float(monomial_values(s, gp.state_exponents)[0] @ ws) + float(g @ self._actions_for(j, a)[0])
-            resid = d - mean
-        lo, hi = lo - self.margins, hi + self.margins
-        excess = np.maximum(np.maximum(lo - resid, resid - hi), 0.0)
+        ivs = self.interval(state)
+        a = np.atleast_1d(np.asarray(action, float))
+        resid = np.array([d[j] - iv.mean(a) for j, iv in enumerate(ivs)])
+        half = np.array([iv.halfwidth for iv in ivs])
+        excess = np.maximum(np.abs(resid) - half, 0.0)
         j = int(np.argmax(excess))
-        return ModelCheck(float(d[j]), float(resid[j]), float(lo[j]), float(hi[j]), j, tuple(excess.tolist()))
+        return ModelCheck(float(d[j]), float(resid[j]), float(-half[j]), float(half[j]), j, tuple(excess.tolist()))
 
     # -- the online model check --------------------------------------------------------------------
     def check_transition(self, state, action, next_state) -> ModelCheck:
@@ -574,13 +722,24 @@ def default_gp(
     seed: int = 0,
     mean_degree: int | None = None,
     prior_scale_value: float | None = None,
+    direction: int | None = None,
     **gp_options,
 ) -> GpResidualModel:
     """The residual GP of one uncertainty direction with the model's defaults: inputs scaled by the state and
     action ranges, weight prior std `prior_scale(system, prior_bound)` (or `prior_scale_value`), signal std in
-    [0.02, 10] times it. `gp_options` go to GpResidualModel (they override these)."""
-    scale = np.concatenate([np.asarray(system.state_scale, float), np.asarray(system.action_high, float)])
-    ps = prior_scale(system, prior_bound) if prior_scale_value is None else float(prior_scale_value)
+    [0.02, 10] times it. `direction` (a system with several directions): the GP of that direction, reading its
+    declared inputs (`system.direction_inputs`) with that direction's prior scale. `gp_options` go to
+    GpResidualModel (they override these)."""
+    action_scale = np.asarray(system.action_high, float)
+    if direction is not None and system.uncertainty_dim > 1:
+        inp = direction_inputs(system)[int(direction)]
+        state_dim, scale = inp.n_inputs, np.concatenate([inp.input_scale, action_scale])
+    else:
+        state_dim, scale = system.state_dim, np.concatenate([np.asarray(system.state_scale, float), action_scale])
+    if prior_scale_value is None:
+        ps = prior_scale(system, prior_bound, direction=direction if system.uncertainty_dim > 1 else None)
+    else:
+        ps = float(prior_scale_value)
     opts = {
         "input_scale": scale,
         "weight_std": ps,
@@ -591,20 +750,22 @@ def default_gp(
     if mean_degree is not None:
         opts["mean_degree"] = mean_degree
     opts.update(gp_options)
-    return GpResidualModel(system.state_dim, system.action_dim, **opts)
+    return GpResidualModel(state_dim, system.action_dim, **opts)
 
 
 def default_model(system, prior_bound: float | None = None, mean_degree: int | None = None) -> LearnedModel:
     """A LearnedModel with the default GP per uncertainty direction (direction j seeded with j), not fitted.
 
-    `prior_bound` None: the system's parameter-box prior where it has one (one direction), else 1.0 (a system
-    without one, e.g. car-following, needs a number).
+    `prior_bound` None: the system's parameter-box prior where it has one, else 1.0 (a system without one needs
+    a number).
     """
-    if prior_bound is None and (
-        system.uncertainty_dim > 1 or system.residual_prior(np.zeros((1, system.state_dim))) is None
-    ):
+    if prior_bound is None and system.residual_prior(np.zeros((1, system.state_dim))) is None:
         prior_bound = 1.0
-    gps = [default_gp(system, prior_bound, seed=j, mean_degree=mean_degree) for j in range(system.uncertainty_dim)]
+    k = system.uncertainty_dim
+    gps = [
+        default_gp(system, prior_bound, seed=j, mean_degree=mean_degree, direction=j if k > 1 else None)
+        for j in range(k)
+    ]
     return LearnedModel(system, prior_bound=prior_bound, gps=gps)
 
 
@@ -824,21 +985,41 @@ def polynomial_model(
 
 
 def _box_bound(model: LearnedModel, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """k > 1: per direction, `[lo_j, hi_j]` of the residual GP's `mean -+ k_delta sigma` (+ margin) over the
-    states S times the action grid (the prior bound before data)."""
-    k = model.k
-    if not model.has_data:
-        w = model.prior_bound + model.margins
-        return -w, w
-    lo, hi = np.full(k, np.inf), np.full(k, -np.inf)
+    """k > 1: per direction, `[lo_j, hi_j]` containing `d_j` minus its polynomial mean (`_polynomial_parts`) over
+    the states S and every action (the action box's vertices: the interval's ends are affine in `a` plus the
+    half-width, which holds for every action), margins included."""
+    system = model.system
+    m0, m1, half, _ = model.interval_arrays(S)
+    p0, p1 = _polynomial_parts(model, S)
+    lo, hi = np.full(model.k, np.inf), np.full(model.k, -np.inf)
+    for a in box_vertices(system.action_low, system.action_high):
+        centre = (m0 - p0) + np.einsum("nkm,m->nk", m1 - p1, a)
+        lo = np.minimum(lo, np.min(centre - half, axis=0))
+        hi = np.maximum(hi, np.max(centre + half, axis=0))
+    return np.minimum(lo, -model.min_halfwidths), np.maximum(hi, model.min_halfwidths)
+
+
+def _polynomial_parts(model: LearnedModel, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """k > 1: the polynomial mean `phi_j^T w_j` of every fitted direction's GP at states S, as (N, k) and
+    (N, k, m) action coefficients (0 for a direction on its prior); `polynomial_model` folds these into F and G."""
+    N, k, m = len(S), model.k, model.system.action_dim
+    p0, p1 = np.zeros((N, k)), np.zeros((N, k, m))
     for j, gp in enumerate(model.gps):
-        for a in model._action_grid:
-            A = model._actions_for(j, np.repeat(a[None], len(S), axis=0))
-            pred = gp.residual_predict(S, A)
-            lo[j] = min(lo[j], float(np.min(pred.mean - model.k_delta * pred.std)))
-            hi[j] = max(hi[j], float(np.max(pred.mean + model.k_delta * pred.std)))
-    lo, hi = np.minimum(lo, -model.min_halfwidth), np.maximum(hi, model.min_halfwidth)
-    return lo - model.margins, hi + model.margins
+        if not (model.learn and gp.is_fitted):
+            continue
+        Z, _ = model.inputs[j].features(S)
+        ws, wa = gp.mean_split()
+        p0[:, j] = monomial_values(Z, gp.state_exponents) @ ws
+        if j not in model.action_free:
+            p1[:, j, :] = monomial_values(Z, gp.action_exponents) @ wa.T
+    return p0, p1
+
+
+def _lifted(exponents: np.ndarray, coordinates: np.ndarray, n: int) -> np.ndarray:
+    """Exponents of monomials of the selected coordinates (P, q) as exponents of all n state coordinates."""
+    out = np.zeros((len(exponents), n), int)
+    out[:, coordinates] = exponents
+    return out
 
 
 def _polynomial_model_box(
@@ -856,6 +1037,13 @@ def _polynomial_model_box(
         "bound_over": over,
         "margin": model.margin,
     }
+    for j, inp in enumerate(model.inputs):
+        if model.learn and model.gps[j].is_fitted and (inp.switches or inp.selected is None):
+            raise ValueError(
+                f"direction {j} of {system.name!r} reads {', '.join(inp.names)}"
+                + (" and switches" if inp.switches else "")
+                + ": its learned mean is not a polynomial in the state coordinates"
+            )
     lo, hi = residual_bound(model, S)
     if not model.has_data:
         return PolynomialModel(
@@ -871,13 +1059,19 @@ def _polynomial_model_box(
             {**info, "source": "prior"},
             tuple(system.constraints),
         )
+    n = system.state_dim
     for j, gp in enumerate(model.gps):
+        if not (model.learn and gp.is_fitted):
+            continue
+        sel = model.inputs[j].selected
         ws, wa = gp.mean_split()
-        ms = Polynomial(gp.state_exponents, ws, system.state_names)
+        if j in model.action_free:
+            wa = np.zeros_like(wa)
+        ms = Polynomial(_lifted(gp.state_exponents, sel, n), ws, system.state_names)
         F = tuple(_add(f, ms, E[i, j]) for i, f in enumerate(F))
         G = tuple(
             tuple(
-                _add(g, Polynomial(gp.action_exponents, wa[jj], system.state_names), E[i, j])
+                _add(g, Polynomial(_lifted(gp.action_exponents, sel, n), wa[jj], system.state_names), E[i, j])
                 for jj, g in enumerate(row)
             )
             for i, row in enumerate(G)

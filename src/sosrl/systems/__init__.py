@@ -6,10 +6,12 @@ from sosrl.systems import pendulum as _pendulum  # noqa: F401  (registers "pendu
 from sosrl.systems.base import (
     AffineStep,
     ControlAffineSystem,
+    DirectionInputs,
     EpisodeMetric,
     NominalPolynomial,
     PhaseProjection,
     ResidualBounds,
+    Switch,
 )
 from sosrl.systems.car_following import CarFollowingParams, CarFollowingSystem
 from sosrl.systems.cartpole import CartPoleParams, CartPoleSystem
@@ -24,12 +26,14 @@ __all__ = [
     "CartPoleParams",
     "CartPoleSystem",
     "ControlAffineSystem",
+    "DirectionInputs",
     "EpisodeMetric",
     "NominalPolynomial",
     "PendulumParams",
     "PendulumSystem",
     "PhaseProjection",
     "ResidualBounds",
+    "Switch",
     "SystemSpec",
     "env_ids",
     "make_system",

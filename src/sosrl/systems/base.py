@@ -83,12 +83,13 @@ class NominalPolynomial:
 
 @dataclass(frozen=True)
 class ResidualBounds:
-    """What a stated parameter box says about the unknown term `d` (one direction) at N states, every action:
+    """What a stated parameter box says about the unknown term `d` at N states, every action:
 
         mean0 + mean1 . a - (radius0 + radius1 . |a|)  <=  d(s, a)  <=  mean0 + mean1 . a + (radius0 + radius1 . |a|)
 
-    for every parameter value in the box and every action `a` of the action box (m,). Shapes: mean0, radius0
-    (N,); mean1, radius1 (N, m); radius0, radius1 >= 0.
+    for every parameter value in the box and every action `a` of the action box (m,). One uncertainty
+    direction: mean0, radius0 (N,); mean1, radius1 (N, m). k directions: mean0, radius0 (N, k); mean1, radius1
+    (N, k, m), one bound per direction (`direction(j)`). radius0, radius1 >= 0.
     """
 
     mean0: np.ndarray
@@ -96,10 +97,111 @@ class ResidualBounds:
     radius0: np.ndarray
     radius1: np.ndarray
 
+    @property
+    def k(self) -> int:
+        """The number of uncertainty directions bounded (1 for the (N,) form)."""
+        m0 = np.asarray(self.mean0)
+        return 1 if m0.ndim == 1 else int(m0.shape[1])
+
+    def direction(self, j: int) -> ResidualBounds:
+        """The bounds of direction j in the one-direction form ((N,), (N, m))."""
+        if not 0 <= j < self.k:
+            raise ValueError(f"direction {j} outside 0..{self.k - 1}")
+        if np.asarray(self.mean0).ndim == 1:
+            return self
+        return ResidualBounds(self.mean0[:, j], self.mean1[:, j, :], self.radius0[:, j], self.radius1[:, j, :])
+
     def halfwidth(self, action_low, action_high) -> np.ndarray:
-        """The half-width valid for every action of the box [action_low, action_high] (N,)."""
+        """The half-width valid for every action of the box [action_low, action_high]: (N,), or (N, k)."""
         amax = np.maximum(np.abs(np.asarray(action_low, float)), np.abs(np.asarray(action_high, float)))
         return self.radius0 + self.radius1 @ amax
+
+
+@dataclass(frozen=True)
+class Switch:
+    """An indicator `[z_feature < threshold]` of one input feature whose threshold is known only to lie in
+    `[low, high]` (a brake that engages below an uncertain gap, say).
+
+    Below `low` it is on for every threshold of the range, at or above `high` off; in between it is
+    *ambiguous*: either branch may hold, so a model may not claim to know which.
+    """
+
+    feature: int
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.low) and np.isfinite(self.high) and self.low <= self.high):
+            raise ValueError(f"switch threshold range must be finite with low <= high, got [{self.low}, {self.high}]")
+
+
+@dataclass(frozen=True)
+class DirectionInputs:
+    """What the model of one uncertainty direction reads of the state: features `z = matrix @ s` and switches.
+
+    `matrix` (q, n): linear features of the state (rows of the identity select coordinates; a row `e_i - e_j`
+    is a gap), `names` (q,) their names, `scale` (q,) their typical magnitudes (input scaling), `switches`
+    indicators of features with an uncertain threshold (`Switch`). The model's inputs are `z` followed by one
+    0 / 1 value per switch (`features`); at a state where a switch is ambiguous the model of that direction
+    falls back to its prior (sosrl.models.learned).
+    """
+
+    matrix: np.ndarray
+    names: tuple[str, ...]
+    scale: tuple[float, ...]
+    switches: tuple[Switch, ...] = ()
+
+    def __post_init__(self) -> None:
+        M = np.atleast_2d(np.asarray(self.matrix, float))
+        object.__setattr__(self, "matrix", M)
+        q = M.shape[0]
+        if len(self.names) != q or len(self.scale) != q:
+            raise ValueError(f"direction inputs: {q} features need {q} names and scales")
+        if any(not (np.isfinite(c) and c > 0) for c in self.scale):
+            raise ValueError(f"direction inputs: every feature scale must be positive, got {self.scale}")
+        for sw in self.switches:
+            if not 0 <= sw.feature < q:
+                raise ValueError(f"direction inputs: switch feature {sw.feature} outside 0..{q - 1}")
+
+    @classmethod
+    def select(cls, system: ControlAffineSystem, coordinates, switches: tuple[Switch, ...] = ()) -> DirectionInputs:
+        """The features that are the given state coordinates of `system` (scaled by its `state_scale`)."""
+        idx = [int(i) for i in coordinates]
+        M = np.eye(system.state_dim)[idx]
+        return cls(
+            M, tuple(system.state_names[i] for i in idx), tuple(float(system.state_scale[i]) for i in idx), switches
+        )
+
+    @property
+    def n_inputs(self) -> int:
+        """The model's input count: the features and one indicator per switch."""
+        return int(self.matrix.shape[0]) + len(self.switches)
+
+    @property
+    def input_scale(self) -> np.ndarray:
+        """The scale of each model input (the features' scales, 1 for every indicator)."""
+        return np.concatenate([np.asarray(self.scale, float), np.ones(len(self.switches))])
+
+    @property
+    def selected(self) -> np.ndarray | None:
+        """The state coordinates the features are, when every row selects one coordinate (else None)."""
+        M = self.matrix
+        if np.all(np.sum(M != 0, axis=1) == 1) and np.all(M[M != 0] == 1.0):
+            return np.argmax(M != 0, axis=1)
+        return None
+
+    def features(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model inputs at states (N, n): `(Z, ambiguous)`, Z (N, q + switches), ambiguous (N,) bool (some
+        switch's feature lies inside its threshold range; its indicator is then set to 0 and means nothing)."""
+        S = np.atleast_2d(np.asarray(states, float))
+        Z = S @ self.matrix.T
+        ind = np.zeros((len(S), len(self.switches)))
+        amb = np.zeros(len(S), bool)
+        for k, sw in enumerate(self.switches):
+            z = Z[:, sw.feature]
+            ind[:, k] = z < sw.low
+            amb |= (z >= sw.low) & (z < sw.high)
+        return np.hstack([Z, ind]), amb
 
 
 @dataclass(frozen=True)
@@ -153,6 +255,9 @@ class ControlAffineSystem(abc.ABC):
     reference_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None
     #: uncertainty directions whose unknown term does not depend on the action (their models see the state alone)
     action_free_directions: tuple[int, ...] = ()
+    #: per state coordinate, the size of the perturbation with which the calibration benchmark moves the states of a
+    #: trajectory off it (empty: a tenth of `state_scale`)
+    state_perturbation: tuple[float, ...] = ()
 
     def __init__(self, params=None):
         self.params = self.make_params(params)
@@ -252,10 +357,38 @@ class ControlAffineSystem(abc.ABC):
     def residual_prior(self, states: np.ndarray) -> ResidualBounds | None:
         """Bounds of the unknown term before any data, derived from a stated parameter box (states (N, n)).
 
-        Returns None when the system states no parameter box; the learned model then needs an explicit
-        uniform bound (`model.prior_bound`), an assumption rather than a derived bound.
+        One bound per uncertainty direction ((N,) arrays for k = 1, (N, k) for several; `ResidualBounds`), valid
+        for every parameter of the box and every action of the action box. Returns None when the system states
+        no parameter box; the learned model then needs an explicit uniform bound (`model.prior_bound`), an
+        assumption rather than a derived bound.
         """
         return None
+
+    @property
+    def direction_inputs(self) -> tuple[DirectionInputs | None, ...]:
+        """Per uncertainty direction, what its model reads of the state (`DirectionInputs`: linear features of the
+        state and switch indicators); None: every state coordinate, scaled by `state_scale`, no switch (the
+        default). A direction whose unknown term depends on a few coordinates only should say so: a model that
+        reads the others can be moved by them where the term cannot."""
+        return (None,) * self.uncertainty_dim
+
+    def perturbation_scale(self) -> np.ndarray:
+        """`state_perturbation` as an (n,) array (default: a tenth of `state_scale`)."""
+        if self.state_perturbation:
+            return np.asarray(self.state_perturbation, float)
+        return 0.1 * np.asarray(self.state_scale, float)
+
+    def sample_valid_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """`n` states (n, dim) a run could meet, for calibration off the data: by default uniform on `model_box`,
+        kept when inside the constraint set (rejection; at most 100 rounds)."""
+        lo, hi = self.model_box
+        out = np.zeros((0, self.state_dim))
+        for _ in range(100):
+            S = rng.uniform(lo, hi, size=(max(n, 64), self.state_dim))
+            out = np.vstack([out, S[self.in_constraints(S)]])
+            if len(out) >= n:
+                return out[:n]
+        raise ValueError(f"system {self.name!r}: too few uniform states of the model box lie in the constraint set")
 
     @abc.abstractmethod
     def polynomial_nominal(self, degree: int | None = None, box_lo=None, box_hi=None) -> NominalPolynomial:

@@ -76,7 +76,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from sosrl.polynomial import Polynomial, halfplanes
-from sosrl.systems.base import ControlAffineSystem, EpisodeMetric, PhaseProjection
+from sosrl.systems.base import (
+    ControlAffineSystem,
+    DirectionInputs,
+    EpisodeMetric,
+    PhaseProjection,
+    ResidualBounds,
+    Switch,
+)
 from sosrl.systems.registry import register_system
 
 N_CARS = 5
@@ -89,6 +96,22 @@ _T = 2 * N_CARS  # state index of t
 P2, P3, V3, P4, V4, P5, V5 = 2, 4, 5, 6, 7, 8, 9
 #: floor of |gap| in the reward's 500 / gap (a collision gives a large, finite penalty)
 REWARD_GAP_FLOOR = 0.01
+
+
+#: the (min, max) pairs of the prior's parameter box
+PRIOR_RANGES = tuple(
+    (f"{name}_min", f"{name}_max")
+    for name in (
+        "speed_gain",
+        "brake_gain",
+        "brake_distance",
+        "rear_brake_distance",
+        "rear_brake_factor",
+        "damping",
+    )
+)
+#: added to every radius of the prior: the float64 rounding of the residual at positions up to about 1e5 m
+PRIOR_ROUNDING = 1e-9
 
 
 @dataclass(frozen=True)
@@ -121,6 +144,20 @@ class CarFollowingParams:
     start_spacing: float = 6.0
     start_speed: float = 30.0
     start_position_noise: float = 0.0
+    #: the stated parameter box of the prior (module docstring): the other cars' controller and damping, in ranges
+    #: that contain the true and the nominal values
+    speed_gain_min: float = 3.0
+    speed_gain_max: float = 4.5
+    brake_gain_min: float = 15.0
+    brake_gain_max: float = 22.0
+    brake_distance_min: float = 5.75
+    brake_distance_max: float = 6.25
+    rear_brake_distance_min: float = 11.75
+    rear_brake_distance_max: float = 12.25
+    rear_brake_factor_min: float = 0.4
+    rear_brake_factor_max: float = 0.6
+    damping_min: float = 0.0
+    damping_max: float = 0.2
 
     def __post_init__(self) -> None:
         for name in (
@@ -157,6 +194,15 @@ class CarFollowingParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"env.{name} must be a finite number >= 0, got {v!r}")
+        for lo, hi in PRIOR_RANGES:
+            a, b = getattr(self, lo), getattr(self, hi)
+            if not (np.isfinite(a) and np.isfinite(b) and 0 <= a <= b):
+                raise ValueError(f"env.{lo} ({a!r}) and env.{hi} ({b!r}) must be finite with 0 <= {lo} <= {hi}")
+        # the model's brake indicator is the true and the nominal controller's outside the threshold range
+        for name in ("brake_distance", "rear_brake_distance"):
+            v, lo, hi = getattr(self, name), getattr(self, name + "_min"), getattr(self, name + "_max")
+            if not lo <= v <= hi:
+                raise ValueError(f"env.{name} ({v}) must lie in [env.{name}_min, env.{name}_max] = [{lo}, {hi}]")
         if not np.isfinite(self.lead_start_position):
             raise ValueError(f"env.lead_start_position must be finite, got {self.lead_start_position!r}")
         if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
@@ -202,8 +248,7 @@ class CarFollowingSystem(ControlAffineSystem):
     def preset_overrides(cls, algo: str) -> dict:
         """Run-config keys of this system on top of the algorithm preset (module docstring)."""
         out = {
-            "model.mean_degree": 0,
-            "model.prior_bound": 1.0,
+            "model.mean_degree": 2,
             "compensator.max_output": 100.0,
             "agent.learning_starts": 80,
             "agent.noise_sigma": 0.003,
@@ -217,7 +262,8 @@ class CarFollowingSystem(ControlAffineSystem):
 
     # -- the cars' controllers -----------------------------------------------------------------------
     def _others_accel(self, S: np.ndarray, speed_gain: float, brake_gain: float, damping: float) -> np.ndarray:
-        """Accelerations (N, 5) of cars 1-3 and 5 under the simulator's controller (column 3, car 4: 0)."""
+        """Accelerations (N, 5) of cars 1-3 and 5 under the simulator's controller (column 3, car 4: 0), each
+        operation in the order of Cheng et al.'s `Car.getNextAction` / `getNextAction5` and `nextStep`."""
         p = self.params
         P, V, t = S[:, _P], S[:, _V], S[:, _T]
         v_des = np.full_like(P, p.desired_speed)
@@ -225,9 +271,9 @@ class CarFollowingSystem(ControlAffineSystem):
         u = speed_gain * (v_des - V)
         for i in (1, 2):  # cars 2 and 3 brake on the gap to the car in front
             gap = P[:, i - 1] - P[:, i]
-            u[:, i] -= np.where(gap < p.brake_distance, brake_gain * gap, 0.0)
+            u[:, i] = np.where(gap < p.brake_distance, u[:, i] - brake_gain * gap, u[:, i])
         gap5 = P[:, 2] - P[:, 4]  # car 5 looks at car 3
-        u[:, 4] -= np.where(gap5 < p.rear_brake_distance, p.rear_brake_factor * brake_gain * gap5, 0.0)
+        u[:, 4] = np.where(gap5 < p.rear_brake_distance, u[:, 4] - brake_gain * gap5 * p.rear_brake_factor, u[:, 4])
         u[:, 3] = 0.0
         return u - damping * V * np.array([1.0, 1.0, 1.0, 0.0, 1.0])
 
@@ -245,9 +291,11 @@ class CarFollowingSystem(ControlAffineSystem):
         acc = self._others_accel(S, p.speed_gain, p.brake_gain, p.damping)
         acc[:, AGENT_CAR - 1] = u4 - p.damping * S[:, V4]
         out = S.copy()
+        # Cheng et al.'s Car.nextStep, in its order of operations (a start gap of exactly 6 or 12 m sits on a brake
+        # threshold, and another summation order moves it across by a rounding error)
         V1 = S[:, _V] + acc * p.dt
         out[:, _V] = V1
-        out[:, _P] = S[:, _P] + V1 * p.dt + 0.5 * acc * p.dt**2
+        out[:, _P] = 0.5 * acc * p.dt**2 + V1 * p.dt + S[:, _P]
         out[:, _T] = S[:, _T] + p.dt
         return out
 
@@ -271,11 +319,124 @@ class CarFollowingSystem(ControlAffineSystem):
 
     @property
     def uncertainty_directions(self):
-        rows = (P3, V3, P4, V4, P5, V5) + ((P2,) if self.params.anticipation_gain > 0 else ())
+        rows = self._direction_rows()
         E = np.zeros((self.state_dim, len(rows)))
         for j, row in enumerate(rows):
             E[row, j] = 1.0
         return E
+
+    # -- the prior and what each direction's model reads ---------------------------------------------
+    def _follower_accel_range(self, S: np.ndarray, car: int, front: int, rear: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The range (N,), (N,) of car `car`'s true acceleration (0-based index) over the parameter box:
+
+            kp (v_des - v) - [gap < b] f kb gap - kd v,     gap = p_front - p_car,
+
+        kp, kb, kd, the threshold b and (car 5, `rear`) the factor f each in its range of the box; the three
+        terms depend on different parameters, so the range is the sum of their ranges (exact). Between the
+        thresholds' lower and upper ends the brake may or may not be on: both branches are in the range."""
+        p = self.params
+        P, V = S[:, _P], S[:, _V]
+
+        def scaled(x, lo, hi):  # the range of c x for c in [lo, hi]
+            a, b = lo * x, hi * x
+            return np.minimum(a, b), np.maximum(a, b)
+
+        s_lo, s_hi = scaled(p.desired_speed - V[:, car], p.speed_gain_min, p.speed_gain_max)
+        d_lo, d_hi = scaled(-V[:, car], p.damping_min, p.damping_max)
+        f_lo, f_hi = (p.rear_brake_factor_min, p.rear_brake_factor_max) if rear else (1.0, 1.0)
+        t_lo, t_hi = (
+            (p.rear_brake_distance_min, p.rear_brake_distance_max)
+            if rear
+            else (p.brake_distance_min, p.brake_distance_max)
+        )
+        gap = P[:, front] - P[:, car]
+        b_lo, b_hi = scaled(-gap, f_lo * p.brake_gain_min, f_hi * p.brake_gain_max)
+        on, off = gap < t_lo, gap >= t_hi
+        b_lo = np.where(on, b_lo, np.where(off, 0.0, np.minimum(b_lo, 0.0)))
+        b_hi = np.where(on, b_hi, np.where(off, 0.0, np.maximum(b_hi, 0.0)))
+        return s_lo + d_lo + b_lo, s_hi + d_hi + b_hi
+
+    def residual_prior(self, states):
+        """Bounds of the unknown term along every direction at states (N, 11), every parameter of the box and every
+        action (module docstring): `ResidualBounds` with (N, k) arrays.
+
+        A follower's true acceleration `A` lies in its range (`_follower_accel_range`) and the nominal model's
+        `A_nom` is known at the state; the residual of its speed row is `dt (A - A_nom)`, of its position row
+        `dt^2 (1.5 A - 0.5 A_nom)` (the true position update uses the updated speed), both monotone in `A`.
+        Car 4: `dt^2 a + dt^2 (0.5 kd_nom - 1.5 kd) v4` (position) and `dt (kd_nom - kd) v4` (speed), kd in the
+        damping range. Every radius has `PRIOR_ROUNDING` added."""
+        p = self.params
+        S = np.atleast_2d(np.asarray(states, float))
+        N, dt = len(S), p.dt
+        nominal = self._others_accel(S, p.nominal_speed_gain, p.nominal_brake_gain, p.nominal_damping)
+        cols = {}
+        followers = {P3: (2, 1, False), P5: (4, 2, True), P2: (1, 0, False)}
+        for row, (car, front, rear) in followers.items():
+            lo, hi = self._follower_accel_range(S, car, front, rear)
+            an = nominal[:, car]
+            cols[row] = (dt * dt * (1.5 * lo - 0.5 * an), dt * dt * (1.5 * hi - 0.5 * an))
+            cols[row + 1] = (dt * (lo - an), dt * (hi - an))
+        v4, kd_n = S[:, V4], p.nominal_damping
+        kd = np.array([p.damping_min, p.damping_max])
+        pos = dt * dt * (0.5 * kd_n - 1.5 * kd[None, :]) * v4[:, None]
+        vel = dt * (kd_n - kd[None, :]) * v4[:, None]
+        cols[P4] = (pos.min(axis=1), pos.max(axis=1))
+        cols[V4] = (vel.min(axis=1), vel.max(axis=1))
+        rows = self._direction_rows()
+        lo = np.stack([cols[r][0] for r in rows], axis=1)
+        hi = np.stack([cols[r][1] for r in rows], axis=1)
+        mean1 = np.zeros((N, len(rows), 1))
+        mean1[:, rows.index(P4), 0] = (
+            dt * dt
+        )  # the nominal position update weighs the action by 0.5 dt^2, the plant by 1.5
+        return ResidualBounds(0.5 * (lo + hi), mean1, 0.5 * (hi - lo) + PRIOR_ROUNDING, np.zeros((N, len(rows), 1)))
+
+    def _direction_rows(self) -> list[int]:
+        return [P3, V3, P4, V4, P5, V5] + ([P2] if self.params.anticipation_gain > 0 else [])
+
+    @property
+    def direction_inputs(self):
+        """Cars 3 and 5 (and car 2, the anticipation direction): the gap to the car each brakes on and its own
+        speed, with the brake switch at that gap (threshold range `brake_distance_min..max`, car 5
+        `rear_brake_distance_min..max`); car 4: its speed. No direction reads time or another car."""
+        p = self.params
+        n = self.state_dim
+
+        def gap_and_speed(front: int, car: int, lo: float, hi: float) -> DirectionInputs:
+            M = np.zeros((2, n))
+            M[0, _P[front]], M[0, _P[car]], M[1, _V[car]] = 1.0, -1.0, 1.0
+            names = (f"p{front + 1} - p{car + 1}", f"v{car + 1}")
+            return DirectionInputs(M, names, (10.0, 10.0), (Switch(0, lo, hi),))
+
+        car3 = gap_and_speed(1, 2, p.brake_distance_min, p.brake_distance_max)
+        car5 = gap_and_speed(2, 4, p.rear_brake_distance_min, p.rear_brake_distance_max)
+        car4 = DirectionInputs.select(self, [V4])
+        out = (car3, car3, car4, car4, car5, car5)
+        if p.anticipation_gain > 0:
+            out += (gap_and_speed(0, 1, p.brake_distance_min, p.brake_distance_max),)
+        return out
+
+    #: the calibration benchmark's perturbation of a trajectory: 1 m on every position, 3 m/s on every speed
+    state_perturbation = (1.0, 3.0) * N_CARS + (0.0,)
+
+    def sample_valid_states(self, rng, n):
+        """Cars in order: car 1 within the distance the episode covers at 1.2 x the desired speed, the gaps of
+        cars 1-2 and 2-3 in [min_gap / 2, 3 start_spacing], car 4's two gaps in [min_gap, 3 start_spacing],
+        speeds of cars 1-3 and 5 within 1.5 lead amplitudes below and one above the desired speed, car 4's
+        within two, time over the episode."""
+        p = self.params
+        T = p.dt * p.episode_steps
+        S = np.zeros((n, self.state_dim))
+        top = 3.0 * p.start_spacing
+        gaps = np.column_stack([rng.uniform(0.5 * p.min_gap, top, (n, 2)), rng.uniform(p.min_gap, top, (n, 2))])
+        S[:, _P[0]] = p.lead_start_position + rng.uniform(0.0, 1.2 * p.desired_speed * T, n)
+        for i in range(1, N_CARS):
+            S[:, _P[i]] = S[:, _P[i - 1]] - gaps[:, i - 1]
+        a = p.lead_amplitude
+        S[:, _V] = rng.uniform(p.desired_speed - 1.5 * a, p.desired_speed + a, (n, N_CARS))
+        S[:, V4] = rng.uniform(p.desired_speed - 2.0 * a, p.desired_speed + 2.0 * a, n)
+        S[:, _T] = rng.uniform(0.0, T, n)
+        return S
 
     def polynomial_nominal(self, degree=None, box_lo=None, box_hi=None):
         raise ValueError(

@@ -82,11 +82,20 @@ import numpy as np
 from sosrl.chebyshev import ChebyshevModel
 from sosrl.control import dlqr, robust_admissible_set
 from sosrl.polynomial import Polynomial, halfplanes
-from sosrl.systems.base import ControlAffineSystem, EpisodeMetric, NominalPolynomial, PhaseProjection
+from sosrl.systems.base import (
+    ControlAffineSystem,
+    DirectionInputs,
+    EpisodeMetric,
+    NominalPolynomial,
+    PhaseProjection,
+    ResidualBounds,
+)
 from sosrl.systems.registry import register_system
 
 #: the admissible-planes preset per parameter set (a few seconds of linear programs each)
 _ADMISSIBLE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+#: the prior's sampled range per parameter set (`CartPoleSystem.residual_prior`)
+_PRIOR: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 #: the state coordinates, in safe-control-gym's order
 STATE_NAMES = ("x", "x_dot", "theta", "theta_dot")
 #: safety factor of the dense bound of a dropped (not interpolated) term
@@ -95,6 +104,8 @@ DROPPED_TERM_SAFETY = 1.1
 DROPPED_TERM_POINTS = 20001
 #: relative size below which an interpolation coefficient of the wrong parity is rounding noise
 PARITY_TOL = 1e-10
+#: the true plant's integrators within a control step (`env.integrator`)
+INTEGRATORS = ("semi-implicit", "rk4")
 
 
 @dataclass(frozen=True)
@@ -118,8 +129,18 @@ class CartPoleParams:
     theta0_bound: float = 0.105
     theta_dot0_bound: float = 0.35
     episode_steps: int = 125
+    #: the stated parameter box of the prior (module docstring): the pole's mass and half-length
+    pole_mass_min: float = 0.09
+    pole_mass_max: float = 0.15
+    pole_length_min: float = 0.45
+    pole_length_max: float = 0.75
     invariant_lqr_r: float = 0.3  # the admissible-planes preset: LQR weights Q = I, R = this, of the nominal model
     invariant_w_bar: float = 0.015  # ... and the disturbance bound of both velocity increments it is robust to
+    #: the true plant's integration within one control step (module docstring): this many sub-steps of dt / substeps
+    #: (40: safe-control-gym's 1 kHz simulation at 25 Hz control; 1: one step per control step, the nominal model's)
+    substeps: int = 40
+    #: ... each a semi-implicit Euler step (PyBullet's integrator) or a classical Runge-Kutta step ("rk4")
+    integrator: str = "semi-implicit"
 
     def __post_init__(self) -> None:
         for name in (
@@ -165,6 +186,14 @@ class CartPoleParams:
                 )
         if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
             raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
+        for lo, hi in (("pole_mass_min", "pole_mass_max"), ("pole_length_min", "pole_length_max")):
+            a, b = getattr(self, lo), getattr(self, hi)
+            if not (isinstance(a, (int, float)) and isinstance(b, (int, float)) and np.isfinite(a) and 0 < a <= b):
+                raise ValueError(f"env.{lo} ({a!r}) and env.{hi} ({b!r}) must be finite with 0 < {lo} <= {hi}")
+        if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or self.substeps < 1:
+            raise ValueError(f"env.substeps must be a positive integer, got {self.substeps!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"env.integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
 
     @property
     def limits(self) -> np.ndarray:
@@ -186,6 +215,35 @@ def acceleration_terms(theta, pole_mass: float, pole_length: float, cart_mass: f
     g2 = -c / (total * denom)
     k = ml * c / total
     return (-k * a2, ml * s / total - k * b2, 1.0 / total - k * g2), (a2, b2, g2)
+
+
+def _cartpole_prior(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
+    """The sampled range (k,), (k,) of the unknown term over the model box, the force box and the parameter box
+    (`CartPoleSystem.residual_prior`), cached per parameter set."""
+    p = system.params
+    key = dataclasses.astuple(p)
+    if key in _PRIOR:
+        return _PRIOR[key]
+    n_pole, n_force, n_param = system.PRIOR_GRID
+    lo, hi = system.model_box
+    th, thd = np.meshgrid(np.linspace(lo[2], hi[2], n_pole), np.linspace(lo[3], hi[3], n_pole), indexing="ij")
+    S = np.zeros((th.size, 4))
+    S[:, 2], S[:, 3] = th.ravel(), thd.ravel()
+    F = np.linspace(-p.max_force, p.max_force, n_force)
+    SS, FF = np.repeat(S, n_force, axis=0), np.tile(F, len(S))
+    nominal = np.stack([system.nominal_affine(s)[0] for s in S])
+    B = np.stack([system.nominal_affine(s)[1][:, 0] for s in S])
+    E = system.uncertainty_directions
+    nom = np.repeat(nominal, n_force, axis=0) + np.repeat(B, n_force, axis=0) * FF[:, None]
+    E_inv = np.linalg.pinv(E)
+    d_lo, d_hi = np.full(E.shape[1], np.inf), np.full(E.shape[1], -np.inf)
+    for m in np.linspace(p.pole_mass_min, p.pole_mass_max, n_param):
+        for length in np.linspace(p.pole_length_min, p.pole_length_max, n_param):
+            S1 = system._step_batch(SS, FF, float(m), float(length), int(p.substeps), p.integrator == "rk4")
+            D = (S1 - nom) @ E_inv.T
+            d_lo, d_hi = np.minimum(d_lo, D.min(axis=0)), np.maximum(d_hi, D.max(axis=0))
+    _PRIOR[key] = (d_lo, d_hi)
+    return d_lo, d_hi
 
 
 @register_system("cartpole", "sosrl/SafeCartPole-v0")
@@ -212,18 +270,52 @@ class CartPoleSystem(ControlAffineSystem):
         return np.array([self.params.max_force])
 
     # -- plant ---------------------------------------------------------------------------------------
-    def _step_batch(self, S: np.ndarray, F: np.ndarray, pole_mass: float, pole_length: float) -> np.ndarray:
-        """Barto's equations and one semi-implicit Euler step for states (N, 4) and forces (N,)."""
+    def _accelerations(self, th, thd, F, pole_mass: float, pole_length: float):
+        """Barto's `(x_ddot, theta_ddot)` at pole angles th, rates thd and forces F (arrays)."""
         p = self.params
-        x, xd, th, thd = S[:, 0], S[:, 1], S[:, 2], S[:, 3]
         total, ml = p.cart_mass + pole_mass, pole_mass * pole_length
         c, s = np.cos(th), np.sin(th)
         temp = (F + ml * thd * thd * s) / total
         thdd = (p.gravity * s - c * temp) / (pole_length * (4.0 / 3.0 - pole_mass * c * c / total))
-        xdd = temp - ml * thdd * c / total
-        xd1 = xd + p.dt * xdd
-        thd1 = thd + p.dt * thdd
-        return np.stack([x + p.dt * xd1, xd1, th + p.dt * thd1, thd1], axis=1)
+        return temp - ml * thdd * c / total, thdd
+
+    def _step_batch(
+        self, S: np.ndarray, F: np.ndarray, pole_mass: float, pole_length: float, substeps: int = 1, rk4: bool = False
+    ) -> np.ndarray:
+        """Barto's equations over one control step for states (N, 4) and forces (N,) held over the step: `substeps`
+        semi-implicit Euler steps of dt / substeps (velocities first, positions with the new velocities), or
+        `substeps` classical Runge-Kutta steps (`rk4`)."""
+        h = self.params.dt / substeps
+        x, xd, th, thd = (S[:, i].copy() for i in range(4))
+        for _ in range(substeps):
+            if rk4:
+                x, xd, th, thd = self._rk4(x, xd, th, thd, F, h, pole_mass, pole_length)
+                continue
+            xdd, thdd = self._accelerations(th, thd, F, pole_mass, pole_length)
+            xd = xd + h * xdd
+            thd = thd + h * thdd
+            x = x + h * xd
+            th = th + h * thd
+        return np.stack([x, xd, th, thd], axis=1)
+
+    def _rk4(self, x, xd, th, thd, F, h: float, pole_mass: float, pole_length: float):
+        """One classical Runge-Kutta step of length h of `(x, x_dot, theta, theta_dot)' = (x_dot, x_ddot, theta_dot,
+        theta_ddot)`."""
+
+        def f(y):
+            xdd, thdd = self._accelerations(y[2], y[3], F, pole_mass, pole_length)
+            return (y[1], xdd, y[3], thdd)
+
+        y = (x, xd, th, thd)
+        k1 = f(y)
+        k2 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k1)))
+        k3 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k2)))
+        k4 = f(tuple(a + h * b for a, b in zip(y, k3)))
+        return tuple(a + h / 6.0 * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4))
+
+    def _true_batch(self, S: np.ndarray, F: np.ndarray) -> np.ndarray:
+        p = self.params
+        return self._step_batch(S, F, p.pole_mass, p.pole_length, int(p.substeps), p.integrator == "rk4")
 
     def _force(self, actions, n: int) -> np.ndarray:
         a = np.asarray(actions, float).reshape(n, -1)[:, 0]
@@ -231,11 +323,11 @@ class CartPoleSystem(ControlAffineSystem):
 
     def true_step(self, state, action):
         S = np.asarray(state, float).reshape(1, 4)
-        return self._step_batch(S, self._force(action, 1), self.params.pole_mass, self.params.pole_length)[0]
+        return self._true_batch(S, self._force(action, 1))[0]
 
     def true_step_batch(self, states, actions):
         S = np.atleast_2d(np.asarray(states, float))
-        return self._step_batch(S, self._force(actions, len(S)), self.params.pole_mass, self.params.pole_length)
+        return self._true_batch(S, self._force(actions, len(S)))
 
     # -- nominal model -------------------------------------------------------------------------------
     def _nominal_terms(self, theta):
@@ -254,17 +346,55 @@ class CartPoleSystem(ControlAffineSystem):
 
     @property
     def uncertainty_directions(self):
+        """The velocity increments of the cart and of the pole, `[dt, 1]` on their position and velocity rows, and,
+        when the plant integrates in sub-steps, the position corrections of the cart and of the pole (what the
+        sub-steps add to `x'` and `theta'` beyond `dt` times the new velocity: up to about `dt^2 / 2` times the
+        acceleration)."""
         dt = self.params.dt
-        return np.array([[dt, 0.0], [1.0, 0.0], [0.0, dt], [0.0, 1.0]])
+        E = np.array([[dt, 0.0], [1.0, 0.0], [0.0, dt], [0.0, 1.0]])
+        if self.params.substeps > 1:
+            E = np.hstack([E, np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [0.0, 0.0]])])
+        return E
+
+    @property
+    def direction_inputs(self):
+        """Every direction depends on the pole's angle and rate (and the force) only: Barto's equations read neither
+        the cart's position nor its speed."""
+        return (DirectionInputs.select(self, [2, 3]),) * self.uncertainty_dim
+
+    #: samples per coordinate of the pole's (theta, theta_dot) grid, of the force and of each parameter range in the
+    #: prior's dense evaluation (module docstring)
+    PRIOR_GRID = (21, 11, 5)
+    #: the prior's half-widths are the sampled half-ranges times this
+    PRIOR_SAFETY = 1.2
+
+    def residual_prior(self, states):
+        """A uniform bound of every direction's unknown term over the model box, the force box and the parameter box
+        (`pole_mass_min..max`, `pole_length_min..max`), by dense evaluation (`PRIOR_GRID`: the pole's angle and rate
+        on a grid of the box, where the term's extremes lie, the cart at rest at the origin: the term does not
+        depend on the cart) of the plant for each parameter pair of the grid, its half-range widened by
+        `PRIOR_SAFETY`: `ResidualBounds` (N, k), the same at every state. A sampled bound, not a proof."""
+        lo, hi = _cartpole_prior(self)
+        N, k = len(np.atleast_2d(states)), self.uncertainty_dim
+        mean0 = np.broadcast_to(0.5 * (lo + hi), (N, k)).copy()
+        radius0 = np.broadcast_to(0.5 * (hi - lo) * self.PRIOR_SAFETY, (N, k)).copy()
+        return ResidualBounds(mean0, np.zeros((N, k, 1)), radius0, np.zeros((N, k, 1)))
 
     def disturbance_target(self, state, action, next_state) -> np.ndarray:
-        # the velocity rows alone define d (the position rows are x + dt x_dot' exactly)
+        # the velocity rows define the velocity increments; with sub-steps the position rows' remainder beyond dt
+        # times them is the position corrections (without sub-steps the position rows are x + dt x_dot' exactly)
         c, B = self.nominal_affine(state)
         a = float(self._force(action, 1)[0])
-        s1 = np.asarray(next_state, float)
-        return np.array([s1[1] - (c[1] + B[1, 0] * a), s1[3] - (c[3] + B[3, 0] * a)])
+        r = np.asarray(next_state, float) - (c + B[:, 0] * a)
+        d = np.array([r[1], r[3]])
+        if self.params.substeps > 1:
+            dt = self.params.dt
+            d = np.r_[d, r[0] - dt * r[1], r[2] - dt * r[3]]
+        return d
 
     def with_true_nominal(self) -> CartPoleSystem:
+        """The same system whose nominal model has the true pole (still one Euler step per control step; the plant
+        integrates in `substeps`)."""
         p = self.params
         return CartPoleSystem(dataclasses.replace(p, nominal_pole_mass=p.pole_mass, nominal_pole_length=p.pole_length))
 
@@ -275,7 +405,8 @@ class CartPoleSystem(ControlAffineSystem):
 
     def polynomial_nominal(self, degree: int | None = None, box_lo=None, box_hi=None) -> NominalPolynomial:
         """The nominal model with `A_j`, `g_j` (degree `degree`, default 3) and `B_j` (degree `degree - 2`)
-        interpolated in theta on the box (see the module docstring); remainder (2,) along the two directions."""
+        interpolated in theta on the box (see the module docstring); remainder (k,) along the directions (0 along
+        the position corrections: the nominal model's position rows are exact)."""
         lo, hi = self.model_box
         box_lo = lo if box_lo is None else np.asarray(box_lo, float)
         box_hi = hi if box_hi is None else np.asarray(box_hi, float)
@@ -331,6 +462,7 @@ class CartPoleSystem(ControlAffineSystem):
                 (Polynomial.from_terms(theta_terms(g_c, p.dt * p.dt), names),),
                 (Polynomial.from_terms(theta_terms(g_c, p.dt), names),),
             ]
+        remainder = np.r_[remainder, np.zeros(self.uncertainty_dim - 2)]
         return NominalPolynomial(
             tuple(F),
             tuple(G),
@@ -425,9 +557,10 @@ class CartPoleSystem(ControlAffineSystem):
         D = np.diag(1.0 / self.params.limits)
         return np.vstack([D, -D])
 
-    #: the uniform bound of both unknown velocity increments before any data (`model.prior_bound`): the true
-    #: mismatch of the x1.4 pole reaches about 0.0063 (cart) and 0.202 (pole) over the constraint box and the
-    #: force box (dense sampling); 0.25 covers both, so episode 1's certificates rest on a true interval
+    #: a uniform bound of every direction's unknown term that a run may state instead of the parameter box
+    #: (`model.prior_bound`): the true mismatch of the x1.4 pole reaches about 0.007 (cart) and 0.22 (pole) in the
+    #: velocity increments and 0.008 / 0.014 in the position corrections over the constraint box and the force box
+    #: (dense sampling); 0.25 covers all four
     PRIOR_BOUND = 0.25
 
     #: nodes per coordinate of the grid on which the SOS filter's model bound over C is computed (11^4 = 14,641
@@ -436,12 +569,11 @@ class CartPoleSystem(ControlAffineSystem):
 
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
-        """Run-config keys of this system: the prior bound of its two uncertainty directions (PRIOR_BOUND) and,
-        for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by
+        """Run-config keys of this system: for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by
         default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
         back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `admissible-planes` preset
         and counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
-        out = {"model.prior_bound": cls.PRIOR_BOUND}
+        out = {}
         if algo == "ddpg-sosp":
             out["barrier.bound_grid"] = list(cls.BOUND_GRID)
             out["barrier.resynthesize"] = False
@@ -467,7 +599,8 @@ class CartPoleSystem(ControlAffineSystem):
         A, B = self.nominal_linearization()
         K, _ = dlqr(A, B, np.diag(np.asarray(q_diag, float)), np.array([[float(r)]]))
         C = np.vstack([np.diag(1.0 / p.limits), K / p.max_force])
-        return robust_admissible_set(A - B @ K, C, self.uncertainty_directions, [float(w_bar)] * 2, max_steps=max_steps)
+        E = self.uncertainty_directions[:, :2]  # the velocity increments (the preset's disturbance model)
+        return robust_admissible_set(A - B @ K, C, E, [float(w_bar)] * 2, max_steps=max_steps)
 
     def _admissible_preset(self) -> dict:
         H, b = self.admissible_halfplanes()
