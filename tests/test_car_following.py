@@ -413,3 +413,113 @@ def test_ddpg_sosp_trains_two_episodes_with_certified_steps(tmp_path):
     # episode 2 runs with the six GPs fitted on episode 1: every applied action is certified
     assert sum(int(r["certified"]) for r in ep2) == 80
     assert int(res.episodes[1]["unsafe_steps"]) == 0 and float(res.episodes[1]["min_gap"]) >= 2.0
+
+
+# -- the prior and the model's inputs ------------------------------------------------------------------------
+def _near_thresholds(sysm, rng, n):
+    """Valid states whose brake gaps (cars 2, 3 to the car in front, car 5 to car 3) lie near their thresholds."""
+    S = sysm.sample_valid_states(rng, n)
+    g12, g23 = rng.uniform(5.5, 6.5, n), rng.uniform(5.5, 6.5, n)
+    S[:, 2], S[:, 4] = S[:, 0] - g12, S[:, 0] - g12 - g23
+    S[:, 8] = S[:, 4] - rng.uniform(11.5, 12.5, n)
+    S[:, 6] = rng.uniform(S[:, 8] + 2.0, S[:, 4] - 2.0)  # car 4 between cars 3 and 5, both gaps >= 2 m
+    return S
+
+
+@pytest.mark.parametrize(
+    "truth",
+    [
+        {},
+        {"speed_gain": 4.5, "brake_gain": 15.0, "damping": 0.2, "rear_brake_factor": 0.6},
+        {"brake_distance": 5.75, "rear_brake_distance": 12.25, "brake_gain": 22.0, "damping": 0.0},
+        {"brake_distance": 6.25, "rear_brake_distance": 11.75, "speed_gain": 3.0, "rear_brake_factor": 0.4},
+    ],
+)
+def test_the_prior_covers_the_term_for_every_plant_of_its_box(truth, rng):
+    """The stated parameter box's prior (of the default system) contains the unknown term of any plant whose
+    parameters lie in the box, thresholds at either end of their ranges included, on random valid states and on
+    states whose gaps sit at the brake thresholds, for full throttle, full brake and random actions."""
+    prior_sys, plant = CarFollowingSystem(), make_system("car-following", truth)
+    S = np.vstack([prior_sys.sample_valid_states(rng, 3000), _near_thresholds(prior_sys, rng, 3000)])
+    A = np.concatenate([np.full(2000, 100.0), np.full(2000, -100.0), rng.uniform(-100, 100, 2000)])[:, None]
+    S1 = plant.true_step_batch(S, A)
+    D = np.array([prior_sys.disturbance_target(s, a, s1) for s, a, s1 in zip(S, A, S1)])
+    pr = prior_sys.residual_prior(S)
+    assert pr.mean0.shape == (6000, 7) and pr.k == 7
+    centre = pr.mean0 + pr.mean1[:, :, 0] * A
+    assert np.all(np.abs(D - centre) <= pr.halfwidth(prior_sys.action_low, prior_sys.action_high))
+    if not truth:  # the true term exceeds the former uniform bound 1.0 somewhere: it was not a bound
+        assert np.abs(D).max() > 1.0
+
+
+def test_a_prior_box_that_excludes_the_truth_misses_it(rng):
+    prior_sys = make_system("car-following", {"brake_gain_min": 10.0, "brake_gain_max": 12.0})
+    S = _near_thresholds(prior_sys, rng, 2000)
+    A = np.zeros((len(S), 1))
+    S1 = CarFollowingSystem().true_step_batch(S, A)
+    D = np.array([prior_sys.disturbance_target(s, a, s1) for s, a, s1 in zip(S, A, S1)])
+    pr = prior_sys.residual_prior(S)
+    assert np.any(np.abs(D - pr.mean0) > pr.halfwidth(prior_sys.action_low, prior_sys.action_high))
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"speed_gain_min": 5.0}, r"env\.speed_gain_min"),
+        ({"damping_min": -0.1}, r"env\.damping_min"),
+        ({"brake_distance_min": 6.5, "brake_distance_max": 7.0}, r"env\.brake_distance "),
+        ({"rear_brake_distance_max": 11.9}, r"env\.rear_brake_distance "),
+    ],
+)
+def test_bad_prior_boxes_are_refused_by_name(bad, match):
+    with pytest.raises(ValueError, match=match):
+        make_system("car-following", bad)
+
+
+def test_each_direction_reads_only_what_its_term_depends_on(rng):
+    """Cars 3 and 5 (and car 2) read the gap each brakes on and their own speed, car 4 its speed: moving car 4
+    leaves the intervals of the other cars' directions unchanged, exactly, after data too."""
+    sysm = CarFollowingSystem()
+    inputs = sysm.direction_inputs
+    assert [inp.names for inp in inputs] == [
+        ("p2 - p3", "v3"),
+        ("p2 - p3", "v3"),
+        ("v4",),
+        ("v4",),
+        ("p3 - p5", "v5"),
+        ("p3 - p5", "v5"),
+        ("p1 - p2", "v2"),
+    ]
+    assert [(sw.low, sw.high) for sw in inputs[0].switches] == [(5.75, 6.25)]
+    assert [(sw.low, sw.high) for sw in inputs[4].switches] == [(11.75, 12.25)]
+    model, data = reference_model(sysm, n_episodes=2, seed=0)
+    others = [0, 1, 4, 5, 6]
+    for s in data["states"][::9]:
+        moved = s.copy()
+        moved[P4] += rng.uniform(-1.0, 1.0)
+        moved[V4] += rng.uniform(-3.0, 3.0)
+        a, b = model.intervals(s), model.intervals(moved)
+        for j in others:
+            assert (a[j].mean0, a[j].halfwidth) == (b[j].mean0, b[j].halfwidth)
+    # and every direction has an interval (the public interval() of several directions)
+    ivs = model.interval(data["states"][40])
+    assert isinstance(ivs, tuple) and len(ivs) == 7 and {iv.source for iv in ivs} <= {"gp", "prior"}
+
+
+def test_an_ambiguous_brake_switch_falls_back_to_the_prior(rng):
+    """Inside a threshold's range either branch may hold: the direction's interval is then its prior's, which covers
+    the brake engaged and released; a gap outside the range uses the GP."""
+    sysm = CarFollowingSystem()
+    model, data = reference_model(sysm, n_episodes=2, seed=0)
+    s = data["states"][30].copy()
+    for gap, expect in ((6.0, "prior"), (5.0, "gp"), (7.0, "gp")):
+        s[P3] = s[2] - gap
+        iv = model.intervals(s)[1]  # car 3's speed
+        assert iv.source == expect, gap
+        if expect == "prior":
+            pr = sysm.residual_prior(s[None])
+            assert iv.mean0 == pytest.approx(pr.mean0[0, 1]) and iv.halfwidth >= pr.radius0[0, 1]
+            for b in (5.8, 6.2):  # a true threshold on either side of the gap, both in the stated range
+                plant = make_system("car-following", {"brake_distance": b})
+                d = sysm.disturbance_target(s, [0.0], plant.true_step(s, [0.0]))[1]
+                assert abs(d - iv.mean0) <= iv.halfwidth

@@ -363,3 +363,90 @@ def test_two_inputs_train_end_to_end_with_certified_steps(tmp_path):
     assert sum(int(r["certified"]) for r in ep2) == 40
     assert all(float(r["action_1"]) ** 2 <= 1.0 and float(r["action_2"]) ** 2 <= 1.0 for r in ep2)
     assert int(res.episodes[1]["unsafe_steps"]) == 0
+
+
+# -- every direction's interval, the declared inputs ---------------------------------------------------------
+def test_interval_gives_every_directions_interval_and_step_model_folds_them_in(fitted):
+    sysm, model, _ = fitted
+    rng = np.random.default_rng(4)
+    S = rng.uniform(-0.8, 0.8, (20, 2))
+    m0, m1, half, prior = model.interval_arrays(S)
+    assert m0.shape == (20, 2) and m1.shape == (20, 2, 2) and half.shape == (20, 2) and not prior.any()
+    for i, s in enumerate(S):
+        ivs = model.interval(s)
+        assert isinstance(ivs, tuple) and len(ivs) == 2 and all(iv.source == "gp" for iv in ivs)
+        assert model.intervals(s) == ivs
+        step = model.step_model(s)
+        c, B = sysm.nominal_affine(s)
+        np.testing.assert_allclose(step.c, c + model.E @ [iv.mean0 for iv in ivs], atol=1e-15)
+        np.testing.assert_allclose(step.B, B + model.E @ np.stack([iv.mean1 for iv in ivs]), atol=1e-15)
+        np.testing.assert_allclose(step.hi, [iv.halfwidth for iv in ivs], atol=1e-15)
+        np.testing.assert_allclose(step.lo, -step.hi, atol=0)
+        np.testing.assert_allclose([iv.mean0 for iv in ivs], m0[i], atol=1e-12)
+        np.testing.assert_allclose([iv.halfwidth for iv in ivs], half[i], atol=1e-12)
+
+
+def test_one_direction_keeps_its_interval_and_intervals_is_a_tuple_of_one():
+    from sosrl.systems import PendulumSystem
+
+    m = LearnedModel(PendulumSystem())
+    iv = m.interval(np.array([0.3, 0.5]))
+    assert not isinstance(iv, tuple) and m.intervals(np.array([0.3, 0.5])) == (iv,)
+
+
+@dataclass(frozen=True)
+class _SplitParams(PlanarParams):
+    pass
+
+
+@sosrl.register_system("toy-planar-split", "sosrl/ToyPlanarSplit-v0")
+class ToyPlanarSplit(ToyPlanar):
+    """The planar toy whose directions declare what their terms depend on: x's term 0.2 sin(y) reads y only, y's
+    term -0.2 sin(x) reads x only."""
+
+    params_class = _SplitParams
+
+    @property
+    def direction_inputs(self):
+        from sosrl.systems import DirectionInputs
+
+        return (DirectionInputs.select(self, [1]), DirectionInputs.select(self, [0]))
+
+
+def test_declared_inputs_make_a_direction_blind_to_the_other_coordinates():
+    sysm = ToyPlanarSplit()
+    model, _ = reference_model(sysm, n_episodes=6, seed=3, noise_std=0.5)
+    assert [g.state_dim for g in model.gps] == [1, 1]
+    s = np.array([0.2, -0.3])
+    a, b = model.intervals(s), model.intervals(s + np.array([0.5, 0.0]))  # x moves: x's own term reads y only
+    assert (a[0].mean0, a[0].halfwidth) == (b[0].mean0, b[0].halfwidth) and a[1].mean0 != b[1].mean0
+    # the learned polynomial model lifts each direction's polynomial to the state's coordinates
+    pm = polynomial_model(model, [-0.5, -0.5], [0.5, 0.5], n_grid=11)
+    rng = np.random.default_rng(2)
+    S, A = rng.uniform(-0.5, 0.5, (100, 2)), rng.uniform(-1, 1, (100, 2))
+    W = np.array([sysm.true_step(s, a) for s, a in zip(S, A)]) - pm.next_state(S, A)
+    assert np.all(pm.lo - 1e-9 <= W) and np.all(pm.hi + 1e-9 >= W)
+    # a GP that reads the wrong number of inputs is refused by name
+    from sosrl.models.learned import default_gp
+
+    with pytest.raises(ValueError, match=r"the GP of direction 0 .* reads 2 inputs"):
+        LearnedModel(sysm, prior_bound=0.1, gps=[default_gp(sysm, 0.1), default_gp(sysm, 0.1, direction=1)])
+
+
+def test_direction_inputs_refuse_bad_declarations_by_name():
+    from sosrl.systems import DirectionInputs, Switch
+
+    with pytest.raises(ValueError, match="2 features need 2 names and scales"):
+        DirectionInputs(np.eye(2), ("x",), (1.0, 1.0))
+    with pytest.raises(ValueError, match="scale must be positive"):
+        DirectionInputs(np.eye(2), ("x", "y"), (1.0, 0.0))
+    with pytest.raises(ValueError, match=r"switch feature 2 outside 0\.\.1"):
+        DirectionInputs(np.eye(2), ("x", "y"), (1.0, 1.0), (Switch(2, 0.0, 1.0),))
+    with pytest.raises(ValueError, match="low <= high"):
+        Switch(0, 1.0, 0.0)
+    inp = DirectionInputs(np.array([[1.0, -1.0]]), ("x - y",), (1.0,), (Switch(0, 0.0, 0.5),))
+    Z, amb = inp.features(np.array([[1.0, 2.0], [1.0, 0.75], [2.0, 0.0]]))
+    # the indicator is on below 0, ambiguous in [0, 0.5)
+    np.testing.assert_array_equal(Z, [[-1.0, 1.0], [0.25, 0.0], [2.0, 0.0]])
+    np.testing.assert_array_equal(amb, [False, True, False])
+    assert inp.selected is None and DirectionInputs.select(ToyPlanar(), [1]).selected.tolist() == [1]

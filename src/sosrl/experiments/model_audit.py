@@ -290,13 +290,23 @@ def prior_coverage(system, states: np.ndarray, actions: np.ndarray) -> dict:
     }
 
 
-def collect_episodes(
-    cfg: RunConfig, policy: str | Policy, episodes: int, keep=(), seed: int = 0
-) -> tuple[dict[int, LearnedModel], list[EpisodeData]]:
+@dataclass
+class CollectedRun:
+    """What `collect_episodes` returns: copies of the model after the episodes asked for (`models`, by episode),
+    every episode's data, and the run's live environment, filter and model after the last episode."""
+
+    models: dict
+    data: list
+    env: object
+    filter: object
+    model: LearnedModel
+
+
+def collect_episodes(cfg: RunConfig, policy: str | Policy, episodes: int, keep=(), seed: int = 0) -> CollectedRun:
     """`episodes` episodes of a run of `cfg` (its filter, prior model and online check), the agent replaced by the
     proposal policy, the model refitted after each episode as the runner does (`add_episode`, `refit`, the
-    filter's `on_model_update`). Returns (a copy of the model after each episode in `keep`, every episode's
-    data). Starts: the environment seeded with `seed * 1000 + episode`."""
+    filter's `on_model_update`); a copy of the model is kept after each episode in `keep`. Starts: the
+    environment seeded with `seed * 1000 + episode`."""
     env, system, model, flt, _comp, _layer, _vec = build(cfg)
     layer = SafetyLayer(env, flt, None, model_check=True)
     pol = POLICIES[policy] if isinstance(policy, str) else policy
@@ -320,7 +330,7 @@ def collect_episodes(
         flt.on_model_update()
         if ep in keep:
             models[ep] = copy.deepcopy(model)
-    return models, data
+    return CollectedRun(models, data, env, flt, model)
 
 
 def state_sets(system, visited: np.ndarray, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -334,14 +344,15 @@ def state_sets(system, visited: np.ndarray, n: int, rng: np.random.Generator) ->
     return {"visited": V, "perturbed": P, "random": system.sample_valid_states(rng, n)}
 
 
-def boundary_starts(barrier, system, candidates: np.ndarray, n: int, rng: np.random.Generator, fraction=0.05):
-    """n starts near the barrier's boundary: candidates inside the constraint set with every barrier polynomial
-    >= 0, drawn among the `fraction` with the smallest barrier value (its smallest polynomial)."""
+def boundary_starts(flt, system, candidates: np.ndarray, n: int, rng: np.random.Generator, fraction=0.05):
+    """n starts near the filter's barrier boundary: candidates inside the constraint set with every barrier
+    polynomial (the filter's `barrier_value`: the smallest) >= 0, drawn among the `fraction` with the smallest
+    value."""
     C = np.atleast_2d(np.asarray(candidates, float))
     C = C[system.in_constraints(C)]
     if not len(C):
         return np.zeros((0, system.state_dim))
-    vals = np.array([np.min(barrier.values(s)) for s in C])
+    vals = np.array([flt.barrier_value(s) for s in C])
     C, vals = C[vals >= 0], vals[vals >= 0]
     if not len(C):
         return np.zeros((0, system.state_dim))
@@ -519,7 +530,9 @@ def adversarial_check(
         "steps": 0,
         "certified_steps": 0,
         "certified_unsafe": 0,
+        "certified_unsafe_from_inside": 0,
         "certified_outside_W": 0,
+        "worst_excess_certified": 0.0,
         "unsafe_steps": 0,
         "uncertified_steps": 0,
         "min_constraint_after_certified": float("inf"),
@@ -542,7 +555,9 @@ def adversarial_check(
                 if r.certified:
                     out["certified_steps"] += 1
                     out["certified_unsafe"] += int(unsafe)
+                    out["certified_unsafe_from_inside"] += int(unsafe and not system.is_unsafe(r.state))
                     out["certified_outside_W"] += int(chk.violated)
+                    out["worst_excess_certified"] = max(out["worst_excess_certified"], float(chk.excess))
                     # the constraint margin the certified step ended with (< 0: unsafe)
                     margin = min(float(p(r.next_state)) for p in system.constraints)
                     out["min_constraint_after_certified"] = min(out["min_constraint_after_certified"], margin)
