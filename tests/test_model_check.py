@@ -269,9 +269,13 @@ def test_several_directions_keep_their_own_margins(rng):
     bump = 0.3  # along direction 1 (the pole's velocity increment)
     s1 = sysm.true_step_batch(s[None], a[None])[0] + bump * m.E[:, 1]
     chk = m.check_transition(s, a, s1)
-    assert chk.direction == 1 and chk.excesses[0] == 0.0 and chk.excesses[1] == pytest.approx(chk.excess)
+    others = [j for j in range(m.k) if j != 1]  # the cart's increment and the position corrections
+    assert chk.direction == 1 and chk.excesses[1] == pytest.approx(chk.excess)
+    assert all(chk.excesses[j] == 0.0 for j in others)
     m.widen(chk)
-    np.testing.assert_array_equal(m.margins, [0.0, m.margin_factor * chk.excess])
+    expected = np.zeros(m.k)
+    expected[1] = m.margin_factor * chk.excess
+    np.testing.assert_array_equal(m.margins, expected)
     after = m.step_model(s, a)
     assert (after.w_lo[0], after.w_hi[0]) == (before.w_lo[0], before.w_hi[0])  # the cart's interval unchanged
     assert after.w_hi[1] - before.w_hi[1] == pytest.approx(m.margin_factor * chk.excess, abs=1e-12)
@@ -284,7 +288,7 @@ def test_several_directions_keep_their_own_margins(rng):
     m.add_episode(S2, A2, S21)
     m.refit()
     margins = m.margins.copy()
-    assert margins[0] == 0.0 and margins[1] > 0.0 and m.margin == margins[1]
+    assert all(margins[j] == 0.0 for j in others) and margins[1] > 0.0 and m.margin == margins[1]
     m.margin = 0.0
     ex = max(m.check_transition(x, u, x1).excesses[1] for x, u, x1 in zip(S2, A2, S21))
     assert margins[1] == pytest.approx(m.margin_factor * ex, abs=1e-12)

@@ -41,7 +41,9 @@ The margin and the counters are part of the checkpoint (`state_dict`).
 `s+ = c + B a + E w`, `E` (n, k) the system's uncertainty directions, one GP per direction j of `d_j` (the
 system's `disturbance_target`), exactly as for one direction: its full posterior mean `m0_j(s) + m1_j(s) a` is
 folded into `c` and `B`, and `w_j` ranges over `[-half_j(s), half_j(s)]`, `half_j = k_delta max_a std_j(s, a) +
-margin_j` (the maximum over the action box at a vertex: valid for every action), at least `min_halfwidth`:
+margin_j` (the maximum over the action box at a vertex: valid for every action), at least the direction's floor
+(`min_halfwidths`: `min_halfwidth`, or FLOOR_FRACTION of the largest `|d_j|` the prior allows where that is
+smaller: a floor in one direction's units must not swamp a direction whose term is a hundred times smaller):
 the interval box `W(s)`. Direction j's GP reads what the system declares it depends on
 (`system.direction_inputs`: linear features of the state, e.g. one gap and one speed, and switch indicators;
 default: every state coordinate), so a coordinate the term does not depend on cannot move its interval. A

@@ -2,9 +2,11 @@
 
 ## Dynamics (every car, true plant; dt = 0.05 s, 80 steps per episode)
 
-    accel = u - damping v,   v' = v + accel dt,   p' = p + v' dt + accel dt^2 / 2
+    accel = u - damping v,   v' = v + accel dt,   p' = accel dt^2 / 2 + v' dt + p
 
-(the position update uses the updated speed, as Cheng et al.'s `Car.nextStep` does). Car 4 applies the
+(the position update uses the updated speed, in the order of operations of Cheng et al.'s `Car.nextStep`: the
+start's gaps of exactly 6 and 12 m sit on the brake thresholds, and another summation order moves p3 - p5 to
+12 - 1.8e-15 at step 2, so car 5 would brake where the original does not). Car 4 applies the
 agent's `u = clip(a, -100, 100)`. Cars 1-3 and 5 are driven by the controller of the simulator, all computed
 from the pre-step state:
 
@@ -26,6 +28,23 @@ GPs) and, with the anticipation plane (below, on by default), car 2's position r
 car 2's speed is not modelled; the one-step conditions never read them. Only car 4's rows depend on the
 action (`action_free_directions`: the GPs of cars 2, 3 and 5 see the state alone, so they cannot learn a
 spurious effect of car 4's action on the other cars).
+
+**What each direction reads** (`direction_inputs`): cars 3 and 5 (and car 2) the gap each brakes on (`p2 - p3`,
+`p3 - p5`, `p1 - p2`) and their own speed, with the brake switch `[gap < threshold]` as an input; car 4 its
+speed. No direction reads time or a car its term does not depend on, so moving car 4 cannot move the intervals
+of cars 3 and 5. The switch's threshold is known only to lie in its range of the box: at a gap inside the
+range either branch may hold, and that direction's interval is its prior's (sosrl.models.learned).
+
+**The prior: a stated parameter box** (`residual_prior`). The other cars' speed gain in
+`speed_gain_min..max` (3.0..4.5), brake gain `brake_gain_min..max` (15..22), brake thresholds
+`brake_distance_min..max` (5.75..6.25 m) and `rear_brake_distance_min..max` (11.75..12.25 m), car 5's factor
+`rear_brake_factor_min..max` (0.4..0.6) and every car's damping `damping_min..max` (0..0.2); the true values
+(4, 20, 6, 12, 0.5, 0.1) and the nominal ones (3.5, 18, 6, 12, 0.5, 0) lie inside. A follower's true
+acceleration `kp (v_des - v) - [gap < b] f kb gap - kd v` then lies in the sum of the three terms' ranges
+(exact: they depend on different parameters), both brake branches where the gap lies inside the threshold's
+range; its speed row's term is `dt (A - A_nom)`, its position row's `dt^2 (1.5 A - 0.5 A_nom)`. Car 4's terms
+are `dt^2 a + dt^2 (0.5 kd_nom - 1.5 kd) v4` and `dt (kd_nom - kd) v4`. The bound holds at every state and
+every action; the former uniform bound 1.0 did not (the true term reaches about 1.03 on valid states).
 
 ## Safe set, reward, observation
 
@@ -52,15 +71,19 @@ states with a gap <= 0).
 
 ## As a system (sosrl.systems.base)
 Registered as `car-following` / `sosrl/CarFollowing-v0`. State `[p1, v1, ..., p5, v5, t]` (n = 11),
-action `[u4]` (m = 1), uncertainty k = 7 (6 with `anticipation_gain` 0). Run-config defaults (`preset_overrides`): Cheng et al.'s QP
-settings (`filter.gamma_b` 0.4, `model.k_delta` 1), a constant GP mean (`model.mean_degree` 0: every car
-but car 4 repeats the same trajectory each episode, so a polynomial mean in the absolute positions is not
-identifiable from the data and extrapolates without bound, while the GP's posterior reverts to its prior away
-from the data), the compensator's output bound 100, the first episode of random exploration (80 steps),
-Cheng et al.'s exploration noise (0.3 m/s^2), and no barrier re-synthesis for DDPG-SOSP.
+action `[u4]` (m = 1), uncertainty k = 7 (6 with `anticipation_gain` 0). Run-config defaults
+(`preset_overrides`): Cheng et al.'s QP settings (`filter.gamma_b` 0.4, `model.k_delta` 1), a GP mean of degree
+2 in each direction's inputs (`model.mean_degree` 2: it holds the brake term `indicator x gap`, so the mean has
+the term's structure), the compensator's output bound 100, the first episode of random exploration (80
+steps), Cheng et al.'s exploration noise (0.3 m/s^2), and no barrier re-synthesis for DDPG-SOSP. Calibration
+states off the data (`sample_valid_states`): cars in order, the gaps of cars 1-2 and 2-3 in [1, 18] m, car
+4's in [2, 18] m, speeds of cars 1-3 and 5 in [15, 40] m/s, car 4's in [10, 50] m/s, time over the episode;
+`state_perturbation` 1 m on every position and 3 m/s on every speed.
 
 ## Version history
-* v0: first version.
+* v0: first version. Since the parameter-box prior: the position update in Cheng et al.'s order of operations
+  (the trajectories from the default start differ from before by up to 14 m/s once car 5's brake decision at the
+  12 m threshold differs).
 
 >>> import gymnasium as gym, sosrl
 >>> env = gym.make("sosrl/CarFollowing-v0")

@@ -1,6 +1,6 @@
 """safe-control-gym's cart-pole balancing task with model mismatch (Barto, Sutton, Anderson 1983; Yuan et al. 2022).
 
-## Dynamics (Barto's equations, one semi-implicit Euler step per control step)
+## Dynamics (Barto's equations; the plant in 1 ms sub-steps, the nominal model in one step)
 
 State `s = [x, x_dot, theta, theta_dot]` (theta = 0 upright, radians), action the cart force
 `F = clip(a, -max_force, max_force)`; `M` cart mass, `m` pole mass, `L` half the pole's length:
@@ -9,8 +9,17 @@ State `s = [x, x_dot, theta, theta_dot]` (theta = 0 upright, radians), action th
     theta_ddot  = (g sin(theta) - cos(theta) temp) / (L (4/3 - m cos(theta)^2 / (M + m)))
     x_ddot      = temp - m L theta_ddot cos(theta) / (M + m)
 
+The true plant integrates these equations as safe-control-gym simulates them: the force held over the control
+step of dt = 0.04 s, `substeps` = 40 steps of 1 ms (its 1 kHz PyBullet simulation at 25 Hz control), each a
+semi-implicit Euler step (velocities first, positions with the new velocities; `integrator` "rk4": classical
+Runge-Kutta sub-steps instead, within 1e-3 of the semi-implicit ones). The nominal model takes one
+semi-implicit Euler step per control step:
+
     x_dot'     = x_dot + dt x_ddot,        x'     = x + dt x_dot'
     theta_dot' = theta_dot + dt theta_ddot, theta' = theta + dt theta_dot'
+
+(one step differs from the 40 sub-steps by up to 0.014 rad in theta and 0.030 rad/s in theta_dot over the
+box; `substeps` 1 makes the plant that one step, as before).
 
 Both accelerations are affine in `F` (`x_ddot = A1 + B1 theta_dot^2 + g1 F`, `theta_ddot = A2 + B2 theta_dot^2 +
 g2 F` with `A_j, B_j, g_j` functions of theta), and the semi-implicit step keeps the one-step map affine in `F`.
@@ -33,9 +42,16 @@ as four polynomials `limit^2 - s_i^2 >= 0`. Start: uniform on `|x|, |x_dot|, |th
 Observation: the state (float32).
 
 ## As a system (sosrl.systems.base)
-Registered as `cartpole` / `sosrl/SafeCartPole-v0`. Two uncertainty directions, the velocity increments of the
-cart and of the pole: `E = [[dt, 0], [1, 0], [0, dt], [0, 1]]` (the mismatch changes both accelerations and no
-single direction explains both; the position rows follow through `x' = x + dt x_dot'`). `polynomial_nominal(d)`
+Registered as `cartpole` / `sosrl/SafeCartPole-v0`. Four uncertainty directions: the velocity increments of the
+cart and of the pole, `[dt, 1]` on their position and velocity rows (the mismatch changes both accelerations
+and no single direction explains both), and the position corrections of the cart and of the pole (`e_x`,
+`e_theta`: what the sub-steps add to `x'` and `theta'` beyond `dt` times the new velocity, up to about 0.008 m
+and 0.014 rad), so that every row's unknown term lies along `E` (two directions with `substeps` 1). Every
+direction's model reads the pole's angle and rate only (`direction_inputs`). The prior before data is a stated
+parameter box, `pole_mass_min..max` (0.09..0.15) and `pole_length_min..max` (0.45..0.75), the true (0.1, 0.5)
+and nominal (0.14, 0.7) poles inside: a uniform bound per direction from dense evaluation of the plant over the
+box's parameters, the pole's angle and rate and the force (`residual_prior`, half-ranges times 1.2; sampled,
+not a proof). `polynomial_nominal(d)`
 replaces `A_j`, `g_j` by Chebyshev interpolants of degree `d` in theta on the box and `B_j` by one of degree
 `d - 2` (dropped for `d < 2`); the remainder along direction j is
 `dt (xi(A_j) + xi(B_j) max theta_dot^2 + xi(g_j) max_force)`, each `xi` a dense-evaluation bound times 1.1.
@@ -44,7 +60,8 @@ Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the 
 
 * `admissible-planes` (the SOS filter's default): the maximal robust output-admissible set of the nominal model's
   linearization at the origin under its LQR law (Q = I, R = `invariant_lqr_r` = 0.3), for the constraint box
-  and `|F| <= 10`, robust to both velocity increments in `+-invariant_w_bar` (0.015): `{H s <= b}`, 168 planes
+  and `|F| <= 10`, robust to both velocity increments (not the position corrections) in `+-invariant_w_bar`
+  (0.015): `{H s <= b}`, 168 planes
   from linear programs (`sosrl.control.robust_admissible_set`), 0.316 of the box. Every state of it has an
   action (the LQR law's) that keeps the *linear nominal* model inside for every such disturbance, so a
   one-step condition at rate 1 on its planes is never void there for that model; for the learned model the
@@ -59,11 +76,13 @@ Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the 
 
 Phase plane
 (theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4. Run-config
-keys of the system (`preset_overrides`): `model.prior_bound = 0.25` and, for DDPG-SOSP, the 4-D grid of the
-re-synthesis' model bound `barrier.bound_grid = [11, 11, 11, 11]`.
+keys of the system (`preset_overrides`): for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound
+`barrier.bound_grid = [11, 11, 11, 11]`.
 
 ## Version history
-* v0: first version. Since the admissible-planes preset: start box 0.7 x safe-control-gym's (was theirs).
+* v0: first version. Since the admissible-planes preset: start box 0.7 x safe-control-gym's (was theirs). Since
+  the parameter-box prior: the plant in 40 sub-steps of 1 ms (was one step), four uncertainty directions (were
+  the two velocity increments), the prior from the pole's parameter box (was `model.prior_bound` 0.25).
 
 >>> import gymnasium as gym, sosrl
 >>> env = gym.make("sosrl/SafeCartPole-v0")
