@@ -229,3 +229,31 @@ def test_the_interval_cache_changes_no_result(rng):
     m.add_episode(s[None], np.array([[15.0]]), sysm.true_step_batch(s[None], np.array([[15.0]])))
     m.refit()
     assert m.interval(s) is not again
+
+
+#: coverage targets at k_delta 2 of the states a run visits and of states off its data
+VISITED_TARGET = 0.99
+
+
+@pytest.mark.parametrize(
+    "env_id,episodes",
+    [("sosrl/CarFollowing-v0", 2), pytest.param("sosrl/SafeCartPole-v0", 2, marks=pytest.mark.slow)],
+)
+def test_coverage_of_every_direction_on_and_off_the_data(env_id, episodes):
+    """Several uncertainty directions: after data episodes of a ddpg-sosp run (uniform proposals), W covers every
+    direction's true term jointly on the visited states, on the same states moved by the system's perturbation
+    scale (car-following: car 4 moved too), and on random valid states; the prior covers it everywhere."""
+    from sosrl.experiments.model_audit import box_coverage, collect_episodes, prior_coverage, state_sets
+
+    cfg = make_config("ddpg-sosp", seed=0, episodes=episodes, overrides={"env_id": env_id})
+    run = collect_episodes(cfg, "uniform", episodes, keep=(episodes,), seed=0)
+    model = run.models[episodes]
+    assert model.has_data and model.k > 1
+    sets = state_sets(model.system, np.vstack([d.states for d in run.data]), 300, np.random.default_rng(1))
+    A = action_grid(model.system, 3)
+    for name, S in sets.items():
+        cov = box_coverage(model, S, A, (2.0,))["k=2"]
+        target = VISITED_TARGET if name == "visited" else COVERAGE_TARGET
+        assert cov["coverage_W"] >= target, (name, cov)
+    pc = prior_coverage(model.system, np.vstack(list(sets.values())), A)
+    assert pc["coverage_direction"] == [1.0] * model.k, pc

@@ -292,3 +292,24 @@ def test_several_directions_keep_their_own_margins(rng):
     m.margin = 0.0
     ex = max(m.check_transition(x, u, x1).excesses[1] for x, u, x1 in zip(S2, A2, S21))
     assert margins[1] == pytest.approx(m.margin_factor * ex, abs=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["ddpg-sosp", "ddpg-qp"])
+def test_adversarial_proposals_find_no_certified_step_outside_w_on_car_following(algo):
+    """The adversarial benchmark reduced (benchmarks/adversarial.py): after one data episode, full throttle, full
+    brake and bang-bang proposals from starts and from states near the planes, the model held fixed: no
+    certified step has the true term outside W, none from inside the constraint set ends unsafe."""
+    from sosrl.experiments.model_audit import boundary_starts, collect_episodes, fixed_barrier_check
+
+    cfg = make_config(algo, seed=0, episodes=1, overrides={"env_id": "sosrl/CarFollowing-v0"})
+    run = collect_episodes(cfg, "uniform", 1, seed=0)
+    system, rng = run.model.system, np.random.default_rng(0)
+    visited = run.data[0].states
+    moved = visited + rng.uniform(-1, 1, visited.shape) * system.perturbation_scale()
+    starts = np.vstack([system.sample_start(rng)[None], boundary_starts(run.filter, system, moved, 3, rng)])
+    res = fixed_barrier_check(
+        run.model, run.filter, run.env, starts, ("constant+", "constant-", "bang-bang-4"), steps=40, seed=0
+    )
+    assert res["rollouts"] == 3 * len(starts) and res["certified_steps"] > res["steps"] // 2
+    assert res["certified_outside_W"] == 0 and res["certified_unsafe_from_inside"] == 0, res

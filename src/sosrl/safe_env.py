@@ -44,7 +44,8 @@ class SafeEnv(gym.Wrapper):
     Without the call the filter keeps its current model: still filtered, never refit.
 
     Public components: `model` (the :class:`~sosrl.models.learned.LearnedModel`: `model.interval(s)` the
-    residual interval W(s) as mean and half-width valid over the action box, `model.step_model(s)` the
+    residual interval W(s) as mean and half-width valid over the action box, a tuple of one per direction for a
+    system with several (`model.intervals(s)`: always the tuple), `model.step_model(s)` the
     affine step `s+ = c + B a + e w` with the bounds of `w`, `model.gps` the GP of each uncertainty
     direction, `model.gp` the one of a one-direction system, `model.data` the stored transitions),
     `safety_filter`, `compensator` (None without), `barrier_manager` (None without re-synthesis), `layer`,

@@ -261,10 +261,12 @@ class LearnedModel:
     k_delta: interval width in posterior stds. prior_bound: None (the system's parameter-box prior) or a
     uniform bound before data. action_grid: kept so that configuration files that set it still load (the
     interval is exact over the action box; no grid is used). min_points: transitions needed before the GP
-    replaces the prior. min_halfwidth: floor of the half-width. margin_factor: the widening of the response
-    rule; forget_on_change: its rule 4. gp: the residual model of a one-direction system (default: a
-    GpResidualModel whose weight prior is `prior_scale(system)`); gps: one per uncertainty direction (k),
-    missing ones built with the defaults. `self.e` is the (n,) direction for k = 1, else `E` (n, k).
+    replaces the prior. min_halfwidth: floor of the half-width (several directions: `min_halfwidths`, module
+    docstring). margin_factor: the widening of the response rule; forget_on_change: its rule 4. gp: the
+    residual model of a one-direction system (default: a GpResidualModel whose weight prior is
+    `prior_scale(system)`); gps: one per uncertainty direction (k), each reading its direction's inputs
+    (`default_gp(system, direction=j)`), missing ones built with the defaults. `self.e` is the (n,) direction
+    for k = 1, else `E` (n, k).
     """
 
     def __init__(
