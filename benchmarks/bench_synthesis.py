@@ -31,7 +31,8 @@ from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.synthesis import synthesize
 from sosrl.barriers.viability import true_kernel
 from sosrl.experiments.config import make_config, with_system
-from sosrl.models.learned import LearnedModel, default_gp, prior_scale
+from sosrl.experiments.runner import build_model
+from sosrl.models.learned import LearnedModel
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.polynomial import coordinate_bounds
 from sosrl.systems import make_system
@@ -193,36 +194,9 @@ def main() -> None:
 
 
 def learned_model(system) -> LearnedModel:
-    """The learned model as ddpg-sosp builds it for `system` (its resolved `model.*` keys: the system's prior
-    bound, mean degree, k_delta; sosrl.experiments.runner.build), one GP per uncertainty direction."""
-    m = make_config("ddpg-sosp", overrides=with_system({}, system.name)).model
-    ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound)
-    gps = [
-        default_gp(
-            system,
-            m.prior_bound,
-            seed=j,
-            mean_degree=m.mean_degree,
-            prior_scale_value=ps,
-            action_mean_degree=m.action_mean_degree,
-            max_points=m.max_points,
-            optimize_every=m.optimize_every,
-            min_signal_std=m.min_signal_fraction * ps,
-            min_noise_level=m.min_noise_level,
-        )
-        for j in range(system.uncertainty_dim)
-    ]
-    return LearnedModel(
-        system,
-        k_delta=m.k_delta,
-        prior_bound=m.prior_bound,
-        action_grid=m.action_grid,
-        min_points=m.min_points,
-        min_halfwidth=m.min_halfwidth,
-        gps=gps,
-        margin_factor=m.margin_factor,
-        forget_on_change=m.forget_on_change,
-    )
+    """The learned model as ddpg-sosp builds it for `system` (its resolved `model.*` keys: the system's prior,
+    mean degree, k_delta; sosrl.experiments.runner.build_model), one GP per uncertainty direction."""
+    return build_model(system, make_config("ddpg-sosp", overrides=with_system({}, system.name)).model)
 
 
 def constraint_box_volume(system) -> float:

@@ -99,12 +99,12 @@ def test_boundary_states_sit_inside_the_boundary_and_push_outward():
         boundary_states(nowhere, system, model, 5, np.random.default_rng(0))
 
 
-def test_boundary_states_with_two_uncertainty_directions():
+def test_boundary_states_with_several_uncertainty_directions():
     from sosrl.systems import CartPoleSystem
 
     system = CartPoleSystem()
     model, _ = reference_model(system, n_episodes=1, seed=2)
-    assert system.uncertainty_dim == 2
+    assert system.uncertainty_dim == 4
     barrier = load_preset("scg-ellipsoid", system)
     S, A = boundary_states(barrier, system, model, 20, np.random.default_rng(0))
     assert S.shape == (20, 4) and A.shape == (20, 1)

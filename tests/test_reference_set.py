@@ -6,8 +6,10 @@ import pytest
 from sosrl.barriers.viability import GridSpec, backup_laws, rollout_reference, true_kernel
 from sosrl.systems import CartPoleSystem
 
-#: the 20^4-node reference set covers 0.609 of the constraint box (README); a 10^4 grid agrees within this
-COARSE_FRACTION, COARSE_TOL = 0.609, 0.05
+#: the 20^4-node reference set of the 1 kHz plant covers 0.567 of the constraint box (0.609 for the former
+#: one-step plant); a 10^4 grid agrees within this
+FULL_FRACTION = 0.567
+COARSE_FRACTION, COARSE_TOL = FULL_FRACTION, 0.05
 N = 10
 
 
@@ -63,4 +65,4 @@ def test_the_system_declares_the_rollout_reference(tmp_path):
 @pytest.mark.slow
 def test_full_reference_set_volume():
     ref = true_kernel(CartPoleSystem(), cache=False)
-    assert ref.node_fraction == pytest.approx(COARSE_FRACTION, abs=0.002)
+    assert ref.node_fraction == pytest.approx(FULL_FRACTION, abs=0.002)

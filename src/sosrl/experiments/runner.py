@@ -55,17 +55,10 @@ class _Stop(Exception):
     """Raised from a signal handler to end training at a safe point."""
 
 
-def build_env(cfg: RunConfig):
-    """Construct env, model, filter, compensator, layer and the agent-facing env from a validated config.
-
-    Returns `(env, system, model, filter, compensator, layer, agent_env)`: `env` the unwrapped plant env,
-    `layer` the SafetyLayer around it, `agent_env` the layer or its ObservationFeatures (what an agent steps).
-    """
-    env = gym.make(cfg.env_id, params=cfg.env).unwrapped
-    system = env.system
-    m = cfg.model
+def build_model(system, m, seed: int = 0) -> LearnedModel:
+    """The learned model of a run from its `model.*` section `m` (ModelConfig): one GP per uncertainty direction
+    (direction j seeded with seed + j, reading its declared inputs), each with its direction's prior scale."""
     k = system.uncertainty_dim
-    # one GP per uncertainty direction (direction j seeded with seed + j), each with its direction's prior scale
     gps = []
     for j in range(k):
         direction = j if k > 1 else None
@@ -74,7 +67,7 @@ def build_env(cfg: RunConfig):
             default_gp(
                 system,
                 m.prior_bound,
-                seed=cfg.seed + j,
+                seed=seed + j,
                 mean_degree=m.mean_degree,
                 prior_scale_value=ps,
                 direction=direction,
@@ -85,7 +78,7 @@ def build_env(cfg: RunConfig):
                 min_noise_level=m.min_noise_level,
             )
         )
-    model = LearnedModel(
+    return LearnedModel(
         system,
         k_delta=m.k_delta,
         prior_bound=m.prior_bound,
@@ -97,6 +90,17 @@ def build_env(cfg: RunConfig):
         margin_factor=m.margin_factor,
         forget_on_change=m.forget_on_change,
     )
+
+
+def build_env(cfg: RunConfig):
+    """Construct env, model, filter, compensator, layer and the agent-facing env from a validated config.
+
+    Returns `(env, system, model, filter, compensator, layer, agent_env)`: `env` the unwrapped plant env,
+    `layer` the SafetyLayer around it, `agent_env` the layer or its ObservationFeatures (what an agent steps).
+    """
+    env = gym.make(cfg.env_id, params=cfg.env).unwrapped
+    system = env.system
+    model = build_model(system, cfg.model, cfg.seed)
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}
     flt = make_filter(cfg.filter["kind"], system, model, **opts)
     comp = None

@@ -66,7 +66,8 @@ Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the 
   action (the LQR law's) that keeps the *linear nominal* model inside for every such disturbance, so a
   one-step condition at rate 1 on its planes is never void there for that model; for the learned model the
   filter certifies each step, and where it cannot the step is counted. It is not a certificate for the true
-  plant (0.7% of 20,000 sampled states of it leave it within 125 steps under that law on the true plant).
+  plant (0.4% of 20,000 sampled states of it leave it, 0.3% the constraint set, within 125 steps under that
+  law on the true plant; 0.7% with the former one-step plant).
 * A much larger set certified for a *learned* model, not a preset: `sosrl.barriers.polytope.certified_polytope`
   (the model's linear abstraction, a tube set, its closed hull; `benchmarks/certified_polytope.py`: 0.504 of
   the box, 15,166 planes, for a model fitted on transitions over the whole box).
@@ -76,8 +77,9 @@ Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the 
 
 Phase plane
 (theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4. Run-config
-keys of the system (`preset_overrides`): for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound
-`barrier.bound_grid = [11, 11, 11, 11]`.
+keys of the system (`preset_overrides`): the force's gain of degree 2 in the GPs' inputs
+(`model.action_mean_degree`, ACTION_MEAN_DEGREE) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model
+bound `barrier.bound_grid = [11, 11, 11, 11]`.
 
 ## Version history
 * v0: first version. Since the admissible-planes preset: start box 0.7 x safe-control-gym's (was theirs). Since
@@ -123,6 +125,10 @@ DROPPED_TERM_SAFETY = 1.1
 DROPPED_TERM_POINTS = 20001
 #: relative size below which an interpolation coefficient of the wrong parity is rounding noise
 PARITY_TOL = 1e-10
+#: the GPs' polynomial degree of the force's gain (`model.action_mean_degree`): the gains `g_j(theta)` are even in
+#: theta and the sub-steps make them depend on theta_dot, which a constant gain (degree 0) cannot follow away from
+#: the data
+ACTION_MEAN_DEGREE = 2
 #: the true plant's integrators within a control step (`env.integrator`)
 INTEGRATORS = ("semi-implicit", "rk4")
 
@@ -588,11 +594,11 @@ class CartPoleSystem(ControlAffineSystem):
 
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
-        """Run-config keys of this system: for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by
-        default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
+        """Run-config keys of this system: the force gain's degree (ACTION_MEAN_DEGREE) and, for DDPG-SOSP, the 4-D
+        grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
         back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `admissible-planes` preset
         and counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
-        out = {}
+        out = {"model.action_mean_degree": ACTION_MEAN_DEGREE}
         if algo == "ddpg-sosp":
             out["barrier.bound_grid"] = list(cls.BOUND_GRID)
             out["barrier.resynthesize"] = False
