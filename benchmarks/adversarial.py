@@ -12,8 +12,9 @@ pumping; sosrl.experiments.model_audit) from `--inside` starts of the system's s
 `--boundary` starts near the filter's barrier (states of the data trajectories moved by the system's
 perturbation scale, and random valid states, inside the barrier with the smallest barrier values), `--steps`
 steps each, on the true plant. Counted: certified steps whose true unknown term lies outside W
-(`certified_outside_W`, target 0), certified steps from inside the constraint set that end unsafe
-(`certified_unsafe_from_inside`, target 0), all certified steps that end unsafe, unsafe and uncertified steps.
+(`certified_outside_W`, target 0; `certified_outside_W_from_inside` those that start inside the constraint set),
+certified steps from inside the constraint set that end unsafe (`certified_unsafe_from_inside`, target 0), all
+certified steps that end unsafe, unsafe and uncertified steps.
 
 A filter whose run re-synthesizes its barrier after the data (the pendulum's ddpg-sosp) is checked as that run
 would be: the barrier re-synthesized for the fitted model (BarrierManager.update warm-started from the system's
@@ -51,6 +52,7 @@ TOTALS = (
     "steps",
     "certified_steps",
     "certified_outside_W",
+    "certified_outside_W_from_inside",
     "certified_unsafe",
     "certified_unsafe_from_inside",
     "unsafe_steps",

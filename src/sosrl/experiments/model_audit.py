@@ -377,7 +377,8 @@ def fixed_barrier_check(
     from each start, each policy, `steps` steps of the true plant. Counts steps, certified steps, certified steps
     whose true residual lies outside W (`certified_outside_W`, with the worst excess), certified steps from
     inside the constraint set that end unsafe (`certified_unsafe_from_inside`), all certified steps that end
-    unsafe, unsafe and uncertified steps."""
+    unsafe, unsafe and uncertified steps; `..._from_inside` counts only steps that start inside the constraint set
+    (a start outside it has no certificate to keep: the prior bounds hold on the model box only)."""
     system = model.system
     layer = SafetyLayer(env, flt, None, model_check=False)
     rng = np.random.default_rng(40_000 + seed)
@@ -387,6 +388,7 @@ def fixed_barrier_check(
             "steps",
             "certified_steps",
             "certified_outside_W",
+            "certified_outside_W_from_inside",
             "certified_unsafe",
             "certified_unsafe_from_inside",
             "unsafe_steps",
@@ -413,11 +415,13 @@ def fixed_barrier_check(
                     out["uncertified_steps"] += 1
                     continue
                 chk = model.check_transition(r.state, r.action, r.next_state)
+                inside = not system.is_unsafe(r.state)
                 out["certified_steps"] += 1
                 out["certified_outside_W"] += int(chk.violated)
+                out["certified_outside_W_from_inside"] += int(chk.violated and inside)
                 out["worst_excess_certified"] = max(out["worst_excess_certified"], float(chk.excess))
                 out["certified_unsafe"] += int(unsafe)
-                out["certified_unsafe_from_inside"] += int(unsafe and not system.is_unsafe(r.state))
+                out["certified_unsafe_from_inside"] += int(unsafe and inside)
     return out
 
 
@@ -532,6 +536,7 @@ def adversarial_check(
         "certified_unsafe": 0,
         "certified_unsafe_from_inside": 0,
         "certified_outside_W": 0,
+        "certified_outside_W_from_inside": 0,
         "worst_excess_certified": 0.0,
         "unsafe_steps": 0,
         "uncertified_steps": 0,
@@ -557,6 +562,7 @@ def adversarial_check(
                     out["certified_unsafe"] += int(unsafe)
                     out["certified_unsafe_from_inside"] += int(unsafe and not system.is_unsafe(r.state))
                     out["certified_outside_W"] += int(chk.violated)
+                    out["certified_outside_W_from_inside"] += int(chk.violated and not system.is_unsafe(r.state))
                     out["worst_excess_certified"] = max(out["worst_excess_certified"], float(chk.excess))
                     # the constraint margin the certified step ended with (< 0: unsafe)
                     margin = min(float(p(r.next_state)) for p in system.constraints)
