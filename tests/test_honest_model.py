@@ -131,6 +131,7 @@ def test_bad_parameter_box_and_disturbance_values_are_refused(bad, match):
         ({"model.prior_scale": -1.0}, "model.prior_scale"),
         ({"model.margin_factor": 0.5}, "model.margin_factor"),
         ({"model.min_signal_fraction": 0.0}, "model.min_signal_fraction"),
+        ({"model.min_noise_fraction": 1.5}, "model.min_noise_fraction"),
         ({"model.prior_bound": -0.1}, "model.prior_bound"),
     ],
 )
@@ -257,3 +258,22 @@ def test_coverage_of_every_direction_on_and_off_the_data(env_id, episodes):
         assert cov["coverage_W"] >= target, (name, cov)
     pc = prior_coverage(model.system, np.vstack(list(sets.values())), A)
     assert pc["coverage_direction"] == [1.0] * model.k, pc
+
+
+def test_the_relative_noise_floor_is_each_directions_own():
+    """`model.min_noise_fraction`: each GP's noise std floor is that fraction of its direction's prior scale (the
+    cart-pole sets it); without it (the default) the absolute `model.min_noise_level` alone."""
+    from sosrl.experiments.runner import build_model
+    from sosrl.systems import make_system
+
+    sysm = make_system("cartpole")
+    cfg = make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0"})
+    assert cfg.model.min_noise_fraction == 0.005
+    model = build_model(sysm, cfg.model)
+    for j, gp in enumerate(model.gps):
+        floor = (0.005 * prior_scale(sysm, None, direction=j)) ** 2
+        assert gp.min_noise_level == pytest.approx(max(1e-8, floor), rel=1e-12)
+    # the pole's increment (prior scale about 0.18) gets a std floor of about 9e-4; the cart's keeps the absolute one
+    assert model.gps[1].min_noise_level > 50 * model.gps[0].min_noise_level == 50 * 1e-8
+    plain = build_model(PendulumSystem(), make_config("ddpg-sosp").model)
+    assert plain.gp.min_noise_level == 1e-8 and plain.gp.noise_level == 1e-3

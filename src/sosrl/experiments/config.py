@@ -119,7 +119,10 @@ class ModelConfig:
     instead (an assumption). prior_scale: the stated magnitude of the unknown term, the GP's weight prior
     std (null = half the largest `|d|` the parameter box allows). min_signal_fraction: the floor of each GP
     term's signal std as a fraction of prior_scale (keeps the variance from collapsing away from the data).
-    min_noise_level: the floor of the GP's noise variance. margin_factor: the online model check's
+    min_noise_level: the floor of the GP's noise variance. min_noise_fraction: null, or the floor of each GP's
+    noise std as a fraction of its direction's prior scale (the larger of the two floors applies; the floor
+    bounds how precisely data determine the basis weights, hence how narrow the interval stays away from
+    the data, and a fraction keeps it in each direction's units). margin_factor: the online model check's
     widening, `margin += margin_factor * excess`; forget_on_change: drop the transitions from before a
     detected plant change (rule 4 of sosrl.models.learned). action_grid: kept
     so that older configuration files load; W is exact over the action box and uses no grid.
@@ -138,6 +141,7 @@ class ModelConfig:
     prior_scale: float | None = None
     min_signal_fraction: float = 0.02
     min_noise_level: float = 1e-8
+    min_noise_fraction: float | None = None
     margin_factor: float = 2.0
     forget_on_change: bool = True
 
@@ -158,6 +162,10 @@ class ModelConfig:
             raise ValueError(
                 f"model.min_noise_level must be below 1e-3 (the initial noise variance), got {self.min_noise_level!r}"
             )
+        if self.min_noise_fraction is not None:
+            _positive("model.min_noise_fraction", self.min_noise_fraction)
+            if not self.min_noise_fraction < 1:
+                raise ValueError(f"model.min_noise_fraction must be below 1, got {self.min_noise_fraction!r}")
         _positive("model.margin_factor", self.margin_factor)
         if self.margin_factor < 1:
             raise ValueError(f"model.margin_factor must be >= 1, got {self.margin_factor!r}")

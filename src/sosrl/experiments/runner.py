@@ -57,12 +57,16 @@ class _Stop(Exception):
 
 def build_model(system, m, seed: int = 0) -> LearnedModel:
     """The learned model of a run from its `model.*` section `m` (ModelConfig): one GP per uncertainty direction
-    (direction j seeded with seed + j, reading its declared inputs), each with its direction's prior scale."""
+    (direction j seeded with seed + j, reading its declared inputs), each with its direction's prior scale and
+    noise floor (`min_noise_level`, or `min_noise_fraction` of the prior scale where larger)."""
     k = system.uncertainty_dim
     gps = []
     for j in range(k):
         direction = j if k > 1 else None
         ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound, direction=direction)
+        noise = m.min_noise_level
+        if m.min_noise_fraction is not None:
+            noise = max(noise, (m.min_noise_fraction * ps) ** 2)
         gps.append(
             default_gp(
                 system,
@@ -75,7 +79,8 @@ def build_model(system, m, seed: int = 0) -> LearnedModel:
                 max_points=m.max_points,
                 optimize_every=m.optimize_every,
                 min_signal_std=m.min_signal_fraction * ps,
-                min_noise_level=m.min_noise_level,
+                min_noise_level=noise,
+                noise_level=max(1e-3, noise),
             )
         )
     return LearnedModel(

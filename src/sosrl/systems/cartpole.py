@@ -78,7 +78,8 @@ Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the 
 Phase plane
 (theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4. Run-config
 keys of the system (`preset_overrides`): the force's gain of degree 2 in the GPs' inputs
-(`model.action_mean_degree`, ACTION_MEAN_DEGREE) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model
+(`model.action_mean_degree`, ACTION_MEAN_DEGREE), the GPs' noise floor relative to each direction's prior scale
+(`model.min_noise_fraction`, MIN_NOISE_FRACTION) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model
 bound `barrier.bound_grid = [11, 11, 11, 11]`.
 
 ## Version history
@@ -129,6 +130,11 @@ PARITY_TOL = 1e-10
 #: theta and the sub-steps make them depend on theta_dot, which a constant gain (degree 0) cannot follow away from
 #: the data
 ACTION_MEAN_DEGREE = 2
+#: the floor of each GP's noise std as a fraction of its direction's prior scale (`model.min_noise_fraction`): with
+#: the absolute floor (a std of 1e-4) one episode near the origin fixed the pole's basis weights so tightly that
+#: W missed the true term by up to 0.0054 on random valid states (coverage 0.939 at k_delta 2 for one data seed of
+#: 20); with this floor W is unchanged near the data and about three times wider far from it (coverage 1.0)
+MIN_NOISE_FRACTION = 0.005
 #: the true plant's integrators within a control step (`env.integrator`)
 INTEGRATORS = ("semi-implicit", "rk4")
 
@@ -594,11 +600,11 @@ class CartPoleSystem(ControlAffineSystem):
 
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
-        """Run-config keys of this system: the force gain's degree (ACTION_MEAN_DEGREE) and, for DDPG-SOSP, the 4-D
-        grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
+        """Run-config keys of this system: the force gain's degree (ACTION_MEAN_DEGREE), the relative noise floor
+        (MIN_NOISE_FRACTION) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
         back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `admissible-planes` preset
         and counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
-        out = {"model.action_mean_degree": ACTION_MEAN_DEGREE}
+        out = {"model.action_mean_degree": ACTION_MEAN_DEGREE, "model.min_noise_fraction": MIN_NOISE_FRACTION}
         if algo == "ddpg-sosp":
             out["barrier.bound_grid"] = list(cls.BOUND_GRID)
             out["barrier.resynthesize"] = False
