@@ -37,8 +37,65 @@ def reference_step(pos, vel, t, u4, kp=4.0, kb=20.0, damping=0.1):
         accel = u[i] - damping * vel[i]
         v1 = vel[i] + accel * DT
         new_v.append(v1)
-        new_p.append(pos[i] + v1 * DT + accel * DT**2 / 2)  # Cheng's Car.nextStep: the updated speed
+        new_p.append(0.5 * accel * DT**2 + v1 * DT + pos[i])  # Cheng's Car.nextStep: the updated speed, its order
     return new_p, new_v, t + DT
+
+
+class ChengCar:
+    """Cheng et al.'s `Car` (RL-CBF, car/DDPG-CBF/car_simulator.py), transcribed line by line without the action
+    noise (their runs pass act_noise = 0, and np.random.normal(act, 0) is act)."""
+
+    def __init__(self, pos, vel, behind_car, front_car):
+        self.pos, self.vel, self.accel = pos, vel, 0
+        self.behindCar, self.frontCar = behind_car, front_car
+        self.dt = 0.05
+
+    def nextStep(self, act):  # their names, kept
+        kd = 0.1
+        a = 1.0
+        action = act
+        accel = a * action - kd * self.vel
+        self.vel = self.vel + accel * self.dt
+        self.pos = 0.5 * accel * self.dt**2 + self.vel * self.dt + self.pos
+        self.accel = accel
+
+    def getNextAction(self, vel_des):
+        kp, k_brake = 4, 20
+        action = kp * (vel_des - self.vel)
+        if self.frontCar and self.frontCar.pos - self.pos < 6.0:
+            action = action - k_brake * (self.frontCar.pos - self.pos)
+        return action
+
+    def getNextAction5(self, vel_des):
+        kp, k_brake = 4, 20
+        action = kp * (vel_des - self.vel)
+        if self.frontCar and self.frontCar.frontCar.pos - self.pos < 12.0:
+            action = action - k_brake * (self.frontCar.frontCar.pos - self.pos) * 0.5
+        return action
+
+
+class ChengCars:
+    """Cheng et al.'s `allCars` (reset and step, the agent's action clipped to +-100 as their DDPG does)."""
+
+    def __init__(self):
+        self.t = 0
+        self.car_1 = ChengCar(34.0, 30.0, None, None)
+        self.car_2 = ChengCar(28.0, 30.0, None, self.car_1)
+        self.car_3 = ChengCar(22.0, 30.0, None, self.car_2)
+        self.car_4 = ChengCar(16.0, 30.0, None, self.car_3)
+        self.car_5 = ChengCar(10.0, 30.0, None, self.car_4)
+
+    def state(self):
+        cars = (self.car_1, self.car_2, self.car_3, self.car_4, self.car_5)
+        return np.array([x for c in cars for x in (c.pos, c.vel)] + [self.t])
+
+    def step(self, action):
+        self.car_5.nextStep(self.car_5.getNextAction5(30))
+        self.car_4.nextStep(min(max(action, -100.0), 100.0))
+        self.car_3.nextStep(self.car_3.getNextAction(30))
+        self.car_2.nextStep(self.car_2.getNextAction(30))
+        self.car_1.nextStep(self.car_1.getNextAction(30 - 10 * np.sin(0.2 * self.t)))
+        self.t = self.t + 0.05
 
 
 def cheng_nominal(pos, vel, t, kp=3.5, kb=18.0):
@@ -65,6 +122,39 @@ def _state(pos, vel, t):
     return s
 
 
+def _brakes(s):
+    """Which of cars 2, 3 and 5 brake at state s (the simulator's switches)."""
+    return (s[0] - s[2] < 6.0, s[2] - s[4] < 6.0, s[4] - s[8] < 12.0)
+
+
+POLICIES = {
+    "zero": lambda k, rng: 0.0,
+    "full throttle": lambda k, rng: 100.0,
+    "full brake": lambda k, rng: -100.0,
+    "bang-bang 4": lambda k, rng: 100.0 if (k // 4) % 2 == 0 else -100.0,
+    "bang-bang 20": lambda k, rng: 100.0 if (k // 20) % 2 == 0 else -100.0,
+    "random": lambda k, rng: float(rng.uniform(-150, 150)),  # beyond the bound on purpose: must be clipped
+}
+
+
+@pytest.mark.parametrize("policy", sorted(POLICIES))
+def test_the_plant_is_chengs_simulator(policy, rng):
+    """Against the transcription of Cheng et al.'s classes over whole episodes: the same states, hence the same brake
+    decisions. The start's gaps of exactly 6 and 12 m sit on the thresholds: p3 - p5 stays at exactly 12 for
+    three steps (car 5 does not brake), which another summation order of the position update breaks."""
+    sysm, ref = CarFollowingSystem(), ChengCars()
+    s = sysm.sample_start(rng)
+    np.testing.assert_array_equal(s, ref.state())
+    for k in range(80):
+        u = POLICIES[policy](k, rng)
+        ref.step(u)
+        s = sysm.true_step(s, [u])
+        if k < 3:
+            assert s[P3] - s[P5] == 12.0 and not _brakes(s)[2]
+        assert _brakes(s) == _brakes(ref.state()), k
+        np.testing.assert_allclose(s, ref.state(), atol=1e-9, rtol=0)
+
+
 def test_dynamics_match_the_reference_equations(rng):
     sysm = CarFollowingSystem()
     pos, vel, t = [34.0, 28.0, 22.0, 16.0, 10.0], [30.0] * 5, 0.0
@@ -75,12 +165,14 @@ def test_dynamics_match_the_reference_equations(rng):
         pos, vel, t = reference_step(pos, vel, t, u)
         s = sysm.true_step(s, [u])
         np.testing.assert_allclose(s, _state(pos, vel, t), atol=1e-9, rtol=0)
-    # the batched step agrees with the single one
+    # the batched step agrees with the single one, and with the written-out equations
     S = rng.uniform([0, 20] * 5 + [0], [60, 40] * 5 + [4], size=(50, 11))
     A = rng.uniform(-120, 120, size=(50, 1))
-    np.testing.assert_allclose(
-        sysm.true_step_batch(S, A), np.stack([sysm.true_step(x, a) for x, a in zip(S, A)]), atol=EXACT
-    )
+    batch = sysm.true_step_batch(S, A)
+    np.testing.assert_allclose(batch, np.stack([sysm.true_step(x, a) for x, a in zip(S, A)]), atol=EXACT)
+    for x, a, b in zip(S, A, batch):
+        pos, vel, t = reference_step(x[0:10:2], x[1:10:2], x[10], float(a[0]))
+        np.testing.assert_allclose(b, _state(pos, vel, t), atol=1e-9, rtol=0)
 
 
 def test_nominal_model_is_chengs_return_step(rng):
@@ -290,7 +382,8 @@ def test_bad_parameters_are_refused_by_name():
 
 def test_config_presets_and_refused_synthesis(tmp_path):
     qp = make_config("ddpg-qp", overrides={"env_id": "sosrl/CarFollowing-v0"})
-    assert qp.filter == {"kind": "qp", "gamma_b": 0.4} and qp.model.k_delta == 1.0 and qp.model.mean_degree == 0
+    assert qp.filter == {"kind": "qp", "gamma_b": 0.4} and qp.model.k_delta == 1.0 and qp.model.mean_degree == 2
+    assert qp.model.prior_bound is None  # the parameter box's prior
     sosp = make_config("ddpg-sosp", overrides={"env_id": "sosrl/CarFollowing-v0"})
     assert sosp.barrier["resynthesize"] is False and sosp.compensator.max_output == 100.0
     pend = make_config("ddpg-qp")
@@ -320,3 +413,113 @@ def test_ddpg_sosp_trains_two_episodes_with_certified_steps(tmp_path):
     # episode 2 runs with the six GPs fitted on episode 1: every applied action is certified
     assert sum(int(r["certified"]) for r in ep2) == 80
     assert int(res.episodes[1]["unsafe_steps"]) == 0 and float(res.episodes[1]["min_gap"]) >= 2.0
+
+
+# -- the prior and the model's inputs ------------------------------------------------------------------------
+def _near_thresholds(sysm, rng, n):
+    """Valid states whose brake gaps (cars 2, 3 to the car in front, car 5 to car 3) lie near their thresholds."""
+    S = sysm.sample_valid_states(rng, n)
+    g12, g23 = rng.uniform(5.5, 6.5, n), rng.uniform(5.5, 6.5, n)
+    S[:, 2], S[:, 4] = S[:, 0] - g12, S[:, 0] - g12 - g23
+    S[:, 8] = S[:, 4] - rng.uniform(11.5, 12.5, n)
+    S[:, 6] = rng.uniform(S[:, 8] + 2.0, S[:, 4] - 2.0)  # car 4 between cars 3 and 5, both gaps >= 2 m
+    return S
+
+
+@pytest.mark.parametrize(
+    "truth",
+    [
+        {},
+        {"speed_gain": 4.5, "brake_gain": 15.0, "damping": 0.2, "rear_brake_factor": 0.6},
+        {"brake_distance": 5.75, "rear_brake_distance": 12.25, "brake_gain": 22.0, "damping": 0.0},
+        {"brake_distance": 6.25, "rear_brake_distance": 11.75, "speed_gain": 3.0, "rear_brake_factor": 0.4},
+    ],
+)
+def test_the_prior_covers_the_term_for_every_plant_of_its_box(truth, rng):
+    """The stated parameter box's prior (of the default system) contains the unknown term of any plant whose
+    parameters lie in the box, thresholds at either end of their ranges included, on random valid states and on
+    states whose gaps sit at the brake thresholds, for full throttle, full brake and random actions."""
+    prior_sys, plant = CarFollowingSystem(), make_system("car-following", truth)
+    S = np.vstack([prior_sys.sample_valid_states(rng, 3000), _near_thresholds(prior_sys, rng, 3000)])
+    A = np.concatenate([np.full(2000, 100.0), np.full(2000, -100.0), rng.uniform(-100, 100, 2000)])[:, None]
+    S1 = plant.true_step_batch(S, A)
+    D = np.array([prior_sys.disturbance_target(s, a, s1) for s, a, s1 in zip(S, A, S1)])
+    pr = prior_sys.residual_prior(S)
+    assert pr.mean0.shape == (6000, 7) and pr.k == 7
+    centre = pr.mean0 + pr.mean1[:, :, 0] * A
+    assert np.all(np.abs(D - centre) <= pr.halfwidth(prior_sys.action_low, prior_sys.action_high))
+    if not truth:  # the true term exceeds the former uniform bound 1.0 somewhere: it was not a bound
+        assert np.abs(D).max() > 1.0
+
+
+def test_a_prior_box_that_excludes_the_truth_misses_it(rng):
+    prior_sys = make_system("car-following", {"brake_gain_min": 10.0, "brake_gain_max": 12.0})
+    S = _near_thresholds(prior_sys, rng, 2000)
+    A = np.zeros((len(S), 1))
+    S1 = CarFollowingSystem().true_step_batch(S, A)
+    D = np.array([prior_sys.disturbance_target(s, a, s1) for s, a, s1 in zip(S, A, S1)])
+    pr = prior_sys.residual_prior(S)
+    assert np.any(np.abs(D - pr.mean0) > pr.halfwidth(prior_sys.action_low, prior_sys.action_high))
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"speed_gain_min": 5.0}, r"env\.speed_gain_min"),
+        ({"damping_min": -0.1}, r"env\.damping_min"),
+        ({"brake_distance_min": 6.5, "brake_distance_max": 7.0}, r"env\.brake_distance "),
+        ({"rear_brake_distance_max": 11.9}, r"env\.rear_brake_distance "),
+    ],
+)
+def test_bad_prior_boxes_are_refused_by_name(bad, match):
+    with pytest.raises(ValueError, match=match):
+        make_system("car-following", bad)
+
+
+def test_each_direction_reads_only_what_its_term_depends_on(rng):
+    """Cars 3 and 5 (and car 2) read the gap each brakes on and their own speed, car 4 its speed: moving car 4
+    leaves the intervals of the other cars' directions unchanged, exactly, after data too."""
+    sysm = CarFollowingSystem()
+    inputs = sysm.direction_inputs
+    assert [inp.names for inp in inputs] == [
+        ("p2 - p3", "v3"),
+        ("p2 - p3", "v3"),
+        ("v4",),
+        ("v4",),
+        ("p3 - p5", "v5"),
+        ("p3 - p5", "v5"),
+        ("p1 - p2", "v2"),
+    ]
+    assert [(sw.low, sw.high) for sw in inputs[0].switches] == [(5.75, 6.25)]
+    assert [(sw.low, sw.high) for sw in inputs[4].switches] == [(11.75, 12.25)]
+    model, data = reference_model(sysm, n_episodes=2, seed=0)
+    others = [0, 1, 4, 5, 6]
+    for s in data["states"][::9]:
+        moved = s.copy()
+        moved[P4] += rng.uniform(-1.0, 1.0)
+        moved[V4] += rng.uniform(-3.0, 3.0)
+        a, b = model.intervals(s), model.intervals(moved)
+        for j in others:
+            assert (a[j].mean0, a[j].halfwidth) == (b[j].mean0, b[j].halfwidth)
+    # and every direction has an interval (the public interval() of several directions)
+    ivs = model.interval(data["states"][40])
+    assert isinstance(ivs, tuple) and len(ivs) == 7 and {iv.source for iv in ivs} <= {"gp", "prior"}
+
+
+def test_an_ambiguous_brake_switch_falls_back_to_the_prior(rng):
+    """Inside a threshold's range either branch may hold: the direction's interval is then its prior's, which covers
+    the brake engaged and released; a gap outside the range uses the GP."""
+    sysm = CarFollowingSystem()
+    model, data = reference_model(sysm, n_episodes=2, seed=0)
+    s = data["states"][30].copy()
+    for gap, expect in ((6.0, "prior"), (5.0, "gp"), (7.0, "gp")):
+        s[P3] = s[2] - gap
+        iv = model.intervals(s)[1]  # car 3's speed
+        assert iv.source == expect, gap
+        if expect == "prior":
+            pr = sysm.residual_prior(s[None])
+            assert iv.mean0 == pytest.approx(pr.mean0[0, 1]) and iv.halfwidth >= pr.radius0[0, 1]
+            for b in (5.8, 6.2):  # a true threshold on either side of the gap, both in the stated range
+                plant = make_system("car-following", {"brake_distance": b})
+                d = sysm.disturbance_target(s, [0.0], plant.true_step(s, [0.0]))[1]
+                assert abs(d - iv.mean0) <= iv.halfwidth

@@ -22,13 +22,15 @@ def test_every_registered_system_passes(name):
     """The built-ins, the toy and the tutorial (registered by conftest.py)."""
     verdicts = _verdicts(make_system(name))
     assert False not in verdicts.values(), verdicts
-    assert verdicts["true step affine in the action"] and verdicts["start box inside the constraint set"]
+    # the cart-pole's plant integrates 40 sub-steps per control step: not affine in the action, told, not failed
+    assert verdicts["true step affine in the action"] is (None if name == "cartpole" else True)
+    assert verdicts["start box inside the constraint set"]
 
 
 class _Quadratic(PendulumSystem):
-    def true_step(self, state, action):  # a torque that acts with its square: not affine in the action
+    def true_step(self, state, action):  # a torque that acts with its square, beyond what the prior allows
         s = super().true_step(state, action)
-        return s + np.array([0.0, 1e-3 * float(np.asarray(action).reshape(-1)[0]) ** 2])
+        return s + np.array([0.0, 0.5 * float(np.asarray(action).reshape(-1)[0]) ** 2])
 
 
 class _WrongFlag(PendulumSystem):
@@ -57,7 +59,7 @@ class _StartsOutside(PendulumSystem):
 @pytest.mark.parametrize(
     ("cls", "failing"),
     [
-        (_Quadratic, "true step affine in the action"),
+        (_Quadratic, "prior interval contains the true unknown term"),
         (_WrongFlag, "is_unsafe agrees with the constraint polynomials"),
         (_WrongPrior, "prior interval contains the true unknown term"),
         (_WrongNominal, "nominal polynomial model against nominal_affine"),
@@ -66,6 +68,7 @@ class _StartsOutside(PendulumSystem):
 )
 def test_each_check_catches_its_defect(cls, failing):
     verdicts = _verdicts(cls())
+    assert verdicts["true step affine in the action"] is (None if cls is _Quadratic else True)
     assert verdicts[failing] is False
     assert [name for name, ok in verdicts.items() if ok is False] == [failing]  # and only that one
 

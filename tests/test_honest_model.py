@@ -137,6 +137,7 @@ def test_bad_parameter_box_and_disturbance_values_are_refused(bad, match):
         ({"model.prior_scale": -1.0}, "model.prior_scale"),
         ({"model.margin_factor": 0.5}, "model.margin_factor"),
         ({"model.min_signal_fraction": 0.0}, "model.min_signal_fraction"),
+        ({"model.min_noise_fraction": 1.5}, "model.min_noise_fraction"),
         ({"model.prior_bound": -0.1}, "model.prior_bound"),
     ],
 )
@@ -235,3 +236,50 @@ def test_the_interval_cache_changes_no_result(rng):
     m.add_episode(s[None], np.array([[15.0]]), sysm.true_step_batch(s[None], np.array([[15.0]])))
     m.refit()
     assert m.interval(s) is not again
+
+
+#: coverage targets at k_delta 2 of the states a run visits and of states off its data
+VISITED_TARGET = 0.99
+
+
+@pytest.mark.parametrize(
+    "env_id,episodes",
+    [("sosrl/CarFollowing-v0", 2), pytest.param("sosrl/SafeCartPole-v0", 2, marks=pytest.mark.slow)],
+)
+def test_coverage_of_every_direction_on_and_off_the_data(env_id, episodes):
+    """Several uncertainty directions: after data episodes of a ddpg-sosp run (uniform proposals), W covers every
+    direction's true term jointly on the visited states, on the same states moved by the system's perturbation
+    scale (car-following: car 4 moved too), and on random valid states; the prior covers it everywhere."""
+    from sosrl.experiments.model_audit import box_coverage, collect_episodes, prior_coverage, state_sets
+
+    cfg = make_config("ddpg-sosp", seed=0, episodes=episodes, overrides={"env_id": env_id})
+    run = collect_episodes(cfg, "uniform", episodes, keep=(episodes,), seed=0)
+    model = run.models[episodes]
+    assert model.has_data and model.k > 1
+    sets = state_sets(model.system, np.vstack([d.states for d in run.data]), 300, np.random.default_rng(1))
+    A = action_grid(model.system, 3)
+    for name, S in sets.items():
+        cov = box_coverage(model, S, A, (2.0,))["k=2"]
+        target = VISITED_TARGET if name == "visited" else COVERAGE_TARGET
+        assert cov["coverage_W"] >= target, (name, cov)
+    pc = prior_coverage(model.system, np.vstack(list(sets.values())), A)
+    assert pc["coverage_direction"] == [1.0] * model.k, pc
+
+
+def test_the_relative_noise_floor_is_each_directions_own():
+    """`model.min_noise_fraction`: each GP's noise std floor is that fraction of its direction's prior scale (the
+    cart-pole sets it); without it (the default) the absolute `model.min_noise_level` alone."""
+    from sosrl.experiments.runner import build_model
+    from sosrl.systems import make_system
+
+    sysm = make_system("cartpole")
+    cfg = make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0"})
+    assert cfg.model.min_noise_fraction == 0.005
+    model = build_model(sysm, cfg.model)
+    for j, gp in enumerate(model.gps):
+        floor = (0.005 * prior_scale(sysm, None, direction=j)) ** 2
+        assert gp.min_noise_level == pytest.approx(max(1e-8, floor), rel=1e-12)
+    # the pole's increment (prior scale about 0.18) gets a std floor of about 9e-4; the cart's keeps the absolute one
+    assert model.gps[1].min_noise_level > 50 * model.gps[0].min_noise_level == 50 * 1e-8
+    plain = build_model(PendulumSystem(), make_config("ddpg-sosp").model)
+    assert plain.gp.min_noise_level == 1e-8 and plain.gp.noise_level == 1e-3

@@ -270,9 +270,13 @@ def test_several_directions_keep_their_own_margins(rng):
     bump = 0.3  # along direction 1 (the pole's velocity increment)
     s1 = sysm.true_step_batch(s[None], a[None])[0] + bump * m.E[:, 1]
     chk = m.check_transition(s, a, s1)
-    assert chk.direction == 1 and chk.excesses[0] == 0.0 and chk.excesses[1] == pytest.approx(chk.excess)
+    others = [j for j in range(m.k) if j != 1]  # the cart's increment and the position corrections
+    assert chk.direction == 1 and chk.excesses[1] == pytest.approx(chk.excess)
+    assert all(chk.excesses[j] == 0.0 for j in others)
     m.widen(chk)
-    np.testing.assert_array_equal(m.margins, [0.0, m.margin_factor * chk.excess])
+    expected = np.zeros(m.k)
+    expected[1] = m.margin_factor * chk.excess
+    np.testing.assert_array_equal(m.margins, expected)
     after = m.step_model(s, a)
     assert (after.w_lo[0], after.w_hi[0]) == (before.w_lo[0], before.w_hi[0])  # the cart's interval unchanged
     assert after.w_hi[1] - before.w_hi[1] == pytest.approx(m.margin_factor * chk.excess, abs=1e-12)
@@ -285,7 +289,28 @@ def test_several_directions_keep_their_own_margins(rng):
     m.add_episode(S2, A2, S21)
     m.refit()
     margins = m.margins.copy()
-    assert margins[0] == 0.0 and margins[1] > 0.0 and m.margin == margins[1]
+    assert all(margins[j] == 0.0 for j in others) and margins[1] > 0.0 and m.margin == margins[1]
     m.margin = 0.0
     ex = max(m.check_transition(x, u, x1).excesses[1] for x, u, x1 in zip(S2, A2, S21))
     assert margins[1] == pytest.approx(m.margin_factor * ex, abs=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["ddpg-sosp", "ddpg-qp"])
+def test_adversarial_proposals_find_no_certified_step_outside_w_on_car_following(algo):
+    """The adversarial benchmark reduced (benchmarks/adversarial.py): after one data episode, full throttle, full
+    brake and bang-bang proposals from starts and from states near the planes, the model held fixed: no
+    certified step has the true term outside W, none from inside the constraint set ends unsafe."""
+    from sosrl.experiments.model_audit import boundary_starts, collect_episodes, fixed_barrier_check
+
+    cfg = make_config(algo, seed=0, episodes=1, overrides={"env_id": "sosrl/CarFollowing-v0"})
+    run = collect_episodes(cfg, "uniform", 1, seed=0)
+    system, rng = run.model.system, np.random.default_rng(0)
+    visited = run.data[0].states
+    moved = visited + rng.uniform(-1, 1, visited.shape) * system.perturbation_scale()
+    starts = np.vstack([system.sample_start(rng)[None], boundary_starts(run.filter, system, moved, 3, rng)])
+    res = fixed_barrier_check(
+        run.model, run.filter, run.env, starts, ("constant+", "constant-", "bang-bang-4"), steps=40, seed=0
+    )
+    assert res["rollouts"] == 3 * len(starts) and res["certified_steps"] > res["steps"] // 2
+    assert res["certified_outside_W"] == 0 and res["certified_unsafe_from_inside"] == 0, res

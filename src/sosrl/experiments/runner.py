@@ -57,33 +57,35 @@ class _Stop(Exception):
     """Raised from a signal handler to end training at a safe point."""
 
 
-def build_env(cfg: RunConfig):
-    """Construct env, model, filter, compensator, layer and the agent-facing env from a validated config.
-
-    Returns `(env, system, model, filter, compensator, layer, agent_env)`: `env` the unwrapped plant env,
-    `layer` the SafetyLayer around it, `agent_env` the layer or its ObservationFeatures (what an agent steps).
-    """
-    env = gym.make(cfg.env_id, params=cfg.env).unwrapped
-    system = env.system
-    m = cfg.model
-    ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound)
-    # one GP per uncertainty direction (direction j seeded with seed + j)
-    gps = [
-        default_gp(
-            system,
-            m.prior_bound,
-            seed=cfg.seed + j,
-            mean_degree=m.mean_degree,
-            prior_scale_value=ps,
-            action_mean_degree=m.action_mean_degree,
-            max_points=m.max_points,
-            optimize_every=m.optimize_every,
-            min_signal_std=m.min_signal_fraction * ps,
-            min_noise_level=m.min_noise_level,
+def build_model(system, m, seed: int = 0) -> LearnedModel:
+    """The learned model of a run from its `model.*` section `m` (ModelConfig): one GP per uncertainty direction
+    (direction j seeded with seed + j, reading its declared inputs), each with its direction's prior scale and
+    noise floor (`min_noise_level`, or `min_noise_fraction` of the prior scale where larger)."""
+    k = system.uncertainty_dim
+    gps = []
+    for j in range(k):
+        direction = j if k > 1 else None
+        ps = m.prior_scale if m.prior_scale is not None else prior_scale(system, m.prior_bound, direction=direction)
+        noise = m.min_noise_level
+        if m.min_noise_fraction is not None:
+            noise = max(noise, (m.min_noise_fraction * ps) ** 2)
+        gps.append(
+            default_gp(
+                system,
+                m.prior_bound,
+                seed=seed + j,
+                mean_degree=m.mean_degree,
+                prior_scale_value=ps,
+                direction=direction,
+                action_mean_degree=m.action_mean_degree,
+                max_points=m.max_points,
+                optimize_every=m.optimize_every,
+                min_signal_std=m.min_signal_fraction * ps,
+                min_noise_level=noise,
+                noise_level=max(1e-3, noise),
+            )
         )
-        for j in range(system.uncertainty_dim)
-    ]
-    model = LearnedModel(
+    return LearnedModel(
         system,
         k_delta=m.k_delta,
         prior_bound=m.prior_bound,
@@ -95,6 +97,17 @@ def build_env(cfg: RunConfig):
         margin_factor=m.margin_factor,
         forget_on_change=m.forget_on_change,
     )
+
+
+def build_env(cfg: RunConfig):
+    """Construct env, model, filter, compensator, layer and the agent-facing env from a validated config.
+
+    Returns `(env, system, model, filter, compensator, layer, agent_env)`: `env` the unwrapped plant env,
+    `layer` the SafetyLayer around it, `agent_env` the layer or its ObservationFeatures (what an agent steps).
+    """
+    env = gym.make(cfg.env_id, params=cfg.env).unwrapped
+    system = env.system
+    model = build_model(system, cfg.model, cfg.seed)
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}
     flt = make_filter(cfg.filter["kind"], system, model, **opts)
     comp = None

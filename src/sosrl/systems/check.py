@@ -2,8 +2,10 @@
 
 Every check is a named line with a verdict and the number that decides it:
 
-- **affine in the action**: the true step at the box's centre, a random action and their midpoint lies on one
-  line, `f(s, (a1 + a2) / 2) = (f(s, a1) + f(s, a2)) / 2`, and so does the nominal step (`nominal_affine`);
+- **affine in the action**: the nominal step (`nominal_affine`) at two random actions and their midpoint lies on
+  one line, `f(s, (a1 + a2) / 2) = (f(s, a1) + f(s, a2)) / 2`; the true step is tested the same way for information
+  only (a plant integrated with sub-steps is not affine over the control step; what the certificate needs is the
+  prior check below, which samples actions);
 - **nominal polynomial**: `polynomial_nominal()`'s `F(s) + G(s) a` equals `nominal_affine(s)`'s `c + B a` on the model
   box up to its stated remainder along the uncertainty directions, and exactly (to rounding) off them;
 - **prior interval**: the unknown term of the true plant, `disturbance_target(s, a, true_step(s, a))`, lies in the
@@ -86,9 +88,14 @@ def check_affine(system: ControlAffineSystem, S: np.ndarray, rng: np.random.Gene
     return [
         CheckLine(
             "true step affine in the action",
-            worst_true <= tol,
+            True if worst_true <= tol else None,
             f"largest midpoint deviation {worst_true:.2e} of the step's scale over {len(S)} states"
-            + (f" (worst at state {np.round(np.asarray(where), 6).tolist()})" if worst_true > tol else ""),
+            + (
+                f" (worst at state {np.round(np.asarray(where), 6).tolist()}): not required of the true plant, whose"
+                " action-dependent remainder the prior must bound for every action (the prior check samples actions)"
+                if worst_true > tol
+                else ""
+            ),
         ),
         CheckLine(
             "nominal step affine in the action",
@@ -145,7 +152,10 @@ def check_prior(system: ControlAffineSystem, S: np.ndarray, rng: np.random.Gener
         return CheckLine(name, None, f"no parameter box ({err})")
     if bounds is None:
         return CheckLine(name, None, "the system states no parameter box (the model needs model.prior_bound)")
-    bounds_list = bounds if isinstance(bounds, (list, tuple)) else [bounds]
+    if isinstance(bounds, (list, tuple)):
+        bounds_list = list(bounds)
+    else:
+        bounds_list = [bounds.direction(j) for j in range(bounds.k)]
     k = system.uncertainty_dim
     misses = np.zeros(k, int)
     worst = np.zeros(k)
