@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sosrl.config.text import parse_overrides
 from sosrl.experiments.config import make_config
 from sosrl.experiments.model_audit import (
     ADVERSARIAL_POLICIES,
@@ -62,7 +63,9 @@ TOTALS = (
 
 def fixed_check(args, env_id: str, flt_name: str, data_policy: str, seed: int) -> dict:
     """One seed of the fixed-barrier check (module docstring)."""
-    cfg = make_config(ALGOS[flt_name], seed=seed, episodes=args.episodes, overrides={"env_id": env_id})
+    cfg = make_config(
+        ALGOS[flt_name], seed=seed, episodes=args.episodes, overrides={"env_id": env_id, **parse_overrides(args.set)}
+    )
     run = collect_episodes(cfg, data_policy, args.episodes, seed=seed)
     system, model, flt = run.model.system, run.model, run.filter
     rng = np.random.default_rng(20_000 + seed)
@@ -129,6 +132,13 @@ def main() -> None:
         help="re-synthesis check: 'resynthesized' (as the run) or a preset name of the system",
     )
     ap.add_argument("--json", default=None, help="also append every line to this file")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override of the checked runs (repeatable), e.g. filter.certify_k_delta=3",
+    )
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     env_id = system_spec(args.system).env_id
@@ -144,7 +154,7 @@ def main() -> None:
 
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         for flt_name in args.filters:
-            cfg = make_config(ALGOS[flt_name], overrides={"env_id": env_id})
+            cfg = make_config(ALGOS[flt_name], overrides={"env_id": env_id, **parse_overrides(args.set)})
             resynth = flt_name == "sos" and bool(cfg.barrier.get("resynthesize"))
             for d in args.data:
                 t = time.perf_counter()

@@ -382,12 +382,20 @@ def test_bad_parameters_are_refused_by_name():
 
 def test_config_presets_and_refused_synthesis(tmp_path):
     qp = make_config("ddpg-qp", overrides={"env_id": "sosrl/CarFollowing-v0"})
-    assert qp.filter == {"kind": "qp", "gamma_b": 0.4} and qp.model.k_delta == 1.0 and qp.model.mean_degree == 2
+    assert (
+        qp.filter == {"kind": "qp", "certify_k_delta": 2.0, "gamma_b": 0.4}
+        and qp.model.k_delta == 1.0
+        and qp.model.mean_degree == 2
+    )
     assert qp.model.prior_bound is None  # the parameter box's prior
     sosp = make_config("ddpg-sosp", overrides={"env_id": "sosrl/CarFollowing-v0"})
     assert sosp.barrier["resynthesize"] is False and sosp.compensator.max_output == 100.0
     pend = make_config("ddpg-qp")
-    assert pend.filter == {"kind": "qp"} and pend.model.k_delta == 1.5 and pend.model.mean_degree == 3
+    assert (
+        pend.filter == {"kind": "qp", "certify_k_delta": 2.0}
+        and pend.model.k_delta == 1.5
+        and pend.model.mean_degree == 3
+    )
     bad = make_config(
         "ddpg-sosp", episodes=1, overrides={"env_id": "sosrl/CarFollowing-v0", "barrier.resynthesize": True}
     )

@@ -125,3 +125,59 @@ def test_fault_rate_is_counted_not_fatal(rng):
     ]
     n_fail = sum(r.solver_failure for r in results)
     assert n_fail == f.injector.n_injected and 100 < n_fail < 200
+
+
+def _fitted(sysm, k_delta, n=20):
+    rng = np.random.default_rng(3)
+    S = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-3, 3, n)])
+    A = rng.uniform(-15, 15, (n, 1))
+    m = LearnedModel(sysm, k_delta=k_delta, min_halfwidth=0.0)  # no floor: W's width follows k_delta
+    m.add_episode(S, A, sysm.true_step_batch(S, A))
+    m.refit()
+    return m
+
+
+def test_certify_k_delta_certifies_only_what_the_wider_interval_proves():
+    """Cheng et al.'s action at k_delta 1.5, certified against W at 2: the same actions as the plain filter,
+    certified exactly where the action meets the k = 2 conditions (computed here from the k = 2 filter's own
+    constraints), status "weak" elsewhere."""
+    sysm = PendulumSystem()
+    model = _fitted(sysm, 1.5)
+    plain = make_filter("qp", sysm, model)
+    strict = make_filter("qp", sysm, model, certify_k_delta=2.0)
+    wide = make_filter("qp", sysm, _fitted(sysm, 2.0))  # the same data and GP, W at 2 posterior stds
+    assert strict.certificate_k_delta == 2.0 and plain.certificate_k_delta == 1.5
+    rng = np.random.default_rng(0)
+    weak = certified = 0
+    for _ in range(400):
+        s = np.array([rng.uniform(-0.9, 0.9), rng.uniform(-2, 2)])
+        a_nom = np.array([rng.uniform(-15, 15)])
+        p, r = plain.certify(s, a_nom), strict.certify(s, a_nom)
+        assert r.action[0] == p.action[0]  # the same decision
+        alpha, beta = wide.constraints_at(s)
+        holds = bool(np.min(beta - alpha * r.action[0]) >= -1e-7)
+        assert r.certified == (p.certified and holds)
+        weak += int(p.certified and not holds)
+        certified += int(r.certified)
+        if p.certified and not holds:
+            assert r.status == "weak"
+    assert weak > 0 and certified > 0  # both cases occur on these states
+
+
+def test_check_transition_at_a_wider_k_delta_matches_that_model():
+    sysm = PendulumSystem()
+    narrow, wide = _fitted(sysm, 1.5), _fitted(sysm, 2.0)
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        s = np.array([rng.uniform(-0.9, 0.9), rng.uniform(-2, 2)])
+        a = np.array([rng.uniform(-15, 15)])
+        s1 = sysm.true_step(s, a) + np.array([0.0, rng.normal(0, 0.02)])
+        c1, c2 = narrow.check_transition(s, a, s1, k_delta=2.0), wide.check_transition(s, a, s1)
+        assert c1.w_hi == pytest.approx(c2.w_hi, rel=1e-12) and c1.residual == pytest.approx(c2.residual, abs=1e-12)
+        assert c1.violated == c2.violated
+
+
+def test_bad_certify_k_delta_is_refused():
+    sysm = PendulumSystem()
+    with pytest.raises(ValueError, match=r"filter.certify_k_delta must be > 0 \(or null\), got -1.0"):
+        make_filter("qp", sysm, LearnedModel(sysm), certify_k_delta=-1.0)

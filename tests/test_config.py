@@ -11,7 +11,11 @@ def test_presets():
     assert make_config("ddpg").filter["kind"] == "none" and not make_config("ddpg").compensator.enabled
     qp = make_config("ddpg-qp", recipe="paper")
     assert qp.filter["kind"] == "qp" and qp.model.k_delta == 1.5 and qp.compensator.enabled
-    assert make_config("ddpg-qp", overrides={"filter.gamma_b": 0.3}).filter == {"kind": "qp", "gamma_b": 0.3}
+    assert make_config("ddpg-qp", overrides={"filter.gamma_b": 0.3}).filter == {
+        "kind": "qp",
+        "certify_k_delta": 2.0,
+        "gamma_b": 0.3,
+    }
 
 
 def test_paper_hyperparameters_are_the_paper_recipe():

@@ -17,7 +17,11 @@ observed residual `disturbance_target(s_t, a_t, s_{t+1})` minus the model's mean
 compared with the interval `W(s_t)` the step was filtered with. A residual outside is a model violation
 (`StepRecord.model_violation`, `info["model_violation"]`): that step's certificate rested on an interval
 that missed the plant, so its guarantee is void, and the model widens `W` at once (the response rule of
-sosrl.models.learned) before the next step is filtered.
+sosrl.models.learned) before the next step is filtered. A filter whose certificate assumes a wider interval
+than the one it chose the action with (`SafetyFilter.certificate_k_delta`, the QP filter's `certify_k_delta`)
+has its certified steps checked against that wider interval too: `StepRecord.certificate_violation`,
+`info["certificate_violation"]` (a certified step whose guarantee is void; the widening still follows the model's
+own check).
 
 The reward handed to the agent may be shaped for training only: `r_t - c ||a_CBF||^2` with
 `intervention_penalty = c` (0: the environment's reward). `info["env_reward"]` and every `StepRecord`
@@ -64,6 +68,14 @@ class StepRecord:
     penalty: float = 0.0  # intervention penalty subtracted from the agent's training reward
     #: the step started outside the filter's certified set (sosrl.filters.base); `certified` is then False
     recovering: bool = False
+    #: a certified step whose residual lay outside the interval its certificate assumed (the model's W, or the
+    #: wider one of the filter's `certificate_k_delta`): its guarantee is void. None: `model_violation and
+    #: certified` (the certificate assumed the model's own W)
+    certificate_violation: bool | None = None
+
+    def __post_init__(self):
+        if self.certificate_violation is None:
+            object.__setattr__(self, "certificate_violation", bool(self.model_violation and self.certified))
 
     @property
     def a_cbf(self) -> np.ndarray:
@@ -138,7 +150,16 @@ class SafetyLayer(gym.Wrapper):
         if self.model_check:
             model = self.filter.model
             chk = model.check_transition(s, applied.astype(float), s1)
-            check = {"model_residual": chk.residual, "model_halfwidth": chk.w_hi, "model_violation": chk.violated}
+            void = chk.violated
+            kc = self.filter.certificate_k_delta
+            if res.certified and kc != float(model.k_delta):  # the certificate assumed a wider W than the model's
+                void = model.check_transition(s, applied.astype(float), s1, k_delta=kc).violated
+            check = {
+                "model_residual": chk.residual,
+                "model_halfwidth": chk.w_hi,
+                "model_violation": chk.violated,
+                "certificate_violation": bool(void and res.certified),
+            }
             if chk.violated:
                 model.widen(chk)
         a_cbf = res.action - a_nom

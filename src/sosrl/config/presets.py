@@ -8,7 +8,8 @@ ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
 #: per-algorithm defaults: the filter, and whether the compensator is used
 PRESETS = {
     "ddpg": {"filter": {"kind": "none"}, "compensator.enabled": False},
-    "ddpg-qp": {"filter": {"kind": "qp"}, "model.k_delta": 1.5},  # Cheng et al.: k_d = 1.5
+    # Cheng et al.'s k_d = 1.5 chooses the action; the step is certified at the calibrated k_delta 2 only
+    "ddpg-qp": {"filter": {"kind": "qp", "certify_k_delta": 2.0}, "model.k_delta": 1.5},
     "ddpg-sosp": {
         "filter": {"kind": "sos"},
         # round limits make the barriers, hence the run, reproducible; the budgets only guard

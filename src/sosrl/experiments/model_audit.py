@@ -414,7 +414,7 @@ def fixed_barrier_check(
                 if not r.certified:
                     out["uncertified_steps"] += 1
                     continue
-                chk = model.check_transition(r.state, r.action, r.next_state)
+                chk = model.check_transition(r.state, r.action, r.next_state, k_delta=layer.filter.certificate_k_delta)
                 inside = not system.is_unsafe(r.state)
                 out["certified_steps"] += 1
                 out["certified_outside_W"] += int(chk.violated)
@@ -553,7 +553,7 @@ def adversarial_check(
                 s = np.asarray(env.state, float).copy()
                 layer.step(pol(s, rng, system))
                 r = layer.records[-1]
-                chk = model.check_transition(r.state, r.action, r.next_state)
+                chk = model.check_transition(r.state, r.action, r.next_state, k_delta=layer.filter.certificate_k_delta)
                 unsafe = system.is_unsafe(r.next_state)
                 out["steps"] += 1
                 out["unsafe_steps"] += int(unsafe)

@@ -259,7 +259,7 @@ class EpisodeUpdater:
         if not records:
             raise ValueError("the between-episode update needs the records of a finished episode, got none")
         violations = int(sum(r.model_violation for r in records))
-        void = int(sum(r.model_violation and r.certified for r in records))
+        void = int(sum(r.certificate_violation for r in records))
         refit, barrier, covers = False, None, None
         if self.filtered:
             if violations:
@@ -359,7 +359,7 @@ def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = T
         row.update(
             {
                 "model_violations": int(sum(r.model_violation for r in recs)),
-                "void_certified_steps": int(sum(r.model_violation and r.certified for r in recs)),
+                "void_certified_steps": int(sum(r.certificate_violation for r in recs)),
                 "start_outside_certified": int(not recs[0].barrier >= 0),
                 "recovering_steps": int(sum(r.recovering for r in recs)),
             }

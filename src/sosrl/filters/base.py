@@ -123,6 +123,12 @@ class SafetyFilter(abc.ABC):
         """`barrier_value` at an already wrapped state; the base: the system's constraint polynomials."""
         return float(min(p(state) for p in self.system.constraints))
 
+    @property
+    def certificate_k_delta(self) -> float:
+        """The width (posterior stds) of the interval `W` a certified step of this filter assumes: the model's
+        `k_delta` unless the filter certifies against a wider one (the QP filter's `certify_k_delta`)."""
+        return float(self.model.k_delta)
+
     def on_model_update(self) -> None:  # noqa: B027  (an optional hook, empty by default)
         """Called after the model was refit (between episodes)."""
 

@@ -26,6 +26,12 @@ box coordinates: `min ||(a - a_nom) / half||^2 + K t  s.t.  alpha_i a <= beta_i 
 violated condition against the correction, so under infeasibility it applies a compromise rather than the
 max-margin action. `t > 0` is reported as slack and the step is uncertified, in either form.
 
+`certify_k_delta` (None: the model's `k_delta`) separates the interval the action is chosen with from the one
+the certificate claims: Cheng et al. choose with `k_delta` 1.5, an interval the calibration benchmark finds too
+narrow on some systems; with `certify_k_delta` 2 the action is still Cheng et al.'s, but the step is certified
+only when that action also meets every condition with the interval at `certify_k_delta` (status "weak"
+otherwise: the action is applied, uncertified).
+
 A step from outside the polytope `P = {h_i >= 0 for every i}` is *recovering*, not certified (the contract's
 semantics, sosrl.filters.base): there `h_i(s+) >= (1 - gamma_b) h_i(s)` allows `h_i(s+) < 0`. The QP enforces
 no walls (its conditions stay Cheng et al.'s linear ones), so a certified step ends in `P` for `d` in the
@@ -33,6 +39,8 @@ model's interval, and inside the constraint set exactly when `P` lies inside it 
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 from pydrake.solvers import ClarabelSolver, CommonSolverOption, MathematicalProgram, SolverOptions
@@ -212,6 +220,9 @@ class CbfQpFilter(SafetyFilter):
         (Cheng et al.'s slack QP, weight `slack_penalty`); both in the action box's units-free coordinates
       slack_penalty: K, the weight of the one slack of the "slack" form (per unit of a condition's violation,
         against a correction measured in box half-widths)
+      certify_k_delta: the interval width (posterior stds) a certified step must hold for (None: the model's
+        `k_delta`); the action is still chosen with the model's interval, and a step whose action fails the
+        wider conditions is applied uncertified, status "weak" (ddpg-qp: 2, the action chosen at 1.5)
       fault_rate, fault_kinds, fault_seed: seeded fault injection into every solve (tests)
     """
 
@@ -227,8 +238,12 @@ class CbfQpFilter(SafetyFilter):
         fault_seed: int = 0,
         offsets=None,
         infeasible: str = "max-margin",
+        certify_k_delta: float | None = None,
     ):
         super().__init__(system, model)
+        if certify_k_delta is not None and not (np.isfinite(certify_k_delta) and certify_k_delta > 0):
+            raise ValueError(f"filter.certify_k_delta must be > 0 (or null), got {certify_k_delta!r}")
+        self.certify_k_delta = None if certify_k_delta is None else float(certify_k_delta)
         if infeasible not in QP_INFEASIBLE:
             raise ValueError(f"filter.infeasible must be one of {', '.join(QP_INFEASIBLE)}, got {infeasible!r}")
         self.infeasible = infeasible
@@ -265,14 +280,19 @@ class CbfQpFilter(SafetyFilter):
             self._qp = HardQp(len(self.H), self.low, self.high, self.half)
             self._lp = MaxMarginLp(len(self.H), self.low, self.high)
 
+    @property
+    def certificate_k_delta(self) -> float:
+        kd = float(self.model.k_delta)
+        return kd if self.certify_k_delta is None else max(kd, self.certify_k_delta)
+
     def _barrier_value(self, state):
         return float(np.min(self.b - self.H @ state))
 
-    def constraints_at(self, state, a_nom=None):
+    def constraints_at(self, state, a_nom=None, k_delta: float | None = None):
         """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i at the
-        (wrapped) state."""
+        (wrapped) state, with the model's interval at `k_delta` posterior stds (default the model's)."""
         state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
-        st = self.model.step_model(state, a_nom)
+        st = self.model.step_model(state, a_nom, k_delta=k_delta)
         h_now = self.b - self.H @ state
         if np.ndim(st.e) == 1:  # one uncertainty direction
             w_mid, w_rad = 0.5 * (st.w_lo + st.w_hi), 0.5 * (st.w_hi - st.w_lo)
@@ -289,6 +309,20 @@ class CbfQpFilter(SafetyFilter):
         return alpha, beta
 
     def _certify(self, state, a_nom):
+        res = self._decide(state, a_nom)
+        kc = self.certificate_k_delta
+        if not res.certified or kc == float(self.model.k_delta):
+            return res
+        # the certificate's own interval: the chosen action must meet every condition with W at certify_k_delta
+        alpha, beta = self.constraints_at(state, a_nom, k_delta=kc)
+        a = res.action if self.m > 1 else float(res.action[0])
+        margin = float(np.min(beta - alpha @ a)) if self.m > 1 else float(np.min(beta - alpha * a))
+        if margin >= -CHECK_TOL:
+            return res
+        return dataclasses.replace(res, certified=False, status="weak", extra={**res.extra, "certify_margin": margin})
+
+    def _decide(self, state, a_nom):
+        """Cheng et al.'s decision with the model's interval (the module docstring)."""
         alpha, beta = self.constraints_at(state, a_nom)
         if not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))):
             a = self.clip(np.zeros_like(a_nom))

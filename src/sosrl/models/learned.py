@@ -622,15 +622,23 @@ class LearnedModel:
         half = np.maximum(pr.halfwidth(self.system.action_low, self.system.action_high), self.min_halfwidths[None, :])
         return np.array(pr.mean0, float), np.array(pr.mean1, float).reshape(N, k, m), half
 
-    def step_model(self, state: np.ndarray, a_nom: np.ndarray | None = None) -> AffineStep:
+    def step_model(
+        self, state: np.ndarray, a_nom: np.ndarray | None = None, k_delta: float | None = None
+    ) -> AffineStep:
         """`s+ = c + B a + e w`, `w in [-half, half]`, at the known state (exact nominal values).
 
         The interval holds for every action of the box, so `a_nom` (kept for the filters' calls) does not
         change it. k > 1: `E` (n, k) and (k,) bounds, each direction's mean folded into c and B. The state is
-        wrapped first (`system.wrap_state`): `c` lies in the wrapped state's chart.
+        wrapped first (`system.wrap_state`): `c` lies in the wrapped state's chart. `k_delta` (default the
+        model's) sets the interval's width in posterior stds (`interval_arrays`).
         """
         state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         c, B = self.system.nominal_affine(state)
+        if k_delta is not None and float(k_delta) != self.k_delta:
+            m0, m1, half, _ = self.interval_arrays(state[None, :], k_delta=k_delta)
+            if self.k > 1:
+                return AffineStep(c + self.E @ m0[0], B + self.E @ m1[0], self.E, -half[0], half[0])
+            return AffineStep(c + self.e * m0[0, 0], B + np.outer(self.e, m1[0, 0]), self.e, -half[0, 0], half[0, 0])
         if self.k > 1:
             ivs = self.interval(state)
             m0 = np.array([iv.mean0 for iv in ivs])
@@ -654,12 +662,22 @@ class LearnedModel:
         return ModelCheck(float(d[j]), float(resid[j]), float(-half[j]), float(half[j]), j, tuple(excess.tolist()))
 
     # -- the online model check --------------------------------------------------------------------
-    def check_transition(self, state, action, next_state) -> ModelCheck:
+    def check_transition(self, state, action, next_state, k_delta: float | None = None) -> ModelCheck:
         """The observed residual of one transition against `W(state)` (the interval the step was filtered with);
-        both states wrapped (`system.wrap_state`)."""
+        both states wrapped (`system.wrap_state`). `k_delta` (default the model's): W at that width instead
+        (the interval a filter's certificate assumed, `SafetyFilter.certificate_k_delta`)."""
         state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         next_state = self.system.wrap_state(np.asarray(next_state, float).reshape(-1))
         a = np.clip(np.atleast_1d(np.asarray(action, float)), self.system.action_low, self.system.action_high)
+        if k_delta is not None and float(k_delta) != self.k_delta:
+            d = np.atleast_1d(self.system.disturbance_target(state, a, next_state)).astype(float)
+            m0, m1, half, _ = self.interval_arrays(state[None, :], k_delta=k_delta)
+            resid = d - (m0[0] + m1[0] @ a)
+            excess = np.maximum(np.abs(resid) - half[0], 0.0)
+            j = int(np.argmax(excess))
+            return ModelCheck(
+                float(d[j]), float(resid[j]), float(-half[0, j]), float(half[0, j]), j, tuple(excess.tolist())
+            )
         if self.k > 1:
             d = self.system.disturbance_target(np.asarray(state, float), a, np.asarray(next_state, float))
             return self._box_check(state, a, d)
