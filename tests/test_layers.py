@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sosrl"
 
 #: bottom to top; a module may import its own layer and the layers below it
 LAYERS = [
-    {"polynomial", "grids", "io", "lock", "chebyshev", "univariate", "control", "extras"},  # shared utilities
+    {"polynomial", "grids", "io", "lock", "chebyshev", "univariate", "control", "extras", "formats"},  # utilities
     {"systems", "envs"},
     {"models"},
     {"sos"},
@@ -65,3 +65,63 @@ def test_no_module_imports_a_higher_layer(rel, top):
         (line, name) for line, name in _imports(PACKAGE / rel) if name in set().union(*LAYERS) and _layer(name) > own
     ]
     assert not bad, f"sosrl/{rel} (layer {own}) imports higher layers: {bad}"
+
+
+#: The plots read result files only: a plot module may import the file helpers (`io`), the file formats (`formats`:
+#: the result folders' readers and the figures' inputs) and other plot modules, and nothing that these import may
+#: reach further (no system, model, barrier or experiment code, not even through a format). What a figure needs
+#: from a system, a barrier or a rollout is written as a file by the experiment layer (`figure_inputs.json`,
+#: `phase.npz`, `step_metrics.npz`).
+PLOT_IMPORTS = {"plots", "formats", "io"}
+
+
+def _module_path(name: str) -> Path | None:
+    """The file of a module `sosrl.a.b` (a module or a package), None when it is not one of the package's."""
+    parts = name.split(".")[1:]
+    for path in (PACKAGE.joinpath(*parts).with_suffix(".py"), PACKAGE.joinpath(*parts) / "__init__.py"):
+        if parts and path.exists():
+            return path
+    return None
+
+
+def _imported_modules(path: Path) -> list[tuple[int, str]]:
+    """(line, module) of every `sosrl.*` module a file imports, at any depth (`from sosrl.a import b`: `sosrl.a`,
+    and `sosrl.a.b` when b is a module)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names if a.name.startswith("sosrl.")]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0 and node.module.startswith("sosrl."):
+            out.append((node.lineno, node.module))
+            out += [
+                (node.lineno, f"{node.module}.{a.name}") for a in node.names if _module_path(f"{node.module}.{a.name}")
+            ]
+    return out
+
+
+def _reach(start: list[Path]) -> tuple[set[Path], list[str]]:
+    """The package's files reachable by imports from `start`, and the imports outside PLOT_IMPORTS on the way."""
+    todo, seen, bad = list(start), set(start), []
+    while todo:
+        path = todo.pop()
+        for line, name in _imported_modules(path):
+            if name.split(".")[1] not in PLOT_IMPORTS:
+                bad.append(f"sosrl/{path.relative_to(PACKAGE)}:{line} imports {name}")
+            target = _module_path(name)
+            if target is not None and target not in seen:
+                seen.add(target)
+                todo.append(target)
+    return seen, sorted(bad)
+
+
+def test_plots_read_files_only():
+    seen, bad = _reach(sorted((PACKAGE / "plots").rglob("*.py")))
+    assert not bad, "the plots (and what they import) reach beyond io and the file formats: " + "; ".join(bad)
+    assert {p.relative_to(PACKAGE).parts[0].removesuffix(".py") for p in seen} == PLOT_IMPORTS
+
+
+def test_the_plot_rule_names_what_a_writer_of_figure_inputs_imports():
+    """The walk follows imports through other files and names the file and line of each forbidden one."""
+    _, bad = _reach([PACKAGE / "experiments" / "figure_data.py"])
+    assert any(b.startswith("sosrl/experiments/figure_data.py:") and "sosrl.systems" in b for b in bad)
+    assert any(b.startswith("sosrl/experiments/phase_data.py:") and "sosrl.barriers.check" in b for b in bad)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import yaml
-from test_report import _three_algo_root, ep, write_run
+from test_report import _three_algo_root, ep, figures_of, write_run
 
 from sosrl.experiments.config import make_config
 from sosrl.experiments.reference import (
@@ -26,7 +26,6 @@ from sosrl.experiments.summary import (
     run_dir_for,
     summarize_reproduction,
 )
-from sosrl.plots.aggregate import make_figures
 from sosrl.systems.pendulum import PendulumSystem
 
 TOL = 1e-12
@@ -200,7 +199,7 @@ def test_report_states_the_reference_and_each_gap(tmp_path):
         "| episodes until the return stays within 2x of the reference | never (0 / 1 seeds) | never (0 / 1 seeds) |"
         in lines
     )
-    figs = make_figures(root)
+    figs = figures_of(root)
     assert figs.paths["sample_efficiency"].read_bytes()[:4] == b"\x89PNG"
 
 

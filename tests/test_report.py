@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
 
+from sosrl.experiments.figure_data import sosp_barriers, system_figure_inputs, write_figure_inputs
 from sosrl.experiments.report import PUBLISHED, render_report, write_report
 from sosrl.experiments.results import episode_columns, step_columns
 from sosrl.experiments.summary import (
@@ -20,11 +22,18 @@ from sosrl.experiments.summary import (
     summarize_run,
     write_summary_csv,
 )
+from sosrl.formats.figures import FIGURE_INPUTS, PHASE_NPZ
 from sosrl.io import rows_to_csv
 from sosrl.plots.aggregate import figure_step_traces, make_figures
 from sosrl.systems import PendulumSystem
 
 TOL = 1e-12
+
+
+def figures_of(root: Path):
+    """The reproduction's figures as `sosrl reproduce` draws them: the figures' inputs written, then the figures."""
+    write_figure_inputs(root)
+    return make_figures(root)
 
 
 def write_run(
@@ -268,7 +277,7 @@ def test_published_numbers_are_reference_md():
 
 def test_figures_from_synthetic_folders(tmp_path):
     root = _three_algo_root(tmp_path / "repro", n_seeds=2)
-    figs = make_figures(root)
+    figs = figures_of(root)
     assert set(figs.paths) == {
         "max_theta",
         "max_thetadot",
@@ -297,8 +306,17 @@ def test_figures_from_synthetic_folders(tmp_path):
 def test_step_traces_need_a_trace(tmp_path):
     d = write_run(tmp_path / "r", "ddpg-qp", 0, RUN_A, steps_per_episode=None)
     with pytest.raises(ValueError, match="no step trace"):
-        figure_step_traces(d, tmp_path / "t.png", "ddpg-qp")
-    assert make_figures(tmp_path / "empty").notes == ["no run has completed an episode: no figures"]
+        figure_step_traces(d, tmp_path / "t.png", system_figure_inputs(PendulumSystem()), "ddpg-qp")
+    assert figures_of(tmp_path / "empty").notes == ["no run has completed an episode: no figures"]
+
+
+def test_figures_need_their_inputs_file(tmp_path):
+    root = _three_algo_root(tmp_path / "repro")
+    with pytest.raises(FileNotFoundError, match=re.escape(FIGURE_INPUTS) + " does not exist: .*write_figure_inputs"):
+        make_figures(root)
+    (root / FIGURE_INPUTS).write_text("{}")
+    with pytest.raises(ValueError, match=re.escape(FIGURE_INPUTS) + " is not a figure-inputs file"):
+        make_figures(root)
 
 
 def test_report_states_the_pendulum_the_runs_used(tmp_path):
@@ -330,7 +348,6 @@ def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
 
     from sosrl.barriers import viability
     from sosrl.barriers.barrier import PolynomialBarrier
-    from sosrl.plots.aggregate import sosp_barriers
     from sosrl.polynomial import quadratic_form
 
     def no_grid_dp(*a, **k):  # plots read the kernel files; they never compute it
@@ -348,10 +365,19 @@ def test_phase_portrait_from_the_runs_barrier_files(tmp_path, monkeypatch):
         "last certified set (barriers/episode_0002)",
     ]
     assert labelled[1][1].contains(np.array([0.0, 4.0])) and not labelled[0][1].contains(np.array([0.0, 4.0]))
+    write_figure_inputs(root)
+    # the figures read the portrait's data file, not the barriers: drawn as before without them
+    first = figures_of(root).paths["phase"].read_bytes()
+    for f in (run / "barriers").glob("*.json"):
+        f.unlink()
     figs = make_figures(root)
     assert figs.notes == [
         "no reference.csv: sample-efficiency figure skipped",
         "no kernel.json: the certified-area figure has no viability-kernel line",
         "no kernel.npz: the phase portrait has no viability kernel",
     ]
-    assert figs.paths["phase"].read_bytes()[:4] == b"\x89PNG"
+    assert figs.paths["phase"].read_bytes() == first and first[:4] == b"\x89PNG"
+    (root / PHASE_NPZ).write_bytes(b"not a npz file")
+    figs = make_figures(root)
+    assert "phase" not in figs.paths
+    assert figs.notes[-1].startswith(f"phase portrait failed (ValueError: {root / PHASE_NPZ} is not a phase-portrait")

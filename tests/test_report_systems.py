@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from sosrl.commands.reproduce import reproduce
+from sosrl.experiments.figure_data import step_metric_signals
 from sosrl.experiments.reproduce import Reproduction
 from sosrl.experiments.summary import read_csv, summary_columns
-from sosrl.plots.aggregate import step_metric_signals
 from sosrl.systems import SYSTEMS, CartPoleSystem, make_system, system_spec
 
 #: a coarse rollout reference set for the cart-pole (the real one: 20^4 states, 48 laws, 250 steps)

@@ -26,10 +26,6 @@ COMMANDS = {
 }
 
 
-class UsageError(ValueError):
-    """Bad input named by the message; reported without a traceback."""
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sosrl", description="Barrier-certified safe reinforcement learning.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")

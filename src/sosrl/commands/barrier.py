@@ -1,23 +1,17 @@
 """`sosrl barrier`: synthesize a certified SOS barrier, check it densely, write barrier.json and a phase portrait.
 
-For any registered system (`--system`): the synthesis for the chosen model, the reference set of the true plant
-(the system's `kernel_grid`: grid viability, or the rollout inner estimate in four dimensions), the dense
-check on the model (exact oracle for one uncertainty direction, sampled for more), the true-plant check of the
-certified backup law (states drawn from C, stepped and rolled out on the true plant), the volume of C as a
-fraction of the model box and of the reference set next to the system's reference barriers (its phase
-projection's overlays), and the phase portrait in the system's projection.
+A thin layer over `sosrl.experiments.barrier_workflow.certify_barrier` (the synthesis, the reference set, the
+checks, barrier.json and the phase portrait's data, phase.npz), then the portrait drawn from that file (phase.png).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
-import time
 from pathlib import Path
 
-import numpy as np
+from sosrl.experiments.barrier_workflow import BarrierSettings, box_fraction, certify_barrier  # noqa: F401
 
 HELP = "synthesize a certified polynomial barrier (SOS) and plot it against the viability kernel"
 
@@ -25,7 +19,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output folder (barrier.json, phase.png)")
+    p.add_argument("--out", required=True, help="output folder (barrier.json, phase.npz, phase.png)")
     p.add_argument(
         "--system",
         default="pendulum",
@@ -60,6 +54,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(mismatched) model with --prior-bound",
     )
     p.add_argument("--prior-bound", type=float, default=1.0, help="bound |w| for --model nominal")
+    _add_synthesis_arguments(p)
+    _add_box_check_and_cache_arguments(p)
+
+
+def _add_synthesis_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=float, default=180.0, help="time budget in seconds")
     p.add_argument(
         "--max-rounds",
@@ -90,6 +89,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="a single polynomial (the constraint polynomials are not part of the barrier)",
     )
+
+
+def _add_box_check_and_cache_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--thetadot-bound",
         type=float,
@@ -123,161 +125,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
 
 
-def box_fraction(barrier, lo, hi, n: int = 200_000, seed: int = 0) -> float:
-    """The fraction of the box [lo, hi] inside C (seeded Monte Carlo; standard error below 0.0012)."""
-    X = np.random.default_rng(seed).uniform(lo, hi, (n, len(lo)))
-    return float(np.mean(barrier.contains(X)))
+def settings_from_args(args: argparse.Namespace) -> BarrierSettings:
+    """The workflow's settings from the command line."""
+    return BarrierSettings(
+        system=args.system,
+        degree=args.degree,
+        controller_degree=args.controller_degree,
+        bound=args.bound,
+        model=args.model,
+        prior_bound=args.prior_bound,
+        budget=args.budget,
+        max_rounds=args.max_rounds,
+        gamma=args.gamma,
+        solver=args.solver,
+        regions=args.regions,
+        wall_gamma=args.wall_gamma,
+        walls=not args.no_walls,
+        thetadot_bound=args.thetadot_bound,
+        check_grid=tuple(args.check_grid) if args.check_grid else None,
+        true_check=args.true_check,
+        nominal_degree=args.nominal_degree,
+        cache=False if args.no_cache else args.cache_dir,
+    )
 
 
 def run(args) -> int:
-    from sosrl.barriers.check import dense_check, sample_in_set, true_plant_check
-    from sosrl.barriers.presets import load_preset
-    from sosrl.barriers.synthesis import synthesize
-    from sosrl.barriers.viability import true_kernel
-    from sosrl.models.polynomial_model import nominal_model
-    from sosrl.plots.phase import plot_phase
-    from sosrl.systems import make_system
+    from sosrl.plots.phase import plot_phase  # matplotlib only where figures are drawn
 
-    system = make_system(args.system)
-    if args.budget <= 0:
-        raise ValueError(f"--budget must be > 0, got {args.budget}")
-    if args.max_rounds is not None and args.max_rounds < 0:
-        raise ValueError(f"--max-rounds must be >= 0, got {args.max_rounds}")
-    if args.bound is not None and args.bound < 0:
-        raise ValueError(f"--bound must be >= 0, got {args.bound}")
-    if args.degree is None:
-        args.degree = 4 if system.uncertainty_dim == 1 else 2
-    if args.degree < 2 or args.degree > 8 or args.degree % 2:
-        raise ValueError(f"barrier degree must be even in [2, 8], got {args.degree}")
-    if args.controller_degree < 0:
-        raise ValueError(f"--controller-degree must be >= 0, got {args.controller_degree}")
-    if not 0 < args.gamma <= 1:
-        raise ValueError(f"--gamma must be in (0, 1], got {args.gamma}")
-    if not 0 < args.wall_gamma <= 1:
-        raise ValueError(f"--wall-gamma must be in (0, 1], got {args.wall_gamma}")
-    box_lo, box_hi = (np.array(b, float) for b in system.model_box)
-    if args.thetadot_bound is not None:
-        if args.thetadot_bound <= 0 or system.state_dim < 2:
-            raise ValueError(
-                f"--thetadot-bound must be > 0 and needs a system with two states or more, got "
-                f"{args.thetadot_bound} for {system.name!r}"
-            )
-        box_lo[1], box_hi[1] = -args.thetadot_bound, args.thetadot_bound
-    if args.true_check < 0:
-        raise ValueError(f"--true-check must be >= 0, got {args.true_check}")
-    check_grid = (
-        tuple(args.check_grid) if args.check_grid else ((61, 121) if system.state_dim == 2 else (9,) * system.state_dim)
-    )
-    if check_grid is not None and check_grid[0] > 0 and len(check_grid) != system.state_dim:
-        raise ValueError(
-            f"--check-grid needs {system.state_dim} node counts for {system.name!r}, got {list(check_grid)}"
-        )
-    out = Path(args.out)
-    cache = False if args.no_cache else args.cache_dir
-    deg = args.nominal_degree
-    if args.bound is not None:
-        model, source = nominal_model(system, args.bound, deg, box_lo, box_hi), f"nominal, |w| <= {args.bound}"
-    elif args.model == "nominal":
-        model, source = (
-            nominal_model(system, args.prior_bound, deg, box_lo, box_hi),
-            f"nominal, |w| <= {args.prior_bound}",
-        )
-    else:
-        model, source = nominal_model(system.with_true_nominal(), 0.0, deg, box_lo, box_hi), "true plant"
-    t0 = time.perf_counter()
-    res = synthesize(
-        model,
-        degree=args.degree,
-        gamma=args.gamma,
-        budget_s=args.budget,
-        controller_degree=args.controller_degree,
-        walls=not args.no_walls,
-        solver=args.solver,
-        cache=cache,
-        regions=args.regions,
-        wall_gamma=args.wall_gamma,
-        **({} if args.max_rounds is None else {"max_rounds": args.max_rounds}),
-    )
-    if res.barrier is None:
-        raise ValueError(f"no barrier could be certified: {res.reason}")
-    out.mkdir(parents=True, exist_ok=True)
-    kernel = true_kernel(system, cache=cache)
-    barrier = res.barrier
-    meta = dict(barrier.metadata)
-    meta.update(
-        {
-            "area_certified": res.area,
-            "area_kernel": kernel.area,
-            "area_ratio": res.area / kernel.area,
-            "model": source,
-            "synthesis_time_s": res.time_s,
-            "wall_time_s": time.perf_counter() - t0,
-            "history": [r.__dict__ for r in res.history],
-            "from_cache": res.reason == "cached",
-            "system": system.name,
-        }
-    )
-    overlays = [(name, load_preset(name, system)) for name in system.phase_projection.overlays]
-    if system.state_dim > 2:
-        # volumes: C, the reference set and the reference barriers as fractions of the model box
-        c_frac = box_fraction(barrier, box_lo, box_hi)
-        inside = sample_in_set(barrier, box_lo, box_hi, 20000)
-        meta["volume"] = {
-            "box_volume": float(np.prod(box_hi - box_lo)),
-            "certified_fraction_of_box": c_frac,
-            "reference_fraction_of_box": float(kernel.area / np.prod(box_hi - box_lo)),
-            "certified_over_reference": res.area / kernel.area,
-            "certified_inside_reference": float(np.mean(kernel.contains(inside))) if len(inside) else 0.0,
-            "overlays_fraction_of_box": {name: box_fraction(b, box_lo, box_hi) for name, b in overlays},
-            "monte_carlo_states": 200_000,
-        }
-        meta["reference_set"] = {
-            "method": kernel.method,
-            "grid": {"lo": list(kernel.grid.lo), "hi": list(kernel.grid.hi), "shape": list(kernel.grid.shape)},
-            "volume": kernel.area,
-            "fraction_of_grid_nodes": kernel.node_fraction,
-        }
-    if check_grid is not None and check_grid[0] > 0:
-        chk = dense_check(barrier, model, check_grid)
-        meta["dense_check"] = {
-            "grid": list(check_grid),
-            "states": chk.n_states,
-            "fraction_feasible": chk.fraction_feasible,
-            "fraction_backup": chk.fraction_backup,
-            "inside_constraints": chk.inside_constraints,
-            "method": chk.method,
-        }
-    if args.true_check > 0:
-        tc = true_plant_check(barrier, system, args.true_check)
-        meta["true_plant_check"] = {
-            "states": tc.n_states,
-            "fraction_condition": tc.fraction_condition,
-            "fraction_invariant": tc.fraction_invariant,
-            "rollout_steps": tc.steps,
-            "method": "dense sampling of C, true plant under the certified backup law",
-        }
-    barrier = dataclasses.replace(barrier, metadata=meta)
-    barrier.save(out / "barrier.json")
-    what = "area" if system.state_dim == 2 else "volume"
-    ref = "the kernel" if kernel.method == "grid viability" else "the rollout reference set"
-    plot_phase(
-        out / "phase.png",
-        system,
-        kernel,
-        [barrier],
-        [f"certified C (deg {args.degree}, {source})"],
-        overlays=overlays,
-        title=f"Certified C: {what} {res.area:.3g} = {res.area / kernel.area:.0%} of {ref}",
-    )
-    summary = {k: meta[k] for k in ("area_certified", "area_kernel", "area_ratio") if k in meta}
-    if "dense_check" in meta:
-        summary["dense_check_fraction"] = meta["dense_check"]["fraction_feasible"]
-    if "true_plant_check" in meta:
-        summary["true_plant_check"] = [
-            meta["true_plant_check"]["fraction_condition"],
-            meta["true_plant_check"]["fraction_invariant"],
-        ]
-    if "volume" in meta:
-        summary["certified_fraction_of_box"] = meta["volume"]["certified_fraction_of_box"]
-    log.info("barrier: %s -> %s", json.dumps(summary), out / "barrier.json")
+    outcome = certify_barrier(settings_from_args(args), args.out)
+    plot_phase(Path(args.out) / "phase.png", outcome.phase_path)
+    log.info("barrier: %s -> %s", json.dumps(outcome.summary), outcome.path)
     return 0

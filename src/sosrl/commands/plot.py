@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sosrl.experiments.figure_data import run_figure_inputs
+
 HELP = "draw the episode curves and step traces of one or more result folders"
 
 
@@ -15,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from sosrl.plots.runs import load_episodes, plot_curves, plot_traces
+    from sosrl.plots.runs import load_episodes, plot_curves, plot_traces  # matplotlib only where figures are drawn
 
     dirs = [Path(d) for d in args.runs]
     for d in dirs:
@@ -31,7 +33,8 @@ def run(args) -> int:
         else:
             raise ValueError(f"--episodes takes episode numbers or 'last', got {tok!r}")
     out = Path(args.out)
-    paths = plot_curves(dirs, out) + plot_traces(dirs, eps, out)
+    inputs = [run_figure_inputs(d) for d in dirs]
+    paths = plot_curves(dirs, out, inputs) + plot_traces(dirs, eps, out, inputs)
     for p in paths:
         print(p)
     return 0

@@ -7,17 +7,17 @@ figures (sosrl.plots.aggregate) and report.md (sosrl.experiments.report).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from sosrl.commands.common import add_tensorboard_argument, exit_status, run_interruptible
 from sosrl.experiments.backends import Backend, add_backend_arguments, check_backend_arguments
-from sosrl.experiments.config import DEFAULT_RECIPE, RECIPES, parse_overrides, with_system
+from sosrl.experiments.config import ALGOS, DEFAULT_RECIPE, RECIPES, parse_overrides, with_system
 from sosrl.experiments.episode_logger import require_tensorboard
+from sosrl.experiments.figure_data import write_figure_inputs
 from sosrl.experiments.reference import evaluate_reference, write_kernel
 from sosrl.experiments.report import write_report
 from sosrl.experiments.reproduce import (
@@ -26,16 +26,15 @@ from sosrl.experiments.reproduce import (
     QUICK,
     Reproduction,
     ReproductionResult,
-    execute,
     load_manifest,
     plan,
     prepare_folder,
-    resolve_backend,
+    run_planned,
     summary_rows,
     top_level_lock,
     with_tensorboard,
 )
-from sosrl.experiments.summary import ALGOS, write_summary_csv
+from sosrl.experiments.summary import write_summary_csv
 from sosrl.io import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -69,8 +68,9 @@ def reproduce(
     if tensorboard is not None:
         require_tensorboard()
         todo = with_tensorboard(todo, tensorboard)
-    engine = resolve_backend(backend, jobs, address, len(todo))
-    with engine.session() if todo else contextlib.nullcontext():
+
+    def write_manifest(engine: Backend) -> None:
+        nonlocal repro
         with top_level_lock(root):
             repro = prepare_folder(root, repro)  # with what another reproduction added since
             atomic_write_text(root / MANIFEST, json.dumps(repro.to_json(), indent=2))
@@ -82,7 +82,8 @@ def reproduce(
             len(todo),
             engine.describe(),
         )
-        outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
+
+    outcomes = run_planned(todo, done, write_manifest, backend, jobs, address, runner, progress)
     with top_level_lock(root):
         return _write_top_level(root, prepare_folder(root, repro), outcomes, t0)
 
@@ -100,6 +101,7 @@ def _write_top_level(root: Path, repro: Reproduction, outcomes: list, t0: float)
         log.info("no run config yet (or no kernel for this system): viability kernel files not written")
     rows = summary_rows(root, repro, outcomes)
     write_summary_csv(rows, root / "summary.csv")
+    write_figure_inputs(root)
     from sosrl.plots.aggregate import make_figures  # matplotlib only where figures are drawn, not for `train`
 
     figures = make_figures(root, root / "figures")
@@ -158,17 +160,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_tensorboard_argument(parser)
 
 
-def add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--tensorboard",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="log per-episode scalars to TensorBoard in DIR, one subfolder per run "
-        "(pip install 'sosrl[tensorboard]'); off by default",
-    )
-
-
 def settings_from_args(args: argparse.Namespace) -> Reproduction:
     preset = QUICK if args.quick else DEFAULTS
     n_seeds = preset["seeds"] if args.seeds is None else args.seeds
@@ -185,24 +176,16 @@ def run(args: argparse.Namespace) -> int:
     wanted = settings_from_args(args)
     if args.resume and load_manifest(args.out) is None:
         raise ValueError(f"--resume: {args.out} holds no reproduction ({MANIFEST})")
-    try:
-        result = reproduce(
+    result = run_interruptible(
+        "reproduce",
+        args.out,
+        lambda: reproduce(
             args.out, wanted, jobs=args.jobs, backend=args.backend, address=args.address, tensorboard=args.tensorboard
-        )
-    except KeyboardInterrupt:
-        print(
-            f"sosrl reproduce: interrupted; finished runs and episodes are saved in {args.out}: "
-            f"run the same command again to finish",
-            file=sys.stderr,
-        )
+        ),
+    )
+    if result is None:
         return 130
     print(f"report:  {result.report_path}")
     print(f"summary: {result.root / 'summary.csv'}")
     print(f"figures: {len(result.figures)} in {result.root / 'figures'}")
-    for o in result.elsewhere:
-        print(f"sosrl reproduce: {o.algo} seed {o.seed} not run here: {o.error}", file=sys.stderr)
-    if result.failed:
-        for o in result.failed:
-            print(f"sosrl reproduce: {o.algo} seed {o.seed} {o.status}: {o.error or 'see the log'}", file=sys.stderr)
-        return 1
-    return 1 if result.elsewhere else 0
+    return exit_status("reproduce", result, lambda o: f"{o.algo} seed {o.seed}")

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-from sosrl.commands.reproduce import add_tensorboard_argument
+from sosrl.commands.common import add_tensorboard_argument, exit_status, run_interruptible
 from sosrl.experiments.backends import add_backend_arguments, check_backend_arguments
 from sosrl.experiments.sweep import load_grid, plan_sweep, run_sweep
 
@@ -33,23 +32,15 @@ def run(args: argparse.Namespace) -> int:
             print(f"{cell.name}: {json.dumps(cell.overrides, sort_keys=True)}")
         print(f"{len(cells)} cells, {len(todo) + len(done)} runs: {len(done)} complete, {len(todo)} to run")
         return 0
-    try:
-        result = run_sweep(
+    result = run_interruptible(
+        "sweep",
+        args.out,
+        lambda: run_sweep(
             args.out, grid, jobs=args.jobs, backend=args.backend, address=args.address, tensorboard=args.tensorboard
-        )
-    except KeyboardInterrupt:
-        print(
-            f"sosrl sweep: interrupted; finished runs and episodes are saved in {args.out}: "
-            f"run the same command again to finish",
-            file=sys.stderr,
-        )
+        ),
+    )
+    if result is None:
         return 130
     print(f"sweep:   {result.root / 'sweep.md'}")
     print(f"table:   {result.root / 'sweep.csv'}")
-    for o in result.elsewhere:
-        print(f"sosrl sweep: {o.out_dir} not run here: {o.error}", file=sys.stderr)
-    if result.failed:
-        for o in result.failed:
-            print(f"sosrl sweep: {o.out_dir} {o.status}: {o.error or 'see the log'}", file=sys.stderr)
-        return 1
-    return 1 if result.elsewhere else 0
+    return exit_status("sweep", result, lambda o: f"{o.out_dir}")

@@ -22,21 +22,23 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sosrl.experiments.config import DEFAULT_ENV_ID
-from sosrl.experiments.summary import (
-    ALGOS,
+from sosrl.barriers import viability
+from sosrl.experiments.config import ALGOS, DEFAULT_ENV_ID
+from sosrl.experiments.summary import discover_runs
+from sosrl.formats.folders import (  # noqa: F401 - the readers are part of this module's interface
+    KERNEL_JSON,
+    KERNEL_NPZ,
     REFERENCE_CSV,
     REFERENCE_JSON,
-    discover_runs,
     episode_rows,
+    load_kernel_info,
+    load_reference_summary,
 )
 from sosrl.io import atomic_write_text, rows_to_csv
 from sosrl.systems import make_system
 
 log = logging.getLogger(__name__)
 
-KERNEL_JSON = "kernel.json"
-KERNEL_NPZ = "kernel.npz"
 #: two runs of one seed share a start when they agree to this (they are drawn from the same seeded stream)
 START_TOL = 1e-9
 
@@ -98,6 +100,65 @@ def start_states(rows: list[dict], state_names) -> dict[int, np.ndarray]:
     return out
 
 
+def _runs_by_seed(root: Path, algos: list[str] | None, seeds: list[int] | None) -> dict[int, list[tuple[str, Path]]]:
+    """seed -> (algo, folder) of the runs with a config.yaml, the algorithms in their order."""
+    order = {a: i for i, a in enumerate(ALGOS)}
+    by_seed: dict[int, list[tuple[str, Path]]] = {}
+    for a, s, d in discover_runs(root):
+        if (algos is None or a in algos) and (seeds is None or s in seeds):
+            by_seed.setdefault(s, []).append((a, d))
+    return {
+        seed: [(a, d) for a, d in sorted(runs, key=lambda t: order.get(t[0], len(order))) if read_config(d)]
+        for seed, runs in sorted(by_seed.items())
+    }
+
+
+def _seed_starts(seed: int, runs: list[tuple[str, Path]], names) -> tuple[dict[int, np.ndarray], bool]:
+    """Episode -> initial state of one seed's runs (the first algorithm's), and whether all runs agree."""
+    starts: dict[int, np.ndarray] = {}
+    agree = True
+    for algo, d in runs:
+        for ep, x in start_states(episode_rows(d), names).items():
+            if ep not in starts:
+                starts[ep] = x
+            elif np.max(np.abs(starts[ep] - x)) > START_TOL:
+                agree = False
+                log.warning(
+                    "reference: %s seed %d episode %d started from %s, another algorithm from %s",
+                    algo,
+                    seed,
+                    ep,
+                    x.tolist(),
+                    starts[ep].tolist(),
+                )
+    return starts, agree
+
+
+def _seed_rollouts(system, policy, seed: int, starts: dict[int, np.ndarray]) -> tuple[list[dict], dict]:
+    """reference.csv's rows of one seed (one rollout per start) and the seed's entry of reference.json."""
+    rows, rets, unsafe_total = [], [], 0
+    for ep in sorted(starts):
+        ret, unsafe = rollout_return(system, policy, starts[ep], int(system.episode_steps))
+        rets.append(ret)
+        unsafe_total += unsafe
+        rows.append(
+            {
+                "seed": seed,
+                "episode": ep,
+                **{f"start_{n}": float(v) for n, v in zip(system.state_names, starts[ep])},
+                "return": ret,
+                "unsafe_steps": unsafe,
+            }
+        )
+    summary = {
+        "episodes": len(rets),
+        "mean_return": float(np.mean(rets)),
+        "mean_return_last10": float(np.mean(rets[-10:])),
+        "unsafe_steps": unsafe_total,
+    }
+    return rows, summary
+
+
 def evaluate_reference(
     root: Path,
     algos: list[str] | None = None,
@@ -108,74 +169,31 @@ def evaluate_reference(
     Returns None (and writes nothing) when no run has a finished episode with its start recorded.
     """
     root = Path(root)
-    runs = [
-        (a, s, d) for a, s, d in discover_runs(root) if (algos is None or a in algos) and (seeds is None or s in seeds)
-    ]
-    by_seed: dict[int, list[tuple[str, Path]]] = {}
-    for a, s, d in runs:
-        by_seed.setdefault(s, []).append((a, d))
-    order = {a: i for i, a in enumerate(ALGOS)}
+    by_seed = _runs_by_seed(root, algos, seeds)
+    first = next((d for runs in by_seed.values() for _, d in runs), None)
+    if first is None:
+        return None
+    system = system_from_config(read_config(first))
+    try:
+        policy = system.reference_controller()
+    except ValueError as err:
+        log.warning("reference: no reference returns for the system %s (%s)", system.name, err)
+        return None
     rows, summary_seeds, agree = [], {}, True
-    system = policy = None
-    steps = 0
-    for seed in sorted(by_seed):
-        starts: dict[int, np.ndarray] = {}
-        for algo, d in sorted(by_seed[seed], key=lambda t: order.get(t[0], len(order))):
-            cfg = read_config(d)
-            if not cfg:
-                continue
-            if system is None:
-                system = system_from_config(cfg)
-                try:
-                    policy = system.reference_controller()
-                except ValueError as err:
-                    log.warning("reference: no reference returns for the system %s (%s)", system.name, err)
-                    return None
-                steps = int(system.episode_steps)
-                names = system.state_names
-            for ep, x in start_states(episode_rows(d), names).items():
-                if ep not in starts:
-                    starts[ep] = x
-                elif np.max(np.abs(starts[ep] - x)) > START_TOL:
-                    agree = False
-                    log.warning(
-                        "reference: %s seed %d episode %d started from %s, another algorithm from %s",
-                        algo,
-                        seed,
-                        ep,
-                        x.tolist(),
-                        starts[ep].tolist(),
-                    )
-        if not starts:
-            continue
-        rets, unsafe_total = [], 0
-        for ep in sorted(starts):
-            ret, unsafe = rollout_return(system, policy, starts[ep], steps)
-            rets.append(ret)
-            unsafe_total += unsafe
-            rows.append(
-                {
-                    "seed": seed,
-                    "episode": ep,
-                    **{f"start_{n}": float(v) for n, v in zip(names, starts[ep])},
-                    "return": ret,
-                    "unsafe_steps": unsafe,
-                }
-            )
-        summary_seeds[str(seed)] = {
-            "episodes": len(rets),
-            "mean_return": float(np.mean(rets)),
-            "mean_return_last10": float(np.mean(rets[-10:])),
-            "unsafe_steps": unsafe_total,
-        }
+    for seed, runs in by_seed.items():
+        starts, seed_agrees = _seed_starts(seed, runs, system.state_names)
+        agree = agree and seed_agrees
+        if starts:
+            seed_rows, summary_seeds[str(seed)] = _seed_rollouts(system, policy, seed, starts)
+            rows += seed_rows
     if not rows:
         return None
-    columns = ["seed", "episode", *[f"start_{n}" for n in names], "return", "unsafe_steps"]
+    columns = ["seed", "episode", *[f"start_{n}" for n in system.state_names], "return", "unsafe_steps"]
     atomic_write_text(root / REFERENCE_CSV, rows_to_csv(rows, columns))
     summary = ReferenceSummary(
         controller=getattr(policy, "name", type(policy).__name__),
         gain=np.asarray(getattr(policy, "K", []), float).tolist(),
-        episode_steps=steps,
+        episode_steps=int(system.episode_steps),
         seeds=summary_seeds,
         mean_return=float(np.mean([r["return"] for r in rows])),
         mean_return_last10=float(np.mean([v["mean_return_last10"] for v in summary_seeds.values()])),
@@ -190,14 +208,6 @@ def evaluate_reference(
     return summary
 
 
-def load_reference_summary(root: Path) -> dict | None:
-    """`reference.json` of a reproduction folder as a dict, or None."""
-    try:
-        return json.loads((Path(root) / REFERENCE_JSON).read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
 # -- viability kernel --------------------------------------------------------------------------------
 def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
     """Compute (or read from the cache) the true plant's viability kernel and write kernel.json / kernel.npz.
@@ -206,8 +216,6 @@ def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
     Returns the kernel.json content, or None when no run config exists or the system has no grid kernel
     (more than one input, or no `kernel_grid`).
     """
-    from sosrl.barriers.viability import true_kernel
-
     root = Path(root)
     if cfg is None:
         for _a, _s, d in discover_runs(root):
@@ -218,7 +226,7 @@ def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
         return None
     system = system_from_config(cfg)
     try:
-        kern = true_kernel(system)
+        kern = viability.true_kernel(system)
     except (ValueError, NotImplementedError) as err:  # several inputs, or no kernel grid declared
         log.info("no viability kernel for %s: %s", system.name, err)
         return None
@@ -249,22 +257,12 @@ def write_kernel(root: Path, cfg: dict | None = None) -> dict | None:
     return info
 
 
-def load_kernel_info(root: Path) -> dict | None:
-    """`kernel.json` of a reproduction folder, or None."""
-    try:
-        return json.loads((Path(root) / KERNEL_JSON).read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
 def load_kernel(root: Path):
     """The kernel written by `write_kernel` (a `sosrl.barriers.viability.ViabilityKernel`), or None when the
     files are missing or unreadable."""
-    from sosrl.barriers.viability import ViabilityKernel
-
     if load_kernel_info(root) is None:
         return None
     try:
-        return ViabilityKernel.load(Path(root) / KERNEL_NPZ)
+        return viability.ViabilityKernel.load(Path(root) / KERNEL_NPZ)
     except ValueError:
         return None

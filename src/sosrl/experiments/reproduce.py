@@ -14,6 +14,7 @@ more seeds or algorithms may be added to it later. Then the references (`DIR/ref
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -25,16 +26,13 @@ from sosrl.experiments.backends import (
     Backend,
     RunOutcome,
     RunTask,
+    failed_outcomes,
     make_backend,
     run_task,  # noqa: F401 - part of this module's interface
     show_progress,  # noqa: F401 - part of this module's interface
 )
-from sosrl.experiments.summary import (
-    ALGOS,
-    read_run_json,
-    run_dir_for,
-    summarize_reproduction,
-)
+from sosrl.experiments.config import ALGOS, DEFAULT_RECIPE, RECIPES, make_config
+from sosrl.experiments.summary import read_run_json, run_dir_for, summarize_reproduction
 from sosrl.lock import LOCK_NAME, FolderLock
 
 log = logging.getLogger(__name__)
@@ -62,8 +60,6 @@ class Reproduction:
     recipe: str | None = None
 
     def __post_init__(self) -> None:
-        from sosrl.experiments.config import DEFAULT_RECIPE, RECIPES
-
         if self.recipe is None:
             object.__setattr__(self, "recipe", DEFAULT_RECIPE)
         if self.recipe not in RECIPES:
@@ -90,8 +86,6 @@ class Reproduction:
 
     def config(self, algo: str, seed: int):
         """The resolved RunConfig of one run (raises ValueError on a bad override)."""
-        from sosrl.experiments.config import make_config
-
         return make_config(
             algo, seed=seed, episodes=self.episodes, overrides=self.overrides_for(algo), recipe=self.recipe
         )
@@ -132,7 +126,7 @@ class ReproductionResult:
 
     @property
     def failed(self) -> list[RunOutcome]:
-        return [o for o in self.outcomes if o.status not in ("complete", "skipped", "in-use")]
+        return failed_outcomes(self.outcomes)
 
     @property
     def elsewhere(self) -> list[RunOutcome]:
@@ -266,6 +260,27 @@ def resolve_backend(backend: str | Backend, jobs: int | None, address: str | Non
     if isinstance(backend, Backend):
         return backend
     return make_backend(backend, jobs, address, n_tasks=n_tasks)
+
+
+def run_planned(
+    todo: list[RunTask],
+    done: list[RunOutcome],
+    before_runs: Callable[[Backend], None],
+    backend: str | Backend = "local",
+    jobs: int | None = None,
+    address: str | None = None,
+    runner: Callable | None = None,
+    progress: bool | None = None,
+) -> list[RunOutcome]:
+    """Run the planned tasks on the backend (as `resolve_backend`); the outcomes of `done` and of the runs.
+
+    `before_runs(engine)` writes the manifests once the backend is ready (a Ray cluster reachable) and before
+    any run starts. KeyboardInterrupt as `execute`.
+    """
+    engine = resolve_backend(backend, jobs, address, len(todo))
+    with engine.session() if todo else contextlib.nullcontext():
+        before_runs(engine)
+        return done + execute(todo, runner=runner, progress=progress, backend=engine)
 
 
 def summary_rows(root: Path, repro: Reproduction, outcomes: list[RunOutcome]) -> list[dict]:

@@ -37,20 +37,31 @@ Definitions (one per metric, the same as the published table, sosrl/data/publish
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+from sosrl.experiments.config import ALGOS
 from sosrl.experiments.results import run_system
 from sosrl.experiments.stats import bootstrap_ci, iqm
+from sosrl.formats.folders import (  # noqa: F401 - part of this module's interface
+    REFERENCE_CSV,
+    REFERENCE_JSON,
+    WITHIN_FACTOR,
+    WITHIN_WINDOW,
+    episode_rows,
+    load_reference_returns,
+    moving_mean,
+    read_run_json,
+    run_dir_for,
+)
+from sosrl.formats.folders import csv_float as _float
 from sosrl.io import atomic_write_text, read_csv, rows_to_csv
 
 log = logging.getLogger(__name__)
 
-ALGOS = ("ddpg", "ddpg-qp", "ddpg-sosp")
 ALGO_LABELS = {"ddpg": "DDPG", "ddpg-qp": "DDPG-QP", "ddpg-sosp": "DDPG-SOSP"}
 DEFAULT_EPISODE_STEPS = 200
 
@@ -97,31 +108,10 @@ def summary_columns(system) -> list[str]:
 SUMMARY_COLUMNS = [*_HEAD, "max_abs_theta", "max_abs_thetadot", *_TAIL]
 # Metrics aggregated over seeds (everything numeric except the identifiers); the pendulum's.
 METRICS = [c for c in SUMMARY_COLUMNS if c not in IDENTIFIERS]
-#: files a reproduction keeps its reference controller's returns in (written by experiments.reference)
-REFERENCE_CSV = "reference.csv"
-REFERENCE_JSON = "reference.json"
-#: sample efficiency: the factor of the reference's return and the moving-mean window
-WITHIN_FACTOR = 2.0
-WITHIN_WINDOW = 10
 
 
 def algo_label(algo: str) -> str:
     return ALGO_LABELS.get(algo, algo)
-
-
-def _float(value) -> float:
-    """A CSV cell as a float; empty or unparsable cells are NaN."""
-    if value is None:
-        return math.nan
-    if isinstance(value, (int, float)):
-        return float(value)
-    text = str(value).strip()
-    if text == "" or text.lower() in ("none", "nan"):
-        return math.nan
-    try:
-        return float(text)
-    except ValueError:
-        return math.nan
 
 
 def _nanmax(values: list[float]) -> float:
@@ -146,24 +136,6 @@ def _nanmean(values: list[float], weights: list[float] | None = None) -> float:
     return sum(v * w for v, w in pairs) / total if total > 0 else math.nan
 
 
-def read_run_json(run_dir: Path) -> dict:
-    """`run.json` of a result folder, or {} when it is missing or unreadable."""
-    path = Path(run_dir) / "run.json"
-    try:
-        return json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return {}
-
-
-def episode_rows(run_dir: Path) -> list[dict]:
-    """The rows of `episodes.csv` with every cell as a float (NaN where empty), in episode order."""
-    path = Path(run_dir) / "episodes.csv"
-    if not path.exists():
-        return []
-    rows = [{k: _float(v) for k, v in r.items()} for r in read_csv(path)]
-    return sorted(rows, key=lambda r: r.get("episode", 0.0))
-
-
 def steps_per_episode(run_dir: Path, episodes: list[float]) -> list[float]:
     """Number of steps of each episode, counted in `steps.csv`; 200 per episode when it is absent."""
     path = Path(run_dir) / "steps.csv"
@@ -174,17 +146,6 @@ def steps_per_episode(run_dir: Path, episodes: list[float]) -> list[float]:
     if episodes:
         log.warning("%s has no steps.csv: assuming %d steps per episode", run_dir, DEFAULT_EPISODE_STEPS)
     return [float(DEFAULT_EPISODE_STEPS)] * len(episodes)
-
-
-def moving_mean(values: list[float], window: int = WITHIN_WINDOW) -> list[float]:
-    """Mean over the last min(window, j) values, for j = 1..n."""
-    out, total = [], 0.0
-    for j, v in enumerate(values):
-        total += v
-        if j >= window:
-            total -= values[j - window]
-        out.append(total / min(window, j + 1))
-    return out
 
 
 def episodes_within_factor(
@@ -206,22 +167,47 @@ def episodes_within_factor(
     return float(k + 1)
 
 
-def load_reference_returns(root: Path) -> dict[int, dict[int, float]]:
-    """seed -> episode -> the reference controller's return, from a reproduction's reference.csv ({} if none)."""
-    path = Path(root) / REFERENCE_CSV
-    if not path.exists():
-        return {}
-    out: dict[int, dict[int, float]] = {}
-    for r in read_csv(path):
-        out.setdefault(int(r["seed"]), {})[int(r["episode"])] = _float(r["return"])
-    return out
-
-
 def _beyond(value: float, metric) -> bool:
     """True when an episode's metric value breaks the metric's limit (NaN and no limit: False)."""
     if metric.limit is None or math.isnan(value):
         return False
     return value < metric.limit if metric.reduce == "min" else value > metric.limit
+
+
+#: episodes.csv columns a summary row is computed from (besides the system's episode metrics)
+_SUMMARIZED = (
+    "episode",
+    "return",
+    "unsafe_steps",
+    "intervention_steps",
+    "uncertified_steps",
+    "filter_time_ms_mean",
+    "wall_time_s",
+    "certified_area",
+    "model_violations",
+    "void_certified_steps",
+    "start_outside_certified",
+)
+
+
+def _reference_columns(col: dict[str, list[float]], reference: dict[int, float] | None, mean_last10: float) -> dict:
+    """The summary's reference columns of a run (NaN without a reference for each of its episodes)."""
+    n = len(col["episode"])
+    ref = [math.nan] * n
+    if reference:
+        ref = [reference.get(int(e), math.nan) if not math.isnan(e) else math.nan for e in col["episode"]]
+    if not (n > 0 and not any(math.isnan(v) for v in ref)):
+        return dict.fromkeys(
+            ("reference_mean_return", "reference_return_last10", "return_gap_last10", "episodes_to_2x_reference"),
+            math.nan,
+        )
+    ref_last10 = _nanmean(ref[-10:])
+    return {
+        "reference_mean_return": _nanmean(ref),
+        "reference_return_last10": ref_last10,
+        "return_gap_last10": mean_last10 - ref_last10,
+        "episodes_to_2x_reference": episodes_within_factor(col["return"], ref),
+    }
 
 
 def summarize_run(
@@ -244,23 +230,7 @@ def summarize_run(
     meta = read_run_json(run_dir)
     rows = episode_rows(run_dir)
     n = len(rows)
-    col = {
-        c: [r.get(c, math.nan) for r in rows]
-        for c in (
-            "episode",
-            "return",
-            "unsafe_steps",
-            "intervention_steps",
-            "uncertified_steps",
-            "filter_time_ms_mean",
-            "wall_time_s",
-            "certified_area",
-            "model_violations",
-            "void_certified_steps",
-            "start_outside_certified",
-            *(m.name for m in metrics),
-        )
-    }
+    col = {c: [r.get(c, math.nan) for r in rows] for c in (*_SUMMARIZED, *(m.name for m in metrics))}
     steps = steps_per_episode(run_dir, col["episode"])
     total_steps = sum(steps)
     unsafe = [0.0 if math.isnan(u) else u for u in col["unsafe_steps"]]
@@ -273,14 +243,8 @@ def summarize_run(
     wall = _float(meta.get("wall_time_s"))
     if math.isnan(wall) and n:
         wall = _nanmax(col["wall_time_s"])
-    last10 = col["return"][-10:]
     areas = [a for a in col["certified_area"] if not math.isnan(a)]
-    ref = [math.nan] * n
-    if reference:
-        ref = [reference.get(int(e), math.nan) if not math.isnan(e) else math.nan for e in col["episode"]]
-    has_ref = n > 0 and not any(math.isnan(v) for v in ref)
-    ref_last10 = _nanmean(ref[-10:]) if has_ref else math.nan
-    mean_last10 = _nanmean(last10)
+    mean_last10 = _nanmean(col["return"][-10:])
     uncertified_later = [u for e, u in zip(col["episode"], col["uncertified_steps"]) if e > 1]
     return {
         "algo": algo if algo is not None else meta.get("algo", ""),
@@ -304,17 +268,9 @@ def summarize_run(
         "void_certified_steps": _nansum(col["void_certified_steps"]),
         "starts_outside_certified": _nansum(col["start_outside_certified"]),
         "recipe": meta.get("recipe", ""),
-        "reference_mean_return": _nanmean(ref) if has_ref else math.nan,
-        "reference_return_last10": ref_last10,
-        "return_gap_last10": mean_last10 - ref_last10 if has_ref else math.nan,
-        "episodes_to_2x_reference": episodes_within_factor(col["return"], ref) if has_ref else math.nan,
+        **_reference_columns(col, reference, mean_last10),
         "uncertified_steps_after_first": _nansum(uncertified_later) if n > 1 else math.nan,
     }
-
-
-def run_dir_for(root: Path, algo: str, seed: int) -> Path:
-    """Where a reproduction keeps one run: `root/runs/{algo}/seed_{seed}`."""
-    return Path(root) / "runs" / algo / f"seed_{seed}"
 
 
 def discover_runs(root: Path) -> list[tuple[str, int, Path]]:

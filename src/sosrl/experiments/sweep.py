@@ -33,7 +33,6 @@ errors that name what is wrong.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import json
 import logging
@@ -46,27 +45,22 @@ from pathlib import Path
 
 import yaml
 
-from sosrl.experiments.backends import (
-    Backend,
-    RunOutcome,
-    RunTask,
-)
-from sosrl.experiments.config import load_yaml
+from sosrl.experiments.backends import Backend, RunOutcome, RunTask, failed_outcomes
+from sosrl.experiments.config import ALGOS, load_yaml
 from sosrl.experiments.episode_logger import require_tensorboard
-from sosrl.experiments.report import FILTER_METRICS
+from sosrl.experiments.formatting import FILTER_METRICS
 from sosrl.experiments.reproduce import (
     DEFAULTS,
     MANIFEST,
     Reproduction,
-    execute,
     plan,
     prepare_folder,
-    resolve_backend,
+    run_planned,
     summary_rows,
     top_level_lock,
     with_tensorboard,
 )
-from sosrl.experiments.summary import ALGOS, Spread, aggregate, algo_label, read_run_json, write_summary_csv
+from sosrl.experiments.summary import Spread, aggregate, algo_label, read_run_json, write_summary_csv
 from sosrl.io import atomic_write_text, rows_to_csv
 from sosrl.lock import LOCK_NAME, FolderLock
 
@@ -284,7 +278,7 @@ class SweepResult:
 
     @property
     def failed(self) -> list[RunOutcome]:
-        return [o for o in self.outcomes if o.status not in ("complete", "skipped", "in-use")]
+        return failed_outcomes(self.outcomes)
 
     @property
     def elsewhere(self) -> list[RunOutcome]:
@@ -354,8 +348,8 @@ def run_sweep(
         require_tensorboard()
     with sweep_lock(root):  # another sweep may be writing its manifests right now
         cells, todo, done = plan_sweep(root, grid, tensorboard)
-    engine = resolve_backend(backend, jobs, address, len(todo))
-    with engine.session() if todo else contextlib.nullcontext():
+
+    def write_manifests(engine: Backend) -> None:
         with sweep_lock(root):
             atomic_write_text(root / SWEEP_MANIFEST, json.dumps(grid.to_json(), indent=2))
             for k, (cell, repro) in enumerate(cells):
@@ -371,7 +365,8 @@ def run_sweep(
             len(todo),
             engine.describe(),
         )
-        outcomes = done + execute(todo, runner=runner, progress=progress, backend=engine)
+
+    outcomes = run_planned(todo, done, write_manifests, backend, jobs, address, runner, progress)
     rows = []
     with sweep_lock(root):  # the tables from the run folders as they are now (see top_level_lock)
         for cell, repro in cells:

@@ -1,4 +1,8 @@
-"""Per-run figures drawn from result folders only: episode curves and step traces, runs side by side."""
+"""Per-run figures drawn from result folders only: episode curves and step traces, runs side by side.
+
+What the figures need from a run's system (its episode metrics, state names and action columns) comes as the
+run's `FigureInputs` (`sosrl.experiments.figure_data.run_figure_inputs`, from the folder's config.yaml).
+"""
 
 from __future__ import annotations
 
@@ -10,21 +14,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sosrl.experiments.results import action_columns, run_system
+from sosrl.formats.figures import ACTION_PARTS, FigureInputs
+from sosrl.formats.folders import read_run_json
 from sosrl.io import read_csv
 
 
-def curves(system) -> list[tuple[str, str, float | None]]:
+def curves(inputs: FigureInputs) -> list[tuple[str, str, float | None]]:
     """(column, label, safe limit) of the per-episode curves: the system's metrics, then the return."""
-    return [(m.name, m.label, m.limit) for m in system.episode_metrics] + [("return", "episode return", None)]
+    return [(m.name, m.label, m.limit) for m in inputs.metrics] + [("return", "episode return", None)]
 
 
 def run_label(run_dir: Path) -> str:
-    import json
-
-    meta = Path(run_dir) / "run.json"
-    if meta.exists():
-        m = json.loads(meta.read_text())
+    m = read_run_json(run_dir)
+    if m:
         return f"{m.get('algo', Path(run_dir).name)} (seed {m.get('seed', '?')})"
     return Path(run_dir).name
 
@@ -52,12 +54,13 @@ def load_steps(run_dir: Path, episode: int) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "status"}
 
 
-def plot_curves(run_dirs: list[Path], out_dir: Path) -> list[Path]:
-    """One figure per episode metric of the runs' system and one of the return, the runs side by side."""
+def plot_curves(run_dirs: list[Path], out_dir: Path, inputs: list[FigureInputs]) -> list[Path]:
+    """One figure per episode metric of the runs' system (the first run's `inputs`) and one of the return, the
+    runs side by side."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     data = [(run_label(d), load_episodes(d)) for d in run_dirs]
-    for key, title, limit in curves(run_system(run_dirs[0])):
+    for key, title, limit in curves(inputs[0]):
         fig, ax = plt.subplots(figsize=(7, 4))
         for label, cols in data:
             if key in cols:
@@ -72,12 +75,12 @@ def plot_curves(run_dirs: list[Path], out_dir: Path) -> list[Path]:
     return paths
 
 
-def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path) -> list[Path]:
-    """Per run: the state coordinates (top) and the action's components (bottom) over two episodes."""
+def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path, inputs: list[FigureInputs]) -> list[Path]:
+    """Per run (with its `inputs`): the state coordinates (top) and the action's components (bottom) over two
+    episodes."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
-    for d in run_dirs:
-        system = run_system(d)
+    for d, spec in zip(run_dirs, inputs):
         fig, axes = plt.subplots(2, len(episodes), figsize=(5 * len(episodes), 6), squeeze=False, sharex=True)
         for j, ep in enumerate(episodes):
             try:
@@ -87,10 +90,10 @@ def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path) -> lis
                 continue
             t = st["step"]
             ax = axes[0, j]
-            for k, name in enumerate(system.state_names):
+            for k, name in enumerate(spec.state_names):
                 if name in st:
                     ax.plot(t, st[name], label=name, alpha=1.0 if k == 0 else 0.7)
-            for m in system.episode_metrics[:1]:
+            for m in spec.metrics[:1]:
                 if m.limit is not None:
                     ax.axhline(m.limit, color="k", ls="--", lw=0.8)
                     ax.axhline(-m.limit, color="k", ls="--", lw=0.8)
@@ -98,8 +101,8 @@ def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path) -> lis
             ax.legend(fontsize=8)
             ax.grid(alpha=0.3)
             ax = axes[1, j]
-            for part in ("a_rl", "a_bar", "a_cbf", "action"):
-                for k in action_columns(system, part):
+            for part in ACTION_PARTS:
+                for k in spec.action_columns[part]:
                     ax.plot(t, st[k], label=k, lw=1.5 if part == "action" else 1.0)
             ax.set_xlabel("step")
             ax.set_ylabel("action")
@@ -111,12 +114,9 @@ def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path) -> lis
 
 def _trace_name(run_dir: Path, taken: list[Path]) -> str:
     """traces_{algo}_seed{k}.png from run.json (else the folder name), unique among the figures so far."""
-    import json
-
-    meta = Path(run_dir) / "run.json"
+    m = read_run_json(run_dir)
     stem = Path(run_dir).name
-    if meta.exists():
-        m = json.loads(meta.read_text())
+    if m:
         stem = f"{m.get('algo', stem)}_seed{m.get('seed', '')}"
     name, k = f"traces_{stem}.png", 2
     while any(p.name == name for p in taken):
