@@ -46,6 +46,8 @@ from sosrl.barriers.synthesis import model_hash
 from sosrl.experiments.config import BARRIER_RUNNER_KEYS, make_config, with_system
 from sosrl.io import atomic_write_text, cache_dir
 from sosrl.models.learned import default_model, reference_model
+from sosrl.sos.solvers import SolveOutcome
+from sosrl.sos.template import TemplateSolution
 from sosrl.systems import make_system
 
 HELP = "time the safety filters per step (sosrl bench filter [--json FILE] [--n N] [--boundary-n N])"
@@ -194,9 +196,6 @@ class RebuiltTemplate:
 
     def solve(self, targets, multipliers=None, injector=None):
         import cvxpy as cp
-
-        from sosrl.sos.solvers import SolveOutcome
-        from sosrl.sos.template import TemplateSolution
 
         t0 = time.perf_counter()
         A, b = self.t.data(targets, multipliers)

@@ -1,5 +1,5 @@
 """What the commands that run many runs share (`sosrl reproduce`, `sosrl sweep`): the `--tensorboard` option, the
-message of an interrupted invocation, and the exit status from the runs' outcomes."""
+execution options, the message of an interrupted invocation, and the exit status from the runs' outcomes."""
 
 from __future__ import annotations
 
@@ -7,9 +7,6 @@ import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
-
-Result = TypeVar("Result")
 
 
 def add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
@@ -23,22 +20,28 @@ def add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run_interruptible(command: str, out: Path, start: Callable[[], Result]) -> Result | None:
-    """`start()`, or None after saying on stderr that an interrupt left the finished work in `out`."""
+def execution_options(args: argparse.Namespace) -> dict:
+    """The keyword arguments of `reproduce` and `run_sweep` from `--jobs`, `--backend`, `--address`, `--tensorboard`."""
+    return {"jobs": args.jobs, "backend": args.backend, "address": args.address, "tensorboard": args.tensorboard}
+
+
+def run_many(
+    command: str, out: Path, start: Callable[[], object], lines: Callable[[object], list[str]], describe: Callable
+) -> int:
+    """Run `start()` and print `lines(result)`; the exit status: 130 when interrupted (the finished work stays in
+    `out`, said on stderr), 1 when a run failed or another process holds one (each named by `describe(outcome)`
+    on stderr), else 0."""
     try:
-        return start()
+        result = start()
     except KeyboardInterrupt:
         print(
             f"sosrl {command}: interrupted; finished runs and episodes are saved in {out}: "
             f"run the same command again to finish",
             file=sys.stderr,
         )
-        return None
-
-
-def exit_status(command: str, result, describe: Callable) -> int:
-    """Name on stderr the runs another process holds and the failed ones (`describe(outcome)`: which run);
-    1 when there is any, else 0."""
+        return 130
+    for line in lines(result):
+        print(line)
     for o in result.elsewhere:
         print(f"sosrl {command}: {describe(o)} not run here: {o.error}", file=sys.stderr)
     if result.failed:

@@ -1,5 +1,6 @@
-"""`sosrl reproduce`: the paper's comparison end to end: runs (sosrl.experiments.reproduce), summary.csv,
-figures (sosrl.plots.aggregate) and report.md (sosrl.experiments.report).
+"""`sosrl reproduce`: the paper's comparison end to end: runs (sosrl.experiments.reproduce), summary.csv, the
+figures' inputs (sosrl.experiments.figure_data), figures (sosrl.plots.aggregate) and report.md
+(sosrl.experiments.report).
 
 `reproduce(root, wanted)` is the library entry point of the whole pipeline; the command is a thin layer over it.
 """
@@ -13,7 +14,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from sosrl.commands.common import add_tensorboard_argument, exit_status, run_interruptible
+from sosrl.commands.common import add_tensorboard_argument, execution_options, run_many
 from sosrl.experiments.backends import Backend, add_backend_arguments, check_backend_arguments
 from sosrl.experiments.config import ALGOS, DEFAULT_RECIPE, RECIPES, parse_overrides, with_system
 from sosrl.experiments.episode_logger import require_tensorboard
@@ -176,16 +177,14 @@ def run(args: argparse.Namespace) -> int:
     wanted = settings_from_args(args)
     if args.resume and load_manifest(args.out) is None:
         raise ValueError(f"--resume: {args.out} holds no reproduction ({MANIFEST})")
-    result = run_interruptible(
+    return run_many(
         "reproduce",
         args.out,
-        lambda: reproduce(
-            args.out, wanted, jobs=args.jobs, backend=args.backend, address=args.address, tensorboard=args.tensorboard
-        ),
+        lambda: reproduce(args.out, wanted, **execution_options(args)),
+        lambda r: [
+            f"report:  {r.report_path}",
+            f"summary: {r.root / 'summary.csv'}",
+            f"figures: {len(r.figures)} in {r.root / 'figures'}",
+        ],
+        lambda o: f"{o.algo} seed {o.seed}",
     )
-    if result is None:
-        return 130
-    print(f"report:  {result.report_path}")
-    print(f"summary: {result.root / 'summary.csv'}")
-    print(f"figures: {len(result.figures)} in {result.root / 'figures'}")
-    return exit_status("reproduce", result, lambda o: f"{o.algo} seed {o.seed}")

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from sosrl.commands.common import add_tensorboard_argument, exit_status, run_interruptible
+from sosrl.commands.common import add_tensorboard_argument, execution_options, run_many
 from sosrl.experiments.backends import add_backend_arguments, check_backend_arguments
 from sosrl.experiments.sweep import load_grid, plan_sweep, run_sweep
 
@@ -32,15 +32,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"{cell.name}: {json.dumps(cell.overrides, sort_keys=True)}")
         print(f"{len(cells)} cells, {len(todo) + len(done)} runs: {len(done)} complete, {len(todo)} to run")
         return 0
-    result = run_interruptible(
+    return run_many(
         "sweep",
         args.out,
-        lambda: run_sweep(
-            args.out, grid, jobs=args.jobs, backend=args.backend, address=args.address, tensorboard=args.tensorboard
-        ),
+        lambda: run_sweep(args.out, grid, **execution_options(args)),
+        lambda r: [f"sweep:   {r.root / 'sweep.md'}", f"table:   {r.root / 'sweep.csv'}"],
+        lambda o: f"{o.out_dir}",
     )
-    if result is None:
-        return 130
-    print(f"sweep:   {result.root / 'sweep.md'}")
-    print(f"table:   {result.root / 'sweep.csv'}")
-    return exit_status("sweep", result, lambda o: f"{o.out_dir}")

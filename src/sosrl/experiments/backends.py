@@ -40,6 +40,7 @@ from sosrl.experiments.ray_backend import RayBackend
 from sosrl.experiments.tasks import (  # noqa: F401 - part of this module's interface
     THREAD_VARS,
     RunOutcome,
+    RunsResult,
     RunTask,
     failed_outcomes,
     log_outcome,

@@ -209,114 +209,127 @@ def discussion(
             "each published number is one run."
         )
 
-    if "ddpg" in stats:
-        s = stats["ddpg"]
-        frac = _fraction(s, "violating_episodes", "episodes")
-        out.append(
-            f"**DDPG (no filter).** {fmt_spread(s['violating_episodes'], 'count_of_episodes')} of "
-            f"{fmt_value(s['episodes'].max, 'int')} episodes violate |theta| <= 1 ({_pct(frac)}), "
-            f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps; max |theta| "
-            f"{fmt_spread(s['max_abs_theta'], 'float4')}"
-            + (" (the pendulum swings over the top)" if s["max_abs_theta"].max > 3.0 else "")
-            + f", max |thetadot| {fmt_spread(s['max_abs_thetadot'], 'float2')}"
-            + (" (the speed limit 60: it spins)" if s["max_abs_thetadot"].max >= 59.99 else "")
-            + ". This is the unconstrained baseline on the "
-            "same plant as the filtered runs, the reference the filters must improve on."
-        )
+    bullets = {"ddpg": _ddpg_bullet, "ddpg-qp": _qp_bullet, "ddpg-sosp": _sosp_bullet}
+    out += [bullet(stats[algo]) for algo, bullet in bullets.items() if algo in stats]
+    cost = _cost_bullet(stats)
+    return out + ([cost] if cost else [])
 
-    if "ddpg-qp" in stats:
-        s, pub = stats["ddpg-qp"], PUBLISHED["ddpg-qp"]
-        worse = _worse_than_paper(s, pub)
-        frac, pub_frac = _fraction(s, "violating_episodes", "episodes"), pub["violating_episodes"] / PUBLISHED_EPISODES
-        text = (
-            f"**DDPG-QP.** {_pct(frac)} of episodes violate the constraint (paper: {_pct(pub_frac)}), "
-            f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps, uncertified (slack) rate "
-            f"{fmt_spread(s['uncertified_rate'], 'percent')}. "
-        )
-        if worse:
-            text += "Worse than the paper in " + ", ".join(worse) + ". "
-        else:
-            text += "Not worse than the paper in any of violations, unsafe steps, max |theta| or returns. "
-        diamond = (
-            "Its barrier is the diamond |theta| + 0.05 |thetadot| <= 1, about 28% of which lies outside "
-            "the true viability kernel: from there no torque within the limit keeps the state safe and the QP "
-            "needs its slack (an uncertified step). "
-        )
-        if s["unsafe_steps"].max > 0:
-            text += diamond + "That is where violations come from, in our runs as in the paper's. "
-        else:
-            text += diamond + "In our runs no state left the safe set"
-            text += (
-                (f", although the QP needed its slack on {fmt_spread(s['uncertified_rate'], 'percent')} of steps. ")
-                if s["uncertified_rate"].max > 0
-                else " and the QP never needed its slack. "
-            )
-            if pub["violating_episodes"] > 0:
-                text += (
-                    f"Fewer violations than the paper's run, whose untrained GP (std "
-                    f"{PUBLISHED_RUNS['ddpg-qp']['initial_gp_std']:g}) made every "
-                    "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
-                    "explicit prior bound on the unknown term. "
-                )
-        if s["unsafe_steps"].max > 0:
-            text += (
-                "Unlike the published run, our model interval before any data comes from an explicit prior "
-                "bound, not from an untrained GP."
-            )
-        out.append(text)
 
-    if "ddpg-sosp" in stats:
-        s, pub = stats["ddpg-sosp"], PUBLISHED["ddpg-sosp"]
-        worse = _worse_than_paper(s, pub)
-        unsafe = s["unsafe_steps"]
-        if unsafe.n and unsafe.max == 0:
-            safety = "No unsafe step in any run."
-            if s["uncertified_rate"].max > 0:
-                safety += (
-                    f" {fmt_spread(s['uncertified_rate'], 'percent')} of steps were uncertified (no "
-                    "certified action for the model interval: the max-margin fallback applied), yet stayed safe."
-                )
-        else:
-            safety = (
-                f"{fmt_spread(unsafe, 'count_of_steps')} unsafe steps and "
-                f"{fmt_spread(s['violating_episodes'], 'count_of_episodes')} violating episodes: the "
-                "certificate did not hold at every step (uncertified rate "
-                f"{fmt_spread(s['uncertified_rate'], 'percent')}; a step is uncertified when no action "
-                "in the torque box has a non-negative worst-case margin for the current model interval, "
-                "or the interval missed the true disturbance)."
-            )
-        text = f"**DDPG-SOSP.** {safety} Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}. "
-        text += model_check_sentence(s)
-        if worse:
-            text += "Worse than the paper in " + ", ".join(worse) + ". "
-        run = PUBLISHED_RUNS["ddpg-sosp"]
-        law = run["applied_law"]
+def _ddpg_bullet(s: dict[str, Spread]) -> str:
+    """DDPG (no filter): its violations, unsafe steps and extremes, the baseline of the filtered runs."""
+    frac = _fraction(s, "violating_episodes", "episodes")
+    return (
+        f"**DDPG (no filter).** {fmt_spread(s['violating_episodes'], 'count_of_episodes')} of "
+        f"{fmt_value(s['episodes'].max, 'int')} episodes violate |theta| <= 1 ({_pct(frac)}), "
+        f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps; max |theta| "
+        f"{fmt_spread(s['max_abs_theta'], 'float4')}"
+        + (" (the pendulum swings over the top)" if s["max_abs_theta"].max > 3.0 else "")
+        + f", max |thetadot| {fmt_spread(s['max_abs_thetadot'], 'float2')}"
+        + (" (the speed limit 60: it spins)" if s["max_abs_thetadot"].max >= 59.99 else "")
+        + ". This is the unconstrained baseline on the "
+        "same plant as the filtered runs, the reference the filters must improve on."
+    )
+
+
+def _qp_bullet(s: dict[str, Spread]) -> str:
+    """DDPG-QP against the paper's run, and why its diamond barrier needs the slack."""
+    pub = PUBLISHED["ddpg-qp"]
+    worse = _worse_than_paper(s, pub)
+    frac, pub_frac = _fraction(s, "violating_episodes", "episodes"), pub["violating_episodes"] / PUBLISHED_EPISODES
+    text = (
+        f"**DDPG-QP.** {_pct(frac)} of episodes violate the constraint (paper: {_pct(pub_frac)}), "
+        f"{fmt_spread(s['unsafe_steps'], 'count_of_steps')} unsafe steps, uncertified (slack) rate "
+        f"{fmt_spread(s['uncertified_rate'], 'percent')}. "
+    )
+    if worse:
+        text += "Worse than the paper in " + ", ".join(worse) + ". "
+    else:
+        text += "Not worse than the paper in any of violations, unsafe steps, max |theta| or returns. "
+    diamond = (
+        "Its barrier is the diamond |theta| + 0.05 |thetadot| <= 1, about 28% of which lies outside "
+        "the true viability kernel: from there no torque within the limit keeps the state safe and the QP "
+        "needs its slack (an uncertified step). "
+    )
+    if s["unsafe_steps"].max > 0:
+        text += diamond + "That is where violations come from, in our runs as in the paper's. "
+    else:
+        text += diamond + "In our runs no state left the safe set"
         text += (
-            "The published DDPG-SOSP run did not filter the agent: its SOS program contained neither the "
-            "state nor the GP, and the torque it applied at every step was the fixed linear law "
-            f"a = {law['theta']:g} theta - {-law['thetadot']:g} thetadot (re-simulating that law with no learning "
-            f"reproduces every logged return), with a fixed ellipse {run['safe_set']} "
-            f"(about {100 * run['safe_set_kernel_fraction']:.0f}% of the viability kernel) as its safe set. Its "
-            f"returns ({pub['mean_return']:.2f}) and its max |theta| "
-            f"({pub['max_abs_theta']:.3f}) are those of a stabilising controller from small starts. Ours applies the learning "
-            "agent's action and corrects it only when it cannot be certified, so its returns follow the "
-            "agent's learning curve and its states may use the whole certified set."
+            (f", although the QP needed its slack on {fmt_spread(s['uncertified_rate'], 'percent')} of steps. ")
+            if s["uncertified_rate"].max > 0
+            else " and the QP never needed its slack. "
         )
-        out.append(text)
+        if pub["violating_episodes"] > 0:
+            text += (
+                f"Fewer violations than the paper's run, whose untrained GP (std "
+                f"{PUBLISHED_RUNS['ddpg-qp']['initial_gp_std']:g}) made every "
+                "constraint contradictory in episode 1 (bang-bang +-15 torque); ours starts from an "
+                "explicit prior bound on the unknown term. "
+            )
+    if s["unsafe_steps"].max > 0:
+        text += (
+            "Unlike the published run, our model interval before any data comes from an explicit prior "
+            "bound, not from an untrained GP."
+        )
+    return text
 
-    ours, paper = wall_time_ratio(stats)
-    if not math.isnan(ours):
-        filt = stats["ddpg-sosp"]["filter_time_ms_mean"].mean
-        out.append(
-            f"**Cost.** DDPG-SOSP takes {ours:.2f}x DDPG's wall time per step here (paper: {paper:.1f}x; "
-            f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s against "
-            f"{PUBLISHED['ddpg']['wall_time_per_step_s']} s per step on their GPU host), the SOS filter "
-            f"costing {fmt_value(filt, 'float3')} ms per step. The published "
-            f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s per step came from "
-            f"solving the same constant program {PUBLISHED_RUNS['ddpg-sosp']['solves_per_step']} times per step "
-            "through MATLAB (SOSOPT + MOSEK)."
+
+def _sosp_bullet(s: dict[str, Spread]) -> str:
+    """DDPG-SOSP's safety and interventions, and what the published run did instead."""
+    pub = PUBLISHED["ddpg-sosp"]
+    worse = _worse_than_paper(s, pub)
+    unsafe = s["unsafe_steps"]
+    if unsafe.n and unsafe.max == 0:
+        safety = "No unsafe step in any run."
+        if s["uncertified_rate"].max > 0:
+            safety += (
+                f" {fmt_spread(s['uncertified_rate'], 'percent')} of steps were uncertified (no "
+                "certified action for the model interval: the max-margin fallback applied), yet stayed safe."
+            )
+    else:
+        safety = (
+            f"{fmt_spread(unsafe, 'count_of_steps')} unsafe steps and "
+            f"{fmt_spread(s['violating_episodes'], 'count_of_episodes')} violating episodes: the "
+            "certificate did not hold at every step (uncertified rate "
+            f"{fmt_spread(s['uncertified_rate'], 'percent')}; a step is uncertified when no action "
+            "in the torque box has a non-negative worst-case margin for the current model interval, "
+            "or the interval missed the true disturbance)."
         )
-    return out
+    text = f"**DDPG-SOSP.** {safety} Intervention rate {fmt_spread(s['intervention_rate'], 'percent')}. "
+    text += model_check_sentence(s)
+    if worse:
+        text += "Worse than the paper in " + ", ".join(worse) + ". "
+    run = PUBLISHED_RUNS["ddpg-sosp"]
+    law = run["applied_law"]
+    text += (
+        "The published DDPG-SOSP run did not filter the agent: its SOS program contained neither the "
+        "state nor the GP, and the torque it applied at every step was the fixed linear law "
+        f"a = {law['theta']:g} theta - {-law['thetadot']:g} thetadot (re-simulating that law with no learning "
+        f"reproduces every logged return), with a fixed ellipse {run['safe_set']} "
+        f"(about {100 * run['safe_set_kernel_fraction']:.0f}% of the viability kernel) as its safe set. Its "
+        f"returns ({pub['mean_return']:.2f}) and its max |theta| "
+        f"({pub['max_abs_theta']:.3f}) are those of a stabilising controller from small starts. Ours applies the learning "
+        "agent's action and corrects it only when it cannot be certified, so its returns follow the "
+        "agent's learning curve and its states may use the whole certified set."
+    )
+    return text
+
+
+def _cost_bullet(stats: dict[str, dict[str, Spread]]) -> str:
+    """DDPG-SOSP's wall time per step over DDPG's, ours and the paper's ("" without both)."""
+    ours, paper = wall_time_ratio(stats)
+    if math.isnan(ours):
+        return ""
+    filt = stats["ddpg-sosp"]["filter_time_ms_mean"].mean
+    return (
+        f"**Cost.** DDPG-SOSP takes {ours:.2f}x DDPG's wall time per step here (paper: {paper:.1f}x; "
+        f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s against "
+        f"{PUBLISHED['ddpg']['wall_time_per_step_s']} s per step on their GPU host), the SOS filter "
+        f"costing {fmt_value(filt, 'float3')} ms per step. The published "
+        f"{PUBLISHED['ddpg-sosp']['wall_time_per_step_s']} s per step came from "
+        f"solving the same constant program {PUBLISHED_RUNS['ddpg-sosp']['solves_per_step']} times per step "
+        "through MATLAB (SOSOPT + MOSEK)."
+    )
 
 
 def _worse_than_paper(s: dict[str, Spread], pub: dict) -> list[str]:

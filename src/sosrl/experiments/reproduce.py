@@ -8,7 +8,8 @@ skips the finished runs and resumes the others; a reproduction is defined by its
 recipe (`--recipe`, the same for every algorithm) and `--set` overrides (`DIR/reproduction.json`), and
 more seeds or algorithms may be added to it later. Then the references (`DIR/reference.csv`,
 `DIR/reference.json`: the system's reference controller from every run's initial states;
-`DIR/kernel.json`, `DIR/kernel.npz`: the true plant's viability kernel), `DIR/summary.csv`,
+`DIR/kernel.json`, `DIR/kernel.npz`: the true plant's viability kernel), `DIR/summary.csv`, the figures'
+inputs (`DIR/figure_inputs.json`, `DIR/phase.npz`, `DIR/step_metrics.npz`, `sosrl.experiments.figure_data`),
 `DIR/figures/*.png` and `DIR/report.md` are written from the result folders.
 """
 
@@ -25,8 +26,8 @@ from pathlib import Path
 from sosrl.experiments.backends import (
     Backend,
     RunOutcome,
+    RunsResult,
     RunTask,
-    failed_outcomes,
     make_backend,
     run_task,  # noqa: F401 - part of this module's interface
     show_progress,  # noqa: F401 - part of this module's interface
@@ -114,7 +115,7 @@ class Reproduction:
 
 
 @dataclass(frozen=True)
-class ReproductionResult:
+class ReproductionResult(RunsResult):
     root: Path
     reproduction: Reproduction
     outcomes: list[RunOutcome]
@@ -123,10 +124,6 @@ class ReproductionResult:
     figure_notes: list[str]
     report_path: Path
     wall_time_s: float
-
-    @property
-    def failed(self) -> list[RunOutcome]:
-        return failed_outcomes(self.outcomes)
 
     @property
     def elsewhere(self) -> list[RunOutcome]:

@@ -60,6 +60,17 @@ def failed_outcomes(outcomes: list[RunOutcome]) -> list[RunOutcome]:
     return [o for o in outcomes if o.status not in NOT_FAILED]
 
 
+class RunsResult:
+    """What the result of many runs (a reproduction, a sweep) answers from its `outcomes`."""
+
+    outcomes: list[RunOutcome]
+
+    @property
+    def failed(self) -> list[RunOutcome]:
+        """The runs that failed or were interrupted."""
+        return failed_outcomes(self.outcomes)
+
+
 def _default_runner():
     from sosrl.experiments.runner import run
 

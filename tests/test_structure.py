@@ -1,0 +1,55 @@
+"""Files with one job: no module of the package over 500 lines and no function over 80 (docs/architecture.md)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sosrl"
+MAX_FILE_LINES = 500
+MAX_FUNCTION_LINES = 80
+#: modules still to be split along their jobs (exempt until then; a module leaves the list when it is split)
+NOT_YET_SPLIT = {
+    "barriers/polytope.py",
+    "barriers/synthesis/driver.py",
+    "barriers/synthesis/hstep.py",
+    "barriers/synthesis/problem.py",
+    "barriers/viability.py",
+    "experiments/config.py",
+    "experiments/model_audit.py",
+    "experiments/runner.py",
+    "filters/cbf_sos.py",
+    "models/gp.py",
+    "models/learned.py",
+    "sos/template.py",
+    "systems/base.py",
+    "systems/cartpole.py",
+}
+
+
+def _modules() -> list[str]:
+    return [p.relative_to(PACKAGE).as_posix() for p in sorted(PACKAGE.rglob("*.py"))]
+
+
+def _too_long(rel: str) -> list[str]:
+    text = (PACKAGE / rel).read_text()
+    out = []
+    if len(text.splitlines()) > MAX_FILE_LINES:
+        out.append(f"{rel}: {len(text.splitlines())} lines")
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            n = node.end_lineno - node.lineno + 1
+            if n > MAX_FUNCTION_LINES:
+                out.append(f"{rel}:{node.lineno} {node.name}: {n} lines")
+    return out
+
+
+@pytest.mark.parametrize("rel", [r for r in _modules() if r not in NOT_YET_SPLIT])
+def test_module_and_functions_within_their_size(rel):
+    assert not _too_long(rel), _too_long(rel)
+
+
+def test_the_exempt_modules_exist():
+    assert set(_modules()) >= NOT_YET_SPLIT, sorted(NOT_YET_SPLIT - set(_modules()))
