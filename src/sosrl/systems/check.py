@@ -152,10 +152,8 @@ def check_prior(system: ControlAffineSystem, S: np.ndarray, rng: np.random.Gener
         return CheckLine(name, None, f"no parameter box ({err})")
     if bounds is None:
         return CheckLine(name, None, "the system states no parameter box (the model needs model.prior_bound)")
-    if isinstance(bounds, (list, tuple)):
-        bounds_list = list(bounds)
-    else:
-        bounds_list = [bounds.direction(j) for j in range(bounds.k)]
+    per_direction = list(bounds) if isinstance(bounds, (list, tuple)) else None
+    bounds_list = per_direction or [bounds.direction(j) for j in range(bounds.k)]
     k = system.uncertainty_dim
     misses = np.zeros(k, int)
     worst = np.zeros(k)
