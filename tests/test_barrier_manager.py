@@ -87,3 +87,16 @@ def test_headroom_keeps_the_barrier_certified_for_a_slightly_wider_bound(learned
     finally:
         learned.margin = old_margin
         learned.clear_cache()
+
+
+def test_a_failed_synthesis_is_told_in_the_users_terms():
+    from sosrl.barriers.manager import explain_failure
+
+    msg = explain_failure("re-synthesis failed: decrease1.1: SolutionResult.kInfeasibleConstraints")
+    assert msg.startswith("re-synthesis failed: no barrier and controller were found that meet the decrease condition")
+    assert msg.endswith("(SOS program decrease1.1: kInfeasibleConstraints)")
+    assert explain_failure("re-synthesis failed: input0: kDualInfeasible").startswith(
+        "re-synthesis failed: no controller was found whose actions stay inside the action box"
+    )
+    reason = "initial synthesis failed: no bound fixed point in 3 syntheses"  # names no condition: unchanged
+    assert explain_failure(reason) == reason

@@ -79,3 +79,22 @@ def test_the_qp_applies_the_max_margin_action_when_no_action_is_safe(acc_class):
         margins = np.min(beta[None, :] - grid[:, None] * np.atleast_2d(alpha).reshape(1, -1), axis=1)
         assert float(np.min(beta - alpha * r.action[0])) == pytest.approx(margins.max(), abs=1e-9)
         assert r.action[0] == pytest.approx(-system.u_max, rel=1e-12)  # here: full braking
+
+
+@pytest.mark.parametrize("scale", [1.0, 1000.0])
+def test_the_compensator_bound_is_the_action_box_in_any_units(acc_class, scale):
+    """`compensator.max_output` unset: the action box's half-width of the run's own system (newtons or kilonewtons);
+    the cart-pole keeps the bound its results were measured with; a given value is taken as it is."""
+    from sosrl.experiments.config import make_config
+    from sosrl.experiments.runner import build
+
+    cfg = make_config(
+        "ddpg-qp", overrides={"env_id": "acc_classic:acc-classic", "env.action_scale": scale, "model.prior_bound": 0.05}
+    )
+    _env, system, _model, _flt, comp, _layer, _vec = build(cfg)
+    assert comp.max_output.tolist() == [system.u_max]  # u_max: 0.3 m g in the file's unit
+    assert system.u_max == pytest.approx(0.3 * 1650.0 * 9.81 / scale, rel=1e-9)
+    cart = build(make_config("ddpg-qp", overrides={"env_id": "cartpole"}))[4]
+    assert cart.max_output == 15.0
+    given = build(make_config("ddpg-qp", overrides={"env_id": "pendulum", "compensator.max_output": 2.5}))[4]
+    assert given.max_output == 2.5

@@ -61,6 +61,8 @@ BOUNDARY_DEPTH = 0.05
 PUSH_RANGE = (0.25, 1.0)
 #: the rebuilt baseline's default: at most this many timed solves (`--rebuilt-every` unset)
 MAX_REBUILT = 200
+#: the default std of the extra noise on the recorded proposals, as a fraction of the action box's half-width
+PROPOSAL_NOISE_FRACTION = 0.2
 
 log = logging.getLogger(__name__)
 
@@ -97,8 +99,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--proposal-noise",
         type=float,
-        default=3.0,
-        help="std of extra noise on the recorded proposals, to exercise corrections (default 3)",
+        default=None,
+        help="std of extra noise on the recorded proposals, to exercise corrections, in action units "
+        "(default 0.2 x the action box's half-width: 3 N m on the pendulum)",
     )
     parser.add_argument(
         "--rebuilt-every",
@@ -432,13 +435,16 @@ def run(args) -> int:
         source = f"rollout of the true plant, {n_ep} episodes, noisy linear controller, GP on {len(model.data)} points"
     idx = rng.permutation(len(S))[: args.n] if len(S) > args.n else np.arange(len(S))
     S = S[idx]
-    A = A[idx] + args.proposal_noise * rng.standard_normal(A[idx].shape)
+    #: the proposals' extra noise (default PROPOSAL_NOISE_FRACTION of the action box's half-width, per component)
+    half = 0.5 * (np.asarray(system.action_high, float) - np.asarray(system.action_low, float))
+    noise = PROPOSAL_NOISE_FRACTION * half if args.proposal_noise is None else np.full_like(half, args.proposal_noise)
+    A = A[idx] + noise * rng.standard_normal(A[idx].shape)
     filters = make_filters(system, model, resolve_barrier(args.barrier, system), args.solver)
     rebuilt_every = default_rebuilt_every(len(S)) if args.rebuilt_every is None else args.rebuilt_every
     res = benchmark(S, A, filters, rebuilt_every, args.seed)
     table = {k: summarize(res[k]) for k in KINDS}
     print("threads: " + ", ".join(f"{k}={v}" for k, v in settings.items()))
-    default_note = f"{len(S)} states from {source}, proposal noise {args.proposal_noise}"
+    default_note = f"{len(S)} states from {source}, proposal noise {np.round(noise, 6).tolist()}"
     settings.update(default_set=default_note, barrier=filters["sos"].barrier.name, rebuilt_every=rebuilt_every)
     _print_table(f"default set: {default_note}; SOS barrier {filters['sos'].barrier.name!r}", table)
     print(

@@ -44,7 +44,7 @@ class Compensator:
         max_points: int = 4000,
         max_iter: int = 200,
         learning_rate_init: float = 1e-3,
-        max_output: float = 15.0,
+        max_output: float | np.ndarray = np.inf,
         seed: int = 0,
         state_scale=None,
         target: str = "total",
@@ -60,7 +60,7 @@ class Compensator:
         self.max_points = int(max_points)
         self.max_iter = int(max_iter)
         self.lr = float(learning_rate_init)
-        self.max_output = float(max_output)
+        self.max_output = np.asarray(max_output, float) if np.ndim(max_output) else float(max_output)
         self.seed = int(seed)
         self.scale = np.ones(state_dim) if state_scale is None else np.asarray(state_scale, float)
         self.S = np.zeros((0, state_dim))
@@ -119,7 +119,9 @@ class Compensator:
         return True
 
     def predict(self, state: np.ndarray) -> np.ndarray:
-        """abar_phi(s) (m,), clipped to +-max_output; zero before the first fit and while every target is zero."""
+        """abar_phi(s) (m,), clipped to +-max_output (a number or one per component; a run gives the action box's
+        half-width unless `compensator.max_output` says otherwise); zero before the first fit and while every target
+        is zero."""
         if self._weights is None:
             return np.zeros(self.action_dim)
         x = np.asarray(state, float).reshape(1, -1) / self.scale

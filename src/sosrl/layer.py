@@ -125,6 +125,25 @@ class SafetyLayer(gym.Wrapper):
         output = getattr(self.compensator, "output", None)  # Compensator.output applies its `opposing` rule
         return np.asarray(output(s, a_rl) if output is not None else self.compensator.predict(s), float)
 
+    def _check_model(self, s, applied, s1, certified: bool) -> dict:
+        """The online model check (module docstring): W(s_t) is the interval the filter just used; a violation
+        widens it at once, before the next step is filtered. A certified step is also checked against the wider
+        interval its certificate assumed, when the filter's differs from the model's."""
+        model = self.filter.model
+        chk = model.check_transition(s, applied, s1)
+        void = chk.violated
+        kc = self.filter.certificate_k_delta
+        if certified and kc != float(model.k_delta):
+            void = model.check_transition(s, applied, s1, k_delta=kc).violated
+        if chk.violated:
+            model.widen(chk)
+        return {
+            "model_residual": chk.residual,
+            "model_halfwidth": chk.w_hi,
+            "model_violation": chk.violated,
+            "certificate_violation": bool(void and certified),
+        }
+
     def step(self, action):
         plant = self.env.unwrapped
         if hasattr(plant, "check_can_step"):  # the package's env: its ordering and action checks come first
@@ -144,24 +163,7 @@ class SafetyLayer(gym.Wrapper):
         applied = res.action.astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         s1 = system.wrap_state(np.asarray(self.env.unwrapped.state, dtype=float))
-        check = {}
-        # -- online model check (module docstring): W(s_t) is the interval the filter just used; a violation
-        # widens it at once, before the next step is filtered
-        if self.model_check:
-            model = self.filter.model
-            chk = model.check_transition(s, applied.astype(float), s1)
-            void = chk.violated
-            kc = self.filter.certificate_k_delta
-            if res.certified and kc != float(model.k_delta):  # the certificate assumed a wider W than the model's
-                void = model.check_transition(s, applied.astype(float), s1, k_delta=kc).violated
-            check = {
-                "model_residual": chk.residual,
-                "model_halfwidth": chk.w_hi,
-                "model_violation": chk.violated,
-                "certificate_violation": bool(void and res.certified),
-            }
-            if chk.violated:
-                model.widen(chk)
+        check = self._check_model(s, applied.astype(float), s1, res.certified) if self.model_check else {}
         a_cbf = res.action - a_nom
         penalty = self.intervention_penalty * float(a_cbf @ a_cbf) if self.intervention_penalty else 0.0
         rec = StepRecord(

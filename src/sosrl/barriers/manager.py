@@ -398,9 +398,46 @@ class BarrierManager:
         return res.barrier
 
     def _fail(self, reason: str, t0: float) -> None:
+        reason = explain_failure(reason)
         self.last_reason = reason
         self.history.append({"kind": "failed", "reason": reason, "time_s": time.perf_counter() - t0})
-        log.warning("barrier manager: %s; keeping the last certified barrier", reason)
+        meanwhile = (
+            "the filter keeps its last certified barrier"
+            if self.barrier is not None
+            else "the filter keeps the barrier it started with (the system's default or the configured preset)"
+        )
+        log.warning("barrier manager: %s; %s", reason, meanwhile)
+
+
+#: the synthesis' condition names (a failure reason's prefix, sosrl.barriers.synthesis.problem) in a user's words
+CONDITION_WORDS = {
+    "decrease": "no barrier and controller were found that meet the decrease condition h(s+) >= (1 - gamma) h(s) "
+    "for every w of the model's interval",
+    "input": "no controller was found whose actions stay inside the action box on the certified set",
+    "box": "the certified set would leave the box the model is valid on",
+    "contain": "the certified set would not contain the states it must keep (the start box or the current set)",
+}
+
+
+def explain_failure(reason: str) -> str:
+    """A synthesis failure in a user's words, the program's own name and solver status kept in brackets:
+    "re-synthesis failed: decrease1.1: SolutionResult.kInfeasibleConstraints" -> "re-synthesis failed: no barrier
+    and controller were found that meet the decrease condition ... (SOS program decrease1.1:
+    kInfeasibleConstraints)". A reason that names no condition is returned unchanged.
+
+    >>> explain_failure("initial synthesis failed: box0: SolutionResult.kInfeasibleConstraints")
+    'initial synthesis failed: the certified set would leave the box the model is valid on (SOS program box0: kInfeasibleConstraints)'
+    """
+    head, sep, rest = reason.partition(": ")
+    name, sep2, status = rest.partition(": ")
+    if not (sep and sep2):
+        return reason
+    words = next(
+        (w for k, w in CONDITION_WORDS.items() if name.startswith(k) and name[len(k) : len(k) + 1].isdigit()), None
+    )
+    if words is None:
+        return reason
+    return f"{head}: {words} (SOS program {name}: {status.replace('SolutionResult.', '')})"
 
 
 def _bound_inside(lo, hi, certified_for: dict, tol: float = 1e-12) -> bool:

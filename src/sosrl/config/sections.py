@@ -25,7 +25,7 @@ class AgentConfig:
 
     Exploration noise (ddpg, td3; SAC explores with its stochastic policy and ignores these keys):
     `noise_kind` "ou" (Ornstein-Uhlenbeck, the paper's) or "gaussian" or "none", standard deviation
-    `noise_sigma` in the agent's normalised action units ([-1, 1] = the torque box), decayed linearly to
+    `noise_sigma` in the agent's normalised action units ([-1, 1] = the action box), decayed linearly to
     `noise_final_sigma` over the first `noise_decay_steps` environment steps (0: never decayed).
     `replay_action`: the action stored in the replay buffer, "agent" (the agent's own action: Cheng's
     and the paper's choice), "applied" (what the safety layer applied) or "applied_minus_compensator"
@@ -58,7 +58,7 @@ class AgentConfig:
     train_freq: int = 1  # environment steps between two training phases
     gradient_steps: int = 1  # gradient steps per training phase
     noise_kind: str = "ou"
-    noise_sigma: float = 0.3  # in the agent's normalised action units ([-1, 1] = the torque box)
+    noise_sigma: float = 0.3  # in the agent's normalised action units ([-1, 1] = the action box)
     noise_theta: float = 0.15  # OU only
     noise_dt: float = 0.01  # OU only
     noise_final_sigma: float = 0.0
@@ -194,7 +194,7 @@ class CompensatorConfig:
     enabled: whether a filtered run uses the compensator (a run without a filter never does). hidden_layers:
     the MLP's hidden layer sizes. max_points: it is refit on the most recent this many visited states.
     max_iter, learning_rate_init: scikit-learn `MLPRegressor`'s iterations and initial learning rate per fit.
-    max_output: the bound of its output (action units).
+    max_output: the bound of its output, in action units (null: the action box's half-width, per component).
     """
 
     enabled: bool = True
@@ -202,7 +202,7 @@ class CompensatorConfig:
     max_points: int = 4000
     max_iter: int = 200
     learning_rate_init: float = 1e-3
-    max_output: float = 15.0
+    max_output: float | None = None
     target: str = "total"
     opposing: str = "allow"
 
@@ -212,6 +212,7 @@ class CompensatorConfig:
         _positive("compensator.max_points", self.max_points)
         _positive("compensator.max_iter", self.max_iter)
         _positive("compensator.learning_rate_init", self.learning_rate_init)
-        _nonneg("compensator.max_output", self.max_output)
+        if self.max_output is not None:
+            _nonneg("compensator.max_output", self.max_output)
         _choice("compensator.target", self.target, COMPENSATOR_TARGETS)
         _choice("compensator.opposing", self.opposing, COMPENSATOR_OPPOSING)

@@ -12,7 +12,10 @@ Certified, recovering, uncertified (sosrl.filters.base): a step is `certified` o
 filter's certified set `C`; a step that starts outside `C` is `recovering` (steps.csv `recovering` = 1, and
 `status` "recovering" when its condition was proved) and never certified. So `uncertified_steps` counts every
 step that is not certified, the episode's `recovering_steps` among them; for steps that start in `C` every
-column keeps its meaning.
+column keeps its meaning. A run without a filter (`filter.kind` "none", plain DDPG) certifies nothing: every one
+of its steps is uncertified (`uncertified_steps` = the episode's length), and its model-check columns are empty.
+A QP step whose action holds for the filter's interval but not for `filter.certify_k_delta`'s has status "weak"
+and is uncertified.
 """
 
 from __future__ import annotations

@@ -120,7 +120,7 @@ def build_env(cfg: RunConfig):
             c.max_points,
             c.max_iter,
             c.learning_rate_init,
-            c.max_output,
+            0.5 * (system.action_high - system.action_low) if c.max_output is None else c.max_output,
             seed=cfg.seed,
             state_scale=system.state_scale,
             target=c.target,

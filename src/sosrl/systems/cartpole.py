@@ -613,7 +613,12 @@ class CartPoleSystem(ControlAffineSystem):
         (MIN_NOISE_FRACTION) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
         back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `admissible-planes` preset
         and counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
-        out = {"model.action_mean_degree": ACTION_MEAN_DEGREE, "model.min_noise_fraction": MIN_NOISE_FRACTION}
+        out = {
+            "model.action_mean_degree": ACTION_MEAN_DEGREE,
+            "model.min_noise_fraction": MIN_NOISE_FRACTION,
+            # 1.5 x the force box: the bound its published results were measured with (the default is the box)
+            "compensator.max_output": 15.0,
+        }
         if algo == "ddpg-sosp":
             out["barrier.bound_grid"] = list(cls.BOUND_GRID)
             out["barrier.resynthesize"] = False
