@@ -19,7 +19,9 @@ LAYERS = [
     {"filters"},
     {"layer", "agents", "compensator"},
     {"config"},
-    {"experiments", "bench", "safe_env"},
+    {"pipeline"},
+    {"safe_env"},
+    {"experiments", "bench"},
     {"plots"},
     {"commands", "cli", "__init__", "__main__"},
 ]
@@ -126,3 +128,18 @@ def test_the_plot_rule_names_what_a_writer_of_figure_inputs_imports():
     _, bad = _reach([PACKAGE / "experiments" / "figure_data.py"])
     assert any(b.startswith("sosrl/experiments/figure_data.py:") and "sosrl.systems" in b for b in bad)
     assert any(b.startswith("sosrl/experiments/phase_data.py:") and "sosrl.barriers.check" in b for b in bad)
+
+
+def test_the_package_root_and_make_safe_env_load_no_experiment_code():
+    """`import sosrl; sosrl.make_safe_env` is a plain import (no lazy attribute), and neither it nor the pipeline
+    loads anything of `sosrl.experiments` (a fresh interpreter, so no other test's imports count)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, sosrl, sosrl.pipeline; from sosrl import make_safe_env; "
+        "print(sorted(m for m in sys.modules if m.startswith('sosrl.experiments')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    assert "__getattr__" not in (PACKAGE / "__init__.py").read_text()

@@ -1,11 +1,11 @@
 """One call to a barrier-filtered environment for any agent: `make_safe_env(system_id, filter="sos", **options)`.
 
-The returned :class:`SafeEnv` is the runner's own construction (`sosrl.experiments.runner.build_env`): the
+The returned :class:`SafeEnv` is the runner's own construction (`sosrl.pipeline.build_env`): the
 registered system's env, the learned model (nominal model + GP residual, interval W(s)), the filter
 ("sos": the SOS barrier filter with barrier re-synthesis, "qp": the CBF-QP filter of Cheng et al. 2019,
 "none": pass-through), the compensator where the configuration enables it, inside the
 :class:`~sosrl.layer.SafetyLayer`. Between episodes the driver calls :meth:`SafeEnv.end_episode`, which runs
-the runner's between-episode work (`sosrl.experiments.runner.EpisodeUpdater`, one implementation for both).
+the runner's between-episode work (`sosrl.pipeline.EpisodeUpdater`, one implementation for both).
 
 >>> import sosrl
 >>> env = sosrl.make_safe_env("pendulum", filter="qp", **{"env.episode_steps": 5})
@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from sosrl.experiments.config import RunConfig, make_config, with_system
-from sosrl.experiments.runner import EpisodeUpdate, EpisodeUpdater, build_env, episode_row, update_columns
+from sosrl.config import RunConfig, make_config, with_system
 from sosrl.layer import StepRecord
+from sosrl.pipeline import EpisodeUpdate, EpisodeUpdater, build_env, episode_row, update_columns
 
 #: the filter names of `make_safe_env` and the run algorithm whose preset configures each
 FILTER_ALGOS = {"sos": "ddpg-sosp", "qp": "ddpg-qp", "none": "ddpg"}
@@ -138,7 +138,7 @@ def make_safe_env(system_id: str = "pendulum", filter: str = "sos", **options) -
     configuration), "qp" (CBF-QP, ddpg-qp) or "none" (pass-through, ddpg). `options`: run-config keys,
     dotted as in `--set` (pass them as `**{"model.k_delta": 2.0, "env.episode_steps": 100}`), plus `seed`
     (seeds the GPs and the compensator; the env's starts come from `reset(seed=...)`) and `recipe`; they
-    are resolved by `sosrl.experiments.config.make_config`, so an unknown key or a bad value raises its
+    are resolved by `sosrl.config.make_config`, so an unknown key or a bad value raises its
     ValueError. The agent-side keys (`agent.*` other than `observation`, `observation_scale`,
     `intervention_penalty`) have no effect here: the agent is the caller's.
     """
