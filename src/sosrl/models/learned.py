@@ -49,7 +49,8 @@ the interval box `W(s)`. Direction j's GP reads what the system declares it depe
 default: every state coordinate), so a coordinate the term does not depend on cannot move its interval. A
 *switch* is an indicator `[z < b]` whose threshold `b` is known only to lie in a range: outside the range the
 indicator is a known input of the GP, inside it either branch may hold, so at such states the direction's
-interval is its prior's (which covers both branches) and such transitions are not fitted. Before any data,
+interval is its prior's (which covers both branches) and such transitions are not fitted; nor are transitions
+from states outside the model box (`_refit_box`: they made the GP overconfident inside it). Before any data,
 and for a direction with fewer than `min_points` fitted transitions, `w_j` comes from the prior: the
 system's parameter box (`residual_prior`, one bound per direction) or the uniform `[-prior_bound,
 prior_bound]`. `interval(s)` gives every direction's `ResidualInterval` (a tuple of k). The online check
@@ -464,12 +465,19 @@ class LearnedModel:
         return True
 
     def _refit_box(self) -> bool:
-        """k > 1: refit every direction's GP on its unambiguous transitions (module docstring; a direction with
-        fewer than `min_points` of them keeps its prior), then rule 2 (the margin from the last episode's
-        excess)."""
+        """k > 1: refit every direction's GP on its unambiguous transitions from states inside the model box
+        (module docstring; a direction with fewer than `min_points` of them keeps its prior), then rule 2 (the
+        margin from the last episode's excess).
+
+        Transitions from outside the model box (a pole that fell, a car far behind) are stored but not fitted:
+        their hyperparameters made the GP overconfident inside the box (the cart-pole's QP data episode reaching
+        x = 21 m, theta = 3.6 rad: 25 certified steps of 3,001 with the true term outside W at k_delta 2 over 20
+        data seeds, 0 when fitted on the box's transitions only; benchmarks/adversarial.py --system cartpole)."""
+        lo, hi = self.system.model_box
+        inside = np.all((self.data.s >= lo) & (self.data.s <= hi), axis=1)
         for j, gp in enumerate(self.gps):
             Z, amb = self.inputs[j].features(self.data.s)
-            keep = ~amb
+            keep = ~amb & inside
             if int(keep.sum()) >= self.min_points:
                 gp.fit(Z[keep], self._actions_for(j, self.data.a[keep]), self.data.direction(j)[keep])
         self.n_refits += 1
