@@ -164,13 +164,13 @@ def test_quadratic_envelopes_bound_their_monomials(rng):
     bound = np.array([1.0, 0.5, 2.0, 1.5])
     X = rng.uniform(-bound, bound, (20000, 4))
     for e in ([0, 0, 3, 0], [0, 0, 1, 2], [1, 1, 1, 0], [2, 0, 1, 1], [1, 0, 0, 1], [0, 0, 0, 2], [1, 2, 0, 3]):
-        env = envelope(np.array(e), bound)
+        env = envelope(np.array(e), bound).terms()
         assert all(sum(k) == 2 and max(k) == 2 for k in env)  # a diagonal quadratic form
         q = sum(c * np.prod(X ** np.array(k), axis=1) for k, c in env.items())
         m = np.abs(np.prod(X ** np.array(e), axis=1))
         assert np.all(q >= m - 1e-12), e
         # tight at a corner of the box for a monomial with a square
-    corner = envelope(np.array([0, 0, 1, 2]), bound)
+    corner = envelope(np.array([0, 0, 1, 2]), bound).terms()
     assert corner == {(0, 0, 0, 2): 2.0}  # |x2 x3^2| <= 2 x3^2 on |x2| <= 2
 
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
+from sosrl.barriers.oracle import exact_safe_actions
 from sosrl.grids import box_grid, grid_points
 from sosrl.polynomial import Polynomial, coordinate_bounds
 from sosrl.systems.base import AffineStep
@@ -126,8 +127,6 @@ def dense_check(
     The box is the model's, narrowed to where the constraints bound a coordinate (`c - a x_k^2 >= 0`).
     `constraints`: polynomials that must be >= 0 on C (default the model's constraint polynomials).
     """
-    from sosrl.barriers.oracle import exact_safe_actions
-
     if constraints is None:
         constraints = list(model.constraints)
     lo, hi = np.asarray(model.box_lo, float).copy(), np.asarray(model.box_hi, float).copy()

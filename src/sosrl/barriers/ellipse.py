@@ -19,6 +19,8 @@ fitted on a seeded rollout of the true plant under the published code's law) and
 from __future__ import annotations
 
 import logging
+import sys
+from pathlib import Path
 
 import numpy as np
 import pydrake.symbolic as sym
@@ -27,7 +29,8 @@ from sosrl.barriers.barrier import PolynomialBarrier, ellipse
 from sosrl.barriers.presets import load_preset
 from sosrl.control import dlqr
 from sosrl.models.learned import LearnedModel, polynomial_model, reference_model
-from sosrl.sos.program import SosProgram, expression
+from sosrl.sos.program import SosProgram
+from sosrl.systems import make_system
 
 log = logging.getLogger(__name__)
 
@@ -38,18 +41,6 @@ BISECTION_RTOL = 0.02
 def default_barrier(system) -> PolynomialBarrier:
     """The system's default barrier preset (for the pendulum: the cached largest certified ellipse)."""
     return load_preset("default", system)
-
-
-def _linearisation(pm):
-    """A (n, n), B (n, m) of the polynomial model at the origin."""
-    n = len(pm.F)
-    A = np.zeros((n, n))
-    for i, f in enumerate(pm.F):
-        for ex, c in zip(f.exponents, f.coefficients):
-            if ex.sum() == 1:
-                A[i, int(np.argmax(ex))] += c
-    B = np.array([[g(np.zeros(n)) for g in row] for row in pm.G])
-    return A, B
 
 
 def certify_ellipse(pm, system, P, K, r, gamma: float, solver: str = "clarabel", multiplier_degree: int = 4):
@@ -66,13 +57,11 @@ def certify_ellipse(pm, system, P, K, r, gamma: float, solver: str = "clarabel",
     hx = 1.0 - (x @ (P / r) @ x)
     for p in system.constraints:  # (a)
         lam, _ = sp.new_sos_polynomial(x, max(0, 2 * ((p.degree - 2 + 1) // 2)))
-        sp.add_sos_constraint(
-            sym.Polynomial(expression(p, x), sym.Variables(x)) - lam * sym.Polynomial(hx, sym.Variables(x))
-        )
+        sp.add_sos_constraint(p.to_drake(x) - lam * sym.Polynomial(hx, sym.Variables(x)))
     wm, wr = 0.5 * (pm.w_lo + pm.w_hi), 0.5 * (pm.w_hi - pm.w_lo)
     a = -(K @ x)[0]
     nxt = [
-        expression(f, x) + sum(expression(g, x) * a for g in row) + pm.e[i] * (wm + wr * u)
+        f.to_expression(x) + sum(g.to_expression(x) * a for g in row) + pm.e[i] * (wm + wr * u)
         for i, (f, row) in enumerate(zip(pm.F, pm.G))
     ]
     nxt = np.array(nxt, dtype=object)
@@ -118,7 +107,7 @@ def largest_certified_ellipse(
         Q, R = np.diag(qw[:-1]), np.array([[qw[-1]]])
         # the shape from the linearisation of the learned model on a generous box
         pm0 = polynomial_model(model, [-lim, -10.0], [lim, 10.0], cheb_degree)
-        A, B = _linearisation(pm0)
+        A, B = pm0.linearization()
         K, P = dlqr(A, B, Q, R)
         Pinv = np.linalg.inv(P)
         amax = float(np.min(system.action_high))
@@ -167,11 +156,6 @@ def largest_certified_ellipse(
 def main(argv=None) -> None:  # pragma: no cover - offline preset generation
     """Recompute a system's default ellipse preset (`python -m sosrl.barriers.ellipse [SYSTEM]`) for its
     reference model."""
-    import sys
-    from pathlib import Path
-
-    from sosrl.systems import make_system
-
     logging.basicConfig(level=logging.INFO)
     args = sys.argv[1:] if argv is None else argv
     system = make_system(args[0] if args else "pendulum")

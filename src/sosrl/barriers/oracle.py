@@ -26,7 +26,6 @@ import math
 
 import numpy as np
 from scipy.optimize import brentq
-from scipy.signal import convolve2d
 
 from sosrl.systems.base import AffineStep
 from sosrl.univariate import poly_min_on_interval
@@ -45,22 +44,11 @@ RESULTANT_RTOL = 1e-12
 
 
 def _bivariate_compose(poly, c, b, e) -> np.ndarray:
-    """Coefficients P[j, k] of a^j w^k in poly(c + b a + e w) (exact expansion)."""
-    lin = [np.array([[ci, ei], [bi, 0.0]]) for ci, bi, ei in zip(c, b, e)]
+    """Coefficients P[j, k] of a^j w^k in poly(c + b a + e w) (`Polynomial.compose_affine`: exact expansion)."""
+    q = poly.compose_affine(np.stack([np.asarray(b, float), np.asarray(e, float)], axis=1), c)
     d = int(poly.degree)
     out = np.zeros((d + 1, d + 1))
-    powers = [[np.ones((1, 1))] for _ in lin]
-    for i, L in enumerate(lin):
-        for _ in range(int(poly.exponents[:, i].max()) if len(poly.exponents) else 0):
-            powers[i].append(convolve2d(powers[i][-1], L))
-    for ex, coef in zip(poly.exponents, poly.coefficients):
-        if coef == 0.0:
-            continue
-        term = np.array([[coef]])
-        for i, k in enumerate(ex):
-            if k:
-                term = convolve2d(term, powers[i][k])
-        out[: term.shape[0], : term.shape[1]] += term
+    out[q.exponents[:, 0], q.exponents[:, 1]] = q.coefficients
     return out
 
 
@@ -160,11 +148,6 @@ def exact_safe_actions(
 
 def total_length(intervals: list[tuple[float, float]]) -> float:
     return float(sum(hi - lo for lo, hi in intervals))
-
-
-def intersection_length(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> float:
-    """Length of the intersection of two unions of intervals."""
-    return float(sum(max(0.0, min(h1, h2) - max(l1, l2)) for l1, h1 in a for l2, h2 in b))
 
 
 def _quadratic_roots(c: np.ndarray, b: np.ndarray, a: np.ndarray) -> np.ndarray:

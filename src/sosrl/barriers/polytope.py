@@ -189,20 +189,55 @@ def certified_polytope(
         np.diag(np.ones(n) if q_diag is None else np.asarray(q_diag, float)),
         np.array([[float(r)]]),
     )
+    Cx = _constraint_box(system) / float(box_scale)
+    u_low, u_high = float(system.action_low[0]), float(system.action_high[0])
+    start_lo, start_hi = (np.asarray(v, float) for v in system.start_box)
+    w_lo, w_hi = lin.bound(np.all((lin.nodes >= start_lo) & (lin.nodes <= start_hi), axis=1))
+    history: list = []
+
+    def tube_set(w_bar):
+        return RobustTubeSet(lin.A, lin.B.reshape(n, 1), lin.E, w_bar, K, Cx, u_low, u_high, horizon, tail)
+
+    tube, w_lo, w_hi = _bound_fixed_point(lin, tube_set, w_lo, w_hi, inflate, max_iters, history, progress)
+    rng = np.random.default_rng(seed)
+    lim = np.maximum(np.abs(lin.nodes).max(axis=0), 1e-12)
+    D = rng.standard_normal((int(n_directions), n))
+    D = D / np.linalg.norm(D, axis=1)[:, None] * (box_scale * lim)[None, :]
+    V, H, b, rounds = invariant_hull(
+        lin.A,
+        lin.B,
+        lin.E,
+        w_lo,
+        w_hi,
+        tube,
+        D,
+        inflate=inflate,
+        progress=None
+        if progress is None
+        else (lambda k, nv, nf, nb: progress({"round": k, "vertices": nv, "facets": nf, "failing": nb})),
+    )
+    out = CertifiedPolytope(H, b, V, lin.A, lin.B, lin.E, w_lo, w_hi, K, u_low, u_high, history)
+    history.append({"hull_rounds": rounds, **_hull_bound(out, lin)})
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
+def _constraint_box(system) -> np.ndarray:
+    """The rows `C` (n, n) of the symmetric constraint box `|C x| <= 1` (the system's QP half-planes)."""
     Cx = np.asarray(system.default_qp_halfplanes(), float)
     Cx = Cx[: len(Cx) // 2] if np.allclose(Cx[len(Cx) // 2 :], -Cx[: len(Cx) // 2]) else None
     if Cx is None:
         raise ValueError(f"certified_polytope: {system.name!r}'s constraint half-planes are not a symmetric box")
-    Cx = Cx / float(box_scale)
-    u_low, u_high = float(system.action_low[0]), float(system.action_high[0])
-    start_lo, start_hi = (np.asarray(v, float) for v in system.start_box)
-    w_lo, w_hi = lin.bound(np.all((lin.nodes >= start_lo) & (lin.nodes <= start_hi), axis=1))
-    history = []
-    tube = None
+    return Cx
+
+
+def _bound_fixed_point(lin: LinearAbstraction, tube_set, w_lo, w_hi, inflate: float, max_iters: int, history, progress):
+    """Step 1 of the module docstring: `(tube, w_lo, w_hi)` with the bound over the tube set's nodes inside
+    `[w_lo, w_hi]`; the bound grows to hold both when it is not. ValueError without a fixed point."""
     for it in range(1, max_iters + 1):
         w_bar = np.maximum(-w_lo, w_hi) + inflate
         try:
-            tube = RobustTubeSet(lin.A, lin.B.reshape(n, 1), lin.E, w_bar, K, Cx, u_low, u_high, horizon, tail)
+            tube = tube_set(w_bar)
         except ValueError as err:
             history.append({"w_lo": w_lo.tolist(), "w_hi": w_hi.tolist(), "error": str(err)})
             raise ValueError(
@@ -226,45 +261,25 @@ def certified_polytope(
         if progress is not None:
             progress(history[-1])
         if np.all(n_lo >= w_lo) and np.all(n_hi <= w_hi):
-            break
+            return tube, w_lo, w_hi
         w_lo, w_hi = np.minimum(w_lo, n_lo), np.maximum(w_hi, n_hi)
-    else:
-        raise ValueError(
-            f"certified_polytope: no fixed point of the bound within {max_iters} iterations (last: {history[-1]})"
-        )
-    rng = np.random.default_rng(seed)
-    lim = np.maximum(np.abs(lin.nodes).max(axis=0), 1e-12)
-    D = rng.standard_normal((int(n_directions), n))
-    D = D / np.linalg.norm(D, axis=1)[:, None] * (box_scale * lim)[None, :]
-    V, H, b, rounds = invariant_hull(
-        lin.A,
-        lin.B,
-        lin.E,
-        w_lo,
-        w_hi,
-        tube,
-        D,
-        inflate=inflate,
-        progress=None
-        if progress is None
-        else (lambda k, nv, nf, nb: progress({"round": k, "vertices": nv, "facets": nf, "failing": nb})),
+    raise ValueError(
+        f"certified_polytope: no fixed point of the bound within {max_iters} iterations (last: {history[-1]})"
     )
-    out = CertifiedPolytope(H, b, V, lin.A, lin.B, lin.E, w_lo, w_hi, K, u_low, u_high, history)
+
+
+def _hull_bound(out: CertifiedPolytope, lin: LinearAbstraction) -> dict:
+    """Step 3: the bound over the hull's own nodes, which must lie in the certified box (ValueError otherwise)."""
     inside = out.contains(lin.nodes)
     h_lo, h_hi = lin.bound(inside)
-    if np.any(h_lo < w_lo) or np.any(h_hi > w_hi):
+    if np.any(h_lo < out.w_lo) or np.any(h_hi > out.w_hi):
         raise ValueError(
             f"certified_polytope: the bound over the hull {h_lo.tolist()} .. {h_hi.tolist()} leaves "
-            f"the certified box {w_lo.tolist()} .. {w_hi.tolist()}"
+            f"the certified box {out.w_lo.tolist()} .. {out.w_hi.tolist()}"
         )
-    history.append(
-        {
-            "hull_rounds": rounds,
-            "vertices": len(V),
-            "facets": len(H),
-            "hull_bound_lo": h_lo.tolist(),
-            "hull_bound_hi": h_hi.tolist(),
-        }
-    )
-    out.seconds = time.perf_counter() - t0
-    return out
+    return {
+        "vertices": len(out.vertices),
+        "facets": len(out.H),
+        "hull_bound_lo": h_lo.tolist(),
+        "hull_bound_hi": h_hi.tolist(),
+    }

@@ -133,6 +133,7 @@ def run(args) -> int:
     from sosrl.barriers.check import dense_check, sample_in_set, true_plant_check
     from sosrl.barriers.presets import load_preset
     from sosrl.barriers.synthesis import synthesize
+    from sosrl.barriers.synthesis.config import check_barrier_degree
     from sosrl.barriers.viability import true_kernel
     from sosrl.models.polynomial_model import nominal_model
     from sosrl.plots.phase import plot_phase
@@ -147,8 +148,7 @@ def run(args) -> int:
         raise ValueError(f"--bound must be >= 0, got {args.bound}")
     if args.degree is None:
         args.degree = 4 if system.uncertainty_dim == 1 else 2
-    if args.degree < 2 or args.degree > 8 or args.degree % 2:
-        raise ValueError(f"barrier degree must be even in [2, 8], got {args.degree}")
+    check_barrier_degree(args.degree)
     if args.controller_degree < 0:
         raise ValueError(f"--controller-degree must be >= 0, got {args.controller_degree}")
     if not 0 < args.gamma <= 1:

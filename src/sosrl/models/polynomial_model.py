@@ -34,6 +34,12 @@ class PolynomialModel(UncertaintyBox):
     #: the system's constraint polynomials p_i(s) >= 0 (the walls of a synthesized barrier)
     constraints: tuple[Polynomial, ...] = ()
 
+    def linearization(self) -> tuple[np.ndarray, np.ndarray]:
+        """`(A, B)` of the model at the origin: A (n, n) the coefficients of F's degree-1 terms, B (n, m) = G(0)."""
+        n = len(self.F)
+        A = np.stack([f.affine_part()[1] for f in self.F])
+        return A, np.array([[g(np.zeros(n)) for g in row] for row in self.G])
+
     def affine_parts(self, s: np.ndarray) -> tuple[np.ndarray, list[list[np.ndarray]]]:
         """`F(s)` (N, n) and the entries `G_ij(s)` (N,) at states s (N, n): what `next_state` evaluates, for
         callers that step the same states under many actions."""
@@ -93,27 +99,17 @@ def nominal_model(system, bound: float = 0.0, degree: int | None = None, box_lo=
     info = {"source": system.name, "bound": float(bound or 0.0), **nominal.info}
     if system.uncertainty_dim == 1:
         w = float(bound or 0.0) + float(nominal.remainder[0])
-        return PolynomialModel(
-            nominal.F,
-            nominal.G,
-            system.disturbance_direction,
-            -w,
-            w,
-            nominal.box_lo,
-            nominal.box_hi,
-            system.action_low,
-            system.action_high,
-            info,
-            tuple(system.constraints),
-        )
-    k = system.uncertainty_dim
-    w = float(bound or 0.0) + np.broadcast_to(np.asarray(nominal.remainder, float), (k,))
+        e, w_lo, w_hi = system.disturbance_direction, -w, w
+    else:
+        k = system.uncertainty_dim
+        w = float(bound or 0.0) + np.broadcast_to(np.asarray(nominal.remainder, float), (k,))
+        e, w_lo, w_hi = system.uncertainty_directions, -w, w.copy()
     return PolynomialModel(
         nominal.F,
         nominal.G,
-        system.uncertainty_directions,
-        -w,
-        w.copy(),
+        e,
+        w_lo,
+        w_hi,
         nominal.box_lo,
         nominal.box_hi,
         system.action_low,

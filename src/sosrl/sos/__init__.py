@@ -1,4 +1,5 @@
-"""Thin layer over pydrake's MathematicalProgram: SOS programs, templates updated per solve, checks."""
+"""Thin layer over pydrake's MathematicalProgram: the program builder (`SosProgram`), templates updated per solve
+(`SosTemplate`), the one solution type (`SosSolution`) and the a-posteriori certificate checks."""
 
 from sosrl.sos.certificate import (
     GRAM_PSD_TOL,
@@ -8,6 +9,8 @@ from sosrl.sos.certificate import (
     check_certificate,
     clip_psd,
 )
+from sosrl.sos.program import SosProgram
+from sosrl.sos.solution import SosSolution
 from sosrl.sos.solvers import (
     FALLBACK_ORDER,
     FAULT_KINDS,
@@ -30,6 +33,8 @@ __all__ = [
     "CertificateCheck",
     "FaultInjector",
     "SolveOutcome",
+    "SosProgram",
+    "SosSolution",
     "SosTemplate",
     "TemplateSolution",
     "box_margin",

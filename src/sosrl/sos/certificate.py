@@ -14,7 +14,7 @@ residual and the Gram eigenvalues are within the named tolerances below; callers
 Programs solved once (barrier synthesis) use the second form: every Gram matrix is clipped to its PSD
 part (`clip_psd`), the identity is recomputed with the clipped matrices, and what is left, `eps + r(z)`,
 is bounded below on the box by `box_margin`: its constant term minus `sum |r_alpha| zmax^alpha`. A
-positive margin certifies the condition with the clipped (exactly PSD) multipliers.
+positive margin certifies the condition with the clipped (exactly PSD) multipliers (`margin_check`).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ class CertificateCheck:
     min_gram_eigenvalue: float  # over every Gram matrix (inf when there is none)
     error_bound: float  # what the certified value must be reduced by (see module docstring)
     reason: str = ""
+    margin: float | None = None  # the clipped form's certified lower bound on the box (None: tolerance form)
 
 
 def monomial_bounds(exponents: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -121,6 +122,14 @@ def clip_psd(Q: np.ndarray) -> np.ndarray:
     Q = 0.5 * (Q + Q.T)
     lam, V = np.linalg.eigh(Q)
     return (V * np.maximum(lam, 0.0)) @ V.T
+
+
+def margin_check(margin: float, constant: float, residual: float) -> CertificateCheck:
+    """The clipped form's check (module docstring): the certificate holds when the remainder's lower bound on the
+    box, `margin = constant - residual`, is positive (the clipped Gram matrices are PSD by construction)."""
+    passed = bool(margin > 0)
+    reason = "" if passed else f"margin {margin:.3g} (constant {constant:.3g}, residual {residual:.3g})"
+    return CertificateCheck(passed, float(residual), 0.0, float(residual), reason, float(margin))
 
 
 def box_margin(exponents: np.ndarray, coefficients: np.ndarray, bound: np.ndarray) -> tuple[float, float, float]:

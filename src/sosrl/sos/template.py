@@ -23,8 +23,9 @@ import numpy as np
 import scipy.sparse
 from pydrake.solvers import MathematicalProgram
 
-from sosrl.polynomial import monomial_exponents
-from sosrl.sos.certificate import CertificateCheck, check_from_eigenvalues, min_eigenvalues_2x2, monomial_bounds
+from sosrl.polynomial import Polynomial, monomial_exponents
+from sosrl.sos.certificate import check_from_eigenvalues, min_eigenvalues_2x2, monomial_bounds
+from sosrl.sos.solution import SosSolution
 from sosrl.sos.solvers import FaultInjector, SolveOutcome, make_solver, solve, solver_options
 
 #: entries of a fixed equality matrix from which the a-posteriori check multiplies it in sparse form
@@ -65,32 +66,8 @@ class _Grams(Mapping):
         return len(self._cols)
 
 
-@dataclass(frozen=True)
-class TemplateSolution:
-    """One template solve: solver outcome, the free scalars, the Gram matrices and the certificate check."""
-
-    outcome: SolveOutcome
-    values: dict  # free scalar name -> value (empty on a fault)
-    grams: Mapping  # (identity, term) -> Q
-    check: CertificateCheck | None
-
-    @property
-    def ok(self) -> bool:
-        return self.outcome.ok and self.check is not None and self.check.passed
-
-    @property
-    def status(self) -> str:
-        if not self.outcome.ok:
-            return self.outcome.status
-        if self.check is None or not self.check.passed:
-            return "check_failed" + (f": {self.check.reason}" if self.check is not None else "")
-        return self.outcome.status
-
-    @property
-    def fault(self) -> str | None:
-        if not self.outcome.ok:
-            return self.outcome.fault
-        return None if self.ok else "check"
+#: a template solve's outcome: the one solution type of the SOS layer (`ok` is its `certified`)
+TemplateSolution = SosSolution
 
 
 class SosTemplate:
@@ -127,6 +104,26 @@ class SosTemplate:
         self.options = solver_options(solver, time_limit_s, max_threads)
         self.time_limit_s = time_limit_s
         prog = MathematicalProgram()
+        y, all_vars = self._declare_columns(prog)
+        rows = self._declare_rows()
+        self._fixed_matrix(rows)
+        self._index_check()
+        prog_vars = np.array(all_vars, dtype=object)
+        self._eq = prog.AddLinearEqualityConstraint(self._A0, np.zeros(rows), prog_vars)
+        # map the binding's variable order to the program's decision-variable order
+        self._x_index = np.array([prog.FindDecisionVariableIndex(v) for v in prog_vars], int)
+        c = np.zeros(len(self._free))
+        for name, wgt in self._objective.items():
+            c[self._free_index[name]] = -wgt
+        if len(self._free):
+            prog.AddLinearCost(c, 0.0, y)
+        self.prog = prog
+        self._built = True
+
+    def _declare_columns(self, prog: MathematicalProgram) -> tuple[np.ndarray, list]:
+        """The decision variables: the free scalars y (bounded where asked), then the upper triangle of every Gram
+        matrix (PSD; a 1 x 1 one nonnegative). Sets `_free_index`, `_gram_cols`, `n_cols`; returns (y, all of them
+        in column order)."""
         free_names = list(self._free)
         y = prog.NewContinuousVariables(len(free_names), "y") if free_names else np.zeros(0, object)
         for k, name in enumerate(free_names):
@@ -134,7 +131,6 @@ class SosTemplate:
             if np.isfinite(lo) or np.isfinite(hi):
                 prog.AddBoundingBoxConstraint(lo, hi, y[k])
         self._free_index = {name: k for k, name in enumerate(free_names)}
-        # columns: y, then the upper triangle of every Gram matrix
         cols = len(free_names)
         self._gram_cols: dict[tuple[str, str], np.ndarray] = {}
         all_vars = list(y)
@@ -155,7 +151,11 @@ class SosTemplate:
                     cols += 1
                 self._gram_cols[(ident.name, term.name)] = idx
         self.n_cols = cols
-        # rows: per identity, the union of every monomial that can appear
+        return y, all_vars
+
+    def _declare_rows(self) -> int:
+        """The rows: per identity, the union of every monomial that can appear (graded order). Sets `_row_of`,
+        `row_exponents`, `_row_bounds`; refuses a dense matrix over `MAX_DENSE_BYTES` by name."""
         self._row_of: dict[str, dict[tuple[int, ...], int]] = {}
         rows = 0
         for ident in self._identities.values():
@@ -175,15 +175,20 @@ class SosTemplate:
             for m, r in self._row_of[ident.name].items():
                 self.row_exponents[r] = m
         self._row_bounds = monomial_bounds(self.row_exponents, self.box)
-        if rows * cols * 8 > MAX_DENSE_BYTES:
+        if rows * self.n_cols * 8 > MAX_DENSE_BYTES:
             raise ValueError(
                 f"SosTemplate.build: {len(self._identities)} identities need a dense constraint matrix of "
-                f"{rows} x {cols} ({rows * cols * 8 / 2**30:.1f} GiB, more than MAX_DENSE_BYTES "
+                f"{rows} x {self.n_cols} ({rows * self.n_cols * 8 / 2**30:.1f} GiB, more than MAX_DENSE_BYTES "
                 f"{MAX_DENSE_BYTES / 2**30:.0f} GiB): too many barrier polynomials for one program"
             )
-        # fixed part of A, and the scatter pattern of every per-solve multiplier
+        return rows
+
+    def _fixed_matrix(self, rows: int) -> None:
+        """The fixed part `_A0` of A and the scatter pattern `_param` of every per-solve multiplier, with the bounds
+        the a-posteriori check needs (`_target_rows`, `_basis_bounds`, `_mult_bound_fixed`, `_support_bounds`)."""
+        cols = self.n_cols
         A0 = np.zeros((rows, cols))
-        self._param: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._param: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._target_rows: dict[str, np.ndarray] = {}
         self._basis_bounds, self._mult_bound_fixed = {}, {}
         for ident in self._identities.values():
@@ -193,30 +198,7 @@ class SosTemplate:
                 for m, v in poly.items():
                     A0[row_of[m], self._free_index[fname]] += v
             for term in ident.sos_terms:
-                key = (ident.name, term.name)
-                idx = self._gram_cols[key]
-                flat, w, gi = [], [], []
-                n = len(term.basis)
-                for a in range(n):
-                    for b in range(a, n):
-                        weight = 1.0 if a == b else 2.0
-                        for k, g in enumerate(term.support):
-                            m = tuple(np.add(np.add(term.basis[a], term.basis[b]), g))
-                            flat.append(row_of[m] * cols + idx[a, b])
-                            w.append(weight)
-                            gi.append(k)
-                flat, w, gi = np.array(flat, int), np.array(w), np.array(gi, int)
-                self._basis_bounds[key] = float(np.sum(monomial_bounds(np.array(term.basis), self.box) ** 2))
-                if term.multiplier is None:
-                    # the entries this term touches (unique) and where each contribution goes among them
-                    touched, where = np.unique(flat, return_inverse=True)
-                    self._param[key] = (touched, where.reshape(-1), w, gi)
-                else:
-                    g = np.array([term.multiplier.get(m, 0.0) for m in term.support])
-                    A0.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=rows * cols)
-                    self._mult_bound_fixed[key] = float(
-                        np.sum(np.abs(g) * monomial_bounds(np.array(term.support), self.box))
-                    )
+                self._scatter_term(A0, ident.name, term, row_of)
         self._A0 = A0
         # large fixed matrices: the check's residual A x - b as a sparse product (the per-step cost of a
         # many-plane barrier); small ones stay dense
@@ -228,18 +210,33 @@ class SosTemplate:
             for t in ident.sos_terms
             for key in [(ident.name, t.name)]
         }
-        self._index_check()
-        prog_vars = np.array(all_vars, dtype=object)
-        self._eq = prog.AddLinearEqualityConstraint(A0, np.zeros(rows), prog_vars)
-        # map the binding's variable order to the program's decision-variable order
-        self._x_index = np.array([prog.FindDecisionVariableIndex(v) for v in prog_vars], int)
-        c = np.zeros(len(free_names))
-        for name, wgt in self._objective.items():
-            c[self._free_index[name]] = -wgt
-        if len(free_names):
-            prog.AddLinearCost(c, 0.0, y)
-        self.prog = prog
-        self._built = True
+
+    def _scatter_term(self, A0: np.ndarray, name: str, term: _SosTerm, row_of: dict) -> None:
+        """Where `m^T Q m g` of one term puts each Gram entry times each multiplier coefficient: added into A0 for a
+        fixed multiplier, kept as a pattern (`_param`) for a per-solve one."""
+        cols = self.n_cols
+        key = (name, term.name)
+        idx = self._gram_cols[key]
+        flat, w, gi = [], [], []
+        n = len(term.basis)
+        for a in range(n):
+            for b in range(a, n):
+                weight = 1.0 if a == b else 2.0
+                for k, g in enumerate(term.support):
+                    m = tuple(np.add(np.add(term.basis[a], term.basis[b]), g))
+                    flat.append(row_of[m] * cols + idx[a, b])
+                    w.append(weight)
+                    gi.append(k)
+        flat, w, gi = np.array(flat, int), np.array(w), np.array(gi, int)
+        self._basis_bounds[key] = float(np.sum(monomial_bounds(np.array(term.basis), self.box) ** 2))
+        if term.multiplier is None:
+            # the entries this term touches (unique) and where each contribution goes among them
+            touched, where = np.unique(flat, return_inverse=True)
+            self._param[key] = (touched, where.reshape(-1), w, gi)
+        else:
+            g = np.array([term.multiplier.get(m, 0.0) for m in term.support])
+            A0.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=A0.size)
+            self._mult_bound_fixed[key] = float(np.sum(np.abs(g) * monomial_bounds(np.array(term.support), self.box)))
 
     def _index_check(self) -> None:
         """Index arrays of the a-posteriori check: the Gram matrices grouped by size (1, 2, larger), the targets'
@@ -376,18 +373,22 @@ class _IdentityBuilder:
     def __init__(self, template: SosTemplate, ident: _Identity):
         self._t, self._ident = template, ident
 
-    def add_free_term(self, free: str, poly: dict) -> _IdentityBuilder:
-        """`y_free * r(z)` with r fixed ({exponent: coefficient})."""
+    def add_free_term(self, free: str, poly: Polynomial | dict) -> _IdentityBuilder:
+        """`y_free * r(z)` with r fixed (a Polynomial in z, or {exponent: coefficient})."""
         if free not in self._t._free:
             raise ValueError(f"unknown free scalar {free!r}")
-        self._ident.free_terms.append((free, {tuple(k): float(v) for k, v in poly.items()}))
+        terms = poly.terms() if isinstance(poly, Polynomial) else poly
+        self._ident.free_terms.append((free, {tuple(k): float(v) for k, v in terms.items()}))
         return self
 
     def add_sos_term(
-        self, name: str, half_degree: int, multiplier: dict | None = None, support=None, basis=None
+        self, name: str, half_degree: int, multiplier: Polynomial | dict | None = None, support=None, basis=None
     ) -> _IdentityBuilder:
         """`m(z)^T Q m(z) g(z)`: m all monomials of degree <= half_degree (or the exponents `basis`, e.g. a sparse
-        basis of a separable certificate); g fixed, or per solve on `support`."""
+        basis of a separable certificate); g fixed (a Polynomial in z, or {exponent: coefficient}), or per solve
+        on `support`."""
+        if isinstance(multiplier, Polynomial):
+            multiplier = multiplier.terms()
         if basis is None:
             basis = monomial_exponents(self._t.n_vars, half_degree)
         basis = [tuple(int(v) for v in e) for e in basis]

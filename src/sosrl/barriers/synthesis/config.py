@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,15 @@ FALLBACK_TIME_S = 10.0
 BACKUP_LAWS = ("auto", "increment", "action")
 #: how the uncertainty box enters the certificate: lifted increments, or the box's vertices (see problem.py)
 UNCERTAINTY_FORMS = ("auto", "lift", "vertices")
+#: the degrees of a barrier's free polynomial (even: the decrease condition's leading term must be SOS)
+BARRIER_DEGREES = (2, 4, 6, 8)
+
+
+def check_barrier_degree(degree, what: str = "barrier degree") -> None:
+    """The rule of a barrier polynomial's degree, for every place that takes one: an even integer in 2..8
+    (`BARRIER_DEGREES`). ValueError naming `what` otherwise."""
+    if isinstance(degree, bool) or not isinstance(degree, numbers.Real) or degree not in BARRIER_DEGREES:
+        raise ValueError(f"{what} must be even in [2, 8], got {degree!r}")
 
 
 @dataclass(frozen=True)
@@ -103,8 +113,7 @@ class SynthesisConfig:
     uncertainty: str = "auto"  # lift | vertices (action form, quadratic h) | auto (vertices where it can)
 
     def __post_init__(self) -> None:
-        if not 2 <= self.degree <= 8 or self.degree % 2:
-            raise ValueError(f"barrier degree must be even in [2, 8], got {self.degree}")
+        check_barrier_degree(self.degree)
         if not 1 <= self.controller_degree <= 5:
             raise ValueError(f"controller degree must be in [1, 5], got {self.controller_degree}")
         if not 0 < self.gamma <= 1:

@@ -17,7 +17,7 @@ import numpy as np
 from sosrl.barriers.synthesis.problem import Barriers, Problem, barrier_values
 from sosrl.barriers.synthesis.volume import VolumeGrid
 from sosrl.control import dlqr
-from sosrl.polynomial import evaluate_terms, monomial_exponents, monomial_values
+from sosrl.polynomial import Polynomial, monomial_exponents, monomial_values, quadratic_form
 
 #: uncertainty samples per direction in the refit (one direction: 5 including the ends; more: 3 each)
 REFIT_W_1D = 5
@@ -27,18 +27,18 @@ REFIT_W_ND = 3
 def _safe_mask(prob: Problem, bar: Barriers, X: np.ndarray, succ) -> np.ndarray:
     """ok[i, a]: every barrier's condition holds at successor states succ (N, n_a, n) (original units)."""
     barriers = bar.all(prob)
-    hs_now = np.stack([evaluate_terms(*t, X) for t in barriers], axis=1)
+    hs_now = np.stack([t.evaluate(X) for t in barriers], axis=1)
     Yx = (succ / prob.scale).reshape(-1, prob.n)
     ok = np.ones(succ.shape[:2], bool)
     for j, t in enumerate(barriers):
-        hv = evaluate_terms(*t, Yx).reshape(succ.shape[:2])
+        hv = t.evaluate(Yx).reshape(succ.shape[:2])
         ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j : j + 1]
     return ok
 
 
 def _region_rows(prob: Problem, bar: Barriers, grid: VolumeGrid, per_region: int):
     inside = barrier_values(prob, bar, grid.X) >= 0
-    masks = [evaluate_terms(*t, grid.X) >= 0 for t in prob.region_terms] or [np.ones(len(grid.X), bool)]
+    masks = [t.evaluate(grid.X) >= 0 for t in prob.region_terms] or [np.ones(len(grid.X), bool)]
     rng = np.random.default_rng(0)
     rows = []
     for m in masks:
@@ -62,24 +62,22 @@ def refit_laws(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int = 121, p
     n, g = p.n(S), p.g(S)
     frac = np.linspace(-1.0, 1.0, n_t)
     T = n[:, None] + p.a_max * g[:, None] * frac[None, :]  # (N, n_t) admissible
-    ws = np.linspace(p.w_lo, p.w_hi, REFIT_W_1D)
-    barriers = bar.all(prob)
-    hs_now = np.stack([evaluate_terms(*t, X) for t in barriers], axis=1)  # (N, k)
     ok = np.ones(T.shape, bool)
     base = S @ p.A.T + p.b
-    for w in ws:
-        Y = base[:, None, :] + p.e[None, None, :] * (T + w)[:, :, None]  # (N, n_t, n)
-        Yx = (Y / prob.scale).reshape(-1, prob.n)
-        for j, t in enumerate(barriers):
-            hv = evaluate_terms(*t, Yx).reshape(T.shape)
-            ok &= hv >= (1.0 - prob.rate(j)) * hs_now[:, j : j + 1]
-    # middle of the feasible increments (first to last feasible sample)
+    for w in np.linspace(p.w_lo, p.w_hi, REFIT_W_1D):
+        ok &= _safe_mask(prob, bar, X, base[:, None, :] + p.e[None, None, :] * (T + w)[:, :, None])
+    mid, width = _middle(ok, T)
+    return _fit_region_laws(prob, rows, union, ok.any(axis=1), X, mid, width, 0.05 * p.a_max * float(np.max(g)))
+
+
+def _middle(ok: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of ok (N, n_t), the middle and the width of its feasible values (first to last feasible sample);
+    values (N, n_t), or (n_t,) shared by the rows."""
+    n_t = ok.shape[1]
     first = np.argmax(ok, axis=1)
     last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
-    r_ = np.arange(len(S))
-    mid = 0.5 * (T[r_, first] + T[r_, last])
-    width = T[r_, last] - T[r_, first]
-    return _fit_region_laws(prob, rows, union, ok.any(axis=1), X, mid, width, 0.05 * p.a_max * float(np.max(g)))
+    V, r = np.broadcast_to(values, ok.shape), np.arange(len(ok))
+    return 0.5 * (V[r, first] + V[r, last]), V[r, last] - V[r, first]
 
 
 def _fit_region_laws(prob: Problem, rows, union, has, X, mid, width, width_floor: float) -> list:
@@ -95,7 +93,7 @@ def _fit_region_laws(prob: Problem, rows, union, has, X, mid, width, width_floor
         Phi = monomial_values(X[sel], Ez)
         wts = 1.0 / (width[sel] + width_floor)
         coef, *_ = np.linalg.lstsq(Phi * wts[:, None], mid[sel] * wts, rcond=None)
-        fits.append((Ez, coef))
+        fits.append(Polynomial(Ez, coef))
     return fits
 
 
@@ -121,21 +119,13 @@ def _refit_actions(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int, per
     for w in uncertainty_samples(p.lo, p.hi):
         succ = (base + p.E @ w)[:, None, :] + acts[None, :, None] * push[:, None, :]
         ok &= _safe_mask(prob, bar, X, succ)
-    first = np.argmax(ok, axis=1)
-    last = n_t - 1 - np.argmax(ok[:, ::-1], axis=1)
-    mid = 0.5 * (acts[first] + acts[last])
-    width = acts[last] - acts[first]
+    mid, width = _middle(ok, acts)
     return _fit_region_laws(prob, rows, union, ok.any(axis=1), X, mid, width, 0.05 * p.a_max)
 
 
-def blend(a, b, alpha: float):
-    """(1 - alpha) a + alpha b for polynomial terms on possibly different exponent sets."""
-    terms = {}
-    for (E, c), f in ((a, 1.0 - alpha), (b, alpha)):
-        for e, v in zip(E, c):
-            terms[tuple(e)] = terms.get(tuple(e), 0.0) + f * float(v)
-    keys = sorted(terms, key=lambda k: (sum(k), k))
-    return np.array(keys, dtype=np.int64), np.array([terms[k] for k in keys])
+def blend(a: Polynomial, b: Polynomial, alpha: float) -> Polynomial:
+    """`(1 - alpha) a + alpha b` in graded order (polynomials on possibly different exponent sets)."""
+    return (a * (1.0 - alpha) + b * alpha).sorted()
 
 
 def _gradient(poly, n: int, h: float = 1e-5) -> np.ndarray:
@@ -165,7 +155,7 @@ def _action_lqr(prob: Problem, Q: np.ndarray, R: np.ndarray):
     K = K[0]
     a_ff = -float(B[:, 0] @ drift) / float(B[:, 0] @ B[:, 0])
     Ez = np.vstack([np.zeros((1, n), dtype=np.int64), np.eye(n, dtype=np.int64)])  # 1, x_0, ..., x_{n-1}
-    return P, (Ez, np.concatenate([[a_ff], -K * S]))
+    return P, Polynomial(Ez, np.concatenate([[a_ff], -K * S]))
 
 
 def lqr_start(prob: Problem):
@@ -189,23 +179,13 @@ def lqr_start(prob: Problem):
     a_ff = -float(p.e @ drift) / float(p.e @ p.e) / g0
     # z(s) = n0 + grad.s + g0 (a_ff - K s), written in x = s / scale
     cz = np.array([n0 + g0 * a_ff] + [(grad[i] - g0 * K[i]) * S[i] for i in range(n)])
-    kappa = (Ez.copy(), np.array([a_ff] + [-K[i] * S[i] for i in range(n)]))
-    return P, (Ez, cz), kappa
+    kappa = Polynomial(Ez.copy(), np.array([a_ff] + [-K[i] * S[i] for i in range(n)]))
+    return P, Polynomial(Ez, cz), kappa
 
 
-def ellipse_terms(P: np.ndarray, level: float, S: np.ndarray):
-    """1 - s^T P s / level in x = s / scale."""
-    Px = (S[:, None] * P * S[None, :]) / level
-    n = len(S)
-    E, c = [np.zeros(n, dtype=np.int64)], [1.0]
-    for i in range(n):
-        for j in range(i, n):
-            e = np.zeros(n, dtype=np.int64)
-            e[i] += 1
-            e[j] += 1
-            E.append(e)
-            c.append(-Px[i, i] if i == j else -2 * Px[i, j])
-    return np.array(E, dtype=np.int64), np.array(c)
+def ellipse_terms(P: np.ndarray, level: float, S: np.ndarray) -> Polynomial:
+    """`1 - s^T P s / level` in x = s / scale."""
+    return quadratic_form((S[:, None] * P * S[None, :]) / level)
 
 
 #: the vertex form's initial set: LQR weights tried (the configured one first, then seeded random ones),
@@ -218,14 +198,14 @@ SCREEN_LEVELS = (1.0, 0.6, 0.36, 0.2, 0.12, 0.07, 0.04, 0.025, 0.015, 0.01)
 def _screen_margin(prob: Problem, h, law, X: np.ndarray) -> float:
     """The worst sampled margin of every barrier's vertex condition at scaled states X of C under the law."""
     terms = list(prob.fixed) + [h]
-    now = np.stack([evaluate_terms(*t, X) for t in terms], axis=1)
+    now = np.stack([t.evaluate(X) for t in terms], axis=1)
     worst = np.inf
     dirs = list(range(prob.k))
     for sides in prob.vertices(dirs):
         y = prob.vertex_successor(law, sides)
-        Y = np.stack([evaluate_terms(*yi, X) for yi in y], axis=1)
+        Y = np.stack([yi.evaluate(X) for yi in y], axis=1)
         for j, t in enumerate(terms):
-            worst = min(worst, float(np.min(evaluate_terms(*t, Y) - (1.0 - prob.rate(j)) * now[:, j])))
+            worst = min(worst, float(np.min(t.evaluate(Y) - (1.0 - prob.rate(j)) * now[:, j])))
     return worst
 
 
@@ -255,7 +235,7 @@ def screened_ellipses(prob: Problem, n_weights: int = SCREEN_WEIGHTS, seed: int 
         except (np.linalg.LinAlgError, ValueError):
             continue
         Pinv = np.linalg.inv(P)
-        Ks = law[1][1:] / S  # kappa = a_ff + Ks . s
+        Ks = law.coefficients[1:] / S  # kappa = a_ff + Ks . s
         bounds = prob.wall_bounds or {0: 1.0}
         top = min(min(b * b / float(Pinv[i, i]) for i, b in bounds.items()), p.a_max**2 / float(Ks @ Pinv @ Ks))
         L = np.linalg.cholesky(Pinv)

@@ -16,7 +16,7 @@ from sosrl.barriers.synthesis.certify import certify
 from sosrl.barriers.synthesis.config import RoundRecord, SynthesisConfig, SynthesisResult
 from sosrl.barriers.synthesis.controller import blend, ellipse_terms, lqr_start, refit_laws, screened_ellipses
 from sosrl.barriers.synthesis.hstep import h_step
-from sosrl.barriers.synthesis.plant import model_directions, plant_from_model, scaled_terms, unscaled
+from sosrl.barriers.synthesis.plant import model_directions, plant_from_model
 from sosrl.barriers.synthesis.problem import Barriers, Problem
 from sosrl.barriers.synthesis.volume import VolumeGrid
 from sosrl.barriers.viability import GridSpec, model_kernel, model_rollout_set
@@ -36,6 +36,18 @@ def _kernel_points(model, cfg: SynthesisConfig, constraints, cache) -> np.ndarra
     if len(pts) == 0:
         raise ValueError("the model's viability kernel is empty: no barrier can be certified")
     return pts
+
+
+def _config(degree, gamma, budget_s, controller_degree, walls, solver, options) -> SynthesisConfig:
+    return SynthesisConfig(
+        degree=degree,
+        controller_degree=controller_degree,
+        gamma=gamma,
+        budget_s=budget_s,
+        walls=walls,
+        solver=solver,
+        **options,
+    )
 
 
 def synthesize(
@@ -69,15 +81,7 @@ def synthesize(
     of C (`volume_samples` quasi-random states of the wall-bounded box).
     """
     t0 = time.perf_counter()
-    cfg = SynthesisConfig(
-        degree=degree,
-        controller_degree=controller_degree,
-        gamma=gamma,
-        budget_s=budget_s,
-        walls=walls,
-        solver=solver,
-        **options,
-    )
+    cfg = _config(degree, gamma, budget_s, controller_degree, walls, solver, options)
     constraints, key = _resolve(model, constraints, cfg)
     if warm_start is None:
         hit = cache_load(key, cache)
@@ -85,13 +89,7 @@ def synthesize(
             return hit
     prob, candidates, grid = _prepare(model, constraints, cfg, cache)
     if prob.area_points is None:
-        # more than two states: the h-step grows towards the volume samples the model's own saturated LQR laws
-        # keep safe (a rollout inner estimate of its kernel; all samples when none is found)
-        viable = model_rollout_set(model, constraints, grid.S)
-        prob.area_points = grid.X[viable] if viable.sum() >= 100 else grid.X
-        log.info(
-            "synthesis targets: %d of %d volume samples viable for the model's LQR laws", int(viable.sum()), len(viable)
-        )
+        _volume_targets(prob, model, constraints, grid)
     history: list[RoundRecord] = []
     record = _recorder(history, prob, grid, t0)
 
@@ -104,9 +102,30 @@ def synthesize(
         reason = "no initial set could be certified: " + (history[-1].note if history else "")
         log.warning("barrier synthesis: %s", reason)
         return SynthesisResult(None, 0.0, 0, tuple(history), None, time.perf_counter() - t0, False, reason)
+    bar, cert, rounds = _alternate(prob, bar, cert, grid, record, t0)
+    result = _result(prob, bar, cert, grid, rounds, history, model, constraints, time.perf_counter() - t0, key)
+    if warm_start is None:
+        cache_store(key, result, cache)
+    return result
 
-    area = grid.area(prob, bar)
-    areas = [area]
+
+def _volume_targets(prob: Problem, model, constraints, grid: VolumeGrid) -> None:
+    """More than two states: the h-step grows towards the volume samples the model's own saturated LQR laws keep
+    safe (a rollout inner estimate of its kernel; all samples when none is found)."""
+    viable = model_rollout_set(model, constraints, grid.S)
+    prob.area_points = grid.X[viable] if viable.sum() >= 100 else grid.X
+    log.info(
+        "synthesis targets: %d of %d volume samples viable for the model's LQR laws", int(viable.sum()), len(viable)
+    )
+
+
+def _alternate(prob: Problem, bar: Barriers, cert, grid: VolumeGrid, record, t0: float):
+    """The alternation rounds from a certified start: `(barriers, certificate, rounds)` of the last certified one.
+
+    Each round refits the law every `refit_every` rounds, then runs the h-step; it stops on convergence (the area
+    grew less than `tol_growth` over three rounds), `max_rounds`, or when the next round would exceed the budget."""
+    cfg = prob.cfg
+    areas = [grid.area(prob, bar)]
     round_times: list[float] = []
     rounds = 0
     for rounds in range(1, cfg.max_rounds + 1):
@@ -118,47 +137,53 @@ def synthesize(
             break
         tr = time.perf_counter()
         if cfg.refit_every and rounds % cfg.refit_every == 0:
-            fits = refit_laws(prob, bar, grid)
-            if any(f is not None for f in fits):
-                for alpha in (1.0, 0.5, 0.25):
-                    zb = Barriers(bar.h, [z if f is None else blend(z, f, alpha) for z, f in zip(bar.zs, fits)])
-                    c2 = certify(prob, zb)
-                    if c2.ok:
-                        bar, cert = zb, c2
-                        record(f"refit z (alpha {alpha})", bar, cert, True, t_start=tr)
-                        break
-                else:
-                    record("refit z", bar, cert, False, "no blend certified", t_start=tr)
-        h_new = h_step(prob, bar, cert)
-        accepted = False
-        if h_new is not None:
-            for beta in (1.0, 0.6, 0.3):
-                hb = Barriers(blend(bar.h, h_new, beta), bar.zs)
-                c2 = certify(prob, hb)
-                if c2.ok:
-                    bar, cert, accepted = hb, c2, True
-                    record(f"h-step (beta {beta})", bar, cert, True, t_start=tr)
-                    break
-            else:
-                record("h-step", bar, c2, False, c2.failed, t_start=tr)
-        else:
-            record("h-step", bar, cert, False, "h-step infeasible", t_start=tr)
+            bar, cert = _refit_round(prob, bar, cert, grid, record, tr)
+        bar, cert, accepted = _h_round(prob, bar, cert, record, tr)
         round_times.append(time.perf_counter() - tr)
-        area = grid.area(prob, bar)
-        areas.append(area)
+        areas.append(grid.area(prob, bar))
         log.info(
             "barrier synthesis round %d: area %.3f (%s, %.1f s)",
             rounds,
-            area,
+            areas[-1],
             "accepted" if accepted else "kept",
             round_times[-1],
         )
         if len(areas) > 3 and areas[-1] - areas[-4] < cfg.tol_growth * max(areas[-1], 1e-9):
             break
-    result = _result(prob, bar, cert, grid, rounds, history, model, constraints, time.perf_counter() - t0, key)
-    if warm_start is None:
-        cache_store(key, result, cache)
-    return result
+    return bar, cert, rounds
+
+
+def _refit_round(prob: Problem, bar: Barriers, cert, grid: VolumeGrid, record, tr: float):
+    """The law refit to the middle of the safe actions, accepted through the certificate of a blend (alpha 1, 0.5,
+    0.25 of the refit)."""
+    fits = refit_laws(prob, bar, grid)
+    if not any(f is not None for f in fits):
+        return bar, cert
+    for alpha in (1.0, 0.5, 0.25):
+        zb = Barriers(bar.h, [z if f is None else blend(z, f, alpha) for z, f in zip(bar.zs, fits)])
+        c2 = certify(prob, zb)
+        if c2.ok:
+            record(f"refit z (alpha {alpha})", zb, c2, True, t_start=tr)
+            return zb, c2
+    record("refit z", bar, cert, False, "no blend certified", t_start=tr)
+    return bar, cert
+
+
+def _h_round(prob: Problem, bar: Barriers, cert, record, tr: float):
+    """The h-step, accepted through the certificate of a blend (beta 1, 0.6, 0.3 of the new h):
+    `(barriers, certificate, accepted)`."""
+    h_new = h_step(prob, bar, cert)
+    if h_new is None:
+        record("h-step", bar, cert, False, "h-step infeasible", t_start=tr)
+        return bar, cert, False
+    for beta in (1.0, 0.6, 0.3):
+        hb = Barriers(blend(bar.h, h_new, beta), bar.zs)
+        c2 = certify(prob, hb)
+        if c2.ok:
+            record(f"h-step (beta {beta})", hb, c2, True, t_start=tr)
+            return hb, c2, True
+    record("h-step", bar, c2, False, c2.failed, t_start=tr)
+    return bar, cert, False
 
 
 def recertify(
@@ -181,16 +206,9 @@ def recertify(
     reason when the certificate fails for this model (then nothing is shrunk: the caller re-synthesizes).
     """
     t0 = time.perf_counter()
-    cfg = SynthesisConfig(
-        degree=degree,
-        controller_degree=controller_degree,
-        gamma=gamma,
-        budget_s=1.0,
-        walls=walls,
-        solver=solver,
-        max_rounds=0,
-        **options,
-    )
+    if "max_rounds" in options:
+        raise ValueError("recertify runs no rounds: max_rounds is not one of its options")
+    cfg = _config(degree, gamma, 1.0, controller_degree, walls, solver, {"max_rounds": 0, **options})
     constraints, key = _resolve(model, constraints, cfg)
     prob, _, grid = _prepare(model, constraints, cfg, cache, targets=False)
     history: list[RoundRecord] = []
@@ -309,27 +327,22 @@ def _warm(prob: Problem, barrier: PolynomialBarrier, record, shifts=WARM_SHIFTS)
     law_key, piece_key = LAW_KEYS[prob.law]
     if law_key not in barrier.metadata:
         return None, None
-    S = prob.scale
     free = barrier.polynomials[-1]
-    E, c = scaled_terms(free, S)
-    zP = Polynomial.from_json(barrier.metadata[law_key])
-    zs = [scaled_terms(zP, S)] * prob.n_regions
-    if E.shape[1] != prob.n or int(E[c != 0].sum(axis=1).max()) > prob.cfg.degree:
+    if free.n_vars != prob.n or free.degree > prob.cfg.degree:
         return None, None
-    h0 = float(c[E.sum(axis=1) == 0].sum())
+    h = prob.in_x(free)
+    zs = [prob.in_x(Polynomial.from_json(barrier.metadata[law_key]))] * prob.n_regions
+    h0 = h.affine_part()[0]
     if h0 <= 0:
         return None, None
     pieces = barrier.metadata.get("backup_pieces") or []
     if prob.region_terms and len(pieces) == prob.n_regions and all(piece_key in pc for pc in pieces):
         # the warm start's own switched law: its regions replace the LQR ones for this synthesis
-        prob.region_terms = [scaled_terms(Polynomial.from_json(pc["region"]), S) for pc in pieces]
-        zs = [scaled_terms(Polynomial.from_json(pc[piece_key]), S) for pc in pieces]
-    c = c / h0
+        prob.region_terms = [prob.in_x(Polynomial.from_json(pc["region"])) for pc in pieces]
+        zs = [prob.in_x(Polynomial.from_json(pc[piece_key])) for pc in pieces]
+    h = h / h0
     for shift in shifts:
-        cs = c.copy()
-        cs[E.sum(axis=1) == 0] -= shift  # h - shift (h(0) = 1): a smaller sublevel set
-        cs = cs / (1.0 - shift)
-        bar = Barriers((E, cs), zs)
+        bar = Barriers((h - shift) / (1.0 - shift), zs)  # h - shift (h(0) = 1): a smaller sublevel set
         cert = certify(prob, bar)
         if cert.ok:
             record(f"warm start (shift {shift})", bar, cert, True, t_start=tr)
@@ -341,13 +354,13 @@ def _warm(prob: Problem, barrier: PolynomialBarrier, record, shifts=WARM_SHIFTS)
 def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, key) -> SynthesisResult:
     p, cfg = prob.p, prob.cfg
     names = p.names
-    h = unscaled(*bar.h, prob.scale, names)
-    zs = [unscaled(*z, prob.scale, names) for z in bar.zs]
+    h = bar.h.unscaled(prob.scale).with_variables(names)
+    zs = [z.unscaled(prob.scale).with_variables(names) for z in bar.zs]
     polys = (tuple(constraints) if cfg.walls else ()) + (h,)
     area = grid.area(prob, bar)
-    one = Polynomial.from_terms({tuple([0] * prob.n): 1.0}, names)
+    one = Polynomial.constant(1.0, prob.n, names)
     if prob.law == "increment":
-        nums, den = [_numerator(z, p.n) for z in zs], p.g
+        nums, den = [(z - p.n).drop_zeros() for z in zs], p.g  # z - n: the backup action times g
     else:
         nums, den = zs, one
     certified_for = {
@@ -389,7 +402,7 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
         )
     if prob.region_terms:
         piece_key = LAW_KEYS[prob.law][1]
-        regions = [unscaled(*t, prob.scale, names) for t in prob.region_terms]
+        regions = [t.unscaled(prob.scale).with_variables(names) for t in prob.region_terms]
         meta["backup_pieces"] = [{"region": r.to_json(), piece_key: zi.to_json()} for r, zi in zip(regions, zs)]
         meta["backup_controller"] = {
             "pieces": [{"region": r.to_json(), "numerator": nm.to_json()} for r, nm in zip(regions, nums)],
@@ -407,11 +420,3 @@ def _result(prob, bar, cert, grid, rounds, history, model, constraints, time_s, 
         certified_for["backup_law"] = "switched: 3 regions (backup_pieces), each certified on its part of C"
     barrier = PolynomialBarrier(polys, cfg.gamma, f"sos-deg{cfg.degree}", certified_for, meta, gammas)
     return SynthesisResult(barrier, area, rounds, tuple(history), (nums[0], den), time_s, True)
-
-
-def _numerator(z: Polynomial, n: Polynomial) -> Polynomial:
-    """z - n: the backup action times g."""
-    terms = dict(z.terms())
-    for k, v in n.terms().items():
-        terms[k] = terms.get(k, 0.0) - v
-    return Polynomial.from_terms(terms, z.variables)

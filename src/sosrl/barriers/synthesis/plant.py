@@ -78,21 +78,12 @@ def model_directions(model) -> np.ndarray:
     return e[:, None] if e.ndim == 1 else e
 
 
-def _affine_split(F: Sequence[Polynomial], n: int) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+def _affine_split(F: Sequence[Polynomial], n: int) -> tuple[np.ndarray, np.ndarray, list[Polynomial]]:
+    """`(A, b, nonlinear parts)` of F: `F_i(s) = b_i + A_i s + nonlinear_i(s)` (terms of degree >= 2)."""
     A, b = np.zeros((n, n)), np.zeros(n)
-    nonlin = []
     for i, f in enumerate(F):
-        rest = {}
-        for ex, c in f.terms().items():
-            d = sum(ex)
-            if d == 0:
-                b[i] += c
-            elif d == 1:
-                A[i, ex.index(1)] += c
-            else:
-                rest[ex] = c
-        nonlin.append(rest)
-    return A, b, nonlin
+        b[i], A[i] = f.affine_part()
+    return A, b, [f.split_degree(1)[1] for f in F]
 
 
 def _plant_one_direction(model, names, constraints, min_halfwidth: float) -> Plant:
@@ -101,17 +92,16 @@ def _plant_one_direction(model, names, constraints, min_halfwidth: float) -> Pla
     n_states = len(model.F)
     k = int(np.argmax(np.abs(e)))
     A, b, nonlin = _affine_split(model.F, n_states)
-    n = Polynomial.from_terms({ex: c / e[k] for ex, c in nonlin[k].items()}, names)
+    n = (nonlin[k] / e[k]).with_variables(names).drop_zeros()
+    along = nonlin[k].terms()
     for i in range(n_states):
-        for ex, c in nonlin[i].items():
-            if abs(c - e[i] * nonlin[k].get(ex, 0.0) / e[k]) > 1e-9 * max(1.0, abs(c)):
+        for ex, c in nonlin[i].terms().items():
+            if abs(c - e[i] * along.get(ex, 0.0) / e[k]) > 1e-9 * max(1.0, abs(c)):
                 raise ValueError("the model's nonlinear part must enter along e for barrier synthesis")
-    gk = model.G[k][0]
-    g = Polynomial(gk.exponents, gk.coefficients / e[k], names)
+    g = (model.G[k][0] / e[k]).with_variables(names)
     for i in range(n_states):
-        gi = model.G[i][0]
-        diff = {ex: c - e[i] * g.terms().get(ex, 0.0) for ex, c in gi.terms().items()}
-        if any(abs(v) > 1e-9 for v in diff.values()):
+        diff = model.G[i][0] - g * e[i]
+        if np.any(np.abs(diff.coefficients) > 1e-9):
             raise ValueError("the model's actuation must enter along e for barrier synthesis")
     lo, hi = float(np.asarray(model.w_lo).reshape(-1)[0]), float(np.asarray(model.w_hi).reshape(-1)[0])
     mid, half = 0.5 * (lo + hi), max(0.5 * (hi - lo), min_halfwidth)
@@ -154,7 +144,7 @@ def _plant_directions(model, names, constraints, min_halfwidth: float) -> Plant:
     A, b, nonlin = _affine_split(model.F, n_states)
     cols: dict[tuple[int, ...], np.ndarray] = {}
     for i, rest in enumerate(nonlin):
-        for ex, c in rest.items():
+        for ex, c in rest.terms().items():
             cols.setdefault(ex, np.zeros(n_states))[i] += c
     Nc = _along(E, cols, "nonlinear part")
     gcols: dict[tuple[int, ...], np.ndarray] = {}
@@ -194,16 +184,3 @@ def plant_from_model(model, constraints: Sequence[Polynomial], min_halfwidth: fl
     if np.asarray(model.e).ndim == 1:
         return _plant_one_direction(model, names, constraints, min_halfwidth)
     return _plant_directions(model, names, constraints, min_halfwidth)
-
-
-# -- coordinates -------------------------------------------------------------------------------------------
-
-
-def scaled_terms(poly: Polynomial, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """p(s) with s = scale * x: coefficients in x."""
-    return poly.exponents, poly.coefficients * np.prod(scale[None, :] ** poly.exponents, axis=1)
-
-
-def unscaled(E: np.ndarray, c: np.ndarray, scale: np.ndarray, names) -> Polynomial:
-    """q(x) with x = s / scale as a polynomial in s."""
-    return Polynomial(E, c / np.prod(scale[None, :] ** E, axis=1), tuple(names))
