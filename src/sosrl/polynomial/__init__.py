@@ -3,12 +3,13 @@ composition, batched evaluation, Drake conversion and the barrier file's JSON fo
 shapes built with it (quadratic forms, half-planes, coordinate bounds of constraints)."""
 
 from sosrl.polynomial.forms import coordinate_bounds, halfplanes, plane_form, quadratic_form
-from sosrl.polynomial.sparse import Polynomial, evaluate_terms, monomial_exponents, monomial_values
+from sosrl.polynomial.sparse import Polynomial, evaluate_terms, gram_terms, monomial_exponents, monomial_values
 
 __all__ = [
     "Polynomial",
     "coordinate_bounds",
     "evaluate_terms",
+    "gram_terms",
     "halfplanes",
     "monomial_exponents",
     "monomial_values",

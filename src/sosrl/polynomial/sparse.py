@@ -74,6 +74,21 @@ def evaluate_terms(exponents: np.ndarray, coefficients: np.ndarray, X: np.ndarra
     return out
 
 
+def gram_terms(Q: np.ndarray, monomials: Sequence, product) -> dict:
+    """{monomial: coefficient} of `m^T Q m` for a symmetric Q: the upper triangle `Q_ab (2 - delta_ab) m_a m_b`
+    row by row (`product(m_a, m_b)` the monomial of a pair: exponent tuples or Drake monomials), zero entries left
+    out, equal monomials accumulated from 0.0 in that order."""
+    acc: dict = {}
+    n = len(monomials)
+    for a in range(n):
+        for b in range(a, n):
+            v = Q[a, b] * (1.0 if a == b else 2.0)
+            if v != 0.0:
+                m = product(monomials[a], monomials[b])
+                acc[m] = acc.get(m, 0.0) + float(v)
+    return acc
+
+
 def _graded(keys) -> list[tuple[int, ...]]:
     return sorted(keys, key=lambda k: (sum(k), k))
 
@@ -133,17 +148,11 @@ class Polynomial:
 
     @classmethod
     def from_gram(cls, Q: np.ndarray, basis: np.ndarray, variables: Sequence[str] = ()) -> Polynomial:
-        """`m^T Q m` for the monomials m with exponents `basis` (B, n) and a symmetric Q (B, B): the upper
-        triangle `Q_ab (2 - delta_ab) m_a m_b` row by row, zero entries left out (the zero constant if none)."""
+        """`m^T Q m` for the monomials m with exponents `basis` (B, n) and a symmetric Q (B, B) (`gram_terms`; the
+        zero constant when nothing is left)."""
         basis = np.asarray(basis, dtype=np.int64)
-        keys = [tuple(int(v) for v in e) for e in basis]
-        acc: dict[tuple[int, ...], float] = {}
-        for a in range(len(keys)):
-            for b in range(a, len(keys)):
-                v = Q[a, b] * (1.0 if a == b else 2.0)
-                if v != 0.0:
-                    m = tuple(x + y for x, y in zip(keys[a], keys[b]))
-                    acc[m] = acc.get(m, 0.0) + float(v)
+        keys = [tuple(e) for e in basis.tolist()]
+        acc = gram_terms(Q, keys, lambda a, b: tuple(x + y for x, y in zip(a, b)))
         if not acc:
             return cls.zero(basis.shape[1], variables)
         return cls._from_dict(acc, basis.shape[1], variables)

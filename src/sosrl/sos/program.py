@@ -29,7 +29,7 @@ import numpy as np
 import pydrake.symbolic as sym
 from pydrake.solvers import MathematicalProgram
 
-from sosrl.polynomial import Polynomial
+from sosrl.polynomial import Polynomial, gram_terms
 from sosrl.sos.certificate import (
     GRAM_PSD_TOL,
     IDENTITY_TOL,
@@ -199,8 +199,7 @@ class SosProgram:
             if out.injected == "check":
                 Qv = Qv + np.eye(len(Qv))
             E = np.array([[m.degree(v) for v in indets] for m in basis], dtype=np.int64).reshape(-1, len(indets))
-            gram = Polynomial.from_gram(Qv, E).to_drake(indets)
-            r = Polynomial.from_drake(result.GetSolution(p) - gram, indets)
+            r = Polynomial.from_drake(result.GetSolution(p) - gram_polynomial(Qv, basis), indets)
             coefs.append(r.coefficients)
             bounds.append(monomial_bounds(r.exponents, box))
             basis_bound[id(Q)] = float(np.sum(monomial_bounds(E, box) ** 2))
@@ -266,11 +265,11 @@ class SosProgram:
             if lam.gram is None:
                 lm = sym.Polynomial(sym.Expression(max(res.GetSolution(lam.value), 0.0)))
             else:
-                lm = gram_polynomial(clip_psd(res.GetSolution(lam.gram)), lam.basis, indets)
+                lm = gram_polynomial(clip_psd(res.GetSolution(lam.gram)), lam.basis)
             ms.append(lm)
             val = val - lm * g
         ev = float(res.GetSolution(cert.eps)) if cert.eps is not None else 0.0
-        gram = gram_polynomial(clip_psd(res.GetSolution(cert.gram)), cert.basis, indets)
+        gram = gram_polynomial(clip_psd(res.GetSolution(cert.gram)), cert.basis)
         r = Polynomial.from_drake(val - gram, indets)
         margin, const, resid = box_margin(r.exponents, r.coefficients, bound)
         return margin_check(margin, const, resid), ms, ev
@@ -281,14 +280,12 @@ def expression(poly: Polynomial, x) -> sym.Expression:
     return poly.to_expression(x)
 
 
-def gram_polynomial(Q: np.ndarray, basis, indeterminates=None) -> sym.Polynomial:
-    """`m^T Q m` as a numeric Drake polynomial (basis: the Drake monomials m; `Polynomial.from_gram`)."""
-    if indeterminates is None:
-        indeterminates = list(sym.Variables([v for m in basis for v in m.GetVariables()]))
-    E = np.array([[m.degree(v) for v in indeterminates] for m in basis], dtype=np.int64).reshape(
-        -1, len(indeterminates)
-    )
-    return Polynomial.from_gram(np.asarray(Q, float), E).to_drake(indeterminates)
+def gram_polynomial(Q: np.ndarray, basis) -> sym.Polynomial:
+    """`m^T Q m` as a numeric Drake polynomial on the Drake monomial basis m (`sosrl.polynomial.gram_terms`)."""
+    terms = gram_terms(Q, basis, lambda a, b: a * b)
+    if not terms:
+        terms[sym.Monomial()] = 0.0
+    return sym.Polynomial({m: sym.Expression(v) for m, v in terms.items()})
 
 
 def polynomial_terms(p: sym.Polynomial, variables) -> tuple[np.ndarray, np.ndarray]:

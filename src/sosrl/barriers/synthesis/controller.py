@@ -37,6 +37,7 @@ def _safe_mask(prob: Problem, bar: Barriers, X: np.ndarray, succ) -> np.ndarray:
 
 
 def _region_rows(prob: Problem, bar: Barriers, grid: VolumeGrid, per_region: int):
+    """Per region of the law, up to `per_region` seeded grid states of C in it: (rows, their union, regions)."""
     inside = barrier_values(prob, bar, grid.X) >= 0
     masks = [t.evaluate(grid.X) >= 0 for t in prob.region_terms] or [np.ones(len(grid.X), bool)]
     rng = np.random.default_rng(0)
@@ -51,13 +52,13 @@ def _region_rows(prob: Problem, bar: Barriers, grid: VolumeGrid, per_region: int
 def refit_laws(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int = 121, per_region: int = 2500) -> list:
     """Least-squares fit of each region's law to the middle of the safe actions (increments) at states of C:
     one entry per region of the backup law, None where too few states have a safe one."""
-    if prob.law == "action":
-        return _refit_actions(prob, bar, grid, n_t, per_region)
-    p = prob.p
     rows, union, n_masks = _region_rows(prob, bar, grid, per_region)
     if len(union) < 20:
         return [None] * n_masks
     S = grid.S[union]
+    if prob.law == "action":
+        return _refit_actions(prob, bar, S, n_t, rows, union)
+    p = prob.p
     X = S / prob.scale
     n, g = p.n(S), p.g(S)
     frac = np.linspace(-1.0, 1.0, n_t)
@@ -103,12 +104,9 @@ def uncertainty_samples(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.array(list(itertools.product(*axes)))
 
 
-def _refit_actions(prob: Problem, bar: Barriers, grid: VolumeGrid, n_t: int, per_region: int) -> list:
+def _refit_actions(prob: Problem, bar: Barriers, S: np.ndarray, n_t: int, rows, union) -> list:
+    """The action form's refit at the states S of C: the middle of the actions safe for every sampled w."""
     p = prob.p
-    rows, union, n_masks = _region_rows(prob, bar, grid, per_region)
-    if len(union) < 20:
-        return [None] * n_masks
-    S = grid.S[union]
     X = S / prob.scale
     acts = np.linspace(-p.a_max, p.a_max, n_t)
     Nv = np.stack([q(S) for q in p.N], axis=1)  # (N, k)

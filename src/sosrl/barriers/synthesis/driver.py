@@ -38,18 +38,6 @@ def _kernel_points(model, cfg: SynthesisConfig, constraints, cache) -> np.ndarra
     return pts
 
 
-def _config(degree, gamma, budget_s, controller_degree, walls, solver, options) -> SynthesisConfig:
-    return SynthesisConfig(
-        degree=degree,
-        controller_degree=controller_degree,
-        gamma=gamma,
-        budget_s=budget_s,
-        walls=walls,
-        solver=solver,
-        **options,
-    )
-
-
 def synthesize(
     model,
     degree: int = 6,
@@ -81,7 +69,15 @@ def synthesize(
     of C (`volume_samples` quasi-random states of the wall-bounded box).
     """
     t0 = time.perf_counter()
-    cfg = _config(degree, gamma, budget_s, controller_degree, walls, solver, options)
+    cfg = SynthesisConfig(
+        degree=degree,
+        controller_degree=controller_degree,
+        gamma=gamma,
+        budget_s=budget_s,
+        walls=walls,
+        solver=solver,
+        **options,
+    )
     constraints, key = _resolve(model, constraints, cfg)
     if warm_start is None:
         hit = cache_load(key, cache)
@@ -189,26 +185,23 @@ def _h_round(prob: Problem, bar: Barriers, cert, record, tr: float):
 def recertify(
     model,
     barrier: PolynomialBarrier,
-    degree: int = 6,
-    gamma: float = 0.1,
     constraints: Sequence[Polynomial] | None = None,
-    controller_degree: int = 3,
-    walls: bool = True,
-    solver: str = "clarabel",
     cache: str | Path | bool | None = None,
     **options,
 ) -> SynthesisResult:
     """The certificate of an existing barrier for a new model: `barrier`'s own set C and backup law, step 1 only.
 
-    The cheap path of a re-synthesis (no rounds, no growth): the model and the options are those `synthesize`
-    takes, `barrier` one it returned (its free polynomial and backup law). Returns the re-certified barrier
+    The cheap path of a re-synthesis (no rounds, no growth): the model, the constraints and the options (degree,
+    gamma, controller_degree, walls, solver and the SynthesisConfig fields, with synthesize's defaults) are those
+    `synthesize` takes, `barrier` one it returned (its free polynomial and backup law). Returns the re-certified barrier
     (the same C, new multipliers and margin, `certified_for` of this model), or `certified=False` with the
     reason when the certificate fails for this model (then nothing is shrunk: the caller re-synthesizes).
     """
     t0 = time.perf_counter()
-    if "max_rounds" in options:
-        raise ValueError("recertify runs no rounds: max_rounds is not one of its options")
-    cfg = _config(degree, gamma, 1.0, controller_degree, walls, solver, {"max_rounds": 0, **options})
+    for key in ("max_rounds", "budget_s"):
+        if key in options:
+            raise ValueError(f"recertify runs no rounds: {key} is not one of its options")
+    cfg = SynthesisConfig(budget_s=1.0, max_rounds=0, **options)
     constraints, key = _resolve(model, constraints, cfg)
     prob, _, grid = _prepare(model, constraints, cfg, cache, targets=False)
     history: list[RoundRecord] = []
@@ -274,22 +267,14 @@ def _prepare(model, constraints, cfg: SynthesisConfig, cache, targets: bool = Tr
 
 
 def _initial(prob: Problem, record):
+    """The LQR ellipse of the linearisation at the largest level inside the walls, shrunk up to 12 times."""
     tr = time.perf_counter()
     P, z, _ = lqr_start(prob)
-    zs = [z] * prob.n_regions
     # largest level inside the walls |x_k| <= b_k: level = min_k b_k^2 / (P^-1)_kk
     Pinv = np.linalg.inv(P)
     bounds = prob.wall_bounds or {0: 1.0}
     level = min(b * b / float(Pinv[k, k]) for k, b in bounds.items())
-    for _ in range(12):
-        bar = Barriers(ellipse_terms(P, level, prob.scale), zs)
-        cert = certify(prob, bar)
-        if cert.ok:
-            record(f"initial LQR ellipse (level {level:.3g})", bar, cert, True, t_start=tr)
-            return bar, cert
-        level *= 0.6
-    record("initial LQR ellipse", bar, cert, False, cert.failed, t_start=tr)
-    return None, None
+    return _first_certified(prob, [(P, z, level)], 12, "", record, tr)
 
 
 #: certificates tried per screened candidate (the screened level, then shrunk by 0.6 each), and candidates tried
@@ -299,18 +284,27 @@ SCREENED_CANDIDATES = 4
 
 def _initial_screened(prob: Problem, candidates: list, record):
     """The vertex form's initial set: the largest screened LQR ellipses (`screened_ellipses`), certified in order."""
-    tr = time.perf_counter()
+    starts = [(P, law, level) for _, P, law, level in candidates[:SCREENED_CANDIDATES]]
+    return _first_certified(prob, starts, SCREENED_SHRINKS, "screened", record, time.perf_counter())
+
+
+def _first_certified(prob: Problem, starts: list, shrinks: int, tag: str, record, tr: float):
+    """The first certified ellipse `1 - s^T P s / level` of the starts `(P, law, level)`, each level shrunk by 0.6
+    up to `shrinks` times: `(barriers, certificate)`, or `(None, None)` with the last failure recorded."""
     bar, cert = None, None
-    for _, P, law, level in candidates[:SCREENED_CANDIDATES]:
+    for P, law, level in starts:
         zs = [law] * prob.n_regions
-        for _ in range(SCREENED_SHRINKS):
+        for _ in range(shrinks):
             bar = Barriers(ellipse_terms(P, level, prob.scale), zs)
             cert = certify(prob, bar)
             if cert.ok:
-                record(f"initial LQR ellipse (screened, level {level:.3g})", bar, cert, True, t_start=tr)
+                record(
+                    f"initial LQR ellipse ({tag + ', ' if tag else ''}level {level:.3g})", bar, cert, True, t_start=tr
+                )
                 return bar, cert
             level *= 0.6
-    record("initial LQR ellipse (screened)", bar, cert, False, cert.failed if cert else "no candidate", t_start=tr)
+    label = "initial LQR ellipse" + (f" ({tag})" if tag else "")
+    record(label, bar, cert, False, cert.failed if cert else "no candidate", t_start=tr)
     return None, None
 
 
