@@ -21,6 +21,7 @@ import numpy as np
 from sosrl.barriers.check import dense_check, sample_in_set, true_plant_check
 from sosrl.barriers.presets import load_preset
 from sosrl.barriers.synthesis import synthesize
+from sosrl.barriers.synthesis.config import check_barrier_degree
 from sosrl.barriers.viability import true_kernel
 from sosrl.experiments.phase_data import phase_data
 from sosrl.formats.figures import PHASE_NPZ
@@ -80,9 +81,7 @@ def _check_settings(s: BarrierSettings, system) -> None:
         raise ValueError(f"--max-rounds must be >= 0, got {s.max_rounds}")
     if s.bound is not None and s.bound < 0:
         raise ValueError(f"--bound must be >= 0, got {s.bound}")
-    degree = _degree(s, system)
-    if degree < 2 or degree > 8 or degree % 2:
-        raise ValueError(f"barrier degree must be even in [2, 8], got {degree}")
+    check_barrier_degree(_degree(s, system))
     if s.controller_degree < 0:
         raise ValueError(f"--controller-degree must be >= 0, got {s.controller_degree}")
     if not 0 < s.gamma <= 1:
