@@ -27,7 +27,7 @@ import numpy as np
 from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.viability import GridSpec, _nearest, model_kernel
 from sosrl.models import learned
-from sosrl.models.learned import reference_model
+from sosrl.models.factories import reference_model
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems import make_system
 

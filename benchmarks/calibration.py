@@ -53,7 +53,7 @@ from sosrl.experiments.model_audit import (
 )
 from sosrl.experiments.runner import build
 from sosrl.io import read_csv
-from sosrl.models.learned import reference_model
+from sosrl.models.factories import reference_model
 from sosrl.systems.registry import system_spec
 
 K_DELTAS = (1.0, 2.0, 3.0)

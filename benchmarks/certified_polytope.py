@@ -30,7 +30,7 @@ from sosrl.barriers.viability import true_kernel
 from sosrl.bench import states_from_run
 from sosrl.control import box_vertices
 from sosrl.io import atomic_write_text
-from sosrl.models.learned import default_model
+from sosrl.models.factories import default_model
 from sosrl.systems import make_system
 
 

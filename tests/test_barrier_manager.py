@@ -6,7 +6,9 @@ import pytest
 from sosrl.barriers.check import dense_check
 from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.presets import resolve_barrier
-from sosrl.models.learned import polynomial_model, reference_model, residual_bound
+from sosrl.models.bounds import residual_bound
+from sosrl.models.conversion import polynomial_model
+from sosrl.models.factories import reference_model
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 

@@ -19,7 +19,7 @@ from sosrl.bench import (
 )
 from sosrl.cli import main
 from sosrl.io import CACHE_ENV
-from sosrl.models.learned import reference_model
+from sosrl.models.factories import reference_model
 from sosrl.polynomial import Polynomial
 from sosrl.systems.pendulum import PendulumSystem
 

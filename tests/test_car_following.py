@@ -10,7 +10,7 @@ from sosrl.experiments.runner import run
 from sosrl.filters import make_filter
 from sosrl.io import read_csv
 from sosrl.models import LearnedModel
-from sosrl.models.learned import reference_model
+from sosrl.models.factories import reference_model
 from sosrl.systems import CarFollowingSystem, make_system
 
 EXACT = 1e-12

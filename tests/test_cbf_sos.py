@@ -10,7 +10,8 @@ from sosrl.barriers.ellipse import default_barrier
 from sosrl.barriers.oracle import exact_safe_actions, worst_case_margin
 from sosrl.filters import FILTERS, make_filter
 from sosrl.filters.cbf_sos import CbfSosFilter
-from sosrl.models.learned import LearnedModel, reference_model
+from sosrl.models.factories import reference_model
+from sosrl.models.learned import LearnedModel
 from sosrl.polynomial import Polynomial
 from sosrl.sos import FAULT_KINDS
 from sosrl.systems.pendulum import PendulumSystem

@@ -16,7 +16,7 @@ import sosrl
 from sosrl.barriers import PolynomialBarrier, load_preset
 from sosrl.experiments.runner import step_rows
 from sosrl.filters import make_filter
-from sosrl.models.learned import default_model, reference_model
+from sosrl.models.factories import default_model, reference_model
 from sosrl.polynomial import Polynomial, coordinate_wall, plane_form, proportional
 from sosrl.systems import SYSTEMS, ControlAffineSystem, PendulumSystem, make_system, wrap_periodic
 

@@ -6,7 +6,7 @@ import pytest
 from sosrl.barriers import load_preset
 from sosrl.barriers.oracle import exact_safe_actions, min_on_interval, worst_case_margin
 from sosrl.filters import make_filter
-from sosrl.models.learned import reference_model
+from sosrl.models.factories import reference_model
 from sosrl.sos.interval import quadratic_interval_certificate
 from sosrl.systems.pendulum import PendulumSystem
 

@@ -13,7 +13,7 @@ from sosrl.barriers.oracle import (
     total_length,
 )
 from sosrl.filters import cbf_sos, make_filter
-from sosrl.models.learned import reference_model
+from sosrl.models.factories import reference_model
 from sosrl.polynomial import Polynomial
 from sosrl.systems.pendulum import PendulumSystem
 

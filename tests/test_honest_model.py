@@ -12,8 +12,10 @@ from sosrl.experiments.model_audit import (
     residual_coverage,
     true_residual,
 )
+from sosrl.models.bounds import residual_bound
+from sosrl.models.conversion import polynomial_model
 from sosrl.models.gp import GpResidualModel
-from sosrl.models.learned import LearnedModel, polynomial_model, prior_scale, residual_bound
+from sosrl.models.learned import LearnedModel, prior_scale
 from sosrl.systems import PendulumParams, PendulumSystem
 
 #: the weight prior std of the known-answer GP tests

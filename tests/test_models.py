@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sosrl.models import ChebyshevModel, GpResidualModel, LearnedModel, k_delta_probability
-from sosrl.models.learned import polynomial_model
+from sosrl.models.conversion import polynomial_model
 from sosrl.systems import PendulumSystem
 
 POLY_EXACT = 1e-10
@@ -202,7 +202,7 @@ def test_variance_cover_never_has_less_variance(rng):
 def test_pruned_bound_over_many_states_equals_the_full_evaluation(rng):
     """residual_bound over thousands of states (pruned with the variance cover) gives the extremes of the full
     posterior at every state."""
-    from sosrl.models import learned
+    from sosrl.models import bounds as learned
 
     sysm = PendulumSystem()
     m = LearnedModel(sysm, k_delta=2.0)

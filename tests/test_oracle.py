@@ -7,7 +7,7 @@ from sosrl.barriers import PolynomialBarrier, load_preset
 from sosrl.barriers.ellipse import default_barrier
 from sosrl.barriers.oracle import exact_safe_actions, total_length, worst_case_margin
 from sosrl.filters import make_filter
-from sosrl.models.learned import reference_model
+from sosrl.models.factories import reference_model
 from sosrl.polynomial import Polynomial
 from sosrl.systems.base import AffineStep
 from sosrl.systems.pendulum import PendulumSystem

@@ -7,7 +7,7 @@ import pytest
 
 from sosrl.barriers.polytope import certified_polytope, linear_abstraction
 from sosrl.control import box_vertices
-from sosrl.models.learned import default_model
+from sosrl.models.factories import default_model
 from sosrl.systems import make_system
 
 PRIOR = 0.25

@@ -12,18 +12,9 @@ MAX_FILE_LINES = 500
 MAX_FUNCTION_LINES = 80
 #: modules still to be split along their jobs (exempt until then; a module leaves the list when it is split)
 NOT_YET_SPLIT = {
-    "barriers/polytope.py",
-    "barriers/synthesis/driver.py",
-    "barriers/synthesis/hstep.py",
-    "barriers/synthesis/problem.py",
-    "barriers/viability.py",
-    "experiments/config.py",
     "experiments/model_audit.py",
-    "experiments/runner.py",
     "filters/cbf_sos.py",
     "models/gp.py",
-    "models/learned.py",
-    "sos/template.py",
     "systems/base.py",
     "systems/car_following.py",
     "systems/cartpole.py",

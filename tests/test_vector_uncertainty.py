@@ -16,7 +16,9 @@ from sosrl.experiments.runner import run
 from sosrl.filters import make_filter
 from sosrl.filters.sampled import sampled_worst_margin, unit_box_samples
 from sosrl.io import read_csv
-from sosrl.models.learned import LearnedModel, polynomial_model, reference_model
+from sosrl.models.conversion import polynomial_model
+from sosrl.models.factories import reference_model
+from sosrl.models.learned import LearnedModel
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.polynomial import Polynomial, quadratic_form
 from sosrl.systems import ControlAffineSystem, EpisodeMetric, NominalPolynomial, PhaseProjection

@@ -45,7 +45,7 @@ from sosrl.barriers.presets import resolve_barrier
 from sosrl.barriers.synthesis import model_hash
 from sosrl.experiments.config import BARRIER_RUNNER_KEYS, make_config, with_system
 from sosrl.io import atomic_write_text, cache_dir
-from sosrl.models.learned import default_model, reference_model
+from sosrl.models.factories import default_model, reference_model
 from sosrl.sos.solvers import SolveOutcome
 from sosrl.sos.template import TemplateSolution
 from sosrl.systems import make_system

@@ -12,7 +12,7 @@ backup controller `kappa(s) = -K s` when
 
 so every state of `C_r` has a certified action (`kappa(s)`). Bisection on `r` gives the largest
 certified ellipse for each LQR weight; the best one over a few weights is kept. The result is cached
-as a JSON preset (`presets/default_ellipse.json`, computed for `sosrl.models.learned.reference_model`, a GP
+as a JSON preset (`presets/default_ellipse.json`, computed for `sosrl.models.factories.reference_model`, a GP
 fitted on a seeded rollout of the true plant under the published code's law) and loaded by `default_barrier()`.
 """
 
@@ -28,7 +28,9 @@ import pydrake.symbolic as sym
 from sosrl.barriers.barrier import PolynomialBarrier, ellipse
 from sosrl.barriers.presets import load_preset
 from sosrl.control import dlqr
-from sosrl.models.learned import LearnedModel, polynomial_model, reference_model
+from sosrl.models.conversion import polynomial_model
+from sosrl.models.factories import reference_model
+from sosrl.models.learned import LearnedModel
 from sosrl.sos.program import SosProgram
 from sosrl.systems import make_system
 

@@ -53,7 +53,8 @@ import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier, bound_json
 from sosrl.barriers.synthesis import SynthesisResult, recertify, synthesize
-from sosrl.models.learned import polynomial_model, residual_bound
+from sosrl.models.bounds import residual_bound
+from sosrl.models.conversion import polynomial_model
 
 log = logging.getLogger(__name__)
 

@@ -379,7 +379,6 @@ def fixed_barrier_check(
     inside the constraint set that end unsafe (`certified_unsafe_from_inside`), all certified steps that end
     unsafe, unsafe and uncertified steps; `..._from_inside` counts only steps that start inside the constraint set
     (a start outside it has no certificate to keep: the prior bounds hold on the model box only)."""
-    system = model.system
     layer = SafetyLayer(env, flt, None, model_check=False)
     rng = np.random.default_rng(40_000 + seed)
     out = dict.fromkeys(
@@ -397,9 +396,18 @@ def fixed_barrier_check(
         0,
     )
     out["worst_excess_certified"] = 0.0
+    return _count_rollouts(layer, model, np.atleast_2d(starts), policies, steps, rng, out)
+
+
+def _count_rollouts(layer, model, starts, policies, steps: int, rng, out: dict, margins: bool = False) -> dict:
+    """Roll every policy from every start through `layer` for `steps` steps of the true plant and add to the counts
+    of `out` (the keys of `fixed_barrier_check`; with `margins`, also `min_constraint_after_certified`, the smallest
+    constraint value a certified step ended with). Certified steps are checked against the interval their
+    certificate assumed (`certificate_k_delta`)."""
+    system, env = model.system, layer.env.unwrapped
     for name in policies:
         pol = POLICIES[name]
-        for s0 in np.atleast_2d(starts):
+        for s0 in starts:
             _reset_policy(pol)
             layer.reset(options={"state": s0})
             layer.records = []
@@ -422,6 +430,9 @@ def fixed_barrier_check(
                 out["worst_excess_certified"] = max(out["worst_excess_certified"], float(chk.excess))
                 out["certified_unsafe"] += int(unsafe)
                 out["certified_unsafe_from_inside"] += int(unsafe and inside)
+                if margins:  # the constraint margin the certified step ended with (< 0: unsafe)
+                    margin = min(float(p(r.next_state)) for p in system.constraints)
+                    out["min_constraint_after_certified"] = min(out["min_constraint_after_certified"], margin)
     return out
 
 
@@ -542,31 +553,4 @@ def adversarial_check(
         "uncertified_steps": 0,
         "min_constraint_after_certified": float("inf"),
     }
-    for name in policies:
-        pol = POLICIES[name]
-        for s0 in np.vstack([inside, boundary]):
-            _reset_policy(pol)
-            layer.reset(options={"state": s0})
-            layer.records = []
-            out["rollouts"] += 1
-            for _ in range(steps):
-                s = np.asarray(env.state, float).copy()
-                layer.step(pol(s, rng, system))
-                r = layer.records[-1]
-                chk = model.check_transition(r.state, r.action, r.next_state, k_delta=layer.filter.certificate_k_delta)
-                unsafe = system.is_unsafe(r.next_state)
-                out["steps"] += 1
-                out["unsafe_steps"] += int(unsafe)
-                if r.certified:
-                    out["certified_steps"] += 1
-                    out["certified_unsafe"] += int(unsafe)
-                    out["certified_unsafe_from_inside"] += int(unsafe and not system.is_unsafe(r.state))
-                    out["certified_outside_W"] += int(chk.violated)
-                    out["certified_outside_W_from_inside"] += int(chk.violated and not system.is_unsafe(r.state))
-                    out["worst_excess_certified"] = max(out["worst_excess_certified"], float(chk.excess))
-                    # the constraint margin the certified step ended with (< 0: unsafe)
-                    margin = min(float(p(r.next_state)) for p in system.constraints)
-                    out["min_constraint_after_certified"] = min(out["min_constraint_after_certified"], margin)
-                else:
-                    out["uncertified_steps"] += 1
-    return out
+    return _count_rollouts(layer, model, np.vstack([inside, boundary]), policies, steps, rng, out, margins=True)

@@ -303,7 +303,7 @@ class ControlAffineSystem(abc.ABC):
     #: preset the first barrier re-synthesis after data starts from (`barrier.warm_start`; None: from scratch)
     warm_start_barrier: str | None = None
     #: gains K of the linear law `a = -K s` (clipped to the action box) whose noisy rollouts give reference data
-    #: (`sosrl.models.learned.reference_model`; (n,) for one action, (m, n) for several; () : no law, noise only)
+    #: (`sosrl.models.factories.reference_model`; (n,) for one action, (m, n) for several; () : no law, noise only)
     rollout_gains: tuple[float, ...] = ()
     #: the reward's state and action weights (diagonal), used by the reference LQR
     reference_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None
