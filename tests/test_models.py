@@ -229,3 +229,16 @@ def test_pruned_bound_over_many_states_equals_the_full_evaluation(rng):
     assert exact[0] < len(states) // 2  # most states were settled by the cover's bound
     lo, hi = learned.residual_bound(m, states)
     assert (lo, hi) == (min(pruned[0], -m.min_halfwidth), max(pruned[1], m.min_halfwidth))
+
+
+def test_the_interval_floor_follows_the_size_of_the_unknown_term():
+    """`model.min_halfwidth` is at most FLOOR_FRACTION of the largest term the prior allows: the pendulum keeps its
+    0.01 (its term reaches 2.52), a prior a thousand times smaller gets a floor a thousand times smaller."""
+    from sosrl.models.learned import FLOOR_FRACTION
+
+    sysm = PendulumSystem()
+    assert LearnedModel(sysm).min_halfwidth == 0.01
+    assert LearnedModel(sysm, prior_bound=2.5).min_halfwidth == 0.01
+    small = LearnedModel(sysm, prior_bound=0.0025)
+    assert small.min_halfwidth == pytest.approx(FLOOR_FRACTION * 0.0025, rel=1e-12)
+    assert small.interval(np.zeros(2)).halfwidth == pytest.approx(0.0025, rel=1e-12)  # the prior itself, above it

@@ -126,7 +126,9 @@ class ModelConfig:
     half-width in posterior standard deviations. mean_degree, action_mean_degree: the degrees of the GP's
     polynomial mean in the state and of its action gain. max_points: the GP's data are subsampled to this
     many transitions. min_points: transitions needed before the GP replaces the prior. min_halfwidth: the
-    floor of the interval's half-width. optimize_every: the GP's hyperparameters are re-optimised on the first
+    floor of the interval's half-width, in the unknown term's units, capped at 1% of the largest term the prior
+    allows per direction (so that it never swamps a small term: a system in other units keeps a proportionate
+    floor). optimize_every: the GP's hyperparameters are re-optimised on the first
     fits and then every this many fits (in between, the refit keeps the last hyperparameters).
     """
 

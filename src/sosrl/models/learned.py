@@ -145,14 +145,13 @@ class LearnedModel(ResponseRules):
         #: k > 1: what each direction's GP reads (sosrl.systems.base.DirectionInputs)
         self.inputs = direction_inputs(system) if self.k > 1 else None
         self.min_points = int(min_points)
-        self.min_halfwidth = float(min_halfwidth)
-        #: the floor of each direction's half-width: `min_halfwidth` for one direction; for several, at most
-        #: FLOOR_FRACTION of the largest `|d_j|` the prior allows (a floor in one direction's units must not
-        #: dominate a direction whose term is a hundred times smaller)
-        self.min_halfwidths = np.full(self.k, self.min_halfwidth)
-        if self.k > 1:
-            big = prior_magnitudes(system, self.prior_bound)
-            self.min_halfwidths = np.minimum(self.min_halfwidth, FLOOR_FRACTION * big)
+        #: the floor of each direction's half-width: `min_halfwidth`, at most FLOOR_FRACTION of the largest `|d_j|`
+        #: the prior allows (a floor in one system's units must not swamp a term a hundred times smaller: the
+        #: pendulum's 0.01 rad/s against its 2.5 keeps 0.01; the ACC tutorial's term of 0.07 m/s gets 0.0007)
+        big = prior_magnitudes(system, self.prior_bound)
+        self.min_halfwidths = np.minimum(float(min_halfwidth), FLOOR_FRACTION * big)
+        #: one direction: its floor (the configured `min_halfwidth`, capped as above)
+        self.min_halfwidth = float(self.min_halfwidths[0]) if self.k == 1 else float(min_halfwidth)
         self.margin_factor = float(margin_factor)
         self.forget_on_change = bool(forget_on_change)
         self.learn = learn
