@@ -270,7 +270,7 @@ def test_report_spread_over_seeds_and_incomplete_runs(tmp_path):
     assert "mean ± sample std over seeds" in text
 
 
-def test_published_numbers_are_reference_md():
+def test_published_numbers_are_the_package_data():
     assert PUBLISHED["ddpg-qp"]["unsafe_steps"] == 84 and PUBLISHED["ddpg-sosp"]["wall_time_per_step_s"] == 2.33
     assert PUBLISHED["ddpg"]["mean_return_last10"] == -811.04
 
