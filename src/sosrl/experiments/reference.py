@@ -1,10 +1,13 @@
 """The yardsticks of a reproduction, computed from its result folders: reference controller and viability kernel.
 
-Reference controller: the system's own `reference_controller()` (the pendulum: the saturated LQR law
-of the true plant) rolled out on the true plant from every initial state a run saw (`episodes.csv`
+Reference controller: the system's own `reference_controller()` (the pendulum and the cart-pole: the
+saturated LQR law of the true plant; car-following: a plan over the rest of the episode on the true plant,
+`sosrl.systems.car_following_reference`) rolled out on the true plant from every initial state a run saw (`episodes.csv`
 columns `start_{state name}`), for the run's episode length, summing the environment's unshaped
 reward. Per seed every algorithm starts from the same states, so one reference episode per (seed,
-episode) serves all of them; `reference.csv` holds them, `reference.json` their summary.
+episode) serves all of them; `reference.csv` holds them (with the system's episode metrics of each
+rollout, e.g. car-following's `min_gap`), `reference.json` their summary (the metrics reduced over every
+rollout as over a run, and the controller's `method`).
 
 Viability kernel: the largest set of the true plant that can be kept safe forever (grid dynamic
 programming, `sosrl.barriers.viability`), written once per reproduction as `kernel.json` (area, grid)
@@ -16,7 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -56,19 +59,27 @@ def read_config(run_dir: Path) -> dict:
         return {}
 
 
-def rollout_return(system, policy, start, steps: int) -> tuple[float, int]:
-    """(return, unsafe steps) of `policy` on the true plant from `start` over `steps` steps.
+def rollout(system, policy, start, steps: int) -> tuple[float, int, np.ndarray]:
+    """(return, unsafe steps, post-step states (steps, n)) of `policy` on the true plant from `start`.
 
     The reward is the system's (on the pre-step state and the applied action, as the env computes it);
     an unsafe step is a post-step state that violates the constraint set, as in episodes.csv.
     """
     s = np.asarray(start, float).copy()
     total, unsafe = 0.0, 0
-    for _ in range(steps):
+    states = np.empty((steps, len(s)))
+    for t in range(steps):
         a = policy(s)
         total += float(system.reward(s, a))
         s = system.true_step(s, a)
+        states[t] = s
         unsafe += int(system.is_unsafe(s))
+    return total, unsafe, states
+
+
+def rollout_return(system, policy, start, steps: int) -> tuple[float, int]:
+    """(return, unsafe steps) of `policy` on the true plant from `start` over `steps` steps (`rollout`)."""
+    total, unsafe, _ = rollout(system, policy, start, steps)
     return total, unsafe
 
 
@@ -79,12 +90,16 @@ class ReferenceSummary:
     controller: str
     gain: list
     episode_steps: int
-    seeds: dict  # seed -> {"episodes", "mean_return", "mean_return_last10", "unsafe_steps"}
+    seeds: dict  # seed -> {"episodes", "mean_return", "mean_return_last10", "unsafe_steps", "metrics"}
     mean_return: float  # over every (seed, episode)
     mean_return_last10: float  # mean over seeds of the mean over each seed's last 10 episodes
     unsafe_steps: int
     starts_agree: bool  # every algorithm of a seed started its episodes from the same states
     definition: str
+    #: the system's episode metrics over every rollout, each reduced as over a run (the smallest min_gap, ...)
+    metrics: dict = field(default_factory=dict)
+    #: how the controller is computed (its `method`, or its name)
+    method: str = ""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -134,11 +149,21 @@ def _seed_starts(seed: int, runs: list[tuple[str, Path]], names) -> tuple[dict[i
     return starts, agree
 
 
+def _reduce_metrics(system, rows: list[dict]) -> dict[str, float]:
+    """The system's episode metrics over rollout rows, each reduced as its `EpisodeMetric` says."""
+    out = {}
+    for m in system.episode_metrics:
+        vals = [r[m.name] for r in rows if m.name in r]
+        if vals:
+            out[m.name] = float(min(vals) if m.reduce == "min" else max(vals))
+    return out
+
+
 def _seed_rollouts(system, policy, seed: int, starts: dict[int, np.ndarray]) -> tuple[list[dict], dict]:
     """reference.csv's rows of one seed (one rollout per start) and the seed's entry of reference.json."""
     rows, rets, unsafe_total = [], [], 0
     for ep in sorted(starts):
-        ret, unsafe = rollout_return(system, policy, starts[ep], int(system.episode_steps))
+        ret, unsafe, states = rollout(system, policy, starts[ep], int(system.episode_steps))
         rets.append(ret)
         unsafe_total += unsafe
         rows.append(
@@ -148,6 +173,7 @@ def _seed_rollouts(system, policy, seed: int, starts: dict[int, np.ndarray]) -> 
                 **{f"start_{n}": float(v) for n, v in zip(system.state_names, starts[ep])},
                 "return": ret,
                 "unsafe_steps": unsafe,
+                **system.episode_metric_values(states),
             }
         )
     summary = {
@@ -155,6 +181,7 @@ def _seed_rollouts(system, policy, seed: int, starts: dict[int, np.ndarray]) -> 
         "mean_return": float(np.mean(rets)),
         "mean_return_last10": float(np.mean(rets[-10:])),
         "unsafe_steps": unsafe_total,
+        "metrics": _reduce_metrics(system, rows),
     }
     return rows, summary
 
@@ -188,7 +215,8 @@ def evaluate_reference(
             rows += seed_rows
     if not rows:
         return None
-    columns = ["seed", "episode", *[f"start_{n}" for n in system.state_names], "return", "unsafe_steps"]
+    metric_names = [m.name for m in system.episode_metrics]
+    columns = ["seed", "episode", *[f"start_{n}" for n in system.state_names], "return", "unsafe_steps", *metric_names]
     atomic_write_text(root / REFERENCE_CSV, rows_to_csv(rows, columns))
     summary = ReferenceSummary(
         controller=getattr(policy, "name", type(policy).__name__),
@@ -203,6 +231,8 @@ def evaluate_reference(
             "the system's reference controller on the true plant from each (seed, episode)'s initial "
             "state, over the episode length, unshaped reward"
         ),
+        metrics=_reduce_metrics(system, rows),
+        method=str(getattr(policy, "method", "") or getattr(policy, "name", "")),
     )
     atomic_write_text(root / REFERENCE_JSON, json.dumps(summary.to_json(), indent=2))
     return summary

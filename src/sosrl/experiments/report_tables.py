@@ -112,7 +112,8 @@ def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | Non
             if reference.get("starts_agree", True)
             else " (warning: the algorithms of a seed did not all start from the same states)"
         )
-        + ".",
+        + "."
+        + _reference_details(reference),
         "",
     ]
     head = ["", *[algo_label(a) for a in stats]]
@@ -143,6 +144,18 @@ def reference_section(stats: dict[str, dict[str, Spread]], reference: dict | Non
         ),
         "",
     ]
+    return out
+
+
+def _reference_details(reference: dict) -> str:
+    """The reference's method (when it says more than its name) and its episode metrics, as a sentence."""
+    out = ""
+    method = reference.get("method") or ""
+    if method and method != reference.get("controller"):
+        out += f" Method: {method}."
+    metrics = reference.get("metrics") or {}
+    if metrics:
+        out += " Over every rollout: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()) + "."
     return out
 
 

@@ -107,6 +107,7 @@ from sosrl.systems.base import (
     ResidualBounds,
     Switch,
 )
+from sosrl.systems.car_following_reference import CarFollowingPlanner
 from sosrl.systems.registry import register_system
 
 N_CARS = 5
@@ -282,6 +283,11 @@ class CarFollowingSystem(ControlAffineSystem):
     @property
     def action_high(self) -> np.ndarray:
         return np.array([self.params.max_accel])
+
+    def reference_controller(self):
+        """The yardstick: car 4's plan over the rest of the episode on the true plant, minimising the reward's
+        thrust cost with both gaps >= min_gap (`sosrl.systems.car_following_reference.CarFollowingPlanner`)."""
+        return CarFollowingPlanner(self)
 
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
