@@ -45,7 +45,7 @@ def _episode(system, policy, start):
 def _box_starts(system, n_random: int, seed: int = 0):
     lo, hi = system.start_box
     corners = [np.where(np.array(c, bool), hi, lo) for c in itertools.product((0, 1), repeat=len(lo))]
-    corners = [c for c in {c.tobytes(): c for c in corners}.values()]  # the box is flat in speeds and time
+    corners = list({c.tobytes(): c for c in corners}.values())  # the box is flat in speeds and time
     rng = np.random.default_rng(seed)
     return [*corners, 0.5 * (lo + hi), *rng.uniform(lo, hi, (n_random, len(lo)))]
 
@@ -121,9 +121,7 @@ def test_no_local_nlp_solution_beats_the_plan():
     assert cost(plan.actions) == pytest.approx(plan.cost, rel=1e-12)
     rng = np.random.default_rng(1)
     for u0 in (plan.actions, rng.uniform(-20, 20, N)):
-        res = minimize(
-            cost, u0, method="SLSQP", constraints=[{"type": "ineq", "fun": gaps}], bounds=[(-100, 100)] * N
-        )
+        res = minimize(cost, u0, method="SLSQP", constraints=[{"type": "ineq", "fun": gaps}], bounds=[(-100, 100)] * N)
         if res.success and gaps(res.x).min() >= -1e-9:
             assert res.fun >= plan.cost * (1 - 1e-3)
 
@@ -167,3 +165,41 @@ def test_a_bad_state_is_refused():
         planner.plan(np.zeros(5))
     with pytest.raises(ValueError, match="state must be 11 finite values"):
         planner(np.full(11, np.nan))
+
+
+def test_a_reproduction_of_car_following_reports_the_yardstick(tmp_path):
+    """reference.csv / reference.json / the report from a car-following result folder with its starts recorded."""
+    import yaml
+
+    from sosrl.experiments.config import make_config
+    from sosrl.experiments.reference import evaluate_reference
+    from sosrl.experiments.report import render_report
+    from sosrl.experiments.summary import read_csv, run_dir_for, summarize_reproduction
+    from sosrl.io import rows_to_csv
+    from sosrl.pipeline.records import episode_columns
+
+    system = make_system("car-following")
+    x0 = system.sample_start(np.random.default_rng(0))
+    root = tmp_path / "repro"
+    for algo in ("ddpg", "ddpg-sosp"):
+        d = run_dir_for(root, algo, 0)
+        d.mkdir(parents=True)
+        cfg = make_config(algo, seed=0, episodes=2, overrides={"env_id": "car-following"})
+        (d / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
+        rows = [
+            {"episode": k, "return": -1000.0 * k, **{f"start_{n}": float(v) for n, v in zip(system.state_names, x0)}}
+            for k in (1, 2)
+        ]
+        (d / "episodes.csv").write_text(rows_to_csv(rows, episode_columns(system)))
+    summary = evaluate_reference(root)
+    assert summary.mean_return == pytest.approx(STANDARD_RETURN, abs=RETURN_TOL) and summary.unsafe_steps == 0
+    assert summary.metrics["min_gap"] >= system.params.reward_gap and summary.metrics["collisions"] == 0
+    assert summary.method.startswith("from each state, car 4's actions over the rest of the episode")
+    ref_rows = read_csv(root / "reference.csv")
+    assert [float(r["min_gap"]) for r in ref_rows] == [summary.metrics["min_gap"]] * 2
+    srows = {r["algo"]: r for r in summarize_reproduction(root)}
+    assert srows["ddpg-sosp"]["reference_return_last10"] == pytest.approx(summary.mean_return, abs=1e-9)
+    assert srows["ddpg-sosp"]["return_gap_last10"] == pytest.approx(-1500.0 - summary.mean_return, abs=1e-9)
+    text = render_report(summarize_reproduction(root), root=root)
+    assert "The yardstick is the **true-plant plan over the rest of the episode (convex-concave QP)**" in text
+    assert "Method: from each state, car 4's actions" in text and "Over every rollout: min_gap 2.99" in text

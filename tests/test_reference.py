@@ -15,6 +15,7 @@ from sosrl.experiments.reference import (
     evaluate_reference,
     load_kernel,
     load_reference_summary,
+    rollout,
     rollout_return,
     write_kernel,
 )
@@ -100,7 +101,16 @@ def test_reference_files_from_the_runs_starts(tmp_path):
     }
     rows = read_csv(root / "reference.csv")
     assert [(int(r["seed"]), int(r["episode"])) for r in rows] == [(0, 1), (0, 2), (0, 3), (1, 1), (1, 2)]
-    assert list(rows[0]) == ["seed", "episode", "start_theta", "start_thetadot", "return", "unsafe_steps"]
+    assert list(rows[0]) == [
+        "seed",
+        "episode",
+        "start_theta",
+        "start_thetadot",
+        "return",
+        "unsafe_steps",
+        "max_abs_theta",
+        "max_abs_thetadot",
+    ]
     got = [float(r["return"]) for r in rows]
     np.testing.assert_allclose(got, expected[0] + expected[1], rtol=TOL)
     data = load_reference_summary(root)
@@ -109,6 +119,11 @@ def test_reference_files_from_the_runs_starts(tmp_path):
     assert data["seeds"]["1"]["mean_return_last10"] == pytest.approx(np.mean(expected[1]), abs=TOL)
     assert data["mean_return_last10"] == pytest.approx((np.mean(expected[0]) + np.mean(expected[1])) / 2, abs=TOL)
     assert data["episode_steps"] == 20 and data["controller"] == "saturated LQR of the true plant"
+    # the episode metrics of every rollout, reduced as over a run: the largest |theta| of the post-step states
+    worst = max(abs(rollout(system, system.reference_controller(), np.array(x), 20)[2][:, 0]).max() for x in STARTS)
+    assert data["metrics"]["max_abs_theta"] == pytest.approx(worst, abs=TOL)
+    assert max(float(r["max_abs_theta"]) for r in rows) == pytest.approx(worst, abs=TOL)
+    assert data["method"] == "saturated LQR of the true plant"
     # the summary's reference columns: the same starts, the gap, and the run's own last 10 episodes
     srows = {(r["algo"], r["seed"]): r for r in summarize_reproduction(root)}
     r = srows[("ddpg-sosp", 0)]
