@@ -57,17 +57,28 @@ def polynomial_model(
     gp = model.gp
     ws, wa = gp.mean_split()
     ms = Polynomial(gp.state_exponents, ws, system.state_names)
-    F = tuple(_add(f, ms, e[i]) for i, f in enumerate(F))
-    G = tuple(
-        tuple(_add(g, Polynomial(gp.action_exponents, wa[j], system.state_names), e[i]) for j, g in enumerate(row))
-        for i, row in enumerate(G)
-    )
+    mas = [Polynomial(gp.action_exponents, wa[j], system.state_names) for j in range(len(wa))]
+    F, G = _with_mean(F, G, e, ms, mas)
+    return _fitted_model(model, F, G, e, lo - xi, hi + xi, box_lo, box_hi, info)
+
+
+def _with_mean(F, G, column, ms: Polynomial, mas: list[Polynomial]):
+    """`F + column ms` and `G + column mas` row by row: a GP's polynomial mean (state part `ms`, action gains `mas`)
+    added along one uncertainty direction (`column`, (n,))."""
+    F = tuple(_add(f, ms, column[i]) for i, f in enumerate(F))
+    G = tuple(tuple(_add(g, mas[j], column[i]) for j, g in enumerate(row)) for i, row in enumerate(G))
+    return F, G
+
+
+def _fitted_model(model: LearnedModel, F, G, E, w_lo, w_hi, box_lo, box_hi, info: dict) -> PolynomialModel:
+    """The polynomial model of a fitted learned model: its mean polynomials and the bound `[w_lo, w_hi]` of the rest."""
+    system = model.system
     return PolynomialModel(
         F,
         G,
-        e,
-        lo - xi,
-        hi + xi,
+        E,
+        w_lo,
+        w_hi,
         box_lo,
         box_hi,
         system.action_low,
@@ -123,27 +134,12 @@ def _polynomial_model_box(
         if j in model.action_free:
             wa = np.zeros_like(wa)
         ms = Polynomial(lifted_exponents(gp.state_exponents, sel, n), ws, system.state_names)
-        F = tuple(_add(f, ms, E[i, j]) for i, f in enumerate(F))
-        G = tuple(
-            tuple(
-                _add(g, Polynomial(lifted_exponents(gp.action_exponents, sel, n), wa[jj], system.state_names), E[i, j])
-                for jj, g in enumerate(row)
-            )
-            for i, row in enumerate(G)
-        )
-    return PolynomialModel(
-        F,
-        G,
-        E,
-        lo - xi,
-        hi + xi,
-        box_lo,
-        box_hi,
-        system.action_low,
-        system.action_high,
-        {**info, "source": "gp", "gp_points": len(model.data)},
-        tuple(system.constraints),
-    )
+        mas = [
+            Polynomial(lifted_exponents(gp.action_exponents, sel, n), wa[jj], system.state_names)
+            for jj in range(len(wa))
+        ]
+        F, G = _with_mean(F, G, E[:, j], ms, mas)
+    return _fitted_model(model, F, G, E, lo - xi, hi + xi, box_lo, box_hi, info)
 
 
 def _add(p, q, scale):
