@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from sosrl.barriers.manager import BarrierManager
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.layer import StepRecord
 from sosrl.models.learned import LearnedModel
@@ -79,8 +80,6 @@ class EpisodeUpdater:
             return
         # a system without a polynomial model on a box refuses re-synthesis here, before any work (ValueError)
         self.system.polynomial_nominal()
-        from sosrl.barriers.manager import BarrierManager  # needs pydrake
-
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
         warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
         for k in ("box_lo", "box_hi", "bound_grid"):
