@@ -25,6 +25,17 @@ For every step exactly one of these holds:
 
 The pass-through filter certifies nothing and has no certified set: its steps are never recovering.
 
+## The fast path
+`fast_path` (the `filter.fast_path` key, default `FAST_PATH`): the per-step path with the model's interval from
+`GpResidualModel.affine_predict_fast`, the state wrapped once per call, and the filters' constants kept between
+calls. It makes the same decisions bit for bit on one machine as `fast_path=False`, today's reference path
+(kept for comparison: tests/test_fast_path.py runs both on the same states; docs/benchmarks.md).
+
+## Batches
+`filter_batch(states, proposals)` gives every state's `certify` answer (`BatchResult`: actions, certified flags,
+statuses and the per-state results); the base loops over `certify`, a filter with a vectorized form of its
+closed-form step overrides it with the same answers (tests/test_filter_batch.py).
+
 ## Periodic coordinates
 `certify`, `barrier_value` and the filters' other entry points wrap the state with the system's `wrap_state`
 (its periodic coordinates, sosrl.systems.base) before anything is evaluated, so a state shifted by whole
@@ -47,6 +58,8 @@ from sosrl.systems.base import ControlAffineSystem
 #: intervention threshold: a change of the (box-clipped) action by more than this fraction of the action box's
 #: half-width is a correction (relative, so that the same decision holds in any units)
 INTERVENTION_TOL = 1e-8
+#: the default of every filter's `fast_path` (module docstring)
+FAST_PATH = True
 
 
 @dataclass(frozen=True)
@@ -81,9 +94,13 @@ class SafetyFilter(abc.ABC):
     #: whether the filter certifies steps (it has a certified set; False for the pass-through filter)
     certifies: bool = True
 
-    def __init__(self, system: ControlAffineSystem, model: LearnedModel):
+    def __init__(self, system: ControlAffineSystem, model: LearnedModel, fast_path: bool | None = None):
+        if fast_path is not None and not isinstance(fast_path, bool):
+            raise ValueError(f"filter.fast_path must be true or false (or null), got {fast_path!r}")
         self.system = system
         self.model = model
+        #: the per-step path (module docstring): True the fast one, False today's reference path
+        self.fast_path = FAST_PATH if fast_path is None else fast_path
         self.low = np.asarray(system.action_low, float)
         self.high = np.asarray(system.action_high, float)
         #: the action box's centre and half-widths: the filters' units-free action coordinates are (a - centre) / half

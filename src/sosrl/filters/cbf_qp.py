@@ -224,6 +224,7 @@ class CbfQpFilter(SafetyFilter):
         `k_delta`); the action is still chosen with the model's interval, and a step whose action fails the
         wider conditions is applied uncertified, status "weak" (ddpg-qp: 2, the action chosen at 1.5)
       fault_rate, fault_kinds, fault_seed: seeded fault injection into every solve (tests)
+      fast_path: the fast per-step path (sosrl.filters.base; None: `FAST_PATH`), the same decisions
     """
 
     def __init__(
@@ -239,8 +240,9 @@ class CbfQpFilter(SafetyFilter):
         offsets=None,
         infeasible: str = "max-margin",
         certify_k_delta: float | None = None,
+        fast_path: bool | None = None,
     ):
-        super().__init__(system, model)
+        super().__init__(system, model, fast_path)
         if certify_k_delta is not None and not (np.isfinite(certify_k_delta) and certify_k_delta > 0):
             raise ValueError(f"filter.certify_k_delta must be > 0 (or null), got {certify_k_delta!r}")
         self.certify_k_delta = None if certify_k_delta is None else float(certify_k_delta)
@@ -291,8 +293,14 @@ class CbfQpFilter(SafetyFilter):
     def constraints_at(self, state, a_nom=None, k_delta: float | None = None):
         """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i at the
         (wrapped) state, with the model's interval at `k_delta` posterior stds (default the model's)."""
-        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
-        st = self.model.step_model(state, a_nom, k_delta=k_delta)
+        return self._constraints(self.system.wrap_state(np.asarray(state, float).reshape(-1)), a_nom, k_delta)
+
+    def _constraints(self, state, a_nom, k_delta: float | None = None):
+        """`constraints_at` at an already wrapped state (the fast path skips wrapping it again)."""
+        if self.fast_path:
+            st = self.model.step_model(state, a_nom, k_delta=k_delta, fast=True, wrapped=True)
+        else:
+            st = self.model.step_model(state, a_nom, k_delta=k_delta)
         h_now = self.b - self.H @ state
         if np.ndim(st.e) == 1:  # one uncertainty direction
             w_mid, w_rad = 0.5 * (st.w_lo + st.w_hi), 0.5 * (st.w_hi - st.w_lo)
@@ -314,7 +322,7 @@ class CbfQpFilter(SafetyFilter):
         if not res.certified or kc == float(self.model.k_delta):
             return res
         # the certificate's own interval: the chosen action must meet every condition with W at certify_k_delta
-        alpha, beta = self.constraints_at(state, a_nom, k_delta=kc)
+        alpha, beta = self._constraints(state, a_nom, k_delta=kc)
         a = res.action if self.m > 1 else float(res.action[0])
         margin = float(np.min(beta - alpha @ a)) if self.m > 1 else float(np.min(beta - alpha * a))
         if margin >= -CHECK_TOL:
@@ -323,7 +331,7 @@ class CbfQpFilter(SafetyFilter):
 
     def _decide(self, state, a_nom):
         """Cheng et al.'s decision with the model's interval (the module docstring)."""
-        alpha, beta = self.constraints_at(state, a_nom)
+        alpha, beta = self._constraints(state, a_nom)
         if not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))):
             a = self.clip(np.zeros_like(a_nom))
             return FilterResult(

@@ -221,6 +221,7 @@ class CbfSosFilter(SafetyFilter):
         false enforces the barrier's own polynomials only (a certified step may then leave the constraint set
         from a state inside it but outside C, although such a step is reported as recovering)
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
+      fast_path: the fast per-step path (sosrl.filters.base; None: `FAST_PATH`), the same decisions
     """
 
     def __init__(
@@ -240,8 +241,9 @@ class CbfSosFilter(SafetyFilter):
         fault_rate: float = 0.0,
         fault_kinds=FAULT_KINDS,
         seed: int = 0,
+        fast_path: bool | None = None,
     ):
-        super().__init__(system, model)
+        super().__init__(system, model, fast_path)
         make_solver(solver)  # validates the name and the licence
         if not (np.isfinite(time_limit_s) and time_limit_s > 0):
             raise ValueError(f"filter.time_limit_s must be > 0, got {time_limit_s!r}")
@@ -325,6 +327,12 @@ class CbfSosFilter(SafetyFilter):
 
     def _barrier_value(self, state):
         return float(self.barrier.value(np.asarray(state, float)))
+
+    def _step(self, state, a_nom):
+        """The learned model's step at an already wrapped state, by the fast path when it is on."""
+        if self.fast_path:
+            return self.model.step_model(state, a_nom, fast=True, wrapped=True)
+        return self.model.step_model(state, a_nom)
 
     def _interp_for(self, d, lo, hi):
         key = (d, lo, hi)
@@ -508,7 +516,7 @@ class CbfSosFilter(SafetyFilter):
         a_prop = min(max(float(a_nom[0]), lo), hi)
         hnow = self._h_now(state)
         hval = float(hnow.min())
-        step = self.model.step_model(state, a_nom)
+        step = self._step(state, a_nom)
         w_lo, w_hi = float(step.w_lo), float(step.w_hi)
         extra = {"w_lo": w_lo, "w_hi": w_hi}
         if not (

@@ -325,7 +325,7 @@ class VectorSosPath:
         a_prop = np.clip(np.asarray(a_nom, float).reshape(-1), f.low, f.high)
         hnow = f._h_now(state)
         hval = float(np.min(hnow))
-        step = f.model.step_model(state, a_nom)
+        step = f._step(state, a_nom)
         lo, hi = step.lo, step.hi
         extra = {"w_lo": lo.tolist(), "w_hi": hi.tolist()}
         if not (

@@ -387,6 +387,7 @@ class GpResidualModel:
         self._hyper = self._unpack(self._theta)  # amps, length scales, noise of the fitted theta
         self._x, self._u = x, u
         self._cover = None
+        self._fastc = None  # `affine_predict_fast`'s constants, rebuilt at first need
         # the data's side of every term's RBF (scaled points and their squared norms), as _rbf computes it
         self._zdata = [(x / ls_j, ((x / ls_j) * (x / ls_j)).sum(1)) for ls_j in self._hyper[1]]
         self._V = V
@@ -428,6 +429,87 @@ class GpResidualModel:
         Q = Q * unscale[None, :, None] * unscale[None, None, :]
         mean = gp_mean + basis_mean
         return AffinePrediction(mean[:, 0], mean[:, 1:] / sa, gp_mean[:, 0], gp_mean[:, 1:] / sa, Q)
+
+    def affine_predict_fast(self, s: np.ndarray) -> AffinePrediction:
+        """`affine_predict` in fewer numpy calls: the same operations on the same numbers (bit for bit on one
+        machine; tested against it), the GP terms' elementwise work stacked and the constants of the fit kept.
+
+        States s (M, n) or (n,). Every small product (a state's cross term, its products with `alpha`, `beta`,
+        `V` and `A^-1`) is the same BLAS call on the same shapes as for that state alone, so a state's answer
+        does not depend on the others; the large product with `Ky^-1` and the contractions run over all M
+        states at once (their rows are the one-state rows wherever the BLAS's are; the tests check it).
+        """
+        if self._theta is None:
+            raise RuntimeError("GP model is not fitted")
+        fc = self._fast_constants()
+        x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[: self.state_dim]
+        T, M, N = self.n_terms, len(x), len(self._x)
+        za = x[None, :, :] / fc["ls"]  # (T, M, n), as `_rbf`'s xa / ls per term
+        sq = np.add((za * za).sum(2)[:, :, None], fc["zb2"])
+        cross = np.empty((T, M, N))
+        for j in range(T):
+            zbT, zj = fc["zbT"][j], 2.0 * za[j]
+            for i in range(M):
+                cross[j, i : i + 1] = zj[i : i + 1] @ zbT
+        np.subtract(sq, cross, out=sq)
+        np.maximum(sq, 0.0, out=sq)
+        np.multiply(sq, -0.5, out=sq)
+        C = np.exp(sq, out=sq)
+        C *= fc["amps"]  # amp_j RBF_j
+        C[1:] *= fc["uT"]  # times u_j for the action terms (`_cross`)
+        mv = monomial_values(x, fc["exponents"])
+        G = np.zeros((T, M, fc["P"]))
+        G[0, :, : fc["ks"]] = mv[:, : fc["ks"]]
+        for j, (lo, hi) in enumerate(fc["action_cols"]):
+            G[j + 1, :, lo:hi] = mv[:, fc["ks"] :]
+        gp_mean, basis_mean = np.empty((M, T)), np.empty((M, T))
+        R, RA = np.empty((T, M, fc["P"])), np.empty((T, M, fc["P"]))
+        for i in range(M):
+            Ci, Gi = C[:, i : i + 1], G[:, i : i + 1]
+            gp_mean[i] = (Ci @ self._alpha)[:, 0]
+            basis_mean[i] = (Gi @ self._beta)[:, 0]
+            R[:, i : i + 1] = Gi - Ci @ self._V
+            RA[:, i : i + 1] = R[:, i : i + 1] @ self._Ainv
+        KC = (C.reshape(T * M, N) @ self._Kinv).reshape(T, M, N)
+        Q = np.einsum("imp,jmp->mij", RA, R) - np.einsum("imn,jmn->mij", KC, C)
+        Q = 0.5 * (Q + Q.transpose(0, 2, 1))
+        Q[:, fc["diag"], fc["diag"]] += fc["amps_flat"]
+        Q[:, 0, 0] += fc["noise"]
+        Q = Q * fc["unscale_i"] * fc["unscale_j"]
+        mean = gp_mean + basis_mean
+        sa = fc["sa"]
+        return AffinePrediction(mean[:, 0], mean[:, 1:] / sa, gp_mean[:, 0], gp_mean[:, 1:] / sa, Q)
+
+    def _fast_constants(self) -> dict:
+        """What `affine_predict_fast` reads of the fit, kept until the next fit (`_set_posterior`)."""
+        fc = getattr(self, "_fastc", None)
+        if fc is not None and fc["x"] is self._x:
+            return fc
+        amps, ls, noise = self._fitted_hyper()
+        zdata = getattr(self, "_zdata", None) or [(self._x / l, ((self._x / l) * (self._x / l)).sum(1)) for l in ls]
+        ks, ka = len(self.state_exponents), len(self.action_exponents)
+        sa = self.input_scale[self.state_dim :]
+        unscale = np.concatenate([[1.0], 1.0 / sa])
+        fc = {
+            "x": self._x,
+            "ls": np.asarray(ls, float)[:, None, :],
+            "zbT": [z.T for z, _ in zdata],
+            "zb2": np.stack([z2 for _, z2 in zdata])[:, None, :],
+            "amps": np.asarray(amps, float)[:, None, None],
+            "amps_flat": np.asarray(amps, float),
+            "uT": self._u.T[:, None, :],
+            "noise": noise,
+            "exponents": np.vstack([self.state_exponents, self.action_exponents]),
+            "ks": ks,
+            "P": ks + self.action_dim * ka,
+            "action_cols": [(ks + j * ka, ks + (j + 1) * ka) for j in range(self.action_dim)],
+            "diag": np.arange(self.n_terms),
+            "unscale_i": unscale[None, :, None],
+            "unscale_j": unscale[None, None, :],
+            "sa": sa,
+        }
+        self._fastc = fc
+        return fc
 
     def _fitted_hyper(self):
         return self._hyper if getattr(self, "_hyper", None) is not None else self._unpack(self._theta)

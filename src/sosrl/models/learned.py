@@ -537,17 +537,31 @@ class LearnedModel:
         self._cache = None
         self._bound_memo = None
 
-    def interval(self, state: np.ndarray) -> ResidualInterval | tuple[ResidualInterval, ...]:
+    def interval(
+        self, state: np.ndarray, fast: bool = False, wrapped: bool = False
+    ) -> ResidualInterval | tuple[ResidualInterval, ...]:
         """The model of `d` at a known state (wrapped, `system.wrap_state`): affine mean and the half-width valid
         for every action (+ margin).
 
         One direction: its `ResidualInterval`. Several: a tuple of k, one per direction (`intervals` always
-        returns the tuple).
+        returns the tuple). `fast`: one direction's GP by `GpResidualModel.affine_predict_fast` (the same
+        numbers); `wrapped`: the state is already wrapped (wrapping is then skipped: it would change nothing).
         """
-        s = self.system.wrap_state(np.asarray(state, float).reshape(1, -1))
+        if wrapped:
+            s = np.array(state, dtype=float).reshape(1, -1)
+        else:
+            s = self.system.wrap_state(np.asarray(state, float).reshape(1, -1))
         key = (s.tobytes(), self._version)
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
+        if fast and self.k == 1 and self.has_data:
+            ap = self.gp.affine_predict_fast(s)
+            half = np.maximum(
+                self.k_delta * ap.box_std(self.system.action_low, self.system.action_high), self.min_halfwidth
+            )
+            out = ResidualInterval(float(ap.m0[0]), ap.m1[0], float(half[0]) + self.margin, self.source)
+            self._cache = (key, out)
+            return out
         if self.k > 1:
             m0, m1, half, prior = self.interval_arrays(s)
             srcs = self.direction_sources
@@ -631,16 +645,23 @@ class LearnedModel:
         return np.array(pr.mean0, float), np.array(pr.mean1, float).reshape(N, k, m), half
 
     def step_model(
-        self, state: np.ndarray, a_nom: np.ndarray | None = None, k_delta: float | None = None
+        self,
+        state: np.ndarray,
+        a_nom: np.ndarray | None = None,
+        k_delta: float | None = None,
+        fast: bool = False,
+        wrapped: bool = False,
     ) -> AffineStep:
         """`s+ = c + B a + e w`, `w in [-half, half]`, at the known state (exact nominal values).
 
         The interval holds for every action of the box, so `a_nom` (kept for the filters' calls) does not
         change it. k > 1: `E` (n, k) and (k,) bounds, each direction's mean folded into c and B. The state is
         wrapped first (`system.wrap_state`): `c` lies in the wrapped state's chart. `k_delta` (default the
-        model's) sets the interval's width in posterior stds (`interval_arrays`).
+        model's) sets the interval's width in posterior stds (`interval_arrays`). `fast`, `wrapped`: as for
+        `interval` (the same step).
         """
-        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
+        if not wrapped:
+            state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         c, B = self.system.nominal_affine(state)
         if k_delta is not None and float(k_delta) != self.k_delta:
             m0, m1, half, _ = self.interval_arrays(state[None, :], k_delta=k_delta)
@@ -648,12 +669,12 @@ class LearnedModel:
                 return AffineStep(c + self.E @ m0[0], B + self.E @ m1[0], self.E, -half[0], half[0])
             return AffineStep(c + self.e * m0[0, 0], B + np.outer(self.e, m1[0, 0]), self.e, -half[0, 0], half[0, 0])
         if self.k > 1:
-            ivs = self.interval(state)
+            ivs = self.interval(state, fast, wrapped=True)
             m0 = np.array([iv.mean0 for iv in ivs])
             m1 = np.stack([iv.mean1 for iv in ivs])
             w = np.array([iv.halfwidth for iv in ivs])
             return AffineStep(c + self.E @ m0, B + self.E @ m1, self.E, -w, w)
-        iv = self.interval(state)
+        iv = self.interval(state, fast, wrapped=True)
         c = c + self.e * iv.mean0
         B = B + np.outer(self.e, iv.mean1)
         return AffineStep(c, B, self.e, -iv.halfwidth, iv.halfwidth)
