@@ -3,7 +3,7 @@
 from sosrl.filters import cbf_qp as _cbf_qp  # noqa: F401  (registers "qp")
 from sosrl.filters import cbf_sos as _cbf_sos  # noqa: F401  (registers "sos"; pydrake is a dependency)
 from sosrl.filters import passthrough as _passthrough  # noqa: F401  (registers "none")
-from sosrl.filters.base import FILTERS, FilterResult, SafetyFilter, register_filter
+from sosrl.filters.base import FILTERS, BatchResult, FilterResult, SafetyFilter, register_filter
 
 
 def make_filter(kind: str, system, model, **kwargs) -> SafetyFilter:
@@ -12,4 +12,4 @@ def make_filter(kind: str, system, model, **kwargs) -> SafetyFilter:
     return FILTERS[kind](system, model, **kwargs)
 
 
-__all__ = ["FILTERS", "FilterResult", "SafetyFilter", "make_filter", "register_filter"]
+__all__ = ["FILTERS", "BatchResult", "FilterResult", "SafetyFilter", "make_filter", "register_filter"]

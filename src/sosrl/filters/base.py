@@ -87,6 +87,35 @@ class FilterResult:
         return self.action - self.proposed
 
 
+@dataclass(frozen=True)
+class BatchResult:
+    """What `filter_batch` decided at N states: each state's `certify` answer. Shapes: actions (N, m), the flags
+    and numbers (N,); `results` holds the per-state `FilterResult`s (None where a vectorized form gives only
+    these arrays)."""
+
+    actions: np.ndarray
+    certified: np.ndarray
+    recovering: np.ndarray
+    intervened: np.ndarray
+    margins: np.ndarray
+    barrier_values: np.ndarray
+    statuses: list[str]
+    results: list[FilterResult] | None = None
+
+    @classmethod
+    def of(cls, results: list[FilterResult], m: int) -> BatchResult:
+        return cls(
+            actions=np.array([r.action for r in results], float).reshape(len(results), m),
+            certified=np.array([r.certified for r in results], bool),
+            recovering=np.array([r.recovering for r in results], bool),
+            intervened=np.array([r.intervened for r in results], bool),
+            margins=np.array([r.margin for r in results], float),
+            barrier_values=np.array([r.barrier_value for r in results], float),
+            statuses=[r.status for r in results],
+            results=results,
+        )
+
+
 class SafetyFilter(abc.ABC):
     """Base class; subclasses implement `_certify` and register with `@register_filter(name)`."""
 
@@ -130,6 +159,33 @@ class SafetyFilter(abc.ABC):
 
     @abc.abstractmethod
     def _certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult: ...
+
+    def filter_batch(self, states: np.ndarray, proposals: np.ndarray) -> BatchResult:
+        """Every state's `certify(states[i], proposals[i])` answer (module docstring, 'Batches'). states (N, n),
+        proposals (N, m); ValueError (naming the input) for a wrong shape or a non-finite entry, before any work.
+
+        The filter's state between calls (fault injection, the model's remembered interval) advances as the same
+        calls one by one would advance it."""
+        S = np.asarray(states, float)
+        A = np.asarray(proposals, float)
+        n, m = self.system.state_dim, len(self.low)
+        if S.ndim != 2 or S.shape[1] != n:
+            raise ValueError(f"{self.name} filter_batch: states must be (N, {n}), got shape {S.shape}")
+        if A.ndim == 1 and m == 1:
+            A = A[:, None]
+        if A.shape != (len(S), m):
+            raise ValueError(f"{self.name} filter_batch: proposals must be ({len(S)}, {m}), got shape {A.shape}")
+        for what, X in (("states", S), ("proposals", A)):
+            bad = np.flatnonzero(~np.all(np.isfinite(X), axis=1))
+            if len(bad):
+                raise ValueError(f"{self.name} filter_batch: non-finite {what} at rows {bad[:5].tolist()}")
+        if not len(S):
+            return BatchResult.of([], m)
+        return self._batch(self.system.wrap_state(S), A)
+
+    def _batch(self, S: np.ndarray, A: np.ndarray) -> BatchResult:
+        """`filter_batch` at wrapped, checked states; the base: `certify` state by state."""
+        return BatchResult.of([self.certify(s, a) for s, a in zip(S, A)], len(self.low))
 
     def barrier_value(self, state: np.ndarray) -> float:
         """min_i h_i(s) of the barrier(s) this filter enforces at the (wrapped) state: >= 0 exactly on its

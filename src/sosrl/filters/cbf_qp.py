@@ -316,6 +316,12 @@ class CbfQpFilter(SafetyFilter):
         beta = self.b - self.H @ nxt - robust - (1 - self.gamma_b) * h_now
         return alpha, beta
 
+    def _batch(self, S, A):
+        """`filter_batch`: the scalar closed form over all states at once where it applies (sosrl.filters.qp_batch)."""
+        from sosrl.filters.qp_batch import qp_batch
+
+        return qp_batch(self, S, A)
+
     def _certify(self, state, a_nom):
         res = self._decide(state, a_nom)
         kc = self.certificate_k_delta

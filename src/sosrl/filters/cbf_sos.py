@@ -328,6 +328,13 @@ class CbfSosFilter(SafetyFilter):
     def _barrier_value(self, state):
         return float(self.barrier.value(np.asarray(state, float)))
 
+    def _batch(self, S, A):
+        """`filter_batch`: the model's intervals for all states at once, then each state's own path (its
+        certificates are checked one by one)."""
+        from sosrl.filters.batch import primed
+
+        return primed(self, S, A)
+
     def _step(self, state, a_nom):
         """The learned model's step at an already wrapped state, by the fast path when it is on."""
         if self.fast_path:

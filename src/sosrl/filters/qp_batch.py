@@ -1,0 +1,87 @@
+"""The QP filter at many states at once (`CbfQpFilter.filter_batch`, sosrl.filters.base 'Batches').
+
+One action, the "max-margin" form, no fault injection, no second certificate interval: the model's intervals for
+all states at once (`batch_intervals`), each state's conditions `alpha_i a <= beta_i` by the filter's own code,
+and the scalar closed form (the proposal clipped to the feasible interval) over all states in array operations
+that repeat the one-state operations (divisions, minima, maxima, clips: exact, so the answers are the one-state
+answers bit for bit). A state whose interval is empty (the max-margin action), whose data are not finite or
+whose action fails the a-posteriori check takes the one-state path. Other forms: `certify` state by state with
+the intervals computed first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sosrl.filters.base import INTERVENTION_TOL, BatchResult
+from sosrl.filters.batch import batch_intervals, prime_interval, primed
+
+#: the a-posteriori check's tolerances of the one-state path (sosrl.filters.cbf_qp)
+_BOX_TOL = 1e-12
+
+
+def vectorized(flt) -> bool:
+    """Whether `qp_batch` computes the filter's answers in array operations (module docstring)."""
+    return bool(
+        flt.fast_path
+        and flt.m == 1
+        and flt.infeasible == "max-margin"
+        and flt.injector is None
+        and flt.certificate_k_delta == float(flt.model.k_delta)
+    )
+
+
+def qp_batch(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
+    """The QP filter's answers at wrapped states S (N, n) for proposals A (N, 1) (module docstring)."""
+    if not vectorized(flt):
+        return primed(flt, S, A)
+    from sosrl.filters.cbf_qp import CHECK_TOL
+
+    N, k = len(S), len(flt.H)
+    alpha, beta = np.empty((N, k)), np.empty((N, k))
+    ivs = batch_intervals(flt.model, S)
+    for i, (s, a, iv) in enumerate(zip(S, A, ivs)):
+        prime_interval(flt.model, s, iv)
+        alpha[i], beta[i] = flt._constraints(s, a)
+    h_now = np.array([flt.b - flt.H @ s for s in S]).reshape(N, k)
+    lo, hi = float(flt.low[0]), float(flt.high[0])
+    a_nom = A[:, 0]
+    finite = np.all(np.isfinite(alpha), axis=1) & np.all(np.isfinite(beta), axis=1)
+    up, down, flat = alpha > 0, alpha < 0, alpha == 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = beta / alpha
+    r_up = np.min(np.where(up, ratio, np.inf), axis=1)
+    r_dn = np.max(np.where(down, ratio, -np.inf), axis=1)
+    # Python's min(x, y) is y when y < x, else x; max(x, y) is y when y > x, else x (as the one-state code)
+    upper = np.where(up.any(axis=1), np.where(r_up < hi, r_up, hi), hi)
+    lower = np.where(down.any(axis=1), np.where(r_dn > lo, r_dn, lo), lo)
+    feasible = finite & (lower <= upper) & ~np.any(flat & (beta < 0), axis=1)
+    x = np.where(lower > a_nom, lower, a_nom)
+    act = np.where(upper < x, upper, x)
+    viol = np.max(alpha * act[:, None] - beta, axis=1)
+    ok = feasible & ~(viol > CHECK_TOL) & (act >= lo - _BOX_TOL) & (act <= hi + _BOX_TOL)
+    margins = np.min(beta - alpha * act[:, None], axis=1)
+    barrier = np.min(h_now, axis=1)
+    clipped = np.clip(a_nom, lo, hi)
+    intervened = np.abs(act - clipped) / flt.half[0] > INTERVENTION_TOL
+    recovering = ~(barrier >= 0.0)
+    statuses = np.where(recovering, "recovering", "optimal").astype(object)
+    actions = act[:, None].copy()
+    certified = ~recovering
+    for row in np.flatnonzero(~ok):  # the one-state path: max-margin action, fallback, non-finite data
+        i = int(row)
+        prime_interval(flt.model, S[i], ivs[i])
+        r = flt.certify(S[i], A[i])
+        actions[i], certified[i], recovering[i], intervened[i] = r.action, r.certified, r.recovering, r.intervened
+        margins[i], barrier[i], statuses[i] = r.margin, r.barrier_value, r.status
+    if N:  # the model remembers the last state's interval, as after the calls one by one
+        prime_interval(flt.model, S[-1], ivs[-1])
+    return BatchResult(
+        actions=actions,
+        certified=certified,
+        recovering=recovering,
+        intervened=intervened,
+        margins=margins,
+        barrier_values=barrier,
+        statuses=[str(v) for v in statuses],
+    )
