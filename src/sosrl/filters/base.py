@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import abc
 import copy
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -141,14 +142,17 @@ class SafetyFilter(abc.ABC):
         uncertified step (module docstring). ValueError for a non-finite state or proposal."""
         state = np.asarray(state, float).reshape(-1)
         a_nom = np.asarray(a_nom, float).reshape(-1)
-        if not np.all(np.isfinite(state)):
+        if not all(map(math.isfinite, state.tolist())):
             raise ValueError(f"{self.name} filter: non-finite state {state!r}")
-        if not np.all(np.isfinite(a_nom)):
+        if not all(map(math.isfinite, a_nom.tolist())):
             raise ValueError(f"{self.name} filter: non-finite proposed action {a_nom!r}")
         state = self.system.wrap_state(state)
         t0 = time.perf_counter()
         res = self._certify(state, a_nom)
         dt = time.perf_counter() - t0
+        if self.fast_path and not (self.certifies and not res.barrier_value >= 0.0):
+            object.__setattr__(res, "solve_time_s", dt)  # a fresh result of `_certify`: no copy needed
+            return res
         fields = {**res.__dict__, "solve_time_s": dt}
         if self.certifies and not res.barrier_value >= 0.0:
             # outside C: the condition no longer keeps the successor in C (module docstring)

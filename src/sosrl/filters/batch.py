@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from sosrl.filters.base import BatchResult
+from sosrl.grids import box_vertices
 from sosrl.models.gp import AffinePrediction
 from sosrl.models.learned import LearnedModel, ResidualInterval
 
@@ -24,7 +25,7 @@ def batch_intervals(model: LearnedModel, S: np.ndarray) -> list:
     lo, hi = model.system.action_low, model.system.action_high
     if model.k == 1:
         ap = model.gp.affine_predict_fast(S)
-        half = np.maximum(model.k_delta * _rows(ap, lambda a: a.box_std(lo, hi)), model.min_halfwidth)
+        half = np.maximum(model.k_delta * _box_std_rows(ap.Q, lo, hi), model.min_halfwidth)
         src = model.source
         return [ResidualInterval(float(ap.m0[i]), ap.m1[i], float(half[i]) + model.margin, src) for i in range(len(S))]
     return _several(model, S)
@@ -52,7 +53,7 @@ def _several(model: LearnedModel, S: np.ndarray) -> list:
             std = _rows(ap, lambda a: a.std(np.zeros(model.system.action_dim)))
             m1[use, j, :] = 0.0
         else:
-            std = _rows(ap, lambda a: a.box_std(lo, hi))
+            std = _box_std_rows(ap.Q, lo, hi)
             m1[use, j, :] = ap.m1[use]
         m0[use, j] = ap.m0[use]
         half[use, j] = np.maximum(model.k_delta * std[use], model.min_halfwidths[j])
@@ -69,6 +70,15 @@ def _several(model: LearnedModel, S: np.ndarray) -> list:
         )
         for i in range(N)
     ]
+
+
+def _box_std_rows(Q: np.ndarray, low, high) -> np.ndarray:
+    """`AffinePrediction.box_std` state by state (N,): its contraction per state, as for one state (`_rows`),
+    the rest over all states."""
+    V = box_vertices(low, high)
+    V = np.concatenate([np.ones((len(V), 1)), V], axis=1)
+    var = np.concatenate([np.einsum("vi,nij,vj->nv", V, Q[i : i + 1], V) for i in range(len(Q))])
+    return np.sqrt(np.maximum(var.max(axis=1), 0.0))
 
 
 def _rows(ap: AffinePrediction, fn) -> np.ndarray:

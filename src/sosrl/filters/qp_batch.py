@@ -37,13 +37,9 @@ def qp_batch(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
         return primed(flt, S, A)
     from sosrl.filters.cbf_qp import CHECK_TOL
 
-    N, k = len(S), len(flt.H)
-    alpha, beta = np.empty((N, k)), np.empty((N, k))
+    N = len(S)
     ivs = batch_intervals(flt.model, S)
-    for i, (s, a, iv) in enumerate(zip(S, A, ivs)):
-        prime_interval(flt.model, s, iv)
-        alpha[i], beta[i] = flt._constraints(s, a)
-    h_now = np.array([flt.b - flt.H @ s for s in S]).reshape(N, k)
+    alpha, beta, h_now = _conditions(flt, S, A, ivs)
     lo, hi = float(flt.low[0]), float(flt.high[0])
     a_nom = A[:, 0]
     finite = np.all(np.isfinite(alpha), axis=1) & np.all(np.isfinite(beta), axis=1)
@@ -85,3 +81,34 @@ def qp_batch(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
         barrier_values=barrier,
         statuses=[str(v) for v in statuses],
     )
+
+
+def _conditions(flt, S: np.ndarray, A: np.ndarray, ivs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(alpha, beta, h(s)) (N, k) of every state, as `CbfQpFilter._constraints` computes them for one: the
+    matrix products per state, the elementwise rest over all states (one uncertainty direction; several: the
+    filter's own code per state)."""
+    N, k, H = len(S), len(flt.H), flt.H
+    model = flt.model
+    if model.k > 1:
+        alpha, beta = np.empty((N, k)), np.empty((N, k))
+        for i, (s, a, iv) in enumerate(zip(S, A, ivs)):
+            prime_interval(model, s, iv)
+            alpha[i], beta[i] = flt._constraints(s, a)
+        return alpha, beta, np.array([flt.b - H @ s for s in S]).reshape(N, k)
+    nominal = [flt.system.nominal_affine(s) for s in S]
+    e = model.e
+    mean0 = np.array([iv.mean0 for iv in ivs])
+    mean1 = np.array([iv.mean1 for iv in ivs]).reshape(N, -1)
+    hw = np.array([iv.halfwidth for iv in ivs])
+    c = np.array([cb[0] for cb in nominal]) + e[None, :] * mean0[:, None]  # the step's c + e mean0
+    B = np.array([cb[1] for cb in nominal]) + e[None, :, None] * mean1[:, None, :]  # B + outer(e, mean1)
+    w_lo, w_hi = -hw, hw
+    w_mid, w_rad = 0.5 * (w_lo + w_hi), 0.5 * (w_hi - w_lo)
+    robust = np.abs(H @ e)[None, :] * w_rad[:, None]
+    nxt = c + e[None, :] * w_mid[:, None]
+    alpha = np.array([(H @ B[i]).reshape(-1) for i in range(N)]).reshape(N, k)
+    Hn = np.array([H @ nxt[i] for i in range(N)]).reshape(N, k)
+    h_now = flt.b[None, :] - np.array([H @ s for s in S]).reshape(N, k)
+    beta = flt.b[None, :] - Hn - robust - (1 - flt.gamma_b) * h_now
+    prime_interval(model, S[-1], ivs[-1])
+    return alpha, beta, h_now

@@ -84,9 +84,18 @@ class AffinePrediction:
     def box_std(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """max over the action box [low, high] of the std (N,): at a vertex, the variance being convex in a."""
         V = box_vertices(low, high)
-        V = np.concatenate([np.ones((len(V), 1)), V], axis=1)  # (2^m, m+1)
+        return self.vertex_std(np.concatenate([np.ones((len(V), 1)), V], axis=1))
+
+    def vertex_std(self, V: np.ndarray) -> np.ndarray:
+        """`box_std` from the rows `[1, vertex]` (2^m, m+1) of the box's vertices (`vertex_rows`)."""
         var = np.einsum("vi,nij,vj->nv", V, self.Q, V)
         return np.sqrt(np.maximum(var.max(axis=1), 0.0))
+
+
+def vertex_rows(low, high) -> np.ndarray:
+    """The rows `[1, vertex]` (2^m, m+1) of the vertices of the action box [low, high], as `box_std` builds them."""
+    V = box_vertices(low, high)
+    return np.concatenate([np.ones((len(V), 1)), V], axis=1)
 
 
 class GpResidualModel:

@@ -70,7 +70,7 @@ from math import erf, sqrt
 
 import numpy as np
 
-from sosrl.models.gp import GpResidualModel, box_vertices
+from sosrl.models.gp import GpResidualModel, box_vertices, vertex_rows
 from sosrl.models.polynomial_model import PolynomialModel
 from sosrl.polynomial import Polynomial, monomial_values
 from sosrl.systems.base import AffineStep, ControlAffineSystem, DirectionInputs
@@ -555,10 +555,11 @@ class LearnedModel:
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
         if fast and self.k == 1 and self.has_data:
+            V = getattr(self, "_vertex_rows", None)  # the action box's vertices as box_std builds them, kept
+            if V is None:
+                V = self._vertex_rows = vertex_rows(self.system.action_low, self.system.action_high)
             ap = self.gp.affine_predict_fast(s)
-            half = np.maximum(
-                self.k_delta * ap.box_std(self.system.action_low, self.system.action_high), self.min_halfwidth
-            )
+            half = np.maximum(self.k_delta * ap.vertex_std(V), self.min_halfwidth)
             out = ResidualInterval(float(ap.m0[0]), ap.m1[0], float(half[0]) + self.margin, self.source)
             self._cache = (key, out)
             return out
