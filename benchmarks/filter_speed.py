@@ -26,11 +26,12 @@ from sosrl.models.learned import reference_model
 from sosrl.systems import make_system
 
 
-def bench_set(system, n: int, seed: int):
-    """(model, states (n, dim), proposals (n, m)): `sosrl bench filter`'s default set."""
+def bench_set(system, n: int, seed: int, **rollout):
+    """(model, states (n, dim), proposals (n, m)): `sosrl bench filter`'s default set (`rollout`: `gains` and
+    `noise_std` of `reference_model` for a system without `rollout_gains`)."""
     rng = np.random.default_rng(seed)
     n_ep = int(np.ceil(n / system.episode_steps))
-    model, data = reference_model(system, n_episodes=n_ep, seed=seed)
+    model, data = reference_model(system, n_episodes=n_ep, seed=seed, **rollout)
     S, A = data["states"], data["actions"]
     idx = rng.permutation(len(S))[:n] if len(S) > n else np.arange(len(S))
     half = 0.5 * (np.asarray(system.action_high, float) - np.asarray(system.action_low, float))
@@ -71,6 +72,45 @@ def time_batch(flt, S, A, repeats: int):
     return np.array(out), answers
 
 
+#: the per-step path's parts reported by --profile: (label, function name, file suffix)
+PARTS = (
+    ("certify (all)", "certify", "filters/base.py"),
+    ("model step (c, B, W)", "step_model", "models/learned.py"),
+    ("GP interval W(s)", "interval", "models/learned.py"),
+    ("GP prediction", "affine_predict_fast", "models/gp.py"),
+    ("GP prediction (reference)", "affine_predict", "models/gp.py"),
+    ("several GPs' arrays", "interval_arrays", "models/learned.py"),
+    ("QP conditions", "_constraints", "filters/cbf_qp.py"),
+    ("QP closed form", "solve_scalar_cbf_qp", "filters/cbf_qp.py"),
+    ("SOS closed-form certificate fill", "_closed_step1", "filters/cbf_sos.py"),
+    ("SOS closed-form certificate fill (several)", "_closed_certificate", "filters/cbf_sos_vector.py"),
+    ("SOS certificate check", "check_candidate", "sos/template.py"),
+    ("SOS exact proposal", "nearest_safe_point", "barriers/oracle.py"),
+    ("SOS exact margin", "min_on_interval", "barriers/oracle.py"),
+)
+
+
+def profile(flt, S, A) -> dict:
+    """cProfile over `certify` at every state (the interval cache cleared): cumulative ms per call of each part
+    in `PARTS` (profiled time: every call costs more than unprofiled, the fractions are what it tells)."""
+    import cProfile
+    import pstats
+
+    pr = cProfile.Profile()
+    for s, a in zip(S, A):
+        flt.model.clear_cache()
+        pr.enable()
+        flt.certify(s, a)
+        pr.disable()
+    stats = pstats.Stats(pr).stats  # type: ignore[attr-defined]
+    out = {}
+    for label, name, suffix in PARTS:
+        cum = sum(v[3] for (file, _line, fn), v in stats.items() if fn == name and file.endswith(suffix))
+        if cum:
+            out[label] = 1e3 * cum / len(S)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--system", default="pendulum")
@@ -79,6 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--barrier", default="default", help="the SOS filter's barrier (default: the system's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--profile", action="store_true", help="also print where the fast path's time goes (cProfile)")
     args = ap.parse_args(argv)
     settings = limit_threads(1)
     system = make_system(args.system)
@@ -110,6 +151,14 @@ def main(argv=None) -> int:
         }
         table[kind]["same_decisions"] = bool(same)
         table[kind]["batch_ms_per_call"] = (tb * 1e3).tolist()
+        if args.profile:
+            for path, flt in filters.items():
+                parts = profile(flt, S, A)
+                table[kind][f"profile_{path}"] = parts
+                total = parts["certify (all)"]
+                print(f"  {kind} {path} path, profiled ms per call (share of certify):")
+                for label, ms in parts.items():
+                    print(f"    {label:<44} {ms:8.4f}  {ms / total:6.1%}")
     if args.json is not None:
         args.json.write_text(json.dumps(table, indent=2))
     return 0

@@ -15,6 +15,7 @@ from sosrl.bench import boundary_states
 from sosrl.filters import make_filter
 from sosrl.filters.base import FAST_PATH
 from sosrl.models.learned import reference_model
+from sosrl.systems import make_system
 from sosrl.systems.pendulum import PendulumSystem
 
 
@@ -108,3 +109,18 @@ def test_fast_gp_prediction_is_the_reference_prediction(learned):
         for name in ("m0", "m1", "r0", "r1", "Q"):
             assert np.array_equal(getattr(ref, name), getattr(one, name)), name
             assert np.array_equal(getattr(ref, name)[0], getattr(batch, name)[i]), (name, i)
+
+
+@pytest.mark.parametrize("kind", ["qp", "sos"])
+def test_fast_and_reference_paths_decide_the_same_with_several_directions(kind):
+    system = make_system("car-following")
+    model, data = reference_model(system, n_episodes=1, seed=0)
+    fast = make_filter(kind, system, model, fast_path=True)
+    old = make_filter(kind, system, model, fast_path=False)
+    rng = np.random.default_rng(13)
+    lo, hi = (np.asarray(v, float) for v in system.model_box)
+    # states of a rollout and of the whole model box (most of them outside the certified set)
+    S = np.vstack([data["states"][rng.choice(len(data["states"]), 40)], rng.uniform(lo, hi, size=(40, len(lo)))])
+    A = rng.uniform(1.5 * system.action_low, 1.5 * system.action_high, size=(80, system.action_dim))
+    statuses = _compare(fast, old, S, A)
+    assert len(statuses) > 1, statuses

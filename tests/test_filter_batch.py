@@ -66,6 +66,8 @@ def test_batch_gives_every_states_certify_answer(learned, kind, opts):
     batch = flt.filter_batch(S, A)
     assert batch.actions.shape == (300, 1) and len(batch.statuses) == 300
     statuses = _assert_same(batch, flt, S, A)
+    if kind == "qp" and not opts:  # the vectorized closed form, its max-margin rows and recovering steps
+        assert {"optimal", "slack", "recovering"} <= set(statuses), statuses
     if kind != "none":
         assert {"nearest", "optimal", "slack", "weak", "recovering"} & set(statuses), statuses
         assert len(statuses) > 1, statuses  # corrections and accepted proposals alike

@@ -4,8 +4,9 @@ One action, the "max-margin" form, no fault injection, no second certificate int
 all states at once (`batch_intervals`), each state's conditions `alpha_i a <= beta_i` by the filter's own code,
 and the scalar closed form (the proposal clipped to the feasible interval) over all states in array operations
 that repeat the one-state operations (divisions, minima, maxima, clips: exact, so the answers are the one-state
-answers bit for bit). A state whose interval is empty (the max-margin action), whose data are not finite or
-whose action fails the a-posteriori check takes the one-state path. Other forms: `certify` state by state with
+answers bit for bit); a state whose feasible interval is empty gets the max-margin action by the one-state
+function. A state whose data are not finite or whose action fails the a-posteriori check takes the one-state
+path. Other forms: `certify` state by state with
 the intervals computed first.
 """
 
@@ -35,7 +36,7 @@ def qp_batch(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
     """The QP filter's answers at wrapped states S (N, n) for proposals A (N, 1) (module docstring)."""
     if not vectorized(flt):
         return primed(flt, S, A)
-    from sosrl.filters.cbf_qp import CHECK_TOL
+    from sosrl.filters.cbf_qp import CHECK_TOL, SLACK_TOL, solve_scalar_cbf_qp
 
     N = len(S)
     ivs = batch_intervals(flt.model, S)
@@ -53,18 +54,24 @@ def qp_batch(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
     lower = np.where(down.any(axis=1), np.where(r_dn > lo, r_dn, lo), lo)
     feasible = finite & (lower <= upper) & ~np.any(flat & (beta < 0), axis=1)
     x = np.where(lower > a_nom, lower, a_nom)
-    act = np.where(upper < x, upper, x)
+    act = np.where(feasible, np.where(upper < x, upper, x), 0.0)
+    slack = np.zeros(len(S))
+    for row in np.flatnonzero(finite & ~feasible):  # no action meets every condition: the max-margin action
+        i = int(row)
+        act[i], slack[i] = solve_scalar_cbf_qp(alpha[i], beta[i], float(a_nom[i]), lo, hi)
     viol = np.max(alpha * act[:, None] - beta, axis=1)
-    ok = feasible & ~(viol > CHECK_TOL) & (act >= lo - _BOX_TOL) & (act <= hi + _BOX_TOL)
+    ok = finite & ~(viol > slack + CHECK_TOL) & (act >= lo - _BOX_TOL) & (act <= hi + _BOX_TOL)
+    slack = np.where(slack > SLACK_TOL, slack, 0.0)
     margins = np.min(beta - alpha * act[:, None], axis=1)
     barrier = np.min(h_now, axis=1)
     clipped = np.clip(a_nom, lo, hi)
     intervened = np.abs(act - clipped) / flt.half[0] > INTERVENTION_TOL
+    decided = slack <= SLACK_TOL  # certified by the conditions; a step from outside the polytope is recovering
     recovering = ~(barrier >= 0.0)
-    statuses = np.where(recovering, "recovering", "optimal").astype(object)
+    statuses = np.where(decided, np.where(recovering, "recovering", "optimal"), "slack").astype(object)
     actions = act[:, None].copy()
-    certified = ~recovering
-    for row in np.flatnonzero(~ok):  # the one-state path: max-margin action, fallback, non-finite data
+    certified = decided & ~recovering
+    for row in np.flatnonzero(~ok):  # the one-state path: the declared fallback, non-finite data
         i = int(row)
         prime_interval(flt.model, S[i], ivs[i])
         r = flt.certify(S[i], A[i])

@@ -564,7 +564,7 @@ class LearnedModel:
             self._cache = (key, out)
             return out
         if self.k > 1:
-            m0, m1, half, prior = self.interval_arrays(s)
+            m0, m1, half, prior = self.interval_arrays(s, fast=fast)
             srcs = self.direction_sources
             fallback = "bound" if self.prior_bound is not None else "prior"
             out = tuple(
@@ -588,13 +588,14 @@ class LearnedModel:
         return iv if isinstance(iv, tuple) else (iv,)
 
     def interval_arrays(
-        self, states: np.ndarray, k_delta: float | None = None, margin: bool = True
+        self, states: np.ndarray, k_delta: float | None = None, margin: bool = True, fast: bool = False
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every direction's interval at many states (N, n): `(mean0 (N, k), mean1 (N, k, m), halfwidth (N, k),
         prior (N, k) bool)`, `d_j` in `mean0_j + mean1_j . a -+ halfwidth_j` for every action of the box.
 
         `k_delta` (default the model's) sets the width in posterior stds; `margin` adds the response rule's
         margins. `prior` marks the entries that come from the prior (no fitted GP, or an ambiguous switch).
+        `fast`: the GPs by `GpResidualModel.affine_predict_fast` (the same numbers).
         """
         S = np.atleast_2d(np.asarray(states, float))
         kd = self.k_delta if k_delta is None else float(k_delta)
@@ -616,7 +617,7 @@ class LearnedModel:
             if not (self.learn and gp.is_fitted):
                 continue
             Z, amb = self.inputs[j].features(S)
-            ap = gp.affine_predict(Z)
+            ap = gp.affine_predict_fast(Z) if fast else gp.affine_predict(Z)
             use = ~amb
             if j in self.action_free:  # its GP saw a zero action: the mean and std there, for every action
                 std = ap.std(np.zeros(self.system.action_dim))
