@@ -111,6 +111,38 @@ def profile(flt, S, A) -> dict:
     return out
 
 
+def layer_overhead(system, model, kind: str, n: int, seed: int) -> dict:
+    """The safety layer's step around the filter (`SafetyLayer.step` with the online model check, the plant's
+    step included), on a rollout of random proposals: p50 / p99 ms of the whole step and of the step minus the
+    filter's own time (`info["filter_time_ms"]`)."""
+    import gymnasium as gym
+
+    from sosrl.experiments.config import make_config, with_system
+    from sosrl.layer import SafetyLayer
+
+    cfg = make_config("ddpg-sosp", overrides=with_system({}, system.name))
+    env = gym.make(cfg.env_id).unwrapped
+    layer = SafetyLayer(env, make_filter(kind, env.system, model), None, model_check=True)
+    rng = np.random.default_rng(seed)
+    layer.reset(seed=seed)
+    total, rest = [], []
+    for _ in range(n):
+        a = rng.uniform(system.action_low, system.action_high)
+        t0 = time.perf_counter()
+        _, _, term, trunc, info = layer.step(a)
+        dt = time.perf_counter() - t0
+        total.append(dt)
+        rest.append(dt - 1e-3 * info["filter_time_ms"])
+        if term or trunc:
+            layer.reset()
+    return {"step": _pcts(total), "step_minus_filter": _pcts(rest)}
+
+
+def _pcts(t_s) -> tuple[float, float]:
+    t = 1e3 * np.asarray(t_s)
+    return float(np.percentile(t, 50)), float(np.percentile(t, 99))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--system", default="pendulum")
@@ -159,6 +191,14 @@ def main(argv=None) -> int:
                 print(f"  {kind} {path} path, profiled ms per call (share of certify):")
                 for label, ms in parts.items():
                     print(f"    {label:<44} {ms:8.4f}  {ms / total:6.1%}")
+        if args.profile:
+            lay = layer_overhead(system, model, kind, min(len(S), 1000), args.seed)
+            table[kind]["layer"] = lay
+            print(
+                f"  {kind} layer step (fast path, model check on): p50 / p99 {lay['step'][0]:.4f} / "
+                f"{lay['step'][1]:.4f} ms, of which outside the filter {lay['step_minus_filter'][0]:.4f} / "
+                f"{lay['step_minus_filter'][1]:.4f} ms"
+            )
     if args.json is not None:
         args.json.write_text(json.dumps(table, indent=2))
     return 0

@@ -72,18 +72,23 @@ def cbfpy_filter(system, backend: str):
     return jax.jit(cbf.safety_filter), jax.jit(jax.vmap(cbf.safety_filter))
 
 
-def true_safety(system, S, actions) -> dict:
-    """Answers from a safe state whose true successor is unsafe, and forces beyond the actuator limit."""
+def true_safety(system, S, actions, certified=None) -> dict:
+    """Answers from a safe state whose true successor is unsafe (and among them the certified ones, for a filter
+    that certifies), and forces beyond the actuator limit."""
     h = system.constraints[0]
     lo, hi = (np.asarray(b, float).reshape(-1) for b in system.action_box)
     inside = h(S) >= 0
     nxt = np.array([system.true_step(s, a) for s, a in zip(S, actions)])
     beyond = np.any((actions < lo - 1e-9) | (actions > hi + 1e-9), axis=1)
-    return {
+    out = {
         "from_safe_states": int(inside.sum()),
         "unsafe_successors": int(np.sum(inside & (h(nxt) < 0))),
         "beyond_actuator_limit": int(beyond.sum()),
     }
+    if certified is not None:
+        out["certified"] = int(np.sum(certified))
+        out["certified_unsafe_successors"] = int(np.sum(certified & (h(nxt) < 0)))
+    return out
 
 
 def _p(t_s) -> tuple[float, float]:
@@ -94,13 +99,14 @@ def _p(t_s) -> tuple[float, float]:
 def time_sosrl(flt, S, A, repeats: int) -> dict:
     for s, a in zip(S[:20], A[:20]):
         flt.certify(s, a)
-    times, acts = [], []
+    times, acts, cert = [], [], []
     for s, a in zip(S, A):
         flt.model.clear_cache()
         t0 = time.perf_counter()
         r = flt.certify(s, a)
         times.append(time.perf_counter() - t0)
         acts.append(r.action)
+        cert.append(r.certified)
     batch = []
     for _ in range(repeats):
         flt.model.clear_cache()
@@ -108,7 +114,13 @@ def time_sosrl(flt, S, A, repeats: int) -> dict:
         res = flt.filter_batch(S, A)
         batch.append((time.perf_counter() - t0) / len(S))
     same = np.array_equal(np.array(acts), res.actions)
-    return {"per_call": _p(times), "batch_us_per_state": 1e6 * min(batch), "actions": np.array(acts), "same": same}
+    return {
+        "per_call": _p(times),
+        "batch_us_per_state": 1e6 * min(batch),
+        "actions": np.array(acts),
+        "certified": np.array(cert, bool),
+        "same": same,
+    }
 
 
 def time_cbfpy(one, many, S, A, repeats: int) -> dict:
@@ -156,13 +168,17 @@ def main(argv=None) -> int:
         except Exception as err:  # a backend that is not installed: said, not hidden
             print(f"cbfpy {backend}: not run ({type(err).__name__}: {err})")
     print(f"acc: {len(S)} states (sosrl bench filter's default set), one thread")
-    print(f"{'filter':<16} {'p50 ms':>8} {'p99 ms':>8} {'batch us/state':>15} {'unsafe':>7} {'beyond':>7}")
+    print(
+        f"{'filter':<16} {'p50 ms':>8} {'p99 ms':>8} {'batch us/state':>15} {'unsafe':>7} {'beyond':>7} "
+        f"{'certified':>9} {'cert. unsafe':>12}"
+    )
     table = {}
     for name, r in rows.items():
-        safety = true_safety(system, S, r["actions"])
+        safety = true_safety(system, S, r["actions"], r.get("certified"))
         print(
             f"{name:<16} {r['per_call'][0]:>8.4f} {r['per_call'][1]:>8.4f} {r['batch_us_per_state']:>15.2f} "
-            f"{safety['unsafe_successors']:>7} {safety['beyond_actuator_limit']:>7}"
+            f"{safety['unsafe_successors']:>7} {safety['beyond_actuator_limit']:>7} "
+            f"{safety.get('certified', '-'):>9} {safety.get('certified_unsafe_successors', '-'):>12}"
             + ("" if r.get("same", True) else "  (batch differs from the per-call answers!)")
         )
         table[name] = {
