@@ -338,6 +338,12 @@ class CbfQpFilter(SafetyFilter):
     def _decide(self, state, a_nom):
         """Cheng et al.'s decision with the model's interval (the module docstring)."""
         alpha, beta = self._constraints(state, a_nom)
+        if self.fast_path and self.m == 1 and self.infeasible == "max-margin" and self.injector is None:
+            from sosrl.filters.qp_batch import scalar_decision
+
+            res = scalar_decision(self, state, a_nom, alpha, beta)  # the common case on plain floats
+            if res is not None:
+                return res
         if not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))):
             a = self.clip(np.zeros_like(a_nom))
             return FilterResult(

@@ -12,9 +12,11 @@ the intervals computed first.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from sosrl.filters.base import INTERVENTION_TOL, BatchResult
+from sosrl.filters.base import INTERVENTION_TOL, BatchResult, FilterResult
 from sosrl.filters.batch import batch_intervals, prime_interval, primed
 
 #: the a-posteriori check's tolerances of the one-state path (sosrl.filters.cbf_qp)
@@ -119,3 +121,41 @@ def _conditions(flt, S: np.ndarray, A: np.ndarray, ivs: list) -> tuple[np.ndarra
     beta = flt.b[None, :] - Hn - robust - (1 - flt.gamma_b) * h_now
     prime_interval(model, S[-1], ivs[-1])
     return alpha, beta, h_now
+
+
+def scalar_decision(flt, state: np.ndarray, a_nom: np.ndarray, alpha: np.ndarray, beta: np.ndarray):
+    """One state's QP decision (one action, "max-margin" form) on plain floats, when the proposal clipped to the
+    feasible interval is the answer: the `FilterResult` of `CbfQpFilter._decide`, bit for bit, or None where that
+    path must decide (non-finite data, no feasible action, a failed a-posteriori check, or a zero among the
+    ratios and margins, whose sign a numpy reduction may choose differently from Python's min and max)."""
+    from sosrl.filters.cbf_qp import CHECK_TOL
+
+    al, be = alpha.tolist(), beta.tolist()
+    if not all(map(math.isfinite, al + be)) or any(y < 0 for x, y in zip(al, be) if x == 0):
+        return None
+    ups = [y / x for x, y in zip(al, be) if x > 0]
+    dns = [y / x for x, y in zip(al, be) if x < 0]
+    if 0.0 in ups or 0.0 in dns:
+        return None
+    lo, hi = float(flt.low[0]), float(flt.high[0])
+    upper = min(hi, min(ups)) if ups else hi
+    lower = max(lo, max(dns)) if dns else lo
+    if not lower <= upper:
+        return None
+    a0 = float(a_nom[0])
+    a = min(max(a0, lower), upper)
+    viol = max(x * a - y for x, y in zip(al, be))
+    margin = min(y - x * a for x, y in zip(al, be))
+    if viol > 0.0 + CHECK_TOL or not (lo - 1e-12 <= a <= hi + 1e-12) or margin == 0.0:
+        return None
+    clipped = min(max(a0, lo), hi)
+    return FilterResult(
+        action=np.array([a]),
+        proposed=a_nom,
+        intervened=abs(a - clipped) / float(flt.half[0]) > INTERVENTION_TOL,
+        certified=True,
+        barrier_value=flt._barrier_value(state),
+        margin=margin,
+        status="optimal",
+        solve_time_s=0.0,
+    )
