@@ -118,3 +118,27 @@ def test_bad_batch_input_is_refused_by_name(learned):
         flt.filter_batch(S, np.zeros((3, 1)))
     empty = flt.filter_batch(np.zeros((0, 2)), np.zeros((0, 1)))
     assert empty.actions.shape == (0, 1) and empty.statuses == []
+
+
+class _PlainModel:
+    """A model through the filters' plain interface only (`step_model(state, a_nom)`), no batch of its own."""
+
+    def __init__(self, model):
+        self.inner, self.k_delta = model, model.k_delta
+
+    def step_model(self, state, a_nom=None, k_delta=None):
+        return self.inner.step_model(state, a_nom, k_delta=k_delta)
+
+    def clear_cache(self):
+        self.inner.clear_cache()
+
+
+@pytest.mark.parametrize("kind", ["qp", "sos"])
+def test_batch_and_fast_path_with_a_model_of_the_plain_interface(learned, kind):
+    system, model = learned
+    plain = make_filter(kind, system, _PlainModel(model))
+    ref = make_filter(kind, system, model, fast_path=False)
+    S, A = _states(system, model, make_filter("sos", system, model).barrier, 40, seed=17)
+    batch = plain.filter_batch(S, A)
+    _assert_same(batch, ref, S, A)
+    assert not vectorized(plain)

@@ -95,7 +95,7 @@ def prime_interval(model: LearnedModel, s: np.ndarray, interval) -> None:
 
 def primed(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
     """`certify` state by state, the model's intervals computed for all states first (exactly the same)."""
-    if not flt.fast_path:
+    if not (flt.fast_path and isinstance(flt.model, LearnedModel)):
         return BatchResult.of([flt.certify(s, a) for s, a in zip(S, A)], len(flt.low))
     out = []
     for s, a, iv in zip(S, A, batch_intervals(flt.model, S)):

@@ -47,6 +47,7 @@ from pydrake.solvers import ClarabelSolver, CommonSolverOption, MathematicalProg
 
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 from sosrl.grids import box_grid
+from sosrl.models.learned import LearnedModel
 
 #: slack below this counts as zero (the constraints hold to numerical precision)
 SLACK_TOL = 1e-9
@@ -297,7 +298,7 @@ class CbfQpFilter(SafetyFilter):
 
     def _constraints(self, state, a_nom, k_delta: float | None = None):
         """`constraints_at` at an already wrapped state (the fast path skips wrapping it again)."""
-        if self.fast_path:
+        if self.fast_path and isinstance(self.model, LearnedModel):
             st = self.model.step_model(state, a_nom, k_delta=k_delta, fast=True, wrapped=True)
         else:
             st = self.model.step_model(state, a_nom, k_delta=k_delta)

@@ -61,6 +61,7 @@ from sosrl.barriers.oracle import min_on_interval, nearest_safe_point
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 from sosrl.filters.cbf_sos_vector import VectorSosPath
+from sosrl.models.learned import LearnedModel
 from sosrl.polynomial import monomial_exponents
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
 from sosrl.sos.interval import quadratic_interval_certificate
@@ -336,8 +337,9 @@ class CbfSosFilter(SafetyFilter):
         return primed(self, S, A)
 
     def _step(self, state, a_nom):
-        """The learned model's step at an already wrapped state, by the fast path when it is on."""
-        if self.fast_path:
+        """The learned model's step at an already wrapped state, by the fast path when it is on (a model other
+        than a `LearnedModel` is asked through the plain interface, `step_model(state, a_nom)`)."""
+        if self.fast_path and isinstance(self.model, LearnedModel):
             return self.model.step_model(state, a_nom, fast=True, wrapped=True)
         return self.model.step_model(state, a_nom)
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from sosrl.filters.base import INTERVENTION_TOL, BatchResult, FilterResult
 from sosrl.filters.batch import batch_intervals, prime_interval, primed
+from sosrl.models.learned import LearnedModel
 
 #: the a-posteriori check's tolerances of the one-state path (sosrl.filters.cbf_qp)
 _BOX_TOL = 1e-12
@@ -27,6 +28,7 @@ def vectorized(flt) -> bool:
     """Whether `qp_batch` computes the filter's answers in array operations (module docstring)."""
     return bool(
         flt.fast_path
+        and isinstance(flt.model, LearnedModel)
         and flt.m == 1
         and flt.infeasible == "max-margin"
         and flt.injector is None
