@@ -25,6 +25,17 @@ For every step exactly one of these holds:
 
 The pass-through filter certifies nothing and has no certified set: its steps are never recovering.
 
+## The fast path
+`fast_path` (the `filter.fast_path` key, default `FAST_PATH`): the per-step path with the model's interval from
+`GpResidualModel.affine_predict_fast`, the state wrapped once per call, and the filters' constants kept between
+calls. It makes the same decisions bit for bit on one machine as `fast_path=False`, today's reference path
+(kept for comparison: tests/test_fast_path.py runs both on the same states; docs/benchmarks.md).
+
+## Batches
+`filter_batch(states, proposals)` gives every state's `certify` answer (`BatchResult`: actions, certified flags,
+statuses and the per-state results); the base loops over `certify`, a filter with a vectorized form of its
+closed-form step overrides it with the same answers (tests/test_filter_batch.py).
+
 ## Periodic coordinates
 `certify`, `barrier_value` and the filters' other entry points wrap the state with the system's `wrap_state`
 (its periodic coordinates, sosrl.systems.base) before anything is evaluated, so a state shifted by whole
@@ -35,6 +46,7 @@ from __future__ import annotations
 
 import abc
 import copy
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -47,6 +59,8 @@ from sosrl.systems.base import ControlAffineSystem
 #: intervention threshold: a change of the (box-clipped) action by more than this fraction of the action box's
 #: half-width is a correction (relative, so that the same decision holds in any units)
 INTERVENTION_TOL = 1e-8
+#: the default of every filter's `fast_path` (module docstring)
+FAST_PATH = True
 
 
 @dataclass(frozen=True)
@@ -74,6 +88,35 @@ class FilterResult:
         return self.action - self.proposed
 
 
+@dataclass(frozen=True)
+class BatchResult:
+    """What `filter_batch` decided at N states: each state's `certify` answer. Shapes: actions (N, m), the flags
+    and numbers (N,); `results` holds the per-state `FilterResult`s (None where a vectorized form gives only
+    these arrays)."""
+
+    actions: np.ndarray
+    certified: np.ndarray
+    recovering: np.ndarray
+    intervened: np.ndarray
+    margins: np.ndarray
+    barrier_values: np.ndarray
+    statuses: list[str]
+    results: list[FilterResult] | None = None
+
+    @classmethod
+    def of(cls, results: list[FilterResult], m: int) -> BatchResult:
+        return cls(
+            actions=np.array([r.action for r in results], float).reshape(len(results), m),
+            certified=np.array([r.certified for r in results], bool),
+            recovering=np.array([r.recovering for r in results], bool),
+            intervened=np.array([r.intervened for r in results], bool),
+            margins=np.array([r.margin for r in results], float),
+            barrier_values=np.array([r.barrier_value for r in results], float),
+            statuses=[r.status for r in results],
+            results=results,
+        )
+
+
 class SafetyFilter(abc.ABC):
     """Base class; subclasses implement `_certify` and register with `@register_filter(name)`."""
 
@@ -81,9 +124,13 @@ class SafetyFilter(abc.ABC):
     #: whether the filter certifies steps (it has a certified set; False for the pass-through filter)
     certifies: bool = True
 
-    def __init__(self, system: ControlAffineSystem, model: LearnedModel):
+    def __init__(self, system: ControlAffineSystem, model: LearnedModel, fast_path: bool | None = None):
+        if fast_path is not None and not isinstance(fast_path, bool):
+            raise ValueError(f"filter.fast_path must be true or false (or null), got {fast_path!r}")
         self.system = system
         self.model = model
+        #: the per-step path (module docstring): True the fast one, False today's reference path
+        self.fast_path = FAST_PATH if fast_path is None else fast_path
         self.low = np.asarray(system.action_low, float)
         self.high = np.asarray(system.action_high, float)
         #: the action box's centre and half-widths: the filters' units-free action coordinates are (a - centre) / half
@@ -95,14 +142,17 @@ class SafetyFilter(abc.ABC):
         uncertified step (module docstring). ValueError for a non-finite state or proposal."""
         state = np.asarray(state, float).reshape(-1)
         a_nom = np.asarray(a_nom, float).reshape(-1)
-        if not np.all(np.isfinite(state)):
+        if not all(map(math.isfinite, state.tolist())):
             raise ValueError(f"{self.name} filter: non-finite state {state!r}")
-        if not np.all(np.isfinite(a_nom)):
+        if not all(map(math.isfinite, a_nom.tolist())):
             raise ValueError(f"{self.name} filter: non-finite proposed action {a_nom!r}")
         state = self.system.wrap_state(state)
         t0 = time.perf_counter()
         res = self._certify(state, a_nom)
         dt = time.perf_counter() - t0
+        if self.fast_path and not (self.certifies and not res.barrier_value >= 0.0):
+            object.__setattr__(res, "solve_time_s", dt)  # a fresh result of `_certify`: no copy needed
+            return res
         fields = {**res.__dict__, "solve_time_s": dt}
         if self.certifies and not res.barrier_value >= 0.0:
             # outside C: the condition no longer keeps the successor in C (module docstring)
@@ -113,6 +163,33 @@ class SafetyFilter(abc.ABC):
 
     @abc.abstractmethod
     def _certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult: ...
+
+    def filter_batch(self, states: np.ndarray, proposals: np.ndarray) -> BatchResult:
+        """Every state's `certify(states[i], proposals[i])` answer (module docstring, 'Batches'). states (N, n),
+        proposals (N, m); ValueError (naming the input) for a wrong shape or a non-finite entry, before any work.
+
+        The filter's state between calls (fault injection, the model's remembered interval) advances as the same
+        calls one by one would advance it."""
+        S = np.asarray(states, float)
+        A = np.asarray(proposals, float)
+        n, m = self.system.state_dim, len(self.low)
+        if S.ndim != 2 or S.shape[1] != n:
+            raise ValueError(f"{self.name} filter_batch: states must be (N, {n}), got shape {S.shape}")
+        if A.ndim == 1 and m == 1:
+            A = A[:, None]
+        if A.shape != (len(S), m):
+            raise ValueError(f"{self.name} filter_batch: proposals must be ({len(S)}, {m}), got shape {A.shape}")
+        for what, X in (("states", S), ("proposals", A)):
+            bad = np.flatnonzero(~np.all(np.isfinite(X), axis=1))
+            if len(bad):
+                raise ValueError(f"{self.name} filter_batch: non-finite {what} at rows {bad[:5].tolist()}")
+        if not len(S):
+            return BatchResult.of([], m)
+        return self._batch(self.system.wrap_state(S), A)
+
+    def _batch(self, S: np.ndarray, A: np.ndarray) -> BatchResult:
+        """`filter_batch` at wrapped, checked states; the base: `certify` state by state."""
+        return BatchResult.of([self.certify(s, a) for s, a in zip(S, A)], len(self.low))
 
     def barrier_value(self, state: np.ndarray) -> float:
         """min_i h_i(s) of the barrier(s) this filter enforces at the (wrapped) state: >= 0 exactly on its

@@ -61,6 +61,7 @@ from sosrl.barriers.oracle import min_on_interval, nearest_safe_point
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
 from sosrl.filters.cbf_sos_vector import VectorSosPath
+from sosrl.models.learned import LearnedModel
 from sosrl.polynomial import monomial_exponents
 from sosrl.sos import FAULT_KINDS, FaultInjector, SosTemplate, make_solver
 from sosrl.sos.interval import quadratic_interval_certificate
@@ -221,6 +222,7 @@ class CbfSosFilter(SafetyFilter):
         false enforces the barrier's own polynomials only (a certified step may then leave the constraint set
         from a state inside it but outside C, although such a step is reported as recovering)
       fault_rate, fault_kinds, seed: seeded fault injection into every solve (tests)
+      fast_path: the fast per-step path (sosrl.filters.base; None: `FAST_PATH`), the same decisions
     """
 
     def __init__(
@@ -240,8 +242,9 @@ class CbfSosFilter(SafetyFilter):
         fault_rate: float = 0.0,
         fault_kinds=FAULT_KINDS,
         seed: int = 0,
+        fast_path: bool | None = None,
     ):
-        super().__init__(system, model)
+        super().__init__(system, model, fast_path)
         make_solver(solver)  # validates the name and the licence
         if not (np.isfinite(time_limit_s) and time_limit_s > 0):
             raise ValueError(f"filter.time_limit_s must be > 0, got {time_limit_s!r}")
@@ -325,6 +328,20 @@ class CbfSosFilter(SafetyFilter):
 
     def _barrier_value(self, state):
         return float(self.barrier.value(np.asarray(state, float)))
+
+    def _batch(self, S, A):
+        """`filter_batch`: the model's intervals for all states at once, then each state's own path (its
+        certificates are checked one by one)."""
+        from sosrl.filters.batch import primed
+
+        return primed(self, S, A)
+
+    def _step(self, state, a_nom):
+        """The learned model's step at an already wrapped state, by the fast path when it is on (a model other
+        than a `LearnedModel` is asked through the plain interface, `step_model(state, a_nom)`)."""
+        if self.fast_path and isinstance(self.model, LearnedModel):
+            return self.model.step_model(state, a_nom, fast=True, wrapped=True)
+        return self.model.step_model(state, a_nom)
 
     def _interp_for(self, d, lo, hi):
         key = (d, lo, hi)
@@ -508,7 +525,7 @@ class CbfSosFilter(SafetyFilter):
         a_prop = min(max(float(a_nom[0]), lo), hi)
         hnow = self._h_now(state)
         hval = float(hnow.min())
-        step = self.model.step_model(state, a_nom)
+        step = self._step(state, a_nom)
         w_lo, w_hi = float(step.w_lo), float(step.w_hi)
         extra = {"w_lo": w_lo, "w_hi": w_hi}
         if not (

@@ -66,7 +66,7 @@ import logging
 
 import numpy as np
 
-from sosrl.models.gp import GpResidualModel
+from sosrl.models.gp import GpResidualModel, vertex_rows
 from sosrl.models.intervals import CHECK_TOL, ModelCheck, ResidualInterval, TransitionStore, k_delta_probability
 from sosrl.models.online_check import ResponseRules
 from sosrl.models.priors import (
@@ -275,19 +275,34 @@ class LearnedModel(ResponseRules):
         self._cache = None
         self._bound_memo = None
 
-    def interval(self, state: np.ndarray) -> ResidualInterval | tuple[ResidualInterval, ...]:
+    def interval(
+        self, state: np.ndarray, fast: bool = False, wrapped: bool = False
+    ) -> ResidualInterval | tuple[ResidualInterval, ...]:
         """The model of `d` at a known state (wrapped, `system.wrap_state`): affine mean and the half-width valid
         for every action (+ margin).
 
         One direction: its `ResidualInterval`. Several: a tuple of k, one per direction (`intervals` always
-        returns the tuple).
+        returns the tuple). `fast`: one direction's GP by `GpResidualModel.affine_predict_fast` (the same
+        numbers); `wrapped`: the state is already wrapped (wrapping is then skipped: it would change nothing).
         """
-        s = self.system.wrap_state(np.asarray(state, float).reshape(1, -1))
+        if wrapped:
+            s = np.array(state, dtype=float).reshape(1, -1)
+        else:
+            s = self.system.wrap_state(np.asarray(state, float).reshape(1, -1))
         key = (s.tobytes(), self._version)
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
+        if fast and self.k == 1 and self.has_data:
+            V = getattr(self, "_vertex_rows", None)  # the action box's vertices as box_std builds them, kept
+            if V is None:
+                V = self._vertex_rows = vertex_rows(self.system.action_low, self.system.action_high)
+            ap = self.gp.affine_predict_fast(s)
+            half = np.maximum(self.k_delta * ap.vertex_std(V), self.min_halfwidth)
+            out = ResidualInterval(float(ap.m0[0]), ap.m1[0], float(half[0]) + self.margin, self.source)
+            self._cache = (key, out)
+            return out
         if self.k > 1:
-            m0, m1, half, prior = self.interval_arrays(s)
+            m0, m1, half, prior = self.interval_arrays(s, fast=fast)
             srcs = self.direction_sources
             fallback = "bound" if self.prior_bound is not None else "prior"
             out = tuple(
@@ -311,13 +326,14 @@ class LearnedModel(ResponseRules):
         return iv if isinstance(iv, tuple) else (iv,)
 
     def interval_arrays(
-        self, states: np.ndarray, k_delta: float | None = None, margin: bool = True
+        self, states: np.ndarray, k_delta: float | None = None, margin: bool = True, fast: bool = False
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every direction's interval at many states (N, n): `(mean0 (N, k), mean1 (N, k, m), halfwidth (N, k),
         prior (N, k) bool)`, `d_j` in `mean0_j + mean1_j . a -+ halfwidth_j` for every action of the box.
 
         `k_delta` (default the model's) sets the width in posterior stds; `margin` adds the response rule's
         margins. `prior` marks the entries that come from the prior (no fitted GP, or an ambiguous switch).
+        `fast`: the GPs by `GpResidualModel.affine_predict_fast` (the same numbers).
         """
         S = np.atleast_2d(np.asarray(states, float))
         kd = self.k_delta if k_delta is None else float(k_delta)
@@ -339,7 +355,7 @@ class LearnedModel(ResponseRules):
             if not (self.learn and gp.is_fitted):
                 continue
             Z, amb = self.inputs[j].features(S)
-            ap = gp.affine_predict(Z)
+            ap = gp.affine_predict_fast(Z) if fast else gp.affine_predict(Z)
             use = ~amb
             if j in self.action_free:  # its GP saw a zero action: the mean and std there, for every action
                 std = ap.std(np.zeros(self.system.action_dim))
@@ -369,16 +385,23 @@ class LearnedModel(ResponseRules):
         return np.array(pr.mean0, float), np.array(pr.mean1, float).reshape(N, k, m), half
 
     def step_model(
-        self, state: np.ndarray, a_nom: np.ndarray | None = None, k_delta: float | None = None
+        self,
+        state: np.ndarray,
+        a_nom: np.ndarray | None = None,
+        k_delta: float | None = None,
+        fast: bool = False,
+        wrapped: bool = False,
     ) -> AffineStep:
         """`s+ = c + B a + e w`, `w in [-half, half]`, at the known state (exact nominal values).
 
         The interval holds for every action of the box, so `a_nom` (kept for the filters' calls) does not
         change it. k > 1: `E` (n, k) and (k,) bounds, each direction's mean folded into c and B. The state is
         wrapped first (`system.wrap_state`): `c` lies in the wrapped state's chart. `k_delta` (default the
-        model's) sets the interval's width in posterior stds (`interval_arrays`).
+        model's) sets the interval's width in posterior stds (`interval_arrays`). `fast`, `wrapped`: as for
+        `interval` (the same step).
         """
-        state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
+        if not wrapped:
+            state = self.system.wrap_state(np.asarray(state, float).reshape(-1))
         c, B = self.system.nominal_affine(state)
         if k_delta is not None and float(k_delta) != self.k_delta:
             m0, m1, half, _ = self.interval_arrays(state[None, :], k_delta=k_delta)
@@ -386,12 +409,12 @@ class LearnedModel(ResponseRules):
                 return AffineStep(c + self.E @ m0[0], B + self.E @ m1[0], self.E, -half[0], half[0])
             return AffineStep(c + self.e * m0[0, 0], B + np.outer(self.e, m1[0, 0]), self.e, -half[0, 0], half[0, 0])
         if self.k > 1:
-            ivs = self.interval(state)
+            ivs = self.interval(state, fast, wrapped=True)
             m0 = np.array([iv.mean0 for iv in ivs])
             m1 = np.stack([iv.mean1 for iv in ivs])
             w = np.array([iv.halfwidth for iv in ivs])
             return AffineStep(c + self.E @ m0, B + self.E @ m1, self.E, -w, w)
-        iv = self.interval(state)
+        iv = self.interval(state, fast, wrapped=True)
         c = c + self.e * iv.mean0
         B = B + np.outer(self.e, iv.mean1)
         return AffineStep(c, B, self.e, -iv.halfwidth, iv.halfwidth)
