@@ -90,7 +90,7 @@ def _rows(ap: AffinePrediction, fn) -> np.ndarray:
 def prime_interval(model: LearnedModel, s: np.ndarray, interval) -> None:
     """Make `interval` the model's remembered interval at the wrapped state s (n,): `LearnedModel.interval` keeps
     the last state's answer under `(state bytes, model version)`, and returns it for that state."""
-    model._cache = ((np.asarray(s, float).reshape(1, -1).tobytes(), model._version), interval)
+    model.remember_interval(s, interval)
 
 
 def primed(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:

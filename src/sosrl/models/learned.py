@@ -275,6 +275,11 @@ class LearnedModel(ResponseRules):
         self._cache = None
         self._bound_memo = None
 
+    def remember_interval(self, state: np.ndarray, interval) -> None:
+        """Make `interval` (computed elsewhere for this model version, e.g. by a batch over many states) the
+        remembered answer of `interval` at the wrapped state (n,), which the next query at that state returns."""
+        self._cache = ((np.asarray(state, float).reshape(1, -1).tobytes(), self._version), interval)
+
     def interval(
         self, state: np.ndarray, fast: bool = False, wrapped: bool = False
     ) -> ResidualInterval | tuple[ResidualInterval, ...]:
