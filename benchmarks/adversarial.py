@@ -40,6 +40,7 @@ from sosrl.config.text import parse_overrides
 from sosrl.experiments.config import make_config
 from sosrl.experiments.model_audit import (
     ADVERSARIAL_POLICIES,
+    ROLLOUT_COUNTS,
     adversarial_check,
     boundary_starts,
     collect_episodes,
@@ -48,17 +49,7 @@ from sosrl.experiments.model_audit import (
 from sosrl.systems.registry import system_spec
 
 ALGOS = {"sos": "ddpg-sosp", "qp": "ddpg-qp"}
-TOTALS = (
-    "rollouts",
-    "steps",
-    "certified_steps",
-    "certified_outside_W",
-    "certified_outside_W_from_inside",
-    "certified_unsafe",
-    "certified_unsafe_from_inside",
-    "unsafe_steps",
-    "uncertified_steps",
-)
+TOTALS = ROLLOUT_COUNTS
 
 
 def fixed_check(args, env_id: str, flt_name: str, data_policy: str, seed: int) -> dict:

@@ -364,6 +364,20 @@ def boundary_starts(flt, system, candidates: np.ndarray, n: int, rng: np.random.
 ADVERSARIAL_POLICIES = ("constant+", "constant-", "bang-bang-4", "bang-bang-20", "outward", "pumping")
 
 
+#: the counts of an adversarial check (`fixed_barrier_check`, `adversarial_check`), summed over seeds by benchmarks
+ROLLOUT_COUNTS = (
+    "rollouts",
+    "steps",
+    "certified_steps",
+    "certified_outside_W",
+    "certified_outside_W_from_inside",
+    "certified_unsafe",
+    "certified_unsafe_from_inside",
+    "unsafe_steps",
+    "uncertified_steps",
+)
+
+
 def fixed_barrier_check(
     model: LearnedModel,
     flt,
@@ -381,20 +395,7 @@ def fixed_barrier_check(
     (a start outside it has no certificate to keep: the prior bounds hold on the model box only)."""
     layer = SafetyLayer(env, flt, None, model_check=False)
     rng = np.random.default_rng(40_000 + seed)
-    out = dict.fromkeys(
-        (
-            "rollouts",
-            "steps",
-            "certified_steps",
-            "certified_outside_W",
-            "certified_outside_W_from_inside",
-            "certified_unsafe",
-            "certified_unsafe_from_inside",
-            "unsafe_steps",
-            "uncertified_steps",
-        ),
-        0,
-    )
+    out = dict.fromkeys(ROLLOUT_COUNTS, 0)
     out["worst_excess_certified"] = 0.0
     return _count_rollouts(layer, model, np.atleast_2d(starts), policies, steps, rng, out)
 
