@@ -41,25 +41,13 @@ def polynomial_model(
         "margin": model.margin,
     }
     if not model.has_data:
-        return PolynomialModel(
-            F,
-            G,
-            e,
-            lo - xi,
-            hi + xi,
-            box_lo,
-            box_hi,
-            system.action_low,
-            system.action_high,
-            {**info, "source": model.source},
-            tuple(system.constraints),
-        )
+        return _polynomial_of(model, F, G, e, lo - xi, hi + xi, box_lo, box_hi, {**info, "source": model.source})
     gp = model.gp
     ws, wa = gp.mean_split()
     ms = Polynomial(gp.state_exponents, ws, system.state_names)
     mas = [Polynomial(gp.action_exponents, wa[j], system.state_names) for j in range(len(wa))]
     F, G = _with_mean(F, G, e, ms, mas)
-    return _fitted_model(model, F, G, e, lo - xi, hi + xi, box_lo, box_hi, info)
+    return _polynomial_of(model, F, G, e, lo - xi, hi + xi, box_lo, box_hi, _fitted(model, info))
 
 
 def _with_mean(F, G, column, ms: Polynomial, mas: list[Polynomial]):
@@ -70,8 +58,13 @@ def _with_mean(F, G, column, ms: Polynomial, mas: list[Polynomial]):
     return F, G
 
 
-def _fitted_model(model: LearnedModel, F, G, E, w_lo, w_hi, box_lo, box_hi, info: dict) -> PolynomialModel:
-    """The polynomial model of a fitted learned model: its mean polynomials and the bound `[w_lo, w_hi]` of the rest."""
+def _fitted(model: LearnedModel, info: dict) -> dict:
+    """The polynomial model's info for a fitted learned model."""
+    return {**info, "source": "gp", "gp_points": len(model.data)}
+
+
+def _polynomial_of(model: LearnedModel, F, G, E, w_lo, w_hi, box_lo, box_hi, info: dict) -> PolynomialModel:
+    """The polynomial model of `model` from its mean polynomials and the bound `[w_lo, w_hi]` of the rest."""
     system = model.system
     return PolynomialModel(
         F,
@@ -83,7 +76,7 @@ def _fitted_model(model: LearnedModel, F, G, E, w_lo, w_hi, box_lo, box_hi, info
         box_hi,
         system.action_low,
         system.action_high,
-        {**info, "source": "gp", "gp_points": len(model.data)},
+        info,
         tuple(system.constraints),
     )
 
@@ -112,19 +105,7 @@ def _polynomial_model_box(
             )
     lo, hi = residual_bound(model, S)
     if not model.has_data:
-        return PolynomialModel(
-            F,
-            G,
-            E,
-            lo - xi,
-            hi + xi,
-            box_lo,
-            box_hi,
-            system.action_low,
-            system.action_high,
-            {**info, "source": "prior"},
-            tuple(system.constraints),
-        )
+        return _polynomial_of(model, F, G, E, lo - xi, hi + xi, box_lo, box_hi, {**info, "source": "prior"})
     n = system.state_dim
     for j, gp in enumerate(model.gps):
         if not (model.learn and gp.is_fitted):
@@ -139,7 +120,7 @@ def _polynomial_model_box(
             for jj in range(len(wa))
         ]
         F, G = _with_mean(F, G, E[:, j], ms, mas)
-    return _fitted_model(model, F, G, E, lo - xi, hi + xi, box_lo, box_hi, info)
+    return _polynomial_of(model, F, G, E, lo - xi, hi + xi, box_lo, box_hi, _fitted(model, info))
 
 
 def _add(p, q, scale):
