@@ -20,7 +20,7 @@ LAYERS = [
     {"layer", "agents", "compensator"},
     {"config"},
     {"pipeline"},
-    {"safe_env"},
+    {"safe_env", "safe_vec_env"},
     {"experiments", "bench"},
     {"plots"},
     {"commands", "cli", "__init__", "__main__"},

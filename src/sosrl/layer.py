@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from sosrl.filters.base import SafetyFilter
+from sosrl.filters.base import FilterResult, SafetyFilter
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,17 @@ class StepRecord:
     @property
     def a_cbf(self) -> np.ndarray:
         return self.action - self.a_nom
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """A step's nominal action before the filter (`SafetyLayer.propose`): the wrapped state s, the agent's a_RL,
+    the compensator's abar_phi(s) and their sum a_nom = a_RL + abar_phi(s). Shapes: state (n,), actions (m,)."""
+
+    state: np.ndarray
+    a_rl: np.ndarray
+    a_bar: np.ndarray
+    a_nom: np.ndarray
 
 
 class SafetyLayer(gym.Wrapper):
@@ -145,6 +156,13 @@ class SafetyLayer(gym.Wrapper):
         }
 
     def step(self, action):
+        prop = self.propose(action)
+        return self.apply(prop, self.filter.certify(prop.state, prop.a_nom))
+
+    def propose(self, action) -> Proposal:
+        """The first half of `step`: the checks, the (wrapped) state and the nominal action a_RL + abar_phi(s) the
+        filter is to certify; nothing is applied. `apply` takes it with the filter's answer (a vectorised env
+        certifies many proposals in one `filter_batch` call between the two)."""
         plant = self.env.unwrapped
         if hasattr(plant, "check_can_step"):  # the package's env: its ordering and action checks come first
             plant.check_can_step()
@@ -155,11 +173,15 @@ class SafetyLayer(gym.Wrapper):
         s = np.asarray(self.env.unwrapped.state, dtype=float).copy()
         if not np.all(np.isfinite(s)):
             raise ValueError(f"safety layer: the plant state is non-finite {s!r}")
-        system = self.filter.system
-        s = system.wrap_state(s)  # once per step, for everything below (module docstring)
+        s = self.filter.system.wrap_state(s)  # once per step, for everything below (module docstring)
         a_bar = self._compensation(s, a_rl)
-        a_nom = a_rl + a_bar
-        res = self.filter.certify(s, a_nom)
+        return Proposal(s, a_rl, a_bar, a_rl + a_bar)
+
+    def apply(self, prop: Proposal, res: FilterResult):
+        """The second half of `step`: apply the filter's answer `res` for `prop` to the plant, check the model,
+        record the step; returns what `step` returns."""
+        s, a_rl, a_bar, a_nom = prop.state, prop.a_rl, prop.a_bar, prop.a_nom
+        system = self.filter.system
         applied = res.action.astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         s1 = system.wrap_state(np.asarray(self.env.unwrapped.state, dtype=float))

@@ -121,13 +121,22 @@ class SafeEnv(gym.Wrapper):
         self._episode_over = False
         update = None
         for recs in pending:
-            ep = len(self.updates) + 1
-            row = episode_row(ep, recs, self.system, self.filtered)
-            update = self._updater.update(recs, ep)
-            row.update(update_columns(update, self.filtered))
-            self.updates.append(update)
-            self.episode_rows.append(row)
+            update = close_episode(recs, self._updater, self.system, self.filtered, self.updates, self.episode_rows)
         return update
+
+
+def close_episode(
+    records: list[StepRecord], updater: EpisodeUpdater, system, filtered: bool, updates: list, rows: list
+) -> EpisodeUpdate:
+    """The between-episode work for one closed episode, numbered after the `updates` so far: its result row (the
+    runner's episode metrics) and its EpisodeUpdate, appended to `rows` and `updates`; returns the update."""
+    ep = len(updates) + 1
+    row = episode_row(ep, records, system, filtered)
+    update = updater.update(records, ep)
+    row.update(update_columns(update, filtered))
+    updates.append(update)
+    rows.append(row)
+    return update
 
 
 def make_safe_env(system_id: str = "pendulum", filter: str = "sos", **options) -> SafeEnv:
@@ -142,17 +151,22 @@ def make_safe_env(system_id: str = "pendulum", filter: str = "sos", **options) -
     ValueError. The agent-side keys (`agent.*` other than `observation`, `observation_scale`,
     `intervention_penalty`) have no effect here: the agent is the caller's.
     """
+    return SafeEnv(safe_env_config(system_id, filter, options, "make_safe_env"))
+
+
+def safe_env_config(system_id: str, filter: str, options: dict, caller: str) -> RunConfig:
+    """The resolved configuration of `caller(system_id, filter=filter, **options)` (make_safe_env's arguments);
+    ValueError for an unknown filter, a filter.kind option or a bad key or value."""
     if filter not in FILTER_ALGOS:
         raise ValueError(f"filter must be one of {', '.join(FILTER_ALGOS)}; got {filter!r}")
     if "filter.kind" in options or "filter" in options:
-        raise ValueError("choose the filter with make_safe_env(..., filter=...), not with a filter.kind option")
+        raise ValueError(f"choose the filter with {caller}(..., filter=...), not with a filter.kind option")
     options = dict(options)
     recipe = options.pop("recipe", None)
     seed = options.pop("seed", 0)
-    cfg = make_config(
+    return make_config(
         FILTER_ALGOS[filter], seed=seed, episodes=1, overrides=with_system(options, system_id), recipe=recipe
     )
-    return SafeEnv(cfg)
 
 
-__all__ = ["FILTER_ALGOS", "SafeEnv", "make_safe_env"]
+__all__ = ["FILTER_ALGOS", "SafeEnv", "close_episode", "make_safe_env", "safe_env_config"]
