@@ -29,12 +29,11 @@ CI; a reduced version is in tests/test_model_check.py.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import time
-from pathlib import Path
 
 import numpy as np
+from json_lines import add_output_options, line_writer
 
 from sosrl.config.text import parse_overrides
 from sosrl.experiments.config import make_config
@@ -122,26 +121,12 @@ def main() -> None:
         default="resynthesized",
         help="re-synthesis check: 'resynthesized' (as the run) or a preset name of the system",
     )
-    ap.add_argument("--json", default=None, help="also append every line to this file")
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override of the checked runs (repeatable), e.g. filter.certify_k_delta=3",
-    )
+    add_output_options(ap, "config override of the checked runs (repeatable), e.g. filter.certify_k_delta=3")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     env_id = system_spec(args.system).env_id
-    out = Path(args.json) if args.json else None
+    emit = line_writer(args.json)
     totals: dict[tuple, dict] = {}
-
-    def emit(obj: dict) -> None:
-        line = json.dumps(obj)
-        print(line, flush=True)
-        if out:
-            with open(out, "a") as f:
-                f.write(line + "\n")
 
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         for flt_name in args.filters:

@@ -117,6 +117,21 @@ def main() -> None:
             }
         }
 
+    def emit_learned(case: str, degree: int, t0: float, mgr, poly, barrier, **extra) -> None:
+        """One learned-model case: the time since t0, the model's bound, the manager's certified area, `extra`."""
+        emit(
+            case=case,
+            system=system.name,
+            degree=degree,
+            time_s=round(time.perf_counter() - t0, 1),
+            w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()],
+            area=round(mgr.certified_area, 3),
+            ratio=round(mgr.certified_area / kernel.area, 3),
+            certified=barrier is not None,
+            **extra,
+            **true_check(barrier),
+        )
+
     if not args.skip_true:
         for d in args.degrees:
             t = time.perf_counter()
@@ -162,34 +177,21 @@ def main() -> None:
         t = time.perf_counter()
         b0 = mgr.initial(model)
         poly = mgr.polynomial_model(model)
-        emit(
-            case="learned from scratch",
-            system=system.name,
-            degree=d,
-            time_s=round(time.perf_counter() - t, 1),
-            w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()],
-            area=round(mgr.certified_area, 3),
-            ratio=round(mgr.certified_area / kernel.area, 3),
-            certified=b0 is not None,
-            **true_check(b0),
-        )
+        emit_learned("learned from scratch", d, t, mgr, poly, b0)
         model.data.extend(*_targets(system, *transitions(system, args.points[1] - args.points[0], rng)))
         model.refit()
         t = time.perf_counter()
         b1 = mgr.update(model)
         poly = mgr.polynomial_model(model)
         chk = dense_check(mgr.barrier, poly, check) if b1 is not None else None
-        emit(
-            case="learned warm-started update",
-            system=system.name,
-            degree=d,
-            time_s=round(time.perf_counter() - t, 1),
-            w=[np.round(poly.w_lo, 4).tolist(), np.round(poly.w_hi, 4).tolist()],
-            area=round(mgr.certified_area, 3),
-            ratio=round(mgr.certified_area / kernel.area, 3),
-            certified=b1 is not None,
+        emit_learned(
+            "learned warm-started update",
+            d,
+            t,
+            mgr,
+            poly,
+            b1,
             dense_check=None if chk is None else chk.fraction_feasible,
-            **true_check(b1),
         )
 
 

@@ -40,8 +40,10 @@ import math
 from pathlib import Path
 
 import numpy as np
+from json_lines import add_output_options, line_writer
 
 import sosrl
+from sosrl.config.text import parse_overrides
 
 G, M, L, DT, MAX_TORQUE, MAX_SPEED, THETA_LIMIT = 10.0, 1.0, 1.0, 0.05, 15.0, 60.0, 1.0
 #: the default ellipse 1 - s^T P s of the configured barrier (sosrl/presets/default_ellipse.json), read below
@@ -166,15 +168,10 @@ def main() -> None:
     ap.add_argument("--filter", default="sos", choices=("sos", "qp"))
     ap.add_argument("--policy", default="outward", choices=(*POLICIES, "cycle"), help="cycle: start i uses i mod 4")
     ap.add_argument("--seed", type=int, default=0, help="seed of the starts")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="make_safe_env option")
-    ap.add_argument("--json", default=None, help="also append every line to this file")
+    add_output_options(ap)
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    options = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        options[key] = json.loads(value) if value[:1] in "[{0123456789-tfn" else value
-    env = sosrl.make_safe_env("pendulum", filter=args.filter, **options)
+    env = sosrl.make_safe_env("pendulum", filter=args.filter, **parse_overrides(args.set))
     preset = json.loads(
         (Path(sosrl.__file__).parent / "presets" / "default_ellipse.json").read_text()
     )  # the configured barrier's polynomial, read as data (no sosrl evaluation)
@@ -193,13 +190,9 @@ def main() -> None:
         "model": env.model.source,
         "steps_per_start": args.steps,
     }
-    out = Path(args.json) if args.json else None
+    emit = line_writer(args.json)
     for name, S0 in starts(P, args.starts, args.seed).items():
-        line = json.dumps({**header, **audit(env, P, name, S0, args.steps, args.policy, args.filter == "qp")})
-        print(line, flush=True)
-        if out:
-            with open(out, "a") as f:
-                f.write(line + "\n")
+        emit({**header, **audit(env, P, name, S0, args.steps, args.policy, args.filter == "qp")})
 
 
 if __name__ == "__main__":

@@ -17,13 +17,13 @@ Prints one JSON line per seed and policy and a total line per policy. Not run in
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-from pathlib import Path
 
 import numpy as np
+from json_lines import add_output_options, line_writer
 
 import sosrl
+from sosrl.config.text import parse_overrides
 
 POLICIES = ("uniform", "constant+", "constant-", "bang-bang-4", "bang-bang-20")
 COUNTS = ("steps", "certified", "uncertified", "recovering", "unsafe", "model_violations")
@@ -72,25 +72,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=5, help="episodes after the first")
     ap.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="make_safe_env option")
-    ap.add_argument("--json", default=None, help="also append every line to this file")
+    add_output_options(ap)
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    options = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        try:
-            options[key] = json.loads(value)
-        except json.JSONDecodeError:
-            options[key] = value
-    out = Path(args.json) if args.json else None
-
-    def emit(obj) -> None:
-        line = json.dumps(obj)
-        print(line, flush=True)
-        if out:
-            with open(out, "a") as f:
-                f.write(line + "\n")
+    options = parse_overrides(args.set)
+    emit = line_writer(args.json)
 
     for policy in args.policies:
         total = {"first": dict.fromkeys(COUNTS, 0), "after": dict.fromkeys(COUNTS, 0)}

@@ -53,6 +53,7 @@ import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier, bound_json
 from sosrl.barriers.synthesis import SynthesisResult, recertify, synthesize
+from sosrl.grids import box_grid
 from sosrl.models.bounds import residual_bound
 from sosrl.models.conversion import polynomial_model
 
@@ -145,8 +146,7 @@ class BarrierManager:
         shape = tuple(int(k) for k in self.bound_grid)
         if len(shape) != len(lo):
             raise ValueError(f"barrier.bound_grid needs {len(lo)} node counts, got {shape}")
-        axes = [np.linspace(a, b, k) for a, b, k in zip(lo, hi, shape)]
-        return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo)), shape
+        return box_grid(lo, hi, shape), shape
 
     def set_states(self, barrier: PolynomialBarrier, system) -> np.ndarray:
         """Nodes of the bound grid in `C` or next to a node in `C` (one cell of dilation), (N, n)."""
@@ -196,18 +196,7 @@ class BarrierManager:
 
     def _synthesize(self, poly, budget_s: float, warm, max_rounds: int | None = None) -> SynthesisResult:
         extra = {} if max_rounds is None else {"max_rounds": int(max_rounds)}
-        extra.update(regions=self.regions, wall_gamma=self.wall_gamma)
-        res = synthesize(
-            poly,
-            degree=self.degree,
-            gamma=self.gamma,
-            budget_s=budget_s,
-            warm_start=warm,
-            controller_degree=self.controller_degree,
-            solver=self.solver,
-            cache=self.cache,
-            **extra,
-        )
+        res = synthesize(poly, budget_s=budget_s, warm_start=warm, **self._synthesis_options(), **extra)
         if (
             max_rounds is not None
             and res.barrier is not None
@@ -343,17 +332,19 @@ class BarrierManager:
 
     def _certify_existing(self, poly, barrier: PolynomialBarrier) -> SynthesisResult:
         """`synthesis.recertify` of `barrier` for `poly` with this manager's synthesis options."""
-        return recertify(
-            poly,
-            barrier,
-            degree=self.degree,
-            gamma=self.gamma,
-            controller_degree=self.controller_degree,
-            solver=self.solver,
-            cache=self.cache,
-            regions=self.regions,
-            wall_gamma=self.wall_gamma,
-        )
+        return recertify(poly, barrier, **self._synthesis_options())
+
+    def _synthesis_options(self) -> dict:
+        """The options this manager's syntheses and re-certifications share (`synthesize`, `recertify`)."""
+        return {
+            "degree": self.degree,
+            "gamma": self.gamma,
+            "controller_degree": self.controller_degree,
+            "solver": self.solver,
+            "cache": self.cache,
+            "regions": self.regions,
+            "wall_gamma": self.wall_gamma,
+        }
 
     def _bound_holds(self, learned_model, poly, res: SynthesisResult, syntheses: int):
         """Whether the model's bound over the result's C (plus the polynomial approximation's remainder) lies

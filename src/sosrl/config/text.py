@@ -48,14 +48,23 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def load_config_file(path: str | Path) -> dict:
+def read_yaml_file(path: str | Path, what: str):
+    """The YAML document of the file at `path` (`load_yaml`); ValueError "`what` PATH does not exist" (or is not a
+    file), or "... is not valid YAML" with the parser's message."""
     p = Path(path)
-    if not p.exists():
-        raise ValueError(f"config file {p} does not exist")
+    if not p.is_file():
+        raise ValueError(f"{what} {p} " + ("is not a file" if p.exists() else "does not exist"))
     try:
-        data = load_yaml(p.read_text()) or {}
+        return load_yaml(p.read_text())
     except yaml.YAMLError as err:
-        raise ValueError(f"config file {p} is not valid YAML: {err}") from None
+        raise ValueError(f"{what} {p} is not valid YAML: {err}") from None
+
+
+def load_config_file(path: str | Path) -> dict:
+    """The mapping of keys of a YAML config file; ValueError naming the file when it is missing, not YAML or not
+    a mapping."""
+    p = Path(path)
+    data = read_yaml_file(p, "config file") or {}
     if not isinstance(data, dict):
         raise ValueError(f"config file {p} must hold a mapping of keys")
     return data

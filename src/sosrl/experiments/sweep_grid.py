@@ -13,9 +13,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
-from sosrl.experiments.config import ALGOS, load_yaml
+from sosrl.config.text import read_yaml_file
+from sosrl.experiments.config import ALGOS
 from sosrl.experiments.reproduce import DEFAULTS, Reproduction
 
 GRID_KEYS = ("algos", "seeds", "episodes", "set", "axes", "cells")
@@ -220,10 +219,4 @@ def parse_grid(data, source: str = "grid") -> Grid:
 def load_grid(path: str | Path) -> Grid:
     """Read and validate a grid file (YAML); ValueError names the file and the fault."""
     p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"grid file {p} does not exist")
-    try:
-        data = load_yaml(p.read_text())
-    except yaml.YAMLError as err:
-        raise ValueError(f"grid file {p} is not valid YAML: {err}") from None
-    return parse_grid(data, f"grid file {p}")
+    return parse_grid(read_yaml_file(p, "grid file"), f"grid file {p}")

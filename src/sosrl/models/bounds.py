@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sosrl.models.gp import box_vertices
+from sosrl.grids import box_vertices
 from sosrl.models.learned import LearnedModel
 from sosrl.polynomial import monomial_values
 

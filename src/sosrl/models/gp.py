@@ -28,74 +28,32 @@ the data's residual, which is tiny when the basis fits the data), so the varianc
 from the data. Data are subsampled to `max_points` (the newest half and a farthest-point cover of the
 older data, deterministic). Prediction is numpy with the factors cached at fit time (tested against a
 dense joint-Gaussian conditioning).
+
+The posterior's values are in sosrl.models.gp_prediction, the RBF and the subsample in sosrl.models.gp_kernel, the
+per-step prediction with the fit's constants kept in sosrl.models.gp_fast.
 """
 
 from __future__ import annotations
 
 import copy
 import logging
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
-from sosrl.control import box_vertices
+from sosrl.grids import box_vertices
+from sosrl.models.gp_fast import FastPosterior
+from sosrl.models.gp_kernel import rbf, subsample
+from sosrl.models.gp_prediction import AffinePrediction, Prediction, vertex_rows
 from sosrl.polynomial import monomial_exponents, monomial_values
+
+__all__ = ["JITTER", "AffinePrediction", "GpResidualModel", "Prediction", "box_vertices", "vertex_rows"]
 
 log = logging.getLogger(__name__)
 
 #: added to the diagonal of every covariance that is factorised (numerical floor, far below min_noise_level)
 JITTER = 1e-10
-
-
-@dataclass(frozen=True)
-class Prediction:
-    """Posterior of `d` at N points: mean (N,), std (N,)."""
-
-    mean: np.ndarray
-    std: np.ndarray
-
-    def interval(self, k_delta: float) -> tuple[np.ndarray, np.ndarray]:
-        return self.mean - k_delta * self.std, self.mean + k_delta * self.std
-
-
-@dataclass(frozen=True)
-class AffinePrediction:
-    """The posterior at N states as functions of the action: `mean(a) = m0 + m1 a`, `var(a) = [1, a] Q [1, a]^T`.
-
-    m0 (N,), m1 (N, m): the full posterior mean (basis and GP). r0 (N,), r1 (N, m): the part of it that is
-    not the polynomial mean `h^T beta_bar` (the GP's own mean). Q (N, m+1, m+1): the predictive variance
-    (noise included) as a quadratic form in `[1, a]`, positive semidefinite.
-    """
-
-    m0: np.ndarray
-    m1: np.ndarray
-    r0: np.ndarray
-    r1: np.ndarray
-    Q: np.ndarray
-
-    def std(self, a: np.ndarray) -> np.ndarray:
-        """Predictive std at action a (m,) or (N, m) -> (N,)."""
-        a = np.broadcast_to(np.atleast_2d(np.asarray(a, float)), (len(self.m0), self.Q.shape[1] - 1))
-        v = np.concatenate([np.ones((len(a), 1)), a], axis=1)
-        return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", v, self.Q, v), 0.0))
-
-    def box_std(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-        """max over the action box [low, high] of the std (N,): at a vertex, the variance being convex in a."""
-        V = box_vertices(low, high)
-        return self.vertex_std(np.concatenate([np.ones((len(V), 1)), V], axis=1))
-
-    def vertex_std(self, V: np.ndarray) -> np.ndarray:
-        """`box_std` from the rows `[1, vertex]` (2^m, m+1) of the box's vertices (`vertex_rows`)."""
-        var = np.einsum("vi,nij,vj->nv", V, self.Q, V)
-        return np.sqrt(np.maximum(var.max(axis=1), 0.0))
-
-
-def vertex_rows(low, high) -> np.ndarray:
-    """The rows `[1, vertex]` (2^m, m+1) of the vertices of the action box [low, high], as `box_std` builds them."""
-    V = box_vertices(low, high)
-    return np.concatenate([np.ones((len(V), 1)), V], axis=1)
 
 
 class GpResidualModel:
@@ -240,17 +198,8 @@ class GpResidualModel:
         ls = (np.log(self.min_length_scale), np.log(self.max_length_scale))
         return ([amp] + [ls] * n) * self.n_terms + [(np.log(self.min_noise_level), 0.0)]
 
-    def _rbf(self, xa, xb, ls, zb_side=None) -> np.ndarray:
-        """RBF(xa, xb) with length scales ls; `zb_side`: `(xb / ls, |xb / ls|^2)` computed before (the same numbers)."""
-        za = xa / ls
-        zb, zb2 = zb_side if zb_side is not None else (xb / ls, ((xb / ls) * (xb / ls)).sum(1))
-        # exp(-0.5 max(|za|^2 + |zb|^2 - 2 za zb^T, 0)), evaluated in place (the same operations, in order)
-        cross = 2.0 * za @ zb.T
-        sq = np.add((za * za).sum(1)[:, None], zb2[None, :])
-        np.subtract(sq, cross, out=sq)
-        np.maximum(sq, 0.0, out=sq)
-        np.multiply(sq, -0.5, out=sq)
-        return np.exp(sq, out=sq)
+    #: RBF(xa, xb, ls, zb_side) (sosrl.models.gp_kernel.rbf)
+    _rbf = staticmethod(rbf)
 
     def _gp_terms(self, xa, xb, theta) -> list[np.ndarray]:
         """The GP covariance terms without their action factors: amp_j RBF_j(xa, xb), each (Na, Nb)."""
@@ -280,40 +229,9 @@ class GpResidualModel:
 
     # -- fitting --------------------------------------------------------------------------------
     def _subsample(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Indices of at most max_points rows: the newest half and a farthest-point cover of the older rows.
-
-        Squared distances are summed coordinate by coordinate on contiguous columns (the same sums, in the
-        same order, as a row-wise sum: the cover is that of the plain formula, without its (N, k, d) array).
-        """
-        N = len(x)
-        if self.max_points >= N:
-            return np.arange(N)
-        n_new = self.max_points // 2
-        Z = np.hstack([x, u])
-        chosen = np.arange(N - n_new, N)
-        cols = [np.ascontiguousarray(Z[: N - n_new, c]) for c in range(Z.shape[1])]
-
-        d, e = np.empty(N - n_new), np.empty(N - n_new)
-
-        def sq_dist(p: np.ndarray) -> np.ndarray:
-            np.subtract(cols[0], p[0], out=d)
-            np.multiply(d, d, out=d)
-            for c in range(1, len(cols)):
-                np.subtract(cols[c], p[c], out=e)
-                np.multiply(e, e, out=e)
-                np.add(d, e, out=d)
-            return d
-
-        d2 = np.full(N - n_new, np.inf)
-        for k in chosen:
-            np.minimum(d2, sq_dist(Z[k]), out=d2)
-        picks = []
-        for _ in range(self.max_points - n_new):
-            k = int(np.argmax(d2))
-            picks.append(k)
-            np.minimum(d2, sq_dist(Z[k]), out=d2)
-            d2[k] = -1.0
-        return np.concatenate([np.sort(np.array(picks, int)), chosen])
+        """Indices of at most max_points rows: the newest half and a farthest-point cover of the older rows
+        (sosrl.models.gp_kernel.subsample)."""
+        return subsample(x, u, self.max_points)
 
     def _nll(self, theta, x, u, y, H) -> tuple[float, np.ndarray]:
         """Negative log marginal likelihood of y ~ N(0, K + noise I + H B H^T) and its gradient in theta."""
@@ -396,7 +314,7 @@ class GpResidualModel:
         self._hyper = self._unpack(self._theta)  # amps, length scales, noise of the fitted theta
         self._x, self._u = x, u
         self._cover = None
-        self._fastc = None  # `affine_predict_fast`'s constants, rebuilt at first need
+        self._fast = None  # `affine_predict_fast`'s constants (FastPosterior), rebuilt at first need
         # the data's side of every term's RBF (scaled points and their squared norms), as _rbf computes it
         self._zdata = [(x / ls_j, ((x / ls_j) * (x / ls_j)).sum(1)) for ls_j in self._hyper[1]]
         self._V = V
@@ -441,84 +359,32 @@ class GpResidualModel:
 
     def affine_predict_fast(self, s: np.ndarray) -> AffinePrediction:
         """`affine_predict` in fewer numpy calls: the same operations on the same numbers (bit for bit on one
-        machine; tested against it), the GP terms' elementwise work stacked and the constants of the fit kept.
-
-        States s (M, n) or (n,). Every small product (a state's cross term, its products with `alpha`, `beta`,
-        `V` and `A^-1`) is the same BLAS call on the same shapes as for that state alone, so a state's answer
-        does not depend on the others; the large product with `Ky^-1` and the contractions run over all M
-        states at once (their rows are the one-state rows wherever the BLAS's are; the tests check it).
-        """
+        machine; tested against it), the GP terms' elementwise work stacked and the constants of the fit kept
+        (`FastPosterior`, sosrl.models.gp_fast). States s (M, n) or (n,); a state's answer does not depend on the
+        others."""
         if self._theta is None:
             raise RuntimeError("GP model is not fitted")
-        fc = self._fast_constants()
-        x = np.atleast_2d(np.asarray(s, float)) / self.input_scale[: self.state_dim]
-        T, M, N = self.n_terms, len(x), len(self._x)
-        za = x[None, :, :] / fc["ls"]  # (T, M, n), as `_rbf`'s xa / ls per term
-        sq = np.add((za * za).sum(2)[:, :, None], fc["zb2"])
-        cross = np.empty((T, M, N))
-        for j in range(T):
-            zbT, zj = fc["zbT"][j], 2.0 * za[j]
-            for i in range(M):
-                cross[j, i : i + 1] = zj[i : i + 1] @ zbT
-        np.subtract(sq, cross, out=sq)
-        np.maximum(sq, 0.0, out=sq)
-        np.multiply(sq, -0.5, out=sq)
-        C = np.exp(sq, out=sq)
-        C *= fc["amps"]  # amp_j RBF_j
-        C[1:] *= fc["uT"]  # times u_j for the action terms (`_cross`)
-        mv = monomial_values(x, fc["exponents"])
-        G = np.zeros((T, M, fc["P"]))
-        G[0, :, : fc["ks"]] = mv[:, : fc["ks"]]
-        for j, (lo, hi) in enumerate(fc["action_cols"]):
-            G[j + 1, :, lo:hi] = mv[:, fc["ks"] :]
-        gp_mean, basis_mean = np.empty((M, T)), np.empty((M, T))
-        R, RA = np.empty((T, M, fc["P"])), np.empty((T, M, fc["P"]))
-        for i in range(M):
-            Ci, Gi = C[:, i : i + 1], G[:, i : i + 1]
-            gp_mean[i] = (Ci @ self._alpha)[:, 0]
-            basis_mean[i] = (Gi @ self._beta)[:, 0]
-            R[:, i : i + 1] = Gi - Ci @ self._V
-            RA[:, i : i + 1] = R[:, i : i + 1] @ self._Ainv
-        KC = (C.reshape(T * M, N) @ self._Kinv).reshape(T, M, N)
-        Q = np.einsum("imp,jmp->mij", RA, R) - np.einsum("imn,jmn->mij", KC, C)
-        Q = 0.5 * (Q + Q.transpose(0, 2, 1))
-        Q[:, fc["diag"], fc["diag"]] += fc["amps_flat"]
-        Q[:, 0, 0] += fc["noise"]
-        Q = Q * fc["unscale_i"] * fc["unscale_j"]
-        mean = gp_mean + basis_mean
-        sa = fc["sa"]
-        return AffinePrediction(mean[:, 0], mean[:, 1:] / sa, gp_mean[:, 0], gp_mean[:, 1:] / sa, Q)
+        return self._fast_posterior().affine_predict(s)
 
-    def _fast_constants(self) -> dict:
+    def _fast_posterior(self) -> FastPosterior:
         """What `affine_predict_fast` reads of the fit, kept until the next fit (`_set_posterior`)."""
-        fc = getattr(self, "_fastc", None)
-        if fc is not None and fc["x"] is self._x:
-            return fc
-        amps, ls, noise = self._fitted_hyper()
-        zdata = getattr(self, "_zdata", None) or [(self._x / l, ((self._x / l) * (self._x / l)).sum(1)) for l in ls]
-        ks, ka = len(self.state_exponents), len(self.action_exponents)
-        sa = self.input_scale[self.state_dim :]
-        unscale = np.concatenate([[1.0], 1.0 / sa])
-        fc = {
-            "x": self._x,
-            "ls": np.asarray(ls, float)[:, None, :],
-            "zbT": [z.T for z, _ in zdata],
-            "zb2": np.stack([z2 for _, z2 in zdata])[:, None, :],
-            "amps": np.asarray(amps, float)[:, None, None],
-            "amps_flat": np.asarray(amps, float),
-            "uT": self._u.T[:, None, :],
-            "noise": noise,
-            "exponents": np.vstack([self.state_exponents, self.action_exponents]),
-            "ks": ks,
-            "P": ks + self.action_dim * ka,
-            "action_cols": [(ks + j * ka, ks + (j + 1) * ka) for j in range(self.action_dim)],
-            "diag": np.arange(self.n_terms),
-            "unscale_i": unscale[None, :, None],
-            "unscale_j": unscale[None, None, :],
-            "sa": sa,
-        }
-        self._fastc = fc
-        return fc
+        fast = getattr(self, "_fast", None)
+        if fast is not None and fast.x is self._x:
+            return fast
+        hyper = self._fitted_hyper()
+        zdata = getattr(self, "_zdata", None) or [
+            (self._x / l, ((self._x / l) * (self._x / l)).sum(1)) for l in hyper[1]
+        ]
+        self._fast = FastPosterior.build(
+            self._x,
+            self._u,
+            hyper,
+            zdata,
+            (self.state_exponents, self.action_exponents),
+            self.input_scale,
+            (self._alpha, self._beta, self._V, self._Ainv, self._Kinv),
+        )
+        return self._fast
 
     def _fitted_hyper(self):
         return self._hyper if getattr(self, "_hyper", None) is not None else self._unpack(self._theta)

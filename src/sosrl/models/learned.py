@@ -66,7 +66,8 @@ import logging
 
 import numpy as np
 
-from sosrl.models.gp import GpResidualModel, vertex_rows
+from sosrl.models.gp import GpResidualModel
+from sosrl.models.gp_prediction import vertex_rows
 from sosrl.models.intervals import CHECK_TOL, ModelCheck, ResidualInterval, TransitionStore, k_delta_probability
 from sosrl.models.online_check import ResponseRules
 from sosrl.models.priors import (

@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from sosrl.models.gp import GpResidualModel, box_vertices
+from sosrl.grids import box_vertices
+from sosrl.models.gp import GpResidualModel
 from sosrl.systems.base import ControlAffineSystem, DirectionInputs
 
 #: states of `sample_valid_states` over which `prior_scale` takes the prior's largest value (several directions)
