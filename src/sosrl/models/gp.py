@@ -375,7 +375,7 @@ class GpResidualModel:
         zdata = getattr(self, "_zdata", None) or [
             (self._x / l, ((self._x / l) * (self._x / l)).sum(1)) for l in hyper[1]
         ]
-        self._fast = FastPosterior.build(
+        self._fast = FastPosterior(
             self._x,
             self._u,
             hyper,

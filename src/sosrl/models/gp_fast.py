@@ -8,47 +8,23 @@ elementwise work stacked and the constants of the fit (the data's side of every 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from sosrl.models.gp_prediction import AffinePrediction
 from sosrl.polynomial import monomial_values
 
 
-@dataclass(frozen=True)
 class FastPosterior:
-    """What the fast prediction reads of one fit: the scaled data x (N, n) and u (N, m) it was fitted on, the
-    hyperparameters (amplitudes (T,), length scales (T, n), noise), the data's side of every term's RBF, the basis
-    exponents and the posterior's factors (`alpha` = Ky^-1 (y - H^T beta), `beta`, `V` = Ky^-1 H^T, `Ainv`,
-    `Kinv`); built by `build`."""
+    """What the fast prediction reads of one fit, kept from one call to the next.
 
-    x: np.ndarray
-    state_scale: np.ndarray
-    ls: np.ndarray
-    zbT: list[np.ndarray]
-    zb2: np.ndarray
-    amps: np.ndarray
-    amps_flat: np.ndarray
-    uT: np.ndarray
-    noise: float
-    exponents: np.ndarray
-    ks: int
-    P: int
-    action_cols: list[tuple[int, int]]
-    diag: np.ndarray
-    unscale_i: np.ndarray
-    unscale_j: np.ndarray
-    sa: np.ndarray
-    alpha: np.ndarray
-    beta: np.ndarray
-    V: np.ndarray
-    Ainv: np.ndarray
-    Kinv: np.ndarray
+    From the fit: the scaled data x (N, n) and u (N, m) it was fitted on; `hyper` (amplitudes (T,), length scales
+    (T, n), noise); `zdata` (per term, the data's side of its RBF: `(x / ls, |x / ls|^2)`); `exponents` (the
+    basis' state and action parts); `input_scale` (n + m,); `factors` (`alpha` = Ky^-1 (y - H^T beta), `beta`,
+    `V` = Ky^-1 H^T, `Ainv`, `Kinv`).
+    """
 
-    @classmethod
-    def build(
-        cls,
+    def __init__(
+        self,
         x: np.ndarray,
         u: np.ndarray,
         hyper: tuple[np.ndarray, np.ndarray, float],
@@ -56,40 +32,26 @@ class FastPosterior:
         exponents: tuple[np.ndarray, np.ndarray],
         input_scale: np.ndarray,
         factors: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    ) -> FastPosterior:
-        """From the fit: data x, u; `hyper` (amps, ls, noise); `zdata` (per term `(x / ls, |x / ls|^2)`);
-        `exponents` (state part, action part); `input_scale` (n + m,); `factors` (alpha, beta, V, Ainv, Kinv)."""
+    ):
         amps, ls, noise = hyper
         state_exponents, action_exponents = exponents
-        state_dim, action_dim = x.shape[1], u.shape[1]
+        n, m = x.shape[1], u.shape[1]
         ks, ka = len(state_exponents), len(action_exponents)
-        sa = input_scale[state_dim:]
-        unscale = np.concatenate([[1.0], 1.0 / sa])
-        alpha, beta, V, Ainv, Kinv = factors
-        return cls(
-            x=x,
-            state_scale=input_scale[:state_dim],
-            ls=np.asarray(ls, float)[:, None, :],
-            zbT=[z.T for z, _ in zdata],
-            zb2=np.stack([z2 for _, z2 in zdata])[:, None, :],
-            amps=np.asarray(amps, float)[:, None, None],
-            amps_flat=np.asarray(amps, float),
-            uT=u.T[:, None, :],
-            noise=noise,
-            exponents=np.vstack([state_exponents, action_exponents]),
-            ks=ks,
-            P=ks + action_dim * ka,
-            action_cols=[(ks + j * ka, ks + (j + 1) * ka) for j in range(action_dim)],
-            diag=np.arange(1 + action_dim),
-            unscale_i=unscale[None, :, None],
-            unscale_j=unscale[None, None, :],
-            sa=sa,
-            alpha=alpha,
-            beta=beta,
-            V=V,
-            Ainv=Ainv,
-            Kinv=Kinv,
-        )
+        self.x, self.state_scale, self.sa = x, input_scale[:n], input_scale[n:]
+        # the terms stacked: length scales (T, 1, n), the data's side of the RBFs (T, 1, N), amplitudes (T, 1, 1)
+        self.ls = np.asarray(ls, float)[:, None, :]
+        self.zbT, self.zb2 = [z.T for z, _ in zdata], np.stack([z2 for _, z2 in zdata])[:, None, :]
+        self.amps_flat = np.asarray(amps, float)
+        self.amps, self.uT, self.noise = self.amps_flat[:, None, None], u.T[:, None, :], noise
+        # the basis: one monomial evaluation, the action part's columns per action coordinate
+        self.exponents = np.vstack([state_exponents, action_exponents])
+        self.ks, self.P = ks, ks + m * ka
+        self.action_cols = [(ks + j * ka, ks + (j + 1) * ka) for j in range(m)]
+        self.diag = np.arange(1 + m)
+        # from [1, u] to [1, a]: u_j = a_j / scale_a_j
+        unscale = np.concatenate([[1.0], 1.0 / self.sa])
+        self.unscale_i, self.unscale_j = unscale[None, :, None], unscale[None, None, :]
+        self.alpha, self.beta, self.V, self.Ainv, self.Kinv = factors
 
     def affine_predict(self, s: np.ndarray) -> AffinePrediction:
         """`GpResidualModel.affine_predict` at states s (M, n) or (n,), in fewer numpy calls.
