@@ -141,3 +141,23 @@ def test_numbers_read_as_yaml_1_2_in_overrides_and_files(tmp_path):
     assert load_config_file(tmp_path / "c.yaml") == {"filter": {"slack_penalty": 1e6}}
     cfg = make_config("ddpg-qp", overrides=parse_overrides(["filter.slack_penalty=2.36e13"]))
     assert cfg.filter["slack_penalty"] == 2.36e13
+
+
+def test_a_config_or_grid_file_that_cannot_be_read_is_named(tmp_path):
+    """A config file and a grid file are read by one reader: a missing file, a folder and bad YAML each raise a
+    ValueError naming the kind of file and its path."""
+    import re
+
+    from sosrl.config.text import load_config_file
+    from sosrl.experiments.sweep_grid import load_grid
+
+    missing, folder, bad = tmp_path / "none.yaml", tmp_path / "folder", tmp_path / "bad.yaml"
+    folder.mkdir()
+    bad.write_text("a: [1, 2\n")
+    for load, what in ((load_config_file, "config file"), (load_grid, "grid file")):
+        with pytest.raises(ValueError, match=re.escape(f"{what} {missing} does not exist")):
+            load(missing)
+        with pytest.raises(ValueError, match=re.escape(f"{what} {folder} is not a file")):
+            load(folder)
+        with pytest.raises(ValueError, match=re.escape(f"{what} {bad} is not valid YAML")):
+            load(bad)
