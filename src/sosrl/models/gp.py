@@ -68,6 +68,9 @@ class GpResidualModel:
     weight prior replaces it (unused).
     """
 
+    #: a variance cover's points among its model's (`variance_cover`; set on the cover only)
+    rows: np.ndarray
+
     def __init__(
         self,
         state_dim: int,
@@ -313,8 +316,8 @@ class GpResidualModel:
         self._theta = np.asarray(theta, float)
         self._hyper = self._unpack(self._theta)  # amps, length scales, noise of the fitted theta
         self._x, self._u = x, u
-        self._cover = None
-        self._fast = None  # `affine_predict_fast`'s constants (FastPosterior), rebuilt at first need
+        self._cover: tuple[tuple[int, int], GpResidualModel] | None = None  # `variance_cover`'s, by (fit, stride)
+        self._fast: FastPosterior | None = None  # `affine_predict_fast`'s constants, rebuilt at first need
         # the data's side of every term's RBF (scaled points and their squared norms), as _rbf computes it
         self._zdata = [(x / ls_j, ((x / ls_j) * (x / ls_j)).sum(1)) for ls_j in self._hyper[1]]
         self._V = V
