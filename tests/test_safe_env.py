@@ -164,3 +164,18 @@ def test_same_seed_same_steps_apart_from_the_filters_wall_time():
     assert data_equivalence((obs0, o0, r0), (obs1, o1, r1))
     assert [k for k in i0 if not data_equivalence(i0[k], i1[k])] in ([], ["filter_time_ms"])
     assert i0["intervened"] == i1["intervened"] and i0["action"] == pytest.approx(i1["action"], abs=EXACT)
+
+
+def test_reward_scale_scales_the_training_reward_and_keeps_the_environments():
+    plain = sosrl.make_safe_env("pendulum", filter="qp", **{"env.episode_steps": 3})
+    scaled = sosrl.make_safe_env("pendulum", filter="qp", **{"env.episode_steps": 3, "agent.reward_scale": 0.01})
+    plain.reset(seed=1)
+    scaled.reset(seed=1)
+    for _ in range(3):
+        _, r_plain, _, _, i_plain = plain.step(np.array([0.3], np.float32))
+        _, r_scaled, _, _, i_scaled = scaled.step(np.array([0.3], np.float32))
+        assert r_plain < 0 and r_scaled == pytest.approx(0.01 * r_plain, rel=1e-12)
+        assert i_scaled["env_reward"] == i_plain["env_reward"] == pytest.approx(r_plain, rel=1e-12)
+    assert [r.reward for r in scaled.records] == pytest.approx([r.reward for r in plain.records], rel=1e-12)
+    with pytest.raises(ValueError, match=r"agent\.reward_scale"):
+        sosrl.make_safe_env("pendulum", filter="qp", **{"agent.reward_scale": 0.0})

@@ -89,6 +89,7 @@ class _SafeLayerMixin:
     replay_action: str = "agent"
     replay_proposal: bool = False
     proposal_penalty: float = 0.0
+    reward_scale: float = 1.0
     #: called before each environment step is collected: the consistent point between two steps, when the
     #: previous transition is stored and trained on, where the runner does its between-episode work
     step_hook = None
@@ -119,7 +120,10 @@ class _SafeLayerMixin:
                 raise ValueError(f"agent.replay_proposal needs a single environment, got {len(infos)}")
             if infos[0].get("intervened"):
                 a_cbf = np.asarray(infos[0]["a_cbf"], dtype=np.float64).reshape(-1)
-                punished = np.asarray(reward, dtype=np.float32) - np.float32(self.proposal_penalty * (a_cbf @ a_cbf))
+                pen = self.proposal_penalty * (a_cbf @ a_cbf)
+                if self.reward_scale != 1.0:  # the training reward's units (agent.reward_scale)
+                    pen = self.reward_scale * pen
+                punished = np.asarray(reward, dtype=np.float32) - np.float32(pen)
                 last = self._last_obs  # the base class moves it on to new_obs; the applied transition needs it
                 super()._store_transition(replay_buffer, buffer_action, new_obs, punished, dones, infos)
                 self._last_obs = last
@@ -193,6 +197,7 @@ def set_replay(agent, cfg) -> None:
     agent.critic_lr = cfg.critic_lr
     agent.replay_action = cfg.replay_action
     agent.replay_proposal, agent.proposal_penalty = cfg.replay_proposal, cfg.proposal_penalty
+    agent.reward_scale = cfg.reward_scale
 
 
 class EndEpisodeCallback(BaseCallback):

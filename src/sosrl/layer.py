@@ -23,8 +23,8 @@ has its certified steps checked against that wider interval too: `StepRecord.cer
 `info["certificate_violation"]` (a certified step whose guarantee is void; the widening still follows the model's
 own check).
 
-The reward handed to the agent may be shaped for training only: `r_t - c ||a_CBF||^2` with
-`intervention_penalty = c` (0: the environment's reward). `info["env_reward"]` and every `StepRecord`
+The reward handed to the agent may be shaped for training only: `k (r_t - c ||a_CBF||^2)` with
+`intervention_penalty = c` and `reward_scale = k` (0 and 1: the environment's reward). `info["env_reward"]` and every `StepRecord`
 keep the environment's own reward, which is what every reported return sums.
 
 `ObservationFeatures` chooses what the agent observes: the env's own observation or the true state,
@@ -96,8 +96,8 @@ class Proposal:
 class SafetyLayer(gym.Wrapper):
     """Compose compensator + filter around an env whose `unwrapped.state` is the true state.
 
-    `model_check`: the online model check (module docstring). `intervention_penalty` c >= 0: the agent's
-    reward is `r - c ||a_CBF||^2` (training only).
+    `model_check`: the online model check (module docstring). `intervention_penalty` c >= 0 and `reward_scale`
+    k > 0: the agent's reward is `k (r - c ||a_CBF||^2)` (training only).
     """
 
     def __init__(
@@ -107,6 +107,7 @@ class SafetyLayer(gym.Wrapper):
         compensator=None,
         model_check: bool = False,
         intervention_penalty: float = 0.0,
+        reward_scale: float = 1.0,
     ):
         super().__init__(env)
         if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0):
@@ -115,6 +116,9 @@ class SafetyLayer(gym.Wrapper):
         self.compensator = compensator
         self.model_check = bool(model_check)
         self.intervention_penalty = float(intervention_penalty)
+        if not (np.isfinite(reward_scale) and reward_scale > 0):
+            raise ValueError(f"agent.reward_scale must be a finite number > 0, got {reward_scale!r}")
+        self.reward_scale = float(reward_scale)
         self.records: list[StepRecord] = []
         self.finished: list[list[StepRecord]] = []
 
@@ -231,7 +235,10 @@ class SafetyLayer(gym.Wrapper):
             env_reward=float(reward),
             intervention_penalty=penalty,
         )
-        return obs, float(reward) - penalty if penalty else reward, terminated, truncated, info
+        shaped = float(reward) - penalty if penalty else reward
+        if self.reward_scale != 1.0:
+            shaped = self.reward_scale * float(shaped)
+        return obs, shaped, terminated, truncated, info
 
 
 OBSERVATIONS = ("env", "state")

@@ -30,6 +30,8 @@ class AgentConfig:
     `replay_action`: the action stored in the replay buffer, "agent" (the agent's own action: Cheng's
     and the paper's choice), "applied" (what the safety layer applied) or "applied_minus_compensator"
     (applied minus the compensator's output: the agent-coordinate action that was effectively applied).
+    `reward_scale` k > 0 multiplies the *training* reward (the agent sees k (r - c ||a_CBF||^2); a system sets
+    it where its rewards are far from order one: its `preset_overrides`).
     `intervention_penalty` c shapes the *training* reward only: r - c * ||a_CBF||^2; every reported
     return is the environment's reward. `replay_proposal`: on every step where the filter intervened, the
     buffer also stores the agent's own (noisy) proposal with the same next state and the training reward
@@ -65,6 +67,7 @@ class AgentConfig:
     noise_decay_steps: int = 0  # 0: sigma stays noise_sigma
     replay_action: str = "agent"
     intervention_penalty: float = 0.0
+    reward_scale: float = 1.0
     replay_proposal: bool = False
     proposal_penalty: float = 0.0
     observation: str = "env"
@@ -76,7 +79,7 @@ class AgentConfig:
         _choice("agent.replay_action", self.replay_action, REPLAY_ACTIONS)
         _choice("agent.noise_kind", self.noise_kind, NOISE_KINDS)
         _choice("agent.observation", self.observation, OBSERVATIONS)
-        for k in ("actor_lr", "critic_lr", "tau", "noise_dt"):
+        for k in ("actor_lr", "critic_lr", "tau", "noise_dt", "reward_scale"):
             _positive(f"agent.{k}", getattr(self, k))
         for k in ("noise_sigma", "noise_theta", "noise_final_sigma", "intervention_penalty", "proposal_penalty"):
             _nonneg(f"agent.{k}", getattr(self, k))

@@ -89,7 +89,12 @@ def build_env(cfg: RunConfig):
     if not cfg.barrier.get("resynthesize", False):
         check_start_box(system, flt)  # a given barrier must contain the starts (a synthesized one is checked later)
     layer = SafetyLayer(
-        env, flt, comp, model_check=cfg.filter["kind"] != "none", intervention_penalty=cfg.agent.intervention_penalty
+        env,
+        flt,
+        comp,
+        model_check=cfg.filter["kind"] != "none",
+        intervention_penalty=cfg.agent.intervention_penalty,
+        reward_scale=cfg.agent.reward_scale,
     )
     agent_env: gym.Env = layer
     if cfg.agent.observation != "env" or cfg.agent.observation_scale:
