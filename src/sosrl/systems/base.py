@@ -40,6 +40,8 @@ from sosrl.systems.pieces import (  # noqa: F401 - re-exported (the contract's p
     ResidualBounds,
     Switch,
     UncertaintyBox,
+    scalar_actions,
+    symmetric_box,
     wrap_periodic,
 )
 

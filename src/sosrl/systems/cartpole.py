@@ -97,13 +97,11 @@ True
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 
-from sosrl.chebyshev import ChebyshevModel
-from sosrl.control import dlqr, robust_admissible_set
-from sosrl.polynomial import Polynomial, halfplanes
+from sosrl.polynomial import Polynomial
+from sosrl.systems import cartpole_model, cartpole_plant, cartpole_sets
 from sosrl.systems.base import (
     ControlAffineSystem,
     DirectionInputs,
@@ -111,21 +109,20 @@ from sosrl.systems.base import (
     NominalPolynomial,
     PhaseProjection,
     ResidualBounds,
+    scalar_actions,
+    symmetric_box,
 )
+from sosrl.systems.cartpole_model import (  # noqa: F401 - re-exported
+    DROPPED_TERM_POINTS,
+    DROPPED_TERM_SAFETY,
+    PARITY_TOL,
+)
+from sosrl.systems.cartpole_params import INTEGRATORS, CartPoleParams  # noqa: F401 - re-exported
+from sosrl.systems.cartpole_plant import acceleration_terms
 from sosrl.systems.registry import register_system
 
-#: the admissible-planes preset per parameter set (a few seconds of linear programs each)
-_ADMISSIBLE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-#: the prior's sampled range per parameter set (`CartPoleSystem.residual_prior`)
-_PRIOR: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 #: the state coordinates, in safe-control-gym's order
 STATE_NAMES = ("x", "x_dot", "theta", "theta_dot")
-#: safety factor of the dense bound of a dropped (not interpolated) term
-DROPPED_TERM_SAFETY = 1.1
-#: evaluation points of such a bound
-DROPPED_TERM_POINTS = 20001
-#: relative size below which an interpolation coefficient of the wrong parity is rounding noise
-PARITY_TOL = 1e-10
 #: the GPs' polynomial degree of the force's gain (`model.action_mean_degree`): the gains `g_j(theta)` are even in
 #: theta and the sub-steps make them depend on theta_dot, which a constant gain (degree 0) cannot follow away from
 #: the data
@@ -135,155 +132,6 @@ ACTION_MEAN_DEGREE = 2
 #: W missed the true term by up to 0.0054 on random valid states (coverage 0.939 at k_delta 2 for one data seed of
 #: 20); with this floor W is unchanged near the data and about three times wider far from it (coverage 1.0)
 MIN_NOISE_FRACTION = 0.005
-#: the true plant's integrators within a control step (`env.integrator`)
-INTEGRATORS = ("semi-implicit", "rk4")
-
-
-@dataclass(frozen=True)
-class CartPoleParams:
-    """Physical, nominal and task parameters (all configurable as `env.*` keys).
-
-    gravity, cart_mass, pole_mass, pole_length: g, M, m and L (half the pole's length) of the true plant. dt:
-    the step (s). max_force: the force box `[-max_force, max_force]` (N). nominal_pole_mass,
-    nominal_pole_length: m and L of the nominal model every filter uses. x_limit, x_dot_limit, theta_limit,
-    theta_dot_limit: the constraint box `|s_i| <= limit_i`. x0_bound, x_dot0_bound, theta0_bound,
-    theta_dot0_bound: the start box, each coordinate uniform on `[-bound, bound]`. episode_steps: steps per
-    episode (truncation). invariant_lqr_r, invariant_w_bar: the admissible-planes preset's LQR action weight
-    and the disturbance bound of both velocity increments it is robust to (module docstring).
-    """
-
-    gravity: float = 9.8
-    cart_mass: float = 1.0
-    pole_mass: float = 0.1
-    pole_length: float = 0.5  # half the pole's length (safe-control-gym's EFFECTIVE_POLE_LENGTH)
-    dt: float = 0.04
-    max_force: float = 10.0
-    nominal_pole_mass: float = 0.14
-    nominal_pole_length: float = 0.7
-    x_limit: float = 2.0
-    x_dot_limit: float = 2.0
-    theta_limit: float = 0.2
-    theta_dot_limit: float = 2.0
-    x0_bound: float = 0.35  # 0.7 x safe-control-gym's start box: inside the admissible-planes set
-    x_dot0_bound: float = 0.35
-    theta0_bound: float = 0.105
-    theta_dot0_bound: float = 0.35
-    episode_steps: int = 125
-    #: the stated parameter box of the prior (module docstring): the pole's mass and half-length
-    pole_mass_min: float = 0.09
-    pole_mass_max: float = 0.15
-    pole_length_min: float = 0.45
-    pole_length_max: float = 0.75
-    invariant_lqr_r: float = 0.3  # the admissible-planes preset: LQR weights Q = I, R = this, of the nominal model
-    invariant_w_bar: float = 0.015  # ... and the disturbance bound of both velocity increments it is robust to
-    #: the true plant's integration within one control step (module docstring): this many sub-steps of dt / substeps
-    #: (40: safe-control-gym's 1 kHz simulation at 25 Hz control; 1: one step per control step, the nominal model's)
-    substeps: int = 40
-    #: ... each a semi-implicit Euler step (PyBullet's integrator) or a classical Runge-Kutta step ("rk4")
-    integrator: str = "semi-implicit"
-
-    def __post_init__(self) -> None:
-        for name in (
-            "gravity",
-            "cart_mass",
-            "pole_mass",
-            "pole_length",
-            "dt",
-            "max_force",
-            "nominal_pole_mass",
-            "nominal_pole_length",
-            "x_limit",
-            "x_dot_limit",
-            "theta_limit",
-            "theta_dot_limit",
-        ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
-        if self.theta_limit >= np.pi / 2:
-            raise ValueError(f"env.theta_limit must be below pi/2 (the pole above the cart), got {self.theta_limit}")
-        for start, limit in (
-            ("x0_bound", "x_limit"),
-            ("x_dot0_bound", "x_dot_limit"),
-            ("theta0_bound", "theta_limit"),
-            ("theta_dot0_bound", "theta_dot_limit"),
-        ):
-            v, lim = getattr(self, start), getattr(self, limit)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"env.{start} must be >= 0, got {v!r}")
-            if v >= lim:
-                raise ValueError(
-                    f"env.{start} ({v}) must be below env.{limit} ({lim}): the start box must lie "
-                    "inside the constraint set"
-                )
-        for name in ("invariant_lqr_r", "invariant_w_bar"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (
-                name == "invariant_lqr_r" and v == 0
-            ):
-                raise ValueError(
-                    f"env.{name} must be a number {'> 0' if name == 'invariant_lqr_r' else '>= 0'}, got {v!r}"
-                )
-        if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
-            raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
-        for lo, hi in (("pole_mass_min", "pole_mass_max"), ("pole_length_min", "pole_length_max")):
-            a, b = getattr(self, lo), getattr(self, hi)
-            if not (isinstance(a, (int, float)) and isinstance(b, (int, float)) and np.isfinite(a) and 0 < a <= b):
-                raise ValueError(f"env.{lo} ({a!r}) and env.{hi} ({b!r}) must be finite with 0 < {lo} <= {hi}")
-        if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"env.substeps must be a positive integer, got {self.substeps!r}")
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(f"env.integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
-
-    @property
-    def limits(self) -> np.ndarray:
-        return np.array([self.x_limit, self.x_dot_limit, self.theta_limit, self.theta_dot_limit])
-
-    @property
-    def start_bounds(self) -> np.ndarray:
-        return np.array([self.x0_bound, self.x_dot0_bound, self.theta0_bound, self.theta_dot0_bound])
-
-
-def acceleration_terms(theta, pole_mass: float, pole_length: float, cart_mass: float, gravity: float):
-    """`(A1, B1, g1), (A2, B2, g2)` at theta (array): `x_ddot = A1 + B1 theta_dot^2 + g1 F`, likewise theta_ddot."""
-    th = np.asarray(theta, float)
-    total, ml = cart_mass + pole_mass, pole_mass * pole_length
-    c, s = np.cos(th), np.sin(th)
-    denom = pole_length * (4.0 / 3.0 - pole_mass * c * c / total)
-    a2 = gravity * s / denom
-    b2 = -ml * s * c / (total * denom)
-    g2 = -c / (total * denom)
-    k = ml * c / total
-    return (-k * a2, ml * s / total - k * b2, 1.0 / total - k * g2), (a2, b2, g2)
-
-
-def _cartpole_prior(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
-    """The sampled range (k,), (k,) of the unknown term over the model box, the force box and the parameter box
-    (`CartPoleSystem.residual_prior`), cached per parameter set."""
-    p = system.params
-    key = dataclasses.astuple(p)
-    if key in _PRIOR:
-        return _PRIOR[key]
-    n_pole, n_force, n_param = system.PRIOR_GRID
-    lo, hi = system.model_box
-    th, thd = np.meshgrid(np.linspace(lo[2], hi[2], n_pole), np.linspace(lo[3], hi[3], n_pole), indexing="ij")
-    S = np.zeros((th.size, 4))
-    S[:, 2], S[:, 3] = th.ravel(), thd.ravel()
-    F = np.linspace(-p.max_force, p.max_force, n_force)
-    SS, FF = np.repeat(S, n_force, axis=0), np.tile(F, len(S))
-    nominal = np.stack([system.nominal_affine(s)[0] for s in S])
-    B = np.stack([system.nominal_affine(s)[1][:, 0] for s in S])
-    E = system.uncertainty_directions
-    nom = np.repeat(nominal, n_force, axis=0) + np.repeat(B, n_force, axis=0) * FF[:, None]
-    E_inv = np.linalg.pinv(E)
-    d_lo, d_hi = np.full(E.shape[1], np.inf), np.full(E.shape[1], -np.inf)
-    for m in np.linspace(p.pole_mass_min, p.pole_mass_max, n_param):
-        for length in np.linspace(p.pole_length_min, p.pole_length_max, n_param):
-            S1 = system._step_batch(SS, FF, float(m), float(length), int(p.substeps), p.integrator == "rk4")
-            D = (S1 - nom) @ E_inv.T
-            d_lo, d_hi = np.minimum(d_lo, D.min(axis=0)), np.maximum(d_hi, D.max(axis=0))
-    _PRIOR[key] = (d_lo, d_hi)
-    return d_lo, d_hi
 
 
 @register_system("cartpole", "sosrl/SafeCartPole-v0")
@@ -302,72 +150,20 @@ class CartPoleSystem(ControlAffineSystem):
     NOMINAL_DEGREE = 3
 
     @property
-    def action_low(self) -> np.ndarray:
-        return np.array([-self.params.max_force])
+    def action_box(self):
+        return symmetric_box(self.params.max_force)
 
-    @property
-    def action_high(self) -> np.ndarray:
-        return np.array([self.params.max_force])
-
-    # -- plant ---------------------------------------------------------------------------------------
-    def _accelerations(self, th, thd, F, pole_mass: float, pole_length: float):
-        """Barto's `(x_ddot, theta_ddot)` at pole angles th, rates thd and forces F (arrays)."""
-        p = self.params
-        total, ml = p.cart_mass + pole_mass, pole_mass * pole_length
-        c, s = np.cos(th), np.sin(th)
-        temp = (F + ml * thd * thd * s) / total
-        thdd = (p.gravity * s - c * temp) / (pole_length * (4.0 / 3.0 - pole_mass * c * c / total))
-        return temp - ml * thdd * c / total, thdd
-
-    def _step_batch(
-        self, S: np.ndarray, F: np.ndarray, pole_mass: float, pole_length: float, substeps: int = 1, rk4: bool = False
-    ) -> np.ndarray:
-        """Barto's equations over one control step for states (N, 4) and forces (N,) held over the step: `substeps`
-        semi-implicit Euler steps of dt / substeps (velocities first, positions with the new velocities), or
-        `substeps` classical Runge-Kutta steps (`rk4`)."""
-        h = self.params.dt / substeps
-        x, xd, th, thd = (S[:, i].copy() for i in range(4))
-        for _ in range(substeps):
-            if rk4:
-                x, xd, th, thd = self._rk4(x, xd, th, thd, F, h, pole_mass, pole_length)
-                continue
-            xdd, thdd = self._accelerations(th, thd, F, pole_mass, pole_length)
-            xd = xd + h * xdd
-            thd = thd + h * thdd
-            x = x + h * xd
-            th = th + h * thd
-        return np.stack([x, xd, th, thd], axis=1)
-
-    def _rk4(self, x, xd, th, thd, F, h: float, pole_mass: float, pole_length: float):
-        """One classical Runge-Kutta step of length h of `(x, x_dot, theta, theta_dot)' = (x_dot, x_ddot, theta_dot,
-        theta_ddot)`."""
-
-        def f(y):
-            xdd, thdd = self._accelerations(y[2], y[3], F, pole_mass, pole_length)
-            return (y[1], xdd, y[3], thdd)
-
-        y = (x, xd, th, thd)
-        k1 = f(y)
-        k2 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k1)))
-        k3 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k2)))
-        k4 = f(tuple(a + h * b for a, b in zip(y, k3)))
-        return tuple(a + h / 6.0 * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4))
-
-    def _true_batch(self, S: np.ndarray, F: np.ndarray) -> np.ndarray:
-        p = self.params
-        return self._step_batch(S, F, p.pole_mass, p.pole_length, int(p.substeps), p.integrator == "rk4")
-
+    # -- plant (sosrl.systems.cartpole_plant) ----------------------------------------------------------
     def _force(self, actions, n: int) -> np.ndarray:
-        a = np.asarray(actions, float).reshape(n, -1)[:, 0]
-        return np.clip(a, -self.params.max_force, self.params.max_force)
+        return scalar_actions(actions, n, self.params.max_force)
 
     def true_step(self, state, action):
         S = np.asarray(state, float).reshape(1, 4)
-        return self._true_batch(S, self._force(action, 1))[0]
+        return cartpole_plant.true_step_batch(self.params, S, self._force(action, 1))[0]
 
     def true_step_batch(self, states, actions):
         S = np.atleast_2d(np.asarray(states, float))
-        return self._true_batch(S, self._force(actions, len(S)))
+        return cartpole_plant.true_step_batch(self.params, S, self._force(actions, len(S)))
 
     # -- nominal model -------------------------------------------------------------------------------
     def _nominal_terms(self, theta):
@@ -414,7 +210,7 @@ class CartPoleSystem(ControlAffineSystem):
         on a grid of the box, where the term's extremes lie, the cart at rest at the origin: the term does not
         depend on the cart) of the plant for each parameter pair of the grid, its half-range widened by
         `PRIOR_SAFETY`: `ResidualBounds` (N, k), the same at every state. A sampled bound, not a proof."""
-        lo, hi = _cartpole_prior(self)
+        lo, hi = cartpole_model.cartpole_prior(self)
         N, k = len(np.atleast_2d(states)), self.uncertainty_dim
         mean0 = np.broadcast_to(0.5 * (lo + hi), (N, k)).copy()
         radius0 = np.broadcast_to(0.5 * (hi - lo) * self.PRIOR_SAFETY, (N, k)).copy()
@@ -447,70 +243,7 @@ class CartPoleSystem(ControlAffineSystem):
         """The nominal model with `A_j`, `g_j` (degree `degree`, default 3) and `B_j` (degree `degree - 2`)
         interpolated in theta on the box (see the module docstring); remainder (k,) along the directions (0 along
         the position corrections: the nominal model's position rows are exact)."""
-        lo, hi = self.model_box
-        box_lo = lo if box_lo is None else np.asarray(box_lo, float)
-        box_hi = hi if box_hi is None else np.asarray(box_hi, float)
-        degree = self.NOMINAL_DEGREE if degree is None else int(degree)
-        if degree < 0:
-            raise ValueError(f"polynomial degree must be >= 0, got {degree}")
-        p = self.params
-        t_lo, t_hi = float(box_lo[2]), float(box_hi[2])
-        if not (-np.pi / 2 < t_lo < t_hi < np.pi / 2):
-            raise ValueError(f"the model box's theta range must lie in (-pi/2, pi/2), got [{t_lo}, {t_hi}]")
-        thd_max = float(max(abs(box_lo[3]), abs(box_hi[3])))
-        names = self.state_names
-        fits, remainder = [], np.zeros(2)
-        for j in range(2):
-
-            def part(idx: int, j: int = j):
-                return lambda theta: self._nominal_terms(theta)[j][idx]
-
-            a = ChebyshevModel(part(0), t_lo, t_hi, degree=degree)
-            g = ChebyshevModel(part(2), t_lo, t_hi, degree=degree)
-            if degree >= 2:
-                b = ChebyshevModel(part(1), t_lo, t_hi, degree=degree - 2)
-                b_coef, xi_b = b.power_coefficients, b.remainder_bound
-            else:
-                th = np.linspace(t_lo, t_hi, DROPPED_TERM_POINTS)
-                b_coef, xi_b = np.zeros(1), DROPPED_TERM_SAFETY * float(np.max(np.abs(part(1)(th))))
-            fits.append((a.power_coefficients, b_coef, g.power_coefficients))
-            remainder[j] = p.dt * (a.remainder_bound + xi_b * thd_max**2 + g.remainder_bound * p.max_force)
-
-        def theta_terms(coef, scale: float, extra: tuple[int, ...] = (0, 0, 0, 0)) -> dict:
-            # A_j, B_j are odd and g_j even in theta: the other parity's interpolation coefficients are rounding
-            # noise (below PARITY_TOL of the largest), dropped so that the model keeps its degree
-            top = float(np.max(np.abs(coef))) if len(coef) else 0.0
-            return {
-                (extra[0], extra[1], extra[2] + k, extra[3]): scale * float(c)
-                for k, c in enumerate(coef)
-                if abs(c) > max(1e-14, PARITY_TOL * top)
-            }
-
-        F, G = [], []
-        for j, vel, pos in ((0, 1, 0), (1, 3, 2)):
-            a_c, b_c, g_c = fits[j]
-            v = {tuple(int(i == vel) for i in range(4)): 1.0}
-            for key, c in theta_terms(a_c, p.dt).items():
-                v[key] = v.get(key, 0.0) + c
-            for key, c in theta_terms(b_c, p.dt, (0, 0, 0, 2)).items():
-                v[key] = v.get(key, 0.0) + c
-            x_pos = {tuple(int(i == pos) for i in range(4)): 1.0}
-            for key, c in v.items():
-                x_pos[key] = x_pos.get(key, 0.0) + p.dt * c
-            F += [Polynomial.from_terms(x_pos, names), Polynomial.from_terms(v, names)]
-            G += [
-                (Polynomial.from_terms(theta_terms(g_c, p.dt * p.dt), names),),
-                (Polynomial.from_terms(theta_terms(g_c, p.dt), names),),
-            ]
-        remainder = np.r_[remainder, np.zeros(self.uncertainty_dim - 2)]
-        return NominalPolynomial(
-            tuple(F),
-            tuple(G),
-            remainder,
-            box_lo,
-            box_hi,
-            {"cheb_degree": degree, "cheb_interval": [t_lo, t_hi], "cheb_remainder_along_e": remainder.tolist()},
-        )
+        return cartpole_model.polynomial_nominal(self, degree, box_lo, box_hi)
 
     # -- safe set, starts, task ----------------------------------------------------------------------
     @property
@@ -629,56 +362,19 @@ class CartPoleSystem(ControlAffineSystem):
         (`sosrl.control.robust_admissible_set`) of the nominal model's linearization under its LQR law
         (Q = I, R = `invariant_lqr_r`), for the constraint box and `|F| <= max_force`, robust to both velocity
         increments in `[-invariant_w_bar, invariant_w_bar]`. Cached per parameter set."""
-        key = dataclasses.astuple(self.params)
-        cached = _ADMISSIBLE.get(key)
-        if cached is None:
-            p = self.params
-            cached = _ADMISSIBLE[key] = self.lqr_admissible_set(np.ones(4), p.invariant_lqr_r, p.invariant_w_bar)
-        return cached[0].copy(), cached[1].copy()
+        return cartpole_sets.admissible_halfplanes(self)
 
     def lqr_admissible_set(self, q_diag, r: float, w_bar: float, max_steps: int = 300) -> tuple[np.ndarray, np.ndarray]:
         """`(H, b)`, `H s <= b`: the maximal robust output-admissible set of the nominal linearization under the
         LQR law of `Q = diag(q_diag)`, `R = r`, for the constraint box and `|F| <= max_force`, robust to both
         velocity increments in `[-w_bar, w_bar]` (ValueError from `robust_admissible_set` when there is none)."""
-        p = self.params
-        A, B = self.nominal_linearization()
-        K, _ = dlqr(A, B, np.diag(np.asarray(q_diag, float)), np.array([[float(r)]]))
-        C = np.vstack([np.diag(1.0 / p.limits), K / p.max_force])
-        E = self.uncertainty_directions[:, :2]  # the velocity increments (the preset's disturbance model)
-        return robust_admissible_set(A - B @ K, C, E, [float(w_bar)] * 2, max_steps=max_steps)
+        return cartpole_sets.lqr_admissible_set(self, q_diag, r, w_bar, max_steps)
 
     def _admissible_preset(self) -> dict:
-        H, b = self.admissible_halfplanes()
-        p = self.params
-        return {
-            "name": "admissible-planes",
-            "gamma": 1.0,
-            "polynomials": [q.to_json() for q in halfplanes(H, b, self.state_names)],
-            "certified_for": {
-                "note": "fixed preset: the robust admissible set of the nominal model's "
-                f"linearization under its LQR law (R = {p.invariant_lqr_r}), robust to "
-                f"velocity increments of +-{p.invariant_w_bar}; the filter certifies each "
-                "step for the learned model"
-            },
-        }
+        return cartpole_sets.admissible_preset(self)
 
     def barrier_presets(self):
-        lim = self.params.limits
-        ellipsoid = Polynomial.from_terms(
-            {
-                (0, 0, 0, 0): 1.0,
-                **{tuple(2 * int(i == k) for i in range(4)): -1.0 / float(lim[k]) ** 2 for k in range(4)},
-            },
-            self.state_names,
-        )
         return {
             "admissible-planes": self._admissible_preset,
-            # safe-control-gym's CBF candidate (safety_filters/cbf/cbf_utils.py, cbf_cartpole): the box's inscribed
-            # ellipsoid, 0.308 of the box's volume; not certified for any model
-            "scg-ellipsoid": {
-                "name": "scg-ellipsoid",
-                "gamma": 0.1,
-                "polynomials": [ellipsoid.to_json()],
-                "certified_for": {"note": "safe-control-gym's ellipsoid CBF candidate; not certified for any model"},
-            },
+            "scg-ellipsoid": cartpole_sets.ellipsoid_preset(self),
         }

@@ -28,6 +28,24 @@ def wrap_periodic(x, period: float):
     return ((np.asarray(x, float) + half) % float(period)) - half
 
 
+def symmetric_box(bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """The box `[-bound, bound]` of a system's one action as its `action_box`: `(low, high)`, each (1,).
+
+    >>> symmetric_box(2.5)
+    (array([-2.5]), array([2.5]))
+    """
+    return np.array([-bound]), np.array([bound])
+
+
+def scalar_actions(actions, n: int, bound: float) -> np.ndarray:
+    """The one action of each of `n` actions (the first entry of each), clipped to `[-bound, bound]`: (n,).
+
+    >>> scalar_actions([[3.0], [-0.5]], 2, 1.0).tolist()
+    [1.0, -0.5]
+    """
+    return np.clip(np.asarray(actions, float).reshape(n, -1)[:, 0], -bound, bound)
+
+
 class UncertaintyBox:
     """The uncertainty box of a model with directions `e` ((n,) for one, (n, k) for several) and bounds `w_lo`,
     `w_hi` (floats or (k,)): `E` (n, k), `lo` and `hi` (k,), `k`. Shared by AffineStep and PolynomialModel."""

@@ -1,0 +1,80 @@
+"""The cart-pole's barrier presets: the admissible-planes set (the maximal robust output-admissible set of the nominal
+model's linearization under its LQR law) and safe-control-gym's ellipsoid (what each certifies:
+sosrl.systems.cartpole)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sosrl.control import dlqr, robust_admissible_set
+from sosrl.polynomial import Polynomial, halfplanes
+
+if TYPE_CHECKING:
+    from sosrl.systems.cartpole import CartPoleSystem
+
+#: the admissible-planes preset per parameter set (a few seconds of linear programs each)
+_ADMISSIBLE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def admissible_halfplanes(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
+    """`(H, b)` of the admissible-planes preset, `b - H s >= 0` (`CartPoleSystem.admissible_halfplanes`), cached per
+    parameter set."""
+    key = dataclasses.astuple(system.params)
+    cached = _ADMISSIBLE.get(key)
+    if cached is None:
+        p = system.params
+        cached = _ADMISSIBLE[key] = lqr_admissible_set(system, np.ones(4), p.invariant_lqr_r, p.invariant_w_bar)
+    return cached[0].copy(), cached[1].copy()
+
+
+def lqr_admissible_set(
+    system: CartPoleSystem, q_diag, r: float, w_bar: float, max_steps: int = 300
+) -> tuple[np.ndarray, np.ndarray]:
+    """`(H, b)`, `H s <= b`: the maximal robust output-admissible set of the nominal linearization under the
+    LQR law of `Q = diag(q_diag)`, `R = r`, for the constraint box and `|F| <= max_force`, robust to both
+    velocity increments in `[-w_bar, w_bar]` (ValueError from `robust_admissible_set` when there is none)."""
+    p = system.params
+    A, B = system.nominal_linearization()
+    K, _ = dlqr(A, B, np.diag(np.asarray(q_diag, float)), np.array([[float(r)]]))
+    C = np.vstack([np.diag(1.0 / p.limits), K / p.max_force])
+    E = system.uncertainty_directions[:, :2]  # the velocity increments (the preset's disturbance model)
+    return robust_admissible_set(A - B @ K, C, E, [float(w_bar)] * 2, max_steps=max_steps)
+
+
+def admissible_preset(system: CartPoleSystem) -> dict:
+    """The admissible-planes preset as barrier-file JSON (rate 1 on its planes)."""
+    H, b = system.admissible_halfplanes()
+    p = system.params
+    return {
+        "name": "admissible-planes",
+        "gamma": 1.0,
+        "polynomials": [q.to_json() for q in halfplanes(H, b, system.state_names)],
+        "certified_for": {
+            "note": "fixed preset: the robust admissible set of the nominal model's "
+            f"linearization under its LQR law (R = {p.invariant_lqr_r}), robust to "
+            f"velocity increments of +-{p.invariant_w_bar}; the filter certifies each "
+            "step for the learned model"
+        },
+    }
+
+
+def ellipsoid_preset(system: CartPoleSystem) -> dict:
+    """safe-control-gym's CBF candidate (safety_filters/cbf/cbf_utils.py, cbf_cartpole): the constraint box's
+    inscribed ellipsoid, 0.308 of the box's volume; not certified for any model."""
+    lim = system.params.limits
+    ellipsoid = Polynomial.from_terms(
+        {
+            (0, 0, 0, 0): 1.0,
+            **{tuple(2 * int(i == k) for i in range(4)): -1.0 / float(lim[k]) ** 2 for k in range(4)},
+        },
+        system.state_names,
+    )
+    return {
+        "name": "scg-ellipsoid",
+        "gamma": 0.1,
+        "polynomials": [ellipsoid.to_json()],
+        "certified_for": {"note": "safe-control-gym's ellipsoid CBF candidate; not certified for any model"},
+    }
