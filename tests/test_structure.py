@@ -15,9 +15,6 @@ NOT_YET_SPLIT = {
     "experiments/model_audit.py",
     "filters/cbf_sos.py",
     "models/gp.py",
-    "systems/base.py",
-    "systems/car_following.py",
-    "systems/cartpole.py",
 }
 
 

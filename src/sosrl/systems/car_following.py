@@ -94,167 +94,39 @@ states off the data (`sample_valid_states`): cars in order, the gaps of cars 1-2
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from sosrl.polynomial import Polynomial, halfplanes
+from sosrl.polynomial import Polynomial
+from sosrl.systems import car_following_model, car_following_sets
 from sosrl.systems.base import (
     ControlAffineSystem,
-    DirectionInputs,
     EpisodeMetric,
     PhaseProjection,
-    ResidualBounds,
-    Switch,
+    scalar_actions,
+    symmetric_box,
+)
+from sosrl.systems.car_following_model import others_accel
+from sosrl.systems.car_following_params import (  # noqa: F401 - re-exported
+    _P,
+    _T,
+    _V,
+    AGENT_CAR,
+    N_CARS,
+    P2,
+    P3,
+    P4,
+    P5,
+    PRIOR_RANGES,
+    PRIOR_ROUNDING,
+    REWARD_GAP_FLOOR,
+    STATE_NAMES,
+    V3,
+    V4,
+    V5,
+    CarFollowingParams,
 )
 from sosrl.systems.car_following_reference import CarFollowingPlanner
 from sosrl.systems.registry import register_system
-
-N_CARS = 5
-#: the agent's car (1-based, as in the paper) and its index in the state
-AGENT_CAR = 4
-STATE_NAMES = tuple(f"{q}{i}" for i in range(1, N_CARS + 1) for q in ("p", "v")) + ("t",)
-_P = np.arange(N_CARS) * 2  # state index of p_i (car i + 1)
-_V = _P + 1  # state index of v_i
-_T = 2 * N_CARS  # state index of t
-P2, P3, V3, P4, V4, P5, V5 = 2, 4, 5, 6, 7, 8, 9
-#: floor of |gap| in the reward's 500 / gap (a collision gives a large, finite penalty)
-REWARD_GAP_FLOOR = 0.01
-
-
-#: the (min, max) pairs of the prior's parameter box
-PRIOR_RANGES = tuple(
-    (f"{name}_min", f"{name}_max")
-    for name in (
-        "speed_gain",
-        "brake_gain",
-        "brake_distance",
-        "rear_brake_distance",
-        "rear_brake_factor",
-        "damping",
-    )
-)
-#: added to every radius of the prior: the float64 rounding of the residual at positions up to about 1e5 m
-PRIOR_ROUNDING = 1e-9
-
-
-@dataclass(frozen=True)
-class CarFollowingParams:
-    """Physical, nominal and task parameters (all configurable as `env.*` keys); defaults: Cheng et al.'s.
-
-    dt: the step (s). episode_steps: steps per episode (truncation). max_accel: car 4's acceleration box
-    `[-max_accel, max_accel]` (m/s^2). damping: the true plant's speed damping of every car. speed_gain,
-    brake_gain, brake_distance: the other cars' controller, `speed_gain (v_des - v) - [gap < brake_distance]
-    brake_gain gap`. rear_brake_distance, rear_brake_factor: car 5 brakes on its distance to car 3 below
-    rear_brake_distance, with rear_brake_factor times the brake gain. desired_speed: v_des of cars 2, 3 and 5
-    (m/s). lead_amplitude, lead_frequency: car 1 tracks `desired_speed - lead_amplitude sin(lead_frequency t)`.
-    nominal_speed_gain, nominal_brake_gain, nominal_damping: the same controller and damping in the nominal
-    model every filter uses. min_gap: the safe set, both gaps of car 4 at least min_gap (m).
-    halfplane_speed_weight: the speed weight of Cheng et al.'s eight half-planes (s). headway_s,
-    anticipation_gain, anticipation_gap: the SOS preset's headway and anticipation planes (module docstring).
-    reward_gap, reward_gap_penalty: the reward charges `reward_gap_penalty / gap` for each gap below
-    reward_gap (m). lead_start_position, start_spacing, start_speed: the start, car i at
-    `lead_start_position - (i - 1) start_spacing` (m), every car at start_speed (m/s). start_position_noise: a
-    uniform perturbation of each start position by up to this many metres (0: every episode starts alike).
-    """
-
-    dt: float = 0.05
-    episode_steps: int = 80
-    max_accel: float = 100.0
-    damping: float = 0.1
-    speed_gain: float = 4.0
-    brake_gain: float = 20.0
-    brake_distance: float = 6.0
-    rear_brake_distance: float = 12.0
-    rear_brake_factor: float = 0.5
-    desired_speed: float = 30.0
-    lead_amplitude: float = 10.0
-    lead_frequency: float = 0.2
-    nominal_speed_gain: float = 3.5
-    nominal_brake_gain: float = 18.0
-    nominal_damping: float = 0.0
-    min_gap: float = 2.0
-    halfplane_speed_weight: float = 0.002
-    headway_s: float = 0.3
-    anticipation_gain: float = 1.0
-    anticipation_gap: float = 8.0
-    reward_gap: float = 2.99
-    reward_gap_penalty: float = 500.0
-    lead_start_position: float = 34.0
-    start_spacing: float = 6.0
-    start_speed: float = 30.0
-    start_position_noise: float = 0.0
-    #: the stated parameter box of the prior (module docstring): the other cars' controller and damping, in ranges
-    #: that contain the true and the nominal values
-    speed_gain_min: float = 3.0
-    speed_gain_max: float = 4.5
-    brake_gain_min: float = 15.0
-    brake_gain_max: float = 22.0
-    brake_distance_min: float = 5.75
-    brake_distance_max: float = 6.25
-    rear_brake_distance_min: float = 11.75
-    rear_brake_distance_max: float = 12.25
-    rear_brake_factor_min: float = 0.4
-    rear_brake_factor_max: float = 0.6
-    damping_min: float = 0.0
-    damping_max: float = 0.2
-
-    def __post_init__(self) -> None:
-        for name in (
-            "dt",
-            "max_accel",
-            "desired_speed",
-            "brake_distance",
-            "rear_brake_distance",
-            "min_gap",
-            "start_spacing",
-        ):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
-        for name in (
-            "damping",
-            "speed_gain",
-            "brake_gain",
-            "rear_brake_factor",
-            "lead_amplitude",
-            "lead_frequency",
-            "nominal_speed_gain",
-            "nominal_brake_gain",
-            "nominal_damping",
-            "halfplane_speed_weight",
-            "headway_s",
-            "anticipation_gain",
-            "anticipation_gap",
-            "reward_gap",
-            "reward_gap_penalty",
-            "start_speed",
-            "start_position_noise",
-        ):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"env.{name} must be a finite number >= 0, got {v!r}")
-        for lo, hi in PRIOR_RANGES:
-            a, b = getattr(self, lo), getattr(self, hi)
-            if not (np.isfinite(a) and np.isfinite(b) and 0 <= a <= b):
-                raise ValueError(f"env.{lo} ({a!r}) and env.{hi} ({b!r}) must be finite with 0 <= {lo} <= {hi}")
-        # the model's brake indicator is the true and the nominal controller's outside the threshold range
-        for name in ("brake_distance", "rear_brake_distance"):
-            v, lo, hi = getattr(self, name), getattr(self, name + "_min"), getattr(self, name + "_max")
-            if not lo <= v <= hi:
-                raise ValueError(f"env.{name} ({v}) must lie in [env.{name}_min, env.{name}_max] = [{lo}, {hi}]")
-        if not np.isfinite(self.lead_start_position):
-            raise ValueError(f"env.lead_start_position must be finite, got {self.lead_start_position!r}")
-        if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
-            raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
-        # every start must lie inside the filters' half-planes (gap - 2 w v >= min_gap at both gaps of car 4)
-        worst = self.start_spacing - 2 * self.start_position_noise - 2 * self.halfplane_speed_weight * self.start_speed
-        if worst < self.min_gap:
-            raise ValueError(
-                f"env.start_spacing ({self.start_spacing}) minus the start noise and the half-planes' "
-                f"speed terms leaves a gap of {worst:.4g} < env.min_gap ({self.min_gap}): the starts "
-                "must lie inside the safe set"
-            )
 
 
 @register_system("car-following", "sosrl/CarFollowing-v0")
@@ -277,12 +149,8 @@ class CarFollowingSystem(ControlAffineSystem):
     rollout_gains = tuple(float(g) for g in np.array([0, 0, 0, 0, -2.0, -4.0, 4.0, 4.0, -2.0, 0, 0]))
 
     @property
-    def action_low(self) -> np.ndarray:
-        return np.array([-self.params.max_accel])
-
-    @property
-    def action_high(self) -> np.ndarray:
-        return np.array([self.params.max_accel])
+    def action_box(self):
+        return symmetric_box(self.params.max_accel)
 
     def reference_controller(self):
         """The yardstick: car 4's plan over the rest of the episode on the true plant, minimising the reward's
@@ -305,23 +173,7 @@ class CarFollowingSystem(ControlAffineSystem):
             out.update({"barrier.resynthesize": False})
         return out
 
-    # -- the cars' controllers -----------------------------------------------------------------------
-    def _others_accel(self, S: np.ndarray, speed_gain: float, brake_gain: float, damping: float) -> np.ndarray:
-        """Accelerations (N, 5) of cars 1-3 and 5 under the simulator's controller (column 3, car 4: 0), each
-        operation in the order of Cheng et al.'s `Car.getNextAction` / `getNextAction5` and `nextStep`."""
-        p = self.params
-        P, V, t = S[:, _P], S[:, _V], S[:, _T]
-        v_des = np.full_like(P, p.desired_speed)
-        v_des[:, 0] = p.desired_speed - p.lead_amplitude * np.sin(p.lead_frequency * t)
-        u = speed_gain * (v_des - V)
-        for i in (1, 2):  # cars 2 and 3 brake on the gap to the car in front
-            gap = P[:, i - 1] - P[:, i]
-            u[:, i] = np.where(gap < p.brake_distance, u[:, i] - brake_gain * gap, u[:, i])
-        gap5 = P[:, 2] - P[:, 4]  # car 5 looks at car 3
-        u[:, 4] = np.where(gap5 < p.rear_brake_distance, u[:, 4] - brake_gain * gap5 * p.rear_brake_factor, u[:, 4])
-        u[:, 3] = 0.0
-        return u - damping * V * np.array([1.0, 1.0, 1.0, 0.0, 1.0])
-
+    # -- the cars' controllers (`others_accel`, sosrl.systems.car_following_model) ------------------------
     def _lead_gain(self) -> float:
         return self.params.speed_gain  # Cheng et al.'s nominal model keeps car 1's true controller
 
@@ -332,8 +184,8 @@ class CarFollowingSystem(ControlAffineSystem):
     def true_step_batch(self, states, actions):
         p = self.params
         S = np.atleast_2d(np.asarray(states, float))
-        u4 = np.clip(np.asarray(actions, float).reshape(len(S), -1)[:, 0], -p.max_accel, p.max_accel)
-        acc = self._others_accel(S, p.speed_gain, p.brake_gain, p.damping)
+        u4 = scalar_actions(actions, len(S), p.max_accel)
+        acc = others_accel(p, S, p.speed_gain, p.brake_gain, p.damping)
         acc[:, AGENT_CAR - 1] = u4 - p.damping * S[:, V4]
         out = S.copy()
         # Cheng et al.'s Car.nextStep, in its order of operations (a start gap of exactly 6 or 12 m sits on a brake
@@ -348,9 +200,9 @@ class CarFollowingSystem(ControlAffineSystem):
     def nominal_affine(self, state):
         p = self.params
         S = np.asarray(state, float)[None, :]
-        acc = self._others_accel(S, p.nominal_speed_gain, p.nominal_brake_gain, p.nominal_damping)
+        acc = others_accel(p, S, p.nominal_speed_gain, p.nominal_brake_gain, p.nominal_damping)
         # car 1: Cheng et al.'s nominal model uses its true controller (gain 4), without damping
-        lead = self._others_accel(S, self._lead_gain(), p.nominal_brake_gain, p.nominal_damping)
+        lead = others_accel(p, S, self._lead_gain(), p.nominal_brake_gain, p.nominal_damping)
         acc[:, 0] = lead[:, 0]
         acc[:, AGENT_CAR - 1] = -p.nominal_damping * S[:, V4]
         s = S[0]
@@ -371,70 +223,10 @@ class CarFollowingSystem(ControlAffineSystem):
         return E
 
     # -- the prior and what each direction's model reads ---------------------------------------------
-    def _follower_accel_range(self, S: np.ndarray, car: int, front: int, rear: bool) -> tuple[np.ndarray, np.ndarray]:
-        """The range (N,), (N,) of car `car`'s true acceleration (0-based index) over the parameter box:
-
-            kp (v_des - v) - [gap < b] f kb gap - kd v,     gap = p_front - p_car,
-
-        kp, kb, kd, the threshold b and (car 5, `rear`) the factor f each in its range of the box; the three
-        terms depend on different parameters, so the range is the sum of their ranges (exact). Between the
-        thresholds' lower and upper ends the brake may or may not be on: both branches are in the range."""
-        p = self.params
-        P, V = S[:, _P], S[:, _V]
-
-        def scaled(x, lo, hi):  # the range of c x for c in [lo, hi]
-            a, b = lo * x, hi * x
-            return np.minimum(a, b), np.maximum(a, b)
-
-        s_lo, s_hi = scaled(p.desired_speed - V[:, car], p.speed_gain_min, p.speed_gain_max)
-        d_lo, d_hi = scaled(-V[:, car], p.damping_min, p.damping_max)
-        f_lo, f_hi = (p.rear_brake_factor_min, p.rear_brake_factor_max) if rear else (1.0, 1.0)
-        t_lo, t_hi = (
-            (p.rear_brake_distance_min, p.rear_brake_distance_max)
-            if rear
-            else (p.brake_distance_min, p.brake_distance_max)
-        )
-        gap = P[:, front] - P[:, car]
-        b_lo, b_hi = scaled(-gap, f_lo * p.brake_gain_min, f_hi * p.brake_gain_max)
-        on, off = gap < t_lo, gap >= t_hi
-        b_lo = np.where(on, b_lo, np.where(off, 0.0, np.minimum(b_lo, 0.0)))
-        b_hi = np.where(on, b_hi, np.where(off, 0.0, np.maximum(b_hi, 0.0)))
-        return s_lo + d_lo + b_lo, s_hi + d_hi + b_hi
-
     def residual_prior(self, states):
         """Bounds of the unknown term along every direction at states (N, 11), every parameter of the box and every
-        action (module docstring): `ResidualBounds` with (N, k) arrays.
-
-        A follower's true acceleration `A` lies in its range (`_follower_accel_range`) and the nominal model's
-        `A_nom` is known at the state; the residual of its speed row is `dt (A - A_nom)`, of its position row
-        `dt^2 (1.5 A - 0.5 A_nom)` (the true position update uses the updated speed), both monotone in `A`.
-        Car 4: `dt^2 a + dt^2 (0.5 kd_nom - 1.5 kd) v4` (position) and `dt (kd_nom - kd) v4` (speed), kd in the
-        damping range. Every radius has `PRIOR_ROUNDING` added."""
-        p = self.params
-        S = np.atleast_2d(np.asarray(states, float))
-        N, dt = len(S), p.dt
-        nominal = self._others_accel(S, p.nominal_speed_gain, p.nominal_brake_gain, p.nominal_damping)
-        cols = {}
-        followers = {P3: (2, 1, False), P5: (4, 2, True), P2: (1, 0, False)}
-        for row, (car, front, rear) in followers.items():
-            lo, hi = self._follower_accel_range(S, car, front, rear)
-            an = nominal[:, car]
-            cols[row] = (dt * dt * (1.5 * lo - 0.5 * an), dt * dt * (1.5 * hi - 0.5 * an))
-            cols[row + 1] = (dt * (lo - an), dt * (hi - an))
-        v4, kd_n = S[:, V4], p.nominal_damping
-        kd = np.array([p.damping_min, p.damping_max])
-        pos = dt * dt * (0.5 * kd_n - 1.5 * kd[None, :]) * v4[:, None]
-        vel = dt * (kd_n - kd[None, :]) * v4[:, None]
-        cols[P4] = (pos.min(axis=1), pos.max(axis=1))
-        cols[V4] = (vel.min(axis=1), vel.max(axis=1))
-        rows = self._direction_rows()
-        lo = np.stack([cols[r][0] for r in rows], axis=1)
-        hi = np.stack([cols[r][1] for r in rows], axis=1)
-        mean1 = np.zeros((N, len(rows), 1))
-        mean1[:, rows.index(P4), 0] = (
-            dt * dt
-        )  # the nominal position update weighs the action by 0.5 dt^2, the plant by 1.5
-        return ResidualBounds(0.5 * (lo + hi), mean1, 0.5 * (hi - lo) + PRIOR_ROUNDING, np.zeros((N, len(rows), 1)))
+        action (module docstring; `sosrl.systems.car_following_model.residual_prior`): `ResidualBounds` (N, k)."""
+        return car_following_model.residual_prior(self, states)
 
     def _direction_rows(self) -> list[int]:
         return [P3, V3, P4, V4, P5, V5] + ([P2] if self.params.anticipation_gain > 0 else [])
@@ -444,22 +236,7 @@ class CarFollowingSystem(ControlAffineSystem):
         """Cars 3 and 5 (and car 2, the anticipation direction): the gap to the car each brakes on and its own
         speed, with the brake switch at that gap (threshold range `brake_distance_min..max`, car 5
         `rear_brake_distance_min..max`); car 4: its speed. No direction reads time or another car."""
-        p = self.params
-        n = self.state_dim
-
-        def gap_and_speed(front: int, car: int, lo: float, hi: float) -> DirectionInputs:
-            M = np.zeros((2, n))
-            M[0, _P[front]], M[0, _P[car]], M[1, _V[car]] = 1.0, -1.0, 1.0
-            names = (f"p{front + 1} - p{car + 1}", f"v{car + 1}")
-            return DirectionInputs(M, names, (10.0, 10.0), (Switch(0, lo, hi),))
-
-        car3 = gap_and_speed(1, 2, p.brake_distance_min, p.brake_distance_max)
-        car5 = gap_and_speed(2, 4, p.rear_brake_distance_min, p.rear_brake_distance_max)
-        car4 = DirectionInputs.select(self, [V4])
-        out = (car3, car3, car4, car4, car5, car5)
-        if p.anticipation_gain > 0:
-            out += (gap_and_speed(0, 1, p.brake_distance_min, p.brake_distance_max),)
-        return out
+        return car_following_model.direction_inputs(self)
 
     #: the calibration benchmark's perturbation of a trajectory: 1 m on every position, 3 m/s on every speed
     state_perturbation = (1.0, 3.0) * N_CARS + (0.0,)
@@ -543,7 +320,7 @@ class CarFollowingSystem(ControlAffineSystem):
 
     def reward(self, state, action) -> float:
         p = self.params
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_accel, p.max_accel))
+        u = float(scalar_actions(action, 1, p.max_accel)[0])
         s1 = self.true_step(state, [u])  # Cheng et al. reward the post-step state
         r = -float(s1[V4]) * u if u > 0 else 0.0
         for gap in self.gaps(s1):
@@ -580,51 +357,21 @@ class CarFollowingSystem(ControlAffineSystem):
 
     def default_qp_halfplanes(self):
         """Cheng et al.'s eight half-planes as `h_i(s) = b_i - H_i s` (`b_i = -2`, see `default_qp_offsets`)."""
-        w = self.params.halfplane_speed_weight
-        rows = []
-        for front, back in ((P3, P4), (P4, P5)):
-            vf, vb = front + 1, back + 1
-            for sf in (1.0, -1.0):
-                for sb in (1.0, -1.0):
-                    h = np.zeros(self.state_dim)  # Cheng's H: h = H s - 2 >= 0
-                    h[front], h[back], h[vf], h[vb] = 1.0, -1.0, sf * w, sb * w
-                    rows.append(-h)
-        return np.array(rows)
+        return car_following_sets.cheng_halfplanes(self)
 
     def default_qp_offsets(self):
         return np.full(8, -self.params.min_gap)
 
-    def _affine_polys(self, H, b) -> list[dict]:
-        """The half-planes `b_i - H_i s >= 0` as barrier-file JSON."""
-        return [p.to_json() for p in halfplanes(H, b, self.state_names)]
-
     def headway_halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
         """`(H, b)` of the two headway half-planes `gap - min_gap - headway_s * closing speed >= 0`:
         `p3 - p4 - 2 - tau (v4 - v3)` and `p4 - p5 - 2 - tau (v5 - v4)`."""
-        p = self.params
-        H = np.zeros((2, self.state_dim))
-        for row, (front, back) in enumerate(((P3, P4), (P4, P5))):
-            # h = (p_f - p_b) - 2 - tau (v_b - v_f) = b - H s
-            H[row, front], H[row, back] = -1.0, 1.0
-            H[row, back + 1], H[row, front + 1] = p.headway_s, -p.headway_s
-        return H, np.full(2, -p.min_gap)
+        return car_following_sets.headway_halfplanes(self)
 
     def anticipation_halfplane(self) -> tuple[np.ndarray, np.ndarray]:
         """`(H, b)` of the plane that keeps car 4 back while car 3 may brake:
-        `p3 - p4 - 2 - mu (G - (p2 - p3)) >= 0` (`mu` = `anticipation_gain`, `G` = `anticipation_gap`).
-
-        Car 3 brakes at about 20 x its gap in one step once its gap to car 2 falls below 6 m, harder than car 4
-        can, and the headway plane loses `headway_s` x the excess in that step. While car 3's gap is below `G`
-        this plane keeps car 4's gap `mu (G - gap23)` above 2 m, so the headway plane has that slack when the
-        brake comes; the plane itself has no speed term, so the brake's excess barely moves it (car 3 drops
-        back from car 2 as it brakes: the plane gains). Above `G` it is looser than the gap plane. It reads car
-        2's next position (uncertainty direction 6).
-        """
-        p = self.params
-        mu = p.anticipation_gain
-        H = np.zeros((1, self.state_dim))
-        H[0, P2], H[0, P3], H[0, P4] = -mu, -(1.0 - mu), 1.0
-        return H, np.array([-p.min_gap - mu * p.anticipation_gap])
+        `p3 - p4 - 2 - mu (G - (p2 - p3)) >= 0` (`mu` = `anticipation_gain`, `G` = `anticipation_gap`; why:
+        `sosrl.systems.car_following_sets.anticipation_halfplane`)."""
+        return car_following_sets.anticipation_halfplane(self)
 
     #: decay rate of the SOS filter's default preset, `h_i(s+) >= (1 - gamma) h_i(s)`: car 3's brake takes most of
     #: the headway plane's value in one step while the plane is still well positive, and with Cheng et al.'s
@@ -634,23 +381,4 @@ class CarFollowingSystem(ControlAffineSystem):
     HEADWAY_GAMMA = 0.8
 
     def barrier_presets(self):
-        note = "fixed preset: the filter certifies each step; no backup law is certified for it"
-        p = self.params
-        H, b = self.default_qp_halfplanes(), self.default_qp_offsets()
-        Hh, bh = self.headway_halfplanes()
-        cheng = {
-            "name": "cheng-halfplanes",
-            "gamma": 0.4,
-            "polynomials": self._affine_polys(H, b),
-            "certified_for": {"note": "Cheng et al.'s eight half-planes; " + note},
-        }
-        if p.anticipation_gain > 0:
-            Ha, ba = self.anticipation_halfplane()
-            Hh, bh = np.vstack([Hh, Ha]), np.r_[bh, ba]
-        headway = {
-            "name": "halfplanes-headway",
-            "gamma": self.HEADWAY_GAMMA,
-            "polynomials": self._affine_polys(np.vstack([H, Hh]), np.r_[b, bh]),
-            "certified_for": {"note": "Cheng et al.'s eight half-planes and two headway half-planes; " + note},
-        }
-        return {"default": headway, "halfplanes-headway": headway, "cheng-halfplanes": cheng}
+        return car_following_sets.barrier_presets(self)

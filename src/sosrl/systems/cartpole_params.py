@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sosrl.systems.param_checks import require_nonnegative, require_positive, require_positive_integer
+
 #: the true plant's integrators within a control step (`env.integrator`)
 INTEGRATORS = ("semi-implicit", "rk4")
 
@@ -54,55 +56,46 @@ class CartPoleParams:
     integrator: str = "semi-implicit"
 
     def __post_init__(self) -> None:
-        for name in (
-            "gravity",
-            "cart_mass",
-            "pole_mass",
-            "pole_length",
-            "dt",
-            "max_force",
-            "nominal_pole_mass",
-            "nominal_pole_length",
-            "x_limit",
-            "x_dot_limit",
-            "theta_limit",
-            "theta_dot_limit",
-        ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
+        require_positive(
+            self,
+            (
+                "gravity",
+                "cart_mass",
+                "pole_mass",
+                "pole_length",
+                "dt",
+                "max_force",
+                "nominal_pole_mass",
+                "nominal_pole_length",
+                "x_limit",
+                "x_dot_limit",
+                "theta_limit",
+                "theta_dot_limit",
+            ),
+        )
         if self.theta_limit >= np.pi / 2:
             raise ValueError(f"env.theta_limit must be below pi/2 (the pole above the cart), got {self.theta_limit}")
-        for start, limit in (
-            ("x0_bound", "x_limit"),
-            ("x_dot0_bound", "x_dot_limit"),
-            ("theta0_bound", "theta_limit"),
-            ("theta_dot0_bound", "theta_dot_limit"),
-        ):
+        starts = {
+            "x0_bound": "x_limit",
+            "x_dot0_bound": "x_dot_limit",
+            "theta0_bound": "theta_limit",
+            "theta_dot0_bound": "theta_dot_limit",
+        }
+        require_nonnegative(self, starts)
+        for start, limit in starts.items():
             v, lim = getattr(self, start), getattr(self, limit)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"env.{start} must be >= 0, got {v!r}")
             if v >= lim:
                 raise ValueError(
                     f"env.{start} ({v}) must be below env.{limit} ({lim}): the start box must lie "
                     "inside the constraint set"
                 )
-        for name in ("invariant_lqr_r", "invariant_w_bar"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (
-                name == "invariant_lqr_r" and v == 0
-            ):
-                raise ValueError(
-                    f"env.{name} must be a number {'> 0' if name == 'invariant_lqr_r' else '>= 0'}, got {v!r}"
-                )
-        if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
-            raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
+        require_positive(self, ("invariant_lqr_r",))
+        require_nonnegative(self, ("invariant_w_bar",))
+        require_positive_integer(self, ("episode_steps", "substeps"))
         for lo, hi in (("pole_mass_min", "pole_mass_max"), ("pole_length_min", "pole_length_max")):
             a, b = getattr(self, lo), getattr(self, hi)
             if not (isinstance(a, (int, float)) and isinstance(b, (int, float)) and np.isfinite(a) and 0 < a <= b):
                 raise ValueError(f"env.{lo} ({a!r}) and env.{hi} ({b!r}) must be finite with 0 < {lo} <= {hi}")
-        if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"env.substeps must be a positive integer, got {self.substeps!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"env.integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
 

@@ -77,8 +77,11 @@ from sosrl.systems.base import (
     NominalPolynomial,
     PhaseProjection,
     ResidualBounds,
+    scalar_actions,
+    symmetric_box,
     wrap_periodic,
 )
+from sosrl.systems.param_checks import require_nonnegative, require_positive, require_positive_integer
 from sosrl.systems.registry import register_system
 
 
@@ -124,24 +127,24 @@ class PendulumParams:
     disturbance_from_episode: int = 1
 
     def __post_init__(self) -> None:
-        for name in (
-            "gravity",
-            "mass",
-            "length",
-            "dt",
-            "max_torque",
-            "max_speed",
-            "nominal_mass",
-            "nominal_length",
-            "theta_limit",
-            "mass_min",
-            "mass_max",
-            "length_min",
-            "length_max",
-        ):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
+        require_positive(
+            self,
+            (
+                "gravity",
+                "mass",
+                "length",
+                "dt",
+                "max_torque",
+                "max_speed",
+                "nominal_mass",
+                "nominal_length",
+                "theta_limit",
+                "mass_min",
+                "mass_max",
+                "length_min",
+                "length_max",
+            ),
+        )
         for lo, hi in (("mass_min", "mass_max"), ("length_min", "length_max")):
             if getattr(self, lo) > getattr(self, hi):
                 raise ValueError(f"env.{lo} ({getattr(self, lo)}) must be <= env.{hi} ({getattr(self, hi)})")
@@ -155,27 +158,13 @@ class PendulumParams:
                 )
         if not np.isfinite(self.torque_bias):
             raise ValueError(f"env.torque_bias must be a finite number, got {self.torque_bias!r}")
-        if not (np.isfinite(self.torque_noise) and self.torque_noise >= 0):
-            raise ValueError(f"env.torque_noise must be a finite number >= 0, got {self.torque_noise!r}")
-        if (
-            isinstance(self.disturbance_from_episode, bool)
-            or int(self.disturbance_from_episode) != self.disturbance_from_episode
-            or self.disturbance_from_episode < 1
-        ):
-            raise ValueError(
-                f"env.disturbance_from_episode must be an integer >= 1, got {self.disturbance_from_episode!r}"
-            )
-        for name in ("theta0_bound", "thetadot0_bound"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"env.{name} must be >= 0, got {v!r}")
+        require_nonnegative(self, ("torque_noise", "theta0_bound", "thetadot0_bound"))
+        require_positive_integer(self, ("disturbance_from_episode", "episode_steps"))
         if self.theta0_bound >= self.theta_limit:
             raise ValueError(
                 f"env.theta0_bound ({self.theta0_bound}) must be below env.theta_limit ({self.theta_limit}):"
                 " the start box must lie inside the safe set"
             )
-        if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
-            raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
 
     @property
     def true_gain_sin(self) -> float:
@@ -213,23 +202,21 @@ class PendulumSystem(ControlAffineSystem):
     CHEB_INTERVAL = 3.0
 
     @property
-    def action_low(self) -> np.ndarray:
-        return np.array([-self.params.max_torque])
-
-    @property
-    def action_high(self) -> np.ndarray:
-        return np.array([self.params.max_torque])
+    def action_box(self):
+        return symmetric_box(self.params.max_torque)
 
     # -- plant ---------------------------------------------------------------------------------------
+    def _torque(self, action) -> float:
+        """The torque of an action, clipped to the torque box."""
+        return float(scalar_actions(action, 1, self.params.max_torque)[0])
+
     def true_step(self, state, action):
-        p = self.params
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_torque, p.max_torque))
-        return self._torque_step(state, u)
+        return self._torque_step(state, self._torque(action))
 
     def plant_step(self, state, action, rng=None, episode: int = 1):
         """`true_step` with `torque_bias` and `torque_noise` added to the clipped torque (module docstring)."""
         p = self.params
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_torque, p.max_torque))
+        u = self._torque(action)
         if episode >= p.disturbance_from_episode:
             u += p.torque_bias
             if p.torque_noise > 0:
@@ -248,7 +235,7 @@ class PendulumSystem(ControlAffineSystem):
     def true_step_batch(self, states, actions):
         p = self.params
         S = np.atleast_2d(states)
-        u = np.clip(np.asarray(actions, float).reshape(len(S), -1)[:, 0], -p.max_torque, p.max_torque)
+        u = scalar_actions(actions, len(S), p.max_torque)
         w1 = np.clip(
             S[:, 1] + (p.true_gain_sin * np.sin(S[:, 0]) + p.true_gain_u * u) * p.dt, -p.max_speed, p.max_speed
         )
@@ -270,7 +257,7 @@ class PendulumSystem(ControlAffineSystem):
     def disturbance_target(self, state, action, next_state) -> float:
         # The rate row alone defines d (the angle row is theta + dt * w' exactly).
         c, B = self.nominal_affine(state)
-        a = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.params.max_torque, self.params.max_torque))
+        a = self._torque(action)
         return float(next_state[1] - (c[1] + B[1, 0] * a))
 
     def residual_prior(self, states):
@@ -366,7 +353,7 @@ class PendulumSystem(ControlAffineSystem):
         return np.array([-p.theta0_bound, -p.thetadot0_bound]), np.array([p.theta0_bound, p.thetadot0_bound])
 
     def reward(self, state, action) -> float:
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.params.max_torque, self.params.max_torque))
+        u = self._torque(action)
         th = float(wrap_angle(state[0]))
         return -(th**2 + 0.1 * float(state[1]) ** 2 + 0.001 * u**2)
 
