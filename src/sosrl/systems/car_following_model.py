@@ -113,7 +113,7 @@ def direction_inputs(system: CarFollowingSystem) -> tuple[DirectionInputs, ...]:
     car3 = gap_and_speed(1, 2, p.brake_distance_min, p.brake_distance_max)
     car5 = gap_and_speed(2, 4, p.rear_brake_distance_min, p.rear_brake_distance_max)
     car4 = DirectionInputs.select(system, [V4])
-    out = (car3, car3, car4, car4, car5, car5)
+    out: tuple[DirectionInputs, ...] = (car3, car3, car4, car4, car5, car5)
     if p.anticipation_gain > 0:
         out += (gap_and_speed(0, 1, p.brake_distance_min, p.brake_distance_max),)
     return out

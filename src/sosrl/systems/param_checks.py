@@ -16,14 +16,13 @@ ValueError: env.dt must be a positive finite number, got -0.1
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Iterable
 
-import numpy as np
-
 
 def _finite_number(v) -> bool:
-    return isinstance(v, numbers.Real) and bool(np.isfinite(v))
+    return isinstance(v, numbers.Real) and math.isfinite(v)
 
 
 def require_positive(params, names: Iterable[str]) -> None:

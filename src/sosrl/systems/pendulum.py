@@ -85,6 +85,12 @@ from sosrl.systems.param_checks import require_nonnegative, require_positive, re
 from sosrl.systems.registry import register_system
 
 
+def rate_gains(gravity: float, mass: float, length: float) -> tuple[float, float]:
+    """`(3 g / (2 l), 3 / (m l^2))`: the gains of `sin(theta)` and of the torque in the angular rate's derivative of
+    a pendulum of mass m and length l (module docstring, 'Dynamics')."""
+    return 3.0 * gravity / (2.0 * length), 3.0 / (mass * length**2)
+
+
 def wrap_angle(theta):
     """Map an angle to [-pi, pi) (`wrap_periodic` with period 2 pi)."""
     return wrap_periodic(theta, 2 * np.pi)
@@ -167,20 +173,19 @@ class PendulumParams:
             )
 
     @property
-    def true_gain_sin(self) -> float:
-        return 3.0 * self.gravity / (2.0 * self.length)
+    def true_gains(self) -> tuple[float, float]:
+        """`(3 g / (2 l), 3 / (m l^2))` of the true plant (`rate_gains`)."""
+        return rate_gains(self.gravity, self.mass, self.length)
 
     @property
-    def true_gain_u(self) -> float:
-        return 3.0 / (self.mass * self.length**2)
+    def nominal_gains(self) -> tuple[float, float]:
+        """`(3 g / (2 l), 3 / (m l^2))` of the nominal model (`rate_gains`)."""
+        return rate_gains(self.gravity, self.nominal_mass, self.nominal_length)
 
-    @property
-    def nominal_gain_sin(self) -> float:
-        return 3.0 * self.gravity / (2.0 * self.nominal_length)
-
-    @property
-    def nominal_gain_u(self) -> float:
-        return 3.0 / (self.nominal_mass * self.nominal_length**2)
+    true_gain_sin = property(lambda self: self.true_gains[0], doc="`3 g / (2 l)` of the true plant.")
+    true_gain_u = property(lambda self: self.true_gains[1], doc="`3 / (m l^2)` of the true plant.")
+    nominal_gain_sin = property(lambda self: self.nominal_gains[0], doc="`3 g / (2 l)` of the nominal model.")
+    nominal_gain_u = property(lambda self: self.nominal_gains[1], doc="`3 / (m l^2)` of the nominal model.")
 
 
 @register_system("pendulum", "sosrl/SafePendulum-v0")

@@ -50,19 +50,24 @@ class UncertaintyBox:
     """The uncertainty box of a model with directions `e` ((n,) for one, (n, k) for several) and bounds `w_lo`,
     `w_hi` (floats or (k,)): `E` (n, k), `lo` and `hi` (k,), `k`. Shared by AffineStep and PolynomialModel."""
 
+    # declared for the type checker only (no class attributes): each user defines them as its own fields
+    e: np.ndarray
+    w_lo: float | np.ndarray
+    w_hi: float | np.ndarray
+
     @property
     def E(self) -> np.ndarray:
         """The uncertainty directions (n, k)."""
-        e = np.asarray(self.e, float)
+        e = np.asarray(self.e, dtype=np.float64)
         return e[:, None] if e.ndim == 1 else e
 
     @property
     def lo(self) -> np.ndarray:
-        return np.atleast_1d(np.asarray(self.w_lo, float))
+        return np.atleast_1d(np.asarray(self.w_lo, dtype=np.float64))
 
     @property
     def hi(self) -> np.ndarray:
-        return np.atleast_1d(np.asarray(self.w_hi, float))
+        return np.atleast_1d(np.asarray(self.w_hi, dtype=np.float64))
 
     @property
     def k(self) -> int:
