@@ -13,9 +13,6 @@ MAX_FUNCTION_LINES = 80
 #: modules still to be split along their jobs (exempt until then; a module leaves the list when it is split)
 NOT_YET_SPLIT = {
     "filters/cbf_sos.py",
-    "systems/base.py",
-    "systems/car_following.py",
-    "systems/cartpole.py",
 }
 
 

@@ -77,9 +77,18 @@ from sosrl.systems.base import (
     NominalPolynomial,
     PhaseProjection,
     ResidualBounds,
+    scalar_actions,
+    symmetric_box,
     wrap_periodic,
 )
+from sosrl.systems.param_checks import require_nonnegative, require_positive, require_positive_integer
 from sosrl.systems.registry import register_system
+
+
+def rate_gains(gravity: float, mass: float, length: float) -> tuple[float, float]:
+    """`(3 g / (2 l), 3 / (m l^2))`: the gains of `sin(theta)` and of the torque in the angular rate's derivative of
+    a pendulum of mass m and length l (module docstring, 'Dynamics')."""
+    return 3.0 * gravity / (2.0 * length), 3.0 / (mass * length**2)
 
 
 def wrap_angle(theta):
@@ -124,24 +133,24 @@ class PendulumParams:
     disturbance_from_episode: int = 1
 
     def __post_init__(self) -> None:
-        for name in (
-            "gravity",
-            "mass",
-            "length",
-            "dt",
-            "max_torque",
-            "max_speed",
-            "nominal_mass",
-            "nominal_length",
-            "theta_limit",
-            "mass_min",
-            "mass_max",
-            "length_min",
-            "length_max",
-        ):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"env.{name} must be a positive finite number, got {v!r}")
+        require_positive(
+            self,
+            (
+                "gravity",
+                "mass",
+                "length",
+                "dt",
+                "max_torque",
+                "max_speed",
+                "nominal_mass",
+                "nominal_length",
+                "theta_limit",
+                "mass_min",
+                "mass_max",
+                "length_min",
+                "length_max",
+            ),
+        )
         for lo, hi in (("mass_min", "mass_max"), ("length_min", "length_max")):
             if getattr(self, lo) > getattr(self, hi):
                 raise ValueError(f"env.{lo} ({getattr(self, lo)}) must be <= env.{hi} ({getattr(self, hi)})")
@@ -155,43 +164,28 @@ class PendulumParams:
                 )
         if not np.isfinite(self.torque_bias):
             raise ValueError(f"env.torque_bias must be a finite number, got {self.torque_bias!r}")
-        if not (np.isfinite(self.torque_noise) and self.torque_noise >= 0):
-            raise ValueError(f"env.torque_noise must be a finite number >= 0, got {self.torque_noise!r}")
-        if (
-            isinstance(self.disturbance_from_episode, bool)
-            or int(self.disturbance_from_episode) != self.disturbance_from_episode
-            or self.disturbance_from_episode < 1
-        ):
-            raise ValueError(
-                f"env.disturbance_from_episode must be an integer >= 1, got {self.disturbance_from_episode!r}"
-            )
-        for name in ("theta0_bound", "thetadot0_bound"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"env.{name} must be >= 0, got {v!r}")
+        require_nonnegative(self, ("torque_noise", "theta0_bound", "thetadot0_bound"))
+        require_positive_integer(self, ("disturbance_from_episode", "episode_steps"))
         if self.theta0_bound >= self.theta_limit:
             raise ValueError(
                 f"env.theta0_bound ({self.theta0_bound}) must be below env.theta_limit ({self.theta_limit}):"
                 " the start box must lie inside the safe set"
             )
-        if int(self.episode_steps) != self.episode_steps or self.episode_steps < 1:
-            raise ValueError(f"env.episode_steps must be a positive integer, got {self.episode_steps!r}")
 
     @property
-    def true_gain_sin(self) -> float:
-        return 3.0 * self.gravity / (2.0 * self.length)
+    def true_gains(self) -> tuple[float, float]:
+        """`(3 g / (2 l), 3 / (m l^2))` of the true plant (`rate_gains`)."""
+        return rate_gains(self.gravity, self.mass, self.length)
 
     @property
-    def true_gain_u(self) -> float:
-        return 3.0 / (self.mass * self.length**2)
+    def nominal_gains(self) -> tuple[float, float]:
+        """`(3 g / (2 l), 3 / (m l^2))` of the nominal model (`rate_gains`)."""
+        return rate_gains(self.gravity, self.nominal_mass, self.nominal_length)
 
-    @property
-    def nominal_gain_sin(self) -> float:
-        return 3.0 * self.gravity / (2.0 * self.nominal_length)
-
-    @property
-    def nominal_gain_u(self) -> float:
-        return 3.0 / (self.nominal_mass * self.nominal_length**2)
+    true_gain_sin = property(lambda self: self.true_gains[0], doc="`3 g / (2 l)` of the true plant.")
+    true_gain_u = property(lambda self: self.true_gains[1], doc="`3 / (m l^2)` of the true plant.")
+    nominal_gain_sin = property(lambda self: self.nominal_gains[0], doc="`3 g / (2 l)` of the nominal model.")
+    nominal_gain_u = property(lambda self: self.nominal_gains[1], doc="`3 / (m l^2)` of the nominal model.")
 
 
 @register_system("pendulum", "sosrl/SafePendulum-v0")
@@ -213,23 +207,21 @@ class PendulumSystem(ControlAffineSystem):
     CHEB_INTERVAL = 3.0
 
     @property
-    def action_low(self) -> np.ndarray:
-        return np.array([-self.params.max_torque])
-
-    @property
-    def action_high(self) -> np.ndarray:
-        return np.array([self.params.max_torque])
+    def action_box(self):
+        return symmetric_box(self.params.max_torque)
 
     # -- plant ---------------------------------------------------------------------------------------
+    def _torque(self, action) -> float:
+        """The torque of an action, clipped to the torque box."""
+        return float(scalar_actions(action, 1, self.params.max_torque)[0])
+
     def true_step(self, state, action):
-        p = self.params
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_torque, p.max_torque))
-        return self._torque_step(state, u)
+        return self._torque_step(state, self._torque(action))
 
     def plant_step(self, state, action, rng=None, episode: int = 1):
         """`true_step` with `torque_bias` and `torque_noise` added to the clipped torque (module docstring)."""
         p = self.params
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -p.max_torque, p.max_torque))
+        u = self._torque(action)
         if episode >= p.disturbance_from_episode:
             u += p.torque_bias
             if p.torque_noise > 0:
@@ -248,7 +240,7 @@ class PendulumSystem(ControlAffineSystem):
     def true_step_batch(self, states, actions):
         p = self.params
         S = np.atleast_2d(states)
-        u = np.clip(np.asarray(actions, float).reshape(len(S), -1)[:, 0], -p.max_torque, p.max_torque)
+        u = scalar_actions(actions, len(S), p.max_torque)
         w1 = np.clip(
             S[:, 1] + (p.true_gain_sin * np.sin(S[:, 0]) + p.true_gain_u * u) * p.dt, -p.max_speed, p.max_speed
         )
@@ -270,7 +262,7 @@ class PendulumSystem(ControlAffineSystem):
     def disturbance_target(self, state, action, next_state) -> float:
         # The rate row alone defines d (the angle row is theta + dt * w' exactly).
         c, B = self.nominal_affine(state)
-        a = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.params.max_torque, self.params.max_torque))
+        a = self._torque(action)
         return float(next_state[1] - (c[1] + B[1, 0] * a))
 
     def residual_prior(self, states):
@@ -366,7 +358,7 @@ class PendulumSystem(ControlAffineSystem):
         return np.array([-p.theta0_bound, -p.thetadot0_bound]), np.array([p.theta0_bound, p.thetadot0_bound])
 
     def reward(self, state, action) -> float:
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.params.max_torque, self.params.max_torque))
+        u = self._torque(action)
         th = float(wrap_angle(state[0]))
         return -(th**2 + 0.1 * float(state[1]) ** 2 + 0.001 * u**2)
 
