@@ -166,6 +166,8 @@ class CarFollowingSystem(ControlAffineSystem):
             "agent.learning_starts": 80,
             "agent.noise_sigma": 0.003,
             "agent.noise_dt": 0.05,
+            # the training reward in hundreds: the gap penalty is 500 / gap per step (docs/systems/car-following.md)
+            "agent.reward_scale": 0.01,
         }
         if algo == "ddpg-qp":
             out.update({"model.k_delta": 1.0, "filter.gamma_b": 0.4})
