@@ -186,17 +186,17 @@ def test_barrier_specs_and_set_barrier(learned, tmp_path):
     f2 = make_filter("sos", system, model, barrier="paper-ellipse", gamma=0.3)
     assert f2.gamma == 0.3
     f.set_barrier(default_barrier(PendulumSystem()))
-    n_templates = len(f._templates)
+    n_templates = len(f.core.templates)
     r_default = f.certify(SAFE_STATE, [0.0])
     f.set_barrier("paper-ellipse")
     f.set_barrier("default")
-    assert len(f._templates) == n_templates  # same degree: the programs are reused
+    assert len(f.core.templates) == n_templates  # same degree: the programs are reused
     assert f.certify(SAFE_STATE, [0.0]).action[0] == r_default.action[0]
     quartic = Polynomial.from_terms({(0, 0): 1.0, (4, 0): -1.0, (0, 2): -0.05}, ("theta", "thetadot"))
     from sosrl.barriers import PolynomialBarrier
 
     f.set_barrier(PolynomialBarrier((quartic,), 0.1))
-    assert f.degree == 4 and len(f._templates) > n_templates
+    assert f.degree == 4 and len(f.core.templates) > n_templates
     assert f.certify(SAFE_STATE, [0.0]).certified
     bad = PolynomialBarrier((Polynomial.from_terms({(0,): 1.0, (2,): -1.0}, ("x",)),))
     with pytest.raises(ValueError, match="variables"):

@@ -50,7 +50,7 @@ def _barriers():
 def _bivariate(f, model, s, a_nom):
     """q_i(x, u) coefficients on the torque box (x = a / 15) and the step model used."""
     step = model.step_model(s, a_nom)
-    return f._q_bivariate(step, 0.0, 15.0, f._ix, f._h_now(s)), step
+    return f.path.poly.bivariate(step, 0.0, 15.0, f.path.poly.ix, f.core.h_now(s)), step
 
 
 @pytest.mark.parametrize("name", sorted(_barriers()))
@@ -226,8 +226,8 @@ def test_unsafe_proposal_skips_the_doomed_certificate(learned, monkeypatch):
     system, model = learned
     f = make_filter("sos", system, model, barrier="default")
     calls = []
-    solve = f._solve_step1  # every step-1 program, in closed form or by the solver
-    monkeypatch.setattr(f, "_solve_step1", lambda *a, **k: calls.append(1) or solve(*a, **k))
+    solve = f.path.solve_step1  # every step-1 program, in closed form or by the solver
+    monkeypatch.setattr(f.path, "solve_step1", lambda *a, **k: calls.append(1) or solve(*a, **k))
     r = f.certify(np.array([0.2, 0.3]), np.array([15.0]))
     assert r.status == "nearest" and r.extra["exact_margin"] < 0 and len(calls) == 1  # the proposal's only
     calls.clear()
@@ -250,7 +250,7 @@ def test_solver_fault_on_the_proposal_applies_the_declared_fallback(learned):
 def test_nearest_option_values(learned, value, method):
     system, model = learned
     f = make_filter("sos", system, model, barrier="default", nearest=value)
-    assert f.nearest == method and (f._near is None) == (method is False)
+    assert f.nearest == method and (f.core.nearest_program is None) == (method is False)
     r = f.certify(np.array([0.2, 0.3]), np.array([15.0]))
     assert r.certified and r.status == ("seed" if method is False else "nearest")
 
@@ -310,8 +310,10 @@ def test_degree_1_general_path_proposes_the_exact_interval_and_certifies_in_clos
             step = model.step_model(s, r.action)
             assert sampled_worst_margin(exact.barrier, s, step, r.action[None])[0] >= -1e-9
         paths.append(r.extra.get("path", r.status))
-        ok_c, eps_c, sol_c = exact._vector.certify_point(model.step_model(s, a), np.clip(a, -10, 10), exact._h_now(s))
-        ok_s, eps_s, sol_s = solver._vector.certify_point(model.step_model(s, a), np.clip(a, -10, 10), solver._h_now(s))
+        ok_c, eps_c, sol_c = exact.path.certify_point(model.step_model(s, a), np.clip(a, -10, 10), exact.core.h_now(s))
+        ok_s, eps_s, sol_s = solver.path.certify_point(
+            model.step_model(s, a), np.clip(a, -10, 10), solver.core.h_now(s)
+        )
         assert sol_c.outcome.status == "closed_form" and sol_s.outcome.status != "closed_form"
         assert ok_c == ok_s and abs(eps_c - eps_s) <= 1e-6
     assert paths.count("exact") >= 3  # proposals outside the set were corrected by the exact path

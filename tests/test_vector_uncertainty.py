@@ -14,6 +14,7 @@ from sosrl.barriers.oracle import exact_safe_actions
 from sosrl.experiments.config import make_config
 from sosrl.experiments.runner import run
 from sosrl.filters import make_filter
+from sosrl.filters.cbf_sos_vector import VectorSosPath
 from sosrl.filters.sampled import sampled_worst_margin, unit_box_samples
 from sosrl.io import read_csv
 from sosrl.models.conversion import polynomial_model
@@ -293,7 +294,7 @@ def test_qp_faults_apply_the_grid_fallback(fitted):
 def test_sos_certified_actions_never_violate_the_sampled_checker(fitted):
     sysm, model, _ = fitted
     sos = make_filter("sos", sysm, model)
-    assert sos._vector is not None
+    assert isinstance(sos.path, VectorSosPath)
     rng = np.random.default_rng(5)
     statuses = {}
     for _ in range(60):

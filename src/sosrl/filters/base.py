@@ -164,6 +164,32 @@ class SafetyFilter(abc.ABC):
     @abc.abstractmethod
     def _certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult: ...
 
+    def make_result(
+        self,
+        action: np.ndarray,
+        a_nom: np.ndarray,
+        barrier_value: float,
+        margin: float,
+        status: str,
+        certified: bool = False,
+        intervened: bool | None = None,
+        **flags,
+    ) -> FilterResult:
+        """The `FilterResult` of one decision (`solve_time_s` is set by `certify`): `intervened` None means whether
+        `action` differs from the clipped proposal (`intervened`); `flags` are the result's `fallback`,
+        `solver_failure`, `slack` and `extra`."""
+        return FilterResult(
+            action=action,
+            proposed=a_nom,
+            intervened=self.intervened(action, a_nom) if intervened is None else intervened,
+            certified=certified,
+            barrier_value=barrier_value,
+            margin=margin,
+            status=status,
+            solve_time_s=0.0,
+            **flags,
+        )
+
     def filter_batch(self, states: np.ndarray, proposals: np.ndarray) -> BatchResult:
         """Every state's `certify(states[i], proposals[i])` answer (module docstring, 'Batches'). states (N, n),
         proposals (N, m); ValueError (naming the input) for a wrong shape or a non-finite entry, before any work.

@@ -98,10 +98,12 @@ def _box_exponent(n_vars: int, j: int, power: int) -> tuple[int, ...]:
 
 
 class VectorSosPath:
-    """The general path of a `CbfSosFilter` (module docstring); holds its templates and interpolation data."""
+    """The general path of a `CbfSosFilter` (module docstring) over the filter's `SosCore`; holds its
+    interpolation data."""
 
     def __init__(self, flt):
         self.f = flt
+        self.core = flt.core
         self.k = int(flt.system.uncertainty_dim)
         self.m = int(flt.system.action_dim)
         self._u = unit_box_samples(self.k, SEED_INTERIOR, seed=0)
@@ -110,40 +112,41 @@ class VectorSosPath:
     # -- templates ---------------------------------------------------------------------------------
     def build(self) -> None:
         """(Re)build for the filter's current barrier: step-1 and step-3 templates (cached per structure)."""
-        f = self.f
-        self.degs = f._degs
+        f, core = self.f, self.core
+        self.degs = core.degs
         self.d = max(self.degs)
         self.affine = self.d == 1
         self.md = 0 if self.affine else f.multiplier_degree
-        f._cert = self._template_certify()
+        core.certify_program = self._template_certify()
         # degree 1, one action, nearest "exact": the exact interval proposes and the search is the fallback, so
         # its program (the larger one) is built when first needed
         self._near_lazy = bool(self.affine and self.m == 1 and f.nearest == "exact")
-        f._near = self._template_nearest() if f.nearest and not self._near_lazy else None
+        core.nearest_program = self._template_nearest() if f.nearest and not self._near_lazy else None
         self._ic = self._interp_for(self.k, [(-1.0, 1.0)] * self.k)
         self._in = self._interp_for(self.k + 1, [(0.0, 1.0)] + [(-1.0, 1.0)] * self.k)
         self._sizes_c = [len(monomial_exponents(self.k, d)) for d in self.degs]
         self._sizes_n = [len(monomial_exponents(self.k + 1, d)) for d in self.degs]
         # degree 1: h_i(s) = h0_i + g_i . s, evaluated and composed exactly (no interpolation, no sampling)
-        self._lin = plane_form(f._polys) if self.affine else None
+        self._lin = plane_form(core.polys) if self.affine else None
         # degree 1: the step-1 certificate in closed form (`_closed_certificate`), checked like a solver's
         self._closed = None
         if self.affine and f.closed_form:
-            cols, P = f._cert.gram_columns, len(self.degs)
+            cols, P = core.certify_program.gram_columns, len(self.degs)
             gram = np.array(
                 [[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(P)], int
             )  # (P, k, 2, 2)
             lam = np.array([[cols[(f"q{i}", f"lam{j}")][0, 0] for j in range(self.k)] for i in range(P)], int)
-            self._closed = (gram[:, :, 0, 0], gram[:, :, 0, 1], gram[:, :, 1, 1], lam, f._cert.free_columns["eps"])
+            eps_col = core.certify_program.free_columns["eps"]
+            self._closed = (gram[:, :, 0, 0], gram[:, :, 0, 1], gram[:, :, 1, 1], lam, eps_col)
         # targets as one array (a row per barrier polynomial) when every polynomial has the same degree
         self._stacked = len(set(self.degs)) == 1
 
     def nearest_template(self) -> SosTemplate | None:
         """Step 3's program (built now if it was left for first need), or None when step 2 is off."""
-        f = self.f
-        if f._near is None and self._near_lazy:
-            f._near = self._template_nearest()
-        return f._near
+        core = self.core
+        if core.nearest_program is None and self._near_lazy:
+            core.nearest_program = self._template_nearest()
+        return core.nearest_program
 
     def _interp_for(self, n_vars, box) -> MultiInterp:
         key = (n_vars, self.d, tuple(map(tuple, box)))
@@ -152,9 +155,9 @@ class VectorSosPath:
         return self._interp[key]
 
     def _template_certify(self) -> SosTemplate:
-        f, k = self.f, self.k
-        key = ("vcertify", self.degs, k, self.affine)
-        if key not in f._templates:
+        k = self.k
+
+        def make() -> SosTemplate:
             T = SosTemplate([(-1.0, 1.0)] * k)
             T.add_free("eps")
             zero = tuple([0] * k)
@@ -171,14 +174,14 @@ class VectorSosPath:
                 for j in range(k):
                     ident.add_sos_term(f"lam{j}", half - 1, {zero: 1.0, _box_exponent(k, j, 2): -1.0})
             T.maximize({"eps": 1.0})
-            T.build(f.solver, f.time_limit_s)
-            f._templates[key] = T
-        return f._templates[key]
+            return T
+
+        return self.core.template(("vcertify", self.degs, k, self.affine), make)
 
     def _template_nearest(self) -> SosTemplate:
-        f, k, md = self.f, self.k, self.md
-        key = ("vnearest", self.degs, k, md)
-        if key not in f._templates:
+        k, md = self.k, self.md
+
+        def make() -> SosTemplate:
             nv = k + 1  # (v, u_1..u_k)
             T = SosTemplate([(0.0, 1.0)] + [(-1.0, 1.0)] * k)
             T.add_free("tau", upper=1.0)
@@ -198,9 +201,9 @@ class VectorSosPath:
                     ident.add_sos_term(f"s2_{j}", h0 - 1, {zero: 1.0, _box_exponent(nv, 1 + j, 2): -1.0})
                 ident.add_sos_term("s3", h0 - 1, {_box_exponent(nv, 0, 1): 1.0, _box_exponent(nv, 0, 2): -1.0})
             T.maximize({"tau": 1.0})
-            T.build(f.solver, f.time_limit_s)
-            f._templates[key] = T
-        return f._templates[key]
+            return T
+
+        return self.core.template(("vnearest", self.degs, k, md), make)
 
     # -- polynomial data ---------------------------------------------------------------------------
     def _coefficients(self, interp: MultiInterp, s0: np.ndarray, M: np.ndarray, hnow: np.ndarray) -> np.ndarray:
@@ -212,8 +215,8 @@ class VectorSosPath:
             C[:, interp.linear_rows] = (G @ M)[:, interp.linear_vars]
         else:
             S = s0[None, :] + interp.nodes @ M.T
-            C = self.f._eval_h(S) @ interp.pinv.T
-        C[:, 0] -= (1.0 - self.f._rates) * hnow
+            C = self.core.eval_h(S) @ interp.pinv.T
+        C[:, 0] -= (1.0 - self.core.rates) * hnow
         return C
 
     def _certify_data(self, step, a, hnow):
@@ -243,7 +246,7 @@ class VectorSosPath:
         absG = np.abs(Gs)
         eps = float(np.min(Q0 - absG.sum(axis=1)))
         slack = np.maximum(Q0 - eps - absG.sum(axis=1), 0.0) / self.k
-        x = np.zeros(self.f._cert.n_cols)
+        x = np.zeros(self.core.certify_program.n_cols)
         x[eps_col] = eps
         x[i00] = 0.5 * absG + slack[:, None]
         x[i01] = 0.5 * Gs
@@ -254,12 +257,8 @@ class VectorSosPath:
     def _solve_step1(self, targets):
         """Step 1 for `targets`: in closed form for a barrier of degree 1 (`closed_form`; checked like a solver's
         solution), otherwise, or when that check fails, by the solver."""
-        f = self.f
-        if self._closed is not None and f.injector.rate == 0.0:
-            sol = f._cert.check_candidate(self._closed_certificate(targets), targets)
-            if sol is not None:
-                return sol
-        return f._cert.solve(targets, injector=f.injector)
+        closed = None if self._closed is None else (lambda: self._closed_certificate(targets))
+        return self.core.solve_step1(targets, self.f.injector, closed)
 
     def certify_point(self, step, a, hnow):
         """Step 1 at action a (m,): (certified, eps* - err, solution), eps in barrier units."""
@@ -267,19 +266,19 @@ class VectorSosPath:
         sol = self._solve_step1(targets)
         if not sol.ok:
             return False, float("nan"), sol
-        val = sol.values["eps"] - sol.check.error_bound
+        val = self.core.bound(sol, "eps")
         return val >= 0.0, val * scale, sol
 
     def margins(self, step, actions, hnow) -> np.ndarray:
         """Worst margins (N,) of actions (N, m): exact for barriers of degree 1, else sampled (an upper bound)."""
         if self._lin is None:
-            return sampled_margins(self.f._eval_h, hnow, self.f._rates, step, actions, self._u)
+            return sampled_margins(self.core.eval_h, hnow, self.core.rates, step, actions, self._u)
         h0, G = self._lin
         A = np.atleast_2d(np.asarray(actions, float))
         wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
         mid = step.c[None, :] + A @ np.asarray(step.B, float).T + (step.E @ wm)[None, :]  # (N, n)
         robust = np.abs(G @ step.E) @ wr  # (P,)
-        q = h0[None, :] + mid @ G.T - robust[None, :] - ((1.0 - self.f._rates) * hnow)[None, :]
+        q = h0[None, :] + mid @ G.T - robust[None, :] - ((1.0 - self.core.rates) * hnow)[None, :]
         return q.min(axis=1)
 
     def seed(self, step, hnow) -> tuple[np.ndarray, float]:
@@ -318,14 +317,15 @@ class VectorSosPath:
         state = np.asarray(state, float).reshape(-1)
         a = np.asarray(a, float).reshape(-1)
         step = step or self.f.model.step_model(state, a)
-        return self.certify_point(step, a, self.f._h_now(state))
+        return self.certify_point(step, a, self.core.h_now(state))
 
     def certify(self, state, a_nom):
-        f = self.f
+        """The filter's decision at the wrapped state (module docstring, steps 1-4)."""
+        f, core = self.f, self.core
         a_prop = np.clip(np.asarray(a_nom, float).reshape(-1), f.low, f.high)
-        hnow = f._h_now(state)
+        hnow = core.h_now(state)
         hval = float(np.min(hnow))
-        step = f._step(state, a_nom)
+        step = f.step_at(state, a_nom)
         lo, hi = step.lo, step.hi
         extra = {"w_lo": lo.tolist(), "w_hi": hi.tolist()}
         if not (
@@ -335,7 +335,7 @@ class VectorSosPath:
             and np.all(np.isfinite(hi))
             and np.all(lo <= hi)
         ):
-            return f._result(np.zeros(self.m), a_nom, False, hval, float("nan"), "nonfinite_model", True, True, extra)
+            return core.nonfinite(self.m, a_nom, hval, extra)
         # 1. certify the (clipped) proposal; skipped when its worst margin (exact, or a sampled upper bound) is
         #    negative: eps* never exceeds the worst margin, so no certificate can exist
         m_prop = float(self.margins(step, a_prop[None, :], hnow)[0])
@@ -344,11 +344,11 @@ class VectorSosPath:
             ok, eps, sol = self.certify_point(step, a_prop, hnow)
             if not sol.ok:
                 a_c, m_c = self.seed(step, hnow)
-                extra.update(a_c=a_c.tolist(), seed_margin=m_c, fault=sol.fault)
-                return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol.status}", True, True, extra)
+                extra.update(a_c=a_c.tolist(), seed_margin=m_c)
+                return core.fault(a_c, m_c, sol, a_nom, hval, extra)
             extra["eps"] = eps
             if ok:
-                return f._result(a_prop, a_nom, True, hval, eps, "certified", False, False, extra)
+                return core.result(a_prop, a_nom, True, hval, eps, "certified", False, False, extra)
         # 2a. degree 1, one action, nearest "exact": the exact certified interval of the action gives the proposal,
         #     which is applied only with its own step-1 certificate (the search below otherwise)
         if self._lin is not None and self.m == 1 and f.nearest == "exact":
@@ -357,7 +357,7 @@ class VectorSosPath:
                 ok_x, eps_x, sol_x = self.certify_point(step, a_x, hnow)
                 if sol_x.ok and ok_x:
                     extra.update(a_proposal=a_x.tolist(), eps_proposal=eps_x, path="exact")
-                    return f._result(a_x, a_nom, True, hval, eps_x, "nearest", False, False, extra)
+                    return core.result(a_x, a_nom, True, hval, eps_x, "nearest", False, False, extra)
                 extra["exact_rejected"] = "certificate" if sol_x.ok else f"fault:{sol_x.status}"
             else:
                 extra["exact_rejected"] = "empty"
@@ -365,41 +365,42 @@ class VectorSosPath:
         a_c, m_c = self.seed(step, hnow)
         extra.update(a_c=a_c.tolist(), seed_margin=m_c)
         if m_c < 0.0:
-            return f._result(a_c, a_nom, False, hval, m_c, "infeasible", True, False, extra)
+            return core.result(a_c, a_nom, False, hval, m_c, "infeasible", True, False, extra)
         # 3. nearest certified action on the segment from a_c to a_prop; tau - err > 0 also certifies a_c
         d = a_prop - a_c
         length = float(np.max(np.abs(d)))
         if self.nearest_template() is None or length <= f.action_margin:
-            return self._seed_result(step, a_c, m_c, a_nom, hnow, hval, extra)
+            return core.seed_decision(self.certify_point(step, a_c, hnow), a_c, m_c, a_nom, hval, extra)
         wm, wr = 0.5 * (lo + hi), 0.5 * (hi - lo)
         s0 = step.c + np.asarray(step.B, float) @ a_c + step.E @ wm
         M = np.hstack([(np.asarray(step.B, float) @ d)[:, None], step.E * wr[None, :]])
         C = self._coefficients(self._in, s0, M, hnow)
         scale = _scale(C)  # sigma1 absorbs the scale: the same certificate, better conditioned
         mult = {(f"a{i}", "s1"): -C[i, :n] / scale for i, n in enumerate(self._sizes_n)}
-        sol_n = f._near.solve({f"a{i}": [1.0] for i in range(len(self.degs))}, mult, injector=f.injector)
+        sol_n = core.nearest_program.solve({f"a{i}": [1.0] for i in range(len(self.degs))}, mult, injector=f.injector)
         if not sol_n.ok:
-            extra["fault"] = sol_n.fault
-            return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol_n.status}", True, True, extra)
-        tau = sol_n.values["tau"] - sol_n.check.error_bound
+            return core.fault(a_c, m_c, sol_n, a_nom, hval, extra)
+        tau = core.bound(sol_n, "tau")
         extra["tau"] = tau
         if tau <= 0.0:
-            return self._seed_result(step, a_c, m_c, a_nom, hnow, hval, extra)
+            return core.seed_decision(self.certify_point(step, a_c, hnow), a_c, m_c, a_nom, hval, extra)
         v = min(1.0, tau - f.action_margin / length)
         if v <= 0.0:  # a_c itself is certified by tau > 0
-            return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
+            return core.result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
         a = a_c + v * d
         margin = float(self.margins(step, a[None, :], hnow)[0])
-        return f._result(a, a_nom, True, hval, margin, "nearest", False, False, extra)
+        return core.result(a, a_nom, True, hval, margin, "nearest", False, False, extra)
 
     def _exact_proposal(self, step, a_prop, hnow) -> np.ndarray | None:
         """Degree 1, one action: the point of the exact certified interval `{a : min_i (alpha_i + beta_i a) >=
         proposal_margin}` nearest to `a_prop`, kept `action_margin` inside it (its midpoint when narrower), or None
         when the interval is empty. Only a proposal: `certify` applies it with its own certificate."""
-        f = self.f
+        f, core = self.f, self.core
         h0, G = self._lin
         wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
-        alpha = h0 + G @ (step.c + step.E @ wm) - np.abs(G @ step.E) @ wr - (1.0 - f._rates) * hnow - f.proposal_margin
+        alpha = (
+            h0 + G @ (step.c + step.E @ wm) - np.abs(G @ step.E) @ wr - (1.0 - core.rates) * hnow - f.proposal_margin
+        )
         beta = G @ np.asarray(step.B, float)[:, 0]
         lo, hi = float(f.low[0]), float(f.high[0])
         up, dn = beta > 0, beta < 0
@@ -411,15 +412,3 @@ class VectorSosPath:
             return None
         inset = min(f.action_margin, 0.5 * (U - L))
         return np.array([min(max(float(a_prop[0]), L + inset), U - inset)])
-
-    def _seed_result(self, step, a_c, m_c, a_nom, hnow, hval, extra):
-        """Apply the max-margin action a_c, certified by its own step-1 program when possible."""
-        f = self.f
-        ok_c, eps_c, sol_c = self.certify_point(step, a_c, hnow)
-        if not sol_c.ok:
-            extra["fault"] = sol_c.fault
-            return f._result(a_c, a_nom, False, hval, m_c, f"fault:{sol_c.status}", True, True, extra)
-        extra["eps_seed"] = eps_c
-        if not ok_c:
-            return f._result(a_c, a_nom, False, hval, m_c, "infeasible", True, False, extra)
-        return f._result(a_c, a_nom, True, hval, m_c, "seed", False, False, extra)
