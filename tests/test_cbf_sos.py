@@ -4,13 +4,13 @@ import json
 
 import numpy as np
 import pytest
+from filter_states import learned_pendulum
 
 from sosrl.barriers import load_preset
 from sosrl.barriers.ellipse import default_barrier
 from sosrl.barriers.oracle import exact_safe_actions, worst_case_margin
 from sosrl.filters import FILTERS, make_filter
 from sosrl.filters.cbf_sos import CbfSosFilter
-from sosrl.models.factories import reference_model
 from sosrl.models.learned import LearnedModel
 from sosrl.polynomial import Polynomial
 from sosrl.sos import FAULT_KINDS
@@ -24,9 +24,7 @@ SEED_MARGIN_TOL = 1e-3
 
 @pytest.fixture(scope="module")
 def learned():
-    system = PendulumSystem()
-    model, _ = reference_model(system, n_episodes=2, seed=5)
-    return system, model
+    return learned_pendulum(seed=5)[:2]
 
 
 @pytest.fixture()

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from filter_states import learned_pendulum
 from scipy.signal import convolve2d
 
 from sosrl.barriers import PolynomialBarrier, load_preset
@@ -28,9 +29,7 @@ EXCESS_TOL = 2e-6
 
 @pytest.fixture(scope="module")
 def learned():
-    system = PendulumSystem()
-    model, _ = reference_model(system, n_episodes=2, seed=3)
-    return system, model
+    return learned_pendulum()[:2]
 
 
 def _barriers():

@@ -10,20 +10,17 @@ import math
 
 import numpy as np
 import pytest
+from filter_states import learned_pendulum, mixed_states
 
-from sosrl.bench import boundary_states
 from sosrl.filters import make_filter
 from sosrl.filters.base import FAST_PATH
 from sosrl.models.factories import reference_model
 from sosrl.systems import make_system
-from sosrl.systems.pendulum import PendulumSystem
 
 
 @pytest.fixture(scope="module")
 def learned():
-    system = PendulumSystem()
-    model, data = reference_model(system, n_episodes=2, seed=3)
-    return system, model, data
+    return learned_pendulum()
 
 
 def _same(x, y) -> bool:
@@ -38,16 +35,6 @@ def _same(x, y) -> bool:
     if isinstance(x, float) and isinstance(y, float):
         return x == y or (math.isnan(x) and math.isnan(y))
     return x == y
-
-
-def _states(system, model, barrier, n: int, seed: int):
-    """n random states of the model box with noisy proposals, and n states just inside C pushing outward."""
-    rng = np.random.default_rng(seed)
-    lo, hi = (np.asarray(v, float) for v in system.model_box)
-    S = rng.uniform(lo, hi, size=(n, len(lo)))
-    A = rng.uniform(1.5 * system.action_low, 1.5 * system.action_high, size=(n, system.action_dim))
-    Sb, Ab = boundary_states(barrier, system, model, n, rng)
-    return np.vstack([S, Sb]), np.vstack([A, Ab])
 
 
 def _compare(fast, old, S, A) -> dict:
@@ -91,7 +78,7 @@ def test_fast_and_reference_paths_decide_the_same(learned, kind, opts):
     fast = make_filter(kind, system, model, fast_path=True, **opts)
     old = make_filter(kind, system, model, fast_path=False, **opts)
     sos = make_filter("sos", system, model, barrier=opts.get("barrier", "default"))
-    S, A = _states(system, model, sos.barrier, 150, seed=5)
+    S, A = mixed_states(system, model, sos.barrier, 150, seed=5)
     statuses = _compare(fast, old, S, A)
     # the states exercise corrections, not only accepted proposals
     corrected = {"nearest", "slack", "weak", "seed", "infeasible"} & set(statuses)

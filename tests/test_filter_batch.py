@@ -7,8 +7,8 @@ inside the boundary of the certified set with outward proposals (binding constra
 
 import numpy as np
 import pytest
+from filter_states import learned_pendulum, mixed_states
 
-from sosrl.bench import boundary_states
 from sosrl.filters import BatchResult, make_filter
 from sosrl.filters.qp_batch import vectorized
 from sosrl.models.factories import default_model, reference_model
@@ -18,18 +18,7 @@ from sosrl.systems.pendulum import PendulumSystem
 
 @pytest.fixture(scope="module")
 def learned():
-    system = PendulumSystem()
-    model, _ = reference_model(system, n_episodes=2, seed=3)
-    return system, model
-
-
-def _states(system, model, barrier, n: int, seed: int):
-    rng = np.random.default_rng(seed)
-    lo, hi = (np.asarray(v, float) for v in system.model_box)
-    S = rng.uniform(lo, hi, size=(n, len(lo)))
-    A = rng.uniform(1.5 * system.action_low, 1.5 * system.action_high, size=(n, system.action_dim))
-    Sb, Ab = boundary_states(barrier, system, model, n, rng)
-    return np.vstack([S, Sb]), np.vstack([A, Ab])
+    return learned_pendulum()[:2]
 
 
 def _assert_same(batch: BatchResult, flt, S, A) -> dict:
@@ -62,7 +51,7 @@ def test_batch_gives_every_states_certify_answer(learned, kind, opts):
     system, model = learned
     flt = make_filter(kind, system, model, **opts)
     sos = make_filter("sos", system, model, barrier=opts.get("barrier", "default"))
-    S, A = _states(system, model, sos.barrier, 150, seed=7)
+    S, A = mixed_states(system, model, sos.barrier, 150, seed=7)
     batch = flt.filter_batch(S, A)
     assert batch.actions.shape == (300, 1) and len(batch.statuses) == 300
     statuses = _assert_same(batch, flt, S, A)
@@ -138,7 +127,7 @@ def test_batch_and_fast_path_with_a_model_of_the_plain_interface(learned, kind):
     system, model = learned
     plain = make_filter(kind, system, _PlainModel(model))
     ref = make_filter(kind, system, model, fast_path=False)
-    S, A = _states(system, model, make_filter("sos", system, model).barrier, 40, seed=17)
+    S, A = mixed_states(system, model, make_filter("sos", system, model).barrier, 40, seed=17)
     batch = plain.filter_batch(S, A)
     _assert_same(batch, ref, S, A)
     assert not vectorized(plain)

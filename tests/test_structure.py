@@ -13,7 +13,6 @@ MAX_FUNCTION_LINES = 80
 #: modules still to be split along their jobs (exempt until then; a module leaves the list when it is split)
 NOT_YET_SPLIT = {
     "experiments/model_audit.py",
-    "filters/cbf_sos.py",
     "models/gp.py",
     "systems/base.py",
     "systems/car_following.py",

@@ -217,9 +217,11 @@ class SafetyFilter(abc.ABC):
         """`filter_batch` at wrapped, checked states; the base: `certify` state by state."""
         return BatchResult.of([self.certify(s, a) for s, a in zip(S, A)], len(self.low))
 
-    def barrier_value(self, state: np.ndarray) -> float:
+    def barrier_value(self, state: np.ndarray, wrapped: bool = False) -> float:
         """min_i h_i(s) of the barrier(s) this filter enforces at the (wrapped) state: >= 0 exactly on its
-        certified set."""
+        certified set. `wrapped`: the state is already wrapped (`wrap_state`), as inside `certify`."""
+        if wrapped:
+            return self._barrier_value(state)
         return self._barrier_value(self.system.wrap_state(np.asarray(state, float).reshape(-1)))
 
     def _barrier_value(self, state: np.ndarray) -> float:

@@ -45,7 +45,7 @@ import dataclasses
 import numpy as np
 from pydrake.solvers import ClarabelSolver, CommonSolverOption, MathematicalProgram, SolverOptions
 
-from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
+from sosrl.filters.base import SafetyFilter, register_filter
 from sosrl.grids import box_grid
 from sosrl.models.learned import LearnedModel
 
@@ -225,7 +225,7 @@ class CbfQpFilter(SafetyFilter):
         `k_delta`); the action is still chosen with the model's interval, and a step whose action fails the
         wider conditions is applied uncertified, status "weak" (ddpg-qp: 2, the action chosen at 1.5)
       fault_rate, fault_kinds, fault_seed: seeded fault injection into every solve (tests)
-      fast_path: the fast per-step path (sosrl.filters.base; None: `FAST_PATH`), the same decisions
+      fast_path: as for every filter (sosrl.filters.base, 'The fast path')
     """
 
     def __init__(
@@ -291,9 +291,12 @@ class CbfQpFilter(SafetyFilter):
     def _barrier_value(self, state):
         return float(np.min(self.b - self.H @ state))
 
-    def constraints_at(self, state, a_nom=None, k_delta: float | None = None):
+    def constraints_at(self, state, a_nom=None, k_delta: float | None = None, wrapped: bool = False):
         """(alpha (k, m) or (k,) for one action, beta (k,)): the CBF conditions as alpha_i a <= beta_i at the
-        (wrapped) state, with the model's interval at `k_delta` posterior stds (default the model's)."""
+        (wrapped) state, with the model's interval at `k_delta` posterior stds (default the model's). `wrapped`:
+        the state is already wrapped (`wrap_state`), as inside `certify`."""
+        if wrapped:
+            return self._constraints(state, a_nom, k_delta)
         return self._constraints(self.system.wrap_state(np.asarray(state, float).reshape(-1)), a_nom, k_delta)
 
     def _constraints(self, state, a_nom, k_delta: float | None = None):
@@ -347,17 +350,9 @@ class CbfQpFilter(SafetyFilter):
                 return res
         if not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))):
             a = self.clip(np.zeros_like(a_nom))
-            return FilterResult(
-                action=a,
-                proposed=a_nom,
-                intervened=True,
-                certified=False,
-                barrier_value=self._barrier_value(state),
-                margin=float("nan"),
-                status="nonfinite_data",
-                solve_time_s=0.0,
-                fallback=True,
-                solver_failure=True,
+            hval = self._barrier_value(state)
+            return self.make_result(
+                a, a_nom, hval, float("nan"), "nonfinite_data", intervened=True, fallback=True, solver_failure=True
             )
         if self.m > 1:
             return self._certify_qp(state, a_nom, alpha, beta)
@@ -385,20 +380,8 @@ class CbfQpFilter(SafetyFilter):
         if inject == "check" or viol > slack + CHECK_TOL or not (lo - 1e-12 <= a <= hi + 1e-12):
             return self._fallback(state, a_nom, alpha, beta, "check_failed")
         slack = slack if slack > SLACK_TOL else 0.0
-        action = np.array([a])
         margin = float(np.min(beta - alpha * a))
-        certified = slack <= SLACK_TOL
-        return FilterResult(
-            action=action,
-            proposed=a_nom,
-            intervened=self.intervened(action, a_nom),
-            certified=certified,
-            barrier_value=self._barrier_value(state),
-            margin=margin,
-            status="optimal" if certified else "slack",
-            solve_time_s=0.0,
-            slack=slack,
-        )
+        return self._solved(state, a_nom, np.array([a]), margin, slack <= SLACK_TOL, slack)
 
     def _certify_qp(self, state, a_nom, alpha, beta):
         """Several actions: the slack QP solved by Clarabel, checked a posteriori."""
@@ -406,16 +389,8 @@ class CbfQpFilter(SafetyFilter):
         a_box = self.clip(np.asarray(a_nom, float))
         if inject is None and np.max(alpha @ a_box - beta) <= 0.0:
             # the (box-clipped) proposal meets every constraint: it is the QP's minimiser, returned exactly
-            return FilterResult(
-                action=a_box,
-                proposed=a_nom,
-                intervened=self.intervened(a_box, a_nom),
-                certified=True,
-                barrier_value=self._barrier_value(state),
-                margin=float(np.min(beta - alpha @ a_box)),
-                status="optimal",
-                solve_time_s=0.0,
-            )
+            hval = self._barrier_value(state)
+            return self.make_result(a_box, a_nom, hval, float(np.min(beta - alpha @ a_box)), "optimal", certified=True)
         try:
             if inject == "raise":
                 raise RuntimeError("injected solver exception")
@@ -435,17 +410,13 @@ class CbfQpFilter(SafetyFilter):
         if inject == "check" or not inside or viol > max(t, 0.0) + CHECK_TOL:
             return self._fallback(state, a_nom, alpha, beta, "check_failed")
         slack = viol if viol > SLACK_TOL else 0.0
-        certified = slack == 0.0
-        return FilterResult(
-            action=a,
-            proposed=a_nom,
-            intervened=self.intervened(a, a_nom),
-            certified=certified,
-            barrier_value=self._barrier_value(state),
-            margin=float(np.min(beta - alpha @ a)),
-            status="optimal" if certified else "slack",
-            solve_time_s=0.0,
-            slack=slack,
+        return self._solved(state, a_nom, a, float(np.min(beta - alpha @ a)), slack == 0.0, slack)
+
+    def _solved(self, state, a_nom, action, margin: float, certified: bool, slack: float):
+        """The result of a solve that passed its a-posteriori check: certified, or "slack" with the violation left."""
+        status = "optimal" if certified else "slack"
+        return self.make_result(
+            action, a_nom, self._barrier_value(state), margin, status, certified=certified, slack=slack
         )
 
     def _solve_several(self, alpha, beta, a_nom):
@@ -469,15 +440,12 @@ class CbfQpFilter(SafetyFilter):
         margins = np.min(beta[None, :] - grid @ A.T, axis=1)
         k = int(np.argmax(margins))
         action = grid[k].copy()
-        return FilterResult(
-            action=action,
-            proposed=a_nom,
-            intervened=self.intervened(action, a_nom),
-            certified=False,
-            barrier_value=self._barrier_value(state),
-            margin=float(margins[k]),
-            status=status,
-            solve_time_s=0.0,
+        return self.make_result(
+            action,
+            a_nom,
+            self._barrier_value(state),
+            float(margins[k]),
+            status,
             fallback=True,
             solver_failure=True,
             slack=max(0.0, -float(margins[k])),

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sosrl.filters.base import FilterResult, SafetyFilter, register_filter
+from sosrl.filters.base import SafetyFilter, register_filter
 
 
 @register_filter("none")
@@ -10,13 +10,5 @@ class PassThroughFilter(SafetyFilter):
     certifies = False  # no certified set: its steps are never recovering
 
     def _certify(self, state, a_nom):
-        return FilterResult(
-            action=self.clip(a_nom),
-            proposed=a_nom,
-            intervened=False,
-            certified=False,
-            barrier_value=self.barrier_value(state),
-            margin=float("nan"),
-            status="passthrough",
-            solve_time_s=0.0,
-        )
+        hval = self.barrier_value(state)
+        return self.make_result(self.clip(a_nom), a_nom, hval, float("nan"), "passthrough", intervened=False)

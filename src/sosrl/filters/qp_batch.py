@@ -104,7 +104,7 @@ def _conditions(flt, S: np.ndarray, A: np.ndarray, ivs: list) -> tuple[np.ndarra
         alpha, beta = np.empty((N, k)), np.empty((N, k))
         for i, (s, a, iv) in enumerate(zip(S, A, ivs)):
             prime_interval(model, s, iv)
-            alpha[i], beta[i] = flt._constraints(s, a)
+            alpha[i], beta[i] = flt.constraints_at(s, a, wrapped=True)
         return alpha, beta, np.array([flt.b - H @ s for s in S]).reshape(N, k)
     nominal = [flt.system.nominal_affine(s) for s in S]
     e = model.e
@@ -156,7 +156,7 @@ def scalar_decision(flt, state: np.ndarray, a_nom: np.ndarray, alpha: np.ndarray
         proposed=a_nom,
         intervened=abs(a - clipped) / float(flt.half[0]) > INTERVENTION_TOL,
         certified=True,
-        barrier_value=flt._barrier_value(state),
+        barrier_value=flt.barrier_value(state, wrapped=True),
         margin=margin,
         status="optimal",
         solve_time_s=0.0,
