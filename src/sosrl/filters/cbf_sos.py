@@ -224,7 +224,8 @@ class CbfSosFilter(SafetyFilter):
         if isinstance(self.path, VectorSosPath):
             self.path.nearest_template()
         self.core.certify_program = wrap(self.core.certify_program)
-        self.core.nearest_program = wrap(self.core.nearest_program)
+        if self.core.nearest_program is not None:
+            self.core.nearest_program = wrap(self.core.nearest_program)
 
     # the core's programs and the general path under their former attribute names (kept for callers that set them)
     _cert = property(lambda self: self.core.certify_program, lambda self, t: setattr(self.core, "certify_program", t))

@@ -99,7 +99,7 @@ class QuadraticBank:
         return np.array(out)
 
     def bivariate(self, s0: list[float], p: list[float], r: list[float]) -> list[list[list[float]]]:
-        """Coefficients C[i][j][l] of x^j u^l in h_i(s0 + p x + r u) (plain floats in and out)."""
+        """Coefficients `C[i][j][l]` of `x^j u^l` in `h_i(s0 + p x + r u)` (plain floats in and out)."""
         n = range(len(s0))
         out = []
         for c, g, A in self._rows:
