@@ -199,3 +199,32 @@ def test_barrier_specs_and_set_barrier(learned, tmp_path):
     bad = PolynomialBarrier((Polynomial.from_terms({(0,): 1.0, (2,): -1.0}, ("x",)),))
     with pytest.raises(ValueError, match="variables"):
         f.set_barrier(bad)
+
+
+class _CountingProgram:
+    """A program that counts its solves and otherwise is the program it wraps."""
+
+    def __init__(self, program, calls: list):
+        self.program, self.calls = program, calls
+
+    def solve(self, *args, **kwargs):
+        self.calls.append(1)
+        return self.program.solve(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.program, name)
+
+
+def test_wrap_programs_routes_every_solve_through_the_wrapper(learned):
+    system, model = learned
+    calls: list = []
+    f = make_filter("sos", system, model, barrier="default", closed_form=False)
+    ref = make_filter("sos", system, model, barrier="default", closed_form=False)
+    f.wrap_programs(lambda program: _CountingProgram(program, calls))
+    assert isinstance(f.core.certify_program, _CountingProgram) and isinstance(f._cert, _CountingProgram)
+    for a_nom, status in ((0.0, "certified"), (15.0, "nearest")):  # one step-1 solve each (a_nom, the proposal)
+        r, q = f.certify(SAFE_STATE, np.array([a_nom])), ref.certify(SAFE_STATE, np.array([a_nom]))
+        assert r.status == q.status == status and np.array_equal(r.action, q.action) and r.margin == q.margin
+    assert len(calls) == 2
+    f.set_barrier("default")  # a new barrier: the shared programs themselves again
+    assert not isinstance(f.core.certify_program, _CountingProgram)
