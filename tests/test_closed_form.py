@@ -69,9 +69,9 @@ def filters():
 
 def test_closed_form_is_used_for_degree_two_and_not_for_quartics(filters):
     system, model, closed, sdp = filters
-    assert closed._closed_cols is not None and sdp._closed_cols is None
+    assert closed.path.closed_cols is not None and sdp.path.closed_cols is None
     quartic = make_filter("sos", system, model, barrier=load_preset("pendulum-true-deg4", system))
-    assert quartic._closed_cols is None
+    assert quartic.path.closed_cols is None
     ok, val, sol = closed.certify_action(np.array([0.1, 0.2]), 0.0)
     assert sol.outcome.status == "closed_form" and sol.check.passed and ok
     ok2, val2, sol2 = sdp.certify_action(np.array([0.1, 0.2]), 0.0)
