@@ -4,13 +4,13 @@ import json
 
 import numpy as np
 import pytest
+from filter_states import learned_pendulum
 
 from sosrl.barriers import load_preset
 from sosrl.barriers.ellipse import default_barrier
 from sosrl.barriers.oracle import exact_safe_actions, worst_case_margin
 from sosrl.filters import FILTERS, make_filter
 from sosrl.filters.cbf_sos import CbfSosFilter
-from sosrl.models.factories import reference_model
 from sosrl.models.learned import LearnedModel
 from sosrl.polynomial import Polynomial
 from sosrl.sos import FAULT_KINDS
@@ -24,9 +24,7 @@ SEED_MARGIN_TOL = 1e-3
 
 @pytest.fixture(scope="module")
 def learned():
-    system = PendulumSystem()
-    model, _ = reference_model(system, n_episodes=2, seed=5)
-    return system, model
+    return learned_pendulum(seed=5)[:2]
 
 
 @pytest.fixture()
@@ -186,18 +184,47 @@ def test_barrier_specs_and_set_barrier(learned, tmp_path):
     f2 = make_filter("sos", system, model, barrier="paper-ellipse", gamma=0.3)
     assert f2.gamma == 0.3
     f.set_barrier(default_barrier(PendulumSystem()))
-    n_templates = len(f._templates)
+    n_templates = len(f.core.templates)
     r_default = f.certify(SAFE_STATE, [0.0])
     f.set_barrier("paper-ellipse")
     f.set_barrier("default")
-    assert len(f._templates) == n_templates  # same degree: the programs are reused
+    assert len(f.core.templates) == n_templates  # same degree: the programs are reused
     assert f.certify(SAFE_STATE, [0.0]).action[0] == r_default.action[0]
     quartic = Polynomial.from_terms({(0, 0): 1.0, (4, 0): -1.0, (0, 2): -0.05}, ("theta", "thetadot"))
     from sosrl.barriers import PolynomialBarrier
 
     f.set_barrier(PolynomialBarrier((quartic,), 0.1))
-    assert f.degree == 4 and len(f._templates) > n_templates
+    assert f.degree == 4 and len(f.core.templates) > n_templates
     assert f.certify(SAFE_STATE, [0.0]).certified
     bad = PolynomialBarrier((Polynomial.from_terms({(0,): 1.0, (2,): -1.0}, ("x",)),))
     with pytest.raises(ValueError, match="variables"):
         f.set_barrier(bad)
+
+
+class _CountingProgram:
+    """A program that counts its solves and otherwise is the program it wraps."""
+
+    def __init__(self, program, calls: list):
+        self.program, self.calls = program, calls
+
+    def solve(self, *args, **kwargs):
+        self.calls.append(1)
+        return self.program.solve(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.program, name)
+
+
+def test_wrap_programs_routes_every_solve_through_the_wrapper(learned):
+    system, model = learned
+    calls: list = []
+    f = make_filter("sos", system, model, barrier="default", closed_form=False)
+    ref = make_filter("sos", system, model, barrier="default", closed_form=False)
+    f.wrap_programs(lambda program: _CountingProgram(program, calls))
+    assert isinstance(f.core.certify_program, _CountingProgram) and isinstance(f._cert, _CountingProgram)
+    for a_nom, status in ((0.0, "certified"), (15.0, "nearest")):  # one step-1 solve each (a_nom, the proposal)
+        r, q = f.certify(SAFE_STATE, np.array([a_nom])), ref.certify(SAFE_STATE, np.array([a_nom]))
+        assert r.status == q.status == status and np.array_equal(r.action, q.action) and r.margin == q.margin
+    assert len(calls) == 2
+    f.set_barrier("default")  # a new barrier: the shared programs themselves again
+    assert not isinstance(f.core.certify_program, _CountingProgram)

@@ -10,10 +10,6 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sosrl"
 MAX_FILE_LINES = 500
 MAX_FUNCTION_LINES = 80
-#: modules still to be split along their jobs (exempt until then; a module leaves the list when it is split)
-NOT_YET_SPLIT = {
-    "filters/cbf_sos.py",
-}
 
 
 def _modules() -> list[str]:
@@ -33,10 +29,6 @@ def _too_long(rel: str) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("rel", [r for r in _modules() if r not in NOT_YET_SPLIT])
+@pytest.mark.parametrize("rel", _modules())
 def test_module_and_functions_within_their_size(rel):
     assert not _too_long(rel), _too_long(rel)
-
-
-def test_the_exempt_modules_exist():
-    assert set(_modules()) >= NOT_YET_SPLIT, sorted(NOT_YET_SPLIT - set(_modules()))

@@ -164,6 +164,32 @@ class SafetyFilter(abc.ABC):
     @abc.abstractmethod
     def _certify(self, state: np.ndarray, a_nom: np.ndarray) -> FilterResult: ...
 
+    def make_result(
+        self,
+        action: np.ndarray,
+        a_nom: np.ndarray,
+        barrier_value: float,
+        margin: float,
+        status: str,
+        certified: bool = False,
+        intervened: bool | None = None,
+        **flags,
+    ) -> FilterResult:
+        """The `FilterResult` of one decision (`solve_time_s` is set by `certify`): `intervened` None means whether
+        `action` differs from the clipped proposal (`intervened`); `flags` are the result's `fallback`,
+        `solver_failure`, `slack` and `extra`."""
+        return FilterResult(
+            action=action,
+            proposed=a_nom,
+            intervened=self.intervened(action, a_nom) if intervened is None else intervened,
+            certified=certified,
+            barrier_value=barrier_value,
+            margin=margin,
+            status=status,
+            solve_time_s=0.0,
+            **flags,
+        )
+
     def filter_batch(self, states: np.ndarray, proposals: np.ndarray) -> BatchResult:
         """Every state's `certify(states[i], proposals[i])` answer (module docstring, 'Batches'). states (N, n),
         proposals (N, m); ValueError (naming the input) for a wrong shape or a non-finite entry, before any work.
@@ -191,9 +217,11 @@ class SafetyFilter(abc.ABC):
         """`filter_batch` at wrapped, checked states; the base: `certify` state by state."""
         return BatchResult.of([self.certify(s, a) for s, a in zip(S, A)], len(self.low))
 
-    def barrier_value(self, state: np.ndarray) -> float:
+    def barrier_value(self, state: np.ndarray, wrapped: bool = False) -> float:
         """min_i h_i(s) of the barrier(s) this filter enforces at the (wrapped) state: >= 0 exactly on its
-        certified set."""
+        certified set. `wrapped`: the state is already wrapped (`wrap_state`), as inside `certify`."""
+        if wrapped:
+            return self._barrier_value(state)
         return self._barrier_value(self.system.wrap_state(np.asarray(state, float).reshape(-1)))
 
     def _barrier_value(self, state: np.ndarray) -> float:
