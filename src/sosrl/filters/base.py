@@ -102,6 +102,30 @@ class BatchResult:
     barrier_values: np.ndarray
     statuses: list[str]
     results: list[FilterResult] | None = None
+    #: without `results`: each state's slack, fallback and solver-failure flags (None: 0 and False throughout)
+    slacks: np.ndarray | None = None
+    fallbacks: np.ndarray | None = None
+    solver_failures: np.ndarray | None = None
+
+    def result(self, i: int, proposed: np.ndarray, solve_time_s: float = 0.0) -> FilterResult:
+        """State i's answer as a `FilterResult`: the one `certify` returned where `results` holds them, else built
+        from the arrays, for the proposal `proposed` (m,), with `solve_time_s` (a batch's time per state)."""
+        if self.results is not None:
+            return self.results[i]
+        return FilterResult(
+            action=self.actions[i].copy(),
+            proposed=np.asarray(proposed, float),
+            intervened=bool(self.intervened[i]),
+            certified=bool(self.certified[i]),
+            barrier_value=float(self.barrier_values[i]),
+            margin=float(self.margins[i]),
+            status=self.statuses[i],
+            solve_time_s=float(solve_time_s),
+            fallback=bool(self.fallbacks[i]) if self.fallbacks is not None else False,
+            solver_failure=bool(self.solver_failures[i]) if self.solver_failures is not None else False,
+            slack=float(self.slacks[i]) if self.slacks is not None else 0.0,
+            recovering=bool(self.recovering[i]),
+        )
 
     @classmethod
     def of(cls, results: list[FilterResult], m: int) -> BatchResult:
@@ -190,9 +214,10 @@ class SafetyFilter(abc.ABC):
             **flags,
         )
 
-    def filter_batch(self, states: np.ndarray, proposals: np.ndarray) -> BatchResult:
+    def filter_batch(self, states: np.ndarray, proposals: np.ndarray, wrapped: bool = False) -> BatchResult:
         """Every state's `certify(states[i], proposals[i])` answer (module docstring, 'Batches'). states (N, n),
         proposals (N, m); ValueError (naming the input) for a wrong shape or a non-finite entry, before any work.
+        `wrapped`: the states are already wrapped (`wrap_state`), as the safety layer hands them over.
 
         The filter's state between calls (fault injection, the model's remembered interval) advances as the same
         calls one by one would advance it."""
@@ -211,7 +236,7 @@ class SafetyFilter(abc.ABC):
                 raise ValueError(f"{self.name} filter_batch: non-finite {what} at rows {bad[:5].tolist()}")
         if not len(S):
             return BatchResult.of([], m)
-        return self._batch(self.system.wrap_state(S), A)
+        return self._batch(S if wrapped else self.system.wrap_state(S), A)
 
     def _batch(self, S: np.ndarray, A: np.ndarray) -> BatchResult:
         """`filter_batch` at wrapped, checked states; the base: `certify` state by state."""

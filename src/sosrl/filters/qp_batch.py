@@ -75,12 +75,14 @@ def qp_batch(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
     statuses = np.where(decided, np.where(recovering, "recovering", "optimal"), "slack").astype(object)
     actions = act[:, None].copy()
     certified = decided & ~recovering
+    fallbacks, failures = np.zeros(N, bool), np.zeros(N, bool)
     for row in np.flatnonzero(~ok):  # the one-state path: the declared fallback, non-finite data
         i = int(row)
         prime_interval(flt.model, S[i], ivs[i])
         r = flt.certify(S[i], A[i])
         actions[i], certified[i], recovering[i], intervened[i] = r.action, r.certified, r.recovering, r.intervened
         margins[i], barrier[i], statuses[i] = r.margin, r.barrier_value, r.status
+        slack[i], fallbacks[i], failures[i] = r.slack, r.fallback, r.solver_failure
     if N:  # the model remembers the last state's interval, as after the calls one by one
         prime_interval(flt.model, S[-1], ivs[-1])
     return BatchResult(
@@ -91,6 +93,9 @@ def qp_batch(flt, S: np.ndarray, A: np.ndarray) -> BatchResult:
         margins=margins,
         barrier_values=barrier,
         statuses=[str(v) for v in statuses],
+        slacks=slack,
+        fallbacks=fallbacks,
+        solver_failures=failures,
     )
 
 
