@@ -23,7 +23,7 @@ preset), starts inside and on the boundary of the certified set (`adversarial_ch
 `--system pendulum --filters sos --data constant+ uniform --policies constant- constant+ outward pumping`.
 
 Prints one JSON line per seed, filter and data policy, and a total line per filter and data policy. Not run in
-CI; a reduced version is in tests/test_model_check.py.
+CI; a reduced version is in tests/models/test_model_check.py.
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ on the union of the three sets. `--run DIR` instead fits the model on the first 
 Prints one JSON line per seed, regime and state set, then a summary line per regime and state set (the minimum
 and mean coverage over seeds at k_delta 2 against its target). `--mode grid`: the former dense-grid regimes of a
 two-state system (first episodes with constant or uniform proposals, random rollouts, the reference law) over
-a grid of the model box. Not run in CI; reduced versions are in tests/test_honest_model.py.
+a grid of the model box. Not run in CI; reduced versions are in tests/models/test_honest_model.py.
 """
 
 from __future__ import annotations

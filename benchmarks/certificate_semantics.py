@@ -28,7 +28,7 @@ the condition proved) ending unsafe from any start (`proved_unsafe`); proved ste
 outside the interval W the step was filtered with; and steps where the env's next state differs from the own
 physics (`plant_mismatch`, the layer hands the env a float32 action).
 
-Prints one JSON line per set. Not run in CI; tests/test_certificate_semantics.py holds the same oracle.
+Prints one JSON line per set. Not run in CI; tests/filters/test_certificate_semantics.py holds the same oracle.
 """
 
 from __future__ import annotations

@@ -260,10 +260,7 @@ def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> d
     }
     if rebuilt:
         slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0, closed_form=False)
-        slow._cert = RebuiltTemplate(slow._cert)
-        if slow._vector is not None:
-            slow._vector.nearest_template()  # left for first need otherwise: the rebuilt one from the start
-        slow._near = RebuiltTemplate(slow._near)
+        slow.wrap_programs(RebuiltTemplate)  # both programs rebuilt per solve, step 3's from the start
         filters["sos_rebuilt"] = slow
     return filters
 

@@ -29,12 +29,12 @@ The pass-through filter certifies nothing and has no certified set: its steps ar
 `fast_path` (the `filter.fast_path` key, default `FAST_PATH`): the per-step path with the model's interval from
 `GpResidualModel.affine_predict_fast`, the state wrapped once per call, and the filters' constants kept between
 calls. It makes the same decisions bit for bit on one machine as `fast_path=False`, today's reference path
-(kept for comparison: tests/test_fast_path.py runs both on the same states; docs/benchmarks.md).
+(kept for comparison: tests/filters/test_fast_path.py runs both on the same states; docs/benchmarks.md).
 
 ## Batches
 `filter_batch(states, proposals)` gives every state's `certify` answer (`BatchResult`: actions, certified flags,
 statuses and the per-state results); the base loops over `certify`, a filter with a vectorized form of its
-closed-form step overrides it with the same answers (tests/test_filter_batch.py).
+closed-form step overrides it with the same answers (tests/filters/test_filter_batch.py).
 
 ## Periodic coordinates
 `certify`, `barrier_value` and the filters' other entry points wrap the state with the system's `wrap_state`

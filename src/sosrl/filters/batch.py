@@ -3,7 +3,7 @@
 `batch_intervals(model, S)` gives, for every (wrapped) state of S, exactly what `model.interval(s, fast=True)`
 gives for it alone: the GP's large product with `Ky^-1` runs over all states at once
 (`GpResidualModel.affine_predict_fast`), every small product per state as the one-state call makes it, so the
-answers are the per-state answers (tests/test_filter_batch.py compares them bit for bit). `prime_interval`
+answers are the per-state answers (tests/filters/test_filter_batch.py compares them bit for bit). `prime_interval`
 hands one of them to the model as the interval of its state, so the filter's own per-state code finds it
 instead of computing it again.
 """
@@ -35,7 +35,7 @@ def _several(model: LearnedModel, S: np.ndarray) -> list:
     """k > 1: `LearnedModel.interval_arrays` per state (its prior and the GP inputs as one state computes
     them), each direction's GP over all states at once."""
     N, k = len(S), model.k
-    parts = [model._prior_box(S[i : i + 1]) for i in range(N)]
+    parts = [model.prior_box(S[i : i + 1]) for i in range(N)]
     m0 = np.concatenate([p[0] for p in parts])
     m1 = np.concatenate([p[1] for p in parts])
     half = np.concatenate([p[2] for p in parts])

@@ -227,11 +227,6 @@ class CbfSosFilter(SafetyFilter):
         if self.core.nearest_program is not None:
             self.core.nearest_program = wrap(self.core.nearest_program)
 
-    # the core's programs and the general path under their former attribute names (kept for callers that set them)
-    _cert = property(lambda self: self.core.certify_program, lambda self, t: setattr(self.core, "certify_program", t))
-    _near = property(lambda self: self.core.nearest_program, lambda self, t: setattr(self.core, "nearest_program", t))
-    _vector = property(lambda self: self.path if isinstance(self.path, VectorSosPath) else None)
-
     def _barrier_value(self, state):
         return float(self.barrier.value(np.asarray(state, float)))
 

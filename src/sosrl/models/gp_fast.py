@@ -1,7 +1,7 @@
 """The GP's per-step prediction in few numpy calls: `FastPosterior`, the constants of one fit (sosrl.models.gp).
 
 `FastPosterior.affine_predict(s)` makes the same operations on the same numbers as
-`GpResidualModel.affine_predict` (bit for bit on one machine; tests/test_fast_path_decisions.py), the GP terms'
+`GpResidualModel.affine_predict` (bit for bit on one machine; tests/filters/test_fast_path_decisions.py), the GP terms'
 elementwise work stacked and the constants of the fit (the data's side of every RBF, the factors of R&W eqs.
 2.41-2.42) kept from one call to the next.
 """

@@ -354,7 +354,7 @@ class LearnedModel(ResponseRules):
                 prior = np.ones(len(S), bool)
             half = half + (self.margin if margin else 0.0)
             return m0[:, None], m1[:, None, :], half[:, None], prior[:, None]
-        m0, m1, half = self._prior_box(S)
+        m0, m1, half = self.prior_box(S)
         prior = np.ones(half.shape, bool)
         lo, hi = self.system.action_low, self.system.action_high
         for j, gp in enumerate(self.gps):
@@ -376,7 +376,7 @@ class LearnedModel(ResponseRules):
             half = half + self.margins[None, :]
         return m0, m1, half, prior
 
-    def _prior_box(self, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def prior_box(self, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """k > 1: the prior's mean0 (N, k), mean1 (N, k, m) and half-width (N, k) (no margin)."""
         N, k, m = len(S), self.k, self.system.action_dim
         if self.prior_bound is not None:

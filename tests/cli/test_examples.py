@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 STEPS = 40
 SUMMARY = re.compile(r"summary: (\d+) episodes, filter (\w+), unsafe steps (\d+), interventions (\d+)")
 
@@ -27,7 +27,7 @@ def run_example(name: str, argv: list[str], capsys):
 
 
 def test_every_example_has_a_test():
-    # acc.py is the tutorial's system file: tests/test_contract.py, test_outside_system.py and test_units.py run it
+    # acc.py is the tutorial's system file: tests/systems/test_contract.py, test_outside_system.py and test_units.py run it
     assert sorted(p.name for p in EXAMPLES.glob("*.py")) == ["acc.py", "custom_loop.py", "sb3_td3.py"]
 
 

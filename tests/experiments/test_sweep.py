@@ -17,7 +17,7 @@ from sosrl.experiments.summary import read_csv, run_dir_for
 from sosrl.experiments.sweep import SWEEP_MANIFEST, cell_dir, load_grid, parse_grid, plan_sweep, run_sweep
 
 TOL = 1e-12
-GRIDS = sorted((Path(__file__).parents[1] / "benchmarks" / "grids").glob("*.yaml"))
+GRIDS = sorted((Path(__file__).parents[2] / "benchmarks" / "grids").glob("*.yaml"))
 
 
 def grid_run(cfg, out_dir, resume=False, progress=True):

@@ -26,7 +26,7 @@ from sosrl.experiments.runner import run
 from sosrl.io import read_csv
 from sosrl.systems import PendulumSystem
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 #: the frozen runs were written on another machine: float32 networks and BLAS kernels round differently on other CPUs
 #: (OpenBLAS's Sandybridge kernels with torch's default CPU capability move these values by up to 1e-5 relative over
 #: two episodes), so values agree at this relative tolerance; bit-identity is a same-machine test
@@ -390,7 +390,7 @@ def test_a_reproduction_of_another_recipe_is_refused(tmp_path, monkeypatch):
 
 
 def test_every_ablation_candidate_is_a_valid_configuration(monkeypatch):
-    path = Path(__file__).parents[1] / "benchmarks" / "ablation.py"
+    path = Path(__file__).parents[2] / "benchmarks" / "ablation.py"
     spec = importlib.util.spec_from_file_location("ablation", path)
     ablation = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, "ablation", ablation)  # dataclasses look their module up

@@ -151,7 +151,7 @@ def test_model_accessors_are_public():
 
 def test_same_seed_same_steps_apart_from_the_filters_wall_time():
     """The determinism gymnasium's check_env asks of a seeded reset and step; only `filter_time_ms` (a wall
-    clock measurement) differs, which is why check_env is run on the unwrapped envs (tests/test_envs.py)."""
+    clock measurement) differs, which is why check_env is run on the unwrapped envs (tests/systems/test_envs.py)."""
     from gymnasium.utils.env_checker import data_equivalence
 
     env = sosrl.make_safe_env("pendulum", filter="qp", **SHORT)

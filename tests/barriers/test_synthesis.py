@@ -11,7 +11,7 @@ from sosrl.barriers.synthesis import synthesize
 from sosrl.models.polynomial_model import nominal_model
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
-KERNEL_AREA = 38.4  # true plant, 401 x 801 grid (tests/test_viability.py)
+KERNEL_AREA = 38.4  # true plant, 401 x 801 grid (tests/barriers/test_viability.py)
 MIN_RATIO_FAST = 0.25  # deg 2, linear controller, 4 rounds (measured 0.41)
 #: rounds, not a time budget, bound the default tier's syntheses: a budget's result depends on the machine's speed
 FAST_ROUNDS = 4

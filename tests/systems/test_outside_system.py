@@ -18,8 +18,8 @@ from sosrl.io import read_csv
 from sosrl.systems import registry
 from sosrl.systems.registry import system_spec
 
-OUTSIDE = Path(__file__).parent / "outside"
-EXAMPLES = Path(__file__).parents[1] / "examples"
+OUTSIDE = Path(__file__).parents[1] / "outside"
+EXAMPLES = Path(__file__).parents[2] / "examples"
 REF = "acc_classic:acc/AccClassic-v0"
 #: small runs: 20 steps, the prior bound stated (the file declares no parameter box)
 SMALL = ["--set", "env.episode_steps=20", "--set", "model.prior_bound=1.0", "--set", "agent.learning_starts=10"]

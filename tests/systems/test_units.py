@@ -14,7 +14,7 @@ from sosrl.filters import make_filter
 from sosrl.models import LearnedModel
 from sosrl.systems.registry import system_spec
 
-OUTSIDE = Path(__file__).parent / "outside"
+OUTSIDE = Path(__file__).parents[1] / "outside"
 #: the same decision in two units: actions equal up to the scale, to rounding of a few operations on numbers of
 #: the box's size
 SCALE_RTOL = 1e-9

@@ -45,7 +45,9 @@ def test_rebuilt_baseline_solves_the_same_programs():
     model, _data = reference_model(system, n_episodes=1, seed=2)
     filters = make_filters(system, model, "default", "clarabel")
     closed, fast, slow = filters["sos"], filters["sos_sdp"], filters["sos_rebuilt"]
-    assert isinstance(slow._cert, RebuiltTemplate) and isinstance(slow._near, RebuiltTemplate)
+    assert isinstance(slow.core.certify_program, RebuiltTemplate) and isinstance(
+        slow.core.nearest_program, RebuiltTemplate
+    )
     for s, a in [(np.array([0.2, 0.3]), 0.0), (np.array([0.2, 0.3]), 15.0), (np.array([-0.4, 1.0]), -15.0)]:
         r0, r1, r2 = closed.certify(s, [a]), fast.certify(s, [a]), slow.certify(s, [a])
         assert r0.status == r1.status == r2.status and r0.certified == r1.certified == r2.certified

@@ -221,7 +221,7 @@ def test_wrap_programs_routes_every_solve_through_the_wrapper(learned):
     f = make_filter("sos", system, model, barrier="default", closed_form=False)
     ref = make_filter("sos", system, model, barrier="default", closed_form=False)
     f.wrap_programs(lambda program: _CountingProgram(program, calls))
-    assert isinstance(f.core.certify_program, _CountingProgram) and isinstance(f._cert, _CountingProgram)
+    assert isinstance(f.core.certify_program, _CountingProgram)
     for a_nom, status in ((0.0, "certified"), (15.0, "nearest")):  # one step-1 solve each (a_nom, the proposal)
         r, q = f.certify(SAFE_STATE, np.array([a_nom])), ref.certify(SAFE_STATE, np.array([a_nom]))
         assert r.status == q.status == status and np.array_equal(r.action, q.action) and r.margin == q.margin

@@ -14,7 +14,7 @@ from sosrl.polynomial import Polynomial
 from sosrl.systems.pendulum import PendulumParams, PendulumSystem
 
 #: the pendulum's synthesis by the code before the generalisation (commit cd39ca0), same options
-MAIN = json.loads((Path(__file__).parent / "data" / "pendulum_synthesis_main.json").read_text())
+MAIN = json.loads((Path(__file__).parents[1] / "data" / "pendulum_synthesis_main.json").read_text())
 #: agreement with those numbers, at the accuracy a two-round bilinear alternation of interior-point solves has.
 #: The arithmetic is the same, but the solver's iterations carry the rounding of the machine's BLAS kernels, which
 #: differ between CPUs, and the second round amplifies the first round's differences: on one machine the SkylakeX and
