@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import SMALL_RUN
 from test_reproduce import fake_run
 
 from sosrl import lock as lock_mod
@@ -31,14 +32,7 @@ from sosrl.lock import LOCK_NAME, FolderInUseError, FolderLock, LockHolder
 
 HOST = socket.gethostname()
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "CI": "1"}
-SMALL = {
-    "agent.actor_layers": [16, 16],
-    "agent.critic_layers": [16, 16],
-    "agent.learning_starts": 30,
-    "agent.buffer_size": 5000,
-    "env.episode_steps": 40,
-    "compensator.max_iter": 30,
-}
+SMALL = SMALL_RUN
 STEPS = SMALL["env.episode_steps"]
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 #: a process that takes a folder's lock, says so, and holds it until its stdin closes; with "fork" it

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import SMALL_RUN
 from test_reproduce import fake_run
 
 from sosrl.cli import main
@@ -22,14 +23,7 @@ from sosrl.experiments.reproduce import Reproduction, execute, plan
 from sosrl.experiments.summary import read_run_json, run_dir_for
 from sosrl.extras import MissingExtraError
 
-SMALL = {
-    "agent.actor_layers": [16, 16],
-    "agent.critic_layers": [16, 16],
-    "agent.learning_starts": 30,
-    "agent.buffer_size": 5000,
-    "env.episode_steps": 40,
-    "compensator.max_iter": 30,
-}
+SMALL = SMALL_RUN
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 EPISODES = 5
 REPRO = Reproduction(("ddpg", "ddpg-qp"), (0,), EPISODES, SMALL)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 import pytest
+from support import SMALL_RUN
 
 from sosrl.cli import main
 from sosrl.commands.reproduce import reproduce
@@ -16,14 +17,7 @@ from sosrl.experiments.runner import run
 from sosrl.extras import MissingExtraError
 from sosrl.io import read_csv
 
-SMALL = {
-    "agent.actor_layers": [16, 16],
-    "agent.critic_layers": [16, 16],
-    "agent.learning_starts": 30,
-    "agent.buffer_size": 5000,
-    "env.episode_steps": 40,
-    "compensator.max_iter": 30,
-}
+SMALL = SMALL_RUN
 SMALL_ARGS = [a for k, v in SMALL.items() for a in ("--set", f"{k}={v}".replace(" ", ""))]
 FLOAT32 = 1e-6  # event files store scalars as 32-bit floats
 STEPS = 40  # env.episode_steps above: the x-axis is environment steps

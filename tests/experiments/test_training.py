@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from support import SMALL_RUN
 
 from sosrl.experiments import runner as runner_mod
 from sosrl.experiments.config import make_config
@@ -18,15 +19,7 @@ from sosrl.models import LearnedModel
 from sosrl.systems import PendulumSystem, wrap_angle
 
 #: small and fast; one buffer slot per step (the default recipe's proposal replay off: buffer-layout tests)
-SMALL = {
-    "agent.actor_layers": [16, 16],
-    "agent.critic_layers": [16, 16],
-    "agent.learning_starts": 30,
-    "agent.buffer_size": 5000,
-    "env.episode_steps": 40,
-    "compensator.max_iter": 30,
-    "agent.replay_proposal": False,
-}
+SMALL = {**SMALL_RUN, "agent.replay_proposal": False}
 TIMING = {"filter_time_ms_mean", "filter_time_ms_p99", "wall_time_s", "episode_time_s"}
 
 

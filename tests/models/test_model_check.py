@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from support import SMALL_RUN
 
 from sosrl.experiments.config import make_config
 from sosrl.experiments.report import discussion
@@ -19,14 +20,7 @@ BIAS = 0.5
 BIAS_RATE = BIAS * 3.0 * 0.05
 #: the detection target: violations within this many steps of the bias appearing
 DETECTION_STEPS = 10
-SMALL = {
-    "agent.actor_layers": [16, 16],
-    "agent.critic_layers": [16, 16],
-    "agent.learning_starts": 30,
-    "agent.buffer_size": 5000,
-    "env.episode_steps": 40,
-    "compensator.max_iter": 30,
-}
+SMALL = SMALL_RUN
 
 
 def _fitted_model(sysm, rng, n=800):
