@@ -237,6 +237,7 @@ class VectorSosPath:
         lam_ij (1 - u_j^2)` for `lam_ij = |g_ij| / 2`, `Q_ij = [[|g_ij| / 2 + c_i / k, g_ij / 2], [g_ij / 2,
         |g_ij| / 2]]` (determinant `c_i |g_ij| / (2k) >= 0`).
         """
+        assert self._closed is not None  # the closed form is chosen only where it was built
         i00, i01, i11, lams, eps_col = self._closed
         lin, var = self._ic.linear_rows, self._ic.linear_vars
         T = targets if isinstance(targets, np.ndarray) else np.array([targets[f"q{i}"] for i in range(len(self.degs))])
@@ -396,6 +397,7 @@ class VectorSosPath:
         proposal_margin}` nearest to `a_prop`, kept `action_margin` inside it (its midpoint when narrower), or None
         when the interval is empty. Only a proposal: `certify` applies it with its own certificate."""
         f, core = self.f, self.core
+        assert self._lin is not None  # the exact proposal is chosen only for a barrier of degree 1
         h0, G = self._lin
         wm, wr = 0.5 * (step.lo + step.hi), 0.5 * (step.hi - step.lo)
         alpha = (
