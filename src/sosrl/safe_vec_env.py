@@ -40,6 +40,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sosrl.config import RunConfig
 from sosrl.layer import ObservationFeatures, SafetyLayer
 from sosrl.pipeline import EpisodeUpdate, EpisodeUpdater, build_env
+from sosrl.pipeline.build import make_plant, wrap_plant
 from sosrl.safe_env import close_episode, safe_env_config
 
 
@@ -56,21 +57,9 @@ class SafeVecEnv(VecEnv):
         self.layers: list[SafetyLayer] = [layer]
         self.agent_envs: list[gym.Env] = [agent_env]
         for _ in range(int(n_envs) - 1):
-            plant: Any = gym.make(config.env_id, params=config.env).unwrapped
-            lane = SafetyLayer(
-                plant,
-                flt,
-                comp,
-                model_check=layer.model_check,
-                intervention_penalty=layer.intervention_penalty,
-                reward_scale=layer.reward_scale,
-            )
+            lane, lane_env = wrap_plant(config, make_plant(config), flt, comp)
             self.layers.append(lane)
-            self.agent_envs.append(
-                ObservationFeatures(lane, agent_env.features, agent_env.scale)
-                if isinstance(agent_env, ObservationFeatures)
-                else lane
-            )
+            self.agent_envs.append(lane_env)
         self.auto_update = bool(auto_update)
         self._updater = EpisodeUpdater(system, model, flt, comp, config.barrier, filtered=self.filtered)
         self.updates: list[EpisodeUpdate] = []

@@ -65,7 +65,7 @@ def build_env(cfg: RunConfig):
     Returns `(env, system, model, filter, compensator, layer, agent_env)`: `env` the unwrapped plant env,
     `layer` the SafetyLayer around it, `agent_env` the layer or its ObservationFeatures (what an agent steps).
     """
-    env: Any = gym.make(cfg.env_id, params=cfg.env).unwrapped
+    env = make_plant(cfg)
     system = env.system
     model = build_model(system, cfg.model, cfg.seed)
     opts = {k: v for k, v in cfg.filter.items() if k != "kind"}
@@ -88,6 +88,18 @@ def build_env(cfg: RunConfig):
         )
     if not cfg.barrier.get("resynthesize", False):
         check_start_box(system, flt)  # a given barrier must contain the starts (a synthesized one is checked later)
+    layer, agent_env = wrap_plant(cfg, env, flt, comp)
+    return env, system, model, flt, comp, layer, agent_env
+
+
+def make_plant(cfg: RunConfig) -> Any:
+    """The unwrapped plant env of a validated config (one more plant for the same filter: `wrap_plant`)."""
+    return gym.make(cfg.env_id, params=cfg.env).unwrapped
+
+
+def wrap_plant(cfg: RunConfig, env, flt, comp) -> tuple[SafetyLayer, gym.Env]:
+    """The SafetyLayer of a config around the plant `env` with the filter and compensator given, and the env an agent
+    steps (the layer or its ObservationFeatures)."""
     layer = SafetyLayer(
         env,
         flt,
@@ -99,7 +111,7 @@ def build_env(cfg: RunConfig):
     agent_env: gym.Env = layer
     if cfg.agent.observation != "env" or cfg.agent.observation_scale:
         agent_env = ObservationFeatures(layer, cfg.agent.observation, cfg.agent.observation_scale)
-    return env, system, model, flt, comp, layer, agent_env
+    return layer, agent_env
 
 
 #: most start-box points the start check evaluates (beyond: the box's corners and a seeded sample)
