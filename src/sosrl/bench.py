@@ -55,6 +55,8 @@ HELP = "time the safety filters per step (sosrl bench filter [--json FILE] [--n 
 KINDS = ("passthrough", "qp", "sos", "sos_search", "sos_sdp", "sos_rebuilt")
 #: filters of the boundary set (JSON keys with the suffix "_boundary")
 BOUNDARY_KINDS = ("passthrough", "qp", "sos", "sos_search", "sos_sdp")
+#: barriers with more polynomials are timed with the pass-through, QP and SOS filters only (`make_filters`)
+SOLVER_VARIANT_POLYNOMIALS = 1000
 #: boundary states lie up to this fraction of their ray inside the certified set's boundary
 BOUNDARY_DEPTH = 0.05
 #: an outward proposal goes this fraction (uniform in the range) from the middle of the torque box to its end
@@ -248,16 +250,22 @@ class RebuiltTemplate:
 
 
 def make_filters(system, model, barrier, solver: str, rebuilt: bool = True) -> dict:
-    """The filters of one state set: pass-through, QP, SOS (exact proposal), SOS (search), SOS rebuilt."""
+    """The filters of one state set: pass-through, QP, SOS (exact proposal), SOS (search), SOS rebuilt.
+
+    A barrier of more than `SOLVER_VARIANT_POLYNOMIALS` polynomials (a polytope of thousands of planes) gets the
+    pass-through, QP and SOS filters only: the variants that solve a program at every step would solve one of
+    thousands of identities per state."""
     from sosrl.filters import make_filter
 
     filters = {
         "passthrough": make_filter("none", system, model),
         "qp": make_filter("qp", system, model),
         "sos": make_filter("sos", system, model, barrier=barrier, solver=solver),
-        "sos_search": make_filter("sos", system, model, barrier=barrier, solver=solver, nearest="search"),
-        "sos_sdp": make_filter("sos", system, model, barrier=barrier, solver=solver, closed_form=False),
     }
+    if len(filters["sos"].barrier.polynomials) > SOLVER_VARIANT_POLYNOMIALS:
+        return filters
+    filters["sos_search"] = make_filter("sos", system, model, barrier=barrier, solver=solver, nearest="search")
+    filters["sos_sdp"] = make_filter("sos", system, model, barrier=barrier, solver=solver, closed_form=False)
     if rebuilt:
         slow = make_filter("sos", system, model, barrier=barrier, solver=solver, time_limit_s=10.0, closed_form=False)
         slow.wrap_programs(RebuiltTemplate)  # both programs rebuilt per solve, step 3's from the start
@@ -439,14 +447,20 @@ def run(args) -> int:
     filters = make_filters(system, model, resolve_barrier(args.barrier, system), args.solver)
     rebuilt_every = default_rebuilt_every(len(S)) if args.rebuilt_every is None else args.rebuilt_every
     res = benchmark(S, A, filters, rebuilt_every, args.seed)
-    table = {k: summarize(res[k]) for k in KINDS}
+    table = {k: summarize(res[k]) for k in KINDS if k in res}
     print("threads: " + ", ".join(f"{k}={v}" for k, v in settings.items()))
     default_note = f"{len(S)} states from {source}, proposal noise {np.round(noise, 6).tolist()}"
     settings.update(default_set=default_note, barrier=filters["sos"].barrier.name, rebuilt_every=rebuilt_every)
     _print_table(f"default set: {default_note}; SOS barrier {filters['sos'].barrier.name!r}", table)
-    print(
-        f"sos speed-up over the rebuilt baseline (p50): {table['sos_rebuilt']['p50_ms'] / table['sos']['p50_ms']:.1f}x"
-    )
+    if "sos_rebuilt" in table:
+        print(
+            f"sos speed-up over the rebuilt baseline (p50): "
+            f"{table['sos_rebuilt']['p50_ms'] / table['sos']['p50_ms']:.1f}x"
+        )
+    else:
+        print(
+            f"{len(filters['sos'].barrier.polynomials)} barrier polynomials: the solver-per-step variants are not timed"
+        )
     if n_boundary:
         if boundary_spec is None:
             barrier, note = training_barrier(system, model)
@@ -455,7 +469,7 @@ def run(args) -> int:
         Sb, Ab = boundary_states(barrier, system, model, n_boundary, np.random.default_rng(args.seed + 1))
         fb = make_filters(system, model, barrier, args.solver, rebuilt=False)
         resb = benchmark(Sb, Ab, fb, seed=args.seed + 1)
-        tb = {f"{k}_boundary": summarize(resb[k]) for k in BOUNDARY_KINDS}
+        tb = {f"{k}_boundary": summarize(resb[k]) for k in BOUNDARY_KINDS if k in resb}
         boundary_note = (
             f"{len(Sb)} states within {BOUNDARY_DEPTH:g} of the boundary of C, outward proposals "
             f"(push {PUSH_RANGE[0]:g}-{PUSH_RANGE[1]:g})"

@@ -215,12 +215,18 @@ def test_sosp_with_resynthesis_is_deterministic(tmp_path):
     # full-length episodes: the honest interval needs about two episodes of data before a set can be certified
     over = {**SMALL, "env.episode_steps": 200, "barrier.update_max_rounds": 2, "barrier.resynthesize_at": [1, 2]}
     # the paper's exploration (OU 0.3) covers enough of the set in two episodes for the honest interval to certify one
-    cfg = make_config("ddpg-sosp", seed=6, episodes=2, overrides=over, recipe="paper")
+    cfg = make_config("ddpg-sosp", seed=6, episodes=3, overrides=over, recipe="paper")
     run(cfg, tmp_path / "a", progress=False)
     run(cfg, tmp_path / "b", progress=False)
     a, b = read_csv(tmp_path / "a" / "episodes.csv"), read_csv(tmp_path / "b" / "episodes.csv")
     assert _values(a) == _values(b)
     assert float(a[-1]["certified_area"]) > 0
+    # a row describes the set its episode used: episode 2's was not certified (nothing was after episode 1), episode
+    # 3's was (after episode 2); its volume is the certified area over the constraint set's within the model box,
+    # |theta| <= 1 x |thetadot| <= 20: 80
+    assert [r["set_certified"] for r in a] == ["0", "0", "1"]
+    assert float(a[0]["certified_area"]) == 0.0 and float(a[1]["certified_area"]) > 0
+    assert float(a[2]["certified_volume"]) == pytest.approx(float(a[1]["certified_area"]) / 80.0, rel=1e-12)
     assert (tmp_path / "a" / "barrier.json").read_text() == (tmp_path / "b" / "barrier.json").read_text()
 
 
@@ -276,6 +282,9 @@ class RecordingManager:
 
     def still_certified(self, model):
         return self.covers
+
+    def due(self, episode):
+        return False
 
     def update(self, model, recertify=False):
         self.calls.append(recertify)

@@ -329,9 +329,46 @@ def test_vectorized_check_equals_the_per_matrix_check():
         assert check == ref
 
 
-def test_a_program_too_large_for_a_dense_matrix_is_refused_by_name(monkeypatch):
+def _parametric_template():
+    T = SosTemplate([(0.0, 1.0)])
+    T.add_free("tau", upper=1.0)
+    ident = T.add_identity("a", [(1,)])
+    ident.add_free_term("tau", {(0,): 1.0}).add_sos_term("s0", 1)
+    ident.add_sos_term("s1", 0, support=[(0,), (1,)]).add_sos_term("s2", 0, {(1,): 1.0, (2,): -1.0})
+    T.maximize({"tau": 1.0})
+    T.build("clarabel")
+    return T
+
+
+def test_a_program_whose_matrix_changes_per_solve_is_refused_by_name_when_too_large(monkeypatch):
     import sosrl.sos.template as template
 
     monkeypatch.setattr(template, "MAX_DENSE_BYTES", 64)  # this template's matrix takes more
-    with pytest.raises(ValueError, match=r"2 identities need a dense constraint matrix of \d+ x \d+"):
-        _two_interval_template()
+    with pytest.raises(ValueError, match=r"1 identities need a dense constraint matrix of \d+ x \d+"):
+        _parametric_template()
+
+
+def test_a_large_fixed_program_is_built_sparse_with_the_same_solutions_and_checks(monkeypatch):
+    import scipy.sparse
+
+    import sosrl.sos.template as template
+
+    dense = _two_interval_template()
+    monkeypatch.setattr(template, "SPARSE_BUILD_BYTES", 64)
+    sparse = _two_interval_template()
+    assert scipy.sparse.issparse(sparse._A0) and not scipy.sparse.issparse(dense._A0)
+    assert np.array_equal(sparse._A0.toarray(), dense._A0)
+    assert dense.prog is None and sparse.prog is None  # the Drake program waits for the first solve
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        C = rng.normal(size=(2, 3))
+        a, b = dense.solve(C), sparse.solve(C)
+        assert a.ok and b.ok, (a.status, b.status)
+        assert b.values["eps"] == pytest.approx(a.values["eps"], abs=OPT_TOL)
+        assert b.values["eps"] == pytest.approx(min(_grid_min(c, -1, 1) for c in C), abs=OPT_TOL)
+        x = rng.normal(size=dense.n_cols)
+        A, bb = dense.data(C)
+        As, bs = sparse.data(C)
+        cs, cd = sparse.check_solution(x, As, bs)[2], dense.check_solution(x, A, bb)[2]
+        assert cs.passed == cd.passed and cs.min_gram_eigenvalue == cd.min_gram_eigenvalue
+        assert cs.error_bound == pytest.approx(cd.error_bound, rel=1e-12)  # the residual summed in another order

@@ -128,11 +128,17 @@ class BarrierManager:
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
     last_reason: str = ""
+    #: whether the barrier in use covers the learned model the runner last refitted (set by the runner)
+    covers_model: bool = True
 
     @property
     def certified_area(self) -> float:
         """Area of the current certified set (0 before any: a warm-start preset is not certified for the model)."""
         return float(self.barrier.metadata.get("area_certified", 0.0)) if self.has_certified else 0.0
+
+    def due(self, episode: int) -> bool:
+        """No re-synthesis beyond the runner's schedule (`barrier.resynthesize_at`) and its triggers."""
+        return False
 
     def _box(self, system) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = system.model_box

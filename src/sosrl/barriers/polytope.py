@@ -66,9 +66,29 @@ class LinearAbstraction:
         return self.w_lo[m].min(axis=0), self.w_hi[m].max(axis=0)
 
 
-def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5) -> LinearAbstraction:
+def model_steps(model, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The learned model's step at many states (N, n) at once: `(c (N, n), B (N, n, m), lo (N, k), hi (N, k))`,
+    `s+ = c + B a + E w`, `w in [lo, hi]` (each direction's mean folded into c and B, as `LearnedModel.step_model`;
+    the GP interval by `LearnedModel.interval_arrays`)."""
+    system = model.system
+    S = np.atleast_2d(np.asarray(states, float))
+    n, m = system.state_dim, system.action_dim
+    E = np.asarray(system.uncertainty_directions, float).reshape(n, -1)
+    c, B = np.empty((len(S), n)), np.empty((len(S), n, m))
+    for i, s in enumerate(S):
+        c[i], B[i] = (np.asarray(v, float).reshape(shape) for v, shape in zip(system.nominal_affine(s), (n, (n, m))))
+    m0, m1, half, _ = model.interval_arrays(S)
+    c = c + m0 @ E.T
+    B = B + np.einsum("nk,Nkm->Nnm", E, m1.reshape(len(S), E.shape[1], m))
+    return c, B, -half, half
+
+
+def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5, linearization=None) -> LinearAbstraction:
     """The learned model's linearization at the origin and the bounds of its remainder plus interval at the nodes
-    of a `grid_shape` grid of the system's constraint box (`model_box`). One input only."""
+    of a `grid_shape` grid of the system's constraint box (`model_box`). One input only.
+
+    `linearization` `(A, B)`: the remainder about that linear system instead (e.g. the one a set was certified
+    for: is the refitted model's remainder about it still inside the set's bound?)."""
     system = model.system
     if system.action_dim != 1:
         raise ValueError(f"linear_abstraction handles one input; {system.name!r} has {system.action_dim}")
@@ -76,31 +96,30 @@ def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5) -> Lin
     shape = tuple(int(k) for k in grid_shape)
     if len(shape) != n or min(shape) < 2:
         raise ValueError(f"grid_shape needs {n} node counts >= 2, got {grid_shape}")
-
-    def mean(s):
-        st = model.step_model(np.asarray(s, float))
-        return st.c, np.asarray(st.B, float).reshape(n), st
-
-    B0 = mean(np.zeros(n))[1]
-    A = np.stack([(mean(eps * e)[0] - mean(-eps * e)[0]) / (2 * eps) for e in np.eye(n)], axis=1)
+    if linearization is None:
+        probe = np.vstack([np.zeros(n), eps * np.eye(n), -eps * np.eye(n)])
+        c, Bs, _, _ = model_steps(model, probe)
+        B0 = Bs[0, :, 0]
+        A = ((c[1 : n + 1] - c[n + 1 :]) / (2 * eps)).T
+    else:
+        A, B0 = (np.asarray(v, float) for v in linearization)
+        A, B0 = A.reshape(n, n), B0.reshape(n)
     lo_box, hi_box = (np.asarray(v, float) for v in system.model_box)
     nodes = box_grid(lo_box, hi_box, shape)
     E = np.asarray(system.uncertainty_directions, float).reshape(n, -1)
     pinv = np.linalg.pinv(E)
     a_lo, a_hi = float(system.action_low[0]), float(system.action_high[0])
-    w_lo, w_hi = np.empty((len(nodes), E.shape[1])), np.empty((len(nodes), E.shape[1]))
-    for i, s in enumerate(nodes):
-        c, B, st = mean(s)
-        r0, r1 = c - A @ s, B - B0
-        v0, v1 = pinv @ r0, pinv @ r1
-        scale = max(1.0, float(np.abs(r0).max()), float(np.abs(r1).max()))
-        if max(float(np.abs(E @ v0 - r0).max()), float(np.abs(E @ v1 - r1).max())) > SPAN_TOL * scale:
-            raise ValueError(
-                f"linear_abstraction: the remainder at {s.tolist()} is not along the uncertainty directions"
-            )
-        ends = np.stack([v0 + v1 * a_lo, v0 + v1 * a_hi])
-        w_lo[i] = ends.min(axis=0) + np.asarray(st.lo, float).reshape(-1)
-        w_hi[i] = ends.max(axis=0) + np.asarray(st.hi, float).reshape(-1)
+    c, Bs, lo, hi = model_steps(model, nodes)
+    r0, r1 = c - nodes @ A.T, Bs[:, :, 0] - B0[None, :]
+    v0, v1 = r0 @ pinv.T, r1 @ pinv.T
+    scale = np.maximum(1.0, np.maximum(np.abs(r0).max(axis=1), np.abs(r1).max(axis=1)))
+    off = np.maximum(np.abs(v0 @ E.T - r0).max(axis=1), np.abs(v1 @ E.T - r1).max(axis=1)) > SPAN_TOL * scale
+    if off.any():
+        s = nodes[int(np.argmax(off))]
+        raise ValueError(f"linear_abstraction: the remainder at {s.tolist()} is not along the uncertainty directions")
+    ends_lo, ends_hi = v0 + v1 * a_lo, v0 + v1 * a_hi
+    w_lo = np.minimum(ends_lo, ends_hi) + lo
+    w_hi = np.maximum(ends_lo, ends_hi) + hi
     return LinearAbstraction(A, B0, E, nodes, shape, w_lo, w_hi)
 
 
@@ -189,7 +208,7 @@ def certified_polytope(
         np.diag(np.ones(n) if q_diag is None else np.asarray(q_diag, float)),
         np.array([[float(r)]]),
     )
-    Cx = _constraint_box(system) / float(box_scale)
+    Cx = constraint_box(system) / float(box_scale)
     u_low, u_high = float(system.action_low[0]), float(system.action_high[0])
     start_lo, start_hi = (np.asarray(v, float) for v in system.start_box)
     w_lo, w_hi = lin.bound(np.all((lin.nodes >= start_lo) & (lin.nodes <= start_hi), axis=1))
@@ -222,7 +241,30 @@ def certified_polytope(
     return out
 
 
-def _constraint_box(system) -> np.ndarray:
+def polytope_volume(H: np.ndarray, b: np.ndarray) -> float:
+    """The volume of the bounded polytope `{s : H s <= b}` with an interior point (its vertices by a halfspace
+    intersection about the Chebyshev centre, then their convex hull). ValueError when it has no interior.
+
+    >>> H = np.vstack([np.eye(2), -np.eye(2)])
+    >>> round(polytope_volume(H, np.array([1.0, 2.0, 1.0, 2.0])), 12)   # [-1, 1] x [-2, 2]
+    8.0
+    """
+    from scipy.optimize import linprog
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+    H, b = np.asarray(H, float), np.asarray(b, float)
+    norms = np.linalg.norm(H, axis=1)
+    n = H.shape[1]
+    res = linprog(
+        np.r_[np.zeros(n), -1.0], A_ub=np.c_[H, norms], b_ub=b, bounds=[(None, None)] * n + [(0, None)], method="highs"
+    )
+    if res.status != 0 or res.x[-1] <= 1e-12:
+        raise ValueError("polytope_volume: the polytope has no interior (or is unbounded)")
+    hs = HalfspaceIntersection(np.c_[H, -b], res.x[:n])
+    return float(ConvexHull(hs.intersections).volume)
+
+
+def constraint_box(system) -> np.ndarray:
     """The rows `C` (n, n) of the symmetric constraint box `|C x| <= 1` (the system's QP half-planes)."""
     Cx = np.asarray(system.default_qp_halfplanes(), float)
     Cx = Cx[: len(Cx) // 2] if np.allclose(Cx[len(Cx) // 2 :], -Cx[: len(Cx) // 2]) else None

@@ -17,11 +17,17 @@ import typing
 from collections.abc import Iterator, Mapping
 
 from sosrl.barriers.manager import BarrierManager
+from sosrl.barriers.planes_manager import PlanesManager
 from sosrl.config.values import coerce, plain, positive
 from sosrl.filters import FILTERS
 
 #: the runner's keys of the barrier section (the schedule of re-synthesis) and their types
-BARRIER_RUNNER_KEYS = {"resynthesize": bool, "resynthesize_at": tuple[int, ...], "warm_start": str | None}
+BARRIER_RUNNER_KEYS = {
+    "resynthesize": bool,
+    "resynthesize_at": tuple[int, ...],
+    "warm_start": str | None,
+    "method": str,
+}
 #: the barrier section's keys the barrier manager takes (its constructor's arguments)
 BARRIER_MANAGER_KEYS = {
     "degree",
@@ -42,6 +48,8 @@ BARRIER_MANAGER_KEYS = {
     "fixed_point_iters",
     "recertify_first",
     "bound_headroom",
+    "lqr_r",
+    "box_scales",
 }
 BARRIER_KEYS: set[str] = set(BARRIER_RUNNER_KEYS) | BARRIER_MANAGER_KEYS
 
@@ -131,7 +139,7 @@ class BarrierSection(_Section):
 
     def __init__(self, options: Mapping | None = None):
         opts = dict(options or {})
-        hints = typing.get_type_hints(BarrierManager)
+        hints = {**typing.get_type_hints(PlanesManager), **typing.get_type_hints(BarrierManager)}
         manager = {k: hints.get(k, typing.Any) for k in BARRIER_MANAGER_KEYS}
         checked = {}
         for key, value in opts.items():
@@ -170,6 +178,13 @@ def _check_barrier(opts: dict) -> None:
         raise ValueError(
             f"barrier.bound_grid must be a list of node counts >= 3 (one per state), got {opts['bound_grid']!r}"
         )
+    if opts.get("method", "sos") not in ("sos", "planes"):
+        raise ValueError(f"barrier.method must be 'sos' or 'planes', got {opts['method']!r}")
+    if "lqr_r" in opts and (not opts["lqr_r"] or any(not r > 0 for r in opts["lqr_r"])):
+        raise ValueError(f"barrier.lqr_r must be a list of positive LQR weights, got {opts['lqr_r']!r}")
+    bs = opts.get("box_scales")
+    if bs is not None and (not bs or any(not 0 < v <= 1 for v in bs) or list(bs) != sorted(bs, reverse=True)):
+        raise ValueError(f"barrier.box_scales must be a list of fractions in (0, 1], largest first, got {list(bs)!r}")
     if opts.get("fixed_point_iters", 1) < 1:
         raise ValueError(f"barrier.fixed_point_iters must be an integer >= 1, got {opts['fixed_point_iters']!r}")
     bh = opts.get("bound_headroom", 0.0)

@@ -145,7 +145,10 @@ class VectorSosPath:
         """Step 3's program (built now if it was left for first need), or None when step 2 is off."""
         core = self.core
         if core.nearest_program is None and self._near_lazy:
-            core.nearest_program = self._template_nearest()
+            try:
+                core.nearest_program = self._template_nearest()
+            except ValueError:  # too many planes for its per-solve matrix: the seed's own certificate decides
+                self._near_lazy = False
         return core.nearest_program
 
     def _interp_for(self, n_vars, box) -> MultiInterp:

@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import scipy.sparse
 
 from sosrl.filters.base import FilterResult, SafetyFilter
 from sosrl.sos import SosTemplate
@@ -30,18 +31,33 @@ from sosrl.sos import SosTemplate
 _TEMPLATES: dict[tuple, dict[tuple, SosTemplate]] = {}
 
 
+#: the largest dense coefficient matrix of a `PolyBank` (bytes); a larger bank is sparse
+DENSE_BANK_BYTES = 32 * 2**20
+
+
 def cheb_nodes(n: int) -> np.ndarray:
     """The n Chebyshev nodes of [-1, 1]."""
     return np.cos(np.pi * (2 * np.arange(n) + 1) / (2 * n))
 
 
 class PolyBank:
-    """All barrier polynomials evaluated at once: h_i(S) for states S (N, n) -> (k, N)."""
+    """All barrier polynomials evaluated at once: h_i(S) for states S (N, n) -> (k, N).
+
+    A bank whose dense coefficient matrix would pass `DENSE_BANK_BYTES` (a polytope of thousands of planes) keeps one
+    column per distinct monomial and a sparse matrix instead."""
 
     def __init__(self, polys):
         self.n = polys[0].n_vars
         self.deg = max(1, max(int(p.exponents.max()) if p.exponents.size else 0 for p in polys))
-        self.E = np.vstack([p.exponents for p in polys])  # (K, n)
+        E = np.vstack([p.exponents for p in polys])  # (K, n)
+        self.sparse = len(polys) * len(E) * 8 > DENSE_BANK_BYTES
+        if self.sparse:
+            self.E, col = np.unique(E, axis=0, return_inverse=True)
+            rows = np.repeat(np.arange(len(polys)), [len(p.exponents) for p in polys])
+            coefs = np.concatenate([p.coefficients for p in polys])
+            self.W = scipy.sparse.csr_matrix((coefs, (rows, col.reshape(-1))), shape=(len(polys), len(self.E)))
+            return
+        self.E = E
         self.W = np.zeros((len(polys), len(self.E)))
         row = 0
         for i, p in enumerate(polys):
@@ -54,7 +70,7 @@ class PolyBank:
         M = pw[:, 0, self.E[:, 0]]
         for j in range(1, self.n):
             M = M * pw[:, j, self.E[:, j]]
-        return self.W @ M.T
+        return np.asarray(self.W @ M.T)
 
 
 class QuadraticBank:

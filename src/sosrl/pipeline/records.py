@@ -46,6 +46,10 @@ _EXTENSIONS = [
     "barrier_covers_model",
     # steps that started outside the filter's certified set (never certified; empty without a filter)
     "recovering_steps",
+    # whether the filter's set during the episode was certified for the learned model in use (1/0), and its
+    # volume as a fraction of the constraint set's within the model box (0 when not; both empty without a filter)
+    "set_certified",
+    "certified_volume",
 ]
 #: the action's components in steps.csv
 ACTION_PARTS = ("a_rl", "a_bar", "a_nom", "a_cbf", "action")
@@ -129,6 +133,9 @@ def update_columns(update: EpisodeUpdate, filtered: bool = True) -> dict:
     row.update(update.filter_stats)
     if update.certified_area is not None:
         row["certified_area"] = update.certified_area
+    if update.set_certified is not None:
+        row["set_certified"] = int(update.set_certified)
+        row["certified_volume"] = update.certified_volume
     row["gp_points"] = update.gp_points
     return row
 

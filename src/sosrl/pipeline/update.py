@@ -3,17 +3,54 @@ compensator refit after each episode, one implementation for the runner and `Saf
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sosrl.barriers.manager import BarrierManager
+from sosrl.barriers.planes_manager import PlanesManager
 from sosrl.barriers.presets import resolve_barrier
 from sosrl.layer import StepRecord
 from sosrl.models.learned import LearnedModel
 
 log = logging.getLogger(__name__)
+
+#: the barrier managers by `barrier.method`
+MANAGERS = {"sos": BarrierManager, "planes": PlanesManager}
+#: seeded uniform samples of the model box for the constraint set's volume
+VOLUME_SAMPLES = 100_000
+
+
+def make_manager(method: str, system, opts: dict):
+    """The barrier manager of `barrier.method` with the section's options that it takes (the recipes set the SOS
+    synthesis' options, which the planes manager does not read: they are left out, and logged), built before any
+    work; ValueError naming a bad method or a system the method cannot handle."""
+    if method not in MANAGERS:
+        raise ValueError(f"barrier.method must be one of {sorted(MANAGERS)}, got {method!r}")
+    cls = MANAGERS[method]
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unused = sorted(set(opts) - fields)
+    if unused:
+        log.info("barrier.method %r does not read %s", method, ", ".join(f"barrier.{k}" for k in unused))
+    opts = {k: v for k, v in opts.items() if k in fields}
+    if method == "sos":
+        # a system without a polynomial model on a box refuses re-synthesis here, before any work (ValueError)
+        system.polynomial_nominal()
+    elif system.action_dim != 1:
+        raise ValueError(f"barrier.method 'planes' handles one input; {system.name!r} has {system.action_dim}")
+    return cls(**opts)
+
+
+def constraint_volume(system) -> float:
+    """The volume of the constraint set within the model box: the box's volume times the fraction of
+    `VOLUME_SAMPLES` seeded uniform states of it inside the constraint set."""
+    lo, hi = (np.asarray(v, float) for v in system.model_box)
+    S = np.random.default_rng(0).uniform(lo, hi, (VOLUME_SAMPLES, len(lo)))
+    return float(np.prod(hi - lo) * np.mean(system.in_constraints(S)))
 
 
 @dataclass(frozen=True)
@@ -24,6 +61,7 @@ class EpisodeUpdate:
     `barrier`: the barrier re-synthesized and set after this episode (None: the previous one stays).
     `barrier_covers_model` and `certified_area` [state units^2]: None without barrier re-synthesis.
     `filter_stats`: the filter's per-episode quantities (`SafetyFilter.episode_stats`).
+    `set_certified`, `certified_volume`: the filter's set during the episode (the field comments).
     """
 
     episode: int
@@ -38,6 +76,10 @@ class EpisodeUpdate:
     certified_area: float | None
     compensator_refit: bool
     filter_stats: dict = field(default_factory=dict)
+    #: whether the filter's set during this episode was certified for the learned model in use, and its volume as
+    #: a fraction of the constraint set's within the model box (0 when not certified); None without a filter
+    set_certified: bool | None = None
+    certified_volume: float | None = None
 
     @property
     def barrier_resynthesized(self) -> bool:
@@ -73,20 +115,21 @@ class EpisodeUpdater:
         self.filtered = bool(filtered)
         self.manager: Any = None  # a BarrierManager when re-synthesis is on
         self.resynthesize_at: set[int] = set()
+        self._constraint_volume: float | None = None
         self._init_barrier_manager(dict(barrier_options))
 
     def _init_barrier_manager(self, opts: dict) -> None:
+        method = opts.pop("method", "sos")
         if not opts.pop("resynthesize", False) or not hasattr(self.filter, "set_barrier"):
             return
-        # a system without a polynomial model on a box refuses re-synthesis here, before any work (ValueError)
-        self.system.polynomial_nominal()
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
         warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
-        for k in ("box_lo", "box_hi", "bound_grid"):
+        for k in ("box_lo", "box_hi", "bound_grid", "lqr_r", "box_scales"):
             if k in opts:
                 opts[k] = tuple(opts[k])
-        self.manager = BarrierManager(**opts)
+        self.manager = make_manager(method, self.system, opts)
         b = self.manager.initial(self.model)  # for the prior model: often nothing can be certified
+        self.manager.covers_model = b is not None
         if b is not None:
             self.filter.set_barrier(b)
         else:
@@ -106,7 +149,7 @@ class EpisodeUpdater:
         is certified for the refitted model: its certificate covers the model's bound over C)."""
         covers = self.manager.has_certified and self.manager.still_certified(self.model)
         grown = self.manager.has_certified and not covers
-        scheduled = ep in self.resynthesize_at
+        scheduled = ep in self.resynthesize_at or self.manager.due(ep)
         if not scheduled and not grown and not force:
             return None, covers
         # only the bound moved: the current barrier's own certificate is tried first (BarrierManager docstring)
@@ -131,6 +174,7 @@ class EpisodeUpdater:
         violations = int(sum(r.model_violation for r in records))
         void = int(sum(bool(r.certificate_violation) for r in records))
         refit, barrier, covers = False, None, None
+        set_certified, volume = self.set_status() if self.filtered else (None, None)
         if self.filtered:
             if violations:
                 log.warning(
@@ -150,6 +194,7 @@ class EpisodeUpdater:
             if self.manager is not None:
                 barrier, covers = self._maybe_resynthesize(episode, force=violations > 0)
                 covers = bool(covers)
+                self.manager.covers_model = covers
         if self.compensator is not None:
             self.compensator.add_episode(
                 [r.state for r in records], [r.a_bar for r in records], [r.a_cbf for r in records]
@@ -169,4 +214,16 @@ class EpisodeUpdater:
             certified_area=self.manager.certified_area if self.manager is not None else None,
             compensator_refit=self.compensator is not None,
             filter_stats=stats,
+            set_certified=set_certified,
+            certified_volume=volume,
         )
+
+    def set_status(self) -> tuple[bool, float]:
+        """Whether the filter's set is certified for the learned model in use (a manager's set that covers it), and
+        its volume as a fraction of the constraint set's within the model box (0 when not certified)."""
+        m = self.manager
+        if m is None or not (m.has_certified and getattr(m, "covers_model", True)):
+            return False, 0.0
+        if self._constraint_volume is None:
+            self._constraint_volume = constraint_volume(self.system)
+        return True, float(m.certified_area) / self._constraint_volume

@@ -30,8 +30,12 @@ from sosrl.sos.solvers import FaultInjector, SolveOutcome, make_solver, solve, s
 
 #: entries of a fixed equality matrix from which the a-posteriori check multiplies it in sparse form
 SPARSE_CHECK_SIZE = 100_000
-#: the largest dense constraint matrix a template builds (bytes); a larger program is refused by name
+#: the largest dense constraint matrix a template builds (bytes); a larger program whose matrix changes per solve
+#: is refused by name
 MAX_DENSE_BYTES = 4 * 2**30
+#: a fixed equality matrix larger than this (bytes, if dense) is built sparse from the start (a barrier of
+#: thousands of planes: its step-1 program has one identity per plane and touches a few columns each)
+SPARSE_BUILD_BYTES = 64 * 2**20
 
 
 @dataclass
@@ -66,6 +70,28 @@ class _Grams(Mapping):
         return len(self._cols)
 
 
+class _Triplets:
+    """A sparse matrix under construction: entries as (flat index, value), duplicates summed by `csr`."""
+
+    def __init__(self, rows: int, cols: int):
+        self.shape = (rows, cols)
+        self._flat: list[np.ndarray] = []
+        self._vals: list[np.ndarray] = []
+
+    def add(self, flat: np.ndarray, values: np.ndarray) -> None:
+        self._flat.append(np.asarray(flat, np.int64))
+        self._vals.append(np.asarray(values, float))
+
+    def csr(self) -> scipy.sparse.csr_matrix:
+        flat = np.concatenate(self._flat) if self._flat else np.zeros(0, np.int64)
+        vals = np.concatenate(self._vals) if self._vals else np.zeros(0)
+        M = scipy.sparse.coo_matrix((vals, (flat // self.shape[1], flat % self.shape[1])), shape=self.shape).tocsr()
+        M.sum_duplicates()
+        M.eliminate_zeros()
+        M.sort_indices()
+        return M
+
+
 #: a template solve's outcome: the one solution type of the SOS layer (`ok` is its `certified`)
 TemplateSolution = SosSolution
 
@@ -98,41 +124,46 @@ class SosTemplate:
 
     # -- build -----------------------------------------------------------------------------------
     def build(self, solver: str = "clarabel", time_limit_s: float | None = None, max_threads: int = 1) -> None:
-        """Create the Drake program once (PSD constraints, one linear-equality binding, the cost)."""
+        """Lay out the columns and rows and build the fixed data; the Drake program (PSD constraints, one
+        linear-equality binding, the cost) is made at the first `solve`, so a template whose certificates are built
+        in closed form and only checked (`check_candidate`) never pays for it."""
         self.solver_name = solver
         self.solver = make_solver(solver)
         self.options = solver_options(solver, time_limit_s, max_threads)
         self.time_limit_s = time_limit_s
-        prog = MathematicalProgram()
-        y, all_vars = self._declare_columns(prog)
+        self._layout_columns()
         rows = self._declare_rows()
         self._fixed_matrix(rows)
         self._index_check()
-        prog_vars = np.array(all_vars, dtype=object)
-        self._eq = prog.AddLinearEqualityConstraint(self._A0, np.zeros(rows), prog_vars)
-        # map the binding's variable order to the program's decision-variable order
-        self._x_index = np.array([prog.FindDecisionVariableIndex(v) for v in prog_vars], int)
-        c = np.zeros(len(self._free))
-        for name, wgt in self._objective.items():
-            c[self._free_index[name]] = -wgt
-        if len(self._free):
-            prog.AddLinearCost(c, 0.0, y)
-        self.prog = prog
+        self.prog: MathematicalProgram | None = None
         self._built = True
 
-    def _declare_columns(self, prog: MathematicalProgram) -> tuple[np.ndarray, list]:
-        """The decision variables: the free scalars y (bounded where asked), then the upper triangle of every Gram
-        matrix (PSD; a 1 x 1 one nonnegative). Sets `_free_index`, `_gram_cols`, `n_cols`; returns (y, all of them
-        in column order)."""
+    def _layout_columns(self) -> None:
+        """The columns of x: the free scalars y, then the upper triangle of every Gram matrix. Sets `_free_index`,
+        `_gram_cols`, `n_cols`."""
+        self._free_index = {name: k for k, name in enumerate(self._free)}
+        cols = len(self._free)
+        self._gram_cols: dict[tuple[str, str], np.ndarray] = {}
+        for ident in self._identities.values():
+            for term in ident.sos_terms:
+                n = len(term.basis)
+                idx = np.full((n, n), -1)
+                for a, b in zip(*np.triu_indices(n)):
+                    idx[a, b] = idx[b, a] = cols
+                    cols += 1
+                self._gram_cols[(ident.name, term.name)] = idx
+        self.n_cols = cols
+
+    def _make_program(self) -> None:
+        """The Drake program over the columns of `_layout_columns`, in the same order: the free scalars (bounded where
+        asked), every Gram matrix (PSD; a 1 x 1 one nonnegative), the equality binding and the cost."""
+        prog = MathematicalProgram()
         free_names = list(self._free)
         y = prog.NewContinuousVariables(len(free_names), "y") if free_names else np.zeros(0, object)
         for k, name in enumerate(free_names):
             lo, hi = self._free[name]
             if np.isfinite(lo) or np.isfinite(hi):
                 prog.AddBoundingBoxConstraint(lo, hi, y[k])
-        self._free_index = {name: k for k, name in enumerate(free_names)}
-        cols = len(free_names)
-        self._gram_cols: dict[tuple[str, str], np.ndarray] = {}
         all_vars = list(y)
         for ident in self._identities.values():
             for term in ident.sos_terms:
@@ -143,15 +174,18 @@ class SosTemplate:
                 else:
                     Q = prog.NewSymmetricContinuousVariables(n, f"{ident.name}_{term.name}")
                     prog.AddPositiveSemidefiniteConstraint(Q)
-                iu = np.triu_indices(n)
-                idx = np.full((n, n), -1)
-                for a, b in zip(*iu):
-                    idx[a, b] = idx[b, a] = cols
-                    all_vars.append(Q[a, b])
-                    cols += 1
-                self._gram_cols[(ident.name, term.name)] = idx
-        self.n_cols = cols
-        return y, all_vars
+                all_vars.extend(Q[a, b] for a, b in zip(*np.triu_indices(n)))
+        prog_vars = np.array(all_vars, dtype=object)
+        A0 = self._A0.tocsc() if scipy.sparse.issparse(self._A0) else self._A0
+        self._eq = prog.AddLinearEqualityConstraint(A0, np.zeros(self.n_rows), prog_vars)
+        # map the binding's variable order to the program's decision-variable order
+        self._x_index = np.array([prog.FindDecisionVariableIndex(v) for v in prog_vars], int)
+        c = np.zeros(len(self._free))
+        for name, wgt in self._objective.items():
+            c[self._free_index[name]] = -wgt
+        if len(self._free):
+            prog.AddLinearCost(c, 0.0, y)
+        self.prog = prog
 
     def _declare_rows(self) -> int:
         """The rows: per identity, the union of every monomial that can appear (graded order). Sets `_row_of`,
@@ -175,7 +209,10 @@ class SosTemplate:
             for m, r in self._row_of[ident.name].items():
                 self.row_exponents[r] = m
         self._row_bounds = monomial_bounds(self.row_exponents, self.box)
-        if rows * self.n_cols * 8 > MAX_DENSE_BYTES:
+        per_solve = any(t.multiplier is None for ident in self._identities.values() for t in ident.sos_terms)
+        dense_bytes = rows * self.n_cols * 8
+        self._sparse = not per_solve and dense_bytes > SPARSE_BUILD_BYTES
+        if per_solve and dense_bytes > MAX_DENSE_BYTES:
             raise ValueError(
                 f"SosTemplate.build: {len(self._identities)} identities need a dense constraint matrix of "
                 f"{rows} x {self.n_cols} ({rows * self.n_cols * 8 / 2**30:.1f} GiB, more than MAX_DENSE_BYTES "
@@ -187,7 +224,8 @@ class SosTemplate:
         """The fixed part `_A0` of A and the scatter pattern `_param` of every per-solve multiplier, with the bounds
         the a-posteriori check needs (`_target_rows`, `_basis_bounds`, `_mult_bound_fixed`, `_support_bounds`)."""
         cols = self.n_cols
-        A0 = np.zeros((rows, cols))
+        # sparse: (flat index, value) pairs summed into a CSR matrix at the end; dense: added in place
+        A0: np.ndarray | _Triplets = _Triplets(rows, cols) if self._sparse else np.zeros((rows, cols))
         self._param: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._target_rows: dict[str, np.ndarray] = {}
         self._basis_bounds, self._mult_bound_fixed = {}, {}
@@ -196,13 +234,19 @@ class SosTemplate:
             self._target_rows[ident.name] = np.array([row_of[m] for m in ident.target_support], int)
             for fname, poly in ident.free_terms:
                 for m, v in poly.items():
-                    A0[row_of[m], self._free_index[fname]] += v
+                    if isinstance(A0, _Triplets):
+                        A0.add(np.array([row_of[m] * cols + self._free_index[fname]]), np.array([v]))
+                    else:
+                        A0[row_of[m], self._free_index[fname]] += v
             for term in ident.sos_terms:
                 self._scatter_term(A0, ident.name, term, row_of)
-        self._A0 = A0
-        # large fixed matrices: the check's residual A x - b as a sparse product (the per-step cost of a
-        # many-plane barrier); small ones stay dense
-        self._A0_sparse = scipy.sparse.csr_matrix(A0) if not self._param and A0.size >= SPARSE_CHECK_SIZE else None
+        if isinstance(A0, _Triplets):
+            self._A0 = self._A0_sparse = A0.csr()
+        else:
+            self._A0 = A0
+            # large fixed matrices: the check's residual A x - b as a sparse product (the per-step cost of a
+            # many-plane barrier); small ones stay dense
+            self._A0_sparse = scipy.sparse.csr_matrix(A0) if not self._param and A0.size >= SPARSE_CHECK_SIZE else None
         self._basis_bounds_list = [self._basis_bounds[key] for key in self._gram_cols]
         self._support_bounds = {
             key: monomial_bounds(np.array(t.support), self.box)
@@ -211,7 +255,7 @@ class SosTemplate:
             for key in [(ident.name, t.name)]
         }
 
-    def _scatter_term(self, A0: np.ndarray, name: str, term: _SosTerm, row_of: dict) -> None:
+    def _scatter_term(self, A0, name: str, term: _SosTerm, row_of: dict) -> None:
         """Where `m^T Q m g` of one term puts each Gram entry times each multiplier coefficient: added into A0 for a
         fixed multiplier, kept as a pattern (`_param`) for a per-solve one."""
         cols = self.n_cols
@@ -235,7 +279,13 @@ class SosTemplate:
             self._param[key] = (touched, where.reshape(-1), w, gi)
         else:
             g = np.array([term.multiplier.get(m, 0.0) for m in term.support])
-            A0.flat[:] += np.bincount(flat, weights=w * g[gi], minlength=A0.size)
+            if isinstance(A0, _Triplets):
+                A0.add(flat, w * g[gi])
+            else:
+                # per touched entry, the contributions summed in order (the numbers of a bincount over all of A0,
+                # without one pass over the whole matrix per term)
+                touched, where = np.unique(flat, return_inverse=True)
+                A0.flat[touched] += np.bincount(where.reshape(-1), weights=w * g[gi], minlength=len(touched))
             self._mult_bound_fixed[key] = float(np.sum(np.abs(g) * monomial_bounds(np.array(term.support), self.box)))
 
     def _index_check(self) -> None:
@@ -295,6 +345,8 @@ class SosTemplate:
         if not self._built:
             raise RuntimeError("SosTemplate.build() must be called before solve()")
         A, b = self.data(targets, multipliers)
+        if self.prog is None:
+            self._make_program()
         if self._param:
             self._eq.evaluator().UpdateCoefficients(A, b)
         else:  # only the right-hand side changes
