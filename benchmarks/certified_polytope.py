@@ -2,6 +2,11 @@
 
     python benchmarks/certified_polytope.py [--data identification|run] [--run RUN] [--transitions 3000]
         [--directions 1500] [--check 20000] [--rollouts 2000] [--json FILE] [--barrier FILE]
+    python benchmarks/certified_polytope.py --set-of RUN [--check 20000] [--rollouts 2000] [--json FILE]
+
+`--set-of RUN` checks the set a training run with `barrier.method` "planes" ended with (its `barrier.json`,
+`sosrl.barriers.planes_manager`) instead of building one: the same volumes and checks, the learned model refitted
+on the run's transitions, the backup law the set's LQR law.
 
 The learned model (the default GP per uncertainty direction) is fitted either on `--transitions` one-step
 transitions of the true plant from states and forces drawn uniformly over the constraint box and the force box
@@ -25,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sosrl.barriers.polytope import certified_polytope
+from sosrl.barriers.barrier import PolynomialBarrier
+from sosrl.barriers.polytope import CertifiedPolytope, certified_polytope
 from sosrl.barriers.viability import true_kernel
 from sosrl.bench import states_from_run
 from sosrl.control import box_vertices
@@ -72,6 +78,7 @@ def main(argv=None) -> int:
         default=1.0,
         help="build the set inside the constraint box scaled by this factor in (0, 1]",
     )
+    ap.add_argument("--set-of", type=Path, default=None, help="check the final set of a 'planes' training run")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument(
@@ -85,6 +92,12 @@ def main(argv=None) -> int:
             ap.error(f"--{name} must be >= 1")
     system = make_system(args.system)
     t0 = time.perf_counter()
+    if args.set_of is not None:
+        model = states_from_run(args.set_of, system)[2]
+        source = f"the final set of run {args.set_of}"
+        P = CertifiedPolytope.from_planes(PolynomialBarrier.load(args.set_of / "barrier.json"), system)
+        print(f"{source}: {len(P.H)} planes, {len(P.vertices)} vertices, w_bar {np.round(P.w_hi, 4).tolist()}")
+        return check_polytope(args, system, model, P, source)
     if args.data == "run":
         model = states_from_run(args.run, system)[2]
         source = f"run {args.run}"
@@ -120,6 +133,14 @@ def main(argv=None) -> int:
         f"{np.round(P.w_hi, 4).tolist()} ({P.seconds:.0f} s)",
         flush=True,
     )
+    code = check_polytope(args, system, model, P, source)
+    if args.barrier is not None:
+        P.barrier(system.state_names).save(args.barrier)
+    return code
+
+
+def check_polytope(args, system, model, P, source: str) -> int:
+    """The volumes and the a-posteriori checks of the module docstring for the polytope P; writes `--json`."""
 
     rng = np.random.default_rng(args.seed)
     lo, hi = (np.asarray(v, float) for v in system.model_box)
@@ -193,8 +214,6 @@ def main(argv=None) -> int:
     }
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(out, indent=2))
-    if args.barrier is not None:
-        P.barrier(system.state_names).save(args.barrier)
     return 0
 
 

@@ -71,7 +71,12 @@ class PolynomialBarrier:
 
     @property
     def degree(self) -> int:
-        return max(p.degree for p in self.polynomials)
+        """The largest degree of the barrier's polynomials (computed once: a polytope has thousands of them)."""
+        cached = self.__dict__.get("_degree")
+        if cached is None:
+            cached = max(p.degree for p in self.polynomials)
+            object.__setattr__(self, "_degree", cached)
+        return cached
 
     def with_walls(self, constraints, rate: float = 1.0) -> PolynomialBarrier:
         """The barrier with every constraint polynomial it lacks added as a wall of decay rate `rate` (module

@@ -17,7 +17,8 @@ before any), `O_j = O(D_j)`, `D_{j+1}` = the bound over the nodes in or next to 
 `sosrl.barriers.manager.dilate`); `O_j` is accepted when `D_{j+1}` lies in `D_j`, otherwise `D_j` grows to hold
 both, for at most `fixed_point_iters` sets. Where the data are thin the bound over a set that fills the box is too
 wide for any robust set, so the box rows may be scaled down (`box_scales`: the largest scale with a fixed point
-is taken, searched from the current set's). Each LQR weight of `lqr_r` gives a set; the largest (exact volume)
+is taken, searched from the current set's). The bound grid spans the box scaled by the same factor, so a small set
+has cells of its own size and its dilation reaches one such cell beyond it, not a cell of the whole box. Each LQR weight of `lqr_r` gives a set; the largest (exact volume)
 is kept.
 
 ## Between episodes
@@ -116,7 +117,10 @@ class PlanesManager:
             return False
         meta = self.barrier.metadata
         lin = linear_abstraction(
-            learned_model, self._grid(learned_model.system), linearization=(np.array(meta["A"]), np.array(meta["B"]))
+            learned_model,
+            self._grid(learned_model.system),
+            linearization=(np.array(meta["A"]), np.array(meta["B"])),
+            box_scale=float(meta["box_scale"]),
         )
         H, b = np.array(meta["H"]), np.array(meta["b"])
         lo, hi = lin.bound(np.all(lin.nodes @ H.T <= b[None, :] + 1e-12, axis=1))
@@ -134,12 +138,20 @@ class PlanesManager:
         t0 = time.perf_counter()
         system = learned_model.system
         covers = self.still_certified(learned_model)
-        lin = linear_abstraction(learned_model, self._grid(system))
-        region = self._region(lin, system)
+        lin = linear_abstraction(learned_model, (2,) * system.state_dim)  # the model's linearization at the origin
+        grids: dict[float, LinearAbstraction] = {}
+
+        def abstraction(scale: float) -> LinearAbstraction:
+            if scale not in grids:
+                grids[scale] = linear_abstraction(
+                    learned_model, self._grid(system), linearization=(lin.A, lin.B), box_scale=scale
+                )
+            return grids[scale]
+
         best: PolynomialBarrier | None = None
         reasons: list[str] = []
         for r in self.lqr_r:
-            cand = self._largest(lin, system, float(r), region, reasons)
+            cand = self._largest(abstraction, system, float(r), reasons)
             if cand is not None and (best is None or cand.metadata["volume"] > best.metadata["volume"]):
                 best = cand
         current = self.barrier.metadata["volume"] if covers and self.barrier is not None else -1.0
@@ -168,7 +180,7 @@ class PlanesManager:
         lo, hi = (np.asarray(v, float) for v in system.start_box)
         return np.all((lin.nodes >= lo) & (lin.nodes <= hi), axis=1)
 
-    def _largest(self, lin: LinearAbstraction, system, r: float, region: np.ndarray, reasons: list):
+    def _largest(self, abstraction, system, r: float, reasons: list):
         """The set of the largest box scale with a fixed point for one LQR weight, or None (reasons appended).
 
         With a current set: the next larger scale first (and on up while sets are certified), then the current
@@ -184,7 +196,7 @@ class PlanesManager:
         found = None
         for k in order:
             try:
-                cand = self._fixed_point(lin, system, r, region, scales[k])
+                cand = self._fixed_point(abstraction(scales[k]), system, r, scales[k])
             except ValueError as err:
                 reasons.append(f"R = {r:g}, box x {scales[k]:g}: {err}")
                 if found is not None:
@@ -196,7 +208,7 @@ class PlanesManager:
             nxt = k - 1  # certified: on up while sets are certified
             while nxt >= 0:
                 try:
-                    found = self._fixed_point(lin, system, r, region, scales[nxt])
+                    found = self._fixed_point(abstraction(scales[nxt]), system, r, scales[nxt])
                 except ValueError as err:
                     reasons.append(f"R = {r:g}, box x {scales[nxt]:g}: {err}")
                     break
@@ -204,17 +216,15 @@ class PlanesManager:
             break
         return found
 
-    def _fixed_point(
-        self, lin: LinearAbstraction, system, r: float, region: np.ndarray, scale: float = 1.0
-    ) -> PolynomialBarrier:
-        """The set of one LQR weight inside the constraint box scaled by `scale` (module docstring); ValueError
-        without a fixed point."""
+    def _fixed_point(self, lin: LinearAbstraction, system, r: float, scale: float = 1.0) -> PolynomialBarrier:
+        """The set of one LQR weight inside the constraint box scaled by `scale` (module docstring), `lin` on a grid
+        of that box; ValueError without a fixed point."""
         n = system.state_dim
         u_max = float(min(-system.action_low[0], system.action_high[0]))
         K, _ = dlqr(lin.A, lin.B.reshape(n, 1), np.eye(n), np.array([[r]]))
         C = np.vstack([constraint_box(system) / float(scale), K / u_max])
         A_cl = lin.A - np.outer(lin.B, K[0])
-        w_lo, w_hi = lin.bound(region)
+        w_lo, w_hi = lin.bound(self._region(lin, system))
         for it in range(1, self.fixed_point_iters + 1):
             w_bar = np.maximum(-w_lo, w_hi)
             try:

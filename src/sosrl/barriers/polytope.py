@@ -83,12 +83,15 @@ def model_steps(model, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     return c, B, -half, half
 
 
-def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5, linearization=None) -> LinearAbstraction:
+def linear_abstraction(
+    model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5, linearization=None, box_scale: float = 1.0
+) -> LinearAbstraction:
     """The learned model's linearization at the origin and the bounds of its remainder plus interval at the nodes
     of a `grid_shape` grid of the system's constraint box (`model_box`). One input only.
 
     `linearization` `(A, B)`: the remainder about that linear system instead (e.g. the one a set was certified
-    for: is the refitted model's remainder about it still inside the set's bound?)."""
+    for: is the refitted model's remainder about it still inside the set's bound?). `box_scale`: the grid spans the
+    model box scaled by it about its centre (a set inside that box gets cells of its own size)."""
     system = model.system
     if system.action_dim != 1:
         raise ValueError(f"linear_abstraction handles one input; {system.name!r} has {system.action_dim}")
@@ -105,7 +108,8 @@ def linear_abstraction(model, grid_shape=(9, 9, 9, 9), eps: float = 1e-5, linear
         A, B0 = (np.asarray(v, float) for v in linearization)
         A, B0 = A.reshape(n, n), B0.reshape(n)
     lo_box, hi_box = (np.asarray(v, float) for v in system.model_box)
-    nodes = box_grid(lo_box, hi_box, shape)
+    mid, half = 0.5 * (lo_box + hi_box), 0.5 * (hi_box - lo_box) * float(box_scale)
+    nodes = box_grid(mid - half, mid + half, shape)
     E = np.asarray(system.uncertainty_directions, float).reshape(n, -1)
     pinv = np.linalg.pinv(E)
     a_lo, a_hi = float(system.action_low[0]), float(system.action_high[0])
@@ -140,6 +144,25 @@ class CertifiedPolytope:
     u_high: float
     history: list = field(default_factory=list)
     seconds: float = 0.0
+
+    @classmethod
+    def from_planes(cls, barrier: PolynomialBarrier, system) -> CertifiedPolytope:
+        """The set of the planes manager (`sosrl.barriers.planes_manager`: its barrier's metadata `H`, `b`, `A`, `B`,
+        `K`, `w_bar`) as a certified polytope, vertices included; its backup law is the set's own LQR law (inside
+        the certified interval: the set is invariant under it)."""
+        from scipy.spatial import HalfspaceIntersection
+
+        meta = barrier.metadata
+        missing = sorted({"H", "b", "A", "B", "K", "w_bar"} - set(meta))
+        if missing:
+            raise ValueError(f"barrier {barrier.name!r} is not a planes-manager set: its metadata lacks {missing}")
+        H, b = np.array(meta["H"], float), np.array(meta["b"], float)
+        w_bar = np.array(meta["w_bar"], float)
+        V = HalfspaceIntersection(np.c_[H, -b], chebyshev_centre(H, b)).intersections
+        E = np.asarray(system.uncertainty_directions, float).reshape(system.state_dim, -1)
+        u_low, u_high = float(system.action_low[0]), float(system.action_high[0])
+        K, A, B = np.array(meta["K"], float), np.array(meta["A"], float), np.array(meta["B"], float)
+        return cls(H, b, V, A, B, E, -w_bar, w_bar, K, u_low, u_high)
 
     def contains(self, states, tol: float = 0.0) -> np.ndarray:
         """Membership (N,) of states (N, n)."""
@@ -249,8 +272,17 @@ def polytope_volume(H: np.ndarray, b: np.ndarray) -> float:
     >>> round(polytope_volume(H, np.array([1.0, 2.0, 1.0, 2.0])), 12)   # [-1, 1] x [-2, 2]
     8.0
     """
-    from scipy.optimize import linprog
     from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+    H, b = np.asarray(H, float), np.asarray(b, float)
+    hs = HalfspaceIntersection(np.c_[H, -b], chebyshev_centre(H, b))
+    return float(ConvexHull(hs.intersections).volume)
+
+
+def chebyshev_centre(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The centre of the largest ball in `{s : H s <= b}` (a linear program); ValueError when the polytope has no
+    interior or is unbounded."""
+    from scipy.optimize import linprog
 
     H, b = np.asarray(H, float), np.asarray(b, float)
     norms = np.linalg.norm(H, axis=1)
@@ -259,9 +291,8 @@ def polytope_volume(H: np.ndarray, b: np.ndarray) -> float:
         np.r_[np.zeros(n), -1.0], A_ub=np.c_[H, norms], b_ub=b, bounds=[(None, None)] * n + [(0, None)], method="highs"
     )
     if res.status != 0 or res.x[-1] <= 1e-12:
-        raise ValueError("polytope_volume: the polytope has no interior (or is unbounded)")
-    hs = HalfspaceIntersection(np.c_[H, -b], res.x[:n])
-    return float(ConvexHull(hs.intersections).volume)
+        raise ValueError("the polytope has no interior (or is unbounded)")
+    return res.x[:n]
 
 
 def constraint_box(system) -> np.ndarray:
