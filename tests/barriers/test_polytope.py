@@ -81,3 +81,26 @@ def test_certified_polytope_holds_for_the_learned_model_at_sampled_states(cartpo
 def test_a_box_scale_outside_0_1_is_named(cartpole, scale):
     with pytest.raises(ValueError, match=r"box_scale must be in \(0, 1\]"):
         certified_polytope(default_model(cartpole, prior_bound=PRIOR), box_scale=scale)
+
+
+def test_the_batched_abstraction_is_the_per_state_model_step(cartpole):
+    # every node's remainder from `LearnedModel.step_model` one state at a time: the same numbers as the batch
+    from sosrl.models.factories import reference_model
+
+    model, _ = reference_model(cartpole, n_episodes=2, seed=1)
+    lin = linear_abstraction(model, (3, 3, 3, 3), box_scale=0.5)
+    lo, hi = (np.asarray(v, float) for v in cartpole.model_box)
+    assert np.allclose(lin.nodes.min(axis=0), 0.5 * lo) and np.allclose(lin.nodes.max(axis=0), 0.5 * hi)
+    pinv = np.linalg.pinv(lin.E)
+    for i, s in enumerate(lin.nodes):
+        st = model.step_model(s)
+        v0 = pinv @ (st.c - lin.A @ s)
+        v1 = pinv @ (np.asarray(st.B, float)[:, 0] - lin.B)
+        ends = np.stack([v0 - 10.0 * v1, v0 + 10.0 * v1])
+        assert np.allclose(lin.w_lo[i], ends.min(axis=0) + st.lo, rtol=0, atol=1e-12)
+        assert np.allclose(lin.w_hi[i], ends.max(axis=0) + st.hi, rtol=0, atol=1e-12)
+    # about a given linear system: the remainder about it
+    A2 = lin.A + 1e-3
+    other = linear_abstraction(model, (3, 3, 3, 3), linearization=(A2, lin.B), box_scale=0.5)
+    assert np.array_equal(other.A, A2)
+    assert not np.allclose(other.w_lo, lin.w_lo)
