@@ -253,6 +253,32 @@ def test_admissible_planes_are_robustly_invariant_for_the_linear_nominal_model(r
         make_system("cartpole", {"invariant_w_bar": 0.05}).admissible_halfplanes()
 
 
+def test_the_admissible_planes_are_read_back_from_the_cache_folder(tmp_path, monkeypatch, caplog):
+    # a new process (an empty memory cache) reads the arrays the first one wrote, bit for bit; a damaged file
+    # is reported, recomputed and rewritten
+    from sosrl.systems import cartpole_sets
+
+    monkeypatch.setenv("SOSRL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(cartpole_sets, "_ADMISSIBLE", {})
+    system = make_system("cartpole", {"invariant_lqr_r": 0.5})
+    H, b = system.admissible_halfplanes()
+    (path,) = (tmp_path / "presets").glob("cartpole-admissible-*.npz")
+    monkeypatch.setattr(cartpole_sets, "_ADMISSIBLE", {})
+    monkeypatch.setattr(cartpole_sets, "lqr_admissible_set", lambda *a, **k: pytest.fail("recomputed"))
+    H2, b2 = system.admissible_halfplanes()
+    assert np.array_equal(H2, H) and np.array_equal(b2, b)
+    monkeypatch.undo()
+    monkeypatch.setenv("SOSRL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(cartpole_sets, "_ADMISSIBLE", {})
+    path.write_bytes(b"not an npz file")
+    with caplog.at_level("WARNING", logger="sosrl.systems.cartpole_sets"):
+        H3, b3 = system.admissible_halfplanes()
+    assert "ignoring unreadable preset cache" in caplog.text
+    assert np.array_equal(H3, H) and np.array_equal(b3, b)
+    make_system("cartpole", {"invariant_lqr_r": 0.6}).admissible_halfplanes()  # other parameters, another file
+    assert len(list((tmp_path / "presets").glob("cartpole-admissible-*.npz"))) == 2
+
+
 @pytest.mark.parametrize(
     "bad",
     [

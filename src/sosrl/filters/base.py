@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import abc
 import copy
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -251,7 +252,12 @@ class SafetyFilter(abc.ABC):
 
     def _barrier_value(self, state: np.ndarray) -> float:
         """`barrier_value` at an already wrapped state; the base: the system's constraint polynomials."""
-        return float(min(p(state) for p in self.system.constraints))
+        return float(min(p(state) for p in self.constraint_polynomials))
+
+    @functools.cached_property
+    def constraint_polynomials(self) -> tuple:
+        """The system's constraint polynomials, read once (a system may build them at every access)."""
+        return tuple(self.system.constraints)
 
     @property
     def certificate_k_delta(self) -> float:

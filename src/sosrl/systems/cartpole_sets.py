@@ -5,29 +5,59 @@ sosrl.systems.cartpole)."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import io
+import json
+import logging
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sosrl.control import dlqr, robust_admissible_set
+from sosrl.io import atomic_write_bytes, cache_dir
 from sosrl.polynomial import Polynomial, halfplanes
 
 if TYPE_CHECKING:
     from sosrl.systems.cartpole import CartPoleSystem
 
-#: the admissible-planes preset per parameter set (a few seconds of linear programs each)
+log = logging.getLogger(__name__)
+
+#: the admissible-planes preset per parameter set (about 400 linear programs, 0.5-1 s, each)
 _ADMISSIBLE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+#: part of the preset's disk-cache key: raise it when the construction changes
+ADMISSIBLE_CACHE_VERSION = 1
 
 
 def admissible_halfplanes(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
     """`(H, b)` of the admissible-planes preset, `b - H s >= 0` (`CartPoleSystem.admissible_halfplanes`), cached per
-    parameter set."""
+    parameter set in memory and in the cache folder (`sosrl.io.cache_dir`: a new process reads the same arrays,
+    bit for bit, instead of solving the linear programs again)."""
     key = dataclasses.astuple(system.params)
     cached = _ADMISSIBLE.get(key)
     if cached is None:
-        p = system.params
-        cached = _ADMISSIBLE[key] = lqr_admissible_set(system, np.ones(4), p.invariant_lqr_r, p.invariant_w_bar)
+        cached = _ADMISSIBLE[key] = _admissible_from_disk(system)
     return cached[0].copy(), cached[1].copy()
+
+
+def _admissible_from_disk(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
+    """The preset from the cache folder, computed and written there (atomically) when absent or unreadable."""
+    data = json.dumps([ADMISSIBLE_CACHE_VERSION, dataclasses.asdict(system.params)], sort_keys=True, default=repr)
+    path = cache_dir() / "presets" / f"cartpole-admissible-{hashlib.sha256(data.encode()).hexdigest()[:20]}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                return np.array(z["H"], float), np.array(z["b"], float)
+        except (OSError, KeyError, ValueError) as err:
+            log.warning("ignoring unreadable preset cache %s: %s", path, err)
+    p = system.params
+    H, b = lqr_admissible_set(system, np.ones(4), p.invariant_lqr_r, p.invariant_w_bar)
+    buf = io.BytesIO()
+    np.savez(buf, H=H, b=b)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError as err:  # a read-only cache folder costs the next process the programs, nothing else
+        log.warning("could not write the preset cache %s: %s", path, err)
+    return H, b
 
 
 def lqr_admissible_set(
