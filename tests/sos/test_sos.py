@@ -118,13 +118,7 @@ def test_template_interval_minimum_known_answer(degree):
 
 def test_template_parametric_multiplier():
     # v - tau = s0 + s1 g(v) + s2 v (1 - v), g = v - t* >= 0 the unsafe part of [0, 1]: tau* = t*
-    T = SosTemplate([(0.0, 1.0)])
-    T.add_free("tau", upper=1.0)
-    ident = T.add_identity("a", [(1,)])
-    ident.add_free_term("tau", {(0,): 1.0}).add_sos_term("s0", 1)
-    ident.add_sos_term("s1", 0, support=[(0,), (1,)]).add_sos_term("s2", 0, {(1,): 1.0, (2,): -1.0})
-    T.maximize({"tau": 1.0})
-    T.build("clarabel")
+    T = _parametric_template()
     for t_star in (0.3, 0.7):
         sol = T.solve({"a": [1.0]}, {("a", "s1"): [-t_star, 1.0]})
         assert sol.ok, sol.status
