@@ -5,7 +5,7 @@ certificate against the learned model itself at states sampled in the polytope."
 import numpy as np
 import pytest
 
-from sosrl.barriers.polytope import certified_polytope, linear_abstraction
+from sosrl.barriers.polytope import certified_polytope, linear_abstraction, polytope_volume
 from sosrl.control import box_vertices
 from sosrl.models.factories import default_model
 from sosrl.systems import make_system
@@ -104,3 +104,32 @@ def test_the_batched_abstraction_is_the_per_state_model_step(cartpole):
     other = linear_abstraction(model, (3, 3, 3, 3), linearization=(A2, lin.B), box_scale=0.5)
     assert np.array_equal(other.A, A2)
     assert not np.allclose(other.w_lo, lin.w_lo)
+
+
+def test_a_qhull_failure_on_the_vertices_is_retried_with_joggled_input_then_named(monkeypatch):
+    # a topology error on nearly coincident vertices (seen on a planes set of 1,658 vertices): the joggled hull
+    # gives the volume to about 1e-11 of the set's size; when that fails too, a ValueError names it
+    import scipy.spatial
+    from scipy.spatial import QhullError
+
+    real = scipy.spatial.ConvexHull
+    calls = []
+
+    def flaky(points, qhull_options=None):
+        calls.append(qhull_options)
+        if qhull_options != "QJ":
+            raise QhullError("QH6271 qhull topology error (qh_check_dupridge): wide merge")
+        return real(points, qhull_options=qhull_options)
+
+    monkeypatch.setattr(scipy.spatial, "ConvexHull", flaky)
+    H = np.vstack([np.eye(3), -np.eye(3)])
+    b = np.array([1.0, 2.0, 0.5, 1.0, 2.0, 0.5])  # [-1, 1] x [-2, 2] x [-0.5, 0.5]: volume 8
+    assert polytope_volume(H, b) == pytest.approx(8.0, rel=1e-9)
+    assert calls == [None, "QJ"]
+
+    def broken(points, qhull_options=None):
+        raise QhullError("QH6271 qhull topology error\nmore lines")
+
+    monkeypatch.setattr(scipy.spatial, "ConvexHull", broken)
+    with pytest.raises(ValueError, match=r"qhull failed on 8 vertices: QH6271 qhull topology error$"):
+        polytope_volume(H, b)

@@ -31,6 +31,7 @@ The certified backup law at a state `s` of the polytope: the LQR action clipped 
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
@@ -41,6 +42,8 @@ from sosrl.barriers.manager import dilate
 from sosrl.control import RobustTubeSet, action_intervals, dlqr, invariant_hull
 from sosrl.grids import box_grid
 from sosrl.polynomial import halfplanes
+
+log = logging.getLogger(__name__)
 
 #: relative residual above which the linearization's remainder is not along the uncertainty directions
 SPAN_TOL = 1e-8
@@ -266,17 +269,40 @@ def certified_polytope(
 
 def polytope_volume(H: np.ndarray, b: np.ndarray) -> float:
     """The volume of the bounded polytope `{s : H s <= b}` with an interior point (its vertices by a halfspace
-    intersection about the Chebyshev centre, then their convex hull). ValueError when it has no interior.
+    intersection about the Chebyshev centre, then their convex hull). ValueError when it has no interior, or when
+    qhull fails on the vertices even with joggled input.
+
+    Many nearly coincident vertices (planes that meet at almost one point) can make qhull's merging fail with a
+    topology error; the hull is then taken with joggled input (qhull's `QJ`: each point moved by about 1e-11 of
+    the set's size, the volume off by as little), and the retry is logged.
 
     >>> H = np.vstack([np.eye(2), -np.eye(2)])
     >>> round(polytope_volume(H, np.array([1.0, 2.0, 1.0, 2.0])), 12)   # [-1, 1] x [-2, 2]
     8.0
     """
-    from scipy.spatial import ConvexHull, HalfspaceIntersection
+    from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
     H, b = np.asarray(H, float), np.asarray(b, float)
-    hs = HalfspaceIntersection(np.c_[H, -b], chebyshev_centre(H, b))
-    return float(ConvexHull(hs.intersections).volume)
+    try:
+        points = HalfspaceIntersection(np.c_[H, -b], chebyshev_centre(H, b)).intersections
+    except QhullError as err:
+        raise ValueError(f"polytope_volume: the halfspace intersection failed: {_first_line(err)}") from None
+    try:
+        return float(ConvexHull(points).volume)
+    except QhullError as err:
+        log.info(
+            "polytope_volume: qhull failed on %d vertices (%s); retrying with joggled input",
+            len(points),
+            _first_line(err),
+        )
+    try:
+        return float(ConvexHull(points, qhull_options="QJ").volume)
+    except QhullError as err:
+        raise ValueError(f"polytope_volume: qhull failed on {len(points)} vertices: {_first_line(err)}") from None
+
+
+def _first_line(err: Exception) -> str:
+    return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
 
 
 def chebyshev_centre(H: np.ndarray, b: np.ndarray) -> np.ndarray:
