@@ -13,7 +13,7 @@ from sosrl.experiments.config import make_config
 from sosrl.experiments.results import episode_columns
 from sosrl.experiments.runner import run
 from sosrl.filters import make_filter
-from sosrl.io import read_csv
+from sosrl.io import read_csv, rows_to_csv
 from sosrl.layer import SafetyLayer
 from sosrl.models import LearnedModel
 from sosrl.systems import PendulumSystem, wrap_angle
@@ -241,6 +241,15 @@ def test_plot_keeps_one_trace_figure_per_run(tmp_path):
     assert main(["plot", *dirs, "--out", str(tmp_path / "figs")]) == 0
     names = sorted(p.name for p in (tmp_path / "figs").glob("traces_*.png"))
     assert names == ["traces_ddpg-qp_seed0.png", "traces_ddpg_seed0.png"]
+    # no run had a certified set: no volume figure; once one has (set_certified 1), its volume per episode is drawn
+    assert not (tmp_path / "figs" / "certified_volume.png").exists()
+    path = tmp_path / "ddpg-qp" / "seed_0" / "episodes.csv"
+    rows = read_csv(path)
+    for r, v in zip(rows, ("0.25", "0.5")):
+        r.update(set_certified="1", certified_volume=v)
+    path.write_text(rows_to_csv(rows, list(rows[0])))
+    assert main(["plot", *dirs, "--out", str(tmp_path / "figs2")]) == 0
+    assert (tmp_path / "figs2" / "certified_volume.png").stat().st_size > 0
 
 
 def test_checkpoint_keeps_the_filled_part_of_the_replay_buffer_and_restores_it(tmp_path):

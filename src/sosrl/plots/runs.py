@@ -72,7 +72,25 @@ def plot_curves(run_dirs: list[Path], out_dir: Path, inputs: list[FigureInputs])
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         paths.append(_save(fig, out_dir / f"{key}.png", dpi=120))
+    certified = [(label, cols) for label, cols in data if np.nansum(cols.get("set_certified", [np.nan])) > 0]
+    if certified:
+        paths.append(_volume_figure(certified, out_dir / "certified_volume.png"))
     return paths
+
+
+def _volume_figure(data: list[tuple[str, dict]], path: Path) -> Path:
+    """The volume of the set each episode filtered with, over the constraint set's (`certified_volume`: 0 where the
+    set was not certified for that episode's model), for the runs that had a certified set."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, cols in data:
+        ax.plot(cols["episode"], cols["certified_volume"], label=label, lw=1.2)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("certified set, fraction of the constraint set")
+    ax.set_title("Certified safe set as the model learns")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path, dpi=120)
 
 
 def plot_traces(run_dirs: list[Path], episodes: list[int], out_dir: Path, inputs: list[FigureInputs]) -> list[Path]:
