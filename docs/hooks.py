@@ -257,7 +257,9 @@ def configuration_page() -> str:
     """The markdown of configuration.md, from the code as it is."""
     from sosrl import compensator as compensator_module
     from sosrl.barriers import manager as manager_module
+    from sosrl.barriers import planes_manager as planes_module
     from sosrl.barriers.manager import BarrierManager
+    from sosrl.barriers.planes_manager import PlanesManager
     from sosrl.barriers.synthesis.config import SynthesisConfig
     from sosrl.experiments import config as C
     from sosrl.experiments.runner import EpisodeUpdater
@@ -361,13 +363,21 @@ def configuration_page() -> str:
         "preset sets its own ([Algorithm presets](#algorithm-presets)).",
         "",
     ]
-    runner_defaults = {"resynthesize": False, "resynthesize_at": [], "warm_start": None}
+    runner_defaults = {"resynthesize": False, "resynthesize_at": [], "warm_start": None, "method": "sos"}
     runner_types = {
         "resynthesize": "true / false",
         "resynthesize_at": "list of integer",
         "warm_start": "string or null",
+        "method": "sos / planes",
     }
-    sources = [EpisodeUpdater.__doc__, BarrierManager.__doc__, manager_module.__doc__, SynthesisConfig.__doc__]
+    sources = [
+        EpisodeUpdater.__doc__,
+        BarrierManager.__doc__,
+        manager_module.__doc__,
+        SynthesisConfig.__doc__,
+        PlanesManager.__doc__,
+        planes_module.__doc__,
+    ]
     known = set(C.BARRIER_KEYS)
     for key in sorted(C.BARRIER_RUNNER_KEYS):
         desc = describe(key, sources, None, known, "barrier.")
@@ -379,6 +389,13 @@ def configuration_page() -> str:
             continue
         desc = describe(f.name, sources, comments.get(f.name), known, "barrier.")
         out += key_entry(f"barrier.{f.name}", type_name(hints[f.name]), f.default, desc)
+    shared = {f.name for f in dataclasses.fields(BarrierManager)}
+    planes_hints = typing.get_type_hints(PlanesManager)
+    planes_sources = [PlanesManager.__doc__, planes_module.__doc__]
+    for f in dataclasses.fields(PlanesManager):
+        if f.name in C.BARRIER_MANAGER_KEYS and f.name not in shared:  # the planes manager's own keys
+            desc = describe(f.name, planes_sources, field_comments(PlanesManager).get(f.name), known, "barrier.")
+            out += key_entry(f"barrier.{f.name}", type_name(planes_hints[f.name]), f.default, desc)
     out += ["## Algorithm presets", "", "What each algorithm sets on top of the defaults and the recipe.", ""]
     for algo in C.ALGOS:
         out += [f"### `{algo}`", "", *_yaml_block(C.PRESETS[algo])]

@@ -101,8 +101,10 @@ class EpisodeUpdater:
     first barrier for the prior model (needs pydrake; ValueError for a system without a polynomial model).
     The section's schedule keys: resynthesize: re-synthesize the barrier between episodes (SOS filter only).
     resynthesize_at: the episodes after which a re-synthesis is scheduled. warm_start: the barrier preset the
-    first re-synthesis after data starts from (None: the system's `warm_start_barrier`). The other keys are
-    BarrierManager's.
+    first re-synthesis after data starts from (None: the system's `warm_start_barrier`). method: which manager
+    re-synthesizes, "sos" (a polynomial barrier by SOS synthesis, `sosrl.barriers.manager`) or "planes" (a polytope
+    certified for the learned model's linear abstraction, one-input systems on a box, every episode,
+    `sosrl.barriers.planes_manager`). The other keys are the manager's (BarrierManager's or PlanesManager's).
     """
 
     def __init__(
