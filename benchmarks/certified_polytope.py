@@ -5,8 +5,9 @@
     python benchmarks/certified_polytope.py --set-of RUN [--check 20000] [--rollouts 2000] [--json FILE]
 
 `--set-of RUN` checks the set a training run with `barrier.method` "planes" ended with (its `barrier.json`,
-`sosrl.barriers.planes_manager`) instead of building one: the same volumes and checks, the learned model refitted
-on the run's transitions, the backup law the set's LQR law.
+`sosrl.barriers.planes_manager`) instead of building one: the same volumes and checks, with the run's own final
+learned model (its config and last checkpoint, `sosrl.experiments.results.run_model`: the model the set was certified for) and
+the set's LQR law as the backup law.
 
 The learned model (the default GP per uncertainty direction) is fitted either on `--transitions` one-step
 transitions of the true plant from states and forces drawn uniformly over the constraint box and the force box
@@ -35,6 +36,7 @@ from sosrl.barriers.polytope import CertifiedPolytope, certified_polytope
 from sosrl.barriers.viability import true_kernel
 from sosrl.bench import states_from_run
 from sosrl.control import box_vertices
+from sosrl.experiments.results import run_model
 from sosrl.io import atomic_write_text
 from sosrl.models.factories import default_model
 from sosrl.systems import make_system
@@ -93,7 +95,7 @@ def main(argv=None) -> int:
     system = make_system(args.system)
     t0 = time.perf_counter()
     if args.set_of is not None:
-        model = states_from_run(args.set_of, system)[2]
+        _, model = run_model(args.set_of)  # the run's own final model: the one its set was certified for
         source = f"the final set of run {args.set_of}"
         P = CertifiedPolytope.from_planes(PolynomialBarrier.load(args.set_of / "barrier.json"), system)
         print(f"{source}: {len(P.H)} planes, {len(P.vertices)} vertices, w_bar {np.round(P.w_hi, 4).tolist()}")

@@ -280,6 +280,18 @@ def test_checkpoint_keeps_the_filled_part_of_the_replay_buffer_and_restores_it(t
     old.load_checkpoint()
     assert old.agent.replay_buffer.pos == n
     np.testing.assert_array_equal(old.agent.replay_buffer.actions[:n], contents["arrays"]["actions"])
+    # the bench's reading of the run's final model (sosrl.experiments.results.run_model) is the model a resumed run continues
+    # with: the same intervals bit for bit
+    from sosrl.experiments.results import run_model
+
+    system, model = run_model(tmp_path / "r")
+    S = system.sample_valid_states(np.random.default_rng(0), 50)
+    for ours, theirs in zip(model.interval_arrays(S), old.model.interval_arrays(S)):
+        np.testing.assert_array_equal(ours, theirs)
+    assert model.n_refits == old.model.n_refits == 2
+    (ck / "state.pkl").unlink()
+    with pytest.raises(FileNotFoundError, match=r"holds no checkpoint/state\.pkl"):
+        run_model(tmp_path / "r")
 
 
 class RecordingManager:
