@@ -271,7 +271,7 @@ def test_the_admissible_planes_are_read_back_from_the_cache_folder(tmp_path, mon
     monkeypatch.setenv("SOSRL_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(cartpole_sets, "_ADMISSIBLE", {})
     path.write_bytes(b"not an npz file")
-    with caplog.at_level("WARNING", logger="sosrl.systems.cartpole_sets"):
+    with caplog.at_level("WARNING", logger="sosrl.io"):
         H3, b3 = system.admissible_halfplanes()
     assert "ignoring unreadable preset cache" in caplog.text
     assert np.array_equal(H3, H) and np.array_equal(b3, b)

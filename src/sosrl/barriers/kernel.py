@@ -7,10 +7,7 @@ them (`viability.py`, `rollouts.py`).
 
 from __future__ import annotations
 
-import hashlib
 import io
-import json
-import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,9 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from sosrl.grids import grid_points
-from sosrl.io import atomic_write_bytes, cache_dir
-
-log = logging.getLogger(__name__)
+from sosrl.io import atomic_write_bytes, cache_dir, cache_key, cached_arrays
 
 
 @dataclass(frozen=True)
@@ -145,27 +140,18 @@ def _nearest(grid: GridSpec, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _cached(
     key_data: dict, compute: Callable[[], ViabilityKernel], grid: GridSpec, cache: str | Path | bool | None
 ) -> ViabilityKernel:
-    key = hashlib.sha256(json.dumps(key_data, sort_keys=True, default=str).encode()).hexdigest()[:20]
+    key = cache_key(key_data)
     path = None if cache is False else cache_dir(None if cache is True else cache) / f"kernel-{key}.npz"
-    if path is not None and path.exists():
-        try:
-            z = np.load(path)
-            mask = z["mask"].astype(bool)
-            if mask.shape == grid.shape:
-                return ViabilityKernel(
-                    grid,
-                    mask,
-                    float(mask.sum() * grid.cell_volume),
-                    int(z["iterations"]),
-                    key,
-                    str(key_data.get("method", "grid viability")),
-                )
-        except (OSError, KeyError, ValueError) as err:
-            log.warning("ignoring unreadable kernel cache %s: %s", path, err)
-    kern = compute()
-    kern = ViabilityKernel(kern.grid, kern.mask, kern.area, kern.iterations, key, kern.method)
-    if path is not None:  # written atomically: processes sharing the cache never read a partial file
-        buf = io.BytesIO()
-        np.savez_compressed(buf, mask=kern.mask, iterations=kern.iterations)
-        atomic_write_bytes(path, buf.getvalue())
-    return kern
+    computed: list[ViabilityKernel] = []
+
+    def arrays() -> dict[str, np.ndarray]:
+        computed.append(compute())
+        return {"mask": computed[0].mask, "iterations": np.asarray(computed[0].iterations)}
+
+    z = cached_arrays(path, arrays, "kernel", valid=lambda z: z["mask"].shape == grid.shape)
+    if computed:
+        kern = computed[0]
+        return ViabilityKernel(kern.grid, kern.mask, kern.area, kern.iterations, key, kern.method)
+    mask = z["mask"].astype(bool)
+    method = str(key_data.get("method", "grid viability"))
+    return ViabilityKernel(grid, mask, float(mask.sum() * grid.cell_volume), int(z["iterations"]), key, method)

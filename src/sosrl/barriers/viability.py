@@ -20,8 +20,6 @@ types and the disk cache are `sosrl.barriers.kernel`'s (re-exported here).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -38,6 +36,7 @@ from sosrl.barriers.rollouts import (
     rollout_viable,
 )
 from sosrl.grids import grid_points
+from sosrl.io import cache_key
 
 __all__ = [
     "ROLLOUT_DEFAULTS",
@@ -270,4 +269,4 @@ def model_fingerprint(model) -> str:
         np.asarray(model.action_low, float).tolist(),
         np.asarray(model.action_high, float).tolist(),
     ]
-    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:20]
+    return cache_key(parts)

@@ -5,22 +5,16 @@ sosrl.systems.cartpole)."""
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import io
-import json
-import logging
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sosrl.control import dlqr, robust_admissible_set
-from sosrl.io import atomic_write_bytes, cache_dir
+from sosrl.io import cache_dir, cache_key, cached_arrays
 from sosrl.polynomial import Polynomial, halfplanes
 
 if TYPE_CHECKING:
     from sosrl.systems.cartpole import CartPoleSystem
-
-log = logging.getLogger(__name__)
 
 #: the admissible-planes preset per parameter set (about 400 linear programs, 0.5-1 s, each)
 _ADMISSIBLE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
@@ -40,24 +34,16 @@ def admissible_halfplanes(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarra
 
 
 def _admissible_from_disk(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
-    """The preset from the cache folder, computed and written there (atomically) when absent or unreadable."""
-    data = json.dumps([ADMISSIBLE_CACHE_VERSION, dataclasses.asdict(system.params)], sort_keys=True, default=repr)
-    path = cache_dir() / "presets" / f"cartpole-admissible-{hashlib.sha256(data.encode()).hexdigest()[:20]}.npz"
-    if path.exists():
-        try:
-            with np.load(path) as z:
-                return np.array(z["H"], float), np.array(z["b"], float)
-        except (OSError, KeyError, ValueError) as err:
-            log.warning("ignoring unreadable preset cache %s: %s", path, err)
-    p = system.params
-    H, b = lqr_admissible_set(system, np.ones(4), p.invariant_lqr_r, p.invariant_w_bar)
-    buf = io.BytesIO()
-    np.savez(buf, H=H, b=b)
-    try:
-        atomic_write_bytes(path, buf.getvalue())
-    except OSError as err:  # a read-only cache folder costs the next process the programs, nothing else
-        log.warning("could not write the preset cache %s: %s", path, err)
-    return H, b
+    """The preset from the cache folder, computed and written there when absent or unreadable."""
+    key = cache_key([ADMISSIBLE_CACHE_VERSION, dataclasses.asdict(system.params)])
+
+    def compute() -> dict[str, np.ndarray]:
+        p = system.params
+        H, b = lqr_admissible_set(system, np.ones(4), p.invariant_lqr_r, p.invariant_w_bar)
+        return {"H": H, "b": b}
+
+    z = cached_arrays(cache_dir() / "presets" / f"cartpole-admissible-{key}.npz", compute, "preset")
+    return np.asarray(z["H"], float), np.asarray(z["b"], float)
 
 
 def lqr_admissible_set(
