@@ -363,12 +363,21 @@ def configuration_page() -> str:
         "preset sets its own ([Algorithm presets](#algorithm-presets)).",
         "",
     ]
-    runner_defaults = {"resynthesize": False, "resynthesize_at": [], "warm_start": None, "method": "sos"}
+    runner_defaults = {
+        "resynthesize": False,
+        "resynthesize_at": [],
+        "warm_start": None,
+        "method": "sos",
+        "excite_every": 0,
+        "excite_until": None,
+    }
     runner_types = {
         "resynthesize": "true / false",
         "resynthesize_at": "list of integer",
         "warm_start": "string or null",
         "method": "sos / planes",
+        "excite_every": "integer",
+        "excite_until": "integer or null",
     }
     sources = [
         EpisodeUpdater.__doc__,

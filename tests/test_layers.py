@@ -17,7 +17,7 @@ LAYERS = [
     {"sos"},
     {"barriers"},
     {"filters"},
-    {"layer", "agents", "compensator"},
+    {"layer", "agents", "compensator", "excitation"},
     {"config"},
     {"pipeline"},
     {"safe_env", "safe_vec_env"},

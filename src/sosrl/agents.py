@@ -11,6 +11,8 @@ Additions on top of SB3:
 - the shield's punished proposal (`replay_proposal`): on a step where the filter intervened, a second
   transition with the agent's own proposal, the same next state and the reward minus
   `proposal_penalty * ||a_CBF||^2` (Alshiekh et al. 2018, "Safe reinforcement learning via shielding");
+- on an excitation step (`info["excited"]`, sosrl.excitation) the applied action minus the compensator's output
+  is stored whatever `replay_action` says, and no proposal is replayed: the agent's own action was not used;
 - exploration noise (Ornstein-Uhlenbeck or Gaussian) whose standard deviation decays linearly from
   `sigma` to `final_sigma` over the first `decay_steps` environment steps (`DecayingNoise`);
 - a logger without outputs unless one is set (`agent.set_logger`, as `--tensorboard` does): SB3's default
@@ -114,8 +116,11 @@ class _SafeLayerMixin:
                 group["lr"] = self.critic_lr
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
-        stored = replay_buffer_action(self.replay_action, self.policy.scale_action, buffer_action, infos)
-        if self.replay_proposal:
+        excited = any(info.get("excited") for info in infos)
+        # an excitation step (sosrl.excitation): the agent's action was not used; the applied one is stored
+        kind = "applied_minus_compensator" if excited else self.replay_action
+        stored = replay_buffer_action(kind, self.policy.scale_action, buffer_action, infos)
+        if self.replay_proposal and not excited:
             if len(infos) != 1:
                 raise ValueError(f"agent.replay_proposal needs a single environment, got {len(infos)}")
             if infos[0].get("intervened"):

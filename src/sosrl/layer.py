@@ -72,6 +72,8 @@ class StepRecord:
     #: wider one of the filter's `certificate_k_delta`): its guarantee is void. None: `model_violation and
     #: certified` (the certificate assumed the model's own W)
     certificate_violation: bool | None = None
+    #: the nominal action came from the layer's excitation policy, not the agent (sosrl.excitation)
+    excited: bool = False
 
     def __post_init__(self):
         if self.certificate_violation is None:
@@ -91,13 +93,16 @@ class Proposal:
     a_rl: np.ndarray
     a_bar: np.ndarray
     a_nom: np.ndarray
+    excited: bool = False
 
 
 class SafetyLayer(gym.Wrapper):
     """Compose compensator + filter around an env whose `unwrapped.state` is the true state.
 
     `model_check`: the online model check (module docstring). `intervention_penalty` c >= 0 and `reward_scale`
-    k > 0: the agent's reward is `k (r - c ||a_CBF||^2)` (training only).
+    k > 0: the agent's reward is `k (r - c ||a_CBF||^2)` (training only). `excitation` (None: off), a callable
+    `state -> action` set between episodes by the runner (sosrl.excitation): while it is set, its action replaces
+    the nominal action of every step (`info["excited"]`).
     """
 
     def __init__(
@@ -121,6 +126,7 @@ class SafetyLayer(gym.Wrapper):
         self.reward_scale = float(reward_scale)
         self.records: list[StepRecord] = []
         self.finished: list[list[StepRecord]] = []
+        self.excitation = None
 
     def reset(self, **kwargs):
         # a vectorised env resets before the caller sees the episode end: keep the finished episode
@@ -179,6 +185,9 @@ class SafetyLayer(gym.Wrapper):
             raise ValueError(f"safety layer: the plant state is non-finite {s!r}")
         s = self.filter.system.wrap_state(s)  # once per step, for everything below (module docstring)
         a_bar = self._compensation(s, a_rl)
+        if self.excitation is not None:
+            a_nom = np.asarray(self.excitation(s), dtype=float).reshape(a_rl.shape)
+            return Proposal(s, a_nom - a_bar, a_bar, a_nom, excited=True)
         return Proposal(s, a_rl, a_bar, a_rl + a_bar)
 
     def apply(self, prop: Proposal, res: FilterResult):
@@ -213,6 +222,7 @@ class SafetyLayer(gym.Wrapper):
             **check,
             penalty=penalty,
             recovering=res.recovering,
+            excited=prop.excited,
         )
         self.records.append(rec)
         info = dict(info)
@@ -234,6 +244,7 @@ class SafetyLayer(gym.Wrapper):
             filter_status=res.status,
             env_reward=float(reward),
             intervention_penalty=penalty,
+            excited=prop.excited,
         )
         shaped = float(reward) - penalty if penalty else reward
         if self.reward_scale != 1.0:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from sosrl.config import RunConfig, make_config, with_system
+from sosrl.excitation import ExcitationSchedule, excite
 from sosrl.layer import StepRecord
 from sosrl.pipeline import EpisodeUpdate, EpisodeUpdater, build_env, episode_row, update_columns
 
@@ -41,7 +42,8 @@ class SafeEnv(gym.Wrapper):
     the first step of the next one, either before or after `reset()`. `reset()` never runs it itself: the
     driver decides when the model refit and the barrier re-synthesis (seconds for "sos") happen. A
     vectorised env (SB3's) resets inside `step()`; call `end_episode()` from a callback when `dones` is set.
-    Without the call the filter keeps its current model: still filtered, never refit.
+    Without the call the filter keeps its current model: still filtered, never refit. With `barrier.excite_every`
+    (and `barrier.excite_until`) the call also switches the next episode's excitation on or off (sosrl.excitation).
 
     Public components: `model` (the :class:`~sosrl.models.learned.LearnedModel`: `model.interval(s)` the
     residual interval W(s) as mean and half-width valid over the action box, a tuple of one per direction for a
@@ -68,6 +70,9 @@ class SafeEnv(gym.Wrapper):
         self.updates: list[EpisodeUpdate] = []
         self.episode_rows: list[dict] = []
         self._episode_over = False
+        self._excitation = ExcitationSchedule.from_options(config.barrier, None, "make_safe_env")
+        if self._excitation.enabled and not self.filtered:
+            raise ValueError("barrier.excite_every needs a filter: excitation pushes towards the filter's set's edge")
 
     @property
     def compensator(self):
@@ -122,6 +127,7 @@ class SafeEnv(gym.Wrapper):
         update = None
         for recs in pending:
             update = close_episode(recs, self._updater, self.system, self.filtered, self.updates, self.episode_rows)
+        excite(self.layer, self.safety_filter, self._excitation, len(self.updates) + 1)
         return update
 
 

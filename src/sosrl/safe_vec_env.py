@@ -154,6 +154,10 @@ def make_safe_vec_env(
 
     `system_id`, `filter` and `options` as for :func:`sosrl.make_safe_env` (ValueError for an unknown one)."""
     cfg = safe_env_config(system_id, filter, options, "make_safe_vec_env")
+    if cfg.barrier.get("excite_every"):
+        raise ValueError(
+            "barrier.excite_every is not available in make_safe_vec_env (use make_safe_env or sosrl train)"
+        )
     return SafeVecEnv(cfg, n_envs, auto_update=auto_update)
 
 

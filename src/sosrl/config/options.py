@@ -27,6 +27,8 @@ BARRIER_RUNNER_KEYS = {
     "resynthesize_at": tuple[int, ...],
     "warm_start": str | None,
     "method": str,
+    "excite_every": int,
+    "excite_until": int | None,
 }
 #: the barrier section's keys the barrier manager takes (its constructor's arguments)
 BARRIER_MANAGER_KEYS = {
@@ -185,6 +187,9 @@ def _check_barrier(opts: dict) -> None:
     bs = opts.get("box_scales")
     if bs is not None and (not bs or any(not 0 < v <= 1 for v in bs) or list(bs) != sorted(bs, reverse=True)):
         raise ValueError(f"barrier.box_scales must be a list of fractions in (0, 1], largest first, got {list(bs)!r}")
+    for k in ("excite_every", "excite_until"):
+        if opts.get(k) is not None and opts[k] < 0:
+            raise ValueError(f"barrier.{k} must be an integer >= 0, got {opts[k]!r}")
     if opts.get("fixed_point_iters", 1) < 1:
         raise ValueError(f"barrier.fixed_point_iters must be an integer >= 1, got {opts['fixed_point_iters']!r}")
     bh = opts.get("bound_headroom", 0.0)

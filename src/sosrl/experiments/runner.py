@@ -30,6 +30,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sosrl.agents import AGENT_CLASSES, make_agent, set_replay
+from sosrl.excitation import ExcitationSchedule, excite
 from sosrl.experiments.config import RunConfig
 from sosrl.io import atomic_write_bytes, atomic_write_text, read_csv, rows_to_csv
 from sosrl.layer import StepRecord
@@ -123,6 +124,9 @@ class Trainer:
         self.updater = EpisodeUpdater(
             self.system, self.model, self.filter, self.comp, cfg.barrier, filtered=cfg.filter["kind"] != "none"
         )
+        self.excitation = ExcitationSchedule.from_options(cfg.barrier, cfg.episodes)
+        if self.excitation.enabled and cfg.filter["kind"] == "none":
+            raise ValueError("barrier.excite_every needs a filter: excitation pushes towards the filter's set's edge")
 
     @property
     def manager(self):
@@ -163,6 +167,7 @@ class Trainer:
         self.t_episode = now
         self.rows.append(row)
         self._write(ep, recs)
+        self._excite(ep + 1)
         if ep % self.cfg.checkpoint_every == 0 or ep == self.cfg.episodes:
             self.save_checkpoint()
         if self.episode_logger is not None:  # after the row is on disk
@@ -173,6 +178,10 @@ class Trainer:
                 ret=f"{row['return']:.1f}", unsafe=row["unsafe_steps"], interv=row["intervention_steps"]
             )
         log.debug("episode %d: %s", ep, row)
+
+    def _excite(self, episode: int) -> None:
+        """Set the layer's excitation policy for episode `episode` (sosrl.excitation)."""
+        excite(self.layer, self.filter, self.excitation, episode)
 
     def _write(self, ep: int, recs: list[StepRecord]) -> None:
         atomic_write_text(self.out / "episodes.csv", rows_to_csv(self.rows, episode_columns(self.system)))
@@ -289,6 +298,7 @@ class Trainer:
             return "complete"
         if self.episode_logger is not None:
             self.episode_logger.attach(self.agent)
+        self._excite(len(self.rows) + 1)
         trainer = self
 
         class _Cb(BaseCallback):

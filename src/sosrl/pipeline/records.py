@@ -50,6 +50,9 @@ _EXTENSIONS = [
     # volume as a fraction of the constraint set's within the model box (0 when not; both empty without a filter)
     "set_certified",
     "certified_volume",
+    # steps whose nominal action was the excitation policy's, not the agent's (sosrl.excitation; empty when the
+    # run does not excite)
+    "excited_steps",
 ]
 #: the action's components in steps.csv
 ACTION_PARTS = ("a_rl", "a_bar", "a_nom", "a_cbf", "action")
@@ -119,6 +122,9 @@ def episode_row(episode: int, recs: list[StepRecord], system, filtered: bool = T
                 "recovering_steps": int(sum(r.recovering for r in recs)),
             }
         )
+        excited = int(sum(r.excited for r in recs))
+        if excited:
+            row["excited_steps"] = excited
     row.update({f"start_{name}": float(recs[0].state[i]) for i, name in enumerate(system.state_names)})
     return row
 

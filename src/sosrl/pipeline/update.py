@@ -104,7 +104,10 @@ class EpisodeUpdater:
     first re-synthesis after data starts from (None: the system's `warm_start_barrier`). method: which manager
     re-synthesizes, "sos" (a polynomial barrier by SOS synthesis, `sosrl.barriers.manager`) or "planes" (a polytope
     certified for the learned model's linear abstraction, one-input systems on a box, every episode,
-    `sosrl.barriers.planes_manager`). The other keys are the manager's (BarrierManager's or PlanesManager's).
+    `sosrl.barriers.planes_manager`). excite_every: every how many episodes, from episode 2, an episode's nominal
+    actions push towards the certified set's edge to gather data where it would grow (0: never;
+    `sosrl.excitation`). excite_until: the last episode that may excite (null: half of the run's episodes). The
+    other keys are the manager's (BarrierManager's or PlanesManager's).
     """
 
     def __init__(
@@ -122,6 +125,8 @@ class EpisodeUpdater:
 
     def _init_barrier_manager(self, opts: dict) -> None:
         method = opts.pop("method", "sos")
+        for k in ("excite_every", "excite_until"):  # the runner's (sosrl.excitation)
+            opts.pop(k, None)
         if not opts.pop("resynthesize", False) or not hasattr(self.filter, "set_barrier"):
             return
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
