@@ -4,12 +4,17 @@ oracle: dense sampling of the set under its backup law, every corner of the mode
 import numpy as np
 import pytest
 
+from sosrl.barriers import planes_manager
 from sosrl.barriers.planes_manager import PlanesManager
+from sosrl.barriers.polytope import CertifiedPolytope
+from sosrl.control import box_vertices
 from sosrl.models.factories import default_model, reference_model
 from sosrl.systems import make_system
 
 #: a coarse bound grid keeps the tests quick (the runs use the system's)
 GRID = (7, 7, 7, 7)
+#: the tube polytope's bound grid in its test (coarser still: the tube takes minutes on the runs' grid)
+TUBE_GRID = (5, 5, 5, 5)
 #: states sampled in the certified set for the oracle
 N_CHECK = 2000
 #: a successor may pass a plane by this much (rounding of the two computations)
@@ -83,8 +88,95 @@ def test_a_refit_that_keeps_the_bound_keeps_the_set_and_a_larger_set_replaces_it
         ({"lqr_r": (0.3, -1.0)}, "barrier.lqr_r must be positive"),
         ({"box_scales": (0.5, 1.0)}, "barrier.box_scales must be fractions in"),
         ({"fixed_point_iters": 0}, "barrier.fixed_point_iters must be >= 1"),
+        ({"tube_at": (0,)}, "barrier.tube_at must list episodes >= 1"),
+        ({"tube_directions": 3}, "barrier.tube_directions must be >= 10"),
     ],
 )
 def test_bad_options_are_refused_by_name(options, match):
     with pytest.raises(ValueError, match=match):
         PlanesManager(**options)
+
+
+@pytest.fixture(scope="module")
+def identified():
+    """A model fitted on transitions over the whole box: data everywhere, as excitation gathers them."""
+    system = make_system("cartpole")
+    rng = np.random.default_rng(0)
+    lo, hi = (np.asarray(v, float) for v in system.model_box)
+    S = rng.uniform(lo, hi, (2000, 4))
+    A = rng.uniform(-10.0, 10.0, (2000, 1))
+    model = default_model(system)
+    model.add_episode(S, A, system.true_step_batch(S, A))
+    model.refit()
+    return system, model
+
+
+@pytest.mark.slow
+def test_the_tube_polytope_is_invariant_for_the_learned_model_under_its_backup_law(identified):
+    system, model = identified
+    mgr = PlanesManager(bound_grid=TUBE_GRID, tube_at=(3,), tube_directions=300)
+    mgr.due(3)
+    reasons: list = []
+    tube = mgr._tube(model, reasons)
+    assert tube is not None, reasons
+    assert tube.metadata["set_kind"] == "tube"
+    P = CertifiedPolytope.from_planes(tube, system)
+    assert np.array_equal(P.w_lo, np.array(tube.metadata["w_lo"]))  # the box it was certified for
+    lo, hi = (np.asarray(v, float) for v in system.model_box)
+    S = uniform_in(P.H, P.b, lo, hi, 400, np.random.default_rng(1))
+    worst = -np.inf
+    for s, u in zip(S, P.backup_action(S)):
+        st = model.step_model(s)
+        nxt = st.c[None, :] + st.B[:, 0][None, :] * u + box_vertices(st.lo, st.hi) @ st.E.T
+        worst = max(worst, float(np.max(nxt @ P.H.T - P.b[None, :])))
+    assert worst <= PLANE_TOL, worst
+
+
+def _grown(barrier, factor: float, w_lo, w_hi) -> CertifiedPolytope:
+    """A stand-in tube polytope: the planes of `barrier` moved out by `factor`, certified for [w_lo, w_hi]."""
+    meta = barrier.metadata
+    H, b = np.array(meta["H"]), np.array(meta["b"]) * factor
+    A, B, K = np.array(meta["A"]), np.array(meta["B"]), np.array(meta["K"])
+    return CertifiedPolytope(H, b, np.zeros((0, 4)), A, B, np.eye(4), np.asarray(w_lo), np.asarray(w_hi), K, -10, 10)
+
+
+def test_a_larger_tube_is_taken_and_kept_by_its_own_bound(learned, monkeypatch):
+    _, model = learned
+    lqr = PlanesManager(bound_grid=GRID).update(model)
+    wide = np.array(lqr.metadata["w_bar"]) * 2
+    calls = []
+    monkeypatch.setattr(
+        planes_manager, "certified_polytope", lambda *a, **k: calls.append(1) or _grown(lqr, 1.1, -wide, wide)
+    )
+    mgr = PlanesManager(bound_grid=GRID, tube_at=(2, 3))
+    mgr.due(2)
+    tube = mgr.update(model)
+    assert tube is not None and tube.metadata["set_kind"] == "tube"
+    assert tube.metadata["volume"] == pytest.approx(lqr.metadata["volume"] * 1.1**4, rel=1e-6)
+    assert tube.metadata["w_lo"] == (-wide).tolist() and mgr.still_certified(model)
+    mgr.due(3)
+    assert mgr.update(model) is None and mgr.barrier is tube
+    assert len(calls) == 1  # held: kept, no new attempt at episode 3
+    # certified for a bound narrower than the model's: not kept
+    narrow = np.array(lqr.metadata["w_bar"]) * 0.5
+    monkeypatch.setattr(planes_manager, "certified_polytope", lambda *a, **k: _grown(lqr, 1.1, -narrow, narrow))
+    other = PlanesManager(bound_grid=GRID, tube_at=(2,))
+    other.due(2)
+    assert other.update(model).metadata["set_kind"] == "tube"
+    assert not other.still_certified(model)
+
+
+def test_the_tube_is_tried_only_after_its_episodes(learned, monkeypatch):
+    _, model = learned
+    calls = []
+    monkeypatch.setattr(planes_manager, "certified_polytope", lambda *a, **k: calls.append(k) or _fail())
+    mgr = PlanesManager(bound_grid=GRID, tube_at=(2,))
+    for ep in (1, 2, 3):
+        mgr.due(ep)
+        mgr.update(model)
+    assert [k["seed"] for k in calls] == [2]
+    assert mgr.has_certified  # the failed tube keeps the LQR set
+
+
+def _fail():
+    raise ValueError("no fixed point of the bound")

@@ -29,6 +29,17 @@ So the set grows as the data narrow the interval, and a refit that widens it shr
 an uncertified one in use. When nothing is certified the last set stays and `has_certified` is False (episodes.csv
 `set_certified` 0).
 
+## Tube
+After the episodes of `tube_at` a third kind of candidate is tried: the tube polytope of
+`sosrl.barriers.polytope.certified_polytope` for the refitted model (its inputs free for a horizon instead of one
+linear law, the convex hull of `tube_directions` boundary points closed under the tube law, every vertex with an
+exact certified action for its bound `[w_lo, w_hi]`; the largest LQR weight of `lqr_r`). It reaches the saturating
+moves that no single linear law makes, so with data over the set (`barrier.excite_every`, sosrl.excitation) it is
+larger than the LQR sets; it has thousands of planes and takes minutes, hence only on the listed episodes, and not
+while a tube polytope in use still holds. It is certified for its fixed point's bound widened by `tube_headroom` of
+its half-width per side, and kept like any other set: while `still_certified` holds for each refitted model, or
+until a larger set is certified. Its backup law is the LQR action clipped to each state's certified interval.
+
 ## What the certificate says
 At every state of the set the backup action `-K s` is inside the action box and, under the linear abstraction,
 keeps the successor in the set for every `w` in the bound, which holds at the grid's nodes in or next to the set:
@@ -46,7 +57,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sosrl.barriers.barrier import PolynomialBarrier
-from sosrl.barriers.polytope import LinearAbstraction, constraint_box, linear_abstraction, polytope_volume
+from sosrl.barriers.polytope import (
+    LinearAbstraction,
+    certified_polytope,
+    constraint_box,
+    linear_abstraction,
+    polytope_volume,
+)
 from sosrl.control import dlqr, robust_admissible_set
 from sosrl.polynomial import halfplanes
 
@@ -69,6 +86,13 @@ class PlanesManager:
     box_scales: tuple[float, ...] = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
     bound_grid: tuple[int, ...] | None = None
     fixed_point_iters: int = 4
+    #: episodes after whose refit the tube polytope is tried besides the LQR sets (module docstring, 'Tube')
+    tube_at: tuple[int, ...] = ()
+    #: boundary directions of the tube polytope's hull (more: a larger set with more planes)
+    tube_directions: int = 1000
+    #: the tube polytope is certified for its bound widened by this fraction of its half-width per side, so that
+    #: the next refits, which move the bound a little, keep it
+    tube_headroom: float = 0.1
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
     last_reason: str = ""
@@ -86,7 +110,14 @@ class PlanesManager:
             raise ValueError(f"barrier.box_scales must be fractions in (0, 1], largest first, got {self.box_scales}")
         if self.fixed_point_iters < 1:
             raise ValueError(f"barrier.fixed_point_iters must be >= 1, got {self.fixed_point_iters}")
+        if any(int(e) < 1 for e in self.tube_at):
+            raise ValueError(f"barrier.tube_at must list episodes >= 1, got {list(self.tube_at)}")
+        if self.tube_directions < 10:
+            raise ValueError(f"barrier.tube_directions must be >= 10, got {self.tube_directions}")
+        if not 0 <= self.tube_headroom <= 10:
+            raise ValueError(f"barrier.tube_headroom must be in [0, 10], got {self.tube_headroom}")
         self._accepted: PolynomialBarrier | None = None
+        self._episode = 0
 
     # -- what the runner reads -------------------------------------------------------------------
     @property
@@ -100,7 +131,8 @@ class PlanesManager:
         return float(self.barrier.metadata["volume"]) if self.has_certified and self.barrier is not None else 0.0
 
     def due(self, episode: int) -> bool:
-        """Every episode: the set follows every refit."""
+        """Every episode: the set follows every refit (the episode is kept: `tube_at` reads it)."""
+        self._episode = int(episode)
         return True
 
     # -- certification ---------------------------------------------------------------------------
@@ -125,7 +157,8 @@ class PlanesManager:
         H, b = np.array(meta["H"]), np.array(meta["b"])
         lo, hi = lin.bound(np.all(lin.nodes @ H.T <= b[None, :] + 1e-12, axis=1))
         w_bar = np.array(meta["w_bar"])
-        return bool(np.all(-lo <= w_bar) and np.all(hi <= w_bar))
+        w_lo, w_hi = np.array(meta.get("w_lo", -w_bar)), np.array(meta.get("w_hi", w_bar))
+        return bool(np.all(lo >= w_lo) and np.all(hi <= w_hi))
 
     def initial(self, learned_model) -> PolynomialBarrier | None:
         """The first set, for the prior model (often none: the prior's interval is wide)."""
@@ -152,6 +185,11 @@ class PlanesManager:
         reasons: list[str] = []
         for r in self.lqr_r:
             cand = self._largest(abstraction, system, float(r), reasons)
+            if cand is not None and (best is None or cand.metadata["volume"] > best.metadata["volume"]):
+                best = cand
+        held = covers and self.barrier is not None and self.barrier.metadata.get("set_kind") == "tube"
+        if getattr(self, "_episode", 0) in set(self.tube_at) and not held:  # a tube that still holds is kept
+            cand = self._tube(learned_model, reasons)
             if cand is not None and (best is None or cand.metadata["volume"] > best.metadata["volume"]):
                 best = cand
         current = self.barrier.metadata["volume"] if covers and self.barrier is not None else -1.0
@@ -236,20 +274,51 @@ class PlanesManager:
                 raise ValueError(f"the set for the bound {w_bar.tolist()} holds no grid node")
             n_lo, n_hi = lin.bound(inside)
             if np.all(n_lo >= -w_bar) and np.all(n_hi <= w_bar):
-                return self._barrier(system, H, b, lin, K, r, w_bar, it, scale)
+                return self._barrier(system, H, b, (lin.A, lin.B), K, r, w_bar, it, scale)
             w_lo, w_hi = np.minimum(w_lo, n_lo), np.maximum(w_hi, n_hi)
         raise ValueError(f"no fixed point of the bound within {self.fixed_point_iters} sets")
 
+    def _tube(self, learned_model, reasons: list) -> PolynomialBarrier | None:
+        """The tube polytope for the model (module docstring, 'Tube'), or None (the reason appended)."""
+        system = learned_model.system
+        r = float(max(self.lqr_r))
+        try:
+            P = certified_polytope(
+                learned_model,
+                self._grid(system),
+                r=r,
+                n_directions=self.tube_directions,
+                max_iters=self.fixed_point_iters,
+                seed=self._episode,
+                headroom=self.tube_headroom,
+            )
+        except ValueError as err:
+            reasons.append(f"tube polytope: {err}")
+            log.info("planes manager: no tube polytope after episode %d: %s", self._episode, err)
+            return None
+        out = self._barrier(system, P.H, P.b, (P.A, P.B), P.K, r, np.maximum(-P.w_lo, P.w_hi), len(P.history), 1.0)
+        out.metadata.update(set_kind="tube", w_lo=P.w_lo.tolist(), w_hi=P.w_hi.tolist(), seconds=P.seconds)
+        out.certified_for.update(
+            note="robustly control invariant for the learned model's linear abstraction, w in [w_lo, w_hi] over "
+            "the set, under the LQR action -K s clipped to each state's certified interval (a tube polytope, "
+            "sosrl.barriers.polytope.certified_polytope)",
+            w_lo=P.w_lo.tolist(),
+            w_hi=P.w_hi.tolist(),
+        )
+        return out
+
     @staticmethod
-    def _barrier(system, H, b, lin, K, r: float, w_bar, iters: int, scale: float) -> PolynomialBarrier:
+    def _barrier(system, H, b, AB, K, r: float, w_bar, iters: int, scale: float) -> PolynomialBarrier:
+        """The set `H s <= b` as a barrier of planes with the metadata `still_certified` reads (`AB`: the
+        linearization `(A, B)` it was certified about)."""
         lo, hi = (np.asarray(v, float) for v in system.model_box)
         volume = polytope_volume(H, b)
         box_volume = float(np.prod(hi - lo))
         meta = {
             "H": H.tolist(),
             "b": b.tolist(),
-            "A": lin.A.tolist(),
-            "B": lin.B.tolist(),
+            "A": np.asarray(AB[0]).tolist(),
+            "B": np.asarray(AB[1]).tolist(),
             "K": K.tolist(),
             "lqr_r": r,
             "w_bar": w_bar.tolist(),

@@ -165,7 +165,9 @@ class CertifiedPolytope:
         E = np.asarray(system.uncertainty_directions, float).reshape(system.state_dim, -1)
         u_low, u_high = float(system.action_low[0]), float(system.action_high[0])
         K, A, B = np.array(meta["K"], float), np.array(meta["A"], float), np.array(meta["B"], float)
-        return cls(H, b, V, A, B, E, -w_bar, w_bar, K, u_low, u_high)
+        # a tube polytope's bound is the box it was certified for; an LQR set's the symmetric w_bar
+        w_lo, w_hi = np.array(meta.get("w_lo", -w_bar), float), np.array(meta.get("w_hi", w_bar), float)
+        return cls(H, b, V, A, B, E, w_lo, w_hi, K, u_low, u_high)
 
     def contains(self, states, tol: float = 0.0) -> np.ndarray:
         """Membership (N,) of states (N, n)."""
@@ -217,13 +219,18 @@ def certified_polytope(
     seed: int = 0,
     box_scale: float = 1.0,
     progress=None,
+    headroom: float = 0.0,
 ) -> CertifiedPolytope:
     """The certified polytope of the module docstring for a learned model (`LearnedModel`, one input).
 
     `box_scale` in (0, 1] builds it inside the constraint box scaled by that factor (a smaller set whose bound
-    comes from nearer the data)."""
+    comes from nearer the data). `headroom` >= 0 certifies it for the fixed point's bound widened by that fraction
+    of its half-width on each side (the tube set rebuilt for the wider box, whose own bound must lie in it), so
+    that a refit which moves the bound less than that keeps the certificate."""
     if not 0.0 < box_scale <= 1.0:
         raise ValueError(f"certified_polytope: box_scale must be in (0, 1], got {box_scale}")
+    if not 0.0 <= headroom <= 10.0:
+        raise ValueError(f"certified_polytope: headroom must be in [0, 10], got {headroom}")
     t0 = time.perf_counter()
     system = model.system
     n = system.state_dim
@@ -244,6 +251,10 @@ def certified_polytope(
         return RobustTubeSet(lin.A, lin.B.reshape(n, 1), lin.E, w_bar, K, Cx, u_low, u_high, horizon, tail)
 
     tube, w_lo, w_hi = _bound_fixed_point(lin, tube_set, w_lo, w_hi, inflate, max_iters, history, progress)
+    if headroom > 0:
+        half = 0.5 * (w_hi - w_lo)
+        w_lo, w_hi = w_lo - headroom * half, w_hi + headroom * half
+        tube, w_lo, w_hi = _bound_fixed_point(lin, tube_set, w_lo, w_hi, inflate, 1, history, progress)
     rng = np.random.default_rng(seed)
     lim = np.maximum(np.abs(lin.nodes).max(axis=0), 1e-12)
     D = rng.standard_normal((int(n_directions), n))

@@ -52,6 +52,9 @@ BARRIER_MANAGER_KEYS = {
     "bound_headroom",
     "lqr_r",
     "box_scales",
+    "tube_at",
+    "tube_directions",
+    "tube_headroom",
 }
 BARRIER_KEYS: set[str] = set(BARRIER_RUNNER_KEYS) | BARRIER_MANAGER_KEYS
 
@@ -187,6 +190,12 @@ def _check_barrier(opts: dict) -> None:
     bs = opts.get("box_scales")
     if bs is not None and (not bs or any(not 0 < v <= 1 for v in bs) or list(bs) != sorted(bs, reverse=True)):
         raise ValueError(f"barrier.box_scales must be a list of fractions in (0, 1], largest first, got {list(bs)!r}")
+    if any(e < 1 for e in opts.get("tube_at", ())):
+        raise ValueError(f"barrier.tube_at must be a list of episodes >= 1, got {list(opts['tube_at'])!r}")
+    if opts.get("tube_directions", 10) < 10:
+        raise ValueError(f"barrier.tube_directions must be an integer >= 10, got {opts['tube_directions']!r}")
+    if not 0 <= opts.get("tube_headroom", 0.0) <= 10:
+        raise ValueError(f"barrier.tube_headroom must be a number in [0, 10], got {opts['tube_headroom']!r}")
     for k in ("excite_every", "excite_until"):
         if opts.get(k) is not None and opts[k] < 0:
             raise ValueError(f"barrier.{k} must be an integer >= 0, got {opts[k]!r}")

@@ -131,7 +131,7 @@ class EpisodeUpdater:
             return
         self.resynthesize_at = set(opts.pop("resynthesize_at", []))
         warm = opts.pop("warm_start", None) or self.system.warm_start_barrier
-        for k in ("box_lo", "box_hi", "bound_grid", "lqr_r", "box_scales"):
+        for k in ("box_lo", "box_hi", "bound_grid", "lqr_r", "box_scales", "tube_at"):
             if k in opts:
                 opts[k] = tuple(opts[k])
         self.manager = make_manager(method, self.system, opts)
