@@ -7,7 +7,8 @@
 `--set-of RUN` checks the set a training run with `barrier.method` "planes" ended with (its `barrier.json`,
 `sosrl.barriers.planes_manager`) instead of building one: the same volumes and checks, with the run's own final
 learned model (its config and last checkpoint, `sosrl.experiments.results.run_model`: the model the set was certified for) and
-the set's LQR law as the backup law.
+the set's backup law (its LQR law; for a tube polytope, `barrier.tube_at`, the LQR action clipped to the certified
+interval).
 
 The learned model (the default GP per uncertainty direction) is fitted either on `--transitions` one-step
 transitions of the true plant from states and forces drawn uniformly over the constraint box and the force box
