@@ -180,3 +180,13 @@ def test_the_tube_is_tried_only_after_its_episodes(learned, monkeypatch):
 
 def _fail():
     raise ValueError("no fixed point of the bound")
+
+
+def test_the_tube_reports_its_progress(caplog):
+    with caplog.at_level("INFO", logger="sosrl.barriers.planes_manager"):
+        planes_manager._log_tube_progress({"iteration": 2, "nodes_in": 2723})
+        planes_manager._log_tube_progress({"round": 4, "vertices": 2692, "facets": 13944, "failing": 126})
+    assert caplog.messages == [
+        "planes manager: tube bound iteration 2, 2723 nodes inside",
+        "planes manager: tube hull round 4, 2692 vertices, 13944 facets, 126 failing",
+    ]

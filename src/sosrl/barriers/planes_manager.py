@@ -291,6 +291,7 @@ class PlanesManager:
                 max_iters=self.fixed_point_iters,
                 seed=self._episode,
                 headroom=self.tube_headroom,
+                progress=_log_tube_progress,
             )
         except ValueError as err:
             reasons.append(f"tube polytope: {err}")
@@ -352,3 +353,14 @@ class PlanesManager:
             }
         )
         log.info("planes manager: %s set, %.3f of the box, %d planes", kind, meta["volume_fraction"], len(meta["b"]))
+
+
+def _log_tube_progress(step: dict) -> None:
+    """A tube polytope takes minutes: each fixed-point iteration and hull round is logged (INFO)."""
+    if "round" in step:
+        log.info(
+            "planes manager: tube hull round %d, %d vertices, %d facets, %d failing",
+            *(step[k] for k in ("round", "vertices", "facets", "failing")),
+        )
+    else:
+        log.info("planes manager: tube bound iteration %d, %d nodes inside", step["iteration"], step["nodes_in"])
