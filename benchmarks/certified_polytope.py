@@ -39,20 +39,8 @@ from sosrl.bench import states_from_run
 from sosrl.control import box_vertices
 from sosrl.experiments.results import run_model
 from sosrl.io import atomic_write_text
-from sosrl.models.factories import default_model
+from sosrl.models.factories import identified_model
 from sosrl.systems import make_system
-
-
-def identification_model(system, n: int, seed: int):
-    """The default learned model fitted on n true-plant transitions from uniform states and forces."""
-    rng = np.random.default_rng(seed)
-    lo, hi = (np.asarray(v, float) for v in system.model_box)
-    S = rng.uniform(lo, hi, (n, system.state_dim))
-    A = rng.uniform(system.action_low, system.action_high, (n, system.action_dim))
-    model = default_model(system)
-    model.add_episode(S, A, system.true_step_batch(S, A))
-    model.refit()
-    return model
 
 
 def uniform_in(P, lo, hi, n: int, rng) -> np.ndarray:
@@ -105,7 +93,7 @@ def main(argv=None) -> int:
         model = states_from_run(args.run, system)[2]
         source = f"run {args.run}"
     else:
-        model = identification_model(system, args.transitions, args.seed)
+        model = identified_model(system, args.transitions, args.seed)
         source = f"{args.transitions} identification transitions (seed {args.seed})"
     print(f"model: {source} ({time.perf_counter() - t0:.1f} s)", flush=True)
     history: list = []

@@ -8,7 +8,7 @@ from sosrl.barriers import planes_manager
 from sosrl.barriers.planes_manager import PlanesManager
 from sosrl.barriers.polytope import CertifiedPolytope
 from sosrl.control import box_vertices
-from sosrl.models.factories import default_model, reference_model
+from sosrl.models.factories import default_model, identified_model, reference_model
 from sosrl.systems import make_system
 
 #: a coarse bound grid keeps the tests quick (the runs use the system's)
@@ -101,13 +101,7 @@ def test_bad_options_are_refused_by_name(options, match):
 def identified():
     """A model fitted on transitions over the whole box: data everywhere, as excitation gathers them."""
     system = make_system("cartpole")
-    rng = np.random.default_rng(0)
-    lo, hi = (np.asarray(v, float) for v in system.model_box)
-    S = rng.uniform(lo, hi, (2000, 4))
-    A = rng.uniform(-10.0, 10.0, (2000, 1))
-    model = default_model(system)
-    model.add_episode(S, A, system.true_step_batch(S, A))
-    model.refit()
+    model = identified_model(system, 2000, seed=0)
     return system, model
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from sosrl.barriers.polytope import certified_polytope, linear_abstraction, polytope_volume
 from sosrl.control import box_vertices
-from sosrl.models.factories import default_model
+from sosrl.models.factories import default_model, identified_model
 from sosrl.systems import make_system
 
 PRIOR = 0.25
@@ -60,11 +60,7 @@ def test_certified_polytope_holds_for_the_learned_model_at_sampled_states(cartpo
     """The oracle is the learned (nonlinear) model itself: from uniform states of the polytope under the backup
     law, every corner of its interval W(s) lands in the polytope."""
     lo, hi = (np.asarray(v, float) for v in cartpole.model_box)
-    S = rng.uniform(lo, hi, (2000, 4))
-    Ac = rng.uniform(-10.0, 10.0, (2000, 1))
-    model = default_model(cartpole)
-    model.add_episode(S, Ac, cartpole.true_step_batch(S, Ac))
-    model.refit()
+    model = identified_model(cartpole, 2000, seed=0)
     P = certified_polytope(model, grid_shape=(5, 5, 5, 5), n_directions=300)
     X = rng.uniform(lo, hi, (20000, 4))
     X = X[P.contains(X)][:400]

@@ -66,3 +66,16 @@ def reference_model(
     model.add_episode(np.array(S), np.array(A), np.array(S1))
     model.refit()
     return model, {"states": np.array(S), "actions": np.array(A), "next_states": np.array(S1)}
+
+
+def identified_model(system, n: int, seed: int = 0) -> LearnedModel:
+    """The default learned model fitted on `n` true-plant transitions from states and actions drawn uniformly over
+    the model box and the action box (seeded): data everywhere, as a simulator reset to any state gives them."""
+    rng = np.random.default_rng(seed)
+    lo, hi = (np.asarray(v, float) for v in system.model_box)
+    S = rng.uniform(lo, hi, (int(n), system.state_dim))
+    A = rng.uniform(system.action_low, system.action_high, (int(n), system.action_dim))
+    model = default_model(system)
+    model.add_episode(S, A, system.true_step_batch(S, A))
+    model.refit()
+    return model
