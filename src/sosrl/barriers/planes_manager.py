@@ -171,6 +171,10 @@ class PlanesManager:
         t0 = time.perf_counter()
         system = learned_model.system
         covers = self.still_certified(learned_model)
+        if not covers and self.barrier is not None and self.barrier.metadata.get("set_kind") == "tube":
+            log.info(
+                "planes manager: the tube polytope in use does not hold for the refitted model (its bound left the box)"
+            )
         lin = linear_abstraction(learned_model, (2,) * system.state_dim)  # the model's linearization at the origin
         grids: dict[float, LinearAbstraction] = {}
 
@@ -190,6 +194,13 @@ class PlanesManager:
         held = covers and self.barrier is not None and self.barrier.metadata.get("set_kind") == "tube"
         if getattr(self, "_episode", 0) in set(self.tube_at) and not held:  # a tube that still holds is kept
             cand = self._tube(learned_model, reasons)
+            if cand is not None:
+                log.info(
+                    "planes manager: tube polytope after episode %d: %.3f of the box, %d planes",
+                    self._episode,
+                    cand.metadata["volume_fraction"],
+                    len(cand.metadata["b"]),
+                )
             if cand is not None and (best is None or cand.metadata["volume"] > best.metadata["volume"]):
                 best = cand
         current = self.barrier.metadata["volume"] if covers and self.barrier is not None else -1.0
