@@ -42,11 +42,16 @@ class ExcitationSchedule:
             raise ValueError(f"barrier.excite_until must be an integer >= 0, got {self.until!r}")
 
     @classmethod
-    def from_options(cls, options, episodes: int | None, caller: str = "sosrl train") -> ExcitationSchedule:
+    def from_options(
+        cls, options, episodes: int | None, caller: str = "sosrl train", filtered: bool = True
+    ) -> ExcitationSchedule:
         """The schedule of a run's `barrier` section (`excite_every`, `excite_until`) for `episodes` episodes
-        (None: a driver without an episode count, `make_safe_env`, which then needs `excite_until`)."""
+        (None: a driver without an episode count, `make_safe_env`, which then needs `excite_until`). `filtered`:
+        the run has a filter (excitation without one is refused: it pushes towards the filter's set's edge)."""
         every = int(options.get("excite_every", 0) or 0)
         until = options.get("excite_until")
+        if every and not filtered:
+            raise ValueError("barrier.excite_every needs a filter: excitation pushes towards the filter's set's edge")
         if until is None and every and episodes is None:
             raise ValueError(f"barrier.excite_every needs barrier.excite_until with {caller} (no episode count)")
         if not every:

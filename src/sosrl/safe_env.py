@@ -70,9 +70,7 @@ class SafeEnv(gym.Wrapper):
         self.updates: list[EpisodeUpdate] = []
         self.episode_rows: list[dict] = []
         self._episode_over = False
-        self._excitation = ExcitationSchedule.from_options(config.barrier, None, "make_safe_env")
-        if self._excitation.enabled and not self.filtered:
-            raise ValueError("barrier.excite_every needs a filter: excitation pushes towards the filter's set's edge")
+        self._excitation = ExcitationSchedule.from_options(config.barrier, None, "make_safe_env", self.filtered)
 
     @property
     def compensator(self):

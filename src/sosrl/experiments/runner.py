@@ -124,9 +124,9 @@ class Trainer:
         self.updater = EpisodeUpdater(
             self.system, self.model, self.filter, self.comp, cfg.barrier, filtered=cfg.filter["kind"] != "none"
         )
-        self.excitation = ExcitationSchedule.from_options(cfg.barrier, cfg.episodes)
-        if self.excitation.enabled and cfg.filter["kind"] == "none":
-            raise ValueError("barrier.excite_every needs a filter: excitation pushes towards the filter's set's edge")
+        self.excitation = ExcitationSchedule.from_options(
+            cfg.barrier, cfg.episodes, filtered=cfg.filter["kind"] != "none"
+        )
 
     @property
     def manager(self):
