@@ -84,11 +84,62 @@ class MultiInterp:
         self.pinv = np.linalg.pinv(monomial_values(self.nodes, self.exponents))  # (K, N)
         self.linear_rows = np.flatnonzero(self.exponents.sum(axis=1) == 1)
         self.linear_vars = np.argmax(self.exponents[self.linear_rows], axis=1)
+        rows = self.linear_rows  # the rows as a slice when they are consecutive (graded order: they are)
+        self.linear_slice = (
+            slice(int(rows[0]), int(rows[-1]) + 1)
+            if len(rows) and np.array_equal(rows, np.arange(rows[0], rows[-1] + 1))
+            else None
+        )
 
 
 def _scale(C: np.ndarray) -> float:
     """The largest |coefficient| (at least 1e-9): the data of a program are divided by it."""
     return max(float(np.max(np.abs(C))), 1e-9)
+
+
+def strided_layout(index: np.ndarray, size: int) -> tuple[int, tuple[int, ...], tuple[int, ...]] | None:
+    """`(start, shape, strides)` when the integer array `index` is an affine grid of distinct positions in an array
+    of `size` (one positive stride per axis, in elements), else None; `strided_view` makes the view it describes.
+
+    >>> strided_layout(np.array([[1, 3], [4, 6]]), 7)
+    (1, (2, 2), (3, 2))
+    >>> strided_layout(np.array([0, 1, 3]), 7), strided_layout(np.array([[0, 1], [1, 2]]), 7)
+    (None, None)
+    """
+    index = np.asarray(index)
+    if index.size == 0:
+        return None
+    strides = []
+    for axis, n in enumerate(index.shape):
+        step = 0
+        if n > 1:
+            d = np.diff(index, axis=axis)
+            step = int(d.flat[0])
+            if step <= 0 or not np.all(d == step):
+                return None
+        strides.append(step)
+    reach = 0  # distinct positions: each stride passes every position the smaller strides reach
+    for step, n in sorted((step, n) for step, n in zip(strides, index.shape) if n > 1):
+        if step <= reach:
+            return None
+        reach += step * (n - 1)
+    start = int(index.flat[0])
+    if start < 0 or int(index.flat[-1]) >= size:
+        return None
+    return start, tuple(index.shape), tuple(strides)
+
+
+def strided_view(x: np.ndarray, layout: tuple[int, tuple[int, ...], tuple[int, ...]]) -> np.ndarray:
+    """The writable view of the 1-D array `x` at the positions `strided_layout` found: writing it writes those
+    entries of `x` without a scatter.
+
+    >>> x = np.zeros(7)
+    >>> strided_view(x, strided_layout(np.array([[1, 3], [4, 6]]), 7))[...] = 1.0
+    >>> x.tolist()
+    [0.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0]
+    """
+    start, shape, strides = layout
+    return np.lib.stride_tricks.as_strided(x[start:], shape=shape, strides=[s * x.itemsize for s in strides])
 
 
 def _box_exponent(n_vars: int, j: int, power: int) -> tuple[int, ...]:
@@ -138,6 +189,11 @@ class VectorSosPath:
             lam = np.array([[cols[(f"q{i}", f"lam{j}")][0, 0] for j in range(self.k)] for i in range(P)], int)
             eps_col = core.certify_program.free_columns["eps"]
             self._closed = (gram[:, :, 0, 0], gram[:, :, 0, 1], gram[:, :, 1, 1], lam, eps_col)
+            n_cols = core.certify_program.n_cols
+            self._closed_layouts = [strided_layout(index, n_cols) for index in self._closed[:4]]
+            # the targets' linear columns in the order of the variables (every variable has one at degree 1)
+            self._lin_cols = np.empty(self.k, int)
+            self._lin_cols[self._ic.linear_vars] = self._ic.linear_rows
         # targets as one array (a row per barrier polynomial) when every polynomial has the same degree
         self._stacked = len(set(self.degs)) == 1
 
@@ -215,7 +271,9 @@ class VectorSosPath:
             h0, G = self._lin
             C = np.zeros((len(h0), len(interp.exponents)))
             C[:, 0] = h0 + G @ s0
-            C[:, interp.linear_rows] = (G @ M)[:, interp.linear_vars]
+            C[:, interp.linear_rows if interp.linear_slice is None else interp.linear_slice] = np.take(
+                G @ M, interp.linear_vars, axis=1
+            )
         else:
             S = s0[None, :] + interp.nodes @ M.T
             C = self.core.eval_h(S) @ interp.pinv.T
@@ -242,20 +300,23 @@ class VectorSosPath:
         """
         assert self._closed is not None  # the closed form is chosen only where it was built
         i00, i01, i11, lams, eps_col = self._closed
-        lin, var = self._ic.linear_rows, self._ic.linear_vars
         T = targets if isinstance(targets, np.ndarray) else np.array([targets[f"q{i}"] for i in range(len(self.degs))])
         Q0 = T[:, 0]
-        Gs = np.zeros((len(self.degs), self.k))
-        Gs[:, var] = T[:, lin]
+        Gs = np.take(T, self._lin_cols, axis=1)  # (P, k): g_ij in the order of the variables
         absG = np.abs(Gs)
-        eps = float(np.min(Q0 - absG.sum(axis=1)))
-        slack = np.maximum(Q0 - eps - absG.sum(axis=1), 0.0) / self.k
+        total = absG.sum(axis=1)
+        eps = float(np.min(Q0 - total))
+        slack = np.maximum(Q0 - eps - total, 0.0) / self.k
         x = np.zeros(self.core.certify_program.n_cols)
         x[eps_col] = eps
-        x[i00] = 0.5 * absG + slack[:, None]
-        x[i01] = 0.5 * Gs
-        x[i11] = 0.5 * absG
-        x[lams] = 0.5 * absG
+        half = 0.5 * absG
+        for index, layout, values in zip(
+            (i00, i01, i11, lams), self._closed_layouts, (half + slack[:, None], 0.5 * Gs, half, half)
+        ):
+            if layout is None:
+                x[index] = values
+            else:
+                strided_view(x, layout)[...] = values
         return x
 
     def _solve_step1(self, targets):

@@ -97,14 +97,20 @@ def check_from_eigenvalues(
     multiplier_bounds: np.ndarray,
     identity_tol: float = IDENTITY_TOL,
     gram_tol: float = GRAM_PSD_TOL,
+    bounds_finite: bool = False,
 ) -> CertificateCheck:
     """`check_certificate` from the Gram matrices' smallest eigenvalues (arrays in the matrices' order).
 
     The error bound is summed in that order, term after term, so it is the same number as a loop over the
-    matrices would give."""
+    matrices would give. `bounds_finite` (the caller knows every `basis_bounds * multiplier_bounds` is finite):
+    only the terms of negative eigenvalues are formed and summed, the others being exact zeros, which leave a
+    sum unchanged; the same number with less work when few eigenvalues are negative."""
     res = float(np.sum(np.abs(residual_coefs) * residual_bounds))
     min_eigs = np.asarray(min_eigs, float)
     min_eig = float(np.min(min_eigs)) if len(min_eigs) else np.inf
+    if bounds_finite:
+        neg = np.flatnonzero(min_eigs < 0.0)
+        min_eigs, basis_bounds, multiplier_bounds = min_eigs[neg], basis_bounds[neg], multiplier_bounds[neg]
     terms = np.maximum(0.0, -min_eigs) * basis_bounds * multiplier_bounds
     err = float(np.cumsum(np.concatenate([[res], terms]))[-1])
     if not np.isfinite(res) or not np.isfinite(min_eig if len(min_eigs) else 0.0):

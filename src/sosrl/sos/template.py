@@ -307,6 +307,10 @@ class SosTemplate:
         self._basis_bounds_arr = np.array(self._basis_bounds_list, float)
         self._mult_fixed_arr = np.array([self._mult_bound_fixed.get(key, np.nan) for key in keys], float)
         self._mult_param = [(i, key) for i, key in enumerate(keys) if key not in self._mult_bound_fixed]
+        # every term's bound finite and fixed: the check adds only the terms of negative eigenvalues
+        self._bounds_finite = not self._mult_param and bool(
+            np.all(np.isfinite(self._basis_bounds_arr * self._mult_fixed_arr))
+        )
         lengths = {len(r) for r in self._target_rows.values()}
         self._target_rows_2d = np.stack(list(self._target_rows.values())) if len(lengths) == 1 else None
 
@@ -387,8 +391,8 @@ class SosTemplate:
         """(free values, Gram matrices, CertificateCheck) of a solution x (binding order) of `A x = b`."""
         values = {name: float(x[k]) for name, k in self._free_index.items()}
         eigs = np.empty(len(self._gram_cols))
-        eigs[self._g1] = x[self._g1_cols]
-        c2 = x[self._g2_cols]
+        eigs[self._g1] = np.take(x, self._g1_cols)
+        c2 = np.take(x, self._g2_cols)
         eigs[self._g2] = min_eigenvalues_2x2(c2[:, 0], c2[:, 1], c2[:, 2])
         for i in self._gn:
             eigs[i] = float(np.linalg.eigvalsh(x[self._gram_cols[self._gram_keys[i]]])[0])
@@ -398,7 +402,9 @@ class SosTemplate:
             for i, key in self._mult_param:
                 mult_bounds[i] = float(np.sum(np.abs(np.asarray(multipliers[key], float)) * self._support_bounds[key]))
         Ax = self._A0_sparse @ x if self._A0_sparse is not None and A is self._A0 else A @ x
-        check = check_from_eigenvalues(Ax - b, self._row_bounds, eigs, self._basis_bounds_arr, mult_bounds)
+        check = check_from_eigenvalues(
+            Ax - b, self._row_bounds, eigs, self._basis_bounds_arr, mult_bounds, bounds_finite=self._bounds_finite
+        )
         return values, _Grams(x, self._gram_cols), check
 
     @property
