@@ -185,6 +185,16 @@ def hull_facets(V, decimals: int = 12) -> tuple[np.ndarray, np.ndarray]:
     return eq[:, :-1], -eq[:, -1]
 
 
+#: radial programs per round of `RobustTubeSet.contains_many`'s inner and outer polytopes
+TRIAGE_BATCH = 64
+#: the inner polytope is the hull of the boundary points shrunk by this fraction (room for the programs' tolerance)
+TRIAGE_SHRINK = 1e-4
+#: rows within this of either polytope's boundary (relative for the half-planes) get their own program
+TRIAGE_MARGIN = 1e-7
+#: a dual `lam` gives a half-plane only when `max |lam' Gc| <= DUAL_CLEAN * max(1, max lam)`
+DUAL_CLEAN = 1e-9
+
+
 class RobustTubeSet:
     """The feasible set of a robust tube program (Chisci, Rossiter and Zappa 2001) for `x+ = A x + B u + E w`.
 
@@ -266,6 +276,38 @@ class RobustTubeSet:
         """Whether x is in the set (a feasible plan exists)."""
         return self.plan(x) is not None
 
+    def contains_many(self, X, batch: int = TRIAGE_BATCH, seed: int = 0) -> np.ndarray:
+        """`contains` at each row of X (N, n), with a linear program only where a polytope inside the set and one
+        around it leave the answer open.
+
+        Both grow from radial programs (`radial_points` with their duals), `batch` at a time: seeded random
+        directions first, then the directions of rows still open. The set is convex and holds the origin, so the
+        hull of its boundary points shrunk by `TRIAGE_SHRINK` lies inside it, and each program's dual `lam`
+        (`lam' Gc = 0`, `lam >= 0`) gives a supporting half-plane `lam' Gx x <= lam' g` (kept only when
+        `|lam' Gc|` is at rounding level). Rows inside the first by `TRIAGE_MARGIN` are inside, rows outside the
+        second by that margin are outside; when a round decides fewer than `batch` rows, the rest get their own
+        program. When the origin is outside the set every row gets its own program."""
+        X = np.atleast_2d(np.asarray(X, float))
+        n = X.shape[1]
+        out, todo = np.zeros(len(X), bool), np.ones(len(X), bool)
+        if len(X) > 2 * batch and self.contains(np.zeros(n)):
+            rng = np.random.default_rng(seed)
+            D = rng.standard_normal((int(batch), n))
+            points, normals, offsets = np.empty((0, n)), np.empty((0, n)), np.empty(0)
+            while True:
+                P, nr, of = self._radial(D, duals=True)
+                points, normals, offsets = np.vstack([points, P]), np.vstack([normals, nr]), np.r_[offsets, of]
+                inner, outer = _triage(X[todo], points, normals, offsets)
+                idx = np.flatnonzero(todo)
+                out[idx[inner]] = True
+                todo[idx[inner | outer]] = False
+                open_rows = np.flatnonzero(todo & np.any(X != 0.0, axis=1))
+                if int(np.sum(inner | outer)) < batch or len(open_rows) <= batch:
+                    break
+                D = X[rng.choice(open_rows, int(batch), replace=False)]
+        out[todo] = [self.contains(x) for x in X[todo]]
+        return out
+
     def action(self, x) -> float | None:
         """The tube law's input at x, `-K x + c_0(x)` clipped to the input box (None outside the set)."""
         c = self.plan(x)
@@ -276,10 +318,15 @@ class RobustTubeSet:
     def radial_points(self, directions) -> np.ndarray:
         """The boundary point `t d` of the set along each direction d (rows of (D, n), from the origin, which must
         be inside): one linear program each, `max t` over `(t, c)`. Returns (D, n)."""
+        return self._radial(directions)[0]
+
+    def _radial(self, directions, duals: bool = False):
+        """`radial_points`, and with `duals` the supporting half-planes `normals x <= offsets` of the clean duals."""
         from scipy.optimize import linprog
 
         D = np.atleast_2d(np.asarray(directions, float))
         out = np.empty_like(D)
+        normals, offsets = [], []
         A_ub = np.hstack([np.zeros((len(self.g), 1)), self.Gc])
         for i, d in enumerate(D):
             A_ub[:, 0] = self.Gx @ d
@@ -293,7 +340,29 @@ class RobustTubeSet:
             if res.status != 0:
                 raise ValueError(f"RobustTubeSet.radial_points: the origin is not inside the set ({res.message})")
             out[i] = res.x[0] * d
-        return out
+            if duals:
+                lam = np.maximum(-np.asarray(res.ineqlin.marginals, float), 0.0)
+                if np.max(np.abs(lam @ self.Gc)) <= DUAL_CLEAN * max(1.0, float(np.max(lam))):
+                    normals.append(lam @ self.Gx)
+                    offsets.append(float(lam @ self.g))
+        if not duals:
+            return out, None, None
+        return out, np.reshape(normals, (-1, D.shape[1])), np.asarray(offsets, float)
+
+
+def _triage(X, points, normals, offsets) -> tuple[np.ndarray, np.ndarray]:
+    """(inside, outside) flags of the rows of X: inside the hull of `points` shrunk by `TRIAGE_SHRINK`, outside a
+    half-plane `normals x <= offsets`, each by `TRIAGE_MARGIN` (`RobustTubeSet.contains_many`)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        eq = ConvexHull((1.0 - TRIAGE_SHRINK) * points).equations
+        inner = np.all(X @ eq[:, :-1].T + eq[:, -1] <= -TRIAGE_MARGIN, axis=1)
+    except QhullError:  # the boundary points span less than the space: no inner polytope yet
+        inner = np.zeros(len(X), bool)
+    beyond = X @ normals.T - offsets
+    outer = np.any(beyond > TRIAGE_MARGIN * (1.0 + np.abs(offsets)), axis=1)
+    return inner, outer & ~inner
 
 
 #: successors at most this far outside the hull (unit facet normals) count as inside: a round that adds none

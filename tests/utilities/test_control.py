@@ -189,3 +189,22 @@ def test_hull_facets_of_a_square_are_its_four_sides():
     H, b = hull_facets(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]]))
     rows = sorted(zip(np.round(H, 12).tolist(), np.round(b, 12).tolist()))
     assert rows == [([-1.0, 0.0], 0.0), ([0.0, -1.0], 0.0), ([0.0, 1.0], 1.0), ([1.0, 0.0], 1.0)]
+
+
+def test_contains_many_decides_as_one_program_per_state_with_fewer_programs(rng, monkeypatch):
+    """The triage of `contains_many` (a polytope inside the tube set and one around it, from radial programs) gives
+    every state's `contains` answer, on a grid that crosses the set's boundary, with fewer programs than states."""
+    A, B, K, Cx, E = _double_integrator()
+    T = RobustTubeSet(A, B, E, [0.02], K, Cx, -3.0, 3.0, horizon=10, tail=120)
+    g = np.linspace(-1.0, 1.0, 21)
+    X = np.stack(np.meshgrid(g, 2.0 * g, indexing="ij"), -1).reshape(-1, 2)
+    one_by_one = np.array([T.contains(x) for x in X])
+    assert 50 < one_by_one.sum() < len(X) - 50  # both answers are common
+    calls = []
+    contains = T.contains
+    monkeypatch.setattr(T, "contains", lambda x: calls.append(1) or contains(x))
+    assert np.array_equal(T.contains_many(X, batch=16), one_by_one)
+    assert len(calls) < len(X) // 2
+    calls.clear()
+    assert np.array_equal(T.contains_many(X[:20], batch=16), one_by_one[:20])  # few states: one program each
+    assert len(calls) == 20

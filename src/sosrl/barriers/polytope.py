@@ -354,7 +354,7 @@ def _bound_fixed_point(lin: LinearAbstraction, tube_set, w_lo, w_hi, inflate: fl
                 f"certified_polytope: no tube set for the bound {w_lo.tolist()} .. {w_hi.tolist()} "
                 f"(iteration {it}): {err}"
             ) from None
-        inside = np.array([tube.contains(s) for s in lin.nodes])
+        inside = tube.contains_many(lin.nodes)
         if not inside.any():
             raise ValueError(f"certified_polytope: the tube set holds no grid node (bound {w_bar.tolist()})")
         n_lo, n_hi = lin.bound(inside)
