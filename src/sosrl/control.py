@@ -403,6 +403,7 @@ def invariant_hull(
     corners = box_vertices(lo_i, hi_i)
     P = tube.radial_points(directions)
     V = P[np.sort(ConvexHull(P).vertices)]
+    laws: dict[bytes, float | None] = {}  # the tube law at the vertices met so far
     for rounds in range(1, max_rounds + 1):
         H, b = hull_facets(V)
         a_lo, a_hi = action_intervals(H, b, V @ A.T, Bv, E, lo, hi, tube.u_low, tube.u_high)
@@ -414,9 +415,13 @@ def invariant_hull(
         i_lo, i_hi = action_intervals(H, b, V @ A.T, Bv, E, lo_i, hi_i, tube.u_low, tube.u_high)
         new: list[np.ndarray] = []
         for i in np.where(i_lo > i_hi)[0]:
-            u = tube.action(V[i])
-            if u is None:  # on the tube set's boundary up to rounding
-                u = tube.action(V[i] * (1.0 - 1e-9))
+            key = V[i].tobytes()  # a vertex kept from an earlier round: its program's answer again
+            if key not in laws:
+                u = tube.action(V[i])
+                if u is None:  # on the tube set's boundary up to rounding
+                    u = tube.action(V[i] * (1.0 - 1e-9))
+                laws[key] = u
+            u = laws[key]
             if u is not None:
                 new.extend(A @ V[i] + Bv * u + E @ w for w in corners)
         if not new or float(np.max(np.asarray(new) @ H.T - b[None, :])) <= CLOSED_TOL:

@@ -15,6 +15,8 @@ from sosrl.systems import make_system
 GRID = (7, 7, 7, 7)
 #: the tube polytope's bound grid in its test (coarser still: the tube takes minutes on the runs' grid)
 TUBE_GRID = (5, 5, 5, 5)
+#: boundary directions of the tube polytope in its test (300 leave one vertex uncertified on this model)
+TUBE_DIRECTIONS = 1000
 #: states sampled in the certified set for the oracle
 N_CHECK = 2000
 #: a successor may pass a plane by this much (rounding of the two computations)
@@ -108,7 +110,7 @@ def identified():
 @pytest.mark.slow
 def test_the_tube_polytope_is_invariant_for_the_learned_model_under_its_backup_law(identified):
     system, model = identified
-    mgr = PlanesManager(bound_grid=TUBE_GRID, tube_at=(3,), tube_directions=300)
+    mgr = PlanesManager(bound_grid=TUBE_GRID, tube_at=(3,), tube_directions=TUBE_DIRECTIONS)
     mgr.due(3)
     reasons: list = []
     tube = mgr._tube(model, reasons)

@@ -208,3 +208,17 @@ def test_contains_many_decides_as_one_program_per_state_with_fewer_programs(rng,
     calls.clear()
     assert np.array_equal(T.contains_many(X[:20], batch=16), one_by_one[:20])  # few states: one program each
     assert len(calls) == 20
+
+
+def test_invariant_hull_plans_each_vertex_once(rng, monkeypatch):
+    """A vertex that fails in several rounds gets the tube law's program once: its answer is kept."""
+    A, B, K, Cx, E = _double_integrator()
+    w = 0.02
+    T = RobustTubeSet(A, B, E, [w + 1e-4], K, Cx, -3.0, 3.0, horizon=10, tail=120)
+    D = rng.standard_normal((60, 2)) * np.array([1.0, 2.0])
+    asked: list[bytes] = []
+    action = T.action
+    monkeypatch.setattr(T, "action", lambda x: asked.append(np.asarray(x, float).tobytes()) or action(x))
+    V, H, b, rounds = invariant_hull(A, B, E, [-w], [w], T, D)
+    assert rounds >= 2  # vertices carried over rounds exist
+    assert len(asked) == len(set(asked)) > 0
