@@ -162,6 +162,26 @@ def test_a_larger_tube_is_taken_and_kept_by_its_own_bound(learned, monkeypatch):
     assert not other.still_certified(model)
 
 
+def test_a_held_tube_is_tried_again_with_regrow_and_replaced_only_by_a_larger_one(learned, monkeypatch):
+    _, model = learned
+    lqr = PlanesManager(bound_grid=GRID).update(model)
+    wide = np.array(lqr.metadata["w_bar"]) * 2
+    factors = iter([1.1, 1.05, 1.2])
+    monkeypatch.setattr(planes_manager, "certified_polytope", lambda *a, **k: _grown(lqr, next(factors), -wide, wide))
+    mgr = PlanesManager(bound_grid=GRID, tube_at=(2, 3, 4), tube_regrow=True)
+    mgr.due(2)
+    first = mgr.update(model)
+    assert first.metadata["volume"] == pytest.approx(lqr.metadata["volume"] * 1.1**4, rel=1e-6)
+    mgr.due(3)
+    assert mgr.update(model) is None and mgr.barrier is first  # the smaller new tube does not replace it
+    mgr.due(4)
+    third = mgr.update(model)
+    assert third.metadata["volume"] == pytest.approx(lqr.metadata["volume"] * 1.2**4, rel=1e-6)
+    assert mgr.barrier is third and mgr.has_certified
+    with pytest.raises(ValueError, match=r"barrier\.tube_regrow must be true or false"):
+        PlanesManager(tube_regrow="yes")
+
+
 def test_the_tube_is_tried_only_after_its_episodes(learned, monkeypatch):
     _, model = learned
     calls = []

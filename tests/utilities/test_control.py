@@ -219,6 +219,6 @@ def test_invariant_hull_plans_each_vertex_once(rng, monkeypatch):
     asked: list[bytes] = []
     action = T.action
     monkeypatch.setattr(T, "action", lambda x: asked.append(np.asarray(x, float).tobytes()) or action(x))
-    V, H, b, rounds = invariant_hull(A, B, E, [-w], [w], T, D)
+    rounds = invariant_hull(A, B, E, [-w], [w], T, D)[3]
     assert rounds >= 2  # vertices carried over rounds exist
     assert len(asked) == len(set(asked)) > 0

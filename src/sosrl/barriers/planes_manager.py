@@ -36,7 +36,7 @@ linear law, the convex hull of `tube_directions` boundary points closed under th
 exact certified action for its bound `[w_lo, w_hi]`; the largest LQR weight of `lqr_r`). It reaches the saturating
 moves that no single linear law makes, so with data over the set (`barrier.excite_every`, sosrl.excitation) it is
 larger than the LQR sets; it has thousands of planes and takes minutes, hence only on the listed episodes, and not
-while a tube polytope in use still holds. It is certified for its fixed point's bound widened by `tube_headroom` of
+while a tube polytope in use still holds (unless `tube_regrow`: then again, and the larger certified set is kept). It is certified for its fixed point's bound widened by `tube_headroom` of
 its half-width per side, and kept like any other set: while `still_certified` holds for each refitted model, or
 until a larger set is certified. Its backup law is the LQR action clipped to each state's certified interval.
 
@@ -93,6 +93,9 @@ class PlanesManager:
     #: the tube polytope is certified for its bound widened by this fraction of its half-width per side, so that
     #: the next refits, which move the bound a little, keep it
     tube_headroom: float = 0.1
+    #: a tube polytope that still holds is tried again at the next episodes of `tube_at` (it took minutes), and
+    #: replaced when the new one is larger
+    tube_regrow: bool = False
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
     last_reason: str = ""
@@ -114,6 +117,8 @@ class PlanesManager:
             raise ValueError(f"barrier.tube_at must list episodes >= 1, got {list(self.tube_at)}")
         if self.tube_directions < 10:
             raise ValueError(f"barrier.tube_directions must be >= 10, got {self.tube_directions}")
+        if not isinstance(self.tube_regrow, bool):
+            raise ValueError(f"barrier.tube_regrow must be true or false, got {self.tube_regrow!r}")
         if not 0 <= self.tube_headroom <= 10:
             raise ValueError(f"barrier.tube_headroom must be in [0, 10], got {self.tube_headroom}")
         self._accepted: PolynomialBarrier | None = None
@@ -192,7 +197,8 @@ class PlanesManager:
             if cand is not None and (best is None or cand.metadata["volume"] > best.metadata["volume"]):
                 best = cand
         held = covers and self.barrier is not None and self.barrier.metadata.get("set_kind") == "tube"
-        if getattr(self, "_episode", 0) in set(self.tube_at) and not held:  # a tube that still holds is kept
+        # a tube that still holds is kept, and tried again only with `tube_regrow`
+        if getattr(self, "_episode", 0) in set(self.tube_at) and (not held or self.tube_regrow):
             cand = self._tube(learned_model, reasons)
             if cand is not None:
                 log.info(

@@ -55,6 +55,7 @@ BARRIER_MANAGER_KEYS = {
     "tube_at",
     "tube_directions",
     "tube_headroom",
+    "tube_regrow",
 }
 BARRIER_KEYS: set[str] = set(BARRIER_RUNNER_KEYS) | BARRIER_MANAGER_KEYS
 
@@ -196,6 +197,8 @@ def _check_barrier(opts: dict) -> None:
         raise ValueError(f"barrier.tube_directions must be an integer >= 10, got {opts['tube_directions']!r}")
     if not 0 <= opts.get("tube_headroom", 0.0) <= 10:
         raise ValueError(f"barrier.tube_headroom must be a number in [0, 10], got {opts['tube_headroom']!r}")
+    if "tube_regrow" in opts and not isinstance(opts["tube_regrow"], bool):
+        raise ValueError(f"barrier.tube_regrow must be true or false, got {opts['tube_regrow']!r}")
     for k in ("excite_every", "excite_until"):
         if opts.get(k) is not None and opts[k] < 0:
             raise ValueError(f"barrier.{k} must be an integer >= 0, got {opts[k]!r}")
