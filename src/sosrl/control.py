@@ -187,10 +187,12 @@ def hull_facets(V, decimals: int = 12) -> tuple[np.ndarray, np.ndarray]:
 
 #: radial programs per round of `RobustTubeSet.contains_many`'s inner and outer polytopes
 TRIAGE_BATCH = 64
-#: the inner polytope is the hull of the boundary points shrunk by this fraction (room for the programs' tolerance)
+#: the inner polytope is the hull of the boundary points shrunk by this fraction (room for the programs' tolerance,
+#: relative to the set's own size: no state units)
 TRIAGE_SHRINK = 1e-4
-#: rows within this of either polytope's boundary (relative for the half-planes) get their own program
-TRIAGE_MARGIN = 1e-7
+#: rows within this of an outer half-plane, in the units of the program's constraint rows (ten times the solver's
+#: feasibility tolerance), get their own program
+TRIAGE_MARGIN = 1e-6
 #: a dual `lam` gives a half-plane only when `max |lam' Gc| <= DUAL_CLEAN * max(1, max lam)`
 DUAL_CLEAN = 1e-9
 
@@ -284,8 +286,8 @@ class RobustTubeSet:
         directions first, then the directions of rows still open. The set is convex and holds the origin, so the
         hull of its boundary points shrunk by `TRIAGE_SHRINK` lies inside it, and each program's dual `lam`
         (`lam' Gc = 0`, `lam >= 0`) gives a supporting half-plane `lam' Gx x <= lam' g` (kept only when
-        `|lam' Gc|` is at rounding level). Rows inside the first by `TRIAGE_MARGIN` are inside, rows outside the
-        second by that margin are outside; when a round decides fewer than `batch` rows, the rest get their own
+        `|lam' Gc|` is at rounding level; scaled by `sum(lam)` into the rows' units). Rows inside the first are
+        inside, rows outside the second by `TRIAGE_MARGIN` are outside; when a round decides fewer than `batch` rows, the rest get their own
         program. When the origin is outside the set every row gets its own program."""
         X = np.atleast_2d(np.asarray(X, float))
         n = X.shape[1]
@@ -342,9 +344,10 @@ class RobustTubeSet:
             out[i] = res.x[0] * d
             if duals:
                 lam = np.maximum(-np.asarray(res.ineqlin.marginals, float), 0.0)
-                if np.max(np.abs(lam @ self.Gc)) <= DUAL_CLEAN * max(1.0, float(np.max(lam))):
-                    normals.append(lam @ self.Gx)
-                    offsets.append(float(lam @ self.g))
+                total = float(lam.sum())
+                if total > 0 and np.max(np.abs(lam @ self.Gc)) <= DUAL_CLEAN * max(1.0, float(np.max(lam))):
+                    normals.append(lam @ self.Gx / total)  # a convex combination of the rows: their units
+                    offsets.append(float(lam @ self.g) / total)
         if not duals:
             return out, None, None
         return out, np.reshape(normals, (-1, D.shape[1])), np.asarray(offsets, float)
@@ -352,16 +355,15 @@ class RobustTubeSet:
 
 def _triage(X, points, normals, offsets) -> tuple[np.ndarray, np.ndarray]:
     """(inside, outside) flags of the rows of X: inside the hull of `points` shrunk by `TRIAGE_SHRINK`, outside a
-    half-plane `normals x <= offsets`, each by `TRIAGE_MARGIN` (`RobustTubeSet.contains_many`)."""
+    half-plane `normals x <= offsets` by `TRIAGE_MARGIN` (`RobustTubeSet.contains_many`)."""
     from scipy.spatial import ConvexHull, QhullError
 
     try:
         eq = ConvexHull((1.0 - TRIAGE_SHRINK) * points).equations
-        inner = np.all(X @ eq[:, :-1].T + eq[:, -1] <= -TRIAGE_MARGIN, axis=1)
+        inner = np.all(X @ eq[:, :-1].T + eq[:, -1] <= 0.0, axis=1)
     except QhullError:  # the boundary points span less than the space: no inner polytope yet
         inner = np.zeros(len(X), bool)
-    beyond = X @ normals.T - offsets
-    outer = np.any(beyond > TRIAGE_MARGIN * (1.0 + np.abs(offsets)), axis=1)
+    outer = np.any(X @ normals.T - offsets > TRIAGE_MARGIN, axis=1)
     return inner, outer & ~inner
 
 

@@ -36,8 +36,8 @@ linear law, the convex hull of `tube_directions` boundary points closed under th
 exact certified action for its bound `[w_lo, w_hi]`; the largest LQR weight of `lqr_r`). It reaches the saturating
 moves that no single linear law makes, so with data over the set (`barrier.excite_every`, sosrl.excitation) it is
 larger than the LQR sets; it has thousands of planes and takes minutes, hence only on the listed episodes, and not
-while a tube polytope in use still holds (unless `tube_regrow`: then again, and the larger certified set is kept). It is certified for its fixed point's bound widened by `tube_headroom` of
-its half-width per side, and kept like any other set: while `still_certified` holds for each refitted model, or
+while a tube polytope in use still holds (unless `tube_regrow`: then again, and the larger certified set is kept).
+It is certified for its fixed point's bound widened by `tube_headroom` of its half-width per side, and kept like any other set: while `still_certified` holds for each refitted model, or
 until a larger set is certified. Its backup law is the LQR action clipped to each state's certified interval.
 
 ## What the certificate says
