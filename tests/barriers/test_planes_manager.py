@@ -182,6 +182,34 @@ def test_a_held_tube_is_tried_again_with_regrow_and_replaced_only_by_a_larger_on
         PlanesManager(tube_regrow="yes")
 
 
+def test_a_lost_tube_falls_back_to_an_earlier_one_that_holds_with_tube_keep(learned, monkeypatch):
+    _, model = learned
+    lqr = PlanesManager(bound_grid=GRID).update(model)
+    wide, narrow = (np.array(lqr.metadata["w_bar"]) * f for f in (2.0, 0.5))
+    for keep in (1, 0):
+        # the first tube is certified for a bound the model keeps, the second (larger) for one it does not
+        tubes = iter([_grown(lqr, 1.1, -wide, wide), _grown(lqr, 1.2, -narrow, narrow)])
+        monkeypatch.setattr(planes_manager, "certified_polytope", lambda *a, _t=tubes, **k: next(_t))
+        mgr = PlanesManager(bound_grid=GRID, tube_at=(2, 3), tube_regrow=True, tube_keep=keep)
+        mgr.due(2)
+        first = mgr.update(model)
+        mgr.due(3)
+        second = mgr.update(model)  # larger: taken for the model of episode 3 whatever it is certified for
+        assert second.metadata["volume"] > first.metadata["volume"] and mgr.barrier is second
+        assert not mgr.still_certified(model)  # the next refit loses it
+        mgr.due(4)
+        mgr.update(model)
+        assert mgr.has_certified
+        if keep == 0:  # nothing kept: back to the LQR sets
+            assert mgr.barrier.metadata.get("set_kind") is None
+            assert mgr.history[-1]["kind"] == "certified"
+        else:
+            assert mgr.barrier is first and mgr.still_certified(model)
+            assert mgr.history[-1]["kind"] == "restored"
+    with pytest.raises(ValueError, match=r"barrier\.tube_keep must be an integer >= 0"):
+        PlanesManager(tube_keep=-1)
+
+
 def test_the_tube_is_tried_only_after_its_episodes(learned, monkeypatch):
     _, model = learned
     calls = []

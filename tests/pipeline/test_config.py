@@ -63,6 +63,8 @@ def test_paper_hyperparameters_are_the_paper_recipe():
         ({"barrier.tube_directions": 5}, "barrier.tube_directions must be an integer >= 10, got 5"),
         ({"barrier.tube_headroom": -1}, "barrier.tube_headroom must be a number in"),
         ({"barrier.tube_regrow": "yes"}, "barrier.tube_regrow must be true or false"),
+        ({"barrier.tube_keep": -1}, "barrier.tube_keep must be an integer >= 0"),
+        ({"barrier.tube_keep": True}, "barrier.tube_keep must be an integer"),
         ({"filter.slack_penalty": "abc"}, "filter.slack_penalty must be a number, got 'abc'"),
         ({"filter.gamma_b": [0.5]}, "filter.gamma_b must be a number"),
         ({"compensator.enabled": "yes"}, "compensator.enabled"),

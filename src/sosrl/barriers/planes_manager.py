@@ -37,8 +37,12 @@ exact certified action for its bound `[w_lo, w_hi]`; the largest LQR weight of `
 moves that no single linear law makes, so with data over the set (`barrier.excite_every`, sosrl.excitation) it is
 larger than the LQR sets; it has thousands of planes and takes minutes, hence only on the listed episodes, and not
 while a tube polytope in use still holds (unless `tube_regrow`: then again, and the larger certified set is kept).
-It is certified for its fixed point's bound widened by `tube_headroom` of its half-width per side, and kept like any other set: while `still_certified` holds for each refitted model, or
-until a larger set is certified. Its backup law is the LQR action clipped to each state's certified interval.
+It is certified for its fixed point's bound widened by `tube_headroom` of its half-width per side, and kept like
+any other set: while `still_certified` holds for each refitted model, or until a larger set is certified. Its backup
+law is the LQR action clipped to each state's certified interval. With `tube_keep` > 0 the `tube_keep` tubes taken
+before the last one stay candidates after they are replaced or lost: at each update the largest of them that still
+holds for the refitted model (the same check as `still_certified`, against its own bound) is taken when it is larger
+than every other certified set, so a lost tube falls back to an earlier one that holds rather than to the LQR sets.
 
 ## What the certificate says
 At every state of the set the backup action `-K s` is inside the action box and, under the linear abstraction,
@@ -96,6 +100,9 @@ class PlanesManager:
     #: a tube polytope that still holds is tried again at the next episodes of `tube_at` (it took minutes), and
     #: replaced when the new one is larger
     tube_regrow: bool = False
+    #: how many tubes taken before the last one stay candidates (the most recent): when the set in use is lost or
+    #: smaller, the largest of them that still holds for the refitted model is one (0: none kept)
+    tube_keep: int = 0
     barrier: PolynomialBarrier | None = None
     history: list = field(default_factory=list)
     last_reason: str = ""
@@ -119,10 +126,13 @@ class PlanesManager:
             raise ValueError(f"barrier.tube_directions must be >= 10, got {self.tube_directions}")
         if not isinstance(self.tube_regrow, bool):
             raise ValueError(f"barrier.tube_regrow must be true or false, got {self.tube_regrow!r}")
+        if isinstance(self.tube_keep, bool) or not isinstance(self.tube_keep, int) or self.tube_keep < 0:
+            raise ValueError(f"barrier.tube_keep must be an integer >= 0, got {self.tube_keep!r}")
         if not 0 <= self.tube_headroom <= 10:
             raise ValueError(f"barrier.tube_headroom must be in [0, 10], got {self.tube_headroom}")
         self._accepted: PolynomialBarrier | None = None
         self._episode = 0
+        self._tubes: list[PolynomialBarrier] = []  # the tubes taken, oldest first (`tube_keep`)
 
     # -- what the runner reads -------------------------------------------------------------------
     @property
@@ -152,7 +162,11 @@ class PlanesManager:
         inside the bound the set was certified for."""
         if self._accepted is None or self.barrier is not self._accepted:
             return False
-        meta = self.barrier.metadata
+        return self._holds(self.barrier, learned_model)
+
+    def _holds(self, barrier: PolynomialBarrier, learned_model) -> bool:
+        """`still_certified` for any set this manager certified (its metadata)."""
+        meta = barrier.metadata
         lin = linear_abstraction(
             learned_model,
             self._grid(learned_model.system),
@@ -164,6 +178,20 @@ class PlanesManager:
         w_bar = np.array(meta["w_bar"])
         w_lo, w_hi = np.array(meta.get("w_lo", -w_bar)), np.array(meta.get("w_hi", w_bar))
         return bool(np.all(lo >= w_lo) and np.all(hi <= w_hi))
+
+    def _earlier_tube(self, learned_model, floor: float) -> PolynomialBarrier | None:
+        """The largest tube kept from earlier (`tube_keep`), other than the one in use, larger than `floor` and
+        still holding for the model; None when there is none."""
+        kept = [t for t in getattr(self, "_tubes", []) if t is not self.barrier and t.metadata["volume"] > floor]
+        for tube in sorted(kept, key=lambda t: -t.metadata["volume"]):
+            if self._holds(tube, learned_model):
+                return tube
+        return None
+
+    def _keep_tube(self, tube: PolynomialBarrier) -> None:
+        tubes = getattr(self, "_tubes", [])
+        if self.tube_keep > 0 and tube.metadata.get("set_kind") == "tube" and all(t is not tube for t in tubes):
+            self._tubes = (tubes + [tube])[-(self.tube_keep + 1) :]  # the one taken now and `tube_keep` before it
 
     def initial(self, learned_model) -> PolynomialBarrier | None:
         """The first set, for the prior model (often none: the prior's interval is wide)."""
@@ -210,11 +238,17 @@ class PlanesManager:
             if cand is not None and (best is None or cand.metadata["volume"] > best.metadata["volume"]):
                 best = cand
         current = self.barrier.metadata["volume"] if covers and self.barrier is not None else -1.0
+        floor = max(current, best.metadata["volume"] if best is not None else -1.0)
+        earlier = self._earlier_tube(learned_model, floor) if self.tube_keep > 0 else None
+        if earlier is not None:
+            log.info("planes manager: an earlier tube polytope holds for the refitted model and is the largest set")
+            best = earlier
         if best is not None and best.metadata["volume"] > current:
             self.barrier = self._accepted = best
             self.covers_model = True
             self.last_reason = ""
-            self._record("certified", best, t0)
+            self._keep_tube(best)
+            self._record("restored" if best is earlier else "certified", best, t0)
             return best
         self.covers_model = covers
         if covers and self.barrier is not None:

@@ -56,6 +56,7 @@ BARRIER_MANAGER_KEYS = {
     "tube_directions",
     "tube_headroom",
     "tube_regrow",
+    "tube_keep",
 }
 BARRIER_KEYS: set[str] = set(BARRIER_RUNNER_KEYS) | BARRIER_MANAGER_KEYS
 
@@ -199,6 +200,9 @@ def _check_barrier(opts: dict) -> None:
         raise ValueError(f"barrier.tube_headroom must be a number in [0, 10], got {opts['tube_headroom']!r}")
     if "tube_regrow" in opts and not isinstance(opts["tube_regrow"], bool):
         raise ValueError(f"barrier.tube_regrow must be true or false, got {opts['tube_regrow']!r}")
+    tk = opts.get("tube_keep", 0)
+    if isinstance(tk, bool) or not isinstance(tk, int) or tk < 0:
+        raise ValueError(f"barrier.tube_keep must be an integer >= 0, got {tk!r}")
     for k in ("excite_every", "excite_until"):
         if opts.get(k) is not None and opts[k] < 0:
             raise ValueError(f"barrier.{k} must be an integer >= 0, got {opts[k]!r}")
