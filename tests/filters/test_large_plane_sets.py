@@ -1,6 +1,8 @@
 """The SOS filter on barriers of thousands of planes: built sparse (no dense matrix), and deciding as the exact
 certified interval of the learned model says."""
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -8,6 +10,7 @@ from scipy.optimize import linprog
 from sosrl.barriers.barrier import PolynomialBarrier
 from sosrl.filters import make_filter
 from sosrl.filters.sos_core import DENSE_BANK_BYTES, PolyBank
+from sosrl.filters.sos_planes import ACTIVE_TOL, active_planes
 from sosrl.models.factories import reference_model
 from sosrl.polynomial import halfplanes
 from sosrl.systems import make_system
@@ -16,6 +19,9 @@ from sosrl.systems import make_system
 EXTRA_PLANES = 1200
 #: the exact certified interval and the filter's action agree to this (N): rounding of the two computations
 ACTION_TOL = 1e-6
+#: the step-1 certified values of the subset and the full certificate agree to this (barrier units): their error
+#: bounds, a few ulps of the planes' coefficients each
+EPS_TOL = 1e-9
 
 
 @pytest.fixture(scope="module")
@@ -74,3 +80,49 @@ def test_the_filter_decides_with_thousands_of_planes_as_the_exact_interval_says(
         if r_big.status == "certified":
             assert x == pytest.approx(float(np.clip(a[0], -10.0, 10.0)), abs=0.0)
     assert min(decided.values()) >= 1, decided  # both paths exercised
+
+
+def test_step_1_on_the_planes_that_can_bind_decides_as_the_full_certificate(cartpole_sets, monkeypatch):
+    system, model, data, _, big, _ = cartpole_sets
+    sub, full = (make_filter("sos", system, model, barrier=big, plane_subset=k) for k in (True, False))
+    assert sub.path._subset is not None and full.path._subset is None
+    rng = np.random.default_rng(2)
+    S = data["states"][::7][:30]
+    A = rng.uniform(-15.0, 15.0, size=(len(S), 1))
+    for s, a in zip(S, A):
+        r_sub, r_full = sub.certify(s, a), full.certify(s, a)
+        assert (r_sub.status, r_sub.certified) == (r_full.status, r_full.certified)
+        assert np.array_equal(r_sub.action, r_full.action)
+        # the same eps*; the subset's error bound sums fewer terms, so its certified value is not below the full one
+        assert r_sub.extra["eps"] >= r_full.extra["eps"] - EPS_TOL
+        assert r_sub.extra["eps"] == pytest.approx(r_full.extra["eps"], abs=EPS_TOL)
+    counts = sub.path._subset.counts
+    assert counts["subset"] >= len(S) and counts["full"] == 0
+    # a subset whose check fails runs the full step 1: the same decision
+    for program, *_ in sub.path._subset._buckets.values():
+        monkeypatch.setattr(program, "check_candidate", lambda x, t, m=None: None)
+    assert sub.certify(S[0], A[0]).status == full.certify(S[0], A[0]).status
+    assert counts["full"] >= 1
+
+
+def test_the_planes_left_out_of_the_certificate_are_proved_by_their_exact_minimum():
+    """The oracle: each plane's minimum over the box in exact rational arithmetic of the same doubles."""
+    rng = np.random.default_rng(3)
+    k = 4
+    T = rng.uniform(-1.0, 1.0, size=(400, k + 1))
+    T[:, 0] = np.abs(T[:, 0]) + 4.5  # minimum over the box >= 0.5
+    T[:50, 0] = np.abs(T[:50, 1:]).sum(axis=1) + 1e-12 * rng.uniform(0, 1, 50)  # near-binding planes
+    T[7, 0] = np.abs(T[7, 1:]).sum()
+    active, j = active_planes(T, np.arange(1, k + 1), k)
+    exact = [Fraction(row[0]) - sum(Fraction(abs(g)) for g in row[1:]) for row in T]
+    eps_star = min(exact)
+    assert exact[j] == eps_star and j in active
+    proved = np.setdiff1d(np.arange(len(T)), active)
+    assert len(proved) == len(T) - 50 and set(range(50)) <= set(active.tolist())  # the near-binding ones stay
+    assert all(exact[i] >= eps_star + Fraction(ACTIVE_TOL) for i in proved)
+
+
+def test_plane_subset_must_be_a_boolean(cartpole_sets):
+    system, model, *_ = cartpole_sets
+    with pytest.raises(ValueError, match=r"filter\.plane_subset must be true or false"):
+        make_filter("sos", system, model, plane_subset="yes")

@@ -131,6 +131,8 @@ class CbfSosFilter(SafetyFilter):
       closed_form: step-1 certificates of a barrier whose polynomials have degree <= 2 are constructed in
         closed form (`sosrl.sos.interval`) and checked a posteriori like a solver's; the solver runs only
         when that check fails, for higher degrees, or with fault injection on. False: always the solver
+      plane_subset: for a barrier of many planes, step 1's certificate covers only the planes that can bind, the
+        others proved by their exact minimum over the interval (`sosrl.filters.sos_planes`); false: every plane
       walls: enforce the system's constraint polynomials at rate 1 alongside every barrier (module docstring);
         false enforces the barrier's own polynomials only (a certified step may then leave the constraint set
         from a state inside it but outside C, although such a step is reported as recovering)
@@ -154,6 +156,7 @@ class CbfSosFilter(SafetyFilter):
         nearest: bool | str = "exact",
         proposal_margin: float = 1e-9,
         closed_form: bool = True,
+        plane_subset: bool = True,
         walls: bool = True,
         fault_rate: float = 0.0,
         fault_kinds=FAULT_KINDS,
@@ -185,11 +188,14 @@ class CbfSosFilter(SafetyFilter):
             raise ValueError(f"filter.proposal_margin must be a number >= 0, got {proposal_margin!r}")
         if not isinstance(closed_form, bool):
             raise ValueError(f"filter.closed_form must be true or false, got {closed_form!r}")
+        if not isinstance(plane_subset, bool):
+            raise ValueError(f"filter.plane_subset must be true or false, got {plane_subset!r}")
         if not isinstance(walls, bool):
             raise ValueError(f"filter.walls must be true or false, got {walls!r}")
         self.walls = walls
         self.solver = str(solver).lower()
         self.closed_form = closed_form
+        self.plane_subset = plane_subset
         self.gamma_override = gamma
         self.time_limit_s = float(time_limit_s)
         self.multiplier_degree = int(multiplier_degree)

@@ -56,6 +56,7 @@ from __future__ import annotations
 import numpy as np
 
 from sosrl.filters.sampled import sampled_margins, unit_box_samples
+from sosrl.filters.sos_planes import SUBSET_MIN_PLANES, PlaneSubset
 from sosrl.polynomial import monomial_exponents, monomial_values, plane_form
 from sosrl.sos import SosTemplate
 
@@ -181,21 +182,27 @@ class VectorSosPath:
         self._lin = plane_form(core.polys) if self.affine else None
         # degree 1: the step-1 certificate in closed form (`_closed_certificate`), checked like a solver's
         self._closed = None
+        self._subset = None
         if self.affine and f.closed_form:
-            cols, P = core.certify_program.gram_columns, len(self.degs)
-            gram = np.array(
-                [[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(P)], int
-            )  # (P, k, 2, 2)
-            lam = np.array([[cols[(f"q{i}", f"lam{j}")][0, 0] for j in range(self.k)] for i in range(P)], int)
-            eps_col = core.certify_program.free_columns["eps"]
-            self._closed = (gram[:, :, 0, 0], gram[:, :, 0, 1], gram[:, :, 1, 1], lam, eps_col)
-            n_cols = core.certify_program.n_cols
-            self._closed_layouts = [strided_layout(index, n_cols) for index in self._closed[:4]]
+            self._closed, self._closed_layouts = self.closed_data(core.certify_program, len(self.degs))
             # the targets' linear columns in the order of the variables (every variable has one at degree 1)
             self._lin_cols = np.empty(self.k, int)
             self._lin_cols[self._ic.linear_vars] = self._ic.linear_rows
+            if f.plane_subset and len(self.degs) >= SUBSET_MIN_PLANES:
+                self._subset = PlaneSubset(self)
         # targets as one array (a row per barrier polynomial) when every polynomial has the same degree
         self._stacked = len(set(self.degs)) == 1
+
+    def closed_data(self, program: SosTemplate, n_planes: int) -> tuple[tuple, list]:
+        """The columns of the closed-form step-1 certificate in `program` (a template of `n_planes` planes):
+        the Gram entries (00, 01, 11) and multipliers (each (P, k)), the column of eps, and their strided layouts."""
+        cols = program.gram_columns
+        gram = np.array(
+            [[cols[(f"q{i}", f"s0_{j}")] for j in range(self.k)] for i in range(n_planes)], int
+        )  # (P, k, 2, 2)
+        lam = np.array([[cols[(f"q{i}", f"lam{j}")][0, 0] for j in range(self.k)] for i in range(n_planes)], int)
+        closed = (gram[:, :, 0, 0], gram[:, :, 0, 1], gram[:, :, 1, 1], lam, program.free_columns["eps"])
+        return closed, [strided_layout(index, program.n_cols) for index in closed[:4]]
 
     def nearest_template(self) -> SosTemplate | None:
         """Step 3's program (built now if it was left for first need), or None when step 2 is off."""
@@ -213,19 +220,21 @@ class VectorSosPath:
             self._interp[key] = MultiInterp(n_vars, self.d, box)
         return self._interp[key]
 
-    def _template_certify(self) -> SosTemplate:
-        k = self.k
+    def _template_certify(self, degs: tuple[int, ...] | None = None) -> SosTemplate:
+        """Step 1's program for barrier polynomials of degrees `degs` (the barrier's when None)."""
+        k, degs = self.k, self.degs if degs is None else degs
 
         def make() -> SosTemplate:
             T = SosTemplate([(-1.0, 1.0)] * k)
             T.add_free("eps")
             zero = tuple([0] * k)
-            for i, d in enumerate(self.degs):
+            affine = max(degs) == 1
+            for i, d in enumerate(degs):
                 half = (d + 1) // 2
                 sup = [tuple(int(v) for v in e) for e in monomial_exponents(k, d)]
                 ident = T.add_identity(f"q{i}", sup)
                 ident.add_free_term("eps", {zero: 1.0})
-                if self.affine:  # q_i affine in u: separable, s0 = sum_j [1, u_j] Q_j [1, u_j]^T is exact
+                if affine:  # q_i affine in u: separable, s0 = sum_j [1, u_j] Q_j [1, u_j]^T is exact
                     for j in range(k):
                         ident.add_sos_term(f"s0_{j}", 1, basis=[zero, _box_exponent(k, j, 1)])
                 else:
@@ -235,7 +244,7 @@ class VectorSosPath:
             T.maximize({"eps": 1.0})
             return T
 
-        return self.core.template(("vcertify", self.degs, k, self.affine), make)
+        return self.core.template(("vcertify", degs, k, max(degs) == 1), make)
 
     def _template_nearest(self) -> SosTemplate:
         k, md = self.k, self.md
@@ -290,16 +299,21 @@ class VectorSosPath:
             return C / scale, scale
         return {f"q{i}": C[i, :n] / scale for i, n in enumerate(self._sizes_c)}, scale
 
-    def _closed_certificate(self, targets) -> np.ndarray:
+    def _closed_certificate(self, targets, closed=None, layouts=None, n_cols: int | None = None) -> np.ndarray:
         """The optimal step-1 solution of a barrier of degree 1 (binding order; checked by the caller).
 
         `q_i(u) = q0_i + g_i . u`: `eps* = min_i (q0_i - sum_j |g_ij|)` (the minimum over the box), and with the
         slack `c_i = q0_i - eps* - sum_j |g_ij| >= 0`, `q_i - eps* = sum_j [1, u_j] Q_ij [1, u_j]^T + sum_j
         lam_ij (1 - u_j^2)` for `lam_ij = |g_ij| / 2`, `Q_ij = [[|g_ij| / 2 + c_i / k, g_ij / 2], [g_ij / 2,
-        |g_ij| / 2]]` (determinant `c_i |g_ij| / (2k) >= 0`).
+        |g_ij| / 2]]` (determinant `c_i |g_ij| / (2k) >= 0`). `closed`, `layouts`, `n_cols`: another template's
+        (`closed_data`; the barrier's when None).
         """
         assert self._closed is not None  # the closed form is chosen only where it was built
-        i00, i01, i11, lams, eps_col = self._closed
+        if closed is None or layouts is None or n_cols is None:
+            program = self.core.certify_program
+            assert program is not None  # built with the closed form
+            closed, layouts, n_cols = self._closed, self._closed_layouts, program.n_cols
+        i00, i01, i11, lams, eps_col = closed
         T = targets if isinstance(targets, np.ndarray) else np.array([targets[f"q{i}"] for i in range(len(self.degs))])
         Q0 = T[:, 0]
         Gs = np.take(T, self._lin_cols, axis=1)  # (P, k): g_ij in the order of the variables
@@ -307,12 +321,10 @@ class VectorSosPath:
         total = absG.sum(axis=1)
         eps = float(np.min(Q0 - total))
         slack = np.maximum(Q0 - eps - total, 0.0) / self.k
-        x = np.zeros(self.core.certify_program.n_cols)
+        x = np.zeros(n_cols)
         x[eps_col] = eps
         half = 0.5 * absG
-        for index, layout, values in zip(
-            (i00, i01, i11, lams), self._closed_layouts, (half + slack[:, None], 0.5 * Gs, half, half)
-        ):
+        for index, layout, values in zip((i00, i01, i11, lams), layouts, (half + slack[:, None], 0.5 * Gs, half, half)):
             if layout is None:
                 x[index] = values
             else:
@@ -322,6 +334,10 @@ class VectorSosPath:
     def _solve_step1(self, targets):
         """Step 1 for `targets`: in closed form for a barrier of degree 1 (`closed_form`; checked like a solver's
         solution), otherwise, or when that check fails, by the solver."""
+        if self._subset is not None and self.f.injector.rate == 0.0 and isinstance(targets, np.ndarray):
+            sol = self._subset.solve(targets)
+            if sol is not None:
+                return sol
         closed = None if self._closed is None else (lambda: self._closed_certificate(targets))
         return self.core.solve_step1(targets, self.f.injector, closed)
 
