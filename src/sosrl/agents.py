@@ -191,6 +191,9 @@ def make_agent(cfg, env, seed: int):
     }
     if cfg.kind != "sac":  # SAC explores with its stochastic policy
         kwargs["action_noise"] = make_noise(cfg, env.action_space.shape[0])
+    if cfg.kind == "td3":
+        kwargs["target_policy_noise"] = cfg.target_policy_noise
+        kwargs["target_noise_clip"] = cfg.target_noise_clip
     agent = cls("MlpPolicy", env, **kwargs)
     agent.step_hook = None
     set_replay(agent, cfg)

@@ -135,6 +135,8 @@ def test_unknown_or_conflicting_recipe_is_named(monkeypatch):
         ({"agent.observation": "pixels"}, "agent.observation"),
         ({"agent.observation_scale": [1.0, 0.0, 5.0]}, "agent.observation_scale"),
         ({"agent.observation_scale": "big"}, "agent.observation_scale"),
+        ({"agent.target_policy_noise": -0.1}, "agent.target_policy_noise"),
+        ({"agent.target_noise_clip": -1}, "agent.target_noise_clip"),
         ({"compensator.target": "everything"}, "compensator.target"),
         ({"compensator.opposing": "sometimes"}, "compensator.opposing"),
         ({"compensator.oppose": "zero"}, "compensator.oppose"),
@@ -143,6 +145,18 @@ def test_unknown_or_conflicting_recipe_is_named(monkeypatch):
 def test_bad_recipe_values_are_named(overrides, message):
     with pytest.raises(ValueError, match=message.replace(".", r"\.")):
         make_config("ddpg-qp", overrides=overrides)
+
+
+def test_td3_target_smoothing_noise_is_configurable_and_sb3s_by_default():
+    import sosrl
+    from sosrl.agents import make_agent
+
+    env = sosrl.make_safe_env("pendulum", filter="none")
+    default = make_agent(make_config("ddpg-sosp").agent, env, seed=0)
+    assert (default.target_policy_noise, default.target_noise_clip) == (0.2, 0.5)  # SB3's own TD3 values
+    small = {"agent.target_policy_noise": 0.003, "agent.target_noise_clip": 0.0075}
+    agent = make_agent(make_config("ddpg-sosp", overrides=small).agent, env, seed=0)
+    assert (agent.target_policy_noise, agent.target_noise_clip) == (0.003, 0.0075)
 
 
 def test_observation_scale_of_the_wrong_length_fails_before_any_file(tmp_path):

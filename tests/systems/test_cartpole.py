@@ -357,3 +357,17 @@ def test_ddpg_sosp_on_the_cartpole_filters_with_the_preset_until_its_synthesis_c
     on = make_config("ddpg-sosp", overrides={"env_id": "sosrl/SafeCartPole-v0", "barrier.resynthesize": True})
     assert on.barrier["resynthesize"] is True
     assert make_config("ddpg-sosp").barrier["resynthesize"] is True  # the pendulum keeps its re-synthesis
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "ddpg-qp", "ddpg-sosp"])
+def test_every_cartpole_learner_takes_four_gradient_steps_per_step_unless_told(algo):
+    """The system's own setting (GRADIENT_STEPS), alike for the three algorithms and the recipes; the pendulum keeps
+    one step, and a file or `--set` still chooses."""
+    from sosrl.experiments.config import make_config
+    from sosrl.systems.cartpole import GRADIENT_STEPS
+
+    cart = {"env_id": "sosrl/SafeCartPole-v0"}
+    assert make_config(algo, overrides=cart).agent.gradient_steps == GRADIENT_STEPS == 4
+    assert make_config(algo, recipe="paper", overrides=cart).agent.gradient_steps == 4
+    assert make_config(algo).agent.gradient_steps == 1
+    assert make_config(algo, overrides={**cart, "agent.gradient_steps": 2}).agent.gradient_steps == 2

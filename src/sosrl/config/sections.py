@@ -38,7 +38,10 @@ class AgentConfig:
     minus `proposal_penalty` * ||a_CBF||^2 (the shield's punished proposal: the critic learns what proposing
     an unsafe action leads to, instead of extrapolating from actions it never saw applied). `observation`: what the agent sees, "env" (the env's own
     observation) or "state" (the true state), each component divided by `observation_scale` (empty:
-    unscaled).
+    unscaled). `target_policy_noise`, `target_noise_clip` (TD3 only): the standard deviation and the clip of
+    the target policy's smoothing noise, in the same normalised action units as `noise_sigma` (SB3's 0.2 and
+    0.5 by default; a system whose useful actions are a small part of its action box sets them in its own
+    `preset_overrides`, as car-following does).
 
     kind: the algorithm, "ddpg", "td3" or "sac" (TD3 and SAC keep SB3's defaults for their own settings).
     actor_layers, critic_layers: hidden layer sizes of the actor and the critic. actor_lr, critic_lr: their
@@ -72,6 +75,8 @@ class AgentConfig:
     proposal_penalty: float = 0.0
     observation: str = "env"
     observation_scale: tuple[float, ...] = ()
+    target_policy_noise: float = 0.2  # TD3 only, in the normalised action units
+    target_noise_clip: float = 0.5  # TD3 only, in the normalised action units
     torch_threads: int = 1
 
     def validate(self) -> None:
@@ -81,7 +86,15 @@ class AgentConfig:
         _choice("agent.observation", self.observation, OBSERVATIONS)
         for k in ("actor_lr", "critic_lr", "tau", "noise_dt", "reward_scale"):
             _positive(f"agent.{k}", getattr(self, k))
-        for k in ("noise_sigma", "noise_theta", "noise_final_sigma", "intervention_penalty", "proposal_penalty"):
+        for k in (
+            "noise_sigma",
+            "noise_theta",
+            "noise_final_sigma",
+            "intervention_penalty",
+            "proposal_penalty",
+            "target_policy_noise",
+            "target_noise_clip",
+        ):
             _nonneg(f"agent.{k}", getattr(self, k))
         if not isinstance(self.replay_proposal, bool):
             raise ValueError(f"agent.replay_proposal must be true or false, got {self.replay_proposal!r}")

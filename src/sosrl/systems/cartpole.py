@@ -79,8 +79,9 @@ Phase plane
 (theta, theta_dot); reference controller: the saturated LQR of the true plant with Q = I, R = 1e-4. Run-config
 keys of the system (`preset_overrides`): the force's gain of degree 2 in the GPs' inputs
 (`model.action_mean_degree`, ACTION_MEAN_DEGREE), the GPs' noise floor relative to each direction's prior scale
-(`model.min_noise_fraction`, MIN_NOISE_FRACTION) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model
-bound `barrier.bound_grid = [11, 11, 11, 11]`.
+(`model.min_noise_fraction`, MIN_NOISE_FRACTION), four gradient steps per environment step for every algorithm
+(`agent.gradient_steps`, GRADIENT_STEPS: docs/results.md, "Cart-pole") and, for DDPG-SOSP, the 4-D grid of the
+re-synthesis' model bound `barrier.bound_grid = [11, 11, 11, 11]`.
 
 ## Version history
 * v0: first version. Since the admissible-planes preset: start box 0.7 x safe-control-gym's (was theirs). Since
@@ -132,6 +133,11 @@ ACTION_MEAN_DEGREE = 2
 #: W missed the true term by up to 0.0054 on random valid states (coverage 0.939 at k_delta 2 for one data seed of
 #: 20); with this floor W is unchanged near the data and about three times wider far from it (coverage 1.0)
 MIN_NOISE_FRACTION = 0.005
+#: gradient steps per environment step (`agent.gradient_steps`) for every algorithm: a run of 100 episodes is 12,500
+#: steps (the pendulum's 150 are 30,000), and DDPG-SOSP's agents leave the plateau where they push the cart against
+#: the set's edge after about 6,000 updates whatever the exploration (about episode 50 with one step per step,
+#: 15-24 with four; docs/results.md, "Cart-pole")
+GRADIENT_STEPS = 4
 
 
 @register_system("cartpole", "sosrl/SafeCartPole-v0")
@@ -343,12 +349,13 @@ class CartPoleSystem(ControlAffineSystem):
     @classmethod
     def preset_overrides(cls, algo: str) -> dict:
         """Run-config keys of this system: the force gain's degree (ACTION_MEAN_DEGREE), the relative noise floor
-        (MIN_NOISE_FRACTION) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
+        (MIN_NOISE_FRACTION), the agent's gradient steps per environment step (GRADIENT_STEPS) and, for DDPG-SOSP, the 4-D grid of the re-synthesis' model bound (BOUND_GRID) with re-synthesis off by default: the 4-D synthesis for the learned model does not certify a barrier yet (its first step comes
         back infeasible after 3-4 minutes per attempt), so DDPG-SOSP filters with the `admissible-planes` preset
         and counts every step it cannot certify (`--set barrier.resynthesize=true` tries the synthesis)."""
         out = {
             "model.action_mean_degree": ACTION_MEAN_DEGREE,
             "model.min_noise_fraction": MIN_NOISE_FRACTION,
+            "agent.gradient_steps": GRADIENT_STEPS,
             # 1.5 x the force box: the bound its published results were measured with (the default is the box)
             "compensator.max_output": 15.0,
         }
