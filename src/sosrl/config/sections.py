@@ -40,10 +40,11 @@ class AgentConfig:
     observation) or "state" (the true state), each component divided by `observation_scale` (empty:
     unscaled). `target_policy_noise`, `target_noise_clip` (TD3 only): the standard deviation and the clip of
     the target policy's smoothing noise, in the same normalised action units as `noise_sigma` (SB3's 0.2 and
-    0.5 by default; a system whose useful actions are a small part of its action box sets them in its own
-    `preset_overrides`, as car-following does).
+    0.5 by default; a system whose useful actions are a small part of its action box may set them in its own
+    `preset_overrides`: no shipped system does, since on car-following they made no difference beyond a seed's
+    noise, docs/results.md).
 
-    kind: the algorithm, "ddpg", "td3" or "sac" (TD3 and SAC keep SB3's defaults for their own settings).
+    kind: the algorithm, "ddpg", "td3" or "sac" (TD3 and SAC keep SB3's defaults for their other settings).
     actor_layers, critic_layers: hidden layer sizes of the actor and the critic. actor_lr, critic_lr: their
     Adam learning rates. tau: the target networks' soft-update rate. gamma: the discount factor. batch_size,
     buffer_size: SB3's minibatch and replay buffer sizes. learning_starts: environment steps before the first

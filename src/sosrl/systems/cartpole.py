@@ -135,8 +135,8 @@ ACTION_MEAN_DEGREE = 2
 MIN_NOISE_FRACTION = 0.005
 #: gradient steps per environment step (`agent.gradient_steps`) for every algorithm: a run of 100 episodes is 12,500
 #: steps (the pendulum's 150 are 30,000), and DDPG-SOSP's agents leave the plateau where they push the cart against
-#: the set's edge after about 6,000 updates whatever the exploration (about episode 50 with one step per step,
-#: 15-24 with four; docs/results.md, "Cart-pole")
+#: the set's edge after about 6,000 updates whatever the exploration (episodes 46-78 with one step per step,
+#: 14-24 with four; docs/results.md, "Cart-pole")
 GRADIENT_STEPS = 4
 
 
