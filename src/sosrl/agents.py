@@ -92,6 +92,9 @@ class _SafeLayerMixin:
     replay_proposal: bool = False
     proposal_penalty: float = 0.0
     reward_scale: float = 1.0
+    #: the actuator box's edges in the agent's normalised action units (1 / agent.action_scale): the applied
+    #: actions stored in the replay buffer are clipped there, not at the agent's own [-1, 1]
+    replay_limit: float | np.ndarray = 1.0
     #: called before each environment step is collected: the consistent point between two steps, when the
     #: previous transition is stored and trained on, where the runner does its between-episode work
     step_hook = None
@@ -119,7 +122,7 @@ class _SafeLayerMixin:
         excited = any(info.get("excited") for info in infos)
         # an excitation step (sosrl.excitation): the agent's action was not used; the applied one is stored
         kind = "applied_minus_compensator" if excited else self.replay_action
-        stored = replay_buffer_action(kind, self.policy.scale_action, buffer_action, infos)
+        stored = replay_buffer_action(kind, self.policy.scale_action, buffer_action, infos, self.replay_limit)
         if self.replay_proposal and not excited:
             if len(infos) != 1:
                 raise ValueError(f"agent.replay_proposal needs a single environment, got {len(infos)}")
@@ -135,8 +138,11 @@ class _SafeLayerMixin:
         super()._store_transition(replay_buffer, stored, new_obs, reward, dones, infos)
 
 
-def replay_buffer_action(kind: str, scale_action, buffer_action: np.ndarray, infos: list[dict]) -> np.ndarray:
-    """The (scaled, clipped to [-1, 1]) action to store for `kind` (see the module docstring)."""
+def replay_buffer_action(
+    kind: str, scale_action, buffer_action: np.ndarray, infos: list[dict], limit: float | np.ndarray = 1.0
+) -> np.ndarray:
+    """The action to store for `kind` (see the module docstring), in the agent's normalised units and clipped to
+    `+-limit` there (1: the agent's own box; with agent.action_scale the actuator box, 1 / action_scale)."""
     if kind == "agent":
         return buffer_action
     if kind == "applied":
@@ -148,7 +154,7 @@ def replay_buffer_action(kind: str, scale_action, buffer_action: np.ndarray, inf
     else:
         raise ValueError(f"agent.replay_action must be agent, applied or applied_minus_compensator; got {kind!r}")
     scaled = scale_action(np.array(actions, dtype=np.float32))
-    return np.clip(scaled, -1.0, 1.0).astype(np.float32)
+    return np.clip(scaled, -limit, limit).astype(np.float32)
 
 
 class SafeDDPG(_SafeLayerMixin, DDPG):
@@ -206,6 +212,7 @@ def set_replay(agent, cfg) -> None:
     agent.replay_action = cfg.replay_action
     agent.replay_proposal, agent.proposal_penalty = cfg.replay_proposal, cfg.proposal_penalty
     agent.reward_scale = cfg.reward_scale
+    agent.replay_limit = 1.0 / np.asarray(cfg.action_scale, dtype=np.float64) if cfg.action_scale else 1.0
 
 
 class EndEpisodeCallback(BaseCallback):

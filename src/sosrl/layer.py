@@ -28,7 +28,8 @@ The reward handed to the agent may be shaped for training only: `k (r_t - c ||a_
 keep the environment's own reward, which is what every reported return sums.
 
 `ObservationFeatures` chooses what the agent observes: the env's own observation or the true state,
-optionally divided component-wise by a scale.
+optionally divided component-wise by a scale. `ProposalBox` narrows the box the agent proposes in (its normalised
+output then spans the part of the actuator box that is of use) and passes its actions on unchanged.
 """
 
 from __future__ import annotations
@@ -289,3 +290,31 @@ class ObservationFeatures(gym.ObservationWrapper):
     def observation(self, observation):
         x = observation if self.features == "env" else self.env.unwrapped.state
         return (np.asarray(x, float).reshape(-1) / self.scale).astype(np.float32)
+
+
+class ProposalBox(gym.Wrapper):
+    """The agent's action box: the wrapped env's box centre +- `scale` times its half-width (`scale`: one fraction in
+    (0, 1] for every component or one per component). Actions pass through unchanged: the layer below filters them
+    and may apply any action of the actuator box.
+
+    >>> import sosrl
+    >>> env = ProposalBox(sosrl.make_safe_env("car-following", filter="none"), [0.1])
+    >>> env.action_space.low.tolist(), env.action_space.high.tolist()
+    ([-10.0], [10.0])
+    """
+
+    def __init__(self, env: gym.Env, scale):
+        super().__init__(env)
+        low, high = np.asarray(env.action_space.low, float), np.asarray(env.action_space.high, float)
+        s = np.asarray(scale, float).reshape(-1)
+        if s.size == 1:
+            s = np.full(low.size, s[0])
+        if s.size != low.size:
+            raise ValueError(f"agent.action_scale has {s.size} entries, the action has {low.size} components")
+        if not np.all((s > 0) & (s <= 1)):
+            raise ValueError(f"agent.action_scale must hold fractions in (0, 1], got {s.tolist()}")
+        self.scale = s
+        centre, half = 0.5 * (low + high), 0.5 * (high - low)
+        self.action_space = gym.spaces.Box(
+            (centre - s * half).astype(np.float32), (centre + s * half).astype(np.float32), dtype=np.float32
+        )

@@ -153,7 +153,7 @@ def make_safe_env(system_id: str = "pendulum", filter: str = "sos", **options) -
     (seeds the GPs and the compensator; the env's starts come from `reset(seed=...)`) and `recipe`; they
     are resolved by `sosrl.config.make_config`, so an unknown key or a bad value raises its
     ValueError. The agent-side keys (`agent.*` other than `observation`, `observation_scale`,
-    `intervention_penalty`, `reward_scale`) have no effect here: the agent is the caller's.
+    `action_scale`, `intervention_penalty`, `reward_scale`) have no effect here: the agent is the caller's.
     """
     return SafeEnv(safe_env_config(system_id, filter, options, "make_safe_env"))
 

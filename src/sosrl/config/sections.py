@@ -38,7 +38,12 @@ class AgentConfig:
     minus `proposal_penalty` * ||a_CBF||^2 (the shield's punished proposal: the critic learns what proposing
     an unsafe action leads to, instead of extrapolating from actions it never saw applied). `observation`: what the agent sees, "env" (the env's own
     observation) or "state" (the true state), each component divided by `observation_scale` (empty:
-    unscaled). `target_policy_noise`, `target_noise_clip` (TD3 only): the standard deviation and the clip of
+    unscaled). `action_scale` (empty: the whole action box): the agent proposes in the box's centre +- this
+    fraction of its half-width, one entry for every component or one per component, each in (0, 1]; the filter
+    still applies any action of the actuator box, and the replay buffer stores applied actions in the agent's
+    normalised units (so up to 1 / action_scale). A system whose useful actions are a small part of its box sets it
+    in its `preset_overrides` (the agent's normalised output then spans them, and `noise_sigma` is in the same
+    units). `target_policy_noise`, `target_noise_clip` (TD3 only): the standard deviation and the clip of
     the target policy's smoothing noise, in the same normalised action units as `noise_sigma` (SB3's 0.2 and
     0.5 by default; a system whose useful actions are a small part of its action box may set them in its own
     `preset_overrides`: no shipped system does, since on car-following they made no difference beyond a seed's
@@ -76,6 +81,7 @@ class AgentConfig:
     proposal_penalty: float = 0.0
     observation: str = "env"
     observation_scale: tuple[float, ...] = ()
+    action_scale: tuple[float, ...] = ()  # fractions of the action box's half-width (empty: the whole box)
     target_policy_noise: float = 0.2  # TD3 only, in the normalised action units
     target_noise_clip: float = 0.5  # TD3 only, in the normalised action units
     torch_threads: int = 1
@@ -119,6 +125,10 @@ class AgentConfig:
             raise ValueError(
                 f"agent.observation_scale must be a list of positive finite numbers (or empty), "
                 f"got {list(self.observation_scale)}"
+            )
+        if any(not 0 < x <= 1 for x in self.action_scale):
+            raise ValueError(
+                f"agent.action_scale must be a list of fractions in (0, 1] (or empty), got {list(self.action_scale)}"
             )
 
 

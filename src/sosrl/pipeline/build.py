@@ -13,7 +13,7 @@ from sosrl.compensator import Compensator
 from sosrl.config import RunConfig
 from sosrl.filters import make_filter
 from sosrl.grids import grid_points
-from sosrl.layer import ObservationFeatures, SafetyLayer
+from sosrl.layer import ObservationFeatures, ProposalBox, SafetyLayer
 from sosrl.models.learned import LearnedModel, default_gp, prior_scale
 
 
@@ -63,7 +63,8 @@ def build_env(cfg: RunConfig):
     """Construct env, model, filter, compensator, layer and the agent-facing env from a validated config.
 
     Returns `(env, system, model, filter, compensator, layer, agent_env)`: `env` the unwrapped plant env,
-    `layer` the SafetyLayer around it, `agent_env` the layer or its ObservationFeatures (what an agent steps).
+    `layer` the SafetyLayer around it, `agent_env` what an agent steps (the layer, or the layer in its ProposalBox
+    and ObservationFeatures).
     """
     env = make_plant(cfg)
     system = env.system
@@ -99,7 +100,7 @@ def make_plant(cfg: RunConfig) -> Any:
 
 def wrap_plant(cfg: RunConfig, env, flt, comp) -> tuple[SafetyLayer, gym.Env]:
     """The SafetyLayer of a config around the plant `env` with the filter and compensator given, and the env an agent
-    steps (the layer or its ObservationFeatures)."""
+    steps (the layer, or the layer in its ProposalBox and ObservationFeatures)."""
     layer = SafetyLayer(
         env,
         flt,
@@ -109,8 +110,10 @@ def wrap_plant(cfg: RunConfig, env, flt, comp) -> tuple[SafetyLayer, gym.Env]:
         reward_scale=cfg.agent.reward_scale,
     )
     agent_env: gym.Env = layer
+    if cfg.agent.action_scale:
+        agent_env = ProposalBox(agent_env, cfg.agent.action_scale)
     if cfg.agent.observation != "env" or cfg.agent.observation_scale:
-        agent_env = ObservationFeatures(layer, cfg.agent.observation, cfg.agent.observation_scale)
+        agent_env = ObservationFeatures(agent_env, cfg.agent.observation, cfg.agent.observation_scale)
     return layer, agent_env
 
 
