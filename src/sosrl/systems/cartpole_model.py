@@ -3,8 +3,7 @@ over the pole's parameter box (the equations, the remainder and the prior: sosrl
 
 from __future__ import annotations
 
-import dataclasses
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -17,7 +16,7 @@ if TYPE_CHECKING:
     from sosrl.systems.cartpole import CartPoleSystem
 
 #: the prior's sampled range per parameter set (`CartPoleSystem.residual_prior`)
-_PRIOR: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+_PRIOR: dict[Any, tuple[np.ndarray, np.ndarray]] = {}
 #: safety factor of the dense bound of a dropped (not interpolated) term
 DROPPED_TERM_SAFETY = 1.1
 #: evaluation points of such a bound
@@ -104,7 +103,7 @@ def cartpole_prior(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
     """The sampled range (k,), (k,) of the unknown term over the model box, the force box and the parameter box
     (`CartPoleSystem.residual_prior`), cached per parameter set."""
     p = system.params
-    key = dataclasses.astuple(p)
+    key = p  # a frozen dataclass of numbers: hashable, and hashed in a microsecond (astuple took 40 us per step)
     if key in _PRIOR:
         return _PRIOR[key]
     n_pole, n_force, n_param = system.PRIOR_GRID
