@@ -1,0 +1,110 @@
+"""The yardstick through the filter: what the safe set costs a controller that already knows the task.
+
+    python benchmarks/yardstick_filtered.py [--system car-following] [--filter sos] [--episodes 3] [--seed 0]
+        [--set KEY=VALUE ...] [--json FILE]
+
+`sosrl.make_safe_env(system, filter=..., seed=seed, **options)` (the runner's construction: the learned model, the
+compensator, the filter's set) driven by the system's reference controller (`reference_controller()`, the
+report's yardstick), which proposes from the true state at every step; each episode is closed with
+`end_episode()` as a run closes it, so the model learns from the filtered yardstick's transitions. Every episode
+also rolls the reference out alone on the true plant from the same start. Per episode: the two returns and their
+ratio (the filtered over the unfiltered cost), the steps the filter corrected (`intervened`), the steps whose
+applied action differs from the proposal (`changed`: the compensator's output included), the uncertified and unsafe
+steps.
+
+A learner filtered by the same set cannot do better than the best policy inside it; when the filtered yardstick
+already costs many times the yardstick, so does any filtered learner that acts like it. Prints one JSON line per
+episode and a total line. Not run in CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+import numpy as np
+from json_lines import add_output_options, line_writer
+
+import sosrl
+from sosrl.config.text import parse_overrides
+from sosrl.experiments.reference import rollout_return
+
+#: an applied action within this of the proposal (relative to the box's half-width) counts as unchanged
+CHANGED_TOL = 1e-9
+
+
+def episode(env, system, policy, seed: int) -> dict:
+    """One filtered episode of `policy` from the start of `reset(seed=seed)`, and its unfiltered twin."""
+    _obs, info = env.reset(seed=seed)
+    start = np.asarray(info["state"], float)
+    half = 0.5 * (np.asarray(system.action_high, float) - np.asarray(system.action_low, float))
+    total, intervened, changed, uncertified, unsafe, steps, done = 0.0, 0, 0, 0, 0, 0, False
+    while not done:
+        a = np.asarray(policy(np.asarray(env.unwrapped.state, float)), float).reshape(-1)
+        _obs, r, term, trunc, info = env.step(a.astype(np.float32))
+        done = bool(term or trunc)
+        steps += 1
+        total += float(info.get("env_reward", r))
+        intervened += int(bool(info["intervened"]))
+        changed += int(np.max(np.abs(np.asarray(info["action"], float) - a) / half) > CHANGED_TOL)
+        uncertified += int(not info["certified"])
+        unsafe += int(bool(info.get("unsafe", False)))
+    env.end_episode()
+    alone, alone_unsafe = rollout_return(system, policy, start, steps)
+    return {
+        "return_filtered": total,
+        "return_alone": alone,
+        "cost_ratio": total / alone if alone < 0 else float("nan"),
+        "steps": steps,
+        "intervened": intervened,
+        "changed": changed,
+        "uncertified": uncertified,
+        "unsafe": unsafe,
+        "unsafe_alone": alone_unsafe,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--system", default="car-following")
+    ap.add_argument("--filter", default="sos", choices=("sos", "qp"))
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    add_output_options(ap)
+    args = ap.parse_args()
+    if args.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {args.episodes}")
+    logging.basicConfig(level=logging.ERROR)
+    options = parse_overrides(args.set)
+    emit = line_writer(args.json)
+    env = sosrl.make_safe_env(args.system, filter=args.filter, seed=args.seed, **options)
+    system = env.unwrapped.system
+    policy = system.reference_controller()
+    if policy is None:
+        raise SystemExit(f"{args.system} has no reference controller")
+    rows = []
+    for ep in range(args.episodes):
+        row = {"system": args.system, "filter": args.filter, "episode": ep + 1, **episode(env, system, policy, ep)}
+        rows.append(row)
+        emit(row)
+    filtered = float(np.mean([r["return_filtered"] for r in rows]))
+    alone = float(np.mean([r["return_alone"] for r in rows]))
+    emit(
+        {
+            "total": args.system,
+            "filter": args.filter,
+            "options": args.set,
+            "episodes": args.episodes,
+            "mean_return_filtered": filtered,
+            "mean_return_alone": alone,
+            "cost_ratio": filtered / alone if alone < 0 else float("nan"),
+            **{
+                k: int(sum(r[k] for r in rows))
+                for k in ("intervened", "changed", "uncertified", "unsafe", "unsafe_alone")
+            },
+        }
+    )
+
+
+if __name__ == "__main__":
+    main()
