@@ -7,6 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 from sosrl.barriers import load_preset
 from sosrl.systems import CartPoleParams, CartPoleSystem, make_system
+from sosrl.systems.cartpole_sets import ADMISSIBLE_GAMMA
 
 EXACT = 1e-12
 #: unit ball in 4-D over the cube [-1, 1]^4: (pi^2 / 2) / 16
@@ -229,7 +230,7 @@ def test_admissible_planes_are_robustly_invariant_for_the_linear_nominal_model(r
     sysm = CartPoleSystem()
     p = sysm.params
     b = load_preset("admissible-planes", sysm)
-    assert b.degree == 1 and b.gamma == 1.0 and len(b.polynomials) > 8
+    assert b.degree == 1 and b.gamma == ADMISSIBLE_GAMMA and len(b.polynomials) > 8
     lo, hi = sysm.start_box
     corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(4, -1).T
     assert np.all(b.contains(corners))
@@ -251,6 +252,39 @@ def test_admissible_planes_are_robustly_invariant_for_the_linear_nominal_model(r
     # a disturbance bound too large for any robust set is refused by name
     with pytest.raises(ValueError, match="exhausts a constraint"):
         make_system("cartpole", {"invariant_w_bar": 0.05}).admissible_halfplanes()
+
+
+#: at the preset's rate the linear nominal model's LQR action meets `h_i(s+) >= (1 - rate) h_i(s)` on every plane,
+#: for every corner of the disturbance box, at this share of the set's states at least (20,000 samples: 0.998)
+RATE_FEASIBLE_SHARE = 0.995
+
+
+def test_the_admissible_planes_rate_is_met_by_the_lqr_action_almost_everywhere(rng):
+    """The preset's rate 0.8 gives up the guarantee of rate 1 (met at every state: the set is invariant) at a few
+    states near its corners only; exact arithmetic on the linear nominal model is the oracle."""
+    from sosrl.control import dlqr
+
+    sysm = CartPoleSystem()
+    p = sysm.params
+    H, b = sysm.admissible_halfplanes()
+    A, B = sysm.nominal_linearization()
+    K, _ = dlqr(A, B, np.eye(4), np.array([[p.invariant_lqr_r]]))
+    E = sysm.uncertainty_directions[:, :2]
+    X = rng.uniform(-p.limits, p.limits, (400_000, 4))
+    X = X[np.all(b >= X @ H.T, axis=1)][:20_000]
+    h = b[None, :] - X @ H.T
+    corners = p.invariant_w_bar * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]], float)
+
+    def met(rate: float) -> np.ndarray:
+        ok = np.ones(len(X), bool)
+        for w in corners:
+            after = b[None, :] - (X @ (A - B @ K).T + w @ E.T) @ H.T
+            ok &= np.all(after >= (1.0 - rate) * h - 1e-12, axis=1)
+        return ok
+
+    assert met(1.0).all()
+    share = met(ADMISSIBLE_GAMMA).mean()
+    assert RATE_FEASIBLE_SHARE <= share < 1.0  # not everywhere: rate 0.8 is a choice, not a certificate
 
 
 def test_the_admissible_planes_are_read_back_from_the_cache_folder(tmp_path, monkeypatch, caplog):

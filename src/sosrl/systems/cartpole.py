@@ -64,8 +64,10 @@ Episode metrics `max_abs_<state>` for the four coordinates; QP half-planes: the 
   (0.015): `{H s <= b}`, 168 planes
   from linear programs (`sosrl.control.robust_admissible_set`), 0.316 of the box. Every state of it has an
   action (the LQR law's) that keeps the *linear nominal* model inside for every such disturbance, so a
-  one-step condition at rate 1 on its planes is never void there for that model; for the learned model the
-  filter certifies each step, and where it cannot the step is counted. It is not a certificate for the true
+  one-step condition at rate 1 on its planes is never void there for that model. Its rate is 0.8
+  (`cartpole_sets.ADMISSIBLE_GAMMA`: at 1 the filter rides the boundary into corners with no certifiable action;
+  at 0.8 the LQR law meets the condition at 99.8% of the set's states); for the learned model the filter
+  certifies each step, and where it cannot the step is counted. It is not a certificate for the true
   plant (0.4% of 20,000 sampled states of it leave it, 0.3% the constraint set, within 125 steps under that
   law on the true plant; 0.7% with the former one-step plant).
 * A much larger set certified for a *learned* model, not a preset: `sosrl.barriers.polytope.certified_polytope`
@@ -86,7 +88,8 @@ re-synthesis' model bound `barrier.bound_grid = [11, 11, 11, 11]`.
 ## Version history
 * v0: first version. Since the admissible-planes preset: start box 0.7 x safe-control-gym's (was theirs). Since
   the parameter-box prior: the plant in 40 sub-steps of 1 ms (was one step), four uncertainty directions (were
-  the two velocity increments), the prior from the pole's parameter box (was `model.prior_bound` 0.25).
+  the two velocity increments), the prior from the pole's parameter box (was `model.prior_bound` 0.25). Since the
+  preset's rate: `admissible-planes` decays at 0.8 (was 1).
 
 >>> import gymnasium as gym, sosrl
 >>> env = gym.make("sosrl/SafeCartPole-v0")

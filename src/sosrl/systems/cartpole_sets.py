@@ -20,6 +20,12 @@ if TYPE_CHECKING:
 _ADMISSIBLE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 #: part of the preset's disk-cache key: raise it when the construction changes
 ADMISSIBLE_CACHE_VERSION = 1
+#: the preset's decay rate, `h_i(s+) >= (1 - rate) h_i(s)` on every plane. At rate 1 the linear nominal model's LQR
+#: action meets the condition at every state of the set, but the filter then rides the set's boundary into corners
+#: where no action of the box is certifiable for the learned model (3 unsafe steps in 5 seeds x 100 episodes); at
+#: 0.8 the LQR action meets it at 99.8% of sampled states for every corner of the disturbance box, and the same
+#: runs had 0 unsafe and 0 uncertified steps after episode 1 (docs/results.md, "The admissible planes' rate")
+ADMISSIBLE_GAMMA = 0.8
 
 
 def admissible_halfplanes(system: CartPoleSystem) -> tuple[np.ndarray, np.ndarray]:
@@ -61,12 +67,12 @@ def lqr_admissible_set(
 
 
 def admissible_preset(system: CartPoleSystem) -> dict:
-    """The admissible-planes preset as barrier-file JSON (rate 1 on its planes)."""
+    """The admissible-planes preset as barrier-file JSON (rate ADMISSIBLE_GAMMA on its planes)."""
     H, b = system.admissible_halfplanes()
     p = system.params
     return {
         "name": "admissible-planes",
-        "gamma": 1.0,
+        "gamma": ADMISSIBLE_GAMMA,
         "polynomials": [q.to_json() for q in halfplanes(H, b, system.state_names)],
         "certified_for": {
             "note": "fixed preset: the robust admissible set of the nominal model's "
