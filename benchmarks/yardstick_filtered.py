@@ -1,7 +1,7 @@
 """The yardstick through the filter: what the safe set costs a controller that already knows the task.
 
     python benchmarks/yardstick_filtered.py [--system car-following] [--filter sos] [--episodes 3] [--seed 0]
-        [--set KEY=VALUE ...] [--json FILE]
+        [--in-set] [--set KEY=VALUE ...] [--json FILE]
 
 `sosrl.make_safe_env(system, filter=..., seed=seed, **options)` (the runner's construction: the learned model, the
 compensator, the filter's set) driven by the system's reference controller (`reference_controller()`, the
@@ -13,8 +13,11 @@ applied action differs from the proposal (`changed`: the compensator's output in
 steps.
 
 A learner filtered by the same set cannot do better than the best policy inside it; when the filtered yardstick
-already costs many times the yardstick, so does any filtered learner that acts like it. Prints one JSON line per
-episode and a total line. Not run in CI.
+already costs many times the yardstick, so does any filtered learner that acts like it. `--in-set` (a reference
+controller that takes a `barrier`: car-following's planner) also plans inside the filter's set: the reference's
+plan that keeps the set's one-step conditions on the true plant at every step (what every certified step of a
+filtered controller satisfies), rolled out from each episode's start; its cost over the reference's is what the set
+itself costs, before any uncertainty. Prints one JSON line per episode and a total line. Not run in CI.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ def episode(env, system, policy, seed: int) -> dict:
         "uncertified": uncertified,
         "unsafe": unsafe,
         "unsafe_alone": alone_unsafe,
+        "_start": start,
     }
 
 
@@ -70,6 +74,7 @@ def main() -> None:
     ap.add_argument("--filter", default="sos", choices=("sos", "qp"))
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--in-set", action="store_true", help="also plan inside the filter's set (module docstring)")
     add_output_options(ap)
     args = ap.parse_args()
     if args.episodes < 1:
@@ -82,9 +87,18 @@ def main() -> None:
     policy = system.reference_controller()
     if policy is None:
         raise SystemExit(f"{args.system} has no reference controller")
+    inside = None
+    if args.in_set:
+        try:
+            inside = type(policy)(system, barrier=env.safety_filter.barrier)
+        except TypeError:
+            raise SystemExit(f"{args.system}'s reference controller does not plan inside a set") from None
     rows = []
     for ep in range(args.episodes):
         row = {"system": args.system, "filter": args.filter, "episode": ep + 1, **episode(env, system, policy, ep)}
+        start = row.pop("_start")
+        if inside is not None:
+            row["return_in_set"], _ = rollout_return(system, inside, start, row["steps"])
         rows.append(row)
         emit(row)
     filtered = float(np.mean([r["return_filtered"] for r in rows]))
@@ -98,6 +112,11 @@ def main() -> None:
             "mean_return_filtered": filtered,
             "mean_return_alone": alone,
             "cost_ratio": filtered / alone if alone < 0 else float("nan"),
+            **(
+                {}
+                if inside is None
+                else {"cost_ratio_in_set": float(np.mean([r["return_in_set"] for r in rows])) / alone}
+            ),
             **{
                 k: int(sum(r[k] for r in rows))
                 for k in ("intervened", "changed", "uncertified", "unsafe", "unsafe_alone")

@@ -203,3 +203,60 @@ def test_a_reproduction_of_car_following_reports_the_yardstick(tmp_path):
     text = render_report(summarize_reproduction(root), root=root)
     assert "The yardstick is the **true-plant plan over the rest of the episode (convex-concave QP)**" in text
     assert "Method: from each state, car 4's actions" in text and "Over every rollout: min_gap 2.99" in text
+
+
+# -- the best plan inside a filter's set --------------------------------------------------------------------------
+#: the plan inside the SOS filter's default set from the standard start (its one-step conditions on the true plant),
+#: measured by the test below; a convex-concave procedure over Clarabel's QPs, as the yardstick's
+IN_SET_COST = 1084.3
+IN_SET_TOL = 1.0
+#: the conditions hold with the planner's safety margin, less the QPs' tolerance
+CONDITION_TOL = 1e-6
+
+
+def _conditions(barrier, start, states):
+    """The oracle: `h_i(s+) - (1 - rate_i) h_i(s)` along the true plant's states, each polynomial evaluated here."""
+    X = np.vstack([np.asarray(start, float)[None, :], states])
+    H = np.column_stack([p.evaluate(X) for p in barrier.polynomials])
+    return H[1:] - (1.0 - barrier.rates)[None, :] * H[:-1]
+
+
+def test_the_plan_inside_the_sos_set_keeps_its_conditions_and_costs_more_than_the_yardstick():
+    from sosrl.barriers.presets import load_preset
+
+    system = make_system("car-following")
+    barrier = load_preset("default", system).with_walls(system.constraints)
+    start = system.sample_start(np.random.default_rng(0))
+    alone = CarFollowingPlanner(system).plan(start)
+    inside = CarFollowingPlanner(system, barrier=barrier).plan(start)
+    assert _conditions(barrier, start, alone.states).min() < -0.1  # the yardstick leaves the set's conditions
+    assert _conditions(barrier, start, inside.states).min() >= -CONDITION_TOL
+    assert inside.safe and inside.method == "cost"
+    assert inside.cost == pytest.approx(IN_SET_COST, abs=IN_SET_TOL)
+    assert inside.cost > 2.5 * alone.cost
+
+
+def test_a_set_the_yardstick_keeps_leaves_its_plan_as_it_is():
+    from sosrl.barriers.presets import load_preset
+
+    system = make_system("car-following", {"headway_s": 0.05})
+    barrier = load_preset("default", system).with_walls(system.constraints)
+    start = system.sample_start(np.random.default_rng(0))
+    alone = CarFollowingPlanner(system).plan(start)
+    inside = CarFollowingPlanner(system, barrier=barrier).plan(start)
+    assert _conditions(barrier, start, alone.states).min() > 0.0
+    np.testing.assert_allclose(inside.actions, alone.actions, atol=1e-4)
+    assert inside.cost == pytest.approx(alone.cost, rel=1e-6)
+
+
+def test_a_barrier_of_degree_two_is_refused_by_the_planner():
+    from sosrl.barriers import PolynomialBarrier
+    from sosrl.polynomial import Polynomial
+
+    system = make_system("car-following")
+    n = system.state_dim
+    square = Polynomial.from_terms(
+        {tuple([0] * n): 1.0, tuple(2 * (j == 0) for j in range(n)): -1.0}, tuple(system.state_names)
+    )
+    with pytest.raises(ValueError, match="planes only, got a barrier of degree 2"):
+        CarFollowingPlanner(system, barrier=PolynomialBarrier((square,), 1.0))

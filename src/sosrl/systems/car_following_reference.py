@@ -73,8 +73,21 @@ class CarFollowingPlanner:
         "the plan"
     )
 
-    def __init__(self, system):
+    def __init__(self, system, barrier=None):
+        """`barrier` (optional, a PolynomialBarrier of degree 1, e.g. the SOS filter's set): the plan also keeps its
+        one-step conditions `h_i(s+) >= (1 - rate_i) h_i(s)` on the true plant at every step (what a filtered
+        controller's certified steps satisfy: `sosrl.filters`), for the best plan inside that set."""
         self.system = system
+        self.planes = None
+        if barrier is not None:
+            if barrier.degree > 1:
+                raise ValueError(
+                    f"the planner keeps the conditions of planes only, got a barrier of degree {barrier.degree}"
+                )
+            n = system.state_dim
+            h0 = np.asarray(barrier.values(np.zeros((1, n))), float)[0]
+            G = np.asarray(barrier.values(np.eye(n)), float) - h0[None, :]  # (n, P): exact for planes
+            self.planes = (h0, G.T, 1.0 - np.asarray(barrier.rates, float))
         p = system.params
         self.dt, self.kd = float(p.dt), float(p.damping)
         self.umax = float(p.max_accel)
@@ -109,7 +122,8 @@ class CarFollowingPlanner:
     # -- the plan ------------------------------------------------------------------------------------
     def _linear_response(self, s: np.ndarray, N: int):
         """Car 4's post-step position and speed, `free + G u` (G (N, N) lower triangular), its pre-step speed
-        `y0 + Gy u`, and cars 3 and 5's post-step positions (N,), from the true plant with car 4 at u = 0."""
+        `y0 + Gy u`, cars 3 and 5's post-step positions (N,) and every post-step state (N, n), from the true plant
+        with car 4 at u = 0."""
         sysm = self.system
         X = np.empty((N, len(s)))
         x = s[None, :]
@@ -128,7 +142,7 @@ class CarFollowingPlanner:
                 Gv[t, j], Gp[t, j] = v, pos
         y0 = np.r_[s[idx["v4"]], X[:-1, idx["v4"]]]
         Gy = np.vstack([np.zeros((1, N)), Gv[:-1]])
-        return X[:, idx["p4"]], Gp, X[:, idx["v4"]], Gv, y0, Gy, X[:, idx["p3"]], X[:, idx["p5"]]
+        return X[:, idx["p4"]], Gp, X[:, idx["v4"]], Gv, y0, Gy, X[:, idx["p3"]], X[:, idx["p5"]], X
 
     def plan(self, state) -> Plan:
         """The plan from `state` over the rest of the episode (module docstring)."""
@@ -137,9 +151,10 @@ class CarFollowingPlanner:
             raise ValueError(f"state must be {self.system.state_dim} finite values, got {np.asarray(state).tolist()}")
         N = self.horizon(s)
         lin = self._linear_response(s, N)
+        rows = None if self.planes is None else self._set_rows(s, lin, N)
         margin = SAFETY_MARGIN
         for _ in range(4):
-            u, iterations = self._minimise_cost(lin, N, margin)
+            u, iterations = self._minimise_cost(lin, N, margin, rows)
             if u is None:
                 break
             plan = self._check(s, u, iterations, "cost")
@@ -183,13 +198,29 @@ class CarFollowingPlanner:
 
     def _gap_rows(self, lin, N: int):
         """The front and back gaps as `c + D u` (2N rows)."""
-        p4, Gp, _, _, _, _, p3, p5 = lin
+        p4, Gp, _, _, _, _, p3, p5, _ = lin
         return np.r_[p3 - p4, p4 - p5], np.vstack([-Gp, Gp])
 
-    def _minimise_cost(self, lin, N: int, margin: float):
-        """The convex-concave procedure (module docstring); (actions, iterations), or (None, 0) when the hard
-        gap constraint is infeasible."""
-        _, _, _, _, y0, Gy, _, _ = lin
+    def _set_rows(self, s: np.ndarray, lin, N: int) -> tuple[np.ndarray, np.ndarray]:
+        """The barrier's one-step conditions along the plan as `A u >= lb` (P N rows): `h(s_{t+1}) - k h(s_t) >= 0`
+        with `h(x) = h0 + G x`, `k = 1 - rate`, car 4's post-step position and speed linear in u."""
+        assert self.planes is not None
+        h0, G, k = self.planes
+        _, Gp, _, Gv, _, _, _, _, X = lin
+        idx = {n: i for i, n in enumerate(self.system.state_names)}
+        gp, gv = G[:, idx["p4"]], G[:, idx["v4"]]  # (P,)
+        h_free = h0[None, :] + X @ G.T  # (N, P): h of the post-step states with car 4 at u = 0
+        J = gp[None, :, None] * Gp[:, None, :] + gv[None, :, None] * Gv[:, None, :]  # (N, P, N): d h_t / d u
+        before_free = np.vstack([(h0 + G @ s)[None, :], h_free[:-1]])
+        before_J = np.concatenate([np.zeros((1, *J.shape[1:])), J[:-1]], axis=0)
+        A = J - k[None, :, None] * before_J
+        lb = -(h_free - k[None, :] * before_free)
+        return A.reshape(-1, N), lb.reshape(-1)
+
+    def _minimise_cost(self, lin, N: int, margin: float, rows=None):
+        """The convex-concave procedure (module docstring), with the barrier's conditions `rows` (`_set_rows`) when
+        given; (actions, iterations), or (None, 0) when the hard constraints are infeasible."""
+        _, _, _, _, y0, Gy, _, _, _ = lin
         c, D = self._gap_rows(lin, N)
         alpha, dt = 1.0 - self.kd * self.dt, self.dt
         solver, options = ClarabelSolver(), SolverOptions()
@@ -200,6 +231,8 @@ class CarFollowingPlanner:
             np.hstack([D, np.eye(2 * N)]), self.reward_gap + margin - c, np.full(2 * N, np.inf), np.r_[u, sig]
         )
         prog.AddLinearCost(np.full(2 * N, self.slack_weight), 0.0, sig)
+        if rows is not None:
+            prog.AddLinearConstraint(rows[0], rows[1] + margin, np.full(len(rows[1]), np.inf), u)
         # alpha w_t y_t with y = y0 + Gy u: alpha/4 (w + y)^2 - alpha/4 (w - y)^2, the concave part linearised at
         # the previous plan (only the linear term changes between iterations)
         M = np.hstack([Gy, np.eye(N)])  # w + y = M [u; w] + y0
