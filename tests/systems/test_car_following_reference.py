@@ -212,6 +212,10 @@ IN_SET_COST = 1084.3
 IN_SET_TOL = 1.0
 #: the conditions hold with the planner's safety margin, less the QPs' tolerance
 CONDITION_TOL = 1e-6
+#: two plans of the same program up to constraints that do not bind: the convex-concave procedure stops at a relative
+#: change of 1e-5 and Clarabel's interior point solves to its tolerances (m/s^2; relative cost)
+SAME_PLAN_ATOL = 1e-3
+SAME_PLAN_RTOL = 1e-4
 
 
 def _conditions(barrier, start, states):
@@ -245,8 +249,8 @@ def test_a_set_the_yardstick_keeps_leaves_its_plan_as_it_is():
     alone = CarFollowingPlanner(system).plan(start)
     inside = CarFollowingPlanner(system, barrier=barrier).plan(start)
     assert _conditions(barrier, start, alone.states).min() > 0.0
-    np.testing.assert_allclose(inside.actions, alone.actions, atol=1e-4)
-    assert inside.cost == pytest.approx(alone.cost, rel=1e-6)
+    np.testing.assert_allclose(inside.actions, alone.actions, atol=SAME_PLAN_ATOL)
+    assert inside.cost == pytest.approx(alone.cost, rel=SAME_PLAN_RTOL)
 
 
 def test_a_barrier_of_degree_two_is_refused_by_the_planner():
