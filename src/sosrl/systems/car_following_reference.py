@@ -164,10 +164,11 @@ class CarFollowingPlanner:
         u = self._max_margin(lin, N)
         plan = self._check(s, u, 0, "max-margin")
         log.warning(
-            "car-following reference: no plan from t = %.3g s keeps car 4's gaps >= %g m; the max-margin plan "
-            "reaches %.4g m",
+            "car-following reference: no plan from t = %.3g s keeps car 4's gaps >= %g m%s; the max-margin plan "
+            "(gaps only) reaches %.4g m",
             s[self.system.state_names.index("t")],
             self.min_gap,
+            "" if self.planes is None else " and the barrier's conditions",
             plan.min_gap,
         )
         return plan
