@@ -36,8 +36,9 @@ from sosrl.experiments.reference import rollout_return
 CHANGED_TOL = 1e-9
 
 
-def episode(env, system, policy, seed: int) -> dict:
-    """One filtered episode of `policy` from the start of `reset(seed=seed)`, and its unfiltered twin."""
+def episode(env, system, policy, seed: int) -> tuple[dict, np.ndarray]:
+    """One filtered episode of `policy` from the start of `reset(seed=seed)` and its unfiltered twin: the counts and
+    the start."""
     _obs, info = env.reset(seed=seed)
     start = np.asarray(info["state"], float)
     half = 0.5 * (np.asarray(system.action_high, float) - np.asarray(system.action_low, float))
@@ -64,8 +65,7 @@ def episode(env, system, policy, seed: int) -> dict:
         "uncertified": uncertified,
         "unsafe": unsafe,
         "unsafe_alone": alone_unsafe,
-        "_start": start,
-    }
+    }, start
 
 
 def main() -> None:
@@ -95,8 +95,8 @@ def main() -> None:
             raise SystemExit(f"{args.system}'s reference controller does not plan inside a set") from None
     rows = []
     for ep in range(args.episodes):
-        row = {"system": args.system, "filter": args.filter, "episode": ep + 1, **episode(env, system, policy, ep)}
-        start = row.pop("_start")
+        counts, start = episode(env, system, policy, ep)
+        row = {"system": args.system, "filter": args.filter, "episode": ep + 1, **counts}
         if inside is not None:
             row["return_in_set"], _ = rollout_return(system, inside, start, row["steps"])
         rows.append(row)

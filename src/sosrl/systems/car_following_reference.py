@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.solvers import ClarabelSolver, CommonSolverOption, MathematicalProgram, SolverOptions
 
+from sosrl.polynomial import plane_form
+
 log = logging.getLogger(__name__)
 
 #: metres added to the hard gap constraint against the rounding between the QP's prediction and the true plant
@@ -84,10 +86,8 @@ class CarFollowingPlanner:
                 raise ValueError(
                     f"the planner keeps the conditions of planes only, got a barrier of degree {barrier.degree}"
                 )
-            n = system.state_dim
-            h0 = np.asarray(barrier.values(np.zeros((1, n))), float)[0]
-            G = np.asarray(barrier.values(np.eye(n)), float) - h0[None, :]  # (n, P): exact for planes
-            self.planes = (h0, G.T, 1.0 - np.asarray(barrier.rates, float))
+            h0, G = plane_form(barrier.polynomials)
+            self.planes = (h0, G, 1.0 - np.asarray(barrier.rates, float))
         p = system.params
         self.dt, self.kd = float(p.dt), float(p.damping)
         self.umax = float(p.max_accel)
